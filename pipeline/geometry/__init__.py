@@ -1,0 +1,1 @@
+"""Shared geometry core: mesh topology, quantities, operators. Imports no stage."""
