@@ -1,0 +1,723 @@
+"""Mesh topology for triangle meshes, vectorised over faces, corners and edges.
+
+Conventions (see ``/work/shared/DESIGN.md``):
+
+* ``V``: ``(n, 3) float64`` vertex positions, ``F``: ``(m, 3) int64`` faces, counter-clockwise
+  (seen from outside) = outward normal.
+* Corner ``i`` of face ``f`` is vertex ``F[f, i]``; the edge *opposite* corner ``i`` joins
+  ``F[f, (i+1)%3]`` and ``F[f, (i+2)%3]`` (libigl convention).  Corner ``i`` is also the
+  half-edge ``F[f, (i+1)%3] -> F[f, (i+2)%3]`` of face ``f``.
+* Unique edges ``E: (ne, 2) int64`` with ``E[:, 0] < E[:, 1]`` sorted lexicographically.
+
+Nothing here loops in Python over elements, except over boundary loops / components where the
+docstring says so.  Nothing here imports a stage.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+
+from pipeline.errors import DegenerateMeshError
+
+__all__ = [
+    "as_faces",
+    "halfedges",
+    "unique_edges",
+    "edge_face_corners",
+    "edge_faces",
+    "edge_face_count",
+    "nonmanifold_edges",
+    "boundary_edges",
+    "boundary_vertex_mask",
+    "boundary_loops",
+    "VertexStars",
+    "vertex_stars",
+    "star_corners",
+    "valence",
+    "vertex_fan_count",
+    "nonmanifold_vertices",
+    "connected_components",
+    "euler_characteristic",
+    "genus",
+    "is_consistently_oriented",
+    "orient_consistently",
+    "orient_outward",
+    "Mesh",
+]
+
+
+# ---------------------------------------------------------------------------------------------
+# basic edges
+# ---------------------------------------------------------------------------------------------
+
+
+def as_faces(F) -> np.ndarray:
+    """Return ``F`` as a C-contiguous ``(m, 3) int64`` array (raises ``ValueError`` otherwise)."""
+    F = np.ascontiguousarray(np.asarray(F), dtype=np.int64)
+    if F.ndim != 2 or (F.size and F.shape[1] != 3):
+        if F.size == 0:
+            return np.zeros((0, 3), dtype=np.int64)
+        raise ValueError(f"faces must have shape (m, 3), got {F.shape}")
+    return F.reshape(-1, 3)
+
+
+def _nverts(F: np.ndarray, n: int | None) -> int:
+    if n is None:
+        return int(F.max()) + 1 if F.size else 0
+    return int(n)
+
+
+def halfedges(F) -> tuple[np.ndarray, np.ndarray]:
+    """Directed half-edges of every corner.
+
+    Returns ``(src, dst)``, each ``(m, 3)``: corner ``i`` of face ``f`` is the half-edge
+    ``src[f, i] = F[f, (i+1)%3] -> dst[f, i] = F[f, (i+2)%3]`` (the edge opposite the corner,
+    traversed in the face's orientation).
+    """
+    F = as_faces(F)
+    return F[:, [1, 2, 0]], F[:, [2, 0, 1]]
+
+
+def unique_edges(F) -> tuple[np.ndarray, np.ndarray]:
+    """Unique undirected edges and the face-to-edge map.
+
+    Inputs: ``F (m, 3)``.
+    Outputs: ``E (ne, 2) int64`` with ``E[:, 0] < E[:, 1]``, rows sorted lexicographically;
+    ``face_edge (m, 3) int64`` with ``face_edge[f, i]`` the index in ``E`` of the edge opposite
+    corner ``i`` of face ``f`` (i.e. between ``F[f, (i+1)%3]`` and ``F[f, (i+2)%3]``).
+    """
+    F = as_faces(F)
+    src, dst = halfedges(F)
+    lo = np.minimum(src, dst).ravel()
+    hi = np.maximum(src, dst).ravel()
+    n = int(F.max()) + 1 if F.size else 1
+    key = lo * n + hi
+    ukey, inverse = np.unique(key, return_inverse=True)
+    E = np.stack([ukey // n, ukey % n], axis=1).astype(np.int64)
+    return E, inverse.reshape(F.shape).astype(np.int64)
+
+
+def edge_face_count(F) -> np.ndarray:
+    """Number of faces incident to each unique edge of :func:`unique_edges`, ``(ne,) int64``."""
+    E, fe = unique_edges(F)
+    return np.bincount(fe.ravel(), minlength=len(E)).astype(np.int64)
+
+
+def nonmanifold_edges(F) -> np.ndarray:
+    """Indices (into ``unique_edges(F)[0]``) of edges shared by more than two faces."""
+    return np.flatnonzero(edge_face_count(F) > 2)
+
+
+def edge_face_corners(F) -> tuple[np.ndarray, np.ndarray]:
+    """Faces on each side of each unique edge and the corner of each face opposite the edge.
+
+    Outputs ``(faces, corners)``, both ``(ne, 2) int64``: column 0 is the face in which the edge
+    is traversed ``E[e, 0] -> E[e, 1]``, column 1 the face traversing it ``E[e, 1] -> E[e, 0]``;
+    ``-1`` where there is no such face (boundary edges have exactly one of the two).  If both
+    faces traverse the edge in the same direction (inconsistent orientation) the lower face index
+    goes to column 0 and the other to column 1.  Raises :class:`DegenerateMeshError` if an edge
+    has more than two faces (check with :func:`nonmanifold_edges` first).
+    """
+    F = as_faces(F)
+    E, fe = unique_edges(F)
+    count = np.bincount(fe.ravel(), minlength=len(E))
+    if np.any(count > 2):
+        bad = np.flatnonzero(count > 2)
+        raise DegenerateMeshError(
+            f"{len(bad)} edges are shared by more than two faces (first: vertices "
+            f"{E[bad[0], 0]}-{E[bad[0], 1]}); remove the extra faces to make the mesh manifold."
+        )
+    return edge_face_corners_lenient(F)
+
+
+def edge_faces(F) -> np.ndarray:
+    """``(ne, 2) int64`` faces of each unique edge; see :func:`edge_face_corners` for the order."""
+    return edge_face_corners(F)[0]
+
+
+# ---------------------------------------------------------------------------------------------
+# boundary
+# ---------------------------------------------------------------------------------------------
+
+
+def boundary_edges(F) -> np.ndarray:
+    """Directed boundary half-edges ``(nb, 2) int64`` (edges with exactly one face).
+
+    Each row ``(a, b)`` is oriented as in its face, so the face lies to the left of ``a -> b``
+    when seen from the outside; rows are sorted by ``(a, b)``.
+    """
+    F = as_faces(F)
+    E, fe = unique_edges(F)
+    cnt = np.bincount(fe.ravel(), minlength=len(E))
+    src, dst = halfedges(F)
+    mask = cnt[fe.ravel()] == 1
+    B = np.stack([src.ravel()[mask], dst.ravel()[mask]], axis=1)
+    if len(B):
+        B = B[np.lexsort((B[:, 1], B[:, 0]))]
+    return B.astype(np.int64).reshape(-1, 2)
+
+
+def boundary_vertex_mask(F, n: int | None = None) -> np.ndarray:
+    """``(n,) bool``: True at vertices on at least one boundary edge."""
+    F = as_faces(F)
+    n = _nverts(F, n)
+    mask = np.zeros(n, dtype=bool)
+    B = boundary_edges(F)
+    mask[B.ravel()] = True
+    return mask
+
+
+def boundary_loops(F) -> list[np.ndarray]:
+    """Boundary loops as ordered vertex arrays, longest first (ties: smallest start vertex).
+
+    Each loop follows the boundary half-edges in the orientation of their faces (surface on the
+    left, seen from outside) and starts at its smallest vertex index; the closing edge back to
+    the first vertex is implied.  Walks a successor array (a Python loop over loops, each walk
+    a loop over its vertices).  At a bowtie vertex with several outgoing boundary edges one
+    successor is chosen arbitrarily (such meshes are rejected by :mod:`pipeline.io`).
+    """
+    F = as_faces(F)
+    B = boundary_edges(F)
+    if len(B) == 0:
+        return []
+    n = int(B.max()) + 1
+    succ = np.full(n, -1, dtype=np.int64)
+    succ[B[:, 0]] = B[:, 1]
+    verts = np.unique(B[:, 0])
+    visited = np.zeros(n, dtype=bool)
+    loops: list[np.ndarray] = []
+    succ_l = succ.tolist()
+    for start in verts.tolist():
+        if visited[start]:
+            continue
+        loop = [start]
+        visited[start] = True
+        v = succ_l[start]
+        while v != start and v >= 0 and not visited[v]:
+            loop.append(v)
+            visited[v] = True
+            v = succ_l[v]
+        loops.append(np.asarray(loop, dtype=np.int64))
+    loops.sort(key=lambda a: (-len(a), int(a[0])))
+    return loops
+
+
+# ---------------------------------------------------------------------------------------------
+# vertex stars
+# ---------------------------------------------------------------------------------------------
+
+
+class VertexStars(NamedTuple):
+    """Faces around each vertex in counter-clockwise order (CSR layout).
+
+    ``faces[ptr[v]:ptr[v+1]]`` are the faces around vertex ``v``; ``vertices[ptr[v]:ptr[v+1]]``
+    are, for each of those faces, the vertex following ``v`` in that face (``F[f, (i+1)%3]`` where
+    ``F[f, i] == v``), i.e. the first edge of the face when turning counter-clockwise about ``v``.
+    Consecutive faces share the edge ``(v, vertices[k+1])``.  For a boundary vertex the fan starts
+    at the face whose edge ``v -> vertices[ptr[v]]`` is a boundary edge; the last neighbour of
+    the open ring is ``F[f_last, (i+2)%3]`` (see :func:`star_corners`).  A non-manifold (bowtie)
+    vertex lists its fans one after the other.
+    """
+
+    ptr: np.ndarray
+    faces: np.ndarray
+    vertices: np.ndarray
+
+
+def _corner_fans(F: np.ndarray, n: int):
+    """Corner successor graph: ``nxt[c]`` is the next corner counter-clockwise around its vertex.
+
+    Corner ``c = 3 f + i`` at vertex ``v = F[f, i]``; its face has edges ``v -> a`` and ``b -> v``
+    (``a = F[f,(i+1)%3]``, ``b = F[f,(i+2)%3]``).  The next face counter-clockwise about ``v`` is
+    the one holding the half-edge ``v -> b``.  Returns ``(nxt, prv)`` with ``-1`` where absent.
+    """
+    m = len(F)
+    v = F.ravel()
+    a = F[:, [1, 2, 0]].ravel()
+    b = F[:, [2, 0, 1]].ravel()
+    # outgoing half-edge of each corner: v -> a
+    key_out = v * n + a
+    order = np.argsort(key_out, kind="stable")
+    sorted_keys = key_out[order]
+
+    def lookup(keys):
+        pos = np.searchsorted(sorted_keys, keys)
+        pos = np.minimum(pos, len(sorted_keys) - 1) if len(sorted_keys) else pos
+        found = (sorted_keys[pos] == keys) if len(sorted_keys) else np.zeros(len(keys), bool)
+        return np.where(found, order[pos] if len(order) else -1, -1)
+
+    nxt = lookup(v * n + b)  # corner whose outgoing edge is v -> b
+    nxt = np.asarray(nxt, dtype=np.int64)
+    prv = np.full(3 * m, -1, dtype=np.int64)
+    has = nxt >= 0
+    prv[nxt[has]] = np.flatnonzero(has)
+    # keep nxt / prv mutually consistent when the lookup is ambiguous (non-manifold input)
+    ok = np.zeros(3 * m, dtype=bool)
+    ok[has] = prv[nxt[has]] == np.flatnonzero(has)
+    nxt = np.where(ok, nxt, -1)
+    prv = np.full(3 * m, -1, dtype=np.int64)
+    prv[nxt[nxt >= 0]] = np.flatnonzero(nxt >= 0)
+    return nxt, prv
+
+
+def _fan_labels(nxt: np.ndarray) -> tuple[int, np.ndarray]:
+    c = len(nxt)
+    has = nxt >= 0
+    G = sp.coo_matrix(
+        (np.ones(int(has.sum())), (np.flatnonzero(has), nxt[has])), shape=(c, c)
+    ).tocsr()
+    return csgraph.connected_components(G, directed=True, connection="weak")
+
+
+def vertex_fan_count(F, n: int | None = None) -> np.ndarray:
+    """``(n,) int64`` number of face fans (corner-adjacency components) around each vertex.
+
+    1 for an ordinary vertex, 0 for an unreferenced vertex, > 1 for a bowtie vertex.  Requires
+    consistent orientation (an inconsistently oriented fan is split into pieces).
+    """
+    F = as_faces(F)
+    n = _nverts(F, n)
+    nxt, _ = _corner_fans(F, n)
+    ncomp, lab = _fan_labels(nxt)
+    vert_of_comp = np.zeros(ncomp, dtype=np.int64)
+    vert_of_comp[lab] = F.ravel()
+    return np.bincount(vert_of_comp, minlength=n).astype(np.int64)
+
+
+def nonmanifold_vertices(F, n: int | None = None) -> np.ndarray:
+    """Indices of bowtie vertices: vertices whose faces form more than one fan."""
+    return np.flatnonzero(vertex_fan_count(F, n) > 1)
+
+
+def vertex_stars(F, n: int | None = None) -> VertexStars:
+    """Faces around every vertex in cyclic counter-clockwise order, see :class:`VertexStars`.
+
+    Vectorised: fans are the components of the corner successor graph; cycles (interior vertices)
+    are cut at their smallest corner, then corners are ranked along each fan by pointer jumping
+    (``O(log valence)`` numpy passes) and sorted by ``(vertex, fan, rank)``.
+    """
+    F = as_faces(F)
+    n = _nverts(F, n)
+    m = len(F)
+    nc = 3 * m
+    nxt, prv = _corner_fans(F, n)
+    ncomp, lab = _fan_labels(nxt)
+    # a fan with no head (corner without predecessor) is a cycle: cut it before its min corner
+    is_head = prv < 0
+    comp_has_head = np.zeros(ncomp, dtype=bool)
+    comp_has_head[lab[is_head]] = True
+    comp_min = np.full(ncomp, nc, dtype=np.int64)
+    np.minimum.at(comp_min, lab, np.arange(nc, dtype=np.int64))
+    cyc_heads = comp_min[~comp_has_head]
+    nxt = nxt.copy()
+    nxt[prv[cyc_heads]] = -1
+    # list ranking: distance from each corner to the tail of its fan
+    tail = nxt < 0
+    ptr = np.where(tail, np.arange(nc, dtype=np.int64), nxt)
+    dist = np.where(tail, 0, 1).astype(np.int64)
+    while True:
+        nptr = ptr[ptr]
+        if np.array_equal(nptr, ptr):
+            break
+        dist = dist + dist[ptr]
+        ptr = nptr
+    verts = F.ravel()
+    order = np.lexsort((-dist, lab, verts))
+    counts = np.bincount(verts, minlength=n)
+    vptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(counts, out=vptr[1:])
+    faces = (order // 3).astype(np.int64)
+    corner = order % 3
+    nbr = F[faces, (corner + 1) % 3]
+    return VertexStars(vptr, faces, nbr.astype(np.int64))
+
+
+def star_corners(F, stars: VertexStars) -> np.ndarray:
+    """Corner index (0, 1, 2) of the star's centre vertex in each face of ``stars.faces``."""
+    F = as_faces(F)
+    n = len(stars.ptr) - 1
+    centre = np.repeat(np.arange(n, dtype=np.int64), np.diff(stars.ptr))
+    return np.argmax(F[stars.faces] == centre[:, None], axis=1).astype(np.int64)
+
+
+def valence(F, n: int | None = None) -> np.ndarray:
+    """``(n,) int64`` number of distinct neighbouring vertices (edges) at each vertex."""
+    F = as_faces(F)
+    n = _nverts(F, n)
+    E, _ = unique_edges(F)
+    return np.bincount(E.ravel(), minlength=n).astype(np.int64)
+
+
+# ---------------------------------------------------------------------------------------------
+# components and topology
+# ---------------------------------------------------------------------------------------------
+
+
+def connected_components(F, n: int | None = None) -> tuple[int, np.ndarray, np.ndarray]:
+    """Edge-connected components of the surface.
+
+    Outputs ``(count, vertex_labels (n,), face_labels (m,))``.  Components are numbered
+    ``0..count-1`` in order of their smallest face index; unreferenced vertices get label ``-1``
+    and are not counted.  (Two parts touching at one vertex only form ONE component.)
+    """
+    F = as_faces(F)
+    n = _nverts(F, n)
+    m = len(F)
+    if m == 0:
+        return 0, np.full(n, -1, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    rows = np.repeat(np.arange(m, dtype=np.int64), 3)
+    G = sp.coo_matrix((np.ones(3 * m), (rows, F.ravel())), shape=(m, n)).tocsr()
+    # bipartite face-vertex graph: faces 0..m-1, vertices m..m+n-1
+    B = sp.bmat([[None, G], [G.T, None]]).tocsr()
+    _, lab = csgraph.connected_components(B, directed=False)
+    flab = lab[:m]
+    # renumber by first face
+    uniq, first = np.unique(flab, return_index=True)
+    rank = np.empty(len(uniq), dtype=np.int64)
+    rank[np.argsort(first)] = np.arange(len(uniq))
+    remap = np.full(lab.max() + 1, -1, dtype=np.int64)
+    remap[uniq] = rank
+    face_labels = remap[flab]
+    vertex_labels = remap[lab[m:]]
+    return len(uniq), vertex_labels.astype(np.int64), face_labels.astype(np.int64)
+
+
+def euler_characteristic(F, n: int | None = None) -> np.ndarray:
+    """``(count,) int64`` χ = V − E + F of each component of :func:`connected_components`."""
+    F = as_faces(F)
+    n = _nverts(F, n)
+    count, vl, fl = connected_components(F, n)
+    if count == 0:
+        return np.zeros(0, dtype=np.int64)
+    E, _ = unique_edges(F)
+    nv = np.bincount(vl[vl >= 0], minlength=count)
+    ne = np.bincount(vl[E[:, 0]], minlength=count)
+    nf = np.bincount(fl, minlength=count)
+    return (nv - ne + nf).astype(np.int64)
+
+
+def boundary_loop_count(F, n: int | None = None) -> np.ndarray:
+    """``(count,) int64`` number of boundary loops of each component."""
+    F = as_faces(F)
+    n = _nverts(F, n)
+    count, vl, _ = connected_components(F, n)
+    loops = boundary_loops(F)
+    starts = np.asarray([lp[0] for lp in loops], dtype=np.int64)
+    return np.bincount(vl[starts], minlength=count).astype(np.int64)
+
+
+def genus(F, n: int | None = None) -> np.ndarray:
+    """``(count,) int64`` genus of each component, from χ = 2 − 2g − b (b = boundary loops).
+
+    Meaningful for orientable manifold components.
+    """
+    chi = euler_characteristic(F, n)
+    b = boundary_loop_count(F, n)
+    return ((2 - chi - b) // 2).astype(np.int64)
+
+
+def is_consistently_oriented(F) -> bool:
+    """True if no directed half-edge occurs twice, i.e. every interior manifold edge is traversed
+    in opposite directions by its two faces."""
+    F = as_faces(F)
+    if len(F) == 0:
+        return True
+    src, dst = halfedges(F)
+    n = int(F.max()) + 1
+    key = src.ravel() * n + dst.ravel()
+    return bool(len(np.unique(key)) == len(key))
+
+
+def orient_consistently(F) -> tuple[np.ndarray, bool]:
+    """Flip faces so that each edge-connected component is consistently oriented.
+
+    Builds the face-adjacency graph over manifold edges with parity 1 where the two faces
+    traverse the shared edge in the same direction; a single breadth-first traversal from a
+    virtual root joined to one face per component gives a spanning forest; the flip of each face
+    is the XOR of parities along its tree path (pointer jumping).  The face of smallest index in
+    each component keeps its orientation.
+
+    Outputs ``(F_oriented, orientable)``; ``orientable`` is False if some non-tree edge violates
+    the parity (Möbius strip, Klein bottle) — the returned faces are then only partially fixed.
+    Edges with more than two faces are ignored.
+    """
+    F = as_faces(F)
+    m = len(F)
+    if m == 0:
+        return F.copy(), True
+    faces, _ = edge_face_corners_lenient(F)
+    E, fe = unique_edges(F)
+    inner = (faces[:, 0] >= 0) & (faces[:, 1] >= 0)
+    f0, f1 = faces[inner, 0], faces[inner, 1]
+    src, _ = halfedges(F)
+    # direction of the edge within each face: True if traversed E0 -> E1
+    e_in = np.flatnonzero(inner)
+    d0 = _traverses_forward(F, src, fe, E, f0, e_in)
+    d1 = _traverses_forward(F, src, fe, E, f1, e_in)
+    parity = (d0 == d1).astype(np.int64)  # same direction -> one of them must flip
+    root = m
+    _, fl = _face_components(m, f0, f1)
+    _, firsts = np.unique(fl, return_index=True)
+    rows = np.concatenate([f0, f1, np.full(len(firsts), root), firsts])
+    cols = np.concatenate([f1, f0, firsts, np.full(len(firsts), root)])
+    vals = np.concatenate([parity + 1, parity + 1, np.ones(2 * len(firsts), dtype=np.int64)])
+    G = sp.coo_matrix((vals, (rows, cols)), shape=(m + 1, m + 1)).tocsr()
+    G.sum_duplicates()
+    _, pred = csgraph.breadth_first_order(G, root, directed=False, return_predecessors=True)
+    pred = pred.astype(np.int64)
+    pred[root] = root
+    pred[pred < 0] = root
+    nodes = np.arange(m + 1)
+    par = np.asarray(G[nodes, pred]).ravel().astype(np.int64) - 1
+    par[root] = 0
+    par = np.maximum(par, 0) % 2
+    p = pred.copy()
+    flip = par.copy()
+    while True:
+        if np.all(p == root):
+            break
+        flip = flip ^ flip[p]
+        p = p[p]
+    flip = flip[:m].astype(bool)
+    ok = bool(np.all((flip[f0] ^ flip[f1]).astype(np.int64) == parity))
+    Fo = F.copy()
+    Fo[flip] = Fo[flip][:, [0, 2, 1]]
+    return Fo, ok
+
+
+def _traverses_forward(F, src, fe, E, f, e):
+    """For faces ``f`` and edges ``e`` (paired), True where ``f`` traverses ``E[e,0] -> E[e,1]``."""
+    corner = np.argmax(fe[f] == e[:, None], axis=1)
+    return src[f, corner] == E[e, 0]
+
+
+def _face_components(m, f0, f1):
+    G = sp.coo_matrix((np.ones(len(f0)), (f0, f1)), shape=(m, m)).tocsr()
+    return csgraph.connected_components(G, directed=False)
+
+
+def edge_face_corners_lenient(F) -> tuple[np.ndarray, np.ndarray]:
+    """Like :func:`edge_face_corners` but, at edges with more than two faces, keeps only the
+    first two faces by index (and marks nothing); for repair code that must not raise."""
+    F = as_faces(F)
+    m = len(F)
+    E, fe = unique_edges(F)
+    ne = len(E)
+    src, _ = halfedges(F)
+    e = fe.ravel()
+    backward = (src.ravel() != E[e, 0]).astype(np.int64)
+    hid = np.arange(3 * m, dtype=np.int64)
+    count = np.bincount(e, minlength=ne)
+    order = np.lexsort((hid, backward, e))
+    e_s = e[order]
+    start = np.searchsorted(e_s, e_s, side="left")
+    rank = np.arange(len(order)) - start
+    keep = rank < 2
+    col = np.where(count[e_s] == 1, backward[order], rank)
+    faces = np.full((ne, 2), -1, dtype=np.int64)
+    corners = np.full((ne, 2), -1, dtype=np.int64)
+    faces[e_s[keep], col[keep]] = order[keep] // 3
+    corners[e_s[keep], col[keep]] = order[keep] % 3
+    return faces, corners
+
+
+def orient_outward(V, F) -> tuple[np.ndarray, np.ndarray]:
+    """Flip every closed component with negative signed volume so normals point outward.
+
+    Inputs: ``V (n,3)``, consistently oriented ``F (m,3)``.  Signed volume of a component
+    ``= (1/6) Σ_f x_a · (x_b × x_c)``.  Open components are left as they are.
+    Outputs ``(F_new, flipped_components)`` (indices of the components that were flipped).
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = as_faces(F)
+    n = len(V)
+    count, _, fl = connected_components(F, n)
+    if count == 0:
+        return F.copy(), np.zeros(0, dtype=np.int64)
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    vol = np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
+    cvol = np.bincount(fl, weights=vol, minlength=count)
+    loops = boundary_loop_count(F, n)
+    flip_c = np.flatnonzero((loops == 0) & (cvol < 0))
+    Fo = F.copy()
+    fm = np.isin(fl, flip_c)
+    Fo[fm] = Fo[fm][:, [0, 2, 1]]
+    return Fo, flip_c.astype(np.int64)
+
+
+# ---------------------------------------------------------------------------------------------
+# immutable mesh with cached derived quantities
+# ---------------------------------------------------------------------------------------------
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh:
+    """Immutable triangle mesh; derived quantities are computed once and cached.
+
+    ``V`` and ``F`` are copied into read-only arrays on construction (``float64`` / ``int64``),
+    so cached properties can never go stale.  Every cached array is read-only as well.
+    Equality is identity (arrays are not hashable); compare ``V``/``F`` explicitly.
+    """
+
+    V: np.ndarray
+    F: np.ndarray
+
+    def __post_init__(self):
+        V = np.array(self.V, dtype=np.float64, copy=True).reshape(-1, 3)
+        F = as_faces(np.array(self.F, dtype=np.int64, copy=True))
+        if F.size and (F.min() < 0 or F.max() >= len(V)):
+            raise DegenerateMeshError(
+                f"face indices must lie in [0, {len(V)}), got [{F.min()}, {F.max()}]; "
+                "fix the face array."
+            )
+        object.__setattr__(self, "V", _readonly(V))
+        object.__setattr__(self, "F", _readonly(F))
+
+    # sizes --------------------------------------------------------------------------------
+    @property
+    def n_vertices(self) -> int:
+        return len(self.V)
+
+    @property
+    def n_faces(self) -> int:
+        return len(self.F)
+
+    @property
+    def n_edges(self) -> int:
+        return len(self.edges)
+
+    # topology -----------------------------------------------------------------------------
+    @functools.cached_property
+    def _edges_face_edge(self):
+        E, fe = unique_edges(self.F)
+        return _readonly(E), _readonly(fe)
+
+    @functools.cached_property
+    def edges(self) -> np.ndarray:
+        return self._edges_face_edge[0]
+
+    @functools.cached_property
+    def face_edge(self) -> np.ndarray:
+        return self._edges_face_edge[1]
+
+    @functools.cached_property
+    def edge_faces(self) -> np.ndarray:
+        return _readonly(edge_faces(self.F))
+
+    @functools.cached_property
+    def boundary_edges(self) -> np.ndarray:
+        return _readonly(boundary_edges(self.F))
+
+    @functools.cached_property
+    def boundary_mask(self) -> np.ndarray:
+        return _readonly(boundary_vertex_mask(self.F, self.n_vertices))
+
+    @functools.cached_property
+    def boundary_loops(self) -> tuple[np.ndarray, ...]:
+        return tuple(_readonly(lp) for lp in boundary_loops(self.F))
+
+    @functools.cached_property
+    def stars(self) -> VertexStars:
+        s = vertex_stars(self.F, self.n_vertices)
+        return VertexStars(*(_readonly(a) for a in s))
+
+    @functools.cached_property
+    def valence(self) -> np.ndarray:
+        return _readonly(valence(self.F, self.n_vertices))
+
+    @functools.cached_property
+    def components(self) -> tuple[int, np.ndarray, np.ndarray]:
+        c, vl, fl = connected_components(self.F, self.n_vertices)
+        return c, _readonly(vl), _readonly(fl)
+
+    @functools.cached_property
+    def euler_characteristic(self) -> np.ndarray:
+        return _readonly(euler_characteristic(self.F, self.n_vertices))
+
+    @functools.cached_property
+    def genus(self) -> np.ndarray:
+        return _readonly(genus(self.F, self.n_vertices))
+
+    @functools.cached_property
+    def is_closed(self) -> bool:
+        return len(self.boundary_edges) == 0
+
+    # geometry -----------------------------------------------------------------------------
+    @functools.cached_property
+    def areas(self) -> np.ndarray:
+        from pipeline.geometry import quantities as Q
+
+        return _readonly(Q.face_areas(self.V, self.F))
+
+    @functools.cached_property
+    def normals(self) -> np.ndarray:
+        from pipeline.geometry import quantities as Q
+
+        return _readonly(Q.face_normals(self.V, self.F))
+
+    @functools.cached_property
+    def edge_lengths(self) -> np.ndarray:
+        """``(m,3)`` corner edge lengths (column i opposite corner i)."""
+        from pipeline.geometry import quantities as Q
+
+        return _readonly(Q.corner_edge_lengths(self.V, self.F))
+
+    @functools.cached_property
+    def unique_edge_lengths(self) -> np.ndarray:
+        from pipeline.geometry import quantities as Q
+
+        return _readonly(Q.unique_edge_lengths(self.V, self.edges))
+
+    @functools.cached_property
+    def angles(self) -> np.ndarray:
+        from pipeline.geometry import quantities as Q
+
+        return _readonly(Q.corner_angles(self.V, self.F))
+
+    @functools.cached_property
+    def defect(self) -> np.ndarray:
+        from pipeline.geometry import quantities as Q
+
+        return _readonly(
+            Q.angle_defect(self.V, self.F, angles=self.angles, boundary_mask=self.boundary_mask)
+        )
+
+    @functools.cached_property
+    def dihedrals(self) -> np.ndarray:
+        from pipeline.geometry import quantities as Q
+
+        return _readonly(Q.dihedral_angles(self.V, self.F))
+
+    @functools.cached_property
+    def vertex_areas(self) -> np.ndarray:
+        """Mixed Voronoi vertex areas (Meyer et al.)."""
+        from pipeline.geometry import quantities as Q
+
+        return _readonly(Q.vertex_areas(self.V, self.F, kind="voronoi"))
+
+    @functools.cached_property
+    def bbox(self) -> np.ndarray:
+        """``(2,3)`` min and max corner of the bounding box of the referenced vertices."""
+        used = np.unique(self.F) if self.F.size else np.arange(len(self.V))
+        P = self.V[used] if len(used) else np.zeros((1, 3))
+        return _readonly(np.stack([P.min(axis=0), P.max(axis=0)]))
+
+    @functools.cached_property
+    def bbox_diagonal(self) -> float:
+        return float(np.linalg.norm(self.bbox[1] - self.bbox[0]))
+
+    @functools.cached_property
+    def mean_edge_length(self) -> float:
+        L = self.unique_edge_lengths
+        return float(L.mean()) if len(L) else 0.0

@@ -1,0 +1,260 @@
+"""Per-face, per-corner, per-vertex and per-edge geometric quantities of triangle meshes.
+
+Pure, vectorised numpy functions (no Python loops over elements).  Conventions
+(``/work/shared/DESIGN.md``):
+
+* ``V (n,3) float64``, ``F (m,3) int64``, counter-clockwise = outward normal.
+* Corner ``i`` of face ``f`` is vertex ``F[f,i]``; per-corner edge quantities in column ``i``
+  refer to the edge OPPOSITE corner ``i``, joining ``F[f,(i+1)%3]`` and ``F[f,(i+2)%3]``
+  (libigl convention).
+* Unique edges come from :func:`pipeline.geometry.mesh.unique_edges` (``E[:,0] < E[:,1]``).
+* Angles are in radians unless a name says degrees.
+
+Equation numbers refer to the thesis in ``/work/shared/reference/smoothness-energies-thesis.txt``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.geometry.mesh import (
+    as_faces,
+    boundary_vertex_mask,
+    edge_face_corners_lenient,
+    unique_edges,
+)
+
+__all__ = [
+    "face_normals_unnormalized",
+    "face_normals",
+    "face_areas",
+    "edge_vectors",
+    "corner_edge_lengths",
+    "corner_angles",
+    "corner_cotangents",
+    "angle_sums",
+    "angle_defect",
+    "vertex_areas",
+    "vertex_normals",
+    "unique_edge_lengths",
+    "dihedral_angles",
+    "angle_statistics",
+]
+
+
+def _VF(V, F):
+    return np.asarray(V, dtype=np.float64), as_faces(F)
+
+
+def face_normals_unnormalized(V, F) -> np.ndarray:
+    """Raw (area-weighted) face normals ``(m,3)``.
+
+    ``N_f = (x_b − x_a) × (x_c − x_a)`` for ``F[f] = (a,b,c)``; ``|N_f| = 2 A_f``.
+    """
+    V, F = _VF(V, F)
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    return np.cross(b - a, c - a)
+
+
+def face_normals(V, F) -> np.ndarray:
+    """Unit face normals ``(m,3)``: ``N_f / |N_f|`` of :func:`face_normals_unnormalized`.
+
+    The normals ``N_f`` of the thesis, e.g. in (7.4)–(7.5).  Zero-area faces get the zero vector
+    (instead of NaN).
+    """
+    N = face_normals_unnormalized(V, F)
+    nrm = np.linalg.norm(N, axis=1, keepdims=True)
+    return np.divide(N, nrm, out=np.zeros_like(N), where=nrm > 0)
+
+
+def face_areas(V, F) -> np.ndarray:
+    """Face areas ``(m,)``: ``A_f = ½ |(x_b − x_a) × (x_c − x_a)|``."""
+    return 0.5 * np.linalg.norm(face_normals_unnormalized(V, F), axis=1)
+
+
+def edge_vectors(V, F) -> np.ndarray:
+    """Corner edge vectors ``(m,3,3)``: ``[f, i] = x_{F[f,(i+2)%3]} − x_{F[f,(i+1)%3]}``.
+
+    The edge opposite corner ``i``, oriented along the face (a counter-clockwise half-edge).
+    """
+    V, F = _VF(V, F)
+    P = V[F]  # (m,3,3)
+    return P[:, [2, 0, 1]] - P[:, [1, 2, 0]]
+
+
+def corner_edge_lengths(V, F) -> np.ndarray:
+    """Edge lengths ``(m,3)``; column ``i`` is the length of the edge opposite corner ``i``
+    (between ``F[:,(i+1)%3]`` and ``F[:,(i+2)%3]``), as ``igl.edge_lengths``."""
+    return np.linalg.norm(edge_vectors(V, F), axis=2)
+
+
+def _corner_sin_cos(V, F):
+    """``|u × w|`` and ``u · w`` for the two edges ``u, w`` leaving each corner, ``(m,3)`` each."""
+    V, F = _VF(V, F)
+    P = V[F]
+    u = P[:, [1, 2, 0]] - P  # corner -> next vertex
+    w = P[:, [2, 0, 1]] - P  # corner -> previous vertex
+    s = np.linalg.norm(np.cross(u, w), axis=2)
+    c = np.einsum("fij,fij->fi", u, w)
+    return s, c
+
+
+def corner_angles(V, F) -> np.ndarray:
+    """Interior corner angles ``θ (m,3)`` in radians, column ``i`` the angle at ``F[:,i]``.
+
+    ``θ_i = atan2(|u × w|, u · w)`` with ``u, w`` the two edges leaving the corner — accurate for
+    needle and cap triangles, unlike ``acos`` of the normalised dot product.  These are the tip
+    angles ``θ_v^f`` of (6.11)/(7.1) and the weights of (7.4)–(7.5).  A degenerate corner with a
+    zero-length edge gets angle 0.
+    """
+    s, c = _corner_sin_cos(V, F)
+    return np.arctan2(s, c)
+
+
+def corner_cotangents(V, F) -> np.ndarray:
+    """``cot θ (m,3)`` per corner, ``= (u · w) / |u × w|`` (``inf``-free: 0 where the face is
+    degenerate).  Column ``i`` multiplies the edge opposite corner ``i`` in the cotan Laplacian."""
+    s, c = _corner_sin_cos(V, F)
+    return np.divide(c, s, out=np.zeros_like(c), where=s > 0)
+
+
+def angle_sums(V, F, n: int | None = None, angles: np.ndarray | None = None) -> np.ndarray:
+    """Angle sum ``t_v = Σ_{f ∋ v} θ_v^f`` at each vertex ``(n,)`` (0 for unreferenced)."""
+    V, F = _VF(V, F)
+    n = len(V) if n is None else n
+    th = corner_angles(V, F) if angles is None else angles
+    return np.bincount(F.ravel(), weights=np.asarray(th).ravel(), minlength=n)
+
+
+def angle_defect(
+    V,
+    F,
+    angles: np.ndarray | None = None,
+    boundary_mask: np.ndarray | None = None,
+) -> np.ndarray:
+    """Angle defect ``(n,)``: ``κ_v = 2π − Σ_{f ∋ v} θ_v^f`` (6.11)/(7.1) at interior vertices.
+
+    Boundary vertices get 0 (thesis §6.3.2: the "most developable" extension), unreferenced
+    vertices 0 as well.  Unlike ``igl.gaussian_curvature`` (which returns ``2π − Σθ`` at boundary
+    vertices too).  Gauss–Bonnet on a closed surface: ``Σ_v κ_v = 2π χ``.
+    ``angles``/``boundary_mask`` may be passed in when already computed.
+    """
+    V, F = _VF(V, F)
+    n = len(V)
+    t = angle_sums(V, F, n, angles)
+    referenced = np.bincount(F.ravel(), minlength=n) > 0
+    bmask = boundary_vertex_mask(F, n) if boundary_mask is None else np.asarray(boundary_mask)
+    K = 2.0 * np.pi - t
+    K[~referenced | bmask] = 0.0
+    return K
+
+
+def vertex_areas(V, F, kind: str = "voronoi") -> np.ndarray:
+    """Per-vertex areas ``(n,)`` (the diagonal of the lumped mass matrix).
+
+    * ``"barycentric"``: ``A_v = Σ_{f ∋ v} A_f / 3``.
+    * ``"voronoi"``: mixed Voronoi area of Meyer, Desbrun, Schröder & Barr (2003): in a
+      non-obtuse triangle corner ``i`` gets ``⅛ (l_j² cot θ_j + l_k² cot θ_k)`` where ``l_j`` is
+      the length of the edge opposite corner ``j`` (so ``l_j``, ``l_k`` are the two edges at
+      ``i``); in an obtuse triangle the obtuse corner gets ``A_f/2`` and the others ``A_f/4``.
+      Agrees with ``igl.massmatrix(..., MASSMATRIX_TYPE_VORONOI)``.
+
+    Both sum to the total surface area.
+    """
+    V, F = _VF(V, F)
+    n = len(V)
+    A = face_areas(V, F)
+    if kind == "barycentric":
+        return np.bincount(F.ravel(), weights=np.repeat(A / 3.0, 3), minlength=n)
+    if kind != "voronoi":
+        raise ValueError(f"vertex_areas kind must be 'barycentric' or 'voronoi', got {kind!r}")
+    l2 = corner_edge_lengths(V, F) ** 2
+    cot = corner_cotangents(V, F)
+    th = corner_angles(V, F)
+    j = [1, 2, 0]
+    k = [2, 0, 1]
+    cotan_part = (l2[:, j] * cot[:, j] + l2[:, k] * cot[:, k]) / 8.0
+    obtuse = th > 0.5 * np.pi
+    tri_obtuse = obtuse.any(axis=1, keepdims=True)
+    fallback = np.where(obtuse, A[:, None] / 2.0, A[:, None] / 4.0)
+    Ac = np.where(tri_obtuse, fallback, cotan_part)
+    return np.bincount(F.ravel(), weights=Ac.ravel(), minlength=n)
+
+
+def vertex_normals(V, F, weighting: str = "area") -> np.ndarray:
+    """Unit vertex normals ``(n,3)``: normalised ``Σ_{f ∋ v} w_f N_f`` over unit face normals.
+
+    ``weighting="area"``: ``w_f = A_f`` (the area-weighted normal ``N_v`` used by the enhanced
+    covariance energy, (7.6)); ``"angle"``: ``w_f = θ_v^f``; ``"uniform"``: ``w_f = 1``.
+    Unreferenced vertices get the zero vector.
+    """
+    V, F = _VF(V, F)
+    n = len(V)
+    if weighting == "area":
+        w = np.repeat(face_normals_unnormalized(V, F)[:, None, :], 3, axis=1)
+    elif weighting == "angle":
+        w = corner_angles(V, F)[:, :, None] * face_normals(V, F)[:, None, :]
+    elif weighting == "uniform":
+        w = np.repeat(face_normals(V, F)[:, None, :], 3, axis=1)
+    else:
+        raise ValueError(f"weighting must be 'area', 'angle' or 'uniform', got {weighting!r}")
+    idx = F.ravel()
+    w = w.reshape(-1, 3)
+    N = np.stack([np.bincount(idx, weights=w[:, d], minlength=n) for d in range(3)], axis=1)
+    nrm = np.linalg.norm(N, axis=1, keepdims=True)
+    return np.divide(N, nrm, out=np.zeros_like(N), where=nrm > 0)
+
+
+def unique_edge_lengths(V, E) -> np.ndarray:
+    """Lengths ``(ne,)`` of edges ``E (ne,2)``: ``|x_{E[e,1]} − x_{E[e,0]}|``."""
+    V = np.asarray(V, dtype=np.float64)
+    E = np.asarray(E, dtype=np.int64).reshape(-1, 2)
+    return np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1)
+
+
+def dihedral_angles(V, F) -> np.ndarray:
+    """Signed dihedral (bending) angle per unique edge of ``unique_edges(F)``, ``(ne,)``.
+
+    For edge ``e = (a, b)``, ``a < b``, with face ``f0`` traversing ``a → b`` and ``f1`` traversing
+    ``b → a`` (:func:`pipeline.geometry.mesh.edge_faces`), unit normals ``N0, N1`` and unit edge
+    direction ``t = (x_b − x_a)/|x_b − x_a|``:
+
+        ``φ_e = atan2(t · (N0 × N1), N0 · N1)``  in ``(−π, π]``,
+
+    the angle between the face normals — 0 for a flat edge, positive for a convex ("mountain")
+    edge of an outward-oriented (counter-clockwise) surface, negative for a valley.  Boundary
+    edges (and edges of degenerate faces) get 0.  The edges with nonzero φ are the ones shaded in
+    the thesis figures of §7.1 (e.g. Fig. 7.18).
+    """
+    V, F = _VF(V, F)
+    E, _ = unique_edges(F)
+    faces, _ = edge_face_corners_lenient(F)
+    out = np.zeros(len(E))
+    inner = (faces[:, 0] >= 0) & (faces[:, 1] >= 0)
+    if not inner.any():
+        return out
+    N = face_normals(V, F)
+    n0 = N[faces[inner, 0]]
+    n1 = N[faces[inner, 1]]
+    t = V[E[inner, 1]] - V[E[inner, 0]]
+    tl = np.linalg.norm(t, axis=1, keepdims=True)
+    t = np.divide(t, tl, out=np.zeros_like(t), where=tl > 0)
+    s = np.einsum("ij,ij->i", t, np.cross(n0, n1))
+    c = np.einsum("ij,ij->i", n0, n1)
+    out[inner] = np.arctan2(s, c)
+    return out
+
+
+def angle_statistics(V, F) -> dict[str, float]:
+    """Corner-angle quality summary (degrees): ``min``, ``mean``, ``max`` corner angle and
+    ``share_30_90``, the fraction of corner angles in ``[30°, 90°]``.  Empty mesh → NaNs/0."""
+    th = np.degrees(corner_angles(V, F)).ravel()
+    if th.size == 0:
+        nan = float("nan")
+        return {"min_deg": nan, "mean_deg": nan, "max_deg": nan, "share_30_90": 0.0}
+    return {
+        "min_deg": float(th.min()),
+        "mean_deg": float(th.mean()),
+        "max_deg": float(th.max()),
+        "share_30_90": float(np.mean((th >= 30.0) & (th <= 90.0))),
+    }
