@@ -1,0 +1,130 @@
+"""The ``devfab`` command: argument parsing, exit codes and output — nothing else.
+
+Exit codes: 0 success, 2 bad config or arguments, 3 bad input mesh, 1 internal error (traceback in a
+log file, one line on the terminal), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import traceback
+from pathlib import Path
+
+from pipeline.errors import ConfigError, DevfabError
+
+EXIT_OK, EXIT_INTERNAL, EXIT_CONFIG, EXIT_MESH, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse's own errors: one line, exit code 2
+        raise ConfigError(f"devfab: {message}; see `devfab --help`.")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="devfab", description="Turn a triangle mesh into developable pieces you can build.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    r = sub.add_parser("run", help="run the pipeline (default: the bundled example with configs/default.yaml)")
+    r.add_argument("config", nargs="?", help="YAML run config (default: the bundled default config)")
+    r.add_argument("--input", help="input mesh (OBJ, PLY, STL, OFF); overrides the config's input")
+    r.add_argument("--out", default="out", help="output root: runs in OUT/<name>/, cache in OUT/cache (default: out)")
+    r.add_argument("--until", help="stop after this stage (runs it and what it depends on)")
+    r.add_argument("--set", dest="overrides", action="append", default=[], metavar="STAGE.KEY=VALUE",
+                   help="override a config value, e.g. --set coarsen.target_faces=2000 (repeatable)")
+    r.add_argument("--force", action="store_true", help="recompute every stage, ignoring the cache")
+    r.add_argument("--quiet", action="store_true", help="no progress output")
+
+    v = sub.add_parser("validate", help="check a config file without running anything")
+    v.add_argument("config")
+    v.add_argument("--set", dest="overrides", action="append", default=[], metavar="STAGE.KEY=VALUE")
+
+    sub.add_parser("stages", help="list the available stages")
+
+    i = sub.add_parser("inspect", help="topology and quality report of a mesh")
+    i.add_argument("mesh")
+    i.add_argument("--json", action="store_true", help="machine-readable output")
+    return p
+
+
+def _stage_models(registry):
+    return {name: stage.config_model for name, stage in registry.items()}
+
+
+def cmd_run(args) -> int:
+    from pipeline.config import load_run_config
+    from pipeline.engine import Runner, discover_stages, stages_needed
+
+    registry = discover_stages()
+    config = load_run_config(args.config, _stage_models(registry), args.overrides, args.input)
+    stages_needed(registry, args.until)  # validate --until before any work
+    runner = Runner(config, Path(args.out), registry=registry, quiet=args.quiet)
+    manifest = runner.run(until=args.until, force=args.force)
+    if not args.quiet:
+        for name, rec in manifest["stages"].items():
+            print(f"  {name:10s} {rec['status']:6s} {rec['compute_seconds']:8.2f} s  key {rec['key'][:12]}")
+        print(f"outputs: {manifest['run_dir']}  (manifest.json, one folder per stage with preview.png)")
+    return EXIT_OK
+
+
+def cmd_validate(args) -> int:
+    from pipeline.config import load_run_config
+    from pipeline.engine import discover_stages
+
+    config = load_run_config(args.config, _stage_models(discover_stages()), args.overrides)
+    print(f"{args.config}: valid ({', '.join(config.stages)}; input {config.input})")
+    return EXIT_OK
+
+
+def cmd_stages(args) -> int:
+    from pipeline.engine import discover_stages
+
+    for name, stage in discover_stages().items():
+        print(f"{name:10s} {stage.description}  [inputs: {', '.join(stage.inputs)}]")
+    return EXIT_OK
+
+
+def cmd_inspect(args) -> int:
+    from pipeline.io import mesh_report, read_mesh
+
+    loaded = read_mesh(args.mesh)
+    report = {"file": str(args.mesh), "loading": loaded.report, **mesh_report(loaded.V, loaded.F)}
+    if args.json:
+        print(json.dumps(report, indent=2, default=str))
+    else:
+        for key, value in report.items():
+            if isinstance(value, dict):
+                print(f"{key}:")
+                for k, v in value.items():
+                    print(f"  {k}: {v}")
+            else:
+                print(f"{key}: {value}")
+    return EXIT_OK
+
+
+COMMANDS = {"run": cmd_run, "validate": cmd_validate, "stages": cmd_stages, "inspect": cmd_inspect}
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        return COMMANDS[args.command](args)
+    except DevfabError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return err.exit_code
+    except KeyboardInterrupt:
+        print("interrupted: nothing partial was kept (finished stages stay cached).", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+    except Exception:
+        log = Path(tempfile.gettempdir()) / "devfab-error.log"
+        log.write_text(traceback.format_exc())
+        print(f"internal error: {sys.exc_info()[1]!r}; details in {log}. Please report it.", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())

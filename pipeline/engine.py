@@ -1,0 +1,343 @@
+"""Stage registry, DAG resolution, cache keys, running, and the run manifest.
+
+A stage is a module in the ``stages`` package exporting ``Config`` (a pydantic model), ``run(inputs,
+config, context) -> artifact`` and optionally ``preview(artifact, png_path)``, ``NAME``, ``DESCRIPTION``
+and ``INPUTS`` (upstream stage names; ``"input"`` is the input mesh). The engine discovers them, so a
+stage from a later issue plugs in by adding its module, with no engine change.
+
+Cache key (DESIGN.md) = SHA-256 of canonical JSON of (stage name, stage code version, stage config,
+keys of its inputs); the input mesh's key is the hash of its welded geometry. Changing one stage's
+config therefore reruns that stage and its dependants, nothing else.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import inspect
+import json
+import os
+import pkgutil
+import platform
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from pipeline.artifacts import MeshArtifact, load_artifact
+from pipeline.cache import Cache, sha256_file
+from pipeline.config import RunConfig, StageConfig, canonical_json
+from pipeline.errors import ConfigError
+
+INPUT = "input"
+VERSIONED_PACKAGES = ("devfab", "numpy", "scipy", "trimesh", "fast-simplification", "networkx", "shapely",
+                      "ezdxf", "cadquery", "pydantic", "PyYAML", "matplotlib")
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One registered stage: what it is called, what it needs, how it is configured and run."""
+
+    name: str
+    description: str
+    inputs: tuple[str, ...]
+    config_model: type[StageConfig]
+    run: Callable[..., Any]
+    preview: Callable[[Any, Path], None] | None = None
+    source_files: tuple[Path, ...] = ()
+
+
+def stage_from_module(module) -> Stage:
+    """Build a Stage from a module following the stage protocol (Config, run, preview, NAME, INPUTS)."""
+    name = getattr(module, "NAME", module.__name__.rsplit(".", 1)[-1])
+    doc = (module.__doc__ or "").strip().splitlines()
+    return Stage(name=name, description=getattr(module, "DESCRIPTION", doc[0] if doc else name),
+                 inputs=tuple(getattr(module, "INPUTS", (INPUT,))), config_model=module.Config,
+                 run=module.run, preview=getattr(module, "preview", None),
+                 source_files=(Path(inspect.getfile(module)),))
+
+
+def discover_stages() -> dict[str, Stage]:
+    """Every stage module in the ``stages`` package, in dependency (topological) order."""
+    import stages as package
+
+    found = {}
+    for info in sorted(pkgutil.iter_modules(package.__path__), key=lambda i: i.name):
+        if info.name.startswith("_"):
+            continue
+        module = importlib.import_module(f"stages.{info.name}")
+        if hasattr(module, "Config") and hasattr(module, "run"):
+            stage = stage_from_module(module)
+            found[stage.name] = stage
+    return topological_order(found)
+
+
+def topological_order(registry: Mapping[str, Stage]) -> dict[str, Stage]:
+    """Registry re-ordered so each stage follows its inputs; stages whose inputs are absent are dropped
+    (a stage whose upstream issue has not landed cannot run)."""
+    ordered: dict[str, Stage] = {}
+    pending = dict(registry)
+    while pending:
+        ready = [n for n, s in pending.items() if all(i == INPUT or i in ordered for i in s.inputs)]
+        if not ready:
+            break  # the rest depend on missing stages or on each other
+        for n in sorted(ready):
+            ordered[n] = pending.pop(n)
+    return ordered
+
+
+def stages_needed(registry: Mapping[str, Stage], until: str | None) -> list[str]:
+    """Names of the stages to run for ``--until``: the stage and its ancestors, in order."""
+    if until is None:
+        return list(registry)
+    if until not in registry:
+        import difflib
+        near = difflib.get_close_matches(until, list(registry), n=1)
+        hint = f"; did you mean {near[0]!r}?" if near else f"; available: {', '.join(registry)}."
+        raise ConfigError(f"--until {until!r} is not a stage{hint}")
+    need, todo = set(), [until]
+    while todo:
+        n = todo.pop()
+        if n in need or n == INPUT:
+            continue
+        need.add(n)
+        todo.extend(registry[n].inputs)
+    return [n for n in registry if n in need]
+
+
+@lru_cache(maxsize=None)
+def _shared_code_digest() -> str:
+    """Hash of the shared code every stage result depends on (geometry core, artifacts)."""
+    root = Path(__file__).parent
+    files = sorted((root / "geometry").glob("*.py")) + [root / "artifacts.py"]
+    h = hashlib.sha256()
+    for path in files:
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def stage_code_version(stage: Stage) -> str:
+    """A digest of the stage's own source and the shared geometry code: editing either reruns it."""
+    h = hashlib.sha256(_shared_code_digest().encode())
+    for path in stage.source_files:
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def stage_key(stage: Stage, config: StageConfig, input_keys: Mapping[str, str]) -> str:
+    """Cache key = SHA-256 of canonical JSON of (name, code version, config, input keys)."""
+    payload = {"stage": stage.name, "code": stage_code_version(stage),
+               "config": config.model_dump(mode="json"), "inputs": dict(sorted(input_keys.items()))}
+    return hashlib.sha256(canonical_json(payload).encode()).hexdigest()
+
+
+def geometry_key(V: np.ndarray, F: np.ndarray) -> str:
+    """Key of an input mesh: SHA-256 of its welded vertex and face arrays (not of the file's bytes)."""
+    h = hashlib.sha256(b"devfab-geometry-v1")
+    h.update(np.ascontiguousarray(V, dtype="<f8").tobytes())
+    h.update(np.ascontiguousarray(F, dtype="<i8").tobytes())
+    return h.hexdigest()
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in VERSIONED_PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+class _NullProgress:
+    def __init__(self, *args, **kwargs):
+        pass
+
+    def update(self, n=1):
+        pass
+
+    def set_postfix(self, *args, **kwargs):
+        pass
+
+    def set_description(self, *args, **kwargs):
+        pass
+
+    def close(self):
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+@dataclass(frozen=True)
+class StageContext:
+    """What a running stage may use: a private folder for extra output files and progress reporting."""
+
+    workdir: Path
+    quiet: bool = True
+    stage: str = ""
+
+    def progress(self, total: int | None = None, desc: str = "", unit: str = "it"):
+        """A progress bar (tqdm on stderr), or a silent stand-in when the run is quiet."""
+        if self.quiet:
+            return _NullProgress()
+        from tqdm import tqdm
+        return tqdm(total=total, desc=f"{self.stage}: {desc}" if desc else self.stage, unit=unit,
+                    leave=False, file=sys.stderr, dynamic_ncols=True)
+
+
+@dataclass
+class StageRecord:
+    name: str
+    status: str  # "ran" | "cached"
+    key: str
+    seconds: float          # wall time this run spent on the stage (cache lookup only, if cached)
+    compute_seconds: float  # time the stage's run() took when its cache entry was computed
+    metrics: dict
+    artifacts: list[str] = field(default_factory=list)
+    preview: str | None = None
+
+
+def _input_artifact(path: Path) -> MeshArtifact:
+    from pipeline.io import read_mesh
+
+    loaded = read_mesh(path)
+    report = {k: v for k, v in loaded.report.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    return MeshArtifact(V=loaded.V, F=loaded.F, metrics=report)
+
+
+class Runner:
+    """Runs a RunConfig's stages through the cache and writes ``out/<run>/``."""
+
+    def __init__(self, config: RunConfig, out_root: Path, registry: Mapping[str, Stage] | None = None,
+                 cache_root: Path | None = None, quiet: bool = False, log: Callable[[str], None] | None = None):
+        self.config = config
+        self.registry = dict(registry) if registry is not None else discover_stages()
+        self.out_root = Path(out_root)
+        self.cache = Cache(cache_root if cache_root is not None else self.out_root / "cache")
+        self.quiet = quiet
+        self.log = log or (lambda msg: None if quiet else print(msg, file=sys.stderr))
+        self._artifacts: dict[str, Any] = {}
+        self._keys: dict[str, str] = {}
+
+    # -- input ---------------------------------------------------------------------------------
+    def input_key(self) -> str:
+        """Geometry key of the input, memoised by the file's bytes so a cached run need not parse it."""
+        digest = sha256_file(self.config.input)
+        key = self.cache.input_key_memo(digest)
+        if key is None:
+            art = _input_artifact(self.config.input)
+            key = geometry_key(art.V, art.F)
+            self._artifacts[INPUT] = art
+            self.cache.remember_input_key(digest, key)
+        return key
+
+    def artifact(self, name: str):
+        """The artifact of an input or stage, loaded from the cache on first use."""
+        if name not in self._artifacts:
+            if name == INPUT:
+                self._artifacts[name] = _input_artifact(self.config.input)
+            else:
+                entry = self.cache.get(self._keys[name])
+                if entry is None:
+                    raise RuntimeError(f"cache entry of stage {name!r} vanished during the run")
+                self._artifacts[name] = load_artifact(entry / "artifact")
+        return self._artifacts[name]
+
+    # -- one stage -----------------------------------------------------------------------------
+    def _compute(self, stage: Stage, key: str) -> Path:
+        cfg = self.config.stages[stage.name]
+        inputs = {name: self.artifact(name) for name in stage.inputs}
+
+        def build(tmp: Path) -> dict:
+            files = tmp / "files"
+            files.mkdir()
+            ctx = StageContext(workdir=files, quiet=self.quiet, stage=stage.name)
+            t0 = time.perf_counter()
+            result = stage.run(inputs, cfg, ctx)
+            seconds = time.perf_counter() - t0
+            result.save(tmp / "artifact")
+            if stage.preview is not None:
+                stage.preview(result, tmp / "preview.png")
+            self._artifacts[stage.name] = result
+            return {"stage": stage.name, "seconds": round(seconds, 6)}
+
+        return self.cache.put(key, build)
+
+    def run(self, until: str | None = None, force: bool = False) -> dict:
+        """Run (or fetch from cache) every needed stage, then publish ``out/<name>/`` atomically."""
+        names = stages_needed(self.registry, until)
+        self._keys[INPUT] = self.input_key()
+        records: list[StageRecord] = []
+        for name in names:
+            stage = self.registry[name]
+            key = stage_key(stage, self.config.stages[name], {i: self._keys[i] for i in stage.inputs})
+            self._keys[name] = key
+            t0 = time.perf_counter()
+            entry = None if force else self.cache.get(key)
+            status = "cached"
+            if entry is None:
+                self.log(f"{name}: running")
+                if force:
+                    existing = self.cache.get(key)
+                    if existing is not None:
+                        self.cache._discard(existing)
+                entry = self._compute(stage, key)
+                status = "ran"
+            meta = json.loads((entry / "ENTRY.json").read_text())
+            art_meta = json.loads((entry / "artifact" / "artifact.json").read_text())
+            seconds = time.perf_counter() - t0
+            records.append(StageRecord(name=name, status=status, key=key, seconds=round(seconds, 6),
+                                       compute_seconds=meta["seconds"], metrics=art_meta["metrics"]))
+            self.log(f"{name}: {status} ({seconds:.2f} s)")
+        return self._publish(records)
+
+    # -- run directory -------------------------------------------------------------------------
+    def _publish(self, records: list[StageRecord]) -> dict:
+        """Copy each stage's entry into a fresh run folder and swap it in place of the old one."""
+        run_dir = self.out_root / self.config.name
+        self.out_root.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{self.config.name}.", dir=self.out_root))
+        try:
+            for rec in records:
+                entry = self.cache.entry_dir(rec.key)
+                dest = staging / rec.name
+                shutil.copytree(entry, dest, ignore=shutil.ignore_patterns("ENTRY.json"))
+                rec.artifacts = sorted(p.relative_to(staging).as_posix() for p in dest.rglob("*") if p.is_file())
+                if (dest / "preview.png").exists():
+                    rec.preview = f"{rec.name}/preview.png"
+            manifest = {
+                "run": self.config.name,
+                "config": self.config.resolved(),
+                "config_source": self.config.source,
+                "versions": package_versions(),
+                "input_key": self._keys[INPUT],
+                "stages": {r.name: {"status": r.status, "key": r.key, "seconds": r.seconds,
+                                    "compute_seconds": r.compute_seconds,
+                                    "metrics": {**r.metrics, "seconds": r.compute_seconds}, "artifacts": r.artifacts, "preview": r.preview}
+                           for r in records},
+            }
+            (staging / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=False) + "\n")
+            old = None
+            if run_dir.exists():
+                old = self.out_root / f".{self.config.name}.old.{os.getpid()}"
+                os.rename(run_dir, old)
+            os.rename(staging, run_dir)
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
+        except BaseException:
+            shutil.rmtree(staging, ignore_errors=True)
+            raise
+        manifest["run_dir"] = str(run_dir)
+        return manifest

@@ -1,0 +1,88 @@
+"""coarsen: reduce the input to a clean, well-shaped coarse mesh for the developable flow.
+
+The paper fed its flow 1–5k-face meshes of near-equilateral triangles (thesis §7.3). We decimate with
+quadric error metrics and then remesh isotropically (split / collapse / flip to valence 6 / tangential
+relaxation / projection onto the input), keeping boundary loops and topology. An optional
+pre-smoothing with the shared Hessian or Laplacian energies (issue 3) removes scanner noise first;
+the Hessian's natural boundary conditions keep holes and ragged boundaries from biasing it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from pipeline.artifacts import MeshArtifact
+from pipeline.config import StageConfig
+
+NAME = "coarsen"
+DESCRIPTION = "decimate + isotropic remesh to a clean, well-shaped coarse mesh"
+INPUTS = ("input",)
+
+
+class Presmooth(StageConfig):
+    """Optional smoothing flow on the coordinates before coarsening (thesis §6.3.4.1)."""
+
+    energy: Literal["curved_hessian", "hessian", "laplacian"] = "curved_hessian"
+    alpha: float = Field(1e-3, gt=0, description="fidelity weight α in (Q + αM)u = αMf; smaller smooths more")
+    iterations: int = Field(1, ge=1, le=100)
+
+
+class Config(StageConfig):
+    target_faces: int | None = Field(3000, gt=0, description="face count to reach (±10 %)")
+    target_edge_length: float | None = Field(None, gt=0, description="edge length instead of a face count "
+                                             "(in input units); overrides target_faces")
+    remesh_iterations: int = Field(8, ge=0, le=100, description="isotropic remeshing passes")
+    presmooth: Presmooth | None = None
+
+    @model_validator(mode="after")
+    def _one_target(self):
+        if self.target_faces is None and self.target_edge_length is None:
+            raise ValueError("set target_faces or target_edge_length")
+        return self
+
+
+def run(inputs: dict, config: Config, context) -> MeshArtifact:
+    """Coarsen ``inputs['input']`` to the configured target; metrics as in issue 2."""
+    from pipeline.geometry.distance import hausdorff_distance
+    from pipeline.geometry.mesh import Mesh
+    from pipeline.geometry.quantities import angle_statistics
+    from pipeline.geometry.remesh import coarsen_mesh
+
+    src = inputs["input"]
+    V, F = np.asarray(src.V), np.asarray(src.F)
+    with context.progress(total=2, desc="coarsen", unit="step") as bar:
+        if config.presmooth is not None:
+            from pipeline.geometry.smoothing import smooth_surface
+
+            bar.set_description(f"coarsen: presmooth ({config.presmooth.energy})")
+            V = smooth_surface(V, F, config.presmooth.energy, config.presmooth.alpha, config.presmooth.iterations)
+        bar.update()
+        bar.set_description("coarsen: decimate + remesh")
+        Vc, Fc, info = coarsen_mesh(V, F, target_faces=config.target_faces,
+                                    target_edge_length=config.target_edge_length,
+                                    iterations=config.remesh_iterations)
+        bar.update()
+    mesh_in, mesh_out = Mesh(src.V, src.F), Mesh(Vc, Fc)
+    stats = angle_statistics(Vc, Fc)
+    diag = float(np.linalg.norm(src.V.max(axis=0) - src.V.min(axis=0)))
+    metrics = {
+        "faces_in": len(src.F), "faces": len(Fc), "vertices": len(Vc),
+        "min_angle_deg": stats["min"], "mean_angle_deg": stats["mean"], "share_30_90": stats["share_30_90"],
+        "hausdorff_over_diag": hausdorff_distance(src.V, src.F, Vc, Fc) / diag,
+        "boundary_loops_in": len(mesh_in.boundary_loops), "boundary_loops": len(mesh_out.boundary_loops),
+    }
+    info_json = {k: v for k, v in info.items() if isinstance(v, (int, float, str, bool))}
+    return MeshArtifact(V=Vc, F=Fc, metrics=metrics, info=info_json)
+
+
+def preview(artifact: MeshArtifact, path: Path) -> None:
+    from pipeline.report import render_mesh
+
+    m = artifact.metrics
+    render_mesh(artifact.V, artifact.F, path,
+                title=f"coarsen: {int(m['faces'])} faces, min angle {m['min_angle_deg']:.1f}°, "
+                      f"Hausdorff {100 * m['hausdorff_over_diag']:.2f} % of diag")
