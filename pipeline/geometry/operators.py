@@ -1,0 +1,412 @@
+"""Sparse finite-element operators on triangle meshes and the smoothness energies built from them.
+
+All matrices are ``scipy.sparse.csr_matrix`` (float64).  Equation numbers refer to the thesis in
+``/work/shared/reference/smoothness-energies-thesis.txt`` (chapters 2, 5.1, 6.1-6.3).
+
+Energy convention (all three energies): the returned matrix ``Q`` (``n x n``, symmetric positive
+semidefinite) defines ``E(u) = uᵀ Q u`` **with no factor ½**, and ``uᵀ Q u`` approximates the
+integral of the squared quantity itself, e.g. ``∫ (Δu)² dx`` or ``∫ |∇du|² + κ|du|² dx``.  (The
+thesis writes the continuous energies with a ½ and then drops it in the discrete forms (5.10),
+(6.3), (6.9); we follow the discrete forms.)  So on the unit sphere the generalised Rayleigh
+quotient ``uᵀQu / uᵀMu`` of a linear function is ≈ 4 = (l(l+1))² for l = 1.
+
+Sign convention of the Laplacian: :func:`cotan_laplacian` returns the *negative* semidefinite
+matrix (libigl's ``cotmatrix`` convention), i.e. minus the positive semidefinite (5.4).  The sign
+does not matter for ``Q = Lᵀ M⁻¹ L``.
+
+Assembly is vectorised over faces: each operator is built from per-face local blocks written as
+concatenated (row, col, value) triplets and summed by a single COO → CSR conversion.
+
+Input checking: every public function raises :class:`pipeline.errors.DegenerateMeshError` for
+zero-area faces or vertices no face references (both would put ``inf``/``NaN`` into ``M⁻¹``), and
+``ValueError`` for malformed arrays.  :func:`curved_hessian_energy` additionally needs an
+edge-manifold, consistently oriented mesh.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from pipeline.errors import DegenerateMeshError
+from pipeline.geometry.mesh import boundary_vertex_mask, unique_edges
+from pipeline.geometry.quantities import angle_defect, corner_angles, vertex_areas
+
+__all__ = [
+    "cotan_laplacian",
+    "mass_matrix",
+    "laplacian_energy",
+    "hessian_energy",
+    "curved_hessian_energy",
+    "MASS_KINDS",
+]
+
+MASS_KINDS = ("voronoi", "barycentric", "full")
+
+#: a face whose doubled area is below this fraction of its longest squared edge is "zero-area"
+_DEGENERATE_RTOL = 1e-14
+
+
+# ---------------------------------------------------------------------------------------------
+# input checking and per-face geometry
+# ---------------------------------------------------------------------------------------------
+
+
+def _check_mesh(V, F, *, who: str) -> tuple[np.ndarray, np.ndarray, int]:
+    """Validate ``V, F``; return ``(V3, F, dim)`` with ``V3`` padded to 3-D coordinates.
+
+    2-D input is embedded in the plane z = 0 (every operator here is invariant under that).
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F)
+    if V.ndim != 2 or V.shape[1] not in (2, 3):
+        raise ValueError(f"{who}: V must have shape (n, 2) or (n, 3), got {V.shape}")
+    if F.ndim != 2 or F.shape[1] != 3 or F.shape[0] == 0:
+        raise ValueError(f"{who}: F must have shape (m, 3) with m > 0, got {F.shape}")
+    if not np.issubdtype(F.dtype, np.integer):
+        raise ValueError(f"{who}: F must hold integer vertex indices, got dtype {F.dtype}")
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    n = V.shape[0]
+    if F.min() < 0 or F.max() >= n:
+        raise ValueError(f"{who}: F refers to vertex {int(F.max())} but V has only {n} rows")
+    if not np.all(np.isfinite(V)):
+        raise ValueError(f"{who}: V contains NaN or infinite coordinates")
+    dim = V.shape[1]
+    if dim == 2:
+        V = np.column_stack([V, np.zeros(n)])
+    used = np.bincount(F.ravel(), minlength=n) > 0
+    if not used.all():
+        bad = np.flatnonzero(~used)
+        raise DegenerateMeshError(
+            f"{who}: {len(bad)} vertices are not referenced by any face (first: vertex {bad[0]}); "
+            "remove unreferenced vertices before building operators."
+        )
+    return V, F, dim
+
+
+def _face_geometry(V3: np.ndarray, F: np.ndarray, *, who: str):
+    """Edge vectors ``e (m,3,3)`` (``e[:, i]`` = edge opposite corner i, along the face),
+    squared lengths ``l2 (m,3)``, doubled areas ``dblA (m,)`` and corner cotangents ``cot (m,3)``.
+
+    Raises :class:`DegenerateMeshError` on zero-area faces.
+    """
+    P = V3[F]
+    e = P[:, [2, 0, 1]] - P[:, [1, 2, 0]]
+    l2 = np.einsum("fij,fij->fi", e, e)
+    dblA = np.linalg.norm(np.cross(e[:, 0], e[:, 1]), axis=1)
+    bad = dblA <= _DEGENERATE_RTOL * l2.max(axis=1)
+    if bad.any():
+        idx = np.flatnonzero(bad)
+        raise DegenerateMeshError(
+            f"{who}: {len(idx)} faces have zero area (first: face {idx[0]} = vertices "
+            f"{F[idx[0]].tolist()}); remove or repair degenerate faces before building operators."
+        )
+    # cot θ_i = (u · w) / |u × w| for the two edges u = e_{i+2}, w = -e_{i+1} leaving corner i
+    dots = -np.einsum("fij,fij->fi", e[:, [1, 2, 0]], e[:, [2, 0, 1]])
+    cot = dots / dblA[:, None]
+    return e, l2, dblA, cot
+
+
+def _csr(rows, cols, vals, shape) -> sp.csr_matrix:
+    """Sum concatenated triplets into a CSR matrix (duplicates are added)."""
+    A = sp.coo_matrix((np.ravel(vals), (np.ravel(rows), np.ravel(cols))), shape=shape).tocsr()
+    A.sum_duplicates()
+    return A
+
+
+# ---------------------------------------------------------------------------------------------
+# cotan Laplacian and mass matrices (§5.1.2)
+# ---------------------------------------------------------------------------------------------
+
+
+def _cotan_from_geometry(F, cot, n) -> sp.csr_matrix:
+    w = 0.5 * cot  # weight of the edge opposite each corner
+    j = F[:, [1, 2, 0]]
+    k = F[:, [2, 0, 1]]
+    rows = np.concatenate([j.ravel(), k.ravel(), j.ravel(), k.ravel()])
+    cols = np.concatenate([k.ravel(), j.ravel(), j.ravel(), k.ravel()])
+    vals = np.concatenate([w.ravel(), w.ravel(), -w.ravel(), -w.ravel()])
+    return _csr(rows, cols, vals, (n, n))
+
+
+def cotan_laplacian(V, F) -> sp.csr_matrix:
+    """Cotangent Laplacian ``L`` (``n x n``, symmetric, **negative** semidefinite).
+
+    ``L_ij = ½ (cot α_ij + cot β_ij)`` for each edge ij (one term on a boundary edge) and
+    ``L_ii = -Σ_{j≠i} L_ij`` — the negative of the positive semidefinite stiffness matrix
+    ``∫ ∇φ_i · ∇φ_j`` of (5.2)/(5.4).  ``-uᵀ L u`` ≈ ``∫ |∇u|²`` (no ½); rows sum to zero.
+    Works for ``V`` with 2 or 3 columns.  Equal to ``igl.cotmatrix``.
+    """
+    V3, F, _ = _check_mesh(V, F, who="cotan_laplacian")
+    _, _, _, cot = _face_geometry(V3, F, who="cotan_laplacian")
+    return _cotan_from_geometry(F, cot, len(V3))
+
+
+def _lumped_mass(V3, F, kind: str) -> np.ndarray:
+    if kind not in ("voronoi", "barycentric"):
+        raise ValueError(f"lumped mass kind must be 'voronoi' or 'barycentric', got {kind!r}")
+    return vertex_areas(V3, F, kind=kind)
+
+
+def mass_matrix(V, F, kind: str = "voronoi") -> sp.csr_matrix:
+    """Mass matrix ``M`` (``n x n``) of piecewise linear hat functions (§5.1.2).
+
+    * ``"full"``: the consistent mass matrix ``M_ij = ∫ φ_i φ_j`` of (5.5): per face ``A_f/6`` on
+      the diagonal and ``A_f/12`` off it (rows sum to the one-third areas of (5.5)).
+    * ``"barycentric"``: lumped (5.5): ``M_ii = ⅓ Σ_{f∋i} A_f``.
+    * ``"voronoi"`` (default): lumped mixed Voronoi areas (Meyer et al. 2003), see
+      :func:`pipeline.geometry.quantities.vertex_areas`; the lumping libigl uses by default.
+
+    All three integrate constants exactly: ``1ᵀ M 1`` = surface area.  Equal to
+    ``igl.massmatrix`` with the corresponding ``MASSMATRIX_TYPE_*``.
+    """
+    V3, F, _ = _check_mesh(V, F, who="mass_matrix")
+    _face_geometry(V3, F, who="mass_matrix")  # degeneracy check
+    n = len(V3)
+    if kind == "full":
+        A = 0.5 * np.linalg.norm(np.cross(V3[F[:, 1]] - V3[F[:, 0]], V3[F[:, 2]] - V3[F[:, 0]]), axis=1)
+        r = np.repeat(F, 3, axis=1).ravel()
+        c = np.tile(F, (1, 3)).ravel()
+        w = np.where(np.tile(np.eye(3, dtype=bool).ravel(), len(F)), 1.0 / 6.0, 1.0 / 12.0)
+        return _csr(r, c, w * np.repeat(A, 9), (n, n))
+    if kind not in MASS_KINDS:
+        raise ValueError(f"mass_matrix kind must be one of {MASS_KINDS}, got {kind!r}")
+    return sp.diags(_lumped_mass(V3, F, kind), format="csr")
+
+
+# ---------------------------------------------------------------------------------------------
+# Laplacian energy, mixed FEM (§5.1.3)
+# ---------------------------------------------------------------------------------------------
+
+
+def laplacian_energy(V, F, boundary: str = "neumann", *, mass: str = "voronoi") -> sp.csr_matrix:
+    """Laplacian energy ``Q`` with ``uᵀQu ≈ ∫ (Δu)² dx`` (no ½), mixed FEM (5.8)-(5.10).
+
+    * ``boundary="neumann"``: ``Q = Lᵀ M⁻¹ L`` (5.10), the multiplier (``v = M⁻¹ L u`` ≈ Δu)
+      living on *all* vertices; minimisers satisfy zero Neumann conditions ("baked in").  With
+      values additionally fixed on the boundary this is the clamped problem u = ∂u/∂n = 0 of
+      (5.12)/(5.13).
+    * ``boundary="dirichlet"``: ``Q = L_{I,:}ᵀ M_II⁻¹ L_{I,:}``, the multiplier on interior
+      vertices ``I`` only (Δu = 0 on the boundary, the condition (2.10)).  Boundary values
+      must then be fixed (e.g. with :func:`pipeline.geometry.smoothing.interpolate`);
+      unconstrained, every discrete harmonic function has zero energy.
+
+    ``L`` is :func:`cotan_laplacian`, ``M`` the lumped :func:`mass_matrix` of kind ``mass``
+    (``"voronoi"`` or ``"barycentric"``).  On a closed surface both variants coincide.  The
+    ``"neumann"`` variant equals ``gpytoolbox.biharmonic_energy(V, F)``
+    (``bc="mixedfem_zero_neumann"``) for ``mass="voronoi"``.
+    """
+    who = "laplacian_energy"
+    if boundary not in ("neumann", "dirichlet"):
+        raise ValueError(f"{who}: boundary must be 'neumann' or 'dirichlet', got {boundary!r}")
+    V3, F, _ = _check_mesh(V, F, who=who)
+    _, _, _, cot = _face_geometry(V3, F, who=who)
+    n = len(V3)
+    L = _cotan_from_geometry(F, cot, n)
+    m = _lumped_mass(V3, F, mass)
+    if boundary == "dirichlet":
+        interior = ~boundary_vertex_mask(F, n)
+        L = L[np.flatnonzero(interior)]
+        m = m[interior]
+    Q = (L.T @ sp.diags(1.0 / m) @ L).tocsr()
+    return _symmetrize(Q)
+
+
+def _symmetrize(Q: sp.csr_matrix) -> sp.csr_matrix:
+    """Remove the round-off asymmetry left by sparse products (exactly symmetric result)."""
+    return ((Q + Q.T) * 0.5).tocsr()
+
+
+# ---------------------------------------------------------------------------------------------
+# flat Hessian energy, mixed FEM (§6.1.2)
+# ---------------------------------------------------------------------------------------------
+
+
+def _hat_gradients(e: np.ndarray, dblA: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Gradients ``∇φ_i`` of the hat functions in each face, ``(m, 3 corners, 3 coords)``.
+
+    ``∇φ_i = (n̂ × e_i) / (2A)``: perpendicular to the opposite edge ``e_i``, pointing at corner
+    ``i``, of length ``1/h_i``.
+    """
+    return np.cross(normal[:, None, :], e) / dblA[:, None, None]
+
+
+def hessian_energy(V, F, *, mass: str = "voronoi") -> sp.csr_matrix:
+    """Flat Hessian energy ``Q`` with ``uᵀQu ≈ ∫ |Hess u|²_F dx`` (no ½), mixed FEM (6.1)-(6.3).
+
+    ``Q = Gᵀ A D M̂⁻¹ Dᵀ A G`` (6.3): ``G`` the per-face gradient of hat functions, ``A`` the
+    face areas, ``D`` the matrix divergence acting on a ``d x d`` matrix field with one hat
+    function per entry *on interior vertices only* (the multiplier is zero on the boundary, so the
+    Hessian's natural "as-linear-as-possible" boundary conditions are not disturbed), ``M̂`` the
+    lumped mass matrix of interior vertices repeated ``d²`` times.  Written out,
+    ``Q = Σ_{a,b} B_abᵀ M_II⁻¹ B_ab`` with ``B_ab = (G_b)_{:,I}ᵀ A G_a`` for coordinate
+    directions ``a, b``.
+
+    For planar meshes (``V`` with 2 columns, or 3 columns in a plane) this discretises the
+    Hessian energy; affine functions are in the null space.  For a curved surface it is the
+    "naive extension to R³" of §6.1.2, which is less biased by the boundary than
+    :func:`laplacian_energy` but does **not** discretise ``E_H`` there (use
+    :func:`curved_hessian_energy`).  Equal to ``igl.hessian_energy`` for ``mass="voronoi"``.
+    """
+    who = "hessian_energy"
+    V3, F, dim = _check_mesh(V, F, who=who)
+    e, _, dblA, _ = _face_geometry(V3, F, who=who)
+    n = len(V3)
+    normal = np.cross(e[:, 0], e[:, 1]) / dblA[:, None]
+    g = _hat_gradients(e, dblA, normal)[:, :, :dim]  # (m, 3, d)
+    A = 0.5 * dblA
+    interior = ~boundary_vertex_mask(F, n)
+    idx = np.full(n, -1, dtype=np.int64)
+    idx[interior] = np.arange(interior.sum())
+    nI = int(interior.sum())
+    m_int = _lumped_mass(V3, F, mass)[interior]
+    if nI == 0:
+        return sp.csr_matrix((n, n))
+    # B_ab[v, w] += A_f (∇φ_v)_b (∇φ_w)_a for v (row corner, interior), w (column corner) in f
+    # stacked as rows (a*d + b)*nI + idx[v]
+    T = A[:, None, None, None, None] * g[:, :, None, None, :] * g[:, None, :, :, None]
+    # T[f, i, j, a, b] = A_f g[f,i,b] g[f,j,a]
+    m = len(F)
+    ab = np.arange(dim * dim).reshape(dim, dim)
+    rv = idx[F]  # (m,3)
+    rows = ab[None, None, None, :, :] * nI + rv[:, :, None, None, None]
+    rows = np.broadcast_to(rows, (m, 3, 3, dim, dim))
+    cols = np.broadcast_to(F[:, None, :, None, None], (m, 3, 3, dim, dim))
+    keep = np.broadcast_to((rv >= 0)[:, :, None, None, None], (m, 3, 3, dim, dim))
+    B = _csr(rows[keep], cols[keep], T[keep], (dim * dim * nI, n))
+    W = sp.diags(np.tile(1.0 / m_int, dim * dim))
+    Q = (B.T @ (W @ B)).tocsr()
+    return _symmetrize(Q)
+
+
+# ---------------------------------------------------------------------------------------------
+# curved Hessian energy on Crouzeix-Raviart one-forms (§6.2-6.3)
+# ---------------------------------------------------------------------------------------------
+
+
+def _rot90(x: np.ndarray) -> np.ndarray:
+    """Rotate 2-D vectors (last axis) by +90° (counter-clockwise)."""
+    return np.stack([-x[..., 1], x[..., 0]], axis=-1)
+
+
+def curved_hessian_energy(V, F) -> sp.csr_matrix:
+    """Curved Hessian energy ``Q`` with ``uᵀQu ≈ ∫ |∇du|² + κ|du|² dx`` (no ½), (6.8)-(6.9).
+
+    ``Q = Dᵀ M⁻¹ (L + K) M⁻¹ D`` (6.9) on Crouzeix-Raviart one-forms, two degrees of freedom
+    (parallel ``∥`` and perpendicular ``⊥`` to the edge) per edge:
+
+    * ``L`` the vector Dirichlet (one-form Dirichlet) matrix (6.6):
+      ``∫_f ∇η_α·∇η_β = 4A_f (∇φ_a·∇φ_b)(v_α·v_β)`` for CR basis ``η_α = (1 - 2φ_a) v_α``
+      (``a`` the corner opposite the edge of ``α``, ``v_α`` its unit direction);
+    * ``M`` the diagonal CR mass matrix (6.7): ``A_e / 3`` for both DOFs of edge ``e``;
+    * ``D`` the differential (6.10): ``D_{α,j} = ∫_f η_α·dφ_j = (A_f/3) v_α·∇φ_j``;
+    * ``K`` the curvature matrix (6.12): ``∫ κ η_α·η_β`` with ``κ = Σ_v κ_v δ_v``, the angle
+      defect (6.11) distributed over the faces of ``v`` by tip angle ``θ_v^f / t_v``
+      (``t_v`` the angle sum); ``κ_v = 0`` at boundary vertices (§6.3.2).
+
+    Every face is laid out in its own 2-D frame, so ``Q`` depends on the edge lengths only
+    (intrinsic, invariant under isometries, e.g. folding a flat mesh along a line of edges).
+    The product is evaluated face by face: the rows of ``M⁻¹D`` for a face's three edges touch
+    its three vertices and the three opposite vertices across those edges, so each face adds a
+    6x6 block ``(M⁻¹D)_fᵀ (L+K)_f (M⁻¹D)_f``.
+
+    Needs an edge-manifold, consistently oriented mesh (raises :class:`DegenerateMeshError`
+    otherwise).  Equal to ``igl.curved_hessian_energy``.
+    """
+    who = "curved_hessian_energy"
+    V3, F, _ = _check_mesh(V, F, who=who)
+    e, l2, dblA, _ = _face_geometry(V3, F, who=who)
+    n, m = len(V3), len(F)
+    A = 0.5 * dblA
+
+    # --- edges, orientation signs and the face across each edge
+    E, fe = unique_edges(F)
+    ne = len(E)
+    src = F[:, [1, 2, 0]]
+    dst = F[:, [2, 0, 1]]
+    sgn = np.where(src < dst, 1.0, -1.0)  # halfedge agrees with the global orientation E[:,0]<E[:,1]
+    count = np.bincount(fe.ravel(), minlength=ne)
+    if count.max() > 2:
+        bad = int(np.flatnonzero(count > 2)[0])
+        raise DegenerateMeshError(
+            f"{who}: edge {E[bad].tolist()} is shared by more than two faces; the curved Hessian "
+            "needs an edge-manifold mesh, so remove the extra faces first."
+        )
+    # pair the (at most two) corners of each edge
+    order = np.argsort(fe.ravel(), kind="stable")
+    fe_sorted = fe.ravel()[order]
+    first = np.searchsorted(fe_sorted, np.arange(ne), side="left")
+    c0 = order[first]  # one corner (flat index f*3+i) per edge
+    other = np.full(3 * m, -1, dtype=np.int64)
+    two = np.flatnonzero(count == 2)
+    ca, cb = order[first[two]], order[first[two] + 1]
+    other[ca], other[cb] = cb, ca
+    del c0
+    interior_pairs = other.reshape(m, 3)
+    s_flat = sgn.ravel()
+    if two.size and np.any(s_flat[ca] == s_flat[cb]):
+        bad = int(two[np.flatnonzero(s_flat[ca] == s_flat[cb])[0]])
+        raise DegenerateMeshError(
+            f"{who}: the two faces at edge {E[bad].tolist()} are oriented inconsistently; orient "
+            "the mesh consistently (e.g. pipeline.geometry.mesh.orient_consistently) first."
+        )
+
+    # --- each face in its own 2-D frame: p0 = 0, p1 on the x axis, p2 in the upper half plane
+    x1 = np.sqrt(l2[:, 2])  # |p1 - p0|
+    ehat = (V3[F[:, 1]] - V3[F[:, 0]]) / x1[:, None]
+    d02 = V3[F[:, 2]] - V3[F[:, 0]]
+    p2 = np.stack([np.einsum("fj,fj->f", d02, ehat), dblA / x1], axis=1)
+    P = np.zeros((m, 3, 2))
+    P[:, 1, 0] = x1
+    P[:, 2] = p2
+    e2 = P[:, [2, 0, 1]] - P[:, [1, 2, 0]]  # (m,3,2) edge opposite corner i, along the face
+    grad = _rot90(e2) / dblA[:, None, None]  # ∇φ_i, (m,3,2)
+    vpar = sgn[:, :, None] * e2 / np.sqrt(l2)[:, :, None]
+    vbas = np.stack([vpar, _rot90(vpar)], axis=2).reshape(m, 6, 2)  # DOF (i, ∥/⊥) -> 2i + dir
+    vv = np.einsum("fak,fbk->fab", vbas, vbas)  # v_α · v_β, (m,6,6)
+    corner_of = np.repeat(np.arange(3), 2)  # corner opposite the edge of each DOF
+
+    # --- local L (6.6)
+    gg = np.einsum("fik,fjk->fij", grad, grad)
+    Lf = 4.0 * A[:, None, None] * gg[:, corner_of][:, :, corner_of] * vv
+
+    # --- local K (6.12): Σ_c w_c φ_α(p_c) φ_β(p_c) v_α·v_β, w_c = κ_c θ_c / t_c
+    theta = corner_angles(V3, F)
+    kappa = angle_defect(V3, F, angles=theta)
+    tsum = np.bincount(F.ravel(), weights=theta.ravel(), minlength=n)
+    w = kappa[F] * theta / tsum[F]  # (m,3)
+    phi = 1.0 - 2.0 * np.eye(3)[corner_of]  # φ_α at corner c: -1 at the opposite corner, (6,3)
+    Kf = np.einsum("fc,ac,bc->fab", w, phi, phi) * vv
+
+    # --- M⁻¹ D rows (6.7), (6.10): per face, DOF α, own corner c: (A_f/3) v_α·∇φ_c / M_e
+    Me = np.bincount(fe.ravel(), weights=np.repeat(A / 3.0, 3), minlength=ne)
+    Dloc = (A / 3.0)[:, None, None] * np.einsum("fak,fck->fac", vbas, grad)  # (m,6,3)
+    Dloc /= Me[fe][:, corner_of][:, :, None]
+    # the face across each edge contributes to the same rows: its corners map onto our slots
+    # (shared vertices -> our corners, its opposite corner -> slot 3 + i)
+    Dfull = np.zeros((m, 6, 6))
+    Dfull[:, :, :3] = Dloc
+    slot_vert = np.concatenate([F, F], axis=1)  # vertex of each of the 6 slots (placeholder)
+    has = interior_pairs >= 0  # (m,3)
+    fi, ii = np.nonzero(has)
+    oc = interior_pairs[fi, ii]
+    g_face, g_corner = oc // 3, oc % 3
+    slot_vert[fi, 3 + ii] = F[g_face, g_corner]
+    # neighbour's rows for this edge: DOFs 2*g_corner + dir
+    for d in (0, 1):
+        nb = Dloc[g_face, 2 * g_corner + d]  # (k,3) over neighbour corners
+        # neighbour corner g_corner -> slot 3+ii ; the other two are shared vertices
+        Dfull[fi, 2 * ii + d, 3 + ii] += nb[np.arange(len(fi)), g_corner]
+        for off in (1, 2):
+            gc = (g_corner + off) % 3
+            vert = F[g_face, gc]
+            # which of our corners is this vertex? it is one of (ii+1)%3, (ii+2)%3
+            ca1 = (ii + 1) % 3
+            ours = np.where(F[fi, ca1] == vert, ca1, (ii + 2) % 3)
+            Dfull[fi, 2 * ii + d, ours] += nb[np.arange(len(fi)), gc]
+
+    Qf = np.einsum("fai,fab,fbj->fij", Dfull, Lf + Kf, Dfull, optimize=True)
+    rows = np.broadcast_to(slot_vert[:, :, None], (m, 6, 6))
+    cols = np.broadcast_to(slot_vert[:, None, :], (m, 6, 6))
+    Q = _csr(rows, cols, Qf, (n, n))
+    return _symmetrize(Q)
