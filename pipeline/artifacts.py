@@ -96,7 +96,9 @@ class MeshArtifact:
         write_npz(folder / ARRAYS_NPZ, arrays)
         meta = {"kind": self.kind, "metrics": {k: _json_float(v) for k, v in self.metrics.items()}, "info": self.info}
         (folder / ARTIFACT_JSON).write_text(json.dumps(meta, sort_keys=True, indent=1) + "\n")
-        write_ply(folder / "mesh.ply", self.V, self.F)
+        from pipeline.io import write_mesh
+
+        write_mesh(folder / "mesh.ply", self.V, self.F)
         return [ARRAYS_NPZ, ARTIFACT_JSON, "mesh.ply"]
 
     @classmethod
@@ -118,21 +120,6 @@ class MeshArtifact:
         return (np.array_equal(self.V, other.V) and np.array_equal(self.F, other.F)
                 and same(self.vertex_fields, other.vertex_fields) and same(self.face_fields, other.face_fields)
                 and same(self.arrays, other.arrays) and metrics_equal and self.info == other.info)
-
-
-def write_ply(path: Path, V: np.ndarray, F: np.ndarray) -> None:
-    """Binary little-endian PLY (vertices float64, faces uchar count + int32 indices); deterministic."""
-    V = np.ascontiguousarray(V, dtype="<f8")
-    faces = np.zeros(len(F), dtype=[("n", "u1"), ("idx", "<i4", (3,))])
-    faces["n"] = 3
-    faces["idx"] = F
-    header = ("ply\nformat binary_little_endian 1.0\ncomment written by devfab\n"
-              f"element vertex {len(V)}\nproperty double x\nproperty double y\nproperty double z\n"
-              f"element face {len(F)}\nproperty list uchar int vertex_indices\nend_header\n")
-    with open(path, "wb") as fh:
-        fh.write(header.encode("ascii"))
-        fh.write(V.tobytes())
-        fh.write(faces.tobytes())
 
 
 ARTIFACT_TYPES: dict[str, type] = {"mesh": MeshArtifact}

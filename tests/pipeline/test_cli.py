@@ -1,0 +1,161 @@
+"""The devfab command as a user meets it: exit codes, one-line errors, nothing cached on failure."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from pipeline.cli import main
+
+MESHES = Path(__file__).resolve().parents[3] / "shared" / "meshes"
+
+def mobius_obj(segments: int = 8) -> str:
+    """A triangulated Möbius strip: a ring of quads whose last quad joins the first with a half twist."""
+    import numpy as np
+
+    t = np.arange(segments) * 2 * np.pi / segments
+    lines = []
+    for a in t:  # vertex 2i = lower edge, 2i+1 = upper edge, the strip's width vector turning by a/2
+        for s in (-0.3, 0.3):
+            r = 1 + s * np.cos(a / 2)
+            lines.append(f"v {r * np.cos(a)} {r * np.sin(a)} {s * np.sin(a / 2)}")
+    for i in range(segments):
+        a, b = 2 * i, 2 * i + 1
+        if i < segments - 1:
+            c, d = 2 * i + 2, 2 * i + 3
+        else:  # the half twist: lower joins upper
+            c, d = 1, 0
+        lines.append(f"f {a + 1} {c + 1} {b + 1}")
+        lines.append(f"f {b + 1} {c + 1} {d + 1}")
+    return "\n".join(lines) + "\n"
+
+
+BAD_MESHES = {
+    "empty.obj": "# nothing here\n",
+    "text.obj": "this is not a mesh at all\n",
+    "points.obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\n",
+    "nan.obj": "v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n",
+    "fin.obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nf 1 2 3\nf 2 1 4\nf 1 2 5\n",
+    "bowtie.obj": "v 0 0 0\nv 1 0 0\nv 1 1 0\nv -1 0 0\nv -1 -1 0\nf 1 2 3\nf 1 4 5\n",
+    "mobius.obj": mobius_obj(),
+    "binary.stl": "\x00\x01garbage",
+}
+
+
+def cli(*args, cwd=None, env=None):
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], capture_output=True, text=True,
+                          cwd=cwd, env={**os.environ, **(env or {})}, timeout=600)
+
+
+def assert_one_line_error(proc, code):
+    assert proc.returncode == code, (proc.returncode, proc.stdout, proc.stderr)
+    err = proc.stderr.strip()
+    assert "Traceback" not in proc.stderr
+    assert len(err.splitlines()) == 1, err
+    return err
+
+
+@pytest.mark.parametrize("name", sorted(BAD_MESHES))
+def test_bad_meshes_exit_3_and_cache_nothing(tmp_path, name):
+    bad = tmp_path / name
+    bad.write_text(BAD_MESHES[name])
+    out = tmp_path / "out"
+    err = assert_one_line_error(cli("run", "--input", str(bad), "--out", str(out), "--quiet"), 3)
+    assert name in err
+    assert not out.exists() or not any(out.rglob("*")), list(out.rglob("*"))
+    assert_one_line_error(cli("inspect", str(bad)), 3)
+
+
+def test_missing_and_unreadable_input(tmp_path):
+    err = assert_one_line_error(cli("run", "--input", str(tmp_path / "gone.obj"), "--out", str(tmp_path / "o")), 2)
+    assert "gone.obj" in err
+    assert_one_line_error(cli("inspect", str(tmp_path / "gone.obj")), 3)
+    folder = tmp_path / "dir.obj"
+    folder.mkdir()
+    assert_one_line_error(cli("inspect", str(folder)), 3)
+
+
+@pytest.mark.parametrize("yaml_text, overrides, needle", [
+    ("coarsen:\n  target_face: 100\n", [], "did you mean 'target_faces'"),
+    ("coarsen:\n  target_faces: many\n", [], "coarsen.target_faces"),
+    ("coarsen:\n  target_faces: -3\n", [], "coarsen.target_faces"),
+    ("input: missing.obj\n", [], "missing.obj"),
+    ("", ["coarsen.target_faces=-1"], "--set coarsen.target_faces=-1"),
+    ("", ["coarsen.nope=1"], "coarsen.nope"),
+])
+def test_bad_configs_exit_2(tmp_path, yaml_text, overrides, needle):
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml_text)
+    out = tmp_path / "out"
+    args = ["run", str(path), "--out", str(out)]
+    for o in overrides:
+        args += ["--set", o]
+    err = assert_one_line_error(cli(*args), 2)
+    assert needle in err
+    assert not out.exists()
+    assert_one_line_error(cli("validate", str(path), *sum((["--set", o] for o in overrides), [])), 2)
+
+
+def test_bad_arguments_exit_2(tmp_path):
+    assert_one_line_error(cli("run", "--until", "nonsense", "--out", str(tmp_path / "o")), 2)
+    assert_one_line_error(cli("frobnicate"), 2)
+
+
+def test_stages_and_validate():
+    proc = cli("stages")
+    assert proc.returncode == 0 and "coarsen" in proc.stdout
+    proc = cli("validate", str(Path(__file__).resolve().parents[2] / "configs" / "default.yaml"))
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_inspect_reports_topology(capsys):
+    assert main(["inspect", str(MESHES / "bunny.obj"), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["n_faces"] == 69451
+    assert report["boundary_loops"] == 5
+    assert [c["genus"] for c in report["per_component"]] == [0]
+
+
+def test_default_run_then_cached(tmp_path):
+    """`devfab run` with no config: the bundled example; a second run reports every stage cached."""
+    out = tmp_path / "out"
+    first = cli("run", "--out", str(out), "--quiet")
+    assert first.returncode == 0, first.stderr
+    manifest = json.loads((out / "default" / "manifest.json").read_text())
+    assert manifest["stages"], manifest
+    assert all(r["status"] == "ran" for r in manifest["stages"].values())
+    assert manifest["config"]["input"].endswith("spot.obj")
+    assert (out / "default" / "coarsen" / "preview.png").stat().st_size > 1000
+    second = cli("run", "--out", str(out), "--quiet")
+    assert second.returncode == 0, second.stderr
+    manifest = json.loads((out / "default" / "manifest.json").read_text())
+    assert {r["status"] for r in manifest["stages"].values()} == {"cached"}
+
+
+def test_sigint_mid_stage_leaves_nothing_servable(tmp_path):
+    out = tmp_path / "out"
+    args = [sys.executable, "-m", "pipeline.cli", "run", "--input", str(MESHES / "bunny.obj"),
+            "--out", str(out), "--set", "coarsen.target_faces=3000"]
+    proc = subprocess.Popen(args, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    line = ""
+    while time.time() < deadline:
+        line = proc.stderr.readline()
+        if "coarsen: running" in line or not line:
+            break
+    assert "coarsen: running" in line, line
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    entries = out / "cache" / "entries"
+    assert not entries.exists() or list(entries.iterdir()) == []
+    tmp = out / "cache" / "tmp"
+    assert not tmp.exists() or list(tmp.iterdir()) == []
+    assert not (out / "default").exists()

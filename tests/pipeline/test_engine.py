@@ -1,0 +1,168 @@
+"""Engine: DAG order, cache hits and invalidation, atomic run folders, determinism, manifests."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pydantic import Field
+
+from pipeline.artifacts import MeshArtifact
+from pipeline.config import StageConfig, load_run_config
+from pipeline.engine import INPUT, Runner, Stage, discover_stages, stages_needed, topological_order
+from pipeline.errors import ConfigError
+
+MESHES = Path(__file__).resolve().parents[3] / "shared" / "meshes"
+THIS = (Path(__file__),)
+CALLS: list[str] = []
+
+
+class ScaleConfig(StageConfig):
+    factor: float = Field(1.0, gt=0)
+
+
+class ShiftConfig(StageConfig):
+    dz: float = 0.0
+
+
+def run_scale(inputs, cfg, ctx):
+    CALLS.append("scale")
+    m = inputs[INPUT]
+    return MeshArtifact(V=m.V * cfg.factor, F=m.F, metrics={"faces": len(m.F)})
+
+
+def run_shift(inputs, cfg, ctx):
+    CALLS.append("shift")
+    m = inputs["scale"]
+    (ctx.workdir / "note.txt").write_text(f"dz={cfg.dz}\n")
+    return MeshArtifact(V=m.V + [0, 0, cfg.dz], F=m.F, vertex_fields={"z": m.V[:, 2]}, metrics={"dz": cfg.dz})
+
+
+def run_side(inputs, cfg, ctx):
+    CALLS.append("side")
+    m = inputs[INPUT]
+    return MeshArtifact(V=m.V, F=m.F[:, ::-1], metrics={})
+
+
+def preview_none(artifact, path):
+    path.write_bytes(b"\x89PNG fake preview for tests")
+
+
+REGISTRY = topological_order({
+    "shift": Stage("shift", "dummy downstream", ("scale",), ShiftConfig, run_shift, preview_none, THIS),
+    "scale": Stage("scale", "dummy first stage", (INPUT,), ScaleConfig, run_scale, preview_none, THIS),
+    "side": Stage("side", "dummy sibling", (INPUT,), ShiftConfig, run_side, None, THIS),
+})
+
+
+def make_config(tmp_path, overrides=(), mesh="hemisphere.obj"):
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    path = tmp_path / "run.yaml"
+    path.write_text(f"input: {MESHES / mesh}\nname: t\n")
+    models = {n: s.config_model for n, s in REGISTRY.items()}
+    return load_run_config(path, models, list(overrides))
+
+
+def run(tmp_path, overrides=(), **kw):
+    CALLS.clear()
+    cfg = make_config(tmp_path, overrides)
+    return Runner(cfg, tmp_path / "out", registry=REGISTRY, quiet=True).run(**kw)
+
+
+def statuses(manifest):
+    return {n: r["status"] for n, r in manifest["stages"].items()}
+
+
+def test_topological_order_and_until():
+    assert list(REGISTRY) == ["scale", "side", "shift"]
+    assert stages_needed(REGISTRY, "shift") == ["scale", "shift"]
+    assert stages_needed(REGISTRY, "side") == ["side"]
+    with pytest.raises(ConfigError, match="did you mean 'shift'"):
+        stages_needed(REGISTRY, "shfit")
+    # a stage whose upstream stage is absent is dropped, not run
+    partial = topological_order({"shift": REGISTRY["shift"]})
+    assert partial == {}
+
+
+def test_cache_hits_and_invalidation(tmp_path):
+    first = run(tmp_path)
+    assert statuses(first) == {"scale": "ran", "side": "ran", "shift": "ran"}
+    again = run(tmp_path)
+    assert statuses(again) == {"scale": "cached", "side": "cached", "shift": "cached"}
+    assert CALLS == []
+    downstream = run(tmp_path, ["shift.dz=1.5"])
+    assert statuses(downstream) == {"scale": "cached", "side": "cached", "shift": "ran"}
+    assert CALLS == ["shift"]
+    upstream = run(tmp_path, ["scale.factor=2", "shift.dz=1.5"])
+    assert statuses(upstream) == {"scale": "ran", "side": "cached", "shift": "ran"}
+    assert upstream["stages"]["scale"]["key"] != first["stages"]["scale"]["key"]
+    assert upstream["stages"]["side"]["key"] == first["stages"]["side"]["key"]
+
+
+def test_manifest_contents(tmp_path):
+    manifest = run(tmp_path, ["shift.dz=0.25"])
+    on_disk = json.loads((tmp_path / "out" / "t" / "manifest.json").read_text())
+    assert on_disk["config"]["shift"] == {"dz": 0.25}
+    assert on_disk["config"]["scale"] == {"factor": 1.0}
+    assert on_disk["versions"]["numpy"] == np.__version__
+    rec = on_disk["stages"]["shift"]
+    assert rec["status"] == "ran" and len(rec["key"]) == 64
+    assert rec["metrics"]["dz"] == 0.25 and rec["metrics"]["seconds"] >= 0
+    assert "shift/files/note.txt" in rec["artifacts"] and rec["preview"] == "shift/preview.png"
+    for rel in rec["artifacts"]:
+        assert (tmp_path / "out" / "t" / rel).is_file()
+    art = MeshArtifact.load(tmp_path / "out" / "t" / "shift" / "artifact")
+    assert np.allclose(art.vertex_fields["z"], art.V[:, 2] - 0.25)
+    assert manifest["run_dir"] == str(tmp_path / "out" / "t")
+
+
+def test_same_config_twice_gives_identical_bytes(tmp_path):
+    a = run(tmp_path / "a")
+    b = run(tmp_path / "b")
+    ra, rb = Path(a["run_dir"]), Path(b["run_dir"])
+    files = sorted(p.relative_to(ra) for p in ra.rglob("*") if p.is_file() and p.name != "manifest.json")
+    assert files
+    for rel in files:
+        assert (ra / rel).read_bytes() == (rb / rel).read_bytes(), rel
+
+
+def test_corrupted_entry_is_recomputed(tmp_path):
+    first = run(tmp_path)
+    entry = tmp_path / "out" / "cache" / "entries" / first["stages"]["scale"]["key"]
+    (entry / "artifact" / "arrays.npz").write_bytes(b"garbage")
+    again = run(tmp_path)
+    assert again["stages"]["scale"]["status"] == "ran"
+    assert again["stages"]["shift"]["status"] == "cached"  # same key: its own entry is intact
+
+
+def test_failing_stage_leaves_no_entry_and_keeps_old_run(tmp_path):
+    run(tmp_path)
+    old_manifest = (tmp_path / "out" / "t" / "manifest.json").read_text()
+
+    def boom(inputs, cfg, ctx):
+        (ctx.workdir / "partial.txt").write_text("half")
+        raise KeyboardInterrupt
+
+    reg = dict(REGISTRY)
+    reg["shift"] = Stage("shift", "", ("scale",), ShiftConfig, boom, None, THIS)
+    cfg = make_config(tmp_path, ["shift.dz=9"])
+    with pytest.raises(KeyboardInterrupt):
+        Runner(cfg, tmp_path / "out", registry=reg, quiet=True).run()
+    cache = tmp_path / "out" / "cache"
+    assert list((cache / "tmp").iterdir()) == []
+    assert (tmp_path / "out" / "t" / "manifest.json").read_text() == old_manifest
+    assert not [p for p in (tmp_path / "out").iterdir() if p.name.startswith(".")]
+
+
+def test_force_recomputes(tmp_path):
+    run(tmp_path)
+    forced = run(tmp_path, force=True)
+    assert set(statuses(forced).values()) == {"ran"}
+
+
+def test_real_stages_are_discovered():
+    registry = discover_stages()
+    assert "coarsen" in registry
+    assert registry["coarsen"].inputs == (INPUT,)
+    for stage in registry.values():
+        assert stage.config_model.model_config.get("extra") == "forbid"
