@@ -1,0 +1,726 @@
+"""Discrete developability energies of triangle meshes and their analytic gradients.
+
+Thesis chapter 7 (§7.2) and appendix C (``/work/shared/reference/smoothness-energies-thesis.txt``).
+Every energy is a function ::
+
+    energy(V, F, topology=None) -> (E, G)
+
+with ``E (n,)`` the per-vertex energy and ``G (n,3)`` the gradient of ``E.sum()`` with respect to
+the vertex positions.  Pass a :class:`StarTopology` from :func:`star_topology` (built once per
+connectivity) to make repeated evaluations cheap; without it the topology is rebuilt each call.
+
+Conventions (chosen so the golden values of issue 4 are reproduced, see the docstrings):
+
+* Only *active* vertices carry energy: interior (not on a boundary edge), a single manifold fan
+  and valence ≥ 4 (§7.2.5, "triple points").  Inactive vertices get ``E = 0`` but still move
+  through the stars of their active neighbours.
+* ``θ_i^f`` is the corner angle, ``N_f`` the unit face normal, ``N_i`` the unit area-weighted
+  vertex normal.  Faces around a vertex are taken in cyclic counter-clockwise order.
+* Gradients are assembled in reverse mode: each energy produces adjoints ``∂E/∂N_f``,
+  ``∂E/∂θ_i^f`` (and for the enhanced energies ``∂E/∂(A_f N_f)``), which one vectorised pass
+  turns into vertex gradients with (C.1)–(C.3).  At ties (equal partitions, equal candidate
+  directions) one active piece is taken, giving a subgradient (appendix C.2/C.3).
+
+Note on (C.3): as printed, ``∇_{v_j} θ_i = N × (v_i − v_j)/|v_i − v_j|`` lacks a factor
+``1/|v_i − v_j|`` (it is not homogeneous of degree −1); the code uses
+``∇_{x_j} θ_i = −N × (x_j − x_i)/|x_j − x_i|²`` and ``∇_{x_k} θ_i = N × (x_k − x_i)/|x_k − x_i|²``
+for a counter-clockwise face ``(i, j, k)``, verified by finite differences in the tests.
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from pipeline.geometry.mesh import (
+    as_faces,
+    boundary_vertex_mask,
+    star_corners,
+    vertex_stars,
+)
+from pipeline.geometry.quantities import (
+    corner_angles,
+    edge_vectors,
+    face_normals_unnormalized,
+)
+
+__all__ = [
+    "ValenceGroup",
+    "StarTopology",
+    "star_topology",
+    "comb",
+    "comb_max",
+    "cov",
+    "cov_max",
+    "cov_enhanced",
+    "cov_enhanced_max",
+    "ruling_directions",
+    "ENERGIES",
+    "energy",
+]
+
+# Candidate directions whose defining cross product is shorter than this are discarded
+# (coincident normals; appendix C.3 "we simply omit redundant sites").
+_DEGENERATE_CROSS = 1e-14
+# Below this |N_f × N_i| the log map uses its Taylor series (φ/sin φ → 1).
+_SMALL_SIN = 1e-3
+
+
+# ---------------------------------------------------------------------------------------------
+# topology: stars grouped by valence, with per-valence candidate tables
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class ValenceGroup:
+    """All active vertices of one valence ``d`` as dense ``(k, d)`` batches.
+
+    ``vertices (k,)``: vertex ids.  ``faces (k, d)``: their star faces in cyclic counter-clockwise
+    order.  ``corners (k, d)``: flat corner index ``3 f + c`` of the centre vertex in each face.
+    The remaining arrays depend only on ``d`` and are shared between meshes:
+
+    * ``arc (P, d) bool``: the ``P = d(d−3)/2`` contiguous bipartitions of the cyclic star into
+      two arcs of ≥ 2 faces each (row ``p`` marks the first arc, its complement is the second),
+      the partitions ``𝒫_i`` of (7.3).
+    * ``pair_a, pair_b (Q,)``: all ``Q = d(d−1)/2`` slot pairs ``a < b``; ``same_arc (P, Q) bool``
+      whether the pair lies in one arc of partition ``p``; ``n_same (P,)`` the number of
+      same-arc pairs ``n₁(n₁−1)/2 + n₂(n₂−1)/2``.
+    * ``tri (T, 3) int``, ``tri_sign (T, 2)``: candidate Voronoi vertices for (7.8): every
+      triple ``a < b < c`` with signs ``(1, s_b, s_c)`` of the sites ``±N`` (four sign patterns,
+      the antipodal copies give the same lines), plus the site pairs ``(N_a, −N_a, N_b)`` whose
+      centre is ``N_a × N_b``.
+    """
+
+    valence: int
+    vertices: np.ndarray
+    faces: np.ndarray
+    corners: np.ndarray
+    arc: np.ndarray
+    pair_a: np.ndarray
+    pair_b: np.ndarray
+    same_arc: np.ndarray
+    n_same: np.ndarray
+    tri: np.ndarray
+    tri_sign: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class StarTopology:
+    """Connectivity-only data for the energies, built once by :func:`star_topology`.
+
+    ``active (n,) bool``: vertices that carry energy (interior, one fan, valence ≥ 4).
+    ``corner_vertex (3m,)``: ``F.ravel()``.  ``corner_active (3m,) bool``: corners at active
+    vertices.  ``groups``: active vertices grouped by valence (:class:`ValenceGroup`).
+    Reuse it for every evaluation on meshes with the same ``F`` (the flow rebuilds it after
+    remeshing or subdivision).
+    """
+
+    n_vertices: int
+    n_faces: int
+    active: np.ndarray
+    corner_vertex: np.ndarray
+    corner_active: np.ndarray
+    groups: tuple[ValenceGroup, ...]
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a)
+    a.setflags(write=False)
+    return a
+
+
+@functools.lru_cache(maxsize=None)
+def _valence_tables(d: int):
+    """Partition, pair and triple tables for valence ``d`` (see :class:`ValenceGroup`)."""
+    cuts = [(i, j) for i in range(d) for j in range(i + 2, d) if j - i <= d - 2]
+    arc = np.zeros((len(cuts), d), dtype=bool)
+    for p, (i, j) in enumerate(cuts):
+        arc[p, i:j] = True
+    pa, pb = np.triu_indices(d, 1)
+    same = arc[:, pa] == arc[:, pb]
+    n1 = arc.sum(1)
+    n2 = d - n1
+    n_same = (n1 * (n1 - 1) // 2 + n2 * (n2 - 1) // 2).astype(np.float64)
+    tri, sign = [], []
+    for a, b, c in itertools.combinations(range(d), 3):
+        for sb, sc in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+            tri.append((a, b, c))
+            sign.append((sb, sc))
+    for a, b in zip(pa.tolist(), pb.tolist()):
+        tri.append((a, a, b))
+        sign.append((-1, 1))
+    tri = np.asarray(tri, dtype=np.int64).reshape(-1, 3)
+    sign = np.asarray(sign, dtype=np.float64).reshape(-1, 2)
+    return tuple(
+        _readonly(x)
+        for x in (arc, pa.astype(np.int64), pb.astype(np.int64), same, n_same, tri, sign)
+    )
+
+
+def star_topology(F, n: int | None = None) -> StarTopology:
+    """Precompute the :class:`StarTopology` of faces ``F (m,3)`` on ``n`` vertices.
+
+    Uses :func:`pipeline.geometry.mesh.vertex_stars` for the cyclic counter-clockwise order.
+    A vertex is active iff it is not on a boundary edge, its star is one closed fan (each face
+    shares an edge with the next, cyclically) and it has ≥ 4 faces.
+    """
+    F = as_faces(F)
+    if n is None:
+        n = int(F.max()) + 1 if F.size else 0
+    n = int(n)
+    m = len(F)
+    stars = vertex_stars(F, n)
+    ptr, sfaces = stars.ptr, stars.faces
+    scorner = star_corners(F, stars)
+    count = np.diff(ptr)
+    # closed single fan: the previous neighbour of slot s equals the next neighbour of slot s+1
+    prev_nbr = F[sfaces, (scorner + 2) % 3]
+    nxt_slot = np.arange(len(sfaces)) + 1
+    owner = np.repeat(np.arange(n), count)
+    nxt_slot = np.where(nxt_slot >= ptr[owner + 1], ptr[owner], nxt_slot) if len(sfaces) else nxt_slot
+    linked = prev_nbr == stars.vertices[nxt_slot] if len(sfaces) else np.zeros(0, bool)
+    closed = np.bincount(owner[~linked], minlength=n) == 0 if len(sfaces) else np.zeros(n, bool)
+    active = closed & ~boundary_vertex_mask(F, n) & (count >= 4)
+
+    groups = []
+    for d in np.unique(count[active]).tolist():
+        verts = np.flatnonzero(active & (count == d))
+        idx = ptr[verts][:, None] + np.arange(d)[None, :]
+        gfaces = sfaces[idx]
+        gcorners = 3 * gfaces + scorner[idx]
+        arc, pa, pb, same, n_same, tri, sign = _valence_tables(int(d))
+        groups.append(
+            ValenceGroup(
+                valence=int(d),
+                vertices=_readonly(verts.astype(np.int64)),
+                faces=_readonly(gfaces.astype(np.int64)),
+                corners=_readonly(gcorners.astype(np.int64)),
+                arc=arc,
+                pair_a=pa,
+                pair_b=pb,
+                same_arc=same,
+                n_same=n_same,
+                tri=tri,
+                tri_sign=sign,
+            )
+        )
+    cv = F.ravel().copy()
+    return StarTopology(
+        n_vertices=n,
+        n_faces=m,
+        active=_readonly(active),
+        corner_vertex=_readonly(cv),
+        corner_active=_readonly(active[cv]),
+        groups=tuple(groups),
+    )
+
+
+def _topology(F: np.ndarray, n: int, topology: StarTopology | None) -> StarTopology:
+    if topology is None:
+        return star_topology(F, n)
+    if topology.n_vertices != n or topology.n_faces != len(F):
+        raise ValueError(
+            f"topology was built for {topology.n_vertices} vertices / {topology.n_faces} faces "
+            f"but the mesh has {n} / {len(F)}; rebuild it with star_topology(F, n)."
+        )
+    return topology
+
+
+# ---------------------------------------------------------------------------------------------
+# face geometry and the shared reverse pass (appendix C.1)
+# ---------------------------------------------------------------------------------------------
+
+
+class _Geometry:
+    """Per-face quantities shared by the forward and reverse passes."""
+
+    __slots__ = ("V", "F", "n", "cross", "dbl", "N", "theta", "E")
+
+    def __init__(self, V, F):
+        self.V = np.asarray(V, dtype=np.float64)
+        self.F = as_faces(F)
+        self.n = len(self.V)
+        self.cross = face_normals_unnormalized(self.V, self.F)  # 2 A_f N_f
+        self.dbl = np.sqrt(np.einsum("ij,ij->i", self.cross, self.cross))  # 2 A_f
+        self.N = self.cross / self.dbl[:, None]
+        self.theta = corner_angles(self.V, self.F)  # (m,3)
+        self.E = edge_vectors(self.V, self.F)  # (m,3,3), edge opposite each corner
+
+
+def _backprop(geo: _Geometry, gN=None, gtheta=None, garea=None) -> np.ndarray:
+    """Vertex gradient ``(n,3)`` from face/corner adjoints.
+
+    ``gN (m,3)``: ∂E/∂N_f (any normal component is ignored, N_f is unit).  ``gtheta (m,3)``:
+    ∂E/∂θ per corner.  ``garea (m,3)``: ∂E/∂(A_f N_f) (area vector).  Uses
+    ``∇_{x_i} (q · A_f N_f) = ½ (x_j − x_k) × q`` (equivalent to (C.1)–(C.2)) with
+    ``q = garea + (I − N Nᵀ) gN / A_f``, and the corner-angle gradients (C.3) (see the module
+    note on its missing 1/length factor).
+    """
+    F, N, E = geo.F, geo.N, geo.E
+    m = len(F)
+    G = np.zeros((m, 3, 3))
+    q = np.zeros((m, 3))
+    if gN is not None:
+        gN = gN - np.einsum("ij,ij->i", gN, N)[:, None] * N
+        q += gN * (2.0 / geo.dbl)[:, None]
+    if garea is not None:
+        q += garea
+    if gN is not None or garea is not None:
+        # x_{c+1} − x_{c+2} = −E_c
+        G -= 0.5 * np.cross(E, q[:, None, :])
+    if gtheta is not None:
+        # corner c: a = x_{c+1} − x_c = E_{c+2},  b = x_{c+2} − x_c = −E_{c+1}
+        L2 = np.einsum("fij,fij->fi", E, E)
+        NxE = np.cross(N[:, None, :], E)  # N × E_c
+        # ∂θ_c/∂x_{c+1} = −N × a / |a|²
+        gj = -(gtheta / np.roll(L2, -2, axis=1))[:, :, None] * np.roll(NxE, -2, axis=1)
+        # ∂θ_c/∂x_{c+2} = N × b / |b|² = −N × E_{c+1} / |E_{c+1}|²
+        gk = -(gtheta / np.roll(L2, -1, axis=1))[:, :, None] * np.roll(NxE, -1, axis=1)
+        G -= gj + gk
+        G += np.roll(gj, 1, axis=1)  # slot c receives gj of corner c−1
+        G += np.roll(gk, 2, axis=1)  # slot c receives gk of corner c−2
+    idx = F.ravel()
+    Gf = G.reshape(-1, 3)
+    out = np.empty((geo.n, 3))
+    for k in range(3):
+        out[:, k] = np.bincount(idx, weights=Gf[:, k], minlength=geo.n)
+    return out
+
+
+def _corner_to_face(gc: np.ndarray, m: int) -> np.ndarray:
+    """Sum a corner-indexed ``(3m, ...)`` adjoint over the three corners of each face."""
+    return gc.reshape((m, 3) + gc.shape[1:]).sum(axis=1)
+
+
+def _scatter_slots(k: int, d: int, slots: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Accumulate ``values (k, r, 3)`` into star slots ``slots (k, r)`` → ``(k, d, 3)``."""
+    onehot = (slots[:, :, None] == np.arange(d)[None, None, :]).astype(np.float64)
+    return np.einsum("krd,krj->kdj", onehot, values)
+
+
+# ---------------------------------------------------------------------------------------------
+# combinatorial width (7.2)–(7.3), (7.7), appendix C.2
+# ---------------------------------------------------------------------------------------------
+
+
+def comb(V, F, topology: StarTopology | None = None):
+    """Combinatorial width energy ``E_comb`` (7.2)–(7.3) and its gradient (C.2).
+
+    Per active vertex: the minimum over the ``d(d−3)/2`` contiguous bipartitions ``{F₁, F₂}`` of
+    the cyclic star (each arc ≥ 2 faces) of ::
+
+        π(P) = Σ_{p} Σ_{σ₁<σ₂ ∈ F_p} ½ |N_σ₁ − N_σ₂|²  /  Σ_p n_p (n_p − 1)/2
+
+    i.e. ½|N_a − N_b|² averaged over all same-arc pairs (the reference implementation's
+    normalisation, reproducing the golden values; (7.2) itself weights each arc by ``1/n_p²``).
+    Evaluated through ``Σ_{a<b ∈ F_p} |N_a − N_b|² = n_p Σ_{a ∈ F_p} |N_a − N̄_p|²``.
+    Returns ``(E (n,), ∇ΣE (n,3))``; at tied partitions the first is used (a subgradient).
+    """
+    geo = _Geometry(V, F)
+    topo = _topology(geo.F, geo.n, topology)
+    m = len(geo.F)
+    E = np.zeros(geo.n)
+    gNc = np.zeros((3 * m, 3))
+    for g in topo.groups:
+        Ns = geo.N[g.faces]  # (k,d,3)
+        k, d = g.faces.shape
+        A1 = g.arc.astype(np.float64)  # (P,d)
+        A2 = 1.0 - A1
+        n1 = A1.sum(1)
+        n2 = d - n1
+        mean1 = np.einsum("pd,kdj->kpj", A1, Ns) / n1[None, :, None]
+        mean2 = np.einsum("pd,kdj->kpj", A2, Ns) / n2[None, :, None]
+        inarc = g.arc[None, :, :, None]
+        dev = Ns[:, None, :, :] - np.where(inarc, mean1[:, :, None, :], mean2[:, :, None, :])
+        w = np.where(g.arc, n1[:, None], n2[:, None])  # (P,d) size of the slot's arc
+        sq = np.einsum("kpdj,kpdj->kpd", dev, dev)
+        pi = 0.5 * np.einsum("kpd,pd->kp", sq, w) / g.n_same[None, :]
+        best = np.argmin(pi, axis=1)
+        r = np.arange(k)
+        E[g.vertices] = pi[r, best]
+        # ∂π/∂N_s = n_arc(s) (N_s − N̄_arc(s)) / n_same
+        gs = dev[r, best] * (w[best] / g.n_same[best][:, None])[:, :, None]
+        gNc[g.corners.ravel()] = gs.reshape(-1, 3)
+    G = _backprop(geo, gN=_corner_to_face(gNc, m))
+    return E, G
+
+
+def comb_max(V, F, topology: StarTopology | None = None):
+    """L∞ combinatorial width ``E_comb^max`` (7.7) and its subgradient (C.2).
+
+    Per active vertex: ``min_P max_{σ₁,σ₂ in one arc of P} ½ |N_σ₁ − N_σ₂|²`` over the same
+    contiguous bipartitions as :func:`comb` (the ½ is the reference implementation's convention,
+    reproducing the golden values).  The gradient is that of the maximising pair of the
+    minimising partition.
+    """
+    geo = _Geometry(V, F)
+    topo = _topology(geo.F, geo.n, topology)
+    m = len(geo.F)
+    E = np.zeros(geo.n)
+    gNc = np.zeros((3 * m, 3))
+    for g in topo.groups:
+        Ns = geo.N[g.faces]
+        k, d = g.faces.shape
+        diff = Ns[:, g.pair_a] - Ns[:, g.pair_b]  # (k,Q,3)
+        D = 0.5 * np.einsum("kqj,kqj->kq", diff, diff)
+        masked = np.where(g.same_arc[None], D[:, None, :], -1.0)  # (k,P,Q)
+        qbest = np.argmax(masked, axis=2)  # (k,P)
+        pmax = np.take_along_axis(masked, qbest[:, :, None], axis=2)[:, :, 0]
+        pbest = np.argmin(pmax, axis=1)
+        r = np.arange(k)
+        q = qbest[r, pbest]
+        E[g.vertices] = pmax[r, pbest]
+        dq = diff[r, q]  # ∂(½|Na−Nb|²)/∂Na = Na − Nb
+        slots = np.stack([g.pair_a[q], g.pair_b[q]], axis=1)
+        gs = _scatter_slots(k, d, slots, np.stack([dq, -dq], axis=1))
+        gNc[g.corners.ravel()] = gs.reshape(-1, 3)
+    G = _backprop(geo, gN=_corner_to_face(gNc, m))
+    return E, G
+
+
+# ---------------------------------------------------------------------------------------------
+# covariance (7.4)–(7.5), (7.8), appendix C.3
+# ---------------------------------------------------------------------------------------------
+
+
+def _corner_covariance(cv, w, X, n):
+    """``Σ_corners w X Xᵀ`` per vertex as ``(n,3,3)`` (bincount over the 6 unique entries)."""
+    A = np.empty((n, 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            s = np.bincount(cv, weights=w * X[:, a] * X[:, b], minlength=n)
+            A[:, a, b] = s
+            A[:, b, a] = s
+    return A
+
+
+def cov(V, F, topology: StarTopology | None = None):
+    """Covariance energy ``E_cov`` (7.4)–(7.5) and its gradient (C.4).
+
+    Per active vertex ``λ_i``, the smallest eigenvalue of ``A_i = Σ_f θ_i^f N_f N_fᵀ`` (batched
+    LAPACK ``eigh``); the value is re-evaluated as ``Σ_f θ_i^f (x·N_f)²`` from the eigenvector
+    ``x`` (non-negative, accurate near zero).  Gradient (C.4):
+    ``∇λ = Σ_f (x·N_f)² ∇θ_i^f + 2 θ_i^f (x·N_f) (∇N_f)ᵀ x``.
+    """
+    geo = _Geometry(V, F)
+    topo = _topology(geo.F, geo.n, topology)
+    m = len(geo.F)
+    E = np.zeros(geo.n)
+    ca = topo.corner_active
+    cidx = np.flatnonzero(ca)
+    cv = topo.corner_vertex[cidx]
+    fc = cidx // 3
+    th = geo.theta.ravel()[cidx]
+    Nc = geo.N[fc]
+    act = np.flatnonzero(topo.active)
+    if len(act) == 0:
+        return E, np.zeros((geo.n, 3))
+    A = _corner_covariance(cv, th, Nc, geo.n)
+    _, vec = np.linalg.eigh(A[act])
+    X = np.zeros((geo.n, 3))
+    X[act] = vec[:, :, 0]
+    xn = np.einsum("ij,ij->i", X[cv], Nc)
+    E[:] = np.bincount(cv, weights=th * xn * xn, minlength=geo.n)
+    gtheta = np.zeros(3 * m)
+    gtheta[cidx] = xn * xn
+    gNc = np.zeros((3 * m, 3))
+    gNc[cidx] = (2.0 * th * xn)[:, None] * X[cv]
+    G = _backprop(geo, gN=_corner_to_face(gNc, m), gtheta=gtheta.reshape(m, 3))
+    return E, G
+
+
+def cov_max(V, F, topology: StarTopology | None = None):
+    """L∞ covariance energy ``E_cov^max`` (7.8) and its subgradient (appendix C.3).
+
+    Per active vertex ``½ min_{|u|=1} max_f (u·N_f)²`` (the ½ is the reference implementation's
+    convention, reproducing the golden values).  The minimiser is a vertex of the spherical
+    Voronoi diagram of the sites ``±N_f``, i.e. the circumcentre
+    ``u = (N_b − N_a) × (N_c − N_a)/|·|`` of some site triple (C.3): all triples with the four
+    sign patterns are evaluated, plus ``N_a × N_b`` for hinges with two distinct normals;
+    candidates with a vanishing cross product are omitted, and a vertex without any candidate
+    (all normals parallel: flat) gets 0.  The subgradient differentiates ``½ (u·N_M)²`` for the
+    maximising face ``M`` including the dependence of ``u`` on its three defining normals.
+    """
+    geo = _Geometry(V, F)
+    topo = _topology(geo.F, geo.n, topology)
+    m = len(geo.F)
+    E = np.zeros(geo.n)
+    gNc = np.zeros((3 * m, 3))
+    for g in topo.groups:
+        Ns = geo.N[g.faces]
+        k, d = g.faces.shape
+        a, b, c = g.tri[:, 0], g.tri[:, 1], g.tri[:, 2]
+        sb, sc = g.tri_sign[:, 0], g.tri_sign[:, 1]
+        Na = Ns[:, a]
+        B = sb[None, :, None] * Ns[:, b] - Na  # (k,T,3)
+        C = sc[None, :, None] * Ns[:, c] - Na
+        cr = np.cross(B, C)
+        nc = np.sqrt(np.einsum("ktj,ktj->kt", cr, cr))
+        valid = nc > _DEGENERATE_CROSS
+        u = cr / np.where(valid, nc, 1.0)[:, :, None]
+        proj = np.einsum("ktj,kdj->ktd", u, Ns)  # (k,T,d)
+        sq = proj * proj
+        fmax = np.argmax(sq, axis=2)  # (k,T)
+        phi = np.take_along_axis(sq, fmax[:, :, None], axis=2)[:, :, 0]
+        phi = np.where(valid, phi, np.inf)
+        t = np.argmin(phi, axis=1)
+        r = np.arange(k)
+        ok = np.isfinite(phi[r, t])
+        vals = np.where(ok, 0.5 * phi[r, t], 0.0)
+        E[g.vertices] = vals
+        # subgradient of ½ h², h = u·N_M, u = normalize(B × C)
+        Mi = fmax[r, t]
+        ut = u[r, t]
+        NM = Ns[r, Mi]
+        h = np.einsum("kj,kj->k", ut, NM) * ok
+        q = (NM - np.einsum("kj,kj->k", ut, NM)[:, None] * ut) * (h / np.where(ok, nc[r, t], 1.0))[:, None]
+        Bt, Ct = B[r, t], C[r, t]
+        gB = np.cross(Ct, q)
+        gC = np.cross(q, Bt)
+        tt = g.tri[t]
+        slots = np.stack([tt[:, 0], tt[:, 1], tt[:, 2], Mi], axis=1)
+        contrib = np.stack(
+            [-gB - gC, sb[t][:, None] * gB, sc[t][:, None] * gC, h[:, None] * ut], axis=1
+        )
+        gs = _scatter_slots(k, d, slots, contrib)
+        gNc[g.corners.ravel()] = gs.reshape(-1, 3)
+    G = _backprop(geo, gN=_corner_to_face(gNc, m))
+    return E, G
+
+
+# ---------------------------------------------------------------------------------------------
+# enhanced covariance (7.6), (7.9), appendix C.4
+# ---------------------------------------------------------------------------------------------
+
+
+class _LogMap:
+    """Per active corner: ``Ñ_i^f = φ_i^f v_i^f``, the face normal log-mapped to the tangent
+    plane of the unit area-weighted vertex normal ``N_i`` (§7.2.3).
+
+    With ``c = N_f·N_i``, ``w = N_f − c N_i``, ``s = |w| = sin φ``, ``φ = atan2(s, c)``:
+    ``Ñ = (φ/s) w``.  :meth:`backprop` maps adjoints ∂E/∂Ñ (per corner) and ∂E/∂N_i (per vertex)
+    to area-vector and normal adjoints — the content of (C.5), derived directly:
+    ``∂E/∂N_f = α N_i + (φ/s) g``, ``∂E/∂N_i += α N_f − (φ/s) c g`` with
+    ``α = κ (g·w) − (φ/s)(g·N_i)``, ``κ = d(φ/s)/dc = (φ c − s)/s³``.
+    """
+
+    def __init__(self, geo: _Geometry, topo: StarTopology):
+        n, m = geo.n, len(geo.F)
+        self.m = m
+        self.cidx = np.flatnonzero(topo.corner_active)
+        self.cv_all = topo.corner_vertex
+        self.cv = topo.corner_vertex[self.cidx]
+        fc = self.cidx // 3
+        self.Nf = geo.N[fc]
+        area_vec = 0.5 * geo.cross
+        Mv = np.empty((n, 3))
+        for k in range(3):
+            Mv[:, k] = np.bincount(
+                topo.corner_vertex, weights=np.repeat(area_vec[:, k], 3), minlength=n
+            )
+        self.normMv = np.sqrt(np.einsum("ij,ij->i", Mv, Mv))
+        self.Nv = Mv / np.where(self.normMv > 0, self.normMv, 1.0)[:, None]
+        Nvc = self.Nv[self.cv]
+        self.Nvc = Nvc
+        c = np.einsum("ij,ij->i", self.Nf, Nvc)
+        w = self.Nf - c[:, None] * Nvc
+        s = np.sqrt(np.einsum("ij,ij->i", w, w))
+        phi = np.arctan2(s, c)
+        small = s < _SMALL_SIN
+        ssafe = np.where(small, 1.0, s)
+        self.ratio = np.where(small, 1.0 + phi * phi / 6.0, phi / ssafe)
+        self.kappa = np.where(
+            small, -1.0 / 3.0 - 2.0 * phi * phi / 15.0, (phi * c - s) / ssafe**3
+        )
+        self.c, self.w = c, w
+        self.Nt = self.ratio[:, None] * w  # (nc,3), Ñ per active corner
+        self.n = n
+
+    def backprop(self, gNt: np.ndarray, gNv: np.ndarray | None = None):
+        """``gNt (nc,3)`` per active corner, ``gNv (n,3)`` direct ∂E/∂N_i → ``(gN, garea)``,
+        face-indexed ``(m,3)`` normal and area-vector adjoints for :func:`_backprop`."""
+        m, n = self.m, self.n
+        alpha = self.kappa * np.einsum("ij,ij->i", gNt, self.w) - self.ratio * np.einsum(
+            "ij,ij->i", gNt, self.Nvc
+        )
+        gNf = alpha[:, None] * self.Nvc + self.ratio[:, None] * gNt
+        gNvc = alpha[:, None] * self.Nf - (self.ratio * self.c)[:, None] * gNt
+        gV = np.empty((n, 3))
+        for k in range(3):
+            gV[:, k] = np.bincount(self.cv, weights=gNvc[:, k], minlength=n)
+        if gNv is not None:
+            gV += gNv
+        # N_i = M_i/|M_i|, M_i = Σ_{f∋i} A_f N_f
+        gV -= np.einsum("ij,ij->i", gV, self.Nv)[:, None] * self.Nv
+        gV /= np.where(self.normMv > 0, self.normMv, 1.0)[:, None]
+        gN = np.zeros((3 * m, 3))
+        gN[self.cidx] = gNf
+        garea = gV[self.cv_all]
+        return _corner_to_face(gN, m), _corner_to_face(garea, m)
+
+
+def _tangent_basis(Nv: np.ndarray):
+    """Two unit vectors ``(e1, e2)`` spanning the plane orthogonal to each row of ``Nv``."""
+    a = np.where(
+        (np.abs(Nv[:, 0]) < 0.9)[:, None], np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    )
+    e1 = np.cross(Nv, a)
+    e1 /= np.maximum(np.linalg.norm(e1, axis=1), 1e-300)[:, None]
+    e2 = np.cross(Nv, e1)
+    return e1, e2
+
+
+def cov_enhanced(V, F, topology: StarTopology | None = None):
+    """Enhanced covariance energy ``E_cov~`` (7.6) and its gradient ((C.4) with (C.5)).
+
+    Per active vertex ``λ̃_i``, the smallest eigenvalue of the 2×2 matrix
+    ``Ã_i = Σ_f θ_i^f Ñ_i^f (Ñ_i^f)ᵀ`` in the tangent plane of ``N_i`` (the 3×3 version has an
+    extra zero eigenvalue along ``N_i``, which is excluded).  The eigenvector comes from the
+    closed form ``½ atan2(2b, a − c)``; the value is re-evaluated as ``Σ θ (x·Ñ)²``.
+    Gradient: (C.4) with ``Ñ_f`` for ``N_f``, then through the log map and ``N_i`` (which
+    depends on every vertex of the star).
+    """
+    geo = _Geometry(V, F)
+    topo = _topology(geo.F, geo.n, topology)
+    m, n = len(geo.F), geo.n
+    E = np.zeros(n)
+    if not topo.active.any():
+        return E, np.zeros((n, 3))
+    lm = _LogMap(geo, topo)
+    cv = lm.cv
+    th = geo.theta.ravel()[lm.cidx]
+    e1, e2 = _tangent_basis(lm.Nv)
+    p1 = np.einsum("ij,ij->i", lm.Nt, e1[cv])
+    p2 = np.einsum("ij,ij->i", lm.Nt, e2[cv])
+    a = np.bincount(cv, weights=th * p1 * p1, minlength=n)
+    b = np.bincount(cv, weights=th * p1 * p2, minlength=n)
+    c = np.bincount(cv, weights=th * p2 * p2, minlength=n)
+    ang = 0.5 * np.arctan2(2.0 * b, a - c)  # direction of the larger eigenvalue
+    x1, x2 = -np.sin(ang), np.cos(ang)
+    X = x1[:, None] * e1 + x2[:, None] * e2
+    X[~topo.active] = 0.0
+    xn = np.einsum("ij,ij->i", X[cv], lm.Nt)
+    E[:] = np.bincount(cv, weights=th * xn * xn, minlength=n)
+    gtheta = np.zeros(3 * m)
+    gtheta[lm.cidx] = xn * xn
+    gN, garea = lm.backprop((2.0 * th * xn)[:, None] * X[cv])
+    G = _backprop(geo, gN=gN, gtheta=gtheta.reshape(m, 3), garea=garea)
+    return E, G
+
+
+def cov_enhanced_max(V, F, topology: StarTopology | None = None):
+    """L∞ enhanced covariance energy ``E_cov~^max`` (7.9) and its subgradient (appendix C.4).
+
+    Per active vertex ``min_{|u|=1, u⊥N_i} max_{f,g} (u·(Ñ_f − Ñ_g))²``: the squared minimum
+    width of the log-mapped polygon (no ½ — the reference implementation's convention,
+    reproducing the golden values).  The minimum width of a convex polygon is attained
+    perpendicular to one of its edges, so ``u = N_i × (Ñ_b − Ñ_a)/|·|`` is evaluated for every
+    pair ``a < b`` (C.4); pairs with ``Ñ_a = Ñ_b`` are omitted and a vertex with no candidate
+    (all ``Ñ`` equal, e.g. flat) gets 0.  Subgradient: of ``(u·(Ñ_+ − Ñ_−))²`` for the extreme
+    faces ``±`` of the minimising pair, including the dependence of ``u`` on ``Ñ_a, Ñ_b, N_i``.
+    """
+    geo = _Geometry(V, F)
+    topo = _topology(geo.F, geo.n, topology)
+    m, n = len(geo.F), geo.n
+    E = np.zeros(n)
+    if not topo.active.any():
+        return E, np.zeros((n, 3))
+    lm = _LogMap(geo, topo)
+    # corner → position in lm arrays
+    pos = np.full(3 * m, -1, dtype=np.int64)
+    pos[lm.cidx] = np.arange(len(lm.cidx))
+    gNt = np.zeros((len(lm.cidx), 3))
+    gNv = np.zeros((n, 3))
+    for g in topo.groups:
+        k, d = g.faces.shape
+        P = pos[g.corners]  # (k,d)
+        Nt = lm.Nt[P]  # (k,d,3)
+        Nv = lm.Nv[g.vertices]  # (k,3)
+        dv = Nt[:, g.pair_b] - Nt[:, g.pair_a]  # (k,Q,3)
+        nd = np.sqrt(np.einsum("kqj,kqj->kq", dv, dv))
+        valid = nd > _DEGENERATE_CROSS
+        y = dv / np.where(valid, nd, 1.0)[:, :, None]
+        u = np.cross(Nv[:, None, :], y)
+        proj = np.einsum("kqj,kdj->kqd", u, Nt)
+        ip = np.argmax(proj, axis=2)
+        im = np.argmin(proj, axis=2)
+        width = (
+            np.take_along_axis(proj, ip[:, :, None], axis=2)[:, :, 0]
+            - np.take_along_axis(proj, im[:, :, None], axis=2)[:, :, 0]
+        )
+        val = np.where(valid, width * width, np.inf)
+        q = np.argmin(val, axis=1)
+        r = np.arange(k)
+        ok = np.isfinite(val[r, q])
+        E[g.vertices] = np.where(ok, val[r, q], 0.0)
+        wq = width[r, q] * ok
+        uq, yq, ndq = u[r, q], y[r, q], np.where(ok, nd[r, q], 1.0)
+        ipq, imq = ip[r, q], im[r, q]
+        rr = Nt[r, ipq] - Nt[r, imq]
+        qu = (2.0 * wq)[:, None] * rr  # ∂E/∂u
+        # u = N_i × y, y = dv/|dv|
+        gNv[g.vertices] += np.cross(yq, qu)
+        gy = np.cross(qu, Nv)
+        gdv = (gy - np.einsum("kj,kj->k", gy, yq)[:, None] * yq) / ndq[:, None]
+        gu = (2.0 * wq)[:, None] * uq
+        slots = np.stack([ipq, imq, g.pair_b[q], g.pair_a[q]], axis=1)
+        contrib = np.stack([gu, -gu, gdv, -gdv], axis=1)
+        gs = _scatter_slots(k, d, slots, contrib)
+        gNt[P.ravel()] = gs.reshape(-1, 3)
+    gN, garea = lm.backprop(gNt, gNv)
+    G = _backprop(geo, gN=gN, garea=garea)
+    return E, G
+
+
+# ---------------------------------------------------------------------------------------------
+# rulings and registry
+# ---------------------------------------------------------------------------------------------
+
+
+def ruling_directions(V, F, topology: StarTopology | None = None) -> np.ndarray:
+    """Per-vertex ruling direction ``(n,3)``: unit eigenvector of the smallest eigenvalue of the
+    normal covariance matrix ``A_i = Σ_f θ_i^f N_f N_fᵀ`` (7.5) (§7.3.3).
+
+    For a hinge this is the direction of its ruling line (``∝ N₁ × N₂``).  Defined up to sign
+    (a line field).  Computed at every vertex with at least one face, including boundary and
+    low-valence vertices (where it is the best-fit direction of the same matrix); rows of
+    unreferenced vertices are zero.  ``topology`` is accepted for API symmetry and unused.
+    """
+    geo = _Geometry(V, F)
+    n = geo.n
+    cv = geo.F.ravel()
+    A = _corner_covariance(cv, geo.theta.ravel(), np.repeat(geo.N, 3, axis=0), n)
+    used = np.bincount(cv, minlength=n) > 0
+    R = np.zeros((n, 3))
+    if used.any():
+        _, vec = np.linalg.eigh(A[used])
+        R[used] = vec[:, :, 0]
+    return R
+
+
+EnergyFn = Callable[..., "tuple[np.ndarray, np.ndarray]"]
+
+#: The six energies of issue 4 by name.
+ENERGIES: dict[str, EnergyFn] = {
+    "comb": comb,
+    "comb_max": comb_max,
+    "cov": cov,
+    "cov_max": cov_max,
+    "cov_enhanced": cov_enhanced,
+    "cov_enhanced_max": cov_enhanced_max,
+}
+
+
+def energy(name: str, V, F, topology: StarTopology | None = None):
+    """Evaluate the energy called ``name`` (a key of :data:`ENERGIES`): ``(E (n,), G (n,3))``."""
+    try:
+        fn = ENERGIES[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown developability energy {name!r}; choose one of {', '.join(ENERGIES)}."
+        ) from None
+    return fn(V, F, topology)
