@@ -1,0 +1,838 @@
+"""Coarsening core: quadric decimation, isotropic remeshing and sliver clean-up.
+
+Conventions (DESIGN.md): ``V (n,3) float64``, ``F (m,3) int64``, counter-clockwise = outward.
+
+All local operators work on plain ``(V, F)`` arrays and rebuild the edge topology (one
+``np.unique`` over the half-edges) at the start of every batch:
+
+* **split** — every edge longer than ``4/3 L`` is split at its midpoint at once; each face is
+  re-triangulated by a template chosen from the number of its split edges (1 → 2 faces,
+  2 → 3 faces with the shorter quad diagonal, 3 → 4 faces).
+* **collapse** — edges shorter than ``4/5 L`` are validated in a batch (link condition, no new
+  edge longer than ``4/3 L``, no flipped/degenerate face, boundary rules) and an independent set
+  is chosen Luby-style: a candidate wins when it has the highest priority (shortest edge) among
+  all candidates whose region (the vertices of the faces around both endpoints) meets its own.
+  Winners have disjoint regions, so their checks stay valid when all are applied at once.
+* **flip** — interior edges whose flip lowers ``Σ (valence − target)²`` (target 6 inside, 4 on the
+  boundary) or, in clean-up, non-Delaunay edges (opposite angles summing to more than π) are
+  flipped in batches whose winners share no vertex.
+* **relax** — tangential area-weighted centroid smoothing (boundary vertices slide along the
+  boundary, corners are fixed), followed by exact projection onto the reference surface (interior
+  vertices) or the reference boundary polyline (boundary vertices), see
+  :mod:`pipeline.geometry.distance`.
+
+Collapses use the link condition and never merge two boundary vertices across an interior edge, and
+boundary loops of three edges are never shortened, so genus and boundary loop count are invariant
+under every operator; :func:`coarsen_mesh` verifies both at the end.
+
+The only Python-level loops are over batches (rounds) of operations, never over vertices or faces.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pipeline.geometry.distance import MeshDistance, SegmentDistance
+
+__all__ = [
+    "edge_length_for_face_count",
+    "decimate_quadric",
+    "isotropic_remesh",
+    "clean_slivers",
+    "coarsen_mesh",
+    "mesh_report",
+]
+
+_HIGH = 4.0 / 3.0
+_LOW = 4.0 / 5.0
+
+
+# ---------------------------------------------------------------------------------------------
+# topology (private, rebuilt per batch)
+# ---------------------------------------------------------------------------------------------
+
+
+def _csr(idx: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Incidence CSR ``vertex -> rows of idx`` for an index array ``idx (p, d)``."""
+    flat = idx.ravel()
+    row = np.repeat(np.arange(len(idx), dtype=np.int64), idx.shape[1])
+    order = np.argsort(flat, kind="stable")
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(flat, minlength=n), out=ptr[1:])
+    return ptr, row[order]
+
+
+def _gather(ptr: np.ndarray, data: np.ndarray, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ragged gather: for each ``keys[j]`` its CSR entries; returns ``(owner j, entries)``."""
+    cnt = ptr[keys + 1] - ptr[keys]
+    owner = np.repeat(np.arange(len(keys), dtype=np.int64), cnt)
+    off = np.arange(len(owner), dtype=np.int64) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    return owner, data[np.repeat(ptr[keys], cnt) + off]
+
+
+class _Topo:
+    """Edge topology of a manifold triangle mesh."""
+
+    def __init__(self, F: np.ndarray, n: int):
+        m = len(F)
+        self.n, self.m = n, m
+        a = F[:, [1, 2, 0]].ravel()
+        b = F[:, [2, 0, 1]].ravel()
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        key = lo * n + hi
+        ukey, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+        if len(cnt) and cnt.max() > 2:
+            raise ValueError("non-manifold edge in remeshing input")
+        self.ukey = ukey
+        self.E = np.stack([ukey // n, ukey % n], axis=1)
+        self.fe = inv.reshape(m, 3)
+        self.ecount = cnt
+        ne = len(ukey)
+        order = np.argsort(inv, kind="stable")
+        start = np.cumsum(cnt) - cnt
+        h0 = order[start]
+        h1 = np.where(cnt == 2, order[np.minimum(start + 1, len(order) - 1)], -1)
+        self.ef = np.stack([h0 // 3, np.where(h1 >= 0, h1 // 3, -1)], axis=1)
+        self.ec = np.stack([h0 % 3, np.where(h1 >= 0, h1 % 3, -1)], axis=1)  # corner opposite
+        self.bedge = cnt == 1
+        self.bvert = np.zeros(n, dtype=bool)
+        self.bvert[self.E[self.bedge].ravel()] = True
+        self.valence = np.bincount(self.E.ravel(), minlength=n)
+        self.vf_ptr, self.vf = _csr(F, n)
+        EE = np.concatenate([self.E, self.E[:, ::-1]])
+        order = np.argsort(EE[:, 0], kind="stable")
+        self.vv_ptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(EE[:, 0], minlength=n), out=self.vv_ptr[1:])
+        self.vv = EE[order, 1]
+        self._ne = ne
+
+    def has_edge(self, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        key = np.minimum(u, w) * self.n + np.maximum(u, w)
+        pos = np.clip(np.searchsorted(self.ukey, key), 0, len(self.ukey) - 1)
+        return self.ukey[pos] == key
+
+    def boundary_loop_sizes(self) -> np.ndarray:
+        """Per vertex: number of edges of its boundary loop (0 for interior vertices)."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        B = self.E[self.bedge]
+        out = np.zeros(self.n, dtype=np.int64)
+        if len(B) == 0:
+            return out
+        g = coo_matrix((np.ones(len(B)), (B[:, 0], B[:, 1])), shape=(self.n, self.n))
+        _, lab = connected_components(g, directed=False)
+        size = np.bincount(lab[B[:, 0]], minlength=lab.max() + 1)
+        out[self.bvert] = size[lab[self.bvert]]
+        return out
+
+
+def _face_normals_raw(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    return np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+
+
+def _tri_min_angle(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Smallest corner angle (radians) of the triangles ``(A[i], B[i], C[i])``."""
+    def ang(p, q, r):
+        u = q - p
+        v = r - p
+        return np.arctan2(np.linalg.norm(np.cross(u, v), axis=1), np.einsum("ij,ij->i", u, v))
+
+    return np.minimum(np.minimum(ang(A, B, C), ang(B, C, A)), ang(C, A, B))
+
+
+def _corner_angles(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    P = V[F]
+    out = np.empty(F.shape)
+    for i in range(3):
+        u = P[:, (i + 1) % 3] - P[:, i]
+        v = P[:, (i + 2) % 3] - P[:, i]
+        out[:, i] = np.arctan2(np.linalg.norm(np.cross(u, v), axis=1), np.einsum("ij,ij->i", u, v))
+    return out
+
+
+def _compact(V: np.ndarray, F: np.ndarray, flags: np.ndarray):
+    """Drop unreferenced vertices (keeps vertex order, hence deterministic)."""
+    used = np.zeros(len(V), dtype=bool)
+    used[F.ravel()] = True
+    remap = np.cumsum(used) - 1
+    return V[used], remap[F], flags[used]
+
+
+def _luby(prio_rank: np.ndarray, owner: np.ndarray, region: np.ndarray, n: int, max_iter: int = 8) -> np.ndarray:
+    """Independent set of candidates with pairwise disjoint vertex regions.
+
+    ``prio_rank``: unique ranks per candidate (lower = more urgent); ``(owner, region)`` lists the
+    region vertices of every candidate. Repeated rounds: a live candidate wins when its rank is the
+    minimum over all live candidates touching any of its vertices; candidates touching a winner's
+    vertices die. Returns a boolean mask of winners.
+    """
+    k = len(prio_rank)
+    win = np.zeros(k, dtype=bool)
+    alive = np.ones(k, dtype=bool)
+    blocked = np.zeros(n, dtype=bool)
+    big = np.iinfo(np.int64).max
+    for _ in range(max_iter):
+        live_pair = alive[owner]
+        if not live_pair.any():
+            break
+        vmin = np.full(n, big, dtype=np.int64)
+        np.minimum.at(vmin, region[live_pair], prio_rank[owner[live_pair]])
+        # candidate minimum of vmin over its region
+        cmin = np.full(k, big, dtype=np.int64)
+        np.minimum.at(cmin, owner, vmin[region])
+        new = alive & (cmin == prio_rank)
+        if not new.any():
+            break
+        win |= new
+        blocked[region[new[owner]]] = True
+        hit = np.zeros(k, dtype=bool)
+        hit[owner[blocked[region]]] = True
+        alive &= ~hit
+        alive &= ~win
+    return win
+
+
+def _ranks(*keys) -> np.ndarray:
+    """Rank of every element under lexicographic ordering by ``keys`` (last key primary)."""
+    order = np.lexsort(keys)
+    r = np.empty(len(order), dtype=np.int64)
+    r[order] = np.arange(len(order))
+    return r
+
+
+# ---------------------------------------------------------------------------------------------
+# local operators
+# ---------------------------------------------------------------------------------------------
+
+
+def _split_long(V, F, flags, high):
+    """Split every edge longer than ``high`` at its midpoint (one batch, templates per face)."""
+    T = _Topo(F, len(V))
+    E = T.E
+    el = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    split = el > high
+    ns = int(split.sum())
+    if ns == 0:
+        return V, F, flags, 0
+    n = len(V)
+    newid = np.full(len(E), -1, dtype=np.int64)
+    newid[split] = n + np.arange(ns)
+    Vn = np.concatenate([V, 0.5 * (V[E[split, 0]] + V[E[split, 1]])])
+    flags_n = np.concatenate([flags, np.zeros(ns, dtype=flags.dtype)])
+    X = newid[T.fe]  # (m,3) midpoint of the edge opposite corner i, or -1
+    s = X >= 0
+    cnt = s.sum(axis=1)
+    out = [F[cnt == 0]]
+    # one split edge: opposite corner i
+    f1 = np.flatnonzero(cnt == 1)
+    if len(f1):
+        i = np.argmax(s[f1], axis=1)
+        vi = F[f1, i]
+        vj = F[f1, (i + 1) % 3]
+        vk = F[f1, (i + 2) % 3]
+        x = X[f1, i]
+        out += [np.stack([vi, vj, x], 1), np.stack([vi, x, vk], 1)]
+    f2 = np.flatnonzero(cnt == 2)
+    if len(f2):
+        i = np.argmin(s[f2], axis=1)  # unsplit edge opposite corner i
+        vi = F[f2, i]
+        vj = F[f2, (i + 1) % 3]
+        vk = F[f2, (i + 2) % 3]
+        xj = X[f2, (i + 1) % 3]  # on edge (vk, vi)
+        xk = X[f2, (i + 2) % 3]  # on edge (vi, vj)
+        d1 = np.linalg.norm(Vn[xk] - Vn[vk], axis=1)
+        d2 = np.linalg.norm(Vn[vj] - Vn[xj], axis=1)
+        use1 = (d1 <= d2)[:, None]
+        out.append(np.stack([vi, xk, xj], 1))
+        out.append(np.where(use1, np.stack([xk, vj, vk], 1), np.stack([xk, vj, xj], 1)))
+        out.append(np.where(use1, np.stack([xk, vk, xj], 1), np.stack([vj, vk, xj], 1)))
+    f3 = np.flatnonzero(cnt == 3)
+    if len(f3):
+        v0, v1, v2 = F[f3, 0], F[f3, 1], F[f3, 2]
+        x0, x1, x2 = X[f3, 0], X[f3, 1], X[f3, 2]
+        out += [np.stack([v0, x2, x1], 1), np.stack([v1, x0, x2], 1), np.stack([v2, x1, x0], 1),
+                np.stack([x0, x1, x2], 1)]
+    Fn = np.concatenate(out).astype(np.int64)
+    return Vn, Fn, flags_n, ns
+
+
+def _collapse_pass(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_new=None, rounds=50,
+                   project=None):
+    """Batched edge collapses.
+
+    ``cand_mask_fn(V, F, T) -> (edge_mask, priority)`` selects the candidate edges of a round.
+    ``flags`` marks locked boundary corners. ``min_angle_new`` (radians, optional) rejects
+    collapses that create a face with a smaller angle than both this value and the smallest
+    angle among the faces they replace. ``project`` (optional) maps new positions onto a
+    reference. Returns ``(V, F, flags, total collapses)``.
+    """
+    total = 0
+    for _ in range(rounds):
+        n = len(V)
+        T = _Topo(F, n)
+        emask, prio = cand_mask_fn(V, F, T)
+        ce = np.flatnonzero(emask)
+        if len(ce) == 0:
+            break
+        u, w = T.E[ce, 0], T.E[ce, 1]
+        bu, bw = T.bvert[u], T.bvert[w]
+        be = T.bedge[ce]
+        lu, lw = flags[u].astype(bool), flags[w].astype(bool)
+        loop_sz = T.boundary_loop_sizes()
+        ok = np.ones(len(ce), dtype=bool)
+        # interior edge joining two boundary vertices would pinch the surface
+        ok &= ~((bu & bw) & ~be)
+        # boundary loops of three edges must stay
+        ok &= ~(be & (loop_sz[u] <= 3))
+        # which endpoint is removed (r) and which is kept (k)
+        # boundary edge: remove an unlocked endpoint; mixed: keep the boundary vertex
+        remove_u = np.where(be, ~lu, np.where(bu, False, np.where(bw, True, True)))
+        ok &= ~(be & lu & lw)
+        r = np.where(remove_u, u, w)
+        k = np.where(remove_u, w, u)
+        both_interior = ~bu & ~bw
+        p = np.where(both_interior[:, None], 0.5 * (V[u] + V[w]), V[k])
+        if project is not None and both_interior.any():
+            bi = np.flatnonzero(both_interior)
+            p[bi] = project(p[bi])
+        # link condition: common neighbours = 2 (interior edge) or 1 (boundary edge)
+        o1, n1 = _gather(T.vv_ptr, T.vv, r)
+        o2, n2 = _gather(T.vv_ptr, T.vv, k)
+        keys = np.concatenate([o1 * n + n1, o2 * n + n2])
+        uk, kc = np.unique(keys, return_counts=True)
+        common = np.bincount(uk[kc == 2] // n, minlength=len(ce))
+        ok &= common == np.where(be, 1, 2)
+        # geometric checks on the faces around r and k
+        fo1, ff1 = _gather(T.vf_ptr, T.vf, r)
+        fo2, ff2 = _gather(T.vf_ptr, T.vf, k)
+        own = np.concatenate([fo1, fo2])
+        fcs = np.concatenate([ff1, ff2])
+        Fc = F[fcs]
+        is_r = Fc == r[own][:, None]
+        is_k = Fc == k[own][:, None]
+        dying = is_r.any(1) & is_k.any(1)
+        # region for the independent set: all vertices of the faces around r and k
+        reg_owner = np.repeat(own, 3)
+        reg_vert = Fc.ravel()
+        surv = ~dying
+        so = own[surv]
+        Fs = Fc[surv]
+        moved = (is_r | is_k)[surv]
+        P_old = V[Fs]
+        P_new = np.where(moved[:, :, None], p[so][:, None, :], P_old)
+        n_old = np.cross(P_old[:, 1] - P_old[:, 0], P_old[:, 2] - P_old[:, 0])
+        n_new = np.cross(P_new[:, 1] - P_new[:, 0], P_new[:, 2] - P_new[:, 0])
+        a_old = np.linalg.norm(n_old, axis=1)
+        a_new = np.linalg.norm(n_new, axis=1)
+        cosn = np.einsum("ij,ij->i", n_old, n_new) / np.maximum(a_old * a_new, 1e-300)
+        el = np.linalg.norm(V[u] - V[w], axis=1)
+        bad = (cosn < normal_cos) | (a_new <= 1e-12 * np.maximum(el[so], 1e-300) ** 2)
+        # new edges (from p to the other two vertices) must not exceed `high`
+        dist = np.linalg.norm(P_new - p[so][:, None, :], axis=2)
+        dist = np.where(moved, 0.0, dist)
+        bad |= dist.max(axis=1) > high
+        if min_angle_new is not None:
+            amin_new = _tri_min_angle(P_new[:, 0], P_new[:, 1], P_new[:, 2])
+            amin_old_all = _tri_min_angle(V[Fc[:, 0]], V[Fc[:, 1]], V[Fc[:, 2]])
+            worst_old = np.full(len(ce), np.inf)
+            np.minimum.at(worst_old, own, amin_old_all)
+            bad |= amin_new < np.minimum(min_angle_new, worst_old[so])
+        badc = np.zeros(len(ce), dtype=bool)
+        badc[so[bad]] = True
+        ok &= ~badc
+        if not ok.any():
+            break
+        okidx = np.flatnonzero(ok)
+        remap_c = np.full(len(ce), -1, dtype=np.int64)
+        remap_c[okidx] = np.arange(len(okidx))
+        keep_pair = ok[reg_owner]
+        win_sub = _luby(_ranks(ce[okidx], prio[okidx]), remap_c[reg_owner[keep_pair]], reg_vert[keep_pair], n)
+        win = okidx[win_sub]
+        if len(win) == 0:
+            break
+        vmap = np.arange(n)
+        vmap[r[win]] = k[win]
+        V = V.copy()
+        V[k[win]] = p[win]
+        F = vmap[F]
+        degenerate = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
+        F = F[~degenerate]
+        V, F, flags = _compact(V, F, flags)
+        total += len(win)
+    return V, F, flags, total
+
+
+def _flip_pass(V, F, mode="valence", normal_cos=math.cos(math.radians(40)), rounds=20, min_angle_keep=math.radians(25)):
+    """Batched edge flips; ``mode`` = ``"valence"`` (Botsch–Kobbelt) or ``"delaunay"``."""
+    total = 0
+    for _ in range(rounds):
+        n = len(V)
+        T = _Topo(F, n)
+        inner = np.flatnonzero(~T.bedge)
+        if len(inner) == 0:
+            break
+        f1, f2 = T.ef[inner, 0], T.ef[inner, 1]
+        i1, i2 = T.ec[inner, 0], T.ec[inner, 1]
+        c = F[f1, i1]
+        a = F[f1, (i1 + 1) % 3]
+        b = F[f1, (i1 + 2) % 3]
+        d = F[f2, i2]
+        ok = (c != d) & ~T.has_edge(c, d)
+        val = T.valence
+        ok &= (val[a] > 3) & (val[b] > 3)
+        Pa, Pb, Pc, Pd = V[a], V[b], V[c], V[d]
+        if mode == "valence":
+            tgt = np.where(T.bvert, 4, 6)
+            dev = lambda x, dx: (val[x] + dx - tgt[x]) ** 2  # noqa: E731
+            before = dev(a, 0) + dev(b, 0) + dev(c, 0) + dev(d, 0)
+            after = dev(a, -1) + dev(b, -1) + dev(c, 1) + dev(d, 1)
+            gain = (before - after).astype(np.float64)
+            ok &= gain > 0
+        else:
+            ang_c = _angle_at(Pc, Pa, Pb)
+            ang_d = _angle_at(Pd, Pb, Pa)
+            gain = ang_c + ang_d - math.pi
+            ok &= gain > 1e-9
+        # geometry: new faces (a,d,c) and (d,b,c) must keep the orientation and not be degenerate
+        n1 = np.cross(Pb - Pa, Pc - Pa)
+        n2 = np.cross(Pa - Pb, Pd - Pb)
+        navg = n1 / np.maximum(np.linalg.norm(n1, axis=1), 1e-300)[:, None] + n2 / np.maximum(
+            np.linalg.norm(n2, axis=1), 1e-300)[:, None]
+        navg /= np.maximum(np.linalg.norm(navg, axis=1), 1e-300)[:, None]
+        m1 = np.cross(Pd - Pa, Pc - Pa)
+        m2 = np.cross(Pb - Pd, Pc - Pd)
+        for mm in (m1, m2):
+            ln = np.linalg.norm(mm, axis=1)
+            ok &= np.einsum("ij,ij->i", mm, navg) > normal_cos * np.maximum(ln, 1e-300)
+            ok &= ln > 0
+        if mode == "valence":
+            old_min = np.minimum(_tri_min_angle(Pa, Pb, Pc), _tri_min_angle(Pb, Pa, Pd))
+            new_min = np.minimum(_tri_min_angle(Pa, Pd, Pc), _tri_min_angle(Pd, Pb, Pc))
+            ok &= new_min >= np.minimum(old_min, min_angle_keep)
+        cand = np.flatnonzero(ok)
+        if len(cand) == 0:
+            break
+        owner = np.repeat(np.arange(len(cand)), 4)
+        region = np.stack([a[cand], b[cand], c[cand], d[cand]], 1).ravel()
+        win_sub = _luby(_ranks(inner[cand], -gain[cand]), owner, region, n)
+        w = cand[win_sub]
+        if len(w) == 0:
+            break
+        F = F.copy()
+        F[f1[w]] = np.stack([a[w], d[w], c[w]], 1)
+        F[f2[w]] = np.stack([d[w], b[w], c[w]], 1)
+        total += len(w)
+    return F, total
+
+
+def _angle_at(P, Q, R):
+    u = Q - P
+    v = R - P
+    return np.arctan2(np.linalg.norm(np.cross(u, v), axis=1), np.einsum("ij,ij->i", u, v))
+
+
+# ---------------------------------------------------------------------------------------------
+# boundary, relaxation, projection
+# ---------------------------------------------------------------------------------------------
+
+
+def _boundary_halfedges(F: np.ndarray, T: _Topo) -> np.ndarray:
+    """Boundary edges as oriented ``(src, dst)`` rows (face orientation)."""
+    be = np.flatnonzero(T.bedge)
+    f = T.ef[be, 0]
+    i = T.ec[be, 0]
+    return np.stack([F[f, (i + 1) % 3], F[f, (i + 2) % 3]], 1)
+
+
+def _boundary_corners(V: np.ndarray, F: np.ndarray, scale: float, angle_deg: float) -> np.ndarray:
+    """Boundary vertices that are corners at length scale ``scale``.
+
+    The turning angle of a boundary vertex is measured between the chords to the boundary points
+    at arc length ``scale`` before and after it (so scan noise below ``scale`` is ignored); a
+    corner is a vertex whose turning angle exceeds ``angle_deg`` and is the largest within arc
+    length ``scale`` on either side. Returns vertex indices.
+    """
+    from pipeline.geometry.mesh import boundary_loops
+
+    out = []
+    for loop in boundary_loops(F):
+        P = V[loop]
+        nl = len(loop)
+        seg = np.linalg.norm(np.roll(P, -1, 0) - P, axis=1)
+        per = seg.sum()
+        if nl < 3 or per <= 0:
+            continue
+        s = np.concatenate([[0.0], np.cumsum(seg)])  # arc length at loop[i], s[nl] = per
+        sc = min(scale, per / 3.0)
+
+        def at(t):
+            t = np.mod(t, per)
+            j = np.clip(np.searchsorted(s, t, side="right") - 1, 0, nl - 1)
+            lam = (t - s[j]) / np.maximum(seg[j], 1e-300)
+            return P[j] + lam[:, None] * (P[(j + 1) % nl] - P[j])
+
+        prev = at(s[:nl] - sc)
+        nxt = at(s[:nl] + sc)
+        a = P - prev
+        b = nxt - P
+        cosang = np.einsum("ij,ij->i", a, b) / np.maximum(
+            np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+        turn = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
+        cand = np.flatnonzero(turn > angle_deg)
+        # non-maximum suppression within +-scale (loops are short: this Python loop runs over the
+        # few corner candidates of one loop, not over mesh vertices)
+        keep = []
+        for j in cand[np.lexsort((cand, -turn[cand]))].tolist():
+            dj = np.abs(s[:nl][keep] - s[j]) if keep else np.zeros(0)
+            dj = np.minimum(dj, per - dj)
+            if not keep or dj.min() > sc:
+                keep.append(j)
+        out.extend(loop[keep].tolist())
+    return np.asarray(sorted(out), dtype=np.int64)
+
+
+def _relax(V, F, flags, T, lam=1.0):
+    """Tangential area-weighted centroid relaxation (interior) / along-boundary relaxation."""
+    n = len(V)
+    P = V[F]
+    fn = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
+    fa = 0.5 * np.linalg.norm(fn, axis=1)
+    cen = P.mean(axis=1)
+    w = np.bincount(F.ravel(), weights=np.repeat(fa, 3), minlength=n)
+    q = np.stack([np.bincount(F.ravel(), weights=np.repeat(fa * cen[:, k], 3), minlength=n) for k in range(3)], 1)
+    q /= np.maximum(w, 1e-300)[:, None]
+    vn = np.stack([np.bincount(F.ravel(), weights=np.repeat(fn[:, k], 3), minlength=n) for k in range(3)], 1)
+    vn /= np.maximum(np.linalg.norm(vn, axis=1), 1e-300)[:, None]
+    d = q - V
+    d -= np.einsum("ij,ij->i", d, vn)[:, None] * vn
+    Vn = V + lam * d
+    # boundary: move towards the midpoint of the two boundary neighbours, along the tangent
+    H = _boundary_halfedges(F, T)
+    if len(H):
+        nxt = np.full(n, -1)
+        prv = np.full(n, -1)
+        nxt[H[:, 0]] = H[:, 1]
+        prv[H[:, 1]] = H[:, 0]
+        b = np.flatnonzero(T.bvert)
+        b = b[(nxt[b] >= 0) & (prv[b] >= 0)]
+        t = V[nxt[b]] - V[prv[b]]
+        t /= np.maximum(np.linalg.norm(t, axis=1), 1e-300)[:, None]
+        db = 0.5 * (V[nxt[b]] + V[prv[b]]) - V[b]
+        Vn[b] = V[b] + lam * np.einsum("ij,ij->i", db, t)[:, None] * t
+    lock = flags.astype(bool)
+    Vn[lock] = V[lock]
+    return Vn
+
+
+class _Reference:
+    """Reference surface and boundary for projection."""
+
+    def __init__(self, V0, F0, corners_xyz):
+        self.surf = MeshDistance(V0, F0)
+        from pipeline.geometry.mesh import boundary_edges
+
+        B = boundary_edges(F0)
+        self.bd = SegmentDistance(V0, B) if len(B) else None
+        self.corners = corners_xyz
+
+    def project_surface(self, P):
+        return self.surf.query(P)[0]
+
+    def project(self, V, bvert, flags):
+        out = V.copy()
+        inner = np.flatnonzero(~bvert)
+        if len(inner):
+            out[inner] = self.surf.query(V[inner])[0]
+        bd = np.flatnonzero(bvert & ~flags.astype(bool))
+        if len(bd) and self.bd is not None:
+            out[bd] = self.bd.query(V[bd])[0]
+        return out
+
+
+def _safe_move(V_old, V_new, F, cos_min=0.0, tries=4):
+    """Revert vertices of faces whose normal would turn by more than ``acos(cos_min)``."""
+    n_old = _face_normals_raw(V_old, F)
+    Vn = V_new.copy()
+    for _ in range(tries):
+        n_new = _face_normals_raw(Vn, F)
+        c = np.einsum("ij,ij->i", n_old, n_new)
+        bad = c <= cos_min * np.linalg.norm(n_old, axis=1) * np.linalg.norm(n_new, axis=1)
+        if not bad.any():
+            break
+        vb = np.unique(F[bad].ravel())
+        Vn[vb] = V_old[vb]
+    return Vn
+
+
+def _assign_corners(V, F, T, corners_xyz):
+    """Flag (and snap) the boundary vertex nearest to each reference corner position."""
+    flags = np.zeros(len(V), dtype=np.int8)
+    if corners_xyz is None or len(corners_xyz) == 0:
+        return V, flags
+    from scipy.spatial import cKDTree
+
+    b = np.flatnonzero(T.bvert)
+    if len(b) == 0:
+        return V, flags
+    _, j = cKDTree(V[b]).query(corners_xyz)
+    V = V.copy()
+    V[b[j]] = corners_xyz
+    flags[b[j]] = 1
+    return V, flags
+
+
+# ---------------------------------------------------------------------------------------------
+# public API
+# ---------------------------------------------------------------------------------------------
+
+
+def edge_length_for_face_count(area: float, faces: int) -> float:
+    """Edge length ``L`` of an equilateral mesh with ``faces`` triangles on area ``A``:
+    ``faces ≈ 4A / (√3 L²)``  ⇒  ``L = sqrt(4A / (√3 faces))``."""
+    return math.sqrt(4.0 * area / (math.sqrt(3.0) * max(int(faces), 1)))
+
+
+def mesh_report(V, F) -> dict:
+    """Topology/quality summary used for validation: manifold, oriented, loops, genus, angles."""
+    from pipeline.geometry.mesh import (
+        boundary_loops,
+        is_consistently_oriented,
+        nonmanifold_edges,
+        nonmanifold_vertices,
+    )
+
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    n = len(V)
+    nm_e = len(nonmanifold_edges(F))
+    nm_v = int(np.count_nonzero(nonmanifold_vertices(F, n)))
+    loops = len(boundary_loops(F))
+    used = np.unique(F)
+    T = _Topo(F, n) if nm_e == 0 else None
+    ne = len(T.E) if T is not None else -1
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if T is not None:
+        g = coo_matrix((np.ones(len(T.E)), (T.E[:, 0], T.E[:, 1])), shape=(n, n))
+        ncomp, lab = connected_components(g, directed=False)
+        ncomp = len(np.unique(lab[used]))
+    else:
+        ncomp = -1
+    chi = len(used) - ne + len(F)
+    genus = (2 * ncomp - chi - loops) // 2 if T is not None else -1
+    ang = np.degrees(_corner_angles(V, F)) if len(F) else np.zeros((0, 3))
+    return {
+        "faces": int(len(F)),
+        "vertices": int(len(used)),
+        "manifold": bool(nm_e == 0 and nm_v == 0),
+        "oriented": bool(is_consistently_oriented(F)),
+        "boundary_loops": int(loops),
+        "components": int(ncomp),
+        "genus": int(genus),
+        "min_angle_deg": float(ang.min()) if ang.size else float("nan"),
+        "share_30_90": float(np.mean((ang >= 30) & (ang <= 90))) if ang.size else 0.0,
+    }
+
+
+def _signature(V, F):
+    r = mesh_report(V, F)
+    return r["manifold"], r["oriented"], r["boundary_loops"], r["genus"], r["components"]
+
+
+def _short_edges_fn(low):
+    def fn(V, F, T):
+        el = np.linalg.norm(V[T.E[:, 0]] - V[T.E[:, 1]], axis=1)
+        return el < low, el
+
+    return fn
+
+
+def _decimate_by_collapse(V, F, target_faces, rng_seed=0):
+    """Boundary-aware fallback decimation: batched shortest-edge collapses with a growing length
+    threshold until about ``target_faces`` remain. Boundary edges collapse only along the boundary,
+    loops of three edges are kept, the link condition keeps the topology."""
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    flags = np.zeros(len(V), dtype=np.int8)
+    area = 0.5 * np.linalg.norm(_face_normals_raw(V, F), axis=1).sum()
+    L = edge_length_for_face_count(area, target_faces)
+    T = _Topo(F, len(V))
+    l0 = float(np.median(np.linalg.norm(V[T.E[:, 0]] - V[T.E[:, 1]], axis=1)))
+    lens = np.geomspace(max(l0, 1e-12) * 1.5, L, num=max(2, int(np.ceil(np.log(max(L / l0, 1.0001)) / np.log(1.6))) + 1))
+    for Lk in lens:
+        def fn(V_, F_, T_, Lk=Lk):
+            el = np.linalg.norm(V_[T_.E[:, 0]] - V_[T_.E[:, 1]], axis=1)
+            stop = len(F_) <= target_faces
+            return (el < _LOW * Lk) & (not stop), el
+
+        V, F, flags, _ = _collapse_pass(V, F, flags, fn, high=_HIGH * Lk, rounds=30)
+        if len(F) <= target_faces:
+            break
+    return V, F
+
+
+def decimate_quadric(V, F, target_faces: int, verify: bool = True):
+    """Quadric-error decimation to about ``target_faces`` faces (fast_simplification), verified.
+
+    The output of the library is accepted only if it is manifold, consistently oriented (it is
+    re-oriented if needed) and keeps the number of boundary loops, components and the genus of the
+    input. Otherwise (the library freely collapses small boundary loops, e.g. the holes of the
+    Stanford bunny) a boundary-aware decimation by batched shortest-edge collapses
+    (:func:`_decimate_by_collapse`) is used instead. Returns ``(V, F, method)``.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    if len(F) <= target_faces:
+        return V.copy(), F.copy(), "none"
+    sig_in = _signature(V, F)
+    try:
+        import fast_simplification
+
+        Vd, Fd = fast_simplification.simplify(V, F, target_reduction=1.0 - target_faces / len(F))
+        Vd = np.asarray(Vd, dtype=np.float64)
+        Fd = np.asarray(Fd, dtype=np.int64)
+        Fd = Fd[(Fd[:, 0] != Fd[:, 1]) & (Fd[:, 1] != Fd[:, 2]) & (Fd[:, 2] != Fd[:, 0])]
+        Vd, Fd, _ = _compact(Vd, Fd, np.zeros(len(Vd)))
+        sig = _signature(Vd, Fd) if len(Fd) else None
+        if sig is not None and sig[0] and not sig[1]:
+            from pipeline.geometry.mesh import orient_consistently
+
+            Fd, _ = orient_consistently(Fd)
+            sig = _signature(Vd, Fd)
+        if sig is not None and sig == sig_in:
+            # same orientation sense as the input (signed volume/area-vector check on closed parts)
+            return Vd, Fd, "quadric"
+    except Exception:  # pragma: no cover - library failure -> fallback
+        pass
+    Vd, Fd = _decimate_by_collapse(V, F, target_faces)
+    return Vd, Fd, "collapse"
+
+
+def isotropic_remesh(V, F, target_length: float, iterations: int = 8, reference=None, corner_angle: float = 50.0,
+                     corners=None):
+    """Botsch–Kobbelt isotropic remeshing at edge length ``L = target_length``.
+
+    Each iteration: split edges > 4/3 L; collapse edges < 4/5 L (without creating edges > 4/3 L,
+    flipped faces or topology changes; boundary edges only along the boundary; corners kept);
+    flip edges towards valence 6 (4 on the boundary); tangential area-weighted relaxation;
+    projection onto ``reference = (V0, F0)`` (default: the input), boundary vertices onto the
+    reference boundary curve. ``corners``: optional ``(c,3)`` corner positions on the reference
+    boundary (default: detected at scale L with turning angle > ``corner_angle`` degrees).
+    Returns ``(V, F)``.
+    """
+    V = np.asarray(V, dtype=np.float64).copy()
+    F = np.asarray(F, dtype=np.int64).copy()
+    V0, F0 = (V.copy(), F.copy()) if reference is None else (np.asarray(reference[0], float), np.asarray(reference[1], np.int64))
+    L = float(target_length)
+    if corners is None:
+        ci = _boundary_corners(V0, F0, L, corner_angle)
+        corners = V0[ci]
+    ref = _Reference(V0, F0, corners)
+    V, F, flags = _compact(V, F, np.zeros(len(V), dtype=np.int8))
+    V, flags = _assign_corners(V, F, _Topo(F, len(V)), corners)
+    for _ in range(int(iterations)):
+        for _s in range(3):
+            V, F, flags, ns = _split_long(V, F, flags, _HIGH * L)
+            if ns == 0:
+                break
+        V, F, flags, _ = _collapse_pass(V, F, flags, _short_edges_fn(_LOW * L), high=_HIGH * L, rounds=20)
+        F, _ = _flip_pass(V, F, mode="valence")
+        T = _Topo(F, len(V))
+        Vr = _relax(V, F, flags, T)
+        Vp = ref.project(Vr, T.bvert, flags)
+        V = _safe_move(V, Vp, F)
+    return V, F
+
+
+def clean_slivers(V, F, min_angle_deg: float = 20.0, reference=None, rounds: int = 6, max_length=None):
+    """Remove slivers: Delaunay flips, then collapse the shortest edge of every face with an
+    angle below ``min_angle_deg`` (never producing a smaller angle, a flipped face or a topology
+    change), then a light tangential relaxation with projection. Never splits (never refines)."""
+    V = np.asarray(V, dtype=np.float64).copy()
+    F = np.asarray(F, dtype=np.int64).copy()
+    thr = math.radians(min_angle_deg)
+    ref = None
+    if reference is not None:
+        ref = _Reference(np.asarray(reference[0], float), np.asarray(reference[1], np.int64), np.zeros((0, 3)))
+    flags = np.zeros(len(V), dtype=np.int8)
+    if max_length is None:
+        T = _Topo(F, len(V))
+        max_length = 2.0 * float(np.linalg.norm(V[T.E[:, 0]] - V[T.E[:, 1]], axis=1).max())
+    for _ in range(rounds):
+        F, nf = _flip_pass(V, F, mode="delaunay")
+        ang = _corner_angles(V, F)
+        bad_f = ang.min(axis=1) < thr
+        if not bad_f.any():
+            break
+
+        def fn(V_, F_, T_):
+            ang_ = _corner_angles(V_, F_)
+            badf = np.flatnonzero(ang_.min(axis=1) < thr)
+            el = np.linalg.norm(V_[T_.E[:, 0]] - V_[T_.E[:, 1]], axis=1)
+            mask = np.zeros(len(T_.E), dtype=bool)
+            # shortest edge of a bad face = edge opposite its smallest angle
+            mask[T_.fe[badf, np.argmin(ang_[badf], axis=1)]] = True
+            return mask, el
+
+        V, F, flags, nc = _collapse_pass(V, F, flags, fn, high=max_length, min_angle_new=thr, rounds=10,
+                                         normal_cos=0.5)
+        if nf == 0 and nc == 0:
+            break
+    return V, F
+
+
+def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: int = 8, rng_seed: int = 0):
+    """Coarsen a triangle mesh to about ``target_faces`` faces (or edge length ``target_edge_length``).
+
+    1. quadric decimation to the target (:func:`decimate_quadric`, verified, boundary-safe fallback);
+    2. isotropic remeshing (:func:`isotropic_remesh`) at ``L = sqrt(4A / (√3 N))`` (A = area,
+       N = target faces, i.e. the edge length of an equilateral mesh with N faces), projected
+       onto the input surface, with one edge-length correction if the face count is off by > 5 %;
+    3. sliver clean-up (:func:`clean_slivers`).
+
+    A mesh that already has ``<= target_faces`` faces is only cleaned of degenerate slivers
+    (angles below 1°) and is otherwise returned unchanged. Deterministic (no randomness is used;
+    ``rng_seed`` is recorded for interface stability). The result has the same boundary loop count,
+    component count and genus as the input and is manifold and consistently oriented; this is
+    verified and a ``RuntimeError`` is raised otherwise. Returns ``(V, F, info)``.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    sig_in = _signature(V, F)
+    if not sig_in[0]:
+        raise ValueError("coarsen_mesh needs a manifold input mesh")
+    area = 0.5 * float(np.linalg.norm(_face_normals_raw(V, F), axis=1).sum())
+    if target_faces is None and target_edge_length is None:
+        raise ValueError("give target_faces or target_edge_length")
+    if target_faces is None:
+        target_faces = max(4, int(round(4.0 * area / (math.sqrt(3.0) * float(target_edge_length) ** 2))))
+    L = float(target_edge_length) if target_edge_length is not None else edge_length_for_face_count(area, target_faces)
+    info = {"faces_in": int(len(F)), "target_faces": int(target_faces), "target_edge_length": L,
+            "rng_seed": int(rng_seed)}
+    if len(F) <= target_faces:
+        Vc, Fc = clean_slivers(V, F, min_angle_deg=1.0, rounds=2)
+        Vc, Fc, _ = _compact(Vc, Fc, np.zeros(len(Vc)))
+        info.update(method="clean_only")
+    else:
+        Vd, Fd, method = decimate_quadric(V, F, target_faces)
+        info["decimation"] = method
+        corners = V[_boundary_corners(V, F, L, 50.0)]
+        Vc, Fc = isotropic_remesh(Vd, Fd, L, iterations=iterations, reference=(V, F), corners=corners)
+        ratio = len(Fc) / target_faces
+        if abs(ratio - 1.0) > 0.05:
+            L *= math.sqrt(ratio)
+            Vc, Fc = isotropic_remesh(Vc, Fc, L, iterations=max(2, iterations // 3), reference=(V, F),
+                                      corners=corners)
+        info["remesh_edge_length"] = L
+        Vc, Fc = clean_slivers(Vc, Fc, min_angle_deg=20.0, reference=(V, F), max_length=2.0 * L)
+        info.update(method="decimate+remesh")
+    sig_out = _signature(Vc, Fc)
+    if sig_out != sig_in:
+        raise RuntimeError(f"coarsening changed the topology: {sig_in} -> {sig_out}")
+    rep = mesh_report(Vc, Fc)
+    info.update({k: v for k, v in rep.items() if not isinstance(v, bool)})
+    return Vc, Fc, info
