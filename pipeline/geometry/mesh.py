@@ -179,8 +179,10 @@ def boundary_loops(F) -> list[np.ndarray]:
     Each loop follows the boundary half-edges in the orientation of their faces (surface on the
     left, seen from outside) and starts at its smallest vertex index; the closing edge back to
     the first vertex is implied.  Walks a successor array (a Python loop over loops, each walk
-    a loop over its vertices).  At a bowtie vertex with several outgoing boundary edges one
-    successor is chosen arbitrarily (such meshes are rejected by :mod:`pipeline.io`).
+    a loop over its vertices).  Where the directed successor is missing (inconsistently
+    oriented or non-orientable input, e.g. a Möbius strip) the walk continues along the
+    undirected boundary edge instead, so a loop is never split.  At a bowtie vertex with several
+    boundary edges one continuation is chosen (such meshes are rejected by :mod:`pipeline.io`).
     """
     F = as_faces(F)
     B = boundary_edges(F)
@@ -189,20 +191,35 @@ def boundary_loops(F) -> list[np.ndarray]:
     n = int(B.max()) + 1
     succ = np.full(n, -1, dtype=np.int64)
     succ[B[:, 0]] = B[:, 1]
-    verts = np.unique(B[:, 0])
-    visited = np.zeros(n, dtype=bool)
+    # up to two undirected boundary neighbours per vertex
+    U = np.concatenate([B, B[:, ::-1]])
+    U = U[np.lexsort((U[:, 1], U[:, 0]))]
+    start_of = np.searchsorted(U[:, 0], np.arange(n))
+    end_of = np.searchsorted(U[:, 0], np.arange(n), side="right")
+    nb_a = np.where(end_of > start_of, U[np.minimum(start_of, len(U) - 1), 1], -1)
+    nb_b = np.where(end_of - start_of > 1, U[np.minimum(start_of + 1, len(U) - 1), 1], -1)
     loops: list[np.ndarray] = []
-    succ_l = succ.tolist()
-    for start in verts.tolist():
-        if visited[start]:
+    succ_l, na, nb_ = succ.tolist(), nb_a.tolist(), nb_b.tolist()
+    vis = [False] * n
+    for start in np.unique(B).tolist():
+        if vis[start]:
             continue
         loop = [start]
-        visited[start] = True
-        v = succ_l[start]
-        while v != start and v >= 0 and not visited[v]:
-            loop.append(v)
-            visited[v] = True
-            v = succ_l[v]
+        vis[start] = True
+        prev, v = -1, start
+        while True:
+            cand = succ_l[v]
+            if cand < 0 or (vis[cand] and cand != start) or cand == prev:
+                cand = -1
+                for w in (na[v], nb_[v]):
+                    if w >= 0 and w != prev and (not vis[w] or (w == start and len(loop) > 2)):
+                        cand = w
+                        break
+            if cand < 0 or cand == start:
+                break
+            loop.append(cand)
+            vis[cand] = True
+            prev, v = v, cand
         loops.append(np.asarray(loop, dtype=np.int64))
     loops.sort(key=lambda a: (-len(a), int(a[0])))
     return loops
