@@ -69,6 +69,11 @@ def _fail(path, problem: str, fix: str) -> MeshInputError:
     return MeshInputError(f"Input mesh '{path}' {problem}; {fix}.")
 
 
+def _n(count: int, noun: str, plural: str | None = None) -> str:
+    """``"1 vertex"`` / ``"3 vertices"``."""
+    return f"{count} {noun if count == 1 else (plural or noun + 's')}"
+
+
 def _triangulate(polys: list[list[int]]) -> tuple[np.ndarray, int]:
     """Fan-triangulate polygons; returns ``(F, number of polygons with more than 3 sides)``."""
     tris: list[tuple[int, int, int]] = []
@@ -152,7 +157,7 @@ def _read_trimesh(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
             if others and isinstance(others[0], trimesh.PointCloud):
                 n = sum(len(g.vertices) for g in others)
                 raise _fail(path, f"is a point cloud ({n} points, no faces)",
-                            "reconstruct a surface (e.g. Poisson) and export it as a triangle mesh")
+                            "reconstruct a surface (for example by Poisson reconstruction) and export it as a triangle mesh")
             raise _fail(path, "contains no triangle faces",
                         "export the surface as a triangle mesh")
         Vs, Fs, off = [], [], 0
@@ -163,7 +168,7 @@ def _read_trimesh(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
         return np.concatenate(Vs), np.concatenate(Fs), {}
     if isinstance(loaded, trimesh.PointCloud):
         raise _fail(path, f"is a point cloud ({len(loaded.vertices)} points, no faces)",
-                    "reconstruct a surface (e.g. Poisson) and export it as a triangle mesh")
+                    "reconstruct a surface (for example by Poisson reconstruction) and export it as a triangle mesh")
     if not isinstance(loaded, trimesh.Trimesh):
         raise _fail(path, f"holds a {type(loaded).__name__}, not a triangle mesh",
                     "export the surface as a triangle mesh")
@@ -209,15 +214,15 @@ def clean_mesh(V, F, path="<arrays>") -> tuple[np.ndarray, np.ndarray, dict]:
             raise _fail(path, "contains no vertices and no faces, so it is not a mesh",
                         "pass a triangle mesh file (OBJ, PLY, STL or OFF)")
         raise _fail(path, f"has {len(V)} vertices but no faces (a point cloud, not a surface)",
-                    "reconstruct a surface (e.g. Poisson) and export it as a triangle mesh")
+                    "reconstruct a surface (for example by Poisson reconstruction) and export it as a triangle mesh")
     if F.min() < 0 or F.max() >= len(V):
         bad = int(np.sum((F < 0) | (F >= len(V))))
-        raise _fail(path, f"has {bad} face indices that refer to missing vertices "
+        raise _fail(path, f"has {_n(bad, 'face index', 'face indices')} pointing to missing vertices "
                     f"(valid range 1..{len(V)})", "re-export the mesh from its source")
     finite = np.isfinite(V).all(axis=1)
     if not finite.all():
         first = int(np.flatnonzero(~finite)[0])
-        raise _fail(path, f"has {int((~finite).sum())} vertices with NaN or infinite "
+        raise _fail(path, f"has {_n(int((~finite).sum()), 'vertex', 'vertices')} with NaN or infinite "
                     f"coordinates (first: vertex {first + 1})",
                     "remove or repair those vertices in the source model")
     # 1. weld exactly coincident vertices (first occurrence keeps its relative order)
@@ -228,7 +233,8 @@ def clean_mesh(V, F, path="<arrays>") -> tuple[np.ndarray, np.ndarray, dict]:
     rank = np.empty(len(order), dtype=np.int64)
     rank[order] = np.arange(len(order))
     weld_map = rank[inverse]
-    Vw = Vz[np.sort(first_idx)]
+    src_index = np.sort(first_idx)  # file index of each kept vertex
+    Vw = Vz[src_index]
     F = weld_map[F]
     rep["vertices_welded"] = int(len(V) - len(Vw))
     V = Vw
@@ -259,23 +265,29 @@ def clean_mesh(V, F, path="<arrays>") -> tuple[np.ndarray, np.ndarray, dict]:
     rep["unreferenced_vertices_dropped"] = int(len(V) - len(used))
     V = V[used]
     F = remap[F]
+    src_index = src_index[used]
     # 5. topology checks and orientation
-    F = validate_mesh(V, F, path, rep)
+    F = validate_mesh(V, F, path, rep, src_index=src_index)
     rep["n_vertices"] = int(len(V))
     rep["n_faces"] = int(len(F))
     return V, F, rep
 
 
-def validate_mesh(V, F, path="<arrays>", rep: dict | None = None) -> np.ndarray:
-    """Reject non-manifold / non-orientable input; return (and write into ``rep``) consistently
-    and outward oriented faces (a new array).  Called by :func:`clean_mesh`."""
+def validate_mesh(
+    V, F, path="<arrays>", rep: dict | None = None, src_index: np.ndarray | None = None
+) -> np.ndarray:
+    """Reject non-manifold / non-orientable input; return consistently and outward oriented
+    faces (a new array) and record the repairs in ``rep``.  Called by :func:`clean_mesh`.
+    ``src_index`` maps vertices to their (0-based) index in the file, for error messages, which
+    print 1-based file indices."""
     rep = {} if rep is None else rep
     n = len(V)
+    src = np.arange(n) if src_index is None else np.asarray(src_index)
     bad_e = _mesh.nonmanifold_edges(F)
     if len(bad_e):
         E, _ = _mesh.unique_edges(F)
-        a, b = E[bad_e[0]] + 1
-        raise _fail(path, f"has {len(bad_e)} non-manifold edges shared by more than two faces "
+        a, b = src[E[bad_e[0]]] + 1
+        raise _fail(path, f"has {_n(len(bad_e), 'non-manifold edge')} shared by more than two faces "
                     f"(first: between vertices {a} and {b})",
                     "remove the extra faces (fins or internal walls) so every edge has at most "
                     "two faces")
@@ -289,8 +301,9 @@ def validate_mesh(V, F, path="<arrays>", rep: dict | None = None) -> np.ndarray:
     rep["components_flipped_outward"] = int(len(flipped_c))
     bad_v = _mesh.nonmanifold_vertices(Fo, n)
     if len(bad_v):
-        raise _fail(path, f"has {len(bad_v)} non-manifold vertices where separate sheets touch "
-                    f"in a single point (first: vertex {bad_v[0] + 1})",
+        raise _fail(path, f"has {_n(len(bad_v), 'non-manifold vertex', 'non-manifold vertices')}"
+                    f" where separate sheets touch in a single point (first: vertex "
+                    f"{src[bad_v[0]] + 1} of the file)",
                     "split those vertices or remove one of the touching parts")
     count, _, _ = _mesh.connected_components(Fo, n)
     rep["components"] = int(count)

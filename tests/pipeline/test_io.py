@@ -1,0 +1,275 @@
+"""Reading, cleaning, validating and writing meshes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from pipeline.errors import MeshInputError
+from pipeline.geometry import mesh as M
+from pipeline.geometry import quantities as Q
+from pipeline.io import LoadedMesh, clean_mesh, mesh_report, read_mesh, read_raw, write_mesh
+
+MESHES = Path("/work/shared/meshes")
+
+
+def icosahedron():
+    m = trimesh.creation.icosahedron()
+    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+
+
+def write_obj(path, V, F, extra=""):
+    lines = [f"v {x!r} {y!r} {z!r}" for x, y, z in np.asarray(V, float).tolist()]
+    lines += ["f " + " ".join(str(i + 1) for i in f) for f in np.asarray(F).tolist()]
+    Path(path).write_text(extra + "\n".join(lines) + "\n")
+    return Path(path)
+
+
+def mobius(n=12):
+    t = 2 * np.pi * np.arange(n) / n
+    c = np.stack([np.cos(t), np.sin(t), 0 * t], 1)
+    w = np.cos(t / 2)[:, None] * c + np.sin(t / 2)[:, None] * np.array([0, 0, 1.0])
+    V = np.concatenate([c + 0.3 * w, c - 0.3 * w])
+    F = []
+    for k in range(n):
+        a, b = k, n + k
+        c2, d = (k + 1, n + k + 1) if k < n - 1 else (n, 0)
+        F += [[a, b, c2], [b, d, c2]]
+    return V, np.asarray(F)
+
+
+def one_sentence(err: MeshInputError, name: str):
+    msg = str(err)
+    assert "\n" not in msg and msg.endswith(".")
+    assert name in msg
+    body = msg.replace(name, "FILE")
+    assert body.count(". ") == 0, msg  # one sentence
+    assert ";" in msg  # problem; fix
+    assert err.exit_code == 3
+
+
+# ----------------------------------------------------------------------------- real meshes
+
+
+def test_spot_loads_geometry_only():
+    V, F, rep = read_mesh(MESHES / "spot.obj")
+    assert V.shape == (2930, 3) and F.shape == (5856, 3)
+    assert V.dtype == np.float64 and F.dtype == np.int64
+    assert rep["vertices_welded"] == 0 and rep["faces_flipped"] == 0
+    r = mesh_report(V, F)
+    assert r["closed"] and r["per_component"][0]["genus"] == 0 and r["components"] == 1
+    assert not V.flags.writeable
+
+
+def test_bunny_and_mountain_topology():
+    lm = read_mesh(MESHES / "bunny.obj")
+    assert isinstance(lm, LoadedMesh)
+    assert lm.V.shape == (34834, 3) and lm.F.shape == (69451, 3)
+    assert lm.report["unreferenced_vertices_dropped"] == 35947 - 34834
+    r = mesh_report(lm.V, lm.F)
+    assert r["per_component"][0]["genus"] == 0
+    assert r["boundary_loops"] == 5 and r["boundary_loop_lengths"] == [80, 42, 40, 39, 22]
+    assert lm.mesh.genus.tolist() == [0]
+    V, F, _ = read_mesh(MESHES / "mountain.obj")
+    r = mesh_report(V, F)
+    assert r["boundary_loops"] == 1 and r["per_component"][0]["euler_characteristic"] == 1
+    json.dumps(r)  # plain JSON types
+
+
+@pytest.mark.parametrize("ext", ["stl", "ply", "off"])
+def test_other_formats_load_same_mesh(tmp_path, ext):
+    V, F, _ = read_mesh(MESHES / "spot.obj")
+    p = tmp_path / f"spot.{ext}"
+    trimesh.Trimesh(V, F, process=False).export(p)
+    V2, F2, rep = read_mesh(p)
+    assert len(V2) == 2930 and len(F2) == 5856
+    if ext == "stl":
+        assert rep["vertices_welded"] == 3 * 5856 - 2930
+    r = mesh_report(V2, F2)
+    assert r["closed"] and r["per_component"][0]["genus"] == 0
+    np.testing.assert_allclose(Q.face_areas(V2, F2).sum(), Q.face_areas(V, F).sum(),
+                               rtol=1e-6)
+
+
+# ----------------------------------------------------------------------------- cleaning
+
+
+def test_obj_parser_uvs_normals_negative_indices_quads(tmp_path):
+    p = tmp_path / "quad.obj"
+    p.write_text(
+        "# a unit square as one quad with uv and normals, plus a relative-index triangle\n"
+        "mtllib x.mtl\no sq\n"
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
+        "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nvn 0 0 1\n"
+        "usemtl m\nf 1/1/1 2/2/1 3/3/1 4/4/1\n"
+        "v 2 0 0\nf -4 -1 -3\n"
+    )
+    V, F, rep = read_mesh(p)
+    assert len(V) == 5 and len(F) == 3
+    assert rep["polygons_triangulated"] == 1
+    assert M.is_consistently_oriented(F)
+    assert np.all(Q.face_normals(V, F)[:, 2] > 0)
+
+
+def test_cleaning_counts(tmp_path):
+    V, F = icosahedron()
+    V2 = np.concatenate([V, V[:2], [[7.0, 7, 7]]])  # 12,13 duplicate 0,1; 14 unreferenced
+    F2 = F.copy()
+    F2[F2 == 0] = 12  # use the duplicate of vertex 0 in some faces
+    F2[:3][F2[:3] == 12] = 0
+    F2 = np.concatenate([
+        F2,
+        F2[[4]],                # exact duplicate face
+        F2[[5]][:, ::-1],       # duplicate with opposite orientation
+        [[0, 0, 1]],            # collapsed face
+    ])
+    F2[7] = F2[7][::-1]  # one flipped face
+    p = write_obj(tmp_path / "dirty.obj", V2, F2)
+    V3, F3, rep = read_mesh(p)
+    assert rep["vertices_welded"] == 2
+    assert rep["duplicate_faces_dropped"] == 2
+    assert rep["collapsed_faces_dropped"] == 1
+    assert rep["unreferenced_vertices_dropped"] == 1
+    assert rep["faces_flipped"] == 1
+    assert len(V3) == 12 and len(F3) == 20
+    assert M.is_consistently_oriented(F3)
+    assert np.all(Q.dihedral_angles(V3, F3) > 0)
+    assert abs(Q.angle_defect(V3, F3).sum() - 4 * np.pi) < 1e-9
+
+
+def test_zero_area_face_dropped_and_inside_out_fixed():
+    V, F = icosahedron()
+    mid = 0.5 * (V[F[0, 0]] + V[F[0, 1]])
+    V2 = np.concatenate([V, [mid]])
+    F2 = np.concatenate([F[:, ::-1], [[F[0, 0], F[0, 1], 12]]])  # collinear sliver
+    V3, F3, rep = clean_mesh(V2, F2)
+    assert rep["zero_area_faces_dropped"] == 1
+    assert rep["components_flipped_outward"] == 1
+    np.testing.assert_allclose(Q.face_normals(V3, F3), Q.face_normals(V, F), atol=1e-12)
+
+
+def test_several_components_allowed(tmp_path):
+    V, F = icosahedron()
+    p = write_obj(tmp_path / "two.obj", np.concatenate([V, V + 5]), np.concatenate([F, F + 12]))
+    V2, F2, rep = read_mesh(p)
+    assert rep["components"] == 2
+    assert mesh_report(V2, F2)["components"] == 2
+
+
+# ----------------------------------------------------------------------------- rejection
+
+
+def _bad_files(tmp_path):
+    V, F = icosahedron()
+    files = {}
+    files["missing"] = tmp_path / "nope.obj"
+    d = tmp_path / "adir.obj"
+    d.mkdir()
+    files["directory"] = d
+    (tmp_path / "mesh.xyz").write_text("1 2 3\n")
+    files["unsupported"] = tmp_path / "mesh.xyz"
+    (tmp_path / "empty.obj").write_text("")
+    files["empty file"] = tmp_path / "empty.obj"
+    (tmp_path / "notes.obj").write_text("Dear reader,\nthis is not a mesh at all.\n")
+    files["text"] = tmp_path / "notes.obj"
+    (tmp_path / "garbage.ply").write_text("hello world\n")
+    files["garbage ply"] = tmp_path / "garbage.ply"
+    (tmp_path / "garbage.stl").write_bytes(b"\x00\x01" * 7)
+    files["garbage stl"] = tmp_path / "garbage.stl"
+    files["point cloud obj"] = write_obj(tmp_path / "cloud.obj", V, np.zeros((0, 3), int))
+    pc = tmp_path / "cloud.ply"
+    trimesh.PointCloud(V).export(pc)
+    files["point cloud ply"] = pc
+    Vn = V.copy()
+    Vn[3, 1] = np.nan
+    files["nan"] = write_obj(tmp_path / "nan.obj", Vn, F)
+    Vi = V.copy()
+    Vi[5, 0] = np.inf
+    files["inf"] = write_obj(tmp_path / "inf.obj", Vi, F)
+    files["bad index"] = write_obj(tmp_path / "idx.obj", V, np.concatenate([F, [[0, 1, 40]]]))
+    files["zero area only"] = write_obj(tmp_path / "flat.obj", [[0, 0, 0], [1, 0, 0], [2, 0, 0]],
+                                        [[0, 1, 2]])
+    # fin: three faces on one edge
+    Vf = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -1, 0], [0.5, 0, 1]])
+    files["fin"] = write_obj(tmp_path / "fin.obj", Vf, [[0, 1, 2], [1, 0, 3], [0, 1, 4]])
+    # bowtie: two triangles sharing one vertex, and two spheres glued at one vertex
+    Vb = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [-1, 0, 0], [-1, -1, 0]])
+    files["bowtie"] = write_obj(tmp_path / "bowtie.obj", Vb, [[0, 1, 2], [0, 3, 4]])
+    V2 = np.concatenate([V, V - V[0] + V[0] * 3])
+    F2 = np.concatenate([F, F + 12])
+    V2[12] = V2[0] * 1.0
+    files["glued spheres"] = write_obj(tmp_path / "glued.obj", V2, F2)  # welded -> bowtie
+    Vm, Fm = mobius()
+    files["mobius"] = write_obj(tmp_path / "mobius.obj", Vm, Fm)
+    return files
+
+
+BAD = ["missing", "directory", "unsupported", "empty file", "text", "garbage ply",
+       "garbage stl", "point cloud obj", "point cloud ply", "nan", "inf", "bad index",
+       "zero area only", "fin", "bowtie", "glued spheres", "mobius"]
+EXPECT = {"missing": "does not exist", "text": "not a mesh", "point cloud obj": "point cloud",
+          "point cloud ply": "point cloud", "nan": "NaN", "inf": "infinite",
+          "fin": "non-manifold edge", "bowtie": "non-manifold vertex",
+          "glued spheres": "non-manifold vertex", "mobius": "non-orientable",
+          "unsupported": "unsupported format", "empty file": "empty"}
+
+
+@pytest.mark.parametrize("case", BAD)
+def test_bad_inputs_rejected_with_one_sentence(tmp_path, case):
+    path = _bad_files(tmp_path)[case]
+    with pytest.raises(MeshInputError) as exc:
+        read_mesh(path)
+    one_sentence(exc.value, path.name)
+    if case in EXPECT:
+        assert EXPECT[case] in str(exc.value), str(exc.value)
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+@pytest.mark.parametrize("ext", ["ply", "obj"])
+def test_write_roundtrip_exact_and_deterministic(tmp_path, ext):
+    V, F, _ = read_mesh(MESHES / "spot.obj")
+    V = V + np.random.default_rng(0).normal(scale=1e-7, size=V.shape)  # full float64 digits
+    a, b = tmp_path / f"a.{ext}", tmp_path / f"b.{ext}"
+    write_mesh(a, V, F)
+    write_mesh(b, V.copy(), F.copy())
+    assert a.read_bytes() == b.read_bytes()
+    V2, F2, _ = read_raw(a)
+    assert np.array_equal(V2, V) and np.array_equal(F2, F)
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_write_ply_fields_readable_by_trimesh(tmp_path):
+    V, F = icosahedron()
+    p = write_mesh(tmp_path / "f.ply", V, F,
+                   vertex_fields={"defect": Q.angle_defect(V, F), "seam": np.arange(12) % 2 == 0},
+                   face_fields={"piece": np.arange(20) % 3})
+    m = trimesh.load(p, process=False)
+    raw = m.metadata["_ply_raw"]
+    np.testing.assert_allclose(raw["vertex"]["data"]["defect"], Q.angle_defect(V, F))
+    assert raw["face"]["data"]["piece"].tolist() == (np.arange(20) % 3).tolist()
+    np.testing.assert_array_equal(m.vertices, V)
+    with pytest.raises(ValueError):
+        write_mesh(tmp_path / "g.ply", V, F, vertex_fields={"bad": np.zeros(3)})
+    with pytest.raises(ValueError):
+        write_mesh(tmp_path / "g.stl", V, F)
+
+
+def test_mesh_report_contents():
+    V, F = icosahedron()
+    r = mesh_report(V, F)
+    assert r["n_vertices"] == 12 and r["n_faces"] == 20 and r["n_edges"] == 30
+    assert r["closed"] and r["nonmanifold_edges"] == 0 and r["nonmanifold_vertices"] == 0
+    assert r["consistently_oriented"]
+    assert r["angles"]["share_30_90"] == 1.0
+    assert r["total_abs_angle_defect"] == pytest.approx(4 * np.pi)
+    assert r["bbox_diagonal"] == pytest.approx(np.linalg.norm(V.max(0) - V.min(0)))
+    # a report on a broken mesh does not raise
+    Vf = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -1, 0], [0.5, 0, 1]])
+    r = mesh_report(Vf, [[0, 1, 2], [1, 0, 3], [0, 1, 4]])
+    assert r["nonmanifold_edges"] == 1 and r["nonmanifold_vertices"] is None
