@@ -76,6 +76,8 @@ def _n(count: int, noun: str, plural: str | None = None) -> str:
 
 def _triangulate(polys: list[list[int]]) -> tuple[np.ndarray, int]:
     """Fan-triangulate polygons; returns ``(F, number of polygons with more than 3 sides)``."""
+    if all(len(p) == 3 for p in polys):
+        return np.asarray(polys, dtype=np.int64).reshape(-1, 3), 0
     tris: list[tuple[int, int, int]] = []
     npoly = 0
     for p in polys:

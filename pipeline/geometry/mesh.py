@@ -466,7 +466,7 @@ def orient_consistently(F) -> tuple[np.ndarray, bool]:
     """
     F = as_faces(F)
     m = len(F)
-    if m == 0:
+    if m == 0 or is_consistently_oriented(F):
         return F.copy(), True
     faces, _ = edge_face_corners_lenient(F)
     E, fe = unique_edges(F)

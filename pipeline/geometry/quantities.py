@@ -168,13 +168,13 @@ def vertex_areas(V, F, kind: str = "voronoi") -> np.ndarray:
         return np.bincount(F.ravel(), weights=np.repeat(A / 3.0, 3), minlength=n)
     if kind != "voronoi":
         raise ValueError(f"vertex_areas kind must be 'barycentric' or 'voronoi', got {kind!r}")
-    l2 = corner_edge_lengths(V, F) ** 2
-    cot = corner_cotangents(V, F)
-    th = corner_angles(V, F)
+    sn, cs = _corner_sin_cos(V, F)
+    cot = np.divide(cs, sn, out=np.zeros_like(cs), where=sn > 0)
+    l2 = np.einsum("fij,fij->fi", *(2 * (edge_vectors(V, F),)))
     j = [1, 2, 0]
     k = [2, 0, 1]
     cotan_part = (l2[:, j] * cot[:, j] + l2[:, k] * cot[:, k]) / 8.0
-    obtuse = th > 0.5 * np.pi
+    obtuse = cs < 0  # θ > π/2  ⇔  u · w < 0
     tri_obtuse = obtuse.any(axis=1, keepdims=True)
     fallback = np.where(obtuse, A[:, None] / 2.0, A[:, None] / 4.0)
     Ac = np.where(tri_obtuse, fallback, cotan_part)
