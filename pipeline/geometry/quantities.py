@@ -246,15 +246,16 @@ def dihedral_angles(V, F) -> np.ndarray:
 
 
 def angle_statistics(V, F) -> dict[str, float]:
-    """Corner-angle quality summary (degrees): ``min``, ``mean``, ``max`` corner angle and
-    ``share_30_90``, the fraction of corner angles in ``[30°, 90°]``.  Empty mesh → NaNs/0."""
+    """Corner-angle quality summary, in DEGREES: keys ``min``, ``mean``, ``max`` (corner angle)
+    and ``share_30_90``, the fraction of corner angles in ``[30°, 90°]``.  Empty mesh → NaN / 0.
+    (The mean is always 60° for a triangle mesh; it is kept for reports.)"""
     th = np.degrees(corner_angles(V, F)).ravel()
     if th.size == 0:
         nan = float("nan")
-        return {"min_deg": nan, "mean_deg": nan, "max_deg": nan, "share_30_90": 0.0}
+        return {"min": nan, "mean": nan, "max": nan, "share_30_90": 0.0}
     return {
-        "min_deg": float(th.min()),
-        "mean_deg": float(th.mean()),
-        "max_deg": float(th.max()),
+        "min": float(th.min()),
+        "mean": float(th.mean()),
+        "max": float(th.max()),
         "share_30_90": float(np.mean((th >= 30.0) & (th <= 90.0))),
     }

@@ -287,9 +287,9 @@ def test_cotangents_match_angles(spot):
 def test_angle_statistics():
     V, F = icosahedron()
     s = Q.angle_statistics(V, F)
-    assert s["min_deg"] == pytest.approx(60) and s["max_deg"] == pytest.approx(60)
-    assert s["mean_deg"] == pytest.approx(60) and s["share_30_90"] == 1.0
+    assert s["min"] == pytest.approx(60) and s["max"] == pytest.approx(60)
+    assert s["mean"] == pytest.approx(60) and s["share_30_90"] == 1.0
     Vo = np.array([[0.0, 0, 0], [4, 0, 0], [2, 0.5, 0]])
     s = Q.angle_statistics(Vo, [[0, 1, 2]])
-    assert s["share_30_90"] == 0.0 and s["max_deg"] > 90
-    assert s["mean_deg"] == pytest.approx(60)
+    assert s["share_30_90"] == 0.0 and s["max"] > 90
+    assert s["mean"] == pytest.approx(60)
