@@ -129,6 +129,22 @@ class _Topo:
         return out
 
 
+def _vertex_quadrics(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Area-weighted plane quadrics ``(n,4,4)`` summed over each vertex's faces."""
+    nr = _face_normals_raw(V, F)
+    a = np.linalg.norm(nr, axis=1)
+    nu = nr / np.maximum(a, 1e-300)[:, None]
+    pl = np.concatenate([nu, -np.einsum("ij,ij->i", nu, V[F[:, 0]])[:, None]], axis=1)
+    Qf = (0.5 * a)[:, None, None] * pl[:, :, None] * pl[:, None, :]
+    Q = np.zeros((len(V), 16))
+    Qf = Qf.reshape(-1, 16)
+    idx = F.ravel()
+    Qr = np.repeat(Qf, 3, axis=0)
+    for j in range(16):
+        Q[:, j] = np.bincount(idx, weights=Qr[:, j], minlength=len(V))
+    return Q.reshape(-1, 4, 4)
+
+
 def _face_normals_raw(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
 
@@ -287,16 +303,29 @@ def _collapse_pass(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_ne
         ok &= ~((bu & bw) & ~be)
         # boundary loops of three edges must stay
         ok &= ~(be & (loop_sz[u] <= 3))
-        # which endpoint is removed (r) and which is kept (k)
-        # boundary edge: remove an unlocked endpoint; mixed: keep the boundary vertex
-        remove_u = np.where(be, ~lu, np.where(bu, False, np.where(bw, True, True)))
-        ok &= ~(be & lu & lw)
+        # which endpoint is removed (r) and which is kept (k), and where the kept one goes (p):
+        # the allowed option with the smallest quadric error of the two stars (Garland–Heckbert
+        # quadrics of the current faces), so that tips and creases are not eroded. Options: remove
+        # u (p = V[w]), remove w (p = V[u]), midpoint (both interior only). Mixed interior/boundary
+        # edges keep the boundary vertex; boundary edges keep a locked corner.
+        Q = _vertex_quadrics(V, F)
+        Quw = Q[u] + Q[w]
+        opts = np.stack([V[w], V[u], 0.5 * (V[u] + V[w])], 1)  # (k,3,3)
+        h = np.concatenate([opts, np.ones(opts.shape[:2] + (1,))], axis=2)
+        cost = np.einsum("kai,kij,kaj->ka", h, Quw, h)
+        allow = np.ones((len(ce), 3), dtype=bool)
+        both_interior = ~bu & ~bw
+        allow[:, 2] = both_interior
+        allow[:, 0] &= ~bu | (be & ~lu)  # removing u: u interior, or u an unlocked boundary vertex
+        allow[:, 1] &= ~bw | (be & ~lw)
+        ok &= allow.any(axis=1)
+        choice = np.argmin(np.where(allow, cost, np.inf), axis=1)
+        remove_u = choice != 1
         r = np.where(remove_u, u, w)
         k = np.where(remove_u, w, u)
-        both_interior = ~bu & ~bw
-        p = np.where(both_interior[:, None], 0.5 * (V[u] + V[w]), V[k])
-        if project is not None and both_interior.any():
-            bi = np.flatnonzero(both_interior)
+        p = opts[np.arange(len(ce)), choice]
+        if project is not None and (choice == 2).any():
+            bi = np.flatnonzero(choice == 2)
             p[bi] = project(p[bi])
         # link condition: common neighbours = 2 (interior edge) or 1 (boundary edge)
         o1, n1 = _gather(T.vv_ptr, T.vv, r)
@@ -365,7 +394,8 @@ def _collapse_pass(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_ne
     return V, F, flags, total
 
 
-def _flip_pass(V, F, mode="valence", normal_cos=math.cos(math.radians(40)), rounds=20, min_angle_keep=math.radians(25)):
+def _flip_pass(V, F, mode="valence", normal_cos=math.cos(math.radians(40)), rounds=20, min_angle_keep=math.radians(25),
+               max_dihedral_cos=math.cos(math.radians(30))):
     """Batched edge flips; ``mode`` = ``"valence"`` (Botsch–Kobbelt) or ``"delaunay"``."""
     total = 0
     for _ in range(rounds):
@@ -402,6 +432,8 @@ def _flip_pass(V, F, mode="valence", normal_cos=math.cos(math.radians(40)), roun
         navg = n1 / np.maximum(np.linalg.norm(n1, axis=1), 1e-300)[:, None] + n2 / np.maximum(
             np.linalg.norm(n2, axis=1), 1e-300)[:, None]
         navg /= np.maximum(np.linalg.norm(navg, axis=1), 1e-300)[:, None]
+        # never flip across a crease (the flip would cut it)
+        ok &= np.einsum("ij,ij->i", n1, n2) >= max_dihedral_cos * np.linalg.norm(n1, axis=1) * np.linalg.norm(n2, axis=1)
         m1 = np.cross(Pd - Pa, Pc - Pa)
         m2 = np.cross(Pb - Pd, Pc - Pd)
         for mm in (m1, m2):
@@ -494,7 +526,7 @@ def _boundary_corners(V: np.ndarray, F: np.ndarray, scale: float, angle_deg: flo
     return np.asarray(sorted(out), dtype=np.int64)
 
 
-def _relax(V, F, flags, T, lam=1.0):
+def _relax(V, F, flags, T, lam=1.0, feature_deg=40.0):
     """Tangential area-weighted centroid relaxation (interior) / along-boundary relaxation."""
     n = len(V)
     P = V[F]
@@ -508,7 +540,14 @@ def _relax(V, F, flags, T, lam=1.0):
     vn /= np.maximum(np.linalg.norm(vn, axis=1), 1e-300)[:, None]
     d = q - V
     d -= np.einsum("ij,ij->i", d, vn)[:, None] * vn
-    Vn = V + lam * d
+    # damp the step on creases, rims and tips (large spread of the face normals around the
+    # vertex): sliding there and re-projecting erodes thin features (bunny ears)
+    fu = fn / np.maximum(np.linalg.norm(fn, axis=1), 1e-300)[:, None]
+    cdev = np.ones(n)
+    np.minimum.at(cdev, F.ravel(), np.einsum("ij,ij->i", np.repeat(fu, 3, axis=0), vn[F.ravel()]))
+    c_lo, c_hi = math.cos(math.radians(feature_deg)), math.cos(math.radians(0.5 * feature_deg))
+    damp = np.clip((cdev - c_lo) / (c_hi - c_lo), 0.0, 1.0)
+    Vn = V + (lam * damp)[:, None] * d
     # boundary: move towards the midpoint of the two boundary neighbours, along the tangent
     H = _boundary_halfedges(F, T)
     if len(H):
@@ -689,27 +728,87 @@ def decimate_quadric(V, F, target_faces: int, verify: bool = True):
     if len(F) <= target_faces:
         return V.copy(), F.copy(), "none"
     sig_in = _signature(V, F)
-    try:
-        import fast_simplification
-
-        Vd, Fd = fast_simplification.simplify(V, F, target_reduction=1.0 - target_faces / len(F))
-        Vd = np.asarray(Vd, dtype=np.float64)
-        Fd = np.asarray(Fd, dtype=np.int64)
-        Fd = Fd[(Fd[:, 0] != Fd[:, 1]) & (Fd[:, 1] != Fd[:, 2]) & (Fd[:, 2] != Fd[:, 0])]
-        Vd, Fd, _ = _compact(Vd, Fd, np.zeros(len(Vd)))
+    attempts = [(False, 1.0)] + [(True, f) for f in (1.0, 1.25, 1.6, 2.0, 2.5)]
+    for guarded, factor in attempts:
+        goal = int(round(target_faces * factor))
+        if goal >= len(F):
+            break
+        try:
+            res = _fast_simplify(V, F, goal, guarded)
+        except Exception:  # library failure -> next strategy
+            res = None
+        if res is None:
+            continue
+        Vd, Fd = res
         sig = _signature(Vd, Fd) if len(Fd) else None
         if sig is not None and sig[0] and not sig[1]:
             from pipeline.geometry.mesh import orient_consistently
 
             Fd, _ = orient_consistently(Fd)
             sig = _signature(Vd, Fd)
-        if sig is not None and sig == sig_in:
-            # same orientation sense as the input (signed volume/area-vector check on closed parts)
-            return Vd, Fd, "quadric"
-    except Exception:  # pragma: no cover - library failure -> fallback
-        pass
+        if sig is not None and sig == sig_in and _same_orientation(V, F, Vd, Fd):
+            return Vd, Fd, (f"quadric_guarded x{factor:g}" if guarded else "quadric")
     Vd, Fd = _decimate_by_collapse(V, F, target_faces)
     return Vd, Fd, "collapse"
+
+
+def _same_orientation(V, F, Vd, Fd) -> bool:
+    """The decimated mesh faces the same way as the input: the area vectors near matching points
+    agree (checked on the summed area-weighted normal against the input's, sampled by proximity)."""
+    n_in = _face_normals_raw(V, F)
+    n_out = _face_normals_raw(Vd, Fd)
+    c_out = Vd[Fd].mean(axis=1)
+    _, _, fi = MeshDistance(V, F).query(c_out)
+    return float(np.einsum("ij,ij->", n_in[fi] / np.maximum(np.linalg.norm(n_in[fi], axis=1), 1e-300)[:, None],
+                           n_out)) > 0
+
+
+def _fast_simplify(V, F, target_faces, guarded):
+    """fast_simplification; with ``guarded`` every boundary loop is first closed by a tall cone
+    (apex far along the loop's normal) so that the quadrics make collapsing the loop expensive;
+    the cones are removed again afterwards (their apex stars are the caps)."""
+    import fast_simplification
+    from pipeline.geometry.mesh import boundary_loops
+
+    n = len(V)
+    Vw, Fw = V, F
+    apex_pos = np.zeros((0, 3))
+    if guarded:
+        loops = boundary_loops(F)
+        if not loops:
+            return None
+        extra_v, extra_f = [], []
+        for j, lp in enumerate(loops):
+            P = V[lp]
+            c = P.mean(axis=0)
+            # loop normal from the polygon area vector (points out of the surface through the hole)
+            av = 0.5 * np.cross(P, np.roll(P, -1, axis=0)).sum(axis=0)
+            per = np.linalg.norm(np.roll(P, -1, axis=0) - P, axis=1).sum()
+            nrm = av / max(np.linalg.norm(av), 1e-300)
+            apex = n + j
+            extra_v.append(c - nrm * per)
+            # boundary half-edges run lp[i] -> lp[i+1] in their faces; the cap must traverse them
+            # backwards to be consistently oriented
+            extra_f.append(np.stack([np.roll(lp, -1), lp, np.full(len(lp), apex)], 1))
+        apex_pos = np.asarray(extra_v)
+        Vw = np.concatenate([V, apex_pos])
+        Fw = np.concatenate([F] + extra_f)
+    ncap = len(Fw) - len(F)
+    goal = target_faces + ncap
+    Vd, Fd = fast_simplification.simplify(Vw, Fw, target_reduction=1.0 - goal / len(Fw))
+    Vd = np.asarray(Vd, dtype=np.float64)
+    Fd = np.asarray(Fd, dtype=np.int64)
+    Fd = Fd[(Fd[:, 0] != Fd[:, 1]) & (Fd[:, 1] != Fd[:, 2]) & (Fd[:, 2] != Fd[:, 0])]
+    if guarded:
+        from scipy.spatial import cKDTree
+
+        d, j = cKDTree(Vd).query(apex_pos)
+        scale = np.linalg.norm(V.max(0) - V.min(0))
+        if np.any(d > 1e-9 * scale) or len(np.unique(j)) != len(j):
+            return None
+        Fd = Fd[~np.isin(Fd, j).any(axis=1)]
+    Vd, Fd, _ = _compact(Vd, Fd, np.zeros(len(Vd)))
+    return Vd, Fd
 
 
 def isotropic_remesh(V, F, target_length: float, iterations: int = 8, reference=None, corner_angle: float = 50.0,
