@@ -470,7 +470,8 @@ def orient_consistently(F) -> tuple[np.ndarray, bool]:
         return F.copy(), True
     faces, _ = edge_face_corners_lenient(F)
     E, fe = unique_edges(F)
-    inner = (faces[:, 0] >= 0) & (faces[:, 1] >= 0)
+    count = np.bincount(fe.ravel(), minlength=len(E))
+    inner = (faces[:, 0] >= 0) & (faces[:, 1] >= 0) & (count == 2)
     f0, f1 = faces[inner, 0], faces[inner, 1]
     src, _ = halfedges(F)
     # direction of the edge within each face: True if traversed E0 -> E1

@@ -384,3 +384,23 @@ def test_mesh_immutable_and_cached(spot):
 def test_mesh_rejects_bad_indices():
     with pytest.raises(DegenerateMeshError):
         M.Mesh(np.zeros((3, 3)), [[0, 1, 3]])
+
+
+def test_stars_with_unreferenced_vertex_and_fin_orientation_does_not_crash():
+    V, F = icosahedron()
+    V2 = np.concatenate([V, [[3.0, 3, 3]]])
+    ptr, sf, sv = _check_stars(V2, F)
+    assert ptr[-1] == ptr[-2]  # empty star for the unreferenced vertex
+    assert M.vertex_fan_count(F, 13)[-1] == 0
+    Vf, Ff = fin()
+    Fo, ok = M.orient_consistently(Ff[[0, 2, 1]][:, ::-1])
+    assert ok and M.nonmanifold_edges(Fo).tolist() == M.nonmanifold_edges(Ff).tolist()
+
+
+def test_edge_faces_inconsistent_orientation_keeps_both_faces():
+    V, F = icosahedron()
+    Fb = F.copy()
+    Fb[0] = Fb[0][::-1]
+    EF = M.edge_faces(Fb)
+    assert np.all(EF >= 0)  # still two faces per edge, no face lost
+    assert np.array_equal(np.sort(np.bincount(EF.ravel())), np.full(20, 3))
