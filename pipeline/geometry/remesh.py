@@ -40,6 +40,7 @@ __all__ = [
     "edge_length_for_face_count",
     "decimate_quadric",
     "isotropic_remesh",
+    "SizingField",
     "clean_slivers",
     "coarsen_mesh",
     "mesh_report",
@@ -229,6 +230,8 @@ def _split_long(V, F, flags, high):
     T = _Topo(F, len(V))
     E = T.E
     el = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    if np.ndim(high):  # per-vertex thresholds -> per-edge mean
+        high = 0.5 * (high[E[:, 0]] + high[E[:, 1]])
     split = el > high
     ns = int(split.sum())
     if ns == 0:
@@ -362,7 +365,12 @@ def _collapse_pass(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_ne
         # new edges (from p to the other two vertices) must not exceed `high`
         dist = np.linalg.norm(P_new - p[so][:, None, :], axis=2)
         dist = np.where(moved, 0.0, dist)
-        bad |= dist.max(axis=1) > high
+        if callable(high):
+            hv = high(V)
+            lim = np.minimum(hv[k[so]][:, None], hv[Fs])
+        else:
+            lim = high
+        bad |= (dist > lim).any(axis=1)
         if min_angle_new is not None:
             amin_new = _tri_min_angle(P_new[:, 0], P_new[:, 1], P_new[:, 2])
             amin_old_all = _tri_min_angle(V[Fc[:, 0]], V[Fc[:, 1]], V[Fc[:, 2]])
@@ -811,7 +819,45 @@ def _fast_simplify(V, F, target_faces, guarded):
     return Vd, Fd
 
 
-def isotropic_remesh(V, F, target_length: float, iterations: int = 8, reference=None, corner_angle: float = 50.0,
+class SizingField:
+    """Target edge length ``h(x) = min(L, min_s (h_s + g |x - x_s|))``: uniform ``L`` with refined
+    spots ``(x_s, h_s)`` and gradation ``g`` (edge length grows by at most ``g`` per unit distance)."""
+
+    def __init__(self, L: float, points=None, sizes=None, gradation: float = 0.35):
+        self.L = float(L)
+        self.g = float(gradation)
+        self.points = np.zeros((0, 3)) if points is None else np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        self.sizes = np.zeros(0) if sizes is None else np.minimum(np.asarray(sizes, dtype=np.float64), self.L)
+        self._tree = None
+
+    def refined(self, points, sizes) -> "SizingField":
+        return SizingField(self.L, np.concatenate([self.points, points]), np.concatenate([self.sizes, sizes]), self.g)
+
+    def scaled(self, factor: float) -> "SizingField":
+        return SizingField(self.L * factor, self.points, self.sizes * factor, self.g)
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        X = np.asarray(X, dtype=np.float64)
+        h = np.full(len(X), self.L)
+        if len(self.points) == 0 or len(X) == 0:
+            return h
+        from scipy.spatial import cKDTree
+
+        if self._tree is None:
+            self._tree = cKDTree(self.points)
+        radius = (self.L - self.sizes.min()) / self.g
+        D = cKDTree(X).sparse_distance_matrix(self._tree, radius, output_type="coo_matrix")
+        if D.nnz:
+            val = self.sizes[D.col] + self.g * D.data
+            np.minimum.at(h, D.row, val)
+        # exact zero distances are dropped by the sparse matrix: handle coincident points
+        d0, j0 = self._tree.query(X)
+        z = d0 == 0
+        h[z] = np.minimum(h[z], self.sizes[j0[z]])
+        return h
+
+
+def isotropic_remesh(V, F, target_length, iterations: int = 8, reference=None, corner_angle: float = 50.0,
                      corners=None):
     """Botsch–Kobbelt isotropic remeshing at edge length ``L = target_length``.
 
@@ -819,26 +865,36 @@ def isotropic_remesh(V, F, target_length: float, iterations: int = 8, reference=
     flipped faces or topology changes; boundary edges only along the boundary; corners kept);
     flip edges towards valence 6 (4 on the boundary); tangential area-weighted relaxation;
     projection onto ``reference = (V0, F0)`` (default: the input), boundary vertices onto the
-    reference boundary curve. ``corners``: optional ``(c,3)`` corner positions on the reference
-    boundary (default: detected at scale L with turning angle > ``corner_angle`` degrees).
-    Returns ``(V, F)``.
+    reference boundary curve. ``target_length`` is a float or a :class:`SizingField` (adaptive
+    ``L(x)``, compared per edge at the mean of its endpoints). ``corners``: optional ``(c,3)``
+    corner positions on the reference boundary (default: detected at scale L with turning angle
+    > ``corner_angle`` degrees); corner vertices are never removed or moved. Returns ``(V, F)``.
     """
     V = np.asarray(V, dtype=np.float64).copy()
     F = np.asarray(F, dtype=np.int64).copy()
     V0, F0 = (V.copy(), F.copy()) if reference is None else (np.asarray(reference[0], float), np.asarray(reference[1], np.int64))
-    L = float(target_length)
+    size = target_length if isinstance(target_length, SizingField) else SizingField(float(target_length))
     if corners is None:
-        ci = _boundary_corners(V0, F0, L, corner_angle)
+        ci = _boundary_corners(V0, F0, size.L, corner_angle)
         corners = V0[ci]
     ref = _Reference(V0, F0, corners)
     V, F, flags = _compact(V, F, np.zeros(len(V), dtype=np.int8))
     V, flags = _assign_corners(V, F, _Topo(F, len(V)), corners)
+
+    def high(Vx):
+        return _HIGH * size(Vx)
+
+    def short(Vx, Fx, T):
+        el = np.linalg.norm(Vx[T.E[:, 0]] - Vx[T.E[:, 1]], axis=1)
+        h = size(Vx)
+        return el < _LOW * 0.5 * (h[T.E[:, 0]] + h[T.E[:, 1]]), el
+
     for _ in range(int(iterations)):
         for _s in range(3):
-            V, F, flags, ns = _split_long(V, F, flags, _HIGH * L)
+            V, F, flags, ns = _split_long(V, F, flags, high(V))
             if ns == 0:
                 break
-        V, F, flags, _ = _collapse_pass(V, F, flags, _short_edges_fn(_LOW * L), high=_HIGH * L, rounds=20)
+        V, F, flags, _ = _collapse_pass(V, F, flags, short, high=high, rounds=20)
         F, _ = _flip_pass(V, F, mode="valence")
         T = _Topo(F, len(V))
         Vr = _relax(V, F, flags, T)
@@ -884,7 +940,8 @@ def clean_slivers(V, F, min_angle_deg: float = 20.0, reference=None, rounds: int
     return V, F
 
 
-def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: int = 8, rng_seed: int = 0):
+def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: int = 8, rng_seed: int = 0,
+                 error_tolerance: float = 0.006, refine_passes: int = 3):
     """Coarsen a triangle mesh to about ``target_faces`` faces (or edge length ``target_edge_length``).
 
     1. quadric decimation to the target (:func:`decimate_quadric`, verified, boundary-safe fallback);
@@ -920,14 +977,46 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
         Vd, Fd, method = decimate_quadric(V, F, target_faces)
         info["decimation"] = method
         corners = V[_boundary_corners(V, F, L, 50.0)]
-        Vc, Fc = isotropic_remesh(Vd, Fd, L, iterations=iterations, reference=(V, F), corners=corners)
-        ratio = len(Fc) / target_faces
-        if abs(ratio - 1.0) > 0.05:
-            L *= math.sqrt(ratio)
-            Vc, Fc = isotropic_remesh(Vc, Fc, L, iterations=max(2, iterations // 3), reference=(V, F),
+        size = SizingField(L)
+        Vc, Fc = isotropic_remesh(Vd, Fd, size, iterations=iterations, reference=(V, F), corners=corners)
+        # error-driven adaptation: refine the sizing field where input vertices are farther than
+        # `tol` from the coarse surface, rescale it so that the predicted face count stays on the
+        # target, remesh a few more iterations (a fixed, small number of passes)
+        diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+        tol = error_tolerance * diag
+        ref_c = V[F].mean(axis=1)
+        ref_a = 0.5 * np.linalg.norm(_face_normals_raw(V, F), axis=1)
+
+        def predicted(sz):
+            return float(np.sum(ref_a * 4.0 / (math.sqrt(3.0) * sz(ref_c) ** 2)))
+
+        passes = 0
+        errs = []
+        for _ in range(refine_passes):
+            _, d, fi = MeshDistance(Vc, Fc).query(V)
+            hot = np.flatnonzero(d > tol)
+            errs.append(float(d.max() / diag))
+            ratio = len(Fc) / target_faces
+            if len(hot) == 0 and abs(ratio - 1.0) <= 0.05:
+                break
+            calib = len(Fc) / predicted(size)
+            if len(hot):
+                # worst input vertex per coarse face
+                o = hot[np.lexsort((hot, -d[hot], fi[hot]))]
+                first = np.ones(len(o), dtype=bool)
+                first[1:] = fi[o][1:] != fi[o][:-1]
+                o = o[first]
+                hs = size(V[o]) * np.clip(np.sqrt(0.5 * tol / d[o]), 0.25, 0.7)
+                size = size.refined(V[o], hs)
+            size = size.scaled(math.sqrt(calib * predicted(size) / target_faces))
+            Vc, Fc = isotropic_remesh(Vc, Fc, size, iterations=max(2, iterations // 2), reference=(V, F),
                                       corners=corners)
-        info["remesh_edge_length"] = L
-        Vc, Fc = clean_slivers(Vc, Fc, min_angle_deg=20.0, reference=(V, F), max_length=2.0 * L)
+            passes += 1
+        info["refine_passes"] = passes
+        info["error_per_pass"] = ",".join(f"{e:.4f}" for e in errs)
+        info["remesh_edge_length"] = size.L
+        info["refined_spots"] = int(len(size.points))
+        Vc, Fc = clean_slivers(Vc, Fc, min_angle_deg=20.0, reference=(V, F), max_length=2.0 * size.L)
         info.update(method="decimate+remesh")
     sig_out = _signature(Vc, Fc)
     if sig_out != sig_in:
