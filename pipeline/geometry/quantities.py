@@ -123,7 +123,8 @@ def angle_sums(V, F, n: int | None = None, angles: np.ndarray | None = None) -> 
     V, F = _VF(V, F)
     n = len(V) if n is None else n
     th = corner_angles(V, F) if angles is None else angles
-    return np.bincount(F.ravel(), weights=np.asarray(th).ravel(), minlength=n)
+    return np.bincount(F.ravel(), weights=np.asarray(th, dtype=np.float64).ravel(),
+                       minlength=n).astype(np.float64)
 
 
 def angle_defect(
@@ -165,7 +166,7 @@ def vertex_areas(V, F, kind: str = "voronoi") -> np.ndarray:
     n = len(V)
     A = face_areas(V, F)
     if kind == "barycentric":
-        return np.bincount(F.ravel(), weights=np.repeat(A / 3.0, 3), minlength=n)
+        return np.bincount(F.ravel(), weights=np.repeat(A / 3.0, 3), minlength=n).astype(float)
     if kind != "voronoi":
         raise ValueError(f"vertex_areas kind must be 'barycentric' or 'voronoi', got {kind!r}")
     sn, cs = _corner_sin_cos(V, F)
@@ -178,7 +179,7 @@ def vertex_areas(V, F, kind: str = "voronoi") -> np.ndarray:
     tri_obtuse = obtuse.any(axis=1, keepdims=True)
     fallback = np.where(obtuse, A[:, None] / 2.0, A[:, None] / 4.0)
     Ac = np.where(tri_obtuse, fallback, cotan_part)
-    return np.bincount(F.ravel(), weights=Ac.ravel(), minlength=n)
+    return np.bincount(F.ravel(), weights=Ac.ravel(), minlength=n).astype(np.float64)
 
 
 def vertex_normals(V, F, weighting: str = "area") -> np.ndarray:

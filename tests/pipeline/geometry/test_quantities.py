@@ -293,3 +293,25 @@ def test_angle_statistics():
     s = Q.angle_statistics(Vo, [[0, 1, 2]])
     assert s["share_30_90"] == 0.0 and s["max"] > 90
     assert s["mean"] == pytest.approx(60)
+
+
+def test_dihedral_random_convex_hull_all_positive():
+    P = np.random.default_rng(11).normal(size=(200, 3))
+    hull = trimesh.convex.convex_hull(P)
+    V, F = np.asarray(hull.vertices), np.asarray(hull.faces, dtype=np.int64)
+    F, flipped = M.orient_outward(V, M.orient_consistently(F)[0])
+    d = Q.dihedral_angles(V, F)
+    assert len(d) == 3 * len(F) // 2
+    assert np.all(d > -1e-9) and np.mean(d > 1e-6) > 0.9
+    # Gauss-Bonnet on the hull, and total curvature (sum of positive defects) is 4π
+    K = Q.angle_defect(V, F)
+    assert np.all(K > -1e-12) and abs(K.sum() - 4 * np.pi) < 1e-9
+
+
+def test_empty_faces_give_float_zeros():
+    V = np.zeros((3, 3))
+    F = np.zeros((0, 3), dtype=np.int64)
+    for fn in (Q.angle_defect, Q.vertex_areas):
+        out = fn(V, F)
+        assert out.dtype == np.float64 and np.all(out == 0)
+    assert Q.dihedral_angles(V, F).shape == (0,)
