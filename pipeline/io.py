@@ -104,7 +104,7 @@ def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
     polys: list[list[int]] = []
     bad_lines = 0
     for lineno, line in enumerate(text.splitlines(), start=1):
-        tok = line.split()
+        tok = line.split("#", 1)[0].split()
         if not tok:
             continue
         kind = tok[0]

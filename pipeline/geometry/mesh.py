@@ -114,7 +114,7 @@ def nonmanifold_edges(F) -> np.ndarray:
     return np.flatnonzero(edge_face_count(F) > 2)
 
 
-def edge_face_corners(F) -> tuple[np.ndarray, np.ndarray]:
+def edge_face_corners(F, edges=None) -> tuple[np.ndarray, np.ndarray]:
     """Faces on each side of each unique edge and the corner of each face opposite the edge.
 
     Outputs ``(faces, corners)``, both ``(ne, 2) int64``: column 0 is the face in which the edge
@@ -125,7 +125,7 @@ def edge_face_corners(F) -> tuple[np.ndarray, np.ndarray]:
     has more than two faces (check with :func:`nonmanifold_edges` first).
     """
     F = as_faces(F)
-    E, fe = unique_edges(F)
+    E, fe = unique_edges(F) if edges is None else edges
     count = np.bincount(fe.ravel(), minlength=len(E))
     if np.any(count > 2):
         bad = np.flatnonzero(count > 2)
@@ -133,12 +133,12 @@ def edge_face_corners(F) -> tuple[np.ndarray, np.ndarray]:
             f"{len(bad)} edges are shared by more than two faces (first: vertices "
             f"{E[bad[0], 0]}-{E[bad[0], 1]}); remove the extra faces to make the mesh manifold."
         )
-    return edge_face_corners_lenient(F)
+    return edge_face_corners_lenient(F, (E, fe))
 
 
-def edge_faces(F) -> np.ndarray:
+def edge_faces(F, edges=None) -> np.ndarray:
     """``(ne, 2) int64`` faces of each unique edge; see :func:`edge_face_corners` for the order."""
-    return edge_face_corners(F)[0]
+    return edge_face_corners(F, edges)[0]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -520,19 +520,19 @@ def _face_components(m, f0, f1):
     return csgraph.connected_components(G, directed=False)
 
 
-def edge_face_corners_lenient(F) -> tuple[np.ndarray, np.ndarray]:
+def edge_face_corners_lenient(F, edges=None) -> tuple[np.ndarray, np.ndarray]:
     """Like :func:`edge_face_corners` but, at edges with more than two faces, keeps only the
-    first two faces by index (and marks nothing); for repair code that must not raise."""
+    first two faces by index (and marks nothing); for repair code that must not raise.
+    ``edges`` may pass a precomputed ``unique_edges(F)``."""
     F = as_faces(F)
     m = len(F)
-    E, fe = unique_edges(F)
+    E, fe = unique_edges(F) if edges is None else edges
     ne = len(E)
     src, _ = halfedges(F)
     e = fe.ravel()
     backward = (src.ravel() != E[e, 0]).astype(np.int64)
-    hid = np.arange(3 * m, dtype=np.int64)
     count = np.bincount(e, minlength=ne)
-    order = np.lexsort((hid, backward, e))
+    order = np.argsort(2 * e + backward, kind="stable")  # by edge, forward first, then face
     e_s = e[order]
     start = np.searchsorted(e_s, e_s, side="left")
     rank = np.arange(len(order)) - start
@@ -631,7 +631,7 @@ class Mesh:
 
     @functools.cached_property
     def edge_faces(self) -> np.ndarray:
-        return _readonly(edge_faces(self.F))
+        return _readonly(edge_faces(self.F, self._edges_face_edge))
 
     @functools.cached_property
     def boundary_edges(self) -> np.ndarray:
@@ -715,7 +715,10 @@ class Mesh:
     def dihedrals(self) -> np.ndarray:
         from pipeline.geometry import quantities as Q
 
-        return _readonly(Q.dihedral_angles(self.V, self.F))
+        return _readonly(
+            Q.dihedral_angles(self.V, self.F, edges=self._edges_face_edge,
+                              edge_faces=self.edge_faces, normals=self.normals)
+        )
 
     @functools.cached_property
     def vertex_areas(self) -> np.ndarray:

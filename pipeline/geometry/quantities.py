@@ -213,7 +213,7 @@ def unique_edge_lengths(V, E) -> np.ndarray:
     return np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1)
 
 
-def dihedral_angles(V, F) -> np.ndarray:
+def dihedral_angles(V, F, edges=None, edge_faces=None, normals=None) -> np.ndarray:
     """Signed dihedral (bending) angle per unique edge of ``unique_edges(F)``, ``(ne,)``.
 
     For edge ``e = (a, b)``, ``a < b``, with face ``f0`` traversing ``a → b`` and ``f1`` traversing
@@ -224,17 +224,18 @@ def dihedral_angles(V, F) -> np.ndarray:
 
     the angle between the face normals — 0 for a flat edge, positive for a convex ("mountain")
     edge of an outward-oriented (counter-clockwise) surface, negative for a valley.  Boundary
-    edges (and edges of degenerate faces) get 0.  The edges with nonzero φ are the ones shaded in
+    edges (and edges of degenerate faces) get 0.  ``edges = unique_edges(F)``, ``edge_faces`` and
+    unit face ``normals`` may be passed in when already computed.  The edges with nonzero φ are the ones shaded in
     the thesis figures of §7.1 (e.g. Fig. 7.18).
     """
     V, F = _VF(V, F)
-    E, _ = unique_edges(F)
-    faces, _ = edge_face_corners_lenient(F)
+    E, fe = unique_edges(F) if edges is None else edges
+    faces = edge_face_corners_lenient(F, (E, fe))[0] if edge_faces is None else edge_faces
     out = np.zeros(len(E))
     inner = (faces[:, 0] >= 0) & (faces[:, 1] >= 0)
     if not inner.any():
         return out
-    N = face_normals(V, F)
+    N = face_normals(V, F) if normals is None else normals
     n0 = N[faces[inner, 0]]
     n1 = N[faces[inner, 1]]
     t = V[E[inner, 1]] - V[E[inner, 0]]

@@ -106,7 +106,7 @@ def test_obj_parser_uvs_normals_negative_indices_quads(tmp_path):
         "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
         "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nvn 0 0 1\n"
         "usemtl m\nf 1/1/1 2/2/1 3/3/1 4/4/1\n"
-        "v 2 0 0\nf -4 -1 -3\n"
+        "v 2 0 0  # a trailing comment\nf -4 -1 -3 # another\n"
     )
     V, F, rep = read_mesh(p)
     assert len(V) == 5 and len(F) == 3
