@@ -482,11 +482,15 @@ def orient_consistently(F) -> tuple[np.ndarray, bool]:
     root = m
     _, fl = _face_components(m, f0, f1)
     _, firsts = np.unique(fl, return_index=True)
-    rows = np.concatenate([f0, f1, np.full(len(firsts), root), firsts])
-    cols = np.concatenate([f1, f0, firsts, np.full(len(firsts), root)])
-    vals = np.concatenate([parity + 1, parity + 1, np.ones(2 * len(firsts), dtype=np.int64)])
+    # one graph edge per face pair (two faces sharing several edges -> keep the first parity;
+    # a conflict among them is caught by the final check over all edges)
+    lo, hi = np.minimum(f0, f1), np.maximum(f0, f1)
+    _, uniq = np.unique(lo * (m + 1) + hi, return_index=True)
+    g0, g1, gp = f0[uniq], f1[uniq], parity[uniq]
+    rows = np.concatenate([g0, g1, np.full(len(firsts), root), firsts])
+    cols = np.concatenate([g1, g0, firsts, np.full(len(firsts), root)])
+    vals = np.concatenate([gp + 1, gp + 1, np.ones(2 * len(firsts), dtype=np.int64)])
     G = sp.coo_matrix((vals, (rows, cols)), shape=(m + 1, m + 1)).tocsr()
-    G.sum_duplicates()
     _, pred = csgraph.breadth_first_order(G, root, directed=False, return_predecessors=True)
     pred = pred.astype(np.int64)
     pred[root] = root

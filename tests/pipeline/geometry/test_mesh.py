@@ -404,3 +404,14 @@ def test_edge_faces_inconsistent_orientation_keeps_both_faces():
     EF = M.edge_faces(Fb)
     assert np.all(EF >= 0)  # still two faces per edge, no face lost
     assert np.array_equal(np.sort(np.bincount(EF.ravel())), np.full(20, 3))
+
+
+def test_orient_two_faces_sharing_all_edges():
+    # a "pillow" of two triangles (a, b, c) and (a, b, c): must flip one, not be fooled by
+    # the three shared edges
+    F = np.array([[0, 1, 2], [0, 1, 2]])
+    Fo, ok = M.orient_consistently(F)
+    assert ok and M.is_consistently_oriented(Fo)
+    F = np.array([[0, 1, 2], [0, 2, 1]])
+    Fo, ok = M.orient_consistently(F)
+    assert ok and np.array_equal(Fo, F)
