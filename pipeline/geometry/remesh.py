@@ -493,7 +493,8 @@ def _boundary_corners(V: np.ndarray, F: np.ndarray, scale: float, angle_deg: flo
     The turning angle of a boundary vertex is measured between the chords to the boundary points
     at arc length ``scale`` before and after it (so scan noise below ``scale`` is ignored); a
     corner is a vertex whose turning angle exceeds ``angle_deg`` and is the largest within arc
-    length ``scale`` on either side. Returns vertex indices.
+    length ``scale`` on either side and turns by more than twice the loop's median turning angle
+    (a small round hole turns strongly everywhere and has no corners). Returns vertex indices.
     """
     from pipeline.geometry.mesh import boundary_loops
 
@@ -521,7 +522,9 @@ def _boundary_corners(V: np.ndarray, F: np.ndarray, scale: float, angle_deg: flo
         cosang = np.einsum("ij,ij->i", a, b) / np.maximum(
             np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
         turn = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
-        cand = np.flatnonzero(turn > angle_deg)
+        # a corner turns much more than the loop does on average at this scale (a small round hole
+        # turns by a lot everywhere and has no corners)
+        cand = np.flatnonzero((turn > angle_deg) & (turn > 2.0 * np.median(turn)))
         # non-maximum suppression within +-scale (loops are short: this Python loop runs over the
         # few corner candidates of one loop, not over mesh vertices)
         keep = []
@@ -599,18 +602,36 @@ class _Reference:
         return out
 
 
-def _safe_move(V_old, V_new, F, cos_min=0.0, tries=4):
-    """Revert vertices of faces whose normal would turn by more than ``acos(cos_min)``."""
+def _safe_move(V_old, V_new, F, cos_min=0.0, fallback=None, max_rounds=8):
+    """Move vertices to ``V_new`` except where a face normal would turn by more than
+    ``acos(cos_min)``. The vertices of such faces step back through a short list of candidate
+    positions: ``fallback`` (e.g. the projection of the unrelaxed position), then points at 1/2 and
+    1/4 of the way from ``V_old`` to it (a vertex far off the reference, e.g. on a triangle that
+    bridges a crevice, thus descends over the iterations instead of staying put), then ``V_old``."""
     n_old = _face_normals_raw(V_old, F)
+    V_old = np.asarray(V_old)
+    fb = V_new if fallback is None else fallback
+    cands = [V_new, fb, 0.5 * (V_old + fb), 0.75 * V_old + 0.25 * fb, V_old]
+    stage = np.zeros(len(V_old), dtype=np.int64)
     Vn = V_new.copy()
-    for _ in range(tries):
+    la = np.linalg.norm(n_old, axis=1)
+    for _ in range(max_rounds):
         n_new = _face_normals_raw(Vn, F)
         c = np.einsum("ij,ij->i", n_old, n_new)
-        bad = c <= cos_min * np.linalg.norm(n_old, axis=1) * np.linalg.norm(n_new, axis=1)
+        bad = c <= cos_min * la * np.linalg.norm(n_new, axis=1)
         if not bad.any():
             break
         vb = np.unique(F[bad].ravel())
-        Vn[vb] = V_old[vb]
+        stage[vb] = np.minimum(stage[vb] + 1, len(cands) - 1)
+        for s_ in range(1, len(cands)):
+            sel = vb[stage[vb] == s_]
+            Vn[sel] = cands[s_][sel]
+    else:
+        n_new = _face_normals_raw(Vn, F)
+        bad = np.einsum("ij,ij->i", n_old, n_new) <= cos_min * la * np.linalg.norm(n_new, axis=1)
+        if bad.any():
+            vb = np.unique(F[bad].ravel())
+            Vn[vb] = V_old[vb]
     return Vn
 
 
@@ -899,7 +920,7 @@ def isotropic_remesh(V, F, target_length, iterations: int = 8, reference=None, c
         T = _Topo(F, len(V))
         Vr = _relax(V, F, flags, T)
         Vp = ref.project(Vr, T.bvert, flags)
-        V = _safe_move(V, Vp, F)
+        V = _safe_move(V, Vp, F, fallback=ref.project(V, T.bvert, flags))
     return V, F
 
 
