@@ -42,11 +42,7 @@ from pipeline.geometry.mesh import (
     star_corners,
     vertex_stars,
 )
-from pipeline.geometry.quantities import (
-    corner_angles,
-    edge_vectors,
-    face_normals_unnormalized,
-)
+from pipeline.geometry.quantities import edge_vectors
 
 __all__ = [
     "ValenceGroup",
@@ -68,6 +64,8 @@ __all__ = [
 _DEGENERATE_CROSS = 1e-14
 # Below this |N_f × N_i| the log map uses its Taylor series (φ/sin φ → 1).
 _SMALL_SIN = 1e-3
+# Per-group budget (array elements) for the (candidates × valence × vertices) arrays.
+_CHUNK_ELEMENTS = 1 << 18
 
 
 # ---------------------------------------------------------------------------------------------
@@ -92,7 +90,12 @@ class ValenceGroup:
     * ``tri (T, 3) int``, ``tri_sign (T, 2)``: candidate Voronoi vertices for (7.8): every
       triple ``a < b < c`` with signs ``(1, s_b, s_c)`` of the sites ``±N`` (four sign patterns,
       the antipodal copies give the same lines), plus the site pairs ``(N_a, −N_a, N_b)`` whose
-      centre is ``N_a × N_b``.
+      centre is ``N_a × N_b``.  ``tri_pairs (C(d,3), 3)``: for each triple ``a < b < c`` (in
+      the order of ``tri``) the pair indices of ``(a,b)``, ``(b,c)``, ``(a,c)``.
+    * ``cut (P, 2)``: the arc ``[i, j)`` of each partition (the first arc of ``arc``).
+
+    Large valence classes are split into several groups so that the per-group candidate
+    arrays stay below a fixed memory budget.
     """
 
     valence: int
@@ -106,6 +109,8 @@ class ValenceGroup:
     n_same: np.ndarray
     tri: np.ndarray
     tri_sign: np.ndarray
+    tri_pairs: np.ndarray
+    cut: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,9 +160,19 @@ def _valence_tables(d: int):
         sign.append((-1, 1))
     tri = np.asarray(tri, dtype=np.int64).reshape(-1, 3)
     sign = np.asarray(sign, dtype=np.float64).reshape(-1, 2)
+    pidx = np.full((d, d), -1, dtype=np.int64)
+    pidx[pa, pb] = np.arange(len(pa))
+    t3 = np.asarray(list(itertools.combinations(range(d), 3)), dtype=np.int64).reshape(-1, 3)
+    tri_pairs = np.stack(
+        [pidx[t3[:, 0], t3[:, 1]], pidx[t3[:, 1], t3[:, 2]], pidx[t3[:, 0], t3[:, 2]]], axis=1
+    )
+    cut = np.asarray(cuts, dtype=np.int64).reshape(-1, 2)
     return tuple(
         _readonly(x)
-        for x in (arc, pa.astype(np.int64), pb.astype(np.int64), same, n_same, tri, sign)
+        for x in (
+            arc, pa.astype(np.int64), pb.astype(np.int64), same, n_same, tri, sign,
+            tri_pairs, cut,
+        )
     )
 
 
@@ -188,26 +203,23 @@ def star_topology(F, n: int | None = None) -> StarTopology:
 
     groups = []
     for d in np.unique(count[active]).tolist():
-        verts = np.flatnonzero(active & (count == d))
-        idx = ptr[verts][:, None] + np.arange(d)[None, :]
-        gfaces = sfaces[idx]
-        gcorners = 3 * gfaces + scorner[idx]
-        arc, pa, pb, same, n_same, tri, sign = _valence_tables(int(d))
-        groups.append(
-            ValenceGroup(
-                valence=int(d),
-                vertices=_readonly(verts.astype(np.int64)),
-                faces=_readonly(gfaces.astype(np.int64)),
-                corners=_readonly(gcorners.astype(np.int64)),
-                arc=arc,
-                pair_a=pa,
-                pair_b=pb,
-                same_arc=same,
-                n_same=n_same,
-                tri=tri,
-                tri_sign=sign,
+        tables = _valence_tables(int(d))
+        chunk = max(64, _CHUNK_ELEMENTS // (len(tables[5]) * d))
+        verts_all = np.flatnonzero(active & (count == d))
+        for lo in range(0, len(verts_all), chunk):
+            verts = verts_all[lo : lo + chunk]
+            idx = ptr[verts][:, None] + np.arange(d)[None, :]
+            gfaces = sfaces[idx]
+            gcorners = 3 * gfaces + scorner[idx]
+            groups.append(
+                ValenceGroup(
+                    int(d),
+                    _readonly(verts.astype(np.int64)),
+                    _readonly(gfaces.astype(np.int64)),
+                    _readonly(gcorners.astype(np.int64)),
+                    *tables,
+                )
             )
-        )
     cv = F.ravel().copy()
     return StarTopology(
         n_vertices=n,
@@ -235,20 +247,43 @@ def _topology(F: np.ndarray, n: int, topology: StarTopology | None) -> StarTopol
 # ---------------------------------------------------------------------------------------------
 
 
-class _Geometry:
-    """Per-face quantities shared by the forward and reverse passes."""
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis of broadcastable arrays (cheaper than ``np.cross``)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
-    __slots__ = ("V", "F", "n", "cross", "dbl", "N", "theta", "E")
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Dot product over the last axis (length 3)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+class _Geometry:
+    """Per-face quantities shared by the forward and reverse passes.
+
+    ``E (m,3,3)``: :func:`pipeline.geometry.quantities.edge_vectors` (edge opposite each corner,
+    ``E_c = x_{c+2} − x_{c+1}``).  ``cross = E_1 × E_2 = (x_1 − x_0) × (x_2 − x_0) = 2 A_f N_f``
+    (as :func:`~pipeline.geometry.quantities.face_normals_unnormalized`).  ``theta (m,3)``: the
+    corner angles of :func:`~pipeline.geometry.quantities.corner_angles`, computed here from the
+    same edge vectors as ``atan2(2 A_f, −E_{c+1}·E_{c+2})`` (one cross product per face instead of
+    one per corner; equal to ``corner_angles`` to rounding, checked in the tests).
+    """
+
+    __slots__ = ("V", "F", "n", "cross", "dbl", "N", "theta", "E", "L2")
 
     def __init__(self, V, F):
         self.V = np.asarray(V, dtype=np.float64)
         self.F = as_faces(F)
         self.n = len(self.V)
-        self.cross = face_normals_unnormalized(self.V, self.F)  # 2 A_f N_f
-        self.dbl = np.sqrt(np.einsum("ij,ij->i", self.cross, self.cross))  # 2 A_f
+        E = edge_vectors(self.V, self.F)
+        self.E = E
+        self.cross = _cross(E[:, 1], E[:, 2])  # 2 A_f N_f
+        self.dbl = np.sqrt(_dot(self.cross, self.cross))  # 2 A_f
         self.N = self.cross / self.dbl[:, None]
-        self.theta = corner_angles(self.V, self.F)  # (m,3)
-        self.E = edge_vectors(self.V, self.F)  # (m,3,3), edge opposite each corner
+        self.L2 = _dot(E, E)  # (m,3) squared edge lengths
+        dots = _dot(np.roll(E, -1, axis=1), np.roll(E, -2, axis=1))  # E_{c+1}·E_{c+2}
+        self.theta = np.arctan2(self.dbl[:, None], -dots)
 
 
 def _backprop(geo: _Geometry, gN=None, gtheta=None, garea=None) -> np.ndarray:
@@ -256,33 +291,27 @@ def _backprop(geo: _Geometry, gN=None, gtheta=None, garea=None) -> np.ndarray:
 
     ``gN (m,3)``: ∂E/∂N_f (any normal component is ignored, N_f is unit).  ``gtheta (m,3)``:
     ∂E/∂θ per corner.  ``garea (m,3)``: ∂E/∂(A_f N_f) (area vector).  Uses
-    ``∇_{x_i} (q · A_f N_f) = ½ (x_j − x_k) × q`` (equivalent to (C.1)–(C.2)) with
+    ``∇_{x_c} (q · A_f N_f) = ½ q × E_c`` (equivalent to (C.1)–(C.2)) with
     ``q = garea + (I − N Nᵀ) gN / A_f``, and the corner-angle gradients (C.3) (see the module
-    note on its missing 1/length factor).
+    note on its missing 1/length factor), regrouped per edge: edge ``e`` (opposite corner ``e``)
+    adds ``±(∂E/∂θ_{e+1} − ∂E/∂θ_{e+2}) N × E_e / |E_e|²`` to its end points ``e+1`` / ``e+2``.
     """
     F, N, E = geo.F, geo.N, geo.E
     m = len(F)
     G = np.zeros((m, 3, 3))
-    q = np.zeros((m, 3))
+    q = None
     if gN is not None:
-        gN = gN - np.einsum("ij,ij->i", gN, N)[:, None] * N
-        q += gN * (2.0 / geo.dbl)[:, None]
+        gN = gN - _dot(gN, N)[:, None] * N
+        q = gN * (2.0 / geo.dbl)[:, None]
     if garea is not None:
-        q += garea
-    if gN is not None or garea is not None:
-        # x_{c+1} − x_{c+2} = −E_c
-        G -= 0.5 * np.cross(E, q[:, None, :])
+        q = garea if q is None else q + garea
+    if q is not None:
+        G += _cross(0.5 * q[:, None, :], E)
     if gtheta is not None:
-        # corner c: a = x_{c+1} − x_c = E_{c+2},  b = x_{c+2} − x_c = −E_{c+1}
-        L2 = np.einsum("fij,fij->fi", E, E)
-        NxE = np.cross(N[:, None, :], E)  # N × E_c
-        # ∂θ_c/∂x_{c+1} = −N × a / |a|²
-        gj = -(gtheta / np.roll(L2, -2, axis=1))[:, :, None] * np.roll(NxE, -2, axis=1)
-        # ∂θ_c/∂x_{c+2} = N × b / |b|² = −N × E_{c+1} / |E_{c+1}|²
-        gk = -(gtheta / np.roll(L2, -1, axis=1))[:, :, None] * np.roll(NxE, -1, axis=1)
-        G -= gj + gk
-        G += np.roll(gj, 1, axis=1)  # slot c receives gj of corner c−1
-        G += np.roll(gk, 2, axis=1)  # slot c receives gk of corner c−2
+        s = (np.roll(gtheta, -1, axis=1) - np.roll(gtheta, -2, axis=1)) / geo.L2
+        Y = s[:, :, None] * _cross(N[:, None, :], E)  # (m,3,3) per edge
+        G += np.roll(Y, 1, axis=1)  # slot c receives +Y_{c−1}
+        G -= np.roll(Y, -1, axis=1)  # slot c receives −Y_{c+1}
     idx = F.ravel()
     Gf = G.reshape(-1, 3)
     out = np.empty((geo.n, 3))
@@ -307,6 +336,11 @@ def _scatter_slots(k: int, d: int, slots: np.ndarray, values: np.ndarray) -> np.
 # ---------------------------------------------------------------------------------------------
 
 
+def _star_normals(N: np.ndarray, g: ValenceGroup) -> np.ndarray:
+    """Unit normals of a group's stars in vertex-last layout ``(d, 3, k)``."""
+    return np.ascontiguousarray(N[g.faces.T].transpose(0, 2, 1))
+
+
 def comb(V, F, topology: StarTopology | None = None):
     """Combinatorial width energy ``E_comb`` (7.2)–(7.3) and its gradient (C.2).
 
@@ -317,7 +351,8 @@ def comb(V, F, topology: StarTopology | None = None):
 
     i.e. ½|N_a − N_b|² averaged over all same-arc pairs (the reference implementation's
     normalisation, reproducing the golden values; (7.2) itself weights each arc by ``1/n_p²``).
-    Evaluated through ``Σ_{a<b ∈ F_p} |N_a − N_b|² = n_p Σ_{a ∈ F_p} |N_a − N̄_p|²``.
+    Evaluated through ``Σ_{a<b ∈ F_p} |N_a − N_b|² = n_p Σ_{a ∈ F_p} |N_a − N̄_p|²`` (prefix-sum
+    identity of the reference implementation, here as one small matrix product per valence).
     Returns ``(E (n,), ∇ΣE (n,3))``; at tied partitions the first is used (a subgradient).
     """
     geo = _Geometry(V, F)
@@ -326,24 +361,27 @@ def comb(V, F, topology: StarTopology | None = None):
     E = np.zeros(geo.n)
     gNc = np.zeros((3 * m, 3))
     for g in topo.groups:
-        Ns = geo.N[g.faces]  # (k,d,3)
-        k, d = g.faces.shape
-        A1 = g.arc.astype(np.float64)  # (P,d)
-        A2 = 1.0 - A1
-        n1 = A1.sum(1)
+        Ns = _star_normals(geo.N, g)  # (d,3,k)
+        d, _, k = Ns.shape
+        n1 = (g.cut[:, 1] - g.cut[:, 0]).astype(np.float64)
         n2 = d - n1
-        mean1 = np.einsum("pd,kdj->kpj", A1, Ns) / n1[None, :, None]
-        mean2 = np.einsum("pd,kdj->kpj", A2, Ns) / n2[None, :, None]
-        inarc = g.arc[None, :, :, None]
-        dev = Ns[:, None, :, :] - np.where(inarc, mean1[:, :, None, :], mean2[:, :, None, :])
-        w = np.where(g.arc, n1[:, None], n2[:, None])  # (P,d) size of the slot's arc
-        sq = np.einsum("kpdj,kpdj->kpd", dev, dev)
-        pi = 0.5 * np.einsum("kpd,pd->kp", sq, w) / g.n_same[None, :]
-        best = np.argmin(pi, axis=1)
+        pre = np.concatenate([np.zeros((1, 3, k)), np.cumsum(Ns, axis=0)])  # prefix sums
+        S1 = pre[g.cut[:, 1]] - pre[g.cut[:, 0]]  # (P,3,k)
+        S2 = pre[d][None] - S1
+        mean = np.where(
+            g.arc[:, :, None, None],
+            (S1 / n1[:, None, None])[:, None],
+            (S2 / n2[:, None, None])[:, None],
+        )  # (P,d,3,k)
+        dev = Ns[None] - mean
+        sq = dev[:, :, 0] ** 2 + dev[:, :, 1] ** 2 + dev[:, :, 2] ** 2  # (P,d,k)
+        w = np.where(g.arc, n1[:, None], n2[:, None])  # (P,d): size of the slot's arc
+        pi = 0.5 * (w[:, :, None] * sq).sum(1) / g.n_same[:, None]  # (P,k)
+        best = np.argmin(pi, axis=0)
         r = np.arange(k)
-        E[g.vertices] = pi[r, best]
+        E[g.vertices] = pi[best, r]
         # ∂π/∂N_s = n_arc(s) (N_s − N̄_arc(s)) / n_same
-        gs = dev[r, best] * (w[best] / g.n_same[best][:, None])[:, :, None]
+        gs = dev[best, :, :, r] * (w[best] / g.n_same[best][:, None])[:, :, None]  # (k,d,3)
         gNc[g.corners.ravel()] = gs.reshape(-1, 3)
     G = _backprop(geo, gN=_corner_to_face(gNc, m))
     return E, G
@@ -363,18 +401,17 @@ def comb_max(V, F, topology: StarTopology | None = None):
     E = np.zeros(geo.n)
     gNc = np.zeros((3 * m, 3))
     for g in topo.groups:
-        Ns = geo.N[g.faces]
-        k, d = g.faces.shape
-        diff = Ns[:, g.pair_a] - Ns[:, g.pair_b]  # (k,Q,3)
-        D = 0.5 * np.einsum("kqj,kqj->kq", diff, diff)
-        masked = np.where(g.same_arc[None], D[:, None, :], -1.0)  # (k,P,Q)
-        qbest = np.argmax(masked, axis=2)  # (k,P)
-        pmax = np.take_along_axis(masked, qbest[:, :, None], axis=2)[:, :, 0]
-        pbest = np.argmin(pmax, axis=1)
+        Ns = _star_normals(geo.N, g)  # (d,3,k)
+        d, _, k = Ns.shape
+        diff = Ns[g.pair_a] - Ns[g.pair_b]  # (Q,3,k)
+        D = 0.5 * (diff[:, 0] ** 2 + diff[:, 1] ** 2 + diff[:, 2] ** 2)  # (Q,k)
+        masked = np.where(g.same_arc[:, :, None], D[None], -1.0)  # (P,Q,k)
+        pmax = masked.max(axis=1)  # (P,k)
+        pbest = np.argmin(pmax, axis=0)
         r = np.arange(k)
-        q = qbest[r, pbest]
-        E[g.vertices] = pmax[r, pbest]
-        dq = diff[r, q]  # ∂(½|Na−Nb|²)/∂Na = Na − Nb
+        q = np.argmax(masked[pbest, :, r], axis=1)  # (k,)
+        E[g.vertices] = pmax[pbest, r]
+        dq = diff[q, :, r]  # (k,3): ∂(½|Na−Nb|²)/∂Na = Na − Nb
         slots = np.stack([g.pair_a[q], g.pair_b[q]], axis=1)
         gs = _scatter_slots(k, d, slots, np.stack([dq, -dq], axis=1))
         gNc[g.corners.ravel()] = gs.reshape(-1, 3)
@@ -442,8 +479,10 @@ def cov_max(V, F, topology: StarTopology | None = None):
     ``u = (N_b − N_a) × (N_c − N_a)/|·|`` of some site triple (C.3): all triples with the four
     sign patterns are evaluated, plus ``N_a × N_b`` for hinges with two distinct normals;
     candidates with a vanishing cross product are omitted, and a vertex without any candidate
-    (all normals parallel: flat) gets 0.  The subgradient differentiates ``½ (u·N_M)²`` for the
-    maximising face ``M`` including the dependence of ``u`` on its three defining normals.
+    (all normals parallel: flat) gets 0.  All candidates of a valence class are evaluated at once from the pairwise cross
+    products ``N_a × N_b`` (norms and mutual dot products give ``|centre|²``) and the triple
+    products ``det(N_a, N_b, N_f)`` (give ``centre·N_f``), so no centre is formed explicitly.  The subgradient differentiates ``½ (u·N_M)²`` for the maximising
+    face ``M`` including the dependence of ``u`` on its three defining normals.
     """
     geo = _Geometry(V, F)
     topo = _topology(geo.F, geo.n, topology)
@@ -451,45 +490,73 @@ def cov_max(V, F, topology: StarTopology | None = None):
     E = np.zeros(geo.n)
     gNc = np.zeros((3 * m, 3))
     for g in topo.groups:
-        Ns = geo.N[g.faces]
-        k, d = g.faces.shape
-        a, b, c = g.tri[:, 0], g.tri[:, 1], g.tri[:, 2]
-        sb, sc = g.tri_sign[:, 0], g.tri_sign[:, 1]
-        Na = Ns[:, a]
-        B = sb[None, :, None] * Ns[:, b] - Na  # (k,T,3)
-        C = sc[None, :, None] * Ns[:, c] - Na
-        cr = np.cross(B, C)
-        nc = np.sqrt(np.einsum("ktj,ktj->kt", cr, cr))
-        valid = nc > _DEGENERATE_CROSS
-        u = cr / np.where(valid, nc, 1.0)[:, :, None]
-        proj = np.einsum("ktj,kdj->ktd", u, Ns)  # (k,T,d)
-        sq = proj * proj
-        fmax = np.argmax(sq, axis=2)  # (k,T)
-        phi = np.take_along_axis(sq, fmax[:, :, None], axis=2)[:, :, 0]
-        phi = np.where(valid, phi, np.inf)
-        t = np.argmin(phi, axis=1)
+        Ns = _star_normals(geo.N, g)  # (d,3,k)
+        d, _, k = Ns.shape
+        pa, pb = g.pair_a, g.pair_b
+        X = _cross_vl(Ns[pa], Ns[pb])  # (Q,3,k)  N_a × N_b
+        Dq = (
+            X[:, None, 0] * Ns[None, :, 0]
+            + X[:, None, 1] * Ns[None, :, 1]
+            + X[:, None, 2] * Ns[None, :, 2]
+        )  # (Q,d,k)  det(N_a, N_b, N_f)
+        nq = X[:, 0] ** 2 + X[:, 1] ** 2 + X[:, 2] ** 2  # (Q,k)
+        # triple a<b<c, signs (s_b, s_c): centre (s_b N_b − N_a) × (s_c N_c − N_a)
+        #   = s_b s_c X_bc + s_b X_ab − s_c X_ac ;  centre·N_f = s_b s_c α + s_b β − s_c γ
+        iab, ibc, iac = g.tri_pairs[:, 0], g.tri_pairs[:, 1], g.tri_pairs[:, 2]
+        al, be, ga = Dq[ibc], Dq[iab], Dq[iac]  # (T3,d,k)
+        s1 = be - ga
+        s2 = be + ga
+        # |centre|² = |X_bc|² + |X_ab|² + |X_ac|² + 2 s_c X_bc·X_ab − 2 s_b X_bc·X_ac
+        #             − 2 s_b s_c X_ab·X_ac
+        Xab, Xbc, Xac = X[iab], X[ibc], X[iac]
+        x1 = (Xbc * Xab).sum(1)
+        x2 = (Xbc * Xac).sum(1)
+        x3 = (Xab * Xac).sum(1)
+        n0 = nq[ibc] + nq[iab] + nq[iac]
+        pm, cn = [], []
+        for sb, sc, v in ((1, 1, al + s1), (1, -1, al - s2), (-1, 1, al + s2), (-1, -1, al - s1)):
+            v *= v
+            pm.append(v.max(axis=1))
+            cn.append(n0 + 2.0 * (sc * x1 - sb * x2 - sb * sc * x3))
+        T3 = len(iab)
+        pm2 = np.concatenate([np.stack(pm, axis=1).reshape(4 * T3, k), (Dq * Dq).max(axis=1)])
+        cn2 = np.concatenate([np.stack(cn, axis=1).reshape(4 * T3, k), nq])  # pairs: |X_ab|²
+        valid = cn2 > _DEGENERATE_CROSS**2
+        phi = np.where(valid, pm2 / np.where(valid, cn2, 1.0), np.inf)
+        t = np.argmin(phi, axis=0)
         r = np.arange(k)
-        ok = np.isfinite(phi[r, t])
-        vals = np.where(ok, 0.5 * phi[r, t], 0.0)
-        E[g.vertices] = vals
-        # subgradient of ½ h², h = u·N_M, u = normalize(B × C)
-        Mi = fmax[r, t]
-        ut = u[r, t]
-        NM = Ns[r, Mi]
-        h = np.einsum("kj,kj->k", ut, NM) * ok
-        q = (NM - np.einsum("kj,kj->k", ut, NM)[:, None] * ut) * (h / np.where(ok, nc[r, t], 1.0))[:, None]
-        Bt, Ct = B[r, t], C[r, t]
+        ok = np.isfinite(phi[t, r])
+        E[g.vertices] = np.where(ok, 0.5 * phi[t, r], 0.0)
+        # subgradient of ½ h², h = u·N_M, u = normalize(B × C) for the winning candidate
+        tt = g.tri[t]  # (k,3)
+        sb, sc = g.tri_sign[t, 0], g.tri_sign[t, 1]
+        Nk = Ns.transpose(2, 0, 1)  # (k,d,3)
+        Na, Nb, Nc = Nk[r, tt[:, 0]], Nk[r, tt[:, 1]], Nk[r, tt[:, 2]]
+        Bt = sb[:, None] * Nb - Na
+        Ct = sc[:, None] * Nc - Na
+        cr = np.cross(Bt, Ct)
+        nc = np.sqrt((cr * cr).sum(1))
+        nc = np.where(ok, nc, 1.0)
+        ut = cr / nc[:, None]
+        Mi = np.argmax(np.abs((ut[:, None, :] * Nk).sum(2)), axis=1)  # (k,) maximising face
+        NM = Nk[r, Mi]
+        h = (ut * NM).sum(1) * ok
+        q = (NM - (ut * NM).sum(1)[:, None] * ut) * (h / nc)[:, None]
         gB = np.cross(Ct, q)
         gC = np.cross(q, Bt)
-        tt = g.tri[t]
         slots = np.stack([tt[:, 0], tt[:, 1], tt[:, 2], Mi], axis=1)
-        contrib = np.stack(
-            [-gB - gC, sb[t][:, None] * gB, sc[t][:, None] * gC, h[:, None] * ut], axis=1
-        )
+        contrib = np.stack([-gB - gC, sb[:, None] * gB, sc[:, None] * gC, h[:, None] * ut], axis=1)
         gs = _scatter_slots(k, d, slots, contrib)
         gNc[g.corners.ravel()] = gs.reshape(-1, 3)
     G = _backprop(geo, gN=_corner_to_face(gNc, m))
     return E, G
+
+
+def _cross_vl(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of broadcastable arrays with the xyz axis second to last ``(..., 3, k)``."""
+    a0, a1, a2 = a[..., 0, :], a[..., 1, :], a[..., 2, :]
+    b0, b1, b2 = b[..., 0, :], b[..., 1, :], b[..., 2, :]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-2)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -499,54 +566,53 @@ def cov_max(V, F, topology: StarTopology | None = None):
 
 class _LogMap:
     """Per active corner: ``Ñ_i^f = φ_i^f v_i^f``, the face normal log-mapped to the tangent
-    plane of the unit area-weighted vertex normal ``N_i`` (§7.2.3).
+    plane of the unit area-weighted vertex normal ``N_i`` (§7.2.3), and its 2-D coordinates
+    ``(p1, p2)`` in a per-vertex orthonormal tangent basis ``(e1, e2)``.
 
     With ``c = N_f·N_i``, ``w = N_f − c N_i``, ``s = |w| = sin φ``, ``φ = atan2(s, c)``:
     ``Ñ = (φ/s) w``.  :meth:`backprop` maps adjoints ∂E/∂Ñ (per corner) and ∂E/∂N_i (per vertex)
     to area-vector and normal adjoints — the content of (C.5), derived directly:
     ``∂E/∂N_f = α N_i + (φ/s) g``, ``∂E/∂N_i += α N_f − (φ/s) c g`` with
-    ``α = κ (g·w) − (φ/s)(g·N_i)``, ``κ = d(φ/s)/dc = (φ c − s)/s³``.
+    ``α = κ (g·w) − (φ/s)(g·N_i)``, ``κ = d(φ/s)/dc = (φ c − s)/s³`` (Taylor series for small
+    ``s``).  The basis ``(e1, e2)`` only parametrises the plane; no derivative flows through it.
     """
 
     def __init__(self, geo: _Geometry, topo: StarTopology):
         n, m = geo.n, len(geo.F)
-        self.m = m
-        self.cidx = np.flatnonzero(topo.corner_active)
+        self.m, self.n = m, n
         self.cv_all = topo.corner_vertex
+        self.cidx = np.flatnonzero(topo.corner_active)
         self.cv = topo.corner_vertex[self.cidx]
-        fc = self.cidx // 3
-        self.Nf = geo.N[fc]
+        self.Nf = geo.N[self.cidx // 3]
         area_vec = 0.5 * geo.cross
         Mv = np.empty((n, 3))
         for k in range(3):
             Mv[:, k] = np.bincount(
-                topo.corner_vertex, weights=np.repeat(area_vec[:, k], 3), minlength=n
+                self.cv_all, weights=np.repeat(area_vec[:, k], 3), minlength=n
             )
-        self.normMv = np.sqrt(np.einsum("ij,ij->i", Mv, Mv))
+        self.normMv = np.sqrt(_dot(Mv, Mv))
         self.Nv = Mv / np.where(self.normMv > 0, self.normMv, 1.0)[:, None]
         Nvc = self.Nv[self.cv]
         self.Nvc = Nvc
-        c = np.einsum("ij,ij->i", self.Nf, Nvc)
+        c = _dot(self.Nf, Nvc)
         w = self.Nf - c[:, None] * Nvc
-        s = np.sqrt(np.einsum("ij,ij->i", w, w))
+        s = np.sqrt(_dot(w, w))
         phi = np.arctan2(s, c)
         small = s < _SMALL_SIN
         ssafe = np.where(small, 1.0, s)
         self.ratio = np.where(small, 1.0 + phi * phi / 6.0, phi / ssafe)
-        self.kappa = np.where(
-            small, -1.0 / 3.0 - 2.0 * phi * phi / 15.0, (phi * c - s) / ssafe**3
-        )
+        self.kappa = np.where(small, -1.0 / 3.0 - 2.0 * phi * phi / 15.0, (phi * c - s) / ssafe**3)
         self.c, self.w = c, w
         self.Nt = self.ratio[:, None] * w  # (nc,3), Ñ per active corner
-        self.n = n
+        self.e1, self.e2 = _tangent_basis(self.Nv)
+        self.p1 = _dot(self.Nt, self.e1[self.cv])
+        self.p2 = _dot(self.Nt, self.e2[self.cv])
 
     def backprop(self, gNt: np.ndarray, gNv: np.ndarray | None = None):
         """``gNt (nc,3)`` per active corner, ``gNv (n,3)`` direct ∂E/∂N_i → ``(gN, garea)``,
         face-indexed ``(m,3)`` normal and area-vector adjoints for :func:`_backprop`."""
         m, n = self.m, self.n
-        alpha = self.kappa * np.einsum("ij,ij->i", gNt, self.w) - self.ratio * np.einsum(
-            "ij,ij->i", gNt, self.Nvc
-        )
+        alpha = self.kappa * _dot(gNt, self.w) - self.ratio * _dot(gNt, self.Nvc)
         gNf = alpha[:, None] * self.Nvc + self.ratio[:, None] * gNt
         gNvc = alpha[:, None] * self.Nf - (self.ratio * self.c)[:, None] * gNt
         gV = np.empty((n, 3))
@@ -555,7 +621,7 @@ class _LogMap:
         if gNv is not None:
             gV += gNv
         # N_i = M_i/|M_i|, M_i = Σ_{f∋i} A_f N_f
-        gV -= np.einsum("ij,ij->i", gV, self.Nv)[:, None] * self.Nv
+        gV -= _dot(gV, self.Nv)[:, None] * self.Nv
         gV /= np.where(self.normMv > 0, self.normMv, 1.0)[:, None]
         gN = np.zeros((3 * m, 3))
         gN[self.cidx] = gNf
@@ -564,13 +630,13 @@ class _LogMap:
 
 
 def _tangent_basis(Nv: np.ndarray):
-    """Two unit vectors ``(e1, e2)`` spanning the plane orthogonal to each row of ``Nv``."""
+    """Two unit vectors ``(e1, e2)`` with ``(e1, e2, Nv)`` a right-handed orthonormal frame."""
     a = np.where(
         (np.abs(Nv[:, 0]) < 0.9)[:, None], np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
     )
-    e1 = np.cross(Nv, a)
-    e1 /= np.maximum(np.linalg.norm(e1, axis=1), 1e-300)[:, None]
-    e2 = np.cross(Nv, e1)
+    e1 = _cross(Nv, a)
+    e1 /= np.maximum(np.sqrt(_dot(e1, e1)), 1e-300)[:, None]
+    e2 = _cross(Nv, e1)
     return e1, e2
 
 
@@ -593,18 +659,17 @@ def cov_enhanced(V, F, topology: StarTopology | None = None):
     lm = _LogMap(geo, topo)
     cv = lm.cv
     th = geo.theta.ravel()[lm.cidx]
-    e1, e2 = _tangent_basis(lm.Nv)
-    p1 = np.einsum("ij,ij->i", lm.Nt, e1[cv])
-    p2 = np.einsum("ij,ij->i", lm.Nt, e2[cv])
+    p1, p2 = lm.p1, lm.p2
     a = np.bincount(cv, weights=th * p1 * p1, minlength=n)
     b = np.bincount(cv, weights=th * p1 * p2, minlength=n)
     c = np.bincount(cv, weights=th * p2 * p2, minlength=n)
     ang = 0.5 * np.arctan2(2.0 * b, a - c)  # direction of the larger eigenvalue
     x1, x2 = -np.sin(ang), np.cos(ang)
-    X = x1[:, None] * e1 + x2[:, None] * e2
-    X[~topo.active] = 0.0
-    xn = np.einsum("ij,ij->i", X[cv], lm.Nt)
+    x1[~topo.active] = 0.0
+    x2[~topo.active] = 0.0
+    xn = x1[cv] * p1 + x2[cv] * p2
     E[:] = np.bincount(cv, weights=th * xn * xn, minlength=n)
+    X = x1[:, None] * lm.e1 + x2[:, None] * lm.e2
     gtheta = np.zeros(3 * m)
     gtheta[lm.cidx] = xn * xn
     gN, garea = lm.backprop((2.0 * th * xn)[:, None] * X[cv])
@@ -619,9 +684,10 @@ def cov_enhanced_max(V, F, topology: StarTopology | None = None):
     width of the log-mapped polygon (no ½ — the reference implementation's convention,
     reproducing the golden values).  The minimum width of a convex polygon is attained
     perpendicular to one of its edges, so ``u = N_i × (Ñ_b − Ñ_a)/|·|`` is evaluated for every
-    pair ``a < b`` (C.4); pairs with ``Ñ_a = Ñ_b`` are omitted and a vertex with no candidate
-    (all ``Ñ`` equal, e.g. flat) gets 0.  Subgradient: of ``(u·(Ñ_+ − Ñ_−))²`` for the extreme
-    faces ``±`` of the minimising pair, including the dependence of ``u`` on ``Ñ_a, Ñ_b, N_i``.
+    pair ``a < b`` (C.4), in 2-D tangent coordinates (pair differences of 2-D cross products);
+    pairs with ``Ñ_a = Ñ_b`` are omitted and a vertex with no candidate (all ``Ñ`` equal, e.g.
+    flat) gets 0.  Subgradient: of ``(u·(Ñ_+ − Ñ_−))²`` for the extreme faces ``±`` of the
+    minimising pair, including the dependence of ``u`` on ``Ñ_a, Ñ_b, N_i``.
     """
     geo = _Geometry(V, F)
     topo = _topology(geo.F, geo.n, topology)
@@ -630,47 +696,48 @@ def cov_enhanced_max(V, F, topology: StarTopology | None = None):
     if not topo.active.any():
         return E, np.zeros((n, 3))
     lm = _LogMap(geo, topo)
-    # corner → position in lm arrays
-    pos = np.full(3 * m, -1, dtype=np.int64)
+    pos = np.full(3 * m, -1, dtype=np.int64)  # corner → row of the log-map arrays
     pos[lm.cidx] = np.arange(len(lm.cidx))
     gNt = np.zeros((len(lm.cidx), 3))
     gNv = np.zeros((n, 3))
     for g in topo.groups:
-        k, d = g.faces.shape
-        P = pos[g.corners]  # (k,d)
-        Nt = lm.Nt[P]  # (k,d,3)
-        Nv = lm.Nv[g.vertices]  # (k,3)
-        dv = Nt[:, g.pair_b] - Nt[:, g.pair_a]  # (k,Q,3)
-        nd = np.sqrt(np.einsum("kqj,kqj->kq", dv, dv))
-        valid = nd > _DEGENERATE_CROSS
-        y = dv / np.where(valid, nd, 1.0)[:, :, None]
-        u = np.cross(Nv[:, None, :], y)
-        proj = np.einsum("kqj,kdj->kqd", u, Nt)
-        ip = np.argmax(proj, axis=2)
-        im = np.argmin(proj, axis=2)
-        width = (
-            np.take_along_axis(proj, ip[:, :, None], axis=2)[:, :, 0]
-            - np.take_along_axis(proj, im[:, :, None], axis=2)[:, :, 0]
-        )
-        val = np.where(valid, width * width, np.inf)
-        q = np.argmin(val, axis=1)
+        P = pos[g.corners.T]  # (d,k)
+        d, k = P.shape
+        X1, X2 = lm.p1[P], lm.p2[P]  # (d,k)
+        S = X1[:, None] * X2[None, :] - X2[:, None] * X1[None, :]  # (d,d,k) 2-D cross
+        pa, pb = g.pair_a, g.pair_b
+        proj = S[pb] - S[pa]  # (Q,d,k)  det(N_i, Ñ_b − Ñ_a, Ñ_f)
+        d1, d2 = X1[pb] - X1[pa], X2[pb] - X2[pa]
+        dd2 = d1 * d1 + d2 * d2  # (Q,k)
+        width = proj.max(axis=1) - proj.min(axis=1)
+        valid = dd2 > _DEGENERATE_CROSS**2
+        val = np.where(valid, width * width / np.where(valid, dd2, 1.0), np.inf)
+        q = np.argmin(val, axis=0)
         r = np.arange(k)
-        ok = np.isfinite(val[r, q])
-        E[g.vertices] = np.where(ok, val[r, q], 0.0)
-        wq = width[r, q] * ok
-        uq, yq, ndq = u[r, q], y[r, q], np.where(ok, nd[r, q], 1.0)
-        ipq, imq = ip[r, q], im[r, q]
-        rr = Nt[r, ipq] - Nt[r, imq]
+        ok = np.isfinite(val[q, r])
+        E[g.vertices] = np.where(ok, val[q, r], 0.0)
+        # subgradient in 3-D
+        pq = proj[q, :, r]  # (k,d)
+        ipq, imq = np.argmax(pq, axis=1), np.argmin(pq, axis=1)
+        Pk = P.T  # (k,d)
+        Ntk = lm.Nt[Pk]  # (k,d,3)
+        Nv = lm.Nv[g.vertices]
+        a_s, b_s = g.pair_a[q], g.pair_b[q]
+        dv = Ntk[r, b_s] - Ntk[r, a_s]
+        nd = np.where(ok, np.sqrt(_dot(dv, dv)), 1.0)
+        y = dv / nd[:, None]
+        u = _cross(Nv, y)
+        rr = Ntk[r, ipq] - Ntk[r, imq]
+        wq = _dot(u, rr) * ok
         qu = (2.0 * wq)[:, None] * rr  # ∂E/∂u
-        # u = N_i × y, y = dv/|dv|
-        gNv[g.vertices] += np.cross(yq, qu)
-        gy = np.cross(qu, Nv)
-        gdv = (gy - np.einsum("kj,kj->k", gy, yq)[:, None] * yq) / ndq[:, None]
-        gu = (2.0 * wq)[:, None] * uq
-        slots = np.stack([ipq, imq, g.pair_b[q], g.pair_a[q]], axis=1)
+        gNv[g.vertices] += _cross(y, qu)  # u = N_i × y
+        gy = _cross(qu, Nv)
+        gdv = (gy - _dot(gy, y)[:, None] * y) / nd[:, None]  # y = dv/|dv|
+        gu = (2.0 * wq)[:, None] * u
+        slots = np.stack([ipq, imq, b_s, a_s], axis=1)
         contrib = np.stack([gu, -gu, gdv, -gdv], axis=1)
         gs = _scatter_slots(k, d, slots, contrib)
-        gNt[P.ravel()] = gs.reshape(-1, 3)
+        gNt[Pk.ravel()] = gs.reshape(-1, 3)
     gN, garea = lm.backprop(gNt, gNv)
     G = _backprop(geo, gN=gN, garea=garea)
     return E, G

@@ -1,0 +1,87 @@
+"""Time one energy+gradient evaluation of every developability energy (issue 4).
+
+Meshes: the bundled ``spot.obj`` (5,856 faces) and a ~50k-face spot (spot 4-1 subdivided twice,
+randomly perturbed, then quadric-decimated to 50k faces, so valences are irregular).  The star
+topology is precomputed once per mesh (as the flow does) and excluded from the per-evaluation
+time; its build time is printed separately.  Prints one line per (mesh, energy): the median and
+minimum over repeated evaluations.
+
+Usage: python benchmarks/bench_energies.py [--repeats N] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from pipeline.geometry import developability as D
+
+SPOT = Path(__file__).resolve().parents[1] / "pipeline" / "data" / "spot.obj"
+
+
+def spot_mesh() -> tuple[np.ndarray, np.ndarray]:
+    """Positions and triangles of ``spot.obj`` (parsed directly: loaders that honour the texture
+    coordinates split the vertices along UV seams, which would add boundaries)."""
+    V, F = [], []
+    for line in SPOT.read_text().splitlines():
+        if line.startswith("v "):
+            V.append([float(x) for x in line.split()[1:4]])
+        elif line.startswith("f "):
+            F.append([int(t.split("/")[0]) - 1 for t in line.split()[1:4]])
+    return np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+
+
+def spot_50k() -> tuple[np.ndarray, np.ndarray]:
+    import fast_simplification
+
+    V, F = spot_mesh()
+    for _ in range(2):
+        V, F = trimesh.remesh.subdivide(V, F)
+    rng = np.random.default_rng(1)
+    h = np.linalg.norm(V[F[:, 0]] - V[F[:, 1]], axis=1).mean()
+    V = V + 0.05 * h * rng.standard_normal(V.shape)
+    V2, F2 = fast_simplification.simplify(V, F, target_reduction=1.0 - 50000 / len(F))
+    return np.asarray(V2, dtype=np.float64), np.asarray(F2, dtype=np.int64)
+
+
+def bench(label: str, V: np.ndarray, F: np.ndarray, repeats: int) -> None:
+    t0 = time.perf_counter()
+    topo = D.star_topology(F, len(V))
+    t_topo = time.perf_counter() - t0
+    val = np.diff(D.vertex_stars(F, len(V)).ptr)
+    print(
+        f"{label:10s} {len(F):6d} faces  topology build {1e3 * t_topo:8.2f} ms  "
+        f"(active vertices {int(topo.active.sum())}/{len(V)}, valences {val.min()}-{val.max()})"
+    )
+    for name, fn in D.ENERGIES.items():
+        fn(V, F, topo)  # warm-up
+        ts = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            E, G = fn(V, F, topo)
+            ts.append(time.perf_counter() - t0)
+        ts = np.asarray(ts) * 1e3
+        print(
+            f"{label:10s} {len(F):6d} faces  {name:17s} median {np.median(ts):8.2f} ms  "
+            f"min {ts.min():8.2f} ms  E={E.sum():.6g}"
+        )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--quick", action="store_true", help="only the 6k-face mesh")
+    args = ap.parse_args()
+    V, F = spot_mesh()
+    bench("spot", V, F, args.repeats)
+    if not args.quick:
+        V, F = spot_50k()
+        bench("spot-50k", V, F, max(3, args.repeats // 4))
+
+
+if __name__ == "__main__":
+    main()
