@@ -279,7 +279,7 @@ def _split_long(V, F, flags, high):
 
 
 def _collapse_pass(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_new=None, rounds=50,
-                   project=None):
+                   project=None, max_error=None):
     """Batched edge collapses.
 
     ``cand_mask_fn(V, F, T) -> (edge_mask, priority)`` selects the candidate edges of a round.
@@ -371,13 +371,25 @@ def _collapse_pass(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_ne
         else:
             lim = high
         bad |= (dist > lim).any(axis=1)
+        badc = np.zeros(len(ce), dtype=bool)
+        if max_error is not None:
+            # geometric error: the removed vertex (and the kept one, if it moves) must stay within
+            # `max_error` of the new fan (prevents collapses that web over crevices or cut tips)
+            from pipeline.geometry.distance import closest_points_on_triangles
+
+            err = np.full((len(ce), 2), np.inf)
+            for col, src in enumerate((V[r], V[k])):
+                q = src[so]
+                cp = closest_points_on_triangles(q, P_new[:, 0], P_new[:, 1], P_new[:, 2])
+                np.minimum.at(err[:, col], so, np.linalg.norm(cp - q, axis=1))
+            err[:, 1] = np.where(np.all(p == V[k], axis=1), 0.0, err[:, 1])
+            badc |= err.max(axis=1) > max_error
         if min_angle_new is not None:
             amin_new = _tri_min_angle(P_new[:, 0], P_new[:, 1], P_new[:, 2])
             amin_old_all = _tri_min_angle(V[Fc[:, 0]], V[Fc[:, 1]], V[Fc[:, 2]])
             worst_old = np.full(len(ce), np.inf)
             np.minimum.at(worst_old, own, amin_old_all)
             bad |= amin_new < np.minimum(min_angle_new, worst_old[so])
-        badc = np.zeros(len(ce), dtype=bool)
         badc[so[bad]] = True
         ok &= ~badc
         if not ok.any():
@@ -403,7 +415,7 @@ def _collapse_pass(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_ne
 
 
 def _flip_pass(V, F, mode="valence", normal_cos=math.cos(math.radians(40)), rounds=20, min_angle_keep=math.radians(25),
-               max_dihedral_cos=math.cos(math.radians(30))):
+               max_dihedral_cos=math.cos(math.radians(30)), max_error=None):
     """Batched edge flips; ``mode`` = ``"valence"`` (Botsch–Kobbelt) or ``"delaunay"``."""
     total = 0
     for _ in range(rounds):
@@ -440,6 +452,14 @@ def _flip_pass(V, F, mode="valence", normal_cos=math.cos(math.radians(40)), roun
         navg = n1 / np.maximum(np.linalg.norm(n1, axis=1), 1e-300)[:, None] + n2 / np.maximum(
             np.linalg.norm(n2, axis=1), 1e-300)[:, None]
         navg /= np.maximum(np.linalg.norm(navg, axis=1), 1e-300)[:, None]
+        if max_error is not None:
+            # the old edge must stay close to the new surface (flips change the geometry)
+            from pipeline.geometry.distance import closest_points_on_triangles
+
+            mid = 0.5 * (Pa + Pb)
+            e1 = np.linalg.norm(closest_points_on_triangles(mid, Pa, Pd, Pc) - mid, axis=1)
+            e2 = np.linalg.norm(closest_points_on_triangles(mid, Pd, Pb, Pc) - mid, axis=1)
+            ok &= np.minimum(e1, e2) <= max_error
         # never flip across a crease (the flip would cut it)
         ok &= np.einsum("ij,ij->i", n1, n2) >= max_dihedral_cos * np.linalg.norm(n1, axis=1) * np.linalg.norm(n2, axis=1)
         m1 = np.cross(Pd - Pa, Pc - Pa)
@@ -879,7 +899,7 @@ class SizingField:
 
 
 def isotropic_remesh(V, F, target_length, iterations: int = 8, reference=None, corner_angle: float = 50.0,
-                     corners=None):
+                     corners=None, max_error=None):
     """Botsch–Kobbelt isotropic remeshing at edge length ``L = target_length``.
 
     Each iteration: split edges > 4/3 L; collapse edges < 4/5 L (without creating edges > 4/3 L,
@@ -889,7 +909,9 @@ def isotropic_remesh(V, F, target_length, iterations: int = 8, reference=None, c
     reference boundary curve. ``target_length`` is a float or a :class:`SizingField` (adaptive
     ``L(x)``, compared per edge at the mean of its endpoints). ``corners``: optional ``(c,3)``
     corner positions on the reference boundary (default: detected at scale L with turning angle
-    > ``corner_angle`` degrees); corner vertices are never removed or moved. Returns ``(V, F)``.
+    > ``corner_angle`` degrees); corner vertices are never removed or moved. ``max_error``
+    (absolute length, optional) additionally rejects collapses and flips that move the surface by
+    more than that (distance of the removed vertex / old edge to the new faces). Returns ``(V, F)``.
     """
     V = np.asarray(V, dtype=np.float64).copy()
     F = np.asarray(F, dtype=np.int64).copy()
@@ -915,8 +937,8 @@ def isotropic_remesh(V, F, target_length, iterations: int = 8, reference=None, c
             V, F, flags, ns = _split_long(V, F, flags, high(V))
             if ns == 0:
                 break
-        V, F, flags, _ = _collapse_pass(V, F, flags, short, high=high, rounds=20)
-        F, _ = _flip_pass(V, F, mode="valence")
+        V, F, flags, _ = _collapse_pass(V, F, flags, short, high=high, rounds=20, max_error=max_error)
+        F, _ = _flip_pass(V, F, mode="valence", max_error=max_error)
         T = _Topo(F, len(V))
         Vr = _relax(V, F, flags, T)
         Vp = ref.project(Vr, T.bvert, flags)
@@ -999,7 +1021,10 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
         info["decimation"] = method
         corners = V[_boundary_corners(V, F, L, 50.0)]
         size = SizingField(L)
-        Vc, Fc = isotropic_remesh(Vd, Fd, size, iterations=iterations, reference=(V, F), corners=corners)
+        diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+        tol = error_tolerance * diag
+        Vc, Fc = isotropic_remesh(Vd, Fd, size, iterations=iterations, reference=(V, F), corners=corners,
+                                  max_error=tol)
         # error-driven adaptation: refine the sizing field where input vertices are farther than
         # `tol` from the coarse surface, rescale it so that the predicted face count stays on the
         # target, remesh a few more iterations (a fixed, small number of passes)
@@ -1031,7 +1056,7 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
                 size = size.refined(V[o], hs)
             size = size.scaled(math.sqrt(calib * predicted(size) / target_faces))
             Vc, Fc = isotropic_remesh(Vc, Fc, size, iterations=max(2, iterations // 2), reference=(V, F),
-                                      corners=corners)
+                                      corners=corners, max_error=tol)
             passes += 1
         info["refine_passes"] = passes
         info["error_per_pass"] = ",".join(f"{e:.4f}" for e in errs)
