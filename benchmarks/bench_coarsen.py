@@ -1,0 +1,65 @@
+"""Benchmark of the coarsen core (`pipeline.geometry.remesh.coarsen_mesh`).
+
+Prints one line per case: faces, min corner angle, share of corner angles in [30°, 90°],
+symmetric (vertex-sampled) Hausdorff distance over the bounding-box diagonal, wall seconds.
+
+    python benchmarks/bench_coarsen.py [--meshes DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from pipeline.geometry.distance import hausdorff_distance  # noqa: E402
+from pipeline.geometry.remesh import coarsen_mesh, mesh_report  # noqa: E402
+
+CASES = [("bunny.obj", 3000), ("mountain.obj", 3000), ("spot.obj", 1500)]
+
+
+def load(path: Path):
+    import trimesh
+
+    m = trimesh.load(str(path), process=False, force="mesh")
+    # weld by position only (spot.obj carries UVs whose seams would otherwise split vertices)
+    m.merge_vertices(merge_tex=True, merge_norm=True)
+    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--meshes", default=str(ROOT.parent / "shared" / "meshes"),
+                    help="folder with bunny.obj, mountain.obj, spot.obj")
+    args = ap.parse_args(argv)
+    folder = Path(args.meshes)
+    if not folder.is_dir():
+        folder = Path("/work/shared/meshes")
+    print(f"{'case':<22}{'faces':>7}{'min_angle':>11}{'share30_90':>12}{'haus/diag':>11}{'loops':>7}{'genus':>7}{'seconds':>9}")
+    for name, target in CASES:
+        path = folder / name
+        if not path.exists():
+            print(f"{name}->{target}: missing {path}")
+            continue
+        V, F = load(path)
+        t0 = time.perf_counter()
+        Vc, Fc, info = coarsen_mesh(V, F, target_faces=target)
+        dt = time.perf_counter() - t0
+        rep = mesh_report(Vc, Fc)
+        diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+        h = hausdorff_distance(V, F, Vc, Fc) / diag
+        print(f"{name + '->' + str(target):<22}{rep['faces']:>7d}{rep['min_angle_deg']:>11.2f}"
+              f"{rep['share_30_90']:>12.4f}{h:>11.4%}{rep['boundary_loops']:>7d}{rep['genus']:>7d}{dt:>9.2f}",
+              flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
