@@ -1,0 +1,93 @@
+"""Exact point-to-mesh distances against brute force; Hausdorff sanity checks."""
+
+import numpy as np
+import pytest
+
+from pipeline.geometry.distance import (
+    MeshDistance,
+    SegmentDistance,
+    closest_points_on_mesh,
+    closest_points_on_segments,
+    closest_points_on_triangles,
+    hausdorff_distance,
+)
+
+
+def _random_mesh(rng, n=6):
+    """A bumpy (n x n) grid surface with uneven triangle sizes."""
+    x, y = np.meshgrid(np.sort(rng.random(n)) * 3, np.sort(rng.random(n)) * 2)
+    z = 0.3 * np.sin(2 * x) * np.cos(3 * y) + 0.05 * rng.standard_normal(x.shape)
+    V = np.stack([x.ravel(), y.ravel(), z.ravel()], 1)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    F = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    return V, F
+
+
+def _brute_force(V, F, P):
+    k, m = len(P), len(F)
+    T = V[F]
+    PP = np.repeat(P, m, axis=0)
+    cp = closest_points_on_triangles(PP, np.tile(T[:, 0], (k, 1)), np.tile(T[:, 1], (k, 1)), np.tile(T[:, 2], (k, 1)))
+    D = np.linalg.norm(PP - cp, axis=1).reshape(k, m)
+    return D.min(axis=1), cp.reshape(k, m, 3)[np.arange(k), D.argmin(axis=1)]
+
+
+def test_closest_point_on_triangle_is_optimal():
+    """The closed-form closest point is never farther than any of many sampled triangle points,
+    and never beaten by them by more than the sampling error."""
+    rng = np.random.default_rng(1)
+    A, B, C = rng.normal(size=(3, 300, 3))
+    Q = 2 * rng.normal(size=(300, 3))
+    cp = closest_points_on_triangles(Q, A, B, C)
+    d = np.linalg.norm(cp - Q, axis=1)
+    u = rng.random((4000, 2))
+    u[u.sum(1) > 1] = 1 - u[u.sum(1) > 1]
+    S = A[:, None] + u[None, :, 0, None] * (B - A)[:, None] + u[None, :, 1, None] * (C - A)[:, None]
+    ds = np.linalg.norm(S - Q[:, None], axis=2).min(axis=1)
+    assert np.all(d <= ds + 1e-12)
+    assert np.all(ds - d < 0.05 * (1 + ds))
+
+
+def test_mesh_distance_matches_brute_force():
+    rng = np.random.default_rng(0)
+    V, F = _random_mesh(rng)
+    P = np.concatenate([rng.normal(size=(300, 3)) * 2 + [1.5, 1, 0], V[:20] + 1e-3 * rng.normal(size=(20, 3))])
+    pts, dist, fi = closest_points_on_mesh(V, F, P)
+    d_bf, _ = _brute_force(V, F, P)
+    np.testing.assert_allclose(dist, d_bf, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(pts - P, axis=1), dist, atol=1e-12)
+    # the reported face really carries the reported point
+    cp_f = closest_points_on_triangles(P, V[F[fi, 0]], V[F[fi, 1]], V[F[fi, 2]])
+    np.testing.assert_allclose(cp_f, pts, atol=1e-12)
+
+
+def test_points_on_surface_have_zero_distance():
+    rng = np.random.default_rng(2)
+    V, F = _random_mesh(rng)
+    w = rng.dirichlet([1, 1, 1], size=len(F))
+    P = np.einsum("fk,fkd->fd", w, V[F])
+    _, d, _ = MeshDistance(V, F).query(P)
+    assert d.max() < 1e-12
+
+
+def test_segments_against_brute_force():
+    rng = np.random.default_rng(3)
+    V = rng.normal(size=(30, 3))
+    E = np.stack([np.arange(29), np.arange(1, 30)], 1)
+    P = rng.normal(size=(200, 3))
+    _, d, _ = SegmentDistance(V, E).query(P)
+    k = len(P)
+    cp = closest_points_on_segments(np.repeat(P, len(E), 0), np.tile(V[E[:, 0]], (k, 1)), np.tile(V[E[:, 1]], (k, 1)))
+    d_bf = np.linalg.norm(cp - np.repeat(P, len(E), 0), axis=1).reshape(k, -1).min(axis=1)
+    np.testing.assert_allclose(d, d_bf, atol=1e-12)
+
+
+def test_hausdorff_identity_and_offset():
+    rng = np.random.default_rng(4)
+    V, F = _random_mesh(rng)
+    assert hausdorff_distance(V, F, V, F) == pytest.approx(0.0, abs=1e-12)
+    V2 = V + [0, 0, 0.25]
+    h = hausdorff_distance(V, F, V2, F)
+    assert 0 < h <= 0.25 + 1e-12
+    assert hausdorff_distance(V2, F, V, F) == pytest.approx(h)
