@@ -46,8 +46,12 @@ def shaded_face_colors(V: np.ndarray, F: np.ndarray, values: np.ndarray | None =
 
 
 def render_mesh(V: np.ndarray, F: np.ndarray, path: Path, title: str = "", face_values: np.ndarray | None = None,
-                cmap: str = "viridis", colorbar_label: str | None = None, elev: float = 20, azim: float = -60) -> None:
-    """Write a PNG of the mesh (orthographic 3-D view, painter-sorted faces) to ``path``."""
+                cmap: str = "viridis", colorbar_label: str | None = None, elev: float = 20, azim: float = 145,
+                vertical_axis: str = "y") -> None:
+    """Write a PNG of the mesh (orthographic 3-D view, painter-sorted faces) to ``path``.
+
+    ``vertical_axis`` is the model's up axis (``"y"`` for most OBJ/PLY scans, ``"z"`` for terrain/CAD).
+    """
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     plt, fig = _figure()
@@ -62,8 +66,8 @@ def render_mesh(V: np.ndarray, F: np.ndarray, path: Path, title: str = "", face_
     ax.set_xlim(c[0] - r, c[0] + r)
     ax.set_ylim(c[1] - r, c[1] + r)
     ax.set_zlim(c[2] - r, c[2] + r)
-    ax.set_box_aspect((1, 1, 1))
-    ax.view_init(elev=elev, azim=azim)
+    ax.set_box_aspect((1, 1, 1), zoom=1.45)
+    ax.view_init(elev=elev, azim=azim, vertical_axis=vertical_axis)
     ax.set_axis_off()
     if face_values is not None:
         import matplotlib
