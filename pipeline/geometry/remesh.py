@@ -415,13 +415,16 @@ def _collapse_pass(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_ne
 
 
 def _flip_pass(V, F, mode="valence", normal_cos=math.cos(math.radians(40)), rounds=20, min_angle_keep=math.radians(25),
-               max_dihedral_cos=math.cos(math.radians(30)), max_error=None):
+               max_dihedral_cos=math.cos(math.radians(30)), max_error=None, edge_filter=None):
     """Batched edge flips; ``mode`` = ``"valence"`` (Botsch–Kobbelt) or ``"delaunay"``."""
     total = 0
     for _ in range(rounds):
         n = len(V)
         T = _Topo(F, n)
-        inner = np.flatnonzero(~T.bedge)
+        inner = ~T.bedge
+        if edge_filter is not None:
+            inner &= edge_filter(V, F, T)
+        inner = np.flatnonzero(inner)
         if len(inner) == 0:
             break
         f1, f2 = T.ef[inner, 0], T.ef[inner, 1]
@@ -946,38 +949,42 @@ def isotropic_remesh(V, F, target_length, iterations: int = 8, reference=None, c
     return V, F
 
 
-def clean_slivers(V, F, min_angle_deg: float = 20.0, reference=None, rounds: int = 6, max_length=None):
-    """Remove slivers: Delaunay flips, then collapse the shortest edge of every face with an
-    angle below ``min_angle_deg`` (never producing a smaller angle, a flipped face or a topology
-    change), then a light tangential relaxation with projection. Never splits (never refines)."""
+def clean_slivers(V, F, min_angle_deg: float = 20.0, rounds: int = 6, max_length=None, max_error=None):
+    """Remove slivers (faces with an angle below ``min_angle_deg``) locally: Delaunay flips of
+    the edges of those faces, then collapses of their shortest edge (never producing a smaller
+    angle than the threshold or the faces it replaces, a flipped face, an edge longer than
+    ``max_length``, a surface change above ``max_error`` or a topology change). Never splits
+    (never refines) and leaves a mesh without slivers untouched. Returns ``(V, F)``."""
     V = np.asarray(V, dtype=np.float64).copy()
     F = np.asarray(F, dtype=np.int64).copy()
     thr = math.radians(min_angle_deg)
-    ref = None
-    if reference is not None:
-        ref = _Reference(np.asarray(reference[0], float), np.asarray(reference[1], np.int64), np.zeros((0, 3)))
     flags = np.zeros(len(V), dtype=np.int8)
     if max_length is None:
         T = _Topo(F, len(V))
         max_length = 2.0 * float(np.linalg.norm(V[T.E[:, 0]] - V[T.E[:, 1]], axis=1).max())
+
+    def bad_edges(V_, F_, T_):
+        badf = _corner_angles(V_, F_).min(axis=1) < thr
+        mask = np.zeros(len(T_.E), dtype=bool)
+        mask[T_.fe[badf].ravel()] = True
+        return mask
+
+    def shortest_of_bad(V_, F_, T_):
+        ang_ = _corner_angles(V_, F_)
+        badf = np.flatnonzero(ang_.min(axis=1) < thr)
+        el = np.linalg.norm(V_[T_.E[:, 0]] - V_[T_.E[:, 1]], axis=1)
+        mask = np.zeros(len(T_.E), dtype=bool)
+        # shortest edge of a bad face = edge opposite its smallest angle
+        mask[T_.fe[badf, np.argmin(ang_[badf], axis=1)]] = True
+        return mask, el
+
     for _ in range(rounds):
-        F, nf = _flip_pass(V, F, mode="delaunay")
-        ang = _corner_angles(V, F)
-        bad_f = ang.min(axis=1) < thr
-        if not bad_f.any():
+        if not (_corner_angles(V, F).min(axis=1) < thr).any():
             break
-
-        def fn(V_, F_, T_):
-            ang_ = _corner_angles(V_, F_)
-            badf = np.flatnonzero(ang_.min(axis=1) < thr)
-            el = np.linalg.norm(V_[T_.E[:, 0]] - V_[T_.E[:, 1]], axis=1)
-            mask = np.zeros(len(T_.E), dtype=bool)
-            # shortest edge of a bad face = edge opposite its smallest angle
-            mask[T_.fe[badf, np.argmin(ang_[badf], axis=1)]] = True
-            return mask, el
-
-        V, F, flags, nc = _collapse_pass(V, F, flags, fn, high=max_length, min_angle_new=thr, rounds=10,
-                                         normal_cos=0.5)
+        F, nf = _flip_pass(V, F, mode="delaunay", edge_filter=bad_edges, max_error=max_error,
+                           max_dihedral_cos=math.cos(math.radians(40)))
+        V, F, flags, nc = _collapse_pass(V, F, flags, shortest_of_bad, high=max_length, min_angle_new=thr,
+                                         rounds=10, normal_cos=0.5, max_error=max_error)
         if nf == 0 and nc == 0:
             break
     return V, F
@@ -1023,13 +1030,14 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
         size = SizingField(L)
         diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
         tol = error_tolerance * diag
+        # bound on the surface change of one collapse/flip: the error goal, but never so tight that
+        # the target face count cannot be reached (chord errors grow with L)
+        op_tol = max(tol, 0.2 * L)
         Vc, Fc = isotropic_remesh(Vd, Fd, size, iterations=iterations, reference=(V, F), corners=corners,
-                                  max_error=tol)
+                                  max_error=op_tol)
         # error-driven adaptation: refine the sizing field where input vertices are farther than
         # `tol` from the coarse surface, rescale it so that the predicted face count stays on the
         # target, remesh a few more iterations (a fixed, small number of passes)
-        diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
-        tol = error_tolerance * diag
         ref_c = V[F].mean(axis=1)
         ref_a = 0.5 * np.linalg.norm(_face_normals_raw(V, F), axis=1)
 
@@ -1052,17 +1060,34 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
                 first = np.ones(len(o), dtype=bool)
                 first[1:] = fi[o][1:] != fi[o][:-1]
                 o = o[first]
-                hs = size(V[o]) * np.clip(np.sqrt(0.5 * tol / d[o]), 0.25, 0.7)
-                size = size.refined(V[o], hs)
-            size = size.scaled(math.sqrt(calib * predicted(size) / target_faces))
+                hs = np.maximum(size(V[o]) * np.clip(np.sqrt(0.5 * tol / d[o]), 0.25, 0.7), 0.3 * L)
+                trial = size.refined(V[o], hs)
+                trial = trial.scaled(math.sqrt(calib * predicted(trial) / target_faces))
+                if trial.L > 1.3 * L:
+                    # the error goal is out of reach at this face count: refining further would
+                    # coarsen the rest of the mesh too much; keep the current field
+                    break
+                size = trial
+            else:
+                size = size.scaled(math.sqrt(calib * predicted(size) / target_faces))
             Vc, Fc = isotropic_remesh(Vc, Fc, size, iterations=max(2, iterations // 2), reference=(V, F),
-                                      corners=corners, max_error=tol)
+                                      corners=corners, max_error=op_tol)
+            passes += 1
+        # the face count has priority over the error goal: rescale until within 5 % (a couple of
+        # short passes at most)
+        for _ in range(3):
+            ratio = len(Fc) / target_faces
+            if abs(ratio - 1.0) <= 0.05:
+                break
+            size = size.scaled(math.sqrt(ratio))
+            Vc, Fc = isotropic_remesh(Vc, Fc, size, iterations=max(2, iterations // 3), reference=(V, F),
+                                      corners=corners, max_error=op_tol)
             passes += 1
         info["refine_passes"] = passes
         info["error_per_pass"] = ",".join(f"{e:.4f}" for e in errs)
         info["remesh_edge_length"] = size.L
         info["refined_spots"] = int(len(size.points))
-        Vc, Fc = clean_slivers(Vc, Fc, min_angle_deg=20.0, reference=(V, F), max_length=2.0 * size.L)
+        Vc, Fc = clean_slivers(Vc, Fc, min_angle_deg=20.0, max_length=2.0 * size.L, max_error=op_tol)
         info.update(method="decimate+remesh")
     sig_out = _signature(Vc, Fc)
     if sig_out != sig_in:
