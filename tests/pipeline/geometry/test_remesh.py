@@ -1,0 +1,160 @@
+"""Coarsening core: acceptance on the Stanford bunny, determinism, topology invariants."""
+
+import math
+
+import numpy as np
+import pytest
+import trimesh
+
+from pipeline.geometry.distance import MeshDistance, hausdorff_distance
+from pipeline.geometry.mesh import (
+    boundary_loops,
+    genus,
+    is_consistently_oriented,
+    nonmanifold_edges,
+    nonmanifold_vertices,
+)
+from pipeline.geometry.quantities import corner_angles
+from pipeline.geometry.remesh import (
+    coarsen_mesh,
+    decimate_quadric,
+    edge_length_for_face_count,
+    isotropic_remesh,
+)
+
+
+def _load(path):
+    m = trimesh.load(str(path), process=False, force="mesh")
+    m.merge_vertices(merge_tex=True, merge_norm=True)
+    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+
+
+def _check_manifold(V, F):
+    assert len(nonmanifold_edges(F)) == 0
+    assert not np.any(nonmanifold_vertices(F, len(V)))
+    assert is_consistently_oriented(F)
+    assert len(np.unique(F)) == len(V), "no unreferenced vertices"
+
+
+def _annulus(n_theta=64, n_r=8, wave=0.15):
+    r = np.linspace(1.0, 2.0, n_r + 1)
+    t = np.linspace(0, 2 * np.pi, n_theta, endpoint=False)
+    R, Tt = np.meshgrid(r, t, indexing="ij")
+    V = np.stack([R * np.cos(Tt), R * np.sin(Tt), wave * np.sin(3 * Tt) * (R - 1)], -1).reshape(-1, 3)
+    idx = np.arange(len(V)).reshape(n_r + 1, n_theta)
+    a = idx[:-1, :]
+    b = np.roll(idx[:-1, :], -1, axis=1)
+    c = np.roll(idx[1:, :], -1, axis=1)
+    d = idx[1:, :]
+    F = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return V, F
+
+
+@pytest.fixture(scope="module")
+def bunny(meshes):
+    return _load(meshes / "bunny.obj")
+
+
+@pytest.fixture(scope="module")
+def bunny_coarse(bunny):
+    V, F = bunny
+    return coarsen_mesh(V, F, target_faces=3000)
+
+
+def test_bunny_acceptance(bunny, bunny_coarse):
+    V, F = bunny
+    Vc, Fc, info = bunny_coarse
+    assert len(boundary_loops(F)) == 5 and int(genus(F, len(V))[0]) == 0
+    assert abs(len(Fc) - 3000) <= 300
+    _check_manifold(Vc, Fc)
+    assert len(boundary_loops(Fc)) == 5
+    assert genus(Fc, len(Vc)).tolist() == [0]
+    th = np.degrees(corner_angles(Vc, Fc))
+    assert th.min() >= 20.0
+    assert np.mean((th >= 30) & (th <= 90)) >= 0.95
+    diag = np.linalg.norm(V.max(0) - V.min(0))
+    assert hausdorff_distance(V, F, Vc, Fc) <= 0.01 * diag
+    # outward orientation kept: the enclosed signed volume (holes are small) stays positive
+    vol = np.einsum("ij,ij->i", Vc[Fc[:, 0]], np.cross(Vc[Fc[:, 1]], Vc[Fc[:, 2]])).sum() / 6
+    vol0 = np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6
+    assert vol * vol0 > 0 and abs(vol / vol0 - 1) < 0.05
+    assert info["faces"] == len(Fc) and info["boundary_loops"] == 5
+
+
+def test_decimate_quadric_keeps_bunny_holes(bunny):
+    V, F = bunny
+    Vd, Fd, method = decimate_quadric(V, F, 3000)
+    _check_manifold(Vd, Fd)
+    assert len(boundary_loops(Fd)) == 5
+    assert genus(Fd, len(Vd)).tolist() == [0]
+    assert 2500 <= len(Fd) <= 7500  # the guarded decimation may stop above the target
+    assert method != "none"
+
+
+def test_coarsen_is_deterministic(meshes):
+    V, F = _load(meshes / "spot.obj")
+    a = coarsen_mesh(V, F, target_faces=800)
+    b = coarsen_mesh(V.copy(), F.copy(), target_faces=800)
+    assert a[0].tobytes() == b[0].tobytes()
+    assert a[1].tobytes() == b[1].tobytes()
+    assert abs(len(a[1]) - 800) <= 80
+
+
+def test_mesh_below_target_is_unchanged(meshes):
+    V, F = _load(meshes / "spot.obj")
+    Vc, Fc, info = coarsen_mesh(V, F, target_faces=len(F) + 100)
+    np.testing.assert_array_equal(Vc, V)
+    np.testing.assert_array_equal(Fc, F)
+    assert info["method"] == "clean_only"
+
+
+def test_sphere_remesh_stays_on_sphere():
+    ref = trimesh.creation.icosphere(subdivisions=4)
+    start = trimesh.creation.icosphere(subdivisions=2)
+    V0, F0 = np.asarray(ref.vertices), np.asarray(ref.faces, dtype=np.int64)
+    L = 0.12
+    Vr, Fr = isotropic_remesh(np.asarray(start.vertices), np.asarray(start.faces, dtype=np.int64), L,
+                              iterations=6, reference=(V0, F0))
+    _check_manifold(Vr, Fr)
+    assert genus(Fr, len(Vr)).tolist() == [0] and len(boundary_loops(Fr)) == 0
+    # on the reference polyhedron, hence within its chordal gap of the unit sphere
+    r = np.linalg.norm(Vr, axis=1)
+    assert np.all(r <= 1 + 1e-9) and np.all(r >= 1 - 2e-3)
+    assert MeshDistance(V0, F0).query(Vr)[1].max() < 1e-9
+    # isotropic: edges near L, face count near 4A/(sqrt(3) L^2)
+    E = np.unique(np.sort(np.concatenate([Fr[:, [0, 1]], Fr[:, [1, 2]], Fr[:, [2, 0]]]), axis=1), axis=0)
+    el = np.linalg.norm(Vr[E[:, 0]] - Vr[E[:, 1]], axis=1)
+    # splits/collapses keep edges within [4/5, 4/3] L; the final relaxation may stretch a few a bit
+    assert 0.8 * L < np.median(el) < 1.2 * L and el.max() <= 1.5 * L
+    expect = 4 * ref.area / (math.sqrt(3) * L ** 2)
+    assert 0.75 * expect < len(Fr) < 1.25 * expect
+    assert np.degrees(corner_angles(Vr, Fr)).min() > 15
+
+
+def test_mountain_keeps_its_boundary(meshes):
+    V, F = _load(meshes / "mountain.obj")
+    Vc, Fc, _ = coarsen_mesh(V, F, target_faces=1500)
+    _check_manifold(Vc, Fc)
+    assert len(boundary_loops(Fc)) == len(boundary_loops(F)) == 1
+    assert genus(Fc, len(Vc)).tolist() == genus(F, len(V)).tolist()
+    assert abs(len(Fc) - 1500) <= 150
+
+
+def test_annulus_keeps_two_boundary_loops():
+    V, F = _annulus()
+    assert len(boundary_loops(F)) == 2
+    # coarsen
+    Vc, Fc, _ = coarsen_mesh(V, F, target_faces=300)
+    _check_manifold(Vc, Fc)
+    assert len(boundary_loops(Fc)) == 2 and genus(Fc, len(Vc)).tolist() == [0]
+    # refine: boundary vertices stay on the input boundary polylines (inner r=1, outer r=2)
+    area = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1).sum()
+    Vr, Fr = isotropic_remesh(V, F, edge_length_for_face_count(area, 3000), iterations=4)
+    _check_manifold(Vr, Fr)
+    loops = boundary_loops(Fr)
+    assert len(loops) == 2
+    gap = 2.0 * (1 - math.cos(math.pi / 64)) + 1e-9  # chordal gap of the outer input polygon
+    for lp in loops:
+        rad = np.linalg.norm(Vr[lp, :2], axis=1)
+        target = 1.0 if rad.mean() < 1.5 else 2.0
+        assert np.all(np.abs(rad - target) <= gap)
