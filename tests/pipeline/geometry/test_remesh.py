@@ -158,3 +158,31 @@ def test_annulus_keeps_two_boundary_loops():
         rad = np.linalg.norm(Vr[lp, :2], axis=1)
         target = 1.0 if rad.mean() < 1.5 else 2.0
         assert np.all(np.abs(rad - target) <= gap)
+
+
+def test_torus_keeps_genus():
+    t = trimesh.creation.torus(major_radius=1.0, minor_radius=0.3, major_sections=96, minor_sections=48)
+    V, F = np.asarray(t.vertices), np.asarray(t.faces, dtype=np.int64)
+    Vc, Fc, _ = coarsen_mesh(V, F, target_faces=1000)
+    _check_manifold(Vc, Fc)
+    assert genus(Fc, len(Vc)).tolist() == [1] and len(boundary_loops(Fc)) == 0
+    assert abs(len(Fc) - 1000) <= 100
+    assert np.degrees(corner_angles(Vc, Fc)).min() >= 20
+
+
+def test_square_corners_are_kept_and_edge_length_target():
+    n = 60
+    x, y = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    V = np.stack([x.ravel(), y.ravel(), (0.1 * np.sin(3 * x) * np.cos(2 * y)).ravel()], 1)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    F = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    Vc, Fc, info = coarsen_mesh(V, F, target_edge_length=0.08)
+    _check_manifold(Vc, Fc)
+    assert len(boundary_loops(Fc)) == 1
+    for corner in V[[0, n - 1, n * n - n, n * n - 1]]:
+        assert np.min(np.linalg.norm(Vc - corner, axis=1)) < 1e-12
+    area = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1).sum()
+    expect = 4 * area / (math.sqrt(3) * 0.08 ** 2)
+    assert abs(len(Fc) / expect - 1) < 0.1
+    assert np.degrees(corner_angles(Vc, Fc)).min() >= 20
