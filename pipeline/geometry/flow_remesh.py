@@ -1,0 +1,324 @@
+"""Small-angle repair between the steps of the developable flow (thesis §7.3.1, Figure 7.14).
+
+The flow of chapter 7 moves vertices only; left alone it produces needles (one tiny corner, a
+short edge) and caps (one corner near π, two tiny corners) that stall the line search and are
+useless downstream (flattening, spline fitting).  The thesis fixes them by remeshing after each
+step: triangles with *two* small angles get an edge flip, triangles with *one* small angle an
+edge collapse (Figure 7.14).  The reference implementation restricted this to tips at vertices of
+valence > 3 opposite interior edges, and 0.6° needles survived (``/work/shared/reference/NOTES.md``).
+Here the configured minimum angle is the contract:
+
+* a cap flips its longest edge; a needle collapses its shortest edge (to the midpoint, or to the
+  endpoint that keeps the result best when the midpoint is not valid);
+* when the preferred operation is invalid the other one is tried, then the removal of a valence-3
+  interior vertex of the triangle (its three faces become one), then the remaining edges;
+* every operation must keep the mesh manifold, consistently oriented, of the same genus and
+  boundary-loop count, must not invert or degenerate a face, and must raise the minimum angle of
+  the faces it touches (so flips and collapses cannot cycle);
+* passes repeat until no angle is below the threshold or a pass finds no valid operation.
+
+Cost model: the function is called after *every* optimisation step, so the common case — no
+angle below the threshold — is one vectorised :func:`~pipeline.geometry.quantities.corner_angles`
+-style test (:func:`_any_small_angle`, equivalent to thresholding ``corner_angles`` but ~4×
+cheaper) and returns the input arrays themselves (measured on a loaded 2-core machine: spot,
+5,856 faces, 0.4 ms; mountain, 50,562 faces, 7 ms; see ``benchmarks`` note in the tests).
+Only when something is bad is topology built, once per pass (a vertex→face CSR, boundary loops).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.geometry.mesh import as_faces, boundary_loops
+from pipeline.geometry.quantities import corner_angles
+
+__all__ = ["repair_small_angles", "small_angle_faces"]
+
+
+def small_angle_faces(V, F, min_angle_deg: float) -> np.ndarray:
+    """Indices of the faces with a corner angle below ``min_angle_deg`` (degrees)."""
+    th = corner_angles(V, F)
+    return np.flatnonzero((th < np.radians(min_angle_deg)).any(axis=1))
+
+
+def repair_small_angles(V, F, min_angle_deg: float, *, max_passes: int = 64,
+                        stats: dict | None = None):
+    """Flip / collapse away corner angles below ``min_angle_deg`` (thesis §7.3.1, Fig. 7.14).
+
+    Inputs: ``V (n,3) float64``, manifold, consistently oriented ``F (m,3) int64``, the minimum
+    corner angle in degrees.  ``stats``, if a dict, receives counts: ``flips``, ``collapses``,
+    ``removals`` (valence-3 vertices), ``passes``, ``remaining`` (faces still below threshold —
+    0 unless no valid operation was left, e.g. an isolated bad triangle), ``min_angle_deg``.
+
+    Outputs ``(V_new, F_new, changed)``.  If no angle is below the threshold the *input arrays
+    themselves* are returned with ``changed = False`` (one ``corner_angles`` call).  Otherwise
+    compacted arrays (unreferenced vertices dropped, indices remapped, order of surviving
+    vertices and faces preserved) and ``changed = True``; vertex indices change, so a caller
+    holding per-vertex state (L-BFGS memory, a copy of the input) must reset or remap it.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = as_faces(F) if not (isinstance(F, np.ndarray) and F.dtype == np.int64) else F
+    thr = float(np.radians(min_angle_deg))
+    if stats is not None:
+        stats.update(flips=0, collapses=0, removals=0, passes=0, remaining=0)
+    if not _any_small_angle(V, F, thr):  # the per-step no-op path
+        return V, F, False
+    theta = corner_angles(V, F)
+    if not theta.min() < thr:  # rounding disagreement at the threshold: nothing to do
+        return V, F, False
+
+    Vw, Fw = V.copy(), F.copy()
+    counts = {"flips": 0, "collapses": 0, "removals": 0, "passes": 0}
+    changed = False
+    for _ in range(max_passes):
+        fmin = theta.min(axis=1)
+        bad = np.flatnonzero(fmin < thr)
+        if bad.size == 0:
+            break
+        counts["passes"] += 1
+        p = _Pass(Vw, Fw, theta, thr)
+        # A sequential loop over the bad faces, worst first: a flow step leaves a handful of
+        # them, each fix is a data-dependent local decision (which op, which position, is it
+        # valid) on a one-ring of ~10 faces, and fixes sharing a vertex must see each other's
+        # result.  Every check inside is a small numpy op on that one-ring; the topology is
+        # rebuilt once per pass, and a fix only proceeds if none of its vertices was touched
+        # earlier in the same pass (so the pass-start topology is exact where it is read).
+        for f in bad[np.argsort(fmin[bad], kind="stable")].tolist():
+            p.fix(f)
+        if p.n_ops == 0:
+            break
+        changed = True
+        for k in counts:
+            if k != "passes":
+                counts[k] += p.counts[k]
+        Fw = Fw[p.alive]
+        theta = corner_angles(Vw, Fw)
+    if not changed:
+        if stats is not None:
+            stats.update(counts, remaining=int((theta < thr).any(axis=1).sum()),
+                         min_angle_deg=float(np.degrees(theta.min())))
+        return V, F, False
+    used = np.zeros(len(Vw), dtype=bool)
+    used[Fw.ravel()] = True
+    remap = np.cumsum(used) - 1
+    V_new = Vw[used]
+    F_new = remap[Fw].astype(np.int64)
+    if stats is not None:
+        stats.update(counts, remaining=int((theta < thr).any(axis=1).sum()),
+                     min_angle_deg=float(np.degrees(theta.min())))
+    return V_new, F_new, True
+
+
+# ---------------------------------------------------------------------------------------------
+# one pass over a batch of non-overlapping fixes
+# ---------------------------------------------------------------------------------------------
+
+
+def _any_small_angle(V: np.ndarray, F: np.ndarray, thr: float) -> bool:
+    """True if some corner angle is below ``thr`` (radians, ``0 < thr < π/2``).
+
+    The same test as ``(corner_angles(V, F) < thr).any()`` without its three cross products and
+    ``arctan2`` per face: with ``s = |u × w| = 2A`` (one cross product per face) and
+    ``c_i = u_i · w_i`` at corner ``i``, ``θ_i < thr  ⇔  c_i > 0 and s² < tan²(thr) c_i²``;
+    a zero-area face always has a zero angle.  About 4× cheaper than ``corner_angles`` (spot:
+    0.4 ms vs 1.6 ms; mountain, 50k faces: 6.7 ms vs 21 ms, on the 2-core dev machine).
+    NaN coordinates compare false (no repair is attempted on them).
+    """
+    if F.size == 0:
+        return False
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    e0, e1, e2 = b - a, c - b, a - c
+    n = np.cross(e0, e1)
+    s2 = np.einsum("ij,ij->i", n, n)
+    t2 = np.tan(thr) ** 2
+    bad = s2 == 0.0
+    for u, w in ((e0, e2), (e1, e0), (e2, e1)):
+        ci = -np.einsum("ij,ij->i", u, w)
+        bad |= (ci > 0.0) & (s2 < t2 * ci * ci)
+    return bool(bad.any())
+
+
+def _raw_normals(P: np.ndarray) -> np.ndarray:
+    """``(k,3)`` raw normals (``2 × area``) of triangles ``P (k,3,3)``."""
+    return np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
+
+
+def _tri_angles(P: np.ndarray) -> np.ndarray:
+    """``(k,3)`` corner angles of triangles ``P (k,3,3)``, as :func:`corner_angles`."""
+    u = P[:, [1, 2, 0]] - P
+    w = P[:, [2, 0, 1]] - P
+    return np.arctan2(np.linalg.norm(np.cross(u, w), axis=2), np.einsum("kij,kij->ki", u, w))
+
+
+class _Pass:
+    """Pass-start topology plus the bookkeeping of the fixes applied during the pass.
+
+    ``F`` is edited in place (collapses rename vertices and kill faces, flips rewrite two faces)
+    and ``V`` gets the collapse positions.  ``locked`` marks every vertex of every face an
+    operation read or wrote; an operation whose one-ring meets a locked vertex waits for the next
+    pass.  Hence the vertex→face CSR and the boundary data, built once here, are exact wherever
+    an admissible operation looks.  Boundary-loop lengths are the one global quantity and are
+    updated as boundary edges collapse.
+    """
+
+    def __init__(self, V, F, theta, thr):
+        self.V, self.F, self.theta, self.thr = V, F, theta, thr
+        n, m = len(V), len(F)
+        self.n = n
+        order = np.argsort(F.ravel(), kind="stable")
+        self.vf = order // 3
+        self.ptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(F.ravel(), minlength=n), out=self.ptr[1:])
+        self.loop_id = np.full(n, -1, dtype=np.int64)
+        loops = boundary_loops(F)
+        for i, lp in enumerate(loops):  # one entry per boundary loop
+            self.loop_id[lp] = i
+        self.loop_len = [len(lp) for lp in loops]
+        self.alive = np.ones(m, dtype=bool)
+        self.locked = np.zeros(n, dtype=bool)
+        self.n_ops = 0
+        self.counts = {"flips": 0, "collapses": 0, "removals": 0}
+
+    # small queries ----------------------------------------------------------------------------
+    def faces_of(self, v: int) -> np.ndarray:
+        return self.vf[self.ptr[v]:self.ptr[v + 1]]
+
+    def is_boundary(self, v: int) -> bool:
+        return self.loop_id[v] >= 0
+
+    def edge_faces(self, a: int, b: int) -> np.ndarray:
+        fa = self.faces_of(a)
+        return fa[(self.F[fa] == b).any(axis=1)]
+
+    # the per-face decision --------------------------------------------------------------------
+    def fix(self, f: int) -> bool:
+        if not self.alive[f]:
+            return False
+        t = self.F[f]
+        if self.locked[t].any():
+            return False  # its neighbourhood changed in this pass: look again in the next one
+        th = self.theta[f]
+        P = self.V[t]
+        L = np.linalg.norm(P[[2, 0, 1]] - P[[1, 2, 0]], axis=1)  # edge opposite corner i
+        edge = lambda i: (int(t[(i + 1) % 3]), int(t[(i + 2) % 3]))  # noqa: E731
+        by_len = np.argsort(L, kind="stable")
+        short, long_ = int(by_len[0]), int(by_len[2])
+        flips = [("flip", edge(long_))] + [("flip", edge(i)) for i in by_len[::-1][1:]]
+        cols = [("collapse", edge(short))] + [("collapse", edge(i)) for i in by_len[1:]]
+        cap = int((th < self.thr).sum()) >= 2
+        first = [flips[0], cols[0]] if cap else [cols[0], flips[0]]
+        v3 = [("remove", (int(v), int(t[(k + 1) % 3]))) for k, v in enumerate(t)
+              if not self.is_boundary(v) and len(self.faces_of(v)) == 3]
+        for kind, (a, b) in first + v3 + cols[1:] + flips[1:]:
+            if kind == "flip":
+                ok = self.try_flip(a, b)
+            else:
+                ok = self.try_collapse(a, b, endpoint_only=(kind == "remove"))
+            if ok:
+                self.n_ops += 1
+                key = {"flip": "flips", "collapse": "collapses", "remove": "removals"}[kind]
+                self.counts[key] += 1
+                return True
+        return False
+
+    # edge flip --------------------------------------------------------------------------------
+    def try_flip(self, a: int, b: int) -> bool:
+        """Flip interior edge ``ab`` if the two new triangles are valid and better."""
+        fab = self.edge_faces(a, b)
+        if len(fab) != 2:
+            return False  # boundary edge
+        f0, f1 = int(fab[0]), int(fab[1])
+        t0, t1 = self.F[f0], self.F[f1]
+        k = int(np.flatnonzero((t0 != a) & (t0 != b))[0])
+        c, a0, b0 = int(t0[k]), int(t0[(k + 1) % 3]), int(t0[(k + 2) % 3])  # f0 runs a0 -> b0
+        d = int(t1[(t1 != a) & (t1 != b)][0])
+        if self.locked[[a0, b0, c, d]].any() or c == d:
+            return False
+        kd = int(np.flatnonzero(t1 == d)[0])
+        if int(t1[(kd + 1) % 3]) != b0:
+            return False  # f1 does not run b0 -> a0: inconsistent input, leave it
+        if (self.F[self.faces_of(c)] == d).any():
+            return False  # edge cd exists already
+        new = np.array([[a0, d, c], [d, b0, c]], dtype=np.int64)
+        P = self.V[new]
+        N = _raw_normals(P)
+        Nold = _raw_normals(self.V[self.F[[f0, f1]]]).sum(axis=0)
+        scale = max(float(np.max(np.sum((P[:, [1, 2, 0]] - P) ** 2, axis=2))), 1e-300)
+        if np.any(np.linalg.norm(N, axis=1) <= 1e-12 * scale) or np.any(N @ Nold <= 0.0):
+            return False  # degenerate or inverted
+        if _tri_angles(P).min() <= self.theta[[f0, f1]].min():
+            return False  # must improve the minimum angle
+        self.F[f0], self.F[f1] = new[0], new[1]
+        self.locked[[a0, b0, c, d]] = True
+        return True
+
+    # edge collapse ----------------------------------------------------------------------------
+    def try_collapse(self, a: int, b: int, endpoint_only: bool = False) -> bool:
+        """Merge ``b`` into ``a`` (or ``a`` into ``b``) at the best valid position.
+
+        Positions tried: the midpoint and both endpoints; only the boundary endpoint when exactly
+        one endpoint is on the boundary (the boundary does not move inward); only ``b``'s position
+        when ``endpoint_only`` (removal of a valence-3 vertex ``a``: its three faces become one).
+        """
+        fa, fb = self.faces_of(a), self.faces_of(b)
+        region = np.union1d(fa, fb)
+        Fr = self.F[region]
+        if self.locked[Fr.ravel()].any():
+            return False
+        has_a = (Fr == a).any(axis=1)
+        has_b = (Fr == b).any(axis=1)
+        shared = has_a & has_b
+        ns = int(shared.sum())
+        if ns == 0 or ns > 2:
+            return False
+        ba, bb = self.is_boundary(a), self.is_boundary(b)
+        boundary_edge = ns == 1
+        if ba and bb and not boundary_edge:
+            return False  # would pinch the surface / merge two boundary loops
+        if boundary_edge and self.loop_len[self.loop_id[a]] <= 3:
+            return False  # never shrink a boundary loop below three edges
+        # link condition: the common neighbours of a and b are exactly the opposite vertices
+        common = np.intersect1d(Fr[has_a].ravel(), Fr[has_b].ravel())
+        if len(common) != 2 + ns:
+            return False
+        keep = region[~shared]
+        Fn = self.F[keep].copy()
+        Fn[Fn == b] = a
+        if len(Fn) == 0:
+            return False
+        if len({tuple(r) for r in np.sort(Fn, axis=1).tolist()}) < len(Fn):
+            return False  # two faces on the same three vertices (e.g. a tetrahedron)
+        if endpoint_only:
+            positions = [self.V[b]]
+        elif ba != bb:
+            positions = [self.V[a] if ba else self.V[b]]
+        else:
+            positions = [0.5 * (self.V[a] + self.V[b]), self.V[a], self.V[b]]
+        Pold = self.V[Fn]
+        Nold = _raw_normals(self.V[self.F[keep]])
+        nold = np.linalg.norm(Nold, axis=1)
+        is_a = Fn == a
+        old_min = float(self.theta[region].min())
+        best, best_min = None, old_min
+        for x in positions:
+            P = Pold.copy()
+            P[is_a] = x
+            N = _raw_normals(P)
+            scale = max(float(np.max(np.sum((P[:, [1, 2, 0]] - P) ** 2, axis=2))), 1e-300)
+            if np.any(np.linalg.norm(N, axis=1) <= 1e-12 * scale):
+                continue  # degenerate face
+            if np.any((np.einsum("ij,ij->i", N, Nold) <= 0.0) & (nold > 1e-12 * scale)):
+                continue  # inverted face
+            amin = float(_tri_angles(P).min())
+            if amin > best_min:
+                best, best_min = x, amin
+        if best is None:
+            return False
+        # apply: b disappears, a takes the position; faces on edge ab die
+        self.locked[Fr.ravel()] = True
+        self.alive[region[shared]] = False
+        self.F[keep] = Fn
+        self.V[a] = best
+        if boundary_edge:
+            self.loop_len[self.loop_id[a]] -= 1
+        return True
