@@ -9,7 +9,9 @@ All local operators work on plain ``(V, F)`` arrays and rebuild the edge topolog
   re-triangulated by a template chosen from the number of its split edges (1 → 2 faces,
   2 → 3 faces with the shorter quad diagonal, 3 → 4 faces).
 * **collapse** — edges shorter than ``4/5 L`` are validated in a batch (link condition, no new
-  edge longer than ``4/3 L``, no flipped/degenerate face, boundary rules) and an independent set
+  edge longer than ``4/3 L``, no flipped/degenerate face, boundary rules, optionally a bound on
+  the surface change) and placed at the endpoint or midpoint of least quadric error (so tips and
+  creases are not eroded). An independent set
   is chosen Luby-style: a candidate wins when it has the highest priority (shortest edge) among
   all candidates whose region (the vertices of the faces around both endpoints) meets its own.
   Winners have disjoint regions, so their checks stay valid when all are applied at once.
@@ -25,7 +27,11 @@ Collapses use the link condition and never merge two boundary vertices across an
 boundary loops of three edges are never shortened, so genus and boundary loop count are invariant
 under every operator; :func:`coarsen_mesh` verifies both at the end.
 
-The only Python-level loops are over batches (rounds) of operations, never over vertices or faces.
+Edge lengths may vary in space (:class:`SizingField`), which :func:`coarsen_mesh` uses to refine
+where the coarse surface is too far from the input (error-driven, a few passes).
+
+Python-level loops run over batches (rounds) of operations and over boundary loops (corner
+detection, decimation guards), never over vertices or faces.
 """
 
 from __future__ import annotations
@@ -611,9 +617,6 @@ class _Reference:
         self.bd = SegmentDistance(V0, B) if len(B) else None
         self.corners = corners_xyz
 
-    def project_surface(self, P):
-        return self.surf.query(P)[0]
-
     def project(self, V, bvert, flags):
         out = V.copy()
         inner = np.flatnonzero(~bvert)
@@ -734,14 +737,6 @@ def _signature(V, F):
     return r["manifold"], r["oriented"], r["boundary_loops"], r["genus"], r["components"]
 
 
-def _short_edges_fn(low):
-    def fn(V, F, T):
-        el = np.linalg.norm(V[T.E[:, 0]] - V[T.E[:, 1]], axis=1)
-        return el < low, el
-
-    return fn
-
-
 def _decimate_by_collapse(V, F, target_faces, rng_seed=0):
     """Boundary-aware fallback decimation: batched shortest-edge collapses with a growing length
     threshold until about ``target_faces`` remain. Boundary edges collapse only along the boundary,
@@ -766,14 +761,19 @@ def _decimate_by_collapse(V, F, target_faces, rng_seed=0):
     return V, F
 
 
-def decimate_quadric(V, F, target_faces: int, verify: bool = True):
+def decimate_quadric(V, F, target_faces: int):
     """Quadric-error decimation to about ``target_faces`` faces (fast_simplification), verified.
 
     The output of the library is accepted only if it is manifold, consistently oriented (it is
     re-oriented if needed) and keeps the number of boundary loops, components and the genus of the
     input. Otherwise (the library freely collapses small boundary loops, e.g. the holes of the
-    Stanford bunny) a boundary-aware decimation by batched shortest-edge collapses
-    (:func:`_decimate_by_collapse`) is used instead. Returns ``(V, F, method)``.
+    Stanford bunny), the decimation is repeated with every boundary loop closed by a tall cone
+    (the quadrics of the steep cone faces make collapsing a loop expensive; the cones are cut
+    off again afterwards), at the target and, if the library then leaves a pinched vertex, at
+    1.25–2.5 × the target (the remesher reaches the target from there). If all of that fails, a
+    boundary-aware decimation by batched shortest-edge collapses (:func:`_decimate_by_collapse`,
+    slower) is used. Returns ``(V, F, method)`` with ``method`` one of ``"none"``, ``"quadric"``,
+    ``"quadric_guarded x<factor>"``, ``"collapse"``.
     """
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
@@ -994,17 +994,26 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
                  error_tolerance: float = 0.006, refine_passes: int = 3):
     """Coarsen a triangle mesh to about ``target_faces`` faces (or edge length ``target_edge_length``).
 
-    1. quadric decimation to the target (:func:`decimate_quadric`, verified, boundary-safe fallback);
+    1. quadric decimation to the target (:func:`decimate_quadric`: verified, boundary-safe);
     2. isotropic remeshing (:func:`isotropic_remesh`) at ``L = sqrt(4A / (√3 N))`` (A = area,
-       N = target faces, i.e. the edge length of an equilateral mesh with N faces), projected
-       onto the input surface, with one edge-length correction if the face count is off by > 5 %;
-    3. sliver clean-up (:func:`clean_slivers`).
+       N = target faces: an equilateral mesh with edge L has ``≈ 4A / (√3 L²)`` faces), projected
+       onto the input surface; collapses/flips never move the surface by more than
+       ``max(error_tolerance · diag, 0.2 L)``;
+    3. up to ``refine_passes`` error-driven passes: where input vertices are farther than
+       ``error_tolerance · diag`` (bounding-box diagonal) from the result, the sizing field is
+       refined (:class:`SizingField`) and globally rescaled so that the predicted face count stays
+       on target; refinement stops when it would coarsen the rest by more than 30 %. Then up to
+       three rescaling passes bring the face count within 5 % of the target (the count has priority
+       over the error goal);
+    4. sliver clean-up (:func:`clean_slivers`, angles below 20°).
 
     A mesh that already has ``<= target_faces`` faces is only cleaned of degenerate slivers
-    (angles below 1°) and is otherwise returned unchanged. Deterministic (no randomness is used;
-    ``rng_seed`` is recorded for interface stability). The result has the same boundary loop count,
-    component count and genus as the input and is manifold and consistently oriented; this is
-    verified and a ``RuntimeError`` is raised otherwise. Returns ``(V, F, info)``.
+    (angles below 1°, by flips/collapses) and is otherwise returned unchanged — never refined.
+    Deterministic: no randomness is used (``rng_seed`` is only recorded, for interface stability),
+    all tie-breaks are by index, so the same input gives byte-identical output. The result has the
+    same boundary loop count, component count and genus as the input and is manifold and
+    consistently oriented; this is verified and a ``RuntimeError`` is raised otherwise.
+    Returns ``(V, F, info)`` with the method used, the final edge length and a quality report.
     """
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
