@@ -89,9 +89,10 @@ class ValenceGroup:
       same-arc pairs ``n₁(n₁−1)/2 + n₂(n₂−1)/2``.
     * ``tri (T, 3) int``, ``tri_sign (T, 2)``: candidate Voronoi vertices for (7.8): every
       triple ``a < b < c`` with signs ``(1, s_b, s_c)`` of the sites ``±N`` (four sign patterns,
-      the antipodal copies give the same lines), plus the site pairs ``(N_a, −N_a, N_b)`` whose
-      centre is ``N_a × N_b``.  ``tri_pairs (C(d,3), 3)``: for each triple ``a < b < c`` (in
-      the order of ``tri``) the pair indices of ``(a,b)``, ``(b,c)``, ``(a,c)``.
+      the antipodal copies give the same lines).  Pairs ``(N_a, −N_a, N_b)`` (centre
+      ``N_a × N_b``) are not needed for valence ≥ 4: with at most two distinct normals one of
+      them repeats, and a triple through the repeated normal with opposite signs has that
+      centre.
     * ``cut (P, 2)``: the arc ``[i, j)`` of each partition (the first arc of ``arc``).
 
     Large valence classes are split into several groups so that the per-group candidate
@@ -109,7 +110,6 @@ class ValenceGroup:
     n_same: np.ndarray
     tri: np.ndarray
     tri_sign: np.ndarray
-    tri_pairs: np.ndarray
     cut: np.ndarray
 
 
@@ -155,23 +155,14 @@ def _valence_tables(d: int):
         for sb, sc in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
             tri.append((a, b, c))
             sign.append((sb, sc))
-    for a, b in zip(pa.tolist(), pb.tolist()):
-        tri.append((a, a, b))
-        sign.append((-1, 1))
     tri = np.asarray(tri, dtype=np.int64).reshape(-1, 3)
     sign = np.asarray(sign, dtype=np.float64).reshape(-1, 2)
-    pidx = np.full((d, d), -1, dtype=np.int64)
-    pidx[pa, pb] = np.arange(len(pa))
-    t3 = np.asarray(list(itertools.combinations(range(d), 3)), dtype=np.int64).reshape(-1, 3)
-    tri_pairs = np.stack(
-        [pidx[t3[:, 0], t3[:, 1]], pidx[t3[:, 1], t3[:, 2]], pidx[t3[:, 0], t3[:, 2]]], axis=1
-    )
     cut = np.asarray(cuts, dtype=np.int64).reshape(-1, 2)
     return tuple(
         _readonly(x)
         for x in (
             arc, pa.astype(np.int64), pb.astype(np.int64), same, n_same, tri, sign,
-            tri_pairs, cut,
+            cut,
         )
     )
 
@@ -322,13 +313,19 @@ def _backprop(geo: _Geometry, gN=None, gtheta=None, garea=None) -> np.ndarray:
 
 def _corner_to_face(gc: np.ndarray, m: int) -> np.ndarray:
     """Sum a corner-indexed ``(3m, ...)`` adjoint over the three corners of each face."""
-    return gc.reshape((m, 3) + gc.shape[1:]).sum(axis=1)
+    g = gc.reshape((m, 3) + gc.shape[1:])
+    return g[:, 0] + g[:, 1] + g[:, 2]
 
 
 def _scatter_slots(k: int, d: int, slots: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """Accumulate ``values (k, r, 3)`` into star slots ``slots (k, r)`` → ``(k, d, 3)``."""
-    onehot = (slots[:, :, None] == np.arange(d)[None, None, :]).astype(np.float64)
-    return np.einsum("krd,krj->kdj", onehot, values)
+    """Accumulate ``values (k, r, 3)`` into star slots ``slots (k, r)`` → ``(k, d, 3)``
+    (repeated slots add up)."""
+    flat = (np.arange(k)[:, None] * d + slots).ravel()
+    vals = values.reshape(-1, 3)
+    out = np.empty((k * d, 3))
+    for j in range(3):
+        out[:, j] = np.bincount(flat, weights=vals[:, j], minlength=k * d)
+    return out.reshape(k, d, 3)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -477,11 +474,10 @@ def cov_max(V, F, topology: StarTopology | None = None):
     convention, reproducing the golden values).  The minimiser is a vertex of the spherical
     Voronoi diagram of the sites ``±N_f``, i.e. the circumcentre
     ``u = (N_b − N_a) × (N_c − N_a)/|·|`` of some site triple (C.3): all triples with the four
-    sign patterns are evaluated, plus ``N_a × N_b`` for hinges with two distinct normals;
-    candidates with a vanishing cross product are omitted, and a vertex without any candidate
-    (all normals parallel: flat) gets 0.  All candidates of a valence class are evaluated at once from the pairwise cross
-    products ``N_a × N_b`` (norms and mutual dot products give ``|centre|²``) and the triple
-    products ``det(N_a, N_b, N_f)`` (give ``centre·N_f``), so no centre is formed explicitly.  The subgradient differentiates ``½ (u·N_M)²`` for the maximising
+    sign patterns are evaluated (hinges with two distinct normals are covered by triples
+    through a repeated normal, see :class:`ValenceGroup`); candidates with a vanishing cross
+    product are omitted, and a vertex without any candidate
+    (all normals parallel: flat) gets 0.  All candidates of a valence class are evaluated at once in a vertex-last batch.  The subgradient differentiates ``½ (u·N_M)²`` for the maximising
     face ``M`` including the dependence of ``u`` on its three defining normals.
     """
     geo = _Geometry(V, F)
@@ -492,35 +488,21 @@ def cov_max(V, F, topology: StarTopology | None = None):
     for g in topo.groups:
         Ns = _star_normals(geo.N, g)  # (d,3,k)
         d, _, k = Ns.shape
-        pa, pb = g.pair_a, g.pair_b
-        X = _cross_vl(Ns[pa], Ns[pb])  # (Q,3,k)  N_a × N_b
-        Dq = (
-            X[:, None, 0] * Ns[None, :, 0]
-            + X[:, None, 1] * Ns[None, :, 1]
-            + X[:, None, 2] * Ns[None, :, 2]
-        )  # (Q,d,k)  det(N_a, N_b, N_f)
-        nq = X[:, 0] ** 2 + X[:, 1] ** 2 + X[:, 2] ** 2  # (Q,k)
-        # triple a<b<c, signs (s_b, s_c): centre (s_b N_b − N_a) × (s_c N_c − N_a)
-        #   = s_b s_c X_bc + s_b X_ab − s_c X_ac ;  centre·N_f = s_b s_c α + s_b β − s_c γ
-        iab, ibc, iac = g.tri_pairs[:, 0], g.tri_pairs[:, 1], g.tri_pairs[:, 2]
-        al, be, ga = Dq[ibc], Dq[iab], Dq[iac]  # (T3,d,k)
-        s1 = be - ga
-        s2 = be + ga
-        # |centre|² = |X_bc|² + |X_ab|² + |X_ac|² + 2 s_c X_bc·X_ab − 2 s_b X_bc·X_ac
-        #             − 2 s_b s_c X_ab·X_ac
-        Xab, Xbc, Xac = X[iab], X[ibc], X[iac]
-        x1 = (Xbc * Xab).sum(1)
-        x2 = (Xbc * Xac).sum(1)
-        x3 = (Xab * Xac).sum(1)
-        n0 = nq[ibc] + nq[iab] + nq[iac]
-        pm, cn = [], []
-        for sb, sc, v in ((1, 1, al + s1), (1, -1, al - s2), (-1, 1, al + s2), (-1, -1, al - s1)):
-            v *= v
-            pm.append(v.max(axis=1))
-            cn.append(n0 + 2.0 * (sc * x1 - sb * x2 - sb * sc * x3))
-        T3 = len(iab)
-        pm2 = np.concatenate([np.stack(pm, axis=1).reshape(4 * T3, k), (Dq * Dq).max(axis=1)])
-        cn2 = np.concatenate([np.stack(cn, axis=1).reshape(4 * T3, k), nq])  # pairs: |X_ab|²
+        ta, tb, tc = g.tri[:, 0], g.tri[:, 1], g.tri[:, 2]
+        Na = Ns[ta]
+        # differences of unit vectors are exact to rounding, so near-coincident sites give
+        # accurately small centres (an expansion in N_p × N_q would cancel catastrophically)
+        Bv = g.tri_sign[:, 0, None, None] * Ns[tb] - Na  # (T,3,k)
+        Cv = g.tri_sign[:, 1, None, None] * Ns[tc] - Na
+        cen = _cross_vl(Bv, Cv)  # unnormalised centres
+        cn2 = cen[:, 0] ** 2 + cen[:, 1] ** 2 + cen[:, 2] ** 2  # (T,k)
+        Pm = (
+            cen[:, None, 0] * Ns[None, :, 0]
+            + cen[:, None, 1] * Ns[None, :, 1]
+            + cen[:, None, 2] * Ns[None, :, 2]
+        )  # (T,d,k) centre · N_f
+        Pm *= Pm
+        pm2 = Pm.max(axis=1)
         valid = cn2 > _DEGENERATE_CROSS**2
         phi = np.where(valid, pm2 / np.where(valid, cn2, 1.0), np.inf)
         t = np.argmin(phi, axis=0)
@@ -701,7 +683,7 @@ def cov_enhanced_max(V, F, topology: StarTopology | None = None):
     gNt = np.zeros((len(lm.cidx), 3))
     gNv = np.zeros((n, 3))
     for g in topo.groups:
-        P = pos[g.corners.T]  # (d,k)
+        P = np.ascontiguousarray(pos[g.corners.T])  # (d,k)
         d, k = P.shape
         X1, X2 = lm.p1[P], lm.p2[P]  # (d,k)
         S = X1[:, None] * X2[None, :] - X2[:, None] * X1[None, :]  # (d,d,k) 2-D cross
