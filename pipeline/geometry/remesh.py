@@ -702,7 +702,7 @@ def mesh_report(V, F) -> dict:
     F = np.asarray(F, dtype=np.int64)
     n = len(V)
     nm_e = len(nonmanifold_edges(F))
-    nm_v = int(np.count_nonzero(nonmanifold_vertices(F, n)))
+    nm_v = int(len(nonmanifold_vertices(F, n)))
     loops = len(boundary_loops(F))
     used = np.unique(F)
     T = _Topo(F, n) if nm_e == 0 else None
@@ -770,7 +770,7 @@ def decimate_quadric(V, F, target_faces: int):
     Stanford bunny), the decimation is repeated with every boundary loop closed by a tall cone
     (the quadrics of the steep cone faces make collapsing a loop expensive; the cones are cut
     off again afterwards), at the target and, if the library then leaves a pinched vertex, at
-    1.25–2.5 × the target (the remesher reaches the target from there). If all of that fails, a
+    1.25–8 × the target (the remesher's collapses reach the target from there). If all of that fails, a
     boundary-aware decimation by batched shortest-edge collapses (:func:`_decimate_by_collapse`,
     slower) is used. Returns ``(V, F, method)`` with ``method`` one of ``"none"``, ``"quadric"``,
     ``"quadric_guarded x<factor>"``, ``"collapse"``.
@@ -780,7 +780,7 @@ def decimate_quadric(V, F, target_faces: int):
     if len(F) <= target_faces:
         return V.copy(), F.copy(), "none"
     sig_in = _signature(V, F)
-    attempts = [(False, 1.0)] + [(True, f) for f in (1.0, 1.25, 1.6, 2.0, 2.5)]
+    attempts = [(False, 1.0)] + [(True, f) for f in (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0, 5.0, 6.5, 8.0)]
     for guarded, factor in attempts:
         goal = int(round(target_faces * factor))
         if goal >= len(F):

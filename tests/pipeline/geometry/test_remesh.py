@@ -31,7 +31,7 @@ def _load(path):
 
 def _check_manifold(V, F):
     assert len(nonmanifold_edges(F)) == 0
-    assert not np.any(nonmanifold_vertices(F, len(V)))
+    assert len(nonmanifold_vertices(F, len(V))) == 0
     assert is_consistently_oriented(F)
     assert len(np.unique(F)) == len(V), "no unreferenced vertices"
 
