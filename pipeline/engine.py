@@ -194,7 +194,8 @@ class StageContext:
             return _NullProgress()
         from tqdm import tqdm
         return tqdm(total=total, desc=f"{self.stage}: {desc}" if desc else self.stage, unit=unit,
-                    leave=False, file=sys.stderr, dynamic_ncols=True)
+                    leave=False, file=sys.stderr, dynamic_ncols=True, mininterval=0.2,
+                    disable=None)  # None: shown on a terminal, silent when stderr is a file or pipe
 
 
 @dataclass

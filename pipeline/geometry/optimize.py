@@ -61,15 +61,23 @@ def weak_wolfe_search(fun: FunGrad, x: np.ndarray, f: float, g: np.ndarray, d: n
 
 @dataclass
 class FixedStep:
-    """Gradient descent with a fixed step size τ: x ← x − τ g."""
+    """Fixed-length gradient descent: x ← x − h g / ‖g‖_∞,b, so the vertex moving furthest moves h.
+
+    ``block`` groups coordinates (3 for vertex positions) so the ∞-norm is taken over blocks; the
+    step length h is then a distance, independent of the energy's scale.
+    """
 
     step: float = 1e-3
+    block: int = 3
 
     def reset(self) -> None:
         pass
 
     def __call__(self, fun: FunGrad, x, f, g) -> StepResult:
-        x_new = x - self.step * g
+        gmax = float(np.linalg.norm(g.reshape(-1, self.block), axis=1).max()) if len(g) else 0.0
+        if gmax == 0:
+            return StepResult(x, f, g, 0.0, 0, False)
+        x_new = x - (self.step / gmax) * g
         f_new, g_new = fun(x_new)
         return StepResult(x_new, f_new, g_new, self.step, 1, bool(np.isfinite(f_new)))
 

@@ -25,7 +25,8 @@ def iterate(stepper, fun, x, steps):
         res = stepper(fun, x, f, g)
         if not res.ok:
             break
-        assert res.f <= f + 1e-12  # monotone descent
+        if not isinstance(stepper, FixedStep):
+            assert res.f <= f + 1e-12  # monotone descent
         x, f, g = res.x, res.f, res.g
     return x, f
 
@@ -45,8 +46,9 @@ def test_backtracking_and_fixed_on_quadratic():
     quad = lambda x: (0.5 * x @ A @ x, A @ x)
     x, f = iterate(Backtracking(), quad, np.array([3.0, 1.0]), 500)
     assert f < 1e-10
-    x, f = iterate(FixedStep(step=0.09), quad, np.array([3.0, 1.0]), 500)
-    assert f < 1e-10
+    # fixed length h: converges to within O(h) of the minimiser, then oscillates
+    x, f = iterate(FixedStep(step=1e-3, block=2), quad, np.array([3.0, 1.0]), 4000)
+    assert np.linalg.norm(x) < 1e-2
 
 
 def test_weak_wolfe_conditions_hold():

@@ -1,0 +1,78 @@
+"""develop stage: the flow lowers the energy, keeps the minimum angle, subdivides, reports metrics."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from pipeline.artifacts import MeshArtifact
+from pipeline.engine import StageContext
+from pipeline.geometry.mesh import genus, is_consistently_oriented, nonmanifold_edges
+from pipeline.geometry.quantities import angle_statistics
+from stages import develop
+
+
+def perturbed_sphere(seed=0, subdivisions=2):
+    ico = trimesh.creation.icosphere(subdivisions=subdivisions)
+    rng = np.random.default_rng(seed)
+    V = np.asarray(ico.vertices) * (1 + 0.15 * rng.standard_normal((len(ico.vertices), 1)))
+    return V, np.asarray(ico.faces, dtype=np.int64)
+
+
+def run_stage(V, F, tmp_path, **cfg):
+    config = develop.Config(**cfg)
+    return develop.run({"coarsen": MeshArtifact(V=V, F=F)}, config, StageContext(workdir=tmp_path, quiet=True))
+
+
+@pytest.mark.parametrize("energy, optimizer", [("cov", "lbfgs"), ("comb", "backtracking"), ("cov_enhanced", "fixed")])
+def test_flow_lowers_energy_and_keeps_quality(tmp_path, energy, optimizer):
+    V, F = perturbed_sphere()
+    art = run_stage(V, F, tmp_path, rounds=[{"energy": energy, "optimizer": optimizer, "max_iterations": 40}],
+                    min_angle_deg=5.0)
+    m = art.metrics
+    assert m[f"end_{energy}"] < 0.8 * m[f"start_{energy}"], (m[f"start_{energy}"], m[f"end_{energy}"])
+    assert m["min_angle_deg"] >= 5.0 - 1e-9
+    assert angle_statistics(art.V, art.F)["min"] >= 5.0 - 1e-9
+    assert len(nonmanifold_edges(art.F)) == 0 and is_consistently_oriented(art.F)
+    assert genus(art.F, len(art.V)).tolist() == [0]
+    assert art.arrays["history"].shape[1] == 5 and len(art.arrays["history"]) >= 1
+    assert art.vertex_fields["energy"].shape == (len(art.V),)
+    R = art.vertex_fields["ruling"]
+    assert np.allclose(np.linalg.norm(R, axis=1), 1.0)
+    for key in ("daf", "hausdorff_over_diag", "mean_distance_over_diag", "p99_abs_K", "max_abs_K", "steps"):
+        assert np.isfinite(m[key])
+
+
+def test_subdivision_rounds_and_units(tmp_path):
+    V, F = perturbed_sphere(seed=1, subdivisions=1)
+    V = V * 250.0 + [10, 20, 30]  # the flow is run unit-scaled and scaled back
+    art = run_stage(V, F, tmp_path, rounds=[{"max_iterations": 10}, {"max_iterations": 10, "subdivide_before": True}],
+                    min_angle_deg=2.0)
+    assert art.metrics["faces"] <= 4 * len(F) and art.metrics["faces"] > 2 * len(F)
+    assert art.metrics["hausdorff_over_diag"] < 0.2
+    diag = lambda X: np.linalg.norm(X.max(axis=0) - X.min(axis=0))
+    assert 0.8 < diag(art.V) / diag(V) < 1.2
+    assert np.linalg.norm(art.V.mean(axis=0) - V.mean(axis=0)) < 0.05 * diag(V)
+
+
+def test_flow_is_deterministic(tmp_path):
+    V, F = perturbed_sphere(seed=2)
+    a = run_stage(V, F, tmp_path, rounds=[{"max_iterations": 15}])
+    b = run_stage(V, F, tmp_path, rounds=[{"max_iterations": 15}])
+    assert np.array_equal(a.V, b.V) and np.array_equal(a.F, b.F)
+
+
+def test_developable_input_stays_put(tmp_path):
+    """A cylinder (developable: all interior vertices hinges/flat) has ~zero energy and barely moves."""
+    cyl = trimesh.creation.cylinder(radius=1.0, height=3.0, sections=24)
+    # open the caps: keep only the side faces (normals perpendicular to the axis)
+    n = cyl.face_normals
+    side = np.abs(n[:, 2]) < 1e-6
+    m = trimesh.Trimesh(cyl.vertices, cyl.faces[side], process=True)
+    m = m.subdivide().subdivide()
+    V, F = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
+    art = run_stage(V, F, tmp_path, rounds=[{"energy": "cov", "max_iterations": 20}], min_angle_deg=1.0)
+    assert art.metrics["start_cov"] < 1e-10
+    assert art.metrics["hausdorff_over_diag"] < 1e-6
+    assert art.metrics["daf"] == pytest.approx(1.0)
