@@ -65,7 +65,7 @@ _DEGENERATE_CROSS = 1e-14
 # Below this |N_f × N_i| the log map uses its Taylor series (φ/sin φ → 1).
 _SMALL_SIN = 1e-3
 # Per-group budget (array elements) for the (candidates × valence × vertices) arrays.
-_CHUNK_ELEMENTS = 1 << 18
+_CHUNK_ELEMENTS = 1 << 16
 
 
 # ---------------------------------------------------------------------------------------------
@@ -495,14 +495,14 @@ def cov_max(V, F, topology: StarTopology | None = None):
         Bv = g.tri_sign[:, 0, None, None] * Ns[tb] - Na  # (T,3,k)
         Cv = g.tri_sign[:, 1, None, None] * Ns[tc] - Na
         cen = _cross_vl(Bv, Cv)  # unnormalised centres
-        cn2 = cen[:, 0] ** 2 + cen[:, 1] ** 2 + cen[:, 2] ** 2  # (T,k)
-        Pm = (
-            cen[:, None, 0] * Ns[None, :, 0]
-            + cen[:, None, 1] * Ns[None, :, 1]
-            + cen[:, None, 2] * Ns[None, :, 2]
-        )  # (T,d,k) centre · N_f
-        Pm *= Pm
-        pm2 = Pm.max(axis=1)
+        c0, c1, c2 = cen[:, 0], cen[:, 1], cen[:, 2]
+        cn2 = c0 * c0 + c1 * c1 + c2 * c2  # (T,k)
+        # max_f (centre · N_f)², accumulated face by face to keep the working set small
+        pm2 = np.zeros_like(cn2)
+        for f in range(d):
+            pf = c0 * Ns[f, 0] + c1 * Ns[f, 1] + c2 * Ns[f, 2]
+            pf *= pf
+            np.maximum(pm2, pf, out=pm2)
         valid = cn2 > _DEGENERATE_CROSS**2
         phi = np.where(valid, pm2 / np.where(valid, cn2, 1.0), np.inf)
         t = np.argmin(phi, axis=0)
