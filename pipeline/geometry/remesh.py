@@ -1004,7 +1004,8 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
        refined (:class:`SizingField`) and globally rescaled so that the predicted face count stays
        on target; refinement stops when it would coarsen the rest by more than 30 %. Then up to
        three rescaling passes bring the face count within 5 % of the target (the count has priority
-       over the error goal);
+       over the error goal). Of the results within 5 % of the target count, the one with the
+       smallest error is kept (the passes are not monotone);
     4. sliver clean-up (:func:`clean_slivers`, angles below 20°).
 
     A mesh that already has ``<= target_faces`` faces is only cleaned of degenerate slivers
@@ -1055,10 +1056,18 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
 
         passes = 0
         errs = []
+        best = []  # (max error, pass, V, F) of the results whose face count is within 5 %
+
+        def measure(Vx, Fx):
+            _, d_, fi_ = MeshDistance(Vx, Fx).query(V)
+            errs.append(float(d_.max() / diag))
+            if abs(len(Fx) / target_faces - 1.0) <= 0.05:
+                best.append((float(d_.max()), len(best), Vx, Fx))
+            return d_, fi_
+
         for _ in range(refine_passes):
-            _, d, fi = MeshDistance(Vc, Fc).query(V)
+            d, fi = measure(Vc, Fc)
             hot = np.flatnonzero(d > tol)
-            errs.append(float(d.max() / diag))
             ratio = len(Fc) / target_faces
             if len(hot) == 0 and abs(ratio - 1.0) <= 0.05:
                 break
@@ -1092,6 +1101,11 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
             Vc, Fc = isotropic_remesh(Vc, Fc, size, iterations=max(2, iterations // 3), reference=(V, F),
                                       corners=corners, max_error=op_tol)
             passes += 1
+        measure(Vc, Fc)
+        if best:
+            # refinement passes are not monotone: keep the most accurate result on target
+            best.sort(key=lambda t: (t[0], t[1]))
+            Vc, Fc = best[0][2], best[0][3]
         info["refine_passes"] = passes
         info["error_per_pass"] = ",".join(f"{e:.4f}" for e in errs)
         info["remesh_edge_length"] = size.L
