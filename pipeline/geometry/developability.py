@@ -183,13 +183,12 @@ def star_topology(F, n: int | None = None) -> StarTopology:
     ptr, sfaces = stars.ptr, stars.faces
     scorner = star_corners(F, stars)
     count = np.diff(ptr)
-    # closed single fan: the previous neighbour of slot s equals the next neighbour of slot s+1
-    prev_nbr = F[sfaces, (scorner + 2) % 3]
-    nxt_slot = np.arange(len(sfaces)) + 1
+    # one closed fan: the previous neighbour in slot s is the next neighbour in slot s+1 (cyclic)
     owner = np.repeat(np.arange(n), count)
-    nxt_slot = np.where(nxt_slot >= ptr[owner + 1], ptr[owner], nxt_slot) if len(sfaces) else nxt_slot
-    linked = prev_nbr == stars.vertices[nxt_slot] if len(sfaces) else np.zeros(0, bool)
-    closed = np.bincount(owner[~linked], minlength=n) == 0 if len(sfaces) else np.zeros(n, bool)
+    nxt_slot = np.arange(len(sfaces)) + 1
+    nxt_slot = np.where(nxt_slot >= ptr[owner + 1], ptr[owner], nxt_slot)
+    linked = F[sfaces, (scorner + 2) % 3] == stars.vertices[nxt_slot]
+    closed = np.bincount(owner[~linked], minlength=n) == 0
     active = closed & ~boundary_vertex_mask(F, n) & (count >= 4)
 
     groups = []
@@ -476,9 +475,12 @@ def cov_max(V, F, topology: StarTopology | None = None):
     ``u = (N_b − N_a) × (N_c − N_a)/|·|`` of some site triple (C.3): all triples with the four
     sign patterns are evaluated (hinges with two distinct normals are covered by triples
     through a repeated normal, see :class:`ValenceGroup`); candidates with a vanishing cross
-    product are omitted, and a vertex without any candidate
-    (all normals parallel: flat) gets 0.  All candidates of a valence class are evaluated at once in a vertex-last batch.  The subgradient differentiates ``½ (u·N_M)²`` for the maximising
-    face ``M`` including the dependence of ``u`` on its three defining normals.
+    product are omitted, and a vertex without any candidate (all normals parallel: flat) gets 0.
+    All candidates of a valence class are evaluated in one vertex-last batch; the centres use
+    differences of unit normals, which stay accurate for nearly coincident normals.  The
+    subgradient differentiates ``½ (u·N_M)²`` for the maximising face ``M`` including the
+    dependence of ``u`` on its three defining normals; at the optimum ``u`` is equidistant from
+    the three sites, so the choice of ``M`` among them does not matter.
     """
     geo = _Geometry(V, F)
     topo = _topology(geo.F, geo.n, topology)
@@ -631,6 +633,12 @@ def cov_enhanced(V, F, topology: StarTopology | None = None):
     closed form ``½ atan2(2b, a − c)``; the value is re-evaluated as ``Σ θ (x·Ñ)²``.
     Gradient: (C.4) with ``Ñ_f`` for ``N_f``, then through the log map and ``N_i`` (which
     depends on every vertex of the star).
+
+    Invariance: unchanged by rigid motions, scaling and 4-1 subdivision (all areas scale
+    alike).  Inserting a vertex into a face or edge of a *curved* star is not neutral: it
+    re-weights that star's area-weighted normal ``N_i`` and so moves its log map (the
+    angle-weighted sum itself is tessellation-invariant); with an angle-weighted ``N_i`` it would
+    be, but that does not reproduce the golden values.
     """
     geo = _Geometry(V, F)
     topo = _topology(geo.F, geo.n, topology)

@@ -69,8 +69,9 @@ def _flip_random_edges(V, F, rng, count):
             continue
         f2 = int(hit[0])
         d = int(np.setdiff1d(F[f2], [a, b])[0])
-        val = np.bincount(trimesh.Trimesh(V, F, process=False).edges_unique.ravel(), minlength=len(V))
-        edges = {tuple(sorted(e)) for e in trimesh.Trimesh(V, F, process=False).edges_unique.tolist()}
+        uniq = trimesh.Trimesh(V, F, process=False).edges_unique
+        val = np.bincount(uniq.ravel(), minlength=len(V))
+        edges = {tuple(e) for e in np.sort(uniq, axis=1).tolist()}
         if (min(c, d), max(c, d)) in edges or val[a] <= 4 or val[b] <= 4:
             continue
         F[f1] = (c, a, d)
@@ -104,7 +105,8 @@ def perturbed_spot(spot):
 
 
 def _valences(F, n):
-    return np.bincount(trimesh.Trimesh(np.zeros((n, 3)), F, process=False).edges_unique.ravel(), minlength=n)
+    uniq = trimesh.Trimesh(np.zeros((n, 3)), F, process=False).edges_unique
+    return np.bincount(uniq.ravel(), minlength=n)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -283,7 +285,9 @@ def _split_edge(V, F, f, i):
     vertex of valence 4; the two incident faces are each cut in two)."""
     c, a, b = F[f, i], F[f, (i + 1) % 3], F[f, (i + 2) % 3]
     hit = np.flatnonzero(
-        ((F[:, 0] == b) & (F[:, 1] == a)) | ((F[:, 1] == b) & (F[:, 2] == a)) | ((F[:, 2] == b) & (F[:, 0] == a))
+        ((F[:, 0] == b) & (F[:, 1] == a))
+        | ((F[:, 1] == b) & (F[:, 2] == a))
+        | ((F[:, 2] == b) & (F[:, 0] == a))
     )
     g = int(hit[0])
     d = int(np.setdiff1d(F[g], [a, b])[0])
@@ -357,7 +361,9 @@ def test_flat_and_hinge_stars_have_zero_energy():
     z = 0.6 * np.abs(x)
     V = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
     idx = np.arange(81).reshape(9, 9)
-    q = np.stack([idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()], 1)
+    q = np.stack(
+        [idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()], 1
+    )
     F = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
     topo = D.star_topology(F, len(V))
     assert topo.active.sum() == 49
