@@ -41,12 +41,16 @@ def small_angle_faces(V, F, min_angle_deg: float) -> np.ndarray:
     return np.flatnonzero((th < np.radians(min_angle_deg)).any(axis=1))
 
 
-def repair_small_angles(V, F, min_angle_deg: float, *, max_passes: int = 64,
-                        stats: dict | None = None):
+def repair_small_angles(V, F, min_angle_deg: float, *, max_normal_change_deg: float = 60.0,
+                        max_passes: int = 64, stats: dict | None = None):
     """Flip / collapse away corner angles below ``min_angle_deg`` (thesis §7.3.1, Fig. 7.14).
 
     Inputs: ``V (n,3) float64``, manifold, consistently oriented ``F (m,3) int64``, the minimum
-    corner angle in degrees.  ``stats``, if a dict, receives counts: ``flips``, ``collapses``,
+    corner angle in degrees.  An operation is rejected if it turns a surviving face's normal
+    by more than ``max_normal_change_deg`` (a collapse: each face against its own old normal; a
+    flip: each new face against the area-weighted normal of the two old ones, so that a cap's
+    unreliable normal does not count) — this is the "not inverted" rule, tightened so that a fix
+    cannot fold the surface.  ``stats``, if a dict, receives counts: ``flips``, ``collapses``,
     ``removals`` (valence-3 vertices), ``passes``, ``remaining`` (faces still below threshold —
     0 unless no valid operation was left, e.g. an isolated bad triangle), ``min_angle_deg``.
 
@@ -76,7 +80,7 @@ def repair_small_angles(V, F, min_angle_deg: float, *, max_passes: int = 64,
         if bad.size == 0:
             break
         counts["passes"] += 1
-        p = _Pass(Vw, Fw, theta, thr)
+        p = _Pass(Vw, Fw, theta, thr, np.cos(np.radians(max_normal_change_deg)))
         # A sequential loop over the bad faces, worst first: a flow step leaves a handful of
         # them, each fix is a data-dependent local decision (which op, which position, is it
         # valid) on a one-ring of ~10 faces, and fixes sharing a vertex must see each other's
@@ -161,8 +165,8 @@ class _Pass:
     updated as boundary edges collapse.
     """
 
-    def __init__(self, V, F, theta, thr):
-        self.V, self.F, self.theta, self.thr = V, F, theta, thr
+    def __init__(self, V, F, theta, thr, cos_turn):
+        self.V, self.F, self.theta, self.thr, self.cos_turn = V, F, theta, thr, cos_turn
         n, m = len(V), len(F)
         self.n = n
         order = np.argsort(F.ravel(), kind="stable")
@@ -244,8 +248,10 @@ class _Pass:
         N = _raw_normals(P)
         Nold = _raw_normals(self.V[self.F[[f0, f1]]]).sum(axis=0)
         scale = max(float(np.max(np.sum((P[:, [1, 2, 0]] - P) ** 2, axis=2))), 1e-300)
-        if np.any(np.linalg.norm(N, axis=1) <= 1e-12 * scale) or np.any(N @ Nold <= 0.0):
-            return False  # degenerate or inverted
+        nn = np.linalg.norm(N, axis=1)
+        if np.any(nn <= 1e-12 * scale) or np.any(N @ Nold <= self.cos_turn * nn *
+                                                  np.linalg.norm(Nold)):
+            return False  # degenerate, inverted or turned too far
         if _tri_angles(P).min() <= self.theta[[f0, f1]].min():
             return False  # must improve the minimum angle
         self.F[f0], self.F[f1] = new[0], new[1]
@@ -253,13 +259,21 @@ class _Pass:
         return True
 
     # edge collapse ----------------------------------------------------------------------------
-    def try_collapse(self, a: int, b: int, endpoint_only: bool = False) -> bool:
-        """Merge ``b`` into ``a`` (or ``a`` into ``b``) at the best valid position.
+    def try_collapse(self, u: int, v: int, endpoint_only: bool = False) -> bool:
+        """Collapse edge ``uv`` at the best valid position.
 
         Positions tried: the midpoint and both endpoints; only the boundary endpoint when exactly
-        one endpoint is on the boundary (the boundary does not move inward); only ``b``'s position
-        when ``endpoint_only`` (removal of a valence-3 vertex ``a``: its three faces become one).
+        one endpoint is on the boundary (the boundary does not move inward); only ``v``'s position
+        when ``endpoint_only`` (removal of a valence-3 vertex ``u``: its three faces become one).
+        The surviving index is ``v`` for a removal, the boundary endpoint, or the smaller index.
         """
+        # a survives, b disappears
+        if endpoint_only or (self.is_boundary(v) and not self.is_boundary(u)):
+            a, b = v, u
+        elif self.is_boundary(u) and not self.is_boundary(v):
+            a, b = u, v
+        else:
+            a, b = min(u, v), max(u, v)
         fa, fb = self.faces_of(a), self.faces_of(b)
         region = np.union1d(fa, fb)
         Fr = self.F[region]
@@ -288,14 +302,14 @@ class _Pass:
             return False
         if len({tuple(r) for r in np.sort(Fn, axis=1).tolist()}) < len(Fn):
             return False  # two faces on the same three vertices (e.g. a tetrahedron)
-        if endpoint_only:
-            positions = [self.V[b]]
-        elif ba != bb:
-            positions = [self.V[a] if ba else self.V[b]]
+        if endpoint_only or ba != bb:
+            positions = [self.V[a]]
         else:
             positions = [0.5 * (self.V[a] + self.V[b]), self.V[a], self.V[b]]
         Pold = self.V[Fn]
         Nold = _raw_normals(self.V[self.F[keep]])
+        if endpoint_only:  # valence-3 removal: the one new face replaces all three
+            Nold = np.broadcast_to(_raw_normals(self.V[Fr]).sum(axis=0), Nold.shape)
         nold = np.linalg.norm(Nold, axis=1)
         is_a = Fn == a
         old_min = float(self.theta[region].min())
@@ -307,8 +321,10 @@ class _Pass:
             scale = max(float(np.max(np.sum((P[:, [1, 2, 0]] - P) ** 2, axis=2))), 1e-300)
             if np.any(np.linalg.norm(N, axis=1) <= 1e-12 * scale):
                 continue  # degenerate face
-            if np.any((np.einsum("ij,ij->i", N, Nold) <= 0.0) & (nold > 1e-12 * scale)):
-                continue  # inverted face
+            nn = np.linalg.norm(N, axis=1)
+            if np.any((np.einsum("ij,ij->i", N, Nold) <= self.cos_turn * nn * nold)
+                      & (nold > 1e-12 * scale)):
+                continue  # inverted or turned too far
             amin = float(_tri_angles(P).min())
             if amin > best_min:
                 best, best_min = x, amin

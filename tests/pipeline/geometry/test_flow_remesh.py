@@ -1,0 +1,435 @@
+"""Small-angle repair between flow steps (pipeline.geometry.flow_remesh), thesis §7.3.1 / Fig. 7.14.
+
+Every repaired mesh is checked for: minimum corner angle ≥ threshold, manifold (no non-manifold
+edge or vertex), consistently oriented, same genus and boundary-loop count, no unreferenced
+vertex, and no face flipped with respect to the nearest well-shaped face of the input.
+
+No-op cost (the per-step path), measured with ``python tests/pipeline/geometry/test_flow_remesh.py``
+on the 2-core dev machine while other jobs were running (median of 200 calls):
+spot (5,856 faces) ≈ 0.4 ms, mountain (50,562 faces) ≈ 7 ms, against ≈ 1.6 ms / 21 ms for one
+``corner_angles`` call.  In a real flow (stages/_develop_wip.py, coarse spot with 1,564 faces,
+L-BFGS on E_cov) the median no-op call took 0.2 ms and a call that repaired something 2–7 ms.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import cKDTree
+
+from pipeline.geometry import mesh as M
+from pipeline.geometry import quantities as Q
+from pipeline.geometry.flow_remesh import _any_small_angle, repair_small_angles, small_angle_faces
+
+MESHES = Path(__file__).resolve().parents[4] / "shared" / "meshes"
+
+
+# --------------------------------------------------------------------------------- helpers
+
+
+def _read_obj(path):
+    """Positions and faces of an OBJ, ignoring texture/normal indices (no welding needed here)."""
+    V, F = [], []
+    for line in Path(path).read_text().splitlines():
+        t = line.split()
+        if t and t[0] == "v":
+            V.append([float(x) for x in t[1:4]])
+        elif t and t[0] == "f":
+            F.append([int(x.split("/")[0]) - 1 for x in t[1:4]])
+    return np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+
+
+def _icosphere(level=3, noise=0.0, seed=0):
+    m = trimesh.creation.icosphere(subdivisions=level)
+    V = np.asarray(m.vertices, dtype=np.float64)
+    if noise:
+        V = V + np.random.default_rng(seed).normal(scale=noise, size=V.shape)
+    return V, np.asarray(m.faces, dtype=np.int64)
+
+
+def _torus(nu=24, nv=12, R=2.0, r=0.7):
+    i, j = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
+    u, v = 2 * np.pi * i.ravel() / nu, 2 * np.pi * j.ravel() / nv
+    V = np.stack([(R + r * np.cos(v)) * np.cos(u), (R + r * np.cos(v)) * np.sin(u),
+                  r * np.sin(v)], axis=1)
+
+    def idx(a, b):
+        return (a % nu) * nv + (b % nv)
+
+    a, b = i.ravel(), j.ravel()
+    F = np.concatenate([np.stack([idx(a, b), idx(a + 1, b), idx(a + 1, b + 1)], 1),
+                        np.stack([idx(a, b), idx(a + 1, b + 1), idx(a, b + 1)], 1)])
+    return V, F.astype(np.int64)
+
+
+def _grid(n=8):
+    """Open unit square, ``n × n`` vertices, every quad split along the same diagonal."""
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    V = np.stack([i.ravel() / (n - 1), j.ravel() / (n - 1), np.zeros(n * n)], axis=1)
+    a, b = i[:-1, :-1].ravel(), j[:-1, :-1].ravel()
+
+    def idx(x, y):
+        return x * n + y
+
+    F = np.concatenate([np.stack([idx(a, b), idx(a + 1, b), idx(a + 1, b + 1)], 1),
+                        np.stack([idx(a, b), idx(a + 1, b + 1), idx(a, b + 1)], 1)])
+    return V, F.astype(np.int64)
+
+
+def _neighbours(F, n):
+    E, _ = M.unique_edges(F)
+    nb = [[] for _ in range(n)]
+    for a, b in E.tolist():
+        nb[a].append(b)
+        nb[b].append(a)
+    return nb
+
+
+def _folds(V0, V, F, faces):
+    """True if moving ``V0 → V`` turns one of ``faces`` by more than 60° (a fold, not a defect)."""
+    n0 = Q.face_normals(V0, F[faces])
+    n1 = Q.face_normals(V, F[faces])
+    return bool((np.einsum("ij,ij->i", n0, n1) < 0.5).any())
+
+
+def _inject(V, F, rng, needles=10, caps=10, s=0.02, where=None):
+    """Move vertices to make needles (a vertex onto a neighbour) and caps (a vertex onto the
+    opposite edge of one of its faces), on disjoint neighbourhoods, never folding a face (the
+    flow makes thin triangles, not folds; a folded input would defeat the orientation check).
+    ``where`` restricts the moved vertices (boolean mask)."""
+    V0, V = V, V.copy()
+    nb = _neighbours(F, len(V))
+    star = [[] for _ in range(len(V))]
+    for f, t in enumerate(F.tolist()):
+        for v in t:
+            star[v].append(f)
+    used = np.zeros(len(V), dtype=bool)
+    ok = np.ones(len(V), dtype=bool) if where is None else where
+
+    def ring(v):
+        return [v] + nb[v] + [w for u in nb[v] for w in nb[u]]
+
+    done = 0
+    for v in rng.permutation(len(V)).tolist():
+        if done >= needles:
+            break
+        if not ok[v] or not nb[v] or used[ring(v)].any():
+            continue
+        w = nb[v][rng.integers(len(nb[v]))]
+        V[v] = V[w] + s * (V[v] - V[w])
+        if _folds(V0, V, F, star[v]):
+            V[v] = V0[v]
+            continue
+        used[ring(v)] = True
+        done += 1
+    done = 0
+    for f in rng.permutation(len(F)).tolist():
+        if done >= caps:
+            break
+        k = int(rng.integers(3))
+        v, x, y = (int(F[f, (k + q) % 3]) for q in range(3))
+        if not ok[v] or used[ring(v) + ring(x) + ring(y)].any():
+            continue
+        mid = 0.5 * (V[x] + V[y])
+        V[v] = mid + s * (V[v] - mid)
+        if _folds(V0, V, F, star[v]):
+            V[v] = V0[v]
+            continue
+        used[ring(v) + ring(x) + ring(y)] = True
+        done += 1
+    return V
+
+
+def _assert_repaired(V0, F0, V, F, thr, stats=None):
+    """All the invariants of a repair of (V0, F0) into (V, F) at ``thr`` degrees."""
+    assert V.dtype == np.float64 and F.dtype == np.int64 and F.shape[1] == 3
+    theta = np.degrees(Q.corner_angles(V, F))
+    assert theta.min() >= thr, f"min angle {theta.min():.3f}° < {thr}° (stats {stats})"
+    assert F.min() >= 0 and F.max() < len(V)
+    assert np.all(np.bincount(F.ravel(), minlength=len(V)) > 0), "unreferenced vertices"
+    assert len(M.nonmanifold_edges(F)) == 0
+    assert len(M.nonmanifold_vertices(F, len(V))) == 0
+    assert M.is_consistently_oriented(F)
+    assert sorted(M.genus(F, len(V)).tolist()) == sorted(M.genus(F0, len(V0)).tolist())
+    assert len(M.boundary_loops(F)) == len(M.boundary_loops(F0))
+    assert M.connected_components(F, len(V))[0] == M.connected_components(F0, len(V0))[0]
+    # orientation against the input: each new face vs the nearest well-shaped input face
+    good = np.degrees(Q.corner_angles(V0, F0)).min(axis=1) >= max(thr, 15.0)
+    C0 = V0[F0[good]].mean(axis=1)
+    N0 = Q.face_normals(V0, F0[good])
+    _, nearest = cKDTree(C0).query(V[F].mean(axis=1))
+    dots = np.einsum("ij,ij->i", Q.face_normals(V, F), N0[nearest])
+    assert dots.min() > 0.0, f"{int((dots <= 0).sum())} faces flipped against the input"
+
+
+# --------------------------------------------------------------------------------- no-op
+
+
+def test_noop_returns_the_input_arrays():
+    V, F = _icosphere(3, noise=0.002)
+    st = {}
+    V2, F2, changed = repair_small_angles(V, F, 5.0, stats=st)
+    assert changed is False
+    assert V2 is V and F2 is F
+    assert st["flips"] == st["collapses"] == st["removals"] == st["passes"] == 0
+    # threshold just below the true minimum: still a no-op; just above: a repair
+    amin = np.degrees(Q.corner_angles(V, F).min())
+    assert repair_small_angles(V, F, amin - 1e-6)[2] is False
+    assert small_angle_faces(V, F, amin + 1e-6).size >= 1
+
+
+def test_noop_on_real_mesh():
+    V, F = _read_obj(MESHES / "spot.obj")  # spot's minimum angle is about 10.2°
+    V2, F2, changed = repair_small_angles(V, F, 3.0)
+    assert not changed and V2 is V and F2 is F
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_cheap_check_agrees_with_corner_angles(seed):
+    rng = np.random.default_rng(seed)
+    V, F = _icosphere(2, noise=0.08, seed=seed)
+    V[rng.integers(len(V))] = V[F[0, 1]]  # a zero-length edge
+    th = Q.corner_angles(V, F)
+    smallest = np.sort(th.ravel())[:6]
+    for thr in np.concatenate([rng.uniform(0.001, 1.2, 20), smallest * (1 + 1e-9),
+                               smallest * (1 - 1e-9)]):
+        assert _any_small_angle(V, F, thr) == bool((th < thr).any())
+    # exactly at an angle the two may round differently; only a false positive is allowed
+    # there (it costs one corner_angles call), never a missed small angle
+    for thr in smallest[1:]:
+        assert _any_small_angle(V, F, thr)
+
+
+# --------------------------------------------------------------------------------- closed meshes
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+@pytest.mark.parametrize("thr", [3.0, 10.0])
+def test_icosphere_injected_needles_and_caps(seed, thr):
+    V0, F0 = _icosphere(3, noise=0.01, seed=seed)
+    V = _inject(V0, F0, np.random.default_rng(seed), needles=12, caps=12)
+    assert np.degrees(Q.corner_angles(V, F0)).min() < 2.0
+    st = {}
+    V2, F2, changed = repair_small_angles(V, F0, thr, stats=st)
+    assert changed and st["remaining"] == 0
+    assert st["flips"] > 0 and st["collapses"] > 0  # caps were flipped, needles collapsed
+    _assert_repaired(V0, F0, V2, F2, thr, st)
+    # a second call is a no-op
+    V3, F3, again = repair_small_angles(V2, F2, thr)
+    assert not again and V3 is V2 and F3 is F2
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_icosphere_heavy_jitter(seed):
+    """Many overlapping bad triangles, as in a crumpled early flow."""
+    V0, F0 = _icosphere(3)
+    L = np.linalg.norm(V0[F0[:, 0]] - V0[F0[:, 1]], axis=1).mean()
+    rng = np.random.default_rng(seed)
+    star = [np.flatnonzero((F0 == v).any(axis=1)) for v in range(len(V0))]
+    V = V0.copy()
+    for v in np.tile(rng.permutation(len(V0)), 3).tolist():  # big random moves, no folds
+        old = V[v].copy()
+        V[v] = old + rng.normal(scale=0.4 * L, size=3)
+        if _folds(V0, V, F0, star[v]):
+            V[v] = old
+    assert (np.degrees(Q.corner_angles(V, F0)).min(axis=1) < 10.0).sum() > 25
+    st = {}
+    V2, F2, _ = repair_small_angles(V, F0, 10.0, stats=st)
+    _assert_repaired(V0, F0, V2, F2, 10.0, st)
+
+
+def test_overlapping_needles_on_spot():
+    """Vertices dragged onto neighbours along random edges, neighbourhoods overlapping."""
+    V0, F0 = _read_obj(MESHES / "spot.obj")
+    rng = np.random.default_rng(7)
+    E, _ = M.unique_edges(F0)
+    V = V0.copy()
+    star = [[] for _ in range(len(V0))]
+    for f, t in enumerate(F0.tolist()):
+        for v in t:
+            star[v].append(f)
+    for a, b in E[rng.choice(len(E), 300, replace=False)]:
+        old = V[a].copy()
+        V[a] = V[b] + rng.uniform(0.0, 0.05) * (V[a] - V[b])
+        if _folds(V0, V, F0, star[a]):
+            V[a] = old
+    assert (np.degrees(Q.corner_angles(V, F0)).min(axis=1) < 5.0).sum() > 200
+    st = {}
+    V2, F2, changed = repair_small_angles(V, F0, 5.0, stats=st)
+    assert changed and st["passes"] >= 2
+    _assert_repaired(V0, F0, V2, F2, 5.0, st)
+
+
+def test_spot_injected():
+    V0, F0 = _read_obj(MESHES / "spot.obj")
+    V = _inject(V0, F0, np.random.default_rng(3), needles=25, caps=25, s=0.01)
+    st = {}
+    V2, F2, changed = repair_small_angles(V, F0, 8.0, stats=st)
+    assert changed
+    _assert_repaired(V0, F0, V2, F2, 8.0, st)
+    # untouched regions stay untouched: most vertices keep their exact positions
+    assert np.isin(V2.view([("", V2.dtype)] * 3), V0.view([("", V0.dtype)] * 3)).mean() > 0.95
+
+
+def test_torus_keeps_genus_one():
+    V0, F0 = _torus()
+    V = _inject(V0, F0, np.random.default_rng(5), needles=8, caps=8, s=0.01)
+    V2, F2, changed = repair_small_angles(V, F0, 10.0)
+    assert changed and M.genus(F2).tolist() == [1]
+    _assert_repaired(V0, F0, V2, F2, 10.0)
+
+
+# --------------------------------------------------------------------------------- valence 3
+
+
+@pytest.mark.parametrize("mode", ["corner", "edge"])
+def test_valence3_vertices_from_face_splits(mode):
+    """1→3 face splits at a point near a corner (needles) or near an edge (a cap)."""
+    V0, F0 = _icosphere(3, noise=0.005)
+    rng = np.random.default_rng(11)
+    w = np.array([0.96, 0.02, 0.02]) if mode == "corner" else np.array([0.49, 0.49, 0.02])
+    Vl, Fl = V0.tolist(), F0.tolist()
+    for f in rng.choice(len(F0), 40, replace=False).tolist():
+        x, y, z = Fl[f]
+        Vl.append((w @ V0[[x, y, z]]).tolist())
+        q = len(Vl) - 1
+        Fl[f] = [x, y, q]
+        Fl += [[y, z, q], [z, x, q]]
+    V, F = np.asarray(Vl), np.asarray(Fl, dtype=np.int64)
+    assert (M.valence(F) == 3).sum() >= 40
+    st = {}
+    V2, F2, changed = repair_small_angles(V, F, 10.0, stats=st)
+    assert changed
+    _assert_repaired(V0, F0, V2, F2, 10.0, st)
+
+
+def test_valence3_spike_is_removed():
+    """A tall valence-3 spike: its base edges cannot collapse (link condition), its spike edges
+    cannot flip (the new edge exists) — only removing the vertex (3 faces → 1) fixes it."""
+    V0, F0 = _icosphere(3)
+    f = 100
+    x, y, z = F0[f]
+    L = np.linalg.norm(V0[x] - V0[y])
+    p = V0[[x, y, z]].mean(axis=0) + 12 * L * Q.face_normals(V0, F0[[f]])[0]
+    V = np.vstack([V0, p])
+    q = len(V0)
+    F = np.vstack([F0, [[y, z, q], [z, x, q]]])
+    F[f] = [x, y, q]
+    assert np.degrees(Q.corner_angles(V, F)).min() < 5.0
+    st = {}
+    V2, F2, changed = repair_small_angles(V, F, 5.0, stats=st)
+    assert changed and st["removals"] == 1 and st["flips"] == st["collapses"] == 0
+    assert len(V2) == len(V0) and len(F2) == len(F0)
+    np.testing.assert_array_equal(V2, V0)  # the spike is gone, nothing else moved
+    _assert_repaired(V0, F0, V2, F2, 5.0, st)
+
+
+# --------------------------------------------------------------------------------- open meshes
+
+
+@pytest.fixture(scope="module")
+def mountain():
+    return _read_obj(MESHES / "mountain.obj")
+
+
+def test_mountain_boundary_needles_and_caps(mountain):
+    """Needles and caps on and next to the boundary of an open 50k-face mesh."""
+    V0, F0 = mountain
+    bmask = M.boundary_vertex_mask(F0, len(V0))
+    near = bmask.copy()
+    for _ in range(2):  # boundary vertices and two rings inside
+        near[F0[near[F0].any(axis=1)].ravel()] = True
+    V = _inject(V0, F0, np.random.default_rng(2), needles=15, caps=15, s=0.01, where=near)
+    assert np.degrees(Q.corner_angles(V, F0)).min() < 2.0
+    st = {}
+    V2, F2, changed = repair_small_angles(V, F0, 5.0, stats=st)
+    assert changed and st["remaining"] == 0
+    _assert_repaired(V0, F0, V2, F2, 5.0, st)
+    # the boundary did not move inward: every new boundary vertex lies on the input's boundary
+    # polyline (interior-boundary collapses keep the boundary vertex, boundary collapses slide
+    # along a boundary edge)
+    d = _distance_to_polyline(V2[M.boundary_vertex_mask(F2, len(V2))], V[M.boundary_edges(F0)])
+    L = np.linalg.norm(V0[F0[:, 0]] - V0[F0[:, 1]], axis=1).mean()
+    assert d.max() < 1e-9 * L
+
+
+def _distance_to_polyline(P, S):
+    """Distance of each point ``P (k,3)`` to the nearest segment ``S (s,2,3)``."""
+    A, D = S[:, 0], S[:, 1] - S[:, 0]
+    out = np.empty(len(P))
+    for i, p in enumerate(P):  # test helper, a few hundred points
+        t = np.clip(np.einsum("ij,ij->i", p - A, D) / np.einsum("ij,ij->i", D, D), 0.0, 1.0)
+        out[i] = np.linalg.norm(A + t[:, None] * D - p, axis=1).min()
+    return out
+
+
+def test_boundary_spike_with_all_vertices_on_the_boundary():
+    """An ear (two boundary edges) pulled into a spike: its short edge joins two boundary
+    vertices across the interior, so the fix must collapse along the boundary."""
+    V0, F0 = _grid(8)
+    corner = int(np.flatnonzero(M.valence(F0) == 2)[0])
+    assert M.boundary_vertex_mask(F0)[F0[(F0 == corner).any(axis=1)]].all()
+    V = V0.copy()
+    V[corner] += 12.0 * (V0[corner] - V0.mean(axis=0))
+    V[corner, 2] += 0.01
+    assert np.degrees(Q.corner_angles(V, F0)).min() < 3.0
+    st = {}
+    V2, F2, changed = repair_small_angles(V, F0, 3.0, stats=st)
+    assert changed and st["remaining"] == 0
+    _assert_repaired(V, F0, V2, F2, 3.0, st)
+
+
+def test_boundary_loop_never_below_three_edges():
+    """A needle along an edge of a triangular hole cannot be collapsed; the loop survives."""
+    V0, F0 = _icosphere(2, noise=0.005)
+    hole = 7
+    F = np.delete(F0, hole, axis=0)
+    a, b, _ = F0[hole]
+    V = V0.copy()
+    V[a] = V[b] + 0.01 * (V[a] - V[b])
+    st = {}
+    V2, F2, _ = repair_small_angles(V, F, 5.0, stats=st)
+    loops = M.boundary_loops(F2)
+    assert len(loops) == 1 and len(loops[0]) >= 3
+    assert M.is_consistently_oriented(F2) and len(M.nonmanifold_edges(F2)) == 0
+    assert M.genus(F2).tolist() == [0]
+
+
+def test_isolated_bad_triangle_is_left_alone():
+    """A single needle triangle has no valid operation (it would change the topology)."""
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 0.001, 0]])
+    F = np.array([[0, 1, 2]])
+    st = {}
+    V2, F2, changed = repair_small_angles(V, F, 5.0, stats=st)
+    assert not changed and V2 is V and F2 is F and st["remaining"] == 1
+
+
+def test_degenerate_face_with_coincident_vertices():
+    V0, F0 = _icosphere(3, noise=0.005)
+    V = V0.copy()
+    a, b = M.unique_edges(F0)[0][10]
+    V[a] = V[b]  # zero-length edge: two zero-area faces
+    V2, F2, changed = repair_small_angles(V, F0, 5.0)
+    assert changed and len(F2) == len(F0) - 2
+    _assert_repaired(V0, F0, V2, F2, 5.0)
+
+
+# --------------------------------------------------------------------------------- benchmark
+
+
+if __name__ == "__main__":  # pragma: no cover - the no-op timings quoted in the module docstring
+    import time
+
+    for name in ("spot", "mountain"):
+        V, F = _read_obj(MESHES / f"{name}.obj")
+        for label, fn in (("repair no-op", lambda: repair_small_angles(V, F, 3.0)),
+                          ("corner_angles", lambda: Q.corner_angles(V, F))):
+            ts = []
+            for _ in range(200):
+                t = time.perf_counter()
+                fn()
+                ts.append(time.perf_counter() - t)
+            print(f"{name:9s} {len(F):6d} faces  {label:14s} median {np.median(ts) * 1e3:.3f} ms")
