@@ -10,7 +10,9 @@ floating point) and vectorised:
    centroid-to-corner distance), so it can only be closer than ``ub`` if
    ``|p - c_f| - r_f <= ub``. Triangles are grouped in classes of similar ``r_f`` (powers of two)
    and one centroid tree per class is queried with radius ``ub + max r_f`` of the class, which
-   keeps the candidate lists short on meshes with very uneven triangle sizes.
+   keeps the candidate lists short on meshes with very uneven triangle sizes. The query is a
+   vectorised k-nearest search bounded by that radius; only queries with more than k centroids
+   in the ball fall back to a (list-returning) ball query, so the result stays exact.
 3. The exact closest point on each remaining candidate triangle is computed with a vectorised
    Voronoi-region (vertex / edge / face region) classification and the minimum is taken per query.
 
@@ -35,6 +37,7 @@ __all__ = [
 ]
 
 _CHUNK = 400_000  # candidate pairs evaluated at once (bounds the transient memory)
+_KNN = 24  # neighbours fetched by the vectorised k-nearest query before falling back to a ball query
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -66,39 +69,31 @@ def closest_points_on_triangles(P: np.ndarray, A: np.ndarray, B: np.ndarray, C: 
     vb = d5 * d2 - d1 * d6
     vc = d1 * d4 - d3 * d2
 
-    out = np.empty_like(P)
-    done = np.zeros(len(P), dtype=bool)
-
-    def assign(mask, pts):
-        m = mask & ~done
-        out[m] = pts[m] if pts.ndim == 2 else pts
-        done[m] = True
-
-    # vertex regions
-    assign((d1 <= 0) & (d2 <= 0), A)
-    assign((d3 >= 0) & (d4 <= d3), B)
-    assign((d6 >= 0) & (d5 <= d6), C)
+    # barycentric (v, w) of the closest point, region by region (first matching region wins)
     with np.errstate(divide="ignore", invalid="ignore"):
-        # edge AB
-        m = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
-        t = np.where(m, d1 / np.where(m, d1 - d3, 1.0), 0.0)
-        assign(m, A + t[:, None] * ab)
-        # edge AC
-        m = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
-        t = np.where(m, d2 / np.where(m, d2 - d6, 1.0), 0.0)
-        assign(m, A + t[:, None] * ac)
-        # edge BC
-        m = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
-        den = (d4 - d3) + (d5 - d6)
-        t = np.where(m, (d4 - d3) / np.where(m, den, 1.0), 0.0)
-        assign(m, B + t[:, None] * (C - B))
-        # interior
+        t_ab = d1 / (d1 - d3)
+        t_ac = d2 / (d2 - d6)
+        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
         den = va + vb + vc
-        ok = np.abs(den) > 0
-        v = np.where(ok, vb / np.where(ok, den, 1.0), 0.0)
-        w = np.where(ok, vc / np.where(ok, den, 1.0), 0.0)
-    assign(~done, A + v[:, None] * ab + w[:, None] * ac)
-    return out
+        v_in = vb / den
+        w_in = vc / den
+    conds = [
+        (d1 <= 0) & (d2 <= 0),  # vertex A
+        (d3 >= 0) & (d4 <= d3),  # vertex B
+        (d6 >= 0) & (d5 <= d6),  # vertex C
+        (vc <= 0) & (d1 >= 0) & (d3 <= 0),  # edge AB
+        (vb <= 0) & (d2 >= 0) & (d6 <= 0),  # edge AC
+        (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0),  # edge BC
+    ]
+    zero = np.zeros_like(d1)
+    one = np.ones_like(d1)
+    v = np.select(conds, [zero, one, zero, t_ab, zero, 1.0 - t_bc], default=v_in)
+    w = np.select(conds, [zero, zero, one, zero, t_ac, t_bc], default=w_in)
+    bad = ~np.isfinite(v) | ~np.isfinite(w)  # fully degenerate triangle: fall back to vertex A
+    if bad.any():
+        v[bad] = 0.0
+        w[bad] = 0.0
+    return A + v[:, None] * ab + w[:, None] * ac
 
 
 def closest_points_on_segments(P: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -152,11 +147,9 @@ class _PrimitiveSearch:
         best_d, best_p, best_f = self._reduce(P, qi, prims, k)
         ub = best_d * (1 + 1e-9) + 1e-300
         for idx, tree, rcls in self.classes:
-            lists = tree.query_ball_point(P, ub + rcls, return_sorted=False)
-            lens, flat = _flatten_lists(lists)
+            q, flat = self._ball(tree, P, ub + rcls)
             if len(flat) == 0:
                 continue
-            q = np.repeat(np.arange(k), lens)
             f = idx[flat]
             keep = np.linalg.norm(P[q] - self.centers[f], axis=1) - self.radii[f] <= ub[q]
             q, f = q[keep], f[keep]
@@ -169,6 +162,29 @@ class _PrimitiveSearch:
             best_f[better] = ff[better]
         return best_p, best_d, best_f
 
+    @staticmethod
+    def _ball(tree, P, radius, kmax=_KNN):
+        """All (query, point) pairs within ``radius`` (per query): a fixed-size k-nearest query
+        (vectorised) and, only for the queries whose k-th neighbour is still inside the radius,
+        an exact ball query."""
+        k = len(P)
+        kk = min(kmax, tree.n)
+        dd, ii = tree.query(P, k=kk, distance_upper_bound=float(radius.max()) * (1 + 1e-12))
+        dd = dd.reshape(k, kk)
+        ii = ii.reshape(k, kk)
+        inside = dd <= radius[:, None]
+        full = inside[:, -1]
+        valid = inside & ~full[:, None]
+        q = np.nonzero(valid)[0]
+        flat = ii[valid]
+        over = np.flatnonzero(full)
+        if len(over):
+            lists = tree.query_ball_point(P[over], radius[over], return_sorted=False)
+            lens, fl = _flatten_lists(lists)
+            q = np.concatenate([q, np.repeat(over, lens)])
+            flat = np.concatenate([flat, fl])
+        return q, flat.astype(np.int64)
+
     def _reduce(self, P, qi, prims, k):
         """Minimum exact distance per query over the (query, primitive) pairs."""
         best_d = np.full(k, np.inf)
@@ -179,15 +195,21 @@ class _PrimitiveSearch:
             f = prims[s : s + _CHUNK]
             cp = self._exact(P[q], f)
             d = np.linalg.norm(P[q] - cp, axis=1)
-            # lexicographic (query, distance, primitive) order -> first per query is the best;
-            # ties broken by the primitive index for determinism
-            order = np.lexsort((f, d, q))
-            q_s = q[order]
-            first = np.ones(len(q_s), dtype=bool)
-            first[1:] = q_s[1:] != q_s[:-1]
-            sel = order[first]
+            # group the pairs by query (they mostly arrive grouped already), take the minimum per
+            # group with reduceat and keep the first pair attaining it (deterministic tie-break)
+            if len(q) > 1 and np.any(q[1:] < q[:-1]):
+                o = np.argsort(q, kind="stable")
+                q, f, cp, d = q[o], f[o], cp[o], d[o]
+            start = np.flatnonzero(np.concatenate([[True], q[1:] != q[:-1]]))
+            gmin = np.minimum.reduceat(d, start)
+            cnt = np.diff(np.concatenate([start, [len(q)]]))
+            is_min = d == np.repeat(gmin, cnt)
+            mins = np.flatnonzero(is_min)
+            firstm = np.ones(len(mins), dtype=bool)
+            firstm[1:] = q[mins[1:]] != q[mins[:-1]]
+            sel = mins[firstm]
             qq = q[sel]
-            better = (d[sel] < best_d[qq]) | ((d[sel] == best_d[qq]) & (f[sel] < best_f[qq]))
+            better = d[sel] < best_d[qq]
             qq = qq[better]
             sel = sel[better]
             best_d[qq] = d[sel]
@@ -254,7 +276,7 @@ def closest_points_on_mesh(V: np.ndarray, F: np.ndarray, P: np.ndarray):
     """Exact closest points of the surface ``(V, F)`` to the query points ``P (k,3)``.
 
     Returns ``(points (k,3), distances (k,), face_index (k,))``. Ties between faces (a closest
-    point on a shared edge or vertex) are resolved towards the smallest face index.
+    point on a shared edge or vertex) are resolved deterministically (first candidate found).
     """
     return MeshDistance(V, F).query(P)
 
