@@ -64,8 +64,9 @@ __all__ = [
 _DEGENERATE_CROSS = 1e-14
 # Below this |N_f × N_i| the log map uses its Taylor series (φ/sin φ → 1).
 _SMALL_SIN = 1e-3
-# Per-group budget (array elements) for the (candidates × valence × vertices) arrays.
-_CHUNK_ELEMENTS = 1 << 16
+# Per-group budget (array elements) for the (candidates × valence × vertices) arrays; small
+# enough to keep the working set in cache, large enough to amortise numpy call overhead.
+_CHUNK_ELEMENTS = 1 << 17
 
 
 # ---------------------------------------------------------------------------------------------
@@ -582,8 +583,8 @@ class _LogMap:
         w = self.Nf - c[:, None] * Nvc
         s = np.sqrt(_dot(w, w))
         phi = np.arctan2(s, c)
-        small = s < _SMALL_SIN
-        ssafe = np.where(small, 1.0, s)
+        small = (s < _SMALL_SIN) & (c > 0)  # series about φ = 0 only (φ ≈ π: folded star)
+        ssafe = np.where(small, 1.0, np.maximum(s, 1e-300))
         self.ratio = np.where(small, 1.0 + phi * phi / 6.0, phi / ssafe)
         self.kappa = np.where(small, -1.0 / 3.0 - 2.0 * phi * phi / 15.0, (phi * c - s) / ssafe**3)
         self.c, self.w = c, w

@@ -220,6 +220,31 @@ def test_gradient_fd_spot(name, perturbed_spot):
     assert np.linalg.norm(fd - G[verts]) / np.linalg.norm(G[verts]) <= 1e-6
 
 
+@pytest.mark.parametrize("name", NAMES)
+def test_gradient_fd_nearly_flat(name):
+    """Nearly flat stars (normals within ~1e-4 rad: small-angle branch of the log map, centres of
+    nearly coincident normals) still have exact gradients."""
+    rng = np.random.default_rng(4)
+    k = 7
+    x, y = np.meshgrid(np.linspace(0, 1, k), np.linspace(0, 1, k))
+    x = x + 0.03 * rng.standard_normal(x.shape)
+    y = y + 0.03 * rng.standard_normal(y.shape)
+    z = 2e-5 * rng.standard_normal(x.shape)
+    V = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
+    idx = np.arange(k * k).reshape(k, k)
+    q = np.stack(
+        [idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()], 1
+    )
+    F = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+    topo = D.star_topology(F, len(V))
+    fn = D.ENERGIES[name]
+    E, G = fn(V, F, topo)
+    assert 0 < E.sum() < 1e-4
+    # the geometry varies on the scale of the 2e-5 noise, so the step must be far below it
+    fd = _fd_gradient(fn, V, F, topo, np.arange(len(V)), h=1e-9)
+    assert np.linalg.norm(fd - G) / np.linalg.norm(G) <= 1e-6
+
+
 # ---------------------------------------------------------------------------------------------
 # invariances
 # ---------------------------------------------------------------------------------------------
