@@ -1008,7 +1008,8 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
        smallest error is kept (the passes are not monotone);
     4. sliver clean-up (:func:`clean_slivers`, angles below 20°).
 
-    A mesh that already has ``<= target_faces`` faces is only cleaned of degenerate slivers
+    ``target_edge_length`` (if given) overrides ``target_faces``; ``iterations=0`` means decimation
+    and clean-up only. A mesh that already has ``<= target_faces`` faces is only cleaned of degenerate slivers
     (angles below 1°, by flips/collapses) and is otherwise returned unchanged — never refined.
     Deterministic: no randomness is used (``rng_seed`` is only recorded, for interface stability),
     all tie-breaks are by index, so the same input gives byte-identical output. The result has the
@@ -1024,7 +1025,7 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
     area = 0.5 * float(np.linalg.norm(_face_normals_raw(V, F), axis=1).sum())
     if target_faces is None and target_edge_length is None:
         raise ValueError("give target_faces or target_edge_length")
-    if target_faces is None:
+    if target_edge_length is not None:  # an edge length overrides a face count
         target_faces = max(4, int(round(4.0 * area / (math.sqrt(3.0) * float(target_edge_length) ** 2))))
     L = float(target_edge_length) if target_edge_length is not None else edge_length_for_face_count(area, target_faces)
     info = {"faces_in": int(len(F)), "target_faces": int(target_faces), "target_edge_length": L,
@@ -1055,6 +1056,8 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
             return float(np.sum(ref_a * 4.0 / (math.sqrt(3.0) * sz(ref_c) ** 2)))
 
         passes = 0
+        if iterations <= 0:
+            refine_passes = 0  # no remeshing requested: decimation + clean-up only
         errs = []
         best = []  # (max error, pass, V, F) of the results whose face count is within 5 %
 
@@ -1093,7 +1096,7 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
             passes += 1
         # the face count has priority over the error goal: rescale until within 5 % (a couple of
         # short passes at most)
-        for _ in range(3):
+        for _ in range(3 if iterations > 0 else 0):
             ratio = len(Fc) / target_faces
             if abs(ratio - 1.0) <= 0.05:
                 break
