@@ -3,8 +3,9 @@
 Meshes: the bundled ``spot.obj`` (5,856 faces) and a ~50k-face spot (spot 4-1 subdivided twice,
 randomly perturbed, then quadric-decimated to 50k faces, so valences are irregular).  The star
 topology is precomputed once per mesh (as the flow does) and excluded from the per-evaluation
-time; its build time is printed separately.  Prints one line per (mesh, energy): the median and
-minimum over repeated evaluations.
+time; its build time is printed separately.  Prints one line per (mesh, energy): median and
+minimum wall time and minimum process CPU time over repeated evaluations (on a shared machine
+the minimum is the figure to compare; the load average is printed first).
 
 Usage: python benchmarks/bench_energies.py [--repeats N] [--quick]
 """
@@ -12,6 +13,7 @@ Usage: python benchmarks/bench_energies.py [--repeats N] [--quick]
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -59,15 +61,16 @@ def bench(label: str, V: np.ndarray, F: np.ndarray, repeats: int) -> None:
     )
     for name, fn in D.ENERGIES.items():
         fn(V, F, topo)  # warm-up
-        ts = []
+        ts, cs = [], []
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             E, G = fn(V, F, topo)
             ts.append(time.perf_counter() - t0)
-        ts = np.asarray(ts) * 1e3
+            cs.append(time.process_time() - c0)
+        ts, cs = np.asarray(ts) * 1e3, np.asarray(cs) * 1e3
         print(
-            f"{label:10s} {len(F):6d} faces  {name:17s} median {np.median(ts):8.2f} ms  "
-            f"min {ts.min():8.2f} ms  E={E.sum():.6g}"
+            f"{label:10s} {len(F):6d} faces  {name:17s} wall median {np.median(ts):8.2f} ms  "
+            f"min {ts.min():8.2f} ms  cpu min {cs.min():8.2f} ms  E={E.sum():.6g}"
         )
 
 
@@ -76,6 +79,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--quick", action="store_true", help="only the 6k-face mesh")
     args = ap.parse_args()
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cpus")
     V, F = spot_mesh()
     bench("spot", V, F, args.repeats)
     if not args.quick:

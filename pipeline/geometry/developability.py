@@ -457,7 +457,7 @@ def cov(V, F, topology: StarTopology | None = None):
     _, vec = np.linalg.eigh(A[act])
     X = np.zeros((geo.n, 3))
     X[act] = vec[:, :, 0]
-    xn = np.einsum("ij,ij->i", X[cv], Nc)
+    xn = _dot(X[cv], Nc)
     E[:] = np.bincount(cv, weights=th * xn * xn, minlength=geo.n)
     gtheta = np.zeros(3 * m)
     gtheta[cidx] = xn * xn
@@ -519,7 +519,7 @@ def cov_max(V, F, topology: StarTopology | None = None):
         Na, Nb, Nc = Nk[r, tt[:, 0]], Nk[r, tt[:, 1]], Nk[r, tt[:, 2]]
         Bt = sb[:, None] * Nb - Na
         Ct = sc[:, None] * Nc - Na
-        cr = np.cross(Bt, Ct)
+        cr = _cross(Bt, Ct)
         nc = np.sqrt((cr * cr).sum(1))
         nc = np.where(ok, nc, 1.0)
         ut = cr / nc[:, None]
@@ -527,8 +527,8 @@ def cov_max(V, F, topology: StarTopology | None = None):
         NM = Nk[r, Mi]
         h = (ut * NM).sum(1) * ok
         q = (NM - (ut * NM).sum(1)[:, None] * ut) * (h / nc)[:, None]
-        gB = np.cross(Ct, q)
-        gC = np.cross(q, Bt)
+        gB = _cross(Ct, q)
+        gC = _cross(q, Bt)
         slots = np.stack([tt[:, 0], tt[:, 1], tt[:, 2], Mi], axis=1)
         contrib = np.stack([-gB - gC, sb[:, None] * gB, sc[:, None] * gC, h[:, None] * ut], axis=1)
         gs = _scatter_slots(k, d, slots, contrib)
