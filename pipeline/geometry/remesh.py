@@ -1104,7 +1104,8 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
             Vc, Fc = isotropic_remesh(Vc, Fc, size, iterations=max(2, iterations // 3), reference=(V, F),
                                       corners=corners, max_error=op_tol)
             passes += 1
-        measure(Vc, Fc)
+        if passes > len(errs) - 1 or not errs:  # the last remeshed result is not measured yet
+            measure(Vc, Fc)
         if best:
             # refinement passes are not monotone: keep the most accurate result on target
             best.sort(key=lambda t: (t[0], t[1]))
