@@ -21,6 +21,21 @@ Conventions (chosen so the golden values of issue 4 are reproduced, see the docs
   turns into vertex gradients with (C.1)–(C.3).  At ties (equal partitions, equal candidate
   directions) one active piece is taken, giving a subgradient (appendix C.2/C.3).
 
+Golden values of issue 4 (sums over all vertices; reproduced to < 1e-7 relative by the tests):
+icosahedron cov 11.577531, cov_max 1.7994412, cov_enhanced 13.369712, cov_enhanced_max 16.712396,
+comb 4.2917961, comb_max 8.0; icosphere(2) cov 14.116839, cov_max 1.7088301, cov_enhanced
+14.304434, cov_enhanced_max 13.812967, comb 3.7543753, comb_max 6.913469.  They fix three
+normalisations: ``comb`` averages ½|N_a − N_b|² over all same-arc pairs, ``comb_max`` and
+``cov_max`` carry a factor ½, ``cov_enhanced_max`` does not (full squared width).
+
+Degenerate input: a zero-area face has no normal; stars containing one get NaN energy and
+gradient (so a line search rejects the step) rather than silently wrong values.
+
+Performance: all per-star work is batched per valence (vertex index last, memory-bounded
+chunks), scattered back with ``bincount``; no BLAS call is made (small matrix products are
+slowed down badly by multithreaded BLAS on a loaded machine), the only LAPACK call is the batched
+3×3 ``eigh`` of :func:`cov` and :func:`ruling_directions`.  See ``benchmarks/bench_energies.py``.
+
 Note on (C.3): as printed, ``∇_{v_j} θ_i = N × (v_i − v_j)/|v_i − v_j|`` lacks a factor
 ``1/|v_i − v_j|`` (it is not homogeneous of degree −1); the code uses
 ``∇_{x_j} θ_i = −N × (x_j − x_i)/|x_j − x_i|²`` and ``∇_{x_k} θ_i = N × (x_k − x_i)/|x_k − x_i|²``
