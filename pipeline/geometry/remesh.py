@@ -761,7 +761,7 @@ def _decimate_by_collapse(V, F, target_faces, rng_seed=0):
     return V, F
 
 
-def decimate_quadric(V, F, target_faces: int):
+def decimate_quadric(V, F, target_faces: int, return_method: bool = False):
     """Quadric-error decimation to about ``target_faces`` faces (fast_simplification), verified.
 
     The output of the library is accepted only if it is manifold, consistently oriented (it is
@@ -772,13 +772,13 @@ def decimate_quadric(V, F, target_faces: int):
     off again afterwards), at the target and, if the library then leaves a pinched vertex, at
     1.25–8 × the target (the remesher's collapses reach the target from there). If all of that fails, a
     boundary-aware decimation by batched shortest-edge collapses (:func:`_decimate_by_collapse`,
-    slower) is used. Returns ``(V, F, method)`` with ``method`` one of ``"none"``, ``"quadric"``,
-    ``"quadric_guarded x<factor>"``, ``"collapse"``.
+    slower) is used. Returns ``(V, F)``, or ``(V, F, method)`` with ``return_method=True``,
+    ``method`` one of ``"none"``, ``"quadric"``, ``"quadric_guarded x<factor>"``, ``"collapse"``.
     """
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
     if len(F) <= target_faces:
-        return V.copy(), F.copy(), "none"
+        return (V.copy(), F.copy(), "none") if return_method else (V.copy(), F.copy())
     sig_in = _signature(V, F)
     attempts = [(False, 1.0)] + [(True, f) for f in (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0, 5.0, 6.5, 8.0)]
     for guarded, factor in attempts:
@@ -799,9 +799,10 @@ def decimate_quadric(V, F, target_faces: int):
             Fd, _ = orient_consistently(Fd)
             sig = _signature(Vd, Fd)
         if sig is not None and sig == sig_in and _same_orientation(V, F, Vd, Fd):
-            return Vd, Fd, (f"quadric_guarded x{factor:g}" if guarded else "quadric")
+            method = f"quadric_guarded x{factor:g}" if guarded else "quadric"
+            return (Vd, Fd, method) if return_method else (Vd, Fd)
     Vd, Fd = _decimate_by_collapse(V, F, target_faces)
-    return Vd, Fd, "collapse"
+    return (Vd, Fd, "collapse") if return_method else (Vd, Fd)
 
 
 def _same_orientation(V, F, Vd, Fd) -> bool:
@@ -1035,7 +1036,7 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
         Vc, Fc, _ = _compact(Vc, Fc, np.zeros(len(Vc)))
         info.update(method="clean_only")
     else:
-        Vd, Fd, method = decimate_quadric(V, F, target_faces)
+        Vd, Fd, method = decimate_quadric(V, F, target_faces, return_method=True)
         info["decimation"] = method
         corners = V[_boundary_corners(V, F, L, 50.0)]
         size = SizingField(L)

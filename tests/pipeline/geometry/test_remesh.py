@@ -83,12 +83,16 @@ def test_bunny_acceptance(bunny, bunny_coarse):
 
 def test_decimate_quadric_keeps_bunny_holes(bunny):
     V, F = bunny
-    Vd, Fd, method = decimate_quadric(V, F, 3000)
+    Vd, Fd, method = decimate_quadric(V, F, 3000, return_method=True)
     _check_manifold(Vd, Fd)
     assert len(boundary_loops(Fd)) == 5
     assert genus(Fd, len(Vd)).tolist() == [0]
     assert 2500 <= len(Fd) <= 7500  # the guarded decimation may stop above the target
-    assert method != "none"
+    assert method.startswith("quadric")
+    # a mesh the library handles without damage is returned as the library made it
+    Vs, Fs = decimate_quadric(V, F, 10000)
+    _check_manifold(Vs, Fs)
+    assert len(boundary_loops(Fs)) == 5 and abs(len(Fs) - 10000) <= 100
 
 
 def test_coarsen_is_deterministic(meshes):
@@ -186,3 +190,17 @@ def test_square_corners_are_kept_and_edge_length_target():
     expect = 4 * area / (math.sqrt(3) * 0.08 ** 2)
     assert abs(len(Fc) / expect - 1) < 0.1
     assert np.degrees(corner_angles(Vc, Fc)).min() >= 20
+
+
+def test_collapse_fallback_decimation_keeps_topology(meshes):
+    """The boundary-aware fallback (used when the library damages boundaries at every budget)."""
+    from pipeline.geometry.remesh import _decimate_by_collapse
+
+    V, F = _annulus(n_theta=96, n_r=12)
+    Vd, Fd = _decimate_by_collapse(V, F, 400)
+    _check_manifold(Vd, Fd)
+    assert len(boundary_loops(Fd)) == 2 and genus(Fd, len(Vd)).tolist() == [0]
+    assert len(Fd) <= 1.2 * 400
+    # boundary vertices are input boundary vertices (boundary edges collapse along the boundary)
+    rad = np.linalg.norm(Vd[np.concatenate(boundary_loops(Fd)), :2], axis=1)
+    assert np.all(np.isclose(rad, 1.0) | np.isclose(rad, 2.0))
