@@ -326,6 +326,16 @@ def _backprop(geo: _Geometry, gN=None, gtheta=None, garea=None) -> np.ndarray:
     return out
 
 
+def _finish(E: np.ndarray, G: np.ndarray, geo: _Geometry, topo: StarTopology):
+    """Mark the energy of active vertices touching a zero-area face as NaN (their normals are
+    undefined; see the module docstring) and return ``(E, G)``."""
+    bad = ~(geo.dbl > 0)
+    if bad.any():
+        verts = np.unique(geo.F[bad])
+        E[verts[topo.active[verts]]] = np.nan
+    return E, G
+
+
 def _corner_to_face(gc: np.ndarray, m: int) -> np.ndarray:
     """Sum a corner-indexed ``(3m, ...)`` adjoint over the three corners of each face."""
     g = gc.reshape((m, 3) + gc.shape[1:])
@@ -396,7 +406,7 @@ def comb(V, F, topology: StarTopology | None = None):
         gs = dev[best, :, :, r] * (w[best] / g.n_same[best][:, None])[:, :, None]  # (k,d,3)
         gNc[g.corners.ravel()] = gs.reshape(-1, 3)
     G = _backprop(geo, gN=_corner_to_face(gNc, m))
-    return E, G
+    return _finish(E, G, geo, topo)
 
 
 def comb_max(V, F, topology: StarTopology | None = None):
@@ -428,7 +438,7 @@ def comb_max(V, F, topology: StarTopology | None = None):
         gs = _scatter_slots(k, d, slots, np.stack([dq, -dq], axis=1))
         gNc[g.corners.ravel()] = gs.reshape(-1, 3)
     G = _backprop(geo, gN=_corner_to_face(gNc, m))
-    return E, G
+    return _finish(E, G, geo, topo)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -445,6 +455,16 @@ def _corner_covariance(cv, w, X, n):
             A[:, a, b] = s
             A[:, b, a] = s
     return A
+
+
+def _smallest_eigenvectors(A: np.ndarray) -> np.ndarray:
+    """Unit eigenvector of the smallest eigenvalue of each symmetric ``(k,3,3)`` matrix (batched
+    LAPACK ``eigh``); rows of non-finite matrices (zero-area faces) are NaN."""
+    out = np.full((len(A), 3), np.nan)
+    ok = np.isfinite(A).all(axis=(1, 2))
+    if ok.any():
+        out[ok] = np.linalg.eigh(A[ok])[1][:, :, 0]
+    return out
 
 
 def cov(V, F, topology: StarTopology | None = None):
@@ -469,9 +489,8 @@ def cov(V, F, topology: StarTopology | None = None):
     if len(act) == 0:
         return E, np.zeros((geo.n, 3))
     A = _corner_covariance(cv, th, Nc, geo.n)
-    _, vec = np.linalg.eigh(A[act])
     X = np.zeros((geo.n, 3))
-    X[act] = vec[:, :, 0]
+    X[act] = _smallest_eigenvectors(A[act])
     xn = _dot(X[cv], Nc)
     E[:] = np.bincount(cv, weights=th * xn * xn, minlength=geo.n)
     gtheta = np.zeros(3 * m)
@@ -479,7 +498,7 @@ def cov(V, F, topology: StarTopology | None = None):
     gNc = np.zeros((3 * m, 3))
     gNc[cidx] = (2.0 * th * xn)[:, None] * X[cv]
     G = _backprop(geo, gN=_corner_to_face(gNc, m), gtheta=gtheta.reshape(m, 3))
-    return E, G
+    return _finish(E, G, geo, topo)
 
 
 def cov_max(V, F, topology: StarTopology | None = None):
@@ -549,7 +568,7 @@ def cov_max(V, F, topology: StarTopology | None = None):
         gs = _scatter_slots(k, d, slots, contrib)
         gNc[g.corners.ravel()] = gs.reshape(-1, 3)
     G = _backprop(geo, gN=_corner_to_face(gNc, m))
-    return E, G
+    return _finish(E, G, geo, topo)
 
 
 def _cross_vl(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -680,7 +699,7 @@ def cov_enhanced(V, F, topology: StarTopology | None = None):
     gtheta[lm.cidx] = xn * xn
     gN, garea = lm.backprop((2.0 * th * xn)[:, None] * X[cv])
     G = _backprop(geo, gN=gN, gtheta=gtheta.reshape(m, 3), garea=garea)
-    return E, G
+    return _finish(E, G, geo, topo)
 
 
 def cov_enhanced_max(V, F, topology: StarTopology | None = None):
@@ -746,7 +765,7 @@ def cov_enhanced_max(V, F, topology: StarTopology | None = None):
         gNt[Pk.ravel()] = gs.reshape(-1, 3)
     gN, garea = lm.backprop(gNt, gNv)
     G = _backprop(geo, gN=gN, garea=garea)
-    return E, G
+    return _finish(E, G, geo, topo)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -769,9 +788,7 @@ def ruling_directions(V, F, topology: StarTopology | None = None) -> np.ndarray:
     A = _corner_covariance(cv, geo.theta.ravel(), np.repeat(geo.N, 3, axis=0), n)
     used = np.bincount(cv, minlength=n) > 0
     R = np.zeros((n, 3))
-    if used.any():
-        _, vec = np.linalg.eigh(A[used])
-        R[used] = vec[:, :, 0]
+    R[used] = _smallest_eigenvectors(A[used])
     return R
 
 

@@ -422,3 +422,16 @@ def test_ruling_directions_on_a_cylinder():
     for name in NAMES:
         E, _ = D.ENERGIES[name](V, F)
         assert np.abs(E).max() <= 1e-12, name
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_zero_area_face_gives_nan_not_garbage():
+    V, F = _tm(trimesh.creation.icosphere(subdivisions=1))
+    V = V.copy()
+    a, _, c = F[0]
+    V[c] = V[a]  # face 0 collapses to a segment: its normal is undefined
+    for name in NAMES:
+        E, _ = D.ENERGIES[name](V, F)
+        assert np.isnan(E[F[0]]).any(), name
+        assert np.isfinite(E[np.setdiff1d(np.arange(len(V)), np.unique(F[(F == a).any(1)]))]).all()
+    assert np.isnan(D.ruling_directions(V, F)[a]).all()
