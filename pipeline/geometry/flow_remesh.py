@@ -47,15 +47,21 @@ def repair_small_angles(V, F, min_angle_deg: float, *, max_normal_change_deg: fl
 
     Inputs: ``V (n,3) float64``, manifold, consistently oriented ``F (m,3) int64``, the minimum
     corner angle in degrees.  An operation is rejected if it turns a surviving face's normal
-    by more than ``max_normal_change_deg`` (a collapse: each face against its own old normal; a
-    flip: each new face against the area-weighted normal of the two old ones, so that a cap's
-    unreliable normal does not count) — this is the "not inverted" rule, tightened so that a fix
-    cannot fold the surface.  ``stats``, if a dict, receives counts: ``flips``, ``collapses``,
-    ``removals`` (valence-3 vertices), ``passes``, ``remaining`` (faces still below threshold —
-    0 unless no valid operation was left, e.g. an isolated bad triangle), ``min_angle_deg``.
+    by more than ``max_normal_change_deg`` (a collapse: each face against its own old normal and
+    not against the area-weighted normal of the one-ring; a valence-3 removal and a flip: each
+    new face against the area-weighted normal of the faces it replaces, so that a cap's
+    unreliable normal does not count) — the "not inverted" rule, tightened so that a fix cannot
+    fold the surface.  The one-ring rule is dropped for a face where no operation passes it
+    (counted in ``stats["relaxed"]``): in an already folded neighbourhood it blocks everything.
+
+    ``stats``, if a dict, receives counts: ``flips``, ``collapses``, ``removals`` (valence-3
+    vertices), ``relaxed``, ``passes``, ``remaining`` (faces still below the threshold — 0 unless
+    no valid operation was left, e.g. an isolated bad triangle) and ``min_angle_deg`` (at the end;
+    only when something was below the threshold).
 
     Outputs ``(V_new, F_new, changed)``.  If no angle is below the threshold the *input arrays
-    themselves* are returned with ``changed = False`` (one ``corner_angles`` call).  Otherwise
+    themselves* are returned with ``changed = False`` (one vectorised angle test).  Also
+    ``changed = False`` (and the input arrays) when no valid operation exists.  Otherwise
     compacted arrays (unreferenced vertices dropped, indices remapped, order of surviving
     vertices and faces preserved) and ``changed = True``; vertex indices change, so a caller
     holding per-vertex state (L-BFGS memory, a copy of the input) must reset or remap it.
@@ -64,7 +70,7 @@ def repair_small_angles(V, F, min_angle_deg: float, *, max_normal_change_deg: fl
     F = as_faces(F) if not (isinstance(F, np.ndarray) and F.dtype == np.int64) else F
     thr = float(np.radians(min_angle_deg))
     if stats is not None:
-        stats.update(flips=0, collapses=0, removals=0, passes=0, remaining=0)
+        stats.update(flips=0, collapses=0, removals=0, relaxed=0, passes=0, remaining=0)
     if not _any_small_angle(V, F, thr):  # the per-step no-op path
         return V, F, False
     theta = corner_angles(V, F)
@@ -72,7 +78,7 @@ def repair_small_angles(V, F, min_angle_deg: float, *, max_normal_change_deg: fl
         return V, F, False
 
     Vw, Fw = V.copy(), F.copy()
-    counts = {"flips": 0, "collapses": 0, "removals": 0, "passes": 0}
+    counts = {"flips": 0, "collapses": 0, "removals": 0, "relaxed": 0, "passes": 0}
     changed = False
     for _ in range(max_passes):
         fmin = theta.min(axis=1)
@@ -113,11 +119,6 @@ def repair_small_angles(V, F, min_angle_deg: float, *, max_normal_change_deg: fl
     return V_new, F_new, True
 
 
-# ---------------------------------------------------------------------------------------------
-# one pass over a batch of non-overlapping fixes
-# ---------------------------------------------------------------------------------------------
-
-
 def _any_small_angle(V: np.ndarray, F: np.ndarray, thr: float) -> bool:
     """True if some corner angle is below ``thr`` (radians, ``0 < thr < π/2``).
 
@@ -154,6 +155,11 @@ def _tri_angles(P: np.ndarray) -> np.ndarray:
     return np.arctan2(np.linalg.norm(np.cross(u, w), axis=2), np.einsum("kij,kij->ki", u, w))
 
 
+# ---------------------------------------------------------------------------------------------
+# one pass over a batch of non-overlapping fixes
+# ---------------------------------------------------------------------------------------------
+
+
 class _Pass:
     """Pass-start topology plus the bookkeeping of the fixes applied during the pass.
 
@@ -166,7 +172,9 @@ class _Pass:
     """
 
     def __init__(self, V, F, theta, thr, cos_turn):
-        self.V, self.F, self.theta, self.thr, self.cos_turn = V, F, theta, thr, cos_turn
+        self.V, self.F, self.theta, self.thr = V, F, theta, thr
+        self.cos_strict = cos_turn
+        self.cos_turn, self.star_check = cos_turn, True
         n, m = len(V), len(F)
         self.n = n
         order = np.argsort(F.ravel(), kind="stable")
@@ -181,7 +189,7 @@ class _Pass:
         self.alive = np.ones(m, dtype=bool)
         self.locked = np.zeros(n, dtype=bool)
         self.n_ops = 0
-        self.counts = {"flips": 0, "collapses": 0, "removals": 0}
+        self.counts = {"flips": 0, "collapses": 0, "removals": 0, "relaxed": 0}
 
     # small queries ----------------------------------------------------------------------------
     def faces_of(self, v: int) -> np.ndarray:
@@ -213,16 +221,22 @@ class _Pass:
         first = [flips[0], cols[0]] if cap else [cols[0], flips[0]]
         v3 = [("remove", (int(v), int(t[(k + 1) % 3]))) for k, v in enumerate(t)
               if not self.is_boundary(v) and len(self.faces_of(v)) == 3]
-        for kind, (a, b) in first + v3 + cols[1:] + flips[1:]:
-            if kind == "flip":
-                ok = self.try_flip(a, b)
-            else:
-                ok = self.try_collapse(a, b, endpoint_only=(kind == "remove"))
-            if ok:
-                self.n_ops += 1
-                key = {"flip": "flips", "collapse": "collapses", "remove": "removals"}[kind]
-                self.counts[key] += 1
-                return True
+        # all normal rules first; if nothing passes (e.g. an already folded neighbourhood, where
+        # the one-ring normal means little) drop the one-ring rule, keep the per-face turn limit
+        for self.cos_turn, self.star_check in ((self.cos_strict, True), (self.cos_strict, False)):
+            for kind, (a, b) in first + v3 + cols[1:] + flips[1:]:
+                if kind == "flip" and not self.star_check:
+                    continue  # flips have no one-ring rule: nothing new to try
+                if kind == "flip":
+                    ok = self.try_flip(a, b)
+                else:
+                    ok = self.try_collapse(a, b, endpoint_only=(kind == "remove"))
+                if ok:
+                    self.n_ops += 1
+                    key = {"flip": "flips", "collapse": "collapses", "remove": "removals"}[kind]
+                    self.counts[key] += 1
+                    self.counts["relaxed"] += not self.star_check
+                    return True
         return False
 
     # edge flip --------------------------------------------------------------------------------
@@ -308,8 +322,9 @@ class _Pass:
             positions = [0.5 * (self.V[a] + self.V[b]), self.V[a], self.V[b]]
         Pold = self.V[Fn]
         Nold = _raw_normals(self.V[self.F[keep]])
+        Nstar = _raw_normals(self.V[Fr]).sum(axis=0)  # area-weighted normal of the one-ring
         if endpoint_only:  # valence-3 removal: the one new face replaces all three
-            Nold = np.broadcast_to(_raw_normals(self.V[Fr]).sum(axis=0), Nold.shape)
+            Nold = np.broadcast_to(Nstar, Nold.shape)
         nold = np.linalg.norm(Nold, axis=1)
         is_a = Fn == a
         old_min = float(self.theta[region].min())
@@ -323,8 +338,8 @@ class _Pass:
                 continue  # degenerate face
             nn = np.linalg.norm(N, axis=1)
             if np.any((np.einsum("ij,ij->i", N, Nold) <= self.cos_turn * nn * nold)
-                      & (nold > 1e-12 * scale)):
-                continue  # inverted or turned too far
+                      & (nold > 1e-12 * scale)) or (self.star_check and np.any(N @ Nstar <= 0.0)):
+                continue  # inverted (against itself or the one-ring) or turned too far
             amin = float(_tri_angles(P).min())
             if amin > best_min:
                 best, best_min = x, amin
