@@ -4,8 +4,9 @@ The flow of chapter 7 moves vertices only; left alone it produces needles (one t
 short edge) and caps (one corner near π, two tiny corners) that stall the line search and are
 useless downstream (flattening, spline fitting).  The thesis fixes them by remeshing after each
 step: triangles with *two* small angles get an edge flip, triangles with *one* small angle an
-edge collapse (Figure 7.14).  The reference implementation restricted this to tips at vertices of
-valence > 3 opposite interior edges, and 0.6° needles survived (``/work/shared/reference/NOTES.md``).
+edge collapse (Figure 7.14).  The reference implementation restricted this to tips at vertices
+of valence > 3 opposite interior edges, and 0.6° needles survived
+(``/work/shared/reference/NOTES.md``).
 Here the configured minimum angle is the contract:
 
 * a cap flips its longest edge; a needle collapses its shortest edge (to the midpoint, or to the

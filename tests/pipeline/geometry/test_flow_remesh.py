@@ -1,4 +1,4 @@
-"""Small-angle repair between flow steps (pipeline.geometry.flow_remesh), thesis §7.3.1 / Fig. 7.14.
+"""Small-angle repair between flow steps (pipeline.geometry.flow_remesh), thesis §7.3.1, Fig. 7.14.
 
 Every repaired mesh is checked for: minimum corner angle ≥ threshold, manifold (no non-manifold
 edge or vertex), consistently oriented, same genus and boundary-loop count, no unreferenced
@@ -89,7 +89,7 @@ def _neighbours(F, n):
 
 
 def _folds(V0, V, F, faces):
-    """True if moving ``V0 → V`` turns one of ``faces`` by more than 60° (a fold, not a defect)."""
+    """True if moving ``V0 → V`` turns one of ``faces`` more than 60° (a fold, not a defect)."""
     n0 = Q.face_normals(V0, F[faces])
     n1 = Q.face_normals(V, F[faces])
     return bool((np.einsum("ij,ij->i", n0, n1) < 0.5).any())
@@ -380,6 +380,36 @@ def test_boundary_spike_with_all_vertices_on_the_boundary():
     V2, F2, changed = repair_small_angles(V, F0, 3.0, stats=st)
     assert changed and st["remaining"] == 0
     _assert_repaired(V, F0, V2, F2, 3.0, st)
+
+
+@pytest.mark.parametrize("pull", [20.0, 60.0])
+def test_sharp_boundary_spike(pull):
+    """A boundary vertex of valence 4 dragged far out: the boundary angle there is below the
+    threshold, so no triangulation of the fan helps — the spike must be collapsed along the
+    boundary."""
+    V0, F0 = _grid(8)
+    v = 3 * 8  # on the side y = 0
+    V = V0.copy()
+    V[v] += np.array([0.0, -pull / 7, 0.02])
+    assert np.degrees(Q.corner_angles(V, F0)).min() < 0.5
+    st = {}
+    V2, F2, changed = repair_small_angles(V, F0, 3.0, stats=st)
+    assert changed and st["collapses"] >= 1
+    _assert_repaired(V, F0, V2, F2, 3.0, st)
+
+
+def test_flat_ear_cap_on_the_boundary():
+    """A corner ear flattened into a cap: all three vertices and two edges on the boundary."""
+    V0, F0 = _grid(8)
+    corner = int(np.flatnonzero(M.valence(F0) == 2)[0])
+    a, c = (x for x in F0[(F0 == corner).any(axis=1)][0] if x != corner)
+    V = V0.copy()
+    mid = 0.5 * (V0[a] + V0[c])
+    V[corner] = mid + 0.01 * (V0[corner] - mid)
+    st = {}
+    V2, F2, changed = repair_small_angles(V, F0, 5.0, stats=st)
+    assert changed and st["flips"] == 1 and st["collapses"] == 0
+    _assert_repaired(V0, F0, V2, F2, 5.0, st)
 
 
 def test_boundary_loop_never_below_three_edges():
