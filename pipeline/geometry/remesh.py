@@ -609,13 +609,13 @@ def _relax(V, F, flags, T, lam=1.0, feature_deg=40.0):
 class _Reference:
     """Reference surface and boundary for projection."""
 
-    def __init__(self, V0, F0, corners_xyz):
+    def __init__(self, V0, F0):
+        self.V0, self.F0 = V0, F0
         self.surf = MeshDistance(V0, F0)
         from pipeline.geometry.mesh import boundary_edges
 
         B = boundary_edges(F0)
         self.bd = SegmentDistance(V0, B) if len(B) else None
-        self.corners = corners_xyz
 
     def project(self, V, bvert, flags):
         out = V.copy()
@@ -919,12 +919,18 @@ def isotropic_remesh(V, F, target_length, iterations: int = 8, reference=None, c
     """
     V = np.asarray(V, dtype=np.float64).copy()
     F = np.asarray(F, dtype=np.int64).copy()
-    V0, F0 = (V.copy(), F.copy()) if reference is None else (np.asarray(reference[0], float), np.asarray(reference[1], np.int64))
+    prebuilt = isinstance(reference, _Reference)  # internal: trees shared between calls
+    if prebuilt:
+        V0, F0 = reference.V0, reference.F0
+    elif reference is None:
+        V0, F0 = V.copy(), F.copy()
+    else:
+        V0, F0 = np.asarray(reference[0], float), np.asarray(reference[1], np.int64)
     size = target_length if isinstance(target_length, SizingField) else SizingField(float(target_length))
     if corners is None:
         ci = _boundary_corners(V0, F0, size.L, corner_angle)
         corners = V0[ci]
-    ref = _Reference(V0, F0, corners)
+    ref = reference if prebuilt else _Reference(V0, F0)
     V, F, flags = _compact(V, F, np.zeros(len(V), dtype=np.int8))
     V, flags = _assign_corners(V, F, _Topo(F, len(V)), corners)
 
@@ -1039,13 +1045,14 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
         Vd, Fd, method = decimate_quadric(V, F, target_faces, return_method=True)
         info["decimation"] = method
         corners = V[_boundary_corners(V, F, L, 50.0)]
+        ref = _Reference(V, F)
         size = SizingField(L)
         diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
         tol = error_tolerance * diag
         # bound on the surface change of one collapse/flip: the error goal, but never so tight that
         # the target face count cannot be reached (chord errors grow with L)
         op_tol = max(tol, 0.2 * L)
-        Vc, Fc = isotropic_remesh(Vd, Fd, size, iterations=iterations, reference=(V, F), corners=corners,
+        Vc, Fc = isotropic_remesh(Vd, Fd, size, iterations=iterations, reference=ref, corners=corners,
                                   max_error=op_tol)
         # error-driven adaptation: refine the sizing field where input vertices are farther than
         # `tol` from the coarse surface, rescale it so that the predicted face count stays on the
@@ -1092,7 +1099,7 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
                 size = trial
             else:
                 size = size.scaled(math.sqrt(calib * predicted(size) / target_faces))
-            Vc, Fc = isotropic_remesh(Vc, Fc, size, iterations=max(2, iterations // 2), reference=(V, F),
+            Vc, Fc = isotropic_remesh(Vc, Fc, size, iterations=max(2, iterations // 2), reference=ref,
                                       corners=corners, max_error=op_tol)
             passes += 1
         # the face count has priority over the error goal: rescale until within 5 % (a couple of
@@ -1102,7 +1109,7 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
             if abs(ratio - 1.0) <= 0.05:
                 break
             size = size.scaled(math.sqrt(ratio))
-            Vc, Fc = isotropic_remesh(Vc, Fc, size, iterations=max(2, iterations // 3), reference=(V, F),
+            Vc, Fc = isotropic_remesh(Vc, Fc, size, iterations=max(2, iterations // 3), reference=ref,
                                       corners=corners, max_error=op_tol)
             passes += 1
         if passes > len(errs) - 1 or not errs:  # the last remeshed result is not measured yet
