@@ -120,13 +120,14 @@ def _csr(rows, cols, vals, shape) -> sp.csr_matrix:
 
 
 def _cotan_from_geometry(F, cot, n) -> sp.csr_matrix:
-    w = 0.5 * cot  # weight of the edge opposite each corner
-    j = F[:, [1, 2, 0]]
-    k = F[:, [2, 0, 1]]
-    rows = np.concatenate([j.ravel(), k.ravel(), j.ravel(), k.ravel()])
-    cols = np.concatenate([k.ravel(), j.ravel(), j.ravel(), k.ravel()])
-    vals = np.concatenate([w.ravel(), w.ravel(), -w.ravel(), -w.ravel()])
-    return _csr(rows, cols, vals, (n, n))
+    w = (0.5 * cot).ravel()  # weight of the edge opposite each corner
+    j = F[:, [1, 2, 0]].ravel()
+    k = F[:, [2, 0, 1]].ravel()
+    diag = -(np.bincount(j, weights=w, minlength=n) + np.bincount(k, weights=w, minlength=n))
+    ar = np.arange(n)
+    rows = np.concatenate([j, k, ar])
+    cols = np.concatenate([k, j, ar])
+    return _csr(rows, cols, np.concatenate([w, w, diag]), (n, n))
 
 
 def cotan_laplacian(V, F) -> sp.csr_matrix:
@@ -142,10 +143,32 @@ def cotan_laplacian(V, F) -> sp.csr_matrix:
     return _cotan_from_geometry(F, cot, len(V3))
 
 
-def _lumped_mass(V3, F, kind: str) -> np.ndarray:
-    if kind not in ("voronoi", "barycentric"):
+def _lumped_mass_from_geometry(F, l2, dblA, cot, n, kind: str) -> np.ndarray:
+    """Diagonal of the lumped mass matrix from per-face geometry already at hand.
+
+    Same formulas as :func:`pipeline.geometry.quantities.vertex_areas` (checked against it in
+    the tests), evaluated here from the cotangents the operators need anyway, so that assembly
+    does not recompute angles, lengths and areas several times.
+    """
+    A = 0.5 * dblA
+    if kind == "barycentric":
+        return np.bincount(F.ravel(), weights=np.repeat(A / 3.0, 3), minlength=n)
+    if kind != "voronoi":
         raise ValueError(f"lumped mass kind must be 'voronoi' or 'barycentric', got {kind!r}")
-    return vertex_areas(V3, F, kind=kind)
+    # corner i of a non-obtuse face: ⅛ (l_j² cot θ_j + l_k² cot θ_k); obtuse face: A/2 at the
+    # obtuse corner, A/4 at the others (Meyer et al. 2003)
+    lc = l2 * cot
+    Ac = (lc[:, [1, 2, 0]] + lc[:, [2, 0, 1]]) / 8.0
+    obtuse = cot < 0.0
+    tri = obtuse.any(axis=1)
+    if tri.any():
+        Ac[tri] = np.where(obtuse[tri], A[tri, None] / 2.0, A[tri, None] / 4.0)
+    return np.bincount(F.ravel(), weights=Ac.ravel(), minlength=n)
+
+
+def _lumped_mass(V3, F, kind: str) -> np.ndarray:
+    _, l2, dblA, cot = _face_geometry(V3, F, who="mass_matrix")
+    return _lumped_mass_from_geometry(F, l2, dblA, cot, len(V3), kind)
 
 
 def mass_matrix(V, F, kind: str = "voronoi") -> sp.csr_matrix:
@@ -161,17 +184,17 @@ def mass_matrix(V, F, kind: str = "voronoi") -> sp.csr_matrix:
     ``igl.massmatrix`` with the corresponding ``MASSMATRIX_TYPE_*``.
     """
     V3, F, _ = _check_mesh(V, F, who="mass_matrix")
-    _face_geometry(V3, F, who="mass_matrix")  # degeneracy check
+    _, l2, dblA, cot = _face_geometry(V3, F, who="mass_matrix")
     n = len(V3)
     if kind == "full":
-        A = 0.5 * np.linalg.norm(np.cross(V3[F[:, 1]] - V3[F[:, 0]], V3[F[:, 2]] - V3[F[:, 0]]), axis=1)
+        A = 0.5 * dblA
         r = np.repeat(F, 3, axis=1).ravel()
         c = np.tile(F, (1, 3)).ravel()
         w = np.where(np.tile(np.eye(3, dtype=bool).ravel(), len(F)), 1.0 / 6.0, 1.0 / 12.0)
         return _csr(r, c, w * np.repeat(A, 9), (n, n))
     if kind not in MASS_KINDS:
         raise ValueError(f"mass_matrix kind must be one of {MASS_KINDS}, got {kind!r}")
-    return sp.diags(_lumped_mass(V3, F, kind), format="csr")
+    return sp.diags(_lumped_mass_from_geometry(F, l2, dblA, cot, n, kind), format="csr")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -200,10 +223,10 @@ def laplacian_energy(V, F, boundary: str = "neumann", *, mass: str = "voronoi") 
     if boundary not in ("neumann", "dirichlet"):
         raise ValueError(f"{who}: boundary must be 'neumann' or 'dirichlet', got {boundary!r}")
     V3, F, _ = _check_mesh(V, F, who=who)
-    _, _, _, cot = _face_geometry(V3, F, who=who)
     n = len(V3)
+    _, l2, dblA, cot = _face_geometry(V3, F, who=who)
     L = _cotan_from_geometry(F, cot, n)
-    m = _lumped_mass(V3, F, mass)
+    m = _lumped_mass_from_geometry(F, l2, dblA, cot, n, mass)
     if boundary == "dirichlet":
         interior = ~boundary_vertex_mask(F, n)
         L = L[np.flatnonzero(interior)]
@@ -250,33 +273,37 @@ def hessian_energy(V, F, *, mass: str = "voronoi") -> sp.csr_matrix:
     """
     who = "hessian_energy"
     V3, F, dim = _check_mesh(V, F, who=who)
-    e, _, dblA, _ = _face_geometry(V3, F, who=who)
-    n = len(V3)
+    e, l2, dblA, cot = _face_geometry(V3, F, who=who)
+    n, m = len(V3), len(F)
     normal = np.cross(e[:, 0], e[:, 1]) / dblA[:, None]
     g = _hat_gradients(e, dblA, normal)[:, :, :dim]  # (m, 3, d)
     A = 0.5 * dblA
     interior = ~boundary_vertex_mask(F, n)
-    idx = np.full(n, -1, dtype=np.int64)
-    idx[interior] = np.arange(interior.sum())
     nI = int(interior.sum())
-    m_int = _lumped_mass(V3, F, mass)[interior]
     if nI == 0:
         return sp.csr_matrix((n, n))
-    # B_ab[v, w] += A_f (∇φ_v)_b (∇φ_w)_a for v (row corner, interior), w (column corner) in f
-    # stacked as rows (a*d + b)*nI + idx[v]
-    T = A[:, None, None, None, None] * g[:, :, None, None, :] * g[:, None, :, :, None]
-    # T[f, i, j, a, b] = A_f g[f,i,b] g[f,j,a]
-    m = len(F)
-    ab = np.arange(dim * dim).reshape(dim, dim)
-    rv = idx[F]  # (m,3)
-    rows = ab[None, None, None, :, :] * nI + rv[:, :, None, None, None]
-    rows = np.broadcast_to(rows, (m, 3, 3, dim, dim))
-    cols = np.broadcast_to(F[:, None, :, None, None], (m, 3, 3, dim, dim))
-    keep = np.broadcast_to((rv >= 0)[:, :, None, None, None], (m, 3, 3, dim, dim))
-    B = _csr(rows[keep], cols[keep], T[keep], (dim * dim * nI, n))
-    W = sp.diags(np.tile(1.0 / m_int, dim * dim))
-    Q = (B.T @ (W @ B)).tocsr()
-    return _symmetrize(Q)
+    idx = np.full(n, -1, dtype=np.int64)
+    idx[interior] = np.arange(nI)
+    w_int = 1.0 / _lumped_mass_from_geometry(F, l2, dblA, cot, n, mass)[interior]
+    # Q = Σ_ab B_abᵀ M_II⁻¹ B_ab, B_ab = C_bᵀ A G_a with C_b = (G_b)_{:,I}, regrouped as
+    # Q = Σ_a G_aᵀ S G_a with the face-face matrix S = Σ_b A C_b M_II⁻¹ C_bᵀ A = H W Hᵀ,
+    # H = [A C_x, A C_y, ...] (m x d·nI).  Three sparse products instead of d² of them.
+    rv = idx[F]
+    keep = rv >= 0
+    fr = np.broadcast_to(np.arange(m)[:, None], (m, 3))[keep]
+    rvk = rv[keep]
+    Hrows = np.tile(fr, dim)
+    Hcols = np.concatenate([b * nI + rvk for b in range(dim)])
+    Hvals = np.concatenate([(A[:, None] * g[:, :, b])[keep] for b in range(dim)])
+    H = _csr(Hrows, Hcols, Hvals, (m, dim * nI))
+    S = (H @ sp.diags(np.tile(w_int, dim)) @ H.T).tocsr()
+    rows = np.repeat(np.arange(m), 3)
+    Q = None
+    for a in range(dim):
+        Ga = _csr(rows, F.ravel(), g[:, :, a].ravel(), (m, n))
+        term = Ga.T @ (S @ Ga)
+        Q = term if Q is None else Q + term
+    return _symmetrize(Q.tocsr())
 
 
 # ---------------------------------------------------------------------------------------------
@@ -287,6 +314,13 @@ def hessian_energy(V, F, *, mass: str = "voronoi") -> sp.csr_matrix:
 def _rot90(x: np.ndarray) -> np.ndarray:
     """Rotate 2-D vectors (last axis) by +90° (counter-clockwise)."""
     return np.stack([-x[..., 1], x[..., 0]], axis=-1)
+
+
+def _pair_dots(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """``out[f, a, b] = X[f, a] · Y[f, b]`` for 2-D vectors (faster than einsum for tiny dims)."""
+    out = X[:, :, None, 0] * Y[:, None, :, 0]
+    out += X[:, :, None, 1] * Y[:, None, :, 1]
+    return out
 
 
 def curved_hessian_energy(V, F) -> sp.csr_matrix:
@@ -336,12 +370,10 @@ def curved_hessian_energy(V, F) -> sp.csr_matrix:
     order = np.argsort(fe.ravel(), kind="stable")
     fe_sorted = fe.ravel()[order]
     first = np.searchsorted(fe_sorted, np.arange(ne), side="left")
-    c0 = order[first]  # one corner (flat index f*3+i) per edge
     other = np.full(3 * m, -1, dtype=np.int64)
     two = np.flatnonzero(count == 2)
     ca, cb = order[first[two]], order[first[two] + 1]
     other[ca], other[cb] = cb, ca
-    del c0
     interior_pairs = other.reshape(m, 3)
     s_flat = sgn.ravel()
     if two.size and np.any(s_flat[ca] == s_flat[cb]):
@@ -362,13 +394,15 @@ def curved_hessian_energy(V, F) -> sp.csr_matrix:
     e2 = P[:, [2, 0, 1]] - P[:, [1, 2, 0]]  # (m,3,2) edge opposite corner i, along the face
     grad = _rot90(e2) / dblA[:, None, None]  # ∇φ_i, (m,3,2)
     vpar = sgn[:, :, None] * e2 / np.sqrt(l2)[:, :, None]
-    vbas = np.stack([vpar, _rot90(vpar)], axis=2).reshape(m, 6, 2)  # DOF (i, ∥/⊥) -> 2i + dir
-    vv = np.einsum("fak,fbk->fab", vbas, vbas)  # v_α · v_β, (m,6,6)
-    corner_of = np.repeat(np.arange(3), 2)  # corner opposite the edge of each DOF
+    corner_of = np.repeat(np.arange(3), 2)  # corner opposite the edge of each DOF 2i + dir
+    vbas = np.stack([vpar, _rot90(vpar)], axis=2).reshape(m, 6, 2)  # v_α, α = 2i + (0:∥, 1:⊥)
+    vv = _pair_dots(vbas, vbas)  # v_α · v_β, (m,6,6)
 
-    # --- local L (6.6)
-    gg = np.einsum("fik,fjk->fij", grad, grad)
-    Lf = 4.0 * A[:, None, None] * gg[:, corner_of][:, :, corner_of] * vv
+    # --- local L (6.6): 4 A_f (∇φ_a · ∇φ_b)(v_α · v_β)
+    grad6 = grad[:, corner_of]
+    Lf = _pair_dots(grad6, grad6)
+    Lf *= (4.0 * A)[:, None, None]
+    Lf *= vv
 
     # --- local K (6.12): Σ_c w_c φ_α(p_c) φ_β(p_c) v_α·v_β, w_c = κ_c θ_c / t_c
     theta = corner_angles(V3, F)
@@ -376,12 +410,13 @@ def curved_hessian_energy(V, F) -> sp.csr_matrix:
     tsum = np.bincount(F.ravel(), weights=theta.ravel(), minlength=n)
     w = kappa[F] * theta / tsum[F]  # (m,3)
     phi = 1.0 - 2.0 * np.eye(3)[corner_of]  # φ_α at corner c: -1 at the opposite corner, (6,3)
-    Kf = np.einsum("fc,ac,bc->fab", w, phi, phi) * vv
+    pp = (phi[:, None, :] * phi[None, :, :]).reshape(36, 3)  # φ_α(p_c) φ_β(p_c)
+    Lf += (w @ pp.T).reshape(m, 6, 6) * vv  # Lf now holds L_f + K_f
 
     # --- M⁻¹ D rows (6.7), (6.10): per face, DOF α, own corner c: (A_f/3) v_α·∇φ_c / M_e
     Me = np.bincount(fe.ravel(), weights=np.repeat(A / 3.0, 3), minlength=ne)
-    Dloc = (A / 3.0)[:, None, None] * np.einsum("fak,fck->fac", vbas, grad)  # (m,6,3)
-    Dloc /= Me[fe][:, corner_of][:, :, None]
+    Dloc = _pair_dots(vbas, grad)  # v_α · ∇φ_c, (m,6,3)
+    Dloc *= ((A / 3.0)[:, None] / Me[fe][:, corner_of])[:, :, None]
     # the face across each edge contributes to the same rows: its corners map onto our slots
     # (shared vertices -> our corners, its opposite corner -> slot 3 + i)
     Dfull = np.zeros((m, 6, 6))
@@ -392,20 +427,17 @@ def curved_hessian_energy(V, F) -> sp.csr_matrix:
     oc = interior_pairs[fi, ii]
     g_face, g_corner = oc // 3, oc % 3
     slot_vert[fi, 3 + ii] = F[g_face, g_corner]
-    # neighbour's rows for this edge: DOFs 2*g_corner + dir
+    # neighbour's rows for this edge (its DOFs 2*g_corner + dir); orientation is consistent, so
+    # its corners g+1, g+2 are our corners i+2, i+1 and its corner g goes to slot 3 + i
+    k = np.arange(len(fi))
     for d in (0, 1):
-        nb = Dloc[g_face, 2 * g_corner + d]  # (k,3) over neighbour corners
-        # neighbour corner g_corner -> slot 3+ii ; the other two are shared vertices
-        Dfull[fi, 2 * ii + d, 3 + ii] += nb[np.arange(len(fi)), g_corner]
-        for off in (1, 2):
-            gc = (g_corner + off) % 3
-            vert = F[g_face, gc]
-            # which of our corners is this vertex? it is one of (ii+1)%3, (ii+2)%3
-            ca1 = (ii + 1) % 3
-            ours = np.where(F[fi, ca1] == vert, ca1, (ii + 2) % 3)
-            Dfull[fi, 2 * ii + d, ours] += nb[np.arange(len(fi)), gc]
+        nb = Dloc[g_face, 2 * g_corner + d]  # (k,3) over the neighbour's corners
+        r = 2 * ii + d
+        Dfull[fi, r, 3 + ii] = nb[k, g_corner]
+        Dfull[fi, r, (ii + 2) % 3] += nb[k, (g_corner + 1) % 3]
+        Dfull[fi, r, (ii + 1) % 3] += nb[k, (g_corner + 2) % 3]
 
-    Qf = np.einsum("fai,fab,fbj->fij", Dfull, Lf + Kf, Dfull, optimize=True)
+    Qf = np.matmul(Dfull.transpose(0, 2, 1), np.matmul(Lf, Dfull))
     rows = np.broadcast_to(slot_vert[:, :, None], (m, 6, 6))
     cols = np.broadcast_to(slot_vert[:, None, :], (m, 6, 6))
     Q = _csr(rows, cols, Qf, (n, n))
