@@ -44,6 +44,7 @@ for a counter-clockwise face ``(i, j, k)``, verified by finite differences in th
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import itertools
 from dataclasses import dataclass
@@ -81,7 +82,7 @@ _DEGENERATE_CROSS = 1e-14
 _SMALL_SIN = 1e-3
 # Per-group budget (array elements) for the (candidates × valence × vertices) arrays; small
 # enough to keep the working set in cache, large enough to amortise numpy call overhead.
-_CHUNK_ELEMENTS = 1 << 17
+_CHUNK_ELEMENTS = 1 << 18
 
 
 # ---------------------------------------------------------------------------------------------
@@ -111,8 +112,8 @@ class ValenceGroup:
       centre.
     * ``cut (P, 2)``: the arc ``[i, j)`` of each partition (the first arc of ``arc``).
 
-    Large valence classes are split into several groups so that the per-group candidate
-    arrays stay below a fixed memory budget.
+    Each energy walks a group in vertex chunks (:func:`_chunks`) sized to its own per-vertex
+    working set, so that the batched arrays stay cache-sized.
     """
 
     valence: int
@@ -209,23 +210,19 @@ def star_topology(F, n: int | None = None) -> StarTopology:
 
     groups = []
     for d in np.unique(count[active]).tolist():
-        tables = _valence_tables(int(d))
-        chunk = max(64, _CHUNK_ELEMENTS // (len(tables[5]) * d))
-        verts_all = np.flatnonzero(active & (count == d))
-        for lo in range(0, len(verts_all), chunk):
-            verts = verts_all[lo : lo + chunk]
-            idx = ptr[verts][:, None] + np.arange(d)[None, :]
-            gfaces = sfaces[idx]
-            gcorners = 3 * gfaces + scorner[idx]
-            groups.append(
-                ValenceGroup(
-                    int(d),
-                    _readonly(verts.astype(np.int64)),
-                    _readonly(gfaces.astype(np.int64)),
-                    _readonly(gcorners.astype(np.int64)),
-                    *tables,
-                )
+        verts = np.flatnonzero(active & (count == d))
+        idx = ptr[verts][:, None] + np.arange(d)[None, :]
+        gfaces = sfaces[idx]
+        gcorners = 3 * gfaces + scorner[idx]
+        groups.append(
+            ValenceGroup(
+                int(d),
+                _readonly(verts.astype(np.int64)),
+                _readonly(gfaces.astype(np.int64)),
+                _readonly(gcorners.astype(np.int64)),
+                *_valence_tables(int(d)),
             )
+        )
     cv = F.ravel().copy()
     return StarTopology(
         n_vertices=n,
@@ -235,6 +232,22 @@ def star_topology(F, n: int | None = None) -> StarTopology:
         corner_active=_readonly(active[cv]),
         groups=tuple(groups),
     )
+
+
+def _chunks(topo: StarTopology, per_vertex: Callable[[ValenceGroup], int]):
+    """Yield the valence groups of ``topo`` cut into vertex chunks whose batched arrays have at
+    most about ``_CHUNK_ELEMENTS`` elements (``per_vertex(g)`` elements per vertex)."""
+    for g in topo.groups:
+        k = len(g.vertices)
+        step = max(32, _CHUNK_ELEMENTS // max(1, per_vertex(g)))
+        if step >= k:
+            yield g
+            continue
+        for lo in range(0, k, step):
+            sl = slice(lo, lo + step)
+            yield dataclasses.replace(
+                g, vertices=g.vertices[sl], faces=g.faces[sl], corners=g.corners[sl]
+            )
 
 
 def _topology(F: np.ndarray, n: int, topology: StarTopology | None) -> StarTopology:
@@ -382,7 +395,7 @@ def comb(V, F, topology: StarTopology | None = None):
     m = len(geo.F)
     E = np.zeros(geo.n)
     gNc = np.zeros((3 * m, 3))
-    for g in topo.groups:
+    for g in _chunks(topo, lambda g: 6 * len(g.cut) * g.valence):
         Ns = _star_normals(geo.N, g)  # (d,3,k)
         d, _, k = Ns.shape
         n1 = (g.cut[:, 1] - g.cut[:, 0]).astype(np.float64)
@@ -422,7 +435,7 @@ def comb_max(V, F, topology: StarTopology | None = None):
     m = len(geo.F)
     E = np.zeros(geo.n)
     gNc = np.zeros((3 * m, 3))
-    for g in topo.groups:
+    for g in _chunks(topo, lambda g: len(g.cut) * len(g.pair_a)):
         Ns = _star_normals(geo.N, g)  # (d,3,k)
         d, _, k = Ns.shape
         diff = Ns[g.pair_a] - Ns[g.pair_b]  # (Q,3,k)
@@ -522,7 +535,7 @@ def cov_max(V, F, topology: StarTopology | None = None):
     m = len(geo.F)
     E = np.zeros(geo.n)
     gNc = np.zeros((3 * m, 3))
-    for g in topo.groups:
+    for g in _chunks(topo, lambda g: 12 * len(g.tri)):
         Ns = _star_normals(geo.N, g)  # (d,3,k)
         d, _, k = Ns.shape
         ta, tb, tc = g.tri[:, 0], g.tri[:, 1], g.tri[:, 2]
@@ -725,7 +738,7 @@ def cov_enhanced_max(V, F, topology: StarTopology | None = None):
     pos[lm.cidx] = np.arange(len(lm.cidx))
     gNt = np.zeros((len(lm.cidx), 3))
     gNv = np.zeros((n, 3))
-    for g in topo.groups:
+    for g in _chunks(topo, lambda g: (len(g.pair_a) + g.valence) * g.valence):
         P = np.ascontiguousarray(pos[g.corners.T])  # (d,k)
         d, k = P.shape
         X1, X2 = lm.p1[P], lm.p2[P]  # (d,k)
