@@ -385,9 +385,11 @@ def comb(V, F, topology: StarTopology | None = None):
         π(P) = Σ_{p} Σ_{σ₁<σ₂ ∈ F_p} ½ |N_σ₁ − N_σ₂|²  /  Σ_p n_p (n_p − 1)/2
 
     i.e. ½|N_a − N_b|² averaged over all same-arc pairs (the reference implementation's
-    normalisation, reproducing the golden values; (7.2) itself weights each arc by ``1/n_p²``).
-    Evaluated through ``Σ_{a<b ∈ F_p} |N_a − N_b|² = n_p Σ_{a ∈ F_p} |N_a − N̄_p|²`` (prefix-sum
-    identity of the reference implementation, here as one small matrix product per valence).
+    normalisation, reproducing the golden values; (7.2) itself normalises each arc separately,
+    by ``1/n_p`` resp. ``1/n_p²`` — its two lines differ by a factor 2 for ordered pairs).
+    Evaluated through ``Σ_{a<b ∈ F_p} |N_a − N_b|² = n_p Σ_{a ∈ F_p} |N_a − N̄_p|²`` with arc sums
+    from prefix sums over the cyclic order (as in the reference implementation); the deviations
+    are formed explicitly, so hinge-like stars do not lose accuracy to cancellation.
     Returns ``(E (n,), ∇ΣE (n,3))``; at tied partitions the first is used (a subgradient).
     """
     geo = _Geometry(V, F)
