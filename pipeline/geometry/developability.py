@@ -175,13 +175,8 @@ def _valence_tables(d: int):
     tri = np.asarray(tri, dtype=np.int64).reshape(-1, 3)
     sign = np.asarray(sign, dtype=np.float64).reshape(-1, 2)
     cut = np.asarray(cuts, dtype=np.int64).reshape(-1, 2)
-    return tuple(
-        _readonly(x)
-        for x in (
-            arc, pa.astype(np.int64), pb.astype(np.int64), same, n_same, tri, sign,
-            cut,
-        )
-    )
+    tables = (arc, pa.astype(np.int64), pb.astype(np.int64), same, n_same, tri, sign, cut)
+    return tuple(_readonly(x) for x in tables)
 
 
 def star_topology(F, n: int | None = None) -> StarTopology:
