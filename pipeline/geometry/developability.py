@@ -546,8 +546,12 @@ def cov_max(V, F, topology: StarTopology | None = None):
         cn2 = c0 * c0 + c1 * c1 + c2 * c2  # (T,k)
         # max_f (centre · N_f)², accumulated face by face to keep the working set small
         pm2 = np.zeros_like(cn2)
+        pf = np.empty_like(cn2)
+        tmp = np.empty_like(cn2)
         for f in range(d):
-            pf = c0 * Ns[f, 0] + c1 * Ns[f, 1] + c2 * Ns[f, 2]
+            np.multiply(c0, Ns[f, 0], out=pf)
+            pf += np.multiply(c1, Ns[f, 1], out=tmp)
+            pf += np.multiply(c2, Ns[f, 2], out=tmp)
             pf *= pf
             np.maximum(pm2, pf, out=pm2)
         valid = cn2 > _DEGENERATE_CROSS**2
