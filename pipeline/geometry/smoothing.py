@@ -85,25 +85,32 @@ def energy_matrix(V, F, energy) -> sp.csr_matrix:
     )
 
 
-def factorize(A):
-    """Sparse LU factorisation of a symmetric matrix ``A``; returns a ``solve(b)`` callable.
-
-    ``splu`` with the ``MMD_AT_PLUS_A`` ordering (minimum degree on ``A + Aᵀ``),
-    ``SymmetricMode`` and a small diagonal-pivot threshold (diagonal pivots preferred), the
-    combination measured fastest and robust here.
-    ``solve`` accepts ``(n,)`` or ``(n, k)`` right-hand sides.  Raises ``ValueError`` if ``A`` is
-    exactly singular.
-    """
+def _splu(A):
     A = sp.csc_matrix(A)
     try:
-        lu = spla.splu(
+        return spla.splu(
             A,
             permc_spec="MMD_AT_PLUS_A",
             options={"SymmetricMode": True, "DiagPivotThresh": _DIAG_PIVOT_THRESH},
         )
     except RuntimeError as err:  # "Factor is exactly singular"
         raise ValueError(f"the linear system is singular ({err})") from err
-    return lu.solve
+
+
+def factorize(A):
+    """Sparse LU factorisation of a symmetric matrix ``A``; returns a ``solve(b)`` callable.
+
+    ``splu`` with the ``MMD_AT_PLUS_A`` ordering (minimum degree on ``A + Aᵀ``),
+    ``SymmetricMode`` and a small diagonal-pivot threshold (diagonal pivots preferred), the
+    combination measured fastest and robust here.  ``solve`` accepts ``(n,)`` or ``(n, k)``
+    right-hand sides.  Raises ``ValueError`` if ``A`` is exactly singular.
+    """
+    return _splu(A).solve
+
+
+#: smallest/largest |pivot| below this means the reduced system of :func:`interpolate` is
+#: rank deficient (measured: ~1e-15 when a null vector is left free, ≥ 1e-8 otherwise)
+_SINGULAR_PIVOT_RATIO = 1e-12
 
 
 def _as_field(f, n: int, who: str) -> np.ndarray:
@@ -184,20 +191,20 @@ def interpolate(V, F, energy, fixed_indices, fixed_values, *, rhs=None) -> np.nd
         rhs = _as_field(rhs, n, "interpolate")
         b = b + (rhs[free] if rhs.ndim == vals.ndim else rhs[free].reshape(b.shape))
     Qff = Q[free][:, free]
+    msg = (
+        "interpolate: the fixed values do not determine a unique minimiser (the constraints miss "
+        "part of the energy's null space); fix more, or non-collinear, vertices"
+    )
     try:
-        uf = factorize(Qff)(b)
+        lu = _splu(Qff)
     except ValueError as err:
-        raise ValueError(
-            "interpolate: the fixed values do not determine a unique minimiser (the constraints "
-            "miss part of the energy's null space); fix more, or non-collinear, vertices"
-        ) from err
-    res = np.linalg.norm(Qff @ uf - b)
-    scale = np.linalg.norm(b) + abs(Qff).max() * np.linalg.norm(uf)
-    if not np.all(np.isfinite(uf)) or res > 1e-6 * max(scale, 1e-300):
-        raise ValueError(
-            "interpolate: the fixed values do not determine a unique minimiser (the constraints "
-            "miss part of the energy's null space); fix more, or non-collinear, vertices"
-        )
+        raise ValueError(msg) from err
+    piv = np.abs(lu.U.diagonal())
+    if piv.min() <= _SINGULAR_PIVOT_RATIO * piv.max():
+        raise ValueError(msg)
+    uf = lu.solve(b)
+    if not np.all(np.isfinite(uf)):
+        raise ValueError(msg)
     u[free] = uf
     return u
 
