@@ -956,16 +956,21 @@ def isotropic_remesh(V, F, target_length, iterations: int = 8, reference=None, c
     return V, F
 
 
-def clean_slivers(V, F, min_angle_deg: float = 20.0, rounds: int = 6, max_length=None, max_error=None):
+def clean_slivers(V, F, min_angle_deg: float = 20.0, rounds: int = 6, max_length=None, max_error=None,
+                  reference=None):
     """Remove slivers (faces with an angle below ``min_angle_deg``) locally: Delaunay flips of
     the edges of those faces, then collapses of their shortest edge (never producing a smaller
     angle than the threshold or the faces it replaces, a flipped face, an edge longer than
-    ``max_length``, a surface change above ``max_error`` or a topology change). Never splits
-    (never refines) and leaves a mesh without slivers untouched. Returns ``(V, F)``."""
+    ``max_length``, a surface change above ``max_error`` or a topology change), then (with a
+    ``reference = (V0, F0)`` surface) a guarded tangential relaxation of their vertices,
+    projected back onto the reference. Never splits (never refines) and leaves a mesh without
+    slivers untouched. Returns ``(V, F)``."""
     V = np.asarray(V, dtype=np.float64).copy()
     F = np.asarray(F, dtype=np.int64).copy()
     thr = math.radians(min_angle_deg)
     flags = np.zeros(len(V), dtype=np.int8)
+    if reference is not None and not isinstance(reference, _Reference):
+        reference = _Reference(np.asarray(reference[0], float), np.asarray(reference[1], np.int64))
     if max_length is None:
         T = _Topo(F, len(V))
         max_length = 2.0 * float(np.linalg.norm(V[T.E[:, 0]] - V[T.E[:, 1]], axis=1).max())
@@ -981,8 +986,11 @@ def clean_slivers(V, F, min_angle_deg: float = 20.0, rounds: int = 6, max_length
         badf = np.flatnonzero(ang_.min(axis=1) < thr)
         el = np.linalg.norm(V_[T_.E[:, 0]] - V_[T_.E[:, 1]], axis=1)
         mask = np.zeros(len(T_.E), dtype=bool)
-        # shortest edge of a bad face = edge opposite its smallest angle
-        mask[T_.fe[badf, np.argmin(ang_[badf], axis=1)]] = True
+        # the two shorter edges of a bad face (all but the one opposite its largest angle): the
+        # shortest for needles, either for caps (whose long edge may lie across a crease)
+        big = np.argmax(ang_[badf], axis=1)
+        for off in (1, 2):
+            mask[T_.fe[badf, (big + off) % 3]] = True
         return mask, el
 
     for _ in range(rounds):
@@ -992,13 +1000,51 @@ def clean_slivers(V, F, min_angle_deg: float = 20.0, rounds: int = 6, max_length
                            max_dihedral_cos=math.cos(math.radians(40)))
         V, F, flags, nc = _collapse_pass(V, F, flags, shortest_of_bad, high=max_length, min_angle_new=thr,
                                          rounds=10, normal_cos=0.5, max_error=max_error)
-        if nf == 0 and nc == 0:
+        nm = 0
+        if reference is not None:
+            V, nm = _smooth_slivers(V, F, thr, reference)
+        if nf == 0 and nc == 0 and nm == 0:
             break
     return V, F
 
 
+def _smooth_slivers(V, F, thr, ref, tries=6):
+    """Tangential relaxation (+ projection onto ``ref``) of the vertices of faces with an angle
+    below ``thr``; a vertex keeps its move only if no face around it flips or ends with a smaller
+    angle than ``min(thr, before)``. Returns ``(V, number of vertices moved)``."""
+    T = _Topo(F, len(V))
+    amin = _corner_angles(V, F).min(axis=1)
+    bad = amin < thr
+    if not bad.any():
+        return V, 0
+    flags = np.zeros(len(V), dtype=np.int8)
+    cand = np.zeros(len(V), dtype=bool)
+    cand[F[bad].ravel()] = True
+    Vr = ref.project(_relax(V, F, flags, T), T.bvert, flags)
+    Vn = V.copy()
+    Vn[cand] = Vr[cand]
+    n_old = _face_normals_raw(V, F)
+    moved = cand.copy()
+    for _ in range(tries):
+        n_new = _face_normals_raw(Vn, F)
+        a_new = _corner_angles(Vn, F).min(axis=1)
+        worse = (np.einsum("ij,ij->i", n_old, n_new) <= 0.5 * np.linalg.norm(n_old, axis=1) * np.linalg.norm(n_new, axis=1)) | (
+            a_new < np.minimum(thr, amin) - 1e-12)
+        worse &= moved[F].any(axis=1)
+        if not worse.any():
+            break
+        back = np.unique(F[worse].ravel())
+        back = back[moved[back]]
+        Vn[back] = V[back]
+        moved[back] = False
+    else:
+        moved[:] = False
+        Vn = V.copy()
+    return Vn, int(moved.sum())
+
+
 def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: int = 8, rng_seed: int = 0,
-                 error_tolerance: float = 0.006, refine_passes: int = 3):
+                 error_tolerance: float = 0.006, refine_passes: int = 3, sliver_angle: float = 21.0):
     """Coarsen a triangle mesh to about ``target_faces`` faces (or edge length ``target_edge_length``).
 
     1. quadric decimation to the target (:func:`decimate_quadric`: verified, boundary-safe);
@@ -1122,7 +1168,8 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
         info["error_per_pass"] = ",".join(f"{e:.4f}" for e in errs)
         info["remesh_edge_length"] = size.L
         info["refined_spots"] = int(len(size.points))
-        Vc, Fc = clean_slivers(Vc, Fc, min_angle_deg=20.0, max_length=2.0 * size.L, max_error=op_tol)
+        Vc, Fc = clean_slivers(Vc, Fc, min_angle_deg=sliver_angle, max_length=2.0 * size.L, max_error=op_tol,
+                               reference=ref)
         info.update(method="decimate+remesh")
     sig_out = _signature(Vc, Fc)
     if sig_out != sig_in:
