@@ -204,3 +204,27 @@ def test_collapse_fallback_decimation_keeps_topology(meshes):
     # boundary vertices are input boundary vertices (boundary edges collapse along the boundary)
     rad = np.linalg.norm(Vd[np.concatenate(boundary_loops(Fd)), :2], axis=1)
     assert np.all(np.isclose(rad, 1.0) | np.isclose(rad, 2.0))
+
+
+def test_clean_slivers_fixes_needles_and_leaves_good_meshes_alone():
+    from pipeline.geometry.remesh import clean_slivers
+
+    n = 12
+    x, y = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    V = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], 1)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    F = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    Vg, Fg = clean_slivers(V, F, min_angle_deg=20.0)  # right isosceles triangles: 45° minimum
+    np.testing.assert_array_equal(Vg, V)
+    np.testing.assert_array_equal(Fg, F)
+    # pull two interior vertices almost onto neighbours: needles and caps
+    Vb = V.copy()
+    Vb[idx[5, 5]] = V[idx[5, 6]] + [-0.004, 0.001, 0]
+    Vb[idx[8, 3]] = 0.5 * (V[idx[8, 2]] + V[idx[9, 3]]) + [0.003, -0.002, 0]
+    assert np.degrees(corner_angles(Vb, F)).min() < 5
+    Vc, Fc = clean_slivers(Vb, F, min_angle_deg=20.0, reference=(V, F))
+    _check_manifold(Vc, Fc)
+    assert len(boundary_loops(Fc)) == 1 and genus(Fc, len(Vc)).tolist() == [0]
+    assert np.degrees(corner_angles(Vc, Fc)).min() >= 20
+    assert len(Fc) < len(F)  # never refines
