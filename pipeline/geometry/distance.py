@@ -281,18 +281,28 @@ def closest_points_on_mesh(V: np.ndarray, F: np.ndarray, P: np.ndarray):
     return MeshDistance(V, F).query(P)
 
 
-def hausdorff_distance(VA: np.ndarray, FA: np.ndarray, VB: np.ndarray, FB: np.ndarray) -> float:
+def _samples(V: np.ndarray, F: np.ndarray, dense: bool) -> np.ndarray:
+    """Referenced vertices; with ``dense`` also edge midpoints and face centroids."""
+    pts = [V[np.unique(F)]]
+    if dense and len(F):
+        E = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1), axis=0)
+        pts += [0.5 * (V[E[:, 0]] + V[E[:, 1]]), V[F].mean(axis=1)]
+    return np.concatenate(pts)
+
+
+def hausdorff_distance(VA: np.ndarray, FA: np.ndarray, VB: np.ndarray, FB: np.ndarray, dense: bool = False) -> float:
     """Symmetric Hausdorff distance between two triangle meshes, sampled at the vertices.
 
-    ``max( max_{a in vertices(A)} d(a, surface B), max_{b in vertices(B)} d(b, surface A) )``:
-    the point-to-surface part is exact, the outer maximum is taken over the vertices only (not
-    over edge or face interiors), so this is a lower bound of the true Hausdorff distance that is
-    tight when both meshes are fine relative to their distance.
+    ``max( max_{a in S(A)} d(a, surface B), max_{b in S(B)} d(b, surface A) )`` with ``S`` the
+    referenced vertices (``dense=True``: also every edge midpoint and face centroid). The
+    point-to-surface part is exact, the outer maximum is taken over the samples only, so this is
+    a lower bound of the true Hausdorff distance that is tight when both meshes are fine relative
+    to their distance.
     """
+    VA = np.asarray(VA, dtype=np.float64)
+    VB = np.asarray(VB, dtype=np.float64)
     FA = np.asarray(FA, dtype=np.int64)
     FB = np.asarray(FB, dtype=np.int64)
-    ua = np.unique(FA)
-    ub = np.unique(FB)
-    dab = MeshDistance(VB, FB).query(np.asarray(VA)[ua])[1]
-    dba = MeshDistance(VA, FA).query(np.asarray(VB)[ub])[1]
+    dab = MeshDistance(VB, FB).query(_samples(VA, FA, dense))[1]
+    dba = MeshDistance(VA, FA).query(_samples(VB, FB, dense))[1]
     return float(max(dab.max(initial=0.0), dba.max(initial=0.0)))

@@ -91,3 +91,19 @@ def test_hausdorff_identity_and_offset():
     h = hausdorff_distance(V, F, V2, F)
     assert 0 < h <= 0.25 + 1e-12
     assert hausdorff_distance(V2, F, V, F) == pytest.approx(h)
+    assert h <= hausdorff_distance(V, F, V2, F, dense=True) <= 0.25 + 1e-12
+
+
+def test_hausdorff_dense_is_a_tighter_lower_bound():
+    rng = np.random.default_rng(5)
+    V, F = _random_mesh(rng, n=8)
+    V2 = V + 0.05 * rng.standard_normal(V.shape)
+    h_v = hausdorff_distance(V, F, V2, F)
+    h_d = hausdorff_distance(V, F, V2, F, dense=True)
+    assert h_d >= h_v > 0
+    # close to a Monte-Carlo estimate from random surface samples of both meshes
+    w = rng.dirichlet([1, 1, 1], size=(len(F), 50))
+    PA = np.einsum("fsk,fkd->fsd", w, V[F]).reshape(-1, 3)
+    PB = np.einsum("fsk,fkd->fsd", w, V2[F]).reshape(-1, 3)
+    h_s = max(MeshDistance(V2, F).query(PA)[1].max(), MeshDistance(V, F).query(PB)[1].max())
+    assert 0.5 * h_s < h_d < 2.0 * h_s
