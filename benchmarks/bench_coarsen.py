@@ -1,7 +1,8 @@
 """Benchmark of the coarsen core (`pipeline.geometry.remesh.coarsen_mesh`).
 
 Prints one line per case: faces, min corner angle, share of corner angles in [30°, 90°],
-symmetric (vertex-sampled) Hausdorff distance over the bounding-box diagonal, wall seconds.
+symmetric Hausdorff distance over the bounding-box diagonal (vertex-sampled, and "dense": also
+edge midpoints and face centroids), boundary loops, genus, wall seconds of coarsen_mesh.
 
     python benchmarks/bench_coarsen.py [--meshes DIR]
 """
@@ -42,7 +43,7 @@ def main(argv=None) -> int:
     folder = Path(args.meshes)
     if not folder.is_dir():
         folder = Path("/work/shared/meshes")
-    print(f"{'case':<22}{'faces':>7}{'min_angle':>11}{'share30_90':>12}{'haus/diag':>11}{'loops':>7}{'genus':>7}{'seconds':>9}")
+    print(f"{'case':<22}{'faces':>7}{'min_angle':>11}{'share30_90':>12}{'haus/diag':>11}{'dense':>9}{'loops':>7}{'genus':>7}{'seconds':>9}")
     for name, target in CASES:
         path = folder / name
         if not path.exists():
@@ -55,8 +56,9 @@ def main(argv=None) -> int:
         rep = mesh_report(Vc, Fc)
         diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
         h = hausdorff_distance(V, F, Vc, Fc) / diag
+        hd = hausdorff_distance(V, F, Vc, Fc, dense=True) / diag
         print(f"{name + '->' + str(target):<22}{rep['faces']:>7d}{rep['min_angle_deg']:>11.2f}"
-              f"{rep['share_30_90']:>12.4f}{h:>11.4%}{rep['boundary_loops']:>7d}{rep['genus']:>7d}{dt:>9.2f}",
+              f"{rep['share_30_90']:>12.4f}{h:>11.4%}{hd:>9.3%}{rep['boundary_loops']:>7d}{rep['genus']:>7d}{dt:>9.2f}",
               flush=True)
     return 0
 
