@@ -406,7 +406,9 @@ def curved_hessian_energy(V, F) -> sp.csr_matrix:
 
     # --- local K (6.12): Σ_c w_c φ_α(p_c) φ_β(p_c) v_α·v_β, w_c = κ_c θ_c / t_c
     theta = corner_angles(V3, F)
-    kappa = angle_defect(V3, F, angles=theta)
+    bmask = np.zeros(n, dtype=bool)
+    bmask[E[count == 1].ravel()] = True
+    kappa = angle_defect(V3, F, angles=theta, boundary_mask=bmask)
     tsum = np.bincount(F.ravel(), weights=theta.ravel(), minlength=n)
     w = kappa[F] * theta / tsum[F]  # (m,3)
     phi = 1.0 - 2.0 * np.eye(3)[corner_of]  # φ_α at corner c: -1 at the opposite corner, (6,3)
@@ -437,7 +439,7 @@ def curved_hessian_energy(V, F) -> sp.csr_matrix:
         Dfull[fi, r, (ii + 2) % 3] += nb[k, (g_corner + 1) % 3]
         Dfull[fi, r, (ii + 1) % 3] += nb[k, (g_corner + 2) % 3]
 
-    Qf = np.matmul(Dfull.transpose(0, 2, 1), np.matmul(Lf, Dfull))
+    Qf = np.einsum("fai,fab,fbj->fij", Dfull, Lf, Dfull, optimize=["einsum_path", (0, 1), (0, 1)])
     rows = np.broadcast_to(slot_vert[:, :, None], (m, 6, 6))
     cols = np.broadcast_to(slot_vert[:, None, :], (m, 6, 6))
     Q = _csr(rows, cols, Qf, (n, n))

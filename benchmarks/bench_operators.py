@@ -1,0 +1,130 @@
+"""Time operator assembly and one smoothing solve: ours (pipeline.geometry) vs libigl, same run.
+
+Meshes: a bumpy torus grid (closed, curved everywhere) with about 10k and 100k faces, and 1M
+faces with ``--large`` (≈ 1–2 min and a few GiB); ``--bunny`` adds the bunny (69k faces).
+One line per case: ``mesh  faces  case  ours_s  libigl_s  ratio  peak_rss_GiB``.  Times are the
+best of ``--repeat`` runs (1 at 1M faces).  The machine is shared, so expect ±30 % noise.
+
+Cases: ``cotan`` (igl.cotmatrix), ``mass`` (igl.massmatrix, Voronoi), ``laplacian_energy``
+(libigl has none: igl.cotmatrix + igl.massmatrix + the same scipy product), ``hessian``
+(igl.hessian_energy), ``curved_hessian`` (igl.curved_hessian_energy), and the smoothing solve
+``(Q + αM) u = αMV`` for the three coordinates with the curved Hessian, ours = splu with
+MMD_AT_PLUS_A + SymmetricMode (factorised once, 3 right-hand sides) vs libigl's
+``min_quad_with_fixed`` (Eigen sparse Cholesky); ``solve_spsolve`` times scipy's ``spsolve`` on
+the same system for the record (in the libigl column).
+
+    python benchmarks/bench_operators.py [--large] [--bunny] [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pipeline.geometry import operators as ops  # noqa: E402
+from pipeline.geometry import smoothing as sm  # noqa: E402
+
+
+def bumpy_torus(nu: int, nv: int) -> tuple[np.ndarray, np.ndarray]:
+    """Torus grid with ``2 nu nv`` faces and a small bump pattern (so curvature varies)."""
+    u = 2 * np.pi * np.arange(nu) / nu
+    v = 2 * np.pi * np.arange(nv) / nv
+    U, W = np.meshgrid(u, v, indexing="ij")
+    r = 0.35 * (1 + 0.08 * np.sin(5 * U) * np.sin(7 * W))
+    x = (1 + r * np.cos(W)) * np.cos(U)
+    y = (1 + r * np.cos(W)) * np.sin(U)
+    z = r * np.sin(W)
+    V = np.c_[x.ravel(), y.ravel(), z.ravel()]
+    i, j = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
+    a = i * nv + j
+    b = ((i + 1) % nu) * nv + j
+    c = ((i + 1) % nu) * nv + (j + 1) % nv
+    d = i * nv + (j + 1) % nv
+    F = np.concatenate([np.c_[a.ravel(), b.ravel(), c.ravel()], np.c_[a.ravel(), c.ravel(), d.ravel()]])
+    return V, F.astype(np.int64)
+
+
+def best(f, repeat: int) -> float:
+    t = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        f()
+        t.append(time.perf_counter() - t0)
+    return min(t)
+
+
+def rss_gib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+
+
+def run_mesh(name: str, V: np.ndarray, F: np.ndarray, repeat: int) -> None:
+    import igl
+
+    T = igl.MassMatrixType.MASSMATRIX_TYPE_VORONOI
+
+    def igl_laplacian_energy():
+        L = igl.cotmatrix(V, F)
+        m = igl.massmatrix(V, F, T).diagonal()
+        return L.T @ sp.diags(1.0 / m) @ L
+
+    cases = [
+        ("cotan", lambda: ops.cotan_laplacian(V, F), lambda: igl.cotmatrix(V, F)),
+        ("mass", lambda: ops.mass_matrix(V, F), lambda: igl.massmatrix(V, F, T)),
+        ("laplacian_energy", lambda: ops.laplacian_energy(V, F), igl_laplacian_energy),
+        ("hessian", lambda: ops.hessian_energy(V, F), lambda: igl.hessian_energy(V, F)),
+        (
+            "curved_hessian",
+            lambda: ops.curved_hessian_energy(V, F),
+            lambda: igl.curved_hessian_energy(V, F),
+        ),
+    ]
+    for case, ours, theirs in cases:
+        a = best(ours, repeat)
+        b = best(theirs, repeat)
+        print(f"{name:8s} {len(F):9d}  {case:18s} {a:8.3f} {b:8.3f} {a / b:6.2f}x {rss_gib():6.2f}", flush=True)
+
+    Q = ops.curved_hessian_energy(V, F)
+    M = ops.mass_matrix(V, F)
+    h = np.linalg.norm(V[F[:, 0]] - V[F[:, 1]], axis=1).mean()
+    alpha = 0.1 / h**4
+    A = (Q + alpha * M).tocsc()
+    rhs = alpha * (M @ V)
+    ours = best(lambda: sm.factorize(A)(rhs), repeat)
+    empty_k = np.zeros(0, dtype=np.int64)
+    empty_y = np.zeros((0, 3))
+    theirs = best(lambda: igl.min_quad_with_fixed(A, -rhs, empty_k, empty_y), repeat)
+    print(f"{name:8s} {len(F):9d}  {'solve_min_quad':18s} {ours:8.3f} {theirs:8.3f} {ours / theirs:6.2f}x {rss_gib():6.2f}", flush=True)
+    if len(F) <= 200_000:
+        sps = best(lambda: spla.spsolve(A, rhs), 1)
+        print(f"{name:8s} {len(F):9d}  {'solve_spsolve':18s} {ours:8.3f} {sps:8.3f} {ours / sps:6.2f}x {rss_gib():6.2f}", flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--large", action="store_true", help="also run the 1M-face case")
+    ap.add_argument("--bunny", action="store_true", help="also run bunny.obj (69k faces)")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    sizes = [(50, 100), (158, 316)] + ([(500, 1000)] if args.large else [])
+    print(f"{'mesh':8s} {'faces':>9s}  {'case':18s} {'ours_s':>8s} {'libigl_s':>8s} {'ratio':>7s} {'rss_GiB':>6s}")
+    for nu, nv in sizes:
+        V, F = bumpy_torus(nu, nv)
+        run_mesh("torus", V, F, 1 if len(F) > 500_000 else args.repeat)
+    if args.bunny:
+        import trimesh
+
+        m = trimesh.load(Path(__file__).resolve().parents[2] / "shared" / "meshes" / "bunny.obj", process=False)
+        run_mesh("bunny", np.asarray(m.vertices, float), np.asarray(m.faces, np.int64), args.repeat)
+
+
+if __name__ == "__main__":
+    main()
