@@ -11,6 +11,8 @@ result is scaled back to the input's units.
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 from typing import Literal
 
@@ -52,6 +54,12 @@ class Config(StageConfig):
     max_faces: int = Field(8000, gt=0, description="auto_subdivide never goes above this face count")
     min_angle_deg: float = Field(3.0, ge=0, lt=30, description="every corner angle is at least this at the end")
     fidelity: float = Field(0.0, ge=0, description="weight of the pull towards the stage input surface (0: off)")
+    orientation_weight: float = Field(1.0, ge=0, description="weight of the penalty on face normals turning "
+                                      "more than orientation_limit_deg from the input's normal (0: off)")
+    orientation_limit_deg: float = Field(60.0, gt=0, lt=180, description="free rotation of a face normal "
+                                         "against the nearest input face before the penalty starts")
+    max_face_turn_deg: float = Field(45.0, gt=0, le=180, description="a step may turn no face normal by more "
+                                     "than this, nor fold an edge over (>150°); 180 disables the face test")
 
 
 # --------------------------------------------------------------------------- measurements
@@ -75,6 +83,37 @@ def developability_metrics(V: np.ndarray, F: np.ndarray) -> dict:
             "p99_abs_K": float(np.percentile(k, 99))}
 
 
+def orientation_metrics(V0: np.ndarray, F0: np.ndarray, V: np.ndarray, F: np.ndarray, distance=None,
+                        references: np.ndarray | None = None) -> dict:
+    """Inverted and folded faces of the result (V, F) against the stage input (V0, F0).
+
+    * ``inverted_faces``: faces whose unit normal turned by more than 90° from the input normal
+      they were flowed from (``references``, one per face: the input's vertex normals carried
+      through subdivision and remeshing); without references, the nearest-face test below.
+    * ``opposed_faces``: faces whose normal points against the normal of the input face closest
+      to their centroid (N_f · N_in < 0). Stricter: it also counts faces that are fine but sit
+      nearer the *other* side of a part thinner than the flow moved (ear tips), or that passed
+      through it.
+    * ``folded_edges``: interior edges whose two faces turn by more than 150° (N_f · N_g <
+      cos 150°): a fold-over (a sheet doubling back on itself), not a crease a fabricator can bend.
+    * ``max_dihedral_turn_deg``: the largest turn between adjacent face normals.
+    """
+    from pipeline.geometry.distance import MeshDistance
+    from pipeline.geometry.mesh import edge_faces
+    from pipeline.geometry.quantities import face_normals
+
+    N, N0 = face_normals(V, F), face_normals(V0, F0)
+    dist = distance if distance is not None else MeshDistance(V0, F0)
+    nearest = dist.query(V[F].mean(axis=1))[2]
+    opposed = int(np.count_nonzero(np.einsum("ij,ij->i", N, N0[nearest]) < 0))
+    inverted = opposed if references is None else int(np.count_nonzero(np.einsum("ij,ij->i", N, references) < 0))
+    ef = edge_faces(F)
+    ef = ef[(ef >= 0).all(axis=1)]
+    c = np.clip(np.einsum("ij,ij->i", N[ef[:, 0]], N[ef[:, 1]]), -1.0, 1.0)
+    return {"inverted_faces": inverted, "opposed_faces": opposed, "folded_edges": int(np.count_nonzero(c < np.cos(np.radians(150.0)))),
+            "max_dihedral_turn_deg": float(np.degrees(np.arccos(c.min()))) if len(c) else 0.0}
+
+
 def energy_totals(V: np.ndarray, F: np.ndarray) -> dict:
     """Every developability energy summed over vertices (they can disagree: report all)."""
     from pipeline.geometry.developability import energy, star_topology
@@ -86,17 +125,106 @@ def energy_totals(V: np.ndarray, F: np.ndarray) -> dict:
 # --------------------------------------------------------------------------- the flow
 
 
-def _objective(name: str, F: np.ndarray, n: int, fidelity: float, target):
-    """x (3n,) -> (E, ∇E): the developability energy plus fidelity·Σ_v A_v d(x_v, input)² / ΣA."""
+class _FoldGuard:
+    """Rejects flow steps that flip a face or fold the surface over (line-search trials only).
+
+    The covariance energies see a face only through the line N_f N_fᵀ, so N_f → −N_f costs
+    nothing: left alone the flow turns small faces inside out and folds thin features (ears,
+    horns) flat onto themselves. A trial point x is rejected (treated as E = +∞, so the weak-Wolfe
+    search bisects back) when a face normal turned by more than ``max_turn_deg`` since the start
+    of the step, or an interior edge folds (its faces turn by more than 150°) that did not
+    already.
+    """
+
+    def __init__(self, F: np.ndarray, max_turn_deg: float):
+        from pipeline.geometry.mesh import edge_faces
+
+        self.F = F
+        ef = edge_faces(F)
+        self.ef = ef[(ef >= 0).all(axis=1)]
+        self.cos_turn = float(np.cos(np.radians(max_turn_deg)))
+        self.cos_fold = float(np.cos(np.radians(150.0)))
+        self.N = None
+        self.folded = None
+        self.check_folds = False
+
+    def _normals(self, X):
+        from pipeline.geometry.quantities import face_normals
+
+        return face_normals(X, self.F)
+
+    def _edge_cos(self, N):
+        a, b = N[self.ef[:, 0]], N[self.ef[:, 1]]
+        return (a * b).sum(axis=1)
+
+    def set(self, x: np.ndarray) -> None:
+        self.N = self._normals(x.reshape(-1, 3))
+        self.folded = self._edge_cos(self.N) < self.cos_fold
+
+    def ok(self, x: np.ndarray) -> bool:
+        N = self._normals(x.reshape(-1, 3))
+        if np.any((N * self.N).sum(axis=1) < self.cos_turn):
+            return False
+        return not (self.check_folds and np.any((self._edge_cos(N) < self.cos_fold) & ~self.folded))
+
+
+def _orientation_penalty(X: np.ndarray, F: np.ndarray, R: np.ndarray, cos_limit: float, weight: float):
+    """w Σ_f max(0, cos α − N_f·R_f)²: zero while every face normal N_f stays within α of its
+    reference direction R_f (the input's normal there), quadratic beyond. Scale-invariant, like
+    the developability energies. Returns (E, G (n,3)).
+
+    ∂(N·R)/∂n = (R − (N·R) N)/|n| for n = e1 × e2 (e1 = x_b − x_a, e2 = x_c − x_a), hence with
+    u = ∂E/∂n: ∇_b = e2 × u, ∇_c = u × e1, ∇_a = −∇_b − ∇_c.
+    """
+    a, b, c = X[F[:, 0]], X[F[:, 1]], X[F[:, 2]]
+    e1, e2 = b - a, c - a
+    n = np.cross(e1, e2)
+    ln = np.maximum(np.linalg.norm(n, axis=1), 1e-300)
+    N = n / ln[:, None]
+    s = (N * R).sum(axis=1)
+    viol = np.maximum(cos_limit - s, 0.0)
+    E = weight * float(viol @ viol)
+    G = np.zeros_like(X)
+    hit = np.flatnonzero(viol > 0)
+    if hit.size:
+        k = hit
+        u = (-2.0 * weight * viol[k] / ln[k])[:, None] * (R[k] - s[k, None] * N[k])
+        gb, gc = np.cross(e2[k], u), np.cross(u, e1[k])
+        for col, gv in ((1, gb), (2, gc), (0, -(gb + gc))):
+            idx = F[k, col]
+            for j in range(3):
+                G[:, j] += np.bincount(idx, weights=gv[:, j], minlength=len(X))
+    return E, G
+
+
+def _face_references(F: np.ndarray, Rv: np.ndarray) -> np.ndarray:
+    """Per-face reference direction: the normalised sum of its vertices' reference normals."""
+    R = Rv[F].sum(axis=1)
+    return R / np.maximum(np.linalg.norm(R, axis=1, keepdims=True), 1e-300)
+
+
+def _objective(name: str, F: np.ndarray, n: int, fidelity: float, target, guard: _FoldGuard | None = None,
+               orientation=None):
+    """x (3n,) -> (E, ∇E): the developability energy plus fidelity·Σ_v A_v d(x_v, input)² / ΣA.
+
+    With a ``guard`` (set to the current iterate by the caller), trial points it rejects get
+    E = +∞ (and a zero gradient), which the line searches treat as "step too long"."""
     from pipeline.geometry.developability import energy, star_topology
     from pipeline.geometry.quantities import vertex_areas
 
     topo = star_topology(F, n)
 
     def fun(x):
+        if guard is not None and guard.N is not None and not guard.ok(x):
+            return np.inf, np.zeros_like(x)
         X = x.reshape(n, 3)
         E, G = energy(name, X, F, topo)
         f = float(E.sum())
+        if orientation is not None:
+            R, cos_limit, weight = orientation
+            Eo, Go = _orientation_penalty(X, F, R, cos_limit, weight)
+            f += Eo
+            G = G + Go
         if fidelity > 0:
             A = vertex_areas(X, F, kind="barycentric")
             P, d, _ = target.query(X)
@@ -108,68 +236,103 @@ def _objective(name: str, F: np.ndarray, n: int, fidelity: float, target):
     return fun
 
 
-def _converged(history: list[float], rule: StopRule, gnorm: float, n: int) -> bool:
+def _converged(descents: list[float], f: float, rule: StopRule, gnorm: float, n: int) -> bool:
+    """Stop when |g|/√n < tol, or the optimiser's own descent over the last ``window`` steps is below
+    ``relative_decrease`` · E. Only the decrease achieved by the steps counts: remeshing changes
+    the energy too (up or down) and would otherwise stop the round early or keep it running."""
     if gnorm / np.sqrt(n) < rule.gradient_tolerance:
         return True
-    if len(history) > rule.window:
-        old, new = history[-rule.window - 1], history[-1]
-        return old <= 0 or (old - new) / old < rule.relative_decrease
+    if len(descents) >= rule.window:
+        return f <= 0 or sum(descents[-rule.window:]) < rule.relative_decrease * f
     return False
 
 
 def flow(V: np.ndarray, F: np.ndarray, config: Config, progress=None):
-    """Run the schedule on (V, F) (already unit-scaled). Returns (V, F, history rows, steps)."""
+    """Run the schedule on (V, F) (already unit-scaled).
+
+    Returns (V, F, history rows (round, iteration, energy, |g|/√n, faces), info dict with steps,
+    evaluations, repairs and per-round stop reasons)."""
+    from scipy.spatial import cKDTree
+
     from pipeline.geometry.distance import MeshDistance
-    from pipeline.geometry.optimize import make_optimizer
     from pipeline.geometry.flow_remesh import repair_small_angles
+    from pipeline.geometry.optimize import make_optimizer
+    from pipeline.geometry.quantities import vertex_normals
     from pipeline.geometry.subdivision import midpoint_subdivide
 
     target = MeshDistance(V, F) if config.fidelity > 0 else None
+    # reference normals for the orientation penalty: the input's vertex normals, carried along by
+    # subdivision (interpolated) and repair (a vertex inherits its nearest old vertex's)
+    Rv = vertex_normals(V, F)
+    cos_limit = float(np.cos(np.radians(config.orientation_limit_deg)))
+
+    def objective(name, V, F, guard):
+        orientation = None
+        if config.orientation_weight > 0:
+            orientation = (_face_references(F, Rv), cos_limit, config.orientation_weight)
+        return _objective(name, F, len(V), config.fidelity, target, guard, orientation)
+
     rounds = list(config.rounds)
-    history: list[tuple] = []  # (round, iteration, energy, gradient norm / sqrt(n), faces)
-    steps = 0
+    history: list[tuple] = []
+    info = {"steps": 0, "evaluations": 0, "repairs": 0, "stop": []}
     r = 0
     while r < len(rounds):
         rnd = rounds[r]
         if rnd.subdivide_before:
-            V, F = midpoint_subdivide(V, F)
+            V, F, fields = midpoint_subdivide(V, F, {"R": Rv})
+            Rv = fields["R"] / np.maximum(np.linalg.norm(fields["R"], axis=1, keepdims=True), 1e-300)
         opts = {"step": rnd.step} if rnd.optimizer == "fixed" else {}
         opt = make_optimizer(rnd.optimizer, **opts)
-        fun = _objective(rnd.energy, F, len(V), config.fidelity, target)
+        guard = _FoldGuard(F, config.max_face_turn_deg)
+        fun = objective(rnd.energy, V, F, guard)
         x = V.ravel().copy()
+        guard.set(x)
         f, g = fun(x)
-        energies = [f]
-        converged = False
+        descents: list[float] = []
+        reason = "max_iterations"
         for it in range(rnd.max_iterations):
             res = opt(fun, x, f, g)
-            steps += 1
+            info["steps"] += 1
+            info["evaluations"] += res.evaluations
             if not res.ok:
-                converged = True  # no descent step exists at this resolution
+                reason = "no_descent"  # no acceptable step along −g either
                 break
+            descents.append(f - res.f)
             x, f, g = res.x, res.f, res.g
             V = x.reshape(-1, 3)
             V2, F2, changed = repair_small_angles(V, F, config.min_angle_deg)
             if changed:
+                Rv = Rv[cKDTree(V).query(V2)[1]]
                 V, F = V2, F2
-                opt.reset()  # the variables changed meaning
-                fun = _objective(rnd.energy, F, len(V), config.fidelity, target)
+                info["repairs"] += 1
+                opt.reset(keep_scale=True)  # the variables were renumbered
+                guard = _FoldGuard(F, config.max_face_turn_deg)
+                fun = objective(rnd.energy, V, F, guard)
                 x = V.ravel().copy()
+                guard.set(x)
                 f, g = fun(x)
+            else:
+                guard.set(x)
             gnorm = float(np.linalg.norm(g))
-            energies.append(f)
             history.append((r, it, f, gnorm / np.sqrt(len(V)), len(F)))
             if progress is not None:
                 progress.update()
                 progress.set_postfix(round=r, energy=f"{f:.4g}", grad=f"{gnorm / np.sqrt(len(V)):.2e}", faces=len(F))
-            if _converged(energies, rnd.stop, gnorm, len(V)):
-                converged = True
+            if _converged(descents, f, rnd.stop, gnorm, len(V)):
+                reason = "converged"
                 break
         V = x.reshape(-1, 3)
-        if config.auto_subdivide and converged and 4 * len(F) <= config.max_faces and r == len(rounds) - 1:
+        info["stop"].append(reason)
+        if config.auto_subdivide and reason != "max_iterations" and 4 * len(F) <= config.max_faces \
+                and r == len(rounds) - 1:
             rounds.append(rnd.model_copy(update={"subdivide_before": True}))
         r += 1
-    V, F, _ = repair_small_angles(V, F, config.min_angle_deg)
-    return V, F, np.asarray(history, dtype=np.float64).reshape(-1, 5), steps
+    V2, F2, changed = repair_small_angles(V, F, config.min_angle_deg)
+    if changed:
+        Rv = Rv[cKDTree(V).query(V2)[1]]
+        V, F = V2, F2
+    info["face_references"] = _face_references(F, Rv)
+    return V, F, np.asarray(history, dtype=np.float64).reshape(-1, 5), info
 
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
@@ -184,21 +347,24 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     X = (V0 - center) / diag
     total = sum(r.max_iterations for r in config.rounds) * (4 if config.auto_subdivide else 1)
     with context.progress(total=total, desc="flow", unit="step") as bar:
-        Xd, Fd, history, steps = flow(X, F0, config, bar)
+        Xd, Fd, history, info = flow(X, F0, config, bar)
     Vd = Xd * diag + center
     last = config.rounds[-1].energy
     topo = star_topology(Fd, len(Vd))
     E_final = energy(last, Xd, Fd, topo)[0]
-    metrics = {"faces_in": len(F0), "faces": len(Fd), "steps": steps}
+    metrics = {"faces_in": len(F0), "faces": len(Fd), "steps": info["steps"],
+               "evaluations": info["evaluations"], "repairs": info["repairs"]}
     metrics.update({f"start_{k}": v for k, v in energy_totals(X, F0).items()})
     metrics.update({f"end_{k}": v for k, v in energy_totals(Xd, Fd).items()})
     metrics.update(developability_metrics(Vd, Fd))
-    d_in = MeshDistance(V0, F0).query(Vd)[1]
+    dist = MeshDistance(V0, F0)
+    d_in = dist.query(Vd)[1]
     metrics["hausdorff_over_diag"] = hausdorff_distance(V0, F0, Vd, Fd) / diag
     metrics["mean_distance_over_diag"] = float(d_in.mean() / diag)
     metrics["min_angle_deg"] = angle_statistics(Vd, Fd)["min"]
+    metrics.update(orientation_metrics(V0, F0, Vd, Fd, dist, info["face_references"]))
     return MeshArtifact(V=Vd, F=Fd, vertex_fields={"energy": E_final, "ruling": ruling_directions(Vd, Fd)},
-                        arrays={"history": history}, metrics=metrics, info={"final_energy": last})
+                        arrays={"history": history}, metrics=metrics, info={"final_energy": last, "round_stop": info["stop"]})
 
 
 def preview(artifact: MeshArtifact, path: Path) -> None:

@@ -70,7 +70,7 @@ class FixedStep:
     step: float = 1e-3
     block: int = 3
 
-    def reset(self) -> None:
+    def reset(self, keep_scale: bool = False) -> None:
         pass
 
     def __call__(self, fun: FunGrad, x, f, g) -> StepResult:
@@ -92,8 +92,9 @@ class Backtracking:
     max_trials: int = 60
     _last: float | None = None
 
-    def reset(self) -> None:
-        self._last = None
+    def reset(self, keep_scale: bool = False) -> None:
+        if not keep_scale:
+            self._last = None
 
     def __call__(self, fun: FunGrad, x, f, g) -> StepResult:
         gg = float(g @ g)
@@ -126,10 +127,14 @@ class LBFGS:
     _y: list = field(default_factory=list)
     _last: float | None = None
 
-    def reset(self) -> None:
+    def reset(self, keep_scale: bool = False) -> None:
+        """Forget the curvature pairs. ``keep_scale`` keeps the length of the last step, so the
+        next gradient step starts from twice it instead of from 1e-2 (after a local remeshing the
+        step scale is still meaningful even though the variables were renumbered)."""
         self._s.clear()
         self._y.clear()
-        self._last = None
+        if not keep_scale:
+            self._last = None
 
     def _gradient_step(self, g: np.ndarray) -> float:
         """Initial t along −g: twice the length of the last step taken, or 1e-2 for the first."""
