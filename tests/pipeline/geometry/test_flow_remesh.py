@@ -282,6 +282,30 @@ def test_torus_keeps_genus_one():
     _assert_repaired(V0, F0, V2, F2, 10.0)
 
 
+def test_repeated_calls_in_a_pseudo_flow():
+    """Called after every step of a motion that keeps making needles and caps (vertices pulled
+    onto neighbours or onto opposite edges): the minimum holds after every call."""
+    V, F = _icosphere(2, noise=0.01)
+    V0, F0 = V.copy(), F.copy()
+    rng = np.random.default_rng(4)
+    thr, changes = 5.0, 0
+    for _ in range(40):
+        E, _ = M.unique_edges(F)
+        V = V.copy()
+        for a, b in E[rng.choice(len(E), 2, replace=False)]:
+            V[a] += 0.9 * (V[b] - V[a])  # a needle
+        v, x, y = F[rng.integers(len(F))]
+        V[v] += 0.95 * (0.5 * (V[x] + V[y]) - V[v])  # a cap
+        V += rng.normal(scale=0.002, size=V.shape)
+        V, F, changed = repair_small_angles(V, F, thr)
+        changes += changed
+        assert np.degrees(Q.corner_angles(V, F)).min() >= thr
+    assert changes > 5
+    assert M.genus(F).tolist() == [0] and M.is_consistently_oriented(F)
+    assert len(M.nonmanifold_edges(F)) == 0 and len(M.nonmanifold_vertices(F, len(V))) == 0
+    assert len(F) < len(F0)
+
+
 # --------------------------------------------------------------------------------- valence 3
 
 
