@@ -1116,27 +1116,37 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
         best = []  # (max error, pass, V, F) of the results whose face count is within 5 %
 
         def measure(Vx, Fx):
+            """Error of the input vertices against the result, and of the result's boundary-edge
+            midpoints against the input (a boundary chord cuts across a curved hole)."""
             _, d_, fi_ = MeshDistance(Vx, Fx).query(V)
-            errs.append(float(d_.max() / diag))
+            Tx = _Topo(Fx, len(Vx))
+            B = Tx.E[Tx.bedge]
+            mids = 0.5 * (Vx[B[:, 0]] + Vx[B[:, 1]])
+            dm_ = ref.surf.query(mids)[1] if len(B) else np.zeros(0)
+            e = max(float(d_.max()), float(dm_.max(initial=0.0)))
+            errs.append(e / diag)
             if abs(len(Fx) / target_faces - 1.0) <= 0.05:
-                best.append((float(d_.max()), len(best), Vx, Fx))
-            return d_, fi_
+                best.append((e, len(best), Vx, Fx))
+            return d_, fi_, mids, dm_
 
         for _ in range(refine_passes):
-            d, fi = measure(Vc, Fc)
+            d, fi, mids, dm = measure(Vc, Fc)
             hot = np.flatnonzero(d > tol)
+            hot_m = np.flatnonzero(dm > tol)
             ratio = len(Fc) / target_faces
-            if len(hot) == 0 and abs(ratio - 1.0) <= 0.05:
+            if len(hot) == 0 and len(hot_m) == 0 and abs(ratio - 1.0) <= 0.05:
                 break
             calib = len(Fc) / predicted(size)
-            if len(hot):
-                # worst input vertex per coarse face
+            if len(hot) or len(hot_m):
+                # worst input vertex per coarse face, and the bad boundary chords' midpoints
                 o = hot[np.lexsort((hot, -d[hot], fi[hot]))]
                 first = np.ones(len(o), dtype=bool)
                 first[1:] = fi[o][1:] != fi[o][:-1]
                 o = o[first]
-                hs = np.maximum(size(V[o]) * np.clip(np.sqrt(0.5 * tol / d[o]), 0.25, 0.7), 0.3 * L)
-                trial = size.refined(V[o], hs)
+                pts = np.concatenate([V[o], mids[hot_m]])
+                err = np.concatenate([d[o], dm[hot_m]])
+                hs = np.maximum(size(pts) * np.clip(np.sqrt(0.5 * tol / err), 0.25, 0.7), 0.3 * L)
+                trial = size.refined(pts, hs)
                 trial = trial.scaled(math.sqrt(calib * predicted(trial) / target_faces))
                 if trial.L > 1.3 * L:
                     # the error goal is out of reach at this face count: refining further would
