@@ -21,8 +21,8 @@ Here the configured minimum angle is the contract:
 Cost model: the function is called after *every* optimisation step, so the common case — no
 angle below the threshold — is one vectorised :func:`~pipeline.geometry.quantities.corner_angles`
 -style test (:func:`_any_small_angle`, equivalent to thresholding ``corner_angles`` but ~4×
-cheaper) and returns the input arrays themselves (measured on a loaded 2-core machine: spot,
-5,856 faces, 0.4 ms; mountain, 50,562 faces, 7 ms; see ``benchmarks`` note in the tests).
+cheaper) and returns the input arrays themselves (measured on the loaded 2-core dev machine:
+spot, 5,856 faces, 0.4 ms; mountain, 50,562 faces, 7-16 ms; numbers in the test module).
 Only when something is bad is topology built, once per pass (a vertex→face CSR, boundary loops).
 """
 
@@ -47,13 +47,14 @@ def repair_small_angles(V, F, min_angle_deg: float, *, max_normal_change_deg: fl
     """Flip / collapse away corner angles below ``min_angle_deg`` (thesis §7.3.1, Fig. 7.14).
 
     Inputs: ``V (n,3) float64``, manifold, consistently oriented ``F (m,3) int64``, the minimum
-    corner angle in degrees.  An operation is rejected if it turns a surviving face's normal
-    by more than ``max_normal_change_deg`` (a collapse: each face against its own old normal and
-    not against the area-weighted normal of the one-ring; a valence-3 removal and a flip: each
-    new face against the area-weighted normal of the faces it replaces, so that a cap's
-    unreliable normal does not count) — the "not inverted" rule, tightened so that a fix cannot
-    fold the surface.  The one-ring rule is dropped for a face where no operation passes it
-    (counted in ``stats["relaxed"]``): in an already folded neighbourhood it blocks everything.
+    corner angle in degrees.  An operation is rejected if it turns a face's normal by more than
+    ``max_normal_change_deg``: for a collapse, each surviving face against its own old normal,
+    and no face may point away from the area-weighted normal of the one-ring; for a valence-3
+    removal and a flip, each new face against the area-weighted normal of the faces it
+    replaces (so that a cap's unreliable normal does not count).  This is the "not inverted"
+    rule, tightened so that a fix cannot fold the surface.  The one-ring rule is dropped for a
+    face where no operation passes it (counted in ``stats["relaxed"]``): in an already folded
+    neighbourhood it blocks everything.
 
     ``stats``, if a dict, receives counts: ``flips``, ``collapses``, ``removals`` (valence-3
     vertices), ``relaxed``, ``passes``, ``remaining`` (faces still below the threshold — 0 unless
@@ -61,12 +62,16 @@ def repair_small_angles(V, F, min_angle_deg: float, *, max_normal_change_deg: fl
     only when something was below the threshold).
 
     Outputs ``(V_new, F_new, changed)``.  If no angle is below the threshold the *input arrays
-    themselves* are returned with ``changed = False`` (one vectorised angle test).  Also
+    themselves* (after ``np.asarray`` to ``float64`` / ``int64``, a no-op for such input) are
+    returned with ``changed = False`` (one vectorised angle test).  Also
     ``changed = False`` (and the input arrays) when no valid operation exists.  Otherwise
     compacted arrays (unreferenced vertices dropped, indices remapped, order of surviving
     vertices and faces preserved) and ``changed = True``; vertex indices change, so a caller
     holding per-vertex state (L-BFGS memory, a copy of the input) must reset or remap it.
     """
+    if not 0.0 <= min_angle_deg < 60.0:
+        raise ValueError(f"min_angle_deg must lie in [0, 60) (no triangle has all angles above "
+                         f"60°), got {min_angle_deg}; set a smaller minimum angle.")
     V = np.asarray(V, dtype=np.float64)
     F = as_faces(F) if not (isinstance(F, np.ndarray) and F.dtype == np.int64) else F
     thr = float(np.radians(min_angle_deg))

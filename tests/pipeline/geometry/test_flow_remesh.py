@@ -5,10 +5,13 @@ edge or vertex), consistently oriented, same genus and boundary-loop count, no u
 vertex, and no face flipped with respect to the nearest well-shaped face of the input.
 
 No-op cost (the per-step path), measured with ``python tests/pipeline/geometry/test_flow_remesh.py``
-on the 2-core dev machine while other jobs were running (median of 200 calls):
-spot (5,856 faces) ≈ 0.4 ms, mountain (50,562 faces) ≈ 7 ms, against ≈ 1.6 ms / 21 ms for one
-``corner_angles`` call.  In a real flow (stages/_develop_wip.py, coarse spot with 1,564 faces,
-L-BFGS on E_cov) the median no-op call took 0.2 ms and a call that repaired something 2–7 ms.
+on the 2-core dev machine while other jobs were running (load 3-5; best / median of 30-200 calls):
+spot (5,856 faces) 0.37 / 0.4-0.6 ms, mountain (50,562 faces) 7 / 11-16 ms, against
+1.6-2.6 ms / 21-36 ms for one ``corner_angles`` call.  A call that repairs 10 injected defects:
+spot 14 / 15 ms, mountain 112 / 120 ms (per-pass topology dominates).  In real flows
+(stages/develop.py, coarse spot with 1,564 faces and an open 1,058-face height field, L-BFGS
+and fixed-step rounds with a subdivision) the median no-op call took 0.2 ms and a call that
+repaired something 2.6-7 ms (max 23 ms); the minimum angle (3-10°) held at the end of each.
 """
 
 from __future__ import annotations
@@ -185,6 +188,14 @@ def test_noop_on_real_mesh():
     V, F = _read_obj(MESHES / "spot.obj")  # spot's minimum angle is about 10.2°
     V2, F2, changed = repair_small_angles(V, F, 3.0)
     assert not changed and V2 is V and F2 is F
+
+
+def test_threshold_out_of_range():
+    V, F = _icosphere(1)
+    for bad in (-1.0, 60.0, 75.0):
+        with pytest.raises(ValueError, match="min_angle_deg"):
+            repair_small_angles(V, F, bad)
+    assert repair_small_angles(V, F, 0.0)[2] is False
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
