@@ -285,14 +285,16 @@ def _split_long(V, F, flags, high):
 
 
 def _collapse_pass(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_new=None, rounds=50,
-                   project=None, max_error=None):
+                   max_error=None):
     """Batched edge collapses.
 
     ``cand_mask_fn(V, F, T) -> (edge_mask, priority)`` selects the candidate edges of a round.
     ``flags`` marks locked boundary corners. ``min_angle_new`` (radians, optional) rejects
     collapses that create a face with a smaller angle than both this value and the smallest
-    angle among the faces they replace. ``project`` (optional) maps new positions onto a
-    reference. Returns ``(V, F, flags, total collapses)``.
+    angle among the faces they replace. ``high``: bound on the new edges, a number or a callable
+    ``V -> per-vertex bound`` (an edge is bounded by the smaller value of its ends). ``max_error``
+    (optional) bounds the distance of the removed (and a moved kept) vertex to the new fan.
+    Returns ``(V, F, flags, total collapses)``.
     """
     total = 0
     for _ in range(rounds):
@@ -333,9 +335,6 @@ def _collapse_pass(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_ne
         r = np.where(remove_u, u, w)
         k = np.where(remove_u, w, u)
         p = opts[np.arange(len(ce)), choice]
-        if project is not None and (choice == 2).any():
-            bi = np.flatnonzero(choice == 2)
-            p[bi] = project(p[bi])
         # link condition: common neighbours = 2 (interior edge) or 1 (boundary edge)
         o1, n1 = _gather(T.vv_ptr, T.vv, r)
         o2, n2 = _gather(T.vv_ptr, T.vv, k)
@@ -737,7 +736,7 @@ def _signature(V, F):
     return r["manifold"], r["oriented"], r["boundary_loops"], r["genus"], r["components"]
 
 
-def _decimate_by_collapse(V, F, target_faces, rng_seed=0):
+def _decimate_by_collapse(V, F, target_faces):
     """Boundary-aware fallback decimation: batched shortest-edge collapses with a growing length
     threshold until about ``target_faces`` remain. Boundary edges collapse only along the boundary,
     loops of three edges are kept, the link condition keeps the topology."""
