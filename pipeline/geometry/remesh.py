@@ -1058,11 +1058,13 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
        three rescaling passes bring the face count within 5 % of the target (the count has priority
        over the error goal). Of the results within 5 % of the target count, the one with the
        smallest error is kept (the passes are not monotone);
-    4. sliver clean-up (:func:`clean_slivers`, angles below 20°).
+    4. sliver clean-up (:func:`clean_slivers`, angles below ``sliver_angle`` = 21° by default,
+       a margin over the 20° quality goal).
 
     ``target_edge_length`` (if given) overrides ``target_faces``; ``iterations=0`` means decimation
-    and clean-up only. A mesh that already has ``<= target_faces`` faces is only cleaned of degenerate slivers
-    (angles below 1°, by flips/collapses) and is otherwise returned unchanged — never refined.
+    and clean-up only. A mesh that already has ``<= target_faces`` faces is only cleaned of
+    degenerate slivers (angles below 1°, by flips/collapses) and is otherwise returned unchanged —
+    never refined.
     Deterministic: no randomness is used (``rng_seed`` is only recorded, for interface stability),
     all tie-breaks are by index, so the same input gives byte-identical output. The result has the
     same boundary loop count, component count and genus as the input and is manifold and
