@@ -771,23 +771,31 @@ def decimate_quadric(V, F, target_faces: int, return_method: bool = False):
     off again afterwards), at the target and, if the library then leaves a pinched vertex, at
     1.25–8 × the target (the remesher's collapses reach the target from there). If all of that fails, a
     boundary-aware decimation by batched shortest-edge collapses (:func:`_decimate_by_collapse`,
-    slower) is used. Returns ``(V, F)``, or ``(V, F, method)`` with ``return_method=True``,
-    ``method`` one of ``"none"``, ``"quadric"``, ``"quadric_guarded x<factor>"``, ``"collapse"``.
+    slower) is used. A closed mesh is retried unguarded at the same larger budgets. Returns
+    ``(V, F)``, or ``(V, F, method)`` with ``return_method=True``, ``method`` one of ``"none"``,
+    ``"quadric"``, ``"quadric x<factor>"``, ``"quadric_guarded x<factor>"``, ``"collapse"``
+    (followed by `` after <Exception>`` if the library raised).
     """
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
     if len(F) <= target_faces:
         return (V.copy(), F.copy(), "none") if return_method else (V.copy(), F.copy())
     sig_in = _signature(V, F)
-    attempts = [(False, 1.0)] + [(True, f) for f in (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0, 5.0, 6.5, 8.0)]
+    factors = (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0, 5.0, 6.5, 8.0)
+    if sig_in[2] > 0:  # boundary loops: the plain library once, then guarded
+        attempts = [(False, 1.0)] + [(True, f) for f in factors]
+    else:
+        attempts = [(False, f) for f in factors]
+    failure = ""
     for guarded, factor in attempts:
         goal = int(round(target_faces * factor))
         if goal >= len(F):
             break
         try:
             res = _fast_simplify(V, F, goal, guarded)
-        except Exception:  # library failure -> next strategy
+        except Exception as exc:  # library failure -> next strategy (reported in `method`)
             res = None
+            failure = f" after {type(exc).__name__}"
         if res is None:
             continue
         Vd, Fd = res
@@ -798,10 +806,11 @@ def decimate_quadric(V, F, target_faces: int, return_method: bool = False):
             Fd, _ = orient_consistently(Fd)
             sig = _signature(Vd, Fd)
         if sig is not None and sig == sig_in and _same_orientation(V, F, Vd, Fd):
-            method = f"quadric_guarded x{factor:g}" if guarded else "quadric"
+            method = f"quadric_guarded x{factor:g}" if guarded else (
+                "quadric" if factor == 1.0 else f"quadric x{factor:g}")
             return (Vd, Fd, method) if return_method else (Vd, Fd)
     Vd, Fd = _decimate_by_collapse(V, F, target_faces)
-    return (Vd, Fd, "collapse") if return_method else (Vd, Fd)
+    return (Vd, Fd, "collapse" + failure) if return_method else (Vd, Fd)
 
 
 def _same_orientation(V, F, Vd, Fd) -> bool:
@@ -847,6 +856,9 @@ def _fast_simplify(V, F, target_faces, guarded):
         Fw = np.concatenate([F] + extra_f)
     ncap = len(Fw) - len(F)
     goal = target_faces + ncap
+    # the library needs writable C-contiguous arrays (artifacts hold read-only ones)
+    Vw = np.array(Vw, dtype=np.float64, order="C", copy=True)
+    Fw = np.array(Fw, dtype=np.int64, order="C", copy=True)
     Vd, Fd = fast_simplification.simplify(Vw, Fw, target_reduction=1.0 - goal / len(Fw))
     Vd = np.asarray(Vd, dtype=np.float64)
     Fd = np.asarray(Fd, dtype=np.int64)

@@ -228,3 +228,15 @@ def test_clean_slivers_fixes_needles_and_leaves_good_meshes_alone():
     assert len(boundary_loops(Fc)) == 1 and genus(Fc, len(Vc)).tolist() == [0]
     assert np.degrees(corner_angles(Vc, Fc)).min() >= 20
     assert len(Fc) < len(F)  # never refines
+
+
+def test_read_only_input_arrays_are_accepted(meshes):
+    """Artifacts hand out read-only arrays; the result must not depend on that."""
+    V, F = _load(meshes / "spot.obj")
+    Vr, Fr = V.copy(), F.copy()
+    Vr.flags.writeable = False
+    Fr.flags.writeable = False
+    a = coarsen_mesh(Vr, Fr, target_faces=1000)
+    b = coarsen_mesh(V, F, target_faces=1000)
+    assert a[2]["decimation"] == b[2]["decimation"] == "quadric"
+    assert a[0].tobytes() == b[0].tobytes() and a[1].tobytes() == b[1].tobytes()
