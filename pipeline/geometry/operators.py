@@ -90,11 +90,20 @@ def _face_geometry(V3: np.ndarray, F: np.ndarray, *, who: str):
 
     Raises :class:`DegenerateMeshError` on zero-area faces.
     """
-    P = V3[F]
-    e = P[:, [2, 0, 1]] - P[:, [1, 2, 0]]
-    l2 = np.einsum("fij,fij->fi", e, e)
-    dblA = np.linalg.norm(np.cross(e[:, 0], e[:, 1]), axis=1)
-    bad = dblA <= _DEGENERATE_RTOL * l2.max(axis=1)
+    # coordinate-major (3, m) arrays: contiguous rows make the per-face arithmetic fast
+    VT = np.ascontiguousarray(V3.T)
+    p0, p1, p2 = VT[:, F[:, 0]], VT[:, F[:, 1]], VT[:, F[:, 2]]
+    e0, e1, e2 = p2 - p1, p0 - p2, p1 - p0
+
+    def dot(a, b):
+        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+    l2 = np.stack([dot(e0, e0), dot(e1, e1), dot(e2, e2)], axis=1)
+    cx = e0[1] * e1[2] - e0[2] * e1[1]
+    cy = e0[2] * e1[0] - e0[0] * e1[2]
+    cz = e0[0] * e1[1] - e0[1] * e1[0]
+    dblA = np.sqrt(cx * cx + cy * cy + cz * cz)
+    bad = dblA <= _DEGENERATE_RTOL * np.maximum(np.maximum(l2[:, 0], l2[:, 1]), l2[:, 2])
     if bad.any():
         idx = np.flatnonzero(bad)
         raise DegenerateMeshError(
@@ -102,9 +111,20 @@ def _face_geometry(V3: np.ndarray, F: np.ndarray, *, who: str):
             f"{F[idx[0]].tolist()}); remove or repair degenerate faces before building operators."
         )
     # cot θ_i = (u · w) / |u × w| for the two edges u = e_{i+2}, w = -e_{i+1} leaving corner i
-    dots = -np.einsum("fij,fij->fi", e[:, [1, 2, 0]], e[:, [2, 0, 1]])
-    cot = dots / dblA[:, None]
+    inv = 1.0 / dblA
+    cot = np.stack([-dot(e1, e2) * inv, -dot(e2, e0) * inv, -dot(e0, e1) * inv], axis=1)
+    e = _LazyEdges(e0, e1, e2)
     return e, l2, dblA, cot
+
+
+class _LazyEdges:
+    """Edge vectors of :func:`_face_geometry`, stacked to ``(m, 3, 3)`` only when asked for."""
+
+    def __init__(self, *edges):
+        self._edges = edges
+
+    def array(self) -> np.ndarray:
+        return np.stack([x.T for x in self._edges], axis=1)
 
 
 def _csr(rows, cols, vals, shape) -> sp.csr_matrix:
@@ -231,8 +251,8 @@ def laplacian_energy(V, F, boundary: str = "neumann", *, mass: str = "voronoi") 
         interior = ~boundary_vertex_mask(F, n)
         L = L[np.flatnonzero(interior)]
         m = m[interior]
-    Q = (L.T @ sp.diags(1.0 / m) @ L).tocsr()
-    return _symmetrize(Q)
+    Q = L.T.tocsr() @ (sp.diags(1.0 / m) @ L) if boundary == "dirichlet" else L @ (sp.diags(1.0 / m) @ L)
+    return _symmetrize(Q.tocsr())
 
 
 def _symmetrize(Q: sp.csr_matrix) -> sp.csr_matrix:
@@ -274,6 +294,7 @@ def hessian_energy(V, F, *, mass: str = "voronoi") -> sp.csr_matrix:
     who = "hessian_energy"
     V3, F, dim = _check_mesh(V, F, who=who)
     e, l2, dblA, cot = _face_geometry(V3, F, who=who)
+    e = e.array()
     n, m = len(V3), len(F)
     normal = np.cross(e[:, 0], e[:, 1]) / dblA[:, None]
     g = _hat_gradients(e, dblA, normal)[:, :, :dim]  # (m, 3, d)
