@@ -133,7 +133,8 @@ def smooth(V, F, f, energy, alpha, *, mass: str = "voronoi") -> np.ndarray:
     * ``alpha > 0``: fidelity weight in units of length⁻⁴ (α → ∞ returns ``f``; α → 0 returns
       the null-space projection: a constant for ``"laplacian"``, an affine function for the
       Hessians on planar meshes).
-    * ``mass``: the lumped mass matrix kind (``"voronoi"`` or ``"barycentric"``).
+    * ``mass``: the lumped mass matrix kind of the fidelity term (``"voronoi"`` or
+      ``"barycentric"``); the named energies always use their default (Voronoi) lumping.
 
     Affine ``f`` on a planar mesh is returned unchanged (to round-off) by both Hessian energies
     — their null space holds the affine functions and their natural boundary conditions do not
