@@ -27,7 +27,8 @@ class Presmooth(StageConfig):
     """Optional smoothing flow on the coordinates before coarsening (thesis §6.3.4.1)."""
 
     energy: Literal["curved_hessian", "hessian", "laplacian"] = "curved_hessian"
-    alpha: float = Field(1e-3, gt=0, description="fidelity weight α in (Q + αM)u = αMf; smaller smooths more")
+    alpha: float = Field(1e-2, gt=0, description="scale-free fidelity weight (relative to the mean edge length h): "
+                         "detail shorter than about h·alpha^(-1/4) is smoothed away; smaller smooths more")
     iterations: int = Field(1, ge=1, le=100)
 
 

@@ -1,0 +1,87 @@
+"""coarsen stage: target, quality metrics, cleaning-only below target, and the optional pre-smoothing."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from pipeline.artifacts import MeshArtifact
+from pipeline.engine import StageContext
+from pipeline.io import read_mesh
+from stages import coarsen
+
+MESHES = Path(__file__).resolve().parents[3] / "shared" / "meshes"
+
+
+def run_stage(V, F, tmp_path, **cfg):
+    return coarsen.run({"input": MeshArtifact(V=V, F=F)}, coarsen.Config(**cfg),
+                       StageContext(workdir=tmp_path, quiet=True))
+
+
+def test_spot_to_target_with_metrics(tmp_path):
+    V, F, _ = read_mesh(MESHES / "spot.obj")
+    art = run_stage(V, F, tmp_path, target_faces=1200)
+    m = art.metrics
+    assert abs(m["faces"] - 1200) <= 120 and m["faces"] == len(art.F)
+    assert m["min_angle_deg"] >= 20 and m["share_30_90"] >= 0.95
+    assert m["hausdorff_over_diag"] <= 0.015
+    assert m["boundary_loops"] == m["boundary_loops_in"] == 0
+    coarsen.preview(art, tmp_path / "p.png")
+    assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_below_target_is_only_cleaned(tmp_path):
+    V, F, _ = read_mesh(MESHES / "hemisphere.obj")
+    art = run_stage(V, F, tmp_path, target_faces=3000)
+    assert len(art.F) <= len(F)  # never refined
+    assert art.metrics["hausdorff_over_diag"] < 0.05
+
+
+def noisy_sphere(seed=0, sigma=0.01):
+    ico = trimesh.creation.icosphere(subdivisions=4)
+    V = np.asarray(ico.vertices)
+    rng = np.random.default_rng(seed)
+    return V * (1 + sigma * rng.standard_normal((len(V), 1))), np.asarray(ico.faces, dtype=np.int64)
+
+
+@pytest.mark.parametrize("energy", ["curved_hessian", "laplacian"])
+def test_presmooth_removes_scanner_noise(tmp_path, energy):
+    V, F = noisy_sphere()
+    plain = run_stage(V, F, tmp_path, target_faces=4000, remesh_iterations=0)
+    smooth = run_stage(V, F, tmp_path, target_faces=4000, remesh_iterations=0,
+                       presmooth={"energy": energy, "alpha": 1.0, "iterations": 1})
+    radial_error = lambda X: np.abs(np.linalg.norm(X, axis=1) - np.linalg.norm(X, axis=1).mean()).mean()
+    assert radial_error(smooth.V) < 0.5 * radial_error(plain.V)
+
+
+def noisy_annulus(rings=16, sectors=96, r0=0.3, r1=1.0, sigma=0.01, seed=0):
+    """A flat annulus (hole in the middle) with Gaussian noise of std sigma in z."""
+    r = np.linspace(r0, r1, rings + 1)
+    t = np.arange(sectors) * 2 * np.pi / sectors
+    R, T = np.meshgrid(r, t, indexing="ij")
+    T = T + (np.arange(rings + 1)[:, None] % 2) * np.pi / sectors  # staggered rings: near-equilateral
+    V = np.c_[(R * np.cos(T)).ravel(), (R * np.sin(T)).ravel(), np.zeros(R.size)]
+    idx = np.arange(R.size).reshape(rings + 1, sectors)
+    a, b = idx[:-1], np.roll(idx[:-1], -1, axis=1)
+    c, d = idx[1:], np.roll(idx[1:], -1, axis=1)
+    F = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([b, d, c], -1).reshape(-1, 3)])
+    V[:, 2] = sigma * np.random.default_rng(seed).standard_normal(len(V))
+    return V, F.astype(np.int64)
+
+
+def test_presmooth_curved_hessian_keeps_boundaries_in_place(tmp_path):
+    """Natural boundary conditions (thesis ch. 3): on a noisy flat annulus the curved Hessian smooths
+    the noise away and leaves hole and rim where they are; zero-Neumann Laplacian drags them inwards."""
+    from pipeline.geometry.mesh import boundary_vertex_mask
+
+    V, F = noisy_annulus(sigma=1e-3)
+    rim = boundary_vertex_mask(F, len(V))
+    cfg = dict(target_faces=10_000, remesh_iterations=0)  # below target: presmooth + clean only
+    hess = run_stage(V, F, tmp_path, presmooth={"energy": "curved_hessian", "alpha": 1e-2}, **cfg)
+    lap = run_stage(V, F, tmp_path, presmooth={"energy": "laplacian", "alpha": 1e-2}, **cfg)
+    assert len(hess.V) == len(V) and len(lap.V) == len(V)  # nothing to clean: vertices correspond
+    shift = lambda X: np.abs(X[rim, :2] - V[rim, :2]).max()
+    assert shift(hess.V) < 2e-3
+    assert shift(lap.V) > 0.05
+    assert np.abs(hess.V[:, 2] - hess.V[:, 2].mean()).mean() < 0.3 * np.abs(V[:, 2]).mean()
