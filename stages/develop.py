@@ -44,6 +44,11 @@ class Round(StageConfig):
     max_iterations: int = Field(300, ge=0)
     step: float = Field(1e-3, gt=0, description="fixed optimiser: distance the furthest-moving vertex travels per step (unit-diagonal scale)")
     subdivide_before: bool = Field(False, description="4-1 subdivide the mesh before this round")
+    energy_weight: float = Field(1.0, ge=0, description="weight of the developability energy (0 with a "
+                                 "defect_weight: a polishing round that only snaps nearly flat vertices)")
+    defect_weight: float = Field(0.0, ge=0, description="weight of Σ min(K², cutoff²): pulls nearly "
+                                 "developable vertices to zero angle defect, leaves seams alone (0: off)")
+    defect_cutoff: float = Field(1e-2, gt=0, description="|K| (rad) above which a vertex counts as seam/cone")
     stop: StopRule = StopRule()
 
 
@@ -54,6 +59,12 @@ class Config(StageConfig):
     max_faces: int = Field(8000, gt=0, description="auto_subdivide never goes above this face count")
     min_angle_deg: float = Field(3.0, ge=0, lt=30, description="every corner angle is at least this at the end")
     fidelity: float = Field(0.0, ge=0, description="weight of the pull towards the stage input surface (0: off)")
+    fidelity_tolerance: float = Field(0.0, ge=0, description="distances below this (fraction of the "
+                                      "bounding-box diagonal) are free: the pull only acts beyond it")
+    snap_cutoff: float = Field(0.0, ge=0, description="after the flow, project vertices with |K| below this "
+                               "(rad) onto K = 0 with least motion (Gauss–Newton); 0: off")
+    snap_iterations: int = Field(8, ge=0, description="Gauss–Newton iterations of the snap")
+    fidelity_refresh: int = Field(10, ge=1, description="steps between closest-point updates of the pull")
     orientation_weight: float = Field(1.0, ge=0, description="weight of the penalty on face normals turning "
                                       "more than orientation_limit_deg from the input's normal (0: off)")
     orientation_limit_deg: float = Field(60.0, gt=0, lt=180, description="free rotation of a face normal "
@@ -197,15 +208,153 @@ def _orientation_penalty(X: np.ndarray, F: np.ndarray, R: np.ndarray, cos_limit:
     return E, G
 
 
+def _defect_penalty(X: np.ndarray, F: np.ndarray, interior: np.ndarray, cutoff: float, weight: float):
+    """w Σ_v min(K_v², τ²) over interior vertices (K = angle defect (7.1), τ = ``cutoff``).
+
+    A truncated quadratic: vertices that are nearly developable (|K| < τ) are pulled to K = 0,
+    seam and cone vertices (|K| ≥ τ) feel nothing, so the curvature the surface must keep
+    (Gauss–Bonnet) collects on the seams instead of being spread out. Returns (E, G (n,3)).
+    Angle gradients (C.3), for a counter-clockwise face (i, j, k) with unit normal N:
+    ∇_j θ_i = −N × (x_j − x_i)/|x_j − x_i|², ∇_k θ_i = N × (x_k − x_i)/|x_k − x_i|², ∇_i θ_i = −∇_j θ_i − ∇_k θ_i.
+    """
+    from pipeline.geometry.quantities import corner_angles
+
+    n = len(X)
+    theta = corner_angles(X, F)
+    K = 2 * np.pi - np.bincount(F.ravel(), weights=theta.ravel(), minlength=n)
+    K = np.where(interior, K, 0.0)
+    active = np.abs(K) < cutoff
+    E = weight * float(np.sum(np.where(active, K * K, cutoff * cutoff)[interior]))
+    dK = np.where(active & interior, 2.0 * weight * K, 0.0)  # ∂E/∂K_v
+    dtheta = -dK[F]  # ∂E/∂θ at each corner (K = 2π − Σθ)
+    G = np.zeros_like(X)
+    if not np.any(dtheta):
+        return E, G
+    a, b, c = X[F[:, 0]], X[F[:, 1]], X[F[:, 2]]
+    Nf = np.cross(b - a, c - a)
+    Nf /= np.maximum(np.linalg.norm(Nf, axis=1, keepdims=True), 1e-300)
+    P = (a, b, c)
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        eij, eik = P[j] - P[i], P[k] - P[i]
+        gj = -np.cross(Nf, eij) / (eij * eij).sum(axis=1, keepdims=True)
+        gk = np.cross(Nf, eik) / (eik * eik).sum(axis=1, keepdims=True)
+        w = dtheta[:, i:i + 1]
+        for col, gv in ((F[:, i], -(gj + gk) * w), (F[:, j], gj * w), (F[:, k], gk * w)):
+            for d in range(3):
+                G[:, d] += np.bincount(col, weights=gv[:, d], minlength=n)
+    return E, G
+
+
+def _defect_jacobian(X: np.ndarray, F: np.ndarray):
+    """Angle defects K (n,) and their sparse Jacobian J (n, 3n): row v = ∇K_v = −Σ_f ∇θ_v^f (C.3)."""
+    import scipy.sparse as sp
+
+    from pipeline.geometry.quantities import corner_angles
+
+    n = len(X)
+    theta = corner_angles(X, F)
+    K = 2 * np.pi - np.bincount(F.ravel(), weights=theta.ravel(), minlength=n)
+    a, b, c = X[F[:, 0]], X[F[:, 1]], X[F[:, 2]]
+    Nf = np.cross(b - a, c - a)
+    Nf /= np.maximum(np.linalg.norm(Nf, axis=1, keepdims=True), 1e-300)
+    P = (a, b, c)
+    rows, cols, vals = [], [], []
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        eij, eik = P[j] - P[i], P[k] - P[i]
+        gj = -np.cross(Nf, eij) / (eij * eij).sum(axis=1, keepdims=True)
+        gk = np.cross(Nf, eik) / (eik * eik).sum(axis=1, keepdims=True)
+        for col, gv in ((F[:, i], gj + gk), (F[:, j], -gj), (F[:, k], -gk)):  # ∇K = −∇θ
+            for d in range(3):
+                rows.append(F[:, i])
+                cols.append(3 * col + d)
+                vals.append(gv[:, d])
+    J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, 3 * n))
+    return K, J
+
+
+def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_angle_deg: float,
+              max_turn_deg: float = 10.0):
+    """Project nearly developable vertices onto K = 0 with least motion (Gauss–Newton).
+
+    The vertices with |K| < ``cutoff`` at the start (interior only) are the constraints K_v(x) = 0;
+    seam and cone vertices stay free to take up the curvature (Gauss–Bonnet). Each iteration takes
+    the minimum-norm linearised correction δ = −Jᵀ (J Jᵀ + μI)⁻¹ K (J = ∂K/∂x of the constrained
+    rows), halved until Σ K² over the constrained rows decreases, no corner drops below
+    ``min_angle_deg`` and no face normal turns by more than ``max_turn_deg``. Returns (X, stats).
+    The caller repairs small angles afterwards (with a lower floor here, a snap can proceed past
+    triangles that sit exactly at the flow's minimum angle).
+    """
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from pipeline.geometry.mesh import boundary_vertex_mask
+    from pipeline.geometry.quantities import corner_angles, face_normals
+
+    n = len(X)
+    interior = ~boundary_vertex_mask(F, n) & (np.bincount(F.ravel(), minlength=n) > 0)
+    K, J = _defect_jacobian(X, F)
+    rows = np.flatnonzero(interior & (np.abs(K) < cutoff))
+    stats = {"snap_constraints": int(len(rows)), "snap_iterations": 0}
+    if len(rows) == 0:
+        return X, stats
+    thr = np.radians(min_angle_deg)
+    cos_turn = np.cos(np.radians(max_turn_deg))
+    err = float(K[rows] @ K[rows])
+    for _ in range(iterations):
+        Jr = J[rows]
+        A = (Jr @ Jr.T).tocsc()
+        mu = 1e-10 * float(A.diagonal().mean())
+        try:
+            y = spla.spsolve(A + mu * sp.identity(len(rows), format="csc"), K[rows])
+        except Exception:  # pragma: no cover - singular system: stop snapping
+            break
+        delta = -(Jr.T @ y).reshape(n, 3)
+        N0 = face_normals(X, F)
+        t = 1.0
+        accepted = False
+        for _ in range(12):
+            Xt = X + t * delta
+            Kt, Jt = _defect_jacobian(Xt, F)
+            et = float(Kt[rows] @ Kt[rows])
+            if (et < err and corner_angles(Xt, F).min() >= thr
+                    and np.all((face_normals(Xt, F) * N0).sum(axis=1) >= cos_turn)):
+                accepted = True
+                break
+            t *= 0.5
+        if not accepted:
+            break
+        X, K, J, err = Xt, Kt, Jt, et
+        stats["snap_iterations"] += 1
+        if err < 1e-18:
+            break
+    stats["snap_max_abs_K"] = float(np.abs(K[rows]).max())
+    return X, stats
+
+
 def _face_references(F: np.ndarray, Rv: np.ndarray) -> np.ndarray:
     """Per-face reference direction: the normalised sum of its vertices' reference normals."""
     R = Rv[F].sum(axis=1)
     return R / np.maximum(np.linalg.norm(R, axis=1, keepdims=True), 1e-300)
 
 
+class _Anchor:
+    """Closest points on the stage input, refreshed every few steps (fidelity term)."""
+
+    def __init__(self, distance, tolerance: float):
+        self.distance, self.tolerance, self.P = distance, tolerance, None
+
+    def refresh(self, X: np.ndarray) -> None:
+        self.P = self.distance.query(X)[0]
+
+
 def _objective(name: str, F: np.ndarray, n: int, fidelity: float, target, guard: _FoldGuard | None = None,
-               orientation=None):
-    """x (3n,) -> (E, ∇E): the developability energy plus fidelity·Σ_v A_v d(x_v, input)² / ΣA.
+               orientation=None, defect=None, energy_weight: float = 1.0):
+    """x (3n,) -> (E, ∇E): energy_weight · the developability energy, plus the optional penalties
+    (orientation, defect) and fidelity·Σ_v A_v (|x_v − p_v| − δ)₊² / ΣA, where p_v is the closest
+    point of the stage input to x_v (``target.P``, refreshed by the caller every few steps: a
+    closest-point query costs about three energy evaluations) and δ = ``target.tolerance``.
 
     With a ``guard`` (set to the current iterate by the caller), trial points it rejects get
     E = +∞ (and a zero gradient), which the line searches treat as "step too long"."""
@@ -213,24 +362,38 @@ def _objective(name: str, F: np.ndarray, n: int, fidelity: float, target, guard:
     from pipeline.geometry.quantities import vertex_areas
 
     topo = star_topology(F, n)
+    if defect is not None:
+        from pipeline.geometry.mesh import boundary_vertex_mask
+
+        interior = ~boundary_vertex_mask(F, n) & (np.bincount(F.ravel(), minlength=n) > 0)
 
     def fun(x):
         if guard is not None and guard.N is not None and not guard.ok(x):
             return np.inf, np.zeros_like(x)
         X = x.reshape(n, 3)
-        E, G = energy(name, X, F, topo)
-        f = float(E.sum())
+        if energy_weight > 0:
+            E, G = energy(name, X, F, topo)
+            f, G = energy_weight * float(E.sum()), energy_weight * G
+        else:
+            f, G = 0.0, np.zeros_like(X)
         if orientation is not None:
             R, cos_limit, weight = orientation
             Eo, Go = _orientation_penalty(X, F, R, cos_limit, weight)
             f += Eo
             G = G + Go
+        if defect is not None:
+            Ed, Gd = _defect_penalty(X, F, interior, *defect)
+            f += Ed
+            G = G + Gd
         if fidelity > 0:
             A = vertex_areas(X, F, kind="barycentric")
-            P, d, _ = target.query(X)
             w = fidelity * A / A.sum()
-            f += float(w @ (d ** 2))
-            G = G + 2.0 * w[:, None] * (X - P)  # ∇ d² = 2 (x − closest point), area weight held fixed
+            D = X - target.P
+            d = np.linalg.norm(D, axis=1)
+            excess = np.maximum(d - target.tolerance, 0.0)
+            f += float(w @ (excess ** 2))
+            # ∇ (d − δ)₊² = 2 (d − δ)₊ (x − p)/d, with p and the area weights held fixed
+            G = G + (2.0 * w * excess / np.maximum(d, 1e-300))[:, None] * D
         return f, G.ravel()
 
     return fun
@@ -260,17 +423,19 @@ def flow(V: np.ndarray, F: np.ndarray, config: Config, progress=None):
     from pipeline.geometry.quantities import vertex_normals
     from pipeline.geometry.subdivision import midpoint_subdivide
 
-    target = MeshDistance(V, F) if config.fidelity > 0 else None
+    target = _Anchor(MeshDistance(V, F), config.fidelity_tolerance) if config.fidelity > 0 else None
     # reference normals for the orientation penalty: the input's vertex normals, carried along by
     # subdivision (interpolated) and repair (a vertex inherits its nearest old vertex's)
     Rv = vertex_normals(V, F)
     cos_limit = float(np.cos(np.radians(config.orientation_limit_deg)))
 
-    def objective(name, V, F, guard):
+    def objective(rnd, V, F, guard):
         orientation = None
         if config.orientation_weight > 0:
             orientation = (_face_references(F, Rv), cos_limit, config.orientation_weight)
-        return _objective(name, F, len(V), config.fidelity, target, guard, orientation)
+        defect = (rnd.defect_cutoff, rnd.defect_weight) if rnd.defect_weight > 0 else None
+        return _objective(rnd.energy, F, len(V), config.fidelity, target, guard, orientation, defect,
+                          rnd.energy_weight)
 
     rounds = list(config.rounds)
     history: list[tuple] = []
@@ -284,9 +449,11 @@ def flow(V: np.ndarray, F: np.ndarray, config: Config, progress=None):
         opts = {"step": rnd.step} if rnd.optimizer == "fixed" else {}
         opt = make_optimizer(rnd.optimizer, **opts)
         guard = _FoldGuard(F, config.max_face_turn_deg)
-        fun = objective(rnd.energy, V, F, guard)
+        fun = objective(rnd, V, F, guard)
         x = V.ravel().copy()
         guard.set(x)
+        if target is not None:
+            target.refresh(V)
         f, g = fun(x)
         descents: list[float] = []
         reason = "max_iterations"
@@ -307,12 +474,18 @@ def flow(V: np.ndarray, F: np.ndarray, config: Config, progress=None):
                 info["repairs"] += 1
                 opt.reset(keep_scale=True)  # the variables were renumbered
                 guard = _FoldGuard(F, config.max_face_turn_deg)
-                fun = objective(rnd.energy, V, F, guard)
+                fun = objective(rnd, V, F, guard)
                 x = V.ravel().copy()
                 guard.set(x)
+                if target is not None:
+                    target.refresh(V)
                 f, g = fun(x)
             else:
                 guard.set(x)
+                if target is not None and (it + 1) % config.fidelity_refresh == 0:
+                    target.refresh(V)  # the objective moved: the next step starts afresh
+                    opt.reset(keep_scale=True)
+                    f, g = fun(x)
             gnorm = float(np.linalg.norm(g))
             history.append((r, it, f, gnorm / np.sqrt(len(V)), len(F)))
             if progress is not None:
@@ -331,6 +504,15 @@ def flow(V: np.ndarray, F: np.ndarray, config: Config, progress=None):
     if changed:
         Rv = Rv[cKDTree(V).query(V2)[1]]
         V, F = V2, F2
+    if config.snap_cutoff > 0 and config.snap_iterations > 0:
+        for _ in range(3):  # snap with a lower angle floor, repair, snap the repaired mesh again
+            V, snap_stats = snap_flat(V, F, config.snap_cutoff, config.snap_iterations, 0.5 * config.min_angle_deg)
+            info.update(snap_stats)
+            V2, F2, changed = repair_small_angles(V, F, config.min_angle_deg)
+            if not changed:
+                break
+            Rv = Rv[cKDTree(V).query(V2)[1]]
+            V, F = V2, F2
     info["face_references"] = _face_references(F, Rv)
     return V, F, np.asarray(history, dtype=np.float64).reshape(-1, 5), info
 
@@ -354,6 +536,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     E_final = energy(last, Xd, Fd, topo)[0]
     metrics = {"faces_in": len(F0), "faces": len(Fd), "steps": info["steps"],
                "evaluations": info["evaluations"], "repairs": info["repairs"]}
+    metrics.update({k: v for k, v in info.items() if k.startswith("snap_")})
     metrics.update({f"start_{k}": v for k, v in energy_totals(X, F0).items()})
     metrics.update({f"end_{k}": v for k, v in energy_totals(Xd, Fd).items()})
     metrics.update(developability_metrics(Vd, Fd))

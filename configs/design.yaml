@@ -1,0 +1,25 @@
+# Form finding from a coarse cage (thesis §7.3.4, Figure 7.21): flow a sketched ~100-face mesh to a
+# piecewise developable design, 4-1 subdividing three times (99 -> 396 -> 1584 -> 6336 faces).
+# The combinatorial energy shapes the coarse phase, the covariance energy the fine ones (as for
+# Figure 7.21). The cage is a sketch, not a target: the fidelity leash only stops the flow from
+# collapsing the design (a flat disc is developable too), it is free within 3 % of the diagonal. The coarsen stage only cleans the
+# cage (it is far below the target face count).
+name: design
+input: data/vase_cage.obj
+
+coarsen:
+  target_faces: 100000
+  remesh_iterations: 0
+
+develop:
+  rounds:
+    - {energy: comb, optimizer: lbfgs, max_iterations: 60}
+    - {energy: cov, optimizer: lbfgs, max_iterations: 100, subdivide_before: true}
+    - {energy: cov, optimizer: lbfgs, max_iterations: 100, subdivide_before: true}
+    - {energy: cov, optimizer: lbfgs, max_iterations: 80, subdivide_before: true, defect_weight: 1000, defect_cutoff: 0.03}
+  min_angle_deg: 3.0
+  orientation_weight: 10
+  fidelity: 1.0e+6           # a loose leash: only where the design drifts > 3 % of the diagonal from the cage
+  fidelity_tolerance: 0.03
+  snap_cutoff: 0.01
+  snap_iterations: 20
