@@ -1,15 +1,12 @@
-"""Shared test fixtures: where the project's real meshes live (../shared/meshes beside the checkout)."""
-
-from pathlib import Path
+"""Shared fixtures. Test data helpers live in tests/meshdata.py (import them as tests.meshdata)."""
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-MESHES = REPO.parent / "shared" / "meshes"
+from tests.meshdata import MESHES
 
 
 @pytest.fixture(scope="session")
-def meshes() -> Path:
+def meshes():
     """Folder of the shared real meshes (bunny, spot, mountain, hemisphere, cone)."""
     assert MESHES.is_dir(), f"the shared meshes are expected at {MESHES} (../shared/meshes beside the checkout)"
     return MESHES

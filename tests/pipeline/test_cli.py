@@ -12,7 +12,7 @@ import pytest
 
 from pipeline.cli import main
 
-MESHES = Path(__file__).resolve().parents[3] / "shared" / "meshes"
+from tests.meshdata import MESHES
 
 def mobius_obj(segments: int = 8) -> str:
     """A triangulated Möbius strip: a ring of quads whose last quad joins the first with a half twist."""

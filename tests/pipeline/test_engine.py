@@ -12,7 +12,7 @@ from pipeline.config import StageConfig, load_run_config
 from pipeline.engine import INPUT, Runner, Stage, discover_stages, stages_needed, topological_order
 from pipeline.errors import ConfigError
 
-MESHES = Path(__file__).resolve().parents[3] / "shared" / "meshes"
+from tests.meshdata import MESHES
 THIS = (Path(__file__),)
 CALLS: list[str] = []
 

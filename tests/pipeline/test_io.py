@@ -13,13 +13,7 @@ from pipeline.errors import MeshInputError
 from pipeline.geometry import mesh as M
 from pipeline.geometry import quantities as Q
 from pipeline.io import LoadedMesh, clean_mesh, mesh_report, read_mesh, read_raw, write_mesh
-
-MESHES = Path("/work/shared/meshes")
-
-
-def icosahedron():
-    m = trimesh.creation.icosahedron()
-    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+from tests.meshdata import MESHES, icosahedron
 
 
 def write_obj(path, V, F, extra=""):

@@ -11,7 +11,7 @@ from pipeline.engine import StageContext
 from pipeline.io import read_mesh
 from stages import coarsen
 
-MESHES = Path(__file__).resolve().parents[3] / "shared" / "meshes"
+from tests.meshdata import MESHES
 
 
 def run_stage(V, F, tmp_path, **cfg):

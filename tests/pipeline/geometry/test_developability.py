@@ -11,6 +11,7 @@ import trimesh
 from pipeline.geometry import developability as D
 from pipeline.geometry import quantities as Q
 from pipeline.geometry.mesh import boundary_vertex_mask
+from tests.meshdata import read_obj_geometry, trimesh_arrays
 
 SPOT = Path(__file__).resolve().parents[3] / "pipeline" / "data" / "spot.obj"
 NAMES = list(D.ENERGIES)
@@ -31,21 +32,6 @@ GOLDEN = {
 # ---------------------------------------------------------------------------------------------
 # meshes
 # ---------------------------------------------------------------------------------------------
-
-
-def _tm(mesh):
-    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
-
-
-def _read_obj(path):
-    V, F = [], []
-    for line in Path(path).read_text().splitlines():
-        t = line.split()
-        if t and t[0] == "v":
-            V.append([float(x) for x in t[1:4]])
-        elif t and t[0] == "f":
-            F.append([int(x.split("/")[0]) - 1 for x in t[1:4]])
-    return np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
 
 
 def _flip_random_edges(V, F, rng, count):
@@ -82,14 +68,14 @@ def _flip_random_edges(V, F, rng, count):
 
 @pytest.fixture(scope="module")
 def spot():
-    return _read_obj(SPOT)
+    return read_obj_geometry(SPOT)
 
 
 @pytest.fixture(scope="module")
 def irregular_sphere():
     """Perturbed icosphere(2) with random edge flips (valences 4–8) and a hole (boundary)."""
     rng = np.random.default_rng(7)
-    V, F = _tm(trimesh.creation.icosphere(subdivisions=2))
+    V, F = trimesh_arrays(trimesh.creation.icosphere(subdivisions=2))
     F = _flip_random_edges(V, F, rng, 25)
     F = F[3:]  # open a small hole: boundary vertices must carry no energy but still move
     V = V + 0.04 * rng.standard_normal(V.shape)
@@ -118,9 +104,9 @@ def _valences(F, n):
 @pytest.mark.parametrize("name", NAMES)
 def test_golden_values(mesh_name, name):
     if mesh_name == "icosahedron":
-        V, F = _tm(trimesh.creation.icosahedron())
+        V, F = trimesh_arrays(trimesh.creation.icosahedron())
     else:
-        V, F = _tm(trimesh.creation.icosphere(subdivisions=2))
+        V, F = trimesh_arrays(trimesh.creation.icosphere(subdivisions=2))
     E, G = D.ENERGIES[name](V, F)
     assert E.shape == (len(V),) and G.shape == (len(V), 3)
     assert E.sum() == pytest.approx(GOLDEN[mesh_name][name], rel=1e-6)
@@ -426,7 +412,7 @@ def test_ruling_directions_on_a_cylinder():
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
 def test_zero_area_face_gives_nan_not_garbage():
-    V, F = _tm(trimesh.creation.icosphere(subdivisions=1))
+    V, F = trimesh_arrays(trimesh.creation.icosphere(subdivisions=1))
     V = V.copy()
     a, _, c = F[0]
     V[c] = V[a]  # face 0 collapses to a segment: its normal is undefined

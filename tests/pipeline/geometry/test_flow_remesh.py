@@ -26,23 +26,12 @@ from scipy.spatial import cKDTree
 from pipeline.geometry import mesh as M
 from pipeline.geometry import quantities as Q
 from pipeline.geometry.flow_remesh import _any_small_angle, repair_small_angles, small_angle_faces
+from tests.meshdata import MESHES, read_obj_geometry
 
 MESHES = Path(__file__).resolve().parents[4] / "shared" / "meshes"
 
 
 # --------------------------------------------------------------------------------- helpers
-
-
-def _read_obj(path):
-    """Positions and faces of an OBJ, ignoring texture/normal indices (no welding needed here)."""
-    V, F = [], []
-    for line in Path(path).read_text().splitlines():
-        t = line.split()
-        if t and t[0] == "v":
-            V.append([float(x) for x in t[1:4]])
-        elif t and t[0] == "f":
-            F.append([int(x.split("/")[0]) - 1 for x in t[1:4]])
-    return np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
 
 
 def _icosphere(level=3, noise=0.0, seed=0):
@@ -185,7 +174,7 @@ def test_noop_returns_the_input_arrays():
 
 
 def test_noop_on_real_mesh():
-    V, F = _read_obj(MESHES / "spot.obj")  # spot's minimum angle is about 10.2°
+    V, F = read_obj_geometry(MESHES / "spot.obj")  # spot's minimum angle is about 10.2°
     V2, F2, changed = repair_small_angles(V, F, 3.0)
     assert not changed and V2 is V and F2 is F
 
@@ -254,7 +243,7 @@ def test_icosphere_heavy_jitter(seed):
 
 def test_overlapping_needles_on_spot():
     """Vertices dragged onto neighbours along random edges, neighbourhoods overlapping."""
-    V0, F0 = _read_obj(MESHES / "spot.obj")
+    V0, F0 = read_obj_geometry(MESHES / "spot.obj")
     rng = np.random.default_rng(7)
     E, _ = M.unique_edges(F0)
     V = V0.copy()
@@ -275,7 +264,7 @@ def test_overlapping_needles_on_spot():
 
 
 def test_spot_injected():
-    V0, F0 = _read_obj(MESHES / "spot.obj")
+    V0, F0 = read_obj_geometry(MESHES / "spot.obj")
     V = _inject(V0, F0, np.random.default_rng(3), needles=25, caps=25, s=0.01)
     st = {}
     V2, F2, changed = repair_small_angles(V, F0, 8.0, stats=st)
@@ -367,7 +356,7 @@ def test_valence3_spike_is_removed():
 
 @pytest.fixture(scope="module")
 def mountain():
-    return _read_obj(MESHES / "mountain.obj")
+    return read_obj_geometry(MESHES / "mountain.obj")
 
 
 def test_mountain_boundary_needles_and_caps(mountain):
@@ -489,7 +478,7 @@ if __name__ == "__main__":  # pragma: no cover - the no-op timings quoted in the
     import time
 
     for name in ("spot", "mountain"):
-        V, F = _read_obj(MESHES / f"{name}.obj")
+        V, F = read_obj_geometry(MESHES / f"{name}.obj")
         for label, fn in (("repair no-op", lambda: repair_small_angles(V, F, 3.0)),
                           ("corner_angles", lambda: Q.corner_angles(V, F))):
             ts = []

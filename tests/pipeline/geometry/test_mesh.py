@@ -13,52 +13,22 @@ import trimesh
 from pipeline.errors import DegenerateMeshError
 from pipeline.geometry import mesh as M
 from pipeline.geometry import quantities as Q
-
-MESHES = Path("/work/shared/meshes")
-
-
-def _read_obj(path):
-    V, F = [], []
-    for line in Path(path).read_text().splitlines():
-        t = line.split()
-        if t and t[0] == "v":
-            V.append([float(x) for x in t[1:4]])
-        elif t and t[0] == "f":
-            F.append([int(x.split("/")[0]) - 1 for x in t[1:4]])
-    return np.asarray(V), np.asarray(F, dtype=np.int64)
+from tests.meshdata import MESHES, icosahedron, read_obj_geometry, torus
 
 
 @pytest.fixture(scope="module")
 def spot():
-    return _read_obj(MESHES / "spot.obj")
+    return read_obj_geometry(MESHES / "spot.obj")
 
 
 @pytest.fixture(scope="module")
 def bunny():
-    return _read_obj(MESHES / "bunny.obj")
+    return read_obj_geometry(MESHES / "bunny.obj")
 
 
 @pytest.fixture(scope="module")
 def mountain():
-    return _read_obj(MESHES / "mountain.obj")
-
-
-def icosahedron():
-    m = trimesh.creation.icosahedron()
-    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
-
-
-def torus(nu=12, nv=8, R=2.0, r=0.7):
-    i, j = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
-    u = 2 * np.pi * i.ravel() / nu
-    v = 2 * np.pi * j.ravel() / nv
-    V = np.stack([(R + r * np.cos(v)) * np.cos(u), (R + r * np.cos(v)) * np.sin(u),
-                  r * np.sin(v)], axis=1)
-    idx = lambda a, b: (a % nu) * nv + (b % nv)  # noqa: E731
-    a, b = i.ravel(), j.ravel()
-    F = np.concatenate([np.stack([idx(a, b), idx(a + 1, b), idx(a + 1, b + 1)], 1),
-                        np.stack([idx(a, b), idx(a + 1, b + 1), idx(a, b + 1)], 1)])
-    return V, F
+    return read_obj_geometry(MESHES / "mountain.obj")
 
 
 def grid(n=6):

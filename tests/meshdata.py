@@ -1,0 +1,54 @@
+"""Test data shared by the test modules: the project's real meshes and small synthetic ones.
+
+``MESHES`` is ``../shared/meshes`` beside the checkout. ``read_obj_geometry`` is a deliberately
+naive OBJ reader (``v``/``f`` lines only), independent of :mod:`pipeline.io`, so tests of the mesh
+core do not depend on the loader they help to check.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+REPO = Path(__file__).resolve().parents[1]
+MESHES = REPO.parent / "shared" / "meshes"
+
+
+def read_obj_geometry(path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices and triangles of an OBJ file (texture/normal indices ignored, 1-based → 0-based)."""
+    V, F = [], []
+    for line in Path(path).read_text().splitlines():
+        t = line.split()
+        if t and t[0] == "v":
+            V.append([float(x) for x in t[1:4]])
+        elif t and t[0] == "f":
+            F.append([int(x.split("/")[0]) - 1 for x in t[1:4]])
+    return np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+
+
+def shared_mesh(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """``read_obj_geometry`` of ``../shared/meshes/<name>.obj``."""
+    return read_obj_geometry(MESHES / f"{name}.obj")
+
+
+def trimesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
+    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+
+
+def icosahedron() -> tuple[np.ndarray, np.ndarray]:
+    return trimesh_arrays(trimesh.creation.icosahedron())
+
+
+def torus(nu=12, nv=8, R=2.0, r=0.7) -> tuple[np.ndarray, np.ndarray]:
+    """A (nu × nv)-grid torus of radii R, r, consistently oriented outward."""
+    i, j = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
+    u = 2 * np.pi * i.ravel() / nu
+    v = 2 * np.pi * j.ravel() / nv
+    V = np.stack([(R + r * np.cos(v)) * np.cos(u), (R + r * np.cos(v)) * np.sin(u), r * np.sin(v)], axis=1)
+    idx = lambda a, b: (a % nu) * nv + (b % nv)  # noqa: E731
+    a, b = i.ravel(), j.ravel()
+    F = np.concatenate([np.stack([idx(a, b), idx(a + 1, b), idx(a + 1, b + 1)], 1),
+                        np.stack([idx(a, b), idx(a + 1, b + 1), idx(a, b + 1)], 1)])
+    return V, F
