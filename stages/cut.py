@@ -1,0 +1,220 @@
+"""cut: cut the developed mesh into topological disks through its seam vertices (thesis §7.3.3).
+
+Seam vertices are interior vertices whose developability energy (the develop stage's per-vertex
+field) exceeds ``epsilon`` — optionally after smoothing the field with the shared smoothness energies
+and after excluding the lowest-energy fraction as the authors did.  The cut graph
+(:mod:`pipeline.geometry.cutgraph`) is a Mehlhorn Steiner tree over the seam vertices with every
+boundary loop as one super-terminal, in the ruling-aligned metric ``a·|e| + b·|e|·(1 − (ê·r)²)``,
+plus the greedy system of ``2g`` loops for each handle; closed genus-0 parts with fewer than two seam
+vertices get a minimal cut between two far-apart high-energy vertices.  The output is the CUT mesh:
+faces in the developed mesh's order, vertices duplicated along the cut, with maps back.
+
+Artifact (the flatten stage relies on it):
+
+* ``V`` 3-D positions of the cut vertices, ``F`` the developed faces re-pointed to them;
+* ``vertex_fields``: ``source_vertex`` (int64, developed vertex copied), ``energy`` and ``ruling``
+  (carried over), ``seam`` (uint8, 1 at copies of seam terminals);
+* ``face_fields["component"]`` (int64, 0..k-1), ``arrays["cut_edges"]`` (int64 ``(c,2)`` developed
+  vertex pairs, sorted rows).  The two copies of a cut edge are the two boundary edges of the cut
+  mesh with equal ``source_vertex`` pairs that are not original boundary edges.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from pipeline.artifacts import MeshArtifact
+from pipeline.config import StageConfig
+
+NAME = "cut"
+DESCRIPTION = "seam vertices → Steiner tree + homotopy loops → cut mesh (one disk per component)"
+INPUTS = ("develop",)
+
+
+class SmoothEnergy(StageConfig):
+    """Smooth the per-vertex energy before thresholding, so seams come out as curves, not speckle."""
+
+    energy: Literal["laplacian", "hessian", "curved_hessian"] = "laplacian"
+    alpha: float = Field(1.0, gt=0, description="scale-free fidelity weight relative to the mean edge length h "
+                         "(α' = alpha / h⁴): detail shorter than about h·alpha^(-1/4) is smoothed away")
+
+
+class Config(StageConfig):
+    epsilon: float = Field(1e-3, ge=0, description="interior vertices with energy above this are seam vertices "
+                           "(a proxy for material stiffness: paper small, leather large)")
+    drop_lowest_fraction: float = Field(0.1, ge=0, lt=1, description="vertices at or below this quantile of the "
+                                        "interior energies are never seams (the authors used 0.1); 0: off")
+    smooth_energy: SmoothEnergy | None = Field(None, description="smooth the energy field first (null: off)")
+    a: float = Field(1.0, ge=0, description="weight of the edge length in the cut metric")
+    b: float = Field(1.0, ge=0, description="weight of the misalignment with the ruling, |e|·(1 − (ê·r)²)")
+
+    @model_validator(mode="after")
+    def _positive_metric(self):
+        if self.a + self.b <= 0:
+            raise ValueError("a and b cannot both be 0 (the cut metric would vanish)")
+        return self
+
+
+def seam_vertices(V, F, energy, config: Config) -> tuple[np.ndarray, np.ndarray, float]:
+    """Thresholded seam mask ``(n,) bool``, the energy field used and the effective threshold.
+
+    Boundary vertices are never seams.  With ``smooth_energy`` the field is
+    ``smooth(V, F, energy, kind, alpha / h⁴)`` (pipeline.geometry.smoothing); with
+    ``drop_lowest_fraction = q`` the threshold is ``max(epsilon, quantile_q(interior energies))``.
+    """
+    from pipeline.geometry.mesh import boundary_vertex_mask, unique_edges
+
+    V = np.asarray(V, dtype=np.float64)
+    n = len(V)
+    e = np.asarray(energy, dtype=np.float64).reshape(n)
+    if not np.all(np.isfinite(e)):
+        raise ValueError("cut: the develop artifact's energy field contains NaN or infinite values")
+    if config.smooth_energy is not None:
+        from pipeline.geometry.smoothing import smooth
+
+        E, _ = unique_edges(F)
+        h = float(np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1).mean())
+        used = np.zeros(n, dtype=bool)
+        used[np.asarray(F).ravel()] = True
+        if used.all():
+            e = smooth(V, F, e, config.smooth_energy.energy, config.smooth_energy.alpha / h**4)
+        else:  # the operators need every vertex referenced: smooth the referenced ones only
+            idx = np.flatnonzero(used)
+            remap = np.full(n, -1, dtype=np.int64)
+            remap[idx] = np.arange(len(idx))
+            e = e.copy()
+            e[idx] = smooth(V[idx], remap[F], e[idx], config.smooth_energy.energy, config.smooth_energy.alpha / h**4)
+    interior = ~boundary_vertex_mask(F, n)
+    used = np.zeros(n, dtype=bool)
+    used[np.asarray(F).ravel()] = True
+    interior &= used
+    thr = float(config.epsilon)
+    if config.drop_lowest_fraction > 0 and interior.any():
+        thr = max(thr, float(np.quantile(e[interior], config.drop_lowest_fraction)))
+    return interior & (e > thr), e, thr
+
+
+def cut_developed(V, F, energy, ruling, config: Config) -> tuple[MeshArtifact, dict]:
+    """The whole stage on plain arrays: returns the cut-mesh artifact (without engine extras)."""
+    from pipeline.errors import DegenerateMeshError
+    from pipeline.geometry.cutgraph import cut_graph, cut_mesh, disk_topology
+    from pipeline.geometry.mesh import (boundary_vertex_mask, connected_components, nonmanifold_edges,
+                                        is_consistently_oriented)
+    from pipeline.geometry.quantities import angle_defect
+
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    n = len(V)
+    if len(F) == 0:
+        raise DegenerateMeshError("cut: the developed mesh has no faces; check the develop stage output.")
+    if len(nonmanifold_edges(F)):
+        raise DegenerateMeshError("cut: the developed mesh has non-manifold edges; it cannot be cut into disks.")
+    if not is_consistently_oriented(F):
+        raise DegenerateMeshError("cut: the developed mesh is not consistently oriented; re-orient it first.")
+    ruling = np.zeros((n, 3)) if ruling is None else np.asarray(ruling, dtype=np.float64).reshape(n, 3)
+    seams, e_used, thr = seam_vertices(V, F, energy, config)
+    K = np.abs(angle_defect(V, F))
+    cg = cut_graph(V, F, seams, score=(e_used, K), ruling=ruling, a=config.a, b=config.b)
+    Fc, src = cut_mesh(F, cg.cut, cg.E)
+    cut_edges = cg.E[cg.cut]
+    ncomp, _, fl = connected_components(Fc, len(src))
+    chi, nb = disk_topology(Fc, len(src))
+    ncomp_in = connected_components(F, n)[0]
+    if ncomp != ncomp_in:
+        raise DegenerateMeshError(f"cut: the cut split the mesh into {ncomp} pieces instead of {ncomp_in}")
+    bad = np.flatnonzero((chi != 1) | (nb != 1))
+    if len(bad):
+        c = int(bad[0])
+        raise DegenerateMeshError(f"cut: component {c} is not a disk after cutting (Euler characteristic "
+                                  f"{int(chi[c])}, {int(nb[c])} boundary loops); the mesh may be non-manifold.")
+    term = cg.terminals
+    seam_cut = term[src].astype(np.uint8)
+    on_bd = boundary_vertex_mask(Fc, len(src))
+    if np.any(seam_cut.astype(bool) & ~on_bd):
+        raise DegenerateMeshError("cut: a seam vertex is not on the boundary of the cut mesh (internal error)")
+    L = np.linalg.norm(V[cut_edges[:, 1]] - V[cut_edges[:, 0]], axis=1)
+    used = np.unique(F)
+    diag = float(np.linalg.norm(V[used].max(axis=0) - V[used].min(axis=0)))
+    vf = {"source_vertex": src.astype(np.int64), "energy": np.asarray(energy, dtype=np.float64)[src],
+          "ruling": ruling[src], "seam": seam_cut}
+    metrics = {
+        "seam_vertices": int(seams.sum()),
+        "terminals": int(term.sum()),
+        "extra_terminals": len(cg.extra_terminals),
+        "cut_edges": len(cut_edges),
+        "cut_length_over_diag": float(L.sum() / diag) if diag > 0 else 0.0,
+        "components": ncomp,
+        "genus_total": int(cg.genus.sum()),
+        "loop_edges": int((cg.loops & ~cg.tree).sum()),
+        "vertices": len(src),
+        "vertices_in": n,
+        "faces": len(Fc),
+        "threshold": thr,
+    }
+    info = {"genus": [int(x) for x in cg.genus], "extra_terminals": [int(x) for x in cg.extra_terminals],
+            "loop_roots": [int(x) for x in cg.roots]}
+    art = MeshArtifact(V=V[src], F=Fc, vertex_fields=vf, face_fields={"component": fl.astype(np.int64)},
+                       arrays={"cut_edges": cut_edges.astype(np.int64)}, metrics=metrics, info=info)
+    return art, {"seams": seams, "energy_used": e_used}
+
+
+def run(inputs: dict, config: Config, context) -> MeshArtifact:
+    """Cut ``inputs['develop']`` (V, F, vertex_fields energy/ruling) into disks; see the module docstring."""
+    dev = inputs["develop"]
+    vf = dev.vertex_fields
+    energy = vf["energy"] if "energy" in vf else np.zeros(len(dev.V))
+    ruling = vf.get("ruling")
+    with context.progress(total=1, desc="cut graph", unit="step") as bar:
+        art, _ = cut_developed(dev.V, dev.F, energy, ruling, config)
+        bar.update()
+    return art
+
+
+def preview(artifact: MeshArtifact, path: Path) -> None:
+    """The developed mesh (shaded, one tint per component) with the cut drawn in red."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
+
+    from pipeline.report import PREVIEW_DPI, save_png, shaded_face_colors
+
+    src = np.asarray(artifact.vertex_fields["source_vertex"])
+    V, Fc = np.asarray(artifact.V), np.asarray(artifact.F)
+    comp = np.asarray(artifact.face_fields["component"])
+    F = src[Fc]  # developed-mesh faces (positions are the same)
+    n = int(src.max()) + 1 if len(src) else 0
+    P = np.zeros((n, 3))
+    P[src] = V
+    colors = shaded_face_colors(P, F, comp.astype(float) if comp.max(initial=0) > 0 else None, cmap="Pastel1")
+    fig = plt.figure(figsize=(6.0, 4.5), dpi=PREVIEW_DPI)
+    ax = fig.add_subplot(111, projection="3d", computed_zorder=False)
+    ax.set_proj_type("ortho")
+    ax.add_collection3d(Poly3DCollection(P[F], facecolors=colors, edgecolors=(0, 0, 0, 0.12), linewidths=0.2))
+    ce = np.asarray(artifact.arrays["cut_edges"]).reshape(-1, 2)
+    if len(ce):
+        ax.add_collection3d(Line3DCollection(P[ce], colors=(0.85, 0.1, 0.1, 1.0), linewidths=1.4))
+    seam = np.asarray(artifact.vertex_fields["seam"]).astype(bool)
+    if seam.any():
+        S = V[seam]
+        ax.scatter(S[:, 0], S[:, 1], S[:, 2], s=3, c="k", depthshade=False)
+    lo, hi = P.min(axis=0), P.max(axis=0)
+    c, r = (lo + hi) / 2, (hi - lo).max() / 2 or 1.0
+    ax.set_xlim(c[0] - r, c[0] + r)
+    ax.set_ylim(c[1] - r, c[1] + r)
+    ax.set_zlim(c[2] - r, c[2] + r)
+    ax.set_box_aspect((1, 1, 1), zoom=1.45)
+    ax.view_init(elev=20, azim=145, vertical_axis="y")
+    ax.set_axis_off()
+    m = artifact.metrics
+    ax.set_title(f"cut: {int(m.get('seam_vertices', 0))} seam vertices, {int(m.get('cut_edges', 0))} cut edges, "
+                 f"length {m.get('cut_length_over_diag', 0.0):.2f}×diag, {int(m.get('components', 0))} piece(s)",
+                 fontsize=9)
+    fig.tight_layout()
+    save_png(fig, path)
+    plt.close(fig)
