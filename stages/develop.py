@@ -275,14 +275,15 @@ def _defect_jacobian(X: np.ndarray, F: np.ndarray):
 
 
 def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_angle_deg: float,
-              max_turn_deg: float = 10.0):
+              max_turn_deg: float = 10.0, max_total_turn_deg: float = 45.0, references: np.ndarray | None = None):
     """Project nearly developable vertices onto K = 0 with least motion (Gauss–Newton).
 
     The vertices with |K| < ``cutoff`` at the start (interior only) are the constraints K_v(x) = 0;
     seam and cone vertices stay free to take up the curvature (Gauss–Bonnet). Each iteration takes
     the minimum-norm linearised correction δ = −Jᵀ (J Jᵀ + μI)⁻¹ K (J = ∂K/∂x of the constrained
     rows), halved until Σ K² over the constrained rows decreases, no corner drops below
-    ``min_angle_deg`` and no face normal turns by more than ``max_turn_deg``. Returns (X, stats).
+    ``min_angle_deg`` and no face normal turns by more than ``max_turn_deg`` in the iteration nor
+    by more than ``max_total_turn_deg`` since the snap began. Returns (X, stats).
     The caller repairs small angles afterwards (with a lower floor here, a snap can proceed past
     triangles that sit exactly at the flow's minimum angle).
     """
@@ -302,6 +303,26 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
     thr = np.radians(min_angle_deg)
     cos_turn = np.cos(np.radians(max_turn_deg))
     err = float(K[rows] @ K[rows])
+    N_start = face_normals(X, F)
+    cos_total = np.cos(np.radians(max_total_turn_deg))
+    guard = _FoldGuard(F, 180.0)
+    guard.set(X.ravel())
+    guard.check_folds = True  # no new fold-overs (edges turning > 150°)
+    upright = None if references is None else (N_start * references).sum(axis=1) >= 0
+    stats["snap_dropped"] = 0
+
+    def bad_faces(Xt, Nt):
+        """Faces the trial would damage: too thin, turned too far, inverted, or on a new fold."""
+        bad = corner_angles(Xt, F).min(axis=1) < thr
+        bad |= (Nt * N0).sum(axis=1) < cos_turn
+        bad |= (Nt * N_start).sum(axis=1) < cos_total
+        if upright is not None:
+            bad |= upright & ((Nt * references).sum(axis=1) < 0)
+        c = guard._edge_cos(Nt)
+        new_folds = guard.ef[(c < guard.cos_fold) & ~guard.folded]
+        bad[new_folds.ravel()] = True
+        return bad
+
     for _ in range(iterations):
         Jr = J[rows]
         A = (Jr @ Jr.T).tocsc()
@@ -318,13 +339,25 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
             Xt = X + t * delta
             Kt, Jt = _defect_jacobian(Xt, F)
             et = float(Kt[rows] @ Kt[rows])
-            if (et < err and corner_angles(Xt, F).min() >= thr
-                    and np.all((face_normals(Xt, F) * N0).sum(axis=1) >= cos_turn)):
+            Nt = face_normals(Xt, F)
+            if et < err and not np.any(bad_faces(Xt, Nt)):
                 accepted = True
                 break
             t *= 0.5
         if not accepted:
-            break
+            # a few constraints can only be met by damaging faces (thin tips, near-folds): release
+            # the vertices of the faces the half step would damage and try again
+            Xt = X + 0.5 * delta
+            hit = np.zeros(n, dtype=bool)
+            hit[F[bad_faces(Xt, face_normals(Xt, F))].ravel()] = True
+            hit[F[hit[F].any(axis=1)].ravel()] = True  # and their one-ring: it moves them
+            keep = ~hit[rows]
+            if keep.all():
+                break
+            stats["snap_dropped"] += int((~keep).sum())
+            rows = rows[keep]
+            err = float(K[rows] @ K[rows])
+            continue
         X, K, J, err = Xt, Kt, Jt, et
         stats["snap_iterations"] += 1
         if err < 1e-18:
@@ -506,7 +539,8 @@ def flow(V: np.ndarray, F: np.ndarray, config: Config, progress=None):
         V, F = V2, F2
     if config.snap_cutoff > 0 and config.snap_iterations > 0:
         for _ in range(3):  # snap with a lower angle floor, repair, snap the repaired mesh again
-            V, snap_stats = snap_flat(V, F, config.snap_cutoff, config.snap_iterations, 0.5 * config.min_angle_deg)
+            V, snap_stats = snap_flat(V, F, config.snap_cutoff, config.snap_iterations, 0.5 * config.min_angle_deg,
+                                      references=_face_references(F, Rv))
             info.update(snap_stats)
             V2, F2, changed = repair_small_angles(V, F, config.min_angle_deg)
             if not changed:

@@ -76,3 +76,104 @@ def test_developable_input_stays_put(tmp_path):
     assert art.metrics["start_cov"] < 1e-10
     assert art.metrics["hausdorff_over_diag"] < 1e-6
     assert art.metrics["daf"] == pytest.approx(1.0)
+
+
+# --------------------------------------------------------------------------- penalties, snap, stop rule
+
+
+def finite_difference(fun, X, h=1e-6):
+    G = np.zeros_like(X)
+    for i in range(len(X)):
+        for j in range(3):
+            Xp, Xm = X.copy(), X.copy()
+            Xp[i, j] += h
+            Xm[i, j] -= h
+            G[i, j] = (fun(Xp) - fun(Xm)) / (2 * h)
+    return G
+
+
+def test_penalty_gradients_match_finite_differences():
+    V, F = perturbed_sphere(seed=3, subdivisions=1)
+    rng = np.random.default_rng(3)
+    R = rng.standard_normal((len(F), 3))
+    R /= np.linalg.norm(R, axis=1, keepdims=True)
+    E, G = develop._orientation_penalty(V, F, R, 0.3, 2.0)
+    assert E > 0
+    Gn = finite_difference(lambda X: develop._orientation_penalty(X, F, R, 0.3, 2.0)[0], V)
+    assert np.abs(G - Gn).max() <= 1e-6 * np.abs(Gn).max()
+    interior = np.ones(len(V), dtype=bool)
+    E, G = develop._defect_penalty(V, F, interior, 0.3, 5.0)
+    Gn = finite_difference(lambda X: develop._defect_penalty(X, F, interior, 0.3, 5.0)[0], V)
+    assert np.abs(G - Gn).max() <= 1e-6 * np.abs(Gn).max()
+    K, J = develop._defect_jacobian(V, F)
+    d = 1e-7 * rng.standard_normal(V.shape)
+    K2, _ = develop._defect_jacobian(V + d, F)
+    assert np.abs(K2 - K - J @ d.ravel()).max() < 1e-10
+
+
+def test_snap_flattens_nearly_flat_vertices_with_little_motion():
+    """A gently bumped cylinder: every interior |K| < 1e-2 goes to ~0; vertices move ≪ the bump."""
+    cyl = trimesh.creation.cylinder(radius=1.0, height=3.0, sections=24)
+    side = np.abs(cyl.face_normals[:, 2]) < 1e-6
+    m = trimesh.Trimesh(cyl.vertices, cyl.faces[side], process=True).subdivide()
+    V, F = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
+    rng = np.random.default_rng(0)
+    V = V + 1e-2 * rng.standard_normal(V.shape)  # out-of-plane noise: |K| ~ 1e-3..1e-2
+    before = develop.developability_metrics(V, F)
+    X, stats = develop.snap_flat(V, F, cutoff=1e-2, iterations=20, min_angle_deg=1.0)
+    after = develop.developability_metrics(X, F)
+    assert stats["snap_constraints"] > 0 and stats["snap_max_abs_K"] < 1e-8
+    # every vertex below the cutoff is now flat (DAF -> the fraction below 1e-2), motion ~ the noise
+    assert before["daf"] < 0.4
+    assert after["daf"] >= before["vertex_fraction_K_1e-2"] - 0.02
+    assert np.linalg.norm(X - V, axis=1).max() < 0.05
+
+
+def test_stop_rule_ignores_remeshing_jumps():
+    rule = develop.StopRule(window=3, relative_decrease=1e-2)
+    # the optimiser keeps winning 5 % per step: not converged, whatever remeshing did to E
+    assert not develop._converged([0.05, 0.05, 0.05], 1.0, rule, gnorm=1.0, n=1)
+    assert develop._converged([1e-4, 1e-4, 1e-4], 1.0, rule, gnorm=1.0, n=1)
+    assert develop._converged([1.0], 1.0, develop.StopRule(gradient_tolerance=1e-3), gnorm=1e-6, n=4)
+
+
+def test_full_schedule_metrics_and_orientation(tmp_path):
+    """Polish + snap raise DAF, no face turns over, min angle and topology hold, metrics present."""
+    V, F = perturbed_sphere(seed=4)
+    art = run_stage(V, F, tmp_path, rounds=[{"max_iterations": 15},
+                                            {"max_iterations": 10, "subdivide_before": True},
+                                            {"max_iterations": 10, "defect_weight": 1000, "defect_cutoff": 0.03}],
+                    orientation_weight=10, fidelity=1e4, fidelity_tolerance=0.01, snap_cutoff=0.01, min_angle_deg=3.0)
+    m = art.metrics
+    for key in ("inverted_faces", "opposed_faces", "folded_edges", "max_dihedral_turn_deg", "evaluations",
+                "repairs", "snap_constraints", "snap_max_abs_K", "faces_in", "faces"):
+        assert np.isfinite(m[key]), key
+    for name in develop.ALL_ENERGIES:
+        assert np.isfinite(m[f"start_{name}"]) and np.isfinite(m[f"end_{name}"])
+    assert m["inverted_faces"] == 0 and m["folded_edges"] == 0
+    assert m["min_angle_deg"] >= 3.0 - 1e-9
+    assert m["daf"] > 0.5 and m["end_cov"] < m["start_cov"]
+    assert len(nonmanifold_edges(art.F)) == 0 and is_consistently_oriented(art.F)
+    assert len(art.info["round_stop"]) == 3
+
+
+def test_developable_input_stops_at_once(tmp_path):
+    cyl = trimesh.creation.cylinder(radius=1.0, height=3.0, sections=24)
+    side = np.abs(cyl.face_normals[:, 2]) < 1e-6
+    m = trimesh.Trimesh(cyl.vertices, cyl.faces[side], process=True).subdivide()
+    V, F = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
+    art = run_stage(V, F, tmp_path, rounds=[{"max_iterations": 50}], min_angle_deg=1.0, orientation_weight=10)
+    assert art.metrics["steps"] <= 2 and art.info["round_stop"][0] in ("converged", "no_descent")
+    assert art.metrics["hausdorff_over_diag"] < 1e-9
+
+
+@pytest.mark.parametrize("config", ["approximate.yaml", "design.yaml"])
+def test_shipped_configs_validate(config):
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-m", "pipeline.cli", "validate", str(root / "configs" / config)],
+                         cwd=root, capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "valid" in out.stdout
