@@ -1,0 +1,500 @@
+"""Flattening of disk-shaped pieces: Boundary First Flattening, LSCM, overlap tests, cutting helpers.
+
+Boundary First Flattening (Sawhney & Crane 2017) with zero boundary scale factors ``u_B = 0``:
+
+* ``A`` = positive semidefinite cotan Laplacian (``-cotan_laplacian``), ``K`` interior angle defects,
+  ``k = π − Σθ`` at boundary vertices (geodesic curvature).
+* Yamabe/Cherrier with Dirichlet data ``u_B = 0``:  ``A_II u_I = −K_I``, ``h = −A_BI u_I``,
+  target boundary curvature ``k̃ = k − h``.  Per disk ``Σ k̃ = Σ k + Σ K_I = 2π`` (discrete
+  Gauss–Bonnet), checked by :func:`bff_flatten` through ``info["turning"]``.
+* Boundary curve: tangent angle of edge ``i`` (from loop vertex ``i`` to ``i+1``) is
+  ``φ_i = Σ_{j≤i} k̃_j`` (accumulated at the *start* vertex of the edge), target lengths
+  ``l*_i = exp((u_i + u_{i+1})/2) l_i = l_i``.
+* Closest closed curve in the ``1/l``-weighted norm, solved jointly over all pieces: the two copies
+  of a glued (cut) edge share ONE length variable ``s_g`` (weight ``Σ 1/l_i`` over the copies), so
+  glued edges get bit-identical target lengths even when they lie in different pieces:
+  ``s = s* − W⁻¹Cᵀ(C W⁻¹ Cᵀ)⁻¹ C s*``, ``C`` = the 2×(groups) tangent sums of each piece.
+* Interior: harmonic extension of both coordinates with the exact boundary (``A_II x_I = −A_IB x_B``).
+  One sparse LU of ``A_II`` serves the Yamabe solve and both extensions.
+
+True lengths: nothing is rescaled. On an intrinsically flat piece (``K_I = 0``) ``u = 0``, ``k̃ = k``,
+the curve closes with the 3-D lengths and harmonic extension reproduces the isometric layout exactly.
+
+LSCM (:func:`lscm_flatten`): conformal energy ``½ xᵀ blkdiag(A, A) x − Area(x)`` with one boundary
+edge per piece pinned, then the least-squares scale to the 3-D edge lengths (a baseline).
+
+Overlap (:func:`piece_overlap`): flipped triangles (signed UV area ≤ 0) and global self-overlap of
+the outline: the outline is noded with shapely, the faces of the arrangement get their winding
+number, and the area covered twice or more is ``Σ area · max(w − 1, 0)``.
+
+Helpers to change the cut: :func:`split_vertices` duplicates vertices along marked edges,
+:func:`split_piece` splits a piece in two along an extra cut between two witness faces.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
+import scipy.sparse.linalg as spla
+
+from pipeline.geometry.mesh import boundary_loops, connected_components, unique_edges
+from pipeline.geometry.operators import cotan_laplacian
+from pipeline.geometry.quantities import angle_defect, corner_angles, face_areas
+
+__all__ = [
+    "PieceLayout", "piece_layout", "bff_flatten", "lscm_flatten", "piece_overlap", "split_vertices",
+    "split_piece", "compact", "triangle_stretch", "glue_mismatch",
+]
+
+
+# ---------------------------------------------------------------------------------------------
+# topology of a cut mesh
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class PieceLayout:
+    """Pieces of a cut mesh and their boundary loops, with the glued-edge groups.
+
+    ``piece`` (m,) face -> piece; ``loops[p]`` the ordered boundary loop of piece ``p`` (surface on
+    the left); ``bedges`` (nb,2) directed boundary edges, piece by piece in loop order
+    (``offsets[p]:offsets[p+1]``); ``bpiece`` (nb,); ``group`` (nb,) glue-group id (the two copies of
+    a cut edge share one id, every other edge its own); ``partner`` (nb,) row of the other copy or −1.
+    """
+
+    piece: np.ndarray
+    loops: list
+    bedges: np.ndarray
+    offsets: np.ndarray
+    bpiece: np.ndarray
+    group: np.ndarray
+    partner: np.ndarray
+    n_pieces: int = 0
+    info: dict = field(default_factory=dict)
+
+
+def piece_layout(F, n: int, source=None) -> PieceLayout:
+    """Pieces, loops and glue groups of a cut mesh ``F`` (``n`` vertices); ``source`` (n,) maps each
+    vertex to the uncut vertex it copies (None: no glued edges). Raises ValueError unless every piece
+    has exactly one boundary loop."""
+    F = np.asarray(F, dtype=np.int64)
+    count, vlab, flab = connected_components(F, n)
+    loops = boundary_loops(F)
+    by_piece: list = [None] * count
+    for L in loops:
+        p = int(vlab[L[0]])
+        if by_piece[p] is not None:
+            raise ValueError(f"piece {p} has more than one boundary loop: it is not a topological disk")
+        by_piece[p] = L
+    missing = [p for p in range(count) if by_piece[p] is None]
+    if missing:
+        raise ValueError(f"piece {missing[0]} has no boundary (closed surface): cut it to a disk first")
+    sizes = np.array([len(L) for L in by_piece], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    a = np.concatenate(by_piece) if count else np.zeros(0, np.int64)
+    b = np.concatenate([np.roll(L, -1) for L in by_piece]) if count else np.zeros(0, np.int64)
+    bedges = np.stack([a, b], axis=1)
+    bpiece = np.repeat(np.arange(count), sizes)
+    src = np.arange(n) if source is None else np.asarray(source, dtype=np.int64)
+    sa, sb = src[a], src[b]
+    key = np.minimum(sa, sb) * (int(src.max()) + 1 if len(src) else 1) + np.maximum(sa, sb)
+    _, group, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    group = group.ravel()
+    partner = np.full(len(a), -1, dtype=np.int64)
+    order = np.argsort(group, kind="stable")
+    gs = group[order]
+    same = np.flatnonzero((gs[1:] == gs[:-1]) & (cnt[gs[1:]] == 2))
+    partner[order[same]] = order[same + 1]
+    partner[order[same + 1]] = order[same]
+    if source is None:
+        group = np.arange(len(a))
+        partner[:] = -1
+    else:
+        # groups of more than two copies (should not happen) are not glued
+        lone = cnt[group] != 2
+        if lone.any():
+            group = group.copy()
+            group[lone] = group.max() + 1 + np.arange(lone.sum())
+            _, group = np.unique(group, return_inverse=True)
+    return PieceLayout(piece=flab, loops=by_piece, bedges=bedges, offsets=offsets, bpiece=bpiece,
+                       group=np.asarray(group, dtype=np.int64), partner=partner, n_pieces=count)
+
+
+def split_vertices(F, cut_edges_mask: np.ndarray, E=None, fe=None) -> tuple[np.ndarray, np.ndarray]:
+    """Duplicate vertices along the unique edges marked in ``cut_edges_mask`` (over ``unique_edges(F)``).
+
+    Corner-based: two corners of a vertex stay one vertex when their faces share a non-cut edge
+    through it. Returns ``(F_new, parent)`` with ``parent[v_new]`` the old vertex. New vertices are
+    numbered by (old vertex, first corner), so the result is deterministic. Non-manifold (bowtie)
+    vertices are split into their fans as a side effect.
+    """
+    F = np.asarray(F, dtype=np.int64)
+    m = len(F)
+    if E is None or fe is None:
+        E, fe = unique_edges(F)
+    flat = fe.ravel()
+    order = np.argsort(flat, kind="stable")
+    fs = flat[order]
+    first = np.flatnonzero(np.r_[True, fs[1:] != fs[:-1]])
+    cnt = np.diff(np.r_[first, len(fs)])
+    two = first[cnt == 2]
+    keep = ~np.asarray(cut_edges_mask, dtype=bool)[fs[two]]
+    c0, c1 = order[two[keep]], order[two[keep] + 1]          # flat corner indices (face*3 + corner)
+    f0, i0 = np.divmod(c0, 3)
+    f1, i1 = np.divmod(c1, 3)
+    s0, d0 = 3 * f0 + (i0 + 1) % 3, 3 * f0 + (i0 + 2) % 3
+    s1, d1 = 3 * f1 + (i1 + 1) % 3, 3 * f1 + (i1 + 2) % 3
+    Fr = F.ravel()
+    # consistent orientation: s0 == d1 and d0 == s1 as vertices; otherwise pair equal vertices
+    same_dir = Fr[s0] == Fr[s1]
+    a0, a1 = s0, np.where(same_dir, s1, d1)
+    b0, b1 = d0, np.where(same_dir, d1, s1)
+    rows = np.concatenate([a0, b0])
+    cols = np.concatenate([a1, b1])
+    G = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * m, 3 * m))
+    _, lab = csgraph.connected_components(G, directed=False)
+    # deterministic numbering: by (old vertex, smallest corner)
+    nlab = lab.max() + 1 if len(lab) else 0
+    minc = np.full(nlab, 3 * m, dtype=np.int64)
+    np.minimum.at(minc, lab, np.arange(3 * m))
+    parent_of_lab = Fr[minc]
+    rank = np.lexsort((minc, parent_of_lab))
+    newid = np.empty(nlab, dtype=np.int64)
+    newid[rank] = np.arange(nlab)
+    return newid[lab].reshape(m, 3), parent_of_lab[rank]
+
+
+def compact(F, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Drop unreferenced vertices: returns ``(F_new, kept_old_indices)``."""
+    used = np.zeros(n, dtype=bool)
+    used[np.asarray(F).ravel()] = True
+    kept = np.flatnonzero(used)
+    remap = np.full(n, -1, dtype=np.int64)
+    remap[kept] = np.arange(len(kept))
+    return remap[F], kept
+
+
+# ---------------------------------------------------------------------------------------------
+# BFF
+# ---------------------------------------------------------------------------------------------
+
+
+def _interior_split(A, interior):
+    I = np.flatnonzero(interior)
+    B = np.flatnonzero(~interior)
+    A = A.tocsr()
+    return I, B, A[I][:, I].tocsc(), A[I][:, B].tocsc()
+
+
+def bff_flatten(V, F, source=None, layout: PieceLayout | None = None) -> tuple[np.ndarray, dict]:
+    """Boundary First Flattening of every disk piece of the cut mesh ``(V, F)`` (see module docstring).
+
+    ``source`` (n,) maps cut vertices to uncut ones (glued edges share a length), or None.
+    Returns ``(uv (n,2), info)``; ``info`` has ``u`` (n,) log scale factors (0 on the boundary),
+    ``k_target`` (n,) target boundary curvature (0 inside), ``turning`` (pieces,) Σk̃ per piece,
+    ``lengths`` (nb,) final boundary lengths, ``closure`` the largest closure residual relative to
+    the piece perimeter, ``layout`` the :class:`PieceLayout`.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    n = len(V)
+    lay = piece_layout(F, n, source) if layout is None else layout
+    A = (-cotan_laplacian(V, F)).tocsr()
+    interior = np.ones(n, dtype=bool)
+    interior[lay.bedges[:, 0]] = False
+    I, B, AII, AIB = _interior_split(A, interior)
+    theta = corner_angles(V, F)
+    asum = np.bincount(F.ravel(), weights=theta.ravel(), minlength=n)
+    K = np.where(interior, 2 * np.pi - asum, 0.0)
+    u = np.zeros(n)
+    solve = spla.splu(AII).solve if len(I) else None
+    if len(I):
+        u[I] = solve(-K[I])
+    h = np.zeros(n)
+    h[B] = -(A[B][:, I] @ u[I]) if len(I) else 0.0
+    ktil = np.zeros(n)
+    ktil[B] = (np.pi - asum[B]) - h[B]
+
+    a, b = lay.bedges[:, 0], lay.bedges[:, 1]
+    l = np.linalg.norm(V[b] - V[a], axis=1)
+    lstar = l * np.exp(0.5 * (u[a] + u[b]))       # = l with u_B = 0 (kept for clarity)
+    phi = np.empty(len(a))
+    turning = np.empty(lay.n_pieces)
+    for p in range(lay.n_pieces):
+        s = slice(lay.offsets[p], lay.offsets[p + 1])
+        c = np.cumsum(ktil[a[s]])
+        phi[s] = c
+        turning[p] = c[-1]
+    T = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    lt = _closest_closed_lengths(lstar, l, T, lay)
+    X = np.zeros((n, 2))
+    closure = 0.0
+    for p in range(lay.n_pieces):
+        s = slice(lay.offsets[p], lay.offsets[p + 1])
+        steps = lt[s, None] * T[s]
+        pts = np.cumsum(steps, axis=0)
+        X[a[s][1:]] = pts[:-1]
+        X[a[s][0]] = 0.0
+        closure = max(closure, float(np.linalg.norm(pts[-1]) / max(lt[s].sum(), 1e-300)))
+    if len(I):
+        rhs = -(AIB @ X[B])
+        X[I, 0] = solve(rhs[:, 0])
+        X[I, 1] = solve(rhs[:, 1])
+    return X, {"u": u, "k_target": ktil, "turning": turning, "lengths": lt, "closure": closure,
+               "layout": lay}
+
+
+def _closest_closed_lengths(lstar, l, T, lay: PieceLayout) -> np.ndarray:
+    """Lengths closest to ``lstar`` in the 1/l-weighted norm such that every piece's curve closes;
+    edges in one glue group share one variable."""
+    g = lay.group
+    ng = int(g.max()) + 1 if len(g) else 0
+    w = np.bincount(g, weights=1.0 / l, minlength=ng)                 # Σ 1/l_i per group
+    sstar = np.bincount(g, weights=lstar / l, minlength=ng) / w       # weighted mean target
+    P = lay.n_pieces
+    rows = np.concatenate([2 * lay.bpiece, 2 * lay.bpiece + 1])
+    cols = np.concatenate([g, g])
+    C = sp.coo_matrix((np.concatenate([T[:, 0], T[:, 1]]), (rows, cols)), shape=(2 * P, ng)).tocsr()
+    Winv = sp.diags(1.0 / w)
+    S = C @ Winv @ C.T
+    # S can be singular: the two copies of a glued edge can cancel in a piece's closure (a cylinder cut
+    # along a generator closes in x whatever the shared length) -> least squares / small shift.
+    if P <= 500:
+        Sd = S.toarray()
+        solve = lambda r: np.linalg.lstsq(Sd, r, rcond=1e-12)[0]
+    else:
+        eps = 1e-14 * abs(S.diagonal()).max()
+        lu = spla.splu((S + eps * sp.identity(2 * P)).tocsc())
+        solve = lu.solve
+    s = sstar.copy()
+    for _ in range(2):   # second pass against round-off
+        s = s - (Winv @ (C.T @ solve(C @ s)))
+    return s[g]
+
+
+# ---------------------------------------------------------------------------------------------
+# LSCM
+# ---------------------------------------------------------------------------------------------
+
+
+def lscm_flatten(V, F, source=None, layout: PieceLayout | None = None) -> tuple[np.ndarray, dict]:
+    """Least-squares conformal map of every piece: minimise ``½ xᵀ blkdiag(A,A) x − Area(x)`` with the
+    first boundary edge of each piece pinned at (0,0)–(l,0), then each piece scaled by the factor that
+    best matches its 3-D edge lengths (least squares). Returns ``(uv, info)`` (``info["layout"]``)."""
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    n = len(V)
+    lay = piece_layout(F, n, source) if layout is None else layout
+    A = (-cotan_laplacian(V, F)).tocsr()
+    a, b = lay.bedges[:, 0], lay.bedges[:, 1]
+    # Area = ½ Σ (u_a v_b − u_b v_a) over boundary edges, as a symmetric form on x = [u; v]
+    r = np.concatenate([a, n + b, b, n + a])
+    c = np.concatenate([n + b, a, n + a, b])
+    vals = np.concatenate([np.full(len(a), 0.25), np.full(len(a), 0.25),
+                           np.full(len(a), -0.25), np.full(len(a), -0.25)])
+    Qa = sp.coo_matrix((vals, (r, c)), shape=(2 * n, 2 * n))
+    Q = (0.5 * sp.block_diag([A, A]) - Qa).tocsr()
+    pins, pos = [], []
+    for p in range(lay.n_pieces):
+        L = lay.loops[p]
+        pins += [L[0], L[1]]
+        pos += [(0.0, 0.0), (float(np.linalg.norm(V[L[1]] - V[L[0]])), 0.0)]
+    pins = np.asarray(pins, dtype=np.int64)
+    pos = np.asarray(pos)
+    fixed = np.concatenate([pins, pins + n])
+    xfix = np.concatenate([pos[:, 0], pos[:, 1]])
+    free = np.ones(2 * n, dtype=bool)
+    free[fixed] = False
+    fi = np.flatnonzero(free)
+    x = np.zeros(2 * n)
+    x[fixed] = xfix
+    Qff = Q[fi][:, fi].tocsc()
+    x[fi] = spla.splu(Qff).solve(-(Q[fi][:, fixed] @ xfix))
+    uv = np.stack([x[:n], x[n:]], axis=1)
+    # per piece, the scale that best matches the 3-D edge lengths (a conformal map is only defined up
+    # to a similarity; the pinned edge alone would make the scale depend on one triangle)
+    E, _ = unique_edges(F)
+    l3 = np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1)
+    l2 = np.linalg.norm(uv[E[:, 1]] - uv[E[:, 0]], axis=1)
+    vpiece = np.zeros(n, dtype=np.int64)
+    vpiece[F.ravel()] = np.repeat(lay.piece, 3)
+    ep = vpiece[E[:, 0]]
+    scale = (np.bincount(ep, weights=l3 * l2, minlength=lay.n_pieces)
+             / np.maximum(np.bincount(ep, weights=l2 * l2, minlength=lay.n_pieces), 1e-300))
+    return uv * scale[vpiece][:, None], {"layout": lay}
+
+
+# ---------------------------------------------------------------------------------------------
+# distortion and overlap
+# ---------------------------------------------------------------------------------------------
+
+
+def signed_uv_areas(uv, F) -> np.ndarray:
+    """Signed area of each triangle in the plane (positive = counter-clockwise)."""
+    p0, p1, p2 = uv[F[:, 0]], uv[F[:, 1]], uv[F[:, 2]]
+    e1, e2 = p1 - p0, p2 - p0
+    return 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+
+
+def triangle_stretch(V, F, uv) -> tuple[np.ndarray, np.ndarray]:
+    """Singular values ``(σ1, σ2)``, σ1 ≥ σ2, of the linear map from each 3-D triangle to its UV image."""
+    x0, x1, x2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    e1, e2 = x1 - x0, x2 - x0
+    l1 = np.linalg.norm(e1, axis=1)
+    ex = e1 / l1[:, None]
+    ny = e2 - np.einsum("ij,ij->i", e2, ex)[:, None] * ex
+    ey = ny / np.linalg.norm(ny, axis=1)[:, None]
+    # local 2-D frame coordinates of the 3-D triangle
+    P = np.zeros((len(F), 2, 2))
+    P[:, 0, 0] = l1
+    P[:, 0, 1] = np.einsum("ij,ij->i", e2, ex)
+    P[:, 1, 1] = np.einsum("ij,ij->i", e2, ey)
+    Q = np.stack([uv[F[:, 1]] - uv[F[:, 0]], uv[F[:, 2]] - uv[F[:, 0]]], axis=2)   # columns = edges
+    J = Q @ np.linalg.inv(P)
+    s = np.linalg.svd(J, compute_uv=False)
+    return s[:, 0], s[:, 1]
+
+
+def glue_mismatch(uv, lay: PieceLayout) -> np.ndarray:
+    """Relative length mismatch |l_a − l_b| / max(l_a, l_b) of every glued pair (one value per pair)."""
+    rows = np.flatnonzero(lay.partner > np.arange(len(lay.partner)))
+    if len(rows) == 0:
+        return np.zeros(0)
+    e = lay.bedges
+    la = np.linalg.norm(uv[e[rows, 1]] - uv[e[rows, 0]], axis=1)
+    q = lay.partner[rows]
+    lb = np.linalg.norm(uv[e[q, 1]] - uv[e[q, 0]], axis=1)
+    return np.abs(la - lb) / np.maximum(np.maximum(la, lb), 1e-300)
+
+
+def _winding_numbers(points: np.ndarray, ring: np.ndarray) -> np.ndarray:
+    """Winding number of the closed polyline ``ring`` (k,2) around each point (q,2)."""
+    d0 = ring[None, :, :] - points[:, None, :]
+    d1 = np.roll(ring, -1, axis=0)[None, :, :] - points[:, None, :]
+    cr = d0[..., 0] * d1[..., 1] - d0[..., 1] * d1[..., 0]
+    dt = np.einsum("qki,qki->qk", d0, d1)
+    return np.rint(np.arctan2(cr, dt).sum(axis=1) / (2 * np.pi)).astype(np.int64)
+
+
+def piece_overlap(uv, F, loop, area_tol: float = 1e-12) -> dict:
+    """Overlap test of one flattened piece (``F`` its faces, ``loop`` its boundary loop).
+
+    Returns ``flipped`` (indices into F of triangles with signed area ≤ area_tol·total),
+    ``overlap_area`` (area covered at least twice, from the winding numbers of the noded outline),
+    ``area`` (Σ|triangle areas|) and ``witness`` (q,2) points inside multiply covered regions.
+    """
+    import shapely
+    from shapely.geometry import LineString
+    from shapely.ops import polygonize
+
+    sa = signed_uv_areas(uv, F)
+    total = float(np.abs(sa).sum())
+    flipped = np.flatnonzero(sa <= area_tol * total / max(len(F), 1))
+    ring = uv[loop]
+    out = {"flipped": flipped, "overlap_area": 0.0, "area": total, "witness": np.zeros((0, 2))}
+    closed = np.vstack([ring, ring[:1]])
+    line = LineString(closed)
+    if line.is_simple:
+        return out
+    noded = shapely.node(line)
+    faces = list(polygonize(noded.geoms if hasattr(noded, "geoms") else [noded]))
+    if not faces:
+        return out
+    areas = np.array([f.area for f in faces])
+    reps = np.array([[f.point_on_surface().x, f.point_on_surface().y] for f in faces])
+    w = _winding_numbers(reps, ring)
+    excess = np.maximum(w - 1, 0)
+    out["overlap_area"] = float((areas * excess).sum())
+    big = (excess > 0) & (areas > 1e-9 * total)
+    out["witness"] = reps[big][np.argsort(-areas[big])]
+    return out
+
+
+def faces_containing(uv, F, point, eps: float = 1e-12) -> np.ndarray:
+    """Indices of the triangles (in the plane) that contain ``point``."""
+    p0, p1, p2 = uv[F[:, 0]], uv[F[:, 1]], uv[F[:, 2]]
+
+    def cross(o, a, q):
+        return (a[:, 0] - o[:, 0]) * (q[1] - o[:, 1]) - (a[:, 1] - o[:, 1]) * (q[0] - o[:, 0])
+
+    c0, c1, c2 = cross(p0, p1, point), cross(p1, p2, point), cross(p2, p0, point)
+    s = signed_uv_areas(uv, F)
+    sg = np.sign(s)[:, None]
+    ok = (np.stack([c0, c1, c2], axis=1) * sg >= -eps * np.abs(s)[:, None]).all(axis=1)
+    return np.flatnonzero(ok)
+
+
+# ---------------------------------------------------------------------------------------------
+# splitting a piece
+# ---------------------------------------------------------------------------------------------
+
+
+def _dual_graph(V, F, faces):
+    """Face adjacency (over interior edges) of the sub-mesh ``faces``, weighted by centroid distance."""
+    Fs = F[faces]
+    E, fe = unique_edges(Fs)
+    flat = fe.ravel()
+    order = np.argsort(flat, kind="stable")
+    fs = flat[order]
+    first = np.flatnonzero(np.r_[True, fs[1:] != fs[:-1]])
+    cnt = np.diff(np.r_[first, len(fs)])
+    two = first[cnt == 2]
+    g0, g1 = order[two] // 3, order[two + 1] // 3
+    cen = V[Fs].mean(axis=1)
+    w = np.linalg.norm(cen[g0] - cen[g1], axis=1) + 1e-300
+    k = len(faces)
+    G = sp.coo_matrix((np.r_[w, w], (np.r_[g0, g1], np.r_[g1, g0])), shape=(k, k)).tocsr()
+    return G
+
+
+def _is_disk(F_part) -> bool:
+    Fc, _ = compact(F_part, int(F_part.max()) + 1)
+    Fc, _ = split_vertices(Fc, np.zeros(len(unique_edges(Fc)[0]), dtype=bool))   # separate pinches
+    n = int(Fc.max()) + 1
+    E, _ = unique_edges(Fc)
+    count, _, _ = connected_components(Fc, n)
+    return count == 1 and n - len(E) + len(Fc) == 1 and len(boundary_loops(Fc)) == 1
+
+
+def split_piece(V, F, piece_faces, seeds, min_faces: int = 20) -> np.ndarray | None:
+    """Split the piece made of ``piece_faces`` (indices into F) into two topological disks, one
+    grown from each seed face (geodesic Voronoi cells of the dual graph, 3-D centroid metric).
+
+    Returns a boolean mask over ``piece_faces`` (True: the second part), or None when the split
+    would leave a part that is not a disk or has fewer than ``min_faces`` faces. Parts that are
+    cut off from their seed by the split, or holes, are given to the other part.
+    """
+    piece_faces = np.asarray(piece_faces)
+    loc = {int(f): i for i, f in enumerate(piece_faces)}
+    s0, s1 = loc[int(seeds[0])], loc[int(seeds[1])]
+    if s0 == s1:
+        return None
+    G = _dual_graph(V, F, piece_faces)
+    D = csgraph.dijkstra(G, directed=False, indices=[s0, s1])
+    side = D[1] < D[0]
+    for _ in range(4):
+        # every part must be connected and a disk; move stray components to the other side
+        changed = False
+        for val in (False, True):
+            sel = np.flatnonzero(side == val)
+            if len(sel) == 0:
+                return None
+            sub = G[sel][:, sel]
+            nc, lab = csgraph.connected_components(sub, directed=False)
+            if nc > 1:
+                seed = s1 if val else s0
+                keep_lab = lab[np.searchsorted(sel, seed)] if seed in set(sel.tolist()) else np.bincount(lab).argmax()
+                side[sel[lab != keep_lab]] = not val
+                changed = True
+        if not changed:
+            break
+    if min(side.sum(), (~side).sum()) < min_faces:
+        return None
+    Fp = F[piece_faces]
+    for val in (False, True):
+        if not _is_disk(Fp[side == val]):
+            return None
+    return side
