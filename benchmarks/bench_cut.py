@@ -1,0 +1,98 @@
+"""Benchmark of the cut stage core (`stages.cut.cut_developed`) at ~10k and ~50k faces.
+
+Prints one line per case: faces, genus, boundary loops, seam vertices, cut edges, cut length over
+the bounding-box diagonal, wall seconds of the seam threshold + cut graph + materialisation + disk
+checks (the per-vertex energy and rulings are computed beforehand, as the develop stage hands them
+over, and are not timed).
+
+Cases: the bunny (five holes) decimated to ~10k and ~50k faces, the mountain (one boundary, 50k
+faces) as is, and a genus-1 square-section torus (piecewise developable) at ~10k and ~50k faces.
+
+    python benchmarks/bench_cut.py [--meshes DIR] [--epsilon 0.01] [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from pipeline.geometry.developability import energy, ruling_directions  # noqa: E402
+from pipeline.geometry.mesh import boundary_loops, genus  # noqa: E402
+from stages import cut  # noqa: E402
+
+
+def read_obj(path: Path):
+    V, F = [], []
+    for line in path.read_text().splitlines():
+        t = line.split()
+        if t and t[0] == "v":
+            V.append([float(x) for x in t[1:4]])
+        elif t and t[0] == "f":
+            F.append([int(x.split("/")[0]) - 1 for x in t[1:4]])
+    return np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+
+
+def square_torus(nu: int, k: int, R: float = 2.0, s: float = 1.0):
+    c = np.array([(R - s / 2, -s / 2), (R + s / 2, -s / 2), (R + s / 2, s / 2), (R - s / 2, s / 2)])
+    prof = np.concatenate([c[q] + (c[(q + 1) % 4] - c[q]) * np.arange(k)[:, None] / k for q in range(4)])
+    nv = len(prof)
+    t = 2 * np.pi * np.arange(nu) / nu
+    V = np.stack([np.outer(np.cos(t), prof[:, 0]).ravel(), np.outer(np.sin(t), prof[:, 0]).ravel(),
+                  np.tile(prof[:, 1], nu)], 1)
+    i, j = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
+    i, j = i.ravel(), j.ravel()
+    idx = lambda a, b: (a % nu) * nv + (b % nv)  # noqa: E731
+    F = np.concatenate([np.stack([idx(i, j), idx(i + 1, j), idx(i + 1, j + 1)], 1),
+                        np.stack([idx(i, j), idx(i + 1, j + 1), idx(i, j + 1)], 1)])
+    return V, F.astype(np.int64)
+
+
+def cases(folder: Path):
+    from pipeline.geometry.remesh import decimate_quadric
+
+    bunny = folder / "bunny.obj"
+    if bunny.exists():
+        V, F = read_obj(bunny)
+        for target in (10_000, 50_000):
+            Vd, Fd = decimate_quadric(V, F, target)
+            yield f"bunny->{target // 1000}k", Vd, Fd
+    mountain = folder / "mountain.obj"
+    if mountain.exists():
+        yield "mountain", *read_obj(mountain)
+    yield "square_torus_10k", *square_torus(420, 3)
+    yield "square_torus_50k", *square_torus(1040, 6)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--meshes", default=str(ROOT.parent / "shared" / "meshes"))
+    ap.add_argument("--epsilon", type=float, default=1e-2)
+    ap.add_argument("--repeat", type=int, default=3, help="best of this many runs")
+    args = ap.parse_args(argv)
+    config = cut.Config(epsilon=args.epsilon)
+    print(f"{'case':<20}{'faces':>8}{'genus':>6}{'loops':>6}{'seams':>7}{'cut_edges':>10}{'len/diag':>10}{'seconds':>9}")
+    for name, V, F in cases(Path(args.meshes)):
+        lo, hi = V.min(axis=0), V.max(axis=0)
+        X = (V - (lo + hi) / 2) / np.linalg.norm(hi - lo)
+        e, r = energy("cov", X, F)[0], ruling_directions(X, F)
+        best = np.inf
+        for _ in range(max(1, args.repeat)):
+            t0 = time.perf_counter()
+            art, _ = cut.cut_developed(V, F, e, r, config)
+            best = min(best, time.perf_counter() - t0)
+        m = art.metrics
+        print(f"{name:<20}{len(F):>8d}{int(genus(F).sum()):>6d}{len(boundary_loops(F)):>6d}{int(m['seam_vertices']):>7d}"
+              f"{int(m['cut_edges']):>10d}{m['cut_length_over_diag']:>10.2f}{best:>9.3f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
