@@ -1,0 +1,442 @@
+"""flatten: lay every disk piece of the cut mesh flat, overlap-free, with glued edges matching.
+
+Method (config ``method``): Boundary First Flattening with zero boundary scale factors
+(:func:`pipeline.geometry.bff.bff_flatten`; least area distortion of all conformal maps, exact
+boundary, one shared length per glued edge pair solved jointly over all pieces) or LSCM as a baseline.
+True lengths: UVs are in the input's units times ``scale``; nothing is area-normalised.
+
+Then, in this order:
+
+1. *Crack gluing* (``reglue_cracks``): where the two copies of a cut edge meet at a slit tip and their
+   far ends land within ``crack_tolerance`` × edge length of each other in the plane, the copies are
+   welded (zipping the slit from its tip) and everything is re-flattened; repeated until no crack
+   closes (§7.3.3, Figure 7.16 bottom).
+2. *Small pieces* (``min_piece_faces``): a piece under this size is welded to the neighbour it shares
+   the most glued edges with, when the union is still a disk.
+3. *Overlaps* (``remove_overlaps``): a piece whose outline covers some area twice (winding numbers of
+   the noded outline, shapely) or has flipped triangles is split in two along an extra cut between two
+   faces that land on top of each other (geodesic Voronoi cells of the dual graph, both parts disks of
+   at least ``min_piece_faces`` faces) and re-flattened, until every piece is overlap-free or
+   ``max_splits`` is reached.
+
+Artifact (the sheets stage consumes it; vertices are the flattened cut mesh's, one per piece corner
+fan, faces in the cut mesh's order):
+
+* ``V`` (n,3) 3-D positions, ``F`` (m,3);
+* ``vertex_fields``: ``uv`` (n,2) float64 plane positions in model units × ``scale``, the pieces laid
+  out side by side in shelves (``arrays["piece_offset"]`` the translation applied to each piece);
+  ``source_vertex`` (n,) int64 developed-mesh vertex; ``cut_vertex`` (n,) int64 vertex of the input cut
+  mesh it descends from; ``energy``, ``ruling``, ``seam`` carried over from the cut mesh when present;
+* ``face_fields``: ``piece`` (m,) int64 0..P−1, ``component`` (m,) the cut stage's component,
+  ``log_area_ratio`` (m,) log(A_uv / (scale² A_3d));
+* ``arrays``: ``boundary_edges`` (nb,2) int64 directed vertex pairs, piece after piece, each piece's
+  loop in order with the piece on the left (counter-clockwise in the plane); ``loop_offsets`` (P+1,)
+  piece ``p`` owns rows ``loop_offsets[p]:loop_offsets[p+1]``; ``boundary_piece`` (nb,);
+  ``boundary_partner`` (nb,2) int64 ``(piece, edge index within that piece's loop)`` of the other copy
+  of a glued edge, ``(−1, −1)`` for an original boundary edge; ``partner_row`` (nb,) row of the partner
+  or −1; ``fold_edges`` (k,2) int64 vertex pairs of interior edges with |dihedral| > ``fold_tolerance_deg``
+  and ``fold_angle`` (k,) their signed dihedral angle in radians (mountain > 0; from the 3-D positions,
+  i.e. the developed mesh); ``piece_offset`` (P,2).
+* ``metrics``: pieces, smallest_piece_faces, flipped_triangles, overlap_area_fraction,
+  area_distortion_mean/max (|log area ratio|), stretch_p95/max (max(σ1, 1/σ2)), seam_mismatch_max
+  (relative length mismatch over glued pairs), abs_K_p99 (|angle defect| of the developed mesh away from
+  seams: cut-boundary vertices, seam vertices and their 1-rings excluded), turning_error_max
+  (|Σk̃ − 2π|), splits, cracks_glued, pieces_merged, unresolved_pieces. Wall time is in the manifest.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from pipeline.artifacts import MeshArtifact
+from pipeline.config import StageConfig
+
+NAME = "flatten"
+DESCRIPTION = "BFF (or LSCM) per disk piece, crack gluing, overlap removal by extra cuts"
+INPUTS = ("cut",)
+
+
+class Config(StageConfig):
+    method: Literal["bff", "lscm"] = Field("bff", description="bff: Boundary First Flattening (zero boundary "
+                                           "scale factors); lscm: least-squares conformal maps (baseline)")
+    scale: float = Field(1.0, gt=0, description="UVs are the input's units times this")
+    remove_overlaps: bool = Field(True, description="split overlapping pieces along an extra cut")
+    max_splits: int = Field(50, ge=0, description="at most this many extra cuts")
+    overlap_tolerance: float = Field(1e-6, ge=0, description="a piece counts as overlapping when the area "
+                                     "covered twice exceeds this fraction of its area")
+    min_piece_faces: int = Field(20, ge=1, description="no piece smaller than this (merge or re-cut)")
+    reglue_cracks: bool = Field(True, description="weld cut-edge copies that land within crack_tolerance")
+    crack_tolerance: float = Field(0.01, ge=0, description="gap between the two copies, relative to the edge "
+                                   "length, below which a slit is zipped shut")
+    fold_tolerance_deg: float = Field(0.05, ge=0, description="interior edges bending more than this are folds")
+    layout_gap: float = Field(0.05, ge=0, description="gap between laid-out pieces, relative to the largest piece")
+
+
+# --------------------------------------------------------------------------- topology edits
+
+
+def _weld(F, n, pairs):
+    """Merge vertex pairs (k,2): returns (F_new, kept) where kept[v_new] is an old representative."""
+    import scipy.sparse as sp
+    import scipy.sparse.csgraph as csgraph
+
+    from pipeline.geometry.bff import compact
+
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    G = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, lab = csgraph.connected_components(G, directed=False)
+    rep = np.full(lab.max() + 1, n, dtype=np.int64)
+    np.minimum.at(rep, lab, np.arange(n))
+    F2 = rep[lab][F]
+    return compact(F2, n)
+
+
+def _is_disk_piece(F_piece) -> bool:
+    from pipeline.geometry.bff import _is_disk
+
+    return _is_disk(F_piece)
+
+
+class _State:
+    """The evolving cut mesh: faces over vertices that each descend from one input cut vertex."""
+
+    def __init__(self, V3, F, src):
+        self.V3_in, self.src_in = V3, src
+        self.F = np.asarray(F, dtype=np.int64)
+        self.origin = np.arange(len(V3), dtype=np.int64)
+
+    @property
+    def V(self):
+        return self.V3_in[self.origin]
+
+    @property
+    def src(self):
+        return self.src_in[self.origin]
+
+    def weld(self, pairs):
+        self.F, kept = _weld(self.F, len(self.origin), pairs)
+        self.origin = self.origin[kept]
+
+    def split(self, edge_mask, E, fe):
+        from pipeline.geometry.bff import split_vertices
+
+        self.F, parent = split_vertices(self.F, edge_mask, E, fe)
+        self.origin = self.origin[parent]
+
+
+def _flatten(state: _State, method: str):
+    from pipeline.geometry.bff import bff_flatten, lscm_flatten
+
+    fn = bff_flatten if method == "bff" else lscm_flatten
+    return fn(state.V, state.F, state.src)
+
+
+def _crack_welds(uv, lay, tol: float):
+    """Vertex pairs to weld at slit tips whose far ends land within tol × edge length."""
+    e, partner = lay.bedges, lay.partner
+    nb = len(e)
+    pairs, used = [], set()
+    for p in range(lay.n_pieces):
+        lo, hi = int(lay.offsets[p]), int(lay.offsets[p + 1])
+        if hi - lo <= 4:
+            continue
+        rows = np.arange(lo, hi)
+        nxt = np.r_[rows[1:], rows[:1]]
+        tip = np.flatnonzero(partner[rows] == nxt)        # row r = (x→b), next = (b→y), a glued pair
+        for t in tip:
+            r, q = rows[t], nxt[t]
+            x, y = int(e[r, 0]), int(e[q, 1])
+            l = 0.5 * (np.linalg.norm(uv[e[r, 1]] - uv[x]) + np.linalg.norm(uv[y] - uv[e[q, 0]]))
+            if np.linalg.norm(uv[x] - uv[y]) <= tol * l and not ({x, y} & used):
+                pairs.append((x, y))
+                used |= {x, y, int(e[r, 1])}
+    return pairs
+
+
+def _zip_cracks(state: _State, uv, tol: float, max_rounds: int = 10000) -> int:
+    """Zip slits shut from their tips while the two sides land within tol (uv of one flattening)."""
+    from pipeline.geometry.bff import piece_layout
+
+    welded = 0
+    uv = uv.copy()
+    for _ in range(max_rounds):
+        lay = piece_layout(state.F, len(state.origin), state.src)
+        pairs = _crack_welds(uv, lay, tol)
+        if not pairs:
+            break
+        n_before = len(state.origin)
+        keep_uv = uv
+        state.F, kept = _weld(state.F, n_before, pairs)
+        state.origin = state.origin[kept]
+        uv = keep_uv[kept]
+        welded += len(pairs)
+    return welded
+
+
+def _merge_small(state: _State, lay, min_faces: int) -> int:
+    """Weld each piece smaller than min_faces to the neighbour it shares most glued edges with, when the
+    union stays a disk. Returns the number of merges."""
+    sizes = np.bincount(lay.piece, minlength=lay.n_pieces)
+    small = [p for p in np.argsort(sizes, kind="stable") if sizes[p] < min_faces]
+    if not small or lay.n_pieces < 2:
+        return 0
+    e, partner = lay.bedges, lay.partner
+    for p in small:
+        rows = np.arange(lay.offsets[p], lay.offsets[p + 1])
+        q_rows = partner[rows]
+        ok = q_rows >= 0
+        if not ok.any():
+            continue
+        nb_piece = lay.bpiece[q_rows[ok]]
+        cand = [c for c in np.unique(nb_piece) if c != p]
+        cand.sort(key=lambda c: -np.sum(nb_piece == c))
+        for c in cand:
+            sel = rows[ok][nb_piece == c]
+            qq = partner[sel]
+            pairs = np.concatenate([np.stack([e[sel, 0], e[qq, 1]], 1), np.stack([e[sel, 1], e[qq, 0]], 1)])
+            F2, kept = _weld(state.F, len(state.origin), pairs)
+            faces = np.flatnonzero((lay.piece == p) | (lay.piece == c))
+            if _is_disk_piece(F2[faces]):
+                state.F, state.origin = F2, state.origin[kept]
+                return 1
+    return 0
+
+
+def _split_overlapping(state: _State, uv, lay, cfg: Config) -> tuple[int, int]:
+    """Split every overlapping piece once. Returns (splits made, pieces left overlapping)."""
+    from pipeline.geometry.bff import _dual_graph, faces_containing, piece_overlap, split_piece
+    from pipeline.geometry.mesh import unique_edges
+    import scipy.sparse.csgraph as csgraph
+
+    V, F = state.V, state.F
+    new_label = lay.piece.copy()
+    nxt = lay.n_pieces
+    splits, stuck = 0, 0
+    for p in range(lay.n_pieces):
+        faces = np.flatnonzero(lay.piece == p)
+        ov = piece_overlap(uv, F[faces], lay.loops[p])
+        bad = ov["overlap_area"] > cfg.overlap_tolerance * ov["area"]
+        if not bad and len(ov["flipped"]) == 0:
+            continue
+        seed_pairs = []
+        G = None
+        for w in ov["witness"][:6]:
+            hit = faces_containing(uv, F[faces], w)
+            if len(hit) >= 2:
+                if G is None:
+                    G = _dual_graph(V, F, faces)
+                D = csgraph.dijkstra(G, directed=False, indices=hit)
+                i, j = np.unravel_index(np.argmax(D[:, hit]), (len(hit), len(hit)))
+                seed_pairs.append((faces[hit[i]], faces[hit[j]]))
+        if len(ov["flipped"]):
+            if G is None:
+                G = _dual_graph(V, F, faces)
+            f0 = ov["flipped"][0]
+            D = csgraph.dijkstra(G, directed=False, indices=[f0])[0]
+            seed_pairs.append((faces[f0], faces[int(np.argmax(np.where(np.isfinite(D), D, -1)))]))
+        done = False
+        for s0, s1 in seed_pairs:
+            side = split_piece(V, F, faces, (s0, s1), min_faces=cfg.min_piece_faces)
+            if side is not None:
+                new_label[faces[side]] = nxt
+                nxt += 1
+                splits += 1
+                done = True
+                break
+        stuck += not done
+    if splits:
+        E, fe = unique_edges(F)
+        flat = fe.ravel()
+        lab = np.repeat(new_label, 3)
+        lo = np.full(len(E), np.iinfo(np.int64).max)
+        hi = np.full(len(E), -1)
+        np.minimum.at(lo, flat, lab)
+        np.maximum.at(hi, flat, lab)
+        state.split(lo != hi, E, fe)
+    return splits, stuck
+
+
+def _layout(uv, F, piece, P, gap_rel):
+    """Rotate each piece so its principal axis is horizontal, then place the pieces in shelves (rows)
+    side by side. Returns (uv, offsets (P,2)) — the offset is applied after the rotation."""
+    n = len(uv)
+    vpiece = np.full(n, -1, dtype=np.int64)
+    vpiece[F.ravel()] = np.repeat(piece, 3)
+    uv = uv.copy()
+    for p in range(P):
+        sel = vpiece == p
+        X = uv[sel] - uv[sel].mean(axis=0)
+        w, U = np.linalg.eigh(X.T @ X)
+        R = U[:, ::-1]
+        if np.linalg.det(R) < 0:
+            R[:, 1] *= -1
+        uv[sel] = X @ R
+    lo = np.full((P, 2), np.inf)
+    hi = np.full((P, 2), -np.inf)
+    np.minimum.at(lo, vpiece, uv)
+    np.maximum.at(hi, vpiece, uv)
+    size = hi - lo
+    gap = gap_rel * float(size.max()) if P else 0.0
+    width = max(float(np.sqrt((size[:, 0] + gap) @ (size[:, 1] + gap)) * 1.3), float(size[:, 0].max()))
+    off = np.zeros((P, 2))
+    x = y = row_h = 0.0
+    for p in range(P):
+        if x > 0 and x + size[p, 0] > width:
+            x, y, row_h = 0.0, y + row_h + gap, 0.0
+        off[p] = (x - lo[p, 0], y - lo[p, 1])
+        x += size[p, 0] + gap
+        row_h = max(row_h, size[p, 1])
+    return uv + off[vpiece], off
+
+
+# --------------------------------------------------------------------------- the stage
+
+
+def run(inputs: dict, config: Config, context) -> MeshArtifact:
+    """Flatten ``inputs['cut']`` (a cut mesh of disk pieces, see the cut stage) into overlap-free pieces."""
+    from pipeline.geometry.bff import (glue_mismatch, piece_layout, piece_overlap, signed_uv_areas,
+                                       triangle_stretch)
+    from pipeline.geometry.mesh import unique_edges
+    from pipeline.geometry.quantities import angle_defect, dihedral_angles, face_areas
+
+    cut = inputs["cut"]
+    V_in, F_in = np.asarray(cut.V), np.asarray(cut.F)
+    src_in = np.asarray(cut.vertex_fields.get("source_vertex", np.arange(len(V_in))), dtype=np.int64)
+    state = _State(V_in, F_in, src_in)
+    try:
+        piece_layout(F_in, len(V_in), src_in)
+    except ValueError as exc:
+        raise ValueError(f"flatten: the cut mesh is not a set of topological disks ({exc}); "
+                         "run the cut stage first") from None
+    splits = cracks = merged = stuck = 0
+    with context.progress(total=None, desc="flatten", unit="pass") as bar:
+        uv, info = _flatten(state, config.method)
+        bar.update()
+        if config.reglue_cracks and config.crack_tolerance > 0:
+            for _ in range(5):
+                k = _zip_cracks(state, uv, config.crack_tolerance)
+                if not k:
+                    break
+                cracks += k
+                uv, info = _flatten(state, config.method)
+                bar.update()
+        for _ in range(100):
+            k = _merge_small(state, info["layout"], config.min_piece_faces)
+            if not k:
+                break
+            merged += k
+            uv, info = _flatten(state, config.method)
+            bar.update()
+        if config.remove_overlaps:
+            while splits < config.max_splits:
+                k, stuck = _split_overlapping(state, uv, info["layout"], config)
+                if not k:
+                    break
+                splits += k
+                uv, info = _flatten(state, config.method)
+                bar.set_description(f"flatten: {info['layout'].n_pieces} pieces")
+                bar.update()
+    lay = info["layout"]
+    V, F = state.V, state.F
+    P = lay.n_pieces
+    uv = uv * config.scale
+
+    # ---- metrics
+    A3 = face_areas(V, F) * config.scale ** 2
+    Auv = signed_uv_areas(uv, F)
+    flipped = int((Auv <= 0).sum())
+    logr = np.log(np.maximum(np.abs(Auv), 1e-300) / A3)
+    s1, s2 = triangle_stretch(V * config.scale, F, uv)
+    stretch = np.maximum(s1, 1.0 / np.maximum(s2, 1e-300))
+    overlap = 0.0
+    stuck = 0
+    for p in range(P):
+        faces = lay.piece == p
+        ov = piece_overlap(uv, F[faces], lay.loops[p])
+        overlap += ov["overlap_area"]
+        stuck += (ov["overlap_area"] > config.overlap_tolerance * ov["area"]) or len(ov["flipped"]) > 0
+    mism = glue_mismatch(uv, lay)
+    n = len(V)
+    bmask = np.zeros(n, dtype=bool)
+    bmask[lay.bedges[:, 0]] = True
+    K = angle_defect(V, F, boundary_mask=bmask)
+    E, fe = unique_edges(F)
+    seam = np.asarray(cut.vertex_fields["seam"])[state.origin].astype(bool) if "seam" in cut.vertex_fields \
+        else np.zeros(n, dtype=bool)
+    near = seam.copy()
+    near[E[seam[E[:, 0]], 1]] = True
+    near[E[seam[E[:, 1]], 0]] = True
+    away = ~bmask & ~near
+    sizes = np.bincount(lay.piece, minlength=P)
+    turning = info.get("turning")
+    metrics = {
+        "pieces": P, "smallest_piece_faces": int(sizes.min()) if P else 0, "flipped_triangles": flipped,
+        "overlap_area_fraction": overlap / max(float(A3.sum()), 1e-300),
+        "area_distortion_mean": float(np.abs(logr).mean()), "area_distortion_max": float(np.abs(logr).max()),
+        "stretch_p95": float(np.percentile(stretch, 95)), "stretch_max": float(stretch.max()),
+        "seam_mismatch_max": float(mism.max()) if len(mism) else 0.0,
+        "abs_K_p99": float(np.percentile(np.abs(K[away]), 99)) if away.any() else 0.0,
+        "turning_error_max": float(np.abs(turning - 2 * np.pi).max()) if turning is not None and P else 0.0,
+        "splits": splits, "cracks_glued": cracks, "pieces_merged": merged, "unresolved_pieces": int(stuck),
+        "faces": len(F), "vertices": n,
+    }
+
+    # ---- artifact
+    uv_laid, offset = _layout(uv, F, lay.piece, P, config.layout_gap)
+    rows = lay.partner
+    local = np.arange(len(rows)) - lay.offsets[lay.bpiece]
+    partner = np.full((len(rows), 2), -1, dtype=np.int64)
+    g = rows >= 0
+    partner[g, 0] = lay.bpiece[rows[g]]
+    partner[g, 1] = local[rows[g]]
+    theta = dihedral_angles(V, F, (E, fe))
+    cnt = np.bincount(fe.ravel(), minlength=len(E))
+    fold = (cnt == 2) & (np.abs(theta) > np.deg2rad(config.fold_tolerance_deg))
+    vfields = {"uv": uv_laid, "source_vertex": state.src, "cut_vertex": state.origin}
+    for name in ("energy", "ruling", "seam"):
+        if name in cut.vertex_fields:
+            vfields[name] = np.asarray(cut.vertex_fields[name])[state.origin]
+    ffields = {"piece": lay.piece.astype(np.int64), "log_area_ratio": logr}
+    if "component" in cut.face_fields:
+        ffields["component"] = np.asarray(cut.face_fields["component"], dtype=np.int64)
+    arrays = {"boundary_edges": lay.bedges, "loop_offsets": lay.offsets.astype(np.int64),
+              "boundary_piece": lay.bpiece.astype(np.int64), "boundary_partner": partner,
+              "partner_row": rows.astype(np.int64), "fold_edges": E[fold], "fold_angle": theta[fold],
+              "piece_offset": offset}
+    info_json = {"method": config.method, "scale": config.scale, "units": "input units x scale"}
+    return MeshArtifact(V=V, F=F, vertex_fields=vfields, face_fields=ffields, arrays=arrays,
+                        metrics=metrics, info=info_json)
+
+
+def preview(artifact: MeshArtifact, path: Path) -> None:
+    """The pieces laid out in the plane, coloured by log area distortion, outlines in black."""
+    from matplotlib.collections import LineCollection, PolyCollection
+
+    from pipeline.report import _figure, save_png
+
+    uv, F = artifact.vertex_fields["uv"], artifact.F
+    val = artifact.face_fields["log_area_ratio"]
+    lim = max(float(np.abs(val).max()), 1e-6)
+    plt, fig = _figure((7.0, 5.0))
+    ax = fig.add_subplot(111)
+    coll = PolyCollection(uv[F], array=val, cmap="coolwarm", edgecolors="none")
+    coll.set_clim(-lim, lim)
+    ax.add_collection(coll)
+    be = artifact.arrays["boundary_edges"]
+    ax.add_collection(LineCollection(uv[be], colors="k", linewidths=0.6))
+    fe = artifact.arrays["fold_edges"]
+    if len(fe):
+        ax.add_collection(LineCollection(uv[fe], colors=(0, 0, 0, 0.25), linewidths=0.3))
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.autoscale_view()
+    ax.set_axis_off()
+    fig.colorbar(coll, ax=ax, shrink=0.7, label="log(A_uv / A_3d)")
+    m = artifact.metrics
+    ax.set_title(f"flatten: {int(m['pieces'])} pieces, stretch p95 {m['stretch_p95']:.4f} max "
+                 f"{m['stretch_max']:.4f}, overlap {100 * m['overlap_area_fraction']:.2f} %", fontsize=9)
+    fig.tight_layout()
+    save_png(fig, path)
