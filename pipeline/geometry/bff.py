@@ -383,7 +383,8 @@ def piece_overlap(uv, F, loop, area_tol: float = 1e-12) -> dict:
     """Overlap test of one flattened piece (``F`` its faces, ``loop`` its boundary loop).
 
     Returns ``flipped`` (indices into F of triangles with signed area ≤ area_tol·total),
-    ``overlap_area`` (area covered at least twice, from the winding numbers of the noded outline),
+    ``overlap_area`` (area covered at least twice, from the winding numbers of the noded outline;
+    arrangement faces under 1e-10 of the piece area — round-off between touching edges — are ignored),
     ``area`` (Σ|triangle areas|) and ``witness`` (q,2) points inside multiply covered regions.
     """
     import shapely
@@ -407,8 +408,8 @@ def piece_overlap(uv, F, loop, area_tol: float = 1e-12) -> dict:
     reps = np.array([[f.point_on_surface().x, f.point_on_surface().y] for f in faces])
     w = _winding_numbers(reps, ring)
     excess = np.maximum(w - 1, 0)
-    out["overlap_area"] = float((areas * excess).sum())
-    big = (excess > 0) & (areas > 1e-9 * total)
+    big = (excess > 0) & (areas > 1e-10 * total)     # ignore round-off slivers of touching edges
+    out["overlap_area"] = float((areas * excess)[big].sum())
     out["witness"] = reps[big][np.argsort(-areas[big])]
     return out
 

@@ -1,0 +1,207 @@
+"""flatten stage: isometric nets of synthetic developable shapes, glued edges, overlap removal, cracks,
+LSCM baseline, artifact contract, determinism and awkward input."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
+
+from pipeline.artifacts import MeshArtifact
+from pipeline.engine import StageContext
+from pipeline.geometry.mesh import unique_edges
+from pipeline.geometry.quantities import angle_defect
+from tests.pipeline.geometry.test_bff import (apply_cut, capped_prism, cone_rays, cut_cone, cut_cylinder,
+                                              flat_disk, square_torus)
+
+try:
+    from stages import flatten
+except ImportError:  # while the stage is developed under its work-in-progress name
+    from stages import _flatten_wip as flatten
+
+
+def cut_artifact(V, F, src, seam=None):
+    fields = {"source_vertex": np.asarray(src, dtype=np.int64)}
+    if seam is not None:
+        fields["seam"] = np.asarray(seam, dtype=np.uint8)
+    return MeshArtifact(V=V, F=F, vertex_fields=fields)
+
+
+def run(art, tmp_path, **cfg):
+    return flatten.run({"cut": art}, flatten.Config(**cfg), StageContext(workdir=tmp_path, quiet=True))
+
+
+def check_contract(out):
+    """Partner table is an involution between copies of the same developed edge, loops are consistent."""
+    be, bp = out.arrays["boundary_edges"], out.arrays["boundary_piece"]
+    off, row = out.arrays["loop_offsets"], out.arrays["partner_row"]
+    part = out.arrays["boundary_partner"]
+    src = out.vertex_fields["source_vertex"]
+    P = int(out.metrics["pieces"])
+    assert len(off) == P + 1 and off[-1] == len(be)
+    assert np.array_equal(np.bincount(out.face_fields["piece"], minlength=P) > 0, np.ones(P, bool))
+    g = row >= 0
+    assert np.array_equal(row[row[g]], np.flatnonzero(g))
+    assert np.array_equal(src[be[g, 0]], src[be[row[g], 1]]) and np.array_equal(src[be[g, 1]], src[be[row[g], 0]])
+    assert np.array_equal(part[g, 0], bp[row[g]]) and np.array_equal(off[part[g, 0]] + part[g, 1], row[g])
+    assert (part[~g] == -1).all()
+    for p in range(P):  # each loop is closed and counter-clockwise in the plane
+        loop = be[off[p]:off[p + 1]]
+        assert np.array_equal(loop[:, 1], np.roll(loop[:, 0], -1))
+        uv = out.vertex_fields["uv"][loop[:, 0]]
+        assert 0.5 * np.sum(uv[:, 0] * np.roll(uv[:, 1], -1) - np.roll(uv[:, 0], -1) * uv[:, 1]) > 0
+    assert out.vertex_fields["uv"].shape == (len(out.V), 2)
+    assert len(out.arrays["fold_edges"]) == len(out.arrays["fold_angle"])
+
+
+def assert_isometric(m):
+    assert m["flipped_triangles"] == 0
+    assert m["area_distortion_max"] <= 1e-4, m["area_distortion_max"]
+    assert m["stretch_max"] <= 1.0001, m["stretch_max"]
+    assert m["seam_mismatch_max"] <= 1e-9
+    assert m["overlap_area_fraction"] == 0
+    assert m["unresolved_pieces"] == 0
+
+
+SHAPES = {
+    "cylinder": lambda: cut_cylinder(),
+    "cone": lambda: cut_cone(cone_rays(), np.linspace(0.2, 1.5, 6)),
+    "capped_prism": lambda: apply_cut(*capped_prism()),
+    "square_torus": lambda: apply_cut(*square_torus()),
+}
+
+
+@pytest.mark.parametrize("shape", list(SHAPES))
+def test_developable_shapes_flatten_isometrically(tmp_path, shape):
+    V, F, src = SHAPES[shape]()
+    out = run(cut_artifact(V, F, src), tmp_path)
+    assert_isometric(out.metrics)
+    assert out.metrics["smallest_piece_faces"] >= 20
+    check_contract(out)
+    # true lengths: the total UV area is the 3-D area
+    from pipeline.geometry.bff import signed_uv_areas
+    from pipeline.geometry.quantities import face_areas
+    assert np.isclose(signed_uv_areas(out.vertex_fields["uv"], out.F).sum(), face_areas(V, F).sum(), rtol=1e-9)
+    if shape == "capped_prism":  # every corner of the box bends; folds carry the signed dihedral
+        assert len(out.arrays["fold_edges"]) > 0
+        assert np.allclose(np.abs(out.arrays["fold_angle"]), np.pi / 2, atol=1e-9) or \
+            (np.abs(out.arrays["fold_angle"]) > 0).all()
+
+
+def test_excess_cone_is_split_until_overlap_free(tmp_path):
+    V, F, src = cut_cone(cone_rays(k=48, half_angle=1.2, wave=0.6, waves=4), np.linspace(0.3, 2.0, 8))
+    naive = run(cut_artifact(V, F, src), tmp_path, remove_overlaps=False)
+    assert naive.metrics["overlap_area_fraction"] > 0.01
+    out = run(cut_artifact(V, F, src), tmp_path)
+    assert out.metrics["pieces"] >= 2 and out.metrics["splits"] >= 1
+    assert out.metrics["smallest_piece_faces"] >= 20
+    assert_isometric(out.metrics)
+    check_contract(out)
+
+
+def test_cut_stage_torus_net_is_overlap_free_after_splitting(tmp_path):
+    cut = pytest.importorskip("stages.cut")
+    V, F, _ = square_torus(n=16, R=1.6, sub=2)
+    dev = MeshArtifact(V=V, F=F, vertex_fields={"energy": np.abs(angle_defect(V, F)),
+                                                "ruling": np.tile([1.0, 0, 0], (len(V), 1))})
+    ctx = StageContext(workdir=tmp_path, quiet=True)
+    c = cut.run({"develop": dev}, cut.Config(epsilon=1e-6, drop_lowest_fraction=0), ctx)
+    naive = run(c, tmp_path, remove_overlaps=False)
+    assert naive.metrics["overlap_area_fraction"] > 0.01  # the naive net overlaps itself
+    out = run(c, tmp_path)
+    assert out.metrics["splits"] >= 1 and out.metrics["smallest_piece_faces"] >= 20
+    assert_isometric(out.metrics)
+    check_contract(out)
+
+
+def slit_disk():
+    """A flat disk cut along a path from the boundary to an interior vertex near the centre."""
+    P, F = flat_disk(n=200, seed=1)
+    V = np.c_[P, np.zeros(len(P))]
+    E, _ = unique_edges(F)
+    w = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    G = sp.coo_matrix((w, (E[:, 0], E[:, 1])), shape=(len(V),) * 2).tocsr()
+    centre = int(np.argmin(np.linalg.norm(P, axis=1)))
+    _, pred = csgraph.dijkstra(G, directed=False, indices=centre, return_predecessors=True)
+    path, v = [0], 0            # vertex 0 is on the boundary circle
+    while v != centre:
+        v = int(pred[v])
+        path.append(v)
+    return apply_cut(V, F, list(zip(path[:-1], path[1:]))), len(path) - 1
+
+
+def test_cracks_in_flat_regions_are_glued(tmp_path):
+    (V, F, src), slit_edges = slit_disk()
+    out = run(cut_artifact(V, F, src), tmp_path)
+    assert out.metrics["cracks_glued"] == slit_edges - 1 or out.metrics["cracks_glued"] == slit_edges
+    assert (out.arrays["partner_row"] >= 0).sum() <= 2  # at most the last edge pair at the rim is left
+    assert_isometric(out.metrics)
+    kept = run(cut_artifact(V, F, src), tmp_path, reglue_cracks=False)
+    assert kept.metrics["cracks_glued"] == 0 and (kept.arrays["partner_row"] >= 0).sum() == 2 * slit_edges
+    assert_isometric(kept.metrics)
+
+
+def test_curved_piece_closes_with_matching_glue(tmp_path):
+    V, F, src = cut_cone(cone_rays(k=24, wave=0.15), np.linspace(0.2, 1.5, 6))
+    rng = np.random.default_rng(0)
+    V = V + 0.03 * rng.standard_normal(V.shape)
+    V = V[src]  # keep copies together
+    out = run(cut_artifact(V, F, src), tmp_path)
+    m = out.metrics
+    assert m["turning_error_max"] < 1e-9 and m["seam_mismatch_max"] <= 1e-9
+    assert m["flipped_triangles"] == 0 and m["overlap_area_fraction"] == 0
+    assert m["abs_K_p99"] > 0 and m["stretch_max"] > 1.0001  # not developable: some distortion
+    check_contract(out)
+
+
+def test_lscm_baseline(tmp_path):
+    V, F, src = cut_cylinder()
+    out = run(cut_artifact(V, F, src), tmp_path, method="lscm")
+    assert out.metrics["stretch_max"] < 1 + 1e-6 and out.metrics["flipped_triangles"] == 0
+    V, F, src = cut_cone(cone_rays(k=24, wave=0.15), np.linspace(0.2, 1.5, 6))
+    out = run(cut_artifact(V, F, src), tmp_path, method="lscm")
+    assert out.metrics["flipped_triangles"] == 0 and out.metrics["seam_mismatch_max"] < 0.2
+    check_contract(out)
+
+
+def test_scale_units_and_components(tmp_path):
+    V1, F1, s1 = cut_cylinder()
+    V2, F2, s2 = cut_cone(cone_rays(), np.linspace(0.2, 1.5, 6))
+    V = np.vstack([V1, V2 + [5, 0, 0]])
+    F = np.vstack([F1, F2 + len(V1)])
+    src = np.r_[s1, s2 + len(V1)]
+    out = run(cut_artifact(V, F, src), tmp_path, scale=10.0)
+    assert out.metrics["pieces"] == 2
+    assert_isometric(out.metrics)
+    from pipeline.geometry.bff import signed_uv_areas
+    from pipeline.geometry.quantities import face_areas
+    assert np.isclose(signed_uv_areas(out.vertex_fields["uv"], out.F).sum(), 100 * face_areas(V, F).sum())
+    check_contract(out)
+
+
+def test_open_sheet_without_seams_flattens_as_is(tmp_path):
+    P, F = flat_disk()
+    V = np.c_[P, 0.3 * P[:, 0]]  # a tilted flat sheet
+    out = run(MeshArtifact(V=V, F=F), tmp_path)
+    assert out.metrics["pieces"] == 1 and (out.arrays["partner_row"] == -1).all()
+    assert_isometric(out.metrics)
+
+
+def test_closed_mesh_is_rejected_with_a_clear_message(tmp_path):
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=1)
+    with pytest.raises(ValueError, match="topological disk|cut"):
+        run(MeshArtifact(V=s.vertices, F=s.faces), tmp_path)
+
+
+def test_deterministic_roundtrip_and_preview(tmp_path):
+    V, F, src = cut_cone(cone_rays(k=48, half_angle=1.2, wave=0.6, waves=4), np.linspace(0.3, 2.0, 8))
+    a = run(cut_artifact(V, F, src), tmp_path)
+    b = run(cut_artifact(V, F, src), tmp_path)
+    assert a.equals(b)
+    a.save(tmp_path / "art")
+    assert MeshArtifact.load(tmp_path / "art").equals(a)
+    flatten.preview(a, tmp_path / "p.png")
+    assert (tmp_path / "p.png").stat().st_size > 1000
