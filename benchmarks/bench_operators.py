@@ -1,7 +1,8 @@
 """Time operator assembly and one smoothing solve: ours (pipeline.geometry) vs libigl, same run.
 
 Meshes: a bumpy torus grid (closed, curved everywhere) with about 10k and 100k faces, and 1M
-faces with ``--large`` (≈ 1–2 min and a few GiB); ``--bunny`` adds the bunny (69k faces).
+faces with ``--large`` (assembly only, ≈ 1 min, < 4 GiB; add ``--large-solve`` for the 1M solve,
+several minutes); ``--bunny`` adds the bunny (69k faces).
 One line per case: ``mesh  faces  case  ours_s  libigl_s  ratio  peak_rss_GiB``.  Times are the
 best of ``--repeat`` runs (1 at 1M faces).  The machine is shared, so expect ±30 % noise.
 
@@ -13,7 +14,7 @@ MMD_AT_PLUS_A + SymmetricMode (factorised once, 3 right-hand sides) vs libigl's
 ``min_quad_with_fixed`` (Eigen sparse Cholesky); ``solve_spsolve`` times scipy's ``spsolve`` on
 the same system for the record (in the libigl column).
 
-    python benchmarks/bench_operators.py [--large] [--bunny] [--repeat 3]
+    python benchmarks/bench_operators.py [--large [--large-solve]] [--bunny] [--repeat 3]
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ def rss_gib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 
 
-def run_mesh(name: str, V: np.ndarray, F: np.ndarray, repeat: int) -> None:
+def run_mesh(name: str, V: np.ndarray, F: np.ndarray, repeat: int, solve: bool = True) -> None:
     import igl
 
     T = igl.MassMatrixType.MASSMATRIX_TYPE_VORONOI
@@ -92,6 +93,8 @@ def run_mesh(name: str, V: np.ndarray, F: np.ndarray, repeat: int) -> None:
         b = best(theirs, repeat)
         print(f"{name:8s} {len(F):9d}  {case:18s} {a:8.3f} {b:8.3f} {a / b:6.2f}x {rss_gib():6.2f}", flush=True)
 
+    if not solve:
+        return
     Q = ops.curved_hessian_energy(V, F)
     M = ops.mass_matrix(V, F)
     h = np.linalg.norm(V[F[:, 0]] - V[F[:, 1]], axis=1).mean()
@@ -111,6 +114,11 @@ def run_mesh(name: str, V: np.ndarray, F: np.ndarray, repeat: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--large", action="store_true", help="also run the 1M-face case")
+    ap.add_argument(
+        "--large-solve",
+        action="store_true",
+        help="with --large, also time the 1M-face solve (ours ~2 min, libigl ~4.5 min here)",
+    )
     ap.add_argument("--bunny", action="store_true", help="also run bunny.obj (69k faces)")
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
@@ -118,7 +126,8 @@ def main() -> None:
     print(f"{'mesh':8s} {'faces':>9s}  {'case':18s} {'ours_s':>8s} {'libigl_s':>8s} {'ratio':>7s} {'rss_GiB':>6s}")
     for nu, nv in sizes:
         V, F = bumpy_torus(nu, nv)
-        run_mesh("torus", V, F, 1 if len(F) > 500_000 else args.repeat)
+        big = len(F) > 500_000
+        run_mesh("torus", V, F, 1 if big else args.repeat, solve=not big or args.large_solve)
     if args.bunny:
         import trimesh
 

@@ -30,7 +30,7 @@ import scipy.sparse as sp
 
 from pipeline.errors import DegenerateMeshError
 from pipeline.geometry.mesh import boundary_vertex_mask, unique_edges
-from pipeline.geometry.quantities import angle_defect, corner_angles, vertex_areas
+from pipeline.geometry.quantities import angle_defect
 
 __all__ = [
     "cotan_laplacian",
@@ -42,6 +42,9 @@ __all__ = [
 ]
 
 MASS_KINDS = ("voronoi", "barycentric", "full")
+
+#: faces per chunk when building per-face 6x6 blocks (keeps temporaries cache-sized)
+_CHUNK = 32768
 
 #: a face whose doubled area is below this fraction of its longest squared edge is "zero-area"
 _DEGENERATE_RTOL = 1e-14
@@ -370,7 +373,7 @@ def curved_hessian_energy(V, F) -> sp.csr_matrix:
     """
     who = "curved_hessian_energy"
     V3, F, _ = _check_mesh(V, F, who=who)
-    e, l2, dblA, _ = _face_geometry(V3, F, who=who)
+    _, l2, dblA, cot = _face_geometry(V3, F, who=who)
     n, m = len(V3), len(F)
     A = 0.5 * dblA
 
@@ -417,16 +420,10 @@ def curved_hessian_energy(V, F) -> sp.csr_matrix:
     vpar = sgn[:, :, None] * e2 / np.sqrt(l2)[:, :, None]
     corner_of = np.repeat(np.arange(3), 2)  # corner opposite the edge of each DOF 2i + dir
     vbas = np.stack([vpar, _rot90(vpar)], axis=2).reshape(m, 6, 2)  # v_α, α = 2i + (0:∥, 1:⊥)
-    vv = _pair_dots(vbas, vbas)  # v_α · v_β, (m,6,6)
-
-    # --- local L (6.6): 4 A_f (∇φ_a · ∇φ_b)(v_α · v_β)
     grad6 = grad[:, corner_of]
-    Lf = _pair_dots(grad6, grad6)
-    Lf *= (4.0 * A)[:, None, None]
-    Lf *= vv
 
     # --- local K (6.12): Σ_c w_c φ_α(p_c) φ_β(p_c) v_α·v_β, w_c = κ_c θ_c / t_c
-    theta = corner_angles(V3, F)
+    theta = np.arctan2(1.0, cot)  # tip angles θ = atan2(|u×w|, u·w), as quantities.corner_angles
     bmask = np.zeros(n, dtype=bool)
     bmask[E[count == 1].ravel()] = True
     kappa = angle_defect(V3, F, angles=theta, boundary_mask=bmask)
@@ -434,7 +431,6 @@ def curved_hessian_energy(V, F) -> sp.csr_matrix:
     w = kappa[F] * theta / tsum[F]  # (m,3)
     phi = 1.0 - 2.0 * np.eye(3)[corner_of]  # φ_α at corner c: -1 at the opposite corner, (6,3)
     pp = (phi[:, None, :] * phi[None, :, :]).reshape(36, 3)  # φ_α(p_c) φ_β(p_c)
-    Lf += (w @ pp.T).reshape(m, 6, 6) * vv  # Lf now holds L_f + K_f
 
     # --- M⁻¹ D rows (6.7), (6.10): per face, DOF α, own corner c: (A_f/3) v_α·∇φ_c / M_e
     Me = np.bincount(fe.ravel(), weights=np.repeat(A / 3.0, 3), minlength=ne)
@@ -451,17 +447,36 @@ def curved_hessian_energy(V, F) -> sp.csr_matrix:
     g_face, g_corner = oc // 3, oc % 3
     slot_vert[fi, 3 + ii] = F[g_face, g_corner]
     # neighbour's rows for this edge (its DOFs 2*g_corner + dir); orientation is consistent, so
-    # its corners g+1, g+2 are our corners i+2, i+1 and its corner g goes to slot 3 + i
-    k = np.arange(len(fi))
+    # its corners g+1, g+2 are our corners i+2, i+1 and its corner g goes to slot 3 + i.
+    # Flat 1-D indices; the targets are distinct, so a plain fancy "+=" accumulates correctly.
+    tgt, src = [], []
     for d in (0, 1):
-        nb = Dloc[g_face, 2 * g_corner + d]  # (k,3) over the neighbour's corners
-        r = 2 * ii + d
-        Dfull[fi, r, 3 + ii] = nb[k, g_corner]
-        Dfull[fi, r, (ii + 2) % 3] += nb[k, (g_corner + 1) % 3]
-        Dfull[fi, r, (ii + 1) % 3] += nb[k, (g_corner + 2) % 3]
+        tb = fi * 36 + (2 * ii + d) * 6
+        sb = g_face * 18 + (2 * g_corner + d) * 3
+        tgt += [tb + 3 + ii, tb + (ii + 2) % 3, tb + (ii + 1) % 3]
+        src += [sb + g_corner, sb + (g_corner + 1) % 3, sb + (g_corner + 2) % 3]
+    flatD = Dfull.reshape(-1)
+    flatD[np.concatenate(tgt)] += Dloc.reshape(-1)[np.concatenate(src)]
 
-    Qf = np.einsum("fai,fab,fbj->fij", Dfull, Lf, Dfull, optimize=["einsum_path", (0, 1), (0, 1)])
-    rows = np.broadcast_to(slot_vert[:, :, None], (m, 6, 6))
-    cols = np.broadcast_to(slot_vert[:, None, :], (m, 6, 6))
-    Q = _csr(rows, cols, Qf, (n, n))
-    return _symmetrize(Q)
+    # --- local blocks, in chunks of faces so the (chunk, 6, 6) temporaries stay in cache:
+    # (L + K)_f = (4 A_f ∇φ_a·∇φ_b + Σ_c w_c φ_α(p_c) φ_β(p_c)) v_α·v_β  (6.6), (6.12)
+    # Q_f = (M⁻¹D)_fᵀ (L + K)_f (M⁻¹D)_f
+    Qf = np.empty((m, 6, 6))
+    path = ["einsum_path", (0, 1), (0, 1)]
+    for s0 in range(0, m, _CHUNK):
+        sl = slice(s0, min(m, s0 + _CHUNK))
+        LK = _pair_dots(grad6[sl], grad6[sl])
+        LK *= (4.0 * A[sl])[:, None, None]
+        LK += (w[sl] @ pp.T).reshape(-1, 6, 6)
+        LK *= _pair_dots(vbas[sl], vbas[sl])
+        D = Dfull[sl]
+        Qf[sl] = np.einsum("fai,fab,fbj->fij", D, LK, D, optimize=path)
+    # Q_f is symmetric: scatter its upper triangle (diagonal halved) into T, then Q = T + Tᵀ
+    # (exactly symmetric, and 21 instead of 36 triplets per face)
+    ia, ib = np.triu_indices(6)
+    vals = Qf.reshape(m, 36)[:, ia * 6 + ib]
+    vals[:, ia == ib] *= 0.5
+    idt = np.int32 if n < 2**31 - 1 else np.int64
+    sv = slot_vert.astype(idt)
+    T = _csr(sv[:, ia], sv[:, ib], vals, (n, n))
+    return (T + T.T).tocsr()
