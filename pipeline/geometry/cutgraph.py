@@ -417,6 +417,14 @@ def cut_graph(V, F, seams, w=None, score=None, *, ruling=None, a: float = 1.0, b
         raise DegenerateMeshError(
             f"cut graph: component {bad} has genus {int(g[bad])} but {int(count[bad])} homotopy loops "
             "were found; the mesh is probably non-manifold or non-orientable — repair it first.")
+    # a closed sphere cut along a single edge would be a disk whose two boundary edges join the same
+    # two vertices — not representable by faces alone (the copies would glue back): add one more edge
+    cnt = np.bincount(vl[E[tree | loops, 0]], minlength=ncomp)
+    for c in np.flatnonzero((cnt == 1) & (nloops == 0) & (g == 0)):  # loop over such components (rare)
+        e = np.flatnonzero(tree & (vl[E[:, 0]] == c))[0]
+        end = E[e, 1]
+        inc = np.flatnonzero(((E[:, 0] == end) | (E[:, 1] == end)) & ~tree)
+        tree[inc[np.argmin(w[inc])]] = True
     return CutGraph(E=E, cut=tree | loops, tree=tree, loops=loops, terminals=terminals,
                     extra_terminals=extra, roots=roots, genus=g, component=vl)
 

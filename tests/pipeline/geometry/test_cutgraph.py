@@ -193,3 +193,16 @@ def test_cut_graph_rejects_non_orientable_input():
     Fc, src = cut_mesh(F, cg.cut, cg.E)
     chi, nb = disk_topology(Fc, len(src))
     assert chi.tolist() == [1] and nb.tolist() == [1]  # if accepted, it must still be a disk
+
+
+def test_two_adjacent_seams_on_a_sphere_still_give_a_disk():
+    # the Steiner tree is one edge; cut along it alone the copies would glue back (both ends uncut)
+    V, F = icosahedron()
+    E, _ = unique_edges(F)
+    seams = np.zeros(len(V), bool)
+    seams[E[0]] = True
+    cg = cut_graph(V, F, seams)
+    assert cg.cut.sum() == 2 and cg.cut[0]
+    Fc, src = cut_mesh(F, cg.cut, cg.E)
+    chi, nb = disk_topology(Fc, len(src))
+    assert chi.tolist() == [1] and nb.tolist() == [1]
