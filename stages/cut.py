@@ -13,7 +13,8 @@ Artifact (the flatten stage relies on it):
 
 * ``V`` 3-D positions of the cut vertices, ``F`` the developed faces re-pointed to them;
 * ``vertex_fields``: ``source_vertex`` (int64, developed vertex copied), ``energy`` and ``ruling``
-  (carried over), ``seam`` (uint8, 1 at copies of seam terminals);
+  (carried over), ``seam`` (uint8, 1 at copies of the cut's terminals: the seam vertices plus the
+  ones added to open closed genus-0 parts, listed in ``info["extra_terminals"]``);
 * ``face_fields["component"]`` (int64, 0..k-1), ``arrays["cut_edges"]`` (int64 ``(c,2)`` developed
   vertex pairs, sorted rows).  The two copies of a cut edge are the two boundary edges of the cut
   mesh with equal ``source_vertex`` pairs that are not original boundary edges.
@@ -196,20 +197,40 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     ax = fig.add_subplot(111, projection="3d", computed_zorder=False)
     ax.set_proj_type("ortho")
     ax.add_collection3d(Poly3DCollection(P[F], facecolors=colors, edgecolors=(0, 0, 0, 0.12), linewidths=0.2))
+    # back-face culling for the overlay (painter-sorted faces cannot hide lines in mplot3d): an edge or
+    # seam dot is drawn strongly if one of its faces faces the viewer, faintly otherwise
+    elev, azim = np.radians(20.0), np.radians(145.0)
+    eye = np.array([np.cos(elev) * np.sin(azim), np.sin(elev), np.cos(elev) * np.cos(azim)])  # y up
+    N = np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]])
+    front_face = N @ eye > 0
     ce = np.asarray(artifact.arrays["cut_edges"]).reshape(-1, 2)
     if len(ce):
-        ax.add_collection3d(Line3DCollection(P[ce], colors=(0.85, 0.1, 0.1, 1.0), linewidths=1.4))
+        from pipeline.geometry.mesh import edge_faces, unique_edges
+
+        E, fe = unique_edges(F)
+        ef = edge_faces(F, (E, fe))
+        pos = np.searchsorted(E[:, 0] * n + E[:, 1], ce[:, 0] * n + ce[:, 1])
+        f2 = ef[pos]
+        front = (front_face[f2[:, 0]] & (f2[:, 0] >= 0)) | (front_face[f2[:, 1]] & (f2[:, 1] >= 0))
+        for sel, alpha, lw in ((~front, 0.25, 0.8), (front, 1.0, 1.4)):
+            if sel.any():
+                ax.add_collection3d(Line3DCollection(P[ce[sel]], colors=(0.85, 0.1, 0.1, alpha), linewidths=lw))
     seam = np.asarray(artifact.vertex_fields["seam"]).astype(bool)
     if seam.any():
-        S = V[seam]
-        ax.scatter(S[:, 0], S[:, 1], S[:, 2], s=3, c="k", depthshade=False)
+        vfront = np.zeros(n, dtype=bool)
+        vfront[F[front_face].ravel()] = True
+        sv = np.unique(src[seam])
+        for sel, alpha in ((~vfront[sv], 0.25), (vfront[sv], 1.0)):
+            if sel.any():
+                S = P[sv[sel]]
+                ax.scatter(S[:, 0], S[:, 1], S[:, 2], s=3, c=[(0, 0, 0, alpha)], depthshade=False)
     lo, hi = P.min(axis=0), P.max(axis=0)
     c, r = (lo + hi) / 2, (hi - lo).max() / 2 or 1.0
     ax.set_xlim(c[0] - r, c[0] + r)
     ax.set_ylim(c[1] - r, c[1] + r)
     ax.set_zlim(c[2] - r, c[2] + r)
     ax.set_box_aspect((1, 1, 1), zoom=1.45)
-    ax.view_init(elev=20, azim=145, vertical_axis="y")
+    ax.view_init(elev=20.0, azim=145.0, vertical_axis="y")
     ax.set_axis_off()
     m = artifact.metrics
     ax.set_title(f"cut: {int(m.get('seam_vertices', 0))} seam vertices, {int(m.get('cut_edges', 0))} cut edges, "
