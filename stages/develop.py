@@ -11,8 +11,6 @@ result is scaled back to the input's units.
 
 from __future__ import annotations
 
-import os
-import sys
 from pathlib import Path
 from typing import Literal
 
@@ -373,13 +371,25 @@ def _face_references(F: np.ndarray, Rv: np.ndarray) -> np.ndarray:
 
 
 class _Anchor:
-    """Closest points on the stage input, refreshed every few steps (fidelity term)."""
+    """Fidelity correspondences, refreshed every few steps: for every flowed vertex the closest
+    point ``P`` of the stage input (pulls the result onto the input), and for every input vertex
+    the nearest flowed vertex ``reverse`` (pulls the result out to input regions it has left, e.g.
+    concavities the flow bridged — the other half of the symmetric Hausdorff distance)."""
 
-    def __init__(self, distance, tolerance: float):
+    def __init__(self, distance, tolerance: float, V0: np.ndarray, F0: np.ndarray):
+        from pipeline.geometry.quantities import vertex_areas
+
         self.distance, self.tolerance, self.P = distance, tolerance, None
+        self.V0 = V0
+        A0 = vertex_areas(V0, F0, kind="barycentric")
+        self.w0 = A0 / A0.sum()
+        self.reverse = None
 
     def refresh(self, X: np.ndarray) -> None:
+        from scipy.spatial import cKDTree
+
         self.P = self.distance.query(X)[0]
+        self.reverse = cKDTree(X).query(self.V0)[1]
 
 
 def _objective(name: str, F: np.ndarray, n: int, fidelity: float, target, guard: _FoldGuard | None = None,
@@ -387,7 +397,8 @@ def _objective(name: str, F: np.ndarray, n: int, fidelity: float, target, guard:
     """x (3n,) -> (E, ∇E): energy_weight · the developability energy, plus the optional penalties
     (orientation, defect) and fidelity·Σ_v A_v (|x_v − p_v| − δ)₊² / ΣA, where p_v is the closest
     point of the stage input to x_v (``target.P``, refreshed by the caller every few steps: a
-    closest-point query costs about three energy evaluations) and δ = ``target.tolerance``.
+    closest-point query costs about three energy evaluations) and δ = ``target.tolerance``, plus the
+    same for every input vertex against its nearest flowed vertex (weights: input vertex areas).
 
     With a ``guard`` (set to the current iterate by the caller), trial points it rejects get
     E = +∞ (and a zero gradient), which the line searches treat as "step too long"."""
@@ -427,6 +438,15 @@ def _objective(name: str, F: np.ndarray, n: int, fidelity: float, target, guard:
             f += float(w @ (excess ** 2))
             # ∇ (d − δ)₊² = 2 (d − δ)₊ (x − p)/d, with p and the area weights held fixed
             G = G + (2.0 * w * excess / np.maximum(d, 1e-300))[:, None] * D
+            # reverse pull: input vertex p_i -> its nearest flowed vertex x_r(i)
+            D2 = X[target.reverse] - target.V0
+            d2 = np.linalg.norm(D2, axis=1)
+            ex2 = np.maximum(d2 - target.tolerance, 0.0)
+            w2 = fidelity * target.w0
+            f += float(w2 @ (ex2 ** 2))
+            g2 = (2.0 * w2 * ex2 / np.maximum(d2, 1e-300))[:, None] * D2
+            for j in range(3):
+                G[:, j] += np.bincount(target.reverse, weights=g2[:, j], minlength=n)
         return f, G.ravel()
 
     return fun
@@ -456,7 +476,7 @@ def flow(V: np.ndarray, F: np.ndarray, config: Config, progress=None):
     from pipeline.geometry.quantities import vertex_normals
     from pipeline.geometry.subdivision import midpoint_subdivide
 
-    target = _Anchor(MeshDistance(V, F), config.fidelity_tolerance) if config.fidelity > 0 else None
+    target = _Anchor(MeshDistance(V, F), config.fidelity_tolerance, V, F) if config.fidelity > 0 else None
     # reference normals for the orientation penalty: the input's vertex normals, carried along by
     # subdivision (interpolated) and repair (a vertex inherits its nearest old vertex's)
     Rv = vertex_normals(V, F)
@@ -585,12 +605,29 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
 
 
 def preview(artifact: MeshArtifact, path: Path) -> None:
+    """Two views side by side: faces coloured by log10 |angle defect| and by log10 of the final
+    round's per-vertex energy (seams light up in both; flat regions are dark)."""
+    import tempfile
+
+    from PIL import Image
+
     from pipeline.geometry.quantities import angle_defect
     from pipeline.report import render_mesh
 
-    K = np.abs(angle_defect(artifact.V, artifact.F))
-    m = artifact.metrics
-    render_mesh(artifact.V, artifact.F, path, face_values=np.log10(K[artifact.F].mean(axis=1) + 1e-6),
-                cmap="magma", colorbar_label="log10 |angle defect|",
-                title=f"develop: {int(m['faces'])} faces, DAF {m['daf']:.2f}, "
-                      f"Hausdorff {100 * m['hausdorff_over_diag']:.2f} % of diag")
+    V, F, m = artifact.V, artifact.F, artifact.metrics
+    K = np.abs(angle_defect(V, F))
+    E = np.asarray(artifact.vertex_fields["energy"])
+    title = (f"{int(m['faces'])} faces, DAF {m['daf']:.2f}, Hausdorff {100 * m['hausdorff_over_diag']:.2f} %, "
+             f"min angle {m['min_angle_deg']:.1f}°")
+    with tempfile.TemporaryDirectory() as tmp:
+        a, b = Path(tmp) / "defect.png", Path(tmp) / "energy.png"
+        render_mesh(V, F, a, face_values=np.log10(K[F].mean(axis=1) + 1e-6), cmap="magma",
+                    colorbar_label="log10 |angle defect|", title=f"develop: {title}")
+        render_mesh(V, F, b, face_values=np.log10(E[F].mean(axis=1) + 1e-8), cmap="viridis",
+                    colorbar_label=f"log10 {artifact.info.get('final_energy', 'energy')} energy",
+                    title="energy of the final round")
+        ia, ib = Image.open(a).convert("RGB"), Image.open(b).convert("RGB")
+        out = Image.new("RGB", (ia.width + ib.width, max(ia.height, ib.height)), "white")
+        out.paste(ia, (0, 0))
+        out.paste(ib, (ia.width, 0))
+        out.save(path)
