@@ -227,10 +227,21 @@ def test_config_options(tmp_path):
     raw = run_cut(dev, tmp_path, epsilon=1e-3, drop_lowest_fraction=0.0)
     smoothed = run_cut(dev, tmp_path, epsilon=1e-3, drop_lowest_fraction=0.0,
                        smooth_energy={"energy": "laplacian", "alpha": 1.0})
+    hess = run_cut(dev, tmp_path, epsilon=1e-3, smooth_energy={"energy": "curved_hessian", "alpha": 1.0})
     dropped = run_cut(dev, tmp_path, epsilon=0.0, drop_lowest_fraction=0.5)
-    for out in (raw, smoothed, dropped):
+    for out in (raw, smoothed, hess, dropped):
         check_contract(out, dev)
     assert dropped.metrics["threshold"] > 0 and dropped.metrics["seam_vertices"] <= 0.5 * len(V) + 1
+    # smoothing turns isolated speckle into nothing: a flat sheet with 5 % random energy spikes
+    V, F = open_sheet(20, 20)
+    spikes = np.zeros(len(V))
+    spikes[rng.choice(len(V), len(V) // 20, replace=False)] = 2e-3
+    dev = developed(V, F, spikes, np.zeros((len(V), 3)))
+    raw = run_cut(dev, tmp_path, epsilon=1e-3)
+    smoothed = run_cut(dev, tmp_path, epsilon=1e-3, smooth_energy={"energy": "laplacian", "alpha": 1.0})
+    check_contract(smoothed, dev)
+    assert raw.metrics["seam_vertices"] > 5 and smoothed.metrics["seam_vertices"] == 0
+    assert smoothed.metrics["cut_edges"] == 0
     # the metric: b = 0 is plain length, misalignment weight changes the cost only
     plain = run_cut(dev, tmp_path, a=1.0, b=0.0)
     check_contract(plain, dev)
