@@ -262,14 +262,15 @@ def test_curved_hessian_is_intrinsic():
     assert rel(ops.hessian_energy(folded, F), ops.hessian_energy(P, F)) > 1e-3
 
 
-def test_lowest_eigenvalue_on_icosphere_is_four():
+def test_lowest_eigenvalue_on_icosphere_is_four(capsys):
     """Unit sphere: E_H(u) = ∫(Δu)² on a closed surface, so the first non-zero eigenvalue of
     Qx = λMx (full mass matrix) is (l(l+1))² = 4 for l = 1, with multiplicity 3."""
     V, F = gpy.icosphere(5)
     Q = ops.curved_hessian_energy(V, F)
     M = ops.mass_matrix(V, F, "full")
     w = np.sort(spla.eigsh(Q.tocsc(), k=5, M=M.tocsc(), sigma=-0.1, return_eigenvectors=False))
-    print(f"\nicosphere(5), {len(F)} faces: eigenvalues {np.array2string(w, precision=5)}")
+    with capsys.disabled():
+        print(f"\nicosphere(5), {len(F)} faces: eigenvalues {np.array2string(w, precision=5)}")
     assert abs(w[0]) < 1e-8
     np.testing.assert_allclose(w[1:4], 4.0, rtol=5e-3)
 

@@ -196,7 +196,7 @@ def test_interpolate_affine_and_constraints(plane):
         sm.interpolate(P, F, "hessian", [0, 0, 5], [1.0, 1.0, 2.0])
 
 
-def test_biharmonic_convergence_on_spherical_cap():
+def test_biharmonic_convergence_on_spherical_cap(capsys):
     """Δ²u = f on a spherical cap of the unit sphere (polar angle ≤ θ0) with u = ∂u/∂n = 0 on
     the boundary, exact u = (z − cos θ0)², f = 36z² − 8 cos θ0 z − 12.  Mixed FEM (5.13): the
     zero-Neumann Laplacian energy with the boundary values fixed."""
@@ -225,12 +225,13 @@ def test_biharmonic_convergence_on_spherical_cap():
         errors.append(l2_error(V, Fk, u, exact))
         sizes.append(len(Fk))
     rr = rates(errors)
-    print(f"\nbiharmonic on a spherical cap: faces {sizes}\n  L2 errors "
-          f"{np.array2string(np.array(errors), precision=3)}\n  rates {np.array2string(rr, precision=2)}")
+    with capsys.disabled():  # shown in every run, not only with -s
+        print(f"\nbiharmonic on a spherical cap: faces {sizes}\n  L2 errors "
+              f"{' '.join(f'{x:.2e}' for x in errors)}\n  rates {np.array2string(rr, precision=2)}")
     assert rr[-1] >= 1.8
 
 
-def test_curved_hessian_convergence_on_flat_annulus():
+def test_curved_hessian_convergence_on_flat_annulus(capsys):
     """Minimise E_H on the annulus 0.4 ≤ r ≤ 1 with u = 1 inside, 0 outside; the natural
     condition u_νν = 0 completes the problem.  Exact: the radial biharmonic
     u = a + b r² + c ln r + d r² ln r with u(r1) = 1, u(r2) = 0, u_rr(r1) = u_rr(r2) = 0."""
@@ -273,8 +274,9 @@ def test_curved_hessian_convergence_on_flat_annulus():
         errors.append(l2_error(V, Fk, u, exact(V)))
         sizes.append(len(Fk))
     rr = rates(errors)
-    print(f"\ncurved Hessian on a flat annulus: faces {sizes}\n  L2 errors "
-          f"{np.array2string(np.array(errors), precision=3)}\n  rates {np.array2string(rr, precision=2)}")
+    with capsys.disabled():
+        print(f"\ncurved Hessian on a flat annulus: faces {sizes}\n  L2 errors "
+              f"{' '.join(f'{x:.2e}' for x in errors)}\n  rates {np.array2string(rr, precision=2)}")
     assert rr[-1] >= 0.8
 
 
