@@ -7,6 +7,8 @@ True lengths: UVs are in the input's units times ``scale``; nothing is area-norm
 
 Then, in this order:
 
+0. *Strong cones* (``cut_cones_above``): interior vertices the cut left with a large angle defect are
+   joined to the boundary by a shortest extra cut (a conformal map concentrates the whole defect there).
 1. *Crack gluing* (``reglue_cracks``): where the two copies of a cut edge meet at a slit tip and their
    far ends land within ``crack_tolerance`` × edge length of each other in the plane, the copies are
    welded (zipping the slit from its tip) and everything is re-flattened; repeated until no crack
@@ -41,7 +43,7 @@ fan, faces in the cut mesh's order):
   area_distortion_mean/max (|log area ratio|), stretch_p95/max (max(σ1, 1/σ2)), seam_mismatch_max
   (relative length mismatch over glued pairs), abs_K_p99 (|angle defect| of the developed mesh away from
   seams: cut-boundary vertices, seam vertices and their 1-rings excluded), turning_error_max
-  (|Σk̃ − 2π|), splits, cracks_glued, pieces_merged, unresolved_pieces. Wall time is in the manifest.
+  (|Σk̃ − 2π|), splits, cones_cut, cracks_glued, pieces_merged, unresolved_pieces. Wall time is in the manifest.
 """
 
 from __future__ import annotations
@@ -70,8 +72,20 @@ class Config(StageConfig):
                                      "covered twice exceeds this fraction of its area")
     min_piece_faces: int = Field(20, ge=1, description="no piece smaller than this (merge or re-cut)")
     reglue_cracks: bool = Field(True, description="weld cut-edge copies that land within crack_tolerance")
-    crack_tolerance: float = Field(0.01, ge=0, description="gap between the two copies, relative to the edge "
+    crack_tolerance: float = Field(0.03, ge=0, description="gap between the two copies, relative to the edge "
                                    "length, below which a slit is zipped shut")
+    cut_cones_above: float | None = Field(0.1, gt=0, description="interior vertices whose |angle defect| "
+                                          "(rad) exceeds this are joined to the boundary by a shortest extra "
+                                          "cut (conformal maps blow up around strong cones); null: off. Keep it "
+                                          "above crack_tolerance, or the slit is zipped shut again")
+    max_boundary_angle_deg: float | None = Field(360.0, gt=180, le=360, description="BFF: a boundary vertex "
+                                                 "whose angle in the plane would exceed this (its two edges cross, "
+                                                 "e.g. a slit tip at a saddle) gets this angle, the difference "
+                                                 "taken from its loop neighbours; null: pure BFF")
+    extend_tips_above_deg: float = Field(3.0, ge=0, description="before that, boundary vertices whose plane "
+                                         "angle exceeds 360° by more than this are cut through: the cut is "
+                                         "extended along the edge that halves their angle")
+    tip_extensions: int = Field(10, ge=0, description="rounds of such extensions")
     fold_tolerance_deg: float = Field(0.05, ge=0, description="interior edges bending more than this are folds")
     layout_gap: float = Field(0.05, ge=0, description="gap between laid-out pieces, relative to the largest piece")
 
@@ -128,11 +142,111 @@ class _State:
         self.origin = self.origin[parent]
 
 
-def _flatten(state: _State, method: str):
+def _flatten(state: _State, cfg, clamp: bool = True):
     from pipeline.geometry.bff import bff_flatten, lscm_flatten
 
-    fn = bff_flatten if method == "bff" else lscm_flatten
-    return fn(state.V, state.F, state.src)
+    if cfg.method == "lscm":
+        return lscm_flatten(state.V, state.F, state.src)
+    lo = None if (cfg.max_boundary_angle_deg is None or not clamp) else \
+        np.pi - np.deg2rad(cfg.max_boundary_angle_deg)
+    return bff_flatten(state.V, state.F, state.src, min_turning=lo)
+
+
+def _extend_tips(state: _State, info, lo: float, min_faces: int) -> int:
+    """Cut through every boundary vertex whose target turning k̃ is below ``lo`` (plane angle above
+    π − lo): extend the cut along the interior edge of its fan closest to halving its angle."""
+    from pipeline.geometry.quantities import corner_angles
+
+    lay = info["layout"]
+    kt = info["k_target"]
+    a, b = lay.bedges[:, 0], lay.bedges[:, 1]
+    bad = np.flatnonzero(kt[a] < lo - 1e-12)
+    if len(bad) == 0:
+        return 0
+    V, F = state.V, state.F
+    n = len(V)
+    theta = corner_angles(V, F)
+    bm = np.zeros(n, dtype=bool)
+    bm[a] = True
+    he = {}
+    for f, (i, j, k) in enumerate(F.tolist()):
+        he[(i, j)] = (f, 0)
+        he[(j, k)] = (f, 1)
+        he[(k, i)] = (f, 2)
+    prev_of = dict(zip(b.tolist(), a.tolist()))
+    cut, used = set(), set()
+    for r in bad.tolist():
+        v, nxt = int(a[r]), int(b[r])
+        prv = prev_of[v]
+        fans, cum, total = [], 0.0, 0.0
+        cur = nxt
+        for _ in range(64):
+            f, c = he[(v, cur)]            # face with edge v -> cur; c = slot of v in it
+            x = int(F[f, (c + 2) % 3])
+            total += theta[f, c]
+            if x == prv:
+                break
+            fans.append((x, total))
+            cur = x
+        else:
+            continue
+        if not fans:
+            continue
+        inner = [(abs(t - total / 2), x) for x, t in fans if not bm[x] and x not in used]
+        if not inner:
+            continue
+        x = min(inner)[1]
+        used.add(x)   # two extensions meeting at x would cut the piece in two
+        cut.add((min(v, x), max(v, x)))
+    if not cut:
+        return 0
+    from pipeline.geometry.mesh import unique_edges
+
+    E, fe = unique_edges(F)
+    keys = E[:, 0] * n + E[:, 1]
+    mask = np.isin(keys, np.array([p * n + q for p, q in cut], dtype=np.int64))
+    state.split(mask, E, fe)
+    return len(cut)
+
+
+def _cut_cones(state: _State, tol: float) -> int:
+    """Join every interior vertex with |K| > tol to its nearest boundary vertex by an edge path and cut
+    along it (the paths form a forest rooted on the boundary, so every piece stays a disk)."""
+    import scipy.sparse as sp
+    import scipy.sparse.csgraph as csgraph
+
+    from pipeline.geometry.mesh import boundary_vertex_mask, unique_edges
+    from pipeline.geometry.quantities import angle_defect
+
+    V, F = state.V, state.F
+    n = len(V)
+    bm = boundary_vertex_mask(F, n)
+    K = angle_defect(V, F, boundary_mask=bm)
+    cones = np.flatnonzero(~bm & (np.abs(K) > tol))
+    if len(cones) == 0:
+        return 0
+    E, fe = unique_edges(F)
+    w = np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1)
+    G = sp.coo_matrix((np.r_[w, w], (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(n, n)).tocsr()
+    # paths may not run along the boundary
+    inner_only = ~(bm[E[:, 0]] & bm[E[:, 1]])
+    G = sp.coo_matrix((np.r_[w, w][np.r_[inner_only, inner_only]],
+                       (np.r_[E[:, 0], E[:, 1]][np.r_[inner_only, inner_only]],
+                        np.r_[E[:, 1], E[:, 0]][np.r_[inner_only, inner_only]])), shape=(n, n)).tocsr()
+    _, pred, _ = csgraph.dijkstra(G, directed=False, indices=np.flatnonzero(bm), min_only=True,
+                                  return_predecessors=True)
+    cut = set()
+    for v in cones.tolist():
+        while not bm[v] and pred[v] >= 0:
+            u = int(pred[v])
+            cut.add((min(u, v), max(u, v)))
+            v = u
+    if not cut:
+        return 0
+    keys = E[:, 0] * n + E[:, 1]
+    mask = np.isin(keys, np.array([a * n + b for a, b in cut], dtype=np.int64))
+    state.split(mask, E, fe)
+    return len(cones)
 
 
 def _crack_welds(uv, lay, tol: float):
@@ -312,9 +426,11 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     except ValueError as exc:
         raise ValueError(f"flatten: the cut mesh is not a set of topological disks ({exc}); "
                          "run the cut stage first") from None
-    splits = cracks = merged = stuck = 0
+    splits = cracks = merged = stuck = cones = tips = 0
     with context.progress(total=None, desc="flatten", unit="pass") as bar:
-        uv, info = _flatten(state, config.method)
+        if config.cut_cones_above is not None:
+            cones = _cut_cones(state, config.cut_cones_above)
+        uv, info = _flatten(state, config, clamp=False)
         bar.update()
         if config.reglue_cracks and config.crack_tolerance > 0:
             for _ in range(5):
@@ -322,14 +438,24 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                 if not k:
                     break
                 cracks += k
-                uv, info = _flatten(state, config.method)
+                uv, info = _flatten(state, config, clamp=False)
                 bar.update()
+        if config.method == "bff" and config.max_boundary_angle_deg is not None:
+            lo = -np.pi - np.deg2rad(config.extend_tips_above_deg)
+            for _ in range(config.tip_extensions):
+                k = _extend_tips(state, info, lo, config.min_piece_faces)
+                if not k:
+                    break
+                tips += k
+                uv, info = _flatten(state, config, clamp=False)
+                bar.update()
+            uv, info = _flatten(state, config)
         for _ in range(100):
             k = _merge_small(state, info["layout"], config.min_piece_faces)
             if not k:
                 break
             merged += k
-            uv, info = _flatten(state, config.method)
+            uv, info = _flatten(state, config)
             bar.update()
         if config.remove_overlaps:
             while splits < config.max_splits:
@@ -337,7 +463,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                 if not k:
                     break
                 splits += k
-                uv, info = _flatten(state, config.method)
+                uv, info = _flatten(state, config)
                 bar.set_description(f"flatten: {info['layout'].n_pieces} pieces")
                 bar.update()
     lay = info["layout"]
@@ -381,7 +507,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "seam_mismatch_max": float(mism.max()) if len(mism) else 0.0,
         "abs_K_p99": float(np.percentile(np.abs(K[away]), 99)) if away.any() else 0.0,
         "turning_error_max": float(np.abs(turning - 2 * np.pi).max()) if turning is not None and P else 0.0,
-        "splits": splits, "cracks_glued": cracks, "pieces_merged": merged, "unresolved_pieces": int(stuck),
+        "splits": splits, "cones_cut": cones, "tips_extended": tips, "turning_clamped": info.get("clamped", 0), "cracks_glued": cracks, "pieces_merged": merged, "unresolved_pieces": int(stuck),
         "faces": len(F), "vertices": n,
     }
 

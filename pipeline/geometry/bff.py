@@ -189,14 +189,43 @@ def _interior_split(A, interior):
     return I, B, A[I][:, I].tocsc(), A[I][:, B].tocsc()
 
 
-def bff_flatten(V, F, source=None, layout: PieceLayout | None = None) -> tuple[np.ndarray, dict]:
+def clamp_turning(ktil, loops, lo: float, spread: int = 3, iterations: int = 50) -> tuple[np.ndarray, int]:
+    """Raise target curvatures below ``lo`` to ``lo`` and take the excess from the ``spread`` loop
+    neighbours on each side (equal shares), so every piece keeps Σk̃ = 2π. A boundary vertex whose
+    turning is below −π has an interior angle above 2π in the plane: its two edges cross (typically
+    at the tip of a slit through a saddle vertex). Returns (k̃, vertices clamped)."""
+    ktil = ktil.copy()
+    clamped = set()
+    for L in loops:
+        k = ktil[L]
+        m = len(L)
+        if m < 2 * spread + 2:
+            continue
+        for _ in range(iterations):
+            bad = np.flatnonzero(k < lo - 1e-12)
+            if len(bad) == 0:
+                break
+            for i in bad.tolist():
+                e = lo - k[i]
+                k[i] = lo
+                nb = [(i + d) % m for d in range(-spread, spread + 1) if d != 0]
+                k[nb] -= e / len(nb)
+                clamped.add(int(L[i]))
+        ktil[L] = k
+    return ktil, len(clamped)
+
+
+def bff_flatten(V, F, source=None, layout: PieceLayout | None = None,
+                min_turning: float | None = None) -> tuple[np.ndarray, dict]:
     """Boundary First Flattening of every disk piece of the cut mesh ``(V, F)`` (see module docstring).
 
     ``source`` (n,) maps cut vertices to uncut ones (glued edges share a length), or None.
     Returns ``(uv (n,2), info)``; ``info`` has ``u`` (n,) log scale factors (0 on the boundary),
     ``k_target`` (n,) target boundary curvature (0 inside), ``turning`` (pieces,) Σk̃ per piece,
     ``lengths`` (nb,) final boundary lengths, ``closure`` the largest closure residual relative to
-    the piece perimeter, ``layout`` the :class:`PieceLayout`.
+    the piece perimeter, ``layout`` the :class:`PieceLayout`, ``clamped`` the number of boundary
+    vertices whose target curvature was raised to ``min_turning`` (see :func:`clamp_turning`; None:
+    never — the pure zero-scale-factor BFF).
     """
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
@@ -218,6 +247,9 @@ def bff_flatten(V, F, source=None, layout: PieceLayout | None = None) -> tuple[n
     ktil = np.zeros(n)
     ktil[B] = (np.pi - asum[B]) - h[B]
 
+    clamped = 0
+    if min_turning is not None:
+        ktil, clamped = clamp_turning(ktil, lay.loops, min_turning)
     a, b = lay.bedges[:, 0], lay.bedges[:, 1]
     l = np.linalg.norm(V[b] - V[a], axis=1)
     lstar = l * np.exp(0.5 * (u[a] + u[b]))       # = l with u_B = 0 (kept for clarity)
@@ -244,7 +276,7 @@ def bff_flatten(V, F, source=None, layout: PieceLayout | None = None) -> tuple[n
         X[I, 0] = solve(rhs[:, 0])
         X[I, 1] = solve(rhs[:, 1])
     return X, {"u": u, "k_target": ktil, "turning": turning, "lengths": lt, "closure": closure,
-               "layout": lay}
+               "layout": lay, "clamped": clamped}
 
 
 def _closest_closed_lengths(lstar, l, T, lay: PieceLayout) -> np.ndarray:
@@ -461,12 +493,13 @@ def _is_disk(F_part) -> bool:
 
 
 def split_piece(V, F, piece_faces, seeds, min_faces: int = 20) -> np.ndarray | None:
-    """Split the piece made of ``piece_faces`` (indices into F) into two topological disks, one
-    grown from each seed face (geodesic Voronoi cells of the dual graph, 3-D centroid metric).
+    """Split the piece made of ``piece_faces`` (indices into F) into two topological disks separating
+    the two seed faces: the parts are level sets ``D1 − D0 < t`` of the dual-graph distances from the
+    seeds (3-D centroid metric); ``t = 0`` is the geodesic Voronoi split, other thresholds in
+    ``(−d, d)`` (d the seeds' distance) are tried, most balanced first, when a part would be smaller
+    than ``min_faces`` or not a disk. Stray components of a part go to the other part.
 
-    Returns a boolean mask over ``piece_faces`` (True: the second part), or None when the split
-    would leave a part that is not a disk or has fewer than ``min_faces`` faces. Parts that are
-    cut off from their seed by the split, or holes, are given to the other part.
+    Returns a boolean mask over ``piece_faces`` (True: the part of the second seed), or None.
     """
     piece_faces = np.asarray(piece_faces)
     loc = {int(f): i for i, f in enumerate(piece_faces)}
@@ -475,27 +508,48 @@ def split_piece(V, F, piece_faces, seeds, min_faces: int = 20) -> np.ndarray | N
         return None
     G = _dual_graph(V, F, piece_faces)
     D = csgraph.dijkstra(G, directed=False, indices=[s0, s1])
-    side = D[1] < D[0]
+    diff = D[1] - D[0]
+    d = D[0, s1]
+    if not np.isfinite(d):
+        return None
+    Fp = F[piece_faces]
+    ts = np.linspace(-0.95 * d, 0.95 * d, 39)
+    # candidate thresholds, most balanced first (t = 0 wins ties)
+    sizes = np.array([(diff < t).sum() for t in ts])
+    order = np.lexsort((np.abs(ts), np.abs(sizes - len(piece_faces) / 2)))
+    tried = set()
+    for t in ts[order]:
+        side = _clean_sides(G, diff < t, s0, s1)
+        if side is None:
+            continue
+        key = side.tobytes()
+        if key in tried:
+            continue
+        tried.add(key)
+        if min(side.sum(), (~side).sum()) < min_faces:
+            continue
+        if _is_disk(Fp[side]) and _is_disk(Fp[~side]):
+            return side
+    return None
+
+
+def _clean_sides(G, side, s0, s1):
+    """Keep, for each part, the component holding its seed; the rest goes to the other part."""
+    side = side.copy()
+    if side[s0] or not side[s1]:
+        return None
     for _ in range(4):
-        # every part must be connected and a disk; move stray components to the other side
         changed = False
-        for val in (False, True):
+        for val, seed in ((False, s0), (True, s1)):
             sel = np.flatnonzero(side == val)
             if len(sel) == 0:
                 return None
-            sub = G[sel][:, sel]
-            nc, lab = csgraph.connected_components(sub, directed=False)
+            nc, lab = csgraph.connected_components(G[sel][:, sel], directed=False)
             if nc > 1:
-                seed = s1 if val else s0
-                keep_lab = lab[np.searchsorted(sel, seed)] if seed in set(sel.tolist()) else np.bincount(lab).argmax()
-                side[sel[lab != keep_lab]] = not val
+                pos = np.searchsorted(sel, seed)
+                keep = lab[pos] if pos < len(sel) and sel[pos] == seed else np.bincount(lab).argmax()
+                side[sel[lab != keep]] = not val
                 changed = True
         if not changed:
-            break
-    if min(side.sum(), (~side).sum()) < min_faces:
-        return None
-    Fp = F[piece_faces]
-    for val in (False, True):
-        if not _is_disk(Fp[side == val]):
-            return None
+            return side
     return side

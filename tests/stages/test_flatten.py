@@ -147,7 +147,7 @@ def test_curved_piece_closes_with_matching_glue(tmp_path):
     rng = np.random.default_rng(0)
     V = V + 0.03 * rng.standard_normal(V.shape)
     V = V[src]  # keep copies together
-    out = run(cut_artifact(V, F, src), tmp_path)
+    out = run(cut_artifact(V, F, src), tmp_path, cut_cones_above=None)
     m = out.metrics
     assert m["turning_error_max"] < 1e-9 and m["seam_mismatch_max"] <= 1e-9
     assert m["flipped_triangles"] == 0 and m["overlap_area_fraction"] == 0
