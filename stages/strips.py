@@ -1,0 +1,142 @@
+"""strips: ruling lines and planar-quad strips of the developed mesh (thesis §7.1, issue 7).
+
+Edges whose |dihedral angle| is at most ``dihedral_tol_deg`` are flat and removed; what is left of a
+discrete developable mesh is a set of PQ strips (Definition 7.2) whose bent edges chain through hinge
+vertices into ruling lines (Lemmas 7.1–7.2).  A strip is a flat region bounded by exactly two rulings;
+a patch is a maximal sequence of strips sharing rulings (the input of the milling stage: one ruled
+surface per patch); other flat regions are kept as planar polygons.  Rules in
+:mod:`pipeline.geometry.rulings`.
+
+Artifact (a MeshArtifact of the developed mesh, so the milling stage can reach the surface):
+
+* ``vertex_fields``: ``class`` (0 flat, 1 hinge, 2 boundary end, 3 seam), plus ``ruling`` if the
+  input had it;
+* ``face_fields``: ``region`` (flat region), ``patch`` (-1 outside patches), ``is_strip``;
+* ``arrays``: ``ruling_vertices`` / ``ruling_ptr`` (CSR of the ruling chains, vertex indices),
+  ``ruling_straightness``, ``ruling_length``, ``ruling_regions`` (k,2);
+  ``patch_rulings`` / ``patch_reversed`` / ``patch_ptr`` (CSR over patches: ordered ruling ids and
+  whether each chain is read backwards so that all start on rail A), ``patch_closed``;
+  ``strip_planarity`` / ``strip_region_planarity`` (per strip, in patch order);
+  ``edge_kind`` over ``unique_edges(F)`` (0 flat, 1 ruling, 2 seam, 3 other bent).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+from pydantic import Field
+
+from pipeline.artifacts import MeshArtifact
+from pipeline.config import StageConfig
+
+NAME = "strips"
+DESCRIPTION = "ruling lines and planar-quad strips of the developed mesh (patches for milling)"
+INPUTS = ("develop",)
+
+
+class Config(StageConfig):
+    dihedral_tol_deg: float | None = Field(None, gt=0, lt=90, description="edges bending less than this are "
+                                           "flat (None: a quarter of the bend per edge of a curve of radius half "
+                                           "the bounding diagonal, h/R/4, clipped to [0.05°, 5°])")
+    straight_tol_deg: float = Field(10.0, gt=0, lt=90, description="two bent edges at a vertex count as an "
+                                    "antiparallel pair (a hinge, Lemma 7.1) within this angle")
+
+
+def run(inputs: dict, config: Config, context) -> MeshArtifact:
+    from pipeline.geometry.quantities import face_areas
+    from pipeline.geometry.rulings import extract_strips
+
+    src = inputs["develop"]
+    V, F = np.asarray(src.V), np.asarray(src.F)
+    t0 = time.perf_counter()
+    with context.progress(total=1, desc="rulings and strips", unit="mesh") as bar:
+        tol = None if config.dihedral_tol_deg is None else np.radians(config.dihedral_tol_deg)
+        d = extract_strips(V, F, tol, np.radians(config.straight_tol_deg))
+        bar.update()
+        bar.set_postfix(rulings=len(d.rulings), patches=len(d.patches))
+    k = len(d.rulings)
+    ruling_ptr = np.zeros(k + 1, dtype=np.int64)
+    ruling_ptr[1:] = np.cumsum([len(c) for c in d.rulings])
+    ruling_vertices = np.concatenate(d.rulings).astype(np.int64) if k else np.zeros(0, np.int64)
+    patch_ptr = np.zeros(len(d.patches) + 1, dtype=np.int64)
+    patch_ptr[1:] = np.cumsum([len(p["rulings"]) for p in d.patches])
+    cat = lambda key, dt: (np.concatenate([np.asarray(p[key], dt) for p in d.patches]) if d.patches
+                           else np.zeros(0, dt))
+    length = d.ruling_length
+    rel = d.ruling_straightness / np.maximum(length, 1e-300) if k else np.zeros(0)
+    diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    s = d.stats
+    metrics = {
+        **{key: float(val) for key, val in s.items()},
+        "planarity_error_max": float(d.strip_planarity.max()) if len(d.strip_planarity) else 0.0,
+        "planarity_error_over_diag": float(d.strip_planarity.max()) / diag if len(d.strip_planarity) else 0.0,
+        "region_planarity_error_max": float(d.strip_region_planarity.max()) if len(d.strip_region_planarity) else 0.0,
+        "straightness_error_max": float(d.ruling_straightness.max()) if k else 0.0,
+        "straightness_error_rel_max": float(rel.max()) if k else 0.0,
+        "ruling_length_mean": float(length.mean()) if k else 0.0,
+        "area": float(face_areas(V, F).sum()),
+        "seconds": time.perf_counter() - t0,
+    }
+    vfields = {"class": d.vertex_class.astype(np.int8)}
+    if "ruling" in src.vertex_fields:
+        vfields["ruling"] = np.asarray(src.vertex_fields["ruling"])
+    arrays = {
+        "ruling_vertices": ruling_vertices, "ruling_ptr": ruling_ptr,
+        "ruling_straightness": d.ruling_straightness.astype(float), "ruling_length": length.astype(float),
+        "ruling_regions": d.ruling_regions,
+        "patch_rulings": cat("rulings", np.int64), "patch_reversed": cat("reversed", bool), "patch_ptr": patch_ptr,
+        "patch_closed": np.array([p["closed"] for p in d.patches], dtype=bool),
+        "strip_planarity": d.strip_planarity.astype(float), "strip_region_planarity": d.strip_region_planarity.astype(float),
+        "edge_kind": d.edge_kind,
+    }
+    ffields = {"region": d.face_region.astype(np.int64), "patch": d.face_patch,
+               "is_strip": d.region_is_strip[d.face_region]}
+    info = {"dihedral_tol_deg": float(np.degrees(d.dihedral_tol)), "vertex_classes": ["flat", "hinge", "end", "seam"],
+            "edge_kinds": ["flat", "ruling", "seam", "other bent"]}
+    return MeshArtifact(V=V, F=F, vertex_fields=vfields, face_fields=ffields, arrays=arrays, metrics=metrics, info=info)
+
+
+def preview(artifact: MeshArtifact, path: Path) -> None:
+    """The mesh with faces coloured by patch (grey: planar polygons / outside patches), rulings in black
+    and seam edges in red."""
+    import matplotlib
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
+
+    from pipeline.geometry.mesh import unique_edges
+    from pipeline.report import _figure, save_png, shaded_face_colors
+
+    V, F, m = artifact.V, artifact.F, artifact.metrics
+    patch = np.asarray(artifact.face_fields["patch"])
+    rgba = shaded_face_colors(V, F)
+    inside = patch >= 0
+    if inside.any():
+        cmap = matplotlib.colormaps["tab20"]
+        base = cmap((patch[inside] % 20) / 19.0)
+        light = rgba[inside, :3] / np.array([0.78, 0.80, 0.86])
+        rgba[inside, :3] = base[:, :3] * light
+    plt, fig = _figure()
+    ax = fig.add_subplot(111, projection="3d")
+    ax.set_proj_type("ortho")
+    ax.add_collection3d(Poly3DCollection(V[F], facecolors=rgba, edgecolors=(0, 0, 0, 0.05), linewidths=0.1))
+    E, _ = unique_edges(F)
+    kind = np.asarray(artifact.arrays["edge_kind"])
+    for kd, color, lw in ((1, (0, 0, 0, 0.95), 0.9), (2, (0.85, 0.1, 0.1, 0.45), 0.4)):
+        seg = V[E[kind == kd]]
+        if len(seg):
+            ax.add_collection3d(Line3DCollection(seg, colors=[color], linewidths=lw))
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    c, r = (lo + hi) / 2, (hi - lo).max() / 2 or 1.0
+    ax.set_xlim(c[0] - r, c[0] + r)
+    ax.set_ylim(c[1] - r, c[1] + r)
+    ax.set_zlim(c[2] - r, c[2] + r)
+    ax.set_box_aspect((1, 1, 1), zoom=1.45)
+    ax.view_init(elev=20, azim=145, vertical_axis="y")
+    ax.set_axis_off()
+    ax.set_title(f"strips: {int(m.get('rulings', 0))} rulings, {int(m.get('strips', 0))} strips in "
+                 f"{int(m.get('patches', 0))} patches, {100 * m.get('strip_area_share', 0):.0f} % of area",
+                 fontsize=10)
+    fig.tight_layout()
+    save_png(fig, path)
+    plt.close(fig)

@@ -1,0 +1,123 @@
+"""Exactly developable test meshes for the strips / milling tests (built here, no files)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def ruled_grid(A: np.ndarray, B: np.ndarray, rows: int = 4, closed: bool = False):
+    """Triangulate the ruled surface with rulings ``A[i] -> B[i]`` (``rows`` edges along each ruling).
+
+    Quads between consecutive rulings are split by one diagonal; with coplanar consecutive rulings the
+    result is exactly discrete developable.  ``closed`` joins the last ruling to the first.
+    Faces are oriented with normal ``(A[i+1]-A[i]) x (B[i]-A[i])``.
+    """
+    k = len(A)
+    s = np.linspace(0.0, 1.0, rows + 1)
+    V = (A[:, None, :] * (1 - s)[None, :, None] + B[:, None, :] * s[None, :, None]).reshape(-1, 3)
+    idx = np.arange(k * (rows + 1)).reshape(k, rows + 1)
+    F = []
+    nseg = k if closed else k - 1
+    for i in range(nseg):
+        j = (i + 1) % k
+        for r in range(rows):
+            a, b, c, d = idx[i, r], idx[j, r], idx[j, r + 1], idx[i, r + 1]
+            F += [[a, b, c], [a, c, d]]
+    return V, np.asarray(F, dtype=np.int64)
+
+
+def cylinder(k=32, rows=4, radius=1.0, height=2.0, closed=True):
+    t = np.linspace(0, 2 * np.pi, k, endpoint=not closed) if not closed else np.arange(k) * 2 * np.pi / k
+    A = np.stack([radius * np.cos(t), radius * np.sin(t), np.zeros(k)], 1)
+    B = A + [0, 0, height]
+    return ruled_grid(A, B, rows, closed=closed)
+
+
+def cone(k=24, rows=4, apex=(0, 0, 3.0), radius=1.0, s0=0.3, closed=True):
+    t = np.arange(k) * 2 * np.pi / k
+    base = np.stack([radius * np.cos(t), radius * np.sin(t), np.zeros(k)], 1)
+    apex = np.asarray(apex, float)
+    A = base
+    B = apex + s0 * (base - apex)
+    return ruled_grid(A, B, rows, closed=closed)
+
+
+def generalised_cylinder(k=40, rows=3, d=(0.2, 0.1, 1.0)):
+    """Rulings parallel to ``d`` through a planar wave curve (an exact developable, open)."""
+    t = np.linspace(0, 3, k)
+    A = np.stack([t, 0.4 * np.sin(2 * t), np.zeros(k)], 1)
+    d = np.asarray(d, float)
+    return ruled_grid(A, A + 1.5 * d, rows)
+
+
+def tangent_developable(k=40, rows=3, a=0.4, b=0.8):
+    """Discrete tangent developable of a helix polygon c_i: ruling i lies on the line c_i c_{i+1}
+    (consecutive rulings meet at c_{i+1}, hence are coplanar: exactly developable)."""
+    t = np.linspace(0, 2.5, k + 2)
+    c = np.stack([np.cos(t), np.sin(t), 0.5 * t], 1)
+    u = c[1:] - c[:-1]
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    A = c[1:-1] + a * u[:-1]
+    B = c[1:-1] + b * u[:-1]
+    return ruled_grid(A, B, rows)
+
+
+def folded_sheet(rows=4, cols_per_panel=3, folds=(0.6, -0.5, 0.7), width=1.0, depth=2.0):
+    """A sheet with straight folds (angles ``folds``) between flat panels: piecewise developable, each
+    panel a flat region, the folds rulings."""
+    pts = [np.zeros(3)]
+    ang = 0.0
+    heading = []
+    for i in range(len(folds) + 1):
+        heading.append(ang)
+        if i < len(folds):
+            ang += folds[i]
+    A = []
+    x = np.zeros(3)
+    for i, hgt in enumerate(heading):
+        d = np.array([np.cos(hgt), 0.0, np.sin(hgt)]) * width / cols_per_panel
+        for c in range(cols_per_panel):
+            A.append(x.copy())
+            x = x + d
+    A.append(x.copy())
+    A = np.asarray(A)
+    B = A + [0, depth, 0]
+    return ruled_grid(A, B, rows)
+
+
+def capped_prism(n=6, rows=3, height=1.5):
+    """A closed hexagonal prism (all faces planar); the side edges are straight folds."""
+    t = np.arange(n) * 2 * np.pi / n
+    A = np.stack([np.cos(t), np.sin(t), np.zeros(n)], 1)
+    V, F = ruled_grid(A, A + [0, 0, height], rows, closed=True)
+    nv = len(V)
+    V = np.vstack([V, [0, 0, 0], [0, 0, height]])
+    idx = np.arange(n * (rows + 1)).reshape(n, rows + 1)
+    caps = []
+    for i in range(n):
+        j = (i + 1) % n
+        caps.append([nv, idx[j, 0], idx[i, 0]])
+        caps.append([nv + 1, idx[i, rows], idx[j, rows]])
+    return V, np.vstack([F, np.asarray(caps)])
+
+
+def cylinder_cone(k=24, rows=3):
+    """A cylinder (radius 1, z in [0,1]) continued by a cone up to radius 0.5 at z = 2: two developable
+    patches meeting at a circular seam."""
+    t = np.arange(k) * 2 * np.pi / k
+    ring = np.stack([np.cos(t), np.sin(t), np.zeros(k)], 1)
+    s = np.linspace(0, 1, rows + 1)
+    layers = [ring * 1.0 + [0, 0, z] for z in s]
+    for z in s[1:]:
+        r = 1.0 - 0.5 * z
+        layers.append(ring * r + [0, 0, 1.0 + z])
+    L = len(layers)
+    V = np.vstack(layers)
+    idx = np.arange(L * k).reshape(L, k)
+    F = []
+    for l in range(L - 1):
+        for i in range(k):
+            j = (i + 1) % k
+            a, b, c, d = idx[l, i], idx[l, j], idx[l + 1, j], idx[l + 1, i]
+            F += [[a, b, c], [a, c, d]]
+    return V, np.asarray(F, dtype=np.int64)
