@@ -7,6 +7,21 @@ triangles with small angles are repaired (§7.3.1, Figure 7.14: flip caps, colla
 resets the optimiser's memory. The flow runs on a copy scaled to unit bounding-box diagonal (the
 energies are scale-invariant, so step sizes and tolerances mean the same on every mesh) and the
 result is scaled back to the input's units.
+
+Beyond the thesis (each measured on spot/bunny at ~6k faces, see benchmarks/bench_develop.py):
+
+* Orientation penalty + step guard: the covariance energies see N_f only through N_f N_fᵀ, so
+  flipping a face is free and the plain flow turned 100–230 faces inside out (ear tips, base
+  holes). A quadratic penalty on normals leaving a 60° cone around the input normal (carried
+  through subdivision and remeshing) and a line-search guard (no face turns > 45° in one step)
+  bring that to 0.
+* Stopping rule on the optimiser's own descent over a window, not on E[k−w] − E[k]: remeshing
+  jumps of the energy (up or down) stopped rounds after ~20 of 200 iterations.
+* Polishing (a truncated Σ min(K², τ²) term) and a final Gauss–Newton snap of the vertices with
+  |K| < 0.01 onto K = 0 with least motion: DAF counts |K| < 1e-3, which the non-smooth flow
+  alone reaches on ~60–70 % of the area; after polish + snap ~0.89–0.91, moving vertices by
+  ≲ 0.6 % of the diagonal.
+* Two-sided fidelity beyond a tolerance (off by default): only distances above δ are pulled.
 """
 
 from __future__ import annotations
