@@ -9,9 +9,9 @@ Then, in this order:
 
 0. *Strong cones* (``cut_cones_above``): interior vertices the cut left with a large angle defect are
    joined to the boundary by a shortest extra cut (a conformal map concentrates the whole defect there).
-1. *Crack gluing* (``reglue_cracks``): where the two copies of a cut edge meet at a slit tip and their
-   far ends land within ``crack_tolerance`` × edge length of each other in the plane, the copies are
-   welded (zipping the slit from its tip) and everything is re-flattened; repeated until no crack
+1. *Crack gluing* (``reglue_cracks``): where the two copies of a cut edge meet at a slit tip whose 3-D
+   angle sum is within ``crack_tolerance`` (rad) of 2π and their far ends land within
+   ``crack_tolerance`` × edge length of each other in the plane, the copies are welded (zipping the slit from its tip) and everything is re-flattened; repeated until no crack
    closes (§7.3.3, Figure 7.16 bottom).
 2. *Small pieces* (``min_piece_faces``): a piece under this size is welded to the neighbour it shares
    the most glued edges with, when the union is still a disk.
@@ -86,6 +86,9 @@ class Config(StageConfig):
                                          "angle exceeds 360° by more than this are cut through: the cut is "
                                          "extended along the edge that halves their angle")
     tip_extensions: int = Field(10, ge=0, description="rounds of such extensions")
+    stuck_boundary_angle_deg: float = Field(350.0, gt=180, le=360, description="a piece that still overlaps "
+                                            "and is too small to split is re-flattened with this limit on its "
+                                            "boundary angles before it is welded to a neighbour")
     fold_tolerance_deg: float = Field(0.05, ge=0, description="interior edges bending more than this are folds")
     layout_gap: float = Field(0.05, ge=0, description="gap between laid-out pieces, relative to the largest piece")
 
@@ -122,6 +125,7 @@ class _State:
         self.V3_in, self.src_in = V3, src
         self.F = np.asarray(F, dtype=np.int64)
         self.origin = np.arange(len(V3), dtype=np.int64)
+        self.strict = np.zeros(len(V3), dtype=bool)   # per input vertex: stricter boundary angle limit
 
     @property
     def V(self):
@@ -147,8 +151,10 @@ def _flatten(state: _State, cfg, clamp: bool = True):
 
     if cfg.method == "lscm":
         return lscm_flatten(state.V, state.F, state.src)
-    lo = None if (cfg.max_boundary_angle_deg is None or not clamp) else \
-        np.pi - np.deg2rad(cfg.max_boundary_angle_deg)
+    lo = None
+    if cfg.max_boundary_angle_deg is not None and clamp:
+        lo = np.full(len(state.origin), np.pi - np.deg2rad(cfg.max_boundary_angle_deg))
+        lo[state.strict[state.origin]] = np.pi - np.deg2rad(cfg.stuck_boundary_angle_deg)
     return bff_flatten(state.V, state.F, state.src, min_turning=lo)
 
 
@@ -249,8 +255,9 @@ def _cut_cones(state: _State, tol: float) -> int:
     return len(cones)
 
 
-def _crack_welds(uv, lay, tol: float):
-    """Vertex pairs to weld at slit tips whose far ends land within tol × edge length."""
+def _crack_welds(uv, lay, tol: float, angle_sum):
+    """Vertex pairs to weld at slit tips whose far ends land within tol × edge length and whose 3-D
+    angle sum is within tol (rad) of 2π (so the welded tip becomes a nearly flat interior vertex)."""
     e, partner = lay.bedges, lay.partner
     nb = len(e)
     pairs, used = [], set()
@@ -265,7 +272,8 @@ def _crack_welds(uv, lay, tol: float):
             r, q = rows[t], nxt[t]
             x, y = int(e[r, 0]), int(e[q, 1])
             l = 0.5 * (np.linalg.norm(uv[e[r, 1]] - uv[x]) + np.linalg.norm(uv[y] - uv[e[q, 0]]))
-            if np.linalg.norm(uv[x] - uv[y]) <= tol * l and not ({x, y} & used):
+            flat = abs(2 * np.pi - angle_sum[e[r, 1]]) <= tol
+            if flat and np.linalg.norm(uv[x] - uv[y]) <= tol * l and not ({x, y} & used):
                 pairs.append((x, y))
                 used |= {x, y, int(e[r, 1])}
     return pairs
@@ -274,12 +282,15 @@ def _crack_welds(uv, lay, tol: float):
 def _zip_cracks(state: _State, uv, tol: float, max_rounds: int = 10000) -> int:
     """Zip slits shut from their tips while the two sides land within tol (uv of one flattening)."""
     from pipeline.geometry.bff import piece_layout
+    from pipeline.geometry.quantities import corner_angles
 
     welded = 0
     uv = uv.copy()
     for _ in range(max_rounds):
         lay = piece_layout(state.F, len(state.origin), state.src)
-        pairs = _crack_welds(uv, lay, tol)
+        theta = corner_angles(state.V, state.F)
+        angle_sum = np.bincount(state.F.ravel(), weights=theta.ravel(), minlength=len(state.origin))
+        pairs = _crack_welds(uv, lay, tol, angle_sum)
         if not pairs:
             break
         n_before = len(state.origin)
@@ -298,13 +309,21 @@ def _merge_small(state: _State, lay, min_faces: int) -> int:
     small = [p for p in np.argsort(sizes, kind="stable") if sizes[p] < min_faces]
     if not small or lay.n_pieces < 2:
         return 0
-    e, partner = lay.bedges, lay.partner
     for p in small:
+        if _merge_piece(state, lay, p):
+            return 1
+    return 0
+
+
+def _merge_piece(state: _State, lay, p) -> bool:
+    """Weld piece p to the neighbour it shares most glued edges with such that the union is a disk."""
+    e, partner = lay.bedges, lay.partner
+    if True:
         rows = np.arange(lay.offsets[p], lay.offsets[p + 1])
         q_rows = partner[rows]
         ok = q_rows >= 0
         if not ok.any():
-            continue
+            return False
         nb_piece = lay.bpiece[q_rows[ok]]
         cand = [c for c in np.unique(nb_piece) if c != p]
         cand.sort(key=lambda c: -np.sum(nb_piece == c))
@@ -316,12 +335,13 @@ def _merge_small(state: _State, lay, min_faces: int) -> int:
             faces = np.flatnonzero((lay.piece == p) | (lay.piece == c))
             if _is_disk_piece(F2[faces]):
                 state.F, state.origin = F2, state.origin[kept]
-                return 1
-    return 0
+                return True
+    return False
 
 
 def _split_overlapping(state: _State, uv, lay, cfg: Config) -> tuple[int, int]:
-    """Split every overlapping piece once. Returns (splits made, pieces left overlapping)."""
+    """Split every overlapping piece once. Returns (splits made, pieces left overlapping); (−1, ·) when
+    nothing could be split and a small overlapping piece was welded to a neighbour instead."""
     from pipeline.geometry.bff import _dual_graph, faces_containing, piece_overlap, split_piece
     from pipeline.geometry.mesh import unique_edges
     import scipy.sparse.csgraph as csgraph
@@ -330,6 +350,7 @@ def _split_overlapping(state: _State, uv, lay, cfg: Config) -> tuple[int, int]:
     new_label = lay.piece.copy()
     nxt = lay.n_pieces
     splits, stuck = 0, 0
+    stuck_pieces = []
     for p in range(lay.n_pieces):
         faces = np.flatnonzero(lay.piece == p)
         ov = piece_overlap(uv, F[faces], lay.loops[p])
@@ -361,7 +382,20 @@ def _split_overlapping(state: _State, uv, lay, cfg: Config) -> tuple[int, int]:
                 splits += 1
                 done = True
                 break
-        stuck += not done
+        if not done:
+            stuck += 1
+            stuck_pieces.append(p)
+    if not splits and stuck_pieces and cfg.method == "bff" and cfg.max_boundary_angle_deg is not None:
+        fresh = [p for p in stuck_pieces if not state.strict[state.origin[lay.bedges[lay.offsets[p], 0]]]]
+        if fresh:
+            for p in fresh:
+                state.strict[state.origin[np.unique(F[lay.piece == p])]] = True
+            return -2, stuck
+    if not splits and stuck_pieces and cfg.min_piece_faces > 1:
+        # a piece too small to split: weld it to a neighbour (still a disk) and split the union anew
+        for p in stuck_pieces:
+            if _merge_piece(state, lay, p):
+                return -1, stuck
     if splits:
         E, fe = unique_edges(F)
         flat = fe.ravel()
@@ -426,10 +460,28 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     except ValueError as exc:
         raise ValueError(f"flatten: the cut mesh is not a set of topological disks ({exc}); "
                          "run the cut stage first") from None
-    splits = cracks = merged = stuck = cones = tips = 0
+    counts = {"splits": 0, "cracks": 0, "merged": 0, "cones": 0, "tips": 0, "strict": 0}
+    stuck = 0
+
+    def settle():
+        """After a change of the cut: cut strong cones, cut through crossing slit tips, flatten."""
+        if config.cut_cones_above is not None:
+            counts["cones"] += _cut_cones(state, config.cut_cones_above)
+        uv, info = _flatten(state, config, clamp=False)
+        if config.method == "bff" and config.max_boundary_angle_deg is not None:
+            lo = -np.pi - np.deg2rad(config.extend_tips_above_deg)
+            for _ in range(config.tip_extensions):
+                k = _extend_tips(state, info, lo, config.min_piece_faces)
+                if not k:
+                    break
+                counts["tips"] += k
+                uv, info = _flatten(state, config, clamp=False)
+            uv, info = _flatten(state, config)
+        return uv, info
+
     with context.progress(total=None, desc="flatten", unit="pass") as bar:
         if config.cut_cones_above is not None:
-            cones = _cut_cones(state, config.cut_cones_above)
+            counts["cones"] += _cut_cones(state, config.cut_cones_above)
         uv, info = _flatten(state, config, clamp=False)
         bar.update()
         if config.reglue_cracks and config.crack_tolerance > 0:
@@ -437,35 +489,32 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                 k = _zip_cracks(state, uv, config.crack_tolerance)
                 if not k:
                     break
-                cracks += k
+                counts["cracks"] += k
                 uv, info = _flatten(state, config, clamp=False)
                 bar.update()
-        if config.method == "bff" and config.max_boundary_angle_deg is not None:
-            lo = -np.pi - np.deg2rad(config.extend_tips_above_deg)
-            for _ in range(config.tip_extensions):
-                k = _extend_tips(state, info, lo, config.min_piece_faces)
-                if not k:
-                    break
-                tips += k
-                uv, info = _flatten(state, config, clamp=False)
-                bar.update()
-            uv, info = _flatten(state, config)
+        uv, info = settle()
         for _ in range(100):
             k = _merge_small(state, info["layout"], config.min_piece_faces)
             if not k:
                 break
-            merged += k
-            uv, info = _flatten(state, config)
+            counts["merged"] += k
+            uv, info = settle()
             bar.update()
         if config.remove_overlaps:
-            while splits < config.max_splits:
+            while counts["splits"] + counts["merged"] + counts["strict"] < config.max_splits:
                 k, stuck = _split_overlapping(state, uv, info["layout"], config)
                 if not k:
                     break
-                splits += k
-                uv, info = _flatten(state, config)
+                if k == -2:   # no split possible: stricter boundary angles for the stuck pieces
+                    counts["strict"] += 1
+                elif k < 0:   # no split possible: a small piece was welded to a neighbour instead
+                    counts["merged"] += 1
+                else:
+                    counts["splits"] += k
+                uv, info = settle()
                 bar.set_description(f"flatten: {info['layout'].n_pieces} pieces")
                 bar.update()
+    splits, cracks, merged, cones, tips = (counts[k] for k in ("splits", "cracks", "merged", "cones", "tips"))
     lay = info["layout"]
     V, F = state.V, state.F
     P = lay.n_pieces
@@ -507,7 +556,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "seam_mismatch_max": float(mism.max()) if len(mism) else 0.0,
         "abs_K_p99": float(np.percentile(np.abs(K[away]), 99)) if away.any() else 0.0,
         "turning_error_max": float(np.abs(turning - 2 * np.pi).max()) if turning is not None and P else 0.0,
-        "splits": splits, "cones_cut": cones, "tips_extended": tips, "turning_clamped": info.get("clamped", 0), "cracks_glued": cracks, "pieces_merged": merged, "unresolved_pieces": int(stuck),
+        "splits": splits, "cones_cut": cones, "tips_extended": tips, "strict_rounds": counts["strict"], "turning_clamped": info.get("clamped", 0), "cracks_glued": cracks, "pieces_merged": merged, "unresolved_pieces": int(stuck),
         "faces": len(F), "vertices": n,
     }
 

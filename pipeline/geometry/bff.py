@@ -190,14 +190,16 @@ def _interior_split(A, interior):
 
 
 def clamp_turning(ktil, loops, lo: float, spread: int = 3, iterations: int = 50) -> tuple[np.ndarray, int]:
-    """Raise target curvatures below ``lo`` to ``lo`` and take the excess from the ``spread`` loop
+    """Raise target curvatures below ``lo`` (scalar or per vertex) to it and take the excess from the ``spread`` loop
     neighbours on each side (equal shares), so every piece keeps Σk̃ = 2π. A boundary vertex whose
     turning is below −π has an interior angle above 2π in the plane: its two edges cross (typically
     at the tip of a slit through a saddle vertex). Returns (k̃, vertices clamped)."""
     ktil = ktil.copy()
     clamped = set()
+    lo_all = np.broadcast_to(np.asarray(lo, dtype=np.float64), ktil.shape)
     for L in loops:
         k = ktil[L]
+        lo = lo_all[L]
         m = len(L)
         if m < 2 * spread + 2:
             continue
@@ -206,8 +208,8 @@ def clamp_turning(ktil, loops, lo: float, spread: int = 3, iterations: int = 50)
             if len(bad) == 0:
                 break
             for i in bad.tolist():
-                e = lo - k[i]
-                k[i] = lo
+                e = lo[i] - k[i]
+                k[i] = lo[i]
                 nb = [(i + d) % m for d in range(-spread, spread + 1) if d != 0]
                 k[nb] -= e / len(nb)
                 clamped.add(int(L[i]))
@@ -216,7 +218,7 @@ def clamp_turning(ktil, loops, lo: float, spread: int = 3, iterations: int = 50)
 
 
 def bff_flatten(V, F, source=None, layout: PieceLayout | None = None,
-                min_turning: float | None = None) -> tuple[np.ndarray, dict]:
+                min_turning=None) -> tuple[np.ndarray, dict]:
     """Boundary First Flattening of every disk piece of the cut mesh ``(V, F)`` (see module docstring).
 
     ``source`` (n,) maps cut vertices to uncut ones (glued edges share a length), or None.
