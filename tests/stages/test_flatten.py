@@ -15,10 +15,7 @@ from pipeline.geometry.quantities import angle_defect
 from tests.pipeline.geometry.test_bff import (apply_cut, capped_prism, cone_rays, cut_cone, cut_cylinder,
                                               flat_disk, square_torus)
 
-try:
-    from stages import flatten
-except ImportError:  # while the stage is developed under its work-in-progress name
-    from stages import _flatten_wip as flatten
+from stages import flatten
 
 
 def cut_artifact(V, F, src, seam=None):
