@@ -69,3 +69,15 @@ def test_reset_clears_memory():
     assert not opt._s and opt._last is None
     g = np.array([1.0, 2.0])
     assert np.allclose(opt.direction(g), -g)
+
+
+def test_reset_keep_scale_forgets_pairs_but_not_the_step_length():
+    opt = LBFGS()
+    iterate(opt, rosenbrock, np.array([-1.2, 1.0]), 5)
+    last = opt._last
+    assert opt._s and last
+    opt.reset(keep_scale=True)
+    assert not opt._s and opt._last == last
+    g = np.array([1.0, 2.0])
+    assert np.allclose(opt.direction(g), -g)
+    assert opt._gradient_step(g) == pytest.approx(2.0 * last / np.linalg.norm(g))
