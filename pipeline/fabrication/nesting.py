@@ -1,0 +1,169 @@
+"""Sheet presets and nesting: place part footprints on as many sheets as needed.
+
+``nest`` is a true-shape bottom-left placer (largest parts first; each part tries every allowed
+rotation at grid positions scanned bottom-up, left to right, on each open sheet; exact shapely
+tests against the placed parts grown by the gap). Every layout is checked by ``validate`` (inside
+the margins, pairwise distance ≥ gap); if that ever fails, ``shelf`` (bounding boxes in rows, correct
+by construction) is used instead.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from shapely import affinity
+from shapely.geometry import Polygon, box
+
+SHEET_PRESETS_MM = {  # portrait width × height
+    "A4": (210.0, 297.0), "A3": (297.0, 420.0), "Letter": (215.9, 279.4), "Legal": (215.9, 355.6),
+    "mat12x12": (304.8, 304.8), "mat12x24": (304.8, 609.6),
+}
+
+
+@dataclass(frozen=True)
+class Placement:
+    part: int
+    sheet: int
+    angle: float   # radians, rotation about the part's local origin, applied before the translation
+    dx: float
+    dy: float
+
+    def apply(self, pts: np.ndarray) -> np.ndarray:
+        c, s = np.cos(self.angle), np.sin(self.angle)
+        pts = np.asarray(pts, dtype=np.float64)
+        return np.column_stack([c * pts[:, 0] - s * pts[:, 1] + self.dx, s * pts[:, 0] + c * pts[:, 1] + self.dy])
+
+
+class OversizePart(ValueError):
+    def __init__(self, part: int, size: tuple[float, float], usable: tuple[float, float]):
+        self.part, self.size, self.usable = part, size, usable
+        super().__init__(f"part {part} ({size[0]:.1f} × {size[1]:.1f} mm) does not fit the usable sheet area "
+                         f"({usable[0]:.1f} × {usable[1]:.1f} mm)")
+
+
+def _rotated(poly: Polygon, angle: float) -> Polygon:
+    return affinity.rotate(poly, angle, origin=(0, 0), use_radians=True)
+
+
+def _angles(poly: Polygon, rotation: bool) -> list[float]:
+    if not rotation:
+        return [0.0]
+    rect = np.asarray(poly.minimum_rotated_rectangle.exterior.coords)
+    d = rect[1] - rect[0]
+    a0 = float(np.arctan2(d[1], d[0])) % (np.pi / 2)
+    base = [0.0, a0] if a0 > 1e-9 else [0.0]
+    return sorted({round((b + k * np.pi / 2) % (2 * np.pi), 12) for b in base for k in range(4)})
+
+
+def nest(parts: list[Polygon], width: float, height: float, margin: float, gap: float,
+         rotation: bool = True, step: float | None = None, progress=None) -> list[Placement]:
+    """Bottom-left true-shape placement; raises OversizePart when a part fits no sheet."""
+    W, H = width - 2 * margin, height - 2 * margin
+    step = step or max(gap, min(W, H) / 80.0)
+    order = sorted(range(len(parts)), key=lambda i: (-parts[i].area, i))
+    sheets: list[list[Polygon]] = []      # placed parts grown by the gap, per sheet
+    placements: dict[int, Placement] = {}
+    for i in order:
+        options = []
+        for ang in _angles(parts[i], rotation):
+            g = _rotated(parts[i], ang)
+            x0, y0, x1, y1 = g.bounds
+            if x1 - x0 <= W + 1e-9 and y1 - y0 <= H + 1e-9:
+                options.append((ang, g, x0, y0, x1 - x0, y1 - y0))
+        if not options:
+            x0, y0, x1, y1 = parts[i].bounds
+            raise OversizePart(i, (x1 - x0, y1 - y0), (W, H))
+        best = None
+        for s, placed in enumerate(sheets + [[]]):
+            grown = shapely.unary_union(placed) if placed else None
+            if grown is not None:
+                shapely.prepare(grown)
+            for ang, g, x0, y0, w, h in options:
+                found = _bottom_left(g, x0, y0, w, h, W, H, margin, step, grown)
+                if found is not None:
+                    key = (found[1] + h, found[0])
+                    if best is None or key < best[0]:
+                        best = (key, s, ang, found[0] - x0, found[1] - y0, g)
+            if best is not None:
+                break
+        _, s, ang, dx, dy, g = best
+        if s == len(sheets):
+            sheets.append([])
+        sheets[s].append(affinity.translate(g, dx, dy).buffer(gap, join_style="mitre", mitre_limit=10.0))
+        placements[i] = Placement(i, s, ang, dx, dy)
+        if progress is not None:
+            progress()
+    return [placements[i] for i in range(len(parts))]
+
+
+def _bottom_left(g, x0, y0, w, h, W, H, margin, step, grown):
+    xs = np.append(np.arange(margin, margin + W - w, step), margin + W - w)
+    ys = np.append(np.arange(margin, margin + H - h, step), margin + H - h)
+    if grown is None:
+        return float(xs[0]), float(ys[0])
+    gb = grown.bounds
+    for y in ys:
+        if y > gb[3]:
+            return float(xs[0]), float(y)
+        hit = shapely.intersects(grown, _translated_copies(g, xs - x0, y - y0))
+        free = np.flatnonzero(~hit)
+        if len(free):
+            return float(xs[free[0]]), float(y)
+    return None
+
+
+def _translated_copies(g, dxs, dy):
+    """Copies of ``g`` shifted by (dxs[i], dy), built in one vectorised coordinate transform."""
+    m = shapely.get_num_coordinates(g)
+    shift = np.column_stack([np.repeat(dxs, m), np.full(m * len(dxs), dy)])
+    return shapely.transform(np.full(len(dxs), g, dtype=object), lambda c: c + shift)
+
+
+def shelf(parts: list[Polygon], width: float, height: float, margin: float, gap: float,
+          rotation: bool = True) -> list[Placement]:
+    """Bounding boxes in rows (tallest first): valid by construction, wasteful."""
+    W, H = width - 2 * margin, height - 2 * margin
+    info = []
+    for i, p in enumerate(parts):
+        ang = 0.0
+        x0, y0, x1, y1 = p.bounds
+        if (x1 - x0 > W or y1 - y0 > H) or (rotation and x1 - x0 < y1 - y0 and y1 - y0 <= W):
+            q = _rotated(p, np.pi / 2)
+            if q.bounds[2] - q.bounds[0] <= W and q.bounds[3] - q.bounds[1] <= H:
+                ang, (x0, y0, x1, y1) = np.pi / 2, q.bounds
+        if x1 - x0 > W + 1e-9 or y1 - y0 > H + 1e-9:
+            raise OversizePart(i, (x1 - x0, y1 - y0), (W, H))
+        info.append((i, ang, x0, y0, x1 - x0, y1 - y0))
+    info.sort(key=lambda t: (-t[5], t[0]))
+    out, sheet, x, y, row_h = {}, 0, 0.0, 0.0, 0.0
+    for i, ang, x0, y0, w, h in info:
+        if x + w > W + 1e-9:
+            x, y, row_h = 0.0, y + row_h + gap, 0.0
+        if y + h > H + 1e-9:
+            sheet, x, y, row_h = sheet + 1, 0.0, 0.0, 0.0
+        out[i] = Placement(i, sheet, ang, margin + x - x0, margin + y - y0)
+        x += w + gap
+        row_h = max(row_h, h)
+    return [out[i] for i in range(len(parts))]
+
+
+def placed(parts: list[Polygon], placements: list[Placement]) -> list[Polygon]:
+    return [affinity.translate(_rotated(parts[p.part], p.angle), p.dx, p.dy) for p in placements]
+
+
+def validate(parts, placements, width, height, margin, gap, tol=1e-6) -> list[str]:
+    """Problems with a layout (empty when it is valid): outside the margins, closer than the gap."""
+    problems = []
+    geoms = placed(parts, placements)
+    inner = box(margin - tol, margin - tol, width - margin + tol, height - margin + tol)
+    for p, g in zip(placements, geoms):
+        if not inner.covers(g):
+            problems.append(f"part {p.part} leaves the margins of sheet {p.sheet + 1}")
+    tree = shapely.STRtree(geoms)
+    for a, g in enumerate(geoms):
+        for b in tree.query(g.buffer(gap)):
+            if b > a and placements[a].sheet == placements[b].sheet and g.distance(geoms[b]) < gap - tol:
+                problems.append(f"parts {a} and {b} are closer than the gap on sheet {placements[a].sheet + 1}")
+    return problems

@@ -1,0 +1,138 @@
+"""Pieces of a flattened mesh in millimetres: outlines, glued seams split into straight runs, folds.
+
+Reads the flatten stage's artifact (``uv``, ``piece``, ``boundary_edges``, ``loop_offsets``,
+``partner_row``, ``fold_edges``, ``fold_angle``). A *seam* is a maximal chain of consecutive glued
+loop edges whose partners are consecutive (reversed) in one other loop; each seam gets one ID shown on
+both partners. A seam is split at sharp turns into *runs*, the unit a glue tab is built on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Piece:
+    index: int
+    outline: np.ndarray                 # (L,2) loop points in mm, counter-clockwise, piece-local
+    rows: np.ndarray                    # (L,) global boundary rows; edge i runs outline[i] -> outline[i+1]
+    folds: list = field(default_factory=list)   # [(segment (2,2), signed dihedral rad)]
+
+
+@dataclass
+class Seam:
+    id: int                             # 1-based ID printed on both partners
+    piece: int
+    rows: list[int]                     # loop indices (within ``piece``) in loop order
+    partner_piece: int
+    partner_rows: list[int]             # loop indices within the partner, in the partner's loop order
+
+
+def scale_factor(art, fit: float | None, axis: str, factor: float | None) -> float:
+    """Millimetres per uv unit: ``factor`` directly, or so the 3-D model's extent along ``axis``
+    (x, y, z or the longest) becomes ``fit`` mm. The uv/3-D ratio is measured from the mesh edges, so
+    any scale the flatten stage applied is accounted for."""
+    if factor is not None:
+        return float(factor)
+    V, F, uv = np.asarray(art.V), np.asarray(art.F), np.asarray(art.vertex_fields["uv"])
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    l3 = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
+    l2 = np.linalg.norm(uv[e[:, 0]] - uv[e[:, 1]], axis=1)
+    ok = l3 > 1e-12 * max(l3.max(), 1e-300)
+    uv_per_model = float(np.median(l2[ok] / l3[ok])) if ok.any() else 1.0
+    extent = np.ptp(V, axis=0)
+    ext = float(extent.max() if axis == "longest" else extent["xyz".index(axis)])
+    if ext <= 0:
+        raise ValueError("the model has zero extent along the fit axis")
+    return float(fit) / (ext * uv_per_model)
+
+
+def extract_pieces(art, k: float, score_tolerance_deg: float) -> tuple[list[Piece], list[Seam]]:
+    """Pieces (scaled by ``k`` mm per uv unit, translated so each piece's bounds start at 0) and seams."""
+    uv = np.asarray(art.vertex_fields["uv"], dtype=np.float64) * k
+    be = np.asarray(art.arrays["boundary_edges"])
+    off = np.asarray(art.arrays["loop_offsets"])
+    prow = np.asarray(art.arrays["partner_row"])
+    bpiece = np.asarray(art.arrays["boundary_piece"])
+    P = len(off) - 1
+    pieces = []
+    for p in range(P):
+        loop = uv[be[off[p]:off[p + 1], 0]]
+        pieces.append(Piece(index=p, outline=loop, rows=np.arange(off[p], off[p + 1])))
+    shift = [pc.outline.min(axis=0) for pc in pieces]
+    for pc in pieces:
+        pc.outline = pc.outline - shift[pc.index]
+
+    # folds: interior edges bending more than the tolerance, in the piece of their vertices
+    F = np.asarray(art.F)
+    vpiece = np.full(len(uv), -1, dtype=np.int64)
+    vpiece[F.ravel()] = np.repeat(np.asarray(art.face_fields["piece"]), 3)
+    fe = np.asarray(art.arrays["fold_edges"]).reshape(-1, 2)
+    fa = np.asarray(art.arrays["fold_angle"]).reshape(-1)
+    keep = np.abs(fa) > np.radians(score_tolerance_deg)
+    for (a, b), ang in zip(fe[keep], fa[keep]):
+        p = int(vpiece[a])
+        if p >= 0:
+            pieces[p].folds.append((np.array([uv[a], uv[b]]) - shift[p], float(ang)))
+
+    # seams: maximal chains of glued rows whose partners run backwards through one partner loop
+    def loop_index(r):
+        return int(r - off[bpiece[r]])
+
+    def continues(r_prev, r):
+        q0, q1 = prow[r_prev], prow[r]
+        if q0 < 0 or q1 < 0 or bpiece[q0] != bpiece[q1]:
+            return False
+        n = off[bpiece[q1] + 1] - off[bpiece[q1]]
+        return loop_index(q0) == (loop_index(q1) + 1) % n
+
+    assigned = np.zeros(len(be), dtype=bool)
+    seams: list[Seam] = []
+    for p in range(P):
+        rows = list(range(off[p], off[p + 1]))
+        n = len(rows)
+        cont = [continues(rows[i - 1], rows[i]) for i in range(n)]
+        start = next((i for i in range(n) if not cont[i]), 0)
+        order = [rows[(start + i) % n] for i in range(n)]
+        chains, cur = [], []
+        for r in order:
+            if prow[r] < 0:
+                if cur:
+                    chains.append(cur)
+                cur = []
+                continue
+            if cur and not continues(cur[-1], r):
+                chains.append(cur)
+                cur = []
+            cur.append(r)
+        if cur:
+            chains.append(cur)
+        for chain in chains:
+            chain = [r for r in chain if not assigned[r]]
+            if not chain:
+                continue
+            partner = [int(prow[r]) for r in reversed(chain)]
+            assigned[chain] = True
+            assigned[partner] = True
+            q = int(bpiece[partner[0]])
+            seams.append(Seam(id=len(seams) + 1, piece=p, rows=[loop_index(r) for r in chain],
+                              partner_piece=q, partner_rows=[loop_index(r) for r in partner]))
+    return pieces, seams
+
+
+def chain_points(piece: Piece, loop_rows: list[int]) -> np.ndarray:
+    """Points of consecutive loop edges ``loop_rows`` (loop indices) of ``piece``: (len+1, 2)."""
+    L = len(piece.outline)
+    idx = [r % L for r in loop_rows] + [(loop_rows[-1] + 1) % L]
+    return piece.outline[idx]
+
+
+def split_runs(loop_rows: list[int], pts: np.ndarray, max_turn_deg: float) -> list[tuple[int, int]]:
+    """Split a chain at vertices turning by more than ``max_turn_deg``: [(first, last+1)] edge ranges."""
+    d = np.diff(pts, axis=0)
+    ang = np.arctan2(d[:, 1], d[:, 0])
+    turn = np.abs((np.diff(ang) + np.pi) % (2 * np.pi) - np.pi)
+    cuts = [0] + [i + 1 for i in np.flatnonzero(turn > np.radians(max_turn_deg))] + [len(d)]
+    return [(a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]

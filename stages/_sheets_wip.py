@@ -1,0 +1,382 @@
+"""sheets: DXF (plus SVG, PDF, PNG) cut sheets for cutting plotters and laser cutters (issue 6).
+
+The flattened pieces are scaled to real size in millimetres (``scale.fit`` mm along an axis of the 3-D
+model, or ``scale.factor`` mm per uv unit). Each glued seam gets an ID printed on both partners; each
+straight run of a seam gets a tapered glue tab on one side, unioned with that piece's outline (tabs are
+shrunk, moved to the partner or dropped when they would overlap their piece or another tab), and the
+joint becomes a mountain score line. Fold edges bending more than ``score_tolerance_deg`` become score
+lines (SCORE_MOUNTAIN for dihedral > 0, SCORE_VALLEY otherwise). Outlines are offset by ``kerf``/2 when
+set. The cut outlines are nested onto sheets (true-shape bottom-left placer, validated with shapely;
+a shelf placer is the fallback).
+
+Files in the stage folder: ``sheets/sheet-NN.dxf`` (R2000, mm; layers CUT red, SCORE_MOUNTAIN /
+SCORE_VALLEY blue with distinct linetypes, LABEL green single-stroke Hershey text, SHEET non-plotting
+border), ``sheets/sheet-NN.svg``, ``sheets/sheet-NN.png``, ``sheets.pdf`` (every sheet at real size and
+an assembly page) and ``sheets.json`` (scale, sheet size, piece → sheet placements, seams with their
+placed end points, labels). ``dxf_version: R12`` writes R12 files, which cannot store units (a TEXT
+on the NOTES layer says the drawing is in millimetres).
+
+Artifact: a MeshArtifact of the pieces as placed (V = (x, y, 0) in mm, sheet s shifted right by
+s × (sheet width + 20 mm)), face fields ``piece`` and ``sheet``; arrays ``poly_points`` / ``poly_offsets``
+/ ``poly_layer`` (index into ``LAYER_NAMES``) / ``poly_sheet`` / ``poly_closed`` of every drawn polyline
+and ``sheet_size``. Metrics: sheets, utilisation (piece + tab area / area of the sheets used),
+utilisation_min_full (lowest over all but the last sheet), pieces, seams, tabs, tabs_dropped,
+cut_length_mm, score_length_mm, mm_per_unit, pieces_self_overlapping, labels_outside, oversize_pieces,
+fallback_layout, cut_area_mismatch.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from pipeline.artifacts import MeshArtifact
+from pipeline.config import StageConfig
+
+NAME = "sheets"
+DESCRIPTION = "DXF/SVG/PDF cut sheets: real size, glue tabs, edge IDs, score lines, nesting"
+INPUTS = ("flatten",)
+LAYER_NAMES = ("SHEET", "CUT", "SCORE_MOUNTAIN", "SCORE_VALLEY", "LABEL")
+
+
+class Scale(StageConfig):
+    fit: float | None = Field(200.0, gt=0, description="the model's extent along `axis` becomes this many mm")
+    axis: Literal["longest", "x", "y", "z"] = "longest"
+    factor: float | None = Field(None, gt=0, description="mm per flattened (uv) unit; overrides fit")
+
+    @model_validator(mode="after")
+    def _one(self):
+        if self.fit is None and self.factor is None:
+            raise ValueError("set scale.fit or scale.factor")
+        return self
+
+
+class Config(StageConfig):
+    scale: Scale = Scale()
+    sheet: Literal["A4", "A3", "Letter", "Legal", "mat12x12", "mat12x24", "custom"] = "A4"
+    sheet_width: float | None = Field(None, gt=0, description="mm, for sheet: custom")
+    sheet_height: float | None = Field(None, gt=0, description="mm, for sheet: custom")
+    landscape: bool = False
+    margin: float = Field(10.0, ge=0, description="mm kept free along every sheet edge")
+    gap: float = Field(3.0, ge=0, description="mm between parts (at least the kerf)")
+    kerf: float = Field(0.0, ge=0, description="laser kerf in mm: outlines are offset outwards by kerf/2")
+    rotation: bool = Field(True, description="let the nester rotate parts")
+    tabs: bool = Field(True, description="glue tabs on one side of every glued run; false: edge to edge")
+    tab_height: float = Field(6.0, gt=0, description="mm")
+    tab_taper_deg: float = Field(45.0, gt=5, lt=90)
+    tab_split_deg: float = Field(20.0, gt=0, description="a seam turning more than this gets separate tabs")
+    score_tolerance_deg: float = Field(2.0, ge=0, description="fold edges bending less are not scored")
+    dashed_folds: bool = Field(False, description="physically dashed score lines (for blade cutters)")
+    dash: float = Field(3.0, gt=0)
+    dash_gap: float = Field(2.0, gt=0)
+    labels: bool = True
+    label_height: float = Field(4.0, gt=0, description="mm cap height of piece numbers (edge IDs: 3/4 of it)")
+    dxf_version: Literal["R2000", "R12"] = "R2000"
+    oversize: Literal["error", "own_sheet"] = Field("error", description="a piece larger than the sheet: fail "
+                                                   "with a message, or give it a sheet of its own size")
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.gap < self.kerf:
+            raise ValueError(f"gap ({self.gap} mm) must be at least the kerf ({self.kerf} mm)")
+        if self.sheet == "custom" and (self.sheet_width is None or self.sheet_height is None):
+            raise ValueError("sheet: custom needs sheet_width and sheet_height (mm)")
+        return self
+
+    def sheet_size(self) -> tuple[float, float]:
+        from pipeline.fabrication.nesting import SHEET_PRESETS_MM
+
+        w, h = (self.sheet_width, self.sheet_height) if self.sheet == "custom" else SHEET_PRESETS_MM[self.sheet]
+        return (max(w, h), min(w, h)) if self.landscape else (w, h)
+
+
+def _readable(angle: float) -> float:
+    a = (angle + np.pi) % (2 * np.pi) - np.pi
+    return a - np.pi if a > np.pi / 2 else a + np.pi if a < -np.pi / 2 else a
+
+
+def _label(text, poly, center, angle, height, min_height):
+    """Strokes of ``text`` centred at ``center``; shrunk until its box fits in ``poly``. (strokes, inside)."""
+    from shapely.geometry import Polygon as SPoly
+
+    from pipeline.fabrication.strokefont import text_size, text_strokes
+
+    h = height
+    while True:
+        w, _ = text_size(text, h)
+        c, s = np.cos(angle), np.sin(angle)
+        R = np.array([[c, -s], [s, c]])
+        boxpts = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]]) @ R.T + center
+        inside = poly.contains(SPoly(boxpts))
+        if inside or h * 0.7 < min_height:
+            return text_strokes(text, h, center, angle), inside
+        h *= 0.7
+
+
+def run(inputs: dict, config: Config, context) -> MeshArtifact:
+    import shapely
+    from shapely.geometry import Polygon
+    from shapely.ops import polylabel
+
+    from pipeline.errors import ConfigError
+    from pipeline.fabrication import nesting
+    from pipeline.fabrication.drawing import SheetDrawing, dashed
+    from pipeline.fabrication.dxf import write_dxf
+    from pipeline.fabrication.pieces import chain_points, extract_pieces, scale_factor, split_runs
+    from pipeline.fabrication.render import sheet_png, write_pdf
+    from pipeline.fabrication.svg import write_svg
+    from pipeline.fabrication.tabs import clean_union, place_tab
+
+    art = inputs["flatten"]
+    k = scale_factor(art, config.scale.fit, config.scale.axis, config.scale.factor)
+    pieces, seams = extract_pieces(art, k, config.score_tolerance_deg)
+    P = len(pieces)
+    W, H = config.sheet_size()
+
+    with context.progress(total=P, desc="tabs and outlines", unit="piece") as bar:
+        polys, self_overlap = [], 0
+        for pc in pieces:
+            poly = Polygon(pc.outline)
+            if not poly.is_valid:
+                self_overlap += 1
+                poly = shapely.unary_union([g for g in getattr(shapely.make_valid(poly), "geoms", [shapely.make_valid(poly)])
+                                            if g.geom_type in ("Polygon", "MultiPolygon")])
+            polys.append(poly)
+
+        # glue tabs, run by run
+        tabs: list[list] = [[] for _ in range(P)]
+        runs = []   # dicts: seam id, both sides' (piece, loop rows), tab side (0/1/None)
+        for seam in seams:
+            n = len(seam.rows)
+            pts_a = chain_points(pieces[seam.piece], seam.rows)
+            for a, b in split_runs(seam.rows, pts_a, config.tab_split_deg):
+                sides = [(seam.piece, seam.rows[a:b]), (seam.partner_piece, seam.partner_rows[n - b:n - a])]
+                side = None
+                if config.tabs:
+                    for j, (p, rows) in enumerate(sides):
+                        owner = shapely.unary_union([polys[p]] + tabs[p])
+                        tab = place_tab(chain_points(pieces[p], rows), owner, config.tab_height, config.tab_taper_deg)
+                        if tab is not None:
+                            tabs[p].append(tab)
+                            side = j
+                            break
+                runs.append({"seam": seam.id, "sides": sides, "tab_side": side})
+
+        cut_polys, footprints, area_mismatch = [], [], 0.0
+        eps = 1e-4
+        for p in range(P):
+            parts = clean_union([polys[p]] + tabs[p], eps)
+            expect = polys[p].area + sum(t.area for t in tabs[p])
+            got = sum(g.area for g in parts)
+            area_mismatch = max(area_mismatch, abs(got - expect) / max(expect, 1e-300))
+            if config.kerf > 0:
+                parts = [g.buffer(config.kerf / 2, join_style="mitre", mitre_limit=10.0) for g in parts]
+            cut_polys.append(parts)
+            footprints.append(shapely.unary_union(parts))
+            bar.update()
+
+    # nesting (pieces larger than the sheet: error or their own sheet)
+    usable = (W - 2 * config.margin, H - 2 * config.margin)
+    fits = []
+    for p, g in enumerate(footprints):
+        try:
+            nesting.nest([g], W, H, config.margin, config.gap, config.rotation, step=max(usable))
+            fits.append(True)
+        except nesting.OversizePart as err:
+            if config.oversize == "error":
+                raise ConfigError(f"sheets: piece P{p + 1} ({err.size[0]:.0f} × {err.size[1]:.0f} mm at this scale) "
+                                  f"does not fit the usable {usable[0]:.0f} × {usable[1]:.0f} mm of a {config.sheet} "
+                                  "sheet; choose a larger `sheet`, a smaller `scale.fit` or `oversize: own_sheet`") from None
+            fits.append(False)
+    normal = [p for p in range(P) if fits[p]]
+    fallback = 0
+    with context.progress(total=len(normal), desc="nesting", unit="piece") as bar:
+        sub = [footprints[p] for p in normal]
+        layout = nesting.nest(sub, W, H, config.margin, config.gap, config.rotation, progress=bar.update) if sub else []
+        if nesting.validate(sub, layout, W, H, config.margin, config.gap):
+            fallback = 1
+            layout = nesting.shelf(sub, W, H, config.margin, config.gap, config.rotation)
+            problems = nesting.validate(sub, layout, W, H, config.margin, config.gap)
+            if problems:
+                raise RuntimeError("sheets: no valid layout: " + "; ".join(problems[:3]))
+    n_sheets = 1 + max((pl.sheet for pl in layout), default=-1)
+    place: dict[int, nesting.Placement] = {}
+    sizes = [(W, H)] * n_sheets
+    for q, pl in zip(normal, layout):
+        place[q] = nesting.Placement(q, pl.sheet, pl.angle, pl.dx, pl.dy)
+    for p in range(P):
+        if not fits[p]:
+            x0, y0, x1, y1 = footprints[p].bounds
+            place[p] = nesting.Placement(p, len(sizes), 0.0, config.margin - x0, config.margin - y0)
+            sizes.append((x1 - x0 + 2 * config.margin, y1 - y0 + 2 * config.margin))
+    n_sheets = len(sizes)
+
+    # drawings
+    drawings = [SheetDrawing(w, h) for w, h in sizes]
+    label_min = 0.8
+    labels_json, labels_outside = [], 0
+    for p in range(P):
+        pl, d = place[p], drawings[place[p].sheet]
+        for g in cut_polys[p]:
+            for ring in [g.exterior, *g.interiors]:
+                d.cut.append(pl.apply(np.asarray(ring.coords)[:-1]))
+        for seg, ang in pieces[p].folds:
+            (d.mountain if ang > 0 else d.valley).append(pl.apply(seg))
+        if config.labels:
+            c = polylabel(polys[p] if polys[p].geom_type == "Polygon" else max(polys[p].geoms, key=lambda g: g.area),
+                          tolerance=0.1)
+            strokes, inside = _label(f"P{p + 1}", polys[p], np.array([c.x, c.y]), 0.0, config.label_height, label_min)
+            labels_outside += not inside
+            d.label.extend(pl.apply(s) for s in strokes)
+            labels_json.append({"text": f"P{p + 1}", "piece": p + 1, "sheet": pl.sheet + 1,
+                                "at": pl.apply(np.array([[c.x, c.y]]))[0].round(4).tolist()})
+    seams_json = []
+    for r in runs:
+        entry = {"seam": r["seam"], "tab_side": r["tab_side"], "sides": []}
+        for j, (p, rows) in enumerate(r["sides"]):
+            pts = chain_points(pieces[p], rows)
+            placed = place[p].apply(pts)
+            if r["tab_side"] == j:
+                drawings[place[p].sheet].mountain.append(placed)
+            entry["sides"].append({"piece": p + 1, "sheet": place[p].sheet + 1, "points": placed.round(6).tolist()})
+        seams_json.append(entry)
+    if config.labels:
+        for seam in seams:
+            n = len(seam.rows)
+            for p, rows in ((seam.piece, seam.rows), (seam.partner_piece, seam.partner_rows)):
+                pts = chain_points(pieces[p], rows)
+                i = n // 2
+                a, b = pts[i], pts[i + 1]
+                t = (b - a) / max(np.linalg.norm(b - a), 1e-300)
+                h = 0.75 * config.label_height
+                L = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+                h = min(h, max(label_min, 0.5 * L))
+                centre = 0.5 * (a + b) + np.array([-t[1], t[0]]) * (0.5 * h + 0.6)
+                strokes, inside = _label(str(seam.id), polys[p], centre, _readable(np.arctan2(t[1], t[0])), h, label_min)
+                labels_outside += not inside
+                pl = place[p]
+                drawings[pl.sheet].label.extend(pl.apply(s) for s in strokes)
+                labels_json.append({"text": str(seam.id), "seam": seam.id, "piece": p + 1, "sheet": pl.sheet + 1,
+                                    "at": pl.apply(centre[None])[0].round(4).tolist()})
+    if config.dashed_folds:
+        for d in drawings:
+            d.mountain = [s for pl in d.mountain for s in dashed(pl, config.dash, config.dash_gap)]
+            d.valley = [s for pl in d.valley for s in dashed(pl, config.dash, config.dash_gap)]
+
+    # files
+    out = Path(context.workdir)
+    (out / "sheets").mkdir(parents=True, exist_ok=True)
+    titles = []
+    with context.progress(total=n_sheets, desc="writing", unit="sheet") as bar:
+        for s, d in enumerate(drawings):
+            stem = out / "sheets" / f"sheet-{s + 1:02d}"
+            write_dxf(d, stem.with_suffix(".dxf"), config.dxf_version)
+            write_svg(d, stem.with_suffix(".svg"))
+            titles.append(f"sheet {s + 1}/{n_sheets} ({d.width:.0f} × {d.height:.0f} mm)")
+            sheet_png(d, stem.with_suffix(".png"), titles[-1])
+            bar.update()
+    piece_face = np.asarray(art.face_fields["piece"])
+    write_pdf(drawings, out / "sheets.pdf", art.V, art.F, piece_face, titles)
+
+    piece_area = [sum(g.area for g in cut_polys[p]) for p in range(P)]
+    sheet_area = [w * h for w, h in sizes]
+    used = [sum(piece_area[p] for p in range(P) if place[p].sheet == s) / sheet_area[s] for s in range(n_sheets)]
+    full = [u for s, u in enumerate(used[:-1]) if fits_sheet(s, sizes, W, H)]
+    cut_len = sum(_length(c, True) for d in drawings for c in d.cut)
+    score_len = sum(_length(c, False) for d in drawings for c in d.mountain + d.valley)
+    metrics = {
+        "sheets": n_sheets, "utilisation": sum(piece_area) / sum(sheet_area),
+        "utilisation_min_full": min(full) if full else float("nan"),
+        "pieces": P, "seams": len(seams), "tabs": sum(len(t) for t in tabs),
+        "tabs_dropped": sum(r["tab_side"] is None for r in runs) if config.tabs else 0,
+        "cut_length_mm": cut_len, "score_length_mm": score_len, "mm_per_unit": k,
+        "pieces_self_overlapping": self_overlap, "labels_outside": labels_outside,
+        "oversize_pieces": P - len(normal), "fallback_layout": fallback, "cut_area_mismatch": area_mismatch,
+    }
+    sheets_json = {
+        "units": "mm", "mm_per_unit": k, "sheet": config.sheet, "sheet_sizes": [list(s) for s in sizes],
+        "margin": config.margin, "gap": config.gap, "kerf": config.kerf, "dxf_version": config.dxf_version,
+        "files": [f"sheets/sheet-{s + 1:02d}.{ext}" for s in range(n_sheets) for ext in ("dxf", "svg", "png")]
+        + ["sheets.pdf"],
+        "pieces": [{"piece": p + 1, "sheet": place[p].sheet + 1, "angle_rad": round(place[p].angle, 12),
+                    "offset_mm": [round(place[p].dx, 6), round(place[p].dy, 6)],
+                    "area_mm2": round(piece_area[p], 4), "tabs": len(tabs[p])} for p in range(P)],
+        "seams": seams_json, "labels": labels_json, "utilisation_per_sheet": [round(u, 6) for u in used],
+    }
+    (out / "sheets.json").write_text(json.dumps(sheets_json, indent=1, sort_keys=True) + "\n")
+    return _artifact(art, pieces, place, drawings, sizes, k, metrics)
+
+
+def fits_sheet(s, sizes, W, H) -> bool:
+    return sizes[s] == (W, H)
+
+
+def _length(pl, closed) -> float:
+    pts = np.vstack([pl, pl[:1]]) if closed else pl
+    return float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+
+
+def _artifact(art, pieces, place, drawings, sizes, k, metrics) -> MeshArtifact:
+    uv = np.asarray(art.vertex_fields["uv"]) * k
+    F = np.asarray(art.F)
+    piece_face = np.asarray(art.face_fields["piece"])
+    vpiece = np.zeros(len(uv), dtype=np.int64)
+    vpiece[F.ravel()] = np.repeat(piece_face, 3)
+    shifts = np.cumsum([0.0] + [w + 20.0 for w, _ in sizes])
+    XY = np.zeros((len(uv), 3))
+    be, off = art.arrays["boundary_edges"], art.arrays["loop_offsets"]
+    for p, pc in enumerate(pieces):
+        sel = vpiece == p
+        origin = uv[be[off[p]:off[p + 1], 0]].min(axis=0)
+        XY[sel, :2] = place[p].apply(uv[sel] - origin) + [shifts[place[p].sheet], 0.0]
+    pts, offs, layer, sheet, closed = [], [0], [], [], []
+    for s, d in enumerate(drawings):
+        for li, (name, polylines, is_closed) in enumerate(d.layers()):
+            for pl in polylines:
+                pts.append(np.asarray(pl))
+                offs.append(offs[-1] + len(pl))
+                layer.append(LAYER_NAMES.index(name))
+                sheet.append(s)
+                closed.append(is_closed)
+    arrays = {"poly_points": np.vstack(pts) if pts else np.zeros((0, 2)), "poly_offsets": np.asarray(offs, np.int64),
+              "poly_layer": np.asarray(layer, np.int64), "poly_sheet": np.asarray(sheet, np.int64),
+              "poly_closed": np.asarray(closed, bool), "sheet_size": np.asarray(sizes, np.float64)}
+    sheet_face = np.array([place[p].sheet for p in piece_face], dtype=np.int64) if len(piece_face) else piece_face
+    return MeshArtifact(V=XY, F=F, face_fields={"piece": piece_face, "sheet": sheet_face}, arrays=arrays,
+                        metrics=metrics, info={"layers": list(LAYER_NAMES)})
+
+
+def preview(artifact: MeshArtifact, path: Path) -> None:
+    """All sheets side by side, drawn from the artifact's polylines."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    from pipeline.fabrication.drawing import LAYERS
+
+    a = artifact.arrays
+    sizes = a["sheet_size"]
+    shifts = np.cumsum([0.0] + [w + 20.0 for w, _ in sizes])
+    total_w, max_h = shifts[-1], sizes[:, 1].max() if len(sizes) else 1.0
+    fig = plt.figure(figsize=(min(16, max(4, 8 * total_w / max_h)), 8.6))
+    ax = fig.add_axes([0, 0, 1, 0.94])
+    for li, name in enumerate(LAYER_NAMES):
+        segs = []
+        for i in np.flatnonzero(a["poly_layer"] == li):
+            pl = a["poly_points"][a["poly_offsets"][i]:a["poly_offsets"][i + 1]] + [shifts[a["poly_sheet"][i]], 0]
+            segs.append(np.vstack([pl, pl[:1]]) if a["poly_closed"][i] else pl)
+        ax.add_collection(LineCollection(segs, colors=LAYERS[name][1], linewidths=0.5))
+    ax.set_xlim(-5, total_w - 15)
+    ax.set_ylim(-5, max_h + 5)
+    ax.set_aspect("equal")
+    ax.set_axis_off()
+    m = artifact.metrics
+    fig.suptitle(f"sheets: {int(m['sheets'])} sheet(s), {int(m['pieces'])} pieces, {int(m['tabs'])} tabs, "
+                 f"utilisation {100 * m['utilisation']:.0f} %", fontsize=10)
+    fig.savefig(path, dpi=90, metadata={"Software": None})
+    plt.close(fig)
