@@ -256,26 +256,36 @@ def _cut_cones(state: _State, tol: float) -> int:
 
 
 def _crack_welds(uv, lay, tol: float, angle_sum):
-    """Vertex pairs to weld at slit tips whose far ends land within tol × edge length and whose 3-D
-    angle sum is within tol (rad) of 2π (so the welded tip becomes a nearly flat interior vertex)."""
+    """Vertex pairs to weld, zipping each slit from its tip: the tip's two edges are the copies of one
+    cut edge, their far ends land within tol × edge length in the plane and the vertex that the weld
+    makes interior has a 3-D angle sum within tol (rad) of 2π; the zip walks on while that holds."""
     e, partner = lay.bedges, lay.partner
-    nb = len(e)
     pairs, used = [], set()
     for p in range(lay.n_pieces):
         lo, hi = int(lay.offsets[p]), int(lay.offsets[p + 1])
-        if hi - lo <= 4:
+        m = hi - lo
+        if m <= 4:
             continue
         rows = np.arange(lo, hi)
         nxt = np.r_[rows[1:], rows[:1]]
-        tip = np.flatnonzero(partner[rows] == nxt)        # row r = (x→b), next = (b→y), a glued pair
-        for t in tip:
-            r, q = rows[t], nxt[t]
-            x, y = int(e[r, 0]), int(e[q, 1])
-            l = 0.5 * (np.linalg.norm(uv[e[r, 1]] - uv[x]) + np.linalg.norm(uv[y] - uv[e[q, 0]]))
-            flat = abs(2 * np.pi - angle_sum[e[r, 1]]) <= tol
-            if flat and np.linalg.norm(uv[x] - uv[y]) <= tol * l and not ({x, y} & used):
+        tips = np.flatnonzero(partner[rows] == nxt)      # row r = (x→b), next = (b→y): a glued pair
+        for t in tips.tolist():
+            i, j = t, (t + 1) % m                          # local rows of the two copies
+            inner_sum = angle_sum[e[lo + i, 1]]            # the vertex that becomes interior
+            for _ in range(m // 2 - 2):
+                r, q = lo + i, lo + j
+                if partner[r] != q:
+                    break
+                x, y = int(e[r, 0]), int(e[q, 1])
+                l = 0.5 * (np.linalg.norm(uv[e[r, 1]] - uv[x]) + np.linalg.norm(uv[y] - uv[e[q, 0]]))
+                if abs(2 * np.pi - inner_sum) > tol or np.linalg.norm(uv[x] - uv[y]) > tol * l:
+                    break
+                if {x, y} & used:
+                    break
                 pairs.append((x, y))
                 used |= {x, y, int(e[r, 1])}
+                inner_sum = angle_sum[x] + angle_sum[y]    # the welded x becomes the next tip
+                i, j = (i - 1) % m, (j + 1) % m
     return pairs
 
 
