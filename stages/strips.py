@@ -42,6 +42,8 @@ class Config(StageConfig):
                                            "the bounding diagonal, h/R/4, clipped to [0.05°, 5°])")
     straight_tol_deg: float = Field(10.0, gt=0, lt=90, description="two bent edges at a vertex count as an "
                                     "antiparallel pair (a hinge, Lemma 7.1) within this angle")
+    crease_deg: float = Field(20.0, gt=0, le=180, description="rulings folding more than this are creases: "
+                              "patches (one smooth milling surface each) end there")
 
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
@@ -53,7 +55,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     t0 = time.perf_counter()
     with context.progress(total=1, desc="rulings and strips", unit="mesh") as bar:
         tol = None if config.dihedral_tol_deg is None else np.radians(config.dihedral_tol_deg)
-        d = extract_strips(V, F, tol, np.radians(config.straight_tol_deg))
+        d = extract_strips(V, F, tol, np.radians(config.straight_tol_deg), np.radians(config.crease_deg))
         bar.update()
         bar.set_postfix(rulings=len(d.rulings), patches=len(d.patches))
     k = len(d.rulings)
@@ -85,7 +87,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     arrays = {
         "ruling_vertices": ruling_vertices, "ruling_ptr": ruling_ptr,
         "ruling_straightness": d.ruling_straightness.astype(float), "ruling_length": length.astype(float),
-        "ruling_regions": d.ruling_regions,
+        "ruling_regions": d.ruling_regions, "ruling_dihedral": d.ruling_dihedral.astype(float),
+        "ruling_crease": d.ruling_crease.astype(bool),
         "patch_rulings": cat("rulings", np.int64), "patch_reversed": cat("reversed", bool), "patch_ptr": patch_ptr,
         "patch_closed": np.array([p["closed"] for p in d.patches], dtype=bool),
         "strip_planarity": d.strip_planarity.astype(float), "strip_region_planarity": d.strip_region_planarity.astype(float),

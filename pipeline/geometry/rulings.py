@@ -202,6 +202,8 @@ class StripData:
     ruling_regions: np.ndarray          # (k,2) regions on the two sides
     ruling_straightness: np.ndarray     # (k,) max distance of chain vertices to the end-point line
     ruling_length: np.ndarray           # (k,)
+    ruling_dihedral: np.ndarray         # (k,) mean |dihedral| along each ruling (rad)
+    ruling_crease: np.ndarray           # (k,) bool: sharper than crease_tol (patches split there)
     patches: list                       # list of dicts: rulings (ordered ids), reversed (bool per ruling),
     #                                     strips (region ids between consecutive rulings), closed (bool)
     strip_planarity: np.ndarray         # (s,) max distance of each strip quad's corners to their plane
@@ -210,11 +212,14 @@ class StripData:
     stats: dict = field(default_factory=dict)
 
 
-def extract_strips(V, F, dihedral_tol: float | None = None, straight_tol: float = np.radians(10.0)) -> StripData:
+def extract_strips(V, F, dihedral_tol: float | None = None, straight_tol: float = np.radians(10.0),
+                   crease_tol: float = np.radians(20.0)) -> StripData:
     """Rulings, PQ strips and patches of a triangle mesh (thesis §7.1; module docstring for the rules).
 
     ``dihedral_tol`` (radians; default :func:`default_dihedral_tol`) separates flat from bent edges;
-    ``straight_tol`` (radians) is how far two bent edges at a hinge vertex may deviate from antiparallel.
+    ``straight_tol`` (radians) is how far two bent edges at a hinge vertex may deviate from antiparallel;
+    a ruling whose mean |dihedral| exceeds ``crease_tol`` is a crease (a sharp straight fold): patches
+    end there (the next patch starts at the same ruling), so one smooth surface never spans a fold.
     """
     V = np.asarray(V, float)
     F = np.asarray(F, np.int64)
@@ -225,7 +230,7 @@ def extract_strips(V, F, dihedral_tol: float | None = None, straight_tol: float 
     nreg, region = flat_regions(F, E, ef, bent)
 
     edge_kind = np.zeros(len(E), dtype=np.int8)
-    rulings, rreg, closed_chains = [], [], 0
+    rulings, rreg, rdih, closed_chains = [], [], [], 0
     for verts, edges, closed in chains:
         if closed:
             closed_chains += 1
@@ -241,7 +246,9 @@ def extract_strips(V, F, dihedral_tol: float | None = None, straight_tol: float 
         edge_kind[edges] = 1
         rulings.append(verts)
         rreg.append(sides)
+        rdih.append(float(np.abs(phi[edges]).mean()))
     k = len(rulings)
+    crease = np.asarray(rdih, float) > crease_tol
     rreg = np.asarray(rreg, dtype=np.int64).reshape(k, 2)
 
     # strips: flat regions bounded by exactly two distinct rulings
@@ -264,7 +271,7 @@ def extract_strips(V, F, dihedral_tol: float | None = None, straight_tol: float 
         while True:
             p, q = rreg[r_in]
             nxt = q if p == s else p
-            if not is_strip[nxt]:
+            if not is_strip[nxt] or crease[r_in]:
                 start_s, start_r = s, r_in
                 break
             if nxt == s0:
@@ -285,10 +292,11 @@ def extract_strips(V, F, dihedral_tol: float | None = None, straight_tol: float 
             order.append(r)
             p, q = rreg[r]
             nxt = q if p == s else p
-            if not is_strip[nxt] or used[nxt]:
+            if not is_strip[nxt] or used[nxt] or crease[r]:
                 break
             s = nxt
-        patches.append({"rulings": order, "strips": strips, "closed": bool(closed and order[-1] == order[0])})
+        patches.append({"rulings": order, "strips": strips,
+                        "closed": bool(closed and order[-1] == order[0] and len(order) > 2)})
 
     # orient rulings consistently along each patch
     for pa in patches:
@@ -332,7 +340,7 @@ def extract_strips(V, F, dihedral_tol: float | None = None, straight_tol: float 
         "edges_bent": int(bent.sum()),
         "vertices_flat": int((cls == FLAT).sum()), "vertices_hinge": int((cls == HINGE).sum()),
         "vertices_end": int((cls == END).sum()), "vertices_seam": int((cls == SEAM).sum()),
-        "rulings": k, "seam_edges": int((edge_kind == 2).sum()), "closed_chains": closed_chains,
+        "rulings": k, "creases": int(crease.sum()), "seam_edges": int((edge_kind == 2).sum()), "closed_chains": closed_chains,
         "regions": int(nreg), "strips": int(is_strip.sum()), "patches": len(patches),
         "planar_polygons": int(nreg - is_strip.sum()),
         "strip_area_share": float(areas[strip_faces].sum() / total),
@@ -341,7 +349,8 @@ def extract_strips(V, F, dihedral_tol: float | None = None, straight_tol: float 
     }
     return StripData(dihedral_tol=tol, vertex_class=cls, edge_bent=bent, edge_kind=edge_kind, face_region=region,
                      face_patch=face_patch, region_is_strip=is_strip, rulings=rulings, ruling_regions=rreg,
-                     ruling_straightness=straight, ruling_length=length, patches=patches,
+                     ruling_straightness=straight, ruling_length=length, ruling_dihedral=np.asarray(rdih, float),
+                     ruling_crease=crease, patches=patches,
                      strip_planarity=np.asarray(strip_planarity), strip_region_planarity=np.asarray(strip_region_planarity),
                      closed_chains=closed_chains, stats=stats)
 

@@ -1,0 +1,240 @@
+"""milling: one ruled B-spline surface per strip patch, STEP/IGES, and a flank-milling toolpath (issue 7).
+
+Per patch of the strips stage (an ordered list of mesh rulings), both rails are interpolated by cubic
+B-splines at ONE shared parameter list (mid-curve chord length), so the surface's straight v-iso-lines
+at those parameters are the mesh rulings (:mod:`pipeline.fabrication.ruled`).  Faces are sewn into a
+shell, checked with ``BRepCheck_Analyzer``, written to ``surfaces.step`` (AP214, mm) and
+``surfaces.iges`` and the STEP file is read back and inspected.  A swarf (flank) cutter of radius r
+runs along each patch: per position the axis is the ruling, the tip sits on rail A pushed back by the
+extension and offset by r along the tool-side normal.  Local gouges (concave curvature radius across
+the rulings below r) and global ones (mesh vertices inside the cutter cylinder) are flagged per
+position; the toolpath goes to ``toolpath.csv`` and ``toolpath.apt`` (formats in the ruled module;
+unverified for any machine).
+
+Units: the mesh is scaled so that its bounding-box diagonal is ``diagonal_mm`` (or taken as mm when
+that is None); every length metric ending in ``_mm`` is at that scale.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from pipeline.artifacts import MeshArtifact
+from pipeline.config import StageConfig
+
+NAME = "milling"
+DESCRIPTION = "ruled B-spline surfaces per strip patch (STEP/IGES) and a flank-milling CL toolpath"
+INPUTS = ("strips",)
+
+
+class Config(StageConfig):
+    diagonal_mm: float | None = Field(200.0, gt=0, description="part size: the mesh is scaled so its bounding-box "
+                                      "diagonal is this many mm (None: mesh units are millimetres)")
+    tool_radius_mm: float = Field(3.0, gt=0, description="radius of the cylindrical flank cutter")
+    extension_mm: float = Field(2.0, ge=0, description="how far the cutter runs past each rail")
+    tool_side: Literal["normal", "opposite"] = Field("normal", description="cutter on the side the mesh "
+                                                     "normals point to (outside of a closed mesh) or opposite")
+    positions_per_strip: int = Field(2, ge=1, le=50, description="tool positions per strip (the first one on "
+                                     "the mesh ruling)")
+    sew_tolerance_mm: float = Field(0.01, gt=0, description="BRepBuilderAPI_Sewing tolerance")
+    min_rulings: int = Field(2, ge=2, description="patches with fewer rulings are skipped")
+    global_check: bool = Field(True, description="test every cutter cylinder against all mesh vertices")
+    export_iges: bool = True
+
+
+def _patches(art: MeshArtifact):
+    """Yield ``(patch index, A (k,3), B (k,3), ruling ids, strip regions)`` from a strips artifact."""
+    V = np.asarray(art.V)
+    rv, rp = art.arrays["ruling_vertices"], art.arrays["ruling_ptr"]
+    pr, prev, pp = art.arrays["patch_rulings"], art.arrays["patch_reversed"], art.arrays["patch_ptr"]
+    regions = art.arrays["ruling_regions"]
+    for p in range(len(pp) - 1):
+        ids = pr[pp[p]:pp[p + 1]]
+        flips = prev[pp[p]:pp[p + 1]]
+        A, B, strips = [], [], []
+        for j, (r, fl) in enumerate(zip(ids, flips)):
+            c = rv[rp[r]:rp[r + 1]]
+            a, b = (c[-1], c[0]) if fl else (c[0], c[-1])
+            A.append(V[a])
+            B.append(V[b])
+            if j + 1 < len(ids):
+                shared = set(regions[r].tolist()) & set(regions[ids[j + 1]].tolist())
+                strips.append(min(shared) if shared else -1)
+        yield p, np.asarray(A), np.asarray(B), ids, strips
+
+
+def run(inputs: dict, config: Config, context) -> MeshArtifact:
+    from pipeline.fabrication import ruled as R
+    from pipeline.geometry.quantities import face_normals
+
+    art = inputs["strips"]
+    V, F = np.asarray(art.V), np.asarray(art.F)
+    diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0))) or 1.0
+    scale = 1.0 if config.diagonal_mm is None else config.diagonal_mm / diag  # mm per mesh unit
+    Vmm = V * scale
+    region = np.asarray(art.face_fields["region"])
+    N = face_normals(V, F)
+    r, ext = config.tool_radius_mm, config.extension_mm
+    side_sign = 1.0 if config.tool_side == "normal" else -1.0
+    t_start = time.perf_counter()
+
+    surfaces, per_patch, rows = [], [], []
+    cl = {k: [] for k in ("tip", "axis", "patch", "ruling", "u", "twist", "overcut", "pen", "pen_rel", "curv",
+                          "local", "length")}
+    patch_list = [p for p in _patches(art) if len(p[1]) >= config.min_rulings]
+    with context.progress(total=len(patch_list) + 1, desc="ruled surfaces", unit="patch") as bar:
+        for p, A, B, ids, strips in patch_list:
+            t0 = time.perf_counter()
+            surf = R.fit_ruled_patch(A * scale, B * scale)
+            # tool side: agree with the mesh normals of the patch's strips
+            tris, dots = [], []
+            for j, s in enumerate(strips):
+                fs = np.flatnonzero(region == s)
+                tris.append(Vmm[F[fs]])
+                um = 0.5 * (surf.u[j] + surf.u[j + 1])
+                dots.append(float((N[fs] @ surf.normals(um, 0.5)[0]).mean()) if len(fs) else 0.0)
+            orient = 1.0 if np.sum(dots) >= 0 else -1.0
+            dev = R.deviation_from_strips(surf, tris)
+            u_pos = R.sample_parameters(surf.u, config.positions_per_strip)
+            tp = R.flank_positions(surf, u_pos, r, ext, side=orient * side_sign)
+            twist_fine = R.ruling_twist(surf, R.sample_parameters(surf.u, 8))
+            on_ruling = np.isin(u_pos, surf.u)
+            mesh_dir = (B - A) / np.linalg.norm(B - A, axis=1, keepdims=True)
+            ax_at = tp.axis[np.searchsorted(u_pos, surf.u)]
+            dir_err = np.arctan2(np.linalg.norm(np.cross(ax_at, mesh_dir), axis=1), np.einsum("ij,ij->i", ax_at, mesh_dir))
+            surfaces.append(surf)
+            ruling_of = np.searchsorted(surf.u, u_pos, side="right") - 1
+            cl["tip"].append(tp.tip)
+            cl["axis"].append(tp.axis)
+            cl["patch"].append(np.full(len(u_pos), p))
+            cl["ruling"].append(np.asarray(ids)[np.minimum(ruling_of, len(ids) - 1)])
+            cl["u"].append(u_pos)
+            cl["twist"].append(np.degrees(tp.twist))
+            cl["overcut"].append(tp.overcut)
+            cl["pen"].append(tp.penetration)
+            cl["pen_rel"].append(tp.penetration / np.maximum(tp.length, 1e-300))
+            cl["curv"].append(tp.curvature)
+            cl["local"].append(tp.local_gouge)
+            cl["length"].append(tp.length + 2 * ext)
+            per_patch.append({"patch": p, "rulings": len(A), "deviation_mm": float(dev.max()) if len(dev) else 0.0,
+                              "twist_deg": float(np.degrees(twist_fine.max())),
+                              "ruling_offset_mm": R.ruling_offset_from_mesh(surf),
+                              "direction_error_rad": float(dir_err.max()), "on_ruling_positions": int(on_ruling.sum()),
+                              "seconds": time.perf_counter() - t0})
+            bar.update()
+        cat = {k: (np.concatenate(v) if v else np.zeros((0, 3) if k in ("tip", "axis") else 0)) for k, v in cl.items()}
+        glob = np.zeros(len(cat["u"]), dtype=np.int64)
+        if config.global_check and len(glob):
+            tol = 1e-6 * max(float(np.median(cat["length"])), 1e-300)
+            glob = R.global_gouge(cat["tip"], cat["axis"], cat["length"], r, Vmm, tol)
+        files, step = [], {}
+        free_edges, valid = 0, False
+        if surfaces:
+            bar.set_description("milling: sew + STEP/IGES")
+            shape, _, free_edges, valid = R.build_shell(surfaces, 1.0, config.sew_tolerance_mm)
+            step_path = context.workdir / "surfaces.step"
+            R.export_step(shape, step_path)
+            files.append("surfaces.step")
+            if config.export_iges:
+                R.export_iges(shape, context.workdir / "surfaces.iges")
+                files.append("surfaces.iges")
+            step = R.read_step_report(step_path)
+        rows = [(int(p), int(ru), float(u), tip, ax, bool(lg), bool(gg > 0)) for p, ru, u, tip, ax, lg, gg in
+                zip(cat["patch"], cat["ruling"], cat["u"], cat["tip"], cat["axis"], cat["local"], glob)]
+        files += R.write_cl_files(context.workdir, "toolpath", rows, r)
+        bar.update()
+
+    dev = np.array([q["deviation_mm"] for q in per_patch])
+    tw = np.array([q["twist_deg"] for q in per_patch])
+    nrul = sum(q["rulings"] for q in per_patch)
+    strips_total = sum(q["rulings"] - 1 for q in per_patch)
+    seconds = time.perf_counter() - t_start
+    metrics = {
+        "patches": len(per_patch), "patches_in": len(art.arrays["patch_ptr"]) - 1, "rulings": nrul,
+        "surfaces": len(surfaces), "tool_positions": len(cat["u"]),
+        "deviation_max_mm": float(dev.max()) if len(dev) else 0.0,
+        "deviation_mean_mm": float(dev.mean()) if len(dev) else 0.0,
+        "twist_max_deg": float(tw.max()) if len(tw) else 0.0,
+        "twist_mean_deg": float(tw.mean()) if len(tw) else 0.0,
+        "patches_twist_over_1deg": int((tw > 1.0).sum()),
+        "ruling_offset_max_mm": max((q["ruling_offset_mm"] for q in per_patch), default=0.0),
+        "axis_direction_error_max_rad": max((q["direction_error_rad"] for q in per_patch), default=0.0),
+        "overcut_max_mm": float(cat["overcut"].max()) if len(cat["u"]) else 0.0,
+        "penetration_max_rel": float(cat["pen_rel"].max()) if len(cat["u"]) else 0.0,
+        "local_gouge_positions": int(cat["local"].sum()), "global_gouge_positions": int((glob > 0).sum()),
+        "step_valid": float(bool(step.get("valid", False)) and valid),
+        "shell_valid": float(valid), "free_edges": free_edges,
+        "step_faces": step.get("faces", 0), "step_bspline_faces": step.get("bspline_faces", 0),
+        "step_v_degree_1_faces": step.get("v_degree_1_faces", 0), "step_shells": step.get("shells", 0),
+        "step_iso_straightness_mm": step.get("iso_straightness", 0.0),
+        "mm_per_unit": scale, "tool_radius_mm": r,
+        "seconds": seconds, "seconds_per_patch": seconds / max(len(per_patch), 1),
+        "strips": strips_total,
+    }
+    arrays = {
+        "cl_tip_mm": cat["tip"], "cl_axis": cat["axis"], "cl_patch": cat["patch"].astype(np.int64),
+        "cl_ruling": cat["ruling"].astype(np.int64), "cl_u": cat["u"], "cl_twist_deg": cat["twist"],
+        "cl_overcut_mm": cat["overcut"], "cl_penetration_rel": cat["pen_rel"], "cl_curvature_per_mm": cat["curv"],
+        "cl_local_gouge": cat["local"].astype(bool), "cl_global_gouge": glob,
+        "patch_deviation_mm": dev, "patch_twist_deg": tw,
+        "surface_degree": np.array([s.degree for s in surfaces], dtype=np.int64),
+        "surface_knot_ptr": np.concatenate([[0], np.cumsum([len(s.t) for s in surfaces])]).astype(np.int64),
+        "surface_knots": np.concatenate([s.t for s in surfaces]) if surfaces else np.zeros(0),
+        "surface_pole_ptr": np.concatenate([[0], np.cumsum([len(s.poles_a) for s in surfaces])]).astype(np.int64),
+        "surface_poles_a_mm": np.vstack([s.poles_a for s in surfaces]) if surfaces else np.zeros((0, 3)),
+        "surface_poles_b_mm": np.vstack([s.poles_b for s in surfaces]) if surfaces else np.zeros((0, 3)),
+    }
+    info = {"files": files, "step_report": step, "cl_format": "toolpath.csv: patch,ruling,u,x,y,z,i,j,k,"
+            "local_gouge,global_gouge (tip in mm, unit axis tip->spindle); toolpath.apt: APT-CL GOTO/x,y,z,i,j,k "
+            "with MULTAX/ON; UNVERIFIED for any specific machine",
+            "per_patch": [{k: (round(v, 9) if isinstance(v, float) else v) for k, v in q.items() if k != "seconds"}
+                          for q in per_patch]}
+    return MeshArtifact(V=V, F=F, face_fields={"patch": np.asarray(art.face_fields["patch"])}, arrays=arrays,
+                        metrics=metrics, info=info)
+
+
+def preview(artifact: MeshArtifact, path: Path) -> None:
+    """The mesh (patches coloured) with the cutter axes drawn at every tool position (red: gouge)."""
+    import matplotlib
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
+
+    from pipeline.report import _figure, save_png, shaded_face_colors
+
+    V, F, m = artifact.V, artifact.F, artifact.metrics
+    s = m.get("mm_per_unit", 1.0) or 1.0
+    patch = np.asarray(artifact.face_fields["patch"])
+    rgba = shaded_face_colors(V, F)
+    inside = patch >= 0
+    if inside.any():
+        base = matplotlib.colormaps["tab20"]((patch[inside] % 20) / 19.0)
+        rgba[inside, :3] = base[:, :3] * (rgba[inside, :3] / np.array([0.78, 0.80, 0.86]))
+    plt, fig = _figure()
+    ax = fig.add_subplot(111, projection="3d")
+    ax.set_proj_type("ortho")
+    ax.add_collection3d(Poly3DCollection(V[F], facecolors=rgba, edgecolors=(0, 0, 0, 0.04), linewidths=0.1))
+    tip = np.asarray(artifact.arrays["cl_tip_mm"]) / s
+    axis = np.asarray(artifact.arrays["cl_axis"])
+    if len(tip):
+        L = np.linalg.norm(V.max(axis=0) - V.min(axis=0)) * 0.08
+        seg = np.stack([tip, tip + L * axis], axis=1)
+        bad = np.asarray(artifact.arrays["cl_local_gouge"]) | (np.asarray(artifact.arrays["cl_global_gouge"]) > 0)
+        colors = np.where(bad[:, None], [[0.85, 0.1, 0.1, 0.9]], [[0.05, 0.05, 0.05, 0.8]])
+        ax.add_collection3d(Line3DCollection(seg, colors=colors, linewidths=0.5))
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    c, r = (lo + hi) / 2, (hi - lo).max() / 2 or 1.0
+    ax.set_xlim(c[0] - r, c[0] + r)
+    ax.set_ylim(c[1] - r, c[1] + r)
+    ax.set_zlim(c[2] - r, c[2] + r)
+    ax.set_box_aspect((1, 1, 1), zoom=1.45)
+    ax.view_init(elev=20, azim=145, vertical_axis="y")
+    ax.set_axis_off()
+    ax.set_title(f"milling: {int(m.get('surfaces', 0))} ruled surfaces, dev {m.get('deviation_max_mm', 0):.3g} mm, "
+                 f"twist {m.get('twist_max_deg', 0):.2g}°, STEP valid {bool(m.get('step_valid', 0))}", fontsize=10)
+    fig.tight_layout()
+    save_png(fig, path)
+    plt.close(fig)
