@@ -19,7 +19,7 @@ develop:
   min_angle_deg: 3.0
   orientation_weight: 10
   orientation_limit_deg: 60
-  fidelity: 1.0e+6
+  fidelity: 1.0e+7
   fidelity_tolerance: 0.01
   snap_cutoff: 0.01
   snap_iterations: 30
