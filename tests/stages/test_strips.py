@@ -1,0 +1,104 @@
+"""strips stage: contract, metrics on exact developables, options, preview, the real develop output."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from pipeline.artifacts import MeshArtifact, load_artifact
+from pipeline.engine import StageContext
+from pipeline.geometry.mesh import unique_edges
+from stages import strips
+from tests import ruled_meshes as rm
+
+
+def run(V, F, tmp_path, **cfg):
+    cfg.setdefault("dihedral_tol_deg", 1e-3)
+    return strips.run({"develop": MeshArtifact(V=V, F=F)}, strips.Config(**cfg), StageContext(workdir=tmp_path))
+
+
+def test_cylinder_metrics_and_arrays(tmp_path):
+    V, F = rm.cylinder(k=32, rows=4)
+    art = run(V, F, tmp_path)
+    m = art.metrics
+    assert m["rulings"] == 32 and m["strips"] == 32 and m["patches"] == 1
+    assert m["strip_area_share"] == pytest.approx(1.0)
+    assert m["planarity_error_max"] < 1e-12 and m["straightness_error_max"] < 1e-12
+    a = art.arrays
+    assert a["ruling_ptr"][-1] == len(a["ruling_vertices"]) == 32 * 5
+    assert a["patch_ptr"].tolist() == [0, 33] and bool(a["patch_closed"][0])
+    # every ruling is a generator: its chain vertices share x, y
+    for r in range(32):
+        c = a["ruling_vertices"][a["ruling_ptr"][r]:a["ruling_ptr"][r + 1]]
+        assert np.ptp(V[c, 0]) < 1e-12 and np.ptp(V[c, 1]) < 1e-12
+    E, _ = unique_edges(F)
+    assert len(a["edge_kind"]) == len(E) and (a["edge_kind"] == 1).sum() == 32 * 4
+    assert np.all(art.face_fields["patch"] == 0) and np.all(art.face_fields["is_strip"])
+
+
+def test_round_trip_determinism_and_preview(tmp_path):
+    V, F = rm.cylinder_cone(k=24, rows=3)
+    a1, a2 = run(V, F, tmp_path), run(V, F, tmp_path)
+    assert a1.equals(a2) or {k: v for k, v in a1.metrics.items() if k != "seconds"} == \
+        {k: v for k, v in a2.metrics.items() if k != "seconds"}
+    a1.save(tmp_path / "art")
+    assert load_artifact(tmp_path / "art").equals(a1)
+    strips.preview(a1, tmp_path / "p.png")
+    assert (tmp_path / "p.png").stat().st_size > 1000
+    assert list(tmp_path.glob("*.step")) == []  # the strips stage writes no files
+    assert a1.metrics["patches"] == 2 and a1.metrics["seam_edges"] == 24
+
+
+def test_options(tmp_path):
+    V, F = rm.capped_prism(n=6, rows=3)
+    assert run(V, F, tmp_path).metrics["patches"] == 6
+    assert run(V, F, tmp_path, crease_deg=90).metrics["patches"] == 1
+    flat = run(V, F, tmp_path, dihedral_tol_deg=80)
+    assert flat.metrics["rulings"] == 0 and flat.metrics["strip_area_share"] == 0
+    with pytest.raises(ValidationError):
+        strips.Config(dihedral_tol=1.0)
+    with pytest.raises(ValidationError):
+        strips.Config(dihedral_tol_deg=-1)
+    assert strips.INPUTS == ("develop",)
+
+
+def test_default_tolerance_keeps_exact_rulings(tmp_path):
+    V, F = rm.cylinder(k=32, rows=4)  # generators bend 11.25°: far above the scale default
+    art = run(V, F, tmp_path, dihedral_tol_deg=None)
+    assert art.metrics["rulings"] == 32 and 0.05 <= art.metrics["dihedral_tol_deg"] <= 5
+
+
+def test_noise_lowers_coverage_but_is_reported(tmp_path):
+    """Small noise (1e-3 of the radius) is below the scale default: the same 32 generators, with the
+    noise showing up as planarity / straightness error; larger noise breaks rulings into seams and
+    the coverage drops (reported, not hidden)."""
+    V, F = rm.cylinder(k=32, rows=4)
+    rng = np.random.default_rng(0)
+    small = run(V + rng.normal(scale=1e-3, size=V.shape), F, tmp_path, dihedral_tol_deg=None).metrics
+    assert small["rulings"] == 32 and small["strip_area_share"] == pytest.approx(1.0)
+    assert 1e-4 < small["planarity_error_max"] < 1e-2 and small["straightness_error_rel_max"] < 1e-2
+    big = run(V + rng.normal(scale=5e-3, size=V.shape), F, tmp_path, dihedral_tol_deg=None).metrics
+    assert big["strip_area_share"] < 0.9 and big["seam_edges"] > 0 and big["vertices_seam"] > 0
+
+
+@pytest.fixture(scope="module")
+def spot_developed(tmp_path_factory):
+    """The bundled example through the develop stage (the engine's default config)."""
+    from pipeline.config import load_run_config
+    from pipeline.engine import Runner, discover_stages
+
+    out = tmp_path_factory.mktemp("run")
+    registry = discover_stages()
+    cfg = load_run_config(None, {k: s.config_model for k, s in registry.items()})
+    Runner(cfg, out, registry=registry, quiet=True).run(until="develop")
+    return load_artifact(out / cfg.name / "develop" / "artifact")
+
+
+def test_real_develop_output(tmp_path, spot_developed):
+    art = strips.run({"develop": spot_developed}, strips.Config(), StageContext(workdir=tmp_path))
+    m = art.metrics
+    assert m["rulings"] > 50 and m["patches"] > 5
+    assert 0.02 < m["strip_area_share"] <= 1.0
+    assert m["planarity_error_over_diag"] < 1e-2
+    assert "ruling" in art.vertex_fields
