@@ -20,6 +20,17 @@ R12_NOTE = "DXF R12 cannot store units: all coordinates are millimetres"
 def write_dxf(drawing: SheetDrawing, path: Path, version: str = "R2000") -> None:
     import ezdxf
 
+    old = ezdxf.options.write_fixed_meta_data_for_testing
+    ezdxf.options.write_fixed_meta_data_for_testing = True  # no dates or GUIDs: equal input, equal bytes
+    try:
+        _write(drawing, path, version)
+    finally:
+        ezdxf.options.write_fixed_meta_data_for_testing = old
+
+
+def _write(drawing: SheetDrawing, path: Path, version: str) -> None:
+    import ezdxf
+
     dxfversion = {"R2000": "R2000", "R12": "R12"}[version]
     doc = ezdxf.new(dxfversion, setup=["linetypes"], units=4)
     doc.header["$MEASUREMENT"] = 1
@@ -42,9 +53,4 @@ def write_dxf(drawing: SheetDrawing, path: Path, version: str = "R2000") -> None
     if dxfversion == "R12":
         doc.layers.add("NOTES", color=7)
         msp.add_text(R12_NOTE, height=2.5, dxfattribs={"layer": "NOTES", "insert": (0.0, -5.0)})
-    old = ezdxf.options.write_fixed_meta_data_for_testing
-    ezdxf.options.write_fixed_meta_data_for_testing = True
-    try:
-        doc.saveas(path)
-    finally:
-        ezdxf.options.write_fixed_meta_data_for_testing = old
+    doc.saveas(path)

@@ -83,8 +83,8 @@ def extract_pieces(art, k: float, score_tolerance_deg: float) -> tuple[list[Piec
 
     def continues(r_prev, r):
         q0, q1 = prow[r_prev], prow[r]
-        if q0 < 0 or q1 < 0 or bpiece[q0] != bpiece[q1]:
-            return False
+        if q0 < 0 or q1 < 0 or bpiece[q0] != bpiece[q1] or q0 == r:
+            return False  # unglued, another partner loop, or the tip of a slit (the chain would fold back)
         n = off[bpiece[q1] + 1] - off[bpiece[q1]]
         return loop_index(q0) == (loop_index(q1) + 1) % n
 
@@ -129,10 +129,20 @@ def chain_points(piece: Piece, loop_rows: list[int]) -> np.ndarray:
     return piece.outline[idx]
 
 
-def split_runs(loop_rows: list[int], pts: np.ndarray, max_turn_deg: float) -> list[tuple[int, int]]:
-    """Split a chain at vertices turning by more than ``max_turn_deg``: [(first, last+1)] edge ranges."""
-    d = np.diff(pts, axis=0)
-    ang = np.arctan2(d[:, 1], d[:, 0])
-    turn = np.abs((np.diff(ang) + np.pi) % (2 * np.pi) - np.pi)
-    cuts = [0] + [i + 1 for i in np.flatnonzero(turn > np.radians(max_turn_deg))] + [len(d)]
-    return [(a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+def split_runs(pts: np.ndarray, tolerance: float) -> list[tuple[int, int]]:
+    """Split a chain (k+1 points) into runs that stay within ``tolerance`` of their chord
+    (Douglas–Peucker): [(first edge, last edge + 1)]. A zig-zag seam gets few long runs, not one per edge."""
+    def split(a, b):
+        if b - a <= 1:
+            return [(a, b)]
+        p, q = pts[a], pts[b]
+        d = q - p
+        L = float(np.hypot(*d))
+        rel = pts[a + 1:b] - p
+        dist = np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0]) / L if L > 0 else np.hypot(rel[:, 0], rel[:, 1])
+        i = int(np.argmax(dist))
+        if dist[i] <= tolerance:
+            return [(a, b)]
+        return split(a, a + 1 + i) + split(a + 1 + i, b)
+
+    return split(0, len(pts) - 1)

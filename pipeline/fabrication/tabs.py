@@ -14,14 +14,16 @@ from shapely.geometry import Polygon
 
 def tab_polygon(pts: np.ndarray, height: float, taper_deg: float) -> Polygon | None:
     """Trapezoid on the right of the directed run ``pts`` (k,2) (the piece lies on its left): base on
-    the run, far side parallel to the chord at ``height`` beyond the run's bulge, sides tapered by
-    ``taper_deg`` from the chord direction (clamped to leave at least 10 % of the chord)."""
+    the run, far side parallel to the chord at ``height`` (at most a third of the chord) beyond the
+    run's bulge, sides tapered by ``taper_deg`` from the chord direction (clamped to leave at least
+    10 % of the chord)."""
     a, b = pts[0], pts[-1]
     chord = float(np.linalg.norm(b - a))
     if chord <= 0 or height <= 0:
         return None
     t = (b - a) / chord
     n = np.array([t[1], -t[0]])
+    height = min(height, chord / 3.0)
     bulge = max(0.0, float(np.max((pts - a) @ n)))
     h = bulge + height
     inset = min(h / np.tan(np.radians(taper_deg)), 0.45 * chord)

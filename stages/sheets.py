@@ -68,7 +68,8 @@ class Config(StageConfig):
     tabs: bool = Field(True, description="glue tabs on one side of every glued run; false: edge to edge")
     tab_height: float = Field(6.0, gt=0, description="mm")
     tab_taper_deg: float = Field(45.0, gt=5, lt=90)
-    tab_split_deg: float = Field(20.0, gt=0, description="a seam turning more than this gets separate tabs")
+    tab_flatness: float = Field(1.0, gt=0, description="mm: a seam is split into runs that stay this close to "
+                                "their chord, one tab per run")
     score_tolerance_deg: float = Field(2.0, ge=0, description="fold edges bending less are not scored")
     dashed_folds: bool = Field(False, description="physically dashed score lines (for blade cutters)")
     dash: float = Field(3.0, gt=0)
@@ -92,6 +93,16 @@ class Config(StageConfig):
 
         w, h = (self.sheet_width, self.sheet_height) if self.sheet == "custom" else SHEET_PRESETS_MM[self.sheet]
         return (max(w, h), min(w, h)) if self.landscape else (w, h)
+
+
+def _letters(m: int) -> str:
+    """0 -> a, 25 -> z, 26 -> aa, ..."""
+    out = ""
+    m += 1
+    while m:
+        m, rem = divmod(m - 1, 26)
+        out = chr(97 + rem) + out
+    return out
 
 
 def _readable(angle: float) -> float:
@@ -153,7 +164,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         for seam in seams:
             n = len(seam.rows)
             pts_a = chain_points(pieces[seam.piece], seam.rows)
-            for a, b in split_runs(seam.rows, pts_a, config.tab_split_deg):
+            spans = split_runs(pts_a, config.tab_flatness)
+            for m, (a, b) in enumerate(spans):
                 sides = [(seam.piece, seam.rows[a:b]), (seam.partner_piece, seam.partner_rows[n - b:n - a])]
                 side = None
                 if config.tabs:
@@ -164,7 +176,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                             tabs[p].append(tab)
                             side = j
                             break
-                runs.append({"seam": seam.id, "sides": sides, "tab_side": side})
+                runs.append({"seam": seam.id, "id": str(seam.id) + (_letters(m) if len(spans) > 1 else ""),
+                             "sides": sides, "tab_side": side})
 
         cut_polys, footprints, area_mismatch = [], [], 0.0
         eps = 1e-4
@@ -236,7 +249,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                                 "at": pl.apply(np.array([[c.x, c.y]]))[0].round(4).tolist()})
     seams_json = []
     for r in runs:
-        entry = {"seam": r["seam"], "tab_side": r["tab_side"], "sides": []}
+        entry = {"seam": r["seam"], "id": r["id"], "tab_side": r["tab_side"], "sides": []}
         for j, (p, rows) in enumerate(r["sides"]):
             pts = chain_points(pieces[p], rows)
             placed = place[p].apply(pts)
@@ -245,22 +258,21 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             entry["sides"].append({"piece": p + 1, "sheet": place[p].sheet + 1, "points": placed.round(6).tolist()})
         seams_json.append(entry)
     if config.labels:
-        for seam in seams:
-            n = len(seam.rows)
-            for p, rows in ((seam.piece, seam.rows), (seam.partner_piece, seam.partner_rows)):
+        for r in runs:
+            for p, rows in r["sides"]:
                 pts = chain_points(pieces[p], rows)
-                i = n // 2
+                seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+                L = float(seg.sum())
+                i = min(int(np.searchsorted(np.cumsum(seg), 0.5 * L)), len(seg) - 1)
                 a, b = pts[i], pts[i + 1]
-                t = (b - a) / max(np.linalg.norm(b - a), 1e-300)
-                h = 0.75 * config.label_height
-                L = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
-                h = min(h, max(label_min, 0.5 * L))
+                t = (b - a) / max(seg[i], 1e-300)
+                h = min(0.75 * config.label_height, max(label_min, 0.5 * L))
                 centre = 0.5 * (a + b) + np.array([-t[1], t[0]]) * (0.5 * h + 0.6)
-                strokes, inside = _label(str(seam.id), polys[p], centre, _readable(np.arctan2(t[1], t[0])), h, label_min)
+                strokes, inside = _label(r["id"], polys[p], centre, _readable(np.arctan2(t[1], t[0])), h, label_min)
                 labels_outside += not inside
                 pl = place[p]
                 drawings[pl.sheet].label.extend(pl.apply(s) for s in strokes)
-                labels_json.append({"text": str(seam.id), "seam": seam.id, "piece": p + 1, "sheet": pl.sheet + 1,
+                labels_json.append({"text": r["id"], "seam": r["seam"], "piece": p + 1, "sheet": pl.sheet + 1,
                                     "at": pl.apply(centre[None])[0].round(4).tolist()})
     if config.dashed_folds:
         for d in drawings:
@@ -304,7 +316,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         + ["sheets.pdf"],
         "pieces": [{"piece": p + 1, "sheet": place[p].sheet + 1, "angle_rad": round(place[p].angle, 12),
                     "offset_mm": [round(place[p].dx, 6), round(place[p].dy, 6)],
-                    "area_mm2": round(piece_area[p], 4), "tabs": len(tabs[p])} for p in range(P)],
+                    "area_mm2": round(piece_area[p], 4), "tabs": len(tabs[p]),
+                    "tab_area_mm2": round(sum(t.area for t in tabs[p]), 6)} for p in range(P)],
         "seams": seams_json, "labels": labels_json, "utilisation_per_sheet": [round(u, 6) for u in used],
     }
     (out / "sheets.json").write_text(json.dumps(sheets_json, indent=1, sort_keys=True) + "\n")

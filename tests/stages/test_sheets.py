@@ -1,0 +1,330 @@
+"""sheets stage: DXF read-back (units, layers, colours, closed outlines, areas, no crossings, margins),
+fidelity to the flattened pieces, glued lengths measured in the DXF, edge IDs, tab options, kerf,
+nesting onto several sheets, oversize pieces, R12 fallback, SVG/PDF/PNG, determinism, and a
+third-party converter when one is installed."""
+
+import json
+import shutil
+import subprocess
+import xml.etree.ElementTree as ET
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+from shapely.geometry import LineString, MultiLineString, Polygon
+
+from pipeline.artifacts import MeshArtifact
+from pipeline.engine import StageContext
+from pipeline.errors import ConfigError
+from tests.pipeline.geometry.test_bff import apply_cut, capped_prism, cut_cone, cone_rays, cut_cylinder
+
+try:
+    from stages import sheets
+except ImportError:  # while the stage is developed under its work-in-progress name
+    from stages import _sheets_wip as sheets
+from stages import flatten
+
+ezdxf = pytest.importorskip("ezdxf")
+from ezdxf import recover  # noqa: E402
+
+
+def _flat(V, F, src, **cfg):
+    cut = MeshArtifact(V=V, F=F, vertex_fields={"source_vertex": np.asarray(src, dtype=np.int64)})
+    return flatten.run({"cut": cut}, flatten.Config(**cfg), StageContext(workdir=Path("/nonexistent"), quiet=True))
+
+
+@pytest.fixture(scope="module")
+def prism():
+    return _flat(*apply_cut(*capped_prism()))
+
+
+@pytest.fixture(scope="module")
+def cylinder():
+    return _flat(*cut_cylinder())
+
+
+@pytest.fixture(scope="module")
+def many():
+    """Six disjoint cut cylinders and prisms of different sizes: six pieces in one flatten artifact."""
+    Vs, Fs, n = [], [], 0
+    shapes = [cut_cylinder(r=0.5 + 0.1 * i, h=1.0 + 0.2 * i) for i in range(3)] + \
+             [apply_cut(*capped_prism(nsides=5 + i, r=0.6 + 0.1 * i)) for i in range(3)]
+    for i, (V, F, src) in enumerate(shapes):
+        Vs.append(V + [4.0 * i, 0, 0])
+        Fs.append(F + n)
+        n += len(V)
+    src, m = [], 0
+    for (V, F, s) in shapes:
+        src.append(np.asarray(s) + m)
+        m += int(np.asarray(s).max()) + 1
+    return _flat(np.vstack(Vs), np.vstack(Fs), np.concatenate(src))
+
+
+def run(art, tmp_path, **cfg):
+    out = tmp_path / "files"
+    out.mkdir(parents=True, exist_ok=True)
+    res = sheets.run({"flatten": art}, sheets.Config(**cfg), StageContext(workdir=out, quiet=True))
+    return res, out, json.loads((out / "sheets.json").read_text())
+
+
+def read_dxf(path):
+    doc, auditor = recover.readfile(str(path))
+    assert not auditor.has_errors, [str(e) for e in auditor.errors]
+    return doc
+
+
+def entities(doc, layer):
+    return [e for e in doc.modelspace() if e.dxf.layer == layer]
+
+
+def points(e):
+    if e.dxftype() == "LWPOLYLINE":
+        return np.array([p[:2] for p in e.get_points("xy")])
+    return np.array([tuple(v.dxf.location)[:2] for v in e.vertices])
+
+
+def cut_polygons(doc):
+    return [Polygon(points(e)) for e in entities(doc, "CUT")]
+
+
+def placed_outline(art, js, p, k):
+    """The flattened piece p's loop, scaled and placed as sheets.json says."""
+    uv = art.vertex_fields["uv"] * k
+    be, off = art.arrays["boundary_edges"], art.arrays["loop_offsets"]
+    loop = uv[be[off[p]:off[p + 1], 0]]
+    loop = loop - loop.min(axis=0)
+    pl = js["pieces"][p]
+    c, s = np.cos(pl["angle_rad"]), np.sin(pl["angle_rad"])
+    return loop @ np.array([[c, s], [-s, c]]) + pl["offset_mm"]
+
+
+# ----------------------------------------------------------------------------- DXF contract
+
+
+def test_dxf_header_layers_colours_and_closed_outlines(prism, tmp_path):
+    res, out, js = run(prism, tmp_path, scale={"fit": 60})
+    files = sorted((out / "sheets").glob("sheet-*.dxf"))
+    assert len(files) == res.metrics["sheets"] == 1
+    doc = read_dxf(files[0])
+    assert doc.dxfversion == "AC1015"  # R2000
+    assert doc.header["$INSUNITS"] == 4 and doc.header["$MEASUREMENT"] == 1
+    colours = {"CUT": 1, "SCORE_MOUNTAIN": 5, "SCORE_VALLEY": 5, "LABEL": 3}
+    for name, aci in colours.items():
+        assert doc.layers.get(name).dxf.color == aci
+    assert doc.layers.get("SCORE_MOUNTAIN").dxf.linetype != doc.layers.get("SCORE_VALLEY").dxf.linetype
+    assert doc.layers.get("SHEET").dxf.plot == 0
+    types = Counter(e.dxftype() for e in doc.modelspace())
+    assert set(types) == {"LWPOLYLINE"}, types   # no SPLINE, no TEXT: everything is polylines
+    for e in doc.modelspace():
+        assert e.dxf.layer in colours or e.dxf.layer == "SHEET"
+        if e.dxf.layer in colours:
+            assert e.dxf.color == colours[e.dxf.layer]      # colour on the entity too (lasers map by colour)
+    cuts = entities(doc, "CUT")
+    assert cuts and all(e.closed for e in cuts)
+    assert entities(doc, "SCORE_MOUNTAIN") and entities(doc, "LABEL")
+    sheet = entities(doc, "SHEET")
+    assert len(sheet) == 1 and sheet[0].closed
+    assert np.allclose(np.ptp(points(sheet[0]), axis=0), [210, 297])
+
+
+def test_cut_area_is_pieces_plus_tabs_inside_margins_without_crossings(prism, tmp_path):
+    res, out, js = run(prism, tmp_path, scale={"fit": 60}, margin=12.0)
+    doc = read_dxf(out / "sheets" / "sheet-01.dxf")
+    polys = cut_polygons(doc)
+    assert all(p.is_valid for p in polys)       # every contour simple: no tab overlaps its piece
+    for i in range(len(polys)):                 # no two CUT contours intersect
+        for j in range(i + 1, len(polys)):
+            assert not polys[i].exterior.intersects(polys[j].exterior)
+    k = res.metrics["mm_per_unit"]
+    piece_area = sum(Polygon(placed_outline(prism, js, p, k)).area for p in range(int(res.metrics["pieces"])))
+    tab_area = sum(p["tab_area_mm2"] for p in js["pieces"])
+    assert res.metrics["tabs"] > 0 and tab_area > 0
+    union = shapely.unary_union(polys).area
+    assert abs(union - (piece_area + tab_area)) <= 1e-3 * (piece_area + tab_area)
+    inner = shapely.box(12 - 1e-6, 12 - 1e-6, 210 - 12 + 1e-6, 297 - 12 + 1e-6)
+    assert all(inner.covers(p) for p in polys)
+
+
+def test_scale_fit_longest_axis_gives_real_size(prism, tmp_path):
+    res, out, js = run(prism, tmp_path, scale={"fit": 60})
+    assert res.metrics["mm_per_unit"] == pytest.approx(60 / np.ptp(prism.V, axis=0).max(), rel=1e-9)
+    res2, _, _ = run(prism, tmp_path / "b", scale={"factor": 25.0})
+    assert res2.metrics["mm_per_unit"] == 25.0
+
+
+def test_outline_fidelity_without_tabs(prism, tmp_path):
+    """Measured in the DXF: each CUT contour is its flattened piece at scale (Hausdorff ≤ 0.01 mm)."""
+    res, out, js = run(prism, tmp_path, scale={"fit": 60}, tabs=False)
+    assert res.metrics["tabs"] == 0
+    doc = read_dxf(out / "sheets" / "sheet-01.dxf")
+    polys = cut_polygons(doc)
+    k = res.metrics["mm_per_unit"]
+    for p in range(int(res.metrics["pieces"])):
+        ref = Polygon(placed_outline(prism, js, p, k))
+        got = min(polys, key=lambda g: g.symmetric_difference(ref).area)
+        assert got.exterior.hausdorff_distance(ref.exterior) <= 0.01
+    assert not entities(doc, "SCORE_MOUNTAIN") or all(  # no tab joints: only fold scores remain
+        len(points(e)) == 2 for e in entities(doc, "SCORE_MOUNTAIN"))
+
+
+def test_outline_fidelity_with_tabs(prism, tmp_path):
+    """With tabs every outline point lies on the DXF's CUT or tab-joint lines and the piece is inside."""
+    res, out, js = run(prism, tmp_path, scale={"fit": 60})
+    doc = read_dxf(out / "sheets" / "sheet-01.dxf")
+    lines = MultiLineString([np.vstack([points(e), points(e)[:1]]) if e.closed else points(e)
+                             for e in entities(doc, "CUT") + entities(doc, "SCORE_MOUNTAIN")])
+    cut = shapely.unary_union(cut_polygons(doc))
+    k = res.metrics["mm_per_unit"]
+    for p in range(int(res.metrics["pieces"])):
+        ref = placed_outline(prism, js, p, k)
+        assert max(lines.distance(shapely.Point(q)) for q in ref) <= 0.01
+        assert Polygon(ref).difference(cut).area <= 1e-6 * Polygon(ref).area
+
+
+@pytest.mark.parametrize("tabs", [True, False])
+def test_glued_lengths_agree_in_the_dxf(cylinder, tmp_path, tabs):
+    res, out, js = run(cylinder, tmp_path, scale={"fit": 80}, tabs=tabs)
+    docs = {int(f.stem.split("-")[1]): read_dxf(f) for f in (out / "sheets").glob("sheet-*.dxf")}
+    lines = {s: MultiLineString([np.vstack([points(e), points(e)[:1]]) if e.closed else points(e)
+                                 for e in d.modelspace() if e.dxf.layer in ("CUT", "SCORE_MOUNTAIN")])
+             for s, d in docs.items()}
+    assert js["seams"]
+    for seam in js["seams"]:
+        lengths = []
+        for side in seam["sides"]:
+            pts = [shapely.Point(q) for q in side["points"]]
+            ml = lines[side["sheet"]]
+            proj = np.array([shapely.ops.nearest_points(ml, q)[0].coords[0] for q in pts])
+            assert np.max(np.linalg.norm(proj - np.array(side["points"]), axis=1)) <= 0.01
+            lengths.append(np.sum(np.linalg.norm(np.diff(proj, axis=0), axis=1)))
+        assert abs(lengths[0] - lengths[1]) <= 0.01, seam["id"]
+
+
+def test_edge_ids_appear_exactly_twice(prism, tmp_path):
+    res, out, js = run(prism, tmp_path, scale={"fit": 60})
+    ids = Counter(lab["text"] for lab in js["labels"] if "seam" in lab)
+    assert ids and set(ids.values()) == {2}
+    assert len(ids) == len(js["seams"])
+    pieces = Counter(lab["text"] for lab in js["labels"] if "seam" not in lab)
+    assert set(pieces.values()) == {1} and len(pieces) == res.metrics["pieces"]
+    doc = read_dxf(out / "sheets" / "sheet-01.dxf")
+    assert all(not e.closed for e in entities(doc, "LABEL"))   # single strokes, never filled shapes
+    assert not any(e.dxftype() in ("TEXT", "MTEXT") for e in doc.modelspace())
+
+
+def test_tabs_touch_each_seam_on_one_side_only(prism, tmp_path):
+    res, out, js = run(prism, tmp_path, scale={"fit": 60})
+    assert res.metrics["tabs"] == sum(s["tab_side"] is not None for s in js["seams"])
+    assert res.metrics["tabs_dropped"] == sum(s["tab_side"] is None for s in js["seams"])
+
+
+def test_kerf_offsets_outlines_outwards(prism, tmp_path):
+    base, out0, _ = run(prism, tmp_path / "a", scale={"fit": 60}, tabs=False)
+    kerf, out1, _ = run(prism, tmp_path / "b", scale={"fit": 60}, tabs=False, kerf=0.2, gap=3.0)
+    a0 = cut_polygons(read_dxf(out0 / "sheets" / "sheet-01.dxf"))
+    a1 = cut_polygons(read_dxf(out1 / "sheets" / "sheet-01.dxf"))
+    A0, A1 = sum(p.area for p in a0), sum(p.area for p in a1)
+    L0 = sum(p.exterior.length for p in a0)
+    assert A1 - A0 == pytest.approx(0.1 * L0, rel=0.05)
+    with pytest.raises(ValueError, match="kerf"):
+        sheets.Config(kerf=0.5, gap=0.2)
+
+
+def test_several_sheets_are_valid_layouts(many, tmp_path):
+    """Six pieces on small custom sheets: as many sheets as needed, each layout inside the margins with
+    the gap between parts, measured in the DXF files."""
+    res, out, js = run(many, tmp_path, scale={"factor": 16.0}, sheet="custom", sheet_width=200, sheet_height=120,
+                       margin=5, gap=2)
+    assert res.metrics["pieces"] == 6 and res.metrics["sheets"] >= 2
+    assert res.metrics["sheets"] == len(list((out / "sheets").glob("sheet-*.dxf")))
+    for f in (out / "sheets").glob("sheet-*.dxf"):
+        polys = cut_polygons(read_dxf(f))
+        inner = shapely.box(5 - 1e-6, 5 - 1e-6, 195 + 1e-6, 115 + 1e-6)
+        assert all(inner.covers(p) for p in polys)
+        for i in range(len(polys)):
+            for j in range(i + 1, len(polys)):
+                assert polys[i].distance(polys[j]) >= 2 - 1e-6
+
+
+def test_oversize_piece_is_reported_or_gets_its_own_sheet(prism, tmp_path):
+    with pytest.raises(ConfigError, match="does not fit"):
+        run(prism, tmp_path / "a", scale={"fit": 400})
+    res, out, js = run(prism, tmp_path / "b", scale={"fit": 400}, oversize="own_sheet")
+    assert res.metrics["oversize_pieces"] == 1
+    w, h = js["sheet_sizes"][0]
+    assert w > 210 and h > 297 - 1e-9 or w > 297
+
+
+def test_r12_fallback_notes_units(prism, tmp_path):
+    res, out, js = run(prism, tmp_path, scale={"fit": 60}, dxf_version="R12")
+    doc = read_dxf(out / "sheets" / "sheet-01.dxf")
+    assert doc.dxfversion == "AC1009"
+    notes = [e for e in doc.modelspace() if e.dxf.layer == "NOTES"]
+    assert notes and "millimetres" in notes[0].dxf.text
+    cuts = entities(doc, "CUT")
+    assert cuts and all(e.dxftype() == "POLYLINE" and e.is_closed and e.dxf.color == 1 for e in cuts)
+
+
+def test_dashed_folds_are_physically_dashed(prism, tmp_path):
+    res, out, js = run(prism, tmp_path, scale={"fit": 60}, dashed_folds=True, dash=3.0, dash_gap=2.0)
+    doc = read_dxf(out / "sheets" / "sheet-01.dxf")
+    scores = entities(doc, "SCORE_MOUNTAIN") + entities(doc, "SCORE_VALLEY")
+    assert scores
+    lengths = [np.sum(np.linalg.norm(np.diff(points(e), axis=0), axis=1)) for e in scores]
+    assert max(lengths) <= 3.0 + 1e-9
+
+
+def test_svg_pdf_png_and_json(prism, tmp_path):
+    res, out, js = run(prism, tmp_path, scale={"fit": 60})
+    svg = ET.parse(out / "sheets" / "sheet-01.svg").getroot()
+    assert svg.get("width") == "210.000mm" and svg.get("height") == "297.000mm"
+    groups = {g.get("id"): g for g in svg if g.tag.endswith("g")}
+    assert groups["CUT"].get("stroke") == "#ff0000" and len(groups["CUT"]) == len(
+        entities(read_dxf(out / "sheets" / "sheet-01.dxf"), "CUT"))
+    pdf = (out / "sheets.pdf").read_bytes()
+    import re
+    pages = len(re.findall(rb"/Type\s*/Page(?![a-zA-Z])", pdf))
+    assert pdf.startswith(b"%PDF") and pages == res.metrics["sheets"] + 1   # every sheet + assembly page
+    assert (out / "sheets" / "sheet-01.png").stat().st_size > 1000
+    assert {p["sheet"] for p in js["pieces"]} == {1} and js["units"] == "mm"
+    sheets.preview(res, tmp_path / "preview.png")
+    assert (tmp_path / "preview.png").stat().st_size > 1000
+
+
+def test_deterministic_bytes(prism, tmp_path):
+    _, a, _ = run(prism, tmp_path / "a", scale={"fit": 60})
+    _, b, _ = run(prism, tmp_path / "b", scale={"fit": 60})
+    for name in ["sheets/sheet-01.dxf", "sheets/sheet-01.svg", "sheets.json", "sheets.pdf"]:
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+
+def test_artifact_round_trip(prism, tmp_path):
+    res, _, _ = run(prism, tmp_path, scale={"fit": 60})
+    res.save(tmp_path / "art")
+    assert MeshArtifact.load(tmp_path / "art").equals(res)
+    assert res.face_fields["sheet"].max() + 1 == res.metrics["sheets"]
+
+
+def _converter():
+    for exe in ("dxf2pdf", "librecad", "inkscape"):
+        if shutil.which(exe):
+            return exe
+    return None
+
+
+@pytest.mark.skipif(_converter() is None, reason="no third-party DXF reader (LibreCAD dxf2pdf, Inkscape) installed")
+def test_third_party_reader_converts_the_dxf(prism, tmp_path):
+    _, out, _ = run(prism, tmp_path, scale={"fit": 60})
+    dxf = out / "sheets" / "sheet-01.dxf"
+    exe = _converter()
+    if exe == "inkscape":
+        target = tmp_path / "sheet.png"
+        subprocess.run([exe, str(dxf), "--export-type=png", f"--export-filename={target}"], check=True,
+                       timeout=120, capture_output=True)
+    else:
+        target = tmp_path / "sheet.pdf"
+        args = [exe, "dxf2pdf"] if exe == "librecad" else [exe]
+        subprocess.run(args + ["-o", str(target), str(dxf)], check=True, timeout=120, capture_output=True)
+    assert target.exists() and target.stat().st_size > 500
