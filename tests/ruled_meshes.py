@@ -121,3 +121,13 @@ def cylinder_cone(k=24, rows=3):
             a, b, c, d = idx[l, i], idx[l, j], idx[l + 1, j], idx[l + 1, i]
             F += [[a, b, c], [a, c, d]]
     return V, np.asarray(F, dtype=np.int64)
+
+
+def twisted_strip(k=48, rows=4, phi=0.3, height=1.0):
+    """A NON-developable ruled surface: a band of the one-sheeted hyperboloid, rulings from
+    (cos t, sin t, 0) to (cos(t+phi), sin(t+phi), height).  Consecutive rulings are skew, so every quad
+    is twisted (its diagonals bend a little) while the rulings bend by about 2π/k."""
+    t = np.arange(k) * 2 * np.pi / k
+    A = np.stack([np.cos(t), np.sin(t), np.zeros(k)], 1)
+    B = np.stack([np.cos(t + phi), np.sin(t + phi), np.full(k, height)], 1)
+    return ruled_grid(A, B, rows, closed=True)

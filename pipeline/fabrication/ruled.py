@@ -364,6 +364,7 @@ def export_step(shape, path: Path) -> None:
 
     Interface_Static.SetCVal_s("write.step.schema", "AP214IS")
     Interface_Static.SetCVal_s("write.step.unit", "MM")
+    Interface_Static.SetCVal_s("write.step.product.name", "devfab ruled surfaces")  # else a session counter
     with quiet_stdout():
         w = STEPControl_Writer()
         w.Transfer(shape, STEPControl_AsIs)
@@ -371,7 +372,9 @@ def export_step(shape, path: Path) -> None:
     if status != 1:
         raise RuntimeError(f"STEP writer failed on {path}")
     text = path.read_text()
-    path.write_text(_STEP_TIME.sub("'1970-01-01T00:00:00'", text, count=1))
+    text = _STEP_TIME.sub("'1970-01-01T00:00:00'", text, count=1)
+    text = re.sub(r"'devfab ruled surfaces \d+'", "'devfab ruled surfaces'", text)  # OCC appends a session counter
+    path.write_text(text)
 
 
 def export_iges(shape, path: Path) -> None:
