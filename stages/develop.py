@@ -360,9 +360,12 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
         if not accepted:
             # a few constraints can only be met by damaging faces (thin tips, near-folds): release
             # the vertices of the faces the half step would damage and try again
-            Xt = X + 0.5 * delta
             hit = np.zeros(n, dtype=bool)
-            hit[F[bad_faces(Xt, face_normals(Xt, F))].ravel()] = True
+            for t in (2.0 ** -11, 0.5):  # the faces even a tiny step damages; else the half step's
+                Xt = X + t * delta
+                hit[F[bad_faces(Xt, face_normals(Xt, F))].ravel()] = True
+                if hit.any():
+                    break
             hit[F[hit[F].any(axis=1)].ravel()] = True  # and their one-ring: it moves them
             keep = ~hit[rows]
             if keep.all():
