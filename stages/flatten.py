@@ -10,23 +10,32 @@ Then, in this order:
 0. *Strong cones* (``cut_cones_above``): interior vertices the cut left with a large angle defect are
    joined to the boundary by a shortest extra cut (a conformal map concentrates the whole defect there).
 1. *Crack gluing* (``reglue_cracks``): where the two copies of a cut edge meet at a slit tip whose 3-D
-   angle sum is within ``crack_tolerance`` (rad) of 2π and their far ends land within
-   ``crack_tolerance`` × edge length of each other in the plane, the copies are welded (zipping the slit from its tip) and everything is re-flattened; repeated until no crack
+   angle sum is within ``crack_angle_tolerance`` (rad) of 2π and their far ends land within
+   ``crack_tolerance`` × edge length of each other in the plane, the copies are welded (zipping the
+   slit from its tip while that holds) and everything is re-flattened; repeated until no crack
    closes (§7.3.3, Figure 7.16 bottom).
-2. *Small pieces* (``min_piece_faces``): a piece under this size is welded to the neighbour it shares
+2. *Crossing slit tips* (BFF only): a boundary vertex whose plane angle π − k̃ exceeds 360° by more
+   than ``extend_tips_above_deg`` (typically a slit tip at a saddle) is cut through along the fan edge
+   that halves its angle; afterwards, target curvatures still below π − ``max_boundary_angle_deg`` are
+   raised to it and the difference is taken from loop neighbours (:func:`pipeline.geometry.bff.clamp_turning`).
+   Steps 0 and 2 are redone after every later change of the cut.
+3. *Small pieces* (``min_piece_faces``): a piece under this size is welded to the neighbour it shares
    the most glued edges with, when the union is still a disk.
-3. *Overlaps* (``remove_overlaps``): a piece whose outline covers some area twice (winding numbers of
+4. *Overlaps* (``remove_overlaps``): a piece whose outline covers some area twice (winding numbers of
    the noded outline, shapely) or has flipped triangles is split in two along an extra cut between two
-   faces that land on top of each other (geodesic Voronoi cells of the dual graph, both parts disks of
-   at least ``min_piece_faces`` faces) and re-flattened, until every piece is overlap-free or
-   ``max_splits`` is reached.
+   faces that land on top of each other (level sets of the difference of dual-graph distances from
+   them, both parts disks of at least ``min_piece_faces`` faces) and re-flattened. A piece too small to
+   split is first re-flattened with the stricter ``stuck_boundary_angle_deg``, then welded to a
+   neighbour and split anew. Until every piece is overlap-free or ``max_splits`` changes were made
+   (``unresolved_pieces`` counts what is left).
 
 Artifact (the sheets stage consumes it; vertices are the flattened cut mesh's, one per piece corner
 fan, faces in the cut mesh's order):
 
 * ``V`` (n,3) 3-D positions, ``F`` (m,3);
-* ``vertex_fields``: ``uv`` (n,2) float64 plane positions in model units × ``scale``, the pieces laid
-  out side by side in shelves (``arrays["piece_offset"]`` the translation applied to each piece);
+* ``vertex_fields``: ``uv`` (n,2) float64 plane positions in model units × ``scale``; each piece is
+  rotated to its principal axes and the pieces are laid out side by side in shelves
+  (``arrays["piece_offset"]`` the translation applied to each piece after the rotation);
   ``source_vertex`` (n,) int64 developed-mesh vertex; ``cut_vertex`` (n,) int64 vertex of the input cut
   mesh it descends from; ``energy``, ``ruling``, ``seam`` carried over from the cut mesh when present;
 * ``face_fields``: ``piece`` (m,) int64 0..P−1, ``component`` (m,) the cut stage's component,
@@ -43,7 +52,8 @@ fan, faces in the cut mesh's order):
   area_distortion_mean/max (|log area ratio|), stretch_p95/max (max(σ1, 1/σ2)), seam_mismatch_max
   (relative length mismatch over glued pairs), abs_K_p99 (|angle defect| of the developed mesh away from
   seams: cut-boundary vertices, seam vertices and their 1-rings excluded), turning_error_max
-  (|Σk̃ − 2π|), splits, cones_cut, cracks_glued, pieces_merged, unresolved_pieces. Wall time is in the manifest.
+  (|Σk̃ − 2π|), splits, cones_cut, cracks_glued, tips_extended, turning_clamped, strict_rounds,
+  pieces_merged, unresolved_pieces, faces, vertices. Wall time is in the manifest (the engine adds it).
 """
 
 from __future__ import annotations
@@ -67,12 +77,12 @@ class Config(StageConfig):
                                            "scale factors); lscm: least-squares conformal maps (baseline)")
     scale: float = Field(1.0, gt=0, description="UVs are the input's units times this")
     remove_overlaps: bool = Field(True, description="split overlapping pieces along an extra cut")
-    max_splits: int = Field(50, ge=0, description="at most this many extra cuts")
+    max_splits: int = Field(100, ge=0, description="at most this many extra cuts")
     overlap_tolerance: float = Field(1e-6, ge=0, description="a piece counts as overlapping when the area "
                                      "covered twice exceeds this fraction of its area")
     min_piece_faces: int = Field(20, ge=1, description="no piece smaller than this (merge or re-cut)")
     reglue_cracks: bool = Field(True, description="weld cut-edge copies that land within crack_tolerance")
-    crack_tolerance: float = Field(0.03, ge=0, description="gap between the two copies, relative to the edge "
+    crack_tolerance: float = Field(0.01, ge=0, description="gap between the two copies, relative to the edge "
                                    "length, below which a slit is zipped shut")
     cut_cones_above: float | None = Field(0.1, gt=0, description="interior vertices whose |angle defect| "
                                           "(rad) exceeds this are joined to the boundary by a shortest extra "
@@ -89,6 +99,9 @@ class Config(StageConfig):
     stuck_boundary_angle_deg: float = Field(350.0, gt=180, le=360, description="a piece that still overlaps "
                                             "and is too small to split is re-flattened with this limit on its "
                                             "boundary angles before it is welded to a neighbour")
+    crack_angle_tolerance: float = Field(0.05, ge=0, description="a slit is zipped only while the vertex "
+                                         "that becomes interior has |angle defect| (rad) at most this (BFF "
+                                         "spreads such small cones with little distortion)")
     fold_tolerance_deg: float = Field(0.05, ge=0, description="interior edges bending more than this are folds")
     layout_gap: float = Field(0.05, ge=0, description="gap between laid-out pieces, relative to the largest piece")
 
@@ -121,11 +134,12 @@ def _is_disk_piece(F_piece) -> bool:
 class _State:
     """The evolving cut mesh: faces over vertices that each descend from one input cut vertex."""
 
-    def __init__(self, V3, F, src):
+    def __init__(self, V3, F, src, seam=None):
         self.V3_in, self.src_in = V3, src
         self.F = np.asarray(F, dtype=np.int64)
         self.origin = np.arange(len(V3), dtype=np.int64)
         self.strict = np.zeros(len(V3), dtype=bool)   # per input vertex: stricter boundary angle limit
+        self.seam = np.zeros(len(V3), dtype=bool) if seam is None else np.asarray(seam).astype(bool)
 
     @property
     def V(self):
@@ -164,7 +178,7 @@ def _extend_tips(state: _State, info, lo: float, min_faces: int) -> int:
     from pipeline.geometry.quantities import corner_angles
 
     lay = info["layout"]
-    kt = info["k_target"]
+    kt = info.get("k_target_raw", info["k_target"])
     a, b = lay.bedges[:, 0], lay.bedges[:, 1]
     bad = np.flatnonzero(kt[a] < lo - 1e-12)
     if len(bad) == 0:
@@ -255,7 +269,7 @@ def _cut_cones(state: _State, tol: float) -> int:
     return len(cones)
 
 
-def _crack_welds(uv, lay, tol: float, angle_sum):
+def _crack_welds(uv, lay, tol: float, angle_sum, seam, angle_tol: float):
     """Vertex pairs to weld, zipping each slit from its tip: the tip's two edges are the copies of one
     cut edge, their far ends land within tol × edge length in the plane and the vertex that the weld
     makes interior has a 3-D angle sum within tol (rad) of 2π; the zip walks on while that holds."""
@@ -278,7 +292,7 @@ def _crack_welds(uv, lay, tol: float, angle_sum):
                     break
                 x, y = int(e[r, 0]), int(e[q, 1])
                 l = 0.5 * (np.linalg.norm(uv[e[r, 1]] - uv[x]) + np.linalg.norm(uv[y] - uv[e[q, 0]]))
-                if abs(2 * np.pi - inner_sum) > tol or np.linalg.norm(uv[x] - uv[y]) > tol * l:
+                if abs(2 * np.pi - inner_sum) > angle_tol or np.linalg.norm(uv[x] - uv[y]) > tol * l:
                     break
                 if {x, y} & used:
                     break
@@ -289,7 +303,7 @@ def _crack_welds(uv, lay, tol: float, angle_sum):
     return pairs
 
 
-def _zip_cracks(state: _State, uv, tol: float, max_rounds: int = 10000) -> int:
+def _zip_cracks(state: _State, uv, tol: float, angle_tol: float, max_rounds: int = 10000) -> int:
     """Zip slits shut from their tips while the two sides land within tol (uv of one flattening)."""
     from pipeline.geometry.bff import piece_layout
     from pipeline.geometry.quantities import corner_angles
@@ -300,7 +314,7 @@ def _zip_cracks(state: _State, uv, tol: float, max_rounds: int = 10000) -> int:
         lay = piece_layout(state.F, len(state.origin), state.src)
         theta = corner_angles(state.V, state.F)
         angle_sum = np.bincount(state.F.ravel(), weights=theta.ravel(), minlength=len(state.origin))
-        pairs = _crack_welds(uv, lay, tol, angle_sum)
+        pairs = _crack_welds(uv, lay, tol, angle_sum, state.seam[state.origin], angle_tol)
         if not pairs:
             break
         n_before = len(state.origin)
@@ -464,7 +478,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     cut = inputs["cut"]
     V_in, F_in = np.asarray(cut.V), np.asarray(cut.F)
     src_in = np.asarray(cut.vertex_fields.get("source_vertex", np.arange(len(V_in))), dtype=np.int64)
-    state = _State(V_in, F_in, src_in)
+    state = _State(V_in, F_in, src_in, cut.vertex_fields.get("seam"))
     try:
         piece_layout(F_in, len(V_in), src_in)
     except ValueError as exc:
@@ -477,7 +491,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         """After a change of the cut: cut strong cones, cut through crossing slit tips, flatten."""
         if config.cut_cones_above is not None:
             counts["cones"] += _cut_cones(state, config.cut_cones_above)
-        uv, info = _flatten(state, config, clamp=False)
+        uv, info = _flatten(state, config)
         if config.method == "bff" and config.max_boundary_angle_deg is not None:
             lo = -np.pi - np.deg2rad(config.extend_tips_above_deg)
             for _ in range(config.tip_extensions):
@@ -485,8 +499,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                 if not k:
                     break
                 counts["tips"] += k
-                uv, info = _flatten(state, config, clamp=False)
-            uv, info = _flatten(state, config)
+                uv, info = _flatten(state, config)
         return uv, info
 
     with context.progress(total=None, desc="flatten", unit="pass") as bar:
@@ -496,7 +509,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         bar.update()
         if config.reglue_cracks and config.crack_tolerance > 0:
             for _ in range(5):
-                k = _zip_cracks(state, uv, config.crack_tolerance)
+                k = _zip_cracks(state, uv, config.crack_tolerance, config.crack_angle_tolerance)
                 if not k:
                     break
                 counts["cracks"] += k

@@ -227,7 +227,7 @@ def bff_flatten(V, F, source=None, layout: PieceLayout | None = None,
     ``lengths`` (nb,) final boundary lengths, ``closure`` the largest closure residual relative to
     the piece perimeter, ``layout`` the :class:`PieceLayout`, ``clamped`` the number of boundary
     vertices whose target curvature was raised to ``min_turning`` (see :func:`clamp_turning`; None:
-    never — the pure zero-scale-factor BFF).
+    never — the pure zero-scale-factor BFF), ``k_target_raw`` the target curvature before clamping.
     """
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
@@ -250,6 +250,7 @@ def bff_flatten(V, F, source=None, layout: PieceLayout | None = None,
     ktil[B] = (np.pi - asum[B]) - h[B]
 
     clamped = 0
+    k_raw = ktil
     if min_turning is not None:
         ktil, clamped = clamp_turning(ktil, lay.loops, min_turning)
     a, b = lay.bedges[:, 0], lay.bedges[:, 1]
@@ -278,7 +279,8 @@ def bff_flatten(V, F, source=None, layout: PieceLayout | None = None,
         X[I, 0] = solve(rhs[:, 0])
         X[I, 1] = solve(rhs[:, 1])
     return X, {"u": u, "k_target": ktil, "turning": turning, "lengths": lt, "closure": closure,
-               "layout": lay, "clamped": clamped}
+               "layout": lay, "clamped": clamped,
+               "k_target_raw": k_raw}
 
 
 def _closest_closed_lengths(lstar, l, T, lay: PieceLayout) -> np.ndarray:
@@ -434,7 +436,17 @@ def piece_overlap(uv, F, loop, area_tol: float = 1e-12) -> dict:
     line = LineString(closed)
     if line.is_simple:
         return out
-    noded = shapely.node(line)
+    diag = float(np.linalg.norm(ring.max(axis=0) - ring.min(axis=0))) or 1.0
+    noded = None
+    for grid in (0.0, 1e-10, 1e-8, 1e-6):   # snap to a grid when GEOS noding does not converge
+        try:
+            g = line if grid == 0.0 else shapely.set_precision(line, grid * diag)
+            noded = shapely.node(g)
+            break
+        except shapely.errors.GEOSException:
+            continue
+    if noded is None:
+        raise RuntimeError("piece_overlap: the outline could not be noded, even snapped to 1e-6 of its size")
     faces = list(polygonize(noded.geoms if hasattr(noded, "geoms") else [noded]))
     if not faces:
         return out
