@@ -268,6 +268,8 @@ class Runner:
             t0 = time.perf_counter()
             result = stage.run(inputs, cfg, ctx)
             seconds = time.perf_counter() - t0
+            if not any(files.iterdir()):
+                files.rmdir()  # the stage wrote no extra files: publish no empty folder
             result.save(tmp / "artifact")
             if stage.preview is not None:
                 stage.preview(result, tmp / "preview.png")
