@@ -44,6 +44,9 @@ class Config(StageConfig):
     sew_tolerance_mm: float = Field(0.01, gt=0, description="BRepBuilderAPI_Sewing tolerance")
     min_rulings: int = Field(2, ge=2, description="patches with fewer rulings are skipped")
     global_check: bool = Field(True, description="test every cutter cylinder against all mesh vertices")
+    rail_degree: Literal["auto", "cubic", "linear"] = Field("auto", description="rails along the patch: cubic "
+                                                            "B-splines; auto = cubic except for fan strips (two "
+                                                            "rulings sharing an end point), which get linear rails")
     export_iges: bool = True
 
 
@@ -90,7 +93,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     with context.progress(total=len(patch_list) + 1, desc="ruled surfaces", unit="patch") as bar:
         for p, A, B, ids, strips in patch_list:
             t0 = time.perf_counter()
-            surf = R.fit_ruled_patch(A * scale, B * scale)
+            degree = {"auto": None, "cubic": 3, "linear": 1}[config.rail_degree]
+            surf = R.fit_ruled_patch(A * scale, B * scale, degree=degree)
             # tool side: agree with the mesh normals of the patch's strips
             tris, dots = [], []
             for j, s in enumerate(strips):
@@ -162,6 +166,9 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "twist_max_deg": float(tw.max()) if len(tw) else 0.0,
         "twist_mean_deg": float(tw.mean()) if len(tw) else 0.0,
         "patches_twist_over_1deg": int((tw > 1.0).sum()),
+        "patches_folded": int((tw > 90.0).sum()),
+        "twist_max_unfolded_deg": float(tw[tw <= 90.0].max()) if (tw <= 90.0).any() else 0.0,
+        "patches_linear_rails": int(sum(1 for s in surfaces if s.degree == 1 and len(s.u) > 2)),
         "ruling_offset_max_mm": max((q["ruling_offset_mm"] for q in per_patch), default=0.0),
         "axis_direction_error_max_rad": max((q["direction_error_rad"] for q in per_patch), default=0.0),
         "overcut_max_mm": float(cat["overcut"].max()) if len(cat["u"]) else 0.0,

@@ -90,23 +90,42 @@ class RuledPatch:
             a2 = b2 = np.zeros_like(a)
         return ((1 - v) * a + v * b, (1 - v) * a1 + v * b1, b - a, (1 - v) * a2 + v * b2, b1 - a1)
 
-    def normals(self, u, v) -> np.ndarray:
-        """Unit normals ``S_u × S_v`` (flattened)."""
+    def normals(self, u, v, with_validity: bool = False):
+        """Unit normals ``S_u × S_v`` (flattened); with ``with_validity`` also a mask of the points where
+        the normal is defined (not at a stationary rail point, e.g. the apex of a fan strip)."""
         _, su, sv, _, _ = self.frames(u, v)
         n = np.cross(su, sv)
-        return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        ln = np.linalg.norm(n, axis=1)
+        unit = n / np.maximum(ln, 1e-300)[:, None]
+        if not with_validity:
+            return unit
+        ok = ln > 1e-9 * np.maximum(np.linalg.norm(su, axis=1) * np.linalg.norm(sv, axis=1), 1e-300)
+        ok &= np.linalg.norm(su, axis=1) > 1e-9 * np.linalg.norm(sv, axis=1)
+        return unit, ok
 
 
-def fit_ruled_patch(A: np.ndarray, B: np.ndarray, u: np.ndarray | None = None) -> RuledPatch:
+def has_stationary_rail(A: np.ndarray, B: np.ndarray, rel: float = 1e-6) -> bool:
+    """True when consecutive rulings share an end point (a fan strip: one rail stands still), where a
+    cubic rail would loop back and fold the surface."""
+    L = np.median(np.linalg.norm(np.asarray(B) - np.asarray(A), axis=1))
+    seg = np.minimum(np.linalg.norm(np.diff(A, axis=0), axis=1), np.linalg.norm(np.diff(B, axis=0), axis=1))
+    return bool(len(seg) and seg.min() <= rel * L)
+
+
+def fit_ruled_patch(A: np.ndarray, B: np.ndarray, u: np.ndarray | None = None, degree: int | None = 3) -> RuledPatch:
     """Interpolate both rails through the ruling end points at ONE shared parameter list ``u``
     (default :func:`shared_parameters`): cubic (not-a-knot) B-splines with identical knots, so the
-    v-iso-curve at ``u_i`` is exactly the ruling ``A_i B_i``.  Fewer than 4 rulings: degree k−1."""
+    v-iso-curve at ``u_i`` is exactly the ruling ``A_i B_i``.  Fewer than 4 rulings: degree k−1.
+    ``degree=None``: cubic unless :func:`has_stationary_rail`, then piecewise linear rails (the planar
+    quads of the strips themselves)."""
     A = np.asarray(A, float)
     B = np.asarray(B, float)
     if len(A) < 2:
         raise ValueError("a ruled patch needs at least two rulings")
     u = shared_parameters(A, B) if u is None else np.asarray(u, float)
-    k = min(3, len(A) - 1)
+    if degree is None:
+        degree = 1 if has_stationary_rail(A, B) else 3
+    k = min(degree, len(A) - 1)
     sa = make_interp_spline(u, A, k=k)
     sb = make_interp_spline(u, B, k=k)
     if not np.array_equal(sa.t, sb.t):  # cannot happen with one parameter list; guard anyway
@@ -119,12 +138,26 @@ def fit_ruled_patch(A: np.ndarray, B: np.ndarray, u: np.ndarray | None = None) -
 # ---------------------------------------------------------------------------------------------
 
 
-def ruling_twist(patch: RuledPatch, u: np.ndarray) -> np.ndarray:
+def _ruling_normals(patch: RuledPatch, u: np.ndarray, nv: int):
+    """Unit normals at ``nv`` points along each ruling ``(len(u), nv, 3)``, the first and last defined
+    one per ruling, and the validity mask."""
+    u = np.asarray(u, float)
+    v = np.linspace(0.0, 1.0, nv)
+    N, ok = patch.normals(np.repeat(u, nv), np.tile(v, len(u)), with_validity=True)
+    N, ok = N.reshape(len(u), nv, 3), ok.reshape(len(u), nv)
+    first = np.argmax(ok, axis=1)
+    last = nv - 1 - np.argmax(ok[:, ::-1], axis=1)
+    rows = np.arange(len(u))
+    return N, ok, N[rows, first], N[rows, last]
+
+
+def ruling_twist(patch: RuledPatch, u: np.ndarray, nv: int = 9) -> np.ndarray:
     """Normal twist along the ruling at each ``u`` (radians): the angle between the surface normals at
-    the two rails.  Zero for a developable ruled surface (the tangent plane is constant along a ruling)."""
-    n0 = patch.normals(u, 0.0)
-    n1 = patch.normals(u, 1.0)
-    return np.arccos(np.clip(np.einsum("ij,ij->i", n0, n1), -1.0, 1.0))
+    the two ends of the ruling (normals rotate monotonically along a ruling; undefined normals at a
+    stationary rail point are skipped).  Zero for a developable ruled surface (the tangent plane is
+    constant along a ruling); near 180° where the surface folds over (crossing rails)."""
+    _, _, n0, n1 = _ruling_normals(patch, u, nv)
+    return np.arctan2(np.linalg.norm(np.cross(n0, n1), axis=1), np.einsum("ij,ij->i", n0, n1))
 
 
 def sample_parameters(u_rulings: np.ndarray, per_span: int) -> np.ndarray:
@@ -212,12 +245,13 @@ def flank_positions(patch: RuledPatch, u: np.ndarray, radius: float, extension: 
     L = np.linalg.norm(d, axis=1)
     axis = d / np.maximum(L, 1e-300)[:, None]
     v = np.linspace(0.0, 1.0, nv)
-    N = patch.normals(np.repeat(u, nv), np.tile(v, len(u))).reshape(len(u), nv, 3) * side[:, None, None]
-    n = N[:, 0] + N[:, -1]
+    N, ok, n0, n1 = _ruling_normals(patch, u, nv)
+    N = N * side[:, None, None]
+    n = (n0 + n1) * side[:, None]
     n -= np.einsum("ij,ij->i", n, axis)[:, None] * axis
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
     cosd = np.clip(np.einsum("ikj,ij->ik", N, n), -1.0, 1.0)
-    delta = np.arccos(cosd).max(axis=1)
+    delta = np.where(ok, np.arccos(cosd), 0.0).max(axis=1)
     tip = a - extension * axis + radius * n
     # ruling points against the cutter axis line
     P = a[:, None, :] + v[None, :, None] * d[:, None, :]
@@ -226,7 +260,8 @@ def flank_positions(patch: RuledPatch, u: np.ndarray, radius: float, extension: 
     pen = radius - np.linalg.norm(perp, axis=2)
     kappa = across_curvature(patch, np.repeat(u, nv), np.tile(v, len(u)), np.repeat(side, nv)).reshape(len(u), nv)
     kmax = kappa.max(axis=1)
-    return ToolPositions(tip=tip, axis=axis, u=u, normal=n, twist=ruling_twist(patch, u),
+    return ToolPositions(tip=tip, axis=axis, u=u, normal=n,
+                         twist=np.arctan2(np.linalg.norm(np.cross(n0, n1), axis=1), np.einsum("ij,ij->i", n0, n1)),
                          overcut=radius * (1 - np.cos(delta)), penetration=pen.max(axis=1), curvature=kmax,
                          local_gouge=kmax * radius > 1.0, length=L)
 
