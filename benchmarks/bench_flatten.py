@@ -89,7 +89,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fast", action="store_true", help="torus cases only")
     args = ap.parse_args(argv)
-    for n, sub in ((320, 4), (720, 9)):         # 2·n·4·sub faces: 10 240 and 51 840
+    for n, sub in ((160, 8), (180, 36)):        # 2·n·4·sub faces: 10 240 and 51 840; corner defects ±2π/n
         V, F = square_torus(n, sub)
         run_case("torus", developed(V, F), dict(epsilon=1e-6, drop_lowest_fraction=0))
     if not args.fast:

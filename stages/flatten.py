@@ -82,7 +82,7 @@ class Config(StageConfig):
                                      "covered twice exceeds this fraction of its area")
     min_piece_faces: int = Field(20, ge=1, description="no piece smaller than this (merge or re-cut)")
     reglue_cracks: bool = Field(True, description="weld cut-edge copies that land within crack_tolerance")
-    crack_tolerance: float = Field(0.01, ge=0, description="gap between the two copies, relative to the edge "
+    crack_tolerance: float = Field(0.03, ge=0, description="gap between the two copies, relative to the edge "
                                    "length, below which a slit is zipped shut")
     cut_cones_above: float | None = Field(0.1, gt=0, description="interior vertices whose |angle defect| "
                                           "(rad) exceeds this are joined to the boundary by a shortest extra "
