@@ -230,7 +230,7 @@ def extract_strips(V, F, dihedral_tol: float | None = None, straight_tol: float 
     nreg, region = flat_regions(F, E, ef, bent)
 
     edge_kind = np.zeros(len(E), dtype=np.int8)
-    rulings, rreg, rdih, closed_chains = [], [], [], 0
+    rulings, rreg, rdih, ruling_first_edge, closed_chains = [], [], [], [], 0
     for verts, edges, closed in chains:
         if closed:
             closed_chains += 1
@@ -245,6 +245,7 @@ def extract_strips(V, F, dihedral_tol: float | None = None, straight_tol: float 
             continue
         edge_kind[edges] = 1
         rulings.append(verts)
+        ruling_first_edge.append(int(edges[0]))
         rreg.append(sides)
         rdih.append(float(np.abs(phi[edges]).mean()))
     k = len(rulings)
@@ -298,24 +299,27 @@ def extract_strips(V, F, dihedral_tol: float | None = None, straight_tol: float 
         patches.append({"rulings": order, "strips": strips,
                         "closed": bool(closed and order[-1] == order[0] and len(order) > 2)})
 
-    # orient rulings consistently along each patch
+    # orient rulings consistently along each patch from the mesh orientation: the strip after a ruling
+    # (in patch order) lies on the left of the ruling's first half-edge, the strip before it on the
+    # right — so consecutive rulings run the same way across every strip (rails never cross)
+    def left_region(r):
+        c = rulings[r]
+        e = ruling_first_edge[r]
+        f = ef[e, 0] if c[0] < c[1] else ef[e, 1]
+        return region[f] if f >= 0 else -1
+
     for pa in patches:
         rev = []
-        prev = None
-        for j, r in enumerate(pa["rulings"]):
-            c = rulings[r]
-            if prev is None:
-                flip = False
-            elif pa["closed"] and j == len(pa["rulings"]) - 1:
-                flip = rev[0]
+        order, strips = pa["rulings"], pa["strips"]
+        for j, r in enumerate(order):
+            after = strips[j] if j < len(strips) else None
+            before = strips[j - 1] if j > 0 else None
+            lr = left_region(r)
+            if after is not None:
+                flip = lr != after
             else:
-                a0, b0 = prev
-                same = np.linalg.norm(V[c[0]] - a0) + np.linalg.norm(V[c[-1]] - b0)
-                swap = np.linalg.norm(V[c[-1]] - a0) + np.linalg.norm(V[c[0]] - b0)
-                flip = bool(swap < same)
-            rev.append(flip)
-            ends = (V[c[-1]], V[c[0]]) if flip else (V[c[0]], V[c[-1]])
-            prev = ends
+                flip = lr == before
+            rev.append(bool(flip))
         pa["reversed"] = rev
 
     face_patch = np.full(len(F), -1, dtype=np.int64)

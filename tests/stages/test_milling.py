@@ -65,8 +65,9 @@ def test_cl_file_format_and_tool_contact(tmp_path):
     tip, axis = data[:, 3:6], data[:, 6:9]
     assert np.allclose(np.linalg.norm(axis, axis=1), 1.0, atol=1e-11)
     assert np.allclose(np.abs(axis[:, 2]), 1.0, atol=1e-11)  # along the generators
-    # tip: 0.25 below the bottom rim, 0.5 outside the radius-1 cylinder
-    assert np.allclose(tip[:, 2], -0.25, atol=1e-6)
+    # tip: 0.25 past the rim of rail A (either end of the generators), 0.5 outside the radius-1 cylinder
+    rim = tip[:, 2] + 0.25 * axis[:, 2]
+    assert np.allclose(rim, rim[0], atol=1e-9) and min(abs(rim[0]), abs(rim[0] - 2.0)) < 1e-9
     assert np.allclose(np.hypot(tip[:, 0], tip[:, 1]), 1.5, atol=2e-4)
     # at the mesh rulings the axis is the mesh ruling direction to 1e-9 rad
     arr = art.arrays
