@@ -36,7 +36,8 @@ def cases(meshes: Path):
 
 
 def run_case(config: Path, mesh: Path | None, out: Path) -> tuple[dict, float]:
-    cmd = [sys.executable, "-m", "pipeline.cli", "run", str(config), "--out", str(out), "--quiet", "--force"]
+    cmd = [sys.executable, "-m", "pipeline.cli", "run", str(config), "--out", str(out), "--until", "develop",
+           "--quiet", "--force"]
     if mesh is not None:
         cmd += ["--input", str(mesh)]
     t = time.perf_counter()

@@ -23,3 +23,6 @@ develop:
   fidelity_tolerance: 0.03
   snap_cutoff: 0.01
   snap_iterations: 20
+
+sheets:                     # the vase's bands unroll into long arcs wider than A4: one sheet each
+  oversize: own_sheet
