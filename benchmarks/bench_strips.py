@@ -1,0 +1,98 @@
+"""Benchmark of the strips and milling stages: whole-stage time and time per patch.
+
+Prints one line per case: faces, rulings, strips, patches, share of the area in strips, strips-stage
+seconds, milling-stage seconds (surfaces + sewing + STEP/IGES + read-back + toolpath + gouge checks),
+milling seconds per patch, max deviation (mm), max twist of the unfolded patches (°), STEP valid.
+
+Cases: the shared examples (bundled spot, and the shared cone / hemisphere meshes) each run through
+coarsen + develop with the default config first (not timed; cached under --out), then exactly
+developable synthetic meshes (cylinder with 1000 rulings, a cylinder+cone pair, a tangent developable,
+a folded sheet) at tens of thousands of faces.
+
+    python benchmarks/bench_strips.py [--meshes DIR] [--out DIR] [--repeat 3] [--skip-real]
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from pipeline.artifacts import MeshArtifact, load_artifact  # noqa: E402
+from pipeline.engine import StageContext  # noqa: E402
+from stages import milling, strips  # noqa: E402
+
+
+def _ruled_meshes():
+    spec = importlib.util.spec_from_file_location("ruled_meshes", ROOT / "tests" / "ruled_meshes.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def developed(input_path: Path | None, out: Path) -> MeshArtifact:
+    from pipeline.config import load_run_config
+    from pipeline.engine import Runner, discover_stages
+
+    registry = discover_stages()
+    cfg = load_run_config(None, {k: s.config_model for k, s in registry.items()},
+                          input_override=None if input_path is None else str(input_path))
+    Runner(cfg, out, registry=registry, quiet=True).run(until="develop")
+    return load_artifact(out / cfg.name / "develop" / "artifact")
+
+
+def cases(args):
+    rm = _ruled_meshes()
+    exact = strips.Config(dihedral_tol_deg=1e-3)
+    if not args.skip_real:
+        out = Path(args.out)
+        yield "spot (developed)", developed(None, out / "spot"), strips.Config()
+        for name in ("cone", "hemisphere"):
+            p = Path(args.meshes) / f"{name}.obj"
+            if p.exists():
+                yield f"{name} (developed)", developed(p, out / name), strips.Config()
+    yield "cylinder 1000 rulings", MeshArtifact(*rm.cylinder(k=1000, rows=12)), exact
+    yield "cylinder+cone 2x400", MeshArtifact(*rm.cylinder_cone(k=400, rows=10)), exact
+    yield "tangent developable 800", MeshArtifact(*rm.tangent_developable(k=800, rows=12)), exact
+    yield "folded sheet 40 folds", MeshArtifact(*rm.folded_sheet(rows=20, cols_per_panel=10,
+                                                                folds=tuple(0.3 * (-1) ** i for i in range(40)))), exact
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--meshes", default=str(ROOT.parent / "shared" / "meshes"))
+    ap.add_argument("--out", default=str(Path(tempfile.gettempdir()) / "devfab_bench_strips"))
+    ap.add_argument("--repeat", type=int, default=3, help="best of this many runs")
+    ap.add_argument("--skip-real", action="store_true", help="only the synthetic developables")
+    args = ap.parse_args(argv)
+    for name, dev, scfg in cases(args):
+        best_s = best_m = np.inf
+        for _ in range(args.repeat):
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                s = strips.run({"develop": dev}, scfg, StageContext(workdir=Path(tmp)))
+                t1 = time.perf_counter()
+                m = milling.run({"strips": s}, milling.Config(), StageContext(workdir=Path(tmp)))
+                t2 = time.perf_counter()
+            best_s, best_m = min(best_s, t1 - t0), min(best_m, t2 - t1)
+        sm, mm = s.metrics, m.metrics
+        per_patch = best_m / max(mm["patches"], 1)
+        print(f"{name:26s} faces {len(dev.F):7d}  rulings {int(sm['rulings']):5d}  strips {int(sm['strips']):5d}  "
+              f"patches {int(sm['patches']):4d}  strip area {100 * sm['strip_area_share']:5.1f} %  "
+              f"strips {best_s:6.3f} s  milling {best_m:6.3f} s ({1000 * per_patch:7.2f} ms/patch)  "
+              f"dev {mm['deviation_max_mm']:.3g} mm  twist {mm['twist_max_unfolded_deg']:.3g}°  "
+              f"STEP valid {bool(mm['step_valid'])}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
