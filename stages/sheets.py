@@ -65,6 +65,8 @@ class Config(StageConfig):
     gap: float = Field(3.0, ge=0, description="mm between parts (at least the kerf)")
     kerf: float = Field(0.0, ge=0, description="laser kerf in mm: outlines are offset outwards by kerf/2")
     rotation: bool = Field(True, description="let the nester rotate parts")
+    rotations: int = Field(8, ge=1, le=36, description="with rotation: try this many equal turns (from 0 and "
+                           "from the part's minimum bounding box angle)")
     tabs: bool = Field(True, description="glue tabs on one side of every glued run; false: edge to edge")
     tab_height: float = Field(6.0, gt=0, description="mm")
     tab_taper_deg: float = Field(45.0, gt=5, lt=90)
@@ -209,7 +211,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     fallback = 0
     with context.progress(total=len(normal), desc="nesting", unit="piece") as bar:
         sub = [footprints[p] for p in normal]
-        layout = nesting.nest(sub, W, H, config.margin, config.gap, config.rotation, progress=bar.update) if sub else []
+        layout = nesting.nest(sub, W, H, config.margin, config.gap, config.rotation,
+                                                  progress=bar.update, rotations=config.rotations) if sub else []
         if nesting.validate(sub, layout, W, H, config.margin, config.gap):
             fallback = 1
             layout = nesting.shelf(sub, W, H, config.margin, config.gap, config.rotation)

@@ -47,18 +47,20 @@ def _rotated(poly: Polygon, angle: float) -> Polygon:
     return affinity.rotate(poly, angle, origin=(0, 0), use_radians=True)
 
 
-def _angles(poly: Polygon, rotation: bool) -> list[float]:
+def _angles(poly: Polygon, rotation: bool, steps: int = 4) -> list[float]:
+    """0 only, or ``steps`` equal turns starting at 0 and at the minimum-area bounding box's angle."""
     if not rotation:
         return [0.0]
     rect = np.asarray(poly.minimum_rotated_rectangle.exterior.coords)
     d = rect[1] - rect[0]
-    a0 = float(np.arctan2(d[1], d[0])) % (np.pi / 2)
+    step = 2 * np.pi / steps
+    a0 = float(np.arctan2(d[1], d[0])) % step
     base = [0.0, a0] if a0 > 1e-9 else [0.0]
-    return sorted({round((b + k * np.pi / 2) % (2 * np.pi), 12) for b in base for k in range(4)})
+    return sorted({round((b + k * step) % (2 * np.pi), 12) for b in base for k in range(steps)})
 
 
 def nest(parts: list[Polygon], width: float, height: float, margin: float, gap: float,
-         rotation: bool = True, step: float | None = None, progress=None) -> list[Placement]:
+         rotation: bool = True, step: float | None = None, progress=None, rotations: int = 4) -> list[Placement]:
     """Bottom-left true-shape placement; raises OversizePart when a part fits no sheet."""
     W, H = width - 2 * margin, height - 2 * margin
     step = step or max(gap, min(W, H) / 80.0)
@@ -67,7 +69,7 @@ def nest(parts: list[Polygon], width: float, height: float, margin: float, gap: 
     placements: dict[int, Placement] = {}
     for i in order:
         options = []
-        for ang in _angles(parts[i], rotation):
+        for ang in _angles(parts[i], rotation, rotations):
             g = _rotated(parts[i], ang)
             x0, y0, x1, y1 = g.bounds
             if x1 - x0 <= W + 1e-9 and y1 - y0 <= H + 1e-9:

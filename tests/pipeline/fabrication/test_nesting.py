@@ -1,0 +1,70 @@
+"""nesting: presets, bottom-left placer and shelf fallback give valid layouts; validate catches overlaps,
+margin violations and gaps; oversize parts raise."""
+
+import numpy as np
+import pytest
+from shapely.geometry import Point, Polygon, box
+
+from pipeline.fabrication import nesting
+
+
+def parts(n=25, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for r in rng.uniform(8, 35, n):   # concave crescents and L shapes
+        out.append(Point(0, 0).buffer(r).difference(Point(0.5 * r, 0).buffer(0.6 * r)))
+        out.append(Polygon([(0, 0), (2 * r, 0), (2 * r, 0.4 * r), (0.4 * r, 0.4 * r), (0.4 * r, 1.5 * r), (0, 1.5 * r)]))
+    return out[:n]
+
+
+def test_presets_in_mm():
+    assert nesting.SHEET_PRESETS_MM["A4"] == (210.0, 297.0)
+    assert nesting.SHEET_PRESETS_MM["Letter"] == pytest.approx((215.9, 279.4))
+    assert nesting.SHEET_PRESETS_MM["mat12x24"] == pytest.approx((304.8, 609.6))
+
+
+@pytest.mark.parametrize("rotation", [False, True])
+def test_bottom_left_layout_is_valid_and_uses_several_sheets(rotation):
+    P = parts(40)
+    pl = nesting.nest(P, 210, 297, 10, 2, rotation=rotation)
+    assert nesting.validate(P, pl, 210, 297, 10, 2) == []
+    assert max(p.sheet for p in pl) >= 1
+    if not rotation:
+        assert all(p.angle == 0 for p in pl)
+
+
+def test_bottom_left_beats_shelf_on_concave_parts():
+    P = parts()
+    bl = nesting.nest(P, 210, 297, 10, 2)
+    sh = nesting.shelf(P, 210, 297, 10, 2)
+    assert nesting.validate(P, sh, 210, 297, 10, 2) == []
+    assert max(p.sheet for p in bl) <= max(p.sheet for p in sh)
+
+
+def test_validate_reports_overlap_gap_and_margin():
+    P = [box(0, 0, 50, 50), box(0, 0, 50, 50)]
+    same = [nesting.Placement(0, 0, 0.0, 20, 20), nesting.Placement(1, 0, 0.0, 60, 20)]
+    assert any("closer than the gap" in m for m in nesting.validate(P, same, 210, 297, 10, 20))
+    over = [nesting.Placement(0, 0, 0.0, 20, 20), nesting.Placement(1, 0, 0.0, 40, 40)]
+    assert nesting.validate(P, over, 210, 297, 10, 2)
+    out = [nesting.Placement(0, 0, 0.0, 5, 20), nesting.Placement(1, 1, 0.0, 20, 20)]
+    assert any("margins" in m for m in nesting.validate(P, out, 210, 297, 10, 2))
+    other_sheet = [nesting.Placement(0, 0, 0.0, 20, 20), nesting.Placement(1, 1, 0.0, 20, 20)]
+    assert nesting.validate(P, other_sheet, 210, 297, 10, 2) == []
+
+
+def test_oversize_part_raises_and_rotation_rescues_a_long_part():
+    with pytest.raises(nesting.OversizePart):
+        nesting.nest([box(0, 0, 300, 300)], 210, 297, 10, 2)
+    long = box(0, 0, 260, 30)   # fits A4 only turned upright
+    with pytest.raises(nesting.OversizePart):
+        nesting.nest([long], 210, 297, 10, 2, rotation=False)
+    pl = nesting.nest([long], 210, 297, 10, 2)
+    assert nesting.validate([long], pl, 210, 297, 10, 2) == []
+
+
+def test_placement_apply_matches_shapely():
+    P = [Polygon([(0, 0), (30, 0), (0, 10)])]
+    pl = nesting.nest(P, 100, 100, 5, 1, rotations=8)
+    got = pl[0].apply(np.asarray(P[0].exterior.coords))
+    assert Polygon(got).symmetric_difference(nesting.placed(P, pl)[0]).area < 1e-9
