@@ -451,10 +451,14 @@ def piece_overlap(uv, F, loop, area_tol: float = 1e-12) -> dict:
     if not faces:
         return out
     areas = np.array([f.area for f in faces])
-    reps = np.array([[f.point_on_surface().x, f.point_on_surface().y] for f in faces])
+    keep = np.flatnonzero(areas > 1e-10 * total)     # ignore round-off slivers of touching edges
+    if len(keep) == 0:
+        return out
+    areas = areas[keep]
+    reps = np.array([[faces[i].point_on_surface().x, faces[i].point_on_surface().y] for i in keep])
     w = _winding_numbers(reps, ring)
     excess = np.maximum(w - 1, 0)
-    big = (excess > 0) & (areas > 1e-10 * total)     # ignore round-off slivers of touching edges
+    big = excess > 0
     out["overlap_area"] = float((areas * excess)[big].sum())
     out["witness"] = reps[big][np.argsort(-areas[big])]
     return out
