@@ -51,7 +51,8 @@ class Config(StageConfig):
 
 
 def _patches(art: MeshArtifact):
-    """Yield ``(patch index, A (k,3), B (k,3), ruling ids, strip regions)`` from a strips artifact."""
+    """Yield ``(patch index, rail A vertex ids (k,), rail B vertex ids (k,), ruling ids, strip regions)``
+    from a strips artifact."""
     V = np.asarray(art.V)
     rv, rp = art.arrays["ruling_vertices"], art.arrays["ruling_ptr"]
     pr, prev, pp = art.arrays["patch_rulings"], art.arrays["patch_reversed"], art.arrays["patch_ptr"]
@@ -63,8 +64,8 @@ def _patches(art: MeshArtifact):
         for j, (r, fl) in enumerate(zip(ids, flips)):
             c = rv[rp[r]:rp[r + 1]]
             a, b = (c[-1], c[0]) if fl else (c[0], c[-1])
-            A.append(V[a])
-            B.append(V[b])
+            A.append(a)
+            B.append(b)
             if j + 1 < len(ids):
                 shared = set(regions[r].tolist()) & set(regions[ids[j + 1]].tolist())
                 strips.append(min(shared) if shared else -1)
@@ -90,11 +91,19 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     cl = {k: [] for k in ("tip", "axis", "patch", "ruling", "u", "twist", "overcut", "pen", "pen_rel", "curv",
                           "local", "length")}
     patch_list = [p for p in _patches(art) if len(p[1]) >= config.min_rulings]
+    # rails shared by two patches (same vertex sequence) get one parameter list and one degree, so
+    # both faces carry the identical curve there and sew without gaps
+    own_u = [R.shared_parameters(V[a], V[b]) for _, a, b, _, _ in patch_list]
+    want = {"auto": None, "cubic": 3, "linear": 1}[config.rail_degree]
+    degrees = [want if want is not None else (1 if R.has_stationary_rail(V[a], V[b]) else 3)
+               for _, a, b, _, _ in patch_list]
+    group_u, group_deg, shared_rails, conflicts = R.share_rail_parameters(
+        [(a, b) for _, a, b, _, _ in patch_list], own_u, degrees)
     with context.progress(total=len(patch_list) + 1, desc="ruled surfaces", unit="patch") as bar:
-        for p, A, B, ids, strips in patch_list:
+        for q, (p, ia, ib, ids, strips) in enumerate(patch_list):
             t0 = time.perf_counter()
-            degree = {"auto": None, "cubic": 3, "linear": 1}[config.rail_degree]
-            surf = R.fit_ruled_patch(A * scale, B * scale, degree=degree)
+            A, B = V[ia], V[ib]
+            surf = R.fit_ruled_patch(A * scale, B * scale, u=group_u[q], degree=group_deg[q])
             # tool side: agree with the mesh normals of the patch's strips
             tris, dots = [], []
             for j, s in enumerate(strips):
@@ -167,6 +176,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "twist_mean_deg": float(tw.mean()) if len(tw) else 0.0,
         "patches_twist_over_1deg": int((tw > 1.0).sum()),
         "patches_folded": int((tw > 90.0).sum()),
+        "shared_rails": shared_rails, "shared_rail_conflicts": conflicts,
         "twist_max_unfolded_deg": float(tw[tw <= 90.0].max()) if (tw <= 90.0).any() else 0.0,
         "patches_linear_rails": int(sum(1 for s in surfaces if s.degree == 1 and len(s.u) > 2)),
         "ruling_offset_max_mm": max((q["ruling_offset_mm"] for q in per_patch), default=0.0),

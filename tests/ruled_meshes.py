@@ -131,3 +131,28 @@ def twisted_strip(k=48, rows=4, phi=0.3, height=1.0):
     A = np.stack([np.cos(t), np.sin(t), np.zeros(k)], 1)
     B = np.stack([np.cos(t + phi), np.sin(t + phi), np.full(k, height)], 1)
     return ruled_grid(A, B, rows, closed=True)
+
+
+def two_generalised_cylinders(k=30, rows=3):
+    """Two developable patches with parallel rulings (directions d1 above, d2 below) meeting along a
+    planar wave curve, with ruling lengths varying differently on each side: the shared seam rail sits
+    between two patches whose own mid-curve parameterisations differ."""
+    t = np.linspace(0.0, 3.0, k) ** 1.3
+    c = np.stack([t, 0.4 * np.sin(2 * t), np.zeros(k)], 1)
+    up = c + (1.0 + 0.5 * np.sin(2 * t))[:, None] * np.array([0.1, 0.3, 1.0])
+    down = c + (1.0 + 0.5 * np.cos(3 * t))[:, None] * np.array([0.0, 0.4, -1.0])
+    V1, F1 = ruled_grid(c, up, rows)
+    V2, F2 = ruled_grid(down, c, rows)
+    n1 = len(V1)
+    # the last row of grid 2 (s = 1) is the curve c = row 0 of grid 1
+    idx2 = np.arange(len(V2)).reshape(k, rows + 1) + n1
+    remap = idx2.copy()
+    remap[:, rows] = np.arange(k) * (rows + 1)
+    keep = np.ones(len(V2), bool)
+    keep[np.arange(k) * (rows + 1) + rows] = False
+    new_index = np.full(len(V2), -1)
+    new_index[keep] = n1 + np.arange(keep.sum())
+    full = np.where(keep, new_index, remap.ravel())
+    V = np.vstack([V1, V2[keep]])
+    F = np.vstack([F1, full[F2]])
+    return V, F

@@ -133,6 +133,66 @@ def fit_ruled_patch(A: np.ndarray, B: np.ndarray, u: np.ndarray | None = None, d
     return RuledPatch(t=np.asarray(sa.t), degree=k, poles_a=np.asarray(sa.c), poles_b=np.asarray(sb.c), u=u, A=A, B=B)
 
 
+def share_rail_parameters(rails: list, params: list, degrees: list):
+    """One parameter list (and degree) for every group of patches linked by shared rails.
+
+    ``rails[i] = (ids_a, ids_b)`` are the vertex ids of patch ``i``'s rails, ``params[i]`` its own
+    parameter list, ``degrees[i]`` its rail degree.  Two patches whose rails have the same vertex
+    sequence (either direction) must interpolate it with the same parameters, or the two faces carry
+    different curves there and sewing leaves gaps.  Breadth-first over the patches linked this way, each
+    patch takes its neighbour's list (reversed as ``1 − u[::-1]`` when the rail runs the other way) and
+    the group takes its lowest degree.  Returns ``(params, degrees, shared rail count, conflicts)``;
+    a conflict (a cycle asking for a different list) keeps the list already given.
+    """
+    from collections import defaultdict, deque
+
+    where = defaultdict(list)
+    for i, (a, b) in enumerate(rails):
+        for ids in (a, b):
+            t = tuple(int(x) for x in ids)
+            if len(set(t)) < 2:
+                continue
+            key = min(t, t[::-1])
+            where[key].append((i, t != key))
+    links = defaultdict(list)
+    shared = 0
+    for key, users in where.items():
+        if len({i for i, _ in users}) < 2:
+            continue
+        shared += 1
+        for i, ri in users:
+            for j, rj in users:
+                if i != j:
+                    links[i].append((j, ri != rj))
+    out_u = [np.asarray(u, float) for u in params]
+    out_d = list(degrees)
+    seen = [False] * len(rails)
+    conflicts = 0
+    for root in range(len(rails)):
+        if seen[root] or root not in links:
+            continue
+        seen[root] = True
+        group, queue = [root], deque([root])
+        while queue:
+            i = queue.popleft()
+            for j, flip in links[i]:
+                u = 1.0 - out_u[i][::-1] if flip else out_u[i]
+                if not seen[j]:
+                    if len(out_u[j]) == len(u):
+                        out_u[j] = u.copy()
+                    else:
+                        conflicts += 1
+                    seen[j] = True
+                    group.append(j)
+                    queue.append(j)
+                elif len(out_u[j]) != len(u) or not np.allclose(out_u[j], u, rtol=0, atol=1e-12):
+                    conflicts += 1
+        low = min(out_d[i] for i in group)
+        for i in group:
+            out_d[i] = low
+    return out_u, out_d, shared, conflicts // 2
+
+
 # ---------------------------------------------------------------------------------------------
 # quality measures
 # ---------------------------------------------------------------------------------------------

@@ -18,9 +18,10 @@ Pipeline of pure functions (all indices refer to ``unique_edges(F)`` / the verte
 
 Classification rules that go beyond the thesis (documented choices):
 
-* A single bent edge whose two end points are both seam vertices is a *seam edge*, not a ruling
-  (curved seams are chains of such edges).  A ruling therefore needs an interior hinge vertex or an
-  end on the mesh boundary.
+* A single bent edge with a seam vertex at either end is a *seam edge*, not a ruling (curved seams
+  are chains of such edges, and a seam reaching the mesh boundary ends in such an edge).  A ruling
+  therefore has an interior hinge vertex, or is one edge from boundary to boundary.  (On very coarse
+  meshes a genuine one-edge ruling ending on a seam is therefore lost: it is counted as seam.)
 * A chain is a ruling only if its two sides lie in two different flat regions.
 * Closed chains (all vertices hinge, e.g. a straight fold around a tube) are reported, not used.
 """
@@ -236,7 +237,7 @@ def extract_strips(V, F, dihedral_tol: float | None = None, straight_tol: float 
             closed_chains += 1
             edge_kind[edges] = 3
             continue
-        if len(edges) == 1 and cls[verts[0]] == SEAM and cls[verts[-1]] == SEAM:
+        if len(edges) == 1 and (cls[verts[0]] == SEAM or cls[verts[-1]] == SEAM):
             edge_kind[edges] = 2
             continue
         sides = np.unique(region[ef[edges].ravel()])

@@ -187,3 +187,30 @@ def test_bundled_example_end_to_end(tmp_path):
     assert m["mm_per_unit"] > 0 and np.isfinite(m["deviation_max_mm"]) and m["deviation_max_mm"] > 0
     step = next((tmp_path / "cache").rglob("surfaces.step"))
     assert R.read_step_report(step)["faces"] == m["surfaces"]
+
+
+def test_rail_shared_by_two_patches_is_one_curve(tmp_path):
+    """Two developable patches meeting at a seam whose own mid-curve parameterisations differ: the seam
+    rail gets one parameter list, so both faces carry the identical B-spline there and sew into one
+    shell; fitted on their own the two seam curves are apart by ~1e-3 of the part."""
+    V, F = rm.two_generalised_cylinders(k=30, rows=3)
+    s, art, _ = mill(V, F, tmp_path)
+    m = art.metrics
+    assert s.metrics["patches"] == 2 and m["shared_rails"] == 1 and m["shared_rail_conflicts"] == 0
+    assert m["surfaces"] == 2 and m["step_shells"] == 1 and m["free_edges"] == 6 and m["step_valid"] == 1
+    a = art.arrays
+    p0 = slice(a["surface_pole_ptr"][0], a["surface_pole_ptr"][1])
+    p1 = slice(a["surface_pole_ptr"][1], a["surface_pole_ptr"][2])
+    k0, k1 = a["surface_knots"][a["surface_knot_ptr"][0]:a["surface_knot_ptr"][1]], \
+        a["surface_knots"][a["surface_knot_ptr"][1]:a["surface_knot_ptr"][2]]
+    assert np.array_equal(k0, k1)
+    pairs = [(x, y) for x in (a["surface_poles_a_mm"][p0], a["surface_poles_b_mm"][p0])
+             for y in (a["surface_poles_a_mm"][p1], a["surface_poles_b_mm"][p1])]
+    assert any(np.array_equal(x, y) for x, y in pairs)  # the seam rail: identical poles
+    # the same two patches fitted each on its own parameters
+    from scipy.spatial import cKDTree
+    own = [R.fit_ruled_patch(V[ia], V[ib]) for _, ia, ib, _, _ in milling._patches(s)]
+    u = np.linspace(0, 1, 4001)
+    gaps = [cKDTree(y(u)).query(x(u))[0].max() for x in (own[0].rail_a, own[0].rail_b)
+            for y in (own[1].rail_a, own[1].rail_b)]
+    assert 1e-4 < min(gaps) < 1e-2
