@@ -77,6 +77,8 @@ class Config(StageConfig):
     snap_cutoff: float = Field(0.0, ge=0, description="after the flow, project vertices with |K| below this "
                                "(rad) onto K = 0 with least motion (Gauss–Newton); 0: off")
     snap_iterations: int = Field(8, ge=0, description="Gauss–Newton iterations of the snap")
+    snap_max_move: float = Field(0.005, gt=0, description="no vertex moves further than this in the snap "
+                                 "(fraction of the bounding-box diagonal); constraints that need more are released")
     fidelity_refresh: int = Field(10, ge=1, description="steps between closest-point updates of the pull")
     orientation_weight: float = Field(1.0, ge=0, description="weight of the penalty on face normals turning "
                                       "more than orientation_limit_deg from the input's normal (0: off)")
@@ -288,7 +290,8 @@ def _defect_jacobian(X: np.ndarray, F: np.ndarray):
 
 
 def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_angle_deg: float,
-              max_turn_deg: float = 10.0, max_total_turn_deg: float = 45.0, references: np.ndarray | None = None):
+              max_turn_deg: float = 10.0, max_total_turn_deg: float = 45.0, references: np.ndarray | None = None,
+              max_move: float = np.inf):
     """Project nearly developable vertices onto K = 0 with least motion (Gauss–Newton).
 
     The vertices with |K| < ``cutoff`` at the start (interior only) are the constraints K_v(x) = 0;
@@ -296,7 +299,10 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
     the minimum-norm linearised correction δ = −Jᵀ (J Jᵀ + μI)⁻¹ K (J = ∂K/∂x of the constrained
     rows), halved until Σ K² over the constrained rows decreases, no corner drops below
     ``min_angle_deg`` and no face normal turns by more than ``max_turn_deg`` in the iteration nor
-    by more than ``max_total_turn_deg`` since the snap began. Returns (X, stats).
+    by more than ``max_total_turn_deg`` since the snap began, no face inverts against
+    ``references``, no edge folds over and no vertex moves further than ``max_move`` in total.
+    Constraints that cannot be met without breaking one of these are released (``snap_dropped``).
+    Returns (X, stats).
     The caller repairs small angles afterwards (with a lower floor here, a snap can proceed past
     triangles that sit exactly at the flow's minimum angle).
     """
@@ -317,6 +323,7 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
     cos_turn = np.cos(np.radians(max_turn_deg))
     err = float(K[rows] @ K[rows])
     N_start = face_normals(X, F)
+    X_start = X.copy()
     cos_total = np.cos(np.radians(max_total_turn_deg))
     guard = _FoldGuard(F, 180.0)
     guard.set(X.ravel())
@@ -334,6 +341,9 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
         c = guard._edge_cos(Nt)
         new_folds = guard.ef[(c < guard.cos_fold) & ~guard.folded]
         bad[new_folds.ravel()] = True
+        if np.isfinite(max_move):
+            far = np.linalg.norm(Xt - X_start, axis=1) > max_move
+            bad |= far[F].any(axis=1)
         return bad
 
     for _ in range(iterations):
@@ -578,7 +588,7 @@ def flow(V: np.ndarray, F: np.ndarray, config: Config, progress=None):
     if config.snap_cutoff > 0 and config.snap_iterations > 0:
         for _ in range(3):  # snap with a lower angle floor, repair, snap the repaired mesh again
             V, snap_stats = snap_flat(V, F, config.snap_cutoff, config.snap_iterations, 0.5 * config.min_angle_deg,
-                                      references=_face_references(F, Rv))
+                                      references=_face_references(F, Rv), max_move=config.snap_max_move)
             info.update(snap_stats)
             V2, F2, changed = repair_small_angles(V, F, config.min_angle_deg)
             if not changed:
