@@ -251,7 +251,8 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     ax.view_init(elev=20, azim=145, vertical_axis="y")
     ax.set_axis_off()
     ax.set_title(f"milling: {int(m.get('surfaces', 0))} ruled surfaces, dev {m.get('deviation_max_mm', 0):.3g} mm, "
-                 f"twist {m.get('twist_max_deg', 0):.2g}°, STEP valid {bool(m.get('step_valid', 0))}", fontsize=10)
+                 f"twist {m.get('twist_max_unfolded_deg', 0):.2g}° "
+                 f"(+{int(m.get('patches_folded', 0))} folded), STEP valid {bool(m.get('step_valid', 0))}", fontsize=10)
     fig.tight_layout()
     save_png(fig, path)
     plt.close(fig)

@@ -13,7 +13,8 @@ Artifact (a MeshArtifact of the developed mesh, so the milling stage can reach t
   input had it;
 * ``face_fields``: ``region`` (flat region), ``patch`` (-1 outside patches), ``is_strip``;
 * ``arrays``: ``ruling_vertices`` / ``ruling_ptr`` (CSR of the ruling chains, vertex indices),
-  ``ruling_straightness``, ``ruling_length``, ``ruling_regions`` (k,2);
+  ``ruling_straightness``, ``ruling_length``, ``ruling_direction`` (k,3 unit, first to last chain
+  vertex), ``ruling_regions`` (k,2), ``ruling_dihedral``, ``ruling_crease``;
   ``patch_rulings`` / ``patch_reversed`` / ``patch_ptr`` (CSR over patches: ordered ruling ids and
   whether each chain is read backwards so that all start on rail A), ``patch_closed``;
   ``strip_planarity`` / ``strip_region_planarity`` (per strip, in patch order);
@@ -67,6 +68,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     cat = lambda key, dt: (np.concatenate([np.asarray(p[key], dt) for p in d.patches]) if d.patches
                            else np.zeros(0, dt))
     length = d.ruling_length
+    direction = (np.array([V[c[-1]] - V[c[0]] for c in d.rulings]).reshape(k, 3)
+                 / np.maximum(length, 1e-300).reshape(k, 1))
     rel = d.ruling_straightness / np.maximum(length, 1e-300) if k else np.zeros(0)
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
     s = d.stats
@@ -83,11 +86,22 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     }
     vfields = {"class": d.vertex_class.astype(np.int8)}
     if "ruling" in src.vertex_fields:
-        vfields["ruling"] = np.asarray(src.vertex_fields["ruling"])
+        field = np.asarray(src.vertex_fields["ruling"], float)
+        vfields["ruling"] = field
+        # agreement of the traced rulings with the develop stage's per-vertex ruling field at their
+        # interior (hinge) vertices: angle between the lines, in degrees
+        inner = [(np.repeat(r, len(c) - 2), c[1:-1]) for r, c in enumerate(d.rulings) if len(c) > 2]
+        if inner:
+            rid = np.concatenate([a for a, _ in inner])
+            vid = np.concatenate([b for _, b in inner])
+            f = field[vid] / np.maximum(np.linalg.norm(field[vid], axis=1, keepdims=True), 1e-300)
+            ang = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", f, direction[rid])), 0, 1)))
+            metrics["ruling_field_angle_mean_deg"] = float(ang.mean())
+            metrics["ruling_field_angle_p90_deg"] = float(np.percentile(ang, 90))
     arrays = {
         "ruling_vertices": ruling_vertices, "ruling_ptr": ruling_ptr,
         "ruling_straightness": d.ruling_straightness.astype(float), "ruling_length": length.astype(float),
-        "ruling_regions": d.ruling_regions, "ruling_dihedral": d.ruling_dihedral.astype(float),
+        "ruling_regions": d.ruling_regions, "ruling_direction": direction, "ruling_dihedral": d.ruling_dihedral.astype(float),
         "ruling_crease": d.ruling_crease.astype(bool),
         "patch_rulings": cat("rulings", np.int64), "patch_reversed": cat("reversed", bool), "patch_ptr": patch_ptr,
         "patch_closed": np.array([p["closed"] for p in d.patches], dtype=bool),

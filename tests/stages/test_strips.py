@@ -102,3 +102,7 @@ def test_real_develop_output(tmp_path, spot_developed):
     assert 0.02 < m["strip_area_share"] <= 1.0
     assert m["planarity_error_over_diag"] < 1e-2
     assert "ruling" in art.vertex_fields
+    # the traced rulings follow the develop stage's ruling field (smallest-eigenvalue direction)
+    assert m["ruling_field_angle_mean_deg"] < 10.0
+    D = art.arrays["ruling_direction"]
+    assert np.allclose(np.linalg.norm(D, axis=1), 1.0)
