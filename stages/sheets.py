@@ -4,7 +4,8 @@ The flattened pieces are scaled to real size in millimetres (``scale.fit`` mm al
 model, or ``scale.factor`` mm per uv unit). Each glued seam gets an ID printed on both partners; each
 straight run of a seam gets a tapered glue tab on one side, unioned with that piece's outline (tabs are
 shrunk, moved to the partner or dropped when they would overlap their piece or another tab), and the
-joint becomes a mountain score line. Fold edges bending more than ``score_tolerance_deg`` become score
+joint becomes a mountain score line. A run whose two copies coincide in the plane (a slit the flatten
+stage left zero-wide) is already joined: it gets neither tab nor ID. Fold edges bending more than ``score_tolerance_deg`` become score
 lines (SCORE_MOUNTAIN for dihedral > 0, SCORE_VALLEY otherwise). Outlines are offset by ``kerf``/2 when
 set. The cut outlines are nested onto sheets (true-shape bottom-left placer, validated with shapely;
 a shelf placer is the fallback).
@@ -21,6 +22,7 @@ s × (sheet width + 20 mm)), face fields ``piece`` and ``sheet``; arrays ``poly_
 / ``poly_layer`` (index into ``LAYER_NAMES``) / ``poly_sheet`` / ``poly_closed`` of every drawn polyline
 and ``sheet_size``. Metrics: sheets, utilisation (piece + tab area / area of the sheets used),
 utilisation_min_full (lowest over all but the last sheet), pieces, seams, tabs, tabs_dropped,
+closed_slits (glued runs whose two copies already coincide in the plane: no tab, no ID, not cut),
 cut_length_mm, score_length_mm, mm_per_unit, pieces_self_overlapping, labels_outside, oversize_pieces,
 fallback_layout, cut_area_mismatch.
 """
@@ -142,7 +144,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.fabrication.pieces import chain_points, extract_pieces, scale_factor, split_runs
     from pipeline.fabrication.render import sheet_png, write_pdf
     from pipeline.fabrication.svg import write_svg
-    from pipeline.fabrication.tabs import clean_union, place_tab
+    from pipeline.fabrication.tabs import clean_union, place_tab, separate_contours
 
     art = inputs["flatten"]
     k = scale_factor(art, config.scale.fit, config.scale.axis, config.scale.factor)
@@ -151,9 +153,10 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     W, H = config.sheet_size()
 
     with context.progress(total=P, desc="tabs and outlines", unit="piece") as bar:
-        polys, self_overlap = [], 0
+        polys, self_overlap, valid = [], 0, []
         for pc in pieces:
             poly = Polygon(pc.outline)
+            valid.append(poly.is_valid)
             if not poly.is_valid:
                 self_overlap += 1
                 poly = shapely.unary_union([g for g in getattr(shapely.make_valid(poly), "geoms", [shapely.make_valid(poly)])
@@ -170,7 +173,10 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             for m, (a, b) in enumerate(spans):
                 sides = [(seam.piece, seam.rows[a:b]), (seam.partner_piece, seam.partner_rows[n - b:n - a])]
                 side = None
-                if config.tabs:
+                closed = sides[0][0] == sides[1][0] and np.max(np.linalg.norm(
+                    chain_points(pieces[sides[0][0]], sides[0][1])
+                    - chain_points(pieces[sides[1][0]], sides[1][1])[::-1], axis=1)) < 1e-3
+                if config.tabs and not closed:
                     for j, (p, rows) in enumerate(sides):
                         owner = shapely.unary_union([polys[p]] + tabs[p])
                         tab = place_tab(chain_points(pieces[p], rows), owner, config.tab_height, config.tab_taper_deg)
@@ -179,7 +185,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                             side = j
                             break
                 runs.append({"seam": seam.id, "id": str(seam.id) + (_letters(m) if len(spans) > 1 else ""),
-                             "sides": sides, "tab_side": side})
+                             "sides": sides, "tab_side": side, "closed": bool(closed)})
 
         cut_polys, footprints, area_mismatch = [], [], 0.0
         eps = 1e-4
@@ -188,6 +194,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             expect = polys[p].area + sum(t.area for t in tabs[p])
             got = sum(g.area for g in parts)
             area_mismatch = max(area_mismatch, abs(got - expect) / max(expect, 1e-300))
+            parts = separate_contours(parts, 10 * eps)
             if config.kerf > 0:
                 parts = [g.buffer(config.kerf / 2, join_style="mitre", mitre_limit=10.0) for g in parts]
             cut_polys.append(parts)
@@ -252,7 +259,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                                 "at": pl.apply(np.array([[c.x, c.y]]))[0].round(4).tolist()})
     seams_json = []
     for r in runs:
-        entry = {"seam": r["seam"], "id": r["id"], "tab_side": r["tab_side"], "sides": []}
+        entry = {"seam": r["seam"], "id": r["id"], "tab_side": r["tab_side"], "closed_slit": r["closed"], "sides": []}
         for j, (p, rows) in enumerate(r["sides"]):
             pts = chain_points(pieces[p], rows)
             placed = place[p].apply(pts)
@@ -262,7 +269,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         seams_json.append(entry)
     if config.labels:
         for r in runs:
-            for p, rows in r["sides"]:
+            for p, rows in r["sides"] if not r["closed"] else []:
                 pts = chain_points(pieces[p], rows)
                 seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
                 L = float(seg.sum())
@@ -307,7 +314,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "sheets": n_sheets, "utilisation": sum(piece_area) / sum(sheet_area),
         "utilisation_min_full": min(full) if full else float("nan"),
         "pieces": P, "seams": len(seams), "tabs": sum(len(t) for t in tabs),
-        "tabs_dropped": sum(r["tab_side"] is None for r in runs) if config.tabs else 0,
+        "tabs_dropped": sum(r["tab_side"] is None and not r["closed"] for r in runs) if config.tabs else 0,
+        "closed_slits": sum(r["closed"] for r in runs),
         "cut_length_mm": cut_len, "score_length_mm": score_len, "mm_per_unit": k,
         "pieces_self_overlapping": self_overlap, "labels_outside": labels_outside,
         "oversize_pieces": P - len(normal), "fallback_layout": fallback, "cut_area_mismatch": area_mismatch,
@@ -320,7 +328,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "pieces": [{"piece": p + 1, "sheet": place[p].sheet + 1, "angle_rad": round(place[p].angle, 12),
                     "offset_mm": [round(place[p].dx, 6), round(place[p].dy, 6)],
                     "area_mm2": round(piece_area[p], 4), "tabs": len(tabs[p]),
-                    "tab_area_mm2": round(sum(t.area for t in tabs[p]), 6)} for p in range(P)],
+                    "tab_area_mm2": round(sum(t.area for t in tabs[p]), 6), "outline_simple": bool(valid[p])} for p in range(P)],
         "seams": seams_json, "labels": labels_json, "utilisation_per_sheet": [round(u, 6) for u in used],
     }
     (out / "sheets.json").write_text(json.dumps(sheets_json, indent=1, sort_keys=True) + "\n")

@@ -49,3 +49,18 @@ def clean_union(polys, eps: float) -> list[Polygon]:
     u = shapely.unary_union([p for p in polys if p is not None and not p.is_empty])
     u = u.buffer(eps, join_style="mitre", mitre_limit=10.0).buffer(-eps, join_style="mitre", mitre_limit=10.0)
     return [g for g in getattr(u, "geoms", [u]) if isinstance(g, Polygon) and g.area > 0]
+
+
+def separate_contours(parts: list[Polygon], bridge: float) -> list[Polygon]:
+    """Make a piece's contours pairwise disjoint, as a cutter needs: parts touching at a point (pinches
+    of a self-overlapping outline) are joined by a ``bridge``-wide outward buffer, and holes touching the
+    outer contour (slits) are left uncut."""
+    if len(parts) > 1:
+        u = shapely.unary_union(parts).buffer(bridge, join_style="mitre", mitre_limit=10.0)
+        parts = [g for g in getattr(u, "geoms", [u]) if isinstance(g, Polygon) and g.area > 0]
+    out = []
+    for g in parts:
+        holes = [r for r in g.interiors if not r.intersects(g.exterior)]
+        holes = [r for i, r in enumerate(holes) if not any(r.intersects(h) for h in holes[:i] + holes[i + 1:])]
+        out.append(Polygon(g.exterior, holes))
+    return out

@@ -206,7 +206,7 @@ def test_edge_ids_appear_exactly_twice(prism, tmp_path):
     res, out, js = run(prism, tmp_path, scale={"fit": 60})
     ids = Counter(lab["text"] for lab in js["labels"] if "seam" in lab)
     assert ids and set(ids.values()) == {2}
-    assert len(ids) == len(js["seams"])
+    assert len(ids) == sum(not s["closed_slit"] for s in js["seams"])
     pieces = Counter(lab["text"] for lab in js["labels"] if "seam" not in lab)
     assert set(pieces.values()) == {1} and len(pieces) == res.metrics["pieces"]
     doc = read_dxf(out / "sheets" / "sheet-01.dxf")
@@ -217,7 +217,7 @@ def test_edge_ids_appear_exactly_twice(prism, tmp_path):
 def test_tabs_touch_each_seam_on_one_side_only(prism, tmp_path):
     res, out, js = run(prism, tmp_path, scale={"fit": 60})
     assert res.metrics["tabs"] == sum(s["tab_side"] is not None for s in js["seams"])
-    assert res.metrics["tabs_dropped"] == sum(s["tab_side"] is None for s in js["seams"])
+    assert res.metrics["tabs_dropped"] == sum(s["tab_side"] is None and not s["closed_slit"] for s in js["seams"])
 
 
 def test_kerf_offsets_outlines_outwards(prism, tmp_path):
@@ -307,24 +307,41 @@ def test_artifact_round_trip(prism, tmp_path):
     assert res.face_fields["sheet"].max() + 1 == res.metrics["sheets"]
 
 
-def _converter():
-    for exe in ("dxf2pdf", "librecad", "inkscape"):
-        if shutil.which(exe):
-            return exe
-    return None
+def _librecad_pdf(dxf: Path, folder: Path) -> bytes:
+    """LibreCAD's own DXF reader and printer at 1:1; it writes <stem>.pdf into the working directory."""
+    import os
+
+    folder.mkdir(parents=True, exist_ok=True)
+    shutil.copy(dxf, folder / dxf.name)
+    env = dict(os.environ, QT_QPA_PLATFORM="offscreen")
+    subprocess.run(["librecad", "dxf2pdf", "-s", "1", dxf.name], cwd=folder, env=env, check=True, timeout=180,
+                   capture_output=True)
+    return (folder / dxf.with_suffix(".pdf").name).read_bytes()
 
 
-@pytest.mark.skipif(_converter() is None, reason="no third-party DXF reader (LibreCAD dxf2pdf, Inkscape) installed")
-def test_third_party_reader_converts_the_dxf(prism, tmp_path):
+@pytest.mark.skipif(shutil.which("librecad") is None, reason="LibreCAD (Debian package librecad) not installed")
+def test_librecad_reads_and_prints_the_dxf(prism, tmp_path):
+    """A program we did not write opens the DXF: LibreCAD's dxf2pdf prints it, and the page carries the
+    drawing (far more content than the same sheet with nothing on it but its border)."""
+    import re
+
+    from pipeline.fabrication.drawing import SheetDrawing
+    from pipeline.fabrication.dxf import write_dxf
+
     _, out, _ = run(prism, tmp_path, scale={"fit": 60})
-    dxf = out / "sheets" / "sheet-01.dxf"
-    exe = _converter()
-    if exe == "inkscape":
-        target = tmp_path / "sheet.png"
-        subprocess.run([exe, str(dxf), "--export-type=png", f"--export-filename={target}"], check=True,
-                       timeout=120, capture_output=True)
-    else:
-        target = tmp_path / "sheet.pdf"
-        args = [exe, "dxf2pdf"] if exe == "librecad" else [exe]
-        subprocess.run(args + ["-o", str(target), str(dxf)], check=True, timeout=120, capture_output=True)
+    pdf = _librecad_pdf(out / "sheets" / "sheet-01.dxf", tmp_path / "lc")
+    write_dxf(SheetDrawing(210, 297), tmp_path / "empty.dxf")
+    empty = _librecad_pdf(tmp_path / "empty.dxf", tmp_path / "lc0")
+    assert pdf.startswith(b"%PDF")
+    box = [float(v) for v in re.search(rb"/MediaBox\s*\[([^\]]*)\]", pdf).group(1).split()]
+    assert box[2] > 500 and box[3] > 500          # a real paper page in points
+    assert len(pdf) > 2 * len(empty)          # compressed page streams: the drawing adds to the border alone
+
+
+@pytest.mark.skipif(shutil.which("inkscape") is None, reason="Inkscape not installed")
+def test_inkscape_imports_the_dxf(prism, tmp_path):
+    _, out, _ = run(prism, tmp_path, scale={"fit": 60})
+    target = tmp_path / "sheet.png"
+    subprocess.run(["inkscape", str(out / "sheets" / "sheet-01.dxf"), "--export-type=png",
+                    f"--export-filename={target}"], check=True, timeout=180, capture_output=True)
     assert target.exists() and target.stat().st_size > 500
