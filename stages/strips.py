@@ -18,7 +18,10 @@ Artifact (a MeshArtifact of the developed mesh, so the milling stage can reach t
   ``patch_rulings`` / ``patch_reversed`` / ``patch_ptr`` (CSR over patches: ordered ruling ids and
   whether each chain is read backwards so that all start on rail A), ``patch_closed``;
   ``strip_planarity`` / ``strip_region_planarity`` (per strip, in patch order);
-  ``edge_kind`` over ``unique_edges(F)`` (0 flat, 1 ruling, 2 seam, 3 other bent).
+  ``edge_kind`` over ``unique_edges(F)`` (0 flat, 1 ruling, 2 seam, 3 other bent);
+  planar polygons (flat regions that are not strips): ``polygon_region``, ``polygon_loop_ptr`` ->
+  ``loop_vertex_ptr`` -> ``loop_vertices`` (outline loops, region on the left), ``polygon_area``,
+  ``polygon_planarity``.
 """
 
 from __future__ import annotations
@@ -108,6 +111,30 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "strip_planarity": d.strip_planarity.astype(float), "strip_region_planarity": d.strip_region_planarity.astype(float),
         "edge_kind": d.edge_kind,
     }
+    # planar polygons: every flat region that is not a strip, with its outline loops (CSR: region ->
+    # loops -> vertices), area and the max distance of its vertices to its least-squares plane
+    from pipeline.geometry.rulings import plane_fit_error, region_outlines
+
+    nreg = len(d.region_is_strip)
+    outlines = region_outlines(F, d.face_region, nreg)
+    by_region = np.argsort(d.face_region, kind="stable")
+    cuts = np.searchsorted(d.face_region[by_region], np.arange(nreg + 1))
+    faces_of = [by_region[cuts[r]:cuts[r + 1]] for r in range(nreg)]
+    polys = np.flatnonzero(~d.region_is_strip)
+    loops = [lp for r in polys for lp in outlines[r]]
+    areas = face_areas(V, F)
+    arrays_poly = {
+        "polygon_region": polys.astype(np.int64),
+        "polygon_loop_ptr": np.concatenate([[0], np.cumsum([len(outlines[r]) for r in polys])]).astype(np.int64),
+        "loop_vertex_ptr": np.concatenate([[0], np.cumsum([len(lp) for lp in loops])]).astype(np.int64),
+        "loop_vertices": np.concatenate(loops).astype(np.int64) if loops else np.zeros(0, np.int64),
+        "polygon_area": np.bincount(d.face_region, weights=areas, minlength=nreg)[polys],
+        "polygon_planarity": np.array([plane_fit_error(V[np.unique(F[faces_of[r]])]) for r in polys]),
+    }
+    metrics["planar_polygon_area_share"] = float(arrays_poly["polygon_area"].sum() / max(areas.sum(), 1e-300))
+    metrics["planar_polygon_planarity_max"] = float(arrays_poly["polygon_planarity"].max()) if len(polys) else 0.0
+    arrays.update(arrays_poly)
+    metrics["seconds"] = time.perf_counter() - t0
     ffields = {"region": d.face_region.astype(np.int64), "patch": d.face_patch,
                "is_strip": d.region_is_strip[d.face_region]}
     info = {"dihedral_tol_deg": float(np.degrees(d.dihedral_tol)), "vertex_classes": ["flat", "hinge", "end", "seam"],

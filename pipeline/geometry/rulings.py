@@ -166,6 +166,43 @@ def flat_regions(F, E, ef, bent) -> tuple[int, np.ndarray]:
     return csgraph.connected_components(A, directed=False)
 
 
+def region_outlines(F, region: np.ndarray, nreg: int):
+    """Boundary loops of every flat region (the planar polygons), as a list per region of vertex
+    arrays in the faces' orientation (region on the left).  A region's boundary half-edges are those
+    whose opposite face is missing or lies in another region; they are chained by their end vertex (a
+    Python walk over all boundary half-edges; at a pinch vertex one continuation is taken)."""
+    F = np.asarray(F, np.int64)
+    src = F[:, [1, 2, 0]].ravel()
+    dst = F[:, [2, 0, 1]].ravel()
+    face = np.repeat(np.arange(len(F)), 3)
+    n = int(F.max()) + 1 if F.size else 1
+    key = src * n + dst
+    twin_key = dst * n + src
+    order = np.argsort(key)
+    pos = np.searchsorted(key[order], twin_key)
+    pos = np.minimum(pos, len(key) - 1)
+    has_twin = key[order][pos] == twin_key
+    twin_face = np.where(has_twin, face[order][pos], -1)
+    reg = region[face]
+    on_bnd = (twin_face < 0) | (region[np.maximum(twin_face, 0)] != reg)
+    b_src, b_dst, b_reg = src[on_bnd].tolist(), dst[on_bnd].tolist(), reg[on_bnd].tolist()
+    nxt = {}
+    for i, (a, r) in enumerate(zip(b_src, b_reg)):
+        nxt.setdefault((r, a), i)
+    used = [False] * len(b_src)
+    out = [[] for _ in range(nreg)]
+    for i in range(len(b_src)):
+        if used[i]:
+            continue
+        loop, j = [], i
+        while j is not None and not used[j]:
+            used[j] = True
+            loop.append(b_src[j])
+            j = nxt.get((b_reg[j], b_dst[j]))
+        out[b_reg[i]].append(np.asarray(loop, dtype=np.int64))
+    return out
+
+
 def plane_fit_error(P: np.ndarray) -> float:
     """Max distance of points ``P (k,3)`` to their least-squares plane."""
     P = np.asarray(P, float)

@@ -214,3 +214,11 @@ def test_rail_shared_by_two_patches_is_one_curve(tmp_path):
     gaps = [cKDTree(y(u)).query(x(u))[0].max() for x in (own[0].rail_a, own[0].rail_b)
             for y in (own[1].rail_a, own[1].rail_b)]
     assert 1e-4 < min(gaps) < 1e-2
+
+
+def test_stage_prints_nothing(tmp_path, capfd):
+    """OCC's STEP/IGES writers and reader talk on the C++ stdout; the stage silences them."""
+    V, F = rm.cylinder(k=24, rows=2)
+    mill(V, F, tmp_path)
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""

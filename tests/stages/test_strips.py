@@ -50,6 +50,20 @@ def test_round_trip_determinism_and_preview(tmp_path):
     assert a1.metrics["patches"] == 2 and a1.metrics["seam_edges"] == 24
 
 
+def test_planar_polygons_with_outlines(tmp_path):
+    V, F = rm.capped_prism(n=6, rows=3)
+    a = run(V, F, tmp_path).arrays
+    assert len(a["polygon_region"]) == 2 and a["polygon_loop_ptr"].tolist() == [0, 1, 2]
+    assert np.diff(a["loop_vertex_ptr"]).tolist() == [6, 6]  # each cap outlined by the hexagon
+    for i in range(2):
+        loop = a["loop_vertices"][a["loop_vertex_ptr"][i]:a["loop_vertex_ptr"][i + 1]]
+        assert np.ptp(V[loop, 2]) == 0
+    assert np.allclose(a["polygon_area"], 6 * np.sqrt(3) / 4) and a["polygon_planarity"].max() < 1e-12
+    V, F = rm.folded_sheet()
+    m = run(V, F, tmp_path).metrics
+    assert m["planar_polygons"] == 2 and m["planar_polygon_area_share"] + m["strip_area_share"] == pytest.approx(1)
+
+
 def test_options(tmp_path):
     V, F = rm.capped_prism(n=6, rows=3)
     assert run(V, F, tmp_path).metrics["patches"] == 6
