@@ -13,7 +13,7 @@ a shelf placer is the fallback).
 Files in the stage folder: ``sheets/sheet-NN.dxf`` (R2000, mm; layers CUT red, SCORE_MOUNTAIN /
 SCORE_VALLEY blue with distinct linetypes, LABEL green single-stroke Hershey text, SHEET non-plotting
 border), ``sheets/sheet-NN.svg``, ``sheets/sheet-NN.png``, ``sheets.pdf`` (every sheet at real size and
-an assembly page) and ``sheets.json`` (scale, sheet size, piece → sheet placements, seams with their
+an assembly page), ``assembly.png`` (that page's picture: pieces numbered on the model) and ``sheets.json`` (scale, sheet size, piece → sheet placements, seams with their
 placed end points, labels). ``dxf_version: R12`` writes R12 files, which cannot store units (a TEXT
 on the NOTES layer says the drawing is in millimetres).
 
@@ -142,7 +142,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.fabrication.drawing import SheetDrawing, dashed
     from pipeline.fabrication.dxf import write_dxf
     from pipeline.fabrication.pieces import chain_points, extract_pieces, scale_factor, split_runs
-    from pipeline.fabrication.render import sheet_png, write_pdf
+    from pipeline.fabrication.render import assembly_png, sheet_png, write_pdf
     from pipeline.fabrication.svg import write_svg
     from pipeline.fabrication.tabs import clean_union, place_tab, separate_contours
 
@@ -303,6 +303,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             bar.update()
     piece_face = np.asarray(art.face_fields["piece"])
     write_pdf(drawings, out / "sheets.pdf", art.V, art.F, piece_face, titles)
+    assembly_png(out / "assembly.png", art.V, art.F, piece_face)
 
     piece_area = [sum(g.area for g in cut_polys[p]) for p in range(P)]
     sheet_area = [w * h for w, h in sizes]
@@ -324,7 +325,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "units": "mm", "mm_per_unit": k, "sheet": config.sheet, "sheet_sizes": [list(s) for s in sizes],
         "margin": config.margin, "gap": config.gap, "kerf": config.kerf, "dxf_version": config.dxf_version,
         "files": [f"sheets/sheet-{s + 1:02d}.{ext}" for s in range(n_sheets) for ext in ("dxf", "svg", "png")]
-        + ["sheets.pdf"],
+        + ["sheets.pdf", "assembly.png"],
         "pieces": [{"piece": p + 1, "sheet": place[p].sheet + 1, "angle_rad": round(place[p].angle, 12),
                     "offset_mm": [round(place[p].dx, 6), round(place[p].dy, 6)],
                     "area_mm2": round(piece_area[p], 4), "tabs": len(tabs[p]),

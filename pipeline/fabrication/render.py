@@ -39,36 +39,56 @@ def sheet_png(drawing: SheetDrawing, path: Path, title: str = "", dpi: int = 100
 
 
 def model_picture(ax, V, F, piece, title=""):
-    """Pieces numbered on a small picture of the model (orthographic, painter's algorithm)."""
+    """Pieces numbered on a small picture of the model: seen along its thinnest bounding-box axis (the
+    side of a cow), y up unless that is the view axis (then z), turned 20° and tilted 15° for depth;
+    orthographic, painter's algorithm; labels of pieces facing away drawn grey."""
     from matplotlib.collections import PolyCollection
 
     V = np.asarray(V, dtype=np.float64)
-    c = V.mean(axis=0)
-    a, b = np.radians(30), np.radians(20)
-    Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    piece = np.asarray(piece)
+    view = int(np.argmin(np.ptp(V, axis=0)))
+    up = 1 if view != 1 else 2
+    right = 3 - view - up
+    B = np.eye(3)[[right, up, view]]               # rows: screen x, screen y, towards the viewer
+    if np.linalg.det(B) < 0:
+        B[0] *= -1
+    a, b = np.radians(20), np.radians(15)
+    Ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
     Rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
-    # view along -y after rotation: screen x = X, screen y = Z, depth = Y
-    P = (V - c) @ (Rx @ Rz).T
+    P = (V - V.mean(axis=0)) @ (Rx @ Ry @ B).T     # screen x, screen y, depth (towards the viewer)
     tri = P[F]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    depth = tri[:, :, 1].mean(axis=1)
-    order = np.argsort(-depth)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    depth = tri[:, :, 2].mean(axis=1)
+    order = np.argsort(depth)
     cmap = __import__("matplotlib").colormaps["tab20"]
-    shade = 0.55 + 0.45 * np.abs(n[:, 1]) / np.maximum(np.linalg.norm(n, axis=1), 1e-300)
-    colors = cmap(np.asarray(piece) % 20)[:, :3] * shade[:, None]
-    ax.add_collection(PolyCollection(tri[order][:, :, [0, 2]], facecolors=colors[order], edgecolors="none"))
+    colors = cmap(piece % 20)[:, :3] * (0.55 + 0.45 * np.abs(n[:, 2]))[:, None]
+    ax.add_collection(PolyCollection(tri[order][:, :, :2], facecolors=colors[order], edgecolors=colors[order],
+                                     linewidths=0.2))
     for p in np.unique(piece):
-        sel = np.asarray(piece) == p
+        sel = piece == p
         cen = tri[sel].mean(axis=(0, 1))
-        front = depth[sel].min() <= np.median(depth)
-        ax.text(cen[0], cen[2], f"P{p + 1}", fontsize=6, ha="center", va="center",
-                color="black" if front else "0.5")
+        facing = np.sum(n[sel, 2]) > 0
+        ax.text(cen[0], cen[1], f"P{p + 1}", fontsize=6, ha="center", va="center",
+                color="black" if facing else "0.55")
     ax.set_xlim(P[:, 0].min(), P[:, 0].max())
-    ax.set_ylim(P[:, 2].min(), P[:, 2].max())
+    ax.set_ylim(P[:, 1].min(), P[:, 1].max())
     ax.set_aspect("equal")
     ax.set_axis_off()
     if title:
         ax.set_title(title, fontsize=9)
+
+
+def assembly_png(path: Path, V, F, piece, dpi: int = 110) -> None:
+    """The assembly picture alone (pieces numbered on the model), for the run index."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(7, 7))
+    model_picture(fig.add_axes([0.02, 0.02, 0.96, 0.9]), V, F, piece, title="pieces on the model")
+    fig.savefig(path, dpi=dpi, metadata={"Software": None})
+    plt.close(fig)
 
 
 def write_pdf(drawings: list[SheetDrawing], path: Path, V, F, piece, titles: list[str]) -> None:

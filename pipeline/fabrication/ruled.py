@@ -327,9 +327,12 @@ def flank_positions(patch: RuledPatch, u: np.ndarray, radius: float, extension: 
 
 
 def global_gouge(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, radius: float, points: np.ndarray,
-                 tol: float, chunk: int = 256) -> np.ndarray:
-    """Number of ``points`` (the mesh vertices) inside each cutter cylinder (axis segment from ``tip``
-    over ``length``, radius ``radius``) by more than ``tol``: a point-sampled global collision check."""
+                 tol: float, chunk: int | None = None) -> np.ndarray:
+    """Number of ``points`` (mesh vertices and face centroids) inside each cutter cylinder (axis segment
+    from ``tip`` over ``length``, radius ``radius``) by more than ``tol``: a point-sampled global
+    collision check (a triangle crossing the cutter between its samples is missed)."""
+    if chunk is None:  # keep the (chunk, points, 3) temporaries near 50 MB
+        chunk = max(1, int(2_000_000 // max(len(points), 1)))
     out = np.zeros(len(tip), dtype=np.int64)
     for s in range(0, len(tip), chunk):
         t, ax, L = tip[s:s + chunk], axis[s:s + chunk], length[s:s + chunk]
