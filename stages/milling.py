@@ -6,9 +6,9 @@ at those parameters are the mesh rulings (:mod:`pipeline.fabrication.ruled`).  F
 shell, checked with ``BRepCheck_Analyzer``, written to ``surfaces.step`` (AP214, mm) and
 ``surfaces.iges`` and the STEP file is read back and inspected.  A swarf (flank) cutter of radius r
 runs along each patch: per position the axis is the ruling, the tip sits on rail A pushed back by the
-extension and offset by r along the tool-side normal.  Local gouges (concave curvature radius across
-the rulings below r) and global ones (mesh vertices inside the cutter cylinder) are flagged per
-position; the toolpath goes to ``toolpath.csv`` and ``toolpath.apt`` (formats in the ruled module;
+extension and offset by r along the tool-side normal.  Local gouges (concave curvature radius of the
+surface across the rulings below r) and global ones (sample points of the mesh faces outside the
+patch — centroid and near each corner — inside the cutter cylinder) are flagged per position; the toolpath goes to ``toolpath.csv`` and ``toolpath.apt`` (formats in the ruled module;
 unverified for any machine).
 
 Units: the mesh is scaled so that its bounding-box diagonal is ``diagonal_mm`` (or taken as mm when
@@ -43,7 +43,8 @@ class Config(StageConfig):
                                      "the mesh ruling)")
     sew_tolerance_mm: float = Field(0.01, gt=0, description="BRepBuilderAPI_Sewing tolerance")
     min_rulings: int = Field(2, ge=2, description="patches with fewer rulings are skipped")
-    global_check: bool = Field(True, description="test every cutter cylinder against all mesh vertices")
+    global_check: bool = Field(True, description="test every cutter cylinder against the faces of the other "
+                               "patches and regions (point samples)")
     rail_degree: Literal["auto", "cubic", "linear"] = Field("auto", description="rails along the patch: cubic "
                                                             "B-splines; auto = cubic except for fan strips (two "
                                                             "rulings sharing an end point), which get linear rails")
@@ -143,8 +144,18 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         cat = {k: (np.concatenate(v) if v else np.zeros((0, 3) if k in ("tip", "axis") else 0)) for k, v in cl.items()}
         glob = np.zeros(len(cat["u"]), dtype=np.int64)
         if config.global_check and len(glob):
+            # the rest of the mesh: faces outside the position's own patch (its own strips are checked
+            # against the smooth surface by the local test), sampled at the centroid and near each corner
             tol = 1e-6 * max(float(np.median(cat["length"])), 1e-300)
-            glob = R.global_gouge(cat["tip"], cat["axis"], cat["length"], r, Vmm, tol)
+            tri = Vmm[F]
+            cen = tri.mean(axis=1)
+            samples = np.concatenate([cen[:, None, :], 0.95 * tri + 0.05 * cen[:, None, :]], axis=1)
+            face_patch = np.asarray(art.face_fields["patch"])
+            for p in np.unique(cat["patch"]).tolist():
+                sel = cat["patch"] == p
+                pts = samples[face_patch != p].reshape(-1, 3)
+                if len(pts):
+                    glob[sel] = R.global_gouge(cat["tip"][sel], cat["axis"][sel], cat["length"][sel], r, pts, tol)
         files, step = [], {}
         free_edges, valid = 0, False
         if surfaces:

@@ -113,16 +113,25 @@ def test_twisted_strip_is_reported(tmp_path):
 
 
 def test_gouge_checks(tmp_path):
-    """Cutting the inside of a radius-1 cylinder with a radius-3 tool: every position gouges locally
-    (concave radius 1 < 3) and globally (the cutter contains mesh vertices)."""
+    """Local: cutting the inside of a radius-1 cylinder with a radius-3 tool gouges at every position
+    (concave radius 1 < 3), a radius-0.5 tool does not.  Global: a radius-3 tool inside a hexagonal
+    prism (planar sides, no local gouge) runs into the other sides and the caps."""
     V, F = rm.cylinder(k=40, rows=3)
     _, art, work = mill(V, F, tmp_path, diagonal_mm=None, tool_side="opposite", tool_radius_mm=3.0)
     n = art.metrics["tool_positions"]
-    assert art.metrics["local_gouge_positions"] == n and art.metrics["global_gouge_positions"] == n
+    assert art.metrics["local_gouge_positions"] == n
     _, data = read_csv(work / "toolpath.csv")
-    assert np.all(data[:, 9] == 1) and np.all(data[:, 10] == 1)
+    assert np.all(data[:, 9] == 1)
     _, art, _ = mill(V, F, tmp_path / "small", diagonal_mm=None, tool_side="opposite", tool_radius_mm=0.5)
     assert art.metrics["local_gouge_positions"] == 0 and art.metrics["global_gouge_positions"] == 0
+    V, F = rm.capped_prism(n=6, rows=3)
+    _, art, work = mill(V, F, tmp_path / "prism", diagonal_mm=None, tool_side="opposite", tool_radius_mm=3.0)
+    n = art.metrics["tool_positions"]
+    assert art.metrics["local_gouge_positions"] == 0 and art.metrics["global_gouge_positions"] == n
+    _, data = read_csv(work / "toolpath.csv")
+    assert np.all(data[:, 10] == 1)
+    _, art, _ = mill(V, F, tmp_path / "prism_out", diagonal_mm=None, tool_radius_mm=3.0, extension_mm=0.1)
+    assert art.metrics["global_gouge_positions"] == 0  # from outside a convex prism nothing is in the way
 
 
 def test_shared_parameterisation_keeps_the_rulings(tmp_path):
