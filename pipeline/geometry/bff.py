@@ -297,14 +297,14 @@ def _closest_closed_lengths(lstar, l, T, lay: PieceLayout) -> np.ndarray:
     Winv = sp.diags(1.0 / w)
     S = C @ Winv @ C.T
     # S can be singular: the two copies of a glued edge can cancel in a piece's closure (a cylinder cut
-    # along a generator closes in x whatever the shared length) -> least squares / small shift.
+    # along a generator closes in x whatever the shared length). A tiny shift makes it invertible; the
+    # null space of S is that of Cᵀ, so whatever λ picks up there never reaches s = s* − W⁻¹Cᵀλ.
+    eps = 1e-13 * max(float(abs(S.diagonal()).max()), 1e-300)
     if P <= 500:
-        Sd = S.toarray()
-        solve = lambda r: np.linalg.lstsq(Sd, r, rcond=1e-12)[0]
+        Sd = S.toarray() + eps * np.eye(2 * P)
+        solve = lambda r: np.linalg.solve(Sd, r)
     else:
-        eps = 1e-14 * abs(S.diagonal()).max()
-        lu = spla.splu((S + eps * sp.identity(2 * P)).tocsc())
-        solve = lu.solve
+        solve = spla.splu((S + eps * sp.identity(2 * P)).tocsc()).solve
     s = sstar.copy()
     for _ in range(2):   # second pass against round-off
         s = s - (Winv @ (C.T @ solve(C @ s)))

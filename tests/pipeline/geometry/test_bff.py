@@ -260,3 +260,27 @@ def test_flat_disk_no_overlap():
     uv, info = bff_flatten(V, F)
     ov = piece_overlap(uv, F, info["layout"].loops[0])
     assert ov["overlap_area"] == 0 and len(ov["flipped"]) == 0
+
+
+def test_clamp_turning_keeps_total_and_bound():
+    from pipeline.geometry.bff import clamp_turning
+
+    rng = np.random.default_rng(1)
+    k = rng.uniform(-0.5, 0.8, 40)
+    k[[3, 17]] = [-4.2, -4.0]
+    k += (2 * np.pi - k.sum()) / len(k)
+    loop = np.arange(40)
+    out, n = clamp_turning(k, [loop], -np.pi)
+    assert n >= 2 and out.min() >= -np.pi - 1e-12 and np.isclose(out.sum(), 2 * np.pi)
+    assert np.allclose(out[20:35], k[20:35])  # far from the clamped vertices nothing changes
+
+
+def test_overlap_area_of_a_doubly_covered_sector():
+    """A flat fan over 1.5 turns: the area covered twice is the half turn."""
+    t = np.linspace(0, 3 * np.pi, 61)
+    uv = np.vstack([[0, 0], np.stack([np.cos(t), np.sin(t)], 1)])
+    F = np.array([(0, i, i + 1) for i in range(1, 61)])
+    loop = np.arange(62)
+    ov = piece_overlap(uv, F, loop)
+    wedge = 0.5 * np.sin(t[1] - t[0])  # one triangle
+    assert np.isclose(ov["overlap_area"], 20 * wedge, rtol=1e-9) and len(ov["flipped"]) == 0
