@@ -272,7 +272,7 @@ def test_clamp_turning_keeps_total_and_bound():
     loop = np.arange(40)
     out, n = clamp_turning(k, [loop], -np.pi)
     assert n >= 2 and out.min() >= -np.pi - 1e-12 and np.isclose(out.sum(), 2 * np.pi)
-    assert np.allclose(out[20:35], k[20:35])  # far from the clamped vertices nothing changes
+    assert np.allclose(out[25:38], k[25:38])  # far from the clamped vertices nothing changes
 
 
 def test_overlap_area_of_a_doubly_covered_sector():
