@@ -345,3 +345,14 @@ def test_inkscape_imports_the_dxf(prism, tmp_path):
     subprocess.run(["inkscape", str(out / "sheets" / "sheet-01.dxf"), "--export-type=png",
                     f"--export-filename={target}"], check=True, timeout=180, capture_output=True)
     assert target.exists() and target.stat().st_size > 500
+
+
+@pytest.mark.parametrize("name", ["sheets_plotter.yaml", "sheets_laser.yaml"])
+def test_shipped_sheets_configs_validate(name):
+    from pipeline.config import load_run_config
+    from pipeline.engine import discover_stages
+
+    models = {n: s.config_model for n, s in discover_stages().items()}
+    root = Path(__file__).resolve().parents[2]
+    cfg = load_run_config(root / "configs" / name, models)
+    assert isinstance(cfg.stages["sheets"], sheets.Config)
