@@ -364,7 +364,7 @@ def _merge_piece(state: _State, lay, p) -> bool:
 
 
 def _split_overlapping(state: _State, uv, lay, cfg: Config) -> tuple[int, int]:
-    """Split every overlapping piece once. Returns (splits made, pieces left overlapping); (−1, ·) when
+    """Split every overlapping piece (more than once when it overlaps in several places). Returns (splits made, pieces left overlapping); (−1, ·) when
     nothing could be split and a small overlapping piece was welded to a neighbour instead."""
     from pipeline.geometry.bff import _dual_graph, faces_containing, piece_overlap, split_piece
     from pipeline.geometry.mesh import unique_edges
@@ -383,7 +383,7 @@ def _split_overlapping(state: _State, uv, lay, cfg: Config) -> tuple[int, int]:
             continue
         seed_pairs = []
         G = None
-        for w in ov["witness"][:6]:
+        for w in ov["witness"][:8]:
             hit = faces_containing(uv, F[faces], w)
             if len(hit) >= 2:
                 if G is None:
@@ -399,13 +399,16 @@ def _split_overlapping(state: _State, uv, lay, cfg: Config) -> tuple[int, int]:
             seed_pairs.append((faces[f0], faces[int(np.argmax(np.where(np.isfinite(D), D, -1)))]))
         done = False
         for s0, s1 in seed_pairs:
-            side = split_piece(V, F, faces, (s0, s1), min_faces=cfg.min_piece_faces)
+            # several witnesses of one piece: split again whenever both faces still share a part
+            if new_label[s0] != new_label[s1]:
+                continue
+            part = faces[new_label[faces] == new_label[s0]]
+            side = split_piece(V, F, part, (s0, s1), min_faces=cfg.min_piece_faces)
             if side is not None:
-                new_label[faces[side]] = nxt
+                new_label[part[side]] = nxt
                 nxt += 1
                 splits += 1
                 done = True
-                break
         if not done:
             stuck += 1
             stuck_pieces.append(p)
