@@ -68,8 +68,11 @@ def _patches(art: MeshArtifact):
             A.append(a)
             B.append(b)
             if j + 1 < len(ids):
-                shared = set(regions[r].tolist()) & set(regions[ids[j + 1]].tolist())
-                strips.append(min(shared) if shared else -1)
+                if "patch_strips" in art.arrays:
+                    strips.append(int(art.arrays["patch_strips"][pp[p] - p + j]))
+                else:
+                    shared = set(regions[r].tolist()) & set(regions[ids[j + 1]].tolist())
+                    strips.append(min(shared) if shared else -1)
         yield p, np.asarray(A), np.asarray(B), ids, strips
 
 

@@ -16,7 +16,9 @@ Artifact (a MeshArtifact of the developed mesh, so the milling stage can reach t
   ``ruling_straightness``, ``ruling_length``, ``ruling_direction`` (k,3 unit, first to last chain
   vertex), ``ruling_regions`` (k,2), ``ruling_dihedral``, ``ruling_crease``;
   ``patch_rulings`` / ``patch_reversed`` / ``patch_ptr`` (CSR over patches: ordered ruling ids and
-  whether each chain is read backwards so that all start on rail A), ``patch_closed``;
+  whether each chain is read backwards so that all start on rail A), ``patch_closed``,
+  ``patch_strips`` (the flat region between consecutive rulings; patch p's strips start at
+  ``patch_ptr[p] - p``);
   ``strip_planarity`` / ``strip_region_planarity`` (per strip, in patch order);
   ``edge_kind`` over ``unique_edges(F)`` (0 flat, 1 ruling, 2 seam, 3 other bent);
   planar polygons (flat regions that are not strips): ``polygon_region``, ``polygon_loop_ptr`` ->
@@ -107,6 +109,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "ruling_regions": d.ruling_regions, "ruling_direction": direction, "ruling_dihedral": d.ruling_dihedral.astype(float),
         "ruling_crease": d.ruling_crease.astype(bool),
         "patch_rulings": cat("rulings", np.int64), "patch_reversed": cat("reversed", bool), "patch_ptr": patch_ptr,
+        "patch_strips": cat("strips", np.int64),
         "patch_closed": np.array([p["closed"] for p in d.patches], dtype=bool),
         "strip_planarity": d.strip_planarity.astype(float), "strip_region_planarity": d.strip_region_planarity.astype(float),
         "edge_kind": d.edge_kind,
