@@ -76,6 +76,13 @@ def test_developable_shapes_flatten_isometrically(tmp_path, shape):
     assert_isometric(out.metrics)
     assert out.metrics["smallest_piece_faces"] >= 20
     check_contract(out)
+    # every original boundary edge (of the uncut mesh) is a piece boundary edge without a partner
+    from pipeline.geometry.mesh import boundary_edges
+    original = {tuple(sorted(e)) for e in boundary_edges(src[F]).tolist()}
+    be, row = out.arrays["boundary_edges"], out.arrays["partner_row"]
+    sv = out.vertex_fields["source_vertex"]
+    lone = {tuple(sorted(e)) for e in sv[be[row < 0]].tolist()}
+    assert lone == original
     # true lengths: the total UV area is the 3-D area
     from pipeline.geometry.bff import signed_uv_areas
     from pipeline.geometry.quantities import face_areas
