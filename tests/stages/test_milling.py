@@ -89,10 +89,24 @@ def test_cl_file_format_and_tool_contact(tmp_path):
 
 def test_sewn_shell_of_two_patches_and_of_creased_prism(tmp_path):
     V, F = rm.cylinder_cone(k=48, rows=3)
-    _, art, _ = mill(V, F, tmp_path / "a")
+    _, art, work = mill(V, F, tmp_path / "a")
     m = art.metrics
     assert m["surfaces"] == 2 and m["step_faces"] == 2 and m["step_shells"] == 1 and m["free_edges"] == 2
     assert m["step_valid"] == 1
+    step = (work / "surfaces.step").read_text()
+    assert "AUTOMOTIVE_DESIGN" in step and "SI_UNIT(.MILLI.,.METRE.)" in step.replace(" ", "")  # AP214, mm
+    from OCP.IGESControl import IGESControl_Reader
+    from OCP.TopAbs import TopAbs_FACE
+    from OCP.TopExp import TopExp_Explorer
+    with R.quiet_stdout():
+        reader = IGESControl_Reader()
+        reader.ReadFile(str(work / "surfaces.iges"))
+        reader.TransferRoots()
+    ex, faces = TopExp_Explorer(reader.OneShape(), TopAbs_FACE), 0
+    while ex.More():
+        faces += 1
+        ex.Next()
+    assert faces == 2
     V, F = rm.capped_prism(n=6, rows=3)
     _, art, _ = mill(V, F, tmp_path / "b")
     m = art.metrics
