@@ -5,6 +5,10 @@ rotation at grid positions scanned bottom-up, left to right, on each open sheet;
 tests against the placed parts grown by the gap). Every layout is checked by ``validate`` (inside
 the margins, pairwise distance ≥ gap); if that ever fails, ``shelf`` (bounding boxes in rows, correct
 by construction) is used instead.
+
+Libraries measured first (spot's 43 cut outlines with tabs, A4, 10 mm margin, 3 mm gap, 8 turns):
+``u-nesting`` 0.28.1 needed 5 sheets with its "blf" strategy and 4 with "nfp" (30 s limit); this placer
+needs 3 (56 %, 54 %, 21 %) in about 15 s, so it is the one used; the shelf fallback needs more sheets.
 """
 
 from __future__ import annotations

@@ -154,17 +154,20 @@ def test_scale_fit_longest_axis_gives_real_size(prism, tmp_path):
     assert res2.metrics["mm_per_unit"] == 25.0
 
 
-def test_outline_fidelity_without_tabs(prism, tmp_path):
+@pytest.mark.parametrize("shape", ["prism", "many"])
+def test_outline_fidelity_without_tabs(request, tmp_path, shape):
     """Measured in the DXF: each CUT contour is its flattened piece at scale (Hausdorff ≤ 0.01 mm)."""
-    res, out, js = run(prism, tmp_path, scale={"fit": 60}, tabs=False)
+    art = request.getfixturevalue(shape)
+    res, out, js = run(art, tmp_path, scale={"factor": 30.0}, tabs=False, sheet="A3")
     assert res.metrics["tabs"] == 0
-    doc = read_dxf(out / "sheets" / "sheet-01.dxf")
-    polys = cut_polygons(doc)
+    docs = {int(f.stem.split("-")[1]): read_dxf(f) for f in (out / "sheets").glob("sheet-*.dxf")}
     k = res.metrics["mm_per_unit"]
     for p in range(int(res.metrics["pieces"])):
-        ref = Polygon(placed_outline(prism, js, p, k))
+        ref = Polygon(placed_outline(art, js, p, k))
+        polys = cut_polygons(docs[js["pieces"][p]["sheet"]])
         got = min(polys, key=lambda g: g.symmetric_difference(ref).area)
         assert got.exterior.hausdorff_distance(ref.exterior) <= 0.01
+    doc = docs[1]
     assert not entities(doc, "SCORE_MOUNTAIN") or all(  # no tab joints: only fold scores remain
         len(points(e)) == 2 for e in entities(doc, "SCORE_MOUNTAIN"))
 
@@ -183,9 +186,11 @@ def test_outline_fidelity_with_tabs(prism, tmp_path):
         assert Polygon(ref).difference(cut).area <= 1e-6 * Polygon(ref).area
 
 
+@pytest.mark.parametrize("shape", ["cylinder", "many"])
 @pytest.mark.parametrize("tabs", [True, False])
-def test_glued_lengths_agree_in_the_dxf(cylinder, tmp_path, tabs):
-    res, out, js = run(cylinder, tmp_path, scale={"fit": 80}, tabs=tabs)
+def test_glued_lengths_agree_in_the_dxf(request, tmp_path, tabs, shape):
+    art = request.getfixturevalue(shape)
+    res, out, js = run(art, tmp_path, scale={"factor": 30.0}, tabs=tabs, sheet="A3")
     docs = {int(f.stem.split("-")[1]): read_dxf(f) for f in (out / "sheets").glob("sheet-*.dxf")}
     lines = {s: MultiLineString([np.vstack([points(e), points(e)[:1]]) if e.closed else points(e)
                                  for e in d.modelspace() if e.dxf.layer in ("CUT", "SCORE_MOUNTAIN")])
