@@ -35,7 +35,7 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from pipeline.geometry.mesh import boundary_vertex_mask, edge_faces, unique_edges
-from pipeline.geometry.quantities import dihedral_angles, face_areas, face_normals
+from pipeline.geometry.quantities import dihedral_angles, face_areas
 
 FLAT, HINGE, END, SEAM = 0, 1, 2, 3
 VERTEX_CLASS_NAMES = ("flat", "hinge", "end", "seam")
@@ -407,8 +407,3 @@ def patch_rails(V, data: StripData, patch: dict) -> tuple[np.ndarray, np.ndarray
         A.append(V[a])
         B.append(V[b])
     return np.asarray(A), np.asarray(B)
-
-
-def face_normals_of(V, F, faces) -> np.ndarray:
-    """Unit normals of the given faces (convenience for callers orienting strips)."""
-    return face_normals(V, np.asarray(F)[faces])

@@ -1,7 +1,5 @@
 """milling stage: ruled B-spline surfaces, STEP/IGES round trip, flank toolpath, gouge and twist reports."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from pydantic import ValidationError

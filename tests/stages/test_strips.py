@@ -1,7 +1,5 @@
 """strips stage: contract, metrics on exact developables, options, preview, the real develop output."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from pydantic import ValidationError
