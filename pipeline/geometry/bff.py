@@ -42,11 +42,12 @@ import scipy.sparse.linalg as spla
 
 from pipeline.geometry.mesh import boundary_loops, connected_components, unique_edges
 from pipeline.geometry.operators import cotan_laplacian
-from pipeline.geometry.quantities import angle_defect, corner_angles, face_areas
+from pipeline.geometry.quantities import corner_angles
 
 __all__ = [
     "PieceLayout", "piece_layout", "bff_flatten", "lscm_flatten", "piece_overlap", "split_vertices",
-    "split_piece", "compact", "triangle_stretch", "glue_mismatch",
+    "split_piece", "compact", "triangle_stretch", "glue_mismatch", "clamp_turning", "signed_uv_areas",
+    "faces_containing",
 ]
 
 

@@ -1,8 +1,6 @@
 """flatten stage: isometric nets of synthetic developable shapes, glued edges, overlap removal, cracks,
 LSCM baseline, artifact contract, determinism and awkward input."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import scipy.sparse as sp

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial import Delaunay
 
-from pipeline.geometry.bff import (bff_flatten, glue_mismatch, lscm_flatten, piece_layout, piece_overlap,
+from pipeline.geometry.bff import (bff_flatten, glue_mismatch, lscm_flatten, piece_overlap,
                                    signed_uv_areas, split_piece, split_vertices, triangle_stretch)
 from pipeline.geometry.mesh import boundary_loops, euler_characteristic, unique_edges
 from pipeline.geometry.quantities import face_areas
