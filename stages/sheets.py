@@ -23,7 +23,9 @@ s × (sheet width + 20 mm)), face fields ``piece`` and ``sheet``; arrays ``poly_
 and ``sheet_size``. Metrics: sheets, utilisation (piece + tab area / area of the sheets used),
 utilisation_min_full (lowest over all but the last sheet), pieces, seams, tabs, tabs_dropped,
 closed_slits (glued runs whose two copies already coincide in the plane: no tab, no ID, not cut),
-cut_length_mm, score_length_mm, mm_per_unit, pieces_self_overlapping, labels_outside, oversize_pieces,
+cut_length_mm, score_length_mm, mm_per_unit, pieces_not_simple (flattened outlines that touch or overlap
+themselves: cut as their cleaned union, slits left uncut), labels_outside (labels that did not fit inside
+their piece even at the smallest size), oversize_pieces,
 fallback_layout, cut_area_mismatch.
 """
 
@@ -81,6 +83,8 @@ class Config(StageConfig):
     labels: bool = True
     label_height: float = Field(4.0, gt=0, description="mm cap height of piece numbers (edge IDs: 3/4 of it)")
     dxf_version: Literal["R2000", "R12"] = "R2000"
+    sheet_border: bool = Field(True, description="draw the sheet outline (layer SHEET, not plotted in DXF "
+                               "R2000; turn off for cutter software that ignores the plot flag)")
     oversize: Literal["error", "own_sheet"] = Field("error", description="a piece larger than the sheet: fail "
                                                    "with a message, or give it a sheet of its own size")
 
@@ -239,7 +243,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     n_sheets = len(sizes)
 
     # drawings
-    drawings = [SheetDrawing(w, h) for w, h in sizes]
+    drawings = [SheetDrawing(w, h, border=config.sheet_border) for w, h in sizes]
     label_min = 0.8
     labels_json, labels_outside = [], 0
     for p in range(P):
@@ -308,7 +312,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     piece_area = [sum(g.area for g in cut_polys[p]) for p in range(P)]
     sheet_area = [w * h for w, h in sizes]
     used = [sum(piece_area[p] for p in range(P) if place[p].sheet == s) / sheet_area[s] for s in range(n_sheets)]
-    full = [u for s, u in enumerate(used[:-1]) if fits_sheet(s, sizes, W, H)]
+    full = [u for s, u in enumerate(used[:-1]) if _fits_sheet(s, sizes, W, H)]
     cut_len = sum(_length(c, True) for d in drawings for c in d.cut)
     score_len = sum(_length(c, False) for d in drawings for c in d.mountain + d.valley)
     metrics = {
@@ -318,7 +322,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "tabs_dropped": sum(r["tab_side"] is None and not r["closed"] for r in runs) if config.tabs else 0,
         "closed_slits": sum(r["closed"] for r in runs),
         "cut_length_mm": cut_len, "score_length_mm": score_len, "mm_per_unit": k,
-        "pieces_self_overlapping": self_overlap, "labels_outside": labels_outside,
+        "pieces_not_simple": self_overlap, "labels_outside": labels_outside,
         "oversize_pieces": P - len(normal), "fallback_layout": fallback, "cut_area_mismatch": area_mismatch,
     }
     sheets_json = {
@@ -336,7 +340,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     return _artifact(art, pieces, place, drawings, sizes, k, metrics)
 
 
-def fits_sheet(s, sizes, W, H) -> bool:
+def _fits_sheet(s, sizes, W, H) -> bool:
     return sizes[s] == (W, H)
 
 

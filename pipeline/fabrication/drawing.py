@@ -24,11 +24,12 @@ class SheetDrawing:
     mountain: list[np.ndarray] = field(default_factory=list)   # open polylines
     valley: list[np.ndarray] = field(default_factory=list)
     label: list[np.ndarray] = field(default_factory=list)
+    border: bool = True                                         # draw the sheet outline on layer SHEET
 
     def layers(self):
         """(layer, polylines, closed) in drawing order, the sheet border first."""
         border = np.array([[0, 0], [self.width, 0], [self.width, self.height], [0, self.height]], dtype=float)
-        return [("SHEET", [border], True), ("CUT", self.cut, True), ("SCORE_MOUNTAIN", self.mountain, False),
+        return [("SHEET", [border] if self.border else [], True), ("CUT", self.cut, True), ("SCORE_MOUNTAIN", self.mountain, False),
                 ("SCORE_VALLEY", self.valley, False), ("LABEL", self.label, False)]
 
 

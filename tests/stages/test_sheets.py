@@ -361,3 +361,9 @@ def test_shipped_sheets_configs_validate(name):
     root = Path(__file__).resolve().parents[2]
     cfg = load_run_config(root / "configs" / name, models)
     assert isinstance(cfg.stages["sheets"], sheets.Config)
+
+
+def test_sheet_border_can_be_left_out(prism, tmp_path):
+    _, out, _ = run(prism, tmp_path, scale={"fit": 60}, sheet_border=False)
+    doc = read_dxf(out / "sheets" / "sheet-01.dxf")
+    assert not entities(doc, "SHEET") and entities(doc, "CUT")
