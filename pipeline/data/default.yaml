@@ -23,3 +23,7 @@ develop:                    # thesis §7.3: flow coarse, 4-1 subdivide, flow aga
 
 cut:
   epsilon: 0.01             # seam tolerance on the per-vertex energy (paper: smaller for paper, larger for leather)
+
+sheets:
+  scale: {fit: 200}         # the model's longest extent becomes 200 mm
+  sheet: A3                 # the largest pieces of a 200 mm spot do not fit on A4
