@@ -25,7 +25,8 @@ utilisation_min_full (lowest over all but the last sheet), pieces, seams, tabs, 
 closed_slits (glued runs whose two copies already coincide in the plane: no tab, no ID, not cut),
 cut_length_mm, score_length_mm, mm_per_unit, pieces_not_simple (flattened outlines that touch or overlap
 themselves: cut as their cleaned union, slits left uncut), labels_outside (labels that did not fit inside
-their piece even at the smallest size), oversize_pieces,
+their piece even at the smallest size), scale_shrink (mm_per_unit / the requested one: < 1 when
+``oversize: shrink`` had to scale the model down so every piece fits a sheet), oversize_pieces,
 fallback_layout, cut_area_mismatch.
 """
 
@@ -85,8 +86,9 @@ class Config(StageConfig):
     dxf_version: Literal["R2000", "R12"] = "R2000"
     sheet_border: bool = Field(True, description="draw the sheet outline (layer SHEET, not plotted in DXF "
                                "R2000; turn off for cutter software that ignores the plot flag)")
-    oversize: Literal["error", "own_sheet"] = Field("error", description="a piece larger than the sheet: fail "
-                                                   "with a message, or give it a sheet of its own size")
+    oversize: Literal["shrink", "error", "own_sheet"] = Field(
+        "shrink", description="a piece (with its tabs) larger than the usable sheet: shrink the whole model "
+        "until it fits (metric scale_shrink < 1), fail with a message, or give it a sheet of its own size")
 
     @model_validator(mode="after")
     def _check(self):
@@ -136,25 +138,27 @@ def _label(text, poly, center, angle, height, min_height):
         h *= 0.7
 
 
-def run(inputs: dict, config: Config, context) -> MeshArtifact:
+def _fit_ratio(g, usable, config) -> float:
+    """Largest factor ≤ ∞ by which footprint ``g`` could grow and still fit the usable sheet area."""
+    from pipeline.fabrication.nesting import _angles, _rotated
+
+    best = 0.0
+    for ang in _angles(g, config.rotation, config.rotations):
+        x0, y0, x1, y1 = _rotated(g, ang).bounds
+        best = max(best, min(usable[0] / max(x1 - x0, 1e-300), usable[1] / max(y1 - y0, 1e-300)))
+    return best
+
+
+def _outlines(art, k, config, context) -> dict:
+    """Pieces at ``k`` mm per uv unit with their tabs, seam runs, cut contours and nesting footprints."""
     import shapely
     from shapely.geometry import Polygon
-    from shapely.ops import polylabel
 
-    from pipeline.errors import ConfigError
-    from pipeline.fabrication import nesting
-    from pipeline.fabrication.drawing import SheetDrawing, dashed
-    from pipeline.fabrication.dxf import write_dxf
-    from pipeline.fabrication.pieces import chain_points, extract_pieces, scale_factor, split_runs
-    from pipeline.fabrication.render import assembly_png, sheet_png, write_pdf
-    from pipeline.fabrication.svg import write_svg
+    from pipeline.fabrication.pieces import chain_points, extract_pieces, split_runs
     from pipeline.fabrication.tabs import clean_union, place_tab, separate_contours
 
-    art = inputs["flatten"]
-    k = scale_factor(art, config.scale.fit, config.scale.axis, config.scale.factor)
     pieces, seams = extract_pieces(art, k, config.score_tolerance_deg)
     P = len(pieces)
-    W, H = config.sheet_size()
 
     with context.progress(total=P, desc="tabs and outlines", unit="piece") as bar:
         polys, self_overlap, valid = [], 0, []
@@ -204,9 +208,38 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             cut_polys.append(parts)
             footprints.append(shapely.unary_union(parts))
             bar.update()
+    return {"pieces": pieces, "seams": seams, "polys": polys, "valid": valid, "tabs": tabs, "runs": runs,
+            "cut_polys": cut_polys, "footprints": footprints, "self_overlap": self_overlap,
+            "area_mismatch": area_mismatch}
+
+
+def run(inputs: dict, config: Config, context) -> MeshArtifact:
+    from shapely.ops import polylabel
+
+    from pipeline.errors import ConfigError
+    from pipeline.fabrication import nesting
+    from pipeline.fabrication.drawing import SheetDrawing, dashed
+    from pipeline.fabrication.dxf import write_dxf
+    from pipeline.fabrication.pieces import chain_points, scale_factor
+    from pipeline.fabrication.render import assembly_png, sheet_png, write_pdf
+    from pipeline.fabrication.svg import write_svg
+
+    art = inputs["flatten"]
+    W, H = config.sheet_size()
+    usable = (W - 2 * config.margin, H - 2 * config.margin)
+    k = k_requested = scale_factor(art, config.scale.fit, config.scale.axis, config.scale.factor)
+    for _ in range(5):   # oversize: shrink — scale down until the largest piece (with its tabs) fits
+        built = _outlines(art, k, config, context)
+        need = min(_fit_ratio(g, usable, config) for g in built["footprints"])
+        if config.oversize != "shrink" or need >= 1.0:
+            break
+        k *= 0.995 * need
+    pieces, seams, polys, valid, tabs, runs, cut_polys, footprints = (built[key] for key in (
+        "pieces", "seams", "polys", "valid", "tabs", "runs", "cut_polys", "footprints"))
+    self_overlap, area_mismatch = built["self_overlap"], built["area_mismatch"]
+    P = len(pieces)
 
     # nesting (pieces larger than the sheet: error or their own sheet)
-    usable = (W - 2 * config.margin, H - 2 * config.margin)
     fits = []
     for p, g in enumerate(footprints):
         try:
@@ -216,7 +249,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             if config.oversize == "error":
                 raise ConfigError(f"sheets: piece P{p + 1} ({err.size[0]:.0f} × {err.size[1]:.0f} mm at this scale) "
                                   f"does not fit the usable {usable[0]:.0f} × {usable[1]:.0f} mm of a {config.sheet} "
-                                  "sheet; choose a larger `sheet`, a smaller `scale.fit` or `oversize: own_sheet`") from None
+                                  "sheet; choose a larger `sheet`, a smaller `scale.fit`, `oversize: shrink` or "
+                                  "`oversize: own_sheet`") from None
             fits.append(False)
     normal = [p for p in range(P) if fits[p]]
     fallback = 0
@@ -323,10 +357,10 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "closed_slits": sum(r["closed"] for r in runs),
         "cut_length_mm": cut_len, "score_length_mm": score_len, "mm_per_unit": k,
         "pieces_not_simple": self_overlap, "labels_outside": labels_outside,
-        "oversize_pieces": P - len(normal), "fallback_layout": fallback, "cut_area_mismatch": area_mismatch,
+        "scale_shrink": k / k_requested, "oversize_pieces": P - len(normal), "fallback_layout": fallback, "cut_area_mismatch": area_mismatch,
     }
     sheets_json = {
-        "units": "mm", "mm_per_unit": k, "sheet": config.sheet, "sheet_sizes": [list(s) for s in sizes],
+        "units": "mm", "mm_per_unit": k, "mm_per_unit_requested": k_requested, "sheet": config.sheet, "sheet_sizes": [list(s) for s in sizes],
         "margin": config.margin, "gap": config.gap, "kerf": config.kerf, "dxf_version": config.dxf_version,
         "files": [f"sheets/sheet-{s + 1:02d}.{ext}" for s in range(n_sheets) for ext in ("dxf", "svg", "png")]
         + ["sheets.pdf", "assembly.png"],

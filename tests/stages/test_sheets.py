@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import shapely
+import shapely.ops
 from shapely.geometry import LineString, MultiLineString, Polygon
 
 from pipeline.artifacts import MeshArtifact
@@ -255,11 +256,21 @@ def test_several_sheets_are_valid_layouts(many, tmp_path):
 
 def test_oversize_piece_is_reported_or_gets_its_own_sheet(prism, tmp_path):
     with pytest.raises(ConfigError, match="does not fit"):
-        run(prism, tmp_path / "a", scale={"fit": 400})
+        run(prism, tmp_path / "a", scale={"fit": 400}, oversize="error")
     res, out, js = run(prism, tmp_path / "b", scale={"fit": 400}, oversize="own_sheet")
     assert res.metrics["oversize_pieces"] == 1
     w, h = js["sheet_sizes"][0]
     assert w > 210 and h > 297 - 1e-9 or w > 297
+
+
+def test_oversize_shrink_scales_the_model_down_to_fit(prism, tmp_path):
+    res, out, js = run(prism, tmp_path, scale={"fit": 400})      # the default: oversize: shrink
+    m = res.metrics
+    assert m["oversize_pieces"] == 0 and m["sheets"] == 1 and 0.05 < m["scale_shrink"] < 1
+    assert m["mm_per_unit"] == pytest.approx(js["mm_per_unit_requested"] * m["scale_shrink"])
+    doc = read_dxf(out / "sheets" / "sheet-01.dxf")
+    inner = shapely.box(10 - 1e-6, 10 - 1e-6, 200 + 1e-6, 287 + 1e-6)
+    assert all(inner.covers(p) for p in cut_polygons(doc))
 
 
 def test_r12_fallback_notes_units(prism, tmp_path):
@@ -367,3 +378,55 @@ def test_sheet_border_can_be_left_out(prism, tmp_path):
     _, out, _ = run(prism, tmp_path, scale={"fit": 60}, sheet_border=False)
     doc = read_dxf(out / "sheets" / "sheet-01.dxf")
     assert not entities(doc, "SHEET") and entities(doc, "CUT")
+
+
+@pytest.fixture(scope="module")
+def spot_run(tmp_path_factory):
+    """`devfab run` on the bundled example (the engine's default config), through the sheets stage."""
+    from pipeline.config import load_run_config
+    from pipeline.engine import Runner, discover_stages
+
+    out = tmp_path_factory.mktemp("run")
+    registry = discover_stages()
+    cfg = load_run_config(None, {k: s.config_model for k, s in registry.items()})
+    Runner(cfg, out, registry=registry, quiet=True).run(until="sheets")
+    return out / cfg.name
+
+
+def test_bundled_example_sheets_can_be_cut(spot_run):
+    """The default run's sheets: readable mm DXFs, disjoint closed contours inside the margins, every
+    ID twice, glued runs of simple pieces equally long in the DXF, ≥ 50 % of every full sheet used."""
+    files = spot_run / "sheets" / "files"
+    js = json.loads((files / "sheets.json").read_text())
+    m = js["margin"]
+    lines = {}
+    for s, (W, H) in enumerate(js["sheet_sizes"], start=1):
+        doc = read_dxf(files / "sheets" / f"sheet-{s:02d}.dxf")
+        assert doc.header["$INSUNITS"] == 4
+        polys = cut_polygons(doc)
+        assert polys and all(e.closed for e in entities(doc, "CUT")) and all(p.is_valid for p in polys)
+        inner = shapely.box(m - 1e-6, m - 1e-6, W - m + 1e-6, H - m + 1e-6)
+        assert all(inner.covers(p) for p in polys)
+        tree = shapely.STRtree([p.exterior for p in polys])
+        for i, p in enumerate(polys):
+            assert all(j == i for j in tree.query(p.exterior, predicate="intersects"))
+        lines[s] = MultiLineString([np.vstack([points(e), points(e)[:1]]) if e.closed else points(e)
+                                    for e in doc.modelspace() if e.dxf.layer in ("CUT", "SCORE_MOUNTAIN")])
+    ids = Counter(lab["text"] for lab in js["labels"] if "seam" in lab)
+    assert ids and set(ids.values()) == {2}
+    simple = {p["piece"] for p in js["pieces"] if p["outline_simple"]}
+    checked = 0
+    for seam in js["seams"]:
+        if seam["closed_slit"] or not all(side["piece"] in simple for side in seam["sides"]):
+            continue
+        lengths = []
+        for side in seam["sides"]:
+            ml = lines[side["sheet"]]
+            proj = np.array([shapely.ops.nearest_points(ml, shapely.Point(q))[0].coords[0] for q in side["points"]])
+            assert np.max(np.linalg.norm(proj - np.array(side["points"]), axis=1)) <= 0.01
+            lengths.append(np.sum(np.linalg.norm(np.diff(proj, axis=0), axis=1)))
+        assert abs(lengths[0] - lengths[1]) <= 0.01
+        checked += 1
+    assert checked > 0.5 * len(js["seams"])
+    assert all(u >= 0.5 for u in js["utilisation_per_sheet"][:-1]), js["utilisation_per_sheet"]
+    assert (spot_run / "sheets" / "preview.png").exists() and (files / "sheets.pdf").exists()
