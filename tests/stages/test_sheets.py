@@ -303,6 +303,8 @@ def test_svg_pdf_png_and_json(prism, tmp_path):
     import re
     pages = len(re.findall(rb"/Type\s*/Page(?![a-zA-Z])", pdf))
     assert pdf.startswith(b"%PDF") and pages == res.metrics["sheets"] + 1   # every sheet + assembly page
+    box = [float(v) for v in re.search(rb"/MediaBox\s*\[([^\]]*)\]", pdf).group(1).split()]
+    assert box[2:] == pytest.approx([210 / 25.4 * 72, 297 / 25.4 * 72], abs=0.5)   # real size: A4 in points
     assert (out / "sheets" / "sheet-01.png").stat().st_size > 1000
     assert {p["sheet"] for p in js["pieces"]} == {1} and js["units"] == "mm"
     sheets.preview(res, tmp_path / "preview.png")
@@ -336,7 +338,8 @@ def _librecad_pdf(dxf: Path, folder: Path) -> bytes:
 
 
 @pytest.mark.skipif(shutil.which("librecad") is None, reason="LibreCAD (Debian package librecad) not installed")
-def test_librecad_reads_and_prints_the_dxf(prism, tmp_path):
+@pytest.mark.parametrize("version", ["R2000", "R12"])
+def test_librecad_reads_and_prints_the_dxf(prism, tmp_path, version):
     """A program we did not write opens the DXF: LibreCAD's dxf2pdf prints it, and the page carries the
     drawing (far more content than the same sheet with nothing on it but its border)."""
     import re
@@ -344,9 +347,9 @@ def test_librecad_reads_and_prints_the_dxf(prism, tmp_path):
     from pipeline.fabrication.drawing import SheetDrawing
     from pipeline.fabrication.dxf import write_dxf
 
-    _, out, _ = run(prism, tmp_path, scale={"fit": 60})
+    _, out, _ = run(prism, tmp_path, scale={"fit": 60}, dxf_version=version)
     pdf = _librecad_pdf(out / "sheets" / "sheet-01.dxf", tmp_path / "lc")
-    write_dxf(SheetDrawing(210, 297), tmp_path / "empty.dxf")
+    write_dxf(SheetDrawing(210, 297), tmp_path / "empty.dxf", version)
     empty = _librecad_pdf(tmp_path / "empty.dxf", tmp_path / "lc0")
     assert pdf.startswith(b"%PDF")
     box = [float(v) for v in re.search(rb"/MediaBox\s*\[([^\]]*)\]", pdf).group(1).split()]
