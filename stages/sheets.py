@@ -120,21 +120,31 @@ def _readable(angle: float) -> float:
     return a - np.pi if a > np.pi / 2 else a + np.pi if a < -np.pi / 2 else a
 
 
-def _label(text, poly, center, angle, height, min_height):
-    """Strokes of ``text`` centred at ``center``; shrunk until its box fits in ``poly``. (strokes, inside)."""
+def _label(text, poly, taken, candidates, height, min_height):
+    """Strokes of ``text`` at the first candidate (centre(h) -> point, angle) whose box lies inside ``poly``
+    and clear of the boxes in ``taken``, trying every candidate at each height from ``height`` down
+    to ``min_height``; otherwise at the first candidate, smallest size. Returns (strokes, fitted)."""
     from shapely.geometry import Polygon as SPoly
 
     from pipeline.fabrication.strokefont import text_size, text_strokes
 
-    h = height
-    while True:
+    def box(centre, angle, h):
         w, _ = text_size(text, h)
         c, s = np.cos(angle), np.sin(angle)
-        R = np.array([[c, -s], [s, c]])
-        boxpts = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]]) @ R.T + center
-        inside = poly.contains(SPoly(boxpts))
-        if inside or h * 0.7 < min_height:
-            return text_strokes(text, h, center, angle), inside
+        pts = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]]) * 1.1
+        return SPoly(pts @ np.array([[c, s], [-s, c]]) + centre)
+
+    h = height
+    while True:
+        for centre_of, angle in candidates:
+            centre = centre_of(h)
+            b = box(centre, angle, h)
+            if poly.contains(b) and not any(b.intersects(t) for t in taken):
+                taken.append(b)
+                return text_strokes(text, h, centre, angle), True
+        if h * 0.7 < min_height:
+            centre_of, angle = candidates[0]
+            return text_strokes(text, h, centre_of(h), angle), False
         h *= 0.7
 
 
@@ -280,6 +290,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     drawings = [SheetDrawing(w, h, border=config.sheet_border) for w, h in sizes]
     label_min = 0.8
     labels_json, labels_outside = [], 0
+    taken: list[list] = [[] for _ in range(P)]     # label boxes placed so far, per piece (piece-local)
     for p in range(P):
         pl, d = place[p], drawings[place[p].sheet]
         for g in cut_polys[p]:
@@ -290,7 +301,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         if config.labels:
             c = polylabel(polys[p] if polys[p].geom_type == "Polygon" else max(polys[p].geoms, key=lambda g: g.area),
                           tolerance=0.1)
-            strokes, inside = _label(f"P{p + 1}", polys[p], np.array([c.x, c.y]), 0.0, config.label_height, label_min)
+            strokes, inside = _label(f"P{p + 1}", polys[p], taken[p], [(lambda h, c=c: np.array([c.x, c.y]), 0.0)],
+                                     config.label_height, label_min)
             labels_outside += not inside
             d.label.extend(pl.apply(s) for s in strokes)
             labels_json.append({"text": f"P{p + 1}", "piece": p + 1, "sheet": pl.sheet + 1,
@@ -311,17 +323,24 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                 pts = chain_points(pieces[p], rows)
                 seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
                 L = float(seg.sum())
-                i = min(int(np.searchsorted(np.cumsum(seg), 0.5 * L)), len(seg) - 1)
-                a, b = pts[i], pts[i + 1]
-                t = (b - a) / max(seg[i], 1e-300)
+                mid = min(int(np.searchsorted(np.cumsum(seg), 0.5 * L)), len(seg) - 1)
+                order = sorted(range(len(seg)), key=lambda i: (abs(i - mid), i))
+                cands = []
+                for i in order:
+                    a, b = pts[i], pts[i + 1]
+                    t = (b - a) / max(seg[i], 1e-300)
+                    inward = np.array([-t[1], t[0]])
+                    for lift in (0.6, 1.6):
+                        cands.append((lambda h, a=a, b=b, u=inward, d=lift: 0.5 * (a + b) + u * (0.5 * h + d * h),
+                                      _readable(np.arctan2(t[1], t[0]))))
                 h = min(0.75 * config.label_height, max(label_min, 0.5 * L))
-                centre = 0.5 * (a + b) + np.array([-t[1], t[0]]) * (0.5 * h + 0.6)
-                strokes, inside = _label(r["id"], polys[p], centre, _readable(np.arctan2(t[1], t[0])), h, label_min)
+                strokes, inside = _label(r["id"], polys[p], taken[p], cands, h, label_min)
                 labels_outside += not inside
                 pl = place[p]
                 drawings[pl.sheet].label.extend(pl.apply(s) for s in strokes)
+                at = np.mean(np.vstack(strokes), axis=0) if strokes else pts[0]
                 labels_json.append({"text": r["id"], "seam": r["seam"], "piece": p + 1, "sheet": pl.sheet + 1,
-                                    "at": pl.apply(centre[None])[0].round(4).tolist()})
+                                    "at": pl.apply(at[None])[0].round(4).tolist()})
     if config.dashed_folds:
         for d in drawings:
             d.mountain = [s for pl in d.mountain for s in dashed(pl, config.dash, config.dash_gap)]
