@@ -23,3 +23,6 @@ develop:
   fidelity_tolerance: 0.01
   snap_cutoff: 0.01
   snap_iterations: 30
+
+cut:
+  epsilon: 0.01             # seam tolerance on the final per-vertex energy

@@ -6,11 +6,21 @@ coarsen:
   target_faces: 1500
   remesh_iterations: 8
 
-develop:
+develop:                    # thesis §7.3: flow coarse, 4-1 subdivide, flow again, then polish
   rounds:
-    - {energy: cov, optimizer: lbfgs, max_iterations: 200}
-    - {energy: cov, optimizer: lbfgs, max_iterations: 200, subdivide_before: true}
+    - {energy: cov, optimizer: lbfgs, max_iterations: 60}
+    - {energy: cov, optimizer: lbfgs, max_iterations: 300, subdivide_before: true}
+    - {energy: cov, optimizer: lbfgs, max_iterations: 200, defect_weight: 1000, defect_cutoff: 0.05}
   min_angle_deg: 3.0
+  orientation_weight: 10
+  orientation_limit_deg: 60
+  fidelity: 1.0e+7
+  fidelity_tolerance: 0.01
+  snap_cutoff: 0.01
+  snap_iterations: 30
+
+cut:
+  epsilon: 0.01
 
 sheets:
   scale: {fit: 180, axis: longest}   # mm along the model's longest axis
