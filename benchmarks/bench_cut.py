@@ -29,15 +29,12 @@ from pipeline.geometry.mesh import boundary_loops, genus  # noqa: E402
 from stages import cut  # noqa: E402
 
 
-def read_obj(path: Path):
-    V, F = [], []
-    for line in path.read_text().splitlines():
-        t = line.split()
-        if t and t[0] == "v":
-            V.append([float(x) for x in t[1:4]])
-        elif t and t[0] == "f":
-            F.append([int(x.split("/")[0]) - 1 for x in t[1:4]])
-    return np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+def load_mesh(path: Path):
+    """Vertices and faces of a mesh file through the pipeline's own loader."""
+    from pipeline.io import read_mesh
+
+    loaded = read_mesh(path)
+    return loaded.V, loaded.F
 
 
 def square_torus(nu: int, k: int, R: float = 2.0, s: float = 1.0):
@@ -60,13 +57,13 @@ def cases(folder: Path):
 
     bunny = folder / "bunny.obj"
     if bunny.exists():
-        V, F = read_obj(bunny)
+        V, F = load_mesh(bunny)
         for target in (10_000, 50_000):
             Vd, Fd = decimate_quadric(V, F, target)
             yield f"bunny->{target // 1000}k", Vd, Fd
     mountain = folder / "mountain.obj"
     if mountain.exists():
-        yield "mountain", *read_obj(mountain)
+        yield "mountain", *load_mesh(mountain)
     yield "square_torus_10k", *square_torus(420, 3)
     yield "square_torus_50k", *square_torus(1040, 6)
 

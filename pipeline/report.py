@@ -45,6 +45,19 @@ def shaded_face_colors(V: np.ndarray, F: np.ndarray, values: np.ndarray | None =
     return rgba
 
 
+def frame_3d_axes(ax, V: np.ndarray, elev: float = 20, azim: float = 145, vertical_axis: str = "y") -> None:
+    """Fit a 3-D axes to the points ``V`` (equal aspect, zoomed in), set the standard preview view, hide
+    the axes: the one framing every mesh preview shares."""
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    c, r = (lo + hi) / 2, (hi - lo).max() / 2 or 1.0
+    ax.set_xlim(c[0] - r, c[0] + r)
+    ax.set_ylim(c[1] - r, c[1] + r)
+    ax.set_zlim(c[2] - r, c[2] + r)
+    ax.set_box_aspect((1, 1, 1), zoom=1.45)
+    ax.view_init(elev=elev, azim=azim, vertical_axis=vertical_axis)
+    ax.set_axis_off()
+
+
 def render_mesh(V: np.ndarray, F: np.ndarray, path: Path, title: str = "", face_values: np.ndarray | None = None,
                 cmap: str = "viridis", colorbar_label: str | None = None, elev: float = 20, azim: float = 145,
                 vertical_axis: str = "y") -> None:
@@ -61,14 +74,7 @@ def render_mesh(V: np.ndarray, F: np.ndarray, path: Path, title: str = "", face_
     coll = Poly3DCollection(tris, facecolors=shaded_face_colors(V, F, face_values, cmap), edgecolors=(0, 0, 0, 0.15),
                             linewidths=0.2)
     ax.add_collection3d(coll)
-    lo, hi = V.min(axis=0), V.max(axis=0)
-    c, r = (lo + hi) / 2, (hi - lo).max() / 2 or 1.0
-    ax.set_xlim(c[0] - r, c[0] + r)
-    ax.set_ylim(c[1] - r, c[1] + r)
-    ax.set_zlim(c[2] - r, c[2] + r)
-    ax.set_box_aspect((1, 1, 1), zoom=1.45)
-    ax.view_init(elev=elev, azim=azim, vertical_axis=vertical_axis)
-    ax.set_axis_off()
+    frame_3d_axes(ax, V, elev=elev, azim=azim, vertical_axis=vertical_axis)
     if face_values is not None:
         import matplotlib
 

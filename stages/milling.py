@@ -234,7 +234,7 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     import matplotlib
     from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
-    from pipeline.report import _figure, save_png, shaded_face_colors
+    from pipeline.report import _figure, frame_3d_axes, save_png, shaded_face_colors
 
     V, F, m = artifact.V, artifact.F, artifact.metrics
     s = m.get("mm_per_unit", 1.0) or 1.0
@@ -256,14 +256,7 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
         bad = np.asarray(artifact.arrays["cl_local_gouge"]) | (np.asarray(artifact.arrays["cl_global_gouge"]) > 0)
         colors = np.where(bad[:, None], [[0.85, 0.1, 0.1, 0.9]], [[0.05, 0.05, 0.05, 0.8]])
         ax.add_collection3d(Line3DCollection(seg, colors=colors, linewidths=0.5))
-    lo, hi = V.min(axis=0), V.max(axis=0)
-    c, r = (lo + hi) / 2, (hi - lo).max() / 2 or 1.0
-    ax.set_xlim(c[0] - r, c[0] + r)
-    ax.set_ylim(c[1] - r, c[1] + r)
-    ax.set_zlim(c[2] - r, c[2] + r)
-    ax.set_box_aspect((1, 1, 1), zoom=1.45)
-    ax.view_init(elev=20, azim=145, vertical_axis="y")
-    ax.set_axis_off()
+    frame_3d_axes(ax, V)
     ax.set_title(f"milling: {int(m.get('surfaces', 0))} ruled surfaces, dev {m.get('deviation_max_mm', 0):.3g} mm, "
                  f"twist {m.get('twist_max_unfolded_deg', 0):.2g}° "
                  f"(+{int(m.get('patches_folded', 0))} folded), STEP valid {bool(m.get('step_valid', 0))}", fontsize=10)

@@ -152,7 +152,7 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
     from pipeline.geometry.mesh import unique_edges
-    from pipeline.report import _figure, save_png, shaded_face_colors
+    from pipeline.report import _figure, frame_3d_axes, save_png, shaded_face_colors
 
     V, F, m = artifact.V, artifact.F, artifact.metrics
     patch = np.asarray(artifact.face_fields["patch"])
@@ -173,14 +173,7 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
         seg = V[E[kind == kd]]
         if len(seg):
             ax.add_collection3d(Line3DCollection(seg, colors=[color], linewidths=lw))
-    lo, hi = V.min(axis=0), V.max(axis=0)
-    c, r = (lo + hi) / 2, (hi - lo).max() / 2 or 1.0
-    ax.set_xlim(c[0] - r, c[0] + r)
-    ax.set_ylim(c[1] - r, c[1] + r)
-    ax.set_zlim(c[2] - r, c[2] + r)
-    ax.set_box_aspect((1, 1, 1), zoom=1.45)
-    ax.view_init(elev=20, azim=145, vertical_axis="y")
-    ax.set_axis_off()
+    frame_3d_axes(ax, V)
     ax.set_title(f"strips: {int(m.get('rulings', 0))} rulings, {int(m.get('strips', 0))} strips in "
                  f"{int(m.get('patches', 0))} patches, {100 * m.get('strip_area_share', 0):.0f} % of area",
                  fontsize=10)
