@@ -1,0 +1,402 @@
+"""Run report: ``index.html`` in a run directory, readable by a person, built from ``manifest.json``.
+
+The page is self-contained (inline CSS and one small inline script, no network): images are PNG files
+next to it and every link is relative, so the run folder can be zipped, moved or served as is. It shows
+the run summary (input, resolved config, versions), one table per stage (status, seconds, key,
+metrics), each stage's preview, the develop energy history, the flattened pieces coloured by their log
+area distortion, thumbnails of the cut sheets, and links to every output file. Stages missing from the
+manifest are left out. Plots are drawn with matplotlib (Agg) into ``report/`` and are byte-deterministic;
+every file is written atomically (temporary file, then ``os.replace``).
+
+``write_run_report(run_dir)`` (re)writes the report and returns the path of ``index.html``.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Callable
+from urllib.parse import quote
+
+import numpy as np
+
+REPORT_DIR = "report"
+ENERGY_PNG = "energy.png"
+PIECES_PNG = "pieces.png"
+DPI = 100
+
+# extension -> label in the output-file list (anything else is listed under its own extension)
+FILE_KINDS = {
+    ".dxf": "DXF", ".svg": "SVG", ".pdf": "PDF", ".step": "STEP", ".stp": "STEP", ".iges": "IGES",
+    ".igs": "IGES", ".cl": "CL", ".apt": "CL (APT)", ".csv": "CSV", ".png": "PNG", ".json": "JSON",
+    ".ply": "PLY", ".obj": "OBJ", ".npz": "NPZ",
+}
+
+
+# -- atomic files ---------------------------------------------------------------------------------
+def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+    """Call ``write(tmp)`` on a temporary file next to ``path`` and move it into place."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        write(tmp)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _save_figure(fig, path: Path) -> None:
+    _atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=DPI, metadata={"Software": None}))
+
+
+def _new_figure(size):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=size, dpi=DPI)
+
+
+# -- plots ----------------------------------------------------------------------------------------
+def plot_energy_history(history: np.ndarray, path: Path) -> None:
+    """Energy and gradient norm per iteration of the develop flow, one colour per round (log scale)."""
+    h = np.asarray(history, dtype=float).reshape(-1, 5)
+    fig = _new_figure((8.0, 5.0))
+    ax_e, ax_g = fig.subplots(2, 1, sharex=True)
+    step = np.arange(len(h))
+    rounds = h[:, 0].astype(int)
+    colors = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown"]
+    positive_e = bool(np.all(h[:, 2] > 0)) if len(h) else True
+    positive_g = bool(np.all(h[:, 3] > 0)) if len(h) else True
+    for i, r in enumerate(np.unique(rounds)):
+        sel = rounds == r
+        faces = int(h[sel, 4][0]) if sel.any() else 0
+        c = colors[i % len(colors)]
+        ax_e.plot(step[sel], h[sel, 2], color=c, lw=1.2, label=f"round {r} ({faces} faces)")
+        ax_g.plot(step[sel], h[sel, 3], color=c, lw=1.0)
+        if i > 0:
+            for ax in (ax_e, ax_g):
+                ax.axvline(step[sel][0] - 0.5, color="0.6", lw=0.8, ls="--")
+    ax_e.set_yscale("log" if positive_e else "symlog")
+    ax_g.set_yscale("log" if positive_g else "symlog")
+    ax_e.set_ylabel("energy")
+    ax_g.set_ylabel("|gradient| / sqrt(n)")
+    ax_g.set_xlabel("iteration (all rounds)")
+    ax_e.set_title("develop: energy history")
+    if len(h):
+        ax_e.legend(loc="best", fontsize=8)
+    for ax in (ax_e, ax_g):
+        ax.grid(True, which="major", color="0.9")
+    fig.tight_layout()
+    _save_figure(fig, path)
+
+
+def plot_pieces(uv: np.ndarray, F: np.ndarray, piece: np.ndarray, log_area: np.ndarray, path: Path,
+                boundary_edges: np.ndarray | None = None) -> None:
+    """The laid-out flat pieces, faces coloured by log(area ratio) on a diverging map centred at 0."""
+    from matplotlib.collections import LineCollection, PolyCollection
+
+    uv = np.asarray(uv, float)
+    F = np.asarray(F, np.int64)
+    la = np.asarray(log_area, float)
+    piece = np.asarray(piece, np.int64)
+    finite = la[np.isfinite(la)]
+    # colour range: the 99th percentile of |log ratio|, so a few extreme faces do not wash the rest out
+    lim = float(np.percentile(np.abs(finite), 99)) if finite.size else 1.0
+    lim = lim if lim > 0 else (float(np.max(np.abs(finite))) if finite.size and np.max(np.abs(finite)) > 0 else 1e-6)
+    fig = _new_figure((9.0, 6.0))
+    ax = fig.add_subplot(111)
+    coll = PolyCollection(uv[F], array=la, cmap="coolwarm", edgecolors="face", linewidths=0.1)
+    coll.set_clim(-lim, lim)
+    ax.add_collection(coll)
+    if boundary_edges is not None and len(boundary_edges):
+        be = np.asarray(boundary_edges, np.int64)
+        ax.add_collection(LineCollection(uv[be], colors="k", linewidths=0.6))
+    for p in np.unique(piece):
+        c = uv[F[piece == p]].reshape(-1, 2).mean(axis=0)
+        ax.text(c[0], c[1], str(int(p)), fontsize=6, ha="center", va="center", color="0.15")
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    pad = 0.02 * float((hi - lo).max() or 1.0)
+    ax.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax.set_ylim(lo[1] - pad, hi[1] + pad)
+    ax.set_aspect("equal")
+    ax.set_axis_off()
+    ax.set_title(f"flatten: {len(np.unique(piece))} pieces, log area ratio (uv / 3-D)")
+    extend = "both" if finite.size and float(np.max(np.abs(finite))) > lim else "neither"
+    fig.colorbar(coll, ax=ax, shrink=0.8, extend=extend,
+                 label=f"log(A_uv / A_3d)  (range {finite.min():.3g} … {finite.max():.3g})" if finite.size else "log(A_uv / A_3d)")
+    fig.tight_layout()
+    _save_figure(fig, path)
+
+
+# -- HTML helpers ---------------------------------------------------------------------------------
+def _e(x: Any) -> str:
+    return html.escape(str(x), quote=True)
+
+
+def _href(rel: str) -> str:
+    return _e(quote(rel, safe="/"))
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "NaN"
+        if math.isinf(v):
+            return "∞" if v > 0 else "−∞"
+        if v == int(v) and abs(v) < 1e15:
+            return str(int(v))
+        return f"{v:.6g}"
+    return str(v)
+
+
+def _sort_value(v: Any) -> str:
+    return _e(repr(float(v))) if isinstance(v, (int, float)) and not isinstance(v, bool) and v == v else ""
+
+
+def _config_text(config: Any) -> str:
+    try:
+        import yaml
+
+        return yaml.safe_dump(config, sort_keys=False, default_flow_style=None, width=100)
+    except Exception:  # not plain data: fall back to JSON
+        return json.dumps(config, indent=2, default=str)
+
+
+def _kv_table(rows: list[tuple[str, Any]], cls: str = "kv") -> str:
+    body = "".join(f"<tr><th>{_e(k)}</th><td>{_e(_fmt(v))}</td></tr>" for k, v in rows)
+    return f'<table class="{cls}"><tbody>{body}</tbody></table>'
+
+
+def _img(rel: str, alt: str, cls: str = "") -> str:
+    c = f' class="{cls}"' if cls else ""
+    return f'<a href="{_href(rel)}"><img src="{_href(rel)}" alt="{_e(alt)}"{c} loading="eager"></a>'
+
+
+CSS = """
+body{font-family:system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;margin:0;color:#222;background:#fafafa}
+header{background:#263238;color:#fff;padding:14px 24px}header h1{margin:0;font-size:22px}
+header p{margin:4px 0 0;color:#b0bec5;font-size:13px}
+nav{padding:6px 24px;background:#eceff1;font-size:13px}nav a{margin-right:12px}
+main{padding:8px 24px 40px;max-width:1400px}
+h2{border-bottom:2px solid #cfd8dc;padding-bottom:4px;margin-top:28px}h3{margin:18px 0 6px}
+table{border-collapse:collapse;font-size:13px;background:#fff}
+th,td{border:1px solid #ddd;padding:3px 8px;text-align:left;vertical-align:top}
+table.kv th{background:#f3f5f6;font-weight:600}
+table.sortable thead th{background:#e3e8eb;cursor:pointer;user-select:none}
+table.sortable thead th:after{content:" \\2195";color:#90a4ae}
+td.num{text-align:right;font-variant-numeric:tabular-nums}
+code,pre{font-family:ui-monospace,Menlo,Consolas,monospace;font-size:12px}
+pre{background:#fff;border:1px solid #ddd;padding:8px;overflow:auto;max-height:420px}
+.status-ran{color:#1b5e20;font-weight:600}.status-cached{color:#0d47a1;font-weight:600}
+.stage{display:flex;flex-wrap:wrap;gap:18px;align-items:flex-start}
+.stage .tables{flex:0 1 560px}.stage img.preview{max-width:600px;width:100%;border:1px solid #ccc;background:#fff}
+img.plot{max-width:900px;width:100%;border:1px solid #ccc;background:#fff}
+.thumbs{display:flex;flex-wrap:wrap;gap:12px}.thumbs figure{margin:0;text-align:center;font-size:12px}
+.thumbs img{height:220px;border:1px solid #ccc;background:#fff}
+.metrics{max-height:360px;overflow:auto;display:inline-block}
+.note{color:#b71c1c}ul.files{columns:2;font-size:13px}
+"""
+
+SCRIPT = """
+(function(){
+  function cellValue(td){var s=td.getAttribute('data-sort');return s!==null&&s!==''?parseFloat(s):td.textContent.trim();}
+  document.querySelectorAll('table.sortable').forEach(function(table){
+    table.querySelectorAll('thead th').forEach(function(th,col){
+      th.addEventListener('click',function(){
+        var tbody=table.tBodies[0],rows=Array.prototype.slice.call(tbody.rows);
+        var asc=th.getAttribute('data-dir')!=='asc';th.setAttribute('data-dir',asc?'asc':'desc');
+        rows.sort(function(a,b){var x=cellValue(a.cells[col]),y=cellValue(b.cells[col]);
+          var c=(typeof x==='number'&&typeof y==='number')?x-y:String(x).localeCompare(String(y));return asc?c:-c;});
+        rows.forEach(function(r){tbody.appendChild(r);});
+      });
+    });
+  });
+  function checkImages(){
+    var imgs=Array.prototype.slice.call(document.images);
+    var bad=imgs.filter(function(i){return !(i.complete&&i.naturalWidth>0);});
+    document.body.setAttribute('data-images-total',String(imgs.length));
+    document.body.setAttribute('data-images-failed',bad.map(function(i){return i.getAttribute('src');}).join(' '));
+    document.body.setAttribute('data-images',bad.length?'failed':'ok');
+  }
+  if(document.readyState==='complete'){checkImages();}else{window.addEventListener('load',checkImages);}
+})();
+"""
+
+
+# -- sections -------------------------------------------------------------------------------------
+def _artifact_paths(run_dir: Path, rec: dict) -> list[str]:
+    return [p for p in rec.get("artifacts", []) if (run_dir / p).is_file()]
+
+
+def _summary_section(manifest: dict) -> str:
+    cfg = manifest.get("config", {}) or {}
+    stages = manifest.get("stages", {}) or {}
+    total = sum(float(r.get("seconds", 0) or 0) for r in stages.values())
+    compute = sum(float(r.get("compute_seconds", 0) or 0) for r in stages.values())
+    rows = [("run", manifest.get("run", "")), ("input", cfg.get("input", "")),
+            ("input key", manifest.get("input_key", "")), ("config source", manifest.get("config_source", "")),
+            ("stages", ", ".join(stages) or "none"),
+            ("ran / cached", f"{sum(r.get('status') == 'ran' for r in stages.values())} / "
+                             f"{sum(r.get('status') == 'cached' for r in stages.values())}"),
+            ("wall seconds (this run)", round(total, 3)), ("compute seconds (cache entries)", round(compute, 3))]
+    versions = manifest.get("versions", {}) or {}
+    out = ['<section id="summary"><h2>Run summary</h2>', _kv_table(rows)]
+    out.append("<h3>Configuration (resolved)</h3>")
+    out.append(f"<pre>{_e(_config_text(cfg))}</pre>")
+    if versions:
+        out.append("<h3>Versions</h3>")
+        out.append(_kv_table(list(versions.items())))
+    out.append("</section>")
+    return "\n".join(out)
+
+
+def _overview_table(manifest: dict) -> str:
+    head = "".join(f"<th>{h}</th>" for h in ("stage", "status", "seconds", "compute seconds", "key", "metrics", "files"))
+    rows = []
+    for name, rec in manifest.get("stages", {}).items():
+        status = rec.get("status", "")
+        sec, comp = rec.get("seconds"), rec.get("compute_seconds")
+        rows.append(
+            f'<tr><td><a href="#stage-{_e(name)}">{_e(name)}</a></td>'
+            f'<td class="status-{_e(status)}">{_e(status)}</td>'
+            f'<td class="num" data-sort="{_sort_value(sec)}">{_e(_fmt(sec))}</td>'
+            f'<td class="num" data-sort="{_sort_value(comp)}">{_e(_fmt(comp))}</td>'
+            f'<td><code title="{_e(rec.get("key", ""))}">{_e(str(rec.get("key", ""))[:12])}</code></td>'
+            f'<td class="num" data-sort="{len(rec.get("metrics", {}))}">{len(rec.get("metrics", {}))}</td>'
+            f'<td class="num" data-sort="{len(rec.get("artifacts", []))}">{len(rec.get("artifacts", []))}</td></tr>')
+    return (f'<section id="stages"><h2>Stages</h2><table class="sortable" id="stage-table"><thead><tr>{head}</tr>'
+            f'</thead><tbody>{"".join(rows)}</tbody></table></section>')
+
+
+def _stage_section(run_dir: Path, name: str, rec: dict) -> str:
+    info = [("status", rec.get("status")), ("seconds (this run)", rec.get("seconds")),
+            ("compute seconds", rec.get("compute_seconds")), ("key", rec.get("key"))]
+    metrics = rec.get("metrics", {}) or {}
+    mrows = "".join(f'<tr><td>{_e(k)}</td><td class="num" data-sort="{_sort_value(v)}">{_e(_fmt(v))}</td></tr>'
+                    for k, v in metrics.items())
+    mtable = (f'<div class="metrics"><table class="sortable metrics-table"><thead><tr><th>metric</th><th>value</th>'
+              f'</tr></thead><tbody>{mrows}</tbody></table></div>') if metrics else "<p>no metrics</p>"
+    preview = rec.get("preview")
+    pic = _img(preview, f"{name} preview", "preview") if preview and (run_dir / preview).is_file() else ""
+    return (f'<section id="stage-{_e(name)}"><h3>{_e(name)}</h3><div class="stage"><div class="tables">'
+            f'{_kv_table(info)}<h4>metrics</h4>{mtable}</div><div>{pic}</div></div></section>')
+
+
+def _plot_section(run_dir: Path, manifest: dict) -> tuple[str, list[str]]:
+    """Energy history and flat pieces plots; returns the HTML and the PNGs written (relative paths)."""
+    from pipeline.artifacts import load_artifact
+
+    stages = manifest.get("stages", {})
+    out, written = [], []
+
+    def attempt(title: str, stage: str, png: str, draw: Callable[[Any, Path], None]) -> None:
+        if stage not in stages or not (run_dir / stage / "artifact" / "artifact.json").is_file():
+            return
+        rel = f"{REPORT_DIR}/{png}"
+        try:
+            draw(load_artifact(run_dir / stage / "artifact"), run_dir / rel)
+        except Exception as exc:  # the report must still be written; say what is missing and why
+            out.append(f'<h3>{_e(title)}</h3><p class="note">could not draw: {_e(type(exc).__name__)}: {_e(exc)}</p>')
+            return
+        written.append(rel)
+        out.append(f'<h3>{_e(title)}</h3>{_img(rel, title, "plot")}')
+
+    def draw_energy(art, path):
+        if "history" not in art.arrays:
+            raise KeyError("the develop artifact has no 'history' array")
+        plot_energy_history(art.arrays["history"], path)
+
+    def draw_pieces(art, path):
+        plot_pieces(art.vertex_fields["uv"], art.F, art.face_fields["piece"], art.face_fields["log_area_ratio"],
+                    path, art.arrays.get("boundary_edges"))
+
+    attempt("Develop energy history", "develop", ENERGY_PNG, draw_energy)
+    attempt("Flattened pieces (log area distortion)", "flatten", PIECES_PNG, draw_pieces)
+    if not out:
+        return "", written
+    return '<section id="plots"><h2>Plots</h2>' + "\n".join(out) + "</section>", written
+
+
+def _sheet_section(run_dir: Path, manifest: dict) -> str:
+    thumbs = []
+    for name, rec in manifest.get("stages", {}).items():
+        for rel in _artifact_paths(run_dir, rec):
+            if rel.startswith(f"{name}/files/") and rel.lower().endswith(".png"):
+                label = rel[len(f"{name}/files/"):]
+                thumbs.append(f"<figure>{_img(rel, label)}<figcaption>{_e(name)}: {_e(label)}</figcaption></figure>")
+    if not thumbs:
+        return ""
+    return f'<section id="sheets"><h2>Sheets and pictures</h2><div class="thumbs">{"".join(thumbs)}</div></section>'
+
+
+def _files_section(run_dir: Path, manifest: dict) -> str:
+    parts = []
+    for name, rec in manifest.get("stages", {}).items():
+        paths = _artifact_paths(run_dir, rec)
+        if not paths:
+            continue
+        items = []
+        for rel in paths:
+            ext = Path(rel).suffix.lower()
+            kind = FILE_KINDS.get(ext, ext.lstrip(".").upper() or "file")
+            size = (run_dir / rel).stat().st_size
+            items.append(f'<li><a href="{_href(rel)}">{_e(rel)}</a> <small>({_e(kind)}, {size:,} bytes)</small></li>')
+        parts.append(f"<h3>{_e(name)}</h3><ul class=\"files\">{''.join(items)}</ul>")
+    extra = '<p><a href="manifest.json">manifest.json</a></p>' if (run_dir / "manifest.json").is_file() else ""
+    return f'<section id="files"><h2>Output files</h2>{extra}{"".join(parts)}</section>'
+
+
+def render_html(run_dir: Path, manifest: dict, plots_html: str) -> str:
+    run = manifest.get("run", run_dir.name)
+    stages = manifest.get("stages", {})
+    nav = ['<a href="#summary">summary</a>', '<a href="#stages">stages</a>']
+    if plots_html:
+        nav.append('<a href="#plots">plots</a>')
+    sheets = _sheet_section(run_dir, manifest)
+    if sheets:
+        nav.append('<a href="#sheets">sheets</a>')
+    nav.append('<a href="#files">files</a>')
+    stage_html = "\n".join(_stage_section(run_dir, n, r) for n, r in stages.items())
+    body = "\n".join([
+        f"<header><h1>devfab run: {_e(run)}</h1><p>{_e(manifest.get('config', {}).get('input', ''))}</p></header>",
+        f"<nav>{' '.join(nav)}</nav>", "<main>",
+        _summary_section(manifest), _overview_table(manifest),
+        f'<section id="stage-details"><h2>Stage details</h2>{stage_html}</section>' if stages else "",
+        plots_html, sheets, _files_section(run_dir, manifest), "</main>"])
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\"><title>devfab run {_e(run)}</title>"
+            f"<style>{CSS}</style></head>\n<body>\n{body}\n<script>{SCRIPT}</script>\n</body></html>\n")
+
+
+def write_run_report(run_dir: Path) -> Path:
+    """Write ``run_dir/index.html`` (and its plots in ``run_dir/report/``) from ``run_dir/manifest.json``."""
+    run_dir = Path(run_dir)
+    manifest_path = run_dir / "manifest.json"
+    if not manifest_path.is_file():
+        raise FileNotFoundError(f"{run_dir}: no manifest.json; is this a devfab run directory?")
+    manifest = json.loads(manifest_path.read_text())
+    plots_html, written = _plot_section(run_dir, manifest)
+    for png in (ENERGY_PNG, PIECES_PNG):  # a plot whose stage is gone must not linger
+        rel = f"{REPORT_DIR}/{png}"
+        if rel not in written:
+            (run_dir / rel).unlink(missing_ok=True)
+    page = render_html(run_dir, manifest, plots_html)
+    target = run_dir / "index.html"
+    _atomic_write(target, lambda tmp: tmp.write_text(page, encoding="utf-8"))
+    return target
