@@ -197,7 +197,7 @@ main{padding:8px 24px 40px;max-width:1400px}
 h2{border-bottom:2px solid #cfd8dc;padding-bottom:4px;margin-top:28px}h3{margin:18px 0 6px}
 table{border-collapse:collapse;font-size:13px;background:#fff}
 th,td{border:1px solid #ddd;padding:3px 8px;text-align:left;vertical-align:top}
-table.kv th{background:#f3f5f6;font-weight:600}
+table.kv th{background:#f3f5f6;font-weight:600;white-space:nowrap}
 table.sortable thead th{background:#e3e8eb;cursor:pointer;user-select:none}
 table.sortable thead th:after{content:" \\2195";color:#90a4ae}
 td.num{text-align:right;font-variant-numeric:tabular-nums}
