@@ -43,6 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("stages", help="list the available stages")
 
+    rep = sub.add_parser("report", help="(re)write the HTML report of a run folder (RUN_DIR/index.html)")
+    rep.add_argument("run_dir")
+
     i = sub.add_parser("inspect", help="topology and quality report of a mesh")
     i.add_argument("mesh")
     i.add_argument("--json", action="store_true", help="machine-readable output")
@@ -62,10 +65,27 @@ def cmd_run(args) -> int:
     stages_needed(registry, args.until)  # validate --until before any work
     runner = Runner(config, Path(args.out), registry=registry, quiet=args.quiet)
     manifest = runner.run(until=args.until, force=args.force)
+    report = write_report(Path(manifest["run_dir"]))
     if not args.quiet:
         for name, rec in manifest["stages"].items():
             print(f"  {name:10s} {rec['status']:6s} {rec['compute_seconds']:8.2f} s  key {rec['key'][:12]}")
         print(f"outputs: {manifest['run_dir']}  (manifest.json, one folder per stage with preview.png)")
+        print(f"report:  {report}")
+    return EXIT_OK
+
+
+def write_report(run_dir: Path) -> Path:
+    """The run's HTML report (index.html); a run folder without a manifest is a usage error."""
+    from pipeline.runreport import write_run_report
+
+    if not (run_dir / "manifest.json").is_file():
+        raise ConfigError(f"{run_dir}: no manifest.json here, so it is not a devfab run folder; "
+                          "give a folder written by `devfab run` (e.g. out/default).")
+    return write_run_report(run_dir)
+
+
+def cmd_report(args) -> int:
+    print(write_report(Path(args.run_dir)))
     return EXIT_OK
 
 
@@ -104,7 +124,8 @@ def cmd_inspect(args) -> int:
     return EXIT_OK
 
 
-COMMANDS = {"run": cmd_run, "validate": cmd_validate, "stages": cmd_stages, "inspect": cmd_inspect}
+COMMANDS = {"run": cmd_run, "validate": cmd_validate, "stages": cmd_stages, "inspect": cmd_inspect,
+            "report": cmd_report}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -332,6 +332,8 @@ class Runner:
                            for r in records},
             }
             (staging / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=False) + "\n")
+            if (run_dir / "report").is_dir():  # report plots are keyed by stage keys; the report reuses them
+                shutil.copytree(run_dir / "report", staging / "report")
             old = None
             if run_dir.exists():
                 old = self.out_root / f".{self.config.name}.old.{os.getpid()}"

@@ -309,8 +309,15 @@ def _plot_section(run_dir: Path, manifest: dict) -> tuple[str, list[str]]:
         if stage not in stages or not (run_dir / stage / "artifact" / "artifact.json").is_file():
             return
         rel = f"{REPORT_DIR}/{png}"
+        # A plot is a function of its stage's artifact: keep it while the stage's cache key is the same
+        # (the engine carries report/ over from the previous run), so a cached rerun draws nothing.
+        stamp = run_dir / f"{rel}.key"
+        key = str(stages[stage].get("key", ""))
+        fresh = key and (run_dir / rel).is_file() and stamp.is_file() and stamp.read_text() == key
         try:
-            draw(load_artifact(run_dir / stage / "artifact"), run_dir / rel)
+            if not fresh:
+                draw(load_artifact(run_dir / stage / "artifact"), run_dir / rel)
+                _atomic_write(stamp, lambda tmp: tmp.write_text(key))
         except Exception as exc:  # the report must still be written; say what is missing and why
             out.append(f'<h3>{_e(title)}</h3><p class="note">could not draw: {_e(type(exc).__name__)}: {_e(exc)}</p>')
             return
@@ -396,6 +403,7 @@ def write_run_report(run_dir: Path) -> Path:
         rel = f"{REPORT_DIR}/{png}"
         if rel not in written:
             (run_dir / rel).unlink(missing_ok=True)
+            (run_dir / f"{rel}.key").unlink(missing_ok=True)
     page = render_html(run_dir, manifest, plots_html)
     target = run_dir / "index.html"
     _atomic_write(target, lambda tmp: tmp.write_text(page, encoding="utf-8"))

@@ -135,6 +135,17 @@ def test_default_run_then_cached(tmp_path):
     assert second.returncode == 0, second.stderr
     manifest = json.loads((out / "default" / "manifest.json").read_text())
     assert {r["status"] for r in manifest["stages"].values()} == {"cached"}
+    # every run leaves a report; cached reruns reuse its plots (keyed by stage keys)
+    assert (out / "default" / "index.html").stat().st_size > 1000
+    for png in (out / "default" / "report").glob("*.png"):
+        assert (png.parent / f"{png.name}.key").read_text() in {r["key"] for r in manifest["stages"].values()}
+    again = cli("report", str(out / "default"))
+    assert again.returncode == 0 and again.stdout.strip().endswith("index.html")
+
+
+def test_report_needs_a_run_folder(tmp_path):
+    err = assert_one_line_error(cli("report", str(tmp_path)), 2)
+    assert "manifest.json" in err
 
 
 def test_sigint_mid_stage_leaves_nothing_servable(tmp_path):
