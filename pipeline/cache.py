@@ -59,7 +59,7 @@ class Cache:
             return None
         if self.verify(path):
             return path
-        self._discard(path)
+        self.discard(path)
         return None
 
     @staticmethod
@@ -95,14 +95,14 @@ class Cache:
                 if self.verify(final):
                     shutil.rmtree(work, ignore_errors=True)
                     return final
-                self._discard(final)
+                self.discard(final)
                 os.rename(work, final)
             return final
         except BaseException:
             shutil.rmtree(work, ignore_errors=True)
             raise
 
-    def _discard(self, path: Path) -> None:
+    def discard(self, path: Path) -> None:
         """Remove an entry by first renaming it aside, so no reader sees it half-deleted."""
         trash = self.tmp / f"trash.{uuid.uuid4().hex}"
         self.tmp.mkdir(parents=True, exist_ok=True)

@@ -295,7 +295,7 @@ class Runner:
                 if force:
                     existing = self.cache.get(key)
                     if existing is not None:
-                        self.cache._discard(existing)
+                        self.cache.discard(existing)
                 entry = self._compute(stage, key)
                 status = "ran"
             meta = json.loads((entry / "ENTRY.json").read_text())
