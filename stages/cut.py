@@ -183,7 +183,7 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
-    from pipeline.report import PREVIEW_DPI, save_png, shaded_face_colors
+    from pipeline.report import PREVIEW_DPI, frame_3d_axes, save_png, shaded_face_colors
 
     src = np.asarray(artifact.vertex_fields["source_vertex"])
     V, Fc = np.asarray(artifact.V), np.asarray(artifact.F)
@@ -224,14 +224,7 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
             if sel.any():
                 S = P[sv[sel]]
                 ax.scatter(S[:, 0], S[:, 1], S[:, 2], s=3, c=[(0, 0, 0, alpha)], depthshade=False)
-    lo, hi = P.min(axis=0), P.max(axis=0)
-    c, r = (lo + hi) / 2, (hi - lo).max() / 2 or 1.0
-    ax.set_xlim(c[0] - r, c[0] + r)
-    ax.set_ylim(c[1] - r, c[1] + r)
-    ax.set_zlim(c[2] - r, c[2] + r)
-    ax.set_box_aspect((1, 1, 1), zoom=1.45)
-    ax.view_init(elev=20.0, azim=145.0, vertical_axis="y")
-    ax.set_axis_off()
+    frame_3d_axes(ax, P)
     m = artifact.metrics
     ax.set_title(f"cut: {int(m.get('seam_vertices', 0))} seam vertices, {int(m.get('cut_edges', 0))} cut edges, "
                  f"length {m.get('cut_length_over_diag', 0.0):.2f}×diag, {int(m.get('components', 0))} piece(s)",
