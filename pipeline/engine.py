@@ -210,12 +210,104 @@ class StageRecord:
     preview: str | None = None
 
 
+def stage_record(name: str, status: str, key: str, entry: Path, seconds: float) -> StageRecord:
+    """The manifest record of a committed entry: its compute time and metrics come from the entry."""
+    meta = json.loads((entry / "ENTRY.json").read_text())
+    art_meta = json.loads((entry / "artifact" / "artifact.json").read_text())
+    return StageRecord(name=name, status=status, key=key, seconds=round(seconds, 6),
+                       compute_seconds=meta["seconds"], metrics=art_meta["metrics"])
+
+
 def _input_artifact(path: Path) -> MeshArtifact:
     from pipeline.io import read_mesh
 
     loaded = read_mesh(path)
     report = {k: v for k, v in loaded.report.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
     return MeshArtifact(V=loaded.V, F=loaded.F, metrics=report)
+
+
+def compute_entry(stage: Stage, config: StageConfig, inputs: Mapping[str, Any], cache: Cache, key: str,
+                  quiet: bool = True) -> tuple[Path, Any]:
+    """Run one stage on its input artifacts and commit the result to ``cache`` under ``key``.
+
+    The entry holds ``artifact/`` (the stage's typed output), ``files/`` (extra files the stage wrote
+    into its work folder, if any) and ``preview.png``. Returns (entry directory, artifact). Both the
+    single-run Runner and sweep workers commit entries through this function, so a stage computed in
+    a sweep is byte for byte the one ``devfab run`` computes.
+    """
+    holder = {}
+
+    def build(tmp: Path) -> dict:
+        files = tmp / "files"
+        files.mkdir()
+        ctx = StageContext(workdir=files, quiet=quiet, stage=stage.name)
+        t0 = time.perf_counter()
+        result = stage.run(inputs, config, ctx)
+        seconds = time.perf_counter() - t0
+        if not any(files.iterdir()):
+            files.rmdir()  # the stage wrote no extra files: publish no empty folder
+        result.save(tmp / "artifact")
+        if stage.preview is not None:
+            stage.preview(result, tmp / "preview.png")
+        holder["result"] = result
+        return {"stage": stage.name, "seconds": round(seconds, 6)}
+
+    entry = cache.put(key, build)
+    return entry, holder["result"]
+
+
+def input_artifact_path(cache: Cache, key: str) -> Path:
+    """The artifact folder of a committed cache entry (a stage output or a stored input mesh)."""
+    entry = cache.get(key)
+    if entry is None:
+        raise RuntimeError(f"cache entry {key[:16]} is missing from {cache.root}")
+    return entry / "artifact"
+
+
+def publish_run(config: RunConfig, out_root: Path, cache: Cache, records: list[StageRecord], input_key: str,
+                extra: Mapping[str, Any] | None = None) -> dict:
+    """Copy each stage's cache entry into a fresh ``out_root/<run name>/`` and swap it in place of the
+    old one (one rename, so a reader never sees a half-written run folder); write ``manifest.json``
+    (resolved config, versions, per-stage status/key/timings/metrics/files, plus ``extra``)."""
+    out_root = Path(out_root)
+    run_dir = out_root / config.name
+    out_root.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{config.name}.", dir=out_root))
+    try:
+        for rec in records:
+            entry = cache.entry_dir(rec.key)
+            dest = staging / rec.name
+            shutil.copytree(entry, dest, ignore=shutil.ignore_patterns("ENTRY.json"))
+            rec.artifacts = sorted(p.relative_to(staging).as_posix() for p in dest.rglob("*") if p.is_file())
+            if (dest / "preview.png").exists():
+                rec.preview = f"{rec.name}/preview.png"
+        manifest = {
+            "run": config.name,
+            "config": config.resolved(),
+            "config_source": config.source,
+            "versions": package_versions(),
+            "input_key": input_key,
+            **(dict(extra) if extra else {}),
+            "stages": {r.name: {"status": r.status, "key": r.key, "seconds": r.seconds,
+                                "compute_seconds": r.compute_seconds,
+                                "metrics": {**r.metrics, "seconds": r.compute_seconds}, "artifacts": r.artifacts, "preview": r.preview}
+                       for r in records},
+        }
+        (staging / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=False) + "\n")
+        if (run_dir / "report").is_dir():  # report plots are keyed by stage keys; the report reuses them
+            shutil.copytree(run_dir / "report", staging / "report")
+        old = None
+        if run_dir.exists():
+            old = out_root / f".{config.name}.old.{os.getpid()}"
+            os.rename(run_dir, old)
+        os.rename(staging, run_dir)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    manifest["run_dir"] = str(run_dir)
+    return manifest
 
 
 class Runner:
@@ -258,25 +350,10 @@ class Runner:
 
     # -- one stage -----------------------------------------------------------------------------
     def _compute(self, stage: Stage, key: str) -> Path:
-        cfg = self.config.stages[stage.name]
         inputs = {name: self.artifact(name) for name in stage.inputs}
-
-        def build(tmp: Path) -> dict:
-            files = tmp / "files"
-            files.mkdir()
-            ctx = StageContext(workdir=files, quiet=self.quiet, stage=stage.name)
-            t0 = time.perf_counter()
-            result = stage.run(inputs, cfg, ctx)
-            seconds = time.perf_counter() - t0
-            if not any(files.iterdir()):
-                files.rmdir()  # the stage wrote no extra files: publish no empty folder
-            result.save(tmp / "artifact")
-            if stage.preview is not None:
-                stage.preview(result, tmp / "preview.png")
-            self._artifacts[stage.name] = result
-            return {"stage": stage.name, "seconds": round(seconds, 6)}
-
-        return self.cache.put(key, build)
+        entry, result = compute_entry(stage, self.config.stages[stage.name], inputs, self.cache, key, self.quiet)
+        self._artifacts[stage.name] = result
+        return entry
 
     def run(self, until: str | None = None, force: bool = False) -> dict:
         """Run (or fetch from cache) every needed stage, then publish ``out/<name>/`` atomically."""
@@ -298,51 +375,11 @@ class Runner:
                         self.cache.discard(existing)
                 entry = self._compute(stage, key)
                 status = "ran"
-            meta = json.loads((entry / "ENTRY.json").read_text())
-            art_meta = json.loads((entry / "artifact" / "artifact.json").read_text())
             seconds = time.perf_counter() - t0
-            records.append(StageRecord(name=name, status=status, key=key, seconds=round(seconds, 6),
-                                       compute_seconds=meta["seconds"], metrics=art_meta["metrics"]))
+            records.append(stage_record(name, status, key, entry, seconds))
             self.log(f"{name}: {status} ({seconds:.2f} s)")
         return self._publish(records)
 
     # -- run directory -------------------------------------------------------------------------
     def _publish(self, records: list[StageRecord]) -> dict:
-        """Copy each stage's entry into a fresh run folder and swap it in place of the old one."""
-        run_dir = self.out_root / self.config.name
-        self.out_root.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=f".{self.config.name}.", dir=self.out_root))
-        try:
-            for rec in records:
-                entry = self.cache.entry_dir(rec.key)
-                dest = staging / rec.name
-                shutil.copytree(entry, dest, ignore=shutil.ignore_patterns("ENTRY.json"))
-                rec.artifacts = sorted(p.relative_to(staging).as_posix() for p in dest.rglob("*") if p.is_file())
-                if (dest / "preview.png").exists():
-                    rec.preview = f"{rec.name}/preview.png"
-            manifest = {
-                "run": self.config.name,
-                "config": self.config.resolved(),
-                "config_source": self.config.source,
-                "versions": package_versions(),
-                "input_key": self._keys[INPUT],
-                "stages": {r.name: {"status": r.status, "key": r.key, "seconds": r.seconds,
-                                    "compute_seconds": r.compute_seconds,
-                                    "metrics": {**r.metrics, "seconds": r.compute_seconds}, "artifacts": r.artifacts, "preview": r.preview}
-                           for r in records},
-            }
-            (staging / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=False) + "\n")
-            if (run_dir / "report").is_dir():  # report plots are keyed by stage keys; the report reuses them
-                shutil.copytree(run_dir / "report", staging / "report")
-            old = None
-            if run_dir.exists():
-                old = self.out_root / f".{self.config.name}.old.{os.getpid()}"
-                os.rename(run_dir, old)
-            os.rename(staging, run_dir)
-            if old is not None:
-                shutil.rmtree(old, ignore_errors=True)
-        except BaseException:
-            shutil.rmtree(staging, ignore_errors=True)
-            raise
-        manifest["run_dir"] = str(run_dir)
-        return manifest
+        return publish_run(self.config, self.out_root, self.cache, records, self._keys[INPUT])
