@@ -1,7 +1,7 @@
 """The ``devfab`` command: argument parsing, exit codes and output — nothing else.
 
 Exit codes: 0 success, 2 bad config or arguments, 3 bad input mesh, 1 internal error (traceback in a
-log file, one line on the terminal), 130 interrupted.
+log file, one line on the terminal), 4 a sweep finished but some of its variants failed, 130 interrupted.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pathlib import Path
 
 from pipeline.errors import ConfigError, DevfabError
 
-EXIT_OK, EXIT_INTERNAL, EXIT_CONFIG, EXIT_MESH, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_OK, EXIT_INTERNAL, EXIT_CONFIG, EXIT_MESH, EXIT_PARTIAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 
 
 class _Parser(argparse.ArgumentParser):
@@ -40,6 +40,16 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("validate", help="check a config file without running anything")
     v.add_argument("config")
     v.add_argument("--set", dest="overrides", action="append", default=[], metavar="STAGE.KEY=VALUE")
+
+    sw = sub.add_parser("sweep", help="run every variant of a sweep file on Dask (a local cluster by default)")
+    sw.add_argument("sweep", help="sweep YAML: base config + grid/variants/inputs (see configs/sweeps/)")
+    sw.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://host:8786 "
+                                        "(the --out folder must be shared with its workers)")
+    sw.add_argument("--workers", type=int, default=2, help="worker processes of the local cluster (default 2)")
+    sw.add_argument("--out", default="out", help="output root: sweep in OUT/<name>/, cache in OUT/cache (default: out)")
+    sw.add_argument("--resume", action="store_true", help="keep variants an interrupted sweep already finished")
+    sw.add_argument("--no-reports", dest="reports", action="store_false", help="skip each variant's index.html")
+    sw.add_argument("--quiet", action="store_true", help="no progress output")
 
     sub.add_parser("stages", help="list the available stages")
 
@@ -89,6 +99,31 @@ def cmd_report(args) -> int:
     return EXIT_OK
 
 
+def cmd_sweep(args) -> int:
+    from pipeline.sweep import load_sweep, run_sweep
+    from pipeline.sweepreport import reuse_totals
+
+    spec = load_sweep(args.sweep)
+    outcome = run_sweep(spec, Path(args.out), scheduler=args.scheduler, workers=args.workers,
+                        resume=args.resume, quiet=args.quiet, reports=args.reports)
+    totals = reuse_totals(outcome)
+    failed = [v for v in outcome.variants if v.status == "failed"]
+    if not args.quiet:
+        for v in outcome.variants:
+            tail = f"failed in {v.failed_stage}: {v.error}" if v.status == "failed" else (v.run_dir or "")
+            print(f"  {v.name:40s} {v.status:8s} {tail}")
+        print(f"tasks: {totals['tasks_ran']} ran, {totals['tasks_cached']} cached, {totals['tasks_failed']} failed, "
+              f"{totals['tasks_resumed']} kept from before; sharing saved "
+              f"{totals['compute_seconds_saved_by_reuse']:.1f} of {totals['compute_seconds_from_scratch']:.1f} "
+              f"compute seconds; wall {outcome.seconds:.1f} s")
+        print(f"summary: {outcome.sweep_dir / 'sweep.html'}  (sweep.csv, sweep.json)")
+    if failed:
+        print(f"error: {len(failed)} of {len(outcome.variants)} variants failed; see {outcome.sweep_dir / 'sweep.csv'}.",
+              file=sys.stderr)
+        return EXIT_PARTIAL
+    return EXIT_OK
+
+
 def cmd_validate(args) -> int:
     from pipeline.config import load_run_config
     from pipeline.engine import discover_stages
@@ -125,7 +160,7 @@ def cmd_inspect(args) -> int:
 
 
 COMMANDS = {"run": cmd_run, "validate": cmd_validate, "stages": cmd_stages, "inspect": cmd_inspect,
-            "report": cmd_report}
+            "report": cmd_report, "sweep": cmd_sweep}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -18,7 +18,7 @@ import json
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
@@ -117,14 +117,16 @@ def parse_override(text: str) -> tuple[tuple, Any]:
     return path, value
 
 
-def apply_override(data: dict, path: tuple, value: Any) -> None:
-    """Set ``data[path[0]][path[1]]... = value`` in place, creating intermediate mappings."""
+def apply_override(data: dict, path: tuple, value: Any, label: str | None = None) -> None:
+    """Set ``data[path[0]][path[1]]... = value`` in place, creating intermediate mappings.
+    ``label`` names the override in error messages (default ``--set KEY``)."""
+    label = label or f"--set {'.'.join(map(str, path))}"
     target = data
     for i, part in enumerate(path[:-1]):
         nxt = path[i + 1]
         if isinstance(target, list):
             if not isinstance(part, int) or part >= len(target):
-                raise ConfigError(f"--set {'.'.join(map(str, path))}: index {part} is out of range.")
+                raise ConfigError(f"{label}: index {part} is out of range.")
             target = target[part]
             continue
         if part not in target or target[part] is None:
@@ -133,12 +135,12 @@ def apply_override(data: dict, path: tuple, value: Any) -> None:
     last = path[-1]
     if isinstance(target, list):
         if not isinstance(last, int) or last >= len(target):
-            raise ConfigError(f"--set {'.'.join(map(str, path))}: index {last} is out of range.")
+            raise ConfigError(f"{label}: index {last} is out of range.")
         target[last] = value
     elif isinstance(target, dict):
         target[last] = value
     else:
-        raise ConfigError(f"--set {'.'.join(map(str, path))}: {'.'.join(map(str, path[:-1]))} is not a section.")
+        raise ConfigError(f"{label}: {'.'.join(map(str, path[:-1]))} is not a section.")
 
 
 # --------------------------------------------------------------------------- validation
@@ -234,8 +236,12 @@ def build_run_config(data: dict, lines: dict, source: str, stage_models: Mapping
 
 
 def load_run_config(path: str | Path | None, stage_models: Mapping[str, type[StageConfig]],
-                    overrides: list[str] = (), input_override: str | None = None) -> RunConfig:
-    """Load a YAML run config (``None``: the bundled default), apply ``--set`` overrides, validate."""
+                    overrides: list[str] = (), input_override: str | None = None,
+                    settings: Sequence[tuple[str, Any, str]] = (), name: str | None = None) -> RunConfig:
+    """Load a YAML run config (``None``: the bundled default), apply ``--set`` overrides, validate.
+
+    ``settings`` are already-parsed overrides ``(dotted key, value, where)`` — a sweep's grid values —
+    where ``where`` is what an error message points at; ``name`` replaces the run name."""
     if path is None:
         cfg_path = bundled_path("default.yaml")
         source = "default config"
@@ -249,4 +255,10 @@ def load_run_config(path: str | Path | None, stage_models: Mapping[str, type[Sta
         opath, value = parse_override(text)
         apply_override(data, opath, value)
         lines[opath] = f"--set {text}"  # errors in an override point at the override, not the file
+    for dotted, value, where in settings:
+        opath = tuple(int(p) if p.isdigit() else p for p in dotted.split("."))
+        apply_override(data, opath, value, label=where)
+        lines[opath] = where
+    if name is not None:
+        data["name"] = name
     return build_run_config(data, lines, source, stage_models, base_dir, input_override)

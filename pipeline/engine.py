@@ -38,7 +38,7 @@ from pipeline.errors import ConfigError
 
 INPUT = "input"
 VERSIONED_PACKAGES = ("devfab", "numpy", "scipy", "trimesh", "fast-simplification", "networkx", "shapely",
-                      "ezdxf", "cadquery", "pydantic", "PyYAML", "matplotlib")
+                      "ezdxf", "cadquery", "pydantic", "PyYAML", "matplotlib", "distributed")
 
 
 @dataclass(frozen=True)
