@@ -49,7 +49,11 @@ def developed(V, F):
                                                  "ruling": np.tile([1.0, 0, 0], (len(V), 1))})
 
 
-def spot_developed(faces: int):
+def spot_developed(faces: int, cache: Path | None = None):
+    """The spot case's developed mesh; with ``cache`` it is saved there once and loaded afterwards (the
+    develop run takes longer than what is timed)."""
+    if cache is not None and (cache / f"spot_{faces}").exists():
+        return MeshArtifact.load(cache / f"spot_{faces}")
     from pipeline.io import read_mesh
     from pipeline.config import bundled_path
     from pipeline.geometry.subdivision import midpoint_subdivide
@@ -64,7 +68,10 @@ def spot_developed(faces: int):
         V, F, fields = midpoint_subdivide(V, F, fields)
     r = np.asarray(fields["ruling"])
     fields["ruling"] = r / np.maximum(np.linalg.norm(r, axis=1, keepdims=True), 1e-300)
-    return MeshArtifact(V=V, F=F, vertex_fields=fields)
+    art = MeshArtifact(V=V, F=F, vertex_fields=fields)
+    if cache is not None:
+        art.save(cache / f"spot_{faces}")
+    return art
 
 
 def run_case(name, dev, cut_cfg):
@@ -88,13 +95,16 @@ def run_case(name, dev, cut_cfg):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fast", action="store_true", help="torus cases only")
+    ap.add_argument("--cache", type=Path, default=None, help="keep the developed spot meshes in this folder")
+    ap.add_argument("--only", choices=("torus", "spot"), default=None, help="run one family of cases")
     args = ap.parse_args(argv)
-    for n, sub in ((160, 8), (180, 36)):        # 2·n·4·sub faces: 10 240 and 51 840; corner defects ±2π/n
-        V, F = square_torus(n, sub)
-        run_case("torus", developed(V, F), dict(epsilon=1e-6, drop_lowest_fraction=0))
-    if not args.fast:
+    if args.only != "spot":
+        for n, sub in ((160, 8), (180, 36)):        # 2·n·4·sub faces: 10 240 and 51 840; corner defects ±2π/n
+            V, F = square_torus(n, sub)
+            run_case("torus", developed(V, F), dict(epsilon=1e-6, drop_lowest_fraction=0))
+    if not args.fast and args.only != "torus":
         for faces in (10_000, 50_000):
-            run_case("spot", spot_developed(faces), dict())
+            run_case("spot", spot_developed(faces, args.cache), dict())
     return 0
 
 

@@ -66,6 +66,8 @@ from pydantic import Field
 
 from pipeline.artifacts import MeshArtifact
 from pipeline.config import StageConfig
+from pipeline.geometry import netedits
+from pipeline.geometry.flatstate import CutState
 
 NAME = "flatten"
 DESCRIPTION = "BFF (or LSCM) per disk piece, crack gluing, overlap removal by extra cuts"
@@ -92,7 +94,7 @@ class Config(StageConfig):
                                                  "whose angle in the plane would exceed this (its two edges cross, "
                                                  "e.g. a slit tip at a saddle) gets this angle, the difference "
                                                  "taken from its loop neighbours; null: pure BFF")
-    extend_tips_above_deg: float = Field(3.0, ge=0, description="before that, boundary vertices whose plane "
+    extend_tips_above_deg: float = Field(0.0, ge=0, description="before that, boundary vertices whose plane "
                                          "angle exceeds 360° by more than this are cut through: the cut is "
                                          "extended along the edge that halves their angle")
     tip_extensions: int = Field(10, ge=0, description="rounds of such extensions")
@@ -102,337 +104,13 @@ class Config(StageConfig):
     crack_angle_tolerance: float = Field(0.05, ge=0, description="a slit is zipped only while the vertex "
                                          "that becomes interior has |angle defect| (rad) at most this (BFF "
                                          "spreads such small cones with little distortion)")
+    stretch_limit: float | None = Field(1.05, gt=1, description="a piece whose largest triangle stretch "
+                                        "max(σ1, 1/σ2) exceeds this gets an extra cut from its worst interior "
+                                        "vertex to its boundary, or is split in two (pieces stay ≥ min_piece_faces); "
+                                        "null: off")
+    max_stretch_cuts: int = Field(100, ge=0, description="at most this many such changes")
     fold_tolerance_deg: float = Field(0.05, ge=0, description="interior edges bending more than this are folds")
     layout_gap: float = Field(0.05, ge=0, description="gap between laid-out pieces, relative to the largest piece")
-
-
-# --------------------------------------------------------------------------- topology edits
-
-
-def _weld(F, n, pairs):
-    """Merge vertex pairs (k,2): returns (F_new, kept) where kept[v_new] is an old representative."""
-    import scipy.sparse as sp
-    import scipy.sparse.csgraph as csgraph
-
-    from pipeline.geometry.bff import compact
-
-    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-    G = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    _, lab = csgraph.connected_components(G, directed=False)
-    rep = np.full(lab.max() + 1, n, dtype=np.int64)
-    np.minimum.at(rep, lab, np.arange(n))
-    F2 = rep[lab][F]
-    return compact(F2, n)
-
-
-def _is_disk_piece(F_piece) -> bool:
-    from pipeline.geometry.bff import _is_disk
-
-    return _is_disk(F_piece)
-
-
-class _State:
-    """The evolving cut mesh: faces over vertices that each descend from one input cut vertex."""
-
-    def __init__(self, V3, F, src, seam=None):
-        self.V3_in, self.src_in = V3, src
-        self.F = np.asarray(F, dtype=np.int64)
-        self.origin = np.arange(len(V3), dtype=np.int64)
-        self.strict = np.zeros(len(V3), dtype=bool)   # per input vertex: stricter boundary angle limit
-        self.seam = np.zeros(len(V3), dtype=bool) if seam is None else np.asarray(seam).astype(bool)
-
-    @property
-    def V(self):
-        return self.V3_in[self.origin]
-
-    @property
-    def src(self):
-        return self.src_in[self.origin]
-
-    def weld(self, pairs):
-        self.F, kept = _weld(self.F, len(self.origin), pairs)
-        self.origin = self.origin[kept]
-
-    def split(self, edge_mask, E, fe):
-        from pipeline.geometry.bff import split_vertices
-
-        self.F, parent = split_vertices(self.F, edge_mask, E, fe)
-        self.origin = self.origin[parent]
-
-
-def _flatten(state: _State, cfg, clamp: bool = True):
-    from pipeline.geometry.bff import bff_flatten, lscm_flatten
-
-    if cfg.method == "lscm":
-        return lscm_flatten(state.V, state.F, state.src)
-    lo = None
-    if cfg.max_boundary_angle_deg is not None and clamp:
-        lo = np.full(len(state.origin), np.pi - np.deg2rad(cfg.max_boundary_angle_deg))
-        lo[state.strict[state.origin]] = np.pi - np.deg2rad(cfg.stuck_boundary_angle_deg)
-    return bff_flatten(state.V, state.F, state.src, min_turning=lo)
-
-
-def _extend_tips(state: _State, info, lo: float, min_faces: int) -> int:
-    """Cut through every boundary vertex whose target turning k̃ is below ``lo`` (plane angle above
-    π − lo): extend the cut along the interior edge of its fan closest to halving its angle."""
-    from pipeline.geometry.quantities import corner_angles
-
-    lay = info["layout"]
-    kt = info.get("k_target_raw", info["k_target"])
-    a, b = lay.bedges[:, 0], lay.bedges[:, 1]
-    bad = np.flatnonzero(kt[a] < lo - 1e-12)
-    if len(bad) == 0:
-        return 0
-    V, F = state.V, state.F
-    n = len(V)
-    theta = corner_angles(V, F)
-    bm = np.zeros(n, dtype=bool)
-    bm[a] = True
-    he = {}
-    for f, (i, j, k) in enumerate(F.tolist()):
-        he[(i, j)] = (f, 0)
-        he[(j, k)] = (f, 1)
-        he[(k, i)] = (f, 2)
-    prev_of = dict(zip(b.tolist(), a.tolist()))
-    cut, used = set(), set()
-    for r in bad.tolist():
-        v, nxt = int(a[r]), int(b[r])
-        prv = prev_of[v]
-        fans, cum, total = [], 0.0, 0.0
-        cur = nxt
-        for _ in range(64):
-            f, c = he[(v, cur)]            # face with edge v -> cur; c = slot of v in it
-            x = int(F[f, (c + 2) % 3])
-            total += theta[f, c]
-            if x == prv:
-                break
-            fans.append((x, total))
-            cur = x
-        else:
-            continue
-        if not fans:
-            continue
-        inner = [(abs(t - total / 2), x) for x, t in fans if not bm[x] and x not in used]
-        if not inner:
-            continue
-        x = min(inner)[1]
-        used.add(x)   # two extensions meeting at x would cut the piece in two
-        cut.add((min(v, x), max(v, x)))
-    if not cut:
-        return 0
-    from pipeline.geometry.mesh import unique_edges
-
-    E, fe = unique_edges(F)
-    keys = E[:, 0] * n + E[:, 1]
-    mask = np.isin(keys, np.array([p * n + q for p, q in cut], dtype=np.int64))
-    state.split(mask, E, fe)
-    return len(cut)
-
-
-def _cut_cones(state: _State, tol: float) -> int:
-    """Join every interior vertex with |K| > tol to its nearest boundary vertex by an edge path and cut
-    along it (the paths form a forest rooted on the boundary, so every piece stays a disk)."""
-    import scipy.sparse as sp
-    import scipy.sparse.csgraph as csgraph
-
-    from pipeline.geometry.mesh import boundary_vertex_mask, unique_edges
-    from pipeline.geometry.quantities import angle_defect
-
-    V, F = state.V, state.F
-    n = len(V)
-    bm = boundary_vertex_mask(F, n)
-    K = angle_defect(V, F, boundary_mask=bm)
-    cones = np.flatnonzero(~bm & (np.abs(K) > tol))
-    if len(cones) == 0:
-        return 0
-    E, fe = unique_edges(F)
-    w = np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1)
-    G = sp.coo_matrix((np.r_[w, w], (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(n, n)).tocsr()
-    # paths may not run along the boundary
-    inner_only = ~(bm[E[:, 0]] & bm[E[:, 1]])
-    G = sp.coo_matrix((np.r_[w, w][np.r_[inner_only, inner_only]],
-                       (np.r_[E[:, 0], E[:, 1]][np.r_[inner_only, inner_only]],
-                        np.r_[E[:, 1], E[:, 0]][np.r_[inner_only, inner_only]])), shape=(n, n)).tocsr()
-    _, pred, _ = csgraph.dijkstra(G, directed=False, indices=np.flatnonzero(bm), min_only=True,
-                                  return_predecessors=True)
-    cut = set()
-    for v in cones.tolist():
-        while not bm[v] and pred[v] >= 0:
-            u = int(pred[v])
-            cut.add((min(u, v), max(u, v)))
-            v = u
-    if not cut:
-        return 0
-    keys = E[:, 0] * n + E[:, 1]
-    mask = np.isin(keys, np.array([a * n + b for a, b in cut], dtype=np.int64))
-    state.split(mask, E, fe)
-    return len(cones)
-
-
-def _crack_welds(uv, lay, tol: float, angle_sum, seam, angle_tol: float):
-    """Vertex pairs to weld, zipping each slit from its tip: the tip's two edges are the copies of one
-    cut edge, their far ends land within tol × edge length in the plane and the vertex that the weld
-    makes interior has a 3-D angle sum within tol (rad) of 2π; the zip walks on while that holds."""
-    e, partner = lay.bedges, lay.partner
-    pairs, used = [], set()
-    for p in range(lay.n_pieces):
-        lo, hi = int(lay.offsets[p]), int(lay.offsets[p + 1])
-        m = hi - lo
-        if m <= 4:
-            continue
-        rows = np.arange(lo, hi)
-        nxt = np.r_[rows[1:], rows[:1]]
-        tips = np.flatnonzero(partner[rows] == nxt)      # row r = (x→b), next = (b→y): a glued pair
-        for t in tips.tolist():
-            i, j = t, (t + 1) % m                          # local rows of the two copies
-            inner_sum = angle_sum[e[lo + i, 1]]            # the vertex that becomes interior
-            for _ in range(m // 2 - 2):
-                r, q = lo + i, lo + j
-                if partner[r] != q:
-                    break
-                x, y = int(e[r, 0]), int(e[q, 1])
-                l = 0.5 * (np.linalg.norm(uv[e[r, 1]] - uv[x]) + np.linalg.norm(uv[y] - uv[e[q, 0]]))
-                if abs(2 * np.pi - inner_sum) > angle_tol or np.linalg.norm(uv[x] - uv[y]) > tol * l:
-                    break
-                if {x, y} & used:
-                    break
-                pairs.append((x, y))
-                used |= {x, y, int(e[r, 1])}
-                inner_sum = angle_sum[x] + angle_sum[y]    # the welded x becomes the next tip
-                i, j = (i - 1) % m, (j + 1) % m
-    return pairs
-
-
-def _zip_cracks(state: _State, uv, tol: float, angle_tol: float, max_rounds: int = 10000) -> int:
-    """Zip slits shut from their tips while the two sides land within tol (uv of one flattening)."""
-    from pipeline.geometry.bff import piece_layout
-    from pipeline.geometry.quantities import corner_angles
-
-    welded = 0
-    uv = uv.copy()
-    for _ in range(max_rounds):
-        lay = piece_layout(state.F, len(state.origin), state.src)
-        theta = corner_angles(state.V, state.F)
-        angle_sum = np.bincount(state.F.ravel(), weights=theta.ravel(), minlength=len(state.origin))
-        pairs = _crack_welds(uv, lay, tol, angle_sum, state.seam[state.origin], angle_tol)
-        if not pairs:
-            break
-        n_before = len(state.origin)
-        keep_uv = uv
-        state.F, kept = _weld(state.F, n_before, pairs)
-        state.origin = state.origin[kept]
-        uv = keep_uv[kept]
-        welded += len(pairs)
-    return welded
-
-
-def _merge_small(state: _State, lay, min_faces: int) -> int:
-    """Weld each piece smaller than min_faces to the neighbour it shares most glued edges with, when the
-    union stays a disk. Returns the number of merges."""
-    sizes = np.bincount(lay.piece, minlength=lay.n_pieces)
-    small = [p for p in np.argsort(sizes, kind="stable") if sizes[p] < min_faces]
-    if not small or lay.n_pieces < 2:
-        return 0
-    for p in small:
-        if _merge_piece(state, lay, p):
-            return 1
-    return 0
-
-
-def _merge_piece(state: _State, lay, p) -> bool:
-    """Weld piece p to the neighbour it shares most glued edges with such that the union is a disk."""
-    e, partner = lay.bedges, lay.partner
-    if True:
-        rows = np.arange(lay.offsets[p], lay.offsets[p + 1])
-        q_rows = partner[rows]
-        ok = q_rows >= 0
-        if not ok.any():
-            return False
-        nb_piece = lay.bpiece[q_rows[ok]]
-        cand = [c for c in np.unique(nb_piece) if c != p]
-        cand.sort(key=lambda c: -np.sum(nb_piece == c))
-        for c in cand:
-            sel = rows[ok][nb_piece == c]
-            qq = partner[sel]
-            pairs = np.concatenate([np.stack([e[sel, 0], e[qq, 1]], 1), np.stack([e[sel, 1], e[qq, 0]], 1)])
-            F2, kept = _weld(state.F, len(state.origin), pairs)
-            faces = np.flatnonzero((lay.piece == p) | (lay.piece == c))
-            if _is_disk_piece(F2[faces]):
-                state.F, state.origin = F2, state.origin[kept]
-                return True
-    return False
-
-
-def _split_overlapping(state: _State, uv, lay, cfg: Config) -> tuple[int, int]:
-    """Split every overlapping piece (more than once when it overlaps in several places). Returns (splits made, pieces left overlapping); (−1, ·) when
-    nothing could be split and a small overlapping piece was welded to a neighbour instead."""
-    from pipeline.geometry.bff import _dual_graph, faces_containing, piece_overlap, split_piece
-    from pipeline.geometry.mesh import unique_edges
-    import scipy.sparse.csgraph as csgraph
-
-    V, F = state.V, state.F
-    new_label = lay.piece.copy()
-    nxt = lay.n_pieces
-    splits, stuck = 0, 0
-    stuck_pieces = []
-    for p in range(lay.n_pieces):
-        faces = np.flatnonzero(lay.piece == p)
-        ov = piece_overlap(uv, F[faces], lay.loops[p])
-        bad = ov["overlap_area"] > cfg.overlap_tolerance * ov["area"]
-        if not bad and len(ov["flipped"]) == 0:
-            continue
-        seed_pairs = []
-        G = None
-        for w in ov["witness"][:8]:
-            hit = faces_containing(uv, F[faces], w)
-            if len(hit) >= 2:
-                if G is None:
-                    G = _dual_graph(V, F, faces)
-                D = csgraph.dijkstra(G, directed=False, indices=hit)
-                i, j = np.unravel_index(np.argmax(D[:, hit]), (len(hit), len(hit)))
-                seed_pairs.append((faces[hit[i]], faces[hit[j]]))
-        if len(ov["flipped"]):
-            if G is None:
-                G = _dual_graph(V, F, faces)
-            f0 = ov["flipped"][0]
-            D = csgraph.dijkstra(G, directed=False, indices=[f0])[0]
-            seed_pairs.append((faces[f0], faces[int(np.argmax(np.where(np.isfinite(D), D, -1)))]))
-        done = False
-        for s0, s1 in seed_pairs:
-            # several witnesses of one piece: split again whenever both faces still share a part
-            if new_label[s0] != new_label[s1]:
-                continue
-            part = faces[new_label[faces] == new_label[s0]]
-            side = split_piece(V, F, part, (s0, s1), min_faces=cfg.min_piece_faces)
-            if side is not None:
-                new_label[part[side]] = nxt
-                nxt += 1
-                splits += 1
-                done = True
-        if not done:
-            stuck += 1
-            stuck_pieces.append(p)
-    if not splits and stuck_pieces and cfg.method == "bff" and cfg.max_boundary_angle_deg is not None:
-        fresh = [p for p in stuck_pieces if not state.strict[state.origin[lay.bedges[lay.offsets[p], 0]]]]
-        if fresh:
-            for p in fresh:
-                state.strict[state.origin[np.unique(F[lay.piece == p])]] = True
-            return -2, stuck
-    if not splits and stuck_pieces and cfg.min_piece_faces > 1:
-        # a piece too small to split: weld it to a neighbour (still a disk) and split the union anew
-        for p in stuck_pieces:
-            if _merge_piece(state, lay, p):
-                return -1, stuck
-    if splits:
-        E, fe = unique_edges(F)
-        flat = fe.ravel()
-        lab = np.repeat(new_label, 3)
-        lo = np.full(len(E), np.iinfo(np.int64).max)
-        hi = np.full(len(E), -1)
-        np.minimum.at(lo, flat, lab)
-        np.maximum.at(hi, flat, lab)
-        state.split(lo != hi, E, fe)
-    return splits, stuck
 
 
 def _layout(uv, F, piece, P, gap_rel):
@@ -471,77 +149,149 @@ def _layout(uv, F, piece, P, gap_rel):
 # --------------------------------------------------------------------------- the stage
 
 
+def _settle(state, config, counts) -> None:
+    """After a change of the cut: cut strong cones, flatten what changed, cut through crossing slit tips."""
+    if config.cut_cones_above is not None:
+        counts["cones"] += netedits.cut_cones(state, config.cut_cones_above)
+    lay = state.solve()
+    if config.method == "bff" and config.max_boundary_angle_deg is not None:
+        lo = -np.pi - np.deg2rad(config.extend_tips_above_deg)
+        for _ in range(config.tip_extensions):
+            k = netedits.extend_tips(state, lo)
+            if not k:
+                break
+            counts["tips"] += k
+            lay = state.solve()
+    return lay
+
+
+def _remove_overlaps(state, config, counts, bar) -> int:
+    """Split overlapping pieces (welding or re-flattening those too small to split) until every piece
+    is overlap-free or the budget runs out. Returns the number of pieces left overlapping."""
+    strict_ok = config.method == "bff" and config.max_boundary_angle_deg is not None
+    stuck = 0
+    while config.remove_overlaps and counts["splits"] + counts["merged"] + counts["strict"] < config.max_splits:
+        k, stuck = netedits.split_overlapping(state, state.layout, config.overlap_tolerance,
+                                              config.min_piece_faces, strict_ok)
+        if not k:
+            break
+        if k == -2:   # no split possible: stricter boundary angles for the stuck pieces
+            counts["strict"] += 1
+        elif k < 0:   # no split possible: a small piece was welded to a neighbour instead
+            counts["merged"] += 1
+        else:
+            counts["splits"] += k
+        lay = _settle(state, config, counts)
+        bar.set_description(f"flatten: {lay.n_pieces} pieces")
+        bar.update()
+    return stuck
+
+
+class _NoBar:
+    def set_description(self, *_):
+        pass
+
+    def update(self, *_):
+        pass
+
+
+def _stretch_step(state, config, counts, tried, skip) -> bool:
+    """One stretch refinement (:func:`pipeline.geometry.netedits.cut_stretch`) on the worst piece, then
+    overlap removal; kept only when the re-flattened pieces stretch less than before and are
+    overlap-free, otherwise undone.
+    Returns False when no piece above the limit is left to try."""
+    from pipeline.geometry.bff import piece_overlap
+
+    snap = state.snapshot()
+    before = netedits.face_stretch(state.V, state.F, state.uv)
+    step = netedits.cut_stretch(state, state.layout, config.stretch_limit, config.min_piece_faces, tried, skip)
+    if step is None:
+        return False
+    mask, kind = step
+    state.touched[:] = False
+    trial = dict(counts)
+    _settle(state, config, trial)
+    _remove_overlaps(state, config, trial, _NoBar())     # a cut slit at a saddle may overlap: split it
+    lay = state.layout
+    touched = state.touched | mask
+    after = netedits.face_stretch(state.V, state.F, state.uv)
+    ok = after[touched].max() < before[touched].max() - 1e-9
+    for p in np.unique(lay.piece[touched]).tolist() if ok else []:
+        sel = lay.piece == p
+        ov = piece_overlap(state.uv, state.F[sel], lay.loops[p])
+        if ov["overlap_area"] > config.overlap_tolerance * ov["area"] or len(ov["flipped"]):
+            ok = False
+            break
+    if ok:
+        counts.update(trial)
+        counts["stretch"] += 1
+        return True
+    state.restore(snap)
+    if kind == "split":
+        skip |= mask
+    return True
+
+
+def _refine(state, config, counts, bar) -> int:
+    """Overlap removal, then stretch refinement of the worst piece while it helps (each kept change
+    lowers the largest stretch of the pieces it touched and leaves them overlap-free, so the overall
+    maximum never rises). Returns the number of pieces left overlapping."""
+    stuck = _remove_overlaps(state, config, counts, bar)
+    if config.stretch_limit is None:
+        return stuck
+    tried: set = set()
+    skip = np.zeros(len(state.F), dtype=bool)
+    for _ in range(config.max_stretch_cuts * 4):
+        if counts["stretch"] >= config.max_stretch_cuts or not _stretch_step(state, config, counts, tried, skip):
+            break
+        bar.update()
+    return stuck
+
+
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     """Flatten ``inputs['cut']`` (a cut mesh of disk pieces, see the cut stage) into overlap-free pieces."""
-    from pipeline.geometry.bff import (glue_mismatch, piece_layout, piece_overlap, signed_uv_areas,
-                                       triangle_stretch)
+    from pipeline.geometry.bff import glue_mismatch, piece_layout, piece_overlap, signed_uv_areas
     from pipeline.geometry.mesh import unique_edges
     from pipeline.geometry.quantities import angle_defect, dihedral_angles, face_areas
 
     cut = inputs["cut"]
     V_in, F_in = np.asarray(cut.V), np.asarray(cut.F)
     src_in = np.asarray(cut.vertex_fields.get("source_vertex", np.arange(len(V_in))), dtype=np.int64)
-    state = _State(V_in, F_in, src_in, cut.vertex_fields.get("seam"))
     try:
         piece_layout(F_in, len(V_in), src_in)
     except ValueError as exc:
         raise ValueError(f"flatten: the cut mesh is not a set of topological disks ({exc}); "
                          "run the cut stage first") from None
-    counts = {"splits": 0, "cracks": 0, "merged": 0, "cones": 0, "tips": 0, "strict": 0}
-    stuck = 0
-
-    def settle():
-        """After a change of the cut: cut strong cones, cut through crossing slit tips, flatten."""
-        if config.cut_cones_above is not None:
-            counts["cones"] += _cut_cones(state, config.cut_cones_above)
-        uv, info = _flatten(state, config)
-        if config.method == "bff" and config.max_boundary_angle_deg is not None:
-            lo = -np.pi - np.deg2rad(config.extend_tips_above_deg)
-            for _ in range(config.tip_extensions):
-                k = _extend_tips(state, info, lo, config.min_piece_faces)
-                if not k:
-                    break
-                counts["tips"] += k
-                uv, info = _flatten(state, config)
-        return uv, info
+    state = CutState(V_in, F_in, src_in, cut.vertex_fields.get("seam"), method=config.method,
+                     max_angle_deg=config.max_boundary_angle_deg, stuck_angle_deg=config.stuck_boundary_angle_deg)
+    counts = {"splits": 0, "cracks": 0, "merged": 0, "cones": 0, "tips": 0, "strict": 0, "stretch": 0}
 
     with context.progress(total=None, desc="flatten", unit="pass") as bar:
         if config.cut_cones_above is not None:
-            counts["cones"] += _cut_cones(state, config.cut_cones_above)
-        uv, info = _flatten(state, config, clamp=False)
+            counts["cones"] += netedits.cut_cones(state, config.cut_cones_above)
+        state.solve(clamp=False)
         bar.update()
         if config.reglue_cracks and config.crack_tolerance > 0:
             for _ in range(5):
-                k = _zip_cracks(state, uv, config.crack_tolerance, config.crack_angle_tolerance)
+                k = netedits.zip_cracks(state, config.crack_tolerance, config.crack_angle_tolerance)
                 if not k:
                     break
                 counts["cracks"] += k
-                uv, info = _flatten(state, config, clamp=False)
+                state.solve(clamp=False)
                 bar.update()
-        uv, info = settle()
+        lay = _settle(state, config, counts)
         for _ in range(100):
-            k = _merge_small(state, info["layout"], config.min_piece_faces)
+            k = netedits.merge_small(state, lay, config.min_piece_faces)
             if not k:
                 break
             counts["merged"] += k
-            uv, info = settle()
+            lay = _settle(state, config, counts)
             bar.update()
-        if config.remove_overlaps:
-            while counts["splits"] + counts["merged"] + counts["strict"] < config.max_splits:
-                k, stuck = _split_overlapping(state, uv, info["layout"], config)
-                if not k:
-                    break
-                if k == -2:   # no split possible: stricter boundary angles for the stuck pieces
-                    counts["strict"] += 1
-                elif k < 0:   # no split possible: a small piece was welded to a neighbour instead
-                    counts["merged"] += 1
-                else:
-                    counts["splits"] += k
-                uv, info = settle()
-                bar.set_description(f"flatten: {info['layout'].n_pieces} pieces")
-                bar.update()
+        _refine(state, config, counts, bar)
+    lay = state.layout
+    uv = state.uv
+    info = {"turning": np.array([state.k_target[L].sum() for L in lay.loops]), "clamped": int(state.clamped.sum())}
     splits, cracks, merged, cones, tips = (counts[k] for k in ("splits", "cracks", "merged", "cones", "tips"))
-    lay = info["layout"]
     V, F = state.V, state.F
     P = lay.n_pieces
     uv = uv * config.scale
@@ -551,8 +301,10 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     Auv = signed_uv_areas(uv, F)
     flipped = int((Auv <= 0).sum())
     logr = np.log(np.maximum(np.abs(Auv), 1e-300) / A3)
-    s1, s2 = triangle_stretch(V * config.scale, F, uv)
-    stretch = np.maximum(s1, 1.0 / np.maximum(s2, 1e-300))
+    stretch = netedits.face_stretch(V * config.scale, F, uv)
+    worst = np.zeros(P)
+    np.maximum.at(worst, lay.piece, stretch)
+    over_limit = int((worst > config.stretch_limit).sum()) if config.stretch_limit is not None else 0
     overlap = 0.0
     stuck = 0
     for p in range(P):
@@ -582,7 +334,10 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "seam_mismatch_max": float(mism.max()) if len(mism) else 0.0,
         "abs_K_p99": float(np.percentile(np.abs(K[away]), 99)) if away.any() else 0.0,
         "turning_error_max": float(np.abs(turning - 2 * np.pi).max()) if turning is not None and P else 0.0,
-        "splits": splits, "cones_cut": cones, "tips_extended": tips, "strict_rounds": counts["strict"], "turning_clamped": info.get("clamped", 0), "cracks_glued": cracks, "pieces_merged": merged, "unresolved_pieces": int(stuck),
+        "splits": splits, "cones_cut": cones, "tips_extended": tips, "strict_rounds": counts["strict"],
+        "turning_clamped": info["clamped"], "cracks_glued": cracks, "pieces_merged": merged,
+        "stretch_cuts": counts["stretch"], "stretch_over_limit_pieces": over_limit,
+        "unresolved_pieces": int(stuck), "faces_flattened": state.solved_faces,
         "faces": len(F), "vertices": n,
     }
 

@@ -219,7 +219,7 @@ def clamp_turning(ktil, loops, lo: float, spread: int = 3, iterations: int = 50)
 
 
 def bff_flatten(V, F, source=None, layout: PieceLayout | None = None,
-                min_turning=None) -> tuple[np.ndarray, dict]:
+                min_turning=None, fixed_lengths=None) -> tuple[np.ndarray, dict]:
     """Boundary First Flattening of every disk piece of the cut mesh ``(V, F)`` (see module docstring).
 
     ``source`` (n,) maps cut vertices to uncut ones (glued edges share a length), or None.
@@ -228,7 +228,12 @@ def bff_flatten(V, F, source=None, layout: PieceLayout | None = None,
     ``lengths`` (nb,) final boundary lengths, ``closure`` the largest closure residual relative to
     the piece perimeter, ``layout`` the :class:`PieceLayout`, ``clamped`` the number of boundary
     vertices whose target curvature was raised to ``min_turning`` (see :func:`clamp_turning`; None:
-    never — the pure zero-scale-factor BFF), ``k_target_raw`` the target curvature before clamping.
+    never — the pure zero-scale-factor BFF), ``k_target_raw`` the target curvature before clamping,
+    ``closure_pieces`` (pieces,) each piece's closure residual relative to its perimeter.
+
+    ``fixed_lengths`` (nb,) over the layout's boundary rows: a finite value is the length that edge
+    must have (its partner lies in a piece that is not re-flattened), NaN leaves it free; the closure
+    projection then moves the free lengths only (see :func:`_closest_closed_lengths`).
     """
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
@@ -265,37 +270,47 @@ def bff_flatten(V, F, source=None, layout: PieceLayout | None = None,
         phi[s] = c
         turning[p] = c[-1]
     T = np.stack([np.cos(phi), np.sin(phi)], axis=1)
-    lt = _closest_closed_lengths(lstar, l, T, lay)
+    lt = _closest_closed_lengths(lstar, l, T, lay, fixed_lengths)
     X = np.zeros((n, 2))
-    closure = 0.0
+    closure_p = np.zeros(lay.n_pieces)
     for p in range(lay.n_pieces):
         s = slice(lay.offsets[p], lay.offsets[p + 1])
         steps = lt[s, None] * T[s]
         pts = np.cumsum(steps, axis=0)
         X[a[s][1:]] = pts[:-1]
         X[a[s][0]] = 0.0
-        closure = max(closure, float(np.linalg.norm(pts[-1]) / max(lt[s].sum(), 1e-300)))
+        closure_p[p] = float(np.linalg.norm(pts[-1]) / max(lt[s].sum(), 1e-300))
+    closure = float(closure_p.max()) if lay.n_pieces else 0.0
     if len(I):
         rhs = -(AIB @ X[B])
         X[I, 0] = solve(rhs[:, 0])
         X[I, 1] = solve(rhs[:, 1])
     return X, {"u": u, "k_target": ktil, "turning": turning, "lengths": lt, "closure": closure,
-               "layout": lay, "clamped": clamped,
+               "closure_pieces": closure_p, "layout": lay, "clamped": clamped,
                "k_target_raw": k_raw}
 
 
-def _closest_closed_lengths(lstar, l, T, lay: PieceLayout) -> np.ndarray:
+def _closest_closed_lengths(lstar, l, T, lay: PieceLayout, fixed=None) -> np.ndarray:
     """Lengths closest to ``lstar`` in the 1/l-weighted norm such that every piece's curve closes;
-    edges in one glue group share one variable."""
+    edges in one glue group share one variable.
+
+    ``s = s* − W⁻¹Cᵀ(C W⁻¹ Cᵀ)⁻¹ C s*`` (the closure projection of BFF). A group with a ``fixed``
+    length (finite entry) starts at that value and gets ``W⁻¹ = 0``: it is a constant of the
+    constraint ``C_free s_free = −C_fixed s_fixed`` and the projection moves the free groups only."""
     g = lay.group
     ng = int(g.max()) + 1 if len(g) else 0
     w = np.bincount(g, weights=1.0 / l, minlength=ng)                 # Σ 1/l_i per group
     sstar = np.bincount(g, weights=lstar / l, minlength=ng) / w       # weighted mean target
+    winv = 1.0 / w
+    if fixed is not None:
+        fx = np.isfinite(fixed)
+        sstar[g[fx]] = fixed[fx]
+        winv[g[fx]] = 0.0
     P = lay.n_pieces
     rows = np.concatenate([2 * lay.bpiece, 2 * lay.bpiece + 1])
     cols = np.concatenate([g, g])
     C = sp.coo_matrix((np.concatenate([T[:, 0], T[:, 1]]), (rows, cols)), shape=(2 * P, ng)).tocsr()
-    Winv = sp.diags(1.0 / w)
+    Winv = sp.diags(winv)
     S = C @ Winv @ C.T
     # S can be singular: the two copies of a glued edge can cancel in a piece's closure (a cylinder cut
     # along a generator closes in x whatever the shared length). A tiny shift makes it invertible; the

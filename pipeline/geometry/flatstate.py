@@ -1,0 +1,249 @@
+"""The evolving cut mesh of the flatten stage and its flattening, re-solved only where it changed.
+
+:class:`CutState` holds the cut mesh (faces over vertices that each descend from one input cut
+vertex), its plane positions ``uv`` and the BFF quantities per vertex. Topology edits (:meth:`split`
+along edges, :meth:`weld` of vertex pairs) keep the faces in order, carry ``uv`` over to the new
+vertex numbering and mark the faces they touch dirty. :meth:`solve` re-flattens the dirty pieces
+only (a piece is dirty when one of its faces is):
+
+* the sub-mesh of the dirty pieces is flattened by BFF (:func:`pipeline.geometry.bff.bff_flatten`),
+  the two copies of a glued edge inside it sharing one length as usual;
+* a glued edge whose partner lies in a clean piece keeps that partner's current plane length
+  (``fixed_lengths``: the closure projection ``s = s* − W⁻¹Cᵀ(C W⁻¹Cᵀ)⁻¹C s*`` moves only the free
+  lengths), so glued pairs still match exactly while the clean pieces keep their ``uv`` bit for bit;
+* a dirty piece left with less than ``min_free_fraction`` of its perimeter free, or whose curve does
+  not close with its fixed lengths, takes its clean neighbours into the solve (repeated; in the end
+  everything is solved jointly, the plain BFF).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
+
+from pipeline.geometry.bff import (PieceLayout, bff_flatten, compact, lscm_flatten, piece_layout,
+                                   split_vertices)
+
+__all__ = ["CutState", "weld_pairs"]
+
+
+def weld_pairs(F, n: int, pairs) -> tuple[np.ndarray, np.ndarray]:
+    """Merge vertex pairs (k,2): returns (F_new, kept) where kept[v_new] is an old representative."""
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    G = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, lab = csgraph.connected_components(G, directed=False)
+    rep = np.full(lab.max() + 1, n, dtype=np.int64)
+    np.minimum.at(rep, lab, np.arange(n))
+    return compact(rep[lab][F], n)
+
+
+class CutState:
+    """The cut mesh being edited by the flatten stage, with its per-piece flattening.
+
+    ``method`` ``"bff"`` or ``"lscm"``; ``max_angle_deg`` the largest plane angle a boundary vertex may
+    get (None: pure BFF), ``stuck_angle_deg`` the stricter one for vertices marked ``strict``.
+    Per vertex: ``uv`` (n,2), ``k_raw``/``k_target`` the BFF target curvature before/after clamping,
+    ``clamped`` (bool). Per face: ``dirty`` (re-solve its piece), ``checked`` (its piece was found
+    overlap-free since it was last solved). ``solved_faces`` counts the faces flattened so far.
+    """
+
+    def __init__(self, V3, F, src, seam=None, method: str = "bff", max_angle_deg: float | None = 360.0,
+                 stuck_angle_deg: float = 350.0, min_free_fraction: float = 0.25):
+        self.V3_in, self.src_in = np.asarray(V3, dtype=np.float64), np.asarray(src, dtype=np.int64)
+        self.F = np.asarray(F, dtype=np.int64)
+        n, m = len(self.V3_in), len(self.F)
+        self.origin = np.arange(n, dtype=np.int64)
+        self.strict_in = np.zeros(n, dtype=bool)       # per input vertex: stricter boundary angle limit
+        self.seam_in = np.zeros(n, dtype=bool) if seam is None else np.asarray(seam).astype(bool)
+        self.method, self.max_angle_deg, self.stuck_angle_deg = method, max_angle_deg, stuck_angle_deg
+        self.min_free_fraction = min_free_fraction
+        self.uv = np.zeros((n, 2))
+        self.k_raw = np.zeros(n)
+        self.k_target = np.zeros(n)
+        self.clamped = np.zeros(n, dtype=bool)
+        self.unclamped = np.ones(n, dtype=bool)        # last solved without the boundary angle limit
+        self.dirty = np.ones(m, dtype=bool)
+        self.checked = np.zeros(m, dtype=bool)
+        self.touched = np.zeros(m, dtype=bool)         # faces re-solved since the last reset
+        self.solved_faces = 0
+        self.layout: PieceLayout | None = None
+
+    # ------------------------------------------------------------------ views
+
+    @property
+    def V(self):
+        return self.V3_in[self.origin]
+
+    @property
+    def src(self):
+        return self.src_in[self.origin]
+
+    @property
+    def seam(self):
+        return self.seam_in[self.origin]
+
+    def _remap(self, old_of_new):
+        for name in ("uv", "k_raw", "k_target", "clamped", "unclamped"):
+            setattr(self, name, getattr(self, name)[old_of_new])
+        self.origin = self.origin[old_of_new]
+
+    def _touch(self, verts_old_mask):
+        """Mark dirty (and unchecked) every face with a vertex in the mask (old numbering)."""
+        hit = verts_old_mask[self.F].any(axis=1)
+        self.dirty |= hit
+        self.checked &= ~hit
+
+    _ARRAYS = ("F", "origin", "strict_in", "uv", "k_raw", "k_target", "clamped", "unclamped", "dirty", "checked",
+               "touched")
+
+    def snapshot(self) -> dict:
+        """Copies of everything an edit and a solve change (restore with :meth:`restore`)."""
+        snap = {name: getattr(self, name).copy() for name in self._ARRAYS}
+        snap["layout"] = self.layout
+        return snap
+
+    def restore(self, snap: dict) -> None:
+        for name in self._ARRAYS:
+            setattr(self, name, snap[name].copy())
+        self.layout = snap["layout"]
+
+    # ------------------------------------------------------------------ topology edits
+
+    def weld(self, pairs):
+        """Weld vertex pairs (k,2); the faces around them become dirty."""
+        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        mask = np.zeros(len(self.origin), dtype=bool)
+        mask[pairs.ravel()] = True
+        self._touch(mask)
+        self.F, kept = weld_pairs(self.F, len(self.origin), pairs)
+        self._remap(kept)
+
+    def split(self, edge_mask, E, fe):
+        """Duplicate vertices along the unique edges ``E[edge_mask]``; the faces around them become dirty."""
+        F_new, parent = split_vertices(self.F, edge_mask, E, fe)
+        dup = np.bincount(parent, minlength=len(self.origin)) > 1
+        self._touch(dup)
+        self.F = F_new
+        self._remap(parent)
+
+    def mark_strict(self, faces):
+        """Stricter boundary angles for the vertices of these faces; their pieces become dirty."""
+        v = np.unique(self.F[faces])
+        self.strict_in[self.origin[v]] = True
+        mask = np.zeros(len(self.origin), dtype=bool)
+        mask[v] = True
+        self._touch(mask)
+
+    # ------------------------------------------------------------------ flattening
+
+    def lower_turning(self) -> np.ndarray | None:
+        """Per-vertex lower bound on the target turning k̃ (π − largest plane angle), or None."""
+        if self.max_angle_deg is None:
+            return None
+        lo = np.full(len(self.origin), np.pi - np.deg2rad(self.max_angle_deg))
+        lo[self.strict_in[self.origin]] = np.pi - np.deg2rad(self.stuck_angle_deg)
+        return lo
+
+    def solve(self, clamp: bool = True) -> PieceLayout:
+        """Re-flatten the dirty pieces (all of them the first time); returns the current layout."""
+        n = len(self.origin)
+        lay = piece_layout(self.F, n, self.src)
+        P = lay.n_pieces
+        dirty_p = np.zeros(P, dtype=bool)
+        dirty_p[lay.piece[self.dirty]] = True
+        lo = self.lower_turning() if clamp and self.method == "bff" else None
+        if lo is not None:   # pieces solved without the limit that break it now
+            need = self.unclamped[lay.bedges[:, 0]] & (self.k_raw[lay.bedges[:, 0]] < lo[lay.bedges[:, 0]] - 1e-12)
+            dirty_p[lay.bpiece[need]] = True
+        if dirty_p.any():
+            self._solve_pieces(lay, dirty_p, lo)
+        self.dirty[:] = False
+        self.layout = lay
+        return lay
+
+    def _free_enough(self, lay, dirty_p) -> np.ndarray:
+        """Per piece: True unless it is dirty and less than min_free_fraction of its perimeter is free."""
+        e, prt = lay.bedges, lay.partner
+        l = np.linalg.norm(self.V[e[:, 1]] - self.V[e[:, 0]], axis=1)
+        fixed = (prt >= 0) & ~dirty_p[lay.bpiece[np.maximum(prt, 0)]]
+        P = lay.n_pieces
+        tot = np.bincount(lay.bpiece, weights=l, minlength=P)
+        free = np.bincount(lay.bpiece, weights=l * ~fixed, minlength=P)
+        return ~dirty_p | (free >= self.min_free_fraction * tot)
+
+    def _grow(self, lay, dirty_p, bad_p) -> np.ndarray:
+        """Add the clean neighbours (across glued edges) of the pieces in bad_p to the dirty set."""
+        rows = np.flatnonzero(bad_p[lay.bpiece] & (lay.partner >= 0))
+        grown = dirty_p.copy()
+        grown[lay.bpiece[lay.partner[rows]]] = True
+        return grown
+
+    def _solve_pieces(self, lay, dirty_p, lo):
+        for _ in range(lay.n_pieces + 1):
+            ok = self._free_enough(lay, dirty_p)
+            if ok.all():
+                break
+            grown = self._grow(lay, dirty_p, ~ok)
+            if np.array_equal(grown, dirty_p):
+                break
+            dirty_p = grown
+        for _ in range(lay.n_pieces + 1):
+            closure = self._solve_subset(lay, dirty_p, lo)
+            bad = np.zeros(lay.n_pieces, dtype=bool)
+            bad[closure[0][closure[1] > 1e-9]] = True
+            grown = self._grow(lay, dirty_p, bad)
+            if not bad.any() or np.array_equal(grown, dirty_p):
+                return
+            dirty_p = grown
+
+    def _solve_subset(self, lay, dirty_p, lo):
+        """Flatten the pieces in dirty_p with glued edges to clean pieces at their partners' lengths.
+        Returns (global piece ids, closure residual of each) of the pieces solved."""
+        n = len(self.origin)
+        fsel = dirty_p[lay.piece]
+        Fs, kept = compact(self.F[fsel], n)
+        V, src = self.V[kept], self.src[kept]
+        sub = piece_layout(Fs, len(kept), src)
+        if self.method == "lscm":
+            uv, info = lscm_flatten(V, Fs, src, layout=sub)
+            info["closure_pieces"] = np.zeros(sub.n_pieces)
+        else:
+            fixed = self._fixed_lengths(lay, dirty_p, sub, kept)
+            uv, info = bff_flatten(V, Fs, src, layout=sub, min_turning=None if lo is None else lo[kept],
+                                   fixed_lengths=fixed)
+            self.k_raw[kept] = info["k_target_raw"]
+            self.k_target[kept] = info["k_target"]
+            clamped = np.zeros(len(kept), dtype=bool)
+            if lo is not None:
+                clamped[sub.bedges[:, 0]] = info["k_target_raw"][sub.bedges[:, 0]] < lo[kept][sub.bedges[:, 0]] - 1e-12
+            self.clamped[kept] = clamped
+            self.unclamped[kept] = lo is None
+        self.uv[kept] = uv
+        self.solved_faces += len(Fs)
+        self.checked[fsel] = False
+        self.touched |= fsel
+        return self._global_piece(lay, fsel, sub), np.asarray(info["closure_pieces"])
+
+    @staticmethod
+    def _global_piece(lay, fsel, sub) -> np.ndarray:
+        """Global piece id of each piece of the sub-mesh (sub pieces are unions of faces in order)."""
+        faces = np.flatnonzero(fsel)
+        first = np.full(sub.n_pieces, len(faces), dtype=np.int64)
+        np.minimum.at(first, sub.piece, np.arange(len(faces)))
+        return lay.piece[faces[first]]
+
+    def _fixed_lengths(self, lay, dirty_p, sub, kept) -> np.ndarray:
+        """(nb_sub,) plane length of the partner copy for glued edges whose partner is clean, else NaN."""
+        n = len(self.origin)
+        e = lay.bedges
+        gkey = e[:, 0] * n + e[:, 1]
+        order = np.argsort(gkey)
+        se = kept[sub.bedges]
+        rows = order[np.searchsorted(gkey[order], se[:, 0] * n + se[:, 1])]
+        prt = lay.partner[rows]
+        out = np.full(len(rows), np.nan)
+        clean = (prt >= 0) & ~dirty_p[lay.bpiece[np.maximum(prt, 0)]]
+        q = prt[clean]
+        out[clean] = np.linalg.norm(self.uv[e[q, 1]] - self.uv[e[q, 0]], axis=1)
+        return out

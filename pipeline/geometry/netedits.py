@@ -1,0 +1,385 @@
+"""Changes of the cut made by the flatten stage, each on a :class:`~pipeline.geometry.flatstate.CutState`.
+
+* :func:`cut_cones` — interior vertices with a strong angle defect get a shortest cut to the boundary;
+* :func:`extend_tips` — boundary vertices whose plane angle π − k̃ would exceed 2π (their two edges
+  cross, a slit tip at a saddle) are cut through along the fan edge that halves their angle;
+* :func:`zip_cracks` — slits whose two sides land on top of each other are welded shut (§7.3.3);
+* :func:`merge_small` / :func:`merge_piece` — a piece is welded to a neighbour when the union is a disk;
+* :func:`split_overlapping` — a piece covering some area twice is split between two faces that land
+  on top of each other (:func:`pipeline.geometry.bff.split_piece`);
+* :func:`cut_stretch` — a piece whose largest stretch max(σ₁, 1/σ₂) exceeds a limit gets a shortest
+  cut from its worst interior vertex to its boundary (a conformal map spreads the angle defect of an
+  uncut cone as a scale factor e^u around it, and the cut takes it back to u = 0), or is split in two
+  when the worst triangle has no interior vertex.
+
+Every function returns how many changes it made; the edited faces are marked dirty in the state, so
+the next :meth:`CutState.solve` re-flattens only the pieces that changed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
+
+from pipeline.geometry.bff import (_dual_graph, _is_disk, faces_containing, piece_overlap, split_piece,
+                                   triangle_stretch)
+from pipeline.geometry.flatstate import CutState, weld_pairs
+from pipeline.geometry.mesh import boundary_vertex_mask, unique_edges
+from pipeline.geometry.quantities import angle_defect, corner_angles
+
+__all__ = ["cut_cones", "extend_tips", "zip_cracks", "merge_small", "merge_piece", "split_overlapping",
+           "cut_stretch", "face_stretch"]
+
+
+def _split_edges(state: CutState, pairs, E=None, fe=None) -> None:
+    """Cut the state along the vertex pairs (undirected edges)."""
+    n = len(state.origin)
+    if E is None:
+        E, fe = unique_edges(state.F)
+    P = np.asarray(sorted(pairs), dtype=np.int64).reshape(-1, 2)
+    key = np.minimum(P[:, 0], P[:, 1]) * n + np.maximum(P[:, 0], P[:, 1])
+    state.split(np.isin(E[:, 0] * n + E[:, 1], key), E, fe)
+
+
+def _paths_to_boundary(V, F, bm, sources, face_mask=None) -> set:
+    """Edges of shortest paths (3-D length) from each source vertex to the boundary, never running
+    along the boundary; restricted to the faces in face_mask (all when None). The paths form a forest
+    rooted on the boundary, so cutting along them keeps every piece a disk."""
+    n = len(V)
+    Fm = F if face_mask is None else F[face_mask]
+    E, _ = unique_edges(Fm)
+    E = E[~(bm[E[:, 0]] & bm[E[:, 1]])]
+    w = np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1)
+    G = sp.coo_matrix((np.r_[w, w], (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(n, n)).tocsr()
+    roots = np.flatnonzero(bm & np.isin(np.arange(n), Fm.ravel()))
+    if len(roots) == 0:
+        return set()
+    _, pred, _ = csgraph.dijkstra(G, directed=False, indices=roots, min_only=True, return_predecessors=True)
+    cut = set()
+    for v in np.asarray(sources).tolist():
+        while not bm[v] and pred[v] >= 0:
+            u = int(pred[v])
+            cut.add((min(u, v), max(u, v)))
+            v = u
+    return cut
+
+
+def cut_cones(state: CutState, tol: float) -> int:
+    """Join every interior vertex with |K| > tol to its nearest boundary vertex by an edge path and
+    cut along it. Returns the number of cones cut."""
+    V, F = state.V, state.F
+    bm = boundary_vertex_mask(F, len(V))
+    K = angle_defect(V, F, boundary_mask=bm)
+    cones = np.flatnonzero(~bm & (np.abs(K) > tol))
+    if len(cones) == 0:
+        return 0
+    cut = _paths_to_boundary(V, F, bm, cones)
+    if not cut:
+        return 0
+    _split_edges(state, cut)
+    return len(cones)
+
+
+def _halving_edges(V, F, bad, nxt_of, prv_of, bm) -> set:
+    """For each boundary vertex v in bad: the edge (v, x) to an interior fan vertex x whose angle from
+    the edge v→next is closest to half of v's angle (walking the fan face by face)."""
+    theta = corner_angles(V, F)
+    near = np.flatnonzero(np.isin(F, bad).any(axis=1))
+    he = {}
+    for f in near.tolist():
+        i, j, k = F[f].tolist()
+        he[(i, j)], he[(j, k)], he[(k, i)] = (f, 0), (f, 1), (f, 2)
+    cut, used = set(), set()
+    for v in bad.tolist():
+        nxt, prv = nxt_of[v], prv_of[v]
+        fans, total, cur = [], 0.0, nxt
+        for _ in range(64):
+            f, c = he[(v, cur)]               # face with edge v -> cur; c = slot of v in it
+            x = int(F[f, (c + 2) % 3])
+            total += theta[f, c]
+            if x == prv:
+                break
+            fans.append((x, total))
+            cur = x
+        else:
+            continue
+        inner = [(abs(t - total / 2), x) for x, t in fans if not bm[x] and x not in used]
+        if not inner:
+            continue
+        x = min(inner)[1]
+        used.add(x)   # two extensions meeting at x would cut the piece in two
+        cut.add((min(v, x), max(v, x)))
+    return cut
+
+
+def extend_tips(state: CutState, lo: float) -> int:
+    """Cut through every boundary vertex whose raw target turning k̃ is below ``lo`` (plane angle above
+    π − lo): extend the cut along the interior edge of its fan closest to halving its angle."""
+    lay = state.layout
+    a, b = lay.bedges[:, 0], lay.bedges[:, 1]
+    bad = a[state.k_raw[a] < lo - 1e-12]
+    if len(bad) == 0:
+        return 0
+    n = len(state.origin)
+    bm = np.zeros(n, dtype=bool)
+    bm[a] = True
+    nxt_of = dict(zip(a.tolist(), b.tolist()))
+    prv_of = dict(zip(b.tolist(), a.tolist()))
+    cut = _halving_edges(state.V, state.F, bad, nxt_of, prv_of, bm)
+    if not cut:
+        return 0
+    _split_edges(state, cut)
+    return len(cut)
+
+
+# --------------------------------------------------------------------------- cracks
+
+
+def _crack_welds(uv, lay, tol: float, angle_sum, angle_tol: float):
+    """Vertex pairs to weld, zipping each slit from its tip: the tip's two edges are the copies of one
+    cut edge, their far ends land within tol × edge length in the plane and the vertex that the weld
+    makes interior has a 3-D angle sum within angle_tol (rad) of 2π; the zip walks on while that holds."""
+    e, partner = lay.bedges, lay.partner
+    pairs, used = [], set()
+    for p in range(lay.n_pieces):
+        lo, hi = int(lay.offsets[p]), int(lay.offsets[p + 1])
+        m = hi - lo
+        if m <= 4:
+            continue
+        rows = np.arange(lo, hi)
+        nxt = np.r_[rows[1:], rows[:1]]
+        tips = np.flatnonzero(partner[rows] == nxt)      # row r = (x→b), next = (b→y): a glued pair
+        for t in tips.tolist():
+            i, j = t, (t + 1) % m                          # local rows of the two copies
+            inner_sum = angle_sum[e[lo + i, 1]]            # the vertex that becomes interior
+            for _ in range(m // 2 - 2):
+                r, q = lo + i, lo + j
+                if partner[r] != q:
+                    break
+                x, y = int(e[r, 0]), int(e[q, 1])
+                l = 0.5 * (np.linalg.norm(uv[e[r, 1]] - uv[x]) + np.linalg.norm(uv[y] - uv[e[q, 0]]))
+                if abs(2 * np.pi - inner_sum) > angle_tol or np.linalg.norm(uv[x] - uv[y]) > tol * l:
+                    break
+                if {x, y} & used:
+                    break
+                pairs.append((x, y))
+                used |= {x, y, int(e[r, 1])}
+                inner_sum = angle_sum[x] + angle_sum[y]    # the welded x becomes the next tip
+                i, j = (i - 1) % m, (j + 1) % m
+    return pairs
+
+
+def zip_cracks(state: CutState, tol: float, angle_tol: float, max_rounds: int = 10000) -> int:
+    """Zip slits shut from their tips while the two sides land within tol (uv of the last solve)."""
+    from pipeline.geometry.bff import piece_layout
+
+    welded = 0
+    lay = state.layout
+    for _ in range(max_rounds):
+        theta = corner_angles(state.V, state.F)
+        angle_sum = np.bincount(state.F.ravel(), weights=theta.ravel(), minlength=len(state.origin))
+        pairs = _crack_welds(state.uv, lay, tol, angle_sum, angle_tol)
+        if not pairs:
+            break
+        state.weld(pairs)     # carries uv over: the next round reads the same flattening
+        welded += len(pairs)
+        lay = piece_layout(state.F, len(state.origin), state.src)
+    return welded
+
+
+# --------------------------------------------------------------------------- merging
+
+
+def merge_piece(state: CutState, lay, p) -> bool:
+    """Weld piece p to the neighbour it shares most glued edges with such that the union is a disk."""
+    e, partner = lay.bedges, lay.partner
+    rows = np.arange(lay.offsets[p], lay.offsets[p + 1])
+    q_rows = partner[rows]
+    ok = q_rows >= 0
+    if not ok.any():
+        return False
+    nb_piece = lay.bpiece[q_rows[ok]]
+    cand = [c for c in np.unique(nb_piece) if c != p]
+    cand.sort(key=lambda c: -np.sum(nb_piece == c))
+    for c in cand:
+        sel = rows[ok][nb_piece == c]
+        qq = partner[sel]
+        pairs = np.concatenate([np.stack([e[sel, 0], e[qq, 1]], 1), np.stack([e[sel, 1], e[qq, 0]], 1)])
+        F2, _ = weld_pairs(state.F, len(state.origin), pairs)
+        faces = np.flatnonzero((lay.piece == p) | (lay.piece == c))
+        if _is_disk(F2[faces]):
+            state.weld(pairs)
+            return True
+    return False
+
+
+def merge_small(state: CutState, lay, min_faces: int) -> int:
+    """Weld the smallest piece under min_faces that can be welded to a neighbour (union a disk)."""
+    sizes = np.bincount(lay.piece, minlength=lay.n_pieces)
+    small = [p for p in np.argsort(sizes, kind="stable") if sizes[p] < min_faces]
+    if not small or lay.n_pieces < 2:
+        return 0
+    for p in small:
+        if merge_piece(state, lay, p):
+            return 1
+    return 0
+
+
+# --------------------------------------------------------------------------- splitting
+
+
+def _overlap_seeds(V, F, uv, faces, ov) -> list:
+    """Pairs of faces (global ids) to separate: for each multiply covered witness point the two faces
+    over it farthest apart on the surface; for a flipped triangle, it and the face farthest from it."""
+    seeds, G = [], None
+    for w in ov["witness"][:8]:
+        hit = faces_containing(uv, F[faces], w)
+        if len(hit) >= 2:
+            G = _dual_graph(V, F, faces) if G is None else G
+            D = csgraph.dijkstra(G, directed=False, indices=hit)
+            i, j = np.unravel_index(np.argmax(D[:, hit]), (len(hit), len(hit)))
+            seeds.append((faces[hit[i]], faces[hit[j]]))
+    if len(ov["flipped"]):
+        G = _dual_graph(V, F, faces) if G is None else G
+        f0 = ov["flipped"][0]
+        D = csgraph.dijkstra(G, directed=False, indices=[f0])[0]
+        seeds.append((faces[f0], faces[int(np.argmax(np.where(np.isfinite(D), D, -1)))]))
+    return seeds
+
+
+def _split_by_labels(state: CutState, new_label) -> None:
+    """Cut every edge between faces of different labels."""
+    E, fe = unique_edges(state.F)
+    lab = np.repeat(new_label, 3)
+    lo = np.full(len(E), np.iinfo(np.int64).max)
+    hi = np.full(len(E), -1)
+    np.minimum.at(lo, fe.ravel(), lab)
+    np.maximum.at(hi, fe.ravel(), lab)
+    state.split(lo != hi, E, fe)
+
+
+def _split_parts(state: CutState, lay, new_label, p, seed_pairs, min_faces, nxt) -> int:
+    """Split piece p between each seed pair whose faces still share a part. Returns the new label count."""
+    V, F = state.V, state.F
+    faces = np.flatnonzero(lay.piece == p)
+    for s0, s1 in seed_pairs:
+        if new_label[s0] != new_label[s1]:
+            continue
+        part = faces[new_label[faces] == new_label[s0]]
+        side = split_piece(V, F, part, (s0, s1), min_faces=min_faces)
+        if side is not None:
+            new_label[part[side]] = nxt
+            nxt += 1
+    return nxt
+
+
+def overlapping_pieces(state: CutState, lay, tol: float) -> list:
+    """(piece, overlap result) of the pieces not yet checked that overlap or have flipped triangles;
+    the others are marked checked."""
+    bad = []
+    unchecked = np.zeros(lay.n_pieces, dtype=bool)
+    unchecked[lay.piece[~state.checked]] = True
+    for p in np.flatnonzero(unchecked).tolist():
+        sel = lay.piece == p
+        ov = piece_overlap(state.uv, state.F[sel], lay.loops[p])
+        if ov["overlap_area"] > tol * ov["area"] or len(ov["flipped"]):
+            bad.append((p, ov))
+        else:
+            state.checked[sel] = True
+    return bad
+
+
+def split_overlapping(state: CutState, lay, tol: float, min_faces: int, strict_ok: bool) -> tuple[int, int]:
+    """Split every overlapping piece (more than once when it overlaps in several places). Returns
+    (splits made, pieces left overlapping); (−2, ·) when nothing could be split and the stuck pieces
+    were marked for stricter boundary angles, (−1, ·) when a small stuck piece was welded to a neighbour."""
+    bad = overlapping_pieces(state, lay, tol)
+    if not bad:
+        return 0, 0
+    V, F = state.V, state.F
+    new_label = lay.piece.copy()
+    nxt = lay.n_pieces
+    stuck = []
+    for p, ov in bad:
+        faces = np.flatnonzero(lay.piece == p)
+        before = nxt
+        nxt = _split_parts(state, lay, new_label, p, _overlap_seeds(V, F, state.uv, faces, ov), min_faces, nxt)
+        if nxt == before:
+            stuck.append(p)
+    splits = nxt - lay.n_pieces
+    if splits:
+        _split_by_labels(state, new_label)
+        return splits, len(stuck)
+    if strict_ok:
+        fresh = [p for p in stuck if not state.strict_in[state.origin[lay.bedges[lay.offsets[p], 0]]]]
+        if fresh:
+            state.mark_strict(np.flatnonzero(np.isin(lay.piece, fresh)))
+            return -2, len(stuck)
+    if min_faces > 1:
+        for p in stuck:   # a piece too small to split: weld it to a neighbour and split the union anew
+            if merge_piece(state, lay, p):
+                return -1, len(stuck)
+    return 0, len(stuck)
+
+
+# --------------------------------------------------------------------------- stretch
+
+
+def face_stretch(V, F, uv) -> np.ndarray:
+    """Isometric stretch max(σ₁, 1/σ₂) of every triangle (σ the singular values of its affine map)."""
+    s1, s2 = triangle_stretch(V, F, uv)
+    return np.maximum(s1, 1.0 / np.maximum(s2, 1e-300))
+
+
+def _worst_vertex(state: CutState, F, st, f, bm, K, tried):
+    """Interior vertex of the 1-ring of face f whose incident triangles stretch most (ties: larger
+    |K|), skipping the cut vertices in tried; None when there is none."""
+    ring = np.unique(F[np.isin(F, F[f]).any(axis=1)])
+    cand = ring[~bm[ring] & ~np.isin(state.origin[ring], list(tried))]
+    if len(cand) == 0:
+        return None
+    vst = np.zeros(len(state.origin))
+    np.maximum.at(vst, F, np.repeat(st[:, None], 3, axis=1))
+    return int(cand[np.lexsort((K[cand], vst[cand]))[-1]])
+
+
+def cut_stretch(state: CutState, lay, limit: float, min_faces: int, tried: set, skip) -> np.ndarray | None:
+    """One refinement step for the worst piece (largest stretch above ``limit``, pieces with a face in
+    the mask ``skip`` left out): cut a shortest path (3-D length, inside the piece, never along its
+    boundary) from the worst interior vertex near its worst triangle (:func:`_worst_vertex`) to the
+    boundary — the path cut sets u = 0 where the conformal scale factor e^u of an uncut cone peaked;
+    when there is no such vertex, split the piece in two between its worst triangle and the face
+    farthest from it (both parts disks of at least min_faces). ``tried`` collects the cut vertices
+    used. Returns ``(faces of the piece changed (bool mask), "cut" or "split")``, or None when nothing
+    was done (then the piece is added to ``skip``)."""
+    V, F, n = state.V, state.F, len(state.origin)
+    st = face_stretch(V, F, state.uv)
+    worst = np.full(lay.n_pieces, -1.0)
+    np.maximum.at(worst, lay.piece[~skip], st[~skip])
+    p = int(np.argmax(worst))
+    if worst[p] <= limit:
+        return None
+    faces = np.flatnonzero(lay.piece == p)
+    mask = lay.piece == p
+    f = int(faces[np.argmax(st[faces])])
+    bm = np.zeros(n, dtype=bool)
+    bm[lay.bedges[:, 0]] = True
+    K = np.abs(angle_defect(V, F, boundary_mask=bm))
+    v = _worst_vertex(state, F, st, f, bm, K, tried)
+    if v is not None:
+        tried.add(int(state.origin[v]))
+        cut = _paths_to_boundary(V, F, bm, [v], mask)
+        if cut:
+            _split_edges(state, cut)
+            return mask, "cut"
+    if len(faces) >= 2 * min_faces:
+        G = _dual_graph(V, F, faces)
+        D = csgraph.dijkstra(G, directed=False, indices=[int(np.searchsorted(faces, f))])[0]
+        far = int(faces[int(np.argmax(np.where(np.isfinite(D), D, -1)))])
+        new_label = lay.piece.copy()
+        if _split_parts(state, lay, new_label, p, [(f, far)], min_faces, lay.n_pieces) > lay.n_pieces:
+            _split_by_labels(state, new_label)
+            return mask, "split"
+    skip |= mask
+    return None
