@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from pipeline.runreport import CSS, SCRIPT, _atomic_write, _e, _fmt, _href, _sort_value
+from pipeline.runreport import CSS, SCRIPT, _atomic_write, _e, _fmt, _href, _new_figure, _save_figure, _sort_value
 
 # (column label, stage, metric name) of the key metrics shown for every variant, when present
 KEY_METRICS = (
@@ -31,6 +31,9 @@ KEY_METRICS = (
     ("utilisation", "sheets", "utilisation"),
 )
 THUMB_STAGES = ("cut", "flatten", "develop", "coarsen")
+PLOT_PNG = "sweep.png"
+PLOT_METRICS = ("seam length / diag", "pieces", "stretch p95", "stretch max", "area distortion max", "sheets",
+                "utilisation", "DAF", "Hausdorff / diag")
 
 
 def variant_metrics(manifest: dict | None) -> dict[str, Any]:
@@ -87,6 +90,51 @@ def _rows(outcome) -> tuple[list[str], list[dict[str, Any]]]:
     return order, rows
 
 
+def plot_tradeoff(outcome, path: Path) -> bool:
+    """Small multiples of the key metrics against the swept value (Figure 7.17's trade-off), drawn
+    when the sweep varies exactly one numeric setting (one line per input mesh). Returns whether a
+    plot was written."""
+    keys = {k for v in outcome.variants for k, _ in v.overrides}
+    if len(keys) != 1:
+        return False
+    key = keys.pop()
+    ok = [v for v in outcome.variants if v.manifest]
+    if len(ok) < 2 or not all(isinstance(dict(v.overrides)[key], (int, float)) for v in ok):
+        return False
+    series: dict[str, list[tuple[float, dict]]] = {}
+    for v in ok:
+        inp = Path(v.manifest.get("config", {}).get("input", "")).name
+        series.setdefault(inp, []).append((float(dict(v.overrides)[key]), variant_metrics(v.manifest)))
+    metrics = [m for m in PLOT_METRICS if any(isinstance(r.get(m), (int, float)) for pts in series.values()
+                                              for _, r in pts)]
+    if not metrics:
+        return False
+    cols = min(3, len(metrics))
+    rows = -(-len(metrics) // cols)
+    fig = _new_figure((4.0 * cols, 2.8 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False).ravel()
+    xs_all = [x for pts in series.values() for x, _ in pts]
+    log_x = min(xs_all) > 0 and max(xs_all) / min(xs_all) >= 4
+    for ax, m in zip(axes, metrics):
+        for inp, pts in sorted(series.items()):
+            pts = sorted((x, r[m]) for x, r in pts if isinstance(r.get(m), (int, float)))
+            if pts:
+                ax.plot([x for x, _ in pts], [y for _, y in pts], "o-", lw=1.2, ms=4, label=inp)
+        ax.set_title(m, fontsize=10)
+        ax.set_xlabel(key, fontsize=8)
+        if log_x:
+            ax.set_xscale("log")
+        ax.grid(True, color="0.9")
+        ax.tick_params(labelsize=8)
+    for ax in axes[len(metrics):]:
+        ax.set_visible(False)
+    if len(series) > 1:
+        axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    _save_figure(fig, path)
+    return True
+
+
 def _csv_value(v: Any) -> str:
     if v is None:
         return ""
@@ -121,7 +169,7 @@ def _thumbs(sweep_dir: Path, v) -> str:
     return "".join(pics)
 
 
-def sweep_html(spec, outcome, totals: dict) -> str:
+def sweep_html(spec, outcome, totals: dict, plot: bool = False) -> str:
     cols, rows = _rows(outcome)
     sweep_dir = outcome.sweep_dir
     head = "".join(f"<th>{_e(c)}</th>" for c in cols) + "<th>previews</th>"
@@ -153,6 +201,8 @@ def sweep_html(spec, outcome, totals: dict) -> str:
         "</p></header>\n<main>\n"
         f"<section id=\"summary\"><h2>Summary</h2><table class=\"kv\"><tbody>{summary}</tbody></table>"
         "<p><a href=\"sweep.csv\">sweep.csv</a> · <a href=\"sweep.json\">sweep.json</a></p></section>\n"
+        + (f'<section id="tradeoff"><h2>Trade-off</h2><img class="plot" src="{PLOT_PNG}" alt="key metrics '
+           'against the swept value"></section>\n' if plot else "") +
         f"<section id=\"variants\"><h2>Variants</h2><p>Click a column to sort; a variant's name opens its run "
         f"report.</p><table class=\"sortable\" id=\"variant-table\"><thead><tr>{head}</tr></thead>"
         f"<tbody>{''.join(body)}</tbody></table></section>\n"
@@ -171,7 +221,10 @@ def write_sweep_summary(spec, plan, outcome) -> dict:
                           "error": v.error, "metrics": variant_metrics(v.manifest)} for v in outcome.variants],
             "tasks": outcome.tasks}
     d = outcome.sweep_dir
+    plot = plot_tradeoff(outcome, d / PLOT_PNG)
+    if not plot:
+        (d / PLOT_PNG).unlink(missing_ok=True)
     _atomic_write(d / "sweep.json", lambda p: p.write_text(json.dumps(data, indent=2, default=str) + "\n"))
     _atomic_write(d / "sweep.csv", lambda p: p.write_text(sweep_csv(outcome)))
-    _atomic_write(d / "sweep.html", lambda p: p.write_text(sweep_html(spec, outcome, totals)))
+    _atomic_write(d / "sweep.html", lambda p: p.write_text(sweep_html(spec, outcome, totals, plot)))
     return totals
