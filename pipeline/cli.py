@@ -164,6 +164,7 @@ COMMANDS = {"run": cmd_run, "validate": cmd_validate, "stages": cmd_stages, "ins
 
 
 def main(argv: list[str] | None = None) -> int:
+    args = None
     try:
         args = build_parser().parse_args(argv)
         return COMMANDS[args.command](args)
@@ -171,7 +172,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return err.exit_code
     except KeyboardInterrupt:
-        print("interrupted: nothing partial was kept (finished stages stay cached).", file=sys.stderr)
+        hint = " Continue a sweep with `devfab sweep FILE --resume`." if getattr(args, "command", "") == "sweep" else ""
+        print(f"interrupted: nothing partial was kept (finished stages stay cached).{hint}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except SystemExit as exc:  # --help
         return int(exc.code or 0)

@@ -336,6 +336,15 @@ def _connect(scheduler: str | None, workers: int):
     return Client(cluster), cluster
 
 
+def _dashboard(client) -> str:
+    """"; dashboard URL" when the Dask dashboard can be served (it needs bokeh), else ""."""
+    try:
+        import bokeh  # noqa: F401
+    except ImportError:
+        return ""
+    return f"; dashboard {client.dashboard_link}"
+
+
 def _read_state(path: Path) -> dict:
     try:
         return json.loads(path.read_text())
@@ -384,6 +393,45 @@ class SweepOutcome:
     seconds: float
 
 
+def submit_tasks(client, tasks: Mapping[str, StageTask], cache_root: Path) -> dict:
+    """One Dask future per distinct stage key, each depending on the futures of its input stages."""
+    futures: dict[str, Any] = {}
+    for key, task in tasks.items():  # upstream first (plan order), so dependencies already exist
+        deps = [futures[k] for _, k in task.inputs if k in futures]
+        futures[key] = client.submit(run_stage_task, task, str(cache_root), *deps, key=f"{task.stage}-{key}",
+                                     pure=False, retries=0)
+    return futures
+
+
+def drain(client, futures: Mapping[str, Any], task_info: dict[str, dict], progress: _Progress,
+          on_progress: Callable[[set], None]) -> None:
+    """Wait for every future, recording each task's status in ``task_info`` (ran / cached / failed with
+    its error) and calling ``on_progress(pending futures)`` after every batch of completions."""
+    from distributed import TimeoutError as DaskTimeout
+    from distributed import wait
+
+    key_of = {f.key: k for k, f in futures.items()}
+    pending = set(futures.values())
+    counts = {"ran": 0, "cached": 0, "failed": 0}
+    while pending:
+        try:
+            done, pending = wait(pending, timeout=0.5, return_when="FIRST_COMPLETED")
+        except DaskTimeout:
+            done = set()
+        for fut in done:
+            info = task_info[key_of[fut.key]]
+            if fut.status == "finished":
+                res = fut.result()
+                info.update(status=res["status"], seconds=res["seconds"], worker=res["worker"])
+                counts[res["status"]] += 1
+            else:  # the task raised, or a task it depends on did (Dask passes that error on)
+                info.update(status="failed", error=_error_text(fut.exception()))
+                counts["failed"] += 1
+        running = sum(len(v) for v in client.processing().values()) if pending else 0
+        progress.update(len(done), running=running, **counts)
+        on_progress(pending)
+
+
 def run_sweep(spec: SweepSpec, out_root: Path, scheduler: str | None = None, workers: int = 2,
               resume: bool = False, quiet: bool = False, reports: bool = True,
               on_client: Callable[[Any], None] | None = None) -> SweepOutcome:
@@ -391,16 +439,12 @@ def run_sweep(spec: SweepSpec, out_root: Path, scheduler: str | None = None, wor
 
     ``on_client(client)`` is called once the cluster is up (tests use it to kill a worker mid-sweep).
     """
-    from distributed import wait
-    from distributed import TimeoutError as DaskTimeout
-
     t_start = time.perf_counter()
     out_root = Path(out_root).resolve()
     cache = Cache(out_root / "cache")
     registry = discover_stages()
-    models = {n: s.config_model for n, s in registry.items()}
     stages_needed(registry, spec.until)  # a bad `until` is an error before any work
-    variants = expand_variants(spec, models)
+    variants = expand_variants(spec, {n: s.config_model for n, s in registry.items()})
     plan = plan_sweep(variants, registry, cache, spec.until)
     sweep_dir = out_root / spec.name
     runs_root = sweep_dir / "runs"
@@ -413,14 +457,13 @@ def run_sweep(spec: SweepSpec, out_root: Path, scheduler: str | None = None, wor
     results = {v.name: VariantResult(v.name, v.overrides) for v in variants}
     todo = []
     for v in variants:
+        r = results[v.name]
         if v.name in plan.input_errors:
-            results[v.name].status, results[v.name].failed_stage = "failed", INPUT
-            results[v.name].error = plan.input_errors[v.name]
+            r.status, r.failed_stage, r.error = "failed", INPUT, plan.input_errors[v.name]
             state["variants"].pop(v.name, None)
         elif resume and _resumable(state, v, plan.keys[v.name], runs_root):
-            results[v.name].status = "resumed"
-            results[v.name].run_dir = str(runs_root / v.name)
-            results[v.name].manifest = json.loads((runs_root / v.name / "manifest.json").read_text())
+            r.status, r.run_dir = "resumed", str(runs_root / v.name)
+            r.manifest = json.loads((runs_root / v.name / "manifest.json").read_text())
         else:
             todo.append(v)
             state["variants"].pop(v.name, None)
@@ -438,44 +481,28 @@ def run_sweep(spec: SweepSpec, out_root: Path, scheduler: str | None = None, wor
     try:
         if tasks:
             client, cluster = _connect(scheduler, workers)
+            if not quiet:
+                print(f"sweep {spec.name}: {len(todo)} variants, {len(tasks)} stage tasks on "
+                      f"{len(client.scheduler_info().get('workers', {}))} workers{_dashboard(client)}",
+                      file=sys.stderr)
             if on_client is not None:
                 on_client(client)
-            futures = {}
-            for key, task in tasks.items():
-                deps = [futures[k] for _, k in task.inputs if k in futures]
-                futures[key] = client.submit(run_stage_task, task, str(cache.root), *deps,
-                                             key=f"{task.stage}-{key}", pure=False, retries=0)
-            by_future = {f.key: k for k, f in futures.items()}
-            pending_variants = list(todo)
-            pending = set(futures.values())
-            counts = {"ran": 0, "cached": 0, "failed": 0}
-            while pending:
-                try:
-                    done, pending = wait(pending, timeout=0.5, return_when="FIRST_COMPLETED")
-                except DaskTimeout:
-                    done = set()
-                for fut in done:
-                    info = task_info[by_future[fut.key]]
-                    if fut.status == "finished":
-                        res = fut.result()
-                        info.update(status=res["status"], seconds=res["seconds"], worker=res["worker"])
-                        counts[res["status"]] += 1
-                    else:
-                        exc = fut.exception()
-                        info.update(status="failed", error=_error_text(exc))
-                        counts["failed"] += 1
-                running = sum(len(v) for v in client.processing().values()) if pending else 0
-                progress.update(len(done), running=running, **counts)
+            futures = submit_tasks(client, tasks, cache.root)
+            waiting = list(todo)
+
+            def publish_finished(pending: set) -> None:
+                nonlocal waiting
                 still = []
-                for v in pending_variants:
-                    if all(futures[plan.keys[v.name][s]] not in pending for s in plan.stage_names):
-                        _finish_variant(v, plan, task_info, cache, runs_root, results[v.name], reports)
-                        state["variants"][v.name] = {"status": results[v.name].status,
-                                                     "keys": dict(plan.keys[v.name])}
-                        _write_json_atomic(state_path, state)
-                    else:
+                for v in waiting:
+                    if any(futures[plan.keys[v.name][s]] in pending for s in plan.stage_names):
                         still.append(v)
-                pending_variants = still
+                        continue
+                    _finish_variant(v, plan, task_info, cache, runs_root, results[v.name], reports)
+                    state["variants"][v.name] = {"status": results[v.name].status, "keys": dict(plan.keys[v.name])}
+                    _write_json_atomic(state_path, state)  # what --resume reads after an interruption
+                waiting = still
+
+            drain(client, futures, task_info, progress, publish_finished)
     finally:
         progress.close()
         if client is not None:
