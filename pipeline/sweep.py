@@ -380,6 +380,11 @@ class _Progress:
                 self.bar.update(n)
             self.bar.set_postfix(counts, refresh=True)
 
+    def note(self, text: str) -> None:
+        """A line above the bar (on a terminal) or a plain log line (when stderr is a file)."""
+        if self.bar is not None:
+            self.bar.write(text, file=sys.stderr)
+
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
@@ -498,6 +503,8 @@ def run_sweep(spec: SweepSpec, out_root: Path, scheduler: str | None = None, wor
                         still.append(v)
                         continue
                     _finish_variant(v, plan, task_info, cache, runs_root, results[v.name], reports)
+                    progress.note(f"{v.name}: {results[v.name].status}"
+                                  + (f" in {results[v.name].failed_stage}" if results[v.name].failed_stage else ""))
                     state["variants"][v.name] = {"status": results[v.name].status, "keys": dict(plan.keys[v.name])}
                     _write_json_atomic(state_path, state)  # what --resume reads after an interruption
                 waiting = still

@@ -256,3 +256,16 @@ def test_unreachable_scheduler_is_a_clear_error(tmp_path, base):
     path = sweep_file(tmp_path, "grid: {coarsen.target_faces: [200, 260]}\nuntil: coarsen\n")
     with pytest.raises(ConfigError, match="cannot reach a Dask scheduler"):
         run_sweep(load_sweep(path), tmp_path / "out", scheduler="tcp://127.0.0.1:1", quiet=True)
+
+
+def test_runs_on_an_existing_cluster_given_by_address(tmp_path, base):
+    from distributed import LocalCluster
+
+    path = sweep_file(tmp_path, "grid: {coarsen.target_faces: [200, 260]}\nuntil: coarsen\n")
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
+        out = run_sweep(load_sweep(path), tmp_path / "out", scheduler=cluster.scheduler_address, quiet=True,
+                        reports=False)
+        assert [v.status for v in out.variants] == ["ok", "ok"]
+        assert len(cluster.scheduler_info["workers"]) == 1  # the cluster was used, not closed by the sweep
+    faces = [v.manifest["stages"]["coarsen"]["metrics"]["faces"] for v in out.variants]
+    assert abs(faces[0] - 200) <= 30 and abs(faces[1] - 260) <= 30
