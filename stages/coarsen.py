@@ -32,8 +32,12 @@ class Presmooth(StageConfig):
     iterations: int = Field(1, ge=1, le=100)
 
 
+MIN_FACES = 20
+
+
 class Config(StageConfig):
-    target_faces: int | None = Field(3000, gt=0, description="face count to reach (±10 %)")
+    target_faces: int | None = Field(3000, ge=MIN_FACES, description="face count to reach (±10 %); below 20 faces "
+                                     "a surface has too little room for developable pieces")
     target_edge_length: float | None = Field(None, gt=0, description="edge length instead of a face count "
                                              "(in input units); overrides target_faces")
     remesh_iterations: int = Field(8, ge=0, le=100, description="isotropic remeshing passes")
@@ -46,6 +50,20 @@ class Config(StageConfig):
         return self
 
 
+def check_edge_length(V: np.ndarray, F: np.ndarray, length: float) -> None:
+    """Refuse an edge length that would leave fewer than MIN_FACES equilateral faces on the surface
+    (area / (√3/4 · L²) faces), which would break its topology; the message gives the largest usable L."""
+    from pipeline.errors import ConfigError
+    from pipeline.geometry.quantities import face_areas
+
+    area = float(face_areas(V, F).sum())
+    faces = area / (np.sqrt(3.0) / 4.0 * length**2)
+    if faces < MIN_FACES:
+        longest = np.sqrt(area / (np.sqrt(3.0) / 4.0 * MIN_FACES))
+        raise ConfigError(f"coarsen.target_edge_length = {length:g} would leave about {faces:.0f} faces on a surface "
+                          f"of area {area:.4g}; use at most {longest:.3g} (input units) or set target_faces.")
+
+
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     """Coarsen ``inputs['input']`` to the configured target; metrics as in issue 2."""
     from pipeline.geometry.distance import hausdorff_distance
@@ -55,6 +73,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
 
     src = inputs["input"]
     V, F = np.asarray(src.V), np.asarray(src.F)
+    if config.target_edge_length is not None:
+        check_edge_length(V, F, config.target_edge_length)
     with context.progress(total=2, desc="coarsen", unit="step") as bar:
         if config.presmooth is not None:
             from pipeline.geometry.smoothing import smooth_surface

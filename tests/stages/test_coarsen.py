@@ -85,3 +85,23 @@ def test_presmooth_curved_hessian_keeps_boundaries_in_place(tmp_path):
     assert shift(hess.V) < 2e-3
     assert shift(lap.V) > 0.05
     assert np.abs(hess.V[:, 2] - hess.V[:, 2].mean()).mean() < 0.3 * np.abs(V[:, 2]).mean()
+
+
+def test_targets_that_would_break_the_topology_are_refused(tmp_path, capsys):
+    from pipeline.cli import main
+
+    # a face count below the minimum is a config error before any work ...
+    assert main(["run", "--until", "coarsen", "--out", str(tmp_path), "--quiet",
+                 "--set", "coarsen.target_faces=4"]) == 2
+    assert "greater than or equal to 20" in capsys.readouterr().err
+    # ... and an edge length that leaves only a handful of faces names the longest usable length
+    assert main(["run", "--until", "coarsen", "--out", str(tmp_path), "--quiet",
+                 "--set", "coarsen.target_edge_length=100"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "use at most" in err and err.count("\n") == 0
+    longest = float(err.split("use at most ")[1].split()[0])
+    assert main(["run", "--until", "coarsen", "--out", str(tmp_path), "--quiet",
+                 "--set", f"coarsen.target_edge_length={longest * 0.9}"]) == 0
+    import json
+    faces = json.loads((tmp_path / "default" / "manifest.json").read_text())["stages"]["coarsen"]["metrics"]["faces"]
+    assert faces >= coarsen.MIN_FACES
