@@ -94,7 +94,7 @@ class Config(StageConfig):
                                                  "whose angle in the plane would exceed this (its two edges cross, "
                                                  "e.g. a slit tip at a saddle) gets this angle, the difference "
                                                  "taken from its loop neighbours; null: pure BFF")
-    extend_tips_above_deg: float = Field(0.0, ge=0, description="before that, boundary vertices whose plane "
+    extend_tips_above_deg: float = Field(0.5, ge=0, description="before that, boundary vertices whose plane "
                                          "angle exceeds 360° by more than this are cut through: the cut is "
                                          "extended along the edge that halves their angle")
     tip_extensions: int = Field(10, ge=0, description="rounds of such extensions")
@@ -149,20 +149,33 @@ def _layout(uv, F, piece, P, gap_rel):
 # --------------------------------------------------------------------------- the stage
 
 
-def _settle(state, config, counts) -> None:
-    """After a change of the cut: cut strong cones, flatten what changed, cut through crossing slit tips."""
+def _local(state, clamp: bool = True):
+    """The part of the state the next solve touches: a sub-state of the pending pieces and their
+    neighbours (so a piece whose fixed glued lengths leave too little freedom can take them in), or
+    the state itself when that is most of it."""
+    pending = state.pending(clamp)
+    region = state.neighbours(pending)[state.layout.piece]
+    if region.sum() > 0.5 * len(region):
+        return state
+    return state.extract(region)
+
+
+def _settle(state, config, counts):
+    """After a change of the cut: cut strong cones, flatten what changed, cut through crossing slit
+    tips — on a sub-state of the changed pieces, spliced back. Returns the layout."""
+    local = _local(state)
     if config.cut_cones_above is not None:
-        counts["cones"] += netedits.cut_cones(state, config.cut_cones_above)
-    lay = state.solve()
+        counts["cones"] += netedits.cut_cones(local, config.cut_cones_above)
+    local.solve()
     if config.method == "bff" and config.max_boundary_angle_deg is not None:
         lo = -np.pi - np.deg2rad(config.extend_tips_above_deg)
         for _ in range(config.tip_extensions):
-            k = netedits.extend_tips(state, lo)
+            k = netedits.extend_tips(local, lo)
             if not k:
                 break
             counts["tips"] += k
-            lay = state.solve()
-    return lay
+            local.solve()
+    return state.splice(local) if local is not state else state.layout
 
 
 def _remove_overlaps(state, config, counts, bar) -> int:
@@ -196,39 +209,46 @@ class _NoBar:
 
 
 def _stretch_step(state, config, counts, tried, skip) -> bool:
-    """One stretch refinement (:func:`pipeline.geometry.netedits.cut_stretch`) on the worst piece, then
-    overlap removal; kept only when the re-flattened pieces stretch less than before and are
-    overlap-free, otherwise undone.
-    Returns False when no piece above the limit is left to try."""
+    """One stretch refinement (:func:`pipeline.geometry.netedits.cut_stretch`) of the worst piece, on a
+    sub-state of it and its neighbours, followed by overlap removal there; spliced back only when the
+    sub-state's largest stretch drops and its re-flattened pieces are overlap-free. Returns False when
+    no piece above the limit is left to try."""
     from pipeline.geometry.bff import piece_overlap
 
-    snap = state.snapshot()
-    before = netedits.face_stretch(state.V, state.F, state.uv)
-    step = netedits.cut_stretch(state, state.layout, config.stretch_limit, config.min_piece_faces, tried, skip)
-    if step is None:
-        return False
-    mask, kind = step
-    state.touched[:] = False
-    trial = dict(counts)
-    _settle(state, config, trial)
-    _remove_overlaps(state, config, trial, _NoBar())     # a cut slit at a saddle may overlap: split it
     lay = state.layout
-    touched = state.touched | mask
-    after = netedits.face_stretch(state.V, state.F, state.uv)
-    ok = after[touched].max() < before[touched].max() - 1e-9
-    for p in np.unique(lay.piece[touched]).tolist() if ok else []:
-        sel = lay.piece == p
-        ov = piece_overlap(state.uv, state.F[sel], lay.loops[p])
+    worst = np.full(lay.n_pieces, -1.0)
+    np.maximum.at(worst, lay.piece[~skip], state.stretch[~skip])
+    p = int(np.argmax(worst))
+    if worst[p] <= config.stretch_limit:
+        return False
+    target = lay.piece == p
+    single = np.zeros(lay.n_pieces, dtype=bool)
+    single[p] = True
+    region = state.neighbours(single)[lay.piece]
+    sub = state.extract(region)
+    sub_skip = ~target[region]
+    step = netedits.cut_stretch(sub, sub.layout, config.stretch_limit, config.min_piece_faces, tried, sub_skip)
+    if step is None:
+        skip |= target
+        return True
+    _, kind = step
+    trial = dict(counts)
+    _settle(sub, config, trial)
+    _remove_overlaps(sub, config, trial, _NoBar())     # a cut slit at a saddle may overlap: split it
+    ok = sub.stretch.max() < state.stretch[region].max() - 1e-9
+    slay = sub.layout
+    for q in np.unique(slay.piece[sub.touched]).tolist() if ok else []:
+        sel = slay.piece == q
+        ov = piece_overlap(sub.uv, sub.F[sel], slay.loops[q])
         if ov["overlap_area"] > config.overlap_tolerance * ov["area"] or len(ov["flipped"]):
             ok = False
             break
     if ok:
+        state.splice(sub)
         counts.update(trial)
         counts["stretch"] += 1
-        return True
-    state.restore(snap)
-    if kind == "split":
-        skip |= mask
+    elif kind == "split":
+        skip |= target
     return True
 
 

@@ -40,7 +40,7 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
-from pipeline.geometry.mesh import boundary_loops, connected_components, unique_edges
+from pipeline.geometry.mesh import boundary_loops, connected_components, halfedges, unique_edges
 from pipeline.geometry.operators import cotan_laplacian
 from pipeline.geometry.quantities import corner_angles
 
@@ -77,13 +77,66 @@ class PieceLayout:
     info: dict = field(default_factory=dict)
 
 
+def _loops_by_successor(F) -> list | None:
+    """Boundary loops of F as ordered vertex arrays, each starting at its smallest vertex, surface on
+    the left (as :func:`pipeline.geometry.mesh.boundary_loops`): a walk of the successor map of the
+    boundary half-edges. None when some boundary vertex has other than one outgoing and one incoming
+    boundary edge (a pinch; the caller falls back to the general routine)."""
+    E, fe = unique_edges(F)
+    cnt = np.bincount(fe.ravel(), minlength=len(E))
+    once = cnt[fe.ravel()] == 1
+    hs, hd = halfedges(F)
+    a, b = hs.ravel()[once], hd.ravel()[once]
+    if len(a) == 0:
+        return []
+    n = int(max(a.max(), b.max())) + 1
+    if np.bincount(a, minlength=n).max() > 1 or np.bincount(b, minlength=n).max() > 1:
+        return None
+    succ = np.full(n, -1, dtype=np.int64)
+    succ[a] = b
+    nxt = succ.tolist()
+    seen = np.zeros(n, dtype=bool)
+    loops = []
+    for start in np.sort(a).tolist():
+        if seen[start]:
+            continue
+        walk, v = [start], nxt[start]
+        while v != start:
+            walk.append(v)
+            v = nxt[v]
+        L = np.asarray(walk, dtype=np.int64)
+        seen[L] = True
+        loops.append(L)
+    return loops
+
+
+def _components(F, n: int) -> tuple[int, np.ndarray, np.ndarray]:
+    """Vertex-connected components ``(count, vertex labels (−1 unused), face labels)``, numbered in
+    the order of their smallest face (as :func:`pipeline.geometry.mesh.connected_components`)."""
+    m = len(F)
+    if m == 0:
+        return 0, np.full(n, -1, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    r = np.concatenate([F[:, 0], F[:, 1]])
+    c = np.concatenate([F[:, 1], F[:, 2]])
+    _, lab = csgraph.connected_components(sp.coo_matrix((np.ones(len(r)), (r, c)), shape=(n, n)), directed=False)
+    flab = lab[F[:, 0]]
+    first = np.full(lab.max() + 1, m, dtype=np.int64)
+    np.minimum.at(first, flab, np.arange(m))
+    used = np.flatnonzero(first < m)
+    rank = np.full(lab.max() + 1, -1, dtype=np.int64)
+    rank[used[np.argsort(first[used])]] = np.arange(len(used))
+    return len(used), rank[lab], rank[flab]
+
+
 def piece_layout(F, n: int, source=None) -> PieceLayout:
     """Pieces, loops and glue groups of a cut mesh ``F`` (``n`` vertices); ``source`` (n,) maps each
     vertex to the uncut vertex it copies (None: no glued edges). Raises ValueError unless every piece
     has exactly one boundary loop."""
     F = np.asarray(F, dtype=np.int64)
-    count, vlab, flab = connected_components(F, n)
-    loops = boundary_loops(F)
+    count, vlab, flab = _components(F, n)
+    loops = _loops_by_successor(F)
+    if loops is None:
+        loops = boundary_loops(F)
     by_piece: list = [None] * count
     for L in loops:
         p = int(vlab[L[0]])
@@ -392,22 +445,25 @@ def signed_uv_areas(uv, F) -> np.ndarray:
 
 
 def triangle_stretch(V, F, uv) -> tuple[np.ndarray, np.ndarray]:
-    """Singular values ``(σ1, σ2)``, σ1 ≥ σ2, of the linear map from each 3-D triangle to its UV image."""
+    """Singular values ``(σ1, σ2)``, σ1 ≥ σ2, of the linear map ``J = Q P⁻¹`` from each 3-D triangle
+    (edge matrix ``P`` in a local orthonormal frame, upper triangular) to its UV image (edge matrix
+    ``Q``), in closed form: ``σ1² = (‖J‖²_F + √(‖J‖⁴_F − 4 det(J)²)) / 2`` and ``σ2 = |det J| / σ1``
+    (no cancellation for thin images)."""
     x0, x1, x2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     e1, e2 = x1 - x0, x2 - x0
-    l1 = np.linalg.norm(e1, axis=1)
-    ex = e1 / l1[:, None]
-    ny = e2 - np.einsum("ij,ij->i", e2, ex)[:, None] * ex
-    ey = ny / np.linalg.norm(ny, axis=1)[:, None]
-    # local 2-D frame coordinates of the 3-D triangle
-    P = np.zeros((len(F), 2, 2))
-    P[:, 0, 0] = l1
-    P[:, 0, 1] = np.einsum("ij,ij->i", e2, ex)
-    P[:, 1, 1] = np.einsum("ij,ij->i", e2, ey)
-    Q = np.stack([uv[F[:, 1]] - uv[F[:, 0]], uv[F[:, 2]] - uv[F[:, 0]]], axis=2)   # columns = edges
-    J = Q @ np.linalg.inv(P)
-    s = np.linalg.svd(J, compute_uv=False)
-    return s[:, 0], s[:, 1]
+    p00 = np.linalg.norm(e1, axis=1)                               # P = [[p00, p01], [0, p11]]
+    p01 = np.einsum("ij,ij->i", e2, e1) / p00
+    p11 = np.sqrt(np.maximum(np.einsum("ij,ij->i", e2, e2) - p01 ** 2, 0.0))
+    q1, q2 = uv[F[:, 1]] - uv[F[:, 0]], uv[F[:, 2]] - uv[F[:, 0]]
+    # J = Q P⁻¹ with P⁻¹ = [[1/p00, −p01/(p00 p11)], [0, 1/p11]]
+    c0 = q1 / p00[:, None]
+    c1 = (q2 - q1 * (p01 / p00)[:, None]) / p11[:, None]
+    fro = np.einsum("ij,ij->i", c0, c0) + np.einsum("ij,ij->i", c1, c1)
+    det = c0[:, 0] * c1[:, 1] - c0[:, 1] * c1[:, 0]
+    root = np.sqrt(np.maximum(fro * fro - 4 * det * det, 0.0))
+    s1 = np.sqrt(0.5 * (fro + root))
+    s2 = np.abs(det) / np.maximum(s1, 1e-300)
+    return s1, s2
 
 
 def glue_mismatch(uv, lay: PieceLayout) -> np.ndarray:
@@ -422,13 +478,21 @@ def glue_mismatch(uv, lay: PieceLayout) -> np.ndarray:
     return np.abs(la - lb) / np.maximum(np.maximum(la, lb), 1e-300)
 
 
-def _winding_numbers(points: np.ndarray, ring: np.ndarray) -> np.ndarray:
-    """Winding number of the closed polyline ``ring`` (k,2) around each point (q,2)."""
-    d0 = ring[None, :, :] - points[:, None, :]
-    d1 = np.roll(ring, -1, axis=0)[None, :, :] - points[:, None, :]
-    cr = d0[..., 0] * d1[..., 1] - d0[..., 1] * d1[..., 0]
-    dt = np.einsum("qki,qki->qk", d0, d1)
-    return np.rint(np.arctan2(cr, dt).sum(axis=1) / (2 * np.pi)).astype(np.int64)
+def _winding_numbers(points: np.ndarray, ring: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """Winding number of the closed polyline ``ring`` (k,2) around each point (q,2): signed crossings
+    of the rightward ray from the point, +1 for an edge going up with the point on its left, −1 for
+    one going down with the point on its right (no trigonometry; points in chunks to bound memory)."""
+    p0 = ring
+    p1 = np.roll(ring, -1, axis=0)
+    out = np.zeros(len(points), dtype=np.int64)
+    for s in range(0, len(points), chunk):
+        q = points[s:s + chunk]
+        qx, qy = q[:, 0:1], q[:, 1:2]
+        side = (p1[None, :, 0] - p0[None, :, 0]) * (qy - p0[None, :, 1]) - (qx - p0[None, :, 0]) * (p1[None, :, 1] - p0[None, :, 1])
+        up = (p0[None, :, 1] <= qy) & (p1[None, :, 1] > qy) & (side > 0)
+        down = (p0[None, :, 1] > qy) & (p1[None, :, 1] <= qy) & (side < 0)
+        out[s:s + chunk] = up.sum(axis=1) - down.sum(axis=1)
+    return out
 
 
 def piece_overlap(uv, F, loop, area_tol: float = 1e-12) -> dict:
@@ -518,12 +582,25 @@ def _dual_graph(V, F, faces):
 
 
 def _is_disk(F_part) -> bool:
+    """Whether the faces form one topological disk (pinched vertices counted as separate): connected,
+    Euler characteristic V − E + F = 1 and one boundary loop."""
     Fc, _ = compact(F_part, int(F_part.max()) + 1)
-    Fc, _ = split_vertices(Fc, np.zeros(len(unique_edges(Fc)[0]), dtype=bool))   # separate pinches
     n = int(Fc.max()) + 1
-    E, _ = unique_edges(Fc)
+    E, fe = unique_edges(Fc)
+    cnt = np.bincount(fe.ravel(), minlength=len(E))
+    hs, _ = halfedges(Fc)
+    out = np.bincount(hs.ravel()[cnt[fe.ravel()] == 1], minlength=n)
+    if out.max(initial=0) > 1:      # a pinch: separate it and count again
+        Fc, _ = split_vertices(Fc, np.zeros(len(E), dtype=bool), E, fe)
+        n = int(Fc.max()) + 1
+        E, fe = unique_edges(Fc)
+    if n - len(E) + len(Fc) != 1:
+        return False
     count, _, _ = connected_components(Fc, n)
-    return count == 1 and n - len(E) + len(Fc) == 1 and len(boundary_loops(Fc)) == 1
+    if count != 1:
+        return False
+    loops = _loops_by_successor(Fc)
+    return len(loops if loops is not None else boundary_loops(Fc)) == 1
 
 
 def split_piece(V, F, piece_faces, seeds, min_faces: int = 20) -> np.ndarray | None:

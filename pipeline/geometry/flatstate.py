@@ -23,9 +23,15 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 
 from pipeline.geometry.bff import (PieceLayout, bff_flatten, compact, lscm_flatten, piece_layout,
-                                   split_vertices)
+                                   split_vertices, triangle_stretch)
 
-__all__ = ["CutState", "weld_pairs"]
+__all__ = ["CutState", "weld_pairs", "face_stretch"]
+
+
+def face_stretch(V, F, uv) -> np.ndarray:
+    """Isometric stretch max(σ₁, 1/σ₂) of every triangle (σ the singular values of its affine map)."""
+    s1, s2 = triangle_stretch(V, F, uv)
+    return np.maximum(s1, 1.0 / np.maximum(s2, 1e-300))
 
 
 def weld_pairs(F, n: int, pairs) -> tuple[np.ndarray, np.ndarray]:
@@ -66,8 +72,14 @@ class CutState:
         self.dirty = np.ones(m, dtype=bool)
         self.checked = np.zeros(m, dtype=bool)
         self.touched = np.zeros(m, dtype=bool)         # faces re-solved since the last reset
+        self.stretch = np.ones(m)                      # max(σ1, 1/σ2) of each face as last solved
         self.solved_faces = 0
         self.layout: PieceLayout | None = None
+        self.outer_keys = np.zeros(0, dtype=np.int64)  # (src a, src b) of edges glued outside (sub-states)
+        self.outer_len = np.zeros(0)
+        self.key_base = int(self.src_in.max()) + 1 if n else 1
+        self._faces = self._kept = None                # where a sub-state came from
+        self._version, self._pending = 0, None         # edits bump the version; pending() caches by it
 
     # ------------------------------------------------------------------ views
 
@@ -91,22 +103,65 @@ class CutState:
     def _touch(self, verts_old_mask):
         """Mark dirty (and unchecked) every face with a vertex in the mask (old numbering)."""
         hit = verts_old_mask[self.F].any(axis=1)
+        self._version += 1
         self.dirty |= hit
         self.checked &= ~hit
 
-    _ARRAYS = ("F", "origin", "strict_in", "uv", "k_raw", "k_target", "clamped", "unclamped", "dirty", "checked",
-               "touched")
+    # ------------------------------------------------------------------ sub-states
 
-    def snapshot(self) -> dict:
-        """Copies of everything an edit and a solve change (restore with :meth:`restore`)."""
-        snap = {name: getattr(self, name).copy() for name in self._ARRAYS}
-        snap["layout"] = self.layout
-        return snap
+    def extract(self, face_mask) -> "CutState":
+        """The sub-state of the (whole) pieces with faces in ``face_mask``, current layout required.
 
-    def restore(self, snap: dict) -> None:
-        for name in self._ARRAYS:
-            setattr(self, name, snap[name].copy())
-        self.layout = snap["layout"]
+        It carries the flattening over; its boundary edges glued to pieces outside keep their partners'
+        plane lengths (``outer_keys``/``outer_len``) whenever it re-solves, so after :meth:`splice`
+        every glued pair still matches and the pieces outside are untouched."""
+        lay = self.layout
+        fsel = np.asarray(face_mask, dtype=bool)
+        Fs, kept = compact(self.F[fsel], len(self.origin))
+        sub = CutState(self.V[kept], Fs, self.src[kept], self.seam[kept], method=self.method,
+                       max_angle_deg=self.max_angle_deg, stuck_angle_deg=self.stuck_angle_deg,
+                       min_free_fraction=self.min_free_fraction)
+        sub.strict_in = self.strict_in[self.origin[kept]]
+        for name in ("uv", "k_raw", "k_target", "clamped", "unclamped"):
+            setattr(sub, name, getattr(self, name)[kept].copy())
+        sub.dirty, sub.checked, sub.stretch = self.dirty[fsel].copy(), self.checked[fsel].copy(), self.stretch[fsel]
+        inside = np.zeros(lay.n_pieces, dtype=bool)
+        inside[lay.piece[fsel]] = True
+        e, prt = lay.bedges, lay.partner
+        rows = np.flatnonzero(inside[lay.bpiece] & (prt >= 0))
+        rows = rows[~inside[lay.bpiece[prt[rows]]]]
+        src = self.src
+        keys = src[e[rows, 0]] * self.key_base + src[e[rows, 1]]
+        q = prt[rows]
+        lens = np.linalg.norm(self.uv[e[q, 1]] - self.uv[e[q, 0]], axis=1)
+        order = np.argsort(keys)
+        sub.outer_keys, sub.outer_len, sub.key_base = keys[order], lens[order], self.key_base
+        sub.layout = piece_layout(Fs, len(kept), src[kept])
+        sub._faces, sub._kept = fsel, kept
+        return sub
+
+    def splice(self, sub: "CutState") -> PieceLayout:
+        """Put an edited and solved sub-state (from :meth:`extract`) back in place; returns the layout."""
+        fsel, kept = sub._faces, sub._kept
+        n = len(self.origin)
+        stay = np.ones(n, dtype=bool)
+        stay[kept] = False
+        old = np.flatnonzero(stay)
+        remap = np.full(n, -1, dtype=np.int64)
+        remap[old] = np.arange(len(old))
+        F = remap[self.F]
+        F[fsel] = sub.F + len(old)
+        self.F = F
+        self.strict_in[self.origin[kept]] |= sub.strict_in
+        self.origin = np.concatenate([self.origin[old], self.origin[kept[sub.origin]]])
+        for name in ("uv", "k_raw", "k_target", "clamped", "unclamped"):
+            setattr(self, name, np.concatenate([getattr(self, name)[old], getattr(sub, name)]))
+        for name in ("dirty", "checked", "touched", "stretch"):
+            getattr(self, name)[fsel] = getattr(sub, name)
+        self.solved_faces += sub.solved_faces
+        self._version += 1
+        self.layout = piece_layout(self.F, len(self.origin), self.src)
+        return self.layout
 
     # ------------------------------------------------------------------ topology edits
 
@@ -145,19 +200,34 @@ class CutState:
         lo[self.strict_in[self.origin]] = np.pi - np.deg2rad(self.stuck_angle_deg)
         return lo
 
-    def solve(self, clamp: bool = True) -> PieceLayout:
-        """Re-flatten the dirty pieces (all of them the first time); returns the current layout."""
-        n = len(self.origin)
-        lay = piece_layout(self.F, n, self.src)
-        P = lay.n_pieces
-        dirty_p = np.zeros(P, dtype=bool)
+    def pending(self, clamp: bool = True) -> np.ndarray:
+        """Refresh ``layout`` and return the pieces the next :meth:`solve` re-flattens (bool per piece):
+        those with a dirty face, and with ``clamp`` those solved without the boundary angle limit that
+        break it."""
+        if self._pending is not None and self._pending[:2] == (self._version, clamp):
+            return self._pending[2].copy()
+        lay = self.layout = piece_layout(self.F, len(self.origin), self.src)
+        dirty_p = np.zeros(lay.n_pieces, dtype=bool)
         dirty_p[lay.piece[self.dirty]] = True
         lo = self.lower_turning() if clamp and self.method == "bff" else None
-        if lo is not None:   # pieces solved without the limit that break it now
-            need = self.unclamped[lay.bedges[:, 0]] & (self.k_raw[lay.bedges[:, 0]] < lo[lay.bedges[:, 0]] - 1e-12)
-            dirty_p[lay.bpiece[need]] = True
+        if lo is not None:
+            a = lay.bedges[:, 0]
+            dirty_p[lay.bpiece[self.unclamped[a] & (self.k_raw[a] < lo[a] - 1e-12)]] = True
+        self._pending = (self._version, clamp, dirty_p.copy())
+        return dirty_p
+
+    def neighbours(self, piece_mask) -> np.ndarray:
+        """The pieces in piece_mask and those sharing a glued edge with them (current layout)."""
+        return self._grow(self.layout, piece_mask, piece_mask)
+
+    def solve(self, clamp: bool = True) -> PieceLayout:
+        """Re-flatten the dirty pieces (all of them the first time); returns the current layout."""
+        dirty_p = self.pending(clamp)
+        lay = self.layout
+        lo = self.lower_turning() if clamp and self.method == "bff" else None
         if dirty_p.any():
             self._solve_pieces(lay, dirty_p, lo)
+            self._version += 1
         self.dirty[:] = False
         self.layout = lay
         return lay
@@ -166,7 +236,7 @@ class CutState:
         """Per piece: True unless it is dirty and less than min_free_fraction of its perimeter is free."""
         e, prt = lay.bedges, lay.partner
         l = np.linalg.norm(self.V[e[:, 1]] - self.V[e[:, 0]], axis=1)
-        fixed = (prt >= 0) & ~dirty_p[lay.bpiece[np.maximum(prt, 0)]]
+        fixed = ((prt >= 0) & ~dirty_p[lay.bpiece[np.maximum(prt, 0)]]) | self._outer_fixed(lay)
         P = lay.n_pieces
         tot = np.bincount(lay.bpiece, weights=l, minlength=P)
         free = np.bincount(lay.bpiece, weights=l * ~fixed, minlength=P)
@@ -204,7 +274,8 @@ class CutState:
         fsel = dirty_p[lay.piece]
         Fs, kept = compact(self.F[fsel], n)
         V, src = self.V[kept], self.src[kept]
-        sub = piece_layout(Fs, len(kept), src)
+        whole = bool(fsel.all()) and len(kept) == n      # then compact() kept the numbering
+        sub = lay if whole else piece_layout(Fs, len(kept), src)
         if self.method == "lscm":
             uv, info = lscm_flatten(V, Fs, src, layout=sub)
             info["closure_pieces"] = np.zeros(sub.n_pieces)
@@ -220,6 +291,7 @@ class CutState:
             self.clamped[kept] = clamped
             self.unclamped[kept] = lo is None
         self.uv[kept] = uv
+        self.stretch[fsel] = face_stretch(V, Fs, uv)
         self.solved_faces += len(Fs)
         self.checked[fsel] = False
         self.touched |= fsel
@@ -246,4 +318,20 @@ class CutState:
         clean = (prt >= 0) & ~dirty_p[lay.bpiece[np.maximum(prt, 0)]]
         q = prt[clean]
         out[clean] = np.linalg.norm(self.uv[e[q, 1]] - self.uv[e[q, 0]], axis=1)
+        if len(self.outer_keys):
+            src = self.src
+            lone = np.flatnonzero(prt < 0)
+            k = src[e[rows[lone], 0]] * self.key_base + src[e[rows[lone], 1]]
+            pos = np.minimum(np.searchsorted(self.outer_keys, k), len(self.outer_keys) - 1)
+            hit = self.outer_keys[pos] == k
+            out[lone[hit]] = self.outer_len[pos[hit]]
         return out
+
+    def _outer_fixed(self, lay) -> np.ndarray:
+        """(nb,) True for boundary rows glued to a piece outside this sub-state."""
+        if len(self.outer_keys) == 0:
+            return np.zeros(len(lay.bedges), dtype=bool)
+        src = self.src
+        k = src[lay.bedges[:, 0]] * self.key_base + src[lay.bedges[:, 1]]
+        pos = np.minimum(np.searchsorted(self.outer_keys, k), len(self.outer_keys) - 1)
+        return (self.outer_keys[pos] == k) & (lay.partner < 0)

@@ -22,9 +22,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 
-from pipeline.geometry.bff import (_dual_graph, _is_disk, faces_containing, piece_overlap, split_piece,
-                                   triangle_stretch)
-from pipeline.geometry.flatstate import CutState, weld_pairs
+from pipeline.geometry.bff import _dual_graph, _is_disk, faces_containing, piece_overlap, split_piece
+from pipeline.geometry.flatstate import CutState, face_stretch, weld_pairs
 from pipeline.geometry.mesh import boundary_vertex_mask, unique_edges
 from pipeline.geometry.quantities import angle_defect, corner_angles
 
@@ -326,17 +325,11 @@ def split_overlapping(state: CutState, lay, tol: float, min_faces: int, strict_o
 # --------------------------------------------------------------------------- stretch
 
 
-def face_stretch(V, F, uv) -> np.ndarray:
-    """Isometric stretch max(σ₁, 1/σ₂) of every triangle (σ the singular values of its affine map)."""
-    s1, s2 = triangle_stretch(V, F, uv)
-    return np.maximum(s1, 1.0 / np.maximum(s2, 1e-300))
-
-
 def _worst_vertex(state: CutState, F, st, f, bm, K, tried):
     """Interior vertex of the 1-ring of face f whose incident triangles stretch most (ties: larger
     |K|), skipping the cut vertices in tried; None when there is none."""
     ring = np.unique(F[np.isin(F, F[f]).any(axis=1)])
-    cand = ring[~bm[ring] & ~np.isin(state.origin[ring], list(tried))]
+    cand = ring[~bm[ring] & ~np.isin(state.src[ring], list(tried))]
     if len(cand) == 0:
         return None
     vst = np.zeros(len(state.origin))
@@ -350,11 +343,11 @@ def cut_stretch(state: CutState, lay, limit: float, min_faces: int, tried: set, 
     boundary) from the worst interior vertex near its worst triangle (:func:`_worst_vertex`) to the
     boundary — the path cut sets u = 0 where the conformal scale factor e^u of an uncut cone peaked;
     when there is no such vertex, split the piece in two between its worst triangle and the face
-    farthest from it (both parts disks of at least min_faces). ``tried`` collects the cut vertices
-    used. Returns ``(faces of the piece changed (bool mask), "cut" or "split")``, or None when nothing
+    farthest from it (both parts disks of at least min_faces). ``tried`` collects the developed-mesh
+    vertices cut from. Returns ``(faces of the piece changed (bool mask), "cut" or "split")``, or None when nothing
     was done (then the piece is added to ``skip``)."""
     V, F, n = state.V, state.F, len(state.origin)
-    st = face_stretch(V, F, state.uv)
+    st = state.stretch
     worst = np.full(lay.n_pieces, -1.0)
     np.maximum.at(worst, lay.piece[~skip], st[~skip])
     p = int(np.argmax(worst))
@@ -368,7 +361,7 @@ def cut_stretch(state: CutState, lay, limit: float, min_faces: int, tried: set, 
     K = np.abs(angle_defect(V, F, boundary_mask=bm))
     v = _worst_vertex(state, F, st, f, bm, K, tried)
     if v is not None:
-        tried.add(int(state.origin[v]))
+        tried.add(int(state.src[v]))
         cut = _paths_to_boundary(V, F, bm, [v], mask)
         if cut:
             _split_edges(state, cut)
