@@ -77,7 +77,8 @@ class Config(StageConfig):
     tab_taper_deg: float = Field(45.0, gt=5, lt=90)
     tab_flatness: float = Field(1.0, gt=0, description="mm: a seam is split into runs that stay this close to "
                                 "their chord, one tab per run")
-    score_tolerance_deg: float = Field(2.0, ge=0, description="fold edges bending less are not scored")
+    score_tolerance_deg: float = Field(5.0, ge=0, description="fold edges bending less are not scored (paper "
+                                       "follows gentler bends by itself)")
     dashed_folds: bool = Field(False, description="physically dashed score lines (for blade cutters)")
     dash: float = Field(3.0, gt=0)
     dash_gap: float = Field(2.0, gt=0)
@@ -206,7 +207,7 @@ def _outlines(art, k, config, context) -> dict:
                              "sides": sides, "tab_side": side, "closed": bool(closed)})
 
         cut_polys, footprints, area_mismatch = [], [], 0.0
-        eps = 1e-4
+        eps = 1e-4   # mm: removes union noise; slit tips narrower than 2·eps (far below any kerf) close
         for p in range(P):
             parts = clean_union([polys[p]] + tabs[p], eps)
             expect = polys[p].area + sum(t.area for t in tabs[p])
@@ -318,8 +319,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             entry["sides"].append({"piece": p + 1, "sheet": place[p].sheet + 1, "points": placed.round(6).tolist()})
         seams_json.append(entry)
     if config.labels:
-        for r in runs:
-            for p, rows in r["sides"] if not r["closed"] else []:
+        for r in _labelled_runs(runs, pieces):
+            for p, rows in r["sides"]:
                 pts = chain_points(pieces[p], rows)
                 seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
                 L = float(seg.sum())
@@ -334,12 +335,12 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                         cands.append((lambda h, a=a, b=b, u=inward, d=lift: 0.5 * (a + b) + u * (0.5 * h + d * h),
                                       _readable(np.arctan2(t[1], t[0]))))
                 h = min(0.75 * config.label_height, max(label_min, 0.5 * L))
-                strokes, inside = _label(r["id"], polys[p], taken[p], cands, h, label_min)
+                strokes, inside = _label(str(r["seam"]), polys[p], taken[p], cands, h, label_min)
                 labels_outside += not inside
                 pl = place[p]
                 drawings[pl.sheet].label.extend(pl.apply(s) for s in strokes)
                 at = np.mean(np.vstack(strokes), axis=0) if strokes else pts[0]
-                labels_json.append({"text": r["id"], "seam": r["seam"], "piece": p + 1, "sheet": pl.sheet + 1,
+                labels_json.append({"text": str(r["seam"]), "seam": r["seam"], "piece": p + 1, "sheet": pl.sheet + 1,
                                     "at": pl.apply(at[None])[0].round(4).tolist()})
     if config.dashed_folds:
         for d in drawings:
@@ -391,6 +392,23 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     }
     (out / "sheets.json").write_text(json.dumps(sheets_json, indent=1, sort_keys=True) + "\n")
     return _artifact(art, pieces, place, drawings, sizes, k, metrics)
+
+
+def _labelled_runs(runs: list[dict], pieces) -> list[dict]:
+    """The run of each seam that carries the seam's ID on both partners: its longest open run (closed
+    slits need no ID). One ID per seam, not per run, keeps small pieces legible; the seam is the
+    contiguous stretch of outline on both pieces, so one ID is enough to find the partner."""
+    from pipeline.fabrication.pieces import chain_points
+
+    best: dict[int, tuple[float, dict]] = {}
+    for r in runs:
+        if r["closed"]:
+            continue
+        p, rows = r["sides"][0]
+        length = float(np.linalg.norm(np.diff(chain_points(pieces[p], rows), axis=0), axis=1).sum())
+        if r["seam"] not in best or length > best[r["seam"]][0]:
+            best[r["seam"]] = (length, r)
+    return [best[k][1] for k in sorted(best)]
 
 
 def _fits_sheet(s, sizes, W, H) -> bool:

@@ -212,7 +212,8 @@ def test_edge_ids_appear_exactly_twice(prism, tmp_path):
     res, out, js = run(prism, tmp_path, scale={"fit": 60})
     ids = Counter(lab["text"] for lab in js["labels"] if "seam" in lab)
     assert ids and set(ids.values()) == {2}
-    assert len(ids) == sum(not s["closed_slit"] for s in js["seams"])
+    assert len(ids) == len({s["seam"] for s in js["seams"] if not s["closed_slit"]})  # one ID per seam
+    assert set(ids) == {str(s["seam"]) for s in js["seams"] if not s["closed_slit"]}
     pieces = Counter(lab["text"] for lab in js["labels"] if "seam" not in lab)
     assert set(pieces.values()) == {1} and len(pieces) == res.metrics["pieces"]
     doc = read_dxf(out / "sheets" / "sheet-01.dxf")
@@ -325,6 +326,25 @@ def test_artifact_round_trip(prism, tmp_path):
     assert res.face_fields["sheet"].max() + 1 == res.metrics["sheets"]
 
 
+def _pdf_streams(pdf: bytes) -> list[bytes]:
+    import re
+    import zlib
+
+    out = []
+    for m in re.finditer(rb"stream\r?\n(.*?)endstream", pdf, re.S):
+        try:
+            out.append(zlib.decompress(m.group(1)))
+        except zlib.error:
+            out.append(m.group(1))
+    return out
+
+
+def _pdf_line_tos(pdf: bytes) -> int:
+    import re
+
+    return sum(len(re.findall(rb"\sl\s", s)) for s in _pdf_streams(pdf))
+
+
 def _librecad_pdf(dxf: Path, folder: Path) -> bytes:
     """LibreCAD's own DXF reader and printer at 1:1; it writes <stem>.pdf into the working directory."""
     import os
@@ -354,7 +374,13 @@ def test_librecad_reads_and_prints_the_dxf(prism, tmp_path, version):
     assert pdf.startswith(b"%PDF")
     box = [float(v) for v in re.search(rb"/MediaBox\s*\[([^\]]*)\]", pdf).group(1).split()]
     assert box[2] > 500 and box[3] > 500          # a real paper page in points
-    assert len(pdf) > 2 * len(empty)          # compressed page streams: the drawing adds to the border alone
+    # LibreCAD strokes every polyline segment as its own line-to in the page stream: the printed page
+    # must carry at least every CUT segment, in red, and far more than the empty sheet's border
+    doc = read_dxf(out / "sheets" / "sheet-01.dxf")
+    cut_segments = sum(len(points(e)) for e in entities(doc, "CUT"))
+    drawn, drawn_empty = _pdf_line_tos(pdf), _pdf_line_tos(empty)
+    assert drawn >= cut_segments > 0 and drawn > drawn_empty + cut_segments
+    assert b"1 0 0 SCN" in b"".join(_pdf_streams(pdf))   # the CUT layer's red
 
 
 @pytest.mark.skipif(shutil.which("inkscape") is None, reason="Inkscape not installed")
@@ -423,10 +449,13 @@ def test_bundled_example_sheets_can_be_cut(spot_run):
         if seam["closed_slit"] or not all(side["piece"] in simple for side in seam["sides"]):
             continue
         lengths = []
-        for side in seam["sides"]:
+        a, b = (np.array(side["points"]) for side in seam["sides"])
+        joined = np.linalg.norm(a - b[::-1], axis=1) < 1e-3   # slit tip: both copies are one paper point
+        for side, own in zip(seam["sides"], (joined, joined[::-1])):
             ml = lines[side["sheet"]]
             proj = np.array([shapely.ops.nearest_points(ml, shapely.Point(q))[0].coords[0] for q in side["points"]])
-            assert np.max(np.linalg.norm(proj - np.array(side["points"]), axis=1)) <= 0.01
+            off = np.linalg.norm(proj - np.array(side["points"]), axis=1)
+            assert np.max(off[~own], initial=0.0) <= 0.01
             lengths.append(np.sum(np.linalg.norm(np.diff(proj, axis=0), axis=1)))
         assert abs(lengths[0] - lengths[1]) <= 0.01
         checked += 1
