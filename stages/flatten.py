@@ -79,7 +79,7 @@ class Config(StageConfig):
                                            "scale factors); lscm: least-squares conformal maps (baseline)")
     scale: float = Field(1.0, gt=0, description="UVs are the input's units times this")
     remove_overlaps: bool = Field(True, description="split overlapping pieces along an extra cut")
-    max_splits: int = Field(100, ge=0, description="at most this many extra cuts")
+    max_splits: int = Field(1000, ge=0, description="at most this many overlap splits, merges and strict rounds")
     overlap_tolerance: float = Field(1e-6, ge=0, description="a piece counts as overlapping when the area "
                                      "covered twice exceeds this fraction of its area")
     min_piece_faces: int = Field(20, ge=1, description="no piece smaller than this (merge or re-cut)")

@@ -65,12 +65,18 @@ def _paths_to_boundary(V, F, bm, sources, face_mask=None) -> set:
 
 
 def cut_cones(state: CutState, tol: float) -> int:
-    """Join every interior vertex with |K| > tol to its nearest boundary vertex by an edge path and
-    cut along it. Returns the number of cones cut."""
+    """Join every interior vertex with |K| > tol (K = 2π − Σθ, looked at in the pieces about to be
+    re-solved only) to its nearest boundary vertex by an edge path and cut along it. Returns the
+    number of cones cut."""
     V, F = state.V, state.F
-    bm = boundary_vertex_mask(F, len(V))
-    K = angle_defect(V, F, boundary_mask=bm)
-    cones = np.flatnonzero(~bm & (np.abs(K) > tol))
+    n = len(V)
+    bm = boundary_vertex_mask(F, n)
+    faces = state.pending()[state.layout.piece]          # the angle defects elsewhere did not change
+    theta = corner_angles(V, F[faces])
+    K = 2 * np.pi - np.bincount(F[faces].ravel(), weights=theta.ravel(), minlength=n)
+    near = np.zeros(n, dtype=bool)
+    near[F[faces].ravel()] = True
+    cones = np.flatnonzero(near & ~bm & (np.abs(K) > tol))
     if len(cones) == 0:
         return 0
     cut = _paths_to_boundary(V, F, bm, cones)
@@ -83,8 +89,9 @@ def cut_cones(state: CutState, tol: float) -> int:
 def _halving_edges(V, F, bad, nxt_of, prv_of, bm) -> set:
     """For each boundary vertex v in bad: the edge (v, x) to an interior fan vertex x whose angle from
     the edge v→next is closest to half of v's angle (walking the fan face by face)."""
-    theta = corner_angles(V, F)
     near = np.flatnonzero(np.isin(F, bad).any(axis=1))
+    theta = np.zeros(F.shape)
+    theta[near] = corner_angles(V, F[near])
     he = {}
     for f in near.tolist():
         i, j, k = F[f].tolist()
@@ -175,8 +182,8 @@ def zip_cracks(state: CutState, tol: float, angle_tol: float, max_rounds: int = 
 
     welded = 0
     lay = state.layout
+    theta = corner_angles(state.V, state.F)      # welds keep the faces, their order and their angles
     for _ in range(max_rounds):
-        theta = corner_angles(state.V, state.F)
         angle_sum = np.bincount(state.F.ravel(), weights=theta.ravel(), minlength=len(state.origin))
         pairs = _crack_welds(state.uv, lay, tol, angle_sum, angle_tol)
         if not pairs:
