@@ -7,6 +7,13 @@ a patch is a maximal sequence of strips sharing rulings (the input of the millin
 surface per patch); other flat regions are kept as planar polygons.  Rules in
 :mod:`pipeline.geometry.rulings`.
 
+A flowed mesh is only approximately developable: edges across the rulings keep small bends, which
+would turn almost every vertex into a "seam" and leave few strips. With the develop stage's ruling
+field and energy, bent edges in developable areas (energy ≤ ``residual_energy``) that run more than
+``residual_alignment_deg`` off the ruling field and bend less than ``crease_deg`` are *residual*: treated
+as flat, so strips span them, and their bend is reported as the strips' planarity error
+(metric ``edges_residual`` counts them).
+
 Artifact (a MeshArtifact of the developed mesh, so the milling stage can reach the surface):
 
 * ``vertex_fields``: ``class`` (0 flat, 1 hinge, 2 boundary end, 3 seam), plus ``ruling`` if the
@@ -50,18 +57,33 @@ class Config(StageConfig):
                                     "antiparallel pair (a hinge, Lemma 7.1) within this angle")
     crease_deg: float = Field(20.0, gt=0, le=180, description="rulings folding more than this are creases: "
                               "patches (one smooth milling surface each) end there")
+    residual_alignment_deg: float | None = Field(25.0, gt=0, lt=90, description="bent edges in developable "
+                                                 "areas that deviate from the develop stage's ruling field by more "
+                                                 "than this (at both ends) and bend less than crease_deg are residual "
+                                                 "non-developability, treated as flat (their bend is counted in the "
+                                                 "strip planarity error); None: every bent edge counts")
+    residual_energy: float = Field(0.01, ge=0, description="vertices with develop energy up to this are "
+                                   "developable for residual_alignment_deg (match cut.epsilon)")
 
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.geometry.quantities import face_areas
-    from pipeline.geometry.rulings import extract_strips
+    from pipeline.geometry.rulings import extract_strips, residual_bends
 
     src = inputs["develop"]
     V, F = np.asarray(src.V), np.asarray(src.F)
     t0 = time.perf_counter()
     with context.progress(total=1, desc="rulings and strips", unit="mesh") as bar:
         tol = None if config.dihedral_tol_deg is None else np.radians(config.dihedral_tol_deg)
-        d = extract_strips(V, F, tol, np.radians(config.straight_tol_deg), np.radians(config.crease_deg))
+        residual = None
+        fields = src.vertex_fields
+        if config.residual_alignment_deg is not None and "ruling" in fields and "energy" in fields:
+            ruling, energy = np.asarray(fields["ruling"], float), np.asarray(fields["energy"], float)
+            residual = lambda E, phi, bent: residual_bends(  # noqa: E731
+                V, E, phi, bent, ruling, energy, np.radians(config.residual_alignment_deg),
+                config.residual_energy, np.radians(config.crease_deg))
+        d = extract_strips(V, F, tol, np.radians(config.straight_tol_deg), np.radians(config.crease_deg),
+                           residual=residual)
         bar.update()
         bar.set_postfix(rulings=len(d.rulings), patches=len(d.patches))
     k = len(d.rulings)

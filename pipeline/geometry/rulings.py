@@ -250,19 +250,45 @@ class StripData:
     stats: dict = field(default_factory=dict)
 
 
+def residual_bends(V, E, phi, bent, ruling, energy, align_tol: float, energy_tol: float,
+                   crease_tol: float) -> np.ndarray:
+    """Mask of the bent edges that are residual non-developability rather than rulings or seams.
+
+    On a developable surface every bend runs along a ruling r: two faces with N_f, N_g ⊥ r meet at
+    an edge parallel to N_f × N_g ∥ r (thesis Lemma 7.1). On an approximately developable mesh, edges
+    across the rulings keep small bends. An edge is residual when it bends less than ``crease_tol``,
+    both its end vertices are developable (per-vertex energy ≤ ``energy_tol``) and it deviates from
+    the ruling field ``ruling`` (n,3) by more than ``align_tol`` (radians) at both ends. Treating these
+    as flat lets strips span them; their bend shows up as the strips' planarity error.
+    """
+    d = V[E[:, 1]] - V[E[:, 0]]
+    t = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+    r = ruling / np.maximum(np.linalg.norm(ruling, axis=1, keepdims=True), 1e-300)
+    aligned = np.maximum(np.abs(np.einsum("ij,ij->i", t, r[E[:, 0]])), np.abs(np.einsum("ij,ij->i", t, r[E[:, 1]])))
+    developable = (energy[E[:, 0]] <= energy_tol) & (energy[E[:, 1]] <= energy_tol)
+    return bent & developable & (aligned < np.cos(align_tol)) & (np.abs(phi) < crease_tol)
+
+
 def extract_strips(V, F, dihedral_tol: float | None = None, straight_tol: float = np.radians(10.0),
-                   crease_tol: float = np.radians(20.0)) -> StripData:
+                   crease_tol: float = np.radians(20.0), residual: np.ndarray | None = None) -> StripData:
     """Rulings, PQ strips and patches of a triangle mesh (thesis §7.1; module docstring for the rules).
 
     ``dihedral_tol`` (radians; default :func:`default_dihedral_tol`) separates flat from bent edges;
     ``straight_tol`` (radians) is how far two bent edges at a hinge vertex may deviate from antiparallel;
     a ruling whose mean |dihedral| exceeds ``crease_tol`` is a crease (a sharp straight fold): patches
     end there (the next patch starts at the same ruling), so one smooth surface never spans a fold.
+    ``residual(E, phi, bent) -> mask`` (optional, e.g. :func:`residual_bends`) names bent edges to
+    treat as flat.
     """
     V = np.asarray(V, float)
     F = np.asarray(F, np.int64)
     tol = default_dihedral_tol(V, F) if dihedral_tol is None else float(dihedral_tol)
     E, ef, phi, bent = classify_edges(V, F, tol)
+    n_residual = 0
+    if residual is not None:
+        res = residual(E, phi, bent)
+        n_residual = int(res.sum())
+        bent = bent & ~res
     cls, ptr, inc = classify_vertices(V, F, E, bent, straight_tol)
     chains = trace_chains(E, bent, cls, ptr, inc)
     nreg, region = flat_regions(F, E, ef, bent)
@@ -379,7 +405,7 @@ def extract_strips(V, F, dihedral_tol: float | None = None, straight_tol: float 
     strip_faces = is_strip[region]
     stats = {
         "dihedral_tol_deg": float(np.degrees(tol)),
-        "edges_bent": int(bent.sum()),
+        "edges_bent": int(bent.sum()), "edges_residual": n_residual,
         "vertices_flat": int((cls == FLAT).sum()), "vertices_hinge": int((cls == HINGE).sum()),
         "vertices_end": int((cls == END).sum()), "vertices_seam": int((cls == SEAM).sum()),
         "rulings": k, "creases": int(crease.sum()), "seam_edges": int((edge_kind == 2).sum()), "closed_chains": closed_chains,

@@ -94,6 +94,51 @@ def test_noise_lowers_coverage_but_is_reported(tmp_path):
     assert big["strip_area_share"] < 0.9 and big["seam_edges"] > 0 and big["vertices_seam"] > 0
 
 
+def _with_field(V, F, ruling, energy):
+    return MeshArtifact(V=V, F=F, vertex_fields={"ruling": ruling, "energy": energy})
+
+
+def test_residual_bends_across_the_ruling_field_are_flat(tmp_path):
+    """Noise bends every edge of a cylinder a little; with the develop stage's ruling field (the
+    generators, z) the misaligned small bends are residual: all 32 generators come back as rulings,
+    strips cover the surface, and the noise is reported as planarity error. Without a field, or at
+    vertices above residual_energy, nothing changes."""
+    V, F = rm.cylinder(k=32, rows=10)   # quads wider than tall: diagonals are far from the generators
+    V = V + np.random.default_rng(0).normal(scale=3e-3, size=V.shape)
+    z = np.tile([0.0, 0.0, 1.0], (len(V), 1))
+
+    def metrics(art, **cfg):
+        cfg.setdefault("dihedral_tol_deg", None)
+        return strips.run({"develop": art}, strips.Config(**cfg), StageContext(workdir=tmp_path)).metrics
+
+    plain = metrics(MeshArtifact(V=V, F=F))
+    assert plain["strip_area_share"] < 0.5 and plain["edges_residual"] == 0
+    m = metrics(_with_field(V, F, z, np.zeros(len(V))))
+    assert m["edges_residual"] > 0 and m["rulings"] == 32 and m["strip_area_share"] == pytest.approx(1.0)
+    assert 1e-3 < m["planarity_error_max"] < 5e-2   # the residual bends are not hidden
+    curved = metrics(_with_field(V, F, z, np.ones(len(V))))   # energies above residual_energy
+    assert curved["edges_residual"] == 0 and curved["strip_area_share"] == plain["strip_area_share"]
+    off = metrics(_with_field(V, F, z, np.zeros(len(V))), residual_alignment_deg=None)
+    assert off["strip_area_share"] == plain["strip_area_share"] and off["edges_residual"] == 0
+
+
+def test_residual_bends_never_swallow_a_crease(tmp_path):
+    """A cylinder continued by a cone: the circular seam bends 26.6° (more than crease_deg), across the
+    rulings, so it stays a seam even where the energy says developable; the two patches stay apart."""
+    V, F = rm.cylinder_cone(k=24, rows=3)
+    gen = np.where(V[:, 2:3] <= 1.0 + 1e-9, [[0.0, 0.0, 1.0]], 0.0)
+    cone = V[:, 2] > 1.0 + 1e-9
+    apex = np.array([0.0, 0.0, 3.0])
+    d = apex - V[cone]
+    gen[cone] = d / np.linalg.norm(d, axis=1, keepdims=True)
+    res = strips.run({"develop": _with_field(V, F, gen, np.zeros(len(V)))},
+                     strips.Config(dihedral_tol_deg=1e-3), StageContext(workdir=tmp_path))
+    plain = strips.run({"develop": MeshArtifact(V=V, F=F)}, strips.Config(dihedral_tol_deg=1e-3),
+                       StageContext(workdir=tmp_path))
+    assert res.metrics["patches"] == plain.metrics["patches"] >= 2
+    assert res.metrics["strip_area_share"] == pytest.approx(plain.metrics["strip_area_share"])
+
+
 @pytest.fixture(scope="module")
 def spot_developed(tmp_path_factory):
     """The bundled example through the develop stage (the engine's default config)."""
