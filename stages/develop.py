@@ -62,6 +62,13 @@ class Round(StageConfig):
     defect_weight: float = Field(0.0, ge=0, description="weight of Σ min(K², cutoff²): pulls nearly "
                                  "developable vertices to zero angle defect, leaves seams alone (0: off)")
     defect_cutoff: float = Field(1e-2, gt=0, description="|K| (rad) above which a vertex counts as seam/cone")
+    defect_smoothing: float = Field(0.0, ge=0, description="δ > 0: the penalty is the smoothed |K| "
+                                    "(√(K²+δ²) − δ, L1-like) instead of K²")
+    seam_energy: float = Field(0.0, ge=0, description="with a defect_weight: vertices whose per-vertex "
+                               "energy (this round's) is at least this at the start of the round are seams, "
+                               "exempt from the defect penalty; 0: every interior vertex is penalised")
+    seam_defect: float = Field(0.0, ge=0, description="with seam_energy: vertices with |K| at least this (rad) "
+                               "are seams too (spikes: large Gauss image, small covariance energy); 0: off")
     stop: StopRule = StopRule()
 
 
@@ -77,6 +84,12 @@ class Config(StageConfig):
     snap_cutoff: float = Field(0.0, ge=0, description="after the flow, project vertices with |K| below this "
                                "(rad) onto K = 0 with least motion (Gauss–Newton); 0: off")
     snap_iterations: int = Field(8, ge=0, description="Gauss–Newton iterations of the snap")
+    snap_seam_energy: float = Field(0.0, ge=0, description="vertices whose final-round energy is at least "
+                                    "this are seams: never snapped, they take up the curvature (0: off)")
+    snap_seam_defect: float = Field(0.0, ge=0, description="with snap_seam_energy: vertices with |K| at least "
+                                    "this (rad) are seams too; 0: off")
+    seam_min_size: int = Field(1, ge=1, description="seam sets (see seam_energy) keep only connected groups of at "
+                               "least this many vertices: smaller ones would end as isolated cones")
     snap_max_move: float = Field(0.005, gt=0, description="no vertex moves further than this in the snap "
                                  "(fraction of the bounding-box diagonal); constraints that need more are released")
     fidelity_refresh: int = Field(10, ge=1, description="steps between closest-point updates of the pull")
@@ -109,6 +122,76 @@ def developability_metrics(V: np.ndarray, F: np.ndarray) -> dict:
             "p99_abs_K": float(np.percentile(k, 99))}
 
 
+def seam_metrics(V: np.ndarray, F: np.ndarray, threshold: float = 1e-3) -> dict:
+    """How the curvature is arranged: on seam curves or on isolated cones.
+
+    The *curved* vertices are the interior vertices with |K| ≥ ``threshold`` (the complement of the
+    DAF set). Each is classified by how many curved vertices it is joined to by an edge: ≥ 2 (it
+    lies on a seam curve, or in a band), 1 (a curve end) or 0 (an isolated cone). Returned:
+
+    * ``curved_vertices``: their number;
+    * ``seam_curve_fraction``: fraction of curved vertices with ≥ 2 curved neighbours;
+    * ``isolated_fraction``: fraction with none;
+    * ``seam_curve_K_fraction`` / ``isolated_K_fraction``: the same, weighted by |K| (a few
+      strong cones carry much of the curvature while being few vertices);
+    * ``curved_components``: connected pieces of the curved set (edges between curved vertices).
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    from pipeline.geometry.mesh import boundary_vertex_mask, unique_edges
+    from pipeline.geometry.quantities import angle_defect
+
+    n = len(V)
+    K = np.abs(angle_defect(V, F))
+    interior = ~boundary_vertex_mask(F, n) & (np.bincount(F.ravel(), minlength=n) > 0)
+    hot = interior & (K >= threshold)
+    out = {"curved_vertices": int(hot.sum()), "seam_curve_fraction": 1.0, "isolated_fraction": 0.0,
+           "seam_curve_K_fraction": 1.0, "isolated_K_fraction": 0.0, "curved_components": 0}
+    if not hot.any():
+        return out
+    E, _ = unique_edges(F)
+    E = E[hot[E[:, 0]] & hot[E[:, 1]]]
+    nb = np.bincount(E.ravel(), minlength=n)
+    h = np.flatnonzero(hot)
+    k, c = K[h], nb[h]
+    g = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(n, n))
+    labels = connected_components(g, directed=False)[1]
+    out.update(seam_curve_fraction=float(np.mean(c >= 2)), isolated_fraction=float(np.mean(c == 0)),
+               seam_curve_K_fraction=float(k[c >= 2].sum() / k.sum()),
+               isolated_K_fraction=float(k[c == 0].sum() / k.sum()),
+               curved_components=int(len(np.unique(labels[h]))))
+    return out
+
+
+def seam_vertices(V: np.ndarray, F: np.ndarray, name: str, energy_threshold: float, defect_threshold: float = 0.0,
+                  min_size: int = 1) -> np.ndarray:
+    """Boolean mask of the seam vertices of a flowed mesh: per-vertex energy ``name`` ≥
+    ``energy_threshold`` (the vertices the flow could not make hinges: where the Gauss image is
+    wide, i.e. where the curvature sits, §7.2.4), or |K| ≥ ``defect_threshold`` (> 0; spikes have a
+    large Gauss image of small width, which the covariance energy misses, §7.2.3). Connected groups
+    (through mesh edges) of fewer than ``min_size`` seam vertices are dropped."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    from pipeline.geometry.developability import energy
+    from pipeline.geometry.mesh import unique_edges
+    from pipeline.geometry.quantities import angle_defect
+
+    n = len(V)
+    S = energy(name, V, F)[0] >= energy_threshold
+    if defect_threshold > 0:
+        S |= np.abs(angle_defect(V, F)) >= defect_threshold
+    if min_size > 1 and S.any():
+        E, _ = unique_edges(F)
+        E = E[S[E[:, 0]] & S[E[:, 1]]]
+        labels = connected_components(sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(n, n)),
+                                      directed=False)[1]
+        size = np.bincount(labels[S], minlength=n)
+        S &= size[labels] >= min_size
+    return S
+
+
 def orientation_metrics(V0: np.ndarray, F0: np.ndarray, V: np.ndarray, F: np.ndarray, distance=None,
                         references: np.ndarray | None = None) -> dict:
     """Inverted and folded faces of the result (V, F) against the stage input (V0, F0).
@@ -138,6 +221,12 @@ def orientation_metrics(V0: np.ndarray, F0: np.ndarray, V: np.ndarray, F: np.nda
     c = np.clip(np.einsum("ij,ij->i", N[ef[:, 0]], N[ef[:, 1]]), -1.0, 1.0)
     return {"inverted_faces": inverted, "opposed_faces": opposed, "folded_edges": int(np.count_nonzero(c < np.cos(np.radians(150.0)))),
             "max_dihedral_turn_deg": float(np.degrees(np.arccos(c.min()))) if len(c) else 0.0}
+
+
+def energy_totals_one(name: str, V: np.ndarray, F: np.ndarray) -> float:
+    from pipeline.geometry.developability import energy
+
+    return float(energy(name, V, F)[0].sum())
 
 
 def energy_totals(V: np.ndarray, F: np.ndarray) -> dict:
@@ -223,8 +312,13 @@ def _orientation_penalty(X: np.ndarray, F: np.ndarray, R: np.ndarray, cos_limit:
     return E, G
 
 
-def _defect_penalty(X: np.ndarray, F: np.ndarray, interior: np.ndarray, cutoff: float, weight: float):
+def _defect_penalty(X: np.ndarray, F: np.ndarray, interior: np.ndarray, cutoff: float, weight: float,
+                    smoothing: float = 0.0):
     """w Σ_v min(K_v², τ²) over interior vertices (K = angle defect (7.1), τ = ``cutoff``).
+
+    With ``smoothing`` δ > 0 the quadratic is replaced by the smoothed absolute value
+    φ(K) = √(K² + δ²) − δ (truncated at φ(τ) likewise): L1-like, it keeps pulling |K| ≪ τ to
+    exactly 0 where the quadratic's pull fades with K (the flow then stalls at |K| ~ 1e-3..1e-2).
 
     A truncated quadratic: vertices that are nearly developable (|K| < τ) are pulled to K = 0,
     seam and cone vertices (|K| ≥ τ) feel nothing, so the curvature the surface must keep
@@ -239,8 +333,14 @@ def _defect_penalty(X: np.ndarray, F: np.ndarray, interior: np.ndarray, cutoff: 
     K = 2 * np.pi - np.bincount(F.ravel(), weights=theta.ravel(), minlength=n)
     K = np.where(interior, K, 0.0)
     active = np.abs(K) < cutoff
-    E = weight * float(np.sum(np.where(active, K * K, cutoff * cutoff)[interior]))
-    dK = np.where(active & interior, 2.0 * weight * K, 0.0)  # ∂E/∂K_v
+    if smoothing > 0:
+        root = np.sqrt(K * K + smoothing * smoothing)
+        cap = np.sqrt(cutoff * cutoff + smoothing * smoothing) - smoothing
+        E = weight * float(np.sum(np.where(active, root - smoothing, cap)[interior]))
+        dK = np.where(active & interior, weight * K / root, 0.0)
+    else:
+        E = weight * float(np.sum(np.where(active, K * K, cutoff * cutoff)[interior]))
+        dK = np.where(active & interior, 2.0 * weight * K, 0.0)  # ∂E/∂K_v
     dtheta = -dK[F]  # ∂E/∂θ at each corner (K = 2π − Σθ)
     G = np.zeros_like(X)
     if not np.any(dtheta):
@@ -291,7 +391,7 @@ def _defect_jacobian(X: np.ndarray, F: np.ndarray):
 
 def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_angle_deg: float,
               max_turn_deg: float = 10.0, max_total_turn_deg: float = 45.0, references: np.ndarray | None = None,
-              max_move: float = np.inf):
+              max_move: float = np.inf, free: np.ndarray | None = None):
     """Project nearly developable vertices onto K = 0 with least motion (Gauss–Newton).
 
     The vertices with |K| < ``cutoff`` at the start (interior only) are the constraints K_v(x) = 0;
@@ -315,7 +415,10 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
     n = len(X)
     interior = ~boundary_vertex_mask(F, n) & (np.bincount(F.ravel(), minlength=n) > 0)
     K, J = _defect_jacobian(X, F)
-    rows = np.flatnonzero(interior & (np.abs(K) < cutoff))
+    cand = interior & (np.abs(K) < cutoff)
+    if free is not None:
+        cand &= ~free
+    rows = np.flatnonzero(cand)
     stats = {"snap_constraints": int(len(rows)), "snap_iterations": 0}
     if len(rows) == 0:
         return X, stats
@@ -421,7 +524,7 @@ class _Anchor:
 
 
 def _objective(name: str, F: np.ndarray, n: int, fidelity: float, target, guard: _FoldGuard | None = None,
-               orientation=None, defect=None, energy_weight: float = 1.0):
+               orientation=None, defect=None, energy_weight: float = 1.0, defect_mask=None):
     """x (3n,) -> (E, ∇E): energy_weight · the developability energy, plus the optional penalties
     (orientation, defect) and fidelity·Σ_v A_v (|x_v − p_v| − δ)₊² / ΣA, where p_v is the closest
     point of the stage input to x_v (``target.P``, refreshed by the caller every few steps: a
@@ -438,6 +541,8 @@ def _objective(name: str, F: np.ndarray, n: int, fidelity: float, target, guard:
         from pipeline.geometry.mesh import boundary_vertex_mask
 
         interior = ~boundary_vertex_mask(F, n) & (np.bincount(F.ravel(), minlength=n) > 0)
+        if defect_mask is not None:
+            interior &= defect_mask
 
     def fun(x):
         if guard is not None and guard.N is not None and not guard.ok(x):
@@ -514,19 +619,28 @@ def flow(V: np.ndarray, F: np.ndarray, config: Config, progress=None):
         orientation = None
         if config.orientation_weight > 0:
             orientation = (_face_references(F, Rv), cos_limit, config.orientation_weight)
-        defect = (rnd.defect_cutoff, rnd.defect_weight) if rnd.defect_weight > 0 else None
+        defect = (rnd.defect_cutoff, rnd.defect_weight, rnd.defect_smoothing) if rnd.defect_weight > 0 else None
         return _objective(rnd.energy, F, len(V), config.fidelity, target, guard, orientation, defect,
-                          rnd.energy_weight)
+                          rnd.energy_weight, None if seam is None else ~seam)
+
+    def seams(name, V, F, threshold, defect):
+        return seam_vertices(V, F, name, threshold, defect, config.seam_min_size)
 
     rounds = list(config.rounds)
     history: list[tuple] = []
     info = {"steps": 0, "evaluations": 0, "repairs": 0, "stop": []}
     r = 0
+    seam = None
     while r < len(rounds):
         rnd = rounds[r]
         if rnd.subdivide_before:
             V, F, fields = midpoint_subdivide(V, F, {"R": Rv})
             Rv = fields["R"] / np.maximum(np.linalg.norm(fields["R"], axis=1, keepdims=True), 1e-300)
+        seam = None
+        if rnd.defect_weight > 0 and rnd.seam_energy > 0:
+            seam = seams(rnd.energy, V, F, rnd.seam_energy, rnd.seam_defect)
+        if seam is not None:
+            info["seam_vertices"] = int(seam.sum())
         opts = {"step": rnd.step} if rnd.optimizer == "fixed" else {}
         opt = make_optimizer(rnd.optimizer, **opts)
         guard = _FoldGuard(F, config.max_face_turn_deg)
@@ -550,7 +664,10 @@ def flow(V: np.ndarray, F: np.ndarray, config: Config, progress=None):
             V = x.reshape(-1, 3)
             V2, F2, changed = repair_small_angles(V, F, config.min_angle_deg)
             if changed:
-                Rv = Rv[cKDTree(V).query(V2)[1]]
+                near = cKDTree(V).query(V2)[1]
+                Rv = Rv[near]
+                if seam is not None:
+                    seam = seam[near]
                 V, F = V2, F2
                 info["repairs"] += 1
                 opt.reset(keep_scale=True)  # the variables were renumbered
@@ -577,6 +694,9 @@ def flow(V: np.ndarray, F: np.ndarray, config: Config, progress=None):
                 break
         V = x.reshape(-1, 3)
         info["stop"].append(reason)
+        if rnd.defect_weight == 0 and rnd.energy_weight > 0:
+            # the paper's flow alone: measured before any polishing round or snap changes it
+            info["flow"] = (V.copy(), F.copy())
         if config.auto_subdivide and reason != "max_iterations" and 4 * len(F) <= config.max_faces \
                 and r == len(rounds) - 1:
             rounds.append(rnd.model_copy(update={"subdivide_before": True}))
@@ -585,15 +705,24 @@ def flow(V: np.ndarray, F: np.ndarray, config: Config, progress=None):
     if changed:
         Rv = Rv[cKDTree(V).query(V2)[1]]
         V, F = V2, F2
+    info["polished"] = (V.copy(), F.copy())
     if config.snap_cutoff > 0 and config.snap_iterations > 0:
+        free = None
+        if config.snap_seam_energy > 0:
+            free = seams(config.rounds[-1].energy, V, F, config.snap_seam_energy, config.snap_seam_defect)
+            info["snap_seam_vertices"] = int(free.sum())
         for _ in range(3):  # snap with a lower angle floor, repair, snap the repaired mesh again
             V, snap_stats = snap_flat(V, F, config.snap_cutoff, config.snap_iterations, 0.5 * config.min_angle_deg,
-                                      references=_face_references(F, Rv), max_move=config.snap_max_move)
+                                      references=_face_references(F, Rv), max_move=config.snap_max_move,
+                                      free=free)
             info.update(snap_stats)
             V2, F2, changed = repair_small_angles(V, F, config.min_angle_deg)
             if not changed:
                 break
-            Rv = Rv[cKDTree(V).query(V2)[1]]
+            near = cKDTree(V).query(V2)[1]
+            Rv = Rv[near]
+            if free is not None:
+                free = free[near]
             V, F = V2, F2
     info["face_references"] = _face_references(F, Rv)
     return V, F, np.asarray(history, dtype=np.float64).reshape(-1, 5), info
@@ -602,7 +731,8 @@ def flow(V: np.ndarray, F: np.ndarray, config: Config, progress=None):
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.geometry.developability import energy, ruling_directions, star_topology
     from pipeline.geometry.distance import MeshDistance, hausdorff_distance
-    from pipeline.geometry.quantities import angle_statistics
+    from pipeline.geometry.mesh import boundary_vertex_mask
+    from pipeline.geometry.quantities import angle_defect, angle_statistics
 
     src = inputs["coarsen"]
     V0, F0 = np.asarray(src.V), np.asarray(src.F)
@@ -618,10 +748,26 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     E_final = energy(last, Xd, Fd, topo)[0]
     metrics = {"faces_in": len(F0), "faces": len(Fd), "steps": info["steps"],
                "evaluations": info["evaluations"], "repairs": info["repairs"]}
-    metrics.update({k: v for k, v in info.items() if k.startswith("snap_")})
+    metrics.update({k: v for k, v in info.items() if k.startswith("snap_") or k == "seam_vertices"})
     metrics.update({f"start_{k}": v for k, v in energy_totals(X, F0).items()})
     metrics.update({f"end_{k}": v for k, v in energy_totals(Xd, Fd).items()})
     metrics.update(developability_metrics(Vd, Fd))
+    metrics.update(seam_metrics(Vd, Fd))
+    # a vertex with K = 0 need not be a hinge (a crumpled flat star): the share that is one
+    lam = energy("cov", Xd, Fd, topo)[0]
+    flat = np.abs(angle_defect(Xd, Fd)) < 1e-3
+    flat &= ~boundary_vertex_mask(Fd, len(Xd))
+    metrics["flat_hinge_fraction"] = float(np.mean(lam[flat] < 1e-3)) if flat.any() else 1.0
+    # what each step did: DAF after the last pure-flow round (no defect penalty) and before the snap
+    for key, label in (("flow", "flow"), ("polished", "presnap")):
+        if key in info:
+            Xs, Fs = info.pop(key)
+            dm = developability_metrics(Xs, Fs)
+            metrics[f"{label}_daf"] = dm["daf"]
+            metrics[f"{label}_vertex_fraction_K_1e-2"] = dm["vertex_fraction_K_1e-2"]
+            metrics[f"{label}_seam_curve_fraction"] = seam_metrics(Xs, Fs)["seam_curve_fraction"]
+            if key == "flow":
+                metrics["flow_cov"] = energy_totals_one("cov", Xs, Fs)
     dist = MeshDistance(V0, F0)
     d_in = dist.query(Vd)[1]
     metrics["hausdorff_over_diag"] = hausdorff_distance(V0, F0, Vd, Fd) / diag

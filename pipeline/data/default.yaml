@@ -8,18 +8,23 @@ coarsen:
   target_faces: 1500        # the paper flowed 1-5k near-equilateral faces
   remesh_iterations: 8
 
-develop:                    # thesis §7.3: flow coarse, 4-1 subdivide, flow again, then polish
+develop:                    # thesis §7.3: flow coarse long, 4-1 subdivide, flow again; then fix the seams, polish, snap
   rounds:
-    - {energy: cov, optimizer: lbfgs, max_iterations: 60}
-    - {energy: cov, optimizer: lbfgs, max_iterations: 300, subdivide_before: true}
-    - {energy: cov, optimizer: lbfgs, max_iterations: 200, defect_weight: 1000, defect_cutoff: 0.05}
+    - {energy: cov, optimizer: lbfgs, max_iterations: 300}
+    - {energy: cov, optimizer: lbfgs, max_iterations: 400, subdivide_before: true}
+    - {energy: cov, optimizer: lbfgs, max_iterations: 100, defect_weight: 10, defect_cutoff: 1.0,
+       defect_smoothing: 1.0e-4, seam_energy: 0.01, seam_defect: 0.03}
   min_angle_deg: 3.0
   orientation_weight: 10
   orientation_limit_deg: 60
   fidelity: 1.0e+7
   fidelity_tolerance: 0.01
-  snap_cutoff: 0.01
-  snap_iterations: 30
+  seam_min_size: 3
+  snap_cutoff: 1.0
+  snap_seam_energy: 0.01
+  snap_seam_defect: 0.03
+  snap_iterations: 40
+  snap_max_move: 0.01
 
 cut:
   epsilon: 0.01             # seam tolerance on the per-vertex energy (paper: smaller for paper, larger for leather)

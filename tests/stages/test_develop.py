@@ -9,7 +9,8 @@ import trimesh
 from pipeline.artifacts import MeshArtifact
 from pipeline.engine import StageContext
 from pipeline.geometry.mesh import genus, is_consistently_oriented, nonmanifold_edges
-from pipeline.geometry.quantities import angle_statistics
+from pipeline.geometry.mesh import boundary_vertex_mask
+from pipeline.geometry.quantities import angle_defect, angle_statistics
 from stages import develop
 
 
@@ -105,6 +106,12 @@ def test_penalty_gradients_match_finite_differences():
     E, G = develop._defect_penalty(V, F, interior, 0.3, 5.0)
     Gn = finite_difference(lambda X: develop._defect_penalty(X, F, interior, 0.3, 5.0)[0], V)
     assert np.abs(G - Gn).max() <= 1e-6 * np.abs(Gn).max()
+    # the smoothed-|K| (L1-like) variant, on a subset of the vertices (the seams exempt)
+    mask = rng.random(len(V)) < 0.7
+    E, G = develop._defect_penalty(V, F, mask, 0.3, 5.0, 1e-2)
+    Gn = finite_difference(lambda X: develop._defect_penalty(X, F, mask, 0.3, 5.0, 1e-2)[0], V)
+    assert E > 0 and np.abs(G - Gn).max() <= 1e-6 * np.abs(Gn).max()
+    assert not G[~mask & ~np.isin(np.arange(len(V)), F[mask[F].any(axis=1)])].any()  # exempt stars feel nothing
     K, J = develop._defect_jacobian(V, F)
     d = 1e-7 * rng.standard_normal(V.shape)
     K2, _ = develop._defect_jacobian(V + d, F)
@@ -127,6 +134,91 @@ def test_snap_flattens_nearly_flat_vertices_with_little_motion():
     assert before["daf"] < 0.4
     assert after["daf"] >= before["vertex_fraction_K_1e-2"] - 0.02
     assert np.linalg.norm(X - V, axis=1).max() < 0.05
+
+
+def test_snap_leaves_free_seam_vertices_alone():
+    """With ``free`` (the seams) those vertices are never constraints: every other vertex goes to
+    K = 0 and the free ones take up the curvature."""
+    cyl = trimesh.creation.cylinder(radius=1.0, height=3.0, sections=24)
+    side = np.abs(cyl.face_normals[:, 2]) < 1e-6
+    m = trimesh.Trimesh(cyl.vertices, cyl.faces[side], process=True).subdivide().subdivide()
+    V, F = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
+    rng = np.random.default_rng(1)
+    V = V + 1e-2 * rng.standard_normal(V.shape)
+    interior = ~boundary_vertex_mask(F, len(V))
+    free = interior & (np.abs(V[:, 2]) < 0.3)  # the middle ring: seam vertices (rings at z = 0, ±0.75)
+    assert 0 < free.sum() < (interior & ~free).sum()
+    X, stats = develop.snap_flat(V, F, cutoff=1.0, iterations=30, min_angle_deg=1.0, free=free)
+    K = np.abs(angle_defect(X, F))
+    assert stats["snap_constraints"] == int((interior & ~free).sum())
+    # all constraints met but the few released because meeting them would damage a face
+    assert stats["snap_max_abs_K"] < 1e-8
+    assert np.sum(K[interior & ~free] > 1e-8) <= stats["snap_dropped"] < 0.05 * stats["snap_constraints"]
+    assert np.abs(angle_defect(V, F))[free].sum() > 1e-3 and K[free].max() > 1e-4
+
+
+def _pyramid(k=9, h=0.5):
+    """Square pyramid z = h (1 − max(|x|, |y|)) on a k×k grid with its diagonals as creases: the
+    apex is the only vertex with K ≠ 0 (a cone); the crease vertices are straight hinges."""
+    x, y = np.meshgrid(np.linspace(-1, 1, k), np.linspace(-1, 1, k))
+    V = np.stack([x.ravel(), y.ravel(), (h * (1 - np.maximum(np.abs(x), np.abs(y)))).ravel()], axis=1)
+    idx = np.arange(k * k).reshape(k, k)
+    F = []
+    for i in range(k - 1):
+        for j in range(k - 1):
+            a, b, c, d = idx[i, j], idx[i, j + 1], idx[i + 1, j + 1], idx[i + 1, j]
+            # split each quad along the diagonal pointing at the apex, so the creases are mesh edges
+            if (i < k // 2) == (j < k // 2):
+                F += [(a, b, c), (a, c, d)]
+            else:
+                F += [(a, b, d), (b, c, d)]
+    return V, np.asarray(F, dtype=np.int64)
+
+
+def test_seam_metrics_cone_versus_curve():
+    V, F = _pyramid()
+    m = develop.seam_metrics(V, F)
+    assert m["curved_vertices"] == 1 and m["isolated_fraction"] == 1.0 and m["seam_curve_fraction"] == 0.0
+    assert m["curved_components"] == 1 and m["isolated_K_fraction"] == 1.0
+    # against the definition, on a noisy sphere: count curved neighbours by brute force
+    Vs, Fs = perturbed_sphere(seed=5, subdivisions=2)
+    K = np.abs(angle_defect(Vs, Fs))
+    hot = K >= 0.05
+    m = develop.seam_metrics(Vs, Fs, threshold=0.05)
+    nbrs = [set() for _ in range(len(Vs))]
+    for a, b, c in Fs:
+        for u, v in ((a, b), (b, c), (c, a)):
+            nbrs[u].add(v)
+            nbrs[v].add(u)
+    count = np.array([sum(hot[j] for j in nbrs[i]) for i in range(len(Vs))])
+    assert m["curved_vertices"] == hot.sum()
+    assert m["seam_curve_fraction"] == pytest.approx(np.mean(count[hot] >= 2))
+    assert m["isolated_fraction"] == pytest.approx(np.mean(count[hot] == 0))
+    assert m["seam_curve_K_fraction"] == pytest.approx(K[hot & (count >= 2)].sum() / K[hot].sum())
+
+
+def test_seam_vertices_threshold_and_min_size():
+    V, F = perturbed_sphere(seed=6)
+    from pipeline.geometry.developability import energy
+
+    lam = energy("cov", V, F)[0]
+    t = float(np.percentile(lam, 80))
+    S1 = develop.seam_vertices(V, F, "cov", t)
+    assert np.array_equal(S1, lam >= t)
+    S2 = develop.seam_vertices(V, F, "cov", t, defect_threshold=0.2)
+    assert np.array_equal(S2, S1 | (np.abs(angle_defect(V, F)) >= 0.2))
+    S3 = develop.seam_vertices(V, F, "cov", t, min_size=4)
+    assert (S3 <= S1).all() and S3.sum() < S1.sum()
+    # every kept vertex lies in a group of >= 4 seam vertices (edge-connected)
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    from pipeline.geometry.mesh import unique_edges
+
+    E, _ = unique_edges(F)
+    E = E[S3[E[:, 0]] & S3[E[:, 1]]]
+    lab = connected_components(sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(len(V),) * 2))[1]
+    assert np.bincount(lab[S3]).max() >= 4 and np.bincount(lab[S3])[np.unique(lab[S3])].min() >= 4
 
 
 def test_stop_rule_ignores_remeshing_jumps():
@@ -155,6 +247,29 @@ def test_full_schedule_metrics_and_orientation(tmp_path):
     assert m["daf"] > 0.5 and m["end_cov"] < m["start_cov"]
     assert len(nonmanifold_edges(art.F)) == 0 and is_consistently_oriented(art.F)
     assert len(art.info["round_stop"]) == 3
+
+
+def test_seam_aware_schedule_reports_each_step(tmp_path):
+    """The shipped schedule's shape on a small mesh: flow, seam-exempt polish, seam-free snap. The
+    manifest carries the pure-flow and pre-snap DAF beside the final one, and the seam metrics."""
+    V, F = perturbed_sphere(seed=4)
+    art = run_stage(V, F, tmp_path, rounds=[{"max_iterations": 15},
+                                            {"max_iterations": 10, "subdivide_before": True},
+                                            {"max_iterations": 10, "defect_weight": 10, "defect_cutoff": 1.0,
+                                             "defect_smoothing": 1e-4, "seam_energy": 0.01, "seam_defect": 0.03}],
+                    orientation_weight=10, fidelity=1e4, fidelity_tolerance=0.01, snap_cutoff=1.0,
+                    snap_seam_energy=0.01, snap_seam_defect=0.03, seam_min_size=3, snap_max_move=0.01,
+                    min_angle_deg=3.0)
+    m = art.metrics
+    for key in ("flow_daf", "presnap_daf", "flow_cov", "seam_vertices", "snap_seam_vertices", "seam_curve_fraction",
+                "isolated_fraction", "seam_curve_K_fraction", "isolated_K_fraction", "curved_components",
+                "curved_vertices", "flat_hinge_fraction", "flow_seam_curve_fraction"):
+        assert np.isfinite(m[key]), key
+    assert 0 <= m["flow_daf"] <= 1 and 0 <= m["presnap_daf"] <= 1
+    assert m["snap_seam_vertices"] > 0 and m["snap_constraints"] > 0
+    assert m["daf"] >= m["presnap_daf"] - 0.05
+    assert m["inverted_faces"] == 0 and m["min_angle_deg"] >= 3.0 - 1e-9
+    assert len(nonmanifold_edges(art.F)) == 0 and is_consistently_oriented(art.F)
 
 
 def test_developable_input_stops_at_once(tmp_path):
