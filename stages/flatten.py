@@ -2,23 +2,28 @@
 
 Method (config ``method``): Boundary First Flattening with zero boundary scale factors
 (:func:`pipeline.geometry.bff.bff_flatten`; least area distortion of all conformal maps, exact
-boundary, one shared length per glued edge pair solved jointly over all pieces) or LSCM as a baseline.
-True lengths: UVs are in the input's units times ``scale``; nothing is area-normalised.
+boundary, one shared length per glued edge pair) or LSCM as a baseline. True lengths: UVs are in the
+input's units times ``scale``; nothing is area-normalised.
 
-Then, in this order:
+The first flattening solves all pieces jointly. Every later change of the cut re-flattens only the
+pieces it changed (:class:`pipeline.geometry.flatstate.CutState`): their glued edges to unchanged
+pieces keep those partners' plane lengths in the closure projection, so glued pairs still match
+exactly and the unchanged pieces keep their UVs; a changed piece left with too little free perimeter
+takes its neighbours in. Local work (slit tips, stretch refinement) runs on a sub-state of the changed
+pieces and their neighbours that is spliced back. The changes (:mod:`pipeline.geometry.netedits`), in
+this order:
 
 0. *Strong cones* (``cut_cones_above``): interior vertices the cut left with a large angle defect are
    joined to the boundary by a shortest extra cut (a conformal map concentrates the whole defect there).
 1. *Crack gluing* (``reglue_cracks``): where the two copies of a cut edge meet at a slit tip whose 3-D
    angle sum is within ``crack_angle_tolerance`` (rad) of 2π and their far ends land within
    ``crack_tolerance`` × edge length of each other in the plane, the copies are welded (zipping the
-   slit from its tip while that holds) and everything is re-flattened; repeated until no crack
-   closes (§7.3.3, Figure 7.16 bottom).
+   slit from its tip while that holds) and re-flattened; up to five rounds (§7.3.3, Figure 7.16 bottom).
 2. *Crossing slit tips* (BFF only): a boundary vertex whose plane angle π − k̃ exceeds 360° by more
-   than ``extend_tips_above_deg`` (typically a slit tip at a saddle) is cut through along the fan edge
-   that halves its angle; afterwards, target curvatures still below π − ``max_boundary_angle_deg`` are
-   raised to it and the difference is taken from loop neighbours (:func:`pipeline.geometry.bff.clamp_turning`).
-   Steps 0 and 2 are redone after every later change of the cut.
+   than ``extend_tips_above_deg`` (a slit tip at a saddle: its two edges would cross) is cut through
+   along the fan edge that halves its angle; target curvatures still below π − ``max_boundary_angle_deg``
+   afterwards (no interior fan vertex to cut to) are raised to it and the difference is taken from loop
+   neighbours (:func:`pipeline.geometry.bff.clamp_turning`). Steps 0 and 2 follow every later change.
 3. *Small pieces* (``min_piece_faces``): a piece under this size is welded to the neighbour it shares
    the most glued edges with, when the union is still a disk.
 4. *Overlaps* (``remove_overlaps``): a piece whose outline covers some area twice (winding numbers of
@@ -28,6 +33,15 @@ Then, in this order:
    split is first re-flattened with the stricter ``stuck_boundary_angle_deg``, then welded to a
    neighbour and split anew. Until every piece is overlap-free or ``max_splits`` changes were made
    (``unresolved_pieces`` counts what is left).
+5. *Stretch* (``stretch_limit``): while the worst piece's largest isometric stretch max(σ₁, 1/σ₂)
+   exceeds the limit, a shortest cut is made from the interior vertex of worst distortion next to its
+   worst triangle to its boundary (an uncut cone's defect spreads as the conformal factor e^u around
+   it; the cut brings u back to 0 there), or, without such a vertex, the piece is split in two; then
+   steps 2 and 4 on that piece. The change is kept only when the largest stretch of the re-flattened
+   pieces drops and they stay overlap-free (so the overall maximum never rises); otherwise it is undone
+   and the next candidate vertex tried. At most ``max_stretch_cuts`` kept changes;
+   ``stretch_over_limit_pieces`` counts the pieces still above the limit. Nothing is clamped: the
+   metric is that of the UVs written out.
 
 Artifact (the sheets stage consumes it; vertices are the flattened cut mesh's, one per piece corner
 fan, faces in the cut mesh's order):
@@ -53,7 +67,9 @@ fan, faces in the cut mesh's order):
   (relative length mismatch over glued pairs), abs_K_p99 (|angle defect| of the developed mesh away from
   seams: cut-boundary vertices, seam vertices and their 1-rings excluded), turning_error_max
   (|Σk̃ − 2π|), splits, cones_cut, cracks_glued, tips_extended, turning_clamped, strict_rounds,
-  pieces_merged, unresolved_pieces, faces, vertices. Wall time is in the manifest (the engine adds it).
+  pieces_merged, stretch_cuts, stretch_over_limit_pieces, unresolved_pieces, faces_flattened (faces
+  passed to a BFF/LSCM solve over the whole run, undone trials included), faces, vertices. Wall time is
+  in the manifest (the engine adds it).
 """
 
 from __future__ import annotations
@@ -70,7 +86,7 @@ from pipeline.geometry import netedits
 from pipeline.geometry.flatstate import CutState
 
 NAME = "flatten"
-DESCRIPTION = "BFF (or LSCM) per disk piece, crack gluing, overlap removal by extra cuts"
+DESCRIPTION = "BFF (or LSCM) per disk piece, crack gluing, overlap removal and stretch refinement by extra cuts"
 INPUTS = ("cut",)
 
 
@@ -247,7 +263,9 @@ def _stretch_step(state, config, counts, tried, skip) -> bool:
         state.splice(sub)
         counts.update(trial)
         counts["stretch"] += 1
-    elif kind == "split":
+        return True
+    state.solved_faces += sub.solved_faces      # the work of a change that was undone still counts
+    if kind == "split":
         skip |= target
     return True
 

@@ -207,3 +207,88 @@ def test_deterministic_roundtrip_and_preview(tmp_path):
     assert MeshArtifact.load(tmp_path / "art").equals(a)
     flatten.preview(a, tmp_path / "p.png")
     assert (tmp_path / "p.png").stat().st_size > 1000
+
+
+# --------------------------------------------------------------------------- stretch refinement
+
+
+def cone_disk(slope=0.35, n=400, seed=3):
+    """A flat random disk lifted onto the cone z = slope·r about its most central vertex: developable
+    except at that apex (angle defect ≈ 0.39 rad) and for the chords of the triangles. Returns (V, F, apex)."""
+    P, F = flat_disk(n=n, seed=seed)
+    apex = int(np.argmin(np.linalg.norm(P, axis=1)))
+    return np.c_[P, slope * np.linalg.norm(P - P[apex], axis=1)], F, apex
+
+
+def chord_cut(V, F, x0=0.3):
+    """The disk cut into two glued pieces along an edge path between the boundary points near
+    (x0, ±√(1 − x0²)), running through vertices with x > x0 − 0.1 (away from the apex)."""
+    from pipeline.geometry.mesh import boundary_vertex_mask
+
+    E, _ = unique_edges(F)
+    E = E[(V[E, 0] > x0 - 0.1).all(axis=1)]
+    n = len(V)
+    G = sp.coo_matrix((np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1), (E[:, 0], E[:, 1])), shape=(n, n)).tocsr()
+    bm = boundary_vertex_mask(F, n)
+    y = np.sqrt(1 - x0 ** 2)
+    a, b = (int(np.argmin(np.where(bm, np.linalg.norm(V[:, :2] - q, axis=1), np.inf))) for q in ([x0, y], [x0, -y]))
+    _, pred = csgraph.dijkstra(G, directed=False, indices=a, return_predecessors=True)
+    path, v = [b], b
+    while v != a:
+        v = int(pred[v])
+        path.append(v)
+    return apply_cut(V, F, list(zip(path[:-1], path[1:])))
+
+
+def on_boundary(out, vertex):
+    """Whether a developed vertex lies on a piece boundary of the flatten artifact."""
+    be = out.arrays["boundary_edges"]
+    return bool(np.isin(np.flatnonzero(out.vertex_fields["source_vertex"] == vertex), be).any())
+
+
+def piece_local_uv(out):
+    """Corner UVs of every face before the layout's translation (the rotation depends on the piece only)."""
+    return out.vertex_fields["uv"][out.F] - out.arrays["piece_offset"][out.face_fields["piece"]][:, None, :]
+
+
+def test_stretch_limit_cuts_the_cone_vertex_and_meets_the_limit(tmp_path):
+    V, F, apex = cone_disk()
+    art = cut_artifact(V, F, np.arange(len(V)))
+    off = run(art, tmp_path, cut_cones_above=None, stretch_limit=None)
+    assert off.metrics["stretch_max"] > 1.2 and not on_boundary(off, apex)   # BFF spreads the cone as e^u
+    out = run(art, tmp_path, cut_cones_above=None)
+    m = out.metrics
+    assert m["stretch_cuts"] >= 1 and on_boundary(out, apex)               # the cut reaches the apex
+    assert m["stretch_max"] <= 1.05 and m["stretch_over_limit_pieces"] == 0
+    assert m["stretch_p95"] < off.metrics["stretch_p95"]
+    assert m["flipped_triangles"] == 0 and m["overlap_area_fraction"] == 0 and m["unresolved_pieces"] == 0
+    assert m["smallest_piece_faces"] >= 20 and m["seam_mismatch_max"] <= 1e-9
+    check_contract(out)
+    # a stricter limit than the chords of the triangles allow: every kept change lowered the maximum,
+    # nothing is clamped or faked, and the pieces that are left over the limit are counted
+    strict = run(art, tmp_path, cut_cones_above=None, stretch_limit=1.0001, max_stretch_cuts=5)
+    assert strict.metrics["stretch_max"] < off.metrics["stretch_max"] and strict.metrics["stretch_cuts"] <= 5
+    assert strict.metrics["stretch_over_limit_pieces"] >= 1
+    assert strict.metrics["smallest_piece_faces"] >= 20
+
+
+def test_refinement_reflattens_only_the_changed_piece(tmp_path):
+    V, F, apex = cone_disk()
+    Vc, Fc, src = chord_cut(V, F)
+    art = cut_artifact(Vc, Fc, src)
+    base = run(art, tmp_path, cut_cones_above=None, stretch_limit=None)
+    out = run(art, tmp_path, cut_cones_above=None)
+    assert base.metrics["pieces"] == 2 and out.metrics["pieces"] == 2
+    assert out.metrics["stretch_cuts"] >= 1 and out.metrics["stretch_max"] <= 1.05
+    pb = base.face_fields["piece"]
+    apex_piece = pb[np.flatnonzero((src[Fc] == apex).any(axis=1))[0]]
+    other = pb != apex_piece
+    assert 20 <= other.sum() < len(Fc) / 2
+    # the piece without the cone keeps its UVs (up to round-off of the layout's centring) ...
+    assert np.abs(piece_local_uv(out)[other] - piece_local_uv(base)[other]).max() <= 1e-12
+    # ... it was flattened once: every face once, then the cone piece again for each kept change
+    extra = out.metrics["faces_flattened"] - base.metrics["faces_flattened"]
+    assert extra > 0 and extra % int((~other).sum()) == 0
+    # and the glued chord still matches exactly
+    assert out.metrics["seam_mismatch_max"] <= 1e-9
+    check_contract(out)

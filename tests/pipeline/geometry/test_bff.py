@@ -284,3 +284,139 @@ def test_overlap_area_of_a_doubly_covered_sector():
     ov = piece_overlap(uv, F, loop)
     wedge = 0.5 * np.sin(t[1] - t[0])  # one triangle
     assert np.isclose(ov["overlap_area"], 20 * wedge, rtol=1e-9) and len(ov["flipped"]) == 0
+
+
+# --------------------------------------------------------------------------- helpers made fast
+
+
+def test_triangle_stretch_closed_form_matches_svd():
+    rng = np.random.default_rng(5)
+    V = rng.standard_normal((200, 3))
+    F = rng.integers(0, 200, (400, 3))
+    F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]
+    uv = rng.standard_normal((200, 2))
+    uv[F[0, 2]] = uv[F[0, 0]] + 1e-7 * (uv[F[0, 1]] - uv[F[0, 0]])   # a nearly degenerate image
+    s1, s2 = triangle_stretch(V, F, uv)
+    x0, e1, e2 = V[F[:, 0]], V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]
+    ex = e1 / np.linalg.norm(e1, axis=1)[:, None]
+    ny = e2 - np.einsum("ij,ij->i", e2, ex)[:, None] * ex
+    ey = ny / np.linalg.norm(ny, axis=1)[:, None]
+    P = np.zeros((len(F), 2, 2))
+    P[:, 0, 0], P[:, 0, 1] = np.linalg.norm(e1, axis=1), np.einsum("ij,ij->i", e2, ex)
+    P[:, 1, 1] = np.einsum("ij,ij->i", e2, ey)
+    Q = np.stack([uv[F[:, 1]] - uv[F[:, 0]], uv[F[:, 2]] - uv[F[:, 0]]], axis=2)
+    ref = np.linalg.svd(Q @ np.linalg.inv(P), compute_uv=False)
+    assert np.allclose(s1, ref[:, 0], rtol=1e-10) and np.allclose(s2, ref[:, 1], rtol=1e-6)
+    assert (s1 >= s2).all()
+
+
+def test_winding_numbers_match_the_angle_sum():
+    from pipeline.geometry.bff import _winding_numbers
+
+    t = np.linspace(0, 4 * np.pi, 300, endpoint=False)          # a curve winding twice, with loops
+    ring = np.c_[np.cos(t) * (1 + 0.4 * np.sin(3 * t)), np.sin(t) * (1 + 0.4 * np.sin(3 * t))]
+    pts = np.random.default_rng(2).uniform(-1.6, 1.6, (700, 2))
+    d0, d1 = ring[None] - pts[:, None], np.roll(ring, -1, axis=0)[None] - pts[:, None]
+    ang = np.arctan2(d0[..., 0] * d1[..., 1] - d0[..., 1] * d1[..., 0], np.einsum("qki,qki->qk", d0, d1))
+    ref = np.rint(ang.sum(axis=1) / (2 * np.pi)).astype(int)
+    w = _winding_numbers(pts, ring, chunk=64)
+    assert np.array_equal(w, ref) and set(np.unique(ref)) >= {0, 2}
+
+
+def test_piece_layout_loops_and_components_match_the_mesh_routines():
+    from pipeline.geometry.bff import _components, _loops_by_successor
+    from pipeline.geometry.mesh import connected_components
+
+    for V, F, _ in (apply_cut(*square_torus()), apply_cut(*capped_prism()), cut_cylinder()):
+        a, b = _components(F, len(V)), connected_components(F, len(V))
+        assert a[0] == b[0] and np.array_equal(a[1], b[1]) and np.array_equal(a[2], b[2])
+        key = lambda L: int(L[0])  # noqa: E731
+        mine, ref = sorted(_loops_by_successor(F), key=key), sorted(boundary_loops(F), key=key)
+        assert len(mine) == len(ref) and all(np.array_equal(x, y) for x, y in zip(mine, ref))
+
+
+# --------------------------------------------------------------------------- fixed glued lengths, CutState
+
+
+def test_bff_fixed_lengths_are_kept_and_the_curve_closes():
+    """Lengths given for some boundary edges come out exactly; the closure projection moves the rest."""
+    V, F, src = cut_cone(cone_rays(k=24, wave=0.15), np.linspace(0.2, 1.5, 6))
+    rng = np.random.default_rng(0)
+    V = V + 0.02 * rng.standard_normal(V.shape) * (np.arange(len(V)) > 0)[:, None]
+    V[src != np.arange(len(V))] = V[src[src != np.arange(len(V))]]
+    from pipeline.geometry.bff import piece_layout
+
+    lay = piece_layout(F, len(V), None)               # no glue: every edge its own length
+    e = lay.bedges
+    l3 = np.linalg.norm(V[e[:, 1]] - V[e[:, 0]], axis=1)
+    fixed = np.full(len(e), np.nan)
+    fixed[::3] = l3[::3] * 1.01
+    uv, info = bff_flatten(V, F, layout=lay, fixed_lengths=fixed)
+    l2 = np.linalg.norm(uv[e[:, 1]] - uv[e[:, 0]], axis=1)
+    assert np.allclose(l2[::3], fixed[::3], rtol=1e-12)
+    assert info["closure"] < 1e-12 and (signed_uv_areas(uv, F) > 0).all()
+
+
+def _three_piece_cylinder(noise=0.0):
+    """A cylinder (vertices moved by ``noise``: not developable, the joint closure then changes glued
+    lengths) cut along three generators into three glued pieces (a CutState over it)."""
+    from pipeline.geometry.flatstate import CutState
+
+    nt, nz = 24, 6
+    V, F, src = cut_cylinder(nt=nt, nz=nz)
+    V = V + noise * np.random.default_rng(4).standard_normal(V.shape)
+    W = src[F]                                       # the closed tube
+    idx = lambda j, k: (j % nt) * (nz + 1) + k       # noqa: E731
+    pairs = [(idx(j, k), idx(j, k + 1)) for j in (0, 8, 16) for k in range(nz)]
+    Vc, Fc, s = apply_cut(V[: nt * (nz + 1)], W, pairs)
+    return CutState(Vc, Fc, s)
+
+
+def test_cut_state_resolves_only_the_changed_piece():
+    from pipeline.geometry.bff import piece_layout
+
+    st = _three_piece_cylinder(noise=0.03)
+    lay = st.solve()
+    assert lay.n_pieces == 3 and st.solved_faces == len(st.F)
+    before = st.uv[st.F].copy()
+    # a slit into piece 0 from its boundary: two edges along the middle row
+    p0 = np.flatnonzero(lay.piece == 0)
+    ring = lay.loops[0]
+    bd = set(ring.tolist())
+    Fp = st.F[p0]
+    E, fe = unique_edges(st.F)
+    inner = [tuple(x) for x in E.tolist() if (x[0] in bd) != (x[1] in bd) and np.isin(x, Fp).all()]
+    st.split(np.isin(E[:, 0] * len(st.origin) + E[:, 1], [inner[0][0] * len(st.origin) + inner[0][1]]), E, fe)
+    n_before = st.solved_faces
+    lay = st.solve()
+    changed = lay.piece[p0[0]]
+    assert st.solved_faces - n_before == int((lay.piece == changed).sum())          # only that piece
+    other = lay.piece != changed
+    assert np.array_equal(st.uv[st.F][other], before[other])                       # bit for bit
+    lay = piece_layout(st.F, len(st.origin), st.src)
+    assert glue_mismatch(st.uv, lay).max() <= 1e-12
+    e = lay.bedges
+    assert np.abs(np.linalg.norm(st.uv[e[:, 1]] - st.uv[e[:, 0]], axis=1)
+                  / np.linalg.norm(st.V[e[:, 1]] - st.V[e[:, 0]], axis=1) - 1).max() > 1e-6   # lengths did move
+    assert (signed_uv_areas(st.uv, st.F) > 0).all()
+
+
+def test_cut_state_extract_and_splice_round_trip():
+    """Re-solving two of three pieces with the glued lengths to the third fixed reproduces the joint
+    BFF solution there (same KKT point), up to a rigid motion; the third piece is not touched."""
+    st = _three_piece_cylinder(noise=0.03)
+    lay = st.solve()
+    before = st.uv[st.F].copy()
+    region = np.isin(lay.piece, [0, 1])
+    sub = st.extract(region)
+    assert sub.layout.n_pieces == 2 and len(sub.outer_keys) > 0          # edges glued to piece 2
+    sub.dirty[:] = True                                                  # re-solve both inside
+    sub.solve()
+    st.splice(sub)
+    assert st.layout.n_pieces == 3
+    assert np.array_equal(st.uv[st.F][~region], before[~region])         # piece 2 untouched
+    after = st.uv[st.F]
+    edge = lambda X: np.linalg.norm(X[:, [1, 2, 0]] - X, axis=2)  # noqa: E731  (same shape up to a rigid motion)
+    assert np.allclose(edge(after[region]), edge(before[region]), atol=1e-9)
+    assert glue_mismatch(st.uv, st.layout).max() <= 1e-12
+    assert (signed_uv_areas(st.uv, st.F) > 0).all()
