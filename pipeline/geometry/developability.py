@@ -610,19 +610,24 @@ class _LogMap:
     ``s``).  The basis ``(e1, e2)`` only parametrises the plane; no derivative flows through it.
     """
 
-    def __init__(self, geo: _Geometry, topo: StarTopology):
+    def __init__(self, geo: _Geometry, topo: StarTopology, vertex_normal: str = "area"):
         n, m = geo.n, len(geo.F)
         self.m, self.n = m, n
         self.cv_all = topo.corner_vertex
         self.cidx = np.flatnonzero(topo.corner_active)
         self.cv = topo.corner_vertex[self.cidx]
         self.Nf = geo.N[self.cidx // 3]
-        area_vec = 0.5 * geo.cross
+        if vertex_normal not in ("area", "angle"):
+            raise ValueError(f"vertex_normal must be 'area' or 'angle', not {vertex_normal!r}.")
+        self.angle_weighted = vertex_normal == "angle"
+        if self.angle_weighted:  # M_i = Σ_f θ_i^f N_f
+            self.theta_all, self.N_all = geo.theta.ravel(), np.repeat(geo.N, 3, axis=0)
+            vec = self.theta_all[:, None] * self.N_all
+        else:  # M_i = Σ_f A_f N_f
+            vec = np.repeat(0.5 * geo.cross, 3, axis=0)
         Mv = np.empty((n, 3))
         for k in range(3):
-            Mv[:, k] = np.bincount(
-                self.cv_all, weights=np.repeat(area_vec[:, k], 3), minlength=n
-            )
+            Mv[:, k] = np.bincount(self.cv_all, weights=vec[:, k], minlength=n)
         self.normMv = np.sqrt(_dot(Mv, Mv))
         self.Nv = Mv / np.where(self.normMv > 0, self.normMv, 1.0)[:, None]
         Nvc = self.Nv[self.cv]
@@ -642,8 +647,10 @@ class _LogMap:
         self.p2 = _dot(self.Nt, self.e2[self.cv])
 
     def backprop(self, gNt: np.ndarray, gNv: np.ndarray | None = None):
-        """``gNt (nc,3)`` per active corner, ``gNv (n,3)`` direct ∂E/∂N_i → ``(gN, garea)``,
-        face-indexed ``(m,3)`` normal and area-vector adjoints for :func:`_backprop`."""
+        """``gNt (nc,3)`` per active corner, ``gNv (n,3)`` direct ∂E/∂N_i → ``(gN, garea, gtheta)``,
+        face-indexed ``(m,3)`` normal, area-vector and corner-angle adjoints for
+        :func:`_backprop` (``gtheta`` is None for the area-weighted normal, ``garea`` None for the
+        angle-weighted one)."""
         m, n = self.m, self.n
         alpha = self.kappa * _dot(gNt, self.w) - self.ratio * _dot(gNt, self.Nvc)
         gNf = alpha[:, None] * self.Nvc + self.ratio[:, None] * gNt
@@ -658,8 +665,11 @@ class _LogMap:
         gV /= np.where(self.normMv > 0, self.normMv, 1.0)[:, None]
         gN = np.zeros((3 * m, 3))
         gN[self.cidx] = gNf
-        garea = gV[self.cv_all]
-        return _corner_to_face(gN, m), _corner_to_face(garea, m)
+        gM = gV[self.cv_all]  # ∂E/∂M_i at every corner of i
+        if self.angle_weighted:  # M_i = Σ θ N_f: ∂/∂N_f = θ gM, ∂/∂θ = gM·N_f
+            gN += self.theta_all[:, None] * gM
+            return _corner_to_face(gN, m), None, _dot(gM, self.N_all).reshape(m, 3)
+        return _corner_to_face(gN, m), _corner_to_face(gM, m), None
 
 
 def _tangent_basis(Nv: np.ndarray):
@@ -673,7 +683,7 @@ def _tangent_basis(Nv: np.ndarray):
     return e1, e2
 
 
-def cov_enhanced(V, F, topology: StarTopology | None = None):
+def cov_enhanced(V, F, topology: StarTopology | None = None, vertex_normal: str = "area"):
     """Enhanced covariance energy ``E_cov~`` (7.6) and its gradient ((C.4) with (C.5)).
 
     Per active vertex ``λ̃_i``, the smallest eigenvalue of the 2×2 matrix
@@ -684,10 +694,15 @@ def cov_enhanced(V, F, topology: StarTopology | None = None):
     depends on every vertex of the star).
 
     Invariance: unchanged by rigid motions, scaling and 4-1 subdivision (all areas scale
-    alike).  Inserting a vertex into a face or edge of a *curved* star is not neutral: it
-    re-weights that star's area-weighted normal ``N_i`` and so moves its log map (the
-    angle-weighted sum itself is tessellation-invariant); with an angle-weighted ``N_i`` it would
-    be, but that does not reproduce the golden values.
+    alike).  Inserting a vertex into a face or edge of a *curved* star is not neutral with the
+    area-weighted ``N_i`` of §7.2.3 (the default): it re-weights that star's faces (a face split
+    1-3 keeps two thirds of its area in the star, in two pieces, but all of its angle), so
+    ``N_i`` and the log map move — by ~1 % of that vertex's energy on a noisy icosphere, ~1e-4 of
+    the total. ``vertex_normal="angle"`` (``N_i ∝ Σ_f θ_i^f N_f``, tessellation-invariant like
+    the angle weights of (7.6)) removes this exactly, but changes the golden values of issue 4
+    (icosphere(2): −0.32 %; the icosahedron is symmetric and unchanged), which were made with
+    the area-weighted normal: both cannot hold, so the default reproduces the golden values and
+    the tests show the invariance with the angle-weighted normal.
     """
     geo = _Geometry(V, F)
     topo = _topology(geo.F, geo.n, topology)
@@ -695,7 +710,7 @@ def cov_enhanced(V, F, topology: StarTopology | None = None):
     E = np.zeros(n)
     if not topo.active.any():
         return E, np.zeros((n, 3))
-    lm = _LogMap(geo, topo)
+    lm = _LogMap(geo, topo, vertex_normal)
     cv = lm.cv
     th = geo.theta.ravel()[lm.cidx]
     p1, p2 = lm.p1, lm.p2
@@ -711,12 +726,13 @@ def cov_enhanced(V, F, topology: StarTopology | None = None):
     X = x1[:, None] * lm.e1 + x2[:, None] * lm.e2
     gtheta = np.zeros(3 * m)
     gtheta[lm.cidx] = xn * xn
-    gN, garea = lm.backprop((2.0 * th * xn)[:, None] * X[cv])
-    G = _backprop(geo, gN=gN, gtheta=gtheta.reshape(m, 3), garea=garea)
+    gN, garea, gth = lm.backprop((2.0 * th * xn)[:, None] * X[cv])
+    gtheta = gtheta.reshape(m, 3) if gth is None else gtheta.reshape(m, 3) + gth
+    G = _backprop(geo, gN=gN, gtheta=gtheta, garea=garea)
     return _finish(E, G, geo, topo)
 
 
-def cov_enhanced_max(V, F, topology: StarTopology | None = None):
+def cov_enhanced_max(V, F, topology: StarTopology | None = None, vertex_normal: str = "area"):
     """L∞ enhanced covariance energy ``E_cov~^max`` (7.9) and its subgradient (appendix C.4).
 
     Per active vertex ``min_{|u|=1, u⊥N_i} max_{f,g} (u·(Ñ_f − Ñ_g))²``: the squared minimum
@@ -727,6 +743,8 @@ def cov_enhanced_max(V, F, topology: StarTopology | None = None):
     pairs with ``Ñ_a = Ñ_b`` are omitted and a vertex with no candidate (all ``Ñ`` equal, e.g.
     flat) gets 0.  Subgradient: of ``(u·(Ñ_+ − Ñ_−))²`` for the extreme faces ``±`` of the
     minimising pair, including the dependence of ``u`` on ``Ñ_a, Ñ_b, N_i``.
+    ``vertex_normal``: as for :func:`cov_enhanced` (``"angle"``: exactly unchanged by inserting a
+    flat vertex, but not the golden values).
     """
     geo = _Geometry(V, F)
     topo = _topology(geo.F, geo.n, topology)
@@ -734,7 +752,7 @@ def cov_enhanced_max(V, F, topology: StarTopology | None = None):
     E = np.zeros(n)
     if not topo.active.any():
         return E, np.zeros((n, 3))
-    lm = _LogMap(geo, topo)
+    lm = _LogMap(geo, topo, vertex_normal)
     pos = np.full(3 * m, -1, dtype=np.int64)  # corner → row of the log-map arrays
     pos[lm.cidx] = np.arange(len(lm.cidx))
     gNt = np.zeros((len(lm.cidx), 3))
@@ -777,8 +795,8 @@ def cov_enhanced_max(V, F, topology: StarTopology | None = None):
         contrib = np.stack([gu, -gu, gdv, -gdv], axis=1)
         gs = _scatter_slots(k, d, slots, contrib)
         gNt[Pk.ravel()] = gs.reshape(-1, 3)
-    gN, garea = lm.backprop(gNt, gNv)
-    G = _backprop(geo, gN=gN, garea=garea)
+    gN, garea, gtheta = lm.backprop(gNt, gNv)
+    G = _backprop(geo, gN=gN, garea=garea, gtheta=gtheta)
     return _finish(E, G, geo, topo)
 
 

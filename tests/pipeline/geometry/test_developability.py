@@ -352,7 +352,8 @@ def test_covariance_energies_unchanged_by_vertex_in_flat_region(name):
 
     Adding a flat vertex next to a *curved* vertex does change the enhanced energies of that
     vertex: with the area-weighted vertex normal of §7.2.3 (the convention of the golden values)
-    the split re-weights the faces of its star — see the report of issue 4."""
+    the split re-weights the faces of its star — see
+    ``test_enhanced_flat_vertex_next_to_curved_vertex``."""
     V, F = _partly_flat_grid()
     n = len(V)
     E1, _ = D.ENERGIES[name](V, F)
@@ -364,6 +365,62 @@ def test_covariance_energies_unchanged_by_vertex_in_flat_region(name):
         np.testing.assert_allclose(E2[:n], E1, rtol=1e-9, atol=1e-12)
         assert abs(E2[n]) <= 1e-12
         assert np.all(np.isfinite(G2))
+
+
+ENHANCED = ["cov_enhanced", "cov_enhanced_max"]
+
+
+@pytest.mark.parametrize("name", ENHANCED)
+def test_enhanced_flat_vertex_next_to_curved_vertex(name, irregular_sphere):
+    """The issue asks the enhanced energies to be unchanged by adding a flat vertex, and to
+    reproduce its golden values; both cannot hold.
+
+    A flat vertex inserted into a face (1-3 split) or an edge of a *curved* star leaves its
+    normals and (summed) angles alone but not its face areas: the split face keeps only part of
+    its area in the star. With the area-weighted vertex normal of §7.2.3 (with which the golden
+    values were made) ``N_i`` and the log map move, and the energies of the split face's
+    vertices change (here by up to a few per cent of those vertices' energy). With the
+    angle-weighted normal (``vertex_normal="angle"``) they are unchanged to rounding, but the
+    icosphere(2) golden values are off by 0.32 % (cov_enhanced) and 0.014 % (cov_enhanced_max).
+    The default stays area-weighted (golden values); the angle variant is the invariant one."""
+    V, F = irregular_sphere
+    n = len(V)
+    fn = D.ENERGIES[name]
+    cases = [_split_face(V, F, 40, (1 / 3, 1 / 3, 1 / 3)), _split_face(V, F, 77, (0.6, 0.3, 0.1)),
+             _split_edge(V, F, 60, 1)]
+    E1, E1a = fn(V, F)[0], fn(V, F, vertex_normal="angle")[0]
+    assert E1.max() > 1e-2  # curved stars
+    worst = 0.0
+    for V2, F2 in cases:
+        E2 = fn(V2, F2)[0]
+        worst = max(worst, float(np.max(np.abs(E2[:n] - E1) / np.maximum(E1, 1e-12))))
+        E2a, G2a = fn(V2, F2, vertex_normal="angle")
+        np.testing.assert_allclose(E2a[:n], E1a, rtol=1e-9, atol=1e-12)
+        assert abs(E2a[n]) <= 1e-12 and np.all(np.isfinite(G2a))
+    assert worst > 1e-3  # the area-weighted normal is not tessellation-invariant
+    # and the angle-weighted normal does not reproduce the golden values on icosphere(2)
+    Vi, Fi = trimesh_arrays(trimesh.creation.icosphere(subdivisions=2))
+    area, angle = fn(Vi, Fi)[0].sum(), fn(Vi, Fi, vertex_normal="angle")[0].sum()
+    assert area == pytest.approx(GOLDEN["icosphere2"][name], rel=1e-6)
+    assert abs(angle / GOLDEN["icosphere2"][name] - 1) > 1e-4
+    Vc, Fc = trimesh_arrays(trimesh.creation.icosahedron())  # symmetric: both agree
+    assert fn(Vc, Fc, vertex_normal="angle")[0].sum() == pytest.approx(GOLDEN["icosahedron"][name], rel=1e-6)
+
+
+@pytest.mark.parametrize("name", ENHANCED)
+def test_gradient_angle_weighted_normal(name, irregular_sphere):
+    V, F = irregular_sphere
+    topo = D.star_topology(F, len(V))
+
+    def fn(X, F, t):
+        return D.ENERGIES[name](X, F, t, vertex_normal="angle")
+
+    E, G = fn(V, F, topo)
+    assert not np.allclose(E, D.ENERGIES[name](V, F, topo)[0])
+    fd = _fd_gradient(fn, V, F, topo, np.arange(len(V)))
+    assert np.linalg.norm(fd - G) / np.linalg.norm(G) <= 1e-6
+    with pytest.raises(ValueError, match="vertex_normal"):
+        D.ENERGIES[name](V, F, topo, vertex_normal="uniform")
 
 
 def test_flat_and_hinge_stars_have_zero_energy():
