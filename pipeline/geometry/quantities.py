@@ -164,18 +164,23 @@ def vertex_areas(V, F, kind: str = "voronoi") -> np.ndarray:
     """
     V, F = _VF(V, F)
     n = len(V)
-    A = face_areas(V, F)
     if kind == "barycentric":
+        A = face_areas(V, F)
         return np.bincount(F.ravel(), weights=np.repeat(A / 3.0, 3), minlength=n).astype(float)
     if kind != "voronoi":
         raise ValueError(f"vertex_areas kind must be 'barycentric' or 'voronoi', got {kind!r}")
-    sn, cs = _corner_sin_cos(V, F)
-    cot = np.divide(cs, sn, out=np.zeros_like(cs), where=sn > 0)
-    l2 = np.einsum("fij,fij->fi", *(2 * (edge_vectors(V, F),)))
-    j = [1, 2, 0]
-    k = [2, 0, 1]
-    cotan_part = (l2[:, j] * cot[:, j] + l2[:, k] * cot[:, k]) / 8.0
-    obtuse = cs < 0  # θ > π/2  ⇔  u · w < 0
+    # One pass over the corner edges e_i (opposite corner i): l_i² = e_i·e_i, the corner cosine
+    # numerator u·w = −e_j·e_k, and |u × w| = 2A_f at every corner, so cot θ_i = −e_j·e_k / (2A_f).
+    x0, x1, x2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    e = (x2 - x1, x0 - x2, x1 - x0)
+    dot = lambda a, b: np.einsum("ij,ij->i", a, b)  # noqa: E731
+    l2 = np.stack([dot(e[0], e[0]), dot(e[1], e[1]), dot(e[2], e[2])], axis=1)
+    c = -np.stack([dot(e[1], e[2]), dot(e[2], e[0]), dot(e[0], e[1])], axis=1)   # |u||w| cos θ_i
+    A = 0.5 * np.linalg.norm(np.cross(e[1], e[2]), axis=1)
+    inv = np.divide(1.0, 16.0 * A, out=np.zeros_like(A), where=A > 0)
+    j, k = [1, 2, 0], [2, 0, 1]
+    cotan_part = (l2[:, j] * c[:, j] + l2[:, k] * c[:, k]) * inv[:, None]   # ⅛ Σ l² cot θ
+    obtuse = c < 0  # θ > π/2  ⇔  u · w < 0
     tri_obtuse = obtuse.any(axis=1, keepdims=True)
     fallback = np.where(obtuse, A[:, None] / 2.0, A[:, None] / 4.0)
     Ac = np.where(tri_obtuse, fallback, cotan_part)
