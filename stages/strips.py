@@ -57,11 +57,14 @@ class Config(StageConfig):
                                     "antiparallel pair (a hinge, Lemma 7.1) within this angle")
     crease_deg: float = Field(20.0, gt=0, le=180, description="rulings folding more than this are creases: "
                               "patches (one smooth milling surface each) end there")
-    residual_alignment_deg: float | None = Field(25.0, gt=0, lt=90, description="bent edges in developable "
+    residual_alignment_deg: float | None = Field(None, gt=0, lt=90, description="bent edges in developable "
                                                  "areas that deviate from the develop stage's ruling field by more "
                                                  "than this (at both ends) and bend less than crease_deg are residual "
                                                  "non-developability, treated as flat (their bend is counted in the "
-                                                 "strip planarity error); None: every bent edge counts")
+                                                 "strip planarity error); None (default): every bent edge counts. "
+                                                 "25 raises coverage (5 % -> 25 % on the default spot) but the extra "
+                                                 "patches are twisted (mean twist 0.3° -> 7°): use it for strips, not "
+                                                 "for flank milling")
     residual_energy: float = Field(0.01, ge=0, description="vertices with develop energy up to this are "
                                    "developable for residual_alignment_deg (match cut.epsilon)")
 

@@ -113,13 +113,12 @@ def test_residual_bends_across_the_ruling_field_are_flat(tmp_path):
 
     plain = metrics(MeshArtifact(V=V, F=F))
     assert plain["strip_area_share"] < 0.5 and plain["edges_residual"] == 0
-    m = metrics(_with_field(V, F, z, np.zeros(len(V))))
+    assert metrics(_with_field(V, F, z, np.zeros(len(V))))["edges_residual"] == 0   # off by default
+    m = metrics(_with_field(V, F, z, np.zeros(len(V))), residual_alignment_deg=25)
     assert m["edges_residual"] > 0 and m["rulings"] == 32 and m["strip_area_share"] == pytest.approx(1.0)
     assert 1e-3 < m["planarity_error_max"] < 5e-2   # the residual bends are not hidden
-    curved = metrics(_with_field(V, F, z, np.ones(len(V))))   # energies above residual_energy
+    curved = metrics(_with_field(V, F, z, np.ones(len(V))), residual_alignment_deg=25)   # energies above residual_energy
     assert curved["edges_residual"] == 0 and curved["strip_area_share"] == plain["strip_area_share"]
-    off = metrics(_with_field(V, F, z, np.zeros(len(V))), residual_alignment_deg=None)
-    assert off["strip_area_share"] == plain["strip_area_share"] and off["edges_residual"] == 0
 
 
 def test_residual_bends_never_swallow_a_crease(tmp_path):
@@ -132,11 +131,16 @@ def test_residual_bends_never_swallow_a_crease(tmp_path):
     d = apex - V[cone]
     gen[cone] = d / np.linalg.norm(d, axis=1, keepdims=True)
     res = strips.run({"develop": _with_field(V, F, gen, np.zeros(len(V)))},
-                     strips.Config(dihedral_tol_deg=1e-3), StageContext(workdir=tmp_path))
+                     strips.Config(dihedral_tol_deg=1e-3, residual_alignment_deg=25), StageContext(workdir=tmp_path))
     plain = strips.run({"develop": MeshArtifact(V=V, F=F)}, strips.Config(dihedral_tol_deg=1e-3),
                        StageContext(workdir=tmp_path))
-    assert res.metrics["patches"] == plain.metrics["patches"] >= 2
+    assert res.metrics["patches"] == plain.metrics["patches"] >= 2 and res.metrics["edges_residual"] == 0
     assert res.metrics["strip_area_share"] == pytest.approx(plain.metrics["strip_area_share"])
+    # the guard is what keeps it: with crease_deg above the seam's bend, the seam would count as residual
+    loose = strips.run({"develop": _with_field(V, F, gen, np.zeros(len(V)))},
+                       strips.Config(dihedral_tol_deg=1e-3, residual_alignment_deg=25, crease_deg=30),
+                       StageContext(workdir=tmp_path))
+    assert loose.metrics["edges_residual"] >= 24
 
 
 @pytest.fixture(scope="module")
