@@ -30,9 +30,11 @@ this order:
    the noded outline, shapely) or has flipped triangles is split in two along an extra cut between two
    faces that land on top of each other (level sets of the difference of dual-graph distances from
    them, both parts disks of at least ``min_piece_faces`` faces) and re-flattened. A piece too small to
-   split is first re-flattened with the stricter ``stuck_boundary_angle_deg``, then welded to a
-   neighbour and split anew. Until every piece is overlap-free or ``max_splits`` changes were made
-   (``unresolved_pieces`` counts what is left).
+   split is first welded to a neighbour and the union split anew (once per piece: a piece mostly welded
+   before is not welded again), else re-flattened with the stricter ``stuck_boundary_angle_deg`` (a
+   clamp of its boundary angles distorts it and, through its glued lengths, its neighbours, so it comes
+   last). Until every piece is overlap-free or ``max_splits`` changes were made (``unresolved_pieces``
+   counts what is left).
 5. *Stretch* (``stretch_limit``): while the worst piece's largest isometric stretch max(σ₁, 1/σ₂)
    exceeds the limit, a shortest cut is made from the interior vertex of worst distortion next to its
    worst triangle to its boundary (an uncut cone's defect spreads as the conformal factor e^u around
@@ -114,9 +116,9 @@ class Config(StageConfig):
                                          "angle exceeds 360° by more than this are cut through: the cut is "
                                          "extended along the edge that halves their angle")
     tip_extensions: int = Field(10, ge=0, description="rounds of such extensions")
-    stuck_boundary_angle_deg: float = Field(350.0, gt=180, le=360, description="a piece that still overlaps "
-                                            "and is too small to split is re-flattened with this limit on its "
-                                            "boundary angles before it is welded to a neighbour")
+    stuck_boundary_angle_deg: float = Field(350.0, gt=180, le=360, description="a piece that still overlaps, "
+                                            "is too small to split and cannot be welded to a neighbour is "
+                                            "re-flattened with this limit on its boundary angles")
     crack_angle_tolerance: float = Field(0.05, ge=0, description="a slit is zipped only while the vertex "
                                          "that becomes interior has |angle defect| (rad) at most this (BFF "
                                          "spreads such small cones with little distortion)")

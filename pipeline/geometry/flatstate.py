@@ -73,6 +73,7 @@ class CutState:
         self.checked = np.zeros(m, dtype=bool)
         self.touched = np.zeros(m, dtype=bool)         # faces re-solved since the last reset
         self.stretch = np.ones(m)                      # max(σ1, 1/σ2) of each face as last solved
+        self.welded = np.zeros(m, dtype=bool)          # faces of pieces welded to a neighbour when stuck
         self.solved_faces = 0
         self.layout: PieceLayout | None = None
         self.outer_keys = np.zeros(0, dtype=np.int64)  # (src a, src b) of edges glued outside (sub-states)
@@ -125,6 +126,7 @@ class CutState:
         for name in ("uv", "k_raw", "k_target", "clamped", "unclamped"):
             setattr(sub, name, getattr(self, name)[kept].copy())
         sub.dirty, sub.checked, sub.stretch = self.dirty[fsel].copy(), self.checked[fsel].copy(), self.stretch[fsel]
+        sub.welded = self.welded[fsel]
         inside = np.zeros(lay.n_pieces, dtype=bool)
         inside[lay.piece[fsel]] = True
         e, prt = lay.bedges, lay.partner
@@ -156,7 +158,7 @@ class CutState:
         self.origin = np.concatenate([self.origin[old], self.origin[kept[sub.origin]]])
         for name in ("uv", "k_raw", "k_target", "clamped", "unclamped"):
             setattr(self, name, np.concatenate([getattr(self, name)[old], getattr(sub, name)]))
-        for name in ("dirty", "checked", "touched", "stretch"):
+        for name in ("dirty", "checked", "touched", "stretch", "welded"):
             getattr(self, name)[fsel] = getattr(sub, name)
         self.solved_faces += sub.solved_faces
         self._version += 1

@@ -299,7 +299,8 @@ def overlapping_pieces(state: CutState, lay, tol: float) -> list:
 def split_overlapping(state: CutState, lay, tol: float, min_faces: int, strict_ok: bool) -> tuple[int, int]:
     """Split every overlapping piece (more than once when it overlaps in several places). Returns
     (splits made, pieces left overlapping); (−2, ·) when nothing could be split and the stuck pieces
-    were marked for stricter boundary angles, (−1, ·) when a small stuck piece was welded to a neighbour."""
+    were marked for stricter boundary angles, (−1, ·) when a small stuck piece was welded to a neighbour
+    (a piece whose faces were mostly welded so before is left as it is, so this cannot cycle)."""
     bad = overlapping_pieces(state, lay, tol)
     if not bad:
         return 0, 0
@@ -317,15 +318,19 @@ def split_overlapping(state: CutState, lay, tol: float, min_faces: int, strict_o
     if splits:
         _split_by_labels(state, new_label)
         return splits, len(stuck)
+    if min_faces > 1:
+        for p in stuck:   # a piece too small to split: weld it to a neighbour and split the union anew
+            sel = lay.piece == p
+            if state.welded[sel].mean() > 0.5:      # mostly welded before: no weld-split cycles
+                continue
+            if merge_piece(state, lay, p):
+                state.welded |= sel
+                return -1, len(stuck)
     if strict_ok:
         fresh = [p for p in stuck if not state.strict_in[state.origin[lay.bedges[lay.offsets[p], 0]]]]
         if fresh:
             state.mark_strict(np.flatnonzero(np.isin(lay.piece, fresh)))
             return -2, len(stuck)
-    if min_faces > 1:
-        for p in stuck:   # a piece too small to split: weld it to a neighbour and split the union anew
-            if merge_piece(state, lay, p):
-                return -1, len(stuck)
     return 0, len(stuck)
 
 
