@@ -252,6 +252,9 @@ class CutState:
         return grown
 
     def _solve_pieces(self, lay, dirty_p, lo):
+        """Solve the dirty pieces, first taking in the neighbours of those with too little free
+        perimeter, then of those whose curve did not close (residual > 1e-9 of the perimeter) with
+        their fixed lengths, re-solving until none is left or nothing more can be taken in."""
         for _ in range(lay.n_pieces + 1):
             ok = self._free_enough(lay, dirty_p)
             if ok.all():
