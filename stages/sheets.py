@@ -26,8 +26,10 @@ closed_slits (glued runs whose two copies already coincide in the plane: no tab,
 cut_length_mm, score_length_mm, mm_per_unit, pieces_not_simple (flattened outlines that touch or overlap
 themselves: cut as their cleaned union, slits left uncut), labels_outside (labels that did not fit inside
 their piece even at the smallest size), scale_shrink (mm_per_unit / the requested one: < 1 when
-``oversize: shrink`` had to scale the model down so every piece fits a sheet), oversize_pieces,
-fallback_layout, cut_area_mismatch.
+``oversize: shrink`` had to scale the model down so every piece fits a sheet), oversize_pieces (pieces
+on a sheet of their own size), pieces_split (``oversize: split``, the default: splits of pieces too large
+for the sheet along a line across their long axis, preferring fold lines; each split adds a glued seam
+with its tabs and IDs), fallback_layout, cut_area_mismatch.
 """
 
 from __future__ import annotations
@@ -87,9 +89,11 @@ class Config(StageConfig):
     dxf_version: Literal["R2000", "R12"] = "R2000"
     sheet_border: bool = Field(True, description="draw the sheet outline (layer SHEET, not plotted in DXF "
                                "R2000; turn off for cutter software that ignores the plot flag)")
-    oversize: Literal["shrink", "error", "own_sheet"] = Field(
-        "shrink", description="a piece (with its tabs) larger than the usable sheet: shrink the whole model "
-        "until it fits (metric scale_shrink < 1), fail with a message, or give it a sheet of its own size")
+    oversize: Literal["split", "shrink", "error", "own_sheet"] = Field(
+        "split", description="a piece (with its tabs) larger than the usable sheet: split it along a line across "
+        "its long axis that follows fold lines where it can (a new glued seam; a piece that cannot be split gets "
+        "a sheet of its own), shrink the whole model until it fits (metric scale_shrink < 1), fail with a "
+        "message, or give it a sheet of its own size")
 
     @model_validator(mode="after")
     def _check(self):
@@ -158,6 +162,35 @@ def _fit_ratio(g, usable, config) -> float:
         x0, y0, x1, y1 = _rotated(g, ang).bounds
         best = max(best, min(usable[0] / max(x1 - x0, 1e-300), usable[1] / max(y1 - y0, 1e-300)))
     return best
+
+
+def _split_oversize(art, k: float, usable, config, rounds: int = 64):
+    """Split pieces too large for the usable sheet (with room for tabs) until they fit or no clean
+    split is left (:mod:`pipeline.fabrication.split`). Returns (artifact, number of splits)."""
+    from shapely.geometry import MultiPoint
+
+    from pipeline.fabrication.split import FlatPieces, split_piece, to_artifact
+
+    fp = FlatPieces.from_artifact(art)
+    room = config.tab_height + config.gap + 2 * config.kerf
+
+    def too_big(p: int) -> bool:
+        rows = fp.boundary_edges[fp.loop_offsets[p]:fp.loop_offsets[p + 1], 0]
+        hull = MultiPoint(fp.uv[rows] * k).convex_hull.buffer(room)   # the bounds are those of the points
+        return _fit_ratio(hull, usable, config) < 1.0
+
+    splits, stuck = 0, set()
+    for _ in range(rounds):
+        big = [p for p in range(fp.pieces) if p not in stuck and too_big(p)]
+        if not big:
+            break
+        for p in big:
+            parts = split_piece(fp, p, np.radians(config.score_tolerance_deg))
+            if parts is None:
+                stuck.add(p)
+            else:
+                fp, splits = parts, splits + 1
+    return (to_artifact(fp, art) if splits else art), splits
 
 
 def _outlines(art, k, config, context) -> dict:
@@ -239,6 +272,9 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     W, H = config.sheet_size()
     usable = (W - 2 * config.margin, H - 2 * config.margin)
     k = k_requested = scale_factor(art, config.scale.fit, config.scale.axis, config.scale.factor)
+    splits = 0
+    if config.oversize == "split":
+        art, splits = _split_oversize(art, k, usable, config)
     for _ in range(5):   # oversize: shrink — scale down until the largest piece (with its tabs) fits
         built = _outlines(art, k, config, context)
         need = min(_fit_ratio(g, usable, config) for g in built["footprints"])
@@ -257,7 +293,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             nesting.nest([g], W, H, config.margin, config.gap, config.rotation, step=max(usable))
             fits.append(True)
         except nesting.OversizePart as err:
-            if config.oversize == "error":
+            if config.oversize == "error":  # (split: a piece no line could divide cleanly gets its own sheet)
                 raise ConfigError(f"sheets: piece P{p + 1} ({err.size[0]:.0f} × {err.size[1]:.0f} mm at this scale) "
                                   f"does not fit the usable {usable[0]:.0f} × {usable[1]:.0f} mm of a {config.sheet} "
                                   "sheet; choose a larger `sheet`, a smaller `scale.fit`, `oversize: shrink` or "
@@ -377,7 +413,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "closed_slits": sum(r["closed"] for r in runs),
         "cut_length_mm": cut_len, "score_length_mm": score_len, "mm_per_unit": k,
         "pieces_not_simple": self_overlap, "labels_outside": labels_outside,
-        "scale_shrink": k / k_requested, "oversize_pieces": P - len(normal), "fallback_layout": fallback, "cut_area_mismatch": area_mismatch,
+        "scale_shrink": k / k_requested, "oversize_pieces": P - len(normal), "pieces_split": splits, "fallback_layout": fallback, "cut_area_mismatch": area_mismatch,
     }
     sheets_json = {
         "units": "mm", "mm_per_unit": k, "mm_per_unit_requested": k_requested, "sheet": config.sheet, "sheet_sizes": [list(s) for s in sizes],

@@ -265,7 +265,7 @@ def test_oversize_piece_is_reported_or_gets_its_own_sheet(prism, tmp_path):
 
 
 def test_oversize_shrink_scales_the_model_down_to_fit(prism, tmp_path):
-    res, out, js = run(prism, tmp_path, scale={"fit": 400})      # the default: oversize: shrink
+    res, out, js = run(prism, tmp_path, scale={"fit": 400}, oversize="shrink")
     m = res.metrics
     assert m["oversize_pieces"] == 0 and m["sheets"] == 1 and 0.05 < m["scale_shrink"] < 1
     assert m["mm_per_unit"] == pytest.approx(js["mm_per_unit_requested"] * m["scale_shrink"])
