@@ -1,13 +1,23 @@
 """Whole-stage benchmark of the develop stage (issue 4): the shipped configs on the shared meshes.
 
 Cases: ``configs/approximate.yaml`` on ``spot.obj`` and ``bunny.obj`` (coarsened to ~1.5k faces,
-flowed, 4-1 subdivided to ~6k, flowed, polished, snapped) and ``configs/design.yaml`` (the 99-face
-vase cage through three subdivisions). Each case is a real ``devfab run --force`` in a temporary
-output folder; the figures come from its manifest. Prints the load average, then one line per
-case: develop-stage wall seconds, faces in/out, DAF, symmetric Hausdorff and mean distance to the
-stage input (% of the bounding-box diagonal), minimum corner angle, inverted / opposed faces and
-folded edges, optimiser steps and energy+gradient evaluations. Time per energy+gradient evaluation
-is benchmarks/bench_energies.py.
+flowed, 4-1 subdivided to ~6k, flowed, seam-aware polish and snap) and ``configs/design.yaml`` (the
+99-face vase cage through three subdivisions). Each case is a real ``devfab run --force`` in a
+temporary output folder; the figures come from its manifest. Prints the load average, then two
+lines per case: develop-stage wall seconds, faces in/out, DAF after the pure flow / before the snap
+/ final, symmetric Hausdorff and mean distance to the stage input (% of the bounding-box diagonal),
+minimum corner angle, inverted / opposed faces and folded edges, optimiser steps and
+energy+gradient evaluations; then where the curvature sits (curved vertices |K| ≥ 1e-3: % on seam
+curves (≥ 2 curved neighbours), % isolated cones, % of |K| on isolated vertices, connected curved
+components), the share of flat vertices that are hinges, and the cov energy at start / after the
+pure flow / end. Time per energy+gradient evaluation is benchmarks/bench_energies.py.
+
+Measured (2-core machine shared with two other jobs, nice 10; 2026-12-14):
+
+    spot    approximate.yaml  develop ~22-30 s  faces 1564->6.2k  DAF flow 0.49 / pre-snap 0.58 / 0.88
+            Hausdorff ~1.9 %  min angle >= 3.2°  curves 86 % isolated 0 %  (old finish: 60 % / 15 %)
+    bunny   approximate.yaml  develop ~24-33 s  faces ~1.5k->6.1k  DAF flow 0.57 / 0.66 / 0.89
+            Hausdorff ~2.1 %  curves 84 % isolated 0 %  (old finish: 55 % / 15 %)
 
 Usage: python benchmarks/bench_develop.py [--meshes DIR] [--only spot,bunny,design]
 """
@@ -67,6 +77,13 @@ def main() -> None:
               f"min angle {m['min_angle_deg']:.2f}°  inverted {int(m['inverted_faces'])}  "
               f"opposed {int(m['opposed_faces'])}  folded {int(m['folded_edges'])}  "
               f"steps {int(m['steps'])}  evals {int(m['evaluations'])}", flush=True)
+        if "seam_curve_fraction" in m:
+            print(f"{'':7s} DAF flow {m.get('flow_daf', float('nan')):.3f} / pre-snap {m.get('presnap_daf', float('nan')):.3f} "
+                  f"/ final {m['daf']:.3f}  curved {int(m['curved_vertices'])}: on curves "
+                  f"{100 * m['seam_curve_fraction']:.0f} %, isolated {100 * m['isolated_fraction']:.1f} % "
+                  f"(|K| share {100 * m['isolated_K_fraction']:.1f} %), components {int(m['curved_components'])}  "
+                  f"flat hinges {100 * m['flat_hinge_fraction']:.0f} %  cov {m['start_cov']:.1f} -> "
+                  f"{m.get('flow_cov', float('nan')):.1f} (flow) -> {m['end_cov']:.1f}", flush=True)
 
 
 if __name__ == "__main__":

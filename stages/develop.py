@@ -17,10 +17,27 @@ Beyond the thesis (each measured on spot/bunny at ~6k faces, see benchmarks/benc
   bring that to 0.
 * Stopping rule on the optimiser's own descent over a window, not on E[k−w] − E[k]: remeshing
   jumps of the energy (up or down) stopped rounds after ~20 of 200 iterations.
-* Polishing (a truncated Σ min(K², τ²) term) and a final Gauss–Newton snap of the vertices with
-  |K| < 0.01 onto K = 0 with least motion: DAF counts |K| < 1e-3, which the non-smooth flow
-  alone reaches on ~60–70 % of the area; after polish + snap ~0.89–0.91, moving vertices by
-  ≲ 0.6 % of the diagonal.
+* The paper's flow alone (pure cov rounds) leaves the developable pieces at |K| ~ 1e-3..1e-2: its
+  gradient fades with the width of the Gauss image, so on spot/bunny at ~6k faces only 49–57 % of
+  the area reaches |K| < 1e-3 (``flow_daf`` in the manifest), while the curvature already sits on
+  seam curves (96 % of the curved vertices have ≥ 2 curved neighbours).
+* Seam-aware finish: the seams are fixed from the flowed mesh — vertices whose cov energy is
+  ≥ ``seam_energy`` or |K| ≥ ``seam_defect`` (spikes), in edge-connected groups of ≥
+  ``seam_min_size`` — and kept out of (i) a polishing round that adds a smoothed |K| penalty
+  (√(K²+δ²) − δ, L1-like: it keeps pulling where K² fades) on every other vertex, and (ii) a
+  final Gauss–Newton snap of every other vertex onto K = 0 with least motion (``presnap_daf``
+  is measured between the two). The curvature (Gauss–Bonnet) then moves onto the seam curves.
+  The earlier finish — a truncated Σ min(K², τ²) polish and a snap of every vertex with
+  |K| < 0.01 — penalised curvature *everywhere* below τ, which is cheapest when it gathers on a
+  few vertices: it reached DAF 0.90 on spot but with 15 % of the curved vertices isolated cones
+  carrying 9–12 % of |K| (``isolated_fraction``, ``isolated_K_fraction``); the seam-aware finish
+  reaches DAF 0.88–0.89 with ~0 % isolated, 80 % on curves, 41 curved components instead of
+  ~100 (numbers: benchmarks/bench_develop.py).
+* Honest limits: a snapped vertex has K = 0 but need not be a hinge (a slightly crumpled flat
+  star): ``flat_hinge_fraction`` (share of the |K| < 1e-3 vertices whose cov energy is < 1e-3)
+  is 0.5–0.6, as with the old finish, and the end cov energy (19–34) is above the pure flow's
+  (9–12). A Levenberg–Marquardt projection onto exact hinges and an L1 width penalty were tried
+  and dropped (slow, and no better DAF within the time budget).
 * Two-sided fidelity beyond a tolerance (off by default): only distances above δ are pulled.
 """
 
@@ -402,6 +419,7 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
     by more than ``max_total_turn_deg`` since the snap began, no face inverts against
     ``references``, no edge folds over and no vertex moves further than ``max_move`` in total.
     Constraints that cannot be met without breaking one of these are released (``snap_dropped``).
+    ``free`` (optional mask): vertices that are never constraints (the seams), whatever their |K|.
     Returns (X, stats).
     The caller repairs small angles afterwards (with a lower floor here, a snap can proceed past
     triangles that sit exactly at the flow's minimum angle).
@@ -711,19 +729,31 @@ def flow(V: np.ndarray, F: np.ndarray, config: Config, progress=None):
         if config.snap_seam_energy > 0:
             free = seams(config.rounds[-1].energy, V, F, config.snap_seam_energy, config.snap_seam_defect)
             info["snap_seam_vertices"] = int(free.sum())
+        passes = 0
         for _ in range(3):  # snap with a lower angle floor, repair, snap the repaired mesh again
             V, snap_stats = snap_flat(V, F, config.snap_cutoff, config.snap_iterations, 0.5 * config.min_angle_deg,
                                       references=_face_references(F, Rv), max_move=config.snap_max_move,
                                       free=free)
+            for key in ("snap_iterations", "snap_dropped"):  # totals over the passes
+                snap_stats[key] = snap_stats.get(key, 0) + info.get(key, 0)
             info.update(snap_stats)
+            passes += 1
             V2, F2, changed = repair_small_angles(V, F, config.min_angle_deg)
-            if not changed:
+            # with fixed seams, a pass that stopped short of K = 0 (iteration cap) gets another go
+            unfinished = free is not None and snap_stats.get("snap_max_abs_K", 0.0) > 1e-9 \
+                and snap_stats["snap_iterations"] > info.get("_snap_iterations_before", 0)
+            info["_snap_iterations_before"] = snap_stats["snap_iterations"]
+            if not changed and not unfinished:
                 break
+            if not changed:
+                continue
             near = cKDTree(V).query(V2)[1]
             Rv = Rv[near]
             if free is not None:
                 free = free[near]
             V, F = V2, F2
+        info["snap_passes"] = passes
+        info.pop("_snap_iterations_before", None)
     info["face_references"] = _face_references(F, Rv)
     return V, F, np.asarray(history, dtype=np.float64).reshape(-1, 5), info
 
@@ -793,6 +823,9 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     E = np.asarray(artifact.vertex_fields["energy"])
     title = (f"{int(m['faces'])} faces, DAF {m['daf']:.2f}, Hausdorff {100 * m['hausdorff_over_diag']:.2f} %, "
              f"min angle {m['min_angle_deg']:.1f}°")
+    if "seam_curve_fraction" in m:
+        title += (f"\ncurved vertices {int(m['curved_vertices'])}: {100 * m['seam_curve_fraction']:.0f} % on curves, "
+                  f"{100 * m['isolated_fraction']:.0f} % isolated")
     with tempfile.TemporaryDirectory() as tmp:
         a, b = Path(tmp) / "defect.png", Path(tmp) / "energy.png"
         render_mesh(V, F, a, face_values=np.log10(K[F].mean(axis=1) + 1e-6), cmap="magma",

@@ -13,15 +13,15 @@ develop:                    # thesis §7.3: flow coarse long, 4-1 subdivide, flo
     - {energy: cov, optimizer: lbfgs, max_iterations: 300}
     - {energy: cov, optimizer: lbfgs, max_iterations: 400, subdivide_before: true}
     - {energy: cov, optimizer: lbfgs, max_iterations: 100, defect_weight: 10, defect_cutoff: 1.0,
-       defect_smoothing: 1.0e-4, seam_energy: 0.01, seam_defect: 0.03}
+       defect_smoothing: 1.0e-4, seam_energy: 0.007, seam_defect: 0.03}
   min_angle_deg: 3.0
   orientation_weight: 10
   orientation_limit_deg: 60
   fidelity: 1.0e+7
   fidelity_tolerance: 0.01
-  seam_min_size: 3
+  seam_min_size: 5
   snap_cutoff: 1.0
-  snap_seam_energy: 0.01
+  snap_seam_energy: 0.007
   snap_seam_defect: 0.03
   snap_iterations: 40
   snap_max_move: 0.01
