@@ -370,8 +370,10 @@ def _closest_closed_lengths(lstar, l, T, lay: PieceLayout, fixed=None) -> np.nda
     # null space of S is that of Cᵀ, so whatever λ picks up there never reaches s = s* − W⁻¹Cᵀλ.
     eps = 1e-13 * max(float(abs(S.diagonal()).max()), 1e-300)
     if P <= 500:
-        Sd = S.toarray() + eps * np.eye(2 * P)
-        solve = lambda r: np.linalg.solve(Sd, r)
+        import scipy.linalg as sla
+
+        lu = sla.lu_factor(S.toarray() + eps * np.eye(2 * P), check_finite=False)
+        solve = lambda r: sla.lu_solve(lu, r, check_finite=False)  # noqa: E731
     else:
         solve = spla.splu((S + eps * sp.identity(2 * P)).tocsc()).solve
     s = sstar.copy()
@@ -603,7 +605,7 @@ def _is_disk(F_part) -> bool:
     return len(loops if loops is not None else boundary_loops(Fc)) == 1
 
 
-def split_piece(V, F, piece_faces, seeds, min_faces: int = 20) -> np.ndarray | None:
+def split_piece(V, F, piece_faces, seeds, min_faces: int = 20, graph=None) -> np.ndarray | None:
     """Split the piece made of ``piece_faces`` (indices into F) into two topological disks separating
     the two seed faces: the parts are level sets ``D1 − D0 < t`` of the dual-graph distances from the
     seeds (3-D centroid metric); ``t = 0`` is the geodesic Voronoi split, other thresholds in
@@ -611,13 +613,14 @@ def split_piece(V, F, piece_faces, seeds, min_faces: int = 20) -> np.ndarray | N
     than ``min_faces`` or not a disk. Stray components of a part go to the other part.
 
     Returns a boolean mask over ``piece_faces`` (True: the part of the second seed), or None.
+    ``graph``: the dual graph of ``piece_faces`` (:func:`_dual_graph`) when the caller has it.
     """
     piece_faces = np.asarray(piece_faces)
-    loc = {int(f): i for i, f in enumerate(piece_faces)}
-    s0, s1 = loc[int(seeds[0])], loc[int(seeds[1])]
+    order = np.argsort(piece_faces, kind="stable")
+    s0, s1 = (int(order[np.searchsorted(piece_faces, int(f), sorter=order)]) for f in seeds)
     if s0 == s1:
         return None
-    G = _dual_graph(V, F, piece_faces)
+    G = _dual_graph(V, F, piece_faces) if graph is None else graph
     D = csgraph.dijkstra(G, directed=False, indices=[s0, s1])
     diff = D[1] - D[0]
     d = D[0, s1]

@@ -235,9 +235,10 @@ def merge_small(state: CutState, lay, min_faces: int) -> int:
 # --------------------------------------------------------------------------- splitting
 
 
-def _overlap_seeds(V, F, uv, faces, ov) -> list:
+def _overlap_seeds(V, F, uv, faces, ov) -> tuple[list, object]:
     """Pairs of faces (global ids) to separate: for each multiply covered witness point the two faces
-    over it farthest apart on the surface; for a flipped triangle, it and the face farthest from it."""
+    over it farthest apart on the surface; for a flipped triangle, it and the face farthest from it.
+    Also returns the piece's dual graph (None when not built)."""
     seeds, G = [], None
     for w in ov["witness"][:8]:
         hit = faces_containing(uv, F[faces], w)
@@ -251,7 +252,7 @@ def _overlap_seeds(V, F, uv, faces, ov) -> list:
         f0 = ov["flipped"][0]
         D = csgraph.dijkstra(G, directed=False, indices=[f0])[0]
         seeds.append((faces[f0], faces[int(np.argmax(np.where(np.isfinite(D), D, -1)))]))
-    return seeds
+    return seeds, G
 
 
 def _split_by_labels(state: CutState, new_label) -> None:
@@ -265,15 +266,17 @@ def _split_by_labels(state: CutState, new_label) -> None:
     state.split(lo != hi, E, fe)
 
 
-def _split_parts(state: CutState, lay, new_label, p, seed_pairs, min_faces, nxt) -> int:
-    """Split piece p between each seed pair whose faces still share a part. Returns the new label count."""
+def _split_parts(state: CutState, lay, new_label, p, seed_pairs, min_faces, nxt, graph=None) -> int:
+    """Split piece p between each seed pair whose faces still share a part (``graph``: the piece's
+    dual graph, reused while the part is the whole piece). Returns the new label count."""
     V, F = state.V, state.F
     faces = np.flatnonzero(lay.piece == p)
     for s0, s1 in seed_pairs:
         if new_label[s0] != new_label[s1]:
             continue
         part = faces[new_label[faces] == new_label[s0]]
-        side = split_piece(V, F, part, (s0, s1), min_faces=min_faces)
+        whole = graph if len(part) == len(faces) else None
+        side = split_piece(V, F, part, (s0, s1), min_faces=min_faces, graph=whole)
         if side is not None:
             new_label[part[side]] = nxt
             nxt += 1
@@ -311,7 +314,8 @@ def split_overlapping(state: CutState, lay, tol: float, min_faces: int, strict_o
     for p, ov in bad:
         faces = np.flatnonzero(lay.piece == p)
         before = nxt
-        nxt = _split_parts(state, lay, new_label, p, _overlap_seeds(V, F, state.uv, faces, ov), min_faces, nxt)
+        seeds, G = _overlap_seeds(V, F, state.uv, faces, ov)
+        nxt = _split_parts(state, lay, new_label, p, seeds, min_faces, nxt, G)
         if nxt == before:
             stuck.append(p)
     splits = nxt - lay.n_pieces
@@ -383,7 +387,7 @@ def cut_stretch(state: CutState, lay, limit: float, min_faces: int, tried: set, 
         D = csgraph.dijkstra(G, directed=False, indices=[int(np.searchsorted(faces, f))])[0]
         far = int(faces[int(np.argmax(np.where(np.isfinite(D), D, -1)))])
         new_label = lay.piece.copy()
-        if _split_parts(state, lay, new_label, p, [(f, far)], min_faces, lay.n_pieces) > lay.n_pieces:
+        if _split_parts(state, lay, new_label, p, [(f, far)], min_faces, lay.n_pieces, G) > lay.n_pieces:
             _split_by_labels(state, new_label)
             return mask, "split"
     skip |= mask
