@@ -40,7 +40,7 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
-from pipeline.geometry.mesh import boundary_loops, connected_components, halfedges, unique_edges
+from pipeline.geometry.mesh import boundary_loops, halfedges, unique_edges
 from pipeline.geometry.operators import cotan_laplacian
 from pipeline.geometry.quantities import corner_angles
 
@@ -598,7 +598,7 @@ def _is_disk(F_part) -> bool:
         E, fe = unique_edges(Fc)
     if n - len(E) + len(Fc) != 1:
         return False
-    count, _, _ = connected_components(Fc, n)
+    count, _, _ = _components(Fc, n)
     if count != 1:
         return False
     loops = _loops_by_successor(Fc)
@@ -648,21 +648,26 @@ def split_piece(V, F, piece_faces, seeds, min_faces: int = 20, graph=None) -> np
 
 
 def _clean_sides(G, side, s0, s1):
-    """Keep, for each part, the component holding its seed; the rest goes to the other part."""
+    """Keep, for each part, the component holding its seed; the rest goes to the other part
+    (components of the dual graph restricted to the part: its edges with both ends inside)."""
     side = side.copy()
     if side[s0] or not side[s1]:
         return None
+    Gc = G.tocoo()
+    r, c, n = Gc.row, Gc.col, G.shape[0]
     for _ in range(4):
         changed = False
         for val, seed in ((False, s0), (True, s1)):
-            sel = np.flatnonzero(side == val)
-            if len(sel) == 0:
+            sel = side == val
+            if not sel.any():
                 return None
-            nc, lab = csgraph.connected_components(G[sel][:, sel], directed=False)
-            if nc > 1:
-                pos = np.searchsorted(sel, seed)
-                keep = lab[pos] if pos < len(sel) and sel[pos] == seed else np.bincount(lab).argmax()
-                side[sel[lab != keep]] = not val
+            keep = sel[r] & sel[c]
+            A = sp.coo_matrix((np.ones(int(keep.sum())), (r[keep], c[keep])), shape=(n, n))
+            _, lab = csgraph.connected_components(A, directed=False)
+            inside = lab[sel]
+            if inside.min() != inside.max():
+                main = lab[seed] if sel[seed] else np.bincount(inside).argmax()
+                side[sel & (lab != main)] = not val
                 changed = True
         if not changed:
             return side
