@@ -288,101 +288,89 @@ def _refine(state, config, counts, bar) -> int:
     return stuck
 
 
-def run(inputs: dict, config: Config, context) -> MeshArtifact:
-    """Flatten ``inputs['cut']`` (a cut mesh of disk pieces, see the cut stage) into overlap-free pieces."""
-    from pipeline.geometry.bff import glue_mismatch, piece_layout, piece_overlap, signed_uv_areas
-    from pipeline.geometry.mesh import unique_edges
-    from pipeline.geometry.quantities import angle_defect, dihedral_angles, face_areas
-
-    cut = inputs["cut"]
-    V_in, F_in = np.asarray(cut.V), np.asarray(cut.F)
-    src_in = np.asarray(cut.vertex_fields.get("source_vertex", np.arange(len(V_in))), dtype=np.int64)
-    try:
-        piece_layout(F_in, len(V_in), src_in)
-    except ValueError as exc:
-        raise ValueError(f"flatten: the cut mesh is not a set of topological disks ({exc}); "
-                         "run the cut stage first") from None
-    state = CutState(V_in, F_in, src_in, cut.vertex_fields.get("seam"), method=config.method,
-                     max_angle_deg=config.max_boundary_angle_deg, stuck_angle_deg=config.stuck_boundary_angle_deg)
-    counts = {"splits": 0, "cracks": 0, "merged": 0, "cones": 0, "tips": 0, "strict": 0, "stretch": 0}
-
-    with context.progress(total=None, desc="flatten", unit="pass") as bar:
-        if config.cut_cones_above is not None:
-            counts["cones"] += netedits.cut_cones(state, config.cut_cones_above)
-        state.solve(clamp=False)
-        bar.update()
-        if config.reglue_cracks and config.crack_tolerance > 0:
-            for _ in range(5):
-                k = netedits.zip_cracks(state, config.crack_tolerance, config.crack_angle_tolerance)
-                if not k:
-                    break
-                counts["cracks"] += k
-                state.solve(clamp=False)
-                bar.update()
-        lay = _settle(state, config, counts)
-        for _ in range(100):
-            k = netedits.merge_small(state, lay, config.min_piece_faces)
+def _flatten_net(state, config, counts, bar) -> None:
+    """Steps 0–5 of the module docstring on the state (flattened at the end)."""
+    if config.cut_cones_above is not None:
+        counts["cones"] += netedits.cut_cones(state, config.cut_cones_above)
+    state.solve(clamp=False)
+    bar.update()
+    if config.reglue_cracks and config.crack_tolerance > 0:
+        for _ in range(5):
+            k = netedits.zip_cracks(state, config.crack_tolerance, config.crack_angle_tolerance)
             if not k:
                 break
-            counts["merged"] += k
-            lay = _settle(state, config, counts)
+            counts["cracks"] += k
+            state.solve(clamp=False)
             bar.update()
-        _refine(state, config, counts, bar)
-    lay = state.layout
-    uv = state.uv
-    info = {"turning": np.array([state.k_target[L].sum() for L in lay.loops]), "clamped": int(state.clamped.sum())}
-    splits, cracks, merged, cones, tips = (counts[k] for k in ("splits", "cracks", "merged", "cones", "tips"))
-    V, F = state.V, state.F
-    P = lay.n_pieces
-    uv = uv * config.scale
+    lay = _settle(state, config, counts)
+    for _ in range(100):
+        k = netedits.merge_small(state, lay, config.min_piece_faces)
+        if not k:
+            break
+        counts["merged"] += k
+        lay = _settle(state, config, counts)
+        bar.update()
+    _refine(state, config, counts, bar)
 
-    # ---- metrics
+
+def _away_from_seams(V, F, lay, seam, E):
+    """Interior vertices that are neither seam vertices nor their 1-ring neighbours."""
+    bmask = np.zeros(len(V), dtype=bool)
+    bmask[lay.bedges[:, 0]] = True
+    near = seam.copy()
+    near[E[seam[E[:, 0]], 1]] = True
+    near[E[seam[E[:, 1]], 0]] = True
+    return bmask, ~bmask & ~near
+
+
+def _metrics(state, config, counts, uv, seam, E) -> tuple[dict, np.ndarray]:
+    """The stage's metrics on the final UVs (model units × scale; see the module docstring) and the
+    per-face log area ratio."""
+    from pipeline.geometry.bff import glue_mismatch, piece_overlap, signed_uv_areas
+    from pipeline.geometry.quantities import angle_defect, face_areas
+
+    lay, V, F = state.layout, state.V, state.F
+    P = lay.n_pieces
     A3 = face_areas(V, F) * config.scale ** 2
     Auv = signed_uv_areas(uv, F)
-    flipped = int((Auv <= 0).sum())
     logr = np.log(np.maximum(np.abs(Auv), 1e-300) / A3)
     stretch = netedits.face_stretch(V * config.scale, F, uv)
     worst = np.zeros(P)
     np.maximum.at(worst, lay.piece, stretch)
-    over_limit = int((worst > config.stretch_limit).sum()) if config.stretch_limit is not None else 0
-    overlap = 0.0
-    stuck = 0
+    overlap, stuck = 0.0, 0
     for p in range(P):
-        faces = lay.piece == p
-        ov = piece_overlap(uv, F[faces], lay.loops[p])
+        ov = piece_overlap(uv, F[lay.piece == p], lay.loops[p])
         overlap += ov["overlap_area"]
         stuck += (ov["overlap_area"] > config.overlap_tolerance * ov["area"]) or len(ov["flipped"]) > 0
     mism = glue_mismatch(uv, lay)
-    n = len(V)
-    bmask = np.zeros(n, dtype=bool)
-    bmask[lay.bedges[:, 0]] = True
+    bmask, away = _away_from_seams(V, F, lay, seam, E)
     K = angle_defect(V, F, boundary_mask=bmask)
-    E, fe = unique_edges(F)
-    seam = np.asarray(cut.vertex_fields["seam"])[state.origin].astype(bool) if "seam" in cut.vertex_fields \
-        else np.zeros(n, dtype=bool)
-    near = seam.copy()
-    near[E[seam[E[:, 0]], 1]] = True
-    near[E[seam[E[:, 1]], 0]] = True
-    away = ~bmask & ~near
     sizes = np.bincount(lay.piece, minlength=P)
-    turning = info.get("turning")
-    metrics = {
-        "pieces": P, "smallest_piece_faces": int(sizes.min()) if P else 0, "flipped_triangles": flipped,
+    turning = np.array([state.k_target[L].sum() for L in lay.loops])
+    return {
+        "pieces": P, "smallest_piece_faces": int(sizes.min()) if P else 0,
+        "flipped_triangles": int((Auv <= 0).sum()),
         "overlap_area_fraction": overlap / max(float(A3.sum()), 1e-300),
         "area_distortion_mean": float(np.abs(logr).mean()), "area_distortion_max": float(np.abs(logr).max()),
         "stretch_p95": float(np.percentile(stretch, 95)), "stretch_max": float(stretch.max()),
         "seam_mismatch_max": float(mism.max()) if len(mism) else 0.0,
         "abs_K_p99": float(np.percentile(np.abs(K[away]), 99)) if away.any() else 0.0,
-        "turning_error_max": float(np.abs(turning - 2 * np.pi).max()) if turning is not None and P else 0.0,
-        "splits": splits, "cones_cut": cones, "tips_extended": tips, "strict_rounds": counts["strict"],
-        "turning_clamped": info["clamped"], "cracks_glued": cracks, "pieces_merged": merged,
-        "stretch_cuts": counts["stretch"], "stretch_over_limit_pieces": over_limit,
+        "turning_error_max": float(np.abs(turning - 2 * np.pi).max()) if P else 0.0,
+        "splits": counts["splits"], "cones_cut": counts["cones"], "tips_extended": counts["tips"],
+        "strict_rounds": counts["strict"], "turning_clamped": int(state.clamped.sum()),
+        "cracks_glued": counts["cracks"], "pieces_merged": counts["merged"], "stretch_cuts": counts["stretch"],
+        "stretch_over_limit_pieces": int((worst > config.stretch_limit).sum()) if config.stretch_limit else 0,
         "unresolved_pieces": int(stuck), "faces_flattened": state.solved_faces,
-        "faces": len(F), "vertices": n,
-    }
+        "faces": len(F), "vertices": len(V),
+    }, logr
 
-    # ---- artifact
-    uv_laid, offset = _layout(uv, F, lay.piece, P, config.layout_gap)
+
+def _artifact(state, config, cut, uv, logr, metrics, E, fe) -> MeshArtifact:
+    """Laid-out UVs, the partner table, folds and the carried-over fields (see the module docstring)."""
+    from pipeline.geometry.quantities import dihedral_angles
+
+    lay, V, F = state.layout, state.V, state.F
+    uv_laid, offset = _layout(uv, F, lay.piece, lay.n_pieces, config.layout_gap)
     rows = lay.partner
     local = np.arange(len(rows)) - lay.offsets[lay.bpiece]
     partner = np.full((len(rows), 2), -1, dtype=np.int64)
@@ -406,6 +394,32 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     info_json = {"method": config.method, "scale": config.scale, "units": "input units x scale"}
     return MeshArtifact(V=V, F=F, vertex_fields=vfields, face_fields=ffields, arrays=arrays,
                         metrics=metrics, info=info_json)
+
+
+def run(inputs: dict, config: Config, context) -> MeshArtifact:
+    """Flatten ``inputs['cut']`` (a cut mesh of disk pieces, see the cut stage) into overlap-free pieces."""
+    from pipeline.geometry.bff import piece_layout
+    from pipeline.geometry.mesh import unique_edges
+
+    cut = inputs["cut"]
+    V_in, F_in = np.asarray(cut.V), np.asarray(cut.F)
+    src_in = np.asarray(cut.vertex_fields.get("source_vertex", np.arange(len(V_in))), dtype=np.int64)
+    try:
+        piece_layout(F_in, len(V_in), src_in)
+    except ValueError as exc:
+        raise ValueError(f"flatten: the cut mesh is not a set of topological disks ({exc}); "
+                         "run the cut stage first") from None
+    state = CutState(V_in, F_in, src_in, cut.vertex_fields.get("seam"), method=config.method,
+                     max_angle_deg=config.max_boundary_angle_deg, stuck_angle_deg=config.stuck_boundary_angle_deg)
+    counts = {"splits": 0, "cracks": 0, "merged": 0, "cones": 0, "tips": 0, "strict": 0, "stretch": 0}
+    with context.progress(total=None, desc="flatten", unit="pass") as bar:
+        _flatten_net(state, config, counts, bar)
+    uv = state.uv * config.scale
+    E, fe = unique_edges(state.F)
+    seam = np.asarray(cut.vertex_fields["seam"])[state.origin].astype(bool) if "seam" in cut.vertex_fields \
+        else np.zeros(len(state.origin), dtype=bool)
+    metrics, logr = _metrics(state, config, counts, uv, seam, E)
+    return _artifact(state, config, cut, uv, logr, metrics, E, fe)
 
 
 def preview(artifact: MeshArtifact, path: Path) -> None:
