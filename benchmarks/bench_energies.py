@@ -3,7 +3,8 @@
 Meshes: the bundled ``spot.obj`` (5,856 faces) and a ~50k-face spot (spot 4-1 subdivided twice,
 randomly perturbed, then quadric-decimated to 50k faces, so valences are irregular).  The star
 topology is precomputed once per mesh (as the flow does) and excluded from the per-evaluation
-time; its build time is printed separately.  Prints one line per (mesh, energy): median and
+time; its build time is printed separately.  ``…@angle``: the enhanced energies with the
+angle-weighted vertex normal (``vertex_normal="angle"``).  Prints one line per (mesh, energy): median and
 minimum wall time and minimum process CPU time over repeated evaluations (on a shared machine
 the minimum is the figure to compare; the load average is printed first).
 
@@ -59,7 +60,11 @@ def bench(label: str, V: np.ndarray, F: np.ndarray, repeats: int) -> None:
         f"{label:10s} {len(F):6d} faces  topology build {1e3 * t_topo:8.2f} ms  "
         f"(active vertices {int(topo.active.sum())}/{len(V)}, valences {val.min()}-{val.max()})"
     )
-    for name, fn in D.ENERGIES.items():
+    cases = list(D.ENERGIES.items())
+    # the angle-weighted vertex normal variants (exactly invariant to inserting a flat vertex)
+    for name in ("cov_enhanced", "cov_enhanced_max"):
+        cases.append((f"{name}@angle", lambda V, F, t, fn=D.ENERGIES[name]: fn(V, F, t, vertex_normal="angle")))
+    for name, fn in cases:
         fn(V, F, topo)  # warm-up
         ts, cs = [], []
         for _ in range(repeats):

@@ -452,6 +452,10 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
     upright = None if references is None else (N_start * references).sum(axis=1) >= 0
     stats["snap_dropped"] = 0
 
+    def angle_defect_all(Xt):
+        """2π − Σθ at every vertex (boundary ones included, as in :func:`_defect_jacobian`)."""
+        return 2 * np.pi - np.bincount(F.ravel(), weights=corner_angles(Xt, F).ravel(), minlength=n)
+
     def bad_faces(Xt, Nt):
         """Faces the trial would damage: too thin, turned too far, inverted, or on a new fold."""
         bad = corner_angles(Xt, F).min(axis=1) < thr
@@ -481,11 +485,12 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
         accepted = False
         for _ in range(12):
             Xt = X + t * delta
-            Kt, Jt = _defect_jacobian(Xt, F)
+            Kt = angle_defect_all(Xt)  # the Jacobian only for the accepted step
             et = float(Kt[rows] @ Kt[rows])
             Nt = face_normals(Xt, F)
             if et < err and not np.any(bad_faces(Xt, Nt)):
                 accepted = True
+                Kt, Jt = _defect_jacobian(Xt, F)
                 break
             t *= 0.5
         if not accepted:
@@ -730,8 +735,11 @@ def flow(V: np.ndarray, F: np.ndarray, config: Config, progress=None):
             free = seams(config.rounds[-1].energy, V, F, config.snap_seam_energy, config.snap_seam_defect)
             info["snap_seam_vertices"] = int(free.sum())
         passes = 0
-        for _ in range(3):  # snap with a lower angle floor, repair, snap the repaired mesh again
-            V, snap_stats = snap_flat(V, F, config.snap_cutoff, config.snap_iterations, 0.5 * config.min_angle_deg,
+        # the old finish snapped with half the angle floor and repaired in between; with fixed seams
+        # the full floor is kept (on bunny the repairs between passes folded 3 edges over, 173°)
+        floor = config.min_angle_deg if free is not None else 0.5 * config.min_angle_deg
+        for _ in range(3):  # snap, repair (if needed), snap the repaired mesh again
+            V, snap_stats = snap_flat(V, F, config.snap_cutoff, config.snap_iterations, floor,
                                       references=_face_references(F, Rv), max_move=config.snap_max_move,
                                       free=free)
             for key in ("snap_iterations", "snap_dropped"):  # totals over the passes
