@@ -87,7 +87,9 @@ def nest(parts: list[Polygon], width: float, height: float, margin: float, gap: 
             if grown is not None:
                 shapely.prepare(grown)
             for ang, g, x0, y0, w, h in options:
-                found = _bottom_left(g, x0, y0, w, h, W, H, margin, step, grown)
+                # only rows that could beat the best option so far (same result, less work)
+                y_max = best[0][0] - h if best is not None and best[1] == s else np.inf
+                found = _bottom_left(g, x0, y0, w, h, W, H, margin, step, grown, y_max)
                 if found is not None:
                     key = (found[1] + h, found[0])
                     if best is None or key < best[0]:
@@ -104,9 +106,14 @@ def nest(parts: list[Polygon], width: float, height: float, margin: float, gap: 
     return [placements[i] for i in range(len(parts))]
 
 
-def _bottom_left(g, x0, y0, w, h, W, H, margin, step, grown):
+def _bottom_left(g, x0, y0, w, h, W, H, margin, step, grown, y_max=np.inf):
+    """Lowest, then leftmost grid position (x, y ≤ y_max) where ``g`` (bounds x0, y0, width w, height
+    h) misses the placed parts ``grown`` (their union, grown by the gap), or None."""
     xs = np.append(np.arange(margin, margin + W - w, step), margin + W - w)
     ys = np.append(np.arange(margin, margin + H - h, step), margin + H - h)
+    ys = ys[ys <= y_max + 1e-12]
+    if not len(ys):
+        return None
     if grown is None:
         return float(xs[0]), float(ys[0])
     gb = grown.bounds
