@@ -29,14 +29,20 @@ Beyond the thesis (each measured on spot/bunny at ~6k faces, see benchmarks/benc
   is measured between the two). The curvature (Gauss–Bonnet) then moves onto the seam curves.
   The earlier finish — a truncated Σ min(K², τ²) polish and a snap of every vertex with
   |K| < 0.01 — penalised curvature *everywhere* below τ, which is cheapest when it gathers on a
-  few vertices: it reached DAF 0.90 on spot but with 15 % of the curved vertices isolated cones
-  carrying 9–12 % of |K| (``isolated_fraction``, ``isolated_K_fraction``); the seam-aware finish
-  reaches DAF 0.88–0.89 with ~0 % isolated, 80 % on curves, 41 curved components instead of
-  ~100 (numbers: benchmarks/bench_develop.py).
+  few vertices: it reached DAF 0.90–0.91 on spot/bunny but with 15 % of the curved vertices
+  isolated cones carrying 9–12 % of |K| (``isolated_fraction``, ``isolated_K_fraction``), 55–60 %
+  on curves, ~100 curved components (on the design cage: 108 cones, none on a curve). The
+  seam-aware finish reaches DAF 0.88 on both with 0–0.2 % isolated, 85–86 % on curves, 29–32
+  components (design cage: DAF 0.94, 98 % on 6 curves). Numbers: benchmarks/bench_develop.py.
+  The snap keeps the full minimum angle as its floor (the old finish used half and repaired
+  between passes; those repairs folded 3 bunny edges over) and retries a pass stopped short of
+  K = 0 by its iteration cap. A motion budget shared by the passes (Hausdorff 1.8 instead of
+  2.0–2.3 %) left the spot snap unfinished (DAF 0.82) and was not kept.
 * Honest limits: a snapped vertex has K = 0 but need not be a hinge (a slightly crumpled flat
   star): ``flat_hinge_fraction`` (share of the |K| < 1e-3 vertices whose cov energy is < 1e-3)
-  is 0.5–0.6, as with the old finish, and the end cov energy (19–34) is above the pure flow's
-  (9–12). A Levenberg–Marquardt projection onto exact hinges and an L1 width penalty were tried
+  is 0.5–0.6, as with the old finish (0.45–0.62), and the end cov energy (24–47) is above the
+  pure flow's (9–12) and the old finish's (17–27): the snap bends the stars it flattens. The
+  cut stage picks its terminals by energy, so these slightly crumpled flat vertices still count. A Levenberg–Marquardt projection onto exact hinges and an L1 width penalty were tried
   and dropped (slow, and no better DAF within the time budget).
 * Two-sided fidelity beyond a tolerance (off by default): only distances above δ are pulled.
 """
