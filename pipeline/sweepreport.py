@@ -105,10 +105,15 @@ def plot_tradeoff(outcome, path: Path) -> bool:
     for v in ok:
         inp = Path(v.manifest.get("config", {}).get("input", "")).name
         series.setdefault(inp, []).append((float(dict(v.overrides)[key]), variant_metrics(v.manifest)))
-    metrics = [m for m in PLOT_METRICS if any(isinstance(r.get(m), (int, float)) for pts in series.values()
-                                              for _, r in pts)]
+    def varies(m: str) -> bool:   # metrics the swept value does not change (shared stages) are left out
+        vals = {round(float(r[m]), 12) for pts in series.values() for _, r in pts if isinstance(r.get(m), (int, float))}
+        return len(vals) > 1
+
+    metrics = [m for m in PLOT_METRICS if varies(m)]
     if not metrics:
         return False
+    from matplotlib.ticker import NullFormatter
+
     cols = min(3, len(metrics))
     rows = -(-len(metrics) // cols)
     fig = _new_figure((4.0 * cols, 2.8 * rows))
@@ -124,6 +129,10 @@ def plot_tradeoff(outcome, path: Path) -> bool:
         ax.set_xlabel(key, fontsize=8)
         if log_x:
             ax.set_xscale("log")
+            ax.xaxis.set_minor_formatter(NullFormatter())
+        ticks = sorted(set(xs_all))
+        ax.set_xticks(ticks)
+        ax.set_xticklabels([f"{t:g}" for t in ticks])
         ax.grid(True, color="0.9")
         ax.tick_params(labelsize=8)
     for ax in axes[len(metrics):]:
