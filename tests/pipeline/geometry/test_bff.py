@@ -297,7 +297,7 @@ def test_triangle_stretch_closed_form_matches_svd():
     uv = rng.standard_normal((200, 2))
     uv[F[0, 2]] = uv[F[0, 0]] + 1e-7 * (uv[F[0, 1]] - uv[F[0, 0]])   # a nearly degenerate image
     s1, s2 = triangle_stretch(V, F, uv)
-    x0, e1, e2 = V[F[:, 0]], V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]
+    e1, e2 = V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]
     ex = e1 / np.linalg.norm(e1, axis=1)[:, None]
     ny = e2 - np.einsum("ij,ij->i", e2, ex)[:, None] * ex
     ey = ny / np.linalg.norm(ny, axis=1)[:, None]
