@@ -353,15 +353,15 @@ def _worst_vertex(state: CutState, F, st, f, bm, K, tried):
     return int(cand[np.lexsort((K[cand], vst[cand]))[-1]])
 
 
-def cut_stretch(state: CutState, lay, limit: float, min_faces: int, tried: set, skip) -> np.ndarray | None:
+def cut_stretch(state: CutState, lay, limit: float, min_faces: int, tried: set, skip) -> tuple | None:
     """One refinement step for the worst piece (largest stretch above ``limit``, pieces with a face in
     the mask ``skip`` left out): cut a shortest path (3-D length, inside the piece, never along its
     boundary) from the worst interior vertex near its worst triangle (:func:`_worst_vertex`) to the
     boundary — the path cut sets u = 0 where the conformal scale factor e^u of an uncut cone peaked;
     when there is no such vertex, split the piece in two between its worst triangle and the face
     farthest from it (both parts disks of at least min_faces). ``tried`` collects the developed-mesh
-    vertices cut from. Returns ``(faces of the piece changed (bool mask), "cut" or "split")``, or None when nothing
-    was done (then the piece is added to ``skip``)."""
+    vertices cut from. Returns ``(faces of the piece changed (bool mask), "cut" or "split")``, or None
+    when nothing was done (then the piece is added to ``skip``)."""
     V, F, n = state.V, state.F, len(state.origin)
     st = state.stretch
     worst = np.full(lay.n_pieces, -1.0)
