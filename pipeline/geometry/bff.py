@@ -79,9 +79,10 @@ class PieceLayout:
 
 def _loops_by_successor(F) -> list | None:
     """Boundary loops of F as ordered vertex arrays, each starting at its smallest vertex, surface on
-    the left (as :func:`pipeline.geometry.mesh.boundary_loops`): a walk of the successor map of the
-    boundary half-edges. None when some boundary vertex has other than one outgoing and one incoming
-    boundary edge (a pinch; the caller falls back to the general routine)."""
+    the left (as :func:`pipeline.geometry.mesh.boundary_loops`), vectorised: pointer jumping over the
+    successor map of the boundary half-edges finds each loop's smallest vertex, then (the loop opened
+    before it) each vertex's rank. None when some boundary vertex has other than one outgoing and one
+    incoming boundary edge (a pinch; the caller falls back to the general routine)."""
     E, fe = unique_edges(F)
     cnt = np.bincount(fe.ravel(), minlength=len(E))
     once = cnt[fe.ravel()] == 1
@@ -92,22 +93,25 @@ def _loops_by_successor(F) -> list | None:
     n = int(max(a.max(), b.max())) + 1
     if np.bincount(a, minlength=n).max() > 1 or np.bincount(b, minlength=n).max() > 1:
         return None
-    succ = np.full(n, -1, dtype=np.int64)
-    succ[a] = b
-    nxt = succ.tolist()
-    seen = np.zeros(n, dtype=bool)
-    loops = []
-    for start in np.sort(a).tolist():
-        if seen[start]:
-            continue
-        walk, v = [start], nxt[start]
-        while v != start:
-            walk.append(v)
-            v = nxt[v]
-        L = np.asarray(walk, dtype=np.int64)
-        seen[L] = True
-        loops.append(L)
-    return loops
+    row = np.full(n, -1, dtype=np.int64)
+    row[a] = np.arange(len(a))
+    nxt = row[b]                                   # row of the successor edge
+    # pointer jumping: the smallest vertex of each loop, then the steps from each row to the loop's end
+    first, jump = a.copy(), nxt.copy()
+    for _ in range(int(np.ceil(np.log2(len(a)))) + 1):
+        first = np.minimum(first, first[jump])
+        jump = jump[jump]
+    cut = np.where(a[nxt] == first, -1, nxt)      # open each loop before its smallest vertex
+    rank = (cut >= 0).astype(np.int64)
+    jump = cut.copy()
+    while (jump >= 0).any():
+        ok = np.flatnonzero(jump >= 0)
+        rank[ok] += rank[jump[ok]]
+        jump[ok] = jump[jump[ok]]
+    order = np.lexsort((-rank, first))
+    verts, loop_of = a[order], first[order]
+    cuts = np.flatnonzero(loop_of[1:] != loop_of[:-1]) + 1
+    return np.split(verts, cuts)
 
 
 def _components(F, n: int) -> tuple[int, np.ndarray, np.ndarray]:
