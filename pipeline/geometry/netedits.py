@@ -242,7 +242,9 @@ def _overlap_seeds(V, F, uv, faces, ov) -> tuple[list, object]:
     seeds, G = [], None
     for w in ov["witness"][:8]:
         hit = faces_containing(uv, F[faces], w)
-        if len(hit) >= 2:
+        if len(hit) == 2:                  # the usual case: no distances needed
+            seeds.append((faces[hit[0]], faces[hit[1]]))
+        elif len(hit) > 2:
             G = _dual_graph(V, F, faces) if G is None else G
             D = csgraph.dijkstra(G, directed=False, indices=hit)
             i, j = np.unravel_index(np.argmax(D[:, hit]), (len(hit), len(hit)))
