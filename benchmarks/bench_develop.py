@@ -12,14 +12,17 @@ curves (≥ 2 curved neighbours), % isolated cones, % of |K| on isolated vertice
 components), the share of flat vertices that are hinges, and the cov energy at start / after the
 pure flow / end. Time per energy+gradient evaluation is benchmarks/bench_energies.py.
 
-Measured (2-core machine shared with two other jobs, nice 10; 2026-12-14):
+Measured (2-core machine, load ~0.8, nice 10; 2026-12-14, after the seam-aware finish):
 
-    spot    approximate.yaml  develop ~22-30 s  faces 1564->6.2k  DAF flow 0.49 / pre-snap 0.58 / 0.88
-            Hausdorff ~1.9 %  min angle >= 3.2°  curves 86 % isolated 0 %  (old finish: 60 % / 15 %)
-    bunny   approximate.yaml  develop ~24-33 s  faces ~1.5k->6.1k  DAF flow 0.57 / 0.66 / 0.89
-            Hausdorff ~2.1 %  curves 84 % isolated 0 %  (old finish: 55 % / 15 %)
-
-Usage: python benchmarks/bench_develop.py [--meshes DIR] [--only spot,bunny,design]
+    spot    develop 22.4 s  1564->6220 faces  DAF flow 0.493 / pre-snap 0.579 / final 0.883
+            Hausdorff 1.96 %  min angle 3.00°  curved 464: 86 % on curves, 0.0 % isolated, 32 components
+            cov 91.1 -> 11.9 (flow) -> 47.1   (old finish: DAF 0.900, 60 % / 15 % isolated, 100 components,
+            cov -> 27.2, 18 s)
+    bunny   develop 17.6 s  1542->6156 faces  DAF 0.569 / 0.663 / 0.879  Hausdorff 2.26 %  min angle 3.00°
+            curved 423: 85 % on curves, 0.2 % isolated, 29 components  cov 79.7 -> 8.7 -> 23.8
+            (old: DAF 0.907, 55 % / 15 %, 96 components, cov -> 17.3, 15 s)
+    design  develop  8.9 s  99->6336 faces  DAF 0.861 / 0.872 / 0.938  Hausdorff 3.34 %  min angle 11.0°
+            curved 231: 98 % on curves, 6 components  (old: DAF 0.971, 108 isolated cones, 0 % on curves)
 """
 
 from __future__ import annotations
