@@ -42,8 +42,11 @@ Beyond the thesis (each measured on spot/bunny at ~6k faces, see benchmarks/benc
   star): ``flat_hinge_fraction`` (share of the |K| < 1e-3 vertices whose cov energy is < 1e-3)
   is 0.5–0.6, as with the old finish (0.45–0.62), and the end cov energy (24–47) is above the
   pure flow's (9–12) and the old finish's (17–27): the snap bends the stars it flattens. The
-  cut stage picks its terminals by energy, so these slightly crumpled flat vertices still count. A Levenberg–Marquardt projection onto exact hinges and an L1 width penalty were tried
-  and dropped (slow, and no better DAF within the time budget).
+  cut stage picks its terminals by energy, so these slightly crumpled flat vertices still count
+  (spot: 678 terminals for 464 curved vertices). Tried and dropped: a Levenberg–Marquardt
+  projection onto exact hinges, an L1 penalty on the Gauss-image width, a weighted snap that
+  moves the seams more, and alternating cov steps with re-snaps (spot cov 47 -> 36, terminals
+  678 -> 605 for +14 s, no effect on bunny) — slow or no better within the time budget.
 * Two-sided fidelity beyond a tolerance (off by default): only distances above δ are pulled.
 """
 
@@ -247,6 +250,7 @@ def orientation_metrics(V0: np.ndarray, F0: np.ndarray, V: np.ndarray, F: np.nda
 
 
 def energy_totals_one(name: str, V: np.ndarray, F: np.ndarray) -> float:
+    """One developability energy summed over vertices."""
     from pipeline.geometry.developability import energy
 
     return float(energy(name, V, F)[0].sum())
