@@ -33,4 +33,5 @@ develop:
   snap_max_move: 0.01
 
 cut:
-  epsilon: 0.01             # seam tolerance on the final per-vertex energy
+  measure: angle_defect     # cut where |K| > epsilon rad: the intrinsic obstruction to flattening (the
+  epsilon: 0.001            # develop snap leaves flat-but-bent stars with energy > 0; see stages/cut.py)

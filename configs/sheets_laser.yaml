@@ -20,7 +20,8 @@ develop:                    # thesis §7.3: flow coarse, 4-1 subdivide, flow aga
   snap_iterations: 30
 
 cut:
-  epsilon: 0.01
+  measure: angle_defect     # cut where |K| > epsilon rad: the intrinsic obstruction to flattening (the
+  epsilon: 0.001            # develop snap leaves flat-but-bent stars with energy > 0; see stages/cut.py)
 
 sheets:
   scale: {fit: 300, axis: longest}

@@ -2,7 +2,11 @@
 
 Seam vertices are interior vertices whose developability energy (the develop stage's per-vertex
 field) exceeds ``epsilon`` — optionally after smoothing the field with the shared smoothness energies
-and after excluding the lowest-energy fraction as the authors did.  The cut graph
+and after excluding the lowest-energy fraction as the authors did.  With ``measure: angle_defect``
+the threshold applies to |K| instead: after the develop stage's snap many intrinsically flat vertices
+(K = 0, exactly flattenable) keep a small energy because their stars are slightly bent; thresholding
+|K| cuts only where flattening would have to distort (on the default spot: cut length 13.5 → 7.8
+diagonals, 45 → 36 pieces, flattened stretch max 1.047 → 1.015).  The cut graph
 (:mod:`pipeline.geometry.cutgraph`) is a Mehlhorn Steiner tree over the seam vertices with every
 boundary loop as one super-terminal, in the ruling-aligned metric ``a·|e| + b·|e|·(1 − (ê·r)²)``,
 plus the greedy system of ``2g`` loops for each handle; closed genus-0 parts with fewer than two seam
@@ -47,6 +51,10 @@ class SmoothEnergy(StageConfig):
 class Config(StageConfig):
     epsilon: float = Field(1e-3, ge=0, description="interior vertices with energy above this are seam vertices "
                            "(a proxy for material stiffness: paper small, leather large)")
+    measure: Literal["energy", "angle_defect"] = Field(
+        "energy", description="what epsilon thresholds: the develop stage's developability energy (the paper), "
+        "or |angle defect| |K| in radians (the intrinsic obstruction to flattening: a vertex with K = 0 flattens "
+        "exactly however its star is bent)")
     drop_lowest_fraction: float = Field(0.1, ge=0, lt=1, description="vertices at or below this quantile of the "
                                         "interior energies are never seams (the authors used 0.1); 0: off")
     smooth_energy: SmoothEnergy | None = Field(None, description="smooth the energy field first (null: off)")
@@ -117,8 +125,8 @@ def cut_developed(V, F, energy, ruling, config: Config) -> tuple[MeshArtifact, d
     if not is_consistently_oriented(F):
         raise DegenerateMeshError("cut: the developed mesh is not consistently oriented; re-orient it first.")
     ruling = np.zeros((n, 3)) if ruling is None else np.asarray(ruling, dtype=np.float64).reshape(n, 3)
-    seams, e_used, thr = seam_vertices(V, F, energy, config)
     K = np.abs(angle_defect(V, F))
+    seams, e_used, thr = seam_vertices(V, F, K if config.measure == "angle_defect" else energy, config)
     cg = cut_graph(V, F, seams, score=(e_used, K), ruling=ruling, a=config.a, b=config.b)
     Fc, src = cut_mesh(F, cg.cut, cg.E)
     cut_edges = cg.E[cg.cut]

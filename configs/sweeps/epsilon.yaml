@@ -1,6 +1,7 @@
 # Seam tolerance sweep in the spirit of thesis Figure 7.17: how the seam tolerance epsilon (a proxy
 # for material stiffness: paper wants a small epsilon, leather tolerates a large one) trades seam
-# length and piece count against the scale distortion of the flattened pieces.
+# length and piece count against the scale distortion of the flattened pieces. The base config
+# thresholds |angle defect| (cut.measure: angle_defect), so epsilon is in radians.
 #
 #   devfab sweep configs/sweeps/epsilon.yaml            # LocalCluster, 2 workers
 #   devfab sweep configs/sweeps/epsilon.yaml --scheduler tcp://host:8786
@@ -10,4 +11,4 @@
 name: epsilon
 base: ../default.yaml        # the bundled example (spot) with the default schedule
 grid:
-  cut.epsilon: [0.04, 0.02, 0.01, 0.005]
+  cut.epsilon: [0.03, 0.01, 0.003, 0.001]

@@ -27,7 +27,8 @@ develop:                    # thesis §7.3: flow coarse long, 4-1 subdivide, flo
   snap_max_move: 0.01
 
 cut:
-  epsilon: 0.01             # seam tolerance on the per-vertex energy (paper: smaller for paper, larger for leather)
+  measure: angle_defect     # cut where |K| > epsilon rad: the intrinsic obstruction to flattening (the
+  epsilon: 0.001            # develop snap leaves flat-but-bent stars with energy > 0; see stages/cut.py)
 
 sheets:
   scale: {fit: 200}         # the model's longest extent becomes 200 mm

@@ -166,6 +166,24 @@ def test_seam_vertices_follow_the_curvature(tmp_path):
     assert np.array_equal(seams, corners)
 
 
+def test_angle_defect_measure_ignores_bent_but_flat_vertices(tmp_path):
+    """measure: angle_defect thresholds |K|, not the energy field: with an energy that calls every vertex
+    of a box non-developable (what a slightly bent but intrinsically flat star looks like after the
+    develop stage's snap), measure: energy cuts through all of them, measure: angle_defect exactly
+    through the 8 corners (K = π/2 each; the edge and face vertices have K = 0) with a shorter cut."""
+    V, F = SHAPES["box"]()
+    _, r = fields(V, F)
+    dev = developed(V, F, np.ones(len(V)), r)
+    by_energy = run_cut(dev, tmp_path, epsilon=0.5, drop_lowest_fraction=0)
+    by_k = run_cut(dev, tmp_path, epsilon=1e-3, drop_lowest_fraction=0, measure="angle_defect")
+    check_contract(by_k, dev)
+    corners = np.flatnonzero(np.all(np.isclose(np.abs(V), 0.5), axis=1))
+    seams = np.unique(by_k.vertex_fields["source_vertex"][by_k.vertex_fields["seam"].astype(bool)])
+    assert np.array_equal(seams, corners)
+    assert by_energy.metrics["seam_vertices"] == len(V) and by_k.metrics["seam_vertices"] == 8
+    assert by_k.metrics["cut_length_over_diag"] < by_energy.metrics["cut_length_over_diag"]
+
+
 def test_several_components(tmp_path):
     parts = [SHAPES["cone"](), open_cylinder(), square_torus(16, 2), open_sheet(), SHAPES["box"]()]
     Vs, Fs, off = [], [], 0
