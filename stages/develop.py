@@ -434,6 +434,8 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
     The caller repairs small angles afterwards (with a lower floor here, a snap can proceed past
     triangles that sit exactly at the flow's minimum angle).
     """
+    import warnings
+
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
 
@@ -485,9 +487,13 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
         Jr = J[rows]
         A = (Jr @ Jr.T).tocsc()
         mu = 1e-10 * float(A.diagonal().mean())
+        if err < 1e-18:
+            break  # already on K = 0 (e.g. a flat sheet): nothing to snap
         try:
-            y = spla.spsolve(A + mu * sp.identity(len(rows), format="csc"), K[rows])
-        except Exception:  # pragma: no cover - singular system: stop snapping
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", spla.MatrixRankWarning)
+                y = spla.spsolve(A + mu * sp.identity(len(rows), format="csc"), K[rows])
+        except Exception:  # singular system (MatrixRankWarning raised as an error): stop snapping
             break
         delta = -(Jr.T @ y).reshape(n, 3)
         N0 = face_normals(X, F)
@@ -518,13 +524,15 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
                 break
             stats["snap_dropped"] += int((~keep).sum())
             rows = rows[keep]
+            if not len(rows):
+                break  # every constraint released: nothing left to snap
             err = float(K[rows] @ K[rows])
             continue
         X, K, J, err = Xt, Kt, Jt, et
         stats["snap_iterations"] += 1
         if err < 1e-18:
             break
-    stats["snap_max_abs_K"] = float(np.abs(K[rows]).max())
+    stats["snap_max_abs_K"] = float(np.abs(K[rows]).max(initial=0.0))
     return X, stats
 
 

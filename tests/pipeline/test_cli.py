@@ -170,3 +170,19 @@ def test_sigint_mid_stage_leaves_nothing_servable(tmp_path):
     tmp = out / "cache" / "tmp"
     assert not tmp.exists() or list(tmp.iterdir()) == []
     assert not (out / "default").exists()
+
+
+def test_flat_square_runs_end_to_end_and_flattens_as_is(tmp_path):
+    """An open sheet with no curvature: every stage runs, nothing is cut, the net is the square itself
+    (200 mm after `scale.fit`), no warnings on the terminal."""
+    mesh = tmp_path / "square.obj"
+    mesh.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3\nf 1 3 4\n")
+    res = cli("run", "--input", str(mesh), "--out", str(tmp_path / "out"), "--quiet")
+    assert res.returncode == 0, res.stderr
+    assert "Warning" not in res.stderr and "Traceback" not in res.stderr
+    st = json.loads((tmp_path / "out" / "default" / "manifest.json").read_text())["stages"]
+    assert st["develop"]["metrics"]["daf"] == 1.0
+    assert st["cut"]["metrics"]["cut_edges"] == 0 and st["flatten"]["metrics"]["pieces"] == 1
+    assert st["flatten"]["metrics"]["area_distortion_max"] < 1e-12
+    assert st["sheets"]["metrics"]["pieces"] == 1
+    assert abs(st["sheets"]["metrics"]["cut_length_mm"] - 800.0) < 1e-6
