@@ -218,7 +218,8 @@ def stage_record(name: str, status: str, key: str, entry: Path, seconds: float) 
                        compute_seconds=meta["seconds"], metrics=art_meta["metrics"])
 
 
-def _input_artifact(path: Path) -> MeshArtifact:
+def input_mesh_artifact(path: Path) -> MeshArtifact:
+    """The input mesh file as an artifact (welded geometry, the loading report as metrics)."""
     from pipeline.io import read_mesh
 
     loaded = read_mesh(path)
@@ -330,7 +331,7 @@ class Runner:
         digest = sha256_file(self.config.input)
         key = self.cache.input_key_memo(digest)
         if key is None:
-            art = _input_artifact(self.config.input)
+            art = input_mesh_artifact(self.config.input)
             key = geometry_key(art.V, art.F)
             self._artifacts[INPUT] = art
             self.cache.remember_input_key(digest, key)
@@ -340,7 +341,7 @@ class Runner:
         """The artifact of an input or stage, loaded from the cache on first use."""
         if name not in self._artifacts:
             if name == INPUT:
-                self._artifacts[name] = _input_artifact(self.config.input)
+                self._artifacts[name] = input_mesh_artifact(self.config.input)
             else:
                 entry = self.cache.get(self._keys[name])
                 if entry is None:

@@ -43,8 +43,8 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 from pipeline.cache import Cache, sha256_file
-from pipeline.config import RunConfig, bundled_path, load_run_config, load_yaml
-from pipeline.engine import (INPUT, Stage, StageRecord, _input_artifact, compute_entry, discover_stages,
+from pipeline.config import RunConfig, load_run_config, load_yaml
+from pipeline.engine import (INPUT, Stage, StageRecord, input_mesh_artifact, compute_entry, discover_stages,
                              geometry_key, publish_run, stage_code_version, stage_key, stage_record,
                              stages_needed)
 from pipeline.errors import ConfigError, DevfabError
@@ -196,7 +196,7 @@ def store_input(cache: Cache, path: Path) -> str:
     digest = sha256_file(path)
     key = cache.input_key_memo(digest)
     if key is None or cache.get(key) is None:
-        art = _input_artifact(path)
+        art = input_mesh_artifact(path)
         key = geometry_key(art.V, art.F)
         if cache.get(key) is None:
             def build(tmp: Path) -> dict:
