@@ -27,6 +27,7 @@ if str(ROOT) not in sys.path:
 from pipeline.geometry.developability import energy, ruling_directions  # noqa: E402
 from pipeline.geometry.mesh import boundary_loops, genus  # noqa: E402
 from stages import cut  # noqa: E402
+from tests.meshdata import square_torus  # noqa: E402  (shared test data: a genus-1 developable)
 
 
 def load_mesh(path: Path):
@@ -35,21 +36,6 @@ def load_mesh(path: Path):
 
     loaded = read_mesh(path)
     return loaded.V, loaded.F
-
-
-def square_torus(nu: int, k: int, R: float = 2.0, s: float = 1.0):
-    c = np.array([(R - s / 2, -s / 2), (R + s / 2, -s / 2), (R + s / 2, s / 2), (R - s / 2, s / 2)])
-    prof = np.concatenate([c[q] + (c[(q + 1) % 4] - c[q]) * np.arange(k)[:, None] / k for q in range(4)])
-    nv = len(prof)
-    t = 2 * np.pi * np.arange(nu) / nu
-    V = np.stack([np.outer(np.cos(t), prof[:, 0]).ravel(), np.outer(np.sin(t), prof[:, 0]).ravel(),
-                  np.tile(prof[:, 1], nu)], 1)
-    i, j = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
-    i, j = i.ravel(), j.ravel()
-    idx = lambda a, b: (a % nu) * nv + (b % nv)  # noqa: E731
-    F = np.concatenate([np.stack([idx(i, j), idx(i + 1, j), idx(i + 1, j + 1)], 1),
-                        np.stack([idx(i, j), idx(i + 1, j + 1), idx(i, j + 1)], 1)])
-    return V, F.astype(np.int64)
 
 
 def cases(folder: Path):

@@ -181,6 +181,19 @@ def piece_layout(F, n: int, source=None) -> PieceLayout:
                        group=np.asarray(group, dtype=np.int64), partner=partner, n_pieces=count)
 
 
+def interior_corner_pairs(fe: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The two face corners (flat index face·3 + corner, the corner opposite the edge) of every edge
+    used by exactly two faces, from ``fe`` (m,3) = unique-edge id of each corner's opposite edge:
+    ``(c0, c1, edge)``."""
+    flat = fe.ravel()
+    order = np.argsort(flat, kind="stable")
+    fs = flat[order]
+    first = np.flatnonzero(np.r_[True, fs[1:] != fs[:-1]])
+    cnt = np.diff(np.r_[first, len(fs)])
+    two = first[cnt == 2]
+    return order[two], order[two + 1], fs[two]
+
+
 def split_vertices(F, cut_edges_mask: np.ndarray, E=None, fe=None) -> tuple[np.ndarray, np.ndarray]:
     """Duplicate vertices along the unique edges marked in ``cut_edges_mask`` (over ``unique_edges(F)``).
 
@@ -193,14 +206,9 @@ def split_vertices(F, cut_edges_mask: np.ndarray, E=None, fe=None) -> tuple[np.n
     m = len(F)
     if E is None or fe is None:
         E, fe = unique_edges(F)
-    flat = fe.ravel()
-    order = np.argsort(flat, kind="stable")
-    fs = flat[order]
-    first = np.flatnonzero(np.r_[True, fs[1:] != fs[:-1]])
-    cnt = np.diff(np.r_[first, len(fs)])
-    two = first[cnt == 2]
-    keep = ~np.asarray(cut_edges_mask, dtype=bool)[fs[two]]
-    c0, c1 = order[two[keep]], order[two[keep] + 1]          # flat corner indices (face*3 + corner)
+    c0, c1, edge = interior_corner_pairs(fe)
+    keep = ~np.asarray(cut_edges_mask, dtype=bool)[edge]
+    c0, c1 = c0[keep], c1[keep]                              # flat corner indices (face*3 + corner)
     f0, i0 = np.divmod(c0, 3)
     f1, i1 = np.divmod(c1, 3)
     s0, d0 = 3 * f0 + (i0 + 1) % 3, 3 * f0 + (i0 + 2) % 3
@@ -573,13 +581,8 @@ def _dual_graph(V, F, faces):
     """Face adjacency (over interior edges) of the sub-mesh ``faces``, weighted by centroid distance."""
     Fs = F[faces]
     E, fe = unique_edges(Fs)
-    flat = fe.ravel()
-    order = np.argsort(flat, kind="stable")
-    fs = flat[order]
-    first = np.flatnonzero(np.r_[True, fs[1:] != fs[:-1]])
-    cnt = np.diff(np.r_[first, len(fs)])
-    two = first[cnt == 2]
-    g0, g1 = order[two] // 3, order[two + 1] // 3
+    c0, c1, _ = interior_corner_pairs(fe)
+    g0, g1 = c0 // 3, c1 // 3
     cen = V[Fs].mean(axis=1)
     w = np.linalg.norm(cen[g0] - cen[g1], axis=1) + 1e-300
     k = len(faces)

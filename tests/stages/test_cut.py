@@ -14,6 +14,7 @@ from pipeline.geometry.developability import energy, ruling_directions
 from pipeline.geometry.mesh import (boundary_edges, boundary_loops, boundary_vertex_mask, connected_components,
                                     euler_characteristic, unique_edges)
 from stages import cut
+from tests.meshdata import square_torus
 
 MESHES = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
 
@@ -41,21 +42,6 @@ def open_sheet(nu=10, nv=8):
     return V, _grid(nu, nv, False)
 
 
-def square_torus(nu=32, k=3, R=2.0, s=1.0):
-    """A square (side s, k segments per side) revolved about z: four flat/cylindrical developable strips
-    meeting at four seam rings; genus 1."""
-    c = np.array([(R - s / 2, -s / 2), (R + s / 2, -s / 2), (R + s / 2, s / 2), (R - s / 2, s / 2)])
-    prof = np.concatenate([c[q] + (c[(q + 1) % 4] - c[q]) * np.arange(k)[:, None] / k for q in range(4)])
-    nv = len(prof)
-    t = 2 * np.pi * np.arange(nu) / nu
-    V = np.stack([np.outer(np.cos(t), prof[:, 0]).ravel(), np.outer(np.sin(t), prof[:, 0]).ravel(),
-                  np.tile(prof[:, 1], nu)], 1)
-    i, j = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
-    i, j = i.ravel(), j.ravel()
-    idx = lambda a, b: (a % nu) * nv + (b % nv)  # noqa: E731
-    F = np.concatenate([np.stack([idx(i, j), idx(i + 1, j), idx(i + 1, j + 1)], 1),
-                        np.stack([idx(i, j), idx(i + 1, j + 1), idx(i, j + 1)], 1)])
-    return V, F.astype(np.int64)
 
 
 def _tm(mesh, subdivisions):
