@@ -52,28 +52,20 @@ class Config(StageConfig):
 
 
 def _patches(art: MeshArtifact):
-    """Yield ``(patch index, rail A vertex ids (k,), rail B vertex ids (k,), ruling ids, strip regions)``
-    from a strips artifact."""
-    V = np.asarray(art.V)
-    rv, rp = art.arrays["ruling_vertices"], art.arrays["ruling_ptr"]
+    """Yield ``(patch index, rail A points (k,3), rail B points (k,3), rail keys (a, b), ruling ids,
+    traced)`` from a strips artifact.  Rulings are read as their end points (``ruling_ends``), so edge
+    chains and rulings traced across faces are milled alike; the rail keys identify shared rails (the
+    end vertex ids of edge rulings; a unique negative id per end of a traced ruling, never shared)."""
+    ends, ev = art.arrays["ruling_ends"], art.arrays["ruling_end_vertices"]
     pr, prev, pp = art.arrays["patch_rulings"], art.arrays["patch_reversed"], art.arrays["patch_ptr"]
-    regions = art.arrays["ruling_regions"]
+    traced = art.arrays["patch_traced"]
+    keys = np.where(ev >= 0, ev, -1 - (2 * np.arange(len(ev))[:, None] + np.arange(2)[None, :]))
     for p in range(len(pp) - 1):
         ids = pr[pp[p]:pp[p + 1]]
-        flips = prev[pp[p]:pp[p + 1]]
-        A, B, strips = [], [], []
-        for j, (r, fl) in enumerate(zip(ids, flips)):
-            c = rv[rp[r]:rp[r + 1]]
-            a, b = (c[-1], c[0]) if fl else (c[0], c[-1])
-            A.append(a)
-            B.append(b)
-            if j + 1 < len(ids):
-                if "patch_strips" in art.arrays:
-                    strips.append(int(art.arrays["patch_strips"][pp[p] - p + j]))
-                else:
-                    shared = set(regions[r].tolist()) & set(regions[ids[j + 1]].tolist())
-                    strips.append(min(shared) if shared else -1)
-        yield p, np.asarray(A), np.asarray(B), ids, strips
+        flip = prev[pp[p]:pp[p + 1]].astype(int)
+        rows = np.arange(len(ids))
+        yield (p, ends[ids, flip], ends[ids, 1 - flip], (keys[ids, flip][rows], keys[ids, 1 - flip][rows]),
+               ids, bool(traced[p]))
 
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
@@ -85,7 +77,6 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0))) or 1.0
     scale = 1.0 if config.diagonal_mm is None else config.diagonal_mm / diag  # mm per mesh unit
     Vmm = V * scale
-    region = np.asarray(art.face_fields["region"])
     N = face_normals(V, F)
     r, ext = config.tool_radius_mm, config.extension_mm
     side_sign = 1.0 if config.tool_side == "normal" else -1.0
@@ -97,21 +88,30 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     patch_list = [p for p in _patches(art) if len(p[1]) >= config.min_rulings]
     # rails shared by two patches (same vertex sequence) get one parameter list and one degree, so
     # both faces carry the identical curve there and sew without gaps
-    own_u = [R.shared_parameters(V[a], V[b]) for _, a, b, _, _ in patch_list]
+    own_u = [R.shared_parameters(a, b) for _, a, b, _, _, _ in patch_list]
     want = {"auto": None, "cubic": 3, "linear": 1}[config.rail_degree]
-    degrees = [want if want is not None else (1 if R.has_stationary_rail(V[a], V[b]) else 3)
-               for _, a, b, _, _ in patch_list]
+    degrees = [want if want is not None else (1 if R.has_stationary_rail(a, b) else 3)
+               for _, a, b, _, _, _ in patch_list]
     group_u, group_deg, shared_rails, conflicts = R.share_rail_parameters(
-        [(a, b) for _, a, b, _, _ in patch_list], own_u, degrees)
+        [keys for _, _, _, keys, _, _ in patch_list], own_u, degrees)
+    face_strip = np.asarray(art.face_fields["strip"])
+    face_patch = np.asarray(art.face_fields["patch"])
     with context.progress(total=len(patch_list) + 1, desc="ruled surfaces", unit="patch") as bar:
-        for q, (p, ia, ib, ids, strips) in enumerate(patch_list):
+        for q, (p, A, B, _, ids, traced) in enumerate(patch_list):
             t0 = time.perf_counter()
-            A, B = V[ia], V[ib]
             surf = R.fit_ruled_patch(A * scale, B * scale, u=group_u[q], degree=group_deg[q])
-            # tool side: agree with the mesh normals of the patch's strips
+            # tool side: agree with the mesh normals of the patch's strips.  A traced strip's faces are
+            # those nearest its quad; the mesh there is compared with its neighbours' faces too, since
+            # faces straddling a traced ruling went to one side only
+            mine = np.flatnonzero(face_patch == p)
+            if not len(mine):
+                mine = np.arange(len(F))
+            j_of = face_strip[mine] - (int(art.arrays["patch_ptr"][p]) - p)   # strip index within the patch
             tris, dots = [], []
-            for j, s in enumerate(strips):
-                fs = np.flatnonzero(region == s)
+            for j in range(len(A) - 1):
+                fs = mine[(np.abs(j_of - j) <= 1) if traced else (j_of == j)]
+                if not len(fs):
+                    fs = mine
                 tris.append(Vmm[F[fs]])
                 um = 0.5 * (surf.u[j] + surf.u[j + 1])
                 dots.append(float((N[fs] @ surf.normals(um, 0.5)[0]).mean()) if len(fs) else 0.0)

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import Field
@@ -67,16 +68,33 @@ class Config(StageConfig):
                                                  "for flank milling")
     residual_energy: float = Field(0.01, ge=0, description="vertices with develop energy up to this are "
                                    "developable for residual_alignment_deg (match cut.epsilon)")
+    method: Literal["auto", "edges", "traced"] = Field("auto", description="edges: rulings are chains of bent "
+                                                       "mesh edges (exact discrete developables); traced: rulings "
+                                                       "are traced over the faces (flowed meshes); auto: edges first, "
+                                                       "then traced rulings where no edge strip lies")
+    trace_spacing: float | None = Field(None, gt=0, description="distance between traced rulings (mesh units; "
+                                        "None: the mean edge length)")
+    trace_straightness: float = Field(0.02, gt=0, lt=1, description="a traced ruling is cut where it leaves its "
+                                      "chord by more than this fraction of its length")
+    trace_min_length: float | None = Field(None, gt=0, description="shorter traced rulings are dropped (None: "
+                                           "2 spacings)")
+    trace_rail_slope: float = Field(1.0, gt=0, description="traced rulings are trimmed so a rail runs at most "
+                                    "this far along the rulings per unit across them (no saw-tooth rails)")
+    trace_defect: float = Field(1e-3, ge=0, description="traced rulings stay on faces whose corners all have "
+                                "|angle defect| <= this (rad): off the seams")
+    trace_anisotropy: float = Field(0.7, gt=0, le=1, description="traced rulings stay where the face normals "
+                                    "lie near a great circle: sqrt(smallest/middle eigenvalue) <= this")
+    trace_refine_rounds: int = Field(2, ge=0, le=6, description="secant rounds turning each traced ruling "
+                                     "until the normal is constant along it (0: follow the one-ring field)")
 
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
-    from pipeline.geometry.quantities import face_areas
     from pipeline.geometry.rulings import extract_strips, residual_bends
 
     src = inputs["develop"]
     V, F = np.asarray(src.V), np.asarray(src.F)
     t0 = time.perf_counter()
-    with context.progress(total=1, desc="rulings and strips", unit="mesh") as bar:
+    with context.progress(total=2, desc="rulings and strips", unit="step") as bar:
         tol = None if config.dihedral_tol_deg is None else np.radians(config.dihedral_tol_deg)
         residual = None
         fields = src.vertex_fields
@@ -88,37 +106,143 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         d = extract_strips(V, F, tol, np.radians(config.straight_tol_deg), np.radians(config.crease_deg),
                            residual=residual)
         bar.update()
-        bar.set_postfix(rulings=len(d.rulings), patches=len(d.patches))
-    k = len(d.rulings)
-    ruling_ptr = np.zeros(k + 1, dtype=np.int64)
-    ruling_ptr[1:] = np.cumsum([len(c) for c in d.rulings])
-    ruling_vertices = np.concatenate(d.rulings).astype(np.int64) if k else np.zeros(0, np.int64)
-    patch_ptr = np.zeros(len(d.patches) + 1, dtype=np.int64)
-    patch_ptr[1:] = np.cumsum([len(p["rulings"]) for p in d.patches])
-    cat = lambda key, dt: (np.concatenate([np.asarray(p[key], dt) for p in d.patches]) if d.patches
-                           else np.zeros(0, dt))
-    length = d.ruling_length
-    direction = (np.array([V[c[-1]] - V[c[0]] for c in d.rulings]).reshape(k, 3)
-                 / np.maximum(length, 1e-300).reshape(k, 1))
-    rel = d.ruling_straightness / np.maximum(length, 1e-300) if k else np.zeros(0)
+        edge_patches = d.patches if config.method != "traced" else []
+        traced = _traced(V, F, d, edge_patches, config) if config.method != "edges" else None
+        bar.update()
+        bar.set_postfix(rulings=len(d.rulings), patches=len(edge_patches) + (len(traced.patches) if traced else 0))
+    art = _artifact(V, F, src, d, edge_patches, traced, config)
+    art.metrics["seconds"] = time.perf_counter() - t0
+    return art
+
+
+def _traced(V, F, d, edge_patches, config: Config):
+    """Rulings traced over the faces (:mod:`pipeline.geometry.ruling_trace`) on the curved, developable
+    faces that no edge strip covers and no truly planar region (plane fit within a tenth of an edge)
+    holds."""
+    from pipeline.geometry import ruling_trace as RT
+    from pipeline.geometry.quantities import angle_defect
+    from pipeline.geometry.rulings import plane_fit_error
+
+    E = F[:, [0, 1]]
+    h = float(np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1).mean())
+    spacing = config.trace_spacing or h
+    field = RT.face_ruling_field(V, F, smoothing=1)
+    K = angle_defect(V, F)
+    allowed = RT.curved_developable_faces(F, field, K, 0.5 * d.dihedral_tol, config.trace_anisotropy,
+                                          config.trace_defect)
+    in_edge_patch = np.zeros(len(F), dtype=bool)
+    for pa in edge_patches:
+        in_edge_patch |= np.isin(d.face_region, pa["strips"])
+    planar = np.zeros(len(d.region_is_strip), dtype=bool)
+    by_region = np.argsort(d.face_region, kind="stable")
+    cuts = np.searchsorted(d.face_region[by_region], np.arange(len(planar) + 1))
+    for r in np.flatnonzero(np.diff(cuts) > 1):      # per flat region: is it a plane? (regions, not faces)
+        planar[r] = plane_fit_error(V[np.unique(F[by_region[cuts[r]:cuts[r + 1]]])]) <= 0.1 * h
+    allowed &= ~in_edge_patch & ~planar[d.face_region]
+    res = RT.trace_patches(V, F, allowed, field, spacing, rail_slope=config.trace_rail_slope,
+                           min_length=config.trace_min_length, straightness_rel=config.trace_straightness,
+                           refine_rounds=config.trace_refine_rounds)
+    res.stats["allowed_faces"] = int(allowed.sum())
+    res.allowed = allowed
+    res.defect = K
+    return res
+
+
+def _artifact(V, F, src, d, edge_patches, traced, config: Config) -> MeshArtifact:
+    """Assemble the strips artifact (module docstring) from the edge extraction and the traced patches."""
+    from pipeline.geometry.quantities import face_areas
+    from pipeline.geometry.rulings import plane_fit_error, region_outlines
+
+    areas = face_areas(V, F)
+    total = max(float(areas.sum()), 1e-300)
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
-    s = d.stats
-    metrics = {
-        **{key: float(val) for key, val in s.items()},
-        "planarity_error_max": float(d.strip_planarity.max()) if len(d.strip_planarity) else 0.0,
-        "planarity_error_over_diag": float(d.strip_planarity.max()) / diag if len(d.strip_planarity) else 0.0,
-        "region_planarity_error_max": float(d.strip_region_planarity.max()) if len(d.strip_region_planarity) else 0.0,
-        "straightness_error_max": float(d.ruling_straightness.max()) if k else 0.0,
+    ke = len(d.rulings)
+    # every ruling as a polyline: the edge chains, then the traced rulings of every traced patch
+    tp = traced.patches if traced is not None else []
+    polylines = [V[c] for c in d.rulings] + [q for p in tp for q in p.polylines]
+    k = len(polylines)
+    end_vertices = np.full((k, 2), -1, dtype=np.int64)
+    end_vertices[:ke] = [(c[0], c[-1]) for c in d.rulings] if ke else np.zeros((0, 2), np.int64)
+    ends = np.array([[q[0], q[-1]] for q in polylines]).reshape(k, 2, 3)
+    length = np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1)
+    direction = (ends[:, 1] - ends[:, 0]) / np.maximum(length, 1e-300)[:, None]
+    straight = np.concatenate([d.ruling_straightness, np.concatenate([p.straightness for p in tp]) if tp
+                               else np.zeros(0)])
+    point_ptr = np.concatenate([[0], np.cumsum([len(q) for q in polylines])]).astype(np.int64)
+
+    # patches: edge patches first (ordered edge rulings, strips = flat regions), then traced ones
+    p_rulings, p_rev, p_strips, p_closed, p_traced, s_plan, s_reg_plan = [], [], [], [], [], [], []
+    face_patch = np.full(len(F), -1, dtype=np.int64)
+    face_strip = np.full(len(F), -1, dtype=np.int64)
+    strip0 = 0
+    for pi, pa in enumerate(edge_patches):
+        p_rulings.append(np.asarray(pa["rulings"], np.int64))
+        p_rev.append(np.asarray(pa["reversed"], bool))
+        p_strips.append(np.asarray(pa["strips"], np.int64))
+        p_closed.append(pa["closed"])
+        p_traced.append(False)
+        for j, r in enumerate(pa["strips"]):
+            sel = d.face_region == r
+            face_patch[sel], face_strip[sel] = pi, strip0 + j
+        strip0 += len(pa["strips"])
+    if len(edge_patches):
+        s_plan += d.strip_planarity.tolist()
+        s_reg_plan += d.strip_region_planarity.tolist()
+    r0 = ke
+    for q, p in enumerate(tp):
+        pi = len(edge_patches) + q
+        n = len(p.A)
+        p_rulings.append(np.arange(r0, r0 + n))
+        r0 += n
+        p_rev.append(np.zeros(n, bool))
+        p_strips.append(np.full(n - 1, -1, np.int64))
+        p_closed.append(bool(p.closed))
+        p_traced.append(True)
+        mine = traced.face_patch == q
+        face_patch[mine] = pi
+        face_strip[mine] = strip0 + traced.face_strip[mine]
+        for j in range(n - 1):
+            s_plan.append(plane_fit_error(np.array([p.A[j], p.B[j], p.A[j + 1], p.B[j + 1]])))
+            fs = np.flatnonzero(mine & (traced.face_strip == j))
+            s_reg_plan.append(plane_fit_error(V[np.unique(F[fs])]) if len(fs) else 0.0)
+        strip0 += n - 1
+    cat = lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
+    patch_ptr = np.concatenate([[0], np.cumsum([len(x) for x in p_rulings])]).astype(np.int64)
+    s_plan, s_reg_plan = np.asarray(s_plan, float), np.asarray(s_reg_plan, float)
+
+    k_t = k - ke
+    rel = straight / np.maximum(length, 1e-300) if k else np.zeros(0)
+    strip_area = float(areas[face_strip >= 0].sum())
+    metrics = {key: float(val) for key, val in d.stats.items()}
+    metrics.update({
+        "rulings": k, "edge_rulings": ke, "traced_rulings": k_t,
+        "patches": len(p_rulings), "edge_patches": len(edge_patches), "traced_patches": len(tp),
+        "strips": int(strip0), "traced_strips": int(sum(len(p.A) - 1 for p in tp)),
+        "strip_area_share": strip_area / total, "patch_area_share": float(areas[face_patch >= 0].sum()) / total,
+        "traced_area_share": float(areas[np.isin(face_patch, np.flatnonzero(p_traced))].sum()) / total,
+        "planarity_error_max": float(s_plan.max()) if len(s_plan) else 0.0,
+        "planarity_error_over_diag": float(s_plan.max()) / diag if len(s_plan) else 0.0,
+        "region_planarity_error_max": float(s_reg_plan.max()) if len(s_reg_plan) else 0.0,
+        "straightness_error_max": float(straight.max()) if k else 0.0,
         "straightness_error_rel_max": float(rel.max()) if k else 0.0,
         "ruling_length_mean": float(length.mean()) if k else 0.0,
-        "area": float(face_areas(V, F).sum()),
-        "seconds": time.perf_counter() - t0,
-    }
+        "area": total,
+    })
+    if traced is not None:
+        off_seam = (np.abs(traced.defect) <= config.trace_defect)[F].all(axis=1)
+        dev_area = max(float(areas[off_seam].sum()), 1e-300)
+        metrics["developable_area_share"] = dev_area / total
+        metrics["developable_area_covered"] = float(areas[off_seam & (face_strip >= 0)].sum()) / dev_area
+        metrics["traced_allowed_area_share"] = float(areas[traced.allowed].sum()) / total
+        metrics["traced_spines"] = traced.stats["spines"]
+        if k_t:
+            metrics["traced_straightness_rel_max"] = float(rel[ke:].max())
+            metrics["traced_ruling_length_mean"] = float(length[ke:].mean())
     vfields = {"class": d.vertex_class.astype(np.int8)}
     if "ruling" in src.vertex_fields:
         field = np.asarray(src.vertex_fields["ruling"], float)
         vfields["ruling"] = field
-        # agreement of the traced rulings with the develop stage's per-vertex ruling field at their
+        # agreement of the edge rulings with the develop stage's per-vertex ruling field at their
         # interior (hinge) vertices: angle between the lines, in degrees
         inner = [(np.repeat(r, len(c) - 2), c[1:-1]) for r, c in enumerate(d.rulings) if len(c) > 2]
         if inner:
@@ -128,29 +252,39 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             ang = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", f, direction[rid])), 0, 1)))
             metrics["ruling_field_angle_mean_deg"] = float(ang.mean())
             metrics["ruling_field_angle_p90_deg"] = float(np.percentile(ang, 90))
+    ruling_ptr = np.zeros(k + 1, dtype=np.int64)
+    ruling_ptr[1:ke + 1] = np.cumsum([len(c) for c in d.rulings])
+    ruling_ptr[ke + 1:] = ruling_ptr[ke]
+    regions = np.full((k, 2), -1, dtype=np.int64)
+    regions[:ke] = d.ruling_regions
+    dihedral = np.zeros(k)
+    dihedral[:ke] = d.ruling_dihedral
+    crease = np.zeros(k, dtype=bool)
+    crease[:ke] = d.ruling_crease
     arrays = {
-        "ruling_vertices": ruling_vertices, "ruling_ptr": ruling_ptr,
-        "ruling_straightness": d.ruling_straightness.astype(float), "ruling_length": length.astype(float),
-        "ruling_regions": d.ruling_regions, "ruling_direction": direction, "ruling_dihedral": d.ruling_dihedral.astype(float),
-        "ruling_crease": d.ruling_crease.astype(bool),
-        "patch_rulings": cat("rulings", np.int64), "patch_reversed": cat("reversed", bool), "patch_ptr": patch_ptr,
-        "patch_strips": cat("strips", np.int64),
-        "patch_closed": np.array([p["closed"] for p in d.patches], dtype=bool),
-        "strip_planarity": d.strip_planarity.astype(float), "strip_region_planarity": d.strip_region_planarity.astype(float),
+        "ruling_vertices": cat(list(d.rulings), np.int64), "ruling_ptr": ruling_ptr,
+        "ruling_points": np.concatenate(polylines) if k else np.zeros((0, 3)), "ruling_point_ptr": point_ptr,
+        "ruling_ends": ends, "ruling_end_vertices": end_vertices, "ruling_traced": np.arange(k) >= ke,
+        "ruling_straightness": straight.astype(float), "ruling_length": length.astype(float),
+        "ruling_regions": regions, "ruling_direction": direction, "ruling_dihedral": dihedral,
+        "ruling_crease": crease,
+        "patch_rulings": cat(p_rulings, np.int64), "patch_reversed": cat(p_rev, bool), "patch_ptr": patch_ptr,
+        "patch_strips": cat(p_strips, np.int64), "patch_closed": np.asarray(p_closed, dtype=bool),
+        "patch_traced": np.asarray(p_traced, dtype=bool),
+        "strip_planarity": s_plan, "strip_region_planarity": s_reg_plan,
         "edge_kind": d.edge_kind,
     }
-    # planar polygons: every flat region that is not a strip, with its outline loops (CSR: region ->
-    # loops -> vertices), area and the max distance of its vertices to its least-squares plane
-    from pipeline.geometry.rulings import plane_fit_error, region_outlines
-
+    # planar polygons: every flat region that is not an edge strip and holds no traced strip, with its
+    # outline loops (CSR: region -> loops -> vertices), area and plane-fit error
     nreg = len(d.region_is_strip)
     outlines = region_outlines(F, d.face_region, nreg)
     by_region = np.argsort(d.face_region, kind="stable")
     cuts = np.searchsorted(d.face_region[by_region], np.arange(nreg + 1))
     faces_of = [by_region[cuts[r]:cuts[r + 1]] for r in range(nreg)]
-    polys = np.flatnonzero(~d.region_is_strip)
+    touched = np.zeros(nreg, dtype=bool)
+    touched[d.face_region[face_patch >= 0]] = True
+    polys = np.flatnonzero(~d.region_is_strip & ~touched)
     loops = [lp for r in polys for lp in outlines[r]]
-    areas = face_areas(V, F)
     arrays_poly = {
         "polygon_region": polys.astype(np.int64),
         "polygon_loop_ptr": np.concatenate([[0], np.cumsum([len(outlines[r]) for r in polys])]).astype(np.int64),
@@ -159,14 +293,16 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "polygon_area": np.bincount(d.face_region, weights=areas, minlength=nreg)[polys],
         "polygon_planarity": np.array([plane_fit_error(V[np.unique(F[faces_of[r]])]) for r in polys]),
     }
-    metrics["planar_polygon_area_share"] = float(arrays_poly["polygon_area"].sum() / max(areas.sum(), 1e-300))
+    metrics["planar_polygons"] = len(polys)
+    metrics["planar_polygon_area_share"] = float(arrays_poly["polygon_area"].sum() / total)
     metrics["planar_polygon_planarity_max"] = float(arrays_poly["polygon_planarity"].max()) if len(polys) else 0.0
     arrays.update(arrays_poly)
-    metrics["seconds"] = time.perf_counter() - t0
-    ffields = {"region": d.face_region.astype(np.int64), "patch": d.face_patch,
-               "is_strip": d.region_is_strip[d.face_region]}
+    ffields = {"region": d.face_region.astype(np.int64), "patch": face_patch, "strip": face_strip,
+               "is_strip": face_strip >= 0}
     info = {"dihedral_tol_deg": float(np.degrees(d.dihedral_tol)), "vertex_classes": ["flat", "hinge", "end", "seam"],
-            "edge_kinds": ["flat", "ruling", "seam", "other bent"]}
+            "edge_kinds": ["flat", "ruling", "seam", "other bent"], "method": config.method}
+    if traced is not None:
+        info["traced"] = {key: int(v) for key, v in traced.stats.items()}
     return MeshArtifact(V=V, F=F, vertex_fields=vfields, face_fields=ffields, arrays=arrays, metrics=metrics, info=info)
 
 
@@ -194,14 +330,20 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     ax.add_collection3d(Poly3DCollection(V[F], facecolors=rgba, edgecolors=(0, 0, 0, 0.05), linewidths=0.1))
     E, _ = unique_edges(F)
     kind = np.asarray(artifact.arrays["edge_kind"])
-    for kd, color, lw in ((1, (0, 0, 0, 0.95), 0.9), (2, (0.85, 0.1, 0.1, 0.45), 0.4)):
-        seg = V[E[kind == kd]]
-        if len(seg):
-            ax.add_collection3d(Line3DCollection(seg, colors=[color], linewidths=lw))
+    seam = V[E[kind == 2]]
+    if len(seam):
+        ax.add_collection3d(Line3DCollection(seam, colors=[(0.85, 0.1, 0.1, 0.45)], linewidths=0.4))
+    P, ptr = np.asarray(artifact.arrays["ruling_points"]), np.asarray(artifact.arrays["ruling_point_ptr"])
+    if len(P):   # every ruling polyline (edge chains and traced rulings) as its segments
+        last = np.zeros(len(P), dtype=bool)
+        last[ptr[1:] - 1] = True
+        i = np.flatnonzero(~last)
+        ax.add_collection3d(Line3DCollection(np.stack([P[i], P[i + 1]], axis=1), colors=[(0, 0, 0, 0.95)],
+                                             linewidths=0.9))
     frame_3d_axes(ax, V)
-    ax.set_title(f"strips: {int(m.get('rulings', 0))} rulings, {int(m.get('strips', 0))} strips in "
-                 f"{int(m.get('patches', 0))} patches, {100 * m.get('strip_area_share', 0):.0f} % of area",
-                 fontsize=10)
+    ax.set_title(f"strips: {int(m.get('rulings', 0))} rulings ({int(m.get('traced_rulings', 0))} traced), "
+                 f"{int(m.get('strips', 0))} strips in {int(m.get('patches', 0))} patches, "
+                 f"{100 * m.get('strip_area_share', 0):.0f} % of area", fontsize=10)
     fig.tight_layout()
     save_png(fig, path)
     plt.close(fig)

@@ -156,3 +156,43 @@ def two_generalised_cylinders(k=30, rows=3):
     V = np.vstack([V1, V2[keep]])
     F = np.vstack([F1, full[F2]])
     return V, F
+
+
+def _jittered_delaunay(nu: int, nv: int, seed: int, jitter: float = 0.35):
+    """A jittered ``nu × nv`` grid in the unit square, Delaunay-triangulated (edges in no particular
+    direction: the rulings of a surface mapped from it are not mesh edges)."""
+    from scipy.spatial import Delaunay
+
+    rng = np.random.default_rng(seed)
+    u, v = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nv), indexing="ij")
+    du, dv = 1.0 / (nu - 1), 1.0 / (nv - 1)
+    inner = (u > 0) & (u < 1) & (v > 0) & (v < 1)
+    u = u + inner * rng.uniform(-jitter, jitter, u.shape) * du
+    v = v + inner * rng.uniform(-jitter, jitter, v.shape) * dv
+    UV = np.stack([u.ravel(), v.ravel()], 1)
+    F = Delaunay(UV).simplices.astype(np.int64)
+    a, b, c = UV[F[:, 0]], UV[F[:, 1]], UV[F[:, 2]]
+    flip = ((b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0]) < 0
+    F[flip] = F[flip][:, [0, 2, 1]]
+    return UV, F
+
+
+def random_cylinder(nu=40, nv=16, radius=1.0, height=2.0, arc=np.pi, seed=0):
+    """An open cylinder sector (angle ``arc``) triangulated irregularly: its rulings (vertical lines)
+    cross the mesh edges. Returns ``(V, F)`` with outward normals."""
+    UV, F = _jittered_delaunay(nu, nv, seed)
+    t = arc * UV[:, 0]
+    V = np.stack([radius * np.cos(t), radius * np.sin(t), height * UV[:, 1]], 1)
+    return V, F
+
+
+def random_cone(nu=40, nv=16, apex=(0.0, 0.0, 3.0), radius=1.0, s0=0.3, arc=np.pi, seed=0):
+    """An open cone sector from the base circle (``radius``) towards ``apex`` (to the fraction ``s0``),
+    triangulated irregularly.  Rulings run through the apex."""
+    UV, F = _jittered_delaunay(nu, nv, seed)
+    t = arc * UV[:, 0]
+    base = np.stack([radius * np.cos(t), radius * np.sin(t), np.zeros(len(t))], 1)
+    apex = np.asarray(apex, float)
+    s = UV[:, 1, None] * (1 - s0)
+    V = base + s * (apex - base)
+    return V, F

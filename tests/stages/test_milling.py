@@ -230,7 +230,7 @@ def test_rail_shared_by_two_patches_is_one_curve(tmp_path):
     assert any(np.array_equal(x, y) for x, y in pairs)  # the seam rail: identical poles
     # the same two patches fitted each on its own parameters
     from scipy.spatial import cKDTree
-    own = [R.fit_ruled_patch(V[ia], V[ib]) for _, ia, ib, _, _ in milling._patches(s)]
+    own = [R.fit_ruled_patch(A, B) for _, A, B, _, _, _ in milling._patches(s)]
     u = np.linspace(0, 1, 4001)
     gaps = [cKDTree(y(u)).query(x(u))[0].max() for x in (own[0].rail_a, own[0].rail_b)
             for y in (own[1].rail_a, own[1].rail_b)]

@@ -1,0 +1,686 @@
+"""Rulings traced along the surface's ruling field, for meshes that are only approximately developable.
+
+The edge-based extraction of :mod:`pipeline.geometry.rulings` needs a *discretely* developable mesh
+(Definition 7.2: every non-flat vertex a hinge).  A flowed mesh is developable only up to the flow's
+tolerance: its stars bend at several edges ("crumpled" stars of zero angle defect), so bent edges do
+not chain into rulings.  Its smooth shape is still ruled, and the ruling direction is the quantity the
+covariance energy measures (thesis §7.2.1): the normals around a developable point lie on a great
+circle, and the ruling is the direction orthogonal to all of them — the eigenvector of the *smallest*
+eigenvalue of the normal second-moment matrix ``T = Σ θ N Nᵀ / Σ θ``; the middle eigenvalue measures
+how much the surface bends across the ruling.
+
+Here rulings are traced as *streamlines* of that line field over the mesh faces (exact straight
+segments inside each triangle, crossing edges into the neighbour), seeded along a transverse *spine*
+(a streamline of the orthogonal field) and trimmed so that each rail stays at most ``rail_slope``
+along the rulings per unit of spine (no saw-tooth rails).  A patch is a run of consecutive traced
+rulings; runs are split where consecutive rulings cross or turn sharply, and spines are re-seeded
+in what is left uncovered until the remaining pieces are small.
+
+Pure functions:
+
+* :func:`vertex_normal_tensors`, :func:`face_ruling_field` — the field and its spread/anisotropy;
+* :func:`curved_developable_faces` — where tracing makes sense (bent, one-directional, |K| small);
+* :func:`trace_streamlines` — vectorised over all traces, one face step per iteration;
+* :func:`trace_patches` — spines, seeds, rulings, trimming, splitting, face coverage.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+
+from pipeline.geometry.mesh import edge_faces, unique_edges
+from pipeline.geometry.quantities import corner_angles, face_areas, face_normals
+
+
+@dataclass(frozen=True)
+class RulingField:
+    """Per-face ruling line field: ``direction (m,3)`` unit vectors in the face planes (sign arbitrary),
+    ``spread (m,)`` = sqrt(middle eigenvalue) (≈ angular spread of the normals across the rulings),
+    ``anisotropy (m,)`` = sqrt(smallest / middle eigenvalue) (0 on an exact developable)."""
+
+    direction: np.ndarray
+    spread: np.ndarray
+    anisotropy: np.ndarray
+
+
+def vertex_normal_tensors(V, F, normals=None) -> np.ndarray:
+    """``(n,3,3)`` angle-weighted second moment of the face normals around each vertex,
+    ``T_v = Σ_{f∋v} θ_v^f N_f N_fᵀ / Σ_{f∋v} θ_v^f`` (the matrix of the covariance energy, thesis
+    §7.2.1, without centring)."""
+    V, F = np.asarray(V, float), np.asarray(F, np.int64)
+    N = face_normals(V, F) if normals is None else normals
+    theta = corner_angles(V, F)
+    outer = (N[:, :, None] * N[:, None, :]).reshape(-1, 9)
+    n = len(V)
+    T = np.zeros((n, 9))
+    w = np.zeros(n)
+    for c in range(3):
+        np.add.at(T, F[:, c], theta[:, c, None] * outer)
+        np.add.at(w, F[:, c], theta[:, c])
+    return (T / np.maximum(w, 1e-300)[:, None]).reshape(n, 3, 3)
+
+
+def _vertex_adjacency(F, n: int) -> sp.csr_matrix:
+    """Row-normalised ``(I + A)`` over the mesh edges (uniform one-ring average)."""
+    E, _ = unique_edges(F)
+    i = np.concatenate([E[:, 0], E[:, 1], np.arange(n)])
+    j = np.concatenate([E[:, 1], E[:, 0], np.arange(n)])
+    A = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    return sp.diags(1.0 / np.asarray(A.sum(axis=1)).ravel()) @ A
+
+
+def face_ruling_field(V, F, smoothing: int = 1) -> RulingField:
+    """The ruling line field per face: vertex tensors (:func:`vertex_normal_tensors`), averaged over
+    the one-ring ``smoothing`` times, averaged over the face's corners, eigen-decomposed; the
+    smallest-eigenvalue vector projected into the face plane is the ruling direction."""
+    V, F = np.asarray(V, float), np.asarray(F, np.int64)
+    N = face_normals(V, F)
+    T = vertex_normal_tensors(V, F, N).reshape(len(V), 9)
+    if smoothing:
+        S = _vertex_adjacency(F, len(V))
+        for _ in range(smoothing):
+            T = S @ T
+    Tf = T[F].mean(axis=1).reshape(-1, 3, 3)
+    lam, vec = np.linalg.eigh(Tf)
+    d = vec[:, :, 0]
+    d = d - np.einsum("ij,ij->i", d, N)[:, None] * N
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+    lam = np.maximum(lam, 0.0)
+    spread = np.sqrt(lam[:, 1])
+    aniso = np.sqrt(lam[:, 0] / np.maximum(lam[:, 1], 1e-300))
+    return RulingField(direction=d, spread=spread, anisotropy=aniso)
+
+
+def curved_developable_faces(F, field: RulingField, defect: np.ndarray, spread_min: float,
+                             anisotropy_max: float, defect_max: float) -> np.ndarray:
+    """Faces where rulings can be traced: bent across one direction (``spread >= spread_min``), with
+    normals close to a great circle (``anisotropy <= anisotropy_max``) and every corner vertex of
+    angle defect ``|K| <= defect_max`` (off the seams)."""
+    F = np.asarray(F, np.int64)
+    good_v = np.abs(defect) <= defect_max
+    return (field.spread >= spread_min) & (field.anisotropy <= anisotropy_max) & good_v[F].all(axis=1)
+
+
+def face_adjacency(F) -> np.ndarray:
+    """``(m,3)`` the face across the edge opposite corner ``i`` of each face, -1 on the boundary."""
+    F = np.asarray(F, np.int64)
+    E, fe = unique_edges(F)
+    ef = edge_faces(F, (E, fe))
+    other = ef[fe]                                   # (m,3,2) both faces of each corner's edge
+    me = np.arange(len(F))[:, None]
+    return np.where(other[:, :, 0] == me, other[:, :, 1], other[:, :, 0])
+
+
+@dataclass(frozen=True)
+class MeshFrame:
+    """Per-face data the tracer needs: faces ``F``, corner positions ``X (m,3,3)``, unit normals ``N``,
+    gradients of the barycentric coordinates ``G (m,3,3)`` (``G[f,i]`` = ∇λ_i = ``N × (x_{i+2} −
+    x_{i+1}) / 2A``) and the face adjacency ``adj (m,3)``."""
+
+    F: np.ndarray
+    X: np.ndarray
+    N: np.ndarray
+    G: np.ndarray
+    adj: np.ndarray
+    VN: np.ndarray | None = None
+
+    @staticmethod
+    def of(V, F) -> "MeshFrame":
+        V, F = np.asarray(V, float), np.asarray(F, np.int64)
+        X = V[F]
+        N = face_normals(V, F)
+        A2 = 2.0 * face_areas(V, F)
+        G = np.stack([np.cross(N, X[:, (i + 2) % 3] - X[:, (i + 1) % 3]) for i in range(3)], axis=1)
+        G /= np.maximum(A2, 1e-300)[:, None, None]
+        from pipeline.geometry.quantities import vertex_normals
+
+        return MeshFrame(F=F, X=X, N=N, G=G, adj=face_adjacency(F), VN=vertex_normals(V, F, weighting="angle"))
+
+
+@dataclass(frozen=True)
+class Streamlines:
+    """Result of :func:`trace_streamlines`: per trace a polyline (CSR ``ptr`` over ``points``) and the
+    face of each of its segments (``faces``, CSR ``ptr - arange``: segment ``s`` of trace ``t`` lies in
+    ``faces[ptr[t] - t + s]``), and why it stopped (``reason``: 0 mesh boundary, 1 left the allowed
+    faces, 2 the field turned more than ``max_turn`` (or no exit), 3 step or length limit)."""
+
+    ptr: np.ndarray
+    points: np.ndarray
+    faces: np.ndarray
+    reason: np.ndarray
+    end_face: np.ndarray
+
+    def polyline(self, t: int) -> np.ndarray:
+        return self.points[self.ptr[t]:self.ptr[t + 1]]
+
+    def crossed(self, t: int) -> np.ndarray:
+        return self.faces[self.ptr[t] - t:self.ptr[t + 1] - t - 1]
+
+
+def _enter_neighbour(F: np.ndarray, f: np.ndarray, g: np.ndarray, exit_corner: np.ndarray, b: np.ndarray):
+    """Barycentric coordinates in face ``g`` of points on the edge shared with face ``f`` (the edge
+    opposite corner ``exit_corner`` of ``f``, coordinates ``b`` in ``f``), and the corner of ``g``
+    opposite that edge."""
+    rows = np.arange(len(f))
+    Fg = F[g]
+    bg = np.zeros((len(f), 3))
+    shared = np.zeros((len(f), 3), dtype=bool)
+    for j in (1, 2):
+        c = (exit_corner + j) % 3
+        hit = Fg == F[f, c][:, None]
+        bg += hit * b[rows, c][:, None]
+        shared |= hit
+    return bg, np.argmin(shared, axis=1)
+
+
+def _unfold_heading(frame: MeshFrame, f: np.ndarray, g: np.ndarray, exit_corner: np.ndarray, d: np.ndarray):
+    """Carry headings ``d`` (in the planes of faces ``f``) across the edge opposite ``exit_corner`` into
+    faces ``g``: the component along the edge is kept, the crossing component is turned into the plane
+    of ``g`` (the hinge rotation that unfolds the two faces into one plane)."""
+    X = frame.X
+    p = X[f, (exit_corner + 1) % 3]
+    q = X[f, (exit_corner + 2) % 3]
+    e = q - p
+    e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-300)
+    along = np.einsum("ij,ij->i", d, e)
+    across = np.linalg.norm(d - along[:, None] * e, axis=1)
+    w = np.cross(frame.N[g], e)
+    # w must point into g: from the shared edge towards g's centroid
+    w = np.where((np.einsum("ij,ij->i", w, X[g].mean(axis=1) - p) < 0)[:, None], -w, w)
+    out = along[:, None] * e + across[:, None] * w
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
+
+
+def trace_streamlines(frame: MeshFrame, field: np.ndarray | None, allowed: np.ndarray, faces0: np.ndarray,
+                      bary0: np.ndarray, dir0: np.ndarray, max_turn: float = np.radians(25.0),
+                      max_length: float = np.inf, max_steps: int = 5000) -> Streamlines:
+    """Streamlines of the line field ``field (m,3)`` from ``len(faces0)`` seeds at once.
+
+    A trace at barycentric point ``b`` of face ``f`` moves in direction ``d`` = the field of ``f``
+    with the sign of the current heading, exits where a barycentric coordinate reaches zero
+    (``t = min_i −b_i / (∇λ_i·d)`` over ``∇λ_i·d < 0``) and continues in the face across that edge.
+    It stops on the mesh boundary, on reaching a face outside ``allowed``, when the field turns by more
+    than ``max_turn`` from one face to the next, or at the step/length limit.  If the field of the new
+    face points straight back through the entry edge (a field parallel to that edge), the previous
+    heading is kept for that step.  Each iteration advances every live trace by one face; the Python
+    loop runs over steps (at most ``max_steps``), never over traces.
+
+    ``field=None`` traces *straightest geodesics* instead (Polthier & Schmies): the heading is carried
+    across each edge by unfolding the two faces about it (the angle with the edge is kept), so on a
+    developable surface the trace is a straight line of the development.
+    """
+    F, X, G, adj = frame.F, frame.X, frame.G, frame.adj
+    f = np.asarray(faces0, np.int64).copy()
+    b = np.asarray(bary0, float).copy()
+    d = np.asarray(dir0, float).copy()
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+    nt = len(f)
+    pos = np.einsum("ti,tij->tj", b, X[f])
+    pts, moved_hist, face_hist = [pos.copy()], [], []
+    alive = np.ones(nt, dtype=bool)
+    reason = np.full(nt, 3, dtype=np.int8)
+    length = np.zeros(nt)
+    entry = np.full(nt, -1, dtype=np.int64)          # corner of f opposite the edge we came in through
+    cos_turn = np.cos(max_turn)
+    for _ in range(max_steps):
+        live = np.flatnonzero(alive)
+        if not len(live):
+            break
+        k = np.arange(len(live))
+        fl, bl, dl, el = f[live], b[live], d[live], entry[live]
+        if field is None:
+            dn = dl
+            turned = np.zeros(len(live), dtype=bool)
+        else:
+            r = field[fl]
+            dn = np.where((np.einsum("ij,ij->i", r, dl) < 0)[:, None], -r, r)
+            turned = np.einsum("ij,ij->i", dn, dl) < cos_turn
+        rate = np.einsum("tij,tj->ti", G[fl], dn)
+        ec = np.maximum(el, 0)
+        back = (el >= 0) & (rate[k, ec] < 0) & (bl[k, ec] < 1e-12) & (field is not None)
+        if back.any():
+            dn[back] = dl[back]
+            rate[back] = np.einsum("tij,tj->ti", G[fl[back]], dn[back])
+            turned[back] = False
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tt = np.where(rate < -1e-300, -bl / rate, np.inf)
+        tt[back, ec[back]] = np.inf                   # never straight back out through the entry edge
+        ex = np.argmin(tt, axis=1)
+        t = tt[k, ex]
+        stop = turned | ~np.isfinite(t)
+        t = np.where(stop, 0.0, np.maximum(t, 0.0))
+        nb = np.clip(bl + t[:, None] * rate, 0.0, None)
+        nb[k, ex] = 0.0
+        nb /= np.maximum(nb.sum(axis=1, keepdims=True), 1e-300)
+        reason[live[stop]] = 2
+        alive[live[stop]] = False
+        mv = ~stop
+        sel = live[mv]
+        moved = np.zeros(nt, dtype=bool)
+        moved[sel] = True
+        step_face = np.full(nt, -1, dtype=np.int64)
+        step_face[sel] = fl[mv]
+        pos = pos.copy()
+        pos[sel] = np.einsum("ti,tij->tj", nb[mv], X[fl[mv]])
+        length[sel] += t[mv] * np.linalg.norm(dn[mv], axis=1)
+        d[sel] = dn[mv]
+        pts.append(pos)
+        moved_hist.append(moved)
+        face_hist.append(step_face)
+        # cross into the neighbour across the exit edge
+        g = adj[fl[mv], ex[mv]]
+        fail = np.where(g < 0, 0, np.where(~allowed[np.maximum(g, 0)], 1, np.where(length[sel] >= max_length, 3, -1)))
+        reason[sel[fail >= 0]] = fail[fail >= 0]
+        alive[sel[fail >= 0]] = False
+        go = fail < 0
+        if go.any():
+            bg, ent = _enter_neighbour(F, fl[mv][go], g[go], ex[mv][go], nb[mv][go])
+            ss = sel[go]
+            if field is None:
+                d[ss] = _unfold_heading(frame, fl[mv][go], g[go], ex[mv][go], d[ss])
+            f[ss], b[ss], entry[ss] = g[go], bg, ent
+    P = np.stack(pts, axis=1)                         # (nt, steps+1, 3)
+    M = np.concatenate([np.ones((nt, 1), bool), np.stack(moved_hist, axis=1)], axis=1) if moved_hist \
+        else np.ones((nt, 1), bool)
+    FH = np.stack(face_hist, axis=1) if face_hist else np.zeros((nt, 0), np.int64)
+    ptr = np.concatenate([[0], np.cumsum(M.sum(axis=1))]).astype(np.int64)
+    return Streamlines(ptr=ptr, points=P[M], faces=FH[M[:, 1:]], reason=reason, end_face=f.copy())
+
+
+def segment_table(sl: Streamlines, n_traces: int):
+    """Per segment of every trace: ``(trace id, face, length, arc position of its midpoint, midpoint)``
+    (vectorised over the CSR of :class:`Streamlines`)."""
+    P, ptr = sl.points, sl.ptr
+    last = np.zeros(len(P), dtype=bool)
+    last[ptr[1:] - 1] = True
+    i = np.flatnonzero(~last)
+    tid = np.repeat(np.arange(n_traces), np.diff(ptr) - 1)
+    ln = np.linalg.norm(P[i + 1] - P[i], axis=1)
+    start = np.concatenate([[0], np.cumsum(np.diff(ptr) - 1)])[:-1]
+    cum = np.cumsum(ln)
+    before = np.concatenate([[0.0], cum])[start][tid]
+    mid = cum - before - 0.5 * ln
+    return tid, sl.faces, ln, mid, 0.5 * (P[i] + P[i + 1])
+
+
+def normal_trend(frame: MeshFrame, fwd: Streamlines, back: Streamlines, c: np.ndarray) -> np.ndarray:
+    """Least-squares slope, per trace pair, of ``N_f · c`` against the signed arc length ``s`` along the
+    line made of trace ``fwd[t]`` (``s > 0``) and ``back[t]`` (``s < 0``), weighted by segment length.
+    Zero on a ruling: the tangent plane is constant along it (thesis §7.1)."""
+    k = len(c)
+    tf, ff, lf, sf, mf = segment_table(fwd, k)
+    tb, fb, lb, sb, mb = segment_table(back, k)
+    t = np.concatenate([tf, tb])
+    w = np.concatenate([lf, lb])
+    x = np.concatenate([sf, -sb])
+    fs = np.concatenate([ff, fb])
+    if frame.VN is None:
+        n = frame.N[fs]
+    else:      # smoother: the vertex normals interpolated at the segment midpoints
+        bc = _barycentric(frame, fs, np.vstack([mf, mb]))
+        n = np.einsum("ti,tij->tj", bc, frame.VN[frame.F[fs]])
+    y = np.einsum("ij,ij->i", n, c[t])
+    W = np.bincount(t, weights=w, minlength=k)
+    xm = np.bincount(t, weights=w * x, minlength=k) / np.maximum(W, 1e-300)
+    ym = np.bincount(t, weights=w * y, minlength=k) / np.maximum(W, 1e-300)
+    sxy = np.bincount(t, weights=w * (x - xm[t]) * (y - ym[t]), minlength=k)
+    sxx = np.bincount(t, weights=w * (x - xm[t]) ** 2, minlength=k)
+    return sxy / np.maximum(sxx, 1e-300)
+
+
+def constant_normal_rulings(frame: MeshFrame, faces: np.ndarray, bary: np.ndarray, d0: np.ndarray,
+                            allowed: np.ndarray, max_length: float, rounds: int = 2,
+                            step: float = np.radians(2.0), max_turn: float = np.radians(20.0)):
+    """Rulings through seed points as the straightest geodesics along which the normal stays constant.
+
+    The heading at the seed is ``d(δ) = cos δ d0 + sin δ (N × d0)``.  Rotating a line on the surface
+    by ``δ`` off the ruling makes its normal drift across it at a rate ≈ κ δ (first order in δ, and
+    integrated over the whole line), so the root of :func:`normal_trend` in ``δ`` — found by secant
+    steps from ``δ = 0, ±step`` (``rounds`` times, the step shrinking 4× each round, ``|δ| <= max_turn``)
+    — is a far better ruling than the one-ring field ``d0`` on an irregular or noisy mesh.
+    Returns ``(forward traces, backward traces, δ)``.
+    """
+    N = frame.N[faces]
+    o = np.cross(N, d0)
+    c = o / np.maximum(np.linalg.norm(o, axis=1, keepdims=True), 1e-300)
+    k = len(faces)
+    delta = np.zeros(k)
+
+    def heading(dl, d, cc):
+        return np.cos(dl)[:, None] * d + np.sin(dl)[:, None] * cc
+
+    d3, c3 = np.tile(d0, (3, 1)), np.tile(c, (3, 1))
+    fr, br = np.tile(faces, 3), np.tile(bary, (3, 1))
+    for r in range(rounds):
+        eps = step / 4 ** r
+        h = heading(np.concatenate([delta - eps, delta, delta + eps]), d3, c3)
+        fwd = trace_streamlines(frame, None, allowed, fr, br, h, max_length=max_length)
+        bwd = trace_streamlines(frame, None, allowed, fr, br, -h, max_length=max_length)
+        b = normal_trend(frame, fwd, bwd, c3).reshape(3, k)
+        slope = (b[2] - b[0]) / (2 * eps)
+        ok = np.abs(slope) > 1e-12
+        upd = np.where(ok, -b[1] / np.where(ok, slope, 1.0), 0.0)
+        delta = np.clip(delta + np.clip(upd, -4 * eps, 4 * eps), -max_turn, max_turn)
+    h = heading(delta, d0, c)
+    fwd = trace_streamlines(frame, None, allowed, faces, bary, h, max_length=max_length)
+    bwd = trace_streamlines(frame, None, allowed, faces, bary, -h, max_length=max_length)
+    return fwd, bwd, delta
+
+
+def _face_components(adj: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Labels (``-1`` outside ``mask``) of the components of the masked faces across shared edges."""
+    m = len(adj)
+    f = np.repeat(np.arange(m), 3)
+    g = adj.ravel()
+    keep = (g >= 0) & mask[f] & mask[np.maximum(g, 0)]
+    A = sp.coo_matrix((np.ones(int(keep.sum())), (f[keep], g[keep])), shape=(m, m))
+    _, lab = csgraph.connected_components(A, directed=False)
+    return np.where(mask, lab, -1)
+
+
+def _barycentric(frame: MeshFrame, faces: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates of points ``P`` (in the planes of ``faces``): ``λ_i = 1 + ∇λ_i·(p − x_i)``."""
+    X, G = frame.X[faces], frame.G[faces]
+    b = 1.0 + np.einsum("tij,tij->ti", G, P[:, None, :] - X)
+    b = np.clip(b, 0.0, None)
+    return b / np.maximum(b.sum(axis=1, keepdims=True), 1e-300)
+
+
+def _arc(P: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
+
+
+def _at_arc(P: np.ndarray, s: np.ndarray, t) -> np.ndarray:
+    """Points at arc parameters ``t`` on polyline ``P`` with arc parameters ``s`` (linear)."""
+    return np.stack([np.interp(t, s, P[:, i]) for i in range(3)], axis=-1)
+
+
+def lipschitz_envelope(x: np.ndarray, s: np.ndarray, slope: float, period: float | None = None) -> np.ndarray:
+    """The largest ``y <= x`` with ``|y_j − y_k| <= slope·|s_j − s_k|``: ``y_j = min_k x_k + slope·|s_j − s_k|``
+    (distances taken modulo ``period`` on a closed spine).  Used to trim ruling ends so the rails never
+    run steeper than ``slope`` along the rulings (O(k²), k = rulings of one spine)."""
+    D = np.abs(s[:, None] - s[None, :])
+    if period:
+        D = np.minimum(D, period - D)
+    return (x[None, :] + slope * D).min(axis=1)
+
+
+@dataclass
+class TracedPatch:
+    """One run of consecutive traced rulings: end points ``A``, ``B`` ``(k,3)`` (rail A on the right of
+    the spine direction), the trimmed ruling polylines, their straightness error (max distance of the
+    polyline to its chord), and whether the run closes on itself (a closed spine)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    polylines: list
+    straightness: np.ndarray
+    closed: bool = False
+
+
+@dataclass
+class TracedStrips:
+    """Result of :func:`trace_patches`: the patches, per face the patch (-1: none) and the strip index
+    within its patch (-1), the spines traced and counters."""
+
+    patches: list
+    face_patch: np.ndarray
+    face_strip: np.ndarray
+    spines: list
+    stats: dict
+
+
+def _spine(frame, ortho, free, start, spacing, max_length):
+    """A transverse curve through the centroid of face ``start``: the streamline of the orthogonal field
+    both ways within ``free``; ``(points, faces per segment, closed)``.  A spine that comes back within
+    half a spacing of its start after at least three spacings is closed there."""
+    b0 = np.full((2, 3), 1.0 / 3.0)
+    d0 = np.stack([ortho[start], -ortho[start]])
+    sl = trace_streamlines(frame, ortho, free, np.array([start, start]), b0, d0, max_turn=np.radians(45.0),
+                           max_length=max_length)
+    fwd, back = sl.polyline(0), sl.polyline(1)
+    ff, fb = sl.crossed(0), sl.crossed(1)
+    s = _arc(fwd)
+    near = np.flatnonzero((np.linalg.norm(fwd - fwd[0], axis=1) < 0.5 * spacing) & (s > 3 * spacing))
+    if len(near):
+        k = near[0]
+        P = np.vstack([fwd[:k], fwd[:1]])
+        return P, np.concatenate([ff[:k - 1], [ff[k - 1]]]), True
+    P = np.vstack([back[::-1], fwd[1:]])
+    return P, np.concatenate([fb[::-1], ff]), False
+
+
+def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float, rail_slope: float = 1.0,
+                  min_length: float | None = None, max_ruling_turn: float = np.radians(15.0),
+                  straightness_rel: float = 0.02, assign_tol: float | None = None, min_rulings: int = 3,
+                  max_spines: int = 200, min_area: float | None = None, refine_rounds: int = 2) -> TracedStrips:
+    """Patches of traced rulings covering the ``allowed`` faces (module docstring).
+
+    Repeat until the largest uncovered component of allowed faces is smaller than ``min_area``
+    (default 4 spacing²) or ``max_spines`` spines were traced:
+
+    1. spine through the face nearest that component's centroid (:func:`_spine`);
+    2. seeds every ``spacing`` of spine arc length; from each, the ruling both ways, oriented so that
+       rail B lies on the left of the spine: the constant-normal geodesic of
+       :func:`constant_normal_rulings` (``refine_rounds`` secant rounds), or with ``refine_rounds=0`` the
+       streamline of the field;
+    3. each ruling cut to its straight part (:func:`straight_extent`: within ``straightness_rel`` of its
+       length from its chord), then the ends trimmed by :func:`lipschitz_envelope` (rails at most
+       ``rail_slope`` along the rulings per unit of spine); rulings shorter than ``min_length``
+       (default 2 spacings) are dropped;
+    4. runs of consecutive rulings, split where the chords turn by more than ``max_ruling_turn`` or a
+       rail steps backwards (crossing rulings); runs of at least ``min_rulings`` are patches;
+    5. faces whose centroid lies within ``assign_tol`` (default half a spacing) of a patch's strip quads
+       are covered by it (strip = nearest quad).
+    """
+    from scipy.spatial import cKDTree
+
+    from pipeline.geometry.distance import closest_points_on_triangles
+
+    V, F = np.asarray(V, float), np.asarray(F, np.int64)
+    m = len(F)
+    frame = MeshFrame.of(V, F)
+    area = face_areas(V, F)
+    cen = frame.X.mean(axis=1)
+    diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    ortho = np.cross(frame.N, field.direction)
+    min_length = 2.0 * spacing if min_length is None else min_length
+    assign_tol = 0.5 * spacing if assign_tol is None else assign_tol
+    min_area = 4.0 * spacing ** 2 if min_area is None else min_area
+    face_patch = np.full(m, -1, dtype=np.int64)
+    face_strip = np.full(m, -1, dtype=np.int64)
+    no_start = np.zeros(m, dtype=bool)
+    tree = cKDTree(cen)
+    patches, spines = [], []
+    stats = {"spines": 0, "rulings_traced": 0, "rulings_dropped_short": 0, "rulings_dropped_bent": 0}
+    for _ in range(max_spines):
+        free = allowed & (face_patch < 0)
+        startable = free & ~no_start
+        if not startable.any():
+            break
+        lab = _face_components(frame.adj, free)
+        comp_area = np.bincount(lab[startable], weights=area[startable])
+        c = int(np.argmax(comp_area))
+        if comp_area[c] < min_area:
+            break
+        in_c = np.flatnonzero((lab == c) & startable)
+        centre = (cen[in_c] * area[in_c, None]).sum(axis=0) / comp_area[c]
+        start = int(in_c[np.argmin(np.linalg.norm(cen[in_c] - centre, axis=1))])
+        P, Pf, closed = _spine(frame, ortho, free, start, spacing, 4.0 * diag)
+        stats["spines"] += 1
+        spines.append(P)
+        new = []
+        seeds = _seeds_on_spine(frame, field, P, Pf, closed, spacing)
+        if seeds is not None:
+            s_seed, fq, bq, d, o, period = seeds
+            if refine_rounds:
+                fwd, bwd, _ = constant_normal_rulings(frame, fq, bq, d, free, 2.0 * diag, rounds=refine_rounds)
+            else:
+                fwd = trace_streamlines(frame, field.direction, free, fq, bq, d, max_length=2.0 * diag)
+                bwd = trace_streamlines(frame, field.direction, free, fq, bq, -d, max_length=2.0 * diag)
+            k = len(fq)
+            stats["rulings_traced"] += k
+            # per ruling (k per spine, a few hundred at most): join the two halves, keep the straight part
+            lines = [np.vstack([bwd.polyline(j)[::-1], fwd.polyline(j)[1:]]) for j in range(k)]
+            seed_at = np.array([_arc(bwd.polyline(j))[-1] for j in range(k)])
+            ext = np.array([straight_extent(lines[j], seed_at[j], straightness_rel, min_length) for j in range(k)])
+            bent = (ext[:, 0] + ext[:, 1]) < min_length
+            stats["rulings_dropped_bent"] += int(bent.sum())
+            a_t = lipschitz_envelope(np.where(bent, 0.0, ext[:, 0]), s_seed, rail_slope, period)
+            b_t = lipschitz_envelope(np.where(bent, 0.0, ext[:, 1]), s_seed, rail_slope, period)
+            ok = ~bent & ((a_t + b_t) >= min_length)
+            stats["rulings_dropped_short"] += int((~ok & ~bent).sum())
+            polys = [_sub_polyline(lines[j], seed_at[j], a_t[j], b_t[j]) for j in range(k)]
+            A = np.array([q[0] for q in polys])
+            B = np.array([q[-1] for q in polys])
+            straight = np.array([chord_deviation(q) for q in polys])
+            link = _links(A, B, o, ok, max_ruling_turn, closed)
+            for r in _runs(link, ok, closed):
+                if len(set(r)) >= min_rulings:
+                    new.append(TracedPatch(A=A[r], B=B[r], polylines=[polys[j] for j in r],
+                                           straightness=straight[r], closed=r[0] == r[-1] and len(r) > 1))
+        got = _assign_faces(new, cen, free, assign_tol, spacing, cKDTree, closest_points_on_triangles,
+                            face_patch, face_strip, len(patches))
+        patches.extend(new)
+        # never start another spine within a spacing of this one
+        near = tree.query_ball_point(P, r=spacing)
+        no_start[np.unique(np.concatenate([np.asarray(x, np.int64) for x in near] + [[start]]))] = True
+        stats["faces_covered"] = stats.get("faces_covered", 0) + got
+    stats["patches"] = len(patches)
+    return TracedStrips(patches=patches, face_patch=face_patch, face_strip=face_strip, spines=spines, stats=stats)
+
+
+def _seeds_on_spine(frame: MeshFrame, field: RulingField, P, Pf, closed: bool, spacing: float):
+    """Seeds every ``spacing`` of arc length along spine ``P`` (centred on an open spine): ``(arc
+    positions, faces, barycentric coordinates, ruling headings, spine tangents, period)``; the heading
+    is the field oriented so that ``(tangent × heading) · N > 0`` (rail B on the left).  None if the
+    spine is shorter than one spacing."""
+    s = _arc(P)
+    total = s[-1]
+    if total < spacing or not len(Pf):
+        return None
+    nseed = int(total // spacing) + (0 if closed else 1)
+    s_seed = (np.arange(nseed) * spacing if closed
+              else 0.5 * (total - (nseed - 1) * spacing) + np.arange(nseed) * spacing)
+    seg = np.clip(np.searchsorted(s, s_seed, side="right") - 1, 0, len(Pf) - 1)
+    fq = Pf[seg]
+    bq = _barycentric(frame, fq, _at_arc(P, s, s_seed))
+    o = P[seg + 1] - P[seg]
+    o /= np.maximum(np.linalg.norm(o, axis=1, keepdims=True), 1e-300)
+    d = field.direction[fq]
+    d = np.where((np.einsum("ij,ij->i", np.cross(o, d), frame.N[fq]) < 0)[:, None], -d, d)
+    return s_seed, fq, bq, d, o, (total if closed else None)
+
+
+def chord_deviation(Q: np.ndarray) -> float:
+    """Max distance of the polyline ``Q`` to its chord (first to last point): the straightness error."""
+    c = Q[-1] - Q[0]
+    ln = np.linalg.norm(c)
+    if ln == 0:
+        return 0.0
+    return float(np.linalg.norm(np.cross(Q - Q[0], c / ln), axis=1).max())
+
+
+def _sub_polyline(Q: np.ndarray, seed_at: float, a: float, b: float) -> np.ndarray:
+    """The part of polyline ``Q`` from arc ``seed_at − a`` to ``seed_at + b`` (end points interpolated)."""
+    s = _arc(Q) - seed_at
+    keep = (s > -a) & (s < b)
+    ends = _at_arc(Q, s, np.array([-a, b]))
+    return np.vstack([ends[:1], Q[keep], ends[1:]])
+
+
+def straight_extent(Q: np.ndarray, seed_at: float, rel: float, min_length: float, shrink: float = 0.85):
+    """``(a, b)``: how far the ruling polyline ``Q`` (seed at arc ``seed_at``) may reach back and forward
+    and stay within ``rel`` of its length from its chord.  The longer side is shortened by the factor
+    ``shrink`` until it does (or the ruling is shorter than ``min_length``)."""
+    a, b = seed_at, _arc(Q)[-1] - seed_at
+    for _ in range(40):
+        sub = _sub_polyline(Q, seed_at, a, b)
+        if chord_deviation(sub) <= rel * (a + b) or a + b < min_length:
+            break
+        if a >= b:
+            a *= shrink
+        else:
+            b *= shrink
+    return a, b
+
+
+def _links(A, B, o, ok, max_turn: float, closed: bool) -> np.ndarray:
+    """``link[j]``: rulings ``j`` and ``j+1`` bound one strip — both kept, chords within ``max_turn`` of
+    each other and both rails advancing along the spine tangent ``o`` (crossing rulings do not)."""
+    k = len(A)
+    u = (B - A) / np.maximum(np.linalg.norm(B - A, axis=1, keepdims=True), 1e-300)
+    nxt = (np.arange(k) + 1) % k
+    link = ok & ok[nxt] & (np.einsum("ij,ij->i", u, u[nxt]) >= np.cos(max_turn))
+    link &= np.einsum("ij,ij->i", A[nxt] - A, o) > 0
+    link &= np.einsum("ij,ij->i", B[nxt] - B, o) > 0
+    if not closed:
+        link[-1] = False
+    return link
+
+
+def _runs(link: np.ndarray, ok: np.ndarray, closed: bool) -> list:
+    """Maximal runs of rulings ``j, j+1, ...`` joined by ``link[j]`` (index lists).  On a closed spine
+    whose links all hold, one run of every ruling with the first repeated at the end."""
+    k = len(link)
+    if closed and link.all():
+        return [list(range(k)) + [0]]
+    runs, cur = [], []
+    start = 0
+    if closed and not link.all():
+        start = int(np.flatnonzero(~link)[0]) + 1          # begin just after a break
+    for i in range(k):
+        j = (start + i) % k
+        if not ok[j]:
+            if cur:
+                runs.append(cur)
+            cur = []
+            continue
+        cur.append(j)
+        if not link[j] or (not closed and j == k - 1):
+            runs.append(cur)
+            cur = []
+    if cur:
+        runs.append(cur)
+    return runs
+
+
+def _assign_faces(new, cen, free, tol, spacing, cKDTree, closest, face_patch, face_strip, offset) -> int:
+    """Cover free faces by the strip quads of the new patches (see :func:`trace_patches`, step 5).
+    Writes ``face_patch`` / ``face_strip`` in place; returns the number of faces covered."""
+    tri, owner = [], []
+    for q, p in enumerate(new):
+        A, B = p.A, p.B
+        for j in range(len(A) - 1):
+            tri += [(A[j], A[j + 1], B[j + 1]), (A[j], B[j + 1], B[j])]
+            owner += [(offset + q, j)] * 2
+    if not tri:
+        return 0
+    T = np.asarray(tri)
+    owner = np.asarray(owner)
+    # samples along each quad triangle (about one per spacing) so long thin triangles are found
+    n_s = np.maximum(2, np.ceil(np.linalg.norm(T[:, 2] - T[:, 0], axis=1) / spacing).astype(int) + 1)
+    tid = np.repeat(np.arange(len(T)), n_s)
+    w = np.concatenate([np.linspace(0, 1, c) for c in n_s])
+    mid01 = 0.5 * (T[:, 0] + T[:, 1])
+    S = mid01[tid] + w[:, None] * (T[tid, 2] - mid01[tid])
+    tree = cKDTree(S)
+    fid = np.flatnonzero(free)
+    kq = min(8, len(S))
+    _, nn = tree.query(cen[fid], k=kq)
+    nn = nn.reshape(len(fid), kq)
+    cand = tid[nn]                                     # (nf, kq) candidate triangles
+    Pq = np.repeat(cen[fid], kq, axis=0)
+    tc = cand.ravel()
+    C = closest(Pq, T[tc, 0], T[tc, 1], T[tc, 2])
+    dist = np.linalg.norm(Pq - C, axis=1).reshape(len(fid), kq)
+    best = np.argmin(dist, axis=1)
+    hit = dist[np.arange(len(fid)), best] <= tol
+    t_best = cand[np.arange(len(fid)), best][hit]
+    face_patch[fid[hit]] = owner[t_best, 0]
+    face_strip[fid[hit]] = owner[t_best, 1]
+    return int(hit.sum())
