@@ -46,8 +46,9 @@ class Config(StageConfig):
     global_check: bool = Field(True, description="test every cutter cylinder against the faces of the other "
                                "patches and regions (point samples)")
     rail_degree: Literal["auto", "cubic", "linear"] = Field("auto", description="rails along the patch: cubic "
-                                                            "B-splines; auto = cubic except for fan strips (two "
-                                                            "rulings sharing an end point), which get linear rails")
+                                                            "B-splines; auto = cubic unless it twists more than linear "
+                                                            "rails by over 0.5° (uneven traced rulings, fan strips), "
+                                                            "then linear")
     export_iges: bool = True
 
 
@@ -90,8 +91,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     # both faces carry the identical curve there and sew without gaps
     own_u = [R.shared_parameters(a, b) for _, a, b, _, _, _ in patch_list]
     want = {"auto": None, "cubic": 3, "linear": 1}[config.rail_degree]
-    degrees = [want if want is not None else (1 if R.has_stationary_rail(a, b) else 3)
-               for _, a, b, _, _, _ in patch_list]
+    degrees = [want if want is not None else R.rail_degree_with_less_twist(a * scale, b * scale, u)
+               for (_, a, b, _, _, _), u in zip(patch_list, own_u)]
     group_u, group_deg, shared_rails, conflicts = R.share_rail_parameters(
         [keys for _, _, _, keys, _, _ in patch_list], own_u, degrees)
     face_strip = np.asarray(art.face_fields["strip"])

@@ -84,6 +84,9 @@ class Config(StageConfig):
                                 "|angle defect| <= this (rad): off the seams")
     trace_anisotropy: float = Field(0.7, gt=0, le=1, description="traced rulings stay where the face normals "
                                     "lie near a great circle: sqrt(smallest/middle eigenvalue) <= this")
+    max_strip_twist_deg: float = Field(2.0, gt=0, le=180, description="patches are split at strips whose "
+                                       "normals at the two rails differ by more than this (ruling ends not "
+                                       "coplanar: not developable, not flank-millable; 180 = crossing rulings)")
     trace_refine_rounds: int = Field(2, ge=0, le=6, description="secant rounds turning each traced ruling "
                                      "until the normal is constant along it (0: follow the one-ring field)")
 
@@ -106,7 +109,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         d = extract_strips(V, F, tol, np.radians(config.straight_tol_deg), np.radians(config.crease_deg),
                            residual=residual)
         bar.update()
-        edge_patches = d.patches if config.method != "traced" else []
+        edge_patches = _split_twisted(V, d, d.patches, np.radians(config.max_strip_twist_deg)) \
+            if config.method != "traced" else []
         traced = _traced(V, F, d, edge_patches, config) if config.method != "edges" else None
         bar.update()
         bar.set_postfix(rulings=len(d.rulings), patches=len(edge_patches) + (len(traced.patches) if traced else 0))
@@ -115,12 +119,33 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     return art
 
 
+def _split_twisted(V, d, patches: list, max_twist: float) -> list:
+    """Edge patches split at every strip whose normals at its two rails differ by more than
+    ``max_twist`` (its ruling ends are not coplanar: no developable surface spans it; π when the
+    rulings cross).  The strips of an exact discrete developable are planar and never split."""
+    from pipeline.geometry.ruling_trace import strip_normal_angle
+    from pipeline.geometry.rulings import patch_rails
+
+    out = []
+    for pa in patches:
+        A, B = patch_rails(V, d, pa)
+        bad = strip_normal_angle(A, B)[:len(A) - 1] > max_twist
+        if not bad.any():
+            out.append(pa)
+            continue
+        cut = np.concatenate([[-1], np.flatnonzero(bad), [len(A) - 1]])
+        for a, b in zip(cut[:-1], cut[1:]):      # rulings a+1 .. b with strips between them
+            if b - a >= 2:
+                out.append({"rulings": pa["rulings"][a + 1:b + 1], "reversed": pa["reversed"][a + 1:b + 1],
+                            "strips": pa["strips"][a + 1:b], "closed": False})
+    return out
+
+
 def _traced(V, F, d, edge_patches, config: Config):
     """Rulings traced over the faces (:mod:`pipeline.geometry.ruling_trace`) on the curved, developable
-    faces that no edge strip covers and no truly planar region (plane fit within a tenth of an edge)
-    holds."""
+    faces that no edge strip covers and no large planar region holds."""
     from pipeline.geometry import ruling_trace as RT
-    from pipeline.geometry.quantities import angle_defect
+    from pipeline.geometry.quantities import angle_defect, face_areas
     from pipeline.geometry.rulings import plane_fit_error
 
     E = F[:, [0, 1]]
@@ -133,15 +158,19 @@ def _traced(V, F, d, edge_patches, config: Config):
     in_edge_patch = np.zeros(len(F), dtype=bool)
     for pa in edge_patches:
         in_edge_patch |= np.isin(d.face_region, pa["strips"])
+    # large planar regions (at least 8 h² and a plane within h/10) stay planar polygons; the small
+    # coplanar groups of a flowed mesh (two to a few dozen faces) are part of its curved pieces
     planar = np.zeros(len(d.region_is_strip), dtype=bool)
     by_region = np.argsort(d.face_region, kind="stable")
     cuts = np.searchsorted(d.face_region[by_region], np.arange(len(planar) + 1))
-    for r in np.flatnonzero(np.diff(cuts) > 1):      # per flat region: is it a plane? (regions, not faces)
+    big = np.bincount(d.face_region, weights=face_areas(V, F), minlength=len(planar)) >= 8 * h * h
+    for r in np.flatnonzero(big):      # per large flat region: is it a plane? (a loop over regions)
         planar[r] = plane_fit_error(V[np.unique(F[by_region[cuts[r]:cuts[r + 1]]])]) <= 0.1 * h
     allowed &= ~in_edge_patch & ~planar[d.face_region]
     res = RT.trace_patches(V, F, allowed, field, spacing, rail_slope=config.trace_rail_slope,
                            min_length=config.trace_min_length, straightness_rel=config.trace_straightness,
-                           refine_rounds=config.trace_refine_rounds)
+                           refine_rounds=config.trace_refine_rounds,
+                           max_strip_twist=np.radians(config.max_strip_twist_deg))
     res.stats["allowed_faces"] = int(allowed.sum())
     res.allowed = allowed
     res.defect = K
@@ -185,9 +214,10 @@ def _artifact(V, F, src, d, edge_patches, traced, config: Config) -> MeshArtifac
             sel = d.face_region == r
             face_patch[sel], face_strip[sel] = pi, strip0 + j
         strip0 += len(pa["strips"])
-    if len(edge_patches):
-        s_plan += d.strip_planarity.tolist()
-        s_reg_plan += d.strip_region_planarity.tolist()
+        for j, r in enumerate(pa["strips"]):
+            quad = [ends[x, ::-1] if fl else ends[x] for x, fl in zip(pa["rulings"][j:j + 2], pa["reversed"][j:j + 2])]
+            s_plan.append(plane_fit_error(np.vstack(quad)))
+            s_reg_plan.append(plane_fit_error(V[np.unique(F[d.face_region == r])]))
     r0 = ke
     for q, p in enumerate(tp):
         pi = len(edge_patches) + q

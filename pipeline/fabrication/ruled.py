@@ -112,6 +112,23 @@ def has_stationary_rail(A: np.ndarray, B: np.ndarray, rel: float = 1e-6) -> bool
     return bool(len(seg) and seg.min() <= rel * L)
 
 
+def rail_degree_with_less_twist(A: np.ndarray, B: np.ndarray, u: np.ndarray, margin: float = np.radians(0.5),
+                                samples: int = 8) -> int:
+    """3 (cubic rails) unless the cubic ruled surface through the rulings ``A_i B_i`` twists more than
+    the piecewise-linear one (the planar-quad strips themselves) by over ``margin`` radians, then 1.
+
+    Interpolating rails with very uneven steps (noisy traced rulings, fans) makes the cubic overshoot
+    between rulings, twisting — even folding — a surface whose quads are flat; the linear rails keep
+    each strip's own (small) twist.  Exact smooth developables keep their cubic rails."""
+    if has_stationary_rail(A, B) or len(A) < 3:
+        return 1
+    cubic = fit_ruled_patch(A, B, u=u, degree=3)
+    linear = fit_ruled_patch(A, B, u=u, degree=1)
+    tc = ruling_twist(cubic, sample_parameters(cubic.u, samples)).max()
+    tl = ruling_twist(linear, sample_parameters(linear.u, samples)).max()
+    return 1 if tc > tl + margin else 3
+
+
 def fit_ruled_patch(A: np.ndarray, B: np.ndarray, u: np.ndarray | None = None, degree: int | None = 3) -> RuledPatch:
     """Interpolate both rails through the ruling end points at ONE shared parameter list ``u``
     (default :func:`shared_parameters`): cubic (not-a-knot) B-splines with identical knots, so the

@@ -371,6 +371,50 @@ def constant_normal_rulings(frame: MeshFrame, faces: np.ndarray, bary: np.ndarra
     return fwd, bwd, delta
 
 
+def strip_twist(q: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """``(k-1,)`` sine of the angle by which ruling ``j+1`` leaves the plane of ruling ``j`` and the
+    segment joining the seeds: ``det(ê_j, d_j, d_{j+1})`` with ``ê_j = (q_{j+1} − q_j)/|·|``.  Zero for
+    every ``j`` iff consecutive rulings are coplanar: the strips are planar quads (a discrete
+    developable, thesis §7.1)."""
+    e = np.diff(q, axis=0)
+    e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-300)
+    return np.einsum("ij,ij->i", e, np.cross(d[:-1], d[1:]))
+
+
+def coplanar_rulings(q: np.ndarray, d: np.ndarray, n: np.ndarray, length: np.ndarray,
+                     stiffness: float = 1e4, max_turn: float = np.radians(30.0)) -> np.ndarray:
+    """Turn the rulings ``q_j + s d_j`` (unit ``d`` in the tangent planes of normals ``n``, lengths
+    ``length``) by angles ``δ_j`` about ``n_j`` so that consecutive rulings become coplanar, as little as
+    possible: ``min Σ δ_j² + stiffness · Σ τ_j²`` with ``τ_j`` = :func:`strip_twist` × mean length / seed
+    distance (≈ the angle between the strip's normals at its two rails, radians), by Gauss–Newton
+    (``scipy.optimize.least_squares``, tridiagonal Jacobian sparsity).  The per-ruling estimates carry
+    the mesh's noise; this trades it for planar strips, which is what a flank-milled (developable)
+    surface needs.  ``|δ| <= max_turn``.  Returns the new unit directions."""
+    from scipy.optimize import least_squares
+
+    k = len(q)
+    if k < 2:
+        return d
+    c = np.cross(n, d)
+    c /= np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-300)
+    gap = np.maximum(np.linalg.norm(np.diff(q, axis=0), axis=1), 1e-300)
+    scale = np.sqrt(stiffness) * 0.5 * (length[:-1] + length[1:]) / gap
+
+    def dirs(x):
+        return np.cos(x)[:, None] * d + np.sin(x)[:, None] * c
+
+    def residual(x):
+        return np.concatenate([x, scale * strip_twist(q, dirs(x))])
+
+    sparsity = sp.lil_matrix((2 * k - 1, k), dtype=int)
+    sparsity[np.arange(k), np.arange(k)] = 1
+    sparsity[k + np.arange(k - 1), np.arange(k - 1)] = 1
+    sparsity[k + np.arange(k - 1), np.arange(1, k)] = 1
+    sol = least_squares(residual, np.zeros(k), jac_sparsity=sparsity, method="trf", bounds=(-max_turn, max_turn),
+                        xtol=1e-12, ftol=1e-12, max_nfev=100)
+    return dirs(sol.x)
+
+
 def _face_components(adj: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Labels (``-1`` outside ``mask``) of the components of the masked faces across shared edges."""
     m = len(adj)
@@ -457,7 +501,9 @@ def _spine(frame, ortho, free, start, spacing, max_length):
 def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float, rail_slope: float = 1.0,
                   min_length: float | None = None, max_ruling_turn: float = np.radians(15.0),
                   straightness_rel: float = 0.02, assign_tol: float | None = None, min_rulings: int = 3,
-                  max_spines: int = 200, min_area: float | None = None, refine_rounds: int = 2) -> TracedStrips:
+                  max_spines: int = 200, min_area: float | None = None, refine_rounds: int = 2,
+                  coplanar_stiffness: float = 10.0, max_coplanar_turn: float = np.radians(5.0),
+                  max_strip_twist: float = np.radians(2.0)) -> TracedStrips:
     """Patches of traced rulings covering the ``allowed`` faces (module docstring).
 
     Repeat until the largest uncovered component of allowed faces is smaller than ``min_area``
@@ -474,7 +520,11 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
        (default 2 spacings) are dropped;
     4. runs of consecutive rulings, split where the chords turn by more than ``max_ruling_turn`` or a
        rail steps backwards (crossing rulings); runs of at least ``min_rulings`` are patches;
-    5. faces whose centroid lies within ``assign_tol`` (default half a spacing) of a patch's strip quads
+    5. with ``coplanar_stiffness > 0``, the rulings of each run become straight lines through their
+       seeds, turned (by at most ``max_coplanar_turn``) by :func:`coplanar_rulings` towards planar
+       strips; runs are split again, also where a strip's normals at its two rails differ by more than
+       ``max_strip_twist`` (:func:`strip_normal_angle`: such a strip cannot be flank milled);
+    6. faces whose centroid lies within ``assign_tol`` (default half a spacing) of a patch's strip quads
        are covered by it (strip = nearest quad).
     """
     from scipy.spatial import cKDTree
@@ -496,7 +546,8 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
     no_start = np.zeros(m, dtype=bool)
     tree = cKDTree(cen)
     patches, spines = [], []
-    stats = {"spines": 0, "rulings_traced": 0, "rulings_dropped_short": 0, "rulings_dropped_bent": 0}
+    stats = {"spines": 0, "rulings_traced": 0, "rulings_dropped_short": 0, "rulings_dropped_bent": 0,
+             "strips_twisted": 0}
     for _ in range(max_spines):
         free = allowed & (face_patch < 0)
         startable = free & ~no_start
@@ -539,6 +590,24 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
             B = np.array([q[-1] for q in polys])
             straight = np.array([chord_deviation(q) for q in polys])
             link = _links(A, B, o, ok, max_ruling_turn, closed)
+            if coplanar_stiffness:
+                # straight rulings through the seeds, turned to span planar strips, with the lengths
+                # of the traced (geodesic) rulings; straightness: the geodesic's distance to that line
+                Qs = _at_arc_many(lines, seed_at, range(k))
+                u = (B - A) / np.maximum(np.linalg.norm(B - A, axis=1, keepdims=True), 1e-300)
+                n = np.einsum("ti,tij->tj", bq, frame.VN[frame.F[fq]])
+                n -= np.einsum("ij,ij->i", n, u)[:, None] * u
+                n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+                for r in _runs(link, ok, closed):
+                    rr = np.unique(r) if closed and r[0] == r[-1] else np.asarray(r)
+                    u[rr] = coplanar_rulings(Qs[rr], u[rr], n[rr], a_t[rr] + b_t[rr], coplanar_stiffness,
+                                             max_turn=max_coplanar_turn)
+                A, B = Qs - a_t[:, None] * u, Qs + b_t[:, None] * u
+                straight = np.array([line_distance(polys[j], Qs[j], u[j]) for j in range(k)])
+                polys = [np.stack([A[j], B[j]]) for j in range(k)]
+                link = _links(A, B, o, ok, max_ruling_turn, closed)
+            stats["strips_twisted"] += int((link & (strip_normal_angle(A, B, closed) > max_strip_twist)).sum())
+            link &= strip_normal_angle(A, B, closed) <= max_strip_twist
             for r in _runs(link, ok, closed):
                 if len(set(r)) >= min_rulings:
                     new.append(TracedPatch(A=A[r], B=B[r], polylines=[polys[j] for j in r],
@@ -574,6 +643,16 @@ def _seeds_on_spine(frame: MeshFrame, field: RulingField, P, Pf, closed: bool, s
     d = field.direction[fq]
     d = np.where((np.einsum("ij,ij->i", np.cross(o, d), frame.N[fq]) < 0)[:, None], -d, d)
     return s_seed, fq, bq, d, o, (total if closed else None)
+
+
+def _at_arc_many(lines: list, seed_at: np.ndarray, rows) -> np.ndarray:
+    """The seed point of each ruling polyline ``lines[j]`` (at arc ``seed_at[j]``), for ``j`` in ``rows``."""
+    return np.array([_at_arc(lines[j], _arc(lines[j]), seed_at[j]) for j in rows])
+
+
+def line_distance(Q: np.ndarray, p: np.ndarray, u: np.ndarray) -> float:
+    """Max distance of the points ``Q`` to the line ``p + s u`` (unit ``u``)."""
+    return float(np.linalg.norm(np.cross(Q - p, u), axis=1).max())
 
 
 def chord_deviation(Q: np.ndarray) -> float:
@@ -621,6 +700,25 @@ def _links(A, B, o, ok, max_turn: float, closed: bool) -> np.ndarray:
     if not closed:
         link[-1] = False
     return link
+
+
+def strip_normal_angle(A: np.ndarray, B: np.ndarray, closed: bool = False) -> np.ndarray:
+    """``(k,)`` how far the ruled (bilinear) strip between rulings ``j`` and ``j+1`` twists: the largest
+    angle between its normal at corner ``A_j``, ``(A_{j+1} − A_j) × (B_j − A_j)``, and its normals at
+    the other three corners (``a' × r`` on rail A, ``b' × r`` on rail B, with ``r`` either ruling).  0
+    for a planar convex quad; π where the strip folds over (rulings crossing, or a reflex corner,
+    where the rulings in between sweep back).  The last entry wraps round to ruling 0 (used only when
+    ``closed``)."""
+    nxt = (np.arange(len(A)) + 1) % len(A)
+    da, db = A[nxt] - A, B[nxt] - B
+    r0, r1 = B - A, B[nxt] - A[nxt]
+    ref = np.cross(da, r0)
+    out = np.zeros(len(A))
+    for n in (np.cross(db, r0), np.cross(da, r1), np.cross(db, r1)):
+        cos = np.einsum("ij,ij->i", ref, n) / np.maximum(np.linalg.norm(ref, axis=1) * np.linalg.norm(n, axis=1),
+                                                        1e-300)
+        out = np.maximum(out, np.arccos(np.clip(cos, -1.0, 1.0)))
+    return out
 
 
 def _runs(link: np.ndarray, ok: np.ndarray, closed: bool) -> list:
