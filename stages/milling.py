@@ -46,9 +46,9 @@ class Config(StageConfig):
     global_check: bool = Field(True, description="test every cutter cylinder against the faces of the other "
                                "patches and regions (point samples)")
     rail_degree: Literal["auto", "cubic", "linear"] = Field("auto", description="rails along the patch: cubic "
-                                                            "B-splines; auto = cubic unless it twists more than linear "
-                                                            "rails by over 0.5° (uneven traced rulings, fan strips), "
-                                                            "then linear")
+                                                            "B-splines; auto = linear for traced patches (their planar "
+                                                            "quads), and for edge patches cubic unless that twists more "
+                                                            "than linear rails by over 0.5° (fan strips)")
     export_iges: bool = True
 
 
@@ -72,6 +72,7 @@ def _patches(art: MeshArtifact):
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.fabrication import ruled as R
     from pipeline.geometry.quantities import face_normals
+    from pipeline.geometry.ruling_trace import face_adjacency
 
     art = inputs["strips"]
     V, F = np.asarray(art.V), np.asarray(art.F)
@@ -91,11 +92,16 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     # both faces carry the identical curve there and sew without gaps
     own_u = [R.shared_parameters(a, b) for _, a, b, _, _, _ in patch_list]
     want = {"auto": None, "cubic": 3, "linear": 1}[config.rail_degree]
-    degrees = [want if want is not None else R.rail_degree_with_less_twist(a * scale, b * scale, u)
-               for (_, a, b, _, _, _), u in zip(patch_list, own_u)]
+    # auto: traced rulings are noisy samples of a smooth ruling field and their lengths step with the
+    # faces they end in; cubic rails through them overshoot (off the part, twisting), so a traced patch
+    # keeps its planar-quad strips (linear rails: the discrete developable itself); edge patches get
+    # cubic rails unless those twist more than linear ones
+    degrees = [want if want is not None else (1 if traced else R.rail_degree_with_less_twist(a * scale, b * scale, u))
+               for (_, a, b, _, _, traced), u in zip(patch_list, own_u)]
     group_u, group_deg, shared_rails, conflicts = R.share_rail_parameters(
         [keys for _, _, _, keys, _, _ in patch_list], own_u, degrees)
     face_strip = np.asarray(art.face_fields["strip"])
+    adj = face_adjacency(F)
     face_patch = np.asarray(art.face_fields["patch"])
     with context.progress(total=len(patch_list) + 1, desc="ruled surfaces", unit="patch") as bar:
         for q, (p, A, B, _, ids, traced) in enumerate(patch_list):
@@ -111,6 +117,9 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             tris, dots = [], []
             for j in range(len(A) - 1):
                 fs = mine[(np.abs(j_of - j) <= 1) if traced else (j_of == j)]
+                if traced:      # and their neighbours across edges: faces just outside the strip's quad
+                    nb = adj[fs].ravel()
+                    fs = np.unique(np.concatenate([fs, nb[nb >= 0]]))
                 if not len(fs):
                     fs = mine
                 tris.append(Vmm[F[fs]])

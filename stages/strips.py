@@ -80,10 +80,12 @@ class Config(StageConfig):
                                            "2 spacings)")
     trace_rail_slope: float = Field(1.0, gt=0, description="traced rulings are trimmed so a rail runs at most "
                                     "this far along the rulings per unit across them (no saw-tooth rails)")
-    trace_defect: float = Field(1e-3, ge=0, description="traced rulings stay on faces whose corners all have "
-                                "|angle defect| <= this (rad): off the seams")
-    trace_anisotropy: float = Field(0.7, gt=0, le=1, description="traced rulings stay where the face normals "
-                                    "lie near a great circle: sqrt(smallest/middle eigenvalue) <= this")
+    trace_defect: float = Field(5e-3, ge=0, description="traced rulings stay on faces whose corners all have "
+                                "|angle defect| <= this (rad): off the seams (the develop snap leaves 0 there; an "
+                                "irregular triangulation of an exact developable keeps ~1e-3 of noise)")
+    trace_anisotropy: float = Field(1.0, gt=0, le=1, description="traced rulings stay where the face normals "
+                                    "lie near a great circle: sqrt(smallest/middle eigenvalue) <= this (1: off; "
+                                    "the ratio stays O(1) on irregular meshes of exact developables)")
     max_strip_twist_deg: float = Field(2.0, gt=0, le=180, description="patches are split at strips whose "
                                        "normals at the two rails differ by more than this (ruling ends not "
                                        "coplanar: not developable, not flank-millable; 180 = crossing rulings)")

@@ -36,6 +36,13 @@ from pipeline.geometry.mesh import edge_faces, unique_edges
 from pipeline.geometry.quantities import corner_angles, face_areas, face_normals
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis (broadcasting; ``np.cross`` without its axis handling, which
+    dominates on the short arrays of one tracing step)."""
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
 @dataclass(frozen=True)
 class RulingField:
     """Per-face ruling line field: ``direction (m,3)`` unit vectors in the face planes (sign arbitrary),
@@ -134,7 +141,7 @@ class MeshFrame:
         X = V[F]
         N = face_normals(V, F)
         A2 = 2.0 * face_areas(V, F)
-        G = np.stack([np.cross(N, X[:, (i + 2) % 3] - X[:, (i + 1) % 3]) for i in range(3)], axis=1)
+        G = np.stack([_cross(N, X[:, (i + 2) % 3] - X[:, (i + 1) % 3]) for i in range(3)], axis=1)
         G /= np.maximum(A2, 1e-300)[:, None, None]
         from pipeline.geometry.quantities import vertex_normals
 
@@ -188,7 +195,7 @@ def _unfold_heading(frame: MeshFrame, f: np.ndarray, g: np.ndarray, exit_corner:
     e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-300)
     along = np.einsum("ij,ij->i", d, e)
     across = np.linalg.norm(d - along[:, None] * e, axis=1)
-    w = np.cross(frame.N[g], e)
+    w = _cross(frame.N[g], e)
     # w must point into g: from the shared edge towards g's centroid
     w = np.where((np.einsum("ij,ij->i", w, X[g].mean(axis=1) - p) < 0)[:, None], -w, w)
     out = along[:, None] * e + across[:, None] * w
@@ -345,7 +352,7 @@ def constant_normal_rulings(frame: MeshFrame, faces: np.ndarray, bary: np.ndarra
     Returns ``(forward traces, backward traces, δ)``.
     """
     N = frame.N[faces]
-    o = np.cross(N, d0)
+    o = _cross(N, d0)
     c = o / np.maximum(np.linalg.norm(o, axis=1, keepdims=True), 1e-300)
     k = len(faces)
     delta = np.zeros(k)
@@ -378,41 +385,57 @@ def strip_twist(q: np.ndarray, d: np.ndarray) -> np.ndarray:
     developable, thesis §7.1)."""
     e = np.diff(q, axis=0)
     e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-300)
-    return np.einsum("ij,ij->i", e, np.cross(d[:-1], d[1:]))
+    return np.einsum("ij,ij->i", e, _cross(d[:-1], d[1:]))
 
 
 def coplanar_rulings(q: np.ndarray, d: np.ndarray, n: np.ndarray, length: np.ndarray,
-                     stiffness: float = 1e4, max_turn: float = np.radians(30.0)) -> np.ndarray:
+                     stiffness: float = 10.0, max_turn: float = np.radians(5.0), iterations: int = 12) -> np.ndarray:
     """Turn the rulings ``q_j + s d_j`` (unit ``d`` in the tangent planes of normals ``n``, lengths
     ``length``) by angles ``δ_j`` about ``n_j`` so that consecutive rulings become coplanar, as little as
     possible: ``min Σ δ_j² + stiffness · Σ τ_j²`` with ``τ_j`` = :func:`strip_twist` × mean length / seed
     distance (≈ the angle between the strip's normals at its two rails, radians), by Gauss–Newton
-    (``scipy.optimize.least_squares``, tridiagonal Jacobian sparsity).  The per-ruling estimates carry
+    steps (tridiagonal normal equations, ``scipy.linalg.solve_banded``; projected onto the bounds).  The per-ruling estimates carry
     the mesh's noise; this trades it for planar strips, which is what a flank-milled (developable)
     surface needs.  ``|δ| <= max_turn``.  Returns the new unit directions."""
-    from scipy.optimize import least_squares
+    from scipy.linalg import solve_banded
 
     k = len(q)
     if k < 2:
         return d
-    c = np.cross(n, d)
+    c = _cross(n, d)
     c /= np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-300)
     gap = np.maximum(np.linalg.norm(np.diff(q, axis=0), axis=1), 1e-300)
     scale = np.sqrt(stiffness) * 0.5 * (length[:-1] + length[1:]) / gap
 
+    e = np.diff(q, axis=0)
+    e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-300)
+
     def dirs(x):
         return np.cos(x)[:, None] * d + np.sin(x)[:, None] * c
 
-    def residual(x):
-        return np.concatenate([x, scale * strip_twist(q, dirs(x))])
-
-    sparsity = sp.lil_matrix((2 * k - 1, k), dtype=int)
-    sparsity[np.arange(k), np.arange(k)] = 1
-    sparsity[k + np.arange(k - 1), np.arange(k - 1)] = 1
-    sparsity[k + np.arange(k - 1), np.arange(1, k)] = 1
-    sol = least_squares(residual, np.zeros(k), jac_sparsity=sparsity, method="trf", bounds=(-max_turn, max_turn),
-                        xtol=1e-12, ftol=1e-12, max_nfev=100)
-    return dirs(sol.x)
+    x = np.zeros(k)
+    for _ in range(iterations):
+        # Gauss–Newton on r = [x; τ(x)], τ_j = scale_j ê_j · (d_j × d_{j+1}), ∂d/∂x = −sin x d̂ + cos x ĉ:
+        # (I + TᵀT) Δ = −(x + Tᵀτ) with T bidiagonal, so the normal matrix is tridiagonal
+        D = dirs(x)
+        dD = -np.sin(x)[:, None] * d + np.cos(x)[:, None] * c
+        tau = scale * np.einsum("ij,ij->i", e, _cross(D[:-1], D[1:]))
+        lo = scale * np.einsum("ij,ij->i", e, _cross(dD[:-1], D[1:]))      # ∂τ_j/∂x_j
+        up = scale * np.einsum("ij,ij->i", e, _cross(D[:-1], dD[1:]))      # ∂τ_j/∂x_{j+1}
+        diag = np.ones(k)
+        diag[:-1] += lo * lo
+        diag[1:] += up * up
+        off = lo * up
+        g = x.copy()
+        g[:-1] += lo * tau
+        g[1:] += up * tau
+        ab = np.zeros((3, k))
+        ab[0, 1:], ab[1], ab[2, :-1] = off, diag, off
+        step = solve_banded((1, 1), ab, -g)
+        x = np.clip(x + step, -max_turn, max_turn)
+        if np.abs(step).max() < 1e-10:
+            break
+    return dirs(x)
 
 
 def _face_components(adj: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -537,7 +560,7 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
     area = face_areas(V, F)
     cen = frame.X.mean(axis=1)
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
-    ortho = np.cross(frame.N, field.direction)
+    ortho = _cross(frame.N, field.direction)
     min_length = 2.0 * spacing if min_length is None else min_length
     assign_tol = 0.5 * spacing if assign_tol is None else assign_tol
     min_area = 4.0 * spacing ** 2 if min_area is None else min_area
@@ -591,19 +614,19 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
             straight = np.array([chord_deviation(q) for q in polys])
             link = _links(A, B, o, ok, max_ruling_turn, closed)
             if coplanar_stiffness:
-                # straight rulings through the seeds, turned to span planar strips, with the lengths
-                # of the traced (geodesic) rulings; straightness: the geodesic's distance to that line
-                Qs = _at_arc_many(lines, seed_at, range(k))
-                u = (B - A) / np.maximum(np.linalg.norm(B - A, axis=1, keepdims=True), 1e-300)
+                # each ruling: the chord of its traced (geodesic) part, turned about the chord's
+                # midpoint towards planar strips; straightness: the geodesic's distance to that line
+                mid, half = 0.5 * (A + B), 0.5 * np.linalg.norm(B - A, axis=1)
+                u = (B - A) / np.maximum(2 * half, 1e-300)[:, None]
                 n = np.einsum("ti,tij->tj", bq, frame.VN[frame.F[fq]])
                 n -= np.einsum("ij,ij->i", n, u)[:, None] * u
                 n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
                 for r in _runs(link, ok, closed):
                     rr = np.unique(r) if closed and r[0] == r[-1] else np.asarray(r)
-                    u[rr] = coplanar_rulings(Qs[rr], u[rr], n[rr], a_t[rr] + b_t[rr], coplanar_stiffness,
+                    u[rr] = coplanar_rulings(mid[rr], u[rr], n[rr], 2 * half[rr], coplanar_stiffness,
                                              max_turn=max_coplanar_turn)
-                A, B = Qs - a_t[:, None] * u, Qs + b_t[:, None] * u
-                straight = np.array([line_distance(polys[j], Qs[j], u[j]) for j in range(k)])
+                A, B = mid - half[:, None] * u, mid + half[:, None] * u
+                straight = np.array([line_distance(polys[j], mid[j], u[j]) for j in range(k)])
                 polys = [np.stack([A[j], B[j]]) for j in range(k)]
                 link = _links(A, B, o, ok, max_ruling_turn, closed)
             stats["strips_twisted"] += int((link & (strip_normal_angle(A, B, closed) > max_strip_twist)).sum())
@@ -641,18 +664,13 @@ def _seeds_on_spine(frame: MeshFrame, field: RulingField, P, Pf, closed: bool, s
     o = P[seg + 1] - P[seg]
     o /= np.maximum(np.linalg.norm(o, axis=1, keepdims=True), 1e-300)
     d = field.direction[fq]
-    d = np.where((np.einsum("ij,ij->i", np.cross(o, d), frame.N[fq]) < 0)[:, None], -d, d)
+    d = np.where((np.einsum("ij,ij->i", _cross(o, d), frame.N[fq]) < 0)[:, None], -d, d)
     return s_seed, fq, bq, d, o, (total if closed else None)
-
-
-def _at_arc_many(lines: list, seed_at: np.ndarray, rows) -> np.ndarray:
-    """The seed point of each ruling polyline ``lines[j]`` (at arc ``seed_at[j]``), for ``j`` in ``rows``."""
-    return np.array([_at_arc(lines[j], _arc(lines[j]), seed_at[j]) for j in rows])
 
 
 def line_distance(Q: np.ndarray, p: np.ndarray, u: np.ndarray) -> float:
     """Max distance of the points ``Q`` to the line ``p + s u`` (unit ``u``)."""
-    return float(np.linalg.norm(np.cross(Q - p, u), axis=1).max())
+    return float(np.linalg.norm(_cross(Q - p, u), axis=1).max())
 
 
 def chord_deviation(Q: np.ndarray) -> float:
@@ -661,7 +679,7 @@ def chord_deviation(Q: np.ndarray) -> float:
     ln = np.linalg.norm(c)
     if ln == 0:
         return 0.0
-    return float(np.linalg.norm(np.cross(Q - Q[0], c / ln), axis=1).max())
+    return float(np.linalg.norm(_cross(Q - Q[0], c / ln), axis=1).max())
 
 
 def _sub_polyline(Q: np.ndarray, seed_at: float, a: float, b: float) -> np.ndarray:
@@ -712,9 +730,9 @@ def strip_normal_angle(A: np.ndarray, B: np.ndarray, closed: bool = False) -> np
     nxt = (np.arange(len(A)) + 1) % len(A)
     da, db = A[nxt] - A, B[nxt] - B
     r0, r1 = B - A, B[nxt] - A[nxt]
-    ref = np.cross(da, r0)
+    ref = _cross(da, r0)
     out = np.zeros(len(A))
-    for n in (np.cross(db, r0), np.cross(da, r1), np.cross(db, r1)):
+    for n in (_cross(db, r0), _cross(da, r1), _cross(db, r1)):
         cos = np.einsum("ij,ij->i", ref, n) / np.maximum(np.linalg.norm(ref, axis=1) * np.linalg.norm(n, axis=1),
                                                         1e-300)
         out = np.maximum(out, np.arccos(np.clip(cos, -1.0, 1.0)))
