@@ -89,7 +89,7 @@ class Config(StageConfig):
     max_strip_twist_deg: float = Field(2.0, gt=0, le=180, description="patches are split at strips whose "
                                        "normals at the two rails differ by more than this (ruling ends not "
                                        "coplanar: not developable, not flank-millable; 180 = crossing rulings)")
-    trace_refine_rounds: int = Field(2, ge=0, le=6, description="secant rounds turning each traced ruling "
+    trace_refine_rounds: int = Field(3, ge=0, le=6, description="secant rounds turning each traced ruling "
                                      "until the normal is constant along it (0: follow the one-ring field)")
 
 

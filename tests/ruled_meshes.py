@@ -196,3 +196,25 @@ def random_cone(nu=40, nv=16, apex=(0.0, 0.0, 3.0), radius=1.0, s0=0.3, arc=np.p
     s = UV[:, 1, None] * (1 - s0)
     V = base + s * (apex - base)
     return V, F
+
+
+def random_developable(kind: str, nu=80, nv=24, seed=0):
+    """An exact smooth developable ``X(u, v) = a(u) + v (b(u) − a(u))`` sampled on an irregular
+    (jittered Delaunay) grid of ``(u, v)``: ``kind`` is ``"tangent"`` (tangent developable of a helix)
+    or ``"wave"`` (generalised cylinder over a planar wave).  Returns ``(V, F, ruling(P))`` where
+    ``ruling`` gives the exact unit ruling direction at surface points given by their ``(u, v)``."""
+    UV, F = _jittered_delaunay(nu, nv, seed)
+    u, v = UV[:, 0], UV[:, 1]
+    if kind == "tangent":
+        t = 0.3 + 2.2 * u
+        c = np.stack([np.cos(t), np.sin(t), 0.5 * t], 1)
+        T = np.stack([-np.sin(t), np.cos(t), 0.5 * np.ones_like(t)], 1) / np.sqrt(1.25)
+        V = c + (0.4 + 0.6 * v)[:, None] * T
+    elif kind == "wave":
+        t = 3.0 * u
+        a = np.stack([t, 0.4 * np.sin(2 * t), np.zeros_like(t)], 1)
+        d = np.array([0.2, 0.1, 1.0]) / np.linalg.norm([0.2, 0.1, 1.0])
+        V = a + 1.5 * v[:, None] * d
+    else:
+        raise ValueError(kind)
+    return V, F

@@ -340,8 +340,8 @@ def normal_trend(frame: MeshFrame, fwd: Streamlines, back: Streamlines, c: np.nd
 
 
 def constant_normal_rulings(frame: MeshFrame, faces: np.ndarray, bary: np.ndarray, d0: np.ndarray,
-                            allowed: np.ndarray, max_length: float, rounds: int = 2,
-                            step: float = np.radians(2.0), max_turn: float = np.radians(20.0)):
+                            allowed: np.ndarray, max_length: float, rounds: int = 3,
+                            step: float = np.radians(4.0), max_turn: float = np.radians(30.0)):
     """Rulings through seed points as the straightest geodesics along which the normal stays constant.
 
     The heading at the seed is ``d(δ) = cos δ d0 + sin δ (N × d0)``.  Rotating a line on the surface
@@ -524,7 +524,7 @@ def _spine(frame, ortho, free, start, spacing, max_length):
 def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float, rail_slope: float = 1.0,
                   min_length: float | None = None, max_ruling_turn: float = np.radians(15.0),
                   straightness_rel: float = 0.02, assign_tol: float | None = None, min_rulings: int = 3,
-                  max_spines: int = 200, min_area: float | None = None, refine_rounds: int = 2,
+                  max_spines: int = 200, min_area: float | None = None, refine_rounds: int = 3,
                   coplanar_stiffness: float = 10.0, max_coplanar_turn: float = np.radians(5.0),
                   max_strip_twist: float = np.radians(2.0)) -> TracedStrips:
     """Patches of traced rulings covering the ``allowed`` faces (module docstring).
