@@ -341,7 +341,7 @@ def normal_trend(frame: MeshFrame, fwd: Streamlines, back: Streamlines, c: np.nd
 
 def constant_normal_rulings(frame: MeshFrame, faces: np.ndarray, bary: np.ndarray, d0: np.ndarray,
                             allowed: np.ndarray, max_length: float, rounds: int = 3,
-                            step: float = np.radians(4.0), max_turn: float = np.radians(30.0)):
+                            step: float = np.radians(3.0), max_turn: float = np.radians(25.0)):
     """Rulings through seed points as the straightest geodesics along which the normal stays constant.
 
     The heading at the seed is ``d(δ) = cos δ d0 + sin δ (N × d0)``.  Rotating a line on the surface
