@@ -86,9 +86,10 @@ class Config(StageConfig):
     trace_anisotropy: float = Field(1.0, gt=0, le=1, description="traced rulings stay where the face normals "
                                     "lie near a great circle: sqrt(smallest/middle eigenvalue) <= this (1: off; "
                                     "the ratio stays O(1) on irregular meshes of exact developables)")
-    max_strip_twist_deg: float = Field(2.0, gt=0, le=180, description="patches are split at strips whose "
-                                       "normals at the two rails differ by more than this (ruling ends not "
-                                       "coplanar: not developable, not flank-millable; 180 = crossing rulings)")
+    max_strip_twist_deg: float = Field(2.0, gt=0, le=180, description="traced patches are built only from "
+                                       "strips whose normals at their corners differ by at most this (ruling "
+                                       "ends nearly coplanar: developable, flank-millable); edge patches are "
+                                       "split only where a strip folds over (over 90°)")
     trace_refine_rounds: int = Field(3, ge=0, le=6, description="secant rounds turning each traced ruling "
                                      "until the normal is constant along it (0: follow the one-ring field)")
 
@@ -111,8 +112,9 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         d = extract_strips(V, F, tol, np.radians(config.straight_tol_deg), np.radians(config.crease_deg),
                            residual=residual)
         bar.update()
-        edge_patches = _split_twisted(V, d, d.patches, np.radians(config.max_strip_twist_deg)) \
-            if config.method != "traced" else []
+        # an edge patch is split where a strip folds over (no surface spans it); a strip that merely
+        # twists stays, so the milling stage reports its twist and overcut
+        edge_patches = _split_twisted(V, d, d.patches, np.radians(90.0)) if config.method != "traced" else []
         traced = _traced(V, F, d, edge_patches, config) if config.method != "edges" else None
         bar.update()
         bar.set_postfix(rulings=len(d.rulings), patches=len(edge_patches) + (len(traced.patches) if traced else 0))
@@ -122,9 +124,9 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
 
 
 def _split_twisted(V, d, patches: list, max_twist: float) -> list:
-    """Edge patches split at every strip whose normals at its two rails differ by more than
-    ``max_twist`` (its ruling ends are not coplanar: no developable surface spans it; π when the
-    rulings cross).  The strips of an exact discrete developable are planar and never split."""
+    """Edge patches split at every strip whose corner normals differ by more than ``max_twist``
+    (:func:`~pipeline.geometry.ruling_trace.strip_normal_angle`; π where the rulings cross or a corner
+    is reflex).  The strips of an exact discrete developable are planar and never split."""
     from pipeline.geometry.ruling_trace import strip_normal_angle
     from pipeline.geometry.rulings import patch_rails
 
