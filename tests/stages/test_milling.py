@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 from pydantic import ValidationError
-from scipy.interpolate import make_interp_spline
+from scipy.interpolate import BSpline, make_interp_spline
 
 from pipeline.artifacts import MeshArtifact, load_artifact
 from pipeline.engine import StageContext
@@ -51,6 +51,48 @@ def test_exact_developables_at_100_rulings(tmp_path, name, kw):
     # the surface stays within its strips up to the chord sagitta of the rails
     assert m["deviation_max_mm"] < 2e-3 * np.linalg.norm(np.ptp(V, axis=0))
     assert sorted(art.info["files"]) == ["surfaces.iges", "surfaces.step", "toolpath.apt", "toolpath.csv"]
+
+
+def _cone_distance(P, apex=np.array([0.0, 0.0, 3.0]), radius=1.0):
+    """Distance of points to the cone through ``apex`` and the circle of ``radius`` at z = 0."""
+    h = apex[2]
+    rho, z = np.linalg.norm(P[:, :2], axis=1), P[:, 2]
+    # in the (rho, z) half plane the cone is the line from (0, h) to (radius, 0)
+    n = np.array([h, radius]) / np.hypot(h, radius)
+    return np.abs((rho - 0.0) * n[0] + (z - h) * n[1])
+
+
+@pytest.mark.parametrize("name,surface", [("random_cylinder", lambda P: np.abs(np.linalg.norm(P[:, :2], axis=1) - 1)),
+                                          ("random_cone", _cone_distance)])
+def test_traced_patches_of_irregular_developables(tmp_path, name, surface):
+    """No ruling is a mesh edge: the traced patches mill as developable ruled surfaces — planar-quad
+    strips (linear rails), twist under 2°, cutter axes on the rulings, the tool touching along them —
+    and the surfaces stay on the true surface to within the mesh's own chordal error."""
+    V, F = getattr(rm, name)(80, 32)
+    s, art, work = mill(V, F, tmp_path, strips_cfg={"dihedral_tol_deg": None})
+    m = art.metrics
+    assert s.metrics["traced_patches"] >= 1 and s.metrics["strip_area_share"] > 0.95
+    assert m["step_valid"] == 1 and m["step_faces"] == m["surfaces"] == m["step_bspline_faces"]
+    assert m["step_v_degree_1_faces"] == m["surfaces"] and m["patches_linear_rails"] >= s.metrics["traced_patches"] - 1
+    assert m["patches_folded"] == 0 and m["axis_direction_error_max_rad"] <= 1e-9 and m["penetration_max_rel"] <= 1e-6
+    # (a few short chains of bent edges line up by chance into edge "rulings"; their strips may twist
+    # more and are reported as such)
+    traced = [q for q in art.info["per_patch"] if s.arrays["patch_traced"][q["patch"]]]
+    tw = np.array([q["twist_deg"] for q in traced])
+    assert tw.max() < 2.0 and tw.mean() < 1.0
+    scale = m["mm_per_unit"]
+    sag = surface(V[F].mean(axis=1)).max() * scale            # the mesh's distance to the true surface
+    assert max(q["deviation_mm"] for q in traced) < 1.5 * sag and m["deviation_max_mm"] < 3 * sag
+    a = art.arrays
+    for i in range(int(m["surfaces"])):       # sample every surface: it lies on the true surface
+        poles_a = a["surface_poles_a_mm"][a["surface_pole_ptr"][i]:a["surface_pole_ptr"][i + 1]]
+        poles_b = a["surface_poles_b_mm"][a["surface_pole_ptr"][i]:a["surface_pole_ptr"][i + 1]]
+        t = a["surface_knots"][a["surface_knot_ptr"][i]:a["surface_knot_ptr"][i + 1]]
+        deg = int(a["surface_degree"][i])
+        u = np.linspace(t[deg], t[-deg - 1], 60)
+        for v in (0.0, 0.5, 1.0):
+            P = (1 - v) * BSpline(t, poles_a, deg)(u) + v * BSpline(t, poles_b, deg)(u)
+            assert surface(P / scale).max() * scale < 2.5 * sag
 
 
 def test_cl_file_format_and_tool_contact(tmp_path):
@@ -206,6 +248,11 @@ def test_bundled_example_end_to_end(tmp_path):
     assert 0 < s["strip_area_share"] <= 1 and s["patches"] == m["patches_in"]
     assert m["surfaces"] > 0 and m["step_faces"] == m["surfaces"] and m["step_valid"] == 1
     assert m["mm_per_unit"] > 0 and np.isfinite(m["deviation_max_mm"]) and m["deviation_max_mm"] > 0
+    # usable for flank milling: no folded surface, small twist (traced strips are within 2°; an edge
+    # strip that twists more is kept and reported), overcut a fraction of a millimetre
+    assert s["traced_patches"] > 0 and s["strip_area_share"] > 0.15
+    assert m["patches_folded"] == 0 and m["twist_mean_deg"] < 3.0 and m["overcut_max_mm"] < 0.1
+    assert m["deviation_max_mm"] < 3.0
     step = next((tmp_path / "cache").rglob("surfaces.step"))
     assert R.read_step_report(step)["faces"] == m["surfaces"]
 

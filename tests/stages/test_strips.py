@@ -33,6 +33,9 @@ def test_cylinder_metrics_and_arrays(tmp_path):
     E, _ = unique_edges(F)
     assert len(a["edge_kind"]) == len(E) and (a["edge_kind"] == 1).sum() == 32 * 4
     assert np.all(art.face_fields["patch"] == 0) and np.all(art.face_fields["is_strip"])
+    # the exact mesh needs no traced ruling (auto mode traces only where no edge strip lies)
+    assert m["traced_patches"] == 0 and not a["ruling_traced"].any() and not a["patch_traced"].any()
+    assert np.array_equal(a["ruling_end_vertices"][:, 0], [a["ruling_vertices"][a["ruling_ptr"][r]] for r in range(32)])
 
 
 def test_round_trip_determinism_and_preview(tmp_path):
@@ -65,6 +68,7 @@ def test_planar_polygons_with_outlines(tmp_path):
 def test_options(tmp_path):
     V, F = rm.capped_prism(n=6, rows=3)
     assert run(V, F, tmp_path).metrics["patches"] == 6
+    assert run(V, F, tmp_path, dihedral_tol_deg=None).metrics["traced_patches"] == 0   # caps stay polygons
     assert run(V, F, tmp_path, crease_deg=90).metrics["patches"] == 1
     flat = run(V, F, tmp_path, dihedral_tol_deg=80)
     assert flat.metrics["rulings"] == 0 and flat.metrics["strip_area_share"] == 0
@@ -165,5 +169,52 @@ def test_real_develop_output(tmp_path, spot_developed):
     assert "ruling" in art.vertex_fields
     # the traced rulings follow the develop stage's ruling field (smallest-eigenvalue direction)
     assert m["ruling_field_angle_mean_deg"] < 10.0
+    # the flowed mesh is only approximately developable: most strips are traced, and they cover a
+    # part of the developable area (share reported; about a quarter on spot)
+    assert m["traced_patches"] > 5 and m["strip_area_share"] > 0.15 and m["developable_area_covered"] > 0.2
+    assert m["traced_straightness_rel_max"] <= 0.1
     D = art.arrays["ruling_direction"]
     assert np.allclose(np.linalg.norm(D, axis=1), 1.0)
+
+
+def test_traced_rulings_where_no_ruling_is_an_edge(tmp_path):
+    """An irregularly triangulated half cylinder: bent edges do not chain into rulings (method edges
+    finds almost nothing), the traced rulings cover it, run along the generators and end on the
+    surface; arrays and face fields are consistent."""
+    V, F = rm.random_cylinder(80, 32)
+    auto = run(V, F, tmp_path, dihedral_tol_deg=None)
+    edges = run(V, F, tmp_path, dihedral_tol_deg=None, method="edges")
+    m = auto.metrics
+    assert edges.metrics["strip_area_share"] < 0.2 and m["strip_area_share"] > 0.95
+    assert m["developable_area_covered"] > 0.95 and m["traced_patches"] >= 1 and m["traced_rulings"] > 30
+    a = auto.arrays
+    tr = a["ruling_traced"]
+    assert tr.sum() == m["traced_rulings"] and np.all(a["ruling_end_vertices"][tr] == -1)
+    e = a["ruling_ends"][tr]
+    u = e[:, 1] - e[:, 0]
+    ang = np.degrees(np.arccos(np.abs(u[:, 2]) / np.linalg.norm(u, axis=1)))
+    assert np.median(ang) < 0.3 and np.percentile(ang, 90) < 1.5
+    r = np.linalg.norm(e[..., :2], axis=-1)
+    assert np.abs(r - 1).max() < 3e-3 and e[..., 2].min() > -1e-2 and e[..., 2].max() < 2 + 1e-2
+    ptr, P = a["ruling_point_ptr"], a["ruling_points"]
+    assert np.allclose(P[ptr[:-1]], a["ruling_ends"][:, 0]) and np.allclose(P[ptr[1:] - 1], a["ruling_ends"][:, 1])
+    patch, strip = auto.face_fields["patch"], auto.face_fields["strip"]
+    assert np.array_equal(patch >= 0, strip >= 0)
+    pp = a["patch_ptr"]
+    for p in np.flatnonzero(a["patch_traced"]):
+        first = pp[p] - p
+        own = strip[patch == p]
+        assert own.min() >= first and own.max() < first + (pp[p + 1] - pp[p]) - 1
+    strips.preview(auto, tmp_path / "traced.png")
+    assert (tmp_path / "traced.png").stat().st_size > 1000
+
+
+def test_traced_method_recovers_exact_rulings(tmp_path):
+    """On an exact ruling-aligned cylinder the traced rulings are the generators (the one-ring field
+    is exact there and the constant-normal refinement keeps it)."""
+    V, F = rm.cylinder(k=32, rows=4)
+    t = run(V, F, tmp_path, dihedral_tol_deg=None, method="traced")
+    assert t.metrics["edge_patches"] == 0 and t.metrics["strip_area_share"] > 0.95
+    e = t.arrays["ruling_ends"][t.arrays["ruling_traced"]]
+    u = e[:, 1] - e[:, 0]
+    assert np.allclose(np.abs(u[:, 2]) / np.linalg.norm(u, axis=1), 1.0, atol=1e-9)
