@@ -4,10 +4,11 @@ Prints one line per case: faces, rulings, strips, patches, share of the area in 
 seconds, milling-stage seconds (surfaces + sewing + STEP/IGES + read-back + toolpath + gouge checks),
 milling seconds per patch, max deviation (mm), max twist of the unfolded patches (°), STEP valid.
 
-Cases: the shared examples (bundled spot, and the shared cone / hemisphere meshes) each run through
-coarsen + develop with the default config first (not timed; cached under --out), then exactly
-developable synthetic meshes (cylinder with 1000 rulings, a cylinder+cone pair, a tangent developable,
-a folded sheet) at tens of thousands of faces.
+Cases: the shared examples (bundled spot, and the shared bunny / cone / hemisphere meshes) each run
+through coarsen + develop with the default config first (not timed; cached under --out), then exactly
+developable synthetic meshes (cylinder with 1000 rulings, irregularly triangulated cylinder and cone
+with traced rulings, a cylinder+cone pair, a tangent developable, a folded sheet) at tens of
+thousands of faces.
 
     python benchmarks/bench_strips.py [--meshes DIR] [--out DIR] [--repeat 3] [--skip-real]
 """
@@ -56,11 +57,14 @@ def cases(args):
     if not args.skip_real:
         out = Path(args.out)
         yield "spot (developed)", developed(None, out / "spot"), strips.Config()
-        for name in ("cone", "hemisphere"):
+        for name in ("bunny", "cone", "hemisphere"):
             p = Path(args.meshes) / f"{name}.obj"
             if p.exists():
                 yield f"{name} (developed)", developed(p, out / name), strips.Config()
     yield "cylinder 1000 rulings", MeshArtifact(*rm.cylinder(k=1000, rows=12)), exact
+    # irregular triangulations (no ruling is a mesh edge): traced rulings, default config
+    yield "irregular cylinder 200x80", MeshArtifact(*rm.random_cylinder(200, 80)), strips.Config()
+    yield "irregular cone 200x80", MeshArtifact(*rm.random_cone(200, 80)), strips.Config()
     yield "cylinder+cone 2x400", MeshArtifact(*rm.cylinder_cone(k=400, rows=10)), exact
     yield "tangent developable 800", MeshArtifact(*rm.tangent_developable(k=800, rows=12)), exact
     yield "folded sheet 40 folds", MeshArtifact(*rm.folded_sheet(rows=20, cols_per_panel=10,
@@ -87,9 +91,11 @@ def main(argv=None) -> int:
         sm, mm = s.metrics, m.metrics
         per_patch = best_m / max(mm["patches"], 1)
         print(f"{name:26s} faces {len(dev.F):7d}  rulings {int(sm['rulings']):5d}  strips {int(sm['strips']):5d}  "
-              f"patches {int(sm['patches']):4d}  strip area {100 * sm['strip_area_share']:5.1f} %  "
+              f"patches {int(sm['patches']):4d} ({int(sm.get('traced_patches', 0))} traced)  "
+              f"strip area {100 * sm['strip_area_share']:5.1f} %  "
               f"strips {best_s:6.3f} s  milling {best_m:6.3f} s ({1000 * per_patch:7.2f} ms/patch)  "
-              f"dev {mm['deviation_max_mm']:.3g} mm  twist {mm['twist_max_unfolded_deg']:.3g}°  "
+              f"dev {mm['deviation_max_mm']:.3g} mm  twist {mm['twist_max_unfolded_deg']:.3g}° "
+              f"(mean {mm['twist_mean_deg']:.2g}°)  overcut {mm['overcut_max_mm']:.2g} mm  "
               f"STEP valid {bool(mm['step_valid'])}", flush=True)
     return 0
 

@@ -1,8 +1,10 @@
 """milling: one ruled B-spline surface per strip patch, STEP/IGES, and a flank-milling toolpath (issue 7).
 
-Per patch of the strips stage (an ordered list of mesh rulings), both rails are interpolated by cubic
-B-splines at ONE shared parameter list (mid-curve chord length), so the surface's straight v-iso-lines
-at those parameters are the mesh rulings (:mod:`pipeline.fabrication.ruled`).  Faces are sewn into a
+Per patch of the strips stage (an ordered list of rulings, read as their end points), both rails are
+interpolated by B-splines at ONE shared parameter list (mid-curve chord length), so the surface's
+straight v-iso-lines at those parameters are the rulings (:mod:`pipeline.fabrication.ruled`).  Rails
+are cubic for edge patches unless that twists more than linear rails; traced patches keep linear
+rails (their planar-quad strips: the discrete developable itself).  Faces are sewn into a
 shell, checked with ``BRepCheck_Analyzer``, written to ``surfaces.step`` (AP214, mm) and
 ``surfaces.iges`` and the STEP file is read back and inspected.  A swarf (flank) cutter of radius r
 runs along each patch: per position the axis is the ruling, the tip sits on rail A pushed back by the

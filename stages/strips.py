@@ -5,32 +5,42 @@ discrete developable mesh is a set of PQ strips (Definition 7.2) whose bent edge
 vertices into ruling lines (Lemmas 7.1–7.2).  A strip is a flat region bounded by exactly two rulings;
 a patch is a maximal sequence of strips sharing rulings (the input of the milling stage: one ruled
 surface per patch); other flat regions are kept as planar polygons.  Rules in
-:mod:`pipeline.geometry.rulings`.
+:mod:`pipeline.geometry.rulings`.  An edge patch is split where one of its strips folds over.
 
-A flowed mesh is only approximately developable: edges across the rulings keep small bends, which
-would turn almost every vertex into a "seam" and leave few strips. With the develop stage's ruling
-field and energy, bent edges in developable areas (energy ≤ ``residual_energy``) that run more than
-``residual_alignment_deg`` off the ruling field and bend less than ``crease_deg`` are *residual*: treated
-as flat, so strips span them, and their bend is reported as the strips' planarity error
-(metric ``edges_residual`` counts them).
+A flowed mesh is developable only up to the flow's tolerance: about half of its flat vertices are
+bent stars rather than hinges, so bent edges rarely chain into rulings (edge strips cover ~5 % of
+the developed spot).  With ``method: auto`` (default) rulings are then *traced* over the faces where
+no edge strip lies (:mod:`pipeline.geometry.ruling_trace`): straightest geodesics turned until the
+normal is constant along them, seeded along transverse spines, cut to their straight parts, turned
+towards planar strips; a traced patch only holds strips that twist less than ``max_strip_twist_deg``.
+``method: edges`` is the edge extraction alone, ``traced`` the tracing alone.
+
+The older alternative for flowed meshes: with the develop stage's ruling field and energy, bent edges
+in developable areas (energy ≤ ``residual_energy``) that run more than ``residual_alignment_deg`` off
+the ruling field and bend less than ``crease_deg`` are *residual*: treated as flat, so edge strips
+span them, and their bend is reported as the strips' planarity error (metric ``edges_residual``).
 
 Artifact (a MeshArtifact of the developed mesh, so the milling stage can reach the surface):
 
 * ``vertex_fields``: ``class`` (0 flat, 1 hinge, 2 boundary end, 3 seam), plus ``ruling`` if the
   input had it;
-* ``face_fields``: ``region`` (flat region), ``patch`` (-1 outside patches), ``is_strip``;
-* ``arrays``: ``ruling_vertices`` / ``ruling_ptr`` (CSR of the ruling chains, vertex indices),
-  ``ruling_straightness``, ``ruling_length``, ``ruling_direction`` (k,3 unit, first to last chain
-  vertex), ``ruling_regions`` (k,2), ``ruling_dihedral``, ``ruling_crease``;
-  ``patch_rulings`` / ``patch_reversed`` / ``patch_ptr`` (CSR over patches: ordered ruling ids and
-  whether each chain is read backwards so that all start on rail A), ``patch_closed``,
-  ``patch_strips`` (the flat region between consecutive rulings; patch p's strips start at
-  ``patch_ptr[p] - p``);
-  ``strip_planarity`` / ``strip_region_planarity`` (per strip, in patch order);
+* ``face_fields``: ``region`` (flat region), ``patch`` (-1 outside patches), ``strip`` (global strip
+  index: patch p's strips are ``patch_ptr[p] - p + j``; -1 outside), ``is_strip``;
+* ``arrays``, per ruling (edge chains first, then the traced rulings): ``ruling_ends`` (k,2,3),
+  ``ruling_end_vertices`` (k,2; -1 for traced rulings), ``ruling_traced``, ``ruling_points`` /
+  ``ruling_point_ptr`` (CSR polylines), ``ruling_vertices`` / ``ruling_ptr`` (CSR vertex chains, empty
+  for traced rulings), ``ruling_straightness`` (edge chain: distance of its vertices to the end-point
+  line; traced: distance of the geodesic to the ruling line), ``ruling_length``, ``ruling_direction``,
+  ``ruling_regions`` (k,2; -1 for traced), ``ruling_dihedral``, ``ruling_crease``;
+  per patch: ``patch_rulings`` / ``patch_reversed`` / ``patch_ptr`` (CSR: ordered ruling ids and
+  whether each is read backwards so all start on rail A), ``patch_closed``, ``patch_traced``,
+  ``patch_strips`` (edge patches: the flat region between consecutive rulings; -1 for traced);
+  ``strip_planarity`` (max distance of each strip's four ruling ends to their plane) /
+  ``strip_region_planarity`` (of its faces' vertices), per strip in patch order;
   ``edge_kind`` over ``unique_edges(F)`` (0 flat, 1 ruling, 2 seam, 3 other bent);
-  planar polygons (flat regions that are not strips): ``polygon_region``, ``polygon_loop_ptr`` ->
-  ``loop_vertex_ptr`` -> ``loop_vertices`` (outline loops, region on the left), ``polygon_area``,
-  ``polygon_planarity``.
+  planar polygons (flat regions that are neither edge strips nor touched by a patch):
+  ``polygon_region``, ``polygon_loop_ptr`` -> ``loop_vertex_ptr`` -> ``loop_vertices`` (outline loops,
+  region on the left), ``polygon_area``, ``polygon_planarity``.
 """
 
 from __future__ import annotations
