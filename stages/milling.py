@@ -74,6 +74,7 @@ def _patches(art: MeshArtifact):
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.fabrication import ruled as R
     from pipeline.geometry.quantities import face_normals
+    from pipeline.geometry.distance import MeshDistance
     from pipeline.geometry.ruling_trace import face_adjacency
 
     art = inputs["strips"]
@@ -109,9 +110,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         for q, (p, A, B, _, ids, traced) in enumerate(patch_list):
             t0 = time.perf_counter()
             surf = R.fit_ruled_patch(A * scale, B * scale, u=group_u[q], degree=group_deg[q])
-            # tool side: agree with the mesh normals of the patch's strips.  A traced strip's faces are
-            # those nearest its quad; the mesh there is compared with its neighbours' faces too, since
-            # faces straddling a traced ruling went to one side only
+            # tool side: agree with the mesh normals of the patch's strips (a traced strip: the faces
+            # nearest its quad and its neighbours')
             mine = np.flatnonzero(face_patch == p)
             if not len(mine):
                 mine = np.arange(len(F))
@@ -119,16 +119,23 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             tris, dots = [], []
             for j in range(len(A) - 1):
                 fs = mine[(np.abs(j_of - j) <= 1) if traced else (j_of == j)]
-                if traced:      # and their neighbours across edges: faces just outside the strip's quad
-                    nb = adj[fs].ravel()
-                    fs = np.unique(np.concatenate([fs, nb[nb >= 0]]))
                 if not len(fs):
                     fs = mine
                 tris.append(Vmm[F[fs]])
                 um = 0.5 * (surf.u[j] + surf.u[j + 1])
                 dots.append(float((N[fs] @ surf.normals(um, 0.5)[0]).mean()) if len(fs) else 0.0)
             orient = 1.0 if np.sum(dots) >= 0 else -1.0
-            dev = R.deviation_from_strips(surf, tris)
+            if traced:
+                # a traced strip's faces are not exact (rulings cross faces): measure against the
+                # patch's faces and two rings around them
+                region = np.zeros(len(F), dtype=bool)
+                region[face_patch == p] = True
+                for _ in range(2):
+                    nb = adj[region].ravel()
+                    region[nb[nb >= 0]] = True
+                dev = R.deviation_from_surface(surf, MeshDistance(Vmm, F[region]))
+            else:
+                dev = R.deviation_from_strips(surf, tris)
             u_pos = R.sample_parameters(surf.u, config.positions_per_strip)
             tp = R.flank_positions(surf, u_pos, r, ext, side=orient * side_sign)
             twist_fine = R.ruling_twist(surf, R.sample_parameters(surf.u, 8))

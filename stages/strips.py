@@ -100,6 +100,13 @@ class Config(StageConfig):
                                        "strips whose normals at their corners differ by at most this (ruling "
                                        "ends nearly coplanar: developable, flank-millable); edge patches are "
                                        "split only where a strip folds over (over 90°)")
+    edge_alignment_deg: float = Field(2.0, gt=0, le=90, description="auto: an edge patch of at most 3 "
+                                      "rulings is kept only if most of its gently bent rulings lie within this of "
+                                      "the surface's ruling (the direction along which the normal is constant); "
+                                      "otherwise it is traced")
+    trace_min_rulings: int = Field(2, ge=2, description="traced patches need at least this many rulings "
+                                   "(2: a single planar strip)")
+    trace_max_spines: int = Field(400, ge=1, description="at most this many spines (seed curves) are traced")
     trace_refine_rounds: int = Field(3, ge=0, le=6, description="secant rounds turning each traced ruling "
                                      "until the normal is constant along it (0: follow the one-ring field)")
 
@@ -125,6 +132,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         # an edge patch is split where a strip folds over (no surface spans it); a strip that merely
         # twists stays, so the milling stage reports its twist and overcut
         edge_patches = _split_twisted(V, d, d.patches, np.radians(90.0)) if config.method != "traced" else []
+        if config.method == "auto" and edge_patches:
+            edge_patches = _aligned_patches(V, F, d, edge_patches, np.radians(config.edge_alignment_deg))
         traced = _traced(V, F, d, edge_patches, config) if config.method != "edges" else None
         bar.update()
         bar.set_postfix(rulings=len(d.rulings), patches=len(edge_patches) + (len(traced.patches) if traced else 0))
@@ -155,6 +164,58 @@ def _split_twisted(V, d, patches: list, max_twist: float) -> list:
     return out
 
 
+def _aligned_patches(V, F, d, patches: list, tol: float) -> list:
+    """The edge patches, less the short ones whose rulings are mostly not rulings of the surface.
+
+    A chain is a surface ruling when the constant-normal geodesic through its middle
+    (:func:`~pipeline.geometry.ruling_trace.constant_normal_rulings`) turns less than ``tol`` away
+    from it; chains bending over 10° (folds) are not tested.  On an irregular triangulation short
+    chains of bent edges line up by chance; those patches are left to the traced rulings."""
+    from pipeline.geometry import ruling_trace as RT
+    from pipeline.geometry.mesh import edge_faces, unique_edges
+
+    # only gentle chains are tested: along a chain that bends by more than 10° (a fold) the normal
+    # jumps across, and the constant-normal test says nothing
+    used = sorted({r for pa in patches for r in pa["rulings"] if d.ruling_dihedral[r] < np.radians(10.0)})
+    if not used:
+        return patches
+    E, fe = unique_edges(F)
+    ef = edge_faces(F, (E, fe))
+    n = int(F.max()) + 1
+    key = E[:, 0] * n + E[:, 1]
+    order = np.argsort(key)
+    faces, bary, heading = [], [], []
+    for r in used:       # one middle edge per ruling chain (a loop over the rulings of the edge patches)
+        c = d.rulings[r]
+        i = (len(c) - 1) // 2
+        a, b = int(min(c[i], c[i + 1])), int(max(c[i], c[i + 1]))
+        e = order[np.searchsorted(key[order], a * n + b)]
+        f = int(ef[e, 0] if ef[e, 0] >= 0 else ef[e, 1])
+        faces.append(f)
+        # just inside the face (a geodesic started on the edge itself would zig-zag along it)
+        bary.append(0.45 * (F[f] == a) + 0.45 * (F[f] == b) + 0.1 * ((F[f] != a) & (F[f] != b)))
+        u = V[c[-1]] - V[c[0]]
+        heading.append(u / max(np.linalg.norm(u), 1e-300))
+    frame = RT.MeshFrame.of(V, F)
+    heading = np.asarray(heading)
+    N = frame.N[faces]
+    heading -= np.einsum("ij,ij->i", heading, N)[:, None] * N
+    heading /= np.maximum(np.linalg.norm(heading, axis=1, keepdims=True), 1e-300)
+    diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    _, _, delta = RT.constant_normal_rulings(frame, np.asarray(faces), np.asarray(bary, float), heading,
+                                             np.ones(len(F), dtype=bool), diag, final=False)
+    aligned = dict(zip(used, np.abs(delta) <= tol))
+    # a short patch (at most 3 rulings: what chance alignments make) goes when most of its tested
+    # rulings are not surface rulings; longer patches stay (on a coarse exact mesh a nearly flat chain
+    # has too little bend for the test to be sure either way)
+    keep = []
+    for pa in patches:
+        tested = [aligned[r] for r in pa["rulings"] if r in aligned]
+        if len(pa["rulings"]) > 3 or not tested or np.mean(tested) >= 0.5:
+            keep.append(pa)
+    return keep
+
+
 def _traced(V, F, d, edge_patches, config: Config):
     """Rulings traced over the faces (:mod:`pipeline.geometry.ruling_trace`) on the curved, developable
     faces that no edge strip covers and no large planar region holds."""
@@ -183,7 +244,8 @@ def _traced(V, F, d, edge_patches, config: Config):
     allowed &= ~in_edge_patch & ~planar[d.face_region]
     res = RT.trace_patches(V, F, allowed, field, spacing, rail_slope=config.trace_rail_slope,
                            min_length=config.trace_min_length, straightness_rel=config.trace_straightness,
-                           refine_rounds=config.trace_refine_rounds,
+                           refine_rounds=config.trace_refine_rounds, min_rulings=config.trace_min_rulings,
+                           max_spines=config.trace_max_spines,
                            max_strip_twist=np.radians(config.max_strip_twist_deg))
     res.stats["allowed_faces"] = int(allowed.sum())
     res.allowed = allowed

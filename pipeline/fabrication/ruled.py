@@ -265,6 +265,18 @@ def deviation_from_strips(patch: RuledPatch, strip_triangles: list, per_span: in
     return out
 
 
+def deviation_from_surface(patch: RuledPatch, mesh_distance, per_span: int = 6, nv: int = 7) -> np.ndarray:
+    """Max distance per span from the surface to a mesh region given as a
+    :class:`~pipeline.geometry.distance.MeshDistance` (same samples as :func:`deviation_from_strips`);
+    for strips whose own faces are not known exactly (traced rulings cross faces)."""
+    s = np.linspace(0.0, 1.0, per_span + 1)
+    v = np.linspace(0.0, 1.0, nv)
+    u = (patch.u[:-1, None] + (patch.u[1:] - patch.u[:-1])[:, None] * s[None, :])      # (spans, per_span+1)
+    P = patch.evaluate(u.reshape(-1, 1), v[None, :]).reshape(-1, 3)
+    _, d, _ = mesh_distance.query(P)
+    return d.reshape(len(patch.u) - 1, -1).max(axis=1)
+
+
 def ruling_offset_from_mesh(patch: RuledPatch) -> float:
     """Max distance of the surface's v-iso-lines at the ruling parameters from the mesh rulings."""
     v = np.linspace(0.0, 1.0, 5)

@@ -341,7 +341,7 @@ def normal_trend(frame: MeshFrame, fwd: Streamlines, back: Streamlines, c: np.nd
 
 def constant_normal_rulings(frame: MeshFrame, faces: np.ndarray, bary: np.ndarray, d0: np.ndarray,
                             allowed: np.ndarray, max_length: float, rounds: int = 3,
-                            step: float = np.radians(3.0), max_turn: float = np.radians(25.0)):
+                            step: float = np.radians(3.0), max_turn: float = np.radians(25.0), final: bool = True):
     """Rulings through seed points as the straightest geodesics along which the normal stays constant.
 
     The heading at the seed is ``d(δ) = cos δ d0 + sin δ (N × d0)``.  Rotating a line on the surface
@@ -349,7 +349,7 @@ def constant_normal_rulings(frame: MeshFrame, faces: np.ndarray, bary: np.ndarra
     integrated over the whole line), so the root of :func:`normal_trend` in ``δ`` — found by secant
     steps from ``δ = 0, ±step`` (``rounds`` times, the step shrinking 4× each round, ``|δ| <= max_turn``)
     — is a far better ruling than the one-ring field ``d0`` on an irregular or noisy mesh.
-    Returns ``(forward traces, backward traces, δ)``.
+    Returns ``(forward traces, backward traces, δ)`` (the traces are None with ``final=False``).
     """
     N = frame.N[faces]
     o = _cross(N, d0)
@@ -372,6 +372,8 @@ def constant_normal_rulings(frame: MeshFrame, faces: np.ndarray, bary: np.ndarra
         ok = np.abs(slope) > 1e-12
         upd = np.where(ok, -b[1] / np.where(ok, slope, 1.0), 0.0)
         delta = np.clip(delta + np.clip(upd, -4 * eps, 4 * eps), -max_turn, max_turn)
+    if not final:       # only the angles
+        return None, None, delta
     h = heading(delta, d0, c)
     fwd = trace_streamlines(frame, None, allowed, faces, bary, h, max_length=max_length)
     bwd = trace_streamlines(frame, None, allowed, faces, bary, -h, max_length=max_length)
@@ -526,7 +528,7 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
                   straightness_rel: float = 0.02, assign_tol: float | None = None, min_rulings: int = 3,
                   max_spines: int = 200, min_area: float | None = None, refine_rounds: int = 3,
                   coplanar_stiffness: float = 10.0, max_coplanar_turn: float = np.radians(5.0),
-                  max_strip_twist: float = np.radians(2.0)) -> TracedStrips:
+                  max_strip_twist: float = np.radians(2.0), max_strip_deviation: float | None = None) -> TracedStrips:
     """Patches of traced rulings covering the ``allowed`` faces (module docstring).
 
     Repeat until the largest uncovered component of allowed faces is smaller than ``min_area``
@@ -546,7 +548,9 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
     5. with ``coplanar_stiffness > 0``, the rulings of each run become straight lines through their
        seeds, turned (by at most ``max_coplanar_turn``) by :func:`coplanar_rulings` towards planar
        strips; runs are split again, also where a strip's normals at its two rails differ by more than
-       ``max_strip_twist`` (:func:`strip_normal_angle`: such a strip cannot be flank milled);
+       ``max_strip_twist`` (:func:`strip_normal_angle`: such a strip cannot be flank milled) or whose
+       quad leaves the mesh by more than ``max_strip_deviation`` (default a quarter spacing;
+       :func:`strip_mesh_distance`: a strip bridging a seam or a bulge);
     6. faces whose centroid lies within ``assign_tol`` (default half a spacing) of a patch's strip quads
        are covered by it (strip = nearest quad).
     """
@@ -561,6 +565,10 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
     cen = frame.X.mean(axis=1)
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
     ortho = _cross(frame.N, field.direction)
+    from pipeline.geometry.distance import MeshDistance
+
+    mesh_distance = MeshDistance(V, F)
+    max_strip_deviation = 0.25 * spacing if max_strip_deviation is None else max_strip_deviation
     min_length = 2.0 * spacing if min_length is None else min_length
     assign_tol = 0.5 * spacing if assign_tol is None else assign_tol
     min_area = 4.0 * spacing ** 2 if min_area is None else min_area
@@ -570,7 +578,7 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
     tree = cKDTree(cen)
     patches, spines = [], []
     stats = {"spines": 0, "rulings_traced": 0, "rulings_dropped_short": 0, "rulings_dropped_bent": 0,
-             "strips_twisted": 0}
+             "strips_twisted": 0, "strips_off_surface": 0}
     for _ in range(max_spines):
         free = allowed & (face_patch < 0)
         startable = free & ~no_start
@@ -631,6 +639,9 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
                 link = _links(A, B, o, ok, max_ruling_turn, closed)
             stats["strips_twisted"] += int((link & (strip_normal_angle(A, B, closed) > max_strip_twist)).sum())
             link &= strip_normal_angle(A, B, closed) <= max_strip_twist
+            off = link & (strip_mesh_distance(mesh_distance, A, B) > max_strip_deviation)
+            stats["strips_off_surface"] += int(off.sum())
+            link &= ~off
             for r in _runs(link, ok, closed):
                 if len(set(r)) >= min_rulings:
                     new.append(TracedPatch(A=A[r], B=B[r], polylines=[polys[j] for j in r],
@@ -737,6 +748,20 @@ def strip_normal_angle(A: np.ndarray, B: np.ndarray, closed: bool = False) -> np
                                                         1e-300)
         out = np.maximum(out, np.arccos(np.clip(cos, -1.0, 1.0)))
     return out
+
+
+def strip_mesh_distance(mesh_distance, A: np.ndarray, B: np.ndarray, samples: int = 5) -> np.ndarray:
+    """``(k,)`` max distance to the mesh (a :class:`~pipeline.geometry.distance.MeshDistance`) of points
+    of the bilinear strip between rulings ``j`` and ``j+1`` (a ``samples`` × ``samples`` grid, the
+    last strip wrapping round to ruling 0).  The rulings' ends lie on the mesh; this catches strips
+    whose middle bridges a seam or a bulge."""
+    nxt = (np.arange(len(A)) + 1) % len(A)
+    w = np.linspace(0.0, 1.0, samples)
+    s, t = np.meshgrid(w, w, indexing="ij")
+    s, t = s.ravel()[None, :, None], t.ravel()[None, :, None]
+    P = ((1 - s) * ((1 - t) * A[:, None] + t * B[:, None]) + s * ((1 - t) * A[nxt][:, None] + t * B[nxt][:, None]))
+    _, dist, _ = mesh_distance.query(P.reshape(-1, 3))
+    return dist.reshape(len(A), -1).max(axis=1)
 
 
 def _runs(link: np.ndarray, ok: np.ndarray, closed: bool) -> list:
