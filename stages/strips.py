@@ -438,14 +438,24 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     kind = np.asarray(artifact.arrays["edge_kind"])
     seam = V[E[kind == 2]]
     if len(seam):
-        ax.add_collection3d(Line3DCollection(seam, colors=[(0.85, 0.1, 0.1, 0.45)], linewidths=0.4))
+        ax.add_collection3d(Line3DCollection(seam, colors=[(0.85, 0.1, 0.1, 0.2)], linewidths=0.3))
     P, ptr = np.asarray(artifact.arrays["ruling_points"]), np.asarray(artifact.arrays["ruling_point_ptr"])
-    if len(P):   # every ruling polyline (edge chains and traced rulings) as its segments
+    if len(P):   # every ruling polyline (edge chains and traced rulings), lifted off the surface a little
         last = np.zeros(len(P), dtype=bool)
         last[ptr[1:] - 1] = True
         i = np.flatnonzero(~last)
-        ax.add_collection3d(Line3DCollection(np.stack([P[i], P[i + 1]], axis=1), colors=[(0, 0, 0, 0.95)],
-                                             linewidths=0.9))
+        from pipeline.geometry.distance import closest_points_on_mesh
+        from pipeline.geometry.quantities import face_normals
+
+        seg = np.stack([P[i], P[i + 1]], axis=1)
+        _, _, f = closest_points_on_mesh(V, F, seg.mean(axis=1))
+        n = face_normals(V, F)[f]
+        # drawn on top of the faces, so only those on faces turned to the viewer
+        el, az = np.radians(ax.elev), np.radians(ax.azim)
+        eye = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        front = n @ eye > 0
+        ax.computed_zorder = False
+        ax.add_collection3d(Line3DCollection(seg[front], colors=[(0, 0, 0, 0.95)], linewidths=1.0, zorder=5))
     frame_3d_axes(ax, V)
     ax.set_title(f"strips: {int(m.get('rulings', 0))} rulings ({int(m.get('traced_rulings', 0))} traced), "
                  f"{int(m.get('strips', 0))} strips in {int(m.get('patches', 0))} patches, "
