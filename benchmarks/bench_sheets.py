@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from pipeline.artifacts import MeshArtifact, load_artifact  # noqa: E402
+from pipeline.artifacts import load_artifact  # noqa: E402
 from pipeline.engine import StageContext  # noqa: E402
 
 

@@ -65,7 +65,6 @@ def tangent_developable(k=40, rows=3, a=0.4, b=0.8):
 def folded_sheet(rows=4, cols_per_panel=3, folds=(0.6, -0.5, 0.7), width=1.0, depth=2.0):
     """A sheet with straight folds (angles ``folds``) between flat panels: piecewise developable, each
     panel a flat region, the folds rulings."""
-    pts = [np.zeros(3)]
     ang = 0.0
     heading = []
     for i in range(len(folds) + 1):

@@ -529,7 +529,6 @@ def edge_face_corners_lenient(F, edges=None) -> tuple[np.ndarray, np.ndarray]:
     first two faces by index (and marks nothing); for repair code that must not raise.
     ``edges`` may pass a precomputed ``unique_edges(F)``."""
     F = as_faces(F)
-    m = len(F)
     E, fe = unique_edges(F) if edges is None else edges
     ne = len(E)
     src, _ = halfedges(F)

@@ -1,7 +1,5 @@
 """coarsen stage: target, quality metrics, cleaning-only below target, and the optional pre-smoothing."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import trimesh

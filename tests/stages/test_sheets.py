@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 import shapely
 import shapely.ops
-from shapely.geometry import LineString, MultiLineString, Polygon
+from shapely.geometry import MultiLineString, Polygon
 
 from pipeline.artifacts import MeshArtifact
 from pipeline.engine import StageContext
 from pipeline.errors import ConfigError
-from tests.pipeline.geometry.test_bff import apply_cut, capped_prism, cut_cone, cone_rays, cut_cylinder
+from tests.pipeline.geometry.test_bff import apply_cut, capped_prism, cut_cylinder
 
 try:
     from stages import sheets

@@ -65,7 +65,6 @@ def test_dashes_are_short_and_cover_the_line():
 
 
 def test_writers_on_a_hand_made_sheet(tmp_path):
-    import ezdxf
     from ezdxf import recover
 
     from pipeline.fabrication.dxf import write_dxf

@@ -92,7 +92,6 @@ def capped_prism(nsides=6, r=1.0, h=1.5, nz=4, rings=3):
     # caps: concentric rings towards the centre
     def cap(k_level, top):
         nonlocal V, F
-        base = len(V)
         levels = []
         for q in range(1, rings):
             s = 1 - q / rings

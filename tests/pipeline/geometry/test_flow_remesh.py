@@ -16,7 +16,6 @@ repaired something 2.6-7 ms (max 23 ms); the minimum angle (3-10°) held at the 
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,8 +26,6 @@ from pipeline.geometry import mesh as M
 from pipeline.geometry import quantities as Q
 from pipeline.geometry.flow_remesh import _any_small_angle, repair_small_angles, small_angle_faces
 from tests.meshdata import MESHES, read_obj_geometry
-
-MESHES = Path(__file__).resolve().parents[4] / "shared" / "meshes"
 
 
 # --------------------------------------------------------------------------------- helpers
@@ -286,7 +283,7 @@ def test_repeated_calls_in_a_pseudo_flow():
     """Called after every step of a motion that keeps making needles and caps (vertices pulled
     onto neighbours or onto opposite edges): the minimum holds after every call."""
     V, F = _icosphere(2, noise=0.01)
-    V0, F0 = V.copy(), F.copy()
+    F0 = F.copy()
     rng = np.random.default_rng(4)
     thr, changes = 5.0, 0
     for _ in range(40):

@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import igl
 import numpy as np
 import pytest
-import trimesh
 
 from pipeline.errors import DegenerateMeshError
 from pipeline.geometry import mesh as M
