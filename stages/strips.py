@@ -45,6 +45,7 @@ Artifact (a MeshArtifact of the developed mesh, so the milling stage can reach t
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 from typing import Literal
@@ -248,9 +249,7 @@ def _traced(V, F, d, edge_patches, config: Config):
                            max_spines=config.trace_max_spines,
                            max_strip_twist=np.radians(config.max_strip_twist_deg))
     res.stats["allowed_faces"] = int(allowed.sum())
-    res.allowed = allowed
-    res.defect = K
-    return res
+    return dataclasses.replace(res, allowed=allowed, defect=K)
 
 
 def _artifact(V, F, src, d, edge_patches, traced, config: Config) -> MeshArtifact:

@@ -501,6 +501,8 @@ class TracedStrips:
     face_strip: np.ndarray
     spines: list
     stats: dict
+    allowed: np.ndarray | None = None      # the faces tracing was allowed on (set by the caller)
+    defect: np.ndarray | None = None       # per-vertex angle defect used for it (set by the caller)
 
 
 def _spine(frame, ortho, free, start, spacing, max_length):
