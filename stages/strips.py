@@ -10,9 +10,10 @@ surface per patch); other flat regions are kept as planar polygons.  Rules in
 A flowed mesh is developable only up to the flow's tolerance: about half of its flat vertices are
 bent stars rather than hinges, so bent edges rarely chain into rulings (edge strips cover ~5 % of
 the developed spot).  With ``method: auto`` (default) rulings are then *traced* over the faces where
-no edge strip lies (:mod:`pipeline.geometry.ruling_trace`): straightest geodesics turned until the
-normal is constant along them, seeded along transverse spines, cut to their straight parts, turned
-towards planar strips; a traced patch only holds strips that twist less than ``max_strip_twist_deg``.
+no edge strip lies (:mod:`pipeline.geometry.ruling_trace`, :mod:`pipeline.geometry.traced_strips`):
+straightest geodesics turned until the normal is constant along them, seeded along transverse
+spines, cut to their straight parts, turned towards planar strips; a traced patch only holds strips
+that twist less than ``max_strip_twist_deg``.
 ``method: edges`` is the edge extraction alone, ``traced`` the tracing alone.
 
 The older alternative for flowed meshes: with the develop stage's ruling field and energy, bent edges
@@ -145,9 +146,9 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
 
 def _split_twisted(V, d, patches: list, max_twist: float) -> list:
     """Edge patches split at every strip whose corner normals differ by more than ``max_twist``
-    (:func:`~pipeline.geometry.ruling_trace.strip_normal_angle`; π where the rulings cross or a corner
+    (:func:`~pipeline.geometry.traced_strips.strip_normal_angle`; π where the rulings cross or a corner
     is reflex).  The strips of an exact discrete developable are planar and never split."""
-    from pipeline.geometry.ruling_trace import strip_normal_angle
+    from pipeline.geometry.traced_strips import strip_normal_angle
     from pipeline.geometry.rulings import patch_rails
 
     out = []
@@ -218,11 +219,12 @@ def _aligned_patches(V, F, d, patches: list, tol: float) -> list:
 
 
 def _traced(V, F, d, edge_patches, config: Config):
-    """Rulings traced over the faces (:mod:`pipeline.geometry.ruling_trace`) on the curved, developable
-    faces that no edge strip covers and no large planar region holds."""
+    """Patches of rulings traced over the faces (:mod:`pipeline.geometry.traced_strips`) on the curved,
+    developable faces that no edge strip covers and no large planar region holds."""
     from pipeline.geometry import ruling_trace as RT
     from pipeline.geometry.quantities import angle_defect, face_areas
     from pipeline.geometry.rulings import plane_fit_error
+    from pipeline.geometry.traced_strips import trace_patches
 
     E = F[:, [0, 1]]
     h = float(np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1).mean())
@@ -243,7 +245,7 @@ def _traced(V, F, d, edge_patches, config: Config):
     for r in np.flatnonzero(big):      # per large flat region: is it a plane? (a loop over regions)
         planar[r] = plane_fit_error(V[np.unique(F[by_region[cuts[r]:cuts[r + 1]]])]) <= 0.1 * h
     allowed &= ~in_edge_patch & ~planar[d.face_region]
-    res = RT.trace_patches(V, F, allowed, field, spacing, rail_slope=config.trace_rail_slope,
+    res = trace_patches(V, F, allowed, field, spacing, rail_slope=config.trace_rail_slope,
                            min_length=config.trace_min_length, straightness_rel=config.trace_straightness,
                            refine_rounds=config.trace_refine_rounds, min_rulings=config.trace_min_rulings,
                            max_spines=config.trace_max_spines,

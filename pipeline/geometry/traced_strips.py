@@ -1,0 +1,461 @@
+"""Patches of traced rulings: planar-quad strips for flank milling on approximately developable meshes.
+
+Rulings come from :mod:`pipeline.geometry.ruling_trace`.  :func:`trace_patches` seeds them along
+transverse spines, cuts each to its straight part, trims the ends so the rails never run steeper
+than a slope along the rulings, turns the rulings towards planar strips (:func:`coplanar_rulings`),
+and keeps runs of consecutive rulings whose strips are planar (:func:`strip_normal_angle`) and on the
+mesh (:func:`strip_mesh_distance`); spines are re-seeded in what is left uncovered.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+
+from pipeline.geometry.quantities import face_areas
+from pipeline.geometry.ruling_trace import (MeshFrame, RulingField, _barycentric, _cross, constant_normal_rulings,
+                                            trace_streamlines)
+
+
+def strip_twist(q: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """``(k-1,)`` sine of the angle by which ruling ``j+1`` leaves the plane of ruling ``j`` and the
+    segment joining the seeds: ``det(ê_j, d_j, d_{j+1})`` with ``ê_j = (q_{j+1} − q_j)/|·|``.  Zero for
+    every ``j`` iff consecutive rulings are coplanar: the strips are planar quads (a discrete
+    developable, thesis §7.1)."""
+    e = np.diff(q, axis=0)
+    e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-300)
+    return np.einsum("ij,ij->i", e, _cross(d[:-1], d[1:]))
+
+
+def coplanar_rulings(q: np.ndarray, d: np.ndarray, n: np.ndarray, length: np.ndarray,
+                     stiffness: float = 10.0, max_turn: float = np.radians(5.0), iterations: int = 12) -> np.ndarray:
+    """Turn the rulings ``q_j + s d_j`` (unit ``d`` in the tangent planes of normals ``n``, lengths
+    ``length``) by angles ``δ_j`` about ``n_j`` so that consecutive rulings become coplanar, as little as
+    possible: ``min Σ δ_j² + stiffness · Σ τ_j²`` with ``τ_j`` = :func:`strip_twist` × mean length / seed
+    distance (≈ the angle between the strip's normals at its two rails, radians), by Gauss–Newton
+    steps (tridiagonal normal equations, ``scipy.linalg.solve_banded``; projected onto the bounds).  The per-ruling estimates carry
+    the mesh's noise; this trades it for planar strips, which is what a flank-milled (developable)
+    surface needs.  ``|δ| <= max_turn``.  Returns the new unit directions."""
+    from scipy.linalg import solve_banded
+
+    k = len(q)
+    if k < 2:
+        return d
+    c = _cross(n, d)
+    c /= np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-300)
+    gap = np.maximum(np.linalg.norm(np.diff(q, axis=0), axis=1), 1e-300)
+    scale = np.sqrt(stiffness) * 0.5 * (length[:-1] + length[1:]) / gap
+
+    e = np.diff(q, axis=0)
+    e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-300)
+
+    def dirs(x):
+        return np.cos(x)[:, None] * d + np.sin(x)[:, None] * c
+
+    x = np.zeros(k)
+    for _ in range(iterations):
+        # Gauss–Newton on r = [x; τ(x)], τ_j = scale_j ê_j · (d_j × d_{j+1}), ∂d/∂x = −sin x d̂ + cos x ĉ:
+        # (I + TᵀT) Δ = −(x + Tᵀτ) with T bidiagonal, so the normal matrix is tridiagonal
+        D = dirs(x)
+        dD = -np.sin(x)[:, None] * d + np.cos(x)[:, None] * c
+        tau = scale * np.einsum("ij,ij->i", e, _cross(D[:-1], D[1:]))
+        lo = scale * np.einsum("ij,ij->i", e, _cross(dD[:-1], D[1:]))      # ∂τ_j/∂x_j
+        up = scale * np.einsum("ij,ij->i", e, _cross(D[:-1], dD[1:]))      # ∂τ_j/∂x_{j+1}
+        diag = np.ones(k)
+        diag[:-1] += lo * lo
+        diag[1:] += up * up
+        off = lo * up
+        g = x.copy()
+        g[:-1] += lo * tau
+        g[1:] += up * tau
+        ab = np.zeros((3, k))
+        ab[0, 1:], ab[1], ab[2, :-1] = off, diag, off
+        step = solve_banded((1, 1), ab, -g)
+        x = np.clip(x + step, -max_turn, max_turn)
+        if np.abs(step).max() < 1e-10:
+            break
+    return dirs(x)
+
+
+def _face_components(adj: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Labels (``-1`` outside ``mask``) of the components of the masked faces across shared edges."""
+    m = len(adj)
+    f = np.repeat(np.arange(m), 3)
+    g = adj.ravel()
+    keep = (g >= 0) & mask[f] & mask[np.maximum(g, 0)]
+    A = sp.coo_matrix((np.ones(int(keep.sum())), (f[keep], g[keep])), shape=(m, m))
+    _, lab = csgraph.connected_components(A, directed=False)
+    return np.where(mask, lab, -1)
+
+
+def _arc(P: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
+
+
+def _at_arc(P: np.ndarray, s: np.ndarray, t) -> np.ndarray:
+    """Points at arc parameters ``t`` on polyline ``P`` with arc parameters ``s`` (linear)."""
+    return np.stack([np.interp(t, s, P[:, i]) for i in range(3)], axis=-1)
+
+
+def lipschitz_envelope(x: np.ndarray, s: np.ndarray, slope: float, period: float | None = None) -> np.ndarray:
+    """The largest ``y <= x`` with ``|y_j − y_k| <= slope·|s_j − s_k|``: ``y_j = min_k x_k + slope·|s_j − s_k|``
+    (distances taken modulo ``period`` on a closed spine).  Used to trim ruling ends so the rails never
+    run steeper than ``slope`` along the rulings (O(k²), k = rulings of one spine)."""
+    D = np.abs(s[:, None] - s[None, :])
+    if period:
+        D = np.minimum(D, period - D)
+    return (x[None, :] + slope * D).min(axis=1)
+
+
+@dataclass
+class TracedPatch:
+    """One run of consecutive traced rulings: end points ``A``, ``B`` ``(k,3)`` (rail A on the right of
+    the spine direction), the trimmed ruling polylines, their straightness error (max distance of the
+    polyline to its chord), and whether the run closes on itself (a closed spine)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    polylines: list
+    straightness: np.ndarray
+    closed: bool = False
+
+
+@dataclass
+class TracedStrips:
+    """Result of :func:`trace_patches`: the patches, per face the patch (-1: none) and the strip index
+    within its patch (-1), the spines traced and counters."""
+
+    patches: list
+    face_patch: np.ndarray
+    face_strip: np.ndarray
+    spines: list
+    stats: dict
+    allowed: np.ndarray | None = None      # the faces tracing was allowed on (set by the caller)
+    defect: np.ndarray | None = None       # per-vertex angle defect used for it (set by the caller)
+
+
+def _spine(frame, ortho, free, start, spacing, max_length):
+    """A transverse curve through the centroid of face ``start``: the streamline of the orthogonal field
+    both ways within ``free``; ``(points, faces per segment, closed)``.  A spine that comes back within
+    half a spacing of its start after at least three spacings is closed there."""
+    b0 = np.full((2, 3), 1.0 / 3.0)
+    d0 = np.stack([ortho[start], -ortho[start]])
+    sl = trace_streamlines(frame, ortho, free, np.array([start, start]), b0, d0, max_turn=np.radians(45.0),
+                           max_length=max_length)
+    fwd, back = sl.polyline(0), sl.polyline(1)
+    ff, fb = sl.crossed(0), sl.crossed(1)
+    s = _arc(fwd)
+    near = np.flatnonzero((np.linalg.norm(fwd - fwd[0], axis=1) < 0.5 * spacing) & (s > 3 * spacing))
+    if len(near):
+        k = near[0]
+        P = np.vstack([fwd[:k], fwd[:1]])
+        return P, np.concatenate([ff[:k - 1], [ff[k - 1]]]), True
+    P = np.vstack([back[::-1], fwd[1:]])
+    return P, np.concatenate([fb[::-1], ff]), False
+
+
+def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float, rail_slope: float = 1.0,
+                  min_length: float | None = None, max_ruling_turn: float = np.radians(15.0),
+                  straightness_rel: float = 0.02, assign_tol: float | None = None, min_rulings: int = 3,
+                  max_spines: int = 200, min_area: float | None = None, refine_rounds: int = 3,
+                  coplanar_stiffness: float = 10.0, max_coplanar_turn: float = np.radians(5.0),
+                  max_strip_twist: float = np.radians(2.0), max_strip_deviation: float | None = None) -> TracedStrips:
+    """Patches of traced rulings covering the ``allowed`` faces (module docstring).
+
+    Repeat until the largest uncovered component of allowed faces is smaller than ``min_area``
+    (default 4 spacing²) or ``max_spines`` spines were traced:
+
+    1. spine through the face nearest that component's centroid (:func:`_spine`);
+    2. seeds every ``spacing`` of spine arc length; from each, the ruling both ways, oriented so that
+       rail B lies on the left of the spine: the constant-normal geodesic of
+       :func:`constant_normal_rulings` (``refine_rounds`` secant rounds), or with ``refine_rounds=0`` the
+       streamline of the field;
+    3. each ruling cut to its straight part (:func:`straight_extent`: within ``straightness_rel`` of its
+       length from its chord), then the ends trimmed by :func:`lipschitz_envelope` (rails at most
+       ``rail_slope`` along the rulings per unit of spine); rulings shorter than ``min_length``
+       (default 2 spacings) are dropped;
+    4. runs of consecutive rulings, split where the chords turn by more than ``max_ruling_turn`` or a
+       rail steps backwards (crossing rulings); runs of at least ``min_rulings`` are patches;
+    5. with ``coplanar_stiffness > 0``, the rulings of each run become straight lines through their
+       seeds, turned (by at most ``max_coplanar_turn``) by :func:`coplanar_rulings` towards planar
+       strips; runs are split again, also where a strip's normals at its two rails differ by more than
+       ``max_strip_twist`` (:func:`strip_normal_angle`: such a strip cannot be flank milled) or whose
+       quad leaves the mesh by more than ``max_strip_deviation`` (default a quarter spacing;
+       :func:`strip_mesh_distance`: a strip bridging a seam or a bulge);
+    6. faces whose centroid lies within ``assign_tol`` (default half a spacing) of a patch's strip quads
+       are covered by it (strip = nearest quad).
+    """
+    from scipy.spatial import cKDTree
+
+    from pipeline.geometry.distance import closest_points_on_triangles
+
+    V, F = np.asarray(V, float), np.asarray(F, np.int64)
+    m = len(F)
+    frame = MeshFrame.of(V, F)
+    area = face_areas(V, F)
+    cen = frame.X.mean(axis=1)
+    diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    ortho = _cross(frame.N, field.direction)
+    from pipeline.geometry.distance import MeshDistance
+
+    mesh_distance = MeshDistance(V, F)
+    max_strip_deviation = 0.25 * spacing if max_strip_deviation is None else max_strip_deviation
+    min_length = 2.0 * spacing if min_length is None else min_length
+    assign_tol = 0.5 * spacing if assign_tol is None else assign_tol
+    min_area = 4.0 * spacing ** 2 if min_area is None else min_area
+    face_patch = np.full(m, -1, dtype=np.int64)
+    face_strip = np.full(m, -1, dtype=np.int64)
+    no_start = np.zeros(m, dtype=bool)
+    tree = cKDTree(cen)
+    patches, spines = [], []
+    stats = {"spines": 0, "rulings_traced": 0, "rulings_dropped_short": 0, "rulings_dropped_bent": 0,
+             "strips_twisted": 0, "strips_off_surface": 0}
+    for _ in range(max_spines):
+        free = allowed & (face_patch < 0)
+        startable = free & ~no_start
+        if not startable.any():
+            break
+        lab = _face_components(frame.adj, free)
+        comp_area = np.bincount(lab[startable], weights=area[startable])
+        c = int(np.argmax(comp_area))
+        if comp_area[c] < min_area:
+            break
+        in_c = np.flatnonzero((lab == c) & startable)
+        centre = (cen[in_c] * area[in_c, None]).sum(axis=0) / comp_area[c]
+        start = int(in_c[np.argmin(np.linalg.norm(cen[in_c] - centre, axis=1))])
+        P, Pf, closed = _spine(frame, ortho, free, start, spacing, 4.0 * diag)
+        stats["spines"] += 1
+        spines.append(P)
+        new = []
+        seeds = _seeds_on_spine(frame, field, P, Pf, closed, spacing)
+        if seeds is not None:
+            s_seed, fq, bq, d, o, period = seeds
+            if refine_rounds:
+                fwd, bwd, _ = constant_normal_rulings(frame, fq, bq, d, free, 2.0 * diag, rounds=refine_rounds)
+            else:
+                fwd = trace_streamlines(frame, field.direction, free, fq, bq, d, max_length=2.0 * diag)
+                bwd = trace_streamlines(frame, field.direction, free, fq, bq, -d, max_length=2.0 * diag)
+            k = len(fq)
+            stats["rulings_traced"] += k
+            # per ruling (k per spine, a few hundred at most): join the two halves, keep the straight part
+            lines = [np.vstack([bwd.polyline(j)[::-1], fwd.polyline(j)[1:]]) for j in range(k)]
+            seed_at = np.array([_arc(bwd.polyline(j))[-1] for j in range(k)])
+            ext = np.array([straight_extent(lines[j], seed_at[j], straightness_rel, min_length) for j in range(k)])
+            bent = (ext[:, 0] + ext[:, 1]) < min_length
+            stats["rulings_dropped_bent"] += int(bent.sum())
+            a_t = lipschitz_envelope(np.where(bent, 0.0, ext[:, 0]), s_seed, rail_slope, period)
+            b_t = lipschitz_envelope(np.where(bent, 0.0, ext[:, 1]), s_seed, rail_slope, period)
+            ok = ~bent & ((a_t + b_t) >= min_length)
+            stats["rulings_dropped_short"] += int((~ok & ~bent).sum())
+            polys = [_sub_polyline(lines[j], seed_at[j], a_t[j], b_t[j]) for j in range(k)]
+            A = np.array([q[0] for q in polys])
+            B = np.array([q[-1] for q in polys])
+            straight = np.array([chord_deviation(q) for q in polys])
+            link = _links(A, B, o, ok, max_ruling_turn, closed)
+            if coplanar_stiffness:
+                # each ruling: the chord of its traced (geodesic) part, turned about the chord's
+                # midpoint towards planar strips; straightness: the geodesic's distance to that line
+                mid, half = 0.5 * (A + B), 0.5 * np.linalg.norm(B - A, axis=1)
+                u = (B - A) / np.maximum(2 * half, 1e-300)[:, None]
+                n = np.einsum("ti,tij->tj", bq, frame.VN[frame.F[fq]])
+                n -= np.einsum("ij,ij->i", n, u)[:, None] * u
+                n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+                for r in _runs(link, ok, closed):
+                    rr = np.unique(r) if closed and r[0] == r[-1] else np.asarray(r)
+                    u[rr] = coplanar_rulings(mid[rr], u[rr], n[rr], 2 * half[rr], coplanar_stiffness,
+                                             max_turn=max_coplanar_turn)
+                A, B = mid - half[:, None] * u, mid + half[:, None] * u
+                straight = np.array([line_distance(polys[j], mid[j], u[j]) for j in range(k)])
+                polys = [np.stack([A[j], B[j]]) for j in range(k)]
+                link = _links(A, B, o, ok, max_ruling_turn, closed)
+            stats["strips_twisted"] += int((link & (strip_normal_angle(A, B, closed) > max_strip_twist)).sum())
+            link &= strip_normal_angle(A, B, closed) <= max_strip_twist
+            off = link & (strip_mesh_distance(mesh_distance, A, B) > max_strip_deviation)
+            stats["strips_off_surface"] += int(off.sum())
+            link &= ~off
+            for r in _runs(link, ok, closed):
+                if len(set(r)) >= min_rulings:
+                    new.append(TracedPatch(A=A[r], B=B[r], polylines=[polys[j] for j in r],
+                                           straightness=straight[r], closed=r[0] == r[-1] and len(r) > 1))
+        got = _assign_faces(new, cen, free, assign_tol, spacing, cKDTree, closest_points_on_triangles,
+                            face_patch, face_strip, len(patches))
+        patches.extend(new)
+        # never start another spine within a spacing of this one
+        near = tree.query_ball_point(P, r=spacing)
+        no_start[np.unique(np.concatenate([np.asarray(x, np.int64) for x in near] + [[start]]))] = True
+        stats["faces_covered"] = stats.get("faces_covered", 0) + got
+    stats["patches"] = len(patches)
+    return TracedStrips(patches=patches, face_patch=face_patch, face_strip=face_strip, spines=spines, stats=stats)
+
+
+def _seeds_on_spine(frame: MeshFrame, field: RulingField, P, Pf, closed: bool, spacing: float):
+    """Seeds every ``spacing`` of arc length along spine ``P`` (centred on an open spine): ``(arc
+    positions, faces, barycentric coordinates, ruling headings, spine tangents, period)``; the heading
+    is the field oriented so that ``(tangent × heading) · N > 0`` (rail B on the left).  None if the
+    spine is shorter than one spacing."""
+    s = _arc(P)
+    total = s[-1]
+    if total < spacing or not len(Pf):
+        return None
+    nseed = int(total // spacing) + (0 if closed else 1)
+    s_seed = (np.arange(nseed) * spacing if closed
+              else 0.5 * (total - (nseed - 1) * spacing) + np.arange(nseed) * spacing)
+    seg = np.clip(np.searchsorted(s, s_seed, side="right") - 1, 0, len(Pf) - 1)
+    fq = Pf[seg]
+    bq = _barycentric(frame, fq, _at_arc(P, s, s_seed))
+    o = P[seg + 1] - P[seg]
+    o /= np.maximum(np.linalg.norm(o, axis=1, keepdims=True), 1e-300)
+    d = field.direction[fq]
+    d = np.where((np.einsum("ij,ij->i", _cross(o, d), frame.N[fq]) < 0)[:, None], -d, d)
+    return s_seed, fq, bq, d, o, (total if closed else None)
+
+
+def line_distance(Q: np.ndarray, p: np.ndarray, u: np.ndarray) -> float:
+    """Max distance of the points ``Q`` to the line ``p + s u`` (unit ``u``)."""
+    return float(np.linalg.norm(_cross(Q - p, u), axis=1).max())
+
+
+def chord_deviation(Q: np.ndarray) -> float:
+    """Max distance of the polyline ``Q`` to its chord (first to last point): the straightness error."""
+    c = Q[-1] - Q[0]
+    ln = np.linalg.norm(c)
+    if ln == 0:
+        return 0.0
+    return float(np.linalg.norm(_cross(Q - Q[0], c / ln), axis=1).max())
+
+
+def _sub_polyline(Q: np.ndarray, seed_at: float, a: float, b: float) -> np.ndarray:
+    """The part of polyline ``Q`` from arc ``seed_at − a`` to ``seed_at + b`` (end points interpolated)."""
+    s = _arc(Q) - seed_at
+    keep = (s > -a) & (s < b)
+    ends = _at_arc(Q, s, np.array([-a, b]))
+    return np.vstack([ends[:1], Q[keep], ends[1:]])
+
+
+def straight_extent(Q: np.ndarray, seed_at: float, rel: float, min_length: float, shrink: float = 0.85):
+    """``(a, b)``: how far the ruling polyline ``Q`` (seed at arc ``seed_at``) may reach back and forward
+    and stay within ``rel`` of its length from its chord.  The longer side is shortened by the factor
+    ``shrink`` until it does (or the ruling is shorter than ``min_length``)."""
+    a, b = seed_at, _arc(Q)[-1] - seed_at
+    for _ in range(40):
+        sub = _sub_polyline(Q, seed_at, a, b)
+        if chord_deviation(sub) <= rel * (a + b) or a + b < min_length:
+            break
+        if a >= b:
+            a *= shrink
+        else:
+            b *= shrink
+    return a, b
+
+
+def _links(A, B, o, ok, max_turn: float, closed: bool) -> np.ndarray:
+    """``link[j]``: rulings ``j`` and ``j+1`` bound one strip — both kept, chords within ``max_turn`` of
+    each other and both rails advancing along the spine tangent ``o`` (crossing rulings do not)."""
+    k = len(A)
+    u = (B - A) / np.maximum(np.linalg.norm(B - A, axis=1, keepdims=True), 1e-300)
+    nxt = (np.arange(k) + 1) % k
+    link = ok & ok[nxt] & (np.einsum("ij,ij->i", u, u[nxt]) >= np.cos(max_turn))
+    link &= np.einsum("ij,ij->i", A[nxt] - A, o) > 0
+    link &= np.einsum("ij,ij->i", B[nxt] - B, o) > 0
+    if not closed:
+        link[-1] = False
+    return link
+
+
+def strip_normal_angle(A: np.ndarray, B: np.ndarray, closed: bool = False) -> np.ndarray:
+    """``(k,)`` how far the ruled (bilinear) strip between rulings ``j`` and ``j+1`` twists: the largest
+    angle between its normal at corner ``A_j``, ``(A_{j+1} − A_j) × (B_j − A_j)``, and its normals at
+    the other three corners (``a' × r`` on rail A, ``b' × r`` on rail B, with ``r`` either ruling).  0
+    for a planar convex quad; π where the strip folds over (rulings crossing, or a reflex corner,
+    where the rulings in between sweep back).  The last entry wraps round to ruling 0 (used only when
+    ``closed``)."""
+    nxt = (np.arange(len(A)) + 1) % len(A)
+    da, db = A[nxt] - A, B[nxt] - B
+    r0, r1 = B - A, B[nxt] - A[nxt]
+    ref = _cross(da, r0)
+    out = np.zeros(len(A))
+    for n in (_cross(db, r0), _cross(da, r1), _cross(db, r1)):
+        cos = np.einsum("ij,ij->i", ref, n) / np.maximum(np.linalg.norm(ref, axis=1) * np.linalg.norm(n, axis=1),
+                                                        1e-300)
+        out = np.maximum(out, np.arccos(np.clip(cos, -1.0, 1.0)))
+    return out
+
+
+def strip_mesh_distance(mesh_distance, A: np.ndarray, B: np.ndarray, samples: int = 5) -> np.ndarray:
+    """``(k,)`` max distance to the mesh (a :class:`~pipeline.geometry.distance.MeshDistance`) of points
+    of the bilinear strip between rulings ``j`` and ``j+1`` (a ``samples`` × ``samples`` grid, the
+    last strip wrapping round to ruling 0).  The rulings' ends lie on the mesh; this catches strips
+    whose middle bridges a seam or a bulge."""
+    nxt = (np.arange(len(A)) + 1) % len(A)
+    w = np.linspace(0.0, 1.0, samples)
+    s, t = np.meshgrid(w, w, indexing="ij")
+    s, t = s.ravel()[None, :, None], t.ravel()[None, :, None]
+    P = ((1 - s) * ((1 - t) * A[:, None] + t * B[:, None]) + s * ((1 - t) * A[nxt][:, None] + t * B[nxt][:, None]))
+    _, dist, _ = mesh_distance.query(P.reshape(-1, 3))
+    return dist.reshape(len(A), -1).max(axis=1)
+
+
+def _runs(link: np.ndarray, ok: np.ndarray, closed: bool) -> list:
+    """Maximal runs of rulings ``j, j+1, ...`` joined by ``link[j]`` (index lists).  On a closed spine
+    whose links all hold, one run of every ruling with the first repeated at the end."""
+    k = len(link)
+    if closed and link.all():
+        return [list(range(k)) + [0]]
+    runs, cur = [], []
+    start = 0
+    if closed and not link.all():
+        start = int(np.flatnonzero(~link)[0]) + 1          # begin just after a break
+    for i in range(k):
+        j = (start + i) % k
+        if not ok[j]:
+            if cur:
+                runs.append(cur)
+            cur = []
+            continue
+        cur.append(j)
+        if not link[j] or (not closed and j == k - 1):
+            runs.append(cur)
+            cur = []
+    if cur:
+        runs.append(cur)
+    return runs
+
+
+def _assign_faces(new, cen, free, tol, spacing, cKDTree, closest, face_patch, face_strip, offset) -> int:
+    """Cover free faces by the strip quads of the new patches (see :func:`trace_patches`, step 5).
+    Writes ``face_patch`` / ``face_strip`` in place; returns the number of faces covered."""
+    tri, owner = [], []
+    for q, p in enumerate(new):
+        A, B = p.A, p.B
+        for j in range(len(A) - 1):
+            tri += [(A[j], A[j + 1], B[j + 1]), (A[j], B[j + 1], B[j])]
+            owner += [(offset + q, j)] * 2
+    if not tri:
+        return 0
+    T = np.asarray(tri)
+    owner = np.asarray(owner)
+    # samples along each quad triangle (about one per spacing) so long thin triangles are found
+    n_s = np.maximum(2, np.ceil(np.linalg.norm(T[:, 2] - T[:, 0], axis=1) / spacing).astype(int) + 1)
+    tid = np.repeat(np.arange(len(T)), n_s)
+    w = np.concatenate([np.linspace(0, 1, c) for c in n_s])
+    mid01 = 0.5 * (T[:, 0] + T[:, 1])
+    S = mid01[tid] + w[:, None] * (T[tid, 2] - mid01[tid])
+    tree = cKDTree(S)
+    fid = np.flatnonzero(free)
+    kq = min(8, len(S))
+    _, nn = tree.query(cen[fid], k=kq)
+    nn = nn.reshape(len(fid), kq)
+    cand = tid[nn]                                     # (nf, kq) candidate triangles
+    Pq = np.repeat(cen[fid], kq, axis=0)
+    tc = cand.ravel()
+    C = closest(Pq, T[tc, 0], T[tc, 1], T[tc, 2])
+    dist = np.linalg.norm(Pq - C, axis=1).reshape(len(fid), kq)
+    best = np.argmin(dist, axis=1)
+    hit = dist[np.arange(len(fid)), best] <= tol
+    t_best = cand[np.arange(len(fid)), best][hit]
+    face_patch[fid[hit]] = owner[t_best, 0]
+    face_strip[fid[hit]] = owner[t_best, 1]
+    return int(hit.sum())

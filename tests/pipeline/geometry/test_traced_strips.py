@@ -1,0 +1,124 @@
+"""Patches of traced rulings (pipeline.geometry.traced_strips): Lipschitz trim, strip twist and fold
+measures, the coplanar turn, and whole patches on irregularly triangulated exact developables."""
+
+import numpy as np
+import pytest
+
+from pipeline.geometry import ruling_trace as RT
+from pipeline.geometry import traced_strips as TS
+from pipeline.geometry.quantities import angle_defect, face_areas
+from pipeline.geometry.rulings import default_dihedral_tol
+from tests import ruled_meshes as rm
+
+APEX = np.array([0.0, 0.0, 3.0])
+
+
+def angle_to(u, v):
+    u = u / np.linalg.norm(u, axis=-1, keepdims=True)
+    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.degrees(np.arccos(np.clip(np.abs(np.sum(u * v, axis=-1)), 0, 1)))
+
+
+def test_lipschitz_envelope_properties():
+    rng = np.random.default_rng(1)
+    s = np.sort(rng.uniform(0, 10, 40))
+    x = rng.uniform(0, 5, 40)
+    y = TS.lipschitz_envelope(x, s, 0.7)
+    assert np.all(y <= x + 1e-12)
+    assert np.all(np.abs(y[:, None] - y[None, :]) <= 0.7 * np.abs(s[:, None] - s[None, :]) + 1e-12)
+    # the largest such: raising any entry breaks either bound
+    for j in range(40):
+        z = y.copy()
+        z[j] += 1e-6
+        assert z[j] > x[j] or np.any(np.abs(z[j] - z) > 0.7 * np.abs(s[j] - s) + 1e-12)
+    smooth = 1.0 + 0.1 * s
+    assert np.allclose(TS.lipschitz_envelope(smooth, s, 0.7), smooth)     # already within the slope
+
+
+def test_strip_twist_and_normal_angle():
+    A = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0.0]])
+    B = A + [0, 1, 0]
+    assert np.allclose(TS.strip_twist(A, B - A), 0) and np.allclose(TS.strip_normal_angle(A, B)[:2], 0)
+    Bt = B.copy()
+    Bt[1, 2] = 0.1          # ruling 1 leaves the plane: both strips twist
+    assert np.all(np.abs(TS.strip_twist(A, Bt - A)) > 0.05) and np.all(TS.strip_normal_angle(A, Bt)[:2] > 0.05)
+    Bx = np.array([[1, 1, 0], [0, 1, 0], [2, 1, 0.0]])      # rulings 0 and 1 cross: the strip folds
+    assert TS.strip_normal_angle(A, Bx)[0] == pytest.approx(np.pi)
+    Br = np.array([[0, 1, 0], [0.5, 0.2, 0], [2, 1, 0.0]])  # planar but with a reflex corner at B_1
+    assert TS.strip_normal_angle(A, Br)[0] == pytest.approx(np.pi)
+
+
+def test_coplanar_rulings_flatten_the_strips_and_respect_the_bound():
+    rng = np.random.default_rng(2)
+    t = np.linspace(0, 2, 12)
+    q = np.stack([np.cos(t), np.sin(t), np.zeros_like(t)], 1)          # seeds on a circle
+    n = q.copy()                                                        # cylinder normals
+    d = np.tile([0.0, 0.0, 1.0], (12, 1))
+    c = np.cross(n, d)
+    noisy = np.cos(0.03) * d + np.sin(rng.uniform(-0.03, 0.03, 12))[:, None] * c
+    noisy /= np.linalg.norm(noisy, axis=1, keepdims=True)
+    length = np.full(12, 2.0)
+    before = np.abs(TS.strip_twist(q, noisy))
+    out = TS.coplanar_rulings(q, noisy, n, length, stiffness=1e6, max_turn=np.radians(10))
+    assert np.abs(TS.strip_twist(q, out)).max() < 1e-3 * before.max()
+    assert np.allclose(np.einsum("ij,ij->i", out, n), 0, atol=1e-12)   # still in the tangent planes
+    turn = angle_to(out, noisy)
+    assert turn.max() <= 10 + 1e-9
+    tight = TS.coplanar_rulings(q, noisy, n, length, stiffness=1e6, max_turn=np.radians(0.1))
+    assert angle_to(tight, noisy).max() <= 0.1 + 1e-9
+
+
+@pytest.mark.parametrize("mesh,true_dir", [
+    (lambda: rm.random_cylinder(80, 32), lambda p: np.tile([0.0, 0.0, 1.0], (len(p), 1))),
+    (lambda: rm.random_cone(80, 32), lambda p: APEX - p),
+])
+def test_patches_cover_an_irregular_developable(mesh, true_dir):
+    """Where no ruling is a mesh edge, the traced patches still cover almost all of the surface with
+    rulings along the true ones, planar strips (≤ 2°), and every strip face within half a spacing."""
+    V, F = mesh()
+    h = float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
+    fld = RT.face_ruling_field(V, F, smoothing=1)
+    K = angle_defect(V, F)
+    allowed = RT.curved_developable_faces(F, fld, K, 0.5 * default_dihedral_tol(V, F), 1.0, 5e-3)
+    res = TS.trace_patches(V, F, allowed, fld, h)
+    area = face_areas(V, F)
+    assert area[res.face_patch >= 0].sum() / area.sum() > 0.9
+    A = np.concatenate([p.A for p in res.patches])
+    B = np.concatenate([p.B for p in res.patches])
+    err = angle_to(B - A, true_dir(0.5 * (A + B)))
+    assert np.median(err) < 0.3 and np.percentile(err, 90) < 1.5
+    for p in res.patches:
+        assert np.all(TS.strip_normal_angle(p.A, p.B)[:-1] <= np.radians(2.0) + 1e-12)
+        assert np.all(np.linalg.norm(p.B - p.A, axis=1) >= 2 * h - 1e-12)
+    assert set(np.unique(res.face_strip[res.face_patch >= 0])) <= set(range(max(len(p.A) for p in res.patches)))
+
+
+def test_patches_are_invariant_under_rigid_motion():
+    V, F = rm.random_cone(40, 16)
+    rng = np.random.default_rng(3)
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    Q *= np.sign(np.linalg.det(Q))
+    t = np.array([0.3, -2.0, 5.0])
+
+    def run(V):
+        h = float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
+        fld = RT.face_ruling_field(V, F, smoothing=1)
+        allowed = RT.curved_developable_faces(F, fld, angle_defect(V, F), 0.5 * default_dihedral_tol(V, F), 1.0, 5e-3)
+        return TS.trace_patches(V, F, allowed, fld, h)
+
+    a, b = run(V), run(V @ Q.T + t)
+    assert np.array_equal(a.face_patch, b.face_patch) and len(a.patches) == len(b.patches) > 0
+    for p, q in zip(a.patches, b.patches):
+        # the same rulings; the eigenvector sign may differ, which walks the spine the other way
+        # (order reversed and the rails swapped, since rail B is on the left of the walk)
+        pa, pb = p.A @ Q.T + t, p.B @ Q.T + t
+        same = np.allclose(pa, q.A, atol=1e-8) and np.allclose(pb, q.B, atol=1e-8)
+        flipped = np.allclose(pb[::-1], q.A, atol=1e-8) and np.allclose(pa[::-1], q.B, atol=1e-8)
+        assert same or flipped
+
+
+def test_no_patches_without_allowed_faces():
+    V, F = rm.random_cylinder(20, 8)
+    fld = RT.face_ruling_field(V, F)
+    res = TS.trace_patches(V, F, np.zeros(len(F), bool), fld, 0.1)
+    assert res.patches == [] and np.all(res.face_patch == -1)
