@@ -122,3 +122,28 @@ def test_no_patches_without_allowed_faces():
     fld = RT.face_ruling_field(V, F)
     res = TS.trace_patches(V, F, np.zeros(len(F), bool), fld, 0.1)
     assert res.patches == [] and np.all(res.face_patch == -1)
+
+
+@pytest.mark.parametrize("kind", ["tangent", "wave"])
+def test_patches_on_fanning_and_inflected_developables(kind):
+    """A tangent developable (rulings fan out) and a wave cylinder (two inflection rulings, flat
+    there): the orthogonal spines leave through the boundary or stop at the flat lines, so the cover
+    is lower (about 75-80 %) but every strip is still planar and the wave's rulings are near the
+    true direction."""
+    V, F = rm.random_developable(kind)
+    h = float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
+    fld = RT.face_ruling_field(V, F, smoothing=1)
+    allowed = RT.curved_developable_faces(F, fld, angle_defect(V, F), 0.5 * default_dihedral_tol(V, F), 1.0, 5e-3)
+    res = TS.trace_patches(V, F, allowed, fld, h)
+    area = face_areas(V, F)
+    assert area[res.face_patch >= 0].sum() / area.sum() > 0.65
+    for p in res.patches:
+        assert np.all(TS.strip_normal_angle(p.A, p.B)[:-1] <= np.radians(2.0) + 1e-12)
+    if kind == "wave":
+        d = np.array([0.2, 0.1, 1.0]) / np.linalg.norm([0.2, 0.1, 1.0])
+        A = np.concatenate([p.A for p in res.patches])
+        B = np.concatenate([p.B for p in res.patches])
+        err = angle_to(B - A, d)
+        # less accurate than on the cylinder: near the inflections the surface is almost flat and the
+        # constant-normal test has little bend to work with
+        assert np.median(err) < 1.0 and np.percentile(err, 90) < 3.5
