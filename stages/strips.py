@@ -86,11 +86,11 @@ class Config(StageConfig):
                                                        "then traced rulings where no edge strip lies")
     trace_spacing: float | None = Field(None, gt=0, description="distance between traced rulings (mesh units; "
                                         "None: the mean edge length)")
-    trace_straightness: float = Field(0.02, gt=0, lt=1, description="a traced ruling is cut where it leaves its "
+    trace_straightness: float = Field(0.03, gt=0, lt=1, description="a traced ruling is cut where it leaves its "
                                       "chord by more than this fraction of its length")
     trace_min_length: float | None = Field(None, gt=0, description="shorter traced rulings are dropped (None: "
                                            "2 spacings)")
-    trace_rail_slope: float = Field(1.0, gt=0, description="traced rulings are trimmed so a rail runs at most "
+    trace_rail_slope: float = Field(1.5, gt=0, description="traced rulings are trimmed so a rail runs at most "
                                     "this far along the rulings per unit across them (no saw-tooth rails)")
     trace_defect: float = Field(5e-3, ge=0, description="traced rulings stay on faces whose corners all have "
                                 "|angle defect| <= this (rad): off the seams (the develop snap leaves 0 there; an "

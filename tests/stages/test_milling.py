@@ -73,7 +73,9 @@ def test_traced_patches_of_irregular_developables(tmp_path, name, surface):
     m = art.metrics
     assert s.metrics["traced_patches"] >= 1 and s.metrics["strip_area_share"] > 0.95
     assert m["step_valid"] == 1 and m["step_faces"] == m["surfaces"] == m["step_bspline_faces"]
-    assert m["step_v_degree_1_faces"] == m["surfaces"] and m["patches_linear_rails"] >= s.metrics["traced_patches"] - 1
+    assert m["step_v_degree_1_faces"] == m["surfaces"]
+    surface_traced = s.arrays["patch_traced"][[q["patch"] for q in art.info["per_patch"]]]
+    assert np.all(art.arrays["surface_degree"][surface_traced] == 1)       # traced patches: linear rails
     assert m["patches_folded"] == 0 and m["axis_direction_error_max_rad"] <= 1e-9 and m["penetration_max_rel"] <= 1e-6
     # (a few short chains of bent edges line up by chance into edge "rulings"; their strips may twist
     # more and are reported as such)
