@@ -174,6 +174,7 @@ def _aligned_patches(V, F, d, patches: list, tol: float) -> list:
     from it; chains bending over 10° (folds) are not tested.  On an irregular triangulation short
     chains of bent edges line up by chance; those patches are left to the traced rulings."""
     from pipeline.geometry import ruling_trace as RT
+    from pipeline.geometry.cutgraph import edge_index
     from pipeline.geometry.mesh import edge_faces, unique_edges
 
     # only gentle chains are tested: along a chain that bends by more than 10° (a fold) the normal
@@ -183,28 +184,22 @@ def _aligned_patches(V, F, d, patches: list, tol: float) -> list:
         return patches
     E, fe = unique_edges(F)
     ef = edge_faces(F, (E, fe))
-    n = int(F.max()) + 1
-    key = E[:, 0] * n + E[:, 1]
-    order = np.argsort(key)
-    faces, bary, heading = [], [], []
-    for r in used:       # one middle edge per ruling chain (a loop over the rulings of the edge patches)
-        c = d.rulings[r]
-        i = (len(c) - 1) // 2
-        a, b = int(min(c[i], c[i + 1])), int(max(c[i], c[i + 1]))
-        e = order[np.searchsorted(key[order], a * n + b)]
-        f = int(ef[e, 0] if ef[e, 0] >= 0 else ef[e, 1])
-        faces.append(f)
-        # just inside the face (a geodesic started on the edge itself would zig-zag along it)
-        bary.append(0.45 * (F[f] == a) + 0.45 * (F[f] == b) + 0.1 * ((F[f] != a) & (F[f] != b)))
-        u = V[c[-1]] - V[c[0]]
-        heading.append(u / max(np.linalg.norm(u), 1e-300))
+    # the middle edge of each chain, a face beside it, and the chain's end-to-end heading
+    mid = [(d.rulings[r][(len(d.rulings[r]) - 1) // 2], d.rulings[r][(len(d.rulings[r]) - 1) // 2 + 1]) for r in used]
+    a, b = np.array(mid, dtype=np.int64).T
+    e = edge_index(E, int(F.max()) + 1, a, b)
+    faces = np.where(ef[e, 0] >= 0, ef[e, 0], ef[e, 1])
+    # just inside the face (a geodesic started on the edge itself would zig-zag along it)
+    on_edge = (F[faces] == a[:, None]) | (F[faces] == b[:, None])
+    bary = np.where(on_edge, 0.45, 0.1)
+    heading = np.array([V[d.rulings[r][-1]] - V[d.rulings[r][0]] for r in used])
+    heading /= np.maximum(np.linalg.norm(heading, axis=1, keepdims=True), 1e-300)
     frame = RT.MeshFrame.of(V, F)
-    heading = np.asarray(heading)
     N = frame.N[faces]
     heading -= np.einsum("ij,ij->i", heading, N)[:, None] * N
     heading /= np.maximum(np.linalg.norm(heading, axis=1, keepdims=True), 1e-300)
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
-    _, _, delta = RT.constant_normal_rulings(frame, np.asarray(faces), np.asarray(bary, float), heading,
+    _, _, delta = RT.constant_normal_rulings(frame, faces, bary, heading,
                                              np.ones(len(F), dtype=bool), diag, final=False)
     aligned = dict(zip(used, np.abs(delta) <= tol))
     # a short patch (at most 3 rulings: what chance alignments make) goes when most of its tested
