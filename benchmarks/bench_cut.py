@@ -24,8 +24,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from pipeline.geometry.developability import energy, ruling_directions  # noqa: E402
-from pipeline.geometry.mesh import boundary_loops, genus  # noqa: E402
+from pipeline.geometry.developable.energies import energy, ruling_directions  # noqa: E402
+from pipeline.geometry.core.topology import boundary_loops, genus  # noqa: E402
 from stages import cut  # noqa: E402
 from tests.meshdata import square_torus  # noqa: E402  (shared test data: a genus-1 developable)
 
@@ -39,7 +39,7 @@ def load_mesh(path: Path):
 
 
 def cases(folder: Path):
-    from pipeline.geometry.remesh import decimate_quadric
+    from pipeline.geometry.remeshing.remesh import decimate_quadric
 
     bunny = folder / "bunny.obj"
     if bunny.exists():

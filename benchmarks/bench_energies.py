@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from pipeline.geometry import developability as D
+from pipeline.geometry.developable import energies as D
 
 SPOT = Path(__file__).resolve().parents[1] / "pipeline" / "data" / "spot.obj"
 

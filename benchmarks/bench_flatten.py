@@ -27,8 +27,8 @@ if str(ROOT) not in sys.path:
 
 from pipeline.artifacts import MeshArtifact  # noqa: E402
 from pipeline.engine import StageContext  # noqa: E402
-from pipeline.geometry.bff import bff_flatten  # noqa: E402
-from pipeline.geometry.quantities import angle_defect  # noqa: E402
+from pipeline.geometry.parameterization.bff import bff_flatten  # noqa: E402
+from pipeline.geometry.core.quantities import angle_defect  # noqa: E402
 
 
 def square_torus(n: int, sub: int, R: float = 3.0, a: float = 1.0):
@@ -56,7 +56,7 @@ def spot_developed(faces: int, cache: Path | None = None):
         return MeshArtifact.load(cache / f"spot_{faces}")
     from pipeline.io import read_mesh
     from pipeline.config import bundled_path
-    from pipeline.geometry.subdivision import midpoint_subdivide
+    from pipeline.geometry.core.subdivision import midpoint_subdivide
     from stages import coarsen, develop
 
     ctx = StageContext(workdir=Path("/tmp"), quiet=True)

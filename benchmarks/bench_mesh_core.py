@@ -16,8 +16,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline import io  # noqa: E402
-from pipeline.geometry import mesh as M  # noqa: E402
-from pipeline.geometry import quantities as Q  # noqa: E402
+from pipeline.geometry.core import topology as M  # noqa: E402
+from pipeline.geometry.core.mesh import Mesh  # noqa: E402
+from pipeline.geometry.core import quantities as Q  # noqa: E402
 
 DEFAULT = Path("/work/shared/meshes/bunny.obj")
 
@@ -80,7 +81,7 @@ def main(argv=None):
 
 
 def _all_props(V, F):
-    m = M.Mesh(V, F)
+    m = Mesh(V, F)
     for p in ("edges", "edge_faces", "areas", "normals", "angles", "defect", "dihedrals",
               "boundary_loops", "stars", "components", "genus", "vertex_areas", "bbox_diagonal"):
         getattr(m, p)

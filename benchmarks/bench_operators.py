@@ -32,7 +32,7 @@ import scipy.sparse.linalg as spla
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.geometry import operators as ops  # noqa: E402
-from pipeline.geometry import smoothing as sm  # noqa: E402
+from pipeline.geometry.operators import smoothing as sm  # noqa: E402
 
 
 def bumpy_torus(nu: int, nv: int) -> tuple[np.ndarray, np.ndarray]:

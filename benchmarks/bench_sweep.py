@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from pipeline.sweep import load_sweep, run_sweep
-from pipeline.sweepreport import reuse_totals
+from pipeline.reports.sweep import reuse_totals
 
 ROOT = Path(__file__).resolve().parents[1]
 

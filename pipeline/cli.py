@@ -86,7 +86,7 @@ def cmd_run(args) -> int:
 
 def write_report(run_dir: Path) -> Path:
     """The run's HTML report (index.html); a run folder without a manifest is a usage error."""
-    from pipeline.runreport import write_run_report
+    from pipeline.reports.run import write_run_report
 
     if not (run_dir / "manifest.json").is_file():
         raise ConfigError(f"{run_dir}: no manifest.json here, so it is not a devfab run folder; "
@@ -101,7 +101,7 @@ def cmd_report(args) -> int:
 
 def cmd_sweep(args) -> int:
     from pipeline.sweep import load_sweep, run_sweep
-    from pipeline.sweepreport import reuse_totals
+    from pipeline.reports.sweep import reuse_totals
 
     spec = load_sweep(args.sweep)
     outcome = run_sweep(spec, Path(args.out), scheduler=args.scheduler, workers=args.workers,

@@ -116,10 +116,10 @@ def stages_needed(registry: Mapping[str, Stage], until: str | None) -> list[str]
 def _shared_code_digest() -> str:
     """Hash of the shared code every stage result depends on (geometry core, artifacts)."""
     root = Path(__file__).parent
-    files = sorted((root / "geometry").glob("*.py")) + [root / "artifacts.py"]
+    files = sorted((root / "geometry").rglob("*.py")) + [root / "artifacts.py"]
     h = hashlib.sha256()
     for path in files:
-        h.update(path.name.encode())
+        h.update(path.relative_to(root).as_posix().encode())
         h.update(path.read_bytes())
     return h.hexdigest()
 

@@ -23,8 +23,9 @@ from typing import Any, Mapping
 import numpy as np
 
 from pipeline.errors import MeshInputError
-from pipeline.geometry import mesh as _mesh
-from pipeline.geometry import quantities as _q
+from pipeline.geometry.core import topology as _mesh
+from pipeline.geometry.core.mesh import Mesh
+from pipeline.geometry.core import quantities as _q
 
 __all__ = [
     "SUPPORTED_FORMATS",
@@ -56,8 +57,8 @@ class LoadedMesh:
         return iter((self.V, self.F, self.report))
 
     @property
-    def mesh(self) -> _mesh.Mesh:
-        return _mesh.Mesh(self.V, self.F)
+    def mesh(self) -> Mesh:
+        return Mesh(self.V, self.F)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -448,7 +449,7 @@ def mesh_report(V, F) -> dict[str, Any]:
     ``boundary_loop_lengths`` (vertex counts, longest first), ``nonmanifold_edges``,
     ``nonmanifold_vertices``, ``consistently_oriented``, ``surface_area``, ``bbox_min``,
     ``bbox_max``, ``bbox_diagonal``, ``edge_length`` (min/mean/max), ``angles`` (see
-    :func:`pipeline.geometry.quantities.angle_statistics`) and ``total_abs_angle_defect``.
+    :func:`pipeline.geometry.core.quantities.angle_statistics`) and ``total_abs_angle_defect``.
     """
     V = np.asarray(V, dtype=np.float64).reshape(-1, 3)
     F = _mesh.as_faces(F)

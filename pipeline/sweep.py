@@ -519,7 +519,7 @@ def run_sweep(spec: SweepSpec, out_root: Path, scheduler: str | None = None, wor
     _write_json_atomic(state_path, state)
     outcome = SweepOutcome(sweep_dir=sweep_dir, variants=[results[v.name] for v in variants], tasks=task_info,
                            seconds=round(time.perf_counter() - t_start, 3))
-    from pipeline.sweepreport import write_sweep_summary
+    from pipeline.reports.sweep import write_sweep_summary
     write_sweep_summary(spec, plan, outcome)
     return outcome
 
@@ -548,7 +548,7 @@ def _finish_variant(variant: Variant, plan: SweepPlan, task_info: Mapping[str, d
     result.status, result.run_dir, result.manifest = "ok", manifest["run_dir"], manifest
     if reports:
         try:
-            from pipeline.runreport import write_run_report
+            from pipeline.reports.run import write_run_report
             write_run_report(Path(manifest["run_dir"]))
         except Exception as err:  # a report problem must not fail a finished variant
             result.error = f"report not written: {_error_text(err)}"

@@ -54,7 +54,7 @@ def check_edge_length(V: np.ndarray, F: np.ndarray, length: float) -> None:
     """Refuse an edge length that would leave fewer than MIN_FACES equilateral faces on the surface
     (area / (√3/4 · L²) faces), which would break its topology; the message gives the largest usable L."""
     from pipeline.errors import ConfigError
-    from pipeline.geometry.quantities import face_areas
+    from pipeline.geometry.core.quantities import face_areas
 
     area = float(face_areas(V, F).sum())
     faces = area / (np.sqrt(3.0) / 4.0 * length**2)
@@ -66,10 +66,10 @@ def check_edge_length(V: np.ndarray, F: np.ndarray, length: float) -> None:
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     """Coarsen ``inputs['input']`` to the configured target; metrics as in issue 2."""
-    from pipeline.geometry.distance import hausdorff_distance
-    from pipeline.geometry.mesh import Mesh
-    from pipeline.geometry.quantities import angle_statistics
-    from pipeline.geometry.remesh import coarsen_mesh
+    from pipeline.geometry.core.distance import hausdorff_distance
+    from pipeline.geometry.core.mesh import Mesh
+    from pipeline.geometry.core.quantities import angle_statistics
+    from pipeline.geometry.remeshing.remesh import coarsen_mesh
 
     src = inputs["input"]
     V, F = np.asarray(src.V), np.asarray(src.F)
@@ -77,7 +77,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         check_edge_length(V, F, config.target_edge_length)
     with context.progress(total=2, desc="coarsen", unit="step") as bar:
         if config.presmooth is not None:
-            from pipeline.geometry.smoothing import smooth_surface
+            from pipeline.geometry.operators.smoothing import smooth_surface
 
             bar.set_description(f"coarsen: presmooth ({config.presmooth.energy})")
             V = smooth_surface(V, F, config.presmooth.energy, config.presmooth.alpha, config.presmooth.iterations)
@@ -101,7 +101,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
 
 
 def preview(artifact: MeshArtifact, path: Path) -> None:
-    from pipeline.report import render_mesh
+    from pipeline.reports.preview import render_mesh
 
     m = artifact.metrics
     render_mesh(artifact.V, artifact.F, path,

@@ -7,7 +7,7 @@ the threshold applies to |K| instead: after the develop stage's snap many intrin
 (K = 0, exactly flattenable) keep a small energy because their stars are slightly bent; thresholding
 |K| cuts only where flattening would have to distort (on the default spot: cut length 13.5 → 7.8
 diagonals, 45 → 36 pieces, flattened stretch max 1.047 → 1.015).  The cut graph
-(:mod:`pipeline.geometry.cutgraph`) is a Mehlhorn Steiner tree over the seam vertices with every
+(:mod:`pipeline.geometry.parameterization.cutgraph`) is a Mehlhorn Steiner tree over the seam vertices with every
 boundary loop as one super-terminal, in the ruling-aligned metric ``a·|e| + b·|e|·(1 − (ê·r)²)``,
 plus the greedy system of ``2g`` loops for each handle; closed genus-0 parts with fewer than two seam
 vertices get a minimal cut between two far-apart high-energy vertices.  The output is the CUT mesh:
@@ -72,10 +72,10 @@ def seam_vertices(V, F, energy, config: Config) -> tuple[np.ndarray, np.ndarray,
     """Thresholded seam mask ``(n,) bool``, the energy field used and the effective threshold.
 
     Boundary vertices are never seams.  With ``smooth_energy`` the field is
-    ``smooth(V, F, energy, kind, alpha / h⁴)`` (pipeline.geometry.smoothing); with
+    ``smooth(V, F, energy, kind, alpha / h⁴)`` (pipeline.geometry.operators.smoothing); with
     ``drop_lowest_fraction = q`` the threshold is ``max(epsilon, quantile_q(interior energies))``.
     """
-    from pipeline.geometry.mesh import boundary_vertex_mask, unique_edges
+    from pipeline.geometry.core.topology import boundary_vertex_mask, unique_edges
 
     V = np.asarray(V, dtype=np.float64)
     n = len(V)
@@ -83,7 +83,7 @@ def seam_vertices(V, F, energy, config: Config) -> tuple[np.ndarray, np.ndarray,
     if not np.all(np.isfinite(e)):
         raise ValueError("cut: the develop artifact's energy field contains NaN or infinite values")
     if config.smooth_energy is not None:
-        from pipeline.geometry.smoothing import smooth
+        from pipeline.geometry.operators.smoothing import smooth
 
         E, _ = unique_edges(F)
         h = float(np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1).mean())
@@ -110,10 +110,10 @@ def seam_vertices(V, F, energy, config: Config) -> tuple[np.ndarray, np.ndarray,
 def cut_developed(V, F, energy, ruling, config: Config) -> tuple[MeshArtifact, dict]:
     """The whole stage on plain arrays: returns the cut-mesh artifact (without engine extras)."""
     from pipeline.errors import DegenerateMeshError
-    from pipeline.geometry.cutgraph import cut_graph, cut_mesh, disk_topology
-    from pipeline.geometry.mesh import (boundary_vertex_mask, connected_components, nonmanifold_edges,
+    from pipeline.geometry.parameterization.cutgraph import cut_graph, cut_mesh, disk_topology
+    from pipeline.geometry.core.topology import (boundary_vertex_mask, connected_components, nonmanifold_edges,
                                         is_consistently_oriented)
-    from pipeline.geometry.quantities import angle_defect
+    from pipeline.geometry.core.quantities import angle_defect
 
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
@@ -191,7 +191,7 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
-    from pipeline.report import PREVIEW_DPI, frame_3d_axes, save_png, shaded_face_colors
+    from pipeline.reports.preview import PREVIEW_DPI, frame_3d_axes, save_png, shaded_face_colors
 
     src = np.asarray(artifact.vertex_fields["source_vertex"])
     V, Fc = np.asarray(artifact.V), np.asarray(artifact.F)
@@ -213,7 +213,7 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     front_face = N @ eye > 0
     ce = np.asarray(artifact.arrays["cut_edges"]).reshape(-1, 2)
     if len(ce):
-        from pipeline.geometry.mesh import edge_faces, unique_edges
+        from pipeline.geometry.core.topology import edge_faces, unique_edges
 
         E, fe = unique_edges(F)
         ef = edge_faces(F, (E, fe))

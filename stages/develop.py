@@ -133,8 +133,8 @@ class Config(StageConfig):
 def developability_metrics(V: np.ndarray, F: np.ndarray) -> dict:
     """DAF = area-weighted fraction of interior vertices with |K| < 1e-3 rad; vertex fractions below
     1e-3 and 1e-2; max and p99 |K| over interior vertices (K = angle defect)."""
-    from pipeline.geometry.mesh import boundary_vertex_mask
-    from pipeline.geometry.quantities import angle_defect, vertex_areas
+    from pipeline.geometry.core.topology import boundary_vertex_mask
+    from pipeline.geometry.core.quantities import angle_defect, vertex_areas
 
     K = np.abs(angle_defect(V, F))
     interior = ~boundary_vertex_mask(F, len(V))
@@ -165,8 +165,8 @@ def seam_metrics(V: np.ndarray, F: np.ndarray, threshold: float = 1e-3) -> dict:
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
-    from pipeline.geometry.mesh import boundary_vertex_mask, unique_edges
-    from pipeline.geometry.quantities import angle_defect
+    from pipeline.geometry.core.topology import boundary_vertex_mask, unique_edges
+    from pipeline.geometry.core.quantities import angle_defect
 
     n = len(V)
     K = np.abs(angle_defect(V, F))
@@ -200,9 +200,9 @@ def seam_vertices(V: np.ndarray, F: np.ndarray, name: str, energy_threshold: flo
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
-    from pipeline.geometry.developability import energy
-    from pipeline.geometry.mesh import unique_edges
-    from pipeline.geometry.quantities import angle_defect
+    from pipeline.geometry.developable.energies import energy
+    from pipeline.geometry.core.topology import unique_edges
+    from pipeline.geometry.core.quantities import angle_defect
 
     n = len(V)
     S = energy(name, V, F)[0] >= energy_threshold
@@ -233,9 +233,9 @@ def orientation_metrics(V0: np.ndarray, F0: np.ndarray, V: np.ndarray, F: np.nda
       cos 150°): a fold-over (a sheet doubling back on itself), not a crease a fabricator can bend.
     * ``max_dihedral_turn_deg``: the largest turn between adjacent face normals.
     """
-    from pipeline.geometry.distance import MeshDistance
-    from pipeline.geometry.mesh import edge_faces
-    from pipeline.geometry.quantities import face_normals
+    from pipeline.geometry.core.distance import MeshDistance
+    from pipeline.geometry.core.topology import edge_faces
+    from pipeline.geometry.core.quantities import face_normals
 
     N, N0 = face_normals(V, F), face_normals(V0, F0)
     dist = distance if distance is not None else MeshDistance(V0, F0)
@@ -251,14 +251,14 @@ def orientation_metrics(V0: np.ndarray, F0: np.ndarray, V: np.ndarray, F: np.nda
 
 def energy_totals_one(name: str, V: np.ndarray, F: np.ndarray) -> float:
     """One developability energy summed over vertices."""
-    from pipeline.geometry.developability import energy
+    from pipeline.geometry.developable.energies import energy
 
     return float(energy(name, V, F)[0].sum())
 
 
 def energy_totals(V: np.ndarray, F: np.ndarray) -> dict:
     """Every developability energy summed over vertices (they can disagree: report all)."""
-    from pipeline.geometry.developability import energy, star_topology
+    from pipeline.geometry.developable.energies import energy, star_topology
 
     topo = star_topology(F, len(V))
     return {name: float(energy(name, V, F, topo)[0].sum()) for name in ALL_ENERGIES}
@@ -279,7 +279,7 @@ class _FoldGuard:
     """
 
     def __init__(self, F: np.ndarray, max_turn_deg: float):
-        from pipeline.geometry.mesh import edge_faces
+        from pipeline.geometry.core.topology import edge_faces
 
         self.F = F
         ef = edge_faces(F)
@@ -291,7 +291,7 @@ class _FoldGuard:
         self.check_folds = False
 
     def _normals(self, X):
-        from pipeline.geometry.quantities import face_normals
+        from pipeline.geometry.core.quantities import face_normals
 
         return face_normals(X, self.F)
 
@@ -353,7 +353,7 @@ def _defect_penalty(X: np.ndarray, F: np.ndarray, interior: np.ndarray, cutoff: 
     Angle gradients (C.3), for a counter-clockwise face (i, j, k) with unit normal N:
     ∇_j θ_i = −N × (x_j − x_i)/|x_j − x_i|², ∇_k θ_i = N × (x_k − x_i)/|x_k − x_i|², ∇_i θ_i = −∇_j θ_i − ∇_k θ_i.
     """
-    from pipeline.geometry.quantities import corner_angles
+    from pipeline.geometry.core.quantities import corner_angles
 
     n = len(X)
     theta = corner_angles(X, F)
@@ -392,7 +392,7 @@ def _defect_jacobian(X: np.ndarray, F: np.ndarray):
     """Angle defects K (n,) and their sparse Jacobian J (n, 3n): row v = ∇K_v = −Σ_f ∇θ_v^f (C.3)."""
     import scipy.sparse as sp
 
-    from pipeline.geometry.quantities import corner_angles
+    from pipeline.geometry.core.quantities import corner_angles
 
     n = len(X)
     theta = corner_angles(X, F)
@@ -439,8 +439,8 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
 
-    from pipeline.geometry.mesh import boundary_vertex_mask
-    from pipeline.geometry.quantities import corner_angles, face_normals
+    from pipeline.geometry.core.topology import boundary_vertex_mask
+    from pipeline.geometry.core.quantities import corner_angles, face_normals
 
     n = len(X)
     interior = ~boundary_vertex_mask(F, n) & (np.bincount(F.ravel(), minlength=n) > 0)
@@ -549,7 +549,7 @@ class _Anchor:
     concavities the flow bridged — the other half of the symmetric Hausdorff distance)."""
 
     def __init__(self, distance, tolerance: float, V0: np.ndarray, F0: np.ndarray):
-        from pipeline.geometry.quantities import vertex_areas
+        from pipeline.geometry.core.quantities import vertex_areas
 
         self.distance, self.tolerance, self.P = distance, tolerance, None
         self.V0 = V0
@@ -574,12 +574,12 @@ def _objective(name: str, F: np.ndarray, n: int, fidelity: float, target, guard:
 
     With a ``guard`` (set to the current iterate by the caller), trial points it rejects get
     E = +∞ (and a zero gradient), which the line searches treat as "step too long"."""
-    from pipeline.geometry.developability import energy, star_topology
-    from pipeline.geometry.quantities import vertex_areas
+    from pipeline.geometry.developable.energies import energy, star_topology
+    from pipeline.geometry.core.quantities import vertex_areas
 
     topo = star_topology(F, n)
     if defect is not None:
-        from pipeline.geometry.mesh import boundary_vertex_mask
+        from pipeline.geometry.core.topology import boundary_vertex_mask
 
         interior = ~boundary_vertex_mask(F, n) & (np.bincount(F.ravel(), minlength=n) > 0)
         if defect_mask is not None:
@@ -644,11 +644,11 @@ def flow(V: np.ndarray, F: np.ndarray, config: Config, progress=None):
     evaluations, repairs and per-round stop reasons)."""
     from scipy.spatial import cKDTree
 
-    from pipeline.geometry.distance import MeshDistance
-    from pipeline.geometry.flow_remesh import repair_small_angles
-    from pipeline.geometry.optimize import make_optimizer
-    from pipeline.geometry.quantities import vertex_normals
-    from pipeline.geometry.subdivision import midpoint_subdivide
+    from pipeline.geometry.core.distance import MeshDistance
+    from pipeline.geometry.remeshing.small_angles import repair_small_angles
+    from pipeline.geometry.developable.optimize import make_optimizer
+    from pipeline.geometry.core.quantities import vertex_normals
+    from pipeline.geometry.core.subdivision import midpoint_subdivide
 
     target = _Anchor(MeshDistance(V, F), config.fidelity_tolerance, V, F) if config.fidelity > 0 else None
     # reference normals for the orientation penalty: the input's vertex normals, carried along by
@@ -785,10 +785,10 @@ def flow(V: np.ndarray, F: np.ndarray, config: Config, progress=None):
 
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
-    from pipeline.geometry.developability import energy, ruling_directions, star_topology
-    from pipeline.geometry.distance import MeshDistance, hausdorff_distance
-    from pipeline.geometry.mesh import boundary_vertex_mask
-    from pipeline.geometry.quantities import angle_defect, angle_statistics
+    from pipeline.geometry.developable.energies import energy, ruling_directions, star_topology
+    from pipeline.geometry.core.distance import MeshDistance, hausdorff_distance
+    from pipeline.geometry.core.topology import boundary_vertex_mask
+    from pipeline.geometry.core.quantities import angle_defect, angle_statistics
 
     src = inputs["coarsen"]
     V0, F0 = np.asarray(src.V), np.asarray(src.F)
@@ -841,8 +841,8 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
 
     from PIL import Image
 
-    from pipeline.geometry.quantities import angle_defect
-    from pipeline.report import render_mesh
+    from pipeline.geometry.core.quantities import angle_defect
+    from pipeline.reports.preview import render_mesh
 
     V, F, m = artifact.V, artifact.F, artifact.metrics
     K = np.abs(angle_defect(V, F))

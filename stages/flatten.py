@@ -1,16 +1,16 @@
 """flatten: lay every disk piece of the cut mesh flat, overlap-free, with glued edges matching.
 
 Method (config ``method``): Boundary First Flattening with zero boundary scale factors
-(:func:`pipeline.geometry.bff.bff_flatten`; least area distortion of all conformal maps, exact
+(:func:`pipeline.geometry.parameterization.bff.bff_flatten`; least area distortion of all conformal maps, exact
 boundary, one shared length per glued edge pair) or LSCM as a baseline. True lengths: UVs are in the
 input's units times ``scale``; nothing is area-normalised.
 
 The first flattening solves all pieces jointly. Every later change of the cut re-flattens only the
-pieces it changed (:class:`pipeline.geometry.flatstate.CutState`): their glued edges to unchanged
+pieces it changed (:class:`pipeline.geometry.parameterization.flatstate.CutState`): their glued edges to unchanged
 pieces keep those partners' plane lengths in the closure projection, so glued pairs still match
 exactly and the unchanged pieces keep their UVs; a changed piece left with too little free perimeter
 takes its neighbours in. Local work (slit tips, stretch refinement) runs on a sub-state of the changed
-pieces and their neighbours that is spliced back. The changes (:mod:`pipeline.geometry.netedits`), in
+pieces and their neighbours that is spliced back. The changes (:mod:`pipeline.geometry.parameterization.netedits`), in
 this order:
 
 0. *Strong cones* (``cut_cones_above``): interior vertices the cut left with a large angle defect are
@@ -23,7 +23,7 @@ this order:
    than ``extend_tips_above_deg`` (a slit tip at a saddle: its two edges would cross) is cut through
    along the fan edge that halves its angle; target curvatures still below π − ``max_boundary_angle_deg``
    afterwards (no interior fan vertex to cut to) are raised to it and the difference is taken from loop
-   neighbours (:func:`pipeline.geometry.bff.clamp_turning`). Steps 0 and 2 follow every later change.
+   neighbours (:func:`pipeline.geometry.parameterization.bff.clamp_turning`). Steps 0 and 2 follow every later change.
 3. *Small pieces* (``min_piece_faces``): a piece under this size is welded to the neighbour it shares
    the most glued edges with, when the union is still a disk.
 4. *Overlaps* (``remove_overlaps``): a piece whose outline covers some area twice (winding numbers of
@@ -84,8 +84,8 @@ from pydantic import Field
 
 from pipeline.artifacts import MeshArtifact
 from pipeline.config import StageConfig
-from pipeline.geometry import netedits
-from pipeline.geometry.flatstate import CutState
+from pipeline.geometry.parameterization import netedits
+from pipeline.geometry.parameterization.flatstate import CutState
 
 NAME = "flatten"
 DESCRIPTION = "BFF (or LSCM) per disk piece, crack gluing, overlap removal and stretch refinement by extra cuts"
@@ -227,11 +227,11 @@ class _NoBar:
 
 
 def _stretch_step(state, config, counts, tried, skip) -> bool:
-    """One stretch refinement (:func:`pipeline.geometry.netedits.cut_stretch`) of the worst piece, on a
+    """One stretch refinement (:func:`pipeline.geometry.parameterization.netedits.cut_stretch`) of the worst piece, on a
     sub-state of it and its neighbours, followed by overlap removal there; spliced back only when the
     sub-state's largest stretch drops and its re-flattened pieces are overlap-free. Returns False when
     no piece above the limit is left to try."""
-    from pipeline.geometry.bff import piece_overlap
+    from pipeline.geometry.parameterization.bff import piece_overlap
 
     lay = state.layout
     worst = np.full(lay.n_pieces, -1.0)
@@ -326,8 +326,8 @@ def _away_from_seams(V, F, lay, seam, E):
 def _metrics(state, config, counts, uv, seam, E) -> tuple[dict, np.ndarray]:
     """The stage's metrics on the final UVs (model units × scale; see the module docstring) and the
     per-face log area ratio."""
-    from pipeline.geometry.bff import glue_mismatch, piece_overlap, signed_uv_areas
-    from pipeline.geometry.quantities import angle_defect, face_areas
+    from pipeline.geometry.parameterization.bff import glue_mismatch, piece_overlap, signed_uv_areas
+    from pipeline.geometry.core.quantities import angle_defect, face_areas
 
     lay, V, F = state.layout, state.V, state.F
     P = lay.n_pieces
@@ -367,7 +367,7 @@ def _metrics(state, config, counts, uv, seam, E) -> tuple[dict, np.ndarray]:
 
 def _artifact(state, config, cut, uv, logr, metrics, E, fe) -> MeshArtifact:
     """Laid-out UVs, the partner table, folds and the carried-over fields (see the module docstring)."""
-    from pipeline.geometry.quantities import dihedral_angles
+    from pipeline.geometry.core.quantities import dihedral_angles
 
     lay, V, F = state.layout, state.V, state.F
     uv_laid, offset = _layout(uv, F, lay.piece, lay.n_pieces, config.layout_gap)
@@ -398,8 +398,8 @@ def _artifact(state, config, cut, uv, logr, metrics, E, fe) -> MeshArtifact:
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     """Flatten ``inputs['cut']`` (a cut mesh of disk pieces, see the cut stage) into overlap-free pieces."""
-    from pipeline.geometry.bff import piece_layout
-    from pipeline.geometry.mesh import unique_edges
+    from pipeline.geometry.parameterization.bff import piece_layout
+    from pipeline.geometry.core.topology import unique_edges
 
     cut = inputs["cut"]
     V_in, F_in = np.asarray(cut.V), np.asarray(cut.F)
@@ -426,7 +426,7 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     """The pieces laid out in the plane, coloured by log area distortion, outlines in black."""
     from matplotlib.collections import LineCollection, PolyCollection
 
-    from pipeline.report import _figure, save_png
+    from pipeline.reports.preview import _figure, save_png
 
     uv, F = artifact.vertex_fields["uv"], artifact.F
     val = artifact.face_fields["log_area_ratio"]

@@ -73,9 +73,9 @@ def _patches(art: MeshArtifact):
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.fabrication import ruled as R
-    from pipeline.geometry.quantities import face_normals
-    from pipeline.geometry.distance import MeshDistance
-    from pipeline.geometry.ruling_trace import face_adjacency
+    from pipeline.geometry.core.quantities import face_normals
+    from pipeline.geometry.core.distance import MeshDistance
+    from pipeline.geometry.rulings.tracing import face_adjacency
 
     art = inputs["strips"]
     V, F = np.asarray(art.V), np.asarray(art.F)
@@ -253,7 +253,7 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     import matplotlib
     from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
-    from pipeline.report import _figure, frame_3d_axes, save_png, shaded_face_colors
+    from pipeline.reports.preview import _figure, frame_3d_axes, save_png, shaded_face_colors
 
     V, F, m = artifact.V, artifact.F, artifact.metrics
     s = m.get("mm_per_unit", 1.0) or 1.0

@@ -5,12 +5,12 @@ discrete developable mesh is a set of PQ strips (Definition 7.2) whose bent edge
 vertices into ruling lines (Lemmas 7.1–7.2).  A strip is a flat region bounded by exactly two rulings;
 a patch is a maximal sequence of strips sharing rulings (the input of the milling stage: one ruled
 surface per patch); other flat regions are kept as planar polygons.  Rules in
-:mod:`pipeline.geometry.rulings`.  An edge patch is split where one of its strips folds over.
+:mod:`pipeline.geometry.rulings.edge_strips`.  An edge patch is split where one of its strips folds over.
 
 A flowed mesh is developable only up to the flow's tolerance: about half of its flat vertices are
 bent stars rather than hinges, so bent edges rarely chain into rulings (edge strips cover ~5 % of
 the developed spot).  With ``method: auto`` (default) rulings are then *traced* over the faces where
-no edge strip lies (:mod:`pipeline.geometry.ruling_trace`, :mod:`pipeline.geometry.traced_strips`):
+no edge strip lies (:mod:`pipeline.geometry.rulings.tracing`, :mod:`pipeline.geometry.rulings.traced_strips`):
 straightest geodesics turned until the normal is constant along them, seeded along transverse
 spines, cut to their straight parts, turned towards planar strips; a traced patch only holds strips
 that twist less than ``max_strip_twist_deg``.
@@ -114,7 +114,7 @@ class Config(StageConfig):
 
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
-    from pipeline.geometry.rulings import extract_strips, residual_bends
+    from pipeline.geometry.rulings.edge_strips import extract_strips, residual_bends
 
     src = inputs["develop"]
     V, F = np.asarray(src.V), np.asarray(src.F)
@@ -146,10 +146,10 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
 
 def _split_twisted(V, d, patches: list, max_twist: float) -> list:
     """Edge patches split at every strip whose corner normals differ by more than ``max_twist``
-    (:func:`~pipeline.geometry.traced_strips.strip_normal_angle`; π where the rulings cross or a corner
+    (:func:`~pipeline.geometry.rulings.traced_strips.strip_normal_angle`; π where the rulings cross or a corner
     is reflex).  The strips of an exact discrete developable are planar and never split."""
-    from pipeline.geometry.traced_strips import strip_normal_angle
-    from pipeline.geometry.rulings import patch_rails
+    from pipeline.geometry.rulings.traced_strips import strip_normal_angle
+    from pipeline.geometry.rulings.edge_strips import patch_rails
 
     out = []
     for pa in patches:
@@ -170,12 +170,12 @@ def _aligned_patches(V, F, d, patches: list, tol: float) -> list:
     """The edge patches, less the short ones whose rulings are mostly not rulings of the surface.
 
     A chain is a surface ruling when the constant-normal geodesic through its middle
-    (:func:`~pipeline.geometry.ruling_trace.constant_normal_rulings`) turns less than ``tol`` away
+    (:func:`~pipeline.geometry.rulings.tracing.constant_normal_rulings`) turns less than ``tol`` away
     from it; chains bending over 10° (folds) are not tested.  On an irregular triangulation short
     chains of bent edges line up by chance; those patches are left to the traced rulings."""
-    from pipeline.geometry import ruling_trace as RT
-    from pipeline.geometry.cutgraph import edge_index
-    from pipeline.geometry.mesh import edge_faces, unique_edges
+    from pipeline.geometry.rulings import tracing as RT
+    from pipeline.geometry.parameterization.cutgraph import edge_index
+    from pipeline.geometry.core.topology import edge_faces, unique_edges
 
     # only gentle chains are tested: along a chain that bends by more than 10° (a fold) the normal
     # jumps across, and the constant-normal test says nothing
@@ -214,12 +214,12 @@ def _aligned_patches(V, F, d, patches: list, tol: float) -> list:
 
 
 def _traced(V, F, d, edge_patches, config: Config):
-    """Patches of rulings traced over the faces (:mod:`pipeline.geometry.traced_strips`) on the curved,
+    """Patches of rulings traced over the faces (:mod:`pipeline.geometry.rulings.traced_strips`) on the curved,
     developable faces that no edge strip covers and no large planar region holds."""
-    from pipeline.geometry import ruling_trace as RT
-    from pipeline.geometry.quantities import angle_defect, face_areas
-    from pipeline.geometry.rulings import plane_fit_error
-    from pipeline.geometry.traced_strips import trace_patches
+    from pipeline.geometry.rulings import tracing as RT
+    from pipeline.geometry.core.quantities import angle_defect, face_areas
+    from pipeline.geometry.rulings.edge_strips import plane_fit_error
+    from pipeline.geometry.rulings.traced_strips import trace_patches
 
     E = F[:, [0, 1]]
     h = float(np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1).mean())
@@ -251,8 +251,8 @@ def _traced(V, F, d, edge_patches, config: Config):
 
 def _artifact(V, F, src, d, edge_patches, traced, config: Config) -> MeshArtifact:
     """Assemble the strips artifact (module docstring) from the edge extraction and the traced patches."""
-    from pipeline.geometry.quantities import face_areas
-    from pipeline.geometry.rulings import plane_fit_error, region_outlines
+    from pipeline.geometry.core.quantities import face_areas
+    from pipeline.geometry.rulings.edge_strips import plane_fit_error, region_outlines
 
     areas = face_areas(V, F)
     total = max(float(areas.sum()), 1e-300)
@@ -414,8 +414,8 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     import matplotlib
     from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
-    from pipeline.geometry.mesh import unique_edges
-    from pipeline.report import _figure, frame_3d_axes, save_png, shaded_face_colors
+    from pipeline.geometry.core.topology import unique_edges
+    from pipeline.reports.preview import _figure, frame_3d_axes, save_png, shaded_face_colors
 
     V, F, m = artifact.V, artifact.F, artifact.metrics
     patch = np.asarray(artifact.face_fields["patch"])
@@ -440,8 +440,8 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
         last = np.zeros(len(P), dtype=bool)
         last[ptr[1:] - 1] = True
         i = np.flatnonzero(~last)
-        from pipeline.geometry.distance import closest_points_on_mesh
-        from pipeline.geometry.quantities import face_normals
+        from pipeline.geometry.core.distance import closest_points_on_mesh
+        from pipeline.geometry.core.quantities import face_normals
 
         seg = np.stack([P[i], P[i + 1]], axis=1)
         _, _, f = closest_points_on_mesh(V, F, seg.mean(axis=1))

@@ -248,7 +248,7 @@ def deviation_from_strips(patch: RuledPatch, strip_triangles: list, per_span: in
     """Max distance per span from the surface to its mesh strip: sample ``S(u, v)`` for ``u`` inside
     ``[u_i, u_{i+1}]`` and ``v ∈ [0, 1]`` and measure the distance to that strip's triangles
     ``strip_triangles[i] (t,3,3)`` only (far faster than an OCC point projection onto the mesh)."""
-    from pipeline.geometry.distance import closest_points_on_triangles
+    from pipeline.geometry.core.distance import closest_points_on_triangles
 
     s = np.linspace(0.0, 1.0, per_span + 1)
     v = np.linspace(0.0, 1.0, nv)
@@ -267,7 +267,7 @@ def deviation_from_strips(patch: RuledPatch, strip_triangles: list, per_span: in
 
 def deviation_from_surface(patch: RuledPatch, mesh_distance, per_span: int = 6, nv: int = 7) -> np.ndarray:
     """Max distance per span from the surface to a mesh region given as a
-    :class:`~pipeline.geometry.distance.MeshDistance` (same samples as :func:`deviation_from_strips`);
+    :class:`~pipeline.geometry.core.distance.MeshDistance` (same samples as :func:`deviation_from_strips`);
     for strips whose own faces are not known exactly (traced rulings cross faces)."""
     s = np.linspace(0.0, 1.0, per_span + 1)
     v = np.linspace(0.0, 1.0, nv)

@@ -10,8 +10,8 @@ import pytest
 import trimesh
 
 from pipeline.errors import MeshInputError
-from pipeline.geometry import mesh as M
-from pipeline.geometry import quantities as Q
+from pipeline.geometry.core import topology as M
+from pipeline.geometry.core import quantities as Q
 from pipeline.io import LoadedMesh, clean_mesh, mesh_report, read_mesh, read_raw, write_mesh
 from tests.meshdata import MESHES, icosahedron
 

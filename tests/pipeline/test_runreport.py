@@ -1,4 +1,4 @@
-"""Run report (pipeline.runreport): index.html from a real, small run of every stage.
+"""Run report (pipeline.reports.run): index.html from a real, small run of every stage.
 
 One module-scoped run of the whole chain on a coarse bundled spot (a few seconds), then: every
 <img src> and <a href> of the page points at an existing file, the plots are deterministic, stages
@@ -20,7 +20,7 @@ import pytest
 
 from pipeline.config import bundled_path, load_run_config
 from pipeline.engine import Runner, discover_stages
-from pipeline.runreport import write_run_report
+from pipeline.reports.run import write_run_report
 
 CHROMIUM = Path("/usr/bin/chromium")
 

@@ -71,7 +71,7 @@ def noisy_annulus(rings=16, sectors=96, r0=0.3, r1=1.0, sigma=0.01, seed=0):
 def test_presmooth_curved_hessian_keeps_boundaries_in_place(tmp_path):
     """Natural boundary conditions (thesis ch. 3): on a noisy flat annulus the curved Hessian smooths
     the noise away and leaves hole and rim where they are; zero-Neumann Laplacian drags them inwards."""
-    from pipeline.geometry.mesh import boundary_vertex_mask
+    from pipeline.geometry.core.topology import boundary_vertex_mask
 
     V, F = noisy_annulus(sigma=1e-3)
     rim = boundary_vertex_mask(F, len(V))

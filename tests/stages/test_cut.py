@@ -10,8 +10,8 @@ from pydantic import ValidationError
 from pipeline.artifacts import MeshArtifact
 from pipeline.engine import StageContext
 from pipeline.errors import DegenerateMeshError
-from pipeline.geometry.developability import energy, ruling_directions
-from pipeline.geometry.mesh import (boundary_edges, boundary_loops, boundary_vertex_mask, connected_components,
+from pipeline.geometry.developable.energies import energy, ruling_directions
+from pipeline.geometry.core.topology import (boundary_edges, boundary_loops, boundary_vertex_mask, connected_components,
                                     euler_characteristic, unique_edges)
 from stages import cut
 from tests.meshdata import square_torus
@@ -283,7 +283,7 @@ def test_deterministic_and_preview(tmp_path):
 
 @pytest.fixture(scope="module")
 def coarse_bunny():
-    from pipeline.geometry.remesh import coarsen_mesh
+    from pipeline.geometry.remeshing.remesh import coarsen_mesh
     from tests.meshdata import read_obj_geometry
 
     V, F = read_obj_geometry(MESHES / "bunny.obj")

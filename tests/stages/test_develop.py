@@ -8,9 +8,9 @@ import trimesh
 
 from pipeline.artifacts import MeshArtifact
 from pipeline.engine import StageContext
-from pipeline.geometry.mesh import genus, is_consistently_oriented, nonmanifold_edges
-from pipeline.geometry.mesh import boundary_vertex_mask
-from pipeline.geometry.quantities import angle_defect, angle_statistics
+from pipeline.geometry.core.topology import genus, is_consistently_oriented, nonmanifold_edges
+from pipeline.geometry.core.topology import boundary_vertex_mask
+from pipeline.geometry.core.quantities import angle_defect, angle_statistics
 from stages import develop
 
 
@@ -199,7 +199,7 @@ def test_seam_metrics_cone_versus_curve():
 
 def test_seam_vertices_threshold_and_min_size():
     V, F = perturbed_sphere(seed=6)
-    from pipeline.geometry.developability import energy
+    from pipeline.geometry.developable.energies import energy
 
     lam = energy("cov", V, F)[0]
     t = float(np.percentile(lam, 80))
@@ -213,7 +213,7 @@ def test_seam_vertices_threshold_and_min_size():
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
-    from pipeline.geometry.mesh import unique_edges
+    from pipeline.geometry.core.topology import unique_edges
 
     E, _ = unique_edges(F)
     E = E[S3[E[:, 0]] & S3[E[:, 1]]]

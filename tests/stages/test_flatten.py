@@ -8,8 +8,8 @@ import scipy.sparse.csgraph as csgraph
 
 from pipeline.artifacts import MeshArtifact
 from pipeline.engine import StageContext
-from pipeline.geometry.mesh import unique_edges
-from pipeline.geometry.quantities import angle_defect
+from pipeline.geometry.core.topology import unique_edges
+from pipeline.geometry.core.quantities import angle_defect
 from tests.pipeline.geometry.test_bff import (apply_cut, capped_prism, cone_rays, cut_cone, cut_cylinder,
                                               flat_disk, square_torus)
 
@@ -75,15 +75,15 @@ def test_developable_shapes_flatten_isometrically(tmp_path, shape):
     assert out.metrics["smallest_piece_faces"] >= 20
     check_contract(out)
     # every original boundary edge (of the uncut mesh) is a piece boundary edge without a partner
-    from pipeline.geometry.mesh import boundary_edges
+    from pipeline.geometry.core.topology import boundary_edges
     original = {tuple(sorted(e)) for e in boundary_edges(src[F]).tolist()}
     be, row = out.arrays["boundary_edges"], out.arrays["partner_row"]
     sv = out.vertex_fields["source_vertex"]
     lone = {tuple(sorted(e)) for e in sv[be[row < 0]].tolist()}
     assert lone == original
     # true lengths: the total UV area is the 3-D area
-    from pipeline.geometry.bff import signed_uv_areas
-    from pipeline.geometry.quantities import face_areas
+    from pipeline.geometry.parameterization.bff import signed_uv_areas
+    from pipeline.geometry.core.quantities import face_areas
     assert np.isclose(signed_uv_areas(out.vertex_fields["uv"], out.F).sum(), face_areas(V, F).sum(), rtol=1e-9)
     if shape == "capped_prism":  # every corner of the box bends; folds carry the signed dihedral
         assert len(out.arrays["fold_edges"]) > 0
@@ -176,8 +176,8 @@ def test_scale_units_and_components(tmp_path):
     out = run(cut_artifact(V, F, src), tmp_path, scale=10.0)
     assert out.metrics["pieces"] == 2
     assert_isometric(out.metrics)
-    from pipeline.geometry.bff import signed_uv_areas
-    from pipeline.geometry.quantities import face_areas
+    from pipeline.geometry.parameterization.bff import signed_uv_areas
+    from pipeline.geometry.core.quantities import face_areas
     assert np.isclose(signed_uv_areas(out.vertex_fields["uv"], out.F).sum(), 100 * face_areas(V, F).sum())
     check_contract(out)
 
@@ -223,7 +223,7 @@ def cone_disk(slope=0.35, n=400, seed=3):
 def chord_cut(V, F, x0=0.3):
     """The disk cut into two glued pieces along an edge path between the boundary points near
     (x0, ±√(1 − x0²)), running through vertices with x > x0 − 0.1 (away from the apex)."""
-    from pipeline.geometry.mesh import boundary_vertex_mask
+    from pipeline.geometry.core.topology import boundary_vertex_mask
 
     E, _ = unique_edges(F)
     E = E[(V[E, 0] > x0 - 0.1).all(axis=1)]

@@ -8,7 +8,7 @@ from scipy.interpolate import BSpline, make_interp_spline
 from pipeline.artifacts import MeshArtifact, load_artifact
 from pipeline.engine import StageContext
 from pipeline.fabrication import ruled as R
-from pipeline.geometry.rulings import extract_strips, patch_rails
+from pipeline.geometry.rulings.edge_strips import extract_strips, patch_rails
 from stages import milling, strips
 from tests import ruled_meshes as rm
 

@@ -6,7 +6,7 @@ from pydantic import ValidationError
 
 from pipeline.artifacts import MeshArtifact, load_artifact
 from pipeline.engine import StageContext
-from pipeline.geometry.mesh import unique_edges
+from pipeline.geometry.core.topology import unique_edges
 from stages import strips
 from tests import ruled_meshes as rm
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pipeline.fabrication.split import FlatPieces, boundary_loop, split_piece, to_artifact
-from pipeline.geometry.quantities import face_areas
+from pipeline.geometry.core.quantities import face_areas
 from tests.pipeline.geometry.test_bff import apply_cut, capped_prism, cut_cylinder
 from tests.stages.test_sheets import _flat, run
 

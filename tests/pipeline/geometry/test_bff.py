@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from scipy.spatial import Delaunay
 
-from pipeline.geometry.bff import (bff_flatten, glue_mismatch, lscm_flatten, piece_overlap,
+from pipeline.geometry.parameterization.bff import (bff_flatten, glue_mismatch, lscm_flatten, piece_overlap,
                                    signed_uv_areas, split_piece, split_vertices, triangle_stretch)
-from pipeline.geometry.mesh import boundary_loops, euler_characteristic, unique_edges
-from pipeline.geometry.quantities import face_areas
+from pipeline.geometry.core.topology import boundary_loops, euler_characteristic, unique_edges
+from pipeline.geometry.core.quantities import face_areas
 
 
 # --------------------------------------------------------------------------- shape builders
@@ -51,7 +51,7 @@ def cut_cone(rays, radii):
     source = np.arange(len(V))
     source[idx(k, 0): idx(k, 0) + nr] = np.arange(idx(0, 0), idx(0, 0) + nr)
     # orient: normals away from the axis
-    from pipeline.geometry.quantities import face_normals
+    from pipeline.geometry.core.quantities import face_normals
     c = V[F].mean(axis=1)
     if np.sum(np.einsum("ij,ij->i", face_normals(V, F), c - c.mean(axis=0))) < 0:
         F = F[:, ::-1].copy()
@@ -135,7 +135,7 @@ def square_torus(n=12, R=3.0, a=1.0, sub=2):
     V = np.array([(sec[q, 0] * np.cos(tt), sec[q, 0] * np.sin(tt), sec[q, 1]) for tt in t for q in range(ns)])
     idx = lambda j, q: (j % n) * ns + (q % ns)
     F = _grid_faces(n, ns, idx)
-    from pipeline.geometry.quantities import face_normals
+    from pipeline.geometry.core.quantities import face_normals
     c = V[F].mean(axis=1)
     ax = c.copy()
     ax[:, :2] *= R / np.linalg.norm(c[:, :2], axis=1, keepdims=True)
@@ -246,7 +246,7 @@ def test_overlap_detection_and_split():
     lay = info["layout"]
     ov = piece_overlap(uv, F, lay.loops[0])
     assert ov["overlap_area"] > 0.01 * ov["area"] and len(ov["witness"]) > 0
-    from pipeline.geometry.bff import faces_containing
+    from pipeline.geometry.parameterization.bff import faces_containing
     hit = faces_containing(uv, F, ov["witness"][0])
     assert len(hit) >= 2
     side = split_piece(V, F, np.arange(len(F)), (hit[0], hit[-1]), min_faces=20)
@@ -262,7 +262,7 @@ def test_flat_disk_no_overlap():
 
 
 def test_clamp_turning_keeps_total_and_bound():
-    from pipeline.geometry.bff import clamp_turning
+    from pipeline.geometry.parameterization.bff import clamp_turning
 
     rng = np.random.default_rng(1)
     k = rng.uniform(-0.5, 0.8, 40)
@@ -310,7 +310,7 @@ def test_triangle_stretch_closed_form_matches_svd():
 
 
 def test_winding_numbers_match_the_angle_sum():
-    from pipeline.geometry.bff import _winding_numbers
+    from pipeline.geometry.parameterization.bff import _winding_numbers
 
     t = np.linspace(0, 4 * np.pi, 300, endpoint=False)          # a curve winding twice, with loops
     ring = np.c_[np.cos(t) * (1 + 0.4 * np.sin(3 * t)), np.sin(t) * (1 + 0.4 * np.sin(3 * t))]
@@ -323,8 +323,8 @@ def test_winding_numbers_match_the_angle_sum():
 
 
 def test_piece_layout_loops_and_components_match_the_mesh_routines():
-    from pipeline.geometry.bff import _components, _loops_by_successor
-    from pipeline.geometry.mesh import connected_components
+    from pipeline.geometry.parameterization.bff import _components, _loops_by_successor
+    from pipeline.geometry.core.topology import connected_components
 
     for V, F, _ in (apply_cut(*square_torus()), apply_cut(*capped_prism()), cut_cylinder()):
         a, b = _components(F, len(V)), connected_components(F, len(V))
@@ -343,7 +343,7 @@ def test_bff_fixed_lengths_are_kept_and_the_curve_closes():
     rng = np.random.default_rng(0)
     V = V + 0.02 * rng.standard_normal(V.shape) * (np.arange(len(V)) > 0)[:, None]
     V[src != np.arange(len(V))] = V[src[src != np.arange(len(V))]]
-    from pipeline.geometry.bff import piece_layout
+    from pipeline.geometry.parameterization.bff import piece_layout
 
     lay = piece_layout(F, len(V), None)               # no glue: every edge its own length
     e = lay.bedges
@@ -359,7 +359,7 @@ def test_bff_fixed_lengths_are_kept_and_the_curve_closes():
 def _three_piece_cylinder(noise=0.0):
     """A cylinder (vertices moved by ``noise``: not developable, the joint closure then changes glued
     lengths) cut along three generators into three glued pieces (a CutState over it)."""
-    from pipeline.geometry.flatstate import CutState
+    from pipeline.geometry.parameterization.flatstate import CutState
 
     nt, nz = 24, 6
     V, F, src = cut_cylinder(nt=nt, nz=nz)
@@ -372,7 +372,7 @@ def _three_piece_cylinder(noise=0.0):
 
 
 def test_cut_state_resolves_only_the_changed_piece():
-    from pipeline.geometry.bff import piece_layout
+    from pipeline.geometry.parameterization.bff import piece_layout
 
     st = _three_piece_cylinder(noise=0.03)
     lay = st.solve()

@@ -9,9 +9,9 @@ from scipy.sparse import csgraph
 
 from tests.meshdata import icosahedron, torus
 from pipeline.errors import DegenerateMeshError
-from pipeline.geometry.cutgraph import (cut_graph, cut_mesh, disk_topology, edge_graph, edge_index,
+from pipeline.geometry.parameterization.cutgraph import (cut_graph, cut_mesh, disk_topology, edge_graph, edge_index,
                                         edge_weights, homotopy_loops, prune_leaves, steiner_tree)
-from pipeline.geometry.mesh import boundary_loops, edge_faces, genus, unique_edges
+from pipeline.geometry.core.topology import boundary_loops, edge_faces, genus, unique_edges
 
 
 def grid(nu=9, nv=7):

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from pipeline.geometry import developability as D
-from pipeline.geometry import quantities as Q
-from pipeline.geometry.mesh import boundary_vertex_mask
+from pipeline.geometry.developable import energies as D
+from pipeline.geometry.core import quantities as Q
+from pipeline.geometry.core.topology import boundary_vertex_mask
 from tests.meshdata import read_obj_geometry, trimesh_arrays
 
 SPOT = Path(__file__).resolve().parents[3] / "pipeline" / "data" / "spot.obj"

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pipeline.geometry.distance import (
+from pipeline.geometry.core.distance import (
     MeshDistance,
     SegmentDistance,
     closest_points_on_mesh,

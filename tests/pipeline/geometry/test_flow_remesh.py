@@ -1,4 +1,4 @@
-"""Small-angle repair between flow steps (pipeline.geometry.flow_remesh), thesis §7.3.1, Fig. 7.14.
+"""Small-angle repair between flow steps (pipeline.geometry.remeshing.small_angles), thesis §7.3.1, Fig. 7.14.
 
 Every repaired mesh is checked for: minimum corner angle ≥ threshold, manifold (no non-manifold
 edge or vertex), consistently oriented, same genus and boundary-loop count, no unreferenced
@@ -22,9 +22,9 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from pipeline.geometry import mesh as M
-from pipeline.geometry import quantities as Q
-from pipeline.geometry.flow_remesh import _any_small_angle, repair_small_angles, small_angle_faces
+from pipeline.geometry.core import topology as M
+from pipeline.geometry.core import quantities as Q
+from pipeline.geometry.remeshing.small_angles import _any_small_angle, repair_small_angles, small_angle_faces
 from tests.meshdata import MESHES, read_obj_geometry
 
 

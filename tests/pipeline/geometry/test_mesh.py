@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from pipeline.errors import DegenerateMeshError
-from pipeline.geometry import mesh as M
-from pipeline.geometry import quantities as Q
+from pipeline.geometry.core import topology as M
+from pipeline.geometry.core.mesh import Mesh
+from pipeline.geometry.core import quantities as Q
 from tests.meshdata import MESHES, icosahedron, read_obj_geometry, torus
 
 
@@ -324,7 +325,7 @@ def test_mobius_not_orientable():
 def test_mesh_immutable_and_cached(spot):
     V, F = spot
     Vc = V.copy()
-    m = M.Mesh(Vc, F)
+    m = Mesh(Vc, F)
     Vc[0] = 100.0  # caller's array is copied
     assert np.array_equal(m.V, V)
     with pytest.raises(ValueError):
@@ -351,7 +352,7 @@ def test_mesh_immutable_and_cached(spot):
 
 def test_mesh_rejects_bad_indices():
     with pytest.raises(DegenerateMeshError):
-        M.Mesh(np.zeros((3, 3)), [[0, 1, 3]])
+        Mesh(np.zeros((3, 3)), [[0, 1, 3]])
 
 
 def test_stars_with_unreferenced_vertex_and_fin_orientation_does_not_crash():

@@ -15,8 +15,8 @@ import scipy.sparse.linalg as spla
 
 from pipeline.errors import DegenerateMeshError
 from pipeline.geometry import operators as ops
-from pipeline.geometry.mesh import boundary_vertex_mask, nonmanifold_vertices
-from pipeline.geometry.quantities import vertex_areas
+from pipeline.geometry.core.topology import boundary_vertex_mask, nonmanifold_vertices
+from pipeline.geometry.core.quantities import vertex_areas
 
 igl = pytest.importorskip("igl")
 gpy = pytest.importorskip("gpytoolbox")

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pipeline.geometry.optimize import LBFGS, Backtracking, FixedStep, weak_wolfe_search
+from pipeline.geometry.developable.optimize import LBFGS, Backtracking, FixedStep, weak_wolfe_search
 
 
 def rosenbrock(x):

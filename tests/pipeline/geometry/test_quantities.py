@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from pipeline.geometry import mesh as M
-from pipeline.geometry import quantities as Q
+from pipeline.geometry.core import topology as M
+from pipeline.geometry.core import quantities as Q
 from tests.meshdata import MESHES, icosahedron, read_obj_geometry, torus
 
 

@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 import trimesh
 
-from pipeline.geometry.distance import MeshDistance, hausdorff_distance
-from pipeline.geometry.mesh import (
+from pipeline.geometry.core.distance import MeshDistance, hausdorff_distance
+from pipeline.geometry.core.topology import (
     boundary_loops,
     genus,
     is_consistently_oriented,
     nonmanifold_edges,
     nonmanifold_vertices,
 )
-from pipeline.geometry.quantities import corner_angles
-from pipeline.geometry.remesh import (
+from pipeline.geometry.core.quantities import corner_angles
+from pipeline.geometry.remeshing.remesh import (
     coarsen_mesh,
     decimate_quadric,
     edge_length_for_face_count,
@@ -194,7 +194,7 @@ def test_square_corners_are_kept_and_edge_length_target():
 
 def test_collapse_fallback_decimation_keeps_topology(meshes):
     """The boundary-aware fallback (used when the library damages boundaries at every budget)."""
-    from pipeline.geometry.remesh import _decimate_by_collapse
+    from pipeline.geometry.remeshing.remesh import _decimate_by_collapse
 
     V, F = _annulus(n_theta=96, n_r=12)
     Vd, Fd = _decimate_by_collapse(V, F, 400)
@@ -207,7 +207,7 @@ def test_collapse_fallback_decimation_keeps_topology(meshes):
 
 
 def test_clean_slivers_fixes_needles_and_leaves_good_meshes_alone():
-    from pipeline.geometry.remesh import clean_slivers
+    from pipeline.geometry.remeshing.remesh import clean_slivers
 
     n = 12
     x, y = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))

@@ -1,9 +1,9 @@
-"""Traced rulings (pipeline.geometry.ruling_trace): the field, the tracer and the constant-normal
+"""Traced rulings (pipeline.geometry.rulings.tracing): the field, the tracer and the constant-normal
 refinement, on irregularly triangulated exact developables."""
 
 import numpy as np
 
-from pipeline.geometry import ruling_trace as RT
+from pipeline.geometry.rulings import tracing as RT
 from tests import ruled_meshes as rm
 
 APEX = np.array([0.0, 0.0, 3.0])
@@ -37,7 +37,7 @@ def test_field_is_exact_on_a_ruling_aligned_cylinder():
 def test_tensor_matches_a_direct_sum():
     V, F = rm.random_cone(20, 8)
     T = RT.vertex_normal_tensors(V, F)
-    from pipeline.geometry.quantities import corner_angles, face_normals
+    from pipeline.geometry.core.quantities import corner_angles, face_normals
     N, th = face_normals(V, F), corner_angles(V, F)
     v = int(F[len(F) // 2, 0])
     fs, cs = np.nonzero(F == v)

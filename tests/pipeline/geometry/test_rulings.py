@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from pipeline.geometry.mesh import boundary_vertex_mask
-from pipeline.geometry.rulings import (END, FLAT, HINGE, SEAM, classify_edges, classify_vertices,
+from pipeline.geometry.core.topology import boundary_vertex_mask
+from pipeline.geometry.rulings.edge_strips import (END, FLAT, HINGE, SEAM, classify_edges, classify_vertices,
                                        default_dihedral_tol, extract_strips, line_fit_error, patch_rails,
                                        plane_fit_error, trace_chains)
 from tests import ruled_meshes as rm

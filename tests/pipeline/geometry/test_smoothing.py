@@ -14,8 +14,8 @@ from scipy.spatial import cKDTree
 
 from pipeline.errors import DegenerateMeshError
 from pipeline.geometry import operators as ops
-from pipeline.geometry import smoothing as sm
-from pipeline.geometry.mesh import boundary_vertex_mask, nonmanifold_vertices
+from pipeline.geometry.operators import smoothing as sm
+from pipeline.geometry.core.topology import boundary_vertex_mask, nonmanifold_vertices
 
 igl = pytest.importorskip("igl")
 gpy = pytest.importorskip("gpytoolbox")

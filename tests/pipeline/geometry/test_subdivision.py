@@ -3,9 +3,9 @@
 import numpy as np
 import trimesh
 
-from pipeline.geometry.mesh import boundary_loops, euler_characteristic, is_consistently_oriented
-from pipeline.geometry.quantities import face_areas, face_normals
-from pipeline.geometry.subdivision import midpoint_subdivide
+from pipeline.geometry.core.topology import boundary_loops, euler_characteristic, is_consistently_oriented
+from pipeline.geometry.core.quantities import face_areas, face_normals
+from pipeline.geometry.core.subdivision import midpoint_subdivide
 
 
 def test_counts_area_normals_and_topology():

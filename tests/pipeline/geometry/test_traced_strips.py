@@ -1,13 +1,13 @@
-"""Patches of traced rulings (pipeline.geometry.traced_strips): Lipschitz trim, strip twist and fold
+"""Patches of traced rulings (pipeline.geometry.rulings.traced_strips): Lipschitz trim, strip twist and fold
 measures, the coplanar turn, and whole patches on irregularly triangulated exact developables."""
 
 import numpy as np
 import pytest
 
-from pipeline.geometry import ruling_trace as RT
-from pipeline.geometry import traced_strips as TS
-from pipeline.geometry.quantities import angle_defect, face_areas
-from pipeline.geometry.rulings import default_dihedral_tol
+from pipeline.geometry.rulings import tracing as RT
+from pipeline.geometry.rulings import traced_strips as TS
+from pipeline.geometry.core.quantities import angle_defect, face_areas
+from pipeline.geometry.rulings.edge_strips import default_dihedral_tol
 from tests import ruled_meshes as rm
 
 APEX = np.array([0.0, 0.0, 3.0])

@@ -19,7 +19,7 @@ Here the configured minimum angle is the contract:
 * passes repeat until no angle is below the threshold or a pass finds no valid operation.
 
 Cost model: the function is called after *every* optimisation step, so the common case — no
-angle below the threshold — is one vectorised :func:`~pipeline.geometry.quantities.corner_angles`
+angle below the threshold — is one vectorised :func:`~pipeline.geometry.core.quantities.corner_angles`
 -style test (:func:`_any_small_angle`, equivalent to thresholding ``corner_angles`` but ~4×
 cheaper) and returns the input arrays themselves (measured on the loaded 2-core dev machine:
 spot, 5,856 faces, 0.4 ms; mountain, 50,562 faces, 7-16 ms; numbers in the test module).
@@ -30,8 +30,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.geometry.mesh import as_faces, boundary_loops
-from pipeline.geometry.quantities import corner_angles
+from pipeline.geometry.core.topology import as_faces, boundary_loops
+from pipeline.geometry.core.quantities import corner_angles
 
 __all__ = ["repair_small_angles", "small_angle_faces"]
 

@@ -7,7 +7,7 @@ Pure, vectorised numpy functions (no Python loops over elements).  Conventions
 * Corner ``i`` of face ``f`` is vertex ``F[f,i]``; per-corner edge quantities in column ``i``
   refer to the edge OPPOSITE corner ``i``, joining ``F[f,(i+1)%3]`` and ``F[f,(i+2)%3]``
   (libigl convention).
-* Unique edges come from :func:`pipeline.geometry.mesh.unique_edges` (``E[:,0] < E[:,1]``).
+* Unique edges come from :func:`pipeline.geometry.core.topology.unique_edges` (``E[:,0] < E[:,1]``).
 * Angles are in radians unless a name says degrees.
 
 Equation numbers refer to the thesis in ``/work/shared/reference/smoothness-energies-thesis.txt``.
@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.geometry.mesh import (
+from pipeline.geometry.core.topology import (
     as_faces,
     boundary_vertex_mask,
     edge_face_corners_lenient,
@@ -222,7 +222,7 @@ def dihedral_angles(V, F, edges=None, edge_faces=None, normals=None) -> np.ndarr
     """Signed dihedral (bending) angle per unique edge of ``unique_edges(F)``, ``(ne,)``.
 
     For edge ``e = (a, b)``, ``a < b``, with face ``f0`` traversing ``a → b`` and ``f1`` traversing
-    ``b → a`` (:func:`pipeline.geometry.mesh.edge_faces`), unit normals ``N0, N1`` and unit edge
+    ``b → a`` (:func:`pipeline.geometry.core.topology.edge_faces`), unit normals ``N0, N1`` and unit edge
     direction ``t = (x_b − x_a)/|x_b − x_a|``:
 
         ``φ_e = atan2(t · (N0 × N1), N0 · N1)``  in ``(−π, π]``,

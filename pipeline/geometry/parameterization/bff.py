@@ -40,9 +40,9 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
-from pipeline.geometry.mesh import boundary_loops, halfedges, unique_edges
-from pipeline.geometry.operators import cotan_laplacian
-from pipeline.geometry.quantities import corner_angles
+from pipeline.geometry.core.topology import boundary_loops, halfedges, unique_edges
+from pipeline.geometry.operators.matrices import cotan_laplacian
+from pipeline.geometry.core.quantities import corner_angles
 
 __all__ = [
     "PieceLayout", "piece_layout", "bff_flatten", "lscm_flatten", "piece_overlap", "split_vertices",
@@ -79,7 +79,7 @@ class PieceLayout:
 
 def _loops_by_successor(F) -> list | None:
     """Boundary loops of F as ordered vertex arrays, each starting at its smallest vertex, surface on
-    the left (as :func:`pipeline.geometry.mesh.boundary_loops`), vectorised: pointer jumping over the
+    the left (as :func:`pipeline.geometry.core.topology.boundary_loops`), vectorised: pointer jumping over the
     successor map of the boundary half-edges finds each loop's smallest vertex, then (the loop opened
     before it) each vertex's rank. None when some boundary vertex has other than one outgoing and one
     incoming boundary edge (a pinch; the caller falls back to the general routine)."""
@@ -116,7 +116,7 @@ def _loops_by_successor(F) -> list | None:
 
 def _components(F, n: int) -> tuple[int, np.ndarray, np.ndarray]:
     """Vertex-connected components ``(count, vertex labels (−1 unused), face labels)``, numbered in
-    the order of their smallest face (as :func:`pipeline.geometry.mesh.connected_components`)."""
+    the order of their smallest face (as :func:`pipeline.geometry.core.topology.connected_components`)."""
     m = len(F)
     if m == 0:
         return 0, np.full(n, -1, dtype=np.int64), np.zeros(0, dtype=np.int64)

@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from pipeline.runreport import CSS, SCRIPT, _atomic_write, _e, _fmt, _href, _new_figure, _save_figure, _sort_value
+from pipeline.reports.run import CSS, SCRIPT, _atomic_write, _e, _fmt, _href, _new_figure, _save_figure, _sort_value
 
 # (column label, stage, metric name) of the key metrics shown for every variant, when present
 KEY_METRICS = (

@@ -1,4 +1,4 @@
-"""Smoothing and interpolation with the smoothness energies of :mod:`pipeline.geometry.operators`.
+"""Smoothing and interpolation with the smoothness energies of :mod:`pipeline.geometry.operators.matrices`.
 
 Three entry points, each a sparse linear solve that is factorised once and reused for every
 column of the right-hand side:
@@ -14,12 +14,12 @@ column of the right-hand side:
 (then it is used as given):
 
 =====================  =====================================================================
-``"curved_hessian"``   :func:`~pipeline.geometry.operators.curved_hessian_energy` (6.9): the
+``"curved_hessian"``   :func:`~pipeline.geometry.operators.matrices.curved_hessian_energy` (6.9): the
                        Hessian energy on curved surfaces, natural "as-linear-as-possible"
                        boundary conditions — holes and ragged boundaries do not bias the result.
-``"hessian"``          :func:`~pipeline.geometry.operators.hessian_energy` (6.3): exact for
+``"hessian"``          :func:`~pipeline.geometry.operators.matrices.hessian_energy` (6.3): exact for
                        planar meshes, the "naive extension" on curved ones (also boundary-robust).
-``"laplacian"``        :func:`~pipeline.geometry.operators.laplacian_energy` (5.10) with zero
+``"laplacian"``        :func:`~pipeline.geometry.operators.matrices.laplacian_energy` (5.10) with zero
                        Neumann conditions baked in: isolines are pulled perpendicular to the
                        boundary (the boundary bias of §3.1).
 ``"laplacian_dirichlet"``  the Laplacian energy with the multiplier on interior vertices only;
@@ -42,7 +42,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from pipeline.geometry import operators as ops
+from pipeline.geometry.operators import matrices as ops
 
 __all__ = [
     "ENERGIES",
@@ -211,7 +211,7 @@ def interpolate(V, F, energy, fixed_indices, fixed_values, *, rhs=None) -> np.nd
 
 
 def _mean_edge_length(V, F) -> float:
-    from pipeline.geometry.mesh import unique_edges
+    from pipeline.geometry.core.topology import unique_edges
 
     E, _ = unique_edges(np.asarray(F, dtype=np.int64))
     return float(np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1).mean())

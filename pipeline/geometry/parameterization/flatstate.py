@@ -6,7 +6,7 @@ along edges, :meth:`weld` of vertex pairs) keep the faces in order, carry ``uv``
 vertex numbering and mark the faces they touch dirty. :meth:`solve` re-flattens the dirty pieces
 only (a piece is dirty when one of its faces is):
 
-* the sub-mesh of the dirty pieces is flattened by BFF (:func:`pipeline.geometry.bff.bff_flatten`),
+* the sub-mesh of the dirty pieces is flattened by BFF (:func:`pipeline.geometry.parameterization.bff.bff_flatten`),
   the two copies of a glued edge inside it sharing one length as usual;
 * a glued edge whose partner lies in a clean piece keeps that partner's current plane length
   (``fixed_lengths``: the closure projection ``s = s* − W⁻¹Cᵀ(C W⁻¹Cᵀ)⁻¹C s*`` moves only the free
@@ -22,7 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 
-from pipeline.geometry.bff import (PieceLayout, bff_flatten, compact, lscm_flatten, piece_layout,
+from pipeline.geometry.parameterization.bff import (PieceLayout, bff_flatten, compact, lscm_flatten, piece_layout,
                                    split_vertices, triangle_stretch)
 
 __all__ = ["CutState", "weld_pairs", "face_stretch"]

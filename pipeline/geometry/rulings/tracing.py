@@ -1,6 +1,6 @@
 """Rulings traced over the faces of a mesh that is only approximately developable.
 
-The edge-based extraction of :mod:`pipeline.geometry.rulings` needs a *discretely* developable mesh
+The edge-based extraction of :mod:`pipeline.geometry.rulings.edge_strips` needs a *discretely* developable mesh
 (Definition 7.2: every non-flat vertex a hinge).  A flowed mesh is developable only up to the flow's
 tolerance: its stars bend at several edges ("crumpled" stars of zero angle defect), so bent edges do
 not chain into rulings.  Its shape is still ruled:
@@ -16,7 +16,7 @@ not chain into rulings.  Its shape is still ruled:
   which the normal stays constant (secant steps on :func:`normal_trend`); far more accurate than the
   one-ring field on irregular or noisy meshes.
 
-Patches of such rulings: :mod:`pipeline.geometry.traced_strips`.
+Patches of such rulings: :mod:`pipeline.geometry.rulings.traced_strips`.
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from pipeline.geometry.mesh import edge_faces, unique_edges
-from pipeline.geometry.quantities import corner_angles, face_areas, face_normals
+from pipeline.geometry.core.topology import edge_faces, unique_edges
+from pipeline.geometry.core.quantities import corner_angles, face_areas, face_normals
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -137,7 +137,7 @@ class MeshFrame:
         A2 = 2.0 * face_areas(V, F)
         G = np.stack([_cross(N, X[:, (i + 2) % 3] - X[:, (i + 1) % 3]) for i in range(3)], axis=1)
         G /= np.maximum(A2, 1e-300)[:, None, None]
-        from pipeline.geometry.quantities import vertex_normals
+        from pipeline.geometry.core.quantities import vertex_normals
 
         return MeshFrame(F=F, X=X, N=N, G=G, adj=face_adjacency(F), VN=vertex_normals(V, F, weighting="angle"))
 

@@ -29,8 +29,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from pipeline.errors import DegenerateMeshError
-from pipeline.geometry.mesh import boundary_vertex_mask, unique_edges
-from pipeline.geometry.quantities import angle_defect
+from pipeline.geometry.core.topology import boundary_vertex_mask, unique_edges
+from pipeline.geometry.core.quantities import angle_defect
 
 __all__ = [
     "cotan_laplacian",
@@ -169,7 +169,7 @@ def cotan_laplacian(V, F) -> sp.csr_matrix:
 def _lumped_mass_from_geometry(F, l2, dblA, cot, n, kind: str) -> np.ndarray:
     """Diagonal of the lumped mass matrix from per-face geometry already at hand.
 
-    Same formulas as :func:`pipeline.geometry.quantities.vertex_areas` (checked against it in
+    Same formulas as :func:`pipeline.geometry.core.quantities.vertex_areas` (checked against it in
     the tests), evaluated here from the cotangents the operators need anyway, so that assembly
     does not recompute angles, lengths and areas several times.
     """
@@ -201,7 +201,7 @@ def mass_matrix(V, F, kind: str = "voronoi") -> sp.csr_matrix:
       the diagonal and ``A_f/12`` off it (rows sum to the one-third areas of (5.5)).
     * ``"barycentric"``: lumped (5.5): ``M_ii = ⅓ Σ_{f∋i} A_f``.
     * ``"voronoi"`` (default): lumped mixed Voronoi areas (Meyer et al. 2003), see
-      :func:`pipeline.geometry.quantities.vertex_areas`; the lumping libigl uses by default.
+      :func:`pipeline.geometry.core.quantities.vertex_areas`; the lumping libigl uses by default.
 
     All three integrate constants exactly: ``1ᵀ M 1`` = surface area.  Equal to
     ``igl.massmatrix`` with the corresponding ``MASSMATRIX_TYPE_*``.
@@ -234,7 +234,7 @@ def laplacian_energy(V, F, boundary: str = "neumann", *, mass: str = "voronoi") 
       (5.12)/(5.13).
     * ``boundary="dirichlet"``: ``Q = L_{I,:}ᵀ M_II⁻¹ L_{I,:}``, the multiplier on interior
       vertices ``I`` only (Δu = 0 on the boundary, the condition (2.10)).  Boundary values
-      must then be fixed (e.g. with :func:`pipeline.geometry.smoothing.interpolate`);
+      must then be fixed (e.g. with :func:`pipeline.geometry.operators.smoothing.interpolate`);
       unconstrained, every discrete harmonic function has zero energy.
 
     ``L`` is :func:`cotan_laplacian`, ``M`` the lumped :func:`mass_matrix` of kind ``mass``
@@ -404,7 +404,7 @@ def curved_hessian_energy(V, F) -> sp.csr_matrix:
         bad = int(two[np.flatnonzero(s_flat[ca] == s_flat[cb])[0]])
         raise DegenerateMeshError(
             f"{who}: the two faces at edge {E[bad].tolist()} are oriented inconsistently; orient "
-            "the mesh consistently (e.g. pipeline.geometry.mesh.orient_consistently) first."
+            "the mesh consistently (e.g. pipeline.geometry.core.topology.orient_consistently) first."
         )
 
     # --- each face in its own 2-D frame: p0 = 0, p1 on the x axis, p2 in the upper half plane

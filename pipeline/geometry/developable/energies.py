@@ -52,13 +52,13 @@ from typing import Callable
 
 import numpy as np
 
-from pipeline.geometry.mesh import (
+from pipeline.geometry.core.topology import (
     as_faces,
     boundary_vertex_mask,
     star_corners,
     vertex_stars,
 )
-from pipeline.geometry.quantities import edge_vectors
+from pipeline.geometry.core.quantities import edge_vectors
 
 __all__ = [
     "ValenceGroup",
@@ -182,7 +182,7 @@ def _valence_tables(d: int):
 def star_topology(F, n: int | None = None) -> StarTopology:
     """Precompute the :class:`StarTopology` of faces ``F (m,3)`` on ``n`` vertices.
 
-    Uses :func:`pipeline.geometry.mesh.vertex_stars` for the cyclic counter-clockwise order.
+    Uses :func:`pipeline.geometry.core.topology.vertex_stars` for the cyclic counter-clockwise order.
     A vertex is active iff it is not on a boundary edge, its star is one closed fan (each face
     shares an edge with the next, cyclically) and it has ≥ 4 faces.
     """
@@ -276,10 +276,10 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class _Geometry:
     """Per-face quantities shared by the forward and reverse passes.
 
-    ``E (m,3,3)``: :func:`pipeline.geometry.quantities.edge_vectors` (edge opposite each corner,
+    ``E (m,3,3)``: :func:`pipeline.geometry.core.quantities.edge_vectors` (edge opposite each corner,
     ``E_c = x_{c+2} − x_{c+1}``).  ``cross = E_1 × E_2 = (x_1 − x_0) × (x_2 − x_0) = 2 A_f N_f``
-    (as :func:`~pipeline.geometry.quantities.face_normals_unnormalized`).  ``theta (m,3)``: the
-    corner angles of :func:`~pipeline.geometry.quantities.corner_angles`, computed here from the
+    (as :func:`~pipeline.geometry.core.quantities.face_normals_unnormalized`).  ``theta (m,3)``: the
+    corner angles of :func:`~pipeline.geometry.core.quantities.corner_angles`, computed here from the
     same edge vectors as ``atan2(2 A_f, −E_{c+1}·E_{c+2})`` (one cross product per face instead of
     one per corner; equal to ``corner_angles`` to rounding, checked in the tests).
     """

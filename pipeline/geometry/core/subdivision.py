@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.geometry.mesh import unique_edges
+from pipeline.geometry.core.topology import unique_edges
 
 
 def midpoint_subdivide(V: np.ndarray, F: np.ndarray, vertex_fields: dict | None = None):

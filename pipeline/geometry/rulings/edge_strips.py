@@ -34,8 +34,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
-from pipeline.geometry.mesh import boundary_vertex_mask, edge_faces, unique_edges
-from pipeline.geometry.quantities import dihedral_angles, face_areas
+from pipeline.geometry.core.topology import boundary_vertex_mask, edge_faces, unique_edges
+from pipeline.geometry.core.quantities import dihedral_angles, face_areas
 
 FLAT, HINGE, END, SEAM = 0, 1, 2, 3
 VERTEX_CLASS_NAMES = ("flat", "hinge", "end", "seam")

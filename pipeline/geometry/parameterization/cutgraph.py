@@ -37,7 +37,7 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from pipeline.errors import DegenerateMeshError
-from pipeline.geometry.mesh import (
+from pipeline.geometry.core.topology import (
     as_faces,
     boundary_loop_count,
     boundary_loops,

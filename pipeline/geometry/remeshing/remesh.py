@@ -21,7 +21,7 @@ All local operators work on plain ``(V, F)`` arrays and rebuild the edge topolog
 * **relax** — tangential area-weighted centroid smoothing (boundary vertices slide along the
   boundary, corners are fixed), followed by exact projection onto the reference surface (interior
   vertices) or the reference boundary polyline (boundary vertices), see
-  :mod:`pipeline.geometry.distance`.
+  :mod:`pipeline.geometry.core.distance`.
 
 Collapses use the link condition and never merge two boundary vertices across an interior edge, and
 boundary loops of three edges are never shortened, so genus and boundary loop count are invariant
@@ -40,7 +40,7 @@ import math
 
 import numpy as np
 
-from pipeline.geometry.distance import MeshDistance, SegmentDistance
+from pipeline.geometry.core.distance import MeshDistance, SegmentDistance
 
 __all__ = [
     "edge_length_for_face_count",
@@ -380,7 +380,7 @@ def _collapse_pass(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_ne
         if max_error is not None:
             # geometric error: the removed vertex (and the kept one, if it moves) must stay within
             # `max_error` of the new fan (prevents collapses that web over crevices or cut tips)
-            from pipeline.geometry.distance import closest_points_on_triangles
+            from pipeline.geometry.core.distance import closest_points_on_triangles
 
             err = np.full((len(ce), 2), np.inf)
             for col, src in enumerate((V[r], V[k])):
@@ -462,7 +462,7 @@ def _flip_pass(V, F, mode="valence", normal_cos=math.cos(math.radians(40)), roun
         navg /= np.maximum(np.linalg.norm(navg, axis=1), 1e-300)[:, None]
         if max_error is not None:
             # the old edge must stay close to the new surface (flips change the geometry)
-            from pipeline.geometry.distance import closest_points_on_triangles
+            from pipeline.geometry.core.distance import closest_points_on_triangles
 
             mid = 0.5 * (Pa + Pb)
             e1 = np.linalg.norm(closest_points_on_triangles(mid, Pa, Pd, Pc) - mid, axis=1)
@@ -524,7 +524,7 @@ def _boundary_corners(V: np.ndarray, F: np.ndarray, scale: float, angle_deg: flo
     length ``scale`` on either side and turns by more than twice the loop's median turning angle
     (a small round hole turns strongly everywhere and has no corners). Returns vertex indices.
     """
-    from pipeline.geometry.mesh import boundary_loops
+    from pipeline.geometry.core.topology import boundary_loops
 
     out = []
     for loop in boundary_loops(F):
@@ -611,7 +611,7 @@ class _Reference:
     def __init__(self, V0, F0):
         self.V0, self.F0 = V0, F0
         self.surf = MeshDistance(V0, F0)
-        from pipeline.geometry.mesh import boundary_edges
+        from pipeline.geometry.core.topology import boundary_edges
 
         B = boundary_edges(F0)
         self.bd = SegmentDistance(V0, B) if len(B) else None
@@ -690,7 +690,7 @@ def edge_length_for_face_count(area: float, faces: int) -> float:
 
 def mesh_report(V, F) -> dict:
     """Topology/quality summary used for validation: manifold, oriented, loops, genus, angles."""
-    from pipeline.geometry.mesh import (
+    from pipeline.geometry.core.topology import (
         boundary_loops,
         is_consistently_oriented,
         nonmanifold_edges,
@@ -801,7 +801,7 @@ def decimate_quadric(V, F, target_faces: int, return_method: bool = False):
         Vd, Fd = res
         sig = _signature(Vd, Fd) if len(Fd) else None
         if sig is not None and sig[0] and not sig[1]:
-            from pipeline.geometry.mesh import orient_consistently
+            from pipeline.geometry.core.topology import orient_consistently
 
             Fd, _ = orient_consistently(Fd)
             sig = _signature(Vd, Fd)
@@ -829,7 +829,7 @@ def _fast_simplify(V, F, target_faces, guarded):
     (apex far along the loop's normal) so that the quadrics make collapsing the loop expensive;
     the cones are removed again afterwards (their apex stars are the caps)."""
     import fast_simplification
-    from pipeline.geometry.mesh import boundary_loops
+    from pipeline.geometry.core.topology import boundary_loops
 
     n = len(V)
     Vw, Fw = V, F

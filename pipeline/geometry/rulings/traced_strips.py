@@ -1,6 +1,6 @@
 """Patches of traced rulings: planar-quad strips for flank milling on approximately developable meshes.
 
-Rulings come from :mod:`pipeline.geometry.ruling_trace`.  :func:`trace_patches` seeds them along
+Rulings come from :mod:`pipeline.geometry.rulings.tracing`.  :func:`trace_patches` seeds them along
 transverse spines, cuts each to its straight part, trims the ends so the rails never run steeper
 than a slope along the rulings, turns the rulings towards planar strips (:func:`coplanar_rulings`),
 and keeps runs of consecutive rulings whose strips are planar (:func:`strip_normal_angle`) and on the
@@ -15,8 +15,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
-from pipeline.geometry.quantities import face_areas
-from pipeline.geometry.ruling_trace import (MeshFrame, RulingField, _barycentric, _cross, constant_normal_rulings,
+from pipeline.geometry.core.quantities import face_areas
+from pipeline.geometry.rulings.tracing import (MeshFrame, RulingField, _barycentric, _cross, constant_normal_rulings,
                                             trace_streamlines)
 
 
@@ -190,7 +190,7 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
     """
     from scipy.spatial import cKDTree
 
-    from pipeline.geometry.distance import closest_points_on_triangles
+    from pipeline.geometry.core.distance import closest_points_on_triangles
 
     V, F = np.asarray(V, float), np.asarray(F, np.int64)
     m = len(F)
@@ -199,7 +199,7 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
     cen = frame.X.mean(axis=1)
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
     ortho = _cross(frame.N, field.direction)
-    from pipeline.geometry.distance import MeshDistance
+    from pipeline.geometry.core.distance import MeshDistance
 
     mesh_distance = MeshDistance(V, F)
     max_strip_deviation = 0.25 * spacing if max_strip_deviation is None else max_strip_deviation
@@ -385,7 +385,7 @@ def strip_normal_angle(A: np.ndarray, B: np.ndarray, closed: bool = False) -> np
 
 
 def strip_mesh_distance(mesh_distance, A: np.ndarray, B: np.ndarray, samples: int = 5) -> np.ndarray:
-    """``(k,)`` max distance to the mesh (a :class:`~pipeline.geometry.distance.MeshDistance`) of points
+    """``(k,)`` max distance to the mesh (a :class:`~pipeline.geometry.core.distance.MeshDistance`) of points
     of the bilinear strip between rulings ``j`` and ``j+1`` (a ``samples`` × ``samples`` grid, the
     last strip wrapping round to ruling 0).  The rulings' ends lie on the mesh; this catches strips
     whose middle bridges a seam or a bulge."""

@@ -1,0 +1,4 @@
+"""The mesh core: combinatorics (:mod:`.topology`), per-face/corner/vertex/edge geometry
+(:mod:`.quantities`), the cached mesh object (:mod:`.mesh`), closest points and Hausdorff distance
+(:mod:`.distance`) and 4-1 subdivision (:mod:`.subdivision`). Every other sub-package takes its
+primitives from here; nothing here imports another geometry sub-package."""
