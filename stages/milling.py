@@ -75,7 +75,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.fabrication import ruled as R
     from pipeline.geometry.core.quantities import face_normals
     from pipeline.geometry.core.distance import MeshDistance
-    from pipeline.geometry.rulings.tracing import face_adjacency
+    from pipeline.geometry.core.topology import face_adjacency
 
     art = inputs["strips"]
     V, F = np.asarray(art.V), np.asarray(art.F)

@@ -40,7 +40,10 @@ __all__ = [
     "valence",
     "vertex_fan_count",
     "nonmanifold_vertices",
+    "graph_components",
     "connected_components",
+    "face_adjacency",
+    "face_components",
     "euler_characteristic",
     "genus",
     "is_consistently_oriented",
@@ -175,16 +178,61 @@ def boundary_loops(F) -> list[np.ndarray]:
 
     Each loop follows the boundary half-edges in the orientation of their faces (surface on the
     left, seen from outside) and starts at its smallest vertex index; the closing edge back to
-    the first vertex is implied.  Walks a successor array (a Python loop over loops, each walk
-    a loop over its vertices).  Where the directed successor is missing (inconsistently
-    oriented or non-orientable input, e.g. a Möbius strip) the walk continues along the
-    undirected boundary edge instead, so a loop is never split.  At a bowtie vertex with several
-    boundary edges one continuation is chosen (such meshes are rejected by :mod:`pipeline.io`).
+    the first vertex is implied.  Where every boundary vertex has one outgoing and one incoming
+    boundary edge the loops come from :func:`_loops_by_pointer_jumping` (vectorised); otherwise
+    a successor array is walked (a Python loop over loops, each walk a loop over its vertices).
+    Where the directed successor is missing (inconsistently oriented or non-orientable input,
+    e.g. a Möbius strip) the walk continues along the undirected boundary edge instead, so a
+    loop is never split.  At a bowtie vertex with several boundary edges one continuation is
+    chosen (such meshes are rejected by :mod:`pipeline.io`).
     """
     F = as_faces(F)
     B = boundary_edges(F)
     if len(B) == 0:
         return []
+    loops = _loops_by_pointer_jumping(B)
+    if loops is None:
+        loops = _walk_boundary(B)
+    loops.sort(key=lambda a: (-len(a), int(a[0])))
+    return loops
+
+
+def _loops_by_pointer_jumping(B: np.ndarray) -> list[np.ndarray] | None:
+    """The loops of the directed boundary edges ``B`` (each starting at its smallest vertex), or
+    None when some vertex has other than one outgoing and one incoming boundary edge (a pinch).
+
+    Pointer jumping over the successor map of the edges finds each loop's smallest vertex in
+    O(log k) vectorised rounds; with each loop opened before that vertex, a second round of
+    jumping gives every vertex its rank along the loop."""
+    a, b = B[:, 0], B[:, 1]
+    n = int(B.max()) + 1
+    if np.bincount(a, minlength=n).max() > 1 or np.bincount(b, minlength=n).max() > 1:
+        return None
+    row = np.full(n, -1, dtype=np.int64)
+    row[a] = np.arange(len(a))
+    nxt = row[b]                                   # row of the successor edge
+    if (nxt < 0).any():
+        return None                                # an open chain (inconsistent orientation)
+    first, jump = a.copy(), nxt.copy()
+    for _ in range(int(np.ceil(np.log2(len(a)))) + 1):
+        first = np.minimum(first, first[jump])
+        jump = jump[jump]
+    cut = np.where(a[nxt] == first, -1, nxt)      # open each loop before its smallest vertex
+    rank = (cut >= 0).astype(np.int64)
+    jump = cut.copy()
+    while (jump >= 0).any():
+        ok = np.flatnonzero(jump >= 0)
+        rank[ok] += rank[jump[ok]]
+        jump[ok] = jump[jump[ok]]
+    order = np.lexsort((-rank, first))
+    verts, loop_of = a[order], first[order]
+    cuts = np.flatnonzero(loop_of[1:] != loop_of[:-1]) + 1
+    return [v.astype(np.int64) for v in np.split(verts, cuts)]
+
+
+def _walk_boundary(B: np.ndarray) -> list[np.ndarray]:
+    """The loops of the directed boundary edges ``B`` by walking them one vertex at a time (the
+    general case of :func:`boundary_loops`: pinches, inconsistent orientation)."""
     n = int(B.max()) + 1
     succ = np.full(n, -1, dtype=np.int64)
     succ[B[:, 0]] = B[:, 1]
@@ -218,7 +266,6 @@ def boundary_loops(F) -> list[np.ndarray]:
             vis[cand] = True
             prev, v = v, cand
         loops.append(np.asarray(loop, dtype=np.int64))
-    loops.sort(key=lambda a: (-len(a), int(a[0])))
     return loops
 
 
@@ -373,6 +420,15 @@ def valence(F, n: int | None = None) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 
+def graph_components(n: int, pairs) -> tuple[int, np.ndarray]:
+    """Connected components of the undirected graph on nodes ``0..n-1`` with edges ``pairs (k,2)``:
+    ``(count, labels (n,))``, labels as :func:`scipy.sparse.csgraph.connected_components` gives them."""
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    G = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    count, labels = csgraph.connected_components(G, directed=False)
+    return int(count), labels.astype(np.int64)
+
+
 def connected_components(F, n: int | None = None) -> tuple[int, np.ndarray, np.ndarray]:
     """Edge-connected components of the surface.
 
@@ -385,21 +441,38 @@ def connected_components(F, n: int | None = None) -> tuple[int, np.ndarray, np.n
     m = len(F)
     if m == 0:
         return 0, np.full(n, -1, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    rows = np.repeat(np.arange(m, dtype=np.int64), 3)
-    G = sp.coo_matrix((np.ones(3 * m), (rows, F.ravel())), shape=(m, n)).tocsr()
-    # bipartite face-vertex graph: faces 0..m-1, vertices m..m+n-1
-    B = sp.bmat([[None, G], [G.T, None]]).tocsr()
-    _, lab = csgraph.connected_components(B, directed=False)
-    flab = lab[:m]
-    # renumber by first face
-    uniq, first = np.unique(flab, return_index=True)
-    rank = np.empty(len(uniq), dtype=np.int64)
-    rank[np.argsort(first)] = np.arange(len(uniq))
-    remap = np.full(lab.max() + 1, -1, dtype=np.int64)
-    remap[uniq] = rank
-    face_labels = remap[flab]
-    vertex_labels = remap[lab[m:]]
-    return len(uniq), vertex_labels.astype(np.int64), face_labels.astype(np.int64)
+    _, lab = graph_components(n, np.concatenate([F[:, [0, 1]], F[:, [1, 2]]]))
+    flab = lab[F[:, 0]]
+    first = np.full(lab.max() + 1, m, dtype=np.int64)
+    np.minimum.at(first, flab, np.arange(m))
+    used = np.flatnonzero(first < m)
+    rank = np.full(lab.max() + 1, -1, dtype=np.int64)
+    rank[used[np.argsort(first[used])]] = np.arange(len(used))
+    return len(used), rank[lab], rank[flab]
+
+
+def face_adjacency(F) -> np.ndarray:
+    """``(m,3)`` the face across the edge opposite corner ``i`` of each face, -1 on the boundary."""
+    F = as_faces(F)
+    E, fe = unique_edges(F)
+    ef = edge_faces(F, (E, fe))
+    other = ef[fe]                                   # (m,3,2) both faces of each corner's edge
+    me = np.arange(len(F))[:, None]
+    return np.where(other[:, :, 0] == me, other[:, :, 1], other[:, :, 0])
+
+
+def face_components(adjacency: np.ndarray, mask: np.ndarray | None = None) -> tuple[int, np.ndarray]:
+    """Components of the faces joined across shared edges (``adjacency`` from :func:`face_adjacency`),
+    only through faces in ``mask`` when given: ``(count, labels (m,))``, label ``-1`` outside the mask
+    (count includes only masked faces' components)."""
+    m = len(adjacency)
+    mask = np.ones(m, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    f = np.repeat(np.arange(m), 3)
+    g = np.asarray(adjacency).ravel()
+    keep = (g >= 0) & mask[f] & mask[np.maximum(g, 0)]
+    _, lab = graph_components(m, np.stack([f[keep], g[keep]], axis=1))
+    count = len(np.unique(lab[mask]))
+    return count, np.where(mask, lab, -1)
 
 
 def euler_characteristic(F, n: int | None = None) -> np.ndarray:

@@ -40,7 +40,8 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
-from pipeline.geometry.core.topology import boundary_loops, halfedges, unique_edges
+from pipeline.geometry.core.topology import (boundary_loops, connected_components, graph_components, halfedges,
+                                             unique_edges)
 from pipeline.geometry.operators.matrices import cotan_laplacian
 from pipeline.geometry.core.quantities import corner_angles
 
@@ -77,70 +78,13 @@ class PieceLayout:
     info: dict = field(default_factory=dict)
 
 
-def _loops_by_successor(F) -> list | None:
-    """Boundary loops of F as ordered vertex arrays, each starting at its smallest vertex, surface on
-    the left (as :func:`pipeline.geometry.core.topology.boundary_loops`), vectorised: pointer jumping over the
-    successor map of the boundary half-edges finds each loop's smallest vertex, then (the loop opened
-    before it) each vertex's rank. None when some boundary vertex has other than one outgoing and one
-    incoming boundary edge (a pinch; the caller falls back to the general routine)."""
-    E, fe = unique_edges(F)
-    cnt = np.bincount(fe.ravel(), minlength=len(E))
-    once = cnt[fe.ravel()] == 1
-    hs, hd = halfedges(F)
-    a, b = hs.ravel()[once], hd.ravel()[once]
-    if len(a) == 0:
-        return []
-    n = int(max(a.max(), b.max())) + 1
-    if np.bincount(a, minlength=n).max() > 1 or np.bincount(b, minlength=n).max() > 1:
-        return None
-    row = np.full(n, -1, dtype=np.int64)
-    row[a] = np.arange(len(a))
-    nxt = row[b]                                   # row of the successor edge
-    # pointer jumping: the smallest vertex of each loop, then the steps from each row to the loop's end
-    first, jump = a.copy(), nxt.copy()
-    for _ in range(int(np.ceil(np.log2(len(a)))) + 1):
-        first = np.minimum(first, first[jump])
-        jump = jump[jump]
-    cut = np.where(a[nxt] == first, -1, nxt)      # open each loop before its smallest vertex
-    rank = (cut >= 0).astype(np.int64)
-    jump = cut.copy()
-    while (jump >= 0).any():
-        ok = np.flatnonzero(jump >= 0)
-        rank[ok] += rank[jump[ok]]
-        jump[ok] = jump[jump[ok]]
-    order = np.lexsort((-rank, first))
-    verts, loop_of = a[order], first[order]
-    cuts = np.flatnonzero(loop_of[1:] != loop_of[:-1]) + 1
-    return np.split(verts, cuts)
-
-
-def _components(F, n: int) -> tuple[int, np.ndarray, np.ndarray]:
-    """Vertex-connected components ``(count, vertex labels (−1 unused), face labels)``, numbered in
-    the order of their smallest face (as :func:`pipeline.geometry.core.topology.connected_components`)."""
-    m = len(F)
-    if m == 0:
-        return 0, np.full(n, -1, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    r = np.concatenate([F[:, 0], F[:, 1]])
-    c = np.concatenate([F[:, 1], F[:, 2]])
-    _, lab = csgraph.connected_components(sp.coo_matrix((np.ones(len(r)), (r, c)), shape=(n, n)), directed=False)
-    flab = lab[F[:, 0]]
-    first = np.full(lab.max() + 1, m, dtype=np.int64)
-    np.minimum.at(first, flab, np.arange(m))
-    used = np.flatnonzero(first < m)
-    rank = np.full(lab.max() + 1, -1, dtype=np.int64)
-    rank[used[np.argsort(first[used])]] = np.arange(len(used))
-    return len(used), rank[lab], rank[flab]
-
-
 def piece_layout(F, n: int, source=None) -> PieceLayout:
     """Pieces, loops and glue groups of a cut mesh ``F`` (``n`` vertices); ``source`` (n,) maps each
     vertex to the uncut vertex it copies (None: no glued edges). Raises ValueError unless every piece
     has exactly one boundary loop."""
     F = np.asarray(F, dtype=np.int64)
-    count, vlab, flab = _components(F, n)
-    loops = _loops_by_successor(F)
-    if loops is None:
-        loops = boundary_loops(F)
+    count, vlab, flab = connected_components(F, n)
+    loops = boundary_loops(F)
     by_piece: list = [None] * count
     for L in loops:
         p = int(vlab[L[0]])
@@ -220,8 +164,7 @@ def split_vertices(F, cut_edges_mask: np.ndarray, E=None, fe=None) -> tuple[np.n
     b0, b1 = d0, np.where(same_dir, d1, s1)
     rows = np.concatenate([a0, b0])
     cols = np.concatenate([a1, b1])
-    G = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * m, 3 * m))
-    _, lab = csgraph.connected_components(G, directed=False)
+    _, lab = graph_components(3 * m, np.stack([rows, cols], axis=1))
     # deterministic numbering: by (old vertex, smallest corner)
     nlab = lab.max() + 1 if len(lab) else 0
     minc = np.full(nlab, 3 * m, dtype=np.int64)
@@ -605,11 +548,10 @@ def _is_disk(F_part) -> bool:
         E, fe = unique_edges(Fc)
     if n - len(E) + len(Fc) != 1:
         return False
-    count, _, _ = _components(Fc, n)
+    count, _, _ = connected_components(Fc, n)
     if count != 1:
         return False
-    loops = _loops_by_successor(Fc)
-    return len(loops if loops is not None else boundary_loops(Fc)) == 1
+    return len(boundary_loops(Fc)) == 1
 
 
 def split_piece(V, F, piece_faces, seeds, min_faces: int = 20, graph=None) -> np.ndarray | None:
@@ -669,8 +611,7 @@ def _clean_sides(G, side, s0, s1):
             if not sel.any():
                 return None
             keep = sel[r] & sel[c]
-            A = sp.coo_matrix((np.ones(int(keep.sum())), (r[keep], c[keep])), shape=(n, n))
-            _, lab = csgraph.connected_components(A, directed=False)
+            _, lab = graph_components(n, np.stack([r[keep], c[keep]], axis=1))
             inside = lab[sel]
             if inside.min() != inside.max():
                 main = lab[seed] if sel[seed] else np.bincount(inside).argmax()

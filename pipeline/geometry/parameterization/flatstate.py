@@ -19,9 +19,8 @@ only (a piece is dirty when one of its faces is):
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.csgraph as csgraph
 
+from pipeline.geometry.core.topology import graph_components
 from pipeline.geometry.parameterization.bff import (PieceLayout, bff_flatten, compact, lscm_flatten, piece_layout,
                                    split_vertices, triangle_stretch)
 
@@ -37,8 +36,7 @@ def face_stretch(V, F, uv) -> np.ndarray:
 def weld_pairs(F, n: int, pairs) -> tuple[np.ndarray, np.ndarray]:
     """Merge vertex pairs (k,2): returns (F_new, kept) where kept[v_new] is an old representative."""
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-    G = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    _, lab = csgraph.connected_components(G, directed=False)
+    _, lab = graph_components(n, pairs)
     rep = np.full(lab.max() + 1, n, dtype=np.int64)
     np.minimum.at(rep, lab, np.arange(n))
     return compact(rep[lab][F], n)

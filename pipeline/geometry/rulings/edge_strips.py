@@ -31,10 +31,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse import csgraph
 
-from pipeline.geometry.core.topology import boundary_vertex_mask, edge_faces, unique_edges
+from pipeline.geometry.core.topology import boundary_vertex_mask, edge_faces, graph_components, unique_edges
 from pipeline.geometry.core.quantities import dihedral_angles, face_areas
 
 FLAT, HINGE, END, SEAM = 0, 1, 2, 3
@@ -161,9 +159,7 @@ def flat_regions(F, E, ef, bent) -> tuple[int, np.ndarray]:
     """Faces connected across interior flat (non-bent) edges: ``(count, label per face)``."""
     m = len(F)
     keep = (~bent) & (ef[:, 0] >= 0) & (ef[:, 1] >= 0)
-    a, b = ef[keep, 0], ef[keep, 1]
-    A = sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(m, m))
-    return csgraph.connected_components(A, directed=False)
+    return graph_components(m, ef[keep])
 
 
 def region_outlines(F, region: np.ndarray, nreg: int):

@@ -12,10 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse import csgraph
 
 from pipeline.geometry.core.quantities import face_areas
+from pipeline.geometry.core.topology import face_components
 from pipeline.geometry.rulings.tracing import (MeshFrame, RulingField, _barycentric, _cross, constant_normal_rulings,
                                             trace_streamlines)
 
@@ -78,17 +77,6 @@ def coplanar_rulings(q: np.ndarray, d: np.ndarray, n: np.ndarray, length: np.nda
         if np.abs(step).max() < 1e-10:
             break
     return dirs(x)
-
-
-def _face_components(adj: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Labels (``-1`` outside ``mask``) of the components of the masked faces across shared edges."""
-    m = len(adj)
-    f = np.repeat(np.arange(m), 3)
-    g = adj.ravel()
-    keep = (g >= 0) & mask[f] & mask[np.maximum(g, 0)]
-    A = sp.coo_matrix((np.ones(int(keep.sum())), (f[keep], g[keep])), shape=(m, m))
-    _, lab = csgraph.connected_components(A, directed=False)
-    return np.where(mask, lab, -1)
 
 
 def _arc(P: np.ndarray) -> np.ndarray:
@@ -218,7 +206,7 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
         startable = free & ~no_start
         if not startable.any():
             break
-        lab = _face_components(frame.adj, free)
+        _, lab = face_components(frame.adj, free)
         comp_area = np.bincount(lab[startable], weights=area[startable])
         c = int(np.argmax(comp_area))
         if comp_area[c] < min_area:

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from pipeline.geometry.core.topology import edge_faces, unique_edges
+from pipeline.geometry.core.topology import face_adjacency, unique_edges
 from pipeline.geometry.core.quantities import corner_angles, face_areas, face_normals
 
 
@@ -104,16 +104,6 @@ def curved_developable_faces(F, field: RulingField, defect: np.ndarray, spread_m
     F = np.asarray(F, np.int64)
     good_v = np.abs(defect) <= defect_max
     return (field.spread >= spread_min) & (field.anisotropy <= anisotropy_max) & good_v[F].all(axis=1)
-
-
-def face_adjacency(F) -> np.ndarray:
-    """``(m,3)`` the face across the edge opposite corner ``i`` of each face, -1 on the boundary."""
-    F = np.asarray(F, np.int64)
-    E, fe = unique_edges(F)
-    ef = edge_faces(F, (E, fe))
-    other = ef[fe]                                   # (m,3,2) both faces of each corner's edge
-    me = np.arange(len(F))[:, None]
-    return np.where(other[:, :, 0] == me, other[:, :, 1], other[:, :, 0])
 
 
 @dataclass(frozen=True)

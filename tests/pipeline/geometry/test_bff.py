@@ -322,16 +322,30 @@ def test_winding_numbers_match_the_angle_sum():
     assert np.array_equal(w, ref) and set(np.unique(ref)) >= {0, 2}
 
 
-def test_piece_layout_loops_and_components_match_the_mesh_routines():
-    from pipeline.geometry.parameterization.bff import _components, _loops_by_successor
-    from pipeline.geometry.core.topology import connected_components
+def test_cut_mesh_loops_and_components_agree_with_independent_routines():
+    """On cut meshes (many loops): the vectorised boundary loops equal the vertex-by-vertex walk, and the
+    components equal those of the bipartite face-vertex graph, numbered by their smallest face."""
+    import scipy.sparse as sp
+    from scipy.sparse import csgraph
+
+    from pipeline.geometry.core.topology import (_loops_by_pointer_jumping, _walk_boundary, boundary_edges,
+                                                 connected_components)
 
     for V, F, _ in (apply_cut(*square_torus()), apply_cut(*capped_prism()), cut_cylinder()):
-        a, b = _components(F, len(V)), connected_components(F, len(V))
-        assert a[0] == b[0] and np.array_equal(a[1], b[1]) and np.array_equal(a[2], b[2])
+        n, m = len(V), len(F)
+        G = sp.coo_matrix((np.ones(3 * m), (np.repeat(np.arange(m), 3), F.ravel())), shape=(m, n)).tocsr()
+        _, lab = csgraph.connected_components(sp.bmat([[None, G], [G.T, None]]), directed=False)
+        first = {}
+        for f, c in enumerate(lab[:m]):
+            first.setdefault(c, f)
+        rank = {c: i for i, c in enumerate(sorted(first, key=first.get))}
+        count, vl, fl = connected_components(F, n)
+        assert count == len(rank) and np.array_equal(fl, [rank[c] for c in lab[:m]])
+        assert np.array_equal(vl, [rank[c] for c in lab[m:]])
+        B = boundary_edges(F)
         key = lambda L: int(L[0])  # noqa: E731
-        mine, ref = sorted(_loops_by_successor(F), key=key), sorted(boundary_loops(F), key=key)
-        assert len(mine) == len(ref) and all(np.array_equal(x, y) for x, y in zip(mine, ref))
+        fast, walk = sorted(_loops_by_pointer_jumping(B), key=key), sorted(_walk_boundary(B), key=key)
+        assert len(fast) == len(walk) >= 1 and all(np.array_equal(x, y) for x, y in zip(fast, walk))
 
 
 # --------------------------------------------------------------------------- fixed glued lengths, CutState
