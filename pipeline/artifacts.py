@@ -4,6 +4,11 @@ An artifact is plain data: a frozen dataclass of numpy arrays plus a ``metrics``
 ``save(folder)`` writes ``arrays.npz`` (fixed zip timestamps, so equal content gives equal bytes),
 ``artifact.json`` (kind, metrics, small JSON info) and, for meshes, a ``mesh.ply`` for people to open.
 ``load_artifact(folder)`` gives back an equal artifact.
+
+Each stage declares the arrays it writes with an :class:`ArtifactSchema` (name, dtype, shape, meaning
+of every vertex field, face field and named array, and the metrics it always reports); the engine
+checks a stage's output against it when the stage returns and again when the next stage reads it, so
+the contract between stages lives in code, not in docstrings.
 """
 
 from __future__ import annotations
@@ -13,7 +18,7 @@ import json
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Union
 
 import numpy as np
 
@@ -135,3 +140,114 @@ def load_artifact(folder: Path):
     """Load whichever artifact type ``folder/artifact.json`` names."""
     kind = json.loads((folder / ARTIFACT_JSON).read_text())["kind"]
     return ARTIFACT_TYPES[kind].load(folder)
+
+
+# --------------------------------------------------------------------------- declared contents
+
+
+class ArtifactSchemaError(Exception):
+    """An artifact does not hold what its stage declares (a bug in the stage, not a user error)."""
+
+
+Dim = Union[int, str]
+
+
+@dataclass(frozen=True)
+class ArrayDecl:
+    """One declared array: ``name``, numpy ``dtype`` name, ``shape`` and what it means.
+
+    Shape entries: an int is a fixed size; ``"n"`` the vertex count, ``"m"`` the face count; any other
+    name is a size shared by every array that uses it (e.g. ``"k"`` rulings in ``ruling_ends (k,2,3)``
+    and ``ruling_length (k,)``), and ``"k+1"`` is one more than it (CSR pointers); ``"*"`` is any size.
+    ``optional`` arrays may be absent.
+    """
+
+    name: str
+    dtype: str
+    shape: tuple[Dim, ...]
+    meaning: str
+    optional: bool = False
+
+    def describe(self) -> str:
+        dims = ", ".join(str(d) for d in self.shape)
+        return f"{self.name} ({dims}) {self.dtype}{' [optional]' if self.optional else ''}: {self.meaning}"
+
+
+def vertex(name: str, dtype: str, shape: tuple[Dim, ...], meaning: str, optional: bool = False) -> ArrayDecl:
+    """A per-vertex field: its first dimension is the vertex count ``n``."""
+    return ArrayDecl(name, dtype, ("n", *shape[1:]) if shape and shape[0] == "n" else ("n", *shape), meaning, optional)
+
+
+def face(name: str, dtype: str, shape: tuple[Dim, ...], meaning: str, optional: bool = False) -> ArrayDecl:
+    """A per-face field: its first dimension is the face count ``m``."""
+    return ArrayDecl(name, dtype, ("m", *shape[1:]) if shape and shape[0] == "m" else ("m", *shape), meaning, optional)
+
+
+def array(name: str, dtype: str, shape: tuple[Dim, ...], meaning: str, optional: bool = False) -> ArrayDecl:
+    """A named array of any shape (an energy history, CSR tables, per-ruling data)."""
+    return ArrayDecl(name, dtype, tuple(shape), meaning, optional)
+
+
+@dataclass(frozen=True)
+class ArtifactSchema:
+    """What a stage's MeshArtifact holds beyond ``V (n,3) float64`` and ``F (m,3) int64``.
+
+    ``check`` raises :class:`ArtifactSchemaError` when a declared array is missing (unless optional),
+    has another dtype or shape, or when the artifact holds an array that is not declared, or a
+    declared metric is missing: every array an artifact carries is declared, so nothing drifts.
+    """
+
+    vertex_fields: tuple[ArrayDecl, ...] = ()
+    face_fields: tuple[ArrayDecl, ...] = ()
+    arrays: tuple[ArrayDecl, ...] = ()
+    metrics: Mapping[str, str] = field(default_factory=dict)   # name -> meaning, always present
+    kind: str = "mesh"
+
+    def check(self, art: Any, who: str) -> None:
+        """Raise :class:`ArtifactSchemaError` naming ``who`` (e.g. "develop output") unless ``art``
+        matches the declaration."""
+        if getattr(art, "kind", None) != self.kind:
+            raise ArtifactSchemaError(f"{who}: expected a {self.kind!r} artifact, got {type(art).__name__}")
+        sizes: dict[str, int] = {"n": len(art.V), "m": len(art.F)}
+        for group, decls in (("vertex field", self.vertex_fields), ("face field", self.face_fields),
+                             ("array", self.arrays)):
+            held = getattr(art, {"vertex field": "vertex_fields", "face field": "face_fields",
+                                 "array": "arrays"}[group])
+            declared = {d.name for d in decls}
+            extra = sorted(set(held) - declared)
+            if extra:
+                raise ArtifactSchemaError(f"{who}: {group} {extra[0]!r} is not declared in the stage's schema")
+            for d in decls:
+                if d.name not in held:
+                    if d.optional:
+                        continue
+                    raise ArtifactSchemaError(f"{who}: declared {group} {d.name!r} is missing")
+                a = np.asarray(held[d.name])
+                if a.dtype != np.dtype(d.dtype):
+                    raise ArtifactSchemaError(f"{who}: {group} {d.name!r} has dtype {a.dtype}, declared {d.dtype}")
+                if a.ndim != len(d.shape):
+                    raise ArtifactSchemaError(f"{who}: {group} {d.name!r} has shape {a.shape}, declared "
+                                              f"({', '.join(map(str, d.shape))})")
+                for size, dim in zip(a.shape, d.shape):
+                    if dim == "*":
+                        continue
+                    if isinstance(dim, int):
+                        ok = size == dim
+                    else:
+                        sym, _, plus = dim.partition("+")
+                        ok = sizes.setdefault(sym, size - int(plus or 0)) == size - int(plus or 0)
+                    if not ok:
+                        want = dim if isinstance(dim, int) else f"{dim} with {sym} = {sizes[sym]}"
+                        raise ArtifactSchemaError(f"{who}: {group} {d.name!r} has shape {a.shape}, where a "
+                                                  f"dimension should be {want}")
+        missing = sorted(set(self.metrics) - set(art.metrics))
+        if missing:
+            raise ArtifactSchemaError(f"{who}: declared metric {missing[0]!r} is missing")
+
+    def describe(self) -> list[str]:
+        """One line per declared array and metric, for ``devfab stages --schema`` and the docs."""
+        lines = [f"vertex field {d.describe()}" for d in self.vertex_fields]
+        lines += [f"face field {d.describe()}" for d in self.face_fields]
+        lines += [f"array {d.describe()}" for d in self.arrays]
+        lines += [f"metric {k}: {v}" for k, v in self.metrics.items()]
+        return lines

@@ -51,7 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--no-reports", dest="reports", action="store_false", help="skip each variant's index.html")
     sw.add_argument("--quiet", action="store_true", help="no progress output")
 
-    sub.add_parser("stages", help="list the available stages")
+    st = sub.add_parser("stages", help="list the available stages")
+    st.add_argument("--schema", action="store_true", help="also list what each stage's artifact holds")
 
     rep = sub.add_parser("report", help="(re)write the HTML report of a run folder (RUN_DIR/index.html)")
     rep.add_argument("run_dir")
@@ -138,6 +139,9 @@ def cmd_stages(args) -> int:
 
     for name, stage in discover_stages().items():
         print(f"{name:10s} {stage.description}  [inputs: {', '.join(stage.inputs)}]")
+        if args.schema:
+            for line in stage.schema.describe():
+                print(f"    {line}")
     return EXIT_OK
 
 

@@ -1,9 +1,12 @@
 """Stage registry, DAG resolution, cache keys, running, and the run manifest.
 
 A stage is a module in the ``stages`` package exporting ``Config`` (a pydantic model), ``run(inputs,
-config, context) -> artifact`` and optionally ``preview(artifact, png_path)``, ``NAME``, ``DESCRIPTION``
-and ``INPUTS`` (upstream stage names; ``"input"`` is the input mesh). The engine discovers them, so a
-stage from a later issue plugs in by adding its module, with no engine change.
+config, context) -> artifact``, ``ARTIFACT`` (the :class:`~pipeline.artifacts.ArtifactSchema` of what it
+returns) and optionally ``preview(artifact, png_path)``, ``figures(artifact, folder)`` (the pictures the
+run report shows for it), ``NAME``, ``DESCRIPTION`` and ``INPUTS`` (upstream stage names; ``"input"`` is
+the input mesh). The engine discovers them, so a new stage plugs in by adding its module, with no
+engine change. Every artifact is checked against its stage's schema when the stage returns it and
+when the next stage reads it.
 
 Cache key (DESIGN.md) = SHA-256 of canonical JSON of (stage name, stage code version, stage config,
 keys of its inputs); the input mesh's key is the hash of its welded geometry. Changing one stage's
@@ -31,7 +34,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from pipeline.artifacts import MeshArtifact, load_artifact
+from pipeline.artifacts import ArtifactSchema, MeshArtifact, load_artifact
 from pipeline.cache import Cache, sha256_file
 from pipeline.config import RunConfig, StageConfig, canonical_json
 from pipeline.errors import ConfigError
@@ -52,16 +55,24 @@ class Stage:
     run: Callable[..., Any]
     preview: Callable[[Any, Path], None] | None = None
     source_files: tuple[Path, ...] = ()
+    schema: ArtifactSchema | None = None   # None only for ad-hoc stages built in tests
+    figures: Callable[[Any, Path], list] | None = None
 
 
 def stage_from_module(module) -> Stage:
-    """Build a Stage from a module following the stage protocol (Config, run, preview, NAME, INPUTS)."""
+    """Build a Stage from a module following the stage protocol (Config, run, ARTIFACT, preview,
+    figures, NAME, INPUTS)."""
     name = getattr(module, "NAME", module.__name__.rsplit(".", 1)[-1])
     doc = (module.__doc__ or "").strip().splitlines()
+    schema = getattr(module, "ARTIFACT", None)
+    if not isinstance(schema, ArtifactSchema):
+        raise ConfigError(f"stage module {module.__name__} declares no ARTIFACT schema (an "
+                          "ArtifactSchema of the arrays it writes); add one.")
     return Stage(name=name, description=getattr(module, "DESCRIPTION", doc[0] if doc else name),
                  inputs=tuple(getattr(module, "INPUTS", (INPUT,))), config_model=module.Config,
                  run=module.run, preview=getattr(module, "preview", None),
-                 source_files=(Path(inspect.getfile(module)),))
+                 source_files=(Path(inspect.getfile(module)),), schema=schema,
+                 figures=getattr(module, "figures", None))
 
 
 def discover_stages() -> dict[str, Stage]:
@@ -80,14 +91,23 @@ def discover_stages() -> dict[str, Stage]:
 
 
 def topological_order(registry: Mapping[str, Stage]) -> dict[str, Stage]:
-    """Registry re-ordered so each stage follows its inputs; stages whose inputs are absent are dropped
-    (a stage whose upstream issue has not landed cannot run)."""
+    """Registry re-ordered so each stage follows its inputs. A stage whose input names no stage (a
+    typo, a missing module) or that depends on itself through others is a ConfigError."""
+    import difflib
+
+    for name, stage in registry.items():
+        for i in stage.inputs:
+            if i != INPUT and i not in registry:
+                near = difflib.get_close_matches(i, list(registry) + [INPUT], n=1)
+                hint = f"did you mean {near[0]!r}?" if near else f"stages are: {', '.join(registry)}."
+                raise ConfigError(f"stage {name!r} takes input {i!r}, which is not a stage; {hint}")
     ordered: dict[str, Stage] = {}
     pending = dict(registry)
     while pending:
         ready = [n for n, s in pending.items() if all(i == INPUT or i in ordered for i in s.inputs)]
         if not ready:
-            break  # the rest depend on missing stages or on each other
+            raise ConfigError(f"stages {', '.join(sorted(pending))} depend on each other in a cycle; "
+                              "fix their INPUTS.")
         for n in sorted(ready):
             ordered[n] = pending.pop(n)
     return ordered
@@ -245,6 +265,8 @@ def compute_entry(stage: Stage, config: StageConfig, inputs: Mapping[str, Any], 
         t0 = time.perf_counter()
         result = stage.run(inputs, config, ctx)
         seconds = time.perf_counter() - t0
+        if stage.schema is not None:
+            stage.schema.check(result, f"{stage.name} output")
         if not any(files.iterdir()):
             files.rmdir()  # the stage wrote no extra files: publish no empty folder
         result.save(tmp / "artifact")
@@ -255,6 +277,15 @@ def compute_entry(stage: Stage, config: StageConfig, inputs: Mapping[str, Any], 
 
     entry = cache.put(key, build)
     return entry, holder["result"]
+
+
+def read_stage_artifact(stage: Stage | None, folder: Path):
+    """Load a stage's committed artifact and check it against the stage's schema (``None``: the input
+    mesh, or an ad-hoc stage without a schema)."""
+    art = load_artifact(folder)
+    if stage is not None and stage.schema is not None:
+        stage.schema.check(art, f"{stage.name} artifact read from {folder}")
+    return art
 
 
 def input_artifact_path(cache: Cache, key: str) -> Path:
@@ -346,7 +377,7 @@ class Runner:
                 entry = self.cache.get(self._keys[name])
                 if entry is None:
                     raise RuntimeError(f"cache entry of stage {name!r} vanished during the run")
-                self._artifacts[name] = load_artifact(entry / "artifact")
+                self._artifacts[name] = read_stage_artifact(self.registry.get(name), entry / "artifact")
         return self._artifacts[name]
 
     # -- one stage -----------------------------------------------------------------------------

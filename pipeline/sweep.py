@@ -45,8 +45,8 @@ from typing import Any, Callable, Mapping, Sequence
 from pipeline.cache import Cache, sha256_file
 from pipeline.config import RunConfig, load_run_config, load_yaml
 from pipeline.engine import (INPUT, Stage, StageRecord, input_mesh_artifact, compute_entry, discover_stages,
-                             geometry_key, publish_run, stage_code_version, stage_key, stage_record,
-                             stages_needed)
+                             geometry_key, publish_run, read_stage_artifact, stage_code_version, stage_key,
+                             stage_record, stages_needed)
 from pipeline.errors import ConfigError, DevfabError
 
 SWEEP_KEYS = ("name", "base", "inputs", "grid", "variants", "until")
@@ -269,8 +269,6 @@ def run_stage_task(task: StageTask, cache_root: str, *upstream: Any) -> dict:
     ``upstream`` are the results of the tasks this one depends on (only their completion matters).
     Returns ``{"key", "stage", "status": "ran" | "cached", "seconds", "worker"}``.
     """
-    from pipeline.artifacts import load_artifact
-
     t0 = time.perf_counter()
     cache = Cache(cache_root)
     registry = _worker_registry()
@@ -289,7 +287,7 @@ def run_stage_task(task: StageTask, cache_root: str, *upstream: Any) -> dict:
             if entry is None:
                 raise SweepWorkerError(f"worker {os.uname().nodename}: cache entry {key[:12]} ({name}) is not "
                                        f"visible in {cache_root}; the cache folder must be shared by all workers.")
-            inputs[name] = load_artifact(entry / "artifact")
+            inputs[name] = read_stage_artifact(registry.get(name), entry / "artifact")
         config = stage.config_model.model_validate(dict(task.config))
         compute_entry(stage, config, inputs, cache, task.key, quiet=True)
         status = "ran"

@@ -15,12 +15,16 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from pipeline.artifacts import MeshArtifact
+from pipeline.artifacts import ArtifactSchema, MeshArtifact
 from pipeline.config import StageConfig
 
 NAME = "coarsen"
 DESCRIPTION = "decimate + isotropic remesh to a clean, well-shaped coarse mesh"
 INPUTS = ("input",)
+
+ARTIFACT = ArtifactSchema(
+    metrics={"faces": "faces of the coarse mesh", "min_angle_deg": "smallest corner angle",
+             "hausdorff_over_diag": "Hausdorff distance to the input over its bounding-box diagonal"})
 
 
 class Presmooth(StageConfig):

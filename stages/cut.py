@@ -32,12 +32,24 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from pipeline.artifacts import MeshArtifact
+from pipeline.artifacts import ArtifactSchema, MeshArtifact, array, face, vertex
 from pipeline.config import StageConfig
 
 NAME = "cut"
 DESCRIPTION = "seam vertices → Steiner tree + homotopy loops → cut mesh (one disk per component)"
 INPUTS = ("develop",)
+
+ARTIFACT = ArtifactSchema(
+    vertex_fields=(
+        vertex("source_vertex", "int64", (), "developed-mesh vertex this cut vertex copies"),
+        vertex("energy", "float64", (), "develop energy, carried over"),
+        vertex("ruling", "float64", (3,), "develop ruling direction, carried over"),
+        vertex("seam", "uint8", (), "1 at copies of the cut's terminals (seam vertices and added ones)"),
+    ),
+    face_fields=(face("component", "int64", (), "connected component of the developed mesh, 0..k-1"),),
+    arrays=(array("cut_edges", "int64", ("c", 2), "cut edges as developed vertex pairs, sorted rows"),),
+    metrics={"components": "connected components", "cut_edges": "edges on the cut",
+             "cut_length_over_diag": "cut length over the bounding-box diagonal"})
 
 
 class SmoothEnergy(StageConfig):

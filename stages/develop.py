@@ -58,12 +58,22 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from pipeline.artifacts import MeshArtifact
+from pipeline.artifacts import ArtifactSchema, MeshArtifact, array, vertex
 from pipeline.config import StageConfig
 
 NAME = "develop"
 DESCRIPTION = "gradient flow of a developability energy, with remeshing and 4-1 subdivision"
 INPUTS = ("coarsen",)
+
+ARTIFACT = ArtifactSchema(
+    vertex_fields=(
+        vertex("energy", "float64", (), "per-vertex developability energy of the final round's energy"),
+        vertex("ruling", "float64", (3,), "ruling direction (unit, sign arbitrary) from the normal covariance"),
+    ),
+    arrays=(array("history", "float64", ("h", 5), "per flow step: round, iteration, energy, |g|/sqrt(n), faces"),),
+    metrics={"daf": "area share of interior vertices with |K| < 1e-3",
+             "hausdorff_over_diag": "Hausdorff distance to the stage input over its bounding-box diagonal",
+             "min_angle_deg": "smallest corner angle", "faces": "faces of the developed mesh"})
 
 EnergyName = Literal["comb", "comb_max", "cov", "cov_max", "cov_enhanced", "cov_enhanced_max"]
 ALL_ENERGIES = ("comb", "comb_max", "cov", "cov_max", "cov_enhanced", "cov_enhanced_max")

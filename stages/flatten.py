@@ -82,7 +82,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from pipeline.artifacts import MeshArtifact
+from pipeline.artifacts import ArtifactSchema, MeshArtifact, array, face, vertex
 from pipeline.config import StageConfig
 from pipeline.geometry.parameterization import netedits
 from pipeline.geometry.parameterization.flatstate import CutState
@@ -90,6 +90,33 @@ from pipeline.geometry.parameterization.flatstate import CutState
 NAME = "flatten"
 DESCRIPTION = "BFF (or LSCM) per disk piece, crack gluing, overlap removal and stretch refinement by extra cuts"
 INPUTS = ("cut",)
+
+ARTIFACT = ArtifactSchema(
+    vertex_fields=(
+        vertex("uv", "float64", (2,), "plane position (model units x scale), pieces laid out in shelves"),
+        vertex("source_vertex", "int64", (), "developed-mesh vertex"),
+        vertex("cut_vertex", "int64", (), "vertex of the input cut mesh it descends from"),
+        vertex("energy", "float64", (), "carried over from the cut mesh", optional=True),
+        vertex("ruling", "float64", (3,), "carried over from the cut mesh", optional=True),
+        vertex("seam", "uint8", (), "carried over from the cut mesh", optional=True),
+    ),
+    face_fields=(
+        face("piece", "int64", (), "piece 0..P-1"),
+        face("component", "int64", (), "the cut stage's component", optional=True),
+        face("log_area_ratio", "float64", (), "log(A_uv / (scale^2 A_3d))"),
+    ),
+    arrays=(
+        array("boundary_edges", "int64", ("b", 2), "directed boundary edges, piece after piece, piece on the left"),
+        array("loop_offsets", "int64", ("P+1",), "piece p owns boundary rows loop_offsets[p]:loop_offsets[p+1]"),
+        array("boundary_piece", "int64", ("b",), "piece of each boundary row"),
+        array("boundary_partner", "int64", ("b", 2), "(piece, edge in its loop) of the glued copy, (-1,-1) if none"),
+        array("partner_row", "int64", ("b",), "row of the glued copy or -1"),
+        array("fold_edges", "int64", ("e", 2), "interior edges bending more than fold_tolerance_deg"),
+        array("fold_angle", "float64", ("e",), "their signed dihedral angle (rad, mountain > 0)"),
+        array("piece_offset", "float64", ("P", 2), "translation applied to each piece after its rotation"),
+    ),
+    metrics={"pieces": "pieces", "stretch_max": "largest isometric stretch max(s1, 1/s2)",
+             "overlap_area_fraction": "area covered twice over the total area"})
 
 
 class Config(StageConfig):

@@ -26,12 +26,38 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from pipeline.artifacts import MeshArtifact
+from pipeline.artifacts import ArtifactSchema, MeshArtifact, array, face
 from pipeline.config import StageConfig
 
 NAME = "milling"
 DESCRIPTION = "ruled B-spline surfaces per strip patch (STEP/IGES) and a flank-milling CL toolpath"
 INPUTS = ("strips",)
+
+ARTIFACT = ArtifactSchema(
+    face_fields=(face("patch", "int64", (), "the strips stage's patch of each face, -1 outside"),),
+    arrays=(
+        array("cl_tip_mm", "float64", ("t", 3), "tool tip of each tool position (mm)"),
+        array("cl_axis", "float64", ("t", 3), "unit tool axis, tip to spindle"),
+        array("cl_patch", "int64", ("t",), "patch of the tool position"),
+        array("cl_ruling", "int64", ("t",), "ruling index within the patch"),
+        array("cl_u", "float64", ("t",), "surface parameter along the rails"),
+        array("cl_twist_deg", "float64", ("t",), "twist of the surface along the ruling there"),
+        array("cl_overcut_mm", "float64", ("t",), "largest overcut of the cutter there (mm)"),
+        array("cl_penetration_rel", "float64", ("t",), "penetration over the tool radius"),
+        array("cl_curvature_per_mm", "float64", ("t",), "surface curvature across the rulings (1/mm)"),
+        array("cl_local_gouge", "bool", ("t",), "concave curvature radius below the tool radius"),
+        array("cl_global_gouge", "int64", ("t",), "sample points of other parts of the model inside the cutter"),
+        array("patch_deviation_mm", "float64", ("np",), "largest distance of the surface from the mesh (mm)"),
+        array("patch_twist_deg", "float64", ("np",), "largest twist of the surface"),
+        array("surface_degree", "int64", ("ns",), "rail degree of each surface"),
+        array("surface_knot_ptr", "int64", ("ns+1",), "surface -> its knots (CSR)"),
+        array("surface_knots", "float64", ("kn",), "rail knot vectors"),
+        array("surface_pole_ptr", "int64", ("ns+1",), "surface -> its poles (CSR)"),
+        array("surface_poles_a_mm", "float64", ("po", 3), "poles of rail A (mm)"),
+        array("surface_poles_b_mm", "float64", ("po", 3), "poles of rail B (mm)"),
+    ),
+    metrics={"patches": "milled patches", "twist_mean_deg": "mean surface twist",
+             "deviation_max_mm": "largest deviation of a surface from the mesh (mm)"})
 
 
 class Config(StageConfig):

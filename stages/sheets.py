@@ -41,12 +41,25 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from pipeline.artifacts import MeshArtifact
+from pipeline.artifacts import ArtifactSchema, MeshArtifact, array, face
 from pipeline.config import StageConfig
 
 NAME = "sheets"
 DESCRIPTION = "DXF/SVG/PDF cut sheets: real size, glue tabs, edge IDs, score lines, nesting"
 INPUTS = ("flatten",)
+
+ARTIFACT = ArtifactSchema(
+    face_fields=(face("piece", "int64", (), "piece of each face"), face("sheet", "int64", (), "sheet it is placed on")),
+    arrays=(
+        array("poly_points", "float64", ("pp", 2), "points of every drawn polyline (mm)"),
+        array("poly_offsets", "int64", ("pl+1",), "polyline i is poly_points[off[i]:off[i+1]]"),
+        array("poly_layer", "int64", ("pl",), "index into LAYER_NAMES"),
+        array("poly_sheet", "int64", ("pl",), "sheet of the polyline"),
+        array("poly_closed", "bool", ("pl",), "the polyline is closed"),
+        array("sheet_size", "float64", ("ns", 2), "width and height of each sheet (mm)"),
+    ),
+    metrics={"sheets": "sheets", "utilisation": "piece and tab area over the area of the sheets used",
+             "pieces": "pieces"})
 LAYER_NAMES = ("SHEET", "CUT", "SCORE_MOUNTAIN", "SCORE_VALLEY", "LABEL")
 
 

@@ -54,12 +54,55 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from pipeline.artifacts import MeshArtifact
+from pipeline.artifacts import ArtifactSchema, MeshArtifact, array, face, vertex
 from pipeline.config import StageConfig
 
 NAME = "strips"
 DESCRIPTION = "ruling lines and planar-quad strips of the developed mesh (patches for milling)"
 INPUTS = ("develop",)
+
+ARTIFACT = ArtifactSchema(
+    vertex_fields=(
+        vertex("class", "int8", (), "0 flat, 1 hinge, 2 boundary end, 3 seam"),
+        vertex("ruling", "float64", (3,), "the develop stage's ruling field, carried over", optional=True),
+    ),
+    face_fields=(
+        face("region", "int64", (), "flat region (faces joined across flat edges)"),
+        face("patch", "int64", (), "patch of the face, -1 outside patches"),
+        face("strip", "int64", (), "global strip index, -1 outside strips"),
+        face("is_strip", "bool", (), "the face lies in a strip"),
+    ),
+    arrays=(
+        array("ruling_ends", "float64", ("k", 2, 3), "end points of each ruling (edge chains first, then traced)"),
+        array("ruling_end_vertices", "int64", ("k", 2), "end vertices of edge rulings, -1 for traced ones"),
+        array("ruling_traced", "bool", ("k",), "the ruling was traced over the faces"),
+        array("ruling_points", "float64", ("p", 3), "ruling polylines (CSR values)"),
+        array("ruling_point_ptr", "int64", ("k+1",), "ruling r's points are ruling_points[ptr[r]:ptr[r+1]]"),
+        array("ruling_vertices", "int64", ("q",), "vertex chains of edge rulings (CSR values)"),
+        array("ruling_ptr", "int64", ("k+1",), "ruling r's chain is ruling_vertices[ptr[r]:ptr[r+1]] (empty if traced)"),
+        array("ruling_straightness", "float64", ("k",), "largest distance of the ruling's points to its end-point line"),
+        array("ruling_length", "float64", ("k",), "end-to-end length"),
+        array("ruling_direction", "float64", ("k", 3), "unit direction from end 0 to end 1"),
+        array("ruling_regions", "int64", ("k", 2), "flat regions on either side (-1 for traced)"),
+        array("ruling_dihedral", "float64", ("k",), "mean |dihedral| along an edge ruling (0 for traced)"),
+        array("ruling_crease", "bool", ("k",), "the ruling folds more than crease_deg"),
+        array("patch_rulings", "int64", ("pr",), "ordered ruling ids of each patch (CSR values)"),
+        array("patch_reversed", "bool", ("pr",), "the ruling is read backwards so all start on rail A"),
+        array("patch_ptr", "int64", ("np+1",), "patch p's rulings are patch_rulings[ptr[p]:ptr[p+1]]"),
+        array("patch_strips", "int64", ("s",), "edge patches: flat region between consecutive rulings; -1 traced"),
+        array("patch_closed", "bool", ("np",), "the patch closes on itself"),
+        array("patch_traced", "bool", ("np",), "the patch is made of traced rulings"),
+        array("strip_planarity", "float64", ("s",), "largest distance of a strip's four ruling ends to their plane"),
+        array("strip_region_planarity", "float64", ("s",), "the same for the strip's face vertices"),
+        array("edge_kind", "int8", ("ne",), "per unique edge: 0 flat, 1 ruling, 2 seam, 3 other bent"),
+        array("polygon_region", "int64", ("pg",), "flat region of each planar polygon"),
+        array("polygon_loop_ptr", "int64", ("pg+1",), "polygon -> its outline loops (CSR)"),
+        array("loop_vertex_ptr", "int64", ("lp+1",), "loop -> its vertices (CSR)"),
+        array("loop_vertices", "int64", ("lv",), "outline loop vertices, region on the left"),
+        array("polygon_area", "float64", ("pg",), "area of each planar polygon"),
+        array("polygon_planarity", "float64", ("pg",), "plane-fit error of each planar polygon"),
+    ),
+    metrics={"patches": "patches (one milling surface each)", "strip_area_share": "area share covered by strips"})
 
 
 class Config(StageConfig):

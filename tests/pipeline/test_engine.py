@@ -79,9 +79,16 @@ def test_topological_order_and_until():
     assert stages_needed(REGISTRY, "side") == ["side"]
     with pytest.raises(ConfigError, match="did you mean 'shift'"):
         stages_needed(REGISTRY, "shfit")
-    # a stage whose upstream stage is absent is dropped, not run
-    partial = topological_order({"shift": REGISTRY["shift"]})
-    assert partial == {}
+    # a stage whose upstream stage is absent or misspelled is a config error naming both
+    with pytest.raises(ConfigError, match="stage 'shift' takes input 'scale', which is not a stage"):
+        topological_order({"shift": REGISTRY["shift"]})
+    typo = Stage("shift", "", ("scael",), ShiftConfig, run_shift, None, THIS)
+    with pytest.raises(ConfigError, match="did you mean 'scale'"):
+        topological_order({"scale": REGISTRY["scale"], "shift": typo})
+    a = Stage("a", "", ("b",), ShiftConfig, run_shift, None, THIS)
+    b = Stage("b", "", ("a",), ShiftConfig, run_shift, None, THIS)
+    with pytest.raises(ConfigError, match="cycle"):
+        topological_order({"a": a, "b": b})
 
 
 def test_cache_hits_and_invalidation(tmp_path):
@@ -166,3 +173,69 @@ def test_real_stages_are_discovered():
     assert registry["coarsen"].inputs == (INPUT,)
     for stage in registry.values():
         assert stage.config_model.model_config.get("extra") == "forbid"
+        assert stage.schema is not None and stage.schema.describe()
+
+
+def test_a_stage_module_without_a_schema_is_refused():
+    import types
+
+    from pipeline.engine import stage_from_module
+
+    module = types.ModuleType("stages.noschema")
+    module.Config, module.run = ShiftConfig, run_shift
+    module.__file__ = __file__
+    with pytest.raises(ConfigError, match="declares no ARTIFACT schema"):
+        stage_from_module(module)
+
+
+def test_outputs_and_inputs_are_checked_against_the_schema(tmp_path):
+    """A stage returning an undeclared array fails when it returns; a committed entry that no longer
+    matches its stage's schema fails when the next stage reads it."""
+    from pipeline.artifacts import ArtifactSchema, ArtifactSchemaError, vertex
+
+    z = ArtifactSchema(vertex_fields=(vertex("z", "float64", (), "height before the shift"),), metrics={"dz": "shift"})
+    reg = dict(REGISTRY)
+    reg["shift"] = Stage("shift", "", ("scale",), ShiftConfig, run_shift, None, THIS, schema=ArtifactSchema())
+    cfg = make_config(tmp_path)
+    with pytest.raises(ArtifactSchemaError, match="shift output: vertex field 'z' is not declared"):
+        Runner(cfg, tmp_path / "out", registry=reg, quiet=True).run()
+    assert not list((tmp_path / "out" / "cache" / "entries").glob("*/artifact/vertex*"))
+    reg["shift"] = Stage("shift", "", ("scale",), ShiftConfig, run_shift, None, THIS, schema=z)
+    Runner(cfg, tmp_path / "out", registry=reg, quiet=True).run()
+    # the committed shift entry, read back by a stage whose schema no longer matches it
+    import zipfile
+
+    from pipeline.engine import read_stage_artifact
+
+    entry = next(p for p in (tmp_path / "out" / "cache" / "entries").iterdir()
+                 if "vertex.z.npy" in zipfile.ZipFile(p / "artifact" / "arrays.npz").namelist())
+    read_stage_artifact(reg["shift"], entry / "artifact")
+    strict = ArtifactSchema(vertex_fields=(vertex("w", "float64", (), "a field the old entry lacks"),))
+    changed = Stage("shift", "", ("scale",), ShiftConfig, run_shift, None, THIS, schema=strict)
+    with pytest.raises(ArtifactSchemaError, match="shift artifact read from .*: vertex field 'z' is not declared"):
+        read_stage_artifact(changed, entry / "artifact")
+
+
+def test_schema_checks_dtypes_shared_sizes_and_pointers():
+    from pipeline.artifacts import ArtifactSchema, ArtifactSchemaError, array, face
+
+    V, F = np.zeros((4, 3)), np.array([[0, 1, 2], [0, 2, 3]])
+    schema = ArtifactSchema(face_fields=(face("piece", "int64", (), "piece"),),
+                            arrays=(array("ends", "float64", ("k", 2, 3), "ends"),
+                                    array("ptr", "int64", ("k+1",), "pointers"),
+                                    array("extra", "bool", ("*",), "anything", optional=True)),
+                            metrics={"pieces": "pieces"})
+    good = dict(face_fields={"piece": np.zeros(2, np.int64)},
+                arrays={"ends": np.zeros((5, 2, 3)), "ptr": np.zeros(6, np.int64)}, metrics={"pieces": 1})
+    schema.check(MeshArtifact(V=V, F=F, **good), "t")
+    bad = [
+        (dict(good, face_fields={"piece": np.zeros(2)}), "dtype float64, declared int64"),
+        (dict(good, face_fields={}), "declared face field 'piece' is missing"),
+        (dict(good, arrays={"ends": np.zeros((5, 2, 3)), "ptr": np.zeros(5, np.int64)}), "k\\+1 with k = 5"),
+        (dict(good, arrays={**good["arrays"], "ends": np.zeros((5, 3))}), "declared \\(k, 2, 3\\)"),
+        (dict(good, arrays={**good["arrays"], "other": np.zeros(1)}), "array 'other' is not declared"),
+        (dict(good, metrics={}), "declared metric 'pieces' is missing"),
+    ]
+    for kwargs, message in bad:
+        with pytest.raises(ArtifactSchemaError, match=message):
+            schema.check(MeshArtifact(V=V, F=F, **kwargs), "t")
