@@ -453,12 +453,12 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     """The pieces laid out in the plane, coloured by log area distortion, outlines in black."""
     from matplotlib.collections import LineCollection, PolyCollection
 
-    from pipeline.reports.preview import _figure, save_png
+    from pipeline.reports.preview import preview_figure, save_png
 
     uv, F = artifact.vertex_fields["uv"], artifact.F
     val = artifact.face_fields["log_area_ratio"]
     lim = max(float(np.abs(val).max()), 1e-6)
-    plt, fig = _figure((7.0, 5.0))
+    plt, fig = preview_figure((7.0, 5.0))
     ax = fig.add_subplot(111)
     coll = PolyCollection(uv[F], array=val, cmap="coolwarm", edgecolors="none")
     coll.set_clim(-lim, lim)

@@ -279,7 +279,7 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     import matplotlib
     from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
-    from pipeline.reports.preview import _figure, frame_3d_axes, save_png, shaded_face_colors
+    from pipeline.reports.preview import preview_figure, frame_3d_axes, save_png, shaded_face_colors
 
     V, F, m = artifact.V, artifact.F, artifact.metrics
     s = m.get("mm_per_unit", 1.0) or 1.0
@@ -289,7 +289,7 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     if inside.any():
         base = matplotlib.colormaps["tab20"]((patch[inside] % 20) / 19.0)
         rgba[inside, :3] = base[:, :3] * (rgba[inside, :3] / np.array([0.78, 0.80, 0.86]))
-    plt, fig = _figure()
+    plt, fig = preview_figure()
     ax = fig.add_subplot(111, projection="3d")
     ax.set_proj_type("ortho")
     ax.add_collection3d(Poly3DCollection(V[F], facecolors=rgba, edgecolors=(0, 0, 0, 0.04), linewidths=0.1))

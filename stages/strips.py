@@ -458,7 +458,7 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
     from pipeline.geometry.core.topology import unique_edges
-    from pipeline.reports.preview import _figure, frame_3d_axes, save_png, shaded_face_colors
+    from pipeline.reports.preview import preview_figure, frame_3d_axes, save_png, shaded_face_colors
 
     V, F, m = artifact.V, artifact.F, artifact.metrics
     patch = np.asarray(artifact.face_fields["patch"])
@@ -469,7 +469,7 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
         base = cmap((patch[inside] % 20) / 19.0)
         light = rgba[inside, :3] / np.array([0.78, 0.80, 0.86])
         rgba[inside, :3] = base[:, :3] * light
-    plt, fig = _figure()
+    plt, fig = preview_figure()
     ax = fig.add_subplot(111, projection="3d")
     ax.set_proj_type("ortho")
     ax.add_collection3d(Poly3DCollection(V[F], facecolors=rgba, edgecolors=(0, 0, 0, 0.05), linewidths=0.1))

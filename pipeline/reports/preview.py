@@ -9,7 +9,8 @@ import numpy as np
 PREVIEW_DPI = 100
 
 
-def _figure(size=(6.0, 4.5)):
+def preview_figure(size=(6.0, 4.5)):
+    """``(pyplot, figure)``: a new matplotlib figure of ``size`` inches at the preview resolution (Agg)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -67,7 +68,7 @@ def render_mesh(V: np.ndarray, F: np.ndarray, path: Path, title: str = "", face_
     """
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    plt, fig = _figure()
+    plt, fig = preview_figure()
     ax = fig.add_subplot(111, projection="3d")
     ax.set_proj_type("ortho")
     tris = V[F]
