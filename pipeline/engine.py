@@ -8,16 +8,16 @@ the input mesh). The engine discovers them, so a new stage plugs in by adding it
 engine change. Every artifact is checked against its stage's schema when the stage returns it and
 when the next stage reads it.
 
-Cache key (DESIGN.md) = SHA-256 of canonical JSON of (stage name, stage code version, stage config,
-keys of its inputs); the input mesh's key is the hash of its welded geometry. Changing one stage's
-config therefore reruns that stage and its dependants, nothing else.
+Cache key (DESIGN.md) = SHA-256 of canonical JSON of (stage name, stage code version — the project
+modules the stage imports, transitively, and the versions of the libraries they import — stage
+config, keys of its inputs); the input mesh's key is the hash of its welded geometry. Changing one
+stage's config therefore reruns that stage and its dependants, nothing else.
 """
 
 from __future__ import annotations
 
 import hashlib
 import importlib
-import inspect
 import json
 import os
 import pkgutil
@@ -27,7 +27,6 @@ import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
-from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -36,6 +35,7 @@ import numpy as np
 
 from pipeline.artifacts import ArtifactSchema, MeshArtifact, load_artifact
 from pipeline.cache import Cache, sha256_file
+from pipeline.codeversion import code_version
 from pipeline.config import RunConfig, StageConfig, canonical_json
 from pipeline.errors import ConfigError
 
@@ -56,6 +56,7 @@ class Stage:
     preview: Callable[[Any, Path], None] | None = None
     source_files: tuple[Path, ...] = ()
     schema: ArtifactSchema | None = None   # None only for ad-hoc stages built in tests
+    module: str | None = None              # the stage's module: its import closure is its code version
     figures: Callable[[Any, Path], list] | None = None
 
 
@@ -71,7 +72,7 @@ def stage_from_module(module) -> Stage:
     return Stage(name=name, description=getattr(module, "DESCRIPTION", doc[0] if doc else name),
                  inputs=tuple(getattr(module, "INPUTS", (INPUT,))), config_model=module.Config,
                  run=module.run, preview=getattr(module, "preview", None),
-                 source_files=(Path(inspect.getfile(module)),), schema=schema,
+                 module=module.__name__, schema=schema,
                  figures=getattr(module, "figures", None))
 
 
@@ -132,21 +133,12 @@ def stages_needed(registry: Mapping[str, Stage], until: str | None) -> list[str]
     return [n for n in registry if n in need]
 
 
-@lru_cache(maxsize=None)
-def _shared_code_digest() -> str:
-    """Hash of the shared code every stage result depends on (geometry core, artifacts)."""
-    root = Path(__file__).parent
-    files = sorted((root / "geometry").rglob("*.py")) + [root / "artifacts.py"]
-    h = hashlib.sha256()
-    for path in files:
-        h.update(path.relative_to(root).as_posix().encode())
-        h.update(path.read_bytes())
-    return h.hexdigest()
-
-
 def stage_code_version(stage: Stage) -> str:
-    """A digest of the stage's own source and the shared geometry code: editing either reruns it."""
-    h = hashlib.sha256(_shared_code_digest().encode())
+    """Digest of the code a stage runs: every project module its module imports, transitively, and
+    the versions of the libraries they import (:func:`pipeline.codeversion.code_version`), plus any
+    extra ``source_files`` (ad-hoc stages). Editing any of them, or upgrading such a library, reruns
+    the stage."""
+    h = hashlib.sha256(code_version(stage.module).encode() if stage.module else b"")
     for path in stage.source_files:
         h.update(path.read_bytes())
     return h.hexdigest()[:16]
