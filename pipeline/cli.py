@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
+import time
 import traceback
 from pathlib import Path
 
 from pipeline.errors import ConfigError, DevfabError
+from pipeline.isolation import ChildError, Terminated, install_termination_handlers, restore_handlers
 
 EXIT_OK, EXIT_INTERNAL, EXIT_CONFIG, EXIT_MESH, EXIT_PARTIAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 
@@ -74,9 +77,11 @@ def cmd_run(args) -> int:
     registry = discover_stages()
     config = load_run_config(args.config, _stage_models(registry), args.overrides, args.input)
     stages_needed(registry, args.until)  # validate --until before any work
-    runner = Runner(config, Path(args.out), registry=registry, quiet=args.quiet)
-    manifest = runner.run(until=args.until, force=args.force)
-    report = write_report(Path(manifest["run_dir"]))
+    runner = Runner(config, Path(args.out), registry=registry, quiet=args.quiet, isolate=True)
+    from pipeline.reports.run import write_run_report
+
+    manifest = runner.run(until=args.until, force=args.force, finalize=write_run_report)
+    report = Path(manifest["run_dir"]) / "index.html"
     if not args.quiet:
         for name, rec in manifest["stages"].items():
             print(f"  {name:10s} {rec['status']:6s} {rec['compute_seconds']:8.2f} s  key {rec['key'][:12]}")
@@ -167,25 +172,52 @@ COMMANDS = {"run": cmd_run, "validate": cmd_validate, "stages": cmd_stages, "ins
             "report": cmd_report, "sweep": cmd_sweep}
 
 
+def write_error_log(out: str | None, text: str) -> Path:
+    """The traceback of an internal error, in a new file of its own: inside ``--out`` when that is a
+    folder we can write, else a fresh file in the temp folder (created exclusively, never followed
+    through a symlink, never shared by two runs)."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    for folder in ([Path(out)] if out else []) + [Path(tempfile.gettempdir())]:
+        try:
+            if folder.is_dir() and not folder.is_symlink():
+                fd, name = tempfile.mkstemp(prefix=f"devfab-error-{stamp}-", suffix=".log", dir=folder)
+                with os.fdopen(fd, "w") as fh:
+                    fh.write(text)
+                return Path(name)
+        except OSError:
+            continue
+    raise OSError("no writable folder for the error log")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = None
+    handlers = install_termination_handlers()
     try:
         args = build_parser().parse_args(argv)
         return COMMANDS[args.command](args)
     except DevfabError as err:
         print(f"error: {err}", file=sys.stderr)
         return err.exit_code
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Terminated) as exc:
+        what = "terminated" if isinstance(exc, Terminated) else "interrupted"
         hint = " Continue a sweep with `devfab sweep FILE --resume`." if getattr(args, "command", "") == "sweep" else ""
-        print(f"interrupted: nothing partial was kept (finished stages stay cached).{hint}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        print(f"{what}: nothing partial was kept (finished stages stay cached).{hint}", file=sys.stderr)
+        return 128 + exc.signum if isinstance(exc, Terminated) else EXIT_INTERRUPTED
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
-    except Exception:
-        log = Path(tempfile.gettempdir()) / "devfab-error.log"
-        log.write_text(traceback.format_exc())
-        print(f"internal error: {sys.exc_info()[1]!r}; details in {log}. Please report it.", file=sys.stderr)
+    except Exception as exc:
+        text = traceback.format_exc()
+        if isinstance(exc, ChildError) and exc.child_traceback:
+            text += "\nin the stage process:\n" + exc.child_traceback
+        try:
+            log = write_error_log(getattr(args, "out", None), text)
+            where = f"details in {log}"
+        except OSError:
+            where = "no log could be written"
+        print(f"internal error: {exc!r}; {where}. Please report it.", file=sys.stderr)
         return EXIT_INTERNAL
+    finally:
+        restore_handlers(handlers)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ import os
 import pkgutil
 import platform
 import shutil
+import signal
 import sys
 import tempfile
 import time
@@ -38,6 +39,7 @@ from pipeline.cache import Cache, sha256_file
 from pipeline.codeversion import code_version
 from pipeline.config import RunConfig, StageConfig, canonical_json
 from pipeline.errors import ConfigError
+from pipeline.isolation import call_in_child
 
 INPUT = "input"
 VERSIONED_PACKAGES = ("devfab", "numpy", "scipy", "trimesh", "fast-simplification", "networkx", "shapely",
@@ -289,10 +291,12 @@ def input_artifact_path(cache: Cache, key: str) -> Path:
 
 
 def publish_run(config: RunConfig, out_root: Path, cache: Cache, records: list[StageRecord], input_key: str,
-                extra: Mapping[str, Any] | None = None) -> dict:
+                extra: Mapping[str, Any] | None = None, finalize: Callable[[Path], Any] | None = None) -> dict:
     """Copy each stage's cache entry into a fresh ``out_root/<run name>/`` and swap it in place of the
-    old one (one rename, so a reader never sees a half-written run folder); write ``manifest.json``
-    (resolved config, versions, per-stage status/key/timings/metrics/files, plus ``extra``)."""
+    old one; write ``manifest.json`` (resolved config, versions, per-stage status/key/timings/metrics/
+    files, plus ``extra``), then ``finalize(staging folder)`` (the run report), all before the swap:
+    a run folder is only ever replaced by a complete one. SIGINT/SIGTERM are held during the two
+    renames of the swap, so a reader never sees the old folder gone and the new one not yet there."""
     out_root = Path(out_root)
     run_dir = out_root / config.name
     out_root.mkdir(parents=True, exist_ok=True)
@@ -320,11 +324,17 @@ def publish_run(config: RunConfig, out_root: Path, cache: Cache, records: list[S
         (staging / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=False) + "\n")
         if (run_dir / "report").is_dir():  # report plots are keyed by stage keys; the report reuses them
             shutil.copytree(run_dir / "report", staging / "report")
+        if finalize is not None:
+            finalize(staging)
         old = None
-        if run_dir.exists():
-            old = out_root / f".{config.name}.old.{os.getpid()}"
-            os.rename(run_dir, old)
-        os.rename(staging, run_dir)
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        try:
+            if run_dir.exists():
+                old = out_root / f".{config.name}.old.{os.getpid()}"
+                os.rename(run_dir, old)
+            os.rename(staging, run_dir)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
     except BaseException:
@@ -335,11 +345,17 @@ def publish_run(config: RunConfig, out_root: Path, cache: Cache, records: list[S
 
 
 class Runner:
-    """Runs a RunConfig's stages through the cache and writes ``out/<run>/``."""
+    """Runs a RunConfig's stages through the cache and writes ``out/<run>/``.
+
+    With ``isolate`` (what ``devfab run`` uses) each stage that has to be computed runs in a forked
+    child process (:func:`pipeline.isolation.call_in_child`), so Ctrl-C or SIGTERM stops it at once
+    even inside a C extension; the child commits its cache entry and the parent reads it back."""
 
     def __init__(self, config: RunConfig, out_root: Path, registry: Mapping[str, Stage] | None = None,
-                 cache_root: Path | None = None, quiet: bool = False, log: Callable[[str], None] | None = None):
+                 cache_root: Path | None = None, quiet: bool = False, log: Callable[[str], None] | None = None,
+                 isolate: bool = False):
         self.config = config
+        self.isolate = isolate
         self.registry = dict(registry) if registry is not None else discover_stages()
         self.out_root = Path(out_root)
         self.cache = Cache(cache_root if cache_root is not None else self.out_root / "cache")
@@ -375,13 +391,21 @@ class Runner:
     # -- one stage -----------------------------------------------------------------------------
     def _compute(self, stage: Stage, key: str) -> Path:
         inputs = {name: self.artifact(name) for name in stage.inputs}
+        if self.isolate:
+            def work() -> str:
+                return str(compute_entry(stage, self.config.stages[stage.name], inputs, self.cache, key,
+                                         self.quiet)[0])
+            return Path(call_in_child(work, on_stop=self.cache.discard_by))
         entry, result = compute_entry(stage, self.config.stages[stage.name], inputs, self.cache, key, self.quiet)
         self._artifacts[stage.name] = result
         return entry
 
-    def run(self, until: str | None = None, force: bool = False) -> dict:
-        """Run (or fetch from cache) every needed stage, then publish ``out/<name>/`` atomically."""
+    def run(self, until: str | None = None, force: bool = False,
+            finalize: Callable[[Path], Any] | None = None) -> dict:
+        """Run (or fetch from cache) every needed stage, then publish ``out/<name>/`` atomically;
+        ``finalize(folder)`` completes the run folder before it is swapped in (the report)."""
         names = stages_needed(self.registry, until)
+        self.cache.clean_stale()
         self._keys[INPUT] = self.input_key()
         records: list[StageRecord] = []
         for name in names:
@@ -402,8 +426,4 @@ class Runner:
             seconds = time.perf_counter() - t0
             records.append(stage_record(name, status, key, entry, seconds))
             self.log(f"{name}: {status} ({seconds:.2f} s)")
-        return self._publish(records)
-
-    # -- run directory -------------------------------------------------------------------------
-    def _publish(self, records: list[StageRecord]) -> dict:
-        return publish_run(self.config, self.out_root, self.cache, records, self._keys[INPUT])
+        return publish_run(self.config, self.out_root, self.cache, records, self._keys[INPUT], finalize=finalize)

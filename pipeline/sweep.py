@@ -542,11 +542,19 @@ def _finish_variant(variant: Variant, plan: SweepPlan, task_info: Mapping[str, d
         records.append(stage_record(name, "ran" if info["status"] == "ran" else "cached", key, entry,
                                     info["seconds"] or 0.0))
     extra = {"sweep": {"variant": variant.name, "overrides": {k: v for k, v in variant.overrides}}}
-    manifest = publish_run(variant.config, runs_root, cache, records, plan.keys[variant.name][INPUT], extra)
-    result.status, result.run_dir, result.manifest = "ok", manifest["run_dir"], manifest
-    if reports:
+    report_error: list[str] = []
+
+    def write_report(folder: Path) -> None:
+        if not reports:
+            return
         try:
             from pipeline.reports.run import write_run_report
-            write_run_report(Path(manifest["run_dir"]))
+            write_run_report(folder)
         except Exception as err:  # a report problem must not fail a finished variant
-            result.error = f"report not written: {_error_text(err)}"
+            report_error.append(_error_text(err))
+
+    manifest = publish_run(variant.config, runs_root, cache, records, plan.keys[variant.name][INPUT], extra,
+                           finalize=write_report)
+    result.status, result.run_dir, result.manifest = "ok", manifest["run_dir"], manifest
+    if report_error:
+        result.error = f"report not written: {report_error[0]}"

@@ -73,3 +73,31 @@ def test_concurrent_writers_first_wins(tmp_path):
     assert cache.get("k") is not None
     assert [p.name for p in cache.tmp.iterdir()] == []
     assert os.listdir(cache.entries) == ["k"]
+
+
+def test_input_memo_copied_over_another_is_ignored(tmp_path):
+    cache = Cache(tmp_path)
+    cache.remember_input_key("a" * 64, "key-of-a")
+    cache.remember_input_key("b" * 64, "key-of-b")
+    assert cache.input_key_memo("a" * 64) == "key-of-a"
+    memos = tmp_path / "inputs"
+    (memos / f"{'b' * 64}.json").write_bytes((memos / f"{'a' * 64}.json").read_bytes())
+    assert cache.input_key_memo("b" * 64) is None          # names another file: not trusted
+    text = (memos / f"{'a' * 64}.json").read_text().replace("key-of-a", "key-of-x")
+    (memos / f"{'a' * 64}.json").write_text(text)
+    assert cache.input_key_memo("a" * 64) is None          # edited: fails its checksum
+
+
+def test_stale_temporary_folders_of_dead_processes_are_removed(tmp_path):
+    import subprocess
+    import sys
+
+    cache = Cache(tmp_path)
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()
+    cache.tmp.mkdir(parents=True)
+    (cache.tmp / f"abcd.{dead}.xyz").mkdir()
+    (cache.tmp / f"abcd.{os.getpid()}.xyz").mkdir()       # a live writer's folder stays
+    (cache.tmp / "oldstyle.xyz").mkdir()                   # no owner recorded: left by an older version
+    assert cache.clean_stale() == 2
+    assert [p.name for p in cache.tmp.iterdir()] == [f"abcd.{os.getpid()}.xyz"]

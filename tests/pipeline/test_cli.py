@@ -148,12 +148,15 @@ def test_report_needs_a_run_folder(tmp_path):
     assert "manifest.json" in err
 
 
-def test_sigint_mid_stage_leaves_nothing_servable(tmp_path):
+@pytest.mark.parametrize("sig,code,word", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")])
+def test_signal_mid_stage_stops_at_once_and_leaves_nothing_servable(tmp_path, sig, code, word):
+    """The signal arrives while coarsen works (inside C code much of the time): the run stops within
+    seconds, before develop starts, says so in one line, and leaves no entry, temp folder or run."""
     out = tmp_path / "out"
     args = [sys.executable, "-m", "pipeline.cli", "run", "--input", str(MESHES / "bunny.obj"),
             "--out", str(out), "--set", "coarsen.target_faces=3000"]
     proc = subprocess.Popen(args, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
+    deadline = time.time() + 300
     line = ""
     while time.time() < deadline:
         line = proc.stderr.readline()
@@ -161,15 +164,36 @@ def test_sigint_mid_stage_leaves_nothing_servable(tmp_path):
             break
     assert "coarsen: running" in line, line
     time.sleep(1.0)
-    proc.send_signal(signal.SIGINT)
+    sent = time.time()
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
-    assert "Traceback" not in err
+    stopped_after = time.time() - sent
+    assert proc.returncode == code, err
+    assert "Traceback" not in err and "develop: running" not in err
+    assert err.strip().splitlines()[-1].startswith(f"{word}: nothing partial was kept"), err
+    assert stopped_after < 30, stopped_after      # the parent only waits; the stage process is killed
     entries = out / "cache" / "entries"
     assert not entries.exists() or list(entries.iterdir()) == []
     tmp = out / "cache" / "tmp"
     assert not tmp.exists() or list(tmp.iterdir()) == []
     assert not (out / "default").exists()
+
+
+def test_internal_error_log_is_a_new_file_inside_out(tmp_path, monkeypatch):
+    """An internal error writes its traceback to a file of its own inside --out (no fixed shared path)."""
+    import pipeline.engine
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("simulated bug")
+
+    monkeypatch.setattr(pipeline.engine.Runner, "run", broken)
+    out = tmp_path / "out"
+    out.mkdir()
+    logs = []
+    for _ in range(2):
+        assert main(["run", "--out", str(out), "--quiet"]) == 1
+        logs = sorted(out.glob("devfab-error-*.log"))
+    assert len(logs) == 2 and all("simulated bug" in p.read_text() for p in logs)
 
 
 def test_flat_square_runs_end_to_end_and_flattens_as_is(tmp_path):

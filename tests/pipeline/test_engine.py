@@ -239,3 +239,50 @@ def test_schema_checks_dtypes_shared_sizes_and_pointers():
     for kwargs, message in bad:
         with pytest.raises(ArtifactSchemaError, match=message):
             schema.check(MeshArtifact(V=V, F=F, **kwargs), "t")
+
+
+def test_an_interrupted_report_never_replaces_a_complete_run(tmp_path):
+    """The report is written into the new run folder before it is swapped in: an interrupt there leaves
+    the previous complete run (with its report) in place and no staging folder behind."""
+    cfg = make_config(tmp_path)
+
+    def report(folder):
+        (folder / "index.html").write_text("report")
+
+    Runner(cfg, tmp_path / "out", registry=REGISTRY, quiet=True).run(finalize=report)
+    run_dir = tmp_path / "out" / "t"
+    before = {p.relative_to(run_dir): p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+
+    def interrupted(folder):
+        (folder / "index.html").write_text("half a rep")
+        raise KeyboardInterrupt
+
+    cfg2 = make_config(tmp_path, ["shift.dz=3"])
+    with pytest.raises(KeyboardInterrupt):
+        Runner(cfg2, tmp_path / "out", registry=REGISTRY, quiet=True).run(finalize=interrupted)
+    after = {p.relative_to(run_dir): p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+    assert after == before and after[Path("index.html")] == b"report"
+    assert not [p for p in (tmp_path / "out").iterdir() if p.name.startswith(".")]
+
+
+def test_isolated_stages_give_the_same_bytes_and_user_errors_pass_through(tmp_path):
+    """Stages computed in a child process commit the same entries; a DevfabError raised in the child
+    reaches the caller as itself."""
+    from pipeline.errors import DegenerateMeshError
+
+    a = Runner(make_config(tmp_path / "a"), tmp_path / "a" / "out", registry=REGISTRY, quiet=True).run()
+    b = Runner(make_config(tmp_path / "b"), tmp_path / "b" / "out", registry=REGISTRY, quiet=True,
+               isolate=True).run()
+    ra, rb = Path(a["run_dir"]), Path(b["run_dir"])
+    for p in ra.rglob("*"):
+        if p.is_file() and p.name != "manifest.json":
+            assert (rb / p.relative_to(ra)).read_bytes() == p.read_bytes(), p
+
+    def bad(inputs, cfg, ctx):
+        raise DegenerateMeshError("shift: the mesh is degenerate; repair it.")
+
+    reg = dict(REGISTRY)
+    reg["shift"] = Stage("shift", "", ("scale",), ShiftConfig, bad, None, THIS)
+    with pytest.raises(DegenerateMeshError, match="the mesh is degenerate"):
+        Runner(make_config(tmp_path / "c", ["shift.dz=2"]), tmp_path / "c" / "out", registry=reg, quiet=True,
+               isolate=True).run()
