@@ -70,6 +70,24 @@ def _stage_models(registry):
     return {name: stage.config_model for name, stage in registry.items()}
 
 
+def output_root(out: str) -> Path:
+    """The ``--out`` folder, checked before any work: not empty, not an existing file, and a folder
+    this process can create and write (so nothing fails after the stages ran)."""
+    if not out or not out.strip() or "\0" in out:
+        raise ConfigError(f"--out {out!r}: give the folder for run outputs, e.g. --out out.")
+    root = Path(out).expanduser()
+    if root.exists() and not root.is_dir():
+        raise ConfigError(f"--out {out}: this is an existing file, not a folder; give a folder (it is created if missing).")
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.mkstemp(prefix=".devfab-write-test-", dir=root)
+        os.close(probe[0])
+        os.unlink(probe[1])
+    except OSError as err:
+        raise ConfigError(f"--out {out}: cannot write there ({err.strerror}); give a folder you can write to.") from None
+    return root
+
+
 def cmd_run(args) -> int:
     from pipeline.config import load_run_config
     from pipeline.engine import Runner, discover_stages, stages_needed
@@ -77,7 +95,7 @@ def cmd_run(args) -> int:
     registry = discover_stages()
     config = load_run_config(args.config, _stage_models(registry), args.overrides, args.input)
     stages_needed(registry, args.until)  # validate --until before any work
-    runner = Runner(config, Path(args.out), registry=registry, quiet=args.quiet, isolate=True)
+    runner = Runner(config, output_root(args.out), registry=registry, quiet=args.quiet, isolate=True)
     from pipeline.reports.run import write_run_report
 
     manifest = runner.run(until=args.until, force=args.force, finalize=write_run_report)
@@ -110,7 +128,7 @@ def cmd_sweep(args) -> int:
     from pipeline.reports.sweep import reuse_totals
 
     spec = load_sweep(args.sweep)
-    outcome = run_sweep(spec, Path(args.out), scheduler=args.scheduler, workers=args.workers,
+    outcome = run_sweep(spec, output_root(args.out), scheduler=args.scheduler, workers=args.workers,
                         resume=args.resume, quiet=args.quiet, reports=args.reports)
     totals = reuse_totals(outcome)
     failed = [v for v in outcome.variants if v.status == "failed"]

@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import difflib
 import json
+import re
 from dataclasses import dataclass
+import stat
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -23,9 +25,15 @@ from typing import Any, Mapping, Sequence
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from pipeline.errors import ConfigError
+from pipeline.errors import ConfigError, MeshInputError
+from pipeline.io import check_mesh_file
 
 RESERVED_KEYS = ("input", "name")
+RESERVED_NAMES = ("cache",)            # folders of the output root that are not runs
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+=-]{0,63}")
+MAX_CONFIG_BYTES = 1 << 20             # a config is a few hundred bytes; a megabyte is not a config
+MAX_YAML_DEPTH = 32                    # nesting of mappings and sequences
+MAX_YAML_NODES = 100_000               # values after expanding aliases ("billion laughs" files)
 
 
 class StageConfig(BaseModel):
@@ -79,15 +87,70 @@ def _node_lines(node: yaml.Node, path: tuple = (), out: dict | None = None) -> d
     return out
 
 
+def check_yaml_shape(text: str, path: Path) -> None:
+    """Refuse YAML that would take unbounded time or memory to load, before loading it: nesting deeper
+    than MAX_YAML_DEPTH, aliases that expand to more than MAX_YAML_NODES values, an alias inside the
+    node it names. Reads the event stream (PyYAML's parser is not recursive) and counts the values
+    each anchored node expands to, so nothing is built."""
+    sizes: dict[str, int] = {}
+    stack: list[list] = []          # [values so far, anchor] of each open collection
+    total = 0
+
+    def fail(event, problem: str, fix: str):
+        raise ConfigError(f"{path} line {event.start_mark.line + 1}: {problem}; {fix}.")
+
+    for event in yaml.parse(text, Loader=yaml.SafeLoader):
+        size = None
+        if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+            if len(stack) >= MAX_YAML_DEPTH:
+                fail(event, f"the YAML nests deeper than {MAX_YAML_DEPTH} levels", "a run config needs a few levels only")
+            stack.append([1, event.anchor])
+        elif isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+            size, anchor = stack.pop()
+            if anchor is not None:
+                sizes[anchor] = size
+        elif isinstance(event, yaml.ScalarEvent):
+            size = 1
+            if event.anchor is not None:
+                sizes[event.anchor] = 1
+        elif isinstance(event, yaml.AliasEvent):
+            if any(anchor == event.anchor for _, anchor in stack):
+                fail(event, f"alias *{event.anchor} refers to the node that contains it", "write the value out instead")
+            size = sizes.get(event.anchor, 1)
+        if size is not None:
+            if stack:
+                stack[-1][0] += size
+            else:
+                total += size
+            if total + sum(c for c, _ in stack) > MAX_YAML_NODES:
+                fail(event, f"the YAML expands to more than {MAX_YAML_NODES} values (aliases repeated inside "
+                            "aliases?)", "write the values out or use fewer aliases")
+
+
 def load_yaml(path: Path) -> tuple[dict, dict]:
-    """Read a YAML config file. Returns (data, lines) with ``lines[key_path] = line number``."""
+    """Read a YAML config file. Returns (data, lines) with ``lines[key_path] = line number``.
+
+    Only a regular file of at most MAX_CONFIG_BYTES is read, and its shape is checked
+    (:func:`check_yaml_shape`) before it is loaded, so no file can make this hang."""
     try:
-        text = path.read_text(encoding="utf-8")
+        info = path.stat()
     except FileNotFoundError:
         raise ConfigError(f"{path}: config file not found; check the path or run `devfab run` without a config for the default.") from None
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read the config file ({err.strerror}); make it a readable YAML file.") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise ConfigError(f"{path}: not a regular file (a folder, device or pipe); give the path of a YAML config file.")
+    if info.st_size > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{path}: {info.st_size:,} bytes is far too large for a run config (at most "
+                          f"{MAX_CONFIG_BYTES:,}); give the YAML config file, not a data file.")
+    try:
+        text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
         raise ConfigError(f"{path}: cannot read the config file ({err}); make it a readable UTF-8 YAML file.") from None
+    if "\0" in text:
+        raise ConfigError(f"{path}: the file contains NUL bytes, so it is not a YAML text file; give a YAML config.")
     try:
+        check_yaml_shape(text, path)
         node = yaml.compose(text, Loader=yaml.SafeLoader)
         data = yaml.safe_load(text)
     except yaml.YAMLError as err:
@@ -124,6 +187,9 @@ def apply_override(data: dict, path: tuple, value: Any, label: str | None = None
     target = data
     for i, part in enumerate(path[:-1]):
         nxt = path[i + 1]
+        if not isinstance(target, (dict, list)):
+            raise ConfigError(f"{label}: {'.'.join(map(str, path[:i]))} is a value ({target!r}), not a section; "
+                              f"set it directly, e.g. --set {'.'.join(map(str, path[:i]))}=VALUE.")
         if isinstance(target, list):
             if not isinstance(part, int) or part >= len(target):
                 raise ConfigError(f"{label}: index {part} is out of range.")
@@ -208,6 +274,18 @@ def validate_stage_section(stage: str, model: type[StageConfig], section: Any, s
         raise ConfigError(f"{where}: {key} = {value!r} is invalid: {first['msg'].rstrip('.')}; set a valid value.") from None
 
 
+def check_run_name(name: Any, where: str) -> None:
+    """A run name is a folder name under the output root: 1-64 letters, digits and ``._+=-``, starting
+    with a letter or digit, and not a reserved folder of the root (``cache``)."""
+    shown = repr(name) if len(repr(name)) <= 40 else repr(name)[:37] + "..."
+    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
+        raise ConfigError(f"{where}: name = {shown} must be 1-64 letters, digits, '.', '_', '+', '=' or '-' "
+                          "(a folder name), e.g. 'default'.")
+    if name.lower() in RESERVED_NAMES:
+        raise ConfigError(f"{where}: name = {name!r} is reserved (the output root keeps its cache there); "
+                          "choose another name.")
+
+
 def build_run_config(data: dict, lines: dict, source: str, stage_models: Mapping[str, type[StageConfig]],
                      base_dir: Path | None, input_override: str | None = None) -> RunConfig:
     """Validate raw config data against the registered stages and resolve the input path."""
@@ -216,8 +294,7 @@ def build_run_config(data: dict, lines: dict, source: str, stage_models: Mapping
             choices = list(RESERVED_KEYS) + list(stage_models)
             raise ConfigError(f"{_where(source, lines, (key,))}: unknown key {key!r}{_nearest(key, choices)}")
     name = data.get("name", "default")
-    if not isinstance(name, str) or not name or any(c in name for c in "/\\") or name.startswith("."):
-        raise ConfigError(f"{_where(source, lines, ('name',))}: name = {name!r} must be a plain directory name such as 'default'.")
+    check_run_name(name, _where(source, lines, ("name",)))
     raw_input = input_override if input_override is not None else data.get("input")
     if raw_input is None:
         input_path = bundled_path("spot.obj")
@@ -227,9 +304,11 @@ def build_run_config(data: dict, lines: dict, source: str, stage_models: Mapping
         input_path = Path(raw_input).expanduser()
         if input_override is None and not input_path.is_absolute() and base_dir is not None:
             input_path = base_dir / input_path
-        if not input_path.exists():
+        try:
+            check_mesh_file(input_path)
+        except MeshInputError as err:   # exit code 3 like any input-mesh problem, pointing at the key
             where = "--input" if input_override is not None else _where(source, lines, ("input",))
-            raise ConfigError(f"{where}: input mesh {str(input_path)!r} does not exist; give the path of an OBJ, PLY, STL or OFF file.")
+            raise MeshInputError(f"{where}: {err}") from None
     stages = {stage: validate_stage_section(stage, model, data.get(stage), source, lines)
               for stage, model in stage_models.items()}
     return RunConfig(input=input_path.resolve(), name=name, stages=stages, source=source)

@@ -39,6 +39,7 @@ from pipeline.cache import Cache, sha256_file
 from pipeline.codeversion import code_version
 from pipeline.config import RunConfig, StageConfig, canonical_json
 from pipeline.errors import ConfigError
+from pipeline.io import check_mesh_file
 from pipeline.isolation import call_in_child
 
 INPUT = "input"
@@ -367,6 +368,7 @@ class Runner:
     # -- input ---------------------------------------------------------------------------------
     def input_key(self) -> str:
         """Geometry key of the input, memoised by the file's bytes so a cached run need not parse it."""
+        check_mesh_file(self.config.input)   # a regular file of bounded size: hashing it ends
         digest = sha256_file(self.config.input)
         key = self.cache.input_key_memo(digest)
         if key is None:

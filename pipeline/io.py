@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -39,6 +40,7 @@ __all__ = [
 ]
 
 SUPPORTED_FORMATS = (".obj", ".ply", ".stl", ".off")
+MAX_INPUT_BYTES = 4 << 30   # a few million faces take ~0.2 GB as OBJ; beyond this, decimate first
 
 # faces with area <= ZERO_AREA_REL * (bbox diagonal)^2 count as zero-area
 ZERO_AREA_REL = 1e-14
@@ -180,24 +182,44 @@ def _read_trimesh(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
     return V, F, {}
 
 
-def read_raw(path) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Read vertex positions and triangles as stored (no cleaning); raises
-    :class:`MeshInputError` for a missing / unreadable / unsupported / unparsable file."""
+def check_mesh_file(path) -> int:
+    """Check, without reading it, that ``path`` can be an input mesh: it exists, is a regular file
+    (not a folder, device, FIFO or socket, which could block or never end), is readable, has a
+    supported extension and a size in (0, MAX_INPUT_BYTES]. Returns the size in bytes; raises
+    :class:`MeshInputError` (exit code 3) saying what is wrong and how to fix it."""
     path = Path(path)
-    if not path.exists():
-        raise _fail(path, "does not exist", "check the path (it is resolved relative to the "
-                    "current directory)")
-    if path.is_dir():
-        raise _fail(path, "is a directory, not a file", "pass the path of an OBJ, PLY, STL or "
-                    "OFF file")
+    try:
+        info = path.stat()
+    except FileNotFoundError:
+        raise _fail(path, "does not exist", "check the path (it is resolved relative to the config file, "
+                    "or to the current directory for --input)") from None
+    except OSError as err:
+        raise _fail(path, f"cannot be opened ({err.strerror})", "check the path and permissions") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise _fail(path, "is a directory, not a file", "pass the path of an OBJ, PLY, STL or OFF file")
+    if not stat.S_ISREG(info.st_mode):
+        raise _fail(path, "is not a regular file (a device, pipe or socket)",
+                    "pass the path of an OBJ, PLY, STL or OFF file saved on disk")
     if not os.access(path, os.R_OK):
         raise _fail(path, "is not readable", "check the file permissions")
     ext = path.suffix.lower()
     if ext not in SUPPORTED_FORMATS:
         raise _fail(path, f"has unsupported format '{ext or '(none)'}'",
                     "convert it to OBJ, PLY, STL or OFF")
-    if path.stat().st_size == 0:
+    if info.st_size == 0:
         raise _fail(path, "is an empty file", "export the mesh again")
+    if info.st_size > MAX_INPUT_BYTES:
+        raise _fail(path, f"is {info.st_size / 2**30:.1f} GiB, more than the {MAX_INPUT_BYTES / 2**30:.0f} GiB "
+                    "devfab reads", "decimate it in a mesh editor first")
+    return int(info.st_size)
+
+
+def read_raw(path) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Read vertex positions and triangles as stored (no cleaning); raises
+    :class:`MeshInputError` for a missing / unreadable / unsupported / unparsable file."""
+    path = Path(path)
+    check_mesh_file(path)
+    ext = path.suffix.lower()
     if ext == ".obj":
         V, F, info = _read_obj(path)
     else:

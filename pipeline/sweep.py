@@ -43,11 +43,12 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 from pipeline.cache import Cache, sha256_file
-from pipeline.config import RunConfig, load_run_config, load_yaml
+from pipeline.config import RunConfig, check_run_name, load_run_config, load_yaml
 from pipeline.engine import (INPUT, Stage, StageRecord, input_mesh_artifact, compute_entry, discover_stages,
                              geometry_key, publish_run, read_stage_artifact, stage_code_version, stage_key,
                              stage_record, stages_needed)
-from pipeline.errors import ConfigError, DevfabError
+from pipeline.errors import ConfigError, DevfabError, MeshInputError
+from pipeline.io import check_mesh_file
 
 SWEEP_KEYS = ("name", "base", "inputs", "grid", "variants", "until")
 STATE_FILE = "sweep.state.json"
@@ -92,9 +93,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
                               f"a sweep file has {', '.join(SWEEP_KEYS)}.")
     here = path.resolve().parent
     name = data.get("name", path.stem)
-    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", name):
-        raise ConfigError(f"{_where(src, lines, ('name',))}: name = {name!r} must be a plain folder name "
-                          "such as 'epsilon'.")
+    check_run_name(name, _where(src, lines, ("name",)))
     base = data.get("base")
     if base is not None:
         if not isinstance(base, str):
@@ -110,9 +109,10 @@ def load_sweep(path: str | Path) -> SweepSpec:
     for i, item in enumerate(raw_inputs):
         p = Path(str(item)).expanduser()
         p = p if p.is_absolute() else here / p
-        if not p.is_file():
-            raise ConfigError(f"{_where(src, lines, ('inputs', i))}: input mesh {str(p)!r} does not exist; "
-                              "list mesh files relative to the sweep file.")
+        try:
+            check_mesh_file(p)
+        except MeshInputError as err:
+            raise MeshInputError(f"{_where(src, lines, ('inputs', i))}: {err}") from None
         inputs.append(p.resolve())
     grid_raw = data.get("grid") or {}
     if not isinstance(grid_raw, dict):

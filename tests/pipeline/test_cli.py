@@ -72,19 +72,25 @@ def test_bad_meshes_exit_3_and_cache_nothing(tmp_path, name):
 
 
 def test_missing_and_unreadable_input(tmp_path):
-    err = assert_one_line_error(cli("run", "--input", str(tmp_path / "gone.obj"), "--out", str(tmp_path / "o")), 2)
+    """A missing input mesh, or a folder given as one, is an input-mesh error (3) in `run`, in a config
+    and in `inspect` alike."""
+    err = assert_one_line_error(cli("run", "--input", str(tmp_path / "gone.obj"), "--out", str(tmp_path / "o")), 3)
     assert "gone.obj" in err
     assert_one_line_error(cli("inspect", str(tmp_path / "gone.obj")), 3)
+    (tmp_path / "bad.yaml").write_text("input: missing.obj\n")
+    err = assert_one_line_error(cli("run", str(tmp_path / "bad.yaml"), "--out", str(tmp_path / "o")), 3)
+    assert "missing.obj" in err and "line 1" in err
     folder = tmp_path / "dir.obj"
     folder.mkdir()
     assert_one_line_error(cli("inspect", str(folder)), 3)
+    assert_one_line_error(cli("run", "--input", str(folder), "--out", str(tmp_path / "o")), 3)
+    assert not (tmp_path / "o").exists()
 
 
 @pytest.mark.parametrize("yaml_text, overrides, needle", [
     ("coarsen:\n  target_face: 100\n", [], "did you mean 'target_faces'"),
     ("coarsen:\n  target_faces: many\n", [], "coarsen.target_faces"),
     ("coarsen:\n  target_faces: -3\n", [], "coarsen.target_faces"),
-    ("input: missing.obj\n", [], "missing.obj"),
     ("", ["coarsen.target_faces=-1"], "--set coarsen.target_faces=-1"),
     ("", ["coarsen.nope=1"], "coarsen.nope"),
 ])

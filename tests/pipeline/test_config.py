@@ -57,7 +57,6 @@ def test_parse_override_types():
     ("input: m.obj\nalpha:\n  target_faces: lots\n", ["line 3", "alpha.target_faces", "lots"]),
     ("input: m.obj\nalpha:\n  target_faces: -5\n", ["line 3", "alpha.target_faces", "-5"]),
     ("input: m.obj\nalpha:\n  rounds:\n    - energy: cov\n      stpes: 3\n", ["line 5", "stpes", "steps"]),
-    ("input: nothere.obj\n", ["line 1", "nothere.obj", "does not exist"]),
     ("input: m.obj\nalpha: [1, 2\n", ["invalid YAML"]),
     ("- just\n- a list\n", ["mapping"]),
 ])
@@ -70,6 +69,19 @@ def test_config_errors_name_file_line_and_fix(tmp_path, text, needles):
     for needle in needles:
         assert needle in message, message
     assert "\n" not in message
+
+
+def test_a_missing_input_mesh_is_an_input_error_naming_the_key(tmp_path):
+    """Exit code 3 (input mesh), like `devfab inspect` of the same path, with the config line."""
+    from pipeline.errors import MeshInputError
+
+    path = write(tmp_path, "input: nothere.obj\n")
+    with pytest.raises(MeshInputError) as info:
+        load_run_config(path, MODELS)
+    message = str(info.value)
+    for needle in (str(path), "line 1", "nothere.obj", "does not exist"):
+        assert needle in message, message
+    assert info.value.exit_code == 3 and "\n" not in message
 
 
 def test_override_errors_point_at_the_override(tmp_path):

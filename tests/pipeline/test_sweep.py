@@ -238,16 +238,16 @@ def test_many_processes_writing_one_key_leave_one_valid_entry(tmp_path):
     assert not [p for p in cache.tmp.iterdir() if not p.name.startswith("trash.")]  # no half-written leftovers
 
 
-@pytest.mark.parametrize("body, message", [
-    ("grid: {cut.epsilon: 0.01}\n", "must be a non-empty list"),
-    ("grid: {cut.nonsense: [1, 2]}\n", "unknown key 'cut.nonsense'"),
-    ("colour: red\n", "unknown sweep key 'colour'"),
-    ("until: develop\n", "varies nothing"),
-    ("inputs: [missing.obj, other.obj]\n", "does not exist"),
+@pytest.mark.parametrize("body, message, code", [
+    ("grid: {cut.epsilon: 0.01}\n", "must be a non-empty list", 2),
+    ("grid: {cut.nonsense: [1, 2]}\n", "unknown key 'cut.nonsense'", 2),
+    ("colour: red\n", "unknown sweep key 'colour'", 2),
+    ("until: develop\n", "varies nothing", 2),
+    ("inputs: [missing.obj, other.obj]\n", "does not exist", 3),   # an input-mesh problem, as in `run`
 ])
-def test_bad_sweep_files_give_one_clear_line(tmp_path, base, capsys, body, message):
+def test_bad_sweep_files_give_one_clear_line(tmp_path, base, capsys, body, message, code):
     path = sweep_file(tmp_path, body)
-    assert main(["sweep", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == code
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and message in err and str(path) in err and "Traceback" not in err
 
