@@ -42,6 +42,8 @@ __all__ = [
 SUPPORTED_FORMATS = (".obj", ".ply", ".stl", ".off")
 MAX_INPUT_BYTES = 4 << 30   # a few million faces take ~0.2 GB as OBJ; beyond this, decimate first
 
+# coordinate scales where float64 geometry is sound (see check_coordinate_scale)
+MIN_DIAGONAL, MAX_DIAGONAL, MAX_OFFSET_RATIO = 1e-9, 1e12, 1e8
 # faces with area <= ZERO_AREA_REL * (bbox diagonal)^2 count as zero-area
 ZERO_AREA_REL = 1e-14
 
@@ -77,27 +79,77 @@ def _n(count: int, noun: str, plural: str | None = None) -> str:
     return f"{count} {noun if count == 1 else (plural or noun + 's')}"
 
 
-def _triangulate(polys: list[list[int]]) -> tuple[np.ndarray, int]:
-    """Fan-triangulate polygons; returns ``(F, number of polygons with more than 3 sides)``."""
+def polygon_triangles(P: np.ndarray) -> np.ndarray:
+    """Triangles ``(k-2, 3)`` of local indices covering the simple polygon with corners ``P (k,3)``,
+    without folds: the polygon is projected onto its Newell plane; a convex one is fanned from corner
+    0 (as every modeller does), a non-convex one is ear-clipped (an ear: a convex corner whose triangle
+    holds no other corner). A Python loop over the corners of one polygon: only faces with more than
+    three sides get here, and they are rare and short."""
+    k = len(P)
+    fan = np.stack([np.zeros(k - 2, np.int64), np.arange(1, k - 1), np.arange(2, k)], axis=1)
+    nx = np.sum((P[:, 1] - np.roll(P[:, 1], -1)) * (P[:, 2] + np.roll(P[:, 2], -1)))
+    ny = np.sum((P[:, 2] - np.roll(P[:, 2], -1)) * (P[:, 0] + np.roll(P[:, 0], -1)))
+    nz = np.sum((P[:, 0] - np.roll(P[:, 0], -1)) * (P[:, 1] + np.roll(P[:, 1], -1)))
+    n = np.array([nx, ny, nz])
+    if not np.linalg.norm(n) > 0:
+        return fan                                   # degenerate: zero-area faces are dropped later
+    n /= np.linalg.norm(n)
+    u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    Q = np.stack([P @ u, P @ np.cross(n, u)], axis=1)   # (u, n×u, n) is right-handed: counter-clockwise
+    e0, e1 = np.roll(Q, -1, axis=0) - Q, np.roll(Q, -2, axis=0) - np.roll(Q, -1, axis=0)
+    turn = e0[:, 0] * e1[:, 1] - e0[:, 1] * e1[:, 0]
+    if np.all(turn >= 0):
+        return fan
+    cross = lambda a, b, c: (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])  # noqa: E731
+    left, out = list(range(k)), []
+    while len(left) > 3:
+        m = len(left)
+        for j in range(m):
+            a, b, c = left[j - 1], left[j], left[(j + 1) % m]
+            if cross(Q[a], Q[b], Q[c]) <= 0:
+                continue                              # reflex (or straight) corner: not an ear
+            inside = any(cross(Q[a], Q[b], Q[x]) >= 0 and cross(Q[b], Q[c], Q[x]) >= 0 and cross(Q[c], Q[a], Q[x]) >= 0
+                         for x in left if x not in (a, b, c))
+            if not inside:
+                out.append((a, b, c))
+                left.pop(j)
+                break
+        else:                                         # no ear (self-intersecting outline): fan the rest
+            out += [(left[0], left[i], left[i + 1]) for i in range(1, len(left) - 1)]
+            left = []
+    if len(left) == 3:
+        out.append(tuple(left))
+    return np.asarray(out, dtype=np.int64).reshape(-1, 3)
+
+
+def _triangulate(polys: list[list[int]], V: np.ndarray) -> tuple[np.ndarray, int]:
+    """Triangles of the faces (:func:`polygon_triangles` for those with more than three sides);
+    returns ``(F, number of polygons with more than 3 sides)``."""
     if all(len(p) == 3 for p in polys):
         return np.asarray(polys, dtype=np.int64).reshape(-1, 3), 0
-    tris: list[tuple[int, int, int]] = []
+    tris: list[np.ndarray] = []
     npoly = 0
     for p in polys:
         if len(p) == 3:
-            tris.append((p[0], p[1], p[2]))
-        elif len(p) > 3:
+            tris.append(np.asarray([p], dtype=np.int64))
+        else:
             npoly += 1
-            for k in range(1, len(p) - 1):
-                tris.append((p[0], p[k], p[k + 1]))
-    F = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+            idx = np.asarray(p, dtype=np.int64)
+            ok = (idx >= 0) & (idx < len(V))
+            local = polygon_triangles(V[idx]) if ok.all() else np.stack(
+                [np.zeros(len(p) - 2, np.int64), np.arange(1, len(p) - 1), np.arange(2, len(p))], axis=1)
+            tris.append(idx[local])
+    F = np.concatenate(tris).reshape(-1, 3) if tris else np.zeros((0, 3), np.int64)
     return F, npoly
 
 
 def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
     """Geometry-only OBJ parser: ``v`` and ``f`` records; ``vt``/``vn``/groups/materials are
     ignored, so texture seams never split vertices.  Handles ``v/vt/vn`` index forms, negative
-    (relative) indices, polygons (fan-triangulated) and ``\\`` line continuations."""
+    (relative) indices, polygons (convex ones fanned, others ear-clipped: no folded triangles) and
+    ``\\`` line continuations. Index 0, and a relative index reaching before the first vertex, are
+    errors naming the line."""
     try:
         text = path.read_text(encoding="utf-8", errors="replace")
     except OSError as err:  # pragma: no cover - checked before
@@ -133,21 +185,54 @@ def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
                     path, f"has an unreadable face on line {lineno}", "fix or remove that line"
                 ) from None
             nv = len(verts)
+            if any(i == 0 or i < -nv for i in idx):
+                bad = next(i for i in idx if i == 0 or i < -nv)
+                raise _fail(path, f"has face index {bad} on line {lineno} (OBJ counts vertices from 1; "
+                            f"{nv} are defined before that line)", "fix or remove that line")
             idx = [i - 1 if i > 0 else nv + i for i in idx]
             if len(idx) >= 3:
                 polys.append(idx)
             else:
                 bad_lines += 1
     V = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
-    F, npoly = _triangulate(polys)
+    F, npoly = _triangulate(polys, V)
     return V, F, {"polygons_triangulated": npoly, "short_faces_ignored": bad_lines}
 
 
+def _is_text_mesh(data: bytes, ext: str) -> bool:
+    """Whether the file is one of the ASCII formats: OFF, ASCII PLY, or ASCII STL (``solid`` at the
+    start and a size that is not a binary STL's 84 + 50·n bytes)."""
+    if ext == ".off":
+        return True
+    if ext == ".ply":
+        return b"format ascii" in data[:512]
+    if ext == ".stl":
+        n = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
+        return data[:5].lower() == b"solid" and len(data) != 84 + 50 * n
+    return False
+
+
+def text_as_ascii(data: bytes) -> bytes:
+    """A text file's bytes with every non-ASCII character (in comments, solid names, headers written
+    in any encoding: UTF-8, Latin-1, cp1252...) replaced by ``?``; the numbers are ASCII in every
+    encoding these formats allow, so the geometry is unchanged."""
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        text = data.decode("latin-1")   # every byte is a character: never fails
+    return text.encode("ascii", errors="replace")
+
+
 def _read_trimesh(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
+    import io as _io
+
     import trimesh
 
     try:
-        loaded = trimesh.load(str(path), process=False, maintain_order=True, skip_materials=True)
+        data = path.read_bytes()
+        source = _io.BytesIO(text_as_ascii(data)) if _is_text_mesh(data, path.suffix.lower()) else _io.BytesIO(data)
+        loaded = trimesh.load(source, file_type=path.suffix.lower()[1:], process=False, maintain_order=True,
+                              skip_materials=True)
     except Exception as err:  # trimesh raises many types for garbage input
         msg = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise _fail(
@@ -250,6 +335,7 @@ def clean_mesh(V, F, path="<arrays>") -> tuple[np.ndarray, np.ndarray, dict]:
         raise _fail(path, f"has {_n(int((~finite).sum()), 'vertex', 'vertices')} with NaN or infinite "
                     f"coordinates (first: vertex {first + 1})",
                     "remove or repair those vertices in the source model")
+    check_coordinate_scale(V, path)
     # 1. weld exactly coincident vertices (first occurrence keeps its relative order)
     Vz = V + 0.0  # -0.0 -> 0.0
     _, first_idx, inverse = np.unique(Vz, axis=0, return_index=True, return_inverse=True)
@@ -298,6 +384,27 @@ def clean_mesh(V, F, path="<arrays>") -> tuple[np.ndarray, np.ndarray, dict]:
     return V, F, rep
 
 
+def check_coordinate_scale(V: np.ndarray, path="<arrays>") -> None:
+    """Refuse coordinates at scales where double precision geometry breaks down: a bounding-box
+    diagonal outside [MIN_DIAGONAL, MAX_DIAGONAL] (squared lengths, areas and quadrics under- or
+    overflow) or a model further from the origin than MAX_OFFSET_RATIO diagonals (its digits are
+    spent on the offset). The message says how to rescale or recentre."""
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    ext = hi - lo
+    big = float(np.abs(ext).max())
+    diag = big * float(np.linalg.norm(ext / big)) if big > 0 else 0.0   # no over/underflow on the way
+    offset = float(np.abs(lo / 2 + hi / 2).max())
+    if not np.isfinite(diag) or diag > MAX_DIAGONAL:
+        raise _fail(path, f"has coordinates up to {float(np.abs(V).max()):.3g}, a model {diag:.3g} units across",
+                    f"rescale it (devfab works with sizes up to {MAX_DIAGONAL:.0e}; millimetres or metres are fine)")
+    if diag < MIN_DIAGONAL:
+        raise _fail(path, f"is only {diag:.3g} units across", f"rescale it to at least {MIN_DIAGONAL:.0e} units "
+                    "(millimetres or metres are fine)")
+    if offset > MAX_OFFSET_RATIO * diag:
+        raise _fail(path, f"lies {offset:.3g} units from the origin but is only {diag:.3g} across, so its "
+                    "coordinates have too few digits left for its shape", "move it near the origin first")
+
+
 def validate_mesh(
     V, F, path="<arrays>", rep: dict | None = None, src_index: np.ndarray | None = None
 ) -> np.ndarray:
@@ -339,7 +446,7 @@ def read_mesh(path) -> LoadedMesh:
     """Read, clean and validate a triangle mesh file.
 
     Formats: OBJ (own geometry-only parser: ``v``/``f`` records; UVs and normals ignored, so
-    texture seams never split vertices; polygons fan-triangulated), PLY, STL, OFF (trimesh,
+    texture seams never split vertices; polygons triangulated without folds), PLY, STL, OFF (trimesh,
     ``process=False``, order kept).  Steps, each counted in ``report``:
 
     1. weld exactly coincident vertices (``vertices_welded``; needed for STL);

@@ -267,3 +267,60 @@ def test_mesh_report_contents():
     Vf = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -1, 0], [0.5, 0, 1]])
     r = mesh_report(Vf, [[0, 1, 2], [1, 0, 3], [0, 1, 4]])
     assert r["nonmanifold_edges"] == 1 and r["nonmanifold_vertices"] is None
+
+
+def test_obj_index_zero_and_indices_before_the_first_vertex_name_the_line(tmp_path):
+    for face, needle in (("f 0 1 2", "face index 0 on line 4"), ("f -4 1 2", "face index -4 on line 4")):
+        path = tmp_path / "bad.obj"
+        path.write_text(f"v 0 0 0\nv 1 0 0\nv 0 1 0\n{face}\nv 1 1 0\n")
+        with pytest.raises(MeshInputError, match=needle):
+            read_mesh(path)
+
+
+def test_non_convex_polygons_are_triangulated_without_folds(tmp_path):
+    """An L-shaped hexagon and a star-shaped decagon (reflex corners at the start of the list, where a
+    fan folds): every triangle faces the same way as the polygon and the areas add up to its area."""
+    t = np.arange(10) * np.pi / 5 + np.pi / 5
+    r = np.where(np.arange(10) % 2 == 0, 0.4, 1.0)
+    polygons = {"L": np.array([[1, 1], [1, 2], [0, 2], [0, 0], [2, 0], [2, 1]], float),
+                "star": np.stack([r * np.cos(t), r * np.sin(t)], axis=1)}
+    for name, P in polygons.items():
+        P3 = np.column_stack([P, 0.3 * P[:, 0]])              # tilted out of the xy plane
+        path = tmp_path / f"{name}.obj"
+        path.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in P3) + "f " + " ".join(map(str, range(1, len(P) + 1))) + "\n")
+        V, F, rep = read_mesh(path)
+        assert rep["polygons_triangulated"] == 1 and len(F) == len(P) - 2
+        n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+        shoelace = 0.5 * np.sum(P[:, 0] * np.roll(P[:, 1], -1) - np.roll(P[:, 0], -1) * P[:, 1])
+        up = np.array([-0.3, 0.0, 1.0]) / np.hypot(0.3, 1.0)
+        assert np.all(n @ up > 0), name                       # no folded triangle
+        assert np.isclose(0.5 * np.linalg.norm(n, axis=1).sum(), shoelace * np.hypot(0.3, 1.0)), name
+
+
+@pytest.mark.parametrize("ext, body", [
+    (".off", b"OFF\n# caf\xe9 model, made in M\xfcnchen\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n"),
+    (".stl", b"solid caf\xe9\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\n"
+             b"endloop\nendfacet\nendsolid caf\xe9\n"),
+])
+def test_ascii_formats_in_any_text_encoding_are_read(tmp_path, monkeypatch, ext, body):
+    """Latin-1 bytes in a comment or solid name, with no charset detector installed: the same triangle."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, "charset_normalizer", None)   # `import charset_normalizer` fails
+    monkeypatch.setitem(sys.modules, "chardet", None)
+    path = tmp_path / f"latin1{ext}"
+    path.write_bytes(body)
+    V, F, _ = read_mesh(path)
+    assert len(F) == 1 and np.allclose(np.sort(V, axis=0), [[0, 0, 0], [0, 0, 0], [1, 1, 0]])
+
+
+@pytest.mark.parametrize("scale, needle", [(1e150, "rescale it"), (1e300, "rescale it"), (1e-12, "only"),
+                                           ("offset", "move it near the origin")])
+def test_extreme_coordinate_scales_get_an_honest_message(tmp_path, scale, needle):
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    V = V + 1e12 if scale == "offset" else V * scale
+    F = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]
+    with pytest.raises(MeshInputError, match=needle) as info:
+        clean_mesh(V, F, tmp_path / "m.obj")
+    assert "\n" not in str(info.value)
+    clean_mesh(V / scale if scale != "offset" else V - 1e12, F)      # the same shape at a sane scale is fine
