@@ -72,18 +72,26 @@ def canonical_json(obj: Any) -> str:
 # --------------------------------------------------------------------------- YAML with positions
 
 
-def _node_lines(node: yaml.Node, path: tuple = (), out: dict | None = None) -> dict:
-    """Map every key path in a composed YAML tree to its 1-based line number."""
+def _node_lines(node: yaml.Node, path: tuple = (), out: dict | None = None, source: str = "") -> dict:
+    """Map every key path in a composed YAML tree to its 1-based line number; a key given twice in
+    one mapping is an error (YAML would silently keep the last one)."""
     out = {} if out is None else out
     out.setdefault(path, node.start_mark.line + 1)
     if isinstance(node, yaml.MappingNode):
+        seen = {}
         for key_node, value_node in node.value:
             sub = path + (key_node.value,)
-            out[sub] = key_node.start_mark.line + 1
-            _node_lines(value_node, sub, out)
+            line = key_node.start_mark.line + 1
+            if isinstance(key_node, yaml.ScalarNode) and key_node.value in seen:
+                dotted = ".".join(map(str, sub))
+                raise ConfigError(f"{source} line {line}: key {dotted!r} is given twice (first on line "
+                                  f"{seen[key_node.value]}); keep one.")
+            seen[key_node.value] = line
+            out[sub] = line
+            _node_lines(value_node, sub, out, source)
     elif isinstance(node, yaml.SequenceNode):
         for i, item in enumerate(node.value):
-            _node_lines(item, path + (i,), out)
+            _node_lines(item, path + (i,), out, source)
     return out
 
 
@@ -162,7 +170,7 @@ def load_yaml(path: Path) -> tuple[dict, dict]:
         data, node = {}, None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: the config must be a mapping of keys (input, name, stage sections), not a {type(data).__name__}.")
-    return data, (_node_lines(node) if node is not None else {})
+    return data, (_node_lines(node, source=str(path)) if node is not None else {})
 
 
 def parse_override(text: str) -> tuple[tuple, Any]:

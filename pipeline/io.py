@@ -44,6 +44,8 @@ MAX_INPUT_BYTES = 4 << 30   # a few million faces take ~0.2 GB as OBJ; beyond th
 
 # coordinate scales where float64 geometry is sound (see check_coordinate_scale)
 MIN_DIAGONAL, MAX_DIAGONAL, MAX_OFFSET_RATIO = 1e-9, 1e12, 1e8
+# more separate parts than this is a triangle soup, not a model to develop
+MAX_COMPONENTS = 1000
 # faces with area <= ZERO_AREA_REL * (bbox diagonal)^2 count as zero-area
 ZERO_AREA_REL = 1e-14
 
@@ -397,6 +399,8 @@ def check_coordinate_scale(V: np.ndarray, path="<arrays>") -> None:
     if not np.isfinite(diag) or diag > MAX_DIAGONAL:
         raise _fail(path, f"has coordinates up to {float(np.abs(V).max()):.3g}, a model {diag:.3g} units across",
                     f"rescale it (devfab works with sizes up to {MAX_DIAGONAL:.0e}; millimetres or metres are fine)")
+    if diag == 0:
+        raise _fail(path, "has all its vertices at one point", "export the real surface")
     if diag < MIN_DIAGONAL:
         raise _fail(path, f"is only {diag:.3g} units across", f"rescale it to at least {MIN_DIAGONAL:.0e} units "
                     "(millimetres or metres are fine)")
@@ -438,6 +442,9 @@ def validate_mesh(
                     f"{src[bad_v[0]] + 1} of the file)",
                     "split those vertices or remove one of the touching parts")
     count, _, _ = _mesh.connected_components(Fo, n)
+    if count > MAX_COMPONENTS:
+        raise _fail(path, f"has {count} separate parts (a triangle soup?), more than the {MAX_COMPONENTS} devfab "
+                    "works on", "weld it in a mesh editor (merge vertices by distance) or remove the small parts")
     rep["components"] = int(count)
     return Fo
 

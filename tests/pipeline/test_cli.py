@@ -12,28 +12,7 @@ import pytest
 
 from pipeline.cli import main
 
-from tests.meshdata import MESHES
-
-def mobius_obj(segments: int = 8) -> str:
-    """A triangulated Möbius strip: a ring of quads whose last quad joins the first with a half twist."""
-    import numpy as np
-
-    t = np.arange(segments) * 2 * np.pi / segments
-    lines = []
-    for a in t:  # vertex 2i = lower edge, 2i+1 = upper edge, the strip's width vector turning by a/2
-        for s in (-0.3, 0.3):
-            r = 1 + s * np.cos(a / 2)
-            lines.append(f"v {r * np.cos(a)} {r * np.sin(a)} {s * np.sin(a / 2)}")
-    for i in range(segments):
-        a, b = 2 * i, 2 * i + 1
-        if i < segments - 1:
-            c, d = 2 * i + 2, 2 * i + 3
-        else:  # the half twist: lower joins upper
-            c, d = 1, 0
-        lines.append(f"f {a + 1} {c + 1} {b + 1}")
-        lines.append(f"f {b + 1} {c + 1} {d + 1}")
-    return "\n".join(lines) + "\n"
-
+from tests.meshdata import MESHES, mobius_obj
 
 BAD_MESHES = {
     "empty.obj": "# nothing here\n",
