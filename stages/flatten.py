@@ -258,7 +258,7 @@ def _stretch_step(state, config, counts, tried, skip) -> bool:
     sub-state of it and its neighbours, followed by overlap removal there; spliced back only when the
     sub-state's largest stretch drops and its re-flattened pieces are overlap-free. Returns False when
     no piece above the limit is left to try."""
-    from pipeline.geometry.parameterization.bff import piece_overlap
+    from pipeline.geometry.parameterization.overlap import piece_overlap
 
     lay = state.layout
     worst = np.full(lay.n_pieces, -1.0)
@@ -353,7 +353,7 @@ def _away_from_seams(V, F, lay, seam, E):
 def _metrics(state, config, counts, uv, seam, E) -> tuple[dict, np.ndarray]:
     """The stage's metrics on the final UVs (model units × scale; see the module docstring) and the
     per-face log area ratio."""
-    from pipeline.geometry.parameterization.bff import glue_mismatch, piece_overlap, signed_uv_areas
+    from pipeline.geometry.parameterization.overlap import glue_mismatch, piece_overlap, signed_uv_areas
     from pipeline.geometry.core.quantities import angle_defect, face_areas
 
     lay, V, F = state.layout, state.V, state.F
@@ -425,7 +425,7 @@ def _artifact(state, config, cut, uv, logr, metrics, E, fe) -> MeshArtifact:
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     """Flatten ``inputs['cut']`` (a cut mesh of disk pieces, see the cut stage) into overlap-free pieces."""
-    from pipeline.geometry.parameterization.bff import piece_layout
+    from pipeline.geometry.parameterization.pieces import piece_layout
     from pipeline.geometry.core.topology import unique_edges
 
     cut = inputs["cut"]

@@ -82,7 +82,7 @@ def test_developable_shapes_flatten_isometrically(tmp_path, shape):
     lone = {tuple(sorted(e)) for e in sv[be[row < 0]].tolist()}
     assert lone == original
     # true lengths: the total UV area is the 3-D area
-    from pipeline.geometry.parameterization.bff import signed_uv_areas
+    from pipeline.geometry.parameterization.overlap import signed_uv_areas
     from pipeline.geometry.core.quantities import face_areas
     assert np.isclose(signed_uv_areas(out.vertex_fields["uv"], out.F).sum(), face_areas(V, F).sum(), rtol=1e-9)
     if shape == "capped_prism":  # every corner of the box bends; folds carry the signed dihedral
@@ -176,7 +176,7 @@ def test_scale_units_and_components(tmp_path):
     out = run(cut_artifact(V, F, src), tmp_path, scale=10.0)
     assert out.metrics["pieces"] == 2
     assert_isometric(out.metrics)
-    from pipeline.geometry.parameterization.bff import signed_uv_areas
+    from pipeline.geometry.parameterization.overlap import signed_uv_areas
     from pipeline.geometry.core.quantities import face_areas
     assert np.isclose(signed_uv_areas(out.vertex_fields["uv"], out.F).sum(), 100 * face_areas(V, F).sum())
     check_contract(out)

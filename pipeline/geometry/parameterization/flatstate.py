@@ -21,8 +21,10 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.geometry.core.topology import graph_components
-from pipeline.geometry.parameterization.bff import (PieceLayout, bff_flatten, compact, lscm_flatten, piece_layout,
-                                   split_vertices, triangle_stretch)
+from pipeline.geometry.parameterization.bff import bff_flatten
+from pipeline.geometry.parameterization.lscm import lscm_flatten
+from pipeline.geometry.parameterization.overlap import triangle_stretch
+from pipeline.geometry.parameterization.pieces import PieceLayout, compact, piece_layout, split_vertices
 
 __all__ = ["CutState", "weld_pairs", "face_stretch"]
 

@@ -6,7 +6,7 @@
 * :func:`zip_cracks` — slits whose two sides land on top of each other are welded shut (§7.3.3);
 * :func:`merge_small` / :func:`merge_piece` — a piece is welded to a neighbour when the union is a disk;
 * :func:`split_overlapping` — a piece covering some area twice is split between two faces that land
-  on top of each other (:func:`pipeline.geometry.parameterization.bff.split_piece`);
+  on top of each other (:func:`pipeline.geometry.parameterization.splitting.split_piece`);
 * :func:`cut_stretch` — a piece whose largest stretch max(σ₁, 1/σ₂) exceeds a limit gets a shortest
   cut from its worst interior vertex to its boundary (a conformal map spreads the angle defect of an
   uncut cone as a scale factor e^u around it, and the cut takes it back to u = 0), or is split in two
@@ -22,7 +22,9 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 
-from pipeline.geometry.parameterization.bff import _dual_graph, _is_disk, faces_containing, piece_overlap, split_piece
+from pipeline.geometry.parameterization.overlap import faces_containing, piece_overlap
+from pipeline.geometry.parameterization.pieces import piece_layout
+from pipeline.geometry.parameterization.splitting import _dual_graph, _is_disk, split_piece
 from pipeline.geometry.parameterization.flatstate import CutState, face_stretch, weld_pairs
 from pipeline.geometry.core.topology import boundary_vertex_mask, unique_edges
 from pipeline.geometry.core.quantities import angle_defect, corner_angles
@@ -178,8 +180,6 @@ def _crack_welds(uv, lay, tol: float, angle_sum, angle_tol: float):
 
 def zip_cracks(state: CutState, tol: float, angle_tol: float, max_rounds: int = 10000) -> int:
     """Zip slits shut from their tips while the two sides land within tol (uv of the last solve)."""
-    from pipeline.geometry.parameterization.bff import piece_layout
-
     welded = 0
     lay = state.layout
     theta = corner_angles(state.V, state.F)      # welds keep the faces, their order and their angles

@@ -8,8 +8,11 @@ import numpy as np
 import pytest
 from scipy.spatial import Delaunay
 
-from pipeline.geometry.parameterization.bff import (bff_flatten, glue_mismatch, lscm_flatten, piece_overlap,
-                                   signed_uv_areas, split_piece, split_vertices, triangle_stretch)
+from pipeline.geometry.parameterization.bff import bff_flatten
+from pipeline.geometry.parameterization.lscm import lscm_flatten
+from pipeline.geometry.parameterization.overlap import glue_mismatch, piece_overlap, signed_uv_areas, triangle_stretch
+from pipeline.geometry.parameterization.pieces import split_vertices
+from pipeline.geometry.parameterization.splitting import split_piece
 from pipeline.geometry.core.topology import boundary_loops, euler_characteristic, unique_edges
 from pipeline.geometry.core.quantities import face_areas
 
@@ -246,7 +249,7 @@ def test_overlap_detection_and_split():
     lay = info["layout"]
     ov = piece_overlap(uv, F, lay.loops[0])
     assert ov["overlap_area"] > 0.01 * ov["area"] and len(ov["witness"]) > 0
-    from pipeline.geometry.parameterization.bff import faces_containing
+    from pipeline.geometry.parameterization.overlap import faces_containing
     hit = faces_containing(uv, F, ov["witness"][0])
     assert len(hit) >= 2
     side = split_piece(V, F, np.arange(len(F)), (hit[0], hit[-1]), min_faces=20)
@@ -310,7 +313,7 @@ def test_triangle_stretch_closed_form_matches_svd():
 
 
 def test_winding_numbers_match_the_angle_sum():
-    from pipeline.geometry.parameterization.bff import _winding_numbers
+    from pipeline.geometry.parameterization.overlap import _winding_numbers
 
     t = np.linspace(0, 4 * np.pi, 300, endpoint=False)          # a curve winding twice, with loops
     ring = np.c_[np.cos(t) * (1 + 0.4 * np.sin(3 * t)), np.sin(t) * (1 + 0.4 * np.sin(3 * t))]
@@ -357,7 +360,7 @@ def test_bff_fixed_lengths_are_kept_and_the_curve_closes():
     rng = np.random.default_rng(0)
     V = V + 0.02 * rng.standard_normal(V.shape) * (np.arange(len(V)) > 0)[:, None]
     V[src != np.arange(len(V))] = V[src[src != np.arange(len(V))]]
-    from pipeline.geometry.parameterization.bff import piece_layout
+    from pipeline.geometry.parameterization.pieces import piece_layout
 
     lay = piece_layout(F, len(V), None)               # no glue: every edge its own length
     e = lay.bedges
@@ -386,7 +389,7 @@ def _three_piece_cylinder(noise=0.0):
 
 
 def test_cut_state_resolves_only_the_changed_piece():
-    from pipeline.geometry.parameterization.bff import piece_layout
+    from pipeline.geometry.parameterization.pieces import piece_layout
 
     st = _three_piece_cylinder(noise=0.03)
     lay = st.solve()
