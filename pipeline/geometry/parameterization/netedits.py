@@ -24,7 +24,7 @@ import scipy.sparse.csgraph as csgraph
 
 from pipeline.geometry.parameterization.overlap import faces_containing, piece_overlap
 from pipeline.geometry.parameterization.pieces import piece_layout
-from pipeline.geometry.parameterization.splitting import _dual_graph, _is_disk, split_piece
+from pipeline.geometry.parameterization.splitting import dual_graph, is_disk, split_piece
 from pipeline.geometry.parameterization.flatstate import CutState, face_stretch, weld_pairs
 from pipeline.geometry.core.topology import boundary_vertex_mask, unique_edges
 from pipeline.geometry.core.quantities import angle_defect, corner_angles
@@ -214,7 +214,7 @@ def merge_piece(state: CutState, lay, p) -> bool:
         pairs = np.concatenate([np.stack([e[sel, 0], e[qq, 1]], 1), np.stack([e[sel, 1], e[qq, 0]], 1)])
         F2, _ = weld_pairs(state.F, len(state.origin), pairs)
         faces = np.flatnonzero((lay.piece == p) | (lay.piece == c))
-        if _is_disk(F2[faces]):
+        if is_disk(F2[faces]):
             state.weld(pairs)
             return True
     return False
@@ -245,12 +245,12 @@ def _overlap_seeds(V, F, uv, faces, ov) -> tuple[list, object]:
         if len(hit) == 2:                  # the usual case: no distances needed
             seeds.append((faces[hit[0]], faces[hit[1]]))
         elif len(hit) > 2:
-            G = _dual_graph(V, F, faces) if G is None else G
+            G = dual_graph(V, F, faces) if G is None else G
             D = csgraph.dijkstra(G, directed=False, indices=hit)
             i, j = np.unravel_index(np.argmax(D[:, hit]), (len(hit), len(hit)))
             seeds.append((faces[hit[i]], faces[hit[j]]))
     if len(ov["flipped"]):
-        G = _dual_graph(V, F, faces) if G is None else G
+        G = dual_graph(V, F, faces) if G is None else G
         f0 = ov["flipped"][0]
         D = csgraph.dijkstra(G, directed=False, indices=[f0])[0]
         seeds.append((faces[f0], faces[int(np.argmax(np.where(np.isfinite(D), D, -1)))]))
@@ -385,7 +385,7 @@ def cut_stretch(state: CutState, lay, limit: float, min_faces: int, tried: set, 
             _split_edges(state, cut)
             return mask, "cut"
     if len(faces) >= 2 * min_faces:
-        G = _dual_graph(V, F, faces)
+        G = dual_graph(V, F, faces)
         D = csgraph.dijkstra(G, directed=False, indices=[int(np.searchsorted(faces, f))])[0]
         far = int(faces[int(np.argmax(np.where(np.isfinite(D), D, -1)))])
         new_label = lay.piece.copy()

@@ -13,7 +13,8 @@ import numpy as np
 
 from pipeline.geometry.parameterization.pieces import PieceLayout
 
-__all__ = ["signed_uv_areas", "triangle_stretch", "glue_mismatch", "piece_overlap", "faces_containing"]
+__all__ = ["signed_uv_areas", "triangle_stretch", "glue_mismatch", "winding_numbers", "piece_overlap",
+           "faces_containing"]
 
 
 def signed_uv_areas(uv, F) -> np.ndarray:
@@ -57,10 +58,11 @@ def glue_mismatch(uv, lay: PieceLayout) -> np.ndarray:
     return np.abs(la - lb) / np.maximum(np.maximum(la, lb), 1e-300)
 
 
-def _winding_numbers(points: np.ndarray, ring: np.ndarray, chunk: int = 256) -> np.ndarray:
+def winding_numbers(points: np.ndarray, ring: np.ndarray, chunk: int = 256) -> np.ndarray:
     """Winding number of the closed polyline ``ring`` (k,2) around each point (q,2): signed crossings
     of the rightward ray from the point, +1 for an edge going up with the point on its left, −1 for
-    one going down with the point on its right (no trigonometry; points in chunks to bound memory)."""
+    one going down with the point on its right (no trigonometry; points in chunks to bound memory).
+    Returns ``(q,) int64``."""
     p0 = ring
     p1 = np.roll(ring, -1, axis=0)
     out = np.zeros(len(points), dtype=np.int64)
@@ -115,7 +117,7 @@ def piece_overlap(uv, F, loop, area_tol: float = 1e-12) -> dict:
         return out
     areas = areas[keep]
     reps = np.array([[faces[i].point_on_surface().x, faces[i].point_on_surface().y] for i in keep])
-    w = _winding_numbers(reps, ring)
+    w = winding_numbers(reps, ring)
     excess = np.maximum(w - 1, 0)
     big = excess > 0
     out["overlap_area"] = float((areas * excess)[big].sum())

@@ -11,11 +11,14 @@ from pipeline.geometry.core.topology import (boundary_loops, connected_component
                                              unique_edges)
 from pipeline.geometry.parameterization.pieces import compact, interior_corner_pairs, split_vertices
 
-__all__ = ["split_piece"]
+__all__ = ["dual_graph", "is_disk", "split_piece"]
 
 
-def _dual_graph(V, F, faces):
-    """Face adjacency (over interior edges) of the sub-mesh ``faces``, weighted by centroid distance."""
+def dual_graph(V, F, faces) -> sp.csr_matrix:
+    """Dual graph of the sub-mesh ``F[faces]``: ``(k, k)`` symmetric sparse matrix (k = len(faces),
+    rows in the order of ``faces``) with an entry for every pair of faces sharing an interior edge,
+    weighted by the distance of their 3-D centroids ``‖c_f − c_g‖`` (+1e-300, so no weight is an
+    explicit zero for ``scipy.sparse.csgraph``)."""
     Fs = F[faces]
     E, fe = unique_edges(Fs)
     c0, c1, _ = interior_corner_pairs(fe)
@@ -27,9 +30,10 @@ def _dual_graph(V, F, faces):
     return G
 
 
-def _is_disk(F_part) -> bool:
-    """Whether the faces form one topological disk (pinched vertices counted as separate): connected,
-    Euler characteristic V − E + F = 1 and one boundary loop."""
+def is_disk(F_part) -> bool:
+    """Whether the faces ``F_part`` (m,3) (over any vertex numbering) form one topological disk:
+    connected, Euler characteristic χ = V − E + F = 1 and one boundary loop. A pinched vertex (two
+    boundary edges leaving it) is split into its fans first, so a pinch counts as separate."""
     Fc, _ = compact(F_part, int(F_part.max()) + 1)
     n = int(Fc.max()) + 1
     E, fe = unique_edges(Fc)
@@ -56,14 +60,14 @@ def split_piece(V, F, piece_faces, seeds, min_faces: int = 20, graph=None) -> np
     than ``min_faces`` or not a disk. Stray components of a part go to the other part.
 
     Returns a boolean mask over ``piece_faces`` (True: the part of the second seed), or None.
-    ``graph``: the dual graph of ``piece_faces`` (:func:`_dual_graph`) when the caller has it.
+    ``graph``: the dual graph of ``piece_faces`` (:func:`dual_graph`) when the caller has it.
     """
     piece_faces = np.asarray(piece_faces)
     order = np.argsort(piece_faces, kind="stable")
     s0, s1 = (int(order[np.searchsorted(piece_faces, int(f), sorter=order)]) for f in seeds)
     if s0 == s1:
         return None
-    G = _dual_graph(V, F, piece_faces) if graph is None else graph
+    G = dual_graph(V, F, piece_faces) if graph is None else graph
     D = csgraph.dijkstra(G, directed=False, indices=[s0, s1])
     diff = D[1] - D[0]
     d = D[0, s1]
@@ -85,7 +89,7 @@ def split_piece(V, F, piece_faces, seeds, min_faces: int = 20, graph=None) -> np
         tried.add(key)
         if min(side.sum(), (~side).sum()) < min_faces:
             continue
-        if _is_disk(Fp[side]) and _is_disk(Fp[~side]):
+        if is_disk(Fp[side]) and is_disk(Fp[~side]):
             return side
     return None
 

@@ -313,7 +313,7 @@ def test_triangle_stretch_closed_form_matches_svd():
 
 
 def test_winding_numbers_match_the_angle_sum():
-    from pipeline.geometry.parameterization.overlap import _winding_numbers
+    from pipeline.geometry.parameterization.overlap import winding_numbers
 
     t = np.linspace(0, 4 * np.pi, 300, endpoint=False)          # a curve winding twice, with loops
     ring = np.c_[np.cos(t) * (1 + 0.4 * np.sin(3 * t)), np.sin(t) * (1 + 0.4 * np.sin(3 * t))]
@@ -321,7 +321,7 @@ def test_winding_numbers_match_the_angle_sum():
     d0, d1 = ring[None] - pts[:, None], np.roll(ring, -1, axis=0)[None] - pts[:, None]
     ang = np.arctan2(d0[..., 0] * d1[..., 1] - d0[..., 1] * d1[..., 0], np.einsum("qki,qki->qk", d0, d1))
     ref = np.rint(ang.sum(axis=1) / (2 * np.pi)).astype(int)
-    w = _winding_numbers(pts, ring, chunk=64)
+    w = winding_numbers(pts, ring, chunk=64)
     assert np.array_equal(w, ref) and set(np.unique(ref)) >= {0, 2}
 
 
