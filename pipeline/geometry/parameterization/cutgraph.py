@@ -45,6 +45,7 @@ from pipeline.geometry.core.topology import (
     edge_faces,
     euler_characteristic,
     genus,
+    graph_components,
     unique_edges,
 )
 
@@ -471,9 +472,7 @@ def cut_mesh(F, cut, E=None, face_edge=None, efaces=None) -> tuple[np.ndarray, n
         c1 = 3 * f1 + np.argmax(F[f1] == x[:, None], axis=1)
         rows.append(c0)
         cols.append(c1)
-    rows, cols = np.concatenate(rows), np.concatenate(cols)
-    A = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * m, 3 * m))
-    nlab, lab = csgraph.connected_components(A, directed=False)
+    nlab, lab = graph_components(3 * m, np.stack([np.concatenate(rows), np.concatenate(cols)], axis=1))
     corner_vertex = F.ravel()
     first = np.full(nlab, 3 * m, dtype=np.int64)
     np.minimum.at(first, lab, np.arange(3 * m, dtype=np.int64))
