@@ -353,7 +353,7 @@ def _away_from_seams(V, F, lay, seam, E):
 def _metrics(state, config, counts, uv, seam, E) -> tuple[dict, np.ndarray]:
     """The stage's metrics on the final UVs (model units × scale; see the module docstring) and the
     per-face log area ratio."""
-    from pipeline.geometry.parameterization.overlap import glue_mismatch, piece_overlap, signed_uv_areas
+    from pipeline.geometry.parameterization.overlap import face_stretch, glue_mismatch, piece_overlap, signed_uv_areas
     from pipeline.geometry.core.quantities import angle_defect, face_areas
 
     lay, V, F = state.layout, state.V, state.F
@@ -361,7 +361,7 @@ def _metrics(state, config, counts, uv, seam, E) -> tuple[dict, np.ndarray]:
     A3 = face_areas(V, F) * config.scale ** 2
     Auv = signed_uv_areas(uv, F)
     logr = np.log(np.maximum(np.abs(Auv), 1e-300) / A3)
-    stretch = netedits.face_stretch(V * config.scale, F, uv)
+    stretch = face_stretch(V * config.scale, F, uv)
     worst = np.zeros(P)
     np.maximum.at(worst, lay.piece, stretch)
     overlap, stuck = 0.0, 0

@@ -20,28 +20,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.geometry.core.topology import graph_components
 from pipeline.geometry.parameterization.bff import bff_flatten
 from pipeline.geometry.parameterization.lscm import lscm_flatten
-from pipeline.geometry.parameterization.overlap import triangle_stretch
-from pipeline.geometry.parameterization.pieces import PieceLayout, compact, piece_layout, split_vertices
+from pipeline.geometry.parameterization.overlap import face_stretch
+from pipeline.geometry.parameterization.pieces import PieceLayout, compact, piece_layout, split_vertices, weld_pairs
 
-__all__ = ["CutState", "weld_pairs", "face_stretch"]
-
-
-def face_stretch(V, F, uv) -> np.ndarray:
-    """Isometric stretch max(σ₁, 1/σ₂) of every triangle (σ the singular values of its affine map)."""
-    s1, s2 = triangle_stretch(V, F, uv)
-    return np.maximum(s1, 1.0 / np.maximum(s2, 1e-300))
-
-
-def weld_pairs(F, n: int, pairs) -> tuple[np.ndarray, np.ndarray]:
-    """Merge vertex pairs (k,2): returns (F_new, kept) where kept[v_new] is an old representative."""
-    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-    _, lab = graph_components(n, pairs)
-    rep = np.full(lab.max() + 1, n, dtype=np.int64)
-    np.minimum.at(rep, lab, np.arange(n))
-    return compact(rep[lab][F], n)
+__all__ = ["CutState"]
 
 
 class CutState:

@@ -23,14 +23,14 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 
 from pipeline.geometry.parameterization.overlap import faces_containing, piece_overlap
-from pipeline.geometry.parameterization.pieces import piece_layout
+from pipeline.geometry.parameterization.pieces import piece_layout, weld_pairs
 from pipeline.geometry.parameterization.splitting import dual_graph, is_disk, split_piece
-from pipeline.geometry.parameterization.flatstate import CutState, face_stretch, weld_pairs
+from pipeline.geometry.parameterization.flatstate import CutState
 from pipeline.geometry.core.topology import boundary_vertex_mask, unique_edges
 from pipeline.geometry.core.quantities import angle_defect, corner_angles
 
 __all__ = ["cut_cones", "extend_tips", "zip_cracks", "merge_small", "merge_piece", "split_overlapping",
-           "cut_stretch", "face_stretch"]
+           "cut_stretch"]
 
 
 def _split_edges(state: CutState, pairs, E=None, fe=None) -> None:

@@ -13,7 +13,7 @@ import numpy as np
 
 from pipeline.geometry.parameterization.pieces import PieceLayout
 
-__all__ = ["signed_uv_areas", "triangle_stretch", "glue_mismatch", "winding_numbers", "piece_overlap",
+__all__ = ["signed_uv_areas", "triangle_stretch", "face_stretch", "glue_mismatch", "winding_numbers", "piece_overlap",
            "faces_containing"]
 
 
@@ -44,6 +44,12 @@ def triangle_stretch(V, F, uv) -> tuple[np.ndarray, np.ndarray]:
     s1 = np.sqrt(0.5 * (fro + root))
     s2 = np.abs(det) / np.maximum(s1, 1e-300)
     return s1, s2
+
+
+def face_stretch(V, F, uv) -> np.ndarray:
+    """Isometric stretch max(σ₁, 1/σ₂) of every triangle (σ the singular values of its affine map)."""
+    s1, s2 = triangle_stretch(V, F, uv)
+    return np.maximum(s1, 1.0 / np.maximum(s2, 1e-300))
 
 
 def glue_mismatch(uv, lay: PieceLayout) -> np.ndarray:

@@ -1,7 +1,7 @@
 """Pieces of a cut mesh: which faces form each disk piece, its boundary loop and which boundary
 edges are the two copies of one cut edge (:class:`PieceLayout`), and the vertex-level edits of a cut
-mesh — duplicating vertices along cut edges (:func:`split_vertices`) and dropping unreferenced ones
-(:func:`compact`)."""
+mesh — duplicating vertices along cut edges (:func:`split_vertices`), merging vertex pairs
+(:func:`weld_pairs`) and dropping unreferenced vertices (:func:`compact`)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 
 from pipeline.geometry.core.topology import boundary_loops, connected_components, graph_components, unique_edges
 
-__all__ = ["PieceLayout", "piece_layout", "interior_corner_pairs", "split_vertices", "compact"]
+__all__ = ["PieceLayout", "piece_layout", "interior_corner_pairs", "split_vertices", "compact", "weld_pairs"]
 
 
 @dataclass
@@ -141,3 +141,12 @@ def compact(F, n: int) -> tuple[np.ndarray, np.ndarray]:
     remap = np.full(n, -1, dtype=np.int64)
     remap[kept] = np.arange(len(kept))
     return remap[F], kept
+
+
+def weld_pairs(F, n: int, pairs) -> tuple[np.ndarray, np.ndarray]:
+    """Merge vertex pairs (k,2): returns (F_new, kept) where kept[v_new] is an old representative."""
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    _, lab = graph_components(n, pairs)
+    rep = np.full(lab.max() + 1, n, dtype=np.int64)
+    np.minimum.at(rep, lab, np.arange(n))
+    return compact(rep[lab][F], n)
