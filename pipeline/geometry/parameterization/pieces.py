@@ -1,7 +1,7 @@
 """Pieces of a cut mesh: which faces form each disk piece, its boundary loop and which boundary
-edges are the two copies of one cut edge (:class:`PieceLayout`), and the vertex-level edits of a cut
-mesh — duplicating vertices along cut edges (:func:`split_vertices`), merging vertex pairs
-(:func:`weld_pairs`) and dropping unreferenced vertices (:func:`compact`)."""
+edges are the two copies of one cut edge (:class:`PieceLayout`, :func:`partner_table`), and the
+vertex-level edits of a cut mesh — duplicating vertices along cut edges (:func:`split_vertices`),
+merging vertex pairs (:func:`weld_pairs`) and dropping unreferenced vertices (:func:`compact`)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ import numpy as np
 
 from pipeline.geometry.core.topology import boundary_loops, connected_components, graph_components, unique_edges
 
-__all__ = ["PieceLayout", "piece_layout", "interior_corner_pairs", "split_vertices", "compact", "weld_pairs"]
+__all__ = ["PieceLayout", "piece_layout", "interior_corner_pairs", "split_vertices", "compact", "weld_pairs",
+           "partner_table"]
 
 
 @dataclass
@@ -150,3 +151,15 @@ def weld_pairs(F, n: int, pairs) -> tuple[np.ndarray, np.ndarray]:
     rep = np.full(lab.max() + 1, n, dtype=np.int64)
     np.minimum.at(rep, lab, np.arange(n))
     return compact(rep[lab][F], n)
+
+
+def partner_table(lay: PieceLayout) -> np.ndarray:
+    """``(nb,2) int64`` for every boundary row of ``lay``: ``(piece, edge index within that piece's
+    loop)`` of the other copy of its glued edge, ``(−1, −1)`` for an original boundary edge."""
+    rows = lay.partner
+    local = np.arange(len(rows)) - lay.offsets[lay.bpiece]
+    partner = np.full((len(rows), 2), -1, dtype=np.int64)
+    g = rows >= 0
+    partner[g, 0] = lay.bpiece[rows[g]]
+    partner[g, 1] = local[rows[g]]
+    return partner

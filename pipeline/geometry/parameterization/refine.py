@@ -1,0 +1,251 @@
+"""Flattening and refining a cut net (thesis §7.3.3): the driver of the flatten stage.
+
+The net is a :class:`~pipeline.geometry.parameterization.flatstate.CutState` (disk pieces, flattened
+by BFF (:func:`pipeline.geometry.parameterization.bff.bff_flatten`: zero boundary scale factors, least
+area distortion of all conformal maps, exact boundary, one shared length per glued edge pair) or by
+LSCM as a baseline). The first flattening solves all pieces jointly. Every later change of the cut
+re-flattens only the pieces it changed: their glued edges to unchanged pieces keep those partners'
+plane lengths in the closure projection, so glued pairs still match exactly and the unchanged pieces
+keep their UVs; a changed piece left with too little free perimeter takes its neighbours in. Local
+work (slit tips, stretch refinement) runs on a sub-state of the changed pieces and their neighbours
+that is spliced back. The changes (:mod:`pipeline.geometry.parameterization.netedits`), in this order,
+with the :class:`RefineSettings` that drive them:
+
+0. *Strong cones* (``cut_cones_above``): interior vertices the cut left with a large angle defect are
+   joined to the boundary by a shortest extra cut (a conformal map concentrates the whole defect there).
+1. *Crack gluing* (``reglue_cracks``): where the two copies of a cut edge meet at a slit tip whose 3-D
+   angle sum is within ``crack_angle_tolerance`` (rad) of 2π and their far ends land within
+   ``crack_tolerance`` × edge length of each other in the plane, the copies are welded (zipping the
+   slit from its tip while that holds) and re-flattened; up to five rounds (§7.3.3, Figure 7.16 bottom).
+2. *Crossing slit tips* (BFF only): a boundary vertex whose plane angle π − k̃ exceeds 360° by more
+   than ``extend_tips_above_deg`` (a slit tip at a saddle: its two edges would cross) is cut through
+   along the fan edge that halves its angle; target curvatures still below π − ``max_boundary_angle_deg``
+   afterwards (no interior fan vertex to cut to) are raised to it and the difference is taken from loop
+   neighbours (:func:`pipeline.geometry.parameterization.bff.clamp_turning`). Steps 0 and 2 follow
+   every later change (:func:`settle`).
+3. *Small pieces* (``min_piece_faces``): a piece under this size is welded to the neighbour it shares
+   the most glued edges with, when the union is still a disk.
+4. *Overlaps* (``remove_overlaps``, :func:`remove_overlaps`): a piece whose outline covers some area
+   twice (winding numbers of the noded outline, shapely) or has flipped triangles is split in two along
+   an extra cut between two faces that land on top of each other (level sets of the difference of
+   dual-graph distances from them, both parts disks of at least ``min_piece_faces`` faces) and
+   re-flattened. A piece too small to split is first welded to a neighbour and the union split anew
+   (once per piece: a piece mostly welded before is not welded again), else re-flattened with the
+   stricter ``stuck_boundary_angle_deg`` (a clamp of its boundary angles distorts it and, through its
+   glued lengths, its neighbours, so it comes last). Until every piece is overlap-free or
+   ``max_splits`` changes were made.
+5. *Stretch* (``stretch_limit``, :func:`stretch_step`): while the worst piece's largest isometric
+   stretch max(σ₁, 1/σ₂) exceeds the limit, a shortest cut is made from the interior vertex of worst
+   distortion next to its worst triangle to its boundary (an uncut cone's defect spreads as the
+   conformal factor e^u around it; the cut brings u back to 0 there), or, without such a vertex, the
+   piece is split in two; then steps 2 and 4 on that piece. The change is kept only when the largest
+   stretch of the re-flattened pieces drops and they stay overlap-free (so the overall maximum never
+   rises); otherwise it is undone and the next candidate vertex tried. At most ``max_stretch_cuts``
+   kept changes. Nothing is clamped: the metric is that of the UVs written out.
+
+:func:`flatten_net` runs steps 0–5 and returns the counts of what was done (:data:`COUNTS`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.geometry.parameterization import netedits
+from pipeline.geometry.parameterization.flatstate import CutState
+from pipeline.geometry.parameterization.overlap import piece_overlap
+from pipeline.geometry.parameterization.pieces import piece_layout
+
+__all__ = ["RefineSettings", "COUNTS", "cut_state", "local_state", "settle", "remove_overlaps", "stretch_step",
+           "refine", "flatten_net"]
+
+COUNTS = ("splits", "cracks", "merged", "cones", "tips", "strict", "stretch")
+"""Keys of the counts :func:`flatten_net` returns: overlap splits, crack welds, pieces merged, cones
+cut, slit tips extended, strict re-flattening rounds, stretch changes kept."""
+
+
+@dataclass(frozen=True)
+class RefineSettings:
+    """What the refinement of a cut net does (the flatten stage's settings of the same names; see the
+    module docstring for the step each one drives).
+
+    ``method`` ``"bff"`` or ``"lscm"``; ``max_boundary_angle_deg`` None: pure BFF (no clamp, no tip
+    extension); ``cut_cones_above`` and ``stretch_limit`` None: that step is off.
+    """
+
+    method: str = "bff"
+    remove_overlaps: bool = True
+    max_splits: int = 1000
+    overlap_tolerance: float = 1e-6
+    min_piece_faces: int = 20
+    reglue_cracks: bool = True
+    crack_tolerance: float = 0.03
+    cut_cones_above: float | None = 0.1
+    max_boundary_angle_deg: float | None = 360.0
+    extend_tips_above_deg: float = 0.5
+    tip_extensions: int = 10
+    stuck_boundary_angle_deg: float = 350.0
+    crack_angle_tolerance: float = 0.05
+    stretch_limit: float | None = 1.05
+    max_stretch_cuts: int = 100
+
+
+class _NoBar:
+    """A progress bar that shows nothing (trials on a sub-state report no progress)."""
+
+    def set_description(self, *_):
+        pass
+
+    def update(self, *_):
+        pass
+
+
+def cut_state(V, F, source, seam, settings: RefineSettings) -> CutState:
+    """The unflattened :class:`CutState` of a cut mesh ``(V, F)`` with ``source`` (n,) the uncut vertex
+    each vertex copies and ``seam`` (n,) seam flags (or None). Raises ValueError unless every piece is
+    a topological disk (one boundary loop)."""
+    piece_layout(F, len(V), source)
+    return CutState(V, F, source, seam, method=settings.method, max_angle_deg=settings.max_boundary_angle_deg,
+                    stuck_angle_deg=settings.stuck_boundary_angle_deg)
+
+
+def local_state(state: CutState, clamp: bool = True) -> CutState:
+    """The part of the state the next solve touches: a sub-state of the pending pieces and their
+    neighbours (so a piece whose fixed glued lengths leave too little freedom can take them in), or
+    the state itself when that is most of it."""
+    pending = state.pending(clamp)
+    region = state.neighbours(pending)[state.layout.piece]
+    if region.sum() > 0.5 * len(region):
+        return state
+    return state.extract(region)
+
+
+def settle(state: CutState, settings: RefineSettings, counts: dict):
+    """After a change of the cut: cut strong cones, flatten what changed, cut through crossing slit
+    tips (steps 0 and 2) — on a sub-state of the changed pieces, spliced back. Returns the layout."""
+    local = local_state(state)
+    if settings.cut_cones_above is not None:
+        counts["cones"] += netedits.cut_cones(local, settings.cut_cones_above)
+    local.solve()
+    if settings.method == "bff" and settings.max_boundary_angle_deg is not None:
+        lo = -np.pi - np.deg2rad(settings.extend_tips_above_deg)
+        for _ in range(settings.tip_extensions):
+            k = netedits.extend_tips(local, lo)
+            if not k:
+                break
+            counts["tips"] += k
+            local.solve()
+    return state.splice(local) if local is not state else state.layout
+
+
+def remove_overlaps(state: CutState, settings: RefineSettings, counts: dict, bar) -> int:
+    """Step 4: split overlapping pieces (welding or re-flattening those too small to split) until every
+    piece is overlap-free or the budget runs out. Returns the number of pieces left overlapping."""
+    strict_ok = settings.method == "bff" and settings.max_boundary_angle_deg is not None
+    stuck = 0
+    while settings.remove_overlaps and counts["splits"] + counts["merged"] + counts["strict"] < settings.max_splits:
+        k, stuck = netedits.split_overlapping(state, state.layout, settings.overlap_tolerance,
+                                              settings.min_piece_faces, strict_ok)
+        if not k:
+            break
+        if k == -2:   # no split possible: stricter boundary angles for the stuck pieces
+            counts["strict"] += 1
+        elif k < 0:   # no split possible: a small piece was welded to a neighbour instead
+            counts["merged"] += 1
+        else:
+            counts["splits"] += k
+        lay = settle(state, settings, counts)
+        bar.set_description(f"flatten: {lay.n_pieces} pieces")
+        bar.update()
+    return stuck
+
+
+def stretch_step(state: CutState, settings: RefineSettings, counts: dict, tried: set, skip) -> bool:
+    """Step 5 once: a stretch refinement (:func:`pipeline.geometry.parameterization.netedits.cut_stretch`)
+    of the worst piece, on a sub-state of it and its neighbours, followed by overlap removal there;
+    spliced back only when the sub-state's largest stretch drops and its re-flattened pieces are
+    overlap-free. ``tried`` collects the vertices cut from, ``skip`` (m,) the faces of pieces given up
+    on. Returns False when no piece above the limit is left to try."""
+    lay = state.layout
+    worst = np.full(lay.n_pieces, -1.0)
+    np.maximum.at(worst, lay.piece[~skip], state.stretch[~skip])
+    p = int(np.argmax(worst))
+    if worst[p] <= settings.stretch_limit:
+        return False
+    target = lay.piece == p
+    single = np.zeros(lay.n_pieces, dtype=bool)
+    single[p] = True
+    region = state.neighbours(single)[lay.piece]
+    sub = state.extract(region)
+    sub_skip = ~target[region]
+    step = netedits.cut_stretch(sub, sub.layout, settings.stretch_limit, settings.min_piece_faces, tried, sub_skip)
+    if step is None:
+        skip |= target
+        return True
+    _, kind = step
+    trial = dict(counts)
+    settle(sub, settings, trial)
+    remove_overlaps(sub, settings, trial, _NoBar())     # a cut slit at a saddle may overlap: split it
+    ok = sub.stretch.max() < state.stretch[region].max() - 1e-9
+    slay = sub.layout
+    for q in np.unique(slay.piece[sub.touched]).tolist() if ok else []:
+        sel = slay.piece == q
+        ov = piece_overlap(sub.uv, sub.F[sel], slay.loops[q])
+        if ov["overlap_area"] > settings.overlap_tolerance * ov["area"] or len(ov["flipped"]):
+            ok = False
+            break
+    if ok:
+        state.splice(sub)
+        counts.update(trial)
+        counts["stretch"] += 1
+        return True
+    state.solved_faces += sub.solved_faces      # the work of a change that was undone still counts
+    if kind == "split":
+        skip |= target
+    return True
+
+
+def refine(state: CutState, settings: RefineSettings, counts: dict, bar) -> int:
+    """Steps 4 and 5: overlap removal, then stretch refinement of the worst piece while it helps (each
+    kept change lowers the largest stretch of the pieces it touched and leaves them overlap-free, so
+    the overall maximum never rises). Returns the number of pieces left overlapping."""
+    stuck = remove_overlaps(state, settings, counts, bar)
+    if settings.stretch_limit is None:
+        return stuck
+    tried: set = set()
+    skip = np.zeros(len(state.F), dtype=bool)
+    for _ in range(settings.max_stretch_cuts * 4):
+        if counts["stretch"] >= settings.max_stretch_cuts or not stretch_step(state, settings, counts, tried, skip):
+            break
+        bar.update()
+    return stuck
+
+
+def flatten_net(state: CutState, settings: RefineSettings, bar=None) -> dict:
+    """Steps 0–5 of the module docstring on the state, flattened at the end (``bar``: a progress bar
+    with ``update()`` and ``set_description()``, or None). Returns the counts (:data:`COUNTS`)."""
+    bar = _NoBar() if bar is None else bar
+    counts = dict.fromkeys(COUNTS, 0)
+    if settings.cut_cones_above is not None:
+        counts["cones"] += netedits.cut_cones(state, settings.cut_cones_above)
+    state.solve(clamp=False)
+    bar.update()
+    if settings.reglue_cracks and settings.crack_tolerance > 0:
+        for _ in range(5):
+            k = netedits.zip_cracks(state, settings.crack_tolerance, settings.crack_angle_tolerance)
+            if not k:
+                break
+            counts["cracks"] += k
+            state.solve(clamp=False)
+            bar.update()
+    lay = settle(state, settings, counts)
+    for _ in range(100):
+        k = netedits.merge_small(state, lay, settings.min_piece_faces)
+        if not k:
+            break
+        counts["merged"] += k
+        lay = settle(state, settings, counts)
+        bar.update()
+    refine(state, settings, counts, bar)
+    return counts
