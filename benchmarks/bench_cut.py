@@ -1,4 +1,4 @@
-"""Benchmark of the cut stage core (`stages.cut.cut_developed`) at ~10k and ~50k faces.
+"""Benchmark of the cut stage core (`pipeline.geometry.parameterization.seams.cut_developed`) at ~10k and ~50k faces.
 
 Prints one line per case: faces, genus, boundary loops, seam vertices, cut edges, cut length over
 the bounding-box diagonal, wall seconds of the seam threshold + cut graph + materialisation + disk
@@ -26,6 +26,7 @@ if str(ROOT) not in sys.path:
 
 from pipeline.geometry.developable.energies import energy, ruling_directions  # noqa: E402
 from pipeline.geometry.core.topology import boundary_loops, genus  # noqa: E402
+from pipeline.geometry.parameterization.seams import cut_developed, cut_metrics  # noqa: E402
 from stages import cut  # noqa: E402
 from tests.meshdata import square_torus  # noqa: E402  (shared test data: a genus-1 developable)
 
@@ -60,7 +61,7 @@ def main(argv=None) -> int:
     ap.add_argument("--epsilon", type=float, default=1e-2)
     ap.add_argument("--repeat", type=int, default=3, help="best of this many runs")
     args = ap.parse_args(argv)
-    config = cut.Config(epsilon=args.epsilon)
+    settings = cut.cut_settings(cut.Config(epsilon=args.epsilon))
     print(f"{'case':<20}{'faces':>8}{'genus':>6}{'loops':>6}{'seams':>7}{'cut_edges':>10}{'len/diag':>10}{'seconds':>9}")
     for name, V, F in cases(Path(args.meshes)):
         lo, hi = V.min(axis=0), V.max(axis=0)
@@ -69,9 +70,8 @@ def main(argv=None) -> int:
         best = np.inf
         for _ in range(max(1, args.repeat)):
             t0 = time.perf_counter()
-            art, _ = cut.cut_developed(V, F, e, r, config)
+            m = cut_metrics(cut_developed(V, F, e, r, settings))
             best = min(best, time.perf_counter() - t0)
-        m = art.metrics
         print(f"{name:<20}{len(F):>8d}{int(genus(F).sum()):>6d}{len(boundary_loops(F)):>6d}{int(m['seam_vertices']):>7d}"
               f"{int(m['cut_edges']):>10d}{m['cut_length_over_diag']:>10.2f}{best:>9.3f}", flush=True)
     return 0

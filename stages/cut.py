@@ -1,17 +1,13 @@
 """cut: cut the developed mesh into topological disks through its seam vertices (thesis §7.3.3).
 
 Seam vertices are interior vertices whose developability energy (the develop stage's per-vertex
-field) exceeds ``epsilon`` — optionally after smoothing the field with the shared smoothness energies
-and after excluding the lowest-energy fraction as the authors did.  With ``measure: angle_defect``
-the threshold applies to |K| instead: after the develop stage's snap many intrinsically flat vertices
-(K = 0, exactly flattenable) keep a small energy because their stars are slightly bent; thresholding
-|K| cuts only where flattening would have to distort (on the default spot: cut length 13.5 → 7.8
-diagonals, 45 → 36 pieces, flattened stretch max 1.047 → 1.015).  The cut graph
-(:mod:`pipeline.geometry.parameterization.cutgraph`) is a Mehlhorn Steiner tree over the seam vertices with every
-boundary loop as one super-terminal, in the ruling-aligned metric ``a·|e| + b·|e|·(1 − (ê·r)²)``,
-plus the greedy system of ``2g`` loops for each handle; closed genus-0 parts with fewer than two seam
-vertices get a minimal cut between two far-apart high-energy vertices.  The output is the CUT mesh:
-faces in the developed mesh's order, vertices duplicated along the cut, with maps back.
+field) exceeds ``epsilon`` — optionally after smoothing the field and after excluding the
+lowest-energy fraction as the authors did; with ``measure: angle_defect`` the threshold applies to |K|
+instead, so only vertices where flattening would have to distort are cut. The cut graph is a Steiner
+tree over the seam vertices and the boundary loops in a ruling-aligned metric, plus ``2g`` loops for
+each handle (:mod:`pipeline.geometry.parameterization.seams` and
+:mod:`pipeline.geometry.parameterization.cutgraph` have the details). The output is the CUT mesh: faces in the developed mesh's order, vertices
+duplicated along the cut, with maps back.
 
 Artifact (the flatten stage relies on it):
 
@@ -34,6 +30,7 @@ from pydantic import Field, model_validator
 
 from pipeline.artifacts import ArtifactSchema, MeshArtifact, array, face, vertex
 from pipeline.config import StageConfig
+from pipeline.geometry.parameterization.seams import CutSettings, cut_developed, cut_metrics
 
 NAME = "cut"
 DESCRIPTION = "seam vertices → Steiner tree + homotopy loops → cut mesh (one disk per component)"
@@ -80,107 +77,23 @@ class Config(StageConfig):
         return self
 
 
-def seam_vertices(V, F, energy, config: Config) -> tuple[np.ndarray, np.ndarray, float]:
-    """Thresholded seam mask ``(n,) bool``, the energy field used and the effective threshold.
-
-    Boundary vertices are never seams.  With ``smooth_energy`` the field is
-    ``smooth(V, F, energy, kind, alpha / h⁴)`` (pipeline.geometry.operators.smoothing); with
-    ``drop_lowest_fraction = q`` the threshold is ``max(epsilon, quantile_q(interior energies))``.
-    """
-    from pipeline.geometry.core.topology import boundary_vertex_mask, unique_edges
-
-    V = np.asarray(V, dtype=np.float64)
-    n = len(V)
-    e = np.asarray(energy, dtype=np.float64).reshape(n)
-    if not np.all(np.isfinite(e)):
-        raise ValueError("cut: the develop artifact's energy field contains NaN or infinite values")
-    if config.smooth_energy is not None:
-        from pipeline.geometry.operators.smoothing import smooth
-
-        E, _ = unique_edges(F)
-        h = float(np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1).mean())
-        used = np.zeros(n, dtype=bool)
-        used[np.asarray(F).ravel()] = True
-        if used.all():
-            e = smooth(V, F, e, config.smooth_energy.energy, config.smooth_energy.alpha / h**4)
-        else:  # the operators need every vertex referenced: smooth the referenced ones only
-            idx = np.flatnonzero(used)
-            remap = np.full(n, -1, dtype=np.int64)
-            remap[idx] = np.arange(len(idx))
-            e = e.copy()
-            e[idx] = smooth(V[idx], remap[F], e[idx], config.smooth_energy.energy, config.smooth_energy.alpha / h**4)
-    interior = ~boundary_vertex_mask(F, n)
-    used = np.zeros(n, dtype=bool)
-    used[np.asarray(F).ravel()] = True
-    interior &= used
-    thr = float(config.epsilon)
-    if config.drop_lowest_fraction > 0 and interior.any():
-        thr = max(thr, float(np.quantile(e[interior], config.drop_lowest_fraction)))
-    return interior & (e > thr), e, thr
+def cut_settings(config: Config) -> CutSettings:
+    """The geometry settings of ``config`` (:class:`~pipeline.geometry.parameterization.seams.CutSettings`)."""
+    smooth = config.smooth_energy
+    return CutSettings(measure=config.measure, epsilon=config.epsilon, drop_lowest_fraction=config.drop_lowest_fraction,
+                       smooth=None if smooth is None else (smooth.energy, smooth.alpha), a=config.a, b=config.b)
 
 
-def cut_developed(V, F, energy, ruling, config: Config) -> tuple[MeshArtifact, dict]:
-    """The whole stage on plain arrays: returns the cut-mesh artifact (without engine extras)."""
-    from pipeline.errors import DegenerateMeshError
-    from pipeline.geometry.parameterization.cutgraph import cut_graph, cut_mesh, disk_topology
-    from pipeline.geometry.core.topology import (boundary_vertex_mask, connected_components, nonmanifold_edges,
-                                        is_consistently_oriented)
-    from pipeline.geometry.core.quantities import angle_defect
-
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F, dtype=np.int64)
-    n = len(V)
-    if len(F) == 0:
-        raise DegenerateMeshError("cut: the developed mesh has no faces; check the develop stage output.")
-    if len(nonmanifold_edges(F)):
-        raise DegenerateMeshError("cut: the developed mesh has non-manifold edges; it cannot be cut into disks.")
-    if not is_consistently_oriented(F):
-        raise DegenerateMeshError("cut: the developed mesh is not consistently oriented; re-orient it first.")
-    ruling = np.zeros((n, 3)) if ruling is None else np.asarray(ruling, dtype=np.float64).reshape(n, 3)
-    K = np.abs(angle_defect(V, F))
-    seams, e_used, thr = seam_vertices(V, F, K if config.measure == "angle_defect" else energy, config)
-    cg = cut_graph(V, F, seams, score=(e_used, K), ruling=ruling, a=config.a, b=config.b)
-    Fc, src = cut_mesh(F, cg.cut, cg.E)
-    cut_edges = cg.E[cg.cut]
-    ncomp, _, fl = connected_components(Fc, len(src))
-    chi, nb = disk_topology(Fc, len(src))
-    ncomp_in = connected_components(F, n)[0]
-    if ncomp != ncomp_in:
-        raise DegenerateMeshError(f"cut: the cut split the mesh into {ncomp} pieces instead of {ncomp_in}")
-    bad = np.flatnonzero((chi != 1) | (nb != 1))
-    if len(bad):
-        c = int(bad[0])
-        raise DegenerateMeshError(f"cut: component {c} is not a disk after cutting (Euler characteristic "
-                                  f"{int(chi[c])}, {int(nb[c])} boundary loops); the mesh may be non-manifold.")
-    term = cg.terminals
-    seam_cut = term[src].astype(np.uint8)
-    on_bd = boundary_vertex_mask(Fc, len(src))
-    if np.any(seam_cut.astype(bool) & ~on_bd):
-        raise DegenerateMeshError("cut: a seam vertex is not on the boundary of the cut mesh (internal error)")
-    L = np.linalg.norm(V[cut_edges[:, 1]] - V[cut_edges[:, 0]], axis=1)
-    used = np.unique(F)
-    diag = float(np.linalg.norm(V[used].max(axis=0) - V[used].min(axis=0)))
-    vf = {"source_vertex": src.astype(np.int64), "energy": np.asarray(energy, dtype=np.float64)[src],
-          "ruling": ruling[src], "seam": seam_cut}
-    metrics = {
-        "seam_vertices": int(seams.sum()),
-        "terminals": int(term.sum()),
-        "extra_terminals": len(cg.extra_terminals),
-        "cut_edges": len(cut_edges),
-        "cut_length_over_diag": float(L.sum() / diag) if diag > 0 else 0.0,
-        "components": ncomp,
-        "genus_total": int(cg.genus.sum()),
-        "loop_edges": int((cg.loops & ~cg.tree).sum()),
-        "vertices": len(src),
-        "vertices_in": n,
-        "faces": len(Fc),
-        "threshold": thr,
-    }
+def _artifact(cut, energy, ruling) -> MeshArtifact:
+    """The cut mesh with the develop fields carried over (see the module docstring)."""
+    src, cg = cut.source, cut.graph
+    ruling = np.zeros((len(src), 3)) if ruling is None else np.asarray(ruling, dtype=np.float64).reshape(-1, 3)[src]
+    vf = {"source_vertex": src, "energy": np.asarray(energy, dtype=np.float64)[src], "ruling": ruling,
+          "seam": cut.seam}
     info = {"genus": [int(x) for x in cg.genus], "extra_terminals": [int(x) for x in cg.extra_terminals],
             "loop_roots": [int(x) for x in cg.roots]}
-    art = MeshArtifact(V=V[src], F=Fc, vertex_fields=vf, face_fields={"component": fl.astype(np.int64)},
-                       arrays={"cut_edges": cut_edges.astype(np.int64)}, metrics=metrics, info=info)
-    return art, {"seams": seams, "energy_used": e_used}
+    return MeshArtifact(V=cut.V, F=cut.F, vertex_fields=vf, face_fields={"component": cut.component},
+                        arrays={"cut_edges": cut.cut_edges}, metrics=cut_metrics(cut), info=info)
 
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
@@ -190,9 +103,9 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     energy = vf["energy"] if "energy" in vf else np.zeros(len(dev.V))
     ruling = vf.get("ruling")
     with context.progress(total=1, desc="cut graph", unit="step") as bar:
-        art, _ = cut_developed(dev.V, dev.F, energy, ruling, config)
+        cut = cut_developed(dev.V, dev.F, energy, ruling, cut_settings(config))
         bar.update()
-    return art
+    return _artifact(cut, energy, ruling)
 
 
 def preview(artifact: MeshArtifact, path: Path) -> None:

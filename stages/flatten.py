@@ -132,8 +132,10 @@ class Config(StageConfig):
     layout_gap: float = Field(0.05, ge=0, description="gap between laid-out pieces, relative to the largest piece")
 
 
-def _settings(config: Config) -> RefineSettings:
-    """The refinement settings of the same names."""
+def refine_settings(config: Config) -> RefineSettings:
+    """The geometry settings of ``config``: the fields of
+    :class:`~pipeline.geometry.parameterization.refine.RefineSettings`, read from the config fields of
+    the same names."""
     return RefineSettings(**{f.name: getattr(config, f.name) for f in fields(RefineSettings)})
 
 
@@ -162,7 +164,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     cut = inputs["cut"]
     V, F = np.asarray(cut.V), np.asarray(cut.F)
     src = np.asarray(cut.vertex_fields.get("source_vertex", np.arange(len(V))), dtype=np.int64)
-    settings = _settings(config)
+    settings = refine_settings(config)
     try:
         state = cut_state(V, F, src, cut.vertex_fields.get("seam"), settings)
     except ValueError as exc:

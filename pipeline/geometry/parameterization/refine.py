@@ -74,21 +74,21 @@ class RefineSettings:
     extension); ``cut_cones_above`` and ``stretch_limit`` None: that step is off.
     """
 
-    method: str = "bff"
-    remove_overlaps: bool = True
-    max_splits: int = 1000
-    overlap_tolerance: float = 1e-6
-    min_piece_faces: int = 20
-    reglue_cracks: bool = True
-    crack_tolerance: float = 0.03
-    cut_cones_above: float | None = 0.1
-    max_boundary_angle_deg: float | None = 360.0
-    extend_tips_above_deg: float = 0.5
-    tip_extensions: int = 10
-    stuck_boundary_angle_deg: float = 350.0
-    crack_angle_tolerance: float = 0.05
-    stretch_limit: float | None = 1.05
-    max_stretch_cuts: int = 100
+    method: str
+    remove_overlaps: bool
+    max_splits: int
+    overlap_tolerance: float
+    min_piece_faces: int
+    reglue_cracks: bool
+    crack_tolerance: float
+    cut_cones_above: float | None
+    max_boundary_angle_deg: float | None
+    extend_tips_above_deg: float
+    tip_extensions: int
+    stuck_boundary_angle_deg: float
+    crack_angle_tolerance: float
+    stretch_limit: float | None
+    max_stretch_cuts: int
 
 
 class _NoBar:
