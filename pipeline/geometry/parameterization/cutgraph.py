@@ -1,8 +1,8 @@
 """Cut graphs: cut a triangle mesh into topological disks through prescribed terminal vertices.
 
 Thesis §7.3.3 cuts the developed surface through every seam vertex (energy above ε) "via the method
-of Erickson and Har-Peled"; the reference implementation used a minimum spanning tree of shortest
-paths and ignored genus and boundaries.  Here the cut graph is complete:
+of Erickson and Har-Peled".  The cut graph here joins every seam vertex and every boundary loop and
+opens every handle:
 
 1. :func:`steiner_tree` — Mehlhorn's 2-approximation of the Steiner tree joining the terminals in an
    edge metric ``w``: one multi-source Dijkstra (``scipy.sparse.csgraph``) gives every vertex its
