@@ -8,8 +8,8 @@ keep a small energy because their stars are slightly bent; thresholding |K| cuts
 flattening would have to distort (docs/decisions.md, "Cut and flatten"). The cut graph is a Steiner
 tree over the seam vertices and the boundary loops in a ruling-aligned metric, plus ``2g`` loops for
 each handle (:mod:`pipeline.geometry.parameterization.seams` and
-:mod:`pipeline.geometry.parameterization.cutgraph` have the details). The output is the CUT mesh: faces in the developed mesh's order, vertices
-duplicated along the cut, with maps back.
+:mod:`pipeline.geometry.parameterization.cutgraph` have the details). The output is the CUT mesh:
+faces in the developed mesh's order, vertices duplicated along the cut, with maps back.
 
 Artifact (the flatten stage relies on it):
 

@@ -5,12 +5,13 @@ Seam vertices (:func:`seam_vertices`) are interior vertices whose per-vertex mea
 developability energy, or |angle defect| |K| (the intrinsic obstruction to flattening: a vertex with
 K = 0 flattens exactly however its star is bent) — exceeds ``ε``, optionally after smoothing the field
 with the shared smoothness energies and after excluding the lowest-energy fraction as the authors did.
-:func:`cut_developed` joins them by the cut graph (:func:`pipeline.geometry.parameterization.cutgraph.cut_graph`:
-a Mehlhorn Steiner tree over the seam vertices with every boundary loop as one super-terminal, in the
-ruling-aligned metric ``a·|e| + b·|e|·(1 − (ê·r)²)``, plus the greedy system of ``2g`` loops for each
-handle; closed genus-0 parts with fewer than two seam vertices get a minimal cut between two far-apart
-high-energy vertices), materialises the cut (vertices duplicated along it, faces in the developed
-mesh's order) and checks that every component became one disk.
+:func:`cut_developed` joins them by the cut graph
+(:func:`pipeline.geometry.parameterization.cutgraph.cut_graph`: a Mehlhorn Steiner tree over the seam
+vertices with every boundary loop as one super-terminal, in the ruling-aligned metric
+``a·|e| + b·|e|·(1 − (ê·r)²)`` (``r`` the ruling direction of (7.5)), plus the greedy system of ``2g``
+loops for each handle; closed genus-0 parts with fewer than two seam vertices get a minimal cut
+between two far-apart high-energy vertices), materialises the cut (vertices duplicated along it, faces
+in the developed mesh's order) and checks that every component became one disk.
 """
 
 from __future__ import annotations
