@@ -11,6 +11,11 @@ from pipeline.engine import StageContext
 from pipeline.geometry.core.topology import genus, is_consistently_oriented, nonmanifold_edges
 from pipeline.geometry.core.topology import boundary_vertex_mask
 from pipeline.geometry.core.quantities import angle_defect, angle_statistics
+from pipeline.geometry.developable.flow import converged
+from pipeline.geometry.developable.metrics import developability_metrics, seam_metrics
+from pipeline.geometry.developable.penalties import defect_jacobian, defect_penalty, orientation_penalty
+from pipeline.geometry.developable.seams import finish_seam_mask
+from pipeline.geometry.developable.snap import snap_flat
 from stages import develop
 
 
@@ -98,23 +103,23 @@ def test_penalty_gradients_match_finite_differences():
     rng = np.random.default_rng(3)
     R = rng.standard_normal((len(F), 3))
     R /= np.linalg.norm(R, axis=1, keepdims=True)
-    E, G = develop._orientation_penalty(V, F, R, 0.3, 2.0)
+    E, G = orientation_penalty(V, F, R, 0.3, 2.0)
     assert E > 0
-    Gn = finite_difference(lambda X: develop._orientation_penalty(X, F, R, 0.3, 2.0)[0], V)
+    Gn = finite_difference(lambda X: orientation_penalty(X, F, R, 0.3, 2.0)[0], V)
     assert np.abs(G - Gn).max() <= 1e-6 * np.abs(Gn).max()
     interior = np.ones(len(V), dtype=bool)
-    E, G = develop._defect_penalty(V, F, interior, 0.3, 5.0)
-    Gn = finite_difference(lambda X: develop._defect_penalty(X, F, interior, 0.3, 5.0)[0], V)
+    E, G = defect_penalty(V, F, interior, 0.3, 5.0)
+    Gn = finite_difference(lambda X: defect_penalty(X, F, interior, 0.3, 5.0)[0], V)
     assert np.abs(G - Gn).max() <= 1e-6 * np.abs(Gn).max()
     # the smoothed-|K| (L1-like) variant, on a subset of the vertices (the seams exempt)
     mask = rng.random(len(V)) < 0.7
-    E, G = develop._defect_penalty(V, F, mask, 0.3, 5.0, 1e-2)
-    Gn = finite_difference(lambda X: develop._defect_penalty(X, F, mask, 0.3, 5.0, 1e-2)[0], V)
+    E, G = defect_penalty(V, F, mask, 0.3, 5.0, 1e-2)
+    Gn = finite_difference(lambda X: defect_penalty(X, F, mask, 0.3, 5.0, 1e-2)[0], V)
     assert E > 0 and np.abs(G - Gn).max() <= 1e-6 * np.abs(Gn).max()
     assert not G[~mask & ~np.isin(np.arange(len(V)), F[mask[F].any(axis=1)])].any()  # exempt stars feel nothing
-    K, J = develop._defect_jacobian(V, F)
+    K, J = defect_jacobian(V, F)
     d = 1e-7 * rng.standard_normal(V.shape)
-    K2, _ = develop._defect_jacobian(V + d, F)
+    K2, _ = defect_jacobian(V + d, F)
     assert np.abs(K2 - K - J @ d.ravel()).max() < 1e-10
 
 
@@ -126,9 +131,9 @@ def test_snap_flattens_nearly_flat_vertices_with_little_motion():
     V, F = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
     rng = np.random.default_rng(0)
     V = V + 1e-2 * rng.standard_normal(V.shape)  # out-of-plane noise: |K| ~ 1e-3..1e-2
-    before = develop.developability_metrics(V, F)
-    X, stats = develop.snap_flat(V, F, cutoff=1e-2, iterations=20, min_angle_deg=1.0)
-    after = develop.developability_metrics(X, F)
+    before = developability_metrics(V, F)
+    X, stats = snap_flat(V, F, cutoff=1e-2, iterations=20, min_angle_deg=1.0)
+    after = developability_metrics(X, F)
     assert stats["snap_constraints"] > 0 and stats["snap_max_abs_K"] < 1e-8
     # every vertex below the cutoff is now flat (DAF -> the fraction below 1e-2), motion ~ the noise
     assert before["daf"] < 0.4
@@ -148,7 +153,7 @@ def test_snap_leaves_free_seam_vertices_alone():
     interior = ~boundary_vertex_mask(F, len(V))
     free = interior & (np.abs(V[:, 2]) < 0.3)  # the middle ring: seam vertices (rings at z = 0, ±0.75)
     assert 0 < free.sum() < (interior & ~free).sum()
-    X, stats = develop.snap_flat(V, F, cutoff=1.0, iterations=30, min_angle_deg=1.0, free=free)
+    X, stats = snap_flat(V, F, cutoff=1.0, iterations=30, min_angle_deg=1.0, free=free)
     K = np.abs(angle_defect(X, F))
     assert stats["snap_constraints"] == int((interior & ~free).sum())
     # all constraints met but the few released because meeting them would damage a face
@@ -177,14 +182,14 @@ def _pyramid(k=9, h=0.5):
 
 def test_seam_metrics_cone_versus_curve():
     V, F = _pyramid()
-    m = develop.seam_metrics(V, F)
+    m = seam_metrics(V, F)
     assert m["curved_vertices"] == 1 and m["isolated_fraction"] == 1.0 and m["seam_curve_fraction"] == 0.0
     assert m["curved_components"] == 1 and m["isolated_K_fraction"] == 1.0
     # against the definition, on a noisy sphere: count curved neighbours by brute force
     Vs, Fs = perturbed_sphere(seed=5, subdivisions=2)
     K = np.abs(angle_defect(Vs, Fs))
     hot = K >= 0.05
-    m = develop.seam_metrics(Vs, Fs, threshold=0.05)
+    m = seam_metrics(Vs, Fs, threshold=0.05)
     nbrs = [set() for _ in range(len(Vs))]
     for a, b, c in Fs:
         for u, v in ((a, b), (b, c), (c, a)):
@@ -203,11 +208,11 @@ def test_seam_vertices_threshold_and_min_size():
 
     lam = energy("cov", V, F)[0]
     t = float(np.percentile(lam, 80))
-    S1 = develop.seam_vertices(V, F, "cov", t)
+    S1 = finish_seam_mask(V, F, "cov", t)
     assert np.array_equal(S1, lam >= t)
-    S2 = develop.seam_vertices(V, F, "cov", t, defect_threshold=0.2)
+    S2 = finish_seam_mask(V, F, "cov", t, defect_threshold=0.2)
     assert np.array_equal(S2, S1 | (np.abs(angle_defect(V, F)) >= 0.2))
-    S3 = develop.seam_vertices(V, F, "cov", t, min_size=4)
+    S3 = finish_seam_mask(V, F, "cov", t, min_size=4)
     assert (S3 <= S1).all() and S3.sum() < S1.sum()
     # every kept vertex lies in a group of >= 4 seam vertices (edge-connected)
     import scipy.sparse as sp
@@ -224,9 +229,9 @@ def test_seam_vertices_threshold_and_min_size():
 def test_stop_rule_ignores_remeshing_jumps():
     rule = develop.StopRule(window=3, relative_decrease=1e-2)
     # the optimiser keeps winning 5 % per step: not converged, whatever remeshing did to E
-    assert not develop._converged([0.05, 0.05, 0.05], 1.0, rule, gnorm=1.0, n=1)
-    assert develop._converged([1e-4, 1e-4, 1e-4], 1.0, rule, gnorm=1.0, n=1)
-    assert develop._converged([1.0], 1.0, develop.StopRule(gradient_tolerance=1e-3), gnorm=1e-6, n=4)
+    assert not converged([0.05, 0.05, 0.05], 1.0, rule, gnorm=1.0, n=1)
+    assert converged([1e-4, 1e-4, 1e-4], 1.0, rule, gnorm=1.0, n=1)
+    assert converged([1.0], 1.0, develop.StopRule(gradient_tolerance=1e-3), gnorm=1e-6, n=4)
 
 
 def test_full_schedule_metrics_and_orientation(tmp_path):

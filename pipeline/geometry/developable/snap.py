@@ -1,0 +1,128 @@
+"""Snap nearly developable vertices onto K = 0."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.geometry.developable.guard import FoldGuard
+from pipeline.geometry.developable.penalties import defect_jacobian
+
+
+def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_angle_deg: float,
+              max_turn_deg: float = 10.0, max_total_turn_deg: float = 45.0, references: np.ndarray | None = None,
+              max_move: float = np.inf, free: np.ndarray | None = None):
+    """Project nearly developable vertices onto K = 0 with least motion (Gauss–Newton).
+
+    The vertices with |K| < ``cutoff`` at the start (interior only) are the constraints K_v(x) = 0;
+    seam and cone vertices stay free to take up the curvature (Gauss–Bonnet). Each iteration takes
+    the minimum-norm linearised correction δ = −Jᵀ (J Jᵀ + μI)⁻¹ K (J = ∂K/∂x of the constrained
+    rows), halved until Σ K² over the constrained rows decreases, no corner drops below
+    ``min_angle_deg`` and no face normal turns by more than ``max_turn_deg`` in the iteration nor
+    by more than ``max_total_turn_deg`` since the snap began, no face inverts against
+    ``references``, no edge folds over and no vertex moves further than ``max_move`` in total.
+    Constraints that cannot be met without breaking one of these are released (``snap_dropped``).
+    ``free`` (optional mask): vertices that are never constraints (the seams), whatever their |K|.
+    Returns (X, stats).
+    The caller repairs small angles afterwards (with a lower floor here, a snap can proceed past
+    triangles that sit exactly at the flow's minimum angle).
+    """
+    import warnings
+
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from pipeline.geometry.core.topology import boundary_vertex_mask
+    from pipeline.geometry.core.quantities import corner_angles, face_normals
+
+    n = len(X)
+    interior = ~boundary_vertex_mask(F, n) & (np.bincount(F.ravel(), minlength=n) > 0)
+    K, J = defect_jacobian(X, F)
+    cand = interior & (np.abs(K) < cutoff)
+    if free is not None:
+        cand &= ~free
+    rows = np.flatnonzero(cand)
+    stats = {"snap_constraints": int(len(rows)), "snap_iterations": 0}
+    if len(rows) == 0:
+        return X, stats
+    thr = np.radians(min_angle_deg)
+    cos_turn = np.cos(np.radians(max_turn_deg))
+    err = float(K[rows] @ K[rows])
+    N_start = face_normals(X, F)
+    X_start = X.copy()
+    cos_total = np.cos(np.radians(max_total_turn_deg))
+    guard = FoldGuard(F, 180.0)
+    guard.set(X.ravel())
+    guard.check_folds = True  # no new fold-overs (edges turning > 150°)
+    upright = None if references is None else (N_start * references).sum(axis=1) >= 0
+    stats["snap_dropped"] = 0
+
+    def angle_defect_all(Xt):
+        """2π − Σθ at every vertex (boundary ones included, as in :func:`defect_jacobian`)."""
+        return 2 * np.pi - np.bincount(F.ravel(), weights=corner_angles(Xt, F).ravel(), minlength=n)
+
+    def bad_faces(Xt, Nt):
+        """Faces the trial would damage: too thin, turned too far, inverted, or on a new fold."""
+        bad = corner_angles(Xt, F).min(axis=1) < thr
+        bad |= (Nt * N0).sum(axis=1) < cos_turn
+        bad |= (Nt * N_start).sum(axis=1) < cos_total
+        if upright is not None:
+            bad |= upright & ((Nt * references).sum(axis=1) < 0)
+        c = guard.edge_cos(Nt)
+        new_folds = guard.ef[(c < guard.cos_fold) & ~guard.folded]
+        bad[new_folds.ravel()] = True
+        if np.isfinite(max_move):
+            far = np.linalg.norm(Xt - X_start, axis=1) > max_move
+            bad |= far[F].any(axis=1)
+        return bad
+
+    for _ in range(iterations):
+        Jr = J[rows]
+        A = (Jr @ Jr.T).tocsc()
+        mu = 1e-10 * float(A.diagonal().mean())
+        if err < 1e-18:
+            break  # already on K = 0 (e.g. a flat sheet): nothing to snap
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", spla.MatrixRankWarning)
+                y = spla.spsolve(A + mu * sp.identity(len(rows), format="csc"), K[rows])
+        except Exception:  # singular system (MatrixRankWarning raised as an error): stop snapping
+            break
+        delta = -(Jr.T @ y).reshape(n, 3)
+        N0 = face_normals(X, F)
+        t = 1.0
+        accepted = False
+        for _ in range(12):
+            Xt = X + t * delta
+            Kt = angle_defect_all(Xt)  # the Jacobian only for the accepted step
+            et = float(Kt[rows] @ Kt[rows])
+            Nt = face_normals(Xt, F)
+            if et < err and not np.any(bad_faces(Xt, Nt)):
+                accepted = True
+                Kt, Jt = defect_jacobian(Xt, F)
+                break
+            t *= 0.5
+        if not accepted:
+            # a few constraints can only be met by damaging faces (thin tips, near-folds): release
+            # the vertices of the faces the half step would damage and try again
+            hit = np.zeros(n, dtype=bool)
+            for t in (2.0 ** -11, 0.5):  # the faces even a tiny step damages; else the half step's
+                Xt = X + t * delta
+                hit[F[bad_faces(Xt, face_normals(Xt, F))].ravel()] = True
+                if hit.any():
+                    break
+            hit[F[hit[F].any(axis=1)].ravel()] = True  # and their one-ring: it moves them
+            keep = ~hit[rows]
+            if keep.all():
+                break
+            stats["snap_dropped"] += int((~keep).sum())
+            rows = rows[keep]
+            if not len(rows):
+                break  # every constraint released: nothing left to snap
+            err = float(K[rows] @ K[rows])
+            continue
+        X, K, J, err = Xt, Kt, Jt, et
+        stats["snap_iterations"] += 1
+        if err < 1e-18:
+            break
+    stats["snap_max_abs_K"] = float(np.abs(K[rows]).max(initial=0.0))
+    return X, stats
