@@ -13,7 +13,8 @@ from pipeline.geometry.core.topology import boundary_vertex_mask
 from pipeline.geometry.core.quantities import angle_defect, angle_statistics
 from pipeline.geometry.developable.flow import converged
 from pipeline.geometry.developable.metrics import developability_metrics, seam_metrics
-from pipeline.geometry.developable.penalties import defect_jacobian, defect_penalty, orientation_penalty
+from pipeline.geometry.developable.defect import defect_jacobian
+from pipeline.geometry.developable.penalties import defect_penalty, orientation_penalty
 from pipeline.geometry.developable.seams import finish_seam_mask
 from pipeline.geometry.developable.snap import snap_flat
 from stages import develop

@@ -1,19 +1,34 @@
-"""Fidelity correspondences of the flow."""
+"""The fidelity pull of the develop flow: closest-point correspondences to the stage input
+(:class:`Anchor`, refreshed every few steps) and the two one-sided terms of the symmetric pull,
+each ``(E, G (n,3))``: flowed vertices towards the input surface (:func:`surface_pull`) and input
+vertices' nearest flowed vertices towards them (:func:`input_pull`). Distances up to a tolerance δ
+are free; beyond it the pull is quadratic in the excess.
+"""
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
+
+from pipeline.geometry.core.quantities import vertex_areas
+from pipeline.geometry.developable.penalties import add_rows
+
+__all__ = ["Anchor", "surface_pull", "input_pull"]
 
 
 class Anchor:
-    """Fidelity correspondences, refreshed every few steps: for every flowed vertex the closest
-    point ``P`` of the stage input (pulls the result onto the input), and for every input vertex
-    the nearest flowed vertex ``reverse`` (pulls the result out to input regions it has left, e.g.
-    concavities the flow bridged — the other half of the symmetric Hausdorff distance)."""
+    """Fidelity correspondences, refreshed by the caller every few steps (a closest-point query
+    costs about three energy evaluations): for every flowed vertex the closest point ``P (n,3)`` of
+    the stage input (pulls the result onto the input), and for every input vertex the nearest
+    flowed vertex ``reverse (n0,)`` (pulls the result out to input regions it has left, e.g.
+    concavities the flow bridged — the other half of the symmetric Hausdorff distance).
+
+    Inputs: ``distance``, a :class:`~pipeline.geometry.core.distance.MeshDistance` of the input;
+    ``tolerance`` δ (the free distance); the input ``V0 (n0,3)``, ``F0``. ``w0 (n0,)``: the input's
+    barycentric vertex areas over their sum, the weights of :func:`input_pull`.
+    """
 
     def __init__(self, distance, tolerance: float, V0: np.ndarray, F0: np.ndarray):
-        from pipeline.geometry.core.quantities import vertex_areas
-
         self.distance, self.tolerance, self.P = distance, tolerance, None
         self.V0 = V0
         A0 = vertex_areas(V0, F0, kind="barycentric")
@@ -21,7 +36,31 @@ class Anchor:
         self.reverse = None
 
     def refresh(self, X: np.ndarray) -> None:
-        from scipy.spatial import cKDTree
-
+        """Recompute both correspondences for the flowed vertices ``X (n,3)``."""
         self.P = self.distance.query(X)[0]
         self.reverse = cKDTree(X).query(self.V0)[1]
+
+
+def surface_pull(X: np.ndarray, F: np.ndarray, weight: float, anchor: Anchor):
+    """w Σ_v A_v (|x_v − p_v| − δ)₊² / ΣA with p_v = ``anchor.P[v]`` and the barycentric areas A of
+    ``(X, F)``, both held fixed in the gradient ∇_v = 2 w A_v/ΣA (d_v − δ)₊ (x_v − p_v)/d_v.
+    Returns (E, G (n,3))."""
+    A = vertex_areas(X, F, kind="barycentric")
+    w = weight * A / A.sum()
+    D = X - anchor.P
+    d = np.linalg.norm(D, axis=1)
+    excess = np.maximum(d - anchor.tolerance, 0.0)
+    return float(w @ (excess ** 2)), (2.0 * w * excess / np.maximum(d, 1e-300))[:, None] * D
+
+
+def input_pull(X: np.ndarray, weight: float, anchor: Anchor):
+    """w Σ_i w0_i (|x_r(i) − p_i| − δ)₊² over the input vertices p_i (``anchor.V0``, weights
+    ``anchor.w0``) and their nearest flowed vertices r(i) = ``anchor.reverse[i]``; the gradient
+    gathers on the flowed vertices x_r(i). Returns (E, G (n,3))."""
+    D = X[anchor.reverse] - anchor.V0
+    d = np.linalg.norm(D, axis=1)
+    excess = np.maximum(d - anchor.tolerance, 0.0)
+    w = weight * anchor.w0
+    G = np.zeros_like(X)
+    add_rows(G, anchor.reverse, (2.0 * w * excess / np.maximum(d, 1e-300))[:, None] * D)
+    return float(w @ (excess ** 2)), G

@@ -1,82 +1,129 @@
-"""The developable flow."""
+"""The develop flow (thesis §7.3): a schedule of rounds, each minimising one developability energy
+(§7.2, appendix C) plus optional penalties with one optimiser (§7.3.1) until a stopping rule holds,
+optionally after a 4-1 midpoint subdivision (§7.3.2); small triangles are repaired after every step
+(§7.3.1, Figure 7.14). After the rounds, the optional seam-aware finish snaps the nearly flat
+vertices onto K = 0 (:func:`~pipeline.geometry.developable.snap.snap_flat`).
+
+The settings are read by attribute (the develop stage passes its pydantic ``Config``); the
+protocols :class:`StopSettings`, :class:`RoundSettings` and :class:`FlowSettings` list every
+attribute read, the stage's config documents their meaning and defaults.
+"""
 
 from __future__ import annotations
 
-import numpy as np
+from typing import Protocol, Sequence
 
-from pipeline.geometry.developable.fidelity import Anchor
+import numpy as np
+from scipy.spatial import cKDTree
+
+from pipeline.geometry.core.distance import MeshDistance
+from pipeline.geometry.core.quantities import vertex_normals
+from pipeline.geometry.core.subdivision import midpoint_subdivide
+from pipeline.geometry.developable.defect import interior_vertex_mask
+from pipeline.geometry.developable.energies import energy, star_topology
+from pipeline.geometry.developable.fidelity import Anchor, input_pull, surface_pull
 from pipeline.geometry.developable.guard import FoldGuard
+from pipeline.geometry.developable.optimize import make_optimizer
 from pipeline.geometry.developable.penalties import defect_penalty, face_references, orientation_penalty
 from pipeline.geometry.developable.seams import finish_seam_mask
 from pipeline.geometry.developable.snap import snap_flat
+from pipeline.geometry.remeshing.small_angles import repair_small_angles
+
+__all__ = ["StopSettings", "RoundSettings", "FlowSettings", "objective", "converged", "flow"]
 
 
-def objective(name: str, F: np.ndarray, n: int, fidelity: float, target, guard: FoldGuard | None = None,
-               orientation=None, defect=None, energy_weight: float = 1.0, defect_mask=None):
-    """x (3n,) -> (E, ∇E): energy_weight · the developability energy, plus the optional penalties
-    (orientation, defect) and fidelity·Σ_v A_v (|x_v − p_v| − δ)₊² / ΣA, where p_v is the closest
-    point of the stage input to x_v (``target.P``, refreshed by the caller every few steps: a
-    closest-point query costs about three energy evaluations) and δ = ``target.tolerance``, plus the
-    same for every input vertex against its nearest flowed vertex (weights: input vertex areas).
+class StopSettings(Protocol):
+    """When a round stops (:func:`converged`)."""
+
+    window: int                 # steps over which the optimiser's descent is summed
+    relative_decrease: float    # stop when that descent < relative_decrease · E
+    gradient_tolerance: float   # stop when |g| / √n < this
+
+
+class RoundSettings(Protocol):
+    """One round of the schedule."""
+
+    energy: str                 # developability energy, a key of energies.ENERGIES
+    optimizer: str              # "fixed", "backtracking" or "lbfgs" (optimize.make_optimizer)
+    max_iterations: int
+    step: float                 # the fixed optimiser's step
+    subdivide_before: bool      # 4-1 subdivide before the round
+    energy_weight: float        # weight of the energy (0: a polishing round)
+    defect_weight: float        # weight of the defect penalty (0: off)
+    defect_cutoff: float        # τ of the defect penalty
+    defect_smoothing: float     # δ of the defect penalty (0: K²)
+    seam_energy: float          # with a defect_weight: seam vertices exempt from it (0: none)
+    seam_defect: float          # |K| that makes a seam vertex too (0: off)
+    stop: StopSettings
+
+
+class FlowSettings(Protocol):
+    """The whole schedule and its finish."""
+
+    rounds: Sequence[RoundSettings]
+    auto_subdivide: bool        # after a converged last round, subdivide and run it again ...
+    max_faces: int              # ... while the mesh stays under this many faces
+    min_angle_deg: float        # small-angle repair threshold
+    fidelity: float             # weight of the pull towards the input (0: off)
+    fidelity_tolerance: float   # distance the pull leaves free
+    fidelity_refresh: int       # steps between closest-point updates
+    orientation_weight: float   # weight of the orientation penalty (0: off)
+    orientation_limit_deg: float  # its free cone
+    max_face_turn_deg: float    # largest face turn per step (the fold guard)
+    seam_min_size: int          # seam groups smaller than this are dropped
+    snap_cutoff: float          # snap vertices with |K| below this (0: no snap)
+    snap_iterations: int        # Gauss–Newton iterations per snap pass
+    snap_seam_energy: float     # vertices with the last round's energy ≥ this are never snapped (0: off)
+    snap_seam_defect: float     # |K| that makes such a seam vertex too (0: off)
+    snap_max_move: float        # no vertex moves further in a snap pass
+
+
+def objective(F: np.ndarray, n: int, energy_name: str, energy_weight: float = 1.0, *, orientation=None,
+              defect=None, fidelity=None, guard: FoldGuard | None = None):
+    """The flow's objective on the connectivity ``F`` with ``n`` vertices: a function
+    ``x (3n,) -> (E, ∇E (3n,))`` of the flattened positions, the sum of
+
+    * ``energy_weight`` · the developability energy ``energy_name`` (§7.2);
+    * ``orientation = (R (m,3), cos_limit, weight)``: :func:`~.penalties.orientation_penalty`;
+    * ``defect = (mask (n,), cutoff, weight, smoothing)``: :func:`~.penalties.defect_penalty`;
+    * ``fidelity = (weight, anchor)``: :func:`~.fidelity.surface_pull` + :func:`~.fidelity.input_pull`
+      against the correspondences of the :class:`~.fidelity.Anchor` (refreshed by the caller).
 
     With a ``guard`` (set to the current iterate by the caller), trial points it rejects get
-    E = +∞ (and a zero gradient), which the line searches treat as "step too long"."""
-    from pipeline.geometry.developable.energies import energy, star_topology
-    from pipeline.geometry.core.quantities import vertex_areas
-
+    E = +∞ (and a zero gradient), which the line searches treat as "step too long".
+    """
     topo = star_topology(F, n)
-    if defect is not None:
-        from pipeline.geometry.core.topology import boundary_vertex_mask
-
-        interior = ~boundary_vertex_mask(F, n) & (np.bincount(F.ravel(), minlength=n) > 0)
-        if defect_mask is not None:
-            interior &= defect_mask
 
     def fun(x):
         if guard is not None and guard.N is not None and not guard.ok(x):
             return np.inf, np.zeros_like(x)
         X = x.reshape(n, 3)
         if energy_weight > 0:
-            E, G = energy(name, X, F, topo)
+            E, G = energy(energy_name, X, F, topo)
             f, G = energy_weight * float(E.sum()), energy_weight * G
         else:
             f, G = 0.0, np.zeros_like(X)
+        terms = []
         if orientation is not None:
-            R, cos_limit, weight = orientation
-            Eo, Go = orientation_penalty(X, F, R, cos_limit, weight)
-            f += Eo
-            G = G + Go
+            terms.append(orientation_penalty(X, F, *orientation))
         if defect is not None:
-            Ed, Gd = defect_penalty(X, F, interior, *defect)
-            f += Ed
-            G = G + Gd
-        if fidelity > 0:
-            A = vertex_areas(X, F, kind="barycentric")
-            w = fidelity * A / A.sum()
-            D = X - target.P
-            d = np.linalg.norm(D, axis=1)
-            excess = np.maximum(d - target.tolerance, 0.0)
-            f += float(w @ (excess ** 2))
-            # ∇ (d − δ)₊² = 2 (d − δ)₊ (x − p)/d, with p and the area weights held fixed
-            G = G + (2.0 * w * excess / np.maximum(d, 1e-300))[:, None] * D
-            # reverse pull: input vertex p_i -> its nearest flowed vertex x_r(i)
-            D2 = X[target.reverse] - target.V0
-            d2 = np.linalg.norm(D2, axis=1)
-            ex2 = np.maximum(d2 - target.tolerance, 0.0)
-            w2 = fidelity * target.w0
-            f += float(w2 @ (ex2 ** 2))
-            g2 = (2.0 * w2 * ex2 / np.maximum(d2, 1e-300))[:, None] * D2
-            for j in range(3):
-                G[:, j] += np.bincount(target.reverse, weights=g2[:, j], minlength=n)
+            terms.append(defect_penalty(X, F, *defect))
+        if fidelity is not None:
+            terms += [surface_pull(X, F, *fidelity), input_pull(X, *fidelity)]
+        for Et, Gt in terms:
+            f += Et
+            G = G + Gt
         return f, G.ravel()
 
     return fun
 
 
-def converged(descents: list[float], f: float, rule, gnorm: float, n: int) -> bool:
-    """Stop when |g|/√n < tol, or the optimiser's own descent over the last ``window`` steps is below
-    ``relative_decrease`` · E. Only the decrease achieved by the steps counts: remeshing changes
-    the energy too (up or down) and would otherwise stop the round early or keep it running."""
+def converged(descents: list[float], f: float, rule: StopSettings, gnorm: float, n: int) -> bool:
+    """Stop when |g|/√n < ``rule.gradient_tolerance``, or the optimiser's own descent over the last
+    ``rule.window`` steps (``descents``: E before − E after, per step) is below
+    ``rule.relative_decrease`` · E (``f``). Only the decrease achieved by the steps counts:
+    remeshing changes the energy too (up or down) and would otherwise stop the round early or keep
+    it running."""
     if gnorm / np.sqrt(n) < rule.gradient_tolerance:
         return True
     if len(descents) >= rule.window:
@@ -84,148 +131,159 @@ def converged(descents: list[float], f: float, rule, gnorm: float, n: int) -> bo
     return False
 
 
-def flow(V: np.ndarray, F: np.ndarray, config, progress=None):
-    """Run the schedule on (V, F) (already unit-scaled).
+def _repaired(V: np.ndarray, F: np.ndarray, min_angle_deg: float, *fields):
+    """Small-angle repair (§7.3.1): ``(V', F', changed, fields')``; each per-vertex field (or None)
+    follows the new vertices' nearest old vertex."""
+    V2, F2, changed = repair_small_angles(V, F, min_angle_deg)
+    if changed:
+        near = cKDTree(V).query(V2)[1]
+        fields = tuple(None if a is None else a[near] for a in fields)
+    return V2, F2, changed, fields
 
-    Returns (V, F, history rows (round, iteration, energy, |g|/√n, faces), info dict with steps,
-    evaluations, repairs and per-round stop reasons)."""
-    from scipy.spatial import cKDTree
 
-    from pipeline.geometry.core.distance import MeshDistance
-    from pipeline.geometry.remeshing.small_angles import repair_small_angles
-    from pipeline.geometry.developable.optimize import make_optimizer
-    from pipeline.geometry.core.quantities import vertex_normals
-    from pipeline.geometry.core.subdivision import midpoint_subdivide
-
-    target = Anchor(MeshDistance(V, F), config.fidelity_tolerance, V, F) if config.fidelity > 0 else None
-    # reference normals for the orientation penalty: the input's vertex normals, carried along by
-    # subdivision (interpolated) and repair (a vertex inherits its nearest old vertex's)
-    Rv = vertex_normals(V, F)
-    cos_limit = float(np.cos(np.radians(config.orientation_limit_deg)))
-
-    def round_objective(rnd, V, F, guard):
-        orientation = None
-        if config.orientation_weight > 0:
-            orientation = (face_references(F, Rv), cos_limit, config.orientation_weight)
-        defect = (rnd.defect_cutoff, rnd.defect_weight, rnd.defect_smoothing) if rnd.defect_weight > 0 else None
-        return objective(rnd.energy, F, len(V), config.fidelity, target, guard, orientation, defect,
-                          rnd.energy_weight, None if seam is None else ~seam)
-
-    def seams(name, V, F, threshold, defect):
-        return finish_seam_mask(V, F, name, threshold, defect, config.seam_min_size)
-
-    rounds = list(config.rounds)
-    history: list[tuple] = []
-    info = {"steps": 0, "evaluations": 0, "repairs": 0, "stop": []}
-    r = 0
-    seam = None
-    while r < len(rounds):
-        rnd = rounds[r]
-        if rnd.subdivide_before:
-            V, F, fields = midpoint_subdivide(V, F, {"R": Rv})
-            Rv = fields["R"] / np.maximum(np.linalg.norm(fields["R"], axis=1, keepdims=True), 1e-300)
-        seam = None
-        if rnd.defect_weight > 0 and rnd.seam_energy > 0:
-            seam = seams(rnd.energy, V, F, rnd.seam_energy, rnd.seam_defect)
+def _round_objective(rnd: RoundSettings, settings: FlowSettings, F, n, Rv, seam, anchor, guard):
+    """:func:`objective` of one round, its penalties switched on by the settings; ``Rv (n,3)``: the
+    reference normals, ``seam (n,) bool``: the vertices exempt from the defect penalty (or None)."""
+    orientation = defect = fidelity = None
+    if settings.orientation_weight > 0:
+        cos_limit = float(np.cos(np.radians(settings.orientation_limit_deg)))
+        orientation = (face_references(F, Rv), cos_limit, settings.orientation_weight)
+    if rnd.defect_weight > 0:
+        mask = interior_vertex_mask(F, n)
         if seam is not None:
-            info["seam_vertices"] = int(seam.sum())
-        opts = {"step": rnd.step} if rnd.optimizer == "fixed" else {}
-        opt = make_optimizer(rnd.optimizer, **opts)
-        guard = FoldGuard(F, config.max_face_turn_deg)
-        fun = round_objective(rnd, V, F, guard)
+            mask &= ~seam
+        defect = (mask, rnd.defect_cutoff, rnd.defect_weight, rnd.defect_smoothing)
+    if settings.fidelity > 0:
+        fidelity = (settings.fidelity, anchor)
+    return objective(F, n, rnd.energy, rnd.energy_weight, orientation=orientation, defect=defect,
+                     fidelity=fidelity, guard=guard)
+
+
+def _flow_round(r: int, rnd: RoundSettings, settings: FlowSettings, V, F, Rv, anchor, history, info, progress):
+    """Round ``r`` of the schedule from ``(V, F)``: steps of the round's optimiser, each followed by
+    a small-angle repair (which resets the optimiser's memory), until the stopping rule holds.
+    Appends to ``history`` and ``info``; returns ``(V, F, Rv, stop reason)``."""
+    seam = None
+    if rnd.defect_weight > 0 and rnd.seam_energy > 0:
+        seam = finish_seam_mask(V, F, rnd.energy, rnd.seam_energy, rnd.seam_defect, settings.seam_min_size)
+        info["seam_vertices"] = int(seam.sum())
+    opt = make_optimizer(rnd.optimizer, **({"step": rnd.step} if rnd.optimizer == "fixed" else {}))
+
+    def start(V, F, Rv, seam):
+        """The objective, iterate, energy and gradient at (V, F), with the guard set there."""
+        guard = FoldGuard(F, settings.max_face_turn_deg)
+        fun = _round_objective(rnd, settings, F, len(V), Rv, seam, anchor, guard)
         x = V.ravel().copy()
         guard.set(x)
-        if target is not None:
-            target.refresh(V)
-        f, g = fun(x)
-        descents: list[float] = []
-        reason = "max_iterations"
-        for it in range(rnd.max_iterations):
-            res = opt(fun, x, f, g)
-            info["steps"] += 1
-            info["evaluations"] += res.evaluations
-            if not res.ok:
-                reason = "no_descent"  # no acceptable step along −g either
-                break
-            descents.append(f - res.f)
-            x, f, g = res.x, res.f, res.g
-            V = x.reshape(-1, 3)
-            V2, F2, changed = repair_small_angles(V, F, config.min_angle_deg)
-            if changed:
-                near = cKDTree(V).query(V2)[1]
-                Rv = Rv[near]
-                if seam is not None:
-                    seam = seam[near]
-                V, F = V2, F2
-                info["repairs"] += 1
-                opt.reset(keep_scale=True)  # the variables were renumbered
-                guard = FoldGuard(F, config.max_face_turn_deg)
-                fun = round_objective(rnd, V, F, guard)
-                x = V.ravel().copy()
-                guard.set(x)
-                if target is not None:
-                    target.refresh(V)
-                f, g = fun(x)
-            else:
-                guard.set(x)
-                if target is not None and (it + 1) % config.fidelity_refresh == 0:
-                    target.refresh(V)  # the objective moved: the next step starts afresh
-                    opt.reset(keep_scale=True)
-                    f, g = fun(x)
-            gnorm = float(np.linalg.norm(g))
-            history.append((r, it, f, gnorm / np.sqrt(len(V)), len(F)))
-            if progress is not None:
-                progress.update()
-                progress.set_postfix(round=r, energy=f"{f:.4g}", grad=f"{gnorm / np.sqrt(len(V)):.2e}", faces=len(F))
-            if converged(descents, f, rnd.stop, gnorm, len(V)):
-                reason = "converged"
-                break
+        if anchor is not None:
+            anchor.refresh(V)
+        return (guard, fun, x) + fun(x)
+
+    guard, fun, x, f, g = start(V, F, Rv, seam)
+    descents: list[float] = []
+    reason = "max_iterations"
+    for it in range(rnd.max_iterations):
+        res = opt(fun, x, f, g)
+        info["steps"] += 1
+        info["evaluations"] += res.evaluations
+        if not res.ok:
+            reason = "no_descent"  # no acceptable step along −g either
+            break
+        descents.append(f - res.f)
+        x, f, g = res.x, res.f, res.g
         V = x.reshape(-1, 3)
+        V, F, changed, (Rv, seam) = _repaired(V, F, settings.min_angle_deg, Rv, seam)
+        if changed:
+            info["repairs"] += 1
+            opt.reset(keep_scale=True)  # the variables were renumbered
+            guard, fun, x, f, g = start(V, F, Rv, seam)
+        else:
+            guard.set(x)
+            if anchor is not None and (it + 1) % settings.fidelity_refresh == 0:
+                anchor.refresh(V)  # the objective moved: the next step starts afresh
+                opt.reset(keep_scale=True)
+                f, g = fun(x)
+        gnorm = float(np.linalg.norm(g))
+        history.append((r, it, f, gnorm / np.sqrt(len(V)), len(F)))
+        if progress is not None:
+            progress.update()
+            progress.set_postfix(round=r, energy=f"{f:.4g}", grad=f"{gnorm / np.sqrt(len(V)):.2e}", faces=len(F))
+        if converged(descents, f, rnd.stop, gnorm, len(V)):
+            reason = "converged"
+            break
+    return x.reshape(-1, 3), F, Rv, reason
+
+
+def _snap_finish(settings: FlowSettings, V, F, Rv, info):
+    """Snap the nearly flat vertices onto K = 0 (:func:`snap_flat`), repair, and snap again while
+    the repair changed the mesh or (with fixed seams) a pass stopped short of K = 0 by its
+    iteration cap; at most three passes. With ``snap_seam_energy`` the seams
+    (:func:`finish_seam_mask` with the last round's energy) are fixed first and never snapped.
+    Accumulates the snap statistics in ``info``; returns ``(V, F, Rv)``."""
+    free = None
+    if settings.snap_seam_energy > 0:
+        free = finish_seam_mask(V, F, settings.rounds[-1].energy, settings.snap_seam_energy,
+                                settings.snap_seam_defect, settings.seam_min_size)
+        info["snap_seam_vertices"] = int(free.sum())
+    # with fixed seams the full angle floor is kept; without, half of it (the repairs between
+    # passes clean up)
+    floor = settings.min_angle_deg if free is not None else 0.5 * settings.min_angle_deg
+    passes, iterations_before = 0, 0
+    for _ in range(3):
+        V, stats = snap_flat(V, F, settings.snap_cutoff, settings.snap_iterations, floor,
+                             references=face_references(F, Rv), max_move=settings.snap_max_move, free=free)
+        for key in ("snap_iterations", "snap_dropped"):  # totals over the passes
+            stats[key] = stats.get(key, 0) + info.get(key, 0)
+        info.update(stats)
+        passes += 1
+        V, F, changed, (Rv, free) = _repaired(V, F, settings.min_angle_deg, Rv, free)
+        unfinished = free is not None and stats.get("snap_max_abs_K", 0.0) > 1e-9 \
+            and stats["snap_iterations"] > iterations_before
+        iterations_before = stats["snap_iterations"]
+        if not changed and not unfinished:
+            break
+    info["snap_passes"] = passes
+    return V, F, Rv
+
+
+def flow(V: np.ndarray, F: np.ndarray, settings: FlowSettings, progress=None):
+    """Run the schedule ``settings.rounds`` on ``(V (n,3), F (m,3))``, already scaled to unit
+    bounding-box diagonal (the energies are scale-invariant, so steps and tolerances mean the same
+    on every mesh), then the snap finish when ``settings.snap_cutoff > 0``.
+
+    The orientation penalty's reference normals start as the input's vertex normals and are carried
+    along: interpolated by subdivision, inherited from the nearest old vertex by a repair.
+    ``progress``: an optional bar (``update()``, ``set_postfix(...)``) advanced once per step.
+
+    Returns ``(V', F', history (h,5), info)``: history rows (round, iteration, energy, |g|/√n,
+    faces) per step; info has ``steps``, ``evaluations``, ``repairs``, ``stop`` (per-round stop
+    reason: "converged", "no_descent" or "max_iterations"), the snap statistics (``snap_*``),
+    ``seam_vertices``, the meshes ``flow`` (after the last pure-energy round) and ``polished``
+    (before the snap) as (V, F), and ``face_references (m',3)`` of the result.
+    """
+    anchor = Anchor(MeshDistance(V, F), settings.fidelity_tolerance, V, F) if settings.fidelity > 0 else None
+    Rv = vertex_normals(V, F)
+    history: list[tuple] = []
+    info = {"steps": 0, "evaluations": 0, "repairs": 0, "stop": []}
+    schedule = [(rnd, rnd.subdivide_before) for rnd in settings.rounds]
+    r = 0
+    while r < len(schedule):
+        rnd, subdivide = schedule[r]
+        if subdivide:
+            V, F, fields = midpoint_subdivide(V, F, {"R": Rv})
+            Rv = fields["R"] / np.maximum(np.linalg.norm(fields["R"], axis=1, keepdims=True), 1e-300)
+        V, F, Rv, reason = _flow_round(r, rnd, settings, V, F, Rv, anchor, history, info, progress)
         info["stop"].append(reason)
         if rnd.defect_weight == 0 and rnd.energy_weight > 0:
             # the paper's flow alone: measured before any polishing round or snap changes it
             info["flow"] = (V.copy(), F.copy())
-        if config.auto_subdivide and reason != "max_iterations" and 4 * len(F) <= config.max_faces \
-                and r == len(rounds) - 1:
-            rounds.append(rnd.model_copy(update={"subdivide_before": True}))
+        if settings.auto_subdivide and reason != "max_iterations" and 4 * len(F) <= settings.max_faces \
+                and r == len(schedule) - 1:
+            schedule.append((rnd, True))
         r += 1
-    V2, F2, changed = repair_small_angles(V, F, config.min_angle_deg)
-    if changed:
-        Rv = Rv[cKDTree(V).query(V2)[1]]
-        V, F = V2, F2
+    V, F, _, (Rv,) = _repaired(V, F, settings.min_angle_deg, Rv)
     info["polished"] = (V.copy(), F.copy())
-    if config.snap_cutoff > 0 and config.snap_iterations > 0:
-        free = None
-        if config.snap_seam_energy > 0:
-            free = seams(config.rounds[-1].energy, V, F, config.snap_seam_energy, config.snap_seam_defect)
-            info["snap_seam_vertices"] = int(free.sum())
-        passes = 0
-        # the old finish snapped with half the angle floor and repaired in between; with fixed seams
-        # the full floor is kept (on bunny the repairs between passes folded 3 edges over, 173°)
-        floor = config.min_angle_deg if free is not None else 0.5 * config.min_angle_deg
-        for _ in range(3):  # snap, repair (if needed), snap the repaired mesh again
-            V, snap_stats = snap_flat(V, F, config.snap_cutoff, config.snap_iterations, floor,
-                                      references=face_references(F, Rv), max_move=config.snap_max_move,
-                                      free=free)
-            for key in ("snap_iterations", "snap_dropped"):  # totals over the passes
-                snap_stats[key] = snap_stats.get(key, 0) + info.get(key, 0)
-            info.update(snap_stats)
-            passes += 1
-            V2, F2, changed = repair_small_angles(V, F, config.min_angle_deg)
-            # with fixed seams, a pass that stopped short of K = 0 (iteration cap) gets another go
-            unfinished = free is not None and snap_stats.get("snap_max_abs_K", 0.0) > 1e-9 \
-                and snap_stats["snap_iterations"] > info.get("_snap_iterations_before", 0)
-            info["_snap_iterations_before"] = snap_stats["snap_iterations"]
-            if not changed and not unfinished:
-                break
-            if not changed:
-                continue
-            near = cKDTree(V).query(V2)[1]
-            Rv = Rv[near]
-            if free is not None:
-                free = free[near]
-            V, F = V2, F2
-        info["snap_passes"] = passes
-        info.pop("_snap_iterations_before", None)
+    if settings.snap_cutoff > 0 and settings.snap_iterations > 0:
+        V, F, Rv = _snap_finish(settings, V, F, Rv, info)
     info["face_references"] = face_references(F, Rv)
     return V, F, np.asarray(history, dtype=np.float64).reshape(-1, 5), info

@@ -1,43 +1,49 @@
-"""Snap nearly developable vertices onto K = 0."""
+"""Snap nearly developable vertices onto K = 0 with least motion (Gauss–Newton), the last step of
+the develop finish: the vertices that are nearly flat become exactly flat (K = 0, (7.1)), the seam
+and cone vertices take up the curvature Gauss–Bonnet requires, and no face is damaged on the way.
+"""
 
 from __future__ import annotations
 
-import numpy as np
+import warnings
 
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from pipeline.geometry.core.quantities import corner_angles, face_normals
+from pipeline.geometry.developable.defect import angle_defect_all, defect_jacobian, interior_vertex_mask
 from pipeline.geometry.developable.guard import FoldGuard
-from pipeline.geometry.developable.penalties import defect_jacobian
+
+__all__ = ["snap_flat"]
 
 
 def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_angle_deg: float,
               max_turn_deg: float = 10.0, max_total_turn_deg: float = 45.0, references: np.ndarray | None = None,
               max_move: float = np.inf, free: np.ndarray | None = None):
-    """Project nearly developable vertices onto K = 0 with least motion (Gauss–Newton).
+    """Project the nearly developable vertices of ``(X (n,3), F (m,3))`` onto K = 0 (7.1) with least
+    motion (Gauss–Newton). Returns ``(X', stats)``.
 
-    The vertices with |K| < ``cutoff`` at the start (interior only) are the constraints K_v(x) = 0;
-    seam and cone vertices stay free to take up the curvature (Gauss–Bonnet). Each iteration takes
-    the minimum-norm linearised correction δ = −Jᵀ (J Jᵀ + μI)⁻¹ K (J = ∂K/∂x of the constrained
-    rows), halved until Σ K² over the constrained rows decreases, no corner drops below
-    ``min_angle_deg`` and no face normal turns by more than ``max_turn_deg`` in the iteration nor
-    by more than ``max_total_turn_deg`` since the snap began, no face inverts against
-    ``references``, no edge folds over and no vertex moves further than ``max_move`` in total.
-    Constraints that cannot be met without breaking one of these are released (``snap_dropped``).
-    ``free`` (optional mask): vertices that are never constraints (the seams), whatever their |K|.
-    Returns (X, stats).
-    The caller repairs small angles afterwards (with a lower floor here, a snap can proceed past
-    triangles that sit exactly at the flow's minimum angle).
+    The interior vertices with |K| < ``cutoff`` at the start are the constraints K_v(x) = 0; seam
+    and cone vertices stay free to take up the curvature (Gauss–Bonnet), and so do the vertices in
+    ``free (n,) bool`` (the seams), whatever their |K|. Each of at most ``iterations`` iterations
+    takes the minimum-norm linearised correction δ = −Jᵀ (J Jᵀ + μI)⁻¹ K (J = ∂K/∂x of the
+    constrained rows, :func:`~pipeline.geometry.developable.defect.defect_jacobian`, μ = 1e-10 ·
+    mean diag J Jᵀ), halved until Σ K² over the constrained rows decreases and the step damages no
+    face: no corner below ``min_angle_deg``, no face normal turned by more than ``max_turn_deg`` in
+    the iteration nor by more than ``max_total_turn_deg`` since the snap began, no face inverted
+    against ``references (m,3)`` (where it was upright), no new fold-over (an edge turning by more
+    than 150°) and no vertex further than ``max_move`` from where it started. Constraints that
+    cannot be met without such damage are released, with the one-ring of the faces concerned.
+
+    ``stats``: ``snap_constraints`` (vertices constrained at the start), ``snap_iterations``
+    (accepted steps), ``snap_dropped`` (constraints released) and ``snap_max_abs_K`` (largest |K|
+    left on a kept constraint); the last two only when there was a constraint. The caller repairs
+    small angles afterwards.
     """
-    import warnings
-
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
-
-    from pipeline.geometry.core.topology import boundary_vertex_mask
-    from pipeline.geometry.core.quantities import corner_angles, face_normals
-
     n = len(X)
-    interior = ~boundary_vertex_mask(F, n) & (np.bincount(F.ravel(), minlength=n) > 0)
     K, J = defect_jacobian(X, F)
-    cand = interior & (np.abs(K) < cutoff)
+    cand = interior_vertex_mask(F, n) & (np.abs(K) < cutoff)
     if free is not None:
         cand &= ~free
     rows = np.flatnonzero(cand)
@@ -50,26 +56,20 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
     N_start = face_normals(X, F)
     X_start = X.copy()
     cos_total = np.cos(np.radians(max_total_turn_deg))
-    guard = FoldGuard(F, 180.0)
+    guard = FoldGuard(F, 180.0, check_folds=True)  # its fold bookkeeping only: no new fold-overs
     guard.set(X.ravel())
-    guard.check_folds = True  # no new fold-overs (edges turning > 150°)
     upright = None if references is None else (N_start * references).sum(axis=1) >= 0
     stats["snap_dropped"] = 0
 
-    def angle_defect_all(Xt):
-        """2π − Σθ at every vertex (boundary ones included, as in :func:`defect_jacobian`)."""
-        return 2 * np.pi - np.bincount(F.ravel(), weights=corner_angles(Xt, F).ravel(), minlength=n)
-
-    def bad_faces(Xt, Nt):
-        """Faces the trial would damage: too thin, turned too far, inverted, or on a new fold."""
+    def bad_faces(Xt, Nt, N0):
+        """Faces the trial Xt (normals Nt) would damage: too thin, turned too far since the
+        iteration began (normals N0) or since the snap began, inverted, or on a new fold."""
         bad = corner_angles(Xt, F).min(axis=1) < thr
         bad |= (Nt * N0).sum(axis=1) < cos_turn
         bad |= (Nt * N_start).sum(axis=1) < cos_total
         if upright is not None:
             bad |= upright & ((Nt * references).sum(axis=1) < 0)
-        c = guard.edge_cos(Nt)
-        new_folds = guard.ef[(c < guard.cos_fold) & ~guard.folded]
-        bad[new_folds.ravel()] = True
+        bad[guard.ef[guard.new_folds(Nt)].ravel()] = True
         if np.isfinite(max_move):
             far = np.linalg.norm(Xt - X_start, axis=1) > max_move
             bad |= far[F].any(axis=1)
@@ -93,10 +93,10 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
         accepted = False
         for _ in range(12):
             Xt = X + t * delta
-            Kt = angle_defect_all(Xt)  # the Jacobian only for the accepted step
+            Kt = angle_defect_all(Xt, F)  # the Jacobian only for the accepted step
             et = float(Kt[rows] @ Kt[rows])
             Nt = face_normals(Xt, F)
-            if et < err and not np.any(bad_faces(Xt, Nt)):
+            if et < err and not np.any(bad_faces(Xt, Nt, N0)):
                 accepted = True
                 Kt, Jt = defect_jacobian(Xt, F)
                 break
@@ -107,7 +107,7 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
             hit = np.zeros(n, dtype=bool)
             for t in (2.0 ** -11, 0.5):  # the faces even a tiny step damages; else the half step's
                 Xt = X + t * delta
-                hit[F[bad_faces(Xt, face_normals(Xt, F))].ravel()] = True
+                hit[F[bad_faces(Xt, face_normals(Xt, F), N0)].ravel()] = True
                 if hit.any():
                     break
             hit[F[hit[F].any(axis=1)].ravel()] = True  # and their one-ring: it moves them

@@ -1,0 +1,70 @@
+"""The angle defect K_v = 2π − Σ_f θ_v^f (7.1) as the develop flow differentiates it: the corner-angle
+gradients (C.3), the defect at every vertex and its sparse Jacobian ∂K/∂x (the snap's constraint
+function), and the mask of the vertices where K counts.
+
+The defect's gradient is assembled from :func:`corner_angle_gradients`, corner by corner, both by the
+defect penalty (:func:`pipeline.geometry.developable.penalties.defect_penalty`) and by
+:func:`defect_jacobian`. (The energies' reverse pass in :mod:`.energies` regroups the same terms per
+edge; its sums round differently, so the two are not interchangeable bit for bit.)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from pipeline.geometry.core.quantities import angle_sums, corner_angles, face_normals
+from pipeline.geometry.core.topology import boundary_vertex_mask
+
+__all__ = ["interior_vertex_mask", "angle_defect_all", "corner_angle_gradients", "defect_jacobian"]
+
+
+def interior_vertex_mask(F: np.ndarray, n: int) -> np.ndarray:
+    """``(n,) bool``: vertices that are referenced by a face and not on the boundary, the vertices
+    whose angle defect (7.1) is measured (boundary vertices have K = 0, thesis §6.3.2)."""
+    return ~boundary_vertex_mask(F, n) & (np.bincount(F.ravel(), minlength=n) > 0)
+
+
+def angle_defect_all(X: np.ndarray, F: np.ndarray, angles: np.ndarray | None = None) -> np.ndarray:
+    """``(n,)``: 2π − Σ_f θ_v^f (7.1) at *every* vertex, boundary vertices included (unlike
+    :func:`pipeline.geometry.core.quantities.angle_defect`, which sets those to 0): the rows of
+    :func:`defect_jacobian`. ``angles (m,3)``: the corner angles, when already computed."""
+    return 2 * np.pi - angle_sums(X, F, len(X), angles)
+
+
+def corner_angle_gradients(X: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gradients of the corner angles (C.3): ``(Gj, Gk)``, each ``(m,3,3)``.
+
+    For corner ``i`` of face ``f`` (vertex ``F[f,i]``), with ``j = i+1``, ``k = i+2`` (mod 3) and N
+    the unit normal of the counter-clockwise face: ``Gj[f,i] = ∇_{x_j} θ_i = −N × (x_j − x_i)/|x_j − x_i|²``,
+    ``Gk[f,i] = ∇_{x_k} θ_i = N × (x_k − x_i)/|x_k − x_i|²`` and ``∇_{x_i} θ_i = −(Gj + Gk)``
+    (the 1/length factor missing from (C.3) as printed, see :mod:`.energies`).
+    """
+    N = face_normals(X, F)
+    P = (X[F[:, 0]], X[F[:, 1]], X[F[:, 2]])
+    Gj, Gk = np.empty((len(F), 3, 3)), np.empty((len(F), 3, 3))
+    for i in range(3):  # the three corners; vectorised over faces
+        j, k = (i + 1) % 3, (i + 2) % 3
+        eij, eik = P[j] - P[i], P[k] - P[i]
+        Gj[:, i] = -np.cross(N, eij) / (eij * eij).sum(axis=1, keepdims=True)
+        Gk[:, i] = np.cross(N, eik) / (eik * eik).sum(axis=1, keepdims=True)
+    return Gj, Gk
+
+
+def defect_jacobian(X: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
+    """Angle defects ``K (n,)`` (:func:`angle_defect_all`) and their sparse Jacobian ``J (n, 3n)``:
+    row v is ∇K_v = −Σ_f ∇θ_v^f (7.1), (C.3); column ``3u + d`` is coordinate d of vertex u."""
+    n = len(X)
+    K = angle_defect_all(X, F, corner_angles(X, F))
+    Gj, Gk = corner_angle_gradients(X, F)
+    rows, cols, vals = [], [], []
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        gj, gk = Gj[:, i], Gk[:, i]
+        for col, gv in ((F[:, i], gj + gk), (F[:, j], -gj), (F[:, k], -gk)):  # ∇K = −∇θ
+            for d in range(3):
+                rows.append(F[:, i])
+                cols.append(3 * col + d)
+                vals.append(gv[:, d])
+    J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, 3 * n))
+    return K, J
