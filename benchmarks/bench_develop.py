@@ -1,4 +1,4 @@
-"""Whole-stage benchmark of the develop stage (issue 4): the shipped configs on the shared meshes.
+"""Whole-stage benchmark of the develop stage: the shipped configs on the shared meshes.
 
 Cases: ``configs/approximate.yaml`` on ``spot.obj`` and ``bunny.obj`` (coarsened to ~1.5k faces,
 flowed, 4-1 subdivided to ~6k, flowed, seam-aware polish and snap) and ``configs/design.yaml`` (the
@@ -10,7 +10,8 @@ minimum corner angle, inverted / opposed faces and folded edges, optimiser steps
 energy+gradient evaluations; then where the curvature sits (curved vertices |K| ≥ 1e-3: % on seam
 curves (≥ 2 curved neighbours), % isolated cones, % of |K| on isolated vertices, connected curved
 components), the share of flat vertices that are hinges, and the cov energy at start / after the
-pure flow / end. Time per energy+gradient evaluation is benchmarks/bench_energies.py.
+pure flow / end. Time per energy+gradient evaluation is benchmarks/bench_energies.py; what the
+numbers decided: docs/decisions.md, Develop.
 
 Measured (2-core machine, load ~0.8, nice 10; 2026-12-14, after the seam-aware finish):
 
