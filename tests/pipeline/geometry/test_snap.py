@@ -1,0 +1,48 @@
+"""The least-motion snap onto K = 0 (pipeline.geometry.developable.snap)."""
+
+import numpy as np
+import trimesh
+
+from pipeline.geometry.core.quantities import angle_defect
+from pipeline.geometry.core.topology import boundary_vertex_mask
+from pipeline.geometry.developable.metrics import developability_metrics
+from pipeline.geometry.developable.snap import snap_flat
+
+
+def test_snap_flattens_nearly_flat_vertices_with_little_motion():
+    """A gently bumped cylinder: every interior |K| < 1e-2 goes to ~0; vertices move ≪ the bump."""
+    cyl = trimesh.creation.cylinder(radius=1.0, height=3.0, sections=24)
+    side = np.abs(cyl.face_normals[:, 2]) < 1e-6
+    m = trimesh.Trimesh(cyl.vertices, cyl.faces[side], process=True).subdivide()
+    V, F = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
+    rng = np.random.default_rng(0)
+    V = V + 1e-2 * rng.standard_normal(V.shape)  # out-of-plane noise: |K| ~ 1e-3..1e-2
+    before = developability_metrics(V, F)
+    X, stats = snap_flat(V, F, cutoff=1e-2, iterations=20, min_angle_deg=1.0)
+    after = developability_metrics(X, F)
+    assert stats["snap_constraints"] > 0 and stats["snap_max_abs_K"] < 1e-8
+    # every vertex below the cutoff is now flat (DAF -> the fraction below 1e-2), motion ~ the noise
+    assert before["daf"] < 0.4
+    assert after["daf"] >= before["vertex_fraction_K_1e-2"] - 0.02
+    assert np.linalg.norm(X - V, axis=1).max() < 0.05
+
+
+def test_snap_leaves_free_seam_vertices_alone():
+    """With ``free`` (the seams) those vertices are never constraints: every other vertex goes to
+    K = 0 and the free ones take up the curvature."""
+    cyl = trimesh.creation.cylinder(radius=1.0, height=3.0, sections=24)
+    side = np.abs(cyl.face_normals[:, 2]) < 1e-6
+    m = trimesh.Trimesh(cyl.vertices, cyl.faces[side], process=True).subdivide().subdivide()
+    V, F = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
+    rng = np.random.default_rng(1)
+    V = V + 1e-2 * rng.standard_normal(V.shape)
+    interior = ~boundary_vertex_mask(F, len(V))
+    free = interior & (np.abs(V[:, 2]) < 0.3)  # the middle ring: seam vertices (rings at z = 0, ±0.75)
+    assert 0 < free.sum() < (interior & ~free).sum()
+    X, stats = snap_flat(V, F, cutoff=1.0, iterations=30, min_angle_deg=1.0, free=free)
+    K = np.abs(angle_defect(X, F))
+    assert stats["snap_constraints"] == int((interior & ~free).sum())
+    # all constraints met but the few released because meeting them would damage a face
+    assert stats["snap_max_abs_K"] < 1e-8
+    assert np.sum(K[interior & ~free] > 1e-8) <= stats["snap_dropped"] < 0.05 * stats["snap_constraints"]
+    assert np.abs(angle_defect(V, F))[free].sum() > 1e-3 and K[free].max() > 1e-4
