@@ -49,11 +49,16 @@ class StopRule(StageConfig):
     """Stop a round when the energy stalls or the gradient is small (the reference had no rule)."""
 
     window: int = Field(20, ge=1, description="iterations over which the relative decrease is measured")
-    relative_decrease: float = Field(1e-3, ge=0, description="stop when (E[k-window] - E[k]) / E[k-window] < this")
+    relative_decrease: float = Field(1e-3, ge=0, description="stop when the descent the optimiser's steps made "
+                                     "over the last window iterations is below this times E (remeshing jumps "
+                                     "of E do not count)")
     gradient_tolerance: float = Field(1e-6, ge=0, description="stop when |g| / sqrt(n) < this (unit-diagonal scale)")
 
 
 class Round(StageConfig):
+    """One round of the schedule: an energy (§7.2) minimised by an optimiser (§7.3.1), optionally on
+    the 4-1 subdivided mesh (§7.3.2) and with the defect penalty (a polishing round)."""
+
     energy: EnergyName = "cov"
     optimizer: Literal["fixed", "backtracking", "lbfgs"] = "lbfgs"
     max_iterations: int = Field(300, ge=0)
@@ -75,6 +80,8 @@ class Round(StageConfig):
 
 
 class Config(StageConfig):
+    """The schedule, the repair threshold, the penalties and fidelity pull, and the snap finish."""
+
     rounds: list[Round] = Field(default_factory=lambda: [Round()], min_length=1)
     auto_subdivide: bool = Field(False, description="after a round converges, subdivide and run it again "
                                  "while the mesh stays under max_faces")
@@ -98,12 +105,15 @@ class Config(StageConfig):
     orientation_weight: float = Field(1.0, ge=0, description="weight of the penalty on face normals turning "
                                       "more than orientation_limit_deg from the input's normal (0: off)")
     orientation_limit_deg: float = Field(60.0, gt=0, lt=180, description="free rotation of a face normal "
-                                         "against the nearest input face before the penalty starts")
+                                         "from its reference (the input's normal, carried through subdivision "
+                                         "and repair) before the penalty starts")
     max_face_turn_deg: float = Field(45.0, gt=0, le=180, description="a step may turn no face normal by more "
                                      "than this (the line searches' guard); 180 disables the test")
 
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
+    """Flow the coarse mesh on a unit-diagonal copy, scale it back, measure it; the artifact carries
+    the final round's per-vertex energy, the ruling directions and the flow's history."""
     from pipeline.geometry.core.distance import MeshDistance, hausdorff_distance
     from pipeline.geometry.core.quantities import angle_statistics
     from pipeline.geometry.developable import metrics as measure
@@ -120,6 +130,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         Xd, Fd, history, info = flow(X, F0, config, bar)
     Vd = Xd * diag + center
 
+    # measure: the flow's counters, the energies, DAF and where the curvature sits, distance to the input
     last = config.rounds[-1].energy
     topo = star_topology(Fd, len(Vd))
     metrics = {"faces_in": len(F0), "faces": len(Fd), "steps": info["steps"],
