@@ -1,2 +1,3 @@
 """What a person looks at: stage previews (:mod:`.preview`), the run report ``index.html``
-(:mod:`.run`) and the sweep report (:mod:`.sweep`)."""
+(:mod:`.run`), the sweep report (:mod:`.sweep`), and what the two pages share (:mod:`.html`: atomic
+writes, escaping and number formatting, the inline CSS and script, deterministic figures)."""

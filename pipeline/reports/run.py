@@ -13,21 +13,18 @@ every file is written atomically (temporary file, then ``os.replace``).
 
 from __future__ import annotations
 
-import html
 import json
-import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Any, Callable
-from urllib.parse import quote
 
 import numpy as np
+
+from pipeline.reports.html import (CSS, SCRIPT, atomic_write, escape, fmt, href, new_figure, save_figure,
+                                   sort_value)
 
 REPORT_DIR = "report"
 ENERGY_PNG = "energy.png"
 PIECES_PNG = "pieces.png"
-DPI = 100
 
 # extension -> label in the output-file list (anything else is listed under its own extension)
 FILE_KINDS = {
@@ -37,40 +34,11 @@ FILE_KINDS = {
 }
 
 
-# -- atomic files ---------------------------------------------------------------------------------
-def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    """Call ``write(tmp)`` on a temporary file next to ``path`` and move it into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
-def _save_figure(fig, path: Path) -> None:
-    _atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=DPI, metadata={"Software": None}))
-
-
-def _new_figure(size):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib.figure import Figure
-
-    return Figure(figsize=size, dpi=DPI)
-
-
 # -- plots ----------------------------------------------------------------------------------------
 def plot_energy_history(history: np.ndarray, path: Path) -> None:
     """Energy and gradient norm per iteration of the develop flow, one colour per round (log scale)."""
     h = np.asarray(history, dtype=float).reshape(-1, 5)
-    fig = _new_figure((8.0, 5.0))
+    fig = new_figure((8.0, 5.0))
     ax_e, ax_g = fig.subplots(2, 1, sharex=True)
     step = np.arange(len(h))
     rounds = h[:, 0].astype(int)
@@ -97,7 +65,7 @@ def plot_energy_history(history: np.ndarray, path: Path) -> None:
     for ax in (ax_e, ax_g):
         ax.grid(True, which="major", color="0.9")
     fig.tight_layout()
-    _save_figure(fig, path)
+    save_figure(fig, path)
 
 
 def plot_pieces(uv: np.ndarray, F: np.ndarray, piece: np.ndarray, log_area: np.ndarray, path: Path,
@@ -113,7 +81,7 @@ def plot_pieces(uv: np.ndarray, F: np.ndarray, piece: np.ndarray, log_area: np.n
     # colour range: the 99th percentile of |log ratio|, so a few extreme faces do not wash the rest out
     lim = float(np.percentile(np.abs(finite), 99)) if finite.size else 1.0
     lim = lim if lim > 0 else (float(np.max(np.abs(finite))) if finite.size and np.max(np.abs(finite)) > 0 else 1e-6)
-    fig = _new_figure((9.0, 6.0))
+    fig = new_figure((9.0, 6.0))
     ax = fig.add_subplot(111)
     coll = PolyCollection(uv[F], array=la, cmap="coolwarm", edgecolors="face", linewidths=0.1)
     coll.set_clim(-lim, lim)
@@ -135,40 +103,10 @@ def plot_pieces(uv: np.ndarray, F: np.ndarray, piece: np.ndarray, log_area: np.n
     fig.colorbar(coll, ax=ax, shrink=0.8, extend=extend,
                  label=f"log(A_uv / A_3d)  (range {finite.min():.3g} … {finite.max():.3g})" if finite.size else "log(A_uv / A_3d)")
     fig.tight_layout()
-    _save_figure(fig, path)
+    save_figure(fig, path)
 
 
-# -- HTML helpers ---------------------------------------------------------------------------------
-def _e(x: Any) -> str:
-    return html.escape(str(x), quote=True)
-
-
-def _href(rel: str) -> str:
-    return _e(quote(rel, safe="/"))
-
-
-def _fmt(v: Any) -> str:
-    if v is None:
-        return "—"
-    if isinstance(v, bool):
-        return str(v).lower()
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "NaN"
-        if math.isinf(v):
-            return "∞" if v > 0 else "−∞"
-        if v == int(v) and abs(v) < 1e15:
-            return str(int(v))
-        return f"{v:.6g}"
-    return str(v)
-
-
-def _sort_value(v: Any) -> str:
-    return _e(repr(float(v))) if isinstance(v, (int, float)) and not isinstance(v, bool) and v == v else ""
-
-
+# -- HTML -----------------------------------------------------------------------------------------
 def _config_text(config: Any) -> str:
     try:
         import yaml
@@ -179,64 +117,13 @@ def _config_text(config: Any) -> str:
 
 
 def _kv_table(rows: list[tuple[str, Any]], cls: str = "kv") -> str:
-    body = "".join(f"<tr><th>{_e(k)}</th><td>{_e(_fmt(v))}</td></tr>" for k, v in rows)
+    body = "".join(f"<tr><th>{escape(k)}</th><td>{escape(fmt(v))}</td></tr>" for k, v in rows)
     return f'<table class="{cls}"><tbody>{body}</tbody></table>'
 
 
 def _img(rel: str, alt: str, cls: str = "") -> str:
     c = f' class="{cls}"' if cls else ""
-    return f'<a href="{_href(rel)}"><img src="{_href(rel)}" alt="{_e(alt)}"{c} loading="eager"></a>'
-
-
-CSS = """
-body{font-family:system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;margin:0;color:#222;background:#fafafa}
-header{background:#263238;color:#fff;padding:14px 24px}header h1{margin:0;font-size:22px}
-header p{margin:4px 0 0;color:#b0bec5;font-size:13px}
-nav{padding:6px 24px;background:#eceff1;font-size:13px}nav a{margin-right:12px}
-main{padding:8px 24px 40px;max-width:1400px}
-h2{border-bottom:2px solid #cfd8dc;padding-bottom:4px;margin-top:28px}h3{margin:18px 0 6px}
-table{border-collapse:collapse;font-size:13px;background:#fff}
-th,td{border:1px solid #ddd;padding:3px 8px;text-align:left;vertical-align:top}
-table.kv th{background:#f3f5f6;font-weight:600;white-space:nowrap}
-table.sortable thead th{background:#e3e8eb;cursor:pointer;user-select:none}
-table.sortable thead th:after{content:" \\2195";color:#90a4ae}
-td.num{text-align:right;font-variant-numeric:tabular-nums}
-code,pre{font-family:ui-monospace,Menlo,Consolas,monospace;font-size:12px}
-pre{background:#fff;border:1px solid #ddd;padding:8px;overflow:auto;max-height:420px}
-.status-ran{color:#1b5e20;font-weight:600}.status-cached{color:#0d47a1;font-weight:600}
-.stage{display:flex;flex-wrap:wrap;gap:18px;align-items:flex-start}
-.stage .tables{flex:0 1 560px}.stage img.preview{max-width:600px;width:100%;border:1px solid #ccc;background:#fff}
-img.plot{max-width:900px;width:100%;border:1px solid #ccc;background:#fff}
-.thumbs{display:flex;flex-wrap:wrap;gap:12px}.thumbs figure{margin:0;text-align:center;font-size:12px}
-.thumbs img{height:220px;border:1px solid #ccc;background:#fff}
-.metrics{max-height:360px;overflow:auto;display:inline-block}
-.note{color:#b71c1c}ul.files{columns:2;font-size:13px}
-"""
-
-SCRIPT = """
-(function(){
-  function cellValue(td){var s=td.getAttribute('data-sort');return s!==null&&s!==''?parseFloat(s):td.textContent.trim();}
-  document.querySelectorAll('table.sortable').forEach(function(table){
-    table.querySelectorAll('thead th').forEach(function(th,col){
-      th.addEventListener('click',function(){
-        var tbody=table.tBodies[0],rows=Array.prototype.slice.call(tbody.rows);
-        var asc=th.getAttribute('data-dir')!=='asc';th.setAttribute('data-dir',asc?'asc':'desc');
-        rows.sort(function(a,b){var x=cellValue(a.cells[col]),y=cellValue(b.cells[col]);
-          var c=(typeof x==='number'&&typeof y==='number')?x-y:String(x).localeCompare(String(y));return asc?c:-c;});
-        rows.forEach(function(r){tbody.appendChild(r);});
-      });
-    });
-  });
-  function checkImages(){
-    var imgs=Array.prototype.slice.call(document.images);
-    var bad=imgs.filter(function(i){return !(i.complete&&i.naturalWidth>0);});
-    document.body.setAttribute('data-images-total',String(imgs.length));
-    document.body.setAttribute('data-images-failed',bad.map(function(i){return i.getAttribute('src');}).join(' '));
-    document.body.setAttribute('data-images',bad.length?'failed':'ok');
-  }
-  if(document.readyState==='complete'){checkImages();}else{window.addEventListener('load',checkImages);}
-})();
-"""
+    return f'<a href="{href(rel)}"><img src="{href(rel)}" alt="{escape(alt)}"{c} loading="eager"></a>'
 
 
 # -- sections -------------------------------------------------------------------------------------
@@ -258,7 +145,7 @@ def _summary_section(manifest: dict) -> str:
     versions = manifest.get("versions", {}) or {}
     out = ['<section id="summary"><h2>Run summary</h2>', _kv_table(rows)]
     out.append("<h3>Configuration (resolved)</h3>")
-    out.append(f"<pre>{_e(_config_text(cfg))}</pre>")
+    out.append(f"<pre>{escape(_config_text(cfg))}</pre>")
     if versions:
         out.append("<h3>Versions</h3>")
         out.append(_kv_table(list(versions.items())))
@@ -273,11 +160,11 @@ def _overview_table(manifest: dict) -> str:
         status = rec.get("status", "")
         sec, comp = rec.get("seconds"), rec.get("compute_seconds")
         rows.append(
-            f'<tr><td><a href="#stage-{_e(name)}">{_e(name)}</a></td>'
-            f'<td class="status-{_e(status)}">{_e(status)}</td>'
-            f'<td class="num" data-sort="{_sort_value(sec)}">{_e(_fmt(sec))}</td>'
-            f'<td class="num" data-sort="{_sort_value(comp)}">{_e(_fmt(comp))}</td>'
-            f'<td><code title="{_e(rec.get("key", ""))}">{_e(str(rec.get("key", ""))[:12])}</code></td>'
+            f'<tr><td><a href="#stage-{escape(name)}">{escape(name)}</a></td>'
+            f'<td class="status-{escape(status)}">{escape(status)}</td>'
+            f'<td class="num" data-sort="{sort_value(sec)}">{escape(fmt(sec))}</td>'
+            f'<td class="num" data-sort="{sort_value(comp)}">{escape(fmt(comp))}</td>'
+            f'<td><code title="{escape(rec.get("key", ""))}">{escape(str(rec.get("key", ""))[:12])}</code></td>'
             f'<td class="num" data-sort="{len(rec.get("metrics", {}))}">{len(rec.get("metrics", {}))}</td>'
             f'<td class="num" data-sort="{len(rec.get("artifacts", []))}">{len(rec.get("artifacts", []))}</td></tr>')
     return (f'<section id="stages"><h2>Stages</h2><table class="sortable" id="stage-table"><thead><tr>{head}</tr>'
@@ -288,13 +175,13 @@ def _stage_section(run_dir: Path, name: str, rec: dict) -> str:
     info = [("status", rec.get("status")), ("seconds (this run)", rec.get("seconds")),
             ("compute seconds", rec.get("compute_seconds")), ("key", rec.get("key"))]
     metrics = rec.get("metrics", {}) or {}
-    mrows = "".join(f'<tr><td>{_e(k)}</td><td class="num" data-sort="{_sort_value(v)}">{_e(_fmt(v))}</td></tr>'
+    mrows = "".join(f'<tr><td>{escape(k)}</td><td class="num" data-sort="{sort_value(v)}">{escape(fmt(v))}</td></tr>'
                     for k, v in metrics.items())
     mtable = (f'<div class="metrics"><table class="sortable metrics-table"><thead><tr><th>metric</th><th>value</th>'
               f'</tr></thead><tbody>{mrows}</tbody></table></div>') if metrics else "<p>no metrics</p>"
     preview = rec.get("preview")
     pic = _img(preview, f"{name} preview", "preview") if preview and (run_dir / preview).is_file() else ""
-    return (f'<section id="stage-{_e(name)}"><h3>{_e(name)}</h3><div class="stage"><div class="tables">'
+    return (f'<section id="stage-{escape(name)}"><h3>{escape(name)}</h3><div class="stage"><div class="tables">'
             f'{_kv_table(info)}<h4>metrics</h4>{mtable}</div><div>{pic}</div></div></section>')
 
 
@@ -317,12 +204,12 @@ def _plot_section(run_dir: Path, manifest: dict) -> tuple[str, list[str]]:
         try:
             if not fresh:
                 draw(load_artifact(run_dir / stage / "artifact"), run_dir / rel)
-                _atomic_write(stamp, lambda tmp: tmp.write_text(key))
+                atomic_write(stamp, lambda tmp: tmp.write_text(key))
         except Exception as exc:  # the report must still be written; say what is missing and why
-            out.append(f'<h3>{_e(title)}</h3><p class="note">could not draw: {_e(type(exc).__name__)}: {_e(exc)}</p>')
+            out.append(f'<h3>{escape(title)}</h3><p class="note">could not draw: {escape(type(exc).__name__)}: {escape(exc)}</p>')
             return
         written.append(rel)
-        out.append(f'<h3>{_e(title)}</h3>{_img(rel, title, "plot")}')
+        out.append(f'<h3>{escape(title)}</h3>{_img(rel, title, "plot")}')
 
     def draw_energy(art, path):
         if "history" not in art.arrays:
@@ -346,7 +233,7 @@ def _sheet_section(run_dir: Path, manifest: dict) -> str:
         for rel in _artifact_paths(run_dir, rec):
             if rel.startswith(f"{name}/files/") and rel.lower().endswith(".png"):
                 label = rel[len(f"{name}/files/"):]
-                thumbs.append(f"<figure>{_img(rel, label)}<figcaption>{_e(name)}: {_e(label)}</figcaption></figure>")
+                thumbs.append(f"<figure>{_img(rel, label)}<figcaption>{escape(name)}: {escape(label)}</figcaption></figure>")
     if not thumbs:
         return ""
     return f'<section id="sheets"><h2>Sheets and pictures</h2><div class="thumbs">{"".join(thumbs)}</div></section>'
@@ -363,8 +250,8 @@ def _files_section(run_dir: Path, manifest: dict) -> str:
             ext = Path(rel).suffix.lower()
             kind = FILE_KINDS.get(ext, ext.lstrip(".").upper() or "file")
             size = (run_dir / rel).stat().st_size
-            items.append(f'<li><a href="{_href(rel)}">{_e(rel)}</a> <small>({_e(kind)}, {size:,} bytes)</small></li>')
-        parts.append(f"<h3>{_e(name)}</h3><ul class=\"files\">{''.join(items)}</ul>")
+            items.append(f'<li><a href="{href(rel)}">{escape(rel)}</a> <small>({escape(kind)}, {size:,} bytes)</small></li>')
+        parts.append(f"<h3>{escape(name)}</h3><ul class=\"files\">{''.join(items)}</ul>")
     extra = '<p><a href="manifest.json">manifest.json</a></p>' if (run_dir / "manifest.json").is_file() else ""
     return f'<section id="files"><h2>Output files</h2>{extra}{"".join(parts)}</section>'
 
@@ -381,13 +268,13 @@ def render_html(run_dir: Path, manifest: dict, plots_html: str) -> str:
     nav.append('<a href="#files">files</a>')
     stage_html = "\n".join(_stage_section(run_dir, n, r) for n, r in stages.items())
     body = "\n".join([
-        f"<header><h1>devfab run: {_e(run)}</h1><p>{_e(manifest.get('config', {}).get('input', ''))}</p></header>",
+        f"<header><h1>devfab run: {escape(run)}</h1><p>{escape(manifest.get('config', {}).get('input', ''))}</p></header>",
         f"<nav>{' '.join(nav)}</nav>", "<main>",
         _summary_section(manifest), _overview_table(manifest),
         f'<section id="stage-details"><h2>Stage details</h2>{stage_html}</section>' if stages else "",
         plots_html, sheets, _files_section(run_dir, manifest), "</main>"])
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
-            f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\"><title>devfab run {_e(run)}</title>"
+            f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\"><title>devfab run {escape(run)}</title>"
             f"<style>{CSS}</style></head>\n<body>\n{body}\n<script>{SCRIPT}</script>\n</body></html>\n")
 
 
@@ -406,5 +293,5 @@ def write_run_report(run_dir: Path) -> Path:
             (run_dir / f"{rel}.key").unlink(missing_ok=True)
     page = render_html(run_dir, manifest, plots_html)
     target = run_dir / "index.html"
-    _atomic_write(target, lambda tmp: tmp.write_text(page, encoding="utf-8"))
+    atomic_write(target, lambda tmp: tmp.write_text(page, encoding="utf-8"))
     return target

@@ -14,7 +14,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from pipeline.reports.run import CSS, SCRIPT, _atomic_write, _e, _fmt, _href, _new_figure, _save_figure, _sort_value
+from pipeline.reports.html import (CSS, SCRIPT, atomic_write, escape, fmt, href, new_figure, save_figure,
+                                   sort_value)
 
 # (column label, stage, metric name) of the key metrics shown for every variant, when present
 KEY_METRICS = (
@@ -116,7 +117,7 @@ def plot_tradeoff(outcome, path: Path) -> bool:
 
     cols = min(3, len(metrics))
     rows = -(-len(metrics) // cols)
-    fig = _new_figure((4.0 * cols, 2.8 * rows))
+    fig = new_figure((4.0 * cols, 2.8 * rows))
     axes = fig.subplots(rows, cols, squeeze=False).ravel()
     xs_all = [x for pts in series.values() for x, _ in pts]
     log_x = min(xs_all) > 0 and max(xs_all) / min(xs_all) >= 4
@@ -140,7 +141,7 @@ def plot_tradeoff(outcome, path: Path) -> bool:
     if len(series) > 1:
         axes[0].legend(fontsize=7)
     fig.tight_layout()
-    _save_figure(fig, path)
+    save_figure(fig, path)
     return True
 
 
@@ -171,8 +172,8 @@ def _thumbs(sweep_dir: Path, v) -> str:
         rec = v.manifest["stages"].get(stage)
         if rec and rec.get("preview") and (Path(v.run_dir) / rec["preview"]).is_file():
             rel = f"{rel_run}/{rec['preview']}"
-            pics.append(f'<a href="{_href(rel)}"><img src="{_href(rel)}" alt="{_e(v.name)} {stage}" '
-                        f'title="{_e(stage)}" loading="eager"></a>')
+            pics.append(f'<a href="{href(rel)}"><img src="{href(rel)}" alt="{escape(v.name)} {stage}" '
+                        f'title="{escape(stage)}" loading="eager"></a>')
         if len(pics) == 2:
             break
     return "".join(pics)
@@ -181,7 +182,7 @@ def _thumbs(sweep_dir: Path, v) -> str:
 def sweep_html(spec, outcome, totals: dict, plot: bool = False) -> str:
     cols, rows = _rows(outcome)
     sweep_dir = outcome.sweep_dir
-    head = "".join(f"<th>{_e(c)}</th>" for c in cols) + "<th>previews</th>"
+    head = "".join(f"<th>{escape(c)}</th>" for c in cols) + "<th>previews</th>"
     body = []
     for v, r in zip(outcome.variants, rows):
         cells = []
@@ -189,24 +190,24 @@ def sweep_html(spec, outcome, totals: dict, plot: bool = False) -> str:
             val = r.get(c)
             if c == "variant" and v.manifest and (Path(v.run_dir) / "index.html").is_file():
                 rel = (Path(v.run_dir) / "index.html").relative_to(sweep_dir).as_posix()
-                cells.append(f'<td><a href="{_href(rel)}">{_e(val)}</a></td>')
+                cells.append(f'<td><a href="{href(rel)}">{escape(val)}</a></td>')
             elif isinstance(val, (int, float)) and not isinstance(val, bool):
-                cells.append(f'<td class="num" data-sort="{_sort_value(val)}">{_e(_fmt(val))}</td>')
+                cells.append(f'<td class="num" data-sort="{sort_value(val)}">{escape(fmt(val))}</td>')
             else:
-                cls = f' class="status-{_e(val)}"' if c == "status" else ""
-                cells.append(f"<td{cls}>{_e(_fmt(val) if val not in (None, '') else '')}</td>")
+                cls = f' class="status-{escape(val)}"' if c == "status" else ""
+                cells.append(f"<td{cls}>{escape(fmt(val) if val not in (None, '') else '')}</td>")
         body.append(f"<tr>{''.join(cells)}<td class=\"thumbs\">{_thumbs(sweep_dir, v)}</td></tr>")
-    summary = "".join(f"<tr><th>{_e(k.replace('_', ' '))}</th><td>{_e(_fmt(v))}</td></tr>" for k, v in totals.items())
+    summary = "".join(f"<tr><th>{escape(k.replace('_', ' '))}</th><td>{escape(fmt(v))}</td></tr>" for k, v in totals.items())
     task_rows = "".join(
-        f"<tr><td>{_e(t['stage'])}</td><td><code title=\"{_e(k)}\">{_e(k[:12])}</code></td>"
-        f"<td class=\"status-{_e(t['status'])}\">{_e(t['status'])}</td>"
-        f"<td class=\"num\" data-sort=\"{_sort_value(len(t['variants']))}\">{len(t['variants'])}</td>"
-        f"<td>{_e(t.get('error') or '')}</td></tr>" for k, t in outcome.tasks.items())
+        f"<tr><td>{escape(t['stage'])}</td><td><code title=\"{escape(k)}\">{escape(k[:12])}</code></td>"
+        f"<td class=\"status-{escape(t['status'])}\">{escape(t['status'])}</td>"
+        f"<td class=\"num\" data-sort=\"{sort_value(len(t['variants']))}\">{len(t['variants'])}</td>"
+        f"<td>{escape(t.get('error') or '')}</td></tr>" for k, t in outcome.tasks.items())
     return (
         "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
-        f"<title>devfab sweep {_e(spec.name)}</title><style>{CSS}"
+        f"<title>devfab sweep {escape(spec.name)}</title><style>{CSS}"
         ".thumbs img{height:110px;margin-right:4px}</style></head>\n<body>\n"
-        f"<header><h1>devfab sweep: {_e(spec.name)}</h1><p>{_e(spec.source)} · {len(outcome.variants)} variants"
+        f"<header><h1>devfab sweep: {escape(spec.name)}</h1><p>{escape(spec.source)} · {len(outcome.variants)} variants"
         "</p></header>\n<main>\n"
         f"<section id=\"summary\"><h2>Summary</h2><table class=\"kv\"><tbody>{summary}</tbody></table>"
         "<p><a href=\"sweep.csv\">sweep.csv</a> · <a href=\"sweep.json\">sweep.json</a></p></section>\n"
@@ -233,7 +234,7 @@ def write_sweep_summary(spec, plan, outcome) -> dict:
     plot = plot_tradeoff(outcome, d / PLOT_PNG)
     if not plot:
         (d / PLOT_PNG).unlink(missing_ok=True)
-    _atomic_write(d / "sweep.json", lambda p: p.write_text(json.dumps(data, indent=2, default=str) + "\n"))
-    _atomic_write(d / "sweep.csv", lambda p: p.write_text(sweep_csv(outcome)))
-    _atomic_write(d / "sweep.html", lambda p: p.write_text(sweep_html(spec, outcome, totals, plot)))
+    atomic_write(d / "sweep.json", lambda p: p.write_text(json.dumps(data, indent=2, default=str) + "\n"))
+    atomic_write(d / "sweep.csv", lambda p: p.write_text(sweep_csv(outcome)))
+    atomic_write(d / "sweep.html", lambda p: p.write_text(sweep_html(spec, outcome, totals, plot)))
     return totals
