@@ -17,10 +17,8 @@ import json
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
-
-from pipeline.reports.html import (CSS, SCRIPT, atomic_write, escape, fmt, href, new_figure, save_figure,
-                                   sort_value)
+from pipeline.reports.html import CSS, SCRIPT, atomic_write, escape, fmt, href, sort_value
+from pipeline.reports.plots import plot_history, plot_uv_pieces
 
 REPORT_DIR = "report"
 ENERGY_PNG = "energy.png"
@@ -32,78 +30,6 @@ FILE_KINDS = {
     ".igs": "IGES", ".cl": "CL", ".apt": "CL (APT)", ".csv": "CSV", ".png": "PNG", ".json": "JSON",
     ".ply": "PLY", ".obj": "OBJ", ".npz": "NPZ",
 }
-
-
-# -- plots ----------------------------------------------------------------------------------------
-def plot_energy_history(history: np.ndarray, path: Path) -> None:
-    """Energy and gradient norm per iteration of the develop flow, one colour per round (log scale)."""
-    h = np.asarray(history, dtype=float).reshape(-1, 5)
-    fig = new_figure((8.0, 5.0))
-    ax_e, ax_g = fig.subplots(2, 1, sharex=True)
-    step = np.arange(len(h))
-    rounds = h[:, 0].astype(int)
-    colors = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown"]
-    positive_e = bool(np.all(h[:, 2] > 0)) if len(h) else True
-    positive_g = bool(np.all(h[:, 3] > 0)) if len(h) else True
-    for i, r in enumerate(np.unique(rounds)):
-        sel = rounds == r
-        faces = int(h[sel, 4][0]) if sel.any() else 0
-        c = colors[i % len(colors)]
-        ax_e.plot(step[sel], h[sel, 2], color=c, lw=1.2, label=f"round {r} ({faces} faces)")
-        ax_g.plot(step[sel], h[sel, 3], color=c, lw=1.0)
-        if i > 0:
-            for ax in (ax_e, ax_g):
-                ax.axvline(step[sel][0] - 0.5, color="0.6", lw=0.8, ls="--")
-    ax_e.set_yscale("log" if positive_e else "symlog")
-    ax_g.set_yscale("log" if positive_g else "symlog")
-    ax_e.set_ylabel("energy")
-    ax_g.set_ylabel("|gradient| / sqrt(n)")
-    ax_g.set_xlabel("iteration (all rounds)")
-    ax_e.set_title("develop: energy history")
-    if len(h):
-        ax_e.legend(loc="best", fontsize=8)
-    for ax in (ax_e, ax_g):
-        ax.grid(True, which="major", color="0.9")
-    fig.tight_layout()
-    save_figure(fig, path)
-
-
-def plot_pieces(uv: np.ndarray, F: np.ndarray, piece: np.ndarray, log_area: np.ndarray, path: Path,
-                boundary_edges: np.ndarray | None = None) -> None:
-    """The laid-out flat pieces, faces coloured by log(area ratio) on a diverging map centred at 0."""
-    from matplotlib.collections import LineCollection, PolyCollection
-
-    uv = np.asarray(uv, float)
-    F = np.asarray(F, np.int64)
-    la = np.asarray(log_area, float)
-    piece = np.asarray(piece, np.int64)
-    finite = la[np.isfinite(la)]
-    # colour range: the 99th percentile of |log ratio|, so a few extreme faces do not wash the rest out
-    lim = float(np.percentile(np.abs(finite), 99)) if finite.size else 1.0
-    lim = lim if lim > 0 else (float(np.max(np.abs(finite))) if finite.size and np.max(np.abs(finite)) > 0 else 1e-6)
-    fig = new_figure((9.0, 6.0))
-    ax = fig.add_subplot(111)
-    coll = PolyCollection(uv[F], array=la, cmap="coolwarm", edgecolors="face", linewidths=0.1)
-    coll.set_clim(-lim, lim)
-    ax.add_collection(coll)
-    if boundary_edges is not None and len(boundary_edges):
-        be = np.asarray(boundary_edges, np.int64)
-        ax.add_collection(LineCollection(uv[be], colors="k", linewidths=0.6))
-    for p in np.unique(piece):
-        c = uv[F[piece == p]].reshape(-1, 2).mean(axis=0)
-        ax.text(c[0], c[1], str(int(p)), fontsize=6, ha="center", va="center", color="0.15")
-    lo, hi = uv.min(axis=0), uv.max(axis=0)
-    pad = 0.02 * float((hi - lo).max() or 1.0)
-    ax.set_xlim(lo[0] - pad, hi[0] + pad)
-    ax.set_ylim(lo[1] - pad, hi[1] + pad)
-    ax.set_aspect("equal")
-    ax.set_axis_off()
-    ax.set_title(f"flatten: {len(np.unique(piece))} pieces, log area ratio (uv / 3-D)")
-    extend = "both" if finite.size and float(np.max(np.abs(finite))) > lim else "neither"
-    fig.colorbar(coll, ax=ax, shrink=0.8, extend=extend,
-                 label=f"log(A_uv / A_3d)  (range {finite.min():.3g} … {finite.max():.3g})" if finite.size else "log(A_uv / A_3d)")
-    fig.tight_layout()
-    save_figure(fig, path)
 
 
 # -- HTML -----------------------------------------------------------------------------------------
@@ -214,10 +140,10 @@ def _plot_section(run_dir: Path, manifest: dict) -> tuple[str, list[str]]:
     def draw_energy(art, path):
         if "history" not in art.arrays:
             raise KeyError("the develop artifact has no 'history' array")
-        plot_energy_history(art.arrays["history"], path)
+        plot_history(art.arrays["history"], path)
 
     def draw_pieces(art, path):
-        plot_pieces(art.vertex_fields["uv"], art.F, art.face_fields["piece"], art.face_fields["log_area_ratio"],
+        plot_uv_pieces(art.vertex_fields["uv"], art.F, art.face_fields["piece"], art.face_fields["log_area_ratio"],
                     path, art.arrays.get("boundary_edges"))
 
     attempt("Develop energy history", "develop", ENERGY_PNG, draw_energy)
