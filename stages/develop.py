@@ -874,3 +874,12 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
         out.paste(ia, (0, 0))
         out.paste(ib, (ia.width, 0))
         out.save(path)
+
+
+def figures(artifact: MeshArtifact, folder: Path) -> list[tuple[str, str]]:
+    """The run report's pictures of this stage, drawn into ``folder``: the flow's energy and gradient
+    norm per iteration over all rounds. Returns ``[(title, file name relative to folder)]``."""
+    from pipeline.reports.plots import plot_history
+
+    plot_history(artifact.arrays["history"], folder / "energy.png", title="develop: energy history")
+    return [("Develop energy history", "energy.png")]

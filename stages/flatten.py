@@ -477,3 +477,16 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
                  f"{m['stretch_max']:.4f}, overlap {100 * m['overlap_area_fraction']:.2f} %", fontsize=9)
     fig.tight_layout()
     save_png(fig, path)
+
+
+def figures(artifact: MeshArtifact, folder: Path) -> list[tuple[str, str]]:
+    """The run report's pictures of this stage, drawn into ``folder``: the laid-out pieces coloured by
+    their log area distortion, outlines in black. Returns ``[(title, file name relative to folder)]``."""
+    from pipeline.reports.plots import plot_uv_pieces
+
+    piece = artifact.face_fields["piece"]
+    plot_uv_pieces(artifact.vertex_fields["uv"], artifact.F, piece, artifact.face_fields["log_area_ratio"],
+                   folder / "pieces.png", boundary_edges=artifact.arrays.get("boundary_edges"),
+                   title=f"flatten: {len(np.unique(piece))} pieces, log area ratio (uv / 3-D)",
+                   value_label="log(A_uv / A_3d)")
+    return [("Flattened pieces (log area distortion)", "pieces.png")]

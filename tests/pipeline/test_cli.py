@@ -131,14 +131,22 @@ def test_default_run_then_cached(tmp_path):
     assert all(r["status"] == "ran" for r in manifest["stages"].values())
     assert manifest["config"]["input"].endswith("spot.obj")
     assert (out / "default" / "coarsen" / "preview.png").stat().st_size > 1000
+    drawn_first = {p.relative_to(out).as_posix(): p.stat().st_mtime_ns for p in (out / "default" / "report").rglob("*.png")}
+    assert drawn_first
     second = cli("run", "--out", str(out), "--quiet")
     assert second.returncode == 0, second.stderr
     manifest = json.loads((out / "default" / "manifest.json").read_text())
     assert {r["status"] for r in manifest["stages"].values()} == {"cached"}
     # every run leaves a report; cached reruns reuse its plots (keyed by stage keys)
     assert (out / "default" / "index.html").stat().st_size > 1000
-    for png in (out / "default" / "report").glob("*.png"):
-        assert (png.parent / f"{png.name}.key").read_text() in {r["key"] for r in manifest["stages"].values()}
+    stamps = sorted((out / "default" / "report").glob("*/figures.key"))
+    assert [s.parent.name for s in stamps] == ["develop", "flatten"]
+    for stamp in stamps:
+        drawn = json.loads(stamp.read_text())
+        assert drawn["key"] == manifest["stages"][stamp.parent.name]["key"]
+        assert all((stamp.parent / f).is_file() for _, f in drawn["figures"])
+    assert {p.relative_to(out).as_posix(): p.stat().st_mtime_ns
+            for p in (out / "default" / "report").rglob("*.png")} == drawn_first  # not drawn again
     again = cli("report", str(out / "default"))
     assert again.returncode == 0 and again.stdout.strip().endswith("index.html")
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -12,6 +13,7 @@ import textwrap
 import threading
 import time
 from pathlib import Path
+from urllib.parse import unquote
 
 import pytest
 
@@ -132,6 +134,14 @@ def test_runtime_failure_of_one_variant_leaves_the_others(tmp_path, base):
     assert len(shared) == 4 and all(t["status"] == "ran" and len(t["variants"]) == 2 for t in shared)
     html = (out.sweep_dir / "sweep.html").read_text()
     assert "failed" in html and 'class="sortable"' in html
+    for src in re.findall(r'<img src="([^"]+)"', html):
+        assert (out.sweep_dir / unquote(src)).is_file(), src
+    # the variant's own report leads with its numbers; a run until sheets has no milling numbers
+    page = (Path(by_fit[120].run_dir) / "index.html").read_text()
+    metrics = by_fit[120].manifest["stages"]["sheets"]["metrics"]
+    for metric in ("pieces", "sheets", "utilisation"):
+        assert f'data-source="sheets.{metric}" data-value="{float(metrics[metric])!r}"' in page, metric
+    assert 'data-source="milling.' not in page and "sheets/files/assembly.png" in page
 
 
 def test_killed_worker_is_survived_without_corrupt_entries(tmp_path, base):
