@@ -90,16 +90,20 @@ def output_root(out: str) -> Path:
 
 def cmd_run(args) -> int:
     from pipeline.config import load_run_config
-    from pipeline.engine import Runner, discover_stages, stages_needed
+    from pipeline.engine import Runner, check_run_config, discover_stages, stages_needed
 
     registry = discover_stages()
     config = load_run_config(args.config, _stage_models(registry), args.overrides, args.input)
+    check_run_config(registry, config)
     stages_needed(registry, args.until)  # validate --until before any work
     runner = Runner(config, output_root(args.out), registry=registry, quiet=args.quiet, isolate=True)
     from pipeline.reports.run import write_run_report
 
     manifest = runner.run(until=args.until, force=args.force, finalize=write_run_report)
     report = Path(manifest["run_dir"]) / "index.html"
+    for name, rec in manifest["stages"].items():   # what the user should know, even when quiet
+        for note in rec.get("notes", []):
+            print(f"note: {name}: {note}", file=sys.stderr)
     if not args.quiet:
         for name, rec in manifest["stages"].items():
             print(f"  {name:10s} {rec['status']:6s} {rec['compute_seconds']:8.2f} s  key {rec['key'][:12]}")
@@ -150,9 +154,11 @@ def cmd_sweep(args) -> int:
 
 def cmd_validate(args) -> int:
     from pipeline.config import load_run_config
-    from pipeline.engine import discover_stages
+    from pipeline.engine import check_run_config, discover_stages
 
-    config = load_run_config(args.config, _stage_models(discover_stages()), args.overrides)
+    registry = discover_stages()
+    config = load_run_config(args.config, _stage_models(registry), args.overrides)
+    check_run_config(registry, config)
     print(f"{args.config}: valid ({', '.join(config.stages)}; input {config.input})")
     return EXIT_OK
 

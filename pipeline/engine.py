@@ -61,6 +61,7 @@ class Stage:
     schema: ArtifactSchema | None = None   # None only for ad-hoc stages built in tests
     module: str | None = None              # the stage's module: its import closure is its code version
     figures: Callable[[Any, Path], list] | None = None
+    check: Callable[[Mapping[str, StageConfig]], None] | None = None   # cross-stage config checks
 
 
 def stage_from_module(module) -> Stage:
@@ -76,7 +77,7 @@ def stage_from_module(module) -> Stage:
                  inputs=tuple(getattr(module, "INPUTS", (INPUT,))), config_model=module.Config,
                  run=module.run, preview=getattr(module, "preview", None),
                  module=module.__name__, schema=schema,
-                 figures=getattr(module, "figures", None))
+                 figures=getattr(module, "figures", None), check=getattr(module, "check_run", None))
 
 
 def discover_stages() -> dict[str, Stage]:
@@ -115,6 +116,14 @@ def topological_order(registry: Mapping[str, Stage]) -> dict[str, Stage]:
         for n in sorted(ready):
             ordered[n] = pending.pop(n)
     return ordered
+
+
+def check_run_config(registry: Mapping[str, Stage], config: RunConfig) -> None:
+    """Every stage's ``check_run`` on the whole validated config (checks that need several stages'
+    settings, like the face count a subdivision schedule reaches), before anything runs."""
+    for stage in registry.values():
+        if stage.check is not None:
+            stage.check(config.stages)
 
 
 def stages_needed(registry: Mapping[str, Stage], until: str | None) -> list[str]:
@@ -197,11 +206,18 @@ class _NullProgress:
 
 @dataclass(frozen=True)
 class StageContext:
-    """What a running stage may use: a private folder for extra output files and progress reporting."""
+    """What a running stage may use: a private folder for extra output files, progress reporting, and
+    notes — one sentence each, for things the user should know although nothing failed (a target the
+    input cannot reach); they go into the cache entry, the manifest and the terminal."""
 
     workdir: Path
     quiet: bool = True
     stage: str = ""
+    notes: list = field(default_factory=list)
+
+    def note(self, message: str) -> None:
+        """Record one sentence for the user (shown after the run, kept with the cached result)."""
+        self.notes.append(str(message))
 
     def progress(self, total: int | None = None, desc: str = "", unit: str = "it"):
         """A progress bar (tqdm on stderr), or a silent stand-in when the run is quiet."""
@@ -223,14 +239,15 @@ class StageRecord:
     metrics: dict
     artifacts: list[str] = field(default_factory=list)
     preview: str | None = None
+    notes: list[str] = field(default_factory=list)
 
 
 def stage_record(name: str, status: str, key: str, entry: Path, seconds: float) -> StageRecord:
-    """The manifest record of a committed entry: its compute time and metrics come from the entry."""
+    """The manifest record of a committed entry: its compute time, notes and metrics come from the entry."""
     meta = json.loads((entry / "ENTRY.json").read_text())
     art_meta = json.loads((entry / "artifact" / "artifact.json").read_text())
     return StageRecord(name=name, status=status, key=key, seconds=round(seconds, 6),
-                       compute_seconds=meta["seconds"], metrics=art_meta["metrics"])
+                       compute_seconds=meta["seconds"], metrics=art_meta["metrics"], notes=list(meta.get("notes", [])))
 
 
 def input_mesh_artifact(path: Path) -> MeshArtifact:
@@ -268,7 +285,7 @@ def compute_entry(stage: Stage, config: StageConfig, inputs: Mapping[str, Any], 
         if stage.preview is not None:
             stage.preview(result, tmp / "preview.png")
         holder["result"] = result
-        return {"stage": stage.name, "seconds": round(seconds, 6)}
+        return {"stage": stage.name, "seconds": round(seconds, 6), "notes": ctx.notes}
 
     entry = cache.put(key, build)
     return entry, holder["result"]
@@ -319,7 +336,8 @@ def publish_run(config: RunConfig, out_root: Path, cache: Cache, records: list[S
             **(dict(extra) if extra else {}),
             "stages": {r.name: {"status": r.status, "key": r.key, "seconds": r.seconds,
                                 "compute_seconds": r.compute_seconds,
-                                "metrics": {**r.metrics, "seconds": r.compute_seconds}, "artifacts": r.artifacts, "preview": r.preview}
+                                "metrics": {**r.metrics, "seconds": r.compute_seconds}, "artifacts": r.artifacts,
+                                "preview": r.preview, "notes": r.notes}
                        for r in records},
         }
         (staging / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=False) + "\n")

@@ -44,7 +44,8 @@ from typing import Any, Callable, Mapping, Sequence
 
 from pipeline.cache import Cache, sha256_file
 from pipeline.config import RunConfig, check_run_name, load_run_config, load_yaml
-from pipeline.engine import (INPUT, Stage, StageRecord, input_mesh_artifact, compute_entry, discover_stages,
+from pipeline.engine import (INPUT, Stage, StageRecord, check_run_config, compute_entry, discover_stages,
+                             input_mesh_artifact,
                              geometry_key, publish_run, read_stage_artifact, stage_code_version, stage_key,
                              stage_record, stages_needed)
 from pipeline.errors import ConfigError, DevfabError, MeshInputError
@@ -448,6 +449,8 @@ def run_sweep(spec: SweepSpec, out_root: Path, scheduler: str | None = None, wor
     registry = discover_stages()
     stages_needed(registry, spec.until)  # a bad `until` is an error before any work
     variants = expand_variants(spec, {n: s.config_model for n, s in registry.items()})
+    for variant in variants:
+        check_run_config(registry, variant.config)
     plan = plan_sweep(variants, registry, cache, spec.until)
     sweep_dir = out_root / spec.name
     runs_root = sweep_dir / "runs"

@@ -111,6 +111,36 @@ class Config(StageConfig):
                                      "than this (the line searches' guard); 180 disables the test")
 
 
+#: the flow's limit: a 4-1 subdivision quadruples the faces, and at this size one run takes minutes
+MAX_FLOW_FACES = 200_000
+
+
+def flow_faces_estimate(coarse_faces: int, config: Config) -> int:
+    """Faces the schedule reaches from ``coarse_faces``: ×4 per ``subdivide_before`` round; with
+    ``auto_subdivide`` the last round repeats on ×4 meshes while they stay under ``max_faces``."""
+    faces = coarse_faces * 4 ** sum(r.subdivide_before for r in config.rounds)
+    if config.auto_subdivide:
+        while 4 * faces <= config.max_faces:
+            faces *= 4
+    return faces
+
+
+def check_run(stages) -> None:
+    """Before any stage runs: refuse a schedule that would subdivide the coarse mesh (coarsen's
+    ``target_faces``) past MAX_FLOW_FACES, with the numbers and the fix (a ConfigError)."""
+    from pipeline.errors import ConfigError
+
+    config, coarse = stages["develop"], stages["coarsen"].target_faces if "coarsen" in stages else None
+    if coarse is None or getattr(stages["coarsen"], "target_edge_length", None) is not None:
+        return  # the coarse size is known only once the mesh is read: run() checks it then
+    faces = flow_faces_estimate(coarse, config)
+    if faces > MAX_FLOW_FACES:
+        k = sum(r.subdivide_before for r in config.rounds)
+        raise ConfigError(f"develop: the schedule subdivides {k} times, so {coarse:,} coarse faces would become "
+                          f"about {faces:,} (the flow's limit is {MAX_FLOW_FACES:,}); use fewer subdivide_before "
+                          "rounds or a smaller coarsen.target_faces.")
+
+
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     """Flow the coarse mesh on a unit-diagonal copy, scale it back, measure it; the artifact carries
     the final round's per-vertex energy, the ruling directions and the flow's history."""
@@ -122,6 +152,12 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
 
     src = inputs["coarsen"]
     V0, F0 = np.asarray(src.V), np.asarray(src.F)
+    if flow_faces_estimate(len(F0), config) > MAX_FLOW_FACES:
+        from pipeline.errors import ConfigError
+
+        raise ConfigError(f"develop: the schedule would subdivide the {len(F0):,} coarse faces to about "
+                          f"{flow_faces_estimate(len(F0), config):,} (the flow's limit is {MAX_FLOW_FACES:,}); "
+                          "use fewer subdivide_before rounds or a smaller coarsen target.")
     lo, hi = V0.min(axis=0), V0.max(axis=0)
     center, diag = (lo + hi) / 2, float(np.linalg.norm(hi - lo))
     X = (V0 - center) / diag

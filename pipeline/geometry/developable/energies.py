@@ -9,7 +9,7 @@ with ``E (n,)`` the per-vertex energy and ``G (n,3)`` the gradient of ``E.sum()`
 the vertex positions.  Pass a :class:`StarTopology` from :func:`star_topology` (built once per
 connectivity) to make repeated evaluations cheap; without it the topology is rebuilt each call.
 
-Conventions (chosen so the golden values of issue 4 are reproduced, see the docstrings):
+Conventions (chosen so the golden values below are reproduced, see the docstrings):
 
 * Only *active* vertices carry energy: interior (not on a boundary edge), a single manifold fan
   and valence ≥ 4 (§7.2.5, "triple points").  Inactive vertices get ``E = 0`` but still move
@@ -21,7 +21,7 @@ Conventions (chosen so the golden values of issue 4 are reproduced, see the docs
   turns into vertex gradients with (C.1)–(C.3).  At ties (equal partitions, equal candidate
   directions) one active piece is taken, giving a subgradient (appendix C.2/C.3).
 
-Golden values of issue 4 (sums over all vertices; reproduced to < 1e-7 relative by the tests):
+Golden values (the project's reference sums over all vertices; reproduced to < 1e-7 relative by the tests):
 icosahedron cov 11.577531, cov_max 1.7994412, cov_enhanced 13.369712, cov_enhanced_max 16.712396,
 comb 4.2917961, comb_max 8.0; icosphere(2) cov 14.116839, cov_max 1.7088301, cov_enhanced
 14.304434, cov_enhanced_max 13.812967, comb 3.7543753, comb_max 6.913469.  They fix three
@@ -699,7 +699,7 @@ def cov_enhanced(V, F, topology: StarTopology | None = None, vertex_normal: str 
     1-3 keeps two thirds of its area in the star, in two pieces, but all of its angle), so
     ``N_i`` and the log map move — by ~1 % of that vertex's energy on a noisy icosphere, ~1e-4 of
     the total. ``vertex_normal="angle"`` (``N_i ∝ Σ_f θ_i^f N_f``, tessellation-invariant like
-    the angle weights of (7.6)) removes this exactly, but changes the golden values of issue 4
+    the angle weights of (7.6)) removes this exactly, but changes the golden values
     (icosphere(2): −0.32 %; the icosahedron is symmetric and unchanged), which were made with
     the area-weighted normal: both cannot hold, so the default reproduces the golden values and
     the tests show the invariance with the angle-weighted normal.
@@ -826,7 +826,7 @@ def ruling_directions(V, F, topology: StarTopology | None = None) -> np.ndarray:
 
 EnergyFn = Callable[..., "tuple[np.ndarray, np.ndarray]"]
 
-#: The six energies of issue 4 by name.
+#: The six energies by name.
 ENERGIES: dict[str, EnergyFn] = {
     "comb": comb,
     "comb_max": comb_max,
