@@ -27,6 +27,8 @@ import itertools
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pipeline.geometry.core.topology import vertex_incidence
+
 __all__ = [
     "closest_points_on_triangles",
     "closest_points_on_segments",
@@ -218,16 +220,6 @@ class _PrimitiveSearch:
         return best_d, best_p, best_f
 
 
-def _csr_incidence(idx: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Vertex -> primitive incidence (CSR) of an index array ``idx`` (p, d)."""
-    flat = idx.ravel()
-    prim = np.repeat(np.arange(len(idx)), idx.shape[1])
-    order = np.argsort(flat, kind="stable")
-    ptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(np.bincount(flat, minlength=n), out=ptr[1:])
-    return ptr, prim[order]
-
-
 class MeshDistance(_PrimitiveSearch):
     """Reusable exact closest-point queries against a fixed triangle mesh ``(V, F)``."""
 
@@ -241,7 +233,7 @@ class MeshDistance(_PrimitiveSearch):
         r = np.linalg.norm(T - c[:, None, :], axis=2).max(axis=1)
         used = np.unique(self.F)
         # only referenced vertices seed the upper bound (an unreferenced vertex is not on the surface)
-        ptr, idx = _csr_incidence(np.searchsorted(used, self.F), len(used))
+        ptr, idx = vertex_incidence(np.searchsorted(used, self.F), len(used))
         super().__init__(c, r, self.V[used], (ptr, idx))
 
     def _exact(self, P, f):
@@ -264,7 +256,7 @@ class SegmentDistance(_PrimitiveSearch):
         c = 0.5 * (self.V[self.E[:, 0]] + self.V[self.E[:, 1]])
         r = 0.5 * np.linalg.norm(self.V[self.E[:, 0]] - self.V[self.E[:, 1]], axis=1)
         used = np.unique(self.E)
-        ptr, idx = _csr_incidence(np.searchsorted(used, self.E), len(used))
+        ptr, idx = vertex_incidence(np.searchsorted(used, self.E), len(used))
         super().__init__(c, r, self.V[used], (ptr, idx))
 
     def _exact(self, P, e):

@@ -25,12 +25,15 @@ from pipeline.geometry.core.topology import (
 )
 
 __all__ = [
+    "triangle_normals_unnormalized",
     "face_normals_unnormalized",
     "face_normals",
     "face_areas",
     "edge_vectors",
     "corner_edge_lengths",
+    "triangle_corner_angles",
     "corner_angles",
+    "any_angle_below",
     "corner_cotangents",
     "angle_sums",
     "angle_defect",
@@ -46,14 +49,22 @@ def _VF(V, F):
     return np.asarray(V, dtype=np.float64), as_faces(F)
 
 
+def triangle_normals_unnormalized(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Raw normals ``(k,3)`` of the triangles with corners ``A, B, C`` (each ``(k,3)``).
+
+    ``N = (B − A) × (C − A)``, ``|N|`` = twice the area; for triangles that are not (yet) faces
+    of a mesh, e.g. the candidate faces of an edge edit.
+    """
+    return np.cross(B - A, C - A)
+
+
 def face_normals_unnormalized(V, F) -> np.ndarray:
     """Raw (area-weighted) face normals ``(m,3)``.
 
     ``N_f = (x_b − x_a) × (x_c − x_a)`` for ``F[f] = (a,b,c)``; ``|N_f| = 2 A_f``.
     """
     V, F = _VF(V, F)
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    return np.cross(b - a, c - a)
+    return triangle_normals_unnormalized(V[F[:, 0]], V[F[:, 1]], V[F[:, 2]])
 
 
 def face_normals(V, F) -> np.ndarray:
@@ -88,15 +99,38 @@ def corner_edge_lengths(V, F) -> np.ndarray:
     return np.linalg.norm(edge_vectors(V, F), axis=2)
 
 
-def _corner_sin_cos(V, F):
-    """``|u × w|`` and ``u · w`` for the two edges ``u, w`` leaving each corner, ``(m,3)`` each."""
-    V, F = _VF(V, F)
-    P = V[F]
-    u = P[:, [1, 2, 0]] - P  # corner -> next vertex
-    w = P[:, [2, 0, 1]] - P  # corner -> previous vertex
-    s = np.linalg.norm(np.cross(u, w), axis=2)
-    c = np.einsum("fij,fij->fi", u, w)
+def _triangle_sin_cos(A: np.ndarray, B: np.ndarray, C: np.ndarray):
+    """``|u × w|`` and ``u · w`` for the two edges ``u, w`` leaving each corner of the triangles
+    with corners ``A, B, C`` (each ``(k,3)``); ``(k,3)`` each, column ``i`` for corner ``i``.
+
+    Evaluated corner by corner on ``(k,3)`` arrays (a loop over the three corners, not over
+    triangles): faster than one pass over ``(k,3,3)`` arrays, whose fancy-indexed copies and
+    reductions over a length-3 last axis cost about a third more, with the same arithmetic.
+    """
+    X = (A, B, C)
+    s = np.empty((len(A), 3))
+    c = np.empty((len(A), 3))
+    for i in range(3):
+        p = X[i]
+        u = X[(i + 1) % 3] - p  # corner -> next vertex
+        w = X[(i + 2) % 3] - p  # corner -> previous vertex
+        s[:, i] = np.linalg.norm(np.cross(u, w), axis=1)
+        c[:, i] = np.einsum("ij,ij->i", u, w)
     return s, c
+
+
+def _corner_sin_cos(V, F):
+    """:func:`_triangle_sin_cos` of the faces of ``(V, F)``, ``(m,3)`` each."""
+    V, F = _VF(V, F)
+    return _triangle_sin_cos(V[F[:, 0]], V[F[:, 1]], V[F[:, 2]])
+
+
+def triangle_corner_angles(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Corner angles ``(k,3)`` of the triangles with corners ``A, B, C`` (each ``(k,3)``; column 0
+    is the angle at ``A``), by the formula of :func:`corner_angles`; for triangles that are not
+    (yet) faces of a mesh, e.g. the candidate faces of an edge edit."""
+    s, c = _triangle_sin_cos(A, B, C)
+    return np.arctan2(s, c)
 
 
 def corner_angles(V, F) -> np.ndarray:
@@ -109,6 +143,30 @@ def corner_angles(V, F) -> np.ndarray:
     """
     s, c = _corner_sin_cos(V, F)
     return np.arctan2(s, c)
+
+
+def any_angle_below(V, F, threshold: float) -> bool:
+    """True if some corner angle of ``(V, F)`` is below ``threshold`` (radians, ``0 < threshold < π/2``).
+
+    The same test as ``(corner_angles(V, F) < threshold).any()`` with one cross product per face
+    and no ``arctan2``: with ``s = |u × w| = 2A`` and ``c_i = u_i · w_i`` at corner ``i``,
+    ``θ_i < thr  ⇔  c_i > 0 and s² < tan²(thr) c_i²``; a zero-area face always has a zero angle.
+    About 4× cheaper than :func:`corner_angles`, for tests that run after every step of a flow.
+    NaN coordinates compare false.
+    """
+    V, F = _VF(V, F)
+    if F.size == 0:
+        return False
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    e0, e1, e2 = b - a, c - b, a - c
+    n = np.cross(e0, e1)
+    s2 = np.einsum("ij,ij->i", n, n)
+    t2 = np.tan(threshold) ** 2
+    bad = s2 == 0.0
+    for u, w in ((e0, e2), (e1, e0), (e2, e1)):
+        ci = -np.einsum("ij,ij->i", u, w)
+        bad |= (ci > 0.0) & (s2 < t2 * ci * ci)
+    return bool(bad.any())
 
 
 def corner_cotangents(V, F) -> np.ndarray:

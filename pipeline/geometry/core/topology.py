@@ -38,6 +38,7 @@ __all__ = [
     "vertex_stars",
     "star_corners",
     "valence",
+    "vertex_incidence",
     "vertex_fan_count",
     "nonmanifold_vertices",
     "graph_components",
@@ -413,6 +414,22 @@ def valence(F, n: int | None = None) -> np.ndarray:
     n = _nverts(F, n)
     E, _ = unique_edges(F)
     return np.bincount(E.ravel(), minlength=n).astype(np.int64)
+
+
+def vertex_incidence(idx, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex -> row incidence of an index array, in CSR form (``igl.vertex_triangle_adjacency``).
+
+    Inputs: ``idx (p, d) int64`` rows of vertex indices (faces ``d = 3``, edges ``d = 2``), ``n``
+    the vertex count.  Outputs ``(ptr (n+1,), rows (p·d,))``: the rows containing vertex ``v`` are
+    ``rows[ptr[v]:ptr[v+1]]``, ascending (a row holding ``v`` twice is listed twice).
+    """
+    idx = np.asarray(idx)
+    flat = idx.ravel()
+    row = np.repeat(np.arange(len(idx), dtype=np.int64), idx.shape[1])
+    order = np.argsort(flat, kind="stable")
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(flat, minlength=n), out=ptr[1:])
+    return ptr, row[order]
 
 
 # ---------------------------------------------------------------------------------------------

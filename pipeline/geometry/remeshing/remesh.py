@@ -41,6 +41,9 @@ import math
 import numpy as np
 
 from pipeline.geometry.core.distance import MeshDistance, SegmentDistance
+from pipeline.geometry.core.quantities import (corner_angles, face_normals_unnormalized, triangle_corner_angles,
+                                               triangle_normals_unnormalized)
+from pipeline.geometry.core.topology import graph_components, vertex_incidence
 
 __all__ = [
     "edge_length_for_face_count",
@@ -59,16 +62,6 @@ _LOW = 4.0 / 5.0
 # ---------------------------------------------------------------------------------------------
 # topology (private, rebuilt per batch)
 # ---------------------------------------------------------------------------------------------
-
-
-def _csr(idx: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Incidence CSR ``vertex -> rows of idx`` for an index array ``idx (p, d)``."""
-    flat = idx.ravel()
-    row = np.repeat(np.arange(len(idx), dtype=np.int64), idx.shape[1])
-    order = np.argsort(flat, kind="stable")
-    ptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(np.bincount(flat, minlength=n), out=ptr[1:])
-    return ptr, row[order]
 
 
 def _gather(ptr: np.ndarray, data: np.ndarray, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -107,7 +100,7 @@ class _Topo:
         self.bvert = np.zeros(n, dtype=bool)
         self.bvert[self.E[self.bedge].ravel()] = True
         self.valence = np.bincount(self.E.ravel(), minlength=n)
-        self.vf_ptr, self.vf = _csr(F, n)
+        self.vf_ptr, self.vf = vertex_incidence(F, n)
         EE = np.concatenate([self.E, self.E[:, ::-1]])
         order = np.argsort(EE[:, 0], kind="stable")
         self.vv_ptr = np.zeros(n + 1, dtype=np.int64)
@@ -122,15 +115,11 @@ class _Topo:
 
     def boundary_loop_sizes(self) -> np.ndarray:
         """Per vertex: number of edges of its boundary loop (0 for interior vertices)."""
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-
         B = self.E[self.bedge]
         out = np.zeros(self.n, dtype=np.int64)
         if len(B) == 0:
             return out
-        g = coo_matrix((np.ones(len(B)), (B[:, 0], B[:, 1])), shape=(self.n, self.n))
-        _, lab = connected_components(g, directed=False)
+        _, lab = graph_components(self.n, B)
         size = np.bincount(lab[B[:, 0]], minlength=lab.max() + 1)
         out[self.bvert] = size[lab[self.bvert]]
         return out
@@ -138,7 +127,7 @@ class _Topo:
 
 def _vertex_quadrics(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Area-weighted plane quadrics ``(n,4,4)`` summed over each vertex's faces."""
-    nr = _face_normals_raw(V, F)
+    nr = face_normals_unnormalized(V, F)
     a = np.linalg.norm(nr, axis=1)
     nu = nr / np.maximum(a, 1e-300)[:, None]
     pl = np.concatenate([nu, -np.einsum("ij,ij->i", nu, V[F[:, 0]])[:, None]], axis=1)
@@ -150,30 +139,6 @@ def _vertex_quadrics(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     for j in range(16):
         Q[:, j] = np.bincount(idx, weights=Qr[:, j], minlength=len(V))
     return Q.reshape(-1, 4, 4)
-
-
-def _face_normals_raw(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    return np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-
-
-def _tri_min_angle(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """Smallest corner angle (radians) of the triangles ``(A[i], B[i], C[i])``."""
-    def ang(p, q, r):
-        u = q - p
-        v = r - p
-        return np.arctan2(np.linalg.norm(np.cross(u, v), axis=1), np.einsum("ij,ij->i", u, v))
-
-    return np.minimum(np.minimum(ang(A, B, C), ang(B, C, A)), ang(C, A, B))
-
-
-def _corner_angles(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    P = V[F]
-    out = np.empty(F.shape)
-    for i in range(3):
-        u = P[:, (i + 1) % 3] - P[:, i]
-        v = P[:, (i + 2) % 3] - P[:, i]
-        out[:, i] = np.arctan2(np.linalg.norm(np.cross(u, v), axis=1), np.einsum("ij,ij->i", u, v))
-    return out
 
 
 def _compact(V: np.ndarray, F: np.ndarray, flags: np.ndarray):
@@ -360,8 +325,8 @@ def _collapse_pass(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_ne
         moved = (is_r | is_k)[surv]
         P_old = V[Fs]
         P_new = np.where(moved[:, :, None], p[so][:, None, :], P_old)
-        n_old = np.cross(P_old[:, 1] - P_old[:, 0], P_old[:, 2] - P_old[:, 0])
-        n_new = np.cross(P_new[:, 1] - P_new[:, 0], P_new[:, 2] - P_new[:, 0])
+        n_old = triangle_normals_unnormalized(P_old[:, 0], P_old[:, 1], P_old[:, 2])
+        n_new = triangle_normals_unnormalized(P_new[:, 0], P_new[:, 1], P_new[:, 2])
         a_old = np.linalg.norm(n_old, axis=1)
         a_new = np.linalg.norm(n_new, axis=1)
         cosn = np.einsum("ij,ij->i", n_old, n_new) / np.maximum(a_old * a_new, 1e-300)
@@ -390,8 +355,8 @@ def _collapse_pass(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_ne
             err[:, 1] = np.where(np.all(p == V[k], axis=1), 0.0, err[:, 1])
             badc |= err.max(axis=1) > max_error
         if min_angle_new is not None:
-            amin_new = _tri_min_angle(P_new[:, 0], P_new[:, 1], P_new[:, 2])
-            amin_old_all = _tri_min_angle(V[Fc[:, 0]], V[Fc[:, 1]], V[Fc[:, 2]])
+            amin_new = triangle_corner_angles(P_new[:, 0], P_new[:, 1], P_new[:, 2]).min(axis=1)
+            amin_old_all = corner_angles(V, Fc).min(axis=1)
             worst_old = np.full(len(ce), np.inf)
             np.minimum.at(worst_old, own, amin_old_all)
             bad |= amin_new < np.minimum(min_angle_new, worst_old[so])
@@ -442,6 +407,8 @@ def _flip_pass(V, F, mode="valence", normal_cos=math.cos(math.radians(40)), roun
         val = T.valence
         ok &= (val[a] > 3) & (val[b] > 3)
         Pa, Pb, Pc, Pd = V[a], V[b], V[c], V[d]
+        # corner angles of the two faces of the edge, starting at the corners opposite it
+        th1, th2 = triangle_corner_angles(Pc, Pa, Pb), triangle_corner_angles(Pd, Pb, Pa)
         if mode == "valence":
             tgt = np.where(T.bvert, 4, 6)
             dev = lambda x, dx: (val[x] + dx - tgt[x]) ** 2  # noqa: E731
@@ -450,13 +417,11 @@ def _flip_pass(V, F, mode="valence", normal_cos=math.cos(math.radians(40)), roun
             gain = (before - after).astype(np.float64)
             ok &= gain > 0
         else:
-            ang_c = _angle_at(Pc, Pa, Pb)
-            ang_d = _angle_at(Pd, Pb, Pa)
-            gain = ang_c + ang_d - math.pi
+            gain = th1[:, 0] + th2[:, 0] - math.pi
             ok &= gain > 1e-9
         # geometry: new faces (a,d,c) and (d,b,c) must keep the orientation and not be degenerate
-        n1 = np.cross(Pb - Pa, Pc - Pa)
-        n2 = np.cross(Pa - Pb, Pd - Pb)
+        n1 = triangle_normals_unnormalized(Pa, Pb, Pc)
+        n2 = triangle_normals_unnormalized(Pb, Pa, Pd)
         navg = n1 / np.maximum(np.linalg.norm(n1, axis=1), 1e-300)[:, None] + n2 / np.maximum(
             np.linalg.norm(n2, axis=1), 1e-300)[:, None]
         navg /= np.maximum(np.linalg.norm(navg, axis=1), 1e-300)[:, None]
@@ -470,15 +435,16 @@ def _flip_pass(V, F, mode="valence", normal_cos=math.cos(math.radians(40)), roun
             ok &= np.minimum(e1, e2) <= max_error
         # never flip across a crease (the flip would cut it)
         ok &= np.einsum("ij,ij->i", n1, n2) >= max_dihedral_cos * np.linalg.norm(n1, axis=1) * np.linalg.norm(n2, axis=1)
-        m1 = np.cross(Pd - Pa, Pc - Pa)
-        m2 = np.cross(Pb - Pd, Pc - Pd)
+        m1 = triangle_normals_unnormalized(Pa, Pd, Pc)
+        m2 = triangle_normals_unnormalized(Pd, Pb, Pc)
         for mm in (m1, m2):
             ln = np.linalg.norm(mm, axis=1)
             ok &= np.einsum("ij,ij->i", mm, navg) > normal_cos * np.maximum(ln, 1e-300)
             ok &= ln > 0
         if mode == "valence":
-            old_min = np.minimum(_tri_min_angle(Pa, Pb, Pc), _tri_min_angle(Pb, Pa, Pd))
-            new_min = np.minimum(_tri_min_angle(Pa, Pd, Pc), _tri_min_angle(Pd, Pb, Pc))
+            old_min = np.minimum(th1.min(axis=1), th2.min(axis=1))
+            new_min = np.minimum(triangle_corner_angles(Pa, Pd, Pc).min(axis=1),
+                                 triangle_corner_angles(Pd, Pb, Pc).min(axis=1))
             ok &= new_min >= np.minimum(old_min, min_angle_keep)
         cand = np.flatnonzero(ok)
         if len(cand) == 0:
@@ -494,12 +460,6 @@ def _flip_pass(V, F, mode="valence", normal_cos=math.cos(math.radians(40)), roun
         F[f2[w]] = np.stack([d[w], b[w], c[w]], 1)
         total += len(w)
     return F, total
-
-
-def _angle_at(P, Q, R):
-    u = Q - P
-    v = R - P
-    return np.arctan2(np.linalg.norm(np.cross(u, v), axis=1), np.einsum("ij,ij->i", u, v))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -569,7 +529,7 @@ def _relax(V, F, flags, T, lam=1.0, feature_deg=40.0):
     """Tangential area-weighted centroid relaxation (interior) / along-boundary relaxation."""
     n = len(V)
     P = V[F]
-    fn = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
+    fn = face_normals_unnormalized(V, F)
     fa = 0.5 * np.linalg.norm(fn, axis=1)
     cen = P.mean(axis=1)
     w = np.bincount(F.ravel(), weights=np.repeat(fa, 3), minlength=n)
@@ -633,7 +593,7 @@ def _safe_move(V_old, V_new, F, cos_min=0.0, fallback=None, max_rounds=8):
     positions: ``fallback`` (e.g. the projection of the unrelaxed position), then points at 1/2 and
     1/4 of the way from ``V_old`` to it (a vertex far off the reference, e.g. on a triangle that
     bridges a crevice, thus descends over the iterations instead of staying put), then ``V_old``."""
-    n_old = _face_normals_raw(V_old, F)
+    n_old = face_normals_unnormalized(V_old, F)
     V_old = np.asarray(V_old)
     fb = V_new if fallback is None else fallback
     cands = [V_new, fb, 0.5 * (V_old + fb), 0.75 * V_old + 0.25 * fb, V_old]
@@ -641,7 +601,7 @@ def _safe_move(V_old, V_new, F, cos_min=0.0, fallback=None, max_rounds=8):
     Vn = V_new.copy()
     la = np.linalg.norm(n_old, axis=1)
     for _ in range(max_rounds):
-        n_new = _face_normals_raw(Vn, F)
+        n_new = face_normals_unnormalized(Vn, F)
         c = np.einsum("ij,ij->i", n_old, n_new)
         bad = c <= cos_min * la * np.linalg.norm(n_new, axis=1)
         if not bad.any():
@@ -652,7 +612,7 @@ def _safe_move(V_old, V_new, F, cos_min=0.0, fallback=None, max_rounds=8):
             sel = vb[stage[vb] == s_]
             Vn[sel] = cands[s_][sel]
     else:
-        n_new = _face_normals_raw(Vn, F)
+        n_new = face_normals_unnormalized(Vn, F)
         bad = np.einsum("ij,ij->i", n_old, n_new) <= cos_min * la * np.linalg.norm(n_new, axis=1)
         if bad.any():
             vb = np.unique(F[bad].ravel())
@@ -717,7 +677,7 @@ def mesh_report(V, F) -> dict:
         ncomp = -1
     chi = len(used) - ne + len(F)
     genus = (2 * ncomp - chi - loops) // 2 if T is not None else -1
-    ang = np.degrees(_corner_angles(V, F)) if len(F) else np.zeros((0, 3))
+    ang = np.degrees(corner_angles(V, F)) if len(F) else np.zeros((0, 3))
     return {
         "faces": int(len(F)),
         "vertices": int(len(used)),
@@ -743,7 +703,7 @@ def _decimate_by_collapse(V, F, target_faces):
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
     flags = np.zeros(len(V), dtype=np.int8)
-    area = 0.5 * np.linalg.norm(_face_normals_raw(V, F), axis=1).sum()
+    area = 0.5 * np.linalg.norm(face_normals_unnormalized(V, F), axis=1).sum()
     L = edge_length_for_face_count(area, target_faces)
     T = _Topo(F, len(V))
     l0 = float(np.median(np.linalg.norm(V[T.E[:, 0]] - V[T.E[:, 1]], axis=1)))
@@ -816,8 +776,8 @@ def decimate_quadric(V, F, target_faces: int, return_method: bool = False):
 def _same_orientation(V, F, Vd, Fd) -> bool:
     """The decimated mesh faces the same way as the input: the area vectors near matching points
     agree (checked on the summed area-weighted normal against the input's, sampled by proximity)."""
-    n_in = _face_normals_raw(V, F)
-    n_out = _face_normals_raw(Vd, Fd)
+    n_in = face_normals_unnormalized(V, F)
+    n_out = face_normals_unnormalized(Vd, Fd)
     c_out = Vd[Fd].mean(axis=1)
     _, _, fi = MeshDistance(V, F).query(c_out)
     return float(np.einsum("ij,ij->", n_in[fi] / np.maximum(np.linalg.norm(n_in[fi], axis=1), 1e-300)[:, None],
@@ -987,13 +947,13 @@ def clean_slivers(V, F, min_angle_deg: float = 20.0, rounds: int = 6, max_length
         max_length = 2.0 * float(np.linalg.norm(V[T.E[:, 0]] - V[T.E[:, 1]], axis=1).max())
 
     def bad_edges(V_, F_, T_):
-        badf = _corner_angles(V_, F_).min(axis=1) < thr
+        badf = corner_angles(V_, F_).min(axis=1) < thr
         mask = np.zeros(len(T_.E), dtype=bool)
         mask[T_.fe[badf].ravel()] = True
         return mask
 
     def shortest_of_bad(V_, F_, T_):
-        ang_ = _corner_angles(V_, F_)
+        ang_ = corner_angles(V_, F_)
         badf = np.flatnonzero(ang_.min(axis=1) < thr)
         el = np.linalg.norm(V_[T_.E[:, 0]] - V_[T_.E[:, 1]], axis=1)
         mask = np.zeros(len(T_.E), dtype=bool)
@@ -1005,7 +965,7 @@ def clean_slivers(V, F, min_angle_deg: float = 20.0, rounds: int = 6, max_length
         return mask, el
 
     for _ in range(rounds):
-        if not (_corner_angles(V, F).min(axis=1) < thr).any():
+        if not (corner_angles(V, F).min(axis=1) < thr).any():
             break
         F, nf = _flip_pass(V, F, mode="delaunay", edge_filter=bad_edges, max_error=max_error,
                            max_dihedral_cos=math.cos(math.radians(40)))
@@ -1024,7 +984,7 @@ def _smooth_slivers(V, F, thr, ref, tries=6):
     below ``thr``; a vertex keeps its move only if no face around it flips or ends with a smaller
     angle than ``min(thr, before)``. Returns ``(V, number of vertices moved)``."""
     T = _Topo(F, len(V))
-    amin = _corner_angles(V, F).min(axis=1)
+    amin = corner_angles(V, F).min(axis=1)
     bad = amin < thr
     if not bad.any():
         return V, 0
@@ -1034,11 +994,11 @@ def _smooth_slivers(V, F, thr, ref, tries=6):
     Vr = ref.project(_relax(V, F, flags, T), T.bvert, flags)
     Vn = V.copy()
     Vn[cand] = Vr[cand]
-    n_old = _face_normals_raw(V, F)
+    n_old = face_normals_unnormalized(V, F)
     moved = cand.copy()
     for _ in range(tries):
-        n_new = _face_normals_raw(Vn, F)
-        a_new = _corner_angles(Vn, F).min(axis=1)
+        n_new = face_normals_unnormalized(Vn, F)
+        a_new = corner_angles(Vn, F).min(axis=1)
         worse = (np.einsum("ij,ij->i", n_old, n_new) <= 0.5 * np.linalg.norm(n_old, axis=1) * np.linalg.norm(n_new, axis=1)) | (
             a_new < np.minimum(thr, amin) - 1e-12)
         worse &= moved[F].any(axis=1)
@@ -1088,7 +1048,7 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
     sig_in = _signature(V, F)
     if not sig_in[0]:
         raise ValueError("coarsen_mesh needs a manifold input mesh")
-    area = 0.5 * float(np.linalg.norm(_face_normals_raw(V, F), axis=1).sum())
+    area = 0.5 * float(np.linalg.norm(face_normals_unnormalized(V, F), axis=1).sum())
     if target_faces is None and target_edge_length is None:
         raise ValueError("give target_faces or target_edge_length")
     if target_edge_length is not None:  # an edge length overrides a face count
@@ -1117,7 +1077,7 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
         # `tol` from the coarse surface, rescale it so that the predicted face count stays on the
         # target, remesh a few more iterations (a fixed, small number of passes)
         ref_c = V[F].mean(axis=1)
-        ref_a = 0.5 * np.linalg.norm(_face_normals_raw(V, F), axis=1)
+        ref_a = 0.5 * np.linalg.norm(face_normals_unnormalized(V, F), axis=1)
 
         def predicted(sz):
             return float(np.sum(ref_a * 4.0 / (math.sqrt(3.0) * sz(ref_c) ** 2)))

@@ -4,10 +4,7 @@ The flow of chapter 7 moves vertices only; left alone it produces needles (one t
 short edge) and caps (one corner near π, two tiny corners) that stall the line search and are
 useless downstream (flattening, spline fitting).  The thesis fixes them by remeshing after each
 step: triangles with *two* small angles get an edge flip, triangles with *one* small angle an
-edge collapse (Figure 7.14).  The reference implementation restricted this to tips at vertices
-of valence > 3 opposite interior edges, and 0.6° needles survived
-(``/work/shared/reference/NOTES.md``).
-Here the configured minimum angle is the contract:
+edge collapse (Figure 7.14).  The configured minimum angle is the contract:
 
 * a cap flips its longest edge; a needle collapses its shortest edge (to the midpoint, or to the
   endpoint that keeps the result best when the midpoint is not valid);
@@ -19,19 +16,19 @@ Here the configured minimum angle is the contract:
 * passes repeat until no angle is below the threshold or a pass finds no valid operation.
 
 Cost model: the function is called after *every* optimisation step, so the common case — no
-angle below the threshold — is one vectorised :func:`~pipeline.geometry.core.quantities.corner_angles`
--style test (:func:`_any_small_angle`, equivalent to thresholding ``corner_angles`` but ~4×
-cheaper) and returns the input arrays themselves (measured on the loaded 2-core dev machine:
-spot, 5,856 faces, 0.4 ms; mountain, 50,562 faces, 7-16 ms; numbers in the test module).
-Only when something is bad is topology built, once per pass (a vertex→face CSR, boundary loops).
+angle below the threshold — is one vectorised test
+(:func:`~pipeline.geometry.core.quantities.any_angle_below`) and returns the input arrays
+themselves.  Only when something is bad is topology built, once per pass (a vertex→face CSR,
+boundary loops).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from pipeline.geometry.core.topology import as_faces, boundary_loops
-from pipeline.geometry.core.quantities import corner_angles
+from pipeline.geometry.core.topology import as_faces, boundary_loops, vertex_incidence
+from pipeline.geometry.core.quantities import (any_angle_below, corner_angles, face_normals_unnormalized,
+                                               triangle_corner_angles, triangle_normals_unnormalized)
 
 __all__ = ["repair_small_angles", "small_angle_faces"]
 
@@ -77,7 +74,7 @@ def repair_small_angles(V, F, min_angle_deg: float, *, max_normal_change_deg: fl
     thr = float(np.radians(min_angle_deg))
     if stats is not None:
         stats.update(flips=0, collapses=0, removals=0, relaxed=0, passes=0, remaining=0)
-    if not _any_small_angle(V, F, thr):  # the per-step no-op path
+    if not any_angle_below(V, F, thr):  # the per-step no-op path
         return V, F, False
     theta = corner_angles(V, F)
     if not theta.min() < thr:  # rounding disagreement at the threshold: nothing to do
@@ -125,42 +122,6 @@ def repair_small_angles(V, F, min_angle_deg: float, *, max_normal_change_deg: fl
     return V_new, F_new, True
 
 
-def _any_small_angle(V: np.ndarray, F: np.ndarray, thr: float) -> bool:
-    """True if some corner angle is below ``thr`` (radians, ``0 < thr < π/2``).
-
-    The same test as ``(corner_angles(V, F) < thr).any()`` without its three cross products and
-    ``arctan2`` per face: with ``s = |u × w| = 2A`` (one cross product per face) and
-    ``c_i = u_i · w_i`` at corner ``i``, ``θ_i < thr  ⇔  c_i > 0 and s² < tan²(thr) c_i²``;
-    a zero-area face always has a zero angle.  About 4× cheaper than ``corner_angles`` (spot:
-    0.4 ms vs 1.6 ms; mountain, 50k faces: 6.7 ms vs 21 ms, on the 2-core dev machine).
-    NaN coordinates compare false (no repair is attempted on them).
-    """
-    if F.size == 0:
-        return False
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    e0, e1, e2 = b - a, c - b, a - c
-    n = np.cross(e0, e1)
-    s2 = np.einsum("ij,ij->i", n, n)
-    t2 = np.tan(thr) ** 2
-    bad = s2 == 0.0
-    for u, w in ((e0, e2), (e1, e0), (e2, e1)):
-        ci = -np.einsum("ij,ij->i", u, w)
-        bad |= (ci > 0.0) & (s2 < t2 * ci * ci)
-    return bool(bad.any())
-
-
-def _raw_normals(P: np.ndarray) -> np.ndarray:
-    """``(k,3)`` raw normals (``2 × area``) of triangles ``P (k,3,3)``."""
-    return np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
-
-
-def _tri_angles(P: np.ndarray) -> np.ndarray:
-    """``(k,3)`` corner angles of triangles ``P (k,3,3)``, as :func:`corner_angles`."""
-    u = P[:, [1, 2, 0]] - P
-    w = P[:, [2, 0, 1]] - P
-    return np.arctan2(np.linalg.norm(np.cross(u, w), axis=2), np.einsum("kij,kij->ki", u, w))
-
-
 # ---------------------------------------------------------------------------------------------
 # one pass over a batch of non-overlapping fixes
 # ---------------------------------------------------------------------------------------------
@@ -183,10 +144,7 @@ class _Pass:
         self.cos_turn, self.star_check = cos_turn, True
         n, m = len(V), len(F)
         self.n = n
-        order = np.argsort(F.ravel(), kind="stable")
-        self.vf = order // 3
-        self.ptr = np.zeros(n + 1, dtype=np.int64)
-        np.cumsum(np.bincount(F.ravel(), minlength=n), out=self.ptr[1:])
+        self.ptr, self.vf = vertex_incidence(F, n)
         self.loop_id = np.full(n, -1, dtype=np.int64)
         loops = boundary_loops(F)
         for i, lp in enumerate(loops):  # one entry per boundary loop
@@ -265,14 +223,14 @@ class _Pass:
             return False  # edge cd exists already
         new = np.array([[a0, d, c], [d, b0, c]], dtype=np.int64)
         P = self.V[new]
-        N = _raw_normals(P)
-        Nold = _raw_normals(self.V[self.F[[f0, f1]]]).sum(axis=0)
+        N = triangle_normals_unnormalized(*P.swapaxes(0, 1))
+        Nold = face_normals_unnormalized(self.V, self.F[[f0, f1]]).sum(axis=0)
         scale = max(float(np.max(np.sum((P[:, [1, 2, 0]] - P) ** 2, axis=2))), 1e-300)
         nn = np.linalg.norm(N, axis=1)
         if np.any(nn <= 1e-12 * scale) or np.any(N @ Nold <= self.cos_turn * nn *
                                                   np.linalg.norm(Nold)):
             return False  # degenerate, inverted or turned too far
-        if _tri_angles(P).min() <= self.theta[[f0, f1]].min():
+        if triangle_corner_angles(*P.swapaxes(0, 1)).min() <= self.theta[[f0, f1]].min():
             return False  # must improve the minimum angle
         self.F[f0], self.F[f1] = new[0], new[1]
         self.locked[[a0, b0, c, d]] = True
@@ -327,8 +285,8 @@ class _Pass:
         else:
             positions = [0.5 * (self.V[a] + self.V[b]), self.V[a], self.V[b]]
         Pold = self.V[Fn]
-        Nold = _raw_normals(self.V[self.F[keep]])
-        Nstar = _raw_normals(self.V[Fr]).sum(axis=0)  # area-weighted normal of the one-ring
+        Nold = face_normals_unnormalized(self.V, self.F[keep])
+        Nstar = face_normals_unnormalized(self.V, Fr).sum(axis=0)  # area-weighted normal of the one-ring
         if endpoint_only:  # valence-3 removal: the one new face replaces all three
             Nold = np.broadcast_to(Nstar, Nold.shape)
         nold = np.linalg.norm(Nold, axis=1)
@@ -338,7 +296,7 @@ class _Pass:
         for x in positions:
             P = Pold.copy()
             P[is_a] = x
-            N = _raw_normals(P)
+            N = triangle_normals_unnormalized(*P.swapaxes(0, 1))
             scale = max(float(np.max(np.sum((P[:, [1, 2, 0]] - P) ** 2, axis=2))), 1e-300)
             if np.any(np.linalg.norm(N, axis=1) <= 1e-12 * scale):
                 continue  # degenerate face
@@ -346,7 +304,7 @@ class _Pass:
             if np.any((np.einsum("ij,ij->i", N, Nold) <= self.cos_turn * nn * nold)
                       & (nold > 1e-12 * scale)) or (self.star_check and np.any(N @ Nstar <= 0.0)):
                 continue  # inverted (against itself or the one-ring) or turned too far
-            amin = float(_tri_angles(P).min())
+            amin = float(triangle_corner_angles(*P.swapaxes(0, 1)).min())
             if amin > best_min:
                 best, best_min = x, amin
         if best is None:

@@ -24,7 +24,7 @@ from scipy.spatial import cKDTree
 
 from pipeline.geometry.core import topology as M
 from pipeline.geometry.core import quantities as Q
-from pipeline.geometry.remeshing.small_angles import _any_small_angle, repair_small_angles, small_angle_faces
+from pipeline.geometry.remeshing.small_angles import repair_small_angles, small_angle_faces
 from tests.meshdata import MESHES, read_obj_geometry
 
 
@@ -193,11 +193,11 @@ def test_cheap_check_agrees_with_corner_angles(seed):
     smallest = np.sort(th.ravel())[:6]
     for thr in np.concatenate([rng.uniform(0.001, 1.2, 20), smallest * (1 + 1e-9),
                                smallest * (1 - 1e-9)]):
-        assert _any_small_angle(V, F, thr) == bool((th < thr).any())
+        assert Q.any_angle_below(V, F, thr) == bool((th < thr).any())
     # exactly at an angle the two may round differently; only a false positive is allowed
     # there (it costs one corner_angles call), never a missed small angle
     for thr in smallest[1:]:
-        assert _any_small_angle(V, F, thr)
+        assert Q.any_angle_below(V, F, thr)
 
 
 # --------------------------------------------------------------------------------- closed meshes
