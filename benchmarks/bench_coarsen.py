@@ -21,7 +21,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from pipeline.geometry.core.distance import hausdorff_distance  # noqa: E402
-from pipeline.geometry.remeshing.remesh import coarsen_mesh, mesh_report  # noqa: E402
+from pipeline.geometry.remeshing.remesh import coarsen_mesh  # noqa: E402
 
 CASES = [("bunny.obj", 3000), ("mountain.obj", 3000), ("spot.obj", 1500)]
 
@@ -53,12 +53,11 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         Vc, Fc, info = coarsen_mesh(V, F, target_faces=target)
         dt = time.perf_counter() - t0
-        rep = mesh_report(Vc, Fc)
         diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
         h = hausdorff_distance(V, F, Vc, Fc) / diag
         hd = hausdorff_distance(V, F, Vc, Fc, dense=True) / diag
-        print(f"{name + '->' + str(target):<22}{rep['faces']:>7d}{rep['min_angle_deg']:>11.2f}"
-              f"{rep['share_30_90']:>12.4f}{h:>11.4%}{hd:>9.3%}{rep['boundary_loops']:>7d}{rep['genus']:>7d}{dt:>9.2f}",
+        print(f"{name + '->' + str(target):<22}{info['faces']:>7d}{info['min_angle_deg']:>11.2f}"
+              f"{info['share_30_90']:>12.4f}{h:>11.4%}{hd:>9.3%}{info['boundary_loops']:>7d}{info['genus']:>7d}{dt:>9.2f}",
               flush=True)
     return 0
 

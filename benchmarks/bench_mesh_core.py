@@ -18,6 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pipeline import io  # noqa: E402
 from pipeline.geometry.core import topology as M  # noqa: E402
 from pipeline.geometry.core.mesh import Mesh  # noqa: E402
+from pipeline.geometry.core.report import mesh_report  # noqa: E402
 from pipeline.geometry.core import quantities as Q  # noqa: E402
 
 DEFAULT = Path("/work/shared/meshes/bunny.obj")
@@ -46,7 +47,7 @@ def main(argv=None):
     Fflip[sel] = Fflip[sel][:, ::-1]
     cases = [
         ("io.read_mesh", lambda: io.read_mesh(a.mesh)),
-        ("io.mesh_report", lambda: io.mesh_report(V, F)),
+        ("report.mesh_report", lambda: mesh_report(V, F)),
         ("mesh.unique_edges", lambda: M.unique_edges(F)),
         ("mesh.edge_faces", lambda: M.edge_faces(F)),
         ("mesh.nonmanifold_edges", lambda: M.nonmanifold_edges(F)),

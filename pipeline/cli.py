@@ -146,7 +146,8 @@ def cmd_stages(args) -> int:
 
 
 def cmd_inspect(args) -> int:
-    from pipeline.io import mesh_report, read_mesh
+    from pipeline.geometry.core.report import mesh_report
+    from pipeline.io import read_mesh
 
     loaded = read_mesh(args.mesh)
     report = {"file": str(args.mesh), "loading": loaded.report, **mesh_report(loaded.V, loaded.F)}

@@ -9,12 +9,12 @@ naming the file, the problem and the fix.
 ``write_mesh(path, V, F)`` writes PLY (binary, float64 positions, optional per-vertex / per-face
 fields) or OBJ (ASCII, round-trip exact floats); the bytes depend only on the arrays.
 
-``mesh_report(V, F)`` summarises a mesh for ``devfab inspect``.
+The topology and quality summary of a mesh (``devfab inspect``) is
+:func:`pipeline.geometry.core.report.mesh_report`.
 """
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +35,6 @@ __all__ = [
     "clean_mesh",
     "validate_mesh",
     "write_mesh",
-    "mesh_report",
 ]
 
 SUPPORTED_FORMATS = (".obj", ".ply", ".stl", ".off")
@@ -433,79 +432,3 @@ def _obj_bytes(V, F) -> bytes:
     lines += [f"v {x!r} {y!r} {z!r}" for x, y, z in V.tolist()]
     lines += [f"f {a} {b} {c}" for a, b, c in (F + 1).tolist()]
     return ("\n".join(lines) + "\n").encode("ascii")
-
-
-# ---------------------------------------------------------------------------------------------
-# report
-# ---------------------------------------------------------------------------------------------
-
-
-def mesh_report(V, F) -> dict[str, Any]:
-    """Summary of a mesh for ``devfab inspect`` (JSON-serialisable plain Python types).
-
-    Keys: ``n_vertices``, ``n_faces``, ``n_edges``, ``n_unreferenced_vertices``, ``components``,
-    ``per_component`` (list of dicts: ``vertices``, ``faces``, ``euler_characteristic``,
-    ``boundary_loops``, ``genus``, ``closed``), ``closed``, ``boundary_loops`` (number) and
-    ``boundary_loop_lengths`` (vertex counts, longest first), ``nonmanifold_edges``,
-    ``nonmanifold_vertices``, ``consistently_oriented``, ``surface_area``, ``bbox_min``,
-    ``bbox_max``, ``bbox_diagonal``, ``edge_length`` (min/mean/max), ``angles`` (see
-    :func:`pipeline.geometry.core.quantities.angle_statistics`) and ``total_abs_angle_defect``.
-    """
-    V = np.asarray(V, dtype=np.float64).reshape(-1, 3)
-    F = _mesh.as_faces(F)
-    n = len(V)
-    count, vl, fl = _mesh.connected_components(F, n)
-    E, _ = _mesh.unique_edges(F)
-    nm_e = _mesh.nonmanifold_edges(F)
-    loops = _mesh.boundary_loops(F)
-    chi = _mesh.euler_characteristic(F, n)
-    nb = _mesh.boundary_loop_count(F, n)
-    g = (2 - chi - nb) // 2
-    nv_c = np.bincount(vl[vl >= 0], minlength=count)
-    nf_c = np.bincount(fl, minlength=count)
-    used = np.unique(F)
-    P = V[used] if len(used) else np.zeros((1, 3))
-    L = _q.unique_edge_lengths(V, E)
-    oriented = _mesh.is_consistently_oriented(F)
-    if len(nm_e) == 0 and oriented:
-        nm_v = int(len(_mesh.nonmanifold_vertices(F, n)))
-        K = _q.angle_defect(V, F)
-        tad = float(np.abs(K).sum())
-    else:
-        nm_v = None
-        tad = None
-    return {
-        "n_vertices": int(n),
-        "n_faces": int(len(F)),
-        "n_edges": int(len(E)),
-        "n_unreferenced_vertices": int(n - len(used)),
-        "components": int(count),
-        "per_component": [
-            {
-                "vertices": int(nv_c[c]),
-                "faces": int(nf_c[c]),
-                "euler_characteristic": int(chi[c]),
-                "boundary_loops": int(nb[c]),
-                "genus": int(g[c]),
-                "closed": bool(nb[c] == 0),
-            }
-            for c in range(count)
-        ],
-        "closed": bool(len(loops) == 0),
-        "boundary_loops": int(len(loops)),
-        "boundary_loop_lengths": [int(len(lp)) for lp in loops],
-        "nonmanifold_edges": int(len(nm_e)),
-        "nonmanifold_vertices": nm_v,
-        "consistently_oriented": bool(oriented),
-        "surface_area": float(_q.face_areas(V, F).sum()),
-        "bbox_min": [float(x) for x in P.min(axis=0)],
-        "bbox_max": [float(x) for x in P.max(axis=0)],
-        "bbox_diagonal": float(np.linalg.norm(P.max(axis=0) - P.min(axis=0))),
-        "edge_length": {
-            "min": float(L.min()) if len(L) else math.nan,
-            "mean": float(L.mean()) if len(L) else math.nan,
-            "max": float(L.max()) if len(L) else math.nan,
-        },
-        "angles": _q.angle_statistics(V, F),
-        "total_abs_angle_defect": tad,
-    }

@@ -12,7 +12,8 @@ import trimesh
 from pipeline.errors import MeshInputError
 from pipeline.geometry.core import topology as M
 from pipeline.geometry.core import quantities as Q
-from pipeline.io import LoadedMesh, clean_mesh, mesh_report, read_mesh, read_raw, write_mesh
+from pipeline.geometry.core.report import mesh_report
+from pipeline.io import LoadedMesh, clean_mesh, read_mesh, read_raw, write_mesh
 from tests.meshdata import MESHES, icosahedron
 
 
@@ -252,18 +253,3 @@ def test_write_ply_fields_readable_by_trimesh(tmp_path):
         write_mesh(tmp_path / "g.ply", V, F, vertex_fields={"bad": np.zeros(3)})
     with pytest.raises(ValueError):
         write_mesh(tmp_path / "g.stl", V, F)
-
-
-def test_mesh_report_contents():
-    V, F = icosahedron()
-    r = mesh_report(V, F)
-    assert r["n_vertices"] == 12 and r["n_faces"] == 20 and r["n_edges"] == 30
-    assert r["closed"] and r["nonmanifold_edges"] == 0 and r["nonmanifold_vertices"] == 0
-    assert r["consistently_oriented"]
-    assert r["angles"]["share_30_90"] == 1.0
-    assert r["total_abs_angle_defect"] == pytest.approx(4 * np.pi)
-    assert r["bbox_diagonal"] == pytest.approx(np.linalg.norm(V.max(0) - V.min(0)))
-    # a report on a broken mesh does not raise
-    Vf = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -1, 0], [0.5, 0, 1]])
-    r = mesh_report(Vf, [[0, 1, 2], [1, 0, 3], [0, 1, 4]])
-    assert r["nonmanifold_edges"] == 1 and r["nonmanifold_vertices"] is None

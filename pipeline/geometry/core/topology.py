@@ -47,6 +47,7 @@ __all__ = [
     "face_components",
     "euler_characteristic",
     "genus",
+    "topology_signature",
     "is_consistently_oriented",
     "orient_consistently",
     "orient_outward",
@@ -524,6 +525,27 @@ def genus(F, n: int | None = None) -> np.ndarray:
     chi = euler_characteristic(F, n)
     b = boundary_loop_count(F, n)
     return ((2 - chi - b) // 2).astype(np.int64)
+
+
+def topology_signature(F, n: int | None = None) -> tuple[bool, bool, int, int, int]:
+    """What a topology-preserving edit (decimation, remeshing) keeps: ``(manifold, consistently
+    oriented, boundary loops, genus, components)``.
+
+    ``manifold``: no edge with more than two faces and no bowtie vertex (:func:`nonmanifold_vertices`,
+    counted whatever the orientation); ``genus`` is the sum of the per-component genera of
+    :func:`genus` (χ = 2 − 2g − b); ``genus`` and ``components`` (of :func:`connected_components`)
+    are −1 when some edge has more than two faces.
+    """
+    F = as_faces(F)
+    n = _nverts(F, n)
+    edge_manifold = len(nonmanifold_edges(F)) == 0
+    manifold = edge_manifold and len(nonmanifold_vertices(F, n)) == 0
+    loops = len(boundary_loops(F))
+    if edge_manifold:
+        g, comps = int(genus(F, n).sum()), connected_components(F, n)[0]
+    else:
+        g, comps = -1, -1
+    return bool(manifold), is_consistently_oriented(F), int(loops), g, int(comps)
 
 
 def is_consistently_oriented(F) -> bool:

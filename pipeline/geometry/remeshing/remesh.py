@@ -43,7 +43,8 @@ import numpy as np
 from pipeline.geometry.core.distance import MeshDistance, SegmentDistance
 from pipeline.geometry.core.quantities import (corner_angles, face_normals_unnormalized, triangle_corner_angles,
                                                triangle_normals_unnormalized)
-from pipeline.geometry.core.topology import graph_components, vertex_incidence
+from pipeline.geometry.core.report import mesh_report
+from pipeline.geometry.core.topology import graph_components, topology_signature, vertex_incidence
 
 __all__ = [
     "edge_length_for_face_count",
@@ -52,7 +53,6 @@ __all__ = [
     "SizingField",
     "clean_slivers",
     "coarsen_mesh",
-    "mesh_report",
 ]
 
 _HIGH = 4.0 / 3.0
@@ -648,54 +648,6 @@ def edge_length_for_face_count(area: float, faces: int) -> float:
     return math.sqrt(4.0 * area / (math.sqrt(3.0) * max(int(faces), 1)))
 
 
-def mesh_report(V, F) -> dict:
-    """Topology/quality summary used for validation: manifold, oriented, loops, genus, angles."""
-    from pipeline.geometry.core.topology import (
-        boundary_loops,
-        is_consistently_oriented,
-        nonmanifold_edges,
-        nonmanifold_vertices,
-    )
-
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F, dtype=np.int64)
-    n = len(V)
-    nm_e = len(nonmanifold_edges(F))
-    nm_v = int(len(nonmanifold_vertices(F, n)))
-    loops = len(boundary_loops(F))
-    used = np.unique(F)
-    T = _Topo(F, n) if nm_e == 0 else None
-    ne = len(T.E) if T is not None else -1
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    if T is not None:
-        g = coo_matrix((np.ones(len(T.E)), (T.E[:, 0], T.E[:, 1])), shape=(n, n))
-        ncomp, lab = connected_components(g, directed=False)
-        ncomp = len(np.unique(lab[used]))
-    else:
-        ncomp = -1
-    chi = len(used) - ne + len(F)
-    genus = (2 * ncomp - chi - loops) // 2 if T is not None else -1
-    ang = np.degrees(corner_angles(V, F)) if len(F) else np.zeros((0, 3))
-    return {
-        "faces": int(len(F)),
-        "vertices": int(len(used)),
-        "manifold": bool(nm_e == 0 and nm_v == 0),
-        "oriented": bool(is_consistently_oriented(F)),
-        "boundary_loops": int(loops),
-        "components": int(ncomp),
-        "genus": int(genus),
-        "min_angle_deg": float(ang.min()) if ang.size else float("nan"),
-        "share_30_90": float(np.mean((ang >= 30) & (ang <= 90))) if ang.size else 0.0,
-    }
-
-
-def _signature(V, F):
-    r = mesh_report(V, F)
-    return r["manifold"], r["oriented"], r["boundary_loops"], r["genus"], r["components"]
-
-
 def _decimate_by_collapse(V, F, target_faces):
     """Boundary-aware fallback decimation: batched shortest-edge collapses with a growing length
     threshold until about ``target_faces`` remain. Boundary edges collapse only along the boundary,
@@ -740,7 +692,7 @@ def decimate_quadric(V, F, target_faces: int, return_method: bool = False):
     F = np.asarray(F, dtype=np.int64)
     if len(F) <= target_faces:
         return (V.copy(), F.copy(), "none") if return_method else (V.copy(), F.copy())
-    sig_in = _signature(V, F)
+    sig_in = topology_signature(F, len(V))
     factors = (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0, 5.0, 6.5, 8.0)
     if sig_in[2] > 0:  # boundary loops: the plain library once, then guarded
         attempts = [(False, 1.0)] + [(True, f) for f in factors]
@@ -759,12 +711,12 @@ def decimate_quadric(V, F, target_faces: int, return_method: bool = False):
         if res is None:
             continue
         Vd, Fd = res
-        sig = _signature(Vd, Fd) if len(Fd) else None
+        sig = topology_signature(Fd, len(Vd)) if len(Fd) else None
         if sig is not None and sig[0] and not sig[1]:
             from pipeline.geometry.core.topology import orient_consistently
 
             Fd, _ = orient_consistently(Fd)
-            sig = _signature(Vd, Fd)
+            sig = topology_signature(Fd, len(Vd))
         if sig is not None and sig == sig_in and _same_orientation(V, F, Vd, Fd):
             method = f"quadric_guarded x{factor:g}" if guarded else (
                 "quadric" if factor == 1.0 else f"quadric x{factor:g}")
@@ -1045,7 +997,7 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
     """
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
-    sig_in = _signature(V, F)
+    sig_in = topology_signature(F, len(V))
     if not sig_in[0]:
         raise ValueError("coarsen_mesh needs a manifold input mesh")
     area = 0.5 * float(np.linalg.norm(face_normals_unnormalized(V, F), axis=1).sum())
@@ -1154,9 +1106,12 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
         Vc, Fc = clean_slivers(Vc, Fc, min_angle_deg=sliver_angle, max_length=2.0 * size.L, max_error=op_tol,
                                reference=ref)
         info.update(method="decimate+remesh")
-    sig_out = _signature(Vc, Fc)
+    sig_out = topology_signature(Fc, len(Vc))
     if sig_out != sig_in:
         raise RuntimeError(f"coarsening changed the topology: {sig_in} -> {sig_out}")
     rep = mesh_report(Vc, Fc)
-    info.update({k: v for k, v in rep.items() if not isinstance(v, bool)})
+    info.update(faces=rep["n_faces"], vertices=rep["n_vertices"] - rep["n_unreferenced_vertices"],
+                boundary_loops=rep["boundary_loops"], components=rep["components"],
+                genus=sum(c["genus"] for c in rep["per_component"]), min_angle_deg=rep["angles"]["min"],
+                share_30_90=rep["angles"]["share_30_90"])
     return Vc, Fc, info
