@@ -1,4 +1,4 @@
-"""Benchmark of the coarsen core (`pipeline.geometry.remeshing.remesh.coarsen_mesh`).
+"""Benchmark of the coarsen core (`pipeline.geometry.remeshing.coarsen.coarsen_mesh`).
 
 Prints one line per case: faces, min corner angle, share of corner angles in [30°, 90°],
 symmetric Hausdorff distance over the bounding-box diagonal (vertex-sampled, and "dense": also
@@ -21,7 +21,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from pipeline.geometry.core.distance import hausdorff_distance  # noqa: E402
-from pipeline.geometry.remeshing.remesh import coarsen_mesh  # noqa: E402
+from pipeline.geometry.remeshing.coarsen import coarsen_mesh  # noqa: E402
 
 CASES = [("bunny.obj", 3000), ("mountain.obj", 3000), ("spot.obj", 1500)]
 

@@ -39,7 +39,7 @@ def load_mesh(path: Path):
 
 
 def cases(folder: Path):
-    from pipeline.geometry.remeshing.remesh import decimate_quadric
+    from pipeline.geometry.remeshing.decimation import decimate_quadric
 
     bunny = folder / "bunny.obj"
     if bunny.exists():

@@ -73,7 +73,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.geometry.core.distance import hausdorff_distance
     from pipeline.geometry.core.mesh import Mesh
     from pipeline.geometry.core.quantities import angle_statistics
-    from pipeline.geometry.remeshing.remesh import coarsen_mesh
+    from pipeline.geometry.remeshing.coarsen import coarsen_mesh
 
     src = inputs["input"]
     V, F = np.asarray(src.V), np.asarray(src.F)

@@ -283,7 +283,7 @@ def test_deterministic_and_preview(tmp_path):
 
 @pytest.fixture(scope="module")
 def coarse_bunny():
-    from pipeline.geometry.remeshing.remesh import coarsen_mesh
+    from pipeline.geometry.remeshing.coarsen import coarsen_mesh
     from tests.meshdata import read_obj_geometry
 
     V, F = read_obj_geometry(MESHES / "bunny.obj")

@@ -15,12 +15,10 @@ from pipeline.geometry.core.topology import (
     nonmanifold_vertices,
 )
 from pipeline.geometry.core.quantities import corner_angles
-from pipeline.geometry.remeshing.remesh import (
-    coarsen_mesh,
-    decimate_quadric,
-    edge_length_for_face_count,
-    isotropic_remesh,
-)
+from pipeline.geometry.remeshing.coarsen import coarsen_mesh
+from pipeline.geometry.remeshing.decimation import decimate_by_collapse, decimate_quadric
+from pipeline.geometry.remeshing.isotropic import edge_length_for_face_count, isotropic_remesh
+from pipeline.geometry.remeshing.slivers import clean_slivers
 
 
 def _load(path):
@@ -194,10 +192,8 @@ def test_square_corners_are_kept_and_edge_length_target():
 
 def test_collapse_fallback_decimation_keeps_topology(meshes):
     """The boundary-aware fallback (used when the library damages boundaries at every budget)."""
-    from pipeline.geometry.remeshing.remesh import _decimate_by_collapse
-
     V, F = _annulus(n_theta=96, n_r=12)
-    Vd, Fd = _decimate_by_collapse(V, F, 400)
+    Vd, Fd = decimate_by_collapse(V, F, 400)
     _check_manifold(Vd, Fd)
     assert len(boundary_loops(Fd)) == 2 and genus(Fd, len(Vd)).tolist() == [0]
     assert len(Fd) <= 1.2 * 400
@@ -207,8 +203,6 @@ def test_collapse_fallback_decimation_keeps_topology(meshes):
 
 
 def test_clean_slivers_fixes_needles_and_leaves_good_meshes_alone():
-    from pipeline.geometry.remeshing.remesh import clean_slivers
-
     n = 12
     x, y = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
     V = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], 1)
