@@ -13,11 +13,11 @@ import math
 import numpy as np
 
 from pipeline.geometry.core.distance import MeshDistance
-from pipeline.geometry.core.quantities import face_normals_unnormalized
+from pipeline.geometry.core.quantities import face_areas
 from pipeline.geometry.core.report import mesh_report
 from pipeline.geometry.core.topology import topology_signature
 from pipeline.geometry.remeshing.decimation import decimate_quadric
-from pipeline.geometry.remeshing.edits import EdgeTopology, drop_unreferenced
+from pipeline.geometry.remeshing.edits import drop_unreferenced, edge_topology
 from pipeline.geometry.remeshing.isotropic import SizingField, edge_length_for_face_count, isotropic_remesh
 from pipeline.geometry.remeshing.relaxation import ReferenceSurface, boundary_corners
 from pipeline.geometry.remeshing.slivers import clean_slivers
@@ -59,7 +59,7 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
     sig_in = topology_signature(F, len(V))
     if not sig_in[0]:
         raise ValueError("coarsen_mesh needs a manifold input mesh")
-    area = 0.5 * float(np.linalg.norm(face_normals_unnormalized(V, F), axis=1).sum())
+    area = float(face_areas(V, F).sum())
     if target_faces is None and target_edge_length is None:
         raise ValueError("give target_faces or target_edge_length")
     if target_edge_length is not None:  # an edge length overrides a face count
@@ -69,7 +69,7 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
             "rng_seed": int(rng_seed)}
     if len(F) <= target_faces:
         Vc, Fc = clean_slivers(V, F, min_angle_deg=1.0, rounds=2)
-        Vc, Fc, _ = drop_unreferenced(Vc, Fc, np.zeros(len(Vc)))
+        Vc, Fc, _ = drop_unreferenced(Vc, Fc)
         info.update(method="clean_only")
     else:
         Vd, Fd, method = decimate_quadric(V, F, target_faces, return_method=True)
@@ -88,7 +88,7 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
         # `tol` from the coarse surface, rescale it so that the predicted face count stays on the
         # target, remesh a few more iterations (a fixed, small number of passes)
         ref_c = V[F].mean(axis=1)
-        ref_a = 0.5 * np.linalg.norm(face_normals_unnormalized(V, F), axis=1)
+        ref_a = face_areas(V, F)
 
         def predicted(sz):
             return float(np.sum(ref_a * 4.0 / (math.sqrt(3.0) * sz(ref_c) ** 2)))
@@ -103,7 +103,7 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
             """Error of the input vertices against the result, and of the result's boundary-edge
             midpoints against the input (a boundary chord cuts across a curved hole)."""
             _, d_, fi_ = MeshDistance(Vx, Fx).query(V)
-            Tx = EdgeTopology(Fx, len(Vx))
+            Tx = edge_topology(Fx, len(Vx))
             B = Tx.E[Tx.bedge]
             mids = 0.5 * (Vx[B[:, 0]] + Vx[B[:, 1]])
             dm_ = ref.surf.query(mids)[1] if len(B) else np.zeros(0)

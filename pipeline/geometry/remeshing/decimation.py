@@ -9,11 +9,12 @@ shortest-edge collapses (:mod:`.edits`) when all of that fails.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from pipeline.geometry.core.distance import MeshDistance
-from pipeline.geometry.core.quantities import face_normals_unnormalized
-from pipeline.geometry.core.topology import topology_signature
-from pipeline.geometry.remeshing.edits import EdgeTopology, collapse_edges, drop_unreferenced
+from pipeline.geometry.core.quantities import face_areas, face_normals_unnormalized
+from pipeline.geometry.core.topology import boundary_loops, orient_consistently, topology_signature
+from pipeline.geometry.remeshing.edits import collapse_edges, drop_unreferenced, edge_topology
 from pipeline.geometry.remeshing.isotropic import COLLAPSE_BELOW, SPLIT_ABOVE, edge_length_for_face_count
 
 __all__ = ["decimate_quadric", "decimate_by_collapse"]
@@ -60,8 +61,6 @@ def decimate_quadric(V, F, target_faces: int, return_method: bool = False):
         Vd, Fd = res
         sig = topology_signature(Fd, len(Vd)) if len(Fd) else None
         if sig is not None and sig[0] and not sig[1]:
-            from pipeline.geometry.core.topology import orient_consistently
-
             Fd, _ = orient_consistently(Fd)
             sig = topology_signature(Fd, len(Vd))
         if sig is not None and sig == sig_in and _same_orientation(V, F, Vd, Fd):
@@ -79,9 +78,9 @@ def decimate_by_collapse(V, F, target_faces):
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
     flags = np.zeros(len(V), dtype=np.int8)
-    area = 0.5 * np.linalg.norm(face_normals_unnormalized(V, F), axis=1).sum()
+    area = face_areas(V, F).sum()
     L = edge_length_for_face_count(area, target_faces)
-    T = EdgeTopology(F, len(V))
+    T = edge_topology(F, len(V))
     l0 = float(np.median(np.linalg.norm(V[T.E[:, 0]] - V[T.E[:, 1]], axis=1)))
     lens = np.geomspace(max(l0, 1e-12) * 1.5, L, num=max(2, int(np.ceil(np.log(max(L / l0, 1.0001)) / np.log(1.6))) + 1))
     for Lk in lens:
@@ -111,8 +110,7 @@ def _fast_simplify(V, F, target_faces, guarded):
     """fast_simplification; with ``guarded`` every boundary loop is first closed by a tall cone
     (apex far along the loop's normal) so that the quadrics make collapsing the loop expensive;
     the cones are removed again afterwards (their apex stars are the caps)."""
-    import fast_simplification
-    from pipeline.geometry.core.topology import boundary_loops
+    import fast_simplification  # imported when used (~70 ms)
 
     n = len(V)
     Vw, Fw = V, F
@@ -147,12 +145,10 @@ def _fast_simplify(V, F, target_faces, guarded):
     Fd = np.asarray(Fd, dtype=np.int64)
     Fd = Fd[(Fd[:, 0] != Fd[:, 1]) & (Fd[:, 1] != Fd[:, 2]) & (Fd[:, 2] != Fd[:, 0])]
     if guarded:
-        from scipy.spatial import cKDTree
-
         d, j = cKDTree(Vd).query(apex_pos)
         scale = np.linalg.norm(V.max(0) - V.min(0))
         if np.any(d > 1e-9 * scale) or len(np.unique(j)) != len(j):
             return None
         Fd = Fd[~np.isin(Fd, j).any(axis=1)]
-    Vd, Fd, _ = drop_unreferenced(Vd, Fd, np.zeros(len(Vd)))
+    Vd, Fd, _ = drop_unreferenced(Vd, Fd)
     return Vd, Fd

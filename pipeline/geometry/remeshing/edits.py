@@ -30,14 +30,16 @@ Python-level loops run over batches (rounds) of operations, never over vertices 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.geometry.core.distance import closest_points_on_triangles
 from pipeline.geometry.core.quantities import (corner_angles, face_normals_unnormalized, triangle_corner_angles,
                                                triangle_normals_unnormalized)
 from pipeline.geometry.core.topology import graph_components, vertex_incidence
 
-__all__ = ["EdgeTopology", "drop_unreferenced", "split_long_edges", "collapse_edges", "flip_edges"]
+__all__ = ["EdgeTopology", "edge_topology", "drop_unreferenced", "split_long_edges", "collapse_edges", "flip_edges"]
 
 
 def _gather(ptr: np.ndarray, data: np.ndarray, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -48,43 +50,38 @@ def _gather(ptr: np.ndarray, data: np.ndarray, keys: np.ndarray) -> tuple[np.nda
     return owner, data[np.repeat(ptr[keys], cnt) + off]
 
 
+@dataclass(frozen=True)
 class EdgeTopology:
-    """Edge topology of a manifold triangle mesh."""
+    """Edge tables of a manifold triangle mesh, rebuilt at the start of every batch of edits
+    (:func:`edge_topology`).
 
-    def __init__(self, F: np.ndarray, n: int):
-        m = len(F)
-        self.n, self.m = n, m
-        a = F[:, [1, 2, 0]].ravel()
-        b = F[:, [2, 0, 1]].ravel()
-        lo, hi = np.minimum(a, b), np.maximum(a, b)
-        key = lo * n + hi
-        ukey, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-        if len(cnt) and cnt.max() > 2:
-            raise ValueError("non-manifold edge in remeshing input")
-        self.ukey = ukey
-        self.E = np.stack([ukey // n, ukey % n], axis=1)
-        self.fe = inv.reshape(m, 3)
-        self.ecount = cnt
-        ne = len(ukey)
-        order = np.argsort(inv, kind="stable")
-        start = np.cumsum(cnt) - cnt
-        h0 = order[start]
-        h1 = np.where(cnt == 2, order[np.minimum(start + 1, len(order) - 1)], -1)
-        self.ef = np.stack([h0 // 3, np.where(h1 >= 0, h1 // 3, -1)], axis=1)
-        self.ec = np.stack([h0 % 3, np.where(h1 >= 0, h1 % 3, -1)], axis=1)  # corner opposite
-        self.bedge = cnt == 1
-        self.bvert = np.zeros(n, dtype=bool)
-        self.bvert[self.E[self.bedge].ravel()] = True
-        self.valence = np.bincount(self.E.ravel(), minlength=n)
-        self.vf_ptr, self.vf = vertex_incidence(F, n)
-        EE = np.concatenate([self.E, self.E[:, ::-1]])
-        order = np.argsort(EE[:, 0], kind="stable")
-        self.vv_ptr = np.zeros(n + 1, dtype=np.int64)
-        np.cumsum(np.bincount(EE[:, 0], minlength=n), out=self.vv_ptr[1:])
-        self.vv = EE[order, 1]
-        self._ne = ne
+    ``n, m`` vertex and face counts; ``ukey (ne,)`` sorted edge keys ``lo·n + hi``; ``E (ne,2)``
+    the edges ``(lo, hi)``; ``fe (m,3)`` the edge opposite each corner; ``ecount (ne,)`` faces per
+    edge; ``ef (ne,2)`` the faces of each edge and ``ec (ne,2)`` the corner of each opposite the
+    edge (``-1`` where a boundary edge has no second face); ``bedge (ne,)`` / ``bvert (n,)``
+    boundary edges and vertices; ``valence (n,)``; ``vf_ptr, vf`` the vertex → face CSR
+    (:func:`~pipeline.geometry.core.topology.vertex_incidence`); ``vv_ptr, vv`` the vertex →
+    neighbour CSR.
+    """
+
+    n: int
+    m: int
+    ukey: np.ndarray
+    E: np.ndarray
+    fe: np.ndarray
+    ecount: np.ndarray
+    ef: np.ndarray
+    ec: np.ndarray
+    bedge: np.ndarray
+    bvert: np.ndarray
+    valence: np.ndarray
+    vf_ptr: np.ndarray
+    vf: np.ndarray
+    vv_ptr: np.ndarray
+    vv: np.ndarray
 
     def has_edge(self, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """``(k,) bool``: whether the vertex pairs ``(u[j], w[j])`` are edges."""
         key = np.minimum(u, w) * self.n + np.maximum(u, w)
         pos = np.clip(np.searchsorted(self.ukey, key), 0, len(self.ukey) - 1)
         return self.ukey[pos] == key
@@ -99,6 +96,37 @@ class EdgeTopology:
         size = np.bincount(lab[B[:, 0]], minlength=lab.max() + 1)
         out[self.bvert] = size[lab[self.bvert]]
         return out
+
+
+def edge_topology(F: np.ndarray, n: int) -> EdgeTopology:
+    """The :class:`EdgeTopology` of faces ``F (m,3)`` on ``n`` vertices (one ``np.unique`` over the
+    half-edges). Raises ``ValueError`` if an edge has more than two faces."""
+    m = len(F)
+    a = F[:, [1, 2, 0]].ravel()
+    b = F[:, [2, 0, 1]].ravel()
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    key = lo * n + hi
+    ukey, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    if len(cnt) and cnt.max() > 2:
+        raise ValueError("non-manifold edge in remeshing input")
+    E = np.stack([ukey // n, ukey % n], axis=1)
+    order = np.argsort(inv, kind="stable")
+    start = np.cumsum(cnt) - cnt
+    h0 = order[start]
+    h1 = np.where(cnt == 2, order[np.minimum(start + 1, len(order) - 1)], -1)
+    ef = np.stack([h0 // 3, np.where(h1 >= 0, h1 // 3, -1)], axis=1)
+    ec = np.stack([h0 % 3, np.where(h1 >= 0, h1 % 3, -1)], axis=1)  # corner opposite
+    bedge = cnt == 1
+    bvert = np.zeros(n, dtype=bool)
+    bvert[E[bedge].ravel()] = True
+    vf_ptr, vf = vertex_incidence(F, n)
+    EE = np.concatenate([E, E[:, ::-1]])
+    order = np.argsort(EE[:, 0], kind="stable")
+    vv_ptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(EE[:, 0], minlength=n), out=vv_ptr[1:])
+    return EdgeTopology(n=n, m=m, ukey=ukey, E=E, fe=inv.reshape(m, 3), ecount=cnt, ef=ef, ec=ec, bedge=bedge,
+                        bvert=bvert, valence=np.bincount(E.ravel(), minlength=n), vf_ptr=vf_ptr, vf=vf,
+                        vv_ptr=vv_ptr, vv=EE[order, 1])
 
 
 def _vertex_quadrics(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -117,12 +145,16 @@ def _vertex_quadrics(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return Q.reshape(-1, 4, 4)
 
 
-def drop_unreferenced(V: np.ndarray, F: np.ndarray, flags: np.ndarray):
-    """Drop unreferenced vertices (keeps vertex order, hence deterministic)."""
+def drop_unreferenced(V: np.ndarray, F: np.ndarray, flags: np.ndarray | None = None):
+    """Drop the vertices no face references, keeping the order of the others (deterministic).
+
+    Returns ``(V_new, F_new, flags_new)``: ``F`` renumbered, per-vertex ``flags`` (optional, e.g.
+    locked corners) filtered alike (``None`` if not given).
+    """
     used = np.zeros(len(V), dtype=bool)
     used[F.ravel()] = True
     remap = np.cumsum(used) - 1
-    return V[used], remap[F], flags[used]
+    return V[used], remap[F], None if flags is None else flags[used]
 
 
 def _luby(prio_rank: np.ndarray, owner: np.ndarray, region: np.ndarray, n: int, max_iter: int = 8) -> np.ndarray:
@@ -169,7 +201,7 @@ def _ranks(*keys) -> np.ndarray:
 
 def split_long_edges(V, F, flags, high):
     """Split every edge longer than ``high`` at its midpoint (one batch, templates per face)."""
-    T = EdgeTopology(F, len(V))
+    T = edge_topology(F, len(V))
     E = T.E
     el = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
     if np.ndim(high):  # per-vertex thresholds -> per-edge mean
@@ -235,7 +267,7 @@ def collapse_edges(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_ne
     total = 0
     for _ in range(rounds):
         n = len(V)
-        T = EdgeTopology(F, n)
+        T = edge_topology(F, n)
         emask, prio = cand_mask_fn(V, F, T)
         ce = np.flatnonzero(emask)
         if len(ce) == 0:
@@ -316,8 +348,6 @@ def collapse_edges(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_ne
         if max_error is not None:
             # geometric error: the removed vertex (and the kept one, if it moves) must stay within
             # `max_error` of the new fan (prevents collapses that web over crevices or cut tips)
-            from pipeline.geometry.core.distance import closest_points_on_triangles
-
             err = np.full((len(ce), 2), np.inf)
             for col, src in enumerate((V[r], V[k])):
                 q = src[so]
@@ -357,11 +387,22 @@ def collapse_edges(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_ne
 
 def flip_edges(V, F, mode="valence", normal_cos=math.cos(math.radians(40)), rounds=20, min_angle_keep=math.radians(25),
                max_dihedral_cos=math.cos(math.radians(30)), max_error=None, edge_filter=None):
-    """Batched edge flips; ``mode`` = ``"valence"`` (Botsch–Kobbelt) or ``"delaunay"``."""
+    """Batched edge flips of interior edges; returns ``(F, number of flips)`` (``V`` is not moved).
+
+    ``mode="valence"`` (Botsch–Kobbelt): flip where ``Σ (valence − target)²`` over the four
+    vertices drops (target 6 inside, 4 on the boundary) and the smallest angle of the two new faces
+    is at least ``min(old smallest, min_angle_keep)``; ``mode="delaunay"``: flip where the two
+    angles opposite the edge sum to more than π. Always: never across a crease (normals of the two
+    faces at a cosine below ``max_dihedral_cos``), the new faces non-degenerate and within
+    ``normal_cos`` of the mean normal of the old ones, and, with ``max_error``, the old edge's
+    midpoint within ``max_error`` of the new faces. ``edge_filter(V, F, T) -> (ne,) bool``
+    restricts the candidates. Each of up to ``rounds`` rounds flips an independent set (no shared
+    vertex), best gain first.
+    """
     total = 0
     for _ in range(rounds):
         n = len(V)
-        T = EdgeTopology(F, n)
+        T = edge_topology(F, n)
         inner = ~T.bedge
         if edge_filter is not None:
             inner &= edge_filter(V, F, T)
@@ -398,8 +439,6 @@ def flip_edges(V, F, mode="valence", normal_cos=math.cos(math.radians(40)), roun
         navg /= np.maximum(np.linalg.norm(navg, axis=1), 1e-300)[:, None]
         if max_error is not None:
             # the old edge must stay close to the new surface (flips change the geometry)
-            from pipeline.geometry.core.distance import closest_points_on_triangles
-
             mid = 0.5 * (Pa + Pb)
             e1 = np.linalg.norm(closest_points_on_triangles(mid, Pa, Pd, Pc) - mid, axis=1)
             e2 = np.linalg.norm(closest_points_on_triangles(mid, Pd, Pb, Pc) - mid, axis=1)

@@ -11,8 +11,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.spatial import cKDTree
 
-from pipeline.geometry.remeshing.edits import (EdgeTopology, collapse_edges, drop_unreferenced, flip_edges,
+from pipeline.geometry.remeshing.edits import (collapse_edges, drop_unreferenced, edge_topology, flip_edges,
                                                split_long_edges)
 from pipeline.geometry.remeshing.relaxation import (ReferenceSurface, assign_corners, boundary_corners,
                                                     relax_tangential, safe_move)
@@ -52,8 +53,6 @@ class SizingField:
         h = np.full(len(X), self.L)
         if len(self.points) == 0 or len(X) == 0:
             return h
-        from scipy.spatial import cKDTree
-
         if self._tree is None:
             self._tree = cKDTree(self.points)
         radius = (self.L - self.sizes.min()) / self.g
@@ -99,7 +98,7 @@ def isotropic_remesh(V, F, target_length, iterations: int = 8, reference=None, c
         corners = V0[ci]
     ref = reference if prebuilt else ReferenceSurface(V0, F0)
     V, F, flags = drop_unreferenced(V, F, np.zeros(len(V), dtype=np.int8))
-    V, flags = assign_corners(V, F, EdgeTopology(F, len(V)), corners)
+    V, flags = assign_corners(V, F, edge_topology(F, len(V)), corners)
 
     def high(Vx):
         return SPLIT_ABOVE * size(Vx)
@@ -116,7 +115,7 @@ def isotropic_remesh(V, F, target_length, iterations: int = 8, reference=None, c
                 break
         V, F, flags, _ = collapse_edges(V, F, flags, short, high=high, rounds=20, max_error=max_error)
         F, _ = flip_edges(V, F, mode="valence", max_error=max_error)
-        T = EdgeTopology(F, len(V))
+        T = edge_topology(F, len(V))
         Vr = relax_tangential(V, F, flags, T)
         Vp = ref.project(Vr, T.bvert, flags)
         V = safe_move(V, Vp, F, fallback=ref.project(V, T.bvert, flags))

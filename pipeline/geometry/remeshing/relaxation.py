@@ -19,16 +19,19 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from pipeline.geometry.core.distance import MeshDistance, SegmentDistance
 from pipeline.geometry.core.quantities import face_normals_unnormalized
+from pipeline.geometry.core.topology import boundary_edges, boundary_loops
 from pipeline.geometry.remeshing.edits import EdgeTopology
 
 __all__ = ["boundary_corners", "relax_tangential", "ReferenceSurface", "safe_move", "assign_corners"]
 
 
 def _boundary_halfedges(F: np.ndarray, T: EdgeTopology) -> np.ndarray:
-    """Boundary edges as oriented ``(src, dst)`` rows (face orientation)."""
+    """Boundary edges as oriented ``(src, dst)`` rows (face orientation), read off the batch's edge
+    tables (:func:`~pipeline.geometry.core.topology.boundary_edges` would rebuild them)."""
     be = np.flatnonzero(T.bedge)
     f = T.ef[be, 0]
     i = T.ec[be, 0]
@@ -44,8 +47,6 @@ def boundary_corners(V: np.ndarray, F: np.ndarray, scale: float, angle_deg: floa
     length ``scale`` on either side and turns by more than twice the loop's median turning angle
     (a small round hole turns strongly everywhere and has no corners). Returns vertex indices.
     """
-    from pipeline.geometry.core.topology import boundary_loops
-
     out = []
     for loop in boundary_loops(F):
         P = V[loop]
@@ -86,7 +87,13 @@ def boundary_corners(V: np.ndarray, F: np.ndarray, scale: float, angle_deg: floa
 
 
 def relax_tangential(V, F, flags, T, lam=1.0, feature_deg=40.0):
-    """Tangential area-weighted centroid relaxation (interior) / along-boundary relaxation."""
+    """Relaxed positions ``(n,3)``: each interior vertex moves by ``lam`` times the tangential part
+    of ``c_v − x_v``, ``c_v`` the area-weighted mean of its faces' centroids (tangent plane from the
+    area-weighted vertex normal), damped linearly from 1 (every face normal around it within
+    ``feature_deg / 2`` of the vertex normal) to 0 (one beyond ``feature_deg``: creases, rims,
+    tips); each boundary vertex moves along the chord between its two boundary neighbours towards
+    their midpoint. Vertices with ``flags`` set stay. ``T`` is the :class:`~.edits.EdgeTopology` of
+    ``F``. No projection (see :class:`ReferenceSurface`)."""
     n = len(V)
     P = V[F]
     fn = face_normals_unnormalized(V, F)
@@ -126,17 +133,19 @@ def relax_tangential(V, F, flags, T, lam=1.0, feature_deg=40.0):
 
 
 class ReferenceSurface:
-    """Reference surface and boundary for projection."""
+    """The surface ``(V0, F0)`` remeshing projects back onto, with its distance trees built once
+    (:class:`~pipeline.geometry.core.distance.MeshDistance` for the surface,
+    :class:`~pipeline.geometry.core.distance.SegmentDistance` for its boundary polyline)."""
 
     def __init__(self, V0, F0):
         self.V0, self.F0 = V0, F0
         self.surf = MeshDistance(V0, F0)
-        from pipeline.geometry.core.topology import boundary_edges
-
         B = boundary_edges(F0)
         self.bd = SegmentDistance(V0, B) if len(B) else None
 
     def project(self, V, bvert, flags):
+        """``V`` with interior vertices (``~bvert``) moved to their closest point on the surface and
+        boundary vertices without ``flags`` to their closest point on the boundary polyline."""
         out = V.copy()
         inner = np.flatnonzero(~bvert)
         if len(inner):
@@ -185,8 +194,6 @@ def assign_corners(V, F, T, corners_xyz):
     flags = np.zeros(len(V), dtype=np.int8)
     if corners_xyz is None or len(corners_xyz) == 0:
         return V, flags
-    from scipy.spatial import cKDTree
-
     b = np.flatnonzero(T.bvert)
     if len(b) == 0:
         return V, flags

@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from pipeline.geometry.core.quantities import corner_angles, face_normals_unnormalized
-from pipeline.geometry.remeshing.edits import EdgeTopology, collapse_edges, flip_edges
+from pipeline.geometry.remeshing.edits import collapse_edges, edge_topology, flip_edges
 from pipeline.geometry.remeshing.relaxation import ReferenceSurface, relax_tangential
 
 __all__ = ["clean_slivers"]
@@ -32,7 +32,7 @@ def clean_slivers(V, F, min_angle_deg: float = 20.0, rounds: int = 6, max_length
     if reference is not None and not isinstance(reference, ReferenceSurface):
         reference = ReferenceSurface(np.asarray(reference[0], float), np.asarray(reference[1], np.int64))
     if max_length is None:
-        T = EdgeTopology(F, len(V))
+        T = edge_topology(F, len(V))
         max_length = 2.0 * float(np.linalg.norm(V[T.E[:, 0]] - V[T.E[:, 1]], axis=1).max())
 
     def bad_edges(V_, F_, T_):
@@ -72,7 +72,7 @@ def _smooth_slivers(V, F, thr, ref, tries=6):
     """Tangential relaxation (+ projection onto ``ref``) of the vertices of faces with an angle
     below ``thr``; a vertex keeps its move only if no face around it flips or ends with a smaller
     angle than ``min(thr, before)``. Returns ``(V, number of vertices moved)``."""
-    T = EdgeTopology(F, len(V))
+    T = edge_topology(F, len(V))
     amin = corner_angles(V, F).min(axis=1)
     bad = amin < thr
     if not bad.any():

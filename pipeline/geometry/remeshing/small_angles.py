@@ -29,6 +29,7 @@ import numpy as np
 from pipeline.geometry.core.topology import as_faces, boundary_loops, vertex_incidence
 from pipeline.geometry.core.quantities import (any_angle_below, corner_angles, face_normals_unnormalized,
                                                triangle_corner_angles, triangle_normals_unnormalized)
+from pipeline.geometry.remeshing.edits import drop_unreferenced
 
 __all__ = ["repair_small_angles", "small_angle_faces"]
 
@@ -111,11 +112,7 @@ def repair_small_angles(V, F, min_angle_deg: float, *, max_normal_change_deg: fl
             stats.update(counts, remaining=int((theta < thr).any(axis=1).sum()),
                          min_angle_deg=float(np.degrees(theta.min())))
         return V, F, False
-    used = np.zeros(len(Vw), dtype=bool)
-    used[Fw.ravel()] = True
-    remap = np.cumsum(used) - 1
-    V_new = Vw[used]
-    F_new = remap[Fw].astype(np.int64)
+    V_new, F_new, _ = drop_unreferenced(Vw, Fw)
     if stats is not None:
         stats.update(counts, remaining=int((theta < thr).any(axis=1).sum()),
                      min_angle_deg=float(np.degrees(theta.min())))
