@@ -1,4 +1,5 @@
-"""Smoothing and interpolation with the smoothness energies of :mod:`pipeline.geometry.operators.matrices`.
+"""Smoothing and interpolation with the smoothness energies of :mod:`pipeline.geometry.operators.laplacian`
+and :mod:`pipeline.geometry.operators.hessian`.
 
 Three entry points, each a sparse linear solve that is factorised once and reused for every
 column of the right-hand side:
@@ -14,12 +15,12 @@ column of the right-hand side:
 (then it is used as given):
 
 =====================  =====================================================================
-``"curved_hessian"``   :func:`~pipeline.geometry.operators.matrices.curved_hessian_energy` (6.9): the
+``"curved_hessian"``   :func:`~pipeline.geometry.operators.hessian.curved_hessian_energy` (6.9): the
                        Hessian energy on curved surfaces, natural "as-linear-as-possible"
                        boundary conditions — holes and ragged boundaries do not bias the result.
-``"hessian"``          :func:`~pipeline.geometry.operators.matrices.hessian_energy` (6.3): exact for
+``"hessian"``          :func:`~pipeline.geometry.operators.hessian.hessian_energy` (6.3): exact for
                        planar meshes, the "naive extension" on curved ones (also boundary-robust).
-``"laplacian"``        :func:`~pipeline.geometry.operators.matrices.laplacian_energy` (5.10) with zero
+``"laplacian"``        :func:`~pipeline.geometry.operators.laplacian.laplacian_energy` (5.10) with zero
                        Neumann conditions baked in: isolines are pulled perpendicular to the
                        boundary (the boundary bias of §3.1).
 ``"laplacian_dirichlet"``  the Laplacian energy with the multiplier on interior vertices only;
@@ -42,7 +43,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from pipeline.geometry.operators import matrices as ops
+from pipeline.geometry.operators.hessian import curved_hessian_energy, hessian_energy
+from pipeline.geometry.operators.laplacian import laplacian_energy, mass_matrix
 
 __all__ = [
     "ENERGIES",
@@ -73,13 +75,13 @@ def energy_matrix(V, F, energy) -> sp.csr_matrix:
             raise ValueError(f"energy matrix has shape {energy.shape}, expected ({n}, {n})")
         return sp.csr_matrix(energy)
     if energy == "curved_hessian":
-        return ops.curved_hessian_energy(V, F)
+        return curved_hessian_energy(V, F)
     if energy == "hessian":
-        return ops.hessian_energy(V, F)
+        return hessian_energy(V, F)
     if energy == "laplacian":
-        return ops.laplacian_energy(V, F, boundary="neumann")
+        return laplacian_energy(V, F, boundary="neumann")
     if energy == "laplacian_dirichlet":
-        return ops.laplacian_energy(V, F, boundary="dirichlet")
+        return laplacian_energy(V, F, boundary="dirichlet")
     raise ValueError(
         f"unknown energy {energy!r}; use one of {', '.join(ENERGIES)} or pass a sparse matrix"
     )
@@ -145,7 +147,7 @@ def smooth(V, F, f, energy, alpha, *, mass: str = "voronoi") -> np.ndarray:
     n = np.asarray(V).shape[0]
     f = _as_field(f, n, "smooth")
     Q = energy_matrix(V, F, energy)
-    M = ops.mass_matrix(V, F, kind=mass)
+    M = mass_matrix(V, F, kind=mass)
     solve = factorize(Q + alpha * M)
     return solve(alpha * (M @ f))
 

@@ -42,7 +42,7 @@ import scipy.sparse.linalg as spla
 
 from pipeline.geometry.core.topology import (boundary_loops, connected_components, graph_components, halfedges,
                                              unique_edges)
-from pipeline.geometry.operators.matrices import cotan_laplacian
+from pipeline.geometry.operators.laplacian import cotan_laplacian
 from pipeline.geometry.core.quantities import corner_angles
 
 __all__ = [
