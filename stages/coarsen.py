@@ -2,9 +2,10 @@
 
 The paper fed its flow 1–5k-face meshes of near-equilateral triangles (thesis §7.3). We decimate with
 quadric error metrics and then remesh isotropically (split / collapse / flip to valence 6 / tangential
-relaxation / projection onto the input), keeping boundary loops and topology. An optional
-pre-smoothing with the shared Hessian or Laplacian energies (issue 3) removes scanner noise first;
-the Hessian's natural boundary conditions keep holes and ragged boundaries from biasing it.
+relaxation / projection onto the input), keeping boundary loops and topology
+(:func:`pipeline.geometry.remeshing.coarsen.coarsen_mesh`). An optional pre-smoothing flow with the
+Hessian or Laplacian energies (§6.3.4.1) removes scanner noise first; the Hessian's natural boundary
+conditions keep holes and ragged boundaries from biasing it.
 """
 
 from __future__ import annotations
@@ -69,7 +70,9 @@ def check_edge_length(V: np.ndarray, F: np.ndarray, length: float) -> None:
 
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
-    """Coarsen ``inputs['input']`` to the configured target; metrics as in issue 2."""
+    """Coarsen ``inputs['input']`` (optionally pre-smoothed) to the configured target; metrics: face
+    counts, corner-angle quality, Hausdorff distance to the input over its bounding-box diagonal and
+    boundary loops before and after."""
     from pipeline.geometry.core.distance import hausdorff_distance
     from pipeline.geometry.core.mesh import Mesh
     from pipeline.geometry.core.quantities import angle_statistics

@@ -32,9 +32,9 @@ like length², so ``α`` in :func:`smooth` has units of length⁻⁴: larger ``�
 less smoothing.  :func:`smooth_surface` takes a scale-free ``α`` instead (see there).
 
 Solver.  ``scipy.sparse.linalg.splu`` with ``permc_spec="MMD_AT_PLUS_A"`` and
-``options={"SymmetricMode": True}`` (the systems are symmetric positive (semi)definite): measured
-2–3x faster than ``spsolve`` here (``benchmarks/bench_operators.py`` prints both), and the factor is
-reused for all right-hand-side columns.
+``options={"SymmetricMode": True}`` (the systems are symmetric positive (semi)definite), the factor
+reused for all right-hand-side columns (``benchmarks/bench_operators.py`` times it against
+``spsolve``).
 """
 
 from __future__ import annotations
@@ -57,10 +57,9 @@ __all__ = [
 
 ENERGIES = ("curved_hessian", "hessian", "laplacian", "laplacian_dirichlet")
 
-#: SuperLU threshold for preferring the diagonal pivot.  The default 1.0 (partial pivoting) lets
-#: badly shaped triangles of noisy scans trigger off-diagonal pivots whose fill made one bunny
-#: solve take minutes; SuperLU's symmetric mode wants a small value (measured: fill 13.6x vs
-#: 28.8x nnz, 1.6 s vs > 120 s on the noisy bunny, same residual ~1e-11).
+#: SuperLU threshold for preferring the diagonal pivot: SuperLU's symmetric mode wants a small
+#: value; the default 1.0 (partial pivoting) lets badly shaped triangles of noisy scans trigger
+#: off-diagonal pivots with a large fill.
 _DIAG_PIVOT_THRESH = 1e-3
 
 
@@ -103,9 +102,9 @@ def factorize(A):
     """Sparse LU factorisation of a symmetric matrix ``A``; returns a ``solve(b)`` callable.
 
     ``splu`` with the ``MMD_AT_PLUS_A`` ordering (minimum degree on ``A + Aᵀ``),
-    ``SymmetricMode`` and a small diagonal-pivot threshold (diagonal pivots preferred), the
-    combination measured fastest and robust here.  ``solve`` accepts ``(n,)`` or ``(n, k)``
-    right-hand sides.  Raises ``ValueError`` if ``A`` is exactly singular.
+    ``SymmetricMode`` and a small diagonal-pivot threshold (diagonal pivots preferred).  ``solve``
+    accepts ``(n,)`` or ``(n, k)`` right-hand sides.  Raises ``ValueError`` if ``A`` is exactly
+    singular.
     """
     return _splu(A).solve
 
