@@ -38,6 +38,7 @@ __all__ = [
     "vertex_stars",
     "star_corners",
     "valence",
+    "vertex_incidence",
     "vertex_fan_count",
     "nonmanifold_vertices",
     "graph_components",
@@ -46,6 +47,7 @@ __all__ = [
     "face_components",
     "euler_characteristic",
     "genus",
+    "topology_signature",
     "is_consistently_oriented",
     "orient_consistently",
     "orient_outward",
@@ -415,6 +417,22 @@ def valence(F, n: int | None = None) -> np.ndarray:
     return np.bincount(E.ravel(), minlength=n).astype(np.int64)
 
 
+def vertex_incidence(idx, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex -> row incidence of an index array, in CSR form (``igl.vertex_triangle_adjacency``).
+
+    Inputs: ``idx (p, d) int64`` rows of vertex indices (faces ``d = 3``, edges ``d = 2``), ``n``
+    the vertex count.  Outputs ``(ptr (n+1,), rows (p·d,))``: the rows containing vertex ``v`` are
+    ``rows[ptr[v]:ptr[v+1]]``, ascending (a row holding ``v`` twice is listed twice).
+    """
+    idx = np.asarray(idx)
+    flat = idx.ravel()
+    row = np.repeat(np.arange(len(idx), dtype=np.int64), idx.shape[1])
+    order = np.argsort(flat, kind="stable")
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(flat, minlength=n), out=ptr[1:])
+    return ptr, row[order]
+
+
 # ---------------------------------------------------------------------------------------------
 # components and topology
 # ---------------------------------------------------------------------------------------------
@@ -507,6 +525,27 @@ def genus(F, n: int | None = None) -> np.ndarray:
     chi = euler_characteristic(F, n)
     b = boundary_loop_count(F, n)
     return ((2 - chi - b) // 2).astype(np.int64)
+
+
+def topology_signature(F, n: int | None = None) -> tuple[bool, bool, int, int, int]:
+    """What a topology-preserving edit (decimation, remeshing) keeps: ``(manifold, consistently
+    oriented, boundary loops, genus, components)``.
+
+    ``manifold``: no edge with more than two faces and no bowtie vertex (:func:`nonmanifold_vertices`,
+    counted whatever the orientation); ``genus`` is the sum of the per-component genera of
+    :func:`genus` (χ = 2 − 2g − b); ``genus`` and ``components`` (of :func:`connected_components`)
+    are −1 when some edge has more than two faces.
+    """
+    F = as_faces(F)
+    n = _nverts(F, n)
+    edge_manifold = len(nonmanifold_edges(F)) == 0
+    manifold = edge_manifold and len(nonmanifold_vertices(F, n)) == 0
+    loops = len(boundary_loops(F))
+    if edge_manifold:
+        g, comps = int(genus(F, n).sum()), connected_components(F, n)[0]
+    else:
+        g, comps = -1, -1
+    return bool(manifold), is_consistently_oriented(F), int(loops), g, int(comps)
 
 
 def is_consistently_oriented(F) -> bool:

@@ -1,4 +1,5 @@
-"""Smoothing and interpolation with the smoothness energies of :mod:`pipeline.geometry.operators.matrices`.
+"""Smoothing and interpolation with the smoothness energies of :mod:`pipeline.geometry.operators.laplacian`
+and :mod:`pipeline.geometry.operators.hessian`.
 
 Three entry points, each a sparse linear solve that is factorised once and reused for every
 column of the right-hand side:
@@ -14,12 +15,12 @@ column of the right-hand side:
 (then it is used as given):
 
 =====================  =====================================================================
-``"curved_hessian"``   :func:`~pipeline.geometry.operators.matrices.curved_hessian_energy` (6.9): the
+``"curved_hessian"``   :func:`~pipeline.geometry.operators.hessian.curved_hessian_energy` (6.9): the
                        Hessian energy on curved surfaces, natural "as-linear-as-possible"
                        boundary conditions — holes and ragged boundaries do not bias the result.
-``"hessian"``          :func:`~pipeline.geometry.operators.matrices.hessian_energy` (6.3): exact for
+``"hessian"``          :func:`~pipeline.geometry.operators.hessian.hessian_energy` (6.3): exact for
                        planar meshes, the "naive extension" on curved ones (also boundary-robust).
-``"laplacian"``        :func:`~pipeline.geometry.operators.matrices.laplacian_energy` (5.10) with zero
+``"laplacian"``        :func:`~pipeline.geometry.operators.laplacian.laplacian_energy` (5.10) with zero
                        Neumann conditions baked in: isolines are pulled perpendicular to the
                        boundary (the boundary bias of §3.1).
 ``"laplacian_dirichlet"``  the Laplacian energy with the multiplier on interior vertices only;
@@ -31,9 +32,9 @@ like length², so ``α`` in :func:`smooth` has units of length⁻⁴: larger ``�
 less smoothing.  :func:`smooth_surface` takes a scale-free ``α`` instead (see there).
 
 Solver.  ``scipy.sparse.linalg.splu`` with ``permc_spec="MMD_AT_PLUS_A"`` and
-``options={"SymmetricMode": True}`` (the systems are symmetric positive (semi)definite): measured
-2–3x faster than ``spsolve`` here (``benchmarks/bench_operators.py`` prints both), and the factor is
-reused for all right-hand-side columns.
+``options={"SymmetricMode": True}`` (the systems are symmetric positive (semi)definite), the factor
+reused for all right-hand-side columns (``benchmarks/bench_operators.py`` times it against
+``spsolve``).
 """
 
 from __future__ import annotations
@@ -42,7 +43,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from pipeline.geometry.operators import matrices as ops
+from pipeline.geometry.operators.hessian import curved_hessian_energy, hessian_energy
+from pipeline.geometry.operators.laplacian import laplacian_energy, mass_matrix
 
 __all__ = [
     "ENERGIES",
@@ -55,10 +57,9 @@ __all__ = [
 
 ENERGIES = ("curved_hessian", "hessian", "laplacian", "laplacian_dirichlet")
 
-#: SuperLU threshold for preferring the diagonal pivot.  The default 1.0 (partial pivoting) lets
-#: badly shaped triangles of noisy scans trigger off-diagonal pivots whose fill made one bunny
-#: solve take minutes; SuperLU's symmetric mode wants a small value (measured: fill 13.6x vs
-#: 28.8x nnz, 1.6 s vs > 120 s on the noisy bunny, same residual ~1e-11).
+#: SuperLU threshold for preferring the diagonal pivot: SuperLU's symmetric mode wants a small
+#: value; the default 1.0 (partial pivoting) lets badly shaped triangles of noisy scans trigger
+#: off-diagonal pivots with a large fill.
 _DIAG_PIVOT_THRESH = 1e-3
 
 
@@ -73,13 +74,13 @@ def energy_matrix(V, F, energy) -> sp.csr_matrix:
             raise ValueError(f"energy matrix has shape {energy.shape}, expected ({n}, {n})")
         return sp.csr_matrix(energy)
     if energy == "curved_hessian":
-        return ops.curved_hessian_energy(V, F)
+        return curved_hessian_energy(V, F)
     if energy == "hessian":
-        return ops.hessian_energy(V, F)
+        return hessian_energy(V, F)
     if energy == "laplacian":
-        return ops.laplacian_energy(V, F, boundary="neumann")
+        return laplacian_energy(V, F, boundary="neumann")
     if energy == "laplacian_dirichlet":
-        return ops.laplacian_energy(V, F, boundary="dirichlet")
+        return laplacian_energy(V, F, boundary="dirichlet")
     raise ValueError(
         f"unknown energy {energy!r}; use one of {', '.join(ENERGIES)} or pass a sparse matrix"
     )
@@ -101,9 +102,9 @@ def factorize(A):
     """Sparse LU factorisation of a symmetric matrix ``A``; returns a ``solve(b)`` callable.
 
     ``splu`` with the ``MMD_AT_PLUS_A`` ordering (minimum degree on ``A + Aᵀ``),
-    ``SymmetricMode`` and a small diagonal-pivot threshold (diagonal pivots preferred), the
-    combination measured fastest and robust here.  ``solve`` accepts ``(n,)`` or ``(n, k)``
-    right-hand sides.  Raises ``ValueError`` if ``A`` is exactly singular.
+    ``SymmetricMode`` and a small diagonal-pivot threshold (diagonal pivots preferred).  ``solve``
+    accepts ``(n,)`` or ``(n, k)`` right-hand sides.  Raises ``ValueError`` if ``A`` is exactly
+    singular.
     """
     return _splu(A).solve
 
@@ -145,7 +146,7 @@ def smooth(V, F, f, energy, alpha, *, mass: str = "voronoi") -> np.ndarray:
     n = np.asarray(V).shape[0]
     f = _as_field(f, n, "smooth")
     Q = energy_matrix(V, F, energy)
-    M = ops.mass_matrix(V, F, kind=mass)
+    M = mass_matrix(V, F, kind=mass)
     solve = factorize(Q + alpha * M)
     return solve(alpha * (M @ f))
 

@@ -30,7 +30,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from pipeline.geometry.core.quantities import corner_angles
-from pipeline.geometry.operators.matrices import cotan_laplacian
+from pipeline.geometry.operators.laplacian import cotan_laplacian
 from pipeline.geometry.parameterization.pieces import PieceLayout, piece_layout
 
 __all__ = ["bff_flatten", "clamp_turning"]

@@ -9,7 +9,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from pipeline.geometry.core.topology import unique_edges
-from pipeline.geometry.operators.matrices import cotan_laplacian
+from pipeline.geometry.operators.laplacian import cotan_laplacian
 from pipeline.geometry.parameterization.pieces import PieceLayout, piece_layout
 
 __all__ = ["lscm_flatten"]
