@@ -6,13 +6,13 @@
 # After the paper's flow the seams are fixed (cov energy >= 0.007 or |K| >= 0.03, groups of >= 5):
 # a short polish pulls every other vertex towards K = 0 (smoothed |K|, seams exempt) and a
 # least-motion snap puts them on K = 0 while the seams take up the curvature, so it ends on seam
-# curves rather than on isolated cones. The coarsen stage only cleans the cage (it is far below
-# the target face count).
+# curves rather than on isolated cones. The coarsen stage only cleans the cage (target_faces: null
+# keeps the input's resolution).
 name: design
 input: data/vase_cage.obj
 
 coarsen:
-  target_faces: 100000
+  target_faces: null
   remesh_iterations: 0
 
 develop:

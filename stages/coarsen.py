@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field
 
 from pipeline.artifacts import ArtifactSchema, MeshArtifact
 from pipeline.config import StageConfig
@@ -42,17 +42,13 @@ MIN_FACES = 20
 
 class Config(StageConfig):
     target_faces: int | None = Field(3000, ge=MIN_FACES, description="face count to reach (±10 %); below 20 faces "
-                                     "a surface has too little room for developable pieces")
+                                     "a surface has too little room for developable pieces; null (with no "
+                                     "target_edge_length): keep the input's resolution, only clean it")
     target_edge_length: float | None = Field(None, gt=0, description="edge length instead of a face count "
                                              "(in input units); overrides target_faces")
     remesh_iterations: int = Field(8, ge=0, le=100, description="isotropic remeshing passes")
     presmooth: Presmooth | None = None
 
-    @model_validator(mode="after")
-    def _one_target(self):
-        if self.target_faces is None and self.target_edge_length is None:
-            raise ValueError("set target_faces or target_edge_length")
-        return self
 
 
 def check_edge_length(V: np.ndarray, F: np.ndarray, length: float) -> None:
@@ -90,10 +86,13 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             V = smooth_surface(V, F, config.presmooth.energy, config.presmooth.alpha, config.presmooth.iterations)
         bar.update()
         bar.set_description("coarsen: decimate + remesh")
-        Vc, Fc, info = coarsen_mesh(V, F, target_faces=config.target_faces,
-                                    target_edge_length=config.target_edge_length,
+        target = config.target_faces if config.target_faces is not None else len(F)
+        Vc, Fc, info = coarsen_mesh(V, F, target_faces=target, target_edge_length=config.target_edge_length,
                                     iterations=config.remesh_iterations)
         bar.update()
+    if config.target_edge_length is None and config.target_faces is not None and len(F) <= config.target_faces:
+        context.note(f"the input has {len(F):,} faces, no more than target_faces = {config.target_faces:,}, so it "
+                     "was only cleaned (coarsening never adds faces; develop's subdivide_before rounds refine)")
     mesh_in, mesh_out = Mesh(src.V, src.F), Mesh(Vc, Fc)
     stats = angle_statistics(Vc, Fc)
     diag = float(np.linalg.norm(src.V.max(axis=0) - src.V.min(axis=0)))

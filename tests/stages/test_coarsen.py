@@ -103,3 +103,28 @@ def test_targets_that_would_break_the_topology_are_refused(tmp_path, capsys):
     import json
     faces = json.loads((tmp_path / "default" / "manifest.json").read_text())["stages"]["coarsen"]["metrics"]["faces"]
     assert faces >= coarsen.MIN_FACES
+
+
+def test_a_target_above_the_input_says_so_and_null_keeps_the_resolution(tmp_path, capsys):
+    """Coarsening never adds faces: a face target above the input's count cleans the mesh only, and the
+    run says so in a note (kept with the cached result); target_faces: null asks for that explicitly."""
+    import json
+
+    from pipeline.cli import main
+    from tests.meshdata import MESHES
+
+    hemi = str(MESHES / "hemisphere.obj")
+    assert main(["run", "--input", hemi, "--until", "coarsen", "--out", str(tmp_path), "--quiet",
+                 "--set", "coarsen.target_faces=10000000"]) == 0
+    err = capsys.readouterr().err
+    assert "note: coarsen: the input has 50 faces, no more than target_faces = 10,000,000" in err
+    rec = json.loads((tmp_path / "default" / "manifest.json").read_text())["stages"]["coarsen"]
+    assert rec["metrics"]["faces"] == 50 and rec["notes"]
+    assert main(["run", "--input", hemi, "--until", "coarsen", "--out", str(tmp_path), "--quiet",
+                 "--set", "coarsen.target_faces=10000000"]) == 0        # cached: the note is still shown
+    assert "note: coarsen:" in capsys.readouterr().err
+    assert main(["run", "--input", hemi, "--until", "coarsen", "--out", str(tmp_path), "--quiet",
+                 "--set", "coarsen.target_faces=null"]) == 0
+    assert "note:" not in capsys.readouterr().err
+    rec = json.loads((tmp_path / "default" / "manifest.json").read_text())["stages"]["coarsen"]
+    assert rec["metrics"]["faces"] == 50
