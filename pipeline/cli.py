@@ -90,12 +90,11 @@ def output_root(out: str) -> Path:
 
 def cmd_run(args) -> int:
     from pipeline.config import load_run_config
-    from pipeline.engine import Runner, check_run_config, discover_stages, stages_needed
+    from pipeline.engine import Runner, check_run_config, discover_stages
 
     registry = discover_stages()
     config = load_run_config(args.config, _stage_models(registry), args.overrides, args.input)
-    check_run_config(registry, config)
-    stages_needed(registry, args.until)  # validate --until before any work
+    check_run_config(registry, config, args.until)   # validates --until too, before any work
     runner = Runner(config, output_root(args.out), registry=registry, quiet=args.quiet, isolate=True)
     from pipeline.reports.run import write_run_report
 

@@ -118,12 +118,13 @@ def topological_order(registry: Mapping[str, Stage]) -> dict[str, Stage]:
     return ordered
 
 
-def check_run_config(registry: Mapping[str, Stage], config: RunConfig) -> None:
-    """Every stage's ``check_run`` on the whole validated config (checks that need several stages'
-    settings, like the face count a subdivision schedule reaches), before anything runs."""
-    for stage in registry.values():
-        if stage.check is not None:
-            stage.check(config.stages)
+def check_run_config(registry: Mapping[str, Stage], config: RunConfig, until: str | None = None) -> None:
+    """The ``check_run`` of every stage that will run (``--until``) on the whole validated config:
+    checks that need several stages' settings, like the face count a subdivision schedule reaches,
+    before anything runs."""
+    for name in stages_needed(registry, until):
+        if registry[name].check is not None:
+            registry[name].check(config.stages)
 
 
 def stages_needed(registry: Mapping[str, Stage], until: str | None) -> list[str]:

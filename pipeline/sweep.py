@@ -450,7 +450,7 @@ def run_sweep(spec: SweepSpec, out_root: Path, scheduler: str | None = None, wor
     stages_needed(registry, spec.until)  # a bad `until` is an error before any work
     variants = expand_variants(spec, {n: s.config_model for n, s in registry.items()})
     for variant in variants:
-        check_run_config(registry, variant.config)
+        check_run_config(registry, variant.config, spec.until)
     plan = plan_sweep(variants, registry, cache, spec.until)
     sweep_dir = out_root / spec.name
     runs_root = sweep_dir / "runs"
