@@ -37,12 +37,10 @@ def load(path: Path):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--meshes", default=str(ROOT.parent / "shared" / "meshes"),
+    ap.add_argument("--meshes", default=str(ROOT / "tests" / "data"),
                     help="folder with bunny.obj, mountain.obj, spot.obj")
     args = ap.parse_args(argv)
     folder = Path(args.meshes)
-    if not folder.is_dir():
-        folder = Path("/work/shared/meshes")
     print(f"{'case':<22}{'faces':>7}{'min_angle':>11}{'share30_90':>12}{'haus/diag':>11}{'dense':>9}{'loops':>7}{'genus':>7}{'seconds':>9}")
     for name, target in CASES:
         path = folder / name

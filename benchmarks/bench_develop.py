@@ -1,4 +1,4 @@
-"""Whole-stage benchmark of the develop stage: the shipped configs on the shared meshes.
+"""Whole-stage benchmark of the develop stage: the shipped configs on the test meshes (tests/data).
 
 Cases: ``configs/approximate.yaml`` on ``spot.obj`` and ``bunny.obj`` (coarsened to ~1.5k faces,
 flowed, 4-1 subdivided to ~6k, flowed, seam-aware polish and snap) and ``configs/design.yaml`` (the
@@ -38,7 +38,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-MESHES = Path("/work/shared/meshes")
+MESHES = ROOT / "tests" / "data"
 
 
 def cases(meshes: Path):

@@ -131,7 +131,7 @@ def main() -> None:
     if args.bunny:
         import trimesh
 
-        m = trimesh.load(Path(__file__).resolve().parents[2] / "shared" / "meshes" / "bunny.obj", process=False)
+        m = trimesh.load(Path(__file__).resolve().parents[1] / "tests" / "data" / "bunny.obj", process=False)
         run_mesh("bunny", np.asarray(m.vertices, float), np.asarray(m.faces, np.int64), args.repeat)
 
 

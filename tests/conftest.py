@@ -7,6 +7,6 @@ from tests.meshdata import MESHES
 
 @pytest.fixture(scope="session")
 def meshes():
-    """Folder of the shared real meshes (bunny, spot, mountain, hemisphere, cone)."""
-    assert MESHES.is_dir(), f"the shared meshes are expected at {MESHES} (../shared/meshes beside the checkout)"
+    """Folder of the real test meshes (bunny, spot, mountain, hemisphere, cone): tests/data."""
+    assert MESHES.is_dir(), f"the test meshes are expected at {MESHES}"
     return MESHES

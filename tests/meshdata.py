@@ -1,6 +1,6 @@
 """Test data shared by the test modules: the project's real meshes and small synthetic ones.
 
-``MESHES`` is ``../shared/meshes`` beside the checkout. ``read_obj_geometry`` is a deliberately
+``MESHES`` is ``tests/data`` (the real meshes, with their credits in its README). ``read_obj_geometry`` is a deliberately
 naive OBJ reader (``v``/``f`` lines only), independent of :mod:`pipeline.io`, so tests of the mesh
 core do not depend on the loader they help to check.
 """
@@ -13,7 +13,7 @@ import numpy as np
 import trimesh
 
 REPO = Path(__file__).resolve().parents[1]
-MESHES = REPO.parent / "shared" / "meshes"
+MESHES = REPO / "tests" / "data"
 
 
 def read_obj_geometry(path) -> tuple[np.ndarray, np.ndarray]:
@@ -29,7 +29,7 @@ def read_obj_geometry(path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def shared_mesh(name: str) -> tuple[np.ndarray, np.ndarray]:
-    """``read_obj_geometry`` of ``../shared/meshes/<name>.obj``."""
+    """``read_obj_geometry`` of ``tests/data/<name>.obj``."""
     return read_obj_geometry(MESHES / f"{name}.obj")
 
 

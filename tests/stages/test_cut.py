@@ -1,6 +1,5 @@
 """cut stage: every component of the cut mesh is a disk, seams lie on its boundary, maps round-trip."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +15,7 @@ from pipeline.geometry.core.topology import (boundary_edges, boundary_loops, bou
 from stages import cut
 from tests.meshdata import square_torus
 
-MESHES = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
+from tests.meshdata import MESHES  # noqa: E402
 
 
 # --------------------------------------------------------------------------- synthetic shapes

@@ -6,7 +6,6 @@ libigl and gpytoolbox are test-only oracles here (the ``test`` extra of pyprojec
 from __future__ import annotations
 
 import functools
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,7 +20,7 @@ from pipeline.geometry.core.quantities import vertex_areas
 igl = pytest.importorskip("igl")
 gpy = pytest.importorskip("gpytoolbox")
 
-MESHES = Path(__file__).resolve().parents[3].parent / "shared" / "meshes"
+from tests.meshdata import MESHES  # noqa: E402
 TOL = 1e-10
 
 
