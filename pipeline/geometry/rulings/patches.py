@@ -1,0 +1,155 @@
+"""Which patches of rulings a mesh gets: edge patches kept or split, and traced patches where none lies.
+
+An edge patch (:func:`pipeline.geometry.rulings.edge_strips.extract_strips`) is split where one of
+its strips folds over (:func:`split_twisted_patches`); on a flowed mesh, short edge patches whose
+chains are not rulings of the surface are dropped (:func:`aligned_edge_patches`).  Rulings are then
+traced (:func:`traced_patches`, :mod:`pipeline.geometry.rulings.traced_strips`) over the curved,
+developable faces (:func:`traceable_faces`) that no edge patch covers and no large planar region holds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class TraceSettings:
+    """Settings of :func:`traced_patches` (the strips stage's ``trace_*`` options; angles in radians).
+
+    ``spacing`` (None: the mean edge length), ``straightness`` (relative chord deviation), ``min_length``
+    (None: 2 spacings), ``rail_slope``, ``defect`` (largest |angle defect| at a traced face's corners),
+    ``anisotropy`` (largest sqrt(smallest/middle eigenvalue) of the normal tensor), ``max_strip_twist``,
+    ``min_rulings``, ``max_spines``, ``refine_rounds``: see
+    :func:`pipeline.geometry.rulings.traced_strips.trace_patches`."""
+
+    spacing: float | None
+    straightness: float
+    min_length: float | None
+    rail_slope: float
+    defect: float
+    anisotropy: float
+    max_strip_twist: float
+    min_rulings: int
+    max_spines: int
+    refine_rounds: int
+
+
+def split_twisted_patches(V, d, patches: list, max_twist: float) -> list:
+    """Edge patches split at every strip whose corner normals differ by more than ``max_twist``
+    (:func:`~pipeline.geometry.rulings.traced_strips.strip_normal_angle`; π where the rulings cross or a corner
+    is reflex).  The strips of an exact discrete developable are planar and never split."""
+    from pipeline.geometry.rulings.traced_strips import strip_normal_angle
+    from pipeline.geometry.rulings.edge_strips import patch_rails
+
+    out = []
+    for pa in patches:
+        A, B = patch_rails(V, d, pa)
+        bad = strip_normal_angle(A, B)[:len(A) - 1] > max_twist
+        if not bad.any():
+            out.append(pa)
+            continue
+        cut = np.concatenate([[-1], np.flatnonzero(bad), [len(A) - 1]])
+        for a, b in zip(cut[:-1], cut[1:]):      # rulings a+1 .. b with strips between them
+            if b - a >= 2:
+                out.append({"rulings": pa["rulings"][a + 1:b + 1], "reversed": pa["reversed"][a + 1:b + 1],
+                            "strips": pa["strips"][a + 1:b], "closed": False})
+    return out
+
+
+def aligned_edge_patches(V, F, d, patches: list, tol: float) -> list:
+    """The edge patches, less the short ones whose rulings are mostly not rulings of the surface.
+
+    A chain is a surface ruling when the constant-normal geodesic through its middle
+    (:func:`~pipeline.geometry.rulings.tracing.constant_normal_rulings`) turns less than ``tol`` away
+    from it; chains bending over 10° (folds) are not tested.  On an irregular triangulation short
+    chains of bent edges line up by chance; those patches are left to the traced rulings."""
+    from pipeline.geometry.rulings import tracing as RT
+    from pipeline.geometry.parameterization.cutgraph import edge_index
+    from pipeline.geometry.core.topology import edge_faces, unique_edges
+
+    # only gentle chains are tested: along a chain that bends by more than 10° (a fold) the normal
+    # jumps across, and the constant-normal test says nothing
+    used = sorted({r for pa in patches for r in pa["rulings"] if d.ruling_dihedral[r] < np.radians(10.0)})
+    if not used:
+        return patches
+    E, fe = unique_edges(F)
+    ef = edge_faces(F, (E, fe))
+    # the middle edge of each chain, a face beside it, and the chain's end-to-end heading
+    mid = [(d.rulings[r][(len(d.rulings[r]) - 1) // 2], d.rulings[r][(len(d.rulings[r]) - 1) // 2 + 1]) for r in used]
+    a, b = np.array(mid, dtype=np.int64).T
+    e = edge_index(E, int(F.max()) + 1, a, b)
+    faces = np.where(ef[e, 0] >= 0, ef[e, 0], ef[e, 1])
+    # just inside the face (a geodesic started on the edge itself would zig-zag along it)
+    on_edge = (F[faces] == a[:, None]) | (F[faces] == b[:, None])
+    bary = np.where(on_edge, 0.45, 0.1)
+    heading = np.array([V[d.rulings[r][-1]] - V[d.rulings[r][0]] for r in used])
+    heading /= np.maximum(np.linalg.norm(heading, axis=1, keepdims=True), 1e-300)
+    frame = RT.MeshFrame.of(V, F)
+    N = frame.N[faces]
+    heading -= np.einsum("ij,ij->i", heading, N)[:, None] * N
+    heading /= np.maximum(np.linalg.norm(heading, axis=1, keepdims=True), 1e-300)
+    diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    _, _, delta = RT.constant_normal_rulings(frame, faces, bary, heading,
+                                             np.ones(len(F), dtype=bool), diag, final=False)
+    aligned = dict(zip(used, np.abs(delta) <= tol))
+    # a short patch (at most 3 rulings: what chance alignments make) goes when most of its tested
+    # rulings are not surface rulings; longer patches stay (on a coarse exact mesh a nearly flat chain
+    # has too little bend for the test to be sure either way)
+    keep = []
+    for pa in patches:
+        tested = [aligned[r] for r in pa["rulings"] if r in aligned]
+        if len(pa["rulings"]) > 3 or not tested or np.mean(tested) >= 0.5:
+            keep.append(pa)
+    return keep
+
+
+def traceable_faces(V, F, d, edge_patches: list, field, defect: np.ndarray, h: float,
+                    settings: TraceSettings) -> np.ndarray:
+    """``(m,) bool``: the faces rulings are traced over — curved and developable
+    (:func:`~pipeline.geometry.rulings.tracing.curved_developable_faces`: normal spread at least half the
+    flat-edge tolerance, ``settings.anisotropy``, ``|K| <= settings.defect`` at every corner), in no edge
+    patch, and not in a large planar region (at least ``8 h²`` with a plane within ``h/10``; ``h`` the
+    mean edge length)."""
+    from pipeline.geometry.rulings import tracing as RT
+    from pipeline.geometry.core.quantities import face_areas
+    from pipeline.geometry.rulings.edge_strips import plane_fit_error
+
+    allowed = RT.curved_developable_faces(F, field, defect, 0.5 * d.dihedral_tol, settings.anisotropy,
+                                          settings.defect)
+    in_edge_patch = np.zeros(len(F), dtype=bool)
+    for pa in edge_patches:
+        in_edge_patch |= np.isin(d.face_region, pa["strips"])
+    # large planar regions (at least 8 h² and a plane within h/10) stay planar polygons; the small
+    # coplanar groups of a flowed mesh (two to a few dozen faces) are part of its curved pieces
+    planar = np.zeros(len(d.region_is_strip), dtype=bool)
+    by_region = np.argsort(d.face_region, kind="stable")
+    cuts = np.searchsorted(d.face_region[by_region], np.arange(len(planar) + 1))
+    big = np.bincount(d.face_region, weights=face_areas(V, F), minlength=len(planar)) >= 8 * h * h
+    for r in np.flatnonzero(big):      # per large flat region: is it a plane? (a loop over regions)
+        planar[r] = plane_fit_error(V[np.unique(F[by_region[cuts[r]:cuts[r + 1]]])]) <= 0.1 * h
+    return allowed & ~in_edge_patch & ~planar[d.face_region]
+
+
+def traced_patches(V, F, d, edge_patches: list, settings: TraceSettings):
+    """Patches of rulings traced over the :func:`traceable_faces`
+    (:func:`~pipeline.geometry.rulings.traced_strips.trace_patches` with the one-ring ruling field,
+    smoothed once); the result carries the faces it was allowed on and the angle defect used."""
+    from pipeline.geometry.rulings import tracing as RT
+    from pipeline.geometry.core.quantities import angle_defect
+    from pipeline.geometry.rulings.traced_strips import trace_patches
+
+    E = F[:, [0, 1]]
+    h = float(np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1).mean())
+    spacing = settings.spacing or h
+    field = RT.face_ruling_field(V, F, smoothing=1)
+    K = angle_defect(V, F)
+    allowed = traceable_faces(V, F, d, edge_patches, field, K, h, settings)
+    res = trace_patches(V, F, allowed, field, spacing, rail_slope=settings.rail_slope,
+                        min_length=settings.min_length, straightness_rel=settings.straightness,
+                        refine_rounds=settings.refine_rounds, min_rulings=settings.min_rulings,
+                        max_spines=settings.max_spines, max_strip_twist=settings.max_strip_twist)
+    res.stats["allowed_faces"] = int(allowed.sum())
+    return dataclasses.replace(res, allowed=allowed, defect=K)
