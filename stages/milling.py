@@ -2,7 +2,7 @@
 
 Per patch of the strips stage (an ordered list of rulings, read as their end points), both rails are
 interpolated by B-splines at ONE shared parameter list (mid-curve chord length), so the surface's
-straight v-iso-lines at those parameters are the rulings (:mod:`pipeline.fabrication.ruled`).  Rails
+straight v-iso-lines at those parameters are the rulings (:mod:`pipeline.fabrication.ruled_surface`).  Rails
 are cubic for edge patches unless that twists more than linear rails; traced patches keep linear
 rails (their planar-quad strips: the discrete developable itself).  Faces are sewn into a
 shell, checked with ``BRepCheck_Analyzer``, written to ``surfaces.step`` (AP214, mm) and
@@ -10,7 +10,7 @@ shell, checked with ``BRepCheck_Analyzer``, written to ``surfaces.step`` (AP214,
 runs along each patch: per position the axis is the ruling, the tip sits on rail A pushed back by the
 extension and offset by r along the tool-side normal.  Local gouges (concave curvature radius of the
 surface across the rulings below r) and global ones (sample points of the mesh faces outside the
-patch — centroid and near each corner — inside the cutter cylinder) are flagged per position; the toolpath goes to ``toolpath.csv`` and ``toolpath.apt`` (formats in the ruled module;
+patch — centroid and near each corner — inside the cutter cylinder) are flagged per position; the toolpath goes to ``toolpath.csv`` and ``toolpath.apt`` (formats in :mod:`pipeline.fabrication.toolpath`;
 unverified for any machine).
 
 Units: the mesh is scaled so that its bounding-box diagonal is ``diagonal_mm`` (or taken as mm when
@@ -98,7 +98,9 @@ def _patches(art: MeshArtifact):
 
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
-    from pipeline.fabrication import ruled as R
+    from pipeline.fabrication import occ_export as OCC
+    from pipeline.fabrication import ruled_surface as R
+    from pipeline.fabrication import toolpath as TP
     from pipeline.geometry.core.quantities import face_normals
     from pipeline.geometry.core.distance import MeshDistance
     from pipeline.geometry.core.topology import face_adjacency
@@ -163,7 +165,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             else:
                 dev = R.deviation_from_strips(surf, tris)
             u_pos = R.sample_parameters(surf.u, config.positions_per_strip)
-            tp = R.flank_positions(surf, u_pos, r, ext, side=orient * side_sign)
+            tp = TP.flank_positions(surf, u_pos, r, ext, side=orient * side_sign)
             twist_fine = R.ruling_twist(surf, R.sample_parameters(surf.u, 8))
             on_ruling = np.isin(u_pos, surf.u)
             mesh_dir = (B - A) / np.linalg.norm(B - A, axis=1, keepdims=True)
@@ -203,22 +205,22 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                 sel = cat["patch"] == p
                 pts = samples[face_patch != p].reshape(-1, 3)
                 if len(pts):
-                    glob[sel] = R.global_gouge(cat["tip"][sel], cat["axis"][sel], cat["length"][sel], r, pts, tol)
+                    glob[sel] = TP.global_gouge(cat["tip"][sel], cat["axis"][sel], cat["length"][sel], r, pts, tol)
         files, step = [], {}
         free_edges, valid = 0, False
         if surfaces:
             bar.set_description("milling: sew + STEP/IGES")
-            shape, _, free_edges, valid = R.build_shell(surfaces, 1.0, config.sew_tolerance_mm)
+            shape, _, free_edges, valid = OCC.build_shell(surfaces, 1.0, config.sew_tolerance_mm)
             step_path = context.workdir / "surfaces.step"
-            R.export_step(shape, step_path)
+            OCC.export_step(shape, step_path)
             files.append("surfaces.step")
             if config.export_iges:
-                R.export_iges(shape, context.workdir / "surfaces.iges")
+                OCC.export_iges(shape, context.workdir / "surfaces.iges")
                 files.append("surfaces.iges")
-            step = R.read_step_report(step_path)
+            step = OCC.read_step_report(step_path)
         rows = [(int(p), int(ru), float(u), tip, ax, bool(lg), bool(gg > 0)) for p, ru, u, tip, ax, lg, gg in
                 zip(cat["patch"], cat["ruling"], cat["u"], cat["tip"], cat["axis"], cat["local"], glob)]
-        files += R.write_cl_files(context.workdir, "toolpath", rows, r)
+        files += TP.write_cl_files(context.workdir, "toolpath", rows, r)
         bar.update()
 
     dev = np.array([q["deviation_mm"] for q in per_patch])

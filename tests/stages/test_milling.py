@@ -7,7 +7,8 @@ from scipy.interpolate import BSpline, make_interp_spline
 
 from pipeline.artifacts import MeshArtifact, load_artifact
 from pipeline.engine import StageContext
-from pipeline.fabrication import ruled as R
+from pipeline.fabrication.occ_export import quiet_stdout, read_step_report
+from pipeline.fabrication.ruled_surface import fit_ruled_patch, ruling_offset_from_mesh, shared_parameters
 from pipeline.geometry.rulings.edge_strips import extract_strips, patch_rails
 from stages import milling, strips
 from tests import ruled_meshes as rm
@@ -115,7 +116,7 @@ def test_cl_file_format_and_tool_contact(tmp_path):
     arr = art.arrays
     d = extract_strips(V, F, np.radians(1e-3))
     A, B = patch_rails(V, d, d.patches[0])
-    u = R.shared_parameters(A, B)
+    u = shared_parameters(A, B)
     at = np.isin(arr["cl_u"], u)
     assert at.sum() == len(u)
     mesh_dir = (B - A) / np.linalg.norm(B - A, axis=1, keepdims=True)
@@ -140,7 +141,7 @@ def test_sewn_shell_of_two_patches_and_of_creased_prism(tmp_path):
     from OCP.IGESControl import IGESControl_Reader
     from OCP.TopAbs import TopAbs_FACE
     from OCP.TopExp import TopExp_Explorer
-    with R.quiet_stdout():
+    with quiet_stdout():
         reader = IGESControl_Reader()
         reader.ReadFile(str(work / "surfaces.iges"))
         reader.TransferRoots()
@@ -198,8 +199,8 @@ def test_shared_parameterisation_keeps_the_rulings(tmp_path):
     V, F = rm.ruled_grid(A0, B0, 2)
     d = extract_strips(V, F, np.radians(1e-3), crease_tol=np.pi)
     A, B = patch_rails(V, d, max(d.patches, key=lambda p: len(p["rulings"])))
-    shared = R.fit_ruled_patch(A, B)
-    assert R.ruling_offset_from_mesh(shared) < 1e-12
+    shared = fit_ruled_patch(A, B)
+    assert ruling_offset_from_mesh(shared) < 1e-12
     ua = np.r_[0, np.cumsum(np.linalg.norm(np.diff(A, axis=0), axis=1))]
     ub = np.r_[0, np.cumsum(np.linalg.norm(np.diff(B, axis=0), axis=1))]
     sa, sb = make_interp_spline(ua / ua[-1], A), make_interp_spline(ub / ub[-1], B)
@@ -256,7 +257,7 @@ def test_bundled_example_end_to_end(tmp_path):
     assert m["patches_folded"] == 0 and m["twist_mean_deg"] < 3.0 and m["overcut_max_mm"] < 0.1
     assert m["deviation_max_mm"] < 3.0
     step = next((tmp_path / "cache").rglob("surfaces.step"))
-    assert R.read_step_report(step)["faces"] == m["surfaces"]
+    assert read_step_report(step)["faces"] == m["surfaces"]
 
 
 def test_rail_shared_by_two_patches_is_one_curve(tmp_path):
@@ -279,7 +280,7 @@ def test_rail_shared_by_two_patches_is_one_curve(tmp_path):
     assert any(np.array_equal(x, y) for x, y in pairs)  # the seam rail: identical poles
     # the same two patches fitted each on its own parameters
     from scipy.spatial import cKDTree
-    own = [R.fit_ruled_patch(A, B) for _, A, B, _, _, _ in milling._patches(s)]
+    own = [fit_ruled_patch(A, B) for _, A, B, _, _, _ in milling._patches(s)]
     u = np.linspace(0, 1, 4001)
     gaps = [cKDTree(y(u)).query(x(u))[0].max() for x in (own[0].rail_a, own[0].rail_b)
             for y in (own[1].rail_a, own[1].rail_b)]

@@ -1,0 +1,287 @@
+"""Ruled B-spline surfaces through the rulings of a PQ-strip patch, and their quality measures.
+
+A patch is an ordered list of rulings ``A[i] -> B[i]`` (i = 0..k-1; the two rails are the curves
+through the ``A`` and through the ``B`` end points).  Its surface is
+
+    S(u, v) = (1 − v) A(u) + v B(u),      u ∈ [0, 1],  v ∈ [0, 1],
+
+degree 1 in ``v`` (across = along each ruling) and cubic in ``u`` (along the rails).  Both rails are
+interpolated with ONE shared parameter list ``u_i`` (chord length of the mid-curve ``(A_i + B_i)/2``)
+and therefore share one knot vector: ``S(u_i, ·)`` is exactly the mesh ruling ``A_i B_i``.
+
+Everything numerical (evaluation, twist, deviation, curvature) is done with scipy B-splines that are
+the same polynomials as the OCC surface built from them (:mod:`pipeline.fabrication.occ_export`:
+same poles and knots); the toolpath is in :mod:`pipeline.fabrication.toolpath`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import BSpline, make_interp_spline
+
+# ---------------------------------------------------------------------------------------------
+# rails with one shared parameterisation
+# ---------------------------------------------------------------------------------------------
+
+
+def shared_parameters(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Parameter ``u_i ∈ [0, 1]`` per ruling from the chord length of the mid-curve ``(A_i + B_i)/2``."""
+    M = 0.5 * (np.asarray(A, float) + np.asarray(B, float))
+    d = np.linalg.norm(np.diff(M, axis=0), axis=1)
+    if d.sum() <= 0:  # all mid points equal (e.g. a fan around one point): fall back to rail A + B
+        d = np.linalg.norm(np.diff(A, axis=0), axis=1) + np.linalg.norm(np.diff(B, axis=0), axis=1)
+    d = np.maximum(d, 1e-12 * max(d.max(), 1e-300))
+    u = np.concatenate([[0.0], np.cumsum(d)])
+    return u / u[-1]
+
+
+@dataclass(frozen=True)
+class RuledPatch:
+    """A ruled B-spline surface: rails ``A(u)``, ``B(u)`` with one knot vector ``t`` and degree ``k``."""
+
+    t: np.ndarray        # full (clamped) knot vector
+    degree: int
+    poles_a: np.ndarray  # (np, 3)
+    poles_b: np.ndarray  # (np, 3)
+    u: np.ndarray        # parameters of the mesh rulings
+    A: np.ndarray        # mesh ruling end points (rail A), (k,3)
+    B: np.ndarray        # (k,3)
+
+    @property
+    def rail_a(self) -> BSpline:
+        return BSpline(self.t, self.poles_a, self.degree)
+
+    @property
+    def rail_b(self) -> BSpline:
+        return BSpline(self.t, self.poles_b, self.degree)
+
+    def evaluate(self, u, v) -> np.ndarray:
+        """``S(u, v)`` for broadcastable arrays ``u``, ``v``; shape ``broadcast + (3,)``."""
+        u, v = np.broadcast_arrays(np.asarray(u, float), np.asarray(v, float))
+        a, b = self.rail_a(u.ravel()), self.rail_b(u.ravel())
+        vv = v.ravel()[:, None]
+        return ((1 - vv) * a + vv * b).reshape(u.shape + (3,))
+
+    def frames(self, u, v):
+        """``(S, S_u, S_v, S_uu, S_uv)`` at broadcast ``u, v`` (flattened, each ``(N,3)``)."""
+        u, v = np.broadcast_arrays(np.asarray(u, float), np.asarray(v, float))
+        u, v = u.ravel(), v.ravel()[:, None]
+        ra, rb = self.rail_a, self.rail_b
+        a, b = ra(u), rb(u)
+        a1, b1 = ra(u, 1), rb(u, 1)
+        if self.degree >= 2:
+            a2, b2 = ra(u, 2), rb(u, 2)
+        else:
+            a2 = b2 = np.zeros_like(a)
+        return ((1 - v) * a + v * b, (1 - v) * a1 + v * b1, b - a, (1 - v) * a2 + v * b2, b1 - a1)
+
+    def normals(self, u, v, with_validity: bool = False):
+        """Unit normals ``S_u × S_v`` (flattened); with ``with_validity`` also a mask of the points where
+        the normal is defined (not at a stationary rail point, e.g. the apex of a fan strip)."""
+        _, su, sv, _, _ = self.frames(u, v)
+        n = np.cross(su, sv)
+        ln = np.linalg.norm(n, axis=1)
+        unit = n / np.maximum(ln, 1e-300)[:, None]
+        if not with_validity:
+            return unit
+        ok = ln > 1e-9 * np.maximum(np.linalg.norm(su, axis=1) * np.linalg.norm(sv, axis=1), 1e-300)
+        ok &= np.linalg.norm(su, axis=1) > 1e-9 * np.linalg.norm(sv, axis=1)
+        return unit, ok
+
+
+def has_stationary_rail(A: np.ndarray, B: np.ndarray, rel: float = 1e-6) -> bool:
+    """True when consecutive rulings share an end point (a fan strip: one rail stands still), where a
+    cubic rail would loop back and fold the surface."""
+    L = np.median(np.linalg.norm(np.asarray(B) - np.asarray(A), axis=1))
+    seg = np.minimum(np.linalg.norm(np.diff(A, axis=0), axis=1), np.linalg.norm(np.diff(B, axis=0), axis=1))
+    return bool(len(seg) and seg.min() <= rel * L)
+
+
+def rail_degree_with_less_twist(A: np.ndarray, B: np.ndarray, u: np.ndarray, margin: float = np.radians(0.5),
+                                samples: int = 8) -> int:
+    """3 (cubic rails) unless the cubic ruled surface through the rulings ``A_i B_i`` twists more than
+    the piecewise-linear one (the planar-quad strips themselves) by over ``margin`` radians, then 1.
+
+    Interpolating rails with very uneven steps (noisy traced rulings, fans) makes the cubic overshoot
+    between rulings, twisting — even folding — a surface whose quads are flat; the linear rails keep
+    each strip's own (small) twist.  Exact smooth developables keep their cubic rails."""
+    if has_stationary_rail(A, B) or len(A) < 3:
+        return 1
+    cubic = fit_ruled_patch(A, B, u=u, degree=3)
+    linear = fit_ruled_patch(A, B, u=u, degree=1)
+    tc = ruling_twist(cubic, sample_parameters(cubic.u, samples)).max()
+    tl = ruling_twist(linear, sample_parameters(linear.u, samples)).max()
+    return 1 if tc > tl + margin else 3
+
+
+def fit_ruled_patch(A: np.ndarray, B: np.ndarray, u: np.ndarray | None = None, degree: int | None = 3) -> RuledPatch:
+    """Interpolate both rails through the ruling end points at ONE shared parameter list ``u``
+    (default :func:`shared_parameters`): cubic (not-a-knot) B-splines with identical knots, so the
+    v-iso-curve at ``u_i`` is exactly the ruling ``A_i B_i``.  Fewer than 4 rulings: degree k−1.
+    ``degree=None``: cubic unless :func:`has_stationary_rail`, then piecewise linear rails (the planar
+    quads of the strips themselves)."""
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    if len(A) < 2:
+        raise ValueError("a ruled patch needs at least two rulings")
+    u = shared_parameters(A, B) if u is None else np.asarray(u, float)
+    if degree is None:
+        degree = 1 if has_stationary_rail(A, B) else 3
+    k = min(degree, len(A) - 1)
+    sa = make_interp_spline(u, A, k=k)
+    sb = make_interp_spline(u, B, k=k)
+    if not np.array_equal(sa.t, sb.t):  # cannot happen with one parameter list; guard anyway
+        raise RuntimeError("rails ended up with different knot vectors")
+    return RuledPatch(t=np.asarray(sa.t), degree=k, poles_a=np.asarray(sa.c), poles_b=np.asarray(sb.c), u=u, A=A, B=B)
+
+
+def share_rail_parameters(rails: list, params: list, degrees: list):
+    """One parameter list (and degree) for every group of patches linked by shared rails.
+
+    ``rails[i] = (ids_a, ids_b)`` are the vertex ids of patch ``i``'s rails, ``params[i]`` its own
+    parameter list, ``degrees[i]`` its rail degree.  Two patches whose rails have the same vertex
+    sequence (either direction) must interpolate it with the same parameters, or the two faces carry
+    different curves there and sewing leaves gaps.  Breadth-first over the patches linked this way, each
+    patch takes its neighbour's list (reversed as ``1 − u[::-1]`` when the rail runs the other way) and
+    the group takes its lowest degree.  Returns ``(params, degrees, shared rail count, conflicts)``;
+    a conflict (a cycle asking for a different list) keeps the list already given.
+    """
+    from collections import defaultdict, deque
+
+    where = defaultdict(list)
+    for i, (a, b) in enumerate(rails):
+        for ids in (a, b):
+            t = tuple(int(x) for x in ids)
+            if len(set(t)) < 2:
+                continue
+            key = min(t, t[::-1])
+            where[key].append((i, t != key))
+    links = defaultdict(list)
+    shared = 0
+    for key, users in where.items():
+        if len({i for i, _ in users}) < 2:
+            continue
+        shared += 1
+        for i, ri in users:
+            for j, rj in users:
+                if i != j:
+                    links[i].append((j, ri != rj))
+    out_u = [np.asarray(u, float) for u in params]
+    out_d = list(degrees)
+    seen = [False] * len(rails)
+    conflicts = 0
+    for root in range(len(rails)):
+        if seen[root] or root not in links:
+            continue
+        seen[root] = True
+        group, queue = [root], deque([root])
+        while queue:
+            i = queue.popleft()
+            for j, flip in links[i]:
+                u = 1.0 - out_u[i][::-1] if flip else out_u[i]
+                if not seen[j]:
+                    if len(out_u[j]) == len(u):
+                        out_u[j] = u.copy()
+                    else:
+                        conflicts += 1
+                    seen[j] = True
+                    group.append(j)
+                    queue.append(j)
+                elif len(out_u[j]) != len(u) or not np.allclose(out_u[j], u, rtol=0, atol=1e-12):
+                    conflicts += 1
+        low = min(out_d[i] for i in group)
+        for i in group:
+            out_d[i] = low
+    return out_u, out_d, shared, conflicts // 2
+
+
+# ---------------------------------------------------------------------------------------------
+# quality measures
+# ---------------------------------------------------------------------------------------------
+
+
+def ruling_normals(patch: RuledPatch, u: np.ndarray, nv: int):
+    """Unit normals ``S_u × S_v`` at ``nv`` points along the ruling at each ``u``: ``(N (len(u), nv, 3),
+    ok (len(u), nv)`` where the normal is defined, ``n0``, ``n1`` (len(u), 3) the first and last defined
+    normal of each ruling)."""
+    u = np.asarray(u, float)
+    v = np.linspace(0.0, 1.0, nv)
+    N, ok = patch.normals(np.repeat(u, nv), np.tile(v, len(u)), with_validity=True)
+    N, ok = N.reshape(len(u), nv, 3), ok.reshape(len(u), nv)
+    first = np.argmax(ok, axis=1)
+    last = nv - 1 - np.argmax(ok[:, ::-1], axis=1)
+    rows = np.arange(len(u))
+    return N, ok, N[rows, first], N[rows, last]
+
+
+def ruling_twist(patch: RuledPatch, u: np.ndarray, nv: int = 9) -> np.ndarray:
+    """Normal twist along the ruling at each ``u`` (radians): the angle between the surface normals at
+    the two ends of the ruling (normals rotate monotonically along a ruling; undefined normals at a
+    stationary rail point are skipped).  Zero for a developable ruled surface (the tangent plane is
+    constant along a ruling); near 180° where the surface folds over (crossing rails)."""
+    _, _, n0, n1 = ruling_normals(patch, u, nv)
+    return np.arctan2(np.linalg.norm(np.cross(n0, n1), axis=1), np.einsum("ij,ij->i", n0, n1))
+
+
+def sample_parameters(u_rulings: np.ndarray, per_span: int) -> np.ndarray:
+    """``per_span`` evenly spaced parameters inside each span ``[u_i, u_{i+1}]`` plus the ends."""
+    s = np.linspace(0.0, 1.0, per_span + 1)[:-1]
+    u = (u_rulings[:-1, None] + np.diff(u_rulings)[:, None] * s[None, :]).ravel()
+    return np.concatenate([u, u_rulings[-1:]])
+
+
+def deviation_from_strips(patch: RuledPatch, strip_triangles: list, per_span: int = 6, nv: int = 7) -> np.ndarray:
+    """Max distance per span from the surface to its mesh strip: sample ``S(u, v)`` for ``u`` inside
+    ``[u_i, u_{i+1}]`` and ``v ∈ [0, 1]`` and measure the distance to that strip's triangles
+    ``strip_triangles[i] (t,3,3)`` only (far faster than an OCC point projection onto the mesh)."""
+    from pipeline.geometry.core.distance import closest_points_on_triangles
+
+    s = np.linspace(0.0, 1.0, per_span + 1)
+    v = np.linspace(0.0, 1.0, nv)
+    out = np.zeros(len(patch.u) - 1)
+    for i, T in enumerate(strip_triangles):
+        uu = patch.u[i] + (patch.u[i + 1] - patch.u[i]) * s
+        P = patch.evaluate(uu[:, None], v[None, :]).reshape(-1, 3)
+        T = np.asarray(T, float)
+        PP = np.repeat(P, len(T), axis=0)
+        TT = np.tile(T, (len(P), 1, 1))
+        C = closest_points_on_triangles(PP, TT[:, 0], TT[:, 1], TT[:, 2])
+        d = np.linalg.norm(PP - C, axis=1).reshape(len(P), len(T)).min(axis=1)
+        out[i] = d.max()
+    return out
+
+
+def deviation_from_surface(patch: RuledPatch, mesh_distance, per_span: int = 6, nv: int = 7) -> np.ndarray:
+    """Max distance per span from the surface to a mesh region given as a
+    :class:`~pipeline.geometry.core.distance.MeshDistance` (same samples as :func:`deviation_from_strips`);
+    for strips whose own faces are not known exactly (traced rulings cross faces)."""
+    s = np.linspace(0.0, 1.0, per_span + 1)
+    v = np.linspace(0.0, 1.0, nv)
+    u = (patch.u[:-1, None] + (patch.u[1:] - patch.u[:-1])[:, None] * s[None, :])      # (spans, per_span+1)
+    P = patch.evaluate(u.reshape(-1, 1), v[None, :]).reshape(-1, 3)
+    _, d, _ = mesh_distance.query(P)
+    return d.reshape(len(patch.u) - 1, -1).max(axis=1)
+
+
+def ruling_offset_from_mesh(patch: RuledPatch) -> float:
+    """Max distance of the surface's v-iso-lines at the ruling parameters from the mesh rulings."""
+    v = np.linspace(0.0, 1.0, 5)
+    S = patch.evaluate(patch.u[:, None], v[None, :])
+    L = patch.A[:, None, :] * (1 - v)[None, :, None] + patch.B[:, None, :] * v[None, :, None]
+    return float(np.linalg.norm(S - L, axis=2).max())
+
+
+def across_curvature(patch: RuledPatch, u, v, normal_sign: np.ndarray | float = 1.0) -> np.ndarray:
+    """Normal curvature across the rulings (direction ⊥ ``S_v`` in the tangent plane) at ``(u, v)``,
+    positive when the centre of curvature lies on the side of ``normal_sign · (S_u × S_v)``."""
+    _, su, sv, suu, suv = patch.frames(u, v)
+    n = np.cross(su, sv)
+    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300) * np.reshape(normal_sign, (-1, 1))
+    E, Fm, G = (np.einsum("ij,ij->i", a, b) for a, b in ((su, su), (su, sv), (sv, sv)))
+    Lf, Mf = np.einsum("ij,ij->i", suu, n), np.einsum("ij,ij->i", suv, n)
+    dv = -Fm / np.maximum(G, 1e-300)
+    num = Lf + 2 * Mf * dv
+    den = E + 2 * Fm * dv + G * dv * dv
+    return num / np.maximum(den, 1e-300)

@@ -1,0 +1,118 @@
+"""A flank-milling (swarf) toolpath along ruled B-spline surfaces, gouge checks and the CL files.
+
+The cylindrical cutter's axis lies along the ruling; its tip sits on rail A pushed back by the
+extension and offset by the tool radius along the tool-side surface normal (:func:`flank_positions`).
+Local gouges (concave curvature radius across the rulings below the tool radius) are flagged per
+position; global ones are point samples of the rest of the model inside the cutter cylinder
+(:func:`global_gouge`).
+
+CL file formats (both written by :func:`write_cl_files`, UNVERIFIED for any specific machine):
+
+* CSV: one row per tool position, ``patch,ruling,u,x,y,z,i,j,k,local_gouge,global_gouge``; ``x,y,z``
+  is the tool tip (the end of the cutter axis) in mm, ``i,j,k`` the unit tool axis pointing from the
+  tip towards the spindle (along the ruling, from rail A to rail B); the gouge columns are 0/1 flags.
+  Lines starting with ``#`` are comments.
+* APT-CL: ``PARTNO``, ``UNITS/MM``, ``CUTTER/d``, ``MULTAX/ON``, then per patch a ``RAPID`` and one
+  ``GOTO/x,y,z,i,j,k`` per position (same numbers as the CSV), ``FINI``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.fabrication.ruled_surface import RuledPatch, across_curvature, ruling_normals
+
+
+@dataclass(frozen=True)
+class ToolPositions:
+    tip: np.ndarray            # (N,3) tool tip points
+    axis: np.ndarray           # (N,3) unit tool axes (tip -> spindle)
+    u: np.ndarray              # (N,) surface parameter of each position
+    normal: np.ndarray         # (N,3) unit tool-side surface normal used for the offset
+    twist: np.ndarray          # (N,) normal twist along the ruling (rad)
+    overcut: np.ndarray        # (N,) r (1 − cos δ_max): depth the cutter cuts past a twisted ruling
+    penetration: np.ndarray    # (N,) max (r − distance of the ruling points to the cutter axis)
+    curvature: np.ndarray      # (N,) max across-ruling curvature on the tool side (concave > 0)
+    local_gouge: np.ndarray    # (N,) bool: concave curvature radius below r
+    length: np.ndarray         # (N,) ruling length
+
+
+def flank_positions(patch: RuledPatch, u: np.ndarray, radius: float, extension: float,
+                    side: np.ndarray | float = 1.0, nv: int = 9) -> ToolPositions:
+    """Swarf-cutter positions at parameters ``u``: axis along the ruling ``B(u) − A(u)``, tip on rail A
+    moved back by ``extension`` along the axis and offset by ``radius`` along the tool-side normal
+    (``side · (S_u × S_v)`` bisected between the two rails).  Reports per position the twist, the
+    overcut estimate of a twisted ruling ``r (1 − cos δ)`` (δ: largest angle between the tool normal and
+    the surface normal along the ruling — the depth of a radius-r circle below a line tilted by δ through
+    its tangent point), the penetration of the ruling points into the cutter and the local gouge flag
+    (concave curvature across the rulings above ``1/r``)."""
+    u = np.asarray(u, float)
+    side = np.broadcast_to(np.asarray(side, float), u.shape)
+    a, b = patch.rail_a(u), patch.rail_b(u)
+    d = b - a
+    L = np.linalg.norm(d, axis=1)
+    axis = d / np.maximum(L, 1e-300)[:, None]
+    v = np.linspace(0.0, 1.0, nv)
+    N, ok, n0, n1 = ruling_normals(patch, u, nv)
+    N = N * side[:, None, None]
+    n = (n0 + n1) * side[:, None]
+    n -= np.einsum("ij,ij->i", n, axis)[:, None] * axis
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    cosd = np.clip(np.einsum("ikj,ij->ik", N, n), -1.0, 1.0)
+    delta = np.where(ok, np.arccos(cosd), 0.0).max(axis=1)
+    tip = a - extension * axis + radius * n
+    # ruling points against the cutter axis line
+    P = a[:, None, :] + v[None, :, None] * d[:, None, :]
+    rel = P - tip[:, None, :]
+    perp = rel - np.einsum("ikj,ij->ik", rel, axis)[:, :, None] * axis[:, None, :]
+    pen = radius - np.linalg.norm(perp, axis=2)
+    kappa = across_curvature(patch, np.repeat(u, nv), np.tile(v, len(u)), np.repeat(side, nv)).reshape(len(u), nv)
+    kmax = kappa.max(axis=1)
+    return ToolPositions(tip=tip, axis=axis, u=u, normal=n,
+                         twist=np.arctan2(np.linalg.norm(np.cross(n0, n1), axis=1), np.einsum("ij,ij->i", n0, n1)),
+                         overcut=radius * (1 - np.cos(delta)), penetration=pen.max(axis=1), curvature=kmax,
+                         local_gouge=kmax * radius > 1.0, length=L)
+
+
+def global_gouge(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, radius: float, points: np.ndarray,
+                 tol: float, chunk: int | None = None) -> np.ndarray:
+    """Number of ``points`` (mesh vertices and face centroids) inside each cutter cylinder (axis segment
+    from ``tip`` over ``length``, radius ``radius``) by more than ``tol``: a point-sampled global
+    collision check (a triangle crossing the cutter between its samples is missed)."""
+    if chunk is None:  # keep the (chunk, points, 3) temporaries near 50 MB
+        chunk = max(1, int(2_000_000 // max(len(points), 1)))
+    out = np.zeros(len(tip), dtype=np.int64)
+    for s in range(0, len(tip), chunk):
+        t, ax, L = tip[s:s + chunk], axis[s:s + chunk], length[s:s + chunk]
+        rel = points[None, :, :] - t[:, None, :]
+        h = np.einsum("ipj,ij->ip", rel, ax)
+        r2 = np.einsum("ipj,ipj->ip", rel, rel) - h * h
+        inside = (h > 0) & (h < L[:, None]) & (r2 < (radius - tol) ** 2)
+        out[s:s + chunk] = inside.sum(axis=1)
+    return out
+
+
+def write_cl_files(folder: Path, stem: str, rows: list, radius: float) -> list[str]:
+    """Write ``<stem>.csv`` and ``<stem>.apt`` (formats in the module docstring). ``rows`` holds tuples
+    ``(patch, ruling, u, tip(3), axis(3), local_gouge, global_gouge)`` in cutting order."""
+    warn = "UNVERIFIED for any specific machine: simulate and post-process before cutting"
+    csv = [f"# devfab flank-milling CL data, {warn}",
+           f"# units mm; cylindrical cutter radius {radius:.6g} mm; x,y,z = tool tip; i,j,k = unit tool axis tip->spindle",
+           "patch,ruling,u,x,y,z,i,j,k,local_gouge,global_gouge"]
+    apt = [f"$$ devfab flank-milling CL data, {warn}", "PARTNO/DEVFAB", "UNITS/MM",
+           f"CUTTER/{2 * radius:.6f}", "MULTAX/ON"]
+    last = None
+    for p, r, u, tip, ax, lg, gg in rows:
+        csv.append(f"{p},{r},{u:.9f},{tip[0]:.9f},{tip[1]:.9f},{tip[2]:.9f},{ax[0]:.12f},{ax[1]:.12f},{ax[2]:.12f},"
+                   f"{int(lg)},{int(gg)}")
+        if p != last:
+            apt += [f"$$ patch {p}", "RAPID"]
+            last = p
+        apt.append(f"GOTO/{tip[0]:.6f},{tip[1]:.6f},{tip[2]:.6f},{ax[0]:.9f},{ax[1]:.9f},{ax[2]:.9f}")
+    apt.append("FINI")
+    (folder / f"{stem}.csv").write_text("\n".join(csv) + "\n")
+    (folder / f"{stem}.apt").write_text("\n".join(apt) + "\n")
+    return [f"{stem}.csv", f"{stem}.apt"]
