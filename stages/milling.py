@@ -80,29 +80,11 @@ class Config(StageConfig):
     export_iges: bool = True
 
 
-def _patches(art: MeshArtifact):
-    """Yield ``(patch index, rail A points (k,3), rail B points (k,3), rail keys (a, b), ruling ids,
-    traced)`` from a strips artifact.  Rulings are read as their end points (``ruling_ends``), so edge
-    chains and rulings traced across faces are milled alike; the rail keys identify shared rails (the
-    end vertex ids of edge rulings; a unique negative id per end of a traced ruling, never shared)."""
-    ends, ev = art.arrays["ruling_ends"], art.arrays["ruling_end_vertices"]
-    pr, prev, pp = art.arrays["patch_rulings"], art.arrays["patch_reversed"], art.arrays["patch_ptr"]
-    traced = art.arrays["patch_traced"]
-    keys = np.where(ev >= 0, ev, -1 - (2 * np.arange(len(ev))[:, None] + np.arange(2)[None, :]))
-    for p in range(len(pp) - 1):
-        ids = pr[pp[p]:pp[p + 1]]
-        flip = prev[pp[p]:pp[p + 1]].astype(int)
-        rows = np.arange(len(ids))
-        yield (p, ends[ids, flip], ends[ids, 1 - flip], (keys[ids, flip][rows], keys[ids, 1 - flip][rows]),
-               ids, bool(traced[p]))
-
-
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.fabrication import occ_export as OCC
     from pipeline.fabrication import ruled_surface as R
     from pipeline.fabrication import toolpath as TP
     from pipeline.geometry.core.quantities import face_normals
-    from pipeline.geometry.core.distance import MeshDistance
     from pipeline.geometry.core.topology import face_adjacency
 
     art = inputs["strips"]
@@ -113,99 +95,30 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     N = face_normals(V, F)
     r, ext = config.tool_radius_mm, config.extension_mm
     side_sign = 1.0 if config.tool_side == "normal" else -1.0
+    face_patch, face_strip = np.asarray(art.face_fields["patch"]), np.asarray(art.face_fields["strip"])
+    patch_ptr = art.arrays["patch_ptr"]
     t_start = time.perf_counter()
 
-    surfaces, per_patch, rows = [], [], []
-    cl = {k: [] for k in ("tip", "axis", "patch", "ruling", "u", "twist", "overcut", "pen", "pen_rel", "curv",
-                          "local", "length")}
-    patch_list = [p for p in _patches(art) if len(p[1]) >= config.min_rulings]
-    # rails shared by two patches (same vertex sequence) get one parameter list and one degree, so
-    # both faces carry the identical curve there and sew without gaps
-    own_u = [R.shared_parameters(a, b) for _, a, b, _, _, _ in patch_list]
-    want = {"auto": None, "cubic": 3, "linear": 1}[config.rail_degree]
-    # auto: traced rulings are noisy samples of a smooth ruling field and their lengths step with the
-    # faces they end in; cubic rails through them overshoot (off the part, twisting), so a traced patch
-    # keeps its planar-quad strips (linear rails: the discrete developable itself); edge patches get
-    # cubic rails unless those twist more than linear ones
-    degrees = [want if want is not None else (1 if traced else R.rail_degree_with_less_twist(a * scale, b * scale, u))
-               for (_, a, b, _, _, traced), u in zip(patch_list, own_u)]
-    group_u, group_deg, shared_rails, conflicts = R.share_rail_parameters(
-        [keys for _, _, _, keys, _, _ in patch_list], own_u, degrees)
-    face_strip = np.asarray(art.face_fields["strip"])
+    # patches -> one ruled surface each; rails shared by two patches (same vertex sequence) get one
+    # parameter list and one degree, so both faces carry the identical curve there and sew without gaps
+    patches = [p for p in R.strip_patch_rails(art.arrays) if len(p.A) >= config.min_rulings]
+    degree = {"auto": None, "cubic": 3, "linear": 1}[config.rail_degree]
+    params, degrees, shared_rails, conflicts = R.rail_parameters(patches, scale, degree)
     adj = face_adjacency(F)
-    face_patch = np.asarray(art.face_fields["patch"])
-    with context.progress(total=len(patch_list) + 1, desc="ruled surfaces", unit="patch") as bar:
-        for q, (p, A, B, _, ids, traced) in enumerate(patch_list):
-            t0 = time.perf_counter()
-            surf = R.fit_ruled_patch(A * scale, B * scale, u=group_u[q], degree=group_deg[q])
-            # tool side: agree with the mesh normals of the patch's strips (a traced strip: the faces
-            # nearest its quad and its neighbours')
-            mine = np.flatnonzero(face_patch == p)
-            if not len(mine):
-                mine = np.arange(len(F))
-            j_of = face_strip[mine] - (int(art.arrays["patch_ptr"][p]) - p)   # strip index within the patch
-            tris, dots = [], []
-            for j in range(len(A) - 1):
-                fs = mine[(np.abs(j_of - j) <= 1) if traced else (j_of == j)]
-                if not len(fs):
-                    fs = mine
-                tris.append(Vmm[F[fs]])
-                um = 0.5 * (surf.u[j] + surf.u[j + 1])
-                dots.append(float((N[fs] @ surf.normals(um, 0.5)[0]).mean()) if len(fs) else 0.0)
-            orient = 1.0 if np.sum(dots) >= 0 else -1.0
-            if traced:
-                # a traced strip's faces are not exact (rulings cross faces): measure against the
-                # patch's faces and two rings around them
-                region = np.zeros(len(F), dtype=bool)
-                region[face_patch == p] = True
-                for _ in range(2):
-                    nb = adj[region].ravel()
-                    region[nb[nb >= 0]] = True
-                dev = R.deviation_from_surface(surf, MeshDistance(Vmm, F[region]))
-            else:
-                dev = R.deviation_from_strips(surf, tris)
-            u_pos = R.sample_parameters(surf.u, config.positions_per_strip)
-            tp = TP.flank_positions(surf, u_pos, r, ext, side=orient * side_sign)
-            twist_fine = R.ruling_twist(surf, R.sample_parameters(surf.u, 8))
-            on_ruling = np.isin(u_pos, surf.u)
-            mesh_dir = (B - A) / np.linalg.norm(B - A, axis=1, keepdims=True)
-            ax_at = tp.axis[np.searchsorted(u_pos, surf.u)]
-            dir_err = np.arctan2(np.linalg.norm(np.cross(ax_at, mesh_dir), axis=1), np.einsum("ij,ij->i", ax_at, mesh_dir))
+    surfaces, orient, dev = [], [], []
+    with context.progress(total=len(patches) + 1, desc="ruled surfaces", unit="patch") as bar:
+        for pr, u, k in zip(patches, params, degrees):
+            surf = R.fit_ruled_patch(pr.A * scale, pr.B * scale, u=u, degree=k)
+            # tool side and deviation: against the mesh faces of the patch's strips
+            strip_faces = R.patch_strip_faces(face_patch, face_strip, pr.patch, int(patch_ptr[pr.patch]) - pr.patch,
+                                              len(pr.A) - 1, pr.traced)
+            orient.append(R.surface_orientation(surf, N, strip_faces))
+            dev.append(R.deviation_near_faces(surf, Vmm, F, adj, face_patch == pr.patch) if pr.traced
+                       else R.deviation_from_strips(surf, [Vmm[F[fs]] for fs in strip_faces]))
             surfaces.append(surf)
-            ruling_of = np.searchsorted(surf.u, u_pos, side="right") - 1
-            cl["tip"].append(tp.tip)
-            cl["axis"].append(tp.axis)
-            cl["patch"].append(np.full(len(u_pos), p))
-            cl["ruling"].append(np.asarray(ids)[np.minimum(ruling_of, len(ids) - 1)])
-            cl["u"].append(u_pos)
-            cl["twist"].append(np.degrees(tp.twist))
-            cl["overcut"].append(tp.overcut)
-            cl["pen"].append(tp.penetration)
-            cl["pen_rel"].append(tp.penetration / np.maximum(tp.length, 1e-300))
-            cl["curv"].append(tp.curvature)
-            cl["local"].append(tp.local_gouge)
-            cl["length"].append(tp.length + 2 * ext)
-            per_patch.append({"patch": p, "rulings": len(A), "deviation_mm": float(dev.max()) if len(dev) else 0.0,
-                              "twist_deg": float(np.degrees(twist_fine.max())),
-                              "ruling_offset_mm": R.ruling_offset_from_mesh(surf),
-                              "direction_error_rad": float(dir_err.max()), "on_ruling_positions": int(on_ruling.sum()),
-                              "seconds": time.perf_counter() - t0})
             bar.update()
-        cat = {k: (np.concatenate(v) if v else np.zeros((0, 3) if k in ("tip", "axis") else 0)) for k, v in cl.items()}
-        glob = np.zeros(len(cat["u"]), dtype=np.int64)
-        if config.global_check and len(glob):
-            # the rest of the mesh: faces outside the position's own patch (its own strips are checked
-            # against the smooth surface by the local test), sampled at the centroid and near each corner
-            tol = 1e-6 * max(float(np.median(cat["length"])), 1e-300)
-            tri = Vmm[F]
-            cen = tri.mean(axis=1)
-            samples = np.concatenate([cen[:, None, :], 0.95 * tri + 0.05 * cen[:, None, :]], axis=1)
-            face_patch = np.asarray(art.face_fields["patch"])
-            for p in np.unique(cat["patch"]).tolist():
-                sel = cat["patch"] == p
-                pts = samples[face_patch != p].reshape(-1, 3)
-                if len(pts):
-                    glob[sel] = TP.global_gouge(cat["tip"][sel], cat["axis"][sel], cat["length"][sel], r, pts, tol)
+
+        # the sewn shell -> STEP / IGES, read back
         files, step = [], {}
         free_edges, valid = 0, False
         if surfaces:
@@ -218,18 +131,31 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                 OCC.export_iges(shape, context.workdir / "surfaces.iges")
                 files.append("surfaces.iges")
             step = OCC.read_step_report(step_path)
+
+        # tool positions along every surface, gouge checks, CL files
+        paths = [TP.patch_toolpath(surf, pr.A, pr.B, pr.rulings, config.positions_per_strip, r, ext, o * side_sign)
+                 for surf, pr, o in zip(surfaces, patches, orient)]
+        cat = TP.toolpath_table(paths, [pr.patch for pr in patches], ext)
+        glob = np.zeros(len(cat["u"]), dtype=np.int64)
+        if config.global_check and len(glob):
+            glob = TP.gouges_outside_patch(cat["tip"], cat["axis"], cat["length"], cat["patch"], r, Vmm, F, face_patch)
         rows = [(int(p), int(ru), float(u), tip, ax, bool(lg), bool(gg > 0)) for p, ru, u, tip, ax, lg, gg in
                 zip(cat["patch"], cat["ruling"], cat["u"], cat["tip"], cat["axis"], cat["local"], glob)]
         files += TP.write_cl_files(context.workdir, "toolpath", rows, r)
         bar.update()
 
+    per_patch = [{"patch": pr.patch, "rulings": len(pr.A), "deviation_mm": float(d.max()) if len(d) else 0.0,
+                  "twist_deg": float(np.degrees(R.ruling_twist(surf, R.sample_parameters(surf.u, 8)).max())),
+                  "ruling_offset_mm": R.ruling_offset_from_mesh(surf),
+                  "direction_error_rad": path.direction_error, "on_ruling_positions": path.on_ruling}
+                 for pr, surf, d, path in zip(patches, surfaces, dev, paths)]
     dev = np.array([q["deviation_mm"] for q in per_patch])
     tw = np.array([q["twist_deg"] for q in per_patch])
     nrul = sum(q["rulings"] for q in per_patch)
     strips_total = sum(q["rulings"] - 1 for q in per_patch)
     seconds = time.perf_counter() - t_start
     metrics = {
-        "patches": len(per_patch), "patches_in": len(art.arrays["patch_ptr"]) - 1, "rulings": nrul,
+        "patches": len(per_patch), "patches_in": len(patch_ptr) - 1, "rulings": nrul,
         "surfaces": len(surfaces), "tool_positions": len(cat["u"]),
         "deviation_max_mm": float(dev.max()) if len(dev) else 0.0,
         "deviation_mean_mm": float(dev.mean()) if len(dev) else 0.0,
@@ -270,10 +196,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     info = {"files": files, "step_report": step, "cl_format": "toolpath.csv: patch,ruling,u,x,y,z,i,j,k,"
             "local_gouge,global_gouge (tip in mm, unit axis tip->spindle); toolpath.apt: APT-CL GOTO/x,y,z,i,j,k "
             "with MULTAX/ON; UNVERIFIED for any specific machine",
-            "per_patch": [{k: (round(v, 9) if isinstance(v, float) else v) for k, v in q.items() if k != "seconds"}
-                          for q in per_patch]}
-    return MeshArtifact(V=V, F=F, face_fields={"patch": np.asarray(art.face_fields["patch"])}, arrays=arrays,
-                        metrics=metrics, info=info)
+            "per_patch": [{k: (round(v, 9) if isinstance(v, float) else v) for k, v in q.items()} for q in per_patch]}
+    return MeshArtifact(V=V, F=F, face_fields={"patch": face_patch}, arrays=arrays, metrics=metrics, info=info)
 
 
 def preview(artifact: MeshArtifact, path: Path) -> None:

@@ -17,6 +17,7 @@ same poles and knots); the toolpath is in :mod:`pipeline.fabrication.toolpath`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.interpolate import BSpline, make_interp_spline
@@ -197,6 +198,53 @@ def share_rail_parameters(rails: list, params: list, degrees: list):
     return out_u, out_d, shared, conflicts // 2
 
 
+class PatchRails(NamedTuple):
+    """One patch of the strips artifact read as its two rails: the patch index, rail A and rail B
+    points ``(k,3)`` (the rulings' end points), the rail keys ``(a, b)`` that identify shared rails,
+    the ruling ids and whether the rulings were traced."""
+
+    patch: int
+    A: np.ndarray
+    B: np.ndarray
+    keys: tuple
+    rulings: np.ndarray
+    traced: bool
+
+
+def strip_patch_rails(arrays) -> list[PatchRails]:
+    """Every patch of a strips artifact's ``arrays`` (``ruling_ends``, ``ruling_end_vertices``,
+    ``patch_rulings`` / ``patch_reversed`` / ``patch_ptr``, ``patch_traced``) as :class:`PatchRails`.
+    Rulings are read as their end points, so edge chains and rulings traced across faces are milled
+    alike; the rail keys are the end vertex ids of edge rulings and a unique negative id per end of a
+    traced ruling (never shared)."""
+    ends, ev = arrays["ruling_ends"], arrays["ruling_end_vertices"]
+    pr, prev, pp = arrays["patch_rulings"], arrays["patch_reversed"], arrays["patch_ptr"]
+    traced = arrays["patch_traced"]
+    keys = np.where(ev >= 0, ev, -1 - (2 * np.arange(len(ev))[:, None] + np.arange(2)[None, :]))
+    out = []
+    for p in range(len(pp) - 1):
+        ids = pr[pp[p]:pp[p + 1]]
+        flip = prev[pp[p]:pp[p + 1]].astype(int)
+        rows = np.arange(len(ids))
+        out.append(PatchRails(p, ends[ids, flip], ends[ids, 1 - flip], (keys[ids, flip][rows], keys[ids, 1 - flip][rows]),
+                              ids, bool(traced[p])))
+    return out
+
+
+def rail_parameters(patches: list[PatchRails], scale: float, degree: int | None):
+    """``(parameters, degrees, shared rail count, conflicts)`` of the patches' surfaces: each patch's
+    :func:`shared_parameters`, made common across shared rails by :func:`share_rail_parameters`.
+
+    ``degree=None`` (auto): traced rulings are noisy samples of a smooth ruling field and their lengths
+    step with the faces they end in, so cubic rails through them overshoot (off the part, twisting): a
+    traced patch keeps its planar-quad strips (degree 1, the discrete developable itself); an edge
+    patch gets :func:`rail_degree_with_less_twist` at ``scale``."""
+    own_u = [shared_parameters(p.A, p.B) for p in patches]
+    degrees = [degree if degree is not None else (1 if p.traced else rail_degree_with_less_twist(p.A * scale, p.B * scale, u))
+               for p, u in zip(patches, own_u)]
+    return share_rail_parameters([p.keys for p in patches], own_u, degrees)
+
+
 # ---------------------------------------------------------------------------------------------
 # quality measures
 # ---------------------------------------------------------------------------------------------
@@ -263,6 +311,47 @@ def deviation_from_surface(patch: RuledPatch, mesh_distance, per_span: int = 6, 
     P = patch.evaluate(u.reshape(-1, 1), v[None, :]).reshape(-1, 3)
     _, d, _ = mesh_distance.query(P)
     return d.reshape(len(patch.u) - 1, -1).max(axis=1)
+
+
+def patch_strip_faces(face_patch: np.ndarray, face_strip: np.ndarray, patch: int, first_strip: int,
+                      strips: int, traced: bool) -> list[np.ndarray]:
+    """The mesh faces of each of a patch's ``strips`` strips (global strip index ``first_strip + j``):
+    the faces of strip ``j``; for a traced patch (rulings cross faces) those of strips ``j−1..j+1``.
+    A strip without faces gets all of the patch's faces (all faces when the patch has none)."""
+    mine = np.flatnonzero(face_patch == patch)
+    if not len(mine):
+        mine = np.arange(len(face_patch))
+    j_of = face_strip[mine] - first_strip            # strip index within the patch
+    out = []
+    for j in range(strips):
+        fs = mine[(np.abs(j_of - j) <= 1) if traced else (j_of == j)]
+        out.append(fs if len(fs) else mine)
+    return out
+
+
+def surface_orientation(patch: RuledPatch, face_normals: np.ndarray, strip_faces: list) -> float:
+    """+1 when the surface normal ``S_u × S_v`` agrees with the mesh normals of the strips' faces (the
+    sum over strips of the mean ``N_f · n(u_mid, ½)``, ``u_mid`` the middle of the strip's span is
+    ``>= 0``), else −1."""
+    dots = []
+    for j, fs in enumerate(strip_faces):
+        um = 0.5 * (patch.u[j] + patch.u[j + 1])
+        dots.append(float((face_normals[fs] @ patch.normals(um, 0.5)[0]).mean()) if len(fs) else 0.0)
+    return 1.0 if np.sum(dots) >= 0 else -1.0
+
+
+def deviation_near_faces(patch: RuledPatch, V: np.ndarray, F: np.ndarray, adjacency: np.ndarray,
+                         faces: np.ndarray, rings: int = 2) -> np.ndarray:
+    """:func:`deviation_from_surface` against the mesh faces in the mask ``faces`` and ``rings`` rings
+    of neighbours around them (``adjacency`` from :func:`~pipeline.geometry.core.topology.face_adjacency`):
+    for a traced patch, whose strips' faces are not exact."""
+    from pipeline.geometry.core.distance import MeshDistance
+
+    region = np.asarray(faces, dtype=bool).copy()
+    for _ in range(rings):
+        nb = adjacency[region].ravel()
+        region[nb[nb >= 0]] = True
+    return deviation_from_surface(patch, MeshDistance(V, F[region]))
 
 
 def ruling_offset_from_mesh(patch: RuledPatch) -> float:

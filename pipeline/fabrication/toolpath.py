@@ -23,11 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.fabrication.ruled_surface import RuledPatch, across_curvature, ruling_normals
+from pipeline.fabrication.ruled_surface import RuledPatch, across_curvature, ruling_normals, sample_parameters
 
 
 @dataclass(frozen=True)
 class ToolPositions:
+    """Cutter positions along one ruled surface (:func:`flank_positions`), one row per position."""
+
     tip: np.ndarray            # (N,3) tool tip points
     axis: np.ndarray           # (N,3) unit tool axes (tip -> spindle)
     u: np.ndarray              # (N,) surface parameter of each position
@@ -75,6 +77,76 @@ def flank_positions(patch: RuledPatch, u: np.ndarray, radius: float, extension: 
                          twist=np.arctan2(np.linalg.norm(np.cross(n0, n1), axis=1), np.einsum("ij,ij->i", n0, n1)),
                          overcut=radius * (1 - np.cos(delta)), penetration=pen.max(axis=1), curvature=kmax,
                          local_gouge=kmax * radius > 1.0, length=L)
+
+
+@dataclass(frozen=True)
+class PatchToolpath:
+    """The tool positions of one patch (:func:`patch_toolpath`): the positions, the id of the ruling
+    that starts each position's span, the largest angle between the tool axis and the mesh ruling at
+    the ruling parameters (rad) and the number of positions on a mesh ruling."""
+
+    positions: ToolPositions
+    rulings: np.ndarray
+    direction_error: float
+    on_ruling: int
+
+
+def patch_toolpath(patch: RuledPatch, A: np.ndarray, B: np.ndarray, rulings: np.ndarray, per_strip: int,
+                   radius: float, extension: float, side: float) -> PatchToolpath:
+    """:func:`flank_positions` at ``per_strip`` positions per strip (the first on the mesh ruling
+    ``A_i B_i``, ids ``rulings``), with the tool axis' angle to the mesh rulings there,
+    ``atan2(|a × r̂|, a · r̂)``."""
+    u_pos = sample_parameters(patch.u, per_strip)
+    tp = flank_positions(patch, u_pos, radius, extension, side=side)
+    on_ruling = np.isin(u_pos, patch.u)
+    mesh_dir = (B - A) / np.linalg.norm(B - A, axis=1, keepdims=True)
+    ax_at = tp.axis[np.searchsorted(u_pos, patch.u)]
+    dir_err = np.arctan2(np.linalg.norm(np.cross(ax_at, mesh_dir), axis=1), np.einsum("ij,ij->i", ax_at, mesh_dir))
+    ruling_of = np.searchsorted(patch.u, u_pos, side="right") - 1
+    return PatchToolpath(positions=tp, rulings=np.asarray(rulings)[np.minimum(ruling_of, len(rulings) - 1)],
+                         direction_error=float(dir_err.max()), on_ruling=int(on_ruling.sum()))
+
+
+def toolpath_table(paths: list[PatchToolpath], patches: list[int], extension: float) -> dict:
+    """The positions of all patches, patch after patch, as columns: ``tip``, ``axis`` (N,3), ``patch``,
+    ``ruling``, ``u``, ``twist`` (degrees), ``overcut``, ``pen_rel`` (penetration / ruling length),
+    ``curv``, ``local`` (local gouge) and ``length`` (the cutter's length in the cut: ruling + 2
+    ``extension``)."""
+    cols = {k: [] for k in ("tip", "axis", "patch", "ruling", "u", "twist", "overcut", "pen_rel", "curv", "local",
+                            "length")}
+    for path, p in zip(paths, patches):
+        tp = path.positions
+        cols["tip"].append(tp.tip)
+        cols["axis"].append(tp.axis)
+        cols["patch"].append(np.full(len(tp.u), p))
+        cols["ruling"].append(path.rulings)
+        cols["u"].append(tp.u)
+        cols["twist"].append(np.degrees(tp.twist))
+        cols["overcut"].append(tp.overcut)
+        cols["pen_rel"].append(tp.penetration / np.maximum(tp.length, 1e-300))
+        cols["curv"].append(tp.curvature)
+        cols["local"].append(tp.local_gouge)
+        cols["length"].append(tp.length + 2 * extension)
+    return {k: (np.concatenate(v) if v else np.zeros((0, 3) if k in ("tip", "axis") else 0)) for k, v in cols.items()}
+
+
+def gouges_outside_patch(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, patch: np.ndarray,
+                         radius: float, V: np.ndarray, F: np.ndarray, face_patch: np.ndarray) -> np.ndarray:
+    """:func:`global_gouge` of every position against the rest of the mesh: the faces outside the
+    position's own patch (its own strips are checked against the smooth surface by the local test),
+    sampled at the centroid and near each corner (``0.95 x_i + 0.05 c``), with a tolerance of 1e-6 of
+    the median cutter length."""
+    glob = np.zeros(len(tip), dtype=np.int64)
+    tol = 1e-6 * max(float(np.median(length)), 1e-300)
+    tri = V[F]
+    cen = tri.mean(axis=1)
+    samples = np.concatenate([cen[:, None, :], 0.95 * tri + 0.05 * cen[:, None, :]], axis=1)
+    for p in np.unique(patch).tolist():
+        sel = patch == p
+        pts = samples[face_patch != p].reshape(-1, 3)
+        if len(pts):
+            glob[sel] = global_gouge(tip[sel], axis[sel], length[sel], radius, pts, tol)
+    return glob
 
 
 def global_gouge(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, radius: float, points: np.ndarray,

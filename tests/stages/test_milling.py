@@ -8,7 +8,7 @@ from scipy.interpolate import BSpline, make_interp_spline
 from pipeline.artifacts import MeshArtifact, load_artifact
 from pipeline.engine import StageContext
 from pipeline.fabrication.occ_export import quiet_stdout, read_step_report
-from pipeline.fabrication.ruled_surface import fit_ruled_patch, ruling_offset_from_mesh, shared_parameters
+from pipeline.fabrication.ruled_surface import fit_ruled_patch, ruling_offset_from_mesh, shared_parameters, strip_patch_rails
 from pipeline.geometry.rulings.edge_strips import extract_strips, patch_rails
 from stages import milling, strips
 from tests import ruled_meshes as rm
@@ -280,7 +280,7 @@ def test_rail_shared_by_two_patches_is_one_curve(tmp_path):
     assert any(np.array_equal(x, y) for x, y in pairs)  # the seam rail: identical poles
     # the same two patches fitted each on its own parameters
     from scipy.spatial import cKDTree
-    own = [fit_ruled_patch(A, B) for _, A, B, _, _, _ in milling._patches(s)]
+    own = [fit_ruled_patch(A, B) for _, A, B, _, _, _ in strip_patch_rails(s.arrays)]
     u = np.linspace(0, 1, 4001)
     gaps = [cKDTree(y(u)).query(x(u))[0].max() for x in (own[0].rail_a, own[0].rail_b)
             for y in (own[1].rail_a, own[1].rail_b)]
