@@ -4,11 +4,8 @@
 rotation at grid positions scanned bottom-up, left to right, on each open sheet; exact shapely
 tests against the placed parts grown by the gap). Every layout is checked by ``validate`` (inside
 the margins, pairwise distance ≥ gap); if that ever fails, ``shelf`` (bounding boxes in rows, correct
-by construction) is used instead.
-
-Libraries measured first (spot's 43 cut outlines with tabs, A4, 10 mm margin, 3 mm gap, 8 turns):
-``u-nesting`` 0.28.1 needed 5 sheets with its "blf" strategy and 4 with "nfp" (30 s limit); this placer
-needs 3 (56 %, 54 %, 21 %) in about 15 s, so it is the one used; the shelf fallback needs more sheets.
+by construction) is used instead (:func:`sheet_layout`). Parts too large for a sheet
+(:func:`oversize_parts`) get a sheet of their own size.
 """
 
 from __future__ import annotations
@@ -47,12 +44,16 @@ class OversizePart(ValueError):
                          f"({usable[0]:.1f} × {usable[1]:.1f} mm)")
 
 
-def _rotated(poly: Polygon, angle: float) -> Polygon:
+def rotated(poly: Polygon, angle: float) -> Polygon:
+    """``poly`` turned by ``angle`` radians (counter-clockwise) about the origin: the rotation a
+    :class:`Placement` applies before its translation."""
     return affinity.rotate(poly, angle, origin=(0, 0), use_radians=True)
 
 
-def _angles(poly: Polygon, rotation: bool, steps: int = 4) -> list[float]:
-    """0 only, or ``steps`` equal turns starting at 0 and at the minimum-area bounding box's angle."""
+def rotation_angles(poly: Polygon, rotation: bool, steps: int = 4) -> list[float]:
+    """The turns (radians in [0, 2π), sorted, rounded to 12 decimals) the nester tries for ``poly``: 0 only
+    without ``rotation``, else ``steps`` equal turns ``2πk/steps`` from 0 and from the angle of the
+    minimum-area bounding rectangle's first edge (modulo one step)."""
     if not rotation:
         return [0.0]
     rect = np.asarray(poly.minimum_rotated_rectangle.exterior.coords)
@@ -73,8 +74,8 @@ def nest(parts: list[Polygon], width: float, height: float, margin: float, gap: 
     placements: dict[int, Placement] = {}
     for i in order:
         options = []
-        for ang in _angles(parts[i], rotation, rotations):
-            g = _rotated(parts[i], ang)
+        for ang in rotation_angles(parts[i], rotation, rotations):
+            g = rotated(parts[i], ang)
             x0, y0, x1, y1 = g.bounds
             if x1 - x0 <= W + 1e-9 and y1 - y0 <= H + 1e-9:
                 options.append((ang, g, x0, y0, x1 - x0, y1 - y0))
@@ -104,6 +105,59 @@ def nest(parts: list[Polygon], width: float, height: float, margin: float, gap: 
         if progress is not None:
             progress()
     return [placements[i] for i in range(len(parts))]
+
+
+def fit_ratio(poly: Polygon, usable: tuple[float, float], rotation: bool, steps: int) -> float:
+    """The largest factor by which ``poly`` could grow and still fit the usable sheet area ``usable``
+    (width, height) in one of its :func:`rotation_angles`: ``max_θ min(W / w_θ, H / h_θ)`` over the
+    bounding box ``w_θ × h_θ`` of the turned part."""
+    best = 0.0
+    for ang in rotation_angles(poly, rotation, steps):
+        x0, y0, x1, y1 = rotated(poly, ang).bounds
+        best = max(best, min(usable[0] / max(x1 - x0, 1e-300), usable[1] / max(y1 - y0, 1e-300)))
+    return best
+
+
+def oversize_parts(parts: list[Polygon], width: float, height: float, margin: float, gap: float,
+                   rotation: bool = True) -> dict[int, tuple[float, float]]:
+    """The parts that fit no sheet on their own (in any of 4 turns), with their unturned size:
+    ``{part: (w, h)}`` in part order."""
+    step = max(width - 2 * margin, height - 2 * margin)
+    out = {}
+    for p, g in enumerate(parts):
+        try:
+            nest([g], width, height, margin, gap, rotation, step=step)
+        except OversizePart as err:
+            out[p] = err.size
+    return out
+
+
+def sheet_layout(parts: list[Polygon], oversize: dict, width: float, height: float, margin: float, gap: float,
+                 rotation: bool = True, rotations: int = 4, progress=None):
+    """``(placements {part: Placement}, sheet sizes, fallback)``: the parts not in ``oversize`` nested
+    (:func:`nest`; the :func:`shelf` layout when :func:`validate` finds a problem, ``fallback = 1``) on
+    sheets ``width × height``, then each oversize part on a sheet of its own, its bounds plus the
+    margins.  Raises RuntimeError when no valid layout is found."""
+    normal = [p for p in range(len(parts)) if p not in oversize]
+    fallback = 0
+    sub = [parts[p] for p in normal]
+    layout = nest(sub, width, height, margin, gap, rotation, progress=progress, rotations=rotations) if sub else []
+    if validate(sub, layout, width, height, margin, gap):
+        fallback = 1
+        layout = shelf(sub, width, height, margin, gap, rotation)
+        problems = validate(sub, layout, width, height, margin, gap)
+        if problems:
+            raise RuntimeError("sheets: no valid layout: " + "; ".join(problems[:3]))
+    place: dict[int, Placement] = {}
+    sizes = [(width, height)] * (1 + max((pl.sheet for pl in layout), default=-1))
+    for q, pl in zip(normal, layout):
+        place[q] = Placement(q, pl.sheet, pl.angle, pl.dx, pl.dy)
+    for p in range(len(parts)):
+        if p in oversize:
+            x0, y0, x1, y1 = parts[p].bounds
+            place[p] = Placement(p, len(sizes), 0.0, margin - x0, margin - y0)
+            sizes.append((x1 - x0 + 2 * margin, y1 - y0 + 2 * margin))
+    return place, sizes, fallback
 
 
 def _bottom_left(g, x0, y0, w, h, W, H, margin, step, grown, y_max=np.inf):
@@ -143,7 +197,7 @@ def shelf(parts: list[Polygon], width: float, height: float, margin: float, gap:
         ang = 0.0
         x0, y0, x1, y1 = p.bounds
         if (x1 - x0 > W or y1 - y0 > H) or (rotation and x1 - x0 < y1 - y0 and y1 - y0 <= W):
-            q = _rotated(p, np.pi / 2)
+            q = rotated(p, np.pi / 2)
             if q.bounds[2] - q.bounds[0] <= W and q.bounds[3] - q.bounds[1] <= H:
                 ang, (x0, y0, x1, y1) = np.pi / 2, q.bounds
         if x1 - x0 > W + 1e-9 or y1 - y0 > H + 1e-9:
@@ -163,7 +217,7 @@ def shelf(parts: list[Polygon], width: float, height: float, margin: float, gap:
 
 
 def placed(parts: list[Polygon], placements: list[Placement]) -> list[Polygon]:
-    return [affinity.translate(_rotated(parts[p.part], p.angle), p.dx, p.dy) for p in placements]
+    return [affinity.translate(rotated(parts[p.part], p.angle), p.dx, p.dy) for p in placements]
 
 
 def validate(parts, placements, width, height, margin, gap, tol=1e-6) -> list[str]:

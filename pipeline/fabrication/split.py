@@ -239,3 +239,35 @@ def to_artifact(fp: FlatPieces, art):
                   piece_offset=np.vstack([offset, np.zeros((P - len(offset), 2))]) if len(offset) < P else offset)
     return MeshArtifact(V=fp.V, F=fp.F, vertex_fields=vfields, face_fields=ffields, arrays=arrays,
                         metrics=dict(art.metrics), info=dict(art.info or {}))
+
+
+def split_oversize(art, k: float, usable: tuple[float, float], room: float, fold_tol: float, rotation: bool,
+                   rotations: int, rounds: int = 64):
+    """``(artifact, number of splits)``: the flatten artifact ``art`` with every piece that is too large
+    for the usable sheet area at ``k`` mm per uv unit split (:func:`split_piece`) until it fits or no
+    clean split is left (at most ``rounds`` passes).  A piece is too large when the convex hull of its
+    outline grown by ``room`` (mm: space for tabs and gaps) has a
+    :func:`~pipeline.fabrication.nesting.fit_ratio` below 1.  ``art`` itself when nothing was split."""
+    from shapely.geometry import MultiPoint
+
+    from pipeline.fabrication.nesting import fit_ratio
+
+    fp = FlatPieces.from_artifact(art)
+
+    def too_big(p: int) -> bool:
+        rows = fp.boundary_edges[fp.loop_offsets[p]:fp.loop_offsets[p + 1], 0]
+        hull = MultiPoint(fp.uv[rows] * k).convex_hull.buffer(room)   # the bounds are those of the points
+        return fit_ratio(hull, usable, rotation, rotations) < 1.0
+
+    splits, stuck = 0, set()
+    for _ in range(rounds):
+        big = [p for p in range(fp.pieces) if p not in stuck and too_big(p)]
+        if not big:
+            break
+        for p in big:
+            parts = split_piece(fp, p, fold_tol)
+            if parts is None:
+                stuck.add(p)
+            else:
+                fp, splits = parts, splits + 1
+    return (to_artifact(fp, art) if splits else art), splits
