@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.geometry.core.topology import boundary_edges, boundary_loops, face_adjacency, face_components, unique_edges
+
 
 @dataclass(frozen=True)
 class FlatPieces:
@@ -54,49 +56,28 @@ class FlatPieces:
 
 def boundary_loop(F: np.ndarray) -> np.ndarray | None:
     """The one boundary loop of a disk-like face set, as directed edges (k,2) with the faces on the
-    left, in order; None when the boundary is not a single closed loop. Vectorised except for the
-    successor walk along the loop (one step per boundary edge)."""
-    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    n = int(F.max()) + 1
-    code = he[:, 0] * n + he[:, 1]
-    twin = he[:, 1] * n + he[:, 0]
-    bnd = he[~np.isin(code, twin)]
-    if len(bnd) < 3 or len(np.unique(bnd[:, 0])) != len(bnd):
-        return None   # empty, or a vertex where the boundary touches itself
-    succ = np.full(n, -1, np.int64)
-    succ[bnd[:, 0]] = np.arange(len(bnd))
-    order = [0]
-    for _ in range(len(bnd) - 1):
-        nxt = succ[bnd[order[-1], 1]]
-        if nxt < 0 or nxt == 0:
-            return None
-        order.append(int(nxt))
-    if bnd[order[-1], 1] != bnd[0, 0]:
+    left, in order, starting with the first boundary half-edge of ``F`` in the order edges 0→1, then
+    1→2, then 2→0 of every face; None when the boundary is not a single closed loop through distinct
+    vertices (:func:`~pipeline.geometry.core.topology.boundary_loops`, rotated to that start)."""
+    B = boundary_edges(F)
+    if len(B) < 3 or len(np.unique(B[:, 0])) != len(B) or len(np.unique(B[:, 1])) != len(B) \
+            or not np.array_equal(np.unique(B[:, 0]), np.unique(B[:, 1])):
+        return None   # empty, a vertex where the boundary touches itself, or an open chain
+    loops = boundary_loops(F)
+    if len(loops) != 1:
         return None
-    return bnd[order]
+    E, fe = unique_edges(F)
+    on_boundary = np.bincount(fe.ravel(), minlength=len(E))[fe] == 1     # per corner: its opposite edge
+    # half-edge slot j of face f runs F[f, j] -> F[f, (j+1) % 3]: the edge opposite corner (j+2) % 3
+    slot, face = divmod(int(np.flatnonzero(on_boundary[:, [2, 0, 1]].T.ravel())[0]), len(F))
+    loop = np.roll(loops[0], -int(np.flatnonzero(loops[0] == F[face, slot])[0]))
+    return np.stack([loop, np.roll(loop, -1)], axis=1)
 
 
 def _edge_key(E: np.ndarray, n: int) -> np.ndarray:
     """Undirected edge key min·n + max (int64)."""
     E = np.sort(np.asarray(E, np.int64), axis=1)
     return E[:, 0] * n + E[:, 1]
-
-
-def _components(F: np.ndarray) -> np.ndarray:
-    """Edge-connected components of a face set (labels 0..c−1)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    m = len(F)
-    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    key = np.sort(he, axis=1)
-    _, inv = np.unique(key, axis=0, return_inverse=True)
-    face = np.tile(np.arange(m), 3)
-    order = np.argsort(inv, kind="stable")
-    a, b = face[order][:-1], face[order][1:]
-    same = inv.ravel()[order][:-1] == inv.ravel()[order][1:]
-    g = coo_matrix((np.ones(same.sum()), (a[same], b[same])), shape=(m, m))
-    return connected_components(g, directed=False)[1]
 
 
 def _candidate_sides(uv: np.ndarray, F: np.ndarray, parts: int = 9) -> list[np.ndarray]:
@@ -151,7 +132,7 @@ def _apply_split(fp: FlatPieces, p: int, fids: np.ndarray, side: np.ndarray, sha
     parts = []
     for label_side in (side, ~side):
         sub = fids[label_side]
-        comp = _components(F[sub])
+        _, comp = face_components(face_adjacency(F[sub]))
         parts.extend(sub[comp == c] for c in range(comp.max() + 1))
     new_ids = [p] + [fp.pieces + i for i in range(len(parts) - 1)]
     loops = {}
