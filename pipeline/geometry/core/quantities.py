@@ -25,6 +25,7 @@ from pipeline.geometry.core.topology import (
 )
 
 __all__ = [
+    "cross",
     "face_normals_unnormalized",
     "face_normals",
     "face_areas",
@@ -44,6 +45,16 @@ __all__ = [
 
 def _VF(V, F):
     return np.asarray(V, dtype=np.float64), as_faces(F)
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product ``a × b`` over the last axis (length 3) of broadcastable arrays:
+    ``(a₁b₂ − a₂b₁, a₂b₀ − a₀b₂, a₀b₁ − a₁b₀)``.
+
+    Equal to ``np.cross(a, b)`` bit for bit, without its axis handling, which dominates on the short
+    arrays of a tracing step."""
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
 
 
 def face_normals_unnormalized(V, F) -> np.ndarray:

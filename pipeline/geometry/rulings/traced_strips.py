@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.geometry.core.quantities import face_areas
+from pipeline.geometry.core.quantities import cross, face_areas
 from pipeline.geometry.core.topology import face_components
-from pipeline.geometry.rulings.tracing import (MeshFrame, RulingField, _barycentric, _cross, constant_normal_rulings,
-                                            trace_streamlines)
+from pipeline.geometry.rulings.tracing import (MeshFrame, RulingField, barycentric_coordinates, constant_normal_rulings,
+                                               trace_streamlines)
 
 
 def strip_twist(q: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -26,7 +26,7 @@ def strip_twist(q: np.ndarray, d: np.ndarray) -> np.ndarray:
     developable, thesis §7.1)."""
     e = np.diff(q, axis=0)
     e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-300)
-    return np.einsum("ij,ij->i", e, _cross(d[:-1], d[1:]))
+    return np.einsum("ij,ij->i", e, cross(d[:-1], d[1:]))
 
 
 def coplanar_rulings(q: np.ndarray, d: np.ndarray, n: np.ndarray, length: np.ndarray,
@@ -43,7 +43,7 @@ def coplanar_rulings(q: np.ndarray, d: np.ndarray, n: np.ndarray, length: np.nda
     k = len(q)
     if k < 2:
         return d
-    c = _cross(n, d)
+    c = cross(n, d)
     c /= np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-300)
     gap = np.maximum(np.linalg.norm(np.diff(q, axis=0), axis=1), 1e-300)
     scale = np.sqrt(stiffness) * 0.5 * (length[:-1] + length[1:]) / gap
@@ -60,9 +60,9 @@ def coplanar_rulings(q: np.ndarray, d: np.ndarray, n: np.ndarray, length: np.nda
         # (I + TᵀT) Δ = −(x + Tᵀτ) with T bidiagonal, so the normal matrix is tridiagonal
         D = dirs(x)
         dD = -np.sin(x)[:, None] * d + np.cos(x)[:, None] * c
-        tau = scale * np.einsum("ij,ij->i", e, _cross(D[:-1], D[1:]))
-        lo = scale * np.einsum("ij,ij->i", e, _cross(dD[:-1], D[1:]))      # ∂τ_j/∂x_j
-        up = scale * np.einsum("ij,ij->i", e, _cross(D[:-1], dD[1:]))      # ∂τ_j/∂x_{j+1}
+        tau = scale * np.einsum("ij,ij->i", e, cross(D[:-1], D[1:]))
+        lo = scale * np.einsum("ij,ij->i", e, cross(dD[:-1], D[1:]))      # ∂τ_j/∂x_j
+        up = scale * np.einsum("ij,ij->i", e, cross(D[:-1], dD[1:]))      # ∂τ_j/∂x_{j+1}
         diag = np.ones(k)
         diag[:-1] += lo * lo
         diag[1:] += up * up
@@ -186,7 +186,7 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
     area = face_areas(V, F)
     cen = frame.X.mean(axis=1)
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
-    ortho = _cross(frame.N, field.direction)
+    ortho = cross(frame.N, field.direction)
     from pipeline.geometry.core.distance import MeshDistance
 
     mesh_distance = MeshDistance(V, F)
@@ -293,17 +293,17 @@ def _seeds_on_spine(frame: MeshFrame, field: RulingField, P, Pf, closed: bool, s
               else 0.5 * (total - (nseed - 1) * spacing) + np.arange(nseed) * spacing)
     seg = np.clip(np.searchsorted(s, s_seed, side="right") - 1, 0, len(Pf) - 1)
     fq = Pf[seg]
-    bq = _barycentric(frame, fq, _at_arc(P, s, s_seed))
+    bq = barycentric_coordinates(frame, fq, _at_arc(P, s, s_seed))
     o = P[seg + 1] - P[seg]
     o /= np.maximum(np.linalg.norm(o, axis=1, keepdims=True), 1e-300)
     d = field.direction[fq]
-    d = np.where((np.einsum("ij,ij->i", _cross(o, d), frame.N[fq]) < 0)[:, None], -d, d)
+    d = np.where((np.einsum("ij,ij->i", cross(o, d), frame.N[fq]) < 0)[:, None], -d, d)
     return s_seed, fq, bq, d, o, (total if closed else None)
 
 
 def line_distance(Q: np.ndarray, p: np.ndarray, u: np.ndarray) -> float:
     """Max distance of the points ``Q`` to the line ``p + s u`` (unit ``u``)."""
-    return float(np.linalg.norm(_cross(Q - p, u), axis=1).max())
+    return float(np.linalg.norm(cross(Q - p, u), axis=1).max())
 
 
 def chord_deviation(Q: np.ndarray) -> float:
@@ -312,7 +312,7 @@ def chord_deviation(Q: np.ndarray) -> float:
     ln = np.linalg.norm(c)
     if ln == 0:
         return 0.0
-    return float(np.linalg.norm(_cross(Q - Q[0], c / ln), axis=1).max())
+    return float(np.linalg.norm(cross(Q - Q[0], c / ln), axis=1).max())
 
 
 def _sub_polyline(Q: np.ndarray, seed_at: float, a: float, b: float) -> np.ndarray:
@@ -363,9 +363,9 @@ def strip_normal_angle(A: np.ndarray, B: np.ndarray, closed: bool = False) -> np
     nxt = (np.arange(len(A)) + 1) % len(A)
     da, db = A[nxt] - A, B[nxt] - B
     r0, r1 = B - A, B[nxt] - A[nxt]
-    ref = _cross(da, r0)
+    ref = cross(da, r0)
     out = np.zeros(len(A))
-    for n in (_cross(db, r0), _cross(da, r1), _cross(db, r1)):
+    for n in (cross(db, r0), cross(da, r1), cross(db, r1)):
         cos = np.einsum("ij,ij->i", ref, n) / np.maximum(np.linalg.norm(ref, axis=1) * np.linalg.norm(n, axis=1),
                                                         1e-300)
         out = np.maximum(out, np.arccos(np.clip(cos, -1.0, 1.0)))

@@ -27,14 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from pipeline.geometry.core.topology import face_adjacency, unique_edges
-from pipeline.geometry.core.quantities import corner_angles, face_areas, face_normals
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product over the last axis (broadcasting; ``np.cross`` without its axis handling, which
-    dominates on the short arrays of one tracing step)."""
-    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+from pipeline.geometry.core.quantities import corner_angles, cross, face_areas, face_normals
 
 
 @dataclass(frozen=True)
@@ -125,7 +118,7 @@ class MeshFrame:
         X = V[F]
         N = face_normals(V, F)
         A2 = 2.0 * face_areas(V, F)
-        G = np.stack([_cross(N, X[:, (i + 2) % 3] - X[:, (i + 1) % 3]) for i in range(3)], axis=1)
+        G = np.stack([cross(N, X[:, (i + 2) % 3] - X[:, (i + 1) % 3]) for i in range(3)], axis=1)
         G /= np.maximum(A2, 1e-300)[:, None, None]
         from pipeline.geometry.core.quantities import vertex_normals
 
@@ -179,7 +172,7 @@ def _unfold_heading(frame: MeshFrame, f: np.ndarray, g: np.ndarray, exit_corner:
     e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-300)
     along = np.einsum("ij,ij->i", d, e)
     across = np.linalg.norm(d - along[:, None] * e, axis=1)
-    w = _cross(frame.N[g], e)
+    w = cross(frame.N[g], e)
     # w must point into g: from the shared edge towards g's centroid
     w = np.where((np.einsum("ij,ij->i", w, X[g].mean(axis=1) - p) < 0)[:, None], -w, w)
     out = along[:, None] * e + across[:, None] * w
@@ -312,7 +305,7 @@ def normal_trend(frame: MeshFrame, fwd: Streamlines, back: Streamlines, c: np.nd
     if frame.VN is None:
         n = frame.N[fs]
     else:      # smoother: the vertex normals interpolated at the segment midpoints
-        bc = _barycentric(frame, fs, np.vstack([mf, mb]))
+        bc = barycentric_coordinates(frame, fs, np.vstack([mf, mb]))
         n = np.einsum("ti,tij->tj", bc, frame.VN[frame.F[fs]])
     y = np.einsum("ij,ij->i", n, c[t])
     W = np.bincount(t, weights=w, minlength=k)
@@ -336,7 +329,7 @@ def constant_normal_rulings(frame: MeshFrame, faces: np.ndarray, bary: np.ndarra
     Returns ``(forward traces, backward traces, δ)`` (the traces are None with ``final=False``).
     """
     N = frame.N[faces]
-    o = _cross(N, d0)
+    o = cross(N, d0)
     c = o / np.maximum(np.linalg.norm(o, axis=1, keepdims=True), 1e-300)
     k = len(faces)
     delta = np.zeros(k)
@@ -364,8 +357,10 @@ def constant_normal_rulings(frame: MeshFrame, faces: np.ndarray, bary: np.ndarra
     return fwd, bwd, delta
 
 
-def _barycentric(frame: MeshFrame, faces: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """Barycentric coordinates of points ``P`` (in the planes of ``faces``): ``λ_i = 1 + ∇λ_i·(p − x_i)``."""
+def barycentric_coordinates(frame: MeshFrame, faces: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """``(k,3)`` barycentric coordinates of points ``P (k,3)`` in the planes of ``faces (k,)``:
+    ``λ_i = 1 + ∇λ_i·(p − x_i)`` (gradients from :class:`MeshFrame`), clipped at 0 and renormalised to
+    sum 1 (a point just outside its face is moved onto it)."""
     X, G = frame.X[faces], frame.G[faces]
     b = 1.0 + np.einsum("tij,tij->ti", G, P[:, None, :] - X)
     b = np.clip(b, 0.0, None)

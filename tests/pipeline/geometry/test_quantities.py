@@ -283,3 +283,10 @@ def test_empty_faces_give_float_zeros():
         out = fn(V, F)
         assert out.dtype == np.float64 and np.all(out == 0)
     assert Q.dihedral_angles(V, F).shape == (0,)
+
+
+def test_cross_is_np_cross_bit_for_bit():
+    rng = np.random.default_rng(3)
+    for sa, sb in (((50, 3), (50, 3)), ((7, 3), (3,)), ((4, 6, 3), (4, 1, 3))):
+        a, b = rng.normal(size=sa), rng.normal(size=sb)
+        assert np.array_equal(Q.cross(a, b), np.cross(a, b))
