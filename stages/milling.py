@@ -1,17 +1,18 @@
-"""milling: one ruled B-spline surface per strip patch, STEP/IGES, and a flank-milling toolpath (issue 7).
+"""milling: one ruled B-spline surface per strip patch, STEP/IGES, and a flank-milling toolpath.
 
 Per patch of the strips stage (an ordered list of rulings, read as their end points), both rails are
 interpolated by B-splines at ONE shared parameter list (mid-curve chord length), so the surface's
-straight v-iso-lines at those parameters are the rulings (:mod:`pipeline.fabrication.ruled_surface`).  Rails
-are cubic for edge patches unless that twists more than linear rails; traced patches keep linear
-rails (their planar-quad strips: the discrete developable itself).  Faces are sewn into a
+straight v-iso-lines at those parameters are the rulings (:mod:`pipeline.fabrication.ruled_surface`).
+Rails are cubic for edge patches unless that twists more than linear rails; traced patches keep
+linear rails (their planar-quad strips: the discrete developable itself).  Faces are sewn into a
 shell, checked with ``BRepCheck_Analyzer``, written to ``surfaces.step`` (AP214, mm) and
-``surfaces.iges`` and the STEP file is read back and inspected.  A swarf (flank) cutter of radius r
-runs along each patch: per position the axis is the ruling, the tip sits on rail A pushed back by the
-extension and offset by r along the tool-side normal.  Local gouges (concave curvature radius of the
-surface across the rulings below r) and global ones (sample points of the mesh faces outside the
-patch — centroid and near each corner — inside the cutter cylinder) are flagged per position; the toolpath goes to ``toolpath.csv`` and ``toolpath.apt`` (formats in :mod:`pipeline.fabrication.toolpath`;
-unverified for any machine).
+``surfaces.iges`` and the STEP file is read back and inspected (:mod:`pipeline.fabrication.occ_export`).
+A swarf (flank) cutter of radius r runs along each patch: per position the axis is the ruling, the
+tip sits on rail A pushed back by the extension and offset by r along the tool-side normal.  Local
+gouges (concave curvature radius of the surface across the rulings below r) and global ones (sample
+points of the mesh faces outside the patch — centroid and near each corner — inside the cutter
+cylinder) are flagged per position; the toolpath goes to ``toolpath.csv`` and ``toolpath.apt``
+(formats in :mod:`pipeline.fabrication.toolpath`; unverified for any machine).
 
 Units: the mesh is scaled so that its bounding-box diagonal is ``diagonal_mm`` (or taken as mm when
 that is None); every length metric ending in ``_mm`` is at that scale.

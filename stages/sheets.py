@@ -1,21 +1,24 @@
-"""sheets: DXF (plus SVG, PDF, PNG) cut sheets for cutting plotters and laser cutters (issue 6).
+"""sheets: DXF (plus SVG, PDF, PNG) cut sheets for cutting plotters and laser cutters.
 
 The flattened pieces are scaled to real size in millimetres (``scale.fit`` mm along an axis of the 3-D
 model, or ``scale.factor`` mm per uv unit). Each glued seam gets an ID printed on both partners; each
 straight run of a seam gets a tapered glue tab on one side, unioned with that piece's outline (tabs are
 shrunk, moved to the partner or dropped when they would overlap their piece or another tab), and the
 joint becomes a mountain score line. A run whose two copies coincide in the plane (a slit the flatten
-stage left zero-wide) is already joined: it gets neither tab nor ID. Fold edges bending more than ``score_tolerance_deg`` become score
-lines (SCORE_MOUNTAIN for dihedral > 0, SCORE_VALLEY otherwise). Outlines are offset by ``kerf``/2 when
-set. The cut outlines are nested onto sheets (true-shape bottom-left placer, validated with shapely;
-a shelf placer is the fallback).
+stage left zero-wide) is already joined: it gets neither tab nor ID. Fold edges bending more than
+``score_tolerance_deg`` become score lines (SCORE_MOUNTAIN for dihedral > 0, SCORE_VALLEY otherwise).
+Outlines are offset by ``kerf``/2 when set. The cut outlines are nested onto sheets (true-shape
+bottom-left placer, validated with shapely; a shelf placer is the fallback). The pieces, tabs and
+contours, labels, splits, nesting and drawings are built in :mod:`pipeline.fabrication` (``pieces``,
+``outlines``, ``labels``, ``split``, ``nesting``, ``drawing``).
 
 Files in the stage folder: ``sheets/sheet-NN.dxf`` (R2000, mm; layers CUT red, SCORE_MOUNTAIN /
 SCORE_VALLEY blue with distinct linetypes, LABEL green single-stroke Hershey text, SHEET non-plotting
 border), ``sheets/sheet-NN.svg``, ``sheets/sheet-NN.png``, ``sheets.pdf`` (every sheet at real size and
-an assembly page), ``assembly.png`` (that page's picture: pieces numbered on the model) and ``sheets.json`` (scale, sheet size, piece → sheet placements, seams with their
-placed end points, labels). ``dxf_version: R12`` writes R12 files, which cannot store units (a TEXT
-on the NOTES layer says the drawing is in millimetres).
+an assembly page), ``assembly.png`` (that page's picture: pieces numbered on the model) and
+``sheets.json`` (scale, sheet size, piece → sheet placements, seams with their placed end points,
+labels). ``dxf_version: R12`` writes R12 files, which cannot store units (a TEXT on the NOTES layer
+says the drawing is in millimetres).
 
 Artifact: a MeshArtifact of the pieces as placed (V = (x, y, 0) in mm, sheet s shifted right by
 s × (sheet width + 20 mm)), face fields ``piece`` and ``sheet``; arrays ``poly_points`` / ``poly_offsets``

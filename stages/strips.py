@@ -1,25 +1,27 @@
-"""strips: ruling lines and planar-quad strips of the developed mesh (thesis §7.1, issue 7).
+"""strips: ruling lines and planar-quad strips of the developed mesh (thesis §7.1).
 
 Edges whose |dihedral angle| is at most ``dihedral_tol_deg`` are flat and removed; what is left of a
 discrete developable mesh is a set of PQ strips (Definition 7.2) whose bent edges chain through hinge
 vertices into ruling lines (Lemmas 7.1–7.2).  A strip is a flat region bounded by exactly two rulings;
 a patch is a maximal sequence of strips sharing rulings (the input of the milling stage: one ruled
 surface per patch); other flat regions are kept as planar polygons.  Rules in
-:mod:`pipeline.geometry.rulings.edge_strips`.  An edge patch is split where one of its strips folds over.
+:mod:`pipeline.geometry.rulings.edge_strips`.  An edge patch is split where one of its strips folds over
+(:mod:`pipeline.geometry.rulings.patches`).
 
-A flowed mesh is developable only up to the flow's tolerance: about half of its flat vertices are
-bent stars rather than hinges, so bent edges rarely chain into rulings (edge strips cover ~5 % of
-the developed spot).  With ``method: auto`` (default) rulings are then *traced* over the faces where
-no edge strip lies (:mod:`pipeline.geometry.rulings.tracing`, :mod:`pipeline.geometry.rulings.traced_strips`):
+A flowed mesh is developable only up to the flow's tolerance: many of its flat vertices are bent
+stars rather than hinges, so bent edges rarely chain into rulings.  With ``method: auto`` (default)
+rulings are then *traced* over the faces where no edge strip lies
+(:mod:`pipeline.geometry.rulings.tracing`, :mod:`pipeline.geometry.rulings.traced_strips`):
 straightest geodesics turned until the normal is constant along them, seeded along transverse
 spines, cut to their straight parts, turned towards planar strips; a traced patch only holds strips
-that twist less than ``max_strip_twist_deg``.
-``method: edges`` is the edge extraction alone, ``traced`` the tracing alone.
+that twist less than ``max_strip_twist_deg``.  ``method: edges`` is the edge extraction alone,
+``traced`` the tracing alone.
 
-The older alternative for flowed meshes: with the develop stage's ruling field and energy, bent edges
-in developable areas (energy ≤ ``residual_energy``) that run more than ``residual_alignment_deg`` off
+With ``residual_alignment_deg`` set and the develop stage's ruling field and energy, bent edges in
+developable areas (energy ≤ ``residual_energy``) that run more than ``residual_alignment_deg`` off
 the ruling field and bend less than ``crease_deg`` are *residual*: treated as flat, so edge strips
 span them, and their bend is reported as the strips' planarity error (metric ``edges_residual``).
+The tables below are built by :mod:`pipeline.geometry.rulings.strip_tables`.
 
 Artifact (a MeshArtifact of the developed mesh, so the milling stage can reach the surface):
 
@@ -117,9 +119,8 @@ class Config(StageConfig):
                                                  "than this (at both ends) and bend less than crease_deg are residual "
                                                  "non-developability, treated as flat (their bend is counted in the "
                                                  "strip planarity error); None (default): every bent edge counts. "
-                                                 "25 raises coverage (5 % -> 25 % on the default spot) but the extra "
-                                                 "patches are twisted (mean twist 0.3° -> 7°): use it for strips, not "
-                                                 "for flank milling")
+                                                 "It raises the strip coverage but the extra patches are twisted: use "
+                                                 "it for strips, not for flank milling (docs/decisions.md)")
     residual_energy: float = Field(0.01, ge=0, description="vertices with develop energy up to this are "
                                    "developable for residual_alignment_deg (match cut.epsilon)")
     method: Literal["auto", "edges", "traced"] = Field("auto", description="edges: rulings are chains of bent "
@@ -135,11 +136,11 @@ class Config(StageConfig):
     trace_rail_slope: float = Field(1.5, gt=0, description="traced rulings are trimmed so a rail runs at most "
                                     "this far along the rulings per unit across them (no saw-tooth rails)")
     trace_defect: float = Field(5e-3, ge=0, description="traced rulings stay on faces whose corners all have "
-                                "|angle defect| <= this (rad): off the seams (the develop snap leaves 0 there; an "
-                                "irregular triangulation of an exact developable keeps ~1e-3 of noise)")
+                                "|angle defect| <= this (rad): off the seams (the develop snap leaves 0 on "
+                                "developable vertices; the default stays above the noise of irregular triangulations)")
     trace_anisotropy: float = Field(1.0, gt=0, le=1, description="traced rulings stay where the face normals "
-                                    "lie near a great circle: sqrt(smallest/middle eigenvalue) <= this (1: off; "
-                                    "the ratio stays O(1) on irregular meshes of exact developables)")
+                                    "lie near a great circle: sqrt(smallest/middle eigenvalue) <= this (1: off, "
+                                    "the default)")
     max_strip_twist_deg: float = Field(2.0, gt=0, le=180, description="traced patches are built only from "
                                        "strips whose normals at their corners differ by at most this (ruling "
                                        "ends nearly coplanar: developable, flank-millable); edge patches are "

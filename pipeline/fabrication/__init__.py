@@ -1,6 +1,13 @@
-"""Shared fabrication helpers for the sheets stage: pieces and glued seams from a flattened mesh
-(``pieces``), glue tabs (``tabs``), sheet presets and nesting (``nesting``), single-stroke text
-(``strokefont``) and writers for DXF (``dxf``), SVG (``svg``) and PNG/PDF (``render``).
+"""What turns geometry into files a machine reads.
 
-All geometry here is in millimetres, in the plane, with y up.
+Cut sheets (the sheets stage; millimetres, in the plane, y up): pieces and glued seams from a
+flattened mesh (``pieces``), splitting pieces too large for a sheet (``split``), glue tabs
+(``tabs``), piece outlines with their tabs and cuttable contours (``outlines``), piece numbers and
+seam IDs (``labels``), sheet presets and nesting (``nesting``), single-stroke text (``strokefont``),
+the laid-out sheets and their JSON records (``drawing``) and writers for DXF (``dxf``), SVG (``svg``)
+and PNG/PDF (``render``).
+
+Flank milling (the milling stage; millimetres, in space): ruled B-spline surfaces through the rulings
+of strip patches and their quality measures (``ruled_surface``), the swarf toolpath, gouge checks and
+CL files (``toolpath``), and OCC faces, sewing and STEP/IGES export (``occ_export``).
 """

@@ -61,7 +61,8 @@ def piece_polygons(pieces) -> tuple[list, list, int]:
         valid.append(poly.is_valid)
         if not poly.is_valid:
             self_overlap += 1
-            poly = shapely.unary_union([g for g in getattr(shapely.make_valid(poly), "geoms", [shapely.make_valid(poly)])
+            fixed = shapely.make_valid(poly)
+            poly = shapely.unary_union([g for g in getattr(fixed, "geoms", [fixed])
                                         if g.geom_type in ("Polygon", "MultiPolygon")])
         polys.append(poly)
     return polys, valid, self_overlap

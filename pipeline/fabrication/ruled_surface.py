@@ -226,8 +226,8 @@ def strip_patch_rails(arrays) -> list[PatchRails]:
         ids = pr[pp[p]:pp[p + 1]]
         flip = prev[pp[p]:pp[p + 1]].astype(int)
         rows = np.arange(len(ids))
-        out.append(PatchRails(p, ends[ids, flip], ends[ids, 1 - flip], (keys[ids, flip][rows], keys[ids, 1 - flip][rows]),
-                              ids, bool(traced[p])))
+        rail_keys = (keys[ids, flip][rows], keys[ids, 1 - flip][rows])
+        out.append(PatchRails(p, ends[ids, flip], ends[ids, 1 - flip], rail_keys, ids, bool(traced[p])))
     return out
 
 
@@ -240,7 +240,8 @@ def rail_parameters(patches: list[PatchRails], scale: float, degree: int | None)
     traced patch keeps its planar-quad strips (degree 1, the discrete developable itself); an edge
     patch gets :func:`rail_degree_with_less_twist` at ``scale``."""
     own_u = [shared_parameters(p.A, p.B) for p in patches]
-    degrees = [degree if degree is not None else (1 if p.traced else rail_degree_with_less_twist(p.A * scale, p.B * scale, u))
+    degrees = [degree if degree is not None
+               else (1 if p.traced else rail_degree_with_less_twist(p.A * scale, p.B * scale, u))
                for p, u in zip(patches, own_u)]
     return share_rail_parameters([p.keys for p in patches], own_u, degrees)
 

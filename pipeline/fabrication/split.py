@@ -19,7 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.geometry.core.topology import boundary_edges, boundary_loops, face_adjacency, face_components, unique_edges
+from pipeline.geometry.core.topology import (boundary_edges, boundary_loops, face_adjacency, face_components,
+                                             unique_edges)
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,6 @@
 """Rulings of developable surfaces (thesis §7.1): chains of bent edges into ruling lines and strips of
 exact discrete developables (:mod:`.edge_strips`), a ruling field and rulings traced over the faces
-of approximately developable meshes (:mod:`.tracing`), and the patches of planar-quad strips built
-from them (:mod:`.traced_strips`)."""
+of approximately developable meshes (:mod:`.tracing`), the patches of planar-quad strips built from
+them (:mod:`.traced_strips`), which patches a mesh keeps — edge patches split where a strip folds,
+chance alignments dropped, traced patches on the faces left over (:mod:`.patches`) — and the flat
+ruling / patch / strip / planar-polygon tables with their quality metrics (:mod:`.strip_tables`)."""

@@ -82,3 +82,13 @@ def test_writers_on_a_hand_made_sheet(tmp_path):
     write_svg(d, tmp_path / "a.svg")
     text = (tmp_path / "a.svg").read_text()
     assert 'width="100.000mm"' in text and "<polygon" in text and 'stroke-dasharray' in text
+
+
+def test_run_letters_and_readable_text_angles():
+    from pipeline.fabrication.labels import letters, readable_angle
+
+    assert [letters(m) for m in (0, 1, 25, 26, 27, 701, 702)] == ["a", "b", "z", "aa", "ab", "zz", "aaa"]
+    for a in np.linspace(-3 * np.pi, 3 * np.pi, 37):
+        r = readable_angle(a)
+        assert -np.pi / 2 - 1e-12 <= r <= np.pi / 2 + 1e-12
+        assert np.isclose(np.sin(2 * r), np.sin(2 * a)) and np.isclose(np.cos(2 * r), np.cos(2 * a))

@@ -68,3 +68,17 @@ def test_placement_apply_matches_shapely():
     pl = nesting.nest(P, 100, 100, 5, 1, rotations=8)
     got = pl[0].apply(np.asarray(P[0].exterior.coords))
     assert Polygon(got).symmetric_difference(nesting.placed(P, pl)[0]).area < 1e-9
+
+
+def test_fit_ratio_turns_a_long_part_to_fit_and_oversize_parts_get_own_sheets():
+    long = box(0, 0, 250, 20)                          # fits A4 (190 × 277 usable) only turned upright
+    assert nesting.fit_ratio(long, (190, 277), rotation=False, steps=4) == pytest.approx(190 / 250)
+    assert nesting.fit_ratio(long, (190, 277), rotation=True, steps=4) == pytest.approx(277 / 250)
+    assert nesting.rotation_angles(long, rotation=False) == [0.0]
+    assert len(nesting.rotation_angles(long, rotation=True, steps=8)) == 8
+    big = box(0, 0, 400, 30)
+    too_big = nesting.oversize_parts([long, big], 210, 297, 10, 2)
+    assert list(too_big) == [1] and too_big[1] == pytest.approx((400, 30))
+    place, sizes, fallback = nesting.sheet_layout([long, big], too_big, 210, 297, 10, 2)
+    assert fallback == 0 and sizes[0] == (210, 297) and sizes[1] == pytest.approx((420, 50))
+    assert place[0].sheet == 0 and place[1].sheet == 1
