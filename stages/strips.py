@@ -199,6 +199,8 @@ def _residual(V, fields, config: Config):
 
 
 def _trace_settings(config: Config):
+    """The ``trace_*`` options (and ``max_strip_twist_deg`` in radians) as a
+    :class:`~pipeline.geometry.rulings.patches.TraceSettings`."""
     from pipeline.geometry.rulings.patches import TraceSettings
 
     return TraceSettings(spacing=config.trace_spacing, straightness=config.trace_straightness,
