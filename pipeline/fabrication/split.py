@@ -19,6 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.geometry.core.topology import (boundary_edges, boundary_loops, face_adjacency, face_components,
+                                             unique_edges)
+
 
 @dataclass(frozen=True)
 class FlatPieces:
@@ -54,49 +57,28 @@ class FlatPieces:
 
 def boundary_loop(F: np.ndarray) -> np.ndarray | None:
     """The one boundary loop of a disk-like face set, as directed edges (k,2) with the faces on the
-    left, in order; None when the boundary is not a single closed loop. Vectorised except for the
-    successor walk along the loop (one step per boundary edge)."""
-    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    n = int(F.max()) + 1
-    code = he[:, 0] * n + he[:, 1]
-    twin = he[:, 1] * n + he[:, 0]
-    bnd = he[~np.isin(code, twin)]
-    if len(bnd) < 3 or len(np.unique(bnd[:, 0])) != len(bnd):
-        return None   # empty, or a vertex where the boundary touches itself
-    succ = np.full(n, -1, np.int64)
-    succ[bnd[:, 0]] = np.arange(len(bnd))
-    order = [0]
-    for _ in range(len(bnd) - 1):
-        nxt = succ[bnd[order[-1], 1]]
-        if nxt < 0 or nxt == 0:
-            return None
-        order.append(int(nxt))
-    if bnd[order[-1], 1] != bnd[0, 0]:
+    left, in order, starting with the first boundary half-edge of ``F`` in the order edges 0→1, then
+    1→2, then 2→0 of every face; None when the boundary is not a single closed loop through distinct
+    vertices (:func:`~pipeline.geometry.core.topology.boundary_loops`, rotated to that start)."""
+    B = boundary_edges(F)
+    if len(B) < 3 or len(np.unique(B[:, 0])) != len(B) or len(np.unique(B[:, 1])) != len(B) \
+            or not np.array_equal(np.unique(B[:, 0]), np.unique(B[:, 1])):
+        return None   # empty, a vertex where the boundary touches itself, or an open chain
+    loops = boundary_loops(F)
+    if len(loops) != 1:
         return None
-    return bnd[order]
+    E, fe = unique_edges(F)
+    on_boundary = np.bincount(fe.ravel(), minlength=len(E))[fe] == 1     # per corner: its opposite edge
+    # half-edge slot j of face f runs F[f, j] -> F[f, (j+1) % 3]: the edge opposite corner (j+2) % 3
+    slot, face = divmod(int(np.flatnonzero(on_boundary[:, [2, 0, 1]].T.ravel())[0]), len(F))
+    loop = np.roll(loops[0], -int(np.flatnonzero(loops[0] == F[face, slot])[0]))
+    return np.stack([loop, np.roll(loop, -1)], axis=1)
 
 
 def _edge_key(E: np.ndarray, n: int) -> np.ndarray:
     """Undirected edge key min·n + max (int64)."""
     E = np.sort(np.asarray(E, np.int64), axis=1)
     return E[:, 0] * n + E[:, 1]
-
-
-def _components(F: np.ndarray) -> np.ndarray:
-    """Edge-connected components of a face set (labels 0..c−1)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    m = len(F)
-    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    key = np.sort(he, axis=1)
-    _, inv = np.unique(key, axis=0, return_inverse=True)
-    face = np.tile(np.arange(m), 3)
-    order = np.argsort(inv, kind="stable")
-    a, b = face[order][:-1], face[order][1:]
-    same = inv.ravel()[order][:-1] == inv.ravel()[order][1:]
-    g = coo_matrix((np.ones(same.sum()), (a[same], b[same])), shape=(m, m))
-    return connected_components(g, directed=False)[1]
 
 
 def _candidate_sides(uv: np.ndarray, F: np.ndarray, parts: int = 9) -> list[np.ndarray]:
@@ -151,7 +133,7 @@ def _apply_split(fp: FlatPieces, p: int, fids: np.ndarray, side: np.ndarray, sha
     parts = []
     for label_side in (side, ~side):
         sub = fids[label_side]
-        comp = _components(F[sub])
+        _, comp = face_components(face_adjacency(F[sub]))
         parts.extend(sub[comp == c] for c in range(comp.max() + 1))
     new_ids = [p] + [fp.pieces + i for i in range(len(parts) - 1)]
     loops = {}
@@ -239,3 +221,35 @@ def to_artifact(fp: FlatPieces, art):
                   piece_offset=np.vstack([offset, np.zeros((P - len(offset), 2))]) if len(offset) < P else offset)
     return MeshArtifact(V=fp.V, F=fp.F, vertex_fields=vfields, face_fields=ffields, arrays=arrays,
                         metrics=dict(art.metrics), info=dict(art.info or {}))
+
+
+def split_oversize(art, k: float, usable: tuple[float, float], room: float, fold_tol: float, rotation: bool,
+                   rotations: int, rounds: int = 64):
+    """``(artifact, number of splits)``: the flatten artifact ``art`` with every piece that is too large
+    for the usable sheet area at ``k`` mm per uv unit split (:func:`split_piece`) until it fits or no
+    clean split is left (at most ``rounds`` passes).  A piece is too large when the convex hull of its
+    outline grown by ``room`` (mm: space for tabs and gaps) has a
+    :func:`~pipeline.fabrication.nesting.fit_ratio` below 1.  ``art`` itself when nothing was split."""
+    from shapely.geometry import MultiPoint
+
+    from pipeline.fabrication.nesting import fit_ratio
+
+    fp = FlatPieces.from_artifact(art)
+
+    def too_big(p: int) -> bool:
+        rows = fp.boundary_edges[fp.loop_offsets[p]:fp.loop_offsets[p + 1], 0]
+        hull = MultiPoint(fp.uv[rows] * k).convex_hull.buffer(room)   # the bounds are those of the points
+        return fit_ratio(hull, usable, rotation, rotations) < 1.0
+
+    splits, stuck = 0, set()
+    for _ in range(rounds):
+        big = [p for p in range(fp.pieces) if p not in stuck and too_big(p)]
+        if not big:
+            break
+        for p in big:
+            parts = split_piece(fp, p, fold_tol)
+            if parts is None:
+                stuck.add(p)
+            else:
+                fp, splits = parts, splits + 1
+    return (to_artifact(fp, art) if splits else art), splits
