@@ -57,7 +57,7 @@ def cases(folder: Path):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--meshes", default=str(ROOT.parent / "shared" / "meshes"))
+    ap.add_argument("--meshes", default=str(ROOT / "tests" / "data"))
     ap.add_argument("--epsilon", type=float, default=1e-2)
     ap.add_argument("--repeat", type=int, default=3, help="best of this many runs")
     args = ap.parse_args(argv)

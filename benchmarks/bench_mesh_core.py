@@ -21,7 +21,7 @@ from pipeline.geometry.core.mesh import Mesh  # noqa: E402
 from pipeline.geometry.core.report import mesh_report  # noqa: E402
 from pipeline.geometry.core import quantities as Q  # noqa: E402
 
-DEFAULT = Path("/work/shared/meshes/bunny.obj")
+DEFAULT = Path(__file__).resolve().parents[1] / "tests" / "data" / "bunny.obj"
 
 
 def bench(name, fn, repeat):

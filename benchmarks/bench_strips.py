@@ -4,7 +4,7 @@ Prints one line per case: faces, rulings, strips, patches, share of the area in 
 seconds, milling-stage seconds (surfaces + sewing + STEP/IGES + read-back + toolpath + gouge checks),
 milling seconds per patch, max deviation (mm), max twist of the unfolded patches (°), STEP valid.
 
-Cases: the shared examples (bundled spot, and the shared bunny / cone / hemisphere meshes) each run
+Cases: the test meshes (bundled spot, and bunny / cone / hemisphere from tests/data) each run
 through coarsen + develop with the default config first (not timed; cached under --out), then exactly
 developable synthetic meshes (cylinder with 1000 rulings, irregularly triangulated cylinder and cone
 with traced rulings, a cylinder+cone pair, a tangent developable, a folded sheet) at tens of
@@ -73,7 +73,7 @@ def cases(args):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--meshes", default=str(ROOT.parent / "shared" / "meshes"))
+    ap.add_argument("--meshes", default=str(ROOT / "tests" / "data"))
     ap.add_argument("--out", default=str(Path(tempfile.gettempdir()) / "devfab_bench_strips"))
     ap.add_argument("--repeat", type=int, default=3, help="best of this many runs")
     ap.add_argument("--skip-real", action="store_true", help="only the synthetic developables")

@@ -43,8 +43,9 @@ from pipeline.io import check_mesh_file
 from pipeline.isolation import call_in_child
 
 INPUT = "input"
-VERSIONED_PACKAGES = ("devfab", "numpy", "scipy", "trimesh", "fast-simplification", "networkx", "shapely",
-                      "ezdxf", "cadquery", "pydantic", "PyYAML", "matplotlib", "distributed")
+VERSIONED_PACKAGES = ("devfab", "numpy", "scipy", "trimesh", "fast-simplification", "shapely", "ezdxf",
+                      "cadquery-ocp", "pydantic", "PyYAML", "matplotlib", "pillow", "Hershey-Fonts", "tqdm",
+                      "distributed")
 
 
 @dataclass(frozen=True)

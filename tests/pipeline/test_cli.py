@@ -106,11 +106,12 @@ def test_inspect_reports_topology(capsys):
     assert [c["genus"] for c in report["per_component"]] == [0]
 
 
-def test_default_run_then_cached(tmp_path):
+def test_default_run_then_cached(tmp_path, bundled_run):
     """`devfab run` with no config: the bundled example; a second run reports every stage cached."""
+    import shutil
+
     out = tmp_path / "out"
-    first = cli("run", "--out", str(out), "--quiet")
-    assert first.returncode == 0, first.stderr
+    shutil.copytree(bundled_run.parent, out, symlinks=True)     # the session's run, with its cache
     manifest = json.loads((out / "default" / "manifest.json").read_text())
     assert manifest["stages"], manifest
     assert all(r["status"] == "ran" for r in manifest["stages"].values())

@@ -236,16 +236,10 @@ def test_no_patches_and_config(tmp_path):
     assert milling.INPUTS == ("strips",)
 
 
-def test_bundled_example_end_to_end(tmp_path):
+def test_bundled_example_end_to_end(bundled_run):
     """The default run through milling: strips cover part of the developed surface (share reported),
     the STEP file opens with OCC, deviations are in mm at the run's scale."""
-    from pipeline.config import load_run_config
-    from pipeline.engine import Runner, discover_stages
-
-    registry = discover_stages()
-    cfg = load_run_config(None, {k: s.config_model for k, s in registry.items()})
-    Runner(cfg, tmp_path, registry=registry, quiet=True).run(until="milling")
-    run_dir = tmp_path / cfg.name
+    run_dir = bundled_run
     s = load_artifact(run_dir / "strips" / "artifact").metrics
     m = load_artifact(run_dir / "milling" / "artifact").metrics
     assert 0 < s["strip_area_share"] <= 1 and s["patches"] == m["patches_in"]
@@ -256,7 +250,7 @@ def test_bundled_example_end_to_end(tmp_path):
     assert s["traced_patches"] > 0 and s["strip_area_share"] > 0.15
     assert m["patches_folded"] == 0 and m["twist_mean_deg"] < 3.0 and m["overcut_max_mm"] < 0.1
     assert m["deviation_max_mm"] < 3.0
-    step = next((tmp_path / "cache").rglob("surfaces.step"))
+    step = run_dir / "milling" / "files" / "surfaces.step"
     assert read_step_report(step)["faces"] == m["surfaces"]
 
 

@@ -383,13 +383,33 @@ def test_librecad_reads_and_prints_the_dxf(prism, tmp_path, version):
     assert b"1 0 0 SCN" in b"".join(_pdf_streams(pdf))   # the CUT layer's red
 
 
-@pytest.mark.skipif(shutil.which("inkscape") is None, reason="Inkscape not installed")
-def test_inkscape_imports_the_dxf(prism, tmp_path):
+@pytest.mark.skipif(shutil.which("inkscape") is None, reason="Inkscape (Debian package inkscape) not installed")
+def test_inkscape_reads_the_svg_at_true_size_with_every_cut_path(prism, tmp_path):
+    """Inkscape, a real SVG consumer, opens the sheet: it finds every CUT polygon, and the bounding box
+    it computes for each (in px at 96 per inch) is ours in millimetres, widened by half the stroke."""
     _, out, _ = run(prism, tmp_path, scale={"fit": 60})
-    target = tmp_path / "sheet.png"
-    subprocess.run(["inkscape", str(out / "sheets" / "sheet-01.dxf"), "--export-type=png",
-                    f"--export-filename={target}"], check=True, timeout=180, capture_output=True)
-    assert target.exists() and target.stat().st_size > 500
+    svg = out / "sheets" / "sheet-01.svg"
+    root = ET.parse(svg).getroot()
+    cut = next(g for g in root.iter() if g.get("id") == "CUT")
+    stroke = float(cut.get("stroke-width"))
+    ours = []
+    for poly in cut:
+        P = np.array([[float(v) for v in pt.split(",")] for pt in poly.get("points").split()])
+        ours.append((P[:, 0].min(), P[:, 1].min(), P[:, 0].max() - P[:, 0].min(), P[:, 1].max() - P[:, 1].min()))
+    assert root.get("width").endswith("mm") and float(root.get("width")[:-2]) == float(root.get("viewBox").split()[2])
+    query = subprocess.run(["inkscape", "--query-all", str(svg)], capture_output=True, text=True, timeout=180, check=True)
+    rows = [line.split(",") for line in query.stdout.splitlines() if line.count(",") == 4]
+    layers = set(sheets.LAYER_NAMES) | {"SHEET"}
+    start = next(i for i, r in enumerate(rows) if r[0] == "CUT") + 1
+    inside = []
+    for r in rows[start:]:
+        if r[0] in layers:
+            break
+        inside.append([float(v) * 25.4 / 96.0 for v in r[1:]])
+    assert len(inside) == len(ours) > 0
+    for (x, y, w, h), (ix, iy, iw, ih) in zip(ours, inside):
+        assert abs(ix - (x - stroke / 2)) < 0.01 and abs(iw - (w + stroke)) < 0.01
+        assert abs(iy - (y - stroke / 2)) < 0.01 and abs(ih - (h + stroke)) < 0.01
 
 
 @pytest.mark.parametrize("name", ["sheets_plotter.yaml", "sheets_laser.yaml"])
@@ -410,16 +430,9 @@ def test_sheet_border_can_be_left_out(prism, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def spot_run(tmp_path_factory):
-    """`devfab run` on the bundled example (the engine's default config), through the sheets stage."""
-    from pipeline.config import load_run_config
-    from pipeline.engine import Runner, discover_stages
-
-    out = tmp_path_factory.mktemp("run")
-    registry = discover_stages()
-    cfg = load_run_config(None, {k: s.config_model for k, s in registry.items()})
-    Runner(cfg, out, registry=registry, quiet=True).run(until="sheets")
-    return out / cfg.name
+def spot_run(bundled_run):
+    """`devfab run` on the bundled example (the default config): the session's run folder."""
+    return bundled_run
 
 
 def test_bundled_example_sheets_can_be_cut(spot_run):

@@ -148,16 +148,9 @@ def test_residual_bends_never_swallow_a_crease(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def spot_developed(tmp_path_factory):
-    """The bundled example through the develop stage (the engine's default config)."""
-    from pipeline.config import load_run_config
-    from pipeline.engine import Runner, discover_stages
-
-    out = tmp_path_factory.mktemp("run")
-    registry = discover_stages()
-    cfg = load_run_config(None, {k: s.config_model for k, s in registry.items()})
-    Runner(cfg, out, registry=registry, quiet=True).run(until="develop")
-    return load_artifact(out / cfg.name / "develop" / "artifact")
+def spot_developed(bundled_run):
+    """The bundled example's develop artifact (the session's default run)."""
+    return load_artifact(bundled_run / "develop" / "artifact")
 
 
 def test_real_develop_output(tmp_path, spot_developed):
