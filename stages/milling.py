@@ -20,7 +20,6 @@ that is None); every length metric ending in ``_mm`` is at that scale.
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Literal
 
@@ -98,7 +97,6 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     side_sign = 1.0 if config.tool_side == "normal" else -1.0
     face_patch, face_strip = np.asarray(art.face_fields["patch"]), np.asarray(art.face_fields["strip"])
     patch_ptr = art.arrays["patch_ptr"]
-    t_start = time.perf_counter()
 
     # patches -> one ruled surface each; rails shared by two patches (same vertex sequence) get one
     # parameter list and one degree, so both faces carry the identical curve there and sew without gaps
@@ -154,7 +152,6 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     tw = np.array([q["twist_deg"] for q in per_patch])
     nrul = sum(q["rulings"] for q in per_patch)
     strips_total = sum(q["rulings"] - 1 for q in per_patch)
-    seconds = time.perf_counter() - t_start
     metrics = {
         "patches": len(per_patch), "patches_in": len(patch_ptr) - 1, "rulings": nrul,
         "surfaces": len(surfaces), "tool_positions": len(cat["u"]),
@@ -178,7 +175,6 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "step_v_degree_1_faces": step.get("v_degree_1_faces", 0), "step_shells": step.get("shells", 0),
         "step_iso_straightness_mm": step.get("iso_straightness", 0.0),
         "mm_per_unit": scale, "tool_radius_mm": r,
-        "seconds": seconds, "seconds_per_patch": seconds / max(len(per_patch), 1),
         "strips": strips_total,
     }
     arrays = {

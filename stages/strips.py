@@ -48,7 +48,6 @@ Artifact (a MeshArtifact of the developed mesh, so the milling stage can reach t
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Literal
 
@@ -163,7 +162,6 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
 
     src = inputs["develop"]
     V, F = np.asarray(src.V), np.asarray(src.F)
-    t0 = time.perf_counter()
     with context.progress(total=2, desc="rulings and strips", unit="step") as bar:
         tol = None if config.dihedral_tol_deg is None else np.radians(config.dihedral_tol_deg)
         d = extract_strips(V, F, tol, np.radians(config.straight_tol_deg), np.radians(config.crease_deg),
@@ -180,7 +178,6 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     t = strip_tables(V, F, d, edge_patches, traced, config.trace_defect, src.vertex_fields.get("ruling"))
     art = MeshArtifact(V=V, F=F, vertex_fields=t.vertex_fields, face_fields=t.face_fields, arrays=t.arrays,
                        metrics=t.metrics, info={**t.info, "method": config.method})
-    art.metrics["seconds"] = time.perf_counter() - t0
     return art
 
 

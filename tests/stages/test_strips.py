@@ -41,8 +41,7 @@ def test_cylinder_metrics_and_arrays(tmp_path):
 def test_round_trip_determinism_and_preview(tmp_path):
     V, F = rm.cylinder_cone(k=24, rows=3)
     a1, a2 = run(V, F, tmp_path), run(V, F, tmp_path)
-    assert a1.equals(a2) or {k: v for k, v in a1.metrics.items() if k != "seconds"} == \
-        {k: v for k, v in a2.metrics.items() if k != "seconds"}
+    assert a1.equals(a2)            # bit for bit: no wall time inside an artifact
     a1.save(tmp_path / "art")
     assert load_artifact(tmp_path / "art").equals(a1)
     strips.preview(a1, tmp_path / "p.png")
