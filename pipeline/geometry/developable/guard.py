@@ -1,5 +1,7 @@
 """The fold guard: the test that rejects a trial point of a line search when it turns a face too far
-or folds the surface over (the flow's step guard; the snap uses its fold bookkeeping).
+or folds the surface over. The flow's line searches use the face-turn test only (``check_folds``
+off); the snap turns the fold test on, so no snap step folds an edge past 150° (why the flow does
+not: docs/decisions.md, Develop).
 
 The covariance energies (7.5) see a face only through the line N_f N_fᵀ, so N_f → −N_f costs nothing:
 left alone the flow turns small faces inside out and folds thin features (ears, horns) flat onto
