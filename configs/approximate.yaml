@@ -1,4 +1,4 @@
-# Approximate a scanned or organic shape by a nearby piecewise developable mesh (issue 4).
+# Approximate a scanned or organic shape by a nearby piecewise developable mesh.
 # Coarsen to ~1.5k faces and flow long at that scale (the rough shape and the seam layout, thesis
 # §7.3.2), 4-1 subdivide to ~6k and flow on (seams sharpen). That is the paper's flow; it leaves
 # the developable pieces at |K| ~ 1e-3..1e-2 (DAF ~0.5, manifest: flow_daf). Then the seams are

@@ -17,12 +17,10 @@ from urllib.parse import unquote
 
 import pytest
 
-pytest.importorskip("distributed")
-
-from pipeline.cache import Cache  # noqa: E402
-from pipeline.cli import main  # noqa: E402
-from pipeline.errors import ConfigError  # noqa: E402
-from pipeline.sweep import load_sweep, run_sweep  # noqa: E402
+from pipeline.cache import Cache
+from pipeline.cli import main
+from pipeline.errors import ConfigError
+from pipeline.sweep import load_sweep, run_sweep
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -103,7 +103,7 @@ def test_excess_cone_is_split_until_overlap_free(tmp_path):
 
 
 def test_cut_stage_torus_net_is_overlap_free_after_splitting(tmp_path):
-    cut = pytest.importorskip("stages.cut")
+    from stages import cut
     V, F, _ = square_torus(n=16, R=1.6, sub=2)
     dev = MeshArtifact(V=V, F=F, vertex_fields={"energy": np.abs(angle_defect(V, F)),
                                                 "ruling": np.tile([1.0, 0, 0], (len(V), 1))})

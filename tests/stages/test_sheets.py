@@ -21,14 +21,8 @@ from pipeline.engine import StageContext
 from pipeline.errors import ConfigError
 from tests.pipeline.geometry.test_bff import apply_cut, capped_prism, cut_cylinder
 
-try:
-    from stages import sheets
-except ImportError:  # while the stage is developed under its work-in-progress name
-    from stages import _sheets_wip as sheets
-from stages import flatten
-
-ezdxf = pytest.importorskip("ezdxf")
-from ezdxf import recover  # noqa: E402
+from ezdxf import recover
+from stages import flatten, sheets
 
 
 def _flat(V, F, src, **cfg):

@@ -17,8 +17,8 @@ from pipeline.geometry import operators as ops
 from pipeline.geometry.core.topology import boundary_vertex_mask, nonmanifold_vertices
 from pipeline.geometry.core.quantities import vertex_areas
 
-igl = pytest.importorskip("igl")
-gpy = pytest.importorskip("gpytoolbox")
+import gpytoolbox as gpy  # noqa: E402  (test dependencies: independent oracles)
+import igl  # noqa: E402
 
 from tests.meshdata import MESHES  # noqa: E402
 TOL = 1e-10

@@ -17,8 +17,8 @@ from pipeline.geometry import operators as ops
 from pipeline.geometry.operators import smoothing as sm
 from pipeline.geometry.core.topology import boundary_vertex_mask, nonmanifold_vertices
 
-igl = pytest.importorskip("igl")
-gpy = pytest.importorskip("gpytoolbox")
+import gpytoolbox as gpy  # noqa: E402  (test dependencies: independent oracles)
+import igl  # noqa: E402
 
 
 # ---------------------------------------------------------------------------------------------
