@@ -7,6 +7,8 @@ over, and are not timed).
 
 Cases: the bunny (five holes) decimated to ~10k and ~50k faces, the mountain (one boundary, 50k
 faces) as is, and a genus-1 square-section torus (piecewise developable) at ~10k and ~50k faces.
+Writes ``benchmarks/records/cut.json`` (one case per line, with the epsilon and repeat count used)
+when every mesh was found.
 
     python benchmarks/bench_cut.py [--meshes DIR] [--epsilon 0.01] [--repeat 3]
 """
@@ -24,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchmarks.record import write_record  # noqa: E402
 from pipeline.geometry.developable.energies import energy, ruling_directions  # noqa: E402
 from pipeline.geometry.core.topology import boundary_loops, genus  # noqa: E402
 from pipeline.geometry.parameterization.seams import cut_developed, cut_metrics  # noqa: E402
@@ -63,6 +66,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     settings = cut.cut_settings(cut.Config(epsilon=args.epsilon))
     print(f"{'case':<20}{'faces':>8}{'genus':>6}{'loops':>6}{'seams':>7}{'cut_edges':>10}{'len/diag':>10}{'seconds':>9}")
+    records = []
     for name, V, F in cases(Path(args.meshes)):
         lo, hi = V.min(axis=0), V.max(axis=0)
         X = (V - (lo + hi) / 2) / np.linalg.norm(hi - lo)
@@ -74,6 +78,12 @@ def main(argv=None) -> int:
             best = min(best, time.perf_counter() - t0)
         print(f"{name:<20}{len(F):>8d}{int(genus(F).sum()):>6d}{len(boundary_loops(F)):>6d}{int(m['seam_vertices']):>7d}"
               f"{int(m['cut_edges']):>10d}{m['cut_length_over_diag']:>10.2f}{best:>9.3f}", flush=True)
+        records.append({"case": name, "faces": len(F), "genus": int(genus(F).sum()),
+                        "boundary_loops": len(boundary_loops(F)), "seam_vertices": int(m["seam_vertices"]),
+                        "cut_edges": int(m["cut_edges"]), "cut_length_over_diag": float(m["cut_length_over_diag"]),
+                        "seconds": round(best, 4)})
+    if len(records) == 5:                                     # every mesh was found
+        write_record("cut", records, epsilon=args.epsilon, repeat=args.repeat)
     return 0
 
 

@@ -11,19 +11,10 @@ energy+gradient evaluations; then where the curvature sits (curved vertices |K| 
 curves (≥ 2 curved neighbours), % isolated cones, % of |K| on isolated vertices, connected curved
 components), the share of flat vertices that are hinges, and the cov energy at start / after the
 pure flow / end. Time per energy+gradient evaluation is benchmarks/bench_energies.py; what the
-numbers decided: docs/decisions.md, Develop.
+numbers decided: docs/decisions.md, Develop. A full run (no ``--only``) writes
+``benchmarks/records/develop.json``: one case per mesh with every figure printed.
 
-Measured (2-core machine, load ~0.8, nice 10; 2026-12-14, after the seam-aware finish):
-
-    spot    develop 22.4 s  1564->6220 faces  DAF flow 0.493 / pre-snap 0.579 / final 0.883
-            Hausdorff 1.96 %  min angle 3.00°  curved 464: 86 % on curves, 0.0 % isolated, 32 components
-            cov 91.1 -> 11.9 (flow) -> 47.1   (old finish: DAF 0.900, 60 % / 15 % isolated, 100 components,
-            cov -> 27.2, 18 s)
-    bunny   develop 17.6 s  1542->6156 faces  DAF 0.569 / 0.663 / 0.879  Hausdorff 2.26 %  min angle 3.00°
-            curved 423: 85 % on curves, 0.2 % isolated, 29 components  cov 79.7 -> 8.7 -> 23.8
-            (old: DAF 0.907, 55 % / 15 %, 96 components, cov -> 17.3, 15 s)
-    design  develop  8.9 s  99->6336 faces  DAF 0.861 / 0.872 / 0.938  Hausdorff 3.34 %  min angle 11.0°
-            curved 231: 98 % on curves, 6 components  (old: DAF 0.971, 108 isolated cones, 0 % on curves)
+    python benchmarks/bench_develop.py [--meshes DIR] [--only spot,bunny,design]
 """
 
 from __future__ import annotations
@@ -38,7 +29,17 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from benchmarks.record import write_record  # noqa: E402
+
 MESHES = ROOT / "tests" / "data"
+#: the develop-stage metrics the benchmark prints, in the record under the same names
+METRICS = ("faces_in", "faces", "daf", "flow_daf", "presnap_daf", "hausdorff_over_diag", "mean_distance_over_diag",
+           "min_angle_deg", "inverted_faces", "opposed_faces", "folded_edges", "steps", "evaluations",
+           "curved_vertices", "seam_curve_fraction", "isolated_fraction", "isolated_K_fraction", "curved_components",
+           "flat_hinge_fraction", "start_cov", "flow_cov", "end_cov")
 
 
 def cases(meshes: Path):
@@ -67,6 +68,7 @@ def main() -> None:
     ap.add_argument("--only", default="spot,bunny,design")
     args = ap.parse_args()
     wanted = set(args.only.split(","))
+    records = []
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}, {os.cpu_count()} cores")
     for name, config, mesh in cases(args.meshes):
         if name not in wanted:
@@ -88,6 +90,10 @@ def main() -> None:
                   f"(|K| share {100 * m['isolated_K_fraction']:.1f} %), components {int(m['curved_components'])}  "
                   f"flat hinges {100 * m['flat_hinge_fraction']:.0f} %  cov {m['start_cov']:.1f} -> "
                   f"{m.get('flow_cov', float('nan')):.1f} (flow) -> {m['end_cov']:.1f}", flush=True)
+        records.append({"case": name, "config": config.name, "develop_seconds": round(st["seconds"], 2),
+                        "run_seconds": round(total, 2), **{k: m[k] for k in METRICS if k in m}})
+    if wanted >= {name for name, _, _ in cases(args.meshes)}:
+        write_record("develop", records)
 
 
 if __name__ == "__main__":

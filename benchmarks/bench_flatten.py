@@ -7,7 +7,8 @@ Cases:
   4-1 midpoint subdivided twice (seams where the develop energy is high).  ``--fast`` skips it (it runs develop first).
 
 Prints one line per case: faces, pieces, splits, stretch p95/max, overlap, seam mismatch, seconds of
-cut, flatten, and of a single BFF solve on the cut mesh.
+cut, flatten, and of a single BFF solve on the cut mesh.  A full run (no ``--fast``, no ``--only``)
+writes ``benchmarks/records/flatten.json``: one case per line with every figure printed.
 
     python benchmarks/bench_flatten.py [--fast]
 """
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -25,6 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchmarks.record import write_record  # noqa: E402
 from pipeline.artifacts import MeshArtifact  # noqa: E402
 from pipeline.engine import StageContext  # noqa: E402
 from pipeline.geometry.parameterization.bff import bff_flatten  # noqa: E402
@@ -55,14 +58,14 @@ def spot_developed(faces: int, cache: Path | None = None):
     if cache is not None and (cache / f"spot_{faces}").exists():
         return MeshArtifact.load(cache / f"spot_{faces}")
     from pipeline.io import read_mesh
-    from pipeline.config import bundled_path
     from pipeline.geometry.core.subdivision import midpoint_subdivide
     from stages import coarsen, develop
 
-    ctx = StageContext(workdir=Path("/tmp"), quiet=True)
-    loaded = read_mesh(bundled_path("spot.obj"))
-    c = coarsen.run({"input": MeshArtifact(V=loaded.V, F=loaded.F)}, coarsen.Config(target_faces=faces // 16), ctx)
-    d = develop.run({"coarsen": c}, develop.Config(rounds=[{"max_iterations": 150}]), ctx)
+    loaded = read_mesh(ROOT / "tests" / "data" / "spot.obj")
+    with tempfile.TemporaryDirectory(prefix="devfab-bench-flatten-") as tmp:
+        ctx = StageContext(workdir=Path(tmp), quiet=True)
+        c = coarsen.run({"input": MeshArtifact(V=loaded.V, F=loaded.F)}, coarsen.Config(target_faces=faces // 16), ctx)
+        d = develop.run({"coarsen": c}, develop.Config(rounds=[{"max_iterations": 150}]), ctx)
     V, F, fields = np.asarray(d.V), np.asarray(d.F), dict(d.vertex_fields)
     for _ in range(2):
         V, F, fields = midpoint_subdivide(V, F, fields)
@@ -74,22 +77,30 @@ def spot_developed(faces: int, cache: Path | None = None):
     return art
 
 
-def run_case(name, dev, cut_cfg):
+def run_case(name, dev, cut_cfg, size: str) -> dict:
+    """Print one line and return the case's figures."""
     from stages import cut, flatten
 
-    ctx = StageContext(workdir=Path("/tmp"), quiet=True)
-    t0 = time.perf_counter()
-    c = cut.run({"develop": dev}, cut.Config(**cut_cfg), ctx)
-    t1 = time.perf_counter()
-    out = flatten.run({"cut": c}, flatten.Config(), ctx)
-    t2 = time.perf_counter()
-    bff_flatten(c.V, c.F, c.vertex_fields["source_vertex"])
-    t3 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="devfab-bench-flatten-") as tmp:
+        ctx = StageContext(workdir=Path(tmp), quiet=True)
+        t0 = time.perf_counter()
+        c = cut.run({"develop": dev}, cut.Config(**cut_cfg), ctx)
+        t1 = time.perf_counter()
+        out = flatten.run({"cut": c}, flatten.Config(), ctx)
+        t2 = time.perf_counter()
+        bff_flatten(c.V, c.F, c.vertex_fields["source_vertex"])
+        t3 = time.perf_counter()
     m = out.metrics
     print(f"{name:6s} faces {len(dev.F):6d}  pieces {int(m['pieces']):3d}  splits {int(m['splits']):3d}  "
           f"stretch p95 {m['stretch_p95']:.4f} max {m['stretch_max']:.4f}  overlap {m['overlap_area_fraction']:.1e}  "
           f"mismatch {m['seam_mismatch_max']:.1e}  cut {t1 - t0:5.2f} s  flatten {t2 - t1:5.2f} s  "
           f"(one BFF solve {t3 - t2:4.2f} s)  cut+flatten {t2 - t0:5.2f} s", flush=True)
+    return {"case": f"{name} {size}", "faces": len(dev.F), "pieces": int(m["pieces"]),
+            "splits": int(m["splits"]), "stretch_p95": float(m["stretch_p95"]), "stretch_max": float(m["stretch_max"]),
+            "overlap_area_fraction": float(m["overlap_area_fraction"]),
+            "seam_mismatch_max": float(m["seam_mismatch_max"]), "cut_seconds": round(t1 - t0, 3),
+            "flatten_seconds": round(t2 - t1, 3), "bff_solve_seconds": round(t3 - t2, 3),
+            "cut_flatten_seconds": round(t2 - t0, 3)}
 
 
 def main(argv=None) -> int:
@@ -98,13 +109,16 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=Path, default=None, help="keep the developed spot meshes in this folder")
     ap.add_argument("--only", choices=("torus", "spot"), default=None, help="run one family of cases")
     args = ap.parse_args(argv)
+    records = []
     if args.only != "spot":
-        for n, sub in ((160, 8), (180, 36)):        # 2·n·4·sub faces: 10 240 and 51 840; corner defects ±2π/n
+        for size, n, sub in (("10k", 160, 8), ("50k", 180, 36)):   # 2·n·4·sub faces: 10 240, 51 840; defects ±2π/n
             V, F = square_torus(n, sub)
-            run_case("torus", developed(V, F), dict(epsilon=1e-6, drop_lowest_fraction=0))
+            records.append(run_case("torus", developed(V, F), dict(epsilon=1e-6, drop_lowest_fraction=0), size))
     if not args.fast and args.only != "torus":
         for faces in (10_000, 50_000):
-            run_case("spot", spot_developed(faces, args.cache), dict())
+            records.append(run_case("spot", spot_developed(faces, args.cache), dict(), f"{faces // 1000}k"))
+    if not args.fast and args.only is None:
+        write_record("flatten", records)
     return 0
 
 

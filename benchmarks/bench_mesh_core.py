@@ -1,7 +1,8 @@
 """Time the mesh core (topology, quantities, io) on the Stanford bunny, one line per case.
 
 Usage: ``python benchmarks/bench_mesh_core.py [mesh.obj] [--repeat N]``.  Prints
-``case  best_ms  (n, m)``; the best of N runs (default 5) is reported.
+``case  best_ms``; the best of N runs (default 5) is reported.  On the default mesh it writes
+``benchmarks/records/mesh_core.json`` (one case per line; another mesh prints only).
 """
 
 from __future__ import annotations
@@ -13,15 +14,18 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
 
+from benchmarks.record import write_record  # noqa: E402
 from pipeline import io  # noqa: E402
 from pipeline.geometry.core import topology as M  # noqa: E402
 from pipeline.geometry.core.mesh import Mesh  # noqa: E402
 from pipeline.geometry.core.report import mesh_report  # noqa: E402
 from pipeline.geometry.core import quantities as Q  # noqa: E402
 
-DEFAULT = Path(__file__).resolve().parents[1] / "tests" / "data" / "bunny.obj"
+DEFAULT = ROOT / "tests" / "data" / "bunny.obj"
 
 
 def bench(name, fn, repeat):
@@ -76,9 +80,13 @@ def main(argv=None):
         ("Mesh(...) all cached properties", lambda: _all_props(V, F)),
     ]
     print(f"# {Path(a.mesh).name}: n={n} vertices, m={len(F)} faces, best of {a.repeat}")
+    records = []
     for name, fn in cases:
         name, t = bench(name, fn, a.repeat)
-        print(f"{name:<42s} {1e3 * t:9.2f} ms")
+        print(f"{name:<42s} {1e3 * t:9.2f} ms", flush=True)
+        records.append({"case": name, "best_ms": round(1e3 * t, 4)})
+    if Path(a.mesh).resolve() == DEFAULT.resolve():
+        write_record("mesh_core", records, mesh=Path(a.mesh).name, vertices=n, faces=len(F), repeat=a.repeat)
 
 
 def _all_props(V, F):

@@ -12,7 +12,9 @@ Cases: ``cotan`` (igl.cotmatrix), ``mass`` (igl.massmatrix, Voronoi), ``laplacia
 ``(Q + αM) u = αMV`` for the three coordinates with the curved Hessian, ours = splu with
 MMD_AT_PLUS_A + SymmetricMode (factorised once, 3 right-hand sides) vs libigl's
 ``min_quad_with_fixed`` (Eigen sparse Cholesky); ``solve_spsolve`` times scipy's ``spsolve`` on
-the same system for the record (in the libigl column).
+the same system for the record (in the libigl column).  Writes ``benchmarks/records/operators.json``
+(one case per line: ``ours_seconds``, ``libigl_seconds`` or ``spsolve_seconds``, ``ratio``,
+``peak_rss_gib``); ``--large`` and ``--bunny`` add their cases to it.
 
     python benchmarks/bench_operators.py [--large [--large-solve]] [--bunny] [--repeat 3]
 """
@@ -29,8 +31,11 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
 
+from benchmarks.record import write_record  # noqa: E402
 from pipeline.geometry import operators as ops  # noqa: E402
 from pipeline.geometry.operators import smoothing as sm  # noqa: E402
 
@@ -67,7 +72,16 @@ def rss_gib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 
 
-def run_mesh(name: str, V: np.ndarray, F: np.ndarray, repeat: int, solve: bool = True) -> None:
+def line(name: str, faces: int, case: str, ours: float, theirs: float, theirs_key: str = "libigl_seconds") -> dict:
+    """Print one line and return it as a record case."""
+    rss = rss_gib()
+    print(f"{name:8s} {faces:9d}  {case:18s} {ours:8.3f} {theirs:8.3f} {ours / theirs:6.2f}x {rss:6.2f}", flush=True)
+    return {"case": f"{name} {faces} {case}", "mesh": name, "faces": faces, "operator": case,
+            "ours_seconds": round(ours, 5), theirs_key: round(theirs, 5), "ratio": round(ours / theirs, 4),
+            "peak_rss_gib": round(rss, 3)}
+
+
+def run_mesh(name: str, V: np.ndarray, F: np.ndarray, repeat: int, solve: bool = True) -> list[dict]:
     import igl
 
     T = igl.MassMatrixType.MASSMATRIX_TYPE_VORONOI
@@ -88,13 +102,14 @@ def run_mesh(name: str, V: np.ndarray, F: np.ndarray, repeat: int, solve: bool =
             lambda: igl.curved_hessian_energy(V, F),
         ),
     ]
+    records = []
     for case, ours, theirs in cases:
         a = best(ours, repeat)
         b = best(theirs, repeat)
-        print(f"{name:8s} {len(F):9d}  {case:18s} {a:8.3f} {b:8.3f} {a / b:6.2f}x {rss_gib():6.2f}", flush=True)
+        records.append(line(name, len(F), case, a, b))
 
     if not solve:
-        return
+        return records
     Q = ops.curved_hessian_energy(V, F)
     M = ops.mass_matrix(V, F)
     h = np.linalg.norm(V[F[:, 0]] - V[F[:, 1]], axis=1).mean()
@@ -105,10 +120,11 @@ def run_mesh(name: str, V: np.ndarray, F: np.ndarray, repeat: int, solve: bool =
     empty_k = np.zeros(0, dtype=np.int64)
     empty_y = np.zeros((0, 3))
     theirs = best(lambda: igl.min_quad_with_fixed(A, -rhs, empty_k, empty_y), repeat)
-    print(f"{name:8s} {len(F):9d}  {'solve_min_quad':18s} {ours:8.3f} {theirs:8.3f} {ours / theirs:6.2f}x {rss_gib():6.2f}", flush=True)
+    records.append(line(name, len(F), "solve_min_quad", ours, theirs))
     if len(F) <= 200_000:
         sps = best(lambda: spla.spsolve(A, rhs), 1)
-        print(f"{name:8s} {len(F):9d}  {'solve_spsolve':18s} {ours:8.3f} {sps:8.3f} {ours / sps:6.2f}x {rss_gib():6.2f}", flush=True)
+        records.append(line(name, len(F), "solve_spsolve", ours, sps, theirs_key="spsolve_seconds"))
+    return records
 
 
 def main() -> None:
@@ -124,15 +140,17 @@ def main() -> None:
     args = ap.parse_args()
     sizes = [(50, 100), (158, 316)] + ([(500, 1000)] if args.large else [])
     print(f"{'mesh':8s} {'faces':>9s}  {'case':18s} {'ours_s':>8s} {'libigl_s':>8s} {'ratio':>7s} {'rss_GiB':>6s}")
+    records = []
     for nu, nv in sizes:
         V, F = bumpy_torus(nu, nv)
         big = len(F) > 500_000
-        run_mesh("torus", V, F, 1 if big else args.repeat, solve=not big or args.large_solve)
+        records += run_mesh("torus", V, F, 1 if big else args.repeat, solve=not big or args.large_solve)
     if args.bunny:
         import trimesh
 
-        m = trimesh.load(Path(__file__).resolve().parents[1] / "tests" / "data" / "bunny.obj", process=False)
-        run_mesh("bunny", np.asarray(m.vertices, float), np.asarray(m.faces, np.int64), args.repeat)
+        m = trimesh.load(ROOT / "tests" / "data" / "bunny.obj", process=False)
+        records += run_mesh("bunny", np.asarray(m.vertices, float), np.asarray(m.faces, np.int64), args.repeat)
+    write_record("operators", records, repeat=args.repeat)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,8 @@ Cases: the test meshes (bundled spot, and bunny / cone / hemisphere from tests/d
 through coarsen + develop with the default config first (not timed; cached under --out), then exactly
 developable synthetic meshes (cylinder with 1000 rulings, irregularly triangulated cylinder and cone
 with traced rulings, a cylinder+cone pair, a tangent developable, a folded sheet) at tens of
-thousands of faces.
+thousands of faces.  A full run (no ``--skip-real``, every test mesh found) writes
+``benchmarks/records/strips.json``: one case per line with every figure printed.
 
     python benchmarks/bench_strips.py [--meshes DIR] [--out DIR] [--repeat 3] [--skip-real]
 """
@@ -28,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchmarks.record import write_record  # noqa: E402
 from pipeline.artifacts import MeshArtifact, load_artifact  # noqa: E402
 from pipeline.engine import StageContext  # noqa: E402
 from stages import milling, strips  # noqa: E402
@@ -78,6 +80,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3, help="best of this many runs")
     ap.add_argument("--skip-real", action="store_true", help="only the synthetic developables")
     args = ap.parse_args(argv)
+    records = []
     for name, dev, scfg in cases(args):
         best_s = best_m = np.inf
         for _ in range(args.repeat):
@@ -97,6 +100,16 @@ def main(argv=None) -> int:
               f"dev {mm['deviation_max_mm']:.3g} mm  twist {mm['twist_max_unfolded_deg']:.3g}° "
               f"(mean {mm['twist_mean_deg']:.2g}°)  overcut {mm['overcut_max_mm']:.2g} mm  "
               f"STEP valid {bool(mm['step_valid'])}", flush=True)
+        records.append({"case": name, "faces": len(dev.F), "rulings": int(sm["rulings"]), "strips": int(sm["strips"]),
+                        "patches": int(sm["patches"]), "traced_patches": int(sm.get("traced_patches", 0)),
+                        "strip_area_share": float(sm["strip_area_share"]), "strips_seconds": round(best_s, 4),
+                        "milling_seconds": round(best_m, 4), "milling_ms_per_patch": round(1000 * per_patch, 3),
+                        "deviation_max_mm": float(mm["deviation_max_mm"]),
+                        "twist_max_unfolded_deg": float(mm["twist_max_unfolded_deg"]),
+                        "twist_mean_deg": float(mm["twist_mean_deg"]), "overcut_max_mm": float(mm["overcut_max_mm"]),
+                        "step_valid": bool(mm["step_valid"])})
+    if not args.skip_real and len(records) == 10:               # every case ran (no test mesh missing)
+        write_record("strips", records, repeat=args.repeat)
     return 0
 
 
