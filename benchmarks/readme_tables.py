@@ -58,7 +58,7 @@ def sweep(record: dict) -> str:
         saved = c["compute_seconds_saved_by_reuse"] / c["compute_seconds_from_scratch"]
         lines.append(_row([c["workers"], f"{c['wall_seconds']:.0f} s", f"{c['compute_seconds_from_scratch']:.0f} s",
                            f"{c['compute_seconds_unique']:.0f} s", f"{100 * saved:.0f} %",
-                           f"{c['cached_rerun_seconds']:.1f} s"]))
+                           f"{c['cached_rerun_wall_seconds']:.1f} s"]))
     return "\n".join(lines) + "\n\n" + _source(record)
 
 
