@@ -213,6 +213,16 @@ def _is_text_mesh(data: bytes, ext: str) -> bool:
     return False
 
 
+def _check_binary_stl(data: bytes, path: Path) -> None:
+    """A binary STL is an 80-byte header, a triangle count n and 50 bytes per triangle: refuse one
+    whose size does not match (a truncated download), which a parser would otherwise misread."""
+    n = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
+    if len(data) < 84 or len(data) != 84 + 50 * n:
+        held = max(len(data) - 84, 0) // 50
+        raise _fail(path, f"is a binary STL whose header announces {max(n, 0):,} triangles but whose "
+                    f"{len(data):,} bytes hold {held:,} (truncated, or not an STL)", "export it again")
+
+
 def text_as_ascii(data: bytes) -> bytes:
     """A text file's bytes with every non-ASCII character (in comments, solid names, headers written
     in any encoding: UTF-8, Latin-1, cp1252...) replaced by ``?``; the numbers are ASCII in every
@@ -229,9 +239,12 @@ def _read_trimesh(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
 
     import trimesh
 
+    data = path.read_bytes()
+    text = _is_text_mesh(data, path.suffix.lower())
+    if path.suffix.lower() == ".stl" and not text:
+        _check_binary_stl(data, path)
+    source = _io.BytesIO(text_as_ascii(data)) if text else _io.BytesIO(data)
     try:
-        data = path.read_bytes()
-        source = _io.BytesIO(text_as_ascii(data)) if _is_text_mesh(data, path.suffix.lower()) else _io.BytesIO(data)
         loaded = trimesh.load(source, file_type=path.suffix.lower()[1:], process=False, maintain_order=True,
                               skip_materials=True)
     except Exception as err:  # trimesh raises many types for garbage input

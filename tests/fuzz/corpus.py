@@ -116,8 +116,8 @@ def cases() -> list[Case]:
         ("tiny.obj", 3, "units across", _mesh("tiny.obj", _scaled(1e-12))),
         ("far.obj", 3, "move it near the origin", _mesh("far.obj", _scaled(1.0, 1e12))),
         ("soup.obj", 3, "separate parts", _mesh("soup.obj", _soup(1500))),
-        ("garbage.stl", 3, "no triangle faces", _mesh("garbage.stl", b"\x00\x01garbage")),
-        ("truncated.stl", 3, "no triangle faces", _mesh("truncated.stl", _binary_stl_truncated())),
+        ("garbage.stl", 3, "binary STL whose header announces", _mesh("garbage.stl", b"\x00\x01garbage")),
+        ("truncated.stl", 3, "header announces 1,000 triangles", _mesh("truncated.stl", _binary_stl_truncated())),
         ("bad_header.ply", 3, "no triangle faces", _mesh("bad_header.ply", "ply\nformat nonsense 1.0\nend_header\n")),
         ("point_cloud.ply", 3, "point cloud",
          _mesh("point_cloud.ply", "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"

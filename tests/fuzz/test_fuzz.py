@@ -4,6 +4,7 @@ written outside --out and no cache entry."""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import pytest
@@ -31,6 +32,9 @@ def test_bad_input_is_one_clean_line(tmp_path, monkeypatch, capsys, name, code, 
         args += ["--out", str(tmp_path / "out")]
     args += ["--quiet"] if args[0] in ("run", "sweep") else []
     monkeypatch.chdir(work)
+    # as on a clean install, where no charset detector is present for trimesh to fall back on
+    monkeypatch.setitem(sys.modules, "charset_normalizer", None)
+    monkeypatch.setitem(sys.modules, "chardet", None)
     before = _snapshot(work)
     assert main(args) == code
     err = capsys.readouterr().err.strip()
