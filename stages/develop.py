@@ -38,6 +38,8 @@ ARTIFACT = ArtifactSchema(
     ),
     arrays=(array("history", "float64", ("h", 5), "per flow step: round, iteration, energy, |g|/sqrt(n), faces"),),
     metrics={"daf": "area share of interior vertices with |K| < 1e-3",
+             "hinge_daf": "area share of interior vertices that are flat (|K| < 1e-3) and hinged (their face "
+                          "normals within 1e-4 (squared RMS) of a great circle, Theorem 7.1)",
              "hausdorff_over_diag": "Hausdorff distance to the stage input over its bounding-box diagonal",
              "min_angle_deg": "smallest corner angle", "faces": "faces of the developed mesh"})
 
@@ -109,6 +111,15 @@ class Config(StageConfig):
                                          "and repair) before the penalty starts")
     max_face_turn_deg: float = Field(45.0, gt=0, le=180, description="a step may turn no face normal by more "
                                      "than this (the line searches' guard); 180 disables the test")
+    finish: Literal["snap", "hinge", "none"] = Field("snap", description="after the rounds: snap (nearly flat "
+                                                     "vertices onto K = 0 by least motion), hinge (first make the "
+                                                     "vertices off the seams hinges and flat together: Levenberg–"
+                                                     "Marquardt on the star-plane residuals and K; then the snap) or "
+                                                     "none; both leave the seams (snap_seam_energy, snap_seam_defect) free")
+    hinge_iterations: int = Field(80, ge=0, description="hinge finish: Levenberg–Marquardt steps")
+    hinge_defect_weight: float = Field(30.0, ge=0, description="hinge finish: weight ρ of Σ K² against the "
+                                       "hinge residuals Σ w (u·N)²")
+    hinge_cg_iterations: int = Field(100, ge=1, description="hinge finish: conjugate-gradient iterations per step")
 
 
 #: the flow's limit: a 4-1 subdivision quadruples the faces, and at this size one run takes minutes
@@ -149,6 +160,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.geometry.developable import metrics as measure
     from pipeline.geometry.developable.energies import energy, ruling_directions, star_topology
     from pipeline.geometry.developable.flow import flow
+    from pipeline.geometry.developable.hinge import hinge_daf
 
     src = inputs["coarsen"]
     V0, F0 = np.asarray(src.V), np.asarray(src.F)
@@ -171,12 +183,13 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     topo = star_topology(Fd, len(Vd))
     metrics = {"faces_in": len(F0), "faces": len(Fd), "steps": info["steps"],
                "evaluations": info["evaluations"], "repairs": info["repairs"]}
-    metrics.update({k: v for k, v in info.items() if k.startswith("snap_") or k == "seam_vertices"})
+    metrics.update({k: v for k, v in info.items() if k.startswith(("snap_", "hinge_")) or k == "seam_vertices"})
     metrics.update({f"start_{k}": v for k, v in measure.energy_totals(X, F0).items()})
     metrics.update({f"end_{k}": v for k, v in measure.energy_totals(Xd, Fd).items()})
     metrics.update(measure.developability_metrics(Vd, Fd))
     metrics.update(measure.seam_metrics(Vd, Fd))
     metrics["flat_hinge_fraction"] = measure.flat_hinge_fraction(Xd, Fd, topo)
+    metrics["hinge_daf"] = hinge_daf(Xd, Fd)
     # what each step did: after the last pure-flow round (no defect penalty) and before the snap
     for key, label in (("flow", "flow"), ("polished", "presnap")):
         if key in info:

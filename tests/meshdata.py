@@ -90,3 +90,12 @@ def mobius_obj(segments: int = 8) -> str:
         lines.append(f"f {a + 1} {c + 1} {b + 1}")
         lines.append(f"f {b + 1} {c + 1} {d + 1}")
     return "\n".join(lines) + "\n"
+
+
+def perturbed_sphere(seed=0, subdivisions=2) -> tuple[np.ndarray, np.ndarray]:
+    """An icosphere with radially jittered vertices (15 %): no repeated eigenvalues or tied
+    partitions, so finite differences of the energies are meaningful (NOTES.md)."""
+    ico = trimesh.creation.icosphere(subdivisions=subdivisions)
+    rng = np.random.default_rng(seed)
+    V = np.asarray(ico.vertices) * (1 + 0.15 * rng.standard_normal((len(ico.vertices), 1)))
+    return V, np.asarray(ico.faces, dtype=np.int64)

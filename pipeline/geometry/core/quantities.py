@@ -40,6 +40,7 @@ __all__ = [
     "angle_defect",
     "vertex_areas",
     "vertex_normals",
+    "vertex_normal_moments",
     "unique_edge_lengths",
     "dihedral_angles",
     "angle_statistics",
@@ -278,6 +279,33 @@ def vertex_normals(V, F, weighting: str = "area") -> np.ndarray:
     N = np.stack([np.bincount(idx, weights=w[:, d], minlength=n) for d in range(3)], axis=1)
     nrm = np.linalg.norm(N, axis=1, keepdims=True)
     return np.divide(N, nrm, out=np.zeros_like(N), where=nrm > 0)
+
+
+def vertex_normal_moments(V, F, weighting: str = "area", normals: np.ndarray | None = None) -> np.ndarray:
+    """``(n,3,3)``: the weighted second moment of the unit face normals around each vertex,
+    ``M_v = Σ_{f∋v} w_f N_f N_fᵀ / Σ_{f∋v} w_f`` — the normal covariance matrix of (7.5), uncentred.
+
+    Its smallest eigenvalue is the squared RMS distance of the star's normals to the best-fit plane
+    through the origin (a great circle of the Gauss sphere); it is 0 exactly for a hinge (Theorem
+    7.1). ``weighting="area"``: ``w_f = A_f``; ``"angle"``: ``w_f = θ_v^f`` (as in (7.5)).
+    ``normals``: the unit face normals, when already computed. Unreferenced vertices get 0.
+    """
+    V, F = _VF(V, F)
+    N = face_normals(V, F) if normals is None else normals
+    if weighting == "area":
+        w = np.repeat(face_areas(V, F)[:, None], 3, axis=1)
+    elif weighting == "angle":
+        w = corner_angles(V, F)
+    else:
+        raise ValueError(f"weighting must be 'area' or 'angle', got {weighting!r}")
+    outer = (N[:, :, None] * N[:, None, :]).reshape(-1, 9)
+    n = len(V)
+    T = np.zeros((n, 9))
+    total = np.zeros(n)
+    for c in range(3):
+        np.add.at(T, F[:, c], w[:, c, None] * outer)
+        np.add.at(total, F[:, c], w[:, c])
+    return (T / np.maximum(total, 1e-300)[:, None]).reshape(n, 3, 3)
 
 
 def unique_edge_lengths(V, E) -> np.ndarray:

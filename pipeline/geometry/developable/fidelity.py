@@ -13,7 +13,7 @@ from scipy.spatial import cKDTree
 from pipeline.geometry.core.quantities import vertex_areas
 from pipeline.geometry.developable.penalties import add_rows
 
-__all__ = ["Anchor", "surface_pull", "input_pull"]
+__all__ = ["Anchor", "surface_pull", "input_pull", "pull_gauss_newton"]
 
 
 class Anchor:
@@ -64,3 +64,29 @@ def input_pull(X: np.ndarray, weight: float, anchor: Anchor):
     G = np.zeros_like(X)
     add_rows(G, anchor.reverse, (2.0 * w * excess / np.maximum(d, 1e-300))[:, None] * D)
     return float(w @ (excess ** 2)), G
+
+
+def pull_gauss_newton(X: np.ndarray, F: np.ndarray, weight: float, anchor: Anchor):
+    """The two pulls of :func:`surface_pull` and :func:`input_pull` as a Gauss–Newton model, halved:
+    ``(E, H (n,3,3), g (n,3))`` with E = ½ (surface_pull + input_pull) energy, g its gradient and H
+    the per-vertex blocks Σ c d̂ d̂ᵀ over the active (beyond-tolerance) pulls, d̂ the unit pull
+    direction — the fidelity rows of a least-squares solve."""
+    n = len(X)
+    A = vertex_areas(X, F, kind="barycentric")
+    c = weight * A / A.sum()
+    D = X - anchor.P
+    d = np.linalg.norm(D, axis=1)
+    ex = np.maximum(d - anchor.tolerance, 0.0)
+    u = D / np.maximum(d, 1e-300)[:, None]
+    E = 0.5 * float(c @ ex ** 2)
+    g = (c * ex)[:, None] * u
+    H = ((c * (ex > 0))[:, None, None] * u[:, :, None] * u[:, None, :]).reshape(n, 9)
+    D2 = X[anchor.reverse] - anchor.V0
+    d2 = np.linalg.norm(D2, axis=1)
+    ex2 = np.maximum(d2 - anchor.tolerance, 0.0)
+    u2 = D2 / np.maximum(d2, 1e-300)[:, None]
+    c2 = weight * anchor.w0
+    E += 0.5 * float(c2 @ ex2 ** 2)
+    add_rows(g, anchor.reverse, (c2 * ex2)[:, None] * u2)
+    add_rows(H, anchor.reverse, ((c2 * (ex2 > 0))[:, None, None] * u2[:, :, None] * u2[:, None, :]).reshape(-1, 9))
+    return E, H.reshape(n, 3, 3), g

@@ -14,7 +14,6 @@ from __future__ import annotations
 from typing import Protocol, Sequence
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from pipeline.geometry.core.distance import MeshDistance
 from pipeline.geometry.core.quantities import vertex_normals
@@ -23,11 +22,12 @@ from pipeline.geometry.developable.defect import interior_vertex_mask
 from pipeline.geometry.developable.energies import energy, star_topology
 from pipeline.geometry.developable.fidelity import Anchor, input_pull, surface_pull
 from pipeline.geometry.developable.guard import FoldGuard
+from pipeline.geometry.developable.hinge_finish import hinge_finish
 from pipeline.geometry.developable.optimize import make_optimizer
 from pipeline.geometry.developable.penalties import defect_penalty, face_references, orientation_penalty
 from pipeline.geometry.developable.seams import finish_seam_mask
 from pipeline.geometry.developable.snap import snap_flat
-from pipeline.geometry.remeshing.small_angles import repair_small_angles
+from pipeline.geometry.remeshing.small_angles import repair_carrying_fields
 
 __all__ = ["StopSettings", "RoundSettings", "FlowSettings", "objective", "converged", "flow"]
 
@@ -76,6 +76,10 @@ class FlowSettings(Protocol):
     snap_seam_energy: float     # vertices with the last round's energy ≥ this are never snapped (0: off)
     snap_seam_defect: float     # |K| that makes such a seam vertex too (0: off)
     snap_max_move: float        # no vertex moves further in a snap pass
+    finish: str                 # "snap" (K = 0 by least motion), "hinge" (hinge_finish) or "none"
+    hinge_iterations: int       # the hinge finish's Levenberg–Marquardt steps
+    hinge_defect_weight: float  # its ρ: weight of Σ K² against the hinge residuals
+    hinge_cg_iterations: int    # conjugate-gradient iterations per step
 
 
 def objective(F: np.ndarray, n: int, energy_name: str, energy_weight: float = 1.0, *, orientation=None,
@@ -131,16 +135,6 @@ def converged(descents: list[float], f: float, rule: StopSettings, gnorm: float,
     return False
 
 
-def _repaired(V: np.ndarray, F: np.ndarray, min_angle_deg: float, *fields):
-    """Small-angle repair (§7.3.1): ``(V', F', changed, fields')``; each per-vertex field (or None)
-    follows the new vertices' nearest old vertex."""
-    V2, F2, changed = repair_small_angles(V, F, min_angle_deg)
-    if changed:
-        near = cKDTree(V).query(V2)[1]
-        fields = tuple(None if a is None else a[near] for a in fields)
-    return V2, F2, changed, fields
-
-
 def _round_objective(rnd: RoundSettings, settings: FlowSettings, F, n, Rv, seam, anchor, guard):
     """:func:`objective` of one round, its penalties switched on by the settings; ``Rv (n,3)``: the
     reference normals, ``seam (n,) bool``: the vertices exempt from the defect penalty (or None)."""
@@ -192,7 +186,7 @@ def _flow_round(r: int, rnd: RoundSettings, settings: FlowSettings, V, F, Rv, an
         descents.append(f - res.f)
         x, f, g = res.x, res.f, res.g
         V = x.reshape(-1, 3)
-        V, F, changed, (Rv, seam) = _repaired(V, F, settings.min_angle_deg, Rv, seam)
+        V, F, changed, (Rv, seam) = repair_carrying_fields(V, F, settings.min_angle_deg, Rv, seam)
         if changed:
             info["repairs"] += 1
             opt.reset(keep_scale=True)  # the variables were renumbered
@@ -236,7 +230,7 @@ def _snap_finish(settings: FlowSettings, V, F, Rv, info):
             stats[key] = stats.get(key, 0) + info.get(key, 0)
         info.update(stats)
         passes += 1
-        V, F, changed, (Rv, free) = _repaired(V, F, settings.min_angle_deg, Rv, free)
+        V, F, changed, (Rv, free) = repair_carrying_fields(V, F, settings.min_angle_deg, Rv, free)
         unfinished = free is not None and stats.get("snap_max_abs_K", 0.0) > 1e-9 \
             and stats["snap_iterations"] > iterations_before
         iterations_before = stats["snap_iterations"]
@@ -246,10 +240,24 @@ def _snap_finish(settings: FlowSettings, V, F, Rv, info):
     return V, F, Rv
 
 
+def _hinge_finish(settings: FlowSettings, V, F, Rv, anchor, info, progress):
+    """The hinge finish (:func:`~pipeline.geometry.developable.hinge_finish.hinge_finish`) with the
+    seams fixed as for the snap (:func:`finish_seam_mask` with the last round's energy)."""
+    seam = finish_seam_mask(V, F, settings.rounds[-1].energy, settings.snap_seam_energy,
+                            settings.snap_seam_defect, settings.seam_min_size)
+    info["snap_seam_vertices"] = int(seam.sum())
+    V, F, seam, Rv, stats = hinge_finish(V, F, seam, settings, anchor=anchor, Rv=Rv, progress=progress)
+    info.update(stats)
+    return V, F, Rv
+
+
 def flow(V: np.ndarray, F: np.ndarray, settings: FlowSettings, progress=None):
     """Run the schedule ``settings.rounds`` on ``(V (n,3), F (m,3))``, already scaled to unit
     bounding-box diagonal (the energies are scale-invariant, so steps and tolerances mean the same
-    on every mesh), then the snap finish when ``settings.snap_cutoff > 0``.
+    on every mesh), then the finish ``settings.finish``: "snap" snaps the nearly flat vertices
+    onto K = 0 (when ``snap_cutoff > 0``); "hinge" runs the hinge finish first (when
+    ``hinge_iterations > 0``) and then that snap, which then only has the last few 1e-3 of K to
+    remove (a small ``snap_cutoff`` keeps it to the vertices the finish made nearly flat).
 
     The orientation penalty's reference normals start as the input's vertex normals and are carried
     along: interpolated by subdivision, inherited from the nearest old vertex by a repair.
@@ -281,9 +289,11 @@ def flow(V: np.ndarray, F: np.ndarray, settings: FlowSettings, progress=None):
                 and r == len(schedule) - 1:
             schedule.append((rnd, True))
         r += 1
-    V, F, _, (Rv,) = _repaired(V, F, settings.min_angle_deg, Rv)
+    V, F, _, (Rv,) = repair_carrying_fields(V, F, settings.min_angle_deg, Rv)
     info["polished"] = (V.copy(), F.copy())
-    if settings.snap_cutoff > 0 and settings.snap_iterations > 0:
+    if settings.finish == "hinge" and settings.hinge_iterations > 0:
+        V, F, Rv = _hinge_finish(settings, V, F, Rv, anchor, info, progress)
+    if settings.finish != "none" and settings.snap_cutoff > 0 and settings.snap_iterations > 0:
         V, F, Rv = _snap_finish(settings, V, F, Rv, info)
     info["face_references"] = face_references(F, Rv)
     return V, F, np.asarray(history, dtype=np.float64).reshape(-1, 5), info

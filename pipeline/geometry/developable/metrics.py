@@ -14,6 +14,7 @@ from pipeline.geometry.core.topology import boundary_vertex_mask, graph_componen
 from pipeline.geometry.developable.defect import interior_vertex_mask
 from pipeline.geometry.developable.energies import ENERGIES, StarTopology, energy, star_topology
 from pipeline.geometry.developable.guard import FOLD_DEG, interior_edge_faces
+from pipeline.geometry.developable.hinge import hinge_daf
 from pipeline.geometry.developable.seams import induced_edges
 
 __all__ = ["developability_metrics", "seam_metrics", "orientation_metrics", "energy_total", "energy_totals",
@@ -122,8 +123,9 @@ def flat_hinge_fraction(V: np.ndarray, F: np.ndarray, topology: StarTopology | N
 
 def step_metrics(label: str, V: np.ndarray, F: np.ndarray) -> dict:
     """The headline numbers of an intermediate mesh of the flow, prefixed ``label_``: ``daf``,
-    ``vertex_fraction_K_1e-2`` (:func:`developability_metrics`) and ``seam_curve_fraction``
-    (:func:`seam_metrics`)."""
+    ``hinge_daf`` (:func:`~pipeline.geometry.developable.hinge.hinge_daf`), ``vertex_fraction_K_1e-2``
+    (:func:`developability_metrics`) and ``seam_curve_fraction`` (:func:`seam_metrics`)."""
     dm = developability_metrics(V, F)
-    return {f"{label}_daf": dm["daf"], f"{label}_vertex_fraction_K_1e-2": dm["vertex_fraction_K_1e-2"],
+    return {f"{label}_daf": dm["daf"], f"{label}_hinge_daf": hinge_daf(V, F),
+            f"{label}_vertex_fraction_K_1e-2": dm["vertex_fraction_K_1e-2"],
             f"{label}_seam_curve_fraction": seam_metrics(V, F)["seam_curve_fraction"]}

@@ -15,9 +15,9 @@ __all__ = ["add_rows", "face_references", "orientation_penalty", "defect_penalty
 
 
 def add_rows(G: np.ndarray, index: np.ndarray, values: np.ndarray) -> None:
-    """In place ``G[index[r]] += values[r]`` for every row r (``G (n,3)``, ``values (k,3)``), repeated
-    indices summed, one ``bincount`` per coordinate."""
-    for d in range(3):
+    """In place ``G[index[r]] += values[r]`` for every row r (``G (n,c)``, ``values (k,c)``), repeated
+    indices summed, one ``bincount`` per column."""
+    for d in range(G.shape[1]):
         G[:, d] += np.bincount(index, weights=values[:, d], minlength=len(G))
 
 

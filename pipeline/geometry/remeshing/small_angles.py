@@ -31,7 +31,7 @@ from pipeline.geometry.core.quantities import (any_angle_below, corner_angles, f
                                                triangle_corner_angles, triangle_normals_unnormalized)
 from pipeline.geometry.remeshing.edits import drop_unreferenced
 
-__all__ = ["repair_small_angles", "small_angle_faces"]
+__all__ = ["repair_small_angles", "small_angle_faces", "repair_carrying_fields"]
 
 
 def small_angle_faces(V, F, min_angle_deg: float) -> np.ndarray:
@@ -314,3 +314,16 @@ class _Pass:
         if boundary_edge:
             self.loop_len[self.loop_id[a]] -= 1
         return True
+
+
+def repair_carrying_fields(V: np.ndarray, F: np.ndarray, min_angle_deg: float, *fields):
+    """:func:`repair_small_angles` that carries per-vertex fields along: ``(V', F', changed,
+    fields')``, each field (an ``(n, ...)`` array, or None) taking its value at the new vertex's
+    nearest old vertex."""
+    from scipy.spatial import cKDTree
+
+    V2, F2, changed = repair_small_angles(V, F, min_angle_deg)
+    if changed:
+        near = cKDTree(V).query(V2)[1]
+        fields = tuple(None if a is None else a[near] for a in fields)
+    return V2, F2, changed, fields

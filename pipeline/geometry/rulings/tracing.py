@@ -27,7 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from pipeline.geometry.core.topology import face_adjacency, unique_edges
-from pipeline.geometry.core.quantities import corner_angles, cross, face_areas, face_normals
+from pipeline.geometry.core.quantities import cross, face_areas, face_normals, vertex_normal_moments
 
 
 @dataclass(frozen=True)
@@ -44,18 +44,8 @@ class RulingField:
 def vertex_normal_tensors(V, F, normals=None) -> np.ndarray:
     """``(n,3,3)`` angle-weighted second moment of the face normals around each vertex,
     ``T_v = Σ_{f∋v} θ_v^f N_f N_fᵀ / Σ_{f∋v} θ_v^f`` (the matrix of the covariance energy, thesis
-    §7.2.1, without centring)."""
-    V, F = np.asarray(V, float), np.asarray(F, np.int64)
-    N = face_normals(V, F) if normals is None else normals
-    theta = corner_angles(V, F)
-    outer = (N[:, :, None] * N[:, None, :]).reshape(-1, 9)
-    n = len(V)
-    T = np.zeros((n, 9))
-    w = np.zeros(n)
-    for c in range(3):
-        np.add.at(T, F[:, c], theta[:, c, None] * outer)
-        np.add.at(w, F[:, c], theta[:, c])
-    return (T / np.maximum(w, 1e-300)[:, None]).reshape(n, 3, 3)
+    §7.2.1, without centring): :func:`~pipeline.geometry.core.quantities.vertex_normal_moments`."""
+    return vertex_normal_moments(V, F, weighting="angle", normals=normals)
 
 
 def _vertex_adjacency(F, n: int) -> sp.csr_matrix:

@@ -2,17 +2,12 @@
 
 import numpy as np
 import pytest
-import trimesh
 
 from pipeline.geometry.core.quantities import angle_defect
 from pipeline.geometry.developable.metrics import seam_metrics
+from tests.meshdata import perturbed_sphere
 
 
-def perturbed_sphere(seed=0, subdivisions=2):
-    ico = trimesh.creation.icosphere(subdivisions=subdivisions)
-    rng = np.random.default_rng(seed)
-    V = np.asarray(ico.vertices) * (1 + 0.15 * rng.standard_normal((len(ico.vertices), 1)))
-    return V, np.asarray(ico.faces, dtype=np.int64)
 
 
 def _pyramid(k=9, h=0.5):

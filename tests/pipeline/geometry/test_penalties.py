@@ -2,17 +2,12 @@
 gradients against finite differences."""
 
 import numpy as np
-import trimesh
 
 from pipeline.geometry.developable.defect import defect_jacobian
 from pipeline.geometry.developable.penalties import defect_penalty, orientation_penalty
+from tests.meshdata import perturbed_sphere
 
 
-def perturbed_sphere(seed=0, subdivisions=2):
-    ico = trimesh.creation.icosphere(subdivisions=subdivisions)
-    rng = np.random.default_rng(seed)
-    V = np.asarray(ico.vertices) * (1 + 0.15 * rng.standard_normal((len(ico.vertices), 1)))
-    return V, np.asarray(ico.faces, dtype=np.int64)
 
 
 def finite_difference(fun, X, h=1e-6):

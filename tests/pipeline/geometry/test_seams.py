@@ -2,20 +2,15 @@
 
 import numpy as np
 import scipy.sparse as sp
-import trimesh
 from scipy.sparse.csgraph import connected_components
 
 from pipeline.geometry.core.quantities import angle_defect
 from pipeline.geometry.core.topology import unique_edges
 from pipeline.geometry.developable.energies import energy
 from pipeline.geometry.developable.seams import finish_seam_mask
+from tests.meshdata import perturbed_sphere
 
 
-def perturbed_sphere(seed=0, subdivisions=2):
-    ico = trimesh.creation.icosphere(subdivisions=subdivisions)
-    rng = np.random.default_rng(seed)
-    V = np.asarray(ico.vertices) * (1 + 0.15 * rng.standard_normal((len(ico.vertices), 1)))
-    return V, np.asarray(ico.faces, dtype=np.int64)
 
 
 def test_finish_seam_mask_threshold_and_min_size():

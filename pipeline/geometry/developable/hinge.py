@@ -1,0 +1,97 @@
+"""The hinge condition of a vertex star and how far a star is from it (thesis Definition 7.2,
+Theorem 7.1: an embedded star is a hinge if and only if its face normals lie in a common plane
+through the origin, i.e. on one great circle of the Gauss sphere).
+
+For a star St(v) with unit face normals N_f and areas A_f, the area-weighted normal second moment
+M_v = Σ_f A_f N_f N_fᵀ / Σ_f A_f has smallest eigenvalue λ_v = min_{|u|=1} Σ_f w_vf (u·N_f)² with
+w_vf = A_f / Σ A (the covariance energy (7.4) with area weights): the squared RMS distance of the
+normals to the best-fit great circle, whose pole u_v is the ruling direction of the star. A vertex
+is *hinged* when λ_v < 1e-4 (about 0.6° RMS) and *flat* when |K_v| < 1e-3; the hinge-DAF is the
+area share of interior vertices that are both.
+
+The residuals r_vf = u_v·N_f (u_v held at the current best fit) are smooth in the positions and
+vanish exactly on hinges; :func:`star_plane_residuals` returns them with their sparse Jacobian for
+the Gauss–Newton finish (:mod:`.hinge_finish`).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+
+from pipeline.geometry.core.quantities import angle_defect, vertex_areas, vertex_normal_moments
+from pipeline.geometry.developable.defect import interior_vertex_mask
+
+__all__ = ["HINGE_LAMBDA", "FLAT_K", "star_planes", "hinge_mask", "hinge_daf", "StarPlaneResiduals",
+           "star_plane_residuals"]
+
+#: a star is hinged when its normals' squared RMS distance to a great circle is below this (≈ 0.6°)
+HINGE_LAMBDA = 1e-4
+#: a vertex is flat when its angle defect (7.1) is below this (rad), as for DAF
+FLAT_K = 1e-3
+
+
+def star_planes(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(λ (n,), u (n,3))``: the smallest eigenvalue of each star's area-weighted normal second
+    moment and its unit eigenvector (the pole of the best-fit great circle, sign arbitrary)."""
+    w, U = np.linalg.eigh(vertex_normal_moments(V, F, weighting="area"))
+    return np.maximum(w[:, 0], 0.0), U[:, :, 0]
+
+
+def hinge_mask(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """``(n,) bool``: interior vertices that are flat (|K| < FLAT_K) and hinged (λ < HINGE_LAMBDA)."""
+    lam, _ = star_planes(V, F)
+    flat = np.abs(angle_defect(V, F)) < FLAT_K
+    return interior_vertex_mask(F, len(V)) & flat & (lam < HINGE_LAMBDA)
+
+
+def hinge_daf(V: np.ndarray, F: np.ndarray) -> float:
+    """Hinge-DAF: the barycentric-area share of the interior vertices that are flat and hinged
+    (:func:`hinge_mask`); 1 when there is no interior vertex."""
+    interior = interior_vertex_mask(F, len(V))
+    A = vertex_areas(V, F, kind="barycentric")
+    total = A[interior].sum()
+    return float(A[hinge_mask(V, F)].sum() / total) if total > 0 else 1.0
+
+
+class StarPlaneResiduals(NamedTuple):
+    """The hinge residuals of the active vertices' stars, one row per (vertex v, face f ∋ v):
+    ``r = u_v·N_f``, weights ``w = A_f / Σ_{St(v)} A`` (so λ_v = Σ_f w r²), ``J (rows × 3n)`` the
+    Jacobian of r in the positions with u_v held fixed, and ``lam (n,)`` every vertex's λ."""
+
+    r: np.ndarray
+    w: np.ndarray
+    J: sp.csr_matrix
+    lam: np.ndarray
+
+
+def star_plane_residuals(X: np.ndarray, F: np.ndarray, active: np.ndarray) -> StarPlaneResiduals:
+    """:class:`StarPlaneResiduals` of the vertices in ``active (n,) bool``.
+
+    With n_f = e1 × e2 (e1 = x_b − x_a, e2 = x_c − x_a), N_f = n_f/|n_f|: ∂r/∂n_f = (u − r N_f)/|n_f|
+    =: g, hence ∇_b r = e2 × g, ∇_c r = g × e1, ∇_a r = −∇_b r − ∇_c r."""
+    n = len(X)
+    a, b, c = X[F[:, 0]], X[F[:, 1]], X[F[:, 2]]
+    e1, e2 = b - a, c - a
+    nf = np.cross(e1, e2)
+    length = np.maximum(np.linalg.norm(nf, axis=1), 1e-300)
+    N = nf / length[:, None]
+    area = 0.5 * length
+    M = vertex_normal_moments(X, F, weighting="area", normals=N)
+    lam_all, U_all = np.linalg.eigh(M)
+    lam, U = np.maximum(lam_all[:, 0], 0.0), U_all[:, :, 0]
+    star_area = np.bincount(F.ravel(), weights=np.repeat(area, 3), minlength=n)
+    corner = np.flatnonzero(active[F].ravel())
+    rv, rf = F.ravel()[corner], corner // 3
+    u, Nf = U[rv], N[rf]
+    r = np.einsum("ij,ij->i", u, Nf)
+    w = area[rf] / np.maximum(star_area[rv], 1e-300)
+    g = (u - r[:, None] * Nf) / length[rf][:, None]
+    gb, gc = np.cross(e2[rf], g), np.cross(g, e1[rf])
+    k = len(r)
+    cols = (3 * F[rf][:, :, None] + np.arange(3)).reshape(k, 9)
+    J = sp.csr_matrix((np.concatenate([-(gb + gc), gb, gc], axis=1).ravel(), (np.repeat(np.arange(k), 9), cols.ravel())),
+                      shape=(k, 3 * n))
+    return StarPlaneResiduals(r=r, w=w, J=J, lam=lam)

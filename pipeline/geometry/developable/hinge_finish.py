@@ -1,0 +1,181 @@
+"""The hinge finish of the develop flow: make the vertices off the seams hinges *and* flat at once.
+
+The paper's flow leaves most vertices nearly developable; the snap (:mod:`.snap`) then makes them
+flat (K = 0) by least motion, which crumples their stars off the great circle (flat but not
+developable, thesis Figure 7.2). This finish instead solves, by Levenberg–Marquardt, the
+least-squares problem
+
+    ½ Σ_{v∉S} Σ_{f∋v} w_vf (u_v·N_f)²  +  ½ ρ Σ_{v∉S} K_v²  +  ½ fidelity pull
+
+over the positions: the hinge residuals of every star off the seams S (:mod:`.hinge`, u_v the pole
+of the star's best-fit great circle, refreshed every step), its angle defect (7.1) and the
+two-sided pull towards the stage input beyond its tolerance (:func:`.fidelity.pull_gauss_newton`).
+Each step solves (JᵀWJ + μ diag-scale I) δ = −Jᵀ W r by conjugate gradients (Jacobi
+preconditioner; an inexact step is fine, the line search checks it); where the step would damage
+a face — turn it by more than ``MAX_TURN_DEG``, invert it against its reference, squeeze it or
+fold an edge past 150° — it is withdrawn from that face's vertices, and the step is halved until
+the merit drops. It is followed by the flow's small-angle repair (§7.3.1): its flips and collapses let the
+triangulation follow the rulings, which a hinge needs (Lemma 7.1: a non-flat hinge has an
+antiparallel edge pair along its ruling) and which no motion of the vertices alone provides.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from pipeline.geometry.core.quantities import angle_sums, corner_angles, face_normals
+from pipeline.geometry.developable.defect import defect_jacobian, interior_vertex_mask
+from pipeline.geometry.developable.fidelity import Anchor, pull_gauss_newton
+from pipeline.geometry.developable.guard import FoldGuard
+from pipeline.geometry.developable.hinge import star_plane_residuals, star_planes
+from pipeline.geometry.developable.penalties import face_references
+from pipeline.geometry.remeshing.small_angles import repair_carrying_fields
+
+__all__ = ["HingeSettings", "MAX_TURN_DEG", "hinge_merit", "hinge_finish"]
+
+#: no face normal turns by more than this in one step (degrees)
+MAX_TURN_DEG = 30.0
+#: steps may pass through corners this small (degrees); the repair after the step removes them
+TRANSIENT_ANGLE_DEG = 0.5
+#: accepted steps between closest-point updates of the fidelity pull (and after every repair)
+REFRESH_STEPS = 4
+
+
+class HingeSettings(Protocol):
+    """What the finish reads (the develop stage's config)."""
+
+    hinge_iterations: int        # Levenberg–Marquardt steps
+    hinge_defect_weight: float   # ρ, the weight of Σ K² against the hinge residuals
+    hinge_cg_iterations: int     # conjugate-gradient iterations per step
+    fidelity: float              # weight of the pull towards the input (0: off)
+    min_angle_deg: float         # the small-angle repair's threshold
+
+
+def _active(F: np.ndarray, n: int, seam: np.ndarray) -> np.ndarray:
+    """Interior vertices off the seams with at least four faces (valence-3 vertices cannot be
+    non-flat hinges, Lemma 7.3)."""
+    return interior_vertex_mask(F, n) & ~seam & (np.bincount(F.ravel(), minlength=n) >= 4)
+
+
+def hinge_merit(X: np.ndarray, F: np.ndarray, active: np.ndarray, rho: float, fidelity: float,
+                anchor: Anchor | None) -> float:
+    """The finish's objective at ``X``: ½ Σ_active λ_v + ½ ρ Σ_active K² (+ the halved pull), where
+    λ_v = min_u Σ_f w (u·N_f)² (:func:`~.hinge.star_planes`): the residuals' sum of squares at the
+    best-fit great circles of ``X``."""
+    lam, _ = star_planes(X, F)
+    K = 2 * np.pi - angle_sums(X, F, len(X))
+    e = 0.5 * float(lam[active].sum()) + 0.5 * rho * float(K[active] @ K[active])
+    if anchor is not None and fidelity > 0:
+        e += pull_gauss_newton(X, F, fidelity, anchor)[0]
+    return e
+
+
+def _block_diagonal(H: np.ndarray) -> sp.csr_matrix:
+    """``(3n × 3n)`` sparse matrix of the per-vertex ``(n,3,3)`` blocks."""
+    n = len(H)
+    rows = np.repeat(3 * np.arange(n)[:, None] + np.arange(3), 3, axis=1).ravel()
+    cols = np.tile(3 * np.arange(n)[:, None] + np.arange(3), (1, 3)).ravel()
+    return sp.csr_matrix((H.reshape(n, 9).ravel(), (rows, cols)), shape=(3 * n, 3 * n))
+
+
+def _step(X, F, active, rho, settings, anchor, mu):
+    """The Levenberg–Marquardt step δ (n,3) at X with damping μ (relative to the mean diagonal)."""
+    n = len(X)
+    res = star_plane_residuals(X, F, active)
+    K, JK = defect_jacobian(X, F)
+    rows = np.flatnonzero(active)
+    Jk = JK[rows]
+    H = res.J.T @ sp.diags(res.w) @ res.J + rho * (Jk.T @ Jk)
+    g = res.J.T @ (res.w * res.r) + rho * (Jk.T @ K[rows])
+    if anchor is not None and settings.fidelity > 0:
+        _, Hf, gf = pull_gauss_newton(X, F, settings.fidelity, anchor)
+        H = H + _block_diagonal(Hf)
+        g = g + gf.ravel()
+    H = H.tocsr()
+    M = H + mu * float(H.diagonal().mean()) * sp.identity(3 * n, format="csr")
+    delta, _ = spla.cg(M, -g, rtol=1e-9, maxiter=settings.hinge_cg_iterations,
+                       M=sp.diags(1.0 / M.diagonal()))
+    return delta.reshape(n, 3)
+
+
+def _damaged_faces(Xt, F, N0, references, guard: FoldGuard) -> np.ndarray:
+    """``(m,) bool``: faces the trial ``Xt`` would damage — turned by more than MAX_TURN_DEG,
+    inverted against their reference, squeezed below TRANSIENT_ANGLE_DEG, or on an edge newly
+    folded past 150°."""
+    Nt = face_normals(Xt, F)
+    bad = np.einsum("ij,ij->i", Nt, N0) < np.cos(np.radians(MAX_TURN_DEG))
+    if references is not None:
+        bad |= (np.einsum("ij,ij->i", N0, references) >= 0) & (np.einsum("ij,ij->i", Nt, references) < 0)
+    bad |= corner_angles(Xt, F).min(axis=1) <= np.radians(TRANSIENT_ANGLE_DEG)
+    bad[guard.ef[guard.new_folds(Nt)].ravel()] = True
+    return bad
+
+
+def _safe_trial(X, F, delta, t, N0, references, guard):
+    """``X + t δ`` with δ zeroed on the vertices of faces the step would damage (and their
+    neighbours), at most three times; None when damage remains. Damage is local (an ear, a tip):
+    the rest of the mesh still takes the step."""
+    delta = delta.copy()
+    for _ in range(4):
+        Xt = X + t * delta
+        bad = _damaged_faces(Xt, F, N0, references, guard)
+        if not bad.any():
+            return Xt
+        hit = np.zeros(len(X), dtype=bool)
+        hit[F[bad].ravel()] = True
+        hit[F[hit[F].any(axis=1)].ravel()] = True
+        delta[hit] = 0.0
+    return None
+
+
+def hinge_finish(X: np.ndarray, F: np.ndarray, seam: np.ndarray, settings: HingeSettings,
+                 anchor: Anchor | None = None, Rv: np.ndarray | None = None, progress=None):
+    """Run the finish from ``(X (n,3), F (m,3))`` with the seam vertices ``seam (n,) bool`` left free.
+
+    ``anchor``: the flow's fidelity correspondences (refreshed here); ``Rv (n,3)``: the orientation
+    references carried by the flow (no face may invert against them), carried through the repairs
+    like the seam mask; ``progress``: a bar advanced once per step. Returns ``(X, F, seam, Rv,
+    stats)`` with stats ``hinge_steps`` (accepted), ``hinge_rejected`` and ``hinge_merit_start/end``."""
+    rho = settings.hinge_defect_weight
+    mu, accepted, rejected = 0.1, 0, 0
+    if anchor is not None:
+        anchor.refresh(X)
+    merit_start = None
+    for _ in range(settings.hinge_iterations):
+        n = len(X)
+        active = _active(F, n, seam)
+        e0 = hinge_merit(X, F, active, rho, settings.fidelity, anchor)
+        merit_start = e0 if merit_start is None else merit_start
+        delta = _step(X, F, active, rho, settings, anchor, mu)
+        N0 = face_normals(X, F)
+        refs = face_references(F, Rv) if Rv is not None else None
+        guard = FoldGuard(F, 180.0, check_folds=True)
+        guard.set(X.ravel())
+        t, ok = 1.0, False
+        while t > 1e-3:
+            Xt = _safe_trial(X, F, delta, t, N0, refs, guard)
+            if Xt is not None and hinge_merit(Xt, F, active, rho, settings.fidelity, anchor) < e0:
+                ok = True
+                break
+            t *= 0.5
+        if progress is not None:
+            progress.update()
+            progress.set_postfix(finish="hinge", merit=f"{e0:.3g}", faces=len(F))
+        if not ok:
+            rejected += 1
+            mu *= 4.0
+            continue
+        accepted += 1
+        mu = max(mu / 2.0, 1e-2) if t == 1.0 else mu
+        X, F, changed, (seam, Rv) = repair_carrying_fields(Xt, F, settings.min_angle_deg, seam, Rv)
+        if anchor is not None and (changed or accepted % REFRESH_STEPS == 0):
+            anchor.refresh(X)
+    active = _active(F, len(X), seam)
+    stats = {"hinge_steps": accepted, "hinge_rejected": rejected,
+             "hinge_merit_start": float(merit_start or 0.0),
+             "hinge_merit_end": hinge_merit(X, F, active, rho, settings.fidelity, anchor)}
+    return X, F, seam, Rv, stats

@@ -1,0 +1,86 @@
+"""The hinge condition (Definition 7.2, Theorem 7.1): star-plane residuals and their Jacobian, the
+hinge-DAF metric on exact hinges, a crumpled flat star and an irregular triangulation, and the hinge
+finish restoring hinges on a perturbed developable."""
+
+import types
+
+import numpy as np
+
+import tests.ruled_meshes as rm
+from pipeline.geometry.core.quantities import angle_defect, vertex_normal_moments
+from pipeline.geometry.developable.defect import interior_vertex_mask
+from pipeline.geometry.developable.hinge import (HINGE_LAMBDA, hinge_daf, hinge_mask, star_plane_residuals,
+                                                 star_planes)
+from pipeline.geometry.developable.hinge_finish import hinge_finish
+from tests.meshdata import perturbed_sphere
+
+
+def test_residuals_square_to_lambda_and_their_jacobian_matches_finite_differences():
+    V, F = perturbed_sphere(seed=3)
+    active = interior_vertex_mask(F, len(V))
+    res = star_plane_residuals(V, F, active)
+    lam, U = star_planes(V, F)
+    per_vertex = np.bincount(F.ravel()[active[F].ravel()], weights=res.w * res.r ** 2, minlength=len(V))
+    assert np.allclose(per_vertex[active], lam[active], rtol=1e-10, atol=1e-15)
+    assert np.allclose(np.linalg.eigvalsh(vertex_normal_moments(V, F))[:, 0], lam, atol=1e-15)
+    # u held fixed: r(x) = u . N_f(x) is smooth; compare J with central differences
+    rng = np.random.default_rng(0)
+    d = rng.standard_normal(V.shape)
+    eps = 1e-6
+    rows_u = np.repeat(U[None], 1, 0)[0]
+
+    def r_fixed(X):
+        a, b, c = X[F[:, 0]], X[F[:, 1]], X[F[:, 2]]
+        N = np.cross(b - a, c - a)
+        N /= np.linalg.norm(N, axis=1, keepdims=True)
+        corner = np.flatnonzero(active[F].ravel())
+        return np.einsum("ij,ij->i", rows_u[F.ravel()[corner]], N[corner // 3])
+
+    fd = (r_fixed(V + eps * d) - r_fixed(V - eps * d)) / (2 * eps)
+    assert np.allclose(res.J @ d.ravel(), fd, rtol=1e-5, atol=1e-8)
+
+
+def test_exact_hinges_and_flat_sheets_have_hinge_daf_one():
+    for V, F in (rm.folded_sheet(rows=6, cols_per_panel=4), rm.cylinder(k=24, rows=5, closed=False),
+                 rm.cone(k=24, rows=5, closed=False)):
+        assert hinge_daf(V, F) > 0.999
+
+
+def test_a_crumpled_flat_star_is_flat_but_not_a_hinge():
+    """A zig-zag star whose angle sum is 2π (Figure 7.2: flattenable, not developable)."""
+    k = 8
+    t = np.arange(k) * 2 * np.pi / k
+    z = 0.25 * (-1) ** np.arange(k)
+    ring = np.stack([np.cos(t), np.sin(t), z], axis=1)
+    F = np.array([[0, 1 + i, 1 + (i + 1) % k] for i in range(k)])
+    # lift the centre until its angle sum is 2π: the star is then flattenable
+    lo, hi = -1.0, 1.0
+    for _ in range(80):
+        c = 0.5 * (lo + hi)
+        V = np.vstack([[0, 0, c], ring])
+        K = angle_defect(V, F, boundary_mask=np.r_[False, np.ones(k, bool)])[0]
+        lo, hi = (c, hi) if K > 0 else (lo, c)
+    assert abs(K) < 1e-9
+    lam, _ = star_planes(V, F)
+    assert lam[0] > 100 * HINGE_LAMBDA
+    assert not hinge_mask(V, F)[0] and abs(angle_defect(V, F, boundary_mask=np.r_[False, np.ones(k, bool)])[0]) < 1e-3
+
+
+def test_an_irregular_triangulation_of_a_cylinder_is_developable_but_rarely_hinged():
+    """Hinges need edges along the rulings (Lemma 7.1): an exact cylinder triangulated irregularly
+    is flat everywhere but most of its stars are not hinges, far more at 1k faces than at 20k."""
+    coarse, fine = rm.random_cylinder(40, 16), rm.random_cylinder(160, 64)
+    assert hinge_daf(*coarse) < 0.2 < 0.7 < hinge_daf(*fine)
+
+
+def test_the_hinge_finish_restores_hinges_on_a_perturbed_developable():
+    V, F = rm.cylinder(k=36, rows=8, closed=False)
+    rng = np.random.default_rng(1)
+    interior = interior_vertex_mask(F, len(V))
+    Vp = V + 0.01 * rng.standard_normal(V.shape) * interior[:, None]
+    before = hinge_daf(Vp, F)
+    settings = types.SimpleNamespace(hinge_iterations=40, hinge_defect_weight=30.0, hinge_cg_iterations=100,
+                                     fidelity=0.0, min_angle_deg=3.0)
+    X, F2, _, _, stats = hinge_finish(Vp, F, np.zeros(len(V), bool), settings)
+    assert before < 0.1 and hinge_daf(X, F2) > 0.9 and stats["hinge_steps"] > 0
+    assert stats["hinge_merit_end"] < 1e-3 * stats["hinge_merit_start"]
