@@ -2,8 +2,11 @@
 
 Cases: ``configs/approximate.yaml`` on ``spot.obj`` and ``bunny.obj`` (coarsened to ~1.5k faces,
 flowed, 4-1 subdivided to ~6k, flowed, seam-aware polish and snap) and ``configs/design.yaml`` (the
-99-face vase cage through three subdivisions). Each case is a real ``devfab run --force`` in a
-temporary output folder; the figures come from its manifest. Prints the load average, then two
+99-face vase cage through three subdivisions), each with the finishes and round types compared
+(``VARIANTS``): the shipped schedule (paper's flow, polish, snap), the paper's flow with the hinge
+finish, Gauss image thinning alone (in place of the flow's rounds), and the paper's flow followed by
+a thinning round. Each case is a real ``devfab run --force`` in a temporary output folder; the
+figures come from its manifest. Prints the load average, then two
 lines per case: develop-stage wall seconds, faces in/out, DAF after the pure flow / before the snap
 / final, symmetric Hausdorff and mean distance to the stage input (% of the bounding-box diagonal),
 minimum corner angle, inverted / opposed faces and folded edges, optimiser steps and
@@ -36,7 +39,8 @@ from benchmarks.record import write_record  # noqa: E402
 
 MESHES = ROOT / "tests" / "data"
 #: the develop-stage metrics the benchmark prints, in the record under the same names
-METRICS = ("faces_in", "faces", "daf", "flow_daf", "presnap_daf", "hausdorff_over_diag", "mean_distance_over_diag",
+METRICS = ("faces_in", "faces", "daf", "hinge_daf", "flow_daf", "flow_hinge_daf", "presnap_daf", "presnap_hinge_daf",
+           "hausdorff_over_diag", "mean_distance_over_diag",
            "min_angle_deg", "inverted_faces", "opposed_faces", "folded_edges", "steps", "evaluations",
            "curved_vertices", "seam_curve_fraction", "isolated_fraction", "isolated_K_fraction", "curved_components",
            "flat_hinge_fraction", "start_cov", "flow_cov", "end_cov")
@@ -50,9 +54,34 @@ def cases(meshes: Path):
     ]
 
 
-def run_case(config: Path, mesh: Path | None, out: Path) -> tuple[dict, float]:
+_COV = "{energy: cov, optimizer: lbfgs, max_iterations: %d%s}"
+_THIN = "{method: thinning, max_iterations: %d%s}"
+_SUB = ", subdivide_before: true"
+_HINGE = ["develop.finish=hinge", "develop.hinge_iterations=150", "develop.hinge_defect_weight=30",
+          "develop.hinge_cg_iterations=60", "develop.snap_cutoff=0.003"]
+#: variant -> --set overrides of the develop section on the approximate config's schedule
+VARIANTS = {
+    "snap": [],
+    "hinge": _HINGE + [f"develop.rounds=[{_COV % (300, '')}, {_COV % (200, _SUB)}]"],
+    "thinning": ["develop.snap_cutoff=0.003", f"develop.rounds=[{_THIN % (100, '')}, {_THIN % (150, _SUB)}]"],
+    "flow+thinning": ["develop.snap_cutoff=0.003",
+                      f"develop.rounds=[{_COV % (300, '')}, {_COV % (200, _SUB)}, {_THIN % (150, '')}]"],
+}
+#: the design cage keeps its own rounds (three subdivisions); its polish round (the last) is off
+#: where the variant has its own finish, and thinning replaces its covariance rounds
+DESIGN_VARIANTS = {
+    "snap": [],
+    "hinge": _HINGE + ["develop.rounds.4.max_iterations=0"],
+    "thinning": ["develop.rounds.4.max_iterations=0"] + [f"develop.rounds.{i}.method=thinning" for i in range(4)],
+    "flow+thinning": ["develop.rounds.4.method=thinning"],
+}
+
+
+def run_case(config: Path, mesh: Path | None, out: Path, overrides=()) -> tuple[dict, float]:
     cmd = [sys.executable, "-m", "pipeline.cli", "run", str(config), "--out", str(out), "--until", "develop",
            "--quiet", "--force"]
+    for o in overrides:
+        cmd += ["--set", o]
     if mesh is not None:
         cmd += ["--input", str(mesh)]
     t = time.perf_counter()
@@ -66,19 +95,23 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--meshes", type=Path, default=MESHES)
     ap.add_argument("--only", default="spot,bunny,design")
+    ap.add_argument("--variants", default=",".join(VARIANTS))
     args = ap.parse_args()
     wanted = set(args.only.split(","))
+    variants = args.variants.split(",")
     records = []
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}, {os.cpu_count()} cores")
-    for name, config, mesh in cases(args.meshes):
+    for (name, config, mesh), variant in ((c, v) for c in cases(args.meshes) for v in variants):
         if name not in wanted:
             continue
         with tempfile.TemporaryDirectory() as tmp:
-            manifest, total = run_case(config, mesh, Path(tmp))
+            table = DESIGN_VARIANTS if config.name == "design.yaml" else VARIANTS
+            manifest, total = run_case(config, mesh, Path(tmp), table[variant])
         st = manifest["stages"]["develop"]
         m = st["metrics"]
-        print(f"{name:7s} {config.name:16s} develop {st['seconds']:6.1f} s (run {total:5.1f} s)  "
+        print(f"{name:7s} {variant:14s} develop {st['seconds']:6.1f} s (run {total:5.1f} s)  "
               f"faces {int(m['faces_in'])}->{int(m['faces'])}  DAF {m['daf']:.3f}  "
+              f"hinge-DAF {m.get('hinge_daf', float('nan')):.3f}  "
               f"Hausdorff {100 * m['hausdorff_over_diag']:.2f} %  mean {100 * m['mean_distance_over_diag']:.2f} %  "
               f"min angle {m['min_angle_deg']:.2f}°  inverted {int(m['inverted_faces'])}  "
               f"opposed {int(m['opposed_faces'])}  folded {int(m['folded_edges'])}  "
@@ -90,9 +123,10 @@ def main() -> None:
                   f"(|K| share {100 * m['isolated_K_fraction']:.1f} %), components {int(m['curved_components'])}  "
                   f"flat hinges {100 * m['flat_hinge_fraction']:.0f} %  cov {m['start_cov']:.1f} -> "
                   f"{m.get('flow_cov', float('nan')):.1f} (flow) -> {m['end_cov']:.1f}", flush=True)
-        records.append({"case": name, "config": config.name, "develop_seconds": round(st["seconds"], 2),
+        records.append({"case": name, "variant": variant, "config": config.name,
+                        "develop_seconds": round(st["seconds"], 2),
                         "run_seconds": round(total, 2), **{k: m[k] for k in METRICS if k in m}})
-    if wanted >= {name for name, _, _ in cases(args.meshes)}:
+    if wanted >= {name for name, _, _ in cases(args.meshes)} and set(variants) == set(VARIANTS):
         write_record("develop", records)
 
 

@@ -61,6 +61,13 @@ class Round(StageConfig):
     """One round of the schedule: an energy (§7.2) minimised by an optimiser (§7.3.1), optionally on
     the 4-1 subdivided mesh (§7.3.2) and with the defect penalty (a polishing round)."""
 
+    method: Literal["flow", "thinning"] = Field("flow", description="flow: minimise the energy with the optimiser; "
+                                                "thinning: Gauss image thinning (each star's normals pulled onto "
+                                                "their best-fit great circle, positions by sparse least squares)")
+    thinning_radius_deg: float = Field(20.0, gt=0, le=90, description="thinning: a face normal is pulled onto a "
+                                       "vertex's great circle only within this angle of it (creases keep theirs)")
+    thinning_proximity: float = Field(1.0, gt=0, description="thinning: weight of the least-motion term of each "
+                                      "step (relative; larger is slower and closer)")
     energy: EnergyName = "cov"
     optimizer: Literal["fixed", "backtracking", "lbfgs"] = "lbfgs"
     max_iterations: int = Field(300, ge=0)

@@ -27,6 +27,7 @@ from pipeline.geometry.developable.optimize import make_optimizer
 from pipeline.geometry.developable.penalties import defect_penalty, face_references, orientation_penalty
 from pipeline.geometry.developable.seams import finish_seam_mask
 from pipeline.geometry.developable.snap import snap_flat
+from pipeline.geometry.developable.thinning import thinning_step
 from pipeline.geometry.remeshing.small_angles import repair_carrying_fields
 
 __all__ = ["StopSettings", "RoundSettings", "FlowSettings", "objective", "converged", "flow"]
@@ -43,6 +44,9 @@ class StopSettings(Protocol):
 class RoundSettings(Protocol):
     """One round of the schedule."""
 
+    method: str                 # "flow" (minimise the energy) or "thinning" (Gauss image thinning)
+    thinning_radius_deg: float  # thinning: a face's normal is projected onto circles this close
+    thinning_proximity: float   # thinning: weight of the step's least-motion term
     energy: str                 # developability energy, a key of energies.ENERGIES
     optimizer: str              # "fixed", "backtracking" or "lbfgs" (optimize.make_optimizer)
     max_iterations: int
@@ -208,14 +212,43 @@ def _flow_round(r: int, rnd: RoundSettings, settings: FlowSettings, V, F, Rv, an
     return x.reshape(-1, 3), F, Rv, reason
 
 
-def _snap_finish(settings: FlowSettings, V, F, Rv, info):
+def _thinning_round(r: int, rnd: RoundSettings, settings: FlowSettings, V, F, Rv, anchor, history, info, progress):
+    """Round ``r`` as Gauss image thinning (:func:`~pipeline.geometry.developable.thinning.thinning_step`),
+    each step followed by the small-angle repair; stops like a flow round, on the decrease of the
+    mean star λ over the window. Returns ``(V, F, Rv, stop reason)``."""
+    if anchor is not None:
+        anchor.refresh(V)
+    descents: list[float] = []
+    previous, reason = None, "max_iterations"
+    radius = np.radians(rnd.thinning_radius_deg)
+    for it in range(rnd.max_iterations):
+        V, lam = thinning_step(V, F, None, radius, rnd.thinning_proximity, settings.fidelity, anchor, Rv)
+        V, F, changed, (Rv,) = repair_carrying_fields(V, F, settings.min_angle_deg, Rv)
+        if anchor is not None and (changed or (it + 1) % settings.fidelity_refresh == 0):
+            anchor.refresh(V)
+        info["steps"] += 1
+        if previous is not None:
+            descents.append(previous - lam)
+        previous = lam
+        history.append((r, it, lam, 0.0, len(F)))
+        if progress is not None:
+            progress.update()
+            progress.set_postfix(round=r, thinning=f"{lam:.3g}", faces=len(F))
+        if converged(descents, lam, rnd.stop, np.inf, len(V)):
+            reason = "converged"
+            break
+    return V, F, Rv, reason
+
+
+def _snap_finish(settings: FlowSettings, V, F, Rv, info, seam=None):
     """Snap the nearly flat vertices onto K = 0 (:func:`snap_flat`), repair, and snap again while
     the repair changed the mesh or (with fixed seams) a pass stopped short of K = 0 by its
     iteration cap; at most three passes. With ``snap_seam_energy`` the seams
     (:func:`finish_seam_mask` with the last round's energy) are fixed first and never snapped.
+    ``seam``: a seam mask fixed earlier (the hinge finish's, carried through its repairs) instead.
     Accumulates the snap statistics in ``info``; returns ``(V, F, Rv)``."""
-    free = None
-    if settings.snap_seam_energy > 0:
+    free = seam
+    if free is None and settings.snap_seam_energy > 0:
         free = finish_seam_mask(V, F, settings.rounds[-1].energy, settings.snap_seam_energy,
                                 settings.snap_seam_defect, settings.seam_min_size)
         info["snap_seam_vertices"] = int(free.sum())
@@ -248,7 +281,7 @@ def _hinge_finish(settings: FlowSettings, V, F, Rv, anchor, info, progress):
     info["snap_seam_vertices"] = int(seam.sum())
     V, F, seam, Rv, stats = hinge_finish(V, F, seam, settings, anchor=anchor, Rv=Rv, progress=progress)
     info.update(stats)
-    return V, F, Rv
+    return V, F, Rv, seam
 
 
 def flow(V: np.ndarray, F: np.ndarray, settings: FlowSettings, progress=None):
@@ -280,9 +313,10 @@ def flow(V: np.ndarray, F: np.ndarray, settings: FlowSettings, progress=None):
         if subdivide:
             V, F, fields = midpoint_subdivide(V, F, {"R": Rv})
             Rv = fields["R"] / np.maximum(np.linalg.norm(fields["R"], axis=1, keepdims=True), 1e-300)
-        V, F, Rv, reason = _flow_round(r, rnd, settings, V, F, Rv, anchor, history, info, progress)
+        run_round = _thinning_round if rnd.method == "thinning" else _flow_round
+        V, F, Rv, reason = run_round(r, rnd, settings, V, F, Rv, anchor, history, info, progress)
         info["stop"].append(reason)
-        if rnd.defect_weight == 0 and rnd.energy_weight > 0:
+        if rnd.method == "flow" and rnd.defect_weight == 0 and rnd.energy_weight > 0:
             # the paper's flow alone: measured before any polishing round or snap changes it
             info["flow"] = (V.copy(), F.copy())
         if settings.auto_subdivide and reason != "max_iterations" and 4 * len(F) <= settings.max_faces \
@@ -291,9 +325,10 @@ def flow(V: np.ndarray, F: np.ndarray, settings: FlowSettings, progress=None):
         r += 1
     V, F, _, (Rv,) = repair_carrying_fields(V, F, settings.min_angle_deg, Rv)
     info["polished"] = (V.copy(), F.copy())
+    seam = None
     if settings.finish == "hinge" and settings.hinge_iterations > 0:
-        V, F, Rv = _hinge_finish(settings, V, F, Rv, anchor, info, progress)
+        V, F, Rv, seam = _hinge_finish(settings, V, F, Rv, anchor, info, progress)
     if settings.finish != "none" and settings.snap_cutoff > 0 and settings.snap_iterations > 0:
-        V, F, Rv = _snap_finish(settings, V, F, Rv, info)
+        V, F, Rv = _snap_finish(settings, V, F, Rv, info, seam)  # the hinge finish's seams, carried
     info["face_references"] = face_references(F, Rv)
     return V, F, np.asarray(history, dtype=np.float64).reshape(-1, 5), info

@@ -35,7 +35,7 @@ from pipeline.geometry.developable.hinge import star_plane_residuals, star_plane
 from pipeline.geometry.developable.penalties import face_references
 from pipeline.geometry.remeshing.small_angles import repair_carrying_fields
 
-__all__ = ["HingeSettings", "MAX_TURN_DEG", "hinge_merit", "hinge_finish"]
+__all__ = ["HingeSettings", "MAX_TURN_DEG", "hinge_merit", "damaged_faces", "damage_free_trial", "hinge_finish"]
 
 #: no face normal turns by more than this in one step (degrees)
 MAX_TURN_DEG = 30.0
@@ -102,7 +102,7 @@ def _step(X, F, active, rho, settings, anchor, mu):
     return delta.reshape(n, 3)
 
 
-def _damaged_faces(Xt, F, N0, references, guard: FoldGuard) -> np.ndarray:
+def damaged_faces(Xt, F, N0, references, guard: FoldGuard) -> np.ndarray:
     """``(m,) bool``: faces the trial ``Xt`` would damage — turned by more than MAX_TURN_DEG,
     inverted against their reference, squeezed below TRANSIENT_ANGLE_DEG, or on an edge newly
     folded past 150°."""
@@ -115,14 +115,14 @@ def _damaged_faces(Xt, F, N0, references, guard: FoldGuard) -> np.ndarray:
     return bad
 
 
-def _safe_trial(X, F, delta, t, N0, references, guard):
+def damage_free_trial(X, F, delta, t, N0, references, guard):
     """``X + t δ`` with δ zeroed on the vertices of faces the step would damage (and their
     neighbours), at most three times; None when damage remains. Damage is local (an ear, a tip):
     the rest of the mesh still takes the step."""
     delta = delta.copy()
     for _ in range(4):
         Xt = X + t * delta
-        bad = _damaged_faces(Xt, F, N0, references, guard)
+        bad = damaged_faces(Xt, F, N0, references, guard)
         if not bad.any():
             return Xt
         hit = np.zeros(len(X), dtype=bool)
@@ -157,7 +157,7 @@ def hinge_finish(X: np.ndarray, F: np.ndarray, seam: np.ndarray, settings: Hinge
         guard.set(X.ravel())
         t, ok = 1.0, False
         while t > 1e-3:
-            Xt = _safe_trial(X, F, delta, t, N0, refs, guard)
+            Xt = damage_free_trial(X, F, delta, t, N0, refs, guard)
             if Xt is not None and hinge_merit(Xt, F, active, rho, settings.fidelity, anchor) < e0:
                 ok = True
                 break
