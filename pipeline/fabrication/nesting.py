@@ -1,11 +1,20 @@
 """Sheet presets and nesting: place part footprints on as many sheets as needed.
 
-``nest`` is a true-shape bottom-left placer (largest parts first; each part tries every allowed
-rotation at grid positions scanned bottom-up, left to right, on each open sheet; exact shapely
-tests against the placed parts grown by the gap). Every layout is checked by ``validate`` (inside
-the margins, pairwise distance ≥ gap); if that ever fails, ``shelf`` (bounding boxes in rows, correct
-by construction) is used instead (:func:`sheet_layout`). Parts too large for a sheet
-(:func:`oversize_parts`) get a sheet of their own size.
+Three nesters (:func:`sheet_layout`, config ``nesting.method``):
+
+* ``spyrrow`` (the default): sheet after sheet, sparrow's strip packing (:mod:`pipeline.fabrication.sparrow`)
+  of the parts left, the strip as wide as the sheet's short usable side, cut after the first sheet
+  length: the parts wholly inside it stay (whole, never split), the sheet is topped up with the others by
+  the bottom-left placer (:func:`fill_sheet`); that sheet is kept when it holds more area than the
+  bottom-left placer's own fill of the same sheet, else the latter is (:func:`sparrow_nest`);
+* ``bottom_left``: ``nest``, a true-shape bottom-left placer (largest parts first; each part tries every
+  allowed rotation at grid positions scanned bottom-up, left to right, on each open sheet; exact shapely
+  tests against the placed parts grown by the gap);
+* ``shelf``: bounding boxes in rows, correct by construction, wasteful.
+
+Every layout is checked by ``validate`` (inside the margins, pairwise distance ≥ gap); when spyrrow is
+missing or fails, or a layout does not validate, the next nester in that order is used. Parts too large
+for a sheet (:func:`oversize_parts`) get a sheet of their own size.
 """
 
 from __future__ import annotations
@@ -107,6 +116,104 @@ def nest(parts: list[Polygon], width: float, height: float, margin: float, gap: 
     return [placements[i] for i in range(len(parts))]
 
 
+def fill_sheet(parts: list[Polygon], order: list[int], sheet: int, width: float, height: float, margin: float,
+               gap: float, rotation: bool = True, rotations: int = 4, fixed: list[Polygon] = (),
+               step: float | None = None, progress=None) -> list[Placement]:
+    """Bottom-left placements on one sheet (index ``sheet``) of the parts ``order`` (tried in that order)
+    that still fit beside the already placed shapes ``fixed`` (sheet coordinates); the others are left
+    out. Same positions and rotations as :func:`nest` on a sheet."""
+    W, H = width - 2 * margin, height - 2 * margin
+    step = step or max(gap, min(W, H) / 80.0)
+    grown = [g.buffer(gap, join_style="mitre", mitre_limit=10.0) for g in fixed]
+    out = []
+    for i in order:
+        union = shapely.unary_union(grown) if grown else None
+        if union is not None:
+            shapely.prepare(union)
+        best = None
+        for ang in rotation_angles(parts[i], rotation, rotations):
+            g = rotated(parts[i], ang)
+            x0, y0, x1, y1 = g.bounds
+            w, h = x1 - x0, y1 - y0
+            if w > W + 1e-9 or h > H + 1e-9:
+                continue
+            found = _bottom_left(g, x0, y0, w, h, W, H, margin, step, union, best[0][0] - h if best else np.inf)
+            if found is not None and (best is None or (found[1] + h, found[0]) < best[0]):
+                best = ((found[1] + h, found[0]), ang, found[0] - x0, found[1] - y0, g)
+        if best is None:
+            continue
+        _, ang, dx, dy, g = best
+        grown.append(affinity.translate(g, dx, dy).buffer(gap, join_style="mitre", mitre_limit=10.0))
+        out.append(Placement(i, sheet, ang, dx, dy))
+        if progress is not None:
+            progress()
+    return out
+
+
+def strip_page(parts: list[Polygon], strip, ids: list[int], sheet: int, width: float, height: float,
+               margin: float) -> list[Placement]:
+    """The placements on sheet ``sheet`` of the parts ``ids`` of a sparrow strip (``strip``, a
+    :class:`~pipeline.fabrication.sparrow.StripResult` packed across the short usable side) that lie
+    wholly within the first sheet length of it: the strip turned a quarter (portrait sheet: strip x →
+    sheet y) or not (landscape) and moved inside the margins."""
+    W, H = width - 2 * margin, height - 2 * margin
+    length = max(W, H)
+    out = []
+    for i in ids:
+        ang, tx, ty = strip.poses[i]
+        if rotated(parts[i], ang).bounds[2] + tx > length + 1e-9:
+            continue
+        if W <= H:    # turn (x, y) -> (-y, x), then shift: strip y in [0, W] -> sheet x, strip x -> sheet y
+            out.append(Placement(i, sheet, (ang + np.pi / 2) % (2 * np.pi), margin + W - ty, margin + tx))
+        else:
+            out.append(Placement(i, sheet, ang, margin + tx, margin + ty))
+    return out
+
+
+def sparrow_nest(parts: list[Polygon], width: float, height: float, margin: float, gap: float,
+                 rotation: bool = True, rotations: int = 4, budget=None, progress=None) -> tuple[list[Placement], dict]:
+    """``(placements, info)``: the ``spyrrow`` nester of the module docstring, sheet after sheet; ``info``:
+    ``solves`` (sparrow runs), ``capped`` (runs the time cap stopped), ``sparrow_sheets`` (sheets where
+    sparrow's page was kept), ``sparrow_seconds``. Raises ImportError without spyrrow."""
+    from pipeline.fabrication.sparrow import SparrowBudget, available, strip_pack
+
+    if not available():
+        raise ImportError("spyrrow is not installed")
+    budget = budget or SparrowBudget()
+    W, H = width - 2 * margin, height - 2 * margin
+    angles = {i: rotation_angles(g, rotation, rotations) for i, g in enumerate(parts)}
+    remaining = sorted(range(len(parts)), key=lambda i: (-parts[i].area, i))
+    info = {"solves": 0, "capped": 0, "sparrow_sheets": 0, "sparrow_seconds": 0.0}
+    placements: list[Placement] = []
+    sheet = 0
+    while remaining:
+        own = fill_sheet(parts, remaining, sheet, width, height, margin, gap, rotation, rotations)
+        chosen = own
+        if len(own) < len(remaining):
+            strip = strip_pack(parts, remaining, min(W, H), gap, angles, budget)
+            info["solves"] += 1
+            info["capped"] += int(strip.capped)
+            info["sparrow_seconds"] += strip.seconds
+            page = strip_page(parts, strip, remaining, sheet, width, height, margin)
+            if page:
+                inside = {pl.part for pl in page}
+                rest = [i for i in remaining if i not in inside]
+                page += fill_sheet(parts, rest, sheet, width, height, margin, gap, rotation, rotations,
+                                   fixed=placed(parts, page))
+                if sum(parts[pl.part].area for pl in page) > sum(parts[pl.part].area for pl in own) * (1 + 1e-9):
+                    chosen = page
+                    info["sparrow_sheets"] += 1
+        placements += chosen
+        done = {pl.part for pl in chosen}
+        remaining = [i for i in remaining if i not in done]
+        sheet += 1
+        if progress is not None:
+            for _ in chosen:
+                progress()
+    by_part = {pl.part: pl for pl in placements}
+    return [by_part[i] for i in range(len(parts))], info
+
+
 def fit_ratio(poly: Polygon, usable: tuple[float, float], rotation: bool, steps: int) -> float:
     """The largest factor by which ``poly`` could grow and still fit the usable sheet area ``usable``
     (width, height) in one of its :func:`rotation_angles`: ``max_θ min(W / w_θ, H / h_θ)`` over the
@@ -132,22 +239,58 @@ def oversize_parts(parts: list[Polygon], width: float, height: float, margin: fl
     return out
 
 
+NESTERS = ("spyrrow", "bottom_left", "shelf")
+
+
 def sheet_layout(parts: list[Polygon], oversize: dict, width: float, height: float, margin: float, gap: float,
-                 rotation: bool = True, rotations: int = 4, progress=None):
-    """``(placements {part: Placement}, sheet sizes, fallback)``: the parts not in ``oversize`` nested
-    (:func:`nest`; the :func:`shelf` layout when :func:`validate` finds a problem, ``fallback = 1``) on
-    sheets ``width × height``, then each oversize part on a sheet of its own, its bounds plus the
-    margins.  Raises RuntimeError when no valid layout is found."""
+                 rotation: bool = True, rotations: int = 4, progress=None, method: str = "bottom_left"):
+    """``(placements {part: Placement}, sheet sizes, fallback)``: :func:`nested_layout` without its details
+    (``fallback`` = 1 when another nester than ``method`` made the layout)."""
+    place, sizes, info = nested_layout(parts, oversize, width, height, margin, gap, rotation, rotations, progress,
+                                       method)
+    return place, sizes, info["fallback"]
+
+
+def nested_layout(parts: list[Polygon], oversize: dict, width: float, height: float, margin: float, gap: float,
+                  rotation: bool = True, rotations: int = 4, progress=None, method: str = "spyrrow",
+                  budget=None):
+    """``(placements {part: Placement}, sheet sizes, info)``: the parts not in ``oversize`` nested on
+    sheets ``width × height`` by ``method`` (one of :data:`NESTERS`; module docstring; ``budget`` a
+    :class:`~pipeline.fabrication.sparrow.SparrowBudget`), falling back to the next nester when spyrrow is
+    missing or fails or :func:`validate` finds a problem, then each oversize part on a sheet of its own,
+    its bounds plus the margins. ``info``: ``nester`` (the one used), ``fallback`` (1 when it is not
+    ``method``), ``reason`` (why the fallback, or ""), and sparrow's ``solves`` / ``capped`` /
+    ``sparrow_sheets`` / ``sparrow_seconds``. Raises RuntimeError when no valid layout is found."""
     normal = [p for p in range(len(parts)) if p not in oversize]
-    fallback = 0
     sub = [parts[p] for p in normal]
-    layout = nest(sub, width, height, margin, gap, rotation, progress=progress, rotations=rotations) if sub else []
-    if validate(sub, layout, width, height, margin, gap):
-        fallback = 1
-        layout = shelf(sub, width, height, margin, gap, rotation)
+    info = {"nester": method, "fallback": 0, "reason": "", "solves": 0, "capped": 0, "sparrow_sheets": 0,
+            "sparrow_seconds": 0.0}
+    layout, problems = None, []
+    for name in NESTERS[NESTERS.index(method):]:
+        try:
+            if not sub:
+                layout = []
+            elif name == "spyrrow":
+                layout, extra = sparrow_nest(sub, width, height, margin, gap, rotation, rotations, budget, progress)
+                info.update(extra)
+            elif name == "bottom_left":
+                layout = nest(sub, width, height, margin, gap, rotation, progress=progress, rotations=rotations)
+            else:
+                layout = shelf(sub, width, height, margin, gap, rotation)
+        except (ImportError, RuntimeError, ValueError) as err:
+            if isinstance(err, OversizePart):
+                raise
+            info["reason"] = info["reason"] or f"{name}: {err}"
+            continue
         problems = validate(sub, layout, width, height, margin, gap)
-        if problems:
-            raise RuntimeError("sheets: no valid layout: " + "; ".join(problems[:3]))
+        if not problems:
+            info["nester"] = name
+            break
+        info["reason"] = info["reason"] or f"{name}: " + "; ".join(problems[:3])
+        layout = None
+    if layout is None:
+        raise RuntimeError("sheets: no valid layout: " + "; ".join(problems[:3]))
+    info["fallback"] = int(info["nester"] != method)
     place: dict[int, Placement] = {}
     sizes = [(width, height)] * (1 + max((pl.sheet for pl in layout), default=-1))
     for q, pl in zip(normal, layout):
@@ -157,7 +300,7 @@ def sheet_layout(parts: list[Polygon], oversize: dict, width: float, height: flo
             x0, y0, x1, y1 = parts[p].bounds
             place[p] = Placement(p, len(sizes), 0.0, margin - x0, margin - y0)
             sizes.append((x1 - x0 + 2 * margin, y1 - y0 + 2 * margin))
-    return place, sizes, fallback
+    return place, sizes, info
 
 
 def _bottom_left(g, x0, y0, w, h, W, H, margin, step, grown, y_max=np.inf):

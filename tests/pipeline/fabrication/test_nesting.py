@@ -82,3 +82,45 @@ def test_fit_ratio_turns_a_long_part_to_fit_and_oversize_parts_get_own_sheets():
     place, sizes, fallback = nesting.sheet_layout([long, big], too_big, 210, 297, 10, 2)
     assert fallback == 0 and sizes[0] == (210, 297) and sizes[1] == pytest.approx((420, 50))
     assert place[0].sheet == 0 and place[1].sheet == 1
+
+
+def _sheet_use(P, place, n, W=210, H=297):
+    return [sum(P[p].area for p in place if place[p].sheet == s) / (W * H) for s in range(n)]
+
+
+def test_sparrow_nester_is_valid_deterministic_and_at_least_as_dense():
+    """Forty concave parts on A4: the spyrrow nester's layout validates, is the same twice (fixed seed,
+    evaluation budget), needs no more sheets than the bottom-left placer, and its first sheet holds at
+    least as much (here more: 48 % against 46 %)."""
+    from pipeline.fabrication.sparrow import SparrowBudget
+
+    P = parts(40)
+    budget = SparrowBudget(evaluations=500_000)
+    place, sizes, info = nesting.nested_layout(P, {}, 210, 297, 10, 2, True, 4, method="spyrrow", budget=budget)
+    assert info["nester"] == "spyrrow" and info["fallback"] == 0 and info["solves"] >= 1 and info["capped"] == 0
+    layout = [place[i] for i in range(len(P))]
+    assert nesting.validate(P, layout, 210, 297, 10, 2) == []
+    again, _, _ = nesting.nested_layout(P, {}, 210, 297, 10, 2, True, 4, method="spyrrow", budget=budget)
+    assert again == place
+    bl, bl_sizes, bl_info = nesting.nested_layout(P, {}, 210, 297, 10, 2, True, 4, method="bottom_left")
+    assert bl_info["nester"] == "bottom_left" and len(sizes) <= len(bl_sizes)
+    ours, theirs = _sheet_use(P, place, len(sizes)), _sheet_use(P, bl, len(bl_sizes))
+    assert ours[0] >= theirs[0] - 1e-12 and info["sparrow_sheets"] >= 1 and ours[0] > 0.47
+
+
+def test_spyrrow_missing_falls_back_to_bottom_left(monkeypatch):
+    from pipeline.fabrication import sparrow
+
+    monkeypatch.setattr(sparrow, "available", lambda: False)
+    P = parts(10)
+    place, sizes, info = nesting.nested_layout(P, {}, 210, 297, 10, 2, method="spyrrow")
+    assert info["nester"] == "bottom_left" and info["fallback"] == 1 and "spyrrow" in info["reason"]
+    assert nesting.validate(P, [place[i] for i in range(len(P))], 210, 297, 10, 2) == []
+
+
+def test_fill_sheet_matches_the_first_sheet_of_nest():
+    P = parts(40)
+    full = nesting.nest(P, 210, 297, 10, 2, rotations=4)
+    order = sorted(range(len(P)), key=lambda i: (-P[i].area, i))
+    first = nesting.fill_sheet(P, order, 0, 210, 297, 10, 2, rotations=4)
+    assert sorted(first, key=lambda p: p.part) == [p for p in full if p.sheet == 0]
