@@ -31,4 +31,4 @@ sheets:
   kerf: 0.15                          # outlines grow by kerf/2
   gap: 2.0                            # at least the kerf
   tabs: false
-  score_tolerance_deg: 5.0
+  crease_deg: 20.0                    # engrave/score creases only

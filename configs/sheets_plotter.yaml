@@ -29,7 +29,8 @@ sheets:
   margin: 12.7                        # half an inch: the mat's unusable border
   gap: 2.0
   tab_height: 5.0
-  score_tolerance_deg: 5.0            # score only the folds you can feel
+  crease_deg: 20.0                    # score creases only; gentler bends are rolled, not folded
+  registration_marks: false           # true: print-and-cut marks in the corners (print the PDF, then cut)
   dashed_folds: true
   dash: 3.0
   dash_gap: 2.0

@@ -4,21 +4,27 @@ The flattened pieces are scaled to real size in millimetres (``scale.fit`` mm al
 model, or ``scale.factor`` mm per uv unit). Each glued seam gets an ID printed on both partners; each
 straight run of a seam gets a tapered glue tab on one side, unioned with that piece's outline (tabs are
 shrunk, moved to the partner or dropped when they would overlap their piece or another tab), and the
-joint becomes a mountain score line. A run whose two copies coincide in the plane (a slit the flatten
-stage left zero-wide) is already joined: it gets neither tab nor ID. Fold edges bending more than
-``score_tolerance_deg`` become score lines (SCORE_MOUNTAIN for dihedral > 0, SCORE_VALLEY otherwise).
-Outlines are offset by ``kerf``/2 when set. The cut outlines are nested onto sheets (true-shape
-bottom-left placer, validated with shapely; a shelf placer is the fallback). The pieces, tabs and
-contours, labels, splits, nesting and drawings are built in :mod:`pipeline.fabrication` (``pieces``,
-``outlines``, ``labels``, ``split``, ``nesting``, ``drawing``).
+joint becomes a tab fold line (layer TAB_FOLD). A run whose two copies coincide in the plane (a slit the
+flatten stage left zero-wide) is already joined: it gets neither tab nor ID, and is scored where it
+bends. Scores only where the material is folded: an interior edge is scored when it is a crease, its
+|dihedral| above ``crease_deg`` (default 20°; SCORE_MOUNTAIN for dihedral > 0, SCORE_VALLEY otherwise);
+edges that bend less are smooth bending and get no line (``bend_guides: true`` draws faint guides along
+the rulings there instead, layer BEND_GUIDE, never cut). Outlines are offset by ``kerf``/2 when set. The
+cut outlines are nested onto sheets (``nesting.method``: sparrow's strip packing cut into sheets and
+topped up by the true-shape bottom-left placer, or that placer alone, or shelves; every layout validated
+with shapely, the next nester used when one fails). Plotter conventions: CUT contours are closed and
+come last in every file, inner contours before the contour holding them; ``registration_marks: true``
+adds print-and-cut marks in the sheet corners (layer REGISTRATION). The pieces, tabs and contours,
+labels, splits, guides, nesting and drawings are built in :mod:`pipeline.fabrication` (``pieces``,
+``outlines``, ``labels``, ``split``, ``guides``, ``nesting``, ``sparrow``, ``drawing``).
 
 Files in the stage folder: ``sheets/sheet-NN.dxf`` (R2000, mm; layers CUT red, SCORE_MOUNTAIN /
-SCORE_VALLEY blue with distinct linetypes, LABEL green single-stroke Hershey text, SHEET non-plotting
-border), ``sheets/sheet-NN.svg``, ``sheets/sheet-NN.png``, ``sheets.pdf`` (every sheet at real size and
-an assembly page), ``assembly.png`` (that page's picture: pieces numbered on the model) and
-``sheets.json`` (scale, sheet size, piece → sheet placements, seams with their placed end points,
-labels). ``dxf_version: R12`` writes R12 files, which cannot store units (a TEXT on the NOTES layer
-says the drawing is in millimetres).
+SCORE_VALLEY / TAB_FOLD blue with distinct linetypes, LABEL green single-stroke Hershey text, SHEET and
+BEND_GUIDE non-plotting, REGISTRATION black filled), ``sheets/sheet-NN.svg``, ``sheets/sheet-NN.png``,
+``sheets.pdf`` (every sheet at real size and an assembly page), ``assembly.png`` (that page's picture:
+pieces numbered on the model) and ``sheets.json`` (scale, sheet size, piece → sheet placements, seams
+with their placed end points, labels, the nester used). ``dxf_version: R12`` writes R12 files, which
+cannot store units (a TEXT on the NOTES layer says the drawing is in millimetres).
 
 Artifact: a MeshArtifact of the pieces as placed (V = (x, y, 0) in mm, sheet s shifted right by
 s × (sheet width + 20 mm)), face fields ``piece`` and ``sheet``; arrays ``poly_points`` / ``poly_offsets``
@@ -26,13 +32,17 @@ s × (sheet width + 20 mm)), face fields ``piece`` and ``sheet``; arrays ``poly_
 and ``sheet_size``. Metrics: sheets, utilisation (piece + tab area / area of the sheets used),
 utilisation_min_full (lowest over all but the last sheet), pieces, seams, tabs, tabs_dropped,
 closed_slits (glued runs whose two copies already coincide in the plane: no tab, no ID, not cut),
-cut_length_mm, score_length_mm, mm_per_unit, pieces_not_simple (flattened outlines that touch or overlap
-themselves: cut as their cleaned union, slits left uncut), labels_outside (labels that did not fit inside
-their piece even at the smallest size), scale_shrink (mm_per_unit / the requested one: < 1 when
-``oversize: shrink`` had to scale the model down so every piece fits a sheet), oversize_pieces (pieces
-on a sheet of their own size), pieces_split (``oversize: split``, the default: splits of pieces too large
-for the sheet along a line across their long axis, preferring fold lines; each split adds a glued seam
-with its tabs and IDs), fallback_layout, cut_area_mismatch.
+cut_length_mm, score_length_mm (creases and joined seams), tab_fold_length_mm, score_over_cut
+(score_length_mm / cut_length_mm), bend_guides, mm_per_unit, pieces_not_simple (flattened outlines that
+touch or overlap themselves: cut as their cleaned union, slits left uncut), labels_outside (labels that
+did not fit inside their piece even at the smallest size), scale_shrink (mm_per_unit / the requested
+one: < 1 when ``oversize: shrink`` had to scale the model down so every piece fits a sheet),
+oversize_pieces (pieces on a sheet of their own size), pieces_split (``oversize: split``, the default:
+splits of pieces too large for the sheet along a line across their long axis, preferring creases; each
+split adds a glued seam with its tabs and IDs), fallback_layout (1 when another nester than
+``nesting.method`` made the layout), nesting_sparrow_sheets (sheets whose sparrow page was kept),
+nesting_time_capped (sparrow solves stopped by the time cap: then the layout may differ between
+machines), cut_area_mismatch.
 """
 
 from __future__ import annotations
@@ -42,7 +52,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import AliasChoices, Field, model_validator
 
 from pipeline.artifacts import ArtifactSchema, MeshArtifact, array, face
 from pipeline.config import StageConfig
@@ -63,7 +73,7 @@ ARTIFACT = ArtifactSchema(
     ),
     metrics={"sheets": "sheets", "utilisation": "piece and tab area over the area of the sheets used",
              "pieces": "pieces"})
-LAYER_NAMES = ("SHEET", "CUT", "SCORE_MOUNTAIN", "SCORE_VALLEY", "LABEL")
+LAYER_NAMES = ("SHEET", "CUT", "SCORE_MOUNTAIN", "SCORE_VALLEY", "LABEL", "TAB_FOLD", "BEND_GUIDE", "REGISTRATION")
 
 
 class Scale(StageConfig):
@@ -76,6 +86,18 @@ class Scale(StageConfig):
         if self.fit is None and self.factor is None:
             raise ValueError("set scale.fit or scale.factor")
         return self
+
+
+class Nesting(StageConfig):
+    method: Literal["spyrrow", "bottom_left", "shelf"] = Field(
+        "spyrrow", description="spyrrow: sparrow's strip packing cut into sheets, topped up by the bottom-left "
+        "placer (falls back to bottom_left when spyrrow is missing or fails); bottom_left: the true-shape "
+        "bottom-left placer alone; shelf: bounding boxes in rows")
+    evaluations: int = Field(1_000_000, gt=0, description="sparrow's budget of candidate placements per strip "
+                             "solve (one per sheet but the last): with the fixed seed, the same layout on any machine")
+    seconds: int = Field(60, ge=1, description="time cap per sparrow solve; a solve it stops (metric "
+                         "nesting_time_capped) may differ between machines")
+    seed: int = Field(0, ge=0, description="sparrow's random seed")
 
 
 class Config(StageConfig):
@@ -95,8 +117,20 @@ class Config(StageConfig):
     tab_taper_deg: float = Field(45.0, gt=5, lt=90)
     tab_flatness: float = Field(1.0, gt=0, description="mm: a seam is split into runs that stay this close to "
                                 "their chord, one tab per run")
-    score_tolerance_deg: float = Field(5.0, ge=0, description="fold edges bending less are not scored (paper "
-                                       "follows gentler bends by itself)")
+    crease_deg: float = Field(20.0, ge=0, validation_alias=AliasChoices("crease_deg", "score_tolerance_deg"),
+                              description="interior edges whose |dihedral| exceeds this are creases and get a score "
+                              "line; gentler bends are smooth bending, rolled not folded (old name: "
+                              "score_tolerance_deg)")
+    bend_guides: bool = Field(False, description="faint guides along the rulings where a piece bends smoothly "
+                              "(layer BEND_GUIDE, never cut, not plotted in DXF; off by default because SVG has "
+                              "no plot flag and a cutter would draw or cut them)")
+    bend_guide_spacing: float = Field(12.0, gt=0, description="mm between bend guides")
+    registration_marks: bool = Field(False, description="print-and-cut registration marks at the sheet corners "
+                                     "(layer REGISTRATION, printed solid: a square top left, L corners top right "
+                                     "and bottom left, in the sheet margin)")
+    registration_inset: float = Field(4.0, ge=0, description="mm from the sheet edges to the marks")
+    registration_size: float = Field(5.0, gt=0, description="mm side of the square mark (L legs 20 mm, 0.5 mm thick)")
+    nesting: Nesting = Nesting()
     dashed_folds: bool = Field(False, description="physically dashed score lines (for blade cutters)")
     dash: float = Field(3.0, gt=0)
     dash_gap: float = Field(2.0, gt=0)
@@ -117,6 +151,9 @@ class Config(StageConfig):
             raise ValueError(f"gap ({self.gap} mm) must be at least the kerf ({self.kerf} mm)")
         if self.sheet == "custom" and (self.sheet_width is None or self.sheet_height is None):
             raise ValueError("sheet: custom needs sheet_width and sheet_height (mm)")
+        if self.registration_marks and self.registration_inset + self.registration_size > self.margin:
+            raise ValueError(f"registration marks need margin >= registration_inset + registration_size "
+                             f"({self.registration_inset + self.registration_size} mm), margin is {self.margin} mm")
         return self
 
     def sheet_size(self) -> tuple[float, float]:
@@ -132,10 +169,12 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.fabrication.drawing import (draw_sheets, label_records, placed_vertices, polyline_length,
                                               polyline_table, seam_records)
     from pipeline.fabrication.dxf import write_dxf
+    from pipeline.fabrication.guides import bend_guides
     from pipeline.fabrication.labels import piece_and_seam_labels
     from pipeline.fabrication.outlines import OutlineSettings, piece_outlines
     from pipeline.fabrication.pieces import extract_pieces, scale_factor
     from pipeline.fabrication.render import assembly_png, sheet_png, write_pdf
+    from pipeline.fabrication.sparrow import SparrowBudget
     from pipeline.fabrication.split import split_oversize
     from pipeline.fabrication.svg import write_svg
 
@@ -147,13 +186,13 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     splits = 0
     if config.oversize == "split":
         art, splits = split_oversize(art, k, usable, config.tab_height + config.gap + 2 * config.kerf,
-                                     np.radians(config.score_tolerance_deg), config.rotation, config.rotations)
+                                     np.radians(config.crease_deg), config.rotation, config.rotations)
 
     # pieces and seams, outlines with glue tabs (oversize: shrink — scale down until the largest piece fits)
     tab_settings = OutlineSettings(tabs=config.tabs, tab_height=config.tab_height, tab_taper_deg=config.tab_taper_deg,
                                    tab_flatness=config.tab_flatness, kerf=config.kerf)
     for _ in range(5):
-        pieces, seams = extract_pieces(art, k, config.score_tolerance_deg)
+        pieces, seams = extract_pieces(art, k, config.crease_deg)
         with context.progress(total=len(pieces), desc="tabs and outlines", unit="piece") as bar:
             out = piece_outlines(pieces, seams, tab_settings, progress=bar.update)
         need = min(nesting.fit_ratio(g, usable, config.rotation, config.rotations) for g in out.footprints)
@@ -173,14 +212,21 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                           f"does not fit the usable {usable[0]:.0f} × {usable[1]:.0f} mm of a {config.sheet} "
                           "sheet; choose a larger `sheet`, a smaller `scale.fit`, `oversize: shrink` or "
                           "`oversize: own_sheet`")
+    nest_cfg = config.nesting
     with context.progress(total=P - len(too_big), desc="nesting", unit="piece") as bar:
-        place, sizes, fallback = nesting.sheet_layout(out.footprints, too_big, W, H, config.margin, config.gap,
-                                                      config.rotation, config.rotations, progress=bar.update)
+        place, sizes, nest_info = nesting.nested_layout(
+            out.footprints, too_big, W, H, config.margin, config.gap, config.rotation, config.rotations,
+            progress=bar.update, method=nest_cfg.method,
+            budget=SparrowBudget(nest_cfg.evaluations, nest_cfg.seconds, nest_cfg.seed))
     n_sheets = len(sizes)
 
     # drawings
+    guides = bend_guides(art, k, pieces, out.polys, np.radians(config.crease_deg),
+                         config.bend_guide_spacing) if config.bend_guides else None
     drawings = draw_sheets(sizes, place, pieces, out.cut_polys, out.runs, labels, border=config.sheet_border,
-                           dash=(config.dash, config.dash_gap) if config.dashed_folds else None)
+                           dash=(config.dash, config.dash_gap) if config.dashed_folds else None, guides=guides,
+                           marks=(config.registration_inset, config.registration_size)
+                           if config.registration_marks else None)
 
     # files
     workdir = Path(context.workdir)
@@ -204,18 +250,23 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     used = [sum(piece_area[p] for p in range(P) if place[p].sheet == s) / sheet_area[s] for s in range(n_sheets)]
     full = [u for s, u in enumerate(used[:-1]) if sizes[s] == (W, H)]
     runs, tabs = out.runs, out.tabs
+    cut_mm = sum(polyline_length(c, True) for d in drawings for c in d.cut)
+    score_mm = sum(polyline_length(c, False) for d in drawings for c in d.mountain + d.valley)
+    tab_fold_mm = sum(polyline_length(c, False) for d in drawings for c in d.tab_fold)
     metrics = {
         "sheets": n_sheets, "utilisation": sum(piece_area) / sum(sheet_area),
         "utilisation_min_full": min(full) if full else float("nan"),
         "pieces": P, "seams": len(seams), "tabs": sum(len(t) for t in tabs),
         "tabs_dropped": sum(r["tab_side"] is None and not r["closed"] for r in runs) if config.tabs else 0,
         "closed_slits": sum(r["closed"] for r in runs),
-        "cut_length_mm": sum(polyline_length(c, True) for d in drawings for c in d.cut),
-        "score_length_mm": sum(polyline_length(c, False) for d in drawings for c in d.mountain + d.valley),
+        "cut_length_mm": cut_mm,
+        "score_length_mm": score_mm, "tab_fold_length_mm": tab_fold_mm, "score_over_cut": score_mm / max(cut_mm, 1e-300),
+        "bend_guides": sum(len(d.guide) for d in drawings),
         "mm_per_unit": k, "pieces_not_simple": out.self_overlap,
         "labels_outside": sum(not lab.inside for lab in labels),
         "scale_shrink": k / k_requested, "oversize_pieces": len(too_big), "pieces_split": splits,
-        "fallback_layout": fallback, "cut_area_mismatch": out.area_mismatch,
+        "fallback_layout": nest_info["fallback"], "nesting_sparrow_sheets": nest_info["sparrow_sheets"],
+        "nesting_time_capped": nest_info["capped"], "cut_area_mismatch": out.area_mismatch,
     }
     sheets_json = {
         "units": "mm", "mm_per_unit": k, "mm_per_unit_requested": k_requested, "sheet": config.sheet,
@@ -230,6 +281,10 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                    for p in range(P)],
         "seams": seam_records(runs, pieces, place), "labels": label_records(labels, place),
         "utilisation_per_sheet": [round(u, 6) for u in used],
+        "nesting": {"method": nest_cfg.method, "nester": nest_info["nester"], "fallback_reason": nest_info["reason"],
+                    "sparrow_solves": nest_info["solves"], "sparrow_sheets": nest_info["sparrow_sheets"],
+                    "time_capped_solves": nest_info["capped"]},
+        "layers": list(LAYER_NAMES),
     }
     (workdir / "sheets.json").write_text(json.dumps(sheets_json, indent=1, sort_keys=True) + "\n")
 

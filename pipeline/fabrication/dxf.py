@@ -3,6 +3,8 @@ operations by colour), closed LWPOLYLINEs for contours, no SPLINEs.
 
 R2000 (default) stores ``$INSUNITS = 4`` (mm) and ``$MEASUREMENT = 1`` (metric). R12 cannot store
 units: the R12 fallback writes 2-D POLYLINEs and says so in a TEXT on the non-plotting NOTES layer.
+Entities follow the drawing's layer order (CUT last, inner contours first). The filled layers
+(registration marks) get a solid HATCH inside their closed outline in R2000 (R12: the outline only).
 Output bytes are deterministic (ezdxf's fixed metadata option).
 """
 
@@ -12,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.fabrication.drawing import LAYERS, SheetDrawing
+from pipeline.fabrication.drawing import FILLED_LAYERS, LAYERS, SheetDrawing
 
 R12_NOTE = "DXF R12 cannot store units: all coordinates are millimetres"
 
@@ -50,6 +52,9 @@ def _write(drawing: SheetDrawing, path: Path, version: str) -> None:
                 msp.add_polyline2d(pts, close=closed, dxfattribs=attribs)
             else:
                 msp.add_lwpolyline(pts, close=closed, dxfattribs=attribs)
+                if name in FILLED_LAYERS and closed:
+                    hatch = msp.add_hatch(color=aci, dxfattribs={"layer": name})
+                    hatch.paths.add_polyline_path(pts, is_closed=True)
     if dxfversion == "R12":
         doc.layers.add("NOTES", color=7)
         msp.add_text(R12_NOTE, height=2.5, dxfattribs={"layer": "NOTES", "insert": (0.0, -5.0)})

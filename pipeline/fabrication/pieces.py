@@ -4,6 +4,12 @@ Reads the flatten stage's artifact (``uv``, ``piece``, ``boundary_edges``, ``loo
 ``partner_row``, ``fold_edges``, ``fold_angle``). A *seam* is a maximal chain of consecutive glued
 loop edges whose partners are consecutive (reversed) in one other loop; each seam gets one ID shown on
 both partners. A seam is split at sharp turns into *runs*, the unit a glue tab is built on.
+
+A *crease* is an interior fold edge whose |dihedral| exceeds the crease angle: the only interior edges
+scored. Edges bending less are smooth bending (a developable piece rolls between its rulings; paper
+follows by itself) and get no score line. Every glued loop edge also carries the signed 3-D dihedral
+between its face and its partner's (:func:`boundary_dihedrals`): a glued run that stays joined in the
+sheet is scored with it.
 """
 
 from __future__ import annotations
@@ -18,7 +24,9 @@ class Piece:
     index: int
     outline: np.ndarray                 # (L,2) loop points in mm, counter-clockwise, piece-local
     rows: np.ndarray                    # (L,) global boundary rows; edge i runs outline[i] -> outline[i+1]
-    folds: list = field(default_factory=list)   # [(segment (2,2), signed dihedral rad)]
+    folds: list = field(default_factory=list)   # creases: [(segment (2,2), signed dihedral rad)]
+    edge_dihedral: np.ndarray | None = None      # (L,) signed 3-D dihedral across loop edge i (0: unglued)
+    origin: np.ndarray | None = None             # (2,) mm: piece coordinates = uv·k − origin
 
 
 @dataclass
@@ -49,8 +57,40 @@ def scale_factor(art, fit: float | None, axis: str, factor: float | None) -> flo
     return float(fit) / (ext * uv_per_model)
 
 
-def extract_pieces(art, k: float, score_tolerance_deg: float) -> tuple[list[Piece], list[Seam]]:
-    """Pieces (scaled by ``k`` mm per uv unit, translated so each piece's bounds start at 0) and seams."""
+def boundary_dihedrals(V: np.ndarray, F: np.ndarray, boundary_edges: np.ndarray, partner_row: np.ndarray) -> np.ndarray:
+    """``(nb,)`` signed dihedral angle (rad, mountain > 0) across each glued boundary edge: between the
+    3-D face left of the directed edge ``a → b`` and the face of its partner row, with the convention
+    of :func:`pipeline.geometry.core.quantities.dihedral_angles` (``atan2(t · (N0 × N1), N0 · N1)``,
+    ``t`` along ``a → b``); 0 for unglued rows."""
+    from pipeline.geometry.core.quantities import face_normals
+
+    V, F = np.asarray(V, np.float64), np.asarray(F, np.int64)
+    be, prow = np.asarray(boundary_edges, np.int64).reshape(-1, 2), np.asarray(partner_row, np.int64)
+    out = np.zeros(len(be))
+    if not len(be) or not len(F):
+        return out
+    n = len(V)
+    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    key = he[:, 0] * n + he[:, 1]
+    order = np.argsort(key, kind="stable")
+    rk = be[:, 0] * n + be[:, 1]
+    pos = np.clip(np.searchsorted(key[order], rk), 0, len(key) - 1)
+    face = np.where(key[order][pos] == rk, order[pos] % len(F), -1)
+    ok = (prow >= 0) & (face >= 0)
+    ok[ok] &= face[prow[ok]] >= 0
+    if not ok.any():
+        return out
+    N = face_normals(V, F)
+    n0, n1 = N[face[ok]], N[face[prow[ok]]]
+    t = V[be[ok, 1]] - V[be[ok, 0]]
+    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
+    out[ok] = np.arctan2(np.einsum("ij,ij->i", t, np.cross(n0, n1)), np.einsum("ij,ij->i", n0, n1))
+    return out
+
+
+def extract_pieces(art, k: float, crease_deg: float) -> tuple[list[Piece], list[Seam]]:
+    """Pieces (scaled by ``k`` mm per uv unit, translated so each piece's bounds start at 0) with their
+    creases (fold edges with |dihedral| > ``crease_deg``) and glued-edge dihedrals, and the seams."""
     uv = np.asarray(art.vertex_fields["uv"], dtype=np.float64) * k
     be = np.asarray(art.arrays["boundary_edges"])
     off = np.asarray(art.arrays["loop_offsets"])
@@ -62,16 +102,19 @@ def extract_pieces(art, k: float, score_tolerance_deg: float) -> tuple[list[Piec
         loop = uv[be[off[p]:off[p + 1], 0]]
         pieces.append(Piece(index=p, outline=loop, rows=np.arange(off[p], off[p + 1])))
     shift = [pc.outline.min(axis=0) for pc in pieces]
+    dihedral = boundary_dihedrals(art.V, art.F, be, prow)
     for pc in pieces:
         pc.outline = pc.outline - shift[pc.index]
+        pc.origin = shift[pc.index]
+        pc.edge_dihedral = dihedral[pc.rows]
 
-    # folds: interior edges bending more than the tolerance, in the piece of their vertices
+    # creases: interior edges bending more than the crease angle, in the piece of their vertices
     F = np.asarray(art.F)
     vpiece = np.full(len(uv), -1, dtype=np.int64)
     vpiece[F.ravel()] = np.repeat(np.asarray(art.face_fields["piece"]), 3)
     fe = np.asarray(art.arrays["fold_edges"]).reshape(-1, 2)
     fa = np.asarray(art.arrays["fold_angle"]).reshape(-1)
-    keep = np.abs(fa) > np.radians(score_tolerance_deg)
+    keep = np.abs(fa) > np.radians(crease_deg)
     for (a, b), ang in zip(fe[keep], fa[keep]):
         p = int(vpiece[a])
         if p >= 0:

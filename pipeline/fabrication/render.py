@@ -6,18 +6,24 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.fabrication.drawing import LAYERS, SheetDrawing
+from pipeline.fabrication.drawing import FILLED_LAYERS, LAYERS, SheetDrawing
 
 
 def draw_sheet(ax, drawing: SheetDrawing, lw: float = 0.4) -> None:
-    from matplotlib.collections import LineCollection
+    """Every layer of ``drawing`` on ``ax`` in mm: the SVG dash pattern of :data:`LAYERS` as the line
+    style, the filled layers (registration marks) filled."""
+    from matplotlib.collections import LineCollection, PolyCollection
 
-    dashes = {"SCORE_MOUNTAIN": (0, (4, 1.5, 0.5, 1.5)), "SCORE_VALLEY": (0, (3, 1.5))}
     for name, polylines, closed in drawing.layers():
+        if not polylines:
+            continue
+        rgb, dash = LAYERS[name][1], LAYERS[name][3]
+        if name in FILLED_LAYERS:
+            ax.add_collection(PolyCollection(polylines, facecolors=rgb, edgecolors="none"))
+            continue
         segs = [np.vstack([p, p[:1]]) if closed else p for p in polylines]
-        if segs:
-            ax.add_collection(LineCollection(segs, colors=LAYERS[name][1], linewidths=lw,
-                                             linestyles=dashes.get(name, "solid")))
+        style = (0, tuple(float(v) for v in dash.split())) if dash else "solid"
+        ax.add_collection(LineCollection(segs, colors=rgb, linewidths=lw, linestyles=style))
     ax.set_xlim(0, drawing.width)
     ax.set_ylim(0, drawing.height)
     ax.set_aspect("equal")

@@ -1,10 +1,15 @@
-"""SVG cut sheets at real size (width/height in mm, viewBox in mm, y flipped to SVG's downward axis)."""
+"""SVG cut sheets at real size (width/height in mm, viewBox in mm, y flipped to SVG's downward axis).
+
+One ``<g id="LAYER">`` per layer of :data:`~pipeline.fabrication.drawing.LAYERS`, in the drawing's
+order (CUT last, inner contours first); closed contours are ``<polygon>`` elements (closed paths for
+cutter software), open lines ``<polyline>``; the layers of
+:data:`~pipeline.fabrication.drawing.FILLED_LAYERS` (registration marks) are filled, not stroked."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from pipeline.fabrication.drawing import LAYERS, SheetDrawing
+from pipeline.fabrication.drawing import FILLED_LAYERS, LAYERS, SheetDrawing
 
 
 def write_svg(drawing: SheetDrawing, path: Path, stroke: float = 0.2) -> None:
@@ -15,7 +20,9 @@ def write_svg(drawing: SheetDrawing, path: Path, stroke: float = 0.2) -> None:
     for name, polylines, closed in drawing.layers():
         _, rgb, _, dash, _ = LAYERS[name]
         style = f'fill="none" stroke="{rgb}" stroke-width="{stroke}" stroke-linejoin="round"'
-        if dash:
+        if name in FILLED_LAYERS:
+            style = f'fill="{rgb}" stroke="none"'
+        elif dash:
             style += f' stroke-dasharray="{dash}"'
         out.append(f'<g id="{name}" {style}>')
         for pl in polylines:

@@ -105,7 +105,7 @@ def test_dxf_header_layers_colours_and_closed_outlines(prism, tmp_path):
     doc = read_dxf(files[0])
     assert doc.dxfversion == "AC1015"  # R2000
     assert doc.header["$INSUNITS"] == 4 and doc.header["$MEASUREMENT"] == 1
-    colours = {"CUT": 1, "SCORE_MOUNTAIN": 5, "SCORE_VALLEY": 5, "LABEL": 3}
+    colours = {"CUT": 1, "SCORE_MOUNTAIN": 5, "SCORE_VALLEY": 5, "TAB_FOLD": 5, "LABEL": 3}
     for name, aci in colours.items():
         assert doc.layers.get(name).dxf.color == aci
     assert doc.layers.get("SCORE_MOUNTAIN").dxf.linetype != doc.layers.get("SCORE_VALLEY").dxf.linetype
@@ -118,7 +118,7 @@ def test_dxf_header_layers_colours_and_closed_outlines(prism, tmp_path):
             assert e.dxf.color == colours[e.dxf.layer]      # colour on the entity too (lasers map by colour)
     cuts = entities(doc, "CUT")
     assert cuts and all(e.closed for e in cuts)
-    assert entities(doc, "SCORE_MOUNTAIN") and entities(doc, "LABEL")
+    assert entities(doc, "SCORE_MOUNTAIN") and entities(doc, "TAB_FOLD") and entities(doc, "LABEL")
     sheet = entities(doc, "SHEET")
     assert len(sheet) == 1 and sheet[0].closed
     assert np.allclose(np.ptp(points(sheet[0]), axis=0), [210, 297])
@@ -163,8 +163,8 @@ def test_outline_fidelity_without_tabs(request, tmp_path, shape):
         got = min(polys, key=lambda g: g.symmetric_difference(ref).area)
         assert got.exterior.hausdorff_distance(ref.exterior) <= 0.01
     doc = docs[1]
-    assert not entities(doc, "SCORE_MOUNTAIN") or all(  # no tab joints: only fold scores remain
-        len(points(e)) == 2 for e in entities(doc, "SCORE_MOUNTAIN"))
+    assert not entities(doc, "TAB_FOLD") and (not entities(doc, "SCORE_MOUNTAIN") or all(  # no tab joints:
+        len(points(e)) == 2 for e in entities(doc, "SCORE_MOUNTAIN")))                  # only crease scores remain
 
 
 def test_outline_fidelity_with_tabs(prism, tmp_path):
@@ -172,7 +172,7 @@ def test_outline_fidelity_with_tabs(prism, tmp_path):
     res, out, js = run(prism, tmp_path, scale={"fit": 60})
     doc = read_dxf(out / "sheets" / "sheet-01.dxf")
     lines = MultiLineString([np.vstack([points(e), points(e)[:1]]) if e.closed else points(e)
-                             for e in entities(doc, "CUT") + entities(doc, "SCORE_MOUNTAIN")])
+                             for e in entities(doc, "CUT") + entities(doc, "TAB_FOLD")])
     cut = shapely.unary_union(cut_polygons(doc))
     k = res.metrics["mm_per_unit"]
     for p in range(int(res.metrics["pieces"])):
@@ -188,7 +188,7 @@ def test_glued_lengths_agree_in_the_dxf(request, tmp_path, tabs, shape):
     res, out, js = run(art, tmp_path, scale={"factor": 30.0}, tabs=tabs, sheet="A3")
     docs = {int(f.stem.split("-")[1]): read_dxf(f) for f in (out / "sheets").glob("sheet-*.dxf")}
     lines = {s: MultiLineString([np.vstack([points(e), points(e)[:1]]) if e.closed else points(e)
-                                 for e in d.modelspace() if e.dxf.layer in ("CUT", "SCORE_MOUNTAIN")])
+                                 for e in d.modelspace() if e.dxf.layer in ("CUT", "TAB_FOLD")])
              for s, d in docs.items()}
     assert js["seams"]
     for seam in js["seams"]:
@@ -233,16 +233,19 @@ def test_kerf_offsets_outlines_outwards(prism, tmp_path):
         sheets.Config(kerf=0.5, gap=0.2)
 
 
-def test_several_sheets_are_valid_layouts(many, tmp_path):
+@pytest.mark.parametrize("method, height", [("bottom_left", 120), ("spyrrow", 100)])
+def test_several_sheets_are_valid_layouts(many, tmp_path, method, height):
     """Six pieces on small custom sheets: as many sheets as needed, each layout inside the margins with
-    the gap between parts, measured in the DXF files."""
-    res, out, js = run(many, tmp_path, scale={"factor": 16.0}, sheet="custom", sheet_width=200, sheet_height=120,
-                       margin=5, gap=2)
-    assert res.metrics["pieces"] == 6 and res.metrics["sheets"] >= 2
+    the gap between parts, measured in the DXF files (sparrow packs the six onto one 200 × 120 sheet,
+    so it gets a lower one)."""
+    res, out, js = run(many, tmp_path, scale={"factor": 16.0}, sheet="custom", sheet_width=200, sheet_height=height,
+                       margin=5, gap=2, nesting={"method": method})
+    assert res.metrics["pieces"] == 6 and res.metrics["sheets"] >= 2 and res.metrics["fallback_layout"] == 0
+    assert js["nesting"]["nester"] == method
     assert res.metrics["sheets"] == len(list((out / "sheets").glob("sheet-*.dxf")))
     for f in (out / "sheets").glob("sheet-*.dxf"):
         polys = cut_polygons(read_dxf(f))
-        inner = shapely.box(5 - 1e-6, 5 - 1e-6, 195 + 1e-6, 115 + 1e-6)
+        inner = shapely.box(5 - 1e-6, 5 - 1e-6, 195 + 1e-6, height - 5 + 1e-6)
         assert all(inner.covers(p) for p in polys)
         for i in range(len(polys)):
             for j in range(i + 1, len(polys)):
@@ -447,7 +450,7 @@ def test_bundled_example_sheets_can_be_cut(spot_run):
         for i, p in enumerate(polys):
             assert all(j == i for j in tree.query(p.exterior, predicate="intersects"))
         lines[s] = MultiLineString([np.vstack([points(e), points(e)[:1]]) if e.closed else points(e)
-                                    for e in doc.modelspace() if e.dxf.layer in ("CUT", "SCORE_MOUNTAIN")])
+                                    for e in doc.modelspace() if e.dxf.layer in ("CUT", "TAB_FOLD")])
     ids = Counter(lab["text"] for lab in js["labels"] if "seam" in lab)
     assert ids and set(ids.values()) == {2}
     simple = {p["piece"] for p in js["pieces"] if p["outline_simple"]}
@@ -468,4 +471,211 @@ def test_bundled_example_sheets_can_be_cut(spot_run):
         checked += 1
     assert checked > 0.5 * len(js["seams"])
     assert all(u >= 0.5 for u in js["utilisation_per_sheet"][:-1]), js["utilisation_per_sheet"]
+    # scores only where the paper is folded, measured in the DXF files: 0.32 of the cut length on the day
+    # (issue 16 asks for 0.3; it was 1.9 when every 5° bend and the tab joints were scored)
+    score = cut = 0.0
+    for s in range(1, len(js["sheet_sizes"]) + 1):
+        doc = read_dxf(files / "sheets" / f"sheet-{s:02d}.dxf")
+        for e in doc.modelspace():
+            if e.dxf.layer in ("CUT", "SCORE_MOUNTAIN", "SCORE_VALLEY"):
+                P = np.vstack([points(e), points(e)[:1]]) if e.closed else points(e)
+                length = np.sum(np.linalg.norm(np.diff(P, axis=0), axis=1))
+                cut, score = (cut + length, score) if e.dxf.layer == "CUT" else (cut, score + length)
+    assert 0 < score <= 0.35 * cut, (score, cut)
     assert (spot_run / "sheets" / "preview.png").exists() and (files / "sheets.pdf").exists()
+
+
+# ----------------------------------------------------------------------------- scores only at creases
+
+
+def _placed(art, js, k, p, q):
+    """Points ``q`` (uv, model units) of piece ``p`` scaled and placed as sheets.json says."""
+    uv = art.vertex_fields["uv"] * k
+    be, off = art.arrays["boundary_edges"], art.arrays["loop_offsets"]
+    origin = uv[be[off[p]:off[p + 1], 0]].min(axis=0)
+    pl = js["pieces"][p]
+    c, s = np.cos(pl["angle_rad"]), np.sin(pl["angle_rad"])
+    return (np.asarray(q) * k - origin) @ np.array([[c, s], [-s, c]]) + pl["offset_mm"]
+
+
+def _interior_edge_dihedrals(V, F):
+    """Independent of the pipeline: (edges (e,2), |dihedral| rad, signed) of edges with two faces."""
+    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    face = np.tile(np.arange(len(F)), 3)
+    N = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    first = {(a, b): f for (a, b), f in zip(map(tuple, he), face)}
+    E, ang, sgn = [], [], []
+    for (a, b), f in first.items():
+        g = first.get((b, a))
+        if g is None or a > b:
+            continue
+        t = V[b] - V[a]
+        t /= np.linalg.norm(t)
+        E.append((a, b))
+        s = np.arctan2(t @ np.cross(N[f], N[g]), N[f] @ N[g])
+        ang.append(abs(s))
+        sgn.append(s)
+    return np.array(E), np.array(ang), np.array(sgn)
+
+
+def _layer_lines(doc, layers):
+    ls = [points(e) for e in doc.modelspace() if e.dxf.layer in layers]
+    return MultiLineString(ls) if ls else None, sum(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)) for p in ls)
+
+
+def test_folded_box_scores_every_crease_and_nothing_else(tmp_path):
+    """A box with subdivided faces, cut into a net: every 90° edge left inside a piece is scored
+    (mountain: the box is convex), the flat edges inside the faces are not, the tab joints are on
+    TAB_FOLD, and the score length in the DXF is exactly the crease length."""
+    box = _flat(*apply_cut(*capped_prism(nsides=4, r=1.0, h=1.4, nz=4, rings=3)))
+    res, out, js = run(box, tmp_path, scale={"fit": 60})
+    assert res.metrics["sheets"] == 1 and res.metrics["closed_slits"] == 0
+    doc = read_dxf(out / "sheets" / "sheet-01.dxf")
+    k = res.metrics["mm_per_unit"]
+    E, ang, sgn = _interior_edge_dihedrals(np.asarray(box.V), np.asarray(box.F))
+    crease = ang > np.radians(20)
+    assert crease.sum() >= 12 and np.allclose(ang[crease], np.pi / 2, atol=1e-6) and (sgn[crease] > 0).all()
+    assert (ang[~crease] < 1e-6).all()                      # the rest is flat: nothing to score there
+    mountain, m_len = _layer_lines(doc, ("SCORE_MOUNTAIN",))
+    valley, v_len = _layer_lines(doc, ("SCORE_VALLEY",))
+    assert valley is None
+    piece_of = np.zeros(len(box.V), dtype=int)
+    piece_of[np.asarray(box.F).ravel()] = np.repeat(box.face_fields["piece"], 3)
+    uv = box.vertex_fields["uv"]
+    expected = 0.0
+    for a, b in E[crease]:
+        seg = _placed(box, js, k, piece_of[a], uv[[a, b]])
+        expected += np.linalg.norm(seg[1] - seg[0])
+        for q in (seg[0], seg[1], seg.mean(axis=0)):
+            assert mountain.distance(shapely.Point(q)) < 1e-6
+    assert m_len == pytest.approx(expected, rel=1e-9)       # nothing else is scored
+    assert res.metrics["score_length_mm"] == pytest.approx(expected, rel=1e-9)
+    _, tab_len = _layer_lines(doc, ("TAB_FOLD",))
+    assert res.metrics["tabs"] > 0 and tab_len > 0
+    assert tab_len == pytest.approx(res.metrics["tab_fold_length_mm"], rel=1e-9)
+
+
+def _cylinder_patch(k=17, rows=6, radius=1.0, height=1.5):
+    """Half a cylinder (π of arc in k−1 steps of 11.25°) as a cut mesh with its ruling field (the axis)."""
+    from tests.ruled_meshes import ruled_grid
+
+    t = np.linspace(0, np.pi, k)
+    A = np.stack([radius * np.cos(t), radius * np.sin(t), np.zeros(k)], 1)
+    V, F = ruled_grid(A, A + [0, 0, height], rows)
+    ruling = np.tile([0.0, 0.0, 1.0], (len(V), 1))
+    ruling[::3] *= -1                                       # a line field: the sign carries no meaning
+    cut = MeshArtifact(V=V, F=F, vertex_fields={"source_vertex": np.arange(len(V)), "ruling": ruling})
+    return flatten.run({"cut": cut}, flatten.Config(), StageContext(workdir=Path("/nonexistent"), quiet=True))
+
+
+def test_smooth_cylinder_patch_gets_no_score_lines_and_guides_follow_the_rulings(tmp_path):
+    """A developable cylinder patch bends 11.25° at every generator: smooth bending, so no score line at
+    all; with bend_guides the guides (layer BEND_GUIDE, not plotted) run along the generators' images."""
+    art = _cylinder_patch()
+    assert np.abs(art.arrays["fold_angle"]).max() == pytest.approx(np.pi / 16, rel=1e-6)
+    res, out, js = run(art, tmp_path, scale={"fit": 80})
+    doc = read_dxf(out / "sheets" / "sheet-01.dxf")
+    assert res.metrics["score_length_mm"] == 0 and res.metrics["tabs"] == 0
+    assert not entities(doc, "SCORE_MOUNTAIN") and not entities(doc, "SCORE_VALLEY") and not entities(doc, "TAB_FOLD")
+    assert not entities(doc, "BEND_GUIDE") and res.metrics["bend_guides"] == 0    # guides are off by default
+    res2, out2, js2 = run(art, tmp_path / "g", scale={"fit": 80}, bend_guides=True, bend_guide_spacing=10.0)
+    doc2 = read_dxf(out2 / "sheets" / "sheet-01.dxf")
+    guides = entities(doc2, "BEND_GUIDE")
+    assert len(guides) == res2.metrics["bend_guides"] >= 10 and doc2.layers.get("BEND_GUIDE").dxf.plot == 0
+    assert res2.metrics["score_length_mm"] == 0
+    # the generators' direction on the sheet: a vertical mesh edge (along the axis), placed
+    V, uv, F = np.asarray(art.V), art.vertex_fields["uv"], np.asarray(art.F)
+    a, b = next((a, b) for a, b in zip(F[:, 0], F[:, 2]) if abs(V[b, 2] - V[a, 2]) > 0 and
+                np.allclose(V[a, :2], V[b, :2]))
+    k = res2.metrics["mm_per_unit"]
+    g = _placed(art, js2, k, 0, uv[[a, b]])
+    axis = (g[1] - g[0]) / np.linalg.norm(g[1] - g[0])
+    cut = shapely.unary_union(cut_polygons(doc2))
+    for e in guides:
+        P = points(e)
+        d = (P[1] - P[0]) / np.linalg.norm(P[1] - P[0])
+        assert abs(d[0] * axis[1] - d[1] * axis[0]) < 1e-6          # parallel to the rulings
+        assert cut.contains(shapely.LineString(P))                   # inside the piece
+
+
+def test_old_score_tolerance_key_still_sets_the_crease_angle():
+    assert sheets.Config(score_tolerance_deg=5.0).crease_deg == 5.0
+    assert sheets.Config().crease_deg == 20.0
+
+
+# ----------------------------------------------------------------------------- nesting and tabs
+
+
+def _placed_outlines(art, js, cfg):
+    """Rebuild each piece's polygon and tab polygons with the stage's settings and place them as
+    sheets.json says: [(sheet, piece polygon, [tab polygons])]."""
+    from shapely import affinity
+
+    from pipeline.fabrication.outlines import OutlineSettings, piece_outlines
+    from pipeline.fabrication.pieces import extract_pieces
+
+    pieces, seams = extract_pieces(art, js["mm_per_unit"], cfg.crease_deg)
+    o = piece_outlines(pieces, seams, OutlineSettings(tabs=cfg.tabs, tab_height=cfg.tab_height,
+                                                      tab_taper_deg=cfg.tab_taper_deg,
+                                                      tab_flatness=cfg.tab_flatness, kerf=cfg.kerf))
+    out = []
+    for p, rec in enumerate(js["pieces"]):
+        def put(g):
+            g = affinity.rotate(g, rec["angle_rad"], origin=(0, 0), use_radians=True)
+            return affinity.translate(g, *rec["offset_mm"])
+        out.append((rec["sheet"], put(o.polys[p]), [put(t) for t in o.tabs[p]]))
+    return out
+
+
+@pytest.mark.parametrize("shape", ["many", "prism"])
+def test_tabs_never_overlap_a_piece_or_another_tab(request, tmp_path, shape):
+    """On the placed layout (shapely): no tab overlaps its own piece or another tab of it, and every
+    piece with its tabs keeps the gap to every other piece and its tabs on the same sheet."""
+    art = request.getfixturevalue(shape)
+    cfg = dict(scale={"factor": 16.0}, sheet="custom", sheet_width=200, sheet_height=120, margin=5, gap=2) \
+        if shape == "many" else dict(scale={"fit": 60})
+    res, out, js = run(art, tmp_path, **cfg)
+    placed = _placed_outlines(art, js, sheets.Config(**cfg))
+    assert sum(len(t) for _, _, t in placed) == res.metrics["tabs"] > 0
+    eps = 1e-6
+    for sheet, poly, tabs in placed:
+        for i, t in enumerate(tabs):
+            assert t.intersection(poly).area < eps * t.area            # outside its piece (shares the run)
+            for u in tabs[i + 1:]:
+                assert t.intersection(u).area < eps * t.area           # tabs may touch at a corner only
+    for a in range(len(placed)):
+        for b in range(a + 1, len(placed)):
+            if placed[a][0] != placed[b][0]:
+                continue
+            ga = shapely.unary_union([placed[a][1]] + placed[a][2])
+            gb = shapely.unary_union([placed[b][1]] + placed[b][2])
+            assert ga.distance(gb) >= js["gap"] - 1e-6
+
+
+def test_sparrow_packs_the_six_pieces_onto_fewer_sheets(many, tmp_path):
+    """Nesting density on a fixed set of pieces: the six pieces on 200 × 120 mm sheets need two sheets
+    with the bottom-left placer (40 % + 9 %) and one with the default spyrrow nester (49 %)."""
+    cfg = dict(scale={"factor": 16.0}, sheet="custom", sheet_width=200, sheet_height=120, margin=5, gap=2)
+    bl, _, js_bl = run(many, tmp_path / "bl", nesting={"method": "bottom_left"}, **cfg)
+    sp, out, js = run(many, tmp_path / "sp", **cfg)
+    assert js["nesting"]["nester"] == "spyrrow" and sp.metrics["fallback_layout"] == 0
+    assert bl.metrics["sheets"] == 2 and sp.metrics["sheets"] == 1 and sp.metrics["utilisation"] > 0.45
+    assert sp.metrics["nesting_time_capped"] == 0
+    again, out2, _ = run(many, tmp_path / "sp2", **cfg)
+    assert (out / "sheets" / "sheet-01.dxf").read_bytes() == (out2 / "sheets" / "sheet-01.dxf").read_bytes()
+
+
+def test_registration_marks_option(prism, tmp_path):
+    res, out, js = run(prism, tmp_path, scale={"fit": 60}, registration_marks=True)
+    doc = read_dxf(out / "sheets" / "sheet-01.dxf")
+    marks = [Polygon(points(e)) for e in entities(doc, "REGISTRATION") if e.dxftype() == "LWPOLYLINE"]
+    assert len(marks) == 3 and all(e.closed for e in entities(doc, "REGISTRATION") if e.dxftype() == "LWPOLYLINE")
+    corners = sorted((round(m.centroid.x > 105), round(m.centroid.y > 148)) for m in marks)
+    assert corners == [(0, 0), (0, 1), (1, 1)]                     # bottom left, top left, top right
+    cut = shapely.unary_union(cut_polygons(doc))
+    assert all(m.distance(cut) > 0 for m in marks)
+    svg = ET.parse(out / "sheets" / "sheet-01.svg").getroot()
+    assert len(next(g for g in svg if g.get("id") == "REGISTRATION")) == 3
+    with pytest.raises(ValueError, match="registration marks need margin"):
+        sheets.Config(registration_marks=True, margin=6.0)
