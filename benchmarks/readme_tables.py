@@ -62,7 +62,23 @@ def sweep(record: dict) -> str:
     return "\n".join(lines) + "\n\n" + _source(record)
 
 
-TABLES = {"pipeline": pipeline, "sweep": sweep}
+def sheets(record: dict) -> str:
+    """Per case of ``bench_sheets.py`` on real pieces: sheets, utilisation per sheet, score and tab-fold
+    length over the cut length, the nester that made the layout, seconds."""
+    head = ["case", "pieces", "sheets", "utilisation per sheet", "score / cut", "(score + tab folds) / cut",
+            "nester", "seconds"]
+    lines = [_row(head), _row(["---"] * len(head))]
+    for c in record["cases"]:
+        if "score_over_cut" not in c or c["case"].startswith("torus"):
+            continue
+        lines.append(_row([c["case"], c["pieces"], c["sheets"],
+                           " / ".join(f"{100 * u:.0f} %" for u in c["utilisation_per_sheet"]),
+                           f"{c['score_over_cut']:.2f}", f"{c['score_and_tab_folds_over_cut']:.2f}",
+                           c["nester"].replace("_", "-"), f"{c['seconds']:.0f} s"]))
+    return "\n".join(lines) + "\n\n" + _source(record)
+
+
+TABLES = {"pipeline": pipeline, "sweep": sweep, "sheets": sheets}
 
 
 def render(text: str) -> str:
