@@ -78,7 +78,18 @@ def sheets(record: dict) -> str:
     return "\n".join(lines) + "\n\n" + _source(record)
 
 
-TABLES = {"pipeline": pipeline, "sweep": sweep, "sheets": sheets}
+def develop(record: dict) -> str:
+    """The develop finishes and round types compared by ``bench_develop.py``, per mesh."""
+    head = ["mesh", "variant", "DAF", "hinge-DAF", "Hausdorff", "min angle", "inverted / folded", "develop"]
+    lines = [_row(head), _row(["---"] * len(head))]
+    for c in record["cases"]:
+        lines.append(_row([c["case"], c.get("variant", "snap"), f"{c['daf']:.3f}", f"{c.get('hinge_daf', float('nan')):.3f}",
+                           f"{100 * c['hausdorff_over_diag']:.2f} %", f"{c['min_angle_deg']:.1f}°",
+                           f"{_int(c['inverted_faces'])} / {_int(c['folded_edges'])}", f"{c['develop_seconds']:.0f} s"]))
+    return "\n".join(lines) + "\n\n" + _source(record)
+
+
+TABLES = {"pipeline": pipeline, "sweep": sweep, "develop": develop, "sheets": sheets}
 
 
 def render(text: str) -> str:
