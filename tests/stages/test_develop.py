@@ -11,13 +11,9 @@ from pipeline.engine import StageContext
 from pipeline.geometry.core.quantities import angle_statistics
 from pipeline.geometry.core.topology import genus, is_consistently_oriented, nonmanifold_edges
 from stages import develop
+from tests.meshdata import perturbed_sphere
 
 
-def perturbed_sphere(seed=0, subdivisions=2):
-    ico = trimesh.creation.icosphere(subdivisions=subdivisions)
-    rng = np.random.default_rng(seed)
-    V = np.asarray(ico.vertices) * (1 + 0.15 * rng.standard_normal((len(ico.vertices), 1)))
-    return V, np.asarray(ico.faces, dtype=np.int64)
 
 
 def run_stage(V, F, tmp_path, **cfg):
