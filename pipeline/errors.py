@@ -25,3 +25,11 @@ class DegenerateMeshError(DevfabError):
     """A mesh handed to a geometry routine is degenerate (zero-area faces, unreferenced vertices)."""
 
     exit_code = 3
+
+
+class StageResultError(DevfabError):
+    """A stage cannot deliver what its config demands on this input (e.g. a flattened piece that no
+    split brings within ``flatten.stretch_limit``); the message names the part and the setting to change
+    (exit code 5)."""
+
+    exit_code = 5

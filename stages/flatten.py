@@ -11,6 +11,9 @@ the details; every change of the cut re-flattens only the pieces it changed):
 3. weld pieces under ``min_piece_faces`` to a neighbour;
 4. split overlapping pieces along an extra cut (``remove_overlaps``);
 5. cut or split the worst-stretched piece while its stretch exceeds ``stretch_limit`` and that helps;
+6. resolve what is left (``resolve``): split each piece still overlapping or over ``stretch_limit``
+   through its clamped slit tips, from its uncut cones or in two, re-flatten the net, and as a last
+   resort split the piece into its triangles; a piece left bad stops the run with a message naming it;
 
 then measure the net (:mod:`pipeline.geometry.parameterization.metrics`) and lay the pieces out in the
 plane (:mod:`pipeline.geometry.parameterization.layout`).
@@ -39,7 +42,8 @@ fan, faces in the cut mesh's order):
   (relative length mismatch over glued pairs), abs_K_p99 (|angle defect| of the developed mesh away from
   seams: cut-boundary vertices, seam vertices and their 1-rings excluded), turning_error_max
   (|Σk̃ − 2π|), splits, cones_cut, cracks_glued, tips_extended, turning_clamped, strict_rounds,
-  pieces_merged, stretch_cuts, stretch_over_limit_pieces, unresolved_pieces, faces_flattened (faces
+  pieces_merged, stretch_cuts, resolution_edits, shattered_faces, stretch_over_limit_pieces,
+  unresolved_pieces, faces_flattened (faces
   passed to a BFF/LSCM solve over the whole run, undone trials included), faces, vertices. Wall time is
   in the manifest (the engine adds it).
 """
@@ -128,6 +132,11 @@ class Config(StageConfig):
                                         "vertex to its boundary, or is split in two (pieces stay ≥ min_piece_faces); "
                                         "null: off")
     max_stretch_cuts: int = Field(100, ge=0, description="at most this many such changes")
+    resolve: bool = Field(True, description="then split what is still overlapping or over stretch_limit "
+                          "(through clamped slit tips, from uncut cones, or in two) until every piece is "
+                          "overlap-free and within the limit, down to single triangles if need be; a piece "
+                          "that cannot be resolved stops the run with a message naming it. false: leave "
+                          "such pieces and count them (unresolved_pieces, stretch_over_limit_pieces)")
     fold_tolerance_deg: float = Field(0.05, ge=0, description="interior edges bending more than this are folds")
     layout_gap: float = Field(0.05, ge=0, description="gap between laid-out pieces, relative to the largest piece")
 
@@ -172,6 +181,10 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                          "run the cut stage first") from None
     with context.progress(total=None, desc="flatten", unit="pass") as bar:
         counts = flatten_net(state, settings, bar)
+    if counts["shattered"]:
+        context.note(f"flatten: {counts['shattered']} faces could only be flattened within stretch_limit "
+                     f"{config.stretch_limit} as single-triangle pieces (the surface is far from developable "
+                     "there); a longer develop schedule gives fewer, larger pieces")
     uv = state.uv * config.scale
     seam = np.asarray(cut.vertex_fields["seam"])[state.origin].astype(bool) if "seam" in cut.vertex_fields \
         else np.zeros(len(state.origin), dtype=bool)

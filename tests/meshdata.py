@@ -99,3 +99,21 @@ def perturbed_sphere(seed=0, subdivisions=2) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     V = np.asarray(ico.vertices) * (1 + 0.15 * rng.standard_normal((len(ico.vertices), 1)))
     return V, np.asarray(ico.faces, dtype=np.int64)
+
+
+def thin_limbed_body(limbs: int = 5, length: float = 2.2, width_deg: float = 14.0,
+                     subdivisions: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """A unit sphere with ``limbs`` thin limbs: each vertex of an icosphere is pushed out along its
+    direction d by ``length · Σ_k exp(−(angle(d, a_k) / width)²)`` over limb axes a_k spread on the
+    sphere (a Fibonacci lattice), so each limb is a finger about 2·``width_deg`` wide at its root and
+    ``1 + length`` long — the thin parts (ears, legs, wings) of organic scans."""
+
+    ico = trimesh.creation.icosphere(subdivisions=subdivisions)
+    V, F = np.asarray(ico.vertices, dtype=np.float64), np.asarray(ico.faces, dtype=np.int64)
+    k = np.arange(limbs) + 0.5
+    z = 1 - 2 * k / limbs
+    phi = np.pi * (1 + 5 ** 0.5) * k
+    axes = np.stack([np.sqrt(1 - z * z) * np.cos(phi), np.sqrt(1 - z * z) * np.sin(phi), z], axis=1)
+    angle = np.arccos(np.clip(V @ axes.T, -1, 1))
+    r = 1 + length * np.exp(-(angle / np.deg2rad(width_deg)) ** 2).sum(axis=1)
+    return V * r[:, None], F

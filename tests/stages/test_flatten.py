@@ -149,7 +149,9 @@ def test_curved_piece_closes_with_matching_glue(tmp_path):
     rng = np.random.default_rng(0)
     V = V + 0.03 * rng.standard_normal(V.shape)
     V = V[src]  # keep copies together
-    out = run(cut_artifact(V, F, src), tmp_path, cut_cones_above=None)
+    # a noisy, non-developable piece: this is about closure and glue, so its distortion is kept as it
+    # is (resolve: false) rather than split away (the resolution step is tested on thin limbs below)
+    out = run(cut_artifact(V, F, src), tmp_path, cut_cones_above=None, resolve=False)
     m = out.metrics
     assert m["turning_error_max"] < 1e-9 and m["seam_mismatch_max"] <= 1e-9
     assert m["flipped_triangles"] == 0 and m["overlap_area_fraction"] == 0
@@ -264,9 +266,9 @@ def test_stretch_limit_cuts_the_cone_vertex_and_meets_the_limit(tmp_path):
     assert m["flipped_triangles"] == 0 and m["overlap_area_fraction"] == 0 and m["unresolved_pieces"] == 0
     assert m["smallest_piece_faces"] >= 20 and m["seam_mismatch_max"] <= 1e-9
     check_contract(out)
-    # a stricter limit than the chords of the triangles allow: every kept change lowered the maximum,
-    # nothing is clamped or faked, and the pieces that are left over the limit are counted
-    strict = run(art, tmp_path, cut_cones_above=None, stretch_limit=1.0001, max_stretch_cuts=5)
+    # a stricter limit than the chords of the triangles allow, without the resolution step: every kept
+    # change lowered the maximum, nothing is clamped or faked, and the pieces left over the limit are counted
+    strict = run(art, tmp_path, cut_cones_above=None, stretch_limit=1.0001, max_stretch_cuts=5, resolve=False)
     assert strict.metrics["stretch_max"] < off.metrics["stretch_max"] and strict.metrics["stretch_cuts"] <= 5
     assert strict.metrics["stretch_over_limit_pieces"] >= 1
     assert strict.metrics["smallest_piece_faces"] >= 20
@@ -292,3 +294,83 @@ def test_refinement_reflattens_only_the_changed_piece(tmp_path):
     # and the glued chord still matches exactly
     assert out.metrics["seam_mismatch_max"] <= 1e-9
     check_contract(out)
+
+
+THIN_LIMBS_CONFIG = """
+name: limbs
+coarsen: {target_faces: 800, remesh_iterations: 4}
+develop:
+  rounds:
+    - {energy: cov, optimizer: lbfgs, max_iterations: 120}
+    - {energy: cov, optimizer: lbfgs, max_iterations: 60, defect_weight: 10, defect_cutoff: 1.0,
+       defect_smoothing: 1.0e-4, seam_energy: 0.007, seam_defect: 0.03}
+  min_angle_deg: 3.0
+  orientation_weight: 10
+  orientation_limit_deg: 60
+  fidelity: 1.0e+7
+  fidelity_tolerance: 0.01
+  seam_min_size: 5
+  snap_cutoff: 1.0
+  snap_seam_energy: 0.007
+  snap_seam_defect: 0.03
+  snap_max_move: 0.01
+cut: {measure: angle_defect, epsilon: 0.001}
+"""
+
+
+@pytest.fixture(scope="module")
+def thin_limbs_cut(tmp_path_factory):
+    """The cut stage's artifact of a body with five thin limbs after a short develop schedule (the
+    hard case of organic scans: a surface still far from developable on the limbs)."""
+    import subprocess
+    import sys
+
+    import trimesh
+
+    from pipeline.artifacts import load_artifact
+    from tests.meshdata import thin_limbed_body
+
+    folder = tmp_path_factory.mktemp("limbs")
+    trimesh.Trimesh(*thin_limbed_body(), process=False).export(folder / "limbs.obj")
+    (folder / "limbs.yaml").write_text(THIN_LIMBS_CONFIG)
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "run", str(folder / "limbs.yaml"), "--input",
+                           str(folder / "limbs.obj"), "--out", str(folder / "out"), "--quiet", "--until", "cut"],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    return load_artifact(folder / "out" / "limbs" / "cut" / "artifact")
+
+
+def test_thin_limbs_flatten_overlap_free_within_the_stretch_limit(tmp_path, thin_limbs_cut):
+    kept = run(thin_limbs_cut, tmp_path, resolve=False)
+    assert kept.metrics["stretch_over_limit_pieces"] >= 1 and kept.metrics["stretch_max"] > 1.05
+    out = run(thin_limbs_cut, tmp_path)
+    m = out.metrics
+    assert m["resolution_edits"] >= 1
+    assert m["stretch_max"] <= 1.05 and m["stretch_over_limit_pieces"] == 0
+    assert m["overlap_area_fraction"] == 0 and m["flipped_triangles"] == 0 and m["unresolved_pieces"] == 0
+    assert m["seam_mismatch_max"] <= 1e-9
+    check_contract(out)
+    # the metrics are of the UVs written out: recompute the stretch of every face from them
+    uv = piece_local_uv(out)
+    V = out.V[out.F]
+    e3 = np.stack([np.linalg.norm(V[:, (i + 1) % 3] - V[:, i], axis=1) for i in range(3)], axis=1)
+    e2 = np.stack([np.linalg.norm(uv[:, (i + 1) % 3] - uv[:, i], axis=1) for i in range(3)], axis=1)
+    assert (e2 / e3).max() <= 1.05 + 1e-9 and (e3 / e2).max() <= 1.05 + 1e-9
+
+
+def test_a_piece_left_unresolved_stops_the_run_with_a_message_naming_it(tmp_path, monkeypatch):
+    from pipeline.errors import StageResultError
+    from pipeline.geometry.parameterization import refine
+
+    V, F, src = cut_cone(cone_rays(k=24, wave=0.15), np.linspace(0.2, 1.5, 6))
+    V = (V + 0.03 * np.random.default_rng(0).standard_normal(V.shape))[src]
+    # without its last resort (single triangles) the resolution cannot bring this noisy piece within
+    # the limit; the stage stops and names the piece, where it is and what to change
+    monkeypatch.setattr(refine, "shatter_piece", lambda *a: False)
+    with pytest.raises(StageResultError, match=r"flatten: piece \d+ \(\d+ faces, around \(.*\) in model units\) "
+                       r"still stretches by 1\.\d+ > stretch_limit 1\.05.*flatten\.resolve: false"):
+        run(cut_artifact(V, F, src), tmp_path, cut_cones_above=None)
+    # with it, every piece ends within the limit
+    monkeypatch.undo()
+    m = run(cut_artifact(V, F, src), tmp_path.parent, cut_cones_above=None).metrics
+    assert m["stretch_max"] <= 1.05 and m["shattered_faces"] >= 1 and m["overlap_area_fraction"] == 0

@@ -138,7 +138,7 @@ class CutState:
         F = remap[self.F]
         F[fsel] = sub.F + len(old)
         self.F = F
-        self.strict_in[self.origin[kept]] |= sub.strict_in
+        self.strict_in[self.origin[kept]] = sub.strict_in      # marked or relaxed in the sub-state
         self.origin = np.concatenate([self.origin[old], self.origin[kept[sub.origin]]])
         for name in ("uv", "k_raw", "k_target", "clamped", "unclamped"):
             setattr(self, name, np.concatenate([getattr(self, name)[old], getattr(sub, name)]))
@@ -172,6 +172,15 @@ class CutState:
         """Stricter boundary angles for the vertices of these faces; their pieces become dirty."""
         v = np.unique(self.F[faces])
         self.strict_in[self.origin[v]] = True
+        mask = np.zeros(len(self.origin), dtype=bool)
+        mask[v] = True
+        self._touch(mask)
+
+    def relax_strict(self, faces):
+        """Undo :meth:`mark_strict` for the vertices of these faces (back to ``max_angle_deg``); their
+        pieces become dirty."""
+        v = np.unique(self.F[faces])
+        self.strict_in[self.origin[v]] = False
         mask = np.zeros(len(self.origin), dtype=bool)
         mask[v] = True
         self._touch(mask)

@@ -29,11 +29,12 @@ from pipeline.geometry.parameterization.flatstate import CutState
 from pipeline.geometry.core.topology import boundary_vertex_mask, unique_edges
 from pipeline.geometry.core.quantities import angle_defect, corner_angles
 
-__all__ = ["cut_cones", "extend_tips", "zip_cracks", "merge_small", "merge_piece", "split_overlapping",
-           "cut_stretch"]
+__all__ = ["split_edges", "paths_to_boundary", "cut_cones", "extend_tips", "zip_cracks", "merge_small",
+           "merge_piece", "overlap_seeds", "split_by_labels", "split_parts", "overlapping_pieces",
+           "split_overlapping", "cut_stretch"]
 
 
-def _split_edges(state: CutState, pairs, E=None, fe=None) -> None:
+def split_edges(state: CutState, pairs, E=None, fe=None) -> None:
     """Cut the state along the vertex pairs (undirected edges)."""
     n = len(state.origin)
     if E is None:
@@ -43,7 +44,7 @@ def _split_edges(state: CutState, pairs, E=None, fe=None) -> None:
     state.split(np.isin(E[:, 0] * n + E[:, 1], key), E, fe)
 
 
-def _paths_to_boundary(V, F, bm, sources, face_mask=None) -> set:
+def paths_to_boundary(V, F, bm, sources, face_mask=None) -> set:
     """Edges of shortest paths (3-D length) from each source vertex to the boundary, never running
     along the boundary; restricted to the faces in face_mask (all when None). The paths form a forest
     rooted on the boundary, so cutting along them keeps every piece a disk."""
@@ -81,10 +82,10 @@ def cut_cones(state: CutState, tol: float) -> int:
     cones = np.flatnonzero(near & ~bm & (np.abs(K) > tol))
     if len(cones) == 0:
         return 0
-    cut = _paths_to_boundary(V, F, bm, cones)
+    cut = paths_to_boundary(V, F, bm, cones)
     if not cut:
         return 0
-    _split_edges(state, cut)
+    split_edges(state, cut)
     return len(cones)
 
 
@@ -137,7 +138,7 @@ def extend_tips(state: CutState, lo: float) -> int:
     cut = _halving_edges(state.V, state.F, bad, nxt_of, prv_of, bm)
     if not cut:
         return 0
-    _split_edges(state, cut)
+    split_edges(state, cut)
     return len(cut)
 
 
@@ -235,7 +236,7 @@ def merge_small(state: CutState, lay, min_faces: int) -> int:
 # --------------------------------------------------------------------------- splitting
 
 
-def _overlap_seeds(V, F, uv, faces, ov) -> tuple[list, object]:
+def overlap_seeds(V, F, uv, faces, ov) -> tuple[list, object]:
     """Pairs of faces (global ids) to separate: for each multiply covered witness point the two faces
     over it farthest apart on the surface; for a flipped triangle, it and the face farthest from it.
     Also returns the piece's dual graph (None when not built)."""
@@ -257,7 +258,7 @@ def _overlap_seeds(V, F, uv, faces, ov) -> tuple[list, object]:
     return seeds, G
 
 
-def _split_by_labels(state: CutState, new_label) -> None:
+def split_by_labels(state: CutState, new_label) -> None:
     """Cut every edge between faces of different labels."""
     E, fe = unique_edges(state.F)
     lab = np.repeat(new_label, 3)
@@ -268,7 +269,7 @@ def _split_by_labels(state: CutState, new_label) -> None:
     state.split(lo != hi, E, fe)
 
 
-def _split_parts(state: CutState, lay, new_label, p, seed_pairs, min_faces, nxt, graph=None) -> int:
+def split_parts(state: CutState, lay, new_label, p, seed_pairs, min_faces, nxt, graph=None) -> int:
     """Split piece p between each seed pair whose faces still share a part (``graph``: the piece's
     dual graph, reused while the part is the whole piece). Returns the new label count."""
     V, F = state.V, state.F
@@ -316,13 +317,13 @@ def split_overlapping(state: CutState, lay, tol: float, min_faces: int, strict_o
     for p, ov in bad:
         faces = np.flatnonzero(lay.piece == p)
         before = nxt
-        seeds, G = _overlap_seeds(V, F, state.uv, faces, ov)
-        nxt = _split_parts(state, lay, new_label, p, seeds, min_faces, nxt, G)
+        seeds, G = overlap_seeds(V, F, state.uv, faces, ov)
+        nxt = split_parts(state, lay, new_label, p, seeds, min_faces, nxt, G)
         if nxt == before:
             stuck.append(p)
     splits = nxt - lay.n_pieces
     if splits:
-        _split_by_labels(state, new_label)
+        split_by_labels(state, new_label)
         return splits, len(stuck)
     if min_faces > 1:
         for p in stuck:   # a piece too small to split: weld it to a neighbour and split the union anew
@@ -380,17 +381,17 @@ def cut_stretch(state: CutState, lay, limit: float, min_faces: int, tried: set, 
     v = _worst_vertex(state, F, st, f, bm, K, tried)
     if v is not None:
         tried.add(int(state.src[v]))
-        cut = _paths_to_boundary(V, F, bm, [v], mask)
+        cut = paths_to_boundary(V, F, bm, [v], mask)
         if cut:
-            _split_edges(state, cut)
+            split_edges(state, cut)
             return mask, "cut"
     if len(faces) >= 2 * min_faces:
         G = dual_graph(V, F, faces)
         D = csgraph.dijkstra(G, directed=False, indices=[int(np.searchsorted(faces, f))])[0]
         far = int(faces[int(np.argmax(np.where(np.isfinite(D), D, -1)))])
         new_label = lay.piece.copy()
-        if _split_parts(state, lay, new_label, p, [(f, far)], min_faces, lay.n_pieces, G) > lay.n_pieces:
-            _split_by_labels(state, new_label)
+        if split_parts(state, lay, new_label, p, [(f, far)], min_faces, lay.n_pieces, G) > lay.n_pieces:
+            split_by_labels(state, new_label)
             return mask, "split"
     skip |= mask
     return None

@@ -52,17 +52,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.errors import StageResultError
 from pipeline.geometry.parameterization import netedits
 from pipeline.geometry.parameterization.flatstate import CutState
 from pipeline.geometry.parameterization.overlap import piece_overlap
 from pipeline.geometry.parameterization.pieces import piece_layout
+from pipeline.geometry.parameterization.resolution import apply_edit, resolution_edits
 
-__all__ = ["RefineSettings", "COUNTS", "cut_state", "local_state", "settle", "remove_overlaps", "stretch_step",
-           "refine", "flatten_net"]
+__all__ = ["RefineSettings", "COUNTS", "UnresolvedPiece", "cut_state", "local_state", "settle", "remove_overlaps",
+           "stretch_step", "refine", "bad_piece", "resolve_step", "shatter_piece", "resolve", "flatten_net"]
 
-COUNTS = ("splits", "cracks", "merged", "cones", "tips", "strict", "stretch")
+COUNTS = ("splits", "cracks", "merged", "cones", "tips", "strict", "stretch", "resolved", "shattered")
 """Keys of the counts :func:`flatten_net` returns: overlap splits, crack welds, pieces merged, cones
-cut, slit tips extended, strict re-flattening rounds, stretch changes kept."""
+cut, slit tips extended, strict re-flattening rounds, stretch changes kept, resolution edits kept,
+faces of pieces split into single triangles (the last resort of the resolution step)."""
+
+CONE_TOLERANCE = 1e-3
+"""|angle defect| (rad) above which an interior vertex counts as a cone in the resolution step (the
+cut stage's default epsilon)."""
 
 
 @dataclass(frozen=True)
@@ -89,6 +96,11 @@ class RefineSettings:
     crack_angle_tolerance: float
     stretch_limit: float | None
     max_stretch_cuts: int
+    resolve: bool = True
+
+
+class UnresolvedPiece(StageResultError):
+    """A piece the resolution step could not bring within the stretch limit or free of overlap."""
 
 
 class _NoBar:
@@ -222,6 +234,130 @@ def refine(state: CutState, settings: RefineSettings, counts: dict, bar) -> int:
     return stuck
 
 
+def bad_piece(state: CutState, settings: RefineSettings) -> tuple[int, str] | None:
+    """The piece the resolution step works on next, with what is wrong with it: an overlapping piece
+    (``"overlap"``; overlap area above ``overlap_tolerance`` of its area, or a flipped triangle; only
+    with ``remove_overlaps``) first,
+    else the piece of largest stretch when it exceeds ``stretch_limit`` (``"stretch"``); None when every
+    piece is fine."""
+    lay = state.layout
+    over = netedits.overlapping_pieces(state, lay, settings.overlap_tolerance) if settings.remove_overlaps else []
+    if over:
+        return int(over[0][0]), "overlap"
+    if settings.stretch_limit is None:
+        return None
+    worst = np.zeros(lay.n_pieces)
+    np.maximum.at(worst, lay.piece, state.stretch)
+    p = int(np.argmax(worst))
+    return (p, "stretch") if worst[p] > settings.stretch_limit else None
+
+
+def _overlap_free(sub: CutState, tol: float) -> bool:
+    """Whether every piece of ``sub`` re-flattened since the last reset is overlap-free."""
+    slay = sub.layout
+    for q in np.unique(slay.piece[sub.touched]).tolist():
+        ov = piece_overlap(sub.uv, sub.F[slay.piece == q], slay.loops[q])
+        if ov["overlap_area"] > tol * ov["area"] or len(ov["flipped"]):
+            return False
+    return True
+
+
+def resolve_step(state: CutState, settings: RefineSettings, counts: dict, p: int) -> bool:
+    """Step 6 once, on piece ``p``: try the edits of
+    :func:`pipeline.geometry.parameterization.resolution.resolution_edits` on a sub-state of the piece
+    and its neighbours (each followed by steps 0, 2 and 4 there) and splice back the one whose
+    re-flattened pieces are overlap-free with the lowest largest stretch, when that is below the
+    region's (for an overlapping piece: any overlap-free result); the first within ``stretch_limit``
+    ends the search. Returns False when no edit qualified."""
+    lay = state.layout
+    single = np.zeros(lay.n_pieces, dtype=bool)
+    single[p] = True
+    region = state.neighbours(single)[lay.piece]
+    before = float(state.stretch[region].max())
+    base = state.extract(region)
+    tp = int(base.layout.piece[int(np.searchsorted(np.flatnonzero(region), np.flatnonzero(lay.piece == p)[0]))])
+    blay = base.layout
+    ov = piece_overlap(base.uv, base.F[blay.piece == tp], blay.loops[tp])
+    bad = ov["overlap_area"] > settings.overlap_tolerance * ov["area"] or len(ov["flipped"])
+    best = None
+    for edit in resolution_edits(base, blay, tp, settings.min_piece_faces, CONE_TOLERANCE, ov if bad else None):
+        sub = state.extract(region)
+        if not apply_edit(sub, sub.layout, tp, edit):
+            continue
+        trial = dict(counts)
+        settle(sub, settings, trial)
+        remove_overlaps(sub, settings, trial, _NoBar())
+        state.solved_faces += sub.solved_faces
+        if not _overlap_free(sub, settings.overlap_tolerance):
+            continue
+        worst = float(sub.stretch.max())
+        if (worst < before - 1e-9 or bad) and (best is None or worst < best[0]):
+            best = (worst, sub, trial)
+        if settings.stretch_limit is not None and worst <= settings.stretch_limit:
+            break
+    if best is None:
+        return False
+    _, sub, trial = best
+    state.solved_faces -= sub.solved_faces      # counted above, and again by the splice below
+    state.splice(sub)
+    counts.update(trial)
+    counts["resolved"] += 1
+    return True
+
+
+def shatter_piece(state: CutState, p: int, counts: dict) -> bool:
+    """Cut every interior edge of piece ``p``: each of its faces becomes a piece of its own. Returns
+    False when it is a single triangle already."""
+    lay = state.layout
+    faces = np.flatnonzero(lay.piece == p)
+    if len(faces) < 2:
+        return False
+    label = lay.piece.copy()
+    label[faces] = lay.n_pieces + np.arange(len(faces))
+    netedits.split_by_labels(state, label)
+    counts["shattered"] += len(faces)
+    return True
+
+
+def resolve(state: CutState, settings: RefineSettings, counts: dict, bar) -> None:
+    """Step 6: while a piece overlaps or exceeds ``stretch_limit``, :func:`resolve_step` on it; when no
+    edit helps, the whole net is re-flattened without the stricter boundary angle limit (the local
+    re-solves keep glued lengths of neighbours, whose distortion builds up) and the steps go on; when
+    that does not help either, the piece is split into its triangles (:func:`shatter_piece`; a
+    triangle flattened with the rest of the net keeps its 3-D lengths and angles, stretch 1) and the
+    net re-flattened. Each such split adds pieces, so this ends. Raises :class:`UnresolvedPiece`,
+    naming the piece, when one is left all the same."""
+    relaxed = False
+    for _ in range(len(state.F)):
+        worst = bad_piece(state, settings)
+        if worst is None:
+            return
+        if not resolve_step(state, settings, counts, worst[0]):
+            if relaxed:
+                if not shatter_piece(state, worst[0], counts):
+                    break
+            relaxed = True
+            state.relax_strict(np.arange(len(state.F)))
+            settle(state, settings, counts)
+        bar.set_description(f"flatten: resolving, {state.layout.n_pieces} pieces")
+        bar.update()
+    worst = bad_piece(state, settings)
+    if worst is None:
+        return
+    p, what = worst
+    lay = state.layout
+    faces = np.flatnonzero(lay.piece == p)
+    centre = state.V[state.F[faces]].reshape(-1, 3).mean(axis=0)
+    where = ", ".join(f"{c:.4g}" for c in centre)
+    problem = ("still covers part of itself twice" if what == "overlap" else
+               f"still stretches by {state.stretch[faces].max():.4f} > stretch_limit {settings.stretch_limit}")
+    raise UnresolvedPiece(
+        f"flatten: piece {p} ({len(faces)} faces, around ({where}) in model units) {problem} after "
+        f"{counts['resolved']} resolution edits; raise flatten.stretch_limit, let the develop stage run "
+        "longer so the surface is closer to developable there, or set flatten.resolve: false to keep such "
+        "pieces (they are counted in the manifest)")
+
+
 def flatten_net(state: CutState, settings: RefineSettings, bar=None) -> dict:
     """Steps 0–5 of the module docstring on the state, flattened at the end (``bar``: a progress bar
     with ``update()`` and ``set_description()``, or None). Returns the counts (:data:`COUNTS`)."""
@@ -248,4 +384,6 @@ def flatten_net(state: CutState, settings: RefineSettings, bar=None) -> dict:
         lay = settle(state, settings, counts)
         bar.update()
     refine(state, settings, counts, bar)
+    if settings.resolve:
+        resolve(state, settings, counts, bar)
     return counts
