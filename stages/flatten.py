@@ -14,6 +14,8 @@ the details; every change of the cut re-flattens only the pieces it changed):
 6. resolve what is left (``resolve``): split each piece still overlapping or over ``stretch_limit``
    through its clamped slit tips, from its uncut cones or in two, re-flatten the net, and as a last
    resort split the piece into its triangles; a piece left bad stops the run with a message naming it;
+7. join neighbouring pieces, smallest first, while their union flattens overlap-free within
+   ``stretch_limit`` (``join_pieces``);
 
 then measure the net (:mod:`pipeline.geometry.parameterization.metrics`) and lay the pieces out in the
 plane (:mod:`pipeline.geometry.parameterization.layout`).
@@ -42,7 +44,7 @@ fan, faces in the cut mesh's order):
   (relative length mismatch over glued pairs), abs_K_p99 (|angle defect| of the developed mesh away from
   seams: cut-boundary vertices, seam vertices and their 1-rings excluded), turning_error_max
   (|Σk̃ − 2π|), splits, cones_cut, cracks_glued, tips_extended, turning_clamped, strict_rounds,
-  pieces_merged, stretch_cuts, resolution_edits, shattered_faces, stretch_over_limit_pieces,
+  pieces_merged, stretch_cuts, resolution_edits, shattered_faces, pieces_joined, stretch_over_limit_pieces,
   unresolved_pieces, faces_flattened (faces
   passed to a BFF/LSCM solve over the whole run, undone trials included), faces, vertices. Wall time is
   in the manifest (the engine adds it).
@@ -137,6 +139,12 @@ class Config(StageConfig):
                           "overlap-free and within the limit, down to single triangles if need be; a piece "
                           "that cannot be resolved stops the run with a message naming it. false: leave "
                           "such pieces and count them (unresolved_pieces, stretch_over_limit_pieces)")
+    join_pieces: bool = Field(True, description="last, weld neighbouring pieces (smallest first) whose union "
+                              "is a disk that flattens overlap-free within stretch_limit: fewer, larger pieces")
+    join_max_fold_deg: float | None = Field(20.0, ge=0, description="join two pieces only where the faces on "
+                                            "either side of their shared edges fold by at most this (degrees; "
+                                            "the sheets stage scores folds above its crease_deg, 20° by "
+                                            "default); null: any fold")
     fold_tolerance_deg: float = Field(0.05, ge=0, description="interior edges bending more than this are folds")
     layout_gap: float = Field(0.05, ge=0, description="gap between laid-out pieces, relative to the largest piece")
 

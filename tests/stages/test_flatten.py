@@ -279,7 +279,8 @@ def test_refinement_reflattens_only_the_changed_piece(tmp_path):
     Vc, Fc, src = chord_cut(V, F)
     art = cut_artifact(Vc, Fc, src)
     base = run(art, tmp_path, cut_cones_above=None, stretch_limit=None)
-    out = run(art, tmp_path, cut_cones_above=None)
+    # (the two pieces would be joined again once the cone is cut: joining is tested on its own above)
+    out = run(art, tmp_path, cut_cones_above=None, join_pieces=False)
     assert base.metrics["pieces"] == 2 and out.metrics["pieces"] == 2
     assert out.metrics["stretch_cuts"] >= 1 and out.metrics["stretch_max"] <= 1.05
     pb = base.face_fields["piece"]
@@ -356,6 +357,25 @@ def test_thin_limbs_flatten_overlap_free_within_the_stretch_limit(tmp_path, thin
     e3 = np.stack([np.linalg.norm(V[:, (i + 1) % 3] - V[:, i], axis=1) for i in range(3)], axis=1)
     e2 = np.stack([np.linalg.norm(uv[:, (i + 1) % 3] - uv[:, i], axis=1) for i in range(3)], axis=1)
     assert (e2 / e3).max() <= 1.05 + 1e-9 and (e3 / e2).max() <= 1.05 + 1e-9
+
+
+def test_developable_strips_are_joined_into_one_piece_unless_they_fold_too_much(tmp_path):
+    # a faceted cylinder (24 facets: 15° between neighbours) cut open, then cut into four strips along
+    # generators: their union is a disk that unrolls isometrically, so joining puts it back in one piece
+    nt, nz = 24, 6
+    V, F, source = cut_cylinder(nt=nt, nz=nz)
+    pairs = [(j * (nz + 1) + k, j * (nz + 1) + k + 1) for j in (6, 12, 18) for k in range(nz)]
+    Vc, Fc, parent = apply_cut(V, F, pairs)
+    art = cut_artifact(Vc, Fc, source[parent])
+    apart = run(art, tmp_path, join_pieces=False)
+    assert apart.metrics["pieces"] == 4 and apart.metrics["pieces_joined"] == 0
+    out = run(art, tmp_path)
+    assert out.metrics["pieces"] == 1 and out.metrics["pieces_joined"] == 3
+    assert_isometric(out.metrics)
+    check_contract(out)
+    # the strips fold by 15° at their shared generators: a limit below that keeps them apart
+    stiff = run(art, tmp_path, join_max_fold_deg=10.0)
+    assert stiff.metrics["pieces"] == 4 and stiff.metrics["pieces_joined"] == 0
 
 
 def test_a_piece_left_unresolved_stops_the_run_with_a_message_naming_it(tmp_path, monkeypatch):

@@ -16,7 +16,7 @@ import shapely
 import shapely.ops
 from shapely.geometry import MultiLineString, Polygon
 
-from pipeline.artifacts import MeshArtifact
+from pipeline.artifacts import MeshArtifact, load_artifact
 from pipeline.engine import StageContext
 from pipeline.errors import ConfigError
 from tests.pipeline.geometry.test_bff import apply_cut, capped_prism, cut_cylinder
@@ -471,8 +471,11 @@ def test_bundled_example_sheets_can_be_cut(spot_run):
         checked += 1
     assert checked > 0.5 * len(js["seams"])
     assert all(u >= 0.5 for u in js["utilisation_per_sheet"][:-1]), js["utilisation_per_sheet"]
-    # scores only where the paper is folded, measured in the DXF files: 0.32 of the cut length on the day
-    # (issue 16 asks for 0.3; it was 1.9 when every 5° bend and the tab joints were scored)
+    # scores only where the paper is folded, measured in the DXF files: the score lines are the creases
+    # of the net (folds above crease_deg = 20°, from the flatten artifact), to within the stretch limit
+    # (plane against 3-D lengths). Their share of the cut length was 0.32 with 36 pieces and is 0.36
+    # with the 22 joined ones (the same scores, less cut); it was 1.9 when every 5° bend and the tab
+    # joints were scored.
     score = cut = 0.0
     for s in range(1, len(js["sheet_sizes"]) + 1):
         doc = read_dxf(files / "sheets" / f"sheet-{s:02d}.dxf")
@@ -481,7 +484,13 @@ def test_bundled_example_sheets_can_be_cut(spot_run):
                 P = np.vstack([points(e), points(e)[:1]]) if e.closed else points(e)
                 length = np.sum(np.linalg.norm(np.diff(P, axis=0), axis=1))
                 cut, score = (cut + length, score) if e.dxf.layer == "CUT" else (cut, score + length)
-    assert 0 < score <= 0.35 * cut, (score, cut)
+    net = load_artifact(spot_run / "flatten" / "artifact")
+    folds, angle = net.arrays["fold_edges"], net.arrays["fold_angle"]
+    crease = np.abs(angle) > np.deg2rad(20.0)
+    mm = json.loads((spot_run / "manifest.json").read_text())["stages"]["sheets"]["metrics"]["mm_per_unit"]
+    crease_mm = mm * np.linalg.norm(net.V[folds[crease, 0]] - net.V[folds[crease, 1]], axis=1).sum()
+    assert 0 < score and abs(score - crease_mm) <= 0.05 * crease_mm, (score, crease_mm)
+    assert score < 0.5 * cut, (score, cut)
     assert (spot_run / "sheets" / "preview.png").exists() and (files / "sheets.pdf").exists()
 
 

@@ -36,7 +36,7 @@ def flatten_metrics(state: CutState, counts: dict, uv, seam, E, scale: float, ov
     twice over the 3-D area), area_distortion_mean/max (|log area ratio|), stretch_p95/max
     (max(σ1, 1/σ2)), seam_mismatch_max (relative length mismatch over glued pairs), abs_K_p99 (|angle
     defect| away from seams, :func:`away_from_seams`), turning_error_max (|Σk̃ − 2π| over the pieces),
-    the counts (resolution_edits, shattered_faces among them), turning_clamped, stretch_over_limit_pieces (pieces whose largest stretch exceeds
+    the counts (resolution_edits, shattered_faces, pieces_joined among them), turning_clamped, stretch_over_limit_pieces (pieces whose largest stretch exceeds
     ``stretch_limit``), unresolved_pieces (pieces overlapping by more than ``overlap_tolerance`` of
     their area or with flipped triangles), faces_flattened, faces, vertices.
     """
@@ -71,6 +71,7 @@ def flatten_metrics(state: CutState, counts: dict, uv, seam, E, scale: float, ov
         "strict_rounds": counts["strict"], "turning_clamped": int(state.clamped.sum()),
         "cracks_glued": counts["cracks"], "pieces_merged": counts["merged"], "stretch_cuts": counts["stretch"],
         "resolution_edits": counts["resolved"], "shattered_faces": counts["shattered"],
+        "pieces_joined": counts["joined"],
         "stretch_over_limit_pieces": int((worst > stretch_limit).sum()) if stretch_limit else 0,
         "unresolved_pieces": int(stuck), "faces_flattened": state.solved_faces,
         "faces": len(F), "vertices": len(V),

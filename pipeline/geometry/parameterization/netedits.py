@@ -4,7 +4,8 @@
 * :func:`extend_tips` — boundary vertices whose plane angle π − k̃ would exceed 2π (their two edges
   cross, a slit tip at a saddle) are cut through along the fan edge that halves their angle;
 * :func:`zip_cracks` — slits whose two sides land on top of each other are welded shut (§7.3.3);
-* :func:`merge_small` / :func:`merge_piece` — a piece is welded to a neighbour when the union is a disk;
+* :func:`merge_small` / :func:`merge_piece` / :func:`weld_between` — a piece is welded to a neighbour
+  when the union is a disk;
 * :func:`split_overlapping` — a piece covering some area twice is split between two faces that land
   on top of each other (:func:`pipeline.geometry.parameterization.splitting.split_piece`);
 * :func:`cut_stretch` — a piece whose largest stretch max(σ₁, 1/σ₂) exceeds a limit gets a shortest
@@ -27,10 +28,10 @@ from pipeline.geometry.parameterization.pieces import piece_layout, weld_pairs
 from pipeline.geometry.parameterization.splitting import dual_graph, is_disk, split_piece
 from pipeline.geometry.parameterization.flatstate import CutState
 from pipeline.geometry.core.topology import boundary_vertex_mask, unique_edges
-from pipeline.geometry.core.quantities import angle_defect, corner_angles
+from pipeline.geometry.core.quantities import angle_defect, corner_angles, face_normals
 
 __all__ = ["split_edges", "paths_to_boundary", "cut_cones", "extend_tips", "zip_cracks", "merge_small",
-           "merge_piece", "overlap_seeds", "split_by_labels", "split_parts", "overlapping_pieces",
+           "merge_piece", "glued_rows_between", "glued_pairs_between", "contiguous_runs", "glued_fold_deg", "weld_between", "overlap_seeds", "split_by_labels", "split_parts", "overlapping_pieces",
            "split_overlapping", "cut_stretch"]
 
 
@@ -215,6 +216,79 @@ def merge_piece(state: CutState, lay, p) -> bool:
         pairs = np.concatenate([np.stack([e[sel, 0], e[qq, 1]], 1), np.stack([e[sel, 1], e[qq, 0]], 1)])
         F2, _ = weld_pairs(state.F, len(state.origin), pairs)
         faces = np.flatnonzero((lay.piece == p) | (lay.piece == c))
+        if is_disk(F2[faces]):
+            state.weld(pairs)
+            return True
+    return False
+
+
+def glued_rows_between(lay, p, q) -> np.ndarray:
+    """Boundary rows of piece ``p`` (in loop order) glued to a copy on piece ``q``."""
+    rows = np.arange(lay.offsets[p], lay.offsets[p + 1])
+    prt = lay.partner[rows]
+    ok = prt >= 0
+    return rows[ok][lay.bpiece[prt[ok]] == q]
+
+
+def glued_pairs_between(lay, p, q, rows=None) -> np.ndarray:
+    """(k, 2) vertex pairs that weld piece ``p`` to piece ``q`` along every glued edge they share
+    (``rows``: only along these boundary rows of ``p``): each edge's two copies, the start of one with
+    the end of the other — rows ``(p start, q end)`` then ``(p end, q start)``."""
+    e, partner = lay.bedges, lay.partner
+    sel = glued_rows_between(lay, p, q) if rows is None else np.asarray(rows)
+    qq = partner[sel]
+    return np.concatenate([np.stack([e[sel, 0], e[qq, 1]], 1), np.stack([e[sel, 1], e[qq, 0]], 1)])
+
+
+def contiguous_runs(rows, start: int, length: int) -> list:
+    """Split boundary rows of one loop (sorted; the loop is ``start .. start + length − 1``, cyclic)
+    into runs of consecutive rows, longest first."""
+    rows = np.asarray(rows)
+    if len(rows) == 0:
+        return []
+    pos = rows - start
+    breaks = np.flatnonzero(np.diff(pos) != 1) + 1
+    runs = np.split(rows, breaks)
+    if len(runs) > 1 and pos[0] == 0 and pos[-1] == length - 1:      # the run through the loop's start
+        runs = [np.concatenate([runs[-1], runs[0]])] + runs[1:-1]
+    return sorted(runs, key=len, reverse=True)
+
+
+def glued_fold_deg(state: CutState, lay, p, q) -> float:
+    """Largest angle (degrees) between the normals of the two faces on either side of a glued edge
+    shared by pieces ``p`` and ``q`` (the fold the paper makes there once they are joined); 0 when
+    they share none."""
+    pairs = glued_pairs_between(lay, p, q)
+    if len(pairs) == 0:
+        return 0.0
+    n = len(state.origin)
+    F = state.F
+    keys = np.concatenate([F[:, 0] * n + F[:, 1], F[:, 1] * n + F[:, 2], F[:, 2] * n + F[:, 0]])
+    owner = np.tile(np.arange(len(F)), 3)
+    order = np.argsort(keys)
+    keys, owner = keys[order], owner[order]
+    k = len(pairs) // 2                          # rows of glued_pairs_between: (p start, q end), (p end, q start)
+    e_p = np.stack([pairs[:k, 0], pairs[k:, 0]], axis=1)        # p's directed edges (start, end)
+    e_q = np.stack([pairs[k:, 1], pairs[:k, 1]], axis=1)        # q's copies, reversed: (start, end)
+    fp = owner[np.searchsorted(keys, e_p[:, 0] * n + e_p[:, 1])]
+    fq = owner[np.searchsorted(keys, e_q[:, 0] * n + e_q[:, 1])]
+    N = face_normals(state.V, F[np.r_[fp, fq]])
+    cos = np.clip(np.einsum("ij,ij->i", N[:k], N[k:]), -1.0, 1.0)
+    return float(np.degrees(np.arccos(cos)).max())
+
+
+def weld_between(state: CutState, lay, p, q) -> bool:
+    """Weld pieces ``p`` and ``q`` along every glued edge they share when their union is a disk, else
+    along the longest contiguous run of them that leaves a disk (two pieces glued along two runs, e.g.
+    strips around a cylinder, close into an annulus when welded along both)."""
+    rows = glued_rows_between(lay, p, q)
+    if len(rows) == 0:
+        return False
+    faces = (lay.piece == p) | (lay.piece == q)
+    runs = contiguous_runs(rows, int(lay.offsets[p]), int(lay.offsets[p + 1] - lay.offsets[p]))
+    for sel in [rows] + (runs if len(runs) > 1 else []):
+        pairs = glued_pairs_between(lay, p, q, sel)
+        F2, _ = weld_pairs(state.F, len(state.origin), pairs)
         if is_disk(F2[faces]):
             state.weld(pairs)
             return True

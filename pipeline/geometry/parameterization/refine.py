@@ -60,12 +60,14 @@ from pipeline.geometry.parameterization.pieces import piece_layout
 from pipeline.geometry.parameterization.resolution import apply_edit, resolution_edits
 
 __all__ = ["RefineSettings", "COUNTS", "UnresolvedPiece", "cut_state", "local_state", "settle", "remove_overlaps",
-           "stretch_step", "refine", "bad_piece", "resolve_step", "shatter_piece", "resolve", "flatten_net"]
+           "stretch_step", "refine", "bad_piece", "resolve_step", "shatter_piece", "resolve", "join_step",
+           "join_pieces", "flatten_net"]
 
-COUNTS = ("splits", "cracks", "merged", "cones", "tips", "strict", "stretch", "resolved", "shattered")
+COUNTS = ("splits", "cracks", "merged", "cones", "tips", "strict", "stretch", "resolved", "shattered", "joined")
 """Keys of the counts :func:`flatten_net` returns: overlap splits, crack welds, pieces merged, cones
 cut, slit tips extended, strict re-flattening rounds, stretch changes kept, resolution edits kept,
-faces of pieces split into single triangles (the last resort of the resolution step)."""
+faces of pieces split into single triangles (the last resort of the resolution step), pairs of
+pieces joined by step 7."""
 
 CONE_TOLERANCE = 1e-3
 """|angle defect| (rad) above which an interior vertex counts as a cone in the resolution step (the
@@ -97,6 +99,8 @@ class RefineSettings:
     stretch_limit: float | None
     max_stretch_cuts: int
     resolve: bool = True
+    join_pieces: bool = True
+    join_max_fold_deg: float | None = None
 
 
 class UnresolvedPiece(StageResultError):
@@ -358,6 +362,67 @@ def resolve(state: CutState, settings: RefineSettings, counts: dict, bar) -> Non
         "pieces (they are counted in the manifest)")
 
 
+def _piece_key(lay, p) -> tuple[int, int]:
+    """(first face, face count) of piece ``p``: faces keep their indices through every edit, so this
+    names the piece until it changes."""
+    faces = np.flatnonzero(lay.piece == p)
+    return int(faces[0]), len(faces)
+
+
+def join_step(state: CutState, settings: RefineSettings, counts: dict, failed: set) -> bool:
+    """Step 7 once: weld the first pair of neighbouring pieces, smallest piece first, whose union is a
+    disk that flattens overlap-free within ``stretch_limit`` and that fold by at most
+    ``join_max_fold_deg`` along the edges they share (None: any fold) (flattened on a sub-state of the two and
+    their neighbours, spliced back only then). ``failed`` collects the pairs tried in vain (by
+    :func:`_piece_key`, so a pair is tried again once either piece changed). Returns whether a pair
+    was joined."""
+    lay = state.layout
+    sizes = np.bincount(lay.piece, minlength=lay.n_pieces)
+    glued = lay.partner >= 0
+    a, b = lay.bpiece[glued], lay.bpiece[lay.partner[glued]]
+    pairs = np.unique(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)[a != b], axis=0)
+    order = np.lexsort((np.maximum(sizes[pairs[:, 0]], sizes[pairs[:, 1]]),
+                        np.minimum(sizes[pairs[:, 0]], sizes[pairs[:, 1]])))
+    faces_of = np.flatnonzero
+    for p, q in pairs[order].tolist():
+        key = (_piece_key(lay, p), _piece_key(lay, q))
+        if key in failed:
+            continue
+        if settings.join_max_fold_deg is not None and \
+                netedits.glued_fold_deg(state, lay, p, q) > settings.join_max_fold_deg:
+            failed.add(key)
+            continue
+        single = np.zeros(lay.n_pieces, dtype=bool)
+        single[[p, q]] = True
+        region = state.neighbours(single)[lay.piece]
+        sub = state.extract(region)
+        at = np.flatnonzero(region)
+        sp_, sq_ = (int(sub.layout.piece[np.searchsorted(at, faces_of(lay.piece == r)[0])]) for r in (p, q))
+        if netedits.weld_between(sub, sub.layout, sp_, sq_):
+            sub.solve()
+            if sub.stretch.max() <= settings.stretch_limit and _overlap_free(sub, settings.overlap_tolerance):
+                state.splice(sub)
+                counts["joined"] += 1
+                return True
+        state.solved_faces += sub.solved_faces
+        failed.add(key)
+    return False
+
+
+def join_pieces(state: CutState, settings: RefineSettings, counts: dict, bar) -> None:
+    """Step 7: join neighbouring pieces while a union still flattens overlap-free within
+    ``stretch_limit`` (:func:`join_step`), so the net has fewer, larger pieces and every guarantee of
+    step 6 holds. Off without a stretch limit."""
+    if settings.stretch_limit is None:
+        return
+    failed: set = set()
+    for _ in range(state.layout.n_pieces):
+        if not join_step(state, settings, counts, failed):
+            return
+        bar.set_description(f"flatten: joining, {state.layout.n_pieces} pieces")
+        bar.update()
+
+
 def flatten_net(state: CutState, settings: RefineSettings, bar=None) -> dict:
     """Steps 0–5 of the module docstring on the state, flattened at the end (``bar``: a progress bar
     with ``update()`` and ``set_description()``, or None). Returns the counts (:data:`COUNTS`)."""
@@ -386,4 +451,6 @@ def flatten_net(state: CutState, settings: RefineSettings, bar=None) -> dict:
     refine(state, settings, counts, bar)
     if settings.resolve:
         resolve(state, settings, counts, bar)
+    if settings.join_pieces:
+        join_pieces(state, settings, counts, bar)
     return counts
