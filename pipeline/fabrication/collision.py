@@ -1,0 +1,225 @@
+"""Exact cutter-against-model collision checks: how deep a triangle mesh enters a flat-ended cylinder.
+
+A cylindrical cutter is its axis segment from the ``tip`` over ``length`` along the unit ``axis`` and
+its ``radius``.  The model (the developed mesh, in mm) penetrates it by
+
+    depth = radius − min { |x − line| : x on a triangle,  0 <= (x − tip)·axis <= length },
+
+the radius minus the smallest distance to the axis line of the mesh points inside the cutter's slab
+(between its two end planes): the flat-ended cylinder itself, not a capsule around the segment.  The
+minimum is exact (:func:`axis_distance_in_slab`): each triangle is clipped to the slab, the clipped
+polygon projected onto the plane across the axis, where the distance to the line is the distance to
+the origin: zero when the origin is inside the (convex) projected polygon, else the nearest of its
+edges.
+
+Candidate triangles come from a sphere tree (:class:`TriangleSpheres`): every triangle's bounding
+ball (centroid, largest centroid-to-corner distance), grouped in size classes of a factor two with one
+k-d tree of centroids per class; the axis segment is sampled at a spacing of the reach, and the
+centroids near the samples are fetched per class with one sparse distance query, then pruned exactly
+(ball against segment).  Everything is vectorised over (position, triangle) pairs.
+
+Where the model enters is reported too (:class:`Penetration`): the position's own patch (the mesh
+bulging past the straight ruling), the patch's surroundings (triangles joined to the patch through
+triangles near the cutter) or a remote part of the model (another part the cutter runs into).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+PAIR_CHUNK = 200_000  # (position, triangle) pairs evaluated at once (bounds the temporaries)
+
+
+def segment_point_distance(P: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Distance from ``P[i]`` to the segment ``[A[i], B[i]]`` (all ``(k, 3)``); a zero-length segment is
+    its point."""
+    d = B - A
+    dd = np.einsum("ij,ij->i", d, d)
+    t = np.einsum("ij,ij->i", P - A, d) / np.where(dd > 0, dd, 1.0)
+    t = np.clip(np.where(dd > 0, t, 0.0), 0.0, 1.0)
+    return np.linalg.norm(P - A - t[:, None] * d, axis=1)
+
+
+class TriangleSpheres:
+    """Bounding balls of the triangles ``V[F]`` in size classes, one centroid k-d tree per class: the
+    candidate search of :func:`cutter_penetration`."""
+
+    def __init__(self, V: np.ndarray, F: np.ndarray):
+        T = np.asarray(V, float)[np.asarray(F, np.int64)]
+        self.T = T
+        self.centers = T.mean(axis=1)
+        self.radii = np.linalg.norm(T - self.centers[:, None, :], axis=2).max(axis=1)
+        rmax = max(float(self.radii.max(initial=0.0)), 1e-300)
+        cls = np.floor(np.log2(np.maximum(self.radii, rmax * 1e-6) / rmax)).astype(np.int64)
+        self.classes = [(idx, cKDTree(self.centers[idx]), float(self.radii[idx].max()))
+                        for idx in (np.flatnonzero(cls == c) for c in np.unique(cls))]
+
+    def near_segments(self, P0: np.ndarray, P1: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(segment, triangle)`` index pairs, sorted, of the triangles whose bounding ball comes within
+        ``reach`` of the segment ``[P0[i], P1[i]]`` (every triangle that has a point within ``reach``
+        of a segment is among them)."""
+        P0, P1 = np.asarray(P0, float), np.asarray(P1, float)
+        if not len(P0) or not len(self.T):
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        h = max(float(reach), 1e-12)
+        L = np.linalg.norm(P1 - P0, axis=1)
+        n = np.ceil(L / h).astype(np.int64) + 1                 # samples per segment, spacing <= h
+        seg = np.repeat(np.arange(len(P0)), n)
+        first = np.repeat(np.cumsum(n) - n, n)
+        s = (np.arange(len(seg)) - first) / np.maximum(n[seg] - 1, 1)
+        S = P0[seg] + s[:, None] * (P1 - P0)[seg]
+        stree = cKDTree(S)
+        pairs = []
+        for idx, tree, rcls in self.classes:
+            m = stree.sparse_distance_matrix(tree, reach + rcls + 0.5 * h, output_type="ndarray")
+            if len(m):
+                pairs.append(seg[m["i"]] * len(self.T) + idx[m["j"]])
+        if not pairs:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        key = np.unique(np.concatenate(pairs))
+        si, fi = key // len(self.T), key % len(self.T)
+        keep = segment_point_distance(self.centers[fi], P0[si], P1[si]) - self.radii[fi] <= reach
+        return si[keep], fi[keep]
+
+
+def slab_polygons(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, T: np.ndarray):
+    """Each triangle ``T[i] (3,3)`` clipped to the slab ``0 <= (x − tip[i])·axis[i] <= length[i]`` and
+    projected across the axis: ``(Q (k,9,3), count (k,))``, the polygon's corners as offsets from the
+    axis line (perpendicular to it) in boundary order, the first ``count`` slots valid (0: the triangle
+    misses the slab).  Per edge: its first corner if inside the slab, then its crossings of the two
+    end planes in order along the edge."""
+    rel = T - tip[:, None, :]
+    h = np.einsum("ikj,ij->ik", rel, axis)                                  # heights (k,3)
+    q = rel - h[:, :, None] * axis[:, None, :]                              # offsets from the line
+    L = length[:, None]
+    hi, hj = h, np.roll(h, -1, axis=1)
+    qi, qj = q, np.roll(q, -1, axis=1)
+    dh = hj - hi
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s0 = np.where(dh != 0, (0.0 - hi) / dh, np.nan)
+        s1 = np.where(dh != 0, (L - hi) / dh, np.nan)
+    s_lo, s_hi = np.fmin(s0, s1), np.fmax(s0, s1)
+    ok_lo, ok_hi = (s_lo > 0) & (s_lo < 1), (s_hi > 0) & (s_hi < 1)
+    s_lo, s_hi = np.where(ok_lo, s_lo, 0.0), np.where(ok_hi, s_hi, 0.0)
+    corner_in = (hi >= 0) & (hi <= L)
+    pts = np.stack([qi, qi + s_lo[..., None] * (qj - qi), qi + s_hi[..., None] * (qj - qi)], axis=2)  # (k,3,3,3)
+    valid = np.stack([corner_in, ok_lo, ok_hi], axis=2).reshape(len(T), 9)
+    pts = pts.reshape(len(T), 9, 3)
+    order = np.argsort(~valid, axis=1, kind="stable")                       # valid slots first, in order
+    return np.take_along_axis(pts, order[:, :, None], axis=1), valid.sum(axis=1)
+
+
+def axis_distance_in_slab(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Smallest distance from the axis line ``tip[i] + t axis[i]`` to the points of triangle ``T[i]``
+    with ``0 <= t <= length[i]`` (``inf`` when the triangle misses the slab): zero when the projected
+    clipped polygon (:func:`slab_polygons`) contains the axis, else its nearest edge."""
+    Q, n = slab_polygons(tip, axis, length, T)
+    m = np.arange(9)[None, :]
+    nxt = np.where(m + 1 < n[:, None], m + 1, 0)
+    A, B = Q, np.take_along_axis(Q, nxt[:, :, None], axis=1)
+    d = B - A
+    dd = np.einsum("ikj,ikj->ik", d, d)
+    t = np.clip(-np.einsum("ikj,ikj->ik", A, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
+    dist = np.linalg.norm(A + t[:, :, None] * d, axis=2)
+    edge = m < n[:, None]
+    dmin = np.where(edge, dist, np.inf).min(axis=1)
+    # origin inside the convex projected polygon: every edge turns the same way around it
+    turn = np.einsum("ikj,ij->ik", np.cross(A, B), axis)
+    scale = np.einsum("ikj,ikj->ik", A, A).max(axis=1) + 1e-300
+    pos = np.where(edge, turn >= -1e-12 * scale[:, None], True).all(axis=1)
+    neg = np.where(edge, turn <= 1e-12 * scale[:, None], True).all(axis=1)
+    area = np.abs(np.where(edge, turn, 0.0).sum(axis=1))
+    inside = (n >= 3) & (pos | neg) & (area > 1e-9 * scale)
+    return np.where(inside, 0.0, dmin)
+
+
+class Penetration(NamedTuple):
+    """Per cutter position: ``depth`` (mm the model enters the cutter, 0 when clear) and the triangle
+    entering deepest (``face``, -1 when none does); the same split by where the triangles are:
+    ``depth_own`` of the triangles with the position's own label (its patch), ``depth_near`` of the
+    others joined to those through triangles within the connection reach of the axis (the patch's
+    surroundings), ``depth_remote`` of the rest (another part of the model)."""
+
+    depth: np.ndarray
+    face: np.ndarray
+    depth_own: np.ndarray
+    depth_near: np.ndarray
+    depth_remote: np.ndarray
+
+
+def clear_penetration(t: int) -> Penetration:
+    """A :class:`Penetration` of ``t`` positions none of which the model enters (no check made)."""
+    z = np.zeros(t)
+    return Penetration(z, np.full(t, -1, np.int64), z, z, z)
+
+
+def pair_distances(tip, axis, length, spheres: TriangleSpheres, si: np.ndarray, fi: np.ndarray) -> np.ndarray:
+    """:func:`axis_distance_in_slab` of every (position ``si``, triangle ``fi``) pair, in chunks."""
+    out = np.empty(len(si))
+    for s in range(0, len(si), PAIR_CHUNK):
+        p, f = si[s:s + PAIR_CHUNK], fi[s:s + PAIR_CHUNK]
+        out[s:s + PAIR_CHUNK] = axis_distance_in_slab(tip[p], axis[p], length[p], spheres.T[f])
+    return out
+
+
+def joined_to_own(si: np.ndarray, fi: np.ndarray, own: np.ndarray, adjacency: np.ndarray, m: int) -> np.ndarray:
+    """Per (position, triangle) pair, sorted by ``si * m + fi``: True when the triangle is joined to a
+    triangle of ``own`` pairs of the same position through edge-adjacent triangles (``adjacency (m,3)``,
+    -1 on the boundary) that are all among the position's pairs."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    key = si * m + fi
+    nb = adjacency[fi]                                                      # (k,3)
+    k2 = si[:, None] * m + np.where(nb >= 0, nb, 0)
+    j = np.minimum(np.searchsorted(key, k2), len(key) - 1)
+    ok = (nb >= 0) & (key[j] == k2)
+    rows = np.repeat(np.arange(len(key)), 3)[ok.ravel()]
+    g = coo_matrix((np.ones(len(rows)), (rows, j.ravel()[ok.ravel()])), shape=(len(key), len(key)))
+    _, comp = connected_components(g, directed=False)
+    has_own = np.zeros(comp.max() + 1 if len(comp) else 0, bool)
+    has_own[comp[own]] = True
+    return has_own[comp]
+
+
+def cutter_penetration(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, radius: float,
+                       spheres: TriangleSpheres, position_label: np.ndarray | None = None,
+                       face_label: np.ndarray | None = None, adjacency: np.ndarray | None = None,
+                       connect: float = 1.5) -> Penetration:
+    """How deep the model (the triangles of ``spheres``) enters each flat-ended cutter cylinder
+    (``tip (t,3)``, unit ``axis (t,3)``, ``length (t,)``, ``radius``): ``radius −``
+    :func:`axis_distance_in_slab` maximised over every triangle near the cutter, clipped at 0.
+
+    With ``position_label (t,)`` and ``face_label (m,)`` (e.g. patch ids) the depth is split into the
+    position's own triangles (equal labels) and the others; with ``adjacency`` (``face_adjacency``) the
+    others are split again into those joined to the own triangles within ``connect · radius`` of the
+    axis (:func:`joined_to_own`: the patch's surroundings) and the remote ones; without, all others are
+    remote."""
+    tip, axis, length = np.asarray(tip, float), np.asarray(axis, float), np.asarray(length, float)
+    t = len(tip)
+    if not t:
+        return clear_penetration(0)
+    reach = radius * (connect if adjacency is not None else 1.0)
+    si, fi = spheres.near_segments(tip, tip + length[:, None] * axis, reach)
+    d = pair_distances(tip, axis, length, spheres, si, fi)
+    keep = d <= reach
+    si, fi, d = si[keep], fi[keep], d[keep]
+    pen = np.maximum(radius - d, 0.0)
+    own = (np.zeros(len(si), bool) if position_label is None or face_label is None
+           else np.asarray(face_label)[fi] == np.asarray(position_label)[si])
+    near = (joined_to_own(si, fi, own, np.asarray(adjacency), len(spheres.T)) & ~own if adjacency is not None
+            else np.zeros(len(si), bool))
+    out = [np.zeros(t) for _ in range(4)]
+    for arr, sel in zip(out, (np.ones(len(si), bool), own, near, ~own & ~near)):
+        np.maximum.at(arr, si[sel], pen[sel])
+    # deepest triangle per position (the first pair among equals: deterministic)
+    face = np.full(t, -1, dtype=np.int64)
+    o = np.lexsort((-pen, si))
+    first = np.r_[True, si[o][1:] != si[o][:-1]] if len(o) else np.zeros(0, bool)
+    top = o[first]
+    hit = pen[top] > 0
+    face[si[top][hit]] = fi[top][hit]
+    return Penetration(depth=out[0], face=face, depth_own=out[1], depth_near=out[2], depth_remote=out[3])

@@ -1,0 +1,104 @@
+"""Cutter-against-model checks: the exact slab distance, the sphere-tree search, where the model enters."""
+
+import numpy as np
+
+from pipeline.fabrication.collision import TriangleSpheres, axis_distance_in_slab, cutter_penetration
+
+
+def sampled_slab_distance(tip, axis, length, T, n=150):
+    """Smallest distance to the axis line of dense barycentric samples of each triangle inside the slab."""
+    a, b = np.meshgrid(np.linspace(0, 1, n + 1), np.linspace(0, 1, n + 1))
+    keep = a + b <= 1
+    W = np.stack([1 - a[keep] - b[keep], a[keep], b[keep]], 1)
+    P = np.einsum("sw,kwj->ksj", W, T)
+    rel = P - tip[:, None]
+    h = np.einsum("ksj,kj->ks", rel, axis)
+    r = np.linalg.norm(rel - h[..., None] * axis[:, None], axis=2)
+    return np.where((h >= 0) & (h <= length[:, None]), r, np.inf).min(axis=1)
+
+
+def test_slab_distance_is_exact_against_dense_samples():
+    rng = np.random.default_rng(3)
+    k = 400
+    T = rng.normal(size=(k, 3, 3))
+    tip = 0.5 * rng.normal(size=(k, 3))
+    axis = rng.normal(size=(k, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    length = rng.uniform(0.1, 2.0, k)
+    d = axis_distance_in_slab(tip, axis, length, T)
+    s = sampled_slab_distance(tip, axis, length, T)
+    assert np.array_equal(np.isinf(d), np.isinf(s))           # misses the slab exactly when no sample is in it
+    f = np.isfinite(s)
+    assert np.all(d[f] <= s[f] + 1e-12)                        # never above a point of the triangle
+    assert np.max(s[f] - d[f]) < 0.03                          # and within the sample spacing of the minimum
+    assert (d == 0).sum() > 10                                 # some triangles are pierced by the axis
+
+
+def test_slab_distance_cases():
+    tip, axis, L = np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), np.array([2.0])
+    pierced = np.array([[[-1, -1, 1.0], [2, -1, 1.0], [-1, 2, 1.0]]])
+    beyond = pierced + [0, 0, 1.5]                             # z = 2.5, past the cutter's end
+    beside = np.array([[[1.0, -1, 0.5], [1.0, 1, 0.5], [1.0, 0, 1.5]]])     # the plane x = 1
+    tilted = np.array([[[0.5, 0, -1.0], [0.5, 1, -1.0], [1.5, 0, 3.0]]])     # crosses both end planes
+    T = np.concatenate([pierced, beyond, beside, tilted])
+    d = axis_distance_in_slab(np.repeat(tip, 4, 0), np.repeat(axis, 4, 0), np.repeat(L, 4), T)
+    assert d[0] == 0 and np.isinf(d[1]) and np.isclose(d[2], 1.0)
+    # the tilted triangle's nearest point inside 0 <= z <= 2 is on the edge x = 0.5 + (z + 1) / 4 at z = 0
+    assert np.isclose(d[3], 0.75)
+
+
+def test_sphere_tree_finds_every_entering_triangle():
+    rng = np.random.default_rng(5)
+    # a bumpy sphere with triangles of very different sizes
+    from scipy.spatial import ConvexHull
+
+    P = rng.normal(size=(400, 3))
+    P /= np.linalg.norm(P, axis=1, keepdims=True)
+    P[:40] *= 1.3
+    F = ConvexHull(P).simplices
+    tip = rng.uniform(-1.5, 1.5, size=(200, 3))
+    axis = rng.normal(size=(200, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    length = rng.uniform(0.2, 3.0, 200)
+    pen = cutter_penetration(tip, axis, length, 0.15, TriangleSpheres(P, F))
+    T = P[F]
+    for i in range(len(tip)):
+        n = len(F)
+        d = axis_distance_in_slab(np.repeat(tip[i:i + 1], n, 0), np.repeat(axis[i:i + 1], n, 0), np.full(n, length[i]), T)
+        assert pen.depth[i] == max(0.0, 0.15 - d.min())
+        if pen.depth[i] > 0:
+            assert np.isclose(0.15 - d[pen.face[i]], pen.depth[i])
+    assert 0 < (pen.depth > 0).sum() < len(tip)
+
+
+def test_where_the_model_enters():
+    """A flat grid: the own patch (label 0, y < 0) with the cutter 0.02 into it, its surroundings
+    (label 2, y > 0) with a bump next to the cutter, joined to the patch through the grid, and a separate
+    plate (label 1) across the axis: own, near and remote entries."""
+    from pipeline.geometry.core.topology import face_adjacency
+
+    x, y = np.linspace(0, 4, 17), np.linspace(-1, 1, 9)
+    X, Y = np.meshgrid(x, y, indexing="ij")
+    V = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], 1)
+    V[np.isclose(X.ravel(), 3.0) & np.isclose(Y.ravel(), 0.25), 2] = 0.15      # the bump
+    idx = np.arange(X.size).reshape(X.shape)
+    i, j = np.meshgrid(np.arange(16), np.arange(8), indexing="ij")
+    i, j = i.ravel(), j.ravel()
+    F = np.concatenate([np.stack([idx[i, j], idx[i + 1, j], idx[i + 1, j + 1]], 1),
+                        np.stack([idx[i, j], idx[i + 1, j + 1], idx[i, j + 1]], 1)])
+    label = np.where(V[F].mean(axis=1)[:, 1] < 0.05, 0, 2)
+    plate = np.array([[3.5, -0.05, 0.1], [3.5, 0.05, 0.1], [3.5, 0.0, 0.3]])
+    F = np.vstack([F, len(V) + np.arange(3)[None]])
+    V = np.vstack([V, plate])
+    label = np.r_[label, 1]
+    radius = 0.2
+    tip, axis, L = np.array([[0.0, 0.0, radius - 0.02]]), np.array([[1.0, 0.0, 0.0]]), np.array([4.0])
+    spheres = TriangleSpheres(V, F)
+    pen = cutter_penetration(tip, axis, L, radius, spheres, np.array([0]), label, face_adjacency(F))
+    assert np.isclose(pen.depth_own[0], 0.02) and 0.03 < pen.depth_near[0] < 0.1
+    assert np.isclose(pen.depth_remote[0], radius) and pen.depth[0] == pen.depth_remote[0]
+    assert label[pen.face[0]] == 1
+    # without the adjacency nothing counts as near: every other-label face is remote
+    pen2 = cutter_penetration(tip, axis, L, radius, spheres, np.array([0]), label)
+    assert pen2.depth_near[0] == 0 and pen2.depth_remote[0] == pen.depth_remote[0]
+    assert np.isclose(pen2.depth_own[0], 0.02)
