@@ -2,7 +2,10 @@
 
 Prints one line per case: faces, rulings, strips, patches, share of the area in strips, strips-stage
 seconds, milling-stage seconds (surfaces + sewing + STEP/IGES + read-back + toolpath + gouge checks),
-milling seconds per patch, max deviation (mm), max twist of the unfolded patches (°), STEP valid.
+milling seconds per patch, max deviation (mm), max twist of the unfolded patches (°), STEP valid, and the
+STEP file read back (faces, shells, faces per shell, area over the mesh area, twist and deviation
+sampled on its faces), the tool positions colliding with the model (remote: another part of it), the
+deepest entry of the model into a cut position and the collision-free share of the surfaces.
 
 Cases: the test meshes (bundled spot, and bunny / cone / hemisphere from tests/data) each run
 through coarsen + develop with the default config first (not timed; cached under --out), then exactly
@@ -33,6 +36,13 @@ from benchmarks.record import write_record  # noqa: E402
 from pipeline.artifacts import MeshArtifact, load_artifact  # noqa: E402
 from pipeline.engine import StageContext  # noqa: E402
 from stages import milling, strips  # noqa: E402
+
+
+MILLING_FIGURES = ("step_faces", "step_shells", "step_faces_per_shell_mean", "step_free_edges", "step_area_share",
+                   "step_twist_mean_deg", "step_twist_max_deg", "step_deviation_max_mm", "tool_positions",
+                   "collision_positions", "collision_positions_own", "collision_positions_near",
+                   "collision_positions_remote", "cut_positions", "cut_penetration_max_mm", "millable_share",
+                   "link_moves_colliding")
 
 
 def _ruled_meshes():
@@ -99,7 +109,12 @@ def main(argv=None) -> int:
               f"strips {best_s:6.3f} s  milling {best_m:6.3f} s ({1000 * per_patch:7.2f} ms/patch)  "
               f"dev {mm['deviation_max_mm']:.3g} mm  twist {mm['twist_max_unfolded_deg']:.3g}° "
               f"(mean {mm['twist_mean_deg']:.2g}°)  overcut {mm['overcut_max_mm']:.2g} mm  "
-              f"STEP valid {bool(mm['step_valid'])}", flush=True)
+              f"STEP valid {bool(mm['step_valid'])}  STEP {int(mm['step_faces'])} faces / {int(mm['step_shells'])} "
+              f"shells ({mm['step_faces_per_shell_mean']:.2g} per shell), {100 * mm['step_area_share']:.1f} % of area, "
+              f"twist {mm['step_twist_mean_deg']:.2g}° / {mm['step_twist_max_deg']:.2g}°, "
+              f"dev {mm['step_deviation_max_mm']:.3g} mm  collisions {int(mm['collision_positions'])} of "
+              f"{int(mm['tool_positions'])} (remote {int(mm['collision_positions_remote'])}), cut pen max "
+              f"{mm['cut_penetration_max_mm']:.3g} mm, collision-free {100 * mm['millable_share']:.1f} %", flush=True)
         records.append({"case": name, "faces": len(dev.F), "rulings": int(sm["rulings"]), "strips": int(sm["strips"]),
                         "patches": int(sm["patches"]), "traced_patches": int(sm.get("traced_patches", 0)),
                         "strip_area_share": float(sm["strip_area_share"]), "strips_seconds": round(best_s, 4),
@@ -107,7 +122,8 @@ def main(argv=None) -> int:
                         "deviation_max_mm": float(mm["deviation_max_mm"]),
                         "twist_max_unfolded_deg": float(mm["twist_max_unfolded_deg"]),
                         "twist_mean_deg": float(mm["twist_mean_deg"]), "overcut_max_mm": float(mm["overcut_max_mm"]),
-                        "step_valid": bool(mm["step_valid"])})
+                        "step_valid": bool(mm["step_valid"]),
+                        **{k: float(mm[k]) for k in MILLING_FIGURES}})
     if not args.skip_real and len(records) == 10:               # every case ran (no test mesh missing)
         write_record("strips", records, repeat=args.repeat)
     return 0

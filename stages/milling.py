@@ -1,18 +1,25 @@
-"""milling: one ruled B-spline surface per strip patch, STEP/IGES, and a flank-milling toolpath.
+"""milling: one ruled B-spline surface per strip patch, sewn into shells, STEP/IGES, a flank-milling CL program.
 
 Per patch of the strips stage (an ordered list of rulings, read as their end points), both rails are
 interpolated by B-splines at ONE shared parameter list (mid-curve chord length), so the surface's
 straight v-iso-lines at those parameters are the rulings (:mod:`pipeline.fabrication.ruled_surface`).
 Rails are cubic for edge patches unless that twists more than linear rails; traced patches keep
-linear rails (their planar-quad strips: the discrete developable itself).  Faces are sewn into a
-shell, checked with ``BRepCheck_Analyzer``, written to ``surfaces.step`` (AP214, mm) and
-``surfaces.iges`` and the STEP file is read back and inspected (:mod:`pipeline.fabrication.occ_export`).
+linear rails (their planar-quad strips: the discrete developable itself).  Patches that share a rail
+or a boundary ruling (the same ruling end points) carry the identical boundary curve
+(:mod:`pipeline.fabrication.rail_sharing`), so OCC sewing joins each connected group into one shell;
+the faces are checked with ``BRepCheck_Analyzer``, written to ``surfaces.step`` (AP214, mm) and
+``surfaces.iges``, and the STEP file is read back: shells, faces per shell, free edges, its area over
+the mesh area, and twist and deviation sampled on the surfaces it holds
+(:mod:`pipeline.fabrication.occ_export`).
+
 A swarf (flank) cutter of radius r runs along each patch: per position the axis is the ruling, the
-tip sits on rail A pushed back by the extension and offset by r along the tool-side normal.  Local
-gouges (concave curvature radius of the surface across the rulings below r) and global ones (sample
-points of the mesh faces outside the patch — centroid and near each corner — inside the cutter
-cylinder) are flagged per position; the toolpath goes to ``toolpath.csv`` and ``toolpath.apt``
-(formats in :mod:`pipeline.fabrication.toolpath`; unverified for any machine).
+tip sits on rail A pushed back by the extension and offset by r along the tool-side normal
+(:mod:`pipeline.fabrication.toolpath`).  Every position is checked against the whole developed mesh
+(:mod:`pipeline.fabrication.collision`: the flat-ended cutter cylinder against every triangle near
+it, exact); a position the model enters by more than ``collision_tolerance_mm`` is not cut.  The CL
+program (:mod:`pipeline.fabrication.cl_program`) cuts the collision-free runs of each patch, in a
+greedy nearest-next order, linked through a clearance height above the part; it goes to
+``toolpath.csv`` and ``toolpath.apt`` (formats in that module; unverified for any machine).
 
 Units: the mesh is scaled so that its bounding-box diagonal is ``diagonal_mm`` (or taken as mm when
 that is None); every length metric ending in ``_mm`` is at that scale.
@@ -30,7 +37,7 @@ from pipeline.artifacts import ArtifactSchema, MeshArtifact, array, face
 from pipeline.config import StageConfig
 
 NAME = "milling"
-DESCRIPTION = "ruled B-spline surfaces per strip patch (STEP/IGES) and a flank-milling CL toolpath"
+DESCRIPTION = "ruled B-spline surfaces per strip patch (STEP/IGES, sewn) and a flank-milling CL program"
 INPUTS = ("strips",)
 
 ARTIFACT = ArtifactSchema(
@@ -46,9 +53,18 @@ ARTIFACT = ArtifactSchema(
         array("cl_penetration_rel", "float64", ("t",), "penetration over the tool radius"),
         array("cl_curvature_per_mm", "float64", ("t",), "surface curvature across the rulings (1/mm)"),
         array("cl_local_gouge", "bool", ("t",), "concave curvature radius below the tool radius"),
-        array("cl_global_gouge", "int64", ("t",), "sample points of other parts of the model inside the cutter"),
+        array("cl_length_mm", "float64", ("t",), "length of the cutter segment checked: ruling + 2 extensions (mm)"),
+        array("cl_model_penetration_mm", "float64", ("t",), "how deep the model enters the cutter (mm)"),
+        array("cl_own_penetration_mm", "float64", ("t",), "the same, the faces of the position's own patch"),
+        array("cl_near_penetration_mm", "float64", ("t",), "the same, faces around the patch (joined to it near "
+              "the cutter)"),
+        array("cl_remote_penetration_mm", "float64", ("t",), "the same, remote parts of the model"),
+        array("cl_collides", "bool", ("t",), "penetration above the tolerance: not cut"),
         array("patch_deviation_mm", "float64", ("np",), "largest distance of the surface from the mesh (mm)"),
         array("patch_twist_deg", "float64", ("np",), "largest twist of the surface"),
+        array("patch_millable_share", "float64", ("np",), "share of the surface's area milled collision-free"),
+        array("surface_patch", "int64", ("ns",), "the strips stage's patch of each surface"),
+        array("surface_group", "int64", ("ns",), "group of patches joined by shared rails/rulings (one shell)"),
         array("surface_degree", "int64", ("ns",), "rail degree of each surface"),
         array("surface_knot_ptr", "int64", ("ns+1",), "surface -> its knots (CSR)"),
         array("surface_knots", "float64", ("kn",), "rail knot vectors"),
@@ -57,7 +73,9 @@ ARTIFACT = ArtifactSchema(
         array("surface_poles_b_mm", "float64", ("po", 3), "poles of rail B (mm)"),
     ),
     metrics={"patches": "milled patches", "twist_mean_deg": "mean surface twist",
-             "deviation_max_mm": "largest deviation of a surface from the mesh (mm)"})
+             "deviation_max_mm": "largest deviation of a surface from the mesh (mm)",
+             "millable_share": "share of the surfaces' area milled collision-free",
+             "step_area_share": "area of the STEP faces over the mesh area"})
 
 
 class Config(StageConfig):
@@ -71,8 +89,14 @@ class Config(StageConfig):
                                      "the mesh ruling)")
     sew_tolerance_mm: float = Field(0.01, gt=0, description="BRepBuilderAPI_Sewing tolerance")
     min_rulings: int = Field(2, ge=2, description="patches with fewer rulings are skipped")
-    global_check: bool = Field(True, description="test every cutter cylinder against the faces of the other "
-                               "patches and regions (point samples)")
+    global_check: bool = Field(True, description="check every tool position against the whole model (the "
+                               "cutter cylinder against every mesh triangle near it); off: every position is cut")
+    collision_tolerance_mm: float = Field(0.01, ge=0, description="a position the model enters deeper than this "
+                                          "is a collision and is not cut")
+    clearance_mm: float = Field(10.0, gt=0, description="clearance height above the part's top for the linking "
+                                "moves (the whole cutter above it)")
+    approach_mm: float = Field(5.0, gt=0, description="approach and retract distance along the tool-side normal")
+    feed_mm_per_min: float = Field(1000.0, gt=0, description="feed written for approach, cut and retract moves")
     rail_degree: Literal["auto", "cubic", "linear"] = Field("auto", description="rails along the patch: cubic "
                                                             "B-splines; auto = linear for traced patches (their planar "
                                                             "quads), and for edge patches cubic unless that twists more "
@@ -81,10 +105,15 @@ class Config(StageConfig):
 
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
+    from pipeline.fabrication import cl_program as CL
+    from pipeline.fabrication import collision as C
+    from pipeline.fabrication import milling_metrics as MM
     from pipeline.fabrication import occ_export as OCC
+    from pipeline.fabrication import rail_sharing as RS
     from pipeline.fabrication import ruled_surface as R
     from pipeline.fabrication import toolpath as TP
-    from pipeline.geometry.core.quantities import face_normals
+    from pipeline.geometry.core.distance import MeshDistance
+    from pipeline.geometry.core.quantities import face_areas, face_normals
     from pipeline.geometry.core.topology import face_adjacency
 
     art = inputs["strips"]
@@ -98,30 +127,34 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     face_patch, face_strip = np.asarray(art.face_fields["patch"]), np.asarray(art.face_fields["strip"])
     patch_ptr = art.arrays["patch_ptr"]
 
-    # patches -> one ruled surface each; rails shared by two patches (same vertex sequence) get one
-    # parameter list and one degree, so both faces carry the identical curve there and sew without gaps
+    # patches -> one ruled surface each; neighbours (shared rails / boundary rulings) carry one curve
     patches = [p for p in R.strip_patch_rails(art.arrays) if len(p.A) >= config.min_rulings]
+    links = RS.patch_links(patches)
+    group = RS.patch_groups(len(patches), links)
+    own_u = [R.shared_parameters(p.A, p.B) for p in patches]
     degree = {"auto": None, "cubic": 3, "linear": 1}[config.rail_degree]
-    params, degrees, shared_rails, conflicts = R.rail_parameters(patches, scale, degree)
+    params, degrees, conflicts = RS.shared_rail_parameters(own_u, R.auto_rail_degrees(patches, own_u, scale, degree),
+                                                           links)
     adj = face_adjacency(F)
-    surfaces, orient, dev = [], [], []
-    with context.progress(total=len(patches) + 1, desc="ruled surfaces", unit="patch") as bar:
+    with context.progress(total=len(patches) + 2, desc="ruled surfaces", unit="patch") as bar:
+        surfaces = []
         for pr, u, k in zip(patches, params, degrees):
-            surf = R.fit_ruled_patch(pr.A * scale, pr.B * scale, u=u, degree=k)
-            # tool side and deviation: against the mesh faces of the patch's strips
+            surfaces.append(R.fit_ruled_patch(pr.A * scale, pr.B * scale, u=u, degree=k))
+            bar.update()
+        surfaces, identical_rails = RS.share_rail_poles(surfaces, links)
+        orient, dev = [], []
+        for pr, surf in zip(patches, surfaces):  # tool side and deviation: against the patch's strips' faces
             strip_faces = R.patch_strip_faces(face_patch, face_strip, pr.patch, int(patch_ptr[pr.patch]) - pr.patch,
                                               len(pr.A) - 1, pr.traced)
             orient.append(R.surface_orientation(surf, N, strip_faces))
             dev.append(R.deviation_near_faces(surf, Vmm, F, adj, face_patch == pr.patch) if pr.traced
                        else R.deviation_from_strips(surf, [Vmm[F[fs]] for fs in strip_faces]))
-            surfaces.append(surf)
-            bar.update()
 
-        # the sewn shell -> STEP / IGES, read back
-        files, step = [], {}
+        # the sewn shells -> STEP / IGES, read back and measured
+        bar.set_description("milling: sew + STEP/IGES")
+        files, step, step_q = [], {}, R.surface_twist_and_deviation([], None)
         free_edges, valid = 0, False
         if surfaces:
-            bar.set_description("milling: sew + STEP/IGES")
             shape, _, free_edges, valid = OCC.build_shell(surfaces, 1.0, config.sew_tolerance_mm)
             step_path = context.workdir / "surfaces.step"
             OCC.export_step(shape, step_path)
@@ -129,105 +162,81 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             if config.export_iges:
                 OCC.export_iges(shape, context.workdir / "surfaces.iges")
                 files.append("surfaces.iges")
-            step = OCC.read_step_report(step_path)
+            back = OCC.read_step(step_path)
+            step = OCC.step_report(back)
+            step_q = R.surface_twist_and_deviation(OCC.ruled_bspline_faces(back), MeshDistance(Vmm, F))
+            off_tol = 10 * config.sew_tolerance_mm + max((float(d.max()) for d in dev if len(d)), default=0.0)
+            step["free_edges_off_boundary"] = R.curves_off_boundary(OCC.free_edge_samples(back), Vmm, F, off_tol)
+        bar.update()
 
-        # tool positions along every surface, gouge checks, CL files
+        # tool positions, every one against the whole model, the CL program
+        bar.set_description("milling: toolpath + collisions")
         paths = [TP.patch_toolpath(surf, pr.A, pr.B, pr.rulings, config.positions_per_strip, r, ext, o * side_sign)
                  for surf, pr, o in zip(surfaces, patches, orient)]
         cat = TP.toolpath_table(paths, [pr.patch for pr in patches], ext)
-        glob = np.zeros(len(cat["u"]), dtype=np.int64)
-        if config.global_check and len(glob):
-            glob = TP.gouges_outside_patch(cat["tip"], cat["axis"], cat["length"], cat["patch"], r, Vmm, F, face_patch)
-        rows = [(int(p), int(ru), float(u), tip, ax, bool(lg), bool(gg > 0)) for p, ru, u, tip, ax, lg, gg in
-                zip(cat["patch"], cat["ruling"], cat["u"], cat["tip"], cat["axis"], cat["local"], glob)]
-        files += TP.write_cl_files(context.workdir, "toolpath", rows, r)
+        spheres = C.TriangleSpheres(Vmm, F)
+        pen = (C.cutter_penetration(cat["tip"], cat["axis"], cat["length"], r, spheres, cat["patch"], face_patch, adj)
+               if config.global_check else C.clear_penetration(len(cat["u"])))
+        tol = config.collision_tolerance_mm
+        collides = pen.depth > tol
+        runs = CL.cutting_runs(cat["patch"], collides)
+        prog = CL.cl_program(runs, cat, cat["normal"], float(Vmm[:, 2].max()), config.clearance_mm, config.approach_mm)
+        move_pen = (CL.program_penetration(prog, pen.depth, r, spheres) if config.global_check
+                    else np.zeros(len(prog.kind)))
+        CL.write_cl_csv(context.workdir / "toolpath.csv", prog, move_pen, r, config.feed_mm_per_min, config.approach_mm)
+        CL.write_cl_apt(context.workdir / "toolpath.apt", prog, r, config.feed_mm_per_min)
+        files += ["toolpath.csv", "toolpath.apt"]
         bar.update()
 
-    per_patch = [{"patch": pr.patch, "rulings": len(pr.A), "deviation_mm": float(d.max()) if len(d) else 0.0,
-                  "twist_deg": float(np.degrees(R.ruling_twist(surf, R.sample_parameters(surf.u, 8)).max())),
-                  "ruling_offset_mm": R.ruling_offset_from_mesh(surf),
-                  "direction_error_rad": path.direction_error, "on_ruling_positions": path.on_ruling}
-                 for pr, surf, d, path in zip(patches, surfaces, dev, paths)]
+    bounds = np.cumsum([0] + [len(p.positions.u) for p in paths])
+    areas = np.array([CL.millable_areas(s, p.positions.u, collides[a:b])
+                      for s, p, a, b in zip(surfaces, paths, bounds[:-1], bounds[1:])]).reshape(-1, 2)
+    share = np.divide(areas[:, 1], areas[:, 0], out=np.zeros(len(areas)), where=areas[:, 0] > 0)
+    per_patch = MM.patch_table(patches, surfaces, dev, paths, group, share, areas)
     dev = np.array([q["deviation_mm"] for q in per_patch])
     tw = np.array([q["twist_deg"] for q in per_patch])
-    nrul = sum(q["rulings"] for q in per_patch)
-    strips_total = sum(q["rulings"] - 1 for q in per_patch)
+    mesh_area = float(face_areas(Vmm, F).sum())
     metrics = {
-        "patches": len(per_patch), "patches_in": len(patch_ptr) - 1, "rulings": nrul,
-        "surfaces": len(surfaces), "tool_positions": len(cat["u"]),
-        "deviation_max_mm": float(dev.max()) if len(dev) else 0.0,
-        "deviation_mean_mm": float(dev.mean()) if len(dev) else 0.0,
-        "twist_max_deg": float(tw.max()) if len(tw) else 0.0,
-        "twist_mean_deg": float(tw.mean()) if len(tw) else 0.0,
-        "patches_twist_over_1deg": int((tw > 1.0).sum()),
-        "patches_folded": int((tw > 90.0).sum()),
-        "shared_rails": shared_rails, "shared_rail_conflicts": conflicts,
-        "twist_max_unfolded_deg": float(tw[tw <= 90.0].max()) if (tw <= 90.0).any() else 0.0,
-        "patches_linear_rails": int(sum(1 for s in surfaces if s.degree == 1 and len(s.u) > 2)),
-        "ruling_offset_max_mm": max((q["ruling_offset_mm"] for q in per_patch), default=0.0),
-        "axis_direction_error_max_rad": max((q["direction_error_rad"] for q in per_patch), default=0.0),
-        "overcut_max_mm": float(cat["overcut"].max()) if len(cat["u"]) else 0.0,
-        "penetration_max_rel": float(cat["pen_rel"].max()) if len(cat["u"]) else 0.0,
-        "local_gouge_positions": int(cat["local"].sum()), "global_gouge_positions": int((glob > 0).sum()),
-        "step_valid": float(bool(step.get("valid", False)) and valid),
-        "shell_valid": float(valid), "free_edges": free_edges,
-        "step_faces": step.get("faces", 0), "step_bspline_faces": step.get("bspline_faces", 0),
-        "step_v_degree_1_faces": step.get("v_degree_1_faces", 0), "step_shells": step.get("shells", 0),
-        "step_iso_straightness_mm": step.get("iso_straightness", 0.0),
+        **MM.surface_metrics(per_patch, dev, tw, surfaces, len(patch_ptr) - 1),
+        **MM.sharing_metrics(links, conflicts, identical_rails, group),
+        **MM.toolpath_metrics(cat, per_patch),
+        **MM.collision_metrics(pen, collides, prog, move_pen, tol, areas, share, mesh_area),
+        **MM.step_metrics(step, step_q, valid, free_edges, mesh_area),
         "mm_per_unit": scale, "tool_radius_mm": r,
-        "strips": strips_total,
     }
     arrays = {
         "cl_tip_mm": cat["tip"], "cl_axis": cat["axis"], "cl_patch": cat["patch"].astype(np.int64),
         "cl_ruling": cat["ruling"].astype(np.int64), "cl_u": cat["u"], "cl_twist_deg": cat["twist"],
         "cl_overcut_mm": cat["overcut"], "cl_penetration_rel": cat["pen_rel"], "cl_curvature_per_mm": cat["curv"],
-        "cl_local_gouge": cat["local"].astype(bool), "cl_global_gouge": glob,
-        "patch_deviation_mm": dev, "patch_twist_deg": tw,
-        "surface_degree": np.array([s.degree for s in surfaces], dtype=np.int64),
-        "surface_knot_ptr": np.concatenate([[0], np.cumsum([len(s.t) for s in surfaces])]).astype(np.int64),
-        "surface_knots": np.concatenate([s.t for s in surfaces]) if surfaces else np.zeros(0),
-        "surface_pole_ptr": np.concatenate([[0], np.cumsum([len(s.poles_a) for s in surfaces])]).astype(np.int64),
-        "surface_poles_a_mm": np.vstack([s.poles_a for s in surfaces]) if surfaces else np.zeros((0, 3)),
-        "surface_poles_b_mm": np.vstack([s.poles_b for s in surfaces]) if surfaces else np.zeros((0, 3)),
+        "cl_local_gouge": cat["local"].astype(bool), "cl_length_mm": cat["length"],
+        "cl_model_penetration_mm": pen.depth, "cl_own_penetration_mm": pen.depth_own, "cl_near_penetration_mm": pen.depth_near,
+        "cl_remote_penetration_mm": pen.depth_remote, "cl_collides": collides,
+        "patch_deviation_mm": dev, "patch_twist_deg": tw, "patch_millable_share": share,
+        "surface_patch": np.array([pr.patch for pr in patches], dtype=np.int64),
+        "surface_group": group.astype(np.int64),
+        **R.surface_arrays(surfaces),
     }
-    info = {"files": files, "step_report": step, "cl_format": "toolpath.csv: patch,ruling,u,x,y,z,i,j,k,"
-            "local_gouge,global_gouge (tip in mm, unit axis tip->spindle); toolpath.apt: APT-CL GOTO/x,y,z,i,j,k "
-            "with MULTAX/ON; UNVERIFIED for any specific machine",
+    info = {"files": files, "step_report": step, "cl_format": "toolpath.csv / toolpath.apt: see "
+            "pipeline.fabrication.cl_program (moves link/down/approach/cut/retract/up; tip in mm, unit axis "
+            "tip->spindle); UNVERIFIED for any specific machine",
             "per_patch": [{k: (round(v, 9) if isinstance(v, float) else v) for k, v in q.items()} for q in per_patch]}
     return MeshArtifact(V=V, F=F, face_fields={"patch": face_patch}, arrays=arrays, metrics=metrics, info=info)
 
 
 def preview(artifact: MeshArtifact, path: Path) -> None:
-    """The mesh (patches coloured) with the cutter axes drawn at every tool position (red: gouge)."""
-    import matplotlib
-    from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
+    """The milling surfaces coloured by twist over the grey mesh, the spans where the cutter collides
+    with the model in red (:func:`pipeline.reports.surfaces.render_milling_surfaces`)."""
+    from pipeline.reports.surfaces import render_milling_surfaces
 
-    from pipeline.reports.preview import preview_figure, frame_3d_axes, save_png, shaded_face_colors
+    render_milling_surfaces(artifact, path)
 
-    V, F, m = artifact.V, artifact.F, artifact.metrics
-    s = m.get("mm_per_unit", 1.0) or 1.0
-    patch = np.asarray(artifact.face_fields["patch"])
-    rgba = shaded_face_colors(V, F)
-    inside = patch >= 0
-    if inside.any():
-        base = matplotlib.colormaps["tab20"]((patch[inside] % 20) / 19.0)
-        rgba[inside, :3] = base[:, :3] * (rgba[inside, :3] / np.array([0.78, 0.80, 0.86]))
-    plt, fig = preview_figure()
-    ax = fig.add_subplot(111, projection="3d")
-    ax.set_proj_type("ortho")
-    ax.add_collection3d(Poly3DCollection(V[F], facecolors=rgba, edgecolors=(0, 0, 0, 0.04), linewidths=0.1))
-    tip = np.asarray(artifact.arrays["cl_tip_mm"]) / s
-    axis = np.asarray(artifact.arrays["cl_axis"])
-    if len(tip):
-        L = np.linalg.norm(V.max(axis=0) - V.min(axis=0)) * 0.08
-        seg = np.stack([tip, tip + L * axis], axis=1)
-        bad = np.asarray(artifact.arrays["cl_local_gouge"]) | (np.asarray(artifact.arrays["cl_global_gouge"]) > 0)
-        colors = np.where(bad[:, None], [[0.85, 0.1, 0.1, 0.9]], [[0.05, 0.05, 0.05, 0.8]])
-        ax.add_collection3d(Line3DCollection(seg, colors=colors, linewidths=0.5))
-    frame_3d_axes(ax, V)
-    ax.set_title(f"milling: {int(m.get('surfaces', 0))} ruled surfaces, dev {m.get('deviation_max_mm', 0):.3g} mm, "
-                 f"twist {m.get('twist_max_unfolded_deg', 0):.2g}° "
-                 f"(+{int(m.get('patches_folded', 0))} folded), STEP valid {bool(m.get('step_valid', 0))}", fontsize=10)
-    fig.tight_layout()
-    save_png(fig, path)
-    plt.close(fig)
+
+def figures(artifact: MeshArtifact, folder: Path) -> list[tuple[str, str]]:
+    """The run report's pictures of this stage, drawn into ``folder``: the surfaces by twist with the
+    unmillable spans from the back, and the collision-free share per patch. Returns ``[(title, file)]``."""
+    from pipeline.reports.surfaces import plot_millable_share, render_milling_surfaces
+
+    render_milling_surfaces(artifact, folder / "surfaces_back.png", azim=-35.0)
+    plot_millable_share(artifact, folder / "millable_share.png")
+    return [("Milling surfaces by twist, unmillable spans in red (from behind)", "surfaces_back.png"),
+            ("Milling: collision-free share of each patch", "millable_share.png")]

@@ -8,6 +8,9 @@ the laid-out sheets and their JSON records (``drawing``) and writers for DXF (``
 and PNG/PDF (``render``).
 
 Flank milling (the milling stage; millimetres, in space): ruled B-spline surfaces through the rulings
-of strip patches and their quality measures (``ruled_surface``), the swarf toolpath, gouge checks and
-CL files (``toolpath``), and OCC faces, sewing and STEP/IGES export (``occ_export``).
+of strip patches and their quality measures (``ruled_surface``), the boundary curves neighbouring
+patches share so they sew into one shell (``rail_sharing``), the swarf tool positions and local checks
+(``toolpath``), every cutter position against the whole model (``collision``), the CL program with its
+runs, order, linking moves and CL files (``cl_program``), OCC faces, sewing, STEP/IGES export and the
+file read back (``occ_export``), and the stage's numbers (``milling_metrics``).
 """

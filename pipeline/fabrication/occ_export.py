@@ -1,5 +1,7 @@
 """OCC (cadquery's OCP) export of ruled B-spline surfaces: faces, sewing, STEP AP214 / IGES in
-millimetres with fixed time stamps (equal shapes give equal bytes), and a read-back report."""
+millimetres with fixed time stamps (equal shapes give equal bytes), and the file read back: a report
+(validity, shells, faces per shell, free edges, area) and its faces as ruled B-spline surfaces
+(:func:`ruled_bspline_faces`), so twist and deviation are measured on what the file holds."""
 
 from __future__ import annotations
 
@@ -134,38 +136,136 @@ def export_iges(shape, path: Path) -> None:
     path.write_text("".join(fixed))
 
 
-def read_step_report(path: Path, iso_samples: int = 7) -> dict:
-    """Read a STEP file back with OCC and describe it: validity, shells, faces, B-spline faces, faces of
-    degree 1 in v, and the straightness of sampled v-iso-curves (max distance of 9 points on each
-    iso-line to the chord through its ends)."""
-    from OCP.BRep import BRep_Tool
-    from OCP.BRepAdaptor import BRepAdaptor_Surface
-    from OCP.BRepCheck import BRepCheck_Analyzer
-    from OCP.GeomAbs import GeomAbs_BSplineSurface
+def read_step(path: Path):
+    """The shape of a STEP file read back with OCC (``None`` when it cannot be read)."""
     from OCP.IFSelect import IFSelect_RetDone
     from OCP.STEPControl import STEPControl_Reader
-    from OCP.TopAbs import TopAbs_FACE, TopAbs_SHELL
-    from OCP.TopExp import TopExp_Explorer
-    from OCP.TopoDS import TopoDS
 
     with quiet_stdout():
         r = STEPControl_Reader()
         status = r.ReadFile(str(path))
         if status == IFSelect_RetDone:
             r.TransferRoots()
-    if status != IFSelect_RetDone:
-        return {"read": False}
-    shape = r.OneShape()
-    shells = 0
-    ex = TopExp_Explorer(shape, TopAbs_SHELL)
+    return r.OneShape() if status == IFSelect_RetDone else None
+
+
+def subshapes(shape, kind) -> list:
+    """The sub-shapes of ``shape`` of TopAbs kind ``kind`` in explorer order."""
+    from OCP.TopExp import TopExp_Explorer
+
+    out = []
+    ex = TopExp_Explorer(shape, kind)
     while ex.More():
-        shells += 1
+        out.append(ex.Current())
         ex.Next()
+    return out
+
+
+def faces_per_shell(shape) -> list[int]:
+    """Number of faces in each shell of ``shape`` (faces outside any shell count as shells of one)."""
+    from OCP.TopAbs import TopAbs_FACE, TopAbs_SHELL
+
+    shells = subshapes(shape, TopAbs_SHELL)
+    counts = [len(subshapes(sh, TopAbs_FACE)) for sh in shells]
+    loose = len(subshapes(shape, TopAbs_FACE)) - sum(counts)
+    return counts + [1] * max(loose, 0)
+
+
+def free_edge_count(shape) -> int:
+    """Edges of ``shape`` bounding exactly one face (the free boundary after sewing)."""
+    from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE
+    from OCP.TopExp import TopExp
+    from OCP.TopTools import TopTools_IndexedDataMapOfShapeListOfShape
+
+    m = TopTools_IndexedDataMapOfShapeListOfShape()
+    TopExp.MapShapesAndAncestors_s(shape, TopAbs_EDGE, TopAbs_FACE, m)
+    return sum(1 for i in range(1, m.Extent() + 1) if m.FindFromIndex(i).Size() == 1)
+
+
+def free_edge_samples(shape, n: int = 5) -> np.ndarray:
+    """``(e, n, 3)`` points evenly spaced in parameter along every free edge of ``shape`` (bounding
+    one face; degenerate edges, e.g. at a cone's apex, skipped)."""
+    from OCP.BRep import BRep_Tool
+    from OCP.BRepAdaptor import BRepAdaptor_Curve
+    from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE
+    from OCP.TopExp import TopExp
+    from OCP.TopoDS import TopoDS
+    from OCP.TopTools import TopTools_IndexedDataMapOfShapeListOfShape
+
+    m = TopTools_IndexedDataMapOfShapeListOfShape()
+    TopExp.MapShapesAndAncestors_s(shape, TopAbs_EDGE, TopAbs_FACE, m)
+    out = []
+    for i in range(1, m.Extent() + 1):
+        edge = TopoDS.Edge_s(m.FindKey(i))
+        if m.FindFromIndex(i).Size() != 1 or BRep_Tool.Degenerated_s(edge):
+            continue
+        c = BRepAdaptor_Curve(edge)
+        out.append([(lambda q: (q.X(), q.Y(), q.Z()))(c.Value(float(t)))
+                    for t in np.linspace(c.FirstParameter(), c.LastParameter(), n)])
+    return np.array(out, float).reshape(-1, n, 3)
+
+
+def shape_area(shape) -> float:
+    """Surface area of ``shape`` (OCC's ``BRepGProp.SurfaceProperties``)."""
+    from OCP.BRepGProp import BRepGProp
+    from OCP.GProp import GProp_GProps
+
+    props = GProp_GProps()
+    BRepGProp.SurfaceProperties_s(shape, props)
+    return float(props.Mass())
+
+
+def ruled_bspline_faces(shape) -> list[RuledPatch]:
+    """Every face of ``shape`` that is a non-rational B-spline surface of degree 1 in v with two
+    v-poles (a ruled surface ``(1 − v) A(u) + v B(u)``) as a :class:`RuledPatch` (its knots and poles
+    as read; ``u`` the distinct knots, ``A``/``B`` the rails there), u mapped to ``[0, 1]``: numpy
+    measures (twist, area, deviation) then run on exactly what the file holds."""
+    from OCP.BRepAdaptor import BRepAdaptor_Surface
+    from OCP.GeomAbs import GeomAbs_BSplineSurface
+    from OCP.TopAbs import TopAbs_FACE
+    from OCP.TopoDS import TopoDS
+    from scipy.interpolate import BSpline
+
+    out = []
+    for f in subshapes(shape, TopAbs_FACE):
+        ad = BRepAdaptor_Surface(TopoDS.Face_s(f))
+        if ad.GetType() != GeomAbs_BSplineSurface:
+            continue
+        bs = ad.BSpline()
+        if bs.IsUPeriodic():  # OCC stores a closed rail as periodic: its clamped form is the same surface
+            bs = bs.Copy()
+            bs.SetUNotPeriodic()
+        if bs.VDegree() != 1 or bs.NbVPoles() != 2 or bs.IsURational() or bs.IsVRational():
+            continue
+        knots = np.array([bs.UKnot(i) for i in range(1, bs.NbUKnots() + 1)])
+        mults = np.array([bs.UMultiplicity(i) for i in range(1, bs.NbUKnots() + 1)])
+        t = np.repeat(knots, mults)
+        t = (t - t[0]) / (t[-1] - t[0])
+        poles = np.array([[(lambda q: (q.X(), q.Y(), q.Z()))(bs.Pole(i, j)) for j in (1, 2)]
+                          for i in range(1, bs.NbUPoles() + 1)])
+        k, u = bs.UDegree(), np.unique(t)
+        out.append(RuledPatch(t=t, degree=k, poles_a=poles[:, 0], poles_b=poles[:, 1], u=u,
+                              A=BSpline(t, poles[:, 0], k)(u), B=BSpline(t, poles[:, 1], k)(u)))
+    return out
+
+
+def step_report(shape, iso_samples: int = 7) -> dict:
+    """Describe a shape read back from STEP: validity, shells, faces (per shell), free edges, area,
+    B-spline faces, faces of degree 1 in v, and the straightness of sampled v-iso-curves (max distance
+    of 9 points on each iso-line to the chord through its ends)."""
+    from OCP.BRep import BRep_Tool
+    from OCP.BRepAdaptor import BRepAdaptor_Surface
+    from OCP.BRepCheck import BRepCheck_Analyzer
+    from OCP.GeomAbs import GeomAbs_BSplineSurface
+    from OCP.TopAbs import TopAbs_FACE
+    from OCP.TopoDS import TopoDS
+
+    if shape is None:
+        return {"read": False}
     faces = bspline = deg1 = 0
     straight = 0.0
-    ex = TopExp_Explorer(shape, TopAbs_FACE)
-    while ex.More():
-        face = TopoDS.Face_s(ex.Current())
+    for f in subshapes(shape, TopAbs_FACE):
+        face = TopoDS.Face_s(f)
         faces += 1
         ad = BRepAdaptor_Surface(face)
         if ad.GetType() == GeomAbs_BSplineSurface:
@@ -181,6 +281,13 @@ def read_step_report(path: Path, iso_samples: int = 7) -> dict:
             Ld = np.linalg.norm(d)
             if Ld > 0:
                 straight = max(straight, float(np.linalg.norm(np.cross(pts - pts[0], d / Ld), axis=1).max()))
-        ex.Next()
-    return {"read": True, "valid": bool(BRepCheck_Analyzer(shape).IsValid()), "shells": shells, "faces": faces,
-            "bspline_faces": bspline, "v_degree_1_faces": deg1, "iso_straightness": straight}
+    per_shell = faces_per_shell(shape)
+    return {"read": True, "valid": bool(BRepCheck_Analyzer(shape).IsValid()), "shells": len(per_shell),
+            "faces": faces, "faces_per_shell": per_shell, "free_edges": free_edge_count(shape),
+            "area": shape_area(shape), "bspline_faces": bspline, "v_degree_1_faces": deg1,
+            "iso_straightness": straight}
+
+
+def read_step_report(path: Path, iso_samples: int = 7) -> dict:
+    """:func:`step_report` of the STEP file at ``path`` read back with OCC."""
+    return step_report(read_step(path), iso_samples)

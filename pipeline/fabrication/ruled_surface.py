@@ -135,67 +135,11 @@ def fit_ruled_patch(A: np.ndarray, B: np.ndarray, u: np.ndarray | None = None, d
     sb = make_interp_spline(u, B, k=k)
     if not np.array_equal(sa.t, sb.t):  # cannot happen with one parameter list; guard anyway
         raise RuntimeError("rails ended up with different knot vectors")
-    return RuledPatch(t=np.asarray(sa.t), degree=k, poles_a=np.asarray(sa.c), poles_b=np.asarray(sb.c), u=u, A=A, B=B)
-
-
-def share_rail_parameters(rails: list, params: list, degrees: list):
-    """One parameter list (and degree) for every group of patches linked by shared rails.
-
-    ``rails[i] = (ids_a, ids_b)`` are the vertex ids of patch ``i``'s rails, ``params[i]`` its own
-    parameter list, ``degrees[i]`` its rail degree.  Two patches whose rails have the same vertex
-    sequence (either direction) must interpolate it with the same parameters, or the two faces carry
-    different curves there and sewing leaves gaps.  Breadth-first over the patches linked this way, each
-    patch takes its neighbour's list (reversed as ``1 − u[::-1]`` when the rail runs the other way) and
-    the group takes its lowest degree.  Returns ``(params, degrees, shared rail count, conflicts)``;
-    a conflict (a cycle asking for a different list) keeps the list already given.
-    """
-    from collections import defaultdict, deque
-
-    where = defaultdict(list)
-    for i, (a, b) in enumerate(rails):
-        for ids in (a, b):
-            t = tuple(int(x) for x in ids)
-            if len(set(t)) < 2:
-                continue
-            key = min(t, t[::-1])
-            where[key].append((i, t != key))
-    links = defaultdict(list)
-    shared = 0
-    for key, users in where.items():
-        if len({i for i, _ in users}) < 2:
-            continue
-        shared += 1
-        for i, ri in users:
-            for j, rj in users:
-                if i != j:
-                    links[i].append((j, ri != rj))
-    out_u = [np.asarray(u, float) for u in params]
-    out_d = list(degrees)
-    seen = [False] * len(rails)
-    conflicts = 0
-    for root in range(len(rails)):
-        if seen[root] or root not in links:
-            continue
-        seen[root] = True
-        group, queue = [root], deque([root])
-        while queue:
-            i = queue.popleft()
-            for j, flip in links[i]:
-                u = 1.0 - out_u[i][::-1] if flip else out_u[i]
-                if not seen[j]:
-                    if len(out_u[j]) == len(u):
-                        out_u[j] = u.copy()
-                    else:
-                        conflicts += 1
-                    seen[j] = True
-                    group.append(j)
-                    queue.append(j)
-                elif len(out_u[j]) != len(u) or not np.allclose(out_u[j], u, rtol=0, atol=1e-12):
-                    conflicts += 1
-        low = min(out_d[i] for i in group)
-        for i in group:
-            out_d[i] = low
-    return out_u, out_d, shared, conflicts // 2
+    pa, pb = np.array(sa.c), np.array(sb.c)
+    # clamped ends: the end poles are the end rulings' points (set exactly, not up to the solve's
+    # rounding), so a patch joining another at a common ruling carries the identical straight edge
+    pa[[0, -1]], pb[[0, -1]] = A[[0, -1]], B[[0, -1]]
+    return RuledPatch(t=np.asarray(sa.t), degree=k, poles_a=pa, poles_b=pb, u=u, A=A, B=B)
 
 
 class PatchRails(NamedTuple):
@@ -211,39 +155,58 @@ class PatchRails(NamedTuple):
     traced: bool
 
 
-def strip_patch_rails(arrays) -> list[PatchRails]:
-    """Every patch of a strips artifact's ``arrays`` (``ruling_ends``, ``ruling_end_vertices``,
-    ``patch_rulings`` / ``patch_reversed`` / ``patch_ptr``, ``patch_traced``) as :class:`PatchRails`.
-    Rulings are read as their end points, so edge chains and rulings traced across faces are milled
-    alike; the rail keys are the end vertex ids of edge rulings and a unique negative id per end of a
-    traced ruling (never shared)."""
-    ends, ev = arrays["ruling_ends"], arrays["ruling_end_vertices"]
+def end_point_keys(ends: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """One key per distinct ruling end point: ``(keys (k,2), snapped (k,2,3))`` for the end points
+    ``ends (k,2,3)``.  End points closer than ``tol`` (chained) share a key and are snapped to the
+    coordinates of the first of them, so rails through the same points are built from bit-identical
+    data (edge rulings ending at one vertex, a ruling listed by two patches, traced rulings meeting)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    P = np.asarray(ends, float).reshape(-1, 3)
+    if not len(P):
+        return np.zeros((0, 2), np.int64), np.zeros((0, 2, 3))
+    pairs = cKDTree(P).query_pairs(tol, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(P), len(P)))
+    _, label = connected_components(graph, directed=False)
+    first = np.full(label.max() + 1, len(P))
+    np.minimum.at(first, label, np.arange(len(P)))
+    key = first[label]                       # the lowest index of its cluster: stable, deterministic
+    return key.reshape(-1, 2).astype(np.int64), P[key].reshape(-1, 2, 3)
+
+
+def strip_patch_rails(arrays, tol_rel: float = 1e-7) -> list[PatchRails]:
+    """Every patch of a strips artifact's ``arrays`` (``ruling_ends``, ``patch_rulings`` /
+    ``patch_reversed`` / ``patch_ptr``, ``patch_traced``) as :class:`PatchRails`.  Rulings are read as
+    their end points, so edge chains and rulings traced across faces are milled alike; the rail keys are
+    :func:`end_point_keys` at ``tol_rel`` of the end points' bounding diagonal (equal keys: the same
+    point, whichever ruling or patch it ends), and the rails run through the snapped points."""
+    ends = np.asarray(arrays["ruling_ends"], float)
     pr, prev, pp = arrays["patch_rulings"], arrays["patch_reversed"], arrays["patch_ptr"]
     traced = arrays["patch_traced"]
-    keys = np.where(ev >= 0, ev, -1 - (2 * np.arange(len(ev))[:, None] + np.arange(2)[None, :]))
+    flat = ends.reshape(-1, 3)
+    diag = float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0))) if len(flat) else 0.0
+    keys, snapped = end_point_keys(ends, tol_rel * max(diag, 1e-300))
     out = []
     for p in range(len(pp) - 1):
         ids = pr[pp[p]:pp[p + 1]]
         flip = prev[pp[p]:pp[p + 1]].astype(int)
         rows = np.arange(len(ids))
         rail_keys = (keys[ids, flip][rows], keys[ids, 1 - flip][rows])
-        out.append(PatchRails(p, ends[ids, flip], ends[ids, 1 - flip], rail_keys, ids, bool(traced[p])))
+        out.append(PatchRails(p, snapped[ids, flip], snapped[ids, 1 - flip], rail_keys, ids, bool(traced[p])))
     return out
 
 
-def rail_parameters(patches: list[PatchRails], scale: float, degree: int | None):
-    """``(parameters, degrees, shared rail count, conflicts)`` of the patches' surfaces: each patch's
-    :func:`shared_parameters`, made common across shared rails by :func:`share_rail_parameters`.
-
-    ``degree=None`` (auto): traced rulings are noisy samples of a smooth ruling field and their lengths
-    step with the faces they end in, so cubic rails through them overshoot (off the part, twisting): a
-    traced patch keeps its planar-quad strips (degree 1, the discrete developable itself); an edge
-    patch gets :func:`rail_degree_with_less_twist` at ``scale``."""
-    own_u = [shared_parameters(p.A, p.B) for p in patches]
-    degrees = [degree if degree is not None
-               else (1 if p.traced else rail_degree_with_less_twist(p.A * scale, p.B * scale, u))
-               for p, u in zip(patches, own_u)]
-    return share_rail_parameters([p.keys for p in patches], own_u, degrees)
+def auto_rail_degrees(patches: list[PatchRails], params: list, scale: float, degree: int | None) -> list[int]:
+    """Rail degree of each patch's surface: ``degree`` when given; ``None`` (auto): traced rulings are
+    noisy samples of a smooth ruling field and their lengths step with the faces they end in, so cubic
+    rails through them overshoot (off the part, twisting): a traced patch keeps its planar-quad strips
+    (degree 1, the discrete developable itself); an edge patch gets
+    :func:`rail_degree_with_less_twist` at ``scale`` with its parameters ``params``."""
+    return [degree if degree is not None
+            else (1 if p.traced else rail_degree_with_less_twist(p.A * scale, p.B * scale, u))
+            for p, u in zip(patches, params)]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -363,6 +326,23 @@ def ruling_offset_from_mesh(patch: RuledPatch) -> float:
     return float(np.linalg.norm(S - L, axis=2).max())
 
 
+def span_areas(patch: RuledPatch, u_edges: np.ndarray, order: int = 4) -> np.ndarray:
+    """Area of the surface over each parameter span ``[u_edges[i], u_edges[i+1]] × [0, 1]``:
+    Gauss–Legendre quadrature of ``|S_u × S_v|`` (``order`` nodes per span in u, 3 in v, exact for the
+    bilinear pieces of linear rails up to the square root)."""
+    u_edges = np.asarray(u_edges, float)
+    if len(u_edges) < 2:
+        return np.zeros(0)
+    gu, wu = np.polynomial.legendre.leggauss(order)
+    gv, wv = np.polynomial.legendre.leggauss(3)
+    a, b = u_edges[:-1], u_edges[1:]
+    uu = (0.5 * (a + b))[:, None] + 0.5 * (b - a)[:, None] * gu[None, :]          # (spans, order)
+    vv = 0.5 + 0.5 * gv
+    _, su, sv, _, _ = patch.frames(np.repeat(uu.ravel(), 3), np.tile(vv, uu.size))
+    J = np.linalg.norm(np.cross(su, sv), axis=1).reshape(len(a), order, 3)
+    return 0.25 * (b - a) * np.einsum("sov,o,v->s", J, wu, wv)
+
+
 def across_curvature(patch: RuledPatch, u, v, normal_sign: np.ndarray | float = 1.0) -> np.ndarray:
     """Normal curvature across the rulings (direction ⊥ ``S_v`` in the tangent plane) at ``(u, v)``,
     positive when the centre of curvature lies on the side of ``normal_sign · (S_u × S_v)``."""
@@ -375,3 +355,68 @@ def across_curvature(patch: RuledPatch, u, v, normal_sign: np.ndarray | float = 
     num = Lf + 2 * Mf * dv
     den = E + 2 * Fm * dv + G * dv * dv
     return num / np.maximum(den, 1e-300)
+
+
+def surface_twist_and_deviation(surfaces: list[RuledPatch], mesh_distance, per_span: int = 8,
+                                nv: int = 5) -> dict:
+    """Twist and deviation sampled on ``surfaces`` (e.g. the faces read back from STEP,
+    :func:`pipeline.fabrication.occ_export.ruled_bspline_faces`): the twist (:func:`ruling_twist`) at
+    ``per_span`` parameters per knot span of each surface, and the distance to the mesh
+    (``mesh_distance``, a :class:`~pipeline.geometry.core.distance.MeshDistance`, same units as the
+    surfaces) of ``nv`` points along each of those rulings.  Returns degrees and distances:
+    ``twist_mean``, ``twist_max``, ``deviation_mean``, ``deviation_max`` (0 without surfaces)."""
+    if not surfaces:
+        return {"twist_mean": 0.0, "twist_max": 0.0, "deviation_mean": 0.0, "deviation_max": 0.0}
+    tw, pts = [], []
+    v = np.linspace(0.0, 1.0, nv)
+    for s in surfaces:
+        u = sample_parameters(s.u, per_span)
+        tw.append(np.degrees(ruling_twist(s, u)))
+        pts.append(s.evaluate(u[:, None], v[None, :]).reshape(-1, 3))
+    tw = np.concatenate(tw)
+    _, d, _ = mesh_distance.query(np.concatenate(pts))
+    return {"twist_mean": float(tw.mean()), "twist_max": float(tw.max()), "deviation_mean": float(d.mean()),
+            "deviation_max": float(d.max())}
+
+
+def surface_arrays(surfaces: list[RuledPatch]) -> dict:
+    """The surfaces as flat arrays (the milling artifact's ``surface_*``): ``surface_degree (ns,)``,
+    knots and poles in CSR form (``surface_knot_ptr`` / ``surface_knots``, ``surface_pole_ptr`` /
+    ``surface_poles_a_mm`` / ``surface_poles_b_mm``); read back by :func:`surfaces_from_arrays`."""
+    return {
+        "surface_degree": np.array([s.degree for s in surfaces], dtype=np.int64),
+        "surface_knot_ptr": np.concatenate([[0], np.cumsum([len(s.t) for s in surfaces])]).astype(np.int64),
+        "surface_knots": np.concatenate([s.t for s in surfaces]) if surfaces else np.zeros(0),
+        "surface_pole_ptr": np.concatenate([[0], np.cumsum([len(s.poles_a) for s in surfaces])]).astype(np.int64),
+        "surface_poles_a_mm": np.vstack([s.poles_a for s in surfaces]) if surfaces else np.zeros((0, 3)),
+        "surface_poles_b_mm": np.vstack([s.poles_b for s in surfaces]) if surfaces else np.zeros((0, 3)),
+    }
+
+
+def surfaces_from_arrays(arrays) -> list[RuledPatch]:
+    """The :class:`RuledPatch` list stored by :func:`surface_arrays` (``u`` the distinct knots, ``A``/``B``
+    the rails there)."""
+    kp, pp = np.asarray(arrays["surface_knot_ptr"]), np.asarray(arrays["surface_pole_ptr"])
+    out = []
+    for i, k in enumerate(np.asarray(arrays["surface_degree"]).tolist()):
+        t = np.asarray(arrays["surface_knots"])[kp[i]:kp[i + 1]]
+        pa = np.asarray(arrays["surface_poles_a_mm"])[pp[i]:pp[i + 1]]
+        pb = np.asarray(arrays["surface_poles_b_mm"])[pp[i]:pp[i + 1]]
+        u = np.unique(t)
+        out.append(RuledPatch(t=t, degree=int(k), poles_a=pa, poles_b=pb, u=u, A=BSpline(t, pa, k)(u),
+                              B=BSpline(t, pb, k)(u)))
+    return out
+
+
+def curves_off_boundary(points: np.ndarray, V: np.ndarray, F: np.ndarray, tol: float) -> int:
+    """How many of the sampled curves ``points (e, n, 3)`` (e.g. the free edges of the sewn shells) leave
+    the boundary of the mesh ``(V, F)`` by more than ``tol`` at some sample (all of them when the mesh
+    is closed): free edges inside the model, around unmilled regions or between unsewn neighbours."""
+    from pipeline.geometry.core.distance import SegmentDistance
+    from pipeline.geometry.core.topology import boundary_edges
+
+    E = boundary_edges(F)
+    if not len(points) or not len(E):
+        return int(len(points))
+    _, d, _ = SegmentDistance(V, E).query(points.reshape(-1, 3))
+    return int((d.reshape(len(points), -1).max(axis=1) > tol).sum())

@@ -1,25 +1,16 @@
-"""A flank-milling (swarf) toolpath along ruled B-spline surfaces, gouge checks and the CL files.
+"""A flank-milling (swarf) toolpath along ruled B-spline surfaces: tool positions and local checks.
 
 The cylindrical cutter's axis lies along the ruling; its tip sits on rail A pushed back by the
 extension and offset by the tool radius along the tool-side surface normal (:func:`flank_positions`).
-Local gouges (concave curvature radius across the rulings below the tool radius) are flagged per
-position; global ones are point samples of the rest of the model inside the cutter cylinder
-(:func:`global_gouge`).
-
-CL file formats (both written by :func:`write_cl_files`, UNVERIFIED for any specific machine):
-
-* CSV: one row per tool position, ``patch,ruling,u,x,y,z,i,j,k,local_gouge,global_gouge``; ``x,y,z``
-  is the tool tip (the end of the cutter axis) in mm, ``i,j,k`` the unit tool axis pointing from the
-  tip towards the spindle (along the ruling, from rail A to rail B); the gouge columns are 0/1 flags.
-  Lines starting with ``#`` are comments.
-* APT-CL: ``PARTNO``, ``UNITS/MM``, ``CUTTER/d``, ``MULTAX/ON``, then per patch a ``RAPID`` and one
-  ``GOTO/x,y,z,i,j,k`` per position (same numbers as the CSV), ``FINI``.
+Per position the twist, the overcut of a twisted ruling and local gouges (concave curvature radius
+across the rulings below the tool radius) are reported.  The check of every position against the
+whole model is :mod:`pipeline.fabrication.collision`; the CL program (runs, their order, linking moves
+and the CL files) is :mod:`pipeline.fabrication.cl_program`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -108,16 +99,17 @@ def patch_toolpath(patch: RuledPatch, A: np.ndarray, B: np.ndarray, rulings: np.
 
 
 def toolpath_table(paths: list[PatchToolpath], patches: list[int], extension: float) -> dict:
-    """The positions of all patches, patch after patch, as columns: ``tip``, ``axis`` (N,3), ``patch``,
+    """The positions of all patches, patch after patch, as columns: ``tip``, ``axis``, ``normal`` (N,3), ``patch``,
     ``ruling``, ``u``, ``twist`` (degrees), ``overcut``, ``pen_rel`` (penetration / ruling length),
     ``curv``, ``local`` (local gouge) and ``length`` (the cutter's length in the cut: ruling + 2
     ``extension``)."""
-    cols = {k: [] for k in ("tip", "axis", "patch", "ruling", "u", "twist", "overcut", "pen_rel", "curv", "local",
-                            "length")}
+    cols = {k: [] for k in ("tip", "axis", "normal", "patch", "ruling", "u", "twist", "overcut", "pen_rel", "curv",
+                            "local", "length")}
     for path, p in zip(paths, patches):
         tp = path.positions
         cols["tip"].append(tp.tip)
         cols["axis"].append(tp.axis)
+        cols["normal"].append(tp.normal)
         cols["patch"].append(np.full(len(tp.u), p))
         cols["ruling"].append(path.rulings)
         cols["u"].append(tp.u)
@@ -127,64 +119,5 @@ def toolpath_table(paths: list[PatchToolpath], patches: list[int], extension: fl
         cols["curv"].append(tp.curvature)
         cols["local"].append(tp.local_gouge)
         cols["length"].append(tp.length + 2 * extension)
-    return {k: (np.concatenate(v) if v else np.zeros((0, 3) if k in ("tip", "axis") else 0)) for k, v in cols.items()}
-
-
-def gouges_outside_patch(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, patch: np.ndarray,
-                         radius: float, V: np.ndarray, F: np.ndarray, face_patch: np.ndarray) -> np.ndarray:
-    """:func:`global_gouge` of every position against the rest of the mesh: the faces outside the
-    position's own patch (its own strips are checked against the smooth surface by the local test),
-    sampled at the centroid and near each corner (``0.95 x_i + 0.05 c``), with a tolerance of 1e-6 of
-    the median cutter length."""
-    glob = np.zeros(len(tip), dtype=np.int64)
-    tol = 1e-6 * max(float(np.median(length)), 1e-300)
-    tri = V[F]
-    cen = tri.mean(axis=1)
-    samples = np.concatenate([cen[:, None, :], 0.95 * tri + 0.05 * cen[:, None, :]], axis=1)
-    for p in np.unique(patch).tolist():
-        sel = patch == p
-        pts = samples[face_patch != p].reshape(-1, 3)
-        if len(pts):
-            glob[sel] = global_gouge(tip[sel], axis[sel], length[sel], radius, pts, tol)
-    return glob
-
-
-def global_gouge(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, radius: float, points: np.ndarray,
-                 tol: float, chunk: int | None = None) -> np.ndarray:
-    """Number of ``points`` (mesh vertices and face centroids) inside each cutter cylinder (axis segment
-    from ``tip`` over ``length``, radius ``radius``) by more than ``tol``: a point-sampled global
-    collision check (a triangle crossing the cutter between its samples is missed)."""
-    if chunk is None:  # keep the (chunk, points, 3) temporaries near 50 MB
-        chunk = max(1, int(2_000_000 // max(len(points), 1)))
-    out = np.zeros(len(tip), dtype=np.int64)
-    for s in range(0, len(tip), chunk):
-        t, ax, L = tip[s:s + chunk], axis[s:s + chunk], length[s:s + chunk]
-        rel = points[None, :, :] - t[:, None, :]
-        h = np.einsum("ipj,ij->ip", rel, ax)
-        r2 = np.einsum("ipj,ipj->ip", rel, rel) - h * h
-        inside = (h > 0) & (h < L[:, None]) & (r2 < (radius - tol) ** 2)
-        out[s:s + chunk] = inside.sum(axis=1)
-    return out
-
-
-def write_cl_files(folder: Path, stem: str, rows: list, radius: float) -> list[str]:
-    """Write ``<stem>.csv`` and ``<stem>.apt`` (formats in the module docstring). ``rows`` holds tuples
-    ``(patch, ruling, u, tip(3), axis(3), local_gouge, global_gouge)`` in cutting order."""
-    warn = "UNVERIFIED for any specific machine: simulate and post-process before cutting"
-    csv = [f"# devfab flank-milling CL data, {warn}",
-           f"# units mm; cylindrical cutter radius {radius:.6g} mm; x,y,z = tool tip; i,j,k = unit tool axis tip->spindle",
-           "patch,ruling,u,x,y,z,i,j,k,local_gouge,global_gouge"]
-    apt = [f"$$ devfab flank-milling CL data, {warn}", "PARTNO/DEVFAB", "UNITS/MM",
-           f"CUTTER/{2 * radius:.6f}", "MULTAX/ON"]
-    last = None
-    for p, r, u, tip, ax, lg, gg in rows:
-        csv.append(f"{p},{r},{u:.9f},{tip[0]:.9f},{tip[1]:.9f},{tip[2]:.9f},{ax[0]:.12f},{ax[1]:.12f},{ax[2]:.12f},"
-                   f"{int(lg)},{int(gg)}")
-        if p != last:
-            apt += [f"$$ patch {p}", "RAPID"]
-            last = p
-        apt.append(f"GOTO/{tip[0]:.6f},{tip[1]:.6f},{tip[2]:.6f},{ax[0]:.9f},{ax[1]:.9f},{ax[2]:.9f}")
-    apt.append("FINI")
-    (folder / f"{stem}.csv").write_text("\n".join(csv) + "\n")
-    (folder / f"{stem}.apt").write_text("\n".join(apt) + "\n")
-    return [f"{stem}.csv", f"{stem}.apt"]
+    return {k: (np.concatenate(v) if v else np.zeros((0, 3) if k in ("tip", "axis", "normal") else 0))
+            for k, v in cols.items()}

@@ -26,7 +26,8 @@ from pipeline.engine import Runner, Stage, discover_stages
 from pipeline.reports.run import write_run_report
 
 CHROMIUM = Path("/usr/bin/chromium")
-FIGURES = ("report/develop/energy.png", "report/flatten/pieces.png")  # what develop's and flatten's figures() draw
+FIGURES = ("report/develop/energy.png", "report/flatten/pieces.png",  # what develop's, flatten's and milling's
+           "report/milling/surfaces_back.png", "report/milling/millable_share.png")  # figures() draw
 
 SMALL_CONFIG = """\
 name: small

@@ -27,10 +27,19 @@ def mill(V, F, tmp_path, strips_cfg=None, **cfg):
 
 
 def read_csv(path):
+    """``(header, moves, data)`` of a CL CSV: the move names and the numeric columns after them."""
     rows = [l for l in path.read_text().splitlines() if not l.startswith("#")]
     head = rows[0].split(",")
-    data = np.array([[float(x) for x in r.split(",")] for r in rows[1:]])
-    return head, data
+    moves = [r.split(",")[0] for r in rows[1:]]
+    data = np.array([[float(x) for x in r.split(",")[1:]] for r in rows[1:]]).reshape(len(moves), len(head) - 1)
+    return head, moves, data
+
+
+def cut_rows(path):
+    """The cut rows of a CL CSV as ``(patch, ruling, u, tip (n,3), axis (n,3), penetration)``."""
+    _, moves, data = read_csv(path)
+    d = data[np.array(moves) == "cut"]
+    return d[:, 0].astype(int), d[:, 1].astype(int), d[:, 2], d[:, 3:6], d[:, 6:9], d[:, 9]
 
 
 @pytest.mark.parametrize("name,kw", [("cylinder", dict(k=100, rows=3)), ("cone", dict(k=100, rows=3)),
@@ -101,11 +110,14 @@ def test_traced_patches_of_irregular_developables(tmp_path, name, surface):
 def test_cl_file_format_and_tool_contact(tmp_path):
     V, F = rm.cylinder(k=100, rows=3)
     s, art, work = mill(V, F, tmp_path, diagonal_mm=None, tool_radius_mm=0.5, extension_mm=0.25)
-    head, data = read_csv(work / "toolpath.csv")
-    assert head == ["patch", "ruling", "u", "x", "y", "z", "i", "j", "k", "local_gouge", "global_gouge"]
+    head, moves, data = read_csv(work / "toolpath.csv")
+    assert head == ["move", "patch", "ruling", "u", "x", "y", "z", "i", "j", "k", "penetration_mm"]
     assert "UNVERIFIED" in (work / "toolpath.csv").read_text().splitlines()[0]
-    assert len(data) == art.metrics["tool_positions"]
-    tip, axis = data[:, 3:6], data[:, 6:9]
+    # from outside the convex cylinder nothing collides: one run cuts every position, in rail order
+    assert art.metrics["collision_positions"] == 0 and art.metrics["cut_positions"] == art.metrics["tool_positions"]
+    assert moves == ["link", "down", "approach"] + ["cut"] * int(art.metrics["tool_positions"]) + ["retract", "up"]
+    _, _, u, tip, axis, pen = cut_rows(work / "toolpath.csv")
+    assert np.allclose(u, art.arrays["cl_u"], rtol=0, atol=1e-9) and np.all(pen <= 0.01)
     assert np.allclose(np.linalg.norm(axis, axis=1), 1.0, atol=1e-11)
     assert np.allclose(np.abs(axis[:, 2]), 1.0, atol=1e-11)  # along the generators
     # tip: 0.25 past the rim of rail A (either end of the generators), 0.5 outside the radius-1 cylinder
@@ -123,11 +135,18 @@ def test_cl_file_format_and_tool_contact(tmp_path):
     ang = np.arctan2(np.linalg.norm(np.cross(arr["cl_axis"][at], mesh_dir), axis=1),
                      np.einsum("ij,ij->i", arr["cl_axis"][at], mesh_dir))
     assert ang.max() <= 1e-9
+    # approach / retract: 5 mm off the surface along the tool-side normal (outwards), from / to clearance
+    ax0 = data[moves.index("approach"), 6:9]
+    down, first = data[moves.index("down"), 3:6], data[moves.index("approach"), 3:6]
+    off = down - first
+    assert np.isclose(np.linalg.norm(off), 5.0) and abs(off @ ax0) < 1e-9 and off[:2] @ first[:2] > 0
     apt = (work / "toolpath.apt").read_text().splitlines()
-    assert "MULTAX/ON" in apt and "UNITS/MM" in apt and apt[-1] == "FINI"
+    assert "MULTAX/ON" in apt and "UNITS/MM" in apt and apt[-1] == "FINI" and "UNVERIFIED" in apt[0]
     gotos = [l for l in apt if l.startswith("GOTO/")]
     assert len(gotos) == len(data)
-    assert np.allclose([float(x) for x in gotos[0][5:].split(",")], data[0, 3:9], atol=1e-6)
+    first_cut = moves.index("cut")
+    assert np.allclose([float(x) for x in gotos[first_cut][5:].split(",")], data[first_cut, 3:9], atol=1e-6)
+    assert apt.count("RAPID") == 3 and sum(l.startswith("FEDRAT/") for l in apt) == 1
 
 
 def test_sewn_shell_of_two_patches_and_of_creased_prism(tmp_path):
@@ -172,23 +191,26 @@ def test_twisted_strip_is_reported(tmp_path):
 def test_gouge_checks(tmp_path):
     """Local: cutting the inside of a radius-1 cylinder with a radius-3 tool gouges at every position
     (concave radius 1 < 3), a radius-0.5 tool does not.  Global: a radius-3 tool inside a hexagonal
-    prism (planar sides, no local gouge) runs into the other sides and the caps."""
+    prism (planar sides, no local gouge) runs into the other sides and the caps.  Colliding positions
+    are not cut: the CL file then has no moves at all."""
     V, F = rm.cylinder(k=40, rows=3)
     _, art, work = mill(V, F, tmp_path, diagonal_mm=None, tool_side="opposite", tool_radius_mm=3.0)
     n = art.metrics["tool_positions"]
-    assert art.metrics["local_gouge_positions"] == n
-    _, data = read_csv(work / "toolpath.csv")
-    assert np.all(data[:, 9] == 1)
-    _, art, _ = mill(V, F, tmp_path / "small", diagonal_mm=None, tool_side="opposite", tool_radius_mm=0.5)
+    assert art.metrics["local_gouge_positions"] == n and art.metrics["collision_positions"] == n
+    assert art.metrics["collision_positions_own"] == n and np.all(art.arrays["cl_collides"])
+    _, moves, _ = read_csv(work / "toolpath.csv")
+    assert moves == [] and art.metrics["cut_positions"] == 0 and art.metrics["millable_share"] == 0
+    _, art, work = mill(V, F, tmp_path / "small", diagonal_mm=None, tool_side="opposite", tool_radius_mm=0.5)
     assert art.metrics["local_gouge_positions"] == 0 and art.metrics["global_gouge_positions"] == 0
+    assert art.metrics["collision_positions"] == 0 and art.metrics["millable_share"] == 1.0
     V, F = rm.capped_prism(n=6, rows=3)
     _, art, work = mill(V, F, tmp_path / "prism", diagonal_mm=None, tool_side="opposite", tool_radius_mm=3.0)
     n = art.metrics["tool_positions"]
     assert art.metrics["local_gouge_positions"] == 0 and art.metrics["global_gouge_positions"] == n
-    _, data = read_csv(work / "toolpath.csv")
-    assert np.all(data[:, 10] == 1)
+    assert art.metrics["collision_positions"] == n and read_csv(work / "toolpath.csv")[1] == []
     _, art, _ = mill(V, F, tmp_path / "prism_out", diagonal_mm=None, tool_radius_mm=3.0, extension_mm=0.1)
     assert art.metrics["global_gouge_positions"] == 0  # from outside a convex prism nothing is in the way
+    assert art.metrics["collision_positions"] == 0 and art.metrics["cut_runs"] == 6
 
 
 def test_shared_parameterisation_keeps_the_rulings(tmp_path):
@@ -251,7 +273,19 @@ def test_bundled_example_end_to_end(bundled_run):
     assert m["patches_folded"] == 0 and m["twist_mean_deg"] < 3.0 and m["overcut_max_mm"] < 0.1
     assert m["deviation_max_mm"] < 3.0
     step = run_dir / "milling" / "files" / "surfaces.step"
-    assert read_step_report(step)["faces"] == m["surfaces"]
+    report = read_step_report(step)
+    assert report["faces"] == m["surfaces"] and report["shells"] == m["step_shells"] <= m["surfaces"]
+    assert m["step_shells"] <= m["patch_groups"] and m["step_faces_per_shell_mean"] >= 1
+    # every position checked against the whole model: no cut position enters it by more than 0.01 mm,
+    # and the collision-free share and the STEP coverage are reported
+    a = load_artifact(run_dir / "milling" / "artifact").arrays
+    assert m["cut_penetration_max_mm"] <= 0.01 and m["cut_positions"] <= m["tool_positions"] - m["collision_positions"]
+    assert a["cl_model_penetration_mm"][~a["cl_collides"]].max(initial=0) <= 0.01
+    _, cut_u, _, _, pen = cut_rows(run_dir / "milling" / "files" / "toolpath.csv")[1:]
+    assert len(cut_u) == m["cut_positions"] and pen.max(initial=0) <= 0.01
+    assert 0 <= m["millable_share"] <= 1 and len(a["patch_millable_share"]) == m["surfaces"]
+    assert 0 < m["step_area_share"] <= 1 and m["step_twist_max_deg"] >= m["step_twist_mean_deg"] >= 0
+    assert 0 < m["step_deviation_max_mm"] < 3.0
 
 
 def test_rail_shared_by_two_patches_is_one_curve(tmp_path):
@@ -287,3 +321,226 @@ def test_stage_prints_nothing(tmp_path, capfd):
     mill(V, F, tmp_path)
     out, err = capfd.readouterr()
     assert out == "" and err == ""
+
+
+# -- collisions, the CL program, shells, coverage ------------------------------------------------------
+
+def cylinder_beside_a_column():
+    """A radius-1 cylinder (z 0..2) and, 0.05 from it on the +x side, a separate hexagonal column
+    (radius 0.3, z 0.2..1.7): a 0.2 mm cutter milling the cylinder from outside runs into the column
+    on the +x side, the column's own sides facing the cylinder run into the cylinder."""
+    Vc, Fc = rm.cylinder(k=48, rows=3)
+    Vp, Fp = rm.capped_prism(n=6, rows=3)
+    Vp = Vp * [0.3, 0.3, 1.0] + [1.35, 0.0, 0.2]
+    return np.vstack([Vc, Vp]), np.vstack([Fc, Fp + len(Vc)])
+
+
+def brute_force_penetration(V, F, tip, axis, length, radius):
+    """The model's deepest entry into each cutter against EVERY triangle (no candidate search)."""
+    from pipeline.fabrication.collision import axis_distance_in_slab
+
+    T = V[F]
+    out = np.zeros(len(tip))
+    for i in range(len(tip)):
+        n = len(F)
+        d = axis_distance_in_slab(np.repeat(tip[i:i + 1], n, 0), np.repeat(axis[i:i + 1], n, 0), np.full(n, length[i]), T)
+        out[i] = max(0.0, radius - d.min())
+    return out
+
+
+def sampled_penetration(V, F, tip, axis, length, radius, n=40):
+    """The same from dense point samples of the triangles (an independent, slightly low estimate)."""
+    a, b = np.meshgrid(np.linspace(0, 1, n + 1), np.linspace(0, 1, n + 1))
+    keep = a + b <= 1
+    W = np.stack([1 - a[keep] - b[keep], a[keep], b[keep]], 1)
+    P = np.einsum("sw,fwj->fsj", W, V[F]).reshape(-1, 3)
+    out = np.zeros(len(tip))
+    for i in range(len(tip)):
+        rel = P - tip[i]
+        h = rel @ axis[i]
+        r = np.linalg.norm(rel - h[:, None] * axis[i], axis=1)
+        inside = (h >= 0) & (h <= length[i])
+        out[i] = max(0.0, radius - r[inside].min()) if inside.any() else 0.0
+    return out
+
+
+def test_positions_colliding_with_another_part_are_not_cut(tmp_path):
+    V, F = cylinder_beside_a_column()
+    s, art, work = mill(V, F, tmp_path, diagonal_mm=None, tool_radius_mm=0.2, extension_mm=0.05, clearance_mm=1.0,
+                        approach_mm=0.3)
+    m, a = art.metrics, art.arrays
+    n = int(m["tool_positions"])
+    assert 0 < m["collision_positions"] < n and m["collision_positions_remote"] > 0
+    assert m["collision_positions"] == m["collision_positions_remote"]      # exact developables: only the other part
+    # the candidate search misses nothing: the same depths as against every triangle
+    tip, axis, length = a["cl_tip_mm"], a["cl_axis"], a["cl_length_mm"]
+    bf = brute_force_penetration(V, F, tip, axis, length, 0.2)
+    assert np.allclose(bf, a["cl_model_penetration_mm"], rtol=0, atol=1e-12)
+    assert np.array_equal(a["cl_collides"], bf > 0.01)
+    # on the cylinder the collisions face the column, and the far side is clear
+    cyl = a["cl_patch"] == s.face_fields["patch"][0]
+    ang = np.arctan2(tip[cyl, 1], tip[cyl, 0])
+    assert np.all(a["cl_collides"][cyl][np.abs(ang) < 0.2]) and not np.any(a["cl_collides"][cyl][np.abs(ang) > 1.0])
+    # what the CL file cuts: exactly the collision-free positions of runs, none entering the model by > 0.01
+    patch, ruling, u, ctip, caxis, pen = cut_rows(work / "toolpath.csv")
+    key = {(int(p), round(float(x), 9)): i for i, (p, x) in enumerate(zip(a["cl_patch"], a["cl_u"]))}
+    idx = np.array([key[(int(p), round(float(x), 9))] for p, x in zip(patch, u)])
+    assert len(idx) == m["cut_positions"] > 0 and not a["cl_collides"][idx].any()
+    assert np.allclose(ctip, tip[idx], atol=1e-8) and np.allclose(caxis, axis[idx], atol=1e-11)
+    assert bf[idx].max() <= 0.01 and pen.max() <= 0.01 and m["cut_penetration_max_mm"] <= 0.01
+    assert sampled_penetration(V, F, ctip, caxis, length[idx], 0.2).max() <= 0.01
+    # every collision-free position with a collision-free neighbour in its patch is cut
+    ok = ~a["cl_collides"]
+    same = a["cl_patch"][1:] == a["cl_patch"][:-1]
+    pair = same & ok[1:] & ok[:-1]
+    cuttable = np.zeros(n, bool)
+    cuttable[1:] |= pair
+    cuttable[:-1] |= pair
+    assert set(idx.tolist()) == set(np.flatnonzero(cuttable).tolist())
+    # the collision-free share of each patch, from the artifact, matches the spans the file cuts
+    assert 0 < m["millable_share"] < 1 and np.all((a["patch_millable_share"] >= 0) & (a["patch_millable_share"] <= 1))
+
+
+def test_cl_moves_between_runs_climb_to_the_clearance_height(tmp_path):
+    V, F = cylinder_beside_a_column()
+    _, art, work = mill(V, F, tmp_path, diagonal_mm=None, tool_radius_mm=0.2, extension_mm=0.05, clearance_mm=1.0,
+                        approach_mm=0.3)
+    _, moves, data = read_csv(work / "toolpath.csv")
+    text = (work / "toolpath.csv").read_text()
+    z_clear = V[:, 2].max() + 1.0
+    assert f"clearance plane z = {z_clear:.6f}" in text and art.metrics["clearance_z_mm"] == pytest.approx(z_clear)
+    assert art.metrics["cut_runs"] >= 3
+    # the program: per run link, down, approach, cut..., retract, up
+    word = "".join({"link": "L", "down": "D", "approach": "A", "cut": "C", "retract": "R", "up": "U"}[w] for w in moves)
+    import re
+    assert re.fullmatch(r"(LDAC{2,}RU)+", word), word
+    assert word.count("L") == art.metrics["cut_runs"]
+    # the cutter length of each move: that of the run's positions (previous cut for up, next for link)
+    a = art.arrays
+    key = {(int(p), round(float(x), 9)): L for p, x, L in zip(a["cl_patch"], a["cl_u"], a["cl_length_mm"])}
+    cut_len = [key[(int(r[0]), round(float(r[2]), 9))] if w == "cut" else np.nan for w, r in zip(moves, data)]
+    before = [next(c for c in cut_len[i::-1] if c == c) if "cut" in moves[:i + 1] else np.nan for i in range(len(moves))]
+    after = [next((c for c in cut_len[i:] if c == c), np.nan) for i in range(len(moves))]
+    tip, axis = data[:, 3:6], data[:, 6:9]
+    for i, w in enumerate(moves):
+        if w in ("link", "up"):   # the whole cutter segment at or above the clearance plane
+            L = before[i] if w == "up" else after[i]
+            assert min(tip[i, 2], tip[i, 2] + L * axis[i, 2]) >= z_clear - 1e-9
+        if w == "down":   # straight down from the link: same x, y, same axis
+            assert np.allclose(tip[i, :2], tip[i - 1, :2]) and np.allclose(axis[i], axis[i - 1]) and tip[i, 2] < tip[i - 1, 2]
+        if w == "link" and i:   # across at one height from the previous up
+            assert tip[i, 2] == pytest.approx(tip[i - 1, 2])
+    # greedy nearest next: each run's entry (approach point) is the nearest of the runs not cut yet to
+    # where the tool left the last one (retract point)
+    entry = tip[[i for i, w in enumerate(moves) if w == "down"]]
+    exit_ = tip[[i for i, w in enumerate(moves) if w == "retract"]]
+    for k in range(len(entry) - 1):
+        d = np.linalg.norm(entry[k + 1:] - exit_[k], axis=1)
+        assert d[0] <= d.min() + 1e-9
+    # the linking moves are reported when they run into the model (a vertical descent onto the part's
+    # underside would); the link rows themselves stay above it
+    assert data[[i for i, w in enumerate(moves) if w == "link"], 9].max() == 0.0
+    apt = (work / "toolpath.apt").read_text().splitlines()
+    assert sum(l.startswith("GOTO/") for l in apt) == len(moves)
+    assert apt.count("RAPID") == sum(w in ("link", "down", "up") for w in moves)
+
+
+def step_shells(path):
+    """``(valid, faces per shell, free edges)`` of a STEP file read back with OCC, counted here."""
+    from OCP.BRepCheck import BRepCheck_Analyzer
+    from OCP.IFSelect import IFSelect_RetDone
+    from OCP.STEPControl import STEPControl_Reader
+    from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL
+    from OCP.TopExp import TopExp, TopExp_Explorer
+    from OCP.TopTools import TopTools_IndexedDataMapOfShapeListOfShape
+
+    with quiet_stdout():
+        r = STEPControl_Reader()
+        assert r.ReadFile(str(path)) == IFSelect_RetDone
+        r.TransferRoots()
+    shape = r.OneShape()
+    per_shell = []
+    ex = TopExp_Explorer(shape, TopAbs_SHELL)
+    while ex.More():
+        fx, n = TopExp_Explorer(ex.Current(), TopAbs_FACE), 0
+        while fx.More():
+            n += 1
+            fx.Next()
+        per_shell.append(n)
+        ex.Next()
+    emap = TopTools_IndexedDataMapOfShapeListOfShape()
+    TopExp.MapShapesAndAncestors_s(shape, TopAbs_EDGE, TopAbs_FACE, emap)
+    free = sum(emap.FindFromIndex(i).Size() == 1 for i in range(1, emap.Extent() + 1))
+    return bool(BRepCheck_Analyzer(shape).IsValid()), per_shell, free
+
+
+def test_two_patches_sharing_a_rail_are_one_valid_shell_in_the_step_file(tmp_path):
+    V, F = rm.two_generalised_cylinders(k=30, rows=3)
+    _, art, work = mill(V, F, tmp_path)
+    valid, per_shell, free = step_shells(work / "surfaces.step")
+    assert valid and per_shell == [2]
+    assert free == 6 == art.metrics["step_free_edges"]       # 2 x 4 edges, the shared rail sewn
+    assert art.metrics["step_faces_per_shell_mean"] == 2 and art.metrics["identical_rails"] == 1
+    assert art.arrays["surface_group"].tolist() == [0, 0]
+
+
+def t_junction(k=15, m=7, rows=3):
+    """One developable patch above a wave curve and two below it, each along half of the curve (rulings
+    in other directions): the upper rail is shared in part by each lower patch."""
+    t = np.linspace(0, 3, k)
+    c = np.stack([t, 0.5 * np.sin(1.8 * t), np.zeros(k)], 1)
+    parts = [rm.ruled_grid(c, c + [0.1, 0.3, 1.0], rows), rm.ruled_grid(c[:m + 1] + [0.0, 0.5, -1.0], c[:m + 1], rows),
+             rm.ruled_grid(c[m:] + [0.3, 0.5, -1.0], c[m:], rows)]
+    V = np.vstack([p[0] for p in parts])
+    F = np.vstack([p[1] + o for p, o in zip(parts, np.cumsum([0] + [len(p[0]) for p in parts[:-1]]))])
+    Vu, inv = np.unique(np.round(V, 12), axis=0, return_inverse=True)  # weld the shared curve
+    return Vu, inv.ravel()[F]
+
+
+def test_rail_shared_in_part_sews_with_linear_rails(tmp_path):
+    """A rail shared only in part cannot be one cubic curve for both patches (each interpolates its
+    own points): the group gets linear rails, one polyline through the common points, and sews into
+    one shell; cubic rails fitted on their own stand apart by more than the sewing tolerance."""
+    from scipy.spatial import cKDTree
+
+    V, F = t_junction()
+    s, art, work = mill(V, F, tmp_path, rail_degree="cubic")
+    m = art.metrics
+    assert m["surfaces"] == 3 and m["shared_rails_in_part"] == 2 and m["patch_groups"] == 1
+    assert np.all(art.arrays["surface_degree"] == 1)
+    valid, per_shell, _ = step_shells(work / "surfaces.step")
+    assert valid and per_shell == [3]
+    scale = m["mm_per_unit"]
+    own = [fit_ruled_patch(p.A * scale, p.B * scale, degree=3) for p in strip_patch_rails(s.arrays)]
+    u = np.linspace(0, 1, 4001)
+    upper = max(range(3), key=lambda i: len(own[i].u))
+    gaps = [cKDTree(own[upper].evaluate(u, side)).query(own[j].evaluate(u, other))[0].max()
+            for j in range(3) if j != upper for side in (0.0, 1.0) for other in (0.0, 1.0)]
+    assert 0.01 < sorted(gaps)[1] < 1.0       # each lower patch's nearest rail: a gap sewing cannot close
+
+
+def test_step_coverage_is_the_area_of_the_faces_over_the_mesh_area(tmp_path):
+    from pipeline.fabrication.ruled_surface import span_areas, surfaces_from_arrays
+    from pipeline.geometry.core.quantities import face_areas
+
+    # a closed prism: the six sides are milled, the two hexagonal caps are not
+    V, F = rm.capped_prism(n=6, rows=3)
+    _, art, _ = mill(V, F, tmp_path / "prism", diagonal_mm=None)
+    sides, caps = 6 * 1.0 * 1.5, 2 * 3 * np.sqrt(3) / 2
+    assert art.metrics["step_area_share"] == pytest.approx(sides / (sides + caps), rel=1e-9)
+    # a cylinder: the area of the STEP face (OCC) against the quadrature of the stored surface
+    V, F = rm.cylinder(k=100, rows=3)
+    _, art, _ = mill(V, F, tmp_path / "cyl", diagonal_mm=None)
+    direct = sum(span_areas(s, np.linspace(0, 1, 401)).sum() for s in surfaces_from_arrays(art.arrays))
+    assert direct == pytest.approx(2 * np.pi * 2.0, rel=1e-6)
+    assert art.metrics["step_area_mm2"] == pytest.approx(direct, rel=1e-7)
+    assert art.metrics["step_area_share"] == pytest.approx(direct / face_areas(V, F).sum(), rel=1e-7)
+
+
+def test_preview_and_report_figures(tmp_path):
+    V, F = cylinder_beside_a_column()
+    _, art, _ = mill(V, F, tmp_path, diagonal_mm=None, tool_radius_mm=0.2, extension_mm=0.05, clearance_mm=1.0)
+    milling.preview(art, tmp_path / "p.png")
+    listed = milling.figures(art, tmp_path)
+    assert (tmp_path / "p.png").stat().st_size > 1000 and len(listed) == 2
+    assert all((tmp_path / f).stat().st_size > 1000 for _, f in listed)
