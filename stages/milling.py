@@ -16,7 +16,9 @@ A swarf (flank) cutter of radius r runs along each patch: per position the axis 
 tip sits on rail A pushed back by the extension and offset by r along the tool-side normal
 (:mod:`pipeline.fabrication.toolpath`).  Every position is checked against the whole developed mesh
 (:mod:`pipeline.fabrication.collision`: the flat-ended cutter cylinder against every triangle near
-it, exact); a position the model enters by more than ``collision_tolerance_mm`` is not cut.  The CL
+it, exact); a position the model enters by more than ``collision_tolerance_mm`` is moved off the
+surface along its normal until clear, by at most ``max_lift_mm`` (it then leaves that much material,
+never entering the model), and dropped (not cut) if that does not clear it.  The CL
 program (:mod:`pipeline.fabrication.cl_program`) cuts the collision-free runs of each patch, in a
 greedy nearest-next order, linked through a clearance height above the part; it goes to
 ``toolpath.csv`` and ``toolpath.apt`` (formats in that module; unverified for any machine).
@@ -43,7 +45,8 @@ INPUTS = ("strips",)
 ARTIFACT = ArtifactSchema(
     face_fields=(face("patch", "int64", (), "the strips stage's patch of each face, -1 outside"),),
     arrays=(
-        array("cl_tip_mm", "float64", ("t", 3), "tool tip of each tool position (mm)"),
+        array("cl_tip_mm", "float64", ("t", 3), "tool tip of each tool position on the surface (mm; cut at "
+              "cl_tip_mm + cl_lift_mm · cl_normal)"),
         array("cl_axis", "float64", ("t", 3), "unit tool axis, tip to spindle"),
         array("cl_patch", "int64", ("t",), "patch of the tool position"),
         array("cl_ruling", "int64", ("t",), "ruling index within the patch"),
@@ -59,7 +62,13 @@ ARTIFACT = ArtifactSchema(
         array("cl_near_penetration_mm", "float64", ("t",), "the same, faces around the patch (joined to it near "
               "the cutter)"),
         array("cl_remote_penetration_mm", "float64", ("t",), "the same, remote parts of the model"),
-        array("cl_collides", "bool", ("t",), "penetration above the tolerance: not cut"),
+        array("cl_collides", "bool", ("t",), "penetration above the tolerance where the surface puts the cutter"),
+        array("cl_normal", "float64", ("t", 3), "unit tool-side surface normal (the lift direction)"),
+        array("cl_lift_mm", "float64", ("t",), "how far a colliding position is moved off along the normal to "
+              "clear the model (0: not moved)"),
+        array("cl_cut_penetration_mm", "float64", ("t",), "how deep the model enters the cutter where it cuts "
+              "(lifted; unlifted where dropped)"),
+        array("cl_dropped", "bool", ("t",), "collides even lifted by max_lift_mm: not cut"),
         array("patch_deviation_mm", "float64", ("np",), "largest distance of the surface from the mesh (mm)"),
         array("patch_twist_deg", "float64", ("np",), "largest twist of the surface"),
         array("patch_millable_share", "float64", ("np",), "share of the surface's area milled collision-free"),
@@ -95,6 +104,9 @@ class Config(StageConfig):
                                           "is a collision and is not cut")
     clearance_mm: float = Field(10.0, gt=0, description="clearance height above the part's top for the linking "
                                 "moves (the whole cutter above it)")
+    max_lift_mm: float = Field(0.3, ge=0, description="a colliding position is moved off the surface along its "
+                               "normal until clear, by at most this much (it then leaves that much material); "
+                               "0: colliding positions are dropped")
     approach_mm: float = Field(5.0, gt=0, description="approach and retract distance along the tool-side normal")
     feed_mm_per_min: float = Field(1000.0, gt=0, description="feed written for approach, cut and retract moves")
     rail_degree: Literal["auto", "cubic", "linear"] = Field("auto", description="rails along the patch: cubic "
@@ -179,9 +191,14 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                if config.global_check else C.clear_penetration(len(cat["u"])))
         tol = config.collision_tolerance_mm
         collides = pen.depth > tol
-        runs = CL.cutting_runs(cat["patch"], collides)
-        prog = CL.cl_program(runs, cat, cat["normal"], float(Vmm[:, 2].max()), config.clearance_mm, config.approach_mm)
-        move_pen = (CL.program_penetration(prog, pen.depth, r, spheres) if config.global_check
+        lift = C.lifted_positions(cat["tip"], cat["axis"], cat["length"], cat["normal"], r, spheres, pen.depth, tol,
+                                  config.max_lift_mm)
+        dropped = ~lift.clear
+        runs = CL.cutting_runs(cat["patch"], dropped)
+        cut_tip = cat["tip"] + lift.lift[:, None] * cat["normal"]
+        prog = CL.cl_program(runs, {**cat, "tip": cut_tip}, cat["normal"], float(Vmm[:, 2].max()), config.clearance_mm,
+                             config.approach_mm)
+        move_pen = (CL.program_penetration(prog, lift.depth, r, spheres) if config.global_check
                     else np.zeros(len(prog.kind)))
         CL.write_cl_csv(context.workdir / "toolpath.csv", prog, move_pen, r, config.feed_mm_per_min, config.approach_mm)
         CL.write_cl_apt(context.workdir / "toolpath.apt", prog, r, config.feed_mm_per_min)
@@ -189,8 +206,10 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         bar.update()
 
     bounds = np.cumsum([0] + [len(p.positions.u) for p in paths])
-    areas = np.array([CL.millable_areas(s, p.positions.u, collides[a:b])
+    areas = np.array([CL.millable_areas(s, p.positions.u, dropped[a:b])
                       for s, p, a, b in zip(surfaces, paths, bounds[:-1], bounds[1:])]).reshape(-1, 2)
+    unlifted = sum(CL.millable_areas(s, p.positions.u, collides[a:b])[1]
+                   for s, p, a, b in zip(surfaces, paths, bounds[:-1], bounds[1:]))
     share = np.divide(areas[:, 1], areas[:, 0], out=np.zeros(len(areas)), where=areas[:, 0] > 0)
     per_patch = MM.patch_table(patches, surfaces, dev, paths, group, share, areas)
     dev = np.array([q["deviation_mm"] for q in per_patch])
@@ -201,6 +220,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         **MM.sharing_metrics(links, conflicts, identical_rails, group),
         **MM.toolpath_metrics(cat, per_patch),
         **MM.collision_metrics(pen, collides, prog, move_pen, tol, areas, share, mesh_area),
+        **MM.lift_metrics(lift, collides, unlifted, float(areas[:, 0].sum())),
         **MM.step_metrics(step, step_q, valid, free_edges, mesh_area),
         "mm_per_unit": scale, "tool_radius_mm": r,
     }
@@ -210,7 +230,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "cl_overcut_mm": cat["overcut"], "cl_penetration_rel": cat["pen_rel"], "cl_curvature_per_mm": cat["curv"],
         "cl_local_gouge": cat["local"].astype(bool), "cl_length_mm": cat["length"],
         "cl_model_penetration_mm": pen.depth, "cl_own_penetration_mm": pen.depth_own, "cl_near_penetration_mm": pen.depth_near,
-        "cl_remote_penetration_mm": pen.depth_remote, "cl_collides": collides,
+        "cl_remote_penetration_mm": pen.depth_remote, "cl_collides": collides, "cl_normal": cat["normal"],
+        "cl_lift_mm": lift.lift, "cl_cut_penetration_mm": lift.depth, "cl_dropped": dropped,
         "patch_deviation_mm": dev, "patch_twist_deg": tw, "patch_millable_share": share,
         "surface_patch": np.array([pr.patch for pr in patches], dtype=np.int64),
         "surface_group": group.astype(np.int64),

@@ -223,3 +223,44 @@ def cutter_penetration(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, ra
     hit = pen[top] > 0
     face[si[top][hit]] = fi[top][hit]
     return Penetration(depth=out[0], face=face, depth_own=out[1], depth_near=out[2], depth_remote=out[3])
+
+
+class Lift(NamedTuple):
+    """Per cutter position, after :func:`lifted_positions`: ``lift`` (how far the tip was moved along the
+    tool-side normal; 0 for a position clear as it is or not cleared), ``depth`` (how deep the model
+    enters the cutter there; the unlifted depth where not cleared) and ``clear`` (``depth <= tol`` with ``lift <= max_lift``: the position can be cut there)."""
+
+    lift: np.ndarray
+    depth: np.ndarray
+    clear: np.ndarray
+
+
+def lifted_positions(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, normal: np.ndarray, radius: float,
+                     spheres: TriangleSpheres, depth: np.ndarray, tol: float, max_lift: float,
+                     steps: int = 4) -> Lift:
+    """Colliding cutter positions moved off the surface along the unit tool-side ``normal (t,3)`` until
+    the model no longer enters them: for the positions with ``depth (t,)`` (:func:`cutter_penetration`)
+    above ``tol``,
+
+        lift_{k+1} = lift_k + depth(tip + lift_k · normal),   lift_0 = 0,
+
+    at most ``steps`` times (a plane in front of the cutter is cleared in one step: the depth falls by
+    exactly the lift), each time against the whole model, stopping a position once it is clear
+    (depth <= ``tol``) or its lift exceeds ``max_lift``.  A lifted position mills a surface ``lift``
+    off the fitted one, away from the model: it leaves at most ``lift`` of material and never enters
+    the model deeper than ``tol``.  Returns :class:`Lift` (axis and length unchanged)."""
+    nominal = np.asarray(depth, float)
+    depth = nominal.copy()
+    lift = np.zeros(len(depth))
+    active = np.flatnonzero(depth > tol) if max_lift > 0 else np.zeros(0, np.int64)
+    for _ in range(steps):  # a handful of vectorised passes over the shrinking active set
+        step = lift[active] + depth[active]
+        active = active[step <= max_lift]
+        if not len(active):
+            break
+        lift[active] += depth[active]
+        depth[active] = cutter_penetration(tip[active] + lift[active, None] * normal[active], axis[active],
+                                           length[active], radius, spheres).depth
+        active = active[depth[active] > tol]
+    clear = (depth <= tol) & (lift <= max_lift)
+    return Lift(lift=np.where(clear, lift, 0.0), depth=np.where(clear, depth, nominal), clear=clear)

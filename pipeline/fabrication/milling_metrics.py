@@ -83,6 +83,18 @@ def collision_metrics(pen, collides: np.ndarray, prog, move_pen: np.ndarray, tol
     }
 
 
+def lift_metrics(lift, collides: np.ndarray, unlifted_area: float, total_area: float) -> dict:
+    """What moving colliding positions off the surface did (``lift``:
+    :class:`~pipeline.fabrication.collision.Lift`, ``collides`` before it): positions lifted clear and
+    dropped, the lifts (mm) and the collision-free share of the surfaces' area without lifting
+    (``unlifted_area`` over ``total_area``)."""
+    lifted = collides & lift.clear
+    return {"lifted_positions": int(lifted.sum()), "dropped_positions": int((~lift.clear).sum()),
+            "lift_max_mm": float(lift.lift.max(initial=0.0)),
+            "lift_mean_mm": float(lift.lift[lifted].mean()) if lifted.any() else 0.0,
+            "millable_share_unlifted": unlifted_area / total_area if total_area > 0 else 0.0}
+
+
 def step_metrics(step: dict, quality: dict, valid: bool, free_edges: int, mesh_area: float) -> dict:
     """The STEP file read back (:func:`~pipeline.fabrication.occ_export.step_report`, plus
     ``free_edges_off_boundary``), the twist / deviation sampled on its faces (``quality``:

@@ -279,8 +279,11 @@ def test_bundled_example_end_to_end(bundled_run):
     # every position checked against the whole model: no cut position enters it by more than 0.01 mm,
     # and the collision-free share and the STEP coverage are reported
     a = load_artifact(run_dir / "milling" / "artifact").arrays
-    assert m["cut_penetration_max_mm"] <= 0.01 and m["cut_positions"] <= m["tool_positions"] - m["collision_positions"]
+    assert m["cut_penetration_max_mm"] <= 0.01 and m["cut_positions"] <= m["tool_positions"] - m["dropped_positions"]
     assert a["cl_model_penetration_mm"][~a["cl_collides"]].max(initial=0) <= 0.01
+    assert a["cl_cut_penetration_mm"][~a["cl_dropped"]].max(initial=0) <= 0.01
+    assert m["lifted_positions"] + m["dropped_positions"] == m["collision_positions"] and m["lift_max_mm"] <= 0.3
+    assert m["millable_share"] >= m["millable_share_unlifted"]
     _, cut_u, _, _, pen = cut_rows(run_dir / "milling" / "files" / "toolpath.csv")[1:]
     assert len(cut_u) == m["cut_positions"] and pen.max(initial=0) <= 0.01
     assert 0 <= m["millable_share"] <= 1 and len(a["patch_millable_share"]) == m["surfaces"]
@@ -367,7 +370,7 @@ def sampled_penetration(V, F, tip, axis, length, radius, n=40):
 def test_positions_colliding_with_another_part_are_not_cut(tmp_path):
     V, F = cylinder_beside_a_column()
     s, art, work = mill(V, F, tmp_path, diagonal_mm=None, tool_radius_mm=0.2, extension_mm=0.05, clearance_mm=1.0,
-                        approach_mm=0.3)
+                        approach_mm=0.3, max_lift_mm=0.0)       # dropped, not lifted: see the lift tests
     m, a = art.metrics, art.arrays
     n = int(m["tool_positions"])
     assert 0 < m["collision_positions"] < n and m["collision_positions_remote"] > 0
@@ -544,3 +547,61 @@ def test_preview_and_report_figures(tmp_path):
     listed = milling.figures(art, tmp_path)
     assert (tmp_path / "p.png").stat().st_size > 1000 and len(listed) == 2
     assert all((tmp_path / f).stat().st_size > 1000 for _, f in listed)
+
+
+def test_lift_clears_a_model_bulging_past_the_surfaces(tmp_path):
+    """The mesh inflated by 0.05 past the surfaces fitted to its rulings: every position collides with
+    its own patch by about 0.05 (minus the facets' sagitta); lifted along the normal by about that much
+    each one clears the model (brute force against every triangle at the tip the CL file cuts), and the
+    whole surface is millable. A lift limit below the bulge drops them all."""
+    from dataclasses import replace
+
+    V, F = rm.cylinder(k=48, rows=3)
+    s = strips_of(V, F, tmp_path)
+    bulged = replace(s, V=s.V * [1.05, 1.05, 1.0])
+    sag = 1.05 * (1 - np.cos(np.pi / 48)) + 1e-4      # the facets' sagitta; the cubic rails' own error < 1e-4
+    for max_lift, cleared in ((0.1, True), (0.02, False)):
+        work = tmp_path / f"lift{max_lift}"
+        work.mkdir()
+        art = milling.run({"strips": bulged}, milling.Config(diagonal_mm=None, tool_radius_mm=0.2, extension_mm=0.05,
+                                                             max_lift_mm=max_lift), StageContext(workdir=work))
+        m, a = art.metrics, art.arrays
+        n = int(m["tool_positions"])
+        assert m["collision_positions"] == m["collision_positions_own"] == n
+        assert np.all((a["cl_model_penetration_mm"] > 0.05 - sag) & (a["cl_model_penetration_mm"] < 0.05 + 1e-3))
+        patch, _, u, ctip, caxis, pen = cut_rows(work / "toolpath.csv")
+        if not cleared:
+            assert m["dropped_positions"] == n and m["cut_positions"] == 0 and m["millable_share"] == 0
+            assert np.all(a["cl_lift_mm"] == 0) and np.all(a["cl_dropped"])
+            continue
+        assert m["lifted_positions"] == n and m["dropped_positions"] == 0 and m["cut_positions"] == n
+        assert m["millable_share"] == pytest.approx(1.0) and m["millable_share_unlifted"] == 0
+        lift = a["cl_lift_mm"]
+        assert np.all((lift >= 0.05 - sag) & (lift <= 0.05 + 1e-3)) and m["lift_max_mm"] <= max_lift
+        # the CL file cuts at tip + lift * normal, the normal pointing away from the cylinder's axis
+        assert np.allclose(ctip, a["cl_tip_mm"] + lift[:, None] * a["cl_normal"], atol=1e-8)
+        radial = a["cl_normal"][:, :2] * a["cl_tip_mm"][:, :2]
+        assert np.all(radial.sum(axis=1) > 0) and np.allclose(np.hypot(ctip[:, 0], ctip[:, 1]) - 1.2, lift, atol=2e-3)
+        bf = brute_force_penetration(bulged.V, bulged.F, ctip, caxis, a["cl_length_mm"], 0.2)
+        assert bf.max() <= 0.01 and pen.max() <= 0.01 and np.allclose(pen, a["cl_cut_penetration_mm"], atol=1e-6)
+        assert sampled_penetration(bulged.V, bulged.F, ctip[::7], caxis[::7], a["cl_length_mm"][::7], 0.2).max() <= 0.01
+
+
+def test_lift_never_moves_a_cutter_into_another_part(tmp_path):
+    """Beside the column, lifting off the cylinder moves the cutter towards the column: the positions
+    facing it stay dropped, and every position cut (lifted or not) clears the whole model by brute force."""
+    V, F = cylinder_beside_a_column()
+    s, art, work = mill(V, F, tmp_path, diagonal_mm=None, tool_radius_mm=0.2, extension_mm=0.05, clearance_mm=1.0,
+                        approach_mm=0.3, max_lift_mm=0.2)
+    m, a = art.metrics, art.arrays
+    cyl = a["cl_patch"] == s.face_fields["patch"][0]
+    ang = np.arctan2(a["cl_tip_mm"][cyl, 1], a["cl_tip_mm"][cyl, 0])
+    assert np.all(a["cl_dropped"][cyl][np.abs(ang) < 0.2])
+    assert np.array_equal(a["cl_dropped"], a["cl_collides"] & (a["cl_lift_mm"] == 0))
+    assert m["dropped_positions"] == a["cl_dropped"].sum() and m["lifted_positions"] == (a["cl_lift_mm"] > 0).sum()
+    patch, _, u, ctip, caxis, pen = cut_rows(work / "toolpath.csv")
+    key = {(int(p), round(float(x), 9)): i for i, (p, x) in enumerate(zip(a["cl_patch"], a["cl_u"]))}
+    idx = np.array([key[(int(p), round(float(x), 9))] for p, x in zip(patch, u)])
+    assert len(idx) == m["cut_positions"] > 0 and not a["cl_dropped"][idx].any()
+    bf = brute_force_penetration(V, F, ctip, caxis, a["cl_length_mm"][idx], 0.2)
+    assert bf.max() <= 0.01 and m["cut_penetration_max_mm"] <= 0.01

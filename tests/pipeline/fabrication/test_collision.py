@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from pipeline.fabrication.collision import TriangleSpheres, axis_distance_in_slab, cutter_penetration
+from pipeline.fabrication.collision import TriangleSpheres, axis_distance_in_slab, cutter_penetration, lifted_positions
 
 
 def sampled_slab_distance(tip, axis, length, T, n=150):
@@ -102,3 +102,29 @@ def test_where_the_model_enters():
     pen2 = cutter_penetration(tip, axis, L, radius, spheres, np.array([0]), label)
     assert pen2.depth_near[0] == 0 and pen2.depth_remote[0] == pen.depth_remote[0]
     assert np.isclose(pen2.depth_own[0], 0.02)
+
+
+def test_lift_off_a_plane_and_a_limit():
+    """Cutters lying on a plate z <= 0 (the scene in a random orientation) sunk by depths
+    d: a plate in front of the cutter is cleared in one step, by a lift of exactly d along its normal;
+    a lift limit below d leaves the position uncleared, unlifted, with its depth."""
+    rng = np.random.default_rng(5)
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    V = np.array([[-5, -5, 0], [5, -5, 0], [5, 5, 0], [-5, 5, 0.0]]) @ Q.T
+    F = np.array([[0, 1, 2], [0, 2, 3]])
+    r, d = 0.5, np.array([0.0, 0.005, 0.05, 0.2, 0.4])
+    tip = np.stack([np.linspace(-2, 2, len(d)), np.zeros(len(d)), r - d], 1) @ Q.T
+    axis = np.tile([0.0, 1.0, 0.0], (len(d), 1)) @ Q.T
+    normal = np.tile([0.0, 0.0, 1.0], (len(d), 1)) @ Q.T
+    length = np.full(len(d), 3.0)
+    spheres = TriangleSpheres(V, F)
+    depth = cutter_penetration(tip, axis, length, r, spheres).depth
+    assert np.allclose(depth, d, atol=1e-12)
+    out = lifted_positions(tip, axis, length, normal, r, spheres, depth, tol=0.01, max_lift=0.3)
+    assert out.clear.tolist() == [True, True, True, True, False]
+    assert np.allclose(out.lift, [0, 0, 0.05, 0.2, 0], atol=1e-12)          # within tolerance: not moved
+    assert np.allclose(out.depth, [0, 0.005, 0, 0, 0.4], atol=1e-12)
+    moved = cutter_penetration(tip + out.lift[:, None] * normal, axis, length, r, spheres).depth
+    assert np.allclose(moved[out.clear], out.depth[out.clear], atol=1e-12)
+    none = lifted_positions(tip, axis, length, normal, r, spheres, depth, tol=0.01, max_lift=0.0)
+    assert none.clear.tolist() == [True, True, False, False, False] and np.all(none.lift == 0)
