@@ -58,6 +58,11 @@ def test_exact_developables_at_100_rulings(tmp_path, name, kw):
     assert m["step_valid"] == 1 and m["step_faces"] == m["surfaces"] == m["step_bspline_faces"]
     assert m["step_v_degree_1_faces"] == m["surfaces"] and m["step_iso_straightness_mm"] < 1e-9
     assert m["step_shells"] == 1 and m["local_gouge_positions"] == 0 and m["global_gouge_positions"] == 0
+    # read back from the file: one face, twist on it within 0.1°, its area that of the strips (which
+    # leave out at most the end triangles), every free edge on the mesh boundary, all of it milled
+    assert m["step_twist_max_deg"] <= 0.1 and m["step_free_edges_off_boundary"] == 0
+    assert abs(m["step_area_share"] - s.metrics["strip_area_share"]) < 5e-3 and m["step_area_share"] > 0.97
+    assert m["collision_positions"] == 0 and m["millable_share"] == pytest.approx(1.0)
     # the surface stays within its strips up to the chord sagitta of the rails
     assert m["deviation_max_mm"] < 2e-3 * np.linalg.norm(np.ptp(V, axis=0))
     assert sorted(art.info["files"]) == ["surfaces.iges", "surfaces.step", "toolpath.apt", "toolpath.csv"]
