@@ -20,7 +20,8 @@ it, exact); a position the model enters by more than ``collision_tolerance_mm`` 
 surface along its normal until clear, by at most ``max_lift_mm`` (it then leaves that much material,
 never entering the model), and dropped (not cut) if that does not clear it.  The CL
 program (:mod:`pipeline.fabrication.cl_program`) cuts the collision-free runs of each patch, in a
-greedy nearest-next order, linked through a clearance height above the part; it goes to
+greedy nearest-next order, reached along the surface normal from a clearance sphere around the part
+and linked along it (the whole cutter outside it); it goes to
 ``toolpath.csv`` and ``toolpath.apt`` (formats in that module; unverified for any machine).
 
 Units: the mesh is scaled so that its bounding-box diagonal is ``diagonal_mm`` (or taken as mm when
@@ -102,8 +103,8 @@ class Config(StageConfig):
                                "cutter cylinder against every mesh triangle near it); off: every position is cut")
     collision_tolerance_mm: float = Field(0.01, ge=0, description="a position the model enters deeper than this "
                                           "is a collision and is not cut")
-    clearance_mm: float = Field(10.0, gt=0, description="clearance height above the part's top for the linking "
-                                "moves (the whole cutter above it)")
+    clearance_mm: float = Field(10.0, gt=0, description="clearance of the linking moves: the sphere around the "
+                                "part they run on is this much wider than the part (the whole cutter outside it)")
     max_lift_mm: float = Field(0.3, ge=0, description="a colliding position is moved off the surface along its "
                                "normal until clear, by at most this much (it then leaves that much material); "
                                "0: colliding positions are dropped")
@@ -196,8 +197,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         dropped = ~lift.clear
         runs = CL.cutting_runs(cat["patch"], dropped)
         cut_tip = cat["tip"] + lift.lift[:, None] * cat["normal"]
-        prog = CL.cl_program(runs, {**cat, "tip": cut_tip}, cat["normal"], float(Vmm[:, 2].max()), config.clearance_mm,
-                             config.approach_mm)
+        prog = CL.cl_program(runs, {**cat, "tip": cut_tip}, cat["normal"], Vmm, config.clearance_mm, config.approach_mm)
         move_pen = (CL.program_penetration(prog, lift.depth, r, spheres) if config.global_check
                     else np.zeros(len(prog.kind)))
         CL.write_cl_csv(context.workdir / "toolpath.csv", prog, move_pen, r, config.feed_mm_per_min, config.approach_mm)

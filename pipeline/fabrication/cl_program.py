@@ -1,28 +1,35 @@
 """The flank-milling CL program: collision-free cutting runs, their order, and the moves linking them.
 
 Input: the tool positions of all patches (:func:`pipeline.fabrication.toolpath.toolpath_table`, patch
-after patch, in rail order) and which of them collide with the model
-(:mod:`pipeline.fabrication.collision`).  A *run* is a maximal sequence of at least two consecutive
-collision-free positions of one patch (:func:`cutting_runs`); only runs are cut.  Runs are ordered
-greedily, each time the nearest entry to where the tool left (:func:`greedy_run_order`).  Every run
-is reached and left through the clearance height ``Z = z_top + clearance`` above the part
-(:func:`clearance_tip_z`: the whole cutter segment, tip to ``tip + length · axis``, at or above
-``Z``):
+after patch, in rail order) and which of them cannot be cut (:mod:`pipeline.fabrication.collision`).
+A *run* is a maximal sequence of at least two consecutive cuttable positions of one patch
+(:func:`cutting_runs`); only runs are cut.  Runs are ordered greedily, each time the nearest entry to
+where the tool left (:func:`greedy_run_order`).  Every run is reached and left through a clearance
+sphere around the part (:func:`clearance_sphere`: centre ``c`` the bounding-box centre, radius ``R``
+the farthest vertex plus the clearance): the tool moves along the surface normal until the middle of
+the cutter is on the sphere of radius ``R + L_max / 2`` (``L_max`` the longest cutter segment), so the
+whole cutter is outside the sphere of radius ``R`` whatever its axis, and travels between runs along
+great-circle arcs of that sphere, in steps whose chords stay within ``clearance / 2`` of it
+(:func:`arc_points`).  Per run:
 
-    link (rapid, at clearance, to above the approach point) -> down (rapid, to the approach point:
-    ``approach`` mm off the surface along the tool-side normal) -> approach (feed, to the first
-    position) -> cut (feed, the run's positions) -> retract (feed, ``approach`` mm off the surface)
-    -> up (rapid, to clearance)
+    link (rapid, along the sphere, one row per arc step) -> down (rapid, along the normal, to the
+    approach point ``approach`` mm off the surface) -> approach (feed, to the first position) ->
+    cut (feed, the run's positions) -> retract (feed, ``approach`` mm off the surface along the
+    normal) -> up (rapid, along the normal, back to the sphere)
+
+Unlike a clearance plane above the part, this reaches surfaces facing down or sideways without
+running through the part; the moves along the normal are checked against the model
+(:func:`program_penetration`), the links are outside its bounding sphere by construction.
 
 CL file formats (:func:`write_cl_csv`, :func:`write_cl_apt`; both UNVERIFIED for any specific
 machine — simulate and post-process before cutting):
 
-* CSV: comment lines start with ``#`` (units, cutter, clearance plane, feed), then the header
+* CSV: comment lines start with ``#`` (units, cutter, clearance sphere, feed), then the header
   ``move,patch,ruling,u,x,y,z,i,j,k,penetration_mm`` and one row per move end point in program order:
   ``move`` one of ``link, down, approach, cut, retract, up``; ``patch`` the run's patch; ``ruling`` and
   ``u`` the ruling and surface parameter of a cut position (-1 on the other moves); ``x,y,z`` the tool
   tip (mm); ``i,j,k`` the unit tool axis, tip towards spindle (along the ruling); ``penetration_mm``
-  how deep the model enters the cutter there (the largest over the move's samples for the linking
+  how deep the model enters the cutter there (the largest over the move's samples for the other
   moves; 0 when clear).
 * APT-CL: ``PARTNO``, ``UNITS/MM``, ``CUTTER/d``, ``MULTAX/ON``, then per run a comment, ``RAPID``
   before each rapid ``GOTO``, ``FEDRAT/f,MMPM`` before the feed moves, ``GOTO/x,y,z,i,j,k`` per move
@@ -63,10 +70,44 @@ def millable_spans(patch: np.ndarray, collides: np.ndarray) -> np.ndarray:
     return (patch[1:] == patch[:-1]) & ok[1:] & ok[:-1]
 
 
-def clearance_tip_z(axis: np.ndarray, length: np.ndarray, z_clear: float) -> np.ndarray:
-    """Tip height that puts the whole cutter segment (tip to ``tip + length · axis``) at or above
-    ``z_clear``: ``z_clear + max(0, −axis_z) · length``."""
-    return z_clear + np.maximum(0.0, -np.asarray(axis)[:, 2]) * np.asarray(length)
+def clearance_sphere(V: np.ndarray, clearance: float) -> tuple[np.ndarray, float]:
+    """``(centre, radius)``: the centre of the bounding box of ``V (n,3)`` and the largest distance of a
+    vertex from it plus ``clearance``."""
+    V = np.asarray(V, float)
+    c = 0.5 * (V.max(axis=0) + V.min(axis=0))
+    return c, float(np.linalg.norm(V - c, axis=1).max()) + clearance
+
+
+def normal_exit(p: np.ndarray, n: np.ndarray, offset: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray:
+    """Per row, the smallest ``s >= 0`` with ``|p + offset + s n − centre| >= radius`` (the point ``p +
+    offset`` moved along the unit ``n`` onto the sphere; 0 when it is outside already):
+    ``s = −b + sqrt(b² − (|q|² − radius²))``, ``q = p + offset − centre``, ``b = q · n``."""
+    q = p + offset - centre
+    b = np.einsum("ij,ij->i", q, n)
+    disc = b * b - (np.einsum("ij,ij->i", q, q) - radius * radius)
+    return np.maximum(-b + np.sqrt(np.maximum(disc, 0.0)), 0.0)
+
+
+def arc_points(a: np.ndarray, b: np.ndarray, centre: np.ndarray, radius: float, sag: float) -> np.ndarray:
+    """Points ``(k,3)`` after ``a`` up to ``b`` (both at ``radius`` from ``centre``) along the shorter
+    great-circle arc, spaced so every chord stays within ``sag`` of the sphere (step angle
+    ``2 arccos(1 − sag / radius)``); ``b`` is the last point."""
+    ua, ub = (a - centre) / radius, (b - centre) / radius
+    cosang = float(np.clip(ua @ ub, -1.0, 1.0))
+    ang = float(np.arccos(cosang))
+    step = 2.0 * np.arccos(max(1.0 - sag / radius, -1.0))
+    k = max(1, int(np.ceil(ang / step)))
+    if cosang < -1.0 + 1e-12:   # antipodal: turn about any axis normal to ua
+        w = np.cross(ua, [1.0, 0.0, 0.0] if abs(ua[0]) < 0.9 else [0.0, 1.0, 0.0])
+        ub_dir = np.cross(w / np.linalg.norm(w), ua)
+    else:
+        ub_dir = ub - cosang * ua
+        nrm = np.linalg.norm(ub_dir)
+        ub_dir = ub_dir / nrm if nrm > 0 else ub_dir
+    t = ang * np.arange(1, k + 1) / k
+    out = centre + radius * (np.cos(t)[:, None] * ua + np.sin(t)[:, None] * ub_dir)
+    out[-1] = b
+    return out
 
 
 def greedy_run_order(entry: np.ndarray, exit_: np.ndarray) -> np.ndarray:
@@ -89,8 +130,8 @@ def greedy_run_order(entry: np.ndarray, exit_: np.ndarray) -> np.ndarray:
 class CLProgram(NamedTuple):
     """The moves in program order: ``kind (n,)`` index into :data:`MOVES`, ``patch``, ``ruling`` and
     ``u`` (-1 off the cut), ``position`` (tool-position index of a cut, -1 otherwise), ``tip (n,3)``,
-    ``axis (n,3)``, ``length (n,)`` (the cutter segment used for the checks), the ``order`` of the runs
-    cut, and the clearance plane ``z_clear``."""
+    ``axis (n,3)``, ``length (n,)`` (the cutter segment used for the checks), the ``runs`` in the order
+    cut, and the clearance sphere (``centre``, ``radius``: the whole cutter outside it on the links)."""
 
     kind: np.ndarray
     patch: np.ndarray
@@ -101,68 +142,80 @@ class CLProgram(NamedTuple):
     axis: np.ndarray
     length: np.ndarray
     runs: np.ndarray
-    z_clear: float
+    centre: np.ndarray
+    radius: float
 
 
-def cl_program(runs: np.ndarray, cat: dict, normal: np.ndarray, z_top: float, clearance: float,
+def cl_program(runs: np.ndarray, cat: dict, normal: np.ndarray, V: np.ndarray, clearance: float,
                approach: float) -> CLProgram:
     """Moves for the ``runs`` (:func:`cutting_runs`) of the tool positions ``cat`` (columns ``tip``,
-    ``axis``, ``length``, ``patch``, ``ruling``, ``u``; ``normal (t,3)`` the unit tool-side normals):
-    the runs in :func:`greedy_run_order` of their approach and retract points, each one linked through
-    the clearance plane ``z_top + clearance`` and entered / left ``approach`` mm off the surface along
-    the normal (module docstring).  Between two runs the tool climbs to, crosses at and comes down from
-    the higher of their two clearance heights, so the cutter is above the plane at both orientations."""
-    tip, axis, L = cat["tip"], cat["axis"], cat["length"]
-    z_clear = float(z_top + clearance)
+    ``axis``, ``length``, ``patch``, ``ruling``, ``u``; ``normal (t,3)`` the unit tool-side normals) on
+    the model with vertices ``V``: the runs in :func:`greedy_run_order` of their approach and retract
+    points, entered and left ``approach`` mm off the surface along the normal, reached along the
+    normal from the clearance sphere (:func:`clearance_sphere` with ``clearance``) and linked along it
+    (module docstring)."""
+    tip, axis, L = np.asarray(cat["tip"], float), np.asarray(cat["axis"], float), np.asarray(cat["length"], float)
+    centre, radius = clearance_sphere(V, clearance)
+    half = 0.5 * float(L.max(initial=0.0))
+    r_mid = radius + half                                   # the cutter's middle on this sphere: all of it outside R
     order = np.zeros(0, np.int64)
     if len(runs):
         first, last = runs[:, 0], runs[:, 1] - 1
         order = greedy_run_order(tip[first] + approach * normal[first], tip[last] + approach * normal[last])
-    s, e = runs[order, 0], runs[order, 1] - 1
+    s, e = runs[order, 0].astype(np.int64), (runs[order, 1] - 1).astype(np.int64)
     a_in, a_out = tip[s] + approach * normal[s], tip[e] + approach * normal[e]
-    z_in = np.maximum(a_in[:, 2], clearance_tip_z(axis[s], L[s], z_clear))
-    z_out = np.maximum(a_out[:, 2], clearance_tip_z(axis[e], L[e], z_clear))
-    z_link = np.maximum(z_in, np.r_[-np.inf, z_out[:-1]])                  # across from the last run
-    z_up = np.maximum(z_out, np.r_[z_in[1:], -np.inf])
-    # per run: link, down, approach, its cut positions, retract, up
-    n = e - s + 1
-    size = n + 5
-    start = np.cumsum(size) - size
-    total = int(size.sum())
-    kind = np.full(total, 3, np.int64)
-    pos = np.full(total, -1, np.int64)
-    tips = np.zeros((total, 3))
-    src = np.zeros(total, np.int64)                     # the position whose axis / length / patch a move takes
-    for k in range(3):
-        kind[start + k] = k
-        src[start + k] = s
-    kind[start + n + 3], kind[start + n + 4] = 4, 5
-    src[start + n + 3], src[start + n + 4] = e, e
-    run_of = np.repeat(np.arange(len(s)), n)
-    cut_rows = np.repeat(start + 3, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
-    pos[cut_rows] = src[cut_rows] = s[run_of] + (cut_rows - start[run_of] - 3)
-    tips[cut_rows] = tip[pos[cut_rows]]
-    tips[start] = np.c_[a_in[:, :2], z_link]
-    tips[start + 1], tips[start + 2] = a_in, tip[s]
-    tips[start + n + 3], tips[start + n + 4] = a_out, np.c_[a_out[:, :2], z_up]
-    cut = pos >= 0
+    off_in, off_out = 0.5 * L[s, None] * axis[s], 0.5 * L[e, None] * axis[e]
+    far_in = a_in + normal_exit(a_in, normal[s], off_in, centre, r_mid)[:, None] * normal[s]
+    far_out = a_out + normal_exit(a_out, normal[e], off_out, centre, r_mid)[:, None] * normal[e]
+    rows = []   # (kind, source position, tip, axis): a few rows per run, runs are few (one loop over runs)
+    for k in range(len(s)):
+        if k == 0:
+            rows.append((0, s[k], far_in[k], axis[s[k]]))
+        else:   # along the sphere from the last run's exit to this entry, the cutter's middle on it
+            m0, m1 = far_out[k - 1] + off_out[k - 1], far_in[k] + off_in[k]
+            m0 = centre + r_mid * (m0 - centre) / np.linalg.norm(m0 - centre)
+            m1 = centre + r_mid * (m1 - centre) / np.linalg.norm(m1 - centre)
+            pts = arc_points(m0, m1, centre, r_mid, 0.5 * clearance)
+            w = np.arange(1, len(pts) + 1)[:, None] / len(pts)
+            ax = (1 - w) * axis[e[k - 1]] + w * axis[s[k]]
+            ax /= np.maximum(np.linalg.norm(ax, axis=1, keepdims=True), 1e-300)
+            ax[-1] = axis[s[k]]
+            ln = (1 - w[:, 0]) * L[e[k - 1]] + w[:, 0] * L[s[k]]
+            for p, a_, l_ in zip(pts, ax, ln):
+                rows.append((0, s[k], p - 0.5 * l_ * a_, a_))
+            rows[-1] = (0, s[k], far_in[k], axis[s[k]])
+        rows.append((1, s[k], a_in[k], axis[s[k]]))
+        rows.append((2, s[k], tip[s[k]], axis[s[k]]))
+        rows += [(3, j, tip[j], axis[j]) for j in range(s[k], e[k] + 1)]
+        rows.append((4, e[k], a_out[k], axis[e[k]]))
+        rows.append((5, e[k], far_out[k], axis[e[k]]))
+    kind = np.array([r[0] for r in rows], np.int64)
+    src = np.array([r[1] for r in rows], np.int64)
+    tips = np.array([r[2] for r in rows], float).reshape(-1, 3)
+    axes = np.array([r[3] for r in rows], float).reshape(-1, 3)
+    cut = kind == 3
     return CLProgram(kind=kind, patch=np.asarray(cat["patch"])[src].astype(np.int64),
                      ruling=np.where(cut, np.asarray(cat["ruling"])[src], -1).astype(np.int64),
-                     u=np.where(cut, np.asarray(cat["u"])[src], -1.0), position=pos, tip=tips, axis=axis[src],
-                     length=L[src], runs=runs[order], z_clear=z_clear)
+                     u=np.where(cut, np.asarray(cat["u"])[src], -1.0), position=np.where(cut, src, -1),
+                     tip=tips, axis=axes, length=L[src] if len(src) else np.zeros(0),
+                     runs=runs[order].reshape(-1, 2), centre=centre, radius=radius)
 
 
-def move_samples(prog: CLProgram, per_move: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Cutter positions along every non-cut move but the links (which run above the part): ``(move
-    row, tip, axis, length)``, ``per_move`` points from the previous move's end to this one's, at this
-    move's axis (the axis only turns on the links)."""
-    rows = np.flatnonzero(np.isin(prog.kind, [1, 2, 4, 5]))
-    rows = rows[rows > 0]
-    s = np.linspace(0.0, 1.0, per_move + 1)[1:]
-    a, b = prog.tip[rows - 1], prog.tip[rows]
-    tip = (a[:, None, :] + s[None, :, None] * (b - a)[:, None, :]).reshape(-1, 3)
-    rep = np.repeat(rows, per_move)
-    return rep, tip, prog.axis[rep], prog.length[rep]
+def move_samples(prog: CLProgram, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Cutter positions along every move but the cuts: ``(move row, tip, axis, length)``, points at most
+    ``spacing`` apart from the previous move's end to this one's (the first row: at its end only), at
+    this move's axis and length (the axis turns only along the links, which run outside the clearance
+    sphere).  Cutters ``h = spacing`` apart along a move cover the swept volume up to a depth of
+    ``r − sqrt(r² − h²/4)`` (``h²/8r``) at its sides: 0.03 r at ``h = r/2``."""
+    rows = np.flatnonzero(prog.kind != 3)
+    prev = np.where(rows > 0, rows - 1, rows)
+    a, b = prog.tip[prev], prog.tip[rows]
+    n = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / spacing)).astype(np.int64)
+    rep = np.repeat(np.arange(len(rows)), n)
+    s = (np.arange(len(rep)) - np.repeat(np.cumsum(n) - n, n) + 1) / n[rep]      # (0, 1] along each move
+    tip = a[rep] + s[:, None] * (b - a)[rep]
+    row = rows[rep]
+    return row, tip, prog.axis[row], prog.length[row]
 
 
 def write_cl_csv(path: Path, prog: CLProgram, penetration: np.ndarray, radius: float, feed: float,
@@ -171,7 +224,8 @@ def write_cl_csv(path: Path, prog: CLProgram, penetration: np.ndarray, radius: f
     lines = [f"# devfab flank-milling CL data, {WARNING}",
              f"# units mm; cylindrical cutter radius {radius:.6g} mm; x,y,z = tool tip; i,j,k = unit tool axis "
              "tip->spindle",
-             f"# clearance plane z = {prog.z_clear:.6f} (whole cutter above it on link/up moves); approach and "
+             f"# clearance sphere centre {prog.centre[0]:.6f},{prog.centre[1]:.6f},{prog.centre[2]:.6f} radius "
+             f"{prog.radius:.6f} (whole cutter outside it on link moves; reached along the normal); approach and "
              f"retract {approach:.6g} mm along the tool-side normal; feed {feed:.6g} mm/min on approach/cut/retract",
              "move,patch,ruling,u,x,y,z,i,j,k,penetration_mm"]
     for k, p, r, u, t, a, pen in zip(prog.kind, prog.patch, prog.ruling, prog.u, prog.tip, prog.axis, penetration):
@@ -183,10 +237,13 @@ def write_cl_csv(path: Path, prog: CLProgram, penetration: np.ndarray, radius: f
 def write_cl_apt(path: Path, prog: CLProgram, radius: float, feed: float) -> None:
     """``toolpath.apt`` (APT-CL, format in the module docstring)."""
     out = [f"$$ devfab flank-milling CL data, {WARNING}", "PARTNO/DEVFAB", "UNITS/MM", f"CUTTER/{2 * radius:.6f}",
-           "MULTAX/ON", f"$$ clearance plane z = {prog.z_clear:.6f}"]
+           "MULTAX/ON", f"$$ clearance sphere centre {prog.centre[0]:.6f},{prog.centre[1]:.6f},{prog.centre[2]:.6f}"
+                        f" radius {prog.radius:.6f}"]
+    last = -1
     for k, p, t, a in zip(prog.kind, prog.patch, prog.tip, prog.axis):
-        if MOVES[k] == "link":
+        if MOVES[k] == "link" and last != k:       # the first row of a run's link
             out.append(f"$$ patch {p}")
+        last = k
         if MOVES[k] in RAPID_MOVES:
             out.append("RAPID")
         elif MOVES[k] == "approach":
@@ -210,14 +267,15 @@ def millable_areas(surface, u: np.ndarray, collides: np.ndarray) -> tuple[float,
 def program_penetration(prog: CLProgram, cut_depth: np.ndarray, radius: float, spheres) -> np.ndarray:
     """Per move of ``prog``: how deep the model (``spheres``, a
     :class:`~pipeline.fabrication.collision.TriangleSpheres`) enters the cutter of ``radius`` — the
-    position's own depth ``cut_depth`` on cuts, the largest over :func:`move_samples` along the down,
-    approach, retract and up moves (0 on links, which run above the part)."""
+    position's own depth ``cut_depth`` on cuts, the largest over :func:`move_samples` (``radius / 2``
+    apart) along every other
+    move (the links too, though they run outside the clearance sphere by construction)."""
     from pipeline.fabrication.collision import cutter_penetration
 
     out = np.zeros(len(prog.kind))
     cut = prog.position >= 0
     out[cut] = np.asarray(cut_depth)[prog.position[cut]]
-    rows, tip, axis, length = move_samples(prog)
+    rows, tip, axis, length = move_samples(prog, 0.5 * radius)
     if len(rows):
         np.maximum.at(out, rows, cutter_penetration(tip, axis, length, radius, spheres).depth)
     return out

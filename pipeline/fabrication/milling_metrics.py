@@ -79,7 +79,7 @@ def collision_metrics(pen, collides: np.ndarray, prog, move_pen: np.ndarray, tol
         "millable_share": milled / total if total > 0 else 0.0,
         "millable_area_over_mesh": milled / mesh_area if mesh_area > 0 else 0.0,
         "millable_share_patch_min": float(share.min()) if len(share) else 0.0,
-        "clearance_z_mm": prog.z_clear, "collision_tolerance_mm": tol,
+        "clearance_radius_mm": prog.radius, "collision_tolerance_mm": tol,
     }
 
 

@@ -126,7 +126,7 @@ def test_default_run_then_cached(tmp_path, bundled_run):
     # every run leaves a report; cached reruns reuse its plots (keyed by stage keys)
     assert (out / "default" / "index.html").stat().st_size > 1000
     stamps = sorted((out / "default" / "report").glob("*/figures.key"))
-    assert [s.parent.name for s in stamps] == ["develop", "flatten"]
+    assert [s.parent.name for s in stamps] == ["develop", "flatten", "milling"]
     for stamp in stamps:
         drawn = json.loads(stamp.read_text())
         assert drawn["key"] == manifest["stages"][stamp.parent.name]["key"]

@@ -140,7 +140,7 @@ def test_cl_file_format_and_tool_contact(tmp_path):
     ang = np.arctan2(np.linalg.norm(np.cross(arr["cl_axis"][at], mesh_dir), axis=1),
                      np.einsum("ij,ij->i", arr["cl_axis"][at], mesh_dir))
     assert ang.max() <= 1e-9
-    # approach / retract: 5 mm off the surface along the tool-side normal (outwards), from / to clearance
+    # approach / retract: 5 mm off the surface along the tool-side normal (outwards), from / to the sphere
     ax0 = data[moves.index("approach"), 6:9]
     down, first = data[moves.index("down"), 3:6], data[moves.index("approach"), 3:6]
     off = down - first
@@ -409,35 +409,44 @@ def test_positions_colliding_with_another_part_are_not_cut(tmp_path):
     assert 0 < m["millable_share"] < 1 and np.all((a["patch_millable_share"] >= 0) & (a["patch_millable_share"] <= 1))
 
 
-def test_cl_moves_between_runs_climb_to_the_clearance_height(tmp_path):
+def test_cl_moves_between_runs_go_through_the_clearance_sphere(tmp_path):
     V, F = cylinder_beside_a_column()
     _, art, work = mill(V, F, tmp_path, diagonal_mm=None, tool_radius_mm=0.2, extension_mm=0.05, clearance_mm=1.0,
                         approach_mm=0.3)
     _, moves, data = read_csv(work / "toolpath.csv")
     text = (work / "toolpath.csv").read_text()
-    z_clear = V[:, 2].max() + 1.0
-    assert f"clearance plane z = {z_clear:.6f}" in text and art.metrics["clearance_z_mm"] == pytest.approx(z_clear)
+    centre = 0.5 * (V.max(axis=0) + V.min(axis=0))
+    bound = np.linalg.norm(V - centre, axis=1).max()                # the model's bounding sphere about it
+    assert f"radius {bound + 1.0:.6f}" in text and art.metrics["clearance_radius_mm"] == pytest.approx(bound + 1.0)
     assert art.metrics["cut_runs"] >= 3
-    # the program: per run link, down, approach, cut..., retract, up
+    # the program: per run link (one row per arc step), down, approach, cut..., retract, up
     word = "".join({"link": "L", "down": "D", "approach": "A", "cut": "C", "retract": "R", "up": "U"}[w] for w in moves)
     import re
-    assert re.fullmatch(r"(LDAC{2,}RU)+", word), word
-    assert word.count("L") == art.metrics["cut_runs"]
-    # the cutter length of each move: that of the run's positions (previous cut for up, next for link)
+    assert re.fullmatch(r"(L+DAC{2,}RU)+", word), word
+    assert len(re.findall("L+", word)) == art.metrics["cut_runs"]
     a = art.arrays
-    key = {(int(p), round(float(x), 9)): L for p, x, L in zip(a["cl_patch"], a["cl_u"], a["cl_length_mm"])}
-    cut_len = [key[(int(r[0]), round(float(r[2]), 9))] if w == "cut" else np.nan for w, r in zip(moves, data)]
-    before = [next(c for c in cut_len[i::-1] if c == c) if "cut" in moves[:i + 1] else np.nan for i in range(len(moves))]
-    after = [next((c for c in cut_len[i:] if c == c), np.nan) for i in range(len(moves))]
+    key = {(int(p), round(float(x), 9)): i for i, (p, x) in enumerate(zip(a["cl_patch"], a["cl_u"]))}
+    cut_idx = [key[(int(r[0]), round(float(r[2]), 9))] if w == "cut" else -1 for w, r in zip(moves, data)]
     tip, axis = data[:, 3:6], data[:, 6:9]
+    L = a["cl_length_mm"].max()
+    seg = np.linspace(0, 1, 11)
     for i, w in enumerate(moves):
-        if w in ("link", "up"):   # the whole cutter segment at or above the clearance plane
-            L = before[i] if w == "up" else after[i]
-            assert min(tip[i, 2], tip[i, 2] + L * axis[i, 2]) >= z_clear - 1e-9
-        if w == "down":   # straight down from the link: same x, y, same axis
-            assert np.allclose(tip[i, :2], tip[i - 1, :2]) and np.allclose(axis[i], axis[i - 1]) and tip[i, 2] < tip[i - 1, 2]
-        if w == "link" and i:   # across at one height from the previous up
-            assert tip[i, 2] == pytest.approx(tip[i - 1, 2])
+        if w == "link" and i:   # from the previous row (the last up) along chords, the whole cutter outside the
+            # model's bounding sphere at every point of the chord, whatever the axis along it
+            for t in np.linspace(0, 1, 21):
+                p = (1 - t) * tip[i - 1] + t * tip[i]
+                for ax in (axis[i - 1], axis[i]):
+                    pts = p + np.outer(seg, L * ax)
+                    assert np.linalg.norm(pts - centre, axis=1).min() > bound
+        if w in ("down", "up"):   # along the tool-side normal of the run's first / last position, same axis
+            j = next(cut_idx[k] for k in (range(i + 1, len(moves)) if w == "down" else range(i, -1, -1))
+                     if cut_idx[k] >= 0)
+            d = (tip[i - 1] - tip[i]) if w == "down" else (tip[i] - tip[i - 1])
+            assert np.linalg.norm(np.cross(d, a["cl_normal"][j])) < 1e-9 * max(np.linalg.norm(d), 1)
+            assert d @ a["cl_normal"][j] > 0 and np.allclose(axis[i], axis[i - 1])
+        if w in ("up",) or (w == "link" and moves[i + 1] == "down"):   # on the sphere: the cutter's middle at
+            mid = tip[i] + 0.5 * a["cl_length_mm"][j if w == "up" else cut_idx[i + 3]] * axis[i]  # R + L_max / 2
+            assert np.linalg.norm(mid - centre) == pytest.approx(bound + 1.0 + 0.5 * L, abs=1e-9)
     # greedy nearest next: each run's entry (approach point) is the nearest of the runs not cut yet to
     # where the tool left the last one (retract point)
     entry = tip[[i for i, w in enumerate(moves) if w == "down"]]
@@ -445,12 +454,13 @@ def test_cl_moves_between_runs_climb_to_the_clearance_height(tmp_path):
     for k in range(len(entry) - 1):
         d = np.linalg.norm(entry[k + 1:] - exit_[k], axis=1)
         assert d[0] <= d.min() + 1e-9
-    # the linking moves are reported when they run into the model (a vertical descent onto the part's
-    # underside would); the link rows themselves stay above it
+    # the moves' penetration column: the links clear, the rest as measured
     assert data[[i for i, w in enumerate(moves) if w == "link"], 9].max() == 0.0
+    assert art.metrics["link_moves_colliding"] == int(((np.array(moves) != "cut") & (data[:, 9] > 0.01)).sum())
     apt = (work / "toolpath.apt").read_text().splitlines()
     assert sum(l.startswith("GOTO/") for l in apt) == len(moves)
     assert apt.count("RAPID") == sum(w in ("link", "down", "up") for w in moves)
+    assert sum(l.startswith("$$ patch") for l in apt) == art.metrics["cut_runs"]
 
 
 def step_shells(path):
@@ -610,3 +620,32 @@ def test_lift_never_moves_a_cutter_into_another_part(tmp_path):
     assert len(idx) == m["cut_positions"] > 0 and not a["cl_dropped"][idx].any()
     bf = brute_force_penetration(V, F, ctip, caxis, a["cl_length_mm"][idx], 0.2)
     assert bf.max() <= 0.01 and m["cut_penetration_max_mm"] <= 0.01
+
+
+def test_surfaces_facing_down_are_reached_without_crossing_the_part(tmp_path):
+    """A square column lying on its side (rulings along x): one of its four planar sides faces straight
+    down.  Every run is reached along its normal from the clearance sphere, so no move enters the part
+    (checked densely against every triangle), where a vertical descent from above onto those sides
+    would run through it."""
+    V, F = rm.capped_prism(n=4, rows=3)            # a square column: four planar sides, creased
+    c, s_ = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    V = V[:, [2, 0, 1]] @ np.array([[1, 0, 0], [0, c, -s_], [0, s_, c]]).T    # on its side, one side facing down
+    _, art, work = mill(V, F, tmp_path, diagonal_mm=None, tool_radius_mm=0.1, extension_mm=0.05, clearance_mm=0.5,
+                        approach_mm=0.2)
+    m = art.metrics
+    _, moves, data = read_csv(work / "toolpath.csv")
+    assert m["cut_runs"] == 4 and m["collision_positions"] == 0 and m["link_moves_colliding"] == 0
+    assert np.sum(art.arrays["cl_normal"][:, 2] < -0.99) == m["tool_positions"] / 4    # the side facing down
+    tip, axis = data[:, 3:6], data[:, 6:9]
+    L = art.arrays["cl_length_mm"].max()
+    rows = [i for i, w in enumerate(moves) if w != "cut" and i > 0]
+    t = np.linspace(0, 1, 41)
+    P = np.concatenate([tip[i - 1] + np.outer(t, tip[i] - tip[i - 1]) for i in rows])
+    A = np.repeat(axis[rows], len(t), axis=0)
+    pen = brute_force_penetration(V, F, P, A, np.full(len(P), L * 0.999), 0.1)
+    assert pen.max() <= 0.01
+    down = [i for i, w in enumerate(moves) if w == "down" and tip[i, 2] < V[:, 2].min()]   # under the part
+    assert len(down) == 1
+    for i in down:   # the vertical alternative: straight up from the approach point
+        P = tip[i] + np.outer(t, [0.0, 0.0, 3.0])
+        assert brute_force_penetration(V, F, P, np.repeat(axis[i:i + 1], len(t), 0), np.full(len(t), L), 0.1).max() > 0.05
