@@ -245,8 +245,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
 
 
 def preview(artifact: MeshArtifact, path: Path) -> None:
-    """The milling surfaces coloured by twist over the grey mesh, the spans where the cutter collides
-    with the model in red (:func:`pipeline.reports.surfaces.render_milling_surfaces`)."""
+    """The milling surfaces coloured by twist over the grey mesh, the spans that cannot be cut without
+    the cutter entering the model in red (:func:`pipeline.reports.surfaces.render_milling_surfaces`)."""
     from pipeline.reports.surfaces import render_milling_surfaces
 
     render_milling_surfaces(artifact, path)

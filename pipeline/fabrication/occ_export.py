@@ -99,8 +99,9 @@ _STEP_TIME = re.compile(r"('\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d')")
 def export_step(shape, path: Path) -> None:
     """STEP AP214 in millimetres; the header time stamp is fixed so equal shapes give equal bytes."""
     from OCP.Interface import Interface_Static
-    from OCP.STEPControl import STEPControl_AsIs, STEPControl_Writer
+    from OCP.STEPControl import STEPControl_AsIs, STEPControl_Controller, STEPControl_Writer
 
+    STEPControl_Controller.Init_s()  # registers the write.step.* parameters: else the first call's are ignored
     Interface_Static.SetCVal_s("write.step.schema", "AP214IS")
     Interface_Static.SetCVal_s("write.step.unit", "MM")
     Interface_Static.SetCVal_s("write.step.product.name", "devfab ruled surfaces")  # else a session counter

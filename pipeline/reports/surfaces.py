@@ -2,7 +2,7 @@
 and the collision-free share per patch (matplotlib, Agg, byte-deterministic).
 
 Both read only the milling artifact: its surfaces (``surface_*`` arrays, in mm), its tool positions
-(``cl_patch``, ``cl_u``, ``cl_twist_deg``, ``cl_collides``) and ``patch_millable_share``.
+(``cl_patch``, ``cl_u``, ``cl_twist_deg``, ``cl_dropped``) and ``patch_millable_share``.
 """
 
 from __future__ import annotations
@@ -18,13 +18,13 @@ COLLIDES_RGB = (0.86, 0.08, 0.08)
 def span_quads(artifact, sub: int = 3, rows: int = 2):
     """The surfaces cut into quads: per span between consecutive tool positions of a surface, ``sub``
     steps along the rails and ``rows`` across. Returns ``(quads (q,4,3) in mesh units, twist_deg (q,),
-    collides (q,))`` — a span's twist is the larger of its two positions', it collides when either
-    end does."""
+    unmillable (q,))`` — a span's twist is the larger of its two positions', it is unmillable when either
+    end is dropped (``cl_dropped``)."""
     from pipeline.fabrication.ruled_surface import surfaces_from_arrays
 
     a = artifact.arrays
     s = artifact.metrics.get("mm_per_unit", 1.0) or 1.0
-    patch, u, tw, bad = (np.asarray(a[k]) for k in ("cl_patch", "cl_u", "cl_twist_deg", "cl_collides"))
+    patch, u, tw, bad = (np.asarray(a[k]) for k in ("cl_patch", "cl_u", "cl_twist_deg", "cl_dropped"))
     quads, twist, coll = [], [], []
     v = np.linspace(0.0, 1.0, rows + 1)
     for surf, p in zip(surfaces_from_arrays(a), np.asarray(a["surface_patch"]).tolist()):
@@ -53,7 +53,7 @@ def lambert(normals: np.ndarray, light=(0.3, -0.5, 0.8)) -> np.ndarray:
 
 def render_milling_surfaces(artifact, path: Path, elev: float = 20.0, azim: float = 145.0) -> None:
     """Write a PNG of the milling surfaces over the mesh: the surfaces coloured by twist (0 to
-    :data:`TWIST_RANGE_DEG`, above saturated), spans where the cutter collides with the model in red,
+    :data:`TWIST_RANGE_DEG`, above saturated), spans that cannot be cut without the cutter entering the model (even lifted) in red,
     the mesh outside the milled patches in grey."""
     import matplotlib
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
@@ -78,11 +78,12 @@ def render_milling_surfaces(artifact, path: Path, elev: float = 20.0, azim: floa
     ax.add_collection3d(Poly3DCollection(polys, facecolors=colors, edgecolors=(0, 0, 0, 0.03), linewidths=0.1))
     frame_3d_axes(ax, V, elev=elev, azim=azim)
     sm = matplotlib.cm.ScalarMappable(cmap=cmap, norm=matplotlib.colors.Normalize(0.0, TWIST_RANGE_DEG))
-    fig.colorbar(sm, ax=ax, shrink=0.6, extend="max", label="twist along the ruling (°); red: cutter collides")
+    fig.colorbar(sm, ax=ax, shrink=0.6, extend="max", label="twist along the ruling (°); red: not millable")
     ax.set_title(f"milling: {int(m.get('surfaces', 0))} surfaces in {int(m.get('step_shells', 0))} shells, "
                  f"STEP faces {100 * m.get('step_area_share', 0):.0f} % of the area\n"
                  f"twist mean {m.get('step_twist_mean_deg', 0):.2f}°, max {m.get('step_twist_max_deg', 0):.2g}°; "
-                 f"collision-free {100 * m.get('millable_share', 0):.0f} % of the surfaces", fontsize=9)
+                 f"millable {100 * m.get('millable_share', 0):.0f} % of the surfaces "
+                 f"({100 * m.get('millable_share_unlifted', 0):.0f} % without lifting)", fontsize=9)
     fig.tight_layout()
     save_png(fig, path)
     plt.close(fig)
@@ -106,9 +107,11 @@ def plot_millable_share(artifact, path: Path) -> None:
     ax.bar(x, 100 * share, width=0.85, color=matplotlib.colormaps["tab20"]((group % 20) / 19.0))
     ax.set_xlim(-1, max(len(share), 1))
     ax.set_ylim(0, 100)
-    ax.set_ylabel("collision-free area (%)")
-    ax.set_title(f"collision-free share per patch: overall {100 * m.get('millable_share', 0):.1f} % of the surfaces "
-                 f"({int(m.get('collision_positions', 0))} of {int(m.get('tool_positions', 0))} positions collide)",
+    ax.set_ylabel("millable area (%)")
+    ax.set_title(f"millable share per patch (lifted up to the limit): overall {100 * m.get('millable_share', 0):.1f} "
+                 f"% of the surfaces "
+                 f"({int(m.get('collision_positions', 0))} of {int(m.get('tool_positions', 0))} positions collide, "
+                 f"{int(m.get('lifted_positions', 0))} lifted clear)",
                  fontsize=9)
     patch = np.asarray(a["cl_patch"])
     depth = np.zeros((len(share), 3))

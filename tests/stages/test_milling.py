@@ -649,3 +649,23 @@ def test_surfaces_facing_down_are_reached_without_crossing_the_part(tmp_path):
     for i in down:   # the vertical alternative: straight up from the approach point
         P = tip[i] + np.outer(t, [0.0, 0.0, 3.0])
         assert brute_force_penetration(V, F, P, np.repeat(axis[i:i + 1], len(t), 0), np.full(len(t), L), 0.1).max() > 0.05
+
+
+def test_first_step_file_of_a_process_has_the_fixed_header(tmp_path):
+    """OCC registers the STEP writer's parameters with its first writer: set before that, they are
+    ignored, and the first file of a fresh process would carry OCC's own product name and counter."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from pathlib import Path; import numpy as np\n"
+            "from pipeline.fabrication.occ_export import build_shell, export_step\n"
+            "from pipeline.fabrication.ruled_surface import fit_ruled_patch\n"
+            "t = np.linspace(0, 1, 5)[:, None]\n"
+            "p = fit_ruled_patch(np.hstack([t, 0 * t, 0 * t]), np.hstack([t, 0 * t + 1, 0 * t]))\n"
+            "export_step(build_shell([p], 1.0, 0.01)[0], Path(sys.argv[1]))\n")
+    path = tmp_path / "one.step"
+    proc = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    text = path.read_text()
+    assert "PRODUCT('devfab ruled surfaces','devfab ruled surfaces'" in text and "translator" not in text
+    assert "AUTOMOTIVE_DESIGN" in text and "'1970-01-01T00:00:00'" in text
