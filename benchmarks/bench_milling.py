@@ -42,6 +42,7 @@ from pipeline.artifacts import load_artifact  # noqa: E402
 
 CASES = {"spot": None, "bunny": ROOT / "tests" / "data" / "bunny.obj"}
 TOL_MM = 0.01
+MOVE_SAMPLES = 31   # interior points checked on each move between two cut positions (the stage checks 15)
 
 
 def run_pipeline(name: str, mesh: Path | None, out: Path) -> Path:
@@ -114,6 +115,15 @@ def measure_run(run_dir: Path) -> dict:
     key = {(int(p), round(float(x), 9)): i for i, (p, x) in enumerate(zip(a["cl_patch"], a["cl_u"]))}
     idx = np.array([key[(int(p), round(float(x), 9))] for p, x in zip(patch, u)], np.int64)
     cut_depth = cutter_penetration(tip, axis, L[idx], r, spheres).depth
+    # the moves between consecutive cut positions of a patch, as a machine interpolates them
+    k = np.flatnonzero((patch[1:] == patch[:-1]) & (idx[1:] == idx[:-1] + 1))
+    s = (np.arange(1, MOVE_SAMPLES + 1) / (MOVE_SAMPLES + 1))[None, :, None]
+    mt = (1 - s) * tip[k][:, None] + s * tip[k + 1][:, None]
+    ma = (1 - s) * axis[k][:, None] + s * axis[k + 1][:, None]
+    ma /= np.linalg.norm(ma, axis=2, keepdims=True)
+    ml = (1 - s[..., 0]) * L[idx[k]][:, None] + s[..., 0] * L[idx[k + 1]][:, None]
+    move_depth = cutter_penetration(mt.reshape(-1, 3), ma.reshape(-1, 3), ml.ravel(), r, spheres).depth
+    move_depth = move_depth.reshape(len(k), MOVE_SAMPLES).max(axis=1, initial=0.0)
     return {
         "strips_seconds": st["strips"]["compute_seconds"], "milling_seconds": st["milling"]["compute_seconds"],
         "strip_area_share": load_artifact(run_dir / "strips" / "artifact").metrics["strip_area_share"],
@@ -125,11 +135,13 @@ def measure_run(run_dir: Path) -> dict:
         "tool_positions": len(depth), "colliding_positions": int((depth > TOL_MM).sum()),
         "cut_positions": len(idx), "cut_positions_colliding": int((cut_depth > TOL_MM).sum()),
         "cut_penetration_max_mm": float(cut_depth.max(initial=0.0)),
+        "cut_moves": len(k), "cut_moves_colliding": int((move_depth > TOL_MM).sum()),
+        "cut_move_penetration_max_mm": float(move_depth.max(initial=0.0)),
         # the stage's own figures (None where the code did not have them)
         **{f"stage_{k}": m.get(k) for k in ("millable_share", "millable_share_unlifted", "lifted_positions",
                                             "dropped_positions", "lift_max_mm", "lift_mean_mm", "cut_runs",
-                                            "link_moves_colliding", "patch_groups", "shared_rails",
-                                            "shared_rulings")},
+                                            "link_moves_colliding", "cut_spans_refused", "patch_groups",
+                                            "shared_rails", "shared_rulings")},
     }
 
 
@@ -161,7 +173,9 @@ def line(name: str, code: str, f: dict) -> str:
             f"(strips {100 * f['strip_area_share']:.1f} %), twist {f['step_twist_mean_deg']:.2f}° / "
             f"{f['step_twist_max_deg']:.3g}°, dev {f['step_deviation_max_mm']:.3g} mm | positions "
             f"{f['tool_positions']}, colliding {f['colliding_positions']}, cut {f['cut_positions']} of which "
-            f"colliding {f['cut_positions_colliding']} (deepest {f['cut_penetration_max_mm']:.3g} mm), lifted "
+            f"colliding {f['cut_positions_colliding']} (deepest {f['cut_penetration_max_mm']:.3g} mm), moves between "
+            f"them {f['cut_moves']} of which colliding {f['cut_moves_colliding']} (deepest "
+            f"{f['cut_move_penetration_max_mm']:.3g} mm), lifted "
             f"{f['stage_lifted_positions']} (max {f['stage_lift_max_mm']}), collision-free share "
             f"{f['stage_millable_share']} | "
             f"strips {f['strips_seconds']:.2f} s, milling {f['milling_seconds']:.2f} s")

@@ -194,8 +194,12 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         collides = pen.depth > tol
         lift = C.lifted_positions(cat["tip"], cat["axis"], cat["length"], cat["normal"], r, spheres, pen.depth, tol,
                                   config.max_lift_mm)
+        joined = cat["patch"][1:] == cat["patch"][:-1]
+        lift, span_ok = (C.lifted_spans(cat["tip"], cat["axis"], cat["length"], cat["normal"], r, spheres, lift,
+                                        joined, pen.depth, tol, config.max_lift_mm) if config.global_check
+                         else (lift, joined))
         dropped = ~lift.clear
-        runs = CL.cutting_runs(cat["patch"], dropped)
+        runs = CL.cutting_runs(cat["patch"], dropped, span_ok)
         cut_tip = cat["tip"] + lift.lift[:, None] * cat["normal"]
         prog = CL.cl_program(runs, {**cat, "tip": cut_tip}, cat["normal"], Vmm, config.clearance_mm, config.approach_mm)
         move_pen = (CL.program_penetration(prog, lift.depth, r, spheres) if config.global_check
@@ -206,7 +210,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         bar.update()
 
     bounds = np.cumsum([0] + [len(p.positions.u) for p in paths])
-    areas = np.array([CL.millable_areas(s, p.positions.u, dropped[a:b])
+    areas = np.array([CL.millable_areas(s, p.positions.u, dropped[a:b], span_ok[a:max(b - 1, a)])
                       for s, p, a, b in zip(surfaces, paths, bounds[:-1], bounds[1:])]).reshape(-1, 2)
     unlifted = sum(CL.millable_areas(s, p.positions.u, collides[a:b])[1]
                    for s, p, a, b in zip(surfaces, paths, bounds[:-1], bounds[1:]))
@@ -221,6 +225,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         **MM.toolpath_metrics(cat, per_patch),
         **MM.collision_metrics(pen, collides, prog, move_pen, tol, areas, share, mesh_area),
         **MM.lift_metrics(lift, collides, unlifted, float(areas[:, 0].sum())),
+        "cut_spans_refused": int((joined & ~dropped[:-1] & ~dropped[1:] & ~span_ok).sum()),
         **MM.step_metrics(step, step_q, valid, free_edges, mesh_area),
         "mm_per_unit": scale, "tool_radius_mm": r,
     }

@@ -48,15 +48,16 @@ RAPID_MOVES = ("link", "down", "up")
 WARNING = "UNVERIFIED for any specific machine: simulate and post-process before cutting"
 
 
-def cutting_runs(patch: np.ndarray, collides: np.ndarray) -> np.ndarray:
+def cutting_runs(patch: np.ndarray, collides: np.ndarray, span_ok: np.ndarray | None = None) -> np.ndarray:
     """Runs ``(r, 2)`` of position indices ``[start, end)``: maximal sequences of at least two
     consecutive positions of one patch (``patch (t,)``, positions grouped by patch in rail order) none
-    of which ``collides (t,)``."""
+    of which ``collides (t,)``, and (with ``span_ok (t−1,)``) no move between which is flagged."""
     ok = ~np.asarray(collides, bool)
     patch = np.asarray(patch)
     if not len(ok):
         return np.zeros((0, 2), np.int64)
-    brk = np.r_[True, (patch[1:] != patch[:-1]) | ~ok[1:] | ~ok[:-1]]      # a new run may start here
+    span = np.ones(len(ok) - 1, bool) if span_ok is None else np.asarray(span_ok, bool)
+    brk = np.r_[True, (patch[1:] != patch[:-1]) | ~ok[1:] | ~ok[:-1] | ~span]      # a new run may start here
     start = np.flatnonzero(brk)
     end = np.r_[start[1:], len(ok)]
     keep = ok[start] & (end - start >= 2)
@@ -253,14 +254,18 @@ def write_cl_apt(path: Path, prog: CLProgram, radius: float, feed: float) -> Non
     path.write_text("\n".join(out) + "\n")
 
 
-def millable_areas(surface, u: np.ndarray, collides: np.ndarray) -> tuple[float, float]:
+def millable_areas(surface, u: np.ndarray, collides: np.ndarray, span_ok: np.ndarray | None = None
+                   ) -> tuple[float, float]:
     """``(area, millable area)`` of a surface (a :class:`~pipeline.fabrication.ruled_surface.RuledPatch`)
     cut at its tool positions' parameters ``u (n,)``: the spans between consecutive positions, millable
-    when neither end ``collides (n,)`` (the spans the cutting moves sweep)."""
+    when neither end ``collides (n,)`` and (with ``span_ok (n−1,)``) the move is not flagged (the spans
+    the cutting moves sweep)."""
     from pipeline.fabrication.ruled_surface import span_areas
 
     a = span_areas(surface, u)
     ok = ~np.asarray(collides[:-1], bool) & ~np.asarray(collides[1:], bool)
+    if span_ok is not None:
+        ok &= np.asarray(span_ok, bool)
     return float(a.sum()), float(a[ok].sum())
 
 

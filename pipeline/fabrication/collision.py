@@ -264,3 +264,57 @@ def lifted_positions(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, norm
         active = active[depth[active] > tol]
     clear = (depth <= tol) & (lift <= max_lift)
     return Lift(lift=np.where(clear, lift, 0.0), depth=np.where(clear, depth, nominal), clear=clear)
+
+
+def span_penetration(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, radius: float,
+                     spheres: TriangleSpheres, first: np.ndarray, samples: int = 15) -> np.ndarray:
+    """How deep the model enters the cutter along the straight move from position ``first[k]`` to
+    ``first[k] + 1``: the largest :func:`cutter_penetration` over ``samples`` interior points, tip,
+    axis (renormalised) and length interpolated linearly as a machine interpolates between two
+    positions.  ``(len(first),)``."""
+    first = np.asarray(first, np.int64)
+    if not len(first):
+        return np.zeros(0)
+    s = (np.arange(1, samples + 1) / (samples + 1))[None, :, None]
+    t0, t1 = tip[first][:, None], tip[first + 1][:, None]
+    a = (1 - s) * axis[first][:, None] + s * axis[first + 1][:, None]
+    a = a / np.maximum(np.linalg.norm(a, axis=2, keepdims=True), 1e-300)
+    L = (1 - s[..., 0]) * length[first][:, None] + s[..., 0] * length[first + 1][:, None]
+    d = cutter_penetration(((1 - s) * t0 + s * t1).reshape(-1, 3), a.reshape(-1, 3), L.ravel(), radius, spheres).depth
+    return d.reshape(len(first), samples).max(axis=1)
+
+
+def lifted_spans(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, normal: np.ndarray, radius: float,
+                 spheres: TriangleSpheres, lift: Lift, joined: np.ndarray, nominal: np.ndarray, tol: float,
+                 max_lift: float, rounds: int = 3) -> tuple[Lift, np.ndarray]:
+    """The moves between consecutive positions cleared too: for every span ``k -> k+1`` with
+    ``joined[k]`` (same patch) between two clear positions of ``lift`` (:func:`lifted_positions`) whose
+    interior the model enters by ``d > tol`` (:func:`span_penetration`, at the lifted tips), both ends
+    are lifted ``d`` further and re-checked against the whole model, at most ``rounds`` times; an end
+    whose lift would exceed ``max_lift`` is no longer clear (its depth then the unlifted ``nominal``,
+    as :func:`lifted_positions` reports it).  Returns ``(lift, span_clear (t−1,))``:
+    ``span_clear[k]`` when both ends are clear and the move between them is within ``tol``."""
+    lf, depth, clear = lift.lift.copy(), lift.depth.copy(), lift.clear.copy()
+    joined = np.asarray(joined, bool)
+    span_ok = np.zeros(len(joined), bool)
+    for r in range(rounds + 1):
+        cand = np.flatnonzero(joined & clear[:-1] & clear[1:])
+        d = span_penetration(tip + lf[:, None] * normal, axis, length, radius, spheres, cand)
+        span_ok[:] = False
+        span_ok[cand[d <= tol]] = True
+        bad, dbad = cand[d > tol], d[d > tol]
+        if not len(bad) or r == rounds:
+            break
+        extra = np.zeros(len(lf))
+        np.maximum.at(extra, bad, dbad)
+        np.maximum.at(extra, bad + 1, dbad)
+        moved = np.flatnonzero(extra > 0)
+        over = moved[lf[moved] + extra[moved] > max_lift]
+        clear[over] = False
+        moved = moved[lf[moved] + extra[moved] <= max_lift]
+        lf[moved] += extra[moved]
+        depth[moved] = cutter_penetration(tip[moved] + lf[moved, None] * normal[moved], axis[moved], length[moved],
+                                          radius, spheres).depth
+        clear[moved] = depth[moved] <= tol
+    span_ok &= clear[:-1] & clear[1:]
+    return Lift(lift=np.where(clear, lf, 0.0), depth=np.where(clear, depth, nominal), clear=clear), span_ok

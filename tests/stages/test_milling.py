@@ -620,6 +620,16 @@ def test_lift_never_moves_a_cutter_into_another_part(tmp_path):
     assert len(idx) == m["cut_positions"] > 0 and not a["cl_dropped"][idx].any()
     bf = brute_force_penetration(V, F, ctip, caxis, a["cl_length_mm"][idx], 0.2)
     assert bf.max() <= 0.01 and m["cut_penetration_max_mm"] <= 0.01
+    # the moves between consecutive cut positions too, as the machine interpolates them (every
+    # triangle, 15 interior points)
+    consecutive = np.flatnonzero((patch[1:] == patch[:-1]) & (idx[1:] == idx[:-1] + 1))
+    s_ = np.linspace(0, 1, 17)[1:-1, None]
+    for k in consecutive:
+        T = (1 - s_) * ctip[k] + s_ * ctip[k + 1]
+        A_ = (1 - s_) * caxis[k] + s_ * caxis[k + 1]
+        A_ /= np.linalg.norm(A_, axis=1, keepdims=True)
+        Lk = (1 - s_[:, 0]) * a["cl_length_mm"][idx[k]] + s_[:, 0] * a["cl_length_mm"][idx[k + 1]]
+        assert brute_force_penetration(V, F, T, A_, Lk, 0.2).max() <= 0.01
 
 
 def test_surfaces_facing_down_are_reached_without_crossing_the_part(tmp_path):

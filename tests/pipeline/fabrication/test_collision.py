@@ -1,8 +1,10 @@
 """Cutter-against-model checks: the exact slab distance, the sphere-tree search, where the model enters."""
 
 import numpy as np
+import pytest
 
-from pipeline.fabrication.collision import TriangleSpheres, axis_distance_in_slab, cutter_penetration, lifted_positions
+from pipeline.fabrication.collision import (TriangleSpheres, axis_distance_in_slab, cutter_penetration, lifted_positions,
+                                            lifted_spans, span_penetration)
 
 
 def sampled_slab_distance(tip, axis, length, T, n=150):
@@ -128,3 +130,31 @@ def test_lift_off_a_plane_and_a_limit():
     assert np.allclose(moved[out.clear], out.depth[out.clear], atol=1e-12)
     none = lifted_positions(tip, axis, length, normal, r, spheres, depth, tol=0.01, max_lift=0.0)
     assert none.clear.tolist() == [True, True, False, False, False] and np.all(none.lift == 0)
+
+
+def test_a_bump_between_two_clear_positions_lifts_both():
+    """Two cutters resting on a plate (z <= 0), 2 apart, a tent 0.05 high between them: each position
+    is clear, the move between them is not (the cutter passes over the tent); lifting both ends by the
+    move's depth clears it, a lift limit below it leaves both unclear and the move refused."""
+    plate = np.array([[-5, -5, 0], [5, -5, 0], [5, 5, 0], [-5, 5, 0.0]])
+    tent = np.array([[-0.1, -0.1, 0], [0.1, -0.1, 0], [0.1, 0.1, 0], [-0.1, 0.1, 0], [0, 0, 0.05]])
+    V = np.vstack([plate, tent])
+    F = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 8], [5, 6, 8], [6, 7, 8], [7, 4, 8]])
+    r = 0.5
+    tip = np.array([[-1.0, -1.0, r], [1.0, -1.0, r]])
+    axis = np.tile([0.0, 1.0, 0.0], (2, 1))
+    normal = np.tile([0.0, 0.0, 1.0], (2, 1))
+    length = np.full(2, 2.0)
+    spheres = TriangleSpheres(V, F)
+    depth = cutter_penetration(tip, axis, length, r, spheres).depth
+    assert np.all(depth == 0)
+    d = span_penetration(tip, axis, length, r, spheres, np.array([0]))
+    assert d[0] == pytest.approx(0.05, abs=1e-12)           # the interior sample at x = 0 is over the apex
+    lift = lifted_positions(tip, axis, length, normal, r, spheres, depth, tol=0.01, max_lift=0.3)
+    out, span_ok = lifted_spans(tip, axis, length, normal, r, spheres, lift, np.array([True]), depth, 0.01, 0.3)
+    assert out.clear.all() and span_ok.tolist() == [True] and np.allclose(out.lift, 0.05, atol=1e-12)
+    assert span_penetration(tip + out.lift[:, None] * normal, axis, length, r, spheres, np.array([0]))[0] <= 0.01
+    out, span_ok = lifted_spans(tip, axis, length, normal, r, spheres, lift, np.array([True]), depth, 0.01, 0.02)
+    assert not out.clear.any() and span_ok.tolist() == [False] and np.all(out.lift == 0)
+    out, span_ok = lifted_spans(tip, axis, length, normal, r, spheres, lift, np.array([False]), depth, 0.01, 0.3)
+    assert out.clear.all() and span_ok.tolist() == [False] and np.all(out.lift == 0)    # not one move: untouched
