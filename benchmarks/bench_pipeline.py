@@ -31,14 +31,16 @@ CASES = {
 #: stage -> the metrics worth a line in the README and a check in the tests
 HEADLINE = {
     "coarsen": ("faces", "min_angle_deg", "hausdorff_over_diag"),
-    "develop": ("faces", "daf", "flow_daf", "presnap_daf", "flat_hinge_fraction", "hausdorff_over_diag",
+    "develop": ("faces", "daf", "flow_daf", "presnap_daf", "flat_hinge_fraction", "hinge_daf", "hausdorff_over_diag",
                 "min_angle_deg", "inverted_faces", "folded_edges", "seam_curve_fraction", "isolated_fraction"),
     "cut": ("cut_edges", "cut_length_over_diag", "components"),
-    "flatten": ("pieces", "stretch_max", "overlap_area_fraction", "unresolved_pieces"),
+    "flatten": ("pieces", "stretch_max", "overlap_area_fraction", "unresolved_pieces", "stretch_over_limit_pieces",
+                "pieces_joined", "shattered_faces", "outline_turn_mean_deg", "outline_turn_over_30_share"),
     "strips": ("patches", "traced_patches", "strip_area_share", "developable_area_covered"),
     "milling": ("surfaces", "step_faces", "step_shells", "twist_mean_deg", "twist_max_deg", "deviation_max_mm",
-                "deviation_mean_mm", "overcut_max_mm", "global_gouge_positions", "tool_positions"),
-    "sheets": ("sheets", "pieces", "tabs", "utilisation", "cut_length_mm", "score_length_mm"),
+                "deviation_mean_mm", "overcut_max_mm", "global_gouge_positions", "tool_positions", "millable_share",
+                "step_area_share"),
+    "sheets": ("sheets", "pieces", "tabs", "utilisation", "cut_length_mm", "score_length_mm", "score_over_cut"),
 }
 
 

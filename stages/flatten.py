@@ -43,7 +43,9 @@ fan, faces in the cut mesh's order):
   area_distortion_mean/max (|log area ratio|), stretch_p95/max (max(σ1, 1/σ2)), seam_mismatch_max
   (relative length mismatch over glued pairs), abs_K_p99 (|angle defect| of the developed mesh away from
   seams: cut-boundary vertices, seam vertices and their 1-rings excluded), turning_error_max
-  (|Σk̃ − 2π|), splits, cones_cut, cracks_glued, tips_extended, turning_clamped, strict_rounds,
+  (|Σk̃ − 2π|), outline_turn_mean_deg and outline_turn_over_30_share (how smooth the outlines are:
+  mean |turn| per outline vertex in degrees and the share turning more than 30°, corners where three
+  or more pieces meet excepted), splits, cones_cut, cracks_glued, tips_extended, turning_clamped, strict_rounds,
   pieces_merged, stretch_cuts, resolution_edits, shattered_faces, pieces_joined, stretch_over_limit_pieces,
   unresolved_pieces, faces_flattened (faces
   passed to a BFF/LSCM solve over the whole run, undone trials included), faces, vertices. Wall time is

@@ -33,6 +33,7 @@ def test_readme_tables_are_generated_from_the_records():
 # own run may be from it: floating-point libraries differ between machines, the method must not
 BANDS = {
     ("develop", "daf"): 0.02, ("develop", "flow_daf"): 0.03, ("develop", "flat_hinge_fraction"): 0.05,
+    ("develop", "hinge_daf"): 0.05, ("flatten", "outline_turn_mean_deg"): 2.0,
     ("develop", "hausdorff_over_diag"): 0.002, ("flatten", "pieces"): 3, ("flatten", "stretch_max"): 0.01,
     ("flatten", "overlap_area_fraction"): 1e-6, ("strips", "strip_area_share"): 0.03,
     ("milling", "twist_mean_deg"): 0.3, ("milling", "deviation_max_mm"): 0.3, ("milling", "step_faces"): 10,

@@ -192,6 +192,15 @@ def test_open_sheet_without_seams_flattens_as_is(tmp_path):
     assert_isometric(out.metrics)
 
 
+def test_outline_turning_of_a_flat_disk_is_that_of_its_polygon(tmp_path):
+    # flat_disk's outline is a regular 40-gon: every outline vertex turns by 360° / 40 = 9°
+    pts, F = flat_disk()
+    V = np.c_[pts, np.zeros(len(pts))]
+    m = run(cut_artifact(V, F, np.arange(len(V))), tmp_path).metrics
+    assert m["pieces"] == 1
+    assert abs(m["outline_turn_mean_deg"] - 9.0) <= 1e-6 and m["outline_turn_over_30_share"] == 0.0
+
+
 def test_closed_mesh_is_rejected_with_a_clear_message(tmp_path):
     import trimesh
 

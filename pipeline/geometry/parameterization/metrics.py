@@ -10,7 +10,7 @@ from pipeline.geometry.core.quantities import angle_defect, dihedral_angles, fac
 from pipeline.geometry.parameterization.flatstate import CutState
 from pipeline.geometry.parameterization.overlap import face_stretch, glue_mismatch, piece_overlap, signed_uv_areas
 
-__all__ = ["away_from_seams", "flatten_metrics", "fold_edges"]
+__all__ = ["away_from_seams", "outline_turning", "flatten_metrics", "fold_edges"]
 
 
 def away_from_seams(V, F, lay, seam, E) -> tuple[np.ndarray, np.ndarray]:
@@ -25,6 +25,27 @@ def away_from_seams(V, F, lay, seam, E) -> tuple[np.ndarray, np.ndarray]:
     return bmask, ~bmask & ~near
 
 
+def outline_turning(uv, lay, source) -> tuple[np.ndarray, np.ndarray]:
+    """Turning angle of each piece's outline at each of its vertices, in the plane: ``(|turn| (nb,)
+    degrees, junction (nb,) bool)`` over the boundary rows of ``lay`` (row r: the turn at
+    ``bedges[r, 0]`` between the incoming and the outgoing edge, 0 on a straight run, 180 at a slit
+    tip). ``junction`` marks the vertices where three or more pieces' corners meet (``source`` (n,) has
+    three or more copies of them): corners the outline must have."""
+    P = lay.n_pieces
+    be = lay.bedges
+    nxt = np.arange(len(be)) + 1
+    prv = np.arange(len(be)) - 1
+    ends = lay.offsets[1:P + 1] - 1
+    starts = lay.offsets[:P]
+    nxt[ends] = starts
+    prv[starts] = ends
+    a, b, c = uv[be[prv, 0]], uv[be[:, 0]], uv[be[nxt, 0]]
+    d1, d2 = b - a, c - b
+    turn = np.degrees(np.abs(np.arctan2(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0], np.einsum("ij,ij->i", d1, d2))))
+    copies = np.bincount(source, minlength=int(source.max()) + 1 if len(source) else 0)
+    return turn, copies[source[be[:, 0]]] >= 3
+
+
 def flatten_metrics(state: CutState, counts: dict, uv, seam, E, scale: float, overlap_tolerance: float,
                     stretch_limit: float | None) -> tuple[dict, np.ndarray]:
     """The flatten stage's metrics of the net ``state`` with plane positions ``uv`` (model units ×
@@ -36,6 +57,8 @@ def flatten_metrics(state: CutState, counts: dict, uv, seam, E, scale: float, ov
     twice over the 3-D area), area_distortion_mean/max (|log area ratio|), stretch_p95/max
     (max(σ1, 1/σ2)), seam_mismatch_max (relative length mismatch over glued pairs), abs_K_p99 (|angle
     defect| away from seams, :func:`away_from_seams`), turning_error_max (|Σk̃ − 2π| over the pieces),
+    outline_turn_mean_deg / outline_turn_over_30_share (mean |turn| of the outlines per vertex and the
+    share turning more than 30°, junctions of three or more pieces excepted, :func:`outline_turning`),
     the counts (resolution_edits, shattered_faces, pieces_joined among them), turning_clamped, stretch_over_limit_pieces (pieces whose largest stretch exceeds
     ``stretch_limit``), unresolved_pieces (pieces overlapping by more than ``overlap_tolerance`` of
     their area or with flipped triangles), faces_flattened, faces, vertices.
@@ -54,6 +77,8 @@ def flatten_metrics(state: CutState, counts: dict, uv, seam, E, scale: float, ov
         overlap += ov["overlap_area"]
         stuck += (ov["overlap_area"] > overlap_tolerance * ov["area"]) or len(ov["flipped"]) > 0
     mism = glue_mismatch(uv, lay)
+    turn, junction = outline_turning(uv, lay, state.src)
+    plain = turn[~junction]
     bmask, away = away_from_seams(V, F, lay, seam, E)
     K = angle_defect(V, F, boundary_mask=bmask)
     sizes = np.bincount(lay.piece, minlength=P)
@@ -65,6 +90,8 @@ def flatten_metrics(state: CutState, counts: dict, uv, seam, E, scale: float, ov
         "area_distortion_mean": float(np.abs(logr).mean()), "area_distortion_max": float(np.abs(logr).max()),
         "stretch_p95": float(np.percentile(stretch, 95)), "stretch_max": float(stretch.max()),
         "seam_mismatch_max": float(mism.max()) if len(mism) else 0.0,
+        "outline_turn_mean_deg": float(plain.mean()) if len(plain) else 0.0,
+        "outline_turn_over_30_share": float((plain > 30.0).mean()) if len(plain) else 0.0,
         "abs_K_p99": float(np.percentile(np.abs(K[away]), 99)) if away.any() else 0.0,
         "turning_error_max": float(np.abs(turning - 2 * np.pi).max()) if P else 0.0,
         "splits": counts["splits"], "cones_cut": counts["cones"], "tips_extended": counts["tips"],
