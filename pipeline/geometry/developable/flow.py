@@ -75,6 +75,7 @@ class FlowSettings(Protocol):
     orientation_limit_deg: float  # its free cone
     max_face_turn_deg: float    # largest face turn per step (the fold guard)
     seam_min_size: int          # seam groups smaller than this are dropped
+    seam_thinning: bool         # seam sets thinned to curves one vertex wide
     snap_cutoff: float          # snap vertices with |K| below this (0: no snap)
     snap_iterations: int        # Gauss–Newton iterations per snap pass
     snap_seam_energy: float     # vertices with the last round's energy ≥ this are never snapped (0: off)
@@ -163,7 +164,8 @@ def _flow_round(r: int, rnd: RoundSettings, settings: FlowSettings, V, F, Rv, an
     Appends to ``history`` and ``info``; returns ``(V, F, Rv, stop reason)``."""
     seam = None
     if rnd.defect_weight > 0 and rnd.seam_energy > 0:
-        seam = finish_seam_mask(V, F, rnd.energy, rnd.seam_energy, rnd.seam_defect, settings.seam_min_size)
+        seam = finish_seam_mask(V, F, rnd.energy, rnd.seam_energy, rnd.seam_defect, settings.seam_min_size,
+                                settings.seam_thinning)
         info["seam_vertices"] = int(seam.sum())
     opt = make_optimizer(rnd.optimizer, **({"step": rnd.step} if rnd.optimizer == "fixed" else {}))
 
@@ -250,7 +252,7 @@ def _snap_finish(settings: FlowSettings, V, F, Rv, info, seam=None):
     free = seam
     if free is None and settings.snap_seam_energy > 0:
         free = finish_seam_mask(V, F, settings.rounds[-1].energy, settings.snap_seam_energy,
-                                settings.snap_seam_defect, settings.seam_min_size)
+                                settings.snap_seam_defect, settings.seam_min_size, settings.seam_thinning)
         info["snap_seam_vertices"] = int(free.sum())
     # with fixed seams the full angle floor is kept; without, half of it (the repairs between
     # passes clean up)
@@ -277,7 +279,7 @@ def _hinge_finish(settings: FlowSettings, V, F, Rv, anchor, info, progress):
     """The hinge finish (:func:`~pipeline.geometry.developable.hinge_finish.hinge_finish`) with the
     seams fixed as for the snap (:func:`finish_seam_mask` with the last round's energy)."""
     seam = finish_seam_mask(V, F, settings.rounds[-1].energy, settings.snap_seam_energy,
-                            settings.snap_seam_defect, settings.seam_min_size)
+                            settings.snap_seam_defect, settings.seam_min_size, settings.seam_thinning)
     info["snap_seam_vertices"] = int(seam.sum())
     V, F, seam, Rv, stats = hinge_finish(V, F, seam, settings, anchor=anchor, Rv=Rv, progress=progress)
     info.update(stats)

@@ -15,7 +15,7 @@ from pipeline.geometry.core.quantities import angle_defect
 from pipeline.geometry.core.topology import graph_components, unique_edges
 from pipeline.geometry.developable.energies import energy
 
-__all__ = ["induced_edges", "finish_seam_mask"]
+__all__ = ["induced_edges", "finish_seam_mask", "thin_seam_mask"]
 
 
 def induced_edges(F: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -25,7 +25,7 @@ def induced_edges(F: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 
 def finish_seam_mask(V: np.ndarray, F: np.ndarray, name: str, energy_threshold: float,
-                     defect_threshold: float = 0.0, min_size: int = 1) -> np.ndarray:
+                     defect_threshold: float = 0.0, min_size: int = 1, thin: bool = False) -> np.ndarray:
     """``(n,) bool``: the seam vertices of the flowed mesh ``(V, F)`` that the develop finish exempts
     from the defect penalty and from the snap.
 
@@ -35,14 +35,75 @@ def finish_seam_mask(V: np.ndarray, F: np.ndarray, name: str, energy_threshold: 
     image of small width, which the covariance energy misses, §7.2.3). Edge-connected groups of
     fewer than ``min_size`` seam vertices are dropped (they would end as isolated cones).
 
+    ``thin``: then thin the set to curves one vertex wide (:func:`thin_seam_mask`, weakest energy
+    peeled first), so the curvature ends on thin curves the cut can follow without zigzagging
+    across a band.
+
     The cut stage's ``seam_vertices`` is a different set (see the module docstring).
     """
     n = len(V)
-    S = energy(name, V, F)[0] >= energy_threshold
+    e = energy(name, V, F)[0]
+    S = e >= energy_threshold
     if defect_threshold > 0:
         S |= np.abs(angle_defect(V, F)) >= defect_threshold
     if min_size > 1 and S.any():
         labels = graph_components(n, induced_edges(F, S))[1]
         size = np.bincount(labels[S], minlength=n)
         S &= size[labels] >= min_size
+    if thin and S.any():
+        S = thin_seam_mask(F, S, e)
+    return S
+
+
+def thin_seam_mask(F: np.ndarray, S: np.ndarray, priority: np.ndarray, max_passes: int = 50) -> np.ndarray:
+    """Thin the vertex set ``S (n,) bool`` of the mesh ``F`` to curves one vertex wide, keeping its
+    connectivity and its curve ends: a vertex of ``S`` with a neighbour outside ``S`` is dropped when
+    its neighbours in ``S`` form one connected run of at least two vertices along its link (the ring
+    of its opposite edges), so dropping it disconnects nothing and shortens no curve; vertices of
+    lower ``priority`` (n,) go first, passes repeat until nothing changes. Boundary vertices of the
+    mesh are kept. Returns the thinned mask.
+
+    A Python loop over the band's vertices (a few hundred on a 6k-face mesh, each test a handful of
+    link edges): it is sequential by nature, each drop changes its neighbours' tests."""
+    S = np.asarray(S, dtype=bool).copy()
+    n = len(S)
+    faces_of = [[] for _ in range(n)]
+    cand = np.flatnonzero(S)
+    on = np.zeros(n, dtype=bool)
+    on[cand] = True
+    for f in np.flatnonzero(on[F].any(axis=1)).tolist():
+        for v in F[f].tolist():
+            if on[v]:
+                faces_of[v].append(f)
+    E, fe = unique_edges(F)
+    boundary = np.zeros(n, dtype=bool)
+    cnt = np.bincount(fe.ravel(), minlength=len(E))
+    boundary[E[cnt == 1].ravel()] = True
+    order = cand[np.argsort(priority[cand], kind="stable")]
+    for _ in range(max_passes):
+        changed = False
+        for v in order.tolist():
+            if not S[v] or boundary[v]:
+                continue
+            link = [tuple(x for x in F[f].tolist() if x != v) for f in faces_of[v]]
+            ring = {x for edge in link for x in edge}
+            inside = [x for x in ring if S[x]]
+            if len(inside) < 2 or len(inside) == len(ring):
+                continue
+            parent = {x: x for x in inside}
+
+            def root(x):
+                while parent[x] != x:
+                    parent[x] = parent[parent[x]]
+                    x = parent[x]
+                return x
+
+            for a, b in link:
+                if S[a] and S[b]:
+                    parent[root(a)] = root(b)
+            if len({root(x) for x in inside}) == 1:
+                S[v] = False
+                changed = True
+        if not changed:
+            break
     return S
