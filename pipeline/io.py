@@ -27,6 +27,7 @@ from pipeline.errors import MeshInputError
 from pipeline.geometry.core import topology as _mesh
 from pipeline.geometry.core.mesh import Mesh
 from pipeline.geometry.core import quantities as _q
+from pipeline.obj_reader import ObjLineError, parse_obj
 
 __all__ = [
     "SUPPORTED_FORMATS",
@@ -124,80 +125,100 @@ def polygon_triangles(P: np.ndarray) -> np.ndarray:
     return np.asarray(out, dtype=np.int64).reshape(-1, 3)
 
 
-def _triangulate(polys: list[list[int]], V: np.ndarray) -> tuple[np.ndarray, int]:
-    """Triangles of the faces (:func:`polygon_triangles` for those with more than three sides);
-    returns ``(F, number of polygons with more than 3 sides)``."""
-    if all(len(p) == 3 for p in polys):
-        return np.asarray(polys, dtype=np.int64).reshape(-1, 3), 0
-    tris: list[np.ndarray] = []
-    npoly = 0
-    for p in polys:
-        if len(p) == 3:
-            tris.append(np.asarray([p], dtype=np.int64))
-        else:
-            npoly += 1
-            idx = np.asarray(p, dtype=np.int64)
-            ok = (idx >= 0) & (idx < len(V))
-            local = polygon_triangles(V[idx]) if ok.all() else np.stack(
-                [np.zeros(len(p) - 2, np.int64), np.arange(1, len(p) - 1), np.arange(2, len(p))], axis=1)
-            tris.append(idx[local])
-    F = np.concatenate(tris).reshape(-1, 3) if tris else np.zeros((0, 3), np.int64)
-    return F, npoly
+def _fan_positions(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(positions (t,3), first triangle of each polygon)``: the fan ``(0, j, j+1)`` of every polygon
+    of ``counts`` corners, as positions into the concatenated corner list."""
+    first = np.cumsum(counts) - counts
+    ntri = counts - 2
+    tri_first = np.cumsum(ntri) - ntri
+    rec = np.repeat(np.arange(len(counts)), ntri)
+    j = np.arange(int(ntri.sum())) - tri_first[rec] + 1
+    base = first[rec]
+    return np.stack([base, base + j, base + j + 1], axis=1), tri_first
+
+
+def _surely_convex(P: np.ndarray) -> np.ndarray:
+    """``(g,) bool`` for polygons ``P (g,k,3)``: True where :func:`polygon_triangles` certainly finds the
+    polygon convex and fans it. The test is that of polygon_triangles (Newell plane, turn of every
+    corner in it) computed relative to the first corner, with a margin far above the rounding of
+    polygon_triangles' own arithmetic in absolute coordinates (about k·ε·|P|·|edge|); a polygon
+    within the margin is left to polygon_triangles itself."""
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):   # inf/nan: not surely convex
+        return _convex_beyond_margin(P)
+
+
+def _convex_beyond_margin(P: np.ndarray) -> np.ndarray:
+    R = P - P[:, :1]
+    nxt = np.roll(R, -1, axis=1)
+    n = np.stack([np.sum((R[..., 1] - nxt[..., 1]) * (R[..., 2] + nxt[..., 2]), axis=1),
+                  np.sum((R[..., 2] - nxt[..., 2]) * (R[..., 0] + nxt[..., 0]), axis=1),
+                  np.sum((R[..., 0] - nxt[..., 0]) * (R[..., 1] + nxt[..., 1]), axis=1)], axis=1)
+    edge = np.linalg.norm(nxt - R, axis=2).max(axis=1)
+    margin = 1e-9 * edge * (np.abs(P).max(axis=(1, 2)) + edge)
+    size = np.linalg.norm(n, axis=1)
+    n = n / np.where(size > 0, size, 1.0)[:, None]
+    ref = np.where((np.abs(n[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    u = np.cross(n, ref)
+    u /= np.maximum(np.linalg.norm(u, axis=1), 1e-300)[:, None]
+    w = np.cross(n, u)
+    Q = np.stack([np.einsum("gkc,gc->gk", R, u), np.einsum("gkc,gc->gk", R, w)], axis=2)
+    e0 = np.roll(Q, -1, axis=1) - Q
+    e1 = np.roll(e0, -1, axis=1)
+    turn = e0[..., 0] * e1[..., 1] - e0[..., 1] * e1[..., 0]
+    return (size > margin) & np.all(turn > margin[:, None], axis=1)
+
+
+def _triangulate(V: np.ndarray, indices: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, int]:
+    """Triangles of the faces given as concatenated vertex ``indices`` with ``counts`` corners each
+    (:func:`polygon_triangles` for those with more than three sides, fanned when any index is out of
+    range); returns ``(F, number of polygons with more than 3 sides)``. Polygons of up to 16 corners are
+    tested for convexity together (:func:`_surely_convex`): a surely convex one is fanned, as
+    polygon_triangles would; the others go through it one by one."""
+    if len(counts) == 0:
+        return np.zeros((0, 3), np.int64), 0
+    if np.all(counts == 3):
+        return indices.reshape(-1, 3), 0
+    pos, tri_first = _fan_positions(counts)
+    first = np.cumsum(counts) - counts
+    poly = np.flatnonzero(counts > 3)
+    valid = np.ones(len(counts), dtype=bool)
+    bad_corner = (indices < 0) | (indices >= len(V))
+    if bad_corner.any():
+        valid = np.bincount(np.repeat(np.arange(len(counts)), counts)[bad_corner], minlength=len(counts)) == 0
+    clip = [np.zeros(0, dtype=np.int64)]
+    for k in np.unique(counts[poly]).tolist():
+        group = poly[(counts[poly] == k) & valid[poly]]
+        if k > 16:
+            clip.append(group)
+            continue
+        for s in range(0, len(group), 250_000):
+            g = group[s:s + 250_000]
+            P = V[indices[first[g][:, None] + np.arange(k)]]
+            clip.append(g[~_surely_convex(P)])
+    for p in np.sort(np.concatenate(clip)).tolist():
+        k = int(counts[p])
+        local = polygon_triangles(V[indices[first[p]:first[p] + k]])
+        pos[tri_first[p]:tri_first[p] + k - 2] = first[p] + local
+    return indices[pos], len(poly)
 
 
 def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Geometry-only OBJ parser: ``v`` and ``f`` records; ``vt``/``vn``/groups/materials are
-    ignored, so texture seams never split vertices.  Handles ``v/vt/vn`` index forms, negative
-    (relative) indices, polygons (convex ones fanned, others ear-clipped: no folded triangles) and
-    ``\\`` line continuations. Index 0, and a relative index reaching before the first vertex, are
-    errors naming the line."""
+    """Geometry-only OBJ reader (:func:`pipeline.obj_reader.parse_obj`): ``v`` and ``f`` records;
+    ``vt``/``vn``/groups/materials are ignored, so texture seams never split vertices.  Handles
+    ``v/vt/vn`` index forms, negative (relative) indices, polygons (convex ones fanned, others
+    ear-clipped: no folded triangles) and ``\\`` line continuations. Index 0, and a relative index
+    reaching before the first vertex, are errors naming the line."""
     try:
-        text = path.read_text(encoding="utf-8", errors="replace")
+        data = path.read_bytes()
     except OSError as err:  # pragma: no cover - checked before
         raise _fail(path, f"cannot be read ({err.strerror})", "check the path and permissions")
-    text = text.replace("\\\r\n", " ").replace("\\\n", " ")
-    verts: list[list[float]] = []
-    polys: list[list[int]] = []
-    bad_lines = 0
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        tok = line.split("#", 1)[0].split()
-        if not tok:
-            continue
-        kind = tok[0]
-        if kind == "v":
-            try:
-                verts.append([float(x) for x in tok[1:4]])
-            except ValueError:
-                raise _fail(
-                    path,
-                    f"has an unreadable vertex on line {lineno}",
-                    "fix or remove that line",
-                ) from None
-            if len(verts[-1]) != 3:
-                raise _fail(
-                    path, f"has a vertex with fewer than 3 coordinates on line {lineno}",
-                    "fix or remove that line",
-                )
-        elif kind == "f":
-            try:
-                idx = [int(t.split("/")[0]) for t in tok[1:]]
-            except ValueError:
-                raise _fail(
-                    path, f"has an unreadable face on line {lineno}", "fix or remove that line"
-                ) from None
-            nv = len(verts)
-            if any(i == 0 or i < -nv for i in idx):
-                bad = next(i for i in idx if i == 0 or i < -nv)
-                raise _fail(path, f"has face index {bad} on line {lineno} (OBJ counts vertices from 1; "
-                            f"{nv} are defined before that line)", "fix or remove that line")
-            idx = [i - 1 if i > 0 else nv + i for i in idx]
-            if len(idx) >= 3:
-                polys.append(idx)
-            else:
-                bad_lines += 1
-    V = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
-    F, npoly = _triangulate(polys, V)
-    return V, F, {"polygons_triangulated": npoly, "short_faces_ignored": bad_lines}
+    try:
+        rec = parse_obj(data)
+    except ObjLineError as err:
+        raise _fail(path, err.problem, "fix or remove that line") from None
+    del data
+    F, npoly = _triangulate(rec.V, rec.indices, rec.counts)
+    return rec.V, F, {"polygons_triangulated": npoly, "short_faces_ignored": rec.short_faces}
 
 
 def _is_text_mesh(data: bytes, ext: str) -> bool:
