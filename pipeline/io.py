@@ -373,50 +373,116 @@ def clean_mesh(V, F, path="<arrays>") -> tuple[np.ndarray, np.ndarray, dict]:
     check_coordinate_scale(V, path)
     # 1. weld exactly coincident vertices (first occurrence keeps its relative order)
     Vz = V + 0.0  # -0.0 -> 0.0
-    _, first_idx, inverse = np.unique(Vz, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.ravel()
-    order = np.argsort(first_idx, kind="stable")
-    rank = np.empty(len(order), dtype=np.int64)
-    rank[order] = np.arange(len(order))
-    weld_map = rank[inverse]
-    src_index = np.sort(first_idx)  # file index of each kept vertex
-    Vw = Vz[src_index]
+    weld_map, src_index = _weld_map(Vz)   # src_index: file index of each kept vertex
+    Vw = Vz[src_index] if len(src_index) < len(Vz) else Vz
     F = weld_map[F]
     rep["vertices_welded"] = int(len(V) - len(Vw))
     V = Vw
     # 2. collapsed faces (repeated vertex) and zero-area faces
     collapsed = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
-    used = np.unique(F)
+    used = _referenced(F, len(V))
     diag = float(np.linalg.norm(V[used].max(axis=0) - V[used].min(axis=0)))
-    area = _q.face_areas(V, F)
-    zero = ~collapsed & (area <= ZERO_AREA_REL * diag * diag)
+    zero = ~collapsed & _zero_area(V, F, ZERO_AREA_REL * diag * diag)
     rep["collapsed_faces_dropped"] = int(collapsed.sum())
     rep["zero_area_faces_dropped"] = int(zero.sum())
-    F = F[~(collapsed | zero)]
+    if collapsed.any() or zero.any():
+        F = F[~(collapsed | zero)]
     # 3. duplicate faces (same three vertices, either orientation): keep the first
-    if len(F):
-        key = np.sort(F, axis=1)
-        _, keep = np.unique(key, axis=0, return_index=True)
-        keep = np.sort(keep)
-        rep["duplicate_faces_dropped"] = int(len(F) - len(keep))
+    keep = _first_of_each_face(F)
+    rep["duplicate_faces_dropped"] = int(len(F) - len(keep))
+    if len(keep) < len(F):
         F = F[keep]
-    else:
-        rep["duplicate_faces_dropped"] = 0
     if len(F) == 0:
         raise _fail(path, "has no faces with nonzero area", "export a mesh with a real surface")
     # 4. unreferenced vertices
-    used = np.unique(F)
-    remap = np.full(len(V), -1, dtype=np.int64)
-    remap[used] = np.arange(len(used))
+    used = _referenced(F, len(V))
     rep["unreferenced_vertices_dropped"] = int(len(V) - len(used))
-    V = V[used]
-    F = remap[F]
-    src_index = src_index[used]
+    if len(used) < len(V):
+        remap = np.full(len(V), -1, dtype=np.int64)
+        remap[used] = np.arange(len(used))
+        V = V[used]
+        F = remap[F]
+        src_index = src_index[used]
     # 5. topology checks and orientation
     F = validate_mesh(V, F, path, rep, src_index=src_index)
     rep["n_vertices"] = int(len(V))
     rep["n_faces"] = int(len(F))
     return V, F, rep
+
+
+def _zero_area(V: np.ndarray, F: np.ndarray, threshold: float) -> np.ndarray:
+    """``(m,) bool``: ``face_areas(V, F) <= threshold``. Twice the area squared, from one cross product
+    per face, decides every face clear of the threshold (it is within 1e-14 of the exact value);
+    only the faces within a factor ``1 + 1e-6`` of it get :func:`~pipeline.geometry.core.quantities.face_areas`."""
+    A = V[F[:, 0]]
+    u, w = V[F[:, 1]] - A, V[F[:, 2]] - A
+    del A
+    n0 = u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]
+    n1 = u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]
+    n2 = u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
+    near = np.flatnonzero(n0 * n0 + n1 * n1 + n2 * n2 <= 4.0 * threshold * threshold * (1 + 1e-6))
+    zero = np.zeros(len(F), dtype=bool)
+    zero[near] = _q.face_areas(V, F[near]) <= threshold
+    return zero
+
+
+def _referenced(F: np.ndarray, n: int) -> np.ndarray:
+    """The vertices (of ``n``) that faces ``F`` use, ascending (``np.unique(F)``, by counting)."""
+    return np.flatnonzero(np.bincount(F.ravel(), minlength=n))
+
+
+_MIX = np.array([0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9], dtype=np.uint64)
+
+
+def _weld_map(Vz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(weld_map (n,), kept (k,))`` for positions ``Vz (n,3)`` without -0.0 or NaN: ``kept`` the first
+    vertex of each set of equal positions, ascending, and ``weld_map`` the index into ``kept`` of
+    every vertex's set, as ``np.unique(Vz, axis=0, return_index=True, return_inverse=True)`` ranked
+    by first occurrence gives them. Rows are grouped by sorting a 64-bit mix of their bits (a file
+    with no repeated position costs one sort); equal mixes of different rows fall back to sorting
+    the rows themselves."""
+    n = len(Vz)
+    bits = np.ascontiguousarray(Vz).view(np.uint64).reshape(n, 3)
+    mix = (bits[:, 0] * _MIX[0]) ^ (bits[:, 1] * _MIX[1]) ^ (bits[:, 2] * _MIX[2])
+    order = np.argsort(mix)
+    sorted_mix = mix[order]
+    same_mix = sorted_mix[1:] == sorted_mix[:-1]
+    if not same_mix.any():
+        every = np.arange(n, dtype=np.int64)
+        return every, every
+    rows = bits[order]
+    same = np.all(rows[1:] == rows[:-1], axis=1)
+    if np.any(same_mix & ~same):                  # a collision of the mix: sort the rows
+        order = np.lexsort((bits[:, 2], bits[:, 1], bits[:, 0]))
+        rows = bits[order]
+        same = np.all(rows[1:] == rows[:-1], axis=1)
+    start = np.flatnonzero(np.concatenate([[True], ~same]))
+    group = np.cumsum(np.concatenate([[True], ~same])) - 1
+    first = np.minimum.reduceat(order, start)    # first occurrence of each position
+    rank = np.empty(len(first), dtype=np.int64)
+    rank[np.argsort(first)] = np.arange(len(first))
+    weld_map = np.empty(n, dtype=np.int64)
+    weld_map[order] = rank[group]
+    return weld_map, np.sort(first)
+
+
+def _first_of_each_face(F: np.ndarray) -> np.ndarray:
+    """Indices (ascending) of the first face of every set of faces with the same three vertices, in
+    any order (``np.unique(np.sort(F, axis=1), axis=0, return_index=True)[1]`` sorted): a mesh in which
+    no two faces share a 64-bit mix of their sorted vertices costs one sort; otherwise the sorted
+    triples are sorted."""
+    if len(F) == 0:
+        return np.zeros(0, dtype=np.int64)
+    a, b, c = F[:, 0], F[:, 1], F[:, 2]
+    lo, hi = np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c)
+    mid = a + b + c - lo - hi
+    mix = np.sort((lo.view(np.uint64) * _MIX[0]) ^ (mid.view(np.uint64) * _MIX[1]) ^ (hi.view(np.uint64) * _MIX[2]))
+    if not np.any(mix[1:] == mix[:-1]):           # no two faces share their vertices
+        return np.arange(len(F), dtype=np.int64)
+    order = np.lexsort((hi, mid, lo))             # stable: the first face of each set comes first
+    t = np.stack([lo[order], mid[order], hi[order]], axis=1)
+    first = np.concatenate([[True], np.any(t[1:] != t[:-1], axis=1)])
+    return np.sort(order[first])
 
 
 def check_coordinate_scale(V: np.ndarray, path="<arrays>") -> None:
@@ -452,9 +518,10 @@ def validate_mesh(
     rep = {} if rep is None else rep
     n = len(V)
     src = np.arange(n) if src_index is None else np.asarray(src_index)
-    bad_e = _mesh.nonmanifold_edges(F)
+    edges = _mesh.unique_edges(F)                 # computed once, shared by the checks below
+    bad_e = _mesh.nonmanifold_edges(F, edges)
     if len(bad_e):
-        E, _ = _mesh.unique_edges(F)
+        E, _ = edges
         a, b = src[E[bad_e[0]]] + 1
         raise _fail(path, f"has {_n(len(bad_e), 'non-manifold edge')} shared by more than two faces "
                     f"(first: between vertices {a} and {b})",
@@ -465,16 +532,23 @@ def validate_mesh(
         raise _fail(path, "is a non-orientable surface (like a Möbius strip), so no consistent "
                     "outward side exists", "cut it into orientable pieces or use a different "
                     "model")
-    Fo, flipped_c = _mesh.orient_outward(V, Fo)
-    rep["faces_flipped"] = int(np.sum(np.any(Fo != F, axis=1)))
+    # flipping faces keeps the components; it changes which corner sees which edge
+    components = _mesh.connected_components(Fo, n)
+    flipped = np.any(Fo != F, axis=1)
+    edges_o = edges if not flipped.any() else _mesh.unique_edges(Fo)
+    Fo, flipped_c = _mesh.orient_outward(V, Fo, components=components, edges=edges_o)
+    flipped = np.any(Fo != F, axis=1)
+    rep["faces_flipped"] = int(np.sum(flipped))
     rep["components_flipped_outward"] = int(len(flipped_c))
-    bad_v = _mesh.nonmanifold_vertices(Fo, n)
+    if len(flipped_c):
+        edges_o = _mesh.unique_edges(Fo)
+    bad_v = _mesh.nonmanifold_vertices(Fo, n, edges_o)
     if len(bad_v):
         raise _fail(path, f"has {_n(len(bad_v), 'non-manifold vertex', 'non-manifold vertices')}"
                     f" where separate sheets touch in a single point (first: vertex "
                     f"{src[bad_v[0]] + 1} of the file)",
                     "split those vertices or remove one of the touching parts")
-    count, _, _ = _mesh.connected_components(Fo, n)
+    count = components[0]
     if count > MAX_COMPONENTS:
         raise _fail(path, f"has {count} separate parts (a triangle soup?), more than the {MAX_COMPONENTS} devfab "
                     "works on", "weld it in a mesh editor (merge vertices by distance) or remove the small parts")

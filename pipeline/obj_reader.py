@@ -46,6 +46,7 @@ _MARKS = [69, 101]   # E, e
 # the UTF-8 of the other characters it breaks at (U+0085, U+2028, U+2029)
 _BREAK_CONTROLS = [11, 12, 28, 29, 30]
 _BREAK_SEQUENCES = (b"\xc2\x85", b"\xe2\x80\xa8", b"\xe2\x80\xa9")
+_PLAIN_TEXT = bytes([_TAB, _NL, *range(32, 127)])     # printable ASCII, tab and newline
 CHUNK_LINES = 1 << 18    # lines parsed together (bounds the transient memory, keeps it in cache)
 _INDEX_LIMIT = 10**18    # larger written indices are read per line (int64 parsing is exact below)
 _HUGE_INDEX = 1 << 62    # what an index beyond int64 becomes: no vertex
@@ -60,8 +61,7 @@ def _lut(values) -> np.ndarray:
 _IS_DIGIT = _lut(_DIGITS)
 _IS_WS = _lut([_TAB, _NL, _SPACE])
 _IS_MARK = _lut(_MARKS)
-_VERTEX_BYTES = _lut(_DIGITS + [_DOT, _PLUS, _MINUS, *_MARKS, _TAB, _NL, _SPACE])
-_FACE_BYTES = _lut(_DIGITS + [_PLUS, _MINUS, _SLASH, _TAB, _NL, _SPACE])
+
 _BREAKS = _lut(_BREAK_CONTROLS)
 # a line starting with one of these may hold a v or f record behind whitespace that Python's
 # str.split() skips (tab, space, \x1f, any non-ASCII space): read per line
@@ -171,22 +171,28 @@ def _plain_lines(data: bytes) -> _Lines | None:
     if appended:
         data = data + b"\n"
     arr = np.frombuffer(data, dtype=np.uint8)
-    control = np.flatnonzero(arr < 32)
-    kind = arr[control]
-    if _BREAKS[kind].any():
-        return None
-    cr = control[kind == _CR]
-    if len(cr) and np.any(arr[cr + 1] != _NL):
-        return None
-    if arr.max() >= 128 and any(seq in data for seq in _BREAK_SEQUENCES):
-        return None
-    ends = control[kind == _NL]
+    cr = np.zeros(0, dtype=np.int64)
+    if data.translate(None, _PLAIN_TEXT):      # some control or non-ASCII byte: look closer
+        control = np.flatnonzero(arr < 32)
+        kind = arr[control]
+        if _BREAKS[kind].any():
+            return None
+        cr = control[kind == _CR]
+        if len(cr) and np.any(arr[cr + 1] != _NL):
+            return None
+        if arr.max() >= 128 and any(seq in data for seq in _BREAK_SEQUENCES):
+            return None
+        ends = control[kind == _NL]
+    else:
+        ends = np.flatnonzero(arr == _NL)
     joined = np.zeros(0, dtype=np.int64)
-    lf = ends[:-1] if appended else ends
-    lf = lf[lf > 0]
-    backslash = lf[arr[lf - 1] == _BACKSLASH]
-    crlf = cr[cr > 0]
-    crlf = crlf[arr[crlf - 1] == _BACKSLASH]
+    backslash = crlf = joined
+    if b"\\" in data:                      # (a one-byte search is much faster than "\\\n")
+        lf = ends[:-1] if appended else ends
+        lf = lf[lf > 0]
+        backslash = lf[arr[lf - 1] == _BACKSLASH]
+        crlf = cr[cr > 0]
+        crlf = crlf[arr[crlf - 1] == _BACKSLASH]
     if len(cr) or len(backslash) or len(crlf):
         buf = np.frombuffer(bytearray(data), dtype=np.uint8)
         buf[cr] = _SPACE
@@ -255,24 +261,48 @@ def _ranges(starts: np.ndarray, stops: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 
-@dataclass
 class _Block:
     """The ``v`` or ``f`` lines ``lines`` (sorted) as one new byte array ``data``, each ending with its
     newline, the kind letter and everything from a ``#`` on blanked: only the numbers remain, and the
-    first byte is a space. ``start``/``stop``: byte offsets of the tokens, ``count`` tokens per line."""
+    first byte is a space. ``foreign``: the indices into ``lines`` of lines holding a byte outside
+    ``allowed`` (bytes, whitespace included); only a block without any has tokens: ``start``/``stop``
+    their byte offsets, ``count`` tokens per line."""
 
-    lines: np.ndarray
-    data: np.ndarray
-    newlines: np.ndarray
-    start: np.ndarray
-    stop: np.ndarray
-    count: np.ndarray
+    def __init__(self, lines: _Lines, which: np.ndarray, allowed: bytes):
+        self.lines = which
+        self.data = data = _block_bytes(lines, which)
+        self.newlines = newlines = np.flatnonzero(data == _NL)
+        data[0] = _SPACE
+        data[newlines[:-1] + 1] = _SPACE
+        hashes = np.flatnonzero(data == _HASH)
+        if len(hashes):
+            line = np.searchsorted(newlines, hashes)
+            first = np.ones(len(line), dtype=bool)
+            first[1:] = line[1:] != line[:-1]
+            data[_ranges(hashes[first], newlines[line[first]])] = _SPACE
+        self.foreign = np.zeros(0, dtype=np.int64)
+        if data.tobytes().translate(None, allowed):      # some byte outside `allowed`: find it
+            self.foreign = self.lines_at(np.flatnonzero(~_lut(allowed)[data]))
+            return
+        self.ws = ws = data <= _SPACE                     # only tab, newline and space are that low
+        self.start = np.flatnonzero(np.greater(ws[:-1], ws[1:])) + 1
+        self.count = np.diff(np.searchsorted(self.start, newlines), prepend=0)
+        self._stop = None
+
+    @property
+    def stop(self) -> np.ndarray:
+        if self._stop is None:
+            self._stop = np.flatnonzero(np.less(self.ws[:-1], self.ws[1:])) + 1
+        return self._stop
 
     def lines_at(self, pos: np.ndarray) -> np.ndarray:
         """Indices into ``lines`` (sorted, distinct) of the lines holding the bytes at ``pos``."""
         if len(pos) == 0:
             return np.zeros(0, dtype=np.int64)
         return _sorted_unique(np.searchsorted(self.newlines, np.sort(pos)))
+
+    def token_of(self, pos: np.ndarray) -> np.ndarray:
+        return np.searchsorted(self.start, pos, side="right") - 1
 
 
 def _sorted_unique(a: np.ndarray) -> np.ndarray:
@@ -293,27 +323,9 @@ def _block_bytes(lines: _Lines, which: np.ndarray) -> np.ndarray:
     return lines.buf[_ranges(a, b)]
 
 
-def _block(lines: _Lines, which: np.ndarray) -> _Block:
-    """The :class:`_Block` of the ``v`` or ``f`` lines ``which`` (sorted, not empty)."""
-    data = _block_bytes(lines, which)
-    newlines = np.flatnonzero(data == _NL)
-    data[0] = _SPACE
-    data[newlines[:-1] + 1] = _SPACE
-    hashes = np.flatnonzero(data == _HASH)
-    if len(hashes):
-        line = np.searchsorted(newlines, hashes)
-        first = np.ones(len(line), dtype=bool)
-        first[1:] = line[1:] != line[:-1]
-        data[_ranges(hashes[first], newlines[line[first]])] = _SPACE
-    ws = _IS_WS[data]
-    start = np.flatnonzero(ws[:-1] & ~ws[1:]) + 1
-    stop = np.flatnonzero(~ws[:-1] & ws[1:]) + 1
-    count = np.diff(np.searchsorted(start, newlines), prepend=0)
-    return _Block(which, data, newlines, start, stop, count)
-
-
-def _token_of(block: _Block, pos: np.ndarray) -> np.ndarray:
-    return np.searchsorted(block.start, pos, side="right") - 1
+_WS_BYTES = bytes([_TAB, _NL, _SPACE])
+_VERTEX_BYTES = bytes(_DIGITS + [_DOT, _PLUS, _MINUS, *_MARKS]) + _WS_BYTES
+_FACE_BYTES = bytes(_DIGITS + [_PLUS, _MINUS, _SLASH]) + _WS_BYTES
 
 
 def _bad_signs(d: np.ndarray, pos: np.ndarray, after_mark_ok: bool) -> np.ndarray:
@@ -342,14 +354,14 @@ def _bad_number_bytes(block: _Block) -> np.ndarray:
         ok = (_IS_DIGIT[p] & (_IS_DIGIT[q] | _IS_WS[q] | _IS_MARK[q])) | (
             (_IS_WS[p] | (p == _PLUS) | (p == _MINUS)) & _IS_DIGIT[q])
         bad.append(dot[~ok])
-        ndots = np.add.reduceat(d == _DOT, block.start, dtype=np.int64) if len(block.start) else np.zeros(0, np.int64)
-        bad.append(block.start[ndots > 1])
-    mark = np.flatnonzero(_IS_MARK[d])
+        t = block.token_of(dot)
+        bad.append(dot[1:][t[1:] == t[:-1]])                  # two points in one token
+    mark = np.flatnonzero((d == _MARKS[0]) | (d == _MARKS[1]))
     if len(mark):
         p, q = d[mark - 1], d[mark + 1]
         bad.append(mark[~((_IS_DIGIT[p] | (p == _DOT)) & (_IS_DIGIT[q] | (q == _PLUS) | (q == _MINUS)))])
-        t = _token_of(block, mark)
-        bad.append(mark[1:][t[1:] == t[:-1]])
+        t = block.token_of(mark)
+        bad.append(mark[1:][t[1:] == t[:-1]])                # two marks in one token
         if len(dot):   # the first point after each mark, if in the mark's token
             j = np.searchsorted(dot, mark)
             after = dot[np.minimum(j, len(dot) - 1)]
@@ -360,9 +372,8 @@ def _bad_number_bytes(block: _Block) -> np.ndarray:
 def _vertex_lines_to_defer(block: _Block) -> np.ndarray:
     """Indices into ``block.lines`` of the ``v`` lines left to :func:`record_of_line`: a byte that is not
     part of a plain decimal number, a malformed number, fewer than three coordinates."""
-    foreign = block.lines_at(np.flatnonzero(~_VERTEX_BYTES[block.data]))
-    if len(foreign):
-        return foreign
+    if len(block.foreign):
+        return block.foreign
     bad = block.lines_at(_bad_number_bytes(block))
     short = np.flatnonzero(block.count < 3)
     return _sorted_unique(np.sort(np.concatenate([bad, short]))) if len(short) else bad
@@ -373,14 +384,13 @@ def _face_lines_to_defer(block: _Block) -> np.ndarray:
     a digit, sign, ``/`` or whitespace, a token starting with ``/``, a sign not at the start of a token
     or not followed by a digit. Blanks (in place) every token from its first ``/`` on, leaving the
     vertex index."""
+    if len(block.foreign):
+        return block.foreign
     d = block.data
-    foreign = block.lines_at(np.flatnonzero(~_FACE_BYTES[d]))
-    if len(foreign):
-        return foreign
     bad = [block.start[d[block.start] == _SLASH]]
     slash = np.flatnonzero(d == _SLASH)
     if len(slash):
-        t = _token_of(block, slash)
+        t = block.token_of(slash)
         first = np.ones(len(t), dtype=bool)
         first[1:] = t[1:] != t[:-1]
         d[_ranges(slash[first], block.stop[t[first]])] = _SPACE
@@ -404,7 +414,7 @@ def _parsed(data: np.ndarray, dtype, ntokens: int) -> np.ndarray | None:
 
 def _vertex_chunk(lines: _Lines, which: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(lines read, their (k,3) positions, lines deferred)`` of the ``v`` lines ``which``."""
-    block = _block(lines, which)
+    block = _Block(lines, which, _VERTEX_BYTES)
     bad = _vertex_lines_to_defer(block)
     if len(bad):
         keep = np.delete(which, bad)
@@ -424,7 +434,7 @@ def _vertex_chunk(lines: _Lines, which: np.ndarray) -> tuple[np.ndarray, np.ndar
 def _face_chunk(lines: _Lines, which: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``(lines read, their vertex indices as written, indices per line, lines deferred)`` of the ``f``
     lines ``which``."""
-    block = _block(lines, which)
+    block = _Block(lines, which, _FACE_BYTES)
     bad = _face_lines_to_defer(block)
     vals = None if len(bad) else _parsed(block.data, np.int64, len(block.start))
     if vals is not None and np.any(np.abs(vals) >= _INDEX_LIMIT):
@@ -442,11 +452,15 @@ def _face_chunk(lines: _Lines, which: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def _in_chunks(fn, lines: _Lines, which: np.ndarray, size: int):
-    """``fn(lines, chunk)`` over chunks of ``size`` lines of ``which``, results concatenated part by part."""
+    """``fn(lines, chunk)`` over chunks of ``size`` lines of ``which``, results concatenated part by part
+    (``fn`` returns the lines it read first and the lines it deferred last)."""
     parts = [fn(lines, which[s:s + size]) for s in range(0, len(which), size)]
     if not parts:
         return None
-    return tuple(np.concatenate(p) for p in zip(*parts))
+    out = [np.concatenate(p) if len(p) > 1 else p[0] for p in zip(*parts)]
+    if len(out[-1]) == 0:
+        out[0] = which                   # every line read
+    return tuple(out)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -454,13 +468,21 @@ def _in_chunks(fn, lines: _Lines, which: np.ndarray, size: int):
 # ---------------------------------------------------------------------------------------------
 
 
+def _vertices_before(value, count, nv_line, tokens) -> np.ndarray:
+    """The number of vertices defined before the line of each of the face ``tokens``."""
+    return nv_line[np.searchsorted(np.cumsum(count), tokens, side="right")]
+
+
 def _first_bad_face_line(flines, value, count, nv_line) -> tuple[int, int] | None:
     """``(line, index)`` of the first ``f`` line with index 0 or a relative index before the first
     vertex, or None."""
-    bad = (value == 0) | (value < -np.repeat(nv_line, count))
-    if not bad.any():
+    neg = np.flatnonzero(value < 0)
+    bad = np.flatnonzero(value == 0)
+    if len(neg):
+        bad = np.union1d(bad, neg[value[neg] < -_vertices_before(value, count, nv_line, neg)])
+    if len(bad) == 0:
         return None
-    t = int(np.argmax(bad))
+    t = int(bad[0])
     line = int(np.searchsorted(np.cumsum(count), t, side="right"))
     return int(flines[line]), int(value[t])
 
@@ -527,7 +549,10 @@ def parse_obj(data: bytes, chunk_lines: int = CHUNK_LINES) -> ObjRecords:
                            f"{int(np.searchsorted(vertex_lines, line))} are defined before that line)")
     V = _merge_by_line(vlines, V, np.asarray(slow_v_lines, dtype=np.int64),
                        np.asarray(slow_v, dtype=np.float64).reshape(-1, 3))
-    idx = np.where(value > 0, value - 1, np.repeat(nv_face, count) + value)
+    idx = value - 1
+    neg = np.flatnonzero(value < 0)
+    if len(neg):
+        idx[neg] = _vertices_before(value, count, nv_face, neg) + value[neg]
     short += int(np.count_nonzero(count < 3))
     keep = count >= 3
     if not keep.all():

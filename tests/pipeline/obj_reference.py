@@ -91,3 +91,43 @@ def read_obj_reference(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
     return V, F, {"polygons_triangulated": npoly, "short_faces_ignored": bad_lines}
 
 
+
+
+def clean_reference(V, F, path="<arrays>"):
+    """Steps 1-4 of ``clean_mesh`` as they were written with ``np.unique`` (weld, drop collapsed and
+    zero-area faces, drop duplicate faces, drop unreferenced vertices), then ``validate_mesh``."""
+    from pipeline.geometry.core import quantities as Q
+    from pipeline.io import ZERO_AREA_REL, validate_mesh
+
+    V = np.asarray(V, dtype=np.float64).reshape(-1, 3)
+    F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
+    rep = {"vertices_in": len(V), "faces_in": len(F)}
+    Vz = V + 0.0
+    _, first_idx, inverse = np.unique(Vz, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first_idx, kind="stable")
+    rank = np.empty(len(order), dtype=np.int64)
+    rank[order] = np.arange(len(order))
+    src_index = np.sort(first_idx)
+    F = rank[inverse.ravel()][F]
+    rep["vertices_welded"] = int(len(V) - len(src_index))
+    V = Vz[src_index]
+    collapsed = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
+    used = np.unique(F)
+    diag = float(np.linalg.norm(V[used].max(axis=0) - V[used].min(axis=0)))
+    zero = ~collapsed & (Q.face_areas(V, F) <= ZERO_AREA_REL * diag * diag)
+    rep["collapsed_faces_dropped"] = int(collapsed.sum())
+    rep["zero_area_faces_dropped"] = int(zero.sum())
+    F = F[~(collapsed | zero)]
+    _, keep = np.unique(np.sort(F, axis=1), axis=0, return_index=True)
+    keep = np.sort(keep)
+    rep["duplicate_faces_dropped"] = int(len(F) - len(keep))
+    F = F[keep]
+    used = np.unique(F)
+    remap = np.full(len(V), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    rep["unreferenced_vertices_dropped"] = int(len(V) - len(used))
+    V, F, src_index = V[used], remap[F], src_index[used]
+    F = validate_mesh(V, F, path, rep, src_index=src_index)
+    rep["n_vertices"] = int(len(V))
+    rep["n_faces"] = int(len(F))
+    return V, F, rep

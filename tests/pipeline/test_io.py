@@ -310,3 +310,56 @@ def test_extreme_coordinate_scales_get_an_honest_message(tmp_path, scale, needle
         clean_mesh(V, F, tmp_path / "m.obj")
     assert "\n" not in str(info.value)
     clean_mesh(V / scale if scale != "offset" else V - 1e12, F)      # the same shape at a sane scale is fine
+
+
+def test_cleaning_is_that_of_np_unique(tmp_path):
+    """Welding (split positions, as in STL), collapsed, zero-area and duplicate faces (any orientation)
+    and unreferenced vertices give what the np.unique formulation gave, bit for bit, and the same
+    errors."""
+    from tests.pipeline.obj_reference import clean_reference
+
+    rng = np.random.default_rng(3)
+    V0, F0, _ = read_mesh(MESHES / "spot.obj")
+    V0, F0 = np.array(V0), np.array(F0)
+    for k in range(30):
+        V, F = V0.copy(), F0.copy()
+        split = rng.random(len(F)) < rng.choice([0.0, 0.3, 1.0])
+        extra = F[split].ravel()
+        V = np.concatenate([V, V[extra], rng.normal(size=(3, 3))])
+        F[split] = (len(V0) + np.arange(len(extra))).reshape(-1, 3)
+        dup = F[rng.choice(len(F), 4)][:, rng.permutation(3)]
+        mid = 0.5 * (V[F[0, 0]] + V[F[0, 1]])
+        V = np.concatenate([V, [mid], -0.0 * V[:1]])
+        F = np.concatenate([F, dup, [[F[1, 0], F[1, 0], F[1, 2]], [F[0, 0], F[0, 1], len(V) - 2]]])
+        if k % 3 == 0:
+            F[rng.random(len(F)) < 0.05] = F[rng.random(len(F)) < 0.05][:1]      # fins: an error
+        F = F[rng.permutation(len(F))]
+        got = want = None
+        try:
+            got = clean_mesh(V, F)
+        except MeshInputError as err:
+            got = str(err)
+        try:
+            want = clean_reference(V, F)
+        except MeshInputError as err:
+            want = str(err)
+        if isinstance(want, str):
+            assert got == want
+        else:
+            assert got[0].tobytes() == want[0].tobytes() and np.array_equal(got[1], want[1]) and got[2] == want[2]
+
+
+def test_cleaning_without_a_usable_mix_sorts_the_rows(monkeypatch):
+    """With every 64-bit mix equal (as if all positions and faces collided) welding and duplicate
+    removal fall back to sorting the rows and give the same result."""
+    import pipeline.io as io_module
+    from tests.pipeline.obj_reference import clean_reference
+
+    V, F, _ = read_mesh(MESHES / "spot.obj")
+    V = np.concatenate([V, V[F[:50].ravel()]])
+    F = np.concatenate([F, len(F) * 0 + 2930 + np.arange(150).reshape(-1, 3), F[:7][:, ::-1]])
+    want = clean_reference(V, F)
+    monkeypatch.setattr(io_module, "_MIX", np.zeros(3, dtype=np.uint64))
+    got = clean_mesh(V, F)
+    assert got[0].tobytes() == want[0].tobytes() and np.array_equal(got[1], want[1]) and got[2] == want[2]
+    assert got[2]["vertices_welded"] == 150 and got[2]["duplicate_faces_dropped"] == 57

@@ -95,25 +95,48 @@ def unique_edges(F) -> tuple[np.ndarray, np.ndarray]:
     corner ``i`` of face ``f`` (i.e. between ``F[f, (i+1)%3]`` and ``F[f, (i+2)%3]``).
     """
     F = as_faces(F)
-    src, dst = halfedges(F)
-    lo = np.minimum(src, dst).ravel()
-    hi = np.maximum(src, dst).ravel()
+    m = len(F)
     n = int(F.max()) + 1 if F.size else 1
-    key = lo * n + hi
-    ukey, inverse = np.unique(key, return_inverse=True)
-    E = np.stack([ukey // n, ukey % n], axis=1).astype(np.int64)
-    return E, inverse.reshape(F.shape).astype(np.int64)
+    # key of the edge opposite each corner, lo * n + hi, built column by column in place
+    key = np.empty((m, 3), dtype=np.int64)
+    other = np.empty(m, dtype=np.int64)
+    for i in range(3):
+        a, b = F[:, (i + 1) % 3], F[:, (i + 2) % 3]
+        np.minimum(a, b, out=key[:, i])
+        key[:, i] *= n
+        np.maximum(a, b, out=other)
+        key[:, i] += other
+    del other
+    key = key.ravel()
+    # np.unique(key, return_inverse=True) with fewer temporaries: one sort, one scatter
+    perm = np.argsort(key)
+    sorted_key = key[perm]
+    del key
+    first = np.empty(len(sorted_key), dtype=bool)
+    first[:1] = True
+    np.not_equal(sorted_key[1:], sorted_key[:-1], out=first[1:])
+    ukey = sorted_key[first]
+    rank = np.cumsum(first, out=sorted_key)          # the sorted keys are no longer needed
+    rank -= 1
+    inverse = np.empty(len(perm), dtype=np.int64)
+    inverse[perm] = rank
+    E = np.empty((len(ukey), 2), dtype=np.int64)
+    np.floor_divide(ukey, n, out=E[:, 0])
+    np.remainder(ukey, n, out=E[:, 1])
+    return E, inverse.reshape(F.shape)
 
 
-def edge_face_count(F) -> np.ndarray:
-    """Number of faces incident to each unique edge of :func:`unique_edges`, ``(ne,) int64``."""
-    E, fe = unique_edges(F)
+def edge_face_count(F, edges=None) -> np.ndarray:
+    """Number of faces incident to each unique edge of :func:`unique_edges`, ``(ne,) int64``
+    (``edges``: a precomputed ``unique_edges(F)``)."""
+    E, fe = unique_edges(F) if edges is None else edges
     return np.bincount(fe.ravel(), minlength=len(E)).astype(np.int64)
 
 
-def nonmanifold_edges(F) -> np.ndarray:
-    """Indices (into ``unique_edges(F)[0]``) of edges shared by more than two faces."""
-    return np.flatnonzero(edge_face_count(F) > 2)
+def nonmanifold_edges(F, edges=None) -> np.ndarray:
+    """Indices (into ``unique_edges(F)[0]``) of edges shared by more than two faces (``edges``: a
+    precomputed ``unique_edges(F)``)."""
+    return np.flatnonzero(edge_face_count(F, edges) > 2)
 
 
 def edge_face_corners(F, edges=None) -> tuple[np.ndarray, np.ndarray]:
@@ -148,14 +171,15 @@ def edge_faces(F, edges=None) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 
-def boundary_edges(F) -> np.ndarray:
+def boundary_edges(F, edges=None) -> np.ndarray:
     """Directed boundary half-edges ``(nb, 2) int64`` (edges with exactly one face).
 
     Each row ``(a, b)`` is oriented as in its face, so the face lies to the left of ``a -> b``
-    when seen from the outside; rows are sorted by ``(a, b)``.
+    when seen from the outside; rows are sorted by ``(a, b)``. ``edges``: a precomputed
+    ``unique_edges(F)``.
     """
     F = as_faces(F)
-    E, fe = unique_edges(F)
+    E, fe = unique_edges(F) if edges is None else edges
     cnt = np.bincount(fe.ravel(), minlength=len(E))
     src, dst = halfedges(F)
     mask = cnt[fe.ravel()] == 1
@@ -175,7 +199,7 @@ def boundary_vertex_mask(F, n: int | None = None) -> np.ndarray:
     return mask
 
 
-def boundary_loops(F) -> list[np.ndarray]:
+def boundary_loops(F, edges=None) -> list[np.ndarray]:
     """Boundary loops as ordered vertex arrays, longest first (ties: smallest start vertex).
 
     Each loop follows the boundary half-edges in the orientation of their faces (surface on the
@@ -186,10 +210,11 @@ def boundary_loops(F) -> list[np.ndarray]:
     Where the directed successor is missing (inconsistently oriented or non-orientable input,
     e.g. a Möbius strip) the walk continues along the undirected boundary edge instead, so a
     loop is never split.  At a bowtie vertex with several boundary edges one continuation is
-    chosen (such meshes are rejected by :mod:`pipeline.io`).
+    chosen (such meshes are rejected by :mod:`pipeline.io`). ``edges``: a precomputed
+    ``unique_edges(F)``.
     """
     F = as_faces(F)
-    B = boundary_edges(F)
+    B = boundary_edges(F, edges)
     if len(B) == 0:
         return []
     loops = _loops_by_pointer_jumping(B)
@@ -338,14 +363,24 @@ def _fan_labels(nxt: np.ndarray) -> tuple[int, np.ndarray]:
     return csgraph.connected_components(G, directed=True, connection="weak")
 
 
-def vertex_fan_count(F, n: int | None = None) -> np.ndarray:
+def vertex_fan_count(F, n: int | None = None, edges=None) -> np.ndarray:
     """``(n,) int64`` number of face fans (corner-adjacency components) around each vertex.
 
     1 for an ordinary vertex, 0 for an unreferenced vertex, > 1 for a bowtie vertex.  Requires
-    consistent orientation (an inconsistently oriented fan is split into pieces).
+    consistent orientation (an inconsistently oriented fan is split into pieces).  On a consistently
+    oriented mesh without edges of more than two faces or faces with a repeated vertex the fans come
+    from the faces across each edge (``edges``: a precomputed ``unique_edges(F)``) and are counted by
+    pointer jumping (:func:`_fan_count_by_twins`); otherwise as components of :func:`_corner_fans`' graph.
     """
     F = as_faces(F)
     n = _nverts(F, n)
+    proper = not np.any((F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0]))
+    if len(F) and proper and 3 * len(F) < 2**31:
+        E, fe = unique_edges(F) if edges is None else edges
+        if np.bincount(fe.ravel(), minlength=len(E)).max() <= 2:
+            count = _fan_count_by_twins(F, n, fe)
+            if count is not None:
+                return count
     nxt, _ = _corner_fans(F, n)
     ncomp, lab = _fan_labels(nxt)
     vert_of_comp = np.zeros(ncomp, dtype=np.int64)
@@ -353,9 +388,58 @@ def vertex_fan_count(F, n: int | None = None) -> np.ndarray:
     return np.bincount(vert_of_comp, minlength=n).astype(np.int64)
 
 
-def nonmanifold_vertices(F, n: int | None = None) -> np.ndarray:
-    """Indices of bowtie vertices: vertices whose faces form more than one fan."""
-    return np.flatnonzero(vertex_fan_count(F, n) > 1)
+def _fan_count_by_twins(F: np.ndarray, n: int, fe: np.ndarray) -> np.ndarray | None:
+    """:func:`vertex_fan_count` of a mesh without faces with a repeated vertex whose edges have at
+    most two faces (``fe`` from :func:`unique_edges`), or None if it is not consistently oriented
+    (an edge traversed twice the same way). The corner ``3f+i`` at ``v`` is followed, counter-
+    clockwise, by the corner at ``v`` of the face across its incoming edge (the edge opposite corner
+    ``i+1``): the corner :func:`_corner_fans` finds by its outgoing half-edge, unique here. So the
+    corner before ``c`` is ``pred(twin(pred(c)))``, ``pred`` the previous corner of the face and
+    ``twin`` the other corner opposite the same edge. Fans are the paths and cycles of that map; each
+    is represented by its head (a corner without predecessor) or, for a cycle, its smallest corner,
+    found by pointer jumping (``O(log valence)`` vectorised rounds); the fans of a vertex are its
+    representatives."""
+    m = len(F)
+    nc = 3 * m
+    corner = np.arange(nc, dtype=np.int32)
+    e = fe.ravel()
+    lo = np.full(int(e.max()) + 1, nc, dtype=np.int32)
+    hi = np.full(len(lo), -1, dtype=np.int32)
+    np.minimum.at(lo, e, corner)
+    np.maximum.at(hi, e, corner)
+    twin = lo[e]                                   # the other corner of the edge (itself if none)
+    np.copyto(twin, hi[e], where=twin == corner)
+    del lo, hi
+    forward = np.empty((m, 3), dtype=bool)         # the corner's half-edge runs from low to high index
+    for i in range(3):
+        np.less(F[:, (i + 1) % 3], F[:, (i + 2) % 3], out=forward[:, i])
+    forward = forward.ravel()
+    paired = twin != corner
+    if np.any(forward[paired] == forward[twin[paired]]):   # both faces traverse the edge the same way
+        return None
+    del paired, forward
+    pred = corner.reshape(m, 3)[:, [2, 0, 1]].ravel()
+    t = twin[pred]
+    del twin
+    jump = pred[t]                                 # the corner before each corner ...
+    head = t == pred                               # ... but for the first corner of a path
+    del t, pred
+    jump[head] = corner[head]
+    low = corner.copy()
+    longest = int(np.bincount(F.ravel()).max())    # no fan has more corners than its vertex
+    for _ in range(int(np.ceil(np.log2(max(longest, 2))))):
+        np.minimum(low, low[jump], out=low)
+        jump = jump[jump]
+    # now (2^rounds >= longest fan) every corner of a path jumps to its head, and every corner of a
+    # cycle knows the cycle's smallest corner
+    rep = np.where(head[jump], jump, low) == corner
+    return np.bincount(F.ravel()[rep], minlength=n).astype(np.int64)
+
+
+def nonmanifold_vertices(F, n: int | None = None, edges=None) -> np.ndarray:
+    """Indices of bowtie vertices: vertices whose faces form more than one fan (``edges``: a
+    precomputed ``unique_edges(F)``)."""
+    return np.flatnonzero(vertex_fan_count(F, n, edges) > 1)
 
 
 def vertex_stars(F, n: int | None = None) -> VertexStars:
@@ -493,37 +577,47 @@ def face_components(adjacency: np.ndarray, mask: np.ndarray | None = None) -> tu
     return count, np.where(mask, lab, -1)
 
 
-def euler_characteristic(F, n: int | None = None) -> np.ndarray:
-    """``(count,) int64`` χ = V − E + F of each component of :func:`connected_components`."""
+def euler_characteristic(F, n: int | None = None, components=None, edges=None) -> np.ndarray:
+    """``(count,) int64`` χ = V − E + F of each component of :func:`connected_components`
+    (``components``: a precomputed ``connected_components(F, n)``, ``edges``: a precomputed
+    ``unique_edges(F)``)."""
     F = as_faces(F)
     n = _nverts(F, n)
-    count, vl, fl = connected_components(F, n)
+    count, vl, fl = connected_components(F, n) if components is None else components
     if count == 0:
         return np.zeros(0, dtype=np.int64)
-    E, _ = unique_edges(F)
+    E, _ = unique_edges(F) if edges is None else edges
     nv = np.bincount(vl[vl >= 0], minlength=count)
     ne = np.bincount(vl[E[:, 0]], minlength=count)
     nf = np.bincount(fl, minlength=count)
     return (nv - ne + nf).astype(np.int64)
 
 
-def boundary_loop_count(F, n: int | None = None) -> np.ndarray:
-    """``(count,) int64`` number of boundary loops of each component."""
+def boundary_loop_count(F, n: int | None = None, components=None, edges=None) -> np.ndarray:
+    """``(count,) int64`` number of boundary loops of each component (``components``: a precomputed
+    ``connected_components(F, n)``, ``edges``: a precomputed ``unique_edges(F)``)."""
     F = as_faces(F)
     n = _nverts(F, n)
-    count, vl, _ = connected_components(F, n)
-    loops = boundary_loops(F)
+    count, vl, _ = connected_components(F, n) if components is None else components
+    loops = boundary_loops(F, edges)
     starts = np.asarray([lp[0] for lp in loops], dtype=np.int64)
     return np.bincount(vl[starts], minlength=count).astype(np.int64)
 
 
-def genus(F, n: int | None = None) -> np.ndarray:
+def genus(F, n: int | None = None, components=None, edges=None) -> np.ndarray:
     """``(count,) int64`` genus of each component, from χ = 2 − 2g − b (b = boundary loops).
 
-    Meaningful for orientable manifold components.
+    Meaningful for orientable manifold components. ``components``, ``edges``: precomputed
+    ``connected_components(F, n)`` and ``unique_edges(F)``.
     """
-    chi = euler_characteristic(F, n)
-    b = boundary_loop_count(F, n)
+    F = as_faces(F)
+    n = _nverts(F, n)
+    if components is None:
+        components = connected_components(F, n)
+    if edges is None:
+        edges = unique_edges(F)
+    chi = euler_characteristic(F, n, components, edges)
+    b = boundary_loop_count(F, n, components, edges)
     return ((2 - chi - b) // 2).astype(np.int64)
 
 
@@ -534,15 +628,17 @@ def topology_signature(F, n: int | None = None) -> tuple[bool, bool, int, int, i
     ``manifold``: no edge with more than two faces and no bowtie vertex (:func:`nonmanifold_vertices`,
     counted whatever the orientation); ``genus`` is the sum of the per-component genera of
     :func:`genus` (χ = 2 − 2g − b); ``genus`` and ``components`` (of :func:`connected_components`)
-    are −1 when some edge has more than two faces.
+    are −1 when some edge has more than two faces. The edges and components are computed once.
     """
     F = as_faces(F)
     n = _nverts(F, n)
-    edge_manifold = len(nonmanifold_edges(F)) == 0
-    manifold = edge_manifold and len(nonmanifold_vertices(F, n)) == 0
-    loops = len(boundary_loops(F))
+    edges = unique_edges(F)
+    edge_manifold = len(nonmanifold_edges(F, edges)) == 0
+    manifold = edge_manifold and len(nonmanifold_vertices(F, n, edges)) == 0
+    loops = len(boundary_loops(F, edges))
     if edge_manifold:
-        g, comps = int(genus(F, n).sum()), connected_components(F, n)[0]
+        components = connected_components(F, n)
+        g, comps = int(genus(F, n, components, edges).sum()), components[0]
     else:
         g, comps = -1, -1
     return bool(manifold), is_consistently_oriented(F), int(loops), g, int(comps)
@@ -556,8 +652,8 @@ def is_consistently_oriented(F) -> bool:
         return True
     src, dst = halfedges(F)
     n = int(F.max()) + 1
-    key = src.ravel() * n + dst.ravel()
-    return bool(len(np.unique(key)) == len(key))
+    key = np.sort(src.ravel() * n + dst.ravel())
+    return not bool(np.any(key[1:] == key[:-1]))
 
 
 def orient_consistently(F) -> tuple[np.ndarray, bool]:
@@ -657,25 +753,31 @@ def edge_face_corners_lenient(F, edges=None) -> tuple[np.ndarray, np.ndarray]:
     return faces, corners
 
 
-def orient_outward(V, F) -> tuple[np.ndarray, np.ndarray]:
+def orient_outward(V, F, components=None, edges=None) -> tuple[np.ndarray, np.ndarray]:
     """Flip every closed component with negative signed volume so normals point outward.
 
-    Inputs: ``V (n,3)``, consistently oriented ``F (m,3)``.  Signed volume of a component
-    ``= (1/6) Σ_f x_a · (x_b × x_c)``.  Open components are left as they are.
+    Inputs: ``V (n,3)``, consistently oriented ``F (m,3)``; optionally precomputed
+    ``components = connected_components(F, len(V))`` and ``edges = unique_edges(F)``.  Signed volume
+    of a component ``= (1/6) Σ_f x_a · (x_b × x_c)``.  Open components are left as they are.
     Outputs ``(F_new, flipped_components)`` (indices of the components that were flipped).
     """
     V = np.asarray(V, dtype=np.float64)
     F = as_faces(F)
     n = len(V)
-    count, _, fl = connected_components(F, n)
+    components = connected_components(F, n) if components is None else components
+    count, _, fl = components
     if count == 0:
         return F.copy(), np.zeros(0, dtype=np.int64)
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    vol = np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
-    cvol = np.bincount(fl, weights=vol, minlength=count)
-    loops = boundary_loop_count(F, n)
-    flip_c = np.flatnonzero((loops == 0) & (cvol < 0))
+    closed = boundary_loop_count(F, n, components, edges) == 0
     Fo = F.copy()
-    fm = np.isin(fl, flip_c)
+    if not closed.any():
+        return Fo, np.zeros(0, dtype=np.int64)
+    inside = closed[fl]                 # the faces of closed components (summed in the same order)
+    Fc = F[inside] if not inside.all() else F
+    a, b, c = V[Fc[:, 0]], V[Fc[:, 1]], V[Fc[:, 2]]
+    vol = np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
+    cvol = np.bincount(fl[inside], weights=vol, minlength=count)
+    flip = closed & (cvol < 0)
+    fm = flip[fl]
     Fo[fm] = Fo[fm][:, [0, 2, 1]]
-    return Fo, flip_c.astype(np.int64)
+    return Fo, np.flatnonzero(flip).astype(np.int64)

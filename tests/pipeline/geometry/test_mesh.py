@@ -384,3 +384,98 @@ def test_orient_two_faces_sharing_all_edges():
     F = np.array([[0, 1, 2], [0, 2, 1]])
     Fo, ok = M.orient_consistently(F)
     assert ok and np.array_equal(Fo, F)
+
+
+# ----------------------------------------------------------------------------- the fast paths (scale)
+
+
+def fans_by_walking(F, n):
+    """Fan count per vertex the slow way, for consistently oriented meshes: each corner joined to the
+    corner of the same vertex whose outgoing edge is its incoming one reversed (union-find on the
+    corners of each vertex)."""
+    count = np.zeros(n, dtype=np.int64)
+    corners: dict[int, list[int]] = {}
+    for f, face in enumerate(np.asarray(F).tolist()):
+        for i, v in enumerate(face):
+            corners.setdefault(v, []).append(3 * f + i)
+    Fl = np.asarray(F).tolist()
+    for v, cs in corners.items():
+        parent = {c: c for c in cs}
+
+        def find(c):
+            while parent[c] != c:
+                c = parent[c]
+            return c
+        out = {}
+        for c in cs:
+            f, i = divmod(c, 3)
+            out.setdefault((v, Fl[f][(i + 1) % 3]), []).append(c)   # the edge v -> next
+        for c in cs:
+            f, i = divmod(c, 3)
+            b = Fl[f][(i + 2) % 3]                                 # incoming b -> v
+            nxt = out.get((v, b), [])
+            if len(nxt) == 1 and len(out.get((v, Fl[f][(i + 1) % 3]), [])) == 1:
+                parent[find(c)] = find(nxt[0])
+        count[v] = len({find(c) for c in cs})
+    return count
+
+
+def damaged(V, F, rng):
+    """Meshes with flips, holes, bowties (two copies glued at a vertex), degenerate and duplicate faces."""
+    out = [F]
+    G = F.copy()
+    flip = rng.random(len(G)) < 0.1
+    G[flip] = G[flip][:, ::-1]
+    out.append(G)
+    out.append(F[rng.random(len(F)) > 0.2])
+    glued = np.concatenate([F, np.where(F == 0, 0, F + len(V))])
+    out.append(glued)
+    out.append(np.concatenate([F, [[F[0, 0], F[0, 0], F[0, 1]]]]))
+    out.append(np.concatenate([F, F[:3]]))
+    return out
+
+
+def test_fast_topology_matches_slow_oracles(spot):
+    """unique_edges against np.unique, consistency against a set of half-edges, fan counts against
+    walking, and every precomputed-argument variant against the plain call."""
+    rng = np.random.default_rng(7)
+    V0, F0 = icosahedron()
+    V1, F1 = torus()
+    V2, F2 = grid(7)
+    cases = []
+    for V, F in ((V0, F0), (V1, F1), (V2, F2), spot):
+        n = 2 * len(V)
+        cases += [(n, G) for G in damaged(V, F, rng)]
+    for n, F in cases:
+        E, fe = M.unique_edges(F)
+        lo, hi = np.minimum(F[:, [1, 2, 0]], F[:, [2, 0, 1]]), np.maximum(F[:, [1, 2, 0]], F[:, [2, 0, 1]])
+        key = (lo * n + hi).ravel()
+        ukey, inv = np.unique(key, return_inverse=True)
+        assert np.array_equal(E, np.stack([ukey // n, ukey % n], 1)) and np.array_equal(fe.ravel(), inv.ravel())
+        half = list(zip(F[:, [1, 2, 0]].ravel().tolist(), F[:, [2, 0, 1]].ravel().tolist()))
+        assert M.is_consistently_oriented(F) == (len(set(half)) == len(half))
+        if len(F) < 3000 and M.is_consistently_oriented(F):    # (otherwise the path is the old one)
+            assert np.array_equal(M.vertex_fan_count(F, n), fans_by_walking(F, n))
+        edges = (E, fe)
+        cc = M.connected_components(F, n)
+        assert np.array_equal(M.nonmanifold_vertices(F, n, edges), M.nonmanifold_vertices(F, n))
+        if len(M.nonmanifold_edges(F)) == 0:
+            assert np.array_equal(M.genus(F, n, cc, edges), M.genus(F, n))
+            assert np.array_equal(M.boundary_loop_count(F, n, cc, edges), M.boundary_loop_count(F, n))
+            assert np.array_equal(M.euler_characteristic(F, n, cc, edges), M.euler_characteristic(F, n))
+        assert [x.tolist() for x in M.boundary_loops(F, edges)] == [x.tolist() for x in M.boundary_loops(F)]
+
+
+def test_fan_count_of_fans_sharing_a_vertex_in_every_way():
+    """A vertex with one closed fan and one open fan, two closed fans, two open fans, and one fan that
+    is a single face: counted as walking counts them."""
+    V, F = icosahedron()
+    top = F[np.any(F == 0, axis=1)]                  # the closed fan of vertex 0
+    open_fan = top[1:]
+    cases = [np.concatenate([F, np.where(F == 0, 0, F + 12)]),
+             np.concatenate([F, np.where(open_fan == 0, 0, open_fan + 12)]),
+             np.concatenate([open_fan, np.where(open_fan == 0, 0, open_fan + 12)]),
+             np.concatenate([F, [[0, 30, 31]]])]
+    for G in cases:
+        assert np.array_equal(M.vertex_fan_count(G, 32), fans_by_walking(G, 32))
+        assert M.vertex_fan_count(G, 32)[0] == 2
