@@ -252,13 +252,39 @@ def stage_record(name: str, status: str, key: str, entry: Path, seconds: float) 
                        compute_seconds=meta["seconds"], metrics=art_meta["metrics"], notes=list(meta.get("notes", [])))
 
 
-def input_mesh_artifact(path: Path) -> MeshArtifact:
-    """The input mesh file as an artifact (welded geometry, the loading report as metrics)."""
+def input_mesh_artifact(path: Path, quiet: bool = True) -> MeshArtifact:
+    """The input mesh file as an artifact (welded geometry, the loading report as metrics); unless
+    ``quiet``, with a progress bar of the reading and cleaning on stderr."""
     from pipeline.io import read_mesh
 
-    loaded = read_mesh(path)
+    with InputProgress(quiet) as progress:
+        loaded = read_mesh(path, progress=progress)
     report = {k: v for k, v in loaded.report.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
     return MeshArtifact(V=loaded.V, F=loaded.F, metrics=report)
+
+
+class InputProgress:
+    """``with InputProgress(quiet) as progress``: a tqdm bar (stderr, a terminal only) of the input's
+    reading and cleaning, in percent, fed by ``progress(fraction done, what)``; None when quiet."""
+
+    def __init__(self, quiet: bool):
+        self.bar = None
+        if not quiet:
+            from tqdm import tqdm
+            self.bar = tqdm(total=100, desc="input", unit="%", leave=False, file=sys.stderr, dynamic_ncols=True,
+                            mininterval=0.2, disable=None, bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}")
+
+    def __enter__(self):
+        return None if self.bar is None else self.update
+
+    def update(self, fraction: float, what: str) -> None:
+        self.bar.set_description(f"input: {what}", refresh=False)
+        self.bar.update(max(int(100 * fraction) - self.bar.n, 0))
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.close()
+        return False
 
 
 def compute_entry(stage: Stage, config: StageConfig, inputs: Mapping[str, Any], cache: Cache, key: str,
@@ -392,7 +418,7 @@ class Runner:
         digest = sha256_file(self.config.input)
         key = self.cache.input_key_memo(digest)
         if key is None:
-            art = input_mesh_artifact(self.config.input)
+            art = input_mesh_artifact(self.config.input, self.quiet)
             key = geometry_key(art.V, art.F)
             self._artifacts[INPUT] = art
             self.cache.remember_input_key(digest, key)
@@ -402,7 +428,7 @@ class Runner:
         """The artifact of an input or stage, loaded from the cache on first use."""
         if name not in self._artifacts:
             if name == INPUT:
-                self._artifacts[name] = input_mesh_artifact(self.config.input)
+                self._artifacts[name] = input_mesh_artifact(self.config.input, self.quiet)
             else:
                 entry = self.cache.get(self._keys[name])
                 if entry is None:

@@ -202,7 +202,7 @@ def _triangulate(V: np.ndarray, indices: np.ndarray, counts: np.ndarray) -> tupl
     return indices[pos], len(poly)
 
 
-def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
+def _read_obj(path: Path, progress=None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Geometry-only OBJ reader (:func:`pipeline.obj_reader.parse_obj`): ``v`` and ``f`` records;
     ``vt``/``vn``/groups/materials are ignored, so texture seams never split vertices.  Handles
     ``v/vt/vn`` index forms, negative (relative) indices, polygons (convex ones fanned, others
@@ -213,7 +213,7 @@ def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
     except OSError as err:  # pragma: no cover - checked before
         raise _fail(path, f"cannot be read ({err.strerror})", "check the path and permissions")
     try:
-        rec = parse_obj(data)
+        rec = parse_obj(data, progress=progress)
     except ObjLineError as err:
         raise _fail(path, err.problem, "fix or remove that line") from None
     del data
@@ -334,23 +334,36 @@ def check_mesh_file(path) -> int:
     return int(info.st_size)
 
 
-def read_raw(path) -> tuple[np.ndarray, np.ndarray, dict]:
+def read_raw(path, progress=None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Read vertex positions and triangles as stored (no cleaning); raises
-    :class:`MeshInputError` for a missing / unreadable / unsupported / unparsable file."""
+    :class:`MeshInputError` for a missing / unreadable / unsupported / unparsable file.
+    ``progress(fraction done, what)`` is called as an OBJ file is parsed."""
     path = Path(path)
     check_mesh_file(path)
     ext = path.suffix.lower()
     if ext == ".obj":
-        V, F, info = _read_obj(path)
+        V, F, info = _read_obj(path, progress)
     else:
         V, F, info = _read_trimesh(path)
     info = {"format": ext[1:], **info}
     return V, F, info
 
 
-def clean_mesh(V, F, path="<arrays>") -> tuple[np.ndarray, np.ndarray, dict]:
+def _no_progress(fraction: float, what: str) -> None:
+    pass
+
+
+def _scaled_progress(progress, lo: float, hi: float):
+    """``progress`` with the fractions of a part of the work mapped to ``[lo, hi]`` of the whole."""
+    if progress is None:
+        return None
+    return lambda fraction, what: progress(lo + (hi - lo) * fraction, what)
+
+
+def clean_mesh(V, F, path="<arrays>", progress=None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Validate and repair raw arrays; see :func:`read_mesh` for the steps.  ``path`` is only
-    used in error messages."""
+    used in error messages; ``progress(fraction done, what)`` is called before each step."""
+    advance = progress or _no_progress
     V = np.asarray(V, dtype=np.float64).reshape(-1, 3)
     F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
     rep: dict[str, Any] = {"vertices_in": int(len(V)), "faces_in": int(len(F))}
@@ -372,6 +385,7 @@ def clean_mesh(V, F, path="<arrays>") -> tuple[np.ndarray, np.ndarray, dict]:
                     "remove or repair those vertices in the source model")
     check_coordinate_scale(V, path)
     # 1. weld exactly coincident vertices (first occurrence keeps its relative order)
+    advance(0.0, "welding vertices")
     Vz = V + 0.0  # -0.0 -> 0.0
     weld_map, src_index = _weld_map(Vz)   # src_index: file index of each kept vertex
     Vw = Vz[src_index] if len(src_index) < len(Vz) else Vz
@@ -379,6 +393,7 @@ def clean_mesh(V, F, path="<arrays>") -> tuple[np.ndarray, np.ndarray, dict]:
     rep["vertices_welded"] = int(len(V) - len(Vw))
     V = Vw
     # 2. collapsed faces (repeated vertex) and zero-area faces
+    advance(0.1, "dropping degenerate faces")
     collapsed = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
     used = _referenced(F, len(V))
     diag = float(np.linalg.norm(V[used].max(axis=0) - V[used].min(axis=0)))
@@ -388,6 +403,7 @@ def clean_mesh(V, F, path="<arrays>") -> tuple[np.ndarray, np.ndarray, dict]:
     if collapsed.any() or zero.any():
         F = F[~(collapsed | zero)]
     # 3. duplicate faces (same three vertices, either orientation): keep the first
+    advance(0.2, "dropping duplicate faces")
     keep = _first_of_each_face(F)
     rep["duplicate_faces_dropped"] = int(len(F) - len(keep))
     if len(keep) < len(F):
@@ -404,7 +420,7 @@ def clean_mesh(V, F, path="<arrays>") -> tuple[np.ndarray, np.ndarray, dict]:
         F = remap[F]
         src_index = src_index[used]
     # 5. topology checks and orientation
-    F = validate_mesh(V, F, path, rep, src_index=src_index)
+    F = validate_mesh(V, F, path, rep, src_index=src_index, progress=_scaled_progress(advance, 0.3, 1.0))
     rep["n_vertices"] = int(len(V))
     rep["n_faces"] = int(len(F))
     return V, F, rep
@@ -509,12 +525,14 @@ def check_coordinate_scale(V: np.ndarray, path="<arrays>") -> None:
 
 
 def validate_mesh(
-    V, F, path="<arrays>", rep: dict | None = None, src_index: np.ndarray | None = None
+    V, F, path="<arrays>", rep: dict | None = None, src_index: np.ndarray | None = None, progress=None
 ) -> np.ndarray:
     """Reject non-manifold / non-orientable input; return consistently and outward oriented
     faces (a new array) and record the repairs in ``rep``.  Called by :func:`clean_mesh`.
     ``src_index`` maps vertices to their (0-based) index in the file, for error messages, which
-    print 1-based file indices."""
+    print 1-based file indices; ``progress(fraction done, what)`` is called before each check."""
+    advance = progress or _no_progress
+    advance(0.0, "finding edges")
     rep = {} if rep is None else rep
     n = len(V)
     src = np.arange(n) if src_index is None else np.asarray(src_index)
@@ -527,12 +545,14 @@ def validate_mesh(
                     f"(first: between vertices {a} and {b})",
                     "remove the extra faces (fins or internal walls) so every edge has at most "
                     "two faces")
+    advance(0.3, "orienting faces")
     Fo, orientable = _mesh.orient_consistently(F)
     if not orientable:
         raise _fail(path, "is a non-orientable surface (like a Möbius strip), so no consistent "
                     "outward side exists", "cut it into orientable pieces or use a different "
                     "model")
     # flipping faces keeps the components; it changes which corner sees which edge
+    advance(0.4, "finding parts")
     components = _mesh.connected_components(Fo, n)
     flipped = np.any(Fo != F, axis=1)
     edges_o = edges if not flipped.any() else _mesh.unique_edges(Fo)
@@ -542,6 +562,7 @@ def validate_mesh(
     rep["components_flipped_outward"] = int(len(flipped_c))
     if len(flipped_c):
         edges_o = _mesh.unique_edges(Fo)
+    advance(0.7, "checking vertices")
     bad_v = _mesh.nonmanifold_vertices(Fo, n, edges_o)
     if len(bad_v):
         raise _fail(path, f"has {_n(len(bad_v), 'non-manifold vertex', 'non-manifold vertices')}"
@@ -553,10 +574,11 @@ def validate_mesh(
         raise _fail(path, f"has {count} separate parts (a triangle soup?), more than the {MAX_COMPONENTS} devfab "
                     "works on", "weld it in a mesh editor (merge vertices by distance) or remove the small parts")
     rep["components"] = int(count)
+    advance(1.0, "checked")
     return Fo
 
 
-def read_mesh(path) -> LoadedMesh:
+def read_mesh(path, progress=None) -> LoadedMesh:
     """Read, clean and validate a triangle mesh file.
 
     Formats: OBJ (own geometry-only parser: ``v``/``f`` records; UVs and normals ignored, so
@@ -577,10 +599,13 @@ def read_mesh(path) -> LoadedMesh:
     missing/unreadable/unsupported file, a file that is not a mesh or is a point cloud, an
     empty mesh, NaN/inf coordinates, bad indices, non-manifold edges or vertices and
     non-orientable surfaces.  Returns a :class:`LoadedMesh` (unpacks to ``V, F, report``).
+
+    ``progress(fraction done, what)``, if given, is called as the work goes on (reading is about
+    the first 40 %, cleaning the rest), for a progress bar.
     """
     path = Path(path)
-    V, F, info = read_raw(path)
-    V, F, rep = clean_mesh(V, F, path)
+    V, F, info = read_raw(path, _scaled_progress(progress, 0.0, 0.4))
+    V, F, rep = clean_mesh(V, F, path, _scaled_progress(progress, 0.4, 1.0))
     report = {"path": str(path), **info, **rep}
     V.setflags(write=False)
     F.setflags(write=False)

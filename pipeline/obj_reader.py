@@ -451,10 +451,15 @@ def _face_chunk(lines: _Lines, which: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return which, vals, block.count, np.zeros(0, dtype=np.int64)
 
 
-def _in_chunks(fn, lines: _Lines, which: np.ndarray, size: int):
+def _in_chunks(fn, lines: _Lines, which: np.ndarray, size: int, progress=None):
     """``fn(lines, chunk)`` over chunks of ``size`` lines of ``which``, results concatenated part by part
-    (``fn`` returns the lines it read first and the lines it deferred last)."""
-    parts = [fn(lines, which[s:s + size]) for s in range(0, len(which), size)]
+    (``fn`` returns the lines it read first and the lines it deferred last); ``progress(fraction)``
+    after each chunk."""
+    parts = []
+    for s in range(0, len(which), size):
+        parts.append(fn(lines, which[s:s + size]))
+        if progress is not None:
+            progress(min(s + size, len(which)) / len(which))
     if not parts:
         return None
     out = [np.concatenate(p) if len(p) > 1 else p[0] for p in zip(*parts)]
@@ -513,15 +518,22 @@ def _kind(text: str) -> str:
     return tok[0] if tok and tok[0] in ("v", "f") else ""
 
 
-def parse_obj(data: bytes, chunk_lines: int = CHUNK_LINES) -> ObjRecords:
+def parse_obj(data: bytes, chunk_lines: int = CHUNK_LINES, progress=None) -> ObjRecords:
     """The ``v`` and ``f`` records of an OBJ file's bytes (see the module docstring), parsing
-    ``chunk_lines`` lines at a time; raises :class:`ObjLineError` for the first unreadable or invalid
-    record."""
+    ``chunk_lines`` lines at a time and calling ``progress(fraction done, what)`` (if given) as it goes;
+    raises :class:`ObjLineError` for the first unreadable or invalid record."""
     empty = np.zeros(0, dtype=np.int64)
+    report = progress if progress is not None else (lambda fraction, what: None)
+    report(0.0, "finding lines")
     lines = _lines_of(data)
     vlines, flines, deferred = _classify(lines)
-    vlines, V, dv = _in_chunks(_vertex_chunk, lines, vlines, chunk_lines) or (empty, np.zeros((0, 3)), empty)
-    flines, value, count, df = _in_chunks(_face_chunk, lines, flines, chunk_lines) or (empty, empty, empty, empty)
+    share = len(vlines) / max(len(vlines) + 2 * len(flines), 1)     # a face line costs about two vertex lines
+    vlines, V, dv = _in_chunks(_vertex_chunk, lines, vlines, chunk_lines,
+                               lambda f: report(0.1 + 0.85 * share * f, "reading vertices")) or (
+        empty, np.zeros((0, 3)), empty)
+    flines, value, count, df = _in_chunks(_face_chunk, lines, flines, chunk_lines,
+                                          lambda f: report(0.1 + 0.85 * (share + (1 - share) * f), "reading faces")) or (
+        empty, empty, empty, empty)
     deferred = np.sort(np.concatenate([deferred, dv, df]))
     texts = [lines.text(i) for i in deferred.tolist()]
     kinds = np.asarray([_kind(t) for t in texts], dtype="U1")

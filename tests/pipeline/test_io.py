@@ -363,3 +363,51 @@ def test_cleaning_without_a_usable_mix_sorts_the_rows(monkeypatch):
     got = clean_mesh(V, F)
     assert got[0].tobytes() == want[0].tobytes() and np.array_equal(got[1], want[1]) and got[2] == want[2]
     assert got[2]["vertices_welded"] == 150 and got[2]["duplicate_faces_dropped"] == 57
+
+
+def test_reading_reports_its_progress():
+    """``progress(fraction, what)`` runs from 0 to 1 without going back, naming the steps, and does
+    not change what is read."""
+    calls = []
+    V, F, rep = read_mesh(MESHES / "bunny.obj", progress=lambda f, what: calls.append((f, what)))
+    V0, F0, rep0 = read_mesh(MESHES / "bunny.obj")
+    assert V.tobytes() == V0.tobytes() and np.array_equal(F, F0) and rep == rep0
+    fractions = [f for f, _ in calls]
+    assert fractions[0] == 0.0 and fractions[-1] == 1.0 and fractions == sorted(fractions)
+    steps = {what for _, what in calls}
+    assert {"reading vertices", "reading faces", "welding vertices", "finding edges", "checking vertices"} <= steps
+
+
+def test_the_input_progress_bar_shows_on_a_terminal_only(tmp_path, capsys):
+    """The engine's bar for reading the input: tqdm on stderr when it is a terminal, nothing when quiet
+    or when stderr is a file."""
+    import sys
+
+    from pipeline.engine import InputProgress, input_mesh_artifact
+
+    class Terminal:
+        def __init__(self):
+            self.text = ""
+
+        def isatty(self):
+            return True
+
+        def write(self, s):
+            self.text += s
+
+        def flush(self):
+            pass
+
+    term = Terminal()
+    old = sys.stderr
+    sys.stderr = term
+    try:
+        art = input_mesh_artifact(MESHES / "spot.obj", quiet=False)
+        with InputProgress(quiet=True) as progress:
+            assert progress is None
+    finally:
+        sys.stderr = old
+    assert "input:" in term.text and "%" in term.text
+    assert len(art.F) == 5856
+    input_mesh_artifact(MESHES / "spot.obj", quiet=False)
+    assert capsys.readouterr().err == ""                 # pytest's stderr is no terminal
