@@ -574,6 +574,10 @@ def validate_mesh(
         raise _fail(path, f"has {count} separate parts (a triangle soup?), more than the {MAX_COMPONENTS} devfab "
                     "works on", "weld it in a mesh editor (merge vertices by distance) or remove the small parts")
     rep["components"] = int(count)
+    loops = _mesh.boundary_loop_count(Fo, n, components, edges_o)
+    rep["boundary_loops"] = int(loops.sum())
+    # genus per component from chi = 2 - 2g - b (as topology.genus, without finding the loops again)
+    rep["genus"] = int(((2 - _mesh.euler_characteristic(Fo, n, components, edges_o) - loops) // 2).sum())
     advance(1.0, "checked")
     return Fo
 
@@ -593,7 +597,8 @@ def read_mesh(path, progress=None) -> LoadedMesh:
     5. reject non-manifold edges, make orientation consistent (reject non-orientable), flip closed
        components with negative volume outward (``faces_flipped``,
        ``components_flipped_outward``), reject bowtie vertices;
-    6. ``components`` (several are allowed), ``n_vertices``, ``n_faces``.
+    6. ``components`` (several are allowed), ``boundary_loops``, ``genus`` (summed over the
+       components), ``n_vertices``, ``n_faces``.
 
     Raises :class:`MeshInputError` (exit code 3), one sentence with file, problem and fix, for a
     missing/unreadable/unsupported file, a file that is not a mesh or is a point cloud, an

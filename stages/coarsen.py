@@ -65,14 +65,26 @@ def check_edge_length(V: np.ndarray, F: np.ndarray, length: float) -> None:
                           f"of area {area:.4g}; use at most {longest:.3g} (input units) or set target_faces.")
 
 
+def input_signature(src: MeshArtifact) -> tuple:
+    """The :func:`~pipeline.geometry.core.topology.topology_signature` of the input mesh: from the
+    loading report in its metrics (a mesh read by :func:`pipeline.io.read_mesh` is manifold and
+    consistently oriented, and the report counts its boundary loops, genus and components), else
+    computed."""
+    from pipeline.geometry.core.topology import topology_signature
+
+    m = src.metrics
+    if all(k in m for k in ("boundary_loops", "genus", "components")):
+        return True, True, int(m["boundary_loops"]), int(m["genus"]), int(m["components"])
+    return topology_signature(src.F, len(src.V))
+
+
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     """Coarsen ``inputs['input']`` (optionally pre-smoothed) to the configured target; metrics: face
     counts, corner-angle quality, Hausdorff distance to the input over its bounding-box diagonal and
     boundary loops before and after."""
-    from pipeline.geometry.core.distance import hausdorff_distance
     from pipeline.geometry.core.mesh import Mesh
     from pipeline.geometry.core.quantities import angle_statistics
-    from pipeline.geometry.remeshing.coarsen import coarsen_mesh
+    from pipeline.geometry.remeshing.coarsen import coarsen_mesh, hausdorff_to_dense
 
     src = inputs["input"]
     V, F = np.asarray(src.V), np.asarray(src.F)
@@ -87,20 +99,22 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         bar.update()
         bar.set_description("coarsen: decimate + remesh")
         target = config.target_faces if config.target_faces is not None else len(F)
+        signature = input_signature(src)
         Vc, Fc, info = coarsen_mesh(V, F, target_faces=target, target_edge_length=config.target_edge_length,
-                                    iterations=config.remesh_iterations)
+                                    iterations=config.remesh_iterations, signature=signature,
+                                    progress=lambda what: bar.set_description(f"coarsen: {what}"))
         bar.update()
     if config.target_edge_length is None and config.target_faces is not None and len(F) <= config.target_faces:
         context.note(f"the input has {len(F):,} faces, no more than target_faces = {config.target_faces:,}, so it "
                      "was only cleaned (coarsening never adds faces; develop's subdivide_before rounds refine)")
-    mesh_in, mesh_out = Mesh(src.V, src.F), Mesh(Vc, Fc)
+    mesh_out = Mesh(Vc, Fc)
     stats = angle_statistics(Vc, Fc)
     diag = float(np.linalg.norm(src.V.max(axis=0) - src.V.min(axis=0)))
     metrics = {
         "faces_in": len(src.F), "faces": len(Fc), "vertices": len(Vc),
         "min_angle_deg": stats["min"], "mean_angle_deg": stats["mean"], "share_30_90": stats["share_30_90"],
-        "hausdorff_over_diag": hausdorff_distance(src.V, src.F, Vc, Fc) / diag,
-        "boundary_loops_in": len(mesh_in.boundary_loops), "boundary_loops": len(mesh_out.boundary_loops),
+        "hausdorff_over_diag": hausdorff_to_dense(src.V, src.F, Vc, Fc) / diag,
+        "boundary_loops_in": signature[2], "boundary_loops": len(mesh_out.boundary_loops),
     }
     info_json = {k: v for k, v in info.items() if isinstance(v, (int, float, str, bool))}
     return MeshArtifact(V=Vc, F=Fc, metrics=metrics, info=info_json)

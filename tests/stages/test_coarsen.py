@@ -128,3 +128,24 @@ def test_a_target_above_the_input_says_so_and_null_keeps_the_resolution(tmp_path
     assert "note:" not in capsys.readouterr().err
     rec = json.loads((tmp_path / "default" / "manifest.json").read_text())["stages"]["coarsen"]
     assert rec["metrics"]["faces"] == 50
+
+
+@pytest.mark.parametrize("name", ["bunny.obj", "mountain.obj", "hemisphere.obj", "cone.obj", "spot.obj", "torus"])
+def test_input_signature_from_the_loading_report_is_the_computed_one(name, tmp_path):
+    """The stage takes the input's topology from read_mesh's report instead of recomputing it on
+    millions of faces: it must be what topology_signature computes (a torus and a two-part mesh: genus, components)."""
+    from pipeline.geometry.core.topology import topology_signature
+    from tests.meshdata import torus
+
+    path = MESHES / name
+    if name == "torus":
+        Vt, Ft = torus()
+        Vt = np.concatenate([Vt, Vt + [10.0, 0, 0]])
+        Ft = np.concatenate([Ft, Ft + len(Vt) // 2])
+        path = tmp_path / "two_tori.obj"
+        path.write_text("".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in Vt.tolist())
+                        + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in Ft.tolist()))
+    V, F, report = read_mesh(path)
+    metrics = {k: v for k, v in report.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    assert coarsen.input_signature(MeshArtifact(V=V, F=F, metrics=metrics)) == topology_signature(F, len(V))
+    assert coarsen.input_signature(MeshArtifact(V=V, F=F)) == topology_signature(F, len(V))

@@ -3,7 +3,8 @@
 Quadric error decimation (fast_simplification), accepted only when it keeps the manifold,
 orientation, boundary loops, genus and components of the input; where the library damages the
 boundary, the same with every hole closed by a tall cone; a boundary-aware fallback by batched
-shortest-edge collapses (:mod:`.edits`) when all of that fails.
+shortest-edge collapses (:mod:`.edits`) when all of that fails. :func:`decimate_to_working_size`
+brings a mesh of millions of faces down to a size the coarsening works on, with its border kept.
 """
 
 from __future__ import annotations
@@ -17,10 +18,10 @@ from pipeline.geometry.core.topology import boundary_loops, orient_consistently,
 from pipeline.geometry.remeshing.edits import collapse_edges, drop_unreferenced, edge_topology
 from pipeline.geometry.remeshing.isotropic import COLLAPSE_BELOW, SPLIT_ABOVE, edge_length_for_face_count
 
-__all__ = ["decimate_quadric", "decimate_by_collapse"]
+__all__ = ["decimate_quadric", "decimate_by_collapse", "decimate_to_working_size"]
 
 
-def decimate_quadric(V, F, target_faces: int, return_method: bool = False):
+def decimate_quadric(V, F, target_faces: int, return_method: bool = False, without_pockets: bool = False):
     """Quadric-error decimation to about ``target_faces`` faces (fast_simplification), verified.
 
     The output of the library is accepted only if it is manifold, consistently oriented (it is
@@ -31,7 +32,9 @@ def decimate_quadric(V, F, target_faces: int, return_method: bool = False):
     off again afterwards), at the target and, if the library then leaves a pinched vertex, at
     1.25–8 × the target (the remesher's collapses reach the target from there). If all of that fails, a
     boundary-aware decimation by batched shortest-edge collapses (:func:`decimate_by_collapse`,
-    slower) is used. A closed mesh is retried unguarded at the same larger budgets. Returns
+    slower) is used. A closed mesh is retried unguarded at the same larger budgets. With
+    ``without_pockets`` the pockets the library leaves on noisy meshes are removed from each result
+    before it is checked (:func:`_without_pockets`). Returns
     ``(V, F)``, or ``(V, F, method)`` with ``return_method=True``, ``method`` one of ``"none"``,
     ``"quadric"``, ``"quadric x<factor>"``, ``"quadric_guarded x<factor>"``, ``"collapse"``
     (followed by `` after <Exception>`` if the library raised).
@@ -58,7 +61,7 @@ def decimate_quadric(V, F, target_faces: int, return_method: bool = False):
             failure = f" after {type(exc).__name__}"
         if res is None:
             continue
-        Vd, Fd = res
+        Vd, Fd = _without_pockets(*res) if without_pockets else res
         sig = topology_signature(Fd, len(Vd)) if len(Fd) else None
         if sig is not None and sig[0] and not sig[1]:
             Fd, _ = orient_consistently(Fd)
@@ -69,6 +72,59 @@ def decimate_quadric(V, F, target_faces: int, return_method: bool = False):
             return (Vd, Fd, method) if return_method else (Vd, Fd)
     Vd, Fd = decimate_by_collapse(V, F, target_faces)
     return (Vd, Fd, "collapse" + failure) if return_method else (Vd, Fd)
+
+
+def decimate_to_working_size(V, F, faces: int, signature, sample: int = 200_000):
+    """``(V, F)`` of a dense mesh decimated to about ``faces`` faces (fast_simplification, every border
+    vertex kept, the pockets it leaves removed: :func:`_without_pockets`), or None if the result does
+    not keep ``signature`` (the input's :func:`topology_signature`) even at twice that size, or faces
+    the other way.
+
+    For inputs of millions of faces, before the verified decimation and remeshing of the coarsening:
+    the library's cost is set by the input, everything after by this working size. Keeping the
+    border keeps its loops as they are (holes cannot close); the orientation is compared on at most
+    ``sample`` input faces (each against the nearest working face)."""
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    for goal in (faces, 2 * faces):
+        if goal >= len(F):
+            return None
+        try:
+            Vd, Fd = _fast_simplify(V, F, goal, guarded=False, preserve_border=True)
+        except Exception:  # library failure: keep the input
+            return None
+        Vd, Fd = _without_pockets(Vd, Fd)
+        if len(Fd) and topology_signature(Fd, len(Vd)) == signature and _faces_agree(V, F, Vd, Fd, sample):
+            return Vd, Fd
+    return None
+
+
+def _without_pockets(V, F):
+    """``(V, F)`` without the pockets the library leaves on noisy dense meshes: two faces on the same
+    three vertices, hanging from one edge of the surface (that edge then has four faces); both go,
+    and a vertex only they used."""
+    a, b, c = F[:, 0], F[:, 1], F[:, 2]
+    lo, hi = np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c)
+    key = np.stack([lo, a + b + c - lo - hi, hi], axis=1)
+    _, inverse, count = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    single = count[inverse.ravel()] == 1
+    if single.all():
+        return V, F
+    Vd, Fd, _ = drop_unreferenced(V, F[single])
+    return Vd, Fd
+
+
+def _faces_agree(V, F, Vd, Fd, sample: int) -> bool:
+    """The decimated mesh faces the way the input does: the unit normals of (at most ``sample``, evenly
+    spread) input faces against the area vectors of the nearest decimated faces (by centroid) sum
+    to a positive number. The sampled form of :func:`_same_orientation`, for inputs too large to
+    search exactly."""
+    pick = np.linspace(0, len(F) - 1, min(sample, len(F))).astype(np.int64)
+    Fs = F[pick]
+    n_in = face_normals_unnormalized(V, Fs)
+    n_in /= np.maximum(np.linalg.norm(n_in, axis=1), 1e-300)[:, None]
+    _, near = cKDTree(Vd[Fd].mean(axis=1)).query(V[Fs].mean(axis=1))
+    return float(np.einsum("ij,ij->", n_in, face_normals_unnormalized(Vd, Fd)[near])) > 0
 
 
 def decimate_by_collapse(V, F, target_faces):
@@ -106,10 +162,11 @@ def _same_orientation(V, F, Vd, Fd) -> bool:
                            n_out)) > 0
 
 
-def _fast_simplify(V, F, target_faces, guarded):
+def _fast_simplify(V, F, target_faces, guarded, preserve_border: bool = False):
     """fast_simplification; with ``guarded`` every boundary loop is first closed by a tall cone
     (apex far along the loop's normal) so that the quadrics make collapsing the loop expensive;
-    the cones are removed again afterwards (their apex stars are the caps)."""
+    the cones are removed again afterwards (their apex stars are the caps). ``preserve_border``: no
+    edge at a border vertex collapses (the library's option)."""
     import fast_simplification  # imported when used (~70 ms)
 
     n = len(V)
@@ -140,7 +197,8 @@ def _fast_simplify(V, F, target_faces, guarded):
     # the library needs writable C-contiguous arrays (artifacts hold read-only ones)
     Vw = np.array(Vw, dtype=np.float64, order="C", copy=True)
     Fw = np.array(Fw, dtype=np.int64, order="C", copy=True)
-    Vd, Fd = fast_simplification.simplify(Vw, Fw, target_reduction=1.0 - goal / len(Fw))
+    options = {"preserve_border": True} if preserve_border else {}
+    Vd, Fd = fast_simplification.simplify(Vw, Fw, target_reduction=1.0 - goal / len(Fw), **options)
     Vd = np.asarray(Vd, dtype=np.float64)
     Fd = np.asarray(Fd, dtype=np.int64)
     Fd = Fd[(Fd[:, 0] != Fd[:, 1]) & (Fd[:, 1] != Fd[:, 2]) & (Fd[:, 2] != Fd[:, 0])]
