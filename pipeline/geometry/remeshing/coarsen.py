@@ -26,10 +26,10 @@ from pipeline.geometry.remeshing.isotropic import SizingField, edge_length_for_f
 from pipeline.geometry.remeshing.relaxation import ReferenceSurface, boundary_corners
 from pipeline.geometry.remeshing.slivers import clean_slivers
 
-__all__ = ["coarsen_mesh", "hausdorff_to_dense", "WORKING_FACES"]
+__all__ = ["coarsen_mesh", "hausdorff_to_dense", "longest_edge", "WORKING_FACES"]
 
 # inputs with more faces are decimated to this many before the verified decimation and remeshing
-WORKING_FACES = 200_000
+WORKING_FACES = 100_000
 # from a working-size mesh the library decimates to this many times the target only, and the
 # remesher's collapses (which keep angles) take it the rest of the way (docs/decisions.md)
 WORKING_DECIMATION_FACTOR = 3
@@ -256,10 +256,22 @@ def hausdorff_to_dense(V, F, Vc, Fc, stride: int = 16) -> float:
         batch *= 2
     dense_tree = cKDTree(P, balanced_tree=False, compact_nodes=False)  # faster to build, same answers
     up = dense_tree.query(Pc)[0]
-    longest = max(float(np.linalg.norm(V[F[:, i]] - V[F[:, (i + 1) % 3]], axis=1).max()) for i in range(3))
+    longest = longest_edge(V, F)
     balls = dense_tree.query_ball_point(Pc, up + longest * (1 + 1e-9), return_sorted=False)
     mark = np.zeros(len(V), dtype=bool)
     mark[used[np.concatenate([np.asarray(x, dtype=np.int64) for x in balls])]] = True
     nearby = F[mark[F].any(axis=1)]
     back = float(MeshDistance(V, nearby).query(Pc)[1].max(initial=0.0))
     return max(far, back)
+
+
+def longest_edge(V, F, block: int = 1 << 18) -> float:
+    """``max_f max_i |x_{F[f,i+1]} - x_{F[f,i]}|``, the longest edge of the mesh, ``block`` faces
+    at a time (a Python loop over ~17 blocks for 4M faces, so that the temporaries stay ~20 MB)."""
+    V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+    best = 0.0
+    for start in range(0, len(F), block):
+        P = V[F[start:start + block]]
+        E = P[:, [1, 2, 0]] - P
+        best = max(best, float(np.einsum("ijk,ijk->ij", E, E).max(initial=0.0)))
+    return math.sqrt(best)

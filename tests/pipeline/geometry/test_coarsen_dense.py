@@ -139,3 +139,15 @@ def test_hausdorff_to_dense_is_hausdorff_distance(dense_and_coarse, stride):
     every seed stride (1: every dense vertex exact; 10**9: one seed)."""
     for dense, coarse, oracle in dense_and_coarse:
         assert hausdorff_to_dense(*dense, *coarse, stride=stride) == oracle
+
+
+@pytest.mark.parametrize("block", [7, 1000, 1 << 18])
+def test_longest_edge_is_the_longest_edge(dense_spot, block):
+    from pipeline.geometry.core.topology import unique_edges
+    from pipeline.geometry.remeshing.coarsen import longest_edge
+
+    V, F = dense_spot
+    F = F[:5000]
+    E, _ = unique_edges(F)
+    expect = float(np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1).max())
+    assert longest_edge(V, F, block=block) == pytest.approx(expect, rel=1e-15)
