@@ -62,7 +62,20 @@ def sweep(record: dict) -> str:
     return "\n".join(lines) + "\n\n" + _source(record)
 
 
-TABLES = {"pipeline": pipeline, "sweep": sweep}
+def large_input(record: dict) -> str:
+    """Reading and coarsening a scan-sized OBJ (``bench_large_input.py``): wall time, peak memory."""
+    head = ["case", "faces in", "wall (fastest)", "peak memory", "result"]
+    lines = [_row(head), _row(["---"] * len(head))]
+    for c in record["cases"]:
+        result = (f"{_int(c['faces'])} faces, min angle {c['min_angle_deg']:.1f}°, Hausdorff "
+                  f"{100 * c['hausdorff_over_diag']:.2f} % of diag, {_int(c['boundary_loops'])} loops"
+                  if "min_angle_deg" in c else f"{_int(c['boundary_loops'])} boundary loops, genus {c['genus']}")
+        lines.append(_row([c["case"], f"{c['faces_in']:,}", f"{c['seconds']:.1f} s",
+                           f"{c['peak_mib'] / 1024:.2f} GiB", result]))
+    return "\n".join(lines) + "\n\n" + _source(record)
+
+
+TABLES = {"pipeline": pipeline, "sweep": sweep, "large_input": large_input}
 
 
 def render(text: str) -> str:
