@@ -244,7 +244,7 @@ def hausdorff_to_dense(V, F, Vc, Fc, stride: int = 16) -> float:
     seeds = np.arange(0, len(P), max(1, int(stride)))
     d_seed = coarse.query(P[seeds])[1]
     gap, near_seed = cKDTree(P[seeds], balanced_tree=False, compact_nodes=False).query(P)
-    bound = d_seed[near_seed] + gap
+    bound = (d_seed[near_seed] + gap) * (1 + 1e-12)  # the margin covers the rounding of the sum
     bound[seeds] = -np.inf  # already exact
     far = float(d_seed.max())
     open_ = np.flatnonzero(bound > far)
