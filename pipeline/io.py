@@ -27,6 +27,7 @@ from pipeline.errors import MeshInputError
 from pipeline.geometry.core import topology as _mesh
 from pipeline.geometry.core.mesh import Mesh
 from pipeline.geometry.core import quantities as _q
+from pipeline.obj_reader import ObjLineError, parse_obj
 
 __all__ = [
     "SUPPORTED_FORMATS",
@@ -124,80 +125,100 @@ def polygon_triangles(P: np.ndarray) -> np.ndarray:
     return np.asarray(out, dtype=np.int64).reshape(-1, 3)
 
 
-def _triangulate(polys: list[list[int]], V: np.ndarray) -> tuple[np.ndarray, int]:
-    """Triangles of the faces (:func:`polygon_triangles` for those with more than three sides);
-    returns ``(F, number of polygons with more than 3 sides)``."""
-    if all(len(p) == 3 for p in polys):
-        return np.asarray(polys, dtype=np.int64).reshape(-1, 3), 0
-    tris: list[np.ndarray] = []
-    npoly = 0
-    for p in polys:
-        if len(p) == 3:
-            tris.append(np.asarray([p], dtype=np.int64))
-        else:
-            npoly += 1
-            idx = np.asarray(p, dtype=np.int64)
-            ok = (idx >= 0) & (idx < len(V))
-            local = polygon_triangles(V[idx]) if ok.all() else np.stack(
-                [np.zeros(len(p) - 2, np.int64), np.arange(1, len(p) - 1), np.arange(2, len(p))], axis=1)
-            tris.append(idx[local])
-    F = np.concatenate(tris).reshape(-1, 3) if tris else np.zeros((0, 3), np.int64)
-    return F, npoly
+def _fan_positions(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(positions (t,3), first triangle of each polygon)``: the fan ``(0, j, j+1)`` of every polygon
+    of ``counts`` corners, as positions into the concatenated corner list."""
+    first = np.cumsum(counts) - counts
+    ntri = counts - 2
+    tri_first = np.cumsum(ntri) - ntri
+    rec = np.repeat(np.arange(len(counts)), ntri)
+    j = np.arange(int(ntri.sum())) - tri_first[rec] + 1
+    base = first[rec]
+    return np.stack([base, base + j, base + j + 1], axis=1), tri_first
 
 
-def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Geometry-only OBJ parser: ``v`` and ``f`` records; ``vt``/``vn``/groups/materials are
-    ignored, so texture seams never split vertices.  Handles ``v/vt/vn`` index forms, negative
-    (relative) indices, polygons (convex ones fanned, others ear-clipped: no folded triangles) and
-    ``\\`` line continuations. Index 0, and a relative index reaching before the first vertex, are
-    errors naming the line."""
+def _surely_convex(P: np.ndarray) -> np.ndarray:
+    """``(g,) bool`` for polygons ``P (g,k,3)``: True where :func:`polygon_triangles` certainly finds the
+    polygon convex and fans it. The test is that of polygon_triangles (Newell plane, turn of every
+    corner in it) computed relative to the first corner, with a margin far above the rounding of
+    polygon_triangles' own arithmetic in absolute coordinates (about k·ε·|P|·|edge|); a polygon
+    within the margin is left to polygon_triangles itself."""
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):   # inf/nan: not surely convex
+        return _convex_beyond_margin(P)
+
+
+def _convex_beyond_margin(P: np.ndarray) -> np.ndarray:
+    R = P - P[:, :1]
+    nxt = np.roll(R, -1, axis=1)
+    n = np.stack([np.sum((R[..., 1] - nxt[..., 1]) * (R[..., 2] + nxt[..., 2]), axis=1),
+                  np.sum((R[..., 2] - nxt[..., 2]) * (R[..., 0] + nxt[..., 0]), axis=1),
+                  np.sum((R[..., 0] - nxt[..., 0]) * (R[..., 1] + nxt[..., 1]), axis=1)], axis=1)
+    edge = np.linalg.norm(nxt - R, axis=2).max(axis=1)
+    margin = 1e-9 * edge * (np.abs(P).max(axis=(1, 2)) + edge)
+    size = np.linalg.norm(n, axis=1)
+    n = n / np.where(size > 0, size, 1.0)[:, None]
+    ref = np.where((np.abs(n[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    u = np.cross(n, ref)
+    u /= np.maximum(np.linalg.norm(u, axis=1), 1e-300)[:, None]
+    w = np.cross(n, u)
+    Q = np.stack([np.einsum("gkc,gc->gk", R, u), np.einsum("gkc,gc->gk", R, w)], axis=2)
+    e0 = np.roll(Q, -1, axis=1) - Q
+    e1 = np.roll(e0, -1, axis=1)
+    turn = e0[..., 0] * e1[..., 1] - e0[..., 1] * e1[..., 0]
+    return (size > margin) & np.all(turn > margin[:, None], axis=1)
+
+
+def _triangulate(V: np.ndarray, indices: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, int]:
+    """Triangles of the faces given as concatenated vertex ``indices`` with ``counts`` corners each
+    (:func:`polygon_triangles` for those with more than three sides, fanned when any index is out of
+    range); returns ``(F, number of polygons with more than 3 sides)``. Polygons of up to 16 corners are
+    tested for convexity together (:func:`_surely_convex`): a surely convex one is fanned, as
+    polygon_triangles would; the others go through it one by one."""
+    if len(counts) == 0:
+        return np.zeros((0, 3), np.int64), 0
+    if np.all(counts == 3):
+        return indices.reshape(-1, 3), 0
+    pos, tri_first = _fan_positions(counts)
+    first = np.cumsum(counts) - counts
+    poly = np.flatnonzero(counts > 3)
+    valid = np.ones(len(counts), dtype=bool)
+    bad_corner = (indices < 0) | (indices >= len(V))
+    if bad_corner.any():
+        valid = np.bincount(np.repeat(np.arange(len(counts)), counts)[bad_corner], minlength=len(counts)) == 0
+    clip = [np.zeros(0, dtype=np.int64)]
+    for k in np.unique(counts[poly]).tolist():
+        group = poly[(counts[poly] == k) & valid[poly]]
+        if k > 16:
+            clip.append(group)
+            continue
+        for s in range(0, len(group), 250_000):
+            g = group[s:s + 250_000]
+            P = V[indices[first[g][:, None] + np.arange(k)]]
+            clip.append(g[~_surely_convex(P)])
+    for p in np.sort(np.concatenate(clip)).tolist():
+        k = int(counts[p])
+        local = polygon_triangles(V[indices[first[p]:first[p] + k]])
+        pos[tri_first[p]:tri_first[p] + k - 2] = first[p] + local
+    return indices[pos], len(poly)
+
+
+def _read_obj(path: Path, progress=None) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Geometry-only OBJ reader (:func:`pipeline.obj_reader.parse_obj`): ``v`` and ``f`` records;
+    ``vt``/``vn``/groups/materials are ignored, so texture seams never split vertices.  Handles
+    ``v/vt/vn`` index forms, negative (relative) indices, polygons (convex ones fanned, others
+    ear-clipped: no folded triangles) and ``\\`` line continuations. Index 0, and a relative index
+    reaching before the first vertex, are errors naming the line."""
     try:
-        text = path.read_text(encoding="utf-8", errors="replace")
+        data = path.read_bytes()
     except OSError as err:  # pragma: no cover - checked before
         raise _fail(path, f"cannot be read ({err.strerror})", "check the path and permissions")
-    text = text.replace("\\\r\n", " ").replace("\\\n", " ")
-    verts: list[list[float]] = []
-    polys: list[list[int]] = []
-    bad_lines = 0
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        tok = line.split("#", 1)[0].split()
-        if not tok:
-            continue
-        kind = tok[0]
-        if kind == "v":
-            try:
-                verts.append([float(x) for x in tok[1:4]])
-            except ValueError:
-                raise _fail(
-                    path,
-                    f"has an unreadable vertex on line {lineno}",
-                    "fix or remove that line",
-                ) from None
-            if len(verts[-1]) != 3:
-                raise _fail(
-                    path, f"has a vertex with fewer than 3 coordinates on line {lineno}",
-                    "fix or remove that line",
-                )
-        elif kind == "f":
-            try:
-                idx = [int(t.split("/")[0]) for t in tok[1:]]
-            except ValueError:
-                raise _fail(
-                    path, f"has an unreadable face on line {lineno}", "fix or remove that line"
-                ) from None
-            nv = len(verts)
-            if any(i == 0 or i < -nv for i in idx):
-                bad = next(i for i in idx if i == 0 or i < -nv)
-                raise _fail(path, f"has face index {bad} on line {lineno} (OBJ counts vertices from 1; "
-                            f"{nv} are defined before that line)", "fix or remove that line")
-            idx = [i - 1 if i > 0 else nv + i for i in idx]
-            if len(idx) >= 3:
-                polys.append(idx)
-            else:
-                bad_lines += 1
-    V = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
-    F, npoly = _triangulate(polys, V)
-    return V, F, {"polygons_triangulated": npoly, "short_faces_ignored": bad_lines}
+    try:
+        rec = parse_obj(data, progress=progress)
+    except ObjLineError as err:
+        raise _fail(path, err.problem, "fix or remove that line") from None
+    del data
+    F, npoly = _triangulate(rec.V, rec.indices, rec.counts)
+    return rec.V, F, {"polygons_triangulated": npoly, "short_faces_ignored": rec.short_faces}
 
 
 def _is_text_mesh(data: bytes, ext: str) -> bool:
@@ -313,23 +334,36 @@ def check_mesh_file(path) -> int:
     return int(info.st_size)
 
 
-def read_raw(path) -> tuple[np.ndarray, np.ndarray, dict]:
+def read_raw(path, progress=None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Read vertex positions and triangles as stored (no cleaning); raises
-    :class:`MeshInputError` for a missing / unreadable / unsupported / unparsable file."""
+    :class:`MeshInputError` for a missing / unreadable / unsupported / unparsable file.
+    ``progress(fraction done, what)`` is called as an OBJ file is parsed."""
     path = Path(path)
     check_mesh_file(path)
     ext = path.suffix.lower()
     if ext == ".obj":
-        V, F, info = _read_obj(path)
+        V, F, info = _read_obj(path, progress)
     else:
         V, F, info = _read_trimesh(path)
     info = {"format": ext[1:], **info}
     return V, F, info
 
 
-def clean_mesh(V, F, path="<arrays>") -> tuple[np.ndarray, np.ndarray, dict]:
+def _no_progress(fraction: float, what: str) -> None:
+    pass
+
+
+def _scaled_progress(progress, lo: float, hi: float):
+    """``progress`` with the fractions of a part of the work mapped to ``[lo, hi]`` of the whole."""
+    if progress is None:
+        return None
+    return lambda fraction, what: progress(lo + (hi - lo) * fraction, what)
+
+
+def clean_mesh(V, F, path="<arrays>", progress=None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Validate and repair raw arrays; see :func:`read_mesh` for the steps.  ``path`` is only
-    used in error messages."""
+    used in error messages; ``progress(fraction done, what)`` is called before each step."""
+    advance = progress or _no_progress
     V = np.asarray(V, dtype=np.float64).reshape(-1, 3)
     F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
     rep: dict[str, Any] = {"vertices_in": int(len(V)), "faces_in": int(len(F))}
@@ -351,51 +385,120 @@ def clean_mesh(V, F, path="<arrays>") -> tuple[np.ndarray, np.ndarray, dict]:
                     "remove or repair those vertices in the source model")
     check_coordinate_scale(V, path)
     # 1. weld exactly coincident vertices (first occurrence keeps its relative order)
+    advance(0.0, "welding vertices")
     Vz = V + 0.0  # -0.0 -> 0.0
-    _, first_idx, inverse = np.unique(Vz, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.ravel()
-    order = np.argsort(first_idx, kind="stable")
-    rank = np.empty(len(order), dtype=np.int64)
-    rank[order] = np.arange(len(order))
-    weld_map = rank[inverse]
-    src_index = np.sort(first_idx)  # file index of each kept vertex
-    Vw = Vz[src_index]
+    weld_map, src_index = _weld_map(Vz)   # src_index: file index of each kept vertex
+    Vw = Vz[src_index] if len(src_index) < len(Vz) else Vz
     F = weld_map[F]
     rep["vertices_welded"] = int(len(V) - len(Vw))
     V = Vw
     # 2. collapsed faces (repeated vertex) and zero-area faces
+    advance(0.1, "dropping degenerate faces")
     collapsed = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
-    used = np.unique(F)
+    used = _referenced(F, len(V))
     diag = float(np.linalg.norm(V[used].max(axis=0) - V[used].min(axis=0)))
-    area = _q.face_areas(V, F)
-    zero = ~collapsed & (area <= ZERO_AREA_REL * diag * diag)
+    zero = ~collapsed & _zero_area(V, F, ZERO_AREA_REL * diag * diag)
     rep["collapsed_faces_dropped"] = int(collapsed.sum())
     rep["zero_area_faces_dropped"] = int(zero.sum())
-    F = F[~(collapsed | zero)]
+    if collapsed.any() or zero.any():
+        F = F[~(collapsed | zero)]
     # 3. duplicate faces (same three vertices, either orientation): keep the first
-    if len(F):
-        key = np.sort(F, axis=1)
-        _, keep = np.unique(key, axis=0, return_index=True)
-        keep = np.sort(keep)
-        rep["duplicate_faces_dropped"] = int(len(F) - len(keep))
+    advance(0.2, "dropping duplicate faces")
+    keep = _first_of_each_face(F)
+    rep["duplicate_faces_dropped"] = int(len(F) - len(keep))
+    if len(keep) < len(F):
         F = F[keep]
-    else:
-        rep["duplicate_faces_dropped"] = 0
     if len(F) == 0:
         raise _fail(path, "has no faces with nonzero area", "export a mesh with a real surface")
     # 4. unreferenced vertices
-    used = np.unique(F)
-    remap = np.full(len(V), -1, dtype=np.int64)
-    remap[used] = np.arange(len(used))
+    used = _referenced(F, len(V))
     rep["unreferenced_vertices_dropped"] = int(len(V) - len(used))
-    V = V[used]
-    F = remap[F]
-    src_index = src_index[used]
+    if len(used) < len(V):
+        remap = np.full(len(V), -1, dtype=np.int64)
+        remap[used] = np.arange(len(used))
+        V = V[used]
+        F = remap[F]
+        src_index = src_index[used]
     # 5. topology checks and orientation
-    F = validate_mesh(V, F, path, rep, src_index=src_index)
+    F = validate_mesh(V, F, path, rep, src_index=src_index, progress=_scaled_progress(advance, 0.3, 1.0))
     rep["n_vertices"] = int(len(V))
     rep["n_faces"] = int(len(F))
     return V, F, rep
+
+
+def _zero_area(V: np.ndarray, F: np.ndarray, threshold: float) -> np.ndarray:
+    """``(m,) bool``: ``face_areas(V, F) <= threshold``. Twice the area squared, from one cross product
+    per face, decides every face clear of the threshold (it is within 1e-14 of the exact value);
+    only the faces within a factor ``1 + 1e-6`` of it get :func:`~pipeline.geometry.core.quantities.face_areas`."""
+    A = V[F[:, 0]]
+    u, w = V[F[:, 1]] - A, V[F[:, 2]] - A
+    del A
+    n0 = u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]
+    n1 = u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]
+    n2 = u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
+    near = np.flatnonzero(n0 * n0 + n1 * n1 + n2 * n2 <= 4.0 * threshold * threshold * (1 + 1e-6))
+    zero = np.zeros(len(F), dtype=bool)
+    zero[near] = _q.face_areas(V, F[near]) <= threshold
+    return zero
+
+
+def _referenced(F: np.ndarray, n: int) -> np.ndarray:
+    """The vertices (of ``n``) that faces ``F`` use, ascending (``np.unique(F)``, by counting)."""
+    return np.flatnonzero(np.bincount(F.ravel(), minlength=n))
+
+
+_MIX = np.array([0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9], dtype=np.uint64)
+
+
+def _weld_map(Vz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(weld_map (n,), kept (k,))`` for positions ``Vz (n,3)`` without -0.0 or NaN: ``kept`` the first
+    vertex of each set of equal positions, ascending, and ``weld_map`` the index into ``kept`` of
+    every vertex's set, as ``np.unique(Vz, axis=0, return_index=True, return_inverse=True)`` ranked
+    by first occurrence gives them. Rows are grouped by sorting a 64-bit mix of their bits (a file
+    with no repeated position costs one sort); equal mixes of different rows fall back to sorting
+    the rows themselves."""
+    n = len(Vz)
+    bits = np.ascontiguousarray(Vz).view(np.uint64).reshape(n, 3)
+    mix = (bits[:, 0] * _MIX[0]) ^ (bits[:, 1] * _MIX[1]) ^ (bits[:, 2] * _MIX[2])
+    order = np.argsort(mix)
+    sorted_mix = mix[order]
+    same_mix = sorted_mix[1:] == sorted_mix[:-1]
+    if not same_mix.any():
+        every = np.arange(n, dtype=np.int64)
+        return every, every
+    rows = bits[order]
+    same = np.all(rows[1:] == rows[:-1], axis=1)
+    if np.any(same_mix & ~same):                  # a collision of the mix: sort the rows
+        order = np.lexsort((bits[:, 2], bits[:, 1], bits[:, 0]))
+        rows = bits[order]
+        same = np.all(rows[1:] == rows[:-1], axis=1)
+    start = np.flatnonzero(np.concatenate([[True], ~same]))
+    group = np.cumsum(np.concatenate([[True], ~same])) - 1
+    first = np.minimum.reduceat(order, start)    # first occurrence of each position
+    rank = np.empty(len(first), dtype=np.int64)
+    rank[np.argsort(first)] = np.arange(len(first))
+    weld_map = np.empty(n, dtype=np.int64)
+    weld_map[order] = rank[group]
+    return weld_map, np.sort(first)
+
+
+def _first_of_each_face(F: np.ndarray) -> np.ndarray:
+    """Indices (ascending) of the first face of every set of faces with the same three vertices, in
+    any order (``np.unique(np.sort(F, axis=1), axis=0, return_index=True)[1]`` sorted): a mesh in which
+    no two faces share a 64-bit mix of their sorted vertices costs one sort; otherwise the sorted
+    triples are sorted."""
+    if len(F) == 0:
+        return np.zeros(0, dtype=np.int64)
+    a, b, c = F[:, 0], F[:, 1], F[:, 2]
+    lo, hi = np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c)
+    mid = a + b + c - lo - hi
+    mix = np.sort((lo.view(np.uint64) * _MIX[0]) ^ (mid.view(np.uint64) * _MIX[1]) ^ (hi.view(np.uint64) * _MIX[2]))
+    if not np.any(mix[1:] == mix[:-1]):           # no two faces share their vertices
+        return np.arange(len(F), dtype=np.int64)
+    order = np.lexsort((hi, mid, lo))             # stable: the first face of each set comes first
+    t = np.stack([lo[order], mid[order], hi[order]], axis=1)
+    first = np.concatenate([[True], np.any(t[1:] != t[:-1], axis=1)])
+    return np.sort(order[first])
 
 
 def check_coordinate_scale(V: np.ndarray, path="<arrays>") -> None:
@@ -422,46 +525,64 @@ def check_coordinate_scale(V: np.ndarray, path="<arrays>") -> None:
 
 
 def validate_mesh(
-    V, F, path="<arrays>", rep: dict | None = None, src_index: np.ndarray | None = None
+    V, F, path="<arrays>", rep: dict | None = None, src_index: np.ndarray | None = None, progress=None
 ) -> np.ndarray:
     """Reject non-manifold / non-orientable input; return consistently and outward oriented
     faces (a new array) and record the repairs in ``rep``.  Called by :func:`clean_mesh`.
     ``src_index`` maps vertices to their (0-based) index in the file, for error messages, which
-    print 1-based file indices."""
+    print 1-based file indices; ``progress(fraction done, what)`` is called before each check."""
+    advance = progress or _no_progress
+    advance(0.0, "finding edges")
     rep = {} if rep is None else rep
     n = len(V)
     src = np.arange(n) if src_index is None else np.asarray(src_index)
-    bad_e = _mesh.nonmanifold_edges(F)
+    edges = _mesh.unique_edges(F)                 # computed once, shared by the checks below
+    bad_e = _mesh.nonmanifold_edges(F, edges)
     if len(bad_e):
-        E, _ = _mesh.unique_edges(F)
+        E, _ = edges
         a, b = src[E[bad_e[0]]] + 1
         raise _fail(path, f"has {_n(len(bad_e), 'non-manifold edge')} shared by more than two faces "
                     f"(first: between vertices {a} and {b})",
                     "remove the extra faces (fins or internal walls) so every edge has at most "
                     "two faces")
+    advance(0.3, "orienting faces")
     Fo, orientable = _mesh.orient_consistently(F)
     if not orientable:
         raise _fail(path, "is a non-orientable surface (like a Möbius strip), so no consistent "
                     "outward side exists", "cut it into orientable pieces or use a different "
                     "model")
-    Fo, flipped_c = _mesh.orient_outward(V, Fo)
-    rep["faces_flipped"] = int(np.sum(np.any(Fo != F, axis=1)))
+    # flipping faces keeps the components; it changes which corner sees which edge
+    advance(0.4, "finding parts")
+    components = _mesh.connected_components(Fo, n)
+    flipped = np.any(Fo != F, axis=1)
+    edges_o = edges if not flipped.any() else _mesh.unique_edges(Fo)
+    Fo, flipped_c = _mesh.orient_outward(V, Fo, components=components, edges=edges_o)
+    flipped = np.any(Fo != F, axis=1)
+    rep["faces_flipped"] = int(np.sum(flipped))
     rep["components_flipped_outward"] = int(len(flipped_c))
-    bad_v = _mesh.nonmanifold_vertices(Fo, n)
+    if len(flipped_c):
+        edges_o = _mesh.unique_edges(Fo)
+    advance(0.7, "checking vertices")
+    bad_v = _mesh.nonmanifold_vertices(Fo, n, edges_o)
     if len(bad_v):
         raise _fail(path, f"has {_n(len(bad_v), 'non-manifold vertex', 'non-manifold vertices')}"
                     f" where separate sheets touch in a single point (first: vertex "
                     f"{src[bad_v[0]] + 1} of the file)",
                     "split those vertices or remove one of the touching parts")
-    count, _, _ = _mesh.connected_components(Fo, n)
+    count = components[0]
     if count > MAX_COMPONENTS:
         raise _fail(path, f"has {count} separate parts (a triangle soup?), more than the {MAX_COMPONENTS} devfab "
                     "works on", "weld it in a mesh editor (merge vertices by distance) or remove the small parts")
     rep["components"] = int(count)
+    loops = _mesh.boundary_loop_count(Fo, n, components, edges_o)
+    rep["boundary_loops"] = int(loops.sum())
+    # genus per component from chi = 2 - 2g - b (as topology.genus, without finding the loops again)
+    rep["genus"] = int(((2 - _mesh.euler_characteristic(Fo, n, components, edges_o) - loops) // 2).sum())
+    advance(1.0, "checked")
     return Fo
 
 
-def read_mesh(path) -> LoadedMesh:
+def read_mesh(path, progress=None) -> LoadedMesh:
     """Read, clean and validate a triangle mesh file.
 
     Formats: OBJ (own geometry-only parser: ``v``/``f`` records; UVs and normals ignored, so
@@ -476,16 +597,20 @@ def read_mesh(path) -> LoadedMesh:
     5. reject non-manifold edges, make orientation consistent (reject non-orientable), flip closed
        components with negative volume outward (``faces_flipped``,
        ``components_flipped_outward``), reject bowtie vertices;
-    6. ``components`` (several are allowed), ``n_vertices``, ``n_faces``.
+    6. ``components`` (several are allowed), ``boundary_loops``, ``genus`` (summed over the
+       components), ``n_vertices``, ``n_faces``.
 
     Raises :class:`MeshInputError` (exit code 3), one sentence with file, problem and fix, for a
     missing/unreadable/unsupported file, a file that is not a mesh or is a point cloud, an
     empty mesh, NaN/inf coordinates, bad indices, non-manifold edges or vertices and
     non-orientable surfaces.  Returns a :class:`LoadedMesh` (unpacks to ``V, F, report``).
+
+    ``progress(fraction done, what)``, if given, is called as the work goes on (reading is about
+    the first 40 %, cleaning the rest), for a progress bar.
     """
     path = Path(path)
-    V, F, info = read_raw(path)
-    V, F, rep = clean_mesh(V, F, path)
+    V, F, info = read_raw(path, _scaled_progress(progress, 0.0, 0.4))
+    V, F, rep = clean_mesh(V, F, path, _scaled_progress(progress, 0.4, 1.0))
     report = {"path": str(path), **info, **rep}
     V.setflags(write=False)
     F.setflags(write=False)
