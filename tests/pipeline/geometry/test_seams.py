@@ -28,3 +28,33 @@ def test_finish_seam_mask_threshold_and_min_size():
     E = E[S3[E[:, 0]] & S3[E[:, 1]]]
     lab = connected_components(sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(len(V),) * 2))[1]
     assert np.bincount(lab[S3]).max() >= 4 and np.bincount(lab[S3])[np.unique(lab[S3])].min() >= 4
+
+
+def test_thin_seam_mask_leaves_a_connected_curve_one_vertex_wide():
+    # a band three vertices wide along the middle row of a grid: thinning keeps one connected curve
+    # from end to end (the row of highest priority), drops the rest, and a curve already thin stays
+    import numpy as np
+
+    from pipeline.geometry.core.topology import graph_components
+    from pipeline.geometry.developable.seams import induced_edges, thin_seam_mask
+
+    nx, ny = 12, 9
+    idx = lambda i, j: i * ny + j
+    F = []
+    for i in range(nx - 1):
+        for j in range(ny - 1):
+            F += [(idx(i, j), idx(i + 1, j), idx(i + 1, j + 1)), (idx(i, j), idx(i + 1, j + 1), idx(i, j + 1))]
+    F = np.asarray(F)
+    I, J = np.divmod(np.arange(nx * ny), ny)
+    band = (np.abs(J - 4) <= 1) & (I >= 2) & (I <= 9)
+    priority = -np.abs(J - 4).astype(float)          # the middle row is strongest
+    thin = thin_seam_mask(F, band, priority)
+    assert (thin <= band).all() and thin.sum() < band.sum()
+    count, labels = graph_components(len(I), induced_edges(F, thin))
+    assert len(np.unique(labels[thin])) == 1                  # still one connected set
+    assert thin[(J == 4) & (I >= 2) & (I <= 9)].all()         # the strongest row is kept whole
+    # one vertex wide: no seam vertex has all the vertices of one face's other corners in the set
+    # beside it across the band (no triangle of seam vertices is left)
+    assert not thin[F].all(axis=1).any()
+    again = thin_seam_mask(F, thin, priority)
+    assert np.array_equal(again, thin)
