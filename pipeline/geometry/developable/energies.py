@@ -58,7 +58,6 @@ from pipeline.geometry.core.topology import (
     star_corners,
     vertex_stars,
 )
-from pipeline.geometry.core.quantities import edge_vectors
 
 __all__ = [
     "ValenceGroup",
@@ -111,6 +110,10 @@ class ValenceGroup:
       them repeats, and a triple through the repeated normal with opposite signs has that
       centre.
     * ``cut (P, 2)``: the arc ``[i, j)`` of each partition (the first arc of ``arc``).
+    * ``sdiff_a, sdiff_b (2Q,)``: the signed site differences ``s N_b − N_a`` of every pair
+      ``a < b`` and sign ``s = ±1`` (row ``2q`` for ``+``, ``2q + 1`` for ``−``, sign
+      ``sdiff_s``); ``tri_ib, tri_ic (T,)``: the rows of ``s_b N_b − N_a`` and ``s_c N_c − N_a``
+      of each candidate triple, so the centres are cross products of two table rows.
 
     Each energy walks a group in vertex chunks (:func:`_chunks`) sized to its own per-vertex
     working set, so that the batched arrays stay cache-sized.
@@ -128,6 +131,11 @@ class ValenceGroup:
     tri: np.ndarray
     tri_sign: np.ndarray
     cut: np.ndarray
+    sdiff_a: np.ndarray
+    sdiff_b: np.ndarray
+    sdiff_s: np.ndarray
+    tri_ib: np.ndarray
+    tri_ic: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -136,7 +144,9 @@ class StarTopology:
 
     ``active (n,) bool``: vertices that carry energy (interior, one fan, valence ≥ 4).
     ``corner_vertex (3m,)``: ``F.ravel()``.  ``corner_active (3m,) bool``: corners at active
-    vertices.  ``groups``: active vertices grouped by valence (:class:`ValenceGroup`).
+    vertices; ``active_corners (c,)`` their flat indices ``3 f + j`` (ascending),
+    ``active_corner_vertex (c,)`` and ``active_corner_face (c,)`` their vertex and face.
+    ``groups``: active vertices grouped by valence (:class:`ValenceGroup`).
     Reuse it for every evaluation on meshes with the same ``F`` (the flow rebuilds it after
     remeshing or subdivision).
     """
@@ -146,6 +156,9 @@ class StarTopology:
     active: np.ndarray
     corner_vertex: np.ndarray
     corner_active: np.ndarray
+    active_corners: np.ndarray
+    active_corner_vertex: np.ndarray
+    active_corner_face: np.ndarray
     groups: tuple[ValenceGroup, ...]
 
 
@@ -175,7 +188,14 @@ def _valence_tables(d: int):
     tri = np.asarray(tri, dtype=np.int64).reshape(-1, 3)
     sign = np.asarray(sign, dtype=np.float64).reshape(-1, 2)
     cut = np.asarray(cuts, dtype=np.int64).reshape(-1, 2)
-    tables = (arc, pa.astype(np.int64), pb.astype(np.int64), same, n_same, tri, sign, cut)
+    pair_index = np.full((d, d), -1, dtype=np.int64)
+    pair_index[pa, pb] = np.arange(len(pa))
+    sdiff_a, sdiff_b = np.repeat(pa, 2).astype(np.int64), np.repeat(pb, 2).astype(np.int64)
+    sdiff_s = np.tile([1.0, -1.0], len(pa))
+    tri_ib = 2 * pair_index[tri[:, 0], tri[:, 1]] + (sign[:, 0] < 0)
+    tri_ic = 2 * pair_index[tri[:, 0], tri[:, 2]] + (sign[:, 1] < 0)
+    tables = (arc, pa.astype(np.int64), pb.astype(np.int64), same, n_same, tri, sign, cut,
+              sdiff_a, sdiff_b, sdiff_s, tri_ib.astype(np.int64), tri_ic.astype(np.int64))
     return tuple(_readonly(x) for x in tables)
 
 
@@ -219,12 +239,17 @@ def star_topology(F, n: int | None = None) -> StarTopology:
             )
         )
     cv = F.ravel().copy()
+    ca = active[cv]
+    cidx = np.flatnonzero(ca)
     return StarTopology(
         n_vertices=n,
         n_faces=m,
         active=_readonly(active),
         corner_vertex=_readonly(cv),
-        corner_active=_readonly(active[cv]),
+        corner_active=_readonly(ca),
+        active_corners=_readonly(cidx),
+        active_corner_vertex=_readonly(cv[cidx]),
+        active_corner_face=_readonly(cidx // 3),
         groups=tuple(groups),
     )
 
@@ -261,6 +286,12 @@ def _topology(F: np.ndarray, n: int, topology: StarTopology | None) -> StarTopol
 # ---------------------------------------------------------------------------------------------
 
 
+def _rows(A: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``A[idx]`` for an index array into the first axis (``np.take``: for ``(n,3)`` rows it is
+    several times faster than fancy indexing, with the same result)."""
+    return np.take(A, idx, axis=0)
+
+
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product over the last axis of broadcastable arrays (cheaper than ``np.cross``)."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
@@ -276,28 +307,52 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class _Geometry:
     """Per-face quantities shared by the forward and reverse passes.
 
-    ``E (m,3,3)``: :func:`pipeline.geometry.core.quantities.edge_vectors` (edge opposite each corner,
-    ``E_c = x_{c+2} − x_{c+1}``).  ``cross = E_1 × E_2 = (x_1 − x_0) × (x_2 − x_0) = 2 A_f N_f``
-    (as :func:`~pipeline.geometry.core.quantities.face_normals_unnormalized`).  ``theta (m,3)``: the
+    ``Ec (3,m,3)``: the edge vectors of :func:`pipeline.geometry.core.quantities.edge_vectors`
+    (edge opposite each corner, ``E_c = x_{c+2} − x_{c+1}``) stored component-major,
+    ``Ec[x][f, c]`` = component ``x`` of ``E_c`` of face ``f``, so that the per-corner products
+    of the reverse pass run over contiguous ``(m,3)`` arrays.  ``cross = E_1 × E_2 =
+    (x_1 − x_0) × (x_2 − x_0) = 2 A_f N_f`` (as
+    :func:`~pipeline.geometry.core.quantities.face_normals_unnormalized`).  ``theta (m,3)``: the
     corner angles of :func:`~pipeline.geometry.core.quantities.corner_angles`, computed here from the
     same edge vectors as ``atan2(2 A_f, −E_{c+1}·E_{c+2})`` (one cross product per face instead of
-    one per corner; equal to ``corner_angles`` to rounding, checked in the tests).
+    one per corner; equal to ``corner_angles`` to rounding, checked in the tests).  ``theta`` and
+    the squared edge lengths ``L2 (m,3)`` are computed on first use (the combinatorial energies
+    need neither).
     """
 
-    __slots__ = ("V", "F", "n", "cross", "dbl", "N", "theta", "E", "L2")
+    __slots__ = ("V", "F", "n", "cross", "dbl", "N", "Ec", "_theta", "_L2")
 
     def __init__(self, V, F):
         self.V = np.asarray(V, dtype=np.float64)
         self.F = as_faces(F)
         self.n = len(self.V)
-        E = edge_vectors(self.V, self.F)
-        self.E = E
-        self.cross = _cross(E[:, 1], E[:, 2])  # 2 A_f N_f
+        P = np.take(np.ascontiguousarray(self.V.T), self.F, axis=1)  # (3,m,3) corner positions
+        self.Ec = P[:, :, [2, 0, 1]] - P[:, :, [1, 2, 0]]
+        ex, ey, ez = self.Ec
+        a0, a1, a2 = ex[:, 1], ey[:, 1], ez[:, 1]
+        b0, b1, b2 = ex[:, 2], ey[:, 2], ez[:, 2]
+        self.cross = np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
         self.dbl = np.sqrt(_dot(self.cross, self.cross))  # 2 A_f
         self.N = self.cross / self.dbl[:, None]
-        self.L2 = _dot(E, E)  # (m,3) squared edge lengths
-        dots = _dot(np.roll(E, -1, axis=1), np.roll(E, -2, axis=1))  # E_{c+1}·E_{c+2}
-        self.theta = np.arctan2(self.dbl[:, None], -dots)
+        self._theta = self._L2 = None
+
+    @property
+    def L2(self) -> np.ndarray:
+        """``(m,3)`` squared edge lengths."""
+        if self._L2 is None:
+            ex, ey, ez = self.Ec
+            self._L2 = ex * ex + ey * ey + ez * ez
+        return self._L2
+
+    @property
+    def theta(self) -> np.ndarray:
+        """``(m,3)`` corner angles."""
+        if self._theta is None:
+            p, q = [1, 2, 0], [2, 0, 1]
+            ex, ey, ez = self.Ec
+            dots = ex[:, p] * ex[:, q] + ey[:, p] * ey[:, q] + ez[:, p] * ez[:, q]  # E_{c+1}·E_{c+2}
+            self._theta = np.arctan2(self.dbl[:, None], -dots)
+        return self._theta
 
 
 def _backprop(geo: _Geometry, gN=None, gtheta=None, garea=None) -> np.ndarray:
@@ -309,28 +364,34 @@ def _backprop(geo: _Geometry, gN=None, gtheta=None, garea=None) -> np.ndarray:
     ``q = garea + (I − N Nᵀ) gN / A_f``, and the corner-angle gradients (C.3) (see the module
     note on its missing 1/length factor), regrouped per edge: edge ``e`` (opposite corner ``e``)
     adds ``±(∂E/∂θ_{e+1} − ∂E/∂θ_{e+2}) N × E_e / |E_e|²`` to its end points ``e+1`` / ``e+2``.
+    Evaluated per coordinate on ``(m,3)`` corner arrays.
     """
-    F, N, E = geo.F, geo.N, geo.E
+    F, N = geo.F, geo.N
+    ex, ey, ez = geo.Ec
     m = len(F)
-    G = np.zeros((m, 3, 3))
-    q = None
+    h = None  # ½ q
     if gN is not None:
         gN = gN - _dot(gN, N)[:, None] * N
-        q = gN * (2.0 / geo.dbl)[:, None]
+        h = gN * (1.0 / geo.dbl)[:, None]
     if garea is not None:
-        q = garea if q is None else q + garea
-    if q is not None:
-        G += _cross(0.5 * q[:, None, :], E)
+        h = 0.5 * garea if h is None else h + 0.5 * garea
+    if h is None:
+        G = [np.zeros((m, 3)) for _ in range(3)]
+    else:
+        hx, hy, hz = h[:, 0, None], h[:, 1, None], h[:, 2, None]
+        G = [hy * ez - hz * ey, hz * ex - hx * ez, hx * ey - hy * ex]
     if gtheta is not None:
-        s = (np.roll(gtheta, -1, axis=1) - np.roll(gtheta, -2, axis=1)) / geo.L2
-        Y = s[:, :, None] * _cross(N[:, None, :], E)  # (m,3,3) per edge
-        G += np.roll(Y, 1, axis=1)  # slot c receives +Y_{c−1}
-        G -= np.roll(Y, -1, axis=1)  # slot c receives −Y_{c+1}
+        p, q = [1, 2, 0], [2, 0, 1]
+        s = (gtheta[:, p] - gtheta[:, q]) / geo.L2  # ∂E/∂θ_{e+1} − ∂E/∂θ_{e+2} over |E_e|²
+        nx, ny, nz = N[:, 0, None], N[:, 1, None], N[:, 2, None]
+        for Gk, Y in zip(G, (ny * ez - nz * ey, nz * ex - nx * ez, nx * ey - ny * ex)):
+            Y *= s  # per edge
+            Gk += Y[:, q]  # slot c receives +Y_{c−1}
+            Gk -= Y[:, p]  # slot c receives −Y_{c+1}
     idx = F.ravel()
-    Gf = G.reshape(-1, 3)
     out = np.empty((geo.n, 3))
     for k in range(3):
-        out[:, k] = np.bincount(idx, weights=Gf[:, k], minlength=geo.n)
+        out[:, k] = np.bincount(idx, weights=G[k].ravel(), minlength=geo.n)
     return out
 
 
@@ -348,6 +409,16 @@ def _corner_to_face(gc: np.ndarray, m: int) -> np.ndarray:
     """Sum a corner-indexed ``(3m, ...)`` adjoint over the three corners of each face."""
     g = gc.reshape((m, 3) + gc.shape[1:])
     return g[:, 0] + g[:, 1] + g[:, 2]
+
+
+def _full_corners(values: np.ndarray, cidx: np.ndarray, m: int) -> np.ndarray:
+    """``(3m, ...)`` array holding ``values`` at the corners ``cidx`` (ascending) and 0 elsewhere;
+    ``values`` itself when every corner is listed (a closed mesh), saving the scatter."""
+    if len(cidx) == 3 * m:
+        return values
+    out = np.zeros((3 * m,) + values.shape[1:])
+    out[cidx] = values
+    return out
 
 
 def _scatter_slots(k: int, d: int, slots: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -368,7 +439,7 @@ def _scatter_slots(k: int, d: int, slots: np.ndarray, values: np.ndarray) -> np.
 
 def _star_normals(N: np.ndarray, g: ValenceGroup) -> np.ndarray:
     """Unit normals of a group's stars in vertex-last layout ``(d, 3, k)``."""
-    return np.ascontiguousarray(N[g.faces.T].transpose(0, 2, 1))
+    return np.ascontiguousarray(_rows(N, g.faces.T).transpose(0, 2, 1))
 
 
 def comb(V, F, topology: StarTopology | None = None):
@@ -459,9 +530,10 @@ def comb_max(V, F, topology: StarTopology | None = None):
 def _corner_covariance(cv, w, X, n):
     """``Σ_corners w X Xᵀ`` per vertex as ``(n,3,3)`` (bincount over the 6 unique entries)."""
     A = np.empty((n, 3, 3))
+    W = w[:, None] * X
     for a in range(3):
         for b in range(a, 3):
-            s = np.bincount(cv, weights=w * X[:, a] * X[:, b], minlength=n)
+            s = np.bincount(cv, weights=W[:, a] * X[:, b], minlength=n)
             A[:, a, b] = s
             A[:, b, a] = s
     return A
@@ -477,6 +549,55 @@ def _smallest_eigenvectors(A: np.ndarray) -> np.ndarray:
     return out
 
 
+def _smallest_eigenvectors_closed_form(A: np.ndarray) -> np.ndarray:
+    """Unit eigenvector ``(k,3)`` of the smallest eigenvalue of each symmetric ``(k,3,3)``
+    matrix, in closed form (a few dozen elementwise passes instead of one LAPACK call per
+    matrix, which costs ~1 µs each); rows of non-finite matrices are NaN.
+
+    Eigenvalues by the trigonometric formula ``λ = q + 2p cos(φ + 2πj/3)``,
+    ``q = tr A/3``, ``p = |A − qI|_F/√6``, ``φ = ⅓ acos(det((A − qI)/p)/2)``.  An eigenvalue is
+    only accurate where ``acos`` is well conditioned, so the eigenvalue farther from the middle
+    one is used: for ``det ≥ 0`` (``φ ≤ π/6``) the largest, whose eigenvector ``e`` (the longest
+    cross product of two rows of ``A − λI``) spans the complement of a 2×2 problem
+    ``Bᵀ A B`` (``B = (e1, e2)`` orthonormal, ⊥ ``e``) solved with the rotation angle
+    ``½ atan2(2b, a − c)``; otherwise the smallest, whose eigenvector is the longest cross
+    product directly.  Either way the error is ``~ε |A| / gap``, as for LAPACK's.  Exactly
+    repeated smallest eigenvalues give some unit vector of their eigenspace (as ``eigh``
+    does, not necessarily the same one).
+    """
+    a00, a11, a22 = A[:, 0, 0], A[:, 1, 1], A[:, 2, 2]
+    a01, a02, a12 = A[:, 0, 1], A[:, 0, 2], A[:, 1, 2]
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = np.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6.0)
+    det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
+    ps = np.where(p > 0, p, 1.0)
+    r = np.clip(0.5 * det / (ps * ps * ps), -1.0, 1.0)
+    phi = np.arccos(r) / 3.0
+    top = r >= 0
+    lam = q + 2.0 * p * np.cos(np.where(top, phi, phi + 2.0 * np.pi / 3.0))
+    # eigenvector of lam: the longest cross product of two rows of A − lam I
+    R0 = np.stack([a00 - lam, a01, a02], axis=1)
+    R1 = np.stack([a01, a11 - lam, a12], axis=1)
+    R2 = np.stack([a02, a12, a22 - lam], axis=1)
+    C = np.stack([_cross(R0, R1), _cross(R0, R2), _cross(R1, R2)])  # (3,k,3)
+    c2 = _dot(C, C)  # (3,k)
+    j = np.argmax(c2, axis=0)
+    r_ = np.arange(len(A))
+    cmax = c2[j, r_]
+    e = C[j, r_] / np.sqrt(np.where(cmax > 0, cmax, 1.0))[:, None]
+    e[~(cmax > 0)] = (1.0, 0.0, 0.0)  # A = qI: every vector is an eigenvector
+    # for the largest eigenvalue: the smaller eigenvector of the 2×2 problem in the plane ⊥ e
+    e1, e2 = _tangent_basis(e)
+    Ae1 = (A * e1[:, None, :]).sum(2)
+    Ae2 = (A * e2[:, None, :]).sum(2)
+    ang = 0.5 * np.arctan2(2.0 * _dot(e1, Ae2), _dot(e1, Ae1) - _dot(e2, Ae2))
+    x = -np.sin(ang)[:, None] * e1 + np.cos(ang)[:, None] * e2
+    out = np.where(top[:, None], x, e)
+    out[~np.isfinite(A).all(axis=(1, 2))] = np.nan
+    return out
+
+
 def cov(V, F, topology: StarTopology | None = None):
     """Covariance energy ``E_cov`` (7.4)–(7.5) and its gradient (C.4).
 
@@ -489,26 +610,80 @@ def cov(V, F, topology: StarTopology | None = None):
     topo = _topology(geo.F, geo.n, topology)
     m = len(geo.F)
     E = np.zeros(geo.n)
-    ca = topo.corner_active
-    cidx = np.flatnonzero(ca)
-    cv = topo.corner_vertex[cidx]
-    fc = cidx // 3
+    cidx, cv = topo.active_corners, topo.active_corner_vertex
     th = geo.theta.ravel()[cidx]
-    Nc = geo.N[fc]
+    Nc = _rows(geo.N, topo.active_corner_face)
     act = np.flatnonzero(topo.active)
     if len(act) == 0:
         return E, np.zeros((geo.n, 3))
     A = _corner_covariance(cv, th, Nc, geo.n)
     X = np.zeros((geo.n, 3))
-    X[act] = _smallest_eigenvectors(A[act])
-    xn = _dot(X[cv], Nc)
+    X[act] = _smallest_eigenvectors_closed_form(A[act])
+    Xc = _rows(X, cv)
+    xn = _dot(Xc, Nc)
     E[:] = np.bincount(cv, weights=th * xn * xn, minlength=geo.n)
-    gtheta = np.zeros(3 * m)
-    gtheta[cidx] = xn * xn
-    gNc = np.zeros((3 * m, 3))
-    gNc[cidx] = (2.0 * th * xn)[:, None] * X[cv]
+    gtheta = _full_corners(xn * xn, cidx, m)
+    gNc = _full_corners((2.0 * th * xn)[:, None] * Xc, cidx, m)
     G = _backprop(geo, gN=_corner_to_face(gNc, m), gtheta=gtheta.reshape(m, 3))
     return _finish(E, G, geo, topo)
+
+
+def _site_projection_sq(c0, c1, c2, n0, n1, n2) -> np.ndarray:
+    """``(c · n)²`` elementwise, always in the order ``((c0 n0 + c1 n1) + c2 n2)²`` so that the
+    pruned and the exhaustive evaluations in :func:`_cov_max_winners` agree bit for bit."""
+    pf = c0 * n0
+    pf += c1 * n1
+    pf += c2 * n2
+    pf *= pf
+    return pf
+
+
+def _cov_max_winners(Ns, g: ValenceGroup, c0, c1, c2, cn2):
+    """The minimising candidate of (7.8) per vertex of a chunk: ``(t (k,), φ_t (k,), ok (k,))``
+    with ``φ_t = max_f (c_t·N_f)² / |c_t|²`` for the unnormalised centres ``c (T,k)`` (components
+    ``c0, c1, c2``, squared norms ``cn2``), the first minimiser at ties (as ``argmin``), and
+    ``ok`` false where no candidate is valid (then ``t = 0``).
+
+    Pruned but exact: a centre is equidistant from its three sites, so ``L_t = (c_t·N_a)²/|c_t|²``
+    (``a`` its first site) is a lower bound of ``φ_t`` — in floating point too, as the
+    projection is formed exactly as in the max.  ``U = φ`` of the candidate with the smallest
+    bound bounds the minimum from above, and only candidates with ``L_t ≤ U`` (typically a few
+    per vertex instead of ``4 C(d,3)``) get the full max over the star.  Stars with a
+    non-finite normal (zero-area faces) take what the exhaustive search gives: the first valid
+    candidate, every ``φ`` being NaN.
+    """
+    d, _, k = Ns.shape
+    r = np.arange(k)
+    valid = cn2 > _DEGENERATE_CROSS**2
+    ta = g.tri[:, 0]
+    pa = _site_projection_sq(c0, c1, c2, Ns[ta, 0], Ns[ta, 1], Ns[ta, 2])
+    lower = np.where(valid, pa / np.where(valid, cn2, 1.0), np.inf)  # (T,k)
+    t0 = np.argmin(lower, axis=0)
+    s0, s1, s2 = c0[t0, r], c1[t0, r], c2[t0, r]
+    pm = np.zeros(k)
+    for f in range(d):
+        np.maximum(pm, _site_projection_sq(s0, s1, s2, Ns[f, 0], Ns[f, 1], Ns[f, 2]), out=pm)
+    upper = np.where(valid[t0, r], pm / np.where(valid[t0, r], cn2[t0, r], 1.0), np.inf)
+    bad = ~np.isfinite(Ns).all(axis=(0, 1))
+    keep = np.isfinite(upper) & ~bad
+    vv, tt = np.nonzero((lower <= upper).T & keep[:, None])  # survivors, by vertex then candidate
+    v0, v1, v2 = c0[tt, vv], c1[tt, vv], c2[tt, vv]
+    pm = np.zeros(len(vv))
+    for f in range(d):
+        np.maximum(pm, _site_projection_sq(v0, v1, v2, Ns[f, 0, vv], Ns[f, 1, vv], Ns[f, 2, vv]), out=pm)
+    phi = pm / cn2[tt, vv]
+    t = np.zeros(k, dtype=np.int64)
+    phi_t = np.full(k, np.inf)
+    if len(vv):
+        start = np.flatnonzero(np.r_[True, vv[1:] != vv[:-1]])
+        vmin = np.minimum.reduceat(phi, start)
+        hit = np.flatnonzero(phi == np.repeat(vmin, np.diff(np.r_[start, len(vv)])))
+        first = hit[np.r_[True, vv[hit][1:] != vv[hit][:-1]]]
+        t[vv[first]] = tt[first]
+        phi_t[vv[first]] = phi[first]
+    t[bad] = np.argmax(valid[:, bad], axis=0)  # every φ is NaN there: argmin takes the first
+    phi_t[bad] = np.nan
+    return t, phi_t, np.isfinite(phi_t)
 
 
 def cov_max(V, F, topology: StarTopology | None = None):
@@ -535,31 +710,20 @@ def cov_max(V, F, topology: StarTopology | None = None):
     for g in _chunks(topo, lambda g: 12 * len(g.tri)):
         Ns = _star_normals(geo.N, g)  # (d,3,k)
         d, _, k = Ns.shape
-        ta, tb, tc = g.tri[:, 0], g.tri[:, 1], g.tri[:, 2]
-        Na = Ns[ta]
         # differences of unit vectors are exact to rounding, so near-coincident sites give
-        # accurately small centres (an expansion in N_p × N_q would cancel catastrophically)
-        Bv = g.tri_sign[:, 0, None, None] * Ns[tb] - Na  # (T,3,k)
-        Cv = g.tri_sign[:, 1, None, None] * Ns[tc] - Na
-        cen = _cross_vl(Bv, Cv)  # unnormalised centres
-        c0, c1, c2 = cen[:, 0], cen[:, 1], cen[:, 2]
+        # accurately small centres (an expansion in N_p × N_q would cancel catastrophically);
+        # each signed difference s N_b − N_a is formed once per pair, not once per triple
+        Dt = g.sdiff_s[:, None, None] * Ns[g.sdiff_b] - Ns[g.sdiff_a]  # (2Q,3,k)
+        b0, b1, b2 = Dt[g.tri_ib, 0], Dt[g.tri_ib, 1], Dt[g.tri_ib, 2]  # (T,k) each
+        e0, e1, e2 = Dt[g.tri_ic, 0], Dt[g.tri_ic, 1], Dt[g.tri_ic, 2]
+        c0 = b1 * e2 - b2 * e1  # unnormalised centres B × C
+        c1 = b2 * e0 - b0 * e2
+        c2 = b0 * e1 - b1 * e0
+        del b0, b1, b2, e0, e1, e2
         cn2 = c0 * c0 + c1 * c1 + c2 * c2  # (T,k)
-        # max_f (centre · N_f)², accumulated face by face to keep the working set small
-        pm2 = np.zeros_like(cn2)
-        pf = np.empty_like(cn2)
-        tmp = np.empty_like(cn2)
-        for f in range(d):
-            np.multiply(c0, Ns[f, 0], out=pf)
-            pf += np.multiply(c1, Ns[f, 1], out=tmp)
-            pf += np.multiply(c2, Ns[f, 2], out=tmp)
-            pf *= pf
-            np.maximum(pm2, pf, out=pm2)
-        valid = cn2 > _DEGENERATE_CROSS**2
-        phi = np.where(valid, pm2 / np.where(valid, cn2, 1.0), np.inf)
-        t = np.argmin(phi, axis=0)
+        t, phi_t, ok = _cov_max_winners(Ns, g, c0, c1, c2, cn2)
         r = np.arange(k)
-        ok = np.isfinite(phi[t, r])
-        E[g.vertices] = np.where(ok, 0.5 * phi[t, r], 0.0)
+        E[g.vertices] = np.where(ok, 0.5 * phi_t, 0.0)
         # subgradient of ½ h², h = u·N_M, u = normalize(B × C) for the winning candidate
         tt = g.tri[t]  # (k,3)
         sb, sc = g.tri_sign[t, 0], g.tri_sign[t, 1]
@@ -585,13 +749,6 @@ def cov_max(V, F, topology: StarTopology | None = None):
     return _finish(E, G, geo, topo)
 
 
-def _cross_vl(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product of broadcastable arrays with the xyz axis second to last ``(..., 3, k)``."""
-    a0, a1, a2 = a[..., 0, :], a[..., 1, :], a[..., 2, :]
-    b0, b1, b2 = b[..., 0, :], b[..., 1, :], b[..., 2, :]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-2)
-
-
 # ---------------------------------------------------------------------------------------------
 # enhanced covariance (7.6), (7.9), appendix C.4
 # ---------------------------------------------------------------------------------------------
@@ -614,9 +771,9 @@ class _LogMap:
         n, m = geo.n, len(geo.F)
         self.m, self.n = m, n
         self.cv_all = topo.corner_vertex
-        self.cidx = np.flatnonzero(topo.corner_active)
-        self.cv = topo.corner_vertex[self.cidx]
-        self.Nf = geo.N[self.cidx // 3]
+        self.cidx = topo.active_corners
+        self.cv = topo.active_corner_vertex
+        self.Nf = _rows(geo.N, topo.active_corner_face)
         if vertex_normal not in ("area", "angle"):
             raise ValueError(f"vertex_normal must be 'area' or 'angle', not {vertex_normal!r}.")
         self.angle_weighted = vertex_normal == "angle"
@@ -630,7 +787,7 @@ class _LogMap:
             Mv[:, k] = np.bincount(self.cv_all, weights=vec[:, k], minlength=n)
         self.normMv = np.sqrt(_dot(Mv, Mv))
         self.Nv = Mv / np.where(self.normMv > 0, self.normMv, 1.0)[:, None]
-        Nvc = self.Nv[self.cv]
+        Nvc = _rows(self.Nv, self.cv)
         self.Nvc = Nvc
         c = _dot(self.Nf, Nvc)
         w = self.Nf - c[:, None] * Nvc
@@ -638,13 +795,14 @@ class _LogMap:
         phi = np.arctan2(s, c)
         small = (s < _SMALL_SIN) & (c > 0)  # series about φ = 0 only (φ ≈ π: folded star)
         ssafe = np.where(small, 1.0, np.maximum(s, 1e-300))
-        self.ratio = np.where(small, 1.0 + phi * phi / 6.0, phi / ssafe)
-        self.kappa = np.where(small, -1.0 / 3.0 - 2.0 * phi * phi / 15.0, (phi * c - s) / ssafe**3)
+        phi2 = phi * phi
+        self.ratio = np.where(small, 1.0 + phi2 / 6.0, phi / ssafe)
+        self.kappa = np.where(small, -1.0 / 3.0 - 2.0 * phi2 / 15.0, (phi * c - s) / (ssafe * ssafe * ssafe))
         self.c, self.w = c, w
         self.Nt = self.ratio[:, None] * w  # (nc,3), Ñ per active corner
         self.e1, self.e2 = _tangent_basis(self.Nv)
-        self.p1 = _dot(self.Nt, self.e1[self.cv])
-        self.p2 = _dot(self.Nt, self.e2[self.cv])
+        self.p1 = _dot(self.Nt, _rows(self.e1, self.cv))
+        self.p2 = _dot(self.Nt, _rows(self.e2, self.cv))
 
     def backprop(self, gNt: np.ndarray, gNv: np.ndarray | None = None):
         """``gNt (nc,3)`` per active corner, ``gNv (n,3)`` direct ∂E/∂N_i → ``(gN, garea, gtheta)``,
@@ -663,9 +821,8 @@ class _LogMap:
         # N_i = M_i/|M_i|, M_i = Σ_{f∋i} A_f N_f
         gV -= _dot(gV, self.Nv)[:, None] * self.Nv
         gV /= np.where(self.normMv > 0, self.normMv, 1.0)[:, None]
-        gN = np.zeros((3 * m, 3))
-        gN[self.cidx] = gNf
-        gM = gV[self.cv_all]  # ∂E/∂M_i at every corner of i
+        gN = _full_corners(gNf, self.cidx, m)
+        gM = _rows(gV, self.cv_all)  # ∂E/∂M_i at every corner of i
         if self.angle_weighted:  # M_i = Σ θ N_f: ∂/∂N_f = θ gM, ∂/∂θ = gM·N_f
             gN += self.theta_all[:, None] * gM
             return _corner_to_face(gN, m), None, _dot(gM, self.N_all).reshape(m, 3)
@@ -724,9 +881,8 @@ def cov_enhanced(V, F, topology: StarTopology | None = None, vertex_normal: str 
     xn = x1[cv] * p1 + x2[cv] * p2
     E[:] = np.bincount(cv, weights=th * xn * xn, minlength=n)
     X = x1[:, None] * lm.e1 + x2[:, None] * lm.e2
-    gtheta = np.zeros(3 * m)
-    gtheta[lm.cidx] = xn * xn
-    gN, garea, gth = lm.backprop((2.0 * th * xn)[:, None] * X[cv])
+    gtheta = _full_corners(xn * xn, lm.cidx, m)
+    gN, garea, gth = lm.backprop((2.0 * th * xn)[:, None] * _rows(X, cv))
     gtheta = gtheta.reshape(m, 3) if gth is None else gtheta.reshape(m, 3) + gth
     G = _backprop(geo, gN=gN, gtheta=gtheta, garea=garea)
     return _finish(E, G, geo, topo)
@@ -777,7 +933,7 @@ def cov_enhanced_max(V, F, topology: StarTopology | None = None, vertex_normal: 
         pq = proj[q, :, r]  # (k,d)
         ipq, imq = np.argmax(pq, axis=1), np.argmin(pq, axis=1)
         Pk = P.T  # (k,d)
-        Ntk = lm.Nt[Pk]  # (k,d,3)
+        Ntk = _rows(lm.Nt, Pk)  # (k,d,3)
         Nv = lm.Nv[g.vertices]
         a_s, b_s = g.pair_a[q], g.pair_b[q]
         dv = Ntk[r, b_s] - Ntk[r, a_s]
