@@ -109,7 +109,9 @@ class ValenceGroup:
       ``N_a × N_b``) are not needed for valence ≥ 4: with at most two distinct normals one of
       them repeats, and a triple through the repeated normal with opposite signs has that
       centre.
-    * ``cut (P, 2)``: the arc ``[i, j)`` of each partition (the first arc of ``arc``).
+    * ``cut (P, 2)``: the arc ``[i, j)`` of each partition (the first arc of ``arc``);
+      ``arc_slot, arc_mean (P, d)``: slot ``s`` and the row of its arc's mean in the stacked
+      ``(first arcs, second arcs)`` means (``p`` or ``P + p``), for gathering deviations.
     * ``sdiff_a, sdiff_b (2Q,)``: the signed site differences ``s N_b − N_a`` of every pair
       ``a < b`` and sign ``s = ±1`` (row ``2q`` for ``+``, ``2q + 1`` for ``−``, sign
       ``sdiff_s``); ``tri_ib, tri_ic (T,)``: the rows of ``s_b N_b − N_a`` and ``s_c N_c − N_a``
@@ -131,6 +133,8 @@ class ValenceGroup:
     tri: np.ndarray
     tri_sign: np.ndarray
     cut: np.ndarray
+    arc_slot: np.ndarray
+    arc_mean: np.ndarray
     sdiff_a: np.ndarray
     sdiff_b: np.ndarray
     sdiff_s: np.ndarray
@@ -194,8 +198,11 @@ def _valence_tables(d: int):
     sdiff_s = np.tile([1.0, -1.0], len(pa))
     tri_ib = 2 * pair_index[tri[:, 0], tri[:, 1]] + (sign[:, 0] < 0)
     tri_ic = 2 * pair_index[tri[:, 0], tri[:, 2]] + (sign[:, 1] < 0)
+    P = len(cuts)
+    arc_slot = np.broadcast_to(np.arange(d, dtype=np.int64), (P, d))
+    arc_mean = np.where(arc, np.arange(P)[:, None], P + np.arange(P)[:, None]).astype(np.int64)
     tables = (arc, pa.astype(np.int64), pb.astype(np.int64), same, n_same, tri, sign, cut,
-              sdiff_a, sdiff_b, sdiff_s, tri_ib.astype(np.int64), tri_ic.astype(np.int64))
+              arc_slot, arc_mean, sdiff_a, sdiff_b, sdiff_s, tri_ib.astype(np.int64), tri_ic.astype(np.int64))
     return tuple(_readonly(x) for x in tables)
 
 
@@ -284,6 +291,11 @@ def _topology(F: np.ndarray, n: int, topology: StarTopology | None) -> StarTopol
 # ---------------------------------------------------------------------------------------------
 # face geometry and the shared reverse pass (appendix C.1)
 # ---------------------------------------------------------------------------------------------
+
+
+def _dot0(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Dot product over the first axis (length 3) of component-major arrays ``(3, ...)``."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
 def _rows(A: np.ndarray, idx: np.ndarray) -> np.ndarray:
@@ -469,14 +481,11 @@ def comb(V, F, topology: StarTopology | None = None):
         n1 = (g.cut[:, 1] - g.cut[:, 0]).astype(np.float64)
         n2 = d - n1
         pre = np.concatenate([np.zeros((1, 3, k)), np.cumsum(Ns, axis=0)])  # prefix sums
-        S1 = pre[g.cut[:, 1]] - pre[g.cut[:, 0]]  # (P,3,k)
+        S1 = np.take(pre, g.cut[:, 1], axis=0) - np.take(pre, g.cut[:, 0], axis=0)  # (P,3,k)
         S2 = pre[d][None] - S1
-        mean = np.where(
-            g.arc[:, :, None, None],
-            (S1 / n1[:, None, None])[:, None],
-            (S2 / n2[:, None, None])[:, None],
-        )  # (P,d,3,k)
-        dev = Ns[None] - mean
+        means = np.concatenate([S1 / n1[:, None, None], S2 / n2[:, None, None]])  # (2P,3,k)
+        # N_s − N̄_arc(s) for every partition p and slot s, (P,d,3,k), by whole-block gathers
+        dev = np.take(Ns, g.arc_slot, axis=0) - np.take(means, g.arc_mean, axis=0)
         sq = dev[:, :, 0] ** 2 + dev[:, :, 1] ** 2 + dev[:, :, 2] ** 2  # (P,d,k)
         w = np.where(g.arc, n1[:, None], n2[:, None])  # (P,d): size of the slot's arc
         pi = 0.5 * (w[:, :, None] * sq).sum(1) / g.n_same[:, None]  # (P,k)
@@ -484,7 +493,8 @@ def comb(V, F, topology: StarTopology | None = None):
         r = np.arange(k)
         E[g.vertices] = pi[best, r]
         # ∂π/∂N_s = n_arc(s) (N_s − N̄_arc(s)) / n_same
-        gs = dev[best, :, :, r] * (w[best] / g.n_same[best][:, None])[:, :, None]  # (k,d,3)
+        db = np.take_along_axis(dev, best[None, None, None, :], axis=0)[0].transpose(2, 0, 1)
+        gs = db * (w[best] / g.n_same[best][:, None])[:, :, None]  # (k,d,3)
         gNc[g.corners.ravel()] = gs.reshape(-1, 3)
     G = _backprop(geo, gN=_corner_to_face(gNc, m))
     return _finish(E, G, geo, topo)
@@ -628,63 +638,29 @@ def cov(V, F, topology: StarTopology | None = None):
     return _finish(E, G, geo, topo)
 
 
-def _site_projection_sq(c0, c1, c2, n0, n1, n2) -> np.ndarray:
-    """``(c · n)²`` elementwise, always in the order ``((c0 n0 + c1 n1) + c2 n2)²`` so that the
-    pruned and the exhaustive evaluations in :func:`_cov_max_winners` agree bit for bit."""
-    pf = c0 * n0
-    pf += c1 * n1
-    pf += c2 * n2
-    pf *= pf
-    return pf
-
-
 def _cov_max_winners(Ns, g: ValenceGroup, c0, c1, c2, cn2):
     """The minimising candidate of (7.8) per vertex of a chunk: ``(t (k,), φ_t (k,), ok (k,))``
-    with ``φ_t = max_f (c_t·N_f)² / |c_t|²`` for the unnormalised centres ``c (T,k)`` (components
-    ``c0, c1, c2``, squared norms ``cn2``), the first minimiser at ties (as ``argmin``), and
-    ``ok`` false where no candidate is valid (then ``t = 0``).
-
-    Pruned but exact: a centre is equidistant from its three sites, so ``L_t = (c_t·N_a)²/|c_t|²``
-    (``a`` its first site) is a lower bound of ``φ_t`` — in floating point too, as the
-    projection is formed exactly as in the max.  ``U = φ`` of the candidate with the smallest
-    bound bounds the minimum from above, and only candidates with ``L_t ≤ U`` (typically a few
-    per vertex instead of ``4 C(d,3)``) get the full max over the star.  Stars with a
-    non-finite normal (zero-area faces) take what the exhaustive search gives: the first valid
-    candidate, every ``φ`` being NaN.
-    """
+    with ``φ_t = max_f (c_t·N_f)² / |c_t|²`` for the unnormalised centres ``c (T,k)``
+    (components ``c0, c1, c2``, squared norms ``cn2``), the first minimiser at ties, ``ok``
+    false where no candidate is valid.  ``max_f`` is accumulated face by face to keep the
+    working set small.  (Pruning with the lower bound ``(c_t·N_a)²/|c_t|²``, exact because a
+    centre is equidistant from its three sites, kept ~70 % of the candidates on spot and was
+    slower than this exhaustive pass.)"""
     d, _, k = Ns.shape
-    r = np.arange(k)
+    pm2 = np.zeros_like(cn2)
+    pf = np.empty_like(cn2)
+    tmp = np.empty_like(cn2)
+    for f in range(d):
+        np.multiply(c0, Ns[f, 0], out=pf)
+        pf += np.multiply(c1, Ns[f, 1], out=tmp)
+        pf += np.multiply(c2, Ns[f, 2], out=tmp)
+        pf *= pf
+        np.maximum(pm2, pf, out=pm2)
     valid = cn2 > _DEGENERATE_CROSS**2
-    ta = g.tri[:, 0]
-    pa = _site_projection_sq(c0, c1, c2, Ns[ta, 0], Ns[ta, 1], Ns[ta, 2])
-    lower = np.where(valid, pa / np.where(valid, cn2, 1.0), np.inf)  # (T,k)
-    t0 = np.argmin(lower, axis=0)
-    s0, s1, s2 = c0[t0, r], c1[t0, r], c2[t0, r]
-    pm = np.zeros(k)
-    for f in range(d):
-        np.maximum(pm, _site_projection_sq(s0, s1, s2, Ns[f, 0], Ns[f, 1], Ns[f, 2]), out=pm)
-    upper = np.where(valid[t0, r], pm / np.where(valid[t0, r], cn2[t0, r], 1.0), np.inf)
-    bad = ~np.isfinite(Ns).all(axis=(0, 1))
-    keep = np.isfinite(upper) & ~bad
-    vv, tt = np.nonzero((lower <= upper).T & keep[:, None])  # survivors, by vertex then candidate
-    v0, v1, v2 = c0[tt, vv], c1[tt, vv], c2[tt, vv]
-    pm = np.zeros(len(vv))
-    for f in range(d):
-        np.maximum(pm, _site_projection_sq(v0, v1, v2, Ns[f, 0, vv], Ns[f, 1, vv], Ns[f, 2, vv]), out=pm)
-    phi = pm / cn2[tt, vv]
-    t = np.zeros(k, dtype=np.int64)
-    phi_t = np.full(k, np.inf)
-    if len(vv):
-        start = np.flatnonzero(np.r_[True, vv[1:] != vv[:-1]])
-        vmin = np.minimum.reduceat(phi, start)
-        hit = np.flatnonzero(phi == np.repeat(vmin, np.diff(np.r_[start, len(vv)])))
-        first = hit[np.r_[True, vv[hit][1:] != vv[hit][:-1]]]
-        t[vv[first]] = tt[first]
-        phi_t[vv[first]] = phi[first]
-    t[bad] = np.argmax(valid[:, bad], axis=0)  # every φ is NaN there: argmin takes the first
-    phi_t[bad] = np.nan
+    phi = np.where(valid, pm2 / np.where(valid, cn2, 1.0), np.inf)
+    t = np.argmin(phi, axis=0)
+    phi_t = phi[t, np.arange(k)]
     return t, phi_t, np.isfinite(phi_t)
-
 
 def cov_max(V, F, topology: StarTopology | None = None):
     """L∞ covariance energy ``E_cov^max`` (7.8) and its subgradient (appendix C.3).
@@ -773,7 +749,8 @@ class _LogMap:
         self.cv_all = topo.corner_vertex
         self.cidx = topo.active_corners
         self.cv = topo.active_corner_vertex
-        self.Nf = _rows(geo.N, topo.active_corner_face)
+        # per-corner vectors are stored component-major, (3, nc): contiguous elementwise passes
+        self.Nf = np.take(np.ascontiguousarray(geo.N.T), topo.active_corner_face, axis=1)
         if vertex_normal not in ("area", "angle"):
             raise ValueError(f"vertex_normal must be 'area' or 'angle', not {vertex_normal!r}.")
         self.angle_weighted = vertex_normal == "angle"
@@ -787,11 +764,11 @@ class _LogMap:
             Mv[:, k] = np.bincount(self.cv_all, weights=vec[:, k], minlength=n)
         self.normMv = np.sqrt(_dot(Mv, Mv))
         self.Nv = Mv / np.where(self.normMv > 0, self.normMv, 1.0)[:, None]
-        Nvc = _rows(self.Nv, self.cv)
+        Nvc = np.take(np.ascontiguousarray(self.Nv.T), self.cv, axis=1)
         self.Nvc = Nvc
-        c = _dot(self.Nf, Nvc)
-        w = self.Nf - c[:, None] * Nvc
-        s = np.sqrt(_dot(w, w))
+        c = _dot0(self.Nf, Nvc)
+        w = self.Nf - c * Nvc
+        s = np.sqrt(_dot0(w, w))
         phi = np.arctan2(s, c)
         small = (s < _SMALL_SIN) & (c > 0)  # series about φ = 0 only (φ ≈ π: folded star)
         ssafe = np.where(small, 1.0, np.maximum(s, 1e-300))
@@ -799,29 +776,29 @@ class _LogMap:
         self.ratio = np.where(small, 1.0 + phi2 / 6.0, phi / ssafe)
         self.kappa = np.where(small, -1.0 / 3.0 - 2.0 * phi2 / 15.0, (phi * c - s) / (ssafe * ssafe * ssafe))
         self.c, self.w = c, w
-        self.Nt = self.ratio[:, None] * w  # (nc,3), Ñ per active corner
+        self.Nt = self.ratio * w  # (3,nc), Ñ per active corner
         self.e1, self.e2 = _tangent_basis(self.Nv)
-        self.p1 = _dot(self.Nt, _rows(self.e1, self.cv))
-        self.p2 = _dot(self.Nt, _rows(self.e2, self.cv))
+        self.p1 = _dot0(self.Nt, np.take(np.ascontiguousarray(self.e1.T), self.cv, axis=1))
+        self.p2 = _dot0(self.Nt, np.take(np.ascontiguousarray(self.e2.T), self.cv, axis=1))
 
     def backprop(self, gNt: np.ndarray, gNv: np.ndarray | None = None):
-        """``gNt (nc,3)`` per active corner, ``gNv (n,3)`` direct ∂E/∂N_i → ``(gN, garea, gtheta)``,
+        """``gNt (3,nc)`` per active corner (component-major), ``gNv (n,3)`` direct ∂E/∂N_i → ``(gN, garea, gtheta)``,
         face-indexed ``(m,3)`` normal, area-vector and corner-angle adjoints for
         :func:`_backprop` (``gtheta`` is None for the area-weighted normal, ``garea`` None for the
         angle-weighted one)."""
         m, n = self.m, self.n
-        alpha = self.kappa * _dot(gNt, self.w) - self.ratio * _dot(gNt, self.Nvc)
-        gNf = alpha[:, None] * self.Nvc + self.ratio[:, None] * gNt
-        gNvc = alpha[:, None] * self.Nf - (self.ratio * self.c)[:, None] * gNt
+        alpha = self.kappa * _dot0(gNt, self.w) - self.ratio * _dot0(gNt, self.Nvc)
+        gNf = alpha * self.Nvc + self.ratio * gNt
+        gNvc = alpha * self.Nf - (self.ratio * self.c) * gNt
         gV = np.empty((n, 3))
         for k in range(3):
-            gV[:, k] = np.bincount(self.cv, weights=gNvc[:, k], minlength=n)
+            gV[:, k] = np.bincount(self.cv, weights=gNvc[k], minlength=n)
         if gNv is not None:
             gV += gNv
         # N_i = M_i/|M_i|, M_i = Σ_{f∋i} A_f N_f
         gV -= _dot(gV, self.Nv)[:, None] * self.Nv
         gV /= np.where(self.normMv > 0, self.normMv, 1.0)[:, None]
-        gN = _full_corners(gNf, self.cidx, m)
+        gN = _full_corners(np.ascontiguousarray(gNf.T), self.cidx, m)
         gM = _rows(gV, self.cv_all)  # ∂E/∂M_i at every corner of i
         if self.angle_weighted:  # M_i = Σ θ N_f: ∂/∂N_f = θ gM, ∂/∂θ = gM·N_f
             gN += self.theta_all[:, None] * gM
@@ -882,7 +859,7 @@ def cov_enhanced(V, F, topology: StarTopology | None = None, vertex_normal: str 
     E[:] = np.bincount(cv, weights=th * xn * xn, minlength=n)
     X = x1[:, None] * lm.e1 + x2[:, None] * lm.e2
     gtheta = _full_corners(xn * xn, lm.cidx, m)
-    gN, garea, gth = lm.backprop((2.0 * th * xn)[:, None] * _rows(X, cv))
+    gN, garea, gth = lm.backprop((2.0 * th * xn) * np.take(np.ascontiguousarray(X.T), cv, axis=1))
     gtheta = gtheta.reshape(m, 3) if gth is None else gtheta.reshape(m, 3) + gth
     G = _backprop(geo, gN=gN, gtheta=gtheta, garea=garea)
     return _finish(E, G, geo, topo)
@@ -911,7 +888,7 @@ def cov_enhanced_max(V, F, topology: StarTopology | None = None, vertex_normal: 
     lm = _LogMap(geo, topo, vertex_normal)
     pos = np.full(3 * m, -1, dtype=np.int64)  # corner → row of the log-map arrays
     pos[lm.cidx] = np.arange(len(lm.cidx))
-    gNt = np.zeros((len(lm.cidx), 3))
+    gNt = np.zeros((3, len(lm.cidx)))
     gNv = np.zeros((n, 3))
     for g in _chunks(topo, lambda g: (len(g.pair_a) + g.valence) * g.valence):
         P = np.ascontiguousarray(pos[g.corners.T])  # (d,k)
@@ -933,7 +910,7 @@ def cov_enhanced_max(V, F, topology: StarTopology | None = None, vertex_normal: 
         pq = proj[q, :, r]  # (k,d)
         ipq, imq = np.argmax(pq, axis=1), np.argmin(pq, axis=1)
         Pk = P.T  # (k,d)
-        Ntk = _rows(lm.Nt, Pk)  # (k,d,3)
+        Ntk = np.take(lm.Nt, Pk, axis=1).transpose(1, 2, 0)  # (k,d,3)
         Nv = lm.Nv[g.vertices]
         a_s, b_s = g.pair_a[q], g.pair_b[q]
         dv = Ntk[r, b_s] - Ntk[r, a_s]
@@ -950,7 +927,7 @@ def cov_enhanced_max(V, F, topology: StarTopology | None = None, vertex_normal: 
         slots = np.stack([ipq, imq, b_s, a_s], axis=1)
         contrib = np.stack([gu, -gu, gdv, -gdv], axis=1)
         gs = _scatter_slots(k, d, slots, contrib)
-        gNt[Pk.ravel()] = gs.reshape(-1, 3)
+        gNt[:, Pk.ravel()] = gs.reshape(-1, 3).T
     gN, garea, gtheta = lm.backprop(gNt, gNv)
     G = _backprop(geo, gN=gN, garea=garea, gtheta=gtheta)
     return _finish(E, G, geo, topo)
