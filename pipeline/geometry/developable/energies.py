@@ -638,15 +638,27 @@ def cov(V, F, topology: StarTopology | None = None):
     return _finish(E, G, geo, topo)
 
 
-def _cov_max_winners(Ns, g: ValenceGroup, c0, c1, c2, cn2):
-    """The minimising candidate of (7.8) per vertex of a chunk: ``(t (k,), φ_t (k,), ok (k,))``
-    with ``φ_t = max_f (c_t·N_f)² / |c_t|²`` for the unnormalised centres ``c (T,k)``
-    (components ``c0, c1, c2``, squared norms ``cn2``), the first minimiser at ties, ``ok``
-    false where no candidate is valid.  ``max_f`` is accumulated face by face to keep the
-    working set small.  (Pruning with the lower bound ``(c_t·N_a)²/|c_t|²``, exact because a
-    centre is equidistant from its three sites, kept ~70 % of the candidates on spot and was
-    slower than this exhaustive pass.)"""
+def _cov_max_search(Ns: np.ndarray, g: ValenceGroup):
+    """The minimising candidate of (7.8) for the stars ``Ns (d,3,k)`` of valence group ``g``:
+    ``(t (k,), φ_t (k,))`` with ``φ_t = max_f (c_t·N_f)² / |c_t|²`` (``inf`` where no candidate
+    is valid) for the unnormalised centres ``c_t = B × C``, the first minimiser at ties.
+
+    Differences of unit vectors are exact to rounding, so near-coincident sites give accurately
+    small centres (an expansion in ``N_p × N_q`` would cancel catastrophically); each signed
+    difference ``s N_b − N_a`` is formed once per pair (``sdiff_*`` tables), not once per
+    triple.  ``max_f`` is accumulated face by face to keep the working set small.  (Pruning
+    with the lower bound ``(c_t·N_a)²/|c_t|²``, exact because a centre is equidistant from its
+    three sites, kept ~70 % of the candidates on spot and was slower than this exhaustive pass.)
+    """
     d, _, k = Ns.shape
+    Dt = g.sdiff_s[:, None, None] * np.take(Ns, g.sdiff_b, axis=0) - np.take(Ns, g.sdiff_a, axis=0)
+    b0, b1, b2 = Dt[g.tri_ib, 0], Dt[g.tri_ib, 1], Dt[g.tri_ib, 2]  # (T,k) each
+    e0, e1, e2 = Dt[g.tri_ic, 0], Dt[g.tri_ic, 1], Dt[g.tri_ic, 2]
+    c0 = b1 * e2 - b2 * e1
+    c1 = b2 * e0 - b0 * e2
+    c2 = b0 * e1 - b1 * e0
+    del b0, b1, b2, e0, e1, e2
+    cn2 = c0 * c0 + c1 * c1 + c2 * c2  # (T,k)
     pm2 = np.zeros_like(cn2)
     pf = np.empty_like(cn2)
     tmp = np.empty_like(cn2)
@@ -659,8 +671,7 @@ def _cov_max_winners(Ns, g: ValenceGroup, c0, c1, c2, cn2):
     valid = cn2 > _DEGENERATE_CROSS**2
     phi = np.where(valid, pm2 / np.where(valid, cn2, 1.0), np.inf)
     t = np.argmin(phi, axis=0)
-    phi_t = phi[t, np.arange(k)]
-    return t, phi_t, np.isfinite(phi_t)
+    return t, phi[t, np.arange(k)]
 
 def cov_max(V, F, topology: StarTopology | None = None):
     """L∞ covariance energy ``E_cov^max`` (7.8) and its subgradient (appendix C.3).
@@ -683,21 +694,17 @@ def cov_max(V, F, topology: StarTopology | None = None):
     m = len(geo.F)
     E = np.zeros(geo.n)
     gNc = np.zeros((3 * m, 3))
-    for g in _chunks(topo, lambda g: 12 * len(g.tri)):
+    for g in topo.groups:
         Ns = _star_normals(geo.N, g)  # (d,3,k)
         d, _, k = Ns.shape
-        # differences of unit vectors are exact to rounding, so near-coincident sites give
-        # accurately small centres (an expansion in N_p × N_q would cancel catastrophically);
-        # each signed difference s N_b − N_a is formed once per pair, not once per triple
-        Dt = g.sdiff_s[:, None, None] * Ns[g.sdiff_b] - Ns[g.sdiff_a]  # (2Q,3,k)
-        b0, b1, b2 = Dt[g.tri_ib, 0], Dt[g.tri_ib, 1], Dt[g.tri_ib, 2]  # (T,k) each
-        e0, e1, e2 = Dt[g.tri_ic, 0], Dt[g.tri_ic, 1], Dt[g.tri_ic, 2]
-        c0 = b1 * e2 - b2 * e1  # unnormalised centres B × C
-        c1 = b2 * e0 - b0 * e2
-        c2 = b0 * e1 - b1 * e0
-        del b0, b1, b2, e0, e1, e2
-        cn2 = c0 * c0 + c1 * c1 + c2 * c2  # (T,k)
-        t, phi_t, ok = _cov_max_winners(Ns, g, c0, c1, c2, cn2)
+        # the candidate search in cache-sized vertex chunks, the subgradient once per group
+        step = max(32, _CHUNK_ELEMENTS // (12 * len(g.tri)))
+        t = np.empty(k, dtype=np.int64)
+        phi_t = np.empty(k)
+        for lo in range(0, k, step):
+            sl = slice(lo, lo + step)
+            t[sl], phi_t[sl] = _cov_max_search(np.ascontiguousarray(Ns[:, :, sl]), g)
+        ok = np.isfinite(phi_t)
         r = np.arange(k)
         E[g.vertices] = np.where(ok, 0.5 * phi_t, 0.0)
         # subgradient of ½ h², h = u·N_M, u = normalize(B × C) for the winning candidate
