@@ -32,9 +32,13 @@ Degenerate input: a zero-area face has no normal; stars containing one get NaN e
 gradient (so a line search rejects the step) rather than silently wrong values.
 
 Performance: all per-star work is batched per valence (vertex index last, memory-bounded
-chunks), scattered back with ``bincount``; no BLAS call is made (small matrix products are
+chunks), scattered back with ``bincount``; per-corner vectors of the reverse pass and the log map
+are stored component-major (contiguous per coordinate) and rows are gathered with ``np.take``
+(several times faster than fancy indexing); no BLAS call is made (small matrix products are
 slowed down badly by multithreaded BLAS on a loaded machine), the only LAPACK call is the batched
-3×3 ``eigh`` of :func:`cov` and :func:`ruling_directions`.  See ``benchmarks/bench_energies.py``.
+3×3 ``eigh`` of :func:`cov` and :func:`ruling_directions` (a closed-form eigenvector was faster
+but not bit-identical, and the flow amplifies rounding; see docs/decisions.md).  See
+``benchmarks/bench_energies.py``.
 
 Note on (C.3): as printed, ``∇_{v_j} θ_i = N × (v_i − v_j)/|v_i − v_j|`` lacks a factor
 ``1/|v_i − v_j|`` (it is not homogeneous of degree −1); the code uses
@@ -559,55 +563,6 @@ def _smallest_eigenvectors(A: np.ndarray) -> np.ndarray:
     return out
 
 
-def _smallest_eigenvectors_closed_form(A: np.ndarray) -> np.ndarray:
-    """Unit eigenvector ``(k,3)`` of the smallest eigenvalue of each symmetric ``(k,3,3)``
-    matrix, in closed form (a few dozen elementwise passes instead of one LAPACK call per
-    matrix, which costs ~1 µs each); rows of non-finite matrices are NaN.
-
-    Eigenvalues by the trigonometric formula ``λ = q + 2p cos(φ + 2πj/3)``,
-    ``q = tr A/3``, ``p = |A − qI|_F/√6``, ``φ = ⅓ acos(det((A − qI)/p)/2)``.  An eigenvalue is
-    only accurate where ``acos`` is well conditioned, so the eigenvalue farther from the middle
-    one is used: for ``det ≥ 0`` (``φ ≤ π/6``) the largest, whose eigenvector ``e`` (the longest
-    cross product of two rows of ``A − λI``) spans the complement of a 2×2 problem
-    ``Bᵀ A B`` (``B = (e1, e2)`` orthonormal, ⊥ ``e``) solved with the rotation angle
-    ``½ atan2(2b, a − c)``; otherwise the smallest, whose eigenvector is the longest cross
-    product directly.  Either way the error is ``~ε |A| / gap``, as for LAPACK's.  Exactly
-    repeated smallest eigenvalues give some unit vector of their eigenspace (as ``eigh``
-    does, not necessarily the same one).
-    """
-    a00, a11, a22 = A[:, 0, 0], A[:, 1, 1], A[:, 2, 2]
-    a01, a02, a12 = A[:, 0, 1], A[:, 0, 2], A[:, 1, 2]
-    q = (a00 + a11 + a22) / 3.0
-    b00, b11, b22 = a00 - q, a11 - q, a22 - q
-    p = np.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6.0)
-    det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
-    ps = np.where(p > 0, p, 1.0)
-    r = np.clip(0.5 * det / (ps * ps * ps), -1.0, 1.0)
-    phi = np.arccos(r) / 3.0
-    top = r >= 0
-    lam = q + 2.0 * p * np.cos(np.where(top, phi, phi + 2.0 * np.pi / 3.0))
-    # eigenvector of lam: the longest cross product of two rows of A − lam I
-    R0 = np.stack([a00 - lam, a01, a02], axis=1)
-    R1 = np.stack([a01, a11 - lam, a12], axis=1)
-    R2 = np.stack([a02, a12, a22 - lam], axis=1)
-    C = np.stack([_cross(R0, R1), _cross(R0, R2), _cross(R1, R2)])  # (3,k,3)
-    c2 = _dot(C, C)  # (3,k)
-    j = np.argmax(c2, axis=0)
-    r_ = np.arange(len(A))
-    cmax = c2[j, r_]
-    e = C[j, r_] / np.sqrt(np.where(cmax > 0, cmax, 1.0))[:, None]
-    e[~(cmax > 0)] = (1.0, 0.0, 0.0)  # A = qI: every vector is an eigenvector
-    # for the largest eigenvalue: the smaller eigenvector of the 2×2 problem in the plane ⊥ e
-    e1, e2 = _tangent_basis(e)
-    Ae1 = (A * e1[:, None, :]).sum(2)
-    Ae2 = (A * e2[:, None, :]).sum(2)
-    ang = 0.5 * np.arctan2(2.0 * _dot(e1, Ae2), _dot(e1, Ae1) - _dot(e2, Ae2))
-    x = -np.sin(ang)[:, None] * e1 + np.cos(ang)[:, None] * e2
-    out = np.where(top[:, None], x, e)
-    out[~np.isfinite(A).all(axis=(1, 2))] = np.nan
-    return out
-
-
 def cov(V, F, topology: StarTopology | None = None):
     """Covariance energy ``E_cov`` (7.4)–(7.5) and its gradient (C.4).
 
@@ -628,7 +583,7 @@ def cov(V, F, topology: StarTopology | None = None):
         return E, np.zeros((geo.n, 3))
     A = _corner_covariance(cv, th, Nc, geo.n)
     X = np.zeros((geo.n, 3))
-    X[act] = _smallest_eigenvectors_closed_form(A[act])
+    X[act] = _smallest_eigenvectors(A[act])
     Xc = _rows(X, cv)
     xn = _dot(Xc, Nc)
     E[:] = np.bincount(cv, weights=th * xn * xn, minlength=geo.n)
