@@ -108,7 +108,7 @@ class Config(StageConfig):
                                     "this (rad) are seams too; 0: off")
     seam_min_size: int = Field(1, ge=1, description="seam sets (see seam_energy) keep only connected groups of at "
                                "least this many vertices: smaller ones would end as isolated cones")
-    seam_thinning: bool = Field(True, description="thin the seam sets to curves one vertex wide (weakest "
+    seam_thinning: bool = Field(False, description="thin the seam sets to curves one vertex wide (weakest "
                                 "energy peeled first, connectivity and curve ends kept), so the curvature "
                                 "ends on thin curves and the cut follows them instead of zigzagging across a band")
     snap_max_move: float = Field(0.005, gt=0, description="no vertex moves further than this in the snap "
