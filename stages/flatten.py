@@ -143,10 +143,11 @@ class Config(StageConfig):
                           "such pieces and count them (unresolved_pieces, stretch_over_limit_pieces)")
     join_pieces: bool = Field(True, description="last, weld neighbouring pieces (smallest first) whose union "
                               "is a disk that flattens overlap-free within stretch_limit: fewer, larger pieces")
-    join_max_fold_deg: float | None = Field(20.0, ge=0, description="join two pieces only where the faces on "
-                                            "either side of their shared edges fold by at most this (degrees; "
-                                            "the sheets stage scores folds above its crease_deg, 20° by "
-                                            "default); null: any fold")
+    join_max_fold_deg: float | None = Field(90.0, ge=0, description="join two pieces only where the faces on "
+                                            "either side of their shared edges fold by at most this (degrees): "
+                                            "a joined crease is folded on the score line the sheets stage draws "
+                                            "there instead of glued with tabs, and folds up to a right angle "
+                                            "are ordinary ones; null: any fold")
     fold_tolerance_deg: float = Field(0.05, ge=0, description="interior edges bending more than this are folds")
     layout_gap: float = Field(0.05, ge=0, description="gap between laid-out pieces, relative to the largest piece")
 

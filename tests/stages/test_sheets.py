@@ -473,9 +473,9 @@ def test_bundled_example_sheets_can_be_cut(spot_run):
     assert all(u >= 0.5 for u in js["utilisation_per_sheet"][:-1]), js["utilisation_per_sheet"]
     # scores only where the paper is folded, measured in the DXF files: the score lines are the creases
     # of the net (folds above crease_deg = 20°, from the flatten artifact), to within the stretch limit
-    # (plane against 3-D lengths). Their share of the cut length was 0.32 with 36 pieces and is 0.36
-    # with the 22 joined ones (the same scores, less cut); it was 1.9 when every 5° bend and the tab
-    # joints were scored.
+    # (plane against 3-D lengths). Their share of the cut length was 0.32 with 36 pieces; with pieces
+    # joined at creases up to 90° (folded there instead of glued) it is higher, the cut being shorter;
+    # it was 1.9 when every 5° bend and the tab joints were scored.
     score = cut = 0.0
     for s in range(1, len(js["sheet_sizes"]) + 1):
         doc = read_dxf(files / "sheets" / f"sheet-{s:02d}.dxf")
