@@ -33,6 +33,14 @@ def shared_mesh(name: str) -> tuple[np.ndarray, np.ndarray]:
     return read_obj_geometry(MESHES / f"{name}.obj")
 
 
+def welded_mesh(path) -> tuple[np.ndarray, np.ndarray]:
+    """A mesh file read by trimesh (an independent reader) with its vertices welded across texture
+    and normal seams: ``(V (n,3) float64, F (m,3) int64)``."""
+    m = trimesh.load(str(path), process=False, force="mesh")
+    m.merge_vertices(merge_tex=True, merge_norm=True)
+    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+
+
 def trimesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
 

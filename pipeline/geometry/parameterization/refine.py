@@ -60,8 +60,8 @@ from pipeline.geometry.parameterization.pieces import piece_layout
 from pipeline.geometry.parameterization.resolution import apply_edit, resolution_edits
 
 __all__ = ["RefineSettings", "COUNTS", "UnresolvedPiece", "cut_state", "local_state", "settle", "remove_overlaps",
-           "stretch_step", "refine", "bad_piece", "resolve_step", "shatter_piece", "resolve", "join_step",
-           "join_pieces", "flatten_net"]
+           "stretch_step", "refine", "piece_in_sub_state", "bad_piece", "resolve_step", "shatter_piece", "resolve",
+           "join_step", "join_pieces", "flatten_net"]
 
 COUNTS = ("splits", "cracks", "merged", "cones", "tips", "strict", "stretch", "resolved", "shattered", "joined")
 """Keys of the counts :func:`flatten_net` returns: overlap splits, crack welds, pieces merged, cones
@@ -238,6 +238,14 @@ def refine(state: CutState, settings: RefineSettings, counts: dict, bar) -> int:
     return stuck
 
 
+def piece_in_sub_state(lay, region, sub: CutState, p: int) -> int:
+    """The id in ``sub`` (:meth:`CutState.extract` of the faces ``region`` of a state whose layout is
+    ``lay``) of that state's piece ``p``: sub-states keep the faces in order, so the piece's first face
+    is found among the region's."""
+    first = int(np.flatnonzero(lay.piece == p)[0])
+    return int(sub.layout.piece[int(np.searchsorted(np.flatnonzero(region), first))])
+
+
 def bad_piece(state: CutState, settings: RefineSettings) -> tuple[int, str] | None:
     """The piece the resolution step works on next, with what is wrong with it: an overlapping piece
     (``"overlap"``; overlap area above ``overlap_tolerance`` of its area, or a flipped triangle; only
@@ -279,7 +287,7 @@ def resolve_step(state: CutState, settings: RefineSettings, counts: dict, p: int
     region = state.neighbours(single)[lay.piece]
     before = float(state.stretch[region].max())
     base = state.extract(region)
-    tp = int(base.layout.piece[int(np.searchsorted(np.flatnonzero(region), np.flatnonzero(lay.piece == p)[0]))])
+    tp = piece_in_sub_state(lay, region, base, p)
     blay = base.layout
     ov = piece_overlap(base.uv, base.F[blay.piece == tp], blay.loops[tp])
     bad = ov["overlap_area"] > settings.overlap_tolerance * ov["area"] or len(ov["flipped"])
@@ -383,7 +391,6 @@ def join_step(state: CutState, settings: RefineSettings, counts: dict, failed: s
     pairs = np.unique(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)[a != b], axis=0)
     order = np.lexsort((np.maximum(sizes[pairs[:, 0]], sizes[pairs[:, 1]]),
                         np.minimum(sizes[pairs[:, 0]], sizes[pairs[:, 1]])))
-    faces_of = np.flatnonzero
     for p, q in pairs[order].tolist():
         key = (_piece_key(lay, p), _piece_key(lay, q))
         if key in failed:
@@ -396,8 +403,7 @@ def join_step(state: CutState, settings: RefineSettings, counts: dict, failed: s
         single[[p, q]] = True
         region = state.neighbours(single)[lay.piece]
         sub = state.extract(region)
-        at = np.flatnonzero(region)
-        sp_, sq_ = (int(sub.layout.piece[np.searchsorted(at, faces_of(lay.piece == r)[0])]) for r in (p, q))
+        sp_, sq_ = (piece_in_sub_state(lay, region, sub, r) for r in (p, q))
         if netedits.weld_between(sub, sub.layout, sp_, sq_):
             sub.solve()
             if sub.stretch.max() <= settings.stretch_limit and _overlap_free(sub, settings.overlap_tolerance):

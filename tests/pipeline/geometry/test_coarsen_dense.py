@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from tests.meshdata import welded_mesh
 from pipeline.geometry.core.distance import hausdorff_distance
 from pipeline.geometry.core.quantities import corner_angles
 from pipeline.geometry.core.subdivision import midpoint_subdivide
@@ -18,12 +19,6 @@ from pipeline.geometry.core.topology import (
 )
 from pipeline.geometry.remeshing.coarsen import coarsen_mesh, hausdorff_to_dense
 from pipeline.geometry.remeshing.decimation import decimate_quadric, decimate_to_working_size
-
-
-def _load(path):
-    m = trimesh.load(str(path), process=False, force="mesh")
-    m.merge_vertices(merge_tex=True, merge_norm=True)
-    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
 
 
 def _scan_like(V, F, rounds, noise=0.05, seed=0):
@@ -48,12 +43,12 @@ def _signed_volume(V, F):
 
 @pytest.fixture(scope="module")
 def dense_bunny(meshes):
-    return _scan_like(*_load(meshes / "bunny.obj"), rounds=1)  # 278k faces, five holes
+    return _scan_like(*welded_mesh(meshes / "bunny.obj"), rounds=1)  # 278k faces, five holes
 
 
 @pytest.fixture(scope="module")
 def dense_spot(meshes):
-    return _scan_like(*_load(meshes / "spot.obj"), rounds=2)  # 94k faces, closed
+    return _scan_like(*welded_mesh(meshes / "spot.obj"), rounds=2)  # 94k faces, closed
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +100,7 @@ def test_a_given_signature_is_the_one_checked(dense_spot):
 def test_working_size_keeps_the_border_and_topology(meshes):
     """Every border vertex of the input stays where it is; a signature the result does not have, or
     a size that is no decimation, gives None."""
-    V, F = _scan_like(*_load(meshes / "mountain.obj"), rounds=1)
+    V, F = _scan_like(*welded_mesh(meshes / "mountain.obj"), rounds=1)
     sig = topology_signature(F, len(V))
     Vd, Fd = decimate_to_working_size(V, F, len(F) // 8, sig)
     assert len(Fd) <= 1.1 * (len(F) // 8)
@@ -127,7 +122,7 @@ def dense_and_coarse(dense_spot, meshes):
     Vc, Fc = decimate_quadric(V, F, 500)
     R = trimesh.transformations.rotation_matrix(0.05, [1, 2, 3])[:3, :3]
     moved = Vc @ R.T + [0.01, -0.02, 0.005]
-    Vm, Fm = _load(meshes / "mountain.obj")
+    Vm, Fm = welded_mesh(meshes / "mountain.obj")
     Vmc, Fmc = decimate_quadric(Vm, Fm, 300)
     pairs = [((V, F), (Vc, Fc)), ((V, F), (moved, Fc)), ((Vm, Fm), (Vmc, Fmc)), ((Vmc, Fmc), (Vm, Fm))]
     return [(dense, coarse, hausdorff_distance(*dense, *coarse)) for dense, coarse in pairs]

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from tests.meshdata import welded_mesh
 from pipeline.geometry.core.distance import MeshDistance, hausdorff_distance
 from pipeline.geometry.core.topology import (
     boundary_loops,
@@ -19,12 +20,6 @@ from pipeline.geometry.remeshing.coarsen import coarsen_mesh
 from pipeline.geometry.remeshing.decimation import decimate_by_collapse, decimate_quadric
 from pipeline.geometry.remeshing.isotropic import edge_length_for_face_count, isotropic_remesh
 from pipeline.geometry.remeshing.slivers import clean_slivers
-
-
-def _load(path):
-    m = trimesh.load(str(path), process=False, force="mesh")
-    m.merge_vertices(merge_tex=True, merge_norm=True)
-    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
 
 
 def _check_manifold(V, F):
@@ -50,7 +45,7 @@ def _annulus(n_theta=64, n_r=8, wave=0.15):
 
 @pytest.fixture(scope="module")
 def bunny(meshes):
-    return _load(meshes / "bunny.obj")
+    return welded_mesh(meshes / "bunny.obj")
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +89,7 @@ def test_decimate_quadric_keeps_bunny_holes(bunny):
 
 
 def test_coarsen_is_deterministic(meshes):
-    V, F = _load(meshes / "spot.obj")
+    V, F = welded_mesh(meshes / "spot.obj")
     a = coarsen_mesh(V, F, target_faces=800)
     b = coarsen_mesh(V.copy(), F.copy(), target_faces=800)
     assert a[0].tobytes() == b[0].tobytes()
@@ -103,7 +98,7 @@ def test_coarsen_is_deterministic(meshes):
 
 
 def test_mesh_below_target_is_unchanged(meshes):
-    V, F = _load(meshes / "spot.obj")
+    V, F = welded_mesh(meshes / "spot.obj")
     Vc, Fc, info = coarsen_mesh(V, F, target_faces=len(F) + 100)
     np.testing.assert_array_equal(Vc, V)
     np.testing.assert_array_equal(Fc, F)
@@ -134,7 +129,7 @@ def test_sphere_remesh_stays_on_sphere():
 
 
 def test_mountain_keeps_its_boundary(meshes):
-    V, F = _load(meshes / "mountain.obj")
+    V, F = welded_mesh(meshes / "mountain.obj")
     Vc, Fc, _ = coarsen_mesh(V, F, target_faces=1500)
     _check_manifold(Vc, Fc)
     assert len(boundary_loops(Fc)) == len(boundary_loops(F)) == 1
@@ -226,7 +221,7 @@ def test_clean_slivers_fixes_needles_and_leaves_good_meshes_alone():
 
 def test_read_only_input_arrays_are_accepted(meshes):
     """Artifacts hand out read-only arrays; the result must not depend on that."""
-    V, F = _load(meshes / "spot.obj")
+    V, F = welded_mesh(meshes / "spot.obj")
     Vr, Fr = V.copy(), F.copy()
     Vr.flags.writeable = False
     Fr.flags.writeable = False
