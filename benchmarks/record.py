@@ -17,6 +17,8 @@ import subprocess
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
+from pipeline.blaskernels import blas_kernels_in_use
+
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "benchmarks" / "records"
 
@@ -38,7 +40,8 @@ def machine() -> dict:
         pass
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     return {"cpus": os.cpu_count(), "cpu_model": model, "memory_gib": mem, "load_average_1min": load,
-            "system": platform.platform(), "python": platform.python_version()}
+            "system": platform.platform(), "python": platform.python_version(),
+            "blas_kernels": blas_kernels_in_use()}
 
 
 def versions() -> dict:

@@ -35,6 +35,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from pipeline.artifacts import ArtifactSchema, MeshArtifact, load_artifact
+from pipeline.blaskernels import blas_kernels_in_use
 from pipeline.cache import Cache, sha256_file
 from pipeline.codeversion import code_version
 from pipeline.config import RunConfig, StageConfig, canonical_json
@@ -180,6 +181,7 @@ def package_versions() -> dict[str, str]:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             out[name] = "not installed"
+    out["openblas_kernels"] = blas_kernels_in_use()
     return out
 
 
