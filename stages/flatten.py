@@ -16,12 +16,16 @@ the details; every change of the cut re-flattens only the pieces it changed):
    resort split the piece into its triangles; a piece left bad stops the run with a message naming it;
 7. join neighbouring pieces, smallest first, while their union flattens overlap-free within
    ``stretch_limit`` (``join_pieces``);
+8. fair the outlines (``fair_outlines``, :mod:`pipeline.geometry.parameterization.fairing`): hand the
+   corner fans of teeth of a zigzag seam to the piece on the other side while that lowers the summed
+   outline turn and both pieces stay overlap-free within ``stretch_limit``;
 
 then measure the net (:mod:`pipeline.geometry.parameterization.metrics`) and lay the pieces out in the
 plane (:mod:`pipeline.geometry.parameterization.layout`).
 
 Artifact (the sheets stage consumes it; vertices are the flattened cut mesh's, one per piece corner
-fan, faces in the cut mesh's order):
+fan, faces in the cut mesh's order; step 8's flips re-triangulate a few nearly flat face pairs, so a
+face's vertices may differ from the cut mesh's there, the vertex positions never do):
 
 * ``V`` (n,3) 3-D positions, ``F`` (m,3);
 * ``vertex_fields``: ``uv`` (n,2) float64 plane positions in model units × ``scale``; each piece is
@@ -46,7 +50,7 @@ fan, faces in the cut mesh's order):
   (|Σk̃ − 2π|), outline_turn_mean_deg and outline_turn_over_30_share (how smooth the outlines are:
   mean |turn| per outline vertex in degrees and the share turning more than 30°, corners where three
   or more pieces meet excepted), splits, cones_cut, cracks_glued, tips_extended, turning_clamped, strict_rounds,
-  pieces_merged, stretch_cuts, resolution_edits, shattered_faces, pieces_joined, stretch_over_limit_pieces,
+  pieces_merged, stretch_cuts, resolution_edits, shattered_faces, pieces_joined, outline_fans_moved, stretch_over_limit_pieces,
   unresolved_pieces, faces_flattened (faces
   passed to a BFF/LSCM solve over the whole run, undone trials included), faces, vertices. Wall time is
   in the manifest (the engine adds it).
@@ -148,6 +152,18 @@ class Config(StageConfig):
                                             "a joined crease is folded on the score line the sheets stage draws "
                                             "there instead of glued with tabs, and folds up to a right angle "
                                             "are ordinary ones; null: any fold")
+    fair_outlines: bool = Field(True, description="last, smooth the outlines: where a seam between two pieces "
+                                "zigzags, hand the corner fan of a piece that juts out (1 to fair_max_fan faces) to "
+                                "the other piece when that lowers the summed turn of the outlines and both still "
+                                "flatten overlap-free within stretch_limit; cones (|K| above crack_angle_tolerance), "
+                                "junctions and the mesh boundary stay on the seam")
+    fair_max_fold_deg: float = Field(90.0, ge=0, le=180, description="move a fan only where the seam edges it "
+                                     "welds fold by at most this (degrees), as join_max_fold_deg for joins")
+    fair_max_fan: int = Field(3, ge=1, description="largest fan (faces) handed over at once")
+    fair_flip_max_deg: float = Field(5.0, ge=0, le=30, description="a two-face fan whose faces fold by at most "
+                                     "this (degrees) along their shared edge may be re-triangulated by flipping that "
+                                     "edge first, so the seam runs straight past the tooth (the surface moves by "
+                                     "about half an edge length times the sine of the fold there); 0: no flips")
     fold_tolerance_deg: float = Field(0.05, ge=0, description="interior edges bending more than this are folds")
     layout_gap: float = Field(0.05, ge=0, description="gap between laid-out pieces, relative to the largest piece")
 

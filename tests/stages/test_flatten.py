@@ -287,9 +287,10 @@ def test_refinement_reflattens_only_the_changed_piece(tmp_path):
     V, F, apex = cone_disk()
     Vc, Fc, src = chord_cut(V, F)
     art = cut_artifact(Vc, Fc, src)
-    base = run(art, tmp_path, cut_cones_above=None, stretch_limit=None)
-    # (the two pieces would be joined again once the cone is cut: joining is tested on its own above)
-    out = run(art, tmp_path, cut_cones_above=None, join_pieces=False)
+    # (the two pieces would be joined again once the cone is cut: joining is tested on its own above;
+    # the outline fairing after it changes the chord seam, so both pieces: tested in test_fairing.py)
+    base = run(art, tmp_path, cut_cones_above=None, stretch_limit=None, fair_outlines=False)
+    out = run(art, tmp_path, cut_cones_above=None, join_pieces=False, fair_outlines=False)
     assert base.metrics["pieces"] == 2 and out.metrics["pieces"] == 2
     assert out.metrics["stretch_cuts"] >= 1 and out.metrics["stretch_max"] <= 1.05
     pb = base.face_fields["piece"]

@@ -53,7 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.errors import StageResultError
-from pipeline.geometry.parameterization import netedits
+from pipeline.geometry.parameterization import fairing, netedits
 from pipeline.geometry.parameterization.flatstate import CutState
 from pipeline.geometry.parameterization.overlap import piece_overlap
 from pipeline.geometry.parameterization.pieces import piece_layout
@@ -63,11 +63,12 @@ __all__ = ["RefineSettings", "COUNTS", "UnresolvedPiece", "cut_state", "local_st
            "stretch_step", "refine", "piece_in_sub_state", "bad_piece", "resolve_step", "shatter_piece", "resolve",
            "join_step", "join_pieces", "flatten_net"]
 
-COUNTS = ("splits", "cracks", "merged", "cones", "tips", "strict", "stretch", "resolved", "shattered", "joined")
+COUNTS = ("splits", "cracks", "merged", "cones", "tips", "strict", "stretch", "resolved", "shattered", "joined",
+          "faired")
 """Keys of the counts :func:`flatten_net` returns: overlap splits, crack welds, pieces merged, cones
 cut, slit tips extended, strict re-flattening rounds, stretch changes kept, resolution edits kept,
 faces of pieces split into single triangles (the last resort of the resolution step), pairs of
-pieces joined by step 7."""
+pieces joined by step 7, corner fans moved across a seam by step 8."""
 
 CONE_TOLERANCE = 1e-3
 """|angle defect| (rad) above which an interior vertex counts as a cone in the resolution step (the
@@ -101,6 +102,10 @@ class RefineSettings:
     resolve: bool = True
     join_pieces: bool = True
     join_max_fold_deg: float | None = None
+    fair_outlines: bool = False
+    fair_max_fold_deg: float = 90.0
+    fair_max_fan: int = 3
+    fair_flip_max_deg: float = 5.0
 
 
 class UnresolvedPiece(StageResultError):
@@ -459,4 +464,10 @@ def flatten_net(state: CutState, settings: RefineSettings, bar=None) -> dict:
         resolve(state, settings, counts, bar)
     if settings.join_pieces:
         join_pieces(state, settings, counts, bar)
+    if settings.fair_outlines:
+        counts["faired"] += fairing.fair_outlines(state, settings.stretch_limit, settings.overlap_tolerance,
+                                                  settings.crack_angle_tolerance, settings.fair_max_fold_deg,
+                                                  settings.fair_max_fan, settings.min_piece_faces,
+                                                  flip_max_deg=settings.fair_flip_max_deg)
+        bar.update()
     return counts
