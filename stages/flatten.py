@@ -18,14 +18,16 @@ the details; every change of the cut re-flattens only the pieces it changed):
    ``stretch_limit`` (``join_pieces``);
 8. fair the outlines (``fair_outlines``, :mod:`pipeline.geometry.parameterization.fairing`): hand the
    corner fans of teeth of a zigzag seam to the piece on the other side while that lowers the summed
-   outline turn and both pieces stay overlap-free within ``stretch_limit``;
+   outline turn and both pieces stay overlap-free within ``stretch_limit``, then relax the seam
+   vertices along the surface towards the midpoints of their seam neighbours (``fair_relax_sweeps``);
 
 then measure the net (:mod:`pipeline.geometry.parameterization.metrics`) and lay the pieces out in the
 plane (:mod:`pipeline.geometry.parameterization.layout`).
 
 Artifact (the sheets stage consumes it; vertices are the flattened cut mesh's, one per piece corner
 fan, faces in the cut mesh's order; step 8's flips re-triangulate a few nearly flat face pairs, so a
-face's vertices may differ from the cut mesh's there, the vertex positions never do):
+face's vertices may differ from the cut mesh's there, and its relaxation moves seam vertices along the
+surface, within ``fair_max_deviation`` of it):
 
 * ``V`` (n,3) 3-D positions, ``F`` (m,3);
 * ``vertex_fields``: ``uv`` (n,2) float64 plane positions in model units × ``scale``; each piece is
@@ -50,7 +52,7 @@ face's vertices may differ from the cut mesh's there, the vertex positions never
   (|Σk̃ − 2π|), outline_turn_mean_deg and outline_turn_over_30_share (how smooth the outlines are:
   mean |turn| per outline vertex in degrees and the share turning more than 30°, corners where three
   or more pieces meet excepted), splits, cones_cut, cracks_glued, tips_extended, turning_clamped, strict_rounds,
-  pieces_merged, stretch_cuts, resolution_edits, shattered_faces, pieces_joined, outline_fans_moved, stretch_over_limit_pieces,
+  pieces_merged, stretch_cuts, resolution_edits, shattered_faces, pieces_joined, outline_fans_moved, seam_vertex_moves, stretch_over_limit_pieces,
   unresolved_pieces, faces_flattened (faces
   passed to a BFF/LSCM solve over the whole run, undone trials included), faces, vertices. Wall time is
   in the manifest (the engine adds it).
@@ -164,6 +166,13 @@ class Config(StageConfig):
                                      "this (degrees) along their shared edge may be re-triangulated by flipping that "
                                      "edge first, so the seam runs straight past the tooth (the surface moves by "
                                      "about half an edge length times the sine of the fold there); 0: no flips")
+    fair_relax_sweeps: int = Field(12, ge=0, description="then this many sweeps moving every other seam vertex "
+                                   "between two pieces half way to the midpoint of its seam neighbours, along the "
+                                   "surface (it stays on a face of its old star), where no vertex inside a piece "
+                                   "becomes a cone (|K| above 1e-3) and the pieces still flatten overlap-free within "
+                                   "stretch_limit; 0: off")
+    fair_max_deviation: float = Field(5e-4, ge=0, description="a relaxed seam vertex's new faces stay within "
+                                      "this distance of its old ones, relative to the bounding-box diagonal")
     fold_tolerance_deg: float = Field(0.05, ge=0, description="interior edges bending more than this are folds")
     layout_gap: float = Field(0.05, ge=0, description="gap between laid-out pieces, relative to the largest piece")
 

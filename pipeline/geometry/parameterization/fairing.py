@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.geometry.core.distance import closest_points_on_triangles
 from pipeline.geometry.core.quantities import corner_angles, face_normals
 from pipeline.geometry.core.topology import unique_edges
 from pipeline.geometry.parameterization.flatstate import CutState
@@ -326,4 +327,167 @@ def fair_outlines(state: CutState, stretch_limit: float | None, overlap_toleranc
         if k == 0:
             failed.update((int(state.src[t.b]), t.link) for t in moves)
         total += k
+    return total
+
+
+# ---------------------------------------------------------------------------------------------------
+# relaxation of seam vertices along the surface
+
+def _star_faces(Fw, nw):
+    """Per welded vertex, its faces: ``(order, start)`` with the faces of vertex w at
+    ``order[start[w]:start[w+1]] // 3`` (flat corner indices sorted by vertex)."""
+    flat = Fw.ravel()
+    order = np.argsort(flat, kind="stable")
+    start = np.searchsorted(flat[order], np.arange(nw + 1))
+    return order, start
+
+
+def _relaxed_position(Vw, Fw, faces, w, target, lam, N):
+    """Move welded vertex ``w`` a fraction ``lam`` of the way to ``target`` (3-D) within its star, on
+    the star's surface: the star is projected onto its mean plane, the moved point located in a
+    projected star face and lifted back with that face's barycentric coordinates (so it lies on the
+    old surface). Returns the new position, or None when the point leaves the projected star."""
+    n = N[faces].sum(axis=0)
+    n /= np.linalg.norm(n)
+    e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    o = Vw[w]
+    proj = lambda X: np.stack([(X - o) @ e1, (X - o) @ e2], axis=-1)
+    q = lam * proj(target)
+    T = proj(Vw[Fw[faces]])                         # (k, 3, 2)
+    a, b, c = T[:, 0], T[:, 1], T[:, 2]
+    d = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    l1 = ((b[:, 0] - q[0]) * (c[:, 1] - q[1]) - (b[:, 1] - q[1]) * (c[:, 0] - q[0])) / d
+    l2 = ((c[:, 0] - q[0]) * (a[:, 1] - q[1]) - (c[:, 1] - q[1]) * (a[:, 0] - q[0])) / d
+    l3 = 1.0 - l1 - l2
+    inside = np.flatnonzero((l1 >= -1e-12) & (l2 >= -1e-12) & (l3 >= -1e-12) & (d > 0))
+    if len(inside) == 0:
+        return None
+    k = int(inside[0])
+    return l1[k] * Vw[Fw[faces[k], 0]] + l2[k] * Vw[Fw[faces[k], 1]] + l3[k] * Vw[Fw[faces[k], 2]]
+
+
+def _star_deviation(Vw, Fw, faces, w, p):
+    """Largest distance from the moved star (vertex ``w`` at ``p``) to the old star: sampled at the new
+    faces' centroids and the midpoints of their edges through ``w``, each against every old face."""
+    tri = Fw[faces]
+    Vn = Vw.copy()
+    Vn[w] = p
+    S = np.concatenate([Vn[tri].mean(axis=1), 0.5 * (p + Vw[tri[tri != w]])])
+    k = len(faces)
+    A, B, C = (np.repeat(Vw[tri[:, i]][None], len(S), axis=0).reshape(-1, 3) for i in range(3))
+    Q = closest_points_on_triangles(np.repeat(S, k, axis=0), A, B, C)
+    d = np.linalg.norm(Q - np.repeat(S, k, axis=0), axis=1).reshape(len(S), k).min(axis=1)
+    return float(d.max())
+
+
+def relax_moves(state: CutState, lay, max_fold_deg: float, flat_tolerance: float, max_deviation: float,
+                min_angle_deg: float = 10.0, lam: float = 0.5, parity: int = 0) -> dict:
+    """New positions ``{welded vertex: (3,)}`` for seam vertices between two pieces whose star faces
+    differ in direction by at most ``max_fold_deg``: each moves a fraction ``lam`` towards the midpoint
+    of its two seam neighbours, on the old surface (:func:`_relaxed_position`), when its new star keeps
+    every angle ≥ ``min_angle_deg`` (or its old smallest angle, if less), faces the same way, stays
+    within ``max_deviation`` of the old star (:func:`_star_deviation`) and no vertex inside a piece ends
+    with ``|K|`` above ``max(|K| before, flat_tolerance)`` (no new cone). Only every other vertex along
+    a seam (``parity``) moves in one call, so no two moved vertices share a face.
+    Loops in Python over the candidate vertices (hundreds): each needs its own star located and
+    checked, which has no vectorised form."""
+    V, F, src = state.V, state.F, state.src
+    be, prt, bp = lay.bedges, lay.partner, lay.bpiece
+    nb = len(be)
+    P = lay.n_pieces
+    if nb == 0:
+        return {}
+    nxt = np.arange(nb) + 1
+    prv = np.arange(nb) - 1
+    nxt[lay.offsets[1:P + 1] - 1] = lay.offsets[:P]
+    prv[lay.offsets[:P]] = lay.offsets[1:P + 1] - 1
+    nw = int(src.max()) + 1
+    Vw = np.zeros((nw, 3))
+    Vw[src] = V
+    Fw = src[F]
+    ang = corner_angles(Vw, Fw)
+    wsum = np.bincount(Fw.ravel(), weights=ang.ravel(), minlength=nw)
+    copies = np.bincount(src, minlength=nw)
+    on_mesh_bd = np.zeros(nw, dtype=bool)
+    on_mesh_bd[src[be[prt < 0].ravel()]] = True
+    on_cut = np.zeros(nw, dtype=bool)
+    on_cut[src[be.ravel()]] = True
+    K = np.where(on_cut, 0.0, 2 * np.pi - wsum)       # the defect that matters: of vertices inside a piece
+    N = face_normals(Vw, Fw)
+    order, start = _star_faces(Fw, nw)
+    cos_fold = np.cos(np.deg2rad(max_fold_deg))
+    q_in, q_out = prt[prv], prt
+    ok = (q_in >= 0) & (q_out >= 0) & (bp < np.where(q_out >= 0, bp[np.maximum(q_out, 0)], -1))
+    ok &= bp[np.maximum(q_out, 0)] == bp[np.maximum(q_in, 0)]
+    sb = src[be[:, 0]]
+    ok &= (copies[sb] == 2) & ~on_mesh_bd[sb]
+    ok &= ((r_pos := np.arange(nb) - lay.offsets[bp]) % 2) == parity
+    out = {}
+    for r in np.flatnonzero(ok).tolist():
+        w = int(sb[r])
+        faces = order[start[w]:start[w + 1]] // 3
+        # every pair of star faces sharing an edge through w folds by at most max_fold_deg
+        Ns = N[faces]
+        if (Ns @ Ns.T).min() < cos_fold:
+            continue
+        u, x = int(src[be[prv[r], 0]]), int(src[be[r, 1]])
+        target = 0.5 * (Vw[u] + Vw[x])
+        p = _relaxed_position(Vw, Fw, faces, w, target, lam, N)
+        if p is None:
+            continue
+        Vn = Vw.copy()
+        Vn[w] = p
+        tri = Fw[faces]
+        new_ang = corner_angles(Vn, tri)
+        old_ang = ang[faces]
+        if new_ang.min() < min(np.deg2rad(min_angle_deg), old_ang.min()):
+            continue
+        if (np.einsum("ij,ij->i", face_normals(Vn, tri), Ns) < np.cos(np.deg2rad(30.0))).any():
+            continue
+        ring = np.unique(tri[tri != w])
+        dsum = np.bincount(np.searchsorted(ring, tri[tri != w]), weights=(new_ang - old_ang)[tri != w],
+                           minlength=len(ring))
+        Knew = np.where(on_cut[ring], 0.0, K[ring] - dsum)
+        if (np.abs(Knew) > np.maximum(np.abs(K[ring]), flat_tolerance)).any():
+            continue
+        if _star_deviation(Vw, Fw, faces, w, p) > max_deviation:
+            continue
+        out[w] = p
+    return out
+
+
+def fair_positions(state: CutState, stretch_limit: float | None, overlap_tolerance: float, max_fold_deg: float,
+                   flat_tolerance: float, max_deviation: float, sweeps: int = 6) -> int:
+    """Relax seam vertices along the surface (:func:`relax_moves`), alternating the parity along the
+    seams, for ``sweeps`` sweeps; a sweep is kept when the pieces it touched re-flatten overlap-free
+    within ``stretch_limit``, else undone. Returns the number of vertex moves kept."""
+    total = 0
+    state.V3_in = np.array(state.V3_in, dtype=np.float64)      # writable (the input may be a frozen artifact's)
+    for s in range(sweeps):
+        lay = state.layout
+        moves = relax_moves(state, lay, max_fold_deg, flat_tolerance, max_deviation, parity=s % 2)
+        if not moves:
+            continue
+        w = np.fromiter(moves.keys(), dtype=np.int64)
+        P = np.stack([moves[int(k)] for k in w])
+        rows = np.flatnonzero(np.isin(state.src_in, w))
+        saved = state.V3_in[rows].copy(), state.dirty.copy(), state.checked.copy()
+        pos = np.searchsorted(np.sort(w), state.src_in[rows])
+        state.V3_in[rows] = P[np.argsort(w)][pos]
+        moved = np.isin(state.src, w)
+        state._touch(moved)
+        touched = np.zeros(lay.n_pieces, dtype=bool)
+        touched[lay.piece[moved[state.F].any(axis=1)]] = True
+        region = state.neighbours(touched)[lay.piece]
+        sub = state.extract(region)
+        sub.solve()
+        if _pieces_ok(sub, stretch_limit, overlap_tolerance):
+            state.splice(sub)
+            total += len(moves)
+        else:
+            state.solved_faces += sub.solved_faces
+            state.V3_in[rows], state.dirty, state.checked = saved
+            state._version += 1
     return total

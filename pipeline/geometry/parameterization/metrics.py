@@ -99,6 +99,7 @@ def flatten_metrics(state: CutState, counts: dict, uv, seam, E, scale: float, ov
         "cracks_glued": counts["cracks"], "pieces_merged": counts["merged"], "stretch_cuts": counts["stretch"],
         "resolution_edits": counts["resolved"], "shattered_faces": counts["shattered"],
         "pieces_joined": counts["joined"], "outline_fans_moved": counts.get("faired", 0),
+        "seam_vertex_moves": counts.get("relaxed", 0),
         "stretch_over_limit_pieces": int((worst > stretch_limit).sum()) if stretch_limit else 0,
         "unresolved_pieces": int(stuck), "faces_flattened": state.solved_faces,
         "faces": len(F), "vertices": len(V),

@@ -64,11 +64,14 @@ __all__ = ["RefineSettings", "COUNTS", "UnresolvedPiece", "cut_state", "local_st
            "join_step", "join_pieces", "flatten_net"]
 
 COUNTS = ("splits", "cracks", "merged", "cones", "tips", "strict", "stretch", "resolved", "shattered", "joined",
-          "faired")
+          "faired", "relaxed")
 """Keys of the counts :func:`flatten_net` returns: overlap splits, crack welds, pieces merged, cones
 cut, slit tips extended, strict re-flattening rounds, stretch changes kept, resolution edits kept,
 faces of pieces split into single triangles (the last resort of the resolution step), pairs of
-pieces joined by step 7, corner fans moved across a seam by step 8."""
+pieces joined by step 7, corner fans moved across a seam and seam vertex moves kept by step 8."""
+
+RELAX_MAX_FOLD_DEG = 45.0
+"""Step 8 relaxes a seam vertex only when its star's faces differ in direction by at most this."""
 
 CONE_TOLERANCE = 1e-3
 """|angle defect| (rad) above which an interior vertex counts as a cone in the resolution step (the
@@ -106,6 +109,8 @@ class RefineSettings:
     fair_max_fold_deg: float = 90.0
     fair_max_fan: int = 3
     fair_flip_max_deg: float = 5.0
+    fair_relax_sweeps: int = 12
+    fair_max_deviation: float = 5e-4
 
 
 class UnresolvedPiece(StageResultError):
@@ -469,5 +474,12 @@ def flatten_net(state: CutState, settings: RefineSettings, bar=None) -> dict:
                                                   settings.crack_angle_tolerance, settings.fair_max_fold_deg,
                                                   settings.fair_max_fan, settings.min_piece_faces,
                                                   flip_max_deg=settings.fair_flip_max_deg)
+        if settings.fair_relax_sweeps:
+            V = state.V
+            diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0))) if len(V) else 0.0
+            counts["relaxed"] += fairing.fair_positions(state, settings.stretch_limit, settings.overlap_tolerance,
+                                                        RELAX_MAX_FOLD_DEG, CONE_TOLERANCE,
+                                                        settings.fair_max_deviation * diag,
+                                                        sweeps=settings.fair_relax_sweeps)
         bar.update()
     return counts

@@ -165,3 +165,48 @@ def test_no_move_welds_seam_edges_that_fold_more_than_the_limit():
         for (x, _), (y, _) in ((t.weld[0], t.weld[1]), (t.weld[1], t.weld[2])):
             k = min(state.src[x], state.src[y]) * n + max(state.src[x], state.src[y])
             assert fold[np.flatnonzero(E[:, 0] * n + E[:, 1] == k)[0]] <= limit
+
+
+def welded_positions(state, n):
+    Vw = np.zeros((n, 3))
+    Vw[state.src] = state.V
+    return Vw
+
+
+def test_relaxed_seam_on_a_flat_sheet_gets_smoother_stays_in_the_sheet_and_makes_no_cone():
+    V, F = lattice_sheet()
+    state = zigzag_net(V, F)
+    fairing.fair_outlines(state, SETTINGS.stretch_limit, 1e-6, 0.05, 90.0, max_fan=3, min_faces=5)
+    before_mean, _ = turn_stats(state)
+    moved = fairing.fair_positions(state, SETTINGS.stretch_limit, 1e-6, 45.0, 1e-3, 1e-3, sweeps=8)
+    after_mean, _ = turn_stats(state)
+    assert moved > 0 and after_mean < 0.9 * before_mean
+    assert state.layout.n_pieces == 2
+    check_net(state)
+    Vw = welded_positions(state, len(V))
+    Fw = state.src[state.F]
+    assert np.abs(Vw[:, 2]).max() == 0.0                      # still in the sheet's plane
+    assert np.isclose(face_areas(Vw, Fw).sum(), face_areas(V, F).sum(), rtol=1e-12)   # no face folded over
+    assert np.abs(Vw - V).max() > 0.05                         # something did move
+    K = np.abs(angle_defect(Vw, Fw))
+    assert K.max() < 1e-9                                      # a flat sheet stays flat everywhere
+
+
+def test_relaxed_vertices_stay_on_the_old_surface_within_the_deviation():
+    from pipeline.geometry.core.distance import closest_points_on_mesh, hausdorff_distance
+
+    V, F = lattice_sheet()
+    V[:, 2] = 0.6 * np.sin(V[:, 0] / 2.5) * np.cos(V[:, 1] / 4.0)     # a bumpy sheet
+    state = zigzag_net(V, F)
+    dev = 0.01
+    moved = fairing.fair_positions(state, None, 1e-6, 45.0, 10.0, dev, sweeps=1)
+    assert moved > 0
+    Vw = welded_positions(state, len(V))
+    hit = np.flatnonzero(np.linalg.norm(Vw - V, axis=1) > 0)
+    assert len(hit) == moved                                   # one sweep: each vertex moved once
+    Q = closest_points_on_mesh(V, F, Vw[hit])[0]
+    assert np.linalg.norm(Q - Vw[hit], axis=1).max() < 1e-12   # each on the old surface
+    assert hausdorff_distance(Vw, state.src[state.F], V, F, dense=True) <= 1.5 * dev
+    # and with a tighter deviation, fewer vertices qualify
+    tight = zigzag_net(V, F)
+    assert fairing.fair_positions(tight, None, 1e-6, 45.0, 10.0, 0.05 * dev, sweeps=1) < moved
