@@ -384,7 +384,8 @@ def _star_deviation(Vw, Fw, faces, w, p):
 
 def relax_moves(state: CutState, lay, max_fold_deg: float, flat_tolerance: float, max_deviation: float,
                 min_angle_deg: float = 10.0, lam: float = 0.5, parity: int = 0) -> dict:
-    """New positions ``{welded vertex: (3,)}`` for seam vertices between two pieces whose star faces
+    """New positions ``{welded vertex: (3,)}`` for seam vertices with two copies (between two pieces or
+    on the two sides of a slit) whose star faces
     differ in direction by at most ``max_fold_deg``: each moves a fraction ``lam`` towards the midpoint
     of its two seam neighbours, on the old surface (:func:`_relaxed_position`), when its new star keeps
     every angle ≥ ``min_angle_deg`` (or its old smallest angle, if less), faces the same way, stays
@@ -419,8 +420,11 @@ def relax_moves(state: CutState, lay, max_fold_deg: float, flat_tolerance: float
     order, start = _star_faces(Fw, nw)
     cos_fold = np.cos(np.deg2rad(max_fold_deg))
     q_in, q_out = prt[prv], prt
-    ok = (q_in >= 0) & (q_out >= 0) & (bp < np.where(q_out >= 0, bp[np.maximum(q_out, 0)], -1))
-    ok &= bp[np.maximum(q_out, 0)] == bp[np.maximum(q_in, 0)]
+    pb = np.where(q_out >= 0, bp[np.maximum(q_out, 0)], -1)
+    # each welded vertex once: from the piece of lower id, or on a slit (both copies in one piece) from
+    # its copy of lower row (the other copy's row starts where its partner row ends: nxt of q_out)
+    ok = (q_in >= 0) & (q_out >= 0) & ((bp < pb) | ((bp == pb) & (np.arange(nb) < nxt[np.maximum(q_out, 0)])))
+    ok &= pb == bp[np.maximum(q_in, 0)]
     sb = src[be[:, 0]]
     ok &= (copies[sb] == 2) & ~on_mesh_bd[sb]
     ok &= ((r_pos := np.arange(nb) - lay.offsets[bp]) % 2) == parity
