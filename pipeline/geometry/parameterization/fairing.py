@@ -35,7 +35,12 @@ from pipeline.geometry.core.topology import unique_edges
 from pipeline.geometry.parameterization.flatstate import CutState
 from pipeline.geometry.parameterization.overlap import piece_overlap
 
-__all__ = ["Tooth", "outline_turns_3d", "tooth_moves", "apply_moves", "fair_outlines"]
+FULL_TURN = 2 * np.pi - 1e-3
+"""Largest angle sum (rad) a moved fan or relaxed vertex may leave a vertex copy on the cut with: a copy
+whose plane angle exceeds 2π gets clamped by BFF, and its outline touches itself there."""
+
+__all__ = ["FULL_TURN", "Tooth", "outline_turns_3d", "tooth_moves", "apply_flips", "apply_moves", "fair_outlines",
+           "relax_moves", "fair_positions"]
 
 
 @dataclass(frozen=True)
@@ -157,6 +162,8 @@ def tooth_moves(state: CutState, lay, cone_tolerance: float, max_fold_deg: float
         for j, f in enumerate(faces):                   # fan angles at each link vertex
             for v_i, idx in ((link[j], j), (link[j + 1], j + 1)):
                 fan_ang[idx] += ang[f][int(np.flatnonzero(F[f] == v_i)[0])]
+        if max(sums[a_B] + fan_ang[0], sums[c_B] + fan_ang[-1]) > FULL_TURN:
+            continue            # B would open beyond a full turn at a or c (BFF clamps it)
         before = abs(turn[b]) + abs(turn[b_B]) + abs(turn[a]) + abs(turn[a_B]) + abs(turn[c]) + abs(turn[c_B])
         after = (abs(turn[a] + fan_ang[0]) + abs(turn[a_B] - fan_ang[0]) + abs(turn[c] + fan_ang[-1])
                  + abs(turn[c_B] - fan_ang[-1]))
@@ -213,7 +220,7 @@ def _flipped_tooth(V, F, N, ang, sums, turn, faces, link, b, b_B, a_B, c_B, weld
     sB_a, sB_c = sums[a_B] + new_ang[0, 0], sums[c_B] + new_ang[0, 2]
     K_b = 2 * np.pi - (sums[b_B] + new_ang[0, 1])
     K_l = 2 * np.pi - (sums[l] - at(f0, l) - at(f1, l) + new_ang[1, 2])
-    if abs(K_b) > cone_tolerance or abs(K_l) > cone_tolerance:
+    if abs(K_b) > cone_tolerance or abs(K_l) > cone_tolerance or max(sA_a, sA_c, sB_a, sB_c) > FULL_TURN:
         return None
     after = abs(np.pi - sA_a) + abs(np.pi - sB_a) + abs(np.pi - sA_c) + abs(np.pi - sB_c)
     return before - after, (int(f0), int(f1), (int(a), int(b), int(c)), (int(a), int(c), int(l)))
@@ -417,6 +424,8 @@ def relax_moves(state: CutState, lay, max_fold_deg: float, flat_tolerance: float
     on_cut[src[be.ravel()]] = True
     K = np.where(on_cut, 0.0, 2 * np.pi - wsum)       # the defect that matters: of vertices inside a piece
     N = face_normals(Vw, Fw)
+    copy_sum = np.bincount(F.ravel(), weights=ang.ravel(), minlength=len(V))
+    copy_sum[~np.isin(np.arange(len(V)), be)] = 0.0        # interior copies: their K is checked instead
     order, start = _star_faces(Fw, nw)
     cos_fold = np.cos(np.deg2rad(max_fold_deg))
     q_in, q_out = prt[prv], prt
@@ -455,6 +464,12 @@ def relax_moves(state: CutState, lay, max_fold_deg: float, flat_tolerance: float
                            minlength=len(ring))
         Knew = np.where(on_cut[ring], 0.0, K[ring] - dsum)
         if (np.abs(Knew) > np.maximum(np.abs(K[ring]), flat_tolerance)).any():
+            continue
+        # no copy on the cut may open beyond a full turn (BFF would clamp it: the outline touches itself)
+        cp = F[faces]
+        cps, inv = np.unique(cp, return_inverse=True)
+        new_copy = copy_sum[cps] + np.bincount(inv.ravel(), weights=(new_ang - old_ang).ravel(), minlength=len(cps))
+        if (new_copy > np.maximum(copy_sum[cps], FULL_TURN)).any():
             continue
         if _star_deviation(Vw, Fw, faces, w, p) > max_deviation:
             continue
