@@ -43,7 +43,16 @@ with the :class:`RefineSettings` that drive them:
    rises); otherwise it is undone and the next candidate vertex tried. At most ``max_stretch_cuts``
    kept changes. Nothing is clamped: the metric is that of the UVs written out.
 
-:func:`flatten_net` runs steps 0–5 and returns the counts of what was done (:data:`COUNTS`).
+Then, in :func:`flatten_net`, step 6 (*resolution*, :func:`resolve`), step 7 (*joins*,
+:func:`join_pieces`) and step 8 (*outline fairing*, ``fair_outlines``,
+:mod:`pipeline.geometry.parameterization.fairing`): teeth of zigzag seams — a corner fan of one to
+``fair_max_fan`` faces jutting out of a piece — are handed to the piece on the other side where that
+lowers the summed outline turn (a nearly flat two-face fan may first be re-triangulated by an edge
+flip, ``fair_flip_max_deg``), then ``fair_relax_sweeps`` sweeps move every other seam vertex half way
+to its seam neighbours' midpoint along the surface; both kept only where the pieces they touch
+re-flatten overlap-free within ``stretch_limit`` and nothing becomes a cone.
+
+:func:`flatten_net` runs steps 0–8 and returns the counts of what was done (:data:`COUNTS`).
 """
 
 from __future__ import annotations
@@ -84,7 +93,9 @@ class RefineSettings:
     module docstring for the step each one drives).
 
     ``method`` ``"bff"`` or ``"lscm"``; ``max_boundary_angle_deg`` None: pure BFF (no clamp, no tip
-    extension); ``cut_cones_above`` and ``stretch_limit`` None: that step is off.
+    extension); ``cut_cones_above`` and ``stretch_limit`` None: that step is off. ``fair_outlines``
+    is off here and on in the stage's config (step 8; ``fair_max_deviation`` relative to the bounding-box
+    diagonal).
     """
 
     method: str
@@ -440,7 +451,7 @@ def join_pieces(state: CutState, settings: RefineSettings, counts: dict, bar) ->
 
 
 def flatten_net(state: CutState, settings: RefineSettings, bar=None) -> dict:
-    """Steps 0–5 of the module docstring on the state, flattened at the end (``bar``: a progress bar
+    """Steps 0–8 of the module docstring on the state, flattened at the end (``bar``: a progress bar
     with ``update()`` and ``set_description()``, or None). Returns the counts (:data:`COUNTS`)."""
     bar = _NoBar() if bar is None else bar
     counts = dict.fromkeys(COUNTS, 0)
