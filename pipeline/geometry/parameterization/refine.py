@@ -94,8 +94,7 @@ class RefineSettings:
 
     ``method`` ``"bff"`` or ``"lscm"``; ``max_boundary_angle_deg`` None: pure BFF (no clamp, no tip
     extension); ``cut_cones_above`` and ``stretch_limit`` None: that step is off. ``fair_outlines``
-    is off here and on in the stage's config (step 8; ``fair_max_deviation`` relative to the bounding-box
-    diagonal).
+    (step 8) is off unless asked for; ``fair_max_deviation`` is relative to the bounding-box diagonal.
     """
 
     method: str

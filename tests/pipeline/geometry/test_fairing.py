@@ -210,3 +210,25 @@ def test_relaxed_vertices_stay_on_the_old_surface_within_the_deviation():
     # and with a tighter deviation, fewer vertices qualify
     tight = zigzag_net(V, F)
     assert fairing.fair_positions(tight, None, 1e-6, 45.0, 10.0, 0.05 * dev, sweeps=1) < moved
+
+
+def test_the_flatten_stage_fairs_the_outlines_when_asked(tmp_path):
+    from pipeline.artifacts import MeshArtifact
+    from pipeline.engine import StageContext
+    from stages import flatten
+
+    V, F = lattice_sheet()
+    state = zigzag_net(V, F)
+    art = MeshArtifact(V=state.V, F=state.F, vertex_fields={"source_vertex": state.src})
+    out = {}
+    for on in (False, True):
+        # (a seam across a flat sheet would be zipped shut or joined again: both off here)
+        cfg = flatten.Config(fair_outlines=on, min_piece_faces=5, reglue_cracks=False, join_pieces=False)
+        out[on] = flatten.run({"cut": art}, cfg,
+                              StageContext(workdir=tmp_path, quiet=True)).metrics
+    assert flatten.Config().fair_outlines is False
+    assert out[False]["outline_fans_moved"] == 0 and out[True]["outline_fans_moved"] > 0
+    assert out[True]["seam_vertex_moves"] > 0
+    assert out[True]["outline_turn_mean_deg"] < 0.7 * out[False]["outline_turn_mean_deg"]
+    assert out[True]["pieces"] == out[False]["pieces"] == 2
+    assert out[True]["overlap_area_fraction"] == 0 and out[True]["stretch_max"] <= 1.05
