@@ -162,8 +162,9 @@ class Config(StageConfig):
                                 "the other piece when that lowers the summed turn of the outlines and both still "
                                 "flatten overlap-free within stretch_limit; cones (|K| above crack_angle_tolerance), "
                                 "junctions and the mesh boundary stay on the seam")
-    fair_max_fold_deg: float = Field(90.0, ge=0, le=180, description="move a fan only where the seam edges it "
-                                     "welds fold by at most this (degrees), as join_max_fold_deg for joins")
+    fair_max_fold_deg: float = Field(20.0, ge=0, le=180, description="move a fan only where the seam edges it "
+                                     "welds fold by at most this (degrees): a crease (the sheets' crease_deg, 20°) "
+                                     "stays a seam instead of becoming a score line inside a piece")
     fair_max_fan: int = Field(3, ge=1, description="largest fan (faces) handed over at once")
     fair_flip_max_deg: float = Field(5.0, ge=0, le=30, description="a two-face fan whose faces fold by at most "
                                      "this (degrees) along their shared edge may be re-triangulated by flipping that "

@@ -116,7 +116,7 @@ class RefineSettings:
     join_pieces: bool = True
     join_max_fold_deg: float | None = None
     fair_outlines: bool = False
-    fair_max_fold_deg: float = 90.0
+    fair_max_fold_deg: float = 20.0
     fair_max_fan: int = 3
     fair_flip_max_deg: float = 5.0
     fair_relax_sweeps: int = 12
