@@ -1,4 +1,5 @@
-"""Fairing the outlines of a flattened cut net by moving corner fans across the seams between pieces.
+"""Fairing the outlines of a flattened cut net (flatten step 8): corner fans handed across the seams
+between pieces (:func:`fair_outlines`), then seam vertices relaxed along the surface (:func:`fair_positions`).
 
 Where a seam between two pieces A and B runs as a zigzag edge path, the path bends at a vertex b
 by ``t_A(b) = π − Σ_A(b)`` on A's side (``Σ_A`` the 3-D angle sum of A's faces at b; for an
@@ -6,7 +7,10 @@ isometric flattening this is the turn of A's outline in the plane) and by ``t_B(
 B's side. A *tooth* is a vertex where A juts out, ``t_A(b) > 0``: the fan of A's faces at b (one to
 ``max_fan`` faces, between the seam edges a–b and b–c) can be handed to B. Then b becomes an interior
 vertex of B and the seam runs along the fan's far edges ``a = l_0, l_1, …, l_k = c`` instead; the
-surface itself (vertex positions, faces) is unchanged, only which piece a face belongs to.
+surface itself (vertex positions, faces) is unchanged, only which piece a face belongs to. A
+two-face fan ``(a, b, l), (l, b, c)`` that is nearly flat along b–l may be flipped to ``(a, b, c),
+(a, c, l)`` first, so the seam runs a→c with no new vertex on it (the surface moves by about
+``|b − l|·sin(fold)/2`` there).
 
 :func:`tooth_moves` lists the teeth whose move lowers the summed outline turn
 ``Σ |t|`` over both pieces' copies of a, b, c and the l_i (computed from 3-D angle sums, so the
@@ -20,7 +24,12 @@ A tooth is moved only where
 * the fan's inner vertices l_1..l_{k−1} are interior vertices of A (so both pieces stay disks), A
   keeps at least ``min_faces`` faces,
 * the two seam edges a–b and b–c that get welded fold by at most ``max_fold_deg`` (a crease stays a
-  seam rather than becoming a fold inside a piece).
+  seam rather than becoming a fold inside a piece),
+* no vertex copy on the cut opens beyond a full turn (:data:`FULL_TURN`).
+
+:func:`relax_moves` / :func:`fair_positions` then move every other seam vertex half way to the
+midpoint of its two seam neighbours, on a face of its old star, where that makes no cone inside a
+piece and keeps the new faces within a given distance of the old ones.
 """
 
 from __future__ import annotations
@@ -41,6 +50,31 @@ whose plane angle exceeds 2π gets clamped by BFF, and its outline touches itsel
 
 __all__ = ["FULL_TURN", "Tooth", "outline_turns_3d", "tooth_moves", "apply_flips", "apply_moves", "fair_outlines",
            "relax_moves", "fair_positions"]
+
+
+class DirectedEdges:
+    """The face holding each directed edge ``(u, v)`` of ``F`` (piece on the left), looked up by
+    ``(u, v) in edges`` and ``edges.get((u, v))`` (None when absent): sorted keys ``u·n + v``."""
+
+    def __init__(self, F, n: int):
+        keys = np.concatenate([F[:, 0] * n + F[:, 1], F[:, 1] * n + F[:, 2], F[:, 2] * n + F[:, 0]])
+        owner = np.tile(np.arange(len(F)), 3)
+        order = np.argsort(keys)
+        self.keys, self.owner, self.n = keys[order], owner[order], n
+
+    def get(self, uv):
+        k = uv[0] * self.n + uv[1]
+        i = int(np.searchsorted(self.keys, k))
+        return int(self.owner[i]) if i < len(self.keys) and self.keys[i] == k else None
+
+    def __contains__(self, uv) -> bool:
+        return self.get(uv) is not None
+
+    def __getitem__(self, uv) -> int:
+        f = self.get(uv)
+        if f is None:
+            raise KeyError(uv)
+        return f
 
 
 @dataclass(frozen=True)
@@ -73,7 +107,7 @@ def outline_turns_3d(V, F, lay) -> np.ndarray:
 def _fan(F, corner_of, b, a, c, limit):
     """The fan of vertex ``b`` from its boundary edge a→b round to its boundary edge b→c: ``(faces,
     link)`` with ``link`` the far vertices ``a, l_1, …, c``, or None when it has more than ``limit``
-    faces. ``corner_of`` maps a directed edge ``(u, v)`` to the face holding it (piece on the left)."""
+    faces. ``corner_of`` (:class:`DirectedEdges`) gives the face holding a directed edge ``(u, v)``."""
     faces, link = [], [a]
     u = a
     for _ in range(limit):
@@ -119,7 +153,6 @@ def tooth_moves(state: CutState, lay, cone_tolerance: float, max_fold_deg: float
     on_mesh_bd = np.zeros(nw, dtype=bool)
     on_mesh_bd[src[be[prt < 0].ravel()]] = True
     Kw = np.abs(2 * np.pi - wsum)
-    r = np.arange(nb)
     q_in, q_out = prt[prv], prt
     cand = ((q_in >= 0) & (q_out >= 0) & (turn[be[:, 0]] > min_gain))
     cand &= np.where(q_out >= 0, bp[np.maximum(q_out, 0)], -1) == np.where(q_in >= 0, bp[np.maximum(q_in, 0)], -2)
@@ -131,7 +164,7 @@ def tooth_moves(state: CutState, lay, cone_tolerance: float, max_fold_deg: float
     rows = np.flatnonzero(cand)
     if len(rows) == 0:
         return []
-    corner_of = {(int(F[f, i]), int(F[f, (i + 1) % 3])): f for f in range(len(F)) for i in range(3)}
+    corner_of = DirectedEdges(F, n)
     bmask = np.zeros(n, dtype=bool)
     bmask[be[:, 0]] = True
     sizes = np.bincount(lay.piece, minlength=P)
@@ -206,11 +239,10 @@ def _flipped_tooth(V, F, N, ang, sums, turn, faces, link, b, b_B, a_B, c_B, weld
     if N[f0] @ N[f1] < np.cos(np.deg2rad(flip_max_deg)) or (a, c) in corner_of or (c, a) in corner_of:
         return None
     tri = np.array([[a, b, c], [a, c, l]])
-    from pipeline.geometry.core.quantities import corner_angles as _ca, face_normals as _fn
-    new_ang = _ca(V, tri)
+    new_ang = corner_angles(V, tri)
     if new_ang.min() < np.deg2rad(min_angle_deg):
         return None
-    Nn = _fn(V, tri)
+    Nn = face_normals(V, tri)
     if Nn[0] @ N[f0] <= 0 or Nn[1] @ N[f1] <= 0 or Nn[0] @ N[f1] <= 0 or Nn[1] @ N[f0] <= 0:
         return None
     at = lambda f, v: ang[f][int(np.flatnonzero(F[f] == v)[0])]
@@ -275,7 +307,7 @@ def _pieces_ok(sub: CutState, stretch_limit: float | None, tol: float) -> bool:
     return True
 
 
-def _try_batch(state: CutState, moves, stretch_limit, tol, depth: int = 0) -> int:
+def _try_batch(state: CutState, moves, stretch_limit, tol) -> int:
     """Apply ``moves`` on a sub-state of the pieces they touch and their neighbours; splice it back when
     those pieces re-flatten fine, else halve the batch (down to single moves). Returns moves kept."""
     if not moves:
@@ -310,10 +342,10 @@ def _try_batch(state: CutState, moves, stretch_limit, tol, depth: int = 0) -> in
     if len(moves) == 1:
         return 0
     h = len(moves) // 2
-    k = _try_batch(state, moves[:h], stretch_limit, tol, depth + 1)
+    k = _try_batch(state, moves[:h], stretch_limit, tol)
     if k:            # the state changed: the second half is re-listed by the next round
         return k
-    return _try_batch(state, moves[h:], stretch_limit, tol, depth + 1)
+    return _try_batch(state, moves[h:], stretch_limit, tol)
 
 
 def fair_outlines(state: CutState, stretch_limit: float | None, overlap_tolerance: float, cone_tolerance: float,
@@ -436,7 +468,7 @@ def relax_moves(state: CutState, lay, max_fold_deg: float, flat_tolerance: float
     ok &= pb == bp[np.maximum(q_in, 0)]
     sb = src[be[:, 0]]
     ok &= (copies[sb] == 2) & ~on_mesh_bd[sb]
-    ok &= ((r_pos := np.arange(nb) - lay.offsets[bp]) % 2) == parity
+    ok &= ((np.arange(nb) - lay.offsets[bp]) % 2) == parity
     out = {}
     for r in np.flatnonzero(ok).tolist():
         w = int(sb[r])
