@@ -430,7 +430,7 @@ def relax_moves(state: CutState, lay, max_fold_deg: float, flat_tolerance: float
     every angle ≥ ``min_angle_deg`` (or its old smallest angle, if less), faces the same way, stays
     within ``max_deviation`` of the old star (:func:`_star_deviation`) and no vertex inside a piece ends
     with ``|K|`` above ``max(|K| before, flat_tolerance)`` (no new cone). Only every other vertex along
-    a seam (``parity``) moves in one call, so no two moved vertices share a face.
+    a seam (``parity``) moves in one call, and none whose star shares a face with one moved before.
     Loops in Python over the candidate vertices (hundreds): each needs its own star located and
     checked, which has no vectorised form."""
     V, F, src = state.V, state.F, state.src
@@ -470,9 +470,12 @@ def relax_moves(state: CutState, lay, max_fold_deg: float, flat_tolerance: float
     ok &= (copies[sb] == 2) & ~on_mesh_bd[sb]
     ok &= ((np.arange(nb) - lay.offsets[bp]) % 2) == parity
     out = {}
+    busy = np.zeros(len(F), dtype=bool)               # faces of a star already moved in this call
     for r in np.flatnonzero(ok).tolist():
         w = int(sb[r])
         faces = order[start[w]:start[w + 1]] // 3
+        if busy[faces].any():
+            continue
         # every pair of star faces sharing an edge through w folds by at most max_fold_deg
         Ns = N[faces]
         if (Ns @ Ns.T).min() < cos_fold:
@@ -506,6 +509,7 @@ def relax_moves(state: CutState, lay, max_fold_deg: float, flat_tolerance: float
         if _star_deviation(Vw, Fw, faces, w, p) > max_deviation:
             continue
         out[w] = p
+        busy[faces] = True
     return out
 
 
