@@ -16,12 +16,19 @@ the details; every change of the cut re-flattens only the pieces it changed):
    resort split the piece into its triangles; a piece left bad stops the run with a message naming it;
 7. join neighbouring pieces, smallest first, while their union flattens overlap-free within
    ``stretch_limit`` (``join_pieces``);
+8. optionally (``fair_outlines``, off by default), fair the outlines
+   (:mod:`pipeline.geometry.parameterization.fairing`): hand the
+   corner fans of teeth of a zigzag seam to the piece on the other side while that lowers the summed
+   outline turn and both pieces stay overlap-free within ``stretch_limit``, then relax the seam
+   vertices along the surface towards the midpoints of their seam neighbours (``fair_relax_sweeps``);
 
 then measure the net (:mod:`pipeline.geometry.parameterization.metrics`) and lay the pieces out in the
 plane (:mod:`pipeline.geometry.parameterization.layout`).
 
 Artifact (the sheets stage consumes it; vertices are the flattened cut mesh's, one per piece corner
-fan, faces in the cut mesh's order):
+fan, faces in the cut mesh's order; step 8's flips re-triangulate a few nearly flat face pairs, so a
+face's vertices may differ from the cut mesh's there, and its relaxation moves seam vertices along the
+surface, within ``fair_max_deviation`` of it):
 
 * ``V`` (n,3) 3-D positions, ``F`` (m,3);
 * ``vertex_fields``: ``uv`` (n,2) float64 plane positions in model units × ``scale``; each piece is
@@ -46,7 +53,7 @@ fan, faces in the cut mesh's order):
   (|Σk̃ − 2π|), outline_turn_mean_deg and outline_turn_over_30_share (how smooth the outlines are:
   mean |turn| per outline vertex in degrees and the share turning more than 30°, corners where three
   or more pieces meet excepted), splits, cones_cut, cracks_glued, tips_extended, turning_clamped, strict_rounds,
-  pieces_merged, stretch_cuts, resolution_edits, shattered_faces, pieces_joined, stretch_over_limit_pieces,
+  pieces_merged, stretch_cuts, resolution_edits, shattered_faces, pieces_joined, outline_fans_moved, seam_vertex_moves, stretch_over_limit_pieces,
   unresolved_pieces, faces_flattened (faces
   passed to a BFF/LSCM solve over the whole run, undone trials included), faces, vertices. Wall time is
   in the manifest (the engine adds it).
@@ -148,6 +155,28 @@ class Config(StageConfig):
                                             "a joined crease is folded on the score line the sheets stage draws "
                                             "there instead of glued with tabs, and folds up to a right angle "
                                             "are ordinary ones; null: any fold")
+    fair_outlines: bool = Field(False, description="last, smooth the outlines (off by default: on the bundled "
+                                "meshes it lowers the outline turn by 6-7°, but the sheets' bottom-left placer then "
+                                "fills the first sheet less, docs/decisions.md): where a seam between two pieces "
+                                "zigzags, hand the corner fan of a piece that juts out (1 to fair_max_fan faces) to "
+                                "the other piece when that lowers the summed turn of the outlines and both still "
+                                "flatten overlap-free within stretch_limit; cones (|K| above crack_angle_tolerance), "
+                                "junctions and the mesh boundary stay on the seam")
+    fair_max_fold_deg: float = Field(20.0, ge=0, le=180, description="move a fan only where the seam edges it "
+                                     "welds fold by at most this (degrees): a crease (the sheets' crease_deg, 20°) "
+                                     "stays a seam instead of becoming a score line inside a piece")
+    fair_max_fan: int = Field(3, ge=1, description="largest fan (faces) handed over at once")
+    fair_flip_max_deg: float = Field(5.0, ge=0, le=30, description="a two-face fan whose faces fold by at most "
+                                     "this (degrees) along their shared edge may be re-triangulated by flipping that "
+                                     "edge first, so the seam runs straight past the tooth (the surface moves by "
+                                     "about half an edge length times the sine of the fold there); 0: no flips")
+    fair_relax_sweeps: int = Field(12, ge=0, description="then this many sweeps moving every other seam vertex "
+                                   "between two pieces half way to the midpoint of its seam neighbours, along the "
+                                   "surface (it stays on a face of its old star), where no vertex inside a piece "
+                                   "becomes a cone (|K| above 1e-3) and the pieces still flatten overlap-free within "
+                                   "stretch_limit; 0: off")
+    fair_max_deviation: float = Field(5e-4, ge=0, description="a relaxed seam vertex's new faces stay within "
+                                      "this distance of its old ones, relative to the bounding-box diagonal")
     fold_tolerance_deg: float = Field(0.05, ge=0, description="interior edges bending more than this are folds")
     layout_gap: float = Field(0.05, ge=0, description="gap between laid-out pieces, relative to the largest piece")
 

@@ -43,7 +43,16 @@ with the :class:`RefineSettings` that drive them:
    rises); otherwise it is undone and the next candidate vertex tried. At most ``max_stretch_cuts``
    kept changes. Nothing is clamped: the metric is that of the UVs written out.
 
-:func:`flatten_net` runs steps 0–5 and returns the counts of what was done (:data:`COUNTS`).
+Then, in :func:`flatten_net`, step 6 (*resolution*, :func:`resolve`), step 7 (*joins*,
+:func:`join_pieces`) and step 8 (*outline fairing*, ``fair_outlines``,
+:mod:`pipeline.geometry.parameterization.fairing`): teeth of zigzag seams — a corner fan of one to
+``fair_max_fan`` faces jutting out of a piece — are handed to the piece on the other side where that
+lowers the summed outline turn (a nearly flat two-face fan may first be re-triangulated by an edge
+flip, ``fair_flip_max_deg``), then ``fair_relax_sweeps`` sweeps move every other seam vertex half way
+to its seam neighbours' midpoint along the surface; both kept only where the pieces they touch
+re-flatten overlap-free within ``stretch_limit`` and nothing becomes a cone.
+
+:func:`flatten_net` runs steps 0–8 and returns the counts of what was done (:data:`COUNTS`).
 """
 
 from __future__ import annotations
@@ -53,7 +62,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.errors import StageResultError
-from pipeline.geometry.parameterization import netedits
+from pipeline.geometry.parameterization import fairing, netedits
 from pipeline.geometry.parameterization.flatstate import CutState
 from pipeline.geometry.parameterization.overlap import piece_overlap
 from pipeline.geometry.parameterization.pieces import piece_layout
@@ -63,11 +72,15 @@ __all__ = ["RefineSettings", "COUNTS", "UnresolvedPiece", "cut_state", "local_st
            "stretch_step", "refine", "piece_in_sub_state", "bad_piece", "resolve_step", "shatter_piece", "resolve",
            "join_step", "join_pieces", "flatten_net"]
 
-COUNTS = ("splits", "cracks", "merged", "cones", "tips", "strict", "stretch", "resolved", "shattered", "joined")
+COUNTS = ("splits", "cracks", "merged", "cones", "tips", "strict", "stretch", "resolved", "shattered", "joined",
+          "faired", "relaxed")
 """Keys of the counts :func:`flatten_net` returns: overlap splits, crack welds, pieces merged, cones
 cut, slit tips extended, strict re-flattening rounds, stretch changes kept, resolution edits kept,
 faces of pieces split into single triangles (the last resort of the resolution step), pairs of
-pieces joined by step 7."""
+pieces joined by step 7, corner fans moved across a seam and seam vertex moves kept by step 8."""
+
+RELAX_MAX_FOLD_DEG = 45.0
+"""Step 8 relaxes a seam vertex only when its star's faces differ in direction by at most this."""
 
 CONE_TOLERANCE = 1e-3
 """|angle defect| (rad) above which an interior vertex counts as a cone in the resolution step (the
@@ -80,7 +93,8 @@ class RefineSettings:
     module docstring for the step each one drives).
 
     ``method`` ``"bff"`` or ``"lscm"``; ``max_boundary_angle_deg`` None: pure BFF (no clamp, no tip
-    extension); ``cut_cones_above`` and ``stretch_limit`` None: that step is off.
+    extension); ``cut_cones_above`` and ``stretch_limit`` None: that step is off. ``fair_outlines``
+    (step 8) is off unless asked for; ``fair_max_deviation`` is relative to the bounding-box diagonal.
     """
 
     method: str
@@ -101,6 +115,12 @@ class RefineSettings:
     resolve: bool = True
     join_pieces: bool = True
     join_max_fold_deg: float | None = None
+    fair_outlines: bool = False
+    fair_max_fold_deg: float = 20.0
+    fair_max_fan: int = 3
+    fair_flip_max_deg: float = 5.0
+    fair_relax_sweeps: int = 12
+    fair_max_deviation: float = 5e-4
 
 
 class UnresolvedPiece(StageResultError):
@@ -430,7 +450,7 @@ def join_pieces(state: CutState, settings: RefineSettings, counts: dict, bar) ->
 
 
 def flatten_net(state: CutState, settings: RefineSettings, bar=None) -> dict:
-    """Steps 0–5 of the module docstring on the state, flattened at the end (``bar``: a progress bar
+    """Steps 0–8 of the module docstring on the state, flattened at the end (``bar``: a progress bar
     with ``update()`` and ``set_description()``, or None). Returns the counts (:data:`COUNTS`)."""
     bar = _NoBar() if bar is None else bar
     counts = dict.fromkeys(COUNTS, 0)
@@ -459,4 +479,17 @@ def flatten_net(state: CutState, settings: RefineSettings, bar=None) -> dict:
         resolve(state, settings, counts, bar)
     if settings.join_pieces:
         join_pieces(state, settings, counts, bar)
+    if settings.fair_outlines:
+        counts["faired"] += fairing.fair_outlines(state, settings.stretch_limit, settings.overlap_tolerance,
+                                                  settings.crack_angle_tolerance, settings.fair_max_fold_deg,
+                                                  settings.fair_max_fan, settings.min_piece_faces,
+                                                  flip_max_deg=settings.fair_flip_max_deg)
+        if settings.fair_relax_sweeps:
+            V = state.V
+            diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0))) if len(V) else 0.0
+            counts["relaxed"] += fairing.fair_positions(state, settings.stretch_limit, settings.overlap_tolerance,
+                                                        RELAX_MAX_FOLD_DEG, CONE_TOLERANCE,
+                                                        settings.fair_max_deviation * diag,
+                                                        sweeps=settings.fair_relax_sweeps)
+        bar.update()
     return counts
