@@ -67,7 +67,20 @@ def triangle_normals_unnormalized(A: np.ndarray, B: np.ndarray, C: np.ndarray) -
     ``N = (B − A) × (C − A)``, ``|N|`` = twice the area; for triangles that are not (yet) faces
     of a mesh, e.g. the candidate faces of an edge edit.
     """
-    return np.cross(B - A, C - A)
+    return cross(B - A, C - A)
+
+
+def _row_norms(X: np.ndarray) -> np.ndarray:
+    """``|x|`` of every row of ``X (k,3)``, as ``np.linalg.norm(X, axis=1)`` bit for bit (the same
+    sum of squares in the same order) without its generic reduction."""
+    x0, x1, x2 = X[:, 0], X[:, 1], X[:, 2]
+    return np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+
+
+def _face_corners(V: np.ndarray, F: np.ndarray):
+    """The corner positions ``(A, B, C)`` of the faces, each ``(m,3)`` (``np.take``: several
+    times faster than ``V[F[:, i]]``, the same rows)."""
+    return tuple(np.take(V, F[:, i], axis=0) for i in range(3))
 
 
 def face_normals_unnormalized(V, F) -> np.ndarray:
@@ -76,7 +89,7 @@ def face_normals_unnormalized(V, F) -> np.ndarray:
     ``N_f = (x_b − x_a) × (x_c − x_a)`` for ``F[f] = (a,b,c)``; ``|N_f| = 2 A_f``.
     """
     V, F = _VF(V, F)
-    return triangle_normals_unnormalized(V[F[:, 0]], V[F[:, 1]], V[F[:, 2]])
+    return triangle_normals_unnormalized(*_face_corners(V, F))
 
 
 def face_normals(V, F) -> np.ndarray:
@@ -86,7 +99,7 @@ def face_normals(V, F) -> np.ndarray:
     (instead of NaN).
     """
     N = face_normals_unnormalized(V, F)
-    nrm = np.linalg.norm(N, axis=1, keepdims=True)
+    nrm = _row_norms(N)[:, None]
     return np.divide(N, nrm, out=np.zeros_like(N), where=nrm > 0)
 
 
@@ -126,7 +139,7 @@ def _triangle_sin_cos(A: np.ndarray, B: np.ndarray, C: np.ndarray):
         p = X[i]
         u = X[(i + 1) % 3] - p  # corner -> next vertex
         w = X[(i + 2) % 3] - p  # corner -> previous vertex
-        s[:, i] = np.linalg.norm(np.cross(u, w), axis=1)
+        s[:, i] = _row_norms(cross(u, w))
         c[:, i] = np.einsum("ij,ij->i", u, w)
     return s, c
 
@@ -134,7 +147,7 @@ def _triangle_sin_cos(A: np.ndarray, B: np.ndarray, C: np.ndarray):
 def _corner_sin_cos(V, F):
     """:func:`_triangle_sin_cos` of the faces of ``(V, F)``, ``(m,3)`` each."""
     V, F = _VF(V, F)
-    return _triangle_sin_cos(V[F[:, 0]], V[F[:, 1]], V[F[:, 2]])
+    return _triangle_sin_cos(*_face_corners(V, F))
 
 
 def triangle_corner_angles(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:

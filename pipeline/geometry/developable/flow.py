@@ -14,6 +14,7 @@ from __future__ import annotations
 from typing import Protocol, Sequence
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from pipeline.geometry.core.distance import MeshDistance
 from pipeline.geometry.core.quantities import vertex_normals
@@ -303,7 +304,17 @@ def flow(V: np.ndarray, F: np.ndarray, settings: FlowSettings, progress=None):
     reason: "converged", "no_descent" or "max_iterations"), the snap statistics (``snap_*``),
     ``seam_vertices``, the meshes ``flow`` (after the last pure-energy round) and ``polished``
     (before the snap) as (V, F), and ``face_references (m',3)`` of the result.
+
+    BLAS runs single-threaded meanwhile: the flow's BLAS calls are vector dot products (the
+    L-BFGS recursion, the snap's residuals), which OpenBLAS splits over threads above 10k
+    entries; on a loaded machine each such call then waits ~2 ms for its threads (1.4 µs on one).
     """
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _flow(V, F, settings, progress)
+
+
+def _flow(V: np.ndarray, F: np.ndarray, settings: FlowSettings, progress=None):
+    """:func:`flow` without the BLAS thread limit."""
     anchor = Anchor(MeshDistance(V, F), settings.fidelity_tolerance, V, F) if settings.fidelity > 0 else None
     Rv = vertex_normals(V, F)
     history: list[tuple] = []

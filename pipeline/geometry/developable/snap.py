@@ -5,8 +5,6 @@ and cone vertices take up the curvature Gauss–Bonnet requires, and no face is 
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -15,7 +13,18 @@ from pipeline.geometry.core.quantities import corner_angles, face_normals
 from pipeline.geometry.developable.defect import angle_defect_all, defect_jacobian, interior_vertex_mask
 from pipeline.geometry.developable.guard import FoldGuard
 
-__all__ = ["snap_flat"]
+__all__ = ["snap_flat", "solve_spd"]
+
+
+def solve_spd(A: sp.spmatrix, b: np.ndarray) -> np.ndarray:
+    """``A⁻¹ b`` for a sparse symmetric positive definite ``A (k,k)``: SuperLU in symmetric mode
+    (diagonal pivots, the minimum-degree ordering of ``Aᵀ + A``), which keeps the fill of the
+    mesh-shaped normal matrices ``J Jᵀ`` about a third lower than the default (column-AMD with
+    partial pivoting, ``spsolve``) and factors ~2.5× faster at 24k faces (docs/decisions.md,
+    Develop). Raises ``RuntimeError`` when the factor is exactly singular."""
+    lu = spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                   options={"SymmetricMode": True})
+    return lu.solve(b)
 
 
 def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_angle_deg: float,
@@ -61,10 +70,11 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
     upright = None if references is None else (N_start * references).sum(axis=1) >= 0
     stats["snap_dropped"] = 0
 
-    def bad_faces(Xt, Nt, N0):
-        """Faces the trial Xt (normals Nt) would damage: too thin, turned too far since the
-        iteration began (normals N0) or since the snap began, inverted, or on a new fold."""
-        bad = corner_angles(Xt, F).min(axis=1) < thr
+    def bad_faces(Xt, Nt, N0, angles=None):
+        """Faces the trial Xt (normals Nt, corner angles ``angles`` when already computed) would
+        damage: too thin, turned too far since the iteration began (normals N0) or since the snap
+        began, inverted, or on a new fold."""
+        bad = (corner_angles(Xt, F) if angles is None else angles).min(axis=1) < thr
         bad |= (Nt * N0).sum(axis=1) < cos_turn
         bad |= (Nt * N_start).sum(axis=1) < cos_total
         if upright is not None:
@@ -82,10 +92,10 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
         if err < 1e-18:
             break  # already on K = 0 (e.g. a flat sheet): nothing to snap
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("error", spla.MatrixRankWarning)
-                y = spla.spsolve(A + mu * sp.identity(len(rows), format="csc"), K[rows])
-        except Exception:  # singular system (MatrixRankWarning raised as an error): stop snapping
+            y = solve_spd(A + mu * sp.identity(len(rows), format="csc"), K[rows])
+        except RuntimeError:  # singular system (an exactly singular factor): stop snapping
+            break
+        if not np.all(np.isfinite(y)):
             break
         delta = -(Jr.T @ y).reshape(n, 3)
         N0 = face_normals(X, F)
@@ -93,10 +103,11 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
         accepted = False
         for _ in range(12):
             Xt = X + t * delta
-            Kt = angle_defect_all(Xt, F)  # the Jacobian only for the accepted step
+            angles = corner_angles(Xt, F)  # shared by K and the thin-face test
+            Kt = angle_defect_all(Xt, F, angles)  # the Jacobian only for the accepted step
             et = float(Kt[rows] @ Kt[rows])
             Nt = face_normals(Xt, F)
-            if et < err and not np.any(bad_faces(Xt, Nt, N0)):
+            if et < err and not np.any(bad_faces(Xt, Nt, N0, angles)):
                 accepted = True
                 Kt, Jt = defect_jacobian(Xt, F)
                 break
