@@ -30,6 +30,7 @@ __all__ = [
     "face_normals_unnormalized",
     "face_normals",
     "face_areas",
+    "row_norms",
     "edge_vectors",
     "corner_edge_lengths",
     "triangle_corner_angles",
@@ -70,7 +71,7 @@ def triangle_normals_unnormalized(A: np.ndarray, B: np.ndarray, C: np.ndarray) -
     return cross(B - A, C - A)
 
 
-def _row_norms(X: np.ndarray) -> np.ndarray:
+def row_norms(X: np.ndarray) -> np.ndarray:
     """``|x|`` of every row of ``X (k,3)``, as ``np.linalg.norm(X, axis=1)`` bit for bit (the same
     sum of squares in the same order) without its generic reduction."""
     x0, x1, x2 = X[:, 0], X[:, 1], X[:, 2]
@@ -99,13 +100,13 @@ def face_normals(V, F) -> np.ndarray:
     (instead of NaN).
     """
     N = face_normals_unnormalized(V, F)
-    nrm = _row_norms(N)[:, None]
+    nrm = row_norms(N)[:, None]
     return np.divide(N, nrm, out=np.zeros_like(N), where=nrm > 0)
 
 
 def face_areas(V, F) -> np.ndarray:
     """Face areas ``(m,)``: ``A_f = ½ |(x_b − x_a) × (x_c − x_a)|``."""
-    return 0.5 * np.linalg.norm(face_normals_unnormalized(V, F), axis=1)
+    return 0.5 * row_norms(face_normals_unnormalized(V, F))
 
 
 def edge_vectors(V, F) -> np.ndarray:
@@ -139,7 +140,7 @@ def _triangle_sin_cos(A: np.ndarray, B: np.ndarray, C: np.ndarray):
         p = X[i]
         u = X[(i + 1) % 3] - p  # corner -> next vertex
         w = X[(i + 2) % 3] - p  # corner -> previous vertex
-        s[:, i] = _row_norms(cross(u, w))
+        s[:, i] = row_norms(cross(u, w))
         c[:, i] = np.einsum("ij,ij->i", u, w)
     return s, c
 
@@ -182,9 +183,9 @@ def any_angle_below(V, F, threshold: float) -> bool:
     V, F = _VF(V, F)
     if F.size == 0:
         return False
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    a, b, c = _face_corners(V, F)
     e0, e1, e2 = b - a, c - b, a - c
-    n = np.cross(e0, e1)
+    n = cross(e0, e1)
     s2 = np.einsum("ij,ij->i", n, n)
     t2 = np.tan(threshold) ** 2
     bad = s2 == 0.0
@@ -254,12 +255,12 @@ def vertex_areas(V, F, kind: str = "voronoi") -> np.ndarray:
         raise ValueError(f"vertex_areas kind must be 'barycentric' or 'voronoi', got {kind!r}")
     # One pass over the corner edges e_i (opposite corner i): l_i² = e_i·e_i, the corner cosine
     # numerator u·w = −e_j·e_k, and |u × w| = 2A_f at every corner, so cot θ_i = −e_j·e_k / (2A_f).
-    x0, x1, x2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    x0, x1, x2 = _face_corners(V, F)
     e = (x2 - x1, x0 - x2, x1 - x0)
     dot = lambda a, b: np.einsum("ij,ij->i", a, b)  # noqa: E731
     l2 = np.stack([dot(e[0], e[0]), dot(e[1], e[1]), dot(e[2], e[2])], axis=1)
     c = -np.stack([dot(e[1], e[2]), dot(e[2], e[0]), dot(e[0], e[1])], axis=1)   # |u||w| cos θ_i
-    A = 0.5 * np.linalg.norm(np.cross(e[1], e[2]), axis=1)
+    A = 0.5 * row_norms(cross(e[1], e[2]))
     inv = np.divide(1.0, 16.0 * A, out=np.zeros_like(A), where=A > 0)
     j, k = [1, 2, 0], [2, 0, 1]
     cotan_part = (l2[:, j] * c[:, j] + l2[:, k] * c[:, k]) * inv[:, None]   # ⅛ Σ l² cot θ
@@ -290,7 +291,7 @@ def vertex_normals(V, F, weighting: str = "area") -> np.ndarray:
     idx = F.ravel()
     w = w.reshape(-1, 3)
     N = np.stack([np.bincount(idx, weights=w[:, d], minlength=n) for d in range(3)], axis=1)
-    nrm = np.linalg.norm(N, axis=1, keepdims=True)
+    nrm = row_norms(N)[:, None]
     return np.divide(N, nrm, out=np.zeros_like(N), where=nrm > 0)
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from pipeline.geometry.core.quantities import angle_sums, corner_angles, face_normals
+from pipeline.geometry.core.quantities import angle_sums, corner_angles, cross, face_normals
 from pipeline.geometry.core.topology import boundary_vertex_mask
 
 __all__ = ["interior_vertex_mask", "angle_defect_all", "corner_angle_gradients", "defect_jacobian"]
@@ -41,13 +41,13 @@ def corner_angle_gradients(X: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np
     (the 1/length factor missing from (C.3) as printed, see :mod:`.energies`).
     """
     N = face_normals(X, F)
-    P = (X[F[:, 0]], X[F[:, 1]], X[F[:, 2]])
+    P = tuple(np.take(X, F[:, i], axis=0) for i in range(3))
     Gj, Gk = np.empty((len(F), 3, 3)), np.empty((len(F), 3, 3))
     for i in range(3):  # the three corners; vectorised over faces
         j, k = (i + 1) % 3, (i + 2) % 3
         eij, eik = P[j] - P[i], P[k] - P[i]
-        Gj[:, i] = -np.cross(N, eij) / (eij * eij).sum(axis=1, keepdims=True)
-        Gk[:, i] = np.cross(N, eik) / (eik * eik).sum(axis=1, keepdims=True)
+        Gj[:, i] = -cross(N, eij) / (eij * eij).sum(axis=1, keepdims=True)
+        Gk[:, i] = cross(N, eik) / (eik * eik).sum(axis=1, keepdims=True)
     return Gj, Gk
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pipeline.geometry.core.quantities import vertex_areas
+from pipeline.geometry.core.quantities import row_norms, vertex_areas
 from pipeline.geometry.developable.penalties import add_rows
 
 __all__ = ["Anchor", "surface_pull", "input_pull", "pull_gauss_newton"]
@@ -48,7 +48,7 @@ def surface_pull(X: np.ndarray, F: np.ndarray, weight: float, anchor: Anchor):
     A = vertex_areas(X, F, kind="barycentric")
     w = weight * A / A.sum()
     D = X - anchor.P
-    d = np.linalg.norm(D, axis=1)
+    d = row_norms(D)
     excess = np.maximum(d - anchor.tolerance, 0.0)
     return float(w @ (excess ** 2)), (2.0 * w * excess / np.maximum(d, 1e-300))[:, None] * D
 
@@ -58,7 +58,7 @@ def input_pull(X: np.ndarray, weight: float, anchor: Anchor):
     ``anchor.w0``) and their nearest flowed vertices r(i) = ``anchor.reverse[i]``; the gradient
     gathers on the flowed vertices x_r(i). Returns (E, G (n,3))."""
     D = X[anchor.reverse] - anchor.V0
-    d = np.linalg.norm(D, axis=1)
+    d = row_norms(D)
     excess = np.maximum(d - anchor.tolerance, 0.0)
     w = weight * anchor.w0
     G = np.zeros_like(X)
@@ -75,14 +75,14 @@ def pull_gauss_newton(X: np.ndarray, F: np.ndarray, weight: float, anchor: Ancho
     A = vertex_areas(X, F, kind="barycentric")
     c = weight * A / A.sum()
     D = X - anchor.P
-    d = np.linalg.norm(D, axis=1)
+    d = row_norms(D)
     ex = np.maximum(d - anchor.tolerance, 0.0)
     u = D / np.maximum(d, 1e-300)[:, None]
     E = 0.5 * float(c @ ex ** 2)
     g = (c * ex)[:, None] * u
     H = ((c * (ex > 0))[:, None, None] * u[:, :, None] * u[:, None, :]).reshape(n, 9)
     D2 = X[anchor.reverse] - anchor.V0
-    d2 = np.linalg.norm(D2, axis=1)
+    d2 = row_norms(D2)
     ex2 = np.maximum(d2 - anchor.tolerance, 0.0)
     u2 = D2 / np.maximum(d2, 1e-300)[:, None]
     c2 = weight * anchor.w0

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.geometry.core.quantities import corner_angles
+from pipeline.geometry.core.quantities import corner_angles, cross, row_norms
 from pipeline.geometry.developable.defect import angle_defect_all, corner_angle_gradients
 
 __all__ = ["add_rows", "face_references", "orientation_penalty", "defect_penalty"]
@@ -25,7 +25,7 @@ def face_references(F: np.ndarray, Rv: np.ndarray) -> np.ndarray:
     """Per-face reference direction ``(m,3)``: the normalised sum of its vertices' reference normals
     ``Rv (n,3)``."""
     R = Rv[F].sum(axis=1)
-    return R / np.maximum(np.linalg.norm(R, axis=1, keepdims=True), 1e-300)
+    return R / np.maximum(row_norms(R)[:, None], 1e-300)
 
 
 def orientation_penalty(X: np.ndarray, F: np.ndarray, R: np.ndarray, cos_limit: float, weight: float):
@@ -36,10 +36,10 @@ def orientation_penalty(X: np.ndarray, F: np.ndarray, R: np.ndarray, cos_limit: 
     ∂(N·R)/∂n = (R − (N·R) N)/|n| for n = e1 × e2 (e1 = x_b − x_a, e2 = x_c − x_a), hence with
     u = ∂E/∂n: ∇_b = e2 × u, ∇_c = u × e1, ∇_a = −∇_b − ∇_c.
     """
-    a, b, c = X[F[:, 0]], X[F[:, 1]], X[F[:, 2]]
+    a, b, c = (np.take(X, F[:, i], axis=0) for i in range(3))
     e1, e2 = b - a, c - a
-    n = np.cross(e1, e2)
-    ln = np.maximum(np.linalg.norm(n, axis=1), 1e-300)
+    n = cross(e1, e2)
+    ln = np.maximum(row_norms(n), 1e-300)
     N = n / ln[:, None]
     s = (N * R).sum(axis=1)
     viol = np.maximum(cos_limit - s, 0.0)
@@ -48,7 +48,7 @@ def orientation_penalty(X: np.ndarray, F: np.ndarray, R: np.ndarray, cos_limit: 
     k = np.flatnonzero(viol > 0)
     if k.size:
         u = (-2.0 * weight * viol[k] / ln[k])[:, None] * (R[k] - s[k, None] * N[k])
-        gb, gc = np.cross(e2[k], u), np.cross(u, e1[k])
+        gb, gc = cross(e2[k], u), cross(u, e1[k])
         for col, gv in ((1, gb), (2, gc), (0, -(gb + gc))):
             add_rows(G, F[k, col], gv)
     return E, G

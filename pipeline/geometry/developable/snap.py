@@ -9,7 +9,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from pipeline.geometry.core.quantities import corner_angles, face_normals
+from pipeline.geometry.core.quantities import corner_angles, face_normals, row_norms
 from pipeline.geometry.developable.defect import angle_defect_all, defect_jacobian, interior_vertex_mask
 from pipeline.geometry.developable.guard import FoldGuard
 
@@ -81,7 +81,7 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
             bad |= upright & ((Nt * references).sum(axis=1) < 0)
         bad[guard.ef[guard.new_folds(Nt)].ravel()] = True
         if np.isfinite(max_move):
-            far = np.linalg.norm(Xt - X_start, axis=1) > max_move
+            far = row_norms(Xt - X_start) > max_move
             bad |= far[F].any(axis=1)
         return bad
 
