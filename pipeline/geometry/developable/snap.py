@@ -70,20 +70,32 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
     upright = None if references is None else (N_start * references).sum(axis=1) >= 0
     stats["snap_dropped"] = 0
 
-    def bad_faces(Xt, Nt, N0, angles=None):
-        """Faces the trial Xt (normals Nt, corner angles ``angles`` when already computed) would
-        damage: too thin, turned too far since the iteration began (normals N0) or since the snap
-        began, inverted, or on a new fold."""
-        bad = (corner_angles(Xt, F) if angles is None else angles).min(axis=1) < thr
-        bad |= (Nt * N0).sum(axis=1) < cos_turn
-        bad |= (Nt * N_start).sum(axis=1) < cos_total
+    def damage_tests(Xt, Nt, N0, angles=None):
+        """The face damage tests of a trial Xt (normals Nt, corner angles ``angles`` when already
+        computed), lazily, one ``(m,) bool`` per test: too thin, turned too far since the iteration
+        began (normals N0) or since the snap began, inverted, on a new fold, too far moved."""
+        yield (corner_angles(Xt, F) if angles is None else angles).min(axis=1) < thr
+        yield (Nt * N0).sum(axis=1) < cos_turn
+        yield (Nt * N_start).sum(axis=1) < cos_total
         if upright is not None:
-            bad |= upright & ((Nt * references).sum(axis=1) < 0)
-        bad[guard.ef[guard.new_folds(Nt)].ravel()] = True
+            yield upright & ((Nt * references).sum(axis=1) < 0)
+        folded = np.zeros(len(F), dtype=bool)
+        folded[guard.ef[guard.new_folds(Nt)].ravel()] = True
+        yield folded
         if np.isfinite(max_move):
-            far = row_norms(Xt - X_start) > max_move
-            bad |= far[F].any(axis=1)
+            yield (row_norms(Xt - X_start) > max_move)[F].any(axis=1)
+
+    def bad_faces(Xt, Nt, N0, angles=None):
+        """``(m,) bool``: the faces the trial would damage (any test of :func:`damage_tests`)."""
+        bad = np.zeros(len(F), dtype=bool)
+        for test in damage_tests(Xt, Nt, N0, angles):
+            bad |= test
         return bad
+
+    def damages(Xt, Nt, N0, angles):
+        """Whether the trial damages some face: :func:`bad_faces` ``.any()``, stopping at the
+        first test that fails (most rejected trials fail the first or second)."""
+        return any(test.any() for test in damage_tests(Xt, Nt, N0, angles))
 
     for _ in range(iterations):
         Jr = J[rows]
@@ -107,7 +119,7 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
             Kt = angle_defect_all(Xt, F, angles)  # the Jacobian only for the accepted step
             et = float(Kt[rows] @ Kt[rows])
             Nt = face_normals(Xt, F)
-            if et < err and not np.any(bad_faces(Xt, Nt, N0, angles)):
+            if et < err and not damages(Xt, Nt, N0, angles):
                 accepted = True
                 Kt, Jt = defect_jacobian(Xt, F)
                 break
