@@ -1,9 +1,10 @@
 """Whole-stage benchmark of the develop stage: the shipped configs on the test meshes (tests/data).
 
 Cases: ``configs/approximate.yaml`` on ``spot.obj`` and ``bunny.obj`` (coarsened to ~1.5k faces,
-flowed, 4-1 subdivided to ~6k, flowed, seam-aware polish and snap) and ``configs/design.yaml`` (the
-99-face vase cage through three subdivisions), each with the finishes and round types compared
-(``VARIANTS``): the shipped schedule (paper's flow, polish, snap), the paper's flow with the hinge
+flowed, 4-1 subdivided to ~6k, flowed, seam-aware polish and snap), ``bunny-24k`` (the same on the
+bunny coarsened to 6k, so the flow runs at ~24k faces: how the stage scales; the shipped schedule
+only) and ``configs/design.yaml`` (the 99-face vase cage through three subdivisions), each with the
+finishes and round types compared (``VARIANTS``): the shipped schedule (paper's flow, polish, snap), the paper's flow with the hinge
 finish, Gauss image thinning alone (in place of the flow's rounds), and the paper's flow followed by
 a thinning round. Each case is a real ``devfab run --force`` in a temporary output folder; the
 figures come from its manifest. Prints the load average, then two
@@ -17,7 +18,7 @@ pure flow / end. Time per energy+gradient evaluation is benchmarks/bench_energie
 numbers decided: docs/decisions.md, Develop. A full run (no ``--only``) writes
 ``benchmarks/records/develop.json``: one case per mesh with every figure printed.
 
-    python benchmarks/bench_develop.py [--meshes DIR] [--only spot,bunny,design]
+    python benchmarks/bench_develop.py [--meshes DIR] [--only spot,bunny,bunny-24k,design]
 """
 
 from __future__ import annotations
@@ -47,10 +48,15 @@ METRICS = ("faces_in", "faces", "daf", "hinge_daf", "flow_daf", "flow_hinge_daf"
 
 
 def cases(meshes: Path):
+    """(name, config, mesh, extra --set overrides, variants run or None for all)."""
     return [
-        ("spot", ROOT / "configs" / "approximate.yaml", meshes / "spot.obj"),
-        ("bunny", ROOT / "configs" / "approximate.yaml", meshes / "bunny.obj"),
-        ("design", ROOT / "configs" / "design.yaml", None),
+        ("spot", ROOT / "configs" / "approximate.yaml", meshes / "spot.obj", [], None),
+        ("bunny", ROOT / "configs" / "approximate.yaml", meshes / "bunny.obj", [], None),
+        # the size scaling case: coarsened to 6k instead of 1.5k, so the flow runs at ~24k faces
+        # after the subdivision; the shipped schedule only (a run takes about a minute)
+        ("bunny-24k", ROOT / "configs" / "approximate.yaml", meshes / "bunny.obj", ["coarsen.target_faces=6000"],
+         ("snap",)),
+        ("design", ROOT / "configs" / "design.yaml", None, [], None),
     ]
 
 
@@ -94,22 +100,22 @@ def run_case(config: Path, mesh: Path | None, out: Path, overrides=()) -> tuple[
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--meshes", type=Path, default=MESHES)
-    ap.add_argument("--only", default="spot,bunny,design")
+    ap.add_argument("--only", default=",".join(c[0] for c in cases(MESHES)))
     ap.add_argument("--variants", default=",".join(VARIANTS))
     args = ap.parse_args()
     wanted = set(args.only.split(","))
     variants = args.variants.split(",")
     records = []
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}, {os.cpu_count()} cores")
-    for (name, config, mesh), variant in ((c, v) for c in cases(args.meshes) for v in variants):
-        if name not in wanted:
+    for (name, config, mesh, extra, only), variant in ((c, v) for c in cases(args.meshes) for v in variants):
+        if name not in wanted or (only is not None and variant not in only):
             continue
         with tempfile.TemporaryDirectory() as tmp:
             table = DESIGN_VARIANTS if config.name == "design.yaml" else VARIANTS
-            manifest, total = run_case(config, mesh, Path(tmp), table[variant])
+            manifest, total = run_case(config, mesh, Path(tmp), extra + table[variant])
         st = manifest["stages"]["develop"]
         m = st["metrics"]
-        print(f"{name:7s} {variant:14s} develop {st['seconds']:6.1f} s (run {total:5.1f} s)  "
+        print(f"{name:9s} {variant:14s} develop {st['seconds']:6.1f} s (run {total:5.1f} s)  "
               f"faces {int(m['faces_in'])}->{int(m['faces'])}  DAF {m['daf']:.3f}  "
               f"hinge-DAF {m.get('hinge_daf', float('nan')):.3f}  "
               f"Hausdorff {100 * m['hausdorff_over_diag']:.2f} %  mean {100 * m['mean_distance_over_diag']:.2f} %  "
@@ -117,7 +123,7 @@ def main() -> None:
               f"opposed {int(m['opposed_faces'])}  folded {int(m['folded_edges'])}  "
               f"steps {int(m['steps'])}  evals {int(m['evaluations'])}", flush=True)
         if "seam_curve_fraction" in m:
-            print(f"{'':7s} DAF flow {m.get('flow_daf', float('nan')):.3f} / pre-snap {m.get('presnap_daf', float('nan')):.3f} "
+            print(f"{'':9s} DAF flow {m.get('flow_daf', float('nan')):.3f} / pre-snap {m.get('presnap_daf', float('nan')):.3f} "
                   f"/ final {m['daf']:.3f}  curved {int(m['curved_vertices'])}: on curves "
                   f"{100 * m['seam_curve_fraction']:.0f} %, isolated {100 * m['isolated_fraction']:.1f} % "
                   f"(|K| share {100 * m['isolated_K_fraction']:.1f} %), components {int(m['curved_components'])}  "
@@ -126,7 +132,7 @@ def main() -> None:
         records.append({"case": name, "variant": variant, "config": config.name,
                         "develop_seconds": round(st["seconds"], 2),
                         "run_seconds": round(total, 2), **{k: m[k] for k in METRICS if k in m}})
-    if wanted >= {name for name, _, _ in cases(args.meshes)} and set(variants) == set(VARIANTS):
+    if wanted >= {c[0] for c in cases(args.meshes)} and set(variants) == set(VARIANTS):
         write_record("develop", records)
 
 

@@ -16,7 +16,7 @@ import scipy.sparse as sp
 from pipeline.geometry.core.quantities import angle_sums, corner_angles, cross, face_normals
 from pipeline.geometry.core.topology import boundary_vertex_mask
 
-__all__ = ["interior_vertex_mask", "angle_defect_all", "corner_angle_gradients", "defect_jacobian"]
+__all__ = ["interior_vertex_mask", "angle_defect_all", "corner_angle_gradients", "DefectJacobian", "defect_jacobian"]
 
 
 def interior_vertex_mask(F: np.ndarray, n: int) -> np.ndarray:
@@ -51,20 +51,43 @@ def corner_angle_gradients(X: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np
     return Gj, Gk
 
 
+class DefectJacobian:
+    """The angle defects and their sparse Jacobian ∂K/∂x (:func:`defect_jacobian`) for one
+    connectivity ``F (m,3)`` on ``n`` vertices, the sparsity pattern built once: an evaluation
+    then only computes the corner-angle gradients and sums the entries of each pattern slot
+    (``bincount``), instead of a COO → CSR conversion with its sort (~5× the cost at 24k faces)."""
+
+    def __init__(self, F: np.ndarray, n: int):
+        self.F, self.n = F, n
+        rows, cols = [], []
+        for i in range(3):
+            j, k = (i + 1) % 3, (i + 2) % 3
+            for col in (F[:, i], F[:, j], F[:, k]):
+                for d in range(3):
+                    rows.append(F[:, i])
+                    cols.append(3 * col + d)
+        key = np.concatenate(rows) * (3 * n) + np.concatenate(cols)
+        slots, self.slot = np.unique(key, return_inverse=True)
+        self.indices = slots % (3 * n)
+        self.indptr = np.searchsorted(slots // (3 * n), np.arange(n + 1))
+
+    def __call__(self, X: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
+        """``(K (n,), J (n, 3n))`` at the positions ``X (n,3)``."""
+        F = self.F
+        K = angle_defect_all(X, F, corner_angles(X, F))
+        Gj, Gk = corner_angle_gradients(X, F)
+        vals = []
+        for i in range(3):
+            gj, gk = Gj[:, i], Gk[:, i]
+            for gv in (gj + gk, -gj, -gk):  # ∇K = −∇θ, at the corner's vertex and the next two
+                for d in range(3):
+                    vals.append(gv[:, d])
+        data = np.bincount(self.slot, weights=np.concatenate(vals), minlength=len(self.indices))
+        return K, sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, 3 * self.n))
+
+
 def defect_jacobian(X: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
     """Angle defects ``K (n,)`` (:func:`angle_defect_all`) and their sparse Jacobian ``J (n, 3n)``:
-    row v is ∇K_v = −Σ_f ∇θ_v^f (7.1), (C.3); column ``3u + d`` is coordinate d of vertex u."""
-    n = len(X)
-    K = angle_defect_all(X, F, corner_angles(X, F))
-    Gj, Gk = corner_angle_gradients(X, F)
-    rows, cols, vals = [], [], []
-    for i in range(3):
-        j, k = (i + 1) % 3, (i + 2) % 3
-        gj, gk = Gj[:, i], Gk[:, i]
-        for col, gv in ((F[:, i], gj + gk), (F[:, j], -gj), (F[:, k], -gk)):  # ∇K = −∇θ
-            for d in range(3):
-                rows.append(F[:, i])
-                cols.append(3 * col + d)
-                vals.append(gv[:, d])
-    J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, 3 * n))
-    return K, J
+    row v is ∇K_v = −Σ_f ∇θ_v^f (7.1), (C.3); column ``3u + d`` is coordinate d of vertex u.
+    (Repeated evaluations on one connectivity: :class:`DefectJacobian`.)"""
+    return DefectJacobian(F, len(X))(X)

@@ -10,7 +10,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from pipeline.geometry.core.quantities import corner_angles, face_normals, row_norms
-from pipeline.geometry.developable.defect import angle_defect_all, defect_jacobian, interior_vertex_mask
+from pipeline.geometry.developable.defect import DefectJacobian, angle_defect_all, interior_vertex_mask
 from pipeline.geometry.developable.guard import FoldGuard
 
 __all__ = ["snap_flat", "solve_spd"]
@@ -37,7 +37,7 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
     and cone vertices stay free to take up the curvature (Gauss–Bonnet), and so do the vertices in
     ``free (n,) bool`` (the seams), whatever their |K|. Each of at most ``iterations`` iterations
     takes the minimum-norm linearised correction δ = −Jᵀ (J Jᵀ + μI)⁻¹ K (J = ∂K/∂x of the
-    constrained rows, :func:`~pipeline.geometry.developable.defect.defect_jacobian`, μ = 1e-10 ·
+    constrained rows, :class:`~pipeline.geometry.developable.defect.DefectJacobian`, μ = 1e-10 ·
     mean diag J Jᵀ), halved until Σ K² over the constrained rows decreases and the step damages no
     face: no corner below ``min_angle_deg``, no face normal turned by more than ``max_turn_deg`` in
     the iteration nor by more than ``max_total_turn_deg`` since the snap began, no face inverted
@@ -51,7 +51,8 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
     small angles afterwards.
     """
     n = len(X)
-    K, J = defect_jacobian(X, F)
+    defect_jacobian = DefectJacobian(F, n)
+    K, J = defect_jacobian(X)
     cand = interior_vertex_mask(F, n) & (np.abs(K) < cutoff)
     if free is not None:
         cand &= ~free
@@ -121,7 +122,7 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
             Nt = face_normals(Xt, F)
             if et < err and not damages(Xt, Nt, N0, angles):
                 accepted = True
-                Kt, Jt = defect_jacobian(Xt, F)
+                Kt, Jt = defect_jacobian(Xt)
                 break
             t *= 0.5
         if not accepted:
