@@ -19,7 +19,7 @@ __all__ = ["snap_flat", "solve_spd"]
 def solve_spd(A: sp.spmatrix, b: np.ndarray) -> np.ndarray:
     """``A⁻¹ b`` for a sparse symmetric positive definite ``A (k,k)``: SuperLU in symmetric mode
     (diagonal pivots, the minimum-degree ordering of ``Aᵀ + A``), which keeps the fill of the
-    mesh-shaped normal matrices ``J Jᵀ`` about a third lower than the default (column-AMD with
+    mesh-shaped normal matrices ``J Jᵀ`` about a quarter lower than the default (column-AMD with
     partial pivoting, ``spsolve``) and factors ~2.5× faster at 24k faces (docs/decisions.md,
     Develop). Raises ``RuntimeError`` when the factor is exactly singular."""
     lu = spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,

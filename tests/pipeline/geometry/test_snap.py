@@ -46,3 +46,42 @@ def test_snap_leaves_free_seam_vertices_alone():
     assert stats["snap_max_abs_K"] < 1e-8
     assert np.sum(K[interior & ~free] > 1e-8) <= stats["snap_dropped"] < 0.05 * stats["snap_constraints"]
     assert np.abs(angle_defect(V, F))[free].sum() > 1e-3 and K[free].max() > 1e-4
+
+
+def test_solve_spd_solves_the_snap_normal_system():
+    """The symmetric-mode factorisation solves J Jᵀ + μI (the snap's system on a noisy sphere) to
+    a small residual and agrees with the general sparse solver."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from pipeline.geometry.developable.defect import DefectJacobian
+    from pipeline.geometry.developable.snap import solve_spd
+
+    m = trimesh.creation.icosphere(subdivisions=3)
+    V = m.vertices + 0.01 * np.random.default_rng(3).standard_normal(m.vertices.shape)
+    K, J = DefectJacobian(m.faces, len(V))(V)
+    A = (J @ J.T).tocsc()
+    A = A + 1e-6 * float(A.diagonal().mean()) * sp.identity(A.shape[0], format="csc")
+    y = solve_spd(A, K)
+    assert np.linalg.norm(A @ y - K) <= 1e-9 * np.linalg.norm(K)
+    assert np.allclose(y, spla.spsolve(A, K), rtol=1e-6, atol=1e-9 * np.abs(y).max())
+
+
+def test_defect_jacobian_pattern_reused_matches_fresh_build():
+    """DefectJacobian evaluated at a second position equals the one-off defect_jacobian there,
+    and its rows are the finite differences of K."""
+    from pipeline.geometry.developable.defect import DefectJacobian, defect_jacobian
+
+    m = trimesh.creation.icosphere(subdivisions=2)
+    rng = np.random.default_rng(5)
+    V0 = m.vertices + 0.02 * rng.standard_normal(m.vertices.shape)
+    V1 = V0 + 0.01 * rng.standard_normal(V0.shape)
+    jac = DefectJacobian(m.faces, len(V0))
+    jac(V0)
+    K1, J1 = jac(V1)
+    K2, J2 = defect_jacobian(V1, m.faces)
+    assert np.array_equal(K1, K2)
+    assert abs(J1 - J2).max() <= 1e-12 * abs(J2).max()
+    d = 1e-7 * rng.standard_normal(V1.shape)
+    K3, _ = jac(V1 + d)
+    assert np.allclose(K3 - K1, J1 @ d.ravel(), rtol=1e-4, atol=1e-12)
