@@ -306,8 +306,9 @@ def flow(V: np.ndarray, F: np.ndarray, settings: FlowSettings, progress=None):
     (before the snap) as (V, F), and ``face_references (m',3)`` of the result.
 
     BLAS runs single-threaded meanwhile: the flow's BLAS calls are vector dot products (the
-    L-BFGS recursion, the snap's residuals), which OpenBLAS splits over threads above 10k
-    entries; on a loaded machine each such call then waits ~2 ms for its threads (1.4 µs on one).
+    L-BFGS recursion, the snap's residuals), which OpenBLAS splits over threads for long vectors
+    (the flow at 24k faces, not at 6k); on a loaded machine such a call can wait ~2 ms for its
+    threads (a 12k-entry dot: 1.4 µs on one thread).
     """
     with threadpool_limits(limits=1, user_api="blas"):
         return _flow(V, F, settings, progress)
