@@ -5,17 +5,26 @@ and cone vertices take up the curvature Gauss–Bonnet requires, and no face is 
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from pipeline.geometry.core.quantities import corner_angles, face_normals
-from pipeline.geometry.developable.defect import angle_defect_all, defect_jacobian, interior_vertex_mask
+from pipeline.geometry.core.quantities import corner_angles, face_normals, row_norms
+from pipeline.geometry.developable.defect import DefectJacobian, angle_defect_all, interior_vertex_mask
 from pipeline.geometry.developable.guard import FoldGuard
 
-__all__ = ["snap_flat"]
+__all__ = ["snap_flat", "solve_spd"]
+
+
+def solve_spd(A: sp.spmatrix, b: np.ndarray) -> np.ndarray:
+    """``A⁻¹ b`` for a sparse symmetric positive definite ``A (k,k)``: SuperLU in symmetric mode
+    (diagonal pivots, the minimum-degree ordering of ``Aᵀ + A``), which keeps the fill of the
+    mesh-shaped normal matrices ``J Jᵀ`` about a quarter lower than the default (column-AMD with
+    partial pivoting, ``spsolve``) and factors ~2.5× faster at 24k faces (docs/decisions.md,
+    Develop). Raises ``RuntimeError`` when the factor is exactly singular."""
+    lu = spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                   options={"SymmetricMode": True})
+    return lu.solve(b)
 
 
 def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_angle_deg: float,
@@ -28,7 +37,7 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
     and cone vertices stay free to take up the curvature (Gauss–Bonnet), and so do the vertices in
     ``free (n,) bool`` (the seams), whatever their |K|. Each of at most ``iterations`` iterations
     takes the minimum-norm linearised correction δ = −Jᵀ (J Jᵀ + μI)⁻¹ K (J = ∂K/∂x of the
-    constrained rows, :func:`~pipeline.geometry.developable.defect.defect_jacobian`, μ = 1e-10 ·
+    constrained rows, :class:`~pipeline.geometry.developable.defect.DefectJacobian`, μ = 1e-10 ·
     mean diag J Jᵀ), halved until Σ K² over the constrained rows decreases and the step damages no
     face: no corner below ``min_angle_deg``, no face normal turned by more than ``max_turn_deg`` in
     the iteration nor by more than ``max_total_turn_deg`` since the snap began, no face inverted
@@ -42,7 +51,8 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
     small angles afterwards.
     """
     n = len(X)
-    K, J = defect_jacobian(X, F)
+    defect_jacobian = DefectJacobian(F, n)
+    K, J = defect_jacobian(X)
     cand = interior_vertex_mask(F, n) & (np.abs(K) < cutoff)
     if free is not None:
         cand &= ~free
@@ -61,19 +71,32 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
     upright = None if references is None else (N_start * references).sum(axis=1) >= 0
     stats["snap_dropped"] = 0
 
-    def bad_faces(Xt, Nt, N0):
-        """Faces the trial Xt (normals Nt) would damage: too thin, turned too far since the
-        iteration began (normals N0) or since the snap began, inverted, or on a new fold."""
-        bad = corner_angles(Xt, F).min(axis=1) < thr
-        bad |= (Nt * N0).sum(axis=1) < cos_turn
-        bad |= (Nt * N_start).sum(axis=1) < cos_total
+    def damage_tests(Xt, Nt, N0, angles=None):
+        """The face damage tests of a trial Xt (normals Nt, corner angles ``angles`` when already
+        computed), lazily, one ``(m,) bool`` per test: too thin, turned too far since the iteration
+        began (normals N0) or since the snap began, inverted, on a new fold, too far moved."""
+        yield (corner_angles(Xt, F) if angles is None else angles).min(axis=1) < thr
+        yield (Nt * N0).sum(axis=1) < cos_turn
+        yield (Nt * N_start).sum(axis=1) < cos_total
         if upright is not None:
-            bad |= upright & ((Nt * references).sum(axis=1) < 0)
-        bad[guard.ef[guard.new_folds(Nt)].ravel()] = True
+            yield upright & ((Nt * references).sum(axis=1) < 0)
+        folded = np.zeros(len(F), dtype=bool)
+        folded[guard.ef[guard.new_folds(Nt)].ravel()] = True
+        yield folded
         if np.isfinite(max_move):
-            far = np.linalg.norm(Xt - X_start, axis=1) > max_move
-            bad |= far[F].any(axis=1)
+            yield (row_norms(Xt - X_start) > max_move)[F].any(axis=1)
+
+    def bad_faces(Xt, Nt, N0, angles=None):
+        """``(m,) bool``: the faces the trial would damage (any test of :func:`damage_tests`)."""
+        bad = np.zeros(len(F), dtype=bool)
+        for test in damage_tests(Xt, Nt, N0, angles):
+            bad |= test
         return bad
+
+    def damages(Xt, Nt, N0, angles):
+        """Whether the trial damages some face: :func:`bad_faces` ``.any()``, stopping at the
+        first test that fails (most rejected trials fail the first or second)."""
+        return any(test.any() for test in damage_tests(Xt, Nt, N0, angles))
 
     for _ in range(iterations):
         Jr = J[rows]
@@ -82,10 +105,10 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
         if err < 1e-18:
             break  # already on K = 0 (e.g. a flat sheet): nothing to snap
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("error", spla.MatrixRankWarning)
-                y = spla.spsolve(A + mu * sp.identity(len(rows), format="csc"), K[rows])
-        except Exception:  # singular system (MatrixRankWarning raised as an error): stop snapping
+            y = solve_spd(A + mu * sp.identity(len(rows), format="csc"), K[rows])
+        except RuntimeError:  # singular system (an exactly singular factor): stop snapping
+            break
+        if not np.all(np.isfinite(y)):
             break
         delta = -(Jr.T @ y).reshape(n, 3)
         N0 = face_normals(X, F)
@@ -93,12 +116,13 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
         accepted = False
         for _ in range(12):
             Xt = X + t * delta
-            Kt = angle_defect_all(Xt, F)  # the Jacobian only for the accepted step
+            angles = corner_angles(Xt, F)  # shared by K and the thin-face test
+            Kt = angle_defect_all(Xt, F, angles)  # the Jacobian only for the accepted step
             et = float(Kt[rows] @ Kt[rows])
             Nt = face_normals(Xt, F)
-            if et < err and not np.any(bad_faces(Xt, Nt, N0)):
+            if et < err and not damages(Xt, Nt, N0, angles):
                 accepted = True
-                Kt, Jt = defect_jacobian(Xt, F)
+                Kt, Jt = defect_jacobian(Xt)
                 break
             t *= 0.5
         if not accepted:
