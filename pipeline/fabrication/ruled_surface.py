@@ -305,17 +305,34 @@ def surface_orientation(patch: RuledPatch, face_normals: np.ndarray, strip_faces
 
 
 def deviation_near_faces(patch: RuledPatch, V: np.ndarray, F: np.ndarray, adjacency: np.ndarray,
-                         faces: np.ndarray, rings: int = 2) -> np.ndarray:
-    """:func:`deviation_from_surface` against the mesh faces in the mask ``faces`` and ``rings`` rings
-    of neighbours around them (``adjacency`` from :func:`~pipeline.geometry.core.topology.face_adjacency`):
-    for a traced patch, whose strips' faces are not exact."""
+                         faces: np.ndarray, rings: int = 2, max_rings: int = 12) -> np.ndarray:
+    """:func:`deviation_from_surface` against the mesh faces in the mask ``faces`` grown by rings of
+    neighbours (``adjacency`` from :func:`~pipeline.geometry.core.topology.face_adjacency`): for a
+    traced patch, whose strips' faces are not exact. The region starts at ``rings`` rings and grows
+    two rings at a time, up to ``max_rings``, while the largest deviation still drops by more than 1 %:
+    a drop means part of the surface lay over faces outside the region, measured to the region's far
+    edge (spot: a patch measured 4.0 mm with 2 rings and 0.87 mm against its whole neighbourhood).
+    It stops once the footprint is covered, before the region reaches other parts of the model."""
     from pipeline.geometry.core.distance import MeshDistance
 
     region = np.asarray(faces, dtype=bool).copy()
-    for _ in range(rings):
-        nb = adjacency[region].ravel()
-        region[nb[nb >= 0]] = True
-    return deviation_from_surface(patch, MeshDistance(V, F[region]))
+
+    def grow(k: int) -> None:
+        for _ in range(k):
+            nb = adjacency[region].ravel()
+            region[nb[nb >= 0]] = True
+
+    grow(rings)
+    dev = deviation_from_surface(patch, MeshDistance(V, F[region]))
+    while rings < max_rings and not region.all():
+        grow(2)
+        rings += 2
+        wider = deviation_from_surface(patch, MeshDistance(V, F[region]))
+        dropped = wider.max() < 0.99 * dev.max()
+        dev = wider
+        if not dropped:
+            break
+    return dev
 
 
 def ruling_offset_from_mesh(patch: RuledPatch) -> float:
