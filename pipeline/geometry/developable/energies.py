@@ -470,8 +470,10 @@ def comb(V, F, topology: StarTopology | None = None):
     normalisation, reproducing the golden values; (7.2) itself normalises each arc separately,
     by ``1/n_p`` resp. ``1/n_p²`` — its two lines differ by a factor 2 for ordered pairs).
     Evaluated through ``Σ_{a<b ∈ F_p} |N_a − N_b|² = n_p Σ_{a ∈ F_p} |N_a − N̄_p|²`` with arc sums
-    from prefix sums over the cyclic order (as in the reference implementation); the deviations
-    are formed explicitly, so hinge-like stars do not lose accuracy to cancellation.
+    ``S_p`` from prefix sums over the cyclic order (as in the reference implementation). The
+    partition is chosen on ``Σ_{a ∈ F_p} |N_a − N̄_p|² = n_p − |S_p|²/n_p`` (unit normals), which needs
+    the arc sums only; the energy and gradient of the chosen partition are then formed from the
+    explicit deviations ``N_a − N̄_p``, so hinge-like stars do not lose accuracy to cancellation.
     Returns ``(E (n,), ∇ΣE (n,3))``; at tied partitions the first is used (a subgradient).
     """
     geo = _Geometry(V, F)
@@ -479,7 +481,7 @@ def comb(V, F, topology: StarTopology | None = None):
     m = len(geo.F)
     E = np.zeros(geo.n)
     gNc = np.zeros((3 * m, 3))
-    for g in _chunks(topo, lambda g: 6 * len(g.cut) * g.valence):
+    for g in _chunks(topo, lambda g: 8 * len(g.cut) + 12 * g.valence):
         Ns = _star_normals(geo.N, g)  # (d,3,k)
         d, _, k = Ns.shape
         n1 = (g.cut[:, 1] - g.cut[:, 0]).astype(np.float64)
@@ -487,18 +489,22 @@ def comb(V, F, topology: StarTopology | None = None):
         pre = np.concatenate([np.zeros((1, 3, k)), np.cumsum(Ns, axis=0)])  # prefix sums
         S1 = np.take(pre, g.cut[:, 1], axis=0) - np.take(pre, g.cut[:, 0], axis=0)  # (P,3,k)
         S2 = pre[d][None] - S1
-        means = np.concatenate([S1 / n1[:, None, None], S2 / n2[:, None, None]])  # (2P,3,k)
-        # N_s − N̄_arc(s) for every partition p and slot s, (P,d,3,k), by whole-block gathers
-        dev = np.take(Ns, g.arc_slot, axis=0) - np.take(means, g.arc_mean, axis=0)
-        sq = dev[:, :, 0] ** 2 + dev[:, :, 1] ** 2 + dev[:, :, 2] ** 2  # (P,d,k)
-        w = np.where(g.arc, n1[:, None], n2[:, None])  # (P,d): size of the slot's arc
-        pi = 0.5 * (w[:, :, None] * sq).sum(1) / g.n_same[:, None]  # (P,k)
-        best = np.argmin(pi, axis=0)
+        q1 = S1[:, 0] ** 2 + S1[:, 1] ** 2 + S1[:, 2] ** 2  # |S_1|², (P,k)
+        q2 = S2[:, 0] ** 2 + S2[:, 1] ** 2 + S2[:, 2] ** 2
+        score = ((n1 * n1)[:, None] - q1 + (n2 * n2)[:, None] - q2) / g.n_same[:, None]
+        best = np.argmin(score, axis=0)
         r = np.arange(k)
-        E[g.vertices] = pi[best, r]
+        first = g.arc[best]  # (k,d): slot in the chosen partition's first arc
+        nb1, nb2 = n1[best], n2[best]
+        mean1 = S1[best, :, r] / nb1[:, None]  # (k,3)
+        mean2 = S2[best, :, r] / nb2[:, None]
+        dev = Ns.transpose(2, 0, 1) - np.where(first[:, :, None], mean1[:, None, :], mean2[:, None, :])  # (k,d,3)
+        w = np.where(first, nb1[:, None], nb2[:, None])  # (k,d): size of the slot's arc
+        sq = dev[:, :, 0] ** 2 + dev[:, :, 1] ** 2 + dev[:, :, 2] ** 2
+        ns = g.n_same[best]
+        E[g.vertices] = 0.5 * (w * sq).sum(1) / ns
         # ∂π/∂N_s = n_arc(s) (N_s − N̄_arc(s)) / n_same
-        db = np.take_along_axis(dev, best[None, None, None, :], axis=0)[0].transpose(2, 0, 1)
-        gs = db * (w[best] / g.n_same[best][:, None])[:, :, None]  # (k,d,3)
+        gs = dev * (w / ns[:, None])[:, :, None]  # (k,d,3)
         gNc[g.corners.ravel()] = gs.reshape(-1, 3)
     G = _backprop(geo, gN=_corner_to_face(gNc, m))
     return _finish(E, G, geo, topo)
