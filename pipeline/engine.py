@@ -46,6 +46,20 @@ INPUT = "input"
 VERSIONED_PACKAGES = ("devfab", "numpy", "scipy", "trimesh", "fast-simplification", "shapely", "ezdxf",
                       "cadquery-ocp", "pydantic", "PyYAML", "matplotlib", "pillow", "Hershey-Fonts", "tqdm",
                       "distributed")
+# Libraries most stages (or their previews) import: with ``isolate`` the parent imports them once before
+# the first fork, so every stage child inherits them instead of importing them again (~0.3-0.5 s each).
+SHARED_MODULES = ("matplotlib.pyplot", "matplotlib.collections", "scipy.sparse", "scipy.sparse.linalg",
+                  "scipy.spatial", "shapely")
+
+
+def preload_shared_modules() -> None:
+    """Import :data:`SHARED_MODULES` (matplotlib on its non-interactive Agg backend, the one every
+    preview and figure uses), so that forked stage children start with them loaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    for name in SHARED_MODULES:
+        importlib.import_module(name)
 
 
 @dataclass(frozen=True)
@@ -440,6 +454,7 @@ class Runner:
     def _compute(self, stage: Stage, key: str) -> Path:
         inputs = {name: self.artifact(name) for name in stage.inputs}
         if self.isolate:
+            preload_shared_modules()
             def work() -> str:
                 return str(compute_entry(stage, self.config.stages[stage.name], inputs, self.cache, key,
                                          self.quiet)[0])

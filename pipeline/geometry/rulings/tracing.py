@@ -128,6 +128,18 @@ class Streamlines:
     reason: np.ndarray
     end_face: np.ndarray
 
+    def split(self, n: int) -> tuple["Streamlines", "Streamlines"]:
+        """The traces ``[0, n)`` and ``[n, len)`` as two Streamlines (CSR offsets rebased): lets one
+        :func:`trace_streamlines` call trace two sets of seeds (e.g. both directions) at once."""
+        p, q = self.ptr[:n + 1], self.ptr[n:]
+        nt = len(self.ptr) - 1
+        seg_n = p[-1] - n               # segments of the first n traces: ptr[n] - n
+        first = Streamlines(ptr=p.copy(), points=self.points[:p[-1]], faces=self.faces[:seg_n],
+                            reason=self.reason[:n], end_face=self.end_face[:n])
+        second = Streamlines(ptr=q - q[0], points=self.points[q[0]:], faces=self.faces[seg_n:],
+                             reason=self.reason[n:nt], end_face=self.end_face[n:nt])
+        return first, second
+
     def polyline(self, t: int) -> np.ndarray:
         return self.points[self.ptr[t]:self.ptr[t + 1]]
 
@@ -332,8 +344,7 @@ def constant_normal_rulings(frame: MeshFrame, faces: np.ndarray, bary: np.ndarra
     for r in range(rounds):
         eps = step / 4 ** r
         h = heading(np.concatenate([delta - eps, delta, delta + eps]), d3, c3)
-        fwd = trace_streamlines(frame, None, allowed, fr, br, h, max_length=max_length)
-        bwd = trace_streamlines(frame, None, allowed, fr, br, -h, max_length=max_length)
+        fwd, bwd = _both_ways(frame, allowed, fr, br, h, max_length)
         b = normal_trend(frame, fwd, bwd, c3).reshape(3, k)
         slope = (b[2] - b[0]) / (2 * eps)
         ok = np.abs(slope) > 1e-12
@@ -342,9 +353,18 @@ def constant_normal_rulings(frame: MeshFrame, faces: np.ndarray, bary: np.ndarra
     if not final:       # only the angles
         return None, None, delta
     h = heading(delta, d0, c)
-    fwd = trace_streamlines(frame, None, allowed, faces, bary, h, max_length=max_length)
-    bwd = trace_streamlines(frame, None, allowed, faces, bary, -h, max_length=max_length)
+    fwd, bwd = _both_ways(frame, allowed, faces, bary, h, max_length)
     return fwd, bwd, delta
+
+
+def _both_ways(frame: MeshFrame, allowed: np.ndarray, faces: np.ndarray, bary: np.ndarray, h: np.ndarray,
+               max_length: float) -> tuple[Streamlines, Streamlines]:
+    """The straightest geodesics from the seeds (``faces``, ``bary``) along ``h`` and along ``-h``,
+    traced in one :func:`trace_streamlines` call (each trace is independent of the others, so this is
+    the two calls' result with half the per-step Python overhead)."""
+    both = trace_streamlines(frame, None, allowed, np.concatenate([faces, faces]), np.vstack([bary, bary]),
+                             np.vstack([h, -h]), max_length=max_length)
+    return both.split(len(faces))
 
 
 def barycentric_coordinates(frame: MeshFrame, faces: np.ndarray, P: np.ndarray) -> np.ndarray:

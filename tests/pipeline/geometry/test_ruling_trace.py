@@ -123,3 +123,26 @@ def test_normal_trend_is_zero_along_a_ruling_and_signed_across():
         bwd = RT.trace_streamlines(fr, None, np.ones(len(F), bool), f, bary, -d)
         trend.append(RT.normal_trend(fr, fwd, bwd, c / np.linalg.norm(c))[0])
     assert abs(trend[1]) < 1e-9 and trend[0] * trend[2] < 0
+
+
+def test_traces_are_independent_so_seed_sets_can_be_traced_together():
+    """Tracing two seed sets in one call and splitting the result gives each set's own traces exactly
+    (what constant_normal_rulings relies on to trace both directions at once), reasons and end faces
+    included, on an irregular cone where the traces stop at different steps."""
+    V, F = rm.random_cone(40, 16)
+    fr = RT.MeshFrame.of(V, F)
+    allowed = np.ones(len(F), bool)
+    allowed[::7] = False                 # some traces stop early on a face outside
+    rng = np.random.default_rng(3)
+    s1, s2 = np.arange(1, len(F), 13), np.arange(5, len(F), 29)
+    b1, b2 = rng.dirichlet(np.ones(3), len(s1)), rng.dirichlet(np.ones(3), len(s2))
+    d1, d2 = rng.normal(size=(len(s1), 3)), rng.normal(size=(len(s2), 3))
+    d1 -= np.einsum("ij,ij->i", d1, fr.N[s1])[:, None] * fr.N[s1]
+    d2 -= np.einsum("ij,ij->i", d2, fr.N[s2])[:, None] * fr.N[s2]
+    both = RT.trace_streamlines(fr, None, allowed, np.concatenate([s1, s2]), np.vstack([b1, b2]), np.vstack([d1, d2]))
+    first, second = both.split(len(s1))
+    for got, (s, b, d) in ((first, (s1, b1, d1)), (second, (s2, b2, d2))):
+        want = RT.trace_streamlines(fr, None, allowed, s, b, d)
+        for name in ("ptr", "points", "faces", "reason", "end_face"):
+            assert np.array_equal(getattr(got, name), getattr(want, name)), name
+    assert len(set(np.diff(both.ptr))) > 3                          # traces of many different lengths
