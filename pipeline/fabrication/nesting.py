@@ -80,6 +80,7 @@ def nest(parts: list[Polygon], width: float, height: float, margin: float, gap: 
     step = step or max(gap, min(W, H) / 80.0)
     order = sorted(range(len(parts)), key=lambda i: (-parts[i].area, i))
     sheets: list[list[Polygon]] = []      # placed parts grown by the gap, per sheet
+    unions: dict[int, tuple] = {}         # sheet -> (parts in it, their prepared union)
     placements: dict[int, Placement] = {}
     for i in order:
         options = []
@@ -93,9 +94,7 @@ def nest(parts: list[Polygon], width: float, height: float, margin: float, gap: 
             raise OversizePart(i, (x1 - x0, y1 - y0), (W, H))
         best = None
         for s, placed in enumerate(sheets + [[]]):
-            grown = shapely.unary_union(placed) if placed else None
-            if grown is not None:
-                shapely.prepare(grown)
+            grown = _sheet_union(unions, s, placed)
             for ang, g, x0, y0, w, h in options:
                 # only rows that could beat the best option so far (same result, less work)
                 y_max = best[0][0] - h if best is not None and best[1] == s else np.inf
@@ -116,6 +115,18 @@ def nest(parts: list[Polygon], width: float, height: float, margin: float, gap: 
     return [placements[i] for i in range(len(parts))]
 
 
+def _sheet_union(unions: dict, s: int, placed: list):
+    """The prepared union of the shapes ``placed`` on sheet ``s`` (None for none), cached in ``unions``
+    until more shapes are placed there."""
+    if not placed:
+        return None
+    if unions.get(s, (0, None))[0] != len(placed):
+        u = shapely.unary_union(placed)
+        shapely.prepare(u)
+        unions[s] = (len(placed), u)
+    return unions[s][1]
+
+
 def fill_sheet(parts: list[Polygon], order: list[int], sheet: int, width: float, height: float, margin: float,
                gap: float, rotation: bool = True, rotations: int = 4, fixed: list[Polygon] = (),
                step: float | None = None, progress=None) -> list[Placement]:
@@ -126,9 +137,10 @@ def fill_sheet(parts: list[Polygon], order: list[int], sheet: int, width: float,
     step = step or max(gap, min(W, H) / 80.0)
     grown = [g.buffer(gap, join_style="mitre", mitre_limit=10.0) for g in fixed]
     out = []
+    union, union_of = None, 0           # the union of ``grown``, rebuilt only when a part was added
     for i in order:
-        union = shapely.unary_union(grown) if grown else None
-        if union is not None:
+        if grown and union_of != len(grown):
+            union, union_of = shapely.unary_union(grown), len(grown)
             shapely.prepare(union)
         best = None
         for ang in rotation_angles(parts[i], rotation, rotations):
@@ -314,14 +326,33 @@ def _bottom_left(g, x0, y0, w, h, W, H, margin, step, grown, y_max=np.inf):
     if grown is None:
         return float(xs[0]), float(ys[0])
     gb = grown.bounds
+    probe = _probe_points(g)
     for y in ys:
         if y > gb[3]:
             return float(xs[0]), float(y)
-        hit = shapely.intersects(grown, _translated_copies(g, xs - x0, y - y0))
-        free = np.flatnonzero(~hit)
+        # a copy with a probe point in the placed parts intersects them for sure: only the others get
+        # the exact polygon test (same answer, a fraction of the polygon copies and tests)
+        px = (xs - x0)[:, None] + probe[None, :, 0]
+        py = np.broadcast_to((y - y0) + probe[None, :, 1], px.shape)
+        blocked = shapely.intersects_xy(grown, px.ravel(), py.ravel()).reshape(px.shape).any(axis=1)
+        cand = np.flatnonzero(~blocked)
+        if not len(cand):
+            continue
+        hit = shapely.intersects(grown, _translated_copies(g, xs[cand] - x0, y - y0))
+        free = cand[~hit]
         if len(free):
             return float(xs[free[0]]), float(y)
     return None
+
+
+def _probe_points(g, count: int = 8) -> np.ndarray:
+    """``(≤ count+1, 2)`` points of the polygon ``g``: a point inside it and up to ``count`` vertices of
+    its exterior spread along it. Every one lies in ``g``, so a translated copy of ``g`` whose probe
+    point lies in another shape intersects that shape (the sufficient test of :func:`_bottom_left`)."""
+    ring = np.asarray(g.exterior.coords)[:-1] if hasattr(g, "exterior") else shapely.get_coordinates(g)
+    pick = ring[np.linspace(0, len(ring) - 1, min(count, len(ring))).astype(np.int64)]
+    inner = np.asarray(g.representative_point().coords)
+    return np.vstack([inner, pick])
 
 
 def _translated_copies(g, dxs, dy):

@@ -44,10 +44,11 @@ def sheet_png(drawing: SheetDrawing, path: Path, title: str = "", dpi: int = 100
     plt.close(fig)
 
 
-def model_picture(ax, V, F, piece, title=""):
+def model_picture(ax, V, F, piece, title="", rasterized: bool = False):
     """Pieces numbered on a small picture of the model: seen along its thinnest bounding-box axis (the
     side of a cow), y up unless that is the view axis (then z), turned 20° and tilted 15° for depth;
-    orthographic, painter's algorithm; labels of pieces facing away drawn grey."""
+    orthographic, painter's algorithm; labels of pieces facing away drawn grey. ``rasterized``: the
+    shaded faces become one image in vector output (PDF), the labels stay text."""
     from matplotlib.collections import PolyCollection
 
     V = np.asarray(V, dtype=np.float64)
@@ -70,7 +71,7 @@ def model_picture(ax, V, F, piece, title=""):
     cmap = __import__("matplotlib").colormaps["tab20"]
     colors = cmap(piece % 20)[:, :3] * (0.55 + 0.45 * np.abs(n[:, 2]))[:, None]
     ax.add_collection(PolyCollection(tri[order][:, :, :2], facecolors=colors[order], edgecolors=colors[order],
-                                     linewidths=0.2))
+                                     linewidths=0.2, rasterized=rasterized))
     for p in np.unique(piece):
         sel = piece == p
         cen = tri[sel].mean(axis=(0, 1))
@@ -98,7 +99,9 @@ def assembly_png(path: Path, V, F, piece, dpi: int = 110) -> None:
 
 
 def write_pdf(drawings: list[SheetDrawing], path: Path, V, F, piece, titles: list[str]) -> None:
-    """All sheets at real size, then an assembly page; deterministic (no creation date)."""
+    """All sheets at real size, then an assembly page; deterministic (no creation date). The sheets are
+    vector drawings; the assembly page's shaded faces are one 200 dpi image under vector labels (as
+    thousands of PDF paths they took ~0.7 s to write and slowed every viewer)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -115,6 +118,6 @@ def write_pdf(drawings: list[SheetDrawing], path: Path, V, F, piece, titles: lis
         w, h = (drawings[0].width, drawings[0].height) if drawings else (210.0, 297.0)
         fig = plt.figure(figsize=(w / 25.4, h / 25.4))
         model_picture(fig.add_axes([0.05, 0.05, 0.9, 0.85]), V, F, piece,
-                      title="assembly: glue edges with equal numbers; tabs fold behind (mountain)")
-        pdf.savefig(fig)
+                      title="assembly: glue edges with equal numbers; tabs fold behind (mountain)", rasterized=True)
+        pdf.savefig(fig, dpi=200)
         plt.close(fig)
