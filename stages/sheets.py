@@ -93,7 +93,7 @@ class Nesting(StageConfig):
         "spyrrow", description="spyrrow: sparrow's strip packing cut into sheets, topped up by the bottom-left "
         "placer (falls back to bottom_left when spyrrow is missing or fails); bottom_left: the true-shape "
         "bottom-left placer alone; shelf: bounding boxes in rows")
-    evaluations: int = Field(1_000_000, gt=0, description="sparrow's budget of candidate placements per strip "
+    evaluations: int = Field(300_000, gt=0, description="sparrow's budget of candidate placements per strip "
                              "solve (one per sheet but the last): with the fixed seed, the same layout on any machine")
     seconds: int = Field(60, ge=1, description="time cap per sparrow solve; a solve it stops (metric "
                          "nesting_time_capped) may differ between machines")

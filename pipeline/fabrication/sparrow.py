@@ -25,7 +25,7 @@ from shapely.geometry.polygon import orient
 class SparrowBudget:
     """Per sparrow solve: ``evaluations`` candidate placements, a time cap of ``seconds``, the ``seed``."""
 
-    evaluations: int = 1_000_000
+    evaluations: int = 300_000
     seconds: int = 60
     seed: int = 0
 
