@@ -48,8 +48,8 @@ VERSIONED_PACKAGES = ("devfab", "numpy", "scipy", "trimesh", "fast-simplificatio
                       "distributed")
 # Libraries most stages (or their previews) import: with ``isolate`` the parent imports them once before
 # the first fork, so every stage child inherits them instead of importing them again (~0.3-0.5 s each).
-SHARED_MODULES = ("matplotlib.pyplot", "matplotlib.collections", "scipy.sparse", "scipy.sparse.linalg",
-                  "scipy.spatial", "shapely")
+SHARED_MODULES = ("matplotlib.pyplot", "matplotlib.collections", "mpl_toolkits.mplot3d", "scipy.sparse",
+                  "scipy.sparse.linalg", "scipy.spatial", "shapely")
 
 
 def preload_shared_modules() -> None:

@@ -22,6 +22,7 @@ Patches of such rulings: :mod:`pipeline.geometry.rulings.traced_strips`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -114,6 +115,26 @@ class MeshFrame:
 
         return MeshFrame(F=F, X=X, N=N, G=G, adj=face_adjacency(F), VN=vertex_normals(V, F, weighting="angle"))
 
+    @cached_property
+    def hinges(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(E, W)``, each ``(m,3,3)``, for the edge opposite corner ``c`` of face ``f``: ``E[f,c]`` its
+        unit direction ``(x_{c+2} − x_{c+1}) / |·|`` and ``W[f,c]`` the unit vector in the plane of the
+        neighbour ``g = adj[f,c]`` perpendicular to it, pointing into ``g`` (``±N_g × E``, towards g's
+        centroid); zero rows on boundary edges. What :func:`_unfold_heading` turns headings with,
+        computed once per mesh instead of once per tracing step."""
+        X, m = self.X, len(self.F)
+        c = np.tile(np.arange(3), m)
+        f = np.repeat(np.arange(m), 3)
+        g = self.adj[f, c]
+        p, q = X[f, (c + 1) % 3], X[f, (c + 2) % 3]
+        e = q - p
+        e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-300)
+        gg = np.maximum(g, 0)
+        w = cross(self.N[gg], e)
+        w = np.where((np.einsum("ij,ij->i", w, X[gg].mean(axis=1) - p) < 0)[:, None], -w, w)
+        w[g < 0] = 0.0
+        return e.reshape(m, 3, 3), w.reshape(m, 3, 3)
+
 
 @dataclass(frozen=True)
 class Streamlines:
@@ -167,16 +188,10 @@ def _unfold_heading(frame: MeshFrame, f: np.ndarray, g: np.ndarray, exit_corner:
     """Carry headings ``d`` (in the planes of faces ``f``) across the edge opposite ``exit_corner`` into
     faces ``g``: the component along the edge is kept, the crossing component is turned into the plane
     of ``g`` (the hinge rotation that unfolds the two faces into one plane)."""
-    X = frame.X
-    p = X[f, (exit_corner + 1) % 3]
-    q = X[f, (exit_corner + 2) % 3]
-    e = q - p
-    e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-300)
+    E, W = frame.hinges                 # unit edge and in-plane normal into g (``g = adj[f, exit_corner]``)
+    e, w = E[f, exit_corner], W[f, exit_corner]
     along = np.einsum("ij,ij->i", d, e)
     across = np.linalg.norm(d - along[:, None] * e, axis=1)
-    w = cross(frame.N[g], e)
-    # w must point into g: from the shared edge towards g's centroid
-    w = np.where((np.einsum("ij,ij->i", w, X[g].mean(axis=1) - p) < 0)[:, None], -w, w)
     out = along[:, None] * e + across[:, None] * w
     return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
 
@@ -226,15 +241,17 @@ def trace_streamlines(frame: MeshFrame, field: np.ndarray | None, allowed: np.nd
             dn = np.where((np.einsum("ij,ij->i", r, dl) < 0)[:, None], -r, r)
             turned = np.einsum("ij,ij->i", dn, dl) < cos_turn
         rate = np.einsum("tij,tj->ti", G[fl], dn)
-        ec = np.maximum(el, 0)
-        back = (el >= 0) & (rate[k, ec] < 0) & (bl[k, ec] < 1e-12) & (field is not None)
-        if back.any():
-            dn[back] = dl[back]
-            rate[back] = np.einsum("tij,tj->ti", G[fl[back]], dn[back])
-            turned[back] = False
+        if field is not None:      # (a geodesic's heading never points back through its entry edge)
+            ec = np.maximum(el, 0)
+            back = (el >= 0) & (rate[k, ec] < 0) & (bl[k, ec] < 1e-12)
+            if back.any():
+                dn[back] = dl[back]
+                rate[back] = np.einsum("tij,tj->ti", G[fl[back]], dn[back])
+                turned[back] = False
         with np.errstate(divide="ignore", invalid="ignore"):
             tt = np.where(rate < -1e-300, -bl / rate, np.inf)
-        tt[back, ec[back]] = np.inf                   # never straight back out through the entry edge
+        if field is not None:
+            tt[back, ec[back]] = np.inf               # never straight back out through the entry edge
         ex = np.argmin(tt, axis=1)
         t = tt[k, ex]
         stop = turned | ~np.isfinite(t)
