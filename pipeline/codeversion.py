@@ -39,6 +39,21 @@ def _resolve_relative(module: str, is_package: bool, level: int, target: str | N
     return ".".join(base + ([target] if target else []))
 
 
+def _import_statements(node: ast.AST):
+    """Every ``import`` / ``from … import`` statement under ``node``, at any depth: only the statement
+    lists (bodies, ``else``/``finally`` blocks, exception handlers, match cases) are walked, since an
+    expression cannot hold a statement; the same statements as ``ast.walk`` finds, visiting a tenth
+    of the nodes."""
+    for _, value in ast.iter_fields(node):
+        if not isinstance(value, list):
+            continue
+        for child in value:
+            if isinstance(child, (ast.Import, ast.ImportFrom)):
+                yield child
+            elif isinstance(child, (ast.stmt, ast.excepthandler, ast.match_case)):
+                yield from _import_statements(child)
+
+
 @lru_cache(maxsize=None)
 def _direct_imports(name: str, source: bytes) -> tuple[frozenset[str], frozenset[str]]:
     """(project modules, top-level external module names) imported anywhere in one module's source."""
@@ -58,7 +73,7 @@ def _direct_imports(name: str, source: bytes) -> tuple[frozenset[str], frozenset
         elif top:
             external.add(top)
 
-    for node in ast.walk(tree):
+    for node in _import_statements(tree):
         if isinstance(node, ast.Import):
             for alias in node.names:
                 add(alias.name)
@@ -108,11 +123,20 @@ def library_versions(modules: list[str]) -> dict[str, str]:
     out = {}
     for mod in modules:
         for dist in dists.get(mod, ()):
-            try:
-                out[dist] = metadata.version(dist)
-            except metadata.PackageNotFoundError:
-                continue
+            version = _version(dist)
+            if version is not None:
+                out[dist] = version
     return dict(sorted(out.items()))
+
+
+@lru_cache(maxsize=None)
+def _version(dist: str) -> str | None:
+    """Installed version of distribution ``dist`` (None if it is not installed), looked up once per
+    process: every stage's closure asks for numpy's, scipy's, ..."""
+    try:
+        return metadata.version(dist)
+    except metadata.PackageNotFoundError:
+        return None
 
 
 def code_version(module: str) -> str:
