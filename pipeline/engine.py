@@ -52,6 +52,29 @@ SHARED_MODULES = ("matplotlib.pyplot", "matplotlib.collections", "mpl_toolkits.m
                   "scipy.sparse.linalg", "scipy.spatial", "shapely")
 
 
+# Heavy libraries a single later stage imports (milling: OpenCascade, ~1-2 s; scipy.interpolate; sheets:
+# ezdxf): the parent imports them while it waits for a long stage child (see BackgroundImports).
+BACKGROUND_MODULES = ("OCP", "scipy.interpolate", "ezdxf")
+
+
+class BackgroundImports:
+    """The ``idle`` work of :func:`~pipeline.isolation.call_in_child` for the Runner: one module of
+    ``names`` imported per call, so the children forked after it start with it loaded. A module that
+    fails to import is skipped (the stage that needs it reports the error itself)."""
+
+    def __init__(self, names=BACKGROUND_MODULES):
+        self.todo = [n for n in names if n not in sys.modules]
+
+    def __call__(self) -> bool:
+        if self.todo:
+            name = self.todo.pop(0)
+            try:
+                importlib.import_module(name)
+            except Exception:  # noqa: BLE001 - optional here; the stage's own import raises it
+                pass
+        return bool(self.todo)
+
+
 def preload_shared_modules() -> None:
     """Import :data:`SHARED_MODULES` (matplotlib on its non-interactive Agg backend, the one every
     preview and figure uses), so that forked stage children start with them loaded."""
@@ -424,6 +447,7 @@ class Runner:
         self.log = log or (lambda msg: None if quiet else print(msg, file=sys.stderr))
         self._artifacts: dict[str, Any] = {}
         self._keys: dict[str, str] = {}
+        self._background = BackgroundImports() if isolate else None
 
     # -- input ---------------------------------------------------------------------------------
     def input_key(self) -> str:
@@ -458,7 +482,7 @@ class Runner:
             def work() -> str:
                 return str(compute_entry(stage, self.config.stages[stage.name], inputs, self.cache, key,
                                          self.quiet)[0])
-            return Path(call_in_child(work, on_stop=self.cache.discard_by))
+            return Path(call_in_child(work, on_stop=self.cache.discard_by, idle=self._background))
         entry, result = compute_entry(stage, self.config.stages[stage.name], inputs, self.cache, key, self.quiet)
         self._artifacts[stage.name] = result
         return entry

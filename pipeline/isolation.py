@@ -18,6 +18,7 @@ import multiprocessing
 import pickle
 import signal
 import threading
+import time
 import traceback
 from typing import Any, Callable
 
@@ -89,26 +90,36 @@ def stop_child(proc, grace: float = 2.0) -> None:
         proc.join()
 
 
-def call_in_child(fn: Callable[..., Any], *args: Any, on_stop: Callable[[int], None] | None = None) -> Any:
+def call_in_child(fn: Callable[..., Any], *args: Any, on_stop: Callable[[int], None] | None = None,
+                  idle: Callable[[], bool] | None = None, idle_after: float = 2.0) -> Any:
     """``fn(*args)`` computed in a forked child; its (picklable) result is returned.
 
     ``on_stop(pid)`` is called after the child was stopped by a signal or died, so the caller can
-    remove what it left (e.g. cache temporary folders named after the child's pid)."""
+    remove what it left (e.g. cache temporary folders named after the child's pid). ``idle()``, if
+    given, is called again and again in the parent while the child has been working for at least
+    ``idle_after`` seconds and has not answered: one short piece of work per call (the pipe is polled
+    between calls, so the answer waits at most one piece), returning False once it has none left. It
+    runs in the parent's main thread: no thread exists at the next fork, and Ctrl-C stops it like the
+    waiting."""
     ctx = multiprocessing.get_context("fork")
     parent_end, child_end = ctx.Pipe(duplex=False)
     proc = ctx.Process(target=_child_main, args=(child_end, fn, args), daemon=True)
     proc.start()
     child_end.close()
     message = None
+    started, more = time.monotonic(), idle is not None
     try:
         while message is None:
-            if parent_end.poll(0.1):
+            busy = more and time.monotonic() - started >= idle_after
+            if parent_end.poll(0.0 if busy else 0.1):
                 try:
                     message = parent_end.recv()
                 except EOFError:
                     break
             elif not proc.is_alive() and not parent_end.poll(0):
                 break
+            elif busy:
+                more = bool(idle())
         proc.join()
     except BaseException:
         stop_child(proc)

@@ -286,3 +286,29 @@ def test_isolated_stages_give_the_same_bytes_and_user_errors_pass_through(tmp_pa
     with pytest.raises(DegenerateMeshError, match="the mesh is degenerate"):
         Runner(make_config(tmp_path / "c", ["shift.dz=2"]), tmp_path / "c" / "out", registry=reg, quiet=True,
                isolate=True).run()
+
+
+def test_parent_idle_work_runs_while_the_child_works_and_never_delays_the_answer():
+    """call_in_child's ``idle`` pieces run in the parent only after ``idle_after`` seconds of the
+    child's work, one per poll, until one returns False; a child that answers sooner gets no idle
+    call; the child's result is returned either way."""
+    import os
+    import time
+
+    from pipeline.isolation import call_in_child
+
+    calls = []
+
+    def piece():
+        calls.append(os.getpid())
+        time.sleep(0.05)
+        return len(calls) < 3                      # three pieces of work, then none left
+
+    def slow():
+        time.sleep(1.0)
+        return os.getpid()
+
+    child = call_in_child(slow, idle=piece, idle_after=0.2)
+    assert child != os.getpid() and calls == [os.getpid()] * 3     # in the parent, stopped when done
+    calls.clear()
+    assert call_in_child(lambda: 7, idle=piece, idle_after=5.0) == 7 and calls == []
