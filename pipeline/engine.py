@@ -374,12 +374,16 @@ def input_artifact_path(cache: Cache, key: str) -> Path:
 
 
 def publish_run(config: RunConfig, out_root: Path, cache: Cache, records: list[StageRecord], input_key: str,
-                extra: Mapping[str, Any] | None = None, finalize: Callable[[Path], Any] | None = None) -> dict:
+                extra: Mapping[str, Any] | None = None, finalize: Callable[[Path], Any] | None = None,
+                figures_from: Path | None = None) -> dict:
     """Copy each stage's cache entry into a fresh ``out_root/<run name>/`` and swap it in place of the
     old one; write ``manifest.json`` (resolved config, versions, per-stage status/key/timings/metrics/
     files, plus ``extra``), then ``finalize(staging folder)`` (the run report), all before the swap:
     a run folder is only ever replaced by a complete one. SIGINT/SIGTERM are held during the two
-    renames of the swap, so a reader never sees the old folder gone and the new one not yet there."""
+    renames of the swap, so a reader never sees the old folder gone and the new one not yet there.
+    ``figures_from``: a folder whose ``report/<stage>/`` figure folders (stamped with their stage's
+    cache key, :mod:`pipeline.reports.figures`) were drawn during the run; they replace the previous
+    run's, and the report reuses those whose key matches."""
     out_root = Path(out_root)
     run_dir = out_root / config.name
     out_root.mkdir(parents=True, exist_ok=True)
@@ -408,6 +412,11 @@ def publish_run(config: RunConfig, out_root: Path, cache: Cache, records: list[S
         (staging / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=False) + "\n")
         if (run_dir / "report").is_dir():  # report plots are keyed by stage keys; the report reuses them
             shutil.copytree(run_dir / "report", staging / "report")
+        drawn = Path(figures_from) / "report" if figures_from is not None else None
+        if drawn is not None and drawn.is_dir():
+            for folder in drawn.iterdir():
+                shutil.rmtree(staging / "report" / folder.name, ignore_errors=True)
+                shutil.copytree(folder, staging / "report" / folder.name)
         if finalize is not None:
             finalize(staging)
         old = None
@@ -448,6 +457,8 @@ class Runner:
         self._artifacts: dict[str, Any] = {}
         self._keys: dict[str, str] = {}
         self._background = BackgroundImports() if isolate else None
+        self._figure_queue: list[tuple[Stage, str, Path]] = []   # computed stages whose figures to draw
+        self._figures_dir: Path | None = None                      # where they were drawn (see _idle)
 
     # -- input ---------------------------------------------------------------------------------
     def input_key(self) -> str:
@@ -482,13 +493,41 @@ class Runner:
             def work() -> str:
                 return str(compute_entry(stage, self.config.stages[stage.name], inputs, self.cache, key,
                                          self.quiet)[0])
-            return Path(call_in_child(work, on_stop=self.cache.discard_by, idle=self._background))
+            return Path(call_in_child(work, on_stop=self.cache.discard_by, idle=self._idle))
         entry, result = compute_entry(stage, self.config.stages[stage.name], inputs, self.cache, key, self.quiet)
         self._artifacts[stage.name] = result
         return entry
 
+    def _idle(self) -> bool:
+        """One piece of the work the parent does while it waits for a stage child (``isolate``): draw
+        the report figures of the next stage computed earlier in this run into
+        ``_figures_dir/report/<stage>/`` (stamped with its cache key, so the report reuses them instead
+        of drawing them after the last stage), else import the next of :data:`BACKGROUND_MODULES`.
+        Returns whether work is left."""
+        if not self._figure_queue:
+            self._background()
+        else:
+            from pipeline.reports.figures import draw_stage_figures
+
+            stage, key, entry = self._figure_queue.pop(0)
+            if self._figures_dir is None:
+                self.out_root.mkdir(parents=True, exist_ok=True)
+                self._figures_dir = Path(tempfile.mkdtemp(prefix=".figures.", dir=self.out_root))
+            (self._figures_dir / stage.name).mkdir()
+            (self._figures_dir / stage.name / "artifact").symlink_to((entry / "artifact").resolve())
+            draw_stage_figures(self._figures_dir, stage, key)
+        return bool(self._background.todo or self._figure_queue)
+
     def run(self, until: str | None = None, force: bool = False,
             finalize: Callable[[Path], Any] | None = None) -> dict:
+        try:
+            return self._run(until, force, finalize)
+        finally:
+            if self._figures_dir is not None:
+                shutil.rmtree(self._figures_dir, ignore_errors=True)
+                self._figures_dir = None
+
+    def _run(self, until: str | None, force: bool, finalize: Callable[[Path], Any] | None) -> dict:
         """Run (or fetch from cache) every needed stage, then publish ``out/<name>/`` atomically;
         ``finalize(folder)`` completes the run folder before it is swapped in (the report)."""
         names = stages_needed(self.registry, until)
@@ -510,7 +549,10 @@ class Runner:
                         self.cache.discard(existing)
                 entry = self._compute(stage, key)
                 status = "ran"
+                if self.isolate and stage.figures is not None:
+                    self._figure_queue.append((stage, key, entry))
             seconds = time.perf_counter() - t0
             records.append(stage_record(name, status, key, entry, seconds))
             self.log(f"{name}: {status} ({seconds:.2f} s)")
-        return publish_run(self.config, self.out_root, self.cache, records, self._keys[INPUT], finalize=finalize)
+        return publish_run(self.config, self.out_root, self.cache, records, self._keys[INPUT], finalize=finalize,
+                           figures_from=self._figures_dir)

@@ -312,3 +312,46 @@ def test_parent_idle_work_runs_while_the_child_works_and_never_delays_the_answer
     assert child != os.getpid() and calls == [os.getpid()] * 3     # in the parent, stopped when done
     calls.clear()
     assert call_in_child(lambda: 7, idle=piece, idle_after=5.0) == 7 and calls == []
+
+
+def test_isolated_run_draws_the_report_figures_while_a_later_stage_works(tmp_path):
+    """With ``isolate`` the parent draws a computed stage's report figures while it waits for a later
+    stage child (one that works longer than call_in_child's idle delay); the report then reuses them
+    (drawn once, before the report), they are the bytes a plain run's report draws, and the folder
+    they were drawn in is gone after the run."""
+    import time
+
+    from pipeline.reports.run import write_run_report
+
+    drawn = []
+
+    def figures_scale(artifact, folder):
+        drawn.append(len(artifact.F))
+        (folder / "faces.txt").write_text(f"{len(artifact.F)} faces\n")
+        return [("faces", "faces.txt")]
+
+    def run_slow_shift(inputs, cfg, ctx):
+        time.sleep(3.0)
+        return run_shift(inputs, cfg, ctx)
+
+    reg = dict(REGISTRY)
+    reg["scale"] = Stage("scale", "", (INPUT,), ScaleConfig, run_scale, preview_none, THIS, figures=figures_scale)
+    reg["shift"] = Stage("shift", "", ("scale",), ShiftConfig, run_slow_shift, preview_none, THIS)
+    reg = topological_order(reg)
+    before_report = []
+
+    def report(folder):
+        before_report.append(len(drawn))
+        return write_run_report(folder, reg)
+
+    iso = Runner(make_config(tmp_path / "a"), tmp_path / "a" / "out", registry=reg, quiet=True, isolate=True)
+    a = Path(iso.run(until="shift", finalize=report)["run_dir"])
+    assert before_report == [1] and len(drawn) == 1          # drawn during the run, reused by the report
+    drawn.clear()
+    b = Path(Runner(make_config(tmp_path / "b"), tmp_path / "b" / "out", registry=reg, quiet=True)
+             .run(until="shift", finalize=lambda f: write_run_report(f, reg))["run_dir"])
+    assert len(drawn) == 1                                    # a plain run draws them in its report
+    files = sorted(p.relative_to(b / "report") for p in (b / "report").rglob("*") if p.is_file())
+    assert files and files == sorted(p.relative_to(a / "report") for p in (a / "report").rglob("*") if p.is_file())
+    assert all((a / "report" / f).read_bytes() == (b / "report" / f).read_bytes() for f in files)
+    assert not [p for p in (tmp_path / "a" / "out").iterdir() if p.name.startswith(".")]
