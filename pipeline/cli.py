@@ -95,8 +95,11 @@ def cmd_run(args) -> int:
     registry = discover_stages()
     config = load_run_config(args.config, _stage_models(registry), args.overrides, args.input)
     check_run_config(registry, config, args.until)   # validates --until too, before any work
-    runner = Runner(config, output_root(args.out), registry=registry, quiet=args.quiet, isolate=True)
+    from pipeline.reports.figures import draw_stage_figures
     from pipeline.reports.run import write_run_report
+
+    runner = Runner(config, output_root(args.out), registry=registry, quiet=args.quiet, isolate=True,
+                    predraw=draw_stage_figures)
 
     manifest = runner.run(until=args.until, force=args.force, finalize=write_run_report)
     report = Path(manifest["run_dir"]) / "index.html"

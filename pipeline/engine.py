@@ -442,11 +442,14 @@ class Runner:
 
     With ``isolate`` (what ``devfab run`` uses) each stage that has to be computed runs in a forked
     child process (:func:`pipeline.isolation.call_in_child`), so Ctrl-C or SIGTERM stops it at once
-    even inside a C extension; the child commits its cache entry and the parent reads it back."""
+    even inside a C extension; the child commits its cache entry and the parent reads it back. While
+    it waits, the parent draws the report figures of the stages computed before with ``predraw(folder,
+    stage, key)`` (the report's :func:`~pipeline.reports.figures.draw_stage_figures`, given by the
+    caller) and imports :data:`BACKGROUND_MODULES` (:meth:`_idle`)."""
 
     def __init__(self, config: RunConfig, out_root: Path, registry: Mapping[str, Stage] | None = None,
                  cache_root: Path | None = None, quiet: bool = False, log: Callable[[str], None] | None = None,
-                 isolate: bool = False):
+                 isolate: bool = False, predraw: Callable[[Path, Stage, str], Any] | None = None):
         self.config = config
         self.isolate = isolate
         self.registry = dict(registry) if registry is not None else discover_stages()
@@ -457,6 +460,7 @@ class Runner:
         self._artifacts: dict[str, Any] = {}
         self._keys: dict[str, str] = {}
         self._background = BackgroundImports() if isolate else None
+        self._predraw = predraw if isolate else None
         self._figure_queue: list[tuple[Stage, str, Path]] = []   # computed stages whose figures to draw
         self._figures_dir: Path | None = None                      # where they were drawn (see _idle)
 
@@ -507,15 +511,13 @@ class Runner:
         if not self._figure_queue:
             self._background()
         else:
-            from pipeline.reports.figures import draw_stage_figures
-
             stage, key, entry = self._figure_queue.pop(0)
             if self._figures_dir is None:
                 self.out_root.mkdir(parents=True, exist_ok=True)
                 self._figures_dir = Path(tempfile.mkdtemp(prefix=".figures.", dir=self.out_root))
             (self._figures_dir / stage.name).mkdir()
             (self._figures_dir / stage.name / "artifact").symlink_to((entry / "artifact").resolve())
-            draw_stage_figures(self._figures_dir, stage, key)
+            self._predraw(self._figures_dir, stage, key)
         return bool(self._background.todo or self._figure_queue)
 
     def run(self, until: str | None = None, force: bool = False,
@@ -549,7 +551,7 @@ class Runner:
                         self.cache.discard(existing)
                 entry = self._compute(stage, key)
                 status = "ran"
-                if self.isolate and stage.figures is not None:
+                if self._predraw is not None and stage.figures is not None:
                     self._figure_queue.append((stage, key, entry))
             seconds = time.perf_counter() - t0
             records.append(stage_record(name, status, key, entry, seconds))

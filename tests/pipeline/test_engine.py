@@ -321,6 +321,7 @@ def test_isolated_run_draws_the_report_figures_while_a_later_stage_works(tmp_pat
     they were drawn in is gone after the run."""
     import time
 
+    from pipeline.reports.figures import draw_stage_figures
     from pipeline.reports.run import write_run_report
 
     drawn = []
@@ -344,7 +345,8 @@ def test_isolated_run_draws_the_report_figures_while_a_later_stage_works(tmp_pat
         before_report.append(len(drawn))
         return write_run_report(folder, reg)
 
-    iso = Runner(make_config(tmp_path / "a"), tmp_path / "a" / "out", registry=reg, quiet=True, isolate=True)
+    iso = Runner(make_config(tmp_path / "a"), tmp_path / "a" / "out", registry=reg, quiet=True, isolate=True,
+                 predraw=draw_stage_figures)
     a = Path(iso.run(until="shift", finalize=report)["run_dir"])
     assert before_report == [1] and len(drawn) == 1          # drawn during the run, reused by the report
     drawn.clear()
