@@ -65,6 +65,17 @@ class BackgroundImports:
     def __init__(self, names=BACKGROUND_MODULES):
         self.todo = [n for n in names if n not in sys.modules]
 
+    def keep_used_by(self, stages) -> None:
+        """Keep only the modules whose top-level package the code of ``stages`` imports (their
+        :func:`~pipeline.codeversion.module_closure`): ``--until develop`` imports no OpenCascade."""
+        from pipeline.codeversion import module_closure
+
+        used = set()
+        for stage in stages:
+            if stage.module:
+                used.update(module_closure(stage.module)[1])
+        self.todo = [n for n in self.todo if n.split(".")[0] in used]
+
     def __call__(self) -> bool:
         if self.todo:
             name = self.todo.pop(0)
@@ -533,6 +544,8 @@ class Runner:
         """Run (or fetch from cache) every needed stage, then publish ``out/<name>/`` atomically;
         ``finalize(folder)`` completes the run folder before it is swapped in (the report)."""
         names = stages_needed(self.registry, until)
+        if self._background is not None:
+            self._background.keep_used_by(self.registry[n] for n in names)
         self.cache.clean_stale()
         self._keys[INPUT] = self.input_key()
         records: list[StageRecord] = []
