@@ -47,6 +47,54 @@ INPUT = "input"
 VERSIONED_PACKAGES = ("devfab", "numpy", "scipy", "trimesh", "fast-simplification", "shapely", "ezdxf",
                       "cadquery-ocp", "pydantic", "PyYAML", "matplotlib", "pillow", "Hershey-Fonts", "tqdm",
                       "distributed")
+# Libraries most stages (or their previews) import: with ``isolate`` the parent imports them once before
+# the first fork, so every stage child inherits them instead of importing them again (~0.3-0.5 s each).
+SHARED_MODULES = ("matplotlib.pyplot", "matplotlib.collections", "mpl_toolkits.mplot3d", "scipy.sparse",
+                  "scipy.sparse.linalg", "scipy.spatial", "shapely")
+
+
+# Heavy libraries a single later stage imports (milling: OpenCascade, ~1-2 s; scipy.interpolate; sheets:
+# ezdxf): the parent imports them while it waits for a long stage child (see BackgroundImports).
+BACKGROUND_MODULES = ("OCP", "scipy.interpolate", "ezdxf")
+
+
+class BackgroundImports:
+    """The ``idle`` work of :func:`~pipeline.isolation.call_in_child` for the Runner: one module of
+    ``names`` imported per call, so the children forked after it start with it loaded. A module that
+    fails to import is skipped (the stage that needs it reports the error itself)."""
+
+    def __init__(self, names=BACKGROUND_MODULES):
+        self.todo = [n for n in names if n not in sys.modules]
+
+    def keep_used_by(self, stages) -> None:
+        """Keep only the modules whose top-level package the code of ``stages`` imports (their
+        :func:`~pipeline.codeversion.module_closure`): ``--until develop`` imports no OpenCascade."""
+        from pipeline.codeversion import module_closure
+
+        used = set()
+        for stage in stages:
+            if stage.module:
+                used.update(module_closure(stage.module)[1])
+        self.todo = [n for n in self.todo if n.split(".")[0] in used]
+
+    def __call__(self) -> bool:
+        if self.todo:
+            name = self.todo.pop(0)
+            try:
+                importlib.import_module(name)
+            except Exception:  # noqa: BLE001 - optional here; the stage's own import raises it
+                pass
+        return bool(self.todo)
+
+
+def preload_shared_modules() -> None:
+    """Import :data:`SHARED_MODULES` (matplotlib on its non-interactive Agg backend, the one every
+    preview and figure uses), so that forked stage children start with them loaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    for name in SHARED_MODULES:
+        importlib.import_module(name)
 
 
 @dataclass(frozen=True)
@@ -339,12 +387,16 @@ def input_artifact_path(cache: Cache, key: str) -> Path:
 
 
 def publish_run(config: RunConfig, out_root: Path, cache: Cache, records: list[StageRecord], input_key: str,
-                extra: Mapping[str, Any] | None = None, finalize: Callable[[Path], Any] | None = None) -> dict:
+                extra: Mapping[str, Any] | None = None, finalize: Callable[[Path], Any] | None = None,
+                figures_from: Path | None = None) -> dict:
     """Copy each stage's cache entry into a fresh ``out_root/<run name>/`` and swap it in place of the
     old one; write ``manifest.json`` (resolved config, versions, per-stage status/key/timings/metrics/
     files, plus ``extra``), then ``finalize(staging folder)`` (the run report), all before the swap:
     a run folder is only ever replaced by a complete one. SIGINT/SIGTERM are held during the two
-    renames of the swap, so a reader never sees the old folder gone and the new one not yet there."""
+    renames of the swap, so a reader never sees the old folder gone and the new one not yet there.
+    ``figures_from``: a folder whose ``report/<stage>/`` figure folders (stamped with their stage's
+    cache key, :mod:`pipeline.reports.figures`) were drawn during the run; they replace the previous
+    run's, and the report reuses those whose key matches."""
     out_root = Path(out_root)
     run_dir = out_root / config.name
     out_root.mkdir(parents=True, exist_ok=True)
@@ -373,6 +425,11 @@ def publish_run(config: RunConfig, out_root: Path, cache: Cache, records: list[S
         (staging / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=False) + "\n")
         if (run_dir / "report").is_dir():  # report plots are keyed by stage keys; the report reuses them
             shutil.copytree(run_dir / "report", staging / "report")
+        drawn = Path(figures_from) / "report" if figures_from is not None else None
+        if drawn is not None and drawn.is_dir():
+            for folder in drawn.iterdir():
+                shutil.rmtree(staging / "report" / folder.name, ignore_errors=True)
+                shutil.copytree(folder, staging / "report" / folder.name)
         if finalize is not None:
             finalize(staging)
         old = None
@@ -398,11 +455,14 @@ class Runner:
 
     With ``isolate`` (what ``devfab run`` uses) each stage that has to be computed runs in a forked
     child process (:func:`pipeline.isolation.call_in_child`), so Ctrl-C or SIGTERM stops it at once
-    even inside a C extension; the child commits its cache entry and the parent reads it back."""
+    even inside a C extension; the child commits its cache entry and the parent reads it back. While
+    it waits, the parent draws the report figures of the stages computed before with ``predraw(folder,
+    stage, key)`` (the report's :func:`~pipeline.reports.figures.draw_stage_figures`, given by the
+    caller) and imports :data:`BACKGROUND_MODULES` (:meth:`_idle`)."""
 
     def __init__(self, config: RunConfig, out_root: Path, registry: Mapping[str, Stage] | None = None,
                  cache_root: Path | None = None, quiet: bool = False, log: Callable[[str], None] | None = None,
-                 isolate: bool = False):
+                 isolate: bool = False, predraw: Callable[[Path, Stage, str], Any] | None = None):
         self.config = config
         self.isolate = isolate
         self.registry = dict(registry) if registry is not None else discover_stages()
@@ -412,6 +472,10 @@ class Runner:
         self.log = log or (lambda msg: None if quiet else print(msg, file=sys.stderr))
         self._artifacts: dict[str, Any] = {}
         self._keys: dict[str, str] = {}
+        self._background = BackgroundImports() if isolate else None
+        self._predraw = predraw if isolate else None
+        self._figure_queue: list[tuple[Stage, str, Path]] = []   # computed stages whose figures to draw
+        self._figures_dir: Path | None = None                      # where they were drawn (see _idle)
 
     # -- input ---------------------------------------------------------------------------------
     def input_key(self) -> str:
@@ -442,19 +506,48 @@ class Runner:
     def _compute(self, stage: Stage, key: str) -> Path:
         inputs = {name: self.artifact(name) for name in stage.inputs}
         if self.isolate:
+            preload_shared_modules()
             def work() -> str:
                 return str(compute_entry(stage, self.config.stages[stage.name], inputs, self.cache, key,
                                          self.quiet)[0])
-            return Path(call_in_child(work, on_stop=self.cache.discard_by))
+            return Path(call_in_child(work, on_stop=self.cache.discard_by, idle=self._idle))
         entry, result = compute_entry(stage, self.config.stages[stage.name], inputs, self.cache, key, self.quiet)
         self._artifacts[stage.name] = result
         return entry
 
+    def _idle(self) -> bool:
+        """One piece of the work the parent does while it waits for a stage child (``isolate``): draw
+        the report figures of the next stage computed earlier in this run into
+        ``_figures_dir/report/<stage>/`` (stamped with its cache key, so the report reuses them instead
+        of drawing them after the last stage), else import the next of :data:`BACKGROUND_MODULES`.
+        Returns whether work is left."""
+        if not self._figure_queue:
+            self._background()
+        else:
+            stage, key, entry = self._figure_queue.pop(0)
+            if self._figures_dir is None:
+                self.out_root.mkdir(parents=True, exist_ok=True)
+                self._figures_dir = Path(tempfile.mkdtemp(prefix=".figures.", dir=self.out_root))
+            (self._figures_dir / stage.name).mkdir()
+            (self._figures_dir / stage.name / "artifact").symlink_to((entry / "artifact").resolve())
+            self._predraw(self._figures_dir, stage, key)
+        return bool(self._background.todo or self._figure_queue)
+
     def run(self, until: str | None = None, force: bool = False,
             finalize: Callable[[Path], Any] | None = None) -> dict:
+        try:
+            return self._run(until, force, finalize)
+        finally:
+            if self._figures_dir is not None:
+                shutil.rmtree(self._figures_dir, ignore_errors=True)
+                self._figures_dir = None
+
+    def _run(self, until: str | None, force: bool, finalize: Callable[[Path], Any] | None) -> dict:
         """Run (or fetch from cache) every needed stage, then publish ``out/<name>/`` atomically;
         ``finalize(folder)`` completes the run folder before it is swapped in (the report)."""
         names = stages_needed(self.registry, until)
+        if self._background is not None:
+            self._background.keep_used_by(self.registry[n] for n in names)
         self.cache.clean_stale()
         self._keys[INPUT] = self.input_key()
         records: list[StageRecord] = []
@@ -473,7 +566,10 @@ class Runner:
                         self.cache.discard(existing)
                 entry = self._compute(stage, key)
                 status = "ran"
+                if self._predraw is not None and stage.figures is not None:
+                    self._figure_queue.append((stage, key, entry))
             seconds = time.perf_counter() - t0
             records.append(stage_record(name, status, key, entry, seconds))
             self.log(f"{name}: {status} ({seconds:.2f} s)")
-        return publish_run(self.config, self.out_root, self.cache, records, self._keys[INPUT], finalize=finalize)
+        return publish_run(self.config, self.out_root, self.cache, records, self._keys[INPUT], finalize=finalize,
+                           figures_from=self._figures_dir)
