@@ -194,9 +194,10 @@ def _fast_simplify(V, F, target_faces, guarded, preserve_border: bool = False):
         Fw = np.concatenate([F] + extra_f)
     ncap = len(Fw) - len(F)
     goal = target_faces + ncap
-    # the library needs writable C-contiguous arrays (artifacts hold read-only ones)
+    # the library needs writable C-contiguous arrays (artifacts hold read-only ones); it copies the
+    # faces into 32-bit indices itself, so they are handed over as such (half the copy of int64)
     Vw = np.array(Vw, dtype=np.float64, order="C", copy=True)
-    Fw = np.array(Fw, dtype=np.int64, order="C", copy=True)
+    Fw = np.array(Fw, dtype=np.int32, order="C", copy=True)
     options = {"preserve_border": True} if preserve_border else {}
     Vd, Fd = fast_simplification.simplify(Vw, Fw, target_reduction=1.0 - goal / len(Fw), **options)
     Vd = np.asarray(Vd, dtype=np.float64)
