@@ -34,7 +34,8 @@ utilisation_min_full (lowest over all but the last sheet), pieces, seams, tabs, 
 closed_slits (glued runs whose two copies already coincide in the plane: no tab, no ID, not cut),
 cut_length_mm, score_length_mm (creases and joined seams), tab_fold_length_mm, score_over_cut
 (score_length_mm / cut_length_mm), bend_guides, mm_per_unit, pieces_not_simple (flattened outlines that
-touch or overlap themselves: cut as their cleaned union, slits left uncut), labels_outside (labels that
+touch or overlap themselves: cut as their cleaned union, slits left uncut), pieces_overlapping_themselves
+(those of them that cross or cover themselves rather than only touch at points), labels_outside (labels that
 did not fit inside their piece even at the smallest size), scale_shrink (mm_per_unit / the requested
 one: < 1 when ``oversize: shrink`` had to scale the model down so every piece fits a sheet),
 oversize_pieces (pieces on a sheet of their own size), pieces_split (``oversize: split``, the default:
@@ -263,6 +264,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "score_length_mm": score_mm, "tab_fold_length_mm": tab_fold_mm, "score_over_cut": score_mm / max(cut_mm, 1e-300),
         "bend_guides": sum(len(d.guide) for d in drawings),
         "mm_per_unit": k, "pieces_not_simple": out.self_overlap,
+        "pieces_overlapping_themselves": int(sum(out.overlapping)),
         "labels_outside": sum(not lab.inside for lab in labels),
         "scale_shrink": k / k_requested, "oversize_pieces": len(too_big), "pieces_split": splits,
         "fallback_layout": nest_info["fallback"], "nesting_sparrow_sheets": nest_info["sparrow_sheets"],
@@ -277,7 +279,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "pieces": [{"piece": p + 1, "sheet": place[p].sheet + 1, "angle_rad": round(place[p].angle, 12),
                     "offset_mm": [round(place[p].dx, 6), round(place[p].dy, 6)],
                     "area_mm2": round(piece_area[p], 4), "tabs": len(tabs[p]),
-                    "tab_area_mm2": round(sum(t.area for t in tabs[p]), 6), "outline_simple": bool(out.valid[p])}
+                    "tab_area_mm2": round(sum(t.area for t in tabs[p]), 6), "outline_simple": bool(out.valid[p]),
+                    "outline_overlaps": bool(out.overlapping[p])}
                    for p in range(P)],
         "seams": seam_records(runs, pieces, place), "labels": label_records(labels, place),
         "utilisation_per_sheet": [round(u, 6) for u in used],

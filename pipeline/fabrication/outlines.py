@@ -35,7 +35,8 @@ class OutlineSettings:
 @dataclass(frozen=True)
 class Outlines:
     """Result of :func:`piece_outlines`, per piece: ``polys`` (the outline polygon; a self-touching
-    outline as its cleaned union), ``valid`` (the outline was a simple polygon), ``tabs`` (tab
+    outline as its cleaned union), ``valid`` (the outline was a simple polygon), ``overlapping``
+    (the outline crosses or covers itself, :func:`outline_overlaps_itself`), ``tabs`` (tab
     polygons), ``cut_polys`` (cuttable contours), ``footprints`` (their union); ``runs`` (dicts:
     ``seam``, the printed ``id`` — the seam's, with :func:`~pipeline.fabrication.labels.letters` when
     it has several runs — ``sides`` = both (piece, loop rows), ``tab_side`` 0/1/None, ``closed``); the
@@ -44,6 +45,7 @@ class Outlines:
 
     polys: list
     valid: list
+    overlapping: list
     tabs: list
     runs: list
     cut_polys: list
@@ -52,20 +54,36 @@ class Outlines:
     area_mismatch: float
 
 
-def piece_polygons(pieces) -> tuple[list, list, int]:
-    """``(polygons, valid, not simple)``: each piece's outline as a polygon; an outline that touches or
-    overlaps itself becomes the union of the polygonal parts of its ``make_valid`` repair."""
-    polys, self_overlap, valid = [], 0, []
+def outline_overlaps_itself(ring: Polygon, repaired, rel: float = 1e-9) -> bool:
+    """Whether the outline ``ring`` (an invalid polygon) crosses or covers itself, rather than only
+    touching itself at points (a slit tip, where two copies of one vertex meet): touching leaves the
+    signed (shoelace) area of the ring equal to the area of its ``make_valid`` repair ``repaired``,
+    while a crossing lobe enters the shoelace sum with the opposite sign and a doubly covered region
+    twice. Equal within ``rel`` of the area: round-off that turns a touch into a crossing of 1e-14 mm
+    counts as touching, as it should."""
+    xy = np.asarray(ring.exterior.coords)
+    shoelace = 0.5 * abs(float(np.dot(xy[:-1, 0], xy[1:, 1]) - np.dot(xy[1:, 0], xy[:-1, 1])))
+    return abs(shoelace - repaired.area) > rel * max(shoelace, repaired.area, 1e-300)
+
+
+def piece_polygons(pieces) -> tuple[list, list, list, int]:
+    """``(polygons, valid, overlapping, not simple)``: each piece's outline as a polygon; an outline
+    that touches or overlaps itself becomes the union of the polygonal parts of its ``make_valid``
+    repair; ``overlapping`` marks those that cross or cover themselves (:func:`outline_overlaps_itself`)."""
+    polys, self_overlap, valid, overlapping = [], 0, [], []
     for pc in pieces:
         poly = Polygon(pc.outline)
         valid.append(poly.is_valid)
+        overlapping.append(False)
         if not poly.is_valid:
             self_overlap += 1
             fixed = shapely.make_valid(poly)
-            poly = shapely.unary_union([g for g in getattr(fixed, "geoms", [fixed])
-                                        if g.geom_type in ("Polygon", "MultiPolygon")])
+            repaired = shapely.unary_union([g for g in getattr(fixed, "geoms", [fixed])
+                                            if g.geom_type in ("Polygon", "MultiPolygon")])
+            overlapping[-1] = outline_overlaps_itself(poly, repaired)
+            poly = repaired
         polys.append(poly)
-    return polys, valid, self_overlap
+    return polys, valid, overlapping, self_overlap
 
 
 def glue_runs(pieces, seams, polys: list, settings: OutlineSettings) -> tuple[list, list]:
@@ -124,8 +142,8 @@ def cut_contours(polys: list, tabs: list, kerf: float, progress=None) -> tuple[l
 def piece_outlines(pieces, seams, settings: OutlineSettings, progress=None) -> Outlines:
     """:func:`piece_polygons`, :func:`glue_runs` and :func:`cut_contours` of the pieces and seams of
     :func:`~pipeline.fabrication.pieces.extract_pieces`."""
-    polys, valid, self_overlap = piece_polygons(pieces)
+    polys, valid, overlapping, self_overlap = piece_polygons(pieces)
     tabs, runs = glue_runs(pieces, seams, polys, settings)
     cut_polys, footprints, area_mismatch = cut_contours(polys, tabs, settings.kerf, progress)
-    return Outlines(polys=polys, valid=valid, tabs=tabs, runs=runs, cut_polys=cut_polys, footprints=footprints,
+    return Outlines(polys=polys, valid=valid, overlapping=overlapping, tabs=tabs, runs=runs, cut_polys=cut_polys, footprints=footprints,
                     self_overlap=self_overlap, area_mismatch=area_mismatch)

@@ -453,7 +453,9 @@ def test_bundled_example_sheets_can_be_cut(spot_run):
                                     for e in doc.modelspace() if e.dxf.layer in ("CUT", "TAB_FOLD")])
     ids = Counter(lab["text"] for lab in js["labels"] if "seam" in lab)
     assert ids and set(ids.values()) == {2}
-    simple = {p["piece"] for p in js["pieces"] if p["outline_simple"]}
+    # runs of pieces whose outline does not cross or cover itself; touching itself at a point (a slit
+    # tip) is allowed: whether two copies of a tip vertex meet exactly or 1e-14 mm apart is round-off
+    simple = {p["piece"] for p in js["pieces"] if not p["outline_overlaps"]}
     checked = 0
     for seam in js["seams"]:
         if seam["closed_slit"] or not all(side["piece"] in simple for side in seam["sides"]):
