@@ -145,5 +145,5 @@ def piece_outlines(pieces, seams, settings: OutlineSettings, progress=None) -> O
     polys, valid, overlapping, self_overlap = piece_polygons(pieces)
     tabs, runs = glue_runs(pieces, seams, polys, settings)
     cut_polys, footprints, area_mismatch = cut_contours(polys, tabs, settings.kerf, progress)
-    return Outlines(polys=polys, valid=valid, overlapping=overlapping, tabs=tabs, runs=runs, cut_polys=cut_polys, footprints=footprints,
-                    self_overlap=self_overlap, area_mismatch=area_mismatch)
+    return Outlines(polys=polys, valid=valid, overlapping=overlapping, tabs=tabs, runs=runs, cut_polys=cut_polys,
+                    footprints=footprints, self_overlap=self_overlap, area_mismatch=area_mismatch)
