@@ -11,8 +11,9 @@ edge collapse (Figure 7.14).  The configured minimum angle is the contract:
 * when the preferred operation is invalid the other one is tried, then the removal of a valence-3
   interior vertex of the triangle (its three faces become one), then the remaining edges;
 * every operation must keep the mesh manifold, consistently oriented, of the same genus and
-  boundary-loop count, must not invert or degenerate a face, and must raise the minimum angle of
-  the faces it touches (so flips and collapses cannot cycle);
+  boundary-loop count, must not invert or degenerate a face, must not fold two faces onto each
+  other (:data:`FOLD_DEG`) where they were not, and must raise the minimum angle of the faces it
+  touches (so flips and collapses cannot cycle);
 * passes repeat until no angle is below the threshold or a pass finds no valid operation.
 
 Cost model: the function is called after *every* optimisation step, so the common case — no
@@ -32,6 +33,24 @@ from pipeline.geometry.core.quantities import (any_angle_below, corner_angles, f
 from pipeline.geometry.remeshing.edits import drop_unreferenced
 
 __all__ = ["repair_small_angles", "small_angle_faces", "repair_carrying_fields"]
+
+# two faces across an edge whose normals turn by more than this are folded onto each other (the
+# develop stage's ``folded_edges`` metric uses the same angle); no repair may add such a pair
+FOLD_DEG = 150.0
+_COS_FOLD = float(np.cos(np.radians(FOLD_DEG)))
+
+
+def folded_pairs(F: np.ndarray, N: np.ndarray) -> int:
+    """Number of edge-adjacent face pairs of the small face set ``F (k,3)`` whose (unnormalised)
+    normals ``N (k,3)`` turn by more than :data:`FOLD_DEG`: ``N_i·N_j < cos(FOLD_DEG) |N_i| |N_j|``."""
+    E = np.sort(np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
+    face = np.repeat(np.arange(len(F)), 3)
+    order = np.lexsort((E[:, 1], E[:, 0]))
+    E, face = E[order], face[order]
+    pair = np.flatnonzero((E[1:] == E[:-1]).all(axis=1))
+    i, j = face[pair], face[pair + 1]
+    dot = np.einsum("ij,ij->i", N[i], N[j])
+    return int(np.count_nonzero(dot < _COS_FOLD * np.linalg.norm(N[i], axis=1) * np.linalg.norm(N[j], axis=1)))
 
 
 def small_angle_faces(V, F, min_angle_deg: float) -> np.ndarray:
@@ -163,6 +182,21 @@ class _Pass:
         fa = self.faces_of(a)
         return fa[(self.F[fa] == b).any(axis=1)]
 
+    def faces_around(self, verts, region) -> np.ndarray:
+        """The live faces at the vertices ``verts`` outside the face indices ``region``."""
+        around = np.unique(np.concatenate([self.faces_of(int(v)) for v in verts]))
+        around = np.setdiff1d(around, region)
+        return around[self.alive[around]]
+
+    def adds_fold(self, old_faces: np.ndarray, new_F: np.ndarray, new_N: np.ndarray, outer: np.ndarray) -> bool:
+        """Whether replacing the faces ``old_faces`` by ``new_F`` (normals ``new_N``) folds more face
+        pairs among them and the faces ``outer`` around them than before (:func:`folded_pairs`)."""
+        Fo = self.F[outer]
+        No = face_normals_unnormalized(self.V, Fo)
+        before = folded_pairs(np.concatenate([self.F[old_faces], Fo]),
+                              np.concatenate([face_normals_unnormalized(self.V, self.F[old_faces]), No]))
+        return folded_pairs(np.concatenate([new_F, Fo]), np.concatenate([new_N, No])) > before
+
     # the per-face decision --------------------------------------------------------------------
     def fix(self, f: int) -> bool:
         if not self.alive[f]:
@@ -229,6 +263,8 @@ class _Pass:
             return False  # degenerate, inverted or turned too far
         if triangle_corner_angles(*P.swapaxes(0, 1)).min() <= self.theta[[f0, f1]].min():
             return False  # must improve the minimum angle
+        if self.adds_fold(np.array([f0, f1]), new, N, self.faces_around((a0, b0, c, d), fab)):
+            return False
         self.F[f0], self.F[f1] = new[0], new[1]
         self.locked[[a0, b0, c, d]] = True
         return True
@@ -289,6 +325,7 @@ class _Pass:
         nold = np.linalg.norm(Nold, axis=1)
         is_a = Fn == a
         old_min = float(self.theta[region].min())
+        outer = self.faces_around(np.setdiff1d(np.unique(Fn), [a]), region)
         best, best_min = None, old_min
         for x in positions:
             P = Pold.copy()
@@ -302,7 +339,7 @@ class _Pass:
                       & (nold > 1e-12 * scale)) or (self.star_check and np.any(N @ Nstar <= 0.0)):
                 continue  # inverted (against itself or the one-ring) or turned too far
             amin = float(triangle_corner_angles(*P.swapaxes(0, 1)).min())
-            if amin > best_min:
+            if amin > best_min and not self.adds_fold(region, Fn, N, outer):  # outer faces avoid a and b
                 best, best_min = x, amin
         if best is None:
             return False

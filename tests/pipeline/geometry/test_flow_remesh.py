@@ -484,3 +484,41 @@ if __name__ == "__main__":  # pragma: no cover - the no-op timings quoted in the
                 fn()
                 ts.append(time.perf_counter() - t)
             print(f"{name:9s} {len(F):6d} faces  {label:14s} median {np.median(ts) * 1e3:.3f} ms")
+
+
+def _folded_edges(V, F) -> int:
+    """Interior edges whose two faces turn by more than FOLD_DEG (as the develop metric counts them)."""
+    from pipeline.geometry.remeshing.small_angles import FOLD_DEG
+
+    N = Q.face_normals(V, F)
+    adj = M.face_adjacency(F)
+    f = np.repeat(np.arange(len(F)), 3)
+    g = adj.ravel()
+    ok = g > f
+    return int(np.count_nonzero((N[f[ok]] * N[g[ok]]).sum(1) < np.cos(np.radians(FOLD_DEG))))
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_repairs_never_add_folds(seed):
+    """A noisy sphere (vertices moved by ~0.4 edge lengths, already folded in places): the repair
+    leaves no more folded edges than it found (before this rule, collapses added folds on seeds 14
+    and 15: 6 -> 8, 10 -> 11), and the surface stays manifold, oriented and of its genus."""
+    m = trimesh.creation.icosphere(3)
+    rng = np.random.default_rng(seed)
+    V = m.vertices + rng.normal(scale=0.04, size=m.vertices.shape)
+    F = m.faces.astype(np.int64)
+    st = {}
+    V2, F2, _ = repair_small_angles(V, F, 10.0, stats=st)
+    assert _folded_edges(V2, F2) <= _folded_edges(V, F)
+    assert len(M.nonmanifold_edges(F2)) == 0 and M.is_consistently_oriented(F2)
+    assert sorted(M.genus(F2, len(V2)).tolist()) == sorted(M.genus(F, len(V)).tolist())
+    assert st["collapses"] + st["flips"] + st["removals"] > 0   # the noise leaves small angles to fix
+
+
+def test_folded_pairs_counts_pairs_across_shared_edges():
+    from pipeline.geometry.remeshing.small_angles import folded_pairs
+
+    F = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6]])
+    up, down = np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.2, -1.0])
+    assert folded_pairs(F, np.array([up, down, down])) == 1   # the third face shares no edge
+    assert folded_pairs(F, np.array([up, up, down])) == 0
