@@ -61,8 +61,7 @@ def outline_overlaps_itself(ring: Polygon, repaired, rel: float = 1e-9) -> bool:
     while a crossing lobe enters the shoelace sum with the opposite sign and a doubly covered region
     twice. Equal within ``rel`` of the area: round-off that turns a touch into a crossing of 1e-14 mm
     counts as touching, as it should."""
-    xy = np.asarray(ring.exterior.coords)
-    shoelace = 0.5 * abs(float(np.dot(xy[:-1, 0], xy[1:, 1]) - np.dot(xy[1:, 0], xy[:-1, 1])))
+    shoelace = ring.area  # GEOS sums the ring's signed trapezoids: a crossing lobe counts negative
     return abs(shoelace - repaired.area) > rel * max(shoelace, repaired.area, 1e-300)
 
 

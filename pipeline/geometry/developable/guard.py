@@ -15,11 +15,11 @@ import numpy as np
 
 from pipeline.geometry.core.quantities import face_normals
 from pipeline.geometry.core.topology import edge_faces
+from pipeline.geometry.remeshing.small_angles import FOLD_DEG
 
 __all__ = ["FOLD_DEG", "interior_edge_faces", "edge_turn_cos", "FoldGuard"]
 
 #: an interior edge whose faces turn by more than this (degrees) is folded over
-FOLD_DEG = 150.0
 
 
 def interior_edge_faces(F: np.ndarray) -> np.ndarray:

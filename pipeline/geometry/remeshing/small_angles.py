@@ -188,14 +188,16 @@ class _Pass:
         around = np.setdiff1d(around, region)
         return around[self.alive[around]]
 
-    def adds_fold(self, old_faces: np.ndarray, new_F: np.ndarray, new_N: np.ndarray, outer: np.ndarray) -> bool:
-        """Whether replacing the faces ``old_faces`` by ``new_F`` (normals ``new_N``) folds more face
-        pairs among them and the faces ``outer`` around them than before (:func:`folded_pairs`)."""
+    def folds_among(self, faces: np.ndarray, normals: np.ndarray, outer: np.ndarray) -> int:
+        """:func:`folded_pairs` of the faces ``faces (k,3)`` with normals ``normals`` and the current
+        faces ``outer`` (indices) around them."""
         Fo = self.F[outer]
-        No = face_normals_unnormalized(self.V, Fo)
-        before = folded_pairs(np.concatenate([self.F[old_faces], Fo]),
-                              np.concatenate([face_normals_unnormalized(self.V, self.F[old_faces]), No]))
-        return folded_pairs(np.concatenate([new_F, Fo]), np.concatenate([new_N, No])) > before
+        return folded_pairs(np.concatenate([faces, Fo]),
+                            np.concatenate([normals, face_normals_unnormalized(self.V, Fo)]))
+
+    def folds_now(self, region: np.ndarray, outer: np.ndarray) -> int:
+        """:meth:`folds_among` of the current faces ``region`` (indices) and ``outer``."""
+        return self.folds_among(self.F[region], face_normals_unnormalized(self.V, self.F[region]), outer)
 
     # the per-face decision --------------------------------------------------------------------
     def fix(self, f: int) -> bool:
@@ -263,8 +265,9 @@ class _Pass:
             return False  # degenerate, inverted or turned too far
         if triangle_corner_angles(*P.swapaxes(0, 1)).min() <= self.theta[[f0, f1]].min():
             return False  # must improve the minimum angle
-        if self.adds_fold(np.array([f0, f1]), new, N, self.faces_around((a0, b0, c, d), fab)):
-            return False
+        outer = self.faces_around((a0, b0, c, d), fab)
+        if self.folds_among(new, N, outer) > self.folds_now(fab, outer):
+            return False  # folds two faces onto each other
         self.F[f0], self.F[f1] = new[0], new[1]
         self.locked[[a0, b0, c, d]] = True
         return True
@@ -325,7 +328,8 @@ class _Pass:
         nold = np.linalg.norm(Nold, axis=1)
         is_a = Fn == a
         old_min = float(self.theta[region].min())
-        outer = self.faces_around(np.setdiff1d(np.unique(Fn), [a]), region)
+        outer = self.faces_around(np.setdiff1d(np.unique(Fn), [a]), region)   # they avoid a and b
+        folds_before = self.folds_now(region, outer)
         best, best_min = None, old_min
         for x in positions:
             P = Pold.copy()
@@ -339,7 +343,7 @@ class _Pass:
                       & (nold > 1e-12 * scale)) or (self.star_check and np.any(N @ Nstar <= 0.0)):
                 continue  # inverted (against itself or the one-ring) or turned too far
             amin = float(triangle_corner_angles(*P.swapaxes(0, 1)).min())
-            if amin > best_min and not self.adds_fold(region, Fn, N, outer):  # outer faces avoid a and b
+            if amin > best_min and self.folds_among(Fn, N, outer) <= folds_before:
                 best, best_min = x, amin
         if best is None:
             return False

@@ -488,14 +488,12 @@ if __name__ == "__main__":  # pragma: no cover - the no-op timings quoted in the
 
 def _folded_edges(V, F) -> int:
     """Interior edges whose two faces turn by more than FOLD_DEG (as the develop metric counts them)."""
+    from pipeline.geometry.developable.guard import interior_edge_faces
     from pipeline.geometry.remeshing.small_angles import FOLD_DEG
 
     N = Q.face_normals(V, F)
-    adj = M.face_adjacency(F)
-    f = np.repeat(np.arange(len(F)), 3)
-    g = adj.ravel()
-    ok = g > f
-    return int(np.count_nonzero((N[f[ok]] * N[g[ok]]).sum(1) < np.cos(np.radians(FOLD_DEG))))
+    ef = interior_edge_faces(F)
+    return int(np.count_nonzero((N[ef[:, 0]] * N[ef[:, 1]]).sum(1) < np.cos(np.radians(FOLD_DEG))))
 
 
 @pytest.mark.parametrize("seed", range(30))
