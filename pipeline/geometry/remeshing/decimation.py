@@ -17,6 +17,7 @@ from pipeline.geometry.core.quantities import face_areas, face_normals_unnormali
 from pipeline.geometry.core.topology import boundary_loops, orient_consistently, topology_signature
 from pipeline.geometry.remeshing.edits import collapse_edges, drop_unreferenced, edge_topology
 from pipeline.geometry.remeshing.isotropic import COLLAPSE_BELOW, SPLIT_ABOVE, edge_length_for_face_count
+from pipeline.geometry.remeshing.simplify_child import simplify_in_child
 
 __all__ = ["decimate_quadric", "decimate_by_collapse", "decimate_to_working_size"]
 
@@ -90,7 +91,7 @@ def decimate_to_working_size(V, F, faces: int, signature, sample: int = 200_000)
         if goal >= len(F):
             return None
         try:
-            Vd, Fd = _fast_simplify(V, F, goal, guarded=False, preserve_border=True)
+            Vd, Fd = _fast_simplify(V, F, goal, guarded=False, preserve_border=True, isolated=True)
         except Exception:  # library failure: keep the input
             return None
         Vd, Fd = _without_pockets(Vd, Fd)
@@ -162,13 +163,12 @@ def _same_orientation(V, F, Vd, Fd) -> bool:
                            n_out)) > 0
 
 
-def _fast_simplify(V, F, target_faces, guarded, preserve_border: bool = False):
+def _fast_simplify(V, F, target_faces, guarded, preserve_border: bool = False, isolated: bool = False):
     """fast_simplification; with ``guarded`` every boundary loop is first closed by a tall cone
     (apex far along the loop's normal) so that the quadrics make collapsing the loop expensive;
     the cones are removed again afterwards (their apex stars are the caps). ``preserve_border``: no
-    edge at a border vertex collapses (the library's option)."""
-    import fast_simplification  # imported when used (~70 ms)
-
+    edge at a border vertex collapses (the library's option). ``isolated``: the library runs in a
+    child interpreter (:mod:`.simplify_child`: the same bits, and its working memory is returned)."""
     n = len(V)
     Vw, Fw = V, F
     apex_pos = np.zeros((0, 3))
@@ -194,12 +194,17 @@ def _fast_simplify(V, F, target_faces, guarded, preserve_border: bool = False):
         Fw = np.concatenate([F] + extra_f)
     ncap = len(Fw) - len(F)
     goal = target_faces + ncap
-    # the library needs writable C-contiguous arrays (artifacts hold read-only ones); it copies the
-    # faces into 32-bit indices itself, so they are handed over as such (half the copy of int64)
-    Vw = np.array(Vw, dtype=np.float64, order="C", copy=True)
-    Fw = np.array(Fw, dtype=np.int32, order="C", copy=True)
-    options = {"preserve_border": True} if preserve_border else {}
-    Vd, Fd = fast_simplification.simplify(Vw, Fw, target_reduction=1.0 - goal / len(Fw), **options)
+    if isolated:
+        Vd, Fd = simplify_in_child(Vw, Fw, goal, preserve_border)
+    else:
+        import fast_simplification  # imported when used (~70 ms)
+
+        # the library needs writable C-contiguous arrays (artifacts hold read-only ones); it copies the
+        # faces into 32-bit indices itself, so they are handed over as such (half the copy of int64)
+        Vw = np.array(Vw, dtype=np.float64, order="C", copy=True)
+        Fw = np.array(Fw, dtype=np.int32, order="C", copy=True)
+        options = {"preserve_border": True} if preserve_border else {}
+        Vd, Fd = fast_simplification.simplify(Vw, Fw, target_reduction=1.0 - goal / len(Fw), **options)
     Vd = np.asarray(Vd, dtype=np.float64)
     Fd = np.asarray(Fd, dtype=np.int64)
     Fd = Fd[(Fd[:, 0] != Fd[:, 1]) & (Fd[:, 1] != Fd[:, 2]) & (Fd[:, 2] != Fd[:, 0])]
