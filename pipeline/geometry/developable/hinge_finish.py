@@ -144,11 +144,12 @@ def hinge_finish(X: np.ndarray, F: np.ndarray, seam: np.ndarray, settings: Hinge
     mu, accepted, rejected = 0.1, 0, 0
     if anchor is not None:
         anchor.refresh(X)
-    merit_start = None
+    merit_start, e_next = None, None
     for _ in range(settings.hinge_iterations):
         n = len(X)
         active = _active(F, n, seam)
-        e0 = hinge_merit(X, F, active, rho, settings.fidelity, anchor)
+        # the accepted trial's merit is this step's start unless the repair or a refresh changed it
+        e0 = hinge_merit(X, F, active, rho, settings.fidelity, anchor) if e_next is None else e_next
         merit_start = e0 if merit_start is None else merit_start
         delta = _step(X, F, active, rho, settings, anchor, mu)
         N0 = face_normals(X, F)
@@ -156,9 +157,11 @@ def hinge_finish(X: np.ndarray, F: np.ndarray, seam: np.ndarray, settings: Hinge
         guard = FoldGuard(F, 180.0, check_folds=True)
         guard.set(X.ravel())
         t, ok = 1.0, False
+        e_next = None
         while t > 1e-3:
             Xt = damage_free_trial(X, F, delta, t, N0, refs, guard)
-            if Xt is not None and hinge_merit(Xt, F, active, rho, settings.fidelity, anchor) < e0:
+            e_trial = hinge_merit(Xt, F, active, rho, settings.fidelity, anchor) if Xt is not None else np.inf
+            if e_trial < e0:
                 ok = True
                 break
             t *= 0.5
@@ -168,12 +171,15 @@ def hinge_finish(X: np.ndarray, F: np.ndarray, seam: np.ndarray, settings: Hinge
         if not ok:
             rejected += 1
             mu *= 4.0
+            e_next = e0   # X is unchanged
             continue
         accepted += 1
         mu = max(mu / 2.0, 1e-2) if t == 1.0 else mu
         X, F, changed, (seam, Rv) = repair_carrying_fields(Xt, F, settings.min_angle_deg, seam, Rv)
-        if anchor is not None and (changed or accepted % REFRESH_STEPS == 0):
+        refreshed = anchor is not None and (changed or accepted % REFRESH_STEPS == 0)
+        if refreshed:
             anchor.refresh(X)
+        e_next = None if changed or refreshed else e_trial
     active = _active(F, len(X), seam)
     stats = {"hinge_steps": accepted, "hinge_rejected": rejected,
              "hinge_merit_start": float(merit_start or 0.0),
