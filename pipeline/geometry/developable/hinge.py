@@ -91,7 +91,12 @@ def star_plane_residuals(X: np.ndarray, F: np.ndarray, active: np.ndarray) -> St
     g = (u - r[:, None] * Nf) / length[rf][:, None]
     gb, gc = np.cross(e2[rf], g), np.cross(g, e1[rf])
     k = len(r)
-    cols = (3 * F[rf][:, :, None] + np.arange(3)).reshape(k, 9)
-    J = sp.csr_matrix((np.concatenate([-(gb + gc), gb, gc], axis=1).ravel(), (np.repeat(np.arange(k), 9), cols.ravel())),
-                      shape=(k, 3 * n))
+    # nine entries a row (three vertices × three coordinates), built in CSR directly with the
+    # vertices of each row in increasing order (the canonical layout a COO conversion gives)
+    blocks = np.stack([-(gb + gc), gb, gc], axis=1)            # (k, 3 vertices, 3 coordinates)
+    order = np.argsort(F[rf], axis=1)
+    verts = np.take_along_axis(F[rf], order, axis=1)
+    blocks = np.take_along_axis(blocks, order[:, :, None], axis=1)
+    cols = (3 * verts[:, :, None] + np.arange(3)).reshape(k, 9)
+    J = sp.csr_matrix((blocks.reshape(-1), cols.reshape(-1), np.arange(0, 9 * k + 1, 9)), shape=(k, 3 * n))
     return StarPlaneResiduals(r=r, w=w, J=J, lam=lam)

@@ -28,7 +28,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from pipeline.geometry.core.quantities import angle_sums, corner_angles, face_normals
-from pipeline.geometry.developable.defect import defect_jacobian, interior_vertex_mask
+from pipeline.geometry.developable.defect import DefectJacobian, interior_vertex_mask
 from pipeline.geometry.developable.fidelity import Anchor, pull_gauss_newton
 from pipeline.geometry.developable.guard import FoldGuard
 from pipeline.geometry.developable.hinge import star_plane_residuals, star_planes
@@ -82,11 +82,12 @@ def _block_diagonal(H: np.ndarray) -> sp.csr_matrix:
     return sp.csr_matrix((H.reshape(n, 9).ravel(), (rows, cols)), shape=(3 * n, 3 * n))
 
 
-def _step(X, F, active, rho, settings, anchor, mu):
-    """The Levenberg–Marquardt step δ (n,3) at X with damping μ (relative to the mean diagonal)."""
+def _step(X, F, active, rho, settings, anchor, mu, defect: DefectJacobian):
+    """The Levenberg–Marquardt step δ (n,3) at X with damping μ (relative to the mean diagonal);
+    ``defect``: the angle defects' Jacobian on this connectivity."""
     n = len(X)
     res = star_plane_residuals(X, F, active)
-    K, JK = defect_jacobian(X, F)
+    K, JK = defect(X)
     rows = np.flatnonzero(active)
     Jk = JK[rows]
     H = res.J.T @ sp.diags(res.w) @ res.J + rho * (Jk.T @ Jk)
@@ -144,14 +145,16 @@ def hinge_finish(X: np.ndarray, F: np.ndarray, seam: np.ndarray, settings: Hinge
     mu, accepted, rejected = 0.1, 0, 0
     if anchor is not None:
         anchor.refresh(X)
-    merit_start, e_next = None, None
+    merit_start, e_next, defect, changed = None, None, None, False
     for _ in range(settings.hinge_iterations):
         n = len(X)
         active = _active(F, n, seam)
         # the accepted trial's merit is this step's start unless the repair or a refresh changed it
         e0 = hinge_merit(X, F, active, rho, settings.fidelity, anchor) if e_next is None else e_next
         merit_start = e0 if merit_start is None else merit_start
-        delta = _step(X, F, active, rho, settings, anchor, mu)
+        if defect is None or changed:
+            defect = DefectJacobian(F, n)
+        delta = _step(X, F, active, rho, settings, anchor, mu, defect)
         N0 = face_normals(X, F)
         refs = face_references(F, Rv) if Rv is not None else None
         guard = FoldGuard(F, 180.0, check_folds=True)
@@ -171,7 +174,7 @@ def hinge_finish(X: np.ndarray, F: np.ndarray, seam: np.ndarray, settings: Hinge
         if not ok:
             rejected += 1
             mu *= 4.0
-            e_next = e0   # X is unchanged
+            e_next, changed = e0, False   # X and F are unchanged
             continue
         accepted += 1
         mu = max(mu / 2.0, 1e-2) if t == 1.0 else mu
