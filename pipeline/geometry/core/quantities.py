@@ -314,11 +314,11 @@ def vertex_normal_moments(V, F, weighting: str = "area", normals: np.ndarray | N
         raise ValueError(f"weighting must be 'area' or 'angle', got {weighting!r}")
     outer = (N[:, :, None] * N[:, None, :]).reshape(-1, 9)
     n = len(V)
-    T = np.zeros((n, 9))
-    total = np.zeros(n)
-    for c in range(3):
-        np.add.at(T, F[:, c], w[:, c, None] * outer)
-        np.add.at(total, F[:, c], w[:, c])
+    corners = F.T.ravel()           # corner 0 of every face, then corner 1, then 2
+    wc = w.T.ravel()
+    weighted = np.tile(outer, (3, 1)) * wc[:, None]
+    T = np.stack([np.bincount(corners, weights=weighted[:, j], minlength=n) for j in range(9)], axis=1)
+    total = np.bincount(corners, weights=wc, minlength=n)
     return (T / np.maximum(total, 1e-300)[:, None]).reshape(n, 3, 3)
 
 

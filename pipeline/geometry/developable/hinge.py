@@ -24,7 +24,7 @@ import scipy.sparse as sp
 from pipeline.geometry.core.quantities import angle_defect, vertex_areas, vertex_normal_moments
 from pipeline.geometry.developable.defect import interior_vertex_mask
 
-__all__ = ["HINGE_LAMBDA", "FLAT_K", "star_planes", "hinge_mask", "hinge_daf", "StarPlaneResiduals",
+__all__ = ["HINGE_LAMBDA", "FLAT_K", "star_planes", "star_plane_widths", "hinge_mask", "hinge_daf", "StarPlaneResiduals",
            "star_plane_residuals"]
 
 #: a star is hinged when its normals' squared RMS distance to a great circle is below this (≈ 0.6°)
@@ -38,6 +38,13 @@ def star_planes(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     moment and its unit eigenvector (the pole of the best-fit great circle, sign arbitrary)."""
     w, U = np.linalg.eigh(vertex_normal_moments(V, F, weighting="area"))
     return np.maximum(w[:, 0], 0.0), U[:, :, 0]
+
+
+def star_plane_widths(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """``λ (n,)`` of :func:`star_planes` without the poles (eigenvalues only: half the time of
+    ``eigh``; the closed-form cubic solution is 35× faster still but loses half the digits of a
+    double smallest eigenvalue — a flat star's rank-one moment — about 1e-8 absolute)."""
+    return np.maximum(np.linalg.eigvalsh(vertex_normal_moments(V, F, weighting="area"))[:, 0], 0.0)
 
 
 def hinge_mask(V: np.ndarray, F: np.ndarray) -> np.ndarray:

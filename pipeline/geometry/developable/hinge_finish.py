@@ -31,11 +31,11 @@ from pipeline.geometry.core.quantities import angle_sums, corner_angles, face_no
 from pipeline.geometry.developable.defect import DefectJacobian, interior_vertex_mask
 from pipeline.geometry.developable.fidelity import Anchor, pull_gauss_newton
 from pipeline.geometry.developable.guard import FoldGuard
-from pipeline.geometry.developable.hinge import star_plane_residuals, star_planes
+from pipeline.geometry.developable.hinge import star_plane_residuals, star_plane_widths
 from pipeline.geometry.developable.penalties import face_references
 from pipeline.geometry.remeshing.small_angles import repair_carrying_fields
 
-__all__ = ["HingeSettings", "MAX_TURN_DEG", "hinge_merit", "damaged_faces", "damage_free_trial", "hinge_finish"]
+__all__ = ["HingeSettings", "MAX_TURN_DEG", "hinge_merit", "normal_equations", "damaged_faces", "damage_free_trial", "hinge_finish"]
 
 #: no face normal turns by more than this in one step (degrees)
 MAX_TURN_DEG = 30.0
@@ -64,9 +64,9 @@ def _active(F: np.ndarray, n: int, seam: np.ndarray) -> np.ndarray:
 def hinge_merit(X: np.ndarray, F: np.ndarray, active: np.ndarray, rho: float, fidelity: float,
                 anchor: Anchor | None) -> float:
     """The finish's objective at ``X``: ½ Σ_active λ_v + ½ ρ Σ_active K² (+ the halved pull), where
-    λ_v = min_u Σ_f w (u·N_f)² (:func:`~.hinge.star_planes`): the residuals' sum of squares at the
+    λ_v = min_u Σ_f w (u·N_f)² (:func:`~.hinge.star_plane_widths`): the residuals' sum of squares at the
     best-fit great circles of ``X``."""
-    lam, _ = star_planes(X, F)
+    lam = star_plane_widths(X, F)
     K = 2 * np.pi - angle_sums(X, F, len(X))
     e = 0.5 * float(lam[active].sum()) + 0.5 * rho * float(K[active] @ K[active])
     if anchor is not None and fidelity > 0:
@@ -74,32 +74,56 @@ def hinge_merit(X: np.ndarray, F: np.ndarray, active: np.ndarray, rho: float, fi
     return e
 
 
-def _block_diagonal(H: np.ndarray) -> sp.csr_matrix:
-    """``(3n × 3n)`` sparse matrix of the per-vertex ``(n,3,3)`` blocks."""
-    n = len(H)
-    rows = np.repeat(3 * np.arange(n)[:, None] + np.arange(3), 3, axis=1).ravel()
-    cols = np.tile(3 * np.arange(n)[:, None] + np.arange(3), (1, 3)).ravel()
-    return sp.csr_matrix((H.reshape(n, 9).ravel(), (rows, cols)), shape=(3 * n, 3 * n))
+def _column_sums_of_squares(J: sp.csr_matrix, w: np.ndarray | None = None) -> np.ndarray:
+    """``(cols,)``: Σ_r w_r J_rc², the diagonal of JᵀWJ (W = diag(w), or the identity)."""
+    sq = J.data ** 2
+    if w is not None:
+        sq = sq * np.repeat(w, np.diff(J.indptr))
+    return np.bincount(J.indices, weights=sq, minlength=J.shape[1])
 
 
-def _step(X, F, active, rho, settings, anchor, mu, defect: DefectJacobian):
-    """The Levenberg–Marquardt step δ (n,3) at X with damping μ (relative to the mean diagonal);
-    ``defect``: the angle defects' Jacobian on this connectivity."""
+def normal_equations(X, F, active, rho, fidelity, anchor, defect: DefectJacobian):
+    """The Gauss–Newton model of the finish's objective at ``X``: ``(apply, diagonal, g)`` with
+    ``apply(x)`` = H x for H = JᵀWJ + ρ J_KᵀJ_K + the pull's 3×3 blocks (J, W: the star-plane
+    residuals' Jacobian and weights, J_K: the angle defects' Jacobian, rows of ``active``),
+    ``diagonal (3n,)`` = diag(H) and ``g (3n,)`` = Jᵀ W r + ρ J_Kᵀ K (+ the pull's gradient).
+
+    H is applied without being formed: two sparse products each way cost about one product with
+    H, and forming H cost as much as the whole conjugate-gradient solve."""
     n = len(X)
     res = star_plane_residuals(X, F, active)
     K, JK = defect(X)
     rows = np.flatnonzero(active)
     Jk = JK[rows]
-    H = res.J.T @ sp.diags(res.w) @ res.J + rho * (Jk.T @ Jk)
-    g = res.J.T @ (res.w * res.r) + rho * (Jk.T @ K[rows])
-    if anchor is not None and settings.fidelity > 0:
-        _, Hf, gf = pull_gauss_newton(X, F, settings.fidelity, anchor)
-        H = H + _block_diagonal(Hf)
+    J, w = res.J, res.w
+    diagonal = _column_sums_of_squares(J, w) + rho * _column_sums_of_squares(Jk)
+    g = J.T @ (w * res.r) + rho * (Jk.T @ K[rows])
+    Hf = None
+    if anchor is not None and fidelity > 0:
+        _, Hf, gf = pull_gauss_newton(X, F, fidelity, anchor)
+        diagonal = diagonal + np.einsum("nii->ni", Hf).ravel()
         g = g + gf.ravel()
-    H = H.tocsr()
-    M = H + mu * float(H.diagonal().mean()) * sp.identity(3 * n, format="csr")
-    delta, _ = spla.cg(M, -g, rtol=1e-9, maxiter=settings.hinge_cg_iterations,
-                       M=sp.diags(1.0 / M.diagonal()))
+
+    def apply(x):
+        y = J.T @ (w * (J @ x)) + rho * (Jk.T @ (Jk @ x))
+        if Hf is not None:
+            y += np.einsum("nij,nj->ni", Hf, x.reshape(n, 3)).ravel()
+        return y
+
+    return apply, diagonal, g
+
+
+def _step(X, F, active, rho, settings, anchor, mu, defect: DefectJacobian):
+    """The Levenberg–Marquardt step δ (n,3) at X: (H + μ mean(diag H) I) δ = −g
+    (:func:`normal_equations`) by conjugate gradients, Jacobi-preconditioned, at most
+    ``hinge_cg_iterations`` iterations; ``defect``: the angle defects' Jacobian on this connectivity."""
+    n = len(X)
+    apply, diagonal, g = normal_equations(X, F, active, rho, settings.fidelity, anchor, defect)
+    damping = mu * float(diagonal.mean())
+    diagonal = diagonal + damping
+    M = spla.LinearOperator((3 * n, 3 * n), matvec=lambda x: apply(x) + damping * x, dtype=np.float64)
+    P = spla.LinearOperator((3 * n, 3 * n), matvec=lambda x: x / diagonal, dtype=np.float64)
+    delta, _ = spla.cg(M, -g, rtol=1e-9, maxiter=settings.hinge_cg_iterations, M=P)
     return delta.reshape(n, 3)
 
 
@@ -152,12 +176,11 @@ def hinge_finish(X: np.ndarray, F: np.ndarray, seam: np.ndarray, settings: Hinge
         # the accepted trial's merit is this step's start unless the repair or a refresh changed it
         e0 = hinge_merit(X, F, active, rho, settings.fidelity, anchor) if e_next is None else e_next
         merit_start = e0 if merit_start is None else merit_start
-        if defect is None or changed:
-            defect = DefectJacobian(F, n)
+        if defect is None or changed:   # connectivity tables, rebuilt when a repair changed F
+            defect, guard = DefectJacobian(F, n), FoldGuard(F, 180.0, check_folds=True)
         delta = _step(X, F, active, rho, settings, anchor, mu, defect)
         N0 = face_normals(X, F)
         refs = face_references(F, Rv) if Rv is not None else None
-        guard = FoldGuard(F, 180.0, check_folds=True)
         guard.set(X.ravel())
         t, ok = 1.0, False
         e_next = None

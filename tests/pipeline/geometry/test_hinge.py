@@ -10,8 +10,9 @@ import tests.ruled_meshes as rm
 from pipeline.geometry.core.quantities import angle_defect, vertex_normal_moments
 from pipeline.geometry.developable.defect import interior_vertex_mask
 from pipeline.geometry.developable.hinge import (HINGE_LAMBDA, hinge_daf, hinge_mask, star_plane_residuals,
-                                                 star_planes)
-from pipeline.geometry.developable.hinge_finish import hinge_finish
+                                                 star_plane_widths, star_planes)
+from pipeline.geometry.developable.defect import DefectJacobian, defect_jacobian
+from pipeline.geometry.developable.hinge_finish import hinge_finish, normal_equations
 from tests.meshdata import perturbed_sphere
 
 
@@ -84,3 +85,28 @@ def test_the_hinge_finish_restores_hinges_on_a_perturbed_developable():
     X, F2, _, _, stats = hinge_finish(Vp, F, np.zeros(len(V), bool), settings)
     assert before < 0.1 and hinge_daf(X, F2) > 0.9 and stats["hinge_steps"] > 0
     assert stats["hinge_merit_end"] < 1e-3 * stats["hinge_merit_start"]
+
+
+def test_the_finish_applies_the_gauss_newton_normal_matrix_it_does_not_form():
+    """``normal_equations``' operator is JᵀWJ + ρ J_KᵀJ_K (assembled here from the residuals and the
+    defect Jacobian), symmetric, with the diagonal it reports, and g = JᵀWr + ρ J_KᵀK."""
+    V, F = perturbed_sphere(seed=3, subdivisions=1)
+    active = np.ones(len(V), bool)
+    active[::5] = False
+    rho = 30.0
+    apply, diagonal, g = normal_equations(V, F, active, rho, 0.0, None, DefectJacobian(F, len(V)))
+    res = star_plane_residuals(V, F, active)
+    K, JK = defect_jacobian(V, F)
+    J, Jk = res.J.toarray(), JK.toarray()[active]
+    H = J.T @ (res.w[:, None] * J) + rho * Jk.T @ Jk
+    applied = np.column_stack([apply(e) for e in np.eye(3 * len(V))])
+    assert np.allclose(applied, H, rtol=1e-12, atol=1e-12 * np.abs(H).max())
+    assert np.allclose(applied, applied.T, atol=1e-12 * np.abs(H).max())
+    assert np.allclose(diagonal, np.diag(H), rtol=1e-12)
+    assert np.allclose(g, J.T @ (res.w * res.r) + rho * Jk.T @ K[active], rtol=1e-12, atol=1e-15)
+
+
+
+def test_star_plane_widths_are_the_smallest_eigenvalues_of_star_planes():
+    V, F = perturbed_sphere(seed=2, subdivisions=2)
+    assert np.allclose(star_plane_widths(V, F), star_planes(V, F)[0], rtol=1e-12, atol=1e-16)
