@@ -99,6 +99,8 @@ class Nesting(StageConfig):
     seconds: int = Field(60, ge=1, description="time cap per sparrow solve; a solve it stops (metric "
                          "nesting_time_capped) may differ between machines")
     seed: int = Field(0, ge=0, description="sparrow's random seed")
+    free_rotation: bool = Field(True, description="with rotation: sparrow may turn the parts by any angle; "
+                                "false: only by the `rotations` turns the bottom-left placer tries")
 
 
 class Config(StageConfig):
@@ -218,7 +220,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         place, sizes, nest_info = nesting.nested_layout(
             out.footprints, too_big, W, H, config.margin, config.gap, config.rotation, config.rotations,
             progress=bar.update, method=nest_cfg.method,
-            budget=SparrowBudget(nest_cfg.evaluations, nest_cfg.seconds, nest_cfg.seed))
+            budget=SparrowBudget(nest_cfg.evaluations, nest_cfg.seconds, nest_cfg.seed),
+            free_rotation=nest_cfg.free_rotation)
     n_sheets = len(sizes)
 
     # drawings

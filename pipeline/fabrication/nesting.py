@@ -3,7 +3,8 @@
 Three nesters (:func:`sheet_layout`, config ``nesting.method``):
 
 * ``spyrrow`` (the default): sheet after sheet, sparrow's strip packing (:mod:`pipeline.fabrication.sparrow`)
-  of the parts left, the strip as wide as the sheet's short usable side, cut after the first sheet
+  of the parts left (turned by any angle, or by the placer's turns only), the strip as wide as the sheet's
+  short usable side, cut after the first sheet
   length: the parts wholly inside it stay (whole, never split), the sheet is topped up with the others by
   the bottom-left placer (:func:`fill_sheet`); that sheet is kept when it holds more area than the
   bottom-left placer's own fill of the same sheet, else the latter is (:func:`sparrow_nest`);
@@ -183,17 +184,21 @@ def strip_page(parts: list[Polygon], strip, ids: list[int], sheet: int, width: f
 
 
 def sparrow_nest(parts: list[Polygon], width: float, height: float, margin: float, gap: float,
-                 rotation: bool = True, rotations: int = 4, budget=None, progress=None) -> tuple[list[Placement], dict]:
-    """``(placements, info)``: the ``spyrrow`` nester of the module docstring, sheet after sheet; ``info``:
-    ``solves`` (sparrow runs), ``capped`` (runs the time cap stopped), ``sparrow_sheets`` (sheets where
-    sparrow's page was kept), ``sparrow_seconds``. Raises ImportError without spyrrow."""
+                 rotation: bool = True, rotations: int = 4, budget=None, progress=None,
+                 free_rotation: bool = True) -> tuple[list[Placement], dict]:
+    """``(placements, info)``: the ``spyrrow`` nester of the module docstring, sheet after sheet; sparrow
+    turns the parts by any angle (``rotation`` and ``free_rotation``) or by the placer's
+    :func:`rotation_angles` only. ``info``: ``solves`` (sparrow runs), ``capped`` (runs the time cap
+    stopped), ``sparrow_sheets`` (sheets where sparrow's page was kept), ``sparrow_seconds``. Raises
+    ImportError without spyrrow."""
     from pipeline.fabrication.sparrow import SparrowBudget, available, strip_pack
 
     if not available():
         raise ImportError("spyrrow is not installed")
     budget = budget or SparrowBudget()
     W, H = width - 2 * margin, height - 2 * margin
-    angles = {i: rotation_angles(g, rotation, rotations) for i, g in enumerate(parts)}
+    angles = {i: None if rotation and free_rotation else rotation_angles(g, rotation, rotations)
+              for i, g in enumerate(parts)}
     remaining = sorted(range(len(parts)), key=lambda i: (-parts[i].area, i))
     info = {"solves": 0, "capped": 0, "sparrow_sheets": 0, "sparrow_seconds": 0.0}
     placements: list[Placement] = []
@@ -265,10 +270,11 @@ def sheet_layout(parts: list[Polygon], oversize: dict, width: float, height: flo
 
 def nested_layout(parts: list[Polygon], oversize: dict, width: float, height: float, margin: float, gap: float,
                   rotation: bool = True, rotations: int = 4, progress=None, method: str = "spyrrow",
-                  budget=None):
+                  budget=None, free_rotation: bool = True):
     """``(placements {part: Placement}, sheet sizes, info)``: the parts not in ``oversize`` nested on
     sheets ``width × height`` by ``method`` (one of :data:`NESTERS`; module docstring; ``budget`` a
-    :class:`~pipeline.fabrication.sparrow.SparrowBudget`), falling back to the next nester when spyrrow is
+    :class:`~pipeline.fabrication.sparrow.SparrowBudget`; ``free_rotation``: sparrow may turn parts by any
+    angle, see :func:`sparrow_nest`), falling back to the next nester when spyrrow is
     missing or fails or :func:`validate` finds a problem, then each oversize part on a sheet of its own,
     its bounds plus the margins. ``info``: ``nester`` (the one used), ``fallback`` (1 when it is not
     ``method``), ``reason`` (why the fallback, or ""), and sparrow's ``solves`` / ``capped`` /
@@ -283,7 +289,8 @@ def nested_layout(parts: list[Polygon], oversize: dict, width: float, height: fl
             if not sub:
                 layout = []
             elif name == "spyrrow":
-                layout, extra = sparrow_nest(sub, width, height, margin, gap, rotation, rotations, budget, progress)
+                layout, extra = sparrow_nest(sub, width, height, margin, gap, rotation, rotations, budget, progress,
+                                             free_rotation)
                 info.update(extra)
             elif name == "bottom_left":
                 layout = nest(sub, width, height, margin, gap, rotation, progress=progress, rotations=rotations)

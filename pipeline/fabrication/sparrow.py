@@ -61,12 +61,14 @@ def sparrow_shape(poly) -> list[tuple[float, float]]:
 def strip_pack(parts: list, ids: list[int], strip_height: float, gap: float, angles: dict,
                budget: SparrowBudget) -> StripResult:
     """Pack ``parts[i]`` for ``i`` in ``ids`` into a strip ``strip_height`` high, at least ``gap`` apart
-    (plus 0.1 % so the exact check of the layout passes), each turned by one of ``angles[i]`` (radians).
-    Raises ImportError without spyrrow, RuntimeError/ValueError when sparrow fails."""
+    (plus 0.1 % so the exact check of the layout passes), each turned by one of ``angles[i]`` (radians),
+    or by any angle where ``angles[i]`` is None. Raises ImportError without spyrrow, RuntimeError/ValueError
+    when sparrow fails."""
     import spyrrow
 
     items = [spyrrow.Item(str(i), sparrow_shape(parts[i]), demand=1,
-                          allowed_orientations=[float(np.degrees(a)) for a in angles[i]]) for i in ids]
+                          allowed_orientations=None if angles[i] is None else [float(np.degrees(a)) for a in angles[i]])
+             for i in ids]
     instance = spyrrow.StripPackingInstance("sheets", float(strip_height), items)
     config = spyrrow.StripPackingConfig(total_computation_time=int(budget.seconds), seed=int(budget.seed),
                                         num_workers=1, max_evaluations=int(budget.evaluations),

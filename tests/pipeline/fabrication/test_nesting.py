@@ -88,24 +88,47 @@ def _sheet_use(P, place, n, W=210, H=297):
     return [sum(P[p].area for p in place if place[p].sheet == s) / (W * H) for s in range(n)]
 
 
-def test_sparrow_nester_is_valid_deterministic_and_at_least_as_dense():
+@pytest.mark.parametrize("free", [False, True])
+def test_sparrow_nester_is_valid_deterministic_and_at_least_as_dense(free):
     """Forty concave parts on A4: the spyrrow nester's layout validates, is the same twice (fixed seed,
     evaluation budget), needs no more sheets than the bottom-left placer, and its first sheet holds at
-    least as much (here more: 48 % against 46 %)."""
+    least as much. With the placer's turns only (free=False) it holds more: 48 % against 46 %; with free
+    rotation sparrow's pages of these parts (half of them rectilinear L shapes, which the fixed quarter
+    turns suit) hold less than the placer's 46 %, so the placer's sheets are kept."""
     from pipeline.fabrication.sparrow import SparrowBudget
 
     P = parts(40)
     budget = SparrowBudget(evaluations=500_000)
-    place, sizes, info = nesting.nested_layout(P, {}, 210, 297, 10, 2, True, 4, method="spyrrow", budget=budget)
+    kw = dict(method="spyrrow", budget=budget, free_rotation=free)
+    place, sizes, info = nesting.nested_layout(P, {}, 210, 297, 10, 2, True, 4, **kw)
     assert info["nester"] == "spyrrow" and info["fallback"] == 0 and info["solves"] >= 1 and info["capped"] == 0
     layout = [place[i] for i in range(len(P))]
     assert nesting.validate(P, layout, 210, 297, 10, 2) == []
-    again, _, _ = nesting.nested_layout(P, {}, 210, 297, 10, 2, True, 4, method="spyrrow", budget=budget)
+    again, _, _ = nesting.nested_layout(P, {}, 210, 297, 10, 2, True, 4, **kw)
     assert again == place
     bl, bl_sizes, bl_info = nesting.nested_layout(P, {}, 210, 297, 10, 2, True, 4, method="bottom_left")
     assert bl_info["nester"] == "bottom_left" and len(sizes) <= len(bl_sizes)
     ours, theirs = _sheet_use(P, place, len(sizes)), _sheet_use(P, bl, len(bl_sizes))
-    assert ours[0] >= theirs[0] - 1e-12 and info["sparrow_sheets"] >= 1 and ours[0] > 0.47
+    assert ours[0] >= theirs[0] - 1e-12
+    if not free:
+        assert info["sparrow_sheets"] >= 1 and ours[0] > 0.47
+
+
+def test_strip_pack_free_rotation_turns_a_part_any_way():
+    """A 100 × 4 mm bar in a strip 20 mm high: allowed only 45° it cannot fit (sparrow fails), turned by
+    any angle it lies along the strip (width its length plus the separation sparrow keeps at both ends,
+    the bar inside the strip)."""
+    from pipeline.fabrication.sparrow import SparrowBudget, strip_pack
+
+    bar = [box(0, 0, 100, 4)]
+    budget = SparrowBudget(evaluations=50_000, seconds=10)
+    with pytest.raises((RuntimeError, ValueError)):
+        strip_pack(bar, [0], 20.0, 1.0, {0: [np.pi / 4]}, budget)
+    res = strip_pack(bar, [0], 20.0, 1.0, {0: None}, budget)
+    ang, tx, ty = res.poses[0]
+    g = nesting.affinity.translate(nesting.rotated(bar[0], ang), tx, ty)
+    assert 100 - 1e-6 <= res.width <= 100 + 2 * 1.001 + 0.1
+    assert box(-1e-6, -1e-6, res.width + 1e-6, 20 + 1e-6).covers(g)
 
 
 def test_spyrrow_missing_falls_back_to_bottom_left(monkeypatch):
