@@ -56,6 +56,7 @@ from typing import Callable
 
 import numpy as np
 
+from pipeline.geometry.developable import kernels as _K
 from pipeline.geometry.core.topology import (
     as_faces,
     boundary_vertex_mask,
@@ -332,43 +333,23 @@ class _Geometry:
     corner angles of :func:`~pipeline.geometry.core.quantities.corner_angles`, computed here from the
     same edge vectors as ``atan2(2 A_f, −E_{c+1}·E_{c+2})`` (one cross product per face instead of
     one per corner; equal to ``corner_angles`` to rounding, checked in the tests).  ``theta`` and
-    the squared edge lengths ``L2 (m,3)`` are computed on first use (the combinatorial energies
-    need neither).
+    the squared edge lengths ``L2 (m,3)`` are None unless ``with_angles`` (the combinatorial
+    energies need neither).  One compiled pass (:func:`.kernels.face_geometry`).
     """
 
-    __slots__ = ("V", "F", "n", "cross", "dbl", "N", "Ec", "_theta", "_L2")
+    __slots__ = ("V", "F", "n", "cross", "dbl", "N", "Ec", "theta", "L2")
 
-    def __init__(self, V, F):
-        self.V = np.asarray(V, dtype=np.float64)
+    def __init__(self, V, F, with_angles: bool = True):
+        self.V = np.ascontiguousarray(V, dtype=np.float64)
         self.F = as_faces(F)
         self.n = len(self.V)
-        P = np.take(np.ascontiguousarray(self.V.T), self.F, axis=1)  # (3,m,3) corner positions
-        self.Ec = P[:, :, [2, 0, 1]] - P[:, :, [1, 2, 0]]
-        ex, ey, ez = self.Ec
-        a0, a1, a2 = ex[:, 1], ey[:, 1], ez[:, 1]
-        b0, b1, b2 = ex[:, 2], ey[:, 2], ez[:, 2]
-        self.cross = np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
-        self.dbl = np.sqrt(_dot(self.cross, self.cross))  # 2 A_f
-        self.N = self.cross / self.dbl[:, None]
-        self._theta = self._L2 = None
-
-    @property
-    def L2(self) -> np.ndarray:
-        """``(m,3)`` squared edge lengths."""
-        if self._L2 is None:
-            ex, ey, ez = self.Ec
-            self._L2 = ex * ex + ey * ey + ez * ez
-        return self._L2
-
-    @property
-    def theta(self) -> np.ndarray:
-        """``(m,3)`` corner angles."""
-        if self._theta is None:
-            p, q = [1, 2, 0], [2, 0, 1]
-            ex, ey, ez = self.Ec
-            dots = ex[:, p] * ex[:, q] + ey[:, p] * ey[:, q] + ez[:, p] * ez[:, q]  # E_{c+1}·E_{c+2}
-            self._theta = np.arctan2(self.dbl[:, None], -dots)
-        return self._theta
+        if self.V.ndim != 2 or self.V.shape[1] != 3:
+            raise ValueError(f"vertices must have shape (n, 3), got {self.V.shape}")
+        if self.F.size and (self.F.min() < 0 or self.F.max() >= self.n):
+            raise IndexError(f"face indices must lie in [0, {self.n}), got [{self.F.min()}, {self.F.max()}]")
+        self.Ec, self.cross, self.dbl, self.N, theta, L2 = _K.face_geometry(self.V, self.F, with_angles)
+        self.theta = theta if with_angles else None
+        self.L2 = L2 if with_angles else None
 
 
 def _backprop(geo: _Geometry, gN=None, gtheta=None, garea=None) -> np.ndarray:
@@ -380,35 +361,19 @@ def _backprop(geo: _Geometry, gN=None, gtheta=None, garea=None) -> np.ndarray:
     ``q = garea + (I − N Nᵀ) gN / A_f``, and the corner-angle gradients (C.3) (see the module
     note on its missing 1/length factor), regrouped per edge: edge ``e`` (opposite corner ``e``)
     adds ``±(∂E/∂θ_{e+1} − ∂E/∂θ_{e+2}) N × E_e / |E_e|²`` to its end points ``e+1`` / ``e+2``.
-    Evaluated per coordinate on ``(m,3)`` corner arrays.
+    One compiled pass over the faces (:func:`.kernels.backprop`).
     """
-    F, N = geo.F, geo.N
-    ex, ey, ez = geo.Ec
-    m = len(F)
-    h = None  # ½ q
-    if gN is not None:
-        gN = gN - _dot(gN, N)[:, None] * N
-        h = gN * (1.0 / geo.dbl)[:, None]
-    if garea is not None:
-        h = 0.5 * garea if h is None else h + 0.5 * garea
-    if h is None:
-        G = [np.zeros((m, 3)) for _ in range(3)]
-    else:
-        hx, hy, hz = h[:, 0, None], h[:, 1, None], h[:, 2, None]
-        G = [hy * ez - hz * ey, hz * ex - hx * ez, hx * ey - hy * ex]
-    if gtheta is not None:
-        p, q = [1, 2, 0], [2, 0, 1]
-        s = (gtheta[:, p] - gtheta[:, q]) / geo.L2  # ∂E/∂θ_{e+1} − ∂E/∂θ_{e+2} over |E_e|²
-        nx, ny, nz = N[:, 0, None], N[:, 1, None], N[:, 2, None]
-        for Gk, Y in zip(G, (ny * ez - nz * ey, nz * ex - nx * ez, nx * ey - ny * ex)):
-            Y *= s  # per edge
-            Gk += Y[:, q]  # slot c receives +Y_{c−1}
-            Gk -= Y[:, p]  # slot c receives −Y_{c+1}
-    idx = F.ravel()
-    out = np.empty((geo.n, 3))
-    for k in range(3):
-        out[:, k] = np.bincount(idx, weights=G[k].ravel(), minlength=geo.n)
-    return out
+    m = len(geo.F)
+    zeros = np.zeros((m, 3))
+    if gtheta is not None and geo.L2 is None:
+        raise ValueError("the corner-angle adjoint needs the geometry built with_angles")
+    return _K.backprop(
+        geo.F, geo.n, geo.Ec, geo.dbl, geo.N, geo.L2 if geo.L2 is not None else zeros,
+        zeros if gN is None else np.ascontiguousarray(gN, dtype=np.float64),
+        zeros if gtheta is None else np.ascontiguousarray(gtheta, dtype=np.float64),
+        zeros if garea is None else np.ascontiguousarray(garea, dtype=np.float64),
+        gN is not None, gtheta is not None, garea is not None,
+    )
 
 
 def _finish(E: np.ndarray, G: np.ndarray, geo: _Geometry, topo: StarTopology):
@@ -476,7 +441,7 @@ def comb(V, F, topology: StarTopology | None = None):
     explicit deviations ``N_a − N̄_p``, so hinge-like stars do not lose accuracy to cancellation.
     Returns ``(E (n,), ∇ΣE (n,3))``; at tied partitions the first is used (a subgradient).
     """
-    geo = _Geometry(V, F)
+    geo = _Geometry(V, F, with_angles=False)
     topo = _topology(geo.F, geo.n, topology)
     m = len(geo.F)
     E = np.zeros(geo.n)
@@ -518,7 +483,7 @@ def comb_max(V, F, topology: StarTopology | None = None):
     reproducing the golden values).  The gradient is that of the maximising pair of the
     minimising partition.
     """
-    geo = _Geometry(V, F)
+    geo = _Geometry(V, F, with_angles=False)
     topo = _topology(geo.F, geo.n, topology)
     m = len(geo.F)
     E = np.zeros(geo.n)
@@ -572,67 +537,20 @@ def _smallest_eigenvectors(A: np.ndarray) -> np.ndarray:
 def cov(V, F, topology: StarTopology | None = None):
     """Covariance energy ``E_cov`` (7.4)–(7.5) and its gradient (C.4).
 
-    Per active vertex ``λ_i``, the smallest eigenvalue of ``A_i = Σ_f θ_i^f N_f N_fᵀ`` (batched
-    LAPACK ``eigh``); the value is re-evaluated as ``Σ_f θ_i^f (x·N_f)²`` from the eigenvector
-    ``x`` (non-negative, accurate near zero).  Gradient (C.4):
+    Per active vertex ``λ_i``, the smallest eigenvalue of ``A_i = Σ_f θ_i^f N_f N_fᵀ`` (cyclic
+    Jacobi, :func:`.kernels.smallest_eigenpair3`, in one compiled pass with the adjoints:
+    :func:`.kernels.cov_adjoints`); the value is re-evaluated as ``Σ_f θ_i^f (x·N_f)²`` from the
+    eigenvector ``x`` (non-negative, accurate near zero).  Gradient (C.4):
     ``∇λ = Σ_f (x·N_f)² ∇θ_i^f + 2 θ_i^f (x·N_f) (∇N_f)ᵀ x``.
     """
     geo = _Geometry(V, F)
     topo = _topology(geo.F, geo.n, topology)
-    m = len(geo.F)
-    E = np.zeros(geo.n)
-    cidx, cv = topo.active_corners, topo.active_corner_vertex
-    th = geo.theta.ravel()[cidx]
-    Nc = _rows(geo.N, topo.active_corner_face)
-    act = np.flatnonzero(topo.active)
-    if len(act) == 0:
-        return E, np.zeros((geo.n, 3))
-    A = _corner_covariance(cv, th, Nc, geo.n)
-    X = np.zeros((geo.n, 3))
-    X[act] = _smallest_eigenvectors(A[act])
-    Xc = _rows(X, cv)
-    xn = _dot(Xc, Nc)
-    E[:] = np.bincount(cv, weights=th * xn * xn, minlength=geo.n)
-    gtheta = _full_corners(xn * xn, cidx, m)
-    gNc = _full_corners((2.0 * th * xn)[:, None] * Xc, cidx, m)
-    G = _backprop(geo, gN=_corner_to_face(gNc, m), gtheta=gtheta.reshape(m, 3))
+    E, gN, gtheta = _K.cov_adjoints(
+        geo.n, topo.active, topo.active_corners, topo.active_corner_vertex, geo.theta, geo.N
+    )
+    G = _backprop(geo, gN=gN, gtheta=gtheta)
     return _finish(E, G, geo, topo)
 
-
-def _cov_max_search(Ns: np.ndarray, g: ValenceGroup):
-    """The minimising candidate of (7.8) for the stars ``Ns (d,3,k)`` of valence group ``g``:
-    ``(t (k,), φ_t (k,))`` with ``φ_t = max_f (c_t·N_f)² / |c_t|²`` (``inf`` where no candidate
-    is valid) for the unnormalised centres ``c_t = B × C``, the first minimiser at ties.
-
-    Differences of unit vectors are exact to rounding, so near-coincident sites give accurately
-    small centres (an expansion in ``N_p × N_q`` would cancel catastrophically); each signed
-    difference ``s N_b − N_a`` is formed once per pair (``sdiff_*`` tables), not once per
-    triple.  ``max_f`` is accumulated face by face to keep the working set small.  (Pruning
-    with the lower bound ``(c_t·N_a)²/|c_t|²``, exact because a centre is equidistant from its
-    three sites, kept ~70 % of the candidates on spot and was slower than this exhaustive pass.)
-    """
-    d, _, k = Ns.shape
-    Dt = g.sdiff_s[:, None, None] * np.take(Ns, g.sdiff_b, axis=0) - np.take(Ns, g.sdiff_a, axis=0)
-    b0, b1, b2 = Dt[g.tri_ib, 0], Dt[g.tri_ib, 1], Dt[g.tri_ib, 2]  # (T,k) each
-    e0, e1, e2 = Dt[g.tri_ic, 0], Dt[g.tri_ic, 1], Dt[g.tri_ic, 2]
-    c0 = b1 * e2 - b2 * e1
-    c1 = b2 * e0 - b0 * e2
-    c2 = b0 * e1 - b1 * e0
-    del b0, b1, b2, e0, e1, e2
-    cn2 = c0 * c0 + c1 * c1 + c2 * c2  # (T,k)
-    pm2 = np.zeros_like(cn2)
-    pf = np.empty_like(cn2)
-    tmp = np.empty_like(cn2)
-    for f in range(d):
-        np.multiply(c0, Ns[f, 0], out=pf)
-        pf += np.multiply(c1, Ns[f, 1], out=tmp)
-        pf += np.multiply(c2, Ns[f, 2], out=tmp)
-        pf *= pf
-        np.maximum(pm2, pf, out=pm2)
-    valid = cn2 > _DEGENERATE_CROSS**2
-    phi = np.where(valid, pm2 / np.where(valid, cn2, 1.0), np.inf)
-    t = np.argmin(phi, axis=0)
-    return t, phi[t, np.arange(k)]
 
 def cov_max(V, F, topology: StarTopology | None = None):
     """L∞ covariance energy ``E_cov^max`` (7.8) and its subgradient (appendix C.3).
@@ -658,13 +576,11 @@ def cov_max(V, F, topology: StarTopology | None = None):
     for g in topo.groups:
         Ns = _star_normals(geo.N, g)  # (d,3,k)
         d, _, k = Ns.shape
-        # the candidate search in cache-sized vertex chunks, the subgradient once per group
-        step = max(32, _CHUNK_ELEMENTS // (12 * len(g.tri)))
-        t = np.empty(k, dtype=np.int64)
-        phi_t = np.empty(k)
-        for lo in range(0, k, step):
-            sl = slice(lo, lo + step)
-            t[sl], phi_t[sl] = _cov_max_search(np.ascontiguousarray(Ns[:, :, sl]), g)
+        # the candidate search star by star (compiled, exact pruning), the subgradient per group
+        t, phi_t = _K.cov_max_search(
+            geo.N, g.faces, g.sdiff_a, g.sdiff_b, g.sdiff_s, g.tri, g.tri_ib, g.tri_ic,
+            _DEGENERATE_CROSS**2,
+        )
         ok = np.isfinite(phi_t)
         r = np.arange(k)
         E[g.vertices] = np.where(ok, 0.5 * phi_t, 0.0)
@@ -712,77 +628,32 @@ class _LogMap:
     """
 
     def __init__(self, geo: _Geometry, topo: StarTopology, vertex_normal: str = "area"):
-        n, m = geo.n, len(geo.F)
-        self.m, self.n = m, n
-        self.cv_all = topo.corner_vertex
-        self.cidx = topo.active_corners
-        self.cv = topo.active_corner_vertex
-        # per-corner vectors are stored component-major, (3, nc): contiguous elementwise passes
-        self.Nf = np.take(np.ascontiguousarray(geo.N.T), topo.active_corner_face, axis=1)
         if vertex_normal not in ("area", "angle"):
             raise ValueError(f"vertex_normal must be 'area' or 'angle', not {vertex_normal!r}.")
+        self.geo, self.n, self.m = geo, geo.n, len(geo.F)
         self.angle_weighted = vertex_normal == "angle"
-        if self.angle_weighted:  # M_i = Σ_f θ_i^f N_f
-            self.theta_all, self.N_all = geo.theta.ravel(), np.repeat(geo.N, 3, axis=0)
-            vec = self.theta_all[:, None] * self.N_all
-        else:  # M_i = Σ_f A_f N_f
-            vec = np.repeat(0.5 * geo.cross, 3, axis=0)
-        Mv = np.empty((n, 3))
-        for k in range(3):
-            Mv[:, k] = np.bincount(self.cv_all, weights=vec[:, k], minlength=n)
-        self.normMv = np.sqrt(_dot(Mv, Mv))
-        self.Nv = Mv / np.where(self.normMv > 0, self.normMv, 1.0)[:, None]
-        Nvc = np.take(np.ascontiguousarray(self.Nv.T), self.cv, axis=1)
-        self.Nvc = Nvc
-        c = _dot0(self.Nf, Nvc)
-        w = self.Nf - c * Nvc
-        s = np.sqrt(_dot0(w, w))
-        phi = np.arctan2(s, c)
-        small = (s < _SMALL_SIN) & (c > 0)  # series about φ = 0 only (φ ≈ π: folded star)
-        ssafe = np.where(small, 1.0, np.maximum(s, 1e-300))
-        phi2 = phi * phi
-        self.ratio = np.where(small, 1.0 + phi2 / 6.0, phi / ssafe)
-        self.kappa = np.where(small, -1.0 / 3.0 - 2.0 * phi2 / 15.0, (phi * c - s) / (ssafe * ssafe * ssafe))
-        self.c, self.w = c, w
-        self.Nt = self.ratio * w  # (3,nc), Ñ per active corner
-        self.e1, self.e2 = _tangent_basis(self.Nv)
-        self.p1 = _dot0(self.Nt, np.take(np.ascontiguousarray(self.e1.T), self.cv, axis=1))
-        self.p2 = _dot0(self.Nt, np.take(np.ascontiguousarray(self.e2.T), self.cv, axis=1))
+        self.cidx = topo.active_corners
+        self.cv = topo.active_corner_vertex
+        (self.normMv, self.Nv, self.e1, self.e2, self.Nf, self.Nvc, self.c, self.w, self.ratio,
+         self.kappa, self.Nt, self.p1, self.p2) = _K.log_map(
+            geo.n, geo.F, self.cidx, self.cv, geo.N, geo.cross, geo.theta, self.angle_weighted,
+            _SMALL_SIN,
+        )
 
     def backprop(self, gNt: np.ndarray, gNv: np.ndarray | None = None):
         """``gNt (3,nc)`` per active corner (component-major), ``gNv (n,3)`` direct ∂E/∂N_i → ``(gN, garea, gtheta)``,
         face-indexed ``(m,3)`` normal, area-vector and corner-angle adjoints for
         :func:`_backprop` (``gtheta`` is None for the area-weighted normal, ``garea`` None for the
-        angle-weighted one)."""
-        m, n = self.m, self.n
-        alpha = self.kappa * _dot0(gNt, self.w) - self.ratio * _dot0(gNt, self.Nvc)
-        gNf = alpha * self.Nvc + self.ratio * gNt
-        gNvc = alpha * self.Nf - (self.ratio * self.c) * gNt
-        gV = np.empty((n, 3))
-        for k in range(3):
-            gV[:, k] = np.bincount(self.cv, weights=gNvc[k], minlength=n)
-        if gNv is not None:
-            gV += gNv
-        # N_i = M_i/|M_i|, M_i = Σ_{f∋i} A_f N_f
-        gV -= _dot(gV, self.Nv)[:, None] * self.Nv
-        gV /= np.where(self.normMv > 0, self.normMv, 1.0)[:, None]
-        gN = _full_corners(np.ascontiguousarray(gNf.T), self.cidx, m)
-        gM = _rows(gV, self.cv_all)  # ∂E/∂M_i at every corner of i
-        if self.angle_weighted:  # M_i = Σ θ N_f: ∂/∂N_f = θ gM, ∂/∂θ = gM·N_f
-            gN += self.theta_all[:, None] * gM
-            return _corner_to_face(gN, m), None, _dot(gM, self.N_all).reshape(m, 3)
-        return _corner_to_face(gN, m), _corner_to_face(gM, m), None
-
-
-def _tangent_basis(Nv: np.ndarray):
-    """Two unit vectors ``(e1, e2)`` with ``(e1, e2, Nv)`` a right-handed orthonormal frame."""
-    a = np.where(
-        (np.abs(Nv[:, 0]) < 0.9)[:, None], np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
-    )
-    e1 = _cross(Nv, a)
-    e1 /= np.maximum(np.sqrt(_dot(e1, e1)), 1e-300)[:, None]
-    e2 = _cross(Nv, e1)
-    return e1, e2
+        angle-weighted one).  One compiled pass (:func:`.kernels.log_map_backprop`)."""
+        geo = self.geo
+        gN, garea, gtheta = _K.log_map_backprop(
+            self.n, geo.F, self.cidx, self.cv, geo.N, geo.theta, self.normMv, self.Nv, self.Nf,
+            self.Nvc, self.c, self.w, self.ratio, self.kappa, np.ascontiguousarray(gNt),
+            np.zeros((self.n, 3)) if gNv is None else np.ascontiguousarray(gNv), self.angle_weighted,
+        )
+        if self.angle_weighted:
+            return gN, None, gtheta
+        return gN, garea, None
 
 
 def cov_enhanced(V, F, topology: StarTopology | None = None, vertex_normal: str = "area"):
@@ -813,22 +684,12 @@ def cov_enhanced(V, F, topology: StarTopology | None = None, vertex_normal: str 
     if not topo.active.any():
         return E, np.zeros((n, 3))
     lm = _LogMap(geo, topo, vertex_normal)
-    cv = lm.cv
-    th = geo.theta.ravel()[lm.cidx]
-    p1, p2 = lm.p1, lm.p2
-    a = np.bincount(cv, weights=th * p1 * p1, minlength=n)
-    b = np.bincount(cv, weights=th * p1 * p2, minlength=n)
-    c = np.bincount(cv, weights=th * p2 * p2, minlength=n)
-    ang = 0.5 * np.arctan2(2.0 * b, a - c)  # direction of the larger eigenvalue
-    x1, x2 = -np.sin(ang), np.cos(ang)
-    x1[~topo.active] = 0.0
-    x2[~topo.active] = 0.0
-    xn = x1[cv] * p1 + x2[cv] * p2
-    E[:] = np.bincount(cv, weights=th * xn * xn, minlength=n)
-    X = x1[:, None] * lm.e1 + x2[:, None] * lm.e2
-    gtheta = _full_corners(xn * xn, lm.cidx, m)
-    gN, garea, gth = lm.backprop((2.0 * th * xn) * np.take(np.ascontiguousarray(X.T), cv, axis=1))
-    gtheta = gtheta.reshape(m, 3) if gth is None else gtheta.reshape(m, 3) + gth
+    E, gNt, gtheta = _K.cov_enhanced_adjoints(
+        n, topo.active, lm.cidx, lm.cv, geo.theta, lm.p1, lm.p2, lm.e1, lm.e2
+    )
+    gN, garea, gth = lm.backprop(gNt)
+    if gth is not None:
+        gtheta += gth
     G = _backprop(geo, gN=gN, gtheta=gtheta, garea=garea)
     return _finish(E, G, geo, topo)
 

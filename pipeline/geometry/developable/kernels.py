@@ -1,0 +1,549 @@
+"""Compiled (numba) loops for the developability energies of :mod:`.energies`.
+
+Each function is one pass over faces, corners or stars that numpy would split into many array
+passes; they are plain sequential loops (``njit``, no ``parallel``: the flow runs single-threaded on
+a shared machine), compiled once and cached on disk (``cache=True``: in the package's
+``__pycache__`` or, where that is not writable, numba's user cache / ``NUMBA_CACHE_DIR``).  No
+``fastmath``: every sum and product is evaluated in the order written, so a kernel that mirrors a
+numpy expression (face geometry, the reverse pass, sums in corner order as ``np.bincount`` does)
+gives the same bits as that expression.  Arrays are float64 / int64, C-contiguous.
+
+Contents: the face geometry (:func:`face_geometry`), the shared reverse pass
+(:func:`backprop`), a symmetric 3×3 eigen-solver (:func:`smallest_eigenpair3`, cyclic Jacobi),
+the covariance energy's forward pass and adjoints (:func:`cov_adjoints`), the L∞ covariance
+candidate search (:func:`cov_max_search`) and the log map of the enhanced energies
+(:func:`log_map`, :func:`log_map_backprop`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# Cyclic Jacobi stops when no off-diagonal entry is above this fraction of the two diagonal
+# entries it couples (i.e. it no longer changes them in floating point), or after this many sweeps.
+_JACOBI_MAX_SWEEPS = 30
+
+
+def _jit(fn):
+    """Compile ``fn`` with numba: on-disk cache, numpy's division semantics (x/0 gives inf or NaN,
+    as in the numpy code these loops replace, instead of raising)."""
+    return njit(cache=True, error_model="numpy")(fn)
+
+
+@_jit
+def face_geometry(V, F, with_angles):
+    """Per-face edge vectors, normals and corner angles of the triangles ``F (m,3)`` on ``V (n,3)``.
+
+    Returns ``Ec (3,m,3)`` (component-major edge vectors, ``Ec[x, f, c]`` = component ``x`` of
+    ``E_c = x_{c+2} − x_{c+1}``), ``cross (m,3) = E_1 × E_2 = 2 A_f N_f``, ``dbl (m,) = |cross|``,
+    ``N (m,3) = cross / dbl``, ``theta (m,3) = atan2(2 A_f, −E_{c+1}·E_{c+2})`` and
+    ``L2 (m,3) = |E_c|²`` (the last two left uninitialised unless ``with_angles``).
+    """
+    m = F.shape[0]
+    Ec = np.empty((3, m, 3))
+    cross = np.empty((m, 3))
+    dbl = np.empty(m)
+    N = np.empty((m, 3))
+    theta = np.empty((m, 3))
+    L2 = np.empty((m, 3))
+    for f in range(m):
+        for c in range(3):
+            a = F[f, (c + 1) % 3]
+            b = F[f, (c + 2) % 3]
+            for x in range(3):
+                Ec[x, f, c] = V[b, x] - V[a, x]
+        a0, a1, a2 = Ec[0, f, 1], Ec[1, f, 1], Ec[2, f, 1]
+        b0, b1, b2 = Ec[0, f, 2], Ec[1, f, 2], Ec[2, f, 2]
+        c0 = a1 * b2 - a2 * b1
+        c1 = a2 * b0 - a0 * b2
+        c2 = a0 * b1 - a1 * b0
+        cross[f, 0], cross[f, 1], cross[f, 2] = c0, c1, c2
+        d = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        dbl[f] = d
+        N[f, 0], N[f, 1], N[f, 2] = c0 / d, c1 / d, c2 / d
+        if not with_angles:
+            continue
+        for c in range(3):
+            p = (c + 1) % 3
+            q = (c + 2) % 3
+            dots = Ec[0, f, p] * Ec[0, f, q] + Ec[1, f, p] * Ec[1, f, q] + Ec[2, f, p] * Ec[2, f, q]
+            theta[f, c] = math.atan2(d, -dots)
+            ex, ey, ez = Ec[0, f, c], Ec[1, f, c], Ec[2, f, c]
+            L2[f, c] = ex * ex + ey * ey + ez * ez
+    return Ec, cross, dbl, N, theta, L2
+
+
+@_jit
+def backprop(F, n, Ec, dbl, N, L2, gN, gtheta, garea, use_gN, use_gtheta, use_garea):
+    """Vertex gradient ``(n,3)`` from face adjoints (the reverse pass of :func:`.energies._backprop`).
+
+    ``gN (m,3)`` ∂E/∂N_f (its normal component is removed), ``gtheta (m,3)`` ∂E/∂θ per corner,
+    ``garea (m,3)`` ∂E/∂(A_f N_f); the ``use_*`` flags say which are given.  Per face, with
+    ``h = (I − N Nᵀ) gN / (2 A_f) + ½ garea``: corner ``c`` gets ``h × E_c`` plus, per edge ``e``
+    (opposite corner ``e``) and ``s_e = (∂E/∂θ_{e+1} − ∂E/∂θ_{e+2}) / |E_e|²``,
+    ``+s_e N × E_e`` at corner ``e+2`` and ``−s_e N × E_e`` at corner ``e+1``; corner values are
+    summed into the vertices face by face (the order of ``np.bincount`` over ``F.ravel()``).
+    """
+    m = F.shape[0]
+    out = np.zeros((n, 3))
+    G = np.empty((3, 3))  # [corner, coordinate]
+    Y = np.empty((3, 3))  # [edge, coordinate]
+    for f in range(m):
+        hx = 0.0
+        hy = 0.0
+        hz = 0.0
+        nx, ny, nz = N[f, 0], N[f, 1], N[f, 2]
+        if use_gN:
+            gx, gy, gz = gN[f, 0], gN[f, 1], gN[f, 2]
+            t = gx * nx + gy * ny + gz * nz
+            gx = gx - t * nx
+            gy = gy - t * ny
+            gz = gz - t * nz
+            r = 1.0 / dbl[f]
+            hx, hy, hz = gx * r, gy * r, gz * r
+            if use_garea:
+                hx = hx + 0.5 * garea[f, 0]
+                hy = hy + 0.5 * garea[f, 1]
+                hz = hz + 0.5 * garea[f, 2]
+        elif use_garea:
+            hx, hy, hz = 0.5 * garea[f, 0], 0.5 * garea[f, 1], 0.5 * garea[f, 2]
+        for c in range(3):
+            ex, ey, ez = Ec[0, f, c], Ec[1, f, c], Ec[2, f, c]
+            G[c, 0] = hy * ez - hz * ey
+            G[c, 1] = hz * ex - hx * ez
+            G[c, 2] = hx * ey - hy * ex
+        if use_gtheta:
+            for e in range(3):
+                s = (gtheta[f, (e + 1) % 3] - gtheta[f, (e + 2) % 3]) / L2[f, e]
+                ex, ey, ez = Ec[0, f, e], Ec[1, f, e], Ec[2, f, e]
+                Y[e, 0] = (ny * ez - nz * ey) * s
+                Y[e, 1] = (nz * ex - nx * ez) * s
+                Y[e, 2] = (nx * ey - ny * ex) * s
+            for c in range(3):
+                for x in range(3):
+                    G[c, x] = G[c, x] + Y[(c + 2) % 3, x]
+                    G[c, x] = G[c, x] - Y[(c + 1) % 3, x]
+        for c in range(3):
+            v = F[f, c]
+            for x in range(3):
+                out[v, x] += G[c, x]
+    return out
+
+
+@_jit
+def smallest_eigenpair3(a00, a01, a02, a11, a12, a22, X):
+    """Smallest eigenvalue of the symmetric 3×3 matrix with upper entries ``a..`` and its unit
+    eigenvector, written to ``X (3,)``; returns the eigenvalue.
+
+    Cyclic Jacobi: rotations ``(p, q) = (0,1), (0,2), (1,2)`` annihilate the off-diagonal entries
+    (rotation angle from ``t = sgn(τ)/(|τ| + √(τ²+1))``, ``τ = (a_qq − a_pp)/(2 a_pq)``, the
+    smaller root, so each rotation is by at most 45°) until every off-diagonal entry is too
+    small to change the diagonal entries it couples.  Jacobi is backward stable and its
+    eigenvectors stay orthonormal to rounding also for repeated eigenvalues (a flat star's matrix
+    ``θ N Nᵀ`` has a double zero): any orthonormal basis of the eigenspace comes out.  Non-finite
+    input gives NaN.
+    """
+    A = np.empty((3, 3))
+    A[0, 0], A[0, 1], A[0, 2] = a00, a01, a02
+    A[1, 0], A[1, 1], A[1, 2] = a01, a11, a12
+    A[2, 0], A[2, 1], A[2, 2] = a02, a12, a22
+    Q = np.zeros((3, 3))
+    Q[0, 0] = Q[1, 1] = Q[2, 2] = 1.0
+    if not (math.isfinite(a00) and math.isfinite(a01) and math.isfinite(a02)
+            and math.isfinite(a11) and math.isfinite(a12) and math.isfinite(a22)):
+        X[0] = X[1] = X[2] = math.nan
+        return math.nan
+    for _sweep in range(_JACOBI_MAX_SWEEPS):
+        rotated = False
+        for k in range(3):
+            p = 0 if k < 2 else 1
+            q = 1 if k == 0 else 2
+            apq = A[p, q]
+            app, aqq = A[p, p], A[q, q]
+            # negligible: adding it to either diagonal entry changes nothing
+            if abs(app) + abs(apq) == abs(app) and abs(aqq) + abs(apq) == abs(aqq):
+                A[p, q] = A[q, p] = 0.0
+                continue
+            rotated = True
+            tau = (aqq - app) / (2.0 * apq)
+            if abs(tau) > 1e150:
+                t = 0.5 / tau
+            else:
+                t = 1.0 / (abs(tau) + math.sqrt(tau * tau + 1.0))
+                if tau < 0.0:
+                    t = -t
+            c = 1.0 / math.sqrt(t * t + 1.0)
+            s = t * c
+            A[p, p] = app - t * apq
+            A[q, q] = aqq + t * apq
+            A[p, q] = A[q, p] = 0.0
+            r = 3 - p - q  # the third index
+            arp, arq = A[r, p], A[r, q]
+            A[r, p] = A[p, r] = c * arp - s * arq
+            A[r, q] = A[q, r] = s * arp + c * arq
+            for i in range(3):
+                qip, qiq = Q[i, p], Q[i, q]
+                Q[i, p] = c * qip - s * qiq
+                Q[i, q] = s * qip + c * qiq
+        if not rotated:
+            break
+    j = 0
+    if A[1, 1] < A[j, j]:
+        j = 1
+    if A[2, 2] < A[j, j]:
+        j = 2
+    X[0], X[1], X[2] = Q[0, j], Q[1, j], Q[2, j]
+    return A[j, j]
+
+
+@_jit
+def smallest_eigenvectors3(A):
+    """Unit eigenvectors ``(k,3)`` of the smallest eigenvalues of the symmetric matrices ``A (k,3,3)``
+    (:func:`smallest_eigenpair3`; the upper triangle is read)."""
+    k = A.shape[0]
+    out = np.empty((k, 3))
+    x = np.empty(3)
+    for i in range(k):
+        smallest_eigenpair3(A[i, 0, 0], A[i, 0, 1], A[i, 0, 2], A[i, 1, 1], A[i, 1, 2], A[i, 2, 2], x)
+        out[i, 0], out[i, 1], out[i, 2] = x[0], x[1], x[2]
+    return out
+
+
+@_jit
+def cov_adjoints(n, active, cidx, cv, theta, N):
+    """Covariance energy (7.4)–(7.5) per vertex and its face adjoints.
+
+    ``active (n,) bool``; ``cidx (c,)`` the flat indices ``3 f + j`` of the corners at active
+    vertices (ascending) and ``cv (c,)`` their vertices; ``theta (m,3)``, ``N (m,3)``.  Per active
+    vertex ``i``: ``A_i = Σ_f θ_i^f N_f N_fᵀ`` (summed in corner order), ``x`` its smallest
+    eigenvector (:func:`smallest_eigenpair3`), ``E_i = Σ_f θ_i^f (x·N_f)²`` (the Rayleigh
+    quotient, non-negative and accurate near zero).  Returns ``E (n,)``,
+    ``gN (m,3) = Σ_{active corners of f} 2 θ (x·N_f) x`` and ``gtheta (m,3) = (x·N_f)²`` at
+    active corners (0 elsewhere) — the adjoints of (C.4).
+    """
+    m = N.shape[0]
+    nc = cidx.shape[0]
+    A = np.zeros((n, 6))
+    for t in range(nc):
+        f = cidx[t] // 3
+        v = cv[t]
+        w = theta[f, cidx[t] - 3 * f]
+        n0, n1, n2 = N[f, 0], N[f, 1], N[f, 2]
+        w0, w1, w2 = w * n0, w * n1, w * n2
+        A[v, 0] += w0 * n0
+        A[v, 1] += w0 * n1
+        A[v, 2] += w0 * n2
+        A[v, 3] += w1 * n1
+        A[v, 4] += w1 * n2
+        A[v, 5] += w2 * n2
+    X = np.zeros((n, 3))
+    x = np.empty(3)
+    for v in range(n):
+        if active[v]:
+            smallest_eigenpair3(A[v, 0], A[v, 1], A[v, 2], A[v, 3], A[v, 4], A[v, 5], x)
+            X[v, 0], X[v, 1], X[v, 2] = x[0], x[1], x[2]
+    E = np.zeros(n)
+    gN = np.zeros((m, 3))
+    gtheta = np.zeros((m, 3))
+    for t in range(nc):
+        f = cidx[t] // 3
+        j = cidx[t] - 3 * f
+        v = cv[t]
+        w = theta[f, j]
+        x0, x1, x2 = X[v, 0], X[v, 1], X[v, 2]
+        xn = x0 * N[f, 0] + x1 * N[f, 1] + x2 * N[f, 2]
+        E[v] += w * xn * xn
+        gtheta[f, j] = xn * xn
+        s = 2.0 * w * xn
+        gN[f, 0] += s * x0
+        gN[f, 1] += s * x1
+        gN[f, 2] += s * x2
+    return E, gN, gtheta
+
+
+@_jit
+def cov_max_search(N, faces, sdiff_a, sdiff_b, sdiff_s, tri, tri_ib, tri_ic, tol):
+    """The minimising candidate of (7.8) for each star of one valence group.
+
+    ``N (m,3)`` unit face normals, ``faces (k,d)`` the stars, and the group's tables
+    (:class:`.energies.ValenceGroup`): signed site differences ``D_r = s_r N_{b_r} − N_{a_r}``,
+    candidate centres ``c_t = D_{ib_t} × D_{ic_t}`` of the triples ``tri (T,3)``.  Returns
+    ``t (k,)`` and ``φ_t (k,)``, ``φ_t = max_f (c_t·N_f)² / |c_t|²`` of the first minimiser over
+    the candidates with ``|c_t|² > tol`` (``t = 0, φ = inf`` when there is none).
+
+    Exact pruning: the maximum over the faces starts with the triple's own site ``a`` (a centre
+    is equidistant from its three sites, so this is usually the maximum) and a candidate is
+    dropped as soon as one face gives ``(c_t·N_f)²/|c_t|² ≥`` the best so far (division is
+    monotone, so the dropped ``φ_t`` could not have been smaller); the survivors' ``φ_t`` are
+    the same floating-point numbers as an exhaustive evaluation.  A star with a non-finite
+    normal (zero-area face) gets what the exhaustive numpy evaluation gives (the first NaN).
+    """
+    k, d = faces.shape
+    R = sdiff_a.shape[0]
+    T = tri_ib.shape[0]
+    Ns = np.empty((d, 3))
+    D = np.empty((R, 3))
+    t_out = np.zeros(k, dtype=np.int64)
+    phi_out = np.empty(k)
+    for i in range(k):
+        finite = True
+        for s in range(d):
+            f = faces[i, s]
+            for x in range(3):
+                Ns[s, x] = N[f, x]
+                if not math.isfinite(N[f, x]):
+                    finite = False
+        for r in range(R):
+            sg = sdiff_s[r]
+            for x in range(3):
+                D[r, x] = sg * Ns[sdiff_b[r], x] - Ns[sdiff_a[r], x]
+        best = math.inf
+        best_t = 0
+        for t in range(T):
+            ib, ic = tri_ib[t], tri_ic[t]
+            b0, b1, b2 = D[ib, 0], D[ib, 1], D[ib, 2]
+            e0, e1, e2 = D[ic, 0], D[ic, 1], D[ic, 2]
+            c0 = b1 * e2 - b2 * e1
+            c1 = b2 * e0 - b0 * e2
+            c2 = b0 * e1 - b1 * e0
+            cn2 = c0 * c0 + c1 * c1 + c2 * c2
+            if not finite:  # numpy semantics: max propagates NaN, argmin takes the first NaN
+                pm2 = 0.0
+                for f in range(d):
+                    pf = c0 * Ns[f, 0] + c1 * Ns[f, 1] + c2 * Ns[f, 2]
+                    pf *= pf
+                    if not math.isnan(pm2) and (math.isnan(pf) or pf > pm2):
+                        pm2 = pf
+                phi = pm2 / cn2 if cn2 > tol else math.inf
+                if math.isnan(phi):
+                    best, best_t = phi, t
+                    break
+                if phi < best:
+                    best, best_t = phi, t
+                continue
+            if not (cn2 > tol):
+                continue
+            a = tri[t, 0]
+            pm2 = c0 * Ns[a, 0] + c1 * Ns[a, 1] + c2 * Ns[a, 2]
+            pm2 *= pm2
+            if pm2 / cn2 >= best:
+                continue
+            dropped = False
+            for f in range(d):
+                if f == a:
+                    continue
+                pf = c0 * Ns[f, 0] + c1 * Ns[f, 1] + c2 * Ns[f, 2]
+                pf *= pf
+                if pf > pm2:
+                    pm2 = pf
+                    if pm2 / cn2 >= best:
+                        dropped = True
+                        break
+            if dropped:
+                continue
+            best, best_t = pm2 / cn2, t
+        t_out[i] = best_t
+        phi_out[i] = best
+    return t_out, phi_out
+
+
+@_jit
+def log_map(n, F, cidx, cv, N, cross, theta, angle_weighted, small_sin):
+    """The log map of the enhanced energies (see :class:`.energies._LogMap`).
+
+    Inputs: ``n`` vertices, faces ``F (m,3)``, the active corners ``cidx (c,)`` (flat ``3 f + j``)
+    with vertices ``cv (c,)``, ``N, cross, theta (m,3)`` of :func:`face_geometry`;
+    ``angle_weighted``: vertex normal ``∝ Σ θ N_f`` instead of ``Σ A_f N_f``; below
+    ``small_sin`` (and ``c > 0``) the Taylor series of ``φ/s`` and its derivative are used.
+    Per vertex: ``M_i`` (summed over all corners in corner order), ``|M_i|``, ``N_i = M_i/|M_i|``
+    and the tangent basis ``e1 = N_i × a/|·|`` (``a = e_x`` if ``|N_i,x| < 0.9`` else ``e_y``),
+    ``e2 = N_i × e1``.  Per active corner (component-major ``(3,c)`` vectors): ``N_f``, ``N_i``,
+    ``c = N_f·N_i``, ``w = N_f − c N_i``, ``φ/s`` and ``κ = d(φ/s)/dc`` (``s = |w|``,
+    ``φ = atan2(s, c)``), ``Ñ = (φ/s) w`` and its tangent coordinates ``p1 = Ñ·e1``, ``p2 = Ñ·e2``.
+    Returns ``(normM, Nv, e1, e2, Nf, Nvc, c, w, ratio, kappa, Nt, p1, p2)``.
+    """
+    m = F.shape[0]
+    M = np.zeros((n, 3))
+    for f in range(m):
+        for j in range(3):
+            v = F[f, j]
+            if angle_weighted:
+                w = theta[f, j]
+                M[v, 0] += w * N[f, 0]
+                M[v, 1] += w * N[f, 1]
+                M[v, 2] += w * N[f, 2]
+            else:
+                M[v, 0] += 0.5 * cross[f, 0]
+                M[v, 1] += 0.5 * cross[f, 1]
+                M[v, 2] += 0.5 * cross[f, 2]
+    normM = np.empty(n)
+    Nv = np.empty((n, 3))
+    e1 = np.empty((n, 3))
+    e2 = np.empty((n, 3))
+    for v in range(n):
+        m0, m1, m2 = M[v, 0], M[v, 1], M[v, 2]
+        nm = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        normM[v] = nm
+        r = nm if nm > 0 else 1.0
+        q0, q1, q2 = m0 / r, m1 / r, m2 / r
+        Nv[v, 0], Nv[v, 1], Nv[v, 2] = q0, q1, q2
+        if abs(q0) < 0.9:
+            a0, a1, a2 = 1.0, 0.0, 0.0
+        else:
+            a0, a1, a2 = 0.0, 1.0, 0.0
+        u0 = q1 * a2 - q2 * a1
+        u1 = q2 * a0 - q0 * a2
+        u2 = q0 * a1 - q1 * a0
+        un = max(math.sqrt(u0 * u0 + u1 * u1 + u2 * u2), 1e-300)
+        u0, u1, u2 = u0 / un, u1 / un, u2 / un
+        e1[v, 0], e1[v, 1], e1[v, 2] = u0, u1, u2
+        e2[v, 0] = q1 * u2 - q2 * u1
+        e2[v, 1] = q2 * u0 - q0 * u2
+        e2[v, 2] = q0 * u1 - q1 * u0
+    nc = cidx.shape[0]
+    Nf = np.empty((3, nc))
+    Nvc = np.empty((3, nc))
+    W = np.empty((3, nc))
+    Nt = np.empty((3, nc))
+    cc = np.empty(nc)
+    ratio = np.empty(nc)
+    kappa = np.empty(nc)
+    p1 = np.empty(nc)
+    p2 = np.empty(nc)
+    for t in range(nc):
+        f = cidx[t] // 3
+        v = cv[t]
+        nf0, nf1, nf2 = N[f, 0], N[f, 1], N[f, 2]
+        nv0, nv1, nv2 = Nv[v, 0], Nv[v, 1], Nv[v, 2]
+        c = nf0 * nv0 + nf1 * nv1 + nf2 * nv2
+        w0, w1, w2 = nf0 - c * nv0, nf1 - c * nv1, nf2 - c * nv2
+        s = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        phi = math.atan2(s, c)
+        phi2 = phi * phi
+        if s < small_sin and c > 0:
+            rt = 1.0 + phi2 / 6.0
+            kp = -1.0 / 3.0 - 2.0 * phi2 / 15.0
+        else:
+            ss = max(s, 1e-300)
+            rt = phi / ss
+            kp = (phi * c - s) / (ss * ss * ss)
+        Nf[0, t], Nf[1, t], Nf[2, t] = nf0, nf1, nf2
+        Nvc[0, t], Nvc[1, t], Nvc[2, t] = nv0, nv1, nv2
+        W[0, t], W[1, t], W[2, t] = w0, w1, w2
+        t0, t1, t2 = rt * w0, rt * w1, rt * w2
+        Nt[0, t], Nt[1, t], Nt[2, t] = t0, t1, t2
+        cc[t] = c
+        ratio[t] = rt
+        kappa[t] = kp
+        p1[t] = t0 * e1[v, 0] + t1 * e1[v, 1] + t2 * e1[v, 2]
+        p2[t] = t0 * e2[v, 0] + t1 * e2[v, 1] + t2 * e2[v, 2]
+    return normM, Nv, e1, e2, Nf, Nvc, cc, W, ratio, kappa, Nt, p1, p2
+
+
+@_jit
+def log_map_backprop(n, F, cidx, cv, N, theta, normM, Nv, Nf, Nvc, cc, W, ratio, kappa,
+                     gNt, gNv, angle_weighted):
+    """Adjoints of the log map (see :meth:`.energies._LogMap.backprop`).
+
+    ``gNt (3,c)`` ∂E/∂Ñ per active corner, ``gNv (n,3)`` a direct ∂E/∂N_i (zeros if none), the
+    rest from :func:`log_map`.  Per corner ``α = κ (g·w) − (φ/s)(g·N_i)``,
+    ``∂E/∂N_f = α N_i + (φ/s) g``, ``∂E/∂N_i += α N_f − (φ/s) c g``; then through
+    ``N_i = M_i/|M_i|``: ``∂E/∂M_i = (I − N_i N_iᵀ) ∂E/∂N_i / |M_i|``, which reaches every
+    corner of ``i``: as ∂E/∂(A_f N_f) (area weights) or, for the angle weights ``M_i = Σ θ N_f``,
+    ``θ ∂E/∂M_i`` into ∂E/∂N_f and ``∂E/∂M_i · N_f`` into ∂E/∂θ.  Returns face-indexed
+    ``(gN, garea, gtheta)`` ``(m,3)`` (the unused one of ``garea`` / ``gtheta`` is zeros).
+    """
+    m = F.shape[0]
+    nc = cidx.shape[0]
+    gV = np.zeros((n, 3))
+    gNc = np.zeros((m, 3, 3))  # per corner
+    for t in range(nc):
+        f = cidx[t] // 3
+        j = cidx[t] - 3 * f
+        v = cv[t]
+        g0, g1, g2 = gNt[0, t], gNt[1, t], gNt[2, t]
+        rt = ratio[t]
+        alpha = kappa[t] * (g0 * W[0, t] + g1 * W[1, t] + g2 * W[2, t]) - rt * (
+            g0 * Nvc[0, t] + g1 * Nvc[1, t] + g2 * Nvc[2, t]
+        )
+        gNc[f, j, 0] = alpha * Nvc[0, t] + rt * g0
+        gNc[f, j, 1] = alpha * Nvc[1, t] + rt * g1
+        gNc[f, j, 2] = alpha * Nvc[2, t] + rt * g2
+        rc = rt * cc[t]
+        gV[v, 0] += alpha * Nf[0, t] - rc * g0
+        gV[v, 1] += alpha * Nf[1, t] - rc * g1
+        gV[v, 2] += alpha * Nf[2, t] - rc * g2
+    for v in range(n):
+        x0 = gV[v, 0] + gNv[v, 0]
+        x1 = gV[v, 1] + gNv[v, 1]
+        x2 = gV[v, 2] + gNv[v, 2]
+        d = x0 * Nv[v, 0] + x1 * Nv[v, 1] + x2 * Nv[v, 2]
+        x0 = x0 - d * Nv[v, 0]
+        x1 = x1 - d * Nv[v, 1]
+        x2 = x2 - d * Nv[v, 2]
+        r = normM[v] if normM[v] > 0 else 1.0
+        gV[v, 0], gV[v, 1], gV[v, 2] = x0 / r, x1 / r, x2 / r
+    gN = np.zeros((m, 3))
+    garea = np.zeros((m, 3))
+    gtheta = np.zeros((m, 3))
+    for f in range(m):
+        for j in range(3):
+            v = F[f, j]
+            if angle_weighted:
+                th = theta[f, j]
+                for x in range(3):
+                    gNc[f, j, x] = gNc[f, j, x] + th * gV[v, x]
+                gtheta[f, j] = gV[v, 0] * N[f, 0] + gV[v, 1] * N[f, 1] + gV[v, 2] * N[f, 2]
+            else:
+                for x in range(3):
+                    garea[f, x] += gV[v, x]
+        for x in range(3):
+            gN[f, x] = gNc[f, 0, x] + gNc[f, 1, x] + gNc[f, 2, x]
+    return gN, garea, gtheta
+
+
+@_jit
+def cov_enhanced_adjoints(n, active, cidx, cv, theta, p1, p2, e1, e2):
+    """Enhanced covariance energy (7.6) per vertex and its log-map adjoints.
+
+    Per active vertex the 2×2 matrix ``Ã = Σ θ (p1, p2)(p1, p2)ᵀ`` (corner order), the direction of
+    its smaller eigenvalue ``x = (−sin α, cos α)``, ``α = ½ atan2(2 Ã₁₂, Ã₁₁ − Ã₂₂)``, and
+    ``E_i = Σ θ (x·p)²``.  Returns ``E (n,)``, ``gNt (3,c) = 2 θ (x·p) X`` (``X = x₁ e1 + x₂ e2``)
+    and ``gtheta (m,3) = (x·p)²`` at active corners.
+    """
+    m = theta.shape[0]
+    nc = cidx.shape[0]
+    S = np.zeros((n, 3))
+    th = np.empty(nc)
+    for t in range(nc):
+        f = cidx[t] // 3
+        w = theta[f, cidx[t] - 3 * f]
+        th[t] = w
+        v = cv[t]
+        S[v, 0] += w * p1[t] * p1[t]
+        S[v, 1] += w * p1[t] * p2[t]
+        S[v, 2] += w * p2[t] * p2[t]
+    x1 = np.zeros(n)
+    x2 = np.zeros(n)
+    for v in range(n):
+        if active[v]:
+            ang = 0.5 * math.atan2(2.0 * S[v, 1], S[v, 0] - S[v, 2])
+            x1[v] = -math.sin(ang)
+            x2[v] = math.cos(ang)
+    E = np.zeros(n)
+    gNt = np.empty((3, nc))
+    gtheta = np.zeros((m, 3))
+    for t in range(nc):
+        v = cv[t]
+        f = cidx[t] // 3
+        xn = x1[v] * p1[t] + x2[v] * p2[t]
+        w = th[t]
+        E[v] += w * xn * xn
+        gtheta[f, cidx[t] - 3 * f] = xn * xn
+        s = 2.0 * w * xn
+        for x in range(3):
+            gNt[x, t] = s * (x1[v] * e1[v, x] + x2[v] * e2[v, x])
+    return E, gNt, gtheta
