@@ -274,18 +274,20 @@ def cov_max_search(N, faces, sdiff_a, sdiff_b, sdiff_s, tri, tri_ib, tri_ic, tol
     ``t (k,)`` and ``φ_t (k,)``, ``φ_t = max_f (c_t·N_f)² / |c_t|²`` of the first minimiser over
     the candidates with ``|c_t|² > tol`` (``t = 0, φ = inf`` when there is none).
 
-    Exact pruning: the maximum over the faces starts with the triple's own site ``a`` (a centre
-    is equidistant from its three sites, so this is usually the maximum) and a candidate is
-    dropped as soon as one face gives ``(c_t·N_f)²/|c_t|² ≥`` the best so far (division is
-    monotone, so the dropped ``φ_t`` could not have been smaller); the survivors' ``φ_t`` are
-    the same floating-point numbers as an exhaustive evaluation.  A star with a non-finite
-    normal (zero-area face) gets what the exhaustive numpy evaluation gives (the first NaN).
+    Per star: the ``T`` centres, then one branch-free pass per face over all candidates
+    (vectorised by the compiler), then the minimum.  A star with a non-finite normal
+    (zero-area face) gets what numpy gives (``max`` propagates NaN, ``argmin`` takes the first).
     """
     k, d = faces.shape
     R = sdiff_a.shape[0]
     T = tri_ib.shape[0]
     Ns = np.empty((d, 3))
     D = np.empty((R, 3))
+    cx = np.empty(T)
+    cy = np.empty(T)
+    cz = np.empty(T)
+    cn = np.empty(T)
+    pm = np.empty(T)
     t_out = np.zeros(k, dtype=np.int64)
     phi_out = np.empty(k)
     for i in range(k):
@@ -300,8 +302,6 @@ def cov_max_search(N, faces, sdiff_a, sdiff_b, sdiff_s, tri, tri_ib, tri_ic, tol
             sg = sdiff_s[r]
             for x in range(3):
                 D[r, x] = sg * Ns[sdiff_b[r], x] - Ns[sdiff_a[r], x]
-        best = math.inf
-        best_t = 0
         for t in range(T):
             ib, ic = tri_ib[t], tri_ic[t]
             b0, b1, b2 = D[ib, 0], D[ib, 1], D[ib, 2]
@@ -309,42 +309,33 @@ def cov_max_search(N, faces, sdiff_a, sdiff_b, sdiff_s, tri, tri_ib, tri_ic, tol
             c0 = b1 * e2 - b2 * e1
             c1 = b2 * e0 - b0 * e2
             c2 = b0 * e1 - b1 * e0
-            cn2 = c0 * c0 + c1 * c1 + c2 * c2
-            if not finite:  # numpy semantics: max propagates NaN, argmin takes the first NaN
-                pm2 = 0.0
-                for f in range(d):
-                    pf = c0 * Ns[f, 0] + c1 * Ns[f, 1] + c2 * Ns[f, 2]
-                    pf *= pf
-                    if not math.isnan(pm2) and (math.isnan(pf) or pf > pm2):
-                        pm2 = pf
-                phi = pm2 / cn2 if cn2 > tol else math.inf
-                if math.isnan(phi):
-                    best, best_t = phi, t
-                    break
-                if phi < best:
-                    best, best_t = phi, t
-                continue
-            if not (cn2 > tol):
-                continue
-            a = tri[t, 0]
-            pm2 = c0 * Ns[a, 0] + c1 * Ns[a, 1] + c2 * Ns[a, 2]
-            pm2 *= pm2
-            if pm2 / cn2 >= best:
-                continue
-            dropped = False
+            cx[t], cy[t], cz[t] = c0, c1, c2
+            cn[t] = c0 * c0 + c1 * c1 + c2 * c2
+            pm[t] = 0.0
+        if finite:
             for f in range(d):
-                if f == a:
-                    continue
-                pf = c0 * Ns[f, 0] + c1 * Ns[f, 1] + c2 * Ns[f, 2]
-                pf *= pf
-                if pf > pm2:
-                    pm2 = pf
-                    if pm2 / cn2 >= best:
-                        dropped = True
-                        break
-            if dropped:
-                continue
-            best, best_t = pm2 / cn2, t
+                n0, n1, n2 = Ns[f, 0], Ns[f, 1], Ns[f, 2]
+                for t in range(T):
+                    pf = cx[t] * n0 + cy[t] * n1 + cz[t] * n2
+                    pf = pf * pf
+                    pm[t] = pf if pf > pm[t] else pm[t]
+        else:
+            for f in range(d):
+                n0, n1, n2 = Ns[f, 0], Ns[f, 1], Ns[f, 2]
+                for t in range(T):
+                    pf = cx[t] * n0 + cy[t] * n1 + cz[t] * n2
+                    pf = pf * pf
+                    if not math.isnan(pm[t]) and (math.isnan(pf) or pf > pm[t]):
+                        pm[t] = pf
+        best = math.inf
+        best_t = 0
+        for t in range(T):
+            phi = pm[t] / cn[t] if cn[t] > tol else math.inf
+            if math.isnan(phi):
+                best, best_t = phi, t
+                break
+            if phi < best:
+                best, best_t = phi, t
         t_out[i] = best_t
         phi_out[i] = best
     return t_out, phi_out
