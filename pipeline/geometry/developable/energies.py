@@ -31,14 +31,19 @@ normalisations: ``comb`` averages ½|N_a − N_b|² over all same-arc pairs, ``c
 Degenerate input: a zero-area face has no normal; stars containing one get NaN energy and
 gradient (so a line search rejects the step) rather than silently wrong values.
 
-Performance: all per-star work is batched per valence (vertex index last, memory-bounded
-chunks), scattered back with ``bincount``; per-corner vectors of the reverse pass and the log map
-are stored component-major (contiguous per coordinate) and rows are gathered with ``np.take``
-(several times faster than fancy indexing); no BLAS call is made (small matrix products are
-slowed down badly by multithreaded BLAS on a loaded machine), the only LAPACK call is the batched
-3×3 ``eigh`` of :func:`cov` and :func:`ruling_directions` (a closed-form eigenvector was faster
-but not bit-identical, and the flow amplifies rounding; see docs/decisions.md).  See
-``benchmarks/bench_energies.py``.
+Performance: the per-face, per-corner and per-star loops that dominate are compiled numba
+kernels (:mod:`.kernels`: the face geometry, the reverse pass, cov's covariance with a cyclic
+Jacobi 3×3 eigen-solver and its adjoints, cov_max's candidate search, the log map of the enhanced
+energies and its adjoints), sequential, without fastmath, cached on disk; comb, comb_max and the
+rest of cov_max / cov_enhanced_max stay numpy, batched per valence (vertex index last,
+memory-bounded chunks, ``bincount`` scatters, ``np.take`` gathers).  No BLAS call is made (small
+matrix products are slowed down badly by multithreaded BLAS on a loaded machine).  One energy +
+gradient at 5.9k faces takes about 1–2.5 ms (cov_enhanced_max ~4 ms), see
+``benchmarks/bench_energies.py`` and docs/decisions.md; the first call in a process loads the
+compiled kernels from the cache (~0.5 s), compiling them once into it (~10 s) when it is empty.
+The kernels that mirror former numpy expressions give the same bits (comb, comb_max, cov_max are
+bit-identical to the numpy implementation); the Jacobi eigenvectors of cov agree with LAPACK's to
+rounding (the tests compare both on random and degenerate stars).
 
 Note on (C.3): as printed, ``∇_{v_j} θ_i = N × (v_i − v_j)/|v_i − v_j|`` lacks a factor
 ``1/|v_i − v_j|`` (it is not homogeneous of degree −1); the code uses
@@ -298,11 +303,6 @@ def _topology(F: np.ndarray, n: int, topology: StarTopology | None) -> StarTopol
 # ---------------------------------------------------------------------------------------------
 
 
-def _dot0(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Dot product over the first axis (length 3) of component-major arrays ``(3, ...)``."""
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
 def _rows(A: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """``A[idx]`` for an index array into the first axis (``np.take``: for ``(n,3)`` rows it is
     several times faster than fancy indexing, with the same result)."""
@@ -390,16 +390,6 @@ def _corner_to_face(gc: np.ndarray, m: int) -> np.ndarray:
     """Sum a corner-indexed ``(3m, ...)`` adjoint over the three corners of each face."""
     g = gc.reshape((m, 3) + gc.shape[1:])
     return g[:, 0] + g[:, 1] + g[:, 2]
-
-
-def _full_corners(values: np.ndarray, cidx: np.ndarray, m: int) -> np.ndarray:
-    """``(3m, ...)`` array holding ``values`` at the corners ``cidx`` (ascending) and 0 elsewhere;
-    ``values`` itself when every corner is listed (a closed mesh), saving the scatter."""
-    if len(cidx) == 3 * m:
-        return values
-    out = np.zeros((3 * m,) + values.shape[1:])
-    out[cidx] = values
-    return out
 
 
 def _scatter_slots(k: int, d: int, slots: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -522,16 +512,6 @@ def _corner_covariance(cv, w, X, n):
             A[:, a, b] = s
             A[:, b, a] = s
     return A
-
-
-def _smallest_eigenvectors(A: np.ndarray) -> np.ndarray:
-    """Unit eigenvector of the smallest eigenvalue of each symmetric ``(k,3,3)`` matrix (batched
-    LAPACK ``eigh``); rows of non-finite matrices (zero-area faces) are NaN."""
-    out = np.full((len(A), 3), np.nan)
-    ok = np.isfinite(A).all(axis=(1, 2))
-    if ok.any():
-        out[ok] = np.linalg.eigh(A[ok])[1][:, :, 0]
-    return out
 
 
 def cov(V, F, topology: StarTopology | None = None):
@@ -774,7 +754,8 @@ def ruling_directions(V, F, topology: StarTopology | None = None) -> np.ndarray:
     For a hinge this is the direction of its ruling line (``∝ N₁ × N₂``).  Defined up to sign
     (a line field).  Computed at every vertex with at least one face, including boundary and
     low-valence vertices (where it is the best-fit direction of the same matrix); rows of
-    unreferenced vertices are zero.  ``topology`` is accepted for API symmetry and unused.
+    unreferenced vertices are zero.  The eigenvector comes from the Jacobi solver of :func:`cov`
+    (:func:`.kernels.smallest_eigenvectors3`).  ``topology`` is accepted for API symmetry and unused.
     """
     geo = _Geometry(V, F)
     n = geo.n
@@ -782,7 +763,7 @@ def ruling_directions(V, F, topology: StarTopology | None = None) -> np.ndarray:
     A = _corner_covariance(cv, geo.theta.ravel(), np.repeat(geo.N, 3, axis=0), n)
     used = np.bincount(cv, minlength=n) > 0
     R = np.zeros((n, 3))
-    R[used] = _smallest_eigenvectors(A[used])
+    R[used] = _K.smallest_eigenvectors3(np.ascontiguousarray(A[used]))  # NaN rows where A is not finite
     return R
 
 
