@@ -18,6 +18,7 @@ candidate search (:func:`cov_max_search`) and the log map of the enhanced energi
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 from numba import njit
@@ -27,10 +28,27 @@ from numba import njit
 _JACOBI_MAX_SWEEPS = 30
 
 
+_uncached: list[str] = []  # set once the cache was found unavailable (one warning per process)
+
+
 def _jit(fn):
     """Compile ``fn`` with numba: on-disk cache, numpy's division semantics (x/0 gives inf or NaN,
-    as in the numpy code these loops replace, instead of raising)."""
-    return njit(cache=True, error_model="numpy")(fn)
+    as in the numpy code these loops replace, instead of raising).  Where numba finds no writable
+    cache directory (neither the package's ``__pycache__`` nor the user cache nor
+    ``NUMBA_CACHE_DIR``) it is compiled in memory, once per process, with a warning."""
+    try:
+        return njit(cache=True, error_model="numpy")(fn)
+    except RuntimeError as exc:  # numba: "cannot cache function ...: no locator available"
+        if _uncached:
+            return njit(error_model="numpy")(fn)
+        _uncached.append(fn.__name__)
+        warnings.warn(
+            f"numba cannot cache the energy kernels ({exc}); they are compiled in every process "
+            "(~10 s). Set NUMBA_CACHE_DIR to a writable directory.",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return njit(error_model="numpy")(fn)
 
 
 @_jit
