@@ -44,7 +44,7 @@ from pipeline.io import check_mesh_file
 from pipeline.isolation import call_in_child
 
 INPUT = "input"
-VERSIONED_PACKAGES = ("devfab", "numpy", "scipy", "trimesh", "fast-simplification", "shapely", "ezdxf",
+VERSIONED_PACKAGES = ("devfab", "numpy", "numba", "scipy", "trimesh", "fast-simplification", "shapely", "ezdxf",
                       "cadquery-ocp", "pydantic", "PyYAML", "matplotlib", "pillow", "Hershey-Fonts", "tqdm",
                       "distributed")
 # Libraries most stages (or their previews) import: with ``isolate`` the parent imports them once before
