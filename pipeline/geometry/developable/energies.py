@@ -40,7 +40,7 @@ memory-bounded chunks, ``bincount`` scatters, ``np.take`` gathers).  No BLAS cal
 matrix products are slowed down badly by multithreaded BLAS on a loaded machine).  One energy +
 gradient at 5.9k faces takes about 1–2.5 ms (cov_enhanced_max ~4 ms), see
 ``benchmarks/bench_energies.py`` and docs/decisions.md; the first call in a process loads the
-compiled kernels from the cache (~0.5 s), compiling them once into it (~10 s) when it is empty.
+compiled kernels from the cache (~0.2 s), compiling them once into it (5–15 s) when it is empty.
 The kernels that mirror former numpy expressions give the same bits (comb, comb_max, cov_max are
 bit-identical to the numpy implementation); the Jacobi eigenvectors of cov agree with LAPACK's to
 rounding (the tests compare both on random and degenerate stars).
@@ -542,8 +542,9 @@ def cov_max(V, F, topology: StarTopology | None = None):
     sign patterns are evaluated (hinges with two distinct normals are covered by triples
     through a repeated normal, see :class:`ValenceGroup`); candidates with a vanishing cross
     product are omitted, and a vertex without any candidate (all normals parallel: flat) gets 0.
-    All candidates of a valence class are evaluated in one vertex-last batch; the centres use
-    differences of unit normals, which stay accurate for nearly coincident normals.  The
+    All candidates of a star are evaluated by a compiled kernel (:func:`.kernels.cov_max_search`,
+    star by star, branch-free passes over the candidates); the centres use differences of unit
+    normals, which stay accurate for nearly coincident normals.  The
     subgradient differentiates ``½ (u·N_M)²`` for the maximising face ``M`` including the
     dependence of ``u`` on its three defining normals; at the optimum ``u`` is equidistant from
     the three sites, so the choice of ``M`` among them does not matter.
