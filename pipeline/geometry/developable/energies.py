@@ -61,13 +61,13 @@ from typing import Callable
 
 import numpy as np
 
-from pipeline.geometry.developable import kernels as _K
 from pipeline.geometry.core.topology import (
     as_faces,
     boundary_vertex_mask,
     star_corners,
     vertex_stars,
 )
+from pipeline.geometry.developable import kernels as _K
 
 __all__ = [
     "ValenceGroup",
@@ -557,7 +557,7 @@ def cov_max(V, F, topology: StarTopology | None = None):
     for g in topo.groups:
         Ns = _star_normals(geo.N, g)  # (d,3,k)
         d, _, k = Ns.shape
-        # the candidate search star by star (compiled, exact pruning), the subgradient per group
+        # the candidate search star by star (compiled), the subgradient per group
         t, phi_t = _K.cov_max_search(
             geo.N, g.faces, g.sdiff_a, g.sdiff_b, g.sdiff_s, g.tri, g.tri_ib, g.tri_ic,
             _DEGENERATE_CROSS**2,
@@ -660,7 +660,7 @@ def cov_enhanced(V, F, topology: StarTopology | None = None, vertex_normal: str 
     """
     geo = _Geometry(V, F)
     topo = _topology(geo.F, geo.n, topology)
-    m, n = len(geo.F), geo.n
+    n = geo.n
     E = np.zeros(n)
     if not topo.active.any():
         return E, np.zeros((n, 3))
