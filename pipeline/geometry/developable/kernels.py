@@ -9,10 +9,11 @@ numpy expression (face geometry, the reverse pass, sums in corner order as ``np.
 gives the same bits as that expression.  Arrays are float64 / int64, C-contiguous.
 
 Contents: the face geometry (:func:`face_geometry`), the shared reverse pass
-(:func:`backprop`), a symmetric 3×3 eigen-solver (:func:`smallest_eigenpair3`, cyclic Jacobi),
-the covariance energy's forward pass and adjoints (:func:`cov_adjoints`), the L∞ covariance
-candidate search (:func:`cov_max_search`) and the log map of the enhanced energies
-(:func:`log_map`, :func:`log_map_backprop`).
+(:func:`backprop`), a symmetric 3×3 eigen-solver (:func:`smallest_eigenpair3`, cyclic Jacobi;
+batched: :func:`smallest_eigenvectors3`), the covariance energy's forward pass and adjoints
+(:func:`cov_adjoints`), the L∞ covariance candidate search (:func:`cov_max_search`), the log map
+of the enhanced energies (:func:`log_map`, :func:`log_map_backprop`) and the enhanced covariance's
+2×2 part (:func:`cov_enhanced_adjoints`).
 """
 
 from __future__ import annotations
@@ -23,8 +24,8 @@ import warnings
 import numpy as np
 from numba import njit
 
-# Cyclic Jacobi stops when no off-diagonal entry is above this fraction of the two diagonal
-# entries it couples (i.e. it no longer changes them in floating point), or after this many sweeps.
+# Cyclic Jacobi stops after the first sweep that finds every off-diagonal entry negligible (adding it
+# to either diagonal entry it couples changes nothing in floating point), or after this many sweeps.
 _JACOBI_MAX_SWEEPS = 30
 
 
@@ -44,7 +45,7 @@ def _jit(fn):
         _uncached.append(fn.__name__)
         warnings.warn(
             f"numba cannot cache the energy kernels ({exc}); they are compiled in every process "
-            "(~10 s). Set NUMBA_CACHE_DIR to a writable directory.",
+            "(5-15 s). Set NUMBA_CACHE_DIR to a writable directory.",
             RuntimeWarning,
             stacklevel=2,
         )
