@@ -122,3 +122,28 @@ def test_ruling_directions_match_lapack_reference():
     Rn, Rr = D.ruling_directions(V, F), R.ruling_directions(V, F)
     np.testing.assert_allclose(np.linalg.norm(Rn, axis=1), 1.0, atol=1e-14)
     np.testing.assert_allclose(np.abs((Rn * Rr).sum(1)), 1.0, atol=1e-10)
+
+
+def test_kernels_compile_in_memory_when_no_cache_directory_is_writable(monkeypatch):
+    """numba raises at decoration time when it finds no writable cache location; the kernels then
+    compile without the cache, with one warning per process."""
+    import numba
+
+    def njit(**kw):
+        if kw.get("cache"):
+            raise RuntimeError("cannot cache function 'f': no locator available for file 'x.py'")
+        return numba.njit(**kw)
+
+    monkeypatch.setattr(K, "njit", njit)
+    monkeypatch.setattr(K, "_uncached", [])
+
+    def f(x):
+        return x / 0.0
+
+    def g(x):
+        return 2.0 * x
+
+    with pytest.warns(RuntimeWarning, match="NUMBA_CACHE_DIR") as record:
+        jf, jg = K._jit(f), K._jit(g)
+    assert len(record) == 1
+    assert jf(1.0) == np.inf and jg(3.0) == 6.0  # numpy's division semantics kept
