@@ -8,19 +8,20 @@ coarsen:
   target_faces: 1500        # the paper flowed 1-5k near-equilateral faces
   remesh_iterations: 8
 
-develop:                    # thesis §7.3: flow coarse long, 4-1 subdivide, flow again; then fix the seams, polish, snap
+develop:                    # thesis §7.3: flow coarse long, 4-1 subdivide, flow again; then fix the seams, make hinges, snap
   rounds:
     - {energy: cov, optimizer: lbfgs, max_iterations: 300}
-    - {energy: cov, optimizer: lbfgs, max_iterations: 400, subdivide_before: true}
-    - {energy: cov, optimizer: lbfgs, max_iterations: 100, defect_weight: 10, defect_cutoff: 1.0,
-       defect_smoothing: 1.0e-4, seam_energy: 0.007, seam_defect: 0.03}
+    - {energy: cov, optimizer: lbfgs, max_iterations: 200, subdivide_before: true}
   min_angle_deg: 3.0
   orientation_weight: 10
   orientation_limit_deg: 60
   fidelity: 1.0e+7
   fidelity_tolerance: 0.01
   seam_min_size: 5
-  snap_cutoff: 1.0
+  finish: hinge             # vertices off the seams made hinges and flat together (Levenberg–Marquardt)
+  hinge_iterations: 200
+  hinge_cg_iterations: 30
+  snap_cutoff: 0.003        # then the nearly flat ones snapped onto K = 0
   snap_seam_energy: 0.007
   snap_seam_defect: 0.03
   snap_iterations: 40

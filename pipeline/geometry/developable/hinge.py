@@ -23,8 +23,9 @@ import scipy.sparse as sp
 
 from pipeline.geometry.core.quantities import angle_defect, vertex_areas, vertex_normal_moments
 from pipeline.geometry.developable.defect import interior_vertex_mask
+from pipeline.geometry.developable.kernels import smallest_eigenpairs3
 
-__all__ = ["HINGE_LAMBDA", "FLAT_K", "star_planes", "star_plane_widths", "hinge_mask", "hinge_daf", "StarPlaneResiduals",
+__all__ = ["HINGE_LAMBDA", "FLAT_K", "star_planes", "hinge_mask", "hinge_daf", "StarPlaneResiduals",
            "star_plane_residuals"]
 
 #: a star is hinged when its normals' squared RMS distance to a great circle is below this (≈ 0.6°)
@@ -35,16 +36,11 @@ FLAT_K = 1e-3
 
 def star_planes(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(λ (n,), u (n,3))``: the smallest eigenvalue of each star's area-weighted normal second
-    moment and its unit eigenvector (the pole of the best-fit great circle, sign arbitrary)."""
-    w, U = np.linalg.eigh(vertex_normal_moments(V, F, weighting="area"))
-    return np.maximum(w[:, 0], 0.0), U[:, :, 0]
-
-
-def star_plane_widths(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """``λ (n,)`` of :func:`star_planes` without the poles (eigenvalues only: half the time of
-    ``eigh``; the closed-form cubic solution is 35× faster still but loses half the digits of a
-    double smallest eigenvalue — a flat star's rank-one moment — about 1e-8 absolute)."""
-    return np.maximum(np.linalg.eigvalsh(vertex_normal_moments(V, F, weighting="area"))[:, 0], 0.0)
+    moment and its unit eigenvector (the pole of the best-fit great circle, sign arbitrary), by the
+    energies' cyclic Jacobi solver (:func:`~.kernels.smallest_eigenpairs3`; ~10× faster than a
+    batched LAPACK ``eigh``)."""
+    lam, u = smallest_eigenpairs3(np.ascontiguousarray(vertex_normal_moments(V, F, weighting="area")))
+    return np.maximum(lam, 0.0), u
 
 
 def hinge_mask(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -86,9 +82,8 @@ def star_plane_residuals(X: np.ndarray, F: np.ndarray, active: np.ndarray) -> St
     length = np.maximum(np.linalg.norm(nf, axis=1), 1e-300)
     N = nf / length[:, None]
     area = 0.5 * length
-    M = vertex_normal_moments(X, F, weighting="area", normals=N)
-    lam_all, U_all = np.linalg.eigh(M)
-    lam, U = np.maximum(lam_all[:, 0], 0.0), U_all[:, :, 0]
+    lam, U = smallest_eigenpairs3(np.ascontiguousarray(vertex_normal_moments(X, F, weighting="area", normals=N)))
+    lam = np.maximum(lam, 0.0)
     star_area = np.bincount(F.ravel(), weights=np.repeat(area, 3), minlength=n)
     corner = np.flatnonzero(active[F].ravel())
     rv, rf = F.ravel()[corner], corner // 3
@@ -98,12 +93,9 @@ def star_plane_residuals(X: np.ndarray, F: np.ndarray, active: np.ndarray) -> St
     g = (u - r[:, None] * Nf) / length[rf][:, None]
     gb, gc = np.cross(e2[rf], g), np.cross(g, e1[rf])
     k = len(r)
-    # nine entries a row (three vertices × three coordinates), built in CSR directly with the
-    # vertices of each row in increasing order (the canonical layout a COO conversion gives)
-    blocks = np.stack([-(gb + gc), gb, gc], axis=1)            # (k, 3 vertices, 3 coordinates)
-    order = np.argsort(F[rf], axis=1)
-    verts = np.take_along_axis(F[rf], order, axis=1)
-    blocks = np.take_along_axis(blocks, order[:, :, None], axis=1)
-    cols = (3 * verts[:, :, None] + np.arange(3)).reshape(k, 9)
-    J = sp.csr_matrix((blocks.reshape(-1), cols.reshape(-1), np.arange(0, 9 * k + 1, 9)), shape=(k, 3 * n))
+    # nine entries a row (the face's three vertices × three coordinates, in face order), built in
+    # CSR directly: no duplicates, so no conversion is needed
+    blocks = np.concatenate([-(gb + gc), gb, gc], axis=1)
+    cols = (3 * F[rf][:, :, None] + np.arange(3)).reshape(-1)
+    J = sp.csr_matrix((blocks.reshape(-1), cols, np.arange(0, 9 * k + 1, 9)), shape=(k, 3 * n))
     return StarPlaneResiduals(r=r, w=w, J=J, lam=lam)

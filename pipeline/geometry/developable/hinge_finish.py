@@ -31,7 +31,7 @@ from pipeline.geometry.core.quantities import angle_sums, corner_angles, face_no
 from pipeline.geometry.developable.defect import DefectJacobian, interior_vertex_mask
 from pipeline.geometry.developable.fidelity import Anchor, pull_gauss_newton
 from pipeline.geometry.developable.guard import FoldGuard
-from pipeline.geometry.developable.hinge import star_plane_residuals, star_plane_widths
+from pipeline.geometry.developable.hinge import star_plane_residuals, star_planes
 from pipeline.geometry.developable.penalties import face_references
 from pipeline.geometry.remeshing.small_angles import repair_carrying_fields
 
@@ -64,9 +64,9 @@ def _active(F: np.ndarray, n: int, seam: np.ndarray) -> np.ndarray:
 def hinge_merit(X: np.ndarray, F: np.ndarray, active: np.ndarray, rho: float, fidelity: float,
                 anchor: Anchor | None) -> float:
     """The finish's objective at ``X``: ½ Σ_active λ_v + ½ ρ Σ_active K² (+ the halved pull), where
-    λ_v = min_u Σ_f w (u·N_f)² (:func:`~.hinge.star_plane_widths`): the residuals' sum of squares at the
+    λ_v = min_u Σ_f w (u·N_f)² (:func:`~.hinge.star_planes`): the residuals' sum of squares at the
     best-fit great circles of ``X``."""
-    lam = star_plane_widths(X, F)
+    lam, _ = star_planes(X, F)
     K = 2 * np.pi - angle_sums(X, F, len(X))
     e = 0.5 * float(lam[active].sum()) + 0.5 * rho * float(K[active] @ K[active])
     if anchor is not None and fidelity > 0:

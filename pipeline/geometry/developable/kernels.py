@@ -10,7 +10,7 @@ gives the same bits as that expression.  Arrays are float64 / int64, C-contiguou
 
 Contents: the face geometry (:func:`face_geometry`), the shared reverse pass
 (:func:`backprop`), a symmetric 3×3 eigen-solver (:func:`smallest_eigenpair3`, cyclic Jacobi;
-batched: :func:`smallest_eigenvectors3`), the covariance energy's forward pass and adjoints
+batched: :func:`smallest_eigenvectors3`, :func:`smallest_eigenpairs3`), the covariance energy's forward pass and adjoints
 (:func:`cov_adjoints`), the L∞ covariance candidate search (:func:`cov_max_search`), the log map
 of the enhanced energies (:func:`log_map`, :func:`log_map_backprop`) and the enhanced covariance's
 2×2 part (:func:`cov_enhanced_adjoints`).
@@ -229,6 +229,20 @@ def smallest_eigenvectors3(A):
         smallest_eigenpair3(A[i, 0, 0], A[i, 0, 1], A[i, 0, 2], A[i, 1, 1], A[i, 1, 2], A[i, 2, 2], x)
         out[i, 0], out[i, 1], out[i, 2] = x[0], x[1], x[2]
     return out
+
+
+@_jit
+def smallest_eigenpairs3(A):
+    """``(λ (k,), U (k,3))``: the smallest eigenvalue of each symmetric matrix of ``A (k,3,3)`` and
+    its unit eigenvector (:func:`smallest_eigenpair3`; the upper triangle is read)."""
+    k = A.shape[0]
+    lam = np.empty(k)
+    out = np.empty((k, 3))
+    x = np.empty(3)
+    for i in range(k):
+        lam[i] = smallest_eigenpair3(A[i, 0, 0], A[i, 0, 1], A[i, 0, 2], A[i, 1, 1], A[i, 1, 2], A[i, 2, 2], x)
+        out[i, 0], out[i, 1], out[i, 2] = x[0], x[1], x[2]
+    return lam, out
 
 
 @_jit

@@ -10,7 +10,7 @@ import tests.ruled_meshes as rm
 from pipeline.geometry.core.quantities import angle_defect, vertex_normal_moments
 from pipeline.geometry.developable.defect import interior_vertex_mask
 from pipeline.geometry.developable.hinge import (HINGE_LAMBDA, hinge_daf, hinge_mask, star_plane_residuals,
-                                                 star_plane_widths, star_planes)
+                                                 star_planes)
 from pipeline.geometry.developable.defect import DefectJacobian, defect_jacobian
 from pipeline.geometry.developable.hinge_finish import hinge_finish, normal_equations
 from tests.meshdata import perturbed_sphere
@@ -107,6 +107,18 @@ def test_the_finish_applies_the_gauss_newton_normal_matrix_it_does_not_form():
 
 
 
-def test_star_plane_widths_are_the_smallest_eigenvalues_of_star_planes():
+
+def test_star_planes_are_the_smallest_eigenpairs_of_the_normal_moments():
+    """The Jacobi solver against LAPACK on a perturbed sphere and on exact flat stars (a double zero
+    eigenvalue: any unit vector of the tangent plane is a pole)."""
     V, F = perturbed_sphere(seed=2, subdivisions=2)
-    assert np.allclose(star_plane_widths(V, F), star_planes(V, F)[0], rtol=1e-12, atol=1e-16)
+    lam, u = star_planes(V, F)
+    w, U = np.linalg.eigh(vertex_normal_moments(V, F, weighting="area"))
+    assert np.allclose(lam, np.maximum(w[:, 0], 0), rtol=0, atol=1e-14)
+    assert np.allclose(np.abs(np.einsum("ij,ij->i", u, U[:, :, 0])), 1.0, atol=1e-8)
+    Vf = V * np.array([1.0, 1.0, 0.0])                          # squashed flat: one normal per star
+    Ff = F[np.cross(Vf[F[:, 1]] - Vf[F[:, 0]], Vf[F[:, 2]] - Vf[F[:, 0]])[:, 2] > 1e-3]
+    lam, u = star_planes(Vf, Ff)
+    used = np.unique(Ff)
+    assert np.all(lam[used] < 1e-15) and np.allclose(u[used, 2], 0.0, atol=1e-12)
+    assert np.allclose(np.linalg.norm(u[used], axis=1), 1.0)
