@@ -40,6 +40,14 @@ class Anchor:
         self.P = self.distance.query(X)[0]
         self.reverse = cKDTree(X).query(self.V0)[1]
 
+    def renumber(self, X: np.ndarray, P: np.ndarray) -> None:
+        """After a remeshing step that changed the vertices to ``X (n',3)``: take ``P (n',3)``, the
+        closest points carried over from each new vertex's old counterpart, and find the input
+        vertices' nearest flowed vertices anew (a k-d tree query, a fraction of a closest-point
+        query on the input surface)."""
+        self.P = P
+        self.reverse = cKDTree(X).query(self.V0)[1]
+
 
 def surface_pull(X: np.ndarray, F: np.ndarray, weight: float, anchor: Anchor):
     """w Σ_v A_v (|x_v − p_v| − δ)₊² / ΣA with p_v = ``anchor.P[v]`` and the barycentric areas A of

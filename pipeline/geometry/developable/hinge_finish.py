@@ -41,7 +41,8 @@ __all__ = ["HingeSettings", "MAX_TURN_DEG", "hinge_merit", "normal_equations", "
 MAX_TURN_DEG = 30.0
 #: steps may pass through corners this small (degrees); the repair after the step removes them
 TRANSIENT_ANGLE_DEG = 0.5
-#: accepted steps between closest-point updates of the fidelity pull (and after every repair)
+#: accepted steps between closest-point updates of the fidelity pull (a repair in between carries
+#: the closest points over to the new vertices)
 REFRESH_STEPS = 4
 
 
@@ -201,10 +202,13 @@ def hinge_finish(X: np.ndarray, F: np.ndarray, seam: np.ndarray, settings: Hinge
             continue
         accepted += 1
         mu = max(mu / 2.0, 1e-2) if t == 1.0 else mu
-        X, F, changed, (seam, Rv) = repair_carrying_fields(Xt, F, settings.min_angle_deg, seam, Rv)
-        refreshed = anchor is not None and (changed or accepted % REFRESH_STEPS == 0)
+        P = anchor.P if anchor is not None else None
+        X, F, changed, (seam, Rv, P) = repair_carrying_fields(Xt, F, settings.min_angle_deg, seam, Rv, P)
+        refreshed = anchor is not None and accepted % REFRESH_STEPS == 0
         if refreshed:
             anchor.refresh(X)
+        elif anchor is not None and changed:   # closest points carried, refreshed on schedule
+            anchor.renumber(X, P)
         e_next = None if changed or refreshed else e_trial
     active = _active(F, len(X), seam)
     stats = {"hinge_steps": accepted, "hinge_rejected": rejected,
