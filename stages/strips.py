@@ -122,10 +122,12 @@ class Config(StageConfig):
                                                  "it for strips, not for flank milling (docs/decisions.md)")
     residual_energy: float = Field(0.01, ge=0, description="vertices with develop energy up to this are "
                                    "developable for residual_alignment_deg (match cut.epsilon)")
-    method: Literal["auto", "edges", "traced"] = Field("auto", description="edges: rulings are chains of bent "
-                                                       "mesh edges (exact discrete developables); traced: rulings "
-                                                       "are traced over the faces (flowed meshes); auto: edges first, "
-                                                       "then traced rulings where no edge strip lies")
+    method: Literal["auto", "edges", "traced", "field"] = Field("auto", description="edges: rulings are chains "
+                                                                "of bent mesh edges (exact discrete developables); "
+                                                                "traced: rulings are traced over the faces (flowed "
+                                                                "meshes); auto: edges first, then traced rulings where "
+                                                                "no edge strip lies; field: edges first, then level sets "
+                                                                "of a ruling-aligned scalar field per developable region")
     trace_spacing: float | None = Field(None, gt=0, description="distance between traced rulings (mesh units; "
                                         "None: the mean edge length)")
     trace_straightness: float = Field(0.03, gt=0, lt=1, description="a traced ruling is cut where it leaves its "
@@ -153,11 +155,18 @@ class Config(StageConfig):
     trace_max_spines: int = Field(400, ge=1, description="at most this many spines (seed curves) are traced")
     trace_refine_rounds: int = Field(3, ge=0, le=6, description="secant rounds turning each traced ruling "
                                      "until the normal is constant along it (0: follow the one-ring field)")
+    field_jump_deg: float = Field(15.0, gt=0, lt=90, description="field: regions end where the smoothed ruling "
+                                  "field turns by more than this between neighbouring faces")
+    field_smoothing: int = Field(2, ge=0, le=20, description="field: rounds of averaging the shape operator over "
+                                 "each face's neighbours before taking its zero-curvature direction")
+    field_epsilon: float = Field(0.1, gt=0, description="field: weight of |grad s - t|^2 (t the transverse unit "
+                                 "direction) against (grad s . r)^2 in the scalar field whose level sets are rulings")
 
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.geometry.rulings.edge_strips import extract_strips
-    from pipeline.geometry.rulings.patches import aligned_edge_patches, split_twisted_patches, traced_patches
+    from pipeline.geometry.rulings.patches import (aligned_edge_patches, field_patches_outside, split_twisted_patches,
+                                                   traced_patches)
     from pipeline.geometry.rulings.strip_tables import strip_tables
 
     src = inputs["develop"]
@@ -170,9 +179,12 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         # an edge patch is split where a strip folds over (no surface spans it); a strip that merely
         # twists stays, so the milling stage reports its twist and overcut
         edge_patches = split_twisted_patches(V, d, d.patches, np.radians(90.0)) if config.method != "traced" else []
-        if config.method == "auto" and edge_patches:
+        if config.method in ("auto", "field") and edge_patches:
             edge_patches = aligned_edge_patches(V, F, d, edge_patches, np.radians(config.edge_alignment_deg))
-        traced = traced_patches(V, F, d, edge_patches, _trace_settings(config)) if config.method != "edges" else None
+        if config.method == "field":
+            traced = field_patches_outside(V, F, d, edge_patches, _field_settings(config))
+        else:
+            traced = traced_patches(V, F, d, edge_patches, _trace_settings(config)) if config.method != "edges" else None
         bar.update()
         bar.set_postfix(rulings=len(d.rulings), patches=len(edge_patches) + (len(traced.patches) if traced else 0))
     t = strip_tables(V, F, d, edge_patches, traced, config.trace_defect, src.vertex_fields.get("ruling"))
@@ -206,6 +218,20 @@ def _trace_settings(config: Config):
                          max_strip_twist=np.radians(config.max_strip_twist_deg),
                          min_rulings=config.trace_min_rulings, max_spines=config.trace_max_spines,
                          refine_rounds=config.trace_refine_rounds)
+
+
+def _field_settings(config: Config):
+    """The options of ``method: field`` as a :class:`~pipeline.geometry.rulings.field_patches.FieldSettings`
+    (spacing, straightness, minimum length, seam defect, strip twist and minimum rulings shared with the
+    traced rulings)."""
+    from pipeline.geometry.rulings.field_patches import FieldSettings
+
+    return FieldSettings(spacing=config.trace_spacing, straightness=config.trace_straightness,
+                         min_length=config.trace_min_length, crease=np.radians(config.crease_deg),
+                         jump=np.radians(config.field_jump_deg), defect=config.trace_defect,
+                         smoothing=config.field_smoothing, epsilon=config.field_epsilon,
+                         max_strip_twist=np.radians(config.max_strip_twist_deg),
+                         min_rulings=config.trace_min_rulings)
 
 
 def preview(artifact: MeshArtifact, path: Path) -> None:

@@ -153,3 +153,22 @@ def traced_patches(V, F, d, edge_patches: list, settings: TraceSettings):
                         max_spines=settings.max_spines, max_strip_twist=settings.max_strip_twist)
     res.stats["allowed_faces"] = int(allowed.sum())
     return dataclasses.replace(res, allowed=allowed, defect=K)
+
+
+def edge_patch_faces(F, d, edge_patches: list) -> np.ndarray:
+    """``(m,) bool``: the faces of the edge patches' strips."""
+    inside = np.zeros(len(F), dtype=bool)
+    for pa in edge_patches:
+        inside |= np.isin(d.face_region, pa["strips"])
+    return inside
+
+
+def field_patches_outside(V, F, d, edge_patches: list, settings):
+    """Patches of level-set rulings (:func:`pipeline.geometry.rulings.field_patches.field_patches`) over
+    the faces no edge patch covers; ``settings`` a
+    :class:`~pipeline.geometry.rulings.field_patches.FieldSettings`."""
+    from pipeline.geometry.rulings.field_patches import field_patches
+
+    res, _, _ = field_patches(V, F, ~edge_patch_faces(F, d, edge_patches), settings, d.dihedral_tol)
+    res.stats["allowed_faces"] = int(res.allowed.sum())
+    return res

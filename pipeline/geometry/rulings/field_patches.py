@@ -1,0 +1,631 @@
+"""Developable regions and the level sets of a ruling-aligned scalar field: the strips stage's ``field`` rulings.
+
+Instead of tracing rulings one by one, the mesh is split into regions on which its ruling field is
+smooth, and on each region a scalar field ``s`` is solved whose level sets run along the rulings; the
+straight parts of evenly spaced level sets are the region's rulings, ordered by ``s`` (so they never
+cross) and running boundary to boundary.
+
+* :func:`ruling_regions` — faces joined across edges that are no crease (|dihedral| > ``crease``), no
+  seam (both end vertices of angle defect |K| > ``defect``) and no jump of the smoothed ruling line
+  field (more than ``jump``); near-planar faces (normal spread below ``planar_spread``) form regions of
+  their own.  Regions smaller than ``min_area`` join the neighbour they share most edges with.
+* :func:`oriented_rulings` — the line field made a vector field per region (a spanning tree of the
+  region's face graph, signs multiplied down it by pointer jumping); edges where the oriented field
+  still flips (a field singularity) split the region.  Planar regions take the direction of their
+  largest extent (a plane can take any ruling direction).
+* :func:`ruling_aligned_field` — per region (vertices on region boundaries are copied per region),
+  ``s`` minimising ``Σ_f A_f [ (r_f · ∇s)² + ε |∇s − t_f|² ]`` with ``t_f = N_f × r_f`` the transverse
+  unit direction: the first term makes ``s`` constant along the rulings (dev2PQ's ``(∇s·r)²``), the
+  second (weight ``ε``) fixes the scale (``|∇s| ≈ 1``, so ``s`` is roughly the distance across the
+  rulings) and the monotone order.  One sparse SPD solve for all regions.
+* :func:`level_set_curves` — marching triangles for the levels ``c_k`` of each region (spacing
+  ``spacing``), joined into curves through their edge crossings, each in curve order.
+* :func:`field_patches` — each curve cut to its longest piece within ``straightness`` of its chord
+  (Douglas–Peucker splits), straightened to that chord; per region the rulings in level order, linked
+  where consecutive strips twist at most ``max_strip_twist``, stay on the mesh and both rails advance;
+  runs of at least ``min_rulings`` are patches (a
+  :class:`~pipeline.geometry.rulings.traced_strips.TracedStrips`, so the strips tables and the milling
+  stage read them like traced patches).  Faces are covered by the strip quad of their own region
+  between their two level values.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from pipeline.geometry.core.quantities import cross, face_areas
+
+
+@dataclass(frozen=True)
+class FieldSettings:
+    """Settings of :func:`field_patches` (angles in radians, lengths in mesh units; None: derived from the
+    mean edge length ``h``): ``spacing`` (None: ``h``), ``straightness`` (relative chord deviation),
+    ``min_length`` (None: 2 spacings), ``crease``, ``jump``, ``defect``, ``planar_spread`` (None: half the
+    flat-edge tolerance), ``min_area`` (None: 4 spacing²), ``smoothing`` (one-ring rounds of the normal
+    tensor), ``epsilon``, ``max_strip_twist``, ``min_rulings``."""
+
+    spacing: float | None = None
+    straightness: float = 0.03
+    min_length: float | None = None
+    crease: float = np.radians(20.0)
+    jump: float = np.radians(15.0)
+    defect: float = 5e-3
+    planar_spread: float | None = None
+    min_area: float | None = None
+    smoothing: int = 2
+    epsilon: float = 0.1
+    max_strip_twist: float = np.radians(2.0)
+    min_rulings: int = 2
+    coplanar_stiffness: float = 10.0
+    rescale_rounds: int = 3
+    source: str = "normals"
+
+
+def _unit(X: np.ndarray) -> np.ndarray:
+    return X / np.maximum(np.linalg.norm(X, axis=1, keepdims=True), 1e-300)
+
+
+def interior_face_pairs(F: np.ndarray):
+    """``(E, ef)``: the unique edges with two faces and those faces ``(e, 2)``."""
+    from pipeline.geometry.core.topology import edge_faces, unique_edges
+
+    E, fe = unique_edges(F)
+    ef = edge_faces(F, (E, fe))
+    inner = (ef[:, 0] >= 0) & (ef[:, 1] >= 0)
+    return E[inner], ef[inner]
+
+
+def face_shape_operators(V, F, vertex_normals: np.ndarray) -> np.ndarray:
+    """``(m,3,3)`` per-face shape operator (the differential of the normal), embedded in 3-D.
+
+    In the face frame ``(e₁, e₂)`` (``e₁`` along the first edge, ``e₂ = N × e₁``) the symmetric
+    ``S = [[a, b], [b, c]]`` is the least-squares fit of ``S Δx_k ≈ Δn_k`` over the three edges ``k``
+    (``Δx`` the edge vector, ``Δn`` the difference of the vertex normals at its ends, both in the
+    frame); returned as ``P S Pᵀ`` with ``P = [e₁ e₂]`` (3×2), so tensors of different faces can be
+    averaged."""
+    from pipeline.geometry.core.quantities import face_normals
+
+    X = V[F]
+    N = face_normals(V, F)
+    e1 = _unit(X[:, 1] - X[:, 0])
+    e2 = cross(N, e1)
+    i, j = [0, 1, 2], [1, 2, 0]
+    dx, dn = X[:, j] - X[:, i], vertex_normals[F][:, j] - vertex_normals[F][:, i]
+    x = np.stack([np.einsum("mki,mi->mk", dx, e1), np.einsum("mki,mi->mk", dx, e2)], -1)
+    n = np.stack([np.einsum("mki,mi->mk", dn, e1), np.einsum("mki,mi->mk", dn, e2)], -1)
+    m = len(F)
+    M = np.zeros((m, 6, 3))
+    rhs = np.zeros((m, 6))
+    M[:, 0::2, 0], M[:, 0::2, 1], rhs[:, 0::2] = x[:, :, 0], x[:, :, 1], n[:, :, 0]     # a x₀ + b x₁ = n₀
+    M[:, 1::2, 1], M[:, 1::2, 2], rhs[:, 1::2] = x[:, :, 0], x[:, :, 1], n[:, :, 1]     # b x₀ + c x₁ = n₁
+    abc = np.linalg.solve(np.einsum("mki,mkj->mij", M, M), np.einsum("mki,mk->mi", M, rhs)[..., None])[..., 0]
+    S2 = np.stack([np.stack([abc[:, 0], abc[:, 1]], -1), np.stack([abc[:, 1], abc[:, 2]], -1)], 1)
+    P = np.stack([e1, e2], -1)
+    return np.einsum("mia,mab,mjb->mij", P, S2, P)
+
+
+def smoothed_face_tensors(F, T: np.ndarray, area: np.ndarray, rounds: int) -> np.ndarray:
+    """``T (m,3,3)`` averaged ``rounds`` times over each face and its edge neighbours (area weighted)."""
+    from pipeline.geometry.core.topology import face_adjacency
+
+    m = len(F)
+    adj = face_adjacency(F)
+    f, g = np.repeat(np.arange(m), 3), adj.ravel()
+    ok = g >= 0
+    W = sp.coo_matrix((np.r_[area[g[ok]], area], (np.r_[f[ok], np.arange(m)], np.r_[g[ok], np.arange(m)])),
+                      shape=(m, m)).tocsr()
+    W = sp.diags(1.0 / np.asarray(W.sum(axis=1)).ravel()) @ W
+    T = T.reshape(m, 9)
+    for _ in range(rounds):
+        T = W @ T
+    return T.reshape(m, 3, 3)
+
+
+def shape_operator_rulings(V, F, rounds: int):
+    """``(direction (m,3), bend (m,))``: per face the ruling line field, the eigenvector of the smoothed
+    (:func:`smoothed_face_tensors`) shape operator (:func:`face_shape_operators`, angle-weighted vertex
+    normals), projected to the face plane, of the smaller absolute principal curvature (the direction of
+    zero normal curvature on a developable), and the larger absolute principal curvature ``|κ|``."""
+    from pipeline.geometry.core.quantities import face_normals, vertex_normals
+
+    N = face_normals(V, F)
+    T = smoothed_face_tensors(F, face_shape_operators(V, F, vertex_normals(V, F, weighting="angle")),
+                              face_areas(V, F), rounds)
+    P = np.eye(3)[None] - N[:, :, None] * N[:, None, :]
+    T = P @ (0.5 * (T + T.transpose(0, 2, 1))) @ P
+    # the normal is an eigenvector of eigenvalue 0, as is the ruling of a developable: lift the normal's
+    # far above the others so the two tangent eigenvectors are the two smallest
+    lift = 10.0 * (np.abs(T).reshape(len(F), 9).max(axis=1) + 1.0)
+    w, vec = np.linalg.eigh(T + lift[:, None, None] * N[:, :, None] * N[:, None, :])
+    wt = np.abs(w[:, :2])
+    k = np.argmin(wt, axis=1)
+    d = vec[np.arange(len(F)), :, k]
+    d = _unit(d - np.einsum("ij,ij->i", d, N)[:, None] * N)
+    return d, wt.max(axis=1)
+
+
+def merge_small_regions(region: np.ndarray, pairs: np.ndarray, area: np.ndarray, min_area: float,
+                        rounds: int = 4) -> np.ndarray:
+    """Region labels with every region below ``min_area`` joined to the region it shares most face pairs
+    ``pairs (e,2)`` with, provided that one is at least ``min_area`` (repeated ``rounds`` times, so chains
+    of small regions reach a large one).  Returns labels renumbered ``0..``."""
+    region = region.copy()
+    for _ in range(rounds):
+        size = np.bincount(region, weights=area)
+        a, b = region[pairs[:, 0]], region[pairs[:, 1]]
+        cross_ = a != b
+        a, b = a[cross_], b[cross_]
+        src = np.concatenate([a, b])
+        dst = np.concatenate([b, a])
+        keep = (size[src] < min_area) & (size[dst] >= min_area)
+        if not keep.any():
+            break
+        src, dst = src[keep], dst[keep]
+        key, count = np.unique(np.stack([src, dst], 1), axis=0, return_counts=True)
+        # for each small region, the large neighbour with the most shared face pairs
+        order = np.lexsort((-count, key[:, 0]))
+        key = key[order]
+        first = np.r_[True, key[1:, 0] != key[:-1, 0]]
+        target = np.arange(len(size))
+        target[key[first, 0]] = key[first, 1]
+        region = target[region]
+    return np.unique(region, return_inverse=True)[1].ravel()
+
+
+def ruling_regions(V, F, direction: np.ndarray, spread: np.ndarray, phi_pairs: np.ndarray, pairs: np.ndarray,
+                   pair_edges: np.ndarray, defect: np.ndarray, settings: FieldSettings, planar_spread: float,
+                   min_area: float):
+    """``(region (m,), planar (nr,))``: the region label of every face and whether the region is near-planar.
+
+    Faces ``pairs (e,2)`` across the interior edges ``pair_edges (e,2)`` (dihedral ``phi_pairs``) are
+    joined unless the edge is a crease (``|φ| > settings.crease``), a seam edge (both end vertices
+    ``|defect| > settings.defect``), the two faces differ in planarity (``spread < planar_spread``) or,
+    both curved, their ruling lines ``direction`` differ by more than ``settings.jump``
+    (``|r_f · r_g| < cos jump``).  Then :func:`merge_small_regions`."""
+    from pipeline.geometry.core.topology import graph_components
+
+    m = len(F)
+    flat = spread < planar_spread
+    f, g = pairs[:, 0], pairs[:, 1]
+    seam = (np.abs(defect) > settings.defect)[pair_edges].all(axis=1)
+    crease = np.abs(phi_pairs) > settings.crease
+    same_kind = flat[f] == flat[g]
+    aligned = flat[f] | (np.abs(np.einsum("ij,ij->i", direction[f], direction[g])) >= np.cos(settings.jump))
+    join = ~seam & ~crease & same_kind & aligned
+    _, region = graph_components(m, pairs[join])
+    region = np.unique(region, return_inverse=True)[1].ravel()
+    area = face_areas(V, F)
+    region = merge_small_regions(region, pairs[~crease], area, min_area)
+    nr = int(region.max()) + 1
+    flat_area = np.bincount(region, weights=area * flat, minlength=nr)
+    planar = flat_area > 0.5 * np.bincount(region, weights=area, minlength=nr)
+    return region, planar
+
+
+def tree_signs(n: int, pairs: np.ndarray, agree: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """``(n,)`` ±1 per node so that the nodes of a spanning forest of the graph ``pairs (e,2)`` agree
+    along its edges: ``x_g = x_f`` where ``agree`` and ``x_g = −x_f`` otherwise.  The forest is a minimum
+    spanning forest for ``weight`` (> 0, small where the sign is sure); signs are multiplied from each
+    tree's root by pointer jumping (``log₂ depth`` vectorised rounds)."""
+    from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
+
+    if not len(pairs):
+        return np.ones(n)
+    W = sp.coo_matrix((weight, (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
+    T = minimum_spanning_tree(W)
+    T = T + T.T
+    # a virtual root joined to one node of every tree makes the forest one tree for the BFS
+    from pipeline.geometry.core.topology import graph_components
+
+    t = T.tocoo()
+    _, comp = graph_components(n, np.stack([t.row, t.col], 1))
+    _, first = np.unique(comp, return_index=True)
+    R = sp.coo_matrix((np.ones(len(first)), (np.full(len(first), n), first)), shape=(n + 1, n + 1))
+    G = sp.bmat([[T, None], [None, sp.csr_matrix((1, 1))]]).tocsr() + R + R.T
+    _, pred = breadth_first_order(G, n, directed=False, return_predecessors=True)
+    pred = pred[:n]
+    pred[pred == n] = -1
+    pred[pred < 0] = np.flatnonzero(pred < 0)           # roots point to themselves
+    # the sign of each tree edge (node, pred[node]) from the pair table
+    key = np.minimum(pairs[:, 0], pairs[:, 1]) * (n + 1) + np.maximum(pairs[:, 0], pairs[:, 1])
+    order = np.argsort(key)
+    nodes = np.arange(n)
+    qk = np.minimum(nodes, pred) * (n + 1) + np.maximum(nodes, pred)
+    pos = np.clip(np.searchsorted(key[order], qk), 0, len(key) - 1)
+    sign = np.where(agree[order][pos], 1.0, -1.0)
+    sign[pred == nodes] = 1.0
+    for _ in range(64):                                  # pointer jumping: sign to the root
+        if np.all(pred[pred] == pred):
+            break
+        sign = sign * sign[pred]
+        pred = pred[pred]
+    return sign
+
+
+def oriented_rulings(V, F, direction: np.ndarray, region: np.ndarray, planar: np.ndarray, pairs: np.ndarray):
+    """``(r (m,3), region)``: unit ruling vectors consistently oriented over each region, and the regions
+    split along face pairs where they still point against each other (a singular line field).
+
+    Curved regions: :func:`tree_signs` over the face pairs inside the region (weight ``1 − |r_f·r_g|``).
+    Planar regions: one direction per region, the principal axis of largest extent of its face
+    centroids (area weighted), projected into each face plane."""
+    from pipeline.geometry.core.quantities import face_normals
+    from pipeline.geometry.core.topology import graph_components
+
+    m = len(F)
+    N = face_normals(V, F)
+    inside = region[pairs[:, 0]] == region[pairs[:, 1]]
+    p = pairs[inside]
+    dot = np.einsum("ij,ij->i", direction[p[:, 0]], direction[p[:, 1]])
+    sign = tree_signs(m, p, dot >= 0, 1e-6 + 1.0 - np.abs(dot))
+    r = direction * sign[:, None]
+    # planar regions: the major axis of the region's centroids
+    pr = np.flatnonzero(planar)
+    if len(pr):
+        area = face_areas(V, F)
+        cen = V[F].mean(axis=1)
+        w = np.where(planar[region], area, 0.0)
+        nr = len(planar)
+        tot = np.maximum(np.bincount(region, weights=w, minlength=nr), 1e-300)
+        mean = np.stack([np.bincount(region, weights=w * cen[:, i], minlength=nr) for i in range(3)], 1) / tot[:, None]
+        d = cen - mean[region]
+        C = np.zeros((nr, 3, 3))
+        np.add.at(C, region, w[:, None, None] * d[:, :, None] * d[:, None, :])
+        _, vec = np.linalg.eigh(C[pr])
+        axis = np.zeros((nr, 3))
+        axis[pr] = vec[:, :, 2]
+        on = planar[region]
+        a = axis[region[on]]
+        a = a - np.einsum("ij,ij->i", a, N[on])[:, None] * N[on]
+        r[on] = _unit(a)
+    # still against each other: a singular field; split the region there
+    inside = region[pairs[:, 0]] == region[pairs[:, 1]]
+    ok = inside & (np.einsum("ij,ij->i", r[pairs[:, 0]], r[pairs[:, 1]]) > 0)
+    _, split = graph_components(m, pairs[ok])
+    new = np.unique(np.stack([region, split], 1), axis=0, return_inverse=True)[1].ravel()
+    return r, new
+
+
+def region_vertex_copies(F: np.ndarray, region: np.ndarray, n: int):
+    """``(Fl (m,3), vertex (nl,), owner (nl,))``: every (region, vertex) pair a local vertex; the faces in
+    local indices, each local vertex's mesh vertex and region."""
+    key = region[:, None].astype(np.int64) * n + F
+    uniq, inv = np.unique(key.ravel(), return_inverse=True)
+    return inv.reshape(F.shape), uniq % n, uniq // n
+
+
+def ruling_aligned_field(V, F, r: np.ndarray, region: np.ndarray, epsilon: float, rescale_rounds: int = 0):
+    """``(s (nl,), Fl, vertex, owner)``: the scalar field of the module docstring on the
+    :func:`region_vertex_copies` of the mesh.
+
+    Per face, with ``G_f (3,3)`` the gradients of the corner hat functions, ``∇s_f = Σ_c s_c G_fc`` and
+    ``a_fc = r_f · G_fc``: the normal equations ``Σ_f A_f (a_f a_fᵀ + ε G_f G_fᵀ) s = ε Σ_f A_f G_f t_f``
+    plus ``10⁻⁹ ε`` times the lumped mass (picks the mean of the otherwise free constant), assembled
+    by triplets and solved once (sparse LU)."""
+    from scipy.sparse.linalg import factorized
+
+    from pipeline.geometry.rulings.tracing import MeshFrame
+
+    frame = MeshFrame.of(V, F)
+    A = face_areas(V, F)
+    t = _unit(cross(frame.N, r))
+
+    def smooth(x, rounds: int = 2):
+        W = smoothed_face_tensors(F, np.repeat(x[:, None, None], 9, axis=1).reshape(-1, 3, 3), A, rounds)
+        return W[:, 0, 0]
+
+    Fl, vertex, owner = region_vertex_copies(F, region, len(V))
+    nl = len(vertex)
+    G = frame.G                                          # (m, 3 corners, 3 xyz)
+    a = np.einsum("fj,fcj->fc", r, G)
+    K = A[:, None, None] * (a[:, :, None] * a[:, None, :] + epsilon * np.einsum("fcj,fdj->fcd", G, G))
+    rows = np.repeat(Fl, 3, axis=1).ravel()
+    cols = np.tile(Fl, (1, 3)).ravel()
+    mass = np.bincount(Fl.ravel(), weights=np.repeat(A / 3.0, 3), minlength=nl)
+    scale = max(float(np.median(A)), 1e-300)
+    M = sp.coo_matrix((K.ravel(), (rows, cols)), shape=(nl, nl)).tocsr() + sp.diags(1e-9 * epsilon * mass / scale)
+    solve = factorized(M.tocsc())
+    target = t
+    for _ in range(1 + rescale_rounds):
+        b = np.bincount(Fl.ravel(), weights=(epsilon * A[:, None] * np.einsum("fcj,fj->fc", G, target)).ravel(),
+                        minlength=nl)
+        s = solve(b)
+        # the spacing of the rulings varies (a cone's fan out): the target takes the solution's own
+        # gradient length, smoothed over the face and its neighbours, relative to the region's mean
+        g = np.linalg.norm(np.einsum("fc,fcj->fj", s[Fl], G), axis=1)
+        g = smooth(g)
+        reg = owner[Fl[:, 0]]
+        mean = np.bincount(reg, weights=A * g) / np.maximum(np.bincount(reg, weights=A), 1e-300)
+        target = t * (g / np.maximum(mean[reg], 1e-300))[:, None]
+    return s, Fl, vertex, owner
+
+
+@dataclass(frozen=True)
+class LevelCurves:
+    """Level-set curves of :func:`level_set_curves`: points ``P (p,3)`` grouped by curve in curve order
+    (``ptr``), each curve's region, level index and value, whether it is closed, and the face of each
+    point's first segment (``point_face``)."""
+
+    P: np.ndarray
+    ptr: np.ndarray
+    region: np.ndarray
+    level: np.ndarray
+    value: np.ndarray
+    closed: np.ndarray
+    point_face: np.ndarray
+
+
+def region_levels(s: np.ndarray, owner: np.ndarray, nr: int, spacing: float, margin: float = 0.1):
+    """``(c0 (nr,), step (nr,), count (nr,))``: per region the levels ``c0 + k·step``, ``k < count``, evenly
+    spread between ``margin`` spacings inside the region's range of ``s``."""
+    lo = np.full(nr, np.inf)
+    hi = np.full(nr, -np.inf)
+    np.minimum.at(lo, owner, s)
+    np.maximum.at(hi, owner, s)
+    span = np.maximum(hi - lo - 2 * margin * spacing, 0.0)
+    gaps = np.maximum(np.round(span / spacing), 1)
+    count = np.where(span > 0, gaps + 1, 0).astype(np.int64)
+    return lo + margin * spacing, span / gaps, count
+
+
+def level_set_curves(V, F, s, Fl, owner, nr: int, spacing: float) -> LevelCurves:
+    """Marching triangles of the levels of :func:`region_levels` over every face, joined into curves.
+
+    A level ``c`` crosses the face edge ``(i, j)`` where ``(s_i − c)(s_j − c) < 0`` at
+    ``x_i + (c − s_i)/(s_j − s_i) (x_j − x_i)``; the crossings on one mesh edge of one region and level
+    are one node, each face's two crossings a segment.  Curves are the components of that graph, put
+    in curve order by a breadth-first search from one end of each (a virtual root joined to the ends)."""
+    from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+    from pipeline.geometry.core.topology import unique_edges
+
+    _, fe = unique_edges(F)
+    reg_f = owner[Fl[:, 0]]
+    c0, step, count = region_levels(s, owner, nr, spacing)
+    S = s[Fl]
+    lo_k = np.ceil((S.min(axis=1) - c0[reg_f]) / np.maximum(step[reg_f], 1e-300))
+    hi_k = np.floor((S.max(axis=1) - c0[reg_f]) / np.maximum(step[reg_f], 1e-300))
+    lo_k = np.maximum(lo_k, 0).astype(np.int64)
+    hi_k = np.minimum(hi_k, count[reg_f] - 1).astype(np.int64)
+    n_k = np.maximum(hi_k - lo_k + 1, 0)
+    face = np.repeat(np.arange(len(F)), n_k)
+    k = lo_k[face] + (np.arange(n_k.sum()) - np.repeat(np.cumsum(n_k) - n_k, n_k))
+    c = c0[reg_f[face]] + k * step[reg_f[face]]
+    Sf = S[face] - c[:, None]
+    Sf = np.where(Sf == 0.0, 1e-300, Sf)                 # a level through a vertex: nudged off it
+    X = V[F[face]]
+    # edge opposite corner e joins corners e+1, e+2 (unique_edges' fe layout)
+    crossing = np.stack([Sf[:, (e + 1) % 3] * Sf[:, (e + 2) % 3] < 0 for e in range(3)], 1)
+    ok = crossing.sum(axis=1) == 2
+    face, k, c, Sf, X, crossing = face[ok], k[ok], c[ok], Sf[ok], X[ok], crossing[ok]
+    e_of = np.argsort(~crossing, axis=1, kind="stable")[:, :2]       # the two crossed corners' edges
+    rows = np.arange(len(face))[:, None]
+    i, j = (e_of + 1) % 3, (e_of + 2) % 3
+    si, sj = Sf[rows, i], Sf[rows, j]
+    w = si / (si - sj)
+    P = X[rows, i] + w[..., None] * (X[rows, j] - X[rows, i])        # (q, 2, 3)
+    edge = fe[face[:, None], e_of]                                   # mesh edge ids
+    node_key = (reg_f[face][:, None] * (int(count.max()) + 1) + k[:, None]) * (int(fe.max()) + 1) + edge
+    uniq, node = np.unique(node_key.ravel(), return_inverse=True)
+    node = node.reshape(-1, 2)
+    nn = len(uniq)
+    pts = np.zeros((nn, 3))
+    pts[node.ravel()] = P.reshape(-1, 3)
+    nface = np.zeros(nn, np.int64)
+    nface[node.ravel()] = np.repeat(face, 2)
+    G = sp.coo_matrix((np.ones(len(node)), (node[:, 0], node[:, 1])), shape=(nn, nn)).tocsr()
+    G = G + G.T
+    ncomp, comp = connected_components(G, directed=False)
+    deg = np.asarray((G > 0).sum(axis=1)).ravel()
+    # one end per curve (a node of degree 1; any node of a closed curve)
+    end_score = np.where(deg == 1, 0, 1)
+    order = np.lexsort((np.arange(nn), end_score, comp))
+    first = order[np.r_[True, comp[order][1:] != comp[order][:-1]]]
+    closed = deg[first] != 1
+    R = sp.coo_matrix((np.ones(ncomp), (np.full(ncomp, nn), first)), shape=(nn + 1, nn + 1))
+    H = sp.bmat([[G, None], [None, sp.csr_matrix((1, 1))]]).tocsr() + R + R.T
+    bfs = breadth_first_order(H, nn, directed=False, return_predecessors=False)[1:]
+    depth_order = np.empty(nn, np.int64)
+    depth_order[bfs] = np.arange(nn)
+    seq = np.lexsort((depth_order, comp))
+    ptr = np.concatenate([[0], np.cumsum(np.bincount(comp, minlength=ncomp))])
+    reg_n = np.zeros(nn, np.int64)
+    reg_n[node.ravel()] = np.repeat(reg_f[face], 2)
+    lev_n = np.zeros(nn, np.int64)
+    lev_n[node.ravel()] = np.repeat(k, 2)
+    val_n = np.zeros(nn)
+    val_n[node.ravel()] = np.repeat(c, 2)
+    return LevelCurves(P=pts[seq], ptr=ptr, region=reg_n[first], level=lev_n[first], value=val_n[first],
+                       closed=closed, point_face=nface[seq])
+
+
+def straight_pieces(Q: np.ndarray, rel: float, min_length: float) -> list:
+    """``[(i, j), ...]``: runs ``Q[i..j]`` of the polyline whose points lie within ``rel`` of its chord
+    length of the chord ``Q[i] Q[j]`` and at least ``min_length`` long, found by Douglas–Peucker splits
+    at the farthest point (a loop over the pieces of one curve, a handful)."""
+    out = []
+    stack = [(0, len(Q) - 1)]
+    while stack:
+        i, j = stack.pop()
+        c = Q[j] - Q[i]
+        ln = float(np.linalg.norm(c))
+        if j - i < 1 or _arc_len(Q[i:j + 1]) < min_length:
+            continue
+        dist = np.linalg.norm(cross(Q[i:j + 1] - Q[i], np.broadcast_to(c / max(ln, 1e-300), (j - i + 1, 3))), axis=1)
+        far = int(np.argmax(dist))
+        if dist[far] <= rel * ln:
+            if ln >= min_length:
+                out.append((i, j))
+            continue
+        if 0 < far < j - i:
+            stack += [(i, i + far), (i + far, j)]
+    return out
+
+
+def link_pieces(region: np.ndarray, level: np.ndarray, A: np.ndarray, B: np.ndarray, reach: float,
+                max_turn: float) -> np.ndarray:
+    """``next (k,)``: for each ruling piece the piece of the same region one level up that it joins (-1:
+    none): the nearest by chord midpoint (a k-d tree over midpoints lifted by region and level, so the
+    nearest is on that region and level), mutually nearest, closer than ``reach`` and turned by at most
+    ``max_turn``."""
+    from scipy.spatial import cKDTree
+
+    k = len(A)
+    nxt = np.full(k, -1, np.int64)
+    if k < 2:
+        return nxt
+    mid = 0.5 * (A + B)
+    big = 1e3 * (float(np.ptp(mid, axis=0).max()) + reach + 1.0)
+    X = np.column_stack([mid, region * big, level * big])
+    tree = cKDTree(X)
+    up = X.copy()
+    up[:, 4] += big
+    down = X.copy()
+    down[:, 4] -= big
+    du, iu = tree.query(up, k=1)
+    dd, idn = tree.query(down, k=1)
+    iu = np.minimum(iu, k - 1)
+    idn = np.minimum(idn, k - 1)
+    u = _unit(B - A)
+    ok = (du < reach) & (idn[iu] == np.arange(k)) & (level[iu] == level + 1) & (region[iu] == region)
+    ok &= np.abs(np.einsum("ij,ij->i", u, u[iu])) >= np.cos(max_turn)
+    nxt[ok] = iu[ok]
+    return nxt
+
+
+def _arc_len(Q: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(Q, axis=0), axis=1).sum())
+
+
+def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_tol: float):
+    """Patches of level-set rulings over the ``allowed`` faces (module docstring): a
+    :class:`~pipeline.geometry.rulings.traced_strips.TracedStrips` whose ``stats`` count regions,
+    curves and links, plus ``(region (m,), planar (nr,))`` for the report (-1 outside ``allowed``)."""
+    from pipeline.geometry.core.distance import MeshDistance, closest_points_on_triangles
+    from pipeline.geometry.core.quantities import angle_defect, dihedral_angles
+    from pipeline.geometry.core.quantities import face_normals
+    from pipeline.geometry.rulings.traced_strips import (TracedPatch, TracedStrips, coplanar_rulings,
+                                                         strip_mesh_distance, strip_normal_angle)
+
+    V, F = np.asarray(V, float), np.asarray(F, np.int64)
+    m = len(F)
+    h = float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
+    spacing = settings.spacing or h
+    min_length = settings.min_length or 2.0 * spacing
+    min_area = settings.min_area or 4.0 * spacing ** 2
+    planar_spread = settings.planar_spread if settings.planar_spread is not None else 0.5 * dihedral_tol
+    if settings.source == "shape":
+        direction, bend = shape_operator_rulings(V, F, settings.smoothing)
+        spread = bend * h
+    else:
+        from pipeline.geometry.rulings.tracing import face_ruling_field
+
+        fr = face_ruling_field(V, F, smoothing=settings.smoothing)
+        direction, spread = fr.direction, fr.spread
+    K = angle_defect(V, F)
+    from pipeline.geometry.core.topology import edge_faces, unique_edges
+
+    Eall, fe = unique_edges(F)
+    phi_all = dihedral_angles(V, F, edges=(Eall, fe), edge_faces=edge_faces(F, (Eall, fe)))
+    efa = edge_faces(F, (Eall, fe))
+    inner = (efa[:, 0] >= 0) & (efa[:, 1] >= 0) & allowed[np.maximum(efa[:, 0], 0)] & allowed[np.maximum(efa[:, 1], 0)]
+    pairs, pair_edges, phi = efa[inner], Eall[inner], phi_all[inner]
+    # faces outside ``allowed`` join nothing (no pairs reach them): singletons, dropped below
+    region, planar = ruling_regions(V, F, direction, spread, phi, pairs, pair_edges, K, settings,
+                                    planar_spread, min_area)
+    r, split = oriented_rulings(V, F, direction, region, planar, pairs)
+    planar_f = planar[region]
+    region = np.where(allowed, split, -1)
+    region = np.unique(region, return_inverse=True)[1].ravel() - (0 if allowed.all() else 1)
+    nr = int(region.max()) + 1
+    area = face_areas(V, F)
+    inr = region >= 0
+    planar = np.bincount(region[inr], weights=(area * planar_f)[inr], minlength=nr) > \
+        0.5 * np.bincount(region[inr], weights=area[inr], minlength=nr)
+    sel = np.flatnonzero(inr)
+    s, Fl, _, owner = ruling_aligned_field(V, F[sel], r[sel], region[sel], settings.epsilon,
+                                          settings.rescale_rounds)
+    curves = level_set_curves(V, F[sel], s, Fl, owner, nr, spacing)
+
+    # the straight pieces of every curve, oriented along their region's ruling field
+    pieces = []
+    for q in np.flatnonzero(~curves.closed):     # per curve (a few hundred): Douglas–Peucker is sequential
+        Q = curves.P[curves.ptr[q]:curves.ptr[q + 1]]
+        for i, j in straight_pieces(Q, settings.straightness, min_length):
+            a, b = Q[i], Q[j]
+            mid = sel[curves.point_face[curves.ptr[q] + (i + j) // 2]]
+            if np.dot(b - a, r[mid]) < 0:
+                a, b = b, a
+            c = (b - a) / np.linalg.norm(b - a)
+            dev = float(np.linalg.norm(cross(Q[i:j + 1] - a, np.broadcast_to(c, (j - i + 1, 3))), axis=1).max())
+            pieces.append((q, a, b, dev, mid))
+    q_of = np.array([p[0] for p in pieces], np.int64)
+    A = np.array([p[1] for p in pieces]).reshape(-1, 3)
+    B = np.array([p[2] for p in pieces]).reshape(-1, 3)
+    straight = np.array([p[3] for p in pieces])
+    mid_face = np.array([p[4] for p in pieces], np.int64)
+    p_region, p_level, p_value = curves.region[q_of], curves.level[q_of], curves.value[q_of]
+    nxt = link_pieces(p_region, p_level, A, B, 2.5 * spacing, np.radians(20.0))
+    # chains of linked pieces, in level order
+    from pipeline.geometry.core.topology import graph_components
+
+    has = nxt >= 0
+    _, chain = graph_components(len(A), np.stack([np.flatnonzero(has), nxt[has]], 1))
+    order = np.lexsort((p_level, chain))
+    bounds = np.flatnonzero(np.r_[True, chain[order][1:] != chain[order][:-1], True])
+    mesh_distance = MeshDistance(V, F)
+    normals = face_normals(V, F)
+    max_dev = 0.25 * spacing
+    patches, face_patch, face_strip = [], np.full(m, -1, np.int64), np.full(m, -1, np.int64)
+    stats = {"spines": 0, "regions": nr, "planar_regions": int(planar.sum()), "curves": len(curves.ptr) - 1,
+             "pieces": len(A), "pieces_linked": int(has.sum()), "strips_twisted": 0, "strips_off_surface": 0}
+    cen = V[F].mean(axis=1)
+    s_face = np.zeros(m)
+    s_face[sel] = s[Fl].mean(axis=1)
+    faces_of_region = np.split(np.argsort(region, kind="stable")[np.sum(region < 0):],
+                               np.cumsum(np.bincount(region[region >= 0], minlength=nr))[:-1])
+    for c0, c1 in zip(bounds[:-1], bounds[1:]):  # per chain: split at twisted strips, cover the faces
+        ids = order[c0:c1]
+        if len(ids) < settings.min_rulings:
+            continue
+        a, b = A[ids], B[ids]
+        if settings.coplanar_stiffness:      # turned (at most 5°) about their midpoints towards planar strips
+            c, half = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
+            u = (b - a) / (2 * half)[:, None]
+            n = normals[mid_face[ids]]
+            n = _unit(n - np.einsum("ij,ij->i", n, u)[:, None] * u)
+            u = coplanar_rulings(c, u, n, 2 * half, settings.coplanar_stiffness)
+            a, b = c - half[:, None] * u, c + half[:, None] * u
+            A[ids], B[ids] = a, b
+        link = np.ones(len(ids) - 1, bool)
+        tw = strip_normal_angle(a, b)[:-1]
+        stats["strips_twisted"] += int((tw > settings.max_strip_twist).sum())
+        link &= tw <= settings.max_strip_twist
+        off = link & (strip_mesh_distance(mesh_distance, a, b)[:-1] > max_dev)
+        stats["strips_off_surface"] += int(off.sum())
+        link &= ~off
+        cuts = np.concatenate([[0], np.flatnonzero(~link) + 1, [len(ids)]])
+        mine = faces_of_region[p_region[ids[0]]]
+        for lo, hi in zip(cuts[:-1], cuts[1:]):
+            if hi - lo < settings.min_rulings:
+                continue
+            run = ids[lo:hi]
+            pa, pb = A[run], B[run]
+            p_index = len(patches)
+            patches.append(TracedPatch(A=pa, B=pb, polylines=[np.stack([x, y]) for x, y in zip(pa, pb)],
+                                       straightness=straight[run], closed=False))
+            vals = p_value[run]
+            inside = mine[(s_face[mine] >= vals[0]) & (s_face[mine] <= vals[-1]) & (face_patch[mine] < 0)]
+            j = np.clip(np.searchsorted(vals, s_face[inside]) - 1, 0, len(run) - 2)
+            d0 = np.linalg.norm(cen[inside] - closest_points_on_triangles(cen[inside], pa[j], pa[j + 1], pb[j + 1]), axis=1)
+            d1 = np.linalg.norm(cen[inside] - closest_points_on_triangles(cen[inside], pa[j], pb[j + 1], pb[j]), axis=1)
+            hit = np.minimum(d0, d1) <= 0.5 * spacing
+            face_patch[inside[hit]] = p_index
+            face_strip[inside[hit]] = j[hit]
+    stats["patches"] = len(patches)
+    res = TracedStrips(patches=patches, face_patch=face_patch, face_strip=face_strip, spines=[], stats=stats,
+                       allowed=allowed, defect=K)
+    return res, region, planar

@@ -1,0 +1,139 @@
+"""Level-set rulings of developable regions (pipeline.geometry.rulings.field_patches, strips ``method: field``)."""
+
+import numpy as np
+import pytest
+
+from pipeline.artifacts import MeshArtifact
+from pipeline.engine import StageContext
+from pipeline.geometry.core.quantities import face_areas
+from pipeline.geometry.rulings.edge_strips import default_dihedral_tol
+from pipeline.geometry.rulings.field_patches import FieldSettings, field_patches, shape_operator_rulings, tree_signs
+from stages import strips
+from tests import ruled_meshes as rm
+
+APEX = np.array([0.0, 0.0, 3.0])
+
+
+def _run(V, F, **kw):
+    return field_patches(V, F, np.ones(len(F), bool), FieldSettings(**kw), default_dihedral_tol(V, F))[0]
+
+
+def _cover(V, F, res):
+    A = face_areas(V, F)
+    return A[res.face_patch >= 0].sum() / A.sum()
+
+
+def _cone_angles(patches, apex):
+    """Angle (degrees) between each ruling and the line from its end A to the cone's apex."""
+    out = []
+    for p in patches:
+        u = p.B - p.A
+        w = apex - p.A
+        c = np.abs(np.einsum("ij,ij->i", u, w)) / (np.linalg.norm(u, axis=1) * np.linalg.norm(w, axis=1))
+        out.append(np.degrees(np.arccos(np.clip(c, 0, 1))))
+    return np.concatenate(out)
+
+
+def _segments_cross(a0, a1, b0, b1, tol):
+    """Whether the 3-D segments a0a1 and b0b1 come closer than ``tol`` away from their ends (sampled)."""
+    s = np.linspace(0.02, 0.98, 60)
+    P = a0 + s[:, None] * (a1 - a0)
+    Q = b0 + s[:, None] * (b1 - b0)
+    return np.linalg.norm(P[:, None] - Q[None], axis=2).min() < tol
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_irregular_cone_rulings_run_through_the_apex(seed):
+    """An irregularly triangulated cone sector (rulings cross the mesh edges): one patch covers most of
+    it (measured 0.896-0.937 over these seeds: the strips between the outermost ruling and the sector's
+    edges stay uncovered) and the rulings point at the apex (median within 0.5°, every one within 1.2°:
+    the turn towards planar strips moves them by up to a degree)."""
+    V, F = rm.random_cone(40, 16, seed=seed)
+    res = _run(V, F)
+    assert len(res.patches) == 1
+    assert _cover(V, F, res) >= 0.88
+    ang = _cone_angles(res.patches, APEX)
+    assert len(ang) >= 12 and np.median(ang) < 0.5 and ang.max() < 1.2
+
+
+def test_irregular_cylinder_rulings_are_generators():
+    V, F = rm.random_cylinder(80, 32)
+    res = _run(V, F)
+    assert len(res.patches) == 1 and _cover(V, F, res) >= 0.95
+    p = res.patches[0]
+    u = (p.B - p.A) / np.linalg.norm(p.B - p.A, axis=1)[:, None]
+    assert np.degrees(np.arccos(np.abs(u[:, 2]))).max() < 0.5
+    # the ends lie on the cylinder, near its top and bottom rims
+    r = np.linalg.norm(np.vstack([p.A, p.B])[:, :2], axis=1)
+    assert np.abs(r - 1).max() < 3e-3
+
+
+def test_rulings_never_cross_within_a_patch():
+    V, F = rm.random_cone(40, 16, seed=2)
+    res = _run(V, F)
+    h = np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean()
+    for p in res.patches:
+        k = len(p.A)
+        for i in range(k):
+            for j in range(i + 1, k):
+                assert not _segments_cross(p.A[i], p.B[i], p.A[j], p.B[j], 1e-3 * h), (i, j)
+
+
+def test_rigid_motion_invariance():
+    """Rotating and moving the mesh moves the rulings with it: the same faces covered and the same
+    rulings (as unordered segments: the sign of the ruling field, hence which end is A and the order
+    of the rulings, comes from an eigenvector's arbitrary sign)."""
+    V, F = rm.random_cone(40, 16, seed=3)
+    rng = np.random.default_rng(7)
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    Q *= np.sign(np.linalg.det(Q))
+    shift = np.array([0.3, -1.2, 2.0])
+    a = _run(V, F)
+    b = _run(V @ Q.T + shift, F)
+    assert len(a.patches) == len(b.patches)
+    assert np.array_equal(a.face_patch >= 0, b.face_patch >= 0)
+    seg_a = np.concatenate([np.stack([p.A, p.B], 1) for p in a.patches]) @ Q.T + shift
+    seg_b = np.concatenate([np.stack([p.A, p.B], 1) for p in b.patches])
+    assert len(seg_a) == len(seg_b)
+    d = np.minimum(np.abs(seg_a[:, None] - seg_b[None]).max(axis=(2, 3)),
+                   np.abs(seg_a[:, None, ::-1] - seg_b[None]).max(axis=(2, 3)))
+    assert d.min(axis=1).max() < 1e-6
+
+
+def test_shape_operator_ruling_of_a_cylinder_is_its_axis():
+    """On a cylinder triangulated along its generators (vertex normals exact) the zero-curvature direction
+    is the axis and the other principal curvature 1/radius (up to the chord's sagitta); on an irregular
+    triangulation (vertex normals only first-order accurate) the smoothed estimate still follows the axis
+    (median within 6° after four rounds)."""
+    V, F = rm.cylinder(k=48, rows=4, radius=2.0)
+    d, bend = shape_operator_rulings(V, F, 0)
+    assert np.degrees(np.arccos(np.abs(d[:, 2]))).max() < 1e-6
+    assert np.allclose(bend, 0.5, rtol=0.01)
+    V, F = rm.random_cylinder(60, 20, radius=2.0)
+    d, bend = shape_operator_rulings(V, F, 4)
+    assert np.median(np.degrees(np.arccos(np.abs(d[:, 2])))) < 6.0
+    assert np.median(bend) == pytest.approx(0.5, rel=0.05)
+
+
+def test_tree_signs_orient_a_line_field_path():
+    """Signs along a path whose pair signs alternate: every product x_f x_g matches the pair sign."""
+    n = 9
+    pairs = np.stack([np.arange(n - 1), np.arange(1, n)], 1)
+    agree = np.array([True, False, False, True, False, True, True, False])
+    x = tree_signs(n, pairs, agree, np.ones(n - 1))
+    assert np.array_equal(x[pairs[:, 0]] * x[pairs[:, 1]] > 0, agree)
+
+
+def test_strips_stage_field_method(tmp_path):
+    """``method: field`` in the strips stage: its patches are in the artifact like traced ones (CSR
+    rulings, face fields consistent), and it covers the irregular cylinder."""
+    V, F = rm.random_cylinder(80, 32)
+    art = strips.run({"develop": MeshArtifact(V=V, F=F)}, strips.Config(method="field"), StageContext(workdir=tmp_path))
+    m, a = art.metrics, art.arrays
+    assert m["strip_area_share"] > 0.95 and m["patches"] == 1
+    pp = a["patch_ptr"]
+    assert pp[-1] == len(a["patch_rulings"]) and bool(a["patch_traced"][0])
+    patch, strip = art.face_fields["patch"], art.face_fields["strip"]
+    assert np.array_equal(patch >= 0, strip >= 0)
+    assert strip.max() < pp[1] - 1
+    assert m["planarity_error_over_diag"] < 1e-3
