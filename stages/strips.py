@@ -15,7 +15,14 @@ rulings are then *traced* over the faces where no edge strip lies
 straightest geodesics turned until the normal is constant along them, seeded along transverse
 spines, cut to their straight parts, turned towards planar strips; a traced patch only holds strips
 that twist less than ``max_strip_twist_deg``.  ``method: edges`` is the edge extraction alone,
-``traced`` the tracing alone.
+``traced`` the tracing alone.  ``method: field`` keeps the edge patches of ``auto`` and replaces the
+tracing by :mod:`pipeline.geometry.rulings.field_patches`: the other faces are split into regions at
+seams, creases and jumps of the smoothed shape-operator ruling field (``field_jump_deg``,
+``field_smoothing``), a scalar field whose level sets follow the rulings is solved per region
+(``field_epsilon``), and the straight parts of its level sets, linked level to level and split where a
+strip twists more than ``max_strip_twist_deg``, are the patches' rulings (stored like traced ones:
+``ruling_traced`` / ``patch_traced`` true).  It is not the default: on spot it covers 15 % against
+46 % (docs/decisions.md, 2026-12-24).
 
 With ``residual_alignment_deg`` set and the develop stage's ruling field and energy, bent edges in
 developable areas (energy ≤ ``residual_energy``) that run more than ``residual_alignment_deg`` off

@@ -386,8 +386,11 @@ def level_set_curves(V, F, s, Fl, owner, nr: int, spacing: float) -> LevelCurves
     reg_f = owner[Fl[:, 0]]
     c0, step, count = region_levels(s, owner, nr, spacing)
     S = s[Fl]
-    lo_k = np.ceil((S.min(axis=1) - c0[reg_f]) / np.maximum(step[reg_f], 1e-300))
-    hi_k = np.floor((S.max(axis=1) - c0[reg_f]) / np.maximum(step[reg_f], 1e-300))
+    # regions without a level (narrower than two margins) get none: their faces cross no level
+    has = count[reg_f] > 0
+    st = np.where(has, np.maximum(step[reg_f], 1e-300), 1.0)
+    lo_k = np.where(has, np.ceil((S.min(axis=1) - c0[reg_f]) / st), 0.0)
+    hi_k = np.where(has, np.floor((S.max(axis=1) - c0[reg_f]) / st), -1.0)
     lo_k = np.maximum(lo_k, 0).astype(np.int64)
     hi_k = np.minimum(hi_k, count[reg_f] - 1).astype(np.int64)
     n_k = np.maximum(hi_k - lo_k + 1, 0)
