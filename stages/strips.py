@@ -162,7 +162,7 @@ class Config(StageConfig):
     trace_max_spines: int = Field(400, ge=1, description="at most this many spines (seed curves) are traced")
     trace_refine_rounds: int = Field(3, ge=0, le=6, description="secant rounds turning each traced ruling "
                                      "until the normal is constant along it (0: follow the one-ring field)")
-    field_jump_deg: float = Field(15.0, gt=0, lt=90, description="field: regions end where the smoothed ruling "
+    field_jump_deg: float = Field(10.0, gt=0, lt=90, description="field: regions end where the smoothed ruling "
                                   "field turns by more than this between neighbouring faces")
     field_smoothing: int = Field(2, ge=0, le=20, description="field: rounds of averaging the shape operator over "
                                  "each face's neighbours before taking its zero-curvature direction")

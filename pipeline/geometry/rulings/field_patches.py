@@ -51,7 +51,7 @@ class FieldSettings:
     straightness: float = 0.03
     min_length: float | None = None
     crease: float = np.radians(20.0)
-    jump: float = np.radians(15.0)
+    jump: float = np.radians(10.0)
     defect: float = 5e-3
     planar_spread: float | None = None
     min_area: float | None = None

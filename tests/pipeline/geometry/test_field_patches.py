@@ -137,3 +137,27 @@ def test_strips_stage_field_method(tmp_path):
     assert np.array_equal(patch >= 0, strip >= 0)
     assert strip.max() < pp[1] - 1
     assert m["planarity_error_over_diag"] < 1e-3
+
+
+def test_field_patch_mills_as_one_ruled_face(tmp_path):
+    """The irregular half cylinder through strips (``method: field``) and milling: one ruled B-spline
+    face in one valid shell covering > 90 % of the mesh, twisting < 0.5° (read back from STEP), lying
+    on the true cylinder to within 2.5 times the mesh's own chordal error."""
+    from pipeline.fabrication.ruled_surface import surfaces_from_arrays
+    from stages import milling
+
+    V, F = rm.random_cylinder(80, 32)
+    s = strips.run({"develop": MeshArtifact(V=V, F=F)}, strips.Config(method="field"), StageContext(workdir=tmp_path))
+    work = tmp_path / "files"
+    work.mkdir()
+    art = milling.run({"strips": s}, milling.Config(), StageContext(workdir=work))
+    m = art.metrics
+    assert m["step_valid"] == 1 and m["step_faces"] == 1 and m["step_shells"] == 1
+    assert m["step_area_share"] > 0.9 and m["step_twist_max_deg"] < 0.5
+    scale = m["mm_per_unit"]
+    sag = np.abs(np.linalg.norm(V[F].mean(axis=1)[:, :2], axis=1) - 1).max()
+    for surf in surfaces_from_arrays(art.arrays):
+        P = surf.evaluate(np.linspace(0, 1, 50)[:, None], np.linspace(0, 1, 5)[None, :]).reshape(-1, 3) / scale
+        assert np.abs(np.linalg.norm(P[:, :2], axis=1) - 1).max() < 2.5 * sag
+    strips.preview(s, tmp_path / "field.png")
+    assert (tmp_path / "field.png").stat().st_size > 1000
