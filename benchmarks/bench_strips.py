@@ -14,7 +14,9 @@ with traced rulings, a cylinder+cone pair, a tangent developable, a folded sheet
 thousands of faces.  A full run (no ``--skip-real``, every test mesh found) writes
 ``benchmarks/records/strips.json``: one case per line with every figure printed.
 
-    python benchmarks/bench_strips.py [--meshes DIR] [--out DIR] [--repeat 3] [--skip-real]
+    python benchmarks/bench_strips.py [--meshes DIR] [--out DIR] [--repeat 3] [--skip-real] [--method field]
+
+``--method`` runs every case with that strips method (printed only, no record).
 """
 
 from __future__ import annotations
@@ -89,9 +91,14 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(Path(tempfile.gettempdir()) / "devfab_bench_strips"))
     ap.add_argument("--repeat", type=int, default=3, help="best of this many runs")
     ap.add_argument("--skip-real", action="store_true", help="only the synthetic developables")
+    ap.add_argument("--method", choices=["auto", "edges", "traced", "field"], default=None,
+                    help="strips method for every case (default: each case's own config; the record is "
+                    "written only then)")
     args = ap.parse_args(argv)
     records = []
     for name, dev, scfg in cases(args):
+        if args.method is not None:
+            scfg = scfg.model_copy(update={"method": args.method})
         best_s = best_m = np.inf
         for _ in range(args.repeat):
             with tempfile.TemporaryDirectory() as tmp:
@@ -124,7 +131,7 @@ def main(argv=None) -> int:
                         "twist_mean_deg": float(mm["twist_mean_deg"]), "overcut_max_mm": float(mm["overcut_max_mm"]),
                         "step_valid": bool(mm["step_valid"]),
                         **{k: float(mm[k]) for k in MILLING_FIGURES}})
-    if not args.skip_real and len(records) == 10:               # every case ran (no test mesh missing)
+    if not args.skip_real and len(records) == 10 and args.method is None:               # every case ran (no test mesh missing)
         write_record("strips", records, repeat=args.repeat)
     return 0
 

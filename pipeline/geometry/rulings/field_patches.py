@@ -515,6 +515,12 @@ def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_t
 
     V, F = np.asarray(V, float), np.asarray(F, np.int64)
     m = len(F)
+    K = angle_defect(V, F)
+    if not allowed.any():          # nothing left to cover (e.g. edge patches cover every face)
+        none = np.full(m, -1, np.int64)
+        return (TracedStrips(patches=[], face_patch=none, face_strip=none.copy(), spines=[],
+                             stats={"spines": 0, "regions": 0, "patches": 0}, allowed=allowed, defect=K),
+                none.copy(), np.zeros(0, bool))
     h = float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
     spacing = settings.spacing or h
     min_length = settings.min_length or 2.0 * spacing
@@ -528,7 +534,6 @@ def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_t
 
         fr = face_ruling_field(V, F, smoothing=settings.smoothing)
         direction, spread = fr.direction, fr.spread
-    K = angle_defect(V, F)
     from pipeline.geometry.core.topology import edge_faces, unique_edges
 
     Eall, fe = unique_edges(F)

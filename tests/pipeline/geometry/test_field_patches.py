@@ -161,3 +161,25 @@ def test_field_patch_mills_as_one_ruled_face(tmp_path):
         assert np.abs(np.linalg.norm(P[:, :2], axis=1) - 1).max() < 2.5 * sag
     strips.preview(s, tmp_path / "field.png")
     assert (tmp_path / "field.png").stat().st_size > 1000
+
+
+def test_field_method_keeps_edge_patches_of_exact_discrete_developables(tmp_path):
+    """On ruling-aligned exact meshes ``method: field`` keeps ``auto``'s edge patches (the same rulings
+    first, the same patch on every face they cover); on the cylinder nothing is left for the field, on
+    the folded sheet the two end panels (planar, bounded by one fold: planar polygons for ``auto``)
+    become field patches of their own, planar to rounding."""
+    for name, V, F in (("cylinder", *rm.cylinder(k=32, rows=4)), ("folded", *rm.folded_sheet())):
+        art = {m: strips.run({"develop": MeshArtifact(V=V, F=F)}, strips.Config(method=m, dihedral_tol_deg=1e-3),
+                             StageContext(workdir=tmp_path)) for m in ("auto", "field")}
+        a, f = art["auto"], art["field"]
+        ke = len(a.arrays["ruling_ends"])
+        assert np.array_equal(f.arrays["ruling_ends"][:ke], a.arrays["ruling_ends"])
+        mine = a.face_fields["patch"] >= 0
+        assert np.array_equal(f.face_fields["patch"][mine], a.face_fields["patch"][mine])
+        if name == "cylinder":
+            assert f.metrics["patches"] == a.metrics["patches"] and f.metrics["traced_patches"] == 0
+            assert f.metrics["strip_area_share"] == pytest.approx(a.metrics["strip_area_share"])
+        else:
+            assert a.metrics["strip_area_share"] == pytest.approx(0.5)
+            assert f.metrics["strip_area_share"] > 0.95 and f.metrics["traced_patches"] == 2
+            assert f.metrics["planarity_error_max"] < 1e-9
