@@ -164,8 +164,10 @@ class Config(StageConfig):
                                      "until the normal is constant along it (0: follow the one-ring field)")
     field_jump_deg: float = Field(10.0, gt=0, lt=90, description="field: regions end where the smoothed ruling "
                                   "field turns by more than this between neighbouring faces")
-    field_smoothing: int = Field(2, ge=0, le=20, description="field: rounds of averaging the shape operator over "
-                                 "each face's neighbours before taking its zero-curvature direction")
+    field_smoothing: int = Field(2, ge=0, le=20, description="field: rounds of averaging the field's tensor (shape "
+                                 "operator or normal tensor) over each face's neighbours")
+    field_source: Literal["shape", "normals"] = Field("shape", description="field: the ruling field from the "
+                                                      "smoothed shape operator or from the normal tensor (as traced)")
     field_epsilon: float = Field(0.1, gt=0, description="field: weight of |grad s - t|^2 (t the transverse unit "
                                  "direction) against (grad s . r)^2 in the scalar field whose level sets are rulings")
 
@@ -237,6 +239,7 @@ def _field_settings(config: Config):
                          min_length=config.trace_min_length, crease=np.radians(config.crease_deg),
                          jump=np.radians(config.field_jump_deg), defect=config.trace_defect,
                          smoothing=config.field_smoothing, epsilon=config.field_epsilon,
+                         source=config.field_source,
                          max_strip_twist=np.radians(config.max_strip_twist_deg),
                          min_rulings=config.trace_min_rulings)
 

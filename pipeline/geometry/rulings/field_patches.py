@@ -5,25 +5,28 @@ smooth, and on each region a scalar field ``s`` is solved whose level sets run a
 straight parts of evenly spaced level sets are the region's rulings, ordered by ``s`` (so they never
 cross) and running boundary to boundary.
 
+* :func:`shape_operator_rulings` — the ruling line field: per face the shape operator fitted to the
+  vertex normals, averaged over face rings, its direction of the smaller |principal curvature|;
 * :func:`ruling_regions` — faces joined across edges that are no crease (|dihedral| > ``crease``), no
-  seam (both end vertices of angle defect |K| > ``defect``) and no jump of the smoothed ruling line
-  field (more than ``jump``); near-planar faces (normal spread below ``planar_spread``) form regions of
-  their own.  Regions smaller than ``min_area`` join the neighbour they share most edges with.
+  seam (both end vertices of angle defect |K| > ``defect``) and no jump of the ruling line field (more
+  than ``jump``); near-planar faces (the normal turning less than ``planar_spread`` across a face:
+  largest |κ| times the mean edge length) form regions of their own.  Regions smaller than ``min_area`` join the neighbour they share most edges with.
 * :func:`oriented_rulings` — the line field made a vector field per region (a spanning tree of the
   region's face graph, signs multiplied down it by pointer jumping); edges where the oriented field
   still flips (a field singularity) split the region.  Planar regions take the direction of their
   largest extent (a plane can take any ruling direction).
 * :func:`ruling_aligned_field` — per region (vertices on region boundaries are copied per region),
-  ``s`` minimising ``Σ_f A_f [ (r_f · ∇s)² + ε |∇s − t_f|² ]`` with ``t_f = N_f × r_f`` the transverse
-  unit direction: the first term makes ``s`` constant along the rulings (dev2PQ's ``(∇s·r)²``), the
-  second (weight ``ε``) fixes the scale (``|∇s| ≈ 1``, so ``s`` is roughly the distance across the
-  rulings) and the monotone order.  One sparse SPD solve for all regions.
+  ``s`` minimising ``Σ_f A_f [ (r_f · ∇s)² + ε |∇s − λ_f t_f|² ]`` with ``t_f = N_f × r_f`` the
+  transverse unit direction: the first term makes ``s`` constant along the rulings (dev2PQ's
+  ``(∇s·r)²``), the second (weight ``ε``) fixes the scale (``|∇s| ≈ λ``, so ``s`` is roughly the
+  distance across the rulings) and the monotone order; ``λ_f`` (1 at first) is re-estimated from the
+  solution (rulings may fan out, as on a cone).  One sparse SPD factorisation for all regions.
 * :func:`level_set_curves` — marching triangles for the levels ``c_k`` of each region (spacing
   ``spacing``), joined into curves through their edge crossings, each in curve order.
-* :func:`field_patches` — each curve cut to its longest piece within ``straightness`` of its chord
-  (Douglas–Peucker splits), straightened to that chord; per region the rulings in level order, linked
-  where consecutive strips twist at most ``max_strip_twist``, stay on the mesh and both rails advance;
-  runs of at least ``min_rulings`` are patches (a
+* :func:`field_patches` — each curve cut into pieces within ``straightness`` of their chords
+  (Douglas–Peucker splits, :func:`straight_pieces`), straightened to the chords; pieces linked level to
+  level (:func:`link_pieces`), the chains turned towards planar strips and split where a strip twists
+  more than ``max_strip_twist`` or leaves the mesh; runs of at least ``min_rulings`` are patches (a
   :class:`~pipeline.geometry.rulings.traced_strips.TracedStrips`, so the strips tables and the milling
   stage read them like traced patches).  Faces are covered by the strip quad of their own region
   between their two level values.
@@ -44,8 +47,11 @@ class FieldSettings:
     """Settings of :func:`field_patches` (angles in radians, lengths in mesh units; None: derived from the
     mean edge length ``h``): ``spacing`` (None: ``h``), ``straightness`` (relative chord deviation),
     ``min_length`` (None: 2 spacings), ``crease``, ``jump``, ``defect``, ``planar_spread`` (None: half the
-    flat-edge tolerance), ``min_area`` (None: 4 spacing²), ``smoothing`` (one-ring rounds of the normal
-    tensor), ``epsilon``, ``max_strip_twist``, ``min_rulings``."""
+    flat-edge tolerance), ``min_area`` (None: 4 spacing²), ``smoothing`` (face-ring rounds of averaging
+    the field's tensor), ``epsilon``, ``max_strip_twist``, ``min_rulings``, ``coplanar_stiffness`` (of the
+    turn towards planar strips, 0: off), ``rescale_rounds`` (of :func:`ruling_aligned_field`),
+    ``source``: ``"shape"`` the smoothed shape operator (:func:`shape_operator_rulings`) or
+    ``"normals"`` the normal tensor (:func:`~pipeline.geometry.rulings.tracing.face_ruling_field`)."""
 
     spacing: float | None = None
     straightness: float = 0.03
@@ -61,7 +67,7 @@ class FieldSettings:
     min_rulings: int = 2
     coplanar_stiffness: float = 10.0
     rescale_rounds: int = 3
-    source: str = "normals"
+    source: str = "shape"
 
 
 def _unit(X: np.ndarray) -> np.ndarray:
