@@ -74,16 +74,6 @@ def _unit(X: np.ndarray) -> np.ndarray:
     return X / np.maximum(np.linalg.norm(X, axis=1, keepdims=True), 1e-300)
 
 
-def interior_face_pairs(F: np.ndarray):
-    """``(E, ef)``: the unique edges with two faces and those faces ``(e, 2)``."""
-    from pipeline.geometry.core.topology import edge_faces, unique_edges
-
-    E, fe = unique_edges(F)
-    ef = edge_faces(F, (E, fe))
-    inner = (ef[:, 0] >= 0) & (ef[:, 1] >= 0)
-    return E[inner], ef[inner]
-
-
 def face_shape_operators(V, F, vertex_normals: np.ndarray) -> np.ndarray:
     """``(m,3,3)`` per-face shape operator (the differential of the normal), embedded in 3-D.
 
@@ -509,47 +499,38 @@ def _arc_len(Q: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(Q, axis=0), axis=1).sum())
 
 
-def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_tol: float):
-    """Patches of level-set rulings over the ``allowed`` faces (module docstring): a
-    :class:`~pipeline.geometry.rulings.traced_strips.TracedStrips` whose ``stats`` count regions,
-    curves and links, plus ``(region (m,), planar (nr,))`` for the report (-1 outside ``allowed``)."""
-    from pipeline.geometry.core.distance import MeshDistance, closest_points_on_triangles
-    from pipeline.geometry.core.quantities import angle_defect, dihedral_angles
-    from pipeline.geometry.core.quantities import face_normals
-    from pipeline.geometry.rulings.traced_strips import (TracedPatch, TracedStrips, coplanar_rulings,
-                                                         strip_mesh_distance, strip_normal_angle)
-
-    V, F = np.asarray(V, float), np.asarray(F, np.int64)
-    m = len(F)
-    K = angle_defect(V, F)
-    if not allowed.any():          # nothing left to cover (e.g. edge patches cover every face)
-        none = np.full(m, -1, np.int64)
-        return (TracedStrips(patches=[], face_patch=none, face_strip=none.copy(), spines=[],
-                             stats={"spines": 0, "regions": 0, "patches": 0}, allowed=allowed, defect=K),
-                none.copy(), np.zeros(0, bool))
-    h = float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
-    spacing = settings.spacing or h
-    min_length = settings.min_length or 2.0 * spacing
-    min_area = settings.min_area or 4.0 * spacing ** 2
-    planar_spread = settings.planar_spread if settings.planar_spread is not None else 0.5 * dihedral_tol
+def ruling_field(V, F, settings: FieldSettings, h: float):
+    """``(direction (m,3), spread (m,))``: the ruling line field of ``settings.source`` and how far the
+    normal turns across a face (``"shape"``: largest |κ| times the mean edge length ``h``; ``"normals"``:
+    the normal tensor's spread)."""
     if settings.source == "shape":
         direction, bend = shape_operator_rulings(V, F, settings.smoothing)
-        spread = bend * h
-    else:
-        from pipeline.geometry.rulings.tracing import face_ruling_field
+        return direction, bend * h
+    from pipeline.geometry.rulings.tracing import face_ruling_field
 
-        fr = face_ruling_field(V, F, smoothing=settings.smoothing)
-        direction, spread = fr.direction, fr.spread
+    fr = face_ruling_field(V, F, smoothing=settings.smoothing)
+    return fr.direction, fr.spread
+
+
+def developable_regions(V, F, allowed: np.ndarray, settings: FieldSettings, planar_spread: float, min_area: float,
+                        h: float):
+    """``(region (m,), planar (nr,), r (m,3))``: the :func:`ruling_regions` of the ``allowed`` faces
+    (-1 elsewhere, numbered ``0..nr-1``), split where the oriented field flips
+    (:func:`oriented_rulings`), whether each is near-planar (most of its area), and the oriented
+    ruling vectors."""
+    from pipeline.geometry.core.quantities import dihedral_angles
     from pipeline.geometry.core.topology import edge_faces, unique_edges
+    from pipeline.geometry.core.quantities import angle_defect
 
-    Eall, fe = unique_edges(F)
-    phi_all = dihedral_angles(V, F, edges=(Eall, fe), edge_faces=edge_faces(F, (Eall, fe)))
-    efa = edge_faces(F, (Eall, fe))
-    inner = (efa[:, 0] >= 0) & (efa[:, 1] >= 0) & allowed[np.maximum(efa[:, 0], 0)] & allowed[np.maximum(efa[:, 1], 0)]
-    pairs, pair_edges, phi = efa[inner], Eall[inner], phi_all[inner]
+    direction, spread = ruling_field(V, F, settings, h)
+    E, fe = unique_edges(F)
+    ef = edge_faces(F, (E, fe))
+    phi = dihedral_angles(V, F, edges=(E, fe), edge_faces=ef)
+    inner = (ef[:, 0] >= 0) & (ef[:, 1] >= 0) & allowed[np.maximum(ef[:, 0], 0)] & allowed[np.maximum(ef[:, 1], 0)]
+    pairs = ef[inner]
     # faces outside ``allowed`` join nothing (no pairs reach them): singletons, dropped below
-    region, planar = ruling_regions(V, F, direction, spread, phi, pairs, pair_edges, K, settings,
-                                    planar_spread, min_area)
+    region, planar = ruling_regions(V, F, direction, spread, phi[inner], pairs, E[inner], angle_defect(V, F),
+                                    settings, planar_spread, min_area)
     r, split = oriented_rulings(V, F, direction, region, planar, pairs)
     planar_f = planar[region]
     region = np.where(allowed, split, -1)
@@ -559,86 +540,152 @@ def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_t
     inr = region >= 0
     planar = np.bincount(region[inr], weights=(area * planar_f)[inr], minlength=nr) > \
         0.5 * np.bincount(region[inr], weights=area[inr], minlength=nr)
-    sel = np.flatnonzero(inr)
-    s, Fl, _, owner = ruling_aligned_field(V, F[sel], r[sel], region[sel], settings.epsilon,
-                                          settings.rescale_rounds)
-    curves = level_set_curves(V, F[sel], s, Fl, owner, nr, spacing)
+    return region, planar, r
 
-    # the straight pieces of every curve, oriented along their region's ruling field
-    pieces = []
-    for q in np.flatnonzero(~curves.closed):     # per curve (a few hundred): Douglas–Peucker is sequential
+
+@dataclass(frozen=True)
+class Pieces:
+    """Straight pieces of level-set curves (:func:`curve_pieces`): the curve of each, its ends ``A``,
+    ``B`` (oriented along the region's field), its straightness (largest distance of the curve's points
+    to the chord) and the face under its middle."""
+
+    curve: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    straightness: np.ndarray
+    face: np.ndarray
+
+
+def curve_pieces(curves: LevelCurves, r: np.ndarray, faces: np.ndarray, rel: float, min_length: float) -> Pieces:
+    """The :func:`straight_pieces` of every open curve, each read as its chord and oriented so that
+    ``(B − A) · r > 0`` at the face under its middle (``faces`` maps the curves' point faces to mesh
+    faces).  A loop over the curves (a few hundred): Douglas–Peucker is sequential."""
+    rows = []
+    for q in np.flatnonzero(~curves.closed):
         Q = curves.P[curves.ptr[q]:curves.ptr[q + 1]]
-        for i, j in straight_pieces(Q, settings.straightness, min_length):
+        for i, j in straight_pieces(Q, rel, min_length):
             a, b = Q[i], Q[j]
-            mid = sel[curves.point_face[curves.ptr[q] + (i + j) // 2]]
+            mid = faces[curves.point_face[curves.ptr[q] + (i + j) // 2]]
             if np.dot(b - a, r[mid]) < 0:
                 a, b = b, a
             c = (b - a) / np.linalg.norm(b - a)
             dev = float(np.linalg.norm(cross(Q[i:j + 1] - a, np.broadcast_to(c, (j - i + 1, 3))), axis=1).max())
-            pieces.append((q, a, b, dev, mid))
-    q_of = np.array([p[0] for p in pieces], np.int64)
-    A = np.array([p[1] for p in pieces]).reshape(-1, 3)
-    B = np.array([p[2] for p in pieces]).reshape(-1, 3)
-    straight = np.array([p[3] for p in pieces])
-    mid_face = np.array([p[4] for p in pieces], np.int64)
-    p_region, p_level, p_value = curves.region[q_of], curves.level[q_of], curves.value[q_of]
-    nxt = link_pieces(p_region, p_level, A, B, 2.5 * spacing, np.radians(20.0))
-    # chains of linked pieces, in level order
+            rows.append((q, a, b, dev, mid))
+    return Pieces(curve=np.array([x[0] for x in rows], np.int64), A=np.array([x[1] for x in rows]).reshape(-1, 3),
+                  B=np.array([x[2] for x in rows]).reshape(-1, 3), straightness=np.array([x[3] for x in rows]),
+                  face=np.array([x[4] for x in rows], np.int64))
+
+
+def level_chains(region: np.ndarray, level: np.ndarray, nxt: np.ndarray):
+    """``(order, bounds)``: the pieces joined by ``nxt`` (:func:`link_pieces`) as chains, each in level
+    order: chain ``c`` is ``order[bounds[c]:bounds[c+1]]``."""
     from pipeline.geometry.core.topology import graph_components
 
     has = nxt >= 0
-    _, chain = graph_components(len(A), np.stack([np.flatnonzero(has), nxt[has]], 1))
-    order = np.lexsort((p_level, chain))
-    bounds = np.flatnonzero(np.r_[True, chain[order][1:] != chain[order][:-1], True])
+    _, chain = graph_components(len(nxt), np.stack([np.flatnonzero(has), nxt[has]], 1))
+    order = np.lexsort((level, chain))
+    return order, np.flatnonzero(np.r_[True, chain[order][1:] != chain[order][:-1], True])
+
+
+def planar_strip_runs(a: np.ndarray, b: np.ndarray, normals: np.ndarray, settings: FieldSettings, mesh_distance,
+                      max_dev: float, stats: dict):
+    """``(a, b, runs)``: the rulings ``a_j b_j`` of one chain turned (at most 5°, about their midpoints,
+    ``settings.coplanar_stiffness``; ``normals`` the mesh normals under them) towards planar strips
+    (:func:`~pipeline.geometry.rulings.traced_strips.coplanar_rulings`), and the ``(lo, hi)`` runs of at
+    least ``settings.min_rulings`` rulings between the strips that twist more than
+    ``settings.max_strip_twist`` (:func:`~pipeline.geometry.rulings.traced_strips.strip_normal_angle`) or
+    leave the mesh by more than ``max_dev``; counts those in ``stats``."""
+    from pipeline.geometry.rulings.traced_strips import coplanar_rulings, strip_mesh_distance, strip_normal_angle
+
+    if settings.coplanar_stiffness:
+        c, half = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
+        u = (b - a) / (2 * half)[:, None]
+        n = _unit(normals - np.einsum("ij,ij->i", normals, u)[:, None] * u)
+        u = coplanar_rulings(c, u, n, 2 * half, settings.coplanar_stiffness)
+        a, b = c - half[:, None] * u, c + half[:, None] * u
+    tw = strip_normal_angle(a, b)[:-1]
+    stats["strips_twisted"] += int((tw > settings.max_strip_twist).sum())
+    link = tw <= settings.max_strip_twist
+    off = link & (strip_mesh_distance(mesh_distance, a, b)[:-1] > max_dev)
+    stats["strips_off_surface"] += int(off.sum())
+    link &= ~off
+    cuts = np.concatenate([[0], np.flatnonzero(~link) + 1, [len(a)]])
+    return a, b, [(lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi - lo >= settings.min_rulings]
+
+
+def covered_faces(faces: np.ndarray, s_face: np.ndarray, cen: np.ndarray, values: np.ndarray, A: np.ndarray,
+                  B: np.ndarray, tol: float):
+    """``(faces, strip)``: which of the candidate ``faces`` (field values ``s_face``, centroids ``cen``,
+    all of the patch's region) a patch with rulings ``A_j B_j`` at levels ``values`` covers: the face's
+    value between the first and last level, and its centroid within ``tol`` of the quad of the strip
+    its value falls in; that strip's index."""
+    from pipeline.geometry.core.distance import closest_points_on_triangles
+
+    inside = faces[(s_face[faces] >= values[0]) & (s_face[faces] <= values[-1])]
+    j = np.clip(np.searchsorted(values, s_face[inside]) - 1, 0, len(values) - 2)
+    c = cen[inside]
+    d0 = np.linalg.norm(c - closest_points_on_triangles(c, A[j], A[j + 1], B[j + 1]), axis=1)
+    d1 = np.linalg.norm(c - closest_points_on_triangles(c, A[j], B[j + 1], B[j]), axis=1)
+    hit = np.minimum(d0, d1) <= tol
+    return inside[hit], j[hit]
+
+
+def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_tol: float):
+    """Patches of level-set rulings over the ``allowed`` faces (module docstring): a
+    :class:`~pipeline.geometry.rulings.traced_strips.TracedStrips` whose ``stats`` count regions,
+    curves, pieces and links, plus ``(region (m,), planar (nr,))`` for the report (-1 outside
+    ``allowed``).  Loops over the chains of linked pieces and their runs (tens to hundreds)."""
+    from pipeline.geometry.core.distance import MeshDistance
+    from pipeline.geometry.core.quantities import angle_defect, face_normals
+    from pipeline.geometry.rulings.traced_strips import TracedPatch, TracedStrips
+
+    V, F = np.asarray(V, float), np.asarray(F, np.int64)
+    m = len(F)
+    K = angle_defect(V, F)
+    face_patch, face_strip = np.full(m, -1, np.int64), np.full(m, -1, np.int64)
+    if not allowed.any():          # nothing left to cover (e.g. edge patches cover every face)
+        return (TracedStrips(patches=[], face_patch=face_patch, face_strip=face_strip, spines=[],
+                             stats={"spines": 0, "regions": 0, "patches": 0}, allowed=allowed, defect=K),
+                np.full(m, -1, np.int64), np.zeros(0, bool))
+    h = float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
+    spacing = settings.spacing or h
+    min_length = settings.min_length or 2.0 * spacing
+    min_area = settings.min_area or 4.0 * spacing ** 2
+    planar_spread = settings.planar_spread if settings.planar_spread is not None else 0.5 * dihedral_tol
+    region, planar, r = developable_regions(V, F, allowed, settings, planar_spread, min_area, h)
+    nr = len(planar)
+    sel = np.flatnonzero(region >= 0)
+    s, Fl, _, owner = ruling_aligned_field(V, F[sel], r[sel], region[sel], settings.epsilon,
+                                          settings.rescale_rounds)
+    curves = level_set_curves(V, F[sel], s, Fl, owner, nr, spacing)
+    pc = curve_pieces(curves, r, sel, settings.straightness, min_length)
+    p_region, p_level, p_value = curves.region[pc.curve], curves.level[pc.curve], curves.value[pc.curve]
+    nxt = link_pieces(p_region, p_level, pc.A, pc.B, 2.5 * spacing, np.radians(20.0))
+    order, bounds = level_chains(p_region, p_level, nxt)
     mesh_distance = MeshDistance(V, F)
     normals = face_normals(V, F)
-    max_dev = 0.25 * spacing
-    patches, face_patch, face_strip = [], np.full(m, -1, np.int64), np.full(m, -1, np.int64)
     stats = {"spines": 0, "regions": nr, "planar_regions": int(planar.sum()), "curves": len(curves.ptr) - 1,
-             "pieces": len(A), "pieces_linked": int(has.sum()), "strips_twisted": 0, "strips_off_surface": 0}
+             "pieces": len(pc.A), "pieces_linked": int((nxt >= 0).sum()), "strips_twisted": 0, "strips_off_surface": 0}
     cen = V[F].mean(axis=1)
     s_face = np.zeros(m)
     s_face[sel] = s[Fl].mean(axis=1)
     faces_of_region = np.split(np.argsort(region, kind="stable")[np.sum(region < 0):],
                                np.cumsum(np.bincount(region[region >= 0], minlength=nr))[:-1])
-    for c0, c1 in zip(bounds[:-1], bounds[1:]):  # per chain: split at twisted strips, cover the faces
+    patches = []
+    for c0, c1 in zip(bounds[:-1], bounds[1:]):
         ids = order[c0:c1]
         if len(ids) < settings.min_rulings:
             continue
-        a, b = A[ids], B[ids]
-        if settings.coplanar_stiffness:      # turned (at most 5°) about their midpoints towards planar strips
-            c, half = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
-            u = (b - a) / (2 * half)[:, None]
-            n = normals[mid_face[ids]]
-            n = _unit(n - np.einsum("ij,ij->i", n, u)[:, None] * u)
-            u = coplanar_rulings(c, u, n, 2 * half, settings.coplanar_stiffness)
-            a, b = c - half[:, None] * u, c + half[:, None] * u
-            A[ids], B[ids] = a, b
-        link = np.ones(len(ids) - 1, bool)
-        tw = strip_normal_angle(a, b)[:-1]
-        stats["strips_twisted"] += int((tw > settings.max_strip_twist).sum())
-        link &= tw <= settings.max_strip_twist
-        off = link & (strip_mesh_distance(mesh_distance, a, b)[:-1] > max_dev)
-        stats["strips_off_surface"] += int(off.sum())
-        link &= ~off
-        cuts = np.concatenate([[0], np.flatnonzero(~link) + 1, [len(ids)]])
+        a, b, runs = planar_strip_runs(pc.A[ids], pc.B[ids], normals[pc.face[ids]], settings, mesh_distance,
+                                       0.25 * spacing, stats)
         mine = faces_of_region[p_region[ids[0]]]
-        for lo, hi in zip(cuts[:-1], cuts[1:]):
-            if hi - lo < settings.min_rulings:
-                continue
-            run = ids[lo:hi]
-            pa, pb = A[run], B[run]
-            p_index = len(patches)
-            patches.append(TracedPatch(A=pa, B=pb, polylines=[np.stack([x, y]) for x, y in zip(pa, pb)],
-                                       straightness=straight[run], closed=False))
-            vals = p_value[run]
-            inside = mine[(s_face[mine] >= vals[0]) & (s_face[mine] <= vals[-1]) & (face_patch[mine] < 0)]
-            j = np.clip(np.searchsorted(vals, s_face[inside]) - 1, 0, len(run) - 2)
-            d0 = np.linalg.norm(cen[inside] - closest_points_on_triangles(cen[inside], pa[j], pa[j + 1], pb[j + 1]), axis=1)
-            d1 = np.linalg.norm(cen[inside] - closest_points_on_triangles(cen[inside], pa[j], pb[j + 1], pb[j]), axis=1)
-            hit = np.minimum(d0, d1) <= 0.5 * spacing
-            face_patch[inside[hit]] = p_index
-            face_strip[inside[hit]] = j[hit]
+        for lo, hi in runs:
+            got, j = covered_faces(mine[face_patch[mine] < 0], s_face, cen, p_value[ids[lo:hi]], a[lo:hi], b[lo:hi],
+                                   0.5 * spacing)
+            face_patch[got], face_strip[got] = len(patches), j
+            patches.append(TracedPatch(A=a[lo:hi], B=b[lo:hi], polylines=[np.stack([x, y]) for x, y in
+                                                                          zip(a[lo:hi], b[lo:hi])],
+                                       straightness=pc.straightness[ids[lo:hi]], closed=False))
     stats["patches"] = len(patches)
     res = TracedStrips(patches=patches, face_patch=face_patch, face_strip=face_strip, spines=[], stats=stats,
                        allowed=allowed, defect=K)
