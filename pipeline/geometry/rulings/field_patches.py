@@ -298,9 +298,12 @@ def ruling_aligned_field(V, F, r: np.ndarray, region: np.ndarray, epsilon: float
     :func:`region_vertex_copies` of the mesh.
 
     Per face, with ``G_f (3,3)`` the gradients of the corner hat functions, ``∇s_f = Σ_c s_c G_fc`` and
-    ``a_fc = r_f · G_fc``: the normal equations ``Σ_f A_f (a_f a_fᵀ + ε G_f G_fᵀ) s = ε Σ_f A_f G_f t_f``
+    ``a_fc = r_f · G_fc``: the normal equations ``Σ_f A_f (a_f a_fᵀ + ε G_f G_fᵀ) s = ε Σ_f A_f G_f λ_f t_f``
     plus ``10⁻⁹ ε`` times the lumped mass (picks the mean of the otherwise free constant), assembled
-    by triplets and solved once (sparse LU)."""
+    by triplets and factorised once (sparse LU; ``G_f G_fᵀ`` summed is the cotan stiffness matrix).
+    ``λ_f = 1`` first; each of ``rescale_rounds`` re-solves with ``λ_f`` the solution's ``|∇s_f|``
+    (smoothed over two face rings) over its region's area-weighted mean, so rulings that fan out (a
+    cone: their spacing grows away from the apex) are not pulled to a constant spacing."""
     from scipy.sparse.linalg import factorized
 
     from pipeline.geometry.rulings.tracing import MeshFrame
