@@ -183,3 +183,28 @@ def test_field_method_keeps_edge_patches_of_exact_discrete_developables(tmp_path
             assert a.metrics["strip_area_share"] == pytest.approx(0.5)
             assert f.metrics["strip_area_share"] > 0.9 and f.metrics["traced_patches"] == 2
             assert f.metrics["planarity_error_max"] < 1e-9
+
+
+def test_field_patches_of_the_developed_bundled_example(tmp_path, bundled_run):
+    """On the developed spot every field patch is a run of non-crossing rulings whose strips twist at
+    most ``max_strip_twist_deg`` and stay on the mesh, each ruling within the straightness tolerance of
+    the level set it came from; the faces it covers lie on its strips."""
+    from pathlib import Path
+
+    from pipeline.artifacts import load_artifact
+    from pipeline.geometry.core.distance import MeshDistance
+    from pipeline.geometry.rulings.traced_strips import strip_normal_angle
+
+    dev = load_artifact(Path(bundled_run) / "develop" / "artifact")
+    V, F = np.asarray(dev.V), np.asarray(dev.F)
+    res = _run(V, F)
+    h = np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean()
+    assert len(res.patches) >= 5 and _cover(V, F, res) > 0.05
+    md = MeshDistance(V, F)
+    for p in res.patches:
+        assert np.all(strip_normal_angle(p.A, p.B)[:-1] <= np.radians(2.0) + 1e-12)
+        L = np.linalg.norm(p.B - p.A, axis=1)
+        assert np.all(L >= 2 * h * (1 - 1e-9)) and np.all(p.straightness <= 0.03 * L + 1e-12)
+        assert md.query(np.vstack([p.A, p.B]))[1].max() < 0.25 * h
+        for i in range(len(p.A) - 1):
+            assert not _segments_cross(p.A[i], p.B[i], p.A[i + 1], p.B[i + 1], 1e-3 * h)
