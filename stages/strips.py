@@ -289,7 +289,8 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
         ax.computed_zorder = False
         ax.add_collection3d(Line3DCollection(seg[front], colors=[(0, 0, 0, 0.95)], linewidths=1.0, zorder=5))
     frame_3d_axes(ax, V)
-    ax.set_title(f"strips: {int(m.get('rulings', 0))} rulings ({int(m.get('traced_rulings', 0))} traced), "
+    over_faces = "from the field" if artifact.info.get("method") == "field" else "traced"
+    ax.set_title(f"strips: {int(m.get('rulings', 0))} rulings ({int(m.get('traced_rulings', 0))} {over_faces}), "
                  f"{int(m.get('strips', 0))} strips in {int(m.get('patches', 0))} patches, "
                  f"{100 * m.get('strip_area_share', 0):.0f} % of area", fontsize=10)
     fig.tight_layout()
