@@ -15,8 +15,9 @@ rulings are then *traced* over the faces where no edge strip lies
 straightest geodesics turned until the normal is constant along them, seeded along transverse
 spines, cut to their straight parts, turned towards planar strips; a traced patch only holds strips
 that twist less than ``max_strip_twist_deg``.  ``method: edges`` is the edge extraction alone,
-``traced`` the tracing alone.  ``method: field`` keeps the edge patches of ``auto`` and replaces the
-tracing by :mod:`pipeline.geometry.rulings.field_patches`: the other faces are split into regions at
+``traced`` the tracing alone.  ``method: field`` keeps the edge patches of ``auto`` of at least
+8 h² (h the mean edge length; smaller ones are chance alignments of an irregular triangulation) and
+replaces the tracing by :mod:`pipeline.geometry.rulings.field_patches`: the other faces are split into regions at
 seams, creases and jumps of the smoothed shape-operator ruling field (``field_jump_deg``,
 ``field_smoothing``), a scalar field whose level sets follow the rulings is solved per region
 (``field_epsilon``), and the straight parts of its level sets, linked level to level and split where a
@@ -174,8 +175,8 @@ class Config(StageConfig):
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.geometry.rulings.edge_strips import extract_strips
-    from pipeline.geometry.rulings.patches import (aligned_edge_patches, field_patches_outside, split_twisted_patches,
-                                                   traced_patches)
+    from pipeline.geometry.rulings.patches import (aligned_edge_patches, field_patches_outside, large_edge_patches,
+                                                   split_twisted_patches, traced_patches)
     from pipeline.geometry.rulings.strip_tables import strip_tables
 
     src = inputs["develop"]
@@ -191,6 +192,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         if config.method in ("auto", "field") and edge_patches:
             edge_patches = aligned_edge_patches(V, F, d, edge_patches, np.radians(config.edge_alignment_deg))
         if config.method == "field":
+            edge_patches = large_edge_patches(V, F, d, edge_patches)
             traced = field_patches_outside(V, F, d, edge_patches, _field_settings(config))
         else:
             traced = traced_patches(V, F, d, edge_patches, _trace_settings(config)) if config.method != "edges" else None

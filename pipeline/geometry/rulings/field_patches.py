@@ -28,8 +28,8 @@ cross) and running boundary to boundary.
   level (:func:`link_pieces`), the chains turned towards planar strips and split where a strip twists
   more than ``max_strip_twist`` or leaves the mesh; runs of at least ``min_rulings`` are patches (a
   :class:`~pipeline.geometry.rulings.traced_strips.TracedStrips`, so the strips tables and the milling
-  stage read them like traced patches).  Faces are covered by the strip quad of their own region
-  between their two level values.
+  stage read them like traced patches).  A face of the region is covered by the quad of the strip its
+  level value falls in when its centroid lies within half a spacing of it (as traced faces are).
 """
 
 from __future__ import annotations
@@ -403,6 +403,10 @@ def level_set_curves(V, F, s, Fl, owner, nr: int, spacing: float) -> LevelCurves
     crossing = np.stack([Sf[:, (e + 1) % 3] * Sf[:, (e + 2) % 3] < 0 for e in range(3)], 1)
     ok = crossing.sum(axis=1) == 2
     face, k, c, Sf, X, crossing = face[ok], k[ok], c[ok], Sf[ok], X[ok], crossing[ok]
+    if not len(face):               # no level crosses a face (every region narrower than its margins)
+        return LevelCurves(P=np.zeros((0, 3)), ptr=np.zeros(1, np.int64), region=np.zeros(0, np.int64),
+                           level=np.zeros(0, np.int64), value=np.zeros(0), closed=np.zeros(0, bool),
+                           point_face=np.zeros(0, np.int64))
     e_of = np.argsort(~crossing, axis=1, kind="stable")[:, :2]       # the two crossed corners' edges
     rows = np.arange(len(face))[:, None]
     i, j = (e_of + 1) % 3, (e_of + 2) % 3
@@ -619,12 +623,13 @@ def planar_strip_runs(a: np.ndarray, b: np.ndarray, normals: np.ndarray, setting
 def covered_faces(faces: np.ndarray, s_face: np.ndarray, cen: np.ndarray, values: np.ndarray, A: np.ndarray,
                   B: np.ndarray, tol: float):
     """``(faces, strip)``: which of the candidate ``faces`` (field values ``s_face``, centroids ``cen``,
-    all of the patch's region) a patch with rulings ``A_j B_j`` at levels ``values`` covers: the face's
-    value between the first and last level, and its centroid within ``tol`` of the quad of the strip
-    its value falls in; that strip's index."""
+    all of the patch's region) a patch with rulings ``A_j B_j`` at levels ``values`` covers: the faces
+    whose centroid lies within ``tol`` of the quad of the strip their value falls in (the first or last
+    strip beyond the end rulings: the tracer's rule, faces up to ``tol`` past a patch's boundary
+    count); that strip's index."""
     from pipeline.geometry.core.distance import closest_points_on_triangles
 
-    inside = faces[(s_face[faces] >= values[0]) & (s_face[faces] <= values[-1])]
+    inside = faces
     j = np.clip(np.searchsorted(values, s_face[inside]) - 1, 0, len(values) - 2)
     c = cen[inside]
     d0 = np.linalg.norm(c - closest_points_on_triangles(c, A[j], A[j + 1], B[j + 1]), axis=1)

@@ -163,6 +163,19 @@ def edge_patch_faces(F, d, edge_patches: list) -> np.ndarray:
     return inside
 
 
+def large_edge_patches(V, F, d, edge_patches: list, min_area_h2: float = 8.0) -> list:
+    """The edge patches whose strips cover at least ``min_area_h2`` h² (``h`` the mean edge length; the
+    size :func:`traceable_faces` asks of a planar region).  On an irregular triangulation of a smooth
+    surface short chains of bent edges line up by chance into patches of one or two strips, a few h²
+    each (at most 6.2 h² on a 31 k-face irregular cone), punching holes into the regions the field
+    rulings need; a patch of an exact discrete developable is far larger."""
+    from pipeline.geometry.core.quantities import face_areas
+
+    h = float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
+    area = np.bincount(d.face_region, weights=face_areas(V, F), minlength=len(d.region_is_strip))
+    return [pa for pa in edge_patches if area[np.asarray(pa["strips"], np.int64)].sum() >= min_area_h2 * h * h]
+
+
 def field_patches_outside(V, F, d, edge_patches: list, settings):
     """Patches of level-set rulings (:func:`pipeline.geometry.rulings.field_patches.field_patches`) over
     the faces no edge patch covers; ``settings`` a

@@ -45,13 +45,13 @@ def _segments_cross(a0, a1, b0, b1, tol):
 @pytest.mark.parametrize("seed", range(8))
 def test_irregular_cone_rulings_run_through_the_apex(seed):
     """An irregularly triangulated cone sector (rulings cross the mesh edges): one patch covers most of
-    it (measured 0.874-0.941 over seeds 0-7: the strips between the outermost rulings and the sector's
-    edges stay uncovered) and the rulings point at the apex (median within 0.5°, every one within 1.2°:
+    it (measured 0.925-0.988 over seeds 0-7: faces beyond the outermost rulings by more than half a
+    spacing stay uncovered) and the rulings point at the apex (median within 0.5°, every one within 1.2°:
     the turn towards planar strips moves them by up to a degree)."""
     V, F = rm.random_cone(40, 16, seed=seed)
     res = _run(V, F)
     assert len(res.patches) == 1
-    assert _cover(V, F, res) >= 0.85
+    assert _cover(V, F, res) >= 0.9
     ang = _cone_angles(res.patches, APEX)
     assert len(ang) >= 12 and np.median(ang) < 0.5 and ang.max() < 1.2
 
@@ -165,10 +165,12 @@ def test_field_patch_mills_as_one_ruled_face(tmp_path):
 
 def test_field_method_keeps_edge_patches_of_exact_discrete_developables(tmp_path):
     """On ruling-aligned exact meshes ``method: field`` keeps ``auto``'s edge patches (the same rulings
-    first, the same patch on every face they cover); on the cylinder nothing is left for the field, on
+    first, the same patch on every face they cover); on the cylinder and the tangent developable
+    nothing is left for the field (the few faces left cross no level there), on
     the folded sheet the two end panels (planar, bounded by one fold: planar polygons for ``auto``)
     become field patches of their own, planar to rounding."""
-    for name, V, F in (("cylinder", *rm.cylinder(k=32, rows=4)), ("folded", *rm.folded_sheet())):
+    for name, V, F in (("cylinder", *rm.cylinder(k=32, rows=4)), ("tangent", *rm.tangent_developable(k=800, rows=12)),
+                       ("folded", *rm.folded_sheet())):
         art = {m: strips.run({"develop": MeshArtifact(V=V, F=F)}, strips.Config(method=m, dihedral_tol_deg=1e-3),
                              StageContext(workdir=tmp_path)) for m in ("auto", "field")}
         a, f = art["auto"], art["field"]
@@ -176,7 +178,7 @@ def test_field_method_keeps_edge_patches_of_exact_discrete_developables(tmp_path
         assert np.array_equal(f.arrays["ruling_ends"][:ke], a.arrays["ruling_ends"])
         mine = a.face_fields["patch"] >= 0
         assert np.array_equal(f.face_fields["patch"][mine], a.face_fields["patch"][mine])
-        if name == "cylinder":
+        if name in ("cylinder", "tangent"):
             assert f.metrics["patches"] == a.metrics["patches"] and f.metrics["traced_patches"] == 0
             assert f.metrics["strip_area_share"] == pytest.approx(a.metrics["strip_area_share"])
         else:
