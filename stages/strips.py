@@ -22,8 +22,8 @@ seams, creases and jumps of the smoothed shape-operator ruling field (``field_ju
 ``field_smoothing``), a scalar field whose level sets follow the rulings is solved per region
 (``field_epsilon``), and the straight parts of its level sets, linked level to level and split where a
 strip twists more than ``max_strip_twist_deg``, are the patches' rulings (stored like traced ones:
-``ruling_traced`` / ``patch_traced`` true).  It is not the default: on spot it covers 15 % against
-46 % (docs/decisions.md, 2026-12-24).
+``ruling_traced`` / ``patch_traced`` true).  It is not the default: on spot it covers 21 % against
+46 % (docs/decisions.md, 2026-12-24); on irregular exact developables it needs far fewer patches.
 
 With ``residual_alignment_deg`` set and the develop stage's ruling field and energy, bent edges in
 developable areas (energy ≤ ``residual_energy``) that run more than ``residual_alignment_deg`` off
