@@ -28,8 +28,9 @@ cross) and running boundary to boundary.
   level (:func:`link_pieces`), the chains turned towards planar strips and split where a strip twists
   more than ``max_strip_twist`` or leaves the mesh; runs of at least ``min_rulings`` are patches (a
   :class:`~pipeline.geometry.rulings.traced_strips.TracedStrips`, so the strips tables and the milling
-  stage read them like traced patches).  A face of the region is covered by the quad of the strip its
-  level value falls in when its centroid lies within half a spacing of it (as traced faces are).
+  stage read them like traced patches).  A face of the region is covered by the nearest of the quads
+  of the strips its level value falls in (one per patch of the region) when its centroid lies within
+  half a spacing of it (as traced faces are).
 """
 
 from __future__ import annotations
@@ -620,22 +621,19 @@ def planar_strip_runs(a: np.ndarray, b: np.ndarray, normals: np.ndarray, setting
     return a, b, [(lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi - lo >= settings.min_rulings]
 
 
-def covered_faces(faces: np.ndarray, s_face: np.ndarray, cen: np.ndarray, values: np.ndarray, A: np.ndarray,
-                  B: np.ndarray, tol: float):
-    """``(faces, strip)``: which of the candidate ``faces`` (field values ``s_face``, centroids ``cen``,
-    all of the patch's region) a patch with rulings ``A_j B_j`` at levels ``values`` covers: the faces
-    whose centroid lies within ``tol`` of the quad of the strip their value falls in (the first or last
-    strip beyond the end rulings: the tracer's rule, faces up to ``tol`` past a patch's boundary
-    count); that strip's index."""
+def strip_distances(faces: np.ndarray, s_face: np.ndarray, cen: np.ndarray, values: np.ndarray, A: np.ndarray,
+                    B: np.ndarray):
+    """``(strip, distance)`` for the candidate ``faces`` (field values ``s_face``, centroids ``cen``) of a
+    patch with rulings ``A_j B_j`` at levels ``values``: the strip their value falls in (the first or
+    last beyond the end rulings) and the distance of the centroid to that strip's quad (two
+    triangles)."""
     from pipeline.geometry.core.distance import closest_points_on_triangles
 
-    inside = faces
-    j = np.clip(np.searchsorted(values, s_face[inside]) - 1, 0, len(values) - 2)
-    c = cen[inside]
+    j = np.clip(np.searchsorted(values, s_face[faces]) - 1, 0, len(values) - 2)
+    c = cen[faces]
     d0 = np.linalg.norm(c - closest_points_on_triangles(c, A[j], A[j + 1], B[j + 1]), axis=1)
     d1 = np.linalg.norm(c - closest_points_on_triangles(c, A[j], B[j + 1], B[j]), axis=1)
-    hit = np.minimum(d0, d1) <= tol
-    return inside[hit], j[hit]
+    return j, np.minimum(d0, d1)
 
 
 def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_tol: float):
@@ -680,6 +678,7 @@ def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_t
     faces_of_region = np.split(np.argsort(region, kind="stable")[np.sum(region < 0):],
                                np.cumsum(np.bincount(region[region >= 0], minlength=nr))[:-1])
     patches = []
+    best = np.full(m, 0.5 * spacing)            # a face goes to the nearest strip quad within half a spacing
     for c0, c1 in zip(bounds[:-1], bounds[1:]):
         ids = order[c0:c1]
         if len(ids) < settings.min_rulings:
@@ -688,9 +687,10 @@ def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_t
                                        0.25 * spacing, stats)
         mine = faces_of_region[p_region[ids[0]]]
         for lo, hi in runs:
-            got, j = covered_faces(mine[face_patch[mine] < 0], s_face, cen, p_value[ids[lo:hi]], a[lo:hi], b[lo:hi],
-                                   0.5 * spacing)
-            face_patch[got], face_strip[got] = len(patches), j
+            j, dist = strip_distances(mine, s_face, cen, p_value[ids[lo:hi]], a[lo:hi], b[lo:hi])
+            near = dist <= best[mine]
+            got = mine[near]
+            face_patch[got], face_strip[got], best[got] = len(patches), j[near], dist[near]
             patches.append(TracedPatch(A=a[lo:hi], B=b[lo:hi], polylines=[np.stack([x, y]) for x, y in
                                                                           zip(a[lo:hi], b[lo:hi])],
                                        straightness=pc.straightness[ids[lo:hi]], closed=False))
