@@ -131,7 +131,8 @@ def main(argv=None) -> int:
                         "twist_mean_deg": float(mm["twist_mean_deg"]), "overcut_max_mm": float(mm["overcut_max_mm"]),
                         "step_valid": bool(mm["step_valid"]),
                         **{k: float(mm[k]) for k in MILLING_FIGURES}})
-    if not args.skip_real and len(records) == 10 and args.method is None:               # every case ran (no test mesh missing)
+    # every case ran (no test mesh missing), each with its own strips config
+    if not args.skip_real and len(records) == 10 and args.method is None:
         write_record("strips", records, repeat=args.repeat)
     return 0
 

@@ -17,8 +17,8 @@ spines, cut to their straight parts, turned towards planar strips; a traced patc
 that twist less than ``max_strip_twist_deg``.  ``method: edges`` is the edge extraction alone,
 ``traced`` the tracing alone.  ``method: field`` keeps the edge patches of ``auto`` of at least
 8 h² (h the mean edge length; smaller ones are chance alignments of an irregular triangulation) and
-replaces the tracing by :mod:`pipeline.geometry.rulings.field_patches`: the other faces are split into regions at
-seams, creases and jumps of the smoothed shape-operator ruling field (``field_jump_deg``,
+replaces the tracing by :mod:`pipeline.geometry.rulings.field_patches`: the other faces are split into
+regions at seams, creases and jumps of the smoothed shape-operator ruling field (``field_jump_deg``,
 ``field_smoothing``), a scalar field whose level sets follow the rulings is solved per region
 (``field_epsilon``), and the straight parts of its level sets, linked level to level and split where a
 strip twists more than ``max_strip_twist_deg``, are the patches' rulings (stored like traced ones:
@@ -130,12 +130,11 @@ class Config(StageConfig):
                                                  "it for strips, not for flank milling (docs/decisions.md)")
     residual_energy: float = Field(0.01, ge=0, description="vertices with develop energy up to this are "
                                    "developable for residual_alignment_deg (match cut.epsilon)")
-    method: Literal["auto", "edges", "traced", "field"] = Field("auto", description="edges: rulings are chains "
-                                                                "of bent mesh edges (exact discrete developables); "
-                                                                "traced: rulings are traced over the faces (flowed "
-                                                                "meshes); auto: edges first, then traced rulings where "
-                                                                "no edge strip lies; field: edges first, then level sets "
-                                                                "of a ruling-aligned scalar field per developable region")
+    method: Literal["auto", "edges", "traced", "field"] = Field(
+        "auto", description="edges: rulings are chains of bent mesh edges (exact discrete developables); traced: "
+        "rulings are traced over the faces (flowed meshes); auto: edges first, then traced rulings where no edge "
+        "strip lies; field: edges first (patches of at least 8 h²), then level sets of a ruling-aligned scalar "
+        "field per developable region")
     trace_spacing: float | None = Field(None, gt=0, description="distance between traced rulings (mesh units; "
                                         "None: the mean edge length)")
     trace_straightness: float = Field(0.03, gt=0, lt=1, description="a traced ruling is cut where it leaves its "
@@ -195,7 +194,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             edge_patches = large_edge_patches(V, F, d, edge_patches)
             traced = field_patches_outside(V, F, d, edge_patches, _field_settings(config))
         else:
-            traced = traced_patches(V, F, d, edge_patches, _trace_settings(config)) if config.method != "edges" else None
+            traced = (traced_patches(V, F, d, edge_patches, _trace_settings(config)) if config.method != "edges"
+                      else None)
         bar.update()
         bar.set_postfix(rulings=len(d.rulings), patches=len(edge_patches) + (len(traced.patches) if traced else 0))
     t = strip_tables(V, F, d, edge_patches, traced, config.trace_defect, src.vertex_fields.get("ruling"))

@@ -10,7 +10,8 @@ cross) and running boundary to boundary.
 * :func:`ruling_regions` — faces joined across edges that are no crease (|dihedral| > ``crease``), no
   seam (both end vertices of angle defect |K| > ``defect``) and no jump of the ruling line field (more
   than ``jump``); near-planar faces (the normal turning less than ``planar_spread`` across a face:
-  largest |κ| times the mean edge length) form regions of their own.  Regions smaller than ``min_area`` join the neighbour they share most edges with.
+  largest |κ| times the mean edge length) form regions of their own.  Regions smaller than
+  ``min_area`` join the neighbour they share most edges with.
 * :func:`oriented_rulings` — the line field made a vector field per region (a spanning tree of the
   region's face graph, signs multiplied down it by pointer jumping); edges where the oriented field
   still flips (a field singularity) split the region.  Planar regions take the direction of their
