@@ -15,7 +15,15 @@ rulings are then *traced* over the faces where no edge strip lies
 straightest geodesics turned until the normal is constant along them, seeded along transverse
 spines, cut to their straight parts, turned towards planar strips; a traced patch only holds strips
 that twist less than ``max_strip_twist_deg``.  ``method: edges`` is the edge extraction alone,
-``traced`` the tracing alone.
+``traced`` the tracing alone.  ``method: field`` keeps the edge patches of ``auto`` of at least
+8 h² (h the mean edge length; smaller ones are chance alignments of an irregular triangulation) and
+replaces the tracing by :mod:`pipeline.geometry.rulings.field_patches`: the other faces are split into
+regions at seams, creases and jumps of the smoothed shape-operator ruling field (``field_jump_deg``,
+``field_smoothing``), a scalar field whose level sets follow the rulings is solved per region
+(``field_epsilon``), and the straight parts of its level sets, linked level to level and split where a
+strip twists more than ``max_strip_twist_deg``, are the patches' rulings (stored like traced ones:
+``ruling_traced`` / ``patch_traced`` true).  It is not the default: on spot it covers 21 % against
+46 % (docs/decisions.md, 2026-12-24); on irregular exact developables it needs far fewer patches.
 
 With ``residual_alignment_deg`` set and the develop stage's ruling field and energy, bent edges in
 developable areas (energy ≤ ``residual_energy``) that run more than ``residual_alignment_deg`` off
@@ -122,10 +130,11 @@ class Config(StageConfig):
                                                  "it for strips, not for flank milling (docs/decisions.md)")
     residual_energy: float = Field(0.01, ge=0, description="vertices with develop energy up to this are "
                                    "developable for residual_alignment_deg (match cut.epsilon)")
-    method: Literal["auto", "edges", "traced"] = Field("auto", description="edges: rulings are chains of bent "
-                                                       "mesh edges (exact discrete developables); traced: rulings "
-                                                       "are traced over the faces (flowed meshes); auto: edges first, "
-                                                       "then traced rulings where no edge strip lies")
+    method: Literal["auto", "edges", "traced", "field"] = Field(
+        "auto", description="edges: rulings are chains of bent mesh edges (exact discrete developables); traced: "
+        "rulings are traced over the faces (flowed meshes); auto: edges first, then traced rulings where no edge "
+        "strip lies; field: edges first (patches of at least 8 h²), then level sets of a ruling-aligned scalar "
+        "field per developable region")
     trace_spacing: float | None = Field(None, gt=0, description="distance between traced rulings (mesh units; "
                                         "None: the mean edge length)")
     trace_straightness: float = Field(0.03, gt=0, lt=1, description="a traced ruling is cut where it leaves its "
@@ -153,11 +162,20 @@ class Config(StageConfig):
     trace_max_spines: int = Field(400, ge=1, description="at most this many spines (seed curves) are traced")
     trace_refine_rounds: int = Field(3, ge=0, le=6, description="secant rounds turning each traced ruling "
                                      "until the normal is constant along it (0: follow the one-ring field)")
+    field_jump_deg: float = Field(10.0, gt=0, lt=90, description="field: regions end where the smoothed ruling "
+                                  "field turns by more than this between neighbouring faces")
+    field_smoothing: int = Field(2, ge=0, le=20, description="field: rounds of averaging the field's tensor (shape "
+                                 "operator or normal tensor) over each face's neighbours")
+    field_source: Literal["shape", "normals"] = Field("shape", description="field: the ruling field from the "
+                                                      "smoothed shape operator or from the normal tensor (as traced)")
+    field_epsilon: float = Field(0.1, gt=0, description="field: weight of |grad s - t|^2 (t the transverse unit "
+                                 "direction) against (grad s . r)^2 in the scalar field whose level sets are rulings")
 
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.geometry.rulings.edge_strips import extract_strips
-    from pipeline.geometry.rulings.patches import aligned_edge_patches, split_twisted_patches, traced_patches
+    from pipeline.geometry.rulings.patches import (aligned_edge_patches, field_patches_outside, large_edge_patches,
+                                                   split_twisted_patches, traced_patches)
     from pipeline.geometry.rulings.strip_tables import strip_tables
 
     src = inputs["develop"]
@@ -170,9 +188,14 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         # an edge patch is split where a strip folds over (no surface spans it); a strip that merely
         # twists stays, so the milling stage reports its twist and overcut
         edge_patches = split_twisted_patches(V, d, d.patches, np.radians(90.0)) if config.method != "traced" else []
-        if config.method == "auto" and edge_patches:
+        if config.method in ("auto", "field") and edge_patches:
             edge_patches = aligned_edge_patches(V, F, d, edge_patches, np.radians(config.edge_alignment_deg))
-        traced = traced_patches(V, F, d, edge_patches, _trace_settings(config)) if config.method != "edges" else None
+        if config.method == "field":
+            edge_patches = large_edge_patches(V, F, d, edge_patches)
+            traced = field_patches_outside(V, F, d, edge_patches, _field_settings(config))
+        else:
+            traced = (traced_patches(V, F, d, edge_patches, _trace_settings(config)) if config.method != "edges"
+                      else None)
         bar.update()
         bar.set_postfix(rulings=len(d.rulings), patches=len(edge_patches) + (len(traced.patches) if traced else 0))
     t = strip_tables(V, F, d, edge_patches, traced, config.trace_defect, src.vertex_fields.get("ruling"))
@@ -206,6 +229,21 @@ def _trace_settings(config: Config):
                          max_strip_twist=np.radians(config.max_strip_twist_deg),
                          min_rulings=config.trace_min_rulings, max_spines=config.trace_max_spines,
                          refine_rounds=config.trace_refine_rounds)
+
+
+def _field_settings(config: Config):
+    """The options of ``method: field`` as a :class:`~pipeline.geometry.rulings.field_patches.FieldSettings`
+    (spacing, straightness, minimum length, seam defect, strip twist and minimum rulings shared with the
+    traced rulings)."""
+    from pipeline.geometry.rulings.field_patches import FieldSettings
+
+    return FieldSettings(spacing=config.trace_spacing, straightness=config.trace_straightness,
+                         min_length=config.trace_min_length, crease=np.radians(config.crease_deg),
+                         jump=np.radians(config.field_jump_deg), defect=config.trace_defect,
+                         smoothing=config.field_smoothing, epsilon=config.field_epsilon,
+                         source=config.field_source,
+                         max_strip_twist=np.radians(config.max_strip_twist_deg),
+                         min_rulings=config.trace_min_rulings)
 
 
 def preview(artifact: MeshArtifact, path: Path) -> None:
@@ -253,7 +291,8 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
         ax.computed_zorder = False
         ax.add_collection3d(Line3DCollection(seg[front], colors=[(0, 0, 0, 0.95)], linewidths=1.0, zorder=5))
     frame_3d_axes(ax, V)
-    ax.set_title(f"strips: {int(m.get('rulings', 0))} rulings ({int(m.get('traced_rulings', 0))} traced), "
+    over_faces = "from the field" if artifact.info.get("method") == "field" else "traced"
+    ax.set_title(f"strips: {int(m.get('rulings', 0))} rulings ({int(m.get('traced_rulings', 0))} {over_faces}), "
                  f"{int(m.get('strips', 0))} strips in {int(m.get('patches', 0))} patches, "
                  f"{100 * m.get('strip_area_share', 0):.0f} % of area", fontsize=10)
     fig.tight_layout()

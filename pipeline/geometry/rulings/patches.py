@@ -153,3 +153,35 @@ def traced_patches(V, F, d, edge_patches: list, settings: TraceSettings):
                         max_spines=settings.max_spines, max_strip_twist=settings.max_strip_twist)
     res.stats["allowed_faces"] = int(allowed.sum())
     return dataclasses.replace(res, allowed=allowed, defect=K)
+
+
+def edge_patch_faces(F, d, edge_patches: list) -> np.ndarray:
+    """``(m,) bool``: the faces of the edge patches' strips."""
+    inside = np.zeros(len(F), dtype=bool)
+    for pa in edge_patches:
+        inside |= np.isin(d.face_region, pa["strips"])
+    return inside
+
+
+def large_edge_patches(V, F, d, edge_patches: list, min_area_h2: float = 8.0) -> list:
+    """The edge patches whose strips cover at least ``min_area_h2`` h² (``h`` the mean edge length; the
+    size :func:`traceable_faces` asks of a planar region).  On an irregular triangulation of a smooth
+    surface short chains of bent edges line up by chance into patches of one or two strips, a few h²
+    each (at most 6.2 h² on a 31 k-face irregular cone), punching holes into the regions the field
+    rulings need; a patch of an exact discrete developable is far larger."""
+    from pipeline.geometry.core.quantities import face_areas
+
+    h = float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
+    area = np.bincount(d.face_region, weights=face_areas(V, F), minlength=len(d.region_is_strip))
+    return [pa for pa in edge_patches if area[np.asarray(pa["strips"], np.int64)].sum() >= min_area_h2 * h * h]
+
+
+def field_patches_outside(V, F, d, edge_patches: list, settings):
+    """Patches of level-set rulings (:func:`pipeline.geometry.rulings.field_patches.field_patches`) over
+    the faces no edge patch covers; ``settings`` a
+    :class:`~pipeline.geometry.rulings.field_patches.FieldSettings`."""
+    from pipeline.geometry.rulings.field_patches import field_patches
+
+    res, _, _ = field_patches(V, F, ~edge_patch_faces(F, d, edge_patches), settings, d.dihedral_tol)
+    res.stats["allowed_faces"] = int(res.allowed.sum())
+    return res
