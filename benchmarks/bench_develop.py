@@ -63,18 +63,25 @@ def cases(meshes: Path):
 _COV = "{energy: cov, optimizer: lbfgs, max_iterations: %d%s}"
 _THIN = "{method: thinning, max_iterations: %d%s}"
 _SUB = ", subdivide_before: true"
-_HINGE = ["develop.finish=hinge", "develop.hinge_iterations=150", "develop.hinge_defect_weight=30",
-          "develop.hinge_cg_iterations=60", "develop.snap_cutoff=0.003"]
-#: variant -> --set overrides of the develop section on the approximate config's schedule
+_POLISH = ("{energy: cov, optimizer: lbfgs, max_iterations: 100, defect_weight: 10, defect_cutoff: 1.0, "
+           "defect_smoothing: 1.0e-4, seam_energy: 0.007, seam_defect: 0.03}")
+_HINGE = ["develop.finish=hinge", "develop.hinge_iterations=200", "develop.hinge_defect_weight=30",
+          "develop.hinge_cg_iterations=30", "develop.snap_cutoff=0.003"]
+#: variant -> --set overrides of the develop section on the approximate config's schedule (which is
+#: the hinge variant); snap: the schedule shipped until 2026-12-24 (a longer fine round, a seam-aware
+#: polish round, then the snap of every non-seam vertex)
 VARIANTS = {
-    "snap": [],
-    "hinge": _HINGE + [f"develop.rounds=[{_COV % (300, '')}, {_COV % (200, _SUB)}]"],
-    "thinning": ["develop.snap_cutoff=0.003", f"develop.rounds=[{_THIN % (100, '')}, {_THIN % (150, _SUB)}]"],
-    "flow+thinning": ["develop.snap_cutoff=0.003",
+    "snap": ["develop.finish=snap", "develop.snap_cutoff=1.0",
+             f"develop.rounds=[{_COV % (300, '')}, {_COV % (400, _SUB)}, {_POLISH}]"],
+    "hinge": [],
+    "thinning": ["develop.finish=snap", "develop.snap_cutoff=0.003",
+                 f"develop.rounds=[{_THIN % (100, '')}, {_THIN % (150, _SUB)}]"],
+    "flow+thinning": ["develop.finish=snap", "develop.snap_cutoff=0.003",
                       f"develop.rounds=[{_COV % (300, '')}, {_COV % (200, _SUB)}, {_THIN % (150, '')}]"],
 }
-#: the design cage keeps its own rounds (three subdivisions); its polish round (the last) is off
-#: where the variant has its own finish, and thinning replaces its covariance rounds
+#: the design cage keeps its own rounds (three subdivisions) and the snap (the hinge finish's repairs
+#: break the edge chains its strips follow); its polish round (the last) is off where the variant has
+#: its own finish, and thinning replaces its covariance rounds
 DESIGN_VARIANTS = {
     "snap": [],
     "hinge": _HINGE + ["develop.rounds.4.max_iterations=0"],

@@ -126,10 +126,11 @@ class Config(StageConfig):
                                                      "vertices off the seams hinges and flat together: Levenberg–"
                                                      "Marquardt on the star-plane residuals and K; then the snap) or "
                                                      "none; both leave the seams (snap_seam_energy, snap_seam_defect) free")
-    hinge_iterations: int = Field(80, ge=0, description="hinge finish: Levenberg–Marquardt steps")
+    hinge_iterations: int = Field(200, ge=0, description="hinge finish: Levenberg–Marquardt steps")
     hinge_defect_weight: float = Field(30.0, ge=0, description="hinge finish: weight ρ of Σ K² against the "
                                        "hinge residuals Σ w (u·N)²")
-    hinge_cg_iterations: int = Field(100, ge=1, description="hinge finish: conjugate-gradient iterations per step")
+    hinge_cg_iterations: int = Field(30, ge=1, description="hinge finish: conjugate-gradient iterations per step "
+                                     "(an inexact solve damps the step: 30 does better than 60 or 100)")
 
 
 #: the flow's limit: a 4-1 subdivision quadruples the faces, and at this size one run takes minutes
