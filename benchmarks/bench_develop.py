@@ -1,13 +1,15 @@
 """Whole-stage benchmark of the develop stage: the shipped configs on the test meshes (tests/data).
 
 Cases: ``configs/approximate.yaml`` on ``spot.obj`` and ``bunny.obj`` (coarsened to ~1.5k faces,
-flowed, 4-1 subdivided to ~6k, flowed, seam-aware polish and snap), ``bunny-24k`` (the same on the
+flowed, 4-1 subdivided to ~6k, flowed, finished), ``bunny-24k`` (the same on the
 bunny coarsened to 6k, so the flow runs at ~24k faces: how the stage scales; the shipped schedule
 only) and ``configs/design.yaml`` (the 99-face vase cage through three subdivisions), each with the
-finishes and round types compared (``VARIANTS``): the shipped schedule (paper's flow, polish, snap), the paper's flow with the hinge
-finish, Gauss image thinning alone (in place of the flow's rounds), and the paper's flow followed by
-a thinning round. Each case is a real ``devfab run --force`` in a temporary output folder; the
-figures come from its manifest. Prints the load average, then two
+finishes and round types compared (``VARIANTS``): the shipped schedule (the paper's flow, the hinge
+finish, a snap of the nearly flat vertices), the schedule shipped before (a longer flow, a polish
+round and a snap of every vertex off the seams), Gauss image thinning alone (in place of the flow's
+rounds), and the paper's flow followed by a thinning round (the design cage ships with the snap;
+its hinge variant is the hinge finish in place of its polish round). Each case is a real ``devfab
+run --force`` in a temporary output folder; the figures come from its manifest. Prints the load average, then two
 lines per case: develop-stage wall seconds, faces in/out, DAF after the pure flow / before the snap
 / final, symmetric Hausdorff and mean distance to the stage input (% of the bounding-box diagonal),
 minimum corner angle, inverted / opposed faces and folded edges, optimiser steps and
@@ -55,7 +57,7 @@ def cases(meshes: Path):
         # the size scaling case: coarsened to 6k instead of 1.5k, so the flow runs at ~24k faces
         # after the subdivision; the shipped schedule only (a run takes about a minute)
         ("bunny-24k", ROOT / "configs" / "approximate.yaml", meshes / "bunny.obj", ["coarsen.target_faces=6000"],
-         ("snap",)),
+         ("hinge",)),
         ("design", ROOT / "configs" / "design.yaml", None, [], None),
     ]
 
