@@ -5,7 +5,7 @@ discrete developable mesh is a set of PQ strips (Definition 7.2) whose bent edge
 vertices into ruling lines (Lemmas 7.1–7.2).  A strip is a flat region bounded by exactly two rulings;
 a patch is a maximal sequence of strips sharing rulings (the input of the milling stage: one ruled
 surface per patch); other flat regions are kept as planar polygons.  Rules in
-:mod:`pipeline.geometry.rulings.edge_strips`.  An edge patch is split where one of its strips folds over
+:mod:`pipeline.geometry.rulings.edge_strips`.  An edge patch is split where one of its strips twists past ``max_strip_twist_deg``
 (:mod:`pipeline.geometry.rulings.patches`).
 
 A flowed mesh is developable only up to the flow's tolerance: many of its flat vertices are bent
@@ -152,7 +152,8 @@ class Config(StageConfig):
     max_strip_twist_deg: float = Field(2.0, gt=0, le=180, description="traced patches are built only from "
                                        "strips whose normals at their corners differ by at most this (ruling "
                                        "ends nearly coplanar: developable, flank-millable); edge patches are "
-                                       "split only where a strip folds over (over 90°)")
+                                       "split where a strip twists more than this (where residual_alignment_deg "
+                                       "made bends flat, only where one folds over, past 90°)")
     edge_alignment_deg: float = Field(2.0, gt=0, le=90, description="auto: an edge patch of at most 3 "
                                       "rulings is kept only if most of its gently bent rulings lie within this of "
                                       "the surface's ruling (the direction along which the normal is constant); "
@@ -185,9 +186,11 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         d = extract_strips(V, F, tol, np.radians(config.straight_tol_deg), np.radians(config.crease_deg),
                            residual=_residual(V, src.vertex_fields, config))
         bar.update()
-        # an edge patch is split where a strip folds over (no surface spans it); a strip that merely
-        # twists stays, so the milling stage reports its twist and overcut
-        edge_patches = split_twisted_patches(V, d, d.patches, np.radians(90.0)) if config.method != "traced" else []
+        # an edge patch is split where a strip twists past the traced strips' limit (the strips of an
+        # exact discrete developable are planar and never split); where residual bends were made
+        # flat, the strips are twisted by design and split only where one folds over
+        max_twist = 90.0 if d.stats["edges_residual"] > 0 else config.max_strip_twist_deg
+        edge_patches = split_twisted_patches(V, d, d.patches, np.radians(max_twist)) if config.method != "traced" else []
         if config.method in ("auto", "field") and edge_patches:
             edge_patches = aligned_edge_patches(V, F, d, edge_patches, np.radians(config.edge_alignment_deg))
         if config.method == "field":
