@@ -167,6 +167,10 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         bar.set_description("milling: sew + STEP/IGES")
         files, step, step_q = [], {}, R.surface_twist_and_deviation([], None)
         free_edges, valid = 0, False
+        if not surfaces:
+            context.note(f"the strips stage found no patch of at least {config.min_rulings} rulings, "
+                         "so no STEP/IGES surface is written; a longer develop schedule (more hinges) or a "
+                         "larger strips.max_strip_twist_deg gives patches")
         if surfaces:
             shape, _, free_edges, valid = OCC.build_shell(surfaces, 1.0, config.sew_tolerance_mm)
             step_path = context.workdir / "surfaces.step"

@@ -37,6 +37,7 @@ develop:
     - {energy: cov, optimizer: lbfgs, max_iterations: 25}
     - {energy: cov, optimizer: lbfgs, max_iterations: 15, defect_weight: 1000, defect_cutoff: 0.05}
 cut: {epsilon: 0.01}
+strips: {max_strip_twist_deg: 90}   # this barely flowed mesh has one patch only if twisted strips count
 sheets: {scale: {fit: 150}, sheet: A3}
 """
 
