@@ -262,16 +262,14 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "utilisation_min_full": min(full) if full else float("nan"),
         "pieces": P, "seams": len(seams), "tabs": sum(len(t) for t in tabs),
         "tabs_dropped": sum(r["tab_side"] is None and not r["closed"] for r in runs) if config.tabs else 0,
-        "closed_slits": sum(r["closed"] for r in runs),
-        "cut_length_mm": cut_mm,
+        "closed_slits": sum(r["closed"] for r in runs), "cut_length_mm": cut_mm,
         "score_length_mm": score_mm, "tab_fold_length_mm": tab_fold_mm, "score_over_cut": score_mm / max(cut_mm, 1e-300),
         "bend_guides": sum(len(d.guide) for d in drawings), "pieces_overlapping_themselves": sum(out.overlapping),
         "mm_per_unit": k, "pieces_not_simple": out.self_overlap,
         "labels_outside": sum(not lab.inside for lab in labels),
         "scale_shrink": k / k_requested, "oversize_pieces": len(too_big), "pieces_split": splits,
         "fallback_layout": nest_info["fallback"], "nesting_sparrow_sheets": nest_info["sparrow_sheets"],
-        "nesting_time_capped": nest_info["capped"], "cut_area_mismatch": out.area_mismatch,
-    }
+        "nesting_time_capped": nest_info["capped"], "cut_area_mismatch": out.area_mismatch}
     sheets_json = {
         "units": "mm", "mm_per_unit": k, "mm_per_unit_requested": k_requested, "sheet": config.sheet,
         "sheet_sizes": [list(s) for s in sizes],
@@ -288,9 +286,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "utilisation_per_sheet": [round(u, 6) for u in used],
         "nesting": {"method": nest_cfg.method, "nester": nest_info["nester"], "fallback_reason": nest_info["reason"],
                     "sparrow_solves": nest_info["solves"], "sparrow_sheets": nest_info["sparrow_sheets"],
-                    "time_capped_solves": nest_info["capped"]},
-        "layers": list(LAYER_NAMES),
-    }
+                    "time_capped_solves": nest_info["capped"]}, "layers": list(LAYER_NAMES)}
     (workdir / "sheets.json").write_text(json.dumps(sheets_json, indent=1, sort_keys=True) + "\n")
 
     XY = placed_vertices(np.asarray(art.vertex_fields["uv"]) * k, np.asarray(art.F), piece_face,
