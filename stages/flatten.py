@@ -222,7 +222,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     with context.progress(total=None, desc="flatten", unit="pass") as bar:
         counts = flatten_net(state, settings, bar)
     if counts["shattered"]:
-        context.note(f"flatten: {counts['shattered']} faces could only be flattened within stretch_limit "
+        context.note(f"{counts['shattered']} faces could only be flattened within stretch_limit "
                      f"{config.stretch_limit} as single-triangle pieces (the surface is far from developable "
                      "there); a longer develop schedule gives fewer, larger pieces")
     uv = state.uv * config.scale
