@@ -37,8 +37,7 @@ class Anchor:
 
     def refresh(self, X: np.ndarray) -> None:
         """Recompute both correspondences for the flowed vertices ``X (n,3)``."""
-        self.P = self.distance.query(X)[0]
-        self.reverse = cKDTree(X).query(self.V0)[1]
+        self.renumber(X, self.distance.query(X)[0])
 
     def renumber(self, X: np.ndarray, P: np.ndarray) -> None:
         """After a remeshing step that changed the vertices to ``X (n',3)``: take ``P (n',3)``, the

@@ -219,19 +219,6 @@ def smallest_eigenpair3(a00, a01, a02, a11, a12, a22, X):
 
 
 @_jit
-def smallest_eigenvectors3(A):
-    """Unit eigenvectors ``(k,3)`` of the smallest eigenvalues of the symmetric matrices ``A (k,3,3)``
-    (:func:`smallest_eigenpair3`; the upper triangle is read)."""
-    k = A.shape[0]
-    out = np.empty((k, 3))
-    x = np.empty(3)
-    for i in range(k):
-        smallest_eigenpair3(A[i, 0, 0], A[i, 0, 1], A[i, 0, 2], A[i, 1, 1], A[i, 1, 2], A[i, 2, 2], x)
-        out[i, 0], out[i, 1], out[i, 2] = x[0], x[1], x[2]
-    return out
-
-
-@_jit
 def smallest_eigenpairs3(A):
     """``(λ (k,), U (k,3))``: the smallest eigenvalue of each symmetric matrix of ``A (k,3,3)`` and
     its unit eigenvector (:func:`smallest_eigenpair3`; the upper triangle is read)."""
@@ -243,6 +230,13 @@ def smallest_eigenpairs3(A):
         lam[i] = smallest_eigenpair3(A[i, 0, 0], A[i, 0, 1], A[i, 0, 2], A[i, 1, 1], A[i, 1, 2], A[i, 2, 2], x)
         out[i, 0], out[i, 1], out[i, 2] = x[0], x[1], x[2]
     return lam, out
+
+
+@_jit
+def smallest_eigenvectors3(A):
+    """Unit eigenvectors ``(k,3)`` of the smallest eigenvalues of the symmetric matrices ``A (k,3,3)``
+    (the vectors of :func:`smallest_eigenpairs3`)."""
+    return smallest_eigenpairs3(A)[1]
 
 
 @_jit
