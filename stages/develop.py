@@ -40,6 +40,10 @@ ARTIFACT = ArtifactSchema(
     metrics={"daf": "area share of interior vertices with |K| < 1e-3",
              "hinge_daf": "area share of interior vertices that are flat (|K| < 1e-3) and hinged (their face "
                           "normals within 1e-4 (squared RMS) of a great circle, Theorem 7.1)",
+             "flow_daf": "DAF after the paper's flow (the last round without a defect penalty)",
+             "flow_hinge_daf": "hinge-DAF after the paper's flow",
+             "presnap_daf": "DAF before the final snap (after the polishing rounds or the hinge finish)",
+             "presnap_hinge_daf": "hinge-DAF before the final snap",
              "hausdorff_over_diag": "Hausdorff distance to the stage input over its bounding-box diagonal",
              "min_angle_deg": "smallest corner angle", "faces": "faces of the developed mesh"})
 
@@ -201,7 +205,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     metrics.update(measure.seam_metrics(Vd, Fd))
     metrics["flat_hinge_fraction"] = measure.flat_hinge_fraction(Xd, Fd, topo)
     metrics["hinge_daf"] = hinge_daf(Xd, Fd)
-    # what each step did: after the last pure-flow round (no defect penalty) and before the snap
+    # what each step did: after the last pure-flow round (no defect penalty), and after the polish
+    # or the hinge finish (before the snap)
     for key, label in (("flow", "flow"), ("polished", "presnap")):
         if key in info:
             Xs, Fs = info.pop(key)

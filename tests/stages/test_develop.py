@@ -117,6 +117,20 @@ def test_seam_aware_schedule_reports_each_step(tmp_path):
     assert len(nonmanifold_edges(art.F)) == 0 and is_consistently_oriented(art.F)
 
 
+def test_pre_snap_metrics_are_taken_after_the_hinge_finish(tmp_path):
+    """presnap_* measure the mesh the snap receives: without a snap they are the final numbers, and
+    the hinge finish changed the mesh since the flow."""
+    V, F = perturbed_sphere(seed=2)
+    art = run_stage(V, F, tmp_path, rounds=[{"max_iterations": 15}], finish="hinge", hinge_iterations=8,
+                    snap_cutoff=0.0, snap_seam_energy=0.01, snap_seam_defect=0.03, seam_min_size=3,
+                    min_angle_deg=3.0)
+    m = art.metrics
+    assert m["hinge_steps"] > 0
+    assert m["presnap_daf"] == pytest.approx(m["daf"], abs=1e-12)
+    assert m["presnap_hinge_daf"] == pytest.approx(m["hinge_daf"], abs=1e-12)
+    assert m["hinge_merit_end"] < m["hinge_merit_start"]
+
+
 def test_developable_input_stops_at_once(tmp_path):
     cyl = trimesh.creation.cylinder(radius=1.0, height=3.0, sections=24)
     side = np.abs(cyl.face_normals[:, 2]) < 1e-6

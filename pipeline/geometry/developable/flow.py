@@ -303,7 +303,7 @@ def flow(V: np.ndarray, F: np.ndarray, settings: FlowSettings, progress=None):
     faces) per step; info has ``steps``, ``evaluations``, ``repairs``, ``stop`` (per-round stop
     reason: "converged", "no_descent" or "max_iterations"), the snap statistics (``snap_*``),
     ``seam_vertices``, the meshes ``flow`` (after the last pure-energy round) and ``polished``
-    (before the snap) as (V, F), and ``face_references (m',3)`` of the result.
+    (after the polishing rounds or the hinge finish, before the snap) as (V, F), and ``face_references (m',3)`` of the result.
 
     BLAS runs single-threaded meanwhile: the flow's BLAS calls are vector dot products (the
     L-BFGS recursion, the snap's residuals), which OpenBLAS splits over threads for long vectors
@@ -338,10 +338,10 @@ def _flow(V: np.ndarray, F: np.ndarray, settings: FlowSettings, progress=None):
             schedule.append((rnd, True))
         r += 1
     V, F, _, (Rv,) = repair_carrying_fields(V, F, settings.min_angle_deg, Rv)
-    info["polished"] = (V.copy(), F.copy())
     seam = None
     if settings.finish == "hinge" and settings.hinge_iterations > 0:
         V, F, Rv, seam = _hinge_finish(settings, V, F, Rv, anchor, info, progress)
+    info["polished"] = (V.copy(), F.copy())   # after the polishing rounds or the hinge finish
     if settings.finish != "none" and settings.snap_cutoff > 0 and settings.snap_iterations > 0:
         V, F, Rv = _snap_finish(settings, V, F, Rv, info, seam)  # the hinge finish's seams, carried
     info["face_references"] = face_references(F, Rv)
