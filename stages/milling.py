@@ -113,7 +113,12 @@ class Config(StageConfig):
     rail_degree: Literal["auto", "cubic", "linear"] = Field("auto", description="rails along the patch: cubic "
                                                             "B-splines; auto = linear for traced patches (their planar "
                                                             "quads), and for edge patches cubic unless that twists more "
-                                                            "than linear rails by over 0.5° (fan strips)")
+                                                            "than linear rails by over 0.5° (fan strips) or more "
+                                                            "than cubic_twist_limit_deg")
+    cubic_twist_limit_deg: float = Field(2.0, gt=0, le=180, description="auto rails: an edge patch keeps cubic "
+                                         "rails only where they twist less than this (the strips' "
+                                         "max_strip_twist_deg, which the linear rails keep) or no more than "
+                                         "its linear rails")
     export_iges: bool = True
 
 
@@ -146,7 +151,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     group = RS.patch_groups(len(patches), links)
     own_u = [R.shared_parameters(p.A, p.B) for p in patches]
     degree = {"auto": None, "cubic": 3, "linear": 1}[config.rail_degree]
-    params, degrees, conflicts = RS.shared_rail_parameters(own_u, R.auto_rail_degrees(patches, own_u, scale, degree),
+    params, degrees, conflicts = RS.shared_rail_parameters(own_u, R.auto_rail_degrees(patches, own_u, scale, degree,
+                                                                                  np.radians(config.cubic_twist_limit_deg)),
                                                            links)
     adj = face_adjacency(F)
     with context.progress(total=len(patches) + 2, desc="ruled surfaces", unit="patch") as bar:

@@ -101,9 +101,10 @@ def has_stationary_rail(A: np.ndarray, B: np.ndarray, rel: float = 1e-6) -> bool
 
 
 def rail_degree_with_less_twist(A: np.ndarray, B: np.ndarray, u: np.ndarray, margin: float = np.radians(0.5),
-                                samples: int = 8) -> int:
+                                samples: int = 8, limit: float = np.inf) -> int:
     """3 (cubic rails) unless the cubic ruled surface through the rulings ``A_i B_i`` twists more than
-    the piecewise-linear one (the planar-quad strips themselves) by over ``margin`` radians, then 1.
+    the piecewise-linear one (the planar-quad strips themselves) by over ``margin`` radians, or more
+    than ``limit`` radians (the strips' own twist limit, which the linear rails keep), then 1.
 
     Interpolating rails with very uneven steps (noisy traced rulings, fans) makes the cubic overshoot
     between rulings, twisting — even folding — a surface whose quads are flat; the linear rails keep
@@ -114,7 +115,7 @@ def rail_degree_with_less_twist(A: np.ndarray, B: np.ndarray, u: np.ndarray, mar
     linear = fit_ruled_patch(A, B, u=u, degree=1)
     tc = ruling_twist(cubic, sample_parameters(cubic.u, samples)).max()
     tl = ruling_twist(linear, sample_parameters(linear.u, samples)).max()
-    return 1 if tc > tl + margin else 3
+    return 1 if tc > min(tl + margin, max(limit, tl)) else 3
 
 
 def fit_ruled_patch(A: np.ndarray, B: np.ndarray, u: np.ndarray | None = None, degree: int | None = 3) -> RuledPatch:
@@ -198,14 +199,16 @@ def strip_patch_rails(arrays, tol_rel: float = 1e-7) -> list[PatchRails]:
     return out
 
 
-def auto_rail_degrees(patches: list[PatchRails], params: list, scale: float, degree: int | None) -> list[int]:
+def auto_rail_degrees(patches: list[PatchRails], params: list, scale: float, degree: int | None,
+                      limit: float = np.inf) -> list[int]:
     """Rail degree of each patch's surface: ``degree`` when given; ``None`` (auto): traced rulings are
     noisy samples of a smooth ruling field and their lengths step with the faces they end in, so cubic
     rails through them overshoot (off the part, twisting): a traced patch keeps its planar-quad strips
     (degree 1, the discrete developable itself); an edge patch gets
-    :func:`rail_degree_with_less_twist` at ``scale`` with its parameters ``params``."""
+    :func:`rail_degree_with_less_twist` at ``scale`` with its parameters ``params`` and twist ``limit``
+    (radians)."""
     return [degree if degree is not None
-            else (1 if p.traced else rail_degree_with_less_twist(p.A * scale, p.B * scale, u))
+            else (1 if p.traced else rail_degree_with_less_twist(p.A * scale, p.B * scale, u, limit=limit))
             for p, u in zip(patches, params)]
 
 

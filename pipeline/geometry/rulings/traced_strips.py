@@ -353,23 +353,31 @@ def _links(A, B, o, ok, max_turn: float, closed: bool) -> np.ndarray:
     return link
 
 
-def strip_normal_angle(A: np.ndarray, B: np.ndarray, closed: bool = False) -> np.ndarray:
-    """``(k,)`` how far the ruled (bilinear) strip between rulings ``j`` and ``j+1`` twists: the largest
-    angle between its normal at corner ``A_j``, ``(A_{j+1} − A_j) × (B_j − A_j)``, and its normals at
-    the other three corners (``a' × r`` on rail A, ``b' × r`` on rail B, with ``r`` either ruling).  0
-    for a planar convex quad; π where the strip folds over (rulings crossing, or a reflex corner,
-    where the rulings in between sweep back).  The last entry wraps round to ruling 0 (used only when
-    ``closed``)."""
+def strip_normal_angle(A: np.ndarray, B: np.ndarray, closed: bool = False, samples: int = 9) -> np.ndarray:
+    """``(k,)`` how far the ruled (bilinear) strip S(s, v) = (1−v) A(s) + v B(s) between rulings ``j``
+    and ``j+1`` twists: the largest angle between two of its normals at the corners (0 for a planar
+    convex quad; π where the strip folds over — rulings crossing, or a reflex corner, where the rulings
+    in between sweep back) and, at ``samples`` rulings r(s) = B(s) − A(s), s ∈ [0, 1], the angle
+    between the normals at the ruling's two ends, ``a' × r(s)`` and ``b' × r(s)`` — the twist the
+    milling stage measures on the surface (:func:`~pipeline.fabrication.ruled_surface.ruling_twist`);
+    the corners alone can miss up to half of it.  The last entry wraps round to ruling 0 (used only
+    when ``closed``)."""
     nxt = (np.arange(len(A)) + 1) % len(A)
     da, db = A[nxt] - A, B[nxt] - B
     r0, r1 = B - A, B[nxt] - A[nxt]
+
+    def angle(m, n):
+        cos = np.einsum("...j,...j->...", m, n) / np.maximum(np.linalg.norm(m, axis=-1) * np.linalg.norm(n, axis=-1),
+                                                            1e-300)
+        return np.arccos(np.clip(cos, -1.0, 1.0))
+
     ref = cross(da, r0)
     out = np.zeros(len(A))
     for n in (cross(db, r0), cross(da, r1), cross(db, r1)):
-        cos = np.einsum("ij,ij->i", ref, n) / np.maximum(np.linalg.norm(ref, axis=1) * np.linalg.norm(n, axis=1),
-                                                        1e-300)
-        out = np.maximum(out, np.arccos(np.clip(cos, -1.0, 1.0)))
-    return out
+        out = np.maximum(out, angle(ref, n))
+    s = np.linspace(0.0, 1.0, samples)[:, None, None]
+    r = (1.0 - s) * r0 + s * r1                       # (samples, k, 3) the strip's rulings
+    return np.maximum(out, angle(np.cross(da, r), np.cross(db, r)).max(axis=0))
 
 
 def strip_mesh_distance(mesh_distance, A: np.ndarray, B: np.ndarray, samples: int = 5) -> np.ndarray:

@@ -48,6 +48,39 @@ def test_strip_twist_and_normal_angle():
     assert TS.strip_normal_angle(A, Br)[0] == pytest.approx(np.pi)
 
 
+def test_strip_normal_angle_is_the_twist_milling_measures_on_the_linear_ruled_surface():
+    """On every strip of slightly twisted random patches the measure bounds the largest angle between
+    the end normals of the bilinear surface's rulings, as the milling stage samples it on the fitted
+    degree-1 B-spline (an independent evaluation), so a patch kept under the limit is milled under it;
+    the corner normals alone fall short of it."""
+    from pipeline.fabrication.ruled_surface import fit_ruled_patch, ruling_twist, sample_parameters
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        k = 5
+        A = np.c_[np.arange(k) * 1.0, np.zeros(k), np.zeros(k)] + rng.normal(0, 0.02, (k, 3))
+        B = A + [0.0, 3.0, 0.0] + rng.normal(0, 0.05, (k, 3))
+        patch = fit_ruled_patch(A, B, degree=1)
+        tw = ruling_twist(patch, sample_parameters(patch.u, 8)).reshape(-1)
+        # a sample at a knot belongs to the span after it (the spline's derivative there); the last
+        # span also owns the end sample
+        per_span = np.array([tw[8 * j:8 * j + (9 if j == k - 2 else 8)].max() for j in range(k - 1)])
+        got = TS.strip_normal_angle(A, B)[:k - 1]
+        assert np.all(got >= per_span - 1e-9)
+    # a traced strip of the developed spot (mm) whose corner normals agree within 1.3° while its
+    # middle rulings twist by 2.5°: the corners alone let it pass a 2° limit
+    A = np.array([[8.156, -19.668, -11.426], [4.063, -22.970, -9.545]])
+    B = np.array([[-7.780, -23.586, -10.203], [-5.484, -26.585, -8.051]])
+    patch = fit_ruled_patch(A, B, degree=1)
+    twist = ruling_twist(patch, sample_parameters(patch.u, 8)).max()
+    corners = max(np.arccos(np.dot(m, n) / np.linalg.norm(m) / np.linalg.norm(n))
+                  for m in [np.cross(A[1] - A[0], B[0] - A[0])]
+                  for n in (np.cross(B[1] - B[0], B[0] - A[0]), np.cross(A[1] - A[0], B[1] - A[1]),
+                            np.cross(B[1] - B[0], B[1] - A[1])))
+    assert corners < np.radians(2.0) < twist
+    assert TS.strip_normal_angle(A, B)[0] == pytest.approx(twist, abs=1e-9)
+
+
 def test_coplanar_rulings_flatten_the_strips_and_respect_the_bound():
     rng = np.random.default_rng(2)
     t = np.linspace(0, 2, 12)
