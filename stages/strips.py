@@ -150,8 +150,9 @@ class Config(StageConfig):
                                     "lie near a great circle: sqrt(smallest/middle eigenvalue) <= this (1: off, "
                                     "the default)")
     max_strip_twist_deg: float = Field(2.0, gt=0, le=180, description="traced patches are built only from "
-                                       "strips whose normals at their corners differ by at most this (ruling "
-                                       "ends nearly coplanar: developable, flank-millable); edge patches are "
+                                       "strips that twist by at most this (the angle between the normals at the two "
+                                       "ends of each of the strip's rulings, as milling measures it on the surface: "
+                                       "developable, flank-millable); edge patches are "
                                        "split where a strip twists more than this (where residual_alignment_deg "
                                        "made bends flat, only where one folds over, past 90°)")
     edge_alignment_deg: float = Field(2.0, gt=0, le=90, description="auto: an edge patch of at most 3 "
