@@ -135,6 +135,9 @@ class Config(StageConfig):
                                        "hinge residuals Σ w (u·N)²")
     hinge_cg_iterations: int = Field(30, ge=1, description="hinge finish: conjugate-gradient iterations per step "
                                      "(an inexact solve damps the step: 30 does better than 60 or 100)")
+    hinge_ruling_flips: bool = Field(False, description="hinge finish: first flip the edges off the seams whose "
+                                     "quad's other diagonal runs closer to the ruling direction (a hinge needs "
+                                     "edges along its ruling, Lemma 7.1)")
 
 
 #: the flow's limit: a 4-1 subdivision quadruples the faces, and at this size one run takes minutes

@@ -24,6 +24,7 @@ from pipeline.geometry.developable.energies import energy, star_topology
 from pipeline.geometry.developable.fidelity import Anchor, input_pull, surface_pull
 from pipeline.geometry.developable.guard import FoldGuard
 from pipeline.geometry.developable.hinge_finish import hinge_finish
+from pipeline.geometry.developable.ruling_flips import ruling_aligned_flips
 from pipeline.geometry.developable.optimize import make_optimizer
 from pipeline.geometry.developable.penalties import defect_penalty, face_references, orientation_penalty
 from pipeline.geometry.developable.seams import finish_seam_mask
@@ -86,6 +87,7 @@ class FlowSettings(Protocol):
     hinge_iterations: int       # the hinge finish's Levenberg–Marquardt steps
     hinge_defect_weight: float  # its ρ: weight of Σ K² against the hinge residuals
     hinge_cg_iterations: int    # conjugate-gradient iterations per step
+    hinge_ruling_flips: bool    # flip edges towards the ruling field before the hinge finish
 
 
 def objective(F: np.ndarray, n: int, energy_name: str, energy_weight: float = 1.0, *, orientation=None,
@@ -278,10 +280,14 @@ def _snap_finish(settings: FlowSettings, V, F, Rv, info, seam=None):
 
 def _hinge_finish(settings: FlowSettings, V, F, Rv, anchor, info, progress):
     """The hinge finish (:func:`~pipeline.geometry.developable.hinge_finish.hinge_finish`) with the
-    seams fixed as for the snap (:func:`finish_seam_mask` with the last round's energy)."""
+    seams fixed as for the snap (:func:`finish_seam_mask` with the last round's energy), after the
+    edge flips towards the rulings (:func:`~.ruling_flips.ruling_aligned_flips`) when
+    ``hinge_ruling_flips``."""
     seam = finish_seam_mask(V, F, settings.rounds[-1].energy, settings.snap_seam_energy,
                             settings.snap_seam_defect, settings.seam_min_size, settings.seam_thinning)
     info["snap_seam_vertices"] = int(seam.sum())
+    if settings.hinge_ruling_flips:
+        F, info["hinge_ruling_flips"] = ruling_aligned_flips(V, F, seam, settings.min_angle_deg)
     V, F, seam, Rv, stats = hinge_finish(V, F, seam, settings, anchor=anchor, Rv=Rv, progress=progress)
     info.update(stats)
     return V, F, Rv, seam

@@ -18,7 +18,8 @@ half-edges) at the start of every batch:
   regions, so their checks stay valid when all are applied at once.
 * **flip** (:func:`flip_edges`) — interior edges whose flip lowers ``Σ (valence − target)²``
   (target 6 inside, 4 on the boundary) or, in clean-up, non-Delaunay edges (opposite angles
-  summing to more than π) are flipped in batches whose winners share no vertex.
+  summing to more than π), or, on a developed mesh, edges whose quad's other diagonal runs closer
+  to the ruling direction, are flipped in batches whose winners share no vertex.
 
 Collapses use the link condition and never merge two boundary vertices across an interior edge,
 and boundary loops of three edges are never shortened, so genus and boundary loop count are
@@ -385,14 +386,34 @@ def collapse_edges(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_ne
     return V, F, flags, total
 
 
+def _ruling_alignment_gain(R, a, b, c, d, V):
+    """``(k,)``: |ê_cd · r| − |ê_ab · r| for the quads (a, b, c, d), r the mean of the unit directions
+    ``R`` at the four corners, each turned to agree with ``R[a]`` (they are axes, not vectors)."""
+    r = R[a].copy()
+    for x in (b, c, d):
+        s = np.where(np.einsum("ij,ij->i", R[x], R[a]) < 0, -1.0, 1.0)
+        r += s[:, None] * R[x]
+    r /= np.maximum(np.linalg.norm(r, axis=1), 1e-300)[:, None]
+
+    def along(p, q):
+        e = V[q] - V[p]
+        return np.abs(np.einsum("ij,ij->i", e, r)) / np.maximum(np.linalg.norm(e, axis=1), 1e-300)
+
+    return along(c, d) - along(a, b)
+
+
 def flip_edges(V, F, mode="valence", normal_cos=math.cos(math.radians(40)), rounds=20, min_angle_keep=math.radians(25),
-               max_dihedral_cos=math.cos(math.radians(30)), max_error=None, edge_filter=None):
+               max_dihedral_cos=math.cos(math.radians(30)), max_error=None, edge_filter=None, ruling=None,
+               margin=0.0):
     """Batched edge flips of interior edges; returns ``(F, number of flips)`` (``V`` is not moved).
 
     ``mode="valence"`` (Botsch–Kobbelt): flip where ``Σ (valence − target)²`` over the four
     vertices drops (target 6 inside, 4 on the boundary) and the smallest angle of the two new faces
     is at least ``min(old smallest, min_angle_keep)``; ``mode="delaunay"``: flip where the two
-    angles opposite the edge sum to more than π. Always: never across a crease (normals of the two
+    angles opposite the edge sum to more than π; ``mode="ruling"``: flip edge ab of the quad
+    (a, b, c, d) to cd where ``|ê_cd · r| − |ê_ab · r| > margin``, r the sign-aligned mean over the
+    four vertices of ``ruling(V, F) (n,3)`` (unit directions, sign arbitrary, re-evaluated every
+    round), with the angle rule of "valence". Always: never across a crease (normals of the two
     faces at a cosine below ``max_dihedral_cos``), the new faces non-degenerate and within
     ``normal_cos`` of the mean normal of the old ones, and, with ``max_error``, the old edge's
     midpoint within ``max_error`` of the new faces. ``edge_filter(V, F, T) -> (ne,) bool``
@@ -421,7 +442,10 @@ def flip_edges(V, F, mode="valence", normal_cos=math.cos(math.radians(40)), roun
         Pa, Pb, Pc, Pd = V[a], V[b], V[c], V[d]
         # corner angles of the two faces of the edge, starting at the corners opposite it
         th1, th2 = triangle_corner_angles(Pc, Pa, Pb), triangle_corner_angles(Pd, Pb, Pa)
-        if mode == "valence":
+        if mode == "ruling":
+            gain = _ruling_alignment_gain(ruling(V, F), a, b, c, d, V) - margin
+            ok &= gain > 0
+        elif mode == "valence":
             tgt = np.where(T.bvert, 4, 6)
             dev = lambda x, dx: (val[x] + dx - tgt[x]) ** 2  # noqa: E731
             before = dev(a, 0) + dev(b, 0) + dev(c, 0) + dev(d, 0)
@@ -451,7 +475,7 @@ def flip_edges(V, F, mode="valence", normal_cos=math.cos(math.radians(40)), roun
             ln = np.linalg.norm(mm, axis=1)
             ok &= np.einsum("ij,ij->i", mm, navg) > normal_cos * np.maximum(ln, 1e-300)
             ok &= ln > 0
-        if mode == "valence":
+        if mode in ("valence", "ruling"):
             old_min = np.minimum(th1.min(axis=1), th2.min(axis=1))
             new_min = np.minimum(triangle_corner_angles(Pa, Pd, Pc).min(axis=1),
                                  triangle_corner_angles(Pd, Pb, Pc).min(axis=1))

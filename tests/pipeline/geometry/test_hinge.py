@@ -122,3 +122,30 @@ def test_star_planes_are_the_smallest_eigenpairs_of_the_normal_moments():
     used = np.unique(Ff)
     assert np.all(lam[used] < 1e-15) and np.allclose(u[used, 2], 0.0, atol=1e-12)
     assert np.allclose(np.linalg.norm(u[used], axis=1), 1.0)
+
+
+def test_ruling_aligned_flips_make_an_irregular_cylinder_hinged_without_moving_a_vertex():
+    """Lemma 7.1 from the other side: on an exact cylinder triangulated irregularly, flipping each
+    quad to the diagonal closer to the axis (the ruling) turns many stars into hinges though no
+    vertex moves; the flips keep the angle floor and spare the seams."""
+    from pipeline.geometry.core.quantities import angle_statistics
+    from pipeline.geometry.developable.ruling_flips import ruling_aligned_flips
+
+    V, F = rm.random_cylinder(80, 32)
+    seam = np.zeros(len(V), dtype=bool)
+    G, flips = ruling_aligned_flips(V, F, seam, min_angle_deg=3.0, max_error=1.0)
+    assert flips > 0 and len(G) == len(F)
+    assert hinge_daf(V, G) > hinge_daf(V, F) + 0.25
+    assert angle_statistics(V, G)["min"] >= min(3.0, angle_statistics(V, F)["min"]) - 1e-9
+    E = np.sort(np.vstack([G[:, [0, 1]], G[:, [1, 2]], G[:, [2, 0]]]), axis=1)
+    d = V[E[:, 1]] - V[E[:, 0]]
+    along_axis = np.abs(d[:, 2]) / np.linalg.norm(d, axis=1)
+    E0 = np.sort(np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    d0 = V[E0[:, 1]] - V[E0[:, 0]]
+    assert np.mean(along_axis > 0.95) > np.mean(np.abs(d0[:, 2]) / np.linalg.norm(d0, axis=1) > 0.95)
+    # seams are never touched: with every vertex a seam nothing flips
+    H, none = ruling_aligned_flips(V, F, np.ones(len(V), dtype=bool), min_angle_deg=3.0, max_error=1.0)
+    assert none == 0 and np.array_equal(H, F)
+    # and the flipped mesh is still a consistently oriented manifold of the same genus
+    from pipeline.geometry.core.topology import genus, is_consistently_oriented, nonmanifold_edges
+    assert len(nonmanifold_edges(G)) == 0 and is_consistently_oriented(G) and genus(G) == genus(F)
