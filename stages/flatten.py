@@ -16,7 +16,7 @@ the details; every change of the cut re-flattens only the pieces it changed):
    resort split the piece into its triangles; a piece left bad stops the run with a message naming it;
 7. join neighbouring pieces, smallest first, while their union flattens overlap-free within
    ``stretch_limit`` (``join_pieces``);
-8. optionally (``fair_outlines``, off by default), fair the outlines
+8. (``fair_outlines``, on by default) fair the outlines
    (:mod:`pipeline.geometry.parameterization.fairing`): hand the
    corner fans of teeth of a zigzag seam to the piece on the other side while that lowers the summed
    outline turn and both pieces stay overlap-free within ``stretch_limit``, then relax the seam
@@ -155,9 +155,9 @@ class Config(StageConfig):
                                             "a joined crease is folded on the score line the sheets stage draws "
                                             "there instead of glued with tabs, and folds up to a right angle "
                                             "are ordinary ones; null: any fold")
-    fair_outlines: bool = Field(False, description="last, smooth the outlines (off by default: on the bundled "
-                                "meshes it lowers the outline turn by 6-7°, but the sheets' bottom-left placer then "
-                                "fills the first sheet less, docs/decisions.md): where a seam between two pieces "
+    fair_outlines: bool = Field(True, description="last, smooth the outlines (mean turn per outline vertex on "
+                                "spot, bunny, mountain and the design cage 27 / 27 / 23 / 18° -> 19 / 19 / 14 / 9°, "
+                                "docs/decisions.md): where a seam between two pieces "
                                 "zigzags, hand the corner fan of a piece that juts out (1 to fair_max_fan faces) to "
                                 "the other piece when that lowers the summed turn of the outlines and both still "
                                 "flatten overlap-free within stretch_limit; cones (|K| above crack_angle_tolerance), "

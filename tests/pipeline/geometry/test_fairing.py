@@ -226,7 +226,7 @@ def test_the_flatten_stage_fairs_the_outlines_when_asked(tmp_path):
         cfg = flatten.Config(fair_outlines=on, min_piece_faces=5, reglue_cracks=False, join_pieces=False)
         out[on] = flatten.run({"cut": art}, cfg,
                               StageContext(workdir=tmp_path, quiet=True)).metrics
-    assert flatten.Config().fair_outlines is False
+    assert flatten.Config().fair_outlines is True     # on by default since the nester changed (decisions)
     assert out[False]["outline_fans_moved"] == 0 and out[True]["outline_fans_moved"] > 0
     assert out[True]["seam_vertex_moves"] > 0
     assert out[True]["outline_turn_mean_deg"] < 0.7 * out[False]["outline_turn_mean_deg"]
