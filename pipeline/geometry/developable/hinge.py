@@ -21,9 +21,9 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
-from pipeline.geometry.core.quantities import angle_defect, vertex_areas, vertex_normal_moments
+from pipeline.geometry.core.quantities import angle_defect, face_normals_unnormalized, row_norms, vertex_areas
 from pipeline.geometry.developable.defect import interior_vertex_mask
-from pipeline.geometry.developable.kernels import smallest_eigenpairs3
+from pipeline.geometry.developable.kernels import area_normal_moments, smallest_eigenpairs3
 
 __all__ = ["HINGE_LAMBDA", "FLAT_K", "star_planes", "hinge_mask", "hinge_daf", "StarPlaneResiduals",
            "star_plane_residuals"]
@@ -38,8 +38,20 @@ def star_planes(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(λ (n,), u (n,3))``: the smallest eigenvalue of each star's area-weighted normal second
     moment and its unit eigenvector (the pole of the best-fit great circle, sign arbitrary), by the
     energies' cyclic Jacobi solver (:func:`~.kernels.smallest_eigenpairs3`; ~10× faster than a
-    batched LAPACK ``eigh``)."""
-    lam, u = smallest_eigenpairs3(np.ascontiguousarray(vertex_normal_moments(V, F, weighting="area")))
+    batched LAPACK ``eigh``). The moments are
+    :func:`~pipeline.geometry.core.quantities.vertex_normal_moments` (``weighting="area"``), bit for
+    bit, summed in one compiled pass (:func:`~.kernels.area_normal_moments`)."""
+    V = np.asarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    nf = face_normals_unnormalized(V, F)
+    length = row_norms(nf)
+    N = np.divide(nf, length[:, None], out=np.zeros_like(nf), where=length[:, None] > 0)
+    return _planes_of_moments(area_normal_moments(F, N, 0.5 * length, len(V)))
+
+
+def _planes_of_moments(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(λ (n,), u (n,3))`` of the moments ``M (n,3,3)``: the smallest eigenpairs, λ clipped at 0."""
+    lam, u = smallest_eigenpairs3(M)
     return np.maximum(lam, 0.0), u
 
 
@@ -70,8 +82,11 @@ class StarPlaneResiduals(NamedTuple):
     lam: np.ndarray
 
 
-def star_plane_residuals(X: np.ndarray, F: np.ndarray, active: np.ndarray) -> StarPlaneResiduals:
-    """:class:`StarPlaneResiduals` of the vertices in ``active (n,) bool``.
+def star_plane_residuals(X: np.ndarray, F: np.ndarray, active: np.ndarray,
+                         planes: tuple[np.ndarray, np.ndarray] | None = None) -> StarPlaneResiduals:
+    """:class:`StarPlaneResiduals` of the vertices in ``active (n,) bool``; ``planes``: the
+    ``(λ, u)`` of :func:`star_planes` at ``X``, when already computed (the finish's line search
+    evaluated them at the accepted trial).
 
     With n_f = e1 × e2 (e1 = x_b − x_a, e2 = x_c − x_a), N_f = n_f/|n_f|: ∂r/∂n_f = (u − r N_f)/|n_f|
     =: g, hence ∇_b r = e2 × g, ∇_c r = g × e1, ∇_a r = −∇_b r − ∇_c r."""
@@ -82,8 +97,8 @@ def star_plane_residuals(X: np.ndarray, F: np.ndarray, active: np.ndarray) -> St
     length = np.maximum(np.linalg.norm(nf, axis=1), 1e-300)
     N = nf / length[:, None]
     area = 0.5 * length
-    lam, U = smallest_eigenpairs3(np.ascontiguousarray(vertex_normal_moments(X, F, weighting="area", normals=N)))
-    lam = np.maximum(lam, 0.0)
+    Fc = np.ascontiguousarray(F, dtype=np.int64)
+    lam, U = _planes_of_moments(area_normal_moments(Fc, N, area, n)) if planes is None else planes
     star_area = np.bincount(F.ravel(), weights=np.repeat(area, 3), minlength=n)
     corner = np.flatnonzero(active[F].ravel())
     rv, rf = F.ravel()[corner], corner // 3

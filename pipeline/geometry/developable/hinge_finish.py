@@ -32,6 +32,7 @@ from pipeline.geometry.developable.defect import DefectJacobian, interior_vertex
 from pipeline.geometry.developable.fidelity import Anchor, pull_gauss_newton
 from pipeline.geometry.developable.guard import FoldGuard
 from pipeline.geometry.developable.hinge import star_plane_residuals, star_planes
+from pipeline.geometry.developable.kernels import normal_matvec
 from pipeline.geometry.developable.penalties import face_references
 from pipeline.geometry.remeshing.small_angles import repair_carrying_fields
 
@@ -67,12 +68,18 @@ def hinge_merit(X: np.ndarray, F: np.ndarray, active: np.ndarray, rho: float, fi
     """The finish's objective at ``X``: ½ Σ_active λ_v + ½ ρ Σ_active K² (+ the halved pull), where
     λ_v = min_u Σ_f w (u·N_f)² (:func:`~.hinge.star_planes`): the residuals' sum of squares at the
     best-fit great circles of ``X``."""
-    lam, _ = star_planes(X, F)
+    return _merit_and_planes(X, F, active, rho, fidelity, anchor)[0]
+
+
+def _merit_and_planes(X, F, active, rho, fidelity, anchor):
+    """``(e, (λ, u))``: :func:`hinge_merit` at ``X`` and the star planes it measured
+    (:func:`~.hinge.star_planes`), which the next step's residuals reuse when ``X`` is accepted."""
+    lam, u = star_planes(X, F)
     K = 2 * np.pi - angle_sums(X, F, len(X))
     e = 0.5 * float(lam[active].sum()) + 0.5 * rho * float(K[active] @ K[active])
     if anchor is not None and fidelity > 0:
         e += pull_gauss_newton(X, F, fidelity, anchor)[0]
-    return e
+    return e, (lam, u)
 
 
 def _column_sums_of_squares(J: sp.csr_matrix, w: np.ndarray | None = None) -> np.ndarray:
@@ -83,46 +90,52 @@ def _column_sums_of_squares(J: sp.csr_matrix, w: np.ndarray | None = None) -> np
     return np.bincount(J.indices, weights=sq, minlength=J.shape[1])
 
 
-def normal_equations(X, F, active, rho, fidelity, anchor, defect: DefectJacobian):
+def normal_equations(X, F, active, rho, fidelity, anchor, defect: DefectJacobian, planes=None):
     """The Gauss–Newton model of the finish's objective at ``X``: ``(apply, diagonal, g)`` with
-    ``apply(x)`` = H x for H = JᵀWJ + ρ J_KᵀJ_K + the pull's 3×3 blocks (J, W: the star-plane
-    residuals' Jacobian and weights, J_K: the angle defects' Jacobian, rows of ``active``),
-    ``diagonal (3n,)`` = diag(H) and ``g (3n,)`` = Jᵀ W r + ρ J_Kᵀ K (+ the pull's gradient).
+    ``apply(x, μ=0)`` = (H + μ I) x for H = JᵀWJ + ρ J_KᵀJ_K + the pull's 3×3 blocks (J, W: the
+    star-plane residuals' Jacobian and weights, J_K: the angle defects' Jacobian, rows of
+    ``active``), ``diagonal (3n,)`` = diag(H) and ``g (3n,)`` = Jᵀ W r + ρ J_Kᵀ K (+ the pull's
+    gradient). ``planes``: the star planes at ``X``, when known (:func:`~.hinge.star_plane_residuals`).
 
-    H is applied without being formed: two sparse products each way cost about one product with
-    H, and forming H cost as much as the whole conjugate-gradient solve."""
+    H is applied without being formed (forming it cost as much as the whole conjugate-gradient
+    solve), by one compiled pass over the rows of J and J_K (:func:`~.kernels.normal_matvec`, the
+    same bits as the four scipy products it replaces at about a third of their time)."""
     n = len(X)
-    res = star_plane_residuals(X, F, active)
+    res = star_plane_residuals(X, F, active, planes)
     K, JK = defect(X)
     rows = np.flatnonzero(active)
     Jk = JK[rows]
     J, w = res.J, res.w
     diagonal = _column_sums_of_squares(J, w) + rho * _column_sums_of_squares(Jk)
     g = J.T @ (w * res.r) + rho * (Jk.T @ K[rows])
-    Hf = None
+    Hf = np.zeros((0, 3, 3))
     if anchor is not None and fidelity > 0:
         _, Hf, gf = pull_gauss_newton(X, F, fidelity, anchor)
         diagonal = diagonal + np.einsum("nii->ni", Hf).ravel()
         g = g + gf.ravel()
+    # J's rows: nine entries, three vertices' coordinates (star_plane_residuals builds them so)
+    blocks = np.ascontiguousarray(J.data.reshape(-1, 9))
+    cols = np.ascontiguousarray(J.indices.reshape(-1, 9)[:, ::3], dtype=np.uint64)
+    Kd, Ki, Kp = Jk.data, Jk.indices.astype(np.uint64), Jk.indptr.astype(np.uint64)
+    Hf, w = np.ascontiguousarray(Hf, dtype=np.float64), np.ascontiguousarray(w, dtype=np.float64)
 
-    def apply(x):
-        y = J.T @ (w * (J @ x)) + rho * (Jk.T @ (Jk @ x))
-        if Hf is not None:
-            y += np.einsum("nij,nj->ni", Hf, x.reshape(n, 3)).ravel()
-        return y
+    def apply(x, damping=0.0):
+        return normal_matvec(blocks, cols, w, Kd, Ki, Kp, float(rho), Hf, float(damping),
+                             np.ascontiguousarray(x, dtype=np.float64))
 
     return apply, diagonal, g
 
 
-def _step(X, F, active, rho, settings, anchor, mu, defect: DefectJacobian):
+def _step(X, F, active, rho, settings, anchor, mu, defect: DefectJacobian, planes=None):
     """The Levenberg–Marquardt step δ (n,3) at X: (H + μ mean(diag H) I) δ = −g
     (:func:`normal_equations`) by conjugate gradients, Jacobi-preconditioned, at most
-    ``hinge_cg_iterations`` iterations; ``defect``: the angle defects' Jacobian on this connectivity."""
+    ``hinge_cg_iterations`` iterations; ``defect``: the angle defects' Jacobian on this
+    connectivity; ``planes``: the star planes at X, when known."""
     n = len(X)
-    apply, diagonal, g = normal_equations(X, F, active, rho, settings.fidelity, anchor, defect)
+    apply, diagonal, g = normal_equations(X, F, active, rho, settings.fidelity, anchor, defect, planes)
     damping = mu * float(diagonal.mean())
     diagonal = diagonal + damping
-    M = spla.LinearOperator((3 * n, 3 * n), matvec=lambda x: apply(x) + damping * x, dtype=np.float64)
+    M = spla.LinearOperator((3 * n, 3 * n), matvec=lambda x: apply(x, damping), dtype=np.float64)
     P = spla.LinearOperator((3 * n, 3 * n), matvec=lambda x: x / diagonal, dtype=np.float64)
     delta, _ = spla.cg(M, -g, rtol=1e-9, maxiter=settings.hinge_cg_iterations, M=P)
     return delta.reshape(n, 3)
@@ -170,16 +183,20 @@ def hinge_finish(X: np.ndarray, F: np.ndarray, seam: np.ndarray, settings: Hinge
     mu, accepted, rejected = 0.1, 0, 0
     if anchor is not None:
         anchor.refresh(X)
-    merit_start, e_next, defect, changed = None, None, None, False
+    merit_start, e_next, defect, changed, planes = None, None, None, False, None
     for _ in range(settings.hinge_iterations):
         n = len(X)
         active = _active(F, n, seam)
-        # the accepted trial's merit is this step's start unless the repair or a refresh changed it
-        e0 = hinge_merit(X, F, active, rho, settings.fidelity, anchor) if e_next is None else e_next
+        # the accepted trial's merit (and star planes) is this step's start unless the repair or a
+        # refresh changed it
+        if e_next is None:
+            e0, planes = _merit_and_planes(X, F, active, rho, settings.fidelity, anchor)
+        else:
+            e0 = e_next
         merit_start = e0 if merit_start is None else merit_start
         if defect is None or changed:   # connectivity tables, rebuilt when a repair changed F
             defect, guard = DefectJacobian(F, n), FoldGuard(F, 180.0, check_folds=True)
-        delta = _step(X, F, active, rho, settings, anchor, mu, defect)
+        delta = _step(X, F, active, rho, settings, anchor, mu, defect, planes)
         N0 = face_normals(X, F)
         refs = face_references(F, Rv) if Rv is not None else None
         guard.set(X.ravel())
@@ -187,7 +204,8 @@ def hinge_finish(X: np.ndarray, F: np.ndarray, seam: np.ndarray, settings: Hinge
         e_next = None
         while t > 1e-3:
             Xt = damage_free_trial(X, F, delta, t, N0, refs, guard)
-            e_trial = hinge_merit(Xt, F, active, rho, settings.fidelity, anchor) if Xt is not None else np.inf
+            e_trial, planes_trial = (_merit_and_planes(Xt, F, active, rho, settings.fidelity, anchor)
+                                     if Xt is not None else (np.inf, None))
             if e_trial < e0:
                 ok = True
                 break
@@ -198,7 +216,7 @@ def hinge_finish(X: np.ndarray, F: np.ndarray, seam: np.ndarray, settings: Hinge
         if not ok:
             rejected += 1
             mu *= 4.0
-            e_next, changed = e0, False   # X and F are unchanged
+            e_next, changed = e0, False   # X and F (and so the planes) are unchanged
             continue
         accepted += 1
         mu = max(mu / 2.0, 1e-2) if t == 1.0 else mu
@@ -210,6 +228,7 @@ def hinge_finish(X: np.ndarray, F: np.ndarray, seam: np.ndarray, settings: Hinge
         elif anchor is not None and changed:   # closest points carried, refreshed on schedule
             anchor.renumber(X, P)
         e_next = None if changed or refreshed else e_trial
+        planes = None if changed else planes_trial   # the planes do not depend on the anchor
     active = _active(F, len(X), seam)
     stats = {"hinge_steps": accepted, "hinge_rejected": rejected,
              "hinge_merit_start": float(merit_start or 0.0),

@@ -565,3 +565,90 @@ def cov_enhanced_adjoints(n, active, cidx, cv, theta, p1, p2, e1, e2):
         for x in range(3):
             gNt[x, t] = s * (x1[v] * e1[v, x] + x2[v] * e2[v, x])
     return E, gNt, gtheta
+
+
+@_jit
+def _add_row_block_gram(blocks, cols, w, x, out):
+    """``out += Jᵀ (w ∘ (J x))`` for a matrix J whose row i has nine entries ``blocks[i] (9,)`` in
+    the columns ``cols[i, a] + d`` (a, d = 0..2: three vertices' three coordinates, in that order;
+    the star-plane residuals' Jacobian). ``(J x)_i`` is summed in that order from 0 (as scipy's
+    ``csr_matvec``) and scattered in the same order (as its ``csc_matvec`` of ``Jᵀ``): the same
+    bits as ``J.T @ (w * (J @ x))``. ``cols`` unsigned: numba then skips negative-index handling."""
+    for i in range(cols.shape[0]):
+        t = 0.0
+        for a in range(3):
+            c = cols[i, a]
+            t += blocks[i, 3 * a] * x[c]
+            t += blocks[i, 3 * a + 1] * x[c + 1]
+            t += blocks[i, 3 * a + 2] * x[c + 2]
+        t = w[i] * t
+        for a in range(3):
+            c = cols[i, a]
+            out[c] += blocks[i, 3 * a] * t
+            out[c + 1] += blocks[i, 3 * a + 1] * t
+            out[c + 2] += blocks[i, 3 * a + 2] * t
+
+
+@_jit
+def _add_csr_gram(data, indices, indptr, x, out):
+    """``out += Jᵀ (J x)`` for the CSR matrix ``J = (data, indices, indptr)`` (unsigned indices),
+    row by row in storage order: the same bits as ``J.T @ (J @ x)`` in scipy."""
+    for i in range(indptr.shape[0] - 1):
+        t = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            t += data[k] * x[indices[k]]
+        for k in range(indptr[i], indptr[i + 1]):
+            out[indices[k]] += data[k] * t
+
+
+@_jit
+def normal_matvec(blocks, cols, w, Kd, Ki, Kp, rho, H, damping, x):
+    """The hinge finish's damped Gauss–Newton product ``y = (JᵀWJ + ρ J_KᵀJ_K + H_pull + μ I) x``
+    in one call, without the temporaries of four scipy products.
+
+    ``J`` (``blocks (k,9)``, ``cols (k,3)``, see :func:`_add_row_block_gram`), ``W = diag(w)``: the
+    star-plane residuals' Jacobian and weights; ``J_K = (Kd, Ki, Kp)``: the active rows of the
+    angle defects' CSR Jacobian (unsigned indices); ``H (n,3,3)``: the pull's per-vertex blocks
+    (``(0,3,3)``: no pull); ``damping`` μ; ``x (3n,)``. Evaluated as
+    ``(JᵀWJx + ρ (J_KᵀJ_Kx)) + Hx`` then ``+ μx``, in the order of the numpy/scipy expression it
+    replaces (same bits)."""
+    m = x.shape[0]
+    a = np.zeros(m)
+    b = np.zeros(m)
+    _add_row_block_gram(blocks, cols, w, x, a)
+    _add_csr_gram(Kd, Ki, Kp, x, b)
+    y = np.empty(m)
+    for c in range(m):
+        y[c] = a[c] + rho * b[c]
+    for v in range(H.shape[0]):
+        for i in range(3):
+            # (h0 x0 + h2 x2) + h1 x1: how numpy's einsum sums this length-3 contraction (two
+            # accumulators, added at the end), kept so that the finish's steps stay the same bits
+            y[3 * v + i] += (H[v, i, 0] * x[3 * v] + H[v, i, 2] * x[3 * v + 2]) + H[v, i, 1] * x[3 * v + 1]
+    for c in range(m):
+        y[c] = y[c] + damping * x[c]
+    return y
+
+@_jit
+def area_normal_moments(F, N, area, n):
+    """``(n,3,3)``: ``M_v = Σ_{f∋v} A_f N_f N_fᵀ / max(Σ_{f∋v} A_f, 1e-300)`` (the area-weighted
+    normal second moment of :func:`pipeline.geometry.core.quantities.vertex_normal_moments`) for
+    the faces ``F (m,3)`` with unit normals ``N (m,3)`` and areas ``area (m,)``. Summed corner 0
+    of every face first, then corner 1, then 2, each term ``(N_a N_b) A_f`` — the order and
+    rounding of that function's ``np.bincount`` sums (same bits)."""
+    T = np.zeros((n, 9))
+    total = np.zeros(n)
+    for c in range(3):
+        for f in range(F.shape[0]):
+            v = F[f, c]
+            for p in range(3):
+                for q in range(3):
+                    T[v, 3 * p + q] += (N[f, p] * N[f, q]) * area[f]
+            total[v] += area[f]
+    M = np.empty((n, 3, 3))
+    for v in range(n):
+        d = max(total[v], 1e-300)
+        for p in range(3):
+            for q in range(3):
+                M[v, p, q] = T[v, 3 * p + q] / d
+    return M
