@@ -15,6 +15,7 @@ import scipy.sparse as sp
 
 from pipeline.geometry.core.quantities import angle_sums, corner_angles, cross, face_normals
 from pipeline.geometry.core.topology import boundary_vertex_mask
+from pipeline.geometry.developable.kernels import defect_jacobian_values
 
 __all__ = ["interior_vertex_mask", "angle_defect_all", "corner_angle_gradients", "DefectJacobian", "defect_jacobian"]
 
@@ -55,34 +56,32 @@ class DefectJacobian:
     """The angle defects and their sparse Jacobian ∂K/∂x (:func:`defect_jacobian`) for one
     connectivity ``F (m,3)`` on ``n`` vertices, the sparsity pattern built once: an evaluation
     then only computes the corner-angle gradients and sums the entries of each pattern slot
-    (``bincount``), instead of a COO → CSR conversion with its sort (~5× the cost at 24k faces)."""
+    (:func:`~.kernels.defect_jacobian_values`, in the order ``np.bincount`` did), instead of a
+    COO → CSR conversion with its sort (~5× the cost at 24k faces)."""
 
     def __init__(self, F: np.ndarray, n: int):
         self.F, self.n = F, n
-        rows, cols = [], []
+        # the entries of corner i (vertex F[:, i]) in the columns of its face's vertices F[:, i],
+        # F[:, i+1], F[:, i+2], three coordinates each, in the order __call__ lists their values;
+        # the pattern slots are sorted by (row, column): the vertex pairs (row v, column vertex u),
+        # found once per pair (a third of the entries to sort), each spread over u's coordinates
+        pairs = []
         for i in range(3):
             j, k = (i + 1) % 3, (i + 2) % 3
             for col in (F[:, i], F[:, j], F[:, k]):
-                for d in range(3):
-                    rows.append(F[:, i])
-                    cols.append(3 * col + d)
-        key = np.concatenate(rows) * (3 * n) + np.concatenate(cols)
-        slots, self.slot = np.unique(key, return_inverse=True)
-        self.indices = slots % (3 * n)
-        self.indptr = np.searchsorted(slots // (3 * n), np.arange(n + 1))
+                pairs.append(F[:, i].astype(np.int64) * n + col)
+        uv, pair_slot = np.unique(np.stack(pairs), return_inverse=True)   # (9, m) pairs in that order
+        self.slot = (3 * pair_slot.reshape(9, 1, -1) + np.arange(3)[:, None]).ravel()
+        self.indices = (3 * (uv % n)[:, None] + np.arange(3)).ravel()
+        self.indptr = 3 * np.searchsorted(uv // n, np.arange(n + 1))
 
     def __call__(self, X: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
         """``(K (n,), J (n, 3n))`` at the positions ``X (n,3)``."""
         F = self.F
         K = angle_defect_all(X, F, corner_angles(X, F))
         Gj, Gk = corner_angle_gradients(X, F)
-        vals = []
-        for i in range(3):
-            gj, gk = Gj[:, i], Gk[:, i]
-            for gv in (gj + gk, -gj, -gk):  # ∇K = −∇θ, at the corner's vertex and the next two
-                for d in range(3):
-                    vals.append(gv[:, d])
-        data = np.bincount(self.slot, weights=np.concatenate(vals), minlength=len(self.indices))
+        # ∇K = −∇θ, at the corner's vertex and the next two, summed into the slots
+        data = defect_jacobian_values(Gj, Gk, self.slot, len(self.indices))
         return K, sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, 3 * self.n))
 
 

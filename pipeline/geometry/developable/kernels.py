@@ -652,3 +652,30 @@ def area_normal_moments(F, N, area, n):
             for q in range(3):
                 M[v, p, q] = T[v, 3 * p + q] / d
     return M
+
+
+@_jit
+def defect_jacobian_values(Gj, Gk, slot, nslots):
+    """``(nslots,)``: the entries of the angle defects' sparse Jacobian ∂K/∂x, summed into the
+    pattern slots ``slot`` of :class:`~pipeline.geometry.developable.defect.DefectJacobian`.
+
+    ``Gj, Gk (m,3,3)``: the corner-angle gradients (C.3); corner i of face f contributes
+    ∇K = −∇θ: ``Gj + Gk`` at its own vertex, ``−Gj`` and ``−Gk`` at the next two, coordinate by
+    coordinate. The terms are added in the order (corner, vertex, coordinate, face) in which that
+    class lists them for ``np.bincount`` (same bits)."""
+    m = Gj.shape[0]
+    data = np.zeros(nslots)
+    e = 0
+    for i in range(3):
+        for which in range(3):
+            for d in range(3):
+                for f in range(m):
+                    if which == 0:
+                        val = Gj[f, i, d] + Gk[f, i, d]
+                    elif which == 1:
+                        val = -Gj[f, i, d]
+                    else:
+                        val = -Gk[f, i, d]
+                    data[slot[e]] += val
+                    e += 1
+    return data
