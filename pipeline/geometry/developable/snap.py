@@ -73,9 +73,11 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
 
     def damage_tests(Xt, Nt, N0, angles=None):
         """The face damage tests of a trial Xt (normals Nt, corner angles ``angles`` when already
-        computed), lazily, one ``(m,) bool`` per test: too thin, turned too far since the iteration
-        began (normals N0) or since the snap began, inverted, on a new fold, too far moved."""
+        computed; Nt None: computed after the first test, which most rejected trials fail), lazily,
+        one ``(m,) bool`` per test: too thin, turned too far since the iteration began (normals N0)
+        or since the snap began, inverted, on a new fold, too far moved."""
         yield (corner_angles(Xt, F) if angles is None else angles).min(axis=1) < thr
+        Nt = face_normals(Xt, F) if Nt is None else Nt
         yield (Nt * N0).sum(axis=1) < cos_turn
         yield (Nt * N_start).sum(axis=1) < cos_total
         if upright is not None:
@@ -119,8 +121,7 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
             angles = corner_angles(Xt, F)  # shared by K and the thin-face test
             Kt = angle_defect_all(Xt, F, angles)  # the Jacobian only for the accepted step
             et = float(Kt[rows] @ Kt[rows])
-            Nt = face_normals(Xt, F)
-            if et < err and not damages(Xt, Nt, N0, angles):
+            if et < err and not damages(Xt, None, N0, angles):
                 accepted = True
                 Kt, Jt = defect_jacobian(Xt)
                 break

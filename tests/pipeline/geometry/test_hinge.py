@@ -122,3 +122,56 @@ def test_star_planes_are_the_smallest_eigenpairs_of_the_normal_moments():
     used = np.unique(Ff)
     assert np.all(lam[used] < 1e-15) and np.allclose(u[used, 2], 0.0, atol=1e-12)
     assert np.allclose(np.linalg.norm(u[used], axis=1), 1.0)
+
+
+def _spot_with_active_stars():
+    """The spot mesh of tests/data (welded) and the finish's active vertices on it."""
+    from pipeline.geometry.developable.hinge_finish import _active
+    from tests.meshdata import MESHES, welded_mesh
+
+    V, F = welded_mesh(MESHES / "spot.obj")
+    seam = np.zeros(len(V), bool)
+    seam[::7] = True
+    return V, F, _active(F, len(V), seam)
+
+
+def test_the_compiled_normal_product_matches_the_sparse_products_on_a_real_mesh():
+    """:func:`normal_matvec` against the scipy expression it replaces, (JᵀWJ + ρ J_KᵀJ_K + H + μI) x,
+    on spot with random pull blocks H (symmetric 3×3 per vertex): the sparse part to the last bit
+    (the same sums in the same order), the whole product to rounding."""
+    from pipeline.geometry.developable.kernels import normal_matvec
+
+    V, F, active = _spot_with_active_stars()
+    n, rho, mu = len(V), 30.0, 0.37
+    res = star_plane_residuals(V, F, active)
+    K, JK = defect_jacobian(V, F)
+    Jk = JK[np.flatnonzero(active)]
+    rng = np.random.default_rng(4)
+    B = rng.standard_normal((n, 3, 3))
+    H = np.einsum("nij,nkj->nik", B, B)
+    x = rng.standard_normal(3 * n)
+    J, w = res.J, res.w
+    blocks, cols = J.data.reshape(-1, 9), J.indices.reshape(-1, 9)[:, ::3].astype(np.uint64)
+    Kd, Ki, Kp = Jk.data, Jk.indices.astype(np.uint64), Jk.indptr.astype(np.uint64)
+    sparse = J.T @ (w * (J @ x)) + rho * (Jk.T @ (Jk @ x))
+    got = normal_matvec(blocks, cols, w, Kd, Ki, Kp, rho, np.zeros((0, 3, 3)), 0.0, x)
+    assert np.array_equal(got, sparse)
+    want = sparse + np.einsum("nij,nj->ni", H, x.reshape(n, 3)).ravel() + mu * x
+    got = normal_matvec(blocks, cols, w, Kd, Ki, Kp, rho, H, mu, x)
+    assert np.allclose(got, want, rtol=1e-13, atol=1e-13 * np.abs(want).max())
+    assert not np.allclose(got, sparse + mu * x, rtol=1e-6)   # the pull blocks do enter
+
+
+def test_the_compiled_star_moments_are_the_normal_moments_on_a_real_mesh():
+    """:func:`area_normal_moments` equals ``vertex_normal_moments(weighting="area")`` bit for bit
+    on spot (the same sums in the same order), so :func:`star_planes` keeps its eigenpairs; the
+    residuals with planes passed in equal those computing their own."""
+    from pipeline.geometry.core.quantities import face_areas, face_normals
+    from pipeline.geometry.developable.kernels import area_normal_moments
+
+    V, F, active = _spot_with_active_stars()
+    M = area_normal_moments(F, face_normals(V, F), face_areas(V, F), len(V))
+    assert np.array_equal(M, vertex_normal_moments(V, F, weighting="area"))
+    planes = star_planes(V, F)
+    a, b = star_plane_residuals(V, F, active), star_plane_residuals(V, F, active, planes)
+    assert np.array_equal(a.r, b.r) and np.array_equal(a.J.data, b.J.data) and np.array_equal(a.lam, b.lam)

@@ -85,3 +85,27 @@ def test_defect_jacobian_pattern_reused_matches_fresh_build():
     d = 1e-7 * rng.standard_normal(V1.shape)
     K3, _ = jac(V1 + d)
     assert np.allclose(K3 - K1, J1 @ d.ravel(), rtol=1e-4, atol=1e-12)
+
+
+def test_defect_jacobian_equals_an_independent_coo_assembly_on_a_real_mesh():
+    """The precomputed pattern and its compiled slot sums against a plain COO → CSR assembly of
+    ∇K_v = −Σ_f ∇θ_v^f from the corner-angle gradients, on spot: the same pattern, the same values."""
+    import scipy.sparse as sp
+
+    from pipeline.geometry.developable.defect import DefectJacobian, corner_angle_gradients
+    from tests.meshdata import MESHES, welded_mesh
+
+    V, F = welded_mesh(MESHES / "spot.obj")
+    n = len(V)
+    Gj, Gk = corner_angle_gradients(V, F)
+    rows, cols, vals = [], [], []
+    for i in range(3):
+        for col, g in ((F[:, i], Gj[:, i] + Gk[:, i]), (F[:, (i + 1) % 3], -Gj[:, i]), (F[:, (i + 2) % 3], -Gk[:, i])):
+            for d in range(3):
+                rows.append(F[:, i]), cols.append(3 * col + d), vals.append(g[:, d])
+    ref = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, 3 * n)).tocsr()
+    ref.sum_duplicates()
+    ref.sort_indices()
+    _, J = DefectJacobian(F, n)(V)
+    assert np.array_equal(J.indptr, ref.indptr) and np.array_equal(J.indices, ref.indices)
+    assert np.allclose(J.data, ref.data, rtol=1e-12, atol=1e-12 * np.abs(ref.data).max())
