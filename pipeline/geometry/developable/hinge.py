@@ -23,7 +23,8 @@ import scipy.sparse as sp
 
 from pipeline.geometry.core.quantities import angle_defect, face_normals_unnormalized, row_norms, vertex_areas
 from pipeline.geometry.developable.defect import interior_vertex_mask
-from pipeline.geometry.developable.kernels import area_normal_moments, smallest_eigenpairs3
+from pipeline.geometry.developable.kernels import (area_normal_moments, smallest_eigenpairs3, star_plane_rows,
+                                                   triangle_frames)
 
 __all__ = ["HINGE_LAMBDA", "FLAT_K", "star_planes", "hinge_mask", "hinge_daf", "StarPlaneResiduals",
            "star_plane_residuals"]
@@ -91,26 +92,15 @@ def star_plane_residuals(X: np.ndarray, F: np.ndarray, active: np.ndarray,
     With n_f = e1 × e2 (e1 = x_b − x_a, e2 = x_c − x_a), N_f = n_f/|n_f|: ∂r/∂n_f = (u − r N_f)/|n_f|
     =: g, hence ∇_b r = e2 × g, ∇_c r = g × e1, ∇_a r = −∇_b r − ∇_c r."""
     n = len(X)
-    a, b, c = X[F[:, 0]], X[F[:, 1]], X[F[:, 2]]
-    e1, e2 = b - a, c - a
-    nf = np.cross(e1, e2)
-    length = np.maximum(np.linalg.norm(nf, axis=1), 1e-300)
-    N = nf / length[:, None]
-    area = 0.5 * length
+    X = np.ascontiguousarray(X, dtype=np.float64)
     Fc = np.ascontiguousarray(F, dtype=np.int64)
-    lam, U = _planes_of_moments(area_normal_moments(Fc, N, area, n)) if planes is None else planes
-    star_area = np.bincount(F.ravel(), weights=np.repeat(area, 3), minlength=n)
-    corner = np.flatnonzero(active[F].ravel())
-    rv, rf = F.ravel()[corner], corner // 3
-    u, Nf = U[rv], N[rf]
-    r = np.einsum("ij,ij->i", u, Nf)
-    w = area[rf] / np.maximum(star_area[rv], 1e-300)
-    g = (u - r[:, None] * Nf) / length[rf][:, None]
-    gb, gc = np.cross(e2[rf], g), np.cross(g, e1[rf])
+    e1, e2, N, length = triangle_frames(X, Fc)
+    lam, U = _planes_of_moments(area_normal_moments(Fc, N, 0.5 * length, n)) if planes is None else planes
+    r, w, blocks, cols = star_plane_rows(Fc, np.ascontiguousarray(active, dtype=np.bool_), np.ascontiguousarray(U),
+                                         e1, e2, N, length)
     k = len(r)
     # nine entries a row (the face's three vertices × three coordinates, in face order), built in
     # CSR directly: no duplicates, so no conversion is needed
-    blocks = np.concatenate([-(gb + gc), gb, gc], axis=1)
-    cols = (3 * F[rf][:, :, None] + np.arange(3)).reshape(-1)
-    J = sp.csr_matrix((blocks.reshape(-1), cols, np.arange(0, 9 * k + 1, 9)), shape=(k, 3 * n))
+    indices = (cols.astype(np.int64)[:, :, None] + np.arange(3)).reshape(-1)
+    J = sp.csr_matrix((blocks.reshape(-1), indices, np.arange(0, 9 * k + 1, 9)), shape=(k, 3 * n))
     return StarPlaneResiduals(r=r, w=w, J=J, lam=lam)

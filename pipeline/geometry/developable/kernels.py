@@ -679,3 +679,76 @@ def defect_jacobian_values(Gj, Gk, slot, nslots):
                     data[slot[e]] += val
                     e += 1
     return data
+
+
+@_jit
+def triangle_frames(X, F):
+    """Per face of ``F (m,3)`` on ``X (n,3)``: ``e1 = x_b − x_a``, ``e2 = x_c − x_a`` (each
+    ``(m,3)``), ``|n_f|`` clipped below at 1e-300 (``(m,)``, n_f = e1 × e2) and the unit normal
+    ``N = n_f/|n_f|`` — as :func:`~.hinge.star_plane_residuals` computes them with numpy (same bits)."""
+    m = F.shape[0]
+    e1 = np.empty((m, 3))
+    e2 = np.empty((m, 3))
+    N = np.empty((m, 3))
+    length = np.empty(m)
+    for f in range(m):
+        a, b, c = F[f, 0], F[f, 1], F[f, 2]
+        for d in range(3):
+            e1[f, d] = X[b, d] - X[a, d]
+            e2[f, d] = X[c, d] - X[a, d]
+        n0 = e1[f, 1] * e2[f, 2] - e1[f, 2] * e2[f, 1]
+        n1 = e1[f, 2] * e2[f, 0] - e1[f, 0] * e2[f, 2]
+        n2 = e1[f, 0] * e2[f, 1] - e1[f, 1] * e2[f, 0]
+        s = max(math.sqrt(n0 * n0 + n1 * n1 + n2 * n2), 1e-300)
+        length[f] = s
+        N[f, 0], N[f, 1], N[f, 2] = n0 / s, n1 / s, n2 / s
+    return e1, e2, N, length
+
+
+@_jit
+def star_plane_rows(F, active, U, e1, e2, N, length):
+    """The rows of the hinge residuals r_vf = u_v·N_f of :func:`~.hinge.star_plane_residuals`, one
+    per corner (f, v) of ``F (m,3)`` (in ``F.ravel()`` order) whose vertex is ``active (n,)``.
+
+    Inputs: the poles ``U (n,3)`` and the face frames of :func:`triangle_frames`. Returns ``r (k,)``,
+    ``w (k,)`` = A_f / Σ_{St(v)} A (A_f = ½|n_f|), ``blocks (k,9)`` = (∇_a r, ∇_b r, ∇_c r) with
+    g = (u − r N_f)/|n_f|, ∇_b r = e2 × g, ∇_c r = g × e1, ∇_a r = −(∇_b r + ∇_c r), and
+    ``cols (k,3)`` = 3 F[f] (unsigned; the first column of each vertex's coordinates). The sums are
+    those of the numpy code (``np.einsum`` sums u·N as (u₀N₀ + u₂N₂) + u₁N₁; same bits)."""
+    m, n = F.shape[0], active.shape[0]
+    star_area = np.zeros(n)
+    k = 0
+    for f in range(m):
+        for c in range(3):
+            star_area[F[f, c]] += 0.5 * length[f]
+            if active[F[f, c]]:
+                k += 1
+    r = np.empty(k)
+    w = np.empty(k)
+    blocks = np.empty((k, 9))
+    cols = np.empty((k, 3), dtype=np.uint64)
+    g = np.empty(3)
+    i = 0
+    for f in range(m):
+        for c in range(3):
+            v = F[f, c]
+            if not active[v]:
+                continue
+            ri = (U[v, 0] * N[f, 0] + U[v, 2] * N[f, 2]) + U[v, 1] * N[f, 1]
+            r[i] = ri
+            w[i] = (0.5 * length[f]) / max(star_area[v], 1e-300)
+            for d in range(3):
+                g[d] = (U[v, d] - ri * N[f, d]) / length[f]
+            gb0 = e2[f, 1] * g[2] - e2[f, 2] * g[1]
+            gb1 = e2[f, 2] * g[0] - e2[f, 0] * g[2]
+            gb2 = e2[f, 0] * g[1] - e2[f, 1] * g[0]
+            gc0 = g[1] * e1[f, 2] - g[2] * e1[f, 1]
+            gc1 = g[2] * e1[f, 0] - g[0] * e1[f, 2]
+            gc2 = g[0] * e1[f, 1] - g[1] * e1[f, 0]
+            blocks[i, 0], blocks[i, 1], blocks[i, 2] = -(gb0 + gc0), -(gb1 + gc1), -(gb2 + gc2)
+            blocks[i, 3], blocks[i, 4], blocks[i, 5] = gb0, gb1, gb2
+            blocks[i, 6], blocks[i, 7], blocks[i, 8] = gc0, gc1, gc2
+            for a in range(3):
+                cols[i, a] = 3 * F[f, a]
+            i += 1
+    return r, w, blocks, cols

@@ -175,3 +175,33 @@ def test_the_compiled_star_moments_are_the_normal_moments_on_a_real_mesh():
     planes = star_planes(V, F)
     a, b = star_plane_residuals(V, F, active), star_plane_residuals(V, F, active, planes)
     assert np.array_equal(a.r, b.r) and np.array_equal(a.J.data, b.J.data) and np.array_equal(a.lam, b.lam)
+
+
+def test_the_compiled_residual_rows_match_a_numpy_assembly_on_a_real_mesh():
+    """:func:`star_plane_residuals` (compiled rows) against the numpy assembly it replaced, written
+    out here, on spot: the same residuals, weights and Jacobian entries, to the last bit."""
+    import scipy.sparse as sp
+
+    V, F, active = _spot_with_active_stars()
+    n = len(V)
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    e1, e2 = b - a, c - a
+    nf = np.cross(e1, e2)
+    length = np.maximum(np.linalg.norm(nf, axis=1), 1e-300)
+    N, area = nf / length[:, None], 0.5 * length
+    lam, U = star_planes(V, F)
+    star_area = np.bincount(F.ravel(), weights=np.repeat(area, 3), minlength=n)
+    corner = np.flatnonzero(active[F].ravel())
+    rv, rf = F.ravel()[corner], corner // 3
+    r = np.einsum("ij,ij->i", U[rv], N[rf])
+    w = area[rf] / np.maximum(star_area[rv], 1e-300)
+    g = (U[rv] - r[:, None] * N[rf]) / length[rf][:, None]
+    gb, gc = np.cross(e2[rf], g), np.cross(g, e1[rf])
+    cols = (3 * F[rf][:, :, None] + np.arange(3)).reshape(-1)
+    J = sp.csr_matrix((np.concatenate([-(gb + gc), gb, gc], axis=1).ravel(), cols, np.arange(0, 9 * len(r) + 1, 9)),
+                      shape=(len(r), 3 * n))
+    res = star_plane_residuals(V, F, active)
+    assert np.allclose(res.r, r, rtol=0, atol=1e-15) and np.array_equal(res.w, w)
+    assert np.array_equal(res.J.indices, J.indices) and np.array_equal(res.J.indptr, J.indptr)
+    assert np.allclose(res.J.data, J.data, rtol=1e-13, atol=1e-13 * np.abs(J.data).max())
+    assert np.array_equal(res.lam, lam)
