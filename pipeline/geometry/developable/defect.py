@@ -13,9 +13,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from pipeline.geometry.core.quantities import angle_sums, corner_angles, cross, face_normals
+from pipeline.geometry.core.quantities import angle_sums, corner_angles
 from pipeline.geometry.core.topology import boundary_vertex_mask
-from pipeline.geometry.developable.kernels import defect_jacobian_values
+from pipeline.geometry.developable.kernels import corner_angle_gradient_blocks, defect_jacobian_values
 
 __all__ = ["interior_vertex_mask", "angle_defect_all", "corner_angle_gradients", "DefectJacobian", "defect_jacobian"]
 
@@ -39,17 +39,11 @@ def corner_angle_gradients(X: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np
     For corner ``i`` of face ``f`` (vertex ``F[f,i]``), with ``j = i+1``, ``k = i+2`` (mod 3) and N
     the unit normal of the counter-clockwise face: ``Gj[f,i] = ∇_{x_j} θ_i = −N × (x_j − x_i)/|x_j − x_i|²``,
     ``Gk[f,i] = ∇_{x_k} θ_i = N × (x_k − x_i)/|x_k − x_i|²`` and ``∇_{x_i} θ_i = −(Gj + Gk)``
-    (the 1/length factor missing from (C.3) as printed, see :mod:`.energies`).
+    (the 1/length factor missing from (C.3) as printed, see :mod:`.energies`). One compiled pass
+    over the faces (:func:`~.kernels.corner_angle_gradient_blocks`).
     """
-    N = face_normals(X, F)
-    P = tuple(np.take(X, F[:, i], axis=0) for i in range(3))
-    Gj, Gk = np.empty((len(F), 3, 3)), np.empty((len(F), 3, 3))
-    for i in range(3):  # the three corners; vectorised over faces
-        j, k = (i + 1) % 3, (i + 2) % 3
-        eij, eik = P[j] - P[i], P[k] - P[i]
-        Gj[:, i] = -cross(N, eij) / (eij * eij).sum(axis=1, keepdims=True)
-        Gk[:, i] = cross(N, eik) / (eik * eik).sum(axis=1, keepdims=True)
-    return Gj, Gk
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    return corner_angle_gradient_blocks(X, np.ascontiguousarray(F, dtype=np.int64))
 
 
 class DefectJacobian:

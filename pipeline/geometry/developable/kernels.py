@@ -752,3 +752,42 @@ def star_plane_rows(F, active, U, e1, e2, N, length):
                 cols[i, a] = 3 * F[f, a]
             i += 1
     return r, w, blocks, cols
+
+
+@_jit
+def corner_angle_gradient_blocks(X, F):
+    """The corner-angle gradients (C.3) ``(Gj, Gk)``, each ``(m,3,3)``, of
+    :func:`pipeline.geometry.developable.defect.corner_angle_gradients`:
+    ``Gj[f,i] = −N × (x_j − x_i)/|x_j − x_i|²``, ``Gk[f,i] = N × (x_k − x_i)/|x_k − x_i|²`` (j = i+1,
+    k = i+2 mod 3; N the unit face normal, 0 on a zero-area face), with that function's numpy
+    sums and products (same bits)."""
+    m = F.shape[0]
+    Gj = np.empty((m, 3, 3))
+    Gk = np.empty((m, 3, 3))
+    P = np.empty((3, 3))
+    Nf = np.empty(3)
+    for f in range(m):
+        for i in range(3):
+            for d in range(3):
+                P[i, d] = X[F[f, i], d]
+        u0, u1, u2 = P[1, 0] - P[0, 0], P[1, 1] - P[0, 1], P[1, 2] - P[0, 2]
+        v0, v1, v2 = P[2, 0] - P[0, 0], P[2, 1] - P[0, 1], P[2, 2] - P[0, 2]
+        n0, n1, n2 = u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0
+        s = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        if s > 0:
+            Nf[0], Nf[1], Nf[2] = n0 / s, n1 / s, n2 / s
+        else:
+            Nf[0] = Nf[1] = Nf[2] = 0.0
+        for i in range(3):
+            j, k = (i + 1) % 3, (i + 2) % 3
+            a0, a1, a2 = P[j, 0] - P[i, 0], P[j, 1] - P[i, 1], P[j, 2] - P[i, 2]
+            b0, b1, b2 = P[k, 0] - P[i, 0], P[k, 1] - P[i, 1], P[k, 2] - P[i, 2]
+            la = a0 * a0 + a1 * a1 + a2 * a2
+            lb = b0 * b0 + b1 * b1 + b2 * b2
+            Gj[f, i, 0] = -(Nf[1] * a2 - Nf[2] * a1) / la
+            Gj[f, i, 1] = -(Nf[2] * a0 - Nf[0] * a2) / la
+            Gj[f, i, 2] = -(Nf[0] * a1 - Nf[1] * a0) / la
+            Gk[f, i, 0] = (Nf[1] * b2 - Nf[2] * b1) / lb
+            Gk[f, i, 1] = (Nf[2] * b0 - Nf[0] * b2) / lb
+            Gk[f, i, 2] = (Nf[0] * b1 - Nf[1] * b0) / lb
+    return Gj, Gk

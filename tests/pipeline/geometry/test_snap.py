@@ -109,3 +109,30 @@ def test_defect_jacobian_equals_an_independent_coo_assembly_on_a_real_mesh():
     _, J = DefectJacobian(F, n)(V)
     assert np.array_equal(J.indptr, ref.indptr) and np.array_equal(J.indices, ref.indices)
     assert np.allclose(J.data, ref.data, rtol=1e-12, atol=1e-12 * np.abs(ref.data).max())
+
+
+def test_compiled_corner_angle_gradients_match_the_numpy_formula_on_a_real_mesh():
+    """corner_angle_gradients (compiled) against (C.3) evaluated with numpy on spot, and the angle
+    gradients sum to zero over a face's corners' vertices (rotation and scale invariance of θ)."""
+    from pipeline.geometry.core.quantities import face_normals
+    from pipeline.geometry.developable.defect import corner_angle_gradients
+    from tests.meshdata import MESHES, welded_mesh
+
+    V, F = welded_mesh(MESHES / "spot.obj")
+    Gj, Gk = corner_angle_gradients(V, F)
+    N = face_normals(V, F)
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        eij, eik = V[F[:, j]] - V[F[:, i]], V[F[:, k]] - V[F[:, i]]
+        want_j = -np.cross(N, eij) / (eij * eij).sum(axis=1, keepdims=True)
+        want_k = np.cross(N, eik) / (eik * eik).sum(axis=1, keepdims=True)
+        scale = np.abs(want_j).max()
+        assert np.allclose(Gj[:, i], want_j, rtol=1e-13, atol=1e-13 * scale)
+        assert np.allclose(Gk[:, i], want_k, rtol=1e-13, atol=1e-13 * scale)
+    # Σ over a face's three corners of ∇θ at each vertex: the angle sum π is constant
+    total = np.zeros((len(F), 3, 3))
+    for i in range(3):
+        total[:, i] -= Gj[:, i] + Gk[:, i]
+        total[:, (i + 1) % 3] += Gj[:, i]
+        total[:, (i + 2) % 3] += Gk[:, i]
+    assert np.abs(total).max() <= 1e-9 * np.abs(Gj).max()
