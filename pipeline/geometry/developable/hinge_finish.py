@@ -32,7 +32,7 @@ from pipeline.geometry.developable.defect import DefectJacobian, interior_vertex
 from pipeline.geometry.developable.fidelity import Anchor, pull_gauss_newton
 from pipeline.geometry.developable.guard import FoldGuard
 from pipeline.geometry.developable.hinge import star_plane_residuals, star_planes
-from pipeline.geometry.developable.kernels import normal_matvec
+from pipeline.geometry.developable.kernels import normal_matvec, weighted_column_sums_of_squares
 from pipeline.geometry.developable.penalties import face_references
 from pipeline.geometry.remeshing.small_angles import repair_carrying_fields
 
@@ -83,11 +83,11 @@ def _merit_and_planes(X, F, active, rho, fidelity, anchor):
 
 
 def _column_sums_of_squares(J: sp.csr_matrix, w: np.ndarray | None = None) -> np.ndarray:
-    """``(cols,)``: Σ_r w_r J_rc², the diagonal of JᵀWJ (W = diag(w), or the identity)."""
-    sq = J.data ** 2
-    if w is not None:
-        sq = sq * np.repeat(w, np.diff(J.indptr))
-    return np.bincount(J.indices, weights=sq, minlength=J.shape[1])
+    """``(cols,)``: Σ_r w_r J_rc², the diagonal of JᵀWJ (W = diag(w), or the identity), in one
+    compiled pass (:func:`~.kernels.weighted_column_sums_of_squares`)."""
+    return weighted_column_sums_of_squares(J.data, J.indices, J.indptr,
+                                           np.empty(0) if w is None else np.ascontiguousarray(w, dtype=np.float64),
+                                           J.shape[1])
 
 
 def normal_equations(X, F, active, rho, fidelity, anchor, defect: DefectJacobian, planes=None):

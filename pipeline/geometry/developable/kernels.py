@@ -791,3 +791,20 @@ def corner_angle_gradient_blocks(X, F):
             Gk[f, i, 1] = (Nf[2] * b0 - Nf[0] * b2) / lb
             Gk[f, i, 2] = (Nf[0] * b1 - Nf[1] * b0) / lb
     return Gj, Gk
+
+
+@_jit
+def weighted_column_sums_of_squares(data, indices, indptr, w, ncols):
+    """``(ncols,)``: Σ_r w_r J_rc² for the CSR matrix ``J = (data, indices, indptr)`` and row
+    weights ``w`` (empty: all ones), the diagonal of JᵀWJ; each term ``J_rc² · w_r``, added in
+    storage order (as ``np.bincount(indices, weights=data**2 * np.repeat(w, row_lengths))``; same
+    bits)."""
+    out = np.zeros(ncols)
+    weighted = w.shape[0] > 0
+    for i in range(indptr.shape[0] - 1):
+        for k in range(indptr[i], indptr[i + 1]):
+            sq = data[k] * data[k]
+            if weighted:
+                sq = sq * w[i]
+            out[indices[k]] += sq
+    return out
