@@ -13,17 +13,25 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from pipeline.geometry.core.quantities import angle_sums, corner_angles
+from pipeline.geometry.core.quantities import angle_sums
 from pipeline.geometry.core.topology import boundary_vertex_mask
-from pipeline.geometry.developable.kernels import corner_angle_gradient_blocks, defect_jacobian_values
+from pipeline.geometry.developable.kernels import corner_angle_gradient_blocks, corner_sin_cos, defect_jacobian_values
 
-__all__ = ["interior_vertex_mask", "angle_defect_all", "corner_angle_gradients", "DefectJacobian", "defect_jacobian"]
+__all__ = ["interior_vertex_mask", "corner_angles_jit", "angle_defect_all", "corner_angle_gradients", "DefectJacobian", "defect_jacobian"]
 
 
 def interior_vertex_mask(F: np.ndarray, n: int) -> np.ndarray:
     """``(n,) bool``: vertices that are referenced by a face and not on the boundary, the vertices
     whose angle defect (7.1) is measured (boundary vertices have K = 0, thesis §6.3.2)."""
     return ~boundary_vertex_mask(F, n) & (np.bincount(F.ravel(), minlength=n) > 0)
+
+
+def corner_angles_jit(X: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """``θ (m,3)``: :func:`pipeline.geometry.core.quantities.corner_angles` bit for bit, its sines
+    and cosines in one compiled pass (:func:`~.kernels.corner_sin_cos`, ~4× faster at 24k faces);
+    for the develop flow's line searches, which evaluate it on every trial."""
+    s, c = corner_sin_cos(np.ascontiguousarray(X, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64))
+    return np.arctan2(s, c)
 
 
 def angle_defect_all(X: np.ndarray, F: np.ndarray, angles: np.ndarray | None = None) -> np.ndarray:
@@ -72,7 +80,7 @@ class DefectJacobian:
     def __call__(self, X: np.ndarray) -> tuple[np.ndarray, sp.csr_matrix]:
         """``(K (n,), J (n, 3n))`` at the positions ``X (n,3)``."""
         F = self.F
-        K = angle_defect_all(X, F, corner_angles(X, F))
+        K = angle_defect_all(X, F, corner_angles_jit(X, F))
         Gj, Gk = corner_angle_gradients(X, F)
         # ∇K = −∇θ, at the corner's vertex and the next two, summed into the slots
         data = defect_jacobian_values(Gj, Gk, self.slot, len(self.indices))

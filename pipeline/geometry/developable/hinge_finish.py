@@ -27,8 +27,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from pipeline.geometry.core.quantities import angle_sums, corner_angles, face_normals
-from pipeline.geometry.developable.defect import DefectJacobian, interior_vertex_mask
+from pipeline.geometry.core.quantities import angle_sums, face_normals
+from pipeline.geometry.developable.defect import DefectJacobian, corner_angles_jit, interior_vertex_mask
 from pipeline.geometry.developable.fidelity import Anchor, pull_gauss_newton
 from pipeline.geometry.developable.guard import FoldGuard
 from pipeline.geometry.developable.hinge import star_plane_residuals, star_planes
@@ -75,7 +75,7 @@ def _merit_and_planes(X, F, active, rho, fidelity, anchor):
     """``(e, (λ, u))``: :func:`hinge_merit` at ``X`` and the star planes it measured
     (:func:`~.hinge.star_planes`), which the next step's residuals reuse when ``X`` is accepted."""
     lam, u = star_planes(X, F)
-    K = 2 * np.pi - angle_sums(X, F, len(X))
+    K = 2 * np.pi - angle_sums(X, F, len(X), corner_angles_jit(X, F))
     e = 0.5 * float(lam[active].sum()) + 0.5 * rho * float(K[active] @ K[active])
     if anchor is not None and fidelity > 0:
         e += pull_gauss_newton(X, F, fidelity, anchor)[0]
@@ -149,7 +149,7 @@ def damaged_faces(Xt, F, N0, references, guard: FoldGuard) -> np.ndarray:
     bad = np.einsum("ij,ij->i", Nt, N0) < np.cos(np.radians(MAX_TURN_DEG))
     if references is not None:
         bad |= (np.einsum("ij,ij->i", N0, references) >= 0) & (np.einsum("ij,ij->i", Nt, references) < 0)
-    bad |= corner_angles(Xt, F).min(axis=1) <= np.radians(TRANSIENT_ANGLE_DEG)
+    bad |= corner_angles_jit(Xt, F).min(axis=1) <= np.radians(TRANSIENT_ANGLE_DEG)
     bad[guard.ef[guard.new_folds(Nt)].ravel()] = True
     return bad
 

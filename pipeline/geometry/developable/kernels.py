@@ -622,9 +622,10 @@ def normal_matvec(blocks, cols, w, Kd, Ki, Kp, rho, H, damping, x):
         y[c] = a[c] + rho * b[c]
     for v in range(H.shape[0]):
         for i in range(3):
-            # (h0 x0 + h2 x2) + h1 x1: how numpy's einsum sums this length-3 contraction (two
-            # accumulators, added at the end), kept so that the finish's steps stay the same bits
-            y[3 * v + i] += (H[v, i, 0] * x[3 * v] + H[v, i, 2] * x[3 * v + 2]) + H[v, i, 1] * x[3 * v + 1]
+            # (0 + h0 x0 + h2 x2) + (0 + h1 x1): how numpy's einsum sums this length-3 contraction
+            # (two accumulators from +0, added at the end), kept so that the steps stay the same bits
+            y[3 * v + i] += ((0.0 + H[v, i, 0] * x[3 * v] + H[v, i, 2] * x[3 * v + 2])
+                             + (0.0 + H[v, i, 1] * x[3 * v + 1]))
     for c in range(m):
         y[c] = y[c] + damping * x[c]
     return y
@@ -714,7 +715,7 @@ def star_plane_rows(F, active, U, e1, e2, N, length):
     ``w (k,)`` = A_f / Σ_{St(v)} A (A_f = ½|n_f|), ``blocks (k,9)`` = (∇_a r, ∇_b r, ∇_c r) with
     g = (u − r N_f)/|n_f|, ∇_b r = e2 × g, ∇_c r = g × e1, ∇_a r = −(∇_b r + ∇_c r), and
     ``cols (k,3)`` = 3 F[f] (unsigned; the first column of each vertex's coordinates). The sums are
-    those of the numpy code (``np.einsum`` sums u·N as (u₀N₀ + u₂N₂) + u₁N₁; same bits)."""
+    those of the numpy code (``np.einsum`` sums u·N as (0 + u₀N₀ + u₂N₂) + (0 + u₁N₁); same bits)."""
     m, n = F.shape[0], active.shape[0]
     star_area = np.zeros(n)
     k = 0
@@ -734,7 +735,7 @@ def star_plane_rows(F, active, U, e1, e2, N, length):
             v = F[f, c]
             if not active[v]:
                 continue
-            ri = (U[v, 0] * N[f, 0] + U[v, 2] * N[f, 2]) + U[v, 1] * N[f, 1]
+            ri = (0.0 + U[v, 0] * N[f, 0] + U[v, 2] * N[f, 2]) + (0.0 + U[v, 1] * N[f, 1])
             r[i] = ri
             w[i] = (0.5 * length[f]) / max(star_area[v], 1e-300)
             for d in range(3):
@@ -808,3 +809,25 @@ def weighted_column_sums_of_squares(data, indices, indptr, w, ncols):
                 sq = sq * w[i]
             out[indices[k]] += sq
     return out
+
+
+@_jit
+def corner_sin_cos(X, F):
+    """``(s, c)``, each ``(m,3)``: ``|u × w|`` and ``u · w`` for the edges ``u, w`` leaving corner i
+    of each face (towards corners i+1 and i+2), the arguments of the corner angles
+    θ = atan2(s, c) of :func:`pipeline.geometry.core.quantities.corner_angles`, with the sums of its
+    numpy code (``|·|`` as ``row_norms``, ``u · w`` as ``np.einsum`` sums it: two accumulators
+    from +0, (0 + u₀w₀ + u₂w₂) + (0 + u₁w₁), which also gives +0, not −0, for a zero-length edge;
+    same bits). The arctangent stays in numpy (numba's ``atan2`` rounds differently)."""
+    m = F.shape[0]
+    s = np.empty((m, 3))
+    c = np.empty((m, 3))
+    for f in range(m):
+        for i in range(3):
+            p, q, r = F[f, i], F[f, (i + 1) % 3], F[f, (i + 2) % 3]
+            u0, u1, u2 = X[q, 0] - X[p, 0], X[q, 1] - X[p, 1], X[q, 2] - X[p, 2]
+            w0, w1, w2 = X[r, 0] - X[p, 0], X[r, 1] - X[p, 1], X[r, 2] - X[p, 2]
+            n0, n1, n2 = u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
+            s[f, i] = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+            c[f, i] = (0.0 + u0 * w0 + u2 * w2) + (0.0 + u1 * w1)   # einsum's sums, from +0
+    return s, c

@@ -9,8 +9,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from pipeline.geometry.core.quantities import corner_angles, face_normals, row_norms
-from pipeline.geometry.developable.defect import DefectJacobian, angle_defect_all, interior_vertex_mask
+from pipeline.geometry.core.quantities import face_normals, row_norms
+from pipeline.geometry.developable.defect import DefectJacobian, angle_defect_all, corner_angles_jit, interior_vertex_mask
 from pipeline.geometry.developable.guard import FoldGuard
 
 __all__ = ["snap_flat", "solve_spd"]
@@ -76,7 +76,7 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
         computed; Nt None: computed after the first test, which most rejected trials fail), lazily,
         one ``(m,) bool`` per test: too thin, turned too far since the iteration began (normals N0)
         or since the snap began, inverted, on a new fold, too far moved."""
-        yield (corner_angles(Xt, F) if angles is None else angles).min(axis=1) < thr
+        yield (corner_angles_jit(Xt, F) if angles is None else angles).min(axis=1) < thr
         Nt = face_normals(Xt, F) if Nt is None else Nt
         yield (Nt * N0).sum(axis=1) < cos_turn
         yield (Nt * N_start).sum(axis=1) < cos_total
@@ -118,7 +118,7 @@ def snap_flat(X: np.ndarray, F: np.ndarray, cutoff: float, iterations: int, min_
         accepted = False
         for _ in range(12):
             Xt = X + t * delta
-            angles = corner_angles(Xt, F)  # shared by K and the thin-face test
+            angles = corner_angles_jit(Xt, F)  # shared by K and the thin-face test
             Kt = angle_defect_all(Xt, F, angles)  # the Jacobian only for the accepted step
             et = float(Kt[rows] @ Kt[rows])
             if et < err and not damages(Xt, None, N0, angles):

@@ -136,3 +136,18 @@ def test_compiled_corner_angle_gradients_match_the_numpy_formula_on_a_real_mesh(
         total[:, (i + 1) % 3] += Gj[:, i]
         total[:, (i + 2) % 3] += Gk[:, i]
     assert np.abs(total).max() <= 1e-9 * np.abs(Gj).max()
+
+
+def test_compiled_corner_angles_equal_the_numpy_ones_on_a_real_mesh():
+    """corner_angles_jit (compiled sines and cosines) against quantities.corner_angles on spot and
+    on a copy with a collapsed edge (a zero-length edge's corners get angle 0 in both), bit for bit."""
+    from pipeline.geometry.core.quantities import corner_angles
+    from pipeline.geometry.developable.defect import corner_angles_jit
+    from tests.meshdata import MESHES, welded_mesh
+
+    V, F = welded_mesh(MESHES / "spot.obj")
+    assert np.array_equal(corner_angles_jit(V, F), corner_angles(V, F))
+    V2 = V.copy()
+    V2[F[0, 1]] = V2[F[0, 0]]
+    got = corner_angles_jit(V2, F)
+    assert np.array_equal(got, corner_angles(V2, F)) and got[0, 0] == 0.0
