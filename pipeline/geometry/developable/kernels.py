@@ -1,4 +1,4 @@
-"""Compiled (numba) loops for the developability energies of :mod:`.energies`.
+"""Compiled (numba) loops for the developability energies of :mod:`.energies` and the develop finishes.
 
 Each function is one pass over faces, corners or stars that numpy would split into many array
 passes; they are plain sequential loops (``njit``, no ``parallel``: the flow runs single-threaded on
@@ -13,7 +13,13 @@ Contents: the face geometry (:func:`face_geometry`), the shared reverse pass
 batched: :func:`smallest_eigenvectors3`, :func:`smallest_eigenpairs3`), the covariance energy's forward pass and adjoints
 (:func:`cov_adjoints`), the L∞ covariance candidate search (:func:`cov_max_search`), the log map
 of the enhanced energies (:func:`log_map`, :func:`log_map_backprop`) and the enhanced covariance's
-2×2 part (:func:`cov_enhanced_adjoints`).
+2×2 part (:func:`cov_enhanced_adjoints`); for the finishes (:mod:`.hinge_finish`, :mod:`.snap`),
+each the same bits as the numpy/scipy code it replaced: the Gauss–Newton product of the hinge
+finish (:func:`normal_matvec`) and its diagonal (:func:`weighted_column_sums_of_squares`), the star
+moments (:func:`area_normal_moments`), the hinge residual rows (:func:`triangle_frames`,
+:func:`star_plane_rows`), the corner-angle gradients and defect Jacobian entries
+(:func:`corner_angle_gradient_blocks`, :func:`defect_jacobian_values`) and the corner sines and
+cosines (:func:`corner_sin_cos`).
 """
 
 from __future__ import annotations
