@@ -1,4 +1,4 @@
-"""Compiled (numba) loops for the developability energies of :mod:`.energies`.
+"""Compiled (numba) loops for the developability energies of :mod:`.energies` and the develop finishes.
 
 Each function is one pass over faces, corners or stars that numpy would split into many array
 passes; they are plain sequential loops (``njit``, no ``parallel``: the flow runs single-threaded on
@@ -13,7 +13,13 @@ Contents: the face geometry (:func:`face_geometry`), the shared reverse pass
 batched: :func:`smallest_eigenvectors3`, :func:`smallest_eigenpairs3`), the covariance energy's forward pass and adjoints
 (:func:`cov_adjoints`), the L∞ covariance candidate search (:func:`cov_max_search`), the log map
 of the enhanced energies (:func:`log_map`, :func:`log_map_backprop`) and the enhanced covariance's
-2×2 part (:func:`cov_enhanced_adjoints`).
+2×2 part (:func:`cov_enhanced_adjoints`); for the finishes (:mod:`.hinge_finish`, :mod:`.snap`),
+each the same bits as the numpy/scipy code it replaced: the Gauss–Newton product of the hinge
+finish (:func:`normal_matvec`) and its diagonal (:func:`weighted_column_sums_of_squares`), the star
+moments (:func:`area_normal_moments`), the hinge residual rows (:func:`triangle_frames`,
+:func:`star_plane_rows`), the corner-angle gradients and defect Jacobian entries
+(:func:`corner_angle_gradient_blocks`, :func:`defect_jacobian_values`) and the corner sines and
+cosines (:func:`corner_sin_cos`).
 """
 
 from __future__ import annotations
@@ -565,3 +571,269 @@ def cov_enhanced_adjoints(n, active, cidx, cv, theta, p1, p2, e1, e2):
         for x in range(3):
             gNt[x, t] = s * (x1[v] * e1[v, x] + x2[v] * e2[v, x])
     return E, gNt, gtheta
+
+
+@_jit
+def _add_row_block_gram(blocks, cols, w, x, out):
+    """``out += Jᵀ (w ∘ (J x))`` for a matrix J whose row i has nine entries ``blocks[i] (9,)`` in
+    the columns ``cols[i, a] + d`` (a, d = 0..2: three vertices' three coordinates, in that order;
+    the star-plane residuals' Jacobian). ``(J x)_i`` is summed in that order from 0 (as scipy's
+    ``csr_matvec``) and scattered in the same order (as its ``csc_matvec`` of ``Jᵀ``): the same
+    bits as ``J.T @ (w * (J @ x))``. ``cols`` unsigned: numba then skips negative-index handling."""
+    for i in range(cols.shape[0]):
+        t = 0.0
+        for a in range(3):
+            c = cols[i, a]
+            t += blocks[i, 3 * a] * x[c]
+            t += blocks[i, 3 * a + 1] * x[c + 1]
+            t += blocks[i, 3 * a + 2] * x[c + 2]
+        t = w[i] * t
+        for a in range(3):
+            c = cols[i, a]
+            out[c] += blocks[i, 3 * a] * t
+            out[c + 1] += blocks[i, 3 * a + 1] * t
+            out[c + 2] += blocks[i, 3 * a + 2] * t
+
+
+@_jit
+def _add_csr_gram(data, indices, indptr, x, out):
+    """``out += Jᵀ (J x)`` for the CSR matrix ``J = (data, indices, indptr)`` (unsigned indices),
+    row by row in storage order: the same bits as ``J.T @ (J @ x)`` in scipy."""
+    for i in range(indptr.shape[0] - 1):
+        t = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            t += data[k] * x[indices[k]]
+        for k in range(indptr[i], indptr[i + 1]):
+            out[indices[k]] += data[k] * t
+
+
+@_jit
+def normal_matvec(blocks, cols, w, Kd, Ki, Kp, rho, H, damping, x):
+    """The hinge finish's damped Gauss–Newton product ``y = (JᵀWJ + ρ J_KᵀJ_K + H_pull + μ I) x``
+    in one call, without the temporaries of four scipy products.
+
+    ``J`` (``blocks (k,9)``, ``cols (k,3)``, see :func:`_add_row_block_gram`), ``W = diag(w)``: the
+    star-plane residuals' Jacobian and weights; ``J_K = (Kd, Ki, Kp)``: the active rows of the
+    angle defects' CSR Jacobian (unsigned indices); ``H (n,3,3)``: the pull's per-vertex blocks
+    (``(0,3,3)``: no pull); ``damping`` μ; ``x (3n,)``. Evaluated as
+    ``(JᵀWJx + ρ (J_KᵀJ_Kx)) + Hx`` then ``+ μx``, in the order of the numpy/scipy expression it
+    replaces (same bits)."""
+    m = x.shape[0]
+    a = np.zeros(m)
+    b = np.zeros(m)
+    _add_row_block_gram(blocks, cols, w, x, a)
+    _add_csr_gram(Kd, Ki, Kp, x, b)
+    y = np.empty(m)
+    for c in range(m):
+        y[c] = a[c] + rho * b[c]
+    for v in range(H.shape[0]):
+        for i in range(3):
+            # (0 + h0 x0 + h2 x2) + (0 + h1 x1): how numpy's einsum sums this length-3 contraction
+            # (two accumulators from +0, added at the end), kept so that the steps stay the same bits
+            y[3 * v + i] += ((0.0 + H[v, i, 0] * x[3 * v] + H[v, i, 2] * x[3 * v + 2])
+                             + (0.0 + H[v, i, 1] * x[3 * v + 1]))
+    for c in range(m):
+        y[c] = y[c] + damping * x[c]
+    return y
+
+@_jit
+def area_normal_moments(F, N, area, n):
+    """``(n,3,3)``: ``M_v = Σ_{f∋v} A_f N_f N_fᵀ / max(Σ_{f∋v} A_f, 1e-300)`` (the area-weighted
+    normal second moment of :func:`pipeline.geometry.core.quantities.vertex_normal_moments`) for
+    the faces ``F (m,3)`` with unit normals ``N (m,3)`` and areas ``area (m,)``. Summed corner 0
+    of every face first, then corner 1, then 2, each term ``(N_a N_b) A_f`` — the order and
+    rounding of that function's ``np.bincount`` sums (same bits)."""
+    T = np.zeros((n, 9))
+    total = np.zeros(n)
+    for c in range(3):
+        for f in range(F.shape[0]):
+            v = F[f, c]
+            for p in range(3):
+                for q in range(3):
+                    T[v, 3 * p + q] += (N[f, p] * N[f, q]) * area[f]
+            total[v] += area[f]
+    M = np.empty((n, 3, 3))
+    for v in range(n):
+        d = max(total[v], 1e-300)
+        for p in range(3):
+            for q in range(3):
+                M[v, p, q] = T[v, 3 * p + q] / d
+    return M
+
+
+@_jit
+def defect_jacobian_values(Gj, Gk, slot, nslots):
+    """``(nslots,)``: the entries of the angle defects' sparse Jacobian ∂K/∂x, summed into the
+    pattern slots ``slot`` of :class:`~pipeline.geometry.developable.defect.DefectJacobian`.
+
+    ``Gj, Gk (m,3,3)``: the corner-angle gradients (C.3); corner i of face f contributes
+    ∇K = −∇θ: ``Gj + Gk`` at its own vertex, ``−Gj`` and ``−Gk`` at the next two, coordinate by
+    coordinate. The terms are added in the order (corner, vertex, coordinate, face) in which that
+    class lists them for ``np.bincount`` (same bits)."""
+    m = Gj.shape[0]
+    data = np.zeros(nslots)
+    e = 0
+    for i in range(3):
+        for which in range(3):
+            for d in range(3):
+                for f in range(m):
+                    if which == 0:
+                        val = Gj[f, i, d] + Gk[f, i, d]
+                    elif which == 1:
+                        val = -Gj[f, i, d]
+                    else:
+                        val = -Gk[f, i, d]
+                    data[slot[e]] += val
+                    e += 1
+    return data
+
+
+@_jit
+def triangle_frames(X, F):
+    """Per face of ``F (m,3)`` on ``X (n,3)``: ``e1 = x_b − x_a``, ``e2 = x_c − x_a`` (each
+    ``(m,3)``), ``|n_f|`` clipped below at 1e-300 (``(m,)``, n_f = e1 × e2) and the unit normal
+    ``N = n_f/|n_f|`` — as :func:`~.hinge.star_plane_residuals` computes them with numpy (same bits)."""
+    m = F.shape[0]
+    e1 = np.empty((m, 3))
+    e2 = np.empty((m, 3))
+    N = np.empty((m, 3))
+    length = np.empty(m)
+    for f in range(m):
+        a, b, c = F[f, 0], F[f, 1], F[f, 2]
+        for d in range(3):
+            e1[f, d] = X[b, d] - X[a, d]
+            e2[f, d] = X[c, d] - X[a, d]
+        n0 = e1[f, 1] * e2[f, 2] - e1[f, 2] * e2[f, 1]
+        n1 = e1[f, 2] * e2[f, 0] - e1[f, 0] * e2[f, 2]
+        n2 = e1[f, 0] * e2[f, 1] - e1[f, 1] * e2[f, 0]
+        s = max(math.sqrt(n0 * n0 + n1 * n1 + n2 * n2), 1e-300)
+        length[f] = s
+        N[f, 0], N[f, 1], N[f, 2] = n0 / s, n1 / s, n2 / s
+    return e1, e2, N, length
+
+
+@_jit
+def star_plane_rows(F, active, U, e1, e2, N, length):
+    """The rows of the hinge residuals r_vf = u_v·N_f of :func:`~.hinge.star_plane_residuals`, one
+    per corner (f, v) of ``F (m,3)`` (in ``F.ravel()`` order) whose vertex is ``active (n,)``.
+
+    Inputs: the poles ``U (n,3)`` and the face frames of :func:`triangle_frames`. Returns ``r (k,)``,
+    ``w (k,)`` = A_f / Σ_{St(v)} A (A_f = ½|n_f|), ``blocks (k,9)`` = (∇_a r, ∇_b r, ∇_c r) with
+    g = (u − r N_f)/|n_f|, ∇_b r = e2 × g, ∇_c r = g × e1, ∇_a r = −(∇_b r + ∇_c r), and
+    ``cols (k,3)`` = 3 F[f] (unsigned; the first column of each vertex's coordinates). The sums are
+    those of the numpy code (``np.einsum`` sums u·N as (0 + u₀N₀ + u₂N₂) + (0 + u₁N₁); same bits)."""
+    m, n = F.shape[0], active.shape[0]
+    star_area = np.zeros(n)
+    k = 0
+    for f in range(m):
+        for c in range(3):
+            star_area[F[f, c]] += 0.5 * length[f]
+            if active[F[f, c]]:
+                k += 1
+    r = np.empty(k)
+    w = np.empty(k)
+    blocks = np.empty((k, 9))
+    cols = np.empty((k, 3), dtype=np.uint64)
+    g = np.empty(3)
+    i = 0
+    for f in range(m):
+        for c in range(3):
+            v = F[f, c]
+            if not active[v]:
+                continue
+            ri = (0.0 + U[v, 0] * N[f, 0] + U[v, 2] * N[f, 2]) + (0.0 + U[v, 1] * N[f, 1])
+            r[i] = ri
+            w[i] = (0.5 * length[f]) / max(star_area[v], 1e-300)
+            for d in range(3):
+                g[d] = (U[v, d] - ri * N[f, d]) / length[f]
+            gb0 = e2[f, 1] * g[2] - e2[f, 2] * g[1]
+            gb1 = e2[f, 2] * g[0] - e2[f, 0] * g[2]
+            gb2 = e2[f, 0] * g[1] - e2[f, 1] * g[0]
+            gc0 = g[1] * e1[f, 2] - g[2] * e1[f, 1]
+            gc1 = g[2] * e1[f, 0] - g[0] * e1[f, 2]
+            gc2 = g[0] * e1[f, 1] - g[1] * e1[f, 0]
+            blocks[i, 0], blocks[i, 1], blocks[i, 2] = -(gb0 + gc0), -(gb1 + gc1), -(gb2 + gc2)
+            blocks[i, 3], blocks[i, 4], blocks[i, 5] = gb0, gb1, gb2
+            blocks[i, 6], blocks[i, 7], blocks[i, 8] = gc0, gc1, gc2
+            for a in range(3):
+                cols[i, a] = 3 * F[f, a]
+            i += 1
+    return r, w, blocks, cols
+
+
+@_jit
+def corner_angle_gradient_blocks(X, F):
+    """The corner-angle gradients (C.3) ``(Gj, Gk)``, each ``(m,3,3)``, of
+    :func:`pipeline.geometry.developable.defect.corner_angle_gradients`:
+    ``Gj[f,i] = −N × (x_j − x_i)/|x_j − x_i|²``, ``Gk[f,i] = N × (x_k − x_i)/|x_k − x_i|²`` (j = i+1,
+    k = i+2 mod 3; N the unit face normal, 0 on a zero-area face), with that function's numpy
+    sums and products (same bits)."""
+    m = F.shape[0]
+    Gj = np.empty((m, 3, 3))
+    Gk = np.empty((m, 3, 3))
+    P = np.empty((3, 3))
+    Nf = np.empty(3)
+    for f in range(m):
+        for i in range(3):
+            for d in range(3):
+                P[i, d] = X[F[f, i], d]
+        u0, u1, u2 = P[1, 0] - P[0, 0], P[1, 1] - P[0, 1], P[1, 2] - P[0, 2]
+        v0, v1, v2 = P[2, 0] - P[0, 0], P[2, 1] - P[0, 1], P[2, 2] - P[0, 2]
+        n0, n1, n2 = u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0
+        s = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        if s > 0:
+            Nf[0], Nf[1], Nf[2] = n0 / s, n1 / s, n2 / s
+        else:
+            Nf[0] = Nf[1] = Nf[2] = 0.0
+        for i in range(3):
+            j, k = (i + 1) % 3, (i + 2) % 3
+            a0, a1, a2 = P[j, 0] - P[i, 0], P[j, 1] - P[i, 1], P[j, 2] - P[i, 2]
+            b0, b1, b2 = P[k, 0] - P[i, 0], P[k, 1] - P[i, 1], P[k, 2] - P[i, 2]
+            la = a0 * a0 + a1 * a1 + a2 * a2
+            lb = b0 * b0 + b1 * b1 + b2 * b2
+            Gj[f, i, 0] = -(Nf[1] * a2 - Nf[2] * a1) / la
+            Gj[f, i, 1] = -(Nf[2] * a0 - Nf[0] * a2) / la
+            Gj[f, i, 2] = -(Nf[0] * a1 - Nf[1] * a0) / la
+            Gk[f, i, 0] = (Nf[1] * b2 - Nf[2] * b1) / lb
+            Gk[f, i, 1] = (Nf[2] * b0 - Nf[0] * b2) / lb
+            Gk[f, i, 2] = (Nf[0] * b1 - Nf[1] * b0) / lb
+    return Gj, Gk
+
+
+@_jit
+def weighted_column_sums_of_squares(data, indices, indptr, w, ncols):
+    """``(ncols,)``: Σ_r w_r J_rc² for the CSR matrix ``J = (data, indices, indptr)`` and row
+    weights ``w`` (empty: all ones), the diagonal of JᵀWJ; each term ``J_rc² · w_r``, added in
+    storage order (as ``np.bincount(indices, weights=data**2 * np.repeat(w, row_lengths))``; same
+    bits)."""
+    out = np.zeros(ncols)
+    weighted = w.shape[0] > 0
+    for i in range(indptr.shape[0] - 1):
+        for k in range(indptr[i], indptr[i + 1]):
+            sq = data[k] * data[k]
+            if weighted:
+                sq = sq * w[i]
+            out[indices[k]] += sq
+    return out
+
+
+@_jit
+def corner_sin_cos(X, F):
+    """``(s, c)``, each ``(m,3)``: ``|u × w|`` and ``u · w`` for the edges ``u, w`` leaving corner i
+    of each face (towards corners i+1 and i+2), the arguments of the corner angles
+    θ = atan2(s, c) of :func:`pipeline.geometry.core.quantities.corner_angles`, with the sums of its
+    numpy code (``|·|`` as ``row_norms``, ``u · w`` as ``np.einsum`` sums it: two accumulators
+    from +0, (0 + u₀w₀ + u₂w₂) + (0 + u₁w₁), which also gives +0, not −0, for a zero-length edge;
+    same bits). The arctangent stays in numpy (numba's ``atan2`` rounds differently)."""
+    m = F.shape[0]
+    s = np.empty((m, 3))
+    c = np.empty((m, 3))
+    for f in range(m):
+        for i in range(3):
+            p, q, r = F[f, i], F[f, (i + 1) % 3], F[f, (i + 2) % 3]
+            u0, u1, u2 = X[q, 0] - X[p, 0], X[q, 1] - X[p, 1], X[q, 2] - X[p, 2]
+            w0, w1, w2 = X[r, 0] - X[p, 0], X[r, 1] - X[p, 1], X[r, 2] - X[p, 2]
+            n0, n1, n2 = u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
+            s[f, i] = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+            c[f, i] = (0.0 + u0 * w0 + u2 * w2) + (0.0 + u1 * w1)   # einsum's sums, from +0
+    return s, c

@@ -85,3 +85,69 @@ def test_defect_jacobian_pattern_reused_matches_fresh_build():
     d = 1e-7 * rng.standard_normal(V1.shape)
     K3, _ = jac(V1 + d)
     assert np.allclose(K3 - K1, J1 @ d.ravel(), rtol=1e-4, atol=1e-12)
+
+
+def test_defect_jacobian_equals_an_independent_coo_assembly_on_a_real_mesh():
+    """The precomputed pattern and its compiled slot sums against a plain COO → CSR assembly of
+    ∇K_v = −Σ_f ∇θ_v^f from the corner-angle gradients, on spot: the same pattern, the same values."""
+    import scipy.sparse as sp
+
+    from pipeline.geometry.developable.defect import DefectJacobian, corner_angle_gradients
+    from tests.meshdata import MESHES, welded_mesh
+
+    V, F = welded_mesh(MESHES / "spot.obj")
+    n = len(V)
+    Gj, Gk = corner_angle_gradients(V, F)
+    rows, cols, vals = [], [], []
+    for i in range(3):
+        for col, g in ((F[:, i], Gj[:, i] + Gk[:, i]), (F[:, (i + 1) % 3], -Gj[:, i]), (F[:, (i + 2) % 3], -Gk[:, i])):
+            for d in range(3):
+                rows.append(F[:, i]), cols.append(3 * col + d), vals.append(g[:, d])
+    ref = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, 3 * n)).tocsr()
+    ref.sum_duplicates()
+    ref.sort_indices()
+    _, J = DefectJacobian(F, n)(V)
+    assert np.array_equal(J.indptr, ref.indptr) and np.array_equal(J.indices, ref.indices)
+    assert np.allclose(J.data, ref.data, rtol=1e-12, atol=1e-12 * np.abs(ref.data).max())
+
+
+def test_compiled_corner_angle_gradients_match_the_numpy_formula_on_a_real_mesh():
+    """corner_angle_gradients (compiled) against (C.3) evaluated with numpy on spot, and the angle
+    gradients sum to zero over a face's corners' vertices (rotation and scale invariance of θ)."""
+    from pipeline.geometry.core.quantities import face_normals
+    from pipeline.geometry.developable.defect import corner_angle_gradients
+    from tests.meshdata import MESHES, welded_mesh
+
+    V, F = welded_mesh(MESHES / "spot.obj")
+    Gj, Gk = corner_angle_gradients(V, F)
+    N = face_normals(V, F)
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        eij, eik = V[F[:, j]] - V[F[:, i]], V[F[:, k]] - V[F[:, i]]
+        want_j = -np.cross(N, eij) / (eij * eij).sum(axis=1, keepdims=True)
+        want_k = np.cross(N, eik) / (eik * eik).sum(axis=1, keepdims=True)
+        scale = np.abs(want_j).max()
+        assert np.allclose(Gj[:, i], want_j, rtol=1e-13, atol=1e-13 * scale)
+        assert np.allclose(Gk[:, i], want_k, rtol=1e-13, atol=1e-13 * scale)
+    # Σ over a face's three corners of ∇θ at each vertex: the angle sum π is constant
+    total = np.zeros((len(F), 3, 3))
+    for i in range(3):
+        total[:, i] -= Gj[:, i] + Gk[:, i]
+        total[:, (i + 1) % 3] += Gj[:, i]
+        total[:, (i + 2) % 3] += Gk[:, i]
+    assert np.abs(total).max() <= 1e-9 * np.abs(Gj).max()
+
+
+def test_compiled_corner_angles_equal_the_numpy_ones_on_a_real_mesh():
+    """corner_angles_jit (compiled sines and cosines) against quantities.corner_angles on spot and
+    on a copy with a collapsed edge (a zero-length edge's corners get angle 0 in both), bit for bit."""
+    from pipeline.geometry.core.quantities import corner_angles
+    from pipeline.geometry.developable.defect import corner_angles_jit
+    from tests.meshdata import MESHES, welded_mesh
+
+    V, F = welded_mesh(MESHES / "spot.obj")
+    assert np.array_equal(corner_angles_jit(V, F), corner_angles(V, F))
+    V2 = V.copy()
+    V2[F[0, 1]] = V2[F[0, 0]]
+    got = corner_angles_jit(V2, F)
+    assert np.array_equal(got, corner_angles(V2, F)) and got[0, 0] == 0.0
