@@ -420,7 +420,7 @@ def clean_mesh(V, F, path="<arrays>", progress=None) -> tuple[np.ndarray, np.nda
         F = remap[F]
         src_index = src_index[used]
     # 5. topology checks and orientation
-    F = validate_mesh(V, F, path, rep, src_index=src_index, progress=_scaled_progress(advance, 0.3, 1.0))
+    V, F = validate_mesh(V, F, path, rep, src_index=src_index, progress=_scaled_progress(advance, 0.3, 1.0))
     rep["n_vertices"] = int(len(V))
     rep["n_faces"] = int(len(F))
     return V, F, rep
@@ -526,9 +526,11 @@ def check_coordinate_scale(V: np.ndarray, path="<arrays>") -> None:
 
 def validate_mesh(
     V, F, path="<arrays>", rep: dict | None = None, src_index: np.ndarray | None = None, progress=None
-) -> np.ndarray:
-    """Reject non-manifold / non-orientable input; return consistently and outward oriented
-    faces (a new array) and record the repairs in ``rep``.  Called by :func:`clean_mesh`.
+) -> tuple[np.ndarray, np.ndarray]:
+    """Reject non-manifold edges and non-orientable input, split bowtie vertices (one vertex per
+    fan of faces, ``bowtie_vertices_split``); return ``(V, F)``: the vertices (the input's, followed by
+    the copies the splits made) and consistently and outward oriented faces (new arrays), and record
+    the repairs in ``rep``.  Called by :func:`clean_mesh`.
     ``src_index`` maps vertices to their (0-based) index in the file, for error messages, which
     print 1-based file indices; ``progress(fraction done, what)`` is called before each check."""
     advance = progress or _no_progress
@@ -551,24 +553,26 @@ def validate_mesh(
         raise _fail(path, "is a non-orientable surface (like a Möbius strip), so no consistent "
                     "outward side exists", "cut it into orientable pieces or use a different "
                     "model")
-    # flipping faces keeps the components; it changes which corner sees which edge
-    advance(0.4, "finding parts")
-    components = _mesh.connected_components(Fo, n)
     flipped = np.any(Fo != F, axis=1)
+    # flipping faces keeps the edges; it changes which corner sees which edge
     edges_o = edges if not flipped.any() else _mesh.unique_edges(Fo)
-    Fo, flipped_c = _mesh.orient_outward(V, Fo, components=components, edges=edges_o)
-    flipped = np.any(Fo != F, axis=1)
-    rep["faces_flipped"] = int(np.sum(flipped))
+    advance(0.4, "checking vertices")
+    # bowtie vertices (surfaces touching at one point, often made by welding step 1) get a vertex per fan
+    bad_v = _mesh.nonmanifold_vertices(Fo, n, edges_o)
+    rep["bowtie_vertices_split"] = int(len(bad_v))
+    if len(bad_v):
+        Fo, source = _mesh.split_nonmanifold_vertices(Fo, n)
+        V = V[source]
+        n = len(V)
+        edges_o = _mesh.unique_edges(Fo)
+    advance(0.5, "finding parts")
+    components = _mesh.connected_components(Fo, n)
+    Fc = Fo
+    Fo, flipped_c = _mesh.orient_outward(V, Fc, components=components, edges=edges_o)
+    rep["faces_flipped"] = int(np.sum(flipped != np.any(Fo != Fc, axis=1)))
     rep["components_flipped_outward"] = int(len(flipped_c))
     if len(flipped_c):
         edges_o = _mesh.unique_edges(Fo)
-    advance(0.7, "checking vertices")
-    bad_v = _mesh.nonmanifold_vertices(Fo, n, edges_o)
-    if len(bad_v):
-        raise _fail(path, f"has {_n(len(bad_v), 'non-manifold vertex', 'non-manifold vertices')}"
-                    f" where separate sheets touch in a single point (first: vertex "
-                    f"{src[bad_v[0]] + 1} of the file)",
-                    "split those vertices or remove one of the touching parts")
     count = components[0]
     if count > MAX_COMPONENTS:
         raise _fail(path, f"has {count} separate parts (a triangle soup?), more than the {MAX_COMPONENTS} devfab "
@@ -579,7 +583,7 @@ def validate_mesh(
     # genus per component from chi = 2 - 2g - b (as topology.genus, without finding the loops again)
     rep["genus"] = int(((2 - _mesh.euler_characteristic(Fo, n, components, edges_o) - loops) // 2).sum())
     advance(1.0, "checked")
-    return Fo
+    return V, Fo
 
 
 def read_mesh(path, progress=None) -> LoadedMesh:
@@ -594,16 +598,18 @@ def read_mesh(path, progress=None) -> LoadedMesh:
        area ≤ 1e-14·diag² (``zero_area_faces_dropped``);
     3. drop duplicate faces, same vertices in any order (``duplicate_faces_dropped``);
     4. drop unreferenced vertices (``unreferenced_vertices_dropped``);
-    5. reject non-manifold edges, make orientation consistent (reject non-orientable), flip closed
-       components with negative volume outward (``faces_flipped``,
-       ``components_flipped_outward``), reject bowtie vertices;
+    5. reject non-manifold edges, make orientation consistent (reject non-orientable), split bowtie
+       vertices, where surfaces touch at one point, into one vertex per fan of faces
+       (``bowtie_vertices_split``; welding in step 1 makes them where separate parts share a corner),
+       flip closed components with negative volume outward (``faces_flipped``,
+       ``components_flipped_outward``);
     6. ``components`` (several are allowed), ``boundary_loops``, ``genus`` (summed over the
        components), ``n_vertices``, ``n_faces``.
 
     Raises :class:`MeshInputError` (exit code 3), one sentence with file, problem and fix, for a
     missing/unreadable/unsupported file, a file that is not a mesh or is a point cloud, an
-    empty mesh, NaN/inf coordinates, bad indices, non-manifold edges or vertices and
-    non-orientable surfaces.  Returns a :class:`LoadedMesh` (unpacks to ``V, F, report``).
+    empty mesh, NaN/inf coordinates, bad indices, non-manifold edges and non-orientable
+    surfaces.  Returns a :class:`LoadedMesh` (unpacks to ``V, F, report``).
 
     ``progress(fraction done, what)``, if given, is called as the work goes on (reading is about
     the first 40 %, cleaning the rest), for a progress bar.

@@ -99,8 +99,6 @@ def cases() -> list[Case]:
         ("overflow.obj", 3, "infinite", _mesh("overflow.obj", "v 0 0 0\nv 1e400 0 0\nv 0 1 0\nf 1 2 3\n")),
         ("fin.obj", 3, "non-manifold edge",
          _mesh("fin.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nf 1 2 3\nf 2 1 4\nf 1 2 5\n")),
-        ("bowtie.obj", 3, "non-manifold vert",
-         _mesh("bowtie.obj", "v 0 0 0\nv 1 0 0\nv 1 1 0\nv -1 0 0\nv -1 -1 0\nf 1 2 3\nf 1 4 5\n")),
         ("mobius.obj", 3, "non-orientable", _mesh("mobius.obj", mobius_obj())),
         ("index_zero.obj", 3, "face index 0 on line 4", _mesh("index_zero.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n")),
         ("index_high.obj", 3, "missing vertices", _mesh("index_high.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n")),

@@ -127,7 +127,7 @@ def clean_reference(V, F, path="<arrays>"):
     remap[used] = np.arange(len(used))
     rep["unreferenced_vertices_dropped"] = int(len(V) - len(used))
     V, F, src_index = V[used], remap[F], src_index[used]
-    F = validate_mesh(V, F, path, rep, src_index=src_index)
+    V, F = validate_mesh(V, F, path, rep, src_index=src_index)
     rep["n_vertices"] = int(len(V))
     rep["n_faces"] = int(len(F))
     return V, F, rep

@@ -20,7 +20,6 @@ BAD_MESHES = {
     "points.obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\n",
     "nan.obj": "v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n",
     "fin.obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nf 1 2 3\nf 2 1 4\nf 1 2 5\n",
-    "bowtie.obj": "v 0 0 0\nv 1 0 0\nv 1 1 0\nv -1 0 0\nv -1 -1 0\nf 1 2 3\nf 1 4 5\n",
     "mobius.obj": mobius_obj(),
     "binary.stl": "\x00\x01garbage",
 }
@@ -48,6 +47,15 @@ def test_bad_meshes_exit_3_and_cache_nothing(tmp_path, name):
     assert name in err
     assert not out.exists() or not any(out.rglob("*")), list(out.rglob("*"))
     assert_one_line_error(cli("inspect", str(bad)), 3)
+
+
+def test_bowtie_input_is_split_not_rejected(tmp_path):
+    """Two triangles touching at one vertex load as two parts (the vertex split), not as an error."""
+    bowtie = tmp_path / "bowtie.obj"
+    bowtie.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv -1 0 0\nv -1 -1 0\nf 1 2 3\nf 1 4 5\n")
+    proc = cli("inspect", str(bowtie))
+    assert proc.returncode == 0, proc.stderr
+    assert "bowtie_vertices_split: 1" in proc.stdout and "components: 2" in proc.stdout
 
 
 def test_missing_and_unreadable_input(tmp_path):

@@ -136,6 +136,53 @@ def test_cleaning_counts(tmp_path):
     assert abs(Q.angle_defect(V3, F3).sum() - 4 * np.pi) < 1e-9
 
 
+def _bowtie_files(tmp_path):
+    """Two triangles sharing one vertex; two icosahedra glued at one vertex (the file lists the shared
+    position twice, welding joins them, as in the Utah teapot, whose handle touches the body); a
+    closed icosahedron and an open fan touching it at a vertex that is also the fan's own bowtie."""
+    V, F = icosahedron()
+    Vb = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [-1, 0, 0], [-1, -1, 0]])
+    V2 = np.concatenate([V, V - V[0] + V[0] * 3])
+    V2[12] = V2[0] * 1.0
+    tip = V[0] * 1.0
+    out = tip / np.linalg.norm(tip)
+    side = np.cross(out, [0.0, 0, 1]) / np.linalg.norm(np.cross(out, [0.0, 0, 1]))
+    up = np.cross(out, side)
+    fan = tip + np.array([out + side, out + up, out - side, out - up, out + side + up])
+    V3 = np.concatenate([V, fan])
+    F3 = np.concatenate([F, [[0, 12, 13], [0, 14, 15], [0, 16, 12]]])  # two fans of the open part
+    return {"bowtie": (write_obj(tmp_path / "bowtie.obj", Vb, [[0, 1, 2], [0, 3, 4]]), 1, 2, 6),
+            "glued": (write_obj(tmp_path / "glued.obj", V2, np.concatenate([F, F + 12])), 1, 2, 24),
+            "ball and fans": (write_obj(tmp_path / "fans.obj", V3, F3), 1, 3, 12 + 5 + 2)}
+
+
+@pytest.mark.parametrize("case", ["bowtie", "glued", "ball and fans"])
+def test_bowtie_vertices_split_into_one_per_fan(tmp_path, case):
+    """Surfaces touching at one point load as separate parts: every vertex of the result has one fan
+    of faces, each face keeps its corner positions, and the parts and counts are those of the fans."""
+    path, split, parts, n_vertices = _bowtie_files(tmp_path)[case]
+    V0, F0, _ = read_raw(path)
+    V, F, rep = read_mesh(path)
+    assert len(M.nonmanifold_vertices(F, len(V))) == 0
+    assert rep["bowtie_vertices_split"] == split and rep["components"] == parts == M.connected_components(F, len(V))[0]
+    assert len(V) == n_vertices == rep["n_vertices"] and len(F) == len(F0)
+    # the same triangles in space (orientation may be flipped outward)
+    def corner_sets(V, F):
+        return sorted(tuple(sorted(map(tuple, V[f].round(12).tolist()))) for f in F)
+    assert corner_sets(V, F) == corner_sets(np.asarray(V0), np.asarray(F0))
+    assert M.is_consistently_oriented(F)
+
+
+def test_split_nonmanifold_vertices_is_identity_without_bowties():
+    """On a manifold mesh the split changes nothing; on a bowtie the fan with the lowest corner keeps
+    the vertex and the copy's source is that vertex."""
+    V, F = icosahedron()
+    F2, source = M.split_nonmanifold_vertices(F, len(V))
+    assert np.array_equal(F2, F) and np.array_equal(source, np.arange(len(V)))
+    F2, source = M.split_nonmanifold_vertices(np.array([[0, 1, 2], [0, 3, 4]]), 5)
+    assert F2.tolist() == [[0, 1, 2], [5, 3, 4]] and source.tolist() == [0, 1, 2, 3, 4, 0]
+
+
 def test_zero_area_face_dropped_and_inside_out_fixed():
     V, F = icosahedron()
     mid = 0.5 * (V[F[0, 0]] + V[F[0, 1]])
@@ -191,13 +238,6 @@ def _bad_files(tmp_path):
     # fin: three faces on one edge
     Vf = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -1, 0], [0.5, 0, 1]])
     files["fin"] = write_obj(tmp_path / "fin.obj", Vf, [[0, 1, 2], [1, 0, 3], [0, 1, 4]])
-    # bowtie: two triangles sharing one vertex, and two spheres glued at one vertex
-    Vb = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [-1, 0, 0], [-1, -1, 0]])
-    files["bowtie"] = write_obj(tmp_path / "bowtie.obj", Vb, [[0, 1, 2], [0, 3, 4]])
-    V2 = np.concatenate([V, V - V[0] + V[0] * 3])
-    F2 = np.concatenate([F, F + 12])
-    V2[12] = V2[0] * 1.0
-    files["glued spheres"] = write_obj(tmp_path / "glued.obj", V2, F2)  # welded -> bowtie
     Vm, Fm = mobius()
     files["mobius"] = write_obj(tmp_path / "mobius.obj", Vm, Fm)
     return files
@@ -205,11 +245,10 @@ def _bad_files(tmp_path):
 
 BAD = ["missing", "directory", "unsupported", "empty file", "text", "garbage ply",
        "garbage stl", "point cloud obj", "point cloud ply", "nan", "inf", "bad index",
-       "zero area only", "fin", "bowtie", "glued spheres", "mobius"]
+       "zero area only", "fin", "mobius"]
 EXPECT = {"missing": "does not exist", "text": "not a mesh", "point cloud obj": "point cloud",
           "point cloud ply": "point cloud", "nan": "NaN", "inf": "infinite",
-          "fin": "non-manifold edge", "bowtie": "non-manifold vertex",
-          "glued spheres": "non-manifold vertex", "mobius": "non-orientable",
+          "fin": "non-manifold edge", "mobius": "non-orientable",
           "unsupported": "unsupported format", "empty file": "empty"}
 
 

@@ -41,6 +41,7 @@ __all__ = [
     "vertex_incidence",
     "vertex_fan_count",
     "nonmanifold_vertices",
+    "split_nonmanifold_vertices",
     "graph_components",
     "connected_components",
     "face_adjacency",
@@ -440,6 +441,39 @@ def nonmanifold_vertices(F, n: int | None = None, edges=None) -> np.ndarray:
     """Indices of bowtie vertices: vertices whose faces form more than one fan (``edges``: a
     precomputed ``unique_edges(F)``)."""
     return np.flatnonzero(vertex_fan_count(F, n, edges) > 1)
+
+
+def split_nonmanifold_vertices(F, n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Give every face fan of a bowtie vertex a vertex of its own (the surfaces that touched at one
+    point then only share a position).
+
+    Input: ``F`` (m, 3), consistently oriented, no edge with more than two faces (as
+    :func:`vertex_fan_count` requires); ``n`` the vertex count.  Fans are the components of the corner
+    successor graph of :func:`_corner_fans`.  Output ``(F2, source)``: ``F2`` (m, 3) where the fan of each
+    vertex holding its lowest corner keeps the vertex's index and every further fan gets a new index
+    ``n, n+1, ...`` (in order of vertex, then lowest corner: deterministic); ``source`` (n2,) the old
+    vertex of each new index, so positions are ``V[source]``.  A mesh without bowties is returned
+    unchanged with ``source = arange(n)``.
+    """
+    F = as_faces(F)
+    n = _nverts(F, n)
+    nc = 3 * len(F)
+    nxt, _ = _corner_fans(F, n)
+    nfan, lab = _fan_labels(nxt)
+    verts = F.ravel()
+    first = np.full(nfan, nc, dtype=np.int64)
+    np.minimum.at(first, lab, np.arange(nc, dtype=np.int64))
+    fan_vert = verts[first]
+    order = np.lexsort((first, fan_vert))
+    sorted_vert = fan_vert[order]
+    keeps = np.ones(nfan, dtype=bool)
+    keeps[1:] = sorted_vert[1:] != sorted_vert[:-1]
+    extra = order[~keeps]
+    new_index = np.empty(nfan, dtype=np.int64)
+    new_index[order[keeps]] = sorted_vert[keeps]
+    new_index[extra] = n + np.arange(len(extra), dtype=np.int64)
+    source = np.concatenate([np.arange(n, dtype=np.int64), fan_vert[extra]])
+    return new_index[lab].reshape(-1, 3), source
 
 
 def vertex_stars(F, n: int | None = None) -> VertexStars:
