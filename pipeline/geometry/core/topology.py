@@ -42,6 +42,7 @@ __all__ = [
     "vertex_fan_count",
     "nonmanifold_vertices",
     "split_nonmanifold_vertices",
+    "doubled_faces",
     "graph_components",
     "connected_components",
     "face_adjacency",
@@ -474,6 +475,18 @@ def split_nonmanifold_vertices(F, n: int | None = None) -> tuple[np.ndarray, np.
     new_index[extra] = n + np.arange(len(extra), dtype=np.int64)
     source = np.concatenate([np.arange(n, dtype=np.int64), fan_vert[extra]])
     return new_index[lab].reshape(-1, 3), source
+
+
+def doubled_faces(F) -> int:
+    """Number of faces on the same three vertices as another face (in any order), beyond the first of
+    each set.  On an edge-manifold mesh two such faces are a closed two-face "pillow": a degenerate
+    component that :func:`topology_signature` counts as a sphere.  Input ``F`` (m, 3); output an int."""
+    F = as_faces(F)
+    if len(F) < 2:
+        return 0
+    S = np.sort(F, axis=1)
+    S = S[np.lexsort((S[:, 2], S[:, 1], S[:, 0]))]
+    return int(np.all(S[1:] == S[:-1], axis=1).sum())
 
 
 def vertex_stars(F, n: int | None = None) -> VertexStars:

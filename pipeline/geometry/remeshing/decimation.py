@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 
 from pipeline.geometry.core.distance import MeshDistance
 from pipeline.geometry.core.quantities import face_areas, face_normals_unnormalized
-from pipeline.geometry.core.topology import boundary_loops, orient_consistently, topology_signature
+from pipeline.geometry.core.topology import boundary_loops, doubled_faces, orient_consistently, topology_signature
 from pipeline.geometry.remeshing.edits import collapse_edges, drop_unreferenced, edge_topology
 from pipeline.geometry.remeshing.isotropic import COLLAPSE_BELOW, SPLIT_ABOVE, edge_length_for_face_count
 from pipeline.geometry.remeshing.simplify_child import simplify_in_child
@@ -26,8 +26,10 @@ def decimate_quadric(V, F, target_faces: int, return_method: bool = False, witho
     """Quadric-error decimation to about ``target_faces`` faces (fast_simplification), verified.
 
     The output of the library is accepted only if it is manifold, consistently oriented (it is
-    re-oriented if needed) and keeps the number of boundary loops, components and the genus of the
-    input. Otherwise (the library freely collapses small boundary loops, e.g. the holes of the
+    re-oriented if needed), keeps the number of boundary loops, components and the genus of the
+    input and has no two faces on the same three vertices (the library flattens a small closed part,
+    such as a tetrahedron of scan debris, into such a two-face pillow, which the topology counts as
+    a sphere). Otherwise (the library freely collapses small boundary loops, e.g. the holes of the
     Stanford bunny), the decimation is repeated with every boundary loop closed by a tall cone
     (the quadrics of the steep cone faces make collapsing a loop expensive; the cones are cut
     off again afterwards), at the target and, if the library then leaves a pinched vertex, at
@@ -67,7 +69,7 @@ def decimate_quadric(V, F, target_faces: int, return_method: bool = False, witho
         if sig is not None and sig[0] and not sig[1]:
             Fd, _ = orient_consistently(Fd)
             sig = topology_signature(Fd, len(Vd))
-        if sig is not None and sig == sig_in and _same_orientation(V, F, Vd, Fd):
+        if sig is not None and sig == sig_in and doubled_faces(Fd) == 0 and _same_orientation(V, F, Vd, Fd):
             method = f"quadric_guarded x{factor:g}" if guarded else (
                 "quadric" if factor == 1.0 else f"quadric x{factor:g}")
             return (Vd, Fd, method) if return_method else (Vd, Fd)

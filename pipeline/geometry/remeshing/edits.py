@@ -310,6 +310,11 @@ def collapse_edges(V, F, flags, cand_mask_fn, high, normal_cos=0.2, min_angle_ne
         uk, kc = np.unique(keys, return_counts=True)
         common = np.bincount(uk[kc == 2] // n, minlength=len(ce))
         ok &= common == np.where(be, 1, 2)
+        # the one case the vertex link test misses on an edge-manifold mesh: both ends interior of
+        # valence 3 is a closed tetrahedron (the faces at u are uwc, ucd, udw, so w's third face is
+        # wcd), which a collapse would flatten into two faces on the same three vertices
+        valence = np.diff(T.vv_ptr)
+        ok &= ~(~bu & ~bw & (valence[u] == 3) & (valence[w] == 3))
         # geometric checks on the faces around r and k
         fo1, ff1 = _gather(T.vf_ptr, T.vf, r)
         fo2, ff2 = _gather(T.vf_ptr, T.vf, k)

@@ -197,6 +197,45 @@ def test_collapse_fallback_decimation_keeps_topology(meshes):
     assert np.all(np.isclose(rad, 1.0) | np.isclose(rad, 2.0))
 
 
+def _sphere_and_debris(scale):
+    """An icosphere (5,120 faces) and, 3 radii away, a tetrahedron of edge ``scale``: a scan's debris."""
+    s = trimesh.creation.icosphere(4)
+    tet = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]) * scale + [3.0, 0, 0]
+    V = np.concatenate([s.vertices, tet])
+    F = np.concatenate([s.faces, np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]) + len(s.vertices)])
+    return V, F.astype(np.int64)
+
+
+def _doubled(F):
+    S = np.sort(F, axis=1)
+    return len(S) - len(np.unique(S, axis=0))
+
+
+@pytest.mark.parametrize("scale", [0.02, 0.1])
+def test_a_small_closed_part_is_not_flattened_into_two_faces(scale):
+    """Decimating and remeshing leave a tiny closed part a tetrahedron (4 faces), not a "pillow" of two
+    faces on the same three vertices, which keeps the topology signature but breaks the flow."""
+    V, F = _sphere_and_debris(scale)
+    Vc, Fc, _ = coarsen_mesh(V, F, target_faces=500)
+    _check_manifold(Vc, Fc)
+    assert _doubled(Fc) == 0
+    from pipeline.geometry.core.topology import connected_components
+
+    sizes = np.bincount(connected_components(Fc, len(Vc))[1][Fc[:, 0]])
+    assert sorted(sizes)[0] == 4 and abs(sorted(sizes)[1] - 500) <= 50
+
+
+def test_decimations_keep_a_tetrahedron():
+    """The library's result and the collapse fallback alone, on the same input."""
+    from pipeline.geometry.core.topology import doubled_faces
+
+    V, F = _sphere_and_debris(0.02)
+    for Vd, Fd in (decimate_quadric(V, F, 500), decimate_by_collapse(V, F, 500)):
+        _check_manifold(Vd, Fd)
+        assert doubled_faces(Fd) == _doubled(Fd) == 0 and len(Fd) < len(F)
+    assert doubled_faces(np.array([[0, 1, 2], [0, 2, 1], [0, 1, 3]])) == 1
+
+
 def test_clean_slivers_fixes_needles_and_leaves_good_meshes_alone():
     n = 12
     x, y = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
