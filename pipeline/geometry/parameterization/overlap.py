@@ -26,14 +26,15 @@ def signed_uv_areas(uv, F) -> np.ndarray:
 
 def triangle_stretch(V, F, uv) -> tuple[np.ndarray, np.ndarray]:
     """Singular values ``(σ1, σ2)``, σ1 ≥ σ2, of the linear map ``J = Q P⁻¹`` from each 3-D triangle
-    (edge matrix ``P`` in a local orthonormal frame, upper triangular) to its UV image (edge matrix
-    ``Q``), in closed form: ``σ1² = (‖J‖²_F + √(‖J‖⁴_F − 4 det(J)²)) / 2`` and ``σ2 = |det J| / σ1``
+    (edge matrix ``P`` in a local orthonormal frame, upper triangular: ``p00 = |e1|``, ``p01 = e1·e2 / |e1|``,
+    ``p11 = |e1 × e2| / |e1|``) to its UV image (edge matrix ``Q``), in closed form: ``σ1² = (‖J‖²_F + √(‖J‖⁴_F − 4 det(J)²)) / 2`` and ``σ2 = |det J| / σ1``
     (no cancellation for thin images)."""
     x0, x1, x2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     e1, e2 = x1 - x0, x2 - x0
     p00 = np.linalg.norm(e1, axis=1)                               # P = [[p00, p01], [0, p11]]
     p01 = np.einsum("ij,ij->i", e2, e1) / p00
-    p11 = np.sqrt(np.maximum(np.einsum("ij,ij->i", e2, e2) - p01 ** 2, 0.0))
+    # the height |e1 × e2| / |e1|: sqrt(|e2|² − p01²) cancels to 0 on a needle (an angle below ~1e-8 rad)
+    p11 = np.linalg.norm(np.cross(e1, e2), axis=1) / p00
     q1, q2 = uv[F[:, 1]] - uv[F[:, 0]], uv[F[:, 2]] - uv[F[:, 0]]
     # J = Q P⁻¹ with P⁻¹ = [[1/p00, −p01/(p00 p11)], [0, 1/p11]]
     c0 = q1 / p00[:, None]

@@ -279,7 +279,8 @@ def bad_piece(state: CutState, settings: RefineSettings) -> tuple[int, str] | No
     if settings.stretch_limit is None:
         return None
     worst = np.zeros(lay.n_pieces)
-    np.maximum.at(worst, lay.piece, state.stretch)
+    # an undefined stretch (a triangle without area) is not within the limit: NaN > limit is False
+    np.maximum.at(worst, lay.piece, np.where(np.isnan(state.stretch), np.inf, state.stretch))
     p = int(np.argmax(worst))
     return (p, "stretch") if worst[p] > settings.stretch_limit else None
 

@@ -312,6 +312,26 @@ def test_triangle_stretch_closed_form_matches_svd():
     assert (s1 >= s2).all()
 
 
+@pytest.mark.parametrize("angle", [1e-6, 1e-8, 1e-9])  # below ~1e-11 the coordinates themselves hold no height
+def test_triangle_stretch_of_a_needle_laid_out_isometrically_is_one(angle):
+    """A needle (one angle far below 1e-8 rad, as the develop stage leaves on a dragon scan) copied
+    congruently into the plane, rotated, has stretch 1: its height comes from the cross product, not
+    from sqrt(|e2|² − p01²), which cancels to 0 and made the stretch NaN (and the flatten stage took a
+    piece with a NaN stretch for one within the limit)."""
+    from pipeline.geometry.parameterization.overlap import face_stretch
+
+    rng = np.random.default_rng(1)
+    R = np.linalg.qr(rng.standard_normal((3, 3)))[0]
+    a, b = 0.0058, 0.0058 * (1 + 1e-9)
+    tri = np.array([[0.0, 0], [a, 0], [b * np.cos(angle), b * np.sin(angle)]])
+    V = np.c_[tri, np.zeros(3)] @ R.T + [0.3, -0.2, 0.1]
+    c, s = np.cos(0.7), np.sin(0.7)
+    uv = tri @ np.array([[c, s], [-s, c]]) + [2.0, 1.0]
+    F = np.array([[0, 1, 2], [1, 2, 0], [2, 0, 1]])
+    st = face_stretch(V, F, uv)
+    assert np.all(np.isfinite(st)) and np.all(np.abs(st - 1) < 1e-3), st
+
+
 def test_winding_numbers_match_the_angle_sum():
     from pipeline.geometry.parameterization.overlap import winding_numbers
 
