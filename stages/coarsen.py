@@ -78,6 +78,29 @@ def input_signature(src: MeshArtifact) -> tuple:
     return topology_signature(src.F, len(src.V))
 
 
+NEEDLE_DEG = 1.0     # coarsening's sliver clean-up removes angles below this where it can
+FOLD_DEG = 170.0     # a dihedral angle beyond this folds two faces onto each other
+
+
+def poor_result_note(V: np.ndarray, F: np.ndarray, info: dict) -> str | None:
+    """The note for a coarse mesh the flow cannot work on: faces with an angle below NEEDLE_DEG and
+    edges whose dihedral angle |θ| exceeds FOLD_DEG (faces folded onto each other), as decimation
+    leaves them where the input's shape or topology (``info``'s genus and boundary loops) does not fit
+    into the face count. None when there are neither."""
+    from pipeline.geometry.core.quantities import corner_angles, dihedral_angles
+
+    angles = np.degrees(corner_angles(V, F)).min(axis=1)
+    needles = int((angles < NEEDLE_DEG).sum())
+    theta = np.abs(np.degrees(dihedral_angles(V, F)))
+    folds = int(np.sum(theta[np.isfinite(theta)] > FOLD_DEG))
+    if not needles and not folds:
+        return None
+    return (f"the coarse mesh has {needles:,} faces with an angle below {NEEDLE_DEG:g}° (smallest {angles.min():.2g}°) "
+            f"and {folds:,} edges folded beyond {FOLD_DEG:g}°: the input (genus {info.get('genus', '?')}, "
+            f"{info.get('boundary_loops', '?')} boundary loops) does not fit into {len(F):,} faces; raise "
+            "target_faces, or close the input's small handles and holes")
+
+
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     """Coarsen ``inputs['input']`` (optionally pre-smoothed) to the configured target; metrics: face
     counts, corner-angle quality, Hausdorff distance to the input over its bounding-box diagonal and
@@ -107,6 +130,9 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     if config.target_edge_length is None and config.target_faces is not None and len(F) <= config.target_faces:
         context.note(f"the input has {len(F):,} faces, no more than target_faces = {config.target_faces:,}, so it "
                      "was only cleaned (coarsening never adds faces; develop's subdivide_before rounds refine)")
+    note = poor_result_note(Vc, Fc, info)
+    if note:
+        context.note(note)
     mesh_out = Mesh(Vc, Fc)
     stats = angle_statistics(Vc, Fc)
     diag = float(np.linalg.norm(src.V.max(axis=0) - src.V.min(axis=0)))

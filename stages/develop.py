@@ -163,6 +163,36 @@ def check_run(stages) -> None:
                           "rounds or a smaller coarsen.target_faces.")
 
 
+def rounds_without_a_step(history: np.ndarray, n_rounds: int) -> list[int]:
+    """Rounds (0-based) of the schedule in which the flow accepted no step: ``history`` holds one row
+    (round, iteration, energy, |g|/√n, faces) per accepted step (:func:`~pipeline.geometry.developable.flow.flow`)."""
+    steps = np.bincount(np.asarray(history, dtype=float).reshape(-1, 5)[:, 0].astype(np.int64), minlength=n_rounds)
+    return [int(r) for r in np.flatnonzero(steps[:n_rounds] == 0)]
+
+
+def stuck_flow_note(stuck: list[int], stops: list[str], n_rounds: int, V0: np.ndarray, F0: np.ndarray,
+                    min_angle_deg: float) -> str | None:
+    """The note for rounds that stopped without a single step because no step lowered the energy
+    (stop reason "no_descent"; a round that starts converged is fine) on a coarse mesh ``(V0, F0)`` with
+    faces below ``min_angle_deg``: the surface was then hardly developed, because the coarse mesh is too
+    poor to move (needles, folds). None when every round moved, or when the coarse mesh has no such
+    faces (an input that is developable already gives no descent either)."""
+    from pipeline.geometry.core.quantities import corner_angles
+
+    bad = [r for r in stuck if r < len(stops) and stops[r] == "no_descent"]
+    if not bad:
+        return None
+    angles = np.degrees(corner_angles(V0, F0)).min(axis=1)
+    thin = int((angles < min_angle_deg).sum())
+    if not thin:
+        return None
+    which = (f"round {bad[0] + 1}" if len(bad) == 1 else
+             "rounds " + ", ".join(str(r + 1) for r in bad[:-1]) + f" and {bad[-1] + 1}")
+    return (f"{which} of {n_rounds} found no step that lowers the energy from its start, so the surface is "
+            f"hardly developed there; the coarse mesh has {thin:,} faces with an angle below min_angle_deg = "
+            f"{min_angle_deg:g}° (smallest {angles.min():.2g}°): raise coarsen.target_faces or repair the input")
+
+
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     """Flow the coarse mesh on a unit-diagonal copy, scale it back, measure it; the artifact carries
     the final round's per-vertex energy, the ruling directions and the flow's history."""
@@ -188,6 +218,10 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     with context.progress(total=total, desc="flow", unit="step") as bar:
         Xd, Fd, history, info = flow(X, F0, config, bar)
     Vd = Xd * diag + center
+    ran = len(info["stop"])   # rounds run (auto_subdivide repeats the last one)
+    note = stuck_flow_note(rounds_without_a_step(history, ran), info["stop"], ran, V0, F0, config.min_angle_deg)
+    if note:
+        context.note(note)
 
     # measure: the flow's counters, the energies, DAF and where the curvature sits, distance to the input
     last = config.rounds[-1].energy

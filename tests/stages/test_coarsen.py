@@ -149,3 +149,17 @@ def test_input_signature_from_the_loading_report_is_the_computed_one(name, tmp_p
     metrics = {k: v for k, v in report.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
     assert coarsen.input_signature(MeshArtifact(V=V, F=F, metrics=metrics)) == topology_signature(F, len(V))
     assert coarsen.input_signature(MeshArtifact(V=V, F=F)) == topology_signature(F, len(V))
+
+
+def test_a_coarse_mesh_with_needles_or_folds_gets_a_note():
+    """poor_result_note counts faces below 1° and edges folded beyond 170° (the dragon's 1,575-face coarse
+    mesh had 94 and 95 and the run said nothing); a well-shaped coarse mesh gets no note."""
+    s = trimesh.creation.icosphere(3)
+    V, F = np.asarray(s.vertices), np.asarray(s.faces, dtype=np.int64)
+    assert coarsen.poor_result_note(V, F, {"genus": 0, "boundary_loops": 0}) is None
+    Vn = V.copy()
+    Vn[F[0, 2]] = 0.5 * (V[F[0, 0]] + V[F[0, 1]]) + 1e-6 * (V[F[0, 2]] - V[F[0, 0]])
+    note = coarsen.poor_result_note(Vn, F, {"genus": 0, "boundary_loops": 0})
+    assert note is not None and "faces with an angle below 1°" in note and "raise target_faces" in note
+    pillow = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]), np.array([[0, 1, 2], [0, 2, 1]])
+    assert "and 3 edges folded beyond 170°" in coarsen.poor_result_note(*pillow, {"genus": 0, "boundary_loops": 0})

@@ -127,6 +127,24 @@ def test_developable_input_stops_at_once(tmp_path):
     assert art.metrics["hausdorff_over_diag"] < 1e-9
 
 
+def test_a_flow_that_cannot_start_on_a_poor_coarse_mesh_says_so(tmp_path):
+    """Rounds without one accepted step (no descent) on a coarse mesh with needles get a note naming the
+    rounds and the needles (the Stanford dragon at 1,500 faces: 169 faces below 3°, the flow took no step
+    and the run said nothing); a developable input that stops at once, or a round that moved, gets none."""
+    V, F = perturbed_sphere()
+    history = np.array([[1, 0, 1.0, 1.0, len(F)]])           # round 2 took a step, round 1 none
+    assert develop.rounds_without_a_step(history, 2) == [0]
+    assert develop.rounds_without_a_step(np.zeros((0, 5)), 2) == [0, 1]
+    assert develop.stuck_flow_note([0], ["no_descent", "converged"], 2, V, F, 3.0) is None   # no needles
+    Vn = V.copy()   # face 0 made a needle: its third corner almost on its first edge
+    Vn[F[0, 2]] = 0.5 * (V[F[0, 0]] + V[F[0, 1]]) + 1e-9 * (V[F[0, 2]] - V[F[0, 0]])
+    Fn = F
+    note = develop.stuck_flow_note([0, 1], ["no_descent", "no_descent"], 2, Vn, Fn, 3.0)
+    assert note.startswith("rounds 1 and 2 of 2 found no step") and "coarsen.target_faces" in note
+    assert develop.stuck_flow_note([0], ["converged", "no_descent"], 2, Vn, Fn, 3.0) is None
+    assert develop.stuck_flow_note([], ["no_descent"], 1, Vn, Fn, 3.0) is None
+
+
 @pytest.mark.parametrize("config", ["approximate.yaml", "design.yaml"])
 def test_shipped_configs_validate(config):
     import subprocess
