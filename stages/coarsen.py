@@ -130,6 +130,10 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     if config.target_edge_length is None and config.target_faces is not None and len(F) <= config.target_faces:
         context.note(f"the input has {len(F):,} faces, no more than target_faces = {config.target_faces:,}, so it "
                      "was only cleaned (coarsening never adds faces; develop's subdivide_before rounds refine)")
+    elif config.target_edge_length is not None and info.get("method") == "clean_only":
+        context.note(f"the input has {len(F):,} faces, no more than the {info['target_faces']:,} that "
+                     f"target_edge_length = {config.target_edge_length:g} asks for, so it was only cleaned "
+                     "(coarsening never adds faces; develop's subdivide_before rounds refine)")
     note = poor_result_note(Vc, Fc, info)
     if note:
         context.note(note)

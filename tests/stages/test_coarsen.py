@@ -163,3 +163,16 @@ def test_a_coarse_mesh_with_needles_or_folds_gets_a_note():
     assert note is not None and "faces with an angle below 1°" in note and "raise target_faces" in note
     pillow = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]), np.array([[0, 1, 2], [0, 2, 1]])
     assert "and 3 edges folded beyond 170°" in coarsen.poor_result_note(*pillow, {"genus": 0, "boundary_loops": 0})
+
+
+def test_an_edge_length_finer_than_the_input_says_so(tmp_path, capsys):
+    """target_edge_length shorter than the input's edges cannot refine either: the run says so as it does
+    for a face target above the input (a 12-face box with target_edge_length 0.1 was only cleaned, silently)."""
+    from pipeline.cli import main
+
+    box = tmp_path / "box.stl"
+    trimesh.creation.box(extents=(2, 1, 0.6)).export(box)
+    assert main(["run", "--input", str(box), "--until", "coarsen", "--out", str(tmp_path / "o"), "--quiet",
+                 "--set", "coarsen.target_edge_length=0.1"]) == 0
+    err = capsys.readouterr().err
+    assert "note: coarsen: the input has 12 faces, no more than the" in err and "target_edge_length = 0.1" in err
