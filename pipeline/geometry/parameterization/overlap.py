@@ -26,9 +26,10 @@ def signed_uv_areas(uv, F) -> np.ndarray:
 
 def triangle_stretch(V, F, uv) -> tuple[np.ndarray, np.ndarray]:
     """Singular values ``(σ1, σ2)``, σ1 ≥ σ2, of the linear map ``J = Q P⁻¹`` from each 3-D triangle
-    (edge matrix ``P`` in a local orthonormal frame, upper triangular: ``p00 = |e1|``, ``p01 = e1·e2 / |e1|``,
-    ``p11 = |e1 × e2| / |e1|``) to its UV image (edge matrix ``Q``), in closed form: ``σ1² = (‖J‖²_F + √(‖J‖⁴_F − 4 det(J)²)) / 2`` and ``σ2 = |det J| / σ1``
-    (no cancellation for thin images)."""
+    (edge matrix ``P`` in a local orthonormal frame, upper triangular: ``p00 = |e1|``,
+    ``p01 = e1·e2 / |e1|``, ``p11 = |e1 × e2| / |e1|``) to its UV image (edge matrix ``Q``), in closed
+    form: ``σ1² = (‖J‖²_F + √(‖J‖⁴_F − 4 det(J)²)) / 2`` and ``σ2 = |det J| / σ1`` (no cancellation for
+    thin images, nor for needles in 3-D)."""
     x0, x1, x2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     e1, e2 = x1 - x0, x2 - x0
     p00 = np.linalg.norm(e1, axis=1)                               # P = [[p00, p01], [0, p11]]
