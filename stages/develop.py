@@ -40,8 +40,6 @@ ARTIFACT = ArtifactSchema(
     metrics={"daf": "area share of interior vertices with |K| < 1e-3",
              "hinge_daf": "area share of interior vertices that are flat (|K| < 1e-3) and hinged (their face "
                           "normals within 1e-4 (squared RMS) of a great circle, Theorem 7.1)",
-             "flow_daf": "DAF after the paper's flow (the last round without a defect penalty)",
-             "flow_hinge_daf": "hinge-DAF after the paper's flow",
              "presnap_daf": "DAF before the final snap (after the polishing rounds or the hinge finish)",
              "presnap_hinge_daf": "hinge-DAF before the final snap",
              "hausdorff_over_diag": "Hausdorff distance to the stage input over its bounding-box diagonal",

@@ -131,6 +131,20 @@ def test_pre_snap_metrics_are_taken_after_the_hinge_finish(tmp_path):
     assert m["hinge_merit_end"] < m["hinge_merit_start"]
 
 
+@pytest.mark.parametrize("schedule", [
+    {"rounds": [{"max_iterations": 5}]},
+    {"rounds": [{"method": "thinning", "max_iterations": 3}], "snap_cutoff": 0.003},
+    {"rounds": [{"max_iterations": 5}], "finish": "hinge", "hinge_iterations": 2, "snap_cutoff": 0.003,
+     "snap_seam_energy": 0.01, "snap_seam_defect": 0.03},
+])
+def test_every_schedule_kind_meets_the_stage_contract(tmp_path, schedule):
+    """The declared metrics are measured whatever the schedule: the paper's flow, Gauss image
+    thinning alone (no pure-flow round: no flow_* metrics) or the hinge finish."""
+    V, F = perturbed_sphere(seed=3)
+    art = run_stage(V, F, tmp_path, min_angle_deg=3.0, **schedule)
+    develop.ARTIFACT.check(art, "develop output")
+
+
 def test_developable_input_stops_at_once(tmp_path):
     cyl = trimesh.creation.cylinder(radius=1.0, height=3.0, sections=24)
     side = np.abs(cyl.face_normals[:, 2]) < 1e-6
