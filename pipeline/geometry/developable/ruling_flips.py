@@ -36,12 +36,11 @@ RULING_FLIP_MAX_ERROR = 1e-3
 
 
 def _off_seam_quads(seam: np.ndarray):
-    """An ``edge_filter`` for :func:`flip_edges`: edges whose two faces have no seam vertex."""
+    """An ``edge_filter`` for :func:`flip_edges` (which only offers interior edges): edges whose two
+    faces have no seam vertex."""
     def keep(V, F, T):
-        ok = ~T.bedge
         touched = seam[F].any(axis=1)
-        ef = np.where(T.ef < 0, 0, T.ef)
-        return ok & ~touched[ef[:, 0]] & ~touched[ef[:, 1]]
+        return ~touched[T.ef[:, 0]] & ~touched[T.ef[:, 1]]
     return keep
 
 
