@@ -6,6 +6,11 @@ relaxation / projection onto the input), keeping boundary loops and topology
 (:func:`pipeline.geometry.remeshing.coarsen.coarsen_mesh`). An optional pre-smoothing flow with the
 Hessian or Laplacian energies (§6.3.4.1) removes scanner noise first; the Hessian's natural boundary
 conditions keep holes and ragged boundaries from biasing it.
+
+Before that, scan defects that cannot survive coarsening are repaired
+(:mod:`pipeline.geometry.remeshing.scan_repair`): connected parts under ``min_part_area_share`` of the
+area are dropped and boundary loops shorter than ``fill_holes_below`` coarse edge lengths are filled;
+the stage notes both, and the coarse mesh keeps the topology of the repaired input.
 """
 
 from __future__ import annotations
@@ -25,7 +30,10 @@ INPUTS = ("input",)
 
 ARTIFACT = ArtifactSchema(
     metrics={"faces": "faces of the coarse mesh", "min_angle_deg": "smallest corner angle",
-             "hausdorff_over_diag": "Hausdorff distance to the input over its bounding-box diagonal"})
+             "hausdorff_over_diag": "Hausdorff distance to the input (after the scan repairs) over its "
+                                    "bounding-box diagonal",
+             "holes_filled": "boundary loops filled before coarsening (fill_holes_below)",
+             "parts_dropped": "connected parts dropped before coarsening (min_part_area_share)"})
 
 
 class Presmooth(StageConfig):
@@ -47,6 +55,12 @@ class Config(StageConfig):
     target_edge_length: float | None = Field(None, gt=0, description="edge length instead of a face count "
                                              "(in input units); overrides target_faces")
     remesh_iterations: int = Field(8, ge=0, le=100, description="isotropic remeshing passes")
+    fill_holes_below: float = Field(2.0, ge=0, description="fill the boundary loops whose perimeter is below this "
+                                    "many coarse edge lengths (a scan's pinholes; kept, they become needles the "
+                                    "flow cannot repair); 0 keeps every hole")
+    min_part_area_share: float = Field(1e-3, ge=0, lt=1, description="drop connected parts holding less than this "
+                                       "share of the surface area (loose scan debris; the largest part is always "
+                                       "kept); 0 keeps every part")
     presmooth: Presmooth | None = None
 
 
@@ -101,18 +115,58 @@ def poor_result_note(V: np.ndarray, F: np.ndarray, info: dict) -> str | None:
             "target_faces, or close the input's small handles and holes")
 
 
+def scan_repairs(V: np.ndarray, F: np.ndarray, config: Config, signature: tuple):
+    """The input with its debris parts dropped and its pinholes filled
+    (:func:`pipeline.geometry.remeshing.scan_repair.repair_scan`; the coarse edge length from
+    ``target_edge_length`` or ``target_faces``). ``signature`` (:func:`input_signature`) skips the
+    searches a mesh of one part or without boundary does not need. Returns ``(V', F', report)``."""
+    from pipeline.geometry.remeshing.scan_repair import repair_scan
+
+    if config.target_edge_length is not None:
+        from pipeline.geometry.core.quantities import face_areas
+
+        faces = float(face_areas(V, F).sum()) / (np.sqrt(3.0) / 4.0 * config.target_edge_length ** 2)
+    else:
+        faces = config.target_faces if config.target_faces is not None else len(F)
+    share = config.min_part_area_share if signature[4] > 1 else 0.0
+    holes = config.fill_holes_below if signature[2] > 0 else 0.0
+    return repair_scan(V, F, max(int(round(faces)), 1), holes, share)
+
+
+def repair_note(report: dict) -> str:
+    """The note telling the user what :func:`scan_repairs` changed and how to keep it."""
+    said = []
+    if report["parts_dropped"]:
+        k = report["parts_dropped"]
+        said.append(f"dropped {k:,} loose part{'s' if k != 1 else ''} holding "
+                    f"{100 * report['part_area_dropped_share']:.2g} % of the area (min_part_area_share)")
+    if report["holes_filled"]:
+        k = report["holes_filled"]
+        said.append(f"filled {k:,} hole{'s' if k != 1 else ''} up to {report['hole_perimeter_max_filled']:.2g} coarse edge "
+                    "lengths around (fill_holes_below)")
+    return ("the input was repaired before coarsening: " + "; ".join(said) +
+            ". At the coarse size they would be needles the flow cannot remove; set the named coarsen option to 0 "
+            "to keep them")
+
+
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     """Coarsen ``inputs['input']`` (optionally pre-smoothed) to the configured target; metrics: face
     counts, corner-angle quality, Hausdorff distance to the input over its bounding-box diagonal and
     boundary loops before and after."""
     from pipeline.geometry.core.mesh import Mesh
     from pipeline.geometry.core.quantities import angle_statistics
+    from pipeline.geometry.core.topology import topology_signature
     from pipeline.geometry.remeshing.coarsen import coarsen_mesh, hausdorff_to_dense
 
     src = inputs["input"]
     V, F = np.asarray(src.V), np.asarray(src.F)
     if config.target_edge_length is not None:
         check_edge_length(V, F, config.target_edge_length)
+    signature = input_signature(src)
+    V, F, repaired = scan_repairs(V, F, config, signature)
+    if repaired["parts_dropped"] or repaired["holes_filled"]:
+        context.note(repair_note(repaired))
+        signature = topology_signature(F, len(V))
     with context.progress(total=2, desc="coarsen", unit="step") as bar:
         if config.presmooth is not None:
             from pipeline.geometry.operators.smoothing import smooth_surface
@@ -122,7 +176,6 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         bar.update()
         bar.set_description("coarsen: decimate + remesh")
         target = config.target_faces if config.target_faces is not None else len(F)
-        signature = input_signature(src)
         Vc, Fc, info = coarsen_mesh(V, F, target_faces=target, target_edge_length=config.target_edge_length,
                                     iterations=config.remesh_iterations, signature=signature,
                                     progress=lambda what: bar.set_description(f"coarsen: {what}"))
@@ -143,8 +196,9 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     metrics = {
         "faces_in": len(src.F), "faces": len(Fc), "vertices": len(Vc),
         "min_angle_deg": stats["min"], "mean_angle_deg": stats["mean"], "share_30_90": stats["share_30_90"],
-        "hausdorff_over_diag": hausdorff_to_dense(src.V, src.F, Vc, Fc) / diag,
+        "hausdorff_over_diag": hausdorff_to_dense(V, F, Vc, Fc) / diag,
         "boundary_loops_in": signature[2], "boundary_loops": len(mesh_out.boundary_loops),
+        **repaired,
     }
     info_json = {k: v for k, v in info.items() if isinstance(v, (int, float, str, bool))}
     return MeshArtifact(V=Vc, F=Fc, metrics=metrics, info=info_json)

@@ -227,6 +227,11 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     note = stuck_flow_note(rounds_without_a_step(history, ran), info["stop"], ran, V0, F0, config.min_angle_deg)
     if note:
         context.note(note)
+    why = info.pop("hinge_undone_why", None)
+    if why:
+        context.note(f"the hinge finish was undone ({why}): it would have left the surface less "
+                     "developable than the flow did; the flow did not develop this surface far enough for it "
+                     "(see the notes on the coarse mesh, if any)")
 
     # measure: the flow's counters, the energies, DAF and where the curvature sits, distance to the input
     last = config.rounds[-1].energy

@@ -176,3 +176,25 @@ def test_an_edge_length_finer_than_the_input_says_so(tmp_path, capsys):
                  "--set", "coarsen.target_edge_length=0.1"]) == 0
     err = capsys.readouterr().err
     assert "note: coarsen: the input has 12 faces, no more than the" in err and "target_edge_length = 0.1" in err
+
+
+def test_pinholes_and_debris_are_repaired_before_coarsening(tmp_path):
+    """A fine sphere with 12 one-face pinholes and a loose 1e-3 triangle: repaired, the coarse mesh is
+    one closed part of well-shaped faces and the stage says what it changed; with both repairs off the
+    holes survive as 12 tiny loops, with much worse angles around them."""
+    s = trimesh.creation.icosphere(subdivisions=5)
+    V, F = np.asarray(s.vertices), np.asarray(s.faces)
+    keep = np.ones(len(F), dtype=bool)
+    keep[np.random.default_rng(0).choice(len(F), 12, replace=False)] = False
+    n = len(V)
+    Vd = np.concatenate([V, np.array([[0, 0, 0], [1e-3, 0, 0], [0, 1e-3, 0]]) + [2.0, 0, 0]])
+    Fd = np.concatenate([F[keep], [[n, n + 1, n + 2]]])
+    context = StageContext(workdir=tmp_path, quiet=True)
+    art = coarsen.run({"input": MeshArtifact(V=Vd, F=Fd)}, coarsen.Config(target_faces=800), context)
+    m = art.metrics
+    assert m["holes_filled"] == 12 and m["parts_dropped"] == 1 and m["boundary_loops"] == 0
+    assert m["min_angle_deg"] >= 25 and m["hausdorff_over_diag"] < 0.005
+    assert any("dropped 1 loose part " in t and "filled 12 holes" in t for t in context.notes), context.notes
+    kept = run_stage(Vd, Fd, tmp_path, target_faces=800, fill_holes_below=0, min_part_area_share=0)
+    assert kept.metrics["boundary_loops"] == 13 and kept.metrics["holes_filled"] == 0
+    assert kept.metrics["min_angle_deg"] < m["min_angle_deg"] - 10

@@ -192,3 +192,39 @@ def test_config_carries_exactly_the_settings_the_flow_reads():
     for protocol, model in ((FlowSettings, develop.Config), (RoundSettings, develop.Round),
                             (StopSettings, develop.StopRule)):
         assert set(protocol.__annotations__) == set(model.model_fields), protocol.__name__
+
+
+def test_a_finish_that_crumples_an_undeveloped_surface_is_undone(tmp_path):
+    """A 4-1 subdivided icosphere that the flow leaves as it is (0 steps) holds its curvature at
+    isolated vertices, too small to be seams (seam_min_size 5): the hinge finish can only crumple
+    the flat stars around them. It is undone, the mesh is the finish's input and the stage says so."""
+    from pipeline.geometry.core.subdivision import midpoint_subdivide
+
+    ico = trimesh.creation.icosphere(subdivisions=1)
+    V, F, _ = midpoint_subdivide(np.asarray(ico.vertices), np.asarray(ico.faces), {})
+    context = StageContext(workdir=tmp_path, quiet=True)
+    config = develop.Config(rounds=[{"max_iterations": 0}], finish="hinge", hinge_iterations=30, snap_cutoff=0.0,
+                            seam_min_size=5, snap_seam_energy=0.007, snap_seam_defect=0.03, min_angle_deg=3.0)
+    art = develop.run({"coarsen": MeshArtifact(V=V, F=F)}, config, context)
+    m = art.metrics
+    assert m["hinge_steps"] == 30 and m["hinge_undone"] == 1
+    assert m["hinge_daf"] == pytest.approx(m["flow_hinge_daf"], abs=1e-12)
+    assert np.array_equal(art.F, F) and np.allclose(art.V, V, atol=1e-12)
+    assert any("hinge finish was undone" in n and "hinge-DAF" in n for n in context.notes), context.notes
+
+
+def test_finish_made_worse_names_fewer_hinges_and_inverted_faces():
+    from pipeline.geometry.core.quantities import vertex_normals
+    from pipeline.geometry.developable.flow import finish_made_worse
+
+    cyl = trimesh.creation.cylinder(radius=1.0, height=2.0, sections=32)
+    Vc, Fc = trimesh.remesh.subdivide(cyl.vertices, cyl.faces)
+    V, F = np.asarray(Vc, dtype=float), np.asarray(Fc)
+    R = vertex_normals(V, F)
+    assert finish_made_worse(V, F, R, V.copy(), F.copy(), R.copy()) is None
+    rng = np.random.default_rng(0)
+    crumpled = V + 0.02 * rng.standard_normal(V.shape)
+    assert "hinge-DAF" in finish_made_worse(V, F, R, crumpled, F, R)
+    flipped = F.copy()
+    flipped[0] = flipped[0, ::-1]
+    assert "inverted faces 0 -> 1" == finish_made_worse(V, F, R, V, flipped, R)

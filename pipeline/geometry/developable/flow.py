@@ -17,12 +17,13 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from pipeline.geometry.core.distance import MeshDistance
-from pipeline.geometry.core.quantities import vertex_normals
+from pipeline.geometry.core.quantities import face_normals, vertex_normals
 from pipeline.geometry.core.subdivision import midpoint_subdivide
 from pipeline.geometry.developable.defect import interior_vertex_mask
 from pipeline.geometry.developable.energies import energy, star_topology
 from pipeline.geometry.developable.fidelity import Anchor, input_pull, surface_pull
 from pipeline.geometry.developable.guard import FoldGuard
+from pipeline.geometry.developable.hinge import hinge_daf
 from pipeline.geometry.developable.hinge_finish import hinge_finish
 from pipeline.geometry.developable.ruling_flips import ruling_aligned_flips
 from pipeline.geometry.developable.optimize import make_optimizer
@@ -282,15 +283,42 @@ def _hinge_finish(settings: FlowSettings, V, F, Rv, anchor, info, progress):
     """The hinge finish (:func:`~pipeline.geometry.developable.hinge_finish.hinge_finish`) with the
     seams fixed as for the snap (:func:`finish_seam_mask` with the last round's energy), after the
     edge flips towards the rulings (:func:`~.ruling_flips.ruling_aligned_flips`) when
-    ``hinge_ruling_flips``."""
+    ``hinge_ruling_flips``. A finish that leaves the mesh worse than it found it
+    (:func:`finish_made_worse`) is undone: ``info['hinge_undone']`` 1 and ``hinge_undone_why``."""
     seam = finish_seam_mask(V, F, settings.rounds[-1].energy, settings.snap_seam_energy,
                             settings.snap_seam_defect, settings.seam_min_size, settings.seam_thinning)
     info["snap_seam_vertices"] = int(seam.sum())
+    before = (V.copy(), F.copy(), Rv.copy(), seam.copy())
     if settings.hinge_ruling_flips:
         F, info["hinge_ruling_flips"] = ruling_aligned_flips(V, F, seam, settings.min_angle_deg)
     V, F, seam, Rv, stats = hinge_finish(V, F, seam, settings, anchor=anchor, Rv=Rv, progress=progress)
     info.update(stats)
+    worse = finish_made_worse(before[0], before[1], before[2], V, F, Rv)
+    info["hinge_undone"] = int(worse is not None)
+    if worse is not None:
+        info["hinge_undone_why"] = worse
+        V, F, Rv, seam = before
     return V, F, Rv, seam
+
+
+def inverted_face_count(V: np.ndarray, F: np.ndarray, Rv: np.ndarray) -> int:
+    """Faces whose unit normal points against their reference normal (:func:`face_references` of
+    the carried vertex normals ``Rv``): turned inside out by the flow."""
+    return int(np.count_nonzero(np.einsum("ij,ij->i", face_normals(V, F), face_references(F, Rv)) < 0))
+
+
+def finish_made_worse(V0, F0, R0, V1, F1, R1) -> str | None:
+    """Why the finished mesh ``(V1, F1)`` (reference normals ``R1``) is worse than the finish's input
+    ``(V0, F0, R0)``, or None: a lower hinge-DAF (:func:`hinge_daf`: the finish exists to raise it) or
+    more inverted faces (:func:`inverted_face_count`). On a surface the flow could not develop (its
+    curvature at isolated vertices, too few seams to hold it) the finish crumples every star."""
+    h0, h1 = hinge_daf(V0, F0), hinge_daf(V1, F1)
+    if h1 < h0:
+        return f"hinge-DAF {h0:.3f} -> {h1:.3f}"
+    i0, i1 = inverted_face_count(V0, F0, R0), inverted_face_count(V1, F1, R1)
+    if i1 > i0:
+        return f"inverted faces {i0} -> {i1}"
+    return None
 
 
 def flow(V: np.ndarray, F: np.ndarray, settings: FlowSettings, progress=None):
