@@ -159,6 +159,10 @@ class Config(StageConfig):
                                       "rulings is kept only if most of its gently bent rulings lie within this of "
                                       "the surface's ruling (the direction along which the normal is constant); "
                                       "otherwise it is traced")
+    planar_patches: bool = Field(True, description="auto, traced: the large planar regions (at least 8 h², "
+                                 "within h/10 of a plane) get patches of parallel rulings along their largest "
+                                 "extent, trace_spacing apart (a plane is developable along any direction), "
+                                 "instead of staying planar polygons")
     trace_min_rulings: int = Field(2, ge=2, description="traced patches need at least this many rulings "
                                    "(2: a single planar strip)")
     trace_max_spines: int = Field(400, ge=1, description="at most this many spines (seed curves) are traced")
@@ -176,7 +180,8 @@ class Config(StageConfig):
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.geometry.rulings.edge_strips import extract_strips
-    from pipeline.geometry.rulings.patches import (aligned_edge_patches, field_patches_outside, large_edge_patches,
+    from pipeline.geometry.rulings.patches import (aligned_edge_patches, edge_patch_faces, field_patches_outside,
+                                                   large_edge_patches, merged_strips, planar_patches,
                                                    split_twisted_patches, traced_patches)
     from pipeline.geometry.rulings.strip_tables import strip_tables
 
@@ -200,6 +205,9 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         else:
             traced = (traced_patches(V, F, d, edge_patches, _trace_settings(config)) if config.method != "edges"
                       else None)
+            if traced is not None and config.planar_patches:
+                covered = edge_patch_faces(F, d, edge_patches) | (traced.face_patch >= 0)
+                traced = merged_strips(traced, planar_patches(V, F, d, covered, _field_settings(config)))
         bar.update()
         bar.set_postfix(rulings=len(d.rulings), patches=len(edge_patches) + (len(traced.patches) if traced else 0))
     t = strip_tables(V, F, d, edge_patches, traced, config.trace_defect, src.vertex_fields.get("ruling"))

@@ -60,8 +60,36 @@ def test_planar_polygons_with_outlines(tmp_path):
         assert np.ptp(V[loop, 2]) == 0
     assert np.allclose(a["polygon_area"], 6 * np.sqrt(3) / 4) and a["polygon_planarity"].max() < 1e-12
     V, F = rm.folded_sheet()
-    m = run(V, F, tmp_path).metrics
+    m = run(V, F, tmp_path, planar_patches=False).metrics
     assert m["planar_polygons"] == 2 and m["planar_polygon_area_share"] + m["strip_area_share"] == pytest.approx(1)
+
+
+def test_large_planar_regions_get_patches_of_parallel_rulings(tmp_path):
+    """The folded sheet's two end panels (planar, 2 x 1 each, bounded by one fold) were planar polygons;
+    with planar_patches each is a patch of parallel rulings in its plane, strips planar to rounding,
+    rulings in order (never crossing), and the edge patches between the folds are the same as before."""
+    V, F = rm.folded_sheet()
+    off = run(V, F, tmp_path, planar_patches=False)
+    on = run(V, F, tmp_path)
+    assert off.metrics["strip_area_share"] == pytest.approx(0.5)
+    assert on.metrics["strip_area_share"] > 0.9 and on.metrics["planar_polygons"] == 0
+    assert on.metrics["patches"] == off.metrics["patches"] + 2
+    ke = int(off.metrics["edge_rulings"])
+    assert np.array_equal(on.arrays["ruling_ends"][:ke], off.arrays["ruling_ends"][:ke])
+    a = on.arrays
+    ptr = a["patch_ptr"]
+    for p in range(int(off.metrics["patches"]), len(ptr) - 1):
+        ids = a["patch_rulings"][ptr[p]:ptr[p + 1]]
+        ends = a["ruling_ends"][ids]
+        d = ends[:, 1] - ends[:, 0]
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        assert np.abs(np.abs(d @ d[0]) - 1).max() < 1e-9                       # parallel
+        P = ends.reshape(-1, 3) - ends.reshape(-1, 3).mean(axis=0)
+        assert np.linalg.svd(P, compute_uv=False)[2] < 1e-9                    # in one plane
+        mid = ends.mean(axis=1)
+        t = (mid - mid[0]) @ np.cross(np.linalg.svd(P)[2][2], d[0])     # across the rulings, in the plane
+        assert np.all(np.diff(t) > 0) or np.all(np.diff(t) < 0)                # ordered across: no crossing
+    assert on.metrics["planarity_error_max"] < 1e-9
 
 
 def test_options(tmp_path):

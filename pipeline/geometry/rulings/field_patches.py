@@ -261,30 +261,43 @@ def oriented_rulings(V, F, direction: np.ndarray, region: np.ndarray, planar: np
     sign = tree_signs(m, p, dot >= 0, 1e-6 + 1.0 - np.abs(dot))
     r = direction * sign[:, None]
     # planar regions: the major axis of the region's centroids
-    pr = np.flatnonzero(planar)
-    if len(pr):
-        area = face_areas(V, F)
-        cen = V[F].mean(axis=1)
-        w = np.where(planar[region], area, 0.0)
-        nr = len(planar)
-        tot = np.maximum(np.bincount(region, weights=w, minlength=nr), 1e-300)
-        mean = np.stack([np.bincount(region, weights=w * cen[:, i], minlength=nr) for i in range(3)], 1) / tot[:, None]
-        d = cen - mean[region]
-        C = np.zeros((nr, 3, 3))
-        np.add.at(C, region, w[:, None, None] * d[:, :, None] * d[:, None, :])
-        _, vec = np.linalg.eigh(C[pr])
-        axis = np.zeros((nr, 3))
-        axis[pr] = vec[:, :, 2]
+    if planar.any():
         on = planar[region]
-        a = axis[region[on]]
-        a = a - np.einsum("ij,ij->i", a, N[on])[:, None] * N[on]
-        r[on] = _unit(a)
+        r[on] = planar_axes(V, F, region, planar, N)[on]
     # still against each other: a singular field; split the region there
     inside = region[pairs[:, 0]] == region[pairs[:, 1]]
     ok = inside & (np.einsum("ij,ij->i", r[pairs[:, 0]], r[pairs[:, 1]]) > 0)
     _, split = graph_components(m, pairs[ok])
     new = np.unique(np.stack([region, split], 1), axis=0, return_inverse=True)[1].ravel()
     return r, new
+
+
+def planar_axes(V, F, region: np.ndarray, planar: np.ndarray, N: np.ndarray) -> np.ndarray:
+    """``(m,3)``: on the faces of the ``planar`` regions (labels ``region (m,)`` in ``0..nr-1``, -1: no
+    region), the principal axis of largest extent of the region's face centroids (area weighted second
+    moment), projected into each face plane (``N`` the unit face normals) and normalised; 0 elsewhere."""
+    m, nr = len(F), len(planar)
+    out = np.zeros((m, 3))
+    pr = np.flatnonzero(planar)
+    if not len(pr):
+        return out
+    inside = region >= 0
+    region = np.where(inside, region, 0)
+    area = np.where(inside, face_areas(V, F), 0.0)
+    cen = V[F].mean(axis=1)
+    w = np.where(planar[region], area, 0.0)
+    tot = np.maximum(np.bincount(region, weights=w, minlength=nr), 1e-300)
+    mean = np.stack([np.bincount(region, weights=w * cen[:, i], minlength=nr) for i in range(3)], 1) / tot[:, None]
+    d = cen - mean[region]
+    C = np.zeros((nr, 3, 3))
+    np.add.at(C, region, w[:, None, None] * d[:, :, None] * d[:, None, :])
+    _, vec = np.linalg.eigh(C[pr])
+    axis = np.zeros((nr, 3))
+    axis[pr] = vec[:, :, 2]
+    on = planar[region] & inside
+    a = axis[region[on]]
+    out[on] = _unit(a - np.einsum("ij,ij->i", a, N[on])[:, None] * N[on])
+    return out
 
 
 def region_vertex_copies(F: np.ndarray, region: np.ndarray, n: int):
@@ -637,11 +650,15 @@ def strip_distances(faces: np.ndarray, s_face: np.ndarray, cen: np.ndarray, valu
     return j, np.minimum(d0, d1)
 
 
-def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_tol: float):
+def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_tol: float,
+                  planar_regions: np.ndarray | None = None):
     """Patches of level-set rulings over the ``allowed`` faces (module docstring): a
     :class:`~pipeline.geometry.rulings.traced_strips.TracedStrips` whose ``stats`` count regions,
     curves, pieces and links, plus ``(region (m,), planar (nr,))`` for the report (-1 outside
-    ``allowed``).  Loops over the chains of linked pieces and their runs (tens to hundreds)."""
+    ``allowed``).  Loops over the chains of linked pieces and their runs (tens to hundreds).
+    ``planar_regions (m,)``: region labels of faces known to be planar (any integers, -1 outside
+    ``allowed``) instead of :func:`developable_regions`; each gets one ruling direction
+    (:func:`planar_axes`), so its level sets are exactly parallel lines."""
     from pipeline.geometry.core.distance import MeshDistance
     from pipeline.geometry.core.quantities import angle_defect, face_normals
     from pipeline.geometry.rulings.traced_strips import TracedPatch, TracedStrips
@@ -659,7 +676,13 @@ def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_t
     min_length = settings.min_length or 2.0 * spacing
     min_area = settings.min_area or 4.0 * spacing ** 2
     planar_spread = settings.planar_spread if settings.planar_spread is not None else 0.5 * dihedral_tol
-    region, planar, r = developable_regions(V, F, allowed, settings, planar_spread, min_area, h)
+    if planar_regions is None:
+        region, planar, r = developable_regions(V, F, allowed, settings, planar_spread, min_area, h)
+    else:
+        labels = np.where(allowed, planar_regions, -1)
+        region = np.unique(labels, return_inverse=True)[1].ravel() - (1 if (labels < 0).any() else 0)
+        planar = np.ones(int(region.max()) + 1, dtype=bool)
+        r = planar_axes(V, F, region, planar, face_normals(V, F))
     nr = len(planar)
     sel = np.flatnonzero(region >= 0)
     s, Fl, _, owner = ruling_aligned_field(V, F[sel], r[sel], region[sel], settings.epsilon,

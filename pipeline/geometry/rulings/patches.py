@@ -114,23 +114,60 @@ def traceable_faces(V, F, d, edge_patches: list, field, defect: np.ndarray, h: f
     patch, and not in a large planar region (at least ``8 h²`` with a plane within ``h/10``; ``h`` the
     mean edge length)."""
     from pipeline.geometry.rulings import tracing as RT
-    from pipeline.geometry.core.quantities import face_areas
-    from pipeline.geometry.rulings.edge_strips import plane_fit_error
 
     allowed = RT.curved_developable_faces(F, field, defect, 0.5 * d.dihedral_tol, settings.anisotropy,
                                           settings.defect)
-    in_edge_patch = np.zeros(len(F), dtype=bool)
-    for pa in edge_patches:
-        in_edge_patch |= np.isin(d.face_region, pa["strips"])
-    # large planar regions (at least 8 h² and a plane within h/10) stay planar polygons; the small
-    # coplanar groups of a flowed mesh (two to a few dozen faces) are part of its curved pieces
+    # large planar regions (at least 8 h² and a plane within h/10) are not traced (planar_patches lays
+    # their rulings); the small coplanar groups of a flowed mesh (two to a few dozen faces) are part of
+    # its curved pieces
+    return allowed & ~edge_patch_faces(F, d, edge_patches) & ~large_planar_regions(V, F, d, h)[d.face_region]
+
+
+def large_planar_regions(V, F, d, h: float) -> np.ndarray:
+    """``(nr,) bool``: the flat regions of ``d`` (faces joined across flat edges) of at least ``8 h²``
+    whose vertices lie within ``h/10`` of a plane."""
+    from pipeline.geometry.core.quantities import face_areas
+    from pipeline.geometry.rulings.edge_strips import plane_fit_error
+
     planar = np.zeros(len(d.region_is_strip), dtype=bool)
     by_region = np.argsort(d.face_region, kind="stable")
     cuts = np.searchsorted(d.face_region[by_region], np.arange(len(planar) + 1))
     big = np.bincount(d.face_region, weights=face_areas(V, F), minlength=len(planar)) >= 8 * h * h
     for r in np.flatnonzero(big):      # per large flat region: is it a plane? (a loop over regions)
         planar[r] = plane_fit_error(V[np.unique(F[by_region[cuts[r]:cuts[r + 1]]])]) <= 0.1 * h
-    return allowed & ~in_edge_patch & ~planar[d.face_region]
+    return planar
+
+
+def planar_patches(V, F, d, covered: np.ndarray, settings):
+    """Patches of parallel rulings over the large planar regions (:func:`large_planar_regions`) that no
+    patch covers yet (``covered (m,) bool``): a plane is developable along any direction, so
+    :func:`pipeline.geometry.rulings.field_patches.field_patches` lays its level-set rulings along each
+    region's largest extent, ``settings.spacing`` apart (a
+    :class:`~pipeline.geometry.rulings.field_patches.FieldSettings`). Issue 15 item 1: near-planar
+    regions are patches of their own."""
+    from pipeline.geometry.rulings.field_patches import field_patches
+
+    h = float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
+    allowed = large_planar_regions(V, F, d, h)[d.face_region] & ~covered
+    res, _, _ = field_patches(V, F, allowed, settings, d.dihedral_tol, planar_regions=d.face_region)
+    return res
+
+
+def merged_strips(a, b):
+    """One :class:`~pipeline.geometry.rulings.traced_strips.TracedStrips` holding the patches of ``a``
+    then those of ``b`` (faces of ``b``'s patches renumbered after ``a``'s; a face covered by both stays
+    with ``a``); ``allowed`` is either's, ``defect`` ``a``'s, the counters summed key by key."""
+    import dataclasses as dc
+
+    take = (b.face_patch >= 0) & (a.face_patch < 0)
+    face_patch = np.where(take, b.face_patch + len(a.patches), a.face_patch)
+    face_strip = np.where(take, b.face_strip, a.face_strip)
+    stats = dict(a.stats)
+    for key, val in b.stats.items():
+        stats[key] = stats.get(key, 0) + val
+    allowed = a.allowed if b.allowed is None else (b.allowed if a.allowed is None else a.allowed | b.allowed)
+    return dc.replace(a, patches=list(a.patches) + list(b.patches), face_patch=face_patch, face_strip=face_strip,
+                      spines=list(a.spines) + list(b.spines), stats=stats, allowed=allowed)
 
 
 def traced_patches(V, F, d, edge_patches: list, settings: TraceSettings):

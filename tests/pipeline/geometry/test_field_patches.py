@@ -167,11 +167,13 @@ def test_field_method_keeps_edge_patches_of_exact_discrete_developables(tmp_path
     """On ruling-aligned exact meshes ``method: field`` keeps ``auto``'s edge patches (the same rulings
     first, the same patch on every face they cover); on the cylinder and the tangent developable
     nothing is left for the field (the few faces left cross no level there), on
-    the folded sheet the two end panels (planar, bounded by one fold: planar polygons for ``auto``)
+    the folded sheet the two end panels (planar, bounded by one fold: planar polygons for ``auto``
+    without its planar patches)
     become field patches of their own, planar to rounding."""
     for name, V, F in (("cylinder", *rm.cylinder(k=32, rows=4)), ("tangent", *rm.tangent_developable(k=800, rows=12)),
                        ("folded", *rm.folded_sheet())):
-        art = {m: strips.run({"develop": MeshArtifact(V=V, F=F)}, strips.Config(method=m, dihedral_tol_deg=1e-3),
+        art = {m: strips.run({"develop": MeshArtifact(V=V, F=F)},
+                             strips.Config(method=m, dihedral_tol_deg=1e-3, planar_patches=False),
                              StageContext(workdir=tmp_path)) for m in ("auto", "field")}
         a, f = art["auto"], art["field"]
         ke = len(a.arrays["ruling_ends"])
