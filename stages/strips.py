@@ -100,6 +100,8 @@ ARTIFACT = ArtifactSchema(
         array("patch_strips", "int64", ("s",), "edge patches: flat region between consecutive rulings; -1 traced"),
         array("patch_closed", "bool", ("np",), "the patch closes on itself"),
         array("patch_traced", "bool", ("np",), "the patch is made of traced rulings"),
+        array("ruling_end_move", "float64", ("k", 2), "how far planarize moved each ruling end point",
+              optional=True),
         array("strip_planarity", "float64", ("s",), "largest distance of a strip's four ruling ends to their plane"),
         array("strip_region_planarity", "float64", ("s",), "the same for the strip's face vertices"),
         array("edge_kind", "int8", ("ne",), "per unique edge: 0 flat, 1 ruling, 2 seam, 3 other bent"),
@@ -172,6 +174,12 @@ class Config(StageConfig):
                                                       "smoothed shape operator or from the normal tensor (as traced)")
     field_epsilon: float = Field(0.1, gt=0, description="field: weight of |grad s - t|^2 (t the transverse unit "
                                  "direction) against (grad s . r)^2 in the scalar field whose level sets are rulings")
+    planarize: bool = Field(True, description="make every strip quad planar (its diagonals meet) by moving "
+                            "the ruling end points as little as possible, each by at most planarize_max_move: "
+                            "the strips (and the milling surfaces through them) are then exactly developable")
+    planarize_max_move: float = Field(1e-3, gt=0, lt=0.1, description="largest move of a ruling end point by "
+                                      "planarize, as a fraction of the bounding-box diagonal (1e-3: 0.2 mm at "
+                                      "200 mm); quads needing more are left as they are")
 
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
@@ -202,7 +210,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                       else None)
         bar.update()
         bar.set_postfix(rulings=len(d.rulings), patches=len(edge_patches) + (len(traced.patches) if traced else 0))
-    t = strip_tables(V, F, d, edge_patches, traced, config.trace_defect, src.vertex_fields.get("ruling"))
+    t = strip_tables(V, F, d, edge_patches, traced, config.trace_defect, src.vertex_fields.get("ruling"),
+                     config.planarize_max_move if config.planarize else None)
     art = MeshArtifact(V=V, F=F, vertex_fields=t.vertex_fields, face_fields=t.face_fields, arrays=t.arrays,
                        metrics=t.metrics, info={**t.info, "method": config.method})
     return art

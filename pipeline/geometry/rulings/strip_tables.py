@@ -17,6 +17,7 @@ import numpy as np
 
 from pipeline.geometry.core.quantities import face_areas
 from pipeline.geometry.rulings.edge_strips import VERTEX_CLASS_NAMES, plane_fit_error, region_outlines
+from pipeline.geometry.rulings.planarize import planarize_strip_arrays, quad_planarity_metrics, strip_quad_points
 
 EDGE_KINDS = ["flat", "ruling", "seam", "other bent"]
 
@@ -171,13 +172,18 @@ def ruling_field_angles(d, direction: np.ndarray, field: np.ndarray) -> np.ndarr
 
 
 def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
-                 ruling_field: np.ndarray | None = None) -> StripTables:
+                 ruling_field: np.ndarray | None = None, planarize_move: float | None = None) -> StripTables:
     """All of the strips artifact but the mesh: :func:`ruling_table`, :func:`patch_table` and
     :func:`polygon_table` with ``edge_kind``; face fields ``region``, ``patch``, ``strip``, ``is_strip``;
     vertex field ``class`` (and ``ruling_field`` as ``ruling`` when given); metrics (``d.stats`` first,
     then counts, area shares, the largest planarity and straightness errors; with ``traced``, the
     share of the area off the seams — every corner ``|K| <= trace_defect`` — and how much of it strips
-    cover; with ``ruling_field``, the agreement of the edge rulings with it, :func:`ruling_field_angles`)."""
+    cover; with ``ruling_field``, the agreement of the edge rulings with it, :func:`ruling_field_angles`).
+    With ``planarize_move`` (a fraction of the bounding diagonal) the strip quads are made planar first
+    (:func:`~pipeline.geometry.rulings.planarize.planarize_strip_arrays`: ruling end points moved by at
+    most that much; the ruling arrays and ``strip_planarity`` describe the moved rulings), and the metrics
+    add the quad planarity before and the largest move (also over the diagonal); the quad planarity
+    (:func:`~pipeline.geometry.rulings.planarize.quad_planarity`, max and mean) is always reported."""
     areas = face_areas(V, F)
     total = max(float(areas.sum()), 1e-300)
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
@@ -188,6 +194,13 @@ def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
     patches, face_patch, face_strip = patch_table(V, F, d, edge_patches, traced, arrays["ruling_ends"])
     arrays.update(patches)
     arrays["edge_kind"] = d.edge_kind
+    if planarize_move is not None:
+        moved, planar = planarize_strip_arrays(arrays, planarize_move * diag)
+        arrays.update(moved)
+        planar["planarize_move_over_diag"] = planar["planarize_move_max"] / max(diag, 1e-300)
+    else:
+        _, X0, quads = strip_quad_points(arrays)
+        planar = quad_planarity_metrics(X0, quads)
     length, straight = arrays["ruling_length"], arrays["ruling_straightness"]
     s_plan, s_reg_plan = arrays["strip_planarity"], arrays["strip_region_planarity"]
     p_traced = arrays["patch_traced"]
@@ -208,6 +221,7 @@ def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
         "straightness_error_rel_max": float(rel.max()) if k else 0.0,
         "ruling_length_mean": float(length.mean()) if k else 0.0,
         "area": total,
+        **planar,
     })
     if traced is not None:
         off_seam = (np.abs(traced.defect) <= trace_defect)[F].all(axis=1)
