@@ -291,7 +291,12 @@ def test_bundled_example_end_to_end(bundled_run):
     assert m["cut_penetration_max_mm"] <= 0.01 and m["cut_positions"] <= m["tool_positions"] - m["dropped_positions"]
     assert a["cl_model_penetration_mm"][~a["cl_collides"]].max(initial=0) <= 0.01
     assert a["cl_cut_penetration_mm"][~a["cl_dropped"]].max(initial=0) <= 0.01
-    assert m["lifted_positions"] + m["dropped_positions"] == m["collision_positions"] and m["lift_max_mm"] <= 0.3
+    # every colliding position is lifted clear or dropped; a position that does not collide can be
+    # dropped too, when the move to its neighbour collides and lifting it for that exceeds max_lift_mm
+    # (collision.lifted_spans)
+    collides, dropped = a["cl_collides"], a["cl_dropped"]
+    assert m["lifted_positions"] == (collides & ~dropped).sum() and m["dropped_positions"] == dropped.sum()
+    assert m["lifted_positions"] + (collides & dropped).sum() == m["collision_positions"] and m["lift_max_mm"] <= 0.3
     assert m["millable_share"] >= m["millable_share_unlifted"]
     _, cut_u, _, _, pen = cut_rows(run_dir / "milling" / "files" / "toolpath.csv")[1:]
     assert len(cut_u) == m["cut_positions"] and pen.max(initial=0) <= 0.01

@@ -86,13 +86,19 @@ def test_default_tolerance_keeps_exact_rulings(tmp_path):
 
 def test_noise_lowers_coverage_but_is_reported(tmp_path):
     """Small noise (1e-3 of the radius) is below the scale default: the same 32 generators, with the
-    noise showing up as planarity / straightness error; larger noise breaks rulings into seams and
-    the coverage drops (reported, not hidden)."""
+    noise showing up as planarity / straightness error (without planarize; with it, as the quads'
+    planarity before the projection and the moves that made them planar); larger noise breaks rulings
+    into seams and the coverage drops (reported, not hidden)."""
     V, F = rm.cylinder(k=32, rows=4)
     rng = np.random.default_rng(0)
-    small = run(V + rng.normal(scale=1e-3, size=V.shape), F, tmp_path, dihedral_tol_deg=None).metrics
+    noisy = V + rng.normal(scale=1e-3, size=V.shape)
+    small = run(noisy, F, tmp_path, dihedral_tol_deg=None, planarize=False).metrics
     assert small["rulings"] == 32 and small["strip_area_share"] == pytest.approx(1.0)
     assert 1e-4 < small["planarity_error_max"] < 1e-2 and small["straightness_error_rel_max"] < 1e-2
+    flat = run(noisy, F, tmp_path, dihedral_tol_deg=None).metrics
+    assert flat["quad_planarity_max_before"] == pytest.approx(small["quad_planarity_max"])
+    assert small["quad_planarity_max"] > 1e-4
+    assert flat["planarize_move_max"] > 1e-4 and flat["planarity_error_max"] < 1e-9
     big = run(V + rng.normal(scale=5e-3, size=V.shape), F, tmp_path, dihedral_tol_deg=None).metrics
     assert big["strip_area_share"] < 0.9 and big["seam_edges"] > 0 and big["vertices_seam"] > 0
 
