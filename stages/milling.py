@@ -4,7 +4,9 @@ Per patch of the strips stage (an ordered list of rulings, read as their end poi
 interpolated by B-splines at ONE shared parameter list (mid-curve chord length), so the surface's
 straight v-iso-lines at those parameters are the rulings (:mod:`pipeline.fabrication.ruled_surface`).
 Rails are cubic for edge patches unless that twists more than linear rails; traced patches keep
-linear rails (their planar-quad strips: the discrete developable itself).  Patches that share a rail
+linear rails (their planar-quad strips: the discrete developable itself).  The strips stage makes every
+strip quad planar (``strips.planarize``), so a surface with linear rails is exactly developable: its
+normal is constant along every ruling (no twist).  Patches that share a rail
 or a boundary ruling (the same ruling end points) carry the identical boundary curve
 (:mod:`pipeline.fabrication.rail_sharing`), so OCC sewing joins each connected group into one shell;
 the faces are checked with ``BRepCheck_Analyzer``, written to ``surfaces.step`` (AP214, mm) and

@@ -25,6 +25,15 @@ strip twists more than ``max_strip_twist_deg``, are the patches' rulings (stored
 ``ruling_traced`` / ``patch_traced`` true).  It is not the default: on spot it covers 21 % against
 46 % (docs/decisions.md, 2026-12-24); on irregular exact developables it needs far fewer patches.
 
+With ``planarize`` (default on) every strip quad — consecutive rulings ``(A_i, B_i, B_{i+1}, A_{i+1})``
+of a patch — is then made planar (:mod:`pipeline.geometry.rulings.planarize`): the ruling end points
+move as little as possible (least squares, a point shared by rulings or patches once), each by at most
+``planarize_max_move`` of the bounding diagonal; quads that would need more are left as they are.  The
+strips (and the piecewise-linear milling surfaces through them) are then exactly developable.  The
+quads' planarity, the distance between their diagonals over their mean length, is reported as
+``quad_planarity_max`` / ``quad_planarity_mean`` (with planarize also ``*_before``, and the moves
+``planarize_move_max`` / ``planarize_move_over_diag``, ``planarize_released``).
+
 With ``residual_alignment_deg`` set and the develop stage's ruling field and energy, bent edges in
 developable areas (energy ≤ ``residual_energy``) that run more than ``residual_alignment_deg`` off
 the ruling field and bend less than ``crease_deg`` are *residual*: treated as flat, so edge strips
@@ -37,7 +46,9 @@ Artifact (a MeshArtifact of the developed mesh, so the milling stage can reach t
   input had it;
 * ``face_fields``: ``region`` (flat region), ``patch`` (-1 outside patches), ``strip`` (global strip
   index: patch p's strips are ``patch_ptr[p] - p + j``; -1 outside), ``is_strip``;
-* ``arrays``, per ruling (edge chains first, then the traced rulings): ``ruling_ends`` (k,2,3),
+* ``arrays``, per ruling (edge chains first, then the traced rulings): ``ruling_ends`` (k,2,3; moved by
+  planarize, ``ruling_end_move`` (k,2) how far, and with them the polylines, lengths, directions,
+  straightness and ``strip_planarity``),
   ``ruling_end_vertices`` (k,2; -1 for traced rulings), ``ruling_traced``, ``ruling_points`` /
   ``ruling_point_ptr`` (CSR polylines), ``ruling_vertices`` / ``ruling_ptr`` (CSR vertex chains, empty
   for traced rulings), ``ruling_straightness`` (edge chain: distance of its vertices to the end-point

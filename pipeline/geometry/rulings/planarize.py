@@ -9,7 +9,7 @@ planar.  Traced rulings of a flowed mesh bound quads that are planar only up to 
 over all moved points) on which every quad's diagonals meet, found by Gauss–Newton steps on the
 linearised coplanarity constraints, with a cap ``max_move`` on every point's move (quads that would
 need more are released: left as they are).  Points are shared by index, so patches that share a ruling
-end point move it together.  :func:`quad_planarity` is the issue-15 measure (distance between the
+end point move it together.  :func:`quad_planarity` is the planarity measure of the milling targets (distance between the
 diagonal lines over their mean length); :func:`planarize_strip_arrays` applies the projection to the
 strips stage's arrays (``ruling_ends`` and what depends on them).
 
@@ -60,7 +60,7 @@ def diagonal_distance(P: np.ndarray) -> np.ndarray:
 
 
 def quad_planarity(P: np.ndarray) -> np.ndarray:
-    """Non-planarity of quads ``P (q,4,3)`` (cyclic corners) as issue 15 defines it: the distance
+    """Non-planarity of quads ``P (q,4,3)`` (cyclic corners) as the milling targets define it: the distance
     between the diagonals (:func:`diagonal_distance`) over their mean length ``(|c − a| + |d − b|)/2``
     (0 for a quad whose diagonals have no length)."""
     P = np.asarray(P, float).reshape(-1, 4, 3)
