@@ -280,19 +280,6 @@ def moved_polylines(points: np.ndarray, ptr: np.ndarray, ends: np.ndarray, new_e
     return out
 
 
-def line_distances(points: np.ndarray, ptr: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """Largest distance of each ruling's polyline points (CSR) to the line through its end points
-    ``ends (k,2,3)`` (0 for a ruling without points): ``|(x − e0) × d̂|``."""
-    counts = np.diff(np.asarray(ptr, np.int64))
-    r = np.repeat(np.arange(len(counts)), counts)
-    d = ends[:, 1] - ends[:, 0]
-    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
-    dist = np.linalg.norm(np.cross(points - ends[r, 0], d[r]), axis=1)
-    out = np.zeros(len(counts))
-    np.maximum.at(out, r, dist)
-    return out
-
-
 def strip_quad_points(arrays: dict, tol_rel: float = 1e-7):
     """``(index (k,2), X0 (n,3), quads (s,4))`` of a strips artifact's ``arrays``: the distinct ruling end
     points (:func:`shared_end_points` at ``tol_rel`` of their bounding diagonal), each ruling's two point
@@ -317,7 +304,8 @@ def planarize_strip_arrays(arrays: dict, max_move: float, tol_rel: float = 1e-7)
     distinct ruling end points, :func:`shared_end_points` at ``tol_rel`` of their bounding diagonal, each
     moving at most ``max_move``): returns ``(updates, metrics)``.  ``updates`` replaces ``ruling_ends``,
     ``ruling_points`` (:func:`moved_polylines`), ``ruling_length``, ``ruling_direction``,
-    ``ruling_straightness`` (of the moved rulings, :func:`line_distances`) and ``strip_planarity``
+    ``ruling_straightness`` (plus the ruling's larger end move: a bound on the distance of the mesh
+    curve to the moved line) and ``strip_planarity``
     (:func:`plane_fit_errors`), and adds ``ruling_end_move (k,2)``; ``metrics``: ``quad_planarity_max`` /
     ``_mean`` (:func:`quad_planarity`) before (``*_before``) and after, ``planarize_move_max`` and the
     quads ``planarize_released`` (needing a larger move, left as they were)."""
@@ -329,10 +317,10 @@ def planarize_strip_arrays(arrays: dict, max_move: float, tol_rel: float = 1e-7)
     P, ptr = np.asarray(arrays["ruling_points"], float), np.asarray(arrays["ruling_point_ptr"], np.int64)
     points = moved_polylines(P, ptr, ends, new_ends) if len(P) else P
     length = np.linalg.norm(new_ends[:, 1] - new_ends[:, 0], axis=1)
-    straight = np.asarray(arrays["ruling_straightness"], float).copy()
-    changed = moved.max(axis=1) > 0 if len(moved) else np.zeros(0, bool)
-    if changed.any():
-        straight[changed] = line_distances(points, ptr, new_ends)[changed]
+    # the mesh curve's distance to the moved line is at most its distance to the old one plus the
+    # larger end move (the segment moves by a blend of the two); traced rulings store only their end
+    # points, so the curve itself is not at hand to measure again
+    straight = np.asarray(arrays["ruling_straightness"], float) + (moved.max(axis=1) if len(moved) else 0.0)
     plan = np.asarray(arrays["strip_planarity"], float).copy()
     touched = res.move[quads].max(axis=1) > 0 if len(quads) else np.zeros(0, bool)
     plan[touched] = plane_fit_errors(res.X[quads[touched]])

@@ -191,3 +191,10 @@ def test_strips_stage_planarizes_a_noisy_cylinder(tmp_path):
     ptr, P = a["ruling_point_ptr"], a["ruling_points"]
     assert np.array_equal(P[ptr[:-1]], a["ruling_ends"][:, 0]) and np.array_equal(P[ptr[1:] - 1], a["ruling_ends"][:, 1])
     assert m["strips"] == off.metrics["strips"] and m["strip_area_share"] == off.metrics["strip_area_share"]
+    # straightness: the mesh chain's distance to the moved line, bounded by the old one plus the end move
+    chain = [V[a["ruling_vertices"][a["ruling_ptr"][r]:a["ruling_ptr"][r + 1]]] for r in range(len(a["ruling_ends"]))]
+    e = a["ruling_ends"]
+    d = (e[:, 1] - e[:, 0]) / np.linalg.norm(e[:, 1] - e[:, 0], axis=1, keepdims=True)
+    measured = np.array([np.linalg.norm(np.cross(c - e[r, 0], d[r]), axis=1).max() for r, c in enumerate(chain)])
+    assert np.all(measured <= a["ruling_straightness"] + 1e-12)
+    assert np.allclose(a["ruling_straightness"], off.arrays["ruling_straightness"] + a["ruling_end_move"].max(axis=1))
