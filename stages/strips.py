@@ -25,6 +25,15 @@ strip twists more than ``max_strip_twist_deg``, are the patches' rulings (stored
 ``ruling_traced`` / ``patch_traced`` true).  It is not the default: on spot it covers 21 % against
 46 % (docs/decisions.md, 2026-12-24); on irregular exact developables it needs far fewer patches.
 
+With ``planarize`` (default on) every strip quad — consecutive rulings ``(A_i, B_i, B_{i+1}, A_{i+1})``
+of a patch — is then made planar (:mod:`pipeline.geometry.rulings.planarize`): the ruling end points
+move as little as possible (least squares, a point shared by rulings or patches once), each by at most
+``planarize_max_move`` of the bounding diagonal; quads that would need more are left as they are.  The
+strips (and the piecewise-linear milling surfaces through them) are then exactly developable.  The
+quads' planarity, the distance between their diagonals over their mean length, is reported as
+``quad_planarity_max`` / ``quad_planarity_mean`` (with planarize also ``*_before``, and the moves
+``planarize_move_max`` / ``planarize_move_over_diag``, ``planarize_released``).
+
 With ``residual_alignment_deg`` set and the develop stage's ruling field and energy, bent edges in
 developable areas (energy ≤ ``residual_energy``) that run more than ``residual_alignment_deg`` off
 the ruling field and bend less than ``crease_deg`` are *residual*: treated as flat, so edge strips
@@ -37,7 +46,9 @@ Artifact (a MeshArtifact of the developed mesh, so the milling stage can reach t
   input had it;
 * ``face_fields``: ``region`` (flat region), ``patch`` (-1 outside patches), ``strip`` (global strip
   index: patch p's strips are ``patch_ptr[p] - p + j``; -1 outside), ``is_strip``;
-* ``arrays``, per ruling (edge chains first, then the traced rulings): ``ruling_ends`` (k,2,3),
+* ``arrays``, per ruling (edge chains first, then the traced rulings): ``ruling_ends`` (k,2,3; moved by
+  planarize, ``ruling_end_move`` (k,2) how far, and with them the polylines, lengths, directions,
+  straightness and ``strip_planarity``),
   ``ruling_end_vertices`` (k,2; -1 for traced rulings), ``ruling_traced``, ``ruling_points`` /
   ``ruling_point_ptr`` (CSR polylines), ``ruling_vertices`` / ``ruling_ptr`` (CSR vertex chains, empty
   for traced rulings), ``ruling_straightness`` (edge chain: distance of its vertices to the end-point
@@ -100,6 +111,8 @@ ARTIFACT = ArtifactSchema(
         array("patch_strips", "int64", ("s",), "edge patches: flat region between consecutive rulings; -1 traced"),
         array("patch_closed", "bool", ("np",), "the patch closes on itself"),
         array("patch_traced", "bool", ("np",), "the patch is made of traced rulings"),
+        array("ruling_end_move", "float64", ("k", 2), "how far planarize moved each ruling end point",
+              optional=True),
         array("strip_planarity", "float64", ("s",), "largest distance of a strip's four ruling ends to their plane"),
         array("strip_region_planarity", "float64", ("s",), "the same for the strip's face vertices"),
         array("edge_kind", "int8", ("ne",), "per unique edge: 0 flat, 1 ruling, 2 seam, 3 other bent"),
@@ -176,6 +189,12 @@ class Config(StageConfig):
                                                       "smoothed shape operator or from the normal tensor (as traced)")
     field_epsilon: float = Field(0.1, gt=0, description="field: weight of |grad s - t|^2 (t the transverse unit "
                                  "direction) against (grad s . r)^2 in the scalar field whose level sets are rulings")
+    planarize: bool = Field(True, description="make every strip quad planar (its diagonals meet) by moving "
+                            "the ruling end points as little as possible, each by at most planarize_max_move: "
+                            "the strips (and the milling surfaces through them) are then exactly developable")
+    planarize_max_move: float = Field(1e-3, gt=0, lt=0.1, description="largest move of a ruling end point by "
+                                      "planarize, as a fraction of the bounding-box diagonal (1e-3: 0.2 mm at "
+                                      "200 mm); quads needing more are left as they are")
 
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
@@ -210,7 +229,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                 traced = merged_strips(traced, planar_patches(V, F, d, covered, _field_settings(config)))
         bar.update()
         bar.set_postfix(rulings=len(d.rulings), patches=len(edge_patches) + (len(traced.patches) if traced else 0))
-    t = strip_tables(V, F, d, edge_patches, traced, config.trace_defect, src.vertex_fields.get("ruling"))
+    t = strip_tables(V, F, d, edge_patches, traced, config.trace_defect, src.vertex_fields.get("ruling"),
+                     config.planarize_max_move if config.planarize else None)
     art = MeshArtifact(V=V, F=F, vertex_fields=t.vertex_fields, face_fields=t.face_fields, arrays=t.arrays,
                        metrics=t.metrics, info={**t.info, "method": config.method})
     return art
