@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.geometry.core.topology import unique_edges
 from pipeline.geometry.parameterization.bff import bff_flatten
 from pipeline.geometry.parameterization.lscm import lscm_flatten
 from pipeline.geometry.parameterization.overlap import face_stretch
@@ -39,7 +40,7 @@ class CutState:
     """
 
     def __init__(self, V3, F, src, seam=None, method: str = "bff", max_angle_deg: float | None = 360.0,
-                 stuck_angle_deg: float = 350.0, min_free_fraction: float = 0.25):
+                 stuck_angle_deg: float = 350.0, min_free_fraction: float = 0.25, seam_keys=None):
         self.V3_in, self.src_in = np.asarray(V3, dtype=np.float64), np.asarray(src, dtype=np.int64)
         self.F = np.asarray(F, dtype=np.int64)
         n, m = len(self.V3_in), len(self.F)
@@ -63,10 +64,30 @@ class CutState:
         self.outer_keys = np.zeros(0, dtype=np.int64)  # (src a, src b) of edges glued outside (sub-states)
         self.outer_len = np.zeros(0)
         self.key_base = int(self.src_in.max()) + 1 if n else 1
+        # keys of the (src a, src b) pairs of the input cut mesh's glued edges (:meth:`seam_edge_mask`)
+        self.seam_keys = self._glued_keys() if seam_keys is None else seam_keys
         self._faces = self._kept = None                # where a sub-state came from
         self._version, self._pending = 0, None         # edits bump the version; pending() caches by it
 
     # ------------------------------------------------------------------ views
+
+    def _glued_keys(self) -> np.ndarray:
+        """Sorted keys ``min·key_base + max`` of the developed-mesh vertex pairs of the boundary edges
+        of ``F`` that have a copy (the glued edges, the cut's seams), from the faces as they are now."""
+        if not len(self.F):
+            return np.zeros(0, dtype=np.int64)
+        E, fe = unique_edges(self.F)
+        B = self.src_in[E[np.bincount(fe.ravel(), minlength=len(E)) == 1]]
+        keys, count = np.unique(B.min(axis=1) * self.key_base + B.max(axis=1), return_counts=True)
+        return keys[count > 1]
+
+    def seam_edge_mask(self, E) -> np.ndarray:
+        """(k,) bool: whether each vertex pair ``E`` (k,2) copies a glued edge of the cut mesh the
+        state was made from (a seam of the cut stage, also after it was welded inside a piece)."""
+        s = self.src[np.asarray(E, dtype=np.int64).reshape(-1, 2)]
+        key = s.min(axis=1) * self.key_base + s.max(axis=1)
+        i = np.minimum(np.searchsorted(self.seam_keys, key), max(len(self.seam_keys) - 1, 0))
+        return (self.seam_keys[i] == key) if len(self.seam_keys) else np.zeros(len(key), dtype=bool)
 
     @property
     def V(self):
@@ -105,7 +126,7 @@ class CutState:
         Fs, kept = compact(self.F[fsel], len(self.origin))
         sub = CutState(self.V[kept], Fs, self.src[kept], self.seam[kept], method=self.method,
                        max_angle_deg=self.max_angle_deg, stuck_angle_deg=self.stuck_angle_deg,
-                       min_free_fraction=self.min_free_fraction)
+                       min_free_fraction=self.min_free_fraction, seam_keys=self.seam_keys)
         sub.strict_in = self.strict_in[self.origin[kept]]
         for name in ("uv", "k_raw", "k_target", "clamped", "unclamped"):
             setattr(sub, name, getattr(self, name)[kept].copy())

@@ -25,7 +25,7 @@ import scipy.sparse.csgraph as csgraph
 
 from pipeline.geometry.parameterization.overlap import faces_containing, piece_overlap
 from pipeline.geometry.parameterization.pieces import piece_layout, weld_pairs
-from pipeline.geometry.parameterization.splitting import dual_graph, is_disk, split_piece
+from pipeline.geometry.parameterization.splitting import SplitRule, dual_graph, is_disk, split_piece
 from pipeline.geometry.parameterization.flatstate import CutState
 from pipeline.geometry.core.topology import boundary_vertex_mask, unique_edges
 from pipeline.geometry.core.quantities import angle_defect, corner_angles, face_normals
@@ -343,9 +343,12 @@ def split_by_labels(state: CutState, new_label) -> None:
     state.split(lo != hi, E, fe)
 
 
-def split_parts(state: CutState, lay, new_label, p, seed_pairs, min_faces, nxt, graph=None) -> int:
+def split_parts(state: CutState, lay, new_label, p, seed_pairs, min_faces, nxt, graph=None,
+                rule: SplitRule | None = None) -> int:
     """Split piece p between each seed pair whose faces still share a part (``graph``: the piece's
-    dual graph, reused while the part is the whole piece). Returns the new label count."""
+    dual graph, reused while the part is the whole piece), by ``rule`` (None: the default
+    :class:`~pipeline.geometry.parameterization.splitting.SplitRule`), the cut stage's seams welded
+    inside the piece costed like creases. Returns the new label count."""
     V, F = state.V, state.F
     faces = np.flatnonzero(lay.piece == p)
     for s0, s1 in seed_pairs:
@@ -353,7 +356,8 @@ def split_parts(state: CutState, lay, new_label, p, seed_pairs, min_faces, nxt, 
             continue
         part = faces[new_label[faces] == new_label[s0]]
         whole = graph if len(part) == len(faces) else None
-        side = split_piece(V, F, part, (s0, s1), min_faces=min_faces, graph=whole)
+        side = split_piece(V, F, part, (s0, s1), min_faces=min_faces, graph=whole, rule=rule,
+                           seam_edges=state.seam_edge_mask)
         if side is not None:
             new_label[part[side]] = nxt
             nxt += 1
@@ -376,8 +380,10 @@ def overlapping_pieces(state: CutState, lay, tol: float) -> list:
     return bad
 
 
-def split_overlapping(state: CutState, lay, tol: float, min_faces: int, strict_ok: bool) -> tuple[int, int]:
-    """Split every overlapping piece (more than once when it overlaps in several places). Returns
+def split_overlapping(state: CutState, lay, tol: float, min_faces: int, strict_ok: bool,
+                      rule: SplitRule | None = None) -> tuple[int, int]:
+    """Split every overlapping piece (more than once when it overlaps in several places; ``rule``: how,
+    see :func:`split_parts`). Returns
     (splits made, pieces left overlapping); (−2, ·) when nothing could be split and the stuck pieces
     were marked for stricter boundary angles, (−1, ·) when a small stuck piece was welded to a neighbour
     (a piece whose faces were mostly welded so before is left as it is, so this cannot cycle)."""
@@ -392,7 +398,7 @@ def split_overlapping(state: CutState, lay, tol: float, min_faces: int, strict_o
         faces = np.flatnonzero(lay.piece == p)
         before = nxt
         seeds, G = overlap_seeds(V, F, state.uv, faces, ov)
-        nxt = split_parts(state, lay, new_label, p, seeds, min_faces, nxt, G)
+        nxt = split_parts(state, lay, new_label, p, seeds, min_faces, nxt, G, rule)
         if nxt == before:
             stuck.append(p)
     splits = nxt - lay.n_pieces
@@ -430,13 +436,15 @@ def _worst_vertex(state: CutState, F, st, f, bm, K, tried):
     return int(cand[np.lexsort((K[cand], vst[cand]))[-1]])
 
 
-def cut_stretch(state: CutState, lay, limit: float, min_faces: int, tried: set, skip) -> tuple | None:
+def cut_stretch(state: CutState, lay, limit: float, min_faces: int, tried: set, skip,
+                rule: SplitRule | None = None) -> tuple | None:
     """One refinement step for the worst piece (largest stretch above ``limit``, pieces with a face in
     the mask ``skip`` left out): cut a shortest path (3-D length, inside the piece, never along its
     boundary) from the worst interior vertex near its worst triangle (:func:`_worst_vertex`) to the
     boundary — the path cut sets u = 0 where the conformal scale factor e^u of an uncut cone peaked;
     when there is no such vertex, split the piece in two between its worst triangle and the face
-    farthest from it (both parts disks of at least min_faces). ``tried`` collects the developed-mesh
+    farthest from it (both parts disks of at least min_faces; ``rule``: how, see :func:`split_parts`).
+    ``tried`` collects the developed-mesh
     vertices cut from. Returns ``(faces of the piece changed (bool mask), "cut" or "split")``, or None
     when nothing was done (then the piece is added to ``skip``)."""
     V, F, n = state.V, state.F, len(state.origin)
@@ -464,7 +472,7 @@ def cut_stretch(state: CutState, lay, limit: float, min_faces: int, tried: set, 
         D = csgraph.dijkstra(G, directed=False, indices=[int(np.searchsorted(faces, f))])[0]
         far = int(faces[int(np.argmax(np.where(np.isfinite(D), D, -1)))])
         new_label = lay.piece.copy()
-        if split_parts(state, lay, new_label, p, [(f, far)], min_faces, lay.n_pieces, G) > lay.n_pieces:
+        if split_parts(state, lay, new_label, p, [(f, far)], min_faces, lay.n_pieces, G, rule) > lay.n_pieces:
             split_by_labels(state, new_label)
             return mask, "split"
     skip |= mask

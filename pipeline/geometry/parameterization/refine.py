@@ -67,8 +67,9 @@ from pipeline.geometry.parameterization.flatstate import CutState
 from pipeline.geometry.parameterization.overlap import piece_overlap
 from pipeline.geometry.parameterization.pieces import piece_layout
 from pipeline.geometry.parameterization.resolution import apply_edit, resolution_edits
+from pipeline.geometry.parameterization.splitting import SplitRule
 
-__all__ = ["RefineSettings", "COUNTS", "UnresolvedPiece", "cut_state", "local_state", "settle", "remove_overlaps",
+__all__ = ["RefineSettings", "split_rule", "COUNTS", "UnresolvedPiece", "cut_state", "local_state", "settle", "remove_overlaps",
            "stretch_step", "refine", "piece_in_sub_state", "bad_piece", "resolve_step", "shatter_piece", "resolve",
            "join_step", "join_pieces", "flatten_net"]
 
@@ -121,6 +122,17 @@ class RefineSettings:
     fair_flip_max_deg: float = 5.0
     fair_relax_sweeps: int = 12
     fair_max_deviation: float = 5e-4
+    split_method: str = "mincut"
+    split_crease_deg: float = 20.0
+    split_crease_cost: float = 0.1
+    split_band: float = 0.5
+
+
+def split_rule(settings: RefineSettings) -> SplitRule:
+    """How the splits of steps 4–6 choose their cut (:class:`~pipeline.geometry.parameterization.splitting.SplitRule`
+    from the ``split_*`` settings)."""
+    return SplitRule(method=settings.split_method, crease_deg=settings.split_crease_deg,
+                     crease_cost=settings.split_crease_cost, band=settings.split_band)
 
 
 class UnresolvedPiece(StageResultError):
@@ -182,7 +194,7 @@ def remove_overlaps(state: CutState, settings: RefineSettings, counts: dict, bar
     stuck = 0
     while settings.remove_overlaps and counts["splits"] + counts["merged"] + counts["strict"] < settings.max_splits:
         k, stuck = netedits.split_overlapping(state, state.layout, settings.overlap_tolerance,
-                                              settings.min_piece_faces, strict_ok)
+                                              settings.min_piece_faces, strict_ok, split_rule(settings))
         if not k:
             break
         if k == -2:   # no split possible: stricter boundary angles for the stuck pieces
@@ -215,7 +227,8 @@ def stretch_step(state: CutState, settings: RefineSettings, counts: dict, tried:
     region = state.neighbours(single)[lay.piece]
     sub = state.extract(region)
     sub_skip = ~target[region]
-    step = netedits.cut_stretch(sub, sub.layout, settings.stretch_limit, settings.min_piece_faces, tried, sub_skip)
+    step = netedits.cut_stretch(sub, sub.layout, settings.stretch_limit, settings.min_piece_faces, tried, sub_skip,
+                                split_rule(settings))
     if step is None:
         skip |= target
         return True
@@ -315,7 +328,7 @@ def resolve_step(state: CutState, settings: RefineSettings, counts: dict, p: int
     best = None
     for edit in resolution_edits(base, blay, tp, settings.min_piece_faces, CONE_TOLERANCE, ov if bad else None):
         sub = state.extract(region)
-        if not apply_edit(sub, sub.layout, tp, edit):
+        if not apply_edit(sub, sub.layout, tp, edit, split_rule(settings)):
             continue
         trial = dict(counts)
         settle(sub, settings, trial)

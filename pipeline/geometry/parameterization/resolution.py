@@ -31,7 +31,7 @@ from pipeline.geometry.core.quantities import angle_defect
 from pipeline.geometry.parameterization.flatstate import CutState
 from pipeline.geometry.parameterization.netedits import (overlap_seeds, paths_to_boundary, split_by_labels,
                                                          split_edges, split_parts)
-from pipeline.geometry.parameterization.splitting import dual_graph
+from pipeline.geometry.parameterization.splitting import SplitRule, dual_graph
 
 __all__ = ["Edit", "clamped_tip_pairs", "cone_vertices", "worst_far_pair", "split_sizes", "resolution_edits",
            "apply_edit"]
@@ -121,8 +121,9 @@ def resolution_edits(state: CutState, lay, p, min_faces: int, cone_tolerance: fl
     return edits
 
 
-def apply_edit(state: CutState, lay, p, edit: Edit) -> bool:
-    """Make ``edit`` on piece ``p`` of ``state`` (current layout ``lay``); the stricter boundary angle
+def apply_edit(state: CutState, lay, p, edit: Edit, rule: SplitRule | None = None) -> bool:
+    """Make ``edit`` on piece ``p`` of ``state`` (current layout ``lay``; a split by ``rule``, see
+    :func:`~pipeline.geometry.parameterization.netedits.split_parts`); the stricter boundary angle
     limit of the piece is lifted (its parts are flattened afresh). Returns whether the cut changed."""
     mask = lay.piece == p
     if edit[0] == "relax":          # re-flatten every piece here together, without the stricter limit
@@ -138,7 +139,7 @@ def apply_edit(state: CutState, lay, p, edit: Edit) -> bool:
     else:
         (s0, s1), m = edit[1], edit[2]
         label = lay.piece.copy()
-        if split_parts(state, lay, label, p, [(s0, s1)], m, lay.n_pieces) == lay.n_pieces:
+        if split_parts(state, lay, label, p, [(s0, s1)], m, lay.n_pieces, rule=rule) == lay.n_pieces:
             return False
         split_by_labels(state, label)
     state.relax_strict(np.flatnonzero(mask))
