@@ -9,7 +9,10 @@ the details; every change of the cut re-flattens only the pieces it changed):
 1. zip slits whose two sides land on each other shut (``reglue_cracks``, Figure 7.16 bottom);
 2. cut through slit tips whose two edges would cross, clamp what is left (``max_boundary_angle_deg``);
 3. weld pieces under ``min_piece_faces`` to a neighbour;
-4. split overlapping pieces along an extra cut (``remove_overlaps``);
+4. split overlapping pieces along an extra cut (``remove_overlaps``): by default a minimum cut near the
+   two overlapping faces' geodesic Voronoi boundary, cheap along creases and welded seams
+   (``split_method``, ``split_crease_deg``, ``split_crease_cost``, ``split_band``), so the extra cut is
+   short and follows creases (cut there, they need no score line); every split of steps 5 and 6 too;
 5. cut or split the worst-stretched piece while its stretch exceeds ``stretch_limit`` and that helps;
 6. resolve what is left (``resolve``): split each piece still overlapping or over ``stretch_limit``
    through its clamped slit tips, from its uncut cones or in two, re-flatten the net, and as a last

@@ -37,6 +37,8 @@ class CutState:
     Per vertex: ``uv`` (n,2), ``k_raw``/``k_target`` the BFF target curvature before/after clamping,
     ``clamped`` (bool). Per face: ``dirty`` (re-solve its piece), ``checked`` (its piece was found
     overlap-free since it was last solved). ``solved_faces`` counts the faces flattened so far.
+    ``seam_keys``: the glued edges of the cut mesh the state was first made from (as developed-mesh
+    vertex pairs, :meth:`seam_edge_mask`; a sub-state gets its parent's), None: the glued edges of ``F``.
     """
 
     def __init__(self, V3, F, src, seam=None, method: str = "bff", max_angle_deg: float | None = 360.0,

@@ -7,7 +7,9 @@
 * :func:`merge_small` / :func:`merge_piece` / :func:`weld_between` — a piece is welded to a neighbour
   when the union is a disk;
 * :func:`split_overlapping` — a piece covering some area twice is split between two faces that land
-  on top of each other (:func:`pipeline.geometry.parameterization.splitting.split_piece`);
+  on top of each other (:func:`pipeline.geometry.parameterization.splitting.split_piece`: a minimum
+  cut, cheap along creases and along the cut stage's seams welded inside the piece
+  (:meth:`CutState.seam_edge_mask`), or level sets of the seeds' distances);
 * :func:`cut_stretch` — a piece whose largest stretch max(σ₁, 1/σ₂) exceeds a limit gets a shortest
   cut from its worst interior vertex to its boundary (a conformal map spreads the angle defect of an
   uncut cone as a scale factor e^u around it, and the cut takes it back to u = 0), or is split in two

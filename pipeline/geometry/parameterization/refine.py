@@ -27,9 +27,13 @@ with the :class:`RefineSettings` that drive them:
    the most glued edges with, when the union is still a disk.
 4. *Overlaps* (``remove_overlaps``, :func:`remove_overlaps`): a piece whose outline covers some area
    twice (winding numbers of the noded outline, shapely) or has flipped triangles is split in two along
-   an extra cut between two faces that land on top of each other (level sets of the difference of
-   dual-graph distances from them, both parts disks of at least ``min_piece_faces`` faces) and
-   re-flattened. A piece too small to split is first welded to a neighbour and the union split anew
+   an extra cut between two faces that land on top of each other and re-flattened. The cut
+   (``split_method``, :mod:`pipeline.geometry.parameterization.splitting`) is by default a minimum cut
+   between the two faces' sides near their geodesic Voronoi boundary (``split_band``), where crossing
+   an edge costs its length times ``split_crease_cost`` along creases (|dihedral| above
+   ``split_crease_deg``) and welded seams of the cut stage, 1 elsewhere — short cuts that follow creases
+   — with level sets of the difference of dual-graph distances from the two faces as the fallback;
+   both parts disks of at least ``min_piece_faces`` faces. The splits of steps 5 and 6 cut the same way. A piece too small to split is first welded to a neighbour and the union split anew
    (once per piece: a piece mostly welded before is not welded again), else re-flattened with the
    stricter ``stuck_boundary_angle_deg`` (a clamp of its boundary angles distorts it and, through its
    glued lengths, its neighbours, so it comes last). Until every piece is overlap-free or
