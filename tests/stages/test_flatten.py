@@ -91,18 +91,20 @@ def test_developable_shapes_flatten_isometrically(tmp_path, shape):
             (np.abs(out.arrays["fold_angle"]) > 0).all()
 
 
-def test_excess_cone_is_split_until_overlap_free(tmp_path):
+@pytest.mark.parametrize("split_method", ["mincut", "voronoi"])
+def test_excess_cone_is_split_until_overlap_free(tmp_path, split_method):
     V, F, src = cut_cone(cone_rays(k=48, half_angle=1.2, wave=0.6, waves=4), np.linspace(0.3, 2.0, 8))
     naive = run(cut_artifact(V, F, src), tmp_path, remove_overlaps=False)
     assert naive.metrics["overlap_area_fraction"] > 0.01
-    out = run(cut_artifact(V, F, src), tmp_path)
+    out = run(cut_artifact(V, F, src), tmp_path, split_method=split_method)
     assert out.metrics["pieces"] >= 2 and out.metrics["splits"] >= 1
     assert out.metrics["smallest_piece_faces"] >= 20
     assert_isometric(out.metrics)
     check_contract(out)
 
 
-def test_cut_stage_torus_net_is_overlap_free_after_splitting(tmp_path):
+@pytest.mark.parametrize("split_method", ["mincut", "voronoi"])
+def test_cut_stage_torus_net_is_overlap_free_after_splitting(tmp_path, split_method):
     from stages import cut
     V, F, _ = square_torus(n=16, R=1.6, sub=2)
     dev = MeshArtifact(V=V, F=F, vertex_fields={"energy": np.abs(angle_defect(V, F)),
@@ -111,7 +113,7 @@ def test_cut_stage_torus_net_is_overlap_free_after_splitting(tmp_path):
     c = cut.run({"develop": dev}, cut.Config(epsilon=1e-6, drop_lowest_fraction=0), ctx)
     naive = run(c, tmp_path, remove_overlaps=False)
     assert naive.metrics["overlap_area_fraction"] > 0.01  # the naive net overlaps itself
-    out = run(c, tmp_path)
+    out = run(c, tmp_path, split_method=split_method)
     assert out.metrics["splits"] >= 1 and out.metrics["smallest_piece_faces"] >= 20
     assert_isometric(out.metrics)
     check_contract(out)
