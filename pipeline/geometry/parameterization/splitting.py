@@ -200,9 +200,14 @@ def voronoi_side(G, Fp, diff, d, s0, s1, min_faces) -> np.ndarray | None:
     # candidate thresholds, most balanced first (t = 0 wins ties)
     sizes = np.searchsorted(np.sort(diff), ts, side="left")        # (diff < t).sum() per threshold
     order = np.lexsort((np.abs(ts), np.abs(sizes - len(Fp) / 2)))
-    tried = set()
-    for t in ts[order]:
-        side = _clean_sides(G, diff < t, s0, s1)
+    Gc = G.tocoo()
+    pairs = (Gc.row, Gc.col)
+    tried, seen = set(), set()
+    for i in order.tolist():
+        if sizes[i] in seen:           # the same count below a threshold: the same part, tried already
+            continue
+        seen.add(sizes[i])
+        side = _clean_sides(G, diff < ts[i], s0, s1, pairs)
         if side is None:
             continue
         key = side.tobytes()
@@ -214,14 +219,21 @@ def voronoi_side(G, Fp, diff, d, s0, s1, min_faces) -> np.ndarray | None:
     return None
 
 
-def _clean_sides(G, side, s0, s1):
+def _clean_sides(G, side, s0, s1, pairs=None):
     """Keep, for each part, the component holding its seed; the rest goes to the other part
-    (components of the dual graph restricted to the part: its edges with both ends inside)."""
+    (components of the dual graph restricted to the part: its edges with both ends inside).
+    ``pairs``: ``(row, col)`` of ``G`` in COO form when the caller has them."""
     side = side.copy()
     if side[s0] or not side[s1]:
         return None
-    Gc = G.tocoo()
-    r, c, n = Gc.row, Gc.col, G.shape[0]
+    if pairs is None:
+        Gc = G.tocoo()
+        pairs = (Gc.row, Gc.col)
+    r, c = pairs
+    n = G.shape[0]
+    same = side[r] == side[c]
+    if graph_components(n, np.stack([r[same], c[same]], axis=1))[0] == 2:
+        return side                    # both parts connected already (the usual case)
     for _ in range(4):
         changed = False
         for val, seed in ((False, s0), (True, s1)):
