@@ -180,13 +180,11 @@ class Config(StageConfig):
                                    "stretch_limit; 0: off")
     fair_max_deviation: float = Field(5e-4, ge=0, description="a relaxed seam vertex's new faces stay within "
                                       "this distance of its old ones, relative to the bounding-box diagonal")
-    split_method: Literal["mincut", "voronoi"] = Field("mincut", description="how the splits of overlapping or "
-                                                      "over-stretched pieces choose their cut: mincut, a minimum cut "
-                                                      "between the two seed faces' sides near their geodesic Voronoi "
-                                                      "boundary where crossing an edge costs its length, times "
-                                                      "split_crease_cost along creases and welded seams (short cuts that "
-                                                      "follow creases; the level sets below as fallback); voronoi: "
-                                                      "level sets of the difference of the seeds' distances")
+    split_method: Literal["mincut", "voronoi"] = Field(
+        "mincut", description="how the splits of overlapping or over-stretched pieces choose their cut: mincut, a "
+        "minimum cut between the two seed faces' sides near their geodesic Voronoi boundary where crossing an edge "
+        "costs its length, times split_crease_cost along creases and welded seams (short cuts that follow creases; "
+        "the level sets below as fallback); voronoi: level sets of the difference of the seeds' distances")
     split_crease_deg: float = Field(20.0, ge=0, le=180, description="mincut: an interior edge whose |dihedral| "
                                     "exceeds this (degrees) is a crease (the sheets' crease_deg, 20°)")
     split_crease_cost: float = Field(0.1, gt=0, le=1, description="mincut: cutting along a crease or a welded "

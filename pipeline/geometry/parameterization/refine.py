@@ -33,11 +33,12 @@ with the :class:`RefineSettings` that drive them:
    an edge costs its length times ``split_crease_cost`` along creases (|dihedral| above
    ``split_crease_deg``) and welded seams of the cut stage, 1 elsewhere — short cuts that follow creases
    — with level sets of the difference of dual-graph distances from the two faces as the fallback;
-   both parts disks of at least ``min_piece_faces`` faces. The splits of steps 5 and 6 cut the same way. A piece too small to split is first welded to a neighbour and the union split anew
-   (once per piece: a piece mostly welded before is not welded again), else re-flattened with the
-   stricter ``stuck_boundary_angle_deg`` (a clamp of its boundary angles distorts it and, through its
-   glued lengths, its neighbours, so it comes last). Until every piece is overlap-free or
-   ``max_splits`` changes were made.
+   both parts disks of at least ``min_piece_faces`` faces. The splits of steps 5 and 6 cut the same
+   way. A piece too small to split is first welded to a neighbour and the union split anew (once per
+   piece: a piece mostly welded before is not welded again), else re-flattened with the stricter
+   ``stuck_boundary_angle_deg`` (a clamp of its boundary angles distorts it and, through its glued
+   lengths, its neighbours, so it comes last). Until every piece is overlap-free or ``max_splits``
+   changes were made.
 5. *Stretch* (``stretch_limit``, :func:`stretch_step`): while the worst piece's largest isometric
    stretch max(σ₁, 1/σ₂) exceeds the limit, a shortest cut is made from the interior vertex of worst
    distortion next to its worst triangle to its boundary (an uncut cone's defect spreads as the
@@ -73,9 +74,9 @@ from pipeline.geometry.parameterization.pieces import piece_layout
 from pipeline.geometry.parameterization.resolution import apply_edit, resolution_edits
 from pipeline.geometry.parameterization.splitting import SplitRule
 
-__all__ = ["RefineSettings", "split_rule", "COUNTS", "UnresolvedPiece", "cut_state", "local_state", "settle", "remove_overlaps",
-           "stretch_step", "refine", "piece_in_sub_state", "bad_piece", "resolve_step", "shatter_piece", "resolve",
-           "join_step", "join_pieces", "flatten_net"]
+__all__ = ["RefineSettings", "split_rule", "COUNTS", "UnresolvedPiece", "cut_state", "local_state", "settle",
+           "remove_overlaps", "stretch_step", "refine", "piece_in_sub_state", "bad_piece", "resolve_step",
+           "shatter_piece", "resolve", "join_step", "join_pieces", "flatten_net"]
 
 COUNTS = ("splits", "cracks", "merged", "cones", "tips", "strict", "stretch", "resolved", "shattered", "joined",
           "faired", "relaxed")
