@@ -24,6 +24,8 @@ regions at seams, creases and jumps of the smoothed shape-operator ruling field 
 strip twists more than ``max_strip_twist_deg``, are the patches' rulings (stored like traced ones:
 ``ruling_traced`` / ``patch_traced`` true).  It is not the default: on spot it covers 21 % against
 46 % (docs/decisions.md, 2026-12-24); on irregular exact developables it needs far fewer patches.
+With ``planar_patches`` (``auto``, ``traced``) the large planar regions no patch covers get parallel
+level-set rulings along their largest extent (``patches.planar_patches``) instead of staying polygons.
 
 With ``planarize`` (default on) every strip quad — consecutive rulings ``(A_i, B_i, B_{i+1}, A_{i+1})``
 of a patch — is then made planar (:mod:`pipeline.geometry.rulings.planarize`): the ruling end points
@@ -199,9 +201,8 @@ class Config(StageConfig):
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.geometry.rulings.edge_strips import extract_strips
-    from pipeline.geometry.rulings.patches import (aligned_edge_patches, edge_patch_faces, field_patches_outside,
-                                                   large_edge_patches, merged_strips, planar_patches,
-                                                   split_twisted_patches, traced_patches)
+    from pipeline.geometry.rulings.patches import (aligned_edge_patches, field_patches_outside, large_edge_patches,
+                                                   split_twisted_patches, traced_patches, with_planar_patches)
     from pipeline.geometry.rulings.strip_tables import strip_tables
 
     src = inputs["develop"]
@@ -225,8 +226,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             traced = (traced_patches(V, F, d, edge_patches, _trace_settings(config)) if config.method != "edges"
                       else None)
             if traced is not None and config.planar_patches:
-                covered = edge_patch_faces(F, d, edge_patches) | (traced.face_patch >= 0)
-                traced = merged_strips(traced, planar_patches(V, F, d, covered, _field_settings(config)))
+                traced = with_planar_patches(V, F, d, edge_patches, traced, _field_settings(config))
         bar.update()
         bar.set_postfix(rulings=len(d.rulings), patches=len(edge_patches) + (len(traced.patches) if traced else 0))
     t = strip_tables(V, F, d, edge_patches, traced, config.trace_defect, src.vertex_fields.get("ruling"),
@@ -251,8 +251,7 @@ def _residual(V, fields, config: Config):
 
 
 def _trace_settings(config: Config):
-    """The ``trace_*`` options (and ``max_strip_twist_deg`` in radians) as a
-    :class:`~pipeline.geometry.rulings.patches.TraceSettings`."""
+    """The ``trace_*`` options (``max_strip_twist_deg`` in radians) as a ``patches.TraceSettings``."""
     from pipeline.geometry.rulings.patches import TraceSettings
 
     return TraceSettings(spacing=config.trace_spacing, straightness=config.trace_straightness,
@@ -264,9 +263,8 @@ def _trace_settings(config: Config):
 
 
 def _field_settings(config: Config):
-    """The options of ``method: field`` as a :class:`~pipeline.geometry.rulings.field_patches.FieldSettings`
-    (spacing, straightness, minimum length, seam defect, strip twist and minimum rulings shared with the
-    traced rulings)."""
+    """The options of ``method: field`` and ``planar_patches`` as a ``field_patches.FieldSettings`` (spacing,
+    straightness, minimum length, seam defect, strip twist and minimum rulings shared with the traced ones)."""
     from pipeline.geometry.rulings.field_patches import FieldSettings
 
     return FieldSettings(spacing=config.trace_spacing, straightness=config.trace_straightness,

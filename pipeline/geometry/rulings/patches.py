@@ -143,14 +143,21 @@ def planar_patches(V, F, d, covered: np.ndarray, settings):
     patch covers yet (``covered (m,) bool``): a plane is developable along any direction, so
     :func:`pipeline.geometry.rulings.field_patches.field_patches` lays its level-set rulings along each
     region's largest extent, ``settings.spacing`` apart (a
-    :class:`~pipeline.geometry.rulings.field_patches.FieldSettings`). Issue 15 item 1: near-planar
-    regions are patches of their own."""
+    :class:`~pipeline.geometry.rulings.field_patches.FieldSettings`)."""
     from pipeline.geometry.rulings.field_patches import field_patches
 
     h = float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
     allowed = large_planar_regions(V, F, d, h)[d.face_region] & ~covered
     res, _, _ = field_patches(V, F, allowed, settings, d.dihedral_tol, planar_regions=d.face_region)
     return res
+
+
+def with_planar_patches(V, F, d, edge_patches: list, traced, settings):
+    """``traced`` (a :class:`~pipeline.geometry.rulings.traced_strips.TracedStrips`) with the
+    :func:`planar_patches` of the faces neither it nor an edge patch covers appended
+    (:func:`merged_strips`)."""
+    covered = edge_patch_faces(F, d, edge_patches) | (traced.face_patch >= 0)
+    return merged_strips(traced, planar_patches(V, F, d, covered, settings))
 
 
 def merged_strips(a, b):
