@@ -118,8 +118,8 @@ class Config(StageConfig):
                                                             "than linear rails by over 0.5° (fan strips) or more "
                                                             "than cubic_twist_limit_deg")
     cubic_twist_limit_deg: float = Field(2.0, gt=0, le=180, description="auto rails: an edge patch keeps cubic "
-                                         "rails only where they twist less than this (the strips' "
-                                         "max_strip_twist_deg, which the linear rails keep) or no more than "
+                                         "rails only where they twist less than this (a flank-millable "
+                                         "twist; the planarized linear rails do not twist) or no more than "
                                          "its linear rails")
     export_iges: bool = True
 

@@ -164,12 +164,12 @@ class Config(StageConfig):
     trace_anisotropy: float = Field(1.0, gt=0, le=1, description="traced rulings stay where the face normals "
                                     "lie near a great circle: sqrt(smallest/middle eigenvalue) <= this (1: off, "
                                     "the default)")
-    max_strip_twist_deg: float = Field(2.0, gt=0, le=180, description="traced patches are built only from "
+    max_strip_twist_deg: float = Field(8.0, gt=0, le=180, description="traced patches are built only from "
                                        "strips that twist by at most this (the angle between the normals at the two "
-                                       "ends of each of the strip's rulings, as milling measures it on the surface: "
-                                       "developable, flank-millable); edge patches are "
-                                       "split where a strip twists more than this (where residual_alignment_deg "
-                                       "made bends flat, only where one folds over, past 90°)")
+                                       "ends of each of its rulings, as milling measures it); edge patches are split "
+                                       "where one twists more (where residual_alignment_deg made bends flat, only past "
+                                       "90°). planarize then makes them planar (twist 0); without planarize use 2 for "
+                                       "flank-millable strips")
     edge_alignment_deg: float = Field(2.0, gt=0, le=90, description="auto: an edge patch of at most 3 "
                                       "rulings is kept only if most of its gently bent rulings lie within this of "
                                       "the surface's ruling (the direction along which the normal is constant); "
