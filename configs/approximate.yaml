@@ -39,3 +39,6 @@ develop:
 cut:
   measure: angle_defect     # cut where |K| > epsilon rad: the intrinsic obstruction to flattening (the
   epsilon: 0.001            # develop snap leaves flat-but-bent stars with energy > 0; see stages/cut.py)
+
+strips:
+  trace_max_deviation: 1.5e-3   # traced strips within 0.15 % of the diagonal of the mesh (0.3 mm at 200 mm)

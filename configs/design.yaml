@@ -34,5 +34,8 @@ develop:
   snap_iterations: 40
   snap_max_move: 0.01
 
+strips:
+  trace_max_deviation: 1.5e-3   # traced strips within 0.15 % of the diagonal of the mesh (0.3 mm at 200 mm)
+
 sheets:                     # the vase's bands unroll into long arcs wider than A4: one sheet each
   oversize: own_sheet

@@ -156,6 +156,9 @@ class Config(StageConfig):
                                       "chord by more than this fraction of its length")
     trace_min_length: float | None = Field(None, gt=0, description="shorter traced rulings are dropped (None: "
                                            "2 spacings)")
+    trace_max_deviation: float | None = Field(None, gt=0, description="traced strips stay within this share of "
+                                              "the bounding-box diagonal of the mesh (1.5e-3: 0.3 mm at 200 mm, the "
+                                              "shipped configs); None: a quarter of the spacing")
     trace_rail_slope: float = Field(1.5, gt=0, description="traced rulings are trimmed so a rail runs at most "
                                     "this far along the rulings per unit across them (no saw-tooth rails)")
     trace_defect: float = Field(5e-3, ge=0, description="traced rulings stay on faces whose corners all have "
@@ -201,8 +204,9 @@ class Config(StageConfig):
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.geometry.rulings.edge_strips import extract_strips
-    from pipeline.geometry.rulings.patches import (aligned_edge_patches, field_patches_outside, large_edge_patches,
-                                                   split_twisted_patches, traced_patches, with_planar_patches)
+    from pipeline.geometry.rulings.patches import (aligned_edge_patches, field_patches_outside, field_settings_of,
+                                                   large_edge_patches, split_twisted_patches, trace_settings_of,
+                                                   traced_patches, with_planar_patches)
     from pipeline.geometry.rulings.strip_tables import strip_tables
 
     src = inputs["develop"]
@@ -221,12 +225,12 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             edge_patches = aligned_edge_patches(V, F, d, edge_patches, np.radians(config.edge_alignment_deg))
         if config.method == "field":
             edge_patches = large_edge_patches(V, F, d, edge_patches)
-            traced = field_patches_outside(V, F, d, edge_patches, _field_settings(config))
+            traced = field_patches_outside(V, F, d, edge_patches, field_settings_of(config))
         else:
-            traced = (traced_patches(V, F, d, edge_patches, _trace_settings(config)) if config.method != "edges"
+            traced = (traced_patches(V, F, d, edge_patches, trace_settings_of(config)) if config.method != "edges"
                       else None)
             if traced is not None and config.planar_patches:
-                traced = with_planar_patches(V, F, d, edge_patches, traced, _field_settings(config))
+                traced = with_planar_patches(V, F, d, edge_patches, traced, field_settings_of(config))
         bar.update()
         bar.set_postfix(rulings=len(d.rulings), patches=len(edge_patches) + (len(traced.patches) if traced else 0))
     t = strip_tables(V, F, d, edge_patches, traced, config.trace_defect, src.vertex_fields.get("ruling"),
@@ -248,32 +252,6 @@ def _residual(V, fields, config: Config):
     return lambda E, phi, bent: residual_bends(V, E, phi, bent, ruling, energy,
                                                np.radians(config.residual_alignment_deg),
                                                config.residual_energy, np.radians(config.crease_deg))
-
-
-def _trace_settings(config: Config):
-    """The ``trace_*`` options (``max_strip_twist_deg`` in radians) as a ``patches.TraceSettings``."""
-    from pipeline.geometry.rulings.patches import TraceSettings
-
-    return TraceSettings(spacing=config.trace_spacing, straightness=config.trace_straightness,
-                         min_length=config.trace_min_length, rail_slope=config.trace_rail_slope,
-                         defect=config.trace_defect, anisotropy=config.trace_anisotropy,
-                         max_strip_twist=np.radians(config.max_strip_twist_deg),
-                         min_rulings=config.trace_min_rulings, max_spines=config.trace_max_spines,
-                         refine_rounds=config.trace_refine_rounds)
-
-
-def _field_settings(config: Config):
-    """The options of ``method: field`` and ``planar_patches`` as a ``field_patches.FieldSettings`` (spacing,
-    straightness, minimum length, seam defect, strip twist and minimum rulings shared with the traced ones)."""
-    from pipeline.geometry.rulings.field_patches import FieldSettings
-
-    return FieldSettings(spacing=config.trace_spacing, straightness=config.trace_straightness,
-                         min_length=config.trace_min_length, crease=np.radians(config.crease_deg),
-                         jump=np.radians(config.field_jump_deg), defect=config.trace_defect,
-                         smoothing=config.field_smoothing, epsilon=config.field_epsilon,
-                         source=config.field_source,
-                         max_strip_twist=np.radians(config.max_strip_twist_deg),
-                         min_rulings=config.trace_min_rulings)
 
 
 def preview(artifact: MeshArtifact, path: Path) -> None:

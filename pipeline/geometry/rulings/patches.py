@@ -22,7 +22,8 @@ class TraceSettings:
     ``spacing`` (None: the mean edge length), ``straightness`` (relative chord deviation), ``min_length``
     (None: 2 spacings), ``rail_slope``, ``defect`` (largest |angle defect| at a traced face's corners),
     ``anisotropy`` (largest sqrt(smallest/middle eigenvalue) of the normal tensor), ``max_strip_twist``,
-    ``min_rulings``, ``max_spines``, ``refine_rounds``: see
+    ``min_rulings``, ``max_spines``, ``refine_rounds``, ``max_deviation`` (largest distance of a strip
+    from the mesh as a share of its bounding-box diagonal; None: a quarter spacing): see
     :func:`pipeline.geometry.rulings.traced_strips.trace_patches`."""
 
     spacing: float | None
@@ -35,6 +36,32 @@ class TraceSettings:
     min_rulings: int
     max_spines: int
     refine_rounds: int
+    max_deviation: float | None = None
+
+
+def trace_settings_of(options) -> TraceSettings:
+    """The strips stage's ``trace_*`` options (``options``: its config; ``max_strip_twist_deg`` in
+    radians) as a :class:`TraceSettings`."""
+    return TraceSettings(spacing=options.trace_spacing, straightness=options.trace_straightness,
+                         min_length=options.trace_min_length, rail_slope=options.trace_rail_slope,
+                         defect=options.trace_defect, anisotropy=options.trace_anisotropy,
+                         max_strip_twist=np.radians(options.max_strip_twist_deg),
+                         min_rulings=options.trace_min_rulings, max_spines=options.trace_max_spines,
+                         refine_rounds=options.trace_refine_rounds, max_deviation=options.trace_max_deviation)
+
+
+def field_settings_of(options):
+    """The strips stage's options of ``method: field`` and ``planar_patches`` (``options``: its config)
+    as a :class:`~pipeline.geometry.rulings.field_patches.FieldSettings`: spacing, straightness,
+    minimum length, seam defect, strip twist and minimum rulings shared with the traced rulings."""
+    from pipeline.geometry.rulings.field_patches import FieldSettings
+
+    return FieldSettings(spacing=options.trace_spacing, straightness=options.trace_straightness,
+                         min_length=options.trace_min_length, crease=np.radians(options.crease_deg),
+                         jump=np.radians(options.field_jump_deg), defect=options.trace_defect,
+                         smoothing=options.field_smoothing, epsilon=options.field_epsilon,
+                         source=options.field_source, max_strip_twist=np.radians(options.max_strip_twist_deg),
+                         min_rulings=options.trace_min_rulings)
 
 
 def split_twisted_patches(V, d, patches: list, max_twist: float) -> list:
@@ -194,7 +221,9 @@ def traced_patches(V, F, d, edge_patches: list, settings: TraceSettings):
     res = trace_patches(V, F, allowed, field, spacing, rail_slope=settings.rail_slope,
                         min_length=settings.min_length, straightness_rel=settings.straightness,
                         refine_rounds=settings.refine_rounds, min_rulings=settings.min_rulings,
-                        max_spines=settings.max_spines, max_strip_twist=settings.max_strip_twist)
+                        max_spines=settings.max_spines, max_strip_twist=settings.max_strip_twist,
+                        max_strip_deviation=None if settings.max_deviation is None else
+                        settings.max_deviation * float(np.linalg.norm(V.max(axis=0) - V.min(axis=0))))
     res.stats["allowed_faces"] = int(allowed.sum())
     return dataclasses.replace(res, allowed=allowed, defect=K)
 
