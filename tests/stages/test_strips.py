@@ -244,3 +244,18 @@ def test_traced_method_recovers_exact_rulings(tmp_path):
     e = t.arrays["ruling_ends"][t.arrays["ruling_traced"]]
     u = e[:, 1] - e[:, 0]
     assert np.allclose(np.abs(u[:, 2]) / np.linalg.norm(u, axis=1), 1.0, atol=1e-9)
+
+
+def test_merged_strips_renumbers_the_second_set_and_keeps_the_first_on_shared_faces():
+    from pipeline.geometry.rulings.patches import merged_strips
+    from pipeline.geometry.rulings.traced_strips import TracedStrips
+
+    a = TracedStrips(patches=["p0", "p1"], face_patch=np.array([0, 1, -1, -1, 1]),
+                     face_strip=np.array([0, 2, -1, -1, 0]), spines=["s"], stats={"patches": 2, "spines": 1},
+                     allowed=np.array([1, 1, 0, 0, 1], bool), defect=np.zeros(3))
+    b = TracedStrips(patches=["q0"], face_patch=np.array([-1, 0, 0, 0, -1]), face_strip=np.array([-1, 5, 1, 3, -1]),
+                     spines=[], stats={"patches": 1, "regions": 4}, allowed=np.array([0, 1, 1, 1, 0], bool))
+    m = merged_strips(a, b)
+    assert m.patches == ["p0", "p1", "q0"] and m.spines == ["s"]
+    assert m.face_patch.tolist() == [0, 1, 2, 2, 1] and m.face_strip.tolist() == [0, 2, 1, 3, 0]
+    assert m.stats == {"patches": 3, "spines": 1, "regions": 4} and m.allowed.all() and m.defect is a.defect

@@ -191,8 +191,6 @@ def merged_strips(a, b):
     """One :class:`~pipeline.geometry.rulings.traced_strips.TracedStrips` holding the patches of ``a``
     then those of ``b`` (faces of ``b``'s patches renumbered after ``a``'s; a face covered by both stays
     with ``a``); ``allowed`` is either's, ``defect`` ``a``'s, the counters summed key by key."""
-    import dataclasses as dc
-
     take = (b.face_patch >= 0) & (a.face_patch < 0)
     face_patch = np.where(take, b.face_patch + len(a.patches), a.face_patch)
     face_strip = np.where(take, b.face_strip, a.face_strip)
@@ -200,7 +198,7 @@ def merged_strips(a, b):
     for key, val in b.stats.items():
         stats[key] = stats.get(key, 0) + val
     allowed = a.allowed if b.allowed is None else (b.allowed if a.allowed is None else a.allowed | b.allowed)
-    return dc.replace(a, patches=list(a.patches) + list(b.patches), face_patch=face_patch, face_strip=face_strip,
+    return dataclasses.replace(a, patches=list(a.patches) + list(b.patches), face_patch=face_patch, face_strip=face_strip,
                       spines=list(a.spines) + list(b.spines), stats=stats, allowed=allowed)
 
 
