@@ -14,6 +14,7 @@ import numpy as np
 
 from pipeline.geometry.core.quantities import face_areas
 from pipeline.geometry.core.topology import boundary_loops, connected_components
+from pipeline.geometry.remeshing.edits import drop_unreferenced
 
 __all__ = ["coarse_edge_length", "loop_perimeters", "fill_loops", "existing_triangles", "part_area_shares", "drop_small_parts",
            "repair_scan"]
@@ -67,11 +68,8 @@ def drop_small_parts(V: np.ndarray, F: np.ndarray, min_share: float) -> tuple[np
     drop[np.argmax(share)] = False
     if not drop.any():
         return V, F, 0, 0.0
-    Fk = F[~drop[label]]
-    used = np.zeros(len(V), dtype=bool)
-    used[Fk.ravel()] = True
-    new = np.cumsum(used) - 1
-    return V[used], new[Fk], int(drop.sum()), float(share[drop].sum())
+    Vk, Fk, _ = drop_unreferenced(V, F[~drop[label]])
+    return Vk, Fk, int(drop.sum()), float(share[drop].sum())
 
 
 def existing_triangles(F: np.ndarray, triples: list[np.ndarray]) -> set[tuple]:
