@@ -34,7 +34,9 @@ move as little as possible (least squares, a point shared by rulings or patches 
 strips (and the piecewise-linear milling surfaces through them) are then exactly developable.  The
 quads' planarity, the distance between their diagonals over their mean length, is reported as
 ``quad_planarity_max`` / ``quad_planarity_mean`` (with planarize also ``*_before``, and the moves
-``planarize_move_max`` / ``planarize_move_over_diag``, ``planarize_released``).
+``planarize_move_max`` / ``planarize_move_over_diag``, ``planarize_released``).  Last, a strip whose quad
+lies farther from the mesh than ``trace_max_deviation`` is taken out, its patch split there
+(``strips_off_mesh``; ``strip_deviation`` per strip kept).
 
 With ``residual_alignment_deg`` set and the develop stage's ruling field and energy, bent edges in
 developable areas (energy ≤ ``residual_energy``) that run more than ``residual_alignment_deg`` off
@@ -117,6 +119,8 @@ ARTIFACT = ArtifactSchema(
               optional=True),
         array("strip_planarity", "float64", ("s",), "largest distance of a strip's four ruling ends to their plane"),
         array("strip_region_planarity", "float64", ("s",), "the same for the strip's face vertices"),
+        array("strip_deviation", "float64", ("s",), "largest distance of a strip's quad from the mesh; strips past "
+              "the limit (trace_max_deviation) are taken out after planarize"),
         array("edge_kind", "int8", ("ne",), "per unique edge: 0 flat, 1 ruling, 2 seam, 3 other bent"),
         array("polygon_region", "int64", ("pg",), "flat region of each planar polygon"),
         array("polygon_loop_ptr", "int64", ("pg+1",), "polygon -> its outline loops (CSR)"),
@@ -156,9 +160,10 @@ class Config(StageConfig):
                                       "chord by more than this fraction of its length")
     trace_min_length: float | None = Field(None, gt=0, description="shorter traced rulings are dropped (None: "
                                            "2 spacings)")
-    trace_max_deviation: float | None = Field(None, gt=0, description="traced strips stay within this share of "
-                                              "the bounding-box diagonal of the mesh (1.5e-3: 0.3 mm at 200 mm, the "
-                                              "shipped configs); None: a quarter of the spacing")
+    trace_max_deviation: float | None = Field(None, gt=0, description="strips stay within this share of the "
+                                              "bounding-box diagonal of the mesh (1.5e-3: 0.3 mm at 200 mm, the "
+                                              "shipped configs): the tracer checks its strips, and every strip "
+                                              "farther after planarize is taken out; None: a quarter of the spacing")
     trace_rail_slope: float = Field(1.5, gt=0, description="traced rulings are trimmed so a rail runs at most "
                                     "this far along the rulings per unit across them (no saw-tooth rails)")
     trace_defect: float = Field(5e-3, ge=0, description="traced rulings stay on faces whose corners all have "
@@ -205,8 +210,8 @@ class Config(StageConfig):
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.geometry.rulings.edge_strips import extract_strips
     from pipeline.geometry.rulings.patches import (aligned_edge_patches, field_patches_outside, field_settings_of,
-                                                   large_edge_patches, split_twisted_patches, trace_settings_of,
-                                                   traced_patches, with_planar_patches)
+                                                   large_edge_patches, split_twisted_patches, strip_deviation_limit,
+                                                   trace_settings_of, traced_patches, with_planar_patches)
     from pipeline.geometry.rulings.strip_tables import strip_tables
 
     src = inputs["develop"]
@@ -234,7 +239,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         bar.update()
         bar.set_postfix(rulings=len(d.rulings), patches=len(edge_patches) + (len(traced.patches) if traced else 0))
     t = strip_tables(V, F, d, edge_patches, traced, config.trace_defect, src.vertex_fields.get("ruling"),
-                     config.planarize_max_move if config.planarize else None)
+                     config.planarize_max_move if config.planarize else None,
+                     strip_deviation_limit(V, F, trace_settings_of(config)))
     art = MeshArtifact(V=V, F=F, vertex_fields=t.vertex_fields, face_fields=t.face_fields, arrays=t.arrays,
                        metrics=t.metrics, info={**t.info, "method": config.method})
     return art

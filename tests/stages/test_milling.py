@@ -303,6 +303,13 @@ def test_bundled_example_end_to_end(bundled_run):
     assert 0 <= m["millable_share"] <= 1 and len(a["patch_millable_share"]) == m["surfaces"]
     assert 0 < m["step_area_share"] <= 1 and m["step_twist_max_deg"] >= m["step_twist_mean_deg"] >= 0
     assert 0 < m["step_deviation_max_mm"] < 3.0
+    # the default config keeps every strip within 1.5e-3 of the diagonal (0.3 mm at 200 mm) after
+    # planarize, and the STEP surfaces through them read back within that
+    strips_art = load_artifact(run_dir / "strips" / "artifact")
+    V = strips_art.V
+    diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    assert strips_art.arrays["strip_deviation"].max() <= 1.5e-3 * diag
+    assert m["step_deviation_max_mm"] <= 0.3 + 1e-6
 
 
 def test_rail_shared_by_two_patches_is_one_curve(tmp_path):

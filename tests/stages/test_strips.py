@@ -6,7 +6,10 @@ from pydantic import ValidationError
 
 from pipeline.artifacts import MeshArtifact, load_artifact
 from pipeline.engine import StageContext
+from pipeline.geometry.core.distance import MeshDistance
 from pipeline.geometry.core.topology import unique_edges
+from pipeline.geometry.rulings.planarize import strip_quad_points
+from pipeline.geometry.rulings.traced_strips import quad_mesh_distance
 from stages import strips
 from tests import ruled_meshes as rm
 
@@ -199,6 +202,14 @@ def test_real_develop_output(tmp_path, spot_developed):
     # part of the developable area (share reported; about a quarter on spot)
     assert m["traced_patches"] > 5 and m["strip_area_share"] > 0.15 and m["developable_area_covered"] > 0.2
     assert m["traced_straightness_rel_max"] <= 0.1
+    # no strip lies farther from the mesh than the limit (library default: a quarter of the spacing,
+    # the mean edge length), measured again on the strips as stored
+    V, F, a = spot_developed.V, spot_developed.F, art.arrays
+    limit = 0.25 * np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean()
+    _, X, quads = strip_quad_points(a)
+    again = quad_mesh_distance(MeshDistance(V, F), X[quads], samples=9)
+    assert np.array_equal(again, a["strip_deviation"]) and again.max() <= limit
+    assert m["strip_deviation_max"] == again.max() and m["strips"] == len(quads)
     D = art.arrays["ruling_direction"]
     assert np.allclose(np.linalg.norm(D, axis=1), 1.0)
 

@@ -202,6 +202,16 @@ def merged_strips(a, b):
                       spines=list(a.spines) + list(b.spines), stats=stats, allowed=allowed)
 
 
+def strip_deviation_limit(V, F, settings: TraceSettings) -> float:
+    """The largest distance of a strip from the mesh (mesh units): ``settings.max_deviation`` × the
+    bounding-box diagonal, or (None) a quarter of the spacing (``settings.spacing``, else the mean edge
+    length)."""
+    if settings.max_deviation is not None:
+        return settings.max_deviation * float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    E = F[:, [0, 1]]
+    return 0.25 * (settings.spacing or float(np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1).mean()))
+
+
 def traced_patches(V, F, d, edge_patches: list, settings: TraceSettings):
     """Patches of rulings traced over the :func:`traceable_faces`
     (:func:`~pipeline.geometry.rulings.traced_strips.trace_patches` with the one-ring ruling field,
@@ -220,8 +230,7 @@ def traced_patches(V, F, d, edge_patches: list, settings: TraceSettings):
                         min_length=settings.min_length, straightness_rel=settings.straightness,
                         refine_rounds=settings.refine_rounds, min_rulings=settings.min_rulings,
                         max_spines=settings.max_spines, max_strip_twist=settings.max_strip_twist,
-                        max_strip_deviation=None if settings.max_deviation is None else
-                        settings.max_deviation * float(np.linalg.norm(V.max(axis=0) - V.min(axis=0))))
+                        max_strip_deviation=strip_deviation_limit(V, F, settings))
     res.stats["allowed_faces"] = int(allowed.sum())
     return dataclasses.replace(res, allowed=allowed, defect=K)
 

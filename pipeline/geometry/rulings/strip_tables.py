@@ -15,11 +15,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.geometry.core.distance import MeshDistance
 from pipeline.geometry.core.quantities import face_areas
 from pipeline.geometry.rulings.edge_strips import VERTEX_CLASS_NAMES, plane_fit_error, region_outlines
 from pipeline.geometry.rulings.planarize import planarize_strip_arrays, quad_planarity_metrics, strip_quad_points
+from pipeline.geometry.rulings.traced_strips import quad_mesh_distance
 
 EDGE_KINDS = ["flat", "ruling", "seam", "other bent"]
+PER_STRIP = ("strip_planarity", "strip_region_planarity", "strip_deviation")   # arrays with one row per strip
 
 
 @dataclass(frozen=True)
@@ -171,8 +174,57 @@ def ruling_field_angles(d, direction: np.ndarray, field: np.ndarray) -> np.ndarr
     return np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", f, direction[rid])), 0, 1)))
 
 
+def without_strips(arrays: dict, face_patch: np.ndarray, face_strip: np.ndarray, keep: np.ndarray):
+    """``(patch updates, face_patch, face_strip)``: the patches with the strips where ``keep (s,)`` is False
+    taken out (strips in patch order, as ``strip_planarity``).  A patch splits into its runs of kept
+    strips; a closed patch that loses a strip opens there (its runs start after the first lost strip);
+    runs without a strip go.  Patch, strip and face numbers follow the new order; the faces of a lost
+    strip belong to no patch.  ``updates`` replaces the ``patch_*`` arrays and the per-strip
+    ``strip_planarity`` / ``strip_region_planarity``; the rulings themselves stay."""
+    pr, rev = np.asarray(arrays["patch_rulings"]), np.asarray(arrays["patch_reversed"])
+    ptr, regions = np.asarray(arrays["patch_ptr"]), np.asarray(arrays["patch_strips"])
+    closed, traced = np.asarray(arrays["patch_closed"]), np.asarray(arrays["patch_traced"])
+    keep = np.asarray(keep, bool)
+    runs = []              # (old patch, ruling positions within it, old global strip ids, closed)
+    # per patch (a few hundred at most): the runs of its few strips
+    for p in range(len(ptr) - 1):
+        n = int(ptr[p + 1] - ptr[p])
+        strip0 = int(ptr[p]) - p
+        ok = keep[strip0:strip0 + n - 1]
+        if ok.all():
+            if n >= 2:
+                runs.append((p, np.arange(n), strip0 + np.arange(n - 1), bool(closed[p])))
+            continue
+        # strip j joins ruling positions j and j+1; a closed patch repeats its first ruling last, so
+        # read cyclically from just after its first lost strip
+        order = np.roll(np.arange(n - 1), -(int(np.flatnonzero(~ok)[0]) + 1)) if closed[p] else np.arange(n - 1)
+        cut = np.flatnonzero(~ok[order])
+        for a, b in zip(np.concatenate([[-1], cut]), np.concatenate([cut, [n - 1]])):
+            strips = order[a + 1:b]
+            if len(strips):
+                runs.append((p, np.append(strips, strips[-1] + 1), strip0 + strips, False))
+    old_strips = np.concatenate([r[2] for r in runs]).astype(np.int64) if runs else np.zeros(0, np.int64)
+    new_strip = np.full(len(keep), -1, dtype=np.int64)
+    new_strip[old_strips] = np.arange(len(old_strips))
+    strip_patch = np.repeat(np.arange(len(runs)), [len(r[2]) for r in runs]).astype(np.int64)
+    out_strip = np.where(face_strip >= 0, new_strip[np.maximum(face_strip, 0)], -1)
+    out_patch = np.where(out_strip >= 0, strip_patch[np.maximum(out_strip, 0)], -1)
+    rulings = [int(ptr[p]) + pos for p, pos, _, _ in runs]
+    updates = {
+        "patch_rulings": _cat([pr[r] for r in rulings], np.int64),
+        "patch_reversed": _cat([rev[r] for r in rulings], bool),
+        "patch_ptr": np.concatenate([[0], np.cumsum([len(r) for r in rulings])]).astype(np.int64),
+        "patch_strips": regions[old_strips],
+        "patch_closed": np.array([c for *_, c in runs], dtype=bool),
+        "patch_traced": np.array([traced[p] for p, *_ in runs], dtype=bool),
+        **{key: np.asarray(arrays[key])[old_strips] for key in PER_STRIP if key in arrays},
+    }
+    return updates, out_patch, out_strip
+
+
 def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
-                 ruling_field: np.ndarray | None = None, planarize_move: float | None = None) -> StripTables:
+                 ruling_field: np.ndarray | None = None, planarize_move: float | None = None,
+                 max_deviation: float | None = None) -> StripTables:
     """All of the strips artifact but the mesh: :func:`ruling_table`, :func:`patch_table` and
     :func:`polygon_table` with ``edge_kind``; face fields ``region``, ``patch``, ``strip``, ``is_strip``;
     vertex field ``class`` (and ``ruling_field`` as ``ruling`` when given); metrics (``d.stats`` first,
@@ -183,7 +235,12 @@ def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
     (:func:`~pipeline.geometry.rulings.planarize.planarize_strip_arrays`: ruling end points moved by at
     most that much; the ruling arrays and ``strip_planarity`` describe the moved rulings), and the metrics
     add the quad planarity before and the largest move (also over the diagonal); the quad planarity
-    (:func:`~pipeline.geometry.rulings.planarize.quad_planarity`, max and mean) is always reported."""
+    (:func:`~pipeline.geometry.rulings.planarize.quad_planarity`, max and mean) is always reported.
+    Then each strip quad's distance from the mesh is measured
+    (:func:`~pipeline.geometry.rulings.traced_strips.quad_mesh_distance`, ``strip_deviation``); with
+    ``max_deviation`` (mesh units) the strips farther than that are taken out (:func:`without_strips`:
+    planarize moves the ends after the tracer checked its strips, so only this check holds for the
+    output), counted in ``strips_off_mesh``; ``strip_deviation_max`` is over the strips kept."""
     areas = face_areas(V, F)
     total = max(float(areas.sum()), 1e-300)
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
@@ -201,6 +258,15 @@ def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
     else:
         _, X0, quads = strip_quad_points(arrays)
         planar = quad_planarity_metrics(X0, quads)
+    _, X, quads = strip_quad_points(arrays)
+    arrays["strip_deviation"] = quad_mesh_distance(MeshDistance(V, F), X[quads], samples=9)
+    keep = (arrays["strip_deviation"] <= max_deviation if max_deviation is not None
+            else np.ones(len(quads), dtype=bool))
+    if not keep.all():
+        updates, face_patch, face_strip = without_strips(arrays, face_patch, face_strip, keep)
+        arrays.update(updates)
+    planar["strips_off_mesh"] = int((~keep).sum())
+    planar["strip_deviation_max"] = float(arrays["strip_deviation"].max()) if len(arrays["strip_deviation"]) else 0.0
     length, straight = arrays["ruling_length"], arrays["ruling_straightness"]
     s_plan, s_reg_plan = arrays["strip_planarity"], arrays["strip_region_planarity"]
     p_traced = arrays["patch_traced"]
@@ -210,8 +276,8 @@ def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
     metrics = {key: float(val) for key, val in d.stats.items()}
     metrics.update({
         "rulings": k, "edge_rulings": ke, "traced_rulings": k_t,
-        "patches": len(arrays["patch_ptr"]) - 1, "edge_patches": len(edge_patches), "traced_patches": len(tp),
-        "strips": len(s_plan), "traced_strips": int(sum(len(p.A) - 1 for p in tp)),
+        "patches": len(p_traced), "edge_patches": int((~p_traced).sum()), "traced_patches": int(p_traced.sum()),
+        "strips": len(s_plan), "traced_strips": int((np.diff(arrays["patch_ptr"]) - 1)[p_traced].sum()),
         "strip_area_share": strip_area / total, "patch_area_share": float(areas[face_patch >= 0].sum()) / total,
         "traced_area_share": float(areas[np.isin(face_patch, np.flatnonzero(p_traced))].sum()) / total,
         "planarity_error_max": float(s_plan.max()) if len(s_plan) else 0.0,

@@ -380,18 +380,27 @@ def strip_normal_angle(A: np.ndarray, B: np.ndarray, closed: bool = False, sampl
     return np.maximum(out, angle(np.cross(da, r), np.cross(db, r)).max(axis=0))
 
 
-def strip_mesh_distance(mesh_distance, A: np.ndarray, B: np.ndarray, samples: int = 5) -> np.ndarray:
-    """``(k,)`` max distance to the mesh (a :class:`~pipeline.geometry.core.distance.MeshDistance`) of points
-    of the bilinear strip between rulings ``j`` and ``j+1`` (a ``samples`` × ``samples`` grid, the
-    last strip wrapping round to ruling 0).  The rulings' ends lie on the mesh; this catches strips
-    whose middle bridges a seam or a bulge."""
-    nxt = (np.arange(len(A)) + 1) % len(A)
+def quad_mesh_distance(mesh_distance, Q: np.ndarray, samples: int = 5) -> np.ndarray:
+    """``(s,)`` max distance to the mesh (a :class:`~pipeline.geometry.core.distance.MeshDistance`) of
+    points of each bilinear quad ``Q (s,4,3)`` = ``(A_j, B_j, B_{j+1}, A_{j+1})``: a ``samples`` ×
+    ``samples`` grid of ``(1−s)((1−t)A_j + tB_j) + s((1−t)A_{j+1} + tB_{j+1})``, corners included."""
+    Q = np.asarray(Q, float)
+    if not len(Q):
+        return np.zeros(0)
     w = np.linspace(0.0, 1.0, samples)
     s, t = np.meshgrid(w, w, indexing="ij")
     s, t = s.ravel()[None, :, None], t.ravel()[None, :, None]
-    P = ((1 - s) * ((1 - t) * A[:, None] + t * B[:, None]) + s * ((1 - t) * A[nxt][:, None] + t * B[nxt][:, None]))
+    P = (1 - s) * ((1 - t) * Q[:, None, 0] + t * Q[:, None, 1]) + s * ((1 - t) * Q[:, None, 3] + t * Q[:, None, 2])
     _, dist, _ = mesh_distance.query(P.reshape(-1, 3))
-    return dist.reshape(len(A), -1).max(axis=1)
+    return dist.reshape(len(Q), -1).max(axis=1)
+
+
+def strip_mesh_distance(mesh_distance, A: np.ndarray, B: np.ndarray, samples: int = 5) -> np.ndarray:
+    """``(k,)`` :func:`quad_mesh_distance` of the strips between rulings ``j`` and ``j+1`` (the last strip
+    wrapping round to ruling 0).  The rulings' ends lie on the mesh; this catches strips whose middle
+    bridges a seam or a bulge."""
+    nxt = (np.arange(len(A)) + 1) % len(A)
+    return quad_mesh_distance(mesh_distance, np.stack([A, B, B[nxt], A[nxt]], axis=1), samples)
 
 
 def _runs(link: np.ndarray, ok: np.ndarray, closed: bool) -> list:
