@@ -22,8 +22,9 @@ it, exact); a position the model enters by more than ``collision_tolerance_mm`` 
 surface along its normal until clear, by at most ``max_lift_mm`` (it then leaves that much material,
 never entering the model), and dropped (not cut) if that does not clear it.  The CL
 program (:mod:`pipeline.fabrication.cl_program`) cuts the collision-free runs of each patch, in a
-greedy nearest-next order, reached along the surface normal from a clearance sphere around the part
-and linked along it (the whole cutter outside it); it goes to
+greedy nearest-next order, reached from a clearance sphere around the part along the surface normal
+(or, where the model is in the way, a tilted normal or the tool axis; run ends with no clear way are
+not cut) and linked along it (the whole cutter outside it); it goes to
 ``toolpath.csv`` and ``toolpath.apt`` (formats in that module; unverified for any machine).
 
 Units: the mesh is scaled so that its bounding-box diagonal is ``diagonal_mm`` (or taken as mm when
@@ -42,6 +43,7 @@ from pipeline.artifacts import ArtifactSchema, MeshArtifact, array, face
 from pipeline.config import StageConfig
 
 NAME = "milling"
+MOVE_CHECK_STEP_MM = 0.1   # a move between two cut positions is checked where the cutter has travelled this far
 DESCRIPTION = "ruled B-spline surfaces per strip patch (STEP/IGES, sewn) and a flank-milling CL program"
 INPUTS = ("strips",)
 
@@ -72,6 +74,8 @@ ARTIFACT = ArtifactSchema(
         array("cl_cut_penetration_mm", "float64", ("t",), "how deep the model enters the cutter where it cuts "
               "(lifted; unlifted where dropped)"),
         array("cl_dropped", "bool", ("t",), "collides even lifted by max_lift_mm: not cut"),
+        array("cl_unreachable", "bool", ("t",), "would end a run with no collision-free way out to the clearance "
+              "sphere: not cut"),
         array("patch_deviation_mm", "float64", ("np",), "largest distance of the surface from the mesh (mm)"),
         array("patch_twist_deg", "float64", ("np",), "largest twist of the surface"),
         array("patch_millable_share", "float64", ("np",), "share of the surface's area milled collision-free"),
@@ -110,7 +114,8 @@ class Config(StageConfig):
     max_lift_mm: float = Field(0.3, ge=0, description="a colliding position is moved off the surface along its "
                                "normal until clear, by at most this much (it then leaves that much material); "
                                "0: colliding positions are dropped")
-    approach_mm: float = Field(5.0, gt=0, description="approach and retract distance along the tool-side normal")
+    approach_mm: float = Field(5.0, gt=0, description="approach and retract distance along the way in and "
+                               "out (the tool-side normal where it is clear)")
     feed_mm_per_min: float = Field(1000.0, gt=0, description="feed written for approach, cut and retract moves")
     rail_degree: Literal["auto", "cubic", "linear"] = Field("auto", description="rails along the patch: cubic "
                                                             "B-splines; auto = linear for traced patches (their planar "
@@ -208,12 +213,18 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                                   config.max_lift_mm)
         joined = cat["patch"][1:] == cat["patch"][:-1]
         lift, span_ok = (C.lifted_spans(cat["tip"], cat["axis"], cat["length"], cat["normal"], r, spheres, lift,
-                                        joined, pen.depth, tol, config.max_lift_mm) if config.global_check
-                         else (lift, joined))
-        dropped = ~lift.clear
-        runs = CL.cutting_runs(cat["patch"], dropped, span_ok)
+                                        joined, pen.depth, tol, config.max_lift_mm, step=MOVE_CHECK_STEP_MM)
+                         if config.global_check else (lift, joined))
         cut_tip = cat["tip"] + lift.lift[:, None] * cat["normal"]
-        prog = CL.cl_program(runs, {**cat, "tip": cut_tip}, cat["normal"], Vmm, config.clearance_mm, config.approach_mm)
+        if config.global_check:     # every run reached and left along a collision-free line
+            runs, escape, unreachable = CL.reachable_runs(
+                cat["patch"], ~lift.clear, span_ok, cut_tip, cat["axis"], cat["length"], cat["normal"], Vmm,
+                config.clearance_mm, lambda t, a, ln: C.cutter_penetration(t, a, ln, r, spheres).depth, tol, 0.5 * r)
+        else:
+            runs, escape = CL.cutting_runs(cat["patch"], ~lift.clear, span_ok), cat["normal"]
+            unreachable = np.zeros(len(cat["u"]), bool)
+        dropped = ~lift.clear
+        prog = CL.cl_program(runs, {**cat, "tip": cut_tip}, escape, Vmm, config.clearance_mm, config.approach_mm)
         move_pen = (CL.program_penetration(prog, lift.depth, r, spheres) if config.global_check
                     else np.zeros(len(prog.kind)))
         CL.write_cl_csv(context.workdir / "toolpath.csv", prog, move_pen, r, config.feed_mm_per_min, config.approach_mm)
@@ -222,7 +233,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         bar.update()
 
     bounds = np.cumsum([0] + [len(p.positions.u) for p in paths])
-    areas = np.array([CL.millable_areas(s, p.positions.u, dropped[a:b], span_ok[a:max(b - 1, a)])
+    areas = np.array([CL.millable_areas(s, p.positions.u, (dropped | unreachable)[a:b], span_ok[a:max(b - 1, a)])
                       for s, p, a, b in zip(surfaces, paths, bounds[:-1], bounds[1:])]).reshape(-1, 2)
     unlifted = sum(CL.millable_areas(s, p.positions.u, collides[a:b])[1]
                    for s, p, a, b in zip(surfaces, paths, bounds[:-1], bounds[1:]))
@@ -236,6 +247,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         **MM.sharing_metrics(links, conflicts, identical_rails, group),
         **MM.toolpath_metrics(cat, per_patch),
         **MM.collision_metrics(pen, collides, prog, move_pen, tol, areas, share, mesh_area),
+        "run_ends_off_normal": int((np.abs(np.einsum("ij,ij->i", escape, cat["normal"]) - 1) > 1e-12).sum()),
+        "unreachable_positions": int(unreachable.sum()),
         **MM.lift_metrics(lift, collides, unlifted, float(areas[:, 0].sum())),
         "cut_spans_refused": int((joined & ~dropped[:-1] & ~dropped[1:] & ~span_ok).sum()),
         **MM.step_metrics(step, step_q, valid, free_edges, mesh_area),
@@ -248,7 +261,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "cl_local_gouge": cat["local"].astype(bool), "cl_length_mm": cat["length"],
         "cl_model_penetration_mm": pen.depth, "cl_own_penetration_mm": pen.depth_own, "cl_near_penetration_mm": pen.depth_near,
         "cl_remote_penetration_mm": pen.depth_remote, "cl_collides": collides, "cl_normal": cat["normal"],
-        "cl_lift_mm": lift.lift, "cl_cut_penetration_mm": lift.depth, "cl_dropped": dropped,
+        "cl_lift_mm": lift.lift, "cl_cut_penetration_mm": lift.depth, "cl_dropped": dropped, "cl_unreachable": unreachable,
         "patch_deviation_mm": dev, "patch_twist_deg": tw, "patch_millable_share": share,
         "surface_patch": np.array([pr.patch for pr in patches], dtype=np.int64),
         "surface_group": group.astype(np.int64),

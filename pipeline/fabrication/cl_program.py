@@ -6,19 +6,22 @@ A *run* is a maximal sequence of at least two consecutive cuttable positions of 
 (:func:`cutting_runs`); only runs are cut.  Runs are ordered greedily, each time the nearest entry to
 where the tool left (:func:`greedy_run_order`).  Every run is reached and left through a clearance
 sphere around the part (:func:`clearance_sphere`: centre ``c`` the bounding-box centre, radius ``R``
-the farthest vertex plus the clearance): the tool moves along the surface normal until the middle of
-the cutter is on the sphere of radius ``R + L_max / 2`` (``L_max`` the longest cutter segment), so the
-whole cutter is outside the sphere of radius ``R`` whatever its axis, and travels between runs along
-great-circle arcs of that sphere, in steps whose chords stay within ``clearance / 2`` of it
-(:func:`arc_points`).  Per run:
+the farthest vertex plus the clearance): the tool moves along a straight line from the run's end
+until the middle of the cutter is on the sphere of radius ``R + L_max / 2`` (``L_max`` the longest
+cutter segment), so the whole cutter is outside the sphere of radius ``R`` whatever its axis, and
+travels between runs along great-circle arcs of that sphere, in steps whose chords stay within
+``clearance / 2`` of it (:func:`arc_points`).  That line is the surface normal unless the model enters
+the cutter on the way; then the normal tilted towards the spindle or the tip, or the tool axis
+(:func:`escape_directions`); a run end with no clear way out is not cut and the run shortened
+(:func:`reachable_runs`).  Per run:
 
-    link (rapid, along the sphere, one row per arc step) -> down (rapid, along the normal, to the
+    link (rapid, along the sphere, one row per arc step) -> down (rapid, along the way in, to the
     approach point ``approach`` mm off the surface) -> approach (feed, to the first position) ->
-    cut (feed, the run's positions) -> retract (feed, ``approach`` mm off the surface along the
-    normal) -> up (rapid, along the normal, back to the sphere)
+    cut (feed, the run's positions) -> retract (feed, ``approach`` mm along the way out) -> up (rapid,
+    along it, back to the sphere)
 
 Unlike a clearance plane above the part, this reaches surfaces facing down or sideways without
-running through the part; the moves along the normal are checked against the model
+running through the part; the moves in and out are checked against the model
 (:func:`program_penetration`), the links are outside its bounding sphere by construction.
 
 CL file formats (:func:`write_cl_csv`, :func:`write_cl_apt`; both UNVERIFIED for any specific
@@ -111,6 +114,77 @@ def arc_points(a: np.ndarray, b: np.ndarray, centre: np.ndarray, radius: float, 
     return out
 
 
+def escape_candidates(normal: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """``(t, 5, 3)`` unit directions to try, in order, for leaving (and reaching) a tool position along a
+    straight line: the tool-side normal, the normal tilted 45° towards the spindle and towards the tip
+    (``n ± a``), then the tool axis towards the spindle and towards the tip."""
+    n, a = np.asarray(normal, float), np.asarray(axis, float)
+    c = np.stack([n, n + a, n - a, a, -a], axis=1)
+    return c / np.maximum(np.linalg.norm(c, axis=2, keepdims=True), 1e-300)
+
+
+def escape_path(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, d: np.ndarray, centre: np.ndarray,
+                r_mid: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Cutter tips along the straight way out of positions ``tip (k,3)`` along ``d (k,3)`` until the
+    cutter's middle (``tip + length/2 · axis``) reaches the sphere of radius ``r_mid`` about
+    ``centre`` (:func:`normal_exit`): ``(row (q,), tips (q,3))``, points at most ``spacing`` apart, the
+    position itself left out (it was checked where it is cut)."""
+    far = normal_exit(tip, d, 0.5 * length[:, None] * axis, centre, r_mid)
+    n = np.maximum(1, np.ceil(far / spacing)).astype(np.int64)
+    row = np.repeat(np.arange(len(tip)), n)
+    s = (np.arange(len(row)) - np.repeat(np.cumsum(n) - n, n) + 1) / n[row]       # (0, 1] along each way
+    return row, tip[row] + (s * far[row])[:, None] * d[row]
+
+
+def escape_directions(runs: np.ndarray, tip: np.ndarray, axis: np.ndarray, length: np.ndarray, normal: np.ndarray,
+                      V: np.ndarray, clearance: float, depth_of, tol: float, spacing: float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """``(direction (t,3), stuck (t,) bool)``: for the first and last position of every run
+    (:func:`cutting_runs`), the first of :func:`escape_candidates` along which the whole way out to the
+    clearance sphere (:func:`clearance_sphere`, the cutter's middle at ``R + L_max / 2`` as in
+    :func:`cl_program`; points ``spacing`` apart, :func:`escape_path`) keeps the model out of the cutter
+    within ``tol`` (``depth_of(tips, axes, lengths)`` → depths); the other positions keep ``normal``.
+    ``stuck`` marks run ends where no candidate is clear (they keep the normal)."""
+    direction = np.asarray(normal, float).copy()
+    stuck = np.zeros(len(direction), bool)
+    if not len(runs):
+        return direction, stuck
+    centre, radius = clearance_sphere(V, clearance)
+    r_mid = radius + 0.5 * float(np.max(length, initial=0.0))
+    ends = np.unique(np.concatenate([runs[:, 0], runs[:, 1] - 1]).astype(np.int64))
+    cand = escape_candidates(normal[ends], axis[ends])
+    todo = np.arange(len(ends))
+    for c in range(cand.shape[1]):      # a few candidates, each for every end still without a way out
+        if not len(todo):
+            break
+        q = ends[todo]
+        row, pts = escape_path(tip[q], axis[q], length[q], cand[todo, c], centre, r_mid, spacing)
+        worst = np.zeros(len(q))
+        np.maximum.at(worst, row, depth_of(pts, axis[q][row], length[q][row]))
+        clear = worst <= tol
+        direction[q[clear]] = cand[todo[clear], c]
+        todo = todo[~clear]
+    stuck[ends[todo]] = True
+    return direction, stuck
+
+
+def reachable_runs(patch: np.ndarray, dropped: np.ndarray, span_ok: np.ndarray, tip: np.ndarray, axis: np.ndarray,
+                   length: np.ndarray, normal: np.ndarray, V: np.ndarray, clearance: float, depth_of, tol: float,
+                   spacing: float, rounds: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(runs, direction, unreachable)``: :func:`cutting_runs` of the positions not ``dropped`` whose
+    ends all have a collision-free way out (:func:`escape_directions`): a run end without one is
+    given up (``unreachable``, not cut) and the run shortened, at most ``rounds`` times (a run end
+    still stuck then keeps the normal, and its moves are reported as colliding)."""
+    unreachable = np.zeros(len(dropped), bool)
+    for _ in range(rounds):
+        runs = cutting_runs(patch, dropped | unreachable, span_ok)
+        direction, stuck = escape_directions(runs, tip, axis, length, normal, V, clearance, depth_of, tol, spacing)
+        if not stuck.any():
+            break
+        unreachable |= stuck
+    return runs, direction, unreachable
+
+
 def greedy_run_order(entry: np.ndarray, exit_: np.ndarray) -> np.ndarray:
     """Order of runs: the first run first, then each time the remaining run whose ``entry (r,3)`` is
     nearest to the ``exit_ (r,3)`` of the run just cut (ties: the lower index)."""
@@ -150,10 +224,10 @@ class CLProgram(NamedTuple):
 def cl_program(runs: np.ndarray, cat: dict, normal: np.ndarray, V: np.ndarray, clearance: float,
                approach: float) -> CLProgram:
     """Moves for the ``runs`` (:func:`cutting_runs`) of the tool positions ``cat`` (columns ``tip``,
-    ``axis``, ``length``, ``patch``, ``ruling``, ``u``; ``normal (t,3)`` the unit tool-side normals) on
-    the model with vertices ``V``: the runs in :func:`greedy_run_order` of their approach and retract
-    points, entered and left ``approach`` mm off the surface along the normal, reached along the
-    normal from the clearance sphere (:func:`clearance_sphere` with ``clearance``) and linked along it
+    ``axis``, ``length``, ``patch``, ``ruling``, ``u``; ``normal (t,3)`` the unit directions in and out,
+    the tool-side normals or :func:`escape_directions`) on the model with vertices ``V``: the runs in
+    :func:`greedy_run_order` of their approach and retract points, entered and left ``approach`` mm off
+    the surface along that direction, reached along it from the clearance sphere (:func:`clearance_sphere` with ``clearance``) and linked along it
     (module docstring)."""
     tip, axis, L = np.asarray(cat["tip"], float), np.asarray(cat["axis"], float), np.asarray(cat["length"], float)
     centre, radius = clearance_sphere(V, clearance)
@@ -227,7 +301,7 @@ def write_cl_csv(path: Path, prog: CLProgram, penetration: np.ndarray, radius: f
              "tip->spindle",
              f"# clearance sphere centre {prog.centre[0]:.6f},{prog.centre[1]:.6f},{prog.centre[2]:.6f} radius "
              f"{prog.radius:.6f} (whole cutter outside it on link moves; reached along the normal); approach and "
-             f"retract {approach:.6g} mm along the tool-side normal; feed {feed:.6g} mm/min on approach/cut/retract",
+             f"retract {approach:.6g} mm along the way in and out (the tool-side normal where it is clear); feed {feed:.6g} mm/min on approach/cut/retract",
              "move,patch,ruling,u,x,y,z,i,j,k,penetration_mm"]
     for k, p, r, u, t, a, pen in zip(prog.kind, prog.patch, prog.ruling, prog.u, prog.tip, prog.axis, penetration):
         lines.append(f"{MOVES[k]},{p},{r},{u:.9f},{t[0]:.9f},{t[1]:.9f},{t[2]:.9f},{a[0]:.12f},{a[1]:.12f},"

@@ -266,15 +266,35 @@ def lifted_positions(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, norm
     return Lift(lift=np.where(clear, lift, 0.0), depth=np.where(clear, depth, nominal), clear=clear)
 
 
+def span_samples(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, first: np.ndarray, step: float,
+                 least: int = 15, most: int = 255) -> np.ndarray:
+    """How many interior points to check on each move ``first[k] -> first[k] + 1`` so that no point of
+    the cutter moves more than ``step`` from one to the next: a cutter point moves by at most
+    ``|Δtip| + |Δaxis| · length`` over a move; rounded up to ``2^j − 1`` (the coarser points are among
+    the finer ones) and clipped to [least, most].  ``(len(first),)``."""
+    sweep = (np.linalg.norm(tip[first + 1] - tip[first], axis=1)
+             + np.linalg.norm(axis[first + 1] - axis[first], axis=1) * np.maximum(length[first], length[first + 1]))
+    need = np.clip(np.ceil(sweep / step) - 1, least, most)
+    return np.minimum(2 ** np.ceil(np.log2(need + 1)).astype(np.int64) - 1, most)
+
+
 def span_penetration(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, radius: float,
-                     spheres: TriangleSpheres, first: np.ndarray, samples: int = 15) -> np.ndarray:
+                     spheres: TriangleSpheres, first: np.ndarray, samples: int | None = None,
+                     step: float | None = None) -> np.ndarray:
     """How deep the model enters the cutter along the straight move from position ``first[k]`` to
-    ``first[k] + 1``: the largest :func:`cutter_penetration` over ``samples`` interior points, tip,
-    axis (renormalised) and length interpolated linearly as a machine interpolates between two
-    positions.  ``(len(first),)``."""
+    ``first[k] + 1``: the largest :func:`cutter_penetration` over ``samples`` interior points (or, with
+    ``step``, :func:`span_samples` per move; 15 without either), tip, axis (renormalised) and length interpolated
+    linearly as a machine interpolates between two positions.  ``(len(first),)``."""
     first = np.asarray(first, np.int64)
     if not len(first):
         return np.zeros(0)
+    if samples is None and step is not None:     # one call per sample count (a few powers of two)
+        counts = span_samples(tip, axis, length, first, step)
+        out = np.zeros(len(first))
+        for n in np.unique(counts):
+            out[counts == n] = span_penetration(tip, axis, length, radius, spheres, first[counts == n], int(n))
+        return out
+    samples = 15 if samples is None else samples
     s = (np.arange(1, samples + 1) / (samples + 1))[None, :, None]
     t0, t1 = tip[first][:, None], tip[first + 1][:, None]
     a = (1 - s) * axis[first][:, None] + s * axis[first + 1][:, None]
@@ -286,10 +306,11 @@ def span_penetration(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, radi
 
 def lifted_spans(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, normal: np.ndarray, radius: float,
                  spheres: TriangleSpheres, lift: Lift, joined: np.ndarray, nominal: np.ndarray, tol: float,
-                 max_lift: float, rounds: int = 3) -> tuple[Lift, np.ndarray]:
+                 max_lift: float, rounds: int = 3, step: float | None = None) -> tuple[Lift, np.ndarray]:
     """The moves between consecutive positions cleared too: for every span ``k -> k+1`` with
     ``joined[k]`` (same patch) between two clear positions of ``lift`` (:func:`lifted_positions`) whose
-    interior the model enters by ``d > tol`` (:func:`span_penetration`, at the lifted tips), both ends
+    interior the model enters by ``d > tol`` (:func:`span_penetration` at the lifted tips, 15 points per
+    move; with ``step``, the moves past 0.9 ``tol`` again at points ``step`` of cutter travel apart), both ends
     are lifted ``d`` further and re-checked against the whole model, at most ``rounds`` times; an end
     whose lift would exceed ``max_lift`` is no longer clear (its depth then the unlifted ``nominal``,
     as :func:`lifted_positions` reports it).  Returns ``(lift, span_clear (t−1,))``:
@@ -299,7 +320,11 @@ def lifted_spans(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, normal: 
     span_ok = np.zeros(len(joined), bool)
     for r in range(rounds + 1):
         cand = np.flatnonzero(joined & clear[:-1] & clear[1:])
-        d = span_penetration(tip + lf[:, None] * normal, axis, length, radius, spheres, cand)
+        moved = tip + lf[:, None] * normal
+        d = span_penetration(moved, axis, length, radius, spheres, cand)
+        if step is not None:       # the moves within 10 % of the tolerance, again at the finer step
+            near = np.flatnonzero(d > 0.9 * tol)
+            d[near] = span_penetration(moved, axis, length, radius, spheres, cand[near], step=step)
         span_ok[:] = False
         span_ok[cand[d <= tol]] = True
         bad, dbad = cand[d > tol], d[d > tol]

@@ -7,6 +7,7 @@ from scipy.interpolate import BSpline, make_interp_spline
 
 from pipeline.artifacts import MeshArtifact, load_artifact
 from pipeline.engine import StageContext
+from pipeline.fabrication.cl_program import escape_candidates
 from pipeline.fabrication.occ_export import quiet_stdout, read_step_report
 from pipeline.fabrication.ruled_surface import fit_ruled_patch, ruling_offset_from_mesh, shared_parameters, strip_patch_rails
 from pipeline.geometry.rulings.edge_strips import extract_strips, patch_rails
@@ -298,6 +299,10 @@ def test_bundled_example_end_to_end(bundled_run):
     assert m["lifted_positions"] == (collides & ~dropped).sum() and m["dropped_positions"] == dropped.sum()
     assert m["lifted_positions"] + (collides & dropped).sum() == m["collision_positions"] and m["lift_max_mm"] <= 0.3
     assert m["millable_share"] >= m["millable_share_unlifted"]
+    # every run is reached and left along a way the model stays out of: no approach, retract or link
+    # move enters it (run ends with no such way are not cut)
+    assert m["link_moves_colliding"] == 0 and m["unreachable_positions"] >= 0
+    assert m["cut_positions"] <= m["tool_positions"] - m["dropped_positions"] - m["unreachable_positions"]
     _, cut_u, _, _, pen = cut_rows(run_dir / "milling" / "files" / "toolpath.csv")[1:]
     assert len(cut_u) == m["cut_positions"] and pen.max(initial=0) <= 0.01
     assert 0 <= m["millable_share"] <= 1 and len(a["patch_millable_share"]) == m["surfaces"]
@@ -446,6 +451,7 @@ def test_cl_moves_between_runs_go_through_the_clearance_sphere(tmp_path):
     tip, axis = data[:, 3:6], data[:, 6:9]
     L = a["cl_length_mm"].max()
     seg = np.linspace(0, 1, 11)
+    off_normal = 0
     for i, w in enumerate(moves):
         if w == "link" and i:   # from the previous row (the last up) along chords, the whole cutter outside the
             # model's bounding sphere at every point of the chord, whatever the axis along it
@@ -458,8 +464,12 @@ def test_cl_moves_between_runs_go_through_the_clearance_sphere(tmp_path):
             j = next(cut_idx[k] for k in (range(i + 1, len(moves)) if w == "down" else range(i, -1, -1))
                      if cut_idx[k] >= 0)
             d = (tip[i - 1] - tip[i]) if w == "down" else (tip[i] - tip[i - 1])
-            assert np.linalg.norm(np.cross(d, a["cl_normal"][j])) < 1e-9 * max(np.linalg.norm(d), 1)
-            assert d @ a["cl_normal"][j] > 0 and np.allclose(axis[i], axis[i - 1])
+            # along the tool-side normal of the run's end, or, where the column is in the way, the
+            # first clear one of the other ways out (normal tilted 45° either way, the axis either way)
+            ways = escape_candidates(a["cl_normal"][[j]], a["cl_axis"][[j]])[0]
+            along = [np.linalg.norm(np.cross(d, c)) < 1e-9 * max(np.linalg.norm(d), 1) and d @ c > 0 for c in ways]
+            assert any(along) and np.allclose(axis[i], axis[i - 1])
+            off_normal += not along[0]
         if w in ("up",) or (w == "link" and moves[i + 1] == "down"):   # on the sphere: the cutter's middle at
             mid = tip[i] + 0.5 * a["cl_length_mm"][j if w == "up" else cut_idx[i + 3]] * axis[i]  # R + L_max / 2
             assert np.linalg.norm(mid - centre) == pytest.approx(bound + 1.0 + 0.5 * L, abs=1e-9)
@@ -472,7 +482,8 @@ def test_cl_moves_between_runs_go_through_the_clearance_sphere(tmp_path):
         assert d[0] <= d.min() + 1e-9
     # the moves' penetration column: the links clear, the rest as measured
     assert data[[i for i, w in enumerate(moves) if w == "link"], 9].max() == 0.0
-    assert art.metrics["link_moves_colliding"] == int(((np.array(moves) != "cut") & (data[:, 9] > 0.01)).sum())
+    assert art.metrics["link_moves_colliding"] == int(((np.array(moves) != "cut") & (data[:, 9] > 0.01)).sum()) == 0
+    assert off_normal == art.metrics["run_ends_off_normal"] > 0
     apt = (work / "toolpath.apt").read_text().splitlines()
     assert sum(l.startswith("GOTO/") for l in apt) == len(moves)
     assert apt.count("RAPID") == sum(w in ("link", "down", "up") for w in moves)

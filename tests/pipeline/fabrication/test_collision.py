@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from pipeline.fabrication.collision import (TriangleSpheres, axis_distance_in_slab, cutter_penetration, lifted_positions,
-                                            lifted_spans, span_penetration)
+                                            lifted_spans, span_penetration, span_samples)
 
 
 def sampled_slab_distance(tip, axis, length, T, n=150):
@@ -158,3 +158,83 @@ def test_a_bump_between_two_clear_positions_lifts_both():
     assert not out.clear.any() and span_ok.tolist() == [False] and np.all(out.lift == 0)
     out, span_ok = lifted_spans(tip, axis, length, normal, r, spheres, lift, np.array([False]), depth, 0.01, 0.3)
     assert out.clear.all() and span_ok.tolist() == [False] and np.all(out.lift == 0)    # not one move: untouched
+
+
+def test_span_samples_bound_the_travel_and_nest():
+    """Enough interior points that no cutter point travels more than the step between two; the counts
+    are 2^j − 1, so the 15 default points are among them, and the finer check never reads less."""
+    rng = np.random.default_rng(2)
+    t = 12
+    tip = np.cumsum(rng.normal(scale=2.0, size=(t, 3)), axis=0)
+    axis = rng.normal(size=(t, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    length = rng.uniform(1.0, 4.0, t)
+    first = np.arange(t - 1)
+    n = span_samples(tip, axis, length, first, step=0.1)
+    sweep = (np.linalg.norm(np.diff(tip, axis=0), axis=1)
+             + np.linalg.norm(np.diff(axis, axis=0), axis=1) * np.maximum(length[:-1], length[1:]))
+    assert np.all(np.log2(n + 1) % 1 == 0) and n.min() >= 15 and n.max() <= 255
+    assert np.all((sweep / (n + 1) <= 0.1) | (n == 255))
+    assert np.array_equal(span_samples(tip, axis, length, first, step=1e3), np.full(t - 1, 15))
+    # a wavy floor under the moves: the finer check finds at least what the default one does
+    x, y = np.meshgrid(np.linspace(-30, 30, 61), np.linspace(-30, 30, 61), indexing="ij")
+    V = np.column_stack([x.ravel(), y.ravel(), np.sin(x.ravel()) * np.cos(0.7 * y.ravel())])
+    i, j = np.meshgrid(np.arange(60), np.arange(60), indexing="ij")
+    a = (i * 61 + j).ravel()
+    F = np.vstack([np.column_stack([a, a + 61, a + 1]), np.column_stack([a + 1, a + 61, a + 62])])
+    spheres = TriangleSpheres(V, F)
+    low = tip * [1, 1, 0] * 0.5 + [0, 0, 0.8]
+    coarse = span_penetration(low, axis, length, 0.5, spheres, first)
+    fine = span_penetration(low, axis, length, 0.5, spheres, first, step=0.1)
+    assert np.all(fine >= coarse) and fine.max() > 0
+
+
+def _room():
+    """A floor z = 0 and a roof z = 2 over x in [-2, 2] (open towards ±x and ±y beyond), as triangles."""
+    floor = np.array([[-20, -20, 0], [20, -20, 0], [20, 20, 0], [-20, 20, 0.0]])
+    roof = np.array([[-2, -20, 2], [2, -20, 2], [2, 20, 2], [-2, 20, 2.0]])
+    V = np.vstack([floor, roof])
+    F = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    return V, F
+
+
+def test_a_run_under_a_roof_leaves_sideways_and_a_closed_box_is_unreachable():
+    from pipeline.fabrication.cl_program import escape_candidates, escape_directions, escape_path, reachable_runs
+
+    V, F = _room()
+    spheres = TriangleSpheres(V, F)
+    r = 0.3
+    depth_of = lambda t, a, ln: cutter_penetration(t, a, ln, r, spheres).depth      # noqa: E731
+    # three positions along y, cutters lying on the floor along x (axis +x), under the roof's edge
+    tip = np.array([[-1.0, y, r] for y in (-1.0, 0.0, 1.0)])
+    axis = np.tile([1.0, 0.0, 0.0], (3, 1))
+    length = np.full(3, 1.0)
+    normal = np.tile([0.0, 0.0, 1.0], (3, 1))
+    runs = np.array([[0, 3]])
+    d, stuck = escape_directions(runs, tip, axis, length, normal, V, 5.0, depth_of, 0.01, 0.5 * r)
+    assert not stuck.any()
+    # straight up hits the roof; the ends leave along the first clear candidate; the middle keeps its normal
+    cand = escape_candidates(normal, axis)
+    assert np.array_equal(d[1], normal[1])
+    for k in (0, 2):
+        up_row, up = escape_path(tip[[k]], axis[[k]], length[[k]], normal[[k]], *_sphere(V, 5.0, length), 0.05)
+        assert depth_of(up, axis[up_row], length[up_row]).max() > 0.01
+        row, pts = escape_path(tip[[k]], axis[[k]], length[[k]], d[[k]], *_sphere(V, 5.0, length), 0.02)
+        assert depth_of(pts, axis[row], length[row]).max() <= 0.01            # clear, checked finer
+        assert any(np.allclose(d[k], c) for c in cand[k]) and not np.allclose(d[k], normal[k])
+    # a closed box around the same positions: no way out, the run is given up end by end
+    box = np.array([[-3, -3, -1], [3, -3, -1], [3, 3, -1], [-3, 3, -1], [-3, -3, 2], [3, -3, 2], [3, 3, 2], [-3, 3, 2.0]])
+    quads = [[0, 1, 2, 3], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]]
+    Fb = np.array([[q[0], q[1], q[2]] for q in quads] + [[q[0], q[2], q[3]] for q in quads])
+    sb = TriangleSpheres(box, Fb)
+    inside = lambda t, a, ln: cutter_penetration(t, a, ln, r, sb).depth      # noqa: E731
+    runs, d, unreachable = reachable_runs(np.zeros(3, np.int64), np.zeros(3, bool), np.ones(2, bool), tip, axis,
+                                          length, normal, box, 5.0, inside, 0.01, 0.5 * r)
+    assert len(runs) == 0 and unreachable.sum() >= 2
+
+
+def _sphere(V, clearance, length):
+    from pipeline.fabrication.cl_program import clearance_sphere
+
+    centre, radius = clearance_sphere(V, clearance)
+    return centre, radius + 0.5 * float(length.max())
