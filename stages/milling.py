@@ -169,12 +169,11 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             bar.update()
         surfaces, identical_rails = RS.share_rail_poles(surfaces, links)
         orient, dev = [], []
-        for pr, surf in zip(patches, surfaces):  # tool side and deviation: against the patch's strips' faces
+        for pr, surf in zip(patches, surfaces):  # tool side: the strips' faces; deviation: the faces around
             strip_faces = R.patch_strip_faces(face_patch, face_strip, pr.patch, int(patch_ptr[pr.patch]) - pr.patch,
                                               len(pr.A) - 1, pr.traced)
             orient.append(R.surface_orientation(surf, N, strip_faces))
-            dev.append(R.deviation_near_faces(surf, Vmm, F, adj, face_patch == pr.patch) if pr.traced
-                       else R.deviation_from_strips(surf, [Vmm[F[fs]] for fs in strip_faces]))
+            dev.append(R.deviation_near_faces(surf, Vmm, F, adj, face_patch == pr.patch))
 
         # the sewn shells -> STEP / IGES, read back and measured
         bar.set_description("milling: sew + STEP/IGES")

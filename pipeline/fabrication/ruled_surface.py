@@ -247,31 +247,10 @@ def sample_parameters(u_rulings: np.ndarray, per_span: int) -> np.ndarray:
     return np.concatenate([u, u_rulings[-1:]])
 
 
-def deviation_from_strips(patch: RuledPatch, strip_triangles: list, per_span: int = 6, nv: int = 7) -> np.ndarray:
-    """Max distance per span from the surface to its mesh strip: sample ``S(u, v)`` for ``u`` inside
-    ``[u_i, u_{i+1}]`` and ``v ∈ [0, 1]`` and measure the distance to that strip's triangles
-    ``strip_triangles[i] (t,3,3)`` only (far faster than an OCC point projection onto the mesh)."""
-    from pipeline.geometry.core.distance import closest_points_on_triangles
-
-    s = np.linspace(0.0, 1.0, per_span + 1)
-    v = np.linspace(0.0, 1.0, nv)
-    out = np.zeros(len(patch.u) - 1)
-    for i, T in enumerate(strip_triangles):
-        uu = patch.u[i] + (patch.u[i + 1] - patch.u[i]) * s
-        P = patch.evaluate(uu[:, None], v[None, :]).reshape(-1, 3)
-        T = np.asarray(T, float)
-        PP = np.repeat(P, len(T), axis=0)
-        TT = np.tile(T, (len(P), 1, 1))
-        C = closest_points_on_triangles(PP, TT[:, 0], TT[:, 1], TT[:, 2])
-        d = np.linalg.norm(PP - C, axis=1).reshape(len(P), len(T)).min(axis=1)
-        out[i] = d.max()
-    return out
-
-
 def deviation_from_surface(patch: RuledPatch, mesh_distance, per_span: int = 6, nv: int = 7) -> np.ndarray:
     """Max distance per span from the surface to a mesh region given as a
-    :class:`~pipeline.geometry.core.distance.MeshDistance` (same samples as :func:`deviation_from_strips`);
-    for strips whose own faces are not known exactly (traced rulings cross faces)."""
+    :class:`~pipeline.geometry.core.distance.MeshDistance`: ``S(u, v)`` sampled at ``per_span + 1``
+    parameters ``u`` over each span ``[u_i, u_{i+1}]`` and ``nv`` parameters ``v ∈ [0, 1]``."""
     s = np.linspace(0.0, 1.0, per_span + 1)
     v = np.linspace(0.0, 1.0, nv)
     u = (patch.u[:-1, None] + (patch.u[1:] - patch.u[:-1])[:, None] * s[None, :])      # (spans, per_span+1)
@@ -310,8 +289,9 @@ def surface_orientation(patch: RuledPatch, face_normals: np.ndarray, strip_faces
 def deviation_near_faces(patch: RuledPatch, V: np.ndarray, F: np.ndarray, adjacency: np.ndarray,
                          faces: np.ndarray, rings: int = 2, max_rings: int = 12) -> np.ndarray:
     """:func:`deviation_from_surface` against the mesh faces in the mask ``faces`` grown by rings of
-    neighbours (``adjacency`` from :func:`~pipeline.geometry.core.topology.face_adjacency`): for a
-    traced patch, whose strips' faces are not exact. The region starts at ``rings`` rings and grows
+    neighbours (``adjacency`` from :func:`~pipeline.geometry.core.topology.face_adjacency`): a patch's
+    surface against the mesh around its faces (a traced patch's strips cross faces; an edge strip's quad
+    may span faces beside its flat region). The region starts at ``rings`` rings and grows
     two rings at a time, up to ``max_rings``, while the largest deviation still drops by more than 1 %:
     a drop means part of the surface lay over faces outside the region, measured to the region's far
     edge (spot: a patch measured 4.0 mm with 2 rings and 0.87 mm against its whole neighbourhood).
