@@ -227,8 +227,8 @@ def cl_program(runs: np.ndarray, cat: dict, normal: np.ndarray, V: np.ndarray, c
     ``axis``, ``length``, ``patch``, ``ruling``, ``u``; ``normal (t,3)`` the unit directions in and out,
     the tool-side normals or :func:`escape_directions`) on the model with vertices ``V``: the runs in
     :func:`greedy_run_order` of their approach and retract points, entered and left ``approach`` mm off
-    the surface along that direction, reached along it from the clearance sphere (:func:`clearance_sphere` with ``clearance``) and linked along it
-    (module docstring)."""
+    the surface along that direction, reached along it from the clearance sphere
+    (:func:`clearance_sphere` with ``clearance``) and linked along it (module docstring)."""
     tip, axis, L = np.asarray(cat["tip"], float), np.asarray(cat["axis"], float), np.asarray(cat["length"], float)
     centre, radius = clearance_sphere(V, clearance)
     half = 0.5 * float(L.max(initial=0.0))
@@ -301,7 +301,8 @@ def write_cl_csv(path: Path, prog: CLProgram, penetration: np.ndarray, radius: f
              "tip->spindle",
              f"# clearance sphere centre {prog.centre[0]:.6f},{prog.centre[1]:.6f},{prog.centre[2]:.6f} radius "
              f"{prog.radius:.6f} (whole cutter outside it on link moves; reached along the normal); approach and "
-             f"retract {approach:.6g} mm along the way in and out (the tool-side normal where it is clear); feed {feed:.6g} mm/min on approach/cut/retract",
+             f"retract {approach:.6g} mm along the way in and out (the tool-side normal where it is clear); "
+             f"feed {feed:.6g} mm/min on approach/cut/retract",
              "move,patch,ruling,u,x,y,z,i,j,k,penetration_mm"]
     for k, p, r, u, t, a, pen in zip(prog.kind, prog.patch, prog.ruling, prog.u, prog.tip, prog.axis, penetration):
         lines.append(f"{MOVES[k]},{p},{r},{u:.9f},{t[0]:.9f},{t[1]:.9f},{t[2]:.9f},{a[0]:.12f},{a[1]:.12f},"

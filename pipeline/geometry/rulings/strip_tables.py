@@ -179,8 +179,8 @@ def without_strips(arrays: dict, face_patch: np.ndarray, face_strip: np.ndarray,
     taken out (strips in patch order, as ``strip_planarity``).  A patch splits into its runs of kept
     strips; a closed patch that loses a strip opens there (its runs start after the first lost strip);
     runs without a strip go.  Patch, strip and face numbers follow the new order; the faces of a lost
-    strip belong to no patch.  ``updates`` replaces the ``patch_*`` arrays and the per-strip
-    ``strip_planarity`` / ``strip_region_planarity``; the rulings themselves stay."""
+    strip belong to no patch.  ``updates`` replaces the ``patch_*`` arrays and the per-strip arrays
+    (:data:`PER_STRIP`, those present); the rulings themselves stay."""
     pr, rev = np.asarray(arrays["patch_rulings"]), np.asarray(arrays["patch_reversed"])
     ptr, regions = np.asarray(arrays["patch_ptr"]), np.asarray(arrays["patch_strips"])
     closed, traced = np.asarray(arrays["patch_closed"]), np.asarray(arrays["patch_traced"])
