@@ -25,6 +25,8 @@ def test_cylinder_metrics_and_arrays(tmp_path):
     m = art.metrics
     assert m["rulings"] == 32 and m["strips"] == 32 and m["patches"] == 1
     assert m["strip_area_share"] == pytest.approx(1.0)
+    # the strip quads are the mesh's own facets: their area is the mesh's, and they lie on it
+    assert m["strip_quad_area_share"] == pytest.approx(1.0, rel=1e-12) and m["strip_deviation_max"] < 1e-12
     assert m["planarity_error_max"] < 1e-12 and m["straightness_error_max"] < 1e-12
     a = art.arrays
     assert a["ruling_ptr"][-1] == len(a["ruling_vertices"]) == 32 * 5

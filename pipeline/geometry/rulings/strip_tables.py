@@ -174,6 +174,14 @@ def ruling_field_angles(d, direction: np.ndarray, field: np.ndarray) -> np.ndarr
     return np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", f, direction[rid])), 0, 1)))
 
 
+def quad_areas(Q: np.ndarray) -> np.ndarray:
+    """``(s,)`` area of each quad ``Q (s,4,3)`` = ``(A_j, B_j, B_{j+1}, A_{j+1})`` as its two triangles
+    ``(A_j, B_j, B_{j+1})`` and ``(A_j, B_{j+1}, A_{j+1})`` (exact for a planar quad)."""
+    a = np.linalg.norm(np.cross(Q[:, 1] - Q[:, 0], Q[:, 2] - Q[:, 0]), axis=1)
+    b = np.linalg.norm(np.cross(Q[:, 2] - Q[:, 0], Q[:, 3] - Q[:, 0]), axis=1)
+    return 0.5 * (a + b)
+
+
 def without_strips(arrays: dict, face_patch: np.ndarray, face_strip: np.ndarray, keep: np.ndarray):
     """``(patch updates, face_patch, face_strip)``: the patches with the strips where ``keep (s,)`` is False
     taken out (strips in patch order, as ``strip_planarity``).  A patch splits into its runs of kept
@@ -240,7 +248,9 @@ def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
     (:func:`~pipeline.geometry.rulings.traced_strips.quad_mesh_distance`, ``strip_deviation``); with
     ``max_deviation`` (mesh units) the strips farther than that are taken out (:func:`without_strips`:
     planarize moves the ends after the tracer checked its strips, so only this check holds for the
-    output), counted in ``strips_off_mesh``; ``strip_deviation_max`` is over the strips kept."""
+    output), counted in ``strips_off_mesh``; ``strip_deviation_max`` is over the strips kept, and
+    ``strip_quad_area_share`` is the kept quads' own area over the mesh's (:func:`quad_areas`;
+    ``strip_area_share`` counts the faces each strip is given, up to half a spacing beyond its quad)."""
     areas = face_areas(V, F)
     total = max(float(areas.sum()), 1e-300)
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
@@ -265,6 +275,8 @@ def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
     if not keep.all():
         updates, face_patch, face_strip = without_strips(arrays, face_patch, face_strip, keep)
         arrays.update(updates)
+    _, X, quads = strip_quad_points(arrays)
+    planar["strip_quad_area_share"] = float(quad_areas(X[quads]).sum()) / total if len(quads) else 0.0
     planar["strips_off_mesh"] = int((~keep).sum())
     planar["strip_deviation_max"] = float(arrays["strip_deviation"].max()) if len(arrays["strip_deviation"]) else 0.0
     length, straight = arrays["ruling_length"], arrays["ruling_straightness"]

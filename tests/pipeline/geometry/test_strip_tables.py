@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from pipeline.geometry.core.distance import MeshDistance, closest_points_on_triangles
 from pipeline.geometry.rulings.planarize import patch_quads, shared_end_points
-from pipeline.geometry.rulings.strip_tables import without_strips
+from pipeline.geometry.rulings.strip_tables import quad_areas, without_strips
 from pipeline.geometry.rulings.traced_strips import quad_mesh_distance, strip_mesh_distance
 
 
@@ -122,3 +122,17 @@ def test_closed_patch_losing_strips_opens_into_runs(lost, patches):
     # the closed patch becomes one open run when one strip goes or two neighbours across the wrap
     # (strips 4 and 0 of it), two runs when two strips apart go
     assert len(new["patch_ptr"]) - 1 == patches and not new["patch_closed"].any()
+
+
+def test_quad_areas_of_planar_quads_match_the_shoelace_formula():
+    """Convex planar quads, turned into 3-D at random: the two-triangle area is the polygon's."""
+    rng = np.random.default_rng(7)
+    ang = np.sort(rng.uniform(0, 2 * np.pi, (30, 4)), axis=1)
+    r = rng.uniform(0.5, 2.0, (30, 1))                                    # on a circle: convex
+    P = np.stack([r * np.cos(ang), r * np.sin(ang)], axis=2)              # (30, 4, 2), counter-clockwise
+    x, y = P[..., 0], P[..., 1]
+    shoelace = 0.5 * np.abs((x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y).sum(axis=1))
+    Q3, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    Q = np.concatenate([P, np.zeros((30, 4, 1))], axis=2) @ Q3.T + rng.normal(size=3)
+    # corners in the quad order (A_j, B_j, B_{j+1}, A_{j+1}) around the polygon
+    assert np.allclose(quad_areas(Q), shoelace, rtol=1e-12)
