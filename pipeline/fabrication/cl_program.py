@@ -176,10 +176,10 @@ def reachable_runs(patch: np.ndarray, dropped: np.ndarray, span_ok: np.ndarray, 
     given up (``unreachable``, not cut) and the run shortened, at most ``rounds`` times (a run end
     still stuck then keeps the normal, and its moves are reported as colliding)."""
     unreachable = np.zeros(len(dropped), bool)
-    for _ in range(rounds):
+    for k in range(rounds):
         runs = cutting_runs(patch, dropped | unreachable, span_ok)
         direction, stuck = escape_directions(runs, tip, axis, length, normal, V, clearance, depth_of, tol, spacing)
-        if not stuck.any():
+        if not stuck.any() or k == rounds - 1:
             break
         unreachable |= stuck
     return runs, direction, unreachable

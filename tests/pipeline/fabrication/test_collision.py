@@ -238,3 +238,18 @@ def _sphere(V, clearance, length):
 
     centre, radius = clearance_sphere(V, clearance)
     return centre, radius + 0.5 * float(length.max())
+
+
+def test_reachable_runs_stop_after_their_rounds_with_cut_positions_never_marked():
+    """Every way out blocked (depth 1 everywhere): each round gives up the run's two ends; after the
+    last round the run left is cut and none of its positions is marked unreachable."""
+    from pipeline.fabrication.cl_program import reachable_runs
+
+    tip = np.array([[0.0, y, 0.3] for y in range(6)])
+    axis, normal = np.tile([1.0, 0, 0], (6, 1)), np.tile([0, 0, 1.0], (6, 1))
+    V = np.array([[-10, -10, -1], [10, 10, 1.0]])
+    blocked = lambda t, a, ln: np.ones(len(t))      # noqa: E731
+    runs, d, unreachable = reachable_runs(np.zeros(6, np.int64), np.zeros(6, bool), np.ones(5, bool), tip, axis,
+                                          np.ones(6), normal, V, 1.0, blocked, 0.01, 0.5, rounds=2)
+    assert runs.tolist() == [[1, 5]] and unreachable.tolist() == [True, False, False, False, False, True]
+    assert np.array_equal(d, normal)
