@@ -92,6 +92,14 @@ def normal_exit(p: np.ndarray, n: np.ndarray, offset: np.ndarray, centre: np.nda
     return np.maximum(-b + np.sqrt(np.maximum(disc, 0.0)), 0.0)
 
 
+def access_spheres(V: np.ndarray, clearance: float, length: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """``(centre, R, R + L_max / 2)``: the :func:`clearance_sphere` and the sphere the cutter's middle
+    travels on between runs (``L_max`` the longest of the cutter segments ``length``), so the whole
+    cutter stays outside radius ``R`` whatever its axis."""
+    centre, radius = clearance_sphere(V, clearance)
+    return centre, radius, radius + 0.5 * float(np.max(length, initial=0.0))
+
+
 def arc_points(a: np.ndarray, b: np.ndarray, centre: np.ndarray, radius: float, sag: float) -> np.ndarray:
     """Points ``(k,3)`` after ``a`` up to ``b`` (both at ``radius`` from ``centre``) along the shorter
     great-circle arc, spaced so every chord stays within ``sag`` of the sphere (step angle
@@ -149,8 +157,7 @@ def escape_directions(runs: np.ndarray, tip: np.ndarray, axis: np.ndarray, lengt
     stuck = np.zeros(len(direction), bool)
     if not len(runs):
         return direction, stuck
-    centre, radius = clearance_sphere(V, clearance)
-    r_mid = radius + 0.5 * float(np.max(length, initial=0.0))
+    centre, _, r_mid = access_spheres(V, clearance, length)
     ends = np.unique(np.concatenate([runs[:, 0], runs[:, 1] - 1]).astype(np.int64))
     cand = escape_candidates(normal[ends], axis[ends])
     todo = np.arange(len(ends))
@@ -230,9 +237,7 @@ def cl_program(runs: np.ndarray, cat: dict, normal: np.ndarray, V: np.ndarray, c
     the surface along that direction, reached along it from the clearance sphere
     (:func:`clearance_sphere` with ``clearance``) and linked along it (module docstring)."""
     tip, axis, L = np.asarray(cat["tip"], float), np.asarray(cat["axis"], float), np.asarray(cat["length"], float)
-    centre, radius = clearance_sphere(V, clearance)
-    half = 0.5 * float(L.max(initial=0.0))
-    r_mid = radius + half                                   # the cutter's middle on this sphere: all of it outside R
+    centre, radius, r_mid = access_spheres(V, clearance, L)
     order = np.zeros(0, np.int64)
     if len(runs):
         first, last = runs[:, 0], runs[:, 1] - 1

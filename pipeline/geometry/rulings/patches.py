@@ -208,8 +208,13 @@ def strip_deviation_limit(V, F, settings: TraceSettings) -> float:
     length)."""
     if settings.max_deviation is not None:
         return settings.max_deviation * float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
-    E = F[:, [0, 1]]
-    return 0.25 * (settings.spacing or float(np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1).mean()))
+    return 0.25 * (settings.spacing or first_edge_mean(V, F))
+
+
+def first_edge_mean(V, F) -> float:
+    """The mean length of each face's first edge: the length scale ``h`` of the traced rulings (their
+    default spacing)."""
+    return float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
 
 
 def traced_patches(V, F, d, edge_patches: list, settings: TraceSettings):
@@ -220,8 +225,7 @@ def traced_patches(V, F, d, edge_patches: list, settings: TraceSettings):
     from pipeline.geometry.core.quantities import angle_defect
     from pipeline.geometry.rulings.traced_strips import trace_patches
 
-    E = F[:, [0, 1]]
-    h = float(np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1).mean())
+    h = first_edge_mean(V, F)
     spacing = settings.spacing or h
     field = RT.face_ruling_field(V, F, smoothing=1)
     K = angle_defect(V, F)

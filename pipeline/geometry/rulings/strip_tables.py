@@ -265,18 +265,16 @@ def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
         moved, planar = planarize_strip_arrays(arrays, planarize_move * diag)
         arrays.update(moved)
         planar["planarize_move_over_diag"] = planar["planarize_move_max"] / max(diag, 1e-300)
-    else:
-        _, X0, quads = strip_quad_points(arrays)
-        planar = quad_planarity_metrics(X0, quads)
     _, X, quads = strip_quad_points(arrays)
+    if planarize_move is None:
+        planar = quad_planarity_metrics(X, quads)
     arrays["strip_deviation"] = quad_mesh_distance(MeshDistance(V, F), X[quads], samples=9)
     keep = (arrays["strip_deviation"] <= max_deviation if max_deviation is not None
             else np.ones(len(quads), dtype=bool))
     if not keep.all():
         updates, face_patch, face_strip = without_strips(arrays, face_patch, face_strip, keep)
         arrays.update(updates)
-    _, X, quads = strip_quad_points(arrays)
-    planar["strip_quad_area_share"] = float(quad_areas(X[quads]).sum()) / total if len(quads) else 0.0
+    planar["strip_quad_area_share"] = float(quad_areas(X[quads])[keep].sum()) / total if len(quads) else 0.0
     planar["strips_off_mesh"] = int((~keep).sum())
     planar["strip_deviation_max"] = float(arrays["strip_deviation"].max()) if len(arrays["strip_deviation"]) else 0.0
     length, straight = arrays["ruling_length"], arrays["ruling_straightness"]
