@@ -9,7 +9,9 @@ edge collapse (Figure 7.14).  The configured minimum angle is the contract:
 * a cap flips its longest edge; a needle collapses its shortest edge (to the midpoint, or to the
   endpoint that keeps the result best when the midpoint is not valid);
 * when the preferred operation is invalid the other one is tried, then the removal of a valence-3
-  interior vertex of the triangle (its three faces become one), then the remaining edges;
+  interior vertex of the triangle (its three faces become one), then the remaining edges, and last
+  a move of one of its interior vertices towards the centre of its one-ring (where the mesh folds
+  back on itself, e.g. a scan's thin fin, every flip and collapse can break manifoldness);
 * every operation must keep the mesh manifold, consistently oriented, of the same genus and
   boundary-loop count, must not invert or degenerate a face, must not fold two faces onto each
   other (:data:`FOLD_DEG`) where they were not, and must raise the minimum angle of the faces it
@@ -74,9 +76,10 @@ def repair_small_angles(V, F, min_angle_deg: float, *, max_normal_change_deg: fl
     neighbourhood it blocks everything.
 
     ``stats``, if a dict, receives counts: ``flips``, ``collapses``, ``removals`` (valence-3
-    vertices), ``relaxed``, ``passes``, ``remaining`` (faces still below the threshold — 0 unless
-    no valid operation was left, e.g. an isolated bad triangle) and ``min_angle_deg`` (at the end;
-    only when something was below the threshold).
+    vertices), ``moves`` (vertices moved towards their one-ring's centre), ``relaxed``, ``passes``,
+    ``remaining`` (faces still below the threshold — 0 unless no valid operation was left, e.g. an
+    isolated bad triangle) and ``min_angle_deg`` (at the end; only when something was below the
+    threshold).
 
     Outputs ``(V_new, F_new, changed)``.  If no angle is below the threshold the *input arrays
     themselves* (after ``np.asarray`` to ``float64`` / ``int64``, a no-op for such input) are
@@ -93,7 +96,7 @@ def repair_small_angles(V, F, min_angle_deg: float, *, max_normal_change_deg: fl
     F = as_faces(F) if not (isinstance(F, np.ndarray) and F.dtype == np.int64) else F
     thr = float(np.radians(min_angle_deg))
     if stats is not None:
-        stats.update(flips=0, collapses=0, removals=0, relaxed=0, passes=0, remaining=0)
+        stats.update(flips=0, collapses=0, removals=0, moves=0, relaxed=0, passes=0, remaining=0)
     if not any_angle_below(V, F, thr):  # the per-step no-op path
         return V, F, False
     theta = corner_angles(V, F)
@@ -101,7 +104,7 @@ def repair_small_angles(V, F, min_angle_deg: float, *, max_normal_change_deg: fl
         return V, F, False
 
     Vw, Fw = V.copy(), F.copy()
-    counts = {"flips": 0, "collapses": 0, "removals": 0, "relaxed": 0, "passes": 0}
+    counts = {"flips": 0, "collapses": 0, "removals": 0, "moves": 0, "relaxed": 0, "passes": 0}
     changed = False
     for _ in range(max_passes):
         fmin = theta.min(axis=1)
@@ -169,7 +172,7 @@ class _Pass:
         self.alive = np.ones(m, dtype=bool)
         self.locked = np.zeros(n, dtype=bool)
         self.n_ops = 0
-        self.counts = {"flips": 0, "collapses": 0, "removals": 0, "relaxed": 0}
+        self.counts = {"flips": 0, "collapses": 0, "removals": 0, "moves": 0, "relaxed": 0}
 
     # small queries ----------------------------------------------------------------------------
     def faces_of(self, v: int) -> np.ndarray:
@@ -218,19 +221,26 @@ class _Pass:
         first = [flips[0], cols[0]] if cap else [cols[0], flips[0]]
         v3 = [("remove", (int(v), int(t[(k + 1) % 3]))) for k, v in enumerate(t)
               if not self.is_boundary(v) and len(self.faces_of(v)) == 3]
+        # last resort, when the mesh around the face is too tangled for any flip or collapse (a
+        # cap whose flip edge exists already, collapses that break the link condition): move one
+        # of its interior vertices, the widest corner first, towards the centre of its one-ring
+        moves = [("move", (int(t[k]), -1)) for k in np.argsort(-th, kind="stable")
+                 if not self.is_boundary(int(t[k]))]
         # all normal rules first; if nothing passes (e.g. an already folded neighbourhood, where
         # the one-ring normal means little) drop the one-ring rule, keep the per-face turn limit
         for self.cos_turn, self.star_check in ((self.cos_strict, True), (self.cos_strict, False)):
-            for kind, (a, b) in first + v3 + cols[1:] + flips[1:]:
+            for kind, (a, b) in first + v3 + cols[1:] + flips[1:] + moves:
                 if kind == "flip" and not self.star_check:
                     continue  # flips have no one-ring rule: nothing new to try
                 if kind == "flip":
                     ok = self.try_flip(a, b)
+                elif kind == "move":
+                    ok = self.try_move(a)
                 else:
                     ok = self.try_collapse(a, b, endpoint_only=(kind == "remove"))
                 if ok:
                     self.n_ops += 1
-                    key = {"flip": "flips", "collapse": "collapses", "remove": "removals"}[kind]
+                    key = {"flip": "flips", "collapse": "collapses", "remove": "removals", "move": "moves"}[kind]
                     self.counts[key] += 1
                     self.counts["relaxed"] += not self.star_check
                     return True
@@ -271,6 +281,45 @@ class _Pass:
         self.F[f0], self.F[f1] = new[0], new[1]
         self.locked[[a0, b0, c, d]] = True
         return True
+
+    # vertex move ------------------------------------------------------------------------------
+    def try_move(self, v: int) -> bool:
+        """Move interior vertex ``v`` to ``(1 − λ) x_v + λ c``, ``c`` the centroid of its one-ring
+        vertices, for the first λ of 1, 1/2, 1/4, 1/8 that leaves its star valid and better: no face
+        degenerate, turned by more than the limit against its old normal (faces with a corner below
+        the threshold, whose normal means little, against the star's area-weighted normal under
+        the one-ring rule), no new fold, and a larger minimum angle over the star."""
+        star = self.faces_of(v)
+        star = star[self.alive[star]]
+        Fs = self.F[star]
+        if self.locked[Fs.ravel()].any():
+            return False
+        ring = np.unique(Fs)
+        c = self.V[ring[ring != v]].mean(axis=0)
+        Nold = face_normals_unnormalized(self.V, Fs)
+        nold = np.linalg.norm(Nold, axis=1)
+        Nstar = Nold.sum(axis=0)
+        reliable = self.theta[star].min(axis=1) >= self.thr
+        old_min = float(self.theta[star].min())
+        outer = self.faces_around(ring[ring != v], star)
+        folds_before = self.folds_now(star, outer)
+        x0 = self.V[v].copy()
+        for lam in (1.0, 0.5, 0.25, 0.125):
+            self.V[v] = (1.0 - lam) * x0 + lam * c
+            P = self.V[Fs]
+            N = triangle_normals_unnormalized(*P.swapaxes(0, 1))
+            nn = np.linalg.norm(N, axis=1)
+            scale = max(float(np.max(np.sum((P[:, [1, 2, 0]] - P) ** 2, axis=2))), 1e-300)
+            cos_old = np.einsum("ij,ij->i", N, Nold) / np.maximum(nn * nold, 1e-300)
+            if (np.any(nn <= 1e-12 * scale) or np.any(reliable & (cos_old <= self.cos_turn))
+                    or (self.star_check and np.any(N[~reliable] @ Nstar <= 0.0))):
+                continue
+            if (float(triangle_corner_angles(*P.swapaxes(0, 1)).min()) > old_min
+                    and self.folds_among(Fs, N, outer) <= folds_before):
+                self.locked[ring] = True
+                return True
+        self.V[v] = x0
+        return False
 
     # edge collapse ----------------------------------------------------------------------------
     def try_collapse(self, u: int, v: int, endpoint_only: bool = False) -> bool:

@@ -468,6 +468,41 @@ def test_degenerate_face_with_coincident_vertices():
     _assert_repaired(V0, F0, V2, F2, 5.0)
 
 
+def test_cap_in_a_folded_corner_is_fixed_by_moving_its_apex():
+    """A closed 8-face polyhedron (a tetrahedron a, b, d, p with two of its faces split at q and r)
+    whose face (a, p, b) is a cap: p lies by the midpoint of ab. No flip or collapse is valid: the
+    flip of ab would make the edge pd, which exists; collapsing p into a or b breaks the link
+    condition (three common neighbours); p has valence 5. This is how the flow's steps fold a thin
+    fin of a scan. The repair moves one vertex of the cap towards the centre of its one-ring (b here:
+    moving p would fold the cap onto abd): one vertex moves, by less than its mean edge length, the
+    connectivity stays, no face turns over (the volume keeps its sign), no fold is added, and the
+    minimum angle clears the threshold."""
+    from pipeline.geometry.remeshing.small_angles import folded_pairs
+
+    V = np.array([[-1.0, 0, 0], [1, 0, 0], [0, -0.6, -1], [0.05, -0.02, 0],
+                  [-0.32, -0.47, -0.18], [0.36, -0.47, -0.18]])
+    F = np.array([[0, 3, 1], [0, 1, 2], [0, 2, 4], [2, 3, 4], [3, 0, 4], [1, 3, 5], [3, 2, 5], [2, 1, 5]])
+    assert np.degrees(Q.corner_angles(V, F)[0]).min() < 1.5
+    st = {}
+    V2, F2, changed = repair_small_angles(V, F, 3.0, stats=st)
+    assert changed and st["moves"] == 1 and st["flips"] + st["collapses"] + st["removals"] == 0
+    assert st["remaining"] == 0 and np.degrees(Q.corner_angles(V2, F2)).min() >= 3.0
+    assert np.array_equal(F2, F)
+    moved = np.flatnonzero(np.linalg.norm(V2 - V, axis=1) > 0)
+    assert len(moved) == 1 and moved[0] in F[0]
+    v = int(moved[0])
+    ring = np.unique(F[(F == v).any(axis=1)])
+    ring = ring[ring != v]
+    assert np.linalg.norm(V2[v] - V[v]) < np.linalg.norm(V[ring] - V[v], axis=1).mean()
+
+    def volume(X):
+        return float(np.einsum("ij,ij->i", X[F[:, 0]], np.cross(X[F[:, 1]], X[F[:, 2]])).sum()) / 6.0
+
+    assert volume(V) > 0 and volume(V2) > 0
+    assert (folded_pairs(F2, Q.face_normals_unnormalized(V2, F2))
+            <= folded_pairs(F, Q.face_normals_unnormalized(V, F)))
+
+
 # --------------------------------------------------------------------------------- benchmark
 
 
