@@ -10,7 +10,10 @@ conditions keep holes and ragged boundaries from biasing it.
 Before that, scan defects that cannot survive coarsening are repaired
 (:mod:`pipeline.geometry.remeshing.scan_repair`): connected parts under ``min_part_area_share`` of the
 area are dropped and boundary loops shorter than ``fill_holes_below`` coarse edge lengths are filled;
-the stage notes both, and the coarse mesh keeps the topology of the repaired input.
+the stage notes both, and the coarse mesh keeps the topology of the repaired input. An input whose
+walls are thinner than half a coarse edge over most of its area (a hollow 3D-print shell) keeps only
+the outer side of its walls (:mod:`pipeline.geometry.remeshing.thin_walls`; ``thin_walls``), and is
+repaired again (the holes through its wall are now holes in that side).
 """
 
 from __future__ import annotations
@@ -33,7 +36,11 @@ ARTIFACT = ArtifactSchema(
              "hausdorff_over_diag": "Hausdorff distance to the input (after the scan repairs) over its "
                                     "bounding-box diagonal",
              "holes_filled": "boundary loops filled before coarsening (fill_holes_below)",
-             "parts_dropped": "connected parts dropped before coarsening (min_part_area_share)"})
+             "parts_dropped": "connected parts dropped before coarsening (min_part_area_share)",
+             "thin_wall_share": "area share of the input whose wall is thinner than half a coarse edge "
+                                "(a hollow shell or thin plate; probed on a sample of faces)",
+             "wall_area_dropped_share": "area share of the input dropped as the inner side of its thin walls "
+                                        "(thin_walls: outer)"})
 
 
 class Presmooth(StageConfig):
@@ -61,6 +68,11 @@ class Config(StageConfig):
     min_part_area_share: float = Field(1e-3, ge=0, lt=1, description="drop connected parts holding less than this "
                                        "share of the surface area (loose scan debris; the largest part is always "
                                        "kept); 0 keeps every part")
+    thin_walls: Literal["outer", "keep"] = Field("outer", description="an input whose walls are thinner than half "
+                                                 "a coarse edge over most of its area (a hollow 3D-print shell, "
+                                                 "a plate modelled with two sides): 'outer' keeps its outer side "
+                                                 "only (the coarse mesh cannot hold two sides that close apart: its "
+                                                 "faces zig-zag between them); 'keep' keeps both")
     presmooth: Presmooth | None = None
 
 
@@ -122,15 +134,43 @@ def scan_repairs(V: np.ndarray, F: np.ndarray, config: Config, signature: tuple)
     searches a mesh of one part or without boundary does not need. Returns ``(V', F', report)``."""
     from pipeline.geometry.remeshing.scan_repair import repair_scan
 
+    share = config.min_part_area_share if signature[4] > 1 else 0.0
+    holes = config.fill_holes_below if signature[2] > 0 else 0.0
+    return repair_scan(V, F, coarse_faces(V, F, config), holes, share)
+
+
+def coarse_faces(V: np.ndarray, F: np.ndarray, config: Config) -> int:
+    """The coarse face count the config asks of ``(V, F)``: from ``target_edge_length`` (the area
+    over an equilateral face's), else ``target_faces``, else the input's own."""
     if config.target_edge_length is not None:
         from pipeline.geometry.core.quantities import face_areas
 
         faces = float(face_areas(V, F).sum()) / (np.sqrt(3.0) / 4.0 * config.target_edge_length ** 2)
     else:
         faces = config.target_faces if config.target_faces is not None else len(F)
-    share = config.min_part_area_share if signature[4] > 1 else 0.0
-    holes = config.fill_holes_below if signature[2] > 0 else 0.0
-    return repair_scan(V, F, max(int(round(faces)), 1), holes, share)
+    return max(int(round(faces)), 1)
+
+
+def thin_wall_repair(V: np.ndarray, F: np.ndarray, config: Config, context):
+    """The input with the inner side of its thin walls dropped
+    (:func:`pipeline.geometry.remeshing.thin_walls.keep_outer_wall`) when ``config.thin_walls`` is
+    "outer" and more than THIN_SHARE of its area has a wall thinner than half the coarse edge
+    length h (:func:`coarse_faces` faces); the stage notes it. Returns ``(V', F', report)`` with
+    ``thin_wall_share`` and ``wall_area_dropped_share``."""
+    from pipeline.geometry.remeshing.scan_repair import coarse_edge_length
+    from pipeline.geometry.remeshing.thin_walls import THIN_SHARE, keep_outer_wall, thin_wall_share
+
+    h = coarse_edge_length(V, F, coarse_faces(V, F, config))
+    share = thin_wall_share(V, F, 0.5 * h)
+    report = {"thin_wall_share": share, "wall_area_dropped_share": 0.0}
+    if config.thin_walls == "keep" or share <= THIN_SHARE:
+        return V, F, report
+    V, F, report["wall_area_dropped_share"] = keep_outer_wall(V, F, 0.5 * h)
+    context.note(f"the input is thin-walled: {100 * share:.0f} % of its area has a wall thinner than {0.5 * h:.3g} "
+                 f"(half a coarse edge); its inner side ({100 * report['wall_area_dropped_share']:.0f} % of the "
+                 "area) was dropped so that the coarse mesh follows the outer side; set coarsen.thin_walls: keep "
+                 "to keep both sides")
+    return V, F, report
 
 
 def repair_note(report: dict) -> str:
@@ -164,8 +204,17 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         check_edge_length(V, F, config.target_edge_length)
     signature = input_signature(src)
     V, F, repaired = scan_repairs(V, F, config, signature)
+    V, F, walls = thin_wall_repair(V, F, config, context)
+    if walls["wall_area_dropped_share"] > 0:   # the outer side alone: its new holes and scraps
+        V, F, again = scan_repairs(V, F, config, topology_signature(F, len(V)))
+        for key in ("parts_dropped", "holes_filled"):
+            repaired[key] += again[key]
+        repaired["part_area_dropped_share"] += again["part_area_dropped_share"] * (1 - walls["wall_area_dropped_share"])
+        repaired["hole_perimeter_max_filled"] = max(repaired["hole_perimeter_max_filled"],
+                                                    again["hole_perimeter_max_filled"])
     if repaired["parts_dropped"] or repaired["holes_filled"]:
         context.note(repair_note(repaired))
+    if repaired["parts_dropped"] or repaired["holes_filled"] or walls["wall_area_dropped_share"] > 0:
         signature = topology_signature(F, len(V))
     with context.progress(total=2, desc="coarsen", unit="step") as bar:
         if config.presmooth is not None:
@@ -198,7 +247,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "min_angle_deg": stats["min"], "mean_angle_deg": stats["mean"], "share_30_90": stats["share_30_90"],
         "hausdorff_over_diag": hausdorff_to_dense(V, F, Vc, Fc) / diag,
         "boundary_loops_in": signature[2], "boundary_loops": len(mesh_out.boundary_loops),
-        **repaired,
+        **repaired, **walls,
     }
     info_json = {k: v for k, v in info.items() if isinstance(v, (int, float, str, bool))}
     return MeshArtifact(V=Vc, F=Fc, metrics=metrics, info=info_json)

@@ -198,3 +198,26 @@ def test_pinholes_and_debris_are_repaired_before_coarsening(tmp_path):
     kept = run_stage(Vd, Fd, tmp_path, target_faces=800, fill_holes_below=0, min_part_area_share=0)
     assert kept.metrics["boundary_loops"] == 13 and kept.metrics["holes_filled"] == 0
     assert kept.metrics["min_angle_deg"] < m["min_angle_deg"] - 10
+
+
+def test_a_thin_walled_bowl_keeps_its_outer_side(tmp_path):
+    """A bowl whose wall is a tenth of a coarse edge thick: by default the coarse mesh follows its
+    outer side only (every face turned away from the centre, one boundary loop where the rim was, no
+    folds) and the stage says so; with thin_walls: keep both sides stay, and the coarse faces fold
+    onto each other where the remesher cannot hold the sides apart."""
+    from pipeline.geometry.core.quantities import dihedral_angles, face_normals
+    from tests.pipeline.geometry.test_thin_walls import hollow_cap
+
+    V, F, _ = hollow_cap(subdivisions=3)
+    context = StageContext(workdir=tmp_path, quiet=True)
+    art = coarsen.run({"input": MeshArtifact(V=V, F=F)}, coarsen.Config(target_faces=200), context)
+    m = art.metrics
+    assert m["thin_wall_share"] > 0.9 and 0.45 < m["wall_area_dropped_share"] < 0.52
+    assert m["boundary_loops"] == 1 and m["boundary_loops_in"] == 1
+    outward = np.einsum("ij,ij->i", art.V[art.F].mean(axis=1), face_normals(art.V, art.F))
+    assert np.all(outward > 0)
+    assert np.nanmax(np.abs(np.degrees(dihedral_angles(art.V, art.F)))) < 90
+    assert any("thin-walled" in t and "coarsen.thin_walls: keep" in t for t in context.notes), context.notes
+    both = run_stage(V, F, tmp_path, target_faces=200, thin_walls="keep")
+    assert both.metrics["wall_area_dropped_share"] == 0 and both.metrics["boundary_loops"] == 0
+    assert np.sum(np.abs(np.degrees(dihedral_angles(both.V, both.F))) > coarsen.FOLD_DEG) > 0
