@@ -151,6 +151,10 @@ def coarse_faces(V: np.ndarray, F: np.ndarray, config: Config) -> int:
     return max(int(round(faces)), 1)
 
 
+# the sides of a thin wall are split by a sparse eigen-solve over the faces (5 s at 100k faces)
+THIN_WALL_MAX_FACES = 500_000
+
+
 def thin_wall_repair(V: np.ndarray, F: np.ndarray, config: Config, context):
     """The input with the inner side of its thin walls dropped
     (:func:`pipeline.geometry.remeshing.thin_walls.keep_outer_wall`) when ``config.thin_walls`` is
@@ -164,6 +168,12 @@ def thin_wall_repair(V: np.ndarray, F: np.ndarray, config: Config, context):
     share = thin_wall_share(V, F, 0.5 * h)
     report = {"thin_wall_share": share, "wall_area_dropped_share": 0.0}
     if config.thin_walls == "keep" or share <= THIN_SHARE:
+        return V, F, report
+    if len(F) > THIN_WALL_MAX_FACES:
+        context.note(f"the input is thin-walled ({100 * share:.0f} % of its area has a wall thinner than {0.5 * h:.3g}, "
+                     f"half a coarse edge), but its {len(F):,} faces are more than the {THIN_WALL_MAX_FACES:,} whose "
+                     "sides can be split here; both sides are kept, so the coarse mesh will zig-zag between them: "
+                     "decimate the input first, or remove its inner side")
         return V, F, report
     V, F, report["wall_area_dropped_share"] = keep_outer_wall(V, F, 0.5 * h)
     context.note(f"the input is thin-walled: {100 * share:.0f} % of its area has a wall thinner than {0.5 * h:.3g} "

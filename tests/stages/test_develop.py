@@ -196,11 +196,12 @@ def test_config_carries_exactly_the_settings_the_flow_reads():
 
 def test_a_finish_that_crumples_an_undeveloped_surface_is_undone(tmp_path):
     """A 4-1 subdivided icosphere that the flow leaves as it is (0 steps) holds its curvature at
-    isolated vertices, too small to be seams (seam_min_size 5): the hinge finish can only crumple
+    isolated vertices (162 of about 0.08 rad each), too small to be seams (seam_min_size 5, and
+    less curvature than 5 vertices at the 0.03 defect threshold): the hinge finish can only crumple
     the flat stars around them. It is undone, the mesh is the finish's input and the stage says so."""
     from pipeline.geometry.core.subdivision import midpoint_subdivide
 
-    ico = trimesh.creation.icosphere(subdivisions=1)
+    ico = trimesh.creation.icosphere(subdivisions=2)
     V, F, _ = midpoint_subdivide(np.asarray(ico.vertices), np.asarray(ico.faces), {})
     context = StageContext(workdir=tmp_path, quiet=True)
     config = develop.Config(rounds=[{"max_iterations": 0}], finish="hinge", hinge_iterations=30, snap_cutoff=0.0,

@@ -33,7 +33,10 @@ def finish_seam_mask(V: np.ndarray, F: np.ndarray, name: str, energy_threshold: 
     vertices the flow could not make hinges: where the Gauss image is wide, i.e. where the
     curvature sits, §7.2.4), or when |K| ≥ ``defect_threshold`` (if > 0; spikes have a large Gauss
     image of small width, which the covariance energy misses, §7.2.3). Edge-connected groups of
-    fewer than ``min_size`` seam vertices are dropped (they would end as isolated cones).
+    fewer than ``min_size`` seam vertices are dropped (they would end as isolated cones), unless
+    they hold at least as much curvature as a group of ``min_size`` vertices at the defect
+    threshold, Σ|K| ≥ ``min_size · defect_threshold``: by Gauss–Bonnet such a cone cannot be made
+    flat without crumpling the stars around it (the hinge finish, the snap), so it stays.
 
     ``thin``: then thin the set to curves one vertex wide (:func:`thin_seam_mask`, weakest energy
     peeled first), so the curvature ends on thin curves the cut can follow without zigzagging
@@ -44,12 +47,16 @@ def finish_seam_mask(V: np.ndarray, F: np.ndarray, name: str, energy_threshold: 
     n = len(V)
     e = energy(name, V, F)[0]
     S = e >= energy_threshold
+    K = np.abs(angle_defect(V, F))
     if defect_threshold > 0:
-        S |= np.abs(angle_defect(V, F)) >= defect_threshold
+        S |= K >= defect_threshold
     if min_size > 1 and S.any():
         labels = graph_components(n, induced_edges(F, S))[1]
         size = np.bincount(labels[S], minlength=n)
-        S &= size[labels] >= min_size
+        kept = size[labels] >= min_size
+        if defect_threshold > 0:
+            kept |= np.bincount(labels[S], weights=K[S], minlength=n)[labels] >= min_size * defect_threshold
+        S &= kept
     if thin and S.any():
         S = thin_seam_mask(F, S, e)
     return S

@@ -288,7 +288,9 @@ class _Pass:
         vertices, for the first λ of 1, 1/2, 1/4, 1/8 that leaves its star valid and better: no face
         degenerate, turned by more than the limit against its old normal (faces with a corner below
         the threshold, whose normal means little, against the star's area-weighted normal under
-        the one-ring rule), no new fold, and a larger minimum angle over the star."""
+        the one-ring rule), no more folds between the faces above the threshold and (under the
+        one-ring rule) no more folds in all, a larger minimum angle over the star, and no face that
+        was above the threshold brought below it."""
         star = self.faces_of(v)
         star = star[self.alive[star]]
         Fs = self.F[star]
@@ -302,7 +304,11 @@ class _Pass:
         reliable = self.theta[star].min(axis=1) >= self.thr
         old_min = float(self.theta[star].min())
         outer = self.faces_around(ring[ring != v], star)
-        folds_before = self.folds_now(star, outer)
+        # folds between the faces above the threshold may not grow, nor (under the one-ring rule)
+        # the folds of all faces; without it, a cap lying in a fold (its normal means nothing) may
+        # fold against a neighbour once opened
+        counted = [reliable] if not self.star_check else [reliable, np.ones(len(star), dtype=bool)]
+        folds_before = [self.folds_now(star[c], outer) for c in counted]
         x0 = self.V[v].copy()
         for lam in (1.0, 0.5, 0.25, 0.125):
             self.V[v] = (1.0 - lam) * x0 + lam * c
@@ -314,8 +320,9 @@ class _Pass:
             if (np.any(nn <= 1e-12 * scale) or np.any(reliable & (cos_old <= self.cos_turn))
                     or (self.star_check and np.any(N[~reliable] @ Nstar <= 0.0))):
                 continue
-            if (float(triangle_corner_angles(*P.swapaxes(0, 1)).min()) > old_min
-                    and self.folds_among(Fs, N, outer) <= folds_before):
+            angles = triangle_corner_angles(*P.swapaxes(0, 1))
+            if (float(angles.min()) > old_min and not np.any(angles[reliable] < self.thr)
+                    and all(self.folds_among(Fs[c], N[c], outer) <= b for c, b in zip(counted, folds_before))):
                 self.locked[ring] = True
                 return True
         self.V[v] = x0

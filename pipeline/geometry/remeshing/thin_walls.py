@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import eigsh
+from scipy.spatial import cKDTree
 
 from pipeline.geometry.core.distance import MeshDistance
 from pipeline.geometry.core.quantities import face_areas, face_normals
@@ -25,6 +26,8 @@ __all__ = ["wall_probe", "thin_wall_share", "wall_sides", "outer_side", "keep_ou
 
 # probes of the quick test whether a mesh has thin walls at all (every k-th face)
 PROBE_SAMPLES = 2000
+# above this many faces :func:`thin_wall_share` finds its probes' closest points among face centroids
+LOCAL_ABOVE = 200_000
 # a mesh is a thin-walled one when more than this share of its area has a wall thinner than the depth
 THIN_SHARE = 0.5
 # rounds of :func:`without_islands` at most (each gives one side's islands to the other side)
@@ -50,14 +53,23 @@ def wall_probe(V: np.ndarray, F: np.ndarray, depth: float, faces: np.ndarray | N
     return through & (d < depth), g
 
 
-def thin_wall_share(V: np.ndarray, F: np.ndarray, depth: float, distance: MeshDistance | None = None,
-                    samples: int = PROBE_SAMPLES) -> float:
+def thin_wall_share(V: np.ndarray, F: np.ndarray, depth: float, samples: int = PROBE_SAMPLES) -> float:
     """The area share of ``(V, F)`` whose wall is thinner than ``depth`` (:func:`wall_probe`), from
-    every k-th face (``samples`` probes at most; deterministic)."""
-    step = max(len(F) // samples, 1)
-    faces = np.arange(0, len(F), step)
-    thin, _ = wall_probe(V, F, depth, faces, distance)
-    A = face_areas(V, F)[faces]
+    every k-th face (``samples`` probes at most; deterministic). On a mesh of more than LOCAL_ABOVE
+    faces (a scan of millions, where building the exact closest-point search takes seconds) the
+    closest point of a probe is taken to be the nearest face centroid, whose faces are then far
+    smaller than ``depth``."""
+    V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+    faces = np.arange(0, len(F), max(len(F) // samples, 1))
+    if len(F) <= LOCAL_ABOVE:
+        thin, _ = wall_probe(V, F, depth, faces)
+    else:
+        C = (V[F[:, 0]] + V[F[:, 1]] + V[F[:, 2]]) / 3.0
+        N = face_normals(V, F[faces])
+        q = C[faces] - depth * N
+        d, g = cKDTree(C).query(q)
+        thin = (d < depth) & (np.einsum("ij,ij->i", q - C[g], face_normals(V, F[g])) > 0.0)
+    A = face_areas(V, F[faces])
     return float(A[thin].sum() / max(A.sum(), 1e-300))
 
 

@@ -503,6 +503,42 @@ def test_cap_in_a_folded_corner_is_fixed_by_moving_its_apex():
             <= folded_pairs(F, Q.face_normals_unnormalized(V, F)))
 
 
+def _folds_between(V, F, faces) -> int:
+    """Folded pairs (:data:`FOLD_DEG`) among the faces ``faces`` of ``(V, F)``."""
+    from pipeline.geometry.remeshing.small_angles import folded_pairs
+
+    return folded_pairs(F[faces], Q.face_normals_unnormalized(V, F[faces]))
+
+
+def test_caps_in_jittered_folded_corners_are_opened_without_new_folds_between_sound_faces():
+    """The polyhedron of the test above with every vertex jittered (0.4) and p put back by the line
+    ab (0.003): 300 such corners, many folded onto themselves. Where the repair moves vertices and
+    nothing else, the connectivity stays, the minimum angle clears the threshold or the face is
+    reported as remaining, and no two faces that were above the threshold fold onto each other
+    where they did not (the cap itself may then fold against a neighbour: its old normal meant
+    nothing). Moves without the one-ring rule occur (the folded cases)."""
+    V0 = np.array([[-1.0, 0, 0], [1, 0, 0], [0, -0.6, -1], [0.05, -0.02, 0],
+                   [-0.32, -0.47, -0.18], [0.36, -0.47, -0.18]])
+    F = np.array([[0, 3, 1], [0, 1, 2], [0, 2, 4], [2, 3, 4], [3, 0, 4], [1, 3, 5], [3, 2, 5], [2, 1, 5]])
+    relaxed = moved = 0
+    for seed in range(300):
+        rng = np.random.default_rng(seed)
+        V = V0 + rng.normal(scale=0.4, size=V0.shape)
+        t = 0.2 + 0.6 * rng.random()
+        V[3] = (1 - t) * V[0] + t * V[1] + rng.normal(scale=0.003, size=3)
+        sound = np.flatnonzero(np.degrees(Q.corner_angles(V, F)).min(axis=1) >= 3.0)
+        st = {}
+        V2, F2, changed = repair_small_angles(V, F, 3.0, stats=st)
+        if not changed or st["flips"] + st["collapses"] + st["removals"]:
+            continue
+        moved += 1
+        relaxed += st["relaxed"] > 0
+        assert np.array_equal(F2, F)
+        assert st["remaining"] > 0 or np.degrees(Q.corner_angles(V2, F2)).min() >= 3.0
+        assert _folds_between(V2, F2, sound) <= _folds_between(V, F, sound)
+    assert moved >= 20 and relaxed >= 5
+
+
 # --------------------------------------------------------------------------------- benchmark
 
 

@@ -30,6 +30,27 @@ def test_finish_seam_mask_threshold_and_min_size():
     assert np.bincount(lab[S3]).max() >= 4 and np.bincount(lab[S3])[np.unique(lab[S3])].min() >= 4
 
 
+def test_isolated_cones_stay_seams_when_they_hold_a_seams_worth_of_curvature():
+    """A 4-1 subdivided icosahedron (one subdivision, then midpoints): 42 isolated cones of
+    0.27–0.31 rad, every other vertex flat. With min_size 5 and the defect threshold 0.03 each cone
+    holds more than 5 × 0.03 rad, so all 42 stay seams (flattening them would crumple the stars
+    around them); at the threshold 0.1 (5 × 0.1 = 0.5 rad) each is a group too small and too flat,
+    and none stays. The energy threshold is out of reach here, so only the defect marks them."""
+    import trimesh
+
+    from pipeline.geometry.core.subdivision import midpoint_subdivide
+
+    ico = trimesh.creation.icosphere(subdivisions=1)
+    V, F, _ = midpoint_subdivide(np.asarray(ico.vertices), np.asarray(ico.faces), {})
+    K = np.abs(angle_defect(V, F))
+    cones = K > 1e-9
+    assert cones.sum() == 42 and 0.15 < K[cones].min() and K[cones].max() < 0.5
+    S = finish_seam_mask(V, F, "cov", np.inf, defect_threshold=0.03, min_size=5)
+    assert np.array_equal(S, cones)
+    assert not finish_seam_mask(V, F, "cov", np.inf, defect_threshold=0.1, min_size=5).any()
+    assert np.array_equal(finish_seam_mask(V, F, "cov", np.inf, defect_threshold=0.1, min_size=1), cones)
+
+
 def test_thin_seam_mask_leaves_a_connected_curve_one_vertex_wide():
     # a band three vertices wide along the middle row of a grid: thinning keeps one connected curve
     # from end to end (the row of highest priority), drops the rest, and a curve already thin stays

@@ -101,3 +101,17 @@ def test_solid_meshes_have_no_thin_walls(name):
     bunny's only thin spot is its ears' rims)."""
     V, F = read_obj_geometry(MESHES / f"{name}.obj")
     assert thin_wall_share(V, F, 0.5 * coarse_edge_length(V, F, 1500)) < 0.05
+
+
+def test_the_centroid_probe_of_large_meshes_agrees_with_the_exact_one(monkeypatch):
+    """Above LOCAL_ABOVE faces the probes take the nearest face centroid for the closest point; on a
+    finely meshed bowl (wall 0.04, depth 0.1) and a finely meshed solid sphere both estimates agree."""
+    import pipeline.geometry.remeshing.thin_walls as T
+
+    V, F, _ = hollow_cap(subdivisions=5)
+    s = trimesh.creation.icosphere(5)
+    exact = [T.thin_wall_share(V, F, 0.1), T.thin_wall_share(s.vertices, s.faces, 0.1)]
+    monkeypatch.setattr(T, "LOCAL_ABOVE", 1000)
+    nearest = [T.thin_wall_share(V, F, 0.1), T.thin_wall_share(s.vertices, s.faces, 0.1)]
+    assert exact[0] > 0.95 and nearest[0] > 0.95
+    assert exact[1] == nearest[1] == 0.0
