@@ -175,7 +175,9 @@ def thin_wall_repair(V: np.ndarray, F: np.ndarray, config: Config, context):
                      "sides can be split here; both sides are kept, so the coarse mesh will zig-zag between them: "
                      "decimate the input first, or remove its inner side")
         return V, F, report
-    V, F, report["wall_area_dropped_share"] = keep_outer_wall(V, F, 0.5 * h)
+    with context.progress(total=1, desc="coarsen: splitting the thin walls", unit="step") as bar:
+        V, F, report["wall_area_dropped_share"] = keep_outer_wall(V, F, 0.5 * h)
+        bar.update()
     context.note(f"the input is thin-walled: {100 * share:.0f} % of its area has a wall thinner than {0.5 * h:.3g} "
                  f"(half a coarse edge); its inner side ({100 * report['wall_area_dropped_share']:.0f} % of the "
                  "area) was dropped so that the coarse mesh follows the outer side; set coarsen.thin_walls: keep "
