@@ -229,3 +229,25 @@ def test_finish_made_worse_names_fewer_hinges_and_inverted_faces():
     flipped = F.copy()
     flipped[0] = flipped[0, ::-1]
     assert "inverted faces 0 -> 1" == finish_made_worse(V, F, R, V, flipped, R)
+
+
+def test_a_finish_may_move_an_inverted_fold_but_not_invert_faces_elsewhere():
+    """The finish's input has one face turned inside out (a fold the flow could not open). A finish
+    that turns a neighbour of it over as well is not undone for that (the same fold: within
+    INVERTED_NEAR mean edge lengths); one that turns a face on the far side of the cylinder is."""
+    from pipeline.geometry.core.quantities import vertex_normals
+    from pipeline.geometry.developable.flow import finish_made_worse
+
+    cyl = trimesh.creation.cylinder(radius=1.0, height=2.0, sections=32)
+    Vc, Fc = trimesh.remesh.subdivide(cyl.vertices, cyl.faces)
+    V, F = np.asarray(Vc, dtype=float), np.asarray(Fc)
+    R = vertex_normals(V, F)
+    C = V[F].mean(axis=1)
+    before = F.copy()
+    before[0] = before[0, ::-1]
+    neighbour = int(np.flatnonzero((np.isin(F, F[0]).sum(axis=1) == 2))[0])
+    far = int(np.argmax(np.linalg.norm(C - C[0], axis=1)))
+    for other, expected in ((neighbour, None), (far, "inverted faces 1 -> 2")):
+        after = before.copy()
+        after[other] = after[other, ::-1]
+        assert finish_made_worse(V, before, R, V, after, R) == expected
