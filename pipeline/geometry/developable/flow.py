@@ -316,25 +316,23 @@ def inverted_faces(V: np.ndarray, F: np.ndarray, Rv: np.ndarray) -> np.ndarray:
 def finish_made_worse(V0, F0, R0, V1, F1, R1) -> str | None:
     """Why the finished mesh ``(V1, F1)`` (reference normals ``R1``) is worse than the finish's input
     ``(V0, F0, R0)``, or None: a lower hinge-DAF (:func:`hinge_daf`: the finish exists to raise it) or
-    more inverted faces (:func:`inverted_faces`) away from those of its input: a finished inverted
-    face within INVERTED_NEAR mean edge lengths of an inverted input face belongs to the same fold
-    (a thin flap the flow could not open; the finish may move it around). On a surface the flow
+    an inverted face (:func:`inverted_faces`) away from those of its input: a finished inverted face
+    within INVERTED_NEAR mean edge lengths of an inverted input face belongs to the same fold (a
+    thin flap the flow could not open; the finish may move it around). On a surface the flow
     could not develop (its curvature at isolated vertices, too few seams to hold it) the finish
     crumples every star."""
     h0, h1 = hinge_daf(V0, F0), hinge_daf(V1, F1)
     if h1 < h0:
         return f"hinge-DAF {h0:.3f} -> {h1:.3f}"
     b0, b1 = inverted_faces(V0, F0, R0), inverted_faces(V1, F1, R1)
-    if len(b1) > len(b0):
-        c1 = V1[F1[b1]].mean(axis=1)
-        if len(b0):
-            E = np.concatenate([F1[:, [0, 1]], F1[:, [1, 2]], F1[:, [2, 0]]])
-            reach = INVERTED_NEAR * float(np.linalg.norm(V1[E[:, 0]] - V1[E[:, 1]], axis=1).mean())
-            far = cKDTree(V0[F0[b0]].mean(axis=1)).query(c1)[0] > reach
-        else:
-            far = np.ones(len(b1), dtype=bool)
-        if far.any():
-            return f"inverted faces {len(b0)} -> {len(b1)}"
+    if len(b1) and len(b0):
+        E = np.concatenate([F1[:, [0, 1]], F1[:, [1, 2]], F1[:, [2, 0]]])
+        reach = INVERTED_NEAR * float(np.linalg.norm(V1[E[:, 0]] - V1[E[:, 1]], axis=1).mean())
+        far = cKDTree(V0[F0[b0]].mean(axis=1)).query(V1[F1[b1]].mean(axis=1))[0] > reach
+    else:
+        far = np.ones(len(b1), dtype=bool)
+    if far.any():
+        return f"inverted faces {len(b0)} -> {len(b1)}"
     return None
 
 
