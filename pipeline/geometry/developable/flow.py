@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 from threadpoolctl import threadpool_limits
 
 from pipeline.geometry.core.distance import MeshDistance
-from pipeline.geometry.core.quantities import face_normals, vertex_normals
+from pipeline.geometry.core.quantities import corner_edge_lengths, face_normals, vertex_normals
 from pipeline.geometry.core.subdivision import midpoint_subdivide
 from pipeline.geometry.developable.defect import interior_vertex_mask
 from pipeline.geometry.developable.energies import energy, star_topology
@@ -326,8 +326,7 @@ def finish_made_worse(V0, F0, R0, V1, F1, R1) -> str | None:
         return f"hinge-DAF {h0:.3f} -> {h1:.3f}"
     b0, b1 = inverted_faces(V0, F0, R0), inverted_faces(V1, F1, R1)
     if len(b1) and len(b0):
-        E = np.concatenate([F1[:, [0, 1]], F1[:, [1, 2]], F1[:, [2, 0]]])
-        reach = INVERTED_NEAR * float(np.linalg.norm(V1[E[:, 0]] - V1[E[:, 1]], axis=1).mean())
+        reach = INVERTED_NEAR * float(corner_edge_lengths(V1, F1).mean())
         far = cKDTree(V0[F0[b0]].mean(axis=1)).query(V1[F1[b1]].mean(axis=1))[0] > reach
     else:
         far = np.ones(len(b1), dtype=bool)

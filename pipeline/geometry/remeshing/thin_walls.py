@@ -34,8 +34,8 @@ THIN_SHARE = 0.5
 ISLAND_ROUNDS = 32
 
 
-def wall_probe(V: np.ndarray, F: np.ndarray, depth: float, faces: np.ndarray | None = None,
-               distance: MeshDistance | None = None) -> tuple[np.ndarray, np.ndarray]:
+def wall_probe(V: np.ndarray, F: np.ndarray, depth: float,
+               faces: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Probe through the wall under each face ``f`` of ``faces`` (default: all): the point
     ``q = c_f − depth · n_f`` (centroid c, unit normal n) lies inside the material if the wall is at
     least ``depth`` thick. If its closest surface point p (on face g) is nearer than ``depth`` and
@@ -45,10 +45,9 @@ def wall_probe(V: np.ndarray, F: np.ndarray, depth: float, faces: np.ndarray | N
     thinner than ``depth``, and the face g found across it."""
     V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
     faces = np.arange(len(F)) if faces is None else np.asarray(faces, dtype=np.int64)
-    distance = MeshDistance(V, F) if distance is None else distance
     N = face_normals(V, F)
     q = V[F[faces]].mean(axis=1) - depth * N[faces]
-    p, d, g = distance.query(q)
+    p, d, g = MeshDistance(V, F).query(q)
     through = np.einsum("ij,ij->i", q - p, N[g]) > 0.0
     return through & (d < depth), g
 
