@@ -3,8 +3,8 @@
 Seam vertices are interior vertices whose developability energy (the develop stage's per-vertex
 field) exceeds ``epsilon`` — optionally after smoothing the field and after excluding the
 lowest-energy fraction as the authors did. With ``measure: angle_defect`` the threshold applies to |K|
-instead: after the develop stage's snap many intrinsically flat vertices (K = 0, exactly flattenable)
-keep a small energy because their stars are slightly bent; thresholding |K| cuts only where
+instead: after the develop stage's finish many intrinsically flat vertices (|K| < 1e-3, flattenable
+with no visible distortion) keep a small energy because their stars are slightly bent; thresholding |K| cuts only where
 flattening would have to distort (docs/decisions.md, "Cut and flatten"). The cut graph is a Steiner
 tree over the seam vertices and the boundary loops in a ruling-aligned metric, plus ``2g`` loops for
 each handle (:mod:`pipeline.geometry.parameterization.seams` and

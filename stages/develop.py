@@ -11,9 +11,11 @@ midpoint subdivision (§7.3.2: flow coarse first, then refine); ``auto_subdivide
 round on subdivided meshes up to ``max_faces``. After every step, triangles with corners below
 ``min_angle_deg`` are repaired (§7.3.1, Figure 7.14). Beyond the thesis: an orientation penalty
 and a per-step face-turn guard (the covariance energies do not see a face flip), a two-sided
-fidelity pull beyond a tolerance, a defect penalty for polishing rounds with seams exempt, and a
-final least-motion snap of the nearly flat vertices onto K = 0 with the seams left free
-(``snap_*``, ``seam_min_size``). Why each exists and what it measured: docs/decisions.md, Develop.
+fidelity pull beyond a tolerance, a defect penalty for polishing rounds with seams exempt, the hinge
+finish (``hinge_*``: the stars off the seams made hinges and flat together; the seams' nearly flat
+vertices pulled flat; the vertices it cannot finish released as cones, then more steps) and a
+least-motion snap of the nearly flat vertices onto K = 0 with the seams left free (``snap_*``,
+``seam_min_size``). Why each exists and what it measured: docs/decisions.md, Develop.
 """
 
 from __future__ import annotations
@@ -136,6 +138,13 @@ class Config(StageConfig):
     hinge_ruling_flips: bool = Field(False, description="hinge finish: first flip the edges off the seams whose "
                                      "quad's other diagonal runs closer to the ruling direction (a hinge needs "
                                      "edges along its ruling, Lemma 7.1)")
+    hinge_flat_seam_cutoff: float = Field(0.0, ge=0, description="hinge finish: seam vertices with |K| below this "
+                                          "(rad) are pulled to K = 0 as well (flat points of a crease, not hinges), "
+                                          "so a seam's curvature gathers on its cones; 0: off")
+    hinge_release_iterations: int = Field(0, ge=0, description="hinge finish: after its hinge_iterations steps, the "
+                                          "vertices it could not make flat and hinged that are the worst of their "
+                                          "such neighbours become seam vertices (new cones), and this many more "
+                                          "steps follow; 0: no release")
 
 
 #: the flow's limit: a 4-1 subdivision quadruples the faces, and at this size one run takes minutes
@@ -220,6 +229,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     center, diag = (lo + hi) / 2, float(np.linalg.norm(hi - lo))
     X = (V0 - center) / diag
     total = sum(r.max_iterations for r in config.rounds) * (4 if config.auto_subdivide else 1)
+    if config.finish == "hinge":
+        total += config.hinge_iterations + config.hinge_release_iterations
     with context.progress(total=total, desc="flow", unit="step") as bar:
         Xd, Fd, history, info = flow(X, F0, config, bar)
     Vd = Xd * diag + center

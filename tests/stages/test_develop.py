@@ -251,3 +251,32 @@ def test_a_finish_may_move_an_inverted_fold_but_not_invert_faces_elsewhere():
         after = before.copy()
         after[other] = after[other, ::-1]
         assert finish_made_worse(V, before, R, V, after, R) == expected
+
+
+def test_released_cones_and_flat_seams_raise_hinge_daf_and_daf_on_a_real_scan(tmp_path):
+    """On the bunny (coarsened to 600 faces, flowed and subdivided once), with the fidelity band of
+    the shipped configs: the same 200 finish steps reach a higher hinge-DAF when the stuck peaks are
+    released as cones half way, and a higher DAF again when the seams' nearly flat vertices are
+    pulled flat; the Hausdorff distance stays at the band."""
+    from stages import coarsen
+    from tests.meshdata import MESHES, read_obj_geometry
+
+    V, F = read_obj_geometry(MESHES / "bunny.obj")
+    context = StageContext(workdir=tmp_path, quiet=True)
+    coarse = coarsen.run({"input": MeshArtifact(V=V, F=F)}, coarsen.Config(target_faces=600), context)
+    base = dict(rounds=[{"max_iterations": 200}, {"max_iterations": 100, "subdivide_before": True}],
+                min_angle_deg=3.0, orientation_weight=10, orientation_limit_deg=60, fidelity=1e7,
+                fidelity_tolerance=0.009, seam_min_size=5, finish="hinge", hinge_cg_iterations=30,
+                snap_seam_energy=0.007, snap_seam_defect=0.03)
+
+    def develop_with(**finish):
+        return develop.run({"coarsen": coarse}, develop.Config(**base, **finish), context).metrics
+
+    plain = develop_with(hinge_iterations=200)
+    released = develop_with(hinge_iterations=100, hinge_release_iterations=100)
+    flat = develop_with(hinge_iterations=100, hinge_release_iterations=100, hinge_flat_seam_cutoff=0.003)
+    assert plain["hinge_released"] == 0 and released["hinge_released"] > 10
+    assert released["hinge_daf"] > plain["hinge_daf"] + 0.02
+    assert flat["daf"] > released["daf"] + 0.04 and flat["hinge_daf"] > released["hinge_daf"] - 0.01
+    for m in (plain, released, flat):
+        assert m["hausdorff_over_diag"] < 0.01 and m["inverted_faces"] == 0 and m["min_angle_deg"] >= 3.0 - 1e-9

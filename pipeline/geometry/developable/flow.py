@@ -90,6 +90,8 @@ class FlowSettings(Protocol):
     hinge_defect_weight: float  # its ρ: weight of Σ K² against the hinge residuals
     hinge_cg_iterations: int    # conjugate-gradient iterations per step
     hinge_ruling_flips: bool    # flip edges towards the ruling field before the hinge finish
+    hinge_flat_seam_cutoff: float  # seam vertices with |K| below this are pulled flat by the finish
+    hinge_release_iterations: int  # finish steps after releasing its stuck peaks as cones (0: none)
 
 
 def objective(F: np.ndarray, n: int, energy_name: str, energy_weight: float = 1.0, *, orientation=None,

@@ -8,11 +8,12 @@ import numpy as np
 
 import tests.ruled_meshes as rm
 from pipeline.geometry.core.quantities import angle_defect, vertex_normal_moments
+from pipeline.geometry.core.topology import unique_edges
 from pipeline.geometry.developable.defect import interior_vertex_mask
 from pipeline.geometry.developable.hinge import (HINGE_LAMBDA, hinge_daf, hinge_mask, star_plane_residuals,
                                                  star_planes)
 from pipeline.geometry.developable.defect import DefectJacobian, defect_jacobian
-from pipeline.geometry.developable.hinge_finish import hinge_finish, normal_equations
+from pipeline.geometry.developable.hinge_finish import flat_seams, hinge_finish, normal_equations, stuck_peaks
 from tests.meshdata import perturbed_sphere
 
 
@@ -81,7 +82,8 @@ def test_the_hinge_finish_restores_hinges_on_a_perturbed_developable():
     Vp = V + 0.01 * rng.standard_normal(V.shape) * interior[:, None]
     before = hinge_daf(Vp, F)
     settings = types.SimpleNamespace(hinge_iterations=40, hinge_defect_weight=30.0, hinge_cg_iterations=100,
-                                     fidelity=0.0, min_angle_deg=3.0)
+                                     fidelity=0.0, min_angle_deg=3.0, hinge_flat_seam_cutoff=0.0,
+                                     hinge_release_iterations=0)
     X, F2, _, _, stats = hinge_finish(Vp, F, np.zeros(len(V), bool), settings)
     assert before < 0.1 and hinge_daf(X, F2) > 0.9 and stats["hinge_steps"] > 0
     assert stats["hinge_merit_end"] < 1e-3 * stats["hinge_merit_start"]
@@ -106,6 +108,65 @@ def test_the_finish_applies_the_gauss_newton_normal_matrix_it_does_not_form():
     assert np.allclose(g, J.T @ (res.w * res.r) + rho * Jk.T @ K[active], rtol=1e-12, atol=1e-15)
 
 
+
+
+def test_flat_seams_take_the_defect_rows_and_no_hinge_rows():
+    """With flat seam vertices the operator is JᵀWJ + ρ J_KᵀJ_K with J_K over the active vertices and
+    the flat seams, J (the star-plane rows) over the active ones only; g likewise."""
+    V, F = perturbed_sphere(seed=5, subdivisions=1)
+    n, rho = len(V), 30.0
+    seam = np.zeros(n, bool)
+    seam[::4] = True
+    K = angle_defect(V, F)
+    cutoff = float(np.median(np.abs(K[seam])))
+    flat = flat_seams(V, F, seam, cutoff)
+    assert flat_seams(V, F, seam, 0.0) is None
+    assert np.array_equal(flat, seam & (np.abs(K) < cutoff)) and 0 < flat.sum() < seam.sum()
+    active = ~seam
+    apply, diagonal, g = normal_equations(V, F, active, rho, 0.0, None, DefectJacobian(F, n), flat=flat)
+    res = star_plane_residuals(V, F, active)
+    Kj, JK = defect_jacobian(V, F)
+    rows = active | flat
+    J, Jk = res.J.toarray(), JK.toarray()[rows]
+    H = J.T @ (res.w[:, None] * J) + rho * Jk.T @ Jk
+    applied = np.column_stack([apply(e) for e in np.eye(3 * n)])
+    assert np.allclose(applied, H, rtol=1e-12, atol=1e-12 * np.abs(H).max())
+    assert np.allclose(diagonal, np.diag(H), rtol=1e-12)
+    assert np.allclose(g, J.T @ (res.w * res.r) + rho * Jk.T @ Kj[rows], rtol=1e-12, atol=1e-15)
+    # the flat seams change the model: without them the defect rows of the seams are missing
+    _, _, g0 = normal_equations(V, F, active, rho, 0.0, None, DefectJacobian(F, n))
+    assert not np.allclose(g, g0)
+
+
+def test_stuck_peaks_are_stuck_never_neighbours_and_found_in_every_stuck_cluster():
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    V, F = perturbed_sphere(seed=6, subdivisions=2)
+    n, rho = len(V), 30.0
+    active = np.random.default_rng(0).random(n) < 0.3   # clusters of several sizes
+    lam, _ = star_planes(V, F)
+    K = angle_defect(V, F)
+    # a jittered sphere: every vertex curved, so every active vertex is stuck
+    stuck = active & ~((np.abs(K) < 1e-3) & (lam < HINGE_LAMBDA))
+    assert stuck.sum() == active.sum()
+    peaks = stuck_peaks(V, F, active, rho)
+    assert peaks.any() and not (peaks & ~stuck).any()
+    E = unique_edges(F)[0]
+    assert not (peaks[E[:, 0]] & peaks[E[:, 1]]).any()
+    score = lam + rho * K ** 2
+    for i in np.flatnonzero(peaks):        # each beats its stuck neighbours
+        nb = np.r_[E[E[:, 0] == i, 1], E[E[:, 1] == i, 0]]
+        assert (score[i] > score[nb[stuck[nb]]]).all()
+    both = stuck[E[:, 0]] & stuck[E[:, 1]]
+    G = sp.coo_matrix((np.ones(both.sum()), (E[both, 0], E[both, 1])), shape=(n, n))
+    _, label = connected_components(G, directed=False)
+    clusters = set(label[stuck])
+    assert len(clusters) > 10 and clusters == set(label[peaks])
+    assert peaks.sum() > len(clusters)      # large clusters hold more than one peak
+    # a flat, hinged vertex is never stuck: an exact cylinder has no peaks
+    Vc, Fc = rm.cylinder(k=24, rows=5, closed=False)
+    assert not stuck_peaks(Vc, Fc, interior_vertex_mask(Fc, len(Vc)), rho).any()
 
 
 def test_star_planes_are_the_smallest_eigenpairs_of_the_normal_moments():
