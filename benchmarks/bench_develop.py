@@ -5,10 +5,11 @@ flowed, 4-1 subdivided to ~6k, flowed, finished), ``bunny-24k`` (the same on the
 bunny coarsened to 6k, so the flow runs at ~24k faces: how the stage scales; the shipped schedule
 only) and ``configs/design.yaml`` (the 99-face vase cage through three subdivisions), each with the
 finishes and round types compared (``VARIANTS``): the shipped schedule (the paper's flow, the hinge
-finish, a snap of the nearly flat vertices), the schedule shipped before (a longer flow, a polish
-round and a snap of every vertex off the seams), Gauss image thinning alone (in place of the flow's
-rounds), and the paper's flow followed by a thinning round (the design cage ships with the snap;
-its hinge variant is the hinge finish in place of its polish round). Each case is a real ``devfab
+finish with flat seams and released cones), the hinge finish without those and with a snap of the
+nearly flat vertices after it (as first shipped), the schedule shipped before the hinge finish (a longer
+flow, a polish round and a snap of every vertex off the seams), Gauss image thinning alone (in place
+of the flow's rounds), and the paper's flow followed by a thinning round (the design cage's snap
+variant is its schedule before the hinge finish, with a polish round and a 3 % band). Each case is a real ``devfab
 run --force`` in a temporary output folder; the figures come from its manifest. Prints the load average, then two
 lines per case: develop-stage wall seconds, faces in/out, DAF after the pure flow / before the snap
 / final, symmetric Hausdorff and mean distance to the stage input (% of the bounding-box diagonal),
@@ -67,28 +68,40 @@ _THIN = "{method: thinning, max_iterations: %d%s}"
 _SUB = ", subdivide_before: true"
 _POLISH = ("{energy: cov, optimizer: lbfgs, max_iterations: 100, defect_weight: 10, defect_cutoff: 1.0, "
            "defect_smoothing: 1.0e-4, seam_energy: 0.007, seam_defect: 0.03}")
-_HINGE = ["develop.finish=hinge", "develop.hinge_iterations=200", "develop.hinge_defect_weight=30",
-          "develop.hinge_cg_iterations=30", "develop.snap_cutoff=0.003"]
+#: the snap's settings as the configs shipped them until 2026-12-24 (now off there)
+_OLD_SNAP = ["develop.snap_iterations=40", "develop.snap_max_move=0.01"]
+#: the hinge finish as first shipped: no released cones, no flat seams, a snap after it
+_PLAIN = ["develop.hinge_release_iterations=0", "develop.hinge_flat_seam_cutoff=0", "develop.snap_cutoff=0.003",
+          *_OLD_SNAP]
 #: variant -> --set overrides of the develop section on the approximate config's schedule (which is
-#: the hinge variant); snap: the schedule shipped until 2026-12-24 (a longer fine round, a seam-aware
-#: polish round, then the snap of every non-seam vertex)
+#: the hinge variant); snap: the schedule shipped before the hinge finish (a longer fine round, a seam-aware
+#: polish round, then the snap of every non-seam vertex); hinge-plain: the hinge finish without
+#: released cones and flat seams, then the snap of the nearly flat vertices (the hinge finish as
+#: first shipped). Every variant keeps the config's fidelity band.
 VARIANTS = {
-    "snap": ["develop.finish=snap", "develop.snap_cutoff=1.0",
+    "snap": ["develop.finish=snap", "develop.snap_cutoff=1.0", *_OLD_SNAP,
              f"develop.rounds=[{_COV % (300, '')}, {_COV % (400, _SUB)}, {_POLISH}]"],
     "hinge": [],
-    "thinning": ["develop.finish=snap", "develop.snap_cutoff=0.003",
+    "hinge-plain": _PLAIN,
+    "thinning": ["develop.finish=snap", "develop.snap_cutoff=0.003", *_OLD_SNAP,
                  f"develop.rounds=[{_THIN % (100, '')}, {_THIN % (150, _SUB)}]"],
-    "flow+thinning": ["develop.finish=snap", "develop.snap_cutoff=0.003",
+    "flow+thinning": ["develop.finish=snap", "develop.snap_cutoff=0.003", *_OLD_SNAP,
                       f"develop.rounds=[{_COV % (300, '')}, {_COV % (200, _SUB)}, {_THIN % (150, '')}]"],
 }
-#: the design cage keeps its own rounds (three subdivisions) and the snap (the hinge finish's repairs
-#: break the edge chains its strips follow); its polish round (the last) is off where the variant has
-#: its own finish, and thinning replaces its covariance rounds
+#: the design cage keeps its own rounds (three subdivisions); snap: its schedule before the hinge
+#: finish (a polish round, the snap of every vertex off the seams, a 3 % band); thinning
+#: replaces its covariance rounds, flow+thinning adds a thinning round after them
+_DESIGN_ROUNDS = ("{energy: comb, optimizer: lbfgs, max_iterations: 60}, "
+                  + ", ".join([_COV % (100, _SUB)] * 3))
+_DESIGN_POLISH = ("{energy: cov, optimizer: lbfgs, max_iterations: 40, defect_weight: 10, defect_cutoff: 1.0, "
+                  "defect_smoothing: 1.0e-4, seam_energy: 0.007, seam_defect: 0.03}")
 DESIGN_VARIANTS = {
-    "snap": [],
-    "hinge": _HINGE + ["develop.rounds.4.max_iterations=0"],
-    "thinning": ["develop.rounds.4.max_iterations=0"] + [f"develop.rounds.{i}.method=thinning" for i in range(4)],
-    "flow+thinning": ["develop.rounds.4.method=thinning"],
+    "snap": [f"develop.rounds=[{_DESIGN_ROUNDS}, {_DESIGN_POLISH}]", "develop.finish=snap",
+             "develop.snap_cutoff=1.0", "develop.fidelity_tolerance=0.03", *_OLD_SNAP],
+    "hinge": [],
+    "hinge-plain": _PLAIN,
+    "thinning": [f"develop.rounds.{i}.method=thinning" for i in range(4)],
+    "flow+thinning": [f"develop.rounds=[{_DESIGN_ROUNDS}, {_THIN % (40, '')}]"],
 }
 
 
