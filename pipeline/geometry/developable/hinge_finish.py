@@ -209,18 +209,21 @@ def stuck_peaks(X: np.ndarray, F: np.ndarray, active: np.ndarray, rho: float) ->
     """``(n,) bool``: the stuck vertices worst off among their stuck neighbours. A vertex is stuck
     when it is active but not flat and hinged (|K| ≥ FLAT_K or λ ≥ HINGE_LAMBDA, the hinge-DAF's
     tests, :mod:`.hinge`); its score is its share of the merit, λ_v + ρ K_v², and a peak's score is
-    larger than that of every stuck vertex it shares an edge with (so every cluster of stuck
-    vertices has at least one peak, and no two peaks are neighbours)."""
+    larger than that of every stuck vertex it shares an edge with, equal scores ordered by vertex
+    index (so every cluster of stuck vertices has at least one peak, and no two peaks are
+    neighbours)."""
     n = len(X)
     lam, _ = star_planes(X, F)
     K = 2 * np.pi - angle_sums(X, F, n, corner_angles_jit(X, F))
     stuck = active & ~((np.abs(K) < FLAT_K) & (lam < HINGE_LAMBDA))
-    score = np.where(stuck, lam + rho * K ** 2, -1.0)
+    rank = np.empty(n, dtype=np.int64)   # distinct: the score's order, ties by index
+    rank[np.lexsort((np.arange(n), lam + rho * K ** 2))] = np.arange(n)
+    rank[~stuck] = -1
     E = unique_edges(F)[0]
-    beside = np.full(n, -1.0)
-    np.maximum.at(beside, E[:, 0], score[E[:, 1]])
-    np.maximum.at(beside, E[:, 1], score[E[:, 0]])
-    return stuck & (score > beside)
+    beside = np.full(n, -1, dtype=np.int64)
+    np.maximum.at(beside, E[:, 0], rank[E[:, 1]])
+    np.maximum.at(beside, E[:, 1], rank[E[:, 0]])
+    return stuck & (rank > beside)
 
 
 def hinge_finish(X: np.ndarray, F: np.ndarray, seam: np.ndarray, settings: HingeSettings,

@@ -164,6 +164,15 @@ def test_stuck_peaks_are_stuck_never_neighbours_and_found_in_every_stuck_cluster
     clusters = set(label[stuck])
     assert len(clusters) > 10 and clusters == set(label[peaks])
     assert peaks.sum() > len(clusters)      # large clusters hold more than one peak
+    # (nearly) equal scores: every ring of a surface of revolution holds identical stars; its one
+    # cluster still has peaks, never two neighbours
+    Vt, Ft = rm.cylinder(k=12, rows=4, closed=True)
+    Vt = Vt.copy()
+    Vt[:, :2] *= (1 + 0.3 * Vt[:, 2] ** 2)[:, None]      # curved along the axis: stuck everywhere
+    inner = interior_vertex_mask(Ft, len(Vt))
+    tied = stuck_peaks(Vt, Ft, inner, rho)
+    Et = unique_edges(Ft)[0]
+    assert tied.any() and not (tied[Et[:, 0]] & tied[Et[:, 1]]).any()
     # a flat, hinged vertex is never stuck: an exact cylinder has no peaks
     Vc, Fc = rm.cylinder(k=24, rows=5, closed=False)
     assert not stuck_peaks(Vc, Fc, interior_vertex_mask(Fc, len(Vc)), rho).any()
