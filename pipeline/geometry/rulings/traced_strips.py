@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.geometry.core.quantities import cross, face_areas
+from pipeline.geometry.core.quantities import cross, face_areas, row_norms
 from pipeline.geometry.core.topology import face_components
 from pipeline.geometry.rulings.tracing import (MeshFrame, RulingField, barycentric_coordinates, constant_normal_rulings,
                                                trace_streamlines)
@@ -360,11 +360,18 @@ def strip_normal_angle(A: np.ndarray, B: np.ndarray, closed: bool = False, sampl
     in between sweep back) and, at ``samples`` rulings r(s) = B(s) − A(s), s ∈ [0, 1], the angle
     between the normals at the ruling's two ends, ``a' × r(s)`` and ``b' × r(s)`` — the twist the
     milling stage measures on the surface (:func:`~pipeline.fabrication.ruled_surface.ruling_twist`);
-    the corners alone can miss up to half of it.  The last entry wraps round to ruling 0 (used only
-    when ``closed``)."""
+    the corners alone can miss up to half of it.  A rail of zero length (a triangle: both rulings
+    start at one point, a cone's apex or a vertex two edge rulings share) takes the other rail's
+    tangent: the strip is then the flat triangle that tangent spans with the rulings, not a strip
+    whose normal vanishes along one side.  The last entry wraps round to ruling 0 (used only when
+    ``closed``)."""
     nxt = (np.arange(len(A)) + 1) % len(A)
     da, db = A[nxt] - A, B[nxt] - B
     r0, r1 = B - A, B[nxt] - A[nxt]
+    size = np.maximum(row_norms(r0), row_norms(r1))
+    point_a, point_b = row_norms(da) <= 1e-12 * size, row_norms(db) <= 1e-12 * size
+    da = np.where(point_a[:, None], db, da)
+    db = np.where(point_b[:, None], da, db)
 
     def angle(m, n):
         cos = np.einsum("...j,...j->...", m, n) / np.maximum(np.linalg.norm(m, axis=-1) * np.linalg.norm(n, axis=-1),

@@ -48,6 +48,23 @@ def test_strip_twist_and_normal_angle():
     assert TS.strip_normal_angle(A, Br)[0] == pytest.approx(np.pi)
 
 
+def test_a_triangle_strip_is_flat_and_a_fan_twists_only_when_its_rulings_leave_a_plane():
+    """A strip whose rulings share one end (a rail of zero length: a cone's apex, or a vertex two
+    edge rulings share) is a flat triangle: no twist, whichever rail is the point. A fan of such
+    triangles out of one plane is a cone; each strip of it is still flat, while a strip with one
+    ruling lifted off its triangle's plane is not a triangle any more and twists."""
+    apex = np.zeros((4, 3))
+    ends = np.array([[1, 0, 0], [1, 0.4, 0], [1, 0.8, 0.3], [1, 1.2, 0.9]])
+    assert np.allclose(TS.strip_normal_angle(apex, ends)[:3], 0, atol=1e-12)
+    assert np.allclose(TS.strip_normal_angle(ends, apex)[:3], 0, atol=1e-12)
+    # rotated and scaled: still flat (the test of a point rail is relative to the rulings' length)
+    R = np.linalg.qr(np.random.default_rng(0).standard_normal((3, 3)))[0]
+    assert np.allclose(TS.strip_normal_angle(1e-3 * apex @ R.T + 5, 1e-3 * ends @ R.T + 5)[:3], 0, atol=1e-6)
+    A = apex.copy()
+    A[1] = [0, 0, 0.2]        # ruling 1 starts elsewhere: strips 0 and 1 are quads that twist
+    assert np.all(TS.strip_normal_angle(A, ends)[:2] > 0.05)
+
+
 def test_strip_normal_angle_is_the_twist_milling_measures_on_the_linear_ruled_surface():
     """On every strip of slightly twisted random patches the measure bounds the largest angle between
     the end normals of the bilinear surface's rulings, as the milling stage samples it on the fitted
