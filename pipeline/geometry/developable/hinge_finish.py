@@ -39,9 +39,10 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from pipeline.geometry.core.quantities import angle_sums, face_normals
+from pipeline.geometry.core.quantities import face_normals
 from pipeline.geometry.core.topology import unique_edges
-from pipeline.geometry.developable.defect import DefectJacobian, corner_angles_jit, interior_vertex_mask
+from pipeline.geometry.developable.defect import (DefectJacobian, angle_defect_all, corner_angles_jit,
+                                                  interior_vertex_mask)
 from pipeline.geometry.developable.fidelity import Anchor, pull_gauss_newton
 from pipeline.geometry.developable.guard import FoldGuard
 from pipeline.geometry.developable.hinge import FLAT_K, HINGE_LAMBDA, star_plane_residuals, star_planes
@@ -97,7 +98,7 @@ def _merit_and_planes(X, F, active, rho, fidelity, anchor, flat=None):
     """``(e, (λ, u))``: :func:`hinge_merit` at ``X`` and the star planes it measured
     (:func:`~.hinge.star_planes`), which the next step's residuals reuse when ``X`` is accepted."""
     lam, u = star_planes(X, F)
-    K = 2 * np.pi - angle_sums(X, F, len(X), corner_angles_jit(X, F))
+    K = angle_defect_all(X, F, corner_angles_jit(X, F))
     rows = _defect_rows(active, flat)
     e = 0.5 * float(lam[active].sum()) + 0.5 * rho * float(K[rows] @ K[rows])
     if anchor is not None and fidelity > 0:
@@ -201,7 +202,7 @@ def flat_seams(X: np.ndarray, F: np.ndarray, seam: np.ndarray, cutoff: float) ->
     if cutoff <= 0:
         return None
     n = len(X)
-    K = 2 * np.pi - angle_sums(X, F, n, corner_angles_jit(X, F))
+    K = angle_defect_all(X, F, corner_angles_jit(X, F))
     return seam & interior_vertex_mask(F, n) & (np.abs(K) < cutoff)
 
 
@@ -214,7 +215,7 @@ def stuck_peaks(X: np.ndarray, F: np.ndarray, active: np.ndarray, rho: float) ->
     neighbours)."""
     n = len(X)
     lam, _ = star_planes(X, F)
-    K = 2 * np.pi - angle_sums(X, F, n, corner_angles_jit(X, F))
+    K = angle_defect_all(X, F, corner_angles_jit(X, F))
     stuck = active & ~((np.abs(K) < FLAT_K) & (lam < HINGE_LAMBDA))
     rank = np.empty(n, dtype=np.int64)   # distinct: the score's order, ties by index
     rank[np.lexsort((np.arange(n), lam + rho * K ** 2))] = np.arange(n)
