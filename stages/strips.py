@@ -166,9 +166,15 @@ class Config(StageConfig):
                                               "farther after planarize is taken out; None: a quarter of the spacing")
     trace_rail_slope: float = Field(1.5, gt=0, description="traced rulings are trimmed so a rail runs at most "
                                     "this far along the rulings per unit across them (no saw-tooth rails)")
-    trace_defect: float = Field(5e-3, ge=0, description="traced rulings stay on faces whose corners all have "
-                                "|angle defect| <= this (rad): off the seams (the develop snap leaves 0 on "
+    trace_defect: float = Field(5e-3, ge=0, description="traced rulings stay on faces whose corners have "
+                                "|angle defect| <= this (rad), all but trace_seam_corners of them: off the seams (the develop snap leaves 0 on "
                                 "developable vertices; the default stays above the noise of irregular triangulations)")
+    trace_seam_corners: int = Field(1, ge=0, le=2, description="traced rulings may cross faces with up to "
+                                    "this many corners above trace_defect (seam vertices): 1 lets rulings run up "
+                                    "to a seam curve, never across it (a face with a seam edge has two)")
+    trace_max_turn_deg: float = Field(30.0, gt=0, lt=90, description="consecutive traced rulings of a patch "
+                                      "turn by at most this (rulings fanning out of a cone turn by the spacing "
+                                      "over the distance to its apex)")
     trace_anisotropy: float = Field(1.0, gt=0, le=1, description="traced rulings stay where the face normals "
                                     "lie near a great circle: sqrt(smallest/middle eigenvalue) <= this (1: off, "
                                     "the default)")

@@ -23,7 +23,9 @@ class TraceSettings:
     (None: 2 spacings), ``rail_slope``, ``defect`` (largest |angle defect| at a traced face's corners),
     ``anisotropy`` (largest sqrt(smallest/middle eigenvalue) of the normal tensor), ``max_strip_twist``,
     ``min_rulings``, ``max_spines``, ``refine_rounds``, ``max_deviation`` (largest distance of a strip
-    from the mesh as a share of its bounding-box diagonal; None: a quarter spacing): see
+    from the mesh as a share of its bounding-box diagonal; None: a quarter spacing), ``max_turn`` (largest
+    turn between consecutive rulings of a patch), ``seam_corners`` (traced faces may have this many seam
+    corners, ``|K| > defect``): see
     :func:`pipeline.geometry.rulings.traced_strips.trace_patches`."""
 
     spacing: float | None
@@ -37,6 +39,8 @@ class TraceSettings:
     max_spines: int
     refine_rounds: int
     max_deviation: float | None = None
+    max_turn: float = np.radians(15.0)
+    seam_corners: int = 0
 
 
 def trace_settings_of(options) -> TraceSettings:
@@ -47,7 +51,8 @@ def trace_settings_of(options) -> TraceSettings:
                          defect=options.trace_defect, anisotropy=options.trace_anisotropy,
                          max_strip_twist=np.radians(options.max_strip_twist_deg),
                          min_rulings=options.trace_min_rulings, max_spines=options.trace_max_spines,
-                         refine_rounds=options.trace_refine_rounds, max_deviation=options.trace_max_deviation)
+                         refine_rounds=options.trace_refine_rounds, max_deviation=options.trace_max_deviation,
+                         max_turn=np.radians(options.trace_max_turn_deg), seam_corners=options.trace_seam_corners)
 
 
 def field_settings_of(options):
@@ -137,13 +142,14 @@ def traceable_faces(V, F, d, edge_patches: list, field, defect: np.ndarray, h: f
                     settings: TraceSettings) -> np.ndarray:
     """``(m,) bool``: the faces rulings are traced over — curved and developable
     (:func:`~pipeline.geometry.rulings.tracing.curved_developable_faces`: normal spread at least half the
-    flat-edge tolerance, ``settings.anisotropy``, ``|K| <= settings.defect`` at every corner), in no edge
+    flat-edge tolerance, ``settings.anisotropy``, at most ``settings.seam_corners`` corners with
+    ``|K| > settings.defect``), in no edge
     patch, and not in a large planar region (at least ``8 h²`` with a plane within ``h/10``; ``h`` the
     mean edge length)."""
     from pipeline.geometry.rulings import tracing as RT
 
     allowed = RT.curved_developable_faces(F, field, defect, 0.5 * d.dihedral_tol, settings.anisotropy,
-                                          settings.defect)
+                                          settings.defect, settings.seam_corners)
     # large planar regions (at least 8 h² and a plane within h/10) are not traced (planar_patches lays
     # their rulings); the small coplanar groups of a flowed mesh (two to a few dozen faces) are part of
     # its curved pieces
@@ -234,6 +240,7 @@ def traced_patches(V, F, d, edge_patches: list, settings: TraceSettings):
                         min_length=settings.min_length, straightness_rel=settings.straightness,
                         refine_rounds=settings.refine_rounds, min_rulings=settings.min_rulings,
                         max_spines=settings.max_spines, max_strip_twist=settings.max_strip_twist,
+                        max_ruling_turn=settings.max_turn,
                         max_strip_deviation=strip_deviation_limit(V, F, settings))
     res.stats["allowed_faces"] = int(allowed.sum())
     return dataclasses.replace(res, allowed=allowed, defect=K)

@@ -81,13 +81,16 @@ def face_ruling_field(V, F, smoothing: int = 1) -> RulingField:
 
 
 def curved_developable_faces(F, field: RulingField, defect: np.ndarray, spread_min: float,
-                             anisotropy_max: float, defect_max: float) -> np.ndarray:
+                             anisotropy_max: float, defect_max: float, seam_corners: int = 0) -> np.ndarray:
     """Faces where rulings can be traced: bent across one direction (``spread >= spread_min``), with
-    normals close to a great circle (``anisotropy <= anisotropy_max``) and every corner vertex of
-    angle defect ``|K| <= defect_max`` (off the seams)."""
+    normals close to a great circle (``anisotropy <= anisotropy_max``) and at most ``seam_corners``
+    corner vertices of angle defect ``|K| > defect_max`` (seam vertices; 0: every corner off the
+    seams).  With 1, rulings run up to a seam curve but never across it: a face with a seam edge
+    has two seam corners."""
     F = np.asarray(F, np.int64)
-    good_v = np.abs(defect) <= defect_max
-    return (field.spread >= spread_min) & (field.anisotropy <= anisotropy_max) & good_v[F].all(axis=1)
+    seam = np.abs(defect) > defect_max
+    return ((field.spread >= spread_min) & (field.anisotropy <= anisotropy_max)
+            & (seam[F].sum(axis=1) <= seam_corners))
 
 
 @dataclass(frozen=True)

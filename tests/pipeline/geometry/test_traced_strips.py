@@ -197,3 +197,63 @@ def test_patches_on_fanning_and_inflected_developables(kind):
         # less accurate than on the cylinder: near the inflections the surface is almost flat and the
         # constant-normal test has little bend to work with
         assert np.median(err) < 1.0 and np.percentile(err, 90) < 3.5
+
+
+def _seam_across(V, F, a_ang: float, b_ang: float, z: float) -> list:
+    """The shortest edge path between the vertices nearest ``(angle, z)`` at two angles of a cylinder:
+    a seam curve running across its (vertical) rulings."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    from pipeline.geometry.core.topology import unique_edges
+
+    E, _ = unique_edges(F)
+    w = np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1)
+    G = coo_matrix((np.r_[w, w], (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(len(V),) * 2)
+    ang = np.arctan2(V[:, 1], V[:, 0])
+    a = int(np.argmin(np.abs(ang - a_ang) + np.abs(V[:, 2] - z)))
+    b = int(np.argmin(np.abs(ang - b_ang) + np.abs(V[:, 2] - z)))
+    _, pred = dijkstra(G.tocsr(), indices=a, return_predecessors=True)
+    chain = [b]
+    while chain[-1] != a:
+        chain.append(int(pred[chain[-1]]))
+    return chain
+
+
+def test_rulings_run_up_to_a_seam_but_not_across_it():
+    """A seam curve (its vertices given |K| = 0.1) across an irregular cylinder: with
+    ``seam_corners=0`` no ruling enters a face touching it; with 1 the rulings reach into those faces
+    (more cover, still along the true rulings) but stop at the seam, since a face with a seam edge has
+    two seam corners; with 2 they run across it."""
+    V, F = rm.random_cylinder(80, 32)
+    chain = _seam_across(V, F, 0.05, np.pi - 0.05, 1.0)
+    K = angle_defect(V, F)
+    assert np.abs(K).max() < 5e-3
+    K[chain] = 0.1
+    h = float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
+    fld = RT.face_ruling_field(V, F, smoothing=1)
+    area = face_areas(V, F)
+    touch = np.isin(F, chain).any(axis=1)
+    ang = np.arctan2(V[chain, 1], V[chain, 0])
+    order = np.argsort(ang)
+
+    def run(seam_corners):
+        allowed = RT.curved_developable_faces(F, fld, K, 0.5 * default_dihedral_tol(V, F), 1.0, 5e-3, seam_corners)
+        res = TS.trace_patches(V, F, allowed, fld, h)
+        A = np.concatenate([p.A for p in res.patches])
+        B = np.concatenate([p.B for p in res.patches])
+        # signed heights of the ends over the seam at the ruling's angle (the seam zigzags by a
+        # fraction of h about this interpolation): a ruling across the seam has ends far on both sides
+        mid = 0.5 * (A + B)
+        zc = np.interp(np.arctan2(mid[:, 1], mid[:, 0]), ang[order], V[chain, 2][order])
+        across = np.minimum(np.abs(A[:, 2] - zc), np.abs(B[:, 2] - zc)) * ((A[:, 2] - zc) * (B[:, 2] - zc) < 0)
+        near = area[(res.face_patch >= 0) & touch].sum() / area[touch].sum()
+        return area[res.face_patch >= 0].sum() / area.sum(), near, across.max(), angle_to(B - A, [0.0, 0.0, 1.0])
+
+    c0, near0, across0, _ = run(0)
+    c1, near1, across1, err1 = run(1)
+    c2, _, across2, _ = run(2)
+    assert near0 == 0 and across0 == 0
+    assert near1 > 0.4 and c1 > c0 and across1 < 0.25 * h
+    assert np.median(err1) < 0.5 and np.percentile(err1, 90) < 1.5
+    assert across2 > 10 * h
