@@ -146,3 +146,31 @@ def test_traces_are_independent_so_seed_sets_can_be_traced_together():
         for name in ("ptr", "points", "faces", "reason", "end_face"):
             assert np.array_equal(getattr(got, name), getattr(want, name)), name
     assert len(set(np.diff(both.ptr))) > 3                          # traces of many different lengths
+
+
+def test_compiled_tracer_matches_the_numpy_reference():
+    """The compiled per-trace loop against the per-step numpy tracer it replaced
+    (tests/pipeline/geometry/streamlines_reference.py): the same faces crossed, stop reasons, end faces
+    and points (to rounding), for geodesics and for field streamlines, on an irregular cone whose allowed
+    faces have holes so every stop reason occurs."""
+    from tests.pipeline.geometry.streamlines_reference import trace_streamlines_numpy
+
+    V, F = rm.random_cone(60, 24)
+    fr = RT.MeshFrame.of(V, F)
+    fld = RT.face_ruling_field(V, F, smoothing=1)
+    rng = np.random.default_rng(5)
+    allowed = rng.random(len(F)) > 0.03
+    seeds = rng.choice(np.flatnonzero(allowed), 120, replace=False)
+    bary = rng.dirichlet(np.ones(3), len(seeds))
+    d = rng.normal(size=(len(seeds), 3))
+    d -= np.einsum("ij,ij->i", d, fr.N[seeds])[:, None] * fr.N[seeds]
+    reasons = set()
+    for field, kw in ((None, {}), (fld.direction, {}), (fld.direction, {"max_length": 0.5}),
+                      (None, {"max_steps": 7})):
+        got = RT.trace_streamlines(fr, field, allowed, seeds, bary, d, **kw)
+        want = trace_streamlines_numpy(fr, field, allowed, seeds, bary, d, **kw)
+        assert np.array_equal(got.ptr, want.ptr) and np.array_equal(got.faces, want.faces)
+        assert np.array_equal(got.reason, want.reason) and np.array_equal(got.end_face, want.end_face)
+        assert np.allclose(got.points, want.points, rtol=0, atol=1e-12)
+        reasons |= set(got.reason.tolist())
+    assert reasons == {0, 1, 2, 3}
