@@ -36,6 +36,32 @@ def test_slab_distance_is_exact_against_dense_samples():
     assert (d == 0).sum() > 10                                 # some triangles are pierced by the axis
 
 
+def test_compiled_slab_distance_matches_the_numpy_reference():
+    """The compiled pair loop against the vectorised numpy version it replaced
+    (tests/pipeline/fabrication/collision_reference.py), on random pairs and on degenerate ones: corners
+    on the end planes, edges in them (no crossing), triangles along the axis."""
+    from tests.pipeline.fabrication.collision_reference import axis_distance_in_slab_numpy
+
+    rng = np.random.default_rng(11)
+    k = 3000
+    T = rng.normal(size=(k, 3, 3))
+    tip = 0.5 * rng.normal(size=(k, 3))
+    axis = np.zeros((k, 3))
+    axis[:, 2] = 1.0
+    axis[k // 2:] = rng.normal(size=(k - k // 2, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    length = rng.uniform(0.1, 2.0, k)
+    T[:300, :, 2] = np.round(T[:300, :, 2])                    # corners and edges on the planes z = 0, 1
+    tip[:300], length[:300] = 0.0, 1.0
+    T[300:400, 1] = T[300:400, 0] + 0.7 * axis[300:400]          # an edge along the axis direction
+    d = axis_distance_in_slab(tip, axis, length, T)
+    want = axis_distance_in_slab_numpy(tip, axis, length, T)
+    assert np.array_equal(np.isinf(d), np.isinf(want)) and np.array_equal(d == 0, want == 0)
+    f = np.isfinite(d)
+    assert np.allclose(d[f], want[f], rtol=0, atol=1e-12)
+    assert (d == 0).sum() > 100 and np.isinf(d).sum() > 100
+
+
 def test_slab_distance_cases():
     tip, axis, L = np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), np.array([2.0])
     pierced = np.array([[[-1, -1, 1.0], [2, -1, 1.0], [-1, 2, 1.0]]])
