@@ -194,6 +194,9 @@ class Config(StageConfig):
                                  "instead of staying planar polygons")
     trace_min_rulings: int = Field(2, ge=2, description="traced patches need at least this many rulings "
                                    "(2: a single planar strip)")
+    trace_spine_gap: float = Field(0.5, gt=0, description="no spine (seed curve) starts within this many "
+                                   "spacings of an earlier spine, so a spine whose rulings failed does not block "
+                                   "its neighbourhood")
     trace_max_spines: int = Field(400, ge=1, description="at most this many spines (seed curves) are traced")
     trace_refine_rounds: int = Field(3, ge=0, le=6, description="secant rounds turning each traced ruling "
                                      "until the normal is constant along it (0: follow the one-ring field)")

@@ -25,7 +25,8 @@ class TraceSettings:
     ``min_rulings``, ``max_spines``, ``refine_rounds``, ``max_deviation`` (largest distance of a strip
     from the mesh as a share of its bounding-box diagonal; None: a quarter spacing), ``max_turn`` (largest
     turn between consecutive rulings of a patch), ``seam_corners`` (traced faces may have this many seam
-    corners, ``|K| > defect``): see
+    corners, ``|K| > defect``), ``spine_gap`` (no spine starts within this many spacings of an earlier
+    one): see
     :func:`pipeline.geometry.rulings.traced_strips.trace_patches`."""
 
     spacing: float | None
@@ -41,6 +42,7 @@ class TraceSettings:
     max_deviation: float | None = None
     max_turn: float = np.radians(15.0)
     seam_corners: int = 0
+    spine_gap: float = 1.0
 
 
 def trace_settings_of(options) -> TraceSettings:
@@ -52,7 +54,8 @@ def trace_settings_of(options) -> TraceSettings:
                          max_strip_twist=np.radians(options.max_strip_twist_deg),
                          min_rulings=options.trace_min_rulings, max_spines=options.trace_max_spines,
                          refine_rounds=options.trace_refine_rounds, max_deviation=options.trace_max_deviation,
-                         max_turn=np.radians(options.trace_max_turn_deg), seam_corners=options.trace_seam_corners)
+                         max_turn=np.radians(options.trace_max_turn_deg), seam_corners=options.trace_seam_corners,
+                         spine_gap=options.trace_spine_gap)
 
 
 def field_settings_of(options):
@@ -240,7 +243,7 @@ def traced_patches(V, F, d, edge_patches: list, settings: TraceSettings):
                         min_length=settings.min_length, straightness_rel=settings.straightness,
                         refine_rounds=settings.refine_rounds, min_rulings=settings.min_rulings,
                         max_spines=settings.max_spines, max_strip_twist=settings.max_strip_twist,
-                        max_ruling_turn=settings.max_turn,
+                        max_ruling_turn=settings.max_turn, spine_gap=settings.spine_gap,
                         max_strip_deviation=strip_deviation_limit(V, F, settings))
     res.stats["allowed_faces"] = int(allowed.sum())
     return dataclasses.replace(res, allowed=allowed, defect=K)

@@ -150,11 +150,13 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
                   straightness_rel: float = 0.02, assign_tol: float | None = None, min_rulings: int = 3,
                   max_spines: int = 200, min_area: float | None = None, refine_rounds: int = 3,
                   coplanar_stiffness: float = 10.0, max_coplanar_turn: float = np.radians(5.0),
-                  max_strip_twist: float = np.radians(2.0), max_strip_deviation: float | None = None) -> TracedStrips:
+                  max_strip_twist: float = np.radians(2.0), max_strip_deviation: float | None = None,
+                  spine_gap: float = 1.0) -> TracedStrips:
     """Patches of traced rulings covering the ``allowed`` faces (module docstring).
 
     Repeat until the largest uncovered component of allowed faces is smaller than ``min_area``
-    (default 4 spacing²) or ``max_spines`` spines were traced:
+    (default 4 spacing²) or ``max_spines`` spines were traced; no spine starts on a face whose
+    centroid lies within ``spine_gap`` spacings of an earlier spine:
 
     1. spine through the face nearest that component's centroid (:func:`_spine`);
     2. seeds every ``spacing`` of spine arc length; from each, the ruling both ways, oriented so that
@@ -271,8 +273,8 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
         got = _assign_faces(new, cen, free, assign_tol, spacing, cKDTree, closest_points_on_triangles,
                             face_patch, face_strip, len(patches))
         patches.extend(new)
-        # never start another spine within a spacing of this one
-        near = tree.query_ball_point(P, r=spacing)
+        # never start another spine within spine_gap spacings of this one (nor on its start face)
+        near = tree.query_ball_point(P, r=spine_gap * spacing)
         no_start[np.unique(np.concatenate([np.asarray(x, np.int64) for x in near] + [[start]]))] = True
         stats["faces_covered"] = stats.get("faces_covered", 0) + got
     stats["patches"] = len(patches)

@@ -257,3 +257,29 @@ def test_rulings_run_up_to_a_seam_but_not_across_it():
     assert near1 > 0.4 and c1 > c0 and across1 < 0.25 * h
     assert np.median(err1) < 0.5 and np.percentile(err1, 90) < 1.5
     assert across2 > 10 * h
+
+
+@pytest.mark.parametrize("gap", [1.0, 0.5])
+def test_no_spine_starts_within_the_gap_of_an_earlier_spine(gap):
+    """Every spine starts at a face centroid at least ``spine_gap`` spacings from every earlier spine;
+    a seam across the cylinder (faces with a seam edge are not traced) makes spines fail and new ones
+    start beside them.  The smaller gap starts some spines closer than one spacing."""
+    from scipy.spatial import cKDTree
+
+    V, F = rm.random_cylinder(80, 32)
+    K = angle_defect(V, F)
+    K[_seam_across(V, F, 0.05, np.pi - 0.05, 1.0)] = 0.1
+    h = float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
+    fld = RT.face_ruling_field(V, F, smoothing=1)
+    allowed = RT.curved_developable_faces(F, fld, K, 0.5 * default_dihedral_tol(V, F), 1.0, 5e-3, 1)
+    res = TS.trace_patches(V, F, allowed, fld, h, spine_gap=gap)
+    cen = cKDTree(V[F].mean(axis=1))
+    starts = []
+    for P in res.spines:
+        d, _ = cen.query(P)
+        assert d.min() < 1e-12                        # the start face's centroid is on the spine
+        starts.append(P[np.argmin(d)])
+    gaps = [cKDTree(np.vstack(res.spines[:i])).query(starts[i])[0] for i in range(1, len(starts))]
+    assert len(gaps) >= 3 and min(gaps) >= gap * h - 1e-12
+    if gap < 1:
+        assert min(gaps) < h
