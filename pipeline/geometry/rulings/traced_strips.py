@@ -343,13 +343,24 @@ def straight_extent(Q: np.ndarray, seed_at: float, rel: float, min_length: float
 
 def _links(A, B, o, ok, max_turn: float, closed: bool) -> np.ndarray:
     """``link[j]``: rulings ``j`` and ``j+1`` bound one strip — both kept, chords within ``max_turn`` of
-    each other and both rails advancing along the spine tangent ``o`` (crossing rulings do not)."""
+    each other, and neither crosses the other's line: both ends of ruling ``j+1`` lie ahead of ruling
+    ``j``'s line and both ends of ``j`` behind ``j+1``'s, ahead meaning along the spine tangent ``o``
+    made perpendicular to the ruling.  (Ends that slide along the rulings — fanning rulings, trimmed
+    ends — do not count as stepping back.)"""
     k = len(A)
     u = (B - A) / np.maximum(np.linalg.norm(B - A, axis=1, keepdims=True), 1e-300)
     nxt = (np.arange(k) + 1) % k
+    w = o - np.einsum("ij,ij->i", o, u)[:, None] * u
+    w /= np.maximum(np.linalg.norm(w, axis=1, keepdims=True), 1e-300)
+    mid = 0.5 * (A + B)
+
+    def ahead(P, j):       # signed distance of points P ahead of ruling j's line (across it, along w_j)
+        return np.einsum("ij,ij->i", P - mid[j], w[j])
+
+    j = np.arange(k)
     link = ok & ok[nxt] & (np.einsum("ij,ij->i", u, u[nxt]) >= np.cos(max_turn))
-    link &= np.einsum("ij,ij->i", A[nxt] - A, o) > 0
-    link &= np.einsum("ij,ij->i", B[nxt] - B, o) > 0
+    link &= (ahead(A[nxt], j) > 0) & (ahead(B[nxt], j) > 0)
+    link &= (ahead(A, nxt) < 0) & (ahead(B, nxt) < 0)
     if not closed:
         link[-1] = False
     return link

@@ -283,3 +283,23 @@ def test_no_spine_starts_within_the_gap_of_an_earlier_spine(gap):
     assert len(gaps) >= 3 and min(gaps) >= gap * h - 1e-12
     if gap < 1:
         assert min(gaps) < h
+
+
+def test_links_refuse_crossing_rulings_but_not_ends_sliding_along_them():
+    """Two rulings bound a strip when neither crosses the other's line.  An oblique spine tangent and
+    an end that slides back along its ruling (fanning rulings, trimmed ends) still link; rulings that
+    cross (an X), or one ending behind the other's line, do not; nor do rulings turning past the limit."""
+    o = np.tile(np.array([1.0, 0.5, 0.0]) / np.sqrt(1.25), (2, 1))
+    ok = np.ones(2, bool)
+
+    def link(A1, B1, max_turn=np.radians(30.0)):
+        A = np.array([[0.0, 0.0, 0.0], A1])
+        B = np.array([[0.0, 1.0, 0.0], B1])
+        return bool(TS._links(A, B, o, ok, max_turn, closed=False)[0])
+
+    assert link([0.05, -0.3, 0.0], [0.08, 1.0, 0.0])          # rail A steps back along o, not across
+    assert link([0.1, 0.0, 0.0], [0.1, 1.0, 0.0])
+    assert not link([0.1, 0.0, 0.0], [-0.1, 1.0, 0.0])        # an X: ruling 2 crosses ruling 1
+    assert not link([-0.05, 0.0, 0.0], [-0.05, 1.0, 0.0])     # behind
+    assert not link([0.1, 0.0, 0.0], [0.7, 1.0, 0.0])         # turned by 31°
+    assert link([0.1, 0.0, 0.0], [0.7, 1.0, 0.0], np.radians(35.0))
