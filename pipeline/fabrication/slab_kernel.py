@@ -15,10 +15,10 @@ import math
 
 import numpy as np
 
-from pipeline.geometry.developable.kernels import _jit
+from pipeline.geometry.core.compiled import compiled
 
 
-@_jit
+@compiled
 def pair_axis_distances(tip, axis, length, T, si, fi):
     """``(k,)``: the smallest distance from the axis line ``tip[si] + t axis[si]`` (unit ``axis``) to
     the points of triangle ``T[fi] (3,3)`` with ``0 <= t <= length[si]``; ``inf`` when the triangle

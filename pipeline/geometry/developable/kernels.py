@@ -25,40 +25,17 @@ cosines (:func:`corner_sin_cos`).
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
-from numba import njit
+
+from pipeline.geometry.core.compiled import compiled
 
 # Cyclic Jacobi stops after the first sweep that finds every off-diagonal entry negligible (adding it
 # to either diagonal entry it couples changes nothing in floating point), or after this many sweeps.
 _JACOBI_MAX_SWEEPS = 30
 
 
-_uncached: list[str] = []  # set once the cache was found unavailable (one warning per process)
-
-
-def _jit(fn):
-    """Compile ``fn`` with numba: on-disk cache, numpy's division semantics (x/0 gives inf or NaN,
-    as in the numpy code these loops replace, instead of raising).  Where numba finds no writable
-    cache directory (neither the package's ``__pycache__`` nor the user cache nor
-    ``NUMBA_CACHE_DIR``) it is compiled in memory, once per process, with a warning."""
-    try:
-        return njit(cache=True, error_model="numpy")(fn)
-    except RuntimeError as exc:  # numba: "cannot cache function ...: no locator available"
-        if _uncached:
-            return njit(error_model="numpy")(fn)
-        _uncached.append(fn.__name__)
-        warnings.warn(
-            f"numba cannot cache the energy kernels ({exc}); they are compiled in every process "
-            "(5-15 s). Set NUMBA_CACHE_DIR to a writable directory.",
-            RuntimeWarning,
-            stacklevel=2,
-        )
-        return njit(error_model="numpy")(fn)
-
-
-@_jit
+@compiled
 def face_geometry(V, F, with_angles):
     """Per-face edge vectors, normals and corner angles of the triangles ``F (m,3)`` on ``V (n,3)``.
 
@@ -101,7 +78,7 @@ def face_geometry(V, F, with_angles):
     return Ec, cross, dbl, N, theta, L2
 
 
-@_jit
+@compiled
 def backprop(F, n, Ec, dbl, N, L2, gN, gtheta, garea, use_gN, use_gtheta, use_garea):
     """Vertex gradient ``(n,3)`` from face adjoints (the reverse pass of :func:`.energies._backprop`).
 
@@ -158,7 +135,7 @@ def backprop(F, n, Ec, dbl, N, L2, gN, gtheta, garea, use_gN, use_gtheta, use_ga
     return out
 
 
-@_jit
+@compiled
 def smallest_eigenpair3(a00, a01, a02, a11, a12, a22, X):
     """Smallest eigenvalue of the symmetric 3×3 matrix with upper entries ``a..`` and its unit
     eigenvector, written to ``X (3,)``; returns the eigenvalue.
@@ -224,7 +201,7 @@ def smallest_eigenpair3(a00, a01, a02, a11, a12, a22, X):
     return A[j, j]
 
 
-@_jit
+@compiled
 def smallest_eigenpairs3(A):
     """``(λ (k,), U (k,3))``: the smallest eigenvalue of each symmetric matrix of ``A (k,3,3)`` and
     its unit eigenvector (:func:`smallest_eigenpair3`; the upper triangle is read)."""
@@ -238,14 +215,14 @@ def smallest_eigenpairs3(A):
     return lam, out
 
 
-@_jit
+@compiled
 def smallest_eigenvectors3(A):
     """Unit eigenvectors ``(k,3)`` of the smallest eigenvalues of the symmetric matrices ``A (k,3,3)``
     (the vectors of :func:`smallest_eigenpairs3`)."""
     return smallest_eigenpairs3(A)[1]
 
 
-@_jit
+@compiled
 def cov_adjoints(n, active, cidx, cv, theta, N):
     """Covariance energy (7.4)–(7.5) per vertex and its face adjoints.
 
@@ -297,7 +274,7 @@ def cov_adjoints(n, active, cidx, cv, theta, N):
     return E, gN, gtheta
 
 
-@_jit
+@compiled
 def cov_max_search(N, faces, sdiff_a, sdiff_b, sdiff_s, tri, tri_ib, tri_ic, tol):
     """The minimising candidate of (7.8) for each star of one valence group.
 
@@ -374,7 +351,7 @@ def cov_max_search(N, faces, sdiff_a, sdiff_b, sdiff_s, tri, tri_ib, tri_ic, tol
     return t_out, phi_out
 
 
-@_jit
+@compiled
 def log_map(n, F, cidx, cv, N, cross, theta, angle_weighted, small_sin):
     """The log map of the enhanced energies (see :class:`.energies._LogMap`).
 
@@ -467,7 +444,7 @@ def log_map(n, F, cidx, cv, N, cross, theta, angle_weighted, small_sin):
     return normM, Nv, e1, e2, Nf, Nvc, cc, W, ratio, kappa, Nt, p1, p2
 
 
-@_jit
+@compiled
 def log_map_backprop(n, F, cidx, cv, N, theta, normM, Nv, Nf, Nvc, cc, W, ratio, kappa,
                      gNt, gNv, angle_weighted):
     """Adjoints of the log map (see :meth:`.energies._LogMap.backprop`).
@@ -529,7 +506,7 @@ def log_map_backprop(n, F, cidx, cv, N, theta, normM, Nv, Nf, Nvc, cc, W, ratio,
     return gN, garea, gtheta
 
 
-@_jit
+@compiled
 def cov_enhanced_adjoints(n, active, cidx, cv, theta, p1, p2, e1, e2):
     """Enhanced covariance energy (7.6) per vertex and its log-map adjoints.
 
@@ -573,7 +550,7 @@ def cov_enhanced_adjoints(n, active, cidx, cv, theta, p1, p2, e1, e2):
     return E, gNt, gtheta
 
 
-@_jit
+@compiled
 def _add_row_block_gram(blocks, cols, w, x, out):
     """``out += Jᵀ (w ∘ (J x))`` for a matrix J whose row i has nine entries ``blocks[i] (9,)`` in
     the columns ``cols[i, a] + d`` (a, d = 0..2: three vertices' three coordinates, in that order;
@@ -595,7 +572,7 @@ def _add_row_block_gram(blocks, cols, w, x, out):
             out[c + 2] += blocks[i, 3 * a + 2] * t
 
 
-@_jit
+@compiled
 def _add_csr_gram(data, indices, indptr, x, out):
     """``out += Jᵀ (J x)`` for the CSR matrix ``J = (data, indices, indptr)`` (unsigned indices),
     row by row in storage order: the same bits as ``J.T @ (J @ x)`` in scipy."""
@@ -607,7 +584,7 @@ def _add_csr_gram(data, indices, indptr, x, out):
             out[indices[k]] += data[k] * t
 
 
-@_jit
+@compiled
 def normal_matvec(blocks, cols, w, Kd, Ki, Kp, rho, H, damping, x):
     """The hinge finish's damped Gauss–Newton product ``y = (JᵀWJ + ρ J_KᵀJ_K + H_pull + μ I) x``
     in one call, without the temporaries of four scipy products.
@@ -636,7 +613,7 @@ def normal_matvec(blocks, cols, w, Kd, Ki, Kp, rho, H, damping, x):
         y[c] = y[c] + damping * x[c]
     return y
 
-@_jit
+@compiled
 def area_normal_moments(F, N, area, n):
     """``(n,3,3)``: ``M_v = Σ_{f∋v} A_f N_f N_fᵀ / max(Σ_{f∋v} A_f, 1e-300)`` (the area-weighted
     normal second moment of :func:`pipeline.geometry.core.quantities.vertex_normal_moments`) for
@@ -661,7 +638,7 @@ def area_normal_moments(F, N, area, n):
     return M
 
 
-@_jit
+@compiled
 def defect_jacobian_values(Gj, Gk, slot, nslots):
     """``(nslots,)``: the entries of the angle defects' sparse Jacobian ∂K/∂x, summed into the
     pattern slots ``slot`` of :class:`~pipeline.geometry.developable.defect.DefectJacobian`.
@@ -688,7 +665,7 @@ def defect_jacobian_values(Gj, Gk, slot, nslots):
     return data
 
 
-@_jit
+@compiled
 def triangle_frames(X, F):
     """Per face of ``F (m,3)`` on ``X (n,3)``: ``e1 = x_b − x_a``, ``e2 = x_c − x_a`` (each
     ``(m,3)``), ``|n_f|`` clipped below at 1e-300 (``(m,)``, n_f = e1 × e2) and the unit normal
@@ -712,7 +689,7 @@ def triangle_frames(X, F):
     return e1, e2, N, length
 
 
-@_jit
+@compiled
 def star_plane_rows(F, active, U, e1, e2, N, length):
     """The rows of the hinge residuals r_vf = u_v·N_f of :func:`~.hinge.star_plane_residuals`, one
     per corner (f, v) of ``F (m,3)`` (in ``F.ravel()`` order) whose vertex is ``active (n,)``.
@@ -761,7 +738,7 @@ def star_plane_rows(F, active, U, e1, e2, N, length):
     return r, w, blocks, cols
 
 
-@_jit
+@compiled
 def corner_angle_gradient_blocks(X, F):
     """The corner-angle gradients (C.3) ``(Gj, Gk)``, each ``(m,3,3)``, of
     :func:`pipeline.geometry.developable.defect.corner_angle_gradients`:
@@ -800,7 +777,7 @@ def corner_angle_gradient_blocks(X, F):
     return Gj, Gk
 
 
-@_jit
+@compiled
 def weighted_column_sums_of_squares(data, indices, indptr, w, ncols):
     """``(ncols,)``: Σ_r w_r J_rc² for the CSR matrix ``J = (data, indices, indptr)`` and row
     weights ``w`` (empty: all ones), the diagonal of JᵀWJ; each term ``J_rc² · w_r``, added in
@@ -817,7 +794,7 @@ def weighted_column_sums_of_squares(data, indices, indptr, w, ncols):
     return out
 
 
-@_jit
+@compiled
 def corner_sin_cos(X, F):
     """``(s, c)``, each ``(m,3)``: ``|u × w|`` and ``u · w`` for the edges ``u, w`` leaving corner i
     of each face (towards corners i+1 and i+2), the arguments of the corner angles

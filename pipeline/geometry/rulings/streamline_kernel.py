@@ -15,10 +15,10 @@ import math
 
 import numpy as np
 
-from pipeline.geometry.developable.kernels import _jit
+from pipeline.geometry.core.compiled import compiled
 
 
-@_jit
+@compiled
 def _grow(P, S, n):
     """``P (cap,3)`` and ``S (cap,)`` with room for ``n`` rows (capacity doubled when full)."""
     if n < P.shape[0]:
@@ -30,7 +30,7 @@ def _grow(P, S, n):
     return P2, S2
 
 
-@_jit
+@compiled
 def walk_faces(F, X, G, adj, E, W, field, use_field, allowed, f0, b0, d0, cos_turn, max_length, max_steps):
     """Trace every seed ``(f0[t], b0[t], d0[t])`` over the faces (module docstring).
 

@@ -129,13 +129,15 @@ def test_kernels_compile_in_memory_when_no_cache_directory_is_writable(monkeypat
     compile without the cache, with one warning per process."""
     import numba
 
+    from pipeline.geometry.core import compiled as C
+
     def njit(**kw):
         if kw.get("cache"):
             raise RuntimeError("cannot cache function 'f': no locator available for file 'x.py'")
         return numba.njit(**kw)
 
-    monkeypatch.setattr(K, "njit", njit)
-    monkeypatch.setattr(K, "_uncached", [])
+    monkeypatch.setattr(C, "njit", njit)
+    monkeypatch.setattr(C, "_uncached", [])
 
     def f(x):
         return x / 0.0
@@ -144,6 +146,6 @@ def test_kernels_compile_in_memory_when_no_cache_directory_is_writable(monkeypat
         return 2.0 * x
 
     with pytest.warns(RuntimeWarning, match="NUMBA_CACHE_DIR") as record:
-        jf, jg = K._jit(f), K._jit(g)
+        jf, jg = C.compiled(f), C.compiled(g)
     assert len(record) == 1
     assert jf(1.0) == np.inf and jg(3.0) == 6.0  # numpy's division semantics kept
