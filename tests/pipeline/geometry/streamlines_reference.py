@@ -36,23 +36,10 @@ def _unfold_heading(frame: MeshFrame, f: np.ndarray, g: np.ndarray, exit_corner:
 
 
 def trace_streamlines_numpy(frame: MeshFrame, field: np.ndarray | None, allowed: np.ndarray, faces0: np.ndarray,
-                      bary0: np.ndarray, dir0: np.ndarray, max_turn: float = np.radians(25.0),
-                      max_length: float = np.inf, max_steps: int = 5000) -> Streamlines:
-    """Streamlines of the line field ``field (m,3)`` from ``len(faces0)`` seeds at once.
-
-    A trace at barycentric point ``b`` of face ``f`` moves in direction ``d`` = the field of ``f``
-    with the sign of the current heading, exits where a barycentric coordinate reaches zero
-    (``t = min_i −b_i / (∇λ_i·d)`` over ``∇λ_i·d < 0``) and continues in the face across that edge.
-    It stops on the mesh boundary, on reaching a face outside ``allowed``, when the field turns by more
-    than ``max_turn`` from one face to the next, or at the step/length limit.  If the field of the new
-    face points straight back through the entry edge (a field parallel to that edge), the previous
-    heading is kept for that step.  Each iteration advances every live trace by one face; the Python
-    loop runs over steps (at most ``max_steps``), never over traces.
-
-    ``field=None`` traces *straightest geodesics* instead (Polthier & Schmies): the heading is carried
-    across each edge by unfolding the two faces about it (the angle with the edge is kept), so on a
-    developable surface the trace is a straight line of the development.
-    """
+                            bary0: np.ndarray, dir0: np.ndarray, max_turn: float = np.radians(25.0),
+                            max_length: float = np.inf, max_steps: int = 5000) -> Streamlines:
+    """:func:`pipeline.geometry.rulings.tracing.trace_streamlines` (same arguments, same result) with
+    every live trace advanced by one face per numpy step: the loop runs over steps, never over traces."""
     F, X, G, adj = frame.F, frame.X, frame.G, frame.adj
     f = np.asarray(faces0, np.int64).copy()
     b = np.asarray(bary0, float).copy()
