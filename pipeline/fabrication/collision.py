@@ -32,7 +32,6 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 
-
 def segment_point_distance(P: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """Distance from ``P[i]`` to the segment ``[A[i], B[i]]`` (all ``(k, 3)``); a zero-length segment is
     its point."""

@@ -97,7 +97,6 @@ def walk_faces(F, X, G, adj, E, W, field, use_field, allowed, f0, b0, d0, cos_tu
                 reason[t] = 2
                 break
             step = max(step, 0.0)
-            s = 0.0
             for i in range(3):
                 nb[i] = max(b[i] + step * rate[i], 0.0)
             nb[ex] = 0.0
