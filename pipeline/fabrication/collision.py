@@ -12,12 +12,11 @@ polygon projected onto the plane across the axis, where the distance to the line
 the origin: zero when the origin is inside the (convex) projected polygon, else the nearest of its
 edges.
 
-Candidate triangles come from a sphere tree (:class:`TriangleSpheres`): every triangle's bounding
-ball (centroid, largest centroid-to-corner distance), grouped in size classes of a factor two with one
-k-d tree of centroids per class; the axis segment is sampled at a spacing of the reach, and the
-centroids near the samples are fetched per class with one sparse distance query, then pruned exactly
-(ball against segment); the distances of the (position, triangle) pairs are one compiled loop
-(:mod:`pipeline.fabrication.slab_kernel`).
+Candidate triangles come from their bounding balls (:class:`TriangleSpheres`: centroid, largest
+centroid-to-corner distance), grouped in size classes of a factor two with one uniform grid of
+centroids per class; each axis segment visits the grid cells near it once and keeps the balls within
+the reach (:mod:`pipeline.fabrication.ball_grid`); the distances of the (position, triangle) pairs
+are one compiled loop (:mod:`pipeline.fabrication.slab_kernel`).
 
 Where the model enters is reported too (:class:`Penetration`): the position's own patch (the mesh
 bulging past the straight ruling), the patch's surroundings (triangles joined to the patch through
@@ -29,22 +28,12 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from scipy.spatial import cKDTree
-
-
-def segment_point_distance(P: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Distance from ``P[i]`` to the segment ``[A[i], B[i]]`` (all ``(k, 3)``); a zero-length segment is
-    its point."""
-    d = B - A
-    dd = np.einsum("ij,ij->i", d, d)
-    t = np.einsum("ij,ij->i", P - A, d) / np.where(dd > 0, dd, 1.0)
-    t = np.clip(np.where(dd > 0, t, 0.0), 0.0, 1.0)
-    return np.linalg.norm(P - A - t[:, None] * d, axis=1)
 
 
 class TriangleSpheres:
-    """Bounding balls of the triangles ``V[F]`` in size classes, one centroid k-d tree per class: the
-    candidate search of :func:`cutter_penetration`."""
+    """Bounding balls of the triangles ``V[F]`` in size classes of a factor two, each binned in a
+    uniform grid (:class:`~pipeline.fabrication.ball_grid.BallGrid`, one per class and reach, built
+    when first asked for): the candidate search of :func:`cutter_penetration`."""
 
     def __init__(self, V: np.ndarray, F: np.ndarray):
         T = np.asarray(V, float)[np.asarray(F, np.int64)]
@@ -53,8 +42,17 @@ class TriangleSpheres:
         self.radii = np.linalg.norm(T - self.centers[:, None, :], axis=2).max(axis=1)
         rmax = max(float(self.radii.max(initial=0.0)), 1e-300)
         cls = np.floor(np.log2(np.maximum(self.radii, rmax * 1e-6) / rmax)).astype(np.int64)
-        self.classes = [(idx, cKDTree(self.centers[idx]), float(self.radii[idx].max()))
-                        for idx in (np.flatnonzero(cls == c) for c in np.unique(cls))]
+        self.classes = [idx for idx in (np.flatnonzero(cls == c) for c in np.unique(cls))]
+        self._grids: dict = {}
+
+    def _grid(self, c: int, reach: float):
+        from pipeline.fabrication.ball_grid import BallGrid
+
+        key = (c, reach)
+        if key not in self._grids:
+            idx = self.classes[c]
+            self._grids[key] = BallGrid(self.centers[idx], self.radii[idx], reach + float(self.radii[idx].max()))
+        return self._grids[key]
 
     def near_segments(self, P0: np.ndarray, P1: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
         """``(segment, triangle)`` index pairs, sorted, of the triangles whose bounding ball comes within
@@ -63,25 +61,13 @@ class TriangleSpheres:
         P0, P1 = np.asarray(P0, float), np.asarray(P1, float)
         if not len(P0) or not len(self.T):
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        h = max(float(reach), 1e-12)
-        L = np.linalg.norm(P1 - P0, axis=1)
-        n = np.ceil(L / h).astype(np.int64) + 1                 # samples per segment, spacing <= h
-        seg = np.repeat(np.arange(len(P0)), n)
-        first = np.repeat(np.cumsum(n) - n, n)
-        s = (np.arange(len(seg)) - first) / np.maximum(n[seg] - 1, 1)
-        S = P0[seg] + s[:, None] * (P1 - P0)[seg]
-        stree = cKDTree(S)
-        pairs = []
-        for idx, tree, rcls in self.classes:
-            m = stree.sparse_distance_matrix(tree, reach + rcls + 0.5 * h, output_type="ndarray")
-            if len(m):
-                pairs.append(seg[m["i"]] * len(self.T) + idx[m["j"]])
-        if not pairs:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        key = np.unique(np.concatenate(pairs))
-        si, fi = key // len(self.T), key % len(self.T)
-        keep = segment_point_distance(self.centers[fi], P0[si], P1[si]) - self.radii[fi] <= reach
-        return si[keep], fi[keep]
+        reach = max(float(reach), 1e-12)
+        keys = []
+        for c, idx in enumerate(self.classes):
+            si, bi = self._grid(c, reach).near(P0, P1, reach)
+            keys.append(si * len(self.T) + idx[bi])
+        key = np.sort(np.concatenate(keys))
+        return key // len(self.T), key % len(self.T)
 
 
 def axis_distance_in_slab(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, T: np.ndarray) -> np.ndarray:

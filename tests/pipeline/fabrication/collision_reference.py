@@ -1,7 +1,10 @@
-"""The numpy (vectorised over pairs) slab distance that :mod:`pipeline.fabrication.slab_kernel` replaced
-with a compiled loop over pairs: kept as an independent reference for the tests."""
+"""The numpy versions that compiled loops replaced, kept as independent references for the tests: the
+slab distance (vectorised over pairs; :mod:`pipeline.fabrication.slab_kernel`) and the candidate search
+of a k-d tree of centroids per size class against samples of the segments
+(:mod:`pipeline.fabrication.ball_grid`)."""
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 
 def slab_polygons(tip: np.ndarray, axis: np.ndarray, length: np.ndarray, T: np.ndarray):
@@ -53,3 +56,41 @@ def axis_distance_in_slab_numpy(tip: np.ndarray, axis: np.ndarray, length: np.nd
     area = np.abs(np.where(edge, turn, 0.0).sum(axis=1))
     inside = (n >= 3) & (pos | neg) & (area > 1e-9 * scale)
     return np.where(inside, 0.0, dmin)
+
+
+def segment_point_distance(P: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Distance from ``P[i]`` to the segment ``[A[i], B[i]]`` (all ``(k, 3)``); a zero-length segment is
+    its point."""
+    d = B - A
+    dd = np.einsum("ij,ij->i", d, d)
+    t = np.einsum("ij,ij->i", P - A, d) / np.where(dd > 0, dd, 1.0)
+    t = np.clip(np.where(dd > 0, t, 0.0), 0.0, 1.0)
+    return np.linalg.norm(P - A - t[:, None] * d, axis=1)
+
+
+def near_segments_kdtree(spheres, P0: np.ndarray, P1: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """``TriangleSpheres.near_segments`` by sampling each segment at the reach and querying a k-d tree
+    of centroids per size class (``spheres.classes``), the duplicates removed by ``np.unique``."""
+    P0, P1 = np.asarray(P0, float), np.asarray(P1, float)
+    if not len(P0) or not len(spheres.T):
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    h = max(float(reach), 1e-12)
+    L = np.linalg.norm(P1 - P0, axis=1)
+    n = np.ceil(L / h).astype(np.int64) + 1                 # samples per segment, spacing <= h
+    seg = np.repeat(np.arange(len(P0)), n)
+    first = np.repeat(np.cumsum(n) - n, n)
+    s = (np.arange(len(seg)) - first) / np.maximum(n[seg] - 1, 1)
+    S = P0[seg] + s[:, None] * (P1 - P0)[seg]
+    stree = cKDTree(S)
+    pairs = []
+    for idx in spheres.classes:
+        m = stree.sparse_distance_matrix(cKDTree(spheres.centers[idx]), reach + float(spheres.radii[idx].max()) + 0.5 * h,
+                                         output_type="ndarray")
+        if len(m):
+            pairs.append(seg[m["i"]] * len(spheres.T) + idx[m["j"]])
+    if not pairs:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    key = np.unique(np.concatenate(pairs))
+    si, fi = key // len(spheres.T), key % len(spheres.T)
+    keep = segment_point_distance(spheres.centers[fi], P0[si], P1[si]) - spheres.radii[fi] <= reach
+    return si[keep], fi[keep]

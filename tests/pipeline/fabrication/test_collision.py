@@ -62,6 +62,40 @@ def test_compiled_slab_distance_matches_the_numpy_reference():
     assert (d == 0).sum() > 100 and np.isinf(d).sum() > 100
 
 
+def test_grid_candidates_match_the_kdtree_search():
+    """The grid search finds exactly the (segment, triangle) pairs of the k-d tree search it replaced
+    (tests/pipeline/fabrication/collision_reference.py), sorted: on a bumpy sphere with triangles of
+    very different sizes, short and long segments, segments of zero length, at three reaches.  A pair
+    may differ only where the ball lies within rounding of the reach."""
+    from scipy.spatial import ConvexHull
+
+    from tests.pipeline.fabrication.collision_reference import near_segments_kdtree, segment_point_distance
+
+    rng = np.random.default_rng(7)
+    P = rng.normal(size=(600, 3))
+    P /= np.linalg.norm(P, axis=1, keepdims=True)
+    P[:60] *= 1.3
+    F = ConvexHull(P).simplices
+    spheres = TriangleSpheres(P, F)
+    assert len(spheres.classes) >= 3
+    A = rng.uniform(-1.6, 1.6, size=(300, 3))
+    D = rng.normal(size=(300, 3))
+    B = A + rng.uniform(0, 3.0, (300, 1)) * D / np.linalg.norm(D, axis=1, keepdims=True)
+    B[:20] = A[:20]
+    for reach in (0.01, 0.15, 0.6):
+        si, fi = spheres.near_segments(A, B, reach)
+        key = si * len(F) + fi
+        assert np.all(np.diff(key) > 0)
+        sj, fj = near_segments_kdtree(spheres, A, B, reach)
+        got, want = set(key.tolist()), set((sj * len(F) + fj).tolist())
+        odd = np.array(sorted(got ^ want), dtype=np.int64)
+        if len(odd):
+            s, f = odd // len(F), odd % len(F)
+            gap = segment_point_distance(spheres.centers[f], A[s], B[s]) - spheres.radii[f] - reach
+            assert np.abs(gap).max() < 1e-12
+        assert len(want) > 100 and len(odd) <= 2
+
+
 def test_slab_distance_cases():
     tip, axis, L = np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), np.array([2.0])
     pierced = np.array([[[-1, -1, 1.0], [2, -1, 1.0], [-1, 2, 1.0]]])
