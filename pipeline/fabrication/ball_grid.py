@@ -19,14 +19,16 @@ MAX_CELLS = 1 << 22   # the grid's cell count is capped (cells grow) so its tabl
 
 
 class BallGrid:
-    """Balls ``(centers (k,3), radii (k,))`` binned by centre in a uniform grid of cell size ``cell``
-    (at least the largest radius; enlarged while the grid would have more than ``MAX_CELLS`` cells)."""
+    """Balls ``(centers (k,3), radii (k,))`` binned by centre in a uniform grid for queries at ``reach``:
+    cells of ``reach`` + the largest radius (enlarged while the grid would have more than ``MAX_CELLS``
+    cells)."""
 
-    def __init__(self, centers: np.ndarray, radii: np.ndarray, cell: float):
+    def __init__(self, centers: np.ndarray, radii: np.ndarray, reach: float):
         self.centers = np.ascontiguousarray(centers, dtype=float)
         self.radii = np.ascontiguousarray(radii, dtype=float)
         lo, hi = self.centers.min(axis=0), self.centers.max(axis=0)
-        cell = max(float(cell), float(self.radii.max(initial=0.0)), 1e-12)
+        self.rmax = float(self.radii.max(initial=0.0))
+        cell = max(float(reach) + self.rmax, 1e-12)
         while True:
             dims = np.floor((hi - lo) / cell).astype(np.int64) + 1
             if int(np.prod(dims)) <= MAX_CELLS:
@@ -38,7 +40,6 @@ class BallGrid:
         self.items = order.astype(np.int64)
         self.ptr = np.searchsorted(cid[order], np.arange(int(np.prod(dims)) + 1)).astype(np.int64)
         self.origin, self.cell, self.dims = lo, cell, dims
-        self.rmax = float(self.radii.max(initial=0.0))
 
     def near(self, P0: np.ndarray, P1: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
         """``(segment, ball)`` index pairs (grouped by segment, balls ascending within a segment) of the

@@ -42,7 +42,7 @@ class TriangleSpheres:
         self.radii = np.linalg.norm(T - self.centers[:, None, :], axis=2).max(axis=1)
         rmax = max(float(self.radii.max(initial=0.0)), 1e-300)
         cls = np.floor(np.log2(np.maximum(self.radii, rmax * 1e-6) / rmax)).astype(np.int64)
-        self.classes = [idx for idx in (np.flatnonzero(cls == c) for c in np.unique(cls))]
+        self.classes = [np.flatnonzero(cls == c) for c in np.unique(cls)]
         self._grids: dict = {}
 
     def _grid(self, c: int, reach: float):
@@ -51,7 +51,7 @@ class TriangleSpheres:
         key = (c, reach)
         if key not in self._grids:
             idx = self.classes[c]
-            self._grids[key] = BallGrid(self.centers[idx], self.radii[idx], reach + float(self.radii[idx].max()))
+            self._grids[key] = BallGrid(self.centers[idx], self.radii[idx], reach)
         return self._grids[key]
 
     def near_segments(self, P0: np.ndarray, P1: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:

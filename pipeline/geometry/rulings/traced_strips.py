@@ -261,8 +261,9 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
                 straight = np.array([line_distance(polys[j], mid[j], u[j]) for j in range(k)])
                 polys = [np.stack([A[j], B[j]]) for j in range(k)]
                 link = _links(A, B, o, ok, max_ruling_turn, closed)
-            stats["strips_twisted"] += int((link & (strip_normal_angle(A, B, closed) > max_strip_twist)).sum())
-            link &= strip_normal_angle(A, B, closed) <= max_strip_twist
+            twist = strip_normal_angle(A, B, closed)
+            stats["strips_twisted"] += int((link & (twist > max_strip_twist)).sum())
+            link &= twist <= max_strip_twist
             off = link & (strip_mesh_distance(mesh_distance, A, B) > max_strip_deviation)
             stats["strips_off_surface"] += int(off.sum())
             link &= ~off
