@@ -10,6 +10,7 @@ from pipeline.geometry.core.distance import MeshDistance
 from pipeline.geometry.core.topology import unique_edges
 from pipeline.geometry.rulings.planarize import strip_quad_points
 from pipeline.geometry.rulings.traced_strips import quad_mesh_distance
+from pipeline.geometry.rulings.strip_tables import DEVIATION_GRID
 from stages import strips
 from tests import ruled_meshes as rm
 
@@ -209,7 +210,7 @@ def test_real_develop_output(tmp_path, spot_developed):
     V, F, a = spot_developed.V, spot_developed.F, art.arrays
     limit = 0.25 * np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean()
     _, X, quads = strip_quad_points(a)
-    again = quad_mesh_distance(MeshDistance(V, F), X[quads], samples=9)
+    again = quad_mesh_distance(MeshDistance(V, F), X[quads], samples=DEVIATION_GRID)
     assert np.array_equal(again, a["strip_deviation"]) and again.max() <= limit
     assert m["strip_deviation_max"] == again.max() and m["strips"] == len(quads)
     D = art.arrays["ruling_direction"]

@@ -36,6 +36,12 @@ class StripTables:
     metrics: dict
     info: dict
 
+# The final strip check samples each quad on a 13 x 13 grid: it holds the 7 x 7 points at which the
+# milling stage measures a linear span (ruled_surface.deviation_from_surface: parameters k/6), so
+# no kept strip can measure farther there (a 9 x 9 grid let spot's strips through at 0.295 mm that
+# the milling stage measured at 0.317 mm).
+DEVIATION_GRID = 13
+
 
 def _traced_list(traced) -> list:
     return traced.patches if traced is not None else []
@@ -254,7 +260,6 @@ def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
     areas = face_areas(V, F)
     total = max(float(areas.sum()), 1e-300)
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
-    tp = _traced_list(traced)
     arrays = ruling_table(V, d, traced)
     ke, k = len(d.rulings), len(arrays["ruling_length"])
     k_t = k - ke
@@ -268,7 +273,7 @@ def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
     _, X, quads = strip_quad_points(arrays)
     if planarize_move is None:
         planar = quad_planarity_metrics(X, quads)
-    arrays["strip_deviation"] = quad_mesh_distance(MeshDistance(V, F), X[quads], samples=9)
+    arrays["strip_deviation"] = quad_mesh_distance(MeshDistance(V, F), X[quads], samples=DEVIATION_GRID)
     keep = (arrays["strip_deviation"] <= max_deviation if max_deviation is not None
             else np.ones(len(quads), dtype=bool))
     if not keep.all():

@@ -416,7 +416,7 @@ def quad_mesh_distance(mesh_distance, Q: np.ndarray, samples: int = 5) -> np.nda
     return dist.reshape(len(Q), -1).max(axis=1)
 
 
-def strip_mesh_distance(mesh_distance, A: np.ndarray, B: np.ndarray, samples: int = 5) -> np.ndarray:
+def strip_mesh_distance(mesh_distance, A: np.ndarray, B: np.ndarray, samples: int = 9) -> np.ndarray:
     """``(k,)`` :func:`quad_mesh_distance` of the strips between rulings ``j`` and ``j+1`` (the last strip
     wrapping round to ruling 0).  The rulings' ends lie on the mesh; this catches strips whose middle
     bridges a seam or a bulge."""

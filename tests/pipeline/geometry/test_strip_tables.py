@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from pipeline.geometry.core.distance import MeshDistance, closest_points_on_triangles
 from pipeline.geometry.rulings.planarize import patch_quads, shared_end_points
-from pipeline.geometry.rulings.strip_tables import quad_areas, without_strips
+from pipeline.geometry.rulings.strip_tables import DEVIATION_GRID, quad_areas, without_strips
 from pipeline.geometry.rulings.traced_strips import quad_mesh_distance, strip_mesh_distance
 
 
@@ -46,7 +46,28 @@ def test_quad_mesh_distance_matches_trimesh_and_is_exact_on_a_lifted_plane():
     A, B = flat[:, 0], flat[:, 1]
     nxt = (np.arange(len(A)) + 1) % len(A)
     md = MeshDistance(V, F)
-    assert np.array_equal(strip_mesh_distance(md, A, B), quad_mesh_distance(md, np.stack([A, B, B[nxt], A[nxt]], 1)))
+    assert np.array_equal(strip_mesh_distance(md, A, B, samples=7),
+                          quad_mesh_distance(md, np.stack([A, B, B[nxt], A[nxt]], 1), samples=7))
+
+
+def test_final_strip_check_bounds_the_milling_deviation_of_linear_spans():
+    """The strips stage keeps a strip only if its quad grid is within the limit; the milling stage
+    measures the degree-1 surface through the same rulings at its own sample points.  Those lie on the
+    strip grid, so the milling deviation of every span is at most the strip deviation."""
+    from pipeline.fabrication.ruled_surface import deviation_from_surface, fit_ruled_patch
+
+    V, F = _height_field(48)
+    V[:, 2] = 0.02 * np.sin(40 * V[:, 0]) * np.cos(30 * V[:, 1])      # bumps finer than a strip
+    md = MeshDistance(V, F)
+    rng = np.random.default_rng(7)
+    s = np.linspace(0.1, 0.9, 9)
+    A = np.column_stack([s, 0.15 + 0.05 * rng.random(9), 0.05 * rng.normal(size=9)])
+    B = np.column_stack([s + 0.05 * rng.normal(size=9), 0.85 - 0.05 * rng.random(9), 0.05 * rng.normal(size=9)])
+    milled = deviation_from_surface(fit_ruled_patch(A, B, degree=1), md)
+    strips = quad_mesh_distance(md, np.stack([A[:-1], B[:-1], B[1:], A[1:]], axis=1), samples=DEVIATION_GRID)
+    assert np.all(milled <= strips + 1e-12)
+    # the coarser grid the check used before misses some of them (the reason for the finer one)
+    assert np.any(milled > quad_mesh_distance(md, np.stack([A[:-1], B[:-1], B[1:], A[1:]], axis=1), samples=9) + 1e-9)
 
 
 def _patches():
