@@ -103,15 +103,19 @@ def nest_case() -> list[dict]:
     parts = [Point(0, 0).buffer(r).difference(Point(0.5 * r, 0).buffer(0.6 * r)) for r in rng.uniform(10, 45, 60)]
     area = sum(p.area for p in parts)
     records = []
-    for method in ("spyrrow", "bottom_left", "shelf"):
+    from stages.sheets import Nesting
+
+    grow = Nesting().grow_solves
+    for method, grow_solves in (("spyrrow", grow), ("spyrrow", 0), ("bottom_left", 0), ("shelf", 0)):
         t0 = time.perf_counter()
-        place, sizes, info = nesting.nested_layout(parts, {}, 210, 297, 10, 2, rotations=4, method=method)
+        place, sizes, info = nesting.nested_layout(parts, {}, 210, 297, 10, 2, rotations=4, method=method,
+                                                   grow_solves=grow_solves)
         dt = time.perf_counter() - t0
         pl = [place[i] for i in range(len(parts))]
         ok = not nesting.validate(parts, pl, 210, 297, 10, 2)
         n = len(sizes)
         per = [sum(parts[i].area for i in place if place[i].sheet == s) / (210 * 297) for s in range(n)]
-        name = f"nest {method.replace('_', '-')}"
+        name = f"nest {method.replace('_', '-')}" + (" without growing" if method == "spyrrow" and not grow_solves else "")
         print(f"{name:26s} parts {len(parts):4d}  sheets {n:2d}  util {100 * area / (n * 210 * 297):5.1f} % "
               f"({' '.join(f'{100 * u:.1f}' for u in per)})  valid {ok}  {info['nester']}  {dt:6.2f} s", flush=True)
         records.append({"case": name, "parts": len(parts), "sheets": n, "utilisation": area / (n * 210 * 297),

@@ -101,6 +101,9 @@ class Nesting(StageConfig):
     seed: int = Field(0, ge=0, description="sparrow's random seed")
     free_rotation: bool = Field(True, description="with rotation: sparrow may turn the parts by any angle; "
                                 "false: only by the `rotations` turns the bottom-left placer tries")
+    grow_solves: int = Field(4, ge=0, description="spyrrow: up to this many more sparrow runs per sheet put the "
+                             "largest parts that straddle the end of the packed strip back on the sheet when "
+                             "they fit (0: none)")
 
 
 class Config(StageConfig):
@@ -221,7 +224,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
             out.footprints, too_big, W, H, config.margin, config.gap, config.rotation, config.rotations,
             progress=bar.update, method=nest_cfg.method,
             budget=SparrowBudget(nest_cfg.evaluations, nest_cfg.seconds, nest_cfg.seed),
-            free_rotation=nest_cfg.free_rotation)
+            free_rotation=nest_cfg.free_rotation, grow_solves=nest_cfg.grow_solves)
     n_sheets = len(sizes)
 
     # drawings

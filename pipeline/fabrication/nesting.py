@@ -5,8 +5,9 @@ Three nesters (:func:`sheet_layout`, config ``nesting.method``):
 * ``spyrrow`` (the default): sheet after sheet, sparrow's strip packing (:mod:`pipeline.fabrication.sparrow`)
   of the parts left (turned by any angle, or by the placer's turns only), the strip as wide as the sheet's
   short usable side, cut after the first sheet
-  length: the parts wholly inside it stay (whole, never split), the sheet is topped up with the others by
-  the bottom-left placer (:func:`fill_sheet`); that sheet is kept when it holds more area than the
+  length: the parts wholly inside it stay (whole, never split); the largest of the others are tried on the
+  sheet by packing the strip again with each in turn (:func:`grown_page`, ``grow_solves`` runs at most);
+  the sheet is topped up with the rest by the bottom-left placer (:func:`fill_sheet`); that sheet is kept when it holds more area than the
   bottom-left placer's own fill of the same sheet, else the latter is (:func:`sparrow_nest`);
 * ``bottom_left``: ``nest``, a true-shape bottom-left placer (largest parts first; each part tries every
   allowed rotation at grid positions scanned bottom-up, left to right, on each open sheet; exact shapely
@@ -183,14 +184,47 @@ def strip_page(parts: list[Polygon], strip, ids: list[int], sheet: int, width: f
     return out
 
 
+def grown_page(parts: list[Polygon], page: list[Placement], remaining: list[int], sheet: int, width: float,
+               height: float, margin: float, gap: float, angles: dict, budget, solves: int) -> tuple[list[Placement], list]:
+    """``(placements, sparrow results)``: sheet ``sheet``'s strip page ``page`` with more of the
+    ``remaining`` parts packed in.  The parts not on the page are tried largest first, at most ``solves``
+    of them: the page's parts and the candidate are strip-packed again
+    (:func:`~pipeline.fabrication.sparrow.strip_pack`), and the candidate stays when the whole strip is
+    no longer than the sheet's usable length.  (A candidate that would take the parts' area past the
+    usable area is skipped without a run.)  Cutting the first strip at the sheet's end leaves out every
+    part that straddles it, often the largest; this puts them back when the sheet can hold them."""
+    from pipeline.fabrication.sparrow import strip_pack
+
+    W, H = width - 2 * margin, height - 2 * margin
+    ids = [pl.part for pl in page]
+    left = sorted((i for i in remaining if i not in set(ids)), key=lambda i: (-parts[i].area, i))
+    area = sum(parts[i].area for i in ids)
+    best, runs = None, []
+    for i in left:
+        if len(runs) >= solves:
+            break
+        if area + parts[i].area > W * H:
+            continue
+        strip = strip_pack(parts, ids + [i], min(W, H), gap, angles, budget)
+        runs.append(strip)
+        if strip.width <= max(W, H) + 1e-9:
+            ids.append(i)
+            area += parts[i].area
+            best = strip
+    if best is None:
+        return page, runs
+    return strip_page(parts, best, ids, sheet, width, height, margin), runs
+
+
 def sparrow_nest(parts: list[Polygon], width: float, height: float, margin: float, gap: float,
                  rotation: bool = True, rotations: int = 4, budget=None, progress=None,
-                 free_rotation: bool = True) -> tuple[list[Placement], dict]:
+                 free_rotation: bool = True, grow_solves: int = 0) -> tuple[list[Placement], dict]:
     """``(placements, info)``: the ``spyrrow`` nester of the module docstring, sheet after sheet; sparrow
     turns the parts by any angle (``rotation`` and ``free_rotation``) or by the placer's
-    :func:`rotation_angles` only. ``info``: ``solves`` (sparrow runs), ``capped`` (runs the time cap
-    stopped), ``sparrow_sheets`` (sheets where sparrow's page was kept), ``sparrow_seconds``. Raises
-    ImportError without spyrrow."""
+    :func:`rotation_angles` only; with ``grow_solves`` each sheet's strip page is grown by up to that
+    many more sparrow runs (:func:`grown_page`). ``info``: ``solves`` (sparrow runs), ``capped`` (runs
+    the time cap stopped), ``sparrow_sheets`` (sheets where sparrow's page was kept),
+    ``sparrow_seconds``. Raises ImportError without spyrrow."""
     from pipeline.fabrication.sparrow import SparrowBudget, available, strip_pack
 
     if not available():
@@ -212,6 +246,12 @@ def sparrow_nest(parts: list[Polygon], width: float, height: float, margin: floa
             info["capped"] += int(strip.capped)
             info["sparrow_seconds"] += strip.seconds
             page = strip_page(parts, strip, remaining, sheet, width, height, margin)
+            if page and grow_solves:
+                page, runs = grown_page(parts, page, remaining, sheet, width, height, margin, gap, angles, budget,
+                                        grow_solves)
+                info["solves"] += len(runs)
+                info["capped"] += sum(int(r.capped) for r in runs)
+                info["sparrow_seconds"] += sum(r.seconds for r in runs)
             if page:
                 inside = {pl.part for pl in page}
                 rest = [i for i in remaining if i not in inside]
@@ -270,11 +310,11 @@ def sheet_layout(parts: list[Polygon], oversize: dict, width: float, height: flo
 
 def nested_layout(parts: list[Polygon], oversize: dict, width: float, height: float, margin: float, gap: float,
                   rotation: bool = True, rotations: int = 4, progress=None, method: str = "spyrrow",
-                  budget=None, free_rotation: bool = True):
+                  budget=None, free_rotation: bool = True, grow_solves: int = 0):
     """``(placements {part: Placement}, sheet sizes, info)``: the parts not in ``oversize`` nested on
     sheets ``width × height`` by ``method`` (one of :data:`NESTERS`; module docstring; ``budget`` a
     :class:`~pipeline.fabrication.sparrow.SparrowBudget`; ``free_rotation``: sparrow may turn parts by any
-    angle, see :func:`sparrow_nest`), falling back to the next nester when spyrrow is
+    angle, and ``grow_solves`` more sparrow runs may grow each sheet, see :func:`sparrow_nest`), falling back to the next nester when spyrrow is
     missing or fails or :func:`validate` finds a problem, then each oversize part on a sheet of its own,
     its bounds plus the margins. ``info``: ``nester`` (the one used), ``fallback`` (1 when it is not
     ``method``), ``reason`` (why the fallback, or ""), and sparrow's ``solves`` / ``capped`` /
@@ -290,7 +330,7 @@ def nested_layout(parts: list[Polygon], oversize: dict, width: float, height: fl
                 layout = []
             elif name == "spyrrow":
                 layout, extra = sparrow_nest(sub, width, height, margin, gap, rotation, rotations, budget, progress,
-                                             free_rotation)
+                                             free_rotation, grow_solves)
                 info.update(extra)
             elif name == "bottom_left":
                 layout = nest(sub, width, height, margin, gap, rotation, progress=progress, rotations=rotations)

@@ -114,6 +114,24 @@ def test_sparrow_nester_is_valid_deterministic_and_at_least_as_dense(free):
         assert info["sparrow_sheets"] >= 1 and ours[0] > 0.47
 
 
+def test_growing_the_page_puts_straddling_parts_back_on_the_sheet():
+    """The forty parts with the placer's turns: cutting the first strip at the sheet's end leaves parts
+    out that the sheet can hold.  Four more sparrow runs put some back: the first sheet holds more
+    (49.4 % against 48.3 %), the layout still validates and is the same twice, and every run is
+    counted."""
+    from pipeline.fabrication.sparrow import SparrowBudget
+
+    P = parts(40)
+    kw = dict(method="spyrrow", budget=SparrowBudget(evaluations=500_000), free_rotation=False)
+    plain, plain_sizes, plain_info = nesting.nested_layout(P, {}, 210, 297, 10, 2, True, 4, **kw)
+    grown, sizes, info = nesting.nested_layout(P, {}, 210, 297, 10, 2, True, 4, grow_solves=4, **kw)
+    assert plain_info["solves"] == 1 and info["solves"] == 1 + 4 and info["capped"] == 0
+    assert nesting.validate(P, [grown[i] for i in range(len(P))], 210, 297, 10, 2) == []
+    assert _sheet_use(P, grown, len(sizes))[0] > _sheet_use(P, plain, len(plain_sizes))[0] + 0.005
+    again, _, _ = nesting.nested_layout(P, {}, 210, 297, 10, 2, True, 4, grow_solves=4, **kw)
+    assert again == grown
+
+
 def test_strip_pack_free_rotation_turns_a_part_any_way():
     """A 100 × 4 mm bar in a strip 20 mm high: allowed only 45° it cannot fit (sparrow fails), turned by
     any angle it lies along the strip (width its length plus the separation sparrow keeps at both ends,
