@@ -13,7 +13,10 @@ area are dropped and boundary loops shorter than ``fill_holes_below`` coarse edg
 the stage notes both, and the coarse mesh keeps the topology of the repaired input. An input whose
 walls are thinner than half a coarse edge over most of its area (a hollow 3D-print shell) keeps only
 the outer side of its walls (:mod:`pipeline.geometry.remeshing.thin_walls`; ``thin_walls``), and is
-repaired again (the holes through its wall are now holes in that side).
+repaired again (the holes through its wall are now holes in that side). Last, handles that fit in a ball
+``close_handles_below`` coarse edge lengths across (a scan's tunnels through a thin flap) are closed
+(:mod:`pipeline.geometry.remeshing.handles`): the coarse mesh could keep them only by folding its faces
+over each other, and the stage notes it.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ ARTIFACT = ArtifactSchema(
                                     "bounding-box diagonal",
              "holes_filled": "boundary loops filled before coarsening (fill_holes_below)",
              "parts_dropped": "connected parts dropped before coarsening (min_part_area_share)",
+             "handles_closed": "handles closed before coarsening (close_handles_below)",
              "thin_wall_share": "area share of the input whose wall is thinner than half a coarse edge "
                                 "(a hollow shell or thin plate; probed on a sample of faces)",
              "wall_area_dropped_share": "area share of the input dropped as the inner side of its thin walls "
@@ -68,6 +72,11 @@ class Config(StageConfig):
     min_part_area_share: float = Field(1e-3, ge=0, lt=1, description="drop connected parts holding less than this "
                                        "share of the surface area (loose scan debris; the largest part is always "
                                        "kept); 0 keeps every part")
+    close_handles_below: float = Field(2.0, ge=0, description="close the handles that fit in a ball this many "
+                                       "coarse edge lengths across (a scan's tunnels through a thin flap, two "
+                                       "sheets fused at a point; a ball of radius h holds about 7 coarse faces, a "
+                                       "handle needs 14): kept, their faces fold over each other and the flow "
+                                       "cannot unfold them; 0 keeps every handle")
     thin_walls: Literal["outer", "keep"] = Field("outer", description="an input whose walls are thinner than half "
                                                  "a coarse edge over most of its area (a hollow 3D-print shell, "
                                                  "a plate modelled with two sides): 'outer' keeps its outer side "
@@ -185,6 +194,26 @@ def thin_wall_repair(V: np.ndarray, F: np.ndarray, config: Config, context):
     return V, F, report
 
 
+def handle_repair(V: np.ndarray, F: np.ndarray, config: Config, signature: tuple):
+    """The input with the handles that fit in a ball ``close_handles_below`` coarse edge lengths h
+    across closed (:func:`pipeline.geometry.remeshing.handles.close_small_handles`, radius half of
+    that; h at :func:`coarse_faces` faces); ``signature`` (the input's
+    :func:`~pipeline.geometry.core.topology.topology_signature`) skips the search on genus 0.
+    Returns ``(V', F', report)`` with ``handles_closed`` and ``handle_size_max_closed`` (the largest
+    closed patch's diameter, in h; 0 when none)."""
+    from pipeline.geometry.remeshing.handles import close_small_handles
+    from pipeline.geometry.remeshing.scan_repair import coarse_edge_length
+
+    report = {"handles_closed": 0, "handle_size_max_closed": 0.0}
+    if config.close_handles_below <= 0 or signature[3] <= 0:
+        return V, F, report
+    h = coarse_edge_length(V, F, coarse_faces(V, F, config))
+    V, F, closed = close_small_handles(V, F, 0.5 * config.close_handles_below * h, signature)
+    report.update(handles_closed=closed["handles_closed"],
+                  handle_size_max_closed=2 * closed["handle_radius_max_closed"] / h)
+    return V, F, report
+
+
 def repair_note(report: dict) -> str:
     """The note telling the user what :func:`scan_repairs` changed and how to keep it."""
     said = []
@@ -228,6 +257,14 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         context.note(repair_note(repaired))
     if repaired["parts_dropped"] or repaired["holes_filled"] or walls["wall_area_dropped_share"] > 0:
         signature = topology_signature(F, len(V))
+    V, F, handles = handle_repair(V, F, config, signature)
+    if handles["handles_closed"]:
+        k, it = handles["handles_closed"], "it" if handles["handles_closed"] == 1 else "them"
+        context.note(f"closed {k:,} handle{'s' if k != 1 else ''} of the input up to "
+                     f"{handles['handle_size_max_closed']:.2g} coarse edge lengths across before coarsening "
+                     f"(close_handles_below): the coarse mesh could keep {it} only with faces folded over each "
+                     f"other; set coarsen.close_handles_below: 0 to keep {it}")
+        signature = topology_signature(F, len(V))
     with context.progress(total=2, desc="coarsen", unit="step") as bar:
         if config.presmooth is not None:
             from pipeline.geometry.operators.smoothing import smooth_surface
@@ -259,7 +296,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "min_angle_deg": stats["min"], "mean_angle_deg": stats["mean"], "share_30_90": stats["share_30_90"],
         "hausdorff_over_diag": hausdorff_to_dense(V, F, Vc, Fc) / diag,
         "boundary_loops_in": signature[2], "boundary_loops": len(mesh_out.boundary_loops),
-        **repaired, **walls,
+        **repaired, **walls, **handles,
     }
     info_json = {k: v for k, v in info.items() if isinstance(v, (int, float, str, bool))}
     return MeshArtifact(V=Vc, F=Fc, metrics=metrics, info=info_json)

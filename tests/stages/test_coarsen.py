@@ -221,3 +221,26 @@ def test_a_thin_walled_bowl_keeps_its_outer_side(tmp_path):
     both = run_stage(V, F, tmp_path, target_faces=200, thin_walls="keep")
     assert both.metrics["wall_area_dropped_share"] == 0 and both.metrics["boundary_loops"] == 0
     assert np.sum(np.abs(np.degrees(dihedral_angles(both.V, both.F))) > coarsen.FOLD_DEG) > 0
+
+
+def test_a_small_handle_is_closed_before_coarsening(tmp_path):
+    """A sphere with a tunnel a fifth of its radius across, coarsened to 500 faces (edges ~0.24): kept,
+    the coarse mesh squeezes the handle into a few faces folded over each other (an edge beyond 150°,
+    the develop stage's fold), which the flow cannot unfold; closed first (the default), the coarse
+    mesh is a sphere without folds, and the stage says what it changed and how to keep it."""
+    from pipeline.geometry.core.quantities import dihedral_angles
+    from pipeline.geometry.core.topology import topology_signature
+    from tests.pipeline.geometry.test_handles import sphere_with_a_small_handle
+
+    V, F = sphere_with_a_small_handle()
+    context = StageContext(workdir=tmp_path, quiet=True)
+    art = coarsen.run({"input": MeshArtifact(V=V, F=F)}, coarsen.Config(target_faces=500), context)
+    assert art.metrics["handles_closed"] == 1 and 0 < art.metrics["handle_size_max_closed"] <= 2
+    assert topology_signature(art.F, len(art.V)) == (True, True, 0, 0, 1)
+    assert np.nanmax(np.abs(np.degrees(dihedral_angles(art.V, art.F)))) < 90
+    assert art.metrics["min_angle_deg"] >= 20
+    assert any("closed 1 handle of the input" in t and "close_handles_below: 0" in t for t in context.notes), \
+        context.notes
+    kept = run_stage(V, F, tmp_path, target_faces=500, close_handles_below=0)
+    assert kept.metrics["handles_closed"] == 0 and topology_signature(kept.F, len(kept.V))[3] == 1
+    assert np.nanmax(np.abs(np.degrees(dihedral_angles(kept.V, kept.F)))) > 150

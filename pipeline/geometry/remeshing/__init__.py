@@ -2,6 +2,8 @@
 
 * :mod:`.coarsen` — the coarsen stage's geometry: decimate, remesh isotropically with error-driven
   refinement, clean slivers, verify the topology (:func:`~.coarsen.coarsen_mesh`);
+* :mod:`.handles` — handles far smaller than the coarse edge (a scan's tunnels) closed before
+  coarsening, which the coarse mesh could only hold folded;
 * :mod:`.decimation` — quadric decimation that keeps the topology, and a collapse fallback;
 * :mod:`.isotropic` — Botsch–Kobbelt isotropic remeshing, the sizing field, the edge length for a
   face count;
