@@ -95,15 +95,14 @@ class Nesting(StageConfig):
         "placer (falls back to bottom_left when spyrrow is missing or fails); bottom_left: the true-shape "
         "bottom-left placer alone; shelf: bounding boxes in rows")
     evaluations: int = Field(300_000, gt=0, description="sparrow's budget of candidate placements per strip "
-                             "solve (one per sheet but the last): with the fixed seed, the same layout on any machine")
+                             "solve: with the fixed seed, the same layout on any machine")
     seconds: int = Field(60, ge=1, description="time cap per sparrow solve; a solve it stops (metric "
                          "nesting_time_capped) may differ between machines")
     seed: int = Field(0, ge=0, description="sparrow's random seed")
     free_rotation: bool = Field(True, description="with rotation: sparrow may turn the parts by any angle; "
                                 "false: only by the `rotations` turns the bottom-left placer tries")
-    grow_solves: int = Field(4, ge=0, description="spyrrow: up to this many more sparrow runs per sheet put the "
-                             "largest parts that straddle the end of the packed strip back on the sheet when "
-                             "they fit (0: none)")
+    grow_solves: int = Field(4, ge=0, description="spyrrow: at most this many more sparrow runs per sheet put "
+                             "parts straddling the strip's cut back on the sheet when they fit (0: none)")
 
 
 class Config(StageConfig):
@@ -268,8 +267,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         "closed_slits": sum(r["closed"] for r in runs), "cut_length_mm": cut_mm,
         "score_length_mm": score_mm, "tab_fold_length_mm": tab_fold_mm, "score_over_cut": score_mm / max(cut_mm, 1e-300),
         "bend_guides": sum(len(d.guide) for d in drawings), "pieces_overlapping_themselves": sum(out.overlapping),
-        "mm_per_unit": k, "pieces_not_simple": out.self_overlap,
-        "labels_outside": sum(not lab.inside for lab in labels),
+        "mm_per_unit": k, "pieces_not_simple": out.self_overlap, "labels_outside": sum(not lab.inside for lab in labels),
         "scale_shrink": k / k_requested, "oversize_pieces": len(too_big), "pieces_split": splits,
         "fallback_layout": nest_info["fallback"], "nesting_sparrow_sheets": nest_info["sparrow_sheets"],
         "nesting_time_capped": nest_info["capped"], "cut_area_mismatch": out.area_mismatch}
