@@ -3,7 +3,9 @@
 The paper fed its flow 1–5k-face meshes of near-equilateral triangles (thesis §7.3). We decimate with
 quadric error metrics and then remesh isotropically (split / collapse / flip to valence 6 / tangential
 relaxation / projection onto the input), keeping boundary loops and topology
-(:func:`pipeline.geometry.remeshing.coarsen.coarsen_mesh`). An optional pre-smoothing flow with the
+(:func:`pipeline.geometry.remeshing.coarsen.coarsen_mesh`); an input with fewer faces than the target
+is remeshed up to it instead (``refine_below_target``), so a low-poly model gets the same resolution
+and well-shaped triangles as a dense one. An optional pre-smoothing flow with the
 Hessian or Laplacian energies (§6.3.4.1) removes scanner noise first; the Hessian's natural boundary
 conditions keep holes and ragged boundaries from biasing it.
 
@@ -72,6 +74,8 @@ class Config(StageConfig):
     min_part_area_share: float = Field(1e-3, ge=0, lt=1, description="drop connected parts holding less than this "
                                        "share of the surface area (loose scan debris; the largest part is always "
                                        "kept); 0 keeps every part")
+    refine_below_target: bool = Field(True, description="an input with fewer faces than the target is remeshed up "
+                                      "to it (isotropic, on its own surface); false: only cleaned")
     close_handles_below: float = Field(2.0, ge=0, description="close the handles that fit in a ball this many "
                                        "coarse edge lengths across (a scan's tunnels through a thin flap, two "
                                        "sheets fused at a point; a ball of radius h holds about 7 coarse faces, a "
@@ -276,15 +280,19 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         target = config.target_faces if config.target_faces is not None else len(F)
         Vc, Fc, info = coarsen_mesh(V, F, target_faces=target, target_edge_length=config.target_edge_length,
                                     iterations=config.remesh_iterations, signature=signature,
-                                    progress=lambda what: bar.set_description(f"coarsen: {what}"))
+                                    progress=lambda what: bar.set_description(f"coarsen: {what}"),
+                                    refine_below_target=config.refine_below_target)
         bar.update()
-    if config.target_edge_length is None and config.target_faces is not None and len(F) <= config.target_faces:
+    if info.get("method") == "refine+remesh":
+        context.note(f"the input has {len(F):,} faces, fewer than the {info['target_faces']:,} asked for, so it was "
+                     "remeshed up to them on its own surface (refine_below_target: false keeps its triangles)")
+    elif config.target_edge_length is None and config.target_faces is not None and len(F) <= config.target_faces:
         context.note(f"the input has {len(F):,} faces, no more than target_faces = {config.target_faces:,}, so it "
-                     "was only cleaned (coarsening never adds faces; develop's subdivide_before rounds refine)")
+                     "was only cleaned (refine_below_target: true with remesh_iterations > 0 remeshes up to the target)")
     elif config.target_edge_length is not None and info.get("method") == "clean_only":
         context.note(f"the input has {len(F):,} faces, no more than the {info['target_faces']:,} that "
                      f"target_edge_length = {config.target_edge_length:g} asks for, so it was only cleaned "
-                     "(coarsening never adds faces; develop's subdivide_before rounds refine)")
+                     "(refine_below_target: true with remesh_iterations > 0 remeshes up to the target)")
     note = poor_result_note(Vc, Fc, info)
     if note:
         context.note(note)

@@ -29,11 +29,21 @@ def test_spot_to_target_with_metrics(tmp_path):
     assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
 
 
-def test_below_target_is_only_cleaned(tmp_path):
+def test_below_target_is_refined_on_its_own_surface(tmp_path):
+    """The 50-face hemisphere with a 3000-face target is remeshed up to it: the face count on target,
+    well-shaped triangles, still closed, every vertex on the input's own faces; with
+    refine_below_target off it is only cleaned (never more faces)."""
+    from pipeline.geometry.core.distance import MeshDistance
+
     V, F, _ = read_mesh(MESHES / "hemisphere.obj")
     art = run_stage(V, F, tmp_path, target_faces=3000)
-    assert len(art.F) <= len(F)  # never refined
-    assert art.metrics["hausdorff_over_diag"] < 0.05
+    m = art.metrics
+    assert abs(m["faces"] - 3000) <= 150 and m["min_angle_deg"] >= 20
+    assert m["boundary_loops"] == m["boundary_loops_in"] == 0
+    assert MeshDistance(V, F).query(np.asarray(art.V))[1].max() < 1e-9 * np.linalg.norm(np.ptp(V, axis=0))
+    kept = run_stage(V, F, tmp_path, target_faces=3000, refine_below_target=False)
+    assert len(kept.F) <= len(F)
+    assert kept.metrics["hausdorff_over_diag"] < 0.05
 
 
 def noisy_sphere(seed=0, sigma=0.01):
@@ -106,22 +116,30 @@ def test_targets_that_would_break_the_topology_are_refused(tmp_path, capsys):
 
 
 def test_a_target_above_the_input_says_so_and_null_keeps_the_resolution(tmp_path, capsys):
-    """Coarsening never adds faces: a face target above the input's count cleans the mesh only, and the
-    run says so in a note (kept with the cached result); target_faces: null asks for that explicitly."""
+    """A face target above the input's count remeshes it up to the target and the run says so in a
+    note (kept with the cached result); with refine_below_target off it cleans the mesh only and says
+    that; target_faces: null keeps the input's resolution without a note."""
     import json
 
     from pipeline.cli import main
     from tests.meshdata import MESHES
 
     hemi = str(MESHES / "hemisphere.obj")
+    assert main(["run", "--input", hemi, "--until", "coarsen", "--out", str(tmp_path / "r"), "--quiet",
+                 "--set", "coarsen.target_faces=400"]) == 0
+    assert "note: coarsen: the input has 50 faces, fewer than the 400 asked for, so it was remeshed" in \
+        capsys.readouterr().err
+    rec = json.loads((tmp_path / "r" / "default" / "manifest.json").read_text())["stages"]["coarsen"]
+    assert abs(rec["metrics"]["faces"] - 400) <= 40 and rec["notes"]
+    off = ["--set", "coarsen.refine_below_target=false"]
     assert main(["run", "--input", hemi, "--until", "coarsen", "--out", str(tmp_path), "--quiet",
-                 "--set", "coarsen.target_faces=10000000"]) == 0
+                 "--set", "coarsen.target_faces=10000000", *off]) == 0
     err = capsys.readouterr().err
     assert "note: coarsen: the input has 50 faces, no more than target_faces = 10,000,000" in err
     rec = json.loads((tmp_path / "default" / "manifest.json").read_text())["stages"]["coarsen"]
     assert rec["metrics"]["faces"] == 50 and rec["notes"]
     assert main(["run", "--input", hemi, "--until", "coarsen", "--out", str(tmp_path), "--quiet",
-                 "--set", "coarsen.target_faces=10000000"]) == 0        # cached: the note is still shown
+                 "--set", "coarsen.target_faces=10000000", *off]) == 0        # cached: the note is still shown
     assert "note: coarsen:" in capsys.readouterr().err
     assert main(["run", "--input", hemi, "--until", "coarsen", "--out", str(tmp_path), "--quiet",
                  "--set", "coarsen.target_faces=null"]) == 0
@@ -166,14 +184,23 @@ def test_a_coarse_mesh_with_needles_or_folds_gets_a_note():
 
 
 def test_an_edge_length_finer_than_the_input_says_so(tmp_path, capsys):
-    """target_edge_length shorter than the input's edges cannot refine either: the run says so as it does
-    for a face target above the input (a 12-face box with target_edge_length 0.1 was only cleaned, silently)."""
+    """target_edge_length shorter than the input's edges refines the 12-face box to about the face count
+    that length gives (4A / (√3 L²)) and says so; with refine_below_target off it is only cleaned and
+    the run says that too (it once was, silently)."""
+    import json
+
     from pipeline.cli import main
 
     box = tmp_path / "box.stl"
     trimesh.creation.box(extents=(2, 1, 0.6)).export(box)
+    assert main(["run", "--input", str(box), "--until", "coarsen", "--out", str(tmp_path / "r"), "--quiet",
+                 "--set", "coarsen.target_edge_length=0.2"]) == 0
+    assert "note: coarsen: the input has 12 faces, fewer than the" in capsys.readouterr().err
+    faces = json.loads((tmp_path / "r" / "default" / "manifest.json").read_text())["stages"]["coarsen"]["metrics"]["faces"]
+    area = 2 * (2 * 1 + 2 * 0.6 + 1 * 0.6)
+    assert abs(faces / (4 * area / (np.sqrt(3) * 0.2 ** 2)) - 1) < 0.15
     assert main(["run", "--input", str(box), "--until", "coarsen", "--out", str(tmp_path / "o"), "--quiet",
-                 "--set", "coarsen.target_edge_length=0.1"]) == 0
+                 "--set", "coarsen.target_edge_length=0.1", "--set", "coarsen.refine_below_target=false"]) == 0
     err = capsys.readouterr().err
     assert "note: coarsen: the input has 12 faces, no more than the" in err and "target_edge_length = 0.1" in err
 

@@ -37,7 +37,7 @@ WORKING_DECIMATION_FACTOR = 3
 
 def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: int = 8, rng_seed: int = 0,
                  error_tolerance: float = 0.006, refine_passes: int = 3, sliver_angle: float = 21.0,
-                 working_faces: int = WORKING_FACES, signature=None, progress=None):
+                 working_faces: int = WORKING_FACES, signature=None, progress=None, refine_below_target: bool = False):
     """Coarsen a triangle mesh to about ``target_faces`` faces (or edge length ``target_edge_length``).
 
     1. quadric decimation to the target (:func:`decimate_quadric`: verified, boundary-safe);
@@ -67,8 +67,10 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
     and clean-up only. ``signature``: the input's :func:`topology_signature`, if the caller knows it
     (an input read by :func:`pipeline.io.read_mesh` carries it in its report). ``progress(what)``, if
     given, is called as each step begins. A mesh that already has ``<= target_faces`` faces is only cleaned of
-    degenerate slivers (angles below 1°, by flips/collapses) and is otherwise returned unchanged —
-    never refined.
+    degenerate slivers (angles below 1°, by flips/collapses) and is otherwise returned unchanged,
+    unless ``refine_below_target`` (and ``iterations > 0``): a mesh with fewer faces than the target
+    then skips step 1 and is remeshed up to the target by steps 2–4 (a low-poly input, its long thin
+    triangles made isotropic at the target resolution, on its own surface).
     Deterministic: no randomness is used (``rng_seed`` is only recorded, for interface stability),
     all tie-breaks are by index, so the same input gives byte-identical output. The result has the
     same boundary loop count, component count and genus as the input and is manifold and
@@ -101,15 +103,19 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
             "rng_seed": int(rng_seed)}
     if working is not None:
         info["working_faces"] = int(len(F))
-    if len(F) <= target_faces:
+    refine = refine_below_target and iterations > 0 and len(F) < target_faces
+    if len(F) <= target_faces and not refine:
         Vc, Fc = clean_slivers(V, F, min_angle_deg=1.0, rounds=2)
         Vc, Fc, _ = drop_unreferenced(Vc, Fc)
         info.update(method="clean_only")
     else:
-        step("decimating")
-        factor = WORKING_DECIMATION_FACTOR if working is not None and iterations > 0 else 1
-        Vd, Fd, method = decimate_quadric(V, F, factor * target_faces, return_method=True,
-                                          without_pockets=working is not None)
+        if refine:      # fewer faces than the target: the remesher's splits refine it
+            Vd, Fd, method = V, F, "none"
+        else:
+            step("decimating")
+            factor = WORKING_DECIMATION_FACTOR if working is not None and iterations > 0 else 1
+            Vd, Fd, method = decimate_quadric(V, F, factor * target_faces, return_method=True,
+                                              without_pockets=working is not None)
         info["decimation"] = method
         corners = V[boundary_corners(V, F, L, 50.0)]
         ref = ReferenceSurface(V, F)
@@ -205,7 +211,7 @@ def coarsen_mesh(V, F, target_faces=None, target_edge_length=None, iterations: i
         step("cleaning slivers")
         Vc, Fc = clean_slivers(Vc, Fc, min_angle_deg=sliver_angle, max_length=2.0 * size.L, max_error=op_tol,
                                reference=ref)
-        info.update(method="decimate+remesh")
+        info.update(method="refine+remesh" if refine else "decimate+remesh")
     sig_out = topology_signature(Fc, len(Vc))
     if sig_out != sig_in:
         raise RuntimeError(f"coarsening changed the topology: {sig_in} -> {sig_out}")
