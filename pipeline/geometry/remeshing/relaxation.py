@@ -64,16 +64,19 @@ def boundary_corners(V: np.ndarray, F: np.ndarray, scale: float, angle_deg: floa
             lam = (t - s[j]) / np.maximum(seg[j], 1e-300)
             return P[j] + lam[:, None] * (P[(j + 1) % nl] - P[j])
 
-        prev = at(s[:nl] - sc)
-        nxt = at(s[:nl] + sc)
-        a = P - prev
-        b = nxt - P
-        cosang = np.einsum("ij,ij->i", a, b) / np.maximum(
-            np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
-        turn = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
+        def turning(t, X):        # degrees between the chords to the points at arc ±sc
+            a, b = X - at(t - sc), at(t + sc) - X
+            cosang = np.einsum("ij,ij->i", a, b) / np.maximum(
+                np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+            return np.degrees(np.arccos(np.clip(cosang, -1, 1)))
+
+        turn = turning(s[:nl], P)
         # a corner turns much more than the loop does on average at this scale (a small round hole
-        # turns by a lot everywhere and has no corners)
-        cand = np.flatnonzero((turn > angle_deg) & (turn > 2.0 * np.median(turn)))
+        # turns by a lot everywhere and has no corners); the average is taken along the loop's length,
+        # at points every half scale, not over its vertices: a coarse polygon (a two-triangle square)
+        # has nothing but corners for vertices
+        ts = np.linspace(0.0, per, max(nl, int(np.ceil(2.0 * per / sc))), endpoint=False)
+        cand = np.flatnonzero((turn > angle_deg) & (turn > 2.0 * np.median(turning(ts, at(ts)))))
         # non-maximum suppression within +-scale (loops are short: this Python loop runs over the
         # few corner candidates of one loop, not over mesh vertices)
         keep = []
