@@ -268,3 +268,25 @@ def test_read_only_input_arrays_are_accepted(meshes):
     b = coarsen_mesh(V, F, target_faces=1000)
     assert a[2]["decimation"] == b[2]["decimation"] == "quadric"
     assert a[0].tobytes() == b[0].tobytes() and a[1].tobytes() == b[1].tobytes()
+
+
+def test_boundary_corners_of_a_coarse_square_and_a_round_hole():
+    """The corners of a two-triangle square are its four vertices (each turns 90°, as does every vertex
+    of the loop: the loop's typical turning is measured along its length, where it is straight); a
+    densely sampled disk's rim turns evenly and has none; a square sampled densely keeps its four."""
+    from pipeline.geometry.remeshing.relaxation import boundary_corners
+
+    V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=float)
+    F = np.array([[0, 1, 2], [0, 2, 3]])
+    assert boundary_corners(V, F, 0.05, 50.0).tolist() == [0, 1, 2, 3]
+    t = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    Vd = np.vstack([[0, 0, 0], np.column_stack([np.cos(t), np.sin(t), np.zeros(64)])])
+    Fd = np.column_stack([np.zeros(64, int), 1 + np.arange(64), 1 + (np.arange(64) + 1) % 64])
+    assert len(boundary_corners(Vd, Fd, 0.1, 50.0)) == 0
+    side = np.linspace(0, 1, 9)[:-1]
+    rim = np.vstack([np.column_stack([side, 0 * side]), np.column_stack([1 + 0 * side, side]),
+                     np.column_stack([1 - side, 1 + 0 * side]), np.column_stack([0 * side, 1 - side])])
+    Vs = np.vstack([[0.5, 0.5, 0], np.column_stack([rim, np.zeros(len(rim))])])
+    Fs = np.column_stack([np.zeros(len(rim), int), 1 + np.arange(len(rim)), 1 + (np.arange(len(rim)) + 1) % len(rim)])
+    corners = boundary_corners(Vs, Fs, 0.1, 50.0)
+    assert sorted(map(tuple, Vs[corners, :2].round(9).tolist())) == [(0, 0), (0, 1), (1, 0), (1, 1)]
