@@ -7,8 +7,9 @@ Three nesters (:func:`sheet_layout`, config ``nesting.method``):
   short usable side, cut after the first sheet
   length: the parts wholly inside it stay (whole, never split); the largest of the others are tried on the
   sheet by packing the strip again with each in turn (:func:`grown_page`, ``grow_solves`` runs at most);
-  the sheet is topped up with the rest by the bottom-left placer (:func:`fill_sheet`); that sheet is kept when it holds more area than the
-  bottom-left placer's own fill of the same sheet, else the latter is (:func:`sparrow_nest`);
+  the sheet is topped up with the rest by the bottom-left placer (:func:`fill_sheet`); that sheet is kept
+  when it holds more area than the bottom-left placer's own fill of the same sheet, else the latter is
+  (:func:`sparrow_nest`);
 * ``bottom_left``: ``nest``, a true-shape bottom-left placer (largest parts first; each part tries every
   allowed rotation at grid positions scanned bottom-up, left to right, on each open sheet; exact shapely
   tests against the placed parts grown by the gap);
@@ -191,13 +192,15 @@ def grown_page(parts: list[Polygon], page: list[Placement], remaining: list[int]
     of them: the page's parts and the candidate are strip-packed again
     (:func:`~pipeline.fabrication.sparrow.strip_pack`), and the candidate stays when the whole strip is
     no longer than the sheet's usable length.  (A candidate that would take the parts' area past the
-    usable area is skipped without a run.)  Cutting the first strip at the sheet's end leaves out every
-    part that straddles it, often the largest; this puts them back when the sheet can hold them."""
+    usable area is skipped without a run, one sparrow cannot pack after a run.)  Cutting the first strip
+    at the sheet's end leaves out every part that straddles it, often the largest; this puts them back
+    when the sheet can hold them."""
     from pipeline.fabrication.sparrow import strip_pack
 
     W, H = width - 2 * margin, height - 2 * margin
     ids = [pl.part for pl in page]
-    left = sorted((i for i in remaining if i not in set(ids)), key=lambda i: (-parts[i].area, i))
+    on_page = set(ids)
+    left = sorted((i for i in remaining if i not in on_page), key=lambda i: (-parts[i].area, i))
     area = sum(parts[i].area for i in ids)
     best, runs = None, []
     for i in left:
@@ -205,15 +208,19 @@ def grown_page(parts: list[Polygon], page: list[Placement], remaining: list[int]
             break
         if area + parts[i].area > W * H:
             continue
-        strip = strip_pack(parts, ids + [i], min(W, H), gap, angles, budget)
+        try:
+            strip = strip_pack(parts, ids + [i], min(W, H), gap, angles, budget)
+        except (RuntimeError, ValueError):     # the page alone still stands
+            runs.append(None)
+            continue
         runs.append(strip)
         if strip.width <= max(W, H) + 1e-9:
             ids.append(i)
             area += parts[i].area
             best = strip
     if best is None:
-        return page, runs
-    return strip_page(parts, best, ids, sheet, width, height, margin), runs
+        return page, [r for r in runs if r is not None]
+    return strip_page(parts, best, ids, sheet, width, height, margin), [r for r in runs if r is not None]
 
 
 def sparrow_nest(parts: list[Polygon], width: float, height: float, margin: float, gap: float,
@@ -314,8 +321,9 @@ def nested_layout(parts: list[Polygon], oversize: dict, width: float, height: fl
     """``(placements {part: Placement}, sheet sizes, info)``: the parts not in ``oversize`` nested on
     sheets ``width × height`` by ``method`` (one of :data:`NESTERS`; module docstring; ``budget`` a
     :class:`~pipeline.fabrication.sparrow.SparrowBudget`; ``free_rotation``: sparrow may turn parts by any
-    angle, and ``grow_solves`` more sparrow runs may grow each sheet, see :func:`sparrow_nest`), falling back to the next nester when spyrrow is
-    missing or fails or :func:`validate` finds a problem, then each oversize part on a sheet of its own,
+    angle, and ``grow_solves`` more sparrow runs may grow each sheet, see :func:`sparrow_nest`), falling
+    back to the next nester when spyrrow is missing or fails or :func:`validate` finds a problem, then
+    each oversize part on a sheet of its own,
     its bounds plus the margins. ``info``: ``nester`` (the one used), ``fallback`` (1 when it is not
     ``method``), ``reason`` (why the fallback, or ""), and sparrow's ``solves`` / ``capped`` /
     ``sparrow_sheets`` / ``sparrow_seconds``. Raises RuntimeError when no valid layout is found."""

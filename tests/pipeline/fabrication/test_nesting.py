@@ -132,6 +132,22 @@ def test_growing_the_page_puts_straddling_parts_back_on_the_sheet():
     assert again == grown
 
 
+def test_a_failing_sparrow_run_leaves_the_page_as_it_was(monkeypatch):
+    """When sparrow cannot pack a candidate (it raises), grown_page keeps the page it had and counts no
+    run; the nester does not fall back to the bottom-left placer for that."""
+    from pipeline.fabrication import sparrow
+
+    def fails(*args, **kwargs):
+        raise RuntimeError("no layout")
+
+    monkeypatch.setattr(sparrow, "strip_pack", fails)
+    P = parts(6)
+    page = [nesting.Placement(0, 0, 0.0, 10.0, 10.0)]
+    got, runs = nesting.grown_page(P, page, list(range(6)), 0, 210, 297, 10, 2, {i: None for i in range(6)},
+                                   sparrow.SparrowBudget(), 3)
+    assert got == page and runs == []
+
+
 def test_strip_pack_free_rotation_turns_a_part_any_way():
     """A 100 × 4 mm bar in a strip 20 mm high: allowed only 45° it cannot fit (sparrow fails), turned by
     any angle it lies along the strip (width its length plus the separation sparrow keeps at both ends,
