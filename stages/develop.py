@@ -11,11 +11,12 @@ midpoint subdivision (§7.3.2: flow coarse first, then refine); ``auto_subdivide
 round on subdivided meshes up to ``max_faces``. After every step, triangles with corners below
 ``min_angle_deg`` are repaired (§7.3.1, Figure 7.14). Beyond the thesis: an orientation penalty
 and a per-step face-turn guard (the covariance energies do not see a face flip), a two-sided
-fidelity pull beyond a tolerance, a defect penalty for polishing rounds with seams exempt, the hinge
-finish (``hinge_*``: the stars off the seams made hinges and flat together; the seams' nearly flat
-vertices pulled flat; the vertices it cannot finish released as cones, then more steps) and a
-least-motion snap of the nearly flat vertices onto K = 0 with the seams left free (``snap_*``,
-``seam_min_size``). Why each exists and what it measured: docs/decisions.md, Develop.
+fidelity pull beyond a tolerance (none where the input is already developable), a defect penalty
+for polishing rounds with seams exempt, the hinge finish (``hinge_*``: the stars off the seams made
+hinges and flat together; the seams' nearly flat vertices pulled flat; the vertices it cannot
+finish released as cones, then more steps) and a least-motion snap of the nearly flat vertices
+onto K = 0 with the seams left free (``snap_*``, ``seam_min_size``). Why each exists and what it
+measured: docs/decisions.md, Develop.
 """
 
 from __future__ import annotations
@@ -103,6 +104,9 @@ class Config(StageConfig):
     fidelity: float = Field(0.0, ge=0, description="weight of the pull towards the stage input surface (0: off)")
     fidelity_tolerance: float = Field(0.0, ge=0, description="distances below this (fraction of the "
                                       "bounding-box diagonal) are free: the pull only acts beyond it")
+    fidelity_keep_developable: bool = Field(True, description="no free distance where the input is already "
+                                            "developable (flat, hinged regions of >= 37 vertices, e.g. a "
+                                            "box's faces): the flow leaves them in place instead of crumpling them")
     snap_cutoff: float = Field(0.0, ge=0, description="after the flow, project vertices with |K| below this "
                                "(rad) onto K = 0 with least motion (Gauss–Newton); 0: off")
     snap_iterations: int = Field(8, ge=0, description="Gauss–Newton iterations of the snap")

@@ -280,3 +280,29 @@ def test_released_cones_and_flat_seams_raise_hinge_daf_and_daf_on_a_real_scan(tm
     assert flat["daf"] > released["daf"] + 0.04 and flat["hinge_daf"] > released["hinge_daf"] - 0.01
     for m in (plain, released, flat):
         assert m["hausdorff_over_diag"] < 0.01 and m["inverted_faces"] == 0 and m["min_angle_deg"] >= 3.0 - 1e-9
+
+
+def test_the_flow_leaves_an_already_developable_region_in_place(tmp_path):
+    """A box is developable but for its eight corners. The plain free band lets the flow spread the
+    corners' curvature across the faces (vertices far from every corner move 1-2 % of the box off
+    its planes); with fidelity_keep_developable the faces keep no free band, so those vertices stay
+    on their planes while the corners still flow."""
+    box = trimesh.creation.box(extents=(2.0, 1.0, 0.6))
+    V, F = box.vertices, box.faces
+    for _ in range(3):
+        V, F = trimesh.remesh.subdivide(V, F)
+    half = np.array([1.0, 0.5, 0.3])
+
+    def off_box(X):
+        q = np.abs(X) - half
+        return np.linalg.norm(np.maximum(q, 0), axis=1) + np.abs(np.minimum(q.max(axis=1), 0))
+
+    moved = {}
+    for keep in (True, False):
+        art = run_stage(V, F, tmp_path, rounds=[{"max_iterations": 100}], fidelity=1e7, fidelity_tolerance=0.009,
+                        min_angle_deg=3.0, fidelity_keep_developable=keep, finish="none")
+        far = np.min(np.linalg.norm(np.abs(art.V)[:, None] - half, axis=2), axis=1) > 0.4
+        assert far.sum() > 150
+        moved[keep] = off_box(art.V)[far].max()
+        assert art.metrics["inverted_faces"] == 0
+    assert moved[True] < 5e-4 < 5e-3 < moved[False], moved

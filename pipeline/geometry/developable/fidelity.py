@@ -2,7 +2,9 @@
 (:class:`Anchor`, refreshed every few steps) and the two one-sided terms of the symmetric pull,
 each ``(E, G (n,3))``: flowed vertices towards the input surface (:func:`surface_pull`) and input
 vertices' nearest flowed vertices towards them (:func:`input_pull`). Distances up to a tolerance δ
-are free; beyond it the pull is quadratic in the excess.
+are free; beyond it the pull is quadratic in the excess. The free band is there because the input is
+not developable; where it already is (:func:`~.hinge.developable_region` of the input, e.g. the faces
+of a box), δ is 0, so the flow cannot crumple those regions while it moves the rest.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from pipeline.geometry.core.quantities import row_norms, vertex_areas
+from pipeline.geometry.developable.hinge import developable_region
 from pipeline.geometry.developable.penalties import add_rows
 
 __all__ = ["Anchor", "surface_pull", "input_pull", "pull_gauss_newton"]
@@ -24,16 +27,24 @@ class Anchor:
     concavities the flow bridged — the other half of the symmetric Hausdorff distance).
 
     Inputs: ``distance``, a :class:`~pipeline.geometry.core.distance.MeshDistance` of the input;
-    ``tolerance`` δ (the free distance); the input ``V0 (n0,3)``, ``F0``. ``w0 (n0,)``: the input's
-    barycentric vertex areas over their sum, the weights of :func:`input_pull`.
+    ``tolerance`` δ (the free distance); the input ``V0 (n0,3)``, ``F0``; ``keep_developable``: no
+    free distance in the input's developable regions. ``w0 (n0,)``: the input's barycentric vertex
+    areas over their sum, the weights of :func:`input_pull`; ``input_tolerance (n0,)``: each input
+    vertex's δ (0 inside a developable region when ``keep_developable``); ``flowed_tolerance (n,)``:
+    each flowed vertex's δ, that of the input vertex nearest to its closest point.
     """
 
-    def __init__(self, distance, tolerance: float, V0: np.ndarray, F0: np.ndarray):
+    def __init__(self, distance, tolerance: float, V0: np.ndarray, F0: np.ndarray, keep_developable: bool = False):
         self.distance, self.tolerance, self.P = distance, tolerance, None
         self.V0 = V0
         A0 = vertex_areas(V0, F0, kind="barycentric")
         self.w0 = A0 / A0.sum()
         self.reverse = None
+        self.input_tolerance = np.full(len(V0), float(tolerance))
+        if keep_developable:
+            self.input_tolerance[developable_region(V0, F0)] = 0.0
+        self._input_tree = cKDTree(V0)
+        self.flowed_tolerance = None
 
     def refresh(self, X: np.ndarray) -> None:
         """Recompute both correspondences for the flowed vertices ``X (n,3)``."""
@@ -46,27 +57,29 @@ class Anchor:
         query on the input surface)."""
         self.P = P
         self.reverse = cKDTree(X).query(self.V0)[1]
+        self.flowed_tolerance = self.input_tolerance[self._input_tree.query(P)[1]]
 
 
 def surface_pull(X: np.ndarray, F: np.ndarray, weight: float, anchor: Anchor):
-    """w Σ_v A_v (|x_v − p_v| − δ)₊² / ΣA with p_v = ``anchor.P[v]`` and the barycentric areas A of
-    ``(X, F)``, both held fixed in the gradient ∇_v = 2 w A_v/ΣA (d_v − δ)₊ (x_v − p_v)/d_v.
+    """w Σ_v A_v (|x_v − p_v| − δ_v)₊² / ΣA with p_v = ``anchor.P[v]``, δ_v = ``anchor.flowed_tolerance[v]``
+    and the barycentric areas A of
+    ``(X, F)``, both held fixed in the gradient ∇_v = 2 w A_v/ΣA (d_v − δ_v)₊ (x_v − p_v)/d_v.
     Returns (E, G (n,3))."""
     A = vertex_areas(X, F, kind="barycentric")
     w = weight * A / A.sum()
     D = X - anchor.P
     d = row_norms(D)
-    excess = np.maximum(d - anchor.tolerance, 0.0)
+    excess = np.maximum(d - anchor.flowed_tolerance, 0.0)
     return float(w @ (excess ** 2)), (2.0 * w * excess / np.maximum(d, 1e-300))[:, None] * D
 
 
 def input_pull(X: np.ndarray, weight: float, anchor: Anchor):
-    """w Σ_i w0_i (|x_r(i) − p_i| − δ)₊² over the input vertices p_i (``anchor.V0``, weights
-    ``anchor.w0``) and their nearest flowed vertices r(i) = ``anchor.reverse[i]``; the gradient
+    """w Σ_i w0_i (|x_r(i) − p_i| − δ_i)₊² over the input vertices p_i (``anchor.V0``, weights
+    ``anchor.w0``, tolerances δ_i = ``anchor.input_tolerance[i]``) and their nearest flowed vertices r(i) = ``anchor.reverse[i]``; the gradient
     gathers on the flowed vertices x_r(i). Returns (E, G (n,3))."""
     D = X[anchor.reverse] - anchor.V0
     d = row_norms(D)
-    excess = np.maximum(d - anchor.tolerance, 0.0)
+    excess = np.maximum(d - anchor.input_tolerance, 0.0)
     w = weight * anchor.w0
     G = np.zeros_like(X)
     add_rows(G, anchor.reverse, (2.0 * w * excess / np.maximum(d, 1e-300))[:, None] * D)
@@ -83,14 +96,14 @@ def pull_gauss_newton(X: np.ndarray, F: np.ndarray, weight: float, anchor: Ancho
     c = weight * A / A.sum()
     D = X - anchor.P
     d = row_norms(D)
-    ex = np.maximum(d - anchor.tolerance, 0.0)
+    ex = np.maximum(d - anchor.flowed_tolerance, 0.0)
     u = D / np.maximum(d, 1e-300)[:, None]
     E = 0.5 * float(c @ ex ** 2)
     g = (c * ex)[:, None] * u
     H = ((c * (ex > 0))[:, None, None] * u[:, :, None] * u[:, None, :]).reshape(n, 9)
     D2 = X[anchor.reverse] - anchor.V0
     d2 = row_norms(D2)
-    ex2 = np.maximum(d2 - anchor.tolerance, 0.0)
+    ex2 = np.maximum(d2 - anchor.input_tolerance, 0.0)
     u2 = D2 / np.maximum(d2, 1e-300)[:, None]
     c2 = weight * anchor.w0
     E += 0.5 * float(c2 @ ex2 ** 2)

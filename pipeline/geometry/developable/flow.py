@@ -74,6 +74,7 @@ class FlowSettings(Protocol):
     min_angle_deg: float        # small-angle repair threshold
     fidelity: float             # weight of the pull towards the input (0: off)
     fidelity_tolerance: float   # distance the pull leaves free
+    fidelity_keep_developable: bool  # ... except in the input's developable regions (tolerance 0)
     fidelity_refresh: int       # steps between closest-point updates
     orientation_weight: float   # weight of the orientation penalty (0: off)
     orientation_limit_deg: float  # its free cone
@@ -366,7 +367,8 @@ def flow(V: np.ndarray, F: np.ndarray, settings: FlowSettings, progress=None):
 
 def _flow(V: np.ndarray, F: np.ndarray, settings: FlowSettings, progress=None):
     """:func:`flow` without the BLAS thread limit."""
-    anchor = Anchor(MeshDistance(V, F), settings.fidelity_tolerance, V, F) if settings.fidelity > 0 else None
+    anchor = (Anchor(MeshDistance(V, F), settings.fidelity_tolerance, V, F, settings.fidelity_keep_developable)
+              if settings.fidelity > 0 else None)
     Rv = vertex_normals(V, F)
     history: list[tuple] = []
     info = {"steps": 0, "evaluations": 0, "repairs": 0, "stop": []}

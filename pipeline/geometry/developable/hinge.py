@@ -26,13 +26,16 @@ from pipeline.geometry.developable.defect import interior_vertex_mask
 from pipeline.geometry.developable.kernels import (area_normal_moments, smallest_eigenpairs3, star_plane_rows,
                                                    triangle_frames)
 
-__all__ = ["HINGE_LAMBDA", "FLAT_K", "star_planes", "hinge_mask", "hinge_daf", "StarPlaneResiduals",
-           "star_plane_residuals"]
+__all__ = ["HINGE_LAMBDA", "FLAT_K", "REGION_MIN_VERTICES", "star_planes", "hinge_mask", "hinge_daf",
+           "developable_region", "StarPlaneResiduals", "star_plane_residuals"]
 
 #: a star is hinged when its normals' squared RMS distance to a great circle is below this (≈ 0.6°)
 HINGE_LAMBDA = 1e-4
 #: a vertex is flat when its angle defect (7.1) is below this (rad), as for DAF
 FLAT_K = 1e-3
+#: a developable region holds at least this many vertices: a disk three rings wide on a regular mesh
+#: (1 + 6 + 12 + 18); fewer are chance alignments of a curved triangulation
+REGION_MIN_VERTICES = 37
 
 
 def star_planes(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -70,6 +73,24 @@ def hinge_daf(V: np.ndarray, F: np.ndarray) -> float:
     A = vertex_areas(V, F, kind="barycentric")
     total = A[interior].sum()
     return float(A[hinge_mask(V, F)].sum() / total) if total > 0 else 1.0
+
+
+def developable_region(V: np.ndarray, F: np.ndarray, min_vertices: int = REGION_MIN_VERTICES) -> np.ndarray:
+    """``(n,) bool``: the vertices inside developable regions of ``(V, F)``. A vertex is inside when it
+    and all its neighbours are flat and hinged (:func:`hinge_mask`), so the faces around it are exactly
+    developable; a region is a connected set of such vertices (joined by edges) of at least
+    ``min_vertices``. Scattered vertices that pass the test by chance on a curved mesh are left out."""
+    F = np.asarray(F, dtype=np.int64)
+    n = len(V)
+    hinged = hinge_mask(V, F)
+    a, b = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]).T
+    unhinged_neighbours = np.bincount(a, weights=~hinged[b], minlength=n) + np.bincount(b, weights=~hinged[a], minlength=n)
+    inside = hinged & (unhinged_neighbours == 0)
+    both = inside[a] & inside[b]
+    graph = sp.coo_matrix((np.ones(int(both.sum())), (a[both], b[both])), shape=(n, n))
+    _, label = sp.csgraph.connected_components(graph, directed=False)
+    size = np.bincount(label[inside], minlength=n)
+    return inside & (size[label] >= min_vertices)
 
 
 class StarPlaneResiduals(NamedTuple):

@@ -10,7 +10,8 @@ import tests.ruled_meshes as rm
 from pipeline.geometry.core.quantities import angle_defect, vertex_normal_moments
 from pipeline.geometry.core.topology import unique_edges
 from pipeline.geometry.developable.defect import interior_vertex_mask
-from pipeline.geometry.developable.hinge import (HINGE_LAMBDA, hinge_daf, hinge_mask, star_plane_residuals,
+from pipeline.geometry.developable.hinge import (HINGE_LAMBDA, developable_region, hinge_daf, hinge_mask,
+                                                 star_plane_residuals,
                                                  star_planes)
 from pipeline.geometry.developable.defect import DefectJacobian, defect_jacobian
 from pipeline.geometry.developable.hinge_finish import flat_seams, hinge_finish, normal_equations, stuck_peaks
@@ -73,6 +74,42 @@ def test_an_irregular_triangulation_of_a_cylinder_is_developable_but_rarely_hing
     is flat everywhere but most of its stars are not hinges, far more at 1k faces than at 20k."""
     coarse, fine = rm.random_cylinder(40, 16), rm.random_cylinder(160, 64)
     assert hinge_daf(*coarse) < 0.2 < 0.7 < hinge_daf(*fine)
+
+
+def _flat_grid(n):
+    """A flat n × n vertex grid on the unit square, two triangles a cell."""
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="ij")
+    V = np.stack([u.ravel(), v.ravel(), np.zeros(n * n)], axis=1)
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
+    a = (i * n + j).ravel()
+    return V, np.concatenate([np.stack([a, a + n, a + n + 1], 1), np.stack([a, a + n + 1, a + 1], 1)])
+
+
+def test_the_developable_region_of_a_box_is_all_but_its_corners_and_their_neighbours():
+    """A box's faces and edges are flat hinges; its corners are cones (K = π/2). The region is
+    every vertex two or more edges from a corner; a perturbed sphere has none."""
+    import trimesh
+    box = trimesh.creation.box(extents=(2.0, 1.0, 0.6))
+    V, F = box.vertices, box.faces
+    for _ in range(3):
+        V, F = trimesh.remesh.subdivide(V, F)
+    region = developable_region(V, F)
+    corner = np.abs(np.abs(angle_defect(V, F)) - np.pi / 2) < 1e-9
+    assert corner.sum() == 8
+    E = unique_edges(F)[0]
+    near = corner.copy()
+    near[E[corner[E[:, 0]], 1]] = near[E[corner[E[:, 1]], 0]] = True
+    assert not region[near].any() and region[~near].all()
+    assert not developable_region(*perturbed_sphere(seed=3)).any()
+
+
+def test_a_developable_region_needs_three_rings_of_vertices():
+    """A flat square's boundary vertices are not interior, so one ring more is peeled: 8 × 8
+    vertices leave 4 × 4 = 16 inside, fewer than a three-ring disk (37), so no region; 12 × 12
+    leave 8 × 8 = 64, all kept."""
+    assert not developable_region(*_flat_grid(8)).any()
+    assert developable_region(*_flat_grid(12)).sum() == 64
+    assert developable_region(*_flat_grid(8), min_vertices=16).sum() == 16
 
 
 def test_the_hinge_finish_restores_hinges_on_a_perturbed_developable():
