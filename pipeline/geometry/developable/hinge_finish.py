@@ -125,7 +125,6 @@ def normal_equations(X, F, active, rho, fidelity, anchor, defect: DefectJacobian
     H is applied without being formed (forming it cost as much as the whole conjugate-gradient
     solve), by one compiled pass over the rows of J and J_K (:func:`~.kernels.normal_matvec`, the
     same bits as the four scipy products it replaces, in under half their time)."""
-    n = len(X)
     res = star_plane_residuals(X, F, active, planes)
     K, JK = defect(X)
     rows = np.flatnonzero(_defect_rows(active, flat))
