@@ -7,8 +7,9 @@ STEP file read back (faces, shells, faces per shell, area over the mesh area, tw
 sampled on its faces), the tool positions colliding with the model (remote: another part of it), the
 deepest entry of the model into a cut position and the collision-free share of the surfaces.
 
-Cases: the test meshes (bundled spot, and bunny / cone / hemisphere from tests/data) each run
-through coarsen + develop with the default config first (not timed; cached under --out), then exactly
+Cases: the test meshes (bundled spot, and bunny / cone / hemisphere from tests/data) and a box (2 × 1 ×
+0.6, 768 faces: developable but for its corners) each run through coarsen + develop with the default
+config first (not timed; cached under --out), then exactly
 developable synthetic meshes (cylinder with 1000 rulings, irregularly triangulated cylinder and cone
 with traced rulings, a cylinder+cone pair, a tangent developable, a folded sheet) at tens of
 thousands of faces.  A full run (no ``--skip-real``, every test mesh found) writes
@@ -65,6 +66,20 @@ def developed(input_path: Path | None, out: Path) -> MeshArtifact:
     return load_artifact(out / cfg.name / "develop" / "artifact")
 
 
+def _box_obj(out: Path) -> Path:
+    """A 2 × 1 × 0.6 box, its faces split three times (768 faces), written to ``out/box.obj``."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=(2.0, 1.0, 0.6))
+    V, F = box.vertices, box.faces
+    for _ in range(3):
+        V, F = trimesh.remesh.subdivide(V, F)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "box.obj"
+    trimesh.Trimesh(V, F, process=False).export(path)
+    return path
+
+
 def cases(args):
     rm = _ruled_meshes()
     exact = strips.Config(dihedral_tol_deg=1e-3)
@@ -75,6 +90,7 @@ def cases(args):
             p = Path(args.meshes) / f"{name}.obj"
             if p.exists():
                 yield f"{name} (developed)", developed(p, out / name), strips.Config()
+        yield "box (developed)", developed(_box_obj(out), out / "box"), strips.Config()
     yield "cylinder 1000 rulings", MeshArtifact(*rm.cylinder(k=1000, rows=12)), exact
     # irregular triangulations (no ruling is a mesh edge): traced rulings, default config
     yield "irregular cylinder 200x80", MeshArtifact(*rm.random_cylinder(200, 80)), strips.Config()
@@ -132,7 +148,7 @@ def main(argv=None) -> int:
                         "step_valid": bool(mm["step_valid"]),
                         **{k: float(mm[k]) for k in MILLING_FIGURES}})
     # every case ran (no test mesh missing), each with its own strips config
-    if not args.skip_real and len(records) == 10 and args.method is None:
+    if not args.skip_real and len(records) == 11 and args.method is None:
         write_record("strips", records, repeat=args.repeat)
     return 0
 
