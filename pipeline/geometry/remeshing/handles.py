@@ -38,7 +38,7 @@ from pipeline.geometry.remeshing.edits import drop_unreferenced
 from pipeline.geometry.remeshing.scan_repair import fill_loops
 
 __all__ = ["ball_seeds", "geodesic_balls", "ball_faces", "ball_euler_characteristics", "handle_patch",
-           "replace_by_disks", "close_small_handles"]
+           "replace_by_disks", "closes_locally", "close_small_handles"]
 
 # seeds whose balls are searched at once (the distances of a chunk are a dense (chunk, n) array)
 SEED_CHUNK = 128
@@ -59,17 +59,34 @@ def ball_seeds(V: np.ndarray, F: np.ndarray, spacing: float) -> np.ndarray:
 def geodesic_balls(V: np.ndarray, F: np.ndarray, seeds: np.ndarray, radius: float):
     """The vertices within ``radius`` of each seed along the edges of ``(V, F)`` (Dijkstra, stopped
     at the radius, ``SEED_CHUNK`` seeds at a time). Returns ``(ball (p,), vertex (p,), distance (p,))``:
-    one row per (seed position in ``seeds``, vertex) pair, ordered by ball."""
+    one row per (seed position in ``seeds``, vertex) pair, ordered by ball, then vertex.
+
+    An edge path is never shorter than the straight distance, so every path within the radius stays
+    among the vertices within ``radius`` of its seed in space: each chunk (seeds in spatial order, so a
+    chunk is a compact set of cells) runs on the subgraph of those vertices only. The distances are
+    the whole graph's, bit for bit (each vertex's distance is relaxed from the same settled
+    neighbours)."""
+    from scipy.spatial import cKDTree
+
     E, _ = unique_edges(F)
     w = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
     G = sp.coo_matrix((w, (E[:, 0], E[:, 1])), shape=(len(V), len(V))).tocsr()
+    used = np.flatnonzero(np.bincount(F.ravel(), minlength=len(V)))
+    tree = cKDTree(V[used])
+    order = np.lexsort(np.floor((V[seeds] - V[used].min(axis=0)) / radius).T[::-1])
     out = ([], [], [])
     for start in range(0, len(seeds), SEED_CHUNK):
-        D = csgraph.dijkstra(G, directed=False, indices=seeds[start:start + SEED_CHUNK], limit=radius)
+        chunk = order[start:start + SEED_CHUNK]
+        near = np.unique(np.concatenate(tree.query_ball_point(V[seeds[chunk]], radius * (1 + 1e-9))))
+        sub = used[near]
+        local = np.searchsorted(sub, seeds[chunk])
+        D = csgraph.dijkstra(G[sub][:, sub], directed=False, indices=local, limit=radius)
         b, v = np.nonzero(np.isfinite(D))
-        for part, x in zip(out, (b + start, v, D[b, v])):
+        for part, x in zip(out, (chunk[b], sub[v], D[b, v])):
             part.append(x)
-    return tuple(np.concatenate(x) for x in out)
+    ball, vertex, distance = (np.concatenate(x) for x in out)
+    rank = np.lexsort((vertex, ball))
+    return ball[rank], vertex[rank], distance[rank]
 
 
 def ball_faces(F: np.ndarray, n: int, ball: np.ndarray, vertex: np.ndarray,
@@ -144,6 +161,33 @@ def replace_by_disks(V: np.ndarray, F: np.ndarray, patches: list[np.ndarray]) ->
     return V2, F2
 
 
+def closes_locally(F: np.ndarray, n: int, patch: np.ndarray, genus: int, incidence: tuple | None = None) -> bool | None:
+    """Whether replacing the faces ``patch`` (a disk with ``genus`` handles) by a disk
+    (:func:`replace_by_disks`) keeps ``F`` manifold and consistently oriented and lowers its genus by
+    ``genus``, decided on the patch and the faces within two vertex rings of it: the edit changes
+    nothing outside, so it does so on the whole mesh exactly when this neighbourhood keeps its
+    boundary loops and components, stays manifold and oriented and loses ``genus`` (χ is additive
+    over the neighbourhood and the rest, which share only the neighbourhood's boundary). None when
+    the neighbourhood is not manifold and oriented to begin with (then only a whole-mesh check can
+    tell). ``incidence``: ``vertex_incidence(F, n)``, if built."""
+    ptr, rows = vertex_incidence(F, n) if incidence is None else incidence
+    faces = np.asarray(patch, dtype=np.int64)
+    for _ in range(2):
+        verts = np.unique(F[faces])
+        counts = ptr[verts + 1] - ptr[verts]
+        starts = np.repeat(ptr[verts], counts) + np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+        faces = np.unique(np.concatenate([faces, rows[starts]]))
+    verts, Fs = np.unique(F[faces], return_inverse=True)
+    Fs = Fs.reshape(-1, 3)
+    before = topology_signature(Fs, len(verts))
+    if not (before[0] and before[1]):
+        return None
+    inside = np.searchsorted(faces, np.asarray(patch, dtype=np.int64))
+    Vs = np.zeros((len(verts), 3))        # replace_by_disks only places the fan centres with V
+    Vx, Fx = replace_by_disks(Vs, Fs, [inside])
+    return topology_signature(Fx, len(Vx)) == (True, True, before[2], before[3] - genus, before[4])
+
+
 def close_small_handles(V: np.ndarray, F: np.ndarray, radius: float, signature: tuple | None = None):
     """Close the handles of ``(V (n,3), F (m,3))`` that fit inside a geodesic ball of ``radius``
     (see the module docstring). ``signature``: the mesh's
@@ -181,8 +225,15 @@ def close_small_handles(V: np.ndarray, F: np.ndarray, radius: float, signature: 
         genus = sig[3] - sum(g for _, _, g in patches)
         return topology_signature(Fx, len(Vx)) == (True, True, sig[2], genus, sig[4]), Vx, Fx
 
+    def closes_alone(patch):
+        local = closes_locally(F, len(V), patch[0], patch[2], incidence)
+        return closes([patch])[0] if local is None else local
+
+    # each patch is checked on its own neighbourhood first (a whole-mesh check per patch took most of
+    # the search on large scans), then the survivors once on the whole mesh
+    taken = [patch for patch in taken if closes_alone(patch)]
     ok, V2, F2 = closes(taken) if taken else (False, V, F)
-    if taken and not ok:   # one patch spoils the batch: keep those that close alone
+    if taken and not ok:   # the patches spoil each other (not seen): keep those that close alone
         taken = [patch for patch in taken if closes([patch])[0]]
         ok, V2, F2 = closes(taken) if taken else (False, V, F)
     if not ok:

@@ -10,7 +10,9 @@ import trimesh
 from pipeline.geometry.core.distance import hausdorff_distance
 from pipeline.geometry.core.quantities import face_normals
 from pipeline.geometry.core.topology import orient_consistently, topology_signature
-from pipeline.geometry.remeshing.handles import ball_euler_characteristics, ball_faces, close_small_handles
+from pipeline.geometry.remeshing.handles import (ball_euler_characteristics, ball_faces, ball_seeds,
+                                                 close_small_handles, closes_locally, geodesic_balls,
+                                                 handle_patch, replace_by_disks)
 
 
 def sphere_with_a_small_handle(subdivisions=4, gap=0.15, lift=0.06, rings=3):
@@ -76,3 +78,39 @@ def test_ball_euler_characteristics_count_the_faces_edges_and_vertices_inside():
     b, f = ball_faces(F, len(V), ball, vertex)
     assert np.bincount(b).tolist() == [int((F == 0).any(axis=1).sum()), len(F)]
     assert ball_euler_characteristics(F, len(V), b, f, 3).tolist() == [1, 2, 0]
+
+
+def test_geodesic_balls_are_whole_graph_dijkstra_bit_for_bit():
+    """The balls run on subgraphs of the vertices near each chunk of seeds; the pairs and distances
+    are those of Dijkstra on the whole edge graph."""
+    import scipy.sparse as sp
+    from scipy.sparse import csgraph
+    from pipeline.geometry.core.topology import unique_edges
+
+    V, F = sphere_with_a_small_handle()
+    seeds = ball_seeds(V, F, 0.1)
+    assert len(seeds) > 128          # more than one chunk
+    ball, vertex, distance = geodesic_balls(V, F, seeds, 0.2)
+    E, _ = unique_edges(F)
+    G = sp.coo_matrix((np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1), (E[:, 0], E[:, 1])), shape=(len(V),) * 2)
+    D = csgraph.dijkstra(G.tocsr(), directed=False, indices=seeds, limit=0.2)
+    b, v = np.nonzero(np.isfinite(D))
+    assert np.array_equal(ball, b) and np.array_equal(vertex, v) and np.array_equal(distance, D[b, v])
+
+
+def test_a_patch_is_judged_on_its_neighbourhood_as_on_the_whole_mesh():
+    """The tube's patch closes (locally and on the whole mesh); a patch that holds no handle, or the
+    tube's patch said to hold two, does not."""
+    V, F = sphere_with_a_small_handle()
+    ball, vertex, distance = geodesic_balls(V, F, np.array([len(V) - 1]), 0.25)
+    faces, _, g = handle_patch(F, len(V), len(V) - 1, vertex, distance, 0.25)
+    assert g == 1
+
+    def whole(patch, genus):
+        V2, F2 = replace_by_disks(V, F, [patch])
+        return topology_signature(F2, len(V2)) == (True, True, 0, 1 - genus, 1)
+
+    disk = np.flatnonzero((F == 0).any(axis=1))
+    for patch, genus in ((faces, 1), (faces, 2), (disk, 1)):
+        assert closes_locally(F, len(V), patch, genus) == whole(patch, genus)
+    assert closes_locally(F, len(V), faces, 1) and not closes_locally(F, len(V), disk, 1)
