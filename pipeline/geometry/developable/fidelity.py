@@ -35,7 +35,7 @@ class Anchor:
     """
 
     def __init__(self, distance, tolerance: float, V0: np.ndarray, F0: np.ndarray, keep_developable: bool = False):
-        self.distance, self.tolerance, self.P = distance, tolerance, None
+        self.distance, self.P = distance, None
         self.V0 = V0
         A0 = vertex_areas(V0, F0, kind="barycentric")
         self.w0 = A0 / A0.sum()
@@ -61,9 +61,9 @@ class Anchor:
 
 
 def surface_pull(X: np.ndarray, F: np.ndarray, weight: float, anchor: Anchor):
-    """w Σ_v A_v (|x_v − p_v| − δ_v)₊² / ΣA with p_v = ``anchor.P[v]``, δ_v = ``anchor.flowed_tolerance[v]``
-    and the barycentric areas A of
-    ``(X, F)``, both held fixed in the gradient ∇_v = 2 w A_v/ΣA (d_v − δ_v)₊ (x_v − p_v)/d_v.
+    """w Σ_v A_v (|x_v − p_v| − δ_v)₊² / ΣA with p_v = ``anchor.P[v]``, δ_v =
+    ``anchor.flowed_tolerance[v]`` and the barycentric areas A of ``(X, F)``, p and A held fixed in
+    the gradient ∇_v = 2 w A_v/ΣA (d_v − δ_v)₊ (x_v − p_v)/d_v.
     Returns (E, G (n,3))."""
     A = vertex_areas(X, F, kind="barycentric")
     w = weight * A / A.sum()
@@ -75,8 +75,8 @@ def surface_pull(X: np.ndarray, F: np.ndarray, weight: float, anchor: Anchor):
 
 def input_pull(X: np.ndarray, weight: float, anchor: Anchor):
     """w Σ_i w0_i (|x_r(i) − p_i| − δ_i)₊² over the input vertices p_i (``anchor.V0``, weights
-    ``anchor.w0``, tolerances δ_i = ``anchor.input_tolerance[i]``) and their nearest flowed vertices r(i) = ``anchor.reverse[i]``; the gradient
-    gathers on the flowed vertices x_r(i). Returns (E, G (n,3))."""
+    ``anchor.w0``, tolerances δ_i = ``anchor.input_tolerance[i]``) and their nearest flowed vertices
+    r(i) = ``anchor.reverse[i]``; the gradient gathers on the flowed vertices x_r(i). Returns (E, G (n,3))."""
     D = X[anchor.reverse] - anchor.V0
     d = row_norms(D)
     excess = np.maximum(d - anchor.input_tolerance, 0.0)

@@ -1,0 +1,73 @@
+"""The fidelity pull (develop): per-vertex free bands — none inside the input's developable regions —
+and gradients that match finite differences with the correspondences (and the surface pull's areas)
+held fixed, as the flow holds them between refreshes."""
+
+import numpy as np
+import trimesh
+
+from pipeline.geometry.core.distance import MeshDistance
+from pipeline.geometry.core.quantities import vertex_areas
+from pipeline.geometry.developable.fidelity import Anchor, input_pull, pull_gauss_newton, surface_pull
+from pipeline.geometry.developable.hinge import developable_region
+
+
+def _box(subdivisions=3):
+    box = trimesh.creation.box(extents=(2.0, 1.0, 0.6))
+    V, F = box.vertices, box.faces
+    for _ in range(subdivisions):
+        V, F = trimesh.remesh.subdivide(V, F)
+    return np.asarray(V, float), np.asarray(F, np.int64)
+
+
+def _central_differences(fun, X, h=1e-7):
+    G = np.zeros_like(X)
+    for i in range(X.shape[0]):
+        for j in range(3):
+            Xp, Xm = X.copy(), X.copy()
+            Xp[i, j] += h
+            Xm[i, j] -= h
+            G[i, j] = (fun(Xp) - fun(Xm)) / (2 * h)
+    return G
+
+
+def test_the_free_band_is_zero_inside_developable_regions_only():
+    V0, F0 = _box()
+    delta = 0.02
+    anchor = Anchor(MeshDistance(V0, F0), delta, V0, F0, keep_developable=True)
+    region = developable_region(V0, F0)
+    assert np.array_equal(anchor.input_tolerance == 0.0, region) and 0 < region.sum() < len(V0)
+    assert np.all(anchor.input_tolerance[~region] == delta)
+    X = V0 + 0.01 * np.random.default_rng(0).standard_normal(V0.shape)
+    anchor.refresh(X)
+    # each flowed vertex takes the band of the input vertex nearest its closest point: here its own
+    assert np.array_equal(anchor.flowed_tolerance, anchor.input_tolerance)
+    plain = Anchor(MeshDistance(V0, F0), delta, V0, F0)
+    assert np.all(plain.input_tolerance == delta)
+
+
+def test_the_pulls_gradients_match_finite_differences_with_mixed_bands():
+    V0, F0 = _box(subdivisions=1)
+    delta = 0.01
+    anchor = Anchor(MeshDistance(V0, F0), delta, V0, F0, keep_developable=True)
+    anchor.input_tolerance[::3] = 0.0          # more zero bands than the small box's region holds
+    rng = np.random.default_rng(1)
+    X = V0 + 0.02 * rng.standard_normal(V0.shape)
+    anchor.refresh(X)
+    assert (anchor.flowed_tolerance == 0).any() and (anchor.flowed_tolerance == delta).any()
+    weight = 3.0
+    A = vertex_areas(X, F0, kind="barycentric")
+
+    def surface_energy(Y):     # the areas held at X, as the gradient holds them
+        d = np.linalg.norm(Y - anchor.P, axis=1)
+        return weight * float((A / A.sum()) @ np.maximum(d - anchor.flowed_tolerance, 0.0) ** 2)
+
+    E, G = surface_pull(X, F0, weight, anchor)
+    assert np.isclose(E, surface_energy(X))
+    assert np.allclose(G, _central_differences(surface_energy, X), rtol=1e-5, atol=1e-8)
+    E2, G2 = input_pull(X, weight, anchor)
+    assert np.allclose(G2, _central_differences(lambda Y: input_pull(Y, weight, anchor)[0], X), rtol=1e-5, atol=1e-8)
+    assert E > 0 and E2 > 0
+    # the Gauss-Newton model is half of both, with the same gradient
+    Egn, H, g = pull_gauss_newton(X, F0, weight, anchor)
+    assert np.isclose(Egn, 0.5 * (E + E2)) and np.allclose(g, 0.5 * (G + G2), rtol=1e-12, atol=1e-14)
+    assert np.allclose(H, np.transpose(H, (0, 2, 1)))
