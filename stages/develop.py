@@ -46,7 +46,9 @@ ARTIFACT = ArtifactSchema(
              "presnap_daf": "DAF before the final snap (after the polishing rounds or the hinge finish)",
              "presnap_hinge_daf": "hinge-DAF before the final snap",
              "hausdorff_over_diag": "Hausdorff distance to the stage input over its bounding-box diagonal",
-             "min_angle_deg": "smallest corner angle", "faces": "faces of the developed mesh"})
+             "min_angle_deg": "smallest corner angle", "faces": "faces of the developed mesh",
+             "kept_developable_share": "area share of the input in developable regions (flat and hinged, "
+                                       "at least 37 vertices) held in place by fidelity_keep_developable"})
 
 EnergyName = Literal["comb", "comb_max", "cov", "cov_max", "cov_enhanced", "cov_enhanced_max"]
 ALL_ENERGIES = get_args(EnergyName)
@@ -215,11 +217,11 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     """Flow the coarse mesh on a unit-diagonal copy, scale it back, measure it; the artifact carries
     the final round's per-vertex energy, the ruling directions and the flow's history."""
     from pipeline.geometry.core.distance import MeshDistance, hausdorff_distance
-    from pipeline.geometry.core.quantities import angle_statistics
+    from pipeline.geometry.core.quantities import angle_statistics, vertex_areas
     from pipeline.geometry.developable import metrics as measure
     from pipeline.geometry.developable.energies import energy, ruling_directions, star_topology
     from pipeline.geometry.developable.flow import flow
-    from pipeline.geometry.developable.hinge import hinge_daf
+    from pipeline.geometry.developable.hinge import developable_region, hinge_daf
 
     src = inputs["coarsen"]
     V0, F0 = np.asarray(src.V), np.asarray(src.F)
@@ -272,6 +274,13 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     metrics["hausdorff_over_diag"] = hausdorff_distance(V0, F0, Vd, Fd) / diag
     metrics["mean_distance_over_diag"] = float(dist.query(Vd)[1].mean() / diag)
     metrics["min_angle_deg"] = angle_statistics(Vd, Fd)["min"]
+    keeps = config.fidelity > 0 and config.fidelity_keep_developable
+    kept = developable_region(X, F0) if keeps else np.zeros(len(X), dtype=bool)
+    A0 = vertex_areas(X, F0, kind="barycentric")
+    metrics["kept_developable_share"] = float(A0[kept].sum() / A0.sum())
+    if kept.any():
+        context.note(f"{100 * metrics['kept_developable_share']:.0f} % of the input is already developable (flat, "
+                     "hinged regions) and was kept in place (fidelity_keep_developable: false lets the flow move it)")
     metrics.update(measure.orientation_metrics(V0, F0, Vd, Fd, dist, info["face_references"]))
 
     fields = {"energy": energy(last, Xd, Fd, topo)[0], "ruling": ruling_directions(Vd, Fd)}

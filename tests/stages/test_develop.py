@@ -305,4 +305,6 @@ def test_the_flow_leaves_an_already_developable_region_in_place(tmp_path):
         assert far.sum() > 150
         moved[keep] = off_box(art.V)[far].max()
         assert art.metrics["inverted_faces"] == 0
+        # the faces but a corner's neighbourhood are kept: more than four fifths of the area
+        assert (art.metrics["kept_developable_share"] > 0.8) == keep
     assert moved[True] < 5e-4 < 5e-3 < moved[False], moved
