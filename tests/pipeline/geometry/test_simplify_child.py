@@ -51,7 +51,12 @@ def test_the_working_memory_stays_in_the_child(bunny):
 
 
 def test_a_failing_child_raises_with_its_message():
-    V = np.zeros((3, 3))
-    F = np.array([[0, 1, 7]])   # an index past the vertices: the library refuses or the child dies
-    with pytest.raises(RuntimeError, match="child process failed"):
-        simplify_in_child(V, F, 0)
+    """A target above the face count is a reduction below 0, which the library refuses with a
+    ValueError in the child: the caller gets it as a RuntimeError with the child's last error line.
+    (An out-of-range face index is no test: the library reads past the array, which crashes the
+    child on some runs and not on others.)"""
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=2)
+    with pytest.raises(RuntimeError, match=r"child process failed \(exit 1\): ValueError: .*target_reduction"):
+        simplify_in_child(np.asarray(s.vertices), np.asarray(s.faces), 2 * len(s.faces))
