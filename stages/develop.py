@@ -47,8 +47,8 @@ ARTIFACT = ArtifactSchema(
              "presnap_hinge_daf": "hinge-DAF before the final snap",
              "hausdorff_over_diag": "Hausdorff distance to the stage input over its bounding-box diagonal",
              "min_angle_deg": "smallest corner angle", "faces": "faces of the developed mesh",
-             "kept_developable_share": "area share of the input in developable regions (flat and hinged, "
-                                       "at least 37 vertices) held in place by fidelity_keep_developable"})
+             "kept_developable_share": "area share of the input held closer than the fidelity band by "
+                                       "fidelity_keep_developable (already developable)"})
 
 EnergyName = Literal["comb", "comb_max", "cov", "cov_max", "cov_enhanced", "cov_enhanced_max"]
 ALL_ENERGIES = get_args(EnergyName)
@@ -106,9 +106,10 @@ class Config(StageConfig):
     fidelity: float = Field(0.0, ge=0, description="weight of the pull towards the stage input surface (0: off)")
     fidelity_tolerance: float = Field(0.0, ge=0, description="distances below this (fraction of the "
                                       "bounding-box diagonal) are free: the pull only acts beyond it")
-    fidelity_keep_developable: bool = Field(True, description="no free distance where the input is already "
-                                            "developable (flat, hinged regions of >= 37 vertices, e.g. a "
-                                            "box's faces): the flow leaves them in place instead of crumpling them")
+    fidelity_keep_developable: bool = Field(True, description="a smaller free band where the input is already "
+                                            "developable: none in flat, hinged regions (e.g. a box's faces), "
+                                            "the triangulation's own sagitta on developable surfaces whose "
+                                            "stars are not hinges (e.g. a cylinder): the flow does not crumple them")
     snap_cutoff: float = Field(0.0, ge=0, description="after the flow, project vertices with |K| below this "
                                "(rad) onto K = 0 with least motion (Gauss–Newton); 0: off")
     snap_iterations: int = Field(8, ge=0, description="Gauss–Newton iterations of the snap")
@@ -221,7 +222,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.geometry.developable import metrics as measure
     from pipeline.geometry.developable.energies import energy, ruling_directions, star_topology
     from pipeline.geometry.developable.flow import flow
-    from pipeline.geometry.developable.hinge import developable_region, hinge_daf
+    from pipeline.geometry.developable.fidelity import input_tolerances
+    from pipeline.geometry.developable.hinge import hinge_daf
 
     src = inputs["coarsen"]
     V0, F0 = np.asarray(src.V), np.asarray(src.F)
@@ -274,13 +276,12 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     metrics["hausdorff_over_diag"] = hausdorff_distance(V0, F0, Vd, Fd) / diag
     metrics["mean_distance_over_diag"] = float(dist.query(Vd)[1].mean() / diag)
     metrics["min_angle_deg"] = angle_statistics(Vd, Fd)["min"]
-    keeps = config.fidelity > 0 and config.fidelity_keep_developable
-    kept = developable_region(X, F0) if keeps else np.zeros(len(X), dtype=bool)
+    kept = (input_tolerances(X, F0, 1.0, True) < 1.0) & (config.fidelity > 0 and config.fidelity_keep_developable)
     A0 = vertex_areas(X, F0, kind="barycentric")
     metrics["kept_developable_share"] = float(A0[kept].sum() / A0.sum())
     if kept.any():
-        context.note(f"{100 * metrics['kept_developable_share']:.0f} % of the input is already developable (flat, "
-                     "hinged regions) and was kept in place (fidelity_keep_developable: false lets the flow move it)")
+        context.note(f"{100 * metrics['kept_developable_share']:.0f} % of the input is already developable and was "
+                     "held close to it (fidelity_keep_developable: false gives the flow the whole band there)")
     metrics.update(measure.orientation_metrics(V0, F0, Vd, Fd, dist, info["face_references"]))
 
     fields = {"energy": energy(last, Xd, Fd, topo)[0], "ruling": ruling_directions(Vd, Fd)}

@@ -308,3 +308,27 @@ def test_the_flow_leaves_an_already_developable_region_in_place(tmp_path):
         # the faces but a corner's neighbourhood are kept: more than four fifths of the area
         assert (art.metrics["kept_developable_share"] > 0.8) == keep
     assert moved[True] < 5e-4 < 5e-3 < moved[False], moved
+
+
+def test_the_flow_stays_within_its_triangulations_sagitta_on_a_cylinder(tmp_path):
+    """An irregularly triangulated cylinder is a developable surface whose stars are not hinges: with
+    fidelity_keep_developable the band there is its own sagitta, and almost every vertex ends within
+    twice its band of the input; with the plain band a fifth of them drift farther."""
+    from scipy.spatial import cKDTree
+
+    import tests.ruled_meshes as rm
+    from pipeline.geometry.core.distance import MeshDistance
+    from pipeline.geometry.developable.fidelity import input_tolerances
+
+    V, F = rm.random_cylinder(60, 24)
+    diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    band = input_tolerances(V / diag, F, 0.009, True)
+    assert np.median(band) < 0.1 * 0.009
+    beyond = {}
+    for keep in (True, False):
+        art = run_stage(V, F, tmp_path, rounds=[{"max_iterations": 60}], fidelity=1e7, fidelity_tolerance=0.009,
+                        min_angle_deg=3.0, fidelity_keep_developable=keep, finish="hinge", hinge_iterations=60)
+        d = MeshDistance(V, F).query(art.V)[1] / diag
+        beyond[keep] = float((d > 2 * band[cKDTree(V).query(art.V)[1]]).mean())
+        assert (art.metrics["kept_developable_share"] > 0.9) == keep
+    assert beyond[True] < 0.05 < 0.15 < beyond[False], beyond

@@ -3,8 +3,12 @@
 each ``(E, G (n,3))``: flowed vertices towards the input surface (:func:`surface_pull`) and input
 vertices' nearest flowed vertices towards them (:func:`input_pull`). Distances up to a tolerance δ
 are free; beyond it the pull is quadratic in the excess. The free band is there because the input is
-not developable; where it already is (:func:`~.hinge.developable_region` of the input, e.g. the faces
-of a box), δ is 0, so the flow cannot crumple those regions while it moves the rest.
+not developable. Where it already is, the band only lets the flow crumple it, so with
+``keep_developable`` it shrinks: to 0 in the input's developable regions (flat, hinged stars,
+:func:`~.hinge.developable_region`, e.g. the faces of a box), and to the triangulation's own sagitta
+(:func:`sagitta`) where the input approximates a developable surface with stars that are not hinges
+(:func:`~.hinge.developable_surface_region`, e.g. an isotropic mesh of a cylinder): what the flow needs
+to make its stars hinges and no more.
 """
 
 from __future__ import annotations
@@ -12,11 +16,45 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pipeline.geometry.core.quantities import row_norms, vertex_areas
-from pipeline.geometry.developable.hinge import developable_region
+from pipeline.geometry.core.quantities import dihedral_angles, row_norms, vertex_areas
+from pipeline.geometry.core.topology import edge_faces, unique_edges
+from pipeline.geometry.developable.hinge import developable_region, developable_surface_region
 from pipeline.geometry.developable.penalties import add_rows
 
-__all__ = ["Anchor", "surface_pull", "input_pull", "pull_gauss_newton"]
+__all__ = ["Anchor", "sagitta", "input_tolerances", "surface_pull", "input_pull", "pull_gauss_newton"]
+
+
+def sagitta(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """``(n,)``: ℓ_v² κ_v / 8, how far the faces around each vertex lie from a smooth surface through
+    their vertices that bends as they do (the sagitta of a chord ℓ on a circle of curvature κ):
+    ℓ_v the mean length of the edges at v, κ_v the largest |dihedral angle| over the distance
+    between the two faces' centroids among its interior edges (0 on a plane)."""
+    F = np.asarray(F, dtype=np.int64)
+    n = len(V)
+    edges = unique_edges(F)
+    E = edges[0]
+    ef = edge_faces(F, edges)
+    inner = (ef >= 0).all(axis=1)
+    centroid = V[F].mean(axis=1)
+    gap = row_norms(centroid[ef[inner, 0]] - centroid[ef[inner, 1]])
+    kappa = np.abs(dihedral_angles(V, F, edges=edges, edge_faces=ef))[inner] / np.maximum(gap, 1e-300)
+    largest = np.zeros(n)
+    np.maximum.at(largest, E[inner, 0], kappa)
+    np.maximum.at(largest, E[inner, 1], kappa)
+    length = row_norms(V[E[:, 1]] - V[E[:, 0]])
+    mean = (np.bincount(E[:, 0], length, n) + np.bincount(E[:, 1], length, n)) / np.maximum(np.bincount(E.ravel(), minlength=n), 1)
+    return mean ** 2 * largest / 8.0
+
+
+def input_tolerances(V0: np.ndarray, F0: np.ndarray, tolerance: float, keep_developable: bool) -> np.ndarray:
+    """``(n0,)``: each input vertex's free distance: ``tolerance``; with ``keep_developable``, at most
+    :func:`sagitta` on a developable surface and 0 in a developable region (module docstring)."""
+    band = np.full(len(V0), float(tolerance))
+    if keep_developable:
+        surface = developable_surface_region(V0, F0)
+        band[surface] = np.minimum(band[surface], sagitta(V0, F0)[surface])
+        band[developable_region(V0, F0)] = 0.0
+    return band
 
 
 class Anchor:
@@ -27,11 +65,11 @@ class Anchor:
     concavities the flow bridged — the other half of the symmetric Hausdorff distance).
 
     Inputs: ``distance``, a :class:`~pipeline.geometry.core.distance.MeshDistance` of the input;
-    ``tolerance`` δ (the free distance); the input ``V0 (n0,3)``, ``F0``; ``keep_developable``: no
-    free distance in the input's developable regions. ``w0 (n0,)``: the input's barycentric vertex
+    ``tolerance`` δ (the free distance); the input ``V0 (n0,3)``, ``F0``; ``keep_developable``: a
+    smaller band where the input is already developable. ``w0 (n0,)``: the input's barycentric vertex
     areas over their sum, the weights of :func:`input_pull`; ``input_tolerance (n0,)``: each input
-    vertex's δ (0 inside a developable region when ``keep_developable``); ``flowed_tolerance (n,)``:
-    each flowed vertex's δ, that of the input vertex nearest to its closest point.
+    vertex's δ (:func:`input_tolerances`); ``flowed_tolerance (n,)``: each flowed vertex's δ, that of
+    the input vertex nearest to its closest point.
     """
 
     def __init__(self, distance, tolerance: float, V0: np.ndarray, F0: np.ndarray, keep_developable: bool = False):
@@ -40,9 +78,7 @@ class Anchor:
         A0 = vertex_areas(V0, F0, kind="barycentric")
         self.w0 = A0 / A0.sum()
         self.reverse = None
-        self.input_tolerance = np.full(len(V0), float(tolerance))
-        if keep_developable:
-            self.input_tolerance[developable_region(V0, F0)] = 0.0
+        self.input_tolerance = input_tolerances(V0, F0, tolerance, keep_developable)
         self._input_tree = cKDTree(V0)
         self.flowed_tolerance = None
 

@@ -26,8 +26,9 @@ from pipeline.geometry.developable.defect import interior_vertex_mask
 from pipeline.geometry.developable.kernels import (area_normal_moments, smallest_eigenpairs3, star_plane_rows,
                                                    triangle_frames)
 
-__all__ = ["HINGE_LAMBDA", "FLAT_K", "REGION_MIN_VERTICES", "star_planes", "hinge_mask", "hinge_daf",
-           "developable_region", "StarPlaneResiduals", "star_plane_residuals"]
+__all__ = ["HINGE_LAMBDA", "FLAT_K", "REGION_MIN_VERTICES", "SURFACE_LAMBDA", "SURFACE_MIN_VERTICES", "star_planes",
+           "hinge_mask", "hinge_daf", "developable_region", "ring_planes", "developable_surface_region",
+           "StarPlaneResiduals", "star_plane_residuals"]
 
 #: a star is hinged when its normals' squared RMS distance to a great circle is below this (≈ 0.6°)
 HINGE_LAMBDA = 1e-4
@@ -36,6 +37,12 @@ FLAT_K = 1e-3
 #: a developable region holds at least this many vertices: a disk three rings wide on a regular mesh
 #: (1 + 6 + 12 + 18); fewer are chance alignments of a curved triangulation
 REGION_MIN_VERTICES = 37
+#: the normals of the faces within two rings of a vertex of a developable surface lie within this
+#: (squared RMS, ≈ 1.8°) of a great circle however it is triangulated
+SURFACE_LAMBDA = 1e-3
+#: a developable-surface region holds at least this many vertices, a disk five rings wide on a regular
+#: mesh (1 + 6 + … + 30): room for rulings several edges long
+SURFACE_MIN_VERTICES = 91
 
 
 def star_planes(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -83,14 +90,63 @@ def developable_region(V: np.ndarray, F: np.ndarray, min_vertices: int = REGION_
     F = np.asarray(F, dtype=np.int64)
     n = len(V)
     hinged = hinge_mask(V, F)
-    a, b = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]).T
+    a, b = _edge_pairs(F)
     unhinged_neighbours = np.bincount(a, weights=~hinged[b], minlength=n) + np.bincount(b, weights=~hinged[a], minlength=n)
-    inside = hinged & (unhinged_neighbours == 0)
-    both = inside[a] & inside[b]
+    return _large_components(hinged & (unhinged_neighbours == 0), a, b, min_vertices)
+
+
+def ring_planes(V: np.ndarray, F: np.ndarray, rings: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """``(λ (n,), u (n,3))`` of :func:`star_planes` over the faces within ``rings`` vertex rings of each
+    vertex instead of its star (``rings`` 1: the star): how far the normals of a whole neighbourhood
+    are from one great circle, and its pole."""
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    n, m = len(V), len(F)
+    nf = face_normals_unnormalized(V, F)
+    length = row_norms(nf)
+    N = np.divide(nf, length[:, None], out=np.zeros_like(nf), where=length[:, None] > 0)
+    a, b = _edge_pairs(F)
+    near = sp.identity(n, format="csr") + sp.csr_matrix((np.ones(2 * len(a)), (np.r_[a, b], np.r_[b, a])), shape=(n, n))
+    reach = sp.identity(n, format="csr")
+    for _ in range(rings - 1):
+        reach = reach @ near
+    touches = sp.csr_matrix((np.ones(3 * m), (F.ravel(), np.repeat(np.arange(m), 3))), shape=(n, m))
+    inside = reach @ touches
+    inside.data[:] = 1.0       # each face of the neighbourhood once
+    area = 0.5 * length
+    moments = inside @ (area[:, None] * (N[:, :, None] * N[:, None, :]).reshape(m, 9))
+    total = np.maximum(inside @ area, 1e-300)
+    return _planes_of_moments(np.ascontiguousarray((moments / total[:, None]).reshape(n, 3, 3)))
+
+
+def developable_surface_region(V: np.ndarray, F: np.ndarray,
+                               min_vertices: int = SURFACE_MIN_VERTICES) -> np.ndarray:
+    """``(n,) bool``: the vertices where ``(V, F)`` approximates a developable surface (a cylinder, a
+    cone, a plane), hinged or not: the normals of the faces within two rings lie within
+    ``SURFACE_LAMBDA`` of a great circle (:func:`ring_planes`), in connected regions of at least
+    ``min_vertices``. An isotropic triangulation of a cylinder is such a region although few of its
+    stars are hinges (Lemma 7.1 asks for edges along the rulings)."""
+    F = np.asarray(F, dtype=np.int64)
+    lam, _ = ring_planes(V, F, 2)
+    a, b = _edge_pairs(F)
+    return _large_components(lam < SURFACE_LAMBDA, a, b, min_vertices)
+
+
+def _edge_pairs(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The two ends of every face side (each interior edge twice)."""
+    a, b = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]).T
+    return a, b
+
+
+def _large_components(mask: np.ndarray, a: np.ndarray, b: np.ndarray, min_vertices: int) -> np.ndarray:
+    """``mask`` less its connected parts (over the edges ``(a, b)`` between masked vertices) of fewer
+    than ``min_vertices`` vertices."""
+    n = len(mask)
+    both = mask[a] & mask[b]
     graph = sp.coo_matrix((np.ones(int(both.sum())), (a[both], b[both])), shape=(n, n))
     _, label = sp.csgraph.connected_components(graph, directed=False)
-    size = np.bincount(label[inside], minlength=n)
-    return inside & (size[label] >= min_vertices)
+    size = np.bincount(label[mask], minlength=n)
+    return mask & (size[label] >= min_vertices)
 
 
 class StarPlaneResiduals(NamedTuple):

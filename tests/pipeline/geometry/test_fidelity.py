@@ -7,8 +7,12 @@ import trimesh
 
 from pipeline.geometry.core.distance import MeshDistance
 from pipeline.geometry.core.quantities import vertex_areas
-from pipeline.geometry.developable.fidelity import Anchor, input_pull, pull_gauss_newton, surface_pull
-from pipeline.geometry.developable.hinge import developable_region
+import tests.ruled_meshes as rm
+from pipeline.geometry.core.topology import unique_edges
+from pipeline.geometry.developable.defect import interior_vertex_mask
+from pipeline.geometry.developable.fidelity import (Anchor, input_pull, input_tolerances, pull_gauss_newton, sagitta,
+                                                    surface_pull)
+from pipeline.geometry.developable.hinge import developable_region, developable_surface_region
 
 
 def _box(subdivisions=3):
@@ -43,6 +47,32 @@ def test_the_free_band_is_zero_inside_developable_regions_only():
     assert np.array_equal(anchor.flowed_tolerance, anchor.input_tolerance)
     plain = Anchor(MeshDistance(V0, F0), delta, V0, F0)
     assert np.all(plain.input_tolerance == delta)
+
+
+def test_the_sagitta_is_zero_on_a_plane_and_of_the_chords_order_on_a_cylinder():
+    """ℓ²κ/8 with κ from dihedral angles over centroid distances: 0 where a box vertex's faces lie in
+    one plane, large on its edges, and within 1–4 × ℓ²/(8R) on an irregular cylinder of radius R = 1
+    (the centroid distance is shorter than the arc the dihedral spans, so κ runs high). The band is
+    that sagitta on the cylinder and 0 in the box's developable region."""
+    V, F = rm.random_cylinder(80, 32)
+    n = len(V)
+    E, _ = unique_edges(F)
+    length = np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1)
+    mean = (np.bincount(E[:, 0], length, n) + np.bincount(E[:, 1], length, n)) / np.bincount(E.ravel(), minlength=n)
+    ratio = (sagitta(V, F) / (mean ** 2 / 8))[interior_vertex_mask(F, n)]
+    assert 1.0 < np.percentile(ratio, 5) and np.percentile(ratio, 95) < 4.0
+    Vb, Fb = _box()
+    inside = developable_region(Vb, Fb)
+    normals = np.round(trimesh.Trimesh(Vb, Fb, process=False).face_normals, 9)
+    corners = np.unique(np.column_stack([Fb.ravel(), np.repeat(normals, 3, axis=0)]), axis=0)
+    flat = np.bincount(corners[:, 0].astype(np.int64), minlength=len(Vb)) == 1    # faces of one plane only
+    assert flat.sum() > 100 and np.all(sagitta(Vb, Fb)[flat] == 0.0) and np.all(sagitta(Vb, Fb)[~flat] > 0.01)
+    # the band: the sagitta on the cylinder (smaller than the tolerance), 0 on the box's faces
+    band = input_tolerances(V, F, 1.0, True)
+    surface = developable_surface_region(V, F)
+    assert np.array_equal(band[surface], np.minimum(1.0, sagitta(V, F)[surface])) and np.all(band[~surface] == 1.0)
+    assert np.all(input_tolerances(Vb, Fb, 1.0, True)[inside] == 0.0)
+    assert np.all(input_tolerances(V, F, 1.0, False) == 1.0)
 
 
 def test_the_pulls_gradients_match_finite_differences_with_mixed_bands():

@@ -10,8 +10,8 @@ import tests.ruled_meshes as rm
 from pipeline.geometry.core.quantities import angle_defect, vertex_normal_moments
 from pipeline.geometry.core.topology import unique_edges
 from pipeline.geometry.developable.defect import interior_vertex_mask
-from pipeline.geometry.developable.hinge import (HINGE_LAMBDA, developable_region, hinge_daf, hinge_mask,
-                                                 star_plane_residuals,
+from pipeline.geometry.developable.hinge import (HINGE_LAMBDA, developable_region, developable_surface_region,
+                                                 hinge_daf, hinge_mask, ring_planes, star_plane_residuals,
                                                  star_planes)
 from pipeline.geometry.developable.defect import DefectJacobian, defect_jacobian
 from pipeline.geometry.developable.hinge_finish import flat_seams, hinge_finish, normal_equations, stuck_peaks
@@ -110,6 +110,21 @@ def test_a_developable_region_needs_three_rings_of_vertices():
     assert not developable_region(*_flat_grid(8)).any()
     assert developable_region(*_flat_grid(12)).sum() == 64
     assert developable_region(*_flat_grid(8), min_vertices=16).sum() == 16
+
+
+def test_an_irregular_cylinder_is_a_developable_surface_region_but_not_a_hinged_one():
+    """Two rings of an irregularly triangulated cylinder have their normals near one great circle
+    (ring_planes), though its stars are rarely hinges; a sphere has no such region. One ring is the
+    star."""
+    V, F = rm.random_cylinder(80, 32)
+    assert developable_surface_region(V, F).mean() > 0.99
+    assert not developable_region(V, F).any()
+    assert not developable_surface_region(*perturbed_sphere(seed=3)).any()
+    lam1, u1 = ring_planes(V, F, 1)
+    lam, u = star_planes(V, F)
+    assert np.allclose(lam1, lam, rtol=0, atol=1e-14) and np.allclose(np.abs((u1 * u).sum(axis=1)), 1.0)
+    lam2, u2 = ring_planes(V, F, 2)
+    assert np.mean(lam2 < 1e-3) > 0.99 and np.median(np.abs(u2[:, 2])) > 0.99     # the pole: the axis
 
 
 def test_the_hinge_finish_restores_hinges_on_a_perturbed_developable():
