@@ -11,7 +11,7 @@ midpoint subdivision (§7.3.2: flow coarse first, then refine); ``auto_subdivide
 round on subdivided meshes up to ``max_faces``. After every step, triangles with corners below
 ``min_angle_deg`` are repaired (§7.3.1, Figure 7.14). Beyond the thesis: an orientation penalty
 and a per-step face-turn guard (the covariance energies do not see a face flip), a two-sided
-fidelity pull beyond a tolerance (none where the input is already developable), a defect penalty
+fidelity pull beyond a tolerance (smaller where the input is already developable), a defect penalty
 for polishing rounds with seams exempt, the hinge finish (``hinge_*``: the stars off the seams made
 hinges and flat together; the seams' nearly flat vertices pulled flat; the vertices it cannot
 finish released as cones, then more steps) and a least-motion snap of the nearly flat vertices

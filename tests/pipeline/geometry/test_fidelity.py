@@ -13,6 +13,7 @@ from pipeline.geometry.developable.defect import interior_vertex_mask
 from pipeline.geometry.developable.fidelity import (Anchor, input_pull, input_tolerances, pull_gauss_newton, sagitta,
                                                     surface_pull)
 from pipeline.geometry.developable.hinge import developable_region, developable_surface_region
+from tests.gradcheck import central_differences
 
 
 def _box(subdivisions=3):
@@ -21,17 +22,6 @@ def _box(subdivisions=3):
     for _ in range(subdivisions):
         V, F = trimesh.remesh.subdivide(V, F)
     return np.asarray(V, float), np.asarray(F, np.int64)
-
-
-def _central_differences(fun, X, h=1e-7):
-    G = np.zeros_like(X)
-    for i in range(X.shape[0]):
-        for j in range(3):
-            Xp, Xm = X.copy(), X.copy()
-            Xp[i, j] += h
-            Xm[i, j] -= h
-            G[i, j] = (fun(Xp) - fun(Xm)) / (2 * h)
-    return G
 
 
 def test_the_free_band_is_zero_inside_developable_regions_only():
@@ -93,9 +83,9 @@ def test_the_pulls_gradients_match_finite_differences_with_mixed_bands():
 
     E, G = surface_pull(X, F0, weight, anchor)
     assert np.isclose(E, surface_energy(X))
-    assert np.allclose(G, _central_differences(surface_energy, X), rtol=1e-5, atol=1e-8)
+    assert np.allclose(G, central_differences(surface_energy, X), rtol=1e-5, atol=1e-8)
     E2, G2 = input_pull(X, weight, anchor)
-    assert np.allclose(G2, _central_differences(lambda Y: input_pull(Y, weight, anchor)[0], X), rtol=1e-5, atol=1e-8)
+    assert np.allclose(G2, central_differences(lambda Y: input_pull(Y, weight, anchor)[0], X), rtol=1e-5, atol=1e-8)
     assert E > 0 and E2 > 0
     # the Gauss-Newton model is half of both, with the same gradient
     Egn, H, g = pull_gauss_newton(X, F0, weight, anchor)

@@ -5,20 +5,8 @@ import numpy as np
 
 from pipeline.geometry.developable.defect import defect_jacobian
 from pipeline.geometry.developable.penalties import defect_penalty, orientation_penalty
+from tests.gradcheck import central_differences as finite_difference
 from tests.meshdata import perturbed_sphere
-
-
-
-
-def finite_difference(fun, X, h=1e-6):
-    G = np.zeros_like(X)
-    for i in range(len(X)):
-        for j in range(3):
-            Xp, Xm = X.copy(), X.copy()
-            Xp[i, j] += h
-            Xm[i, j] -= h
-            G[i, j] = (fun(Xp) - fun(Xm)) / (2 * h)
-    return G
 
 
 def test_penalty_gradients_match_finite_differences():
