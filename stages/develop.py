@@ -222,7 +222,6 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.geometry.developable import metrics as measure
     from pipeline.geometry.developable.energies import energy, ruling_directions, star_topology
     from pipeline.geometry.developable.flow import flow
-    from pipeline.geometry.developable.fidelity import input_tolerances
     from pipeline.geometry.developable.hinge import hinge_daf
 
     src = inputs["coarsen"]
@@ -276,7 +275,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     metrics["hausdorff_over_diag"] = hausdorff_distance(V0, F0, Vd, Fd) / diag
     metrics["mean_distance_over_diag"] = float(dist.query(Vd)[1].mean() / diag)
     metrics["min_angle_deg"] = angle_statistics(Vd, Fd)["min"]
-    kept = (input_tolerances(X, F0, 1.0, True) < 1.0) & (config.fidelity > 0 and config.fidelity_keep_developable)
+    kept = info.pop("held")
     A0 = vertex_areas(X, F0, kind="barycentric")
     metrics["kept_developable_share"] = float(A0[kept].sum() / A0.sum())
     if kept.any():

@@ -354,7 +354,9 @@ def flow(V: np.ndarray, F: np.ndarray, settings: FlowSettings, progress=None):
     faces) per step; info has ``steps``, ``evaluations``, ``repairs``, ``stop`` (per-round stop
     reason: "converged", "no_descent" or "max_iterations"), the snap statistics (``snap_*``),
     ``seam_vertices``, the meshes ``flow`` (after the last pure-energy round) and ``polished``
-    (after the polishing rounds or the hinge finish, before the snap) as (V, F), and ``face_references (m',3)`` of the result.
+    (after the polishing rounds or the hinge finish, before the snap) as (V, F), ``face_references
+    (m',3)`` of the result and ``held (n,) bool``: the input vertices whose fidelity band is smaller
+    than ``fidelity_tolerance`` (:func:`~.fidelity.input_tolerances`; none without fidelity).
 
     BLAS runs single-threaded meanwhile: the flow's BLAS calls are vector dot products (the
     L-BFGS recursion, the snap's residuals), which OpenBLAS splits over threads for long vectors
@@ -371,7 +373,8 @@ def _flow(V: np.ndarray, F: np.ndarray, settings: FlowSettings, progress=None):
               if settings.fidelity > 0 else None)
     Rv = vertex_normals(V, F)
     history: list[tuple] = []
-    info = {"steps": 0, "evaluations": 0, "repairs": 0, "stop": []}
+    info = {"steps": 0, "evaluations": 0, "repairs": 0, "stop": [],
+            "held": np.zeros(len(V), dtype=bool) if anchor is None else anchor.input_tolerance < settings.fidelity_tolerance}
     schedule = [(rnd, rnd.subdivide_before) for rnd in settings.rounds]
     r = 0
     while r < len(schedule):

@@ -94,14 +94,20 @@ def ball_faces(F: np.ndarray, n: int, ball: np.ndarray, vertex: np.ndarray,
     """The faces of ``F`` whose three vertices are in the same ball, from the (ball, vertex) pairs of
     :func:`geodesic_balls` (each pair once); ``incidence``: ``vertex_incidence(F, n)``, if built.
     Returns ``(ball (q,), face (q,))``, sorted by ball, then face."""
-    ptr, rows = vertex_incidence(F, n) if incidence is None else incidence
-    count = ptr[vertex + 1] - ptr[vertex]
+    count, face = _incident_faces(vertex_incidence(F, n) if incidence is None else incidence, vertex)
     owner = np.repeat(ball, count)
-    offset = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
-    face = rows[np.repeat(ptr[vertex], count) + offset]
     key, hits = np.unique(owner * len(F) + face, return_counts=True)
     inside = key[hits == 3]
     return inside // len(F), inside % len(F)
+
+
+def _incident_faces(incidence: tuple, vertex: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(count (k,), faces)``: how many faces each of ``vertex (k,)`` has in ``incidence``
+    (``vertex_incidence``: CSR pointers and face rows) and those faces, vertex after vertex."""
+    ptr, rows = incidence
+    count = ptr[vertex + 1] - ptr[vertex]
+    offset = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+    return count, rows[np.repeat(ptr[vertex], count) + offset]
 
 
 def ball_euler_characteristics(F: np.ndarray, n: int, ball: np.ndarray, face: np.ndarray, balls: int) -> np.ndarray:
@@ -170,13 +176,10 @@ def closes_locally(F: np.ndarray, n: int, patch: np.ndarray, genus: int, inciden
     over the neighbourhood and the rest, which share only the neighbourhood's boundary). None when
     the neighbourhood is not manifold and oriented to begin with (then only a whole-mesh check can
     tell). ``incidence``: ``vertex_incidence(F, n)``, if built."""
-    ptr, rows = vertex_incidence(F, n) if incidence is None else incidence
+    incidence = vertex_incidence(F, n) if incidence is None else incidence
     faces = np.asarray(patch, dtype=np.int64)
     for _ in range(2):
-        verts = np.unique(F[faces])
-        counts = ptr[verts + 1] - ptr[verts]
-        starts = np.repeat(ptr[verts], counts) + np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-        faces = np.unique(np.concatenate([faces, rows[starts]]))
+        faces = np.unique(np.concatenate([faces, _incident_faces(incidence, np.unique(F[faces]))[1]]))
     verts, Fs = np.unique(F[faces], return_inverse=True)
     Fs = Fs.reshape(-1, 3)
     before = topology_signature(Fs, len(verts))
