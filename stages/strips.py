@@ -197,7 +197,9 @@ class Config(StageConfig):
     trace_spine_gap: float = Field(0.5, gt=0, description="no spine (seed curve) starts within this many "
                                    "spacings of an earlier spine, so a spine whose rulings failed does not block "
                                    "its neighbourhood")
-    trace_max_spines: int = Field(400, ge=1, description="at most this many spines (seed curves) are traced")
+    trace_max_spines: int | None = Field(None, ge=1, description="at most this many spines (seed curves) are "
+                                         "traced (None: until every uncovered region is smaller than 4 spacing² "
+                                         "or lies near a spine)")
     trace_refine_rounds: int = Field(3, ge=0, le=6, description="secant rounds turning each traced ruling "
                                      "until the normal is constant along it (0: follow the one-ring field)")
     field_jump_deg: float = Field(10.0, gt=0, lt=90, description="field: regions end where the smoothed ruling "

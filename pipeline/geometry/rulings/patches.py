@@ -37,7 +37,7 @@ class TraceSettings:
     anisotropy: float
     max_strip_twist: float
     min_rulings: int
-    max_spines: int
+    max_spines: int | None
     refine_rounds: int
     max_deviation: float | None = None
     max_turn: float = np.radians(15.0)

@@ -9,6 +9,7 @@ mesh (:func:`strip_mesh_distance`); spines are re-seeded in what is left uncover
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -148,15 +149,16 @@ def _spine(frame, ortho, free, start, spacing, max_length):
 def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float, rail_slope: float = 1.0,
                   min_length: float | None = None, max_ruling_turn: float = np.radians(15.0),
                   straightness_rel: float = 0.02, assign_tol: float | None = None, min_rulings: int = 3,
-                  max_spines: int = 200, min_area: float | None = None, refine_rounds: int = 3,
+                  max_spines: int | None = None, min_area: float | None = None, refine_rounds: int = 3,
                   coplanar_stiffness: float = 10.0, max_coplanar_turn: float = np.radians(5.0),
                   max_strip_twist: float = np.radians(2.0), max_strip_deviation: float | None = None,
                   spine_gap: float = 1.0) -> TracedStrips:
     """Patches of traced rulings covering the ``allowed`` faces (module docstring).
 
     Repeat until the largest uncovered component of allowed faces is smaller than ``min_area``
-    (default 4 spacing²) or ``max_spines`` spines were traced; no spine starts on a face whose
-    centroid lies within ``spine_gap`` spacings of an earlier spine:
+    (default 4 spacing²), no face is left to start on, or ``max_spines`` spines were traced (None: no
+    cap); no spine starts on a face whose centroid lies within ``spine_gap`` spacings of an earlier
+    spine, nor twice on one face, so the loop ends after at most one spine per face:
 
     1. spine through the face nearest that component's centroid (:func:`_spine`);
     2. seeds every ``spacing`` of spine arc length; from each, the ruling both ways, oriented so that
@@ -203,7 +205,7 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
     patches, spines = [], []
     stats = {"spines": 0, "rulings_traced": 0, "rulings_dropped_short": 0, "rulings_dropped_bent": 0,
              "strips_twisted": 0, "strips_off_surface": 0}
-    for _ in range(max_spines):
+    for _ in (itertools.count() if max_spines is None else range(max_spines)):
         free = allowed & (face_patch < 0)
         startable = free & ~no_start
         if not startable.any():

@@ -303,3 +303,35 @@ def test_links_refuse_crossing_rulings_but_not_ends_sliding_along_them():
     assert not link([-0.05, 0.0, 0.0], [-0.05, 1.0, 0.0])     # behind
     assert not link([0.1, 0.0, 0.0], [0.7, 1.0, 0.0])         # turned by 31°
     assert link([0.1, 0.0, 0.0], [0.7, 1.0, 0.0], np.radians(35.0))
+
+
+def test_without_a_spine_cap_tracing_goes_on_until_nothing_is_left_to_start():
+    """``max_spines=None`` traces until no uncovered component holds 4 spacing² of faces a spine may
+    start on (every such face lies within the gap of an earlier spine): a cap stops earlier and
+    covers less.  Three seams half way round the cylinder leave pockets that one spine cannot reach."""
+    from scipy.spatial import cKDTree
+
+    from pipeline.geometry.core.topology import face_adjacency, face_components
+
+    V, F = rm.random_cylinder(80, 32)
+    K = angle_defect(V, F)
+    for i, z in enumerate([0.5, 1.0, 1.5]):
+        a = 0.05 if i % 2 == 0 else -np.pi + 0.05
+        K[_seam_across(V, F, a, a + np.pi - 0.1, z)] = 0.1
+    h = float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
+    fld = RT.face_ruling_field(V, F, smoothing=1)
+    allowed = RT.curved_developable_faces(F, fld, K, 0.5 * default_dihedral_tol(V, F), 1.0, 5e-3, 1)
+    area = face_areas(V, F)
+    free_run = TS.trace_patches(V, F, allowed, fld, h, max_spines=None)
+    capped = TS.trace_patches(V, F, allowed, fld, h, max_spines=2)
+    assert capped.stats["spines"] == 2 < free_run.stats["spines"]
+    assert area[free_run.face_patch >= 0].sum() > 1.2 * area[capped.face_patch >= 0].sum()
+    assert area[free_run.face_patch >= 0].sum() > 0.95 * area[allowed].sum()
+    # the stopping rule holds at the end: what is left to start on is near a spine or in small pieces
+    cen = V[F].mean(axis=1)
+    near = cKDTree(np.vstack(free_run.spines)).query(cen)[0] <= h * (1 + 1e-9)
+    free = allowed & (free_run.face_patch < 0)
+    startable = free & ~near
+    _, lab = face_components(face_adjacency(F), free)
+    left = np.bincount(lab[startable], weights=area[startable]) if startable.any() else np.zeros(1)
+    assert left.max() < 4 * h * h
