@@ -138,13 +138,18 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.fabrication import ruled_surface as R
     from pipeline.fabrication import toolpath as TP
     from pipeline.geometry.core.distance import MeshDistance
-    from pipeline.geometry.core.quantities import face_areas, face_normals
+    from pipeline.geometry.core.quantities import face_areas, face_normals, mm_per_unit
     from pipeline.geometry.core.topology import face_adjacency
 
     art = inputs["strips"]
     V, F = np.asarray(art.V), np.asarray(art.F)
-    diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0))) or 1.0
-    scale = 1.0 if config.diagonal_mm is None else config.diagonal_mm / diag  # mm per mesh unit
+    scale = mm_per_unit(V, config.diagonal_mm)
+    spaced_at = art.info.get("spacing_diagonal_mm", config.diagonal_mm)
+    if spaced_at != config.diagonal_mm:
+        context.note(f"the strips' trace_spacing_mm was given for a part {spaced_at} mm across its diagonal, but "
+                     f"milling.diagonal_mm is {config.diagonal_mm}, so the rulings are "
+                     f"{art.info['trace_spacing'] * scale:.3g} mm apart on the milled part; set strips.diagonal_mm "
+                     "and milling.diagonal_mm to the same size")
     Vmm = V * scale
     N = face_normals(V, F)
     r, ext = config.tool_radius_mm, config.extension_mm

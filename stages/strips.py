@@ -18,12 +18,11 @@ that twist less than ``max_strip_twist_deg``.  ``method: edges`` is the edge ext
 ``traced`` the tracing alone.  ``method: field`` keeps the edge patches of ``auto`` of at least
 8 h² (h the mean edge length; smaller ones are chance alignments of an irregular triangulation) and
 replaces the tracing by :mod:`pipeline.geometry.rulings.field_patches`: the other faces are split into
-regions at seams, creases and jumps of the smoothed shape-operator ruling field (``field_jump_deg``,
-``field_smoothing``), a scalar field whose level sets follow the rulings is solved per region
-(``field_epsilon``), and the straight parts of its level sets, linked level to level and split where a
-strip twists more than ``max_strip_twist_deg``, are the patches' rulings (stored like traced ones:
-``ruling_traced`` / ``patch_traced`` true).  It is not the default: on spot it covers 21 % against
-46 % (docs/decisions.md, 2026-12-24); on irregular exact developables it needs far fewer patches.
+regions at seams, creases and jumps of the smoothed shape-operator ruling field, a scalar field whose
+level sets follow the rulings is solved per region, and the straight parts of its level sets, linked
+level to level and split where a strip twists more than ``max_strip_twist_deg``, are the patches'
+rulings (stored like traced ones).  Not the default: it covers less of a flowed mesh (docs/decisions.md).
+Rulings are ``trace_spacing`` apart in mesh units, or ``trace_spacing_mm`` on a part of ``diagonal_mm``.
 With ``planar_patches`` (``auto``, ``traced``) the large planar regions no patch covers get parallel
 level-set rulings along their largest extent (``patches.planar_patches``) instead of staying polygons.
 
@@ -75,7 +74,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from pipeline.artifacts import ArtifactSchema, MeshArtifact, array, face, vertex
 from pipeline.config import StageConfig
@@ -155,7 +154,11 @@ class Config(StageConfig):
         "strip lies; field: edges first (patches of at least 8 h²), then level sets of a ruling-aligned scalar "
         "field per developable region")
     trace_spacing: float | None = Field(None, gt=0, description="distance between traced rulings (mesh units; "
-                                        "None: the mean edge length)")
+                                        "None: the mean edge length, or trace_spacing_mm)")
+    trace_spacing_mm: float | None = Field(None, gt=0, description="distance between traced rulings in mm on the "
+                                           "part at diagonal_mm (instead of trace_spacing)")
+    diagonal_mm: float | None = Field(200.0, gt=0, description="the part's size for trace_spacing_mm: its bounding-"
+                                      "box diagonal in mm, as milling.diagonal_mm (None: the mesh is in mm)")
     trace_straightness: float = Field(0.03, gt=0, lt=1, description="a traced ruling is cut where it leaves its "
                                       "chord by more than this fraction of its length")
     trace_min_length: float | None = Field(None, gt=0, description="shorter traced rulings are dropped (None: "
@@ -217,20 +220,33 @@ class Config(StageConfig):
                                       "planarize, as a fraction of the bounding-box diagonal (1e-3: 0.2 mm at "
                                       "200 mm); quads needing more are left as they are")
 
+    @model_validator(mode="after")
+    def _one_spacing(self):
+        if self.trace_spacing is not None and self.trace_spacing_mm is not None:
+            raise ValueError("give trace_spacing (mesh units) or trace_spacing_mm (mm on the part), not both")
+        return self
+
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.geometry.rulings.edge_strips import extract_strips
     from pipeline.geometry.rulings.patches import (aligned_edge_patches, field_patches_outside, field_settings_of,
-                                                   large_edge_patches, split_twisted_patches, strip_deviation_limit,
-                                                   trace_settings_of, traced_patches, with_planar_patches)
+                                                   large_edge_patches, residual_of, split_twisted_patches,
+                                                   strip_deviation_limit, trace_settings_of, traced_patches,
+                                                   with_planar_patches)
     from pipeline.geometry.rulings.strip_tables import strip_tables
+
+    from pipeline.geometry.core.quantities import mm_per_unit
 
     src = inputs["develop"]
     V, F = np.asarray(src.V), np.asarray(src.F)
+    spaced_at = {}
+    if config.trace_spacing_mm is not None:       # mm on the part -> mesh units
+        config = config.model_copy(update={"trace_spacing": config.trace_spacing_mm / mm_per_unit(V, config.diagonal_mm)})
+        spaced_at = {"spacing_diagonal_mm": config.diagonal_mm, "trace_spacing": config.trace_spacing}
     with context.progress(total=2, desc="rulings and strips", unit="step") as bar:
         tol = None if config.dihedral_tol_deg is None else np.radians(config.dihedral_tol_deg)
         d = extract_strips(V, F, tol, np.radians(config.straight_tol_deg), np.radians(config.crease_deg),
-                           residual=_residual(V, src.vertex_fields, config))
+                           residual=residual_of(V, src.vertex_fields, config))
         bar.update()
         # an edge patch is split where a strip twists past the traced strips' limit (the strips of an
         # exact discrete developable are planar and never split); where residual bends were made
@@ -253,22 +269,8 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                      config.planarize_max_move if config.planarize else None,
                      strip_deviation_limit(V, F, trace_settings_of(config)))
     art = MeshArtifact(V=V, F=F, vertex_fields=t.vertex_fields, face_fields=t.face_fields, arrays=t.arrays,
-                       metrics=t.metrics, info={**t.info, "method": config.method})
+                       metrics=t.metrics, info={**t.info, "method": config.method, **spaced_at})
     return art
-
-
-def _residual(V, fields, config: Config):
-    """``residual(E, phi, bent)`` for :func:`~pipeline.geometry.rulings.edge_strips.extract_strips`: the
-    :func:`~pipeline.geometry.rulings.edge_strips.residual_bends` of the develop stage's ruling field and
-    energy, or None (``residual_alignment_deg`` unset, or the fields missing)."""
-    from pipeline.geometry.rulings.edge_strips import residual_bends
-
-    if config.residual_alignment_deg is None or "ruling" not in fields or "energy" not in fields:
-        return None
-    ruling, energy = np.asarray(fields["ruling"], float), np.asarray(fields["energy"], float)
-    return lambda E, phi, bent: residual_bends(V, E, phi, bent, ruling, energy,
-                                               np.radians(config.residual_alignment_deg),
-                                               config.residual_energy, np.radians(config.crease_deg))
 
 
 def preview(artifact: MeshArtifact, path: Path) -> None:

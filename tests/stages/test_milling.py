@@ -706,3 +706,19 @@ def test_first_step_file_of_a_process_has_the_fixed_header(tmp_path):
     text = path.read_text()
     assert "PRODUCT('devfab ruled surfaces','devfab ruled surfaces'" in text and "translator" not in text
     assert "AUTOMOTIVE_DESIGN" in text and "'1970-01-01T00:00:00'" in text
+
+
+def test_a_ruling_spacing_given_for_another_part_size_is_noted(tmp_path):
+    """Strips spaced in mm for a part of one size, milled at another: the run says how far apart the
+    rulings really are on the milled part and what to change; at the same size it says nothing."""
+    V, F = rm.random_cylinder(40, 16)
+    s = strips_of(V, F, tmp_path, dihedral_tol_deg=None, trace_spacing_mm=15.0, diagonal_mm=120.0)
+    notes = {}
+    for size in (120.0, 240.0):
+        work = tmp_path / f"m{int(size)}"
+        work.mkdir()
+        ctx = StageContext(workdir=work)
+        milling.run({"strips": s}, milling.Config(diagonal_mm=size, tool_radius_mm=1.0), ctx)
+        notes[size] = [n for n in ctx.notes if "trace_spacing_mm" in n]
+    assert notes[120.0] == []
+    assert len(notes[240.0]) == 1 and "30 mm apart" in notes[240.0][0] and "diagonal_mm" in notes[240.0][0]

@@ -273,3 +273,35 @@ def test_merged_strips_renumbers_the_second_set_and_keeps_the_first_on_shared_fa
     assert m.patches == ["p0", "p1", "q0"] and m.spines == ["s"]
     assert m.face_patch.tolist() == [0, 1, 2, 2, 1] and m.face_strip.tolist() == [0, 2, 1, 3, 0]
     assert m.stats == {"patches": 3, "spines": 1, "regions": 4} and m.allowed.all() and m.defect is a.defect
+
+
+def test_ruling_spacing_in_millimetres_on_the_part(tmp_path):
+    """``trace_spacing_mm`` is the spacing on the part at ``diagonal_mm``: the same strips as the
+    spacing in mesh units it converts to, the same strips (scaled) on the same part modelled at three
+    times the size, and the rulings that far apart.  Both spacings at once are refused."""
+    from pipeline.geometry.core.quantities import mm_per_unit
+
+    V, F = rm.random_cylinder(40, 16)
+    mm = mm_per_unit(V, 120.0)
+    assert mm == pytest.approx(120.0 / np.linalg.norm(np.ptp(V, axis=0))) and mm_per_unit(V, None) == 1.0
+    in_mm = run(V, F, tmp_path, dihedral_tol_deg=None, trace_spacing_mm=15.0, diagonal_mm=120.0)
+    in_units = run(V, F, tmp_path, dihedral_tol_deg=None, trace_spacing=15.0 / mm)
+    assert in_mm.metrics == in_units.metrics and in_mm.metrics["traced_rulings"] > 4
+    assert np.array_equal(in_mm.arrays["ruling_ends"], in_units.arrays["ruling_ends"])
+    assert in_mm.info["spacing_diagonal_mm"] == 120.0 and in_mm.info["trace_spacing"] == pytest.approx(15.0 / mm)
+    big = run(3.0 * V, F, tmp_path, dihedral_tol_deg=None, trace_spacing_mm=15.0, diagonal_mm=120.0)
+    assert big.metrics["traced_rulings"] == in_mm.metrics["traced_rulings"]
+    assert np.allclose(big.arrays["ruling_ends"], 3.0 * in_mm.arrays["ruling_ends"], atol=1e-9)
+    # neighbouring traced rulings of a patch lie one spacing apart on the part: the distance in mm from
+    # each ruling's midpoint to its neighbour's line (the generators are parallel; chord ≈ arc here)
+    a = in_mm.arrays
+    ends = a["ruling_ends"]
+    gaps = []
+    for p in np.flatnonzero(a["patch_traced"]):
+        ids = a["patch_rulings"][a["patch_ptr"][p]:a["patch_ptr"][p + 1]]
+        A, B = ends[ids, 0], ends[ids, 1]
+        u = (B - A) / np.linalg.norm(B - A, axis=1, keepdims=True)
+        gaps += list(np.linalg.norm(np.cross(0.5 * (A + B)[1:] - A[:-1], u[:-1]), axis=1) * mm)
+    assert len(gaps) > 3 and np.allclose(gaps, 15.0, rtol=0.05)
+    with pytest.raises(ValidationError, match="not both"):
+        strips.Config(trace_spacing=0.1, trace_spacing_mm=5.0)

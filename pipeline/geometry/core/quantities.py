@@ -104,6 +104,15 @@ def face_normals(V, F) -> np.ndarray:
     return np.divide(N, nrm, out=np.zeros_like(N), where=nrm > 0)
 
 
+def mm_per_unit(V, diagonal_mm: float | None) -> float:
+    """Millimetres per mesh unit when the part is ``diagonal_mm`` across its bounding-box diagonal
+    (``None``: the mesh is in mm already, 1); a mesh of one point counts as diagonal 1."""
+    if diagonal_mm is None:
+        return 1.0
+    V = np.asarray(V, float)
+    return float(diagonal_mm) / (float(np.linalg.norm(V.max(axis=0) - V.min(axis=0))) or 1.0)
+
+
 def face_areas(V, F) -> np.ndarray:
     """Face areas ``(m,)``: ``A_f = ½ |(x_b − x_a) × (x_c − x_a)|``."""
     return 0.5 * row_norms(face_normals_unnormalized(V, F))

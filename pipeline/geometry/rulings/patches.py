@@ -72,6 +72,21 @@ def field_settings_of(options):
                          min_rulings=options.trace_min_rulings)
 
 
+def residual_of(V, fields, options):
+    """``residual(E, phi, bent)`` for :func:`~pipeline.geometry.rulings.edge_strips.extract_strips`: the
+    :func:`~pipeline.geometry.rulings.edge_strips.residual_bends` of the develop stage's ruling field and
+    energy (``fields``: its vertex fields; ``options``: the strips stage's config), or None
+    (``residual_alignment_deg`` unset, or the fields missing)."""
+    from pipeline.geometry.rulings.edge_strips import residual_bends
+
+    if options.residual_alignment_deg is None or "ruling" not in fields or "energy" not in fields:
+        return None
+    ruling, energy = np.asarray(fields["ruling"], float), np.asarray(fields["energy"], float)
+    return lambda E, phi, bent: residual_bends(V, E, phi, bent, ruling, energy,
+                                               np.radians(options.residual_alignment_deg),
+                                               options.residual_energy, np.radians(options.crease_deg))
+
+
 def split_twisted_patches(V, d, patches: list, max_twist: float) -> list:
     """Edge patches split at every strip whose corner normals differ by more than ``max_twist``
     (:func:`~pipeline.geometry.rulings.traced_strips.strip_normal_angle`; π where the rulings cross or a corner
