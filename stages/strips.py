@@ -170,8 +170,9 @@ class Config(StageConfig):
     trace_rail_slope: float = Field(1.5, gt=0, description="traced rulings are trimmed so a rail runs at most "
                                     "this far along the rulings per unit across them (no saw-tooth rails)")
     trace_defect: float = Field(5e-3, ge=0, description="traced rulings stay on faces whose corners have "
-                                "|angle defect| <= this (rad), all but trace_seam_corners of them: off the seams (the develop snap leaves 0 on "
-                                "developable vertices; the default stays above the noise of irregular triangulations)")
+                                "|angle defect| <= this (rad), all but trace_seam_corners of them: off the seams. A "
+                                "defect counts only where it is 5x the median of its two-ring (the develop stage "
+                                "leaves 0 beside a cone; an irregular triangulation's noise is spread evenly)")
     trace_seam_corners: int = Field(1, ge=0, le=2, description="traced rulings may cross faces with up to "
                                     "this many corners above trace_defect (seam vertices): 1 lets rulings run up "
                                     "to a seam curve, never across it (a face with a seam edge has two)")

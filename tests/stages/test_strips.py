@@ -143,9 +143,9 @@ def _with_field(V, F, ruling, energy):
 
 def test_residual_bends_across_the_ruling_field_are_flat(tmp_path):
     """Noise bends every edge of a cylinder a little; with the develop stage's ruling field (the
-    generators, z) the misaligned small bends are residual: all 32 generators come back as rulings,
-    strips cover the surface, and the noise is reported as planarity error. Without a field, or at
-    vertices above residual_energy, nothing changes."""
+    generators, z) the misaligned small bends are residual: all 32 generators come back as rulings of
+    one patch, strips cover the surface, and the noise is reported as planarity error. Without a
+    field, or at vertices above residual_energy, nothing changes: short edge and traced patches."""
     V, F = rm.cylinder(k=32, rows=10)   # quads wider than tall: diagonals are far from the generators
     V = V + np.random.default_rng(0).normal(scale=3e-3, size=V.shape)
     z = np.tile([0.0, 0.0, 1.0], (len(V), 1))
@@ -154,11 +154,12 @@ def test_residual_bends_across_the_ruling_field_are_flat(tmp_path):
         cfg.setdefault("dihedral_tol_deg", None)
         return strips.run({"develop": art}, strips.Config(**cfg), StageContext(workdir=tmp_path)).metrics
 
-    plain = metrics(MeshArtifact(V=V, F=F))
-    assert plain["strip_area_share"] < 0.5 and plain["edges_residual"] == 0
+    plain = metrics(MeshArtifact(V=V, F=F))     # the noise breaks the edge chains into many short patches
+    assert plain["edges_residual"] == 0 and plain["patches"] > 5 and plain["strip_area_share"] < 0.95
     assert metrics(_with_field(V, F, z, np.zeros(len(V))))["edges_residual"] == 0   # off by default
     m = metrics(_with_field(V, F, z, np.zeros(len(V))), residual_alignment_deg=25)
     assert m["edges_residual"] > 0 and m["rulings"] == 32 and m["strip_area_share"] == pytest.approx(1.0)
+    assert m["patches"] == 1 and m["strip_area_share"] > plain["strip_area_share"]
     assert 1e-3 < m["planarity_error_max"] < 5e-2   # the residual bends are not hidden
     curved = metrics(_with_field(V, F, z, np.ones(len(V))), residual_alignment_deg=25)   # energies above residual_energy
     assert curved["edges_residual"] == 0 and curved["strip_area_share"] == plain["strip_area_share"]
@@ -305,3 +306,19 @@ def test_ruling_spacing_in_millimetres_on_the_part(tmp_path):
     assert len(gaps) > 3 and np.allclose(gaps, 15.0, rtol=0.05)
     with pytest.raises(ValidationError, match="not both"):
         strips.Config(trace_spacing=0.1, trace_spacing_mm=5.0)
+
+
+def test_a_full_irregular_cylinder_is_traced_through_its_defect_noise(tmp_path):
+    """All the way round, an irregular cylinder's inscribed triangles carry a defect noise over
+    ``trace_defect`` at a third of its vertices; counted as seams they cut the traced rulings short
+    (39 % cover in 50 patches, rulings a median 1.6° off).  Only defects that stand out of their
+    neighbourhood are seams: the strips cover the cylinder along its generators (its samples are
+    twice as far apart round it as the half cylinder's above, so the rulings are less exact)."""
+    V, F = rm.random_cylinder(80, 32, arc=2 * np.pi)
+    art = run(V, F, tmp_path, dihedral_tol_deg=None)
+    m = art.metrics
+    assert m["strip_area_share"] > 0.9 and m["strip_quad_area_share"] > 0.75
+    e = art.arrays["ruling_ends"][art.arrays["ruling_traced"]]
+    u = e[:, 1] - e[:, 0]
+    ang = np.degrees(np.arccos(np.abs(u[:, 2]) / np.linalg.norm(u, axis=1)))
+    assert len(ang) > 50 and np.median(ang) < 1.0 and np.percentile(ang, 90) < 4.0 and m["patches"] < 30

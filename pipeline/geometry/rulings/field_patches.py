@@ -8,7 +8,8 @@ cross) and running boundary to boundary.
 * :func:`shape_operator_rulings` — the ruling line field: per face the shape operator fitted to the
   vertex normals, averaged over face rings, its direction of the smaller |principal curvature|;
 * :func:`ruling_regions` — faces joined across edges that are no crease (|dihedral| > ``crease``), no
-  seam (both end vertices of angle defect |K| > ``defect``) and no jump of the ruling line field (more
+  seam (both end vertices of angle defect |K| > ``defect``, where it stands out of its two-ring:
+  :func:`~pipeline.geometry.rulings.tracing.concentrated_defect`) and no jump of the ruling line field (more
   than ``jump``); near-planar faces (the normal turning less than ``planar_spread`` across a face:
   largest |κ| times the mean edge length) form regions of their own.  Regions smaller than
   ``min_area`` join the neighbour they share most edges with.
@@ -540,9 +541,9 @@ def developable_regions(V, F, allowed: np.ndarray, settings: FieldSettings, plan
     (-1 elsewhere, numbered ``0..nr-1``), split where the oriented field flips
     (:func:`oriented_rulings`), whether each is near-planar (most of its area), and the oriented
     ruling vectors."""
-    from pipeline.geometry.core.quantities import dihedral_angles
+    from pipeline.geometry.core.quantities import angle_defect, dihedral_angles
     from pipeline.geometry.core.topology import edge_faces, unique_edges
-    from pipeline.geometry.core.quantities import angle_defect
+    from pipeline.geometry.rulings.tracing import concentrated_defect
 
     direction, spread = ruling_field(V, F, settings, h)
     E, fe = unique_edges(F)
@@ -551,7 +552,8 @@ def developable_regions(V, F, allowed: np.ndarray, settings: FieldSettings, plan
     inner = (ef[:, 0] >= 0) & (ef[:, 1] >= 0) & allowed[np.maximum(ef[:, 0], 0)] & allowed[np.maximum(ef[:, 1], 0)]
     pairs = ef[inner]
     # faces outside ``allowed`` join nothing (no pairs reach them): singletons, dropped below
-    region, planar = ruling_regions(V, F, direction, spread, phi[inner], pairs, E[inner], angle_defect(V, F),
+    K = concentrated_defect(F, angle_defect(V, F))      # seams: defects that stand out, not the noise
+    region, planar = ruling_regions(V, F, direction, spread, phi[inner], pairs, E[inner], K,
                                     settings, planar_spread, min_area)
     r, split = oriented_rulings(V, F, direction, region, planar, pairs)
     planar_f = planar[region]
@@ -662,10 +664,11 @@ def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_t
     from pipeline.geometry.core.distance import MeshDistance
     from pipeline.geometry.core.quantities import angle_defect, face_normals
     from pipeline.geometry.rulings.traced_strips import TracedPatch, TracedStrips
+    from pipeline.geometry.rulings.tracing import concentrated_defect
 
     V, F = np.asarray(V, float), np.asarray(F, np.int64)
     m = len(F)
-    K = angle_defect(V, F)
+    K = concentrated_defect(F, angle_defect(V, F))
     face_patch, face_strip = np.full(m, -1, np.int64), np.full(m, -1, np.int64)
     if not allowed.any():          # nothing left to cover (e.g. edge patches cover every face)
         return (TracedStrips(patches=[], face_patch=face_patch, face_strip=face_strip, spines=[],

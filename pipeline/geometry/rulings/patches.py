@@ -252,7 +252,7 @@ def traced_patches(V, F, d, edge_patches: list, settings: TraceSettings):
     h = first_edge_mean(V, F)
     spacing = settings.spacing or h
     field = RT.face_ruling_field(V, F, smoothing=1)
-    K = angle_defect(V, F)
+    K = RT.concentrated_defect(F, angle_defect(V, F))      # seams: defects that stand out, not the noise
     allowed = traceable_faces(V, F, d, edge_patches, field, K, h, settings)
     res = trace_patches(V, F, allowed, field, spacing, rail_slope=settings.rail_slope,
                         min_length=settings.min_length, straightness_rel=settings.straightness,

@@ -80,6 +80,31 @@ def face_ruling_field(V, F, smoothing: int = 1) -> RulingField:
     return RulingField(direction=d, spread=spread, anisotropy=aniso)
 
 
+def concentrated_defect(F, K: np.ndarray, factor: float = 5.0, rings: int = 2) -> np.ndarray:
+    """``(n,)``: the angle defect ``K`` where it stands out of its neighbourhood, 0 elsewhere: ``K_v``
+    kept when ``|K_v| > factor`` × the median ``|K|`` over the vertex's ``rings``-ring (itself
+    included).  An irregular triangulation inscribed in a smooth developable has a defect noise of
+    order (h/R)² spread evenly over it (over 5e-3 at a third of the vertices of a full irregular
+    cylinder of 4.9k faces); a cone of a flowed mesh stands far above its neighbours, which the develop
+    stage leaves at |K| ≈ 0, and a seam curve is a thin line in its rings.  A vertex median by sorting
+    the ring's values per row (one lexsort over the ring matrix's entries)."""
+    F = np.asarray(F, np.int64)
+    a = np.abs(np.asarray(K, float))
+    n = len(a)
+    one = _vertex_adjacency(F, n)
+    one.data[:] = 1.0
+    ring = one
+    for _ in range(rings - 1):
+        ring = ring @ one
+    ring = ring.tocsr()
+    count = np.diff(ring.indptr)
+    row = np.repeat(np.arange(n), count)
+    values = a[ring.indices]
+    values = values[np.lexsort((values, row))]
+    median = values[ring.indptr[:-1] + count // 2]
+    return np.where(a > factor * median, K, 0.0)
+
+
 def curved_developable_faces(F, field: RulingField, defect: np.ndarray, spread_min: float,
                              anisotropy_max: float, defect_max: float, seam_corners: int = 0) -> np.ndarray:
     """Faces where rulings can be traced: bent across one direction (``spread >= spread_min``), with

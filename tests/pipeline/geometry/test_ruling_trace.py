@@ -174,3 +174,47 @@ def test_compiled_tracer_matches_the_numpy_reference():
         assert np.allclose(got.points, want.points, rtol=0, atol=1e-12)
         reasons |= set(got.reason.tolist())
     assert reasons == {0, 1, 2, 3}
+
+
+def _cone_disk(rings=8, per_ring=12, slope=0.6, seed=0):
+    """A disk of jittered rings lifted to a cone z = slope·r: the centre vertex is a cone point
+    (angle defect 2π(1 − 1/√(1+slope²)) in the limit), every other vertex lies on a developable."""
+    from scipy.spatial import Delaunay
+
+    rng = np.random.default_rng(seed)
+    pts = [np.zeros(2)]
+    for i in range(1, rings + 1):
+        n = per_ring * i
+        t = 2 * np.pi * (np.arange(n) + rng.uniform(-0.25, 0.25, n)) / n
+        r = i * (1 + rng.uniform(-0.08, 0.08, n)) if i < rings else np.full(n, float(i))
+        pts += list(np.stack([r * np.cos(t), r * np.sin(t)], 1))
+    P = np.array(pts)
+    F = Delaunay(P).simplices
+    z = slope * np.linalg.norm(P, axis=1)
+    V = np.column_stack([P, z])
+    N = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    F = np.where((N[:, 2] < 0)[:, None], F[:, [0, 2, 1]], F)
+    return V, F
+
+
+def test_concentrated_defect_keeps_cones_and_drops_the_noise_of_inscribed_triangles():
+    """An irregular full cylinder (developable; its inscribed triangles carry a defect noise over 5e-3
+    at many vertices) keeps almost none of it; a cone point in a disk keeps its whole defect, with its
+    sign, and nothing else there comes near it; where a defect is kept it is the vertex's own."""
+    from pipeline.geometry.core.quantities import angle_defect
+    from pipeline.geometry.developable.defect import interior_vertex_mask
+
+    V, F = rm.random_cylinder(80, 32, arc=2 * np.pi)
+    K = angle_defect(V, F) * interior_vertex_mask(F, len(V))
+    C = RT.concentrated_defect(F, K)
+    noisy = np.abs(K) > 5e-3
+    assert noisy.sum() > 300 and (np.abs(C) > 5e-3).sum() < 0.1 * noisy.sum()
+    assert np.all((C == 0) | (C == K))
+    V, F = _cone_disk()
+    K = angle_defect(V, F) * interior_vertex_mask(F, len(V))
+    C = RT.concentrated_defect(F, K)
+    assert K[0] > 0.3 and C[0] == K[0]
+    assert np.abs(C[1:]).max() < 0.01 * K[0]
+    assert np.array_equal(RT.concentrated_defect(F, -K), -C)           # sign-blind test, sign kept
+    # wider rings measure against more of the neighbourhood, and the same cone still stands out
+    assert RT.concentrated_defect(F, K, rings=3)[0] == K[0]
