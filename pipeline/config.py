@@ -278,6 +278,9 @@ def validate_stage_section(stage: str, model: type[StageConfig], section: Any, s
             raise ConfigError(f"{where}: unknown key {key!r}{hint}") from None
         if first["type"] == "missing":
             raise ConfigError(f"{where}: required key {key!r} is missing; add it to the {stage!r} section.") from None
+        if first["type"] == "value_error":      # a stage's own check: its message says what to change
+            text = str(first.get("ctx", {}).get("error", first["msg"]))
+            raise ConfigError(f"{where}: {key}: {text.rstrip('.')}.") from None
         value = first.get("input")
         raise ConfigError(f"{where}: {key} = {value!r} is invalid: {first['msg'].rstrip('.')}; set a valid value.") from None
 

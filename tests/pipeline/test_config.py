@@ -95,3 +95,24 @@ def test_override_errors_point_at_the_override(tmp_path):
 def test_missing_config_file(tmp_path):
     with pytest.raises(ConfigError, match="not found"):
         load_run_config(tmp_path / "nope.yaml", MODELS)
+
+
+def test_a_stage_s_own_check_is_reported_as_its_sentence(tmp_path):
+    """A stage's validator (here: two settings that exclude each other) reaches the user as its own
+    sentence after the file, line and section, without pydantic's wording around it."""
+    from pydantic import model_validator
+
+    class Beta(StageConfig):
+        a: float = 1.0
+        b: float = 1.0
+
+        @model_validator(mode="after")
+        def _not_both_zero(self):
+            if self.a == 0 and self.b == 0:
+                raise ValueError("a and b cannot both be 0")
+            return self
+
+    path = write(tmp_path, "input: m.obj\nbeta:\n  a: 0\n  b: 0\n")
+    with pytest.raises(ConfigError) as info:
+        load_run_config(path, {"beta": Beta})
+    assert str(info.value) == f"{path} line 2: beta: a and b cannot both be 0."
