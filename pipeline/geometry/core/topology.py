@@ -548,6 +548,20 @@ def valence(F, n: int | None = None) -> np.ndarray:
     return np.bincount(E.ravel(), minlength=n).astype(np.int64)
 
 
+def vertex_rings(F, n: int | None = None, rings: int = 1) -> sp.csr_matrix:
+    """``(n, n)`` sparse: a nonzero at ``(v, u)`` when ``u`` lies within ``rings`` mesh edges of ``v``
+    (``v`` itself included; 1: the one-ring).  Only the pattern is meant: the values count paths."""
+    F = as_faces(F)
+    n = _nverts(F, n)
+    E, _ = unique_edges(F)
+    one = sp.csr_matrix((np.ones(2 * len(E) + n), (np.r_[E[:, 0], E[:, 1], np.arange(n)],
+                                                    np.r_[E[:, 1], E[:, 0], np.arange(n)])), shape=(n, n))
+    reach = one
+    for _ in range(rings - 1):
+        reach = reach @ one
+    return reach.tocsr()
+
+
 def vertex_incidence(idx, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Vertex -> row incidence of an index array, in CSR form (``igl.vertex_triangle_adjacency``).
 

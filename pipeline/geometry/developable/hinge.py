@@ -22,6 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from pipeline.geometry.core.quantities import angle_defect, face_normals_unnormalized, row_norms, vertex_areas
+from pipeline.geometry.core.topology import vertex_rings
 from pipeline.geometry.developable.defect import interior_vertex_mask
 from pipeline.geometry.developable.kernels import (area_normal_moments, smallest_eigenpairs3, star_plane_rows,
                                                    triangle_frames)
@@ -105,11 +106,7 @@ def ring_planes(V: np.ndarray, F: np.ndarray, rings: int = 2) -> tuple[np.ndarra
     nf = face_normals_unnormalized(V, F)
     length = row_norms(nf)
     N = np.divide(nf, length[:, None], out=np.zeros_like(nf), where=length[:, None] > 0)
-    a, b = _edge_pairs(F)
-    near = sp.identity(n, format="csr") + sp.csr_matrix((np.ones(2 * len(a)), (np.r_[a, b], np.r_[b, a])), shape=(n, n))
-    reach = sp.identity(n, format="csr")
-    for _ in range(rings - 1):
-        reach = reach @ near
+    reach = vertex_rings(F, n, rings - 1) if rings > 1 else sp.identity(n, format="csr")
     touches = sp.csr_matrix((np.ones(3 * m), (F.ravel(), np.repeat(np.arange(m), 3))), shape=(n, m))
     inside = reach @ touches
     inside.data[:] = 1.0       # each face of the neighbourhood once

@@ -27,7 +27,7 @@ from functools import cached_property
 import numpy as np
 import scipy.sparse as sp
 
-from pipeline.geometry.core.topology import face_adjacency, unique_edges
+from pipeline.geometry.core.topology import face_adjacency, unique_edges, vertex_rings
 from pipeline.geometry.core.quantities import cross, face_areas, face_normals, vertex_normal_moments
 
 
@@ -88,15 +88,9 @@ def concentrated_defect(F, K: np.ndarray, factor: float = 5.0, rings: int = 2) -
     cylinder of 4.9k faces); a cone of a flowed mesh stands far above its neighbours, which the develop
     stage leaves at |K| ≈ 0, and a seam curve is a thin line in its rings.  A vertex median by sorting
     the ring's values per row (one lexsort over the ring matrix's entries)."""
-    F = np.asarray(F, np.int64)
     a = np.abs(np.asarray(K, float))
     n = len(a)
-    one = _vertex_adjacency(F, n)
-    one.data[:] = 1.0
-    ring = one
-    for _ in range(rings - 1):
-        ring = ring @ one
-    ring = ring.tocsr()
+    ring = vertex_rings(F, n, rings)
     count = np.diff(ring.indptr)
     row = np.repeat(np.arange(n), count)
     values = a[ring.indices]

@@ -479,3 +479,22 @@ def test_fan_count_of_fans_sharing_a_vertex_in_every_way():
     for G in cases:
         assert np.array_equal(M.vertex_fan_count(G, 32), fans_by_walking(G, 32))
         assert M.vertex_fan_count(G, 32)[0] == 2
+
+
+def test_vertex_rings_are_the_vertices_within_k_edges():
+    """The pattern of ``vertex_rings(F, n, k)`` is the set of vertices at most k edges away (graph
+    distance by breadth-first search), the vertex itself included."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import shortest_path
+
+    from pipeline.geometry.core.topology import unique_edges, vertex_rings
+    from tests import ruled_meshes as rm
+
+    V, F = rm.random_cylinder(12, 6)
+    n = len(V)
+    E, _ = unique_edges(F)
+    hops = shortest_path(csr_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(n, n)), directed=False,
+                         unweighted=True)
+    for k in (1, 2, 3):
+        R = vertex_rings(F, n, k).toarray() != 0
+        assert np.array_equal(R, hops <= k)
