@@ -210,8 +210,12 @@ class Config(StageConfig):
                                   "field turns by more than this between neighbouring faces")
     field_smoothing: int = Field(2, ge=0, le=20, description="field: rounds of averaging the field's tensor (shape "
                                  "operator or normal tensor) over each face's neighbours")
-    field_source: Literal["shape", "normals"] = Field("shape", description="field: the ruling field from the "
-                                                      "smoothed shape operator or from the normal tensor (as traced)")
+    field_source: Literal["shape", "normals", "constant_normal"] = Field(
+        "constant_normal", description="field: the ruling field from the smoothed shape operator, from the normal "
+        "tensor, or that turned face by face to the ruling along which the normal is constant (as traced)")
+    field_patch_min_area: float | None = Field(64.0, gt=0, description="auto: the patches of the field method "
+                                               "covering at least this many spacing² are laid first, then rulings "
+                                               "are traced elsewhere (None: tracing alone)")
     field_epsilon: float = Field(0.1, gt=0, description="field: weight of |grad s - t|^2 (t the transverse unit "
                                  "direction) against (grad s . r)^2 in the scalar field whose level sets are rulings")
     planarize: bool = Field(True, description="make every strip quad planar (its diagonals meet) by moving "
@@ -230,10 +234,7 @@ class Config(StageConfig):
 
 def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.geometry.rulings.edge_strips import extract_strips
-    from pipeline.geometry.rulings.patches import (aligned_edge_patches, field_patches_outside, field_settings_of,
-                                                   large_edge_patches, residual_of, split_twisted_patches,
-                                                   strip_deviation_limit, trace_settings_of, traced_patches,
-                                                   with_planar_patches)
+    from pipeline.geometry.rulings.patches import patches_of, residual_of, strip_deviation_limit, trace_settings_of
     from pipeline.geometry.rulings.strip_tables import strip_tables
 
     from pipeline.geometry.core.quantities import mm_per_unit
@@ -249,21 +250,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
         d = extract_strips(V, F, tol, np.radians(config.straight_tol_deg), np.radians(config.crease_deg),
                            residual=residual_of(V, src.vertex_fields, config))
         bar.update()
-        # an edge patch is split where a strip twists past the traced strips' limit (the strips of an
-        # exact discrete developable are planar and never split); where residual bends were made
-        # flat, the strips are twisted by design and split only where one folds over
-        max_twist = 90.0 if d.stats["edges_residual"] > 0 else config.max_strip_twist_deg
-        edge_patches = split_twisted_patches(V, d, d.patches, np.radians(max_twist)) if config.method != "traced" else []
-        if config.method in ("auto", "field") and edge_patches:
-            edge_patches = aligned_edge_patches(V, F, d, edge_patches, np.radians(config.edge_alignment_deg))
-        if config.method == "field":
-            edge_patches = large_edge_patches(V, F, d, edge_patches)
-            traced = field_patches_outside(V, F, d, edge_patches, field_settings_of(config))
-        else:
-            traced = (traced_patches(V, F, d, edge_patches, trace_settings_of(config)) if config.method != "edges"
-                      else None)
-            if traced is not None and config.planar_patches:
-                traced = with_planar_patches(V, F, d, edge_patches, traced, field_settings_of(config))
+        edge_patches, traced = patches_of(V, F, d, config)
         bar.update()
         bar.set_postfix(rulings=len(d.rulings), patches=len(edge_patches) + (len(traced.patches) if traced else 0))
     t = strip_tables(V, F, d, edge_patches, traced, config.trace_defect, src.vertex_fields.get("ruling"),

@@ -200,8 +200,8 @@ def random_cone(nu=40, nv=16, apex=(0.0, 0.0, 3.0), radius=1.0, s0=0.3, arc=np.p
 def random_developable(kind: str, nu=80, nv=24, seed=0):
     """An exact smooth developable ``X(u, v) = a(u) + v (b(u) − a(u))`` sampled on an irregular
     (jittered Delaunay) grid of ``(u, v)``: ``kind`` is ``"tangent"`` (tangent developable of a helix)
-    or ``"wave"`` (generalised cylinder over a planar wave).  Returns ``(V, F, ruling(P))`` where
-    ``ruling`` gives the exact unit ruling direction at surface points given by their ``(u, v)``."""
+    or ``"wave"`` (generalised cylinder over a planar wave).  Returns ``(V, F)``; the exact rulings
+    through surface points are :func:`developable_ruling`'s."""
     UV, F = _jittered_delaunay(nu, nv, seed)
     u, v = UV[:, 0], UV[:, 1]
     if kind == "tangent":
@@ -217,3 +217,33 @@ def random_developable(kind: str, nu=80, nv=24, seed=0):
     else:
         raise ValueError(kind)
     return V, F
+
+
+WAVE_DIRECTION = np.array([0.2, 0.1, 1.0]) / np.linalg.norm([0.2, 0.1, 1.0])
+
+
+def developable_ruling(kind: str, P: np.ndarray) -> np.ndarray:
+    """``(k,3)`` unit direction of the exact ruling through each point ``P (k,3)`` of (or within a
+    chordal error of) the surface of :func:`random_developable` (or :func:`random_cylinder`,
+    :func:`random_cone` as ``"cylinder"``, ``"cone"``).  For the tangent developable the ruling is the
+    helix tangent ``T(t)`` whose forward half-line passes nearest ``P``, found over 20 001 samples of
+    ``t`` (a direction error under 0.01° on the surface)."""
+    P = np.atleast_2d(np.asarray(P, float))
+    if kind == "cylinder":
+        return np.tile([0.0, 0.0, 1.0], (len(P), 1))
+    if kind == "cone":
+        d = np.array([0.0, 0.0, 3.0]) - P
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+    if kind == "wave":
+        return np.tile(WAVE_DIRECTION, (len(P), 1))
+    if kind != "tangent":
+        raise ValueError(kind)
+    t = np.linspace(0.3, 2.5, 20001)
+    c = np.stack([np.cos(t), np.sin(t), 0.5 * t], 1)
+    T = np.stack([-np.sin(t), np.cos(t), 0.5 * np.ones_like(t)], 1) / np.sqrt(1.25)
+    out = np.empty_like(P)
+    for i, p in enumerate(P):         # a loop over the query points (tens of rulings)
+        off = np.linalg.norm(np.cross(p - c, T), axis=1)
+        off[np.einsum("ij,ij->i", p - c, T) <= 0] = np.inf     # the surface is the forward half-lines
+        out[i] = T[np.argmin(off)]
+    return out

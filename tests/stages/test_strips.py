@@ -322,3 +322,39 @@ def test_a_full_irregular_cylinder_is_traced_through_its_defect_noise(tmp_path):
     u = e[:, 1] - e[:, 0]
     ang = np.degrees(np.arccos(np.abs(u[:, 2]) / np.linalg.norm(u, axis=1)))
     assert len(ang) > 50 and np.median(ang) < 1.0 and np.percentile(ang, 90) < 4.0 and m["patches"] < 30
+
+
+EXACT_DEVELOPABLES = {"cylinder": lambda: rm.random_cylinder(80, 32), "cone": lambda: rm.random_cone(80, 32),
+                      "tangent": lambda: rm.random_developable("tangent"),
+                      "wave": lambda: rm.random_developable("wave")}
+
+
+@pytest.mark.parametrize("kind", list(EXACT_DEVELOPABLES))
+def test_irregular_exact_developables_are_one_patch_and_one_sewn_ruled_face(tmp_path, kind):
+    """Issue 15's exact developables, triangulated irregularly (no ruling is a mesh edge), through the
+    default strips and milling stages: the field patch of the whole surface (its level sets are the
+    rulings, extended to the ends) is one patch covering at least 98 % of it, its rulings a median
+    under 0.5° off the true ones (every one under 1.5°: the per-face field keeps a ~1° error on the
+    tangent developable, whose bend fades towards its far rail), and milling reads it back from STEP
+    as one valid shell of one face, twist under 0.1°, over 97 % of the area.  Without the field
+    patches (tracing alone) the cone needs several patches."""
+    from stages import milling
+
+    V, F = EXACT_DEVELOPABLES[kind]()
+    s = strips.run({"develop": MeshArtifact(V=V, F=F)}, strips.Config(), StageContext(workdir=tmp_path))
+    m, a = s.metrics, s.arrays
+    assert m["patches"] == 1 and m["strip_area_share"] >= 0.98
+    ends = a["ruling_ends"][a["patch_rulings"]]
+    u = ends[:, 1] - ends[:, 0]
+    true = rm.developable_ruling(kind, ends.mean(axis=1))
+    err = np.degrees(np.arccos(np.clip(np.abs(np.sum(u * true, axis=1)) / np.linalg.norm(u, axis=1), 0, 1)))
+    assert len(err) >= 25 and np.median(err) < 0.5 and err.max() < 1.5
+    work = tmp_path / "files"
+    work.mkdir()
+    mm = milling.run({"strips": s}, milling.Config(), StageContext(workdir=work)).metrics
+    assert mm["step_valid"] == 1 and mm["step_faces"] == 1 and mm["step_shells"] == 1
+    assert mm["step_twist_max_deg"] <= 0.1 and mm["step_area_share"] > 0.97
+    if kind == "cone":
+        traced = strips.run({"develop": MeshArtifact(V=V, F=F)}, strips.Config(field_patch_min_area=None),
+                            StageContext(workdir=tmp_path))
+        assert traced.metrics["patches"] > 3

@@ -53,8 +53,10 @@ class FieldSettings:
     flat-edge tolerance), ``min_area`` (None: 4 spacing²), ``smoothing`` (face-ring rounds of averaging
     the field's tensor), ``epsilon``, ``max_strip_twist``, ``min_rulings``, ``coplanar_stiffness`` (of the
     turn towards planar strips, 0: off), ``rescale_rounds`` (of :func:`ruling_aligned_field`),
-    ``source``: ``"shape"`` the smoothed shape operator (:func:`shape_operator_rulings`) or
-    ``"normals"`` the normal tensor (:func:`~pipeline.geometry.rulings.tracing.face_ruling_field`)."""
+    ``source``: ``"shape"`` the smoothed shape operator (:func:`shape_operator_rulings`),
+    ``"normals"`` the normal tensor (:func:`~pipeline.geometry.rulings.tracing.face_ruling_field`) or
+    ``"constant_normal"`` that field turned to the constant-normal rulings
+    (:func:`~pipeline.geometry.rulings.tracing.constant_normal_field`)."""
 
     spacing: float | None = None
     straightness: float = 0.03
@@ -522,16 +524,22 @@ def _arc_len(Q: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(Q, axis=0), axis=1).sum())
 
 
-def ruling_field(V, F, settings: FieldSettings, h: float):
+def ruling_field(V, F, settings: FieldSettings, h: float, planar_spread: float = 0.0):
     """``(direction (m,3), spread (m,))``: the ruling line field of ``settings.source`` and how far the
     normal turns across a face (``"shape"``: largest |κ| times the mean edge length ``h``; ``"normals"``:
-    the normal tensor's spread)."""
+    the normal tensor's spread; ``"constant_normal"``: the normal tensor's field turned face by face to
+    the constant-normal ruling over 8 ``h`` each way,
+    :func:`~pipeline.geometry.rulings.tracing.constant_normal_field`, with its spread; faces spreading
+    less than ``planar_spread`` are near-planar regions and keep the one-ring direction)."""
     if settings.source == "shape":
         direction, bend = shape_operator_rulings(V, F, settings.smoothing)
         return direction, bend * h
-    from pipeline.geometry.rulings.tracing import face_ruling_field
+    from pipeline.geometry.rulings.tracing import constant_normal_field, face_ruling_field
 
-    fr = face_ruling_field(V, F, smoothing=settings.smoothing)
+    if settings.source == "constant_normal":
+        fr = constant_normal_field(V, F, smoothing=settings.smoothing, length=8.0 * h, min_spread=planar_spread)
+    else:
+        fr = face_ruling_field(V, F, smoothing=settings.smoothing)
     return fr.direction, fr.spread
 
 
@@ -545,7 +553,7 @@ def developable_regions(V, F, allowed: np.ndarray, settings: FieldSettings, plan
     from pipeline.geometry.core.topology import edge_faces, unique_edges
     from pipeline.geometry.rulings.tracing import concentrated_defect
 
-    direction, spread = ruling_field(V, F, settings, h)
+    direction, spread = ruling_field(V, F, settings, h, planar_spread)
     E, fe = unique_edges(F)
     ef = edge_faces(F, (E, fe))
     phi = dihedral_angles(V, F, edges=(E, fe), edge_faces=ef)
@@ -637,6 +645,66 @@ def planar_strip_runs(a: np.ndarray, b: np.ndarray, normals: np.ndarray, setting
     return a, b, [(lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi - lo >= settings.min_rulings]
 
 
+def extrapolated_end_rulings(runs: list, mesh_distance, max_twist: float, max_dev: float, min_length: float,
+                             snap: bool = True, fractions=(1.0, 0.75, 0.5, 0.25)) -> list:
+    """``[(A, B, values), ...]``: each run of rulings ``A_j B_j`` (levels ``values``, at least two) with one
+    ruling added beyond each end where it fits: the end ruling moved away from its neighbour by the
+    largest of ``fractions`` of their offset (both ends, and the level, extrapolated linearly), its ends
+    snapped to the mesh (with ``snap``; without, as they are: the rulings of a plane stay parallel),
+    kept if they were within ``max_dev`` and a quarter of the step of it (not beyond the mesh's
+    boundary), the ruling at least ``min_length`` long, and the new strip twists at most ``max_twist``
+    and stays within ``max_dev`` of the mesh.
+
+    The levels of a field whose spacing varies along the rulings (a fan) end a little inside the
+    region: near its end rulings the level curves run out through the side and are no rulings.  The
+    band this leaves (a spacing or so at each end) is what the extension covers.  All candidates of
+    all runs are tested at once (one mesh query per kind)."""
+    from pipeline.geometry.rulings.traced_strips import quad_mesh_distance, strip_normal_angle
+
+    if not runs:
+        return []
+    f = np.asarray(fractions, float)
+    nf = len(f)
+    # (runs, 2 ends, 3: end ruling A, B, level; then the neighbour's) -> candidates (runs, 2, nf)
+    E = np.array([[[a[0], b[0], a[1], b[1]], [a[-1], b[-1], a[-2], b[-2]]] for a, b, _ in runs])
+    L = np.array([[[v[0], v[1]], [v[-1], v[-2]]] for _, _, v in runs])
+    cand = E[:, :, None, :2] + f[None, None, :, None, None] * (E[:, :, None, :2] - E[:, :, None, 2:])
+    qa, da, _ = mesh_distance.query(cand[..., 0, :].reshape(-1, 3))
+    qb, db, _ = mesh_distance.query(cand[..., 1, :].reshape(-1, 3))
+    if not snap:
+        qa, qb = cand[..., 0, :].reshape(-1, 3), cand[..., 1, :].reshape(-1, 3)
+    A0 = np.broadcast_to(E[:, :, None, 0], cand[..., 0, :].shape).reshape(-1, 3)
+    B0 = np.broadcast_to(E[:, :, None, 1], cand[..., 1, :].shape).reshape(-1, 3)
+    # a snap is a correction of the linear extrapolation (second order in the step), not a move
+    # back onto the mesh from beyond its boundary: at most a quarter of the step
+    step = f[None, None, :, None] * np.linalg.norm(E[:, :, None, :2] - E[:, :, None, 2:], axis=-1)
+    tol = np.minimum(max_dev, 0.25 * step).reshape(-1, 2)             # per end point: A, B
+    ok = (da <= tol[:, 0]) & (db <= tol[:, 1]) & (np.linalg.norm(qb - qa, axis=1) >= min_length)
+    ok &= quad_mesh_distance(mesh_distance, np.stack([qa, qb, B0, A0], axis=1)) <= max_dev
+    # each candidate strip in patch order ((new, first) at the start, (last, new) at the end) as the
+    # even strips of one interleaved sequence
+    low = np.broadcast_to((np.arange(2) == 0)[None, :, None], (len(runs), 2, nf)).reshape(-1, 1)
+    seq_a = np.stack([np.where(low, qa, A0), np.where(low, A0, qa)], 1).reshape(-1, 3)
+    seq_b = np.stack([np.where(low, qb, B0), np.where(low, B0, qb)], 1).reshape(-1, 3)
+    ok &= strip_normal_angle(seq_a, seq_b)[0::2] <= max_twist
+    ok = ok.reshape(len(runs), 2, nf)
+    pick = np.argmax(ok, axis=2)                      # the largest fraction that fits
+    qa, qb = qa.reshape(len(runs), 2, nf, 3), qb.reshape(len(runs), 2, nf, 3)
+    out = []
+    for i, (a, b, v) in enumerate(runs):              # a loop over the runs (tens) to splice the ends in
+        for end in (0, 1):
+            if not ok[i, end].any():
+                continue
+            k = pick[i, end]
+            val = L[i, end, 0] + f[k] * (L[i, end, 0] - L[i, end, 1])
+            if end == 0:
+                a, b, v = np.vstack([qa[i, 0, k], a]), np.vstack([qb[i, 0, k], b]), np.r_[val, v]
+            else:
+                a, b, v = np.vstack([a, qa[i, 1, k]]), np.vstack([b, qb[i, 1, k]]), np.r_[v, val]
+        out.append((a, b, v))
+    return out
+
+
 def strip_distances(faces: np.ndarray, s_face: np.ndarray, cen: np.ndarray, values: np.ndarray, A: np.ndarray,
                     B: np.ndarray):
     """``(strip, distance)`` for the candidate ``faces`` (field values ``s_face``, centroids ``cen``) of a
@@ -698,7 +766,8 @@ def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_t
     mesh_distance = MeshDistance(V, F)
     normals = face_normals(V, F)
     stats = {"spines": 0, "regions": nr, "planar_regions": int(planar.sum()), "curves": len(curves.ptr) - 1,
-             "pieces": len(pc.A), "pieces_linked": int((nxt >= 0).sum()), "strips_twisted": 0, "strips_off_surface": 0}
+             "pieces": len(pc.A), "pieces_linked": int((nxt >= 0).sum()), "strips_twisted": 0, "strips_off_surface": 0,
+             "end_rulings": 0}
     cen = V[F].mean(axis=1)
     s_face = np.zeros(m)
     s_face[sel] = s[Fl].mean(axis=1)
@@ -706,21 +775,31 @@ def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_t
                                np.cumsum(np.bincount(region[region >= 0], minlength=nr))[:-1])
     patches = []
     best = np.full(m, 0.5 * spacing)            # a face goes to the nearest strip quad within half a spacing
+    runs, straight, region_of = [], [], []
     for c0, c1 in zip(bounds[:-1], bounds[1:]):
         ids = order[c0:c1]
         if len(ids) < settings.min_rulings:
             continue
-        a, b, runs = planar_strip_runs(pc.A[ids], pc.B[ids], normals[pc.face[ids]], settings, mesh_distance,
-                                       0.25 * spacing, stats)
-        mine = faces_of_region[p_region[ids[0]]]
-        for lo, hi in runs:
-            j, dist = strip_distances(mine, s_face, cen, p_value[ids[lo:hi]], a[lo:hi], b[lo:hi])
-            near = dist <= best[mine]
-            got = mine[near]
-            face_patch[got], face_strip[got], best[got] = len(patches), j[near], dist[near]
-            patches.append(TracedPatch(A=a[lo:hi], B=b[lo:hi], polylines=[np.stack([x, y]) for x, y in
-                                                                          zip(a[lo:hi], b[lo:hi])],
-                                       straightness=pc.straightness[ids[lo:hi]], closed=False))
+        a, b, found = planar_strip_runs(pc.A[ids], pc.B[ids], normals[pc.face[ids]], settings, mesh_distance,
+                                        0.25 * spacing, stats)
+        for lo, hi in found:
+            runs.append((a[lo:hi], b[lo:hi], p_value[ids[lo:hi]]))
+            straight.append(pc.straightness[ids[lo:hi]])
+            region_of.append(p_region[ids[0]])
+    longer = extrapolated_end_rulings(runs, mesh_distance, settings.max_strip_twist, 0.25 * spacing, min_length,
+                                      snap=planar_regions is None)
+    for (a0, _, _), (ra, rb, values), st, reg in zip(runs, longer, straight, region_of):
+        stats["end_rulings"] += len(ra) - len(a0)
+        first = int(not np.array_equal(ra[0], a0[0]))
+        straightness = np.zeros(len(ra))
+        straightness[first:first + len(a0)] = st
+        mine = faces_of_region[reg]
+        j, dist = strip_distances(mine, s_face, cen, values, ra, rb)
+        near = dist <= best[mine]
+        got = mine[near]
+        face_patch[got], face_strip[got], best[got] = len(patches), j[near], dist[near]
+        patches.append(TracedPatch(A=ra, B=rb, polylines=[np.stack([x, y]) for x, y in zip(ra, rb)],
+                                   straightness=straightness, closed=False))
     stats["patches"] = len(patches)
     res = TracedStrips(patches=patches, face_patch=face_patch, face_strip=face_strip, spines=[], stats=stats,
                        allowed=allowed, defect=K)

@@ -241,8 +241,8 @@ def first_edge_mean(V, F) -> float:
     return float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
 
 
-def traced_patches(V, F, d, edge_patches: list, settings: TraceSettings):
-    """Patches of rulings traced over the :func:`traceable_faces`
+def traced_patches(V, F, d, edge_patches: list, settings: TraceSettings, covered: np.ndarray | None = None):
+    """Patches of rulings traced over the :func:`traceable_faces` not ``covered (m,) bool`` already
     (:func:`~pipeline.geometry.rulings.traced_strips.trace_patches` with the one-ring ruling field,
     smoothed once); the result carries the faces it was allowed on and the angle defect used."""
     from pipeline.geometry.rulings import tracing as RT
@@ -254,6 +254,8 @@ def traced_patches(V, F, d, edge_patches: list, settings: TraceSettings):
     field = RT.face_ruling_field(V, F, smoothing=1)
     K = RT.concentrated_defect(F, angle_defect(V, F))      # seams: defects that stand out, not the noise
     allowed = traceable_faces(V, F, d, edge_patches, field, K, h, settings)
+    if covered is not None:
+        allowed &= ~covered
     res = trace_patches(V, F, allowed, field, spacing, rail_slope=settings.rail_slope,
                         min_length=settings.min_length, straightness_rel=settings.straightness,
                         refine_rounds=settings.refine_rounds, min_rulings=settings.min_rulings,
@@ -294,3 +296,72 @@ def field_patches_outside(V, F, d, edge_patches: list, settings):
     res, _, _ = field_patches(V, F, ~edge_patch_faces(F, d, edge_patches), settings, d.dihedral_tol)
     res.stats["allowed_faces"] = int(res.allowed.sum())
     return res
+
+
+def large_patches_only(res, V, F, min_area: float):
+    """The patches of ``res`` (a :class:`~pipeline.geometry.rulings.traced_strips.TracedStrips`) whose
+    faces cover at least ``min_area``, renumbered in order; the faces of the others uncovered."""
+    from pipeline.geometry.core.quantities import face_areas
+
+    on = res.face_patch >= 0
+    area = np.bincount(res.face_patch[on], weights=face_areas(V, F)[on], minlength=len(res.patches))
+    keep = np.flatnonzero(area >= min_area)
+    new = np.full(len(res.patches) + 1, -1, np.int64)
+    new[keep] = np.arange(len(keep))
+    face_patch = new[res.face_patch]             # -1 stays -1 (the extra last entry)
+    stats = {**res.stats, "patches": len(keep), "field_patches_dropped": len(res.patches) - len(keep)}
+    return dataclasses.replace(res, patches=[res.patches[i] for i in keep], face_patch=face_patch,
+                               face_strip=np.where(face_patch >= 0, res.face_strip, -1), stats=stats)
+
+
+def field_then_traced_patches(V, F, d, edge_patches: list, trace: TraceSettings, field, min_area: float):
+    """``(edge_patches, patches)`` of ``method: auto``: first the level-set patches of the faces outside
+    the large edge patches (:func:`field_patches_outside`, :func:`large_edge_patches`) that cover at least
+    ``min_area`` (:func:`large_patches_only`); a field patch runs boundary to boundary of its region and
+    its rulings never cross, but on a flowed mesh the regions are small (at most 32 h² on the bundled
+    example), so there the tracer does better.  Edge patches on the faces of a kept field patch are
+    dropped (short chance alignments of an irregular triangulation); then rulings are traced
+    (:func:`traced_patches`) over the faces neither covers, and the two sets merged
+    (:func:`merged_strips`, field patches first)."""
+    kept = large_patches_only(field_patches_outside(V, F, d, large_edge_patches(V, F, d, edge_patches), field),
+                              V, F, min_area)
+    covered = kept.face_patch >= 0
+    edge_patches = [pa for pa in edge_patches if not covered[np.isin(d.face_region, pa["strips"])].any()]
+    traced = traced_patches(V, F, d, edge_patches, trace, covered=covered | edge_patch_faces(F, d, edge_patches))
+    stats = {"field_patches": len(kept.patches)}
+    merged = merged_strips(dataclasses.replace(kept, stats=stats), traced)
+    return edge_patches, dataclasses.replace(merged, allowed=traced.allowed | covered)
+
+
+def patches_of(V, F, d, options):
+    """``(edge_patches, traced)``: the patches of the strips stage's ``method`` (``options``: its config)
+    over the strips ``d`` (:func:`~pipeline.geometry.rulings.edge_strips.extract_strips`).
+
+    An edge patch is split where a strip twists past ``max_strip_twist_deg`` (the strips of an exact
+    discrete developable are planar and never split; where residual bends were made flat the strips
+    are twisted by design and split only where one folds over); ``auto`` and ``field`` keep the short
+    ones only if they follow the surface's rulings (:func:`aligned_edge_patches`).  ``field``: the large
+    edge patches and level-set patches elsewhere (:func:`field_patches_outside`); ``auto``: large field
+    patches, then traced ones (:func:`field_then_traced_patches`; with ``field_patch_min_area`` None the
+    tracing alone, as ``traced``); ``auto`` and ``traced`` with ``planar_patches`` also
+    :func:`with_planar_patches`.  ``traced`` is None for ``edges``."""
+    method = options.method
+    max_twist = 90.0 if d.stats["edges_residual"] > 0 else options.max_strip_twist_deg
+    edge_patches = split_twisted_patches(V, d, d.patches, np.radians(max_twist)) if method != "traced" else []
+    if method in ("auto", "field") and edge_patches:
+        edge_patches = aligned_edge_patches(V, F, d, edge_patches, np.radians(options.edge_alignment_deg))
+    if method == "field":
+        edge_patches = large_edge_patches(V, F, d, edge_patches)
+        return edge_patches, field_patches_outside(V, F, d, edge_patches, field_settings_of(options))
+    if method == "edges":
+        return edge_patches, None
+    trace = trace_settings_of(options)
+    if method == "auto" and options.field_patch_min_area is not None:
+        spacing = trace.spacing or first_edge_mean(V, F)
+        edge_patches, traced = field_then_traced_patches(V, F, d, edge_patches, trace, field_settings_of(options),
+                                                         options.field_patch_min_area * spacing ** 2)
+    else:
+        traced = traced_patches(V, F, d, edge_patches, trace)
+    if options.planar_patches:
+        traced = with_planar_patches(V, F, d, edge_patches, traced, field_settings_of(options))
+    return edge_patches, traced

@@ -14,7 +14,8 @@ not chain into rulings.  Its shape is still ruled:
   edges), vectorised over all traces, one face step per iteration;
 * :func:`constant_normal_rulings` — the ruling through a point as the straightest geodesic along
   which the normal stays constant (secant steps on :func:`normal_trend`); far more accurate than the
-  one-ring field on irregular or noisy meshes.
+  one-ring field on irregular or noisy meshes; :func:`constant_normal_field` turns the field of every
+  face that way.
 
 Patches of such rulings: :mod:`pipeline.geometry.rulings.traced_strips`.
 """
@@ -80,6 +81,38 @@ def face_ruling_field(V, F, smoothing: int = 1) -> RulingField:
     return RulingField(direction=d, spread=spread, anisotropy=aniso)
 
 
+def constant_normal_field(V, F, smoothing: int = 1, length: float | None = None, rounds: int = 4,
+                          step: float = np.radians(8.0), max_turn: float = np.radians(60.0),
+                          min_spread: float = 0.0) -> RulingField:
+    """:func:`face_ruling_field` with each face's direction turned to the ruling through its centroid
+    along which the normal stays constant (:func:`constant_normal_rulings` on straightest geodesics
+    ``length`` each way, None: 8 mean edge lengths; ``rounds`` secant rounds from ``±step``, at most
+    ``max_turn``); ``spread`` and ``anisotropy`` are the one-ring field's.  Faces whose one-ring spread
+    is below ``min_spread`` (nearly planar: no direction to find) keep the one-ring direction.
+
+    On an irregular triangulation the one-ring field is off by the normals' own error over a one-ring
+    baseline (median 18° on the irregular tangent developable of ``tests/ruled_meshes.py``); the
+    constant-normal test integrates the bend over the whole geodesic (median 1°)."""
+    V, F = np.asarray(V, float), np.asarray(F, np.int64)
+    field = face_ruling_field(V, F, smoothing)
+    m = len(F)
+    faces = np.flatnonzero(field.spread >= min_spread)
+    if not len(faces):
+        return field
+    frame = MeshFrame.of(V, F)
+    if length is None:
+        length = 8.0 * float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
+    d0 = field.direction[faces]
+    _, _, delta = constant_normal_rulings(frame, faces, np.full((len(faces), 3), 1.0 / 3.0), d0,
+                                          np.ones(m, dtype=bool), length, rounds=rounds, step=step,
+                                          max_turn=max_turn, final=False)
+    c = cross(frame.N[faces], d0)
+    c /= np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-300)
+    d = field.direction.copy()
+    d[faces] = np.cos(delta)[:, None] * d0 + np.sin(delta)[:, None] * c
+    return RulingField(direction=d, spread=field.spread, anisotropy=field.anisotropy)
+
+
 def concentrated_defect(F, K: np.ndarray, factor: float = 5.0, rings: int = 2) -> np.ndarray:
     """``(n,)``: the angle defect ``K`` where it stands out of its neighbourhood, 0 elsewhere: ``K_v``
     kept when ``|K_v| > factor`` × the median ``|K|`` over the vertex's ``rings``-ring (itself
@@ -136,6 +169,11 @@ class MeshFrame:
         from pipeline.geometry.core.quantities import vertex_normals
 
         return MeshFrame(F=F, X=X, N=N, G=G, adj=face_adjacency(F), VN=vertex_normals(V, F, weighting="angle"))
+
+    @cached_property
+    def bary_offsets(self) -> np.ndarray:
+        """``(m,3)``: ``1 − ∇λ_i·x_i`` per face and corner, so ``λ_i(p) = ∇λ_i·p + offset_i``."""
+        return 1.0 - np.einsum("fij,fij->fi", self.G, self.X)
 
     @cached_property
     def hinges(self) -> tuple[np.ndarray, np.ndarray]:
@@ -319,10 +357,10 @@ def _both_ways(frame: MeshFrame, allowed: np.ndarray, faces: np.ndarray, bary: n
 
 def barycentric_coordinates(frame: MeshFrame, faces: np.ndarray, P: np.ndarray) -> np.ndarray:
     """``(k,3)`` barycentric coordinates of points ``P (k,3)`` in the planes of ``faces (k,)``:
-    ``λ_i = 1 + ∇λ_i·(p − x_i)`` (gradients from :class:`MeshFrame`), clipped at 0 and renormalised to
-    sum 1 (a point just outside its face is moved onto it)."""
-    X, G = frame.X[faces], frame.G[faces]
-    b = 1.0 + np.einsum("tij,tij->ti", G, P[:, None, :] - X)
+    ``λ_i = 1 + ∇λ_i·(p − x_i)`` (gradients from :class:`MeshFrame`, the constant part
+    ``1 − ∇λ_i·x_i`` once per face), clipped at 0 and renormalised to sum 1 (a point just outside its
+    face is moved onto it)."""
+    b = np.einsum("tij,tj->ti", frame.G[faces], P) + frame.bary_offsets[faces]
     b = np.clip(b, 0.0, None)
     return b / np.maximum(b.sum(axis=1, keepdims=True), 1e-300)
 

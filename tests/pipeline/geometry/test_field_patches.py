@@ -212,3 +212,33 @@ def test_field_patches_of_the_developed_bundled_example(tmp_path, bundled_run):
         assert md.query(np.vstack([p.A, p.B]))[1].max() < 0.25 * h
         for i in range(len(p.A) - 1):
             assert not _segments_cross(p.A[i], p.B[i], p.A[i + 1], p.B[i + 1], 1e-3 * h)
+
+
+def test_end_rulings_extend_a_run_by_one_step_but_never_past_the_mesh():
+    """On the unit square, runs of parallel rulings (x = 0.3, 0.4, 0.5 and x = 0.85, 0.95, y from 0 to
+    1) get one ruling more at each end: a whole step out where that lies on the mesh (x = 0.2, 0.6,
+    0.75), but at x = 0.95 the step would leave the square, so the largest fraction that stays on it
+    (a half: x = 1.0) is taken; the levels are extrapolated alike, and the new rulings stay parallel
+    (not snapped)."""
+    from pipeline.geometry.core.distance import MeshDistance
+    from pipeline.geometry.rulings.field_patches import extrapolated_end_rulings
+
+    u, v = np.meshgrid(np.linspace(0, 1, 21), np.linspace(0, 1, 21), indexing="ij")
+    V = np.stack([u.ravel(), v.ravel(), np.zeros(u.size)], 1)
+    i = np.arange(20)[:, None] * 21 + np.arange(20)[None, :]
+    F = np.concatenate([np.stack([i, i + 21, i + 22], -1).reshape(-1, 3), np.stack([i, i + 22, i + 1], -1).reshape(-1, 3)])
+
+    def run(xs):
+        xs = np.asarray(xs, float)
+        return np.stack([xs, 0 * xs, 0 * xs], 1), np.stack([xs, 1 + 0 * xs, 0 * xs], 1), 10 * xs
+
+    out = extrapolated_end_rulings([run([0.3, 0.4, 0.5]), run([0.85, 0.95])], MeshDistance(V, F), np.radians(2.0),
+                                   0.05, 0.5, snap=False)
+    (a0, b0, v0), (a1, b1, v1) = out
+    assert np.allclose(a0[:, 0], [0.2, 0.3, 0.4, 0.5, 0.6]) and np.allclose(v0, 10 * a0[:, 0])
+    assert np.allclose(a1[:, 0], [0.75, 0.85, 0.95, 1.0]) and np.allclose(v1, 10 * a1[:, 0])
+    assert np.allclose(b0 - a0, [0, 1, 0]) and np.allclose(b1 - a1, [0, 1, 0])
+    # a run already on the square's edges gets nothing
+    (a2, _, _), = extrapolated_end_rulings([run([0.0, 0.5, 1.0])], MeshDistance(V, F), np.radians(2.0), 0.05, 0.5,
+                                          snap=False)
+    assert np.allclose(a2[:, 0], [0.0, 0.5, 1.0])

@@ -109,6 +109,29 @@ def test_constant_normal_rulings_beat_the_one_ring_field():
     assert np.median(miss) < 5e-3 and miss.max() < 0.05
 
 
+def test_constant_normal_field_is_the_one_ring_field_turned_to_the_true_rulings():
+    """Per face, on the irregular tangent developable (rulings fan out, the bend fades along them) the
+    one-ring field is off by a median of over 10°; turned to the constant-normal ruling through each
+    centroid it is within 1.5° (median), and under rigid motion it moves with the mesh.  Faces below
+    ``min_spread`` keep the one-ring direction, and spread and anisotropy are the one-ring field's."""
+    V, F = rm.random_developable("tangent")
+    true = rm.developable_ruling("tangent", V[F].mean(axis=1))
+    ring = RT.face_ruling_field(V, F, smoothing=2)
+    fld = RT.constant_normal_field(V, F, smoothing=2)
+    assert np.median(angle_to(ring.direction, true)) > 10.0
+    assert np.median(angle_to(fld.direction, true)) < 1.5 and np.percentile(angle_to(fld.direction, true), 90) < 3.0
+    assert np.array_equal(fld.spread, ring.spread) and np.array_equal(fld.anisotropy, ring.anisotropy)
+    Q, _ = np.linalg.qr(np.random.default_rng(2).normal(size=(3, 3)))
+    Q *= np.sign(np.linalg.det(Q))
+    moved = RT.constant_normal_field(V @ Q.T + [1.0, -2.0, 0.5], F, smoothing=2)
+    assert np.allclose(np.abs(np.sum(moved.direction * (fld.direction @ Q.T), axis=1)), 1.0, atol=1e-6)
+    half = np.median(ring.spread)
+    part = RT.constant_normal_field(V, F, smoothing=2, min_spread=half)
+    low = ring.spread < half
+    assert np.array_equal(part.direction[low], ring.direction[low])
+    assert np.allclose(part.direction[~low], fld.direction[~low])
+
+
 def test_normal_trend_is_zero_along_a_ruling_and_signed_across():
     V, F = rm.cylinder(k=48, rows=8)
     fr = RT.MeshFrame.of(V, F)
