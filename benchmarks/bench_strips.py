@@ -11,8 +11,9 @@ Cases: the test meshes (bundled spot, and bunny / cone / hemisphere from tests/d
 0.6, 768 faces: developable but for its corners) each run through coarsen + develop with the default
 config first (not timed; cached under --out), then exactly
 developable synthetic meshes (cylinder with 1000 rulings, irregularly triangulated cylinder and cone
-with traced rulings, a cylinder+cone pair, a tangent developable, a folded sheet) at tens of
-thousands of faces.  A full run (no ``--skip-real``, every test mesh found) writes
+without a ruling along the edges, a cylinder+cone pair, a tangent developable, a folded sheet) at tens
+of thousands of faces, and the irregular cone, tangent developable and wave cylinder of the tests
+(3.6-4.9 k faces).  A full run (no ``--skip-real``, every test mesh found) writes
 ``benchmarks/records/strips.json``: one case per line with every figure printed.
 
     python benchmarks/bench_strips.py [--meshes DIR] [--out DIR] [--repeat 3] [--skip-real] [--method field]
@@ -92,9 +93,12 @@ def cases(args):
                 yield f"{name} (developed)", developed(p, out / name), strips.Config()
         yield "box (developed)", developed(_box_obj(out), out / "box"), strips.Config()
     yield "cylinder 1000 rulings", MeshArtifact(*rm.cylinder(k=1000, rows=12)), exact
-    # irregular triangulations (no ruling is a mesh edge): traced rulings, default config
+    # irregular triangulations (no ruling is a mesh edge): field patches and traced rulings, default config
     yield "irregular cylinder 200x80", MeshArtifact(*rm.random_cylinder(200, 80)), strips.Config()
     yield "irregular cone 200x80", MeshArtifact(*rm.random_cone(200, 80)), strips.Config()
+    yield "irregular cone 80x32", MeshArtifact(*rm.random_cone(80, 32)), strips.Config()
+    yield "irregular tangent developable 80x24", MeshArtifact(*rm.random_developable("tangent")), strips.Config()
+    yield "irregular wave cylinder 80x24", MeshArtifact(*rm.random_developable("wave")), strips.Config()
     yield "cylinder+cone 2x400", MeshArtifact(*rm.cylinder_cone(k=400, rows=10)), exact
     yield "tangent developable 800", MeshArtifact(*rm.tangent_developable(k=800, rows=12)), exact
     yield "folded sheet 40 folds", MeshArtifact(*rm.folded_sheet(rows=20, cols_per_panel=10,

@@ -10,7 +10,8 @@ surface per patch); other flat regions are kept as planar polygons.  Rules in
 
 A flowed mesh is developable only up to the flow's tolerance: many of its flat vertices are bent
 stars rather than hinges, so bent edges rarely chain into rulings.  With ``method: auto`` (default)
-rulings are then *traced* over the faces where no edge strip lies
+the ``field`` patches below of at least ``field_patch_min_area`` spacing² are laid first (large smooth
+developable regions: one patch each), then rulings are *traced* over the faces no patch covers
 (:mod:`pipeline.geometry.rulings.tracing`, :mod:`pipeline.geometry.rulings.traced_strips`):
 straightest geodesics turned until the normal is constant along them, seeded along transverse
 spines, cut to their straight parts, turned towards planar strips; a traced patch only holds strips
@@ -20,8 +21,10 @@ that twist less than ``max_strip_twist_deg``.  ``method: edges`` is the edge ext
 replaces the tracing by :mod:`pipeline.geometry.rulings.field_patches`: the other faces are split into
 regions at seams, creases and jumps of the smoothed shape-operator ruling field, a scalar field whose
 level sets follow the rulings is solved per region, and the straight parts of its level sets, linked
-level to level and split where a strip twists more than ``max_strip_twist_deg``, are the patches'
-rulings (stored like traced ones).  Not the default: it covers less of a flowed mesh (docs/decisions.md).
+level to level, split where a strip twists more than ``max_strip_twist_deg`` and extended by one
+ruling at each end, are the patches' rulings (stored like traced ones); the field is by default the
+one-ring field turned face by face until the normal is constant along it (``field_source``).  Alone
+it covers less of a flowed mesh than ``auto`` (docs/decisions.md).
 Rulings are ``trace_spacing`` apart in mesh units, or ``trace_spacing_mm`` on a part of ``diagonal_mm``.
 With ``planar_patches`` (``auto``, ``traced``) the large planar regions no patch covers get parallel
 level-set rulings along their largest extent (``patches.planar_patches``) instead of staying polygons.
