@@ -287,25 +287,33 @@ def large_edge_patches(V, F, d, edge_patches: list, min_area_h2: float = 8.0) ->
     return [pa for pa in edge_patches if area[np.asarray(pa["strips"], np.int64)].sum() >= min_area_h2 * h * h]
 
 
-def field_patches_outside(V, F, d, edge_patches: list, settings):
+def field_patches_outside(V, F, d, edge_patches: list, settings, exclude: np.ndarray | None = None):
     """Patches of level-set rulings (:func:`pipeline.geometry.rulings.field_patches.field_patches`) over
-    the faces no edge patch covers; ``settings`` a
+    the faces no edge patch covers and not in ``exclude (m,) bool``; ``settings`` a
     :class:`~pipeline.geometry.rulings.field_patches.FieldSettings`."""
     from pipeline.geometry.rulings.field_patches import field_patches
 
-    res, _, _ = field_patches(V, F, ~edge_patch_faces(F, d, edge_patches), settings, d.dihedral_tol)
+    allowed = ~edge_patch_faces(F, d, edge_patches)
+    if exclude is not None:
+        allowed &= ~exclude
+    res, _, _ = field_patches(V, F, allowed, settings, d.dihedral_tol)
     res.stats["allowed_faces"] = int(res.allowed.sum())
     return res
 
 
-def large_patches_only(res, V, F, min_area: float):
+def large_patches_only(res, V, F, min_area: float, planar: np.ndarray | None = None):
     """The patches of ``res`` (a :class:`~pipeline.geometry.rulings.traced_strips.TracedStrips`) whose
-    faces cover at least ``min_area``, renumbered in order; the faces of the others uncovered."""
+    faces cover at least ``min_area`` and lie at most half in the ``planar (m,) bool`` faces,
+    renumbered in order; the faces of the others uncovered."""
     from pipeline.geometry.core.quantities import face_areas
 
     on = res.face_patch >= 0
-    area = np.bincount(res.face_patch[on], weights=face_areas(V, F)[on], minlength=len(res.patches))
-    keep = np.flatnonzero(area >= min_area)
+    A = face_areas(V, F)
+    area = np.bincount(res.face_patch[on], weights=A[on], minlength=len(res.patches))
+    ok = area >= min_area
+    if planar is not None:
+        ok &= np.bincount(res.face_patch[on], weights=(A * planar)[on], minlength=len(res.patches)) <= 0.5 * area
+    keep = np.flatnonzero(ok)
     new = np.full(len(res.patches) + 1, -1, np.int64)
     new[keep] = np.arange(len(keep))
     face_patch = new[res.face_patch]             # -1 stays -1 (the extra last entry)
@@ -317,14 +325,17 @@ def large_patches_only(res, V, F, min_area: float):
 def field_then_traced_patches(V, F, d, edge_patches: list, trace: TraceSettings, field, min_area: float):
     """``(edge_patches, patches)`` of ``method: auto``: first the level-set patches of the faces outside
     the large edge patches (:func:`field_patches_outside`, :func:`large_edge_patches`) that cover at least
-    ``min_area`` (:func:`large_patches_only`); a field patch runs boundary to boundary of its region and
+    ``min_area`` and lie mostly off the large planar regions (:func:`large_planar_regions`, whose
+    :func:`planar_patches` are one per region; a field patch across the near-flat band of an inflection
+    keeps it) (:func:`large_patches_only`); a field patch runs boundary to boundary of its region and
     its rulings never cross, but on a flowed mesh the regions are small (at most 32 h² on the bundled
     example), so there the tracer does better.  Edge patches on the faces of a kept field patch are
     dropped (short chance alignments of an irregular triangulation); then rulings are traced
     (:func:`traced_patches`) over the faces neither covers, and the two sets merged
     (:func:`merged_strips`, field patches first)."""
+    planar = large_planar_regions(V, F, d, first_edge_mean(V, F))[d.face_region]
     kept = large_patches_only(field_patches_outside(V, F, d, large_edge_patches(V, F, d, edge_patches), field),
-                              V, F, min_area)
+                              V, F, min_area, planar)
     covered = kept.face_patch >= 0
     edge_patches = [pa for pa in edge_patches if not covered[np.isin(d.face_region, pa["strips"])].any()]
     traced = traced_patches(V, F, d, edge_patches, trace, covered=covered | edge_patch_faces(F, d, edge_patches))

@@ -242,3 +242,27 @@ def test_end_rulings_extend_a_run_by_one_step_but_never_past_the_mesh():
     (a2, _, _), = extrapolated_end_rulings([run([0.0, 0.5, 1.0])], MeshDistance(V, F), np.radians(2.0), 0.05, 0.5,
                                           snap=False)
     assert np.allclose(a2[:, 0], [0.0, 0.5, 1.0])
+
+
+def test_large_patches_only_keeps_large_patches_mostly_off_the_planar_regions():
+    """Of three field patches on a strip of unit right triangles (area 0.5 each), the one below the area
+    limit and the one lying mostly in planar faces are dropped; the kept one is renumbered 0, its faces
+    keep their strips and every other face is uncovered."""
+    from pipeline.geometry.rulings.patches import large_patches_only
+    from pipeline.geometry.rulings.traced_strips import TracedPatch, TracedStrips
+
+    n = 12
+    V = np.array([[i, j, 0.0] for i in range(n + 1) for j in (0, 1)])
+    F = np.array([[2 * i, 2 * i + 2, 2 * i + 1] for i in range(n)] + [[2 * i + 1, 2 * i + 2, 2 * i + 3] for i in range(n)])
+    face_patch = np.array([0] * 2 + [1] * 10 + [2] * 8 + [-1] * 4)           # 1, 5 and 4 area
+    face_strip = np.where(face_patch >= 0, np.arange(len(F)) % 3, -1)
+    planar = np.zeros(len(F), bool)
+    planar[12:18] = True                                                       # 3 of patch 2's 4
+    p = TracedPatch(A=np.zeros((2, 3)), B=np.ones((2, 3)), polylines=[], straightness=np.zeros(2))
+    res = TracedStrips(patches=[p, p, p], face_patch=face_patch, face_strip=face_strip, spines=[], stats={"patches": 3})
+    out = large_patches_only(res, V, F, 2.0, planar)
+    assert len(out.patches) == 1 and out.stats["patches"] == 1 and out.stats["field_patches_dropped"] == 2
+    assert np.array_equal(out.face_patch, np.where(face_patch == 1, 0, -1))
+    assert np.array_equal(out.face_strip[face_patch == 1], face_strip[face_patch == 1])
+    assert np.all(out.face_strip[face_patch != 1] == -1)
+    assert len(large_patches_only(res, V, F, 2.0).patches) == 2            # without planar faces: both large ones
