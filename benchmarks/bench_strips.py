@@ -152,7 +152,8 @@ def main(argv=None) -> int:
                         "step_valid": bool(mm["step_valid"]),
                         **{k: float(mm[k]) for k in MILLING_FIGURES}})
     # every case ran (no test mesh missing), each with its own strips config
-    if not args.skip_real and len(records) == 11 and args.method is None:
+    every_mesh = all((Path(args.meshes) / f"{name}.obj").exists() for name in ("bunny", "cone", "hemisphere"))
+    if not args.skip_real and every_mesh and args.method is None:
         write_record("strips", records, repeat=args.repeat)
     return 0
 

@@ -51,7 +51,9 @@ class FieldSettings:
     mean edge length ``h``): ``spacing`` (None: ``h``), ``straightness`` (relative chord deviation),
     ``min_length`` (None: 2 spacings), ``crease``, ``jump``, ``defect``, ``planar_spread`` (None: half the
     flat-edge tolerance), ``min_area`` (None: 4 spacing²), ``smoothing`` (face-ring rounds of averaging
-    the field's tensor), ``epsilon``, ``max_strip_twist``, ``min_rulings``, ``coplanar_stiffness`` (of the
+    the field's tensor), ``epsilon``, ``max_strip_twist``, ``max_deviation`` (largest distance of a strip
+    from the mesh as a share of its bounding-box diagonal; None: a quarter spacing), ``min_rulings``,
+    ``coplanar_stiffness`` (of the
     turn towards planar strips, 0: off), ``rescale_rounds`` (of :func:`ruling_aligned_field`),
     ``source``: ``"shape"`` the smoothed shape operator (:func:`shape_operator_rulings`),
     ``"normals"`` the normal tensor (:func:`~pipeline.geometry.rulings.tracing.face_ruling_field`) or
@@ -69,6 +71,7 @@ class FieldSettings:
     smoothing: int = 2
     epsilon: float = 0.1
     max_strip_twist: float = np.radians(2.0)
+    max_deviation: float | None = None
     min_rulings: int = 2
     coplanar_stiffness: float = 10.0
     rescale_rounds: int = 3
@@ -775,18 +778,20 @@ def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_t
                                np.cumsum(np.bincount(region[region >= 0], minlength=nr))[:-1])
     patches = []
     best = np.full(m, 0.5 * spacing)            # a face goes to the nearest strip quad within half a spacing
+    max_dev = (settings.max_deviation * float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+               if settings.max_deviation is not None else 0.25 * spacing)
     runs, straight, region_of = [], [], []
     for c0, c1 in zip(bounds[:-1], bounds[1:]):
         ids = order[c0:c1]
         if len(ids) < settings.min_rulings:
             continue
         a, b, found = planar_strip_runs(pc.A[ids], pc.B[ids], normals[pc.face[ids]], settings, mesh_distance,
-                                        0.25 * spacing, stats)
+                                        max_dev, stats)
         for lo, hi in found:
             runs.append((a[lo:hi], b[lo:hi], p_value[ids[lo:hi]]))
             straight.append(pc.straightness[ids[lo:hi]])
             region_of.append(p_region[ids[0]])
-    longer = extrapolated_end_rulings(runs, mesh_distance, settings.max_strip_twist, 0.25 * spacing, min_length,
+    longer = extrapolated_end_rulings(runs, mesh_distance, settings.max_strip_twist, max_dev, min_length,
                                       snap=planar_regions is None)
     for (a0, _, _), (ra, rb, values), st, reg in zip(runs, longer, straight, region_of):
         stats["end_rulings"] += len(ra) - len(a0)

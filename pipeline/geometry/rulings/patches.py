@@ -61,7 +61,8 @@ def trace_settings_of(options) -> TraceSettings:
 def field_settings_of(options):
     """The strips stage's options of ``method: field`` and ``planar_patches`` (``options``: its config)
     as a :class:`~pipeline.geometry.rulings.field_patches.FieldSettings`: spacing, straightness,
-    minimum length, seam defect, strip twist and minimum rulings shared with the traced rulings."""
+    minimum length, seam defect, strip twist, deviation from the mesh and minimum rulings shared with
+    the traced rulings."""
     from pipeline.geometry.rulings.field_patches import FieldSettings
 
     return FieldSettings(spacing=options.trace_spacing, straightness=options.trace_straightness,
@@ -69,7 +70,7 @@ def field_settings_of(options):
                          jump=np.radians(options.field_jump_deg), defect=options.trace_defect,
                          smoothing=options.field_smoothing, epsilon=options.field_epsilon,
                          source=options.field_source, max_strip_twist=np.radians(options.max_strip_twist_deg),
-                         min_rulings=options.trace_min_rulings)
+                         max_deviation=options.trace_max_deviation, min_rulings=options.trace_min_rulings)
 
 
 def residual_of(V, fields, options):
