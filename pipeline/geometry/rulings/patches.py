@@ -2,9 +2,12 @@
 
 An edge patch (:func:`pipeline.geometry.rulings.edge_strips.extract_strips`) is split where one of
 its strips folds over (:func:`split_twisted_patches`); on a flowed mesh, short edge patches whose
-chains are not rulings of the surface are dropped (:func:`aligned_edge_patches`).  Rulings are then
-traced (:func:`traced_patches`, :mod:`pipeline.geometry.rulings.traced_strips`) over the curved,
-developable faces (:func:`traceable_faces`) that no edge patch covers and no large planar region holds.
+chains are not rulings of the surface are dropped (:func:`aligned_edge_patches`).  In ``method: auto``
+large level-set patches of the ruling field are laid next (:func:`field_then_traced_patches`,
+:mod:`pipeline.geometry.rulings.field_patches`).  Rulings are then traced (:func:`traced_patches`,
+:mod:`pipeline.geometry.rulings.traced_strips`) over the curved, developable faces
+(:func:`traceable_faces`) that no patch covers and no large planar region holds.  :func:`patches_of`
+is the strips stage's choice among these by its ``method``.
 """
 
 from __future__ import annotations
@@ -288,16 +291,13 @@ def large_edge_patches(V, F, d, edge_patches: list, min_area_h2: float = 8.0) ->
     return [pa for pa in edge_patches if area[np.asarray(pa["strips"], np.int64)].sum() >= min_area_h2 * h * h]
 
 
-def field_patches_outside(V, F, d, edge_patches: list, settings, exclude: np.ndarray | None = None):
+def field_patches_outside(V, F, d, edge_patches: list, settings):
     """Patches of level-set rulings (:func:`pipeline.geometry.rulings.field_patches.field_patches`) over
-    the faces no edge patch covers and not in ``exclude (m,) bool``; ``settings`` a
+    the faces no edge patch covers; ``settings`` a
     :class:`~pipeline.geometry.rulings.field_patches.FieldSettings`."""
     from pipeline.geometry.rulings.field_patches import field_patches
 
-    allowed = ~edge_patch_faces(F, d, edge_patches)
-    if exclude is not None:
-        allowed &= ~exclude
-    res, _, _ = field_patches(V, F, allowed, settings, d.dihedral_tol)
+    res, _, _ = field_patches(V, F, ~edge_patch_faces(F, d, edge_patches), settings, d.dihedral_tol)
     res.stats["allowed_faces"] = int(res.allowed.sum())
     return res
 
@@ -338,8 +338,9 @@ def field_then_traced_patches(V, F, d, edge_patches: list, trace: TraceSettings,
     kept = large_patches_only(field_patches_outside(V, F, d, large_edge_patches(V, F, d, edge_patches), field),
                               V, F, min_area, planar)
     covered = kept.face_patch >= 0
+    # a loop over the edge patches (tens), each a mask over its strips' regions
     edge_patches = [pa for pa in edge_patches if not covered[np.isin(d.face_region, pa["strips"])].any()]
-    traced = traced_patches(V, F, d, edge_patches, trace, covered=covered | edge_patch_faces(F, d, edge_patches))
+    traced = traced_patches(V, F, d, edge_patches, trace, covered=covered)
     stats = {"field_patches": len(kept.patches)}
     merged = merged_strips(dataclasses.replace(kept, stats=stats), traced)
     return edge_patches, dataclasses.replace(merged, allowed=traced.allowed | covered)
