@@ -793,9 +793,9 @@ def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_t
             region_of.append(p_region[ids[0]])
     longer = extrapolated_end_rulings(runs, mesh_distance, settings.max_strip_twist, max_dev, min_length,
                                       snap=planar_regions is None)
-    for (a0, _, _), (ra, rb, values), st, reg in zip(runs, longer, straight, region_of):
+    for (a0, _, v0), (ra, rb, values), st, reg in zip(runs, longer, straight, region_of):
         stats["end_rulings"] += len(ra) - len(a0)
-        first = int(not np.array_equal(ra[0], a0[0]))
+        first = int(values[0] != v0[0])         # a ruling was added before the first (its level differs)
         straightness = np.zeros(len(ra))
         straightness[first:first + len(a0)] = st
         mine = faces_of_region[reg]
