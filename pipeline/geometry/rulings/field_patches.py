@@ -649,9 +649,11 @@ def planar_strip_runs(a: np.ndarray, b: np.ndarray, normals: np.ndarray, setting
 
 
 def extrapolated_end_rulings(runs: list, mesh_distance, max_twist: float, max_dev: float, min_length: float,
-                             snap: bool = True, fractions=(1.0, 0.75, 0.5, 0.25)) -> list:
+                             snap: bool = True, fractions=(1.0, 0.75, 0.5, 0.25),
+                             ends: np.ndarray | None = None) -> list:
     """``[(A, B, values), ...]``: each run of rulings ``A_j B_j`` (levels ``values``, at least two) with one
-    ruling added beyond each end where it fits: the end ruling moved away from its neighbour by the
+    ruling added beyond each end (of those ``ends (runs, 2) bool`` allows: first, last; None: all) where
+    it fits: the end ruling moved away from its neighbour by the
     largest of ``fractions`` of their offset (both ends, and the level, extrapolated linearly), its ends
     snapped to the mesh (with ``snap``; without, as they are: the rulings of a plane stay parallel),
     kept if they were within ``max_dev`` and a quarter of the step of it (not beyond the mesh's
@@ -691,6 +693,8 @@ def extrapolated_end_rulings(runs: list, mesh_distance, max_twist: float, max_de
     seq_b = np.stack([np.where(low, qb, B0), np.where(low, B0, qb)], 1).reshape(-1, 3)
     ok &= strip_normal_angle(seq_a, seq_b)[0::2] <= max_twist
     ok = ok.reshape(len(runs), 2, nf)
+    if ends is not None:
+        ok &= np.asarray(ends, bool)[:, :, None]
     pick = np.argmax(ok, axis=2)                      # the largest fraction that fits
     qa, qb = qa.reshape(len(runs), 2, nf, 3), qb.reshape(len(runs), 2, nf, 3)
     out = []
@@ -780,19 +784,22 @@ def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_t
     best = np.full(m, 0.5 * spacing)            # a face goes to the nearest strip quad within half a spacing
     max_dev = (settings.max_deviation * float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
                if settings.max_deviation is not None else 0.25 * spacing)
-    runs, straight, region_of = [], [], []
+    runs, straight, region_of, outer = [], [], [], []
     for c0, c1 in zip(bounds[:-1], bounds[1:]):
         ids = order[c0:c1]
         if len(ids) < settings.min_rulings:
             continue
         a, b, found = planar_strip_runs(pc.A[ids], pc.B[ids], normals[pc.face[ids]], settings, mesh_distance,
                                         max_dev, stats)
-        for lo, hi in found:
+        for k, (lo, hi) in enumerate(found):
             runs.append((a[lo:hi], b[lo:hi], p_value[ids[lo:hi]]))
             straight.append(pc.straightness[ids[lo:hi]])
             region_of.append(p_region[ids[0]])
+            # a run is extended only where no other run of its chain follows (where the chain was
+            # split at a twisted strip, both runs' extensions would lay strips over each other)
+            outer.append((k == 0, k == len(found) - 1))
     longer = extrapolated_end_rulings(runs, mesh_distance, settings.max_strip_twist, max_dev, min_length,
-                                      snap=planar_regions is None)
+                                      snap=planar_regions is None, ends=np.array(outer, bool).reshape(-1, 2))
     for (a0, _, v0), (ra, rb, values), st, reg in zip(runs, longer, straight, region_of):
         stats["end_rulings"] += len(ra) - len(a0)
         first = int(values[0] != v0[0])         # a ruling was added before the first (its level differs)

@@ -242,6 +242,12 @@ def test_end_rulings_extend_a_run_by_one_step_but_never_past_the_mesh():
     (a2, _, _), = extrapolated_end_rulings([run([0.0, 0.5, 1.0])], MeshDistance(V, F), np.radians(2.0), 0.05, 0.5,
                                           snap=False)
     assert np.allclose(a2[:, 0], [0.0, 0.5, 1.0])
+    # only the ends allowed (the outer ends of runs split from one chain) are extended
+    (a3, _, v3), (a4, _, _) = extrapolated_end_rulings([run([0.3, 0.4, 0.5]), run([0.6, 0.7])], MeshDistance(V, F),
+                                                       np.radians(2.0), 0.05, 0.5, snap=False,
+                                                       ends=np.array([[True, False], [False, True]]))
+    assert np.allclose(a3[:, 0], [0.2, 0.3, 0.4, 0.5]) and np.allclose(v3, 10 * a3[:, 0])
+    assert np.allclose(a4[:, 0], [0.6, 0.7, 0.8])
 
 
 def test_large_patches_only_keeps_large_patches_mostly_off_the_planar_regions():
