@@ -358,3 +358,20 @@ def test_irregular_exact_developables_are_one_patch_and_one_sewn_ruled_face(tmp_
         traced = strips.run({"develop": MeshArtifact(V=V, F=F)}, strips.Config(field_patch_min_area=None),
                             StageContext(workdir=tmp_path))
         assert traced.metrics["patches"] > 3
+
+
+def test_a_closed_cylinder_field_run_does_not_lay_its_meeting_ends_twice(tmp_path):
+    """All the way round an irregular cylinder the level-set run comes back to its start (where the
+    field's level values jump); its two end rulings are extended only while they keep half a step
+    from every ruling laid, so no strip bridges the jump twisted (it had, by 4.4° in the STEP file)
+    and the STEP faces do not overlap (their area had exceeded the mesh's)."""
+    from stages import milling
+
+    V, F = rm.random_cylinder(80, 32, arc=2 * np.pi)
+    s = strips.run({"develop": MeshArtifact(V=V, F=F)}, strips.Config(), StageContext(workdir=tmp_path))
+    assert s.metrics["strip_area_share"] > 0.95
+    work = tmp_path / "files"
+    work.mkdir()
+    m = milling.run({"strips": s}, milling.Config(), StageContext(workdir=work)).metrics
+    assert m["step_valid"] == 1 and m["step_twist_max_deg"] < 0.1
+    assert 0.95 < m["step_area_share"] < 1.0

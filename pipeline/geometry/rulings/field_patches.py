@@ -657,8 +657,9 @@ def extrapolated_end_rulings(runs: list, mesh_distance, max_twist: float, max_de
     largest of ``fractions`` of their offset (both ends, and the level, extrapolated linearly), its ends
     snapped to the mesh (with ``snap``; without, as they are: the rulings of a plane stay parallel),
     kept if they were within ``max_dev`` and a quarter of the step of it (not beyond the mesh's
-    boundary), the ruling at least ``min_length`` long, and the new strip twists at most ``max_twist``
-    and stays within ``max_dev`` of the mesh.
+    boundary), the ruling at least ``min_length`` long, the new strip twists at most ``max_twist``
+    and stays within ``max_dev`` of the mesh, and (with ``snap``) the new ruling's midpoint is at least
+    half its step from every ruling's already laid (where the two ends of a closed region's run meet).
 
     The levels of a field whose spacing varies along the rulings (a fan) end a little inside the
     region: near its end rulings the level curves run out through the side and are no rulings.  The
@@ -697,12 +698,24 @@ def extrapolated_end_rulings(runs: list, mesh_distance, max_twist: float, max_de
         ok &= np.asarray(ends, bool)[:, :, None]
     pick = np.argmax(ok, axis=2)                      # the largest fraction that fits
     qa, qb = qa.reshape(len(runs), 2, nf, 3), qb.reshape(len(runs), 2, nf, 3)
+    gap = 0.5 * f[pick] * np.linalg.norm(0.5 * (E[:, :, 0] + E[:, :, 1] - E[:, :, 2] - E[:, :, 3]), axis=-1)
+    if snap:    # a new ruling keeps half its step from every ruling laid (a closed region's two ends meet)
+        from scipy.spatial import cKDTree
+
+        placed = [0.5 * (a + b) for a, b, _ in runs]
+        tree = cKDTree(np.vstack(placed))
+    added = []
     out = []
     for i, (a, b, v) in enumerate(runs):              # a loop over the runs (tens) to splice the ends in
         for end in (0, 1):
             if not ok[i, end].any():
                 continue
             k = pick[i, end]
+            mid = 0.5 * (qa[i, end, k] + qb[i, end, k])
+            if snap and (tree.query_ball_point(mid, gap[i, end]) or
+                         any(np.linalg.norm(mid - x) < gap[i, end] for x in added)):
+                continue
+            added.append(mid)
             val = L[i, end, 0] + f[k] * (L[i, end, 0] - L[i, end, 1])
             if end == 0:
                 a, b, v = np.vstack([qa[i, 0, k], a]), np.vstack([qb[i, 0, k], b]), np.r_[val, v]
