@@ -341,7 +341,7 @@ def field_then_traced_patches(V, F, d, edge_patches: list, trace: TraceSettings,
     # a loop over the edge patches (tens), each a mask over its strips' regions
     edge_patches = [pa for pa in edge_patches if not covered[np.isin(d.face_region, pa["strips"])].any()]
     traced = traced_patches(V, F, d, edge_patches, trace, covered=covered)
-    stats = {"field_patches": len(kept.patches)}
+    stats = {"field_patches": len(kept.patches), "field_patches_dropped": kept.stats["field_patches_dropped"]}
     merged = merged_strips(dataclasses.replace(kept, stats=stats), traced)
     return edge_patches, dataclasses.replace(merged, allowed=traced.allowed | covered)
 
