@@ -184,13 +184,15 @@ def test_sewn_shell_of_two_patches_and_of_creased_prism(tmp_path):
 
 def test_twisted_strip_is_reported(tmp_path):
     """A non-developable ruled band (hyperboloid): found as strips at a coarse tolerance and, when the
-    strips stage is told to keep twisted strips, milled with its twist and overcut reported rather
-    than hidden. With the default twist limit (2°) the strips stage splits the twisted edge patch
-    away instead (it then traces what it can)."""
+    strips stage is told to keep twisted strips (any twist, no planarize: planarize cannot flatten
+    these quads within its move cap, and the stage takes out what it leaves over 1 % off planar),
+    milled with its twist and overcut reported rather than hidden. With the default twist limit the
+    strips stage splits the twisted edge patch away instead (it then traces what it can)."""
     V, F = rm.twisted_strip(k=48, rows=4, phi=0.3)
     s, _, _ = mill(V, F, tmp_path / "default", strips_cfg={"dihedral_tol_deg": 8.0})
     assert s.metrics["edge_patches"] == 0
-    s, art, _ = mill(V, F, tmp_path, strips_cfg={"dihedral_tol_deg": 8.0, "max_strip_twist_deg": 90.0})
+    s, art, _ = mill(V, F, tmp_path, strips_cfg={"dihedral_tol_deg": 8.0, "max_strip_twist_deg": 90.0,
+                                                 "planarize": False})
     m = art.metrics
     assert s.metrics["rulings"] == 48 and m["surfaces"] == 1
     assert m["twist_max_deg"] > 5.0 and m["patches_twist_over_1deg"] == 1

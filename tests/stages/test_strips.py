@@ -375,3 +375,17 @@ def test_a_closed_cylinder_field_run_does_not_lay_its_meeting_ends_twice(tmp_pat
     m = milling.run({"strips": s}, milling.Config(), StageContext(workdir=work)).metrics
     assert m["step_valid"] == 1 and m["step_twist_max_deg"] < 0.1
     assert 0.95 < m["step_area_share"] < 1.0
+
+
+def test_strips_planarize_cannot_make_planar_are_taken_out(tmp_path):
+    """On an irregular half cylinder with waves along it (doubly curved: the traced strips are up to
+    2 % off planar before planarize) and a move cap too small for any quad, planarize leaves the quads
+    as they were; the stage takes out every strip left over 1 % (the milling target: every quad
+    planar within 1 %) and counts them.  With the default cap it takes out fewer."""
+    V, F = rm.random_cylinder(80, 32)
+    V[:, :2] *= (1.0 + 0.05 * np.sin(2 * np.pi * V[:, 2]))[:, None]
+    tiny = run(V, F, tmp_path, dihedral_tol_deg=None, planarize_max_move=1e-9).metrics
+    assert tiny["quad_planarity_max_before"] > 1e-2 and tiny["planarize_released"] > 0
+    assert tiny["strips_non_planar"] > 0 and tiny["quad_planarity_max"] <= 1e-2
+    ok = run(V, F, tmp_path, dihedral_tol_deg=None).metrics
+    assert ok["strips_non_planar"] < tiny["strips_non_planar"] and ok["quad_planarity_max"] <= 1e-2

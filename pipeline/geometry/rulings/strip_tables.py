@@ -18,7 +18,8 @@ import numpy as np
 from pipeline.geometry.core.distance import MeshDistance
 from pipeline.geometry.core.quantities import face_areas
 from pipeline.geometry.rulings.edge_strips import VERTEX_CLASS_NAMES, plane_fit_error, region_outlines
-from pipeline.geometry.rulings.planarize import planarize_strip_arrays, quad_planarity_metrics, strip_quad_points
+from pipeline.geometry.rulings.planarize import (planarize_strip_arrays, quad_planarity, quad_planarity_metrics,
+                                                 strip_quad_points)
 from pipeline.geometry.rulings.traced_strips import quad_mesh_distance
 
 EDGE_KINDS = ["flat", "ruling", "seam", "other bent"]
@@ -41,6 +42,10 @@ class StripTables:
 # no kept strip can measure farther there (a 9 x 9 grid let spot's strips through at 0.295 mm that
 # the milling stage measured at 0.317 mm).
 DEVIATION_GRID = 13
+# with planarize, a strip whose quad it could not make planar (a point would have moved past its cap)
+# is taken out when its planarity (diagonal distance over mean diagonal) stays above this, the milling
+# target's bound for every quad (planarized quads are at ~1e-7)
+PLANARITY_KEEP = 1e-2
 
 
 def _traced_list(traced) -> list:
@@ -222,7 +227,8 @@ def without_strips(arrays: dict, face_patch: np.ndarray, face_strip: np.ndarray,
     new_strip[old_strips] = np.arange(len(old_strips))
     strip_patch = np.repeat(np.arange(len(runs)), [len(r[2]) for r in runs]).astype(np.int64)
     out_strip = np.where(face_strip >= 0, new_strip[np.maximum(face_strip, 0)], -1)
-    out_patch = np.where(out_strip >= 0, strip_patch[np.maximum(out_strip, 0)], -1)
+    out_patch = (np.where(out_strip >= 0, strip_patch[np.maximum(out_strip, 0)], -1) if len(strip_patch)
+                 else np.full_like(out_strip, -1))
     rulings = [int(ptr[p]) + pos for p, pos, _, _ in runs]
     updates = {
         "patch_rulings": _cat([pr[r] for r in rulings], np.int64),
@@ -254,7 +260,8 @@ def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
     (:func:`~pipeline.geometry.rulings.traced_strips.quad_mesh_distance`, ``strip_deviation``); with
     ``max_deviation`` (mesh units) the strips farther than that are taken out (:func:`without_strips`:
     planarize moves the ends after the tracer checked its strips, so only this check holds for the
-    output), counted in ``strips_off_mesh``; ``strip_deviation_max`` is over the strips kept, and
+    output), counted in ``strips_off_mesh``, and with ``planarize_move`` so are the strips planarize left
+    non-planar (over ``PLANARITY_KEEP``; ``strips_non_planar``); ``strip_deviation_max`` is over the strips kept, and
     ``strip_quad_area_share`` is the kept quads' own area over the mesh's (:func:`quad_areas`;
     ``strip_area_share`` counts the faces each strip is given, up to half a spacing beyond its quad)."""
     areas = face_areas(V, F)
@@ -276,11 +283,17 @@ def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
     arrays["strip_deviation"] = quad_mesh_distance(MeshDistance(V, F), X[quads], samples=DEVIATION_GRID)
     keep = (arrays["strip_deviation"] <= max_deviation if max_deviation is not None
             else np.ones(len(quads), dtype=bool))
+    non_planar = (quad_planarity(X[quads]) > PLANARITY_KEEP if planarize_move is not None and len(quads)
+                  else np.zeros(len(quads), dtype=bool))
+    keep &= ~non_planar
     if not keep.all():
         updates, face_patch, face_strip = without_strips(arrays, face_patch, face_strip, keep)
         arrays.update(updates)
     planar["strip_quad_area_share"] = float(quad_areas(X[quads])[keep].sum()) / total if len(quads) else 0.0
-    planar["strips_off_mesh"] = int((~keep).sum())
+    planar["strips_off_mesh"] = int((~keep & ~non_planar).sum())
+    planar["strips_non_planar"] = int(non_planar.sum())
+    if not keep.all():      # the planarity of the strips kept
+        planar.update(quad_planarity_metrics(X, quads[keep]))
     planar["strip_deviation_max"] = float(arrays["strip_deviation"].max()) if len(arrays["strip_deviation"]) else 0.0
     length, straight = arrays["ruling_length"], arrays["ruling_straightness"]
     s_plan, s_reg_plan = arrays["strip_planarity"], arrays["strip_region_planarity"]

@@ -131,6 +131,13 @@ def test_without_strips_keeping_all_changes_nothing():
     assert np.array_equal(fp, face_patch) and np.array_equal(fs, face_strip)
 
 
+
+def test_without_strips_keeping_none_leaves_no_patch_and_no_covered_face():
+    arrays, face_patch, face_strip = _patches()
+    up, fp, fs = without_strips(arrays, face_patch, face_strip, np.zeros(10, bool))
+    assert up["patch_ptr"].tolist() == [0] and len(up["patch_rulings"]) == 0
+    assert np.all(fp == -1) and np.all(fs == -1)
+
 @pytest.mark.parametrize("lost, patches", [([0], 3), ([4], 3), ([0, 4], 3), ([0, 2], 4)])
 def test_closed_patch_losing_strips_opens_into_runs(lost, patches):
     arrays, face_patch, face_strip = _patches()
