@@ -209,6 +209,9 @@ class Config(StageConfig):
                                          "or lies near a spine)")
     trace_refine_rounds: int = Field(3, ge=0, le=6, description="secant rounds turning each traced ruling "
                                      "until the normal is constant along it (0: follow the one-ring field)")
+    trace_end_rulings: int = Field(2, ge=0, le=8, description="each traced patch gets up to this many rulings "
+                                   "more beyond each end, one step at a time, where the new strip passes the "
+                                   "twist and deviation tests on faces no other patch covers (0: off)")
     field_jump_deg: float = Field(10.0, gt=0, lt=90, description="field: regions end where the smoothed ruling "
                                   "field turns by more than this between neighbouring faces")
     field_smoothing: int = Field(2, ge=0, le=20, description="field: rounds of averaging the field's tensor (shape "

@@ -648,83 +648,6 @@ def planar_strip_runs(a: np.ndarray, b: np.ndarray, normals: np.ndarray, setting
     return a, b, [(lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi - lo >= settings.min_rulings]
 
 
-def extrapolated_end_rulings(runs: list, mesh_distance, max_twist: float, max_dev: float, min_length: float,
-                             snap: bool = True, fractions=(1.0, 0.75, 0.5, 0.25),
-                             ends: np.ndarray | None = None) -> list:
-    """``[(A, B, values), ...]``: each run of rulings ``A_j B_j`` (levels ``values``, at least two) with one
-    ruling added beyond each end (of those ``ends (runs, 2) bool`` allows: first, last; None: all) where
-    it fits: the end ruling moved away from its neighbour by the
-    largest of ``fractions`` of their offset (both ends, and the level, extrapolated linearly), its ends
-    snapped to the mesh (with ``snap``; without, as they are: the rulings of a plane stay parallel),
-    kept if they were within ``max_dev`` and a quarter of the step of it (not beyond the mesh's
-    boundary), the ruling at least ``min_length`` long, the new strip twists at most ``max_twist``
-    and stays within ``max_dev`` of the mesh, and (with ``snap``) the new ruling's midpoint is at least
-    half its step from every ruling's already laid (where the two ends of a closed region's run meet).
-
-    The levels of a field whose spacing varies along the rulings (a fan) end a little inside the
-    region: near its end rulings the level curves run out through the side and are no rulings.  The
-    band this leaves (a spacing or so at each end) is what the extension covers.  All candidates of
-    all runs are tested at once (one mesh query per kind)."""
-    from pipeline.geometry.rulings.traced_strips import quad_mesh_distance, strip_normal_angle
-
-    if not runs:
-        return []
-    f = np.asarray(fractions, float)
-    nf = len(f)
-    # (runs, 2 ends, 3: end ruling A, B, level; then the neighbour's) -> candidates (runs, 2, nf)
-    E = np.array([[[a[0], b[0], a[1], b[1]], [a[-1], b[-1], a[-2], b[-2]]] for a, b, _ in runs])
-    L = np.array([[[v[0], v[1]], [v[-1], v[-2]]] for _, _, v in runs])
-    cand = E[:, :, None, :2] + f[None, None, :, None, None] * (E[:, :, None, :2] - E[:, :, None, 2:])
-    qa, da, _ = mesh_distance.query(cand[..., 0, :].reshape(-1, 3))
-    qb, db, _ = mesh_distance.query(cand[..., 1, :].reshape(-1, 3))
-    if not snap:
-        qa, qb = cand[..., 0, :].reshape(-1, 3), cand[..., 1, :].reshape(-1, 3)
-    A0 = np.broadcast_to(E[:, :, None, 0], cand[..., 0, :].shape).reshape(-1, 3)
-    B0 = np.broadcast_to(E[:, :, None, 1], cand[..., 1, :].shape).reshape(-1, 3)
-    # a snap is a correction of the linear extrapolation (second order in the step), not a move
-    # back onto the mesh from beyond its boundary: at most a quarter of the step
-    step = f[None, None, :, None] * np.linalg.norm(E[:, :, None, :2] - E[:, :, None, 2:], axis=-1)
-    tol = np.minimum(max_dev, 0.25 * step).reshape(-1, 2)             # per end point: A, B
-    ok = (da <= tol[:, 0]) & (db <= tol[:, 1]) & (np.linalg.norm(qb - qa, axis=1) >= min_length)
-    ok &= quad_mesh_distance(mesh_distance, np.stack([qa, qb, B0, A0], axis=1)) <= max_dev
-    # each candidate strip in patch order ((new, first) at the start, (last, new) at the end) as the
-    # even strips of one interleaved sequence
-    low = np.broadcast_to((np.arange(2) == 0)[None, :, None], (len(runs), 2, nf)).reshape(-1, 1)
-    seq_a = np.stack([np.where(low, qa, A0), np.where(low, A0, qa)], 1).reshape(-1, 3)
-    seq_b = np.stack([np.where(low, qb, B0), np.where(low, B0, qb)], 1).reshape(-1, 3)
-    ok &= strip_normal_angle(seq_a, seq_b)[0::2] <= max_twist
-    ok = ok.reshape(len(runs), 2, nf)
-    if ends is not None:
-        ok &= np.asarray(ends, bool)[:, :, None]
-    pick = np.argmax(ok, axis=2)                      # the largest fraction that fits
-    qa, qb = qa.reshape(len(runs), 2, nf, 3), qb.reshape(len(runs), 2, nf, 3)
-    gap = 0.5 * f[pick] * np.linalg.norm(0.5 * (E[:, :, 0] + E[:, :, 1] - E[:, :, 2] - E[:, :, 3]), axis=-1)
-    if snap:    # a new ruling keeps half its step from every ruling laid (a closed region's two ends meet)
-        from scipy.spatial import cKDTree
-
-        placed = [0.5 * (a + b) for a, b, _ in runs]
-        tree = cKDTree(np.vstack(placed))
-    added = []
-    out = []
-    for i, (a, b, v) in enumerate(runs):              # a loop over the runs (tens) to splice the ends in
-        for end in (0, 1):
-            if not ok[i, end].any():
-                continue
-            k = pick[i, end]
-            mid = 0.5 * (qa[i, end, k] + qb[i, end, k])
-            if snap and (tree.query_ball_point(mid, gap[i, end]) or
-                         any(np.linalg.norm(mid - x) < gap[i, end] for x in added)):
-                continue
-            added.append(mid)
-            val = L[i, end, 0] + f[k] * (L[i, end, 0] - L[i, end, 1])
-            if end == 0:
-                a, b, v = np.vstack([qa[i, 0, k], a]), np.vstack([qb[i, 0, k], b]), np.r_[val, v]
-            else:
-                a, b, v = np.vstack([a, qa[i, 1, k]]), np.vstack([b, qb[i, 1, k]]), np.r_[v, val]
-        out.append((a, b, v))
-    return out
-
-
 def strip_distances(faces: np.ndarray, s_face: np.ndarray, cen: np.ndarray, values: np.ndarray, A: np.ndarray,
                     B: np.ndarray):
     """``(strip, distance)`` for the candidate ``faces`` (field values ``s_face``, centroids ``cen``) of a
@@ -751,7 +674,7 @@ def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_t
     (:func:`planar_axes`), so its level sets are exactly parallel lines."""
     from pipeline.geometry.core.distance import MeshDistance
     from pipeline.geometry.core.quantities import angle_defect, face_normals
-    from pipeline.geometry.rulings.traced_strips import TracedPatch, TracedStrips
+    from pipeline.geometry.rulings.traced_strips import TracedPatch, TracedStrips, extrapolated_end_rulings
     from pipeline.geometry.rulings.tracing import concentrated_defect
 
     V, F = np.asarray(V, float), np.asarray(F, np.int64)

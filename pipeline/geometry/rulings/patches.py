@@ -29,7 +29,7 @@ class TraceSettings:
     from the mesh as a share of its bounding-box diagonal; None: a quarter spacing), ``max_turn`` (largest
     turn between consecutive rulings of a patch), ``seam_corners`` (traced faces may have this many seam
     corners, ``|K| > defect``), ``spine_gap`` (no spine starts within this many spacings of an earlier
-    one): see
+    one), ``end_rulings`` (up to this many rulings added beyond each end of an open patch where they fit): see
     :func:`pipeline.geometry.rulings.traced_strips.trace_patches`."""
 
     spacing: float | None
@@ -46,6 +46,7 @@ class TraceSettings:
     max_turn: float = np.radians(15.0)
     seam_corners: int = 0
     spine_gap: float = 1.0
+    end_rulings: int = 0
 
 
 def trace_settings_of(options) -> TraceSettings:
@@ -58,7 +59,7 @@ def trace_settings_of(options) -> TraceSettings:
                          min_rulings=options.trace_min_rulings, max_spines=options.trace_max_spines,
                          refine_rounds=options.trace_refine_rounds, max_deviation=options.trace_max_deviation,
                          max_turn=np.radians(options.trace_max_turn_deg), seam_corners=options.trace_seam_corners,
-                         spine_gap=options.trace_spine_gap)
+                         spine_gap=options.trace_spine_gap, end_rulings=options.trace_end_rulings)
 
 
 def field_settings_of(options):
@@ -265,7 +266,7 @@ def traced_patches(V, F, d, edge_patches: list, settings: TraceSettings, covered
                         refine_rounds=settings.refine_rounds, min_rulings=settings.min_rulings,
                         max_spines=settings.max_spines, max_strip_twist=settings.max_strip_twist,
                         max_ruling_turn=settings.max_turn, spine_gap=settings.spine_gap,
-                        max_strip_deviation=strip_deviation_limit(V, F, settings))
+                        max_strip_deviation=strip_deviation_limit(V, F, settings), end_rulings=settings.end_rulings)
     res.stats["allowed_faces"] = int(allowed.sum())
     return dataclasses.replace(res, allowed=allowed, defect=K)
 

@@ -152,7 +152,7 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
                   max_spines: int | None = None, min_area: float | None = None, refine_rounds: int = 3,
                   coplanar_stiffness: float = 10.0, max_coplanar_turn: float = np.radians(5.0),
                   max_strip_twist: float = np.radians(2.0), max_strip_deviation: float | None = None,
-                  spine_gap: float = 1.0) -> TracedStrips:
+                  spine_gap: float = 1.0, end_rulings: int = 0) -> TracedStrips:
     """Patches of traced rulings covering the ``allowed`` faces (module docstring).
 
     Repeat until the largest uncovered component of allowed faces is smaller than ``min_area``
@@ -177,7 +177,10 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
        ``max_strip_twist`` (:func:`strip_normal_angle`: such a strip cannot be flank milled) or whose
        quad leaves the mesh by more than ``max_strip_deviation`` (default a quarter spacing;
        :func:`strip_mesh_distance`: a strip bridging a seam or a bulge);
-    6. faces whose centroid lies within ``assign_tol`` (default half a spacing) of a patch's strip quads
+    6. each open patch gets up to ``end_rulings`` rulings more beyond each end, one at a time, where
+       the same tests pass and the new strip lies on faces no earlier patch covers
+       (:func:`with_end_rulings`);
+    7. faces whose centroid lies within ``assign_tol`` (default half a spacing) of a patch's strip quads
        are covered by it (strip = nearest quad).
     """
     from scipy.spatial import cKDTree
@@ -273,6 +276,13 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
                 if len(set(r)) >= min_rulings:
                     new.append(TracedPatch(A=A[r], B=B[r], polylines=[polys[j] for j in r],
                                            straightness=straight[r], closed=r[0] == r[-1] and len(r) > 1))
+        grown = None           # after the first round, only the ends that grew in the last one are tried
+        for _ in range(end_rulings if new else 0):
+            new, grown = with_end_rulings(new, mesh_distance, max_strip_twist, max_strip_deviation, min_length, free,
+                                          grown)
+            stats["end_rulings"] = stats.get("end_rulings", 0) + int(grown.sum())
+            if not grown.any():
+                break
         got = _assign_faces(new, cen, free, assign_tol, spacing, cKDTree, closest_points_on_triangles,
                             face_patch, face_strip, len(patches))
         patches.extend(new)
@@ -282,6 +292,141 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
         stats["faces_covered"] = stats.get("faces_covered", 0) + got
     stats["patches"] = len(patches)
     return TracedStrips(patches=patches, face_patch=face_patch, face_strip=face_strip, spines=spines, stats=stats)
+
+
+def _quad_distance_and_faces(mesh_distance, Q: np.ndarray, claimable: np.ndarray | None):
+    """``(distance (s,), on_claimable (s,) bool)`` of the bilinear quads ``Q (s,4,3)``: the largest
+    distance to the mesh of a 5 × 5 grid of each (corners included, as
+    :func:`quad_mesh_distance`), and whether the grid's
+    3 × 3 inner points all lie nearest to faces where ``claimable (m,)`` is set (all True without
+    it); one mesh query for both."""
+    w = np.linspace(0.0, 1.0, 5)
+    a, b = np.meshgrid(w, w, indexing="ij")
+    a, b = a.ravel()[None, :, None], b.ravel()[None, :, None]
+    P = (1 - a) * ((1 - b) * Q[:, None, 0] + b * Q[:, None, 1]) + a * ((1 - b) * Q[:, None, 3] + b * Q[:, None, 2])
+    _, dist, face = mesh_distance.query(P.reshape(-1, 3))
+    dist, face = dist.reshape(len(Q), -1), face.reshape(len(Q), -1)
+    inner = ((a > 0) & (a < 1) & (b > 0) & (b < 1)).ravel()
+    free = (np.asarray(claimable, bool)[face[:, inner]].all(axis=1) if claimable is not None
+            else np.ones(len(Q), dtype=bool))
+    return dist.max(axis=1), free
+
+
+def extrapolated_end_rulings(runs: list, mesh_distance, max_twist: float, max_dev: float, min_length: float,
+                             snap: bool = True, fractions=(1.0, 0.75, 0.5, 0.25),
+                             ends: np.ndarray | None = None, claimable: np.ndarray | None = None) -> list:
+    """``[(A, B, values), ...]``: each run of rulings ``A_j B_j`` (levels ``values``, at least two) with one
+    ruling added beyond each end (of those ``ends (runs, 2) bool`` allows: first, last; None: all) where
+    it fits: the end ruling moved away from its neighbour by the
+    largest of ``fractions`` of their offset (both ends, and the level, extrapolated linearly), its ends
+    snapped to the mesh (with ``snap``; without, as they are: the rulings of a plane stay parallel),
+    kept if they were within ``max_dev`` and a quarter of the step of it (not beyond the mesh's
+    boundary), the ruling at least ``min_length`` long, the new strip twists at most ``max_twist``
+    and stays within ``max_dev`` of the mesh, (with ``snap``) the new ruling's midpoint is at least
+    half its step from every ruling's already laid (where the two ends of a closed region's run meet),
+    and (with ``claimable (m,) bool``) every point of a 3 × 3 grid inside the new strip lies nearest to
+    a claimable face (not one another patch covers).
+
+    The levels of a field whose spacing varies along the rulings (a fan) end a little inside the
+    region: near its end rulings the level curves run out through the side and are no rulings.  The
+    band this leaves (a spacing or so at each end) is what the extension covers.  All candidates of
+    all runs are tested at once (one mesh query per kind)."""
+    if not runs:
+        return []
+    f = np.asarray(fractions, float)
+    nf = len(f)
+    # (runs, 2 ends, 3: end ruling A, B, level; then the neighbour's) -> candidates (runs, 2, nf)
+    E = np.array([[[a[0], b[0], a[1], b[1]], [a[-1], b[-1], a[-2], b[-2]]] for a, b, _ in runs])
+    L = np.array([[[v[0], v[1]], [v[-1], v[-2]]] for _, _, v in runs])
+    cand = E[:, :, None, :2] + f[None, None, :, None, None] * (E[:, :, None, :2] - E[:, :, None, 2:])
+    c = len(cand.reshape(-1, 2, 3))
+    q, dq, _ = mesh_distance.query(np.concatenate([cand[..., 0, :].reshape(-1, 3), cand[..., 1, :].reshape(-1, 3)]))
+    qa, qb, da, db = q[:c], q[c:], dq[:c], dq[c:]
+    if not snap:
+        qa, qb = cand[..., 0, :].reshape(-1, 3), cand[..., 1, :].reshape(-1, 3)
+    A0 = np.broadcast_to(E[:, :, None, 0], cand[..., 0, :].shape).reshape(-1, 3)
+    B0 = np.broadcast_to(E[:, :, None, 1], cand[..., 1, :].shape).reshape(-1, 3)
+    # a snap is a correction of the linear extrapolation (second order in the step), not a move
+    # back onto the mesh from beyond its boundary: at most a quarter of the step
+    step = f[None, None, :, None] * np.linalg.norm(E[:, :, None, :2] - E[:, :, None, 2:], axis=-1)
+    tol = np.minimum(max_dev, 0.25 * step).reshape(-1, 2)             # per end point: A, B
+    ok = (da <= tol[:, 0]) & (db <= tol[:, 1]) & (np.linalg.norm(qb - qa, axis=1) >= min_length)
+    if ends is not None:
+        ok &= np.broadcast_to(np.asarray(ends, bool)[:, :, None], (len(runs), 2, nf)).ravel()
+    # the costlier tests only on the candidates still in: twist, distance from the mesh, free faces
+    i = np.flatnonzero(ok)
+    # each candidate strip in patch order ((new, first) at the start, (last, new) at the end) as the
+    # even strips of one interleaved sequence
+    low = np.broadcast_to((np.arange(2) == 0)[None, :, None], (len(runs), 2, nf)).reshape(-1, 1)[i]
+    seq_a = np.stack([np.where(low, qa[i], A0[i]), np.where(low, A0[i], qa[i])], 1).reshape(-1, 3)
+    seq_b = np.stack([np.where(low, qb[i], B0[i]), np.where(low, B0[i], qb[i])], 1).reshape(-1, 3)
+    if len(i):
+        i = i[strip_normal_angle(seq_a, seq_b)[0::2] <= max_twist]
+    if len(i):
+        dist, free = _quad_distance_and_faces(mesh_distance, np.stack([qa[i], qb[i], B0[i], A0[i]], axis=1), claimable)
+        i = i[(dist <= max_dev) & free]
+    ok = np.zeros(len(ok), dtype=bool)
+    ok[i] = True
+    ok = ok.reshape(len(runs), 2, nf)
+    pick = np.argmax(ok, axis=2)                      # the largest fraction that fits
+    qa, qb = qa.reshape(len(runs), 2, nf, 3), qb.reshape(len(runs), 2, nf, 3)
+    gap = 0.5 * f[pick] * np.linalg.norm(0.5 * (E[:, :, 0] + E[:, :, 1] - E[:, :, 2] - E[:, :, 3]), axis=-1)
+    if snap:    # a new ruling keeps half its step from every ruling laid (a closed region's two ends meet)
+        from scipy.spatial import cKDTree
+
+        placed = [0.5 * (a + b) for a, b, _ in runs]
+        tree = cKDTree(np.vstack(placed))
+    added = []
+    out = []
+    for i, (a, b, v) in enumerate(runs):              # a loop over the runs (tens) to splice the ends in
+        for end in (0, 1):
+            if not ok[i, end].any():
+                continue
+            k = pick[i, end]
+            mid = 0.5 * (qa[i, end, k] + qb[i, end, k])
+            if snap and (tree.query_ball_point(mid, gap[i, end]) or
+                         any(np.linalg.norm(mid - x) < gap[i, end] for x in added)):
+                continue
+            added.append(mid)
+            val = L[i, end, 0] + f[k] * (L[i, end, 0] - L[i, end, 1])
+            if end == 0:
+                a, b, v = np.vstack([qa[i, 0, k], a]), np.vstack([qb[i, 0, k], b]), np.r_[val, v]
+            else:
+                a, b, v = np.vstack([a, qa[i, 1, k]]), np.vstack([b, qb[i, 1, k]]), np.r_[v, val]
+        out.append((a, b, v))
+    return out
+
+
+def with_end_rulings(patches: list, mesh_distance, max_twist: float, max_dev: float, min_length: float,
+                     claimable: np.ndarray, ends: np.ndarray | None = None) -> tuple[list, np.ndarray]:
+    """``(patches, grown)``: the open :class:`TracedPatch` es of ``patches`` with one ruling more beyond
+    each end (of those ``ends (p, 2) bool`` allows: first, last; None: all) where it fits
+    (:func:`extrapolated_end_rulings`: a step out or the
+    largest fraction of it that stays on the mesh, ends snapped, the new strip within ``max_twist`` and
+    ``max_dev``, the ruling at least ``min_length``, half a step clear of every ruling of ``patches``,
+    on ``claimable (m,)`` faces only); closed patches as they are.  ``grown (p, 2) bool``: the ends
+    that got a ruling.  A traced patch ends where the next ruling failed a test (bent, twisted, off
+    the mesh) or at the spine's end, so the band between its end ruling and that failure, up to a
+    step wide, is what it adds; the new rulings are straight (their straightness 0)."""
+    grown = np.zeros((len(patches), 2), dtype=bool)
+    allowed = np.ones((len(patches), 2), dtype=bool) if ends is None else np.asarray(ends, bool)
+    open_ = [i for i, p in enumerate(patches) if not p.closed and allowed[i].any()]
+    if not open_:
+        return patches, grown
+    runs = [(patches[i].A, patches[i].B, np.arange(len(patches[i].A), dtype=float)) for i in open_]
+    longer = extrapolated_end_rulings(runs, mesh_distance, max_twist, max_dev, min_length, claimable=claimable,
+                                      ends=allowed[open_])
+    out = list(patches)
+    for i, (A, B, v) in zip(open_, longer):
+        p = patches[i]
+        before, after = int(v[0] < 0), int(v[-1] > len(p.A) - 1)
+        grown[i] = before, after
+        if not before + after:
+            continue
+        seg = [np.stack([a, b]) for a, b in zip(A, B)]
+        out[i] = TracedPatch(A=A, B=B, polylines=seg[:before] + list(p.polylines) + seg[len(seg) - after:],
+                             straightness=np.r_[np.zeros(before), p.straightness, np.zeros(after)], closed=False)
+    return out, grown
 
 
 def _seeds_on_spine(frame: MeshFrame, field: RulingField, P, Pf, closed: bool, spacing: float):

@@ -221,7 +221,7 @@ def test_end_rulings_extend_a_run_by_one_step_but_never_past_the_mesh():
     (a half: x = 1.0) is taken; the levels are extrapolated alike, and the new rulings stay parallel
     (not snapped)."""
     from pipeline.geometry.core.distance import MeshDistance
-    from pipeline.geometry.rulings.field_patches import extrapolated_end_rulings
+    from pipeline.geometry.rulings.traced_strips import extrapolated_end_rulings
 
     u, v = np.meshgrid(np.linspace(0, 1, 21), np.linspace(0, 1, 21), indexing="ij")
     V = np.stack([u.ravel(), v.ravel(), np.zeros(u.size)], 1)

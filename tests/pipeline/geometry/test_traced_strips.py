@@ -335,3 +335,41 @@ def test_without_a_spine_cap_tracing_goes_on_until_nothing_is_left_to_start():
     _, lab = face_components(face_adjacency(F), free)
     left = np.bincount(lab[startable], weights=area[startable]) if startable.any() else np.zeros(1)
     assert left.max() < 4 * h * h
+
+
+def test_end_rulings_extend_a_traced_patch_along_the_generators_where_faces_are_free():
+    """A traced patch of three generators in the middle of an irregular half cylinder (at 87°, 90°,
+    93°, a step of about the mesh's edge length) gets one generator more beyond each end per round
+    (84° and 96°, then 81° and 99°), exact to the mesh's faceting (under 0.5°) with their ends on the
+    mesh; where the faces beyond one end are another patch's (not claimable) that end stays; a closed
+    patch is left as it is."""
+    from pipeline.geometry.core.distance import MeshDistance
+
+    V, F = rm.random_cylinder(80, 32)
+    md = MeshDistance(V, F)
+    t = np.radians([87.0, 90.0, 93.0])
+    A = np.stack([np.cos(t), np.sin(t), 0.2 + 0 * t], 1)
+    B = np.stack([np.cos(t), np.sin(t), 1.8 + 0 * t], 1)
+    patch = TS.TracedPatch(A=A, B=B, polylines=[np.stack([a, b]) for a, b in zip(A, B)], straightness=np.zeros(3))
+    free = np.ones(len(F), dtype=bool)
+    out, grown = TS.with_end_rulings([patch], md, np.radians(8.0), 0.01, 0.5, free)
+    assert grown.tolist() == [[True, True]]
+    out, grown = TS.with_end_rulings(out, md, np.radians(8.0), 0.01, 0.5, free, ends=np.array([[True, False]]))
+    assert grown.tolist() == [[True, False]] and len(out[0].A) == 6      # only the allowed end
+    out, grown = TS.with_end_rulings(out, md, np.radians(8.0), 0.01, 0.5, free, ends=np.array([[False, True]]))
+    p = out[0]
+    assert grown.tolist() == [[False, True]] and len(p.A) == 7 and len(p.polylines) == 7 and len(p.straightness) == 7
+    ang = np.degrees(np.arctan2(0.5 * (p.A + p.B)[:, 1], 0.5 * (p.A + p.B)[:, 0]))
+    assert np.allclose(ang, [81, 84, 87, 90, 93, 96, 99], atol=0.2)
+    assert np.all(angle_to(p.B - p.A, np.array([0.0, 0.0, 1.0])) < 0.5)
+    new = [0, 1, 5, 6]
+    assert md.query(np.vstack([p.A[new], p.B[new]]))[1].max() < 1e-9      # snapped onto the mesh
+    assert np.array_equal(p.A[2:5], A) and np.all(p.straightness[new] == 0)
+    # faces beyond 93.5° belong to another patch: only the low end grows
+    cen = V[F].mean(axis=1)
+    taken = np.degrees(np.arctan2(cen[:, 1], cen[:, 0])) > 93.5
+    (q,), grown = TS.with_end_rulings([patch], md, np.radians(8.0), 0.01, 0.5, ~taken)
+    assert grown.tolist() == [[True, False]] and np.allclose(q.A[1:], A)
+    closed = TS.TracedPatch(A=A, B=B, polylines=list(patch.polylines), straightness=np.zeros(3), closed=True)
+    (c,), grown = TS.with_end_rulings([closed], md, np.radians(8.0), 0.01, 0.5, free)
+    assert not grown.any() and c is closed
