@@ -1,22 +1,25 @@
 """Exact point-to-surface distances for triangle meshes (and point-to-polyline distances).
 
 The query is exact (every reported point is the true closest point of the surface, up to
-floating point) and vectorised:
+floating point) and vectorised or compiled:
 
-1. An upper bound ``ub`` of each query's distance is the distance to the nearest mesh vertex
+1. An upper bound of each query's distance is the distance to the nearest mesh vertex
    (``scipy.spatial.cKDTree``), tightened by the exact distance to the triangles incident to
    that vertex.
-2. Every triangle ``f`` lies inside the ball of its centroid ``c_f`` with radius ``r_f`` (largest
-   centroid-to-corner distance), so it can only be closer than ``ub`` if
-   ``|p - c_f| - r_f <= ub``. Triangles are grouped in classes of similar ``r_f`` (powers of two)
-   and one centroid tree per class is queried with radius ``ub + max r_f`` of the class, which
-   keeps the candidate lists short on meshes with very uneven triangle sizes. The query is a
-   vectorised k-nearest search bounded by that radius; only queries with more than k centroids
-   in the ball fall back to a (list-returning) ball query, so the result stays exact.
-3. The exact closest point on each remaining candidate triangle is computed with a vectorised
-   Voronoi-region (vertex / edge / face region) classification and the minimum is taken per query.
+2. Triangles (``MeshDistance``): a compiled bounding-volume hierarchy
+   (:mod:`pipeline.geometry.core.triangle_bvh`) is descended nearer box first, skipping every box
+   farther than the best distance so far.  Segments (``SegmentDistance``): every segment lies
+   inside the ball of its midpoint with radius ``r`` (half its length), so it can only be closer
+   than the bound ``ub`` if ``|p - c| - r <= ub``; segments are grouped in classes of similar ``r``
+   (powers of two) and one centre tree per class is queried with radius ``ub + max r`` of the class
+   (a vectorised k-nearest search bounded by that radius; only queries with more than k centres in
+   the ball fall back to a list-returning ball query, so the result stays exact).
+3. The exact closest point on each candidate triangle is the Voronoi-region (vertex / edge / face
+   region) projection of :func:`closest_points_on_triangles` (the compiled query does the same
+   arithmetic in the same order, so both give the same bits), and the minimum is taken per query;
+   a candidate replaces the best only when strictly closer.
 
-``MeshDistance`` keeps the trees so that repeated queries against the same surface (projection
+``MeshDistance`` keeps its trees so that repeated queries against the same surface (projection
 onto a reference surface in every remeshing iteration) do not rebuild them.
 """
 
@@ -220,29 +223,32 @@ class _PrimitiveSearch:
         return best_d, best_p, best_f
 
 
-class MeshDistance(_PrimitiveSearch):
-    """Reusable exact closest-point queries against a fixed triangle mesh ``(V, F)``."""
+class MeshDistance:
+    """Reusable exact closest-point queries against a fixed triangle mesh ``(V, F)``: the nearest
+    referenced vertex of each query point (``cKDTree``) seeds the search with its incident triangles,
+    then a compiled bounding-volume hierarchy finds the closest triangle
+    (:class:`~pipeline.geometry.core.triangle_bvh.TriangleBVH`)."""
 
     def __init__(self, V: np.ndarray, F: np.ndarray):
+        from pipeline.geometry.core.triangle_bvh import TriangleBVH
+
         self.V = np.ascontiguousarray(V, dtype=np.float64)
         self.F = np.ascontiguousarray(F, dtype=np.int64)
         if len(self.F) == 0:
             raise ValueError("MeshDistance needs at least one face")
-        T = self.V[self.F]
-        c = T.mean(axis=1)
-        r = np.linalg.norm(T - c[:, None, :], axis=2).max(axis=1)
         used = np.unique(self.F)
         # only referenced vertices seed the upper bound (an unreferenced vertex is not on the surface)
-        ptr, idx = vertex_incidence(np.searchsorted(used, self.F), len(used))
-        super().__init__(c, r, self.V[used], (ptr, idx))
-
-    def _exact(self, P, f):
-        T = self.F[f]
-        return closest_points_on_triangles(P, self.V[T[:, 0]], self.V[T[:, 1]], self.V[T[:, 2]])
+        self.vp_ptr, self.vp_idx = vertex_incidence(np.searchsorted(used, self.F), len(used))
+        self.vtree = cKDTree(self.V[used])
+        self.bvh = TriangleBVH(self.V, self.F)
 
     def query(self, P: np.ndarray):
         """Return ``(points (k,3), distances (k,), face_index (k,))`` of the closest surface points."""
-        return super().query(P)
+        P = np.asarray(P, dtype=np.float64).reshape(-1, 3)
+        if len(P) == 0:
+            return np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=np.int64)
+        _, nv = self.vtree.query(P)
+        return self.bvh.closest(P, nv, self.vp_ptr, self.vp_idx)
 
 
 class SegmentDistance(_PrimitiveSearch):

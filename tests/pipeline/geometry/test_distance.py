@@ -62,6 +62,45 @@ def test_mesh_distance_matches_brute_force():
     np.testing.assert_allclose(cp_f, pts, atol=1e-12)
 
 
+
+def test_mesh_distance_matches_brute_force_with_uneven_degenerate_and_unreferenced_parts():
+    """A 20 x 20 bumpy grid (sizes differing by two orders of magnitude) with a sliver, a triangle
+    collapsed to a segment and an unreferenced vertex among the query points: distances equal brute
+    force over every triangle, near the surface and far from it."""
+    rng = np.random.default_rng(5)
+    V, F = _random_mesh(rng, n=20)
+    V[:, 0] = V[:, 0] ** 3 / 9.0                      # cells from ~1e-4 to ~0.5 wide
+    V = np.vstack([V, [[0.5, 0.5, 5.0]], [[1.0, 1.0, 0.2]], [[2.0, 1.0, 0.2]]])   # unreferenced, then two
+    n = len(V)
+    F = np.vstack([F, [[n - 2, n - 1, n - 1]], [[0, 1, n - 2]]])                     # collapsed, sliver
+    P = np.concatenate([rng.normal(size=(400, 3)) * [3, 2, 1] + [1.5, 1, 0], V[::7] + 1e-4 * rng.normal(size=(len(V[::7]), 3)),
+                        [[0.5, 0.5, 4.9]], 50 * rng.normal(size=(20, 3))])
+    pts, dist, fi = MeshDistance(V, F).query(P)
+    d_bf, _ = _brute_force(V, F, P)
+    np.testing.assert_allclose(dist, d_bf, rtol=0, atol=1e-12)
+    cp_f = closest_points_on_triangles(P, V[F[fi, 0]], V[F[fi, 1]], V[F[fi, 2]])
+    np.testing.assert_allclose(cp_f, pts, atol=1e-12)
+
+
+def test_triangle_hierarchy_partitions_the_triangles_into_nested_boxes():
+    """Every triangle lies in exactly one leaf, of at most LEAF triangles unless they share a
+    centroid, inside its leaf's box; every child box lies inside its parent's."""
+    from pipeline.geometry.core.triangle_bvh import LEAF, TriangleBVH
+
+    rng = np.random.default_rng(6)
+    V, F = _random_mesh(rng, n=15)
+    b = TriangleBVH(V, F)
+    leaf = b.left < 0
+    held = np.concatenate([b.order[s:s + c] for s, c in zip(b.start[leaf], b.count[leaf])])
+    assert np.array_equal(np.sort(held), np.arange(len(F))) and b.count[leaf].max() <= LEAF
+    T = V[F]
+    for node in np.flatnonzero(leaf):
+        f = b.order[b.start[node]:b.start[node] + b.count[node]]
+        assert np.all(T[f].min(axis=1) >= b.lo[node] - 1e-15) and np.all(T[f].max(axis=1) <= b.hi[node] + 1e-15)
+    inner = np.flatnonzero(~leaf)
+    for child in (b.left[inner], b.right[inner]):
+        assert np.all(b.lo[child] >= b.lo[inner] - 1e-15) and np.all(b.hi[child] <= b.hi[inner] + 1e-15)
+
 def test_points_on_surface_have_zero_distance():
     rng = np.random.default_rng(2)
     V, F = _random_mesh(rng)
