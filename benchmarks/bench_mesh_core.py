@@ -1,4 +1,4 @@
-"""Time the mesh core (topology, quantities, io) on the Stanford bunny, one line per case.
+"""Time the mesh core (topology, quantities, io, closest points) on the Stanford bunny, one line per case.
 
 Usage: ``python benchmarks/bench_mesh_core.py [mesh.obj] [--repeat N]``.  Prints
 ``case  best_ms``; the best of N runs (default 5) is reported.  On the default mesh it writes
@@ -24,6 +24,7 @@ from pipeline.geometry.core import topology as M  # noqa: E402
 from pipeline.geometry.core.mesh import Mesh  # noqa: E402
 from pipeline.geometry.core.report import mesh_report  # noqa: E402
 from pipeline.geometry.core import quantities as Q  # noqa: E402
+from pipeline.geometry.core.distance import MeshDistance  # noqa: E402
 
 DEFAULT = ROOT / "tests" / "data" / "bunny.obj"
 
@@ -49,6 +50,11 @@ def main(argv=None):
     Fflip = F.copy()
     sel = rng.random(len(F)) < 0.5
     Fflip[sel] = Fflip[sel][:, ::-1]
+    # closest points: 100 k points within a few edge lengths of the surface (as the pipeline queries)
+    h = float(Q.unique_edge_lengths(V, E).mean())
+    near = V[rng.integers(0, n, 100_000)] + rng.normal(scale=2 * h, size=(100_000, 3))
+    md = MeshDistance(V, F)
+    md.query(near[:10])         # compiled kernels loaded before timing
     cases = [
         ("io.read_mesh", lambda: io.read_mesh(a.mesh)),
         ("report.mesh_report", lambda: mesh_report(V, F)),
@@ -78,6 +84,9 @@ def main(argv=None):
         ("quantities.dihedral_angles", lambda: Q.dihedral_angles(V, F)),
         ("quantities.angle_statistics", lambda: Q.angle_statistics(V, F)),
         ("Mesh(...) all cached properties", lambda: _all_props(V, F)),
+        ("distance.MeshDistance(...) build", lambda: MeshDistance(V, F)),
+        ("distance.MeshDistance.query(100k near points)", lambda: md.query(near)),
+        ("distance.MeshDistance.query(100 near points)", lambda: md.query(near[:100])),
     ]
     print(f"# {Path(a.mesh).name}: n={n} vertices, m={len(F)} faces, best of {a.repeat}")
     records = []
