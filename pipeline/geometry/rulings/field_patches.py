@@ -626,10 +626,15 @@ def planar_strip_runs(a: np.ndarray, b: np.ndarray, normals: np.ndarray, setting
                       max_dev: float, stats: dict):
     """``(a, b, runs)``: the rulings ``a_j b_j`` of one chain turned (at most 5°, about their midpoints,
     ``settings.coplanar_stiffness``; ``normals`` the mesh normals under them) towards planar strips
-    (:func:`~pipeline.geometry.rulings.traced_strips.coplanar_rulings`), and the ``(lo, hi)`` runs of at
-    least ``settings.min_rulings`` rulings between the strips that twist more than
+    (:func:`~pipeline.geometry.rulings.traced_strips.coplanar_rulings`), and the runs (arrays of ruling
+    positions, at least ``settings.min_rulings``) between the strips that twist more than
     ``settings.max_strip_twist`` (:func:`~pipeline.geometry.rulings.traced_strips.strip_normal_angle`) or
-    leave the mesh by more than ``max_dev``; counts those in ``stats``."""
+    leave the mesh by more than ``max_dev``; counts those in ``stats``.
+
+    Where such a strip's fault is one ruling — it crosses its neighbour where a fan's rulings crowd
+    (the strip folds over, 180°), or it is turned against the rest — the strip across it, from the
+    ruling before it to the one after, is tried: if that passes, the ruling is dropped and the run goes
+    on (``stats["rulings_dropped_to_link"]``; up to three rounds)."""
     from pipeline.geometry.rulings.traced_strips import coplanar_rulings, strip_mesh_distance, strip_normal_angle
 
     if settings.coplanar_stiffness:
@@ -638,14 +643,41 @@ def planar_strip_runs(a: np.ndarray, b: np.ndarray, normals: np.ndarray, setting
         n = _unit(normals - np.einsum("ij,ij->i", normals, u)[:, None] * u)
         u = coplanar_rulings(c, u, n, 2 * half, settings.coplanar_stiffness)
         a, b = c - half[:, None] * u, c + half[:, None] * u
-    tw = strip_normal_angle(a, b)[:-1]
-    stats["strips_twisted"] += int((tw > settings.max_strip_twist).sum())
-    link = tw <= settings.max_strip_twist
-    off = link & (strip_mesh_distance(mesh_distance, a, b)[:-1] > max_dev)
+
+    def links(i, j):
+        """Whether the strips between rulings ``i[k]`` and ``j[k]`` pass, and which failed the twist."""
+        A = np.stack([a[i], a[j]], 1).reshape(-1, 3)
+        B = np.stack([b[i], b[j]], 1).reshape(-1, 3)
+        twisted = strip_normal_angle(A, B)[0::2] > settings.max_strip_twist
+        off = ~twisted & (strip_mesh_distance(mesh_distance, A, B)[0::2] > max_dev)
+        return ~twisted & ~off, twisted, off
+
+    idx = np.arange(len(a))
+    ok, twisted, off = links(idx[:-1], idx[1:])
+    stats["strips_twisted"] += int(twisted.sum())
     stats["strips_off_surface"] += int(off.sum())
-    link &= ~off
-    cuts = np.concatenate([[0], np.flatnonzero(~link) + 1, [len(a)]])
-    return a, b, [(lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi - lo >= settings.min_rulings]
+    for _ in range(3):
+        br = np.flatnonzero(~ok)
+        if not len(br):
+            break
+        # drop the ruling after the break (bridge br -> br + 2) or, failing that, the one before it
+        after = br[br + 2 < len(idx)]
+        before = br[br >= 1]
+        ok_after = links(idx[after], idx[after + 2])[0] if len(after) else np.zeros(0, bool)
+        ok_before = links(idx[before - 1], idx[before + 1])[0] if len(before) else np.zeros(0, bool)
+        drop = np.zeros(len(idx), dtype=bool)
+        drop[after[ok_after] + 1] = True
+        left = np.setdiff1d(before[ok_before], after[ok_after])
+        drop[left] = True
+        drop[0] = drop[-1] = False                 # a chain's end rulings are dropped by the split instead
+        drop &= ~np.r_[False, drop[:-1]]           # never two neighbours at once: re-tested next round
+        if not drop.any():
+            break
+        stats["rulings_dropped_to_link"] = stats.get("rulings_dropped_to_link", 0) + int(drop.sum())
+        idx = idx[~drop]
+        ok = links(idx[:-1], idx[1:])[0]
+    cuts = np.concatenate([[0], np.flatnonzero(~ok) + 1, [len(idx)]])
+    return a, b, [idx[lo:hi] for lo, hi in zip(cuts[:-1], cuts[1:]) if hi - lo >= settings.min_rulings]
 
 
 def strip_distances(faces: np.ndarray, s_face: np.ndarray, cen: np.ndarray, values: np.ndarray, A: np.ndarray,
@@ -710,7 +742,7 @@ def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_t
     normals = face_normals(V, F)
     stats = {"spines": 0, "regions": nr, "planar_regions": int(planar.sum()), "curves": len(curves.ptr) - 1,
              "pieces": len(pc.A), "pieces_linked": int((nxt >= 0).sum()), "strips_twisted": 0, "strips_off_surface": 0,
-             "end_rulings": 0}
+             "end_rulings": 0, "rulings_dropped_to_link": 0}
     cen = V[F].mean(axis=1)
     s_face = np.zeros(m)
     s_face[sel] = s[Fl].mean(axis=1)
@@ -727,9 +759,9 @@ def field_patches(V, F, allowed: np.ndarray, settings: FieldSettings, dihedral_t
             continue
         a, b, found = planar_strip_runs(pc.A[ids], pc.B[ids], normals[pc.face[ids]], settings, mesh_distance,
                                         max_dev, stats)
-        for k, (lo, hi) in enumerate(found):
-            runs.append((a[lo:hi], b[lo:hi], p_value[ids[lo:hi]]))
-            straight.append(pc.straightness[ids[lo:hi]])
+        for k, at in enumerate(found):
+            runs.append((a[at], b[at], p_value[ids[at]]))
+            straight.append(pc.straightness[ids[at]])
             region_of.append(p_region[ids[0]])
             # a run is extended only where no other run of its chain follows (where the chain was
             # split at a twisted strip, both runs' extensions would lay strips over each other)

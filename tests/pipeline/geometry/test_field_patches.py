@@ -214,6 +214,37 @@ def test_field_patches_of_the_developed_bundled_example(tmp_path, bundled_run):
             assert not _segments_cross(p.A[i], p.B[i], p.A[i + 1], p.B[i + 1], 1e-3 * h)
 
 
+
+def test_a_ruling_crossing_its_neighbour_is_dropped_instead_of_splitting_the_run():
+    """Eleven parallel rulings across the unit square, the top end of the sixth (index 5) pushed past
+    the seventh's and the eighth's (its strip to the seventh folds over, as where a fan's level sets
+    crowd): the run is not split there; dropping the seventh would leave the sixth crossing the eighth,
+    so the sixth is dropped and the strip from the fifth to the seventh, which is planar, carries on.
+    Exact rulings give one run of all."""
+    from pipeline.geometry.core.distance import MeshDistance
+    from pipeline.geometry.rulings.field_patches import planar_strip_runs
+    from pipeline.geometry.rulings.patches import field_settings_of
+    from stages import strips
+
+    u, v = np.meshgrid(np.linspace(0, 1, 21), np.linspace(0, 1, 21), indexing="ij")
+    V = np.stack([u.ravel(), v.ravel(), np.zeros(u.size)], 1)
+    i = np.arange(20)[:, None] * 21 + np.arange(20)[None, :]
+    F = np.concatenate([np.stack([i, i + 21, i + 22], -1).reshape(-1, 3), np.stack([i, i + 22, i + 1], -1).reshape(-1, 3)])
+    x = np.linspace(0.25, 0.75, 11)
+    A = np.stack([x, 0.05 + 0 * x, 0 * x], 1)
+    B = np.stack([x, 0.95 + 0 * x, 0 * x], 1)
+    settings = field_settings_of(strips.Config())
+    md = MeshDistance(V, F)
+    up = np.tile([0.0, 0.0, 1.0], (11, 1))
+    stats = {"strips_twisted": 0, "strips_off_surface": 0}
+    _, _, runs = planar_strip_runs(A, B, up, settings, md, 0.01, stats)
+    assert [r.tolist() for r in runs] == [list(range(11))] and stats.get("rulings_dropped_to_link", 0) == 0
+    B[5, 0] = x[7] + 0.02
+    stats = {"strips_twisted": 0, "strips_off_surface": 0}
+    _, _, runs = planar_strip_runs(A, B, up, settings, md, 0.01, stats)
+    assert stats["strips_twisted"] >= 1 and stats["rulings_dropped_to_link"] == 1
+    assert [r.tolist() for r in runs] == [[0, 1, 2, 3, 4, 6, 7, 8, 9, 10]]
+
 def test_end_rulings_extend_a_run_by_one_step_but_never_past_the_mesh():
     """On the unit square, runs of parallel rulings (x = 0.3, 0.4, 0.5 and x = 0.85, 0.95, y from 0 to
     1) get one ruling more at each end: a whole step out where that lies on the mesh (x = 0.2, 0.6,
