@@ -3,8 +3,9 @@ collisions, before and after a code change.
 
 Each case is a run folder of the pipeline (``devfab run`` through milling): the bundled spot with the
 default config, and bunny from tests/data with the default config.  This script runs the worktree's
-pipeline on both (cached under ``--out``; the strips / milling seconds come from its manifest, and the
-milling stage alone is timed again in-process, best of ``--repeat``) and, with ``--before ROOT``, measures
+pipeline on both (cached under ``--out``; the strips / milling seconds come from its manifest, one run
+each, and the strips and milling stages are timed again in-process, best of ``--repeat``: on a shared
+machine one run can be half as slow again) and, with ``--before ROOT``, measures
 the run folders ``ROOT/spot/default`` and ``ROOT/bunny/default`` made by another version of the code
 (e.g. ``devfab run`` of the main checkout) the same way.  Every figure is measured here, not read
 from the stage's own metrics:
@@ -150,18 +151,21 @@ def same_strips(a: Path, b: Path) -> bool:
     return load_artifact(a / "strips" / "artifact").equals(load_artifact(b / "strips" / "artifact"))
 
 
-def milling_seconds(run_dir: Path, repeat: int) -> float:
-    """Best of ``repeat`` in-process runs of the milling stage on the run's strips artifact."""
-    from pipeline.engine import StageContext
-    from stages import milling
+def stage_seconds(run_dir: Path, name: str, source: str, repeat: int) -> float:
+    """Best of ``repeat`` in-process runs of the stage ``name`` (``strips`` or ``milling``) on the run's
+    ``source`` artifact (``develop`` or ``strips``), with the run's config."""
+    import importlib
 
-    s = load_artifact(run_dir / "strips" / "artifact")
-    cfg = milling.Config(**json.loads((run_dir / "manifest.json").read_text())["config"]["milling"])
+    from pipeline.engine import StageContext
+
+    stage = importlib.import_module(f"stages.{name}")
+    art = load_artifact(run_dir / source / "artifact")
+    cfg = stage.Config(**json.loads((run_dir / "manifest.json").read_text())["config"][name])
     best = np.inf
     for _ in range(repeat):
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            milling.run({"strips": s}, cfg, StageContext(workdir=Path(tmp)))
+            stage.run({source: art}, cfg, StageContext(workdir=Path(tmp)))
             best = min(best, time.perf_counter() - t0)
     return best
 
@@ -185,14 +189,16 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--before", default=None, help="output root of the other code's runs (ROOT/<case>/default)")
     ap.add_argument("--out", default=str(Path(tempfile.gettempdir()) / "devfab_bench_milling"))
-    ap.add_argument("--repeat", type=int, default=3, help="in-process milling timing: best of this many runs")
+    ap.add_argument("--repeat", type=int, default=3, help="in-process strips and milling timing: best of this many runs")
     args = ap.parse_args(argv)
     records = []
     for name, mesh in CASES.items():
         after_dir = run_pipeline(name, mesh, Path(args.out))
         after = measure_run(after_dir)
-        after["milling_stage_best_seconds"] = round(milling_seconds(after_dir, args.repeat), 3)
-        print(line(name, "after", after), f"(in-process best {after['milling_stage_best_seconds']:.2f} s)", flush=True)
+        after["strips_stage_best_seconds"] = round(stage_seconds(after_dir, "strips", "develop", args.repeat), 3)
+        after["milling_stage_best_seconds"] = round(stage_seconds(after_dir, "milling", "strips", args.repeat), 3)
+        print(line(name, "after", after), f"(in-process best: strips {after['strips_stage_best_seconds']:.2f} s, "
+              f"milling {after['milling_stage_best_seconds']:.2f} s)", flush=True)
         rec = {"case": name, "config": "default", "after": after}
         if args.before:
             before_dir = Path(args.before) / name / "default"
