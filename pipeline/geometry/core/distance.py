@@ -118,7 +118,7 @@ def _flatten_lists(lists) -> tuple[np.ndarray, np.ndarray]:
 
 
 class _PrimitiveSearch:
-    """Bounding-ball candidate search shared by triangles and segments."""
+    """Bounding-ball candidate search (the segments' query, ``SegmentDistance``)."""
 
     def __init__(self, centers: np.ndarray, radii: np.ndarray, points: np.ndarray, point_prims: tuple):
         self.centers = centers

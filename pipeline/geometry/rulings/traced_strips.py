@@ -296,17 +296,10 @@ def trace_patches(V, F, allowed: np.ndarray, field: RulingField, spacing: float,
 
 def _quad_distance_and_faces(mesh_distance, Q: np.ndarray, claimable: np.ndarray | None):
     """``(distance (s,), on_claimable (s,) bool)`` of the bilinear quads ``Q (s,4,3)``: the largest
-    distance to the mesh of a 5 × 5 grid of each (corners included, as
-    :func:`quad_mesh_distance`), and whether the grid's
-    3 × 3 inner points all lie nearest to faces where ``claimable (m,)`` is set (all True without
-    it); one mesh query for both."""
-    w = np.linspace(0.0, 1.0, 5)
-    a, b = np.meshgrid(w, w, indexing="ij")
-    a, b = a.ravel()[None, :, None], b.ravel()[None, :, None]
-    P = (1 - a) * ((1 - b) * Q[:, None, 0] + b * Q[:, None, 1]) + a * ((1 - b) * Q[:, None, 3] + b * Q[:, None, 2])
-    _, dist, face = mesh_distance.query(P.reshape(-1, 3))
-    dist, face = dist.reshape(len(Q), -1), face.reshape(len(Q), -1)
-    inner = ((a > 0) & (a < 1) & (b > 0) & (b < 1)).ravel()
+    distance to the mesh of the 5 × 5 grid of :func:`quad_mesh_distance`, and whether the grid's 3 × 3
+    inner points all lie nearest to faces where ``claimable (m,)`` is set (all True without it); one
+    mesh query for both."""
+    dist, face, inner = _quad_grid_query(mesh_distance, Q, 5)
     free = (np.asarray(claimable, bool)[face[:, inner]].all(axis=1) if claimable is not None
             else np.ones(len(Q), dtype=bool))
     return dist.max(axis=1), free
@@ -335,7 +328,7 @@ def extrapolated_end_rulings(runs: list, mesh_distance, max_twist: float, max_de
         return []
     f = np.asarray(fractions, float)
     nf = len(f)
-    # (runs, 2 ends, 3: end ruling A, B, level; then the neighbour's) -> candidates (runs, 2, nf)
+    # per run and end: the end ruling's A, B, then its neighbour's (levels alike) -> candidates (runs, 2, nf)
     E = np.array([[[a[0], b[0], a[1], b[1]], [a[-1], b[-1], a[-2], b[-2]]] for a, b, _ in runs])
     L = np.array([[[v[0], v[1]], [v[-1], v[-2]]] for _, _, v in runs])
     cand = E[:, :, None, :2] + f[None, None, :, None, None] * (E[:, :, None, :2] - E[:, :, None, 2:])
@@ -548,19 +541,28 @@ def strip_normal_angle(A: np.ndarray, B: np.ndarray, closed: bool = False, sampl
     return np.maximum(out, angle(np.cross(da, r), np.cross(db, r)).max(axis=0))
 
 
-def quad_mesh_distance(mesh_distance, Q: np.ndarray, samples: int = 5) -> np.ndarray:
-    """``(s,)`` max distance to the mesh (a :class:`~pipeline.geometry.core.distance.MeshDistance`) of
-    points of each bilinear quad ``Q (s,4,3)`` = ``(A_j, B_j, B_{j+1}, A_{j+1})``: a ``samples`` ×
-    ``samples`` grid of ``(1−s)((1−t)A_j + tB_j) + s((1−t)A_{j+1} + tB_{j+1})``, corners included."""
-    Q = np.asarray(Q, float)
-    if not len(Q):
-        return np.zeros(0)
+def _quad_grid_query(mesh_distance, Q: np.ndarray, samples: int):
+    """``(distance (s, g), face (s, g), inner (g,) bool)``: the closest-point distances and faces of a
+    ``samples`` × ``samples`` grid (``g`` points) of each bilinear quad ``Q (s,4,3)`` =
+    ``(A_j, B_j, B_{j+1}, A_{j+1})``, ``(1−s)((1−t)A_j + tB_j) + s((1−t)A_{j+1} + tB_{j+1})``, corners
+    included; ``inner`` marks the grid points off the quad's sides."""
     w = np.linspace(0.0, 1.0, samples)
     s, t = np.meshgrid(w, w, indexing="ij")
     s, t = s.ravel()[None, :, None], t.ravel()[None, :, None]
     P = (1 - s) * ((1 - t) * Q[:, None, 0] + t * Q[:, None, 1]) + s * ((1 - t) * Q[:, None, 3] + t * Q[:, None, 2])
-    _, dist, _ = mesh_distance.query(P.reshape(-1, 3))
-    return dist.reshape(len(Q), -1).max(axis=1)
+    _, dist, face = mesh_distance.query(P.reshape(-1, 3))
+    inner = ((s > 0) & (s < 1) & (t > 0) & (t < 1)).ravel()
+    return dist.reshape(len(Q), -1), face.reshape(len(Q), -1), inner
+
+
+def quad_mesh_distance(mesh_distance, Q: np.ndarray, samples: int = 5) -> np.ndarray:
+    """``(s,)`` max distance to the mesh (a :class:`~pipeline.geometry.core.distance.MeshDistance`) of
+    the ``samples`` × ``samples`` grid of points of each bilinear quad ``Q (s,4,3)``
+    (:func:`_quad_grid_query`), corners included."""
+    Q = np.asarray(Q, float)
+    if not len(Q):
+        return np.zeros(0)
+    return _quad_grid_query(mesh_distance, Q, samples)[0].max(axis=1)
 
 
 def strip_mesh_distance(mesh_distance, A: np.ndarray, B: np.ndarray, samples: int = 9) -> np.ndarray:
