@@ -6,7 +6,8 @@ lowest-energy fraction as the authors did. With ``measure: angle_defect`` the th
 instead: after the develop stage's finish many intrinsically flat vertices (|K| < 1e-3, flattenable
 with no visible distortion) keep a small energy because their stars are slightly bent; thresholding |K| cuts only where
 flattening would have to distort (docs/decisions.md, "Cut and flatten"). The cut graph is a Steiner
-tree over the seam vertices and the boundary loops in a ruling-aligned metric, plus ``2g`` loops for
+tree over the seam vertices and the boundary loops in a ruling-aligned metric that is cheaper along
+creases (``crease_deg``, ``crease_cost``: a cut crease needs no score line), plus ``2g`` loops for
 each handle (:mod:`pipeline.geometry.parameterization.seams` and
 :mod:`pipeline.geometry.parameterization.cutgraph` have the details). The output is the CUT mesh:
 faces in the developed mesh's order, vertices duplicated along the cut, with maps back.
@@ -71,6 +72,10 @@ class Config(StageConfig):
     smooth_energy: SmoothEnergy | None = Field(None, description="smooth the energy field first (null: off)")
     a: float = Field(1.0, ge=0, description="weight of the edge length in the cut metric")
     b: float = Field(1.0, ge=0, description="weight of the misalignment with the ruling, |e|·(1 − (ê·r)²)")
+    crease_deg: float = Field(20.0, ge=0, le=180, description="an edge whose |dihedral| exceeds this (degrees) is a "
+                              "crease (the sheets' crease_deg, 20°: cut there, it needs no score line)")
+    crease_cost: float = Field(0.1, gt=0, le=1, description="the cut metric of a crease edge is this times its "
+                               "cost elsewhere, so the cut runs along the folds the surface already has (1: off)")
 
     @model_validator(mode="after")
     def _positive_metric(self):
@@ -83,7 +88,8 @@ def cut_settings(config: Config) -> CutSettings:
     """The geometry settings of ``config`` (:class:`~pipeline.geometry.parameterization.seams.CutSettings`)."""
     smooth = config.smooth_energy
     return CutSettings(measure=config.measure, epsilon=config.epsilon, drop_lowest_fraction=config.drop_lowest_fraction,
-                       smooth=None if smooth is None else (smooth.energy, smooth.alpha), a=config.a, b=config.b)
+                       smooth=None if smooth is None else (smooth.energy, smooth.alpha), a=config.a, b=config.b,
+                       crease_deg=config.crease_deg, crease_cost=config.crease_cost)
 
 
 def _artifact(cut, energy, ruling) -> MeshArtifact:

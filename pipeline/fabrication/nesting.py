@@ -290,14 +290,15 @@ def fit_ratio(poly: Polygon, usable: tuple[float, float], rotation: bool, steps:
 
 
 def oversize_parts(parts: list[Polygon], width: float, height: float, margin: float, gap: float,
-                   rotation: bool = True) -> dict[int, tuple[float, float]]:
-    """The parts that fit no sheet on their own (in any of 4 turns), with their unturned size:
-    ``{part: (w, h)}`` in part order."""
+                   rotation: bool = True, rotations: int = 4) -> dict[int, tuple[float, float]]:
+    """The parts that fit no sheet on their own (in any of their :func:`rotation_angles` with ``rotations``
+    steps, the turns the oversize split tests too), with their unturned size: ``{part: (w, h)}`` in part
+    order."""
     step = max(width - 2 * margin, height - 2 * margin)
     out = {}
     for p, g in enumerate(parts):
         try:
-            nest([g], width, height, margin, gap, rotation, step=step)
+            nest([g], width, height, margin, gap, rotation, step=step, rotations=rotations)
         except OversizePart as err:
             out[p] = err.size
     return out

@@ -51,6 +51,7 @@ from pipeline.geometry.core.topology import (
 
 __all__ = [
     "edge_weights",
+    "crease_weights",
     "edge_graph",
     "edge_index",
     "steiner_tree",
@@ -99,6 +100,21 @@ def edge_weights(V, E, ruling=None, a: float = 1.0, b: float = 1.0) -> np.ndarra
         w = w + b * L * np.clip(1.0 - align, 0.0, 1.0)
     floor = 1e-12 * max(float(L.mean()), 1e-300)
     return np.maximum(w, floor)
+
+
+def crease_weights(w, bend, crease_deg: float, crease_cost: float) -> np.ndarray:
+    """Edge costs ``w`` times ``crease_cost`` on the creases, the edges whose |dihedral| ``bend`` (rad,
+    per edge) exceeds ``crease_deg`` degrees: ``w_e · (crease_cost if |θ_e| > crease_deg else 1)``.
+
+    A cut along a crease needs no score line, and the creases are where a developed surface gathers its
+    curvature (its cones lie on them), so a cut that prefers them is both shorter to score and runs along
+    the surface's own fold lines. ``crease_cost = 1`` leaves ``w`` unchanged.
+    """
+    w = np.asarray(w, dtype=np.float64)
+    if crease_cost == 1.0:
+        return w
+    crease = np.abs(np.asarray(bend, dtype=np.float64)) > np.radians(crease_deg)
+    return np.where(crease, w * crease_cost, w)
 
 
 def edge_graph(n: int, E, w) -> sp.csr_matrix:

@@ -8,7 +8,8 @@ with the shared smoothness energies and after excluding the lowest-energy fracti
 :func:`cut_developed` joins them by the cut graph
 (:func:`pipeline.geometry.parameterization.cutgraph.cut_graph`: a Mehlhorn Steiner tree over the seam
 vertices with every boundary loop as one super-terminal, in the ruling-aligned metric
-``a·|e| + b·|e|·(1 − (ê·r)²)`` (``r`` the ruling direction of (7.5)), plus the greedy system of ``2g``
+``a·|e| + b·|e|·(1 − (ê·r)²)`` (``r`` the ruling direction of (7.5)), times ``crease_cost`` on the
+creases (|dihedral| above ``crease_deg``: cut there, a fold needs no score line), plus the greedy system of ``2g``
 loops for each handle; closed genus-0 parts with fewer than two seam vertices get a minimal cut
 between two far-apart high-energy vertices), materialises the cut (vertices duplicated along it, faces
 in the developed mesh's order) and checks that every component became one disk.
@@ -21,10 +22,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.errors import DegenerateMeshError
-from pipeline.geometry.core.quantities import angle_defect
+from pipeline.geometry.core.quantities import angle_defect, dihedral_angles
 from pipeline.geometry.core.topology import (boundary_vertex_mask, connected_components, is_consistently_oriented,
                                              nonmanifold_edges, unique_edges)
-from pipeline.geometry.parameterization.cutgraph import CutGraph, cut_graph, cut_mesh, disk_topology
+from pipeline.geometry.parameterization.cutgraph import (CutGraph, crease_weights, cut_graph, cut_mesh, disk_topology,
+                                                        edge_weights)
 
 __all__ = ["CutSettings", "DevelopedCut", "seam_vertices", "cut_developed", "cut_metrics"]
 
@@ -36,7 +38,8 @@ class CutSettings:
     ``measure`` ``"energy"`` or ``"angle_defect"`` (what ``epsilon`` thresholds); ``epsilon`` the
     threshold; ``drop_lowest_fraction`` the quantile of interior values that are never seams (0: off);
     ``smooth`` ``(energy kind, alpha)`` of the smoothing applied to the field first, or None; ``a``, ``b``
-    the weights of length and ruling misalignment in the cut metric.
+    the weights of length and ruling misalignment in the cut metric; ``crease_deg``, ``crease_cost``: an
+    edge whose |dihedral| exceeds ``crease_deg`` degrees costs ``crease_cost`` times as much (1: off).
     """
 
     measure: str
@@ -45,6 +48,8 @@ class CutSettings:
     smooth: tuple[str, float] | None
     a: float
     b: float
+    crease_deg: float = 20.0
+    crease_cost: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -139,7 +144,10 @@ def cut_developed(V, F, energy, ruling, settings: CutSettings) -> DevelopedCut:
     K = np.abs(angle_defect(V, F))
     seams, e_used, thr = seam_vertices(V, F, K if settings.measure == "angle_defect" else energy, settings.epsilon,
                                        settings.drop_lowest_fraction, settings.smooth)
-    cg = cut_graph(V, F, seams, score=(e_used, K), ruling=ruling, a=settings.a, b=settings.b)
+    E, fe = unique_edges(F)
+    w = crease_weights(edge_weights(V, E, ruling, settings.a, settings.b), dihedral_angles(V, F, (E, fe)),
+                       settings.crease_deg, settings.crease_cost)
+    cg = cut_graph(V, F, seams, w=w, score=(e_used, K))
     Fc, src = cut_mesh(F, cg.cut, cg.E)
     cut_edges = cg.E[cg.cut]
     ncomp, _, fl = connected_components(Fc, len(src))

@@ -9,7 +9,8 @@ from scipy.sparse import csgraph
 
 from tests.meshdata import icosahedron, torus
 from pipeline.errors import DegenerateMeshError
-from pipeline.geometry.parameterization.cutgraph import (cut_graph, cut_mesh, disk_topology, edge_graph, edge_index,
+from pipeline.geometry.parameterization.cutgraph import (crease_weights, cut_graph, cut_mesh, disk_topology, edge_graph,
+                                                        edge_index,
                                         edge_weights, homotopy_loops, prune_leaves, steiner_tree)
 from pipeline.geometry.core.topology import boundary_loops, edge_faces, genus, unique_edges
 
@@ -206,3 +207,48 @@ def test_two_adjacent_seams_on_a_sphere_still_give_a_disk():
     Fc, src = cut_mesh(F, cg.cut, cg.E)
     chi, nb = disk_topology(Fc, len(src))
     assert chi.tolist() == [1] and nb.tolist() == [1]
+
+
+def folded_grid(angle_deg=60.0):
+    """The 21 × 11 grid folded by ``angle_deg`` along its diagonal i = j (a crease of exact dihedral
+    ``angle_deg``, every other edge flat; lengths unchanged)."""
+    V, F = grid(21, 11)
+    up = V[:, 1] > V[:, 0]
+    a = np.radians(angle_deg)
+    t = np.array([1.0, 1.0, 0.0]) / np.sqrt(2)  # the fold axis through the origin
+    X = V[up]
+    along = (X @ t)[:, None] * t
+    perp = X - along
+    V = V.copy()
+    V[up] = along + np.cos(a) * perp + np.sin(a) * np.cross(t, perp)
+    return V, F
+
+
+def test_crease_weights_scale_only_the_creases():
+    w = np.array([1.0, 2.0, 3.0, 4.0])
+    bend = np.radians([5.0, -25.0, 19.9, 90.0])
+    assert np.allclose(crease_weights(w, bend, 20.0, 0.1), [1.0, 0.2, 3.0, 0.4])
+    assert np.array_equal(crease_weights(w, bend, 20.0, 1.0), w)
+
+
+def test_cut_follows_a_crease_when_creases_are_cheap():
+    """One seam vertex on the fold of a folded sheet, 5 edges from the nearest border across flat
+    faces but 5 diagonals (7.07) from a corner along the crease: the plain metric cuts straight across
+    the flat part, the crease metric along the crease (whose |dihedral| is the fold's 60°)."""
+    from pipeline.geometry.core.quantities import dihedral_angles
+    from pipeline.geometry.parameterization.seams import CutSettings, cut_developed
+
+    V, F = folded_grid(60.0)
+    n = len(V)
+    E, fe = unique_edges(F)
+    bend = np.degrees(np.abs(dihedral_angles(V, F, (E, fe))))
+    assert np.isclose(bend.max(), 60.0) and np.sum(bend > 1) == 10  # the crease: 10 diagonals
+    energy = np.zeros(n)
+    energy[5 * 11 + 5] = 1.0                                         # vertex (5, 5), on the crease
+    lengths = {}
+    for cost in (1.0, 0.1):
+        cut = cut_developed(V, F, energy, None, CutSettings("energy", 0.5, 0.0, None, 1.0, 0.0, 20.0, cost))
+        on = bend[edge_index(E, n, cut.cut_edges[:, 0], cut.cut_edges[:, 1])] > 1
+        lengths[cost] = np.linalg.norm(V[cut.cut_edges[:, 1]] - V[cut.cut_edges[:, 0]], axis=1).sum()
+        assert on.all() if cost < 1 else not on.any()
+    assert np.isclose(lengths[1.0], 5.0) and np.isclose(lengths[0.1], 5 * np.sqrt(2))
