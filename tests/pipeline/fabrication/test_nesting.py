@@ -84,6 +84,18 @@ def test_fit_ratio_turns_a_long_part_to_fit_and_oversize_parts_get_own_sheets():
     assert place[0].sheet == 0 and place[1].sheet == 1
 
 
+def test_oversize_parts_tries_the_turns_the_oversize_split_tests():
+    """A 290 × 12 mm strip turned by 5° fits A4's usable 190 × 277 mm at one of 8 turns (the split's
+    test, ``fit_ratio`` with ``rotations`` steps) but at none of 4: with ``rotations=8`` it is not oversize."""
+    from shapely import affinity
+
+    strip = affinity.rotate(box(0, 0, 290, 12), 5, origin=(0, 0))
+    assert nesting.fit_ratio(strip, (190, 277), rotation=True, steps=8) >= 1.0
+    assert nesting.fit_ratio(strip, (190, 277), rotation=True, steps=4) < 1.0
+    assert list(nesting.oversize_parts([strip], 210, 297, 10, 3, rotations=4)) == [0]
+    assert nesting.oversize_parts([strip], 210, 297, 10, 3, rotations=8) == {}
+
+
 def _sheet_use(P, place, n, W=210, H=297):
     return [sum(P[p].area for p in place if place[p].sheet == s) / (W * H) for s in range(n)]
 
