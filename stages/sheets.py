@@ -210,8 +210,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     labels = piece_and_seam_labels(pieces, out.polys, out.runs, config.label_height) if config.labels else []
 
     # nesting (pieces larger than the sheet: error or their own sheet)
-    too_big = nesting.oversize_parts(out.footprints, W, H, config.margin, config.gap, config.rotation,
-                                     config.rotations)
+    too_big = nesting.oversize_parts(out.footprints, W, H, config.margin, config.gap, config.rotation, config.rotations)
     if too_big and config.oversize == "error":  # (split: a piece no line could divide cleanly gets its own sheet)
         p, size = next(iter(too_big.items()))
         raise ConfigError(f"sheets: piece P{p + 1} ({size[0]:.0f} × {size[1]:.0f} mm at this scale) "
