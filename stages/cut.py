@@ -6,7 +6,8 @@ lowest-energy fraction as the authors did. With ``measure: angle_defect`` the th
 instead: after the develop stage's finish many intrinsically flat vertices (|K| < 1e-3, flattenable
 with no visible distortion) keep a small energy because their stars are slightly bent; thresholding |K| cuts only where
 flattening would have to distort (docs/decisions.md, "Cut and flatten"). The cut graph is a Steiner
-tree over the seam vertices and the boundary loops in a ruling-aligned metric that is cheaper along
+tree over the seam vertices and the boundary loops in a ruling-aligned metric (``b``: a cut along the
+rulings, which are straight in the flattening, keeps the outlines from turning) that is cheaper along
 creases (``crease_deg``, ``crease_cost``: a cut crease needs no score line), plus ``2g`` loops for
 each handle (:mod:`pipeline.geometry.parameterization.seams` and
 :mod:`pipeline.geometry.parameterization.cutgraph` have the details). The output is the CUT mesh:
@@ -71,7 +72,9 @@ class Config(StageConfig):
                                         "interior energies are never seams (the authors used 0.1); 0: off")
     smooth_energy: SmoothEnergy | None = Field(None, description="smooth the energy field first (null: off)")
     a: float = Field(1.0, ge=0, description="weight of the edge length in the cut metric")
-    b: float = Field(1.0, ge=0, description="weight of the misalignment with the ruling, |e|·(1 − (ê·r)²)")
+    b: float = Field(10.0, ge=0, description="weight of the misalignment with the ruling, |e|·(1 − (ê·r)²): rulings "
+                     "are straight in the flattening, so a cut along them does not turn there (10: an edge across "
+                     "the rulings costs 11 times its length, one along them its length)")
     crease_deg: float = Field(20.0, ge=0, le=180, description="an edge whose |dihedral| exceeds this (degrees) is a "
                               "crease (the sheets' crease_deg, 20°: cut there, it needs no score line)")
     crease_cost: float = Field(0.1, gt=0, le=1, description="the cut metric of a crease edge is this times its "
