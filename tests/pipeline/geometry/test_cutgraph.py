@@ -10,8 +10,8 @@ from scipy.sparse import csgraph
 from tests.meshdata import icosahedron, torus
 from pipeline.errors import DegenerateMeshError
 from pipeline.geometry.parameterization.cutgraph import (crease_weights, cut_graph, cut_mesh, disk_topology, edge_graph,
-                                                        edge_index,
-                                        edge_weights, homotopy_loops, prune_leaves, steiner_tree)
+                                                        edge_index, edge_weights, homotopy_loops, prune_leaves,
+                                                        steiner_tree)
 from pipeline.geometry.core.topology import boundary_loops, edge_faces, genus, unique_edges
 
 
