@@ -1,4 +1,5 @@
-"""Time the mesh core (topology, quantities, io, closest points) on the Stanford bunny, one line per case.
+"""Time the mesh core (topology, quantities, io, closest points, the piece layout of a cut net) on the Stanford
+bunny, one line per case.
 
 Usage: ``python benchmarks/bench_mesh_core.py [mesh.obj] [--repeat N]``.  Prints
 ``case  best_ms``; the best of N runs (default 5) is reported.  On the default mesh it writes
@@ -25,6 +26,7 @@ from pipeline.geometry.core.mesh import Mesh  # noqa: E402
 from pipeline.geometry.core.report import mesh_report  # noqa: E402
 from pipeline.geometry.core import quantities as Q  # noqa: E402
 from pipeline.geometry.core.distance import MeshDistance  # noqa: E402
+from pipeline.geometry.parameterization.pieces import piece_layout  # noqa: E402
 
 DEFAULT = ROOT / "tests" / "data" / "bunny.obj"
 
@@ -55,6 +57,9 @@ def main(argv=None):
     near = V[rng.integers(0, n, 100_000)] + rng.normal(scale=2 * h, size=(100_000, 3))
     md = MeshDistance(V, F)
     md.query(near[:10])         # compiled kernels loaded before timing
+    # a cut net shattered into single triangles (the flatten stage's last resort on a surface far from
+    # developable): every face its own piece, glued to its neighbours through the source map
+    shattered, source = np.arange(3 * len(F)).reshape(-1, 3), F.ravel()
     cases = [
         ("io.read_mesh", lambda: io.read_mesh(a.mesh)),
         ("report.mesh_report", lambda: mesh_report(V, F)),
@@ -64,6 +69,8 @@ def main(argv=None):
         ("mesh.boundary_edges", lambda: M.boundary_edges(F)),
         ("mesh.boundary_vertex_mask", lambda: M.boundary_vertex_mask(F, n)),
         ("mesh.boundary_loops", lambda: M.boundary_loops(F)),
+        ("mesh.boundary_loops(every face a piece)", lambda: M.boundary_loops(shattered)),
+        ("pieces.piece_layout(every face a piece)", lambda: piece_layout(shattered, len(source), source)),
         ("mesh.vertex_stars", lambda: M.vertex_stars(F, n)),
         ("mesh.valence", lambda: M.valence(F, n)),
         ("mesh.nonmanifold_vertices", lambda: M.nonmanifold_vertices(F, n)),

@@ -219,10 +219,10 @@ def boundary_loops(F, edges=None) -> list[np.ndarray]:
     B = boundary_edges(F, edges)
     if len(B) == 0:
         return []
-    loops = _loops_by_pointer_jumping(B)
+    loops = _loops_by_pointer_jumping(B)          # already in that order
     if loops is None:
         loops = _walk_boundary(B)
-    loops.sort(key=lambda a: (-len(a), int(a[0])))
+        loops.sort(key=lambda a: (-len(a), int(a[0])))
     return loops
 
 
@@ -232,7 +232,8 @@ def _loops_by_pointer_jumping(B: np.ndarray) -> list[np.ndarray] | None:
 
     Pointer jumping over the successor map of the edges finds each loop's smallest vertex in
     O(log k) vectorised rounds; with each loop opened before that vertex, a second round of
-    jumping gives every vertex its rank along the loop."""
+    jumping gives every vertex its rank along the loop. The loops come longest first (ties: smallest
+    start vertex), the order of :func:`boundary_loops`."""
     a, b = B[:, 0], B[:, 1]
     n = int(B.max()) + 1
     if np.bincount(a, minlength=n).max() > 1 or np.bincount(b, minlength=n).max() > 1:
@@ -254,9 +255,11 @@ def _loops_by_pointer_jumping(B: np.ndarray) -> list[np.ndarray] | None:
         rank[ok] += rank[jump[ok]]
         jump[ok] = jump[jump[ok]]
     order = np.lexsort((-rank, first))
-    verts, loop_of = a[order], first[order]
-    cuts = np.flatnonzero(loop_of[1:] != loop_of[:-1]) + 1
-    return [v.astype(np.int64) for v in np.split(verts, cuts)]
+    verts, loop_of = a[order].astype(np.int64), first[order]
+    starts = np.flatnonzero(np.r_[True, loop_of[1:] != loop_of[:-1]])
+    ends = np.r_[starts[1:], len(verts)]
+    by_size = np.lexsort((verts[starts], starts - ends))  # longest first, ties by smallest start vertex
+    return [verts[starts[i]:ends[i]] for i in by_size.tolist()]
 
 
 def _walk_boundary(B: np.ndarray) -> list[np.ndarray]:

@@ -372,13 +372,15 @@ def overlapping_pieces(state: CutState, lay, tol: float) -> list:
     bad = []
     unchecked = np.zeros(lay.n_pieces, dtype=bool)
     unchecked[lay.piece[~state.checked]] = True
+    by_piece = np.argsort(lay.piece, kind="stable")          # each piece's faces in order, found once
+    start = np.searchsorted(lay.piece[by_piece], np.arange(lay.n_pieces + 1))
     for p in np.flatnonzero(unchecked).tolist():
-        sel = lay.piece == p
-        ov = piece_overlap(state.uv, state.F[sel], lay.loops[p])
+        faces = by_piece[start[p]:start[p + 1]]
+        ov = piece_overlap(state.uv, state.F[faces], lay.loops[p])
         if ov["overlap_area"] > tol * ov["area"] or len(ov["flipped"]):
             bad.append((p, ov))
         else:
-            state.checked[sel] = True
+            state.checked[faces] = True
     return bad
 
 

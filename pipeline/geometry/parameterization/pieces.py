@@ -52,10 +52,12 @@ def piece_layout(F, n: int, source=None) -> PieceLayout:
     missing = [p for p in range(count) if by_piece[p] is None]
     if missing:
         raise ValueError(f"piece {missing[0]} has no boundary (closed surface): cut it to a disk first")
-    sizes = np.array([len(L) for L in by_piece], dtype=np.int64)
+    sizes = np.fromiter(map(len, by_piece), dtype=np.int64, count=count)
     offsets = np.concatenate([[0], np.cumsum(sizes)])
     a = np.concatenate(by_piece) if count else np.zeros(0, np.int64)
-    b = np.concatenate([np.roll(L, -1) for L in by_piece]) if count else np.zeros(0, np.int64)
+    nxt = np.arange(1, len(a) + 1)                 # each loop's next vertex, the last one back to its first
+    nxt[offsets[1:] - 1] = offsets[:-1]
+    b = a[nxt]
     bedges = np.stack([a, b], axis=1)
     bpiece = np.repeat(np.arange(count), sizes)
     src = np.arange(n) if source is None else np.asarray(source, dtype=np.int64)

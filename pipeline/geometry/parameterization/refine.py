@@ -409,11 +409,11 @@ def resolve(state: CutState, settings: RefineSettings, counts: dict, bar) -> Non
         "pieces (they are counted in the manifest)")
 
 
-def _piece_key(lay, p) -> tuple[int, int]:
-    """(first face, face count) of piece ``p``: faces keep their indices through every edit, so this
-    names the piece until it changes."""
-    faces = np.flatnonzero(lay.piece == p)
-    return int(faces[0]), len(faces)
+def _piece_keys(lay) -> list[tuple[int, int]]:
+    """(first face, face count) of every piece: faces keep their indices through every edit, so this
+    names a piece until it changes."""
+    _, first, sizes = np.unique(lay.piece, return_index=True, return_counts=True)
+    return list(zip(first.tolist(), sizes.tolist()))
 
 
 def join_step(state: CutState, settings: RefineSettings, counts: dict, failed: set) -> bool:
@@ -421,17 +421,20 @@ def join_step(state: CutState, settings: RefineSettings, counts: dict, failed: s
     disk that flattens overlap-free within ``stretch_limit`` and that fold by at most
     ``join_max_fold_deg`` along the edges they share (None: any fold) (flattened on a sub-state of the two and
     their neighbours, spliced back only then). ``failed`` collects the pairs tried in vain (by
-    :func:`_piece_key`, so a pair is tried again once either piece changed). Returns whether a pair
+    :func:`_piece_keys`, so a pair is tried again once either piece changed). Returns whether a pair
     was joined."""
     lay = state.layout
     sizes = np.bincount(lay.piece, minlength=lay.n_pieces)
+    names = _piece_keys(lay)
     glued = lay.partner >= 0
     a, b = lay.bpiece[glued], lay.bpiece[lay.partner[glued]]
-    pairs = np.unique(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)[a != b], axis=0)
+    lo, hi = np.minimum(a, b)[a != b], np.maximum(a, b)[a != b]
+    pair_key = np.unique(lo * lay.n_pieces + hi)          # the pairs in (lo, hi) order, once each
+    pairs = np.stack([pair_key // lay.n_pieces, pair_key % lay.n_pieces], axis=1)
     order = np.lexsort((np.maximum(sizes[pairs[:, 0]], sizes[pairs[:, 1]]),
                         np.minimum(sizes[pairs[:, 0]], sizes[pairs[:, 1]])))
     for p, q in pairs[order].tolist():
-        key = (_piece_key(lay, p), _piece_key(lay, q))
+        key = (names[p], names[q])
         if key in failed:
             continue
         if settings.join_max_fold_deg is not None and \

@@ -161,6 +161,26 @@ def test_boundary_loops_match_libigl_and_face_orientation(bunny, mountain):
         assert all((a, b) in he for a, b in zip(lp, np.roll(lp, -1)))
 
 
+def test_boundary_loop_order_is_the_same_by_pointer_jumping_and_by_walking():
+    """Loops of many pieces, of equal and of different lengths (the bunny's holes, its faces as
+    single-triangle pieces with shuffled vertex numbers): the vectorised loops come longest first,
+    ties by smallest start vertex, exactly as the one-vertex-at-a-time walk sorted by that key."""
+    V, F = read_obj_geometry(MESHES / "bunny.obj")
+    m = len(F)
+    rng = np.random.default_rng(0)
+    shattered = rng.permutation(3 * m)[np.arange(3 * m).reshape(m, 3)]
+    for faces in (F, shattered, np.concatenate([F, shattered[:500] + F.max() + 1])):
+        B = M.boundary_edges(faces)
+        fast = M._loops_by_pointer_jumping(B)
+        slow = M._walk_boundary(B)
+        slow.sort(key=lambda a: (-len(a), int(a[0])))
+        assert len(fast) == len(slow) > 0
+        assert all(np.array_equal(x, y) for x, y in zip(fast, slow))
+        lengths = [len(x) for x in fast]
+        assert lengths == sorted(lengths, reverse=True)
+        assert all(x.dtype == np.int64 and x[0] == x.min() for x in fast)
+
+
 def test_annulus_boundary_loops_directions():
     V, F = annulus(10)
     loops = M.boundary_loops(F)
