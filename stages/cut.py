@@ -127,7 +127,7 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
-    from pipeline.reports.preview import PREVIEW_DPI, frame_3d_axes, save_png, shaded_face_colors
+    from pipeline.reports.preview import PREVIEW_DPI, frame_3d_axes, save_png, shaded_face_colors, view_direction
 
     src = np.asarray(artifact.vertex_fields["source_vertex"])
     V, Fc = np.asarray(artifact.V), np.asarray(artifact.F)
@@ -143,10 +143,8 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     ax.add_collection3d(Poly3DCollection(P[F], facecolors=colors, edgecolors=(0, 0, 0, 0.12), linewidths=0.2))
     # back-face culling for the overlay (painter-sorted faces cannot hide lines in mplot3d): an edge or
     # seam dot is drawn strongly if one of its faces faces the viewer, faintly otherwise
-    elev, azim = np.radians(20.0), np.radians(145.0)
-    eye = np.array([np.cos(elev) * np.sin(azim), np.sin(elev), np.cos(elev) * np.cos(azim)])  # y up
     N = np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]])
-    front_face = N @ eye > 0
+    front_face = N @ view_direction() > 0       # the view frame_3d_axes sets
     ce = np.asarray(artifact.arrays["cut_edges"]).reshape(-1, 2)
     if len(ce):
         from pipeline.geometry.core.topology import edge_faces, unique_edges

@@ -274,7 +274,7 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
     from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
     from pipeline.geometry.core.topology import unique_edges
-    from pipeline.reports.preview import preview_figure, frame_3d_axes, save_png, shaded_face_colors
+    from pipeline.reports.preview import preview_figure, frame_3d_axes, save_png, shaded_face_colors, view_direction
 
     V, F, m = artifact.V, artifact.F, artifact.metrics
     patch = np.asarray(artifact.face_fields["patch"])
@@ -305,12 +305,13 @@ def preview(artifact: MeshArtifact, path: Path) -> None:
         seg = np.stack([P[i], P[i + 1]], axis=1)
         _, _, f = closest_points_on_mesh(V, F, seg.mean(axis=1))
         n = face_normals(V, F)[f]
-        # drawn on top of the faces, so only those on faces turned to the viewer
-        el, az = np.radians(ax.elev), np.radians(ax.azim)
-        eye = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-        front = n @ eye > 0
+        # drawn on top of the faces: strongly on faces turned to the viewer (of frame_3d_axes), faintly
+        # on the others (the far side of a closed surface, the back of an open sheet)
+        front = n @ view_direction() > 0
         ax.computed_zorder = False
-        ax.add_collection3d(Line3DCollection(seg[front], colors=[(0, 0, 0, 0.95)], linewidths=1.0, zorder=5))
+        for sel, alpha, lw in ((~front, 0.08, 0.4), (front, 0.95, 1.0)):
+            if sel.any():
+                ax.add_collection3d(Line3DCollection(seg[sel], colors=[(0, 0, 0, alpha)], linewidths=lw, zorder=5))
     frame_3d_axes(ax, V)
     over_faces = "from the field" if artifact.info.get("method") == "field" else "traced"
     ax.set_title(f"strips: {int(m.get('rulings', 0))} rulings ({int(m.get('traced_rulings', 0))} {over_faces}), "

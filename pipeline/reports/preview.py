@@ -46,6 +46,15 @@ def shaded_face_colors(V: np.ndarray, F: np.ndarray, values: np.ndarray | None =
     return rgba
 
 
+def view_direction(elev: float = 20, azim: float = 145, vertical_axis: str = "y") -> np.ndarray:
+    """``(3,)`` unit vector from the model towards the viewer of a 3-D axes set by
+    ``view_init(elev, azim, vertical_axis)`` (degrees; equal aspect): a face whose normal has a positive
+    dot product with it faces the viewer (its projection on the screen runs counter-clockwise)."""
+    el, az = np.radians(elev), np.radians(azim)
+    eye = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])   # z up
+    return np.roll(eye, "xyz".index(vertical_axis) - 2)
+
+
 def frame_3d_axes(ax, V: np.ndarray, elev: float = 20, azim: float = 145, vertical_axis: str = "y") -> None:
     """Fit a 3-D axes to the points ``V`` (equal aspect, zoomed in), set the standard preview view, hide
     the axes: the one framing every mesh preview shares."""

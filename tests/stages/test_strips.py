@@ -56,6 +56,38 @@ def test_round_trip_determinism_and_preview(tmp_path):
     assert a1.metrics["patches"] == 2 and a1.metrics["seam_edges"] == 24
 
 
+@pytest.mark.parametrize("facing", [1.0, -1.0])
+def test_preview_draws_rulings_strongly_only_on_faces_turned_to_the_viewer(tmp_path, monkeypatch, facing):
+    """An open folded sheet turned towards (``facing`` 1) or away from (-1) the preview's viewer: its
+    rulings are all drawn strongly or all faintly (on an empty set of front rulings the preview used to
+    fail, and it tested the faces against a view other than the one it drew)."""
+    from mpl_toolkits.mplot3d import art3d
+    from scipy.spatial.transform import Rotation
+
+    from pipeline.geometry.core.quantities import face_normals
+    from pipeline.reports.preview import view_direction
+
+    V, F = rm.folded_sheet()
+    R, _ = Rotation.align_vectors([facing * view_direction()], [face_normals(V, F).mean(axis=0)])
+    V = R.apply(V)
+    assert (facing * face_normals(V, F) @ view_direction() > 0).all()
+    art = run(V, F, tmp_path)
+    drawn = []
+
+    class Recording(art3d.Line3DCollection):
+        def __init__(self, segments, *args, **kwargs):
+            if kwargs.get("zorder") == 5:             # the ruling overlay (the seams have none)
+                drawn.append((len(segments), kwargs["colors"][0][3] > 0.5))
+            super().__init__(segments, *args, **kwargs)
+
+    monkeypatch.setattr(art3d, "Line3DCollection", Recording)
+    strips.preview(art, tmp_path / "p.png")
+    assert (tmp_path / "p.png").stat().st_size > 1000
+    P, ptr = art.arrays["ruling_points"], art.arrays["ruling_point_ptr"]
+    segments = len(P) - (len(ptr) - 1)
+    assert segments > 0 and drawn == [(segments, facing > 0)]   # one collection: strong, or faint
+
+
 def test_planar_polygons_with_outlines(tmp_path):
     V, F = rm.capped_prism(n=6, rows=3)
     a = run(V, F, tmp_path).arrays
