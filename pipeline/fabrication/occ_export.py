@@ -219,8 +219,10 @@ def shape_area(shape) -> float:
 def ruled_bspline_faces(shape) -> list[RuledPatch]:
     """Every face of ``shape`` that is a non-rational B-spline surface of degree 1 in v with two
     v-poles (a ruled surface ``(1 − v) A(u) + v B(u)``) as a :class:`RuledPatch` (its knots and poles
-    as read; ``u`` the distinct knots, ``A``/``B`` the rails there), u mapped to ``[0, 1]``: numpy
-    measures (twist, area, deviation) then run on exactly what the file holds."""
+    as read; ``u`` the distinct knots of its domain, ``A``/``B`` the rails there), the domain mapped to
+    ``[0, 1]``: numpy measures (twist, area, deviation) then run on exactly what the file holds.  The
+    domain of a degree-k B-spline is ``[t_k, t_{n}]`` (n poles): a periodic rail made non-periodic has
+    an unclamped knot vector reaching beyond it, where the spline is not the surface."""
     from OCP.BRepAdaptor import BRepAdaptor_Surface
     from OCP.GeomAbs import GeomAbs_BSplineSurface
     from OCP.TopAbs import TopAbs_FACE
@@ -240,11 +242,13 @@ def ruled_bspline_faces(shape) -> list[RuledPatch]:
             continue
         knots = np.array([bs.UKnot(i) for i in range(1, bs.NbUKnots() + 1)])
         mults = np.array([bs.UMultiplicity(i) for i in range(1, bs.NbUKnots() + 1)])
+        k = bs.UDegree()
         t = np.repeat(knots, mults)
-        t = (t - t[0]) / (t[-1] - t[0])
+        lo, hi = t[k], t[len(t) - k - 1]                # the domain (the whole vector when clamped)
+        t = (t - lo) / (hi - lo)
         poles = np.array([[(lambda q: (q.X(), q.Y(), q.Z()))(bs.Pole(i, j)) for j in (1, 2)]
                           for i in range(1, bs.NbUPoles() + 1)])
-        k, u = bs.UDegree(), np.unique(t)
+        u = np.unique(t[k:len(t) - k])
         out.append(RuledPatch(t=t, degree=k, poles_a=poles[:, 0], poles_b=poles[:, 1], u=u,
                               A=BSpline(t, poles[:, 0], k)(u), B=BSpline(t, poles[:, 1], k)(u)))
     return out
