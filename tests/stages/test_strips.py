@@ -177,9 +177,7 @@ def test_residual_bends_across_the_ruling_field_are_flat(tmp_path):
     """Noise bends every edge of a cylinder a little; with the develop stage's ruling field (the
     generators, z) the misaligned small bends are residual: all 32 generators come back as rulings of
     one patch, strips cover the surface, and the noise is reported as planarity error. Without a
-    field, or at vertices above residual_energy, nothing changes: a few edge, field and traced patches
-    (more than 5 and under 95 % cover until field regions that are tubes were cut open into disks;
-    3 patches and 98 % since)."""
+    field, or at vertices above residual_energy, nothing changes: short edge and traced patches."""
     V, F = rm.cylinder(k=32, rows=10)   # quads wider than tall: diagonals are far from the generators
     V = V + np.random.default_rng(0).normal(scale=3e-3, size=V.shape)
     z = np.tile([0.0, 0.0, 1.0], (len(V), 1))
@@ -188,8 +186,8 @@ def test_residual_bends_across_the_ruling_field_are_flat(tmp_path):
         cfg.setdefault("dihedral_tol_deg", None)
         return strips.run({"develop": art}, strips.Config(**cfg), StageContext(workdir=tmp_path)).metrics
 
-    plain = metrics(MeshArtifact(V=V, F=F))     # the noise breaks the edge chains into short patches
-    assert plain["edges_residual"] == 0 and plain["patches"] > 1 and plain["strip_area_share"] < 0.99
+    plain = metrics(MeshArtifact(V=V, F=F))     # the noise breaks the edge chains into many short patches
+    assert plain["edges_residual"] == 0 and plain["patches"] > 5 and plain["strip_area_share"] < 0.95
     assert metrics(_with_field(V, F, z, np.zeros(len(V))))["edges_residual"] == 0   # off by default
     m = metrics(_with_field(V, F, z, np.zeros(len(V))), residual_alignment_deg=25)
     assert m["edges_residual"] > 0 and m["rulings"] == 32 and m["strip_area_share"] == pytest.approx(1.0)

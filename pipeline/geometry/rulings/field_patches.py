@@ -314,67 +314,9 @@ def region_vertex_copies(F: np.ndarray, region: np.ndarray, n: int):
     return inv.reshape(F.shape), uniq % n, uniq // n
 
 
-DISK_CUT_B = 10.0
-"""Misalignment weight of the cut that opens a region which is no disk (the cut stage's ``b``): an edge
-across the rulings costs 11 times its length, one along them its length."""
-
-
-def region_disk_copies(V, F, r: np.ndarray, region: np.ndarray):
-    """``(Fl (m,3), vertex (nl,), owner (nl,))`` as :func:`region_vertex_copies`, with every region that
-    is no topological disk cut open into one, so a scalar field whose level sets are its rulings exists
-    on it: a tube (an annulus, e.g. the side of a cylinder) has no single-valued distance across its
-    rulings, which run around it.
-
-    The regions are first taken apart along the edges between them
-    (:func:`~pipeline.geometry.parameterization.cutgraph.cut_mesh`); each part that is no disk (Euler
-    characteristic and boundary loops other than 1 and 1) gets the cut graph of the cut stage
-    (:func:`~pipeline.geometry.parameterization.cutgraph.cut_graph`: a Steiner tree joining its
-    boundary loops plus loops around its handles) in the metric ``|e|·(1 + b (1 − (ê·r)²))`` with
-    ``b = DISK_CUT_B`` and ``r`` the region's oriented rulings averaged at the vertices, so the cut runs
-    along a ruling, where the field may jump without crossing its level sets.  Parts the cut graph
-    refuses (non-manifold or non-orientable) stay as they are."""
-    from pipeline.errors import DegenerateMeshError
-    from pipeline.geometry.core.topology import boundary_loop_count, connected_components, edge_faces, \
-        euler_characteristic, unique_edges
-    from pipeline.geometry.parameterization.cutgraph import cut_graph, cut_mesh, edge_weights
-
-    F = np.asarray(F, np.int64)
-    m = len(F)
-    if m == 0:
-        return F.copy(), np.zeros(0, np.int64), np.zeros(0, np.int64)
-    E, fe = unique_edges(F)
-    ef = edge_faces(F, (E, fe))
-    inner = (ef >= 0).all(axis=1)
-    apart = inner & (region[ef[:, 0]] != region[np.maximum(ef[:, 1], 0)])
-    Fc, src = cut_mesh(F, apart, E, fe, ef)
-    comps = connected_components(Fc, len(src))
-    chi, loops = euler_characteristic(Fc, len(src), comps), boundary_loop_count(Fc, len(src), comps)
-    open_up = ~((chi == 1) & (loops == 1))
-    sub = np.flatnonzero(open_up[comps[2]])
-    if len(sub):
-        used, Fs = np.unique(Fc[sub], return_inverse=True)
-        Fs = Fs.reshape(-1, 3)
-        rv = np.zeros((len(used), 3))
-        np.add.at(rv, Fs.ravel(), np.repeat(r[sub], 3, axis=0))
-        Vs = np.asarray(V, float)[src[used]]
-        Es, _ = unique_edges(Fs)
-        try:
-            cg = cut_graph(Vs, Fs, np.zeros(len(used), bool), edge_weights(Vs, Es, rv, 1.0, DISK_CUT_B))
-        except DegenerateMeshError:
-            cg = None
-        if cg is not None and cg.cut.any():
-            Fo, so = cut_mesh(Fs, cg.cut)
-            Fc = Fc.copy()
-            Fc[sub] = len(src) + Fo
-            src = np.concatenate([src, src[used[so]]])
-    key = region[:, None].astype(np.int64) * (len(src) + 1) + Fc       # compact: drop the unused copies
-    uniq, inv = np.unique(key.ravel(), return_inverse=True)
-    return inv.reshape(F.shape), src[uniq % (len(src) + 1)], uniq // (len(src) + 1)
-
-
 def ruling_aligned_field(V, F, r: np.ndarray, region: np.ndarray, epsilon: float, rescale_rounds: int = 0):
     """``(s (nl,), Fl, vertex, owner)``: the scalar field of the module docstring on the
-    :func:`region_disk_copies` of the mesh (regions apart, each cut open into a disk).
+    :func:`region_vertex_copies` of the mesh.
 
     Per face, with ``G_f (3,3)`` the gradients of the corner hat functions, ``∇s_f = Σ_c s_c G_fc`` and
     ``a_fc = r_f · G_fc``: the normal equations ``Σ_f A_f (a_f a_fᵀ + ε G_f G_fᵀ) s = ε Σ_f A_f G_f λ_f t_f``
@@ -395,7 +337,7 @@ def ruling_aligned_field(V, F, r: np.ndarray, region: np.ndarray, epsilon: float
         W = smoothed_face_tensors(F, np.repeat(x[:, None, None], 9, axis=1).reshape(-1, 3, 3), A, rounds)
         return W[:, 0, 0]
 
-    Fl, vertex, owner = region_disk_copies(V, F, r, region)
+    Fl, vertex, owner = region_vertex_copies(F, region, len(V))
     nl = len(vertex)
     G = frame.G                                          # (m, 3 corners, 3 xyz)
     a = np.einsum("fj,fcj->fc", r, G)

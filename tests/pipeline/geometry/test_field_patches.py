@@ -79,60 +79,6 @@ def test_rulings_never_cross_within_a_patch():
                 assert not _segments_cross(p.A[i], p.B[i], p.A[j], p.B[j], 1e-3 * h), (i, j)
 
 
-def _welded_full_turn(V, F):
-    """A sector of a full turn (its first and last columns of vertices at equal positions) welded into
-    a tube: ``(V, F)`` with the duplicate vertices merged."""
-    _, first, inv = np.unique(np.round(V, 9), axis=0, return_index=True, return_inverse=True)
-    used, Fw = np.unique(inv.ravel()[F], return_inverse=True)
-    return V[first][used], Fw.reshape(-1, 3)
-
-
-@pytest.mark.parametrize("seed", [0, 1])
-def test_a_full_cone_tube_is_cut_open_into_a_disk_and_covered(seed):
-    """The side of a truncated cone around its whole axis, irregularly triangulated, is one annulus:
-    no scalar field has its rulings as level sets there until the region is cut open along a ruling
-    (``region_disk_copies``). Measured: cover 0.98-0.99 in 2 patches (0.14-0.15 without the cut), the
-    rulings through the apex as on the sector."""
-    from pipeline.geometry.core.topology import boundary_loop_count, euler_characteristic
-
-    V, F = _welded_full_turn(*rm.random_cone(120, 16, arc=2 * np.pi, seed=seed))
-    assert euler_characteristic(F).tolist() == [0] and boundary_loop_count(F).tolist() == [2]
-    res = _run(V, F)
-    assert _cover(V, F, res) >= 0.95 and len(res.patches) <= 3
-    ang = _cone_angles(res.patches, APEX)
-    assert np.median(ang) < 0.5 and ang.max() < 1.5
-
-
-def test_region_disk_copies_open_an_annulus_along_its_rulings_and_leave_disks_alone():
-    """``region_disk_copies`` on a tube of vertical rulings: one region, cut open by one vertex path from
-    rim to rim that runs along the rulings (its edges within 30° of vertical, ≤ 1.5× the height); every
-    region of the copies is then a disk; a sector (already a disk) keeps the plain per-region copies."""
-    from pipeline.geometry.core.topology import boundary_loop_count, euler_characteristic
-    from pipeline.geometry.rulings.field_patches import region_disk_copies, region_vertex_copies
-
-    V, F = _welded_full_turn(*rm.random_cylinder(120, 16, arc=2 * np.pi))
-    r = np.tile([0.0, 0.0, 1.0], (len(F), 1))
-    region = np.zeros(len(F), np.int64)
-    Fl, vertex, owner = region_disk_copies(V, F, r, region)
-    assert (euler_characteristic(Fl).tolist(), boundary_loop_count(Fl).tolist()) == ([1], [1])
-    assert np.array_equal(vertex[Fl], F) and (owner == 0).all()
-    twice = np.flatnonzero(np.bincount(vertex, minlength=len(V)) == 2)   # the cut's vertices
-    P = V[twice]
-    assert np.ptp(P[:, 2]) == pytest.approx(2.0)                      # rim to rim
-    assert np.ptp(np.arctan2(P[:, 1], P[:, 0])) < 0.5                 # a narrow band of angles
-    from pipeline.geometry.core.topology import boundary_edges
-    B = vertex[boundary_edges(Fl)]                                    # the rims and both sides of the cut
-    z = V[B, 2]
-    cut = ~(np.isclose(z, 0.0).all(axis=1) | np.isclose(z, 2.0).all(axis=1))
-    assert cut.sum() % 2 == 0 and cut.any()
-    length = np.linalg.norm(V[B[cut, 1]] - V[B[cut, 0]], axis=1).sum() / 2
-    assert 2.0 <= length <= 1.3 * 2.0                                  # about straight up, not around
-    Vs, Fs = rm.random_cylinder(60, 16)
-    a = region_disk_copies(Vs, Fs, np.tile([0.0, 0.0, 1.0], (len(Fs), 1)), np.zeros(len(Fs), np.int64))
-    b = region_vertex_copies(Fs, np.zeros(len(Fs), np.int64), len(Vs))
-    assert all(np.array_equal(x, y) for x, y in zip(a, b))
-
-
 def test_rigid_motion_invariance():
     """Rotating and moving the mesh moves the rulings with it: the same faces covered and the same
     rulings (as unordered segments: the sign of the ruling field, hence which end is A and the order
