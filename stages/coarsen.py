@@ -137,7 +137,9 @@ def poor_result_note(V: np.ndarray, F: np.ndarray, info: dict) -> str | None:
     return (f"the coarse mesh has {needles:,} faces with an angle below {NEEDLE_DEG:g}° (smallest {angles.min():.2g}°) "
             f"and {folds:,} edges folded beyond {FOLD_DEG:g}°: the input (genus {info.get('genus', '?')}, "
             f"{info.get('boundary_loops', '?')} boundary loops) does not fit into {len(F):,} faces; raise "
-            "target_faces, or close the input's small handles and holes")
+            "target_faces (parts thinner than a coarse edge, such as thin plates and sharp rims, fold)"
+            + ("" if info.get("genus") == 0 and info.get("boundary_loops") == 0
+               else ", or close the input's small handles and holes"))
 
 
 def scan_repairs(V: np.ndarray, F: np.ndarray, config: Config, signature: tuple):
@@ -191,10 +193,16 @@ def thin_wall_repair(V: np.ndarray, F: np.ndarray, config: Config, context):
     with context.progress(total=1, desc="coarsen: splitting the thin walls", unit="step") as bar:
         V, F, report["wall_area_dropped_share"] = keep_outer_wall(V, F, 0.5 * h)
         bar.update()
-    context.note(f"the input is thin-walled: {100 * share:.0f} % of its area has a wall thinner than {0.5 * h:.3g} "
-                 f"(half a coarse edge); its inner side ({100 * report['wall_area_dropped_share']:.0f} % of the "
-                 "area) was dropped so that the coarse mesh follows the outer side; set coarsen.thin_walls: keep "
-                 "to keep both sides")
+    dropped = report["wall_area_dropped_share"]
+    if dropped > 0:
+        context.note(f"the input is thin-walled: {100 * share:.0f} % of its area has a wall thinner than "
+                     f"{0.5 * h:.3g} (half a coarse edge); its inner side ({100 * dropped:.0f} % of the area) was "
+                     "dropped so that the coarse mesh follows the outer side; set coarsen.thin_walls: keep to keep "
+                     "both sides")
+    else:
+        context.note(f"the input is thin: {100 * share:.0f} % of its area has a wall thinner than {0.5 * h:.3g} "
+                     "(half a coarse edge), but both sides face outwards (a closed plate or sheet), so both are "
+                     "kept; the coarse mesh folds across its thin edges unless target_faces is raised")
     return V, F, report
 
 

@@ -250,6 +250,25 @@ def test_a_thin_walled_bowl_keeps_its_outer_side(tmp_path):
     assert np.sum(np.abs(np.degrees(dihedral_angles(both.V, both.F))) > coarsen.FOLD_DEG) > 0
 
 
+def test_a_thin_closed_plate_is_kept_whole_and_the_notes_say_why_it_folds(tmp_path):
+    """A closed plate a sixth of a coarse edge thick (both sides face outwards, nothing is an inner
+    side): nothing is dropped and the note says both sides were kept, not that an inner side was; the
+    coarse mesh folds across the thin rims, and the note on that names thin parts and asks for more
+    faces, with no talk of handles or holes the closed genus-0 plate does not have."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=[3.0, 2.0, 0.02])
+    context = StageContext(workdir=tmp_path, quiet=True)
+    art = coarsen.run({"input": MeshArtifact(V=np.asarray(box.vertices), F=np.asarray(box.faces))},
+                      coarsen.Config(target_faces=1500), context)
+    m = art.metrics
+    assert m["thin_wall_share"] > 0.9 and m["wall_area_dropped_share"] == 0
+    thin = [t for t in context.notes if "wall thinner than" in t]
+    assert len(thin) == 1 and "both are kept" in thin[0] and "dropped" not in thin[0], context.notes
+    folded = [t for t in context.notes if "does not fit into" in t]
+    assert len(folded) == 1 and "thin plates" in folded[0] and "handles" not in folded[0], context.notes
+
+
 def test_a_small_handle_is_closed_before_coarsening(tmp_path):
     """A sphere with a tunnel a fifth of its radius across, coarsened to 500 faces (edges ~0.24): kept,
     the coarse mesh squeezes the handle into a few faces folded over each other (an edge beyond 150°,
