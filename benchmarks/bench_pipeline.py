@@ -36,10 +36,10 @@ HEADLINE = {
     "cut": ("cut_edges", "cut_length_over_diag", "components"),
     "flatten": ("pieces", "stretch_max", "overlap_area_fraction", "unresolved_pieces", "stretch_over_limit_pieces",
                 "pieces_joined", "shattered_faces", "outline_turn_mean_deg", "outline_turn_over_30_share"),
-    "strips": ("patches", "traced_patches", "strip_area_share", "developable_area_covered"),
+    "strips": ("patches", "traced_patches", "strip_area_share", "strip_union_share", "developable_area_covered"),
     "milling": ("surfaces", "step_faces", "step_shells", "twist_mean_deg", "twist_max_deg", "deviation_max_mm",
                 "deviation_mean_mm", "overcut_max_mm", "global_gouge_positions", "tool_positions", "millable_share",
-                "step_area_share"),
+                "step_area_share", "step_union_share"),
     "sheets": ("sheets", "pieces", "tabs", "utilisation", "cut_length_mm", "score_length_mm", "score_over_cut"),
 }
 

@@ -37,7 +37,7 @@ def _source(record: dict) -> str:
 def pipeline(record: dict) -> str:
     """The headline numbers of every stage, per case of ``bench_pipeline.py``."""
     head = ["", "config", "DAF (flow / final)", "hinge-DAF", "Hausdorff", "pieces", "stretch max",
-            "outline turn (mean / > 30°)", "strip cover", "STEP faces / shells", "STEP cover", "millable",
+            "outline turn (mean / > 30°)", "strip cover", "STEP faces / shells", "STEP cover (area / union)", "millable",
             "twist mean / max", "deviation max", "sheets", "utilisation", "wall"]
     lines = [_row(head), _row(["---"] * len(head))]
     for c in record["cases"]:
@@ -47,7 +47,7 @@ def pipeline(record: dict) -> str:
             f"{100 * d['hausdorff_over_diag']:.2f} %", _int(f["pieces"]), f"{f['stretch_max']:.3f}",
             f"{f['outline_turn_mean_deg']:.0f}° / {100 * f['outline_turn_over_30_share']:.0f} %",
             f"{100 * s['strip_area_share']:.0f} %", f"{_int(m['step_faces'])} / {_int(m['step_shells'])}",
-            f"{100 * m['step_area_share']:.0f} %", f"{100 * m['millable_share']:.0f} %",
+            f"{100 * m['step_area_share']:.0f} % / {100 * m['step_union_share']:.0f} %", f"{100 * m['millable_share']:.0f} %",
             f"{m['twist_mean_deg']:.2f}° / {m['twist_max_deg']:.1f}°", f"{m['deviation_max_mm']:.2f} mm",
             _int(sh["sheets"]), f"{100 * sh['utilisation']:.0f} %", f"{c['wall_seconds']:.0f} s"]))
     return "\n".join(lines) + "\n\n" + _source(record)

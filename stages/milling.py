@@ -11,8 +11,9 @@ or a boundary ruling (the same ruling end points) carry the identical boundary c
 (:mod:`pipeline.fabrication.rail_sharing`), so OCC sewing joins each connected group into one shell;
 the faces are checked with ``BRepCheck_Analyzer``, written to ``surfaces.step`` (AP214, mm) and
 ``surfaces.iges``, and the STEP file is read back: shells, faces per shell, free edges, its area over
-the mesh area, and twist and deviation sampled on the surfaces it holds
-(:mod:`pipeline.fabrication.occ_export`).
+the mesh area (``step_area_share``, a sum) and the share of the mesh its faces cover, overlaps
+counted once (``step_union_share``, :mod:`pipeline.geometry.core.coverage`), and twist and deviation
+sampled on the surfaces it holds (:mod:`pipeline.fabrication.occ_export`).
 
 A swarf (flank) cutter of radius r runs along each patch: per position the axis is the ruling, the
 tip sits on rail A pushed back by the extension and offset by r along the tool-side normal
@@ -91,7 +92,8 @@ ARTIFACT = ArtifactSchema(
     metrics={"patches": "milled patches", "twist_mean_deg": "mean surface twist",
              "deviation_max_mm": "largest deviation of a surface from the mesh (mm)",
              "millable_share": "share of the surfaces' area milled collision-free",
-             "step_area_share": "area of the STEP faces over the mesh area"})
+             "step_area_share": "area of the STEP faces over the mesh area (overlapping faces count twice)",
+             "step_union_share": "share of the mesh area the STEP faces cover, overlaps counted once"})
 
 
 class Config(StageConfig):
@@ -137,6 +139,7 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
     from pipeline.fabrication import rail_sharing as RS
     from pipeline.fabrication import ruled_surface as R
     from pipeline.fabrication import toolpath as TP
+    from pipeline.geometry.core.coverage import COVER_TOLERANCE
     from pipeline.geometry.core.distance import MeshDistance
     from pipeline.geometry.core.quantities import face_areas, face_normals, mm_per_unit
     from pipeline.geometry.core.topology import face_adjacency
@@ -198,7 +201,9 @@ def run(inputs: dict, config: Config, context) -> MeshArtifact:
                 files.append("surfaces.iges")
             back = OCC.read_step(step_path)
             step = OCC.step_report(back)
-            step_q = R.surface_twist_and_deviation(OCC.ruled_bspline_faces(back), MeshDistance(Vmm, F))
+            read = OCC.ruled_bspline_faces(back)
+            step_q = R.surface_twist_and_deviation(read, MeshDistance(Vmm, F))
+            step_q["union_share"] = R.surface_union_share(read, Vmm, F, COVER_TOLERANCE * float(np.linalg.norm(np.ptp(Vmm, axis=0))))
             off_tol = 10 * config.sew_tolerance_mm + max((float(d.max()) for d in dev if len(d)), default=0.0)
             step["free_edges_off_boundary"] = R.curves_off_boundary(OCC.free_edge_samples(back), Vmm, F, off_tol)
         bar.update()

@@ -131,7 +131,8 @@ ARTIFACT = ArtifactSchema(
         array("polygon_area", "float64", ("pg",), "area of each planar polygon"),
         array("polygon_planarity", "float64", ("pg",), "plane-fit error of each planar polygon"),
     ),
-    metrics={"patches": "patches (one milling surface each)", "strip_area_share": "area share covered by strips"})
+    metrics={"patches": "patches (one milling surface each)", "strip_area_share": "area share covered by strips",
+             "strip_union_share": "area share the strip quads cover, overlaps counted once"})
 
 
 class Config(StageConfig):

@@ -36,6 +36,7 @@ BANDS = {
     ("develop", "hinge_daf"): 0.05, ("flatten", "outline_turn_mean_deg"): 2.0,
     ("develop", "hausdorff_over_diag"): 0.002, ("flatten", "pieces"): 3, ("flatten", "stretch_max"): 0.01,
     ("flatten", "overlap_area_fraction"): 1e-6, ("strips", "strip_area_share"): 0.03,
+    ("strips", "strip_union_share"): 0.03, ("milling", "step_union_share"): 0.03,
     ("milling", "twist_mean_deg"): 0.3, ("milling", "deviation_max_mm"): 0.3, ("milling", "step_faces"): 10,
     ("sheets", "sheets"): 1, ("sheets", "utilisation"): 0.05, ("sheets", "pieces"): 3,
 }

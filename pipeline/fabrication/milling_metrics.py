@@ -99,7 +99,8 @@ def step_metrics(step: dict, quality: dict, valid: bool, free_edges: int, mesh_a
     """The STEP file read back (:func:`~pipeline.fabrication.occ_export.step_report`, plus
     ``free_edges_off_boundary``), the twist / deviation sampled on its faces (``quality``:
     :func:`~pipeline.fabrication.ruled_surface.surface_twist_and_deviation`), the sewing's own
-    validity and free edges, and the STEP area over ``mesh_area``."""
+    validity and free edges, and the STEP area over ``mesh_area`` (a sum: overlapping faces count twice;
+    ``step_union_share``, from ``quality["union_share"]``, counts them once)."""
     per_shell = step.get("faces_per_shell", [])
     area = step.get("area", 0.0)
     return {
@@ -114,4 +115,5 @@ def step_metrics(step: dict, quality: dict, valid: bool, free_edges: int, mesh_a
         "step_area_mm2": area, "step_area_share": area / mesh_area if mesh_area > 0 else 0.0,
         "step_twist_mean_deg": quality["twist_mean"], "step_twist_max_deg": quality["twist_max"],
         "step_deviation_mean_mm": quality["deviation_mean"], "step_deviation_max_mm": quality["deviation_max"],
+        "step_union_share": quality.get("union_share", 0.0),
     }

@@ -379,6 +379,33 @@ def surface_twist_and_deviation(surfaces: list[RuledPatch], mesh_distance, per_s
             "deviation_max": float(d.max())}
 
 
+def surface_triangles(surfaces: list[RuledPatch], per_span: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """``(PV, PF)``: each surface triangulated along its rulings (degree 1 across: a ruling is a
+    straight segment), ``per_span`` rulings per knot span (:func:`sample_parameters`), two triangles
+    between consecutive ones; vertices shared within a surface, not between surfaces."""
+    PV, PF, off = [], [], 0
+    for s in surfaces:
+        u = sample_parameters(s.u, per_span)
+        P = s.evaluate(u[:, None], np.array([[0.0, 1.0]])).reshape(-1, 3)      # (nu·2, 3): A_i, B_i
+        i = 2 * np.arange(len(u) - 1) + off
+        PF.append(np.concatenate([np.stack([i, i + 1, i + 3], 1), np.stack([i, i + 3, i + 2], 1)]))
+        PV.append(P)
+        off += len(P)
+    if not PV:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    return np.concatenate(PV), np.concatenate(PF).astype(np.int64)
+
+
+def surface_union_share(surfaces: list[RuledPatch], V: np.ndarray, F: np.ndarray, tol: float) -> float:
+    """Share of the area of the mesh ``(V, F)`` that the ``surfaces`` cover, overlaps counted once
+    (:func:`~pipeline.geometry.core.coverage.covered_share` of their :func:`surface_triangles`, mesh
+    points within ``tol`` of a surface and inside it; same units as the surfaces)."""
+    from pipeline.geometry.core.coverage import covered_share
+
+    PV, PF = surface_triangles(surfaces)
+    return covered_share(V, F, PV, PF, tol)
+
+
 def surface_arrays(surfaces: list[RuledPatch]) -> dict:
     """The surfaces as flat arrays (the milling artifact's ``surface_*``): ``surface_degree (ns,)``,
     knots and poles in CSR form (``surface_knot_ptr`` / ``surface_knots``, ``surface_pole_ptr`` /

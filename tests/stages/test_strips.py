@@ -368,7 +368,8 @@ def test_irregular_exact_developables_are_one_patch_and_one_sewn_ruled_face(tmp_
     rulings, extended to the ends) is one patch covering at least 98 % of it, its rulings a median
     under 0.5° off the true ones (every one under 1.5°: the per-face field keeps a ~1° error on the
     tangent developable, whose bend fades towards its far rail), and milling reads it back from STEP
-    as one valid shell of one face, twist under 0.1°, over 97 % of the area.  Without the field
+    as one valid shell of one face, twist under 0.1°, over 97 % of the area (its union cover the same:
+    one face overlaps nothing).  Without the field
     patches (tracing alone) the cone needs several patches."""
     from stages import milling
 
@@ -386,6 +387,9 @@ def test_irregular_exact_developables_are_one_patch_and_one_sewn_ruled_face(tmp_
     mm = milling.run({"strips": s}, milling.Config(), StageContext(workdir=work)).metrics
     assert mm["step_valid"] == 1 and mm["step_faces"] == 1 and mm["step_shells"] == 1
     assert mm["step_twist_max_deg"] <= 0.1 and mm["step_area_share"] > 0.97
+    # one patch: nothing overlaps, so the union cover agrees with the summed area (to the sampling)
+    assert m["strip_union_share"] == pytest.approx(m["strip_quad_area_share"], abs=0.015)
+    assert mm["step_union_share"] == pytest.approx(mm["step_area_share"], abs=0.015)
     if kind == "cone":
         traced = strips.run({"develop": MeshArtifact(V=V, F=F)}, strips.Config(field_patch_min_area=None),
                             StageContext(workdir=tmp_path))

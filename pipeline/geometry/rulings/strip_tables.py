@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.geometry.core.coverage import COVER_TOLERANCE, covered_share
 from pipeline.geometry.core.distance import MeshDistance
 from pipeline.geometry.core.quantities import face_areas
 from pipeline.geometry.rulings.edge_strips import VERTEX_CLASS_NAMES, plane_fit_error, region_outlines
@@ -262,8 +263,11 @@ def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
     planarize moves the ends after the tracer checked its strips, so only this check holds for the
     output), counted in ``strips_off_mesh``, and with ``planarize_move`` so are the strips planarize left
     non-planar (over ``PLANARITY_KEEP``; ``strips_non_planar``); ``strip_deviation_max`` is over the strips kept, and
-    ``strip_quad_area_share`` is the kept quads' own area over the mesh's (:func:`quad_areas`;
-    ``strip_area_share`` counts the faces each strip is given, up to half a spacing beyond its quad)."""
+    ``strip_quad_area_share`` is the kept quads' own area over the mesh's (:func:`quad_areas`, a sum:
+    overlapping patches count twice), ``strip_union_share`` the share of the mesh they cover, overlaps
+    counted once (:func:`~pipeline.geometry.core.coverage.covered_share`, within ``COVER_TOLERANCE`` of
+    the diagonal); ``strip_area_share`` counts the faces each strip is given, up to half a spacing
+    beyond its quad."""
     areas = face_areas(V, F)
     total = max(float(areas.sum()), 1e-300)
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
@@ -290,6 +294,9 @@ def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
         updates, face_patch, face_strip = without_strips(arrays, face_patch, face_strip, keep)
         arrays.update(updates)
     planar["strip_quad_area_share"] = float(quad_areas(X[quads])[keep].sum()) / total if len(quads) else 0.0
+    kept = quads[keep]      # the same quads as triangles (A_j, B_j, B_j+1), (A_j, B_j+1, A_j+1), counted once
+    planar["strip_union_share"] = covered_share(V, F, X, np.concatenate([kept[:, [0, 1, 2]], kept[:, [0, 2, 3]]]),
+                                                COVER_TOLERANCE * diag)
     planar["strips_off_mesh"] = int((~keep & ~non_planar).sum())
     planar["strips_non_planar"] = int(non_planar.sum())
     if not keep.all():      # the planarity of the strips kept

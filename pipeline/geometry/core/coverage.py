@@ -1,0 +1,78 @@
+"""How much of a mesh a set of surface pieces covers, overlaps counted once.
+
+Summing the pieces' areas over the mesh's area overstates the cover wherever pieces overlap each
+other (a traced patch laid over another). :func:`covered_share` measures the union instead: points
+sampled uniformly by area on the mesh (:func:`area_samples`) count as covered when the closest point
+of the pieces lies within a tolerance and inside a piece, not on its outline — a mesh point beside a
+piece has its closest point on the piece's outline edge.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.geometry.core.quantities import face_areas
+
+__all__ = ["COVER_TOLERANCE", "area_samples", "outline_edges", "covered_share"]
+
+COVER_TOLERANCE = 5e-3
+"""A mesh point is covered by a piece within this share of the mesh's bounding-box diagonal (issue
+15's bound on the strip surface's distance from the developed mesh)."""
+
+COVER_SAMPLES = 20_000
+"""Mesh points sampled by :func:`covered_share` (standard error of the share at most 0.35 %)."""
+
+
+def area_samples(V: np.ndarray, F: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+    """``(n, 3)`` points uniformly distributed by area over the triangles ``(V, F)``: faces drawn with
+    probability proportional to their area, then a uniform point of each (folded barycentrics);
+    deterministic for a given ``seed``."""
+    A = face_areas(V, F)
+    rng = np.random.default_rng(seed)
+    f = rng.choice(len(F), n, p=A / A.sum())
+    r = rng.random((n, 2))
+    fold = r.sum(axis=1) > 1
+    r[fold] = 1 - r[fold]
+    P = V[F[f]]
+    return P[:, 0] + r[:, :1] * (P[:, 1] - P[:, 0]) + r[:, 1:] * (P[:, 2] - P[:, 0])
+
+
+def outline_edges(F: np.ndarray) -> np.ndarray:
+    """``(t, 3) bool``: whether the edge of each triangle opposite its corner ``i`` belongs to that
+    triangle alone (an outline edge of the pieces ``F``; an edge two triangles share is inside)."""
+    from pipeline.geometry.core.topology import unique_edges
+
+    _, fe = unique_edges(F)
+    count = np.bincount(fe.ravel(), minlength=int(fe.max()) + 1 if fe.size else 0)
+    return count[fe] == 1
+
+
+def covered_share(V: np.ndarray, F: np.ndarray, PV: np.ndarray, PF: np.ndarray, tol: float,
+                  samples: int = COVER_SAMPLES, seed: int = 0) -> float:
+    """Share of the area of the mesh ``(V, F)`` covered by the union of the triangulated pieces
+    ``(PV, PF)`` (vertices shared where pieces or their triangles join, so only the pieces' outlines
+    are :func:`outline_edges`): a sample point ``x`` (:func:`area_samples`) is covered when its closest
+    point ``c`` on the pieces has ``|x − c| ≤ tol`` and lies off the outline edges of its triangle
+    (barycentric coordinate of the opposite corner above ``1e-9``). Degenerate piece triangles are
+    left out. 0 without pieces."""
+    from pipeline.geometry.core.distance import MeshDistance
+
+    PV, PF = np.asarray(PV, float), np.asarray(PF, np.int64).reshape(-1, 3)
+    if len(PF):
+        scale = max(float(np.ptp(PV, axis=0).max()), 1e-300)
+        PF = PF[face_areas(PV, PF) > 1e-14 * scale * scale]
+    if not len(PF) or not len(F):
+        return 0.0
+    outline = outline_edges(PF)
+    X = area_samples(np.asarray(V, float), np.asarray(F, np.int64), samples, seed)
+    C, dist, t = MeshDistance(PV, PF).query(X)
+    a, b, c = PV[PF[t, 0]], PV[PF[t, 1]], PV[PF[t, 2]]
+    e0, e1, d = b - a, c - a, C - a
+    d00, d01, d11 = (e0 * e0).sum(1), (e0 * e1).sum(1), (e1 * e1).sum(1)
+    d20, d21 = (d * e0).sum(1), (d * e1).sum(1)
+    den = d00 * d11 - d01 * d01
+    l1 = (d11 * d20 - d01 * d21) / den
+    l2 = (d00 * d21 - d01 * d20) / den
+    lam = np.stack([1.0 - l1 - l2, l1, l2], axis=1)
+    on_outline = (outline[t] & (lam <= 1e-9)).any(axis=1)
+    return float(np.mean((dist <= tol) & ~on_outline))
