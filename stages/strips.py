@@ -38,7 +38,10 @@ quads' planarity, the distance between their diagonals over their mean length, i
 ``quad_planarity_max`` / ``quad_planarity_mean`` (with planarize also ``*_before``, and the moves
 ``planarize_move_max`` / ``planarize_move_over_diag``, ``planarize_released``).  Last, a strip whose quad
 lies farther from the mesh than ``trace_max_deviation``, or that planarize left non-planar, is taken out,
-its patch split there (``strips_off_mesh``, ``strips_non_planar``; ``strip_deviation`` per strip kept).
+its patch split there (``strips_off_mesh``, ``strips_non_planar``; ``strip_deviation`` per strip kept),
+and so is a strip lying wholly over a larger patch's strips (``strips_overlapping``: that surface would
+be milled and written to STEP twice).  ``strip_union_share`` is the share of the mesh the quads cover,
+overlaps counted once.
 
 With ``residual_alignment_deg`` set and the develop stage's ruling field and energy, bent edges in
 developable areas (energy ≤ ``residual_energy``) that run more than ``residual_alignment_deg`` off

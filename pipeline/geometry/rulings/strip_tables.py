@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.geometry.core.coverage import COVER_TOLERANCE, covered_share
+from pipeline.geometry.core.coverage import COVER_TOLERANCE, covered_share, quads_covered_by_others
 from pipeline.geometry.core.distance import MeshDistance
 from pipeline.geometry.core.quantities import face_areas
 from pipeline.geometry.rulings.edge_strips import VERTEX_CLASS_NAMES, plane_fit_error, region_outlines
@@ -243,6 +243,24 @@ def without_strips(arrays: dict, face_patch: np.ndarray, face_strip: np.ndarray,
     return updates, out_patch, out_strip
 
 
+def overlapping_strips(X: np.ndarray, quads: np.ndarray, arrays: dict, keep: np.ndarray) -> np.ndarray:
+    """``(s,) bool``: the kept strip quads ``X[quads]`` that lie over another patch's kept quads
+    (:func:`~pipeline.geometry.core.coverage.quads_covered_by_others`, patches with more strips first,
+    within twice the largest ``strip_deviation`` of the kept quads: two strips that far from the mesh
+    can be that far apart over the same faces).  The tracer seeds its spines on faces no patch holds,
+    but a straightened ruling can reach over a neighbour's strips; where it does, the second surface
+    would be milled and written to STEP twice."""
+    ptr = np.asarray(arrays["patch_ptr"], np.int64)
+    group = np.repeat(np.arange(len(ptr) - 1), np.maximum(np.diff(ptr) - 1, 0))
+    out = np.zeros(len(quads), dtype=bool)
+    on = np.flatnonzero(keep)
+    if len(on) < 2:
+        return out
+    tol = 2.0 * float(np.asarray(arrays["strip_deviation"])[on].max())
+    out[on] = quads_covered_by_others(X, quads[on], group[on], max(tol, 1e-12))
+    return out
+
+
 def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
                  ruling_field: np.ndarray | None = None, planarize_move: float | None = None,
                  max_deviation: float | None = None) -> StripTables:
@@ -290,6 +308,8 @@ def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
     non_planar = (quad_planarity(X[quads]) > PLANARITY_KEEP if planarize_move is not None and len(quads)
                   else np.zeros(len(quads), dtype=bool))
     keep &= ~non_planar
+    overlapping = overlapping_strips(X, quads, arrays, keep)
+    keep &= ~overlapping
     if not keep.all():
         updates, face_patch, face_strip = without_strips(arrays, face_patch, face_strip, keep)
         arrays.update(updates)
@@ -297,7 +317,8 @@ def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
     kept = quads[keep]      # the same quads as triangles (A_j, B_j, B_j+1), (A_j, B_j+1, A_j+1), counted once
     planar["strip_union_share"] = covered_share(V, F, X, np.concatenate([kept[:, [0, 1, 2]], kept[:, [0, 2, 3]]]),
                                                 COVER_TOLERANCE * diag)
-    planar["strips_off_mesh"] = int((~keep & ~non_planar).sum())
+    planar["strips_off_mesh"] = int((~keep & ~non_planar & ~overlapping).sum())
+    planar["strips_overlapping"] = int(overlapping.sum())
     planar["strips_non_planar"] = int(non_planar.sum())
     if not keep.all():      # the planarity of the strips kept
         planar.update(quad_planarity_metrics(X, quads[keep]))

@@ -86,3 +86,21 @@ def test_curved_mesh_covered_by_its_own_faces():
     F = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
     third = np.isin(F, i[:11].ravel()).all(axis=1)
     assert covered_share(V, F, V, F[third], 1e-9) == pytest.approx(third.sum() / len(F), abs=4 * SIGMA)
+
+
+def test_quads_over_a_larger_patch_are_found_and_partial_overlaps_kept():
+    """Patch 0: two quads over [0, 1] × [0, 1]; patch 1: one quad over [0.5, 1.5] (half over patch 0:
+    kept); patch 2: a copy of patch 0's second quad lifted by less than the tolerance (all over it:
+    found), and lifted by more (kept). The larger patch is taken first whatever the labels."""
+    from pipeline.geometry.core.coverage import quads_covered_by_others
+
+    def quad(x0, x1, z=0.0):
+        return np.array([[x0, 0, z], [x0, 1, z], [x1, 1, z], [x1, 0, z]], float)
+
+    X = np.concatenate([quad(0, 0.5), quad(0.5, 1), quad(0.5, 1.5), quad(0.5, 1, 1e-4), quad(0.5, 1, 1e-2)])
+    quads = np.arange(20).reshape(5, 4)
+    group = np.array([7, 7, 1, 3, 4])
+    found = quads_covered_by_others(X, quads, group, tol=1e-3)
+    assert found.tolist() == [False, False, False, True, False]
+    # relabelled so that the big patch comes last by label: still taken first (more quads)
+    assert quads_covered_by_others(X, quads, np.array([9, 9, 1, 2, 3]), tol=1e-3).tolist() == found.tolist()
