@@ -14,7 +14,8 @@ import numpy as np
 
 from pipeline.geometry.core.quantities import face_areas
 
-__all__ = ["COVER_TOLERANCE", "area_samples", "outline_edges", "covered_share", "quads_covered_by_others"]
+__all__ = ["COVER_TOLERANCE", "area_samples", "outline_edges", "quad_triangles", "proper_triangles",
+           "covered_share", "quads_covered_by_others"]
 
 COVER_TOLERANCE = 5e-3
 """A mesh point is covered by a piece within this share of the mesh's bounding-box diagonal (issue
@@ -48,6 +49,23 @@ def outline_edges(F: np.ndarray) -> np.ndarray:
     return count[fe] == 1
 
 
+def quad_triangles(quads: np.ndarray) -> np.ndarray:
+    """``(2s, 3)``: the quads ``(s, 4)`` ``(A_j, B_j, B_{j+1}, A_{j+1})`` as the triangles
+    ``(A_j, B_j, B_{j+1})`` and ``(A_j, B_{j+1}, A_{j+1})`` (the split of the strips' quad areas)."""
+    quads = np.asarray(quads, np.int64).reshape(-1, 4)
+    return np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+
+
+def proper_triangles(PV: np.ndarray, PF: np.ndarray) -> np.ndarray:
+    """The triangles ``PF`` over ``PV`` whose area exceeds ``1e-14`` times the square of the points'
+    largest extent (a collapsed quad's triangle has no inside to hold a point)."""
+    PF = np.asarray(PF, np.int64).reshape(-1, 3)
+    if not len(PF):
+        return PF
+    scale = max(float(np.ptp(PV, axis=0).max()), 1e-300)
+    return PF[face_areas(PV, PF) > 1e-14 * scale * scale]
+
+
 def covered_share(V: np.ndarray, F: np.ndarray, PV: np.ndarray, PF: np.ndarray, tol: float,
                   samples: int = COVER_SAMPLES, seed: int = 0) -> float:
     """Share of the area of the mesh ``(V, F)`` covered by the union of the triangulated pieces
@@ -57,10 +75,8 @@ def covered_share(V: np.ndarray, F: np.ndarray, PV: np.ndarray, PF: np.ndarray, 
     (barycentric coordinate of the opposite corner above ``1e-9``). Degenerate piece triangles are
     left out. 0 without pieces. Where pieces overlap, a point whose closest point falls on one piece's
     outline while another piece holds it counts as uncovered: the share errs low there, never high."""
-    PV, PF = np.asarray(PV, float), np.asarray(PF, np.int64).reshape(-1, 3)
-    if len(PF):
-        scale = max(float(np.ptp(PV, axis=0).max()), 1e-300)
-        PF = PF[face_areas(PV, PF) > 1e-14 * scale * scale]
+    PV = np.asarray(PV, float)
+    PF = proper_triangles(PV, PF)
     if not len(PF) or not len(F):
         return 0.0
     X = area_samples(np.asarray(V, float), np.asarray(F, np.int64), samples, seed)
@@ -101,17 +117,16 @@ def quads_covered_by_others(X: np.ndarray, quads: np.ndarray, group: np.ndarray,
     S, T = [a.ravel() for a in np.meshgrid(s, s, indexing="ij")]
     w = np.stack([(1 - S) * (1 - T), (1 - S) * T, S * T, S * (1 - T)], axis=1)       # (g², 4)
     labels, counts = np.unique(group, return_counts=True)
+    by_group = np.argsort(group, kind="stable")                   # each group's quads, in order
+    start = np.concatenate([[0], np.cumsum(counts)])
     accepted = np.zeros((0, 3), dtype=np.int64)
-    for g in labels[np.lexsort((labels, -counts))].tolist():
-        mine = np.flatnonzero(group == g)
-        tri = np.concatenate([quads[mine][:, [0, 1, 2]], quads[mine][:, [0, 2, 3]]])
+    for k in np.lexsort((labels, -counts)).tolist():
+        mine = by_group[start[k]:start[k + 1]]
         if len(accepted):
             P = np.einsum("kc,qcj->qkj", w, X[quads[mine]]).reshape(-1, 3)
             inside = _inside(X, accepted, outline_edges(accepted), P, tol).reshape(len(mine), -1)
             hit = inside.mean(axis=1) > share
             out[mine[hit]] = True
-            tri = np.concatenate([quads[mine[~hit]][:, [0, 1, 2]], quads[mine[~hit]][:, [0, 2, 3]]])
-        scale = max(float(np.ptp(X, axis=0).max()), 1e-300)
-        tri = tri[face_areas(X, tri) > 1e-14 * scale * scale] if len(tri) else tri
-        accepted = np.concatenate([accepted, tri])
+            mine = mine[~hit]
+        accepted = np.concatenate([accepted, proper_triangles(X, quad_triangles(quads[mine]))])
     return out

@@ -409,10 +409,11 @@ def resolve(state: CutState, settings: RefineSettings, counts: dict, bar) -> Non
         "pieces (they are counted in the manifest)")
 
 
-def _piece_keys(lay) -> list[tuple[int, int]]:
-    """(first face, face count) of every piece: faces keep their indices through every edit, so this
-    names a piece until it changes."""
-    _, first, sizes = np.unique(lay.piece, return_index=True, return_counts=True)
+def _piece_keys(lay, sizes: np.ndarray) -> list[tuple[int, int]]:
+    """(first face, face count ``sizes``) of every piece: faces keep their indices through every edit,
+    so this names a piece until it changes."""
+    first = np.full(lay.n_pieces, len(lay.piece), dtype=np.int64)
+    np.minimum.at(first, lay.piece, np.arange(len(lay.piece)))
     return list(zip(first.tolist(), sizes.tolist()))
 
 
@@ -425,7 +426,7 @@ def join_step(state: CutState, settings: RefineSettings, counts: dict, failed: s
     was joined."""
     lay = state.layout
     sizes = np.bincount(lay.piece, minlength=lay.n_pieces)
-    names = _piece_keys(lay)
+    names = _piece_keys(lay, sizes)
     glued = lay.partner >= 0
     a, b = lay.bpiece[glued], lay.bpiece[lay.partner[glued]]
     lo, hi = np.minimum(a, b)[a != b], np.maximum(a, b)[a != b]

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.geometry.core.coverage import COVER_TOLERANCE, covered_share, quads_covered_by_others
+from pipeline.geometry.core.coverage import COVER_TOLERANCE, covered_share, quad_triangles, quads_covered_by_others
 from pipeline.geometry.core.distance import MeshDistance
 from pipeline.geometry.core.quantities import face_areas
 from pipeline.geometry.rulings.edge_strips import VERTEX_CLASS_NAMES, plane_fit_error, region_outlines
@@ -314,9 +314,7 @@ def strip_tables(V, F, d, edge_patches: list, traced, trace_defect: float,
         updates, face_patch, face_strip = without_strips(arrays, face_patch, face_strip, keep)
         arrays.update(updates)
     planar["strip_quad_area_share"] = float(quad_areas(X[quads])[keep].sum()) / total if len(quads) else 0.0
-    kept = quads[keep]      # the same quads as triangles (A_j, B_j, B_j+1), (A_j, B_j+1, A_j+1), counted once
-    planar["strip_union_share"] = covered_share(V, F, X, np.concatenate([kept[:, [0, 1, 2]], kept[:, [0, 2, 3]]]),
-                                                COVER_TOLERANCE * diag)
+    planar["strip_union_share"] = covered_share(V, F, X, quad_triangles(quads[keep]), COVER_TOLERANCE * diag)
     planar["strips_off_mesh"] = int((~keep & ~non_planar & ~overlapping).sum())
     planar["strips_overlapping"] = int(overlapping.sum())
     planar["strips_non_planar"] = int(non_planar.sum())
